@@ -1,0 +1,1 @@
+//! The offline learner: dynamics fitting, trajectory optimisation and the learning loop.

@@ -1,0 +1,1 @@
+//! Simulated arms that stand in for the hardware on the actuator link.
