@@ -1,1 +1,7 @@
 //! The offline learner: dynamics fitting, trajectory optimisation and the learning loop.
+//!
+//! Everything here is a library function on plain data; the binary (`learner`) and the process
+//! links are thin shells around it.
+
+pub mod cli;
+pub mod json_io;
