@@ -1,2 +1,89 @@
-//! Message types of the actuator link and the learner link.
-#![no_std]
+//! Message types of the actuator link and the learner link, their validation and their encoding.
+//!
+//! Three processes talk through iceoryx2 shared memory: `sim-plant` (or a hardware bridge) publishes
+//! [`PlantState`] and applies [`Command`]; `controller-rt` runs a time-varying linear-Gaussian
+//! controller ([`PolicyMsg`]) and records [`EpisodeRecord`]s; `learner` sends policies and
+//! [`ControlRequest`]s and reads [`StatusMsg`]s.
+//!
+//! Every payload is `#[repr(C)]`, fixed-size and pointer-free, so it can live in shared memory and be
+//! read by a C or C++ bridge (`include/armlearn_link.h`). Sizes are bounded by [`MAX_JOINTS`],
+//! [`MAX_DX`], [`MAX_DU`] and [`MAX_T`]; a message carries its own used dimensions. Layouts are pinned
+//! by compile-time assertions below.
+//!
+//! The key design decision: the crate is `no_std` without `alloc`, so the real-time controller can
+//! validate and evaluate a policy without touching the heap. The `iox` feature adds the
+//! `ZeroCopySend` impls iceoryx2 needs (its support crate needs `alloc`); the `link` feature adds the
+//! iceoryx2 services themselves (std).
+#![cfg_attr(not(feature = "std"), no_std)]
+
+mod actuator;
+mod control;
+pub mod encode;
+mod episode;
+#[cfg(feature = "iox")]
+mod iox;
+#[cfg(feature = "link")]
+pub mod link;
+mod policy;
+mod time;
+
+pub use actuator::{Command, CommandMode, PlantState, StateFlags};
+pub use control::{ControlKind, ControlRequest, ControllerMode, RejectWire, StatusMsg};
+pub use episode::{EpisodeEnd, EpisodeRecord, SafetyEvent};
+pub use policy::{PolicyField, PolicyHeader, PolicyLimits, PolicyMsg, PolicyRejected, WhichDim};
+pub use time::{Nanos, Tick};
+
+/// Largest number of joints (actuated degrees of freedom) on the actuator link.
+pub const MAX_JOINTS: usize = 8;
+/// Largest state dimension of a policy (`dX`).
+pub const MAX_DX: usize = 32;
+/// Largest action dimension of a policy (`dU`).
+pub const MAX_DU: usize = 8;
+/// Largest horizon of a policy or an episode (`T`, in policy steps).
+pub const MAX_T: usize = 1000;
+
+const _: () = {
+    use core::mem::{align_of, size_of};
+    assert!(size_of::<PlantState>() == 216 && align_of::<PlantState>() == 8);
+    assert!(size_of::<Command>() == 96 && align_of::<Command>() == 8);
+    assert!(
+        size_of::<PolicyMsg>()
+            == 48 + MAX_T * 8 * (MAX_DU * MAX_DX + MAX_DU + MAX_DX + MAX_DU + MAX_DU * MAX_DU)
+    );
+    assert!(align_of::<PolicyMsg>() == 8);
+    assert!(size_of::<EpisodeRecord>() == 80 + MAX_T * 8 * (MAX_DX + 2 * MAX_DU + 1));
+    assert!(align_of::<EpisodeRecord>() == 8);
+    assert!(
+        size_of::<ControlRequest>() == 56 + 8 * MAX_JOINTS && align_of::<ControlRequest>() == 8
+    );
+    assert!(size_of::<StatusMsg>() == 120 && align_of::<StatusMsg>() == 8);
+};
+
+/// Heap-allocated, zero-filled payloads (std only): the large messages must never be built on the
+/// stack.
+#[cfg(feature = "std")]
+pub trait Zeroed: Sized {
+    /// A zero-filled value on the heap.
+    fn new_boxed() -> Box<Self>;
+}
+
+#[cfg(feature = "std")]
+macro_rules! impl_zeroed {
+    ($($t:ty),*) => {$(
+        impl Zeroed for $t {
+            fn new_boxed() -> Box<Self> {
+                // SAFETY: the type is made of integers and floats only; all-zero bits are valid.
+                unsafe { Box::<Self>::new_zeroed().assume_init() }
+            }
+        }
+    )*};
+}
+#[cfg(feature = "std")]
+impl_zeroed!(
+    PolicyMsg,
+    EpisodeRecord,
+    PlantState,
+    Command,
+    ControlRequest,
+    StatusMsg
+);

@@ -1,1 +1,94 @@
 //! Helpers for the hardware-in-the-loop tests that start the real processes.
+//!
+//! Every test uses its own iceoryx2 prefix ([`shared_types::link::unique_prefix`]) and kills the
+//! processes it started when it ends, pass or fail ([`ChildGuard`]).
+
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+/// A child process that is killed (and reaped) when the guard drops.
+#[derive(Debug)]
+pub struct ChildGuard {
+    child: Option<Child>,
+    name: String,
+}
+
+impl ChildGuard {
+    /// Starts `program` with `args`; stdout is piped, stderr inherited.
+    pub fn spawn(program: &str, args: &[&str]) -> std::io::Result<Self> {
+        let child = Command::new(program)
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .spawn()?;
+        Ok(Self {
+            child: Some(child),
+            name: program.to_string(),
+        })
+    }
+
+    /// The process id.
+    pub fn id(&self) -> u32 {
+        self.child.as_ref().map_or(0, Child::id)
+    }
+
+    /// Waits up to `timeout` for the process to exit; returns its status and stdout.
+    pub fn wait_timeout(&mut self, timeout: Duration) -> Result<(ExitStatus, String), String> {
+        let start = Instant::now();
+        let Some(child) = self.child.as_mut() else {
+            return Err(format!("{} was already reaped", self.name));
+        };
+        loop {
+            match child.try_wait() {
+                Ok(Some(status)) => {
+                    let mut out = String::new();
+                    if let Some(mut s) = child.stdout.take() {
+                        use std::io::Read;
+                        let _ = s.read_to_string(&mut out);
+                    }
+                    self.child = None;
+                    return Ok((status, out));
+                }
+                Ok(None) if start.elapsed() > timeout => {
+                    return Err(format!("{} did not exit within {timeout:?}", self.name));
+                }
+                Ok(None) => std::thread::sleep(Duration::from_millis(10)),
+                Err(e) => return Err(format!("waiting for {}: {e}", self.name)),
+            }
+        }
+    }
+
+    /// Sends a signal (e.g. `libc`'s SIGKILL = 9, SIGTERM = 15) to the process.
+    pub fn signal(&self, sig: i32) {
+        if let Some(c) = &self.child {
+            // Safe: kill(2) with a pid we own.
+            let _ = Command::new("kill")
+                .arg(format!("-{sig}"))
+                .arg(c.id().to_string())
+                .status();
+        }
+    }
+}
+
+impl Drop for ChildGuard {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// Polls `f` until it returns `Some`, or `timeout` passes.
+pub fn poll_until<T>(timeout: Duration, mut f: impl FnMut() -> Option<T>) -> Option<T> {
+    let start = Instant::now();
+    loop {
+        if let Some(v) = f() {
+            return Some(v);
+        }
+        if start.elapsed() > timeout {
+            return None;
+        }
+        std::thread::sleep(Duration::from_micros(50));
+    }
+}

@@ -1,0 +1,55 @@
+/*
+ * armlearn actuator link: the payloads a hardware bridge exchanges with controller-rt over
+ * iceoryx2 (C/C++ bindings), services "<prefix>/state" and "<prefix>/command".
+ *
+ * Mirrors shared-types (Rust, #[repr(C)]); the layout is checked by shared-types/tests/c_layout.rs,
+ * which compiles a program against this header and compares sizeof/offsetof with Rust.
+ * iceoryx2 type names: "armlearn::PlantState.v1", "armlearn::Command.v1".
+ */
+#ifndef ARMLEARN_LINK_H
+#define ARMLEARN_LINK_H
+
+#include <stdint.h>
+
+#define ARMLEARN_MAX_JOINTS 8
+
+/* PlantState.flags bits */
+#define ARMLEARN_STATE_HOLD                (1u << 0) /* plant in its safe hold (watchdog fired) */
+#define ARMLEARN_STATE_TORQUE_MEASURED     (1u << 1) /* tau holds measured torques */
+#define ARMLEARN_STATE_SIMULATED           (1u << 2) /* the plant is a simulation */
+#define ARMLEARN_STATE_FAULT_INJECTED      (1u << 3) /* a fault was injected on purpose (tests) */
+#define ARMLEARN_STATE_COMMAND_REJECTED    (1u << 4) /* last command refused or clamped */
+#define ARMLEARN_STATE_GRAVITY_COMPENSATED (1u << 5) /* plant adds gravity compensation to torques */
+
+/* Command.mode values */
+#define ARMLEARN_MODE_TORQUE   0u /* u in N*m */
+#define ARMLEARN_MODE_VELOCITY 1u /* u in rad/s */
+#define ARMLEARN_MODE_HOLD     2u /* hold the current pose; u ignored */
+
+/* One measurement of the plant, published at the link rate. 216 bytes, 8-byte aligned. */
+typedef struct armlearn_plant_state {
+    uint64_t seq;                        /* +1 per published state, from 0 at plant start */
+    uint64_t stamp_ns;                   /* time of the measurement [ns], CLOCK_MONOTONIC */
+    uint32_t n_joints;                   /* joints in use (<= ARMLEARN_MAX_JOINTS) */
+    uint32_t flags;                      /* ARMLEARN_STATE_* bits */
+    double q[ARMLEARN_MAX_JOINTS];       /* joint positions [rad] (prismatic [m]) */
+    double qd[ARMLEARN_MAX_JOINTS];      /* joint velocities [rad/s] (prismatic [m/s]) */
+    double tau[ARMLEARN_MAX_JOINTS];     /* measured joint torques [N*m], if TORQUE_MEASURED */
+} armlearn_plant_state;
+
+/* One actuator command, answering one state. 96 bytes, 8-byte aligned. */
+typedef struct armlearn_command {
+    uint64_t seq;                        /* +1 per published command, from 0 at controller start */
+    uint64_t state_seq;                  /* seq of the state this command was computed from */
+    uint64_t stamp_ns;                   /* time the command was computed [ns], CLOCK_MONOTONIC */
+    uint32_t mode;                       /* ARMLEARN_MODE_* */
+    uint32_t n_joints;                   /* joints in use (<= ARMLEARN_MAX_JOINTS) */
+    double u[ARMLEARN_MAX_JOINTS];       /* per joint, in the unit of mode */
+} armlearn_command;
+
+#if defined(__STDC_VERSION__) && __STDC_VERSION__ >= 201112L
+_Static_assert(sizeof(armlearn_plant_state) == 216, "armlearn_plant_state layout");
+_Static_assert(sizeof(armlearn_command) == 96, "armlearn_command layout");
+#endif
+
+#endif /* ARMLEARN_LINK_H */

@@ -1,0 +1,115 @@
+//! The C header `include/armlearn_link.h` describes the same layout as the Rust payloads: a C
+//! program compiled against it with the machine's `cc` prints sizeof/alignof/offsetof, and they
+//! must equal Rust's.
+
+use std::mem::{align_of, offset_of, size_of};
+use std::process::Command as Proc;
+
+use shared_types::{Command, CommandMode, MAX_JOINTS, PlantState, StateFlags};
+
+const PROGRAM: &str = r#"
+#include <stdio.h>
+#include <stddef.h>
+#include "armlearn_link.h"
+#define F(T, f) printf(#T "." #f " %zu\n", offsetof(T, f))
+int main(void) {
+    printf("armlearn_plant_state.size %zu\n", sizeof(armlearn_plant_state));
+    printf("armlearn_plant_state.align %zu\n", _Alignof(armlearn_plant_state));
+    F(armlearn_plant_state, seq); F(armlearn_plant_state, stamp_ns); F(armlearn_plant_state, n_joints);
+    F(armlearn_plant_state, flags); F(armlearn_plant_state, q); F(armlearn_plant_state, qd);
+    F(armlearn_plant_state, tau);
+    printf("armlearn_command.size %zu\n", sizeof(armlearn_command));
+    printf("armlearn_command.align %zu\n", _Alignof(armlearn_command));
+    F(armlearn_command, seq); F(armlearn_command, state_seq); F(armlearn_command, stamp_ns);
+    F(armlearn_command, mode); F(armlearn_command, n_joints); F(armlearn_command, u);
+    printf("MAX_JOINTS %d\n", ARMLEARN_MAX_JOINTS);
+    printf("STATE_HOLD %u\nSTATE_TORQUE_MEASURED %u\nSTATE_SIMULATED %u\nSTATE_FAULT_INJECTED %u\n",
+        ARMLEARN_STATE_HOLD, ARMLEARN_STATE_TORQUE_MEASURED, ARMLEARN_STATE_SIMULATED, ARMLEARN_STATE_FAULT_INJECTED);
+    printf("STATE_COMMAND_REJECTED %u\nSTATE_GRAVITY_COMPENSATED %u\n",
+        ARMLEARN_STATE_COMMAND_REJECTED, ARMLEARN_STATE_GRAVITY_COMPENSATED);
+    printf("MODE_TORQUE %u\nMODE_VELOCITY %u\nMODE_HOLD %u\n", ARMLEARN_MODE_TORQUE, ARMLEARN_MODE_VELOCITY, ARMLEARN_MODE_HOLD);
+    return 0;
+}
+"#;
+
+#[test]
+fn c_header_layout_matches_rust() {
+    let dir = std::env::temp_dir().join(format!("armlearn_c_layout_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let src = dir.join("layout.c");
+    let exe = dir.join("layout");
+    std::fs::write(&src, PROGRAM).unwrap();
+    let include = concat!(env!("CARGO_MANIFEST_DIR"), "/include");
+    let cc = std::env::var("CC").unwrap_or_else(|_| "cc".into());
+    let out = Proc::new(&cc)
+        .args(["-std=c11", "-Wall", "-Werror", "-I", include])
+        .arg(&src)
+        .arg("-o")
+        .arg(&exe)
+        .output()
+        .expect("the machine's C compiler (cc) runs");
+    assert!(
+        out.status.success(),
+        "cc failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let run = Proc::new(&exe).output().unwrap();
+    assert!(run.status.success());
+    let text = String::from_utf8(run.stdout).unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+    let get = |k: &str| -> usize {
+        text.lines()
+            .find_map(|l| l.strip_prefix(k).and_then(|r| r.strip_prefix(' ')))
+            .unwrap_or_else(|| panic!("{k} missing from C output:\n{text}"))
+            .trim()
+            .parse()
+            .unwrap()
+    };
+    let want: Vec<(&str, usize)> = vec![
+        ("armlearn_plant_state.size", size_of::<PlantState>()),
+        ("armlearn_plant_state.align", align_of::<PlantState>()),
+        ("armlearn_plant_state.seq", offset_of!(PlantState, seq)),
+        (
+            "armlearn_plant_state.stamp_ns",
+            offset_of!(PlantState, stamp_ns),
+        ),
+        (
+            "armlearn_plant_state.n_joints",
+            offset_of!(PlantState, n_joints),
+        ),
+        ("armlearn_plant_state.flags", offset_of!(PlantState, flags)),
+        ("armlearn_plant_state.q", offset_of!(PlantState, q)),
+        ("armlearn_plant_state.qd", offset_of!(PlantState, qd)),
+        ("armlearn_plant_state.tau", offset_of!(PlantState, tau)),
+        ("armlearn_command.size", size_of::<Command>()),
+        ("armlearn_command.align", align_of::<Command>()),
+        ("armlearn_command.seq", offset_of!(Command, seq)),
+        ("armlearn_command.state_seq", offset_of!(Command, state_seq)),
+        ("armlearn_command.stamp_ns", offset_of!(Command, stamp_ns)),
+        ("armlearn_command.mode", offset_of!(Command, mode)),
+        ("armlearn_command.n_joints", offset_of!(Command, n_joints)),
+        ("armlearn_command.u", offset_of!(Command, u)),
+        ("MAX_JOINTS", MAX_JOINTS),
+        ("STATE_HOLD", StateFlags::HOLD as usize),
+        (
+            "STATE_TORQUE_MEASURED",
+            StateFlags::TORQUE_MEASURED as usize,
+        ),
+        ("STATE_SIMULATED", StateFlags::SIMULATED as usize),
+        ("STATE_FAULT_INJECTED", StateFlags::FAULT_INJECTED as usize),
+        (
+            "STATE_COMMAND_REJECTED",
+            StateFlags::COMMAND_REJECTED as usize,
+        ),
+        (
+            "STATE_GRAVITY_COMPENSATED",
+            StateFlags::GRAVITY_COMPENSATED as usize,
+        ),
+        ("MODE_TORQUE", CommandMode::Torque as usize),
+        ("MODE_VELOCITY", CommandMode::Velocity as usize),
+        ("MODE_HOLD", CommandMode::Hold as usize),
+    ];
+    for (k, v) in want {
+        assert_eq!(get(k), v, "{k}: C vs Rust");
+    }
+}
