@@ -4,4 +4,6 @@
 //! links are thin shells around it.
 
 pub mod cli;
+pub mod cost;
+pub mod dataset;
 pub mod json_io;

@@ -1,0 +1,646 @@
+//! Costs as in the published GPS system, composable, with analytic derivatives.
+//!
+//! Every cost evaluates a whole trajectory (`x_t`, `u_t`, t < T) and returns [`CostDerivs`]: the
+//! value `l_t` and the derivatives `lx, lu, lxx, luu, lux` per step, which the trajectory optimiser
+//! turns into a quadratic expansion ([`quadratic_about_origin`]).
+//!
+//! Terms (maths in `reference/gps_algorithm.md`, section 4):
+//! - [`ActionCost`]: `½ Σ w_u u²`.
+//! - [`StateCost`]: distance of a state block to a target, through an l1/l2 norm.
+//! - [`EndEffectorCost`]: distance of end-effector points (forward kinematics of the joint block,
+//!   through a [`Kinematics`] model) to targets, l1/l2 or log-l2 norm, Gauss–Newton Hessian
+//!   (`Jᵀ H J`, no second-order kinematics term, as published).
+//! - [`SumCost`]: a weighted sum.
+//!
+//! Each norm term takes per-dimension weights `wp` and a time [`Ramp`] with a final multiplier.
+//! The log-l2 Hessian is the exact one by default; the published code drops a factor 2 in its
+//! outer-product term, which [`NormKind::LogL2Gps`] reproduces for parity.
+
+use nalgebra::{DMatrix, DVector};
+
+/// Value and derivatives of a cost along one trajectory.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CostDerivs {
+    /// `l_t`.
+    pub l: Vec<f64>,
+    /// `∂l/∂x`, dX.
+    pub lx: Vec<DVector<f64>>,
+    /// `∂l/∂u`, dU.
+    pub lu: Vec<DVector<f64>>,
+    /// `∂²l/∂x²`, dX×dX.
+    pub lxx: Vec<DMatrix<f64>>,
+    /// `∂²l/∂u²`, dU×dU.
+    pub luu: Vec<DMatrix<f64>>,
+    /// `∂²l/∂u∂x`, dU×dX.
+    pub lux: Vec<DMatrix<f64>>,
+}
+
+impl CostDerivs {
+    /// All zeros for `t_n` steps.
+    pub fn zeros(t_n: usize, dx: usize, du: usize) -> Self {
+        Self {
+            l: vec![0.0; t_n],
+            lx: vec![DVector::zeros(dx); t_n],
+            lu: vec![DVector::zeros(du); t_n],
+            lxx: vec![DMatrix::zeros(dx, dx); t_n],
+            luu: vec![DMatrix::zeros(du, du); t_n],
+            lux: vec![DMatrix::zeros(du, dx); t_n],
+        }
+    }
+
+    /// `self += w · other`.
+    pub fn add_scaled(&mut self, w: f64, other: &CostDerivs) {
+        for t in 0..self.l.len() {
+            self.l[t] += w * other.l[t];
+            self.lx[t] += w * &other.lx[t];
+            self.lu[t] += w * &other.lu[t];
+            self.lxx[t] += w * &other.lxx[t];
+            self.luu[t] += w * &other.luu[t];
+            self.lux[t] += w * &other.lux[t];
+        }
+    }
+
+    /// The total cost `Σ l_t`.
+    pub fn total(&self) -> f64 {
+        self.l.iter().sum()
+    }
+}
+
+/// A cost over a trajectory.
+pub trait Cost: Send + Sync {
+    /// Evaluates the cost and its derivatives along `x` (T states) and `u` (T actions).
+    fn eval(&self, x: &[DVector<f64>], u: &[DVector<f64>]) -> CostDerivs;
+}
+
+/// A time profile of the weights.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Ramp {
+    /// 1 at every step.
+    Constant,
+    /// `(t+1)/T`.
+    Linear,
+    /// `((t+1)/T)²`.
+    Quadratic,
+    /// 0 except 1 at the last step.
+    FinalOnly,
+}
+
+/// The ramp multipliers for `t_n` steps, the last one times `final_multiplier`.
+///
+/// Computed in f64 (the published code computes in f32, which only matters for bitwise parity).
+pub fn ramp_multipliers(ramp: Ramp, t_n: usize, final_multiplier: f64) -> Vec<f64> {
+    let tf = t_n as f64;
+    let mut m: Vec<f64> = (0..t_n)
+        .map(|t| match ramp {
+            Ramp::Constant => 1.0,
+            Ramp::Linear => (t + 1) as f64 / tf,
+            Ramp::Quadratic => ((t + 1) as f64 / tf).powi(2),
+            Ramp::FinalOnly => {
+                if t + 1 == t_n {
+                    1.0
+                } else {
+                    0.0
+                }
+            }
+        })
+        .collect();
+    if let Some(last) = m.last_mut() {
+        *last *= final_multiplier;
+    }
+    m
+}
+
+/// The norm applied to a weighted distance `d`, `s = Σ (wp_j d_j)²`.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum NormKind {
+    /// `½ l2 Σ wp d² + l1 √(α + s)`.
+    L1L2,
+    /// `½ l2 Σ wp d² + ½ l1 log(α + s)`, exact Hessian.
+    LogL2,
+    /// As [`NormKind::LogL2`] with the published code's Hessian (outer-product term without its
+    /// factor 2), for parity with its results.
+    LogL2Gps,
+}
+
+/// Weights of a norm term.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct NormWeights {
+    /// The norm.
+    pub kind: NormKind,
+    /// Weight of the l1 (or log) part.
+    pub l1: f64,
+    /// Weight of the squared part.
+    pub l2: f64,
+    /// Smoothing `α` of the l1/log part.
+    pub alpha: f64,
+}
+
+/// Value, gradient and Hessian w.r.t. `d` of the norm with per-dimension weights `wp`.
+pub fn norm_term(w: &NormWeights, wp: &[f64], d: &[f64]) -> (f64, DVector<f64>, DMatrix<f64>) {
+    let n = d.len();
+    let s: f64 = wp.iter().zip(d).map(|(w, d)| (w * d).powi(2)).sum();
+    let a = w.alpha + s;
+    let wp2d = DVector::from_iterator(n, wp.iter().zip(d).map(|(w, d)| w * w * d));
+    let mut l = 0.5 * w.l2 * wp.iter().zip(d).map(|(w, d)| w * d * d).sum::<f64>();
+    let mut g = DVector::from_iterator(n, wp.iter().zip(d).map(|(wj, dj)| w.l2 * wj * dj));
+    let mut h = DMatrix::from_diagonal(&DVector::from_iterator(n, wp.iter().map(|wj| w.l2 * wj)));
+    let wp2 = DMatrix::from_diagonal(&DVector::from_iterator(n, wp.iter().map(|wj| wj * wj)));
+    match w.kind {
+        NormKind::L1L2 => {
+            let r = a.sqrt();
+            l += w.l1 * r;
+            g += (w.l1 / r) * &wp2d;
+            h += w.l1 * (&wp2 / r - (&wp2d * wp2d.transpose()) / (a * r));
+        }
+        NormKind::LogL2 | NormKind::LogL2Gps => {
+            l += 0.5 * w.l1 * a.ln();
+            g += (w.l1 / a) * &wp2d;
+            let outer = if w.kind == NormKind::LogL2 { 2.0 } else { 1.0 };
+            h += w.l1 * (&wp2 / a - outer * (&wp2d * wp2d.transpose()) / (a * a));
+        }
+    }
+    (l, g, h)
+}
+
+/// `½ Σ_j w_u,j u_j²`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ActionCost {
+    /// Per-action weights `w_u`.
+    pub wu: Vec<f64>,
+}
+
+impl Cost for ActionCost {
+    fn eval(&self, x: &[DVector<f64>], u: &[DVector<f64>]) -> CostDerivs {
+        let t_n = u.len();
+        let (dx, du) = (x.first().map_or(0, |v| v.len()), self.wu.len());
+        let mut c = CostDerivs::zeros(t_n, dx, du);
+        let wu = DVector::from_column_slice(&self.wu);
+        for t in 0..t_n {
+            c.l[t] = 0.5
+                * u[t]
+                    .iter()
+                    .zip(&self.wu)
+                    .map(|(u, w)| w * u * u)
+                    .sum::<f64>();
+            c.lu[t] = u[t].component_mul(&wu);
+            c.luu[t] = DMatrix::from_diagonal(&wu);
+        }
+        c
+    }
+}
+
+/// Distance of the state block `x[start..start+n]` to a target.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StateCost {
+    /// First state index of the block.
+    pub start: usize,
+    /// The target, n entries.
+    pub target: Vec<f64>,
+    /// Per-dimension weights, n entries.
+    pub wp: Vec<f64>,
+    /// The norm.
+    pub norm: NormWeights,
+    /// Time profile.
+    pub ramp: Ramp,
+    /// Multiplier of the last step.
+    pub final_multiplier: f64,
+}
+
+impl Cost for StateCost {
+    fn eval(&self, x: &[DVector<f64>], u: &[DVector<f64>]) -> CostDerivs {
+        let t_n = x.len();
+        let (dx, du) = (
+            x.first().map_or(0, |v| v.len()),
+            u.first().map_or(0, |v| v.len()),
+        );
+        let n = self.target.len();
+        let ramp = ramp_multipliers(self.ramp, t_n, self.final_multiplier);
+        let mut c = CostDerivs::zeros(t_n, dx, du);
+        for t in 0..t_n {
+            let wp: Vec<f64> = self.wp.iter().map(|w| w * ramp[t]).collect();
+            let d: Vec<f64> = (0..n)
+                .map(|j| x[t][self.start + j] - self.target[j])
+                .collect();
+            let (l, g, h) = norm_term(&self.norm, &wp, &d);
+            c.l[t] = l;
+            c.lx[t].rows_mut(self.start, n).copy_from(&g);
+            c.lxx[t]
+                .view_mut((self.start, self.start), (n, n))
+                .copy_from(&h);
+        }
+        c
+    }
+}
+
+/// Forward kinematics of end-effector points: positions (3 per point) and their Jacobian
+/// w.r.t. the joint positions.
+pub trait Kinematics: Send + Sync {
+    /// Number of joints.
+    fn joints(&self) -> usize;
+    /// Number of points.
+    fn points(&self) -> usize;
+    /// Positions of the points [m] (3·points) and the Jacobian (3·points × joints) at `q`.
+    fn points_and_jacobian(&self, q: &[f64]) -> (DVector<f64>, DMatrix<f64>);
+}
+
+/// Distance of end-effector points to their targets, through the kinematics of the joint block
+/// `x[q_start..q_start+joints]`.
+pub struct EndEffectorCost {
+    /// The kinematics.
+    pub kinematics: Box<dyn Kinematics>,
+    /// First state index of the joint positions.
+    pub q_start: usize,
+    /// Target positions [m], 3 per point.
+    pub target: Vec<f64>,
+    /// Per-coordinate weights, 3 per point.
+    pub wp: Vec<f64>,
+    /// The norm (published default: log-l2, l1 0, l2 1, α 1e-5).
+    pub norm: NormWeights,
+    /// Time profile.
+    pub ramp: Ramp,
+    /// Multiplier of the last step.
+    pub final_multiplier: f64,
+}
+
+impl std::fmt::Debug for EndEffectorCost {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("EndEffectorCost")
+            .field("target", &self.target)
+            .field("wp", &self.wp)
+            .finish()
+    }
+}
+
+impl EndEffectorCost {
+    /// End-effector positions along a trajectory (3·points per step).
+    pub fn positions(&self, x: &[DVector<f64>]) -> Vec<DVector<f64>> {
+        let nq = self.kinematics.joints();
+        x.iter()
+            .map(|xt| {
+                self.kinematics
+                    .points_and_jacobian(&xt.as_slice()[self.q_start..self.q_start + nq])
+                    .0
+            })
+            .collect()
+    }
+}
+
+impl Cost for EndEffectorCost {
+    fn eval(&self, x: &[DVector<f64>], u: &[DVector<f64>]) -> CostDerivs {
+        let t_n = x.len();
+        let (dx, du) = (
+            x.first().map_or(0, |v| v.len()),
+            u.first().map_or(0, |v| v.len()),
+        );
+        let nq = self.kinematics.joints();
+        let ramp = ramp_multipliers(self.ramp, t_n, self.final_multiplier);
+        let mut c = CostDerivs::zeros(t_n, dx, du);
+        for t in 0..t_n {
+            let q = &x[t].as_slice()[self.q_start..self.q_start + nq];
+            let (p, j) = self.kinematics.points_and_jacobian(q);
+            let wp: Vec<f64> = self.wp.iter().map(|w| w * ramp[t]).collect();
+            let d: Vec<f64> = p.iter().zip(&self.target).map(|(p, g)| p - g).collect();
+            let (l, g, h) = norm_term(&self.norm, &wp, &d);
+            c.l[t] = l;
+            c.lx[t]
+                .rows_mut(self.q_start, nq)
+                .copy_from(&(j.transpose() * &g));
+            c.lxx[t]
+                .view_mut((self.q_start, self.q_start), (nq, nq))
+                .copy_from(&(j.transpose() * &h * &j));
+        }
+        c
+    }
+}
+
+/// A weighted sum of costs.
+#[derive(Default)]
+pub struct SumCost {
+    /// `(weight, cost)` pairs.
+    pub terms: Vec<(f64, Box<dyn Cost>)>,
+}
+
+impl std::fmt::Debug for SumCost {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SumCost")
+            .field("terms", &self.terms.len())
+            .finish()
+    }
+}
+
+impl Cost for SumCost {
+    fn eval(&self, x: &[DVector<f64>], u: &[DVector<f64>]) -> CostDerivs {
+        let (dx, du) = (
+            x.first().map_or(0, |v| v.len()),
+            u.first().map_or(0, |v| v.len()),
+        );
+        let mut c = CostDerivs::zeros(x.len(), dx, du);
+        for (w, term) in &self.terms {
+            c.add_scaled(*w, &term.eval(x, u));
+        }
+        c
+    }
+}
+
+/// A quadratic expansion about the origin, averaged over samples: `c_t(y) ≈ cc + cvᵀy + ½ yᵀCm y`,
+/// `y = [x; u]` — what the trajectory optimiser consumes (`traj_info/cc, cv, Cm`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct QuadraticCost {
+    /// `cc_t`.
+    pub cc: Vec<f64>,
+    /// `cv_t`, dX+dU.
+    pub cv: Vec<DVector<f64>>,
+    /// `Cm_t`, (dX+dU)².
+    pub cm: Vec<DMatrix<f64>>,
+}
+
+/// Turns each sample's derivatives at its own `(x̂, û)` into an expansion about the origin
+/// (`cv = g − Cm ŷ`, `cc = l − ŷᵀg + ½ ŷᵀ Cm ŷ`) and averages over the samples.
+pub fn quadratic_about_origin(
+    samples: &[(&[DVector<f64>], &[DVector<f64>], &CostDerivs)],
+) -> QuadraticCost {
+    let Some((x0, u0, _)) = samples.first() else {
+        return QuadraticCost {
+            cc: vec![],
+            cv: vec![],
+            cm: vec![],
+        };
+    };
+    let (t_n, dx, du) = (x0.len(), x0[0].len(), u0[0].len());
+    let n = dx + du;
+    let mut out = QuadraticCost {
+        cc: vec![0.0; t_n],
+        cv: vec![DVector::zeros(n); t_n],
+        cm: vec![DMatrix::zeros(n, n); t_n],
+    };
+    let inv_n = 1.0 / samples.len() as f64;
+    for (x, u, d) in samples {
+        for t in 0..t_n {
+            let mut cm = DMatrix::zeros(n, n);
+            cm.view_mut((0, 0), (dx, dx)).copy_from(&d.lxx[t]);
+            cm.view_mut((dx, dx), (du, du)).copy_from(&d.luu[t]);
+            cm.view_mut((dx, 0), (du, dx)).copy_from(&d.lux[t]);
+            cm.view_mut((0, dx), (dx, du))
+                .copy_from(&d.lux[t].transpose());
+            let mut g = DVector::zeros(n);
+            g.rows_mut(0, dx).copy_from(&d.lx[t]);
+            g.rows_mut(dx, du).copy_from(&d.lu[t]);
+            let mut y = DVector::zeros(n);
+            y.rows_mut(0, dx).copy_from(&x[t]);
+            y.rows_mut(dx, du).copy_from(&u[t]);
+            let cmy = &cm * &y;
+            let cv = &g - &cmy;
+            let cc = d.l[t] - y.dot(&g) + 0.5 * y.dot(&cmy);
+            out.cc[t] += inv_n * cc;
+            out.cv[t] += inv_n * cv;
+            out.cm[t] += inv_n * cm;
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A planar 2-link arm: points at the elbow and the tip.
+    struct TwoLink;
+    impl Kinematics for TwoLink {
+        fn joints(&self) -> usize {
+            2
+        }
+        fn points(&self) -> usize {
+            2
+        }
+        fn points_and_jacobian(&self, q: &[f64]) -> (DVector<f64>, DMatrix<f64>) {
+            let (l1, l2) = (1.0, 0.7);
+            let (a, b) = (q[0], q[0] + q[1]);
+            let p = DVector::from_vec(vec![
+                l1 * a.cos(),
+                l1 * a.sin(),
+                0.0,
+                l1 * a.cos() + l2 * b.cos(),
+                l1 * a.sin() + l2 * b.sin(),
+                0.0,
+            ]);
+            let mut j = DMatrix::zeros(6, 2);
+            j[(0, 0)] = -l1 * a.sin();
+            j[(1, 0)] = l1 * a.cos();
+            j[(3, 0)] = -l1 * a.sin() - l2 * b.sin();
+            j[(3, 1)] = -l2 * b.sin();
+            j[(4, 0)] = l1 * a.cos() + l2 * b.cos();
+            j[(4, 1)] = l2 * b.cos();
+            (p, j)
+        }
+    }
+
+    fn traj(t_n: usize, dx: usize, du: usize) -> (Vec<DVector<f64>>, Vec<DVector<f64>>) {
+        let x = (0..t_n)
+            .map(|t| DVector::from_fn(dx, |i, _| ((t * 7 + i * 3) as f64 * 0.37).sin()))
+            .collect();
+        let u = (0..t_n)
+            .map(|t| DVector::from_fn(du, |i, _| ((t * 5 + i) as f64 * 0.61).cos()))
+            .collect();
+        (x, u)
+    }
+
+    /// Central finite differences of `l_t` and of the gradient, against the analytic derivatives.
+    fn check_fd(cost: &dyn Cost, dx: usize, du: usize, exact_hessian: bool) {
+        let (x, u) = traj(5, dx, du);
+        let c = cost.eval(&x, &u);
+        let h = 1e-6;
+        for t in 0..5 {
+            for i in 0..dx {
+                let (mut xp, mut xm) = (x.clone(), x.clone());
+                xp[t][i] += h;
+                xm[t][i] -= h;
+                let (cp, cm) = (cost.eval(&xp, &u), cost.eval(&xm, &u));
+                let fd = (cp.l[t] - cm.l[t]) / (2.0 * h);
+                assert!(
+                    (fd - c.lx[t][i]).abs() < 1e-6 * (1.0 + fd.abs()),
+                    "lx[{t}][{i}]: fd {fd} vs {}",
+                    c.lx[t][i]
+                );
+                if exact_hessian {
+                    for k in 0..dx {
+                        let fd2 = (cp.lx[t][k] - cm.lx[t][k]) / (2.0 * h);
+                        assert!(
+                            (fd2 - c.lxx[t][(k, i)]).abs() < 1e-5 * (1.0 + fd2.abs()),
+                            "lxx[{t}][{k},{i}]: fd {fd2} vs {}",
+                            c.lxx[t][(k, i)]
+                        );
+                    }
+                }
+            }
+            for i in 0..du {
+                let (mut up, mut um) = (u.clone(), u.clone());
+                up[t][i] += h;
+                um[t][i] -= h;
+                let (cp, cm) = (cost.eval(&x, &up), cost.eval(&x, &um));
+                let fd = (cp.l[t] - cm.l[t]) / (2.0 * h);
+                assert!(
+                    (fd - c.lu[t][i]).abs() < 1e-6 * (1.0 + fd.abs()),
+                    "lu[{t}][{i}]"
+                );
+                for k in 0..du {
+                    let fd2 = (cp.lu[t][k] - cm.lu[t][k]) / (2.0 * h);
+                    assert!(
+                        (fd2 - c.luu[t][(k, i)]).abs() < 1e-5 * (1.0 + fd2.abs()),
+                        "luu"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn action_cost_derivatives_match_finite_differences() {
+        check_fd(
+            &ActionCost {
+                wu: vec![1e-2, 3.0],
+            },
+            4,
+            2,
+            true,
+        );
+    }
+
+    #[test]
+    fn state_cost_derivatives_match_finite_differences_for_every_norm() {
+        for kind in [NormKind::L1L2, NormKind::LogL2] {
+            for ramp in [
+                Ramp::Constant,
+                Ramp::Linear,
+                Ramp::Quadratic,
+                Ramp::FinalOnly,
+            ] {
+                let c = StateCost {
+                    start: 1,
+                    target: vec![0.3, -0.2],
+                    wp: vec![1.0, 2.0],
+                    norm: NormWeights {
+                        kind,
+                        l1: 0.7,
+                        l2: 1.3,
+                        alpha: 1e-2,
+                    },
+                    ramp,
+                    final_multiplier: 5.0,
+                };
+                check_fd(&c, 4, 2, true);
+            }
+        }
+    }
+
+    #[test]
+    fn published_log_hessian_differs_from_the_exact_one_only_in_the_outer_term() {
+        let w = NormWeights {
+            kind: NormKind::LogL2,
+            l1: 1.0,
+            l2: 0.0,
+            alpha: 1e-3,
+        };
+        let wg = NormWeights {
+            kind: NormKind::LogL2Gps,
+            ..w
+        };
+        let (l, g, h) = norm_term(&w, &[1.0, 1.0], &[0.1, -0.2]);
+        let (lg, gg, hg) = norm_term(&wg, &[1.0, 1.0], &[0.1, -0.2]);
+        assert_eq!((l, &g), (lg, &gg));
+        let a: f64 = 1e-3 + 0.05;
+        let wp2d = DVector::from_vec(vec![0.1, -0.2]);
+        let diff = &hg - &h;
+        assert!((diff - (&wp2d * wp2d.transpose()) / (a * a)).norm() < 1e-9);
+    }
+
+    #[test]
+    fn end_effector_cost_gradient_matches_finite_differences() {
+        for kind in [NormKind::L1L2, NormKind::LogL2] {
+            let c = EndEffectorCost {
+                kinematics: Box::new(TwoLink),
+                q_start: 0,
+                target: vec![0.5, 0.5, 0.0, 1.0, 0.8, 0.0],
+                wp: vec![1.0; 6],
+                norm: NormWeights {
+                    kind,
+                    l1: 0.1,
+                    l2: 10.0,
+                    alpha: 1e-5,
+                },
+                ramp: Ramp::Linear,
+                final_multiplier: 10.0,
+            };
+            // Gauss–Newton Hessian: only the gradient is exact.
+            check_fd(&c, 4, 2, false);
+        }
+    }
+
+    #[test]
+    fn sum_cost_is_the_weighted_sum() {
+        let a = ActionCost { wu: vec![1.0, 2.0] };
+        let s = StateCost {
+            start: 0,
+            target: vec![0.0; 2],
+            wp: vec![1.0; 2],
+            norm: NormWeights {
+                kind: NormKind::L1L2,
+                l1: 0.0,
+                l2: 1.0,
+                alpha: 1e-2,
+            },
+            ramp: Ramp::Constant,
+            final_multiplier: 1.0,
+        };
+        let (x, u) = traj(4, 4, 2);
+        let want = 1e-5 * a.eval(&x, &u).total() + s.eval(&x, &u).total();
+        let sum = SumCost {
+            terms: vec![(1e-5, Box::new(a)), (1.0, Box::new(s))],
+        };
+        assert!((sum.eval(&x, &u).total() - want).abs() < 1e-12);
+        check_fd(&sum, 4, 2, true);
+    }
+
+    #[test]
+    fn ramps_have_the_published_profiles() {
+        assert_eq!(
+            ramp_multipliers(Ramp::Constant, 3, 2.0),
+            vec![1.0, 1.0, 2.0]
+        );
+        assert_eq!(
+            ramp_multipliers(Ramp::Linear, 4, 1.0),
+            vec![0.25, 0.5, 0.75, 1.0]
+        );
+        assert_eq!(ramp_multipliers(Ramp::Quadratic, 2, 1.0), vec![0.25, 1.0]);
+        assert_eq!(
+            ramp_multipliers(Ramp::FinalOnly, 3, 10.0),
+            vec![0.0, 0.0, 10.0]
+        );
+    }
+
+    #[test]
+    fn expansion_about_origin_reproduces_the_cost_at_the_sample() {
+        let s = StateCost {
+            start: 0,
+            target: vec![0.2, 0.1],
+            wp: vec![1.0; 2],
+            norm: NormWeights {
+                kind: NormKind::L1L2,
+                l1: 0.3,
+                l2: 1.0,
+                alpha: 1e-2,
+            },
+            ramp: Ramp::Constant,
+            final_multiplier: 1.0,
+        };
+        let (x, u) = traj(3, 3, 1);
+        let d = s.eval(&x, &u);
+        let q = quadratic_about_origin(&[(&x, &u, &d)]);
+        for t in 0..3 {
+            let y = DVector::from_iterator(4, x[t].iter().chain(u[t].iter()).copied());
+            let v = q.cc[t] + q.cv[t].dot(&y) + 0.5 * y.dot(&(&q.cm[t] * &y));
+            assert!((v - d.l[t]).abs() < 1e-12);
+        }
+    }
+}

@@ -1,0 +1,397 @@
+//! The append-only dataset of episode records: framed, checksummed, and self-repairing.
+//!
+//! A frame is `b"ALEP"`, the payload length (u32 LE), the CRC-32 of the payload (u32 LE), then the
+//! payload: an [`EpisodeRecord`] in the postcard encoding of `shared_types::encode`. Frames are
+//! only ever appended and each append is flushed to disk (`fsync`) before it counts.
+//!
+//! On open the file is scanned frame by frame:
+//! - a torn tail (a frame cut short by a crash) is reported and cut off; every complete frame is
+//!   kept;
+//! - a damaged frame in the middle (bad CRC, or bytes that do not decode) is reported and skipped:
+//!   the scan resynchronises on the next frame marker, so the intact frames after it are kept too.
+//!   Before the file is rewritten without the damage, the original is kept beside it as
+//!   `<name>.damaged-<unix time>`, so nothing that was stored is lost.
+
+use std::fs::{File, OpenOptions};
+use std::io::{Read, Write};
+use std::path::{Path, PathBuf};
+
+use nalgebra::DVector;
+use shared_types::encode::{decode_episode, encode_episode, episode_encoded_max};
+use shared_types::{EpisodeRecord, Zeroed};
+
+const MAGIC: &[u8; 4] = b"ALEP";
+const HEADER: usize = 12;
+/// The largest payload a frame may claim (a full 1000×32 episode is about 0.5 MB).
+const MAX_PAYLOAD: usize = 4 << 20;
+
+/// Dataset failures.
+#[derive(Debug, thiserror::Error)]
+pub enum DatasetError {
+    /// An I/O error on the dataset file.
+    #[error("dataset {path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// A record could not be encoded (its dimensions are out of range).
+    #[error("dataset {path}: cannot encode episode {episode_id}: {reason}")]
+    Encode {
+        /// The file.
+        path: PathBuf,
+        /// The episode.
+        episode_id: u64,
+        /// Why.
+        reason: String,
+    },
+}
+
+/// One episode in the learner's own (heap, dynamic-size) form.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Episode {
+    /// Episode id (unique over the run).
+    pub episode_id: u64,
+    /// The policy that ran.
+    pub policy_id: u64,
+    /// The control request it answered.
+    pub request_id: u64,
+    /// The condition.
+    pub condition: u32,
+    /// How it ended (`shared_types::EpisodeEnd` as u32).
+    pub end: u32,
+    /// Whether it is fit for learning ([`EpisodeRecord::is_clean`]).
+    pub clean: bool,
+    /// Deadline misses during the episode.
+    pub deadline_misses: u32,
+    /// Commands clamped during the episode.
+    pub clamp_events: u32,
+    /// Safety event bits.
+    pub safety_events: u32,
+    /// The noise seed.
+    pub noise_seed: u64,
+    /// States `x_t`, T × dX.
+    pub x: Vec<DVector<f64>>,
+    /// Actions `u_t`, T × dU.
+    pub u: Vec<DVector<f64>>,
+    /// Noise `ε_t`, T × dU.
+    pub eps: Vec<DVector<f64>>,
+}
+
+impl Episode {
+    /// Copies the used part of a record.
+    pub fn from_record(r: &EpisodeRecord) -> Self {
+        let (steps, dx, du) = (r.steps(), r.dx(), r.du());
+        Self {
+            episode_id: r.episode_id,
+            policy_id: r.policy_id,
+            request_id: r.request_id,
+            condition: r.condition,
+            end: r.end,
+            clean: r.is_clean(),
+            deadline_misses: r.deadline_misses,
+            clamp_events: r.clamp_events,
+            safety_events: r.safety_events,
+            noise_seed: r.noise_seed,
+            x: (0..steps)
+                .map(|t| DVector::from_column_slice(&r.x[t][..dx]))
+                .collect(),
+            u: (0..steps)
+                .map(|t| DVector::from_column_slice(&r.u[t][..du]))
+                .collect(),
+            eps: (0..steps)
+                .map(|t| DVector::from_column_slice(&r.eps[t][..du]))
+                .collect(),
+        }
+    }
+}
+
+/// What opening the dataset found.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct OpenReport {
+    /// Intact frames.
+    pub frames: usize,
+    /// Bytes of a torn tail that were cut off.
+    pub torn_tail_bytes: usize,
+    /// Byte ranges `(start, end)` of damaged data that were skipped.
+    pub damaged: Vec<(usize, usize)>,
+    /// Where the original was kept before a repair, if one was needed.
+    pub backup: Option<PathBuf>,
+}
+
+impl OpenReport {
+    /// Whether anything had to be repaired.
+    pub fn repaired(&self) -> bool {
+        self.torn_tail_bytes > 0 || !self.damaged.is_empty()
+    }
+}
+
+/// The append-only dataset.
+#[derive(Debug)]
+pub struct Dataset {
+    path: PathBuf,
+    file: File,
+    episodes: Vec<Episode>,
+    buf: Vec<u8>,
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> DatasetError + '_ {
+    move |source| DatasetError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// The payload range of the frame at `pos`, decoded into `scratch`; `Err(true)` when the bytes end
+/// inside the frame (a torn tail), `Err(false)` when it is not a valid frame.
+fn frame_at(bytes: &[u8], pos: usize, scratch: &mut EpisodeRecord) -> Result<(usize, usize), bool> {
+    let Some(head) = bytes.get(pos..pos + HEADER) else {
+        return Err(true);
+    };
+    if &head[..4] != MAGIC {
+        return Err(false);
+    }
+    let len = u32::from_le_bytes([head[4], head[5], head[6], head[7]]) as usize;
+    let crc = u32::from_le_bytes([head[8], head[9], head[10], head[11]]);
+    if len > MAX_PAYLOAD {
+        return Err(false);
+    }
+    let start = pos + HEADER;
+    let Some(payload) = bytes.get(start..start + len) else {
+        return Err(true);
+    };
+    if crc32fast::hash(payload) != crc {
+        return Err(false);
+    }
+    match decode_episode(payload, scratch) {
+        Ok(n) if n == len => Ok((start, start + len)),
+        _ => Err(false),
+    }
+}
+
+impl Dataset {
+    /// Opens (or creates) the dataset, repairing what a crash or a bad disk left, and loads it.
+    pub fn open(path: &Path) -> Result<(Self, OpenReport), DatasetError> {
+        let mut bytes = Vec::new();
+        if path.exists() {
+            File::open(path)
+                .and_then(|mut f| f.read_to_end(&mut bytes))
+                .map_err(io(path))?;
+        }
+        let mut scratch = EpisodeRecord::new_boxed();
+        let mut report = OpenReport::default();
+        let mut episodes = Vec::new();
+        let mut good: Vec<(usize, usize)> = Vec::new();
+        let mut pos = 0;
+        while pos < bytes.len() {
+            match frame_at(&bytes, pos, &mut scratch) {
+                Ok((_, end)) => {
+                    episodes.push(Episode::from_record(&scratch));
+                    good.push((pos, end));
+                    pos = end;
+                }
+                Err(truncated) => {
+                    // Resynchronise on the next marker that starts a valid frame.
+                    let next = (pos + 1..bytes.len().saturating_sub(3)).find(|&p| {
+                        &bytes[p..p + 4] == MAGIC && frame_at(&bytes, p, &mut scratch).is_ok()
+                    });
+                    match next {
+                        Some(p) => {
+                            report.damaged.push((pos, p));
+                            pos = p;
+                        }
+                        None => {
+                            if truncated && report.damaged.is_empty() {
+                                report.torn_tail_bytes = bytes.len() - pos;
+                            } else {
+                                report.damaged.push((pos, bytes.len()));
+                            }
+                            break;
+                        }
+                    }
+                }
+            }
+        }
+        report.frames = episodes.len();
+        if !report.damaged.is_empty() {
+            // Keep the original, then rewrite only the intact frames (atomically, by rename).
+            let stamp = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_secs());
+            let backup = path.with_extension(format!("dat.damaged-{stamp}"));
+            std::fs::copy(path, &backup).map_err(io(path))?;
+            let tmp = path.with_extension("dat.tmp");
+            let mut out = File::create(&tmp).map_err(io(&tmp))?;
+            for (s, e) in &good {
+                out.write_all(&bytes[*s..*e]).map_err(io(&tmp))?;
+            }
+            out.sync_all().map_err(io(&tmp))?;
+            std::fs::rename(&tmp, path).map_err(io(path))?;
+            report.backup = Some(backup);
+        } else if report.torn_tail_bytes > 0 {
+            let f = OpenOptions::new()
+                .write(true)
+                .open(path)
+                .map_err(io(path))?;
+            f.set_len((bytes.len() - report.torn_tail_bytes) as u64)
+                .map_err(io(path))?;
+            f.sync_all().map_err(io(path))?;
+        }
+        let file = OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)
+            .map_err(io(path))?;
+        Ok((
+            Self {
+                path: path.to_path_buf(),
+                file,
+                episodes,
+                buf: Vec::new(),
+            },
+            report,
+        ))
+    }
+
+    /// Appends a record and flushes it to disk; it is in [`Dataset::episodes`] after.
+    pub fn append(&mut self, rec: &EpisodeRecord) -> Result<(), DatasetError> {
+        let need = episode_encoded_max(rec.steps(), rec.dx(), rec.du());
+        self.buf.resize(HEADER + need, 0);
+        let n = encode_episode(rec, &mut self.buf[HEADER..])
+            .map_err(|e| DatasetError::Encode {
+                path: self.path.clone(),
+                episode_id: rec.episode_id,
+                reason: e.to_string(),
+            })?
+            .len();
+        let crc = crc32fast::hash(&self.buf[HEADER..HEADER + n]);
+        self.buf[..4].copy_from_slice(MAGIC);
+        self.buf[4..8].copy_from_slice(&(n as u32).to_le_bytes());
+        self.buf[8..12].copy_from_slice(&crc.to_le_bytes());
+        self.file
+            .write_all(&self.buf[..HEADER + n])
+            .map_err(io(&self.path))?;
+        self.file.sync_data().map_err(io(&self.path))?;
+        self.episodes.push(Episode::from_record(rec));
+        Ok(())
+    }
+
+    /// Every stored episode, in the order stored.
+    pub fn episodes(&self) -> &[Episode] {
+        &self.episodes
+    }
+
+    /// Whether an episode id is already stored (so a replayed record is not stored twice).
+    pub fn contains(&self, episode_id: u64) -> bool {
+        self.episodes.iter().any(|e| e.episode_id == episode_id)
+    }
+
+    /// The file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shared_types::EpisodeEnd;
+
+    fn rec(id: u64) -> Box<EpisodeRecord> {
+        let mut r = EpisodeRecord::new_boxed();
+        r.episode_id = id;
+        r.policy_id = 1;
+        r.horizon = 10;
+        r.steps = 10;
+        r.dx = 3;
+        r.du = 2;
+        r.end = EpisodeEnd::Complete as u32;
+        for t in 0..10 {
+            r.x[t][0] = id as f64 + t as f64;
+            r.u[t][1] = -(t as f64);
+        }
+        r
+    }
+
+    fn tmp(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("armlearn_ds_{}_{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        d.join("episodes.dat")
+    }
+
+    #[test]
+    fn appended_episodes_survive_a_reopen() {
+        let p = tmp("reopen");
+        {
+            let (mut ds, r) = Dataset::open(&p).unwrap();
+            assert_eq!(r, OpenReport::default());
+            for i in 0..5 {
+                ds.append(&rec(i)).unwrap();
+            }
+        }
+        let (ds, r) = Dataset::open(&p).unwrap();
+        assert_eq!(r.frames, 5);
+        assert!(!r.repaired());
+        assert_eq!(ds.episodes()[3].x[2][0], 5.0);
+        assert!(ds.contains(4) && !ds.contains(5));
+    }
+
+    #[test]
+    fn torn_tail_is_cut_and_the_rest_kept() {
+        let p = tmp("torn");
+        {
+            let (mut ds, _) = Dataset::open(&p).unwrap();
+            for i in 0..3 {
+                ds.append(&rec(i)).unwrap();
+            }
+        }
+        let full = std::fs::metadata(&p).unwrap().len();
+        let f = OpenOptions::new().write(true).open(&p).unwrap();
+        f.set_len(full - 17).unwrap();
+        let (mut ds, r) = Dataset::open(&p).unwrap();
+        assert_eq!(r.frames, 2);
+        assert!(r.torn_tail_bytes > 0 && r.damaged.is_empty());
+        ds.append(&rec(9)).unwrap();
+        drop(ds);
+        let (ds, r) = Dataset::open(&p).unwrap();
+        assert!(!r.repaired());
+        let ids: Vec<u64> = ds.episodes().iter().map(|e| e.episode_id).collect();
+        assert_eq!(ids, vec![0, 1, 9]);
+    }
+
+    #[test]
+    fn flipped_bit_in_the_middle_loses_only_that_frame_and_keeps_a_backup() {
+        let p = tmp("flip");
+        {
+            let (mut ds, _) = Dataset::open(&p).unwrap();
+            for i in 0..4 {
+                ds.append(&rec(i)).unwrap();
+            }
+        }
+        let mut bytes = std::fs::read(&p).unwrap();
+        let frame = bytes.len() / 4;
+        bytes[frame + frame / 2] ^= 0x10; // inside frame 1
+        std::fs::write(&p, &bytes).unwrap();
+        let (ds, r) = Dataset::open(&p).unwrap();
+        let ids: Vec<u64> = ds.episodes().iter().map(|e| e.episode_id).collect();
+        assert_eq!(ids, vec![0, 2, 3]);
+        assert_eq!(r.damaged.len(), 1);
+        let backup = r.backup.unwrap();
+        assert_eq!(
+            std::fs::read(backup).unwrap(),
+            bytes,
+            "the original is kept byte for byte"
+        );
+    }
+
+    #[test]
+    fn garbage_file_opens_empty_without_panic() {
+        let p = tmp("garbage");
+        std::fs::write(&p, b"ALEPnot a frame at all \x00\x01\x02").unwrap();
+        let (ds, r) = Dataset::open(&p).unwrap();
+        assert_eq!(ds.episodes().len(), 0);
+        assert!(r.repaired());
+    }
+}
