@@ -356,6 +356,9 @@ pub struct QuadraticCost {
     pub cm: Vec<DMatrix<f64>>,
 }
 
+/// One sample for [`quadratic_about_origin`]: its states, actions, and cost derivatives there.
+pub type CostSample<'a> = (&'a [DVector<f64>], &'a [DVector<f64>], &'a CostDerivs);
+
 /// Turns each sample's derivatives at its own `(x̂, û)` into an expansion about the origin
 /// (`cv = g − Cm ŷ`, `cc = l − ŷᵀg + ½ ŷᵀ Cm ŷ`) and averages over the samples.
 pub fn quadratic_about_origin(
