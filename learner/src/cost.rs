@@ -361,9 +361,7 @@ pub type CostSample<'a> = (&'a [DVector<f64>], &'a [DVector<f64>], &'a CostDeriv
 
 /// Turns each sample's derivatives at its own `(x̂, û)` into an expansion about the origin
 /// (`cv = g − Cm ŷ`, `cc = l − ŷᵀg + ½ ŷᵀ Cm ŷ`) and averages over the samples.
-pub fn quadratic_about_origin(
-    samples: &[(&[DVector<f64>], &[DVector<f64>], &CostDerivs)],
-) -> QuadraticCost {
+pub fn quadratic_about_origin(samples: &[CostSample<'_>]) -> QuadraticCost {
     let Some((x0, u0, _)) = samples.first() else {
         return QuadraticCost {
             cc: vec![],
