@@ -7,3 +7,5 @@ pub mod cli;
 pub mod cost;
 pub mod dataset;
 pub mod json_io;
+pub mod npz;
+pub mod plot;
