@@ -9,3 +9,4 @@ pub mod dataset;
 pub mod json_io;
 pub mod npz;
 pub mod plot;
+pub mod rundir;

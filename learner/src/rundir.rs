@@ -1,0 +1,415 @@
+//! The run directory: everything a learning run stores, so it can be inspected, reported and
+//! resumed.
+//!
+//!     DIR/config.toml        the configuration used (copied at the start; resume checks it)
+//!     DIR/episodes.dat       the append-only dataset of episode records (see `dataset`)
+//!     DIR/policies/itNNN_cC.policy   the policy run in iteration NNN for condition C (postcard)
+//!     DIR/metrics.jsonl      one line per iteration and condition
+//!     DIR/checkpoint.json    the last complete iteration (written atomically, by rename)
+//!     DIR/summary.json       written at the end
+//!     DIR/report.md, *.png   written by `learner report`
+//!
+//! Every write that matters is made atomic (write a temporary file, fsync, rename), so a crash
+//! leaves either the old or the new file, never half of one.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use shared_types::encode::{decode_policy, encode_policy, policy_encoded_max};
+use shared_types::{PolicyMsg, Zeroed};
+
+/// Run-directory failures.
+#[derive(Debug, thiserror::Error)]
+pub enum RunDirError {
+    /// An I/O error.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// A file has bad contents.
+    #[error("{path}: {reason}")]
+    Corrupt {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> RunDirError + '_ {
+    move |source| RunDirError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// One line of `metrics.jsonl`: one iteration of one condition.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct IterationMetrics {
+    /// Iteration (0-based).
+    pub iteration: usize,
+    /// Condition.
+    pub condition: usize,
+    /// Mean over the iteration's episodes of the summed true cost.
+    pub mean_cost: f64,
+    /// Mean final end-effector distance to the target [m] (point mass: to its target).
+    pub final_ee_distance: f64,
+    /// Mean final joint error (2-norm) [rad].
+    pub final_joint_error: f64,
+    /// KL divergence of the new controller from the old.
+    pub kl: f64,
+    /// The dual variable η of the update.
+    pub eta: f64,
+    /// The step multiplier used.
+    pub step_mult: f64,
+    /// Episodes fitted.
+    pub episodes_used: usize,
+    /// Episodes dropped (aborted, safety event, other policy id).
+    pub episodes_dropped: usize,
+    /// Time fitting dynamics (prior update + fit) [ms].
+    pub fit_ms: f64,
+    /// Time of the trajectory update [ms].
+    pub update_ms: f64,
+    /// The Laplace estimate of the new controller's expected cost.
+    pub expected_cost: f64,
+    /// Wall time of the iteration for this condition (episodes included) [s].
+    pub wall_s: f64,
+}
+
+/// `summary.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    /// Iterations run.
+    pub iterations: usize,
+    /// Mean cost of the first iteration (mean over conditions).
+    pub mean_cost_first: f64,
+    /// Mean cost of the last iteration.
+    pub mean_cost_last: f64,
+    /// Final end-effector distance of the last iteration [m].
+    pub final_ee_distance: f64,
+    /// Final joint error of the last iteration [rad].
+    pub final_joint_error: f64,
+    /// Expected (Laplace) cost of the last controller.
+    pub expected_cost_last: f64,
+    /// Cost of a noise-free episode of the last policy on the plant.
+    pub noise_free_cost_last: f64,
+    /// Final end-effector distance of that noise-free episode [m].
+    pub noise_free_final_ee_distance: f64,
+    /// The known-model optimum (constrained iLQR on the simulator's model), if computed.
+    pub known_model_optimal_cost: Option<f64>,
+    /// Commands beyond the torque limits that reached the plant.
+    pub torque_limit_violations: u64,
+    /// Wall time per iteration [s].
+    pub wall_s_per_iteration: f64,
+    /// The learner's own time (fit + update) per iteration [ms].
+    pub learner_ms_per_iteration: f64,
+}
+
+/// Per-condition state carried from one iteration to the next.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ConditionState {
+    /// Step multiplier.
+    pub step_mult: f64,
+    /// Dual variable η.
+    pub eta: f64,
+    /// File (under `policies/`) of the controller to run next.
+    pub policy_file: String,
+    /// Id of that policy.
+    pub policy_id: u64,
+}
+
+/// `checkpoint.json`: the last complete iteration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Checkpoint {
+    /// Iterations completed (the next one to run).
+    pub next_iteration: usize,
+    /// Next policy id to assign.
+    pub next_policy_id: u64,
+    /// Next control request id.
+    pub next_request_id: u64,
+    /// Episode ids used for learning so far (so none is fitted twice).
+    pub episodes_used: Vec<u64>,
+    /// Per condition.
+    pub conditions: Vec<ConditionState>,
+}
+
+/// A run directory.
+#[derive(Debug, Clone)]
+pub struct RunDir {
+    root: PathBuf,
+}
+
+/// Writes `bytes` to `path` atomically.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), RunDirError> {
+    let tmp = path.with_extension("tmp");
+    let mut f = std::fs::File::create(&tmp).map_err(io(&tmp))?;
+    f.write_all(bytes).map_err(io(&tmp))?;
+    f.sync_all().map_err(io(&tmp))?;
+    std::fs::rename(&tmp, path).map_err(io(path))
+}
+
+impl RunDir {
+    /// Creates (or opens) a run directory.
+    pub fn create(root: &Path) -> Result<Self, RunDirError> {
+        std::fs::create_dir_all(root.join("policies")).map_err(io(root))?;
+        Ok(Self {
+            root: root.to_path_buf(),
+        })
+    }
+
+    /// The directory.
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+
+    /// A file in it.
+    pub fn path(&self, name: &str) -> PathBuf {
+        self.root.join(name)
+    }
+
+    /// Stores the configuration used.
+    pub fn write_config(&self, text: &str) -> Result<(), RunDirError> {
+        write_atomic(&self.path("config.toml"), text.as_bytes())
+    }
+
+    /// The stored configuration, if any.
+    pub fn read_config(&self) -> Result<Option<String>, RunDirError> {
+        let p = self.path("config.toml");
+        if !p.exists() {
+            return Ok(None);
+        }
+        std::fs::read_to_string(&p).map(Some).map_err(io(&p))
+    }
+
+    /// Appends one metrics line (and flushes it).
+    pub fn append_metrics(&self, m: &IterationMetrics) -> Result<(), RunDirError> {
+        let p = self.path("metrics.jsonl");
+        let mut f = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&p)
+            .map_err(io(&p))?;
+        let line = serde_json::to_string(m).map_err(|e| RunDirError::Corrupt {
+            path: p.clone(),
+            reason: e.to_string(),
+        })?;
+        writeln!(f, "{line}").map_err(io(&p))?;
+        f.sync_data().map_err(io(&p))
+    }
+
+    /// Every metrics line; a torn last line (a crash mid-write) is ignored.
+    pub fn read_metrics(&self) -> Result<Vec<IterationMetrics>, RunDirError> {
+        let p = self.path("metrics.jsonl");
+        if !p.exists() {
+            return Ok(vec![]);
+        }
+        let text = std::fs::read_to_string(&p).map_err(io(&p))?;
+        let lines: Vec<&str> = text.lines().filter(|l| !l.trim().is_empty()).collect();
+        let mut out = Vec::with_capacity(lines.len());
+        for (i, l) in lines.iter().enumerate() {
+            match serde_json::from_str(l) {
+                Ok(m) => out.push(m),
+                Err(_) if i + 1 == lines.len() && !text.ends_with('\n') => break,
+                Err(e) => {
+                    return Err(RunDirError::Corrupt {
+                        path: p,
+                        reason: format!("line {}: {e}", i + 1),
+                    });
+                }
+            }
+        }
+        Ok(out)
+    }
+
+    /// Keeps only the metrics of iterations before `next_iteration` (on resume: an iteration that
+    /// did not complete is run again and must not be counted twice).
+    pub fn truncate_metrics(&self, next_iteration: usize) -> Result<(), RunDirError> {
+        let keep: Vec<IterationMetrics> = self
+            .read_metrics()?
+            .into_iter()
+            .filter(|m| m.iteration < next_iteration)
+            .collect();
+        let mut text = String::new();
+        for m in &keep {
+            text.push_str(&serde_json::to_string(m).unwrap_or_default());
+            text.push('\n');
+        }
+        write_atomic(&self.path("metrics.jsonl"), text.as_bytes())
+    }
+
+    /// The policy file name of an iteration and condition.
+    pub fn policy_name(iteration: usize, condition: usize) -> String {
+        format!("it{iteration:03}_c{condition}.policy")
+    }
+
+    /// Stores a policy.
+    pub fn write_policy(&self, name: &str, p: &PolicyMsg) -> Result<(), RunDirError> {
+        let path = self.root.join("policies").join(name);
+        let mut buf =
+            vec![0u8; policy_encoded_max(p.horizon as usize, p.dx as usize, p.du as usize)];
+        let n = encode_policy(p, &mut buf)
+            .map_err(|e| RunDirError::Corrupt {
+                path: path.clone(),
+                reason: e.to_string(),
+            })?
+            .len();
+        write_atomic(&path, &buf[..n])
+    }
+
+    /// Reads a stored policy.
+    pub fn read_policy(&self, name: &str) -> Result<Box<PolicyMsg>, RunDirError> {
+        let path = self.root.join("policies").join(name);
+        let bytes = std::fs::read(&path).map_err(io(&path))?;
+        let mut p = PolicyMsg::new_boxed();
+        match decode_policy(&bytes, &mut p) {
+            Ok(n) if n == bytes.len() => Ok(p),
+            Ok(n) => Err(RunDirError::Corrupt {
+                path,
+                reason: format!("{} trailing bytes", bytes.len() - n),
+            }),
+            Err(e) => Err(RunDirError::Corrupt {
+                path,
+                reason: e.to_string(),
+            }),
+        }
+    }
+
+    /// Stores the checkpoint.
+    pub fn write_checkpoint(&self, c: &Checkpoint) -> Result<(), RunDirError> {
+        let text = serde_json::to_string_pretty(c).unwrap_or_default();
+        write_atomic(&self.path("checkpoint.json"), text.as_bytes())
+    }
+
+    /// The checkpoint, if one was written.
+    pub fn read_checkpoint(&self) -> Result<Option<Checkpoint>, RunDirError> {
+        let p = self.path("checkpoint.json");
+        if !p.exists() {
+            return Ok(None);
+        }
+        let text = std::fs::read_to_string(&p).map_err(io(&p))?;
+        serde_json::from_str(&text)
+            .map(Some)
+            .map_err(|e| RunDirError::Corrupt {
+                path: p,
+                reason: e.to_string(),
+            })
+    }
+
+    /// Stores the summary.
+    pub fn write_summary(&self, s: &Summary) -> Result<(), RunDirError> {
+        let text = serde_json::to_string_pretty(s).unwrap_or_default();
+        write_atomic(&self.path("summary.json"), text.as_bytes())
+    }
+
+    /// The summary, if written.
+    pub fn read_summary(&self) -> Result<Option<Summary>, RunDirError> {
+        let p = self.path("summary.json");
+        if !p.exists() {
+            return Ok(None);
+        }
+        let text = std::fs::read_to_string(&p).map_err(io(&p))?;
+        serde_json::from_str(&text)
+            .map(Some)
+            .map_err(|e| RunDirError::Corrupt {
+                path: p,
+                reason: e.to_string(),
+            })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shared_types::PolicyHeader;
+
+    fn tmp(name: &str) -> RunDir {
+        let d = std::env::temp_dir().join(format!("armlearn_rd_{}_{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        RunDir::create(&d).unwrap()
+    }
+
+    fn metrics(it: usize) -> IterationMetrics {
+        IterationMetrics {
+            iteration: it,
+            condition: 0,
+            mean_cost: 100.0 / (it + 1) as f64,
+            final_ee_distance: 0.1,
+            final_joint_error: 0.2,
+            kl: 20.0,
+            eta: 1.0,
+            step_mult: 1.0,
+            episodes_used: 5,
+            episodes_dropped: 0,
+            fit_ms: 1.0,
+            update_ms: 2.0,
+            expected_cost: 90.0,
+            wall_s: 3.0,
+        }
+    }
+
+    #[test]
+    fn metrics_append_and_a_torn_last_line_is_ignored() {
+        let rd = tmp("metrics");
+        for i in 0..3 {
+            rd.append_metrics(&metrics(i)).unwrap();
+        }
+        let p = rd.path("metrics.jsonl");
+        let mut text = std::fs::read_to_string(&p).unwrap();
+        text.push_str("{\"iteration\": 3, \"cond");
+        std::fs::write(&p, text).unwrap();
+        let back = rd.read_metrics().unwrap();
+        assert_eq!(back.len(), 3);
+        assert_eq!(back[2], metrics(2));
+        rd.truncate_metrics(2).unwrap();
+        assert_eq!(rd.read_metrics().unwrap().len(), 2);
+    }
+
+    #[test]
+    fn policies_and_checkpoints_round_trip() {
+        let rd = tmp("policy");
+        let mut p = PolicyMsg::new_boxed();
+        p.reset(PolicyHeader {
+            token: 1,
+            policy_id: 3,
+            condition: 0,
+            horizon: 20,
+            dx: 7,
+            du: 2,
+            dt: 0.05,
+        });
+        p.set_feedback(4, 1, 6, 0.25);
+        let name = RunDir::policy_name(0, 0);
+        rd.write_policy(&name, &p).unwrap();
+        assert_eq!(*rd.read_policy(&name).unwrap(), *p);
+        let c = Checkpoint {
+            next_iteration: 1,
+            next_policy_id: 4,
+            next_request_id: 2,
+            episodes_used: vec![0, 1, 2],
+            conditions: vec![ConditionState {
+                step_mult: 1.0,
+                eta: 2.0,
+                policy_file: name,
+                policy_id: 3,
+            }],
+        };
+        rd.write_checkpoint(&c).unwrap();
+        assert_eq!(rd.read_checkpoint().unwrap(), Some(c));
+    }
+
+    #[test]
+    fn a_damaged_policy_file_is_an_error_naming_the_file() {
+        let rd = tmp("badpolicy");
+        std::fs::write(
+            rd.root().join("policies").join("x.policy"),
+            b"\x01\x02garbage",
+        )
+        .unwrap();
+        let e = rd.read_policy("x.policy").unwrap_err().to_string();
+        assert!(e.contains("x.policy"), "{e}");
+    }
+}
