@@ -20,6 +20,8 @@ enum Command {
     Solve(cli::solve::SolveArgs),
     /// Per-step linear-Gaussian dynamics fits from a JSON dataset.
     Fit(cli::fit::FitArgs),
+    /// The run's dataset as NumPy arrays.
+    Export(cli::export::ExportArgs),
 }
 
 fn main() {
@@ -27,6 +29,7 @@ fn main() {
     let result = match &cli.command {
         Command::Solve(args) => cli::solve::run(args),
         Command::Fit(args) => cli::fit::run(args),
+        Command::Export(args) => cli::export::run(args),
     };
     if let Err(err) = result {
         eprintln!("learner: {err:#}");
