@@ -1,0 +1,673 @@
+//! The configuration of a learning run (`learner run --config FILE.toml`).
+//!
+//! One TOML file per run; every field is documented below with its unit. Unknown fields are
+//! errors (a typo must not silently fall back to a default), and every error names the file, the
+//! line and column, and the field.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::cost::{NormKind, Ramp};
+
+/// A configuration error: the file, where in it, and what is wrong.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("{path}: {source}")]
+    Read {
+        /// The file.
+        path: String,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The TOML does not parse or does not match the schema.
+    #[error("{path}:{line}:{column}: {message}")]
+    Parse {
+        /// The file.
+        path: String,
+        /// Line (1-based).
+        line: usize,
+        /// Column (1-based).
+        column: usize,
+        /// toml's message (names the field).
+        message: String,
+    },
+    /// A value is out of range or inconsistent with another.
+    #[error("{path}: field `{field}`: {message}")]
+    Invalid {
+        /// The file.
+        path: String,
+        /// The field, dotted (`cost.terms[1].wp`).
+        field: String,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+/// The whole run configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunConfig {
+    /// How the run talks to the controller and how long it runs.
+    pub run: RunSection,
+    /// The task: horizon, time step, dimensions and the state layout.
+    pub task: TaskSection,
+    /// The conditions (initial poses and targets); at least one.
+    pub conditions: Vec<Condition>,
+    /// The initial controller.
+    pub initial_controller: InitialController,
+    /// The cost.
+    pub cost: CostSection,
+    /// The trajectory update.
+    #[serde(default)]
+    pub algorithm: AlgorithmSection,
+    /// Dynamics fitting.
+    #[serde(default)]
+    pub dynamics: DynamicsSection,
+}
+
+/// `[run]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunSection {
+    /// iceoryx2 service prefix (overridable with `--prefix`).
+    #[serde(default = "default_prefix")]
+    pub prefix: String,
+    /// Trust token: must equal controller-rt's `token`; policies and requests carry it.
+    pub token: u64,
+    /// Learning iterations.
+    pub iterations: usize,
+    /// Episodes per iteration and condition.
+    pub samples_per_iteration: usize,
+    /// Seed of the learner's random choices (exploration noise seeds, GMM initialisation).
+    #[serde(default)]
+    pub seed: u64,
+    /// Time to wait for one episode record before retrying the request [s].
+    #[serde(default = "default_episode_timeout")]
+    pub episode_timeout_s: f64,
+    /// Requests retried before the run stops with an error.
+    #[serde(default = "default_retries")]
+    pub retries: usize,
+    /// Time without a controller heartbeat after which the controller is considered gone [s].
+    #[serde(default = "default_heartbeat_timeout")]
+    pub heartbeat_timeout_s: f64,
+}
+
+fn default_prefix() -> String {
+    "armlearn".into()
+}
+fn default_episode_timeout() -> f64 {
+    30.0
+}
+fn default_retries() -> usize {
+    3
+}
+fn default_heartbeat_timeout() -> f64 {
+    5.0
+}
+
+/// A block of the state vector.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StateBlock {
+    /// Joint positions [rad], one per joint.
+    JointPositions,
+    /// Joint velocities [rad/s], one per joint.
+    JointVelocities,
+    /// End-effector points [m], 3 per point, relative to the base (from forward kinematics).
+    EePoints,
+    /// End-effector point velocities [m/s], 3 per point.
+    EePointVelocities,
+}
+
+/// `[task]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TaskSection {
+    /// The plant: `arm2d`, `pointmass`, `jaco2` or a URDF path (for kinematics and the baseline).
+    pub plant: String,
+    /// Horizon `T` [policy steps].
+    pub horizon: usize,
+    /// Policy time step [s].
+    pub dt: f64,
+    /// Number of joints (actuated degrees of freedom).
+    pub joints: usize,
+    /// The state layout, in order; dX is the sum of the block sizes.
+    pub state: Vec<StateBlock>,
+    /// End-effector points in the end-effector frame [m], when the state has `ee_points`.
+    #[serde(default)]
+    pub ee_points: Vec<[f64; 3]>,
+    /// Symmetric action limits (torque [N·m] or speed [rad/s]); the update keeps the mean action
+    /// inside them.
+    #[serde(default)]
+    pub action_limits: Option<Vec<f64>>,
+}
+
+impl TaskSection {
+    /// Size of a state block.
+    pub fn block_size(&self, b: StateBlock) -> usize {
+        match b {
+            StateBlock::JointPositions | StateBlock::JointVelocities => self.joints,
+            StateBlock::EePoints | StateBlock::EePointVelocities => 3 * self.ee_points.len().max(1),
+        }
+    }
+    /// State dimension dX.
+    pub fn dx(&self) -> usize {
+        self.state.iter().map(|b| self.block_size(*b)).sum()
+    }
+    /// Action dimension dU (one per joint).
+    pub fn du(&self) -> usize {
+        self.joints
+    }
+    /// The first index of a block, if the layout has it.
+    pub fn block_start(&self, b: StateBlock) -> Option<usize> {
+        let mut i = 0;
+        for s in &self.state {
+            if *s == b {
+                return Some(i);
+            }
+            i += self.block_size(*s);
+        }
+        None
+    }
+}
+
+/// `[[conditions]]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Condition {
+    /// Initial joint positions [rad].
+    pub reset_q: Vec<f64>,
+    /// Target joint positions [rad] (for the joint error metric and state costs).
+    #[serde(default)]
+    pub target_q: Option<Vec<f64>>,
+    /// Target end-effector points [m], 3 per point (for the distance metric and FK costs).
+    #[serde(default)]
+    pub target_ee: Option<Vec<f64>>,
+}
+
+/// `[initial_controller]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum InitialController {
+    /// The LQR "hold x0" controller on guessed dynamics (published `init_lqr`).
+    Lqr {
+        /// Action noise variance.
+        #[serde(default = "one")]
+        init_var: f64,
+        /// Position stiffness.
+        #[serde(default = "one")]
+        stiffness: f64,
+        /// Velocity stiffness, relative to `stiffness`.
+        #[serde(default = "half")]
+        stiffness_vel: f64,
+        /// Weight of the final step.
+        #[serde(default = "one")]
+        final_weight: f64,
+        /// Guessed gain per joint (B = dt² diag(gains)); the Box2D arm example uses 0.
+        #[serde(default)]
+        init_gains: Option<Vec<f64>>,
+        /// Guessed constant acceleration per joint.
+        #[serde(default)]
+        init_acc: Option<Vec<f64>>,
+    },
+    /// The PD controller holding x0 (published `init_pd`).
+    Pd {
+        /// Action noise variance.
+        #[serde(default = "ten")]
+        init_var: f64,
+        /// Position gain.
+        #[serde(default = "ten")]
+        pos_gains: f64,
+        /// Velocity gain relative to the position gain.
+        #[serde(default = "vel_mult")]
+        vel_gains_mult: f64,
+    },
+}
+
+fn one() -> f64 {
+    1.0
+}
+fn half() -> f64 {
+    0.5
+}
+fn ten() -> f64 {
+    10.0
+}
+fn vel_mult() -> f64 {
+    0.01
+}
+
+/// `[cost]`: a weighted sum of terms.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CostSection {
+    /// The terms.
+    pub terms: Vec<CostTerm>,
+}
+
+/// One cost term.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum CostTerm {
+    /// `weight · ½ Σ w_u u²`.
+    Action {
+        /// Weight of the term.
+        weight: f64,
+        /// Per-action weights.
+        wu: Vec<f64>,
+    },
+    /// Distance of a state block to the condition's target (`target_q` for joint positions,
+    /// `target_ee` for end-effector points, zero for velocity blocks).
+    State {
+        /// Weight of the term.
+        weight: f64,
+        /// The block.
+        block: StateBlock,
+        /// Per-dimension weights.
+        wp: Vec<f64>,
+        /// Norm.
+        #[serde(default = "l1l2")]
+        norm: NormKind,
+        /// l1 weight.
+        #[serde(default)]
+        l1: f64,
+        /// l2 weight.
+        #[serde(default = "one")]
+        l2: f64,
+        /// Smoothing of the l1 part.
+        #[serde(default = "alpha_state")]
+        alpha: f64,
+        /// Time profile.
+        #[serde(default = "constant")]
+        ramp: Ramp,
+        /// Last-step multiplier.
+        #[serde(default = "one")]
+        final_multiplier: f64,
+    },
+    /// Distance of the end-effector points (forward kinematics of the joint positions) to the
+    /// condition's `target_ee`.
+    EndEffector {
+        /// Weight of the term.
+        weight: f64,
+        /// Per-coordinate weights (3 per point).
+        wp: Vec<f64>,
+        /// Norm (published default: log-l2).
+        #[serde(default = "logl2")]
+        norm: NormKind,
+        /// l1 weight.
+        #[serde(default)]
+        l1: f64,
+        /// l2 weight.
+        #[serde(default = "one")]
+        l2: f64,
+        /// Smoothing.
+        #[serde(default = "alpha_fk")]
+        alpha: f64,
+        /// Time profile.
+        #[serde(default = "constant")]
+        ramp: Ramp,
+        /// Last-step multiplier.
+        #[serde(default = "one")]
+        final_multiplier: f64,
+    },
+}
+
+fn l1l2() -> NormKind {
+    NormKind::L1L2
+}
+fn logl2() -> NormKind {
+    NormKind::LogL2
+}
+fn alpha_state() -> f64 {
+    1e-2
+}
+fn alpha_fk() -> f64 {
+    1e-5
+}
+fn constant() -> Ramp {
+    Ramp::Constant
+}
+
+/// `[algorithm]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AlgorithmSection {
+    /// KL step per time step (ε = kl_step · step_mult · T).
+    pub kl_step: f64,
+    /// Lower bound of the step multiplier.
+    pub min_step_mult: f64,
+    /// Upper bound of the step multiplier.
+    pub max_step_mult: f64,
+    /// Initial η.
+    pub eta0: f64,
+}
+
+impl Default for AlgorithmSection {
+    fn default() -> Self {
+        Self {
+            kl_step: 0.2,
+            min_step_mult: 0.01,
+            max_step_mult: 10.0,
+            eta0: 1.0,
+        }
+    }
+}
+
+/// `[dynamics]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DynamicsSection {
+    /// Regularisation added to the [x, u] block of the joint covariance.
+    pub regularization: f64,
+    /// GMM: largest number of clusters.
+    pub max_clusters: usize,
+    /// GMM: points per cluster used to choose the number of clusters.
+    pub min_samples_per_cluster: usize,
+    /// Trajectories kept in the prior's buffer.
+    pub max_samples: usize,
+    /// Prior strength (pseudo-count).
+    pub strength: f64,
+}
+
+impl Default for DynamicsSection {
+    fn default() -> Self {
+        Self {
+            regularization: 1e-6,
+            max_clusters: 20,
+            min_samples_per_cluster: 40,
+            max_samples: 20,
+            strength: 1.0,
+        }
+    }
+}
+
+fn line_col(text: &str, offset: usize) -> (usize, usize) {
+    let before = &text[..offset.min(text.len())];
+    let line = before.matches('\n').count() + 1;
+    let col = before.len() - before.rfind('\n').map_or(0, |i| i + 1) + 1;
+    (line, col)
+}
+
+impl RunConfig {
+    /// Reads, parses and validates a configuration file.
+    pub fn load(path: &Path) -> Result<(Self, String), ConfigError> {
+        let p = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: p.clone(),
+            source,
+        })?;
+        let cfg = Self::parse(&text, &p)?;
+        Ok((cfg, text))
+    }
+
+    /// Parses and validates configuration text; `path` names it in errors.
+    pub fn parse(text: &str, path: &str) -> Result<Self, ConfigError> {
+        let cfg: RunConfig = toml::from_str(text).map_err(|e| {
+            let (line, column) = e.span().map_or((0, 0), |s| line_col(text, s.start));
+            ConfigError::Parse {
+                path: path.into(),
+                line,
+                column,
+                message: e.message().to_string(),
+            }
+        })?;
+        cfg.validate(path)?;
+        Ok(cfg)
+    }
+
+    fn validate(&self, path: &str) -> Result<(), ConfigError> {
+        let bad = |field: &str, message: String| ConfigError::Invalid {
+            path: path.into(),
+            field: field.into(),
+            message,
+        };
+        let t = &self.task;
+        if t.horizon == 0 || t.horizon > shared_types::MAX_T {
+            return Err(bad(
+                "task.horizon",
+                format!("{} is not in 1..={}", t.horizon, shared_types::MAX_T),
+            ));
+        }
+        if !(t.dt.is_finite() && t.dt > 0.0) {
+            return Err(bad(
+                "task.dt",
+                format!("{} is not a positive time step [s]", t.dt),
+            ));
+        }
+        if t.joints == 0 || t.joints > shared_types::MAX_DU {
+            return Err(bad(
+                "task.joints",
+                format!("{} is not in 1..={}", t.joints, shared_types::MAX_DU),
+            ));
+        }
+        if t.state.is_empty() || t.dx() > shared_types::MAX_DX {
+            return Err(bad(
+                "task.state",
+                format!("dX = {} is not in 1..={}", t.dx(), shared_types::MAX_DX),
+            ));
+        }
+        let has_ee = t
+            .state
+            .iter()
+            .any(|b| matches!(b, StateBlock::EePoints | StateBlock::EePointVelocities));
+        if has_ee && t.ee_points.is_empty() {
+            return Err(bad(
+                "task.ee_points",
+                "the state has end-effector blocks but no points are given".into(),
+            ));
+        }
+        if let Some(l) = &t.action_limits
+            && (l.len() != t.joints || l.iter().any(|v| !(v.is_finite() && *v > 0.0)))
+        {
+            return Err(bad(
+                "task.action_limits",
+                format!("need {} positive limits, got {l:?}", t.joints),
+            ));
+        }
+        if self.run.iterations == 0 {
+            return Err(bad("run.iterations", "must be at least 1".into()));
+        }
+        if self.run.samples_per_iteration < 2 {
+            return Err(bad(
+                "run.samples_per_iteration",
+                "the dynamics fit needs at least 2 episodes".into(),
+            ));
+        }
+        if !(self.run.episode_timeout_s > 0.0) {
+            return Err(bad("run.episode_timeout_s", "must be positive [s]".into()));
+        }
+        if self.conditions.is_empty() {
+            return Err(bad(
+                "conditions",
+                "at least one [[conditions]] table is needed".into(),
+            ));
+        }
+        for (i, c) in self.conditions.iter().enumerate() {
+            if c.reset_q.len() != t.joints {
+                return Err(bad(
+                    &format!("conditions[{i}].reset_q"),
+                    format!("need {} joint positions", t.joints),
+                ));
+            }
+            if let Some(q) = &c.target_q
+                && q.len() != t.joints
+            {
+                return Err(bad(
+                    &format!("conditions[{i}].target_q"),
+                    format!("need {} joint positions", t.joints),
+                ));
+            }
+            if let Some(e) = &c.target_ee
+                && e.len() != 3 * t.ee_points.len().max(1)
+            {
+                return Err(bad(
+                    &format!("conditions[{i}].target_ee"),
+                    format!(
+                        "need {} coordinates (3 per point)",
+                        3 * t.ee_points.len().max(1)
+                    ),
+                ));
+            }
+        }
+        if self.cost.terms.is_empty() {
+            return Err(bad("cost.terms", "at least one cost term is needed".into()));
+        }
+        for (i, term) in self.cost.terms.iter().enumerate() {
+            let f = |s: &str| format!("cost.terms[{i}].{s}");
+            match term {
+                CostTerm::Action { wu, .. } if wu.len() != t.du() => {
+                    return Err(bad(&f("wu"), format!("need {} weights", t.du())));
+                }
+                CostTerm::State { block, wp, .. } => {
+                    if t.block_start(*block).is_none() {
+                        return Err(bad(&f("block"), format!("{block:?} is not in task.state")));
+                    }
+                    if wp.len() != t.block_size(*block) {
+                        return Err(bad(
+                            &f("wp"),
+                            format!("need {} weights", t.block_size(*block)),
+                        ));
+                    }
+                }
+                CostTerm::EndEffector { wp, .. } => {
+                    if wp.len() != 3 * t.ee_points.len().max(1) {
+                        return Err(bad(
+                            &f("wp"),
+                            format!("need {} weights", 3 * t.ee_points.len().max(1)),
+                        ));
+                    }
+                    if self.conditions.iter().any(|c| c.target_ee.is_none()) {
+                        return Err(bad(
+                            &f("kind"),
+                            "every condition needs target_ee for this term".into(),
+                        ));
+                    }
+                }
+                _ => {}
+            }
+        }
+        let a = &self.algorithm;
+        if !(a.kl_step > 0.0
+            && a.min_step_mult > 0.0
+            && a.min_step_mult <= a.max_step_mult
+            && a.eta0 > 0.0)
+        {
+            return Err(bad(
+                "algorithm",
+                "need kl_step > 0, 0 < min_step_mult ≤ max_step_mult, eta0 > 0".into(),
+            ));
+        }
+        let d = &self.dynamics;
+        if !(d.regularization >= 0.0
+            && d.max_clusters >= 1
+            && d.min_samples_per_cluster >= 1
+            && d.max_samples >= 2)
+        {
+            return Err(bad(
+                "dynamics",
+                "need regularization ≥ 0, max_clusters ≥ 1, max_samples ≥ 2".into(),
+            ));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    pub(crate) const ARM: &str = r#"
+[run]
+token = 7
+iterations = 10
+samples_per_iteration = 5
+
+[task]
+plant = "arm2d"
+horizon = 100
+dt = 0.05
+joints = 2
+state = ["joint_positions", "joint_velocities", "ee_points"]
+ee_points = [[0.0, 0.0, 0.0]]
+
+[[conditions]]
+reset_q = [2.356194490192345, 1.5707963267948966]
+target_q = [0.0, 0.0]
+
+[initial_controller]
+kind = "lqr"
+init_var = 0.1
+stiffness = 0.01
+init_gains = [0.0, 0.0]
+
+[[cost.terms]]
+kind = "action"
+weight = 1e-5
+wu = [1.0, 1.0]
+
+[[cost.terms]]
+kind = "state"
+weight = 1.0
+block = "joint_positions"
+wp = [1.0, 1.0]
+"#;
+
+    #[test]
+    fn parses_the_published_arm_scenario() {
+        let c = RunConfig::parse(ARM, "arm.toml").unwrap();
+        assert_eq!(c.task.dx(), 7);
+        assert_eq!(c.task.block_start(StateBlock::EePoints), Some(4));
+        assert_eq!(c.algorithm.kl_step, 0.2);
+        assert_eq!(c.run.prefix, "armlearn");
+    }
+
+    #[test]
+    fn a_typo_names_file_line_and_field() {
+        let text = ARM.replace("samples_per_iteration = 5", "samples_per_iteraton = 5");
+        let e = RunConfig::parse(&text, "arm.toml").unwrap_err().to_string();
+        assert!(e.starts_with("arm.toml:"), "{e}");
+        assert!(e.contains("samples_per_iteraton"), "{e}");
+        let (line, _) = line_col(&text, text.find("samples_per_iteraton").unwrap());
+        assert!(e.contains(&format!(":{line}:")), "{e}");
+    }
+
+    #[test]
+    fn inconsistent_values_name_the_field() {
+        let e = RunConfig::parse(&ARM.replace("wu = [1.0, 1.0]", "wu = [1.0]"), "a.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("cost.terms[0].wu"), "{e}");
+        let e = RunConfig::parse(&ARM.replace("horizon = 100", "horizon = 0"), "a.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("task.horizon"), "{e}");
+        let e = RunConfig::parse(
+            &ARM.replace(
+                "reset_q = [2.356194490192345, 1.5707963267948966]",
+                "reset_q = [1.0]",
+            ),
+            "a.toml",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("conditions[0].reset_q"), "{e}");
+    }
+
+    #[test]
+    fn wrong_type_is_reported_with_its_line() {
+        let e = RunConfig::parse(
+            &ARM.replace("iterations = 10", "iterations = \"ten\""),
+            "a.toml",
+        )
+        .unwrap_err();
+        match e {
+            ConfigError::Parse { line, message, .. } => {
+                assert!(line > 1);
+                assert!(!message.is_empty());
+            }
+            other => panic!("{other}"),
+        }
+    }
+}
