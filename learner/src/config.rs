@@ -475,7 +475,7 @@ impl RunConfig {
                 "the dynamics fit needs at least 2 episodes".into(),
             ));
         }
-        if !(self.run.episode_timeout_s > 0.0) {
+        if !(self.run.episode_timeout_s.is_finite() && self.run.episode_timeout_s > 0.0) {
             return Err(bad("run.episode_timeout_s", "must be positive [s]".into()));
         }
         if self.conditions.is_empty() {
