@@ -5,3 +5,4 @@
 
 pub mod cli;
 pub mod json_io;
+pub mod traj_opt;

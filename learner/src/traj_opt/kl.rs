@@ -1,0 +1,102 @@
+//! Closed-form KL divergence between two trajectory distributions under the same dynamics.
+//!
+//! Both distributions share the initial state and dynamics, so the trajectory KL is the sum over
+//! time of the expected KL between the controllers' conditionals,
+//! `KL_t = E_{(x,u) ~ N(μ_t, Σ_t)} [log p(u|x) − log p̄(u|x)]`, where `N(μ_t, Σ_t)` is the
+//! new controller's state-action marginal from the forward pass. For a conditional
+//! `u | x ~ N(K x + k, S)` and `r = u − K x − k = A y − k`, `A = [−K, I]`:
+//! `E[rᵀ S⁻¹ r] = tr(S⁻¹ A Σ Aᵀ) + (A μ − k)ᵀ S⁻¹ (A μ − k)`, so
+//! `KL_t = ½ (E[r̄ᵀ P̄ r̄] − E[rᵀ P r]) + ½ (log det S̄ − log det S)`, clipped at 0 as in GPS.
+
+use nalgebra::{DMatrix, DVector};
+
+use super::lg_update::{LinearGaussianController, TrajDistribution};
+
+/// Buffers for the KL evaluation, allocated once per problem size.
+#[derive(Debug, Clone)]
+pub struct KlWorkspace {
+    a: DMatrix<f64>,
+    a_sigma: DMatrix<f64>,
+    a_sigma_at: DMatrix<f64>,
+    r: DVector<f64>,
+    pr: DVector<f64>,
+}
+
+impl KlWorkspace {
+    /// Buffers for state dimension `nx`, control dimension `nu`.
+    pub fn new(nx: usize, nu: usize) -> Self {
+        let n = nx + nu;
+        Self {
+            a: DMatrix::zeros(nu, n),
+            a_sigma: DMatrix::zeros(nu, n),
+            a_sigma_at: DMatrix::zeros(nu, nu),
+            r: DVector::zeros(nu),
+            pr: DVector::zeros(nu),
+        }
+    }
+
+    /// `E[rᵀ P r]` for the conditional of `c` at step `t` under `N(mu, sigma)`.
+    fn expected_quadratic(
+        &mut self,
+        c: &LinearGaussianController,
+        t: usize,
+        mu: &DVector<f64>,
+        sigma: &DMatrix<f64>,
+    ) -> f64 {
+        let nu = c.feedforward[t].len();
+        let nx = c.feedback[t].ncols();
+        self.a.view_mut((0, 0), (nu, nx)).copy_from(&c.feedback[t]);
+        self.a.view_mut((0, 0), (nu, nx)).neg_mut();
+        self.a.view_mut((0, nx), (nu, nu)).fill_with_identity();
+        self.a_sigma.gemm(1.0, &self.a, sigma, 0.0);
+        let n = nx + nu;
+        for j in 0..nu {
+            for i in 0..nu {
+                let mut s = 0.0;
+                for l in 0..n {
+                    s += self.a_sigma[(i, l)] * self.a[(j, l)];
+                }
+                self.a_sigma_at[(i, j)] = s;
+            }
+        }
+        let p = &c.inv_pol_covar[t];
+        let trace = p.component_mul(&self.a_sigma_at).sum();
+        self.r.copy_from(&c.feedforward[t]);
+        self.r.gemv(1.0, &self.a, mu, -1.0);
+        self.pr.gemv(1.0, p, &self.r, 0.0);
+        trace + self.r.dot(&self.pr)
+    }
+
+    /// Per-step KL divergences `KL_t(p ‖ p̄)` into `out` (length `T`), with `dist` the forward
+    /// pass of `new`. Returns the sum.
+    pub fn kl_per_step(
+        &mut self,
+        new: &LinearGaussianController,
+        prev: &LinearGaussianController,
+        dist: &TrajDistribution,
+        out: &mut [f64],
+    ) -> f64 {
+        let mut total = 0.0;
+        for (t, out_t) in out.iter_mut().enumerate().take(new.horizon()) {
+            let e_new = self.expected_quadratic(new, t, &dist.mu[t], &dist.sigma[t]);
+            let e_prev = self.expected_quadratic(prev, t, &dist.mu[t], &dist.sigma[t]);
+            let kl = 0.5 * (e_prev - e_new)
+                + 0.5 * (prev.log_det_pol_covar(t) - new.log_det_pol_covar(t));
+            *out_t = kl.max(0.0);
+            total += *out_t;
+        }
+        total
+    }
+}
+
+/// The total KL divergence `KL(p ‖ p̄)` between the trajectory distributions of `new` (whose
+/// forward pass is `dist`) and `prev`, under the same dynamics.
+pub fn traj_kl(
+    new: &LinearGaussianController,
+    prev: &LinearGaussianController,
+    dist: &TrajDistribution,
+) -> f64 {
+    let mut ws = KlWorkspace::new(new.nx(), new.nu());
+    let mut out = vec![0.0; new.horizon()];
+    ws.kl_per_step(new, prev, dist, &mut out)
+}

@@ -1,0 +1,1130 @@
+//! The KL-constrained update of a time-varying linear-Gaussian controller.
+//!
+//! Given fitted dynamics `p(x' | x, u) = N(F y + f, D)`, a quadratic cost expansion and the
+//! controller `p̄(u | x) = N(K̄ x + k̄, Σ̄)` the samples came from, solve
+//! `min_p E_p[Σ c]  s.t.  KL(p(τ) ‖ p̄(τ)) ≤ ε` through its Lagrangian: for a dual variable η the
+//! optimum is the maximum-entropy LQR solution of the cost `C/η − log p̄(u|x)`, i.e.
+//! `C̃ = C/η + M̄`, `c̃ = c/η + v̄` with `M̄ = [[K̄ᵀP̄K̄, −K̄ᵀP̄], [−P̄K̄, P̄]]`,
+//! `v̄ = [K̄ᵀP̄k̄; −P̄k̄]`, `P̄ = Σ̄⁻¹`, and the new covariance is `Σ_t = Q_uu,t⁻¹`.
+//! η is found by the GPS dual search: geometric bisection in the bracket `[1e-8, 1e16]`, at most a
+//! factor 10 per step, until the KL is within 10 % of `ε = kl_step · step_mult · T`
+//! (`shared/reference/gps_algorithm.md`, sections 2.1–2.8).
+//!
+//! Differences from the published code, on purpose: both Cholesky factorisations (of `Q_uu` and of
+//! `Σ`) are guarded and raise η by the same rule (`η0 + 1e-4·2^j`); failure is a status, not an
+//! exception; optional torque limits keep the mean action inside the box along the predicted
+//! trajectory (box QP for `k`, zero rows of `K` for clamped dimensions, as in box-DDP).
+
+use nalgebra::{DMatrix, DVector};
+
+use super::box_qp::{BoxQpSettings, BoxQpWorkspace};
+use super::kl::KlWorkspace;
+use super::linalg::{
+    cholesky_in_place, cholesky_solve_columns, is_psd, log_det_from_cholesky, symmetrize,
+};
+use super::lqr::LqrWorkspace;
+use super::{TrajOptError, check_len, check_mat, check_vec};
+
+/// A time-varying linear-Gaussian controller `u_t = K_t x_t + k_t + R_tᵀ ε_t`, `ε_t ~ N(0, I)`,
+/// in the GPS representation (no separate operating point).
+#[derive(Debug, Clone, PartialEq)]
+pub struct LinearGaussianController {
+    /// `K_t`, `nu × nx`.
+    pub feedback: Vec<DMatrix<f64>>,
+    /// `k_t`, length `nu`.
+    pub feedforward: Vec<DVector<f64>>,
+    /// `Σ_t`, the action noise covariance, `nu × nu`.
+    pub pol_covar: Vec<DMatrix<f64>>,
+    /// `R_t`, the upper Cholesky factor with `Σ_t = R_tᵀ R_t`.
+    pub chol_pol_covar: Vec<DMatrix<f64>>,
+    /// `Σ_t⁻¹`.
+    pub inv_pol_covar: Vec<DMatrix<f64>>,
+}
+
+impl LinearGaussianController {
+    /// A zero controller with identity covariance, for storage.
+    pub fn zeros(nx: usize, nu: usize, t: usize) -> Self {
+        Self {
+            feedback: vec![DMatrix::zeros(nu, nx); t],
+            feedforward: vec![DVector::zeros(nu); t],
+            pol_covar: vec![DMatrix::identity(nu, nu); t],
+            chol_pol_covar: vec![DMatrix::identity(nu, nu); t],
+            inv_pol_covar: vec![DMatrix::identity(nu, nu); t],
+        }
+    }
+
+    /// Builds a controller from gains and covariances, computing the Cholesky factor and the
+    /// inverse; fails if a covariance is not positive definite.
+    pub fn from_covariance(
+        feedback: Vec<DMatrix<f64>>,
+        feedforward: Vec<DVector<f64>>,
+        pol_covar: Vec<DMatrix<f64>>,
+    ) -> Result<Self, TrajOptError> {
+        let mut chol = Vec::with_capacity(pol_covar.len());
+        let mut inv = Vec::with_capacity(pol_covar.len());
+        for (t, s) in pol_covar.iter().enumerate() {
+            let nu = s.nrows();
+            let mut l = s.clone();
+            if s.ncols() != nu || !cholesky_in_place(&mut l, nu) {
+                return Err(TrajOptError::NotPsd {
+                    what: format!("pol_covar[{t}]"),
+                });
+            }
+            let mut i = DMatrix::identity(nu, nu);
+            cholesky_solve_columns(&l, nu, &mut i);
+            symmetrize(&mut i);
+            chol.push(l.transpose());
+            inv.push(i);
+        }
+        let c = Self {
+            feedback,
+            feedforward,
+            pol_covar,
+            chol_pol_covar: chol,
+            inv_pol_covar: inv,
+        };
+        c.validate()?;
+        Ok(c)
+    }
+
+    /// The horizon `T`.
+    pub fn horizon(&self) -> usize {
+        self.feedforward.len()
+    }
+
+    /// The state dimension.
+    pub fn nx(&self) -> usize {
+        self.feedback.first().map_or(0, |k| k.ncols())
+    }
+
+    /// The control dimension.
+    pub fn nu(&self) -> usize {
+        self.feedforward.first().map_or(0, |k| k.len())
+    }
+
+    /// `log det Σ_t` from the Cholesky factor.
+    pub fn log_det_pol_covar(&self, t: usize) -> f64 {
+        let r = &self.chol_pol_covar[t];
+        (0..r.nrows()).map(|i| r[(i, i)].ln()).sum::<f64>() * 2.0
+    }
+
+    /// Checks dimensions, finiteness, and that each Cholesky factor is upper triangular with a
+    /// positive diagonal.
+    pub fn validate(&self) -> Result<(), TrajOptError> {
+        let (t, nx, nu) = (self.horizon(), self.nx(), self.nu());
+        check_len("feedback", self.feedback.len(), t)?;
+        check_len("pol_covar", self.pol_covar.len(), t)?;
+        check_len("chol_pol_covar", self.chol_pol_covar.len(), t)?;
+        check_len("inv_pol_covar", self.inv_pol_covar.len(), t)?;
+        for i in 0..t {
+            check_mat(|| format!("feedback[{i}]"), &self.feedback[i], nu, nx)?;
+            check_vec(|| format!("feedforward[{i}]"), &self.feedforward[i], nu)?;
+            check_mat(|| format!("pol_covar[{i}]"), &self.pol_covar[i], nu, nu)?;
+            check_mat(
+                || format!("chol_pol_covar[{i}]"),
+                &self.chol_pol_covar[i],
+                nu,
+                nu,
+            )?;
+            check_mat(
+                || format!("inv_pol_covar[{i}]"),
+                &self.inv_pol_covar[i],
+                nu,
+                nu,
+            )?;
+            let r = &self.chol_pol_covar[i];
+            let upper = (0..nu).all(|a| r[(a, a)] > 0.0 && (0..a).all(|b| r[(a, b)] == 0.0));
+            if !upper {
+                return Err(TrajOptError::NotPsd {
+                    what: format!("chol_pol_covar[{i}] (upper triangular, positive diagonal)"),
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Fitted time-varying linear-Gaussian dynamics `x_{t+1} ~ N(F_t y_t + f_t, D_t)`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LinearGaussianDynamics {
+    /// `F_t`, `nx × (nx+nu)` (slot `T−1` unused).
+    pub fm: Vec<DMatrix<f64>>,
+    /// `f_t`, length `nx`.
+    pub fv: Vec<DVector<f64>>,
+    /// `D_t`, `nx × nx`, symmetric PSD.
+    pub dyn_covar: Vec<DMatrix<f64>>,
+}
+
+/// A quadratic expansion of the cost about the origin: `c_t(y) ≈ cc_t + cv_tᵀ y + ½ yᵀ Cm_t y`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CostExpansion {
+    /// `Cm_t`, `(nx+nu)²`, symmetric.
+    pub cm: Vec<DMatrix<f64>>,
+    /// `cv_t`, length `nx+nu`.
+    pub cv: Vec<DVector<f64>>,
+    /// `cc_t`, the constant terms.
+    pub cc: Vec<f64>,
+}
+
+/// Everything the update needs about one condition: dynamics, cost, initial-state distribution.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrajInfo {
+    /// The fitted dynamics.
+    pub dynamics: LinearGaussianDynamics,
+    /// The cost expansion.
+    pub cost: CostExpansion,
+    /// Mean of the initial state.
+    pub x0mu: DVector<f64>,
+    /// Covariance of the initial state.
+    pub x0sigma: DMatrix<f64>,
+}
+
+impl TrajInfo {
+    /// The horizon `T`.
+    pub fn horizon(&self) -> usize {
+        self.cost.cm.len()
+    }
+
+    /// Checks dimensions, finiteness and that the covariances are symmetric PSD.
+    pub fn validate(&self, nx: usize, nu: usize) -> Result<(), TrajOptError> {
+        let t = self.horizon();
+        let n = nx + nu;
+        check_len("dynamics.fm", self.dynamics.fm.len(), t)?;
+        check_len("dynamics.fv", self.dynamics.fv.len(), t)?;
+        check_len("dynamics.dyn_covar", self.dynamics.dyn_covar.len(), t)?;
+        check_len("cost.cv", self.cost.cv.len(), t)?;
+        check_len("cost.cc", self.cost.cc.len(), t)?;
+        for i in 0..t {
+            check_mat(|| format!("dynamics.fm[{i}]"), &self.dynamics.fm[i], nx, n)?;
+            check_vec(|| format!("dynamics.fv[{i}]"), &self.dynamics.fv[i], nx)?;
+            check_mat(
+                || format!("dynamics.dyn_covar[{i}]"),
+                &self.dynamics.dyn_covar[i],
+                nx,
+                nx,
+            )?;
+            check_mat(|| format!("cost.cm[{i}]"), &self.cost.cm[i], n, n)?;
+            check_vec(|| format!("cost.cv[{i}]"), &self.cost.cv[i], n)?;
+            if !self.cost.cc[i].is_finite() {
+                return Err(TrajOptError::NonFinite {
+                    what: format!("cost.cc[{i}]"),
+                });
+            }
+            if !is_psd(&self.dynamics.dyn_covar[i], PSD_TOL) {
+                return Err(TrajOptError::NotPsd {
+                    what: format!("dynamics.dyn_covar[{i}]"),
+                });
+            }
+        }
+        check_vec(|| "x0mu".into(), &self.x0mu, nx)?;
+        check_mat(|| "x0sigma".into(), &self.x0sigma, nx, nx)?;
+        if !is_psd(&self.x0sigma, PSD_TOL) {
+            return Err(TrajOptError::NotPsd {
+                what: "x0sigma".into(),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// Relative tolerance of the PSD checks on input covariances (fitted covariances are PSD only up
+/// to rounding: the fixture's `dyn_covar` has eigenvalues near −1e−17 relative).
+pub const PSD_TOL: f64 = 1e-9;
+
+/// The Gaussian state-action marginals `N(μ_t, Σ_t)` of a controller under the dynamics.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrajDistribution {
+    /// `μ_t = [μ_x; μ_u]`, length `nx+nu`.
+    pub mu: Vec<DVector<f64>>,
+    /// `Σ_t`, `(nx+nu)²`.
+    pub sigma: Vec<DMatrix<f64>>,
+}
+
+/// Torque (action) limits `lo ≤ u ≤ hi`, per dimension.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ActionLimits {
+    /// Lower bounds.
+    pub lo: DVector<f64>,
+    /// Upper bounds.
+    pub hi: DVector<f64>,
+}
+
+impl ActionLimits {
+    /// Symmetric limits `−b ≤ u ≤ b`.
+    pub fn symmetric(b: &DVector<f64>) -> Self {
+        Self {
+            lo: -b,
+            hi: b.clone(),
+        }
+    }
+
+    fn validate(&self, nu: usize) -> Result<(), TrajOptError> {
+        if self.lo.len() != nu || self.hi.len() != nu {
+            return Err(TrajOptError::Dimension {
+                what: "action limits".into(),
+                expected: format!("{nu}"),
+                got: format!("{}/{}", self.lo.len(), self.hi.len()),
+            });
+        }
+        if self
+            .lo
+            .iter()
+            .zip(self.hi.iter())
+            .any(|(l, h)| l.is_nan() || h.is_nan() || l > h)
+        {
+            return Err(TrajOptError::Setting {
+                name: "action_limits",
+                reason: "need lo ≤ hi, no NaN".into(),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// Settings of the KL-constrained update (GPS defaults).
+#[derive(Debug, Clone, PartialEq)]
+pub struct LgUpdateSettings {
+    /// KL budget per time step (`base_kl_step`, 0.2).
+    pub kl_step: f64,
+    /// Step multiplier from the step-size rule (1.0).
+    pub step_mult: f64,
+    /// Lower end of the η bracket (1e-8).
+    pub min_eta: f64,
+    /// Upper end of the η bracket, and the limit of the PD repair (1e16).
+    pub max_eta: f64,
+    /// Dual iterations (`DGD_MAX_ITER`, 50).
+    pub max_iterations: usize,
+    /// Converged when `|KL − ε| < tolerance · ε` (0.1).
+    pub tolerance: f64,
+    /// First increment of the PD repair (1e-4; tries `η0 + 1e-4·2^j`).
+    pub pd_delta0: f64,
+    /// Optional torque limits on the mean action.
+    pub action_limits: Option<ActionLimits>,
+    /// Box-QP settings (used with limits).
+    pub box_qp: BoxQpSettings,
+}
+
+impl Default for LgUpdateSettings {
+    fn default() -> Self {
+        Self {
+            kl_step: 0.2,
+            step_mult: 1.0,
+            min_eta: 1e-8,
+            max_eta: 1e16,
+            max_iterations: 50,
+            tolerance: 0.1,
+            pd_delta0: 1e-4,
+            action_limits: None,
+            box_qp: BoxQpSettings::default(),
+        }
+    }
+}
+
+impl LgUpdateSettings {
+    /// A builder starting from the defaults.
+    pub fn builder() -> LgUpdateSettingsBuilder {
+        LgUpdateSettingsBuilder { s: Self::default() }
+    }
+
+    /// Checks that every setting is in range.
+    pub fn validate(&self) -> Result<(), TrajOptError> {
+        let pos = |name: &'static str, x: f64| {
+            if x.is_finite() && x > 0.0 {
+                Ok(())
+            } else {
+                Err(TrajOptError::Setting {
+                    name,
+                    reason: format!("must be finite and > 0, got {x}"),
+                })
+            }
+        };
+        pos("kl_step", self.kl_step)?;
+        pos("step_mult", self.step_mult)?;
+        pos("min_eta", self.min_eta)?;
+        pos("max_eta", self.max_eta)?;
+        pos("tolerance", self.tolerance)?;
+        pos("pd_delta0", self.pd_delta0)?;
+        if self.min_eta >= self.max_eta {
+            return Err(TrajOptError::Setting {
+                name: "min_eta",
+                reason: "must be below max_eta".into(),
+            });
+        }
+        if self.max_iterations == 0 {
+            return Err(TrajOptError::Setting {
+                name: "max_iterations",
+                reason: "must be at least 1".into(),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// Builder of [`LgUpdateSettings`].
+#[derive(Debug, Clone)]
+pub struct LgUpdateSettingsBuilder {
+    s: LgUpdateSettings,
+}
+
+impl LgUpdateSettingsBuilder {
+    /// KL budget per time step.
+    pub fn kl_step(mut self, x: f64) -> Self {
+        self.s.kl_step = x;
+        self
+    }
+    /// Step multiplier.
+    pub fn step_mult(mut self, x: f64) -> Self {
+        self.s.step_mult = x;
+        self
+    }
+    /// η bracket.
+    pub fn eta_bracket(mut self, min_eta: f64, max_eta: f64) -> Self {
+        self.s.min_eta = min_eta;
+        self.s.max_eta = max_eta;
+        self
+    }
+    /// Dual iterations.
+    pub fn max_iterations(mut self, n: usize) -> Self {
+        self.s.max_iterations = n;
+        self
+    }
+    /// Relative KL band.
+    pub fn tolerance(mut self, x: f64) -> Self {
+        self.s.tolerance = x;
+        self
+    }
+    /// Torque limits on the mean action.
+    pub fn action_limits(mut self, limits: ActionLimits) -> Self {
+        self.s.action_limits = Some(limits);
+        self
+    }
+    /// Validates and returns the settings.
+    pub fn build(self) -> Result<LgUpdateSettings, TrajOptError> {
+        self.s.validate()?;
+        Ok(self.s)
+    }
+}
+
+/// How an update ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LgUpdateStatus {
+    /// The dual search brought the KL within the band around ε.
+    Converged,
+    /// A single pass at a given η succeeded (no search was asked for).
+    Solved,
+    /// The dual search ran out of iterations (the last controller is returned).
+    MaxIterations,
+    /// `Q_uu` could not be made positive definite even at the largest η.
+    NotPositiveDefinite {
+        /// The time step of the last failure.
+        t: usize,
+    },
+    /// The policy covariance `Σ = Q_uu⁻¹` could not be factored even at the largest η.
+    CovarianceNotPositiveDefinite {
+        /// The time step of the last failure.
+        t: usize,
+    },
+    /// The KL or the cost came out non-finite.
+    NonFinite,
+}
+
+impl LgUpdateStatus {
+    /// A short snake-case name for files and logs.
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            Self::Converged => "converged",
+            Self::Solved => "solved",
+            Self::MaxIterations => "max_iterations",
+            Self::NotPositiveDefinite { .. } => "not_positive_definite",
+            Self::CovarianceNotPositiveDefinite { .. } => "covariance_not_positive_definite",
+            Self::NonFinite => "non_finite",
+        }
+    }
+
+    /// Whether the returned controller is usable.
+    pub fn is_ok(&self) -> bool {
+        matches!(self, Self::Converged | Self::Solved | Self::MaxIterations)
+    }
+}
+
+/// The result of an update.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LgUpdateReport {
+    /// How it ended.
+    pub status: LgUpdateStatus,
+    /// The new controller (the last one computed; meaningful when `status.is_ok()`).
+    pub controller: LinearGaussianController,
+    /// Its forward pass through the dynamics.
+    pub distribution: TrajDistribution,
+    /// The η of the returned controller (after any PD repair).
+    pub eta: f64,
+    /// The η the dual search would try next (GPS carries this over; equals `eta` when converged).
+    pub next_eta: f64,
+    /// `KL(p ‖ p̄)` of the returned controller.
+    pub kl: f64,
+    /// The KL budget ε.
+    pub epsilon: f64,
+    /// Laplace estimate of the expected cost of the returned controller.
+    pub expected_cost: f64,
+    /// Backward passes run (PD retries included).
+    pub backward_passes: usize,
+    /// The η of every dual iteration, in order.
+    pub eta_history: Vec<f64>,
+    /// Time steps whose mean action had to be projected into the torque limits in the forward pass.
+    pub projected_steps: usize,
+}
+
+enum PassFail {
+    Quu(usize),
+    Covariance(usize),
+}
+
+/// The update solver: validated problem, precomputed `−log p̄` terms and all workspaces.
+#[derive(Debug, Clone)]
+pub struct LgUpdate<'a> {
+    prev: &'a LinearGaussianController,
+    info: &'a TrajInfo,
+    settings: LgUpdateSettings,
+    nx: usize,
+    nu: usize,
+    m_bar: Vec<DMatrix<f64>>,
+    v_bar: Vec<DVector<f64>>,
+    lqr: LqrWorkspace,
+    cm_aug: DMatrix<f64>,
+    cv_aug: DVector<f64>,
+    quu: DMatrix<f64>,
+    qu_eff: DVector<f64>,
+    lo: DVector<f64>,
+    hi: DVector<f64>,
+    box_ws: BoxQpWorkspace,
+    kt_quu: DMatrix<f64>,
+    ks: DMatrix<f64>,
+    fs: DMatrix<f64>,
+    kl_ws: KlWorkspace,
+    kl_steps: Vec<f64>,
+    nominal: Option<Vec<DVector<f64>>>,
+}
+
+impl<'a> LgUpdate<'a> {
+    /// Validates the problem and the settings and allocates the workspaces.
+    pub fn new(
+        prev: &'a LinearGaussianController,
+        info: &'a TrajInfo,
+        settings: LgUpdateSettings,
+    ) -> Result<Self, TrajOptError> {
+        settings.validate()?;
+        prev.validate()?;
+        let (nx, nu, t) = (prev.nx(), prev.nu(), prev.horizon());
+        if t == 0 {
+            return Err(TrajOptError::Dimension {
+                what: "controller".into(),
+                expected: "T ≥ 1".into(),
+                got: "0".into(),
+            });
+        }
+        check_len("traj_info", info.horizon(), t)?;
+        info.validate(nx, nu)?;
+        for (i, s) in prev.pol_covar.iter().enumerate() {
+            if !is_psd(s, PSD_TOL) {
+                return Err(TrajOptError::NotPsd {
+                    what: format!("prev.pol_covar[{i}]"),
+                });
+            }
+        }
+        if let Some(l) = &settings.action_limits {
+            l.validate(nu)?;
+        }
+        let n = nx + nu;
+        let mut m_bar = Vec::with_capacity(t);
+        let mut v_bar = Vec::with_capacity(t);
+        for i in 0..t {
+            let (k, kk, p) = (
+                &prev.feedback[i],
+                &prev.feedforward[i],
+                &prev.inv_pol_covar[i],
+            );
+            let pk = p * k;
+            let mut m = DMatrix::zeros(n, n);
+            m.view_mut((0, 0), (nx, nx))
+                .copy_from(&(k.transpose() * &pk));
+            m.view_mut((0, nx), (nx, nu))
+                .copy_from(&(-(k.transpose() * p)));
+            m.view_mut((nx, 0), (nu, nx)).copy_from(&(-&pk));
+            m.view_mut((nx, nx), (nu, nu)).copy_from(p);
+            let pkk = p * kk;
+            let mut v = DVector::zeros(n);
+            v.rows_mut(0, nx).copy_from(&(k.transpose() * &pkk));
+            v.rows_mut(nx, nu).copy_from(&(-pkk));
+            m_bar.push(m);
+            v_bar.push(v);
+        }
+        let (lo, hi) = match &settings.action_limits {
+            Some(l) => (l.lo.clone(), l.hi.clone()),
+            None => (
+                DVector::from_element(nu, f64::NEG_INFINITY),
+                DVector::from_element(nu, f64::INFINITY),
+            ),
+        };
+        Ok(Self {
+            prev,
+            info,
+            settings,
+            nx,
+            nu,
+            m_bar,
+            v_bar,
+            lqr: LqrWorkspace::new(nx, nu),
+            cm_aug: DMatrix::zeros(n, n),
+            cv_aug: DVector::zeros(n),
+            quu: DMatrix::zeros(nu, nu),
+            qu_eff: DVector::zeros(nu),
+            lo,
+            hi,
+            box_ws: BoxQpWorkspace::new(nu),
+            kt_quu: DMatrix::zeros(nx, nu),
+            ks: DMatrix::zeros(nu, nx),
+            fs: DMatrix::zeros(nx, n),
+            kl_ws: KlWorkspace::new(nx, nu),
+            kl_steps: vec![0.0; t],
+            nominal: None,
+        })
+    }
+
+    /// The horizon.
+    pub fn horizon(&self) -> usize {
+        self.prev.horizon()
+    }
+
+    /// Storage for a controller of this problem's size.
+    pub fn new_controller(&self) -> LinearGaussianController {
+        LinearGaussianController::zeros(self.nx, self.nu, self.horizon())
+    }
+
+    /// Storage for a trajectory distribution of this problem's size.
+    pub fn new_distribution(&self) -> TrajDistribution {
+        let n = self.nx + self.nu;
+        TrajDistribution {
+            mu: vec![DVector::zeros(n); self.horizon()],
+            sigma: vec![DMatrix::zeros(n, n); self.horizon()],
+        }
+    }
+
+    /// One backward pass at exactly this η (no repair), writing the controller into `out`.
+    fn backward_once(
+        &mut self,
+        eta: f64,
+        out: &mut LinearGaussianController,
+    ) -> Result<(), PassFail> {
+        let (nx, nu) = (self.nx, self.nu);
+        let t_len = self.horizon();
+        let limited = self.settings.action_limits.is_some() && self.nominal.is_some();
+        self.lqr.reset_value();
+        for t in (0..t_len).rev() {
+            self.cm_aug.copy_from(&self.info.cost.cm[t]);
+            self.cm_aug.unscale_mut(eta);
+            self.cm_aug += &self.m_bar[t];
+            self.cv_aug.copy_from(&self.info.cost.cv[t]);
+            self.cv_aug.unscale_mut(eta);
+            self.cv_aug += &self.v_bar[t];
+            let dynamics =
+                (t + 1 < t_len).then(|| (&self.info.dynamics.fm[t], &self.info.dynamics.fv[t]));
+            self.lqr.q_function(&self.cm_aug, &self.cv_aug, dynamics);
+            if !self.lqr.factor_quu() {
+                return Err(PassFail::Quu(t));
+            }
+            // Σ = Q_uu⁻¹, its upper factor, and Σ⁻¹ = Q_uu.
+            out.inv_pol_covar[t].copy_from(&self.lqr.q.view((nx, nx), (nu, nu)));
+            let sigma = &mut out.pol_covar[t];
+            sigma.fill_with_identity();
+            cholesky_solve_columns(&self.lqr.quu_chol, nu, sigma);
+            symmetrize(sigma);
+            let chol = &mut out.chol_pol_covar[t];
+            chol.copy_from(sigma);
+            if !cholesky_in_place(chol, nu) {
+                return Err(PassFail::Covariance(t));
+            }
+            chol.transpose_mut();
+            if limited {
+                self.constrained_gains(t, &mut out.feedback[t], &mut out.feedforward[t]);
+            } else {
+                self.lqr
+                    .gains_and_value(&mut out.feedback[t], &mut out.feedforward[t]);
+            }
+        }
+        Ok(())
+    }
+
+    /// Box-DDP gains about the nominal state `x̄_t`: the mean action `u* = argmin` of the local
+    /// model inside the limits, zero feedback on clamped dimensions, and the general value update.
+    fn constrained_gains(
+        &mut self,
+        t: usize,
+        feedback: &mut DMatrix<f64>,
+        feedforward: &mut DVector<f64>,
+    ) {
+        let (nx, nu) = (self.nx, self.nu);
+        let Some(nominal) = self.nominal.as_ref() else {
+            return;
+        };
+        let xbar = &nominal[t];
+        let q = &self.lqr.q;
+        self.quu.copy_from(&q.view((nx, nx), (nu, nu)));
+        self.qu_eff.copy_from(&self.lqr.qv.rows(nx, nu));
+        self.qu_eff.gemv(1.0, &q.view((nx, 0), (nu, nx)), xbar, 1.0);
+        // Start from the unconstrained mean action.
+        let mut u0 = self.qu_eff.clone();
+        super::linalg::cholesky_solve_vector(&self.lqr.quu_chol, nu, &mut u0);
+        u0.neg_mut();
+        let _ = self.box_ws.solve(
+            &self.settings.box_qp,
+            &self.quu,
+            &self.qu_eff,
+            &self.lo,
+            &self.hi,
+            &u0,
+        );
+        feedback.fill(0.0);
+        {
+            let (idx, l) = self.box_ws.free_factor();
+            let nf = idx.len();
+            let mut col = vec![0.0; nf];
+            for j in 0..nx {
+                for (a, &i) in idx.iter().enumerate() {
+                    col[a] = q[(nx + i, j)];
+                }
+                super::linalg::cholesky_solve_slice(l, nf, &mut col);
+                for (a, &i) in idx.iter().enumerate() {
+                    feedback[(i, j)] = -col[a];
+                }
+            }
+        }
+        feedforward.copy_from(self.box_ws.x());
+        feedforward.gemv(-1.0, feedback, xbar, 1.0);
+        // V = Q_xx + Kᵀ Q_uu K + Q_xu K + Kᵀ Q_ux,  v = q_x + Kᵀ Q_uu k + Kᵀ q_u + Q_xu k.
+        let q_xu = q.view((0, nx), (nx, nu));
+        self.kt_quu.gemm_tr(1.0, feedback, &self.quu, 0.0);
+        let vxx = &mut self.lqr.vxx;
+        vxx.copy_from(&q.view((0, 0), (nx, nx)));
+        vxx.gemm(1.0, &self.kt_quu, feedback, 1.0);
+        vxx.gemm(1.0, &q_xu, feedback, 1.0);
+        vxx.gemm_tr(1.0, feedback, &q.view((nx, 0), (nu, nx)), 1.0);
+        symmetrize(vxx);
+        let vx = &mut self.lqr.vx;
+        vx.copy_from(&self.lqr.qv.rows(0, nx));
+        vx.gemv(1.0, &self.kt_quu, feedforward, 1.0);
+        vx.gemv_tr(1.0, feedback, &self.lqr.qv.rows(nx, nu), 1.0);
+        vx.gemv(1.0, &q_xu, feedforward, 1.0);
+    }
+
+    /// The backward pass at η with the GPS repair: on a non-PD factor, retry at
+    /// `η0 + δ0·2^j` until `max_eta`. Returns the η used.
+    pub fn backward(
+        &mut self,
+        eta0: f64,
+        out: &mut LinearGaussianController,
+    ) -> (Result<f64, LgUpdateStatus>, usize) {
+        let mut eta = eta0;
+        let mut delta = self.settings.pd_delta0;
+        let mut passes = 0;
+        loop {
+            passes += 1;
+            match self.backward_once(eta, out) {
+                Ok(()) => return (Ok(eta), passes),
+                Err(fail) => {
+                    if eta >= self.settings.max_eta {
+                        let status = match fail {
+                            PassFail::Quu(t) => LgUpdateStatus::NotPositiveDefinite { t },
+                            PassFail::Covariance(t) => {
+                                LgUpdateStatus::CovarianceNotPositiveDefinite { t }
+                            }
+                        };
+                        return (Err(status), passes);
+                    }
+                    eta = (eta0 + delta).min(self.settings.max_eta);
+                    delta *= 2.0;
+                }
+            }
+        }
+    }
+
+    /// The forward pass of `controller` through the dynamics into `dist`. With torque limits it
+    /// also projects the controller: where the mean action leaves the box, the offending rows of
+    /// `K` are zeroed and `k` is clamped, so the mean stays inside at every step. Returns the
+    /// number of projected steps.
+    pub fn forward(
+        &mut self,
+        controller: &mut LinearGaussianController,
+        dist: &mut TrajDistribution,
+    ) -> usize {
+        let project = self.settings.action_limits.is_some();
+        forward_impl(
+            self.info,
+            controller,
+            dist,
+            if project {
+                Some((&self.lo, &self.hi))
+            } else {
+                None
+            },
+            &mut self.ks,
+            &mut self.fs,
+        )
+    }
+
+    /// The KL divergence of `controller` (with forward pass `dist`) from the previous controller.
+    pub fn kl(&mut self, controller: &LinearGaussianController, dist: &TrajDistribution) -> f64 {
+        self.kl_ws
+            .kl_per_step(controller, self.prev, dist, &mut self.kl_steps)
+    }
+
+    /// Per-step KL of the last [`kl`](Self::kl) call.
+    pub fn kl_steps(&self) -> &[f64] {
+        &self.kl_steps
+    }
+
+    fn set_nominal_from(&mut self, dist: &TrajDistribution) {
+        if self.settings.action_limits.is_none() {
+            return;
+        }
+        let nx = self.nx;
+        let nominal = self
+            .nominal
+            .get_or_insert_with(|| vec![DVector::zeros(nx); dist.mu.len()]);
+        for (n, m) in nominal.iter_mut().zip(dist.mu.iter()) {
+            n.copy_from(&m.rows(0, nx));
+        }
+    }
+
+    fn init_nominal(&mut self) {
+        if self.settings.action_limits.is_some() && self.nominal.is_none() {
+            let mut prev = self.prev.clone();
+            let mut dist = self.new_distribution();
+            forward_impl(
+                self.info,
+                &mut prev,
+                &mut dist,
+                None,
+                &mut self.ks,
+                &mut self.fs,
+            );
+            self.set_nominal_from(&dist);
+        }
+    }
+
+    /// One backward + forward pass at a given η (the PD repair may raise it): status `Solved`.
+    pub fn solve_at(&mut self, eta: f64) -> LgUpdateReport {
+        self.init_nominal();
+        let mut ctrl = self.new_controller();
+        let mut dist = self.new_distribution();
+        let (res, passes) = self.backward(eta, &mut ctrl);
+        let epsilon = self.epsilon();
+        match res {
+            Err(status) => self.failed(status, ctrl, dist, eta, passes, vec![eta]),
+            Ok(eta) => {
+                let projected = self.forward(&mut ctrl, &mut dist);
+                let kl = self.kl(&ctrl, &dist);
+                let expected_cost = laplace_cost(&self.info.cost, &dist);
+                let status = if kl.is_finite() && expected_cost.is_finite() {
+                    LgUpdateStatus::Solved
+                } else {
+                    LgUpdateStatus::NonFinite
+                };
+                LgUpdateReport {
+                    status,
+                    controller: ctrl,
+                    distribution: dist,
+                    eta,
+                    next_eta: eta,
+                    kl,
+                    epsilon,
+                    expected_cost,
+                    backward_passes: passes,
+                    eta_history: vec![eta],
+                    projected_steps: projected,
+                }
+            }
+        }
+    }
+
+    /// `ε = kl_step · step_mult · T`.
+    pub fn epsilon(&self) -> f64 {
+        self.settings.kl_step * self.settings.step_mult * self.horizon() as f64
+    }
+
+    fn failed(
+        &self,
+        status: LgUpdateStatus,
+        controller: LinearGaussianController,
+        distribution: TrajDistribution,
+        eta: f64,
+        passes: usize,
+        eta_history: Vec<f64>,
+    ) -> LgUpdateReport {
+        LgUpdateReport {
+            status,
+            controller,
+            distribution,
+            eta,
+            next_eta: eta,
+            kl: f64::NAN,
+            epsilon: self.epsilon(),
+            expected_cost: f64::NAN,
+            backward_passes: passes,
+            eta_history,
+            projected_steps: 0,
+        }
+    }
+
+    /// The GPS dual search on η from `eta0` (see the module docs).
+    pub fn solve(&mut self, eta0: f64) -> LgUpdateReport {
+        self.init_nominal();
+        let epsilon = self.epsilon();
+        let (mut min_eta, mut max_eta) = (self.settings.min_eta, self.settings.max_eta);
+        let mut eta = eta0;
+        let mut ctrl = self.new_controller();
+        let mut dist = self.new_distribution();
+        let mut passes = 0;
+        let mut history = Vec::new();
+        let mut last = (f64::NAN, f64::NAN, 0usize);
+        for _ in 0..self.settings.max_iterations {
+            let (res, p) = self.backward(eta, &mut ctrl);
+            passes += p;
+            eta = match res {
+                Ok(e) => e,
+                Err(status) => return self.failed(status, ctrl, dist, eta, passes, history),
+            };
+            history.push(eta);
+            let projected = self.forward(&mut ctrl, &mut dist);
+            self.set_nominal_from(&dist);
+            let kl = self.kl(&ctrl, &dist);
+            if !kl.is_finite() {
+                return self.failed(LgUpdateStatus::NonFinite, ctrl, dist, eta, passes, history);
+            }
+            let con = kl - epsilon;
+            last = (eta, kl, projected);
+            if con.abs() < self.settings.tolerance * epsilon {
+                let expected_cost = laplace_cost(&self.info.cost, &dist);
+                return LgUpdateReport {
+                    status: LgUpdateStatus::Converged,
+                    controller: ctrl,
+                    distribution: dist,
+                    eta,
+                    next_eta: eta,
+                    kl,
+                    epsilon,
+                    expected_cost,
+                    backward_passes: passes,
+                    eta_history: history,
+                    projected_steps: projected,
+                };
+            }
+            if con < 0.0 {
+                max_eta = eta;
+                eta = (min_eta * max_eta).sqrt().max(0.1 * max_eta);
+            } else {
+                min_eta = eta;
+                eta = (min_eta * max_eta).sqrt().min(10.0 * min_eta);
+            }
+        }
+        let expected_cost = laplace_cost(&self.info.cost, &dist);
+        LgUpdateReport {
+            status: LgUpdateStatus::MaxIterations,
+            controller: ctrl,
+            distribution: dist,
+            eta: last.0,
+            next_eta: eta,
+            kl: last.1,
+            epsilon,
+            expected_cost,
+            backward_passes: passes,
+            eta_history: history,
+            projected_steps: last.2,
+        }
+    }
+}
+
+/// `out += a bᵀ` for a view `out` (no temporaries).
+fn add_a_bt<S>(
+    out: &mut nalgebra::Matrix<f64, nalgebra::Dyn, nalgebra::Dyn, S>,
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+) where
+    S: nalgebra::StorageMut<f64, nalgebra::Dyn, nalgebra::Dyn>,
+{
+    let inner = a.ncols();
+    for j in 0..out.ncols() {
+        for i in 0..out.nrows() {
+            let mut s = 0.0;
+            for l in 0..inner {
+                s += a[(i, l)] * b[(j, l)];
+            }
+            out[(i, j)] += s;
+        }
+    }
+}
+
+fn forward_impl(
+    info: &TrajInfo,
+    c: &mut LinearGaussianController,
+    dist: &mut TrajDistribution,
+    limits: Option<(&DVector<f64>, &DVector<f64>)>,
+    ks: &mut DMatrix<f64>,
+    fs: &mut DMatrix<f64>,
+) -> usize {
+    let t_len = info.horizon();
+    let nx = info.x0mu.len();
+    let nu = c.nu();
+    let mut projected = 0;
+    dist.mu[0].rows_mut(0, nx).copy_from(&info.x0mu);
+    dist.sigma[0]
+        .view_mut((0, 0), (nx, nx))
+        .copy_from(&info.x0sigma);
+    for t in 0..t_len {
+        // Mean action, projected into the limits if asked.
+        let (mu_x, mu_u) = dist.mu[t].as_mut_slice().split_at_mut(nx);
+        let mut out = false;
+        for i in 0..nu {
+            let mut u = c.feedforward[t][i];
+            for j in 0..nx {
+                u += c.feedback[t][(i, j)] * mu_x[j];
+            }
+            if let Some((lo, hi)) = limits
+                && (u < lo[i] || u > hi[i])
+            {
+                let uc = u.clamp(lo[i], hi[i]);
+                for j in 0..nx {
+                    c.feedback[t][(i, j)] = 0.0;
+                }
+                c.feedforward[t][i] = uc;
+                u = uc;
+                out = true;
+            }
+            mu_u[i] = u;
+        }
+        if out {
+            projected += 1;
+        }
+        // Σ_ux = K Σ_xx, Σ_uu = K Σ_xx Kᵀ + Σ_pol.
+        let sigma = &mut dist.sigma[t];
+        let k = &c.feedback[t];
+        ks.gemm(1.0, k, &sigma.view((0, 0), (nx, nx)), 0.0);
+        sigma.view_mut((nx, 0), (nu, nx)).copy_from(ks);
+        for i in 0..nx {
+            for j in 0..nu {
+                sigma[(i, nx + j)] = ks[(j, i)];
+            }
+        }
+        let mut suu = sigma.view_mut((nx, nx), (nu, nu));
+        suu.copy_from(&c.pol_covar[t]);
+        add_a_bt(&mut suu, ks, k);
+        if t + 1 < t_len {
+            let fm = &info.dynamics.fm[t];
+            let (head, tail) = dist.mu.split_at_mut(t + 1);
+            let mut next_mu = tail[0].rows_mut(0, nx);
+            next_mu.copy_from(&info.dynamics.fv[t]);
+            next_mu.gemv(1.0, fm, &head[t], 1.0);
+            let (sh, st) = dist.sigma.split_at_mut(t + 1);
+            fs.gemm(1.0, fm, &sh[t], 0.0);
+            let mut sxx = st[0].view_mut((0, 0), (nx, nx));
+            sxx.copy_from(&info.dynamics.dyn_covar[t]);
+            add_a_bt(&mut sxx, fs, fm);
+        }
+    }
+    projected
+}
+
+/// The forward pass of a controller through the dynamics (no limits): the Gaussian
+/// state-action marginals `N(μ_t, Σ_t)`.
+pub fn forward_pass(controller: &LinearGaussianController, info: &TrajInfo) -> TrajDistribution {
+    let (nx, nu, t) = (controller.nx(), controller.nu(), controller.horizon());
+    let n = nx + nu;
+    let mut dist = TrajDistribution {
+        mu: vec![DVector::zeros(n); t],
+        sigma: vec![DMatrix::zeros(n, n); t],
+    };
+    let mut c = controller.clone();
+    forward_impl(
+        info,
+        &mut c,
+        &mut dist,
+        None,
+        &mut DMatrix::zeros(nu, nx),
+        &mut DMatrix::zeros(nx, n),
+    );
+    dist
+}
+
+/// The Laplace estimate of the expected cost:
+/// `Σ_t cc_t + ½ tr(Σ_t Cm_t) + ½ μ_tᵀ Cm_t μ_t + μ_tᵀ cv_t`.
+pub fn laplace_cost(cost: &CostExpansion, dist: &TrajDistribution) -> f64 {
+    let mut total = 0.0;
+    for t in 0..cost.cm.len() {
+        let (cm, mu) = (&cost.cm[t], &dist.mu[t]);
+        total += cost.cc[t]
+            + 0.5 * cm.component_mul(&dist.sigma[t]).sum()
+            + 0.5 * mu.dot(&(cm * mu))
+            + mu.dot(&cost.cv[t]);
+    }
+    total
+}
+
+/// Laplace estimate of the expected cost of `controller` under `info` (forward pass included).
+pub fn estimate_cost(controller: &LinearGaussianController, info: &TrajInfo) -> f64 {
+    laplace_cost(&info.cost, &forward_pass(controller, info))
+}
+
+/// The GPS step-size rule: adapt `step_mult` from predicted vs actual improvement.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepSizeRule {
+    /// Lower limit of `step_mult` (0.01).
+    pub min_step_mult: f64,
+    /// Upper limit of `step_mult` (10).
+    pub max_step_mult: f64,
+}
+
+impl Default for StepSizeRule {
+    fn default() -> Self {
+        Self {
+            min_step_mult: 0.01,
+            max_step_mult: 10.0,
+        }
+    }
+}
+
+impl StepSizeRule {
+    /// The new `step_mult` from three Laplace cost estimates: `previous` (previous controller,
+    /// previous dynamics and cost), `predicted` (current controller, previous dynamics and cost)
+    /// and `actual` (current controller, current dynamics and cost).
+    ///
+    /// Modelling the improvement as `a·KL + b·KL²`, the best multiplier is
+    /// `predicted_impr / (2 max(1e-4, predicted_impr − actual_impr))`, clipped to `[0.1, 5]`, then
+    /// the product with `step_mult` is clipped to `[min_step_mult, max_step_mult]`.
+    pub fn adjust(&self, step_mult: f64, previous: f64, predicted: f64, actual: f64) -> f64 {
+        let predicted_impr = previous - predicted;
+        let actual_impr = previous - actual;
+        let new_mult = predicted_impr / (2.0 * (predicted_impr - actual_impr).max(1e-4));
+        let new_mult = if new_mult.is_nan() {
+            1.0
+        } else {
+            new_mult.clamp(0.1, 5.0)
+        };
+        (new_mult * step_mult).clamp(self.min_step_mult, self.max_step_mult)
+    }
+}
+
+/// Convenience: the whole KL-constrained update (η search from `eta0`).
+pub fn update(
+    prev: &LinearGaussianController,
+    info: &TrajInfo,
+    settings: LgUpdateSettings,
+    eta0: f64,
+) -> Result<LgUpdateReport, TrajOptError> {
+    Ok(LgUpdate::new(prev, info, settings)?.solve(eta0))
+}
+
+/// `log det` helper re-exported for tests of covariance factors.
+pub fn log_det(sigma: &DMatrix<f64>) -> Option<f64> {
+    let n = sigma.nrows();
+    let mut l = sigma.clone();
+    cholesky_in_place(&mut l, n).then(|| log_det_from_cholesky(&l, n))
+}
