@@ -1,1 +1,828 @@
-//! placeholder
+//! iLQR / box-DDP for a known nonlinear model, with hard torque limits.
+//!
+//! Horizon `T`: controls `u_0 … u_{T−1}`, states `x_0 … x_T`, cost
+//! `Σ_{t<T} ℓ(t, x_t, u_t) + ℓ_T(x_T)`. Each iteration linearises the dynamics
+//! (`f_x`, `f_u`, analytic or by finite differences), expands the cost to second order, runs the
+//! Riccati backward pass with Levenberg–Marquardt regularisation `Q_uu + μ I` and, with torque
+//! limits, a box-constrained QP per step for the feedforward (clamped dimensions get zero
+//! feedback: box-DDP, Tassa et al. 2014), then a backtracking line search on the closed-loop
+//! rollout `u = clamp(ū + α k + K (x − x̄))`. μ follows Tassa's schedule (multiplicative factor that
+//! itself grows on failures and shrinks on successes).
+//!
+//! The model side follows crocoddyl's Model / Data split: a [`Dynamics`] model is immutable and
+//! creates its workspace once (`create_data`); `calc` fills the next state, `calc_diff` the
+//! derivatives.
+
+use nalgebra::{DMatrix, DVector};
+
+use super::box_qp::{BoxQpSettings, BoxQpWorkspace};
+use super::lg_update::ActionLimits;
+use super::linalg::{
+    cholesky_in_place, cholesky_solve_columns, cholesky_solve_slice, cholesky_solve_vector,
+    symmetrize,
+};
+use super::{TrajOptError, check_vec};
+
+/// Discrete-time dynamics `x' = f(x, u)` with derivatives.
+pub trait Dynamics {
+    /// The workspace of one evaluation (created once, reused).
+    type Data;
+    /// State dimension.
+    fn nx(&self) -> usize;
+    /// Control dimension.
+    fn nu(&self) -> usize;
+    /// Creates the workspace.
+    fn create_data(&self) -> Self::Data;
+    /// The next state `x' = f(x, u)` into `x_next`.
+    fn calc(
+        &self,
+        data: &mut Self::Data,
+        x: &DVector<f64>,
+        u: &DVector<f64>,
+        x_next: &mut DVector<f64>,
+    );
+    /// The Jacobians `f_x` (`nx×nx`) and `f_u` (`nx×nu`) at `(x, u)`. The default uses central
+    /// finite differences ([`finite_difference_dynamics`]).
+    fn calc_diff(
+        &self,
+        data: &mut Self::Data,
+        x: &DVector<f64>,
+        u: &DVector<f64>,
+        fx: &mut DMatrix<f64>,
+        fu: &mut DMatrix<f64>,
+    ) {
+        finite_difference_dynamics(self, data, x, u, fx, fu);
+    }
+}
+
+/// Central finite differences of the dynamics, step `1e-6 · max(1, |z_i|)` (error `O(h²)`,
+/// about 1e-10 relative for smooth models). Allocates; a fallback, not a fast path.
+pub fn finite_difference_dynamics<D: Dynamics + ?Sized>(
+    model: &D,
+    data: &mut D::Data,
+    x: &DVector<f64>,
+    u: &DVector<f64>,
+    fx: &mut DMatrix<f64>,
+    fu: &mut DMatrix<f64>,
+) {
+    let nx = model.nx();
+    let (mut xp, mut xm) = (DVector::zeros(nx), DVector::zeros(nx));
+    let mut z = x.clone();
+    for i in 0..x.len() {
+        let h = 1e-6 * x[i].abs().max(1.0);
+        z[i] = x[i] + h;
+        model.calc(data, &z, u, &mut xp);
+        z[i] = x[i] - h;
+        model.calc(data, &z, u, &mut xm);
+        z[i] = x[i];
+        fx.column_mut(i).copy_from(&((&xp - &xm) / (2.0 * h)));
+    }
+    let mut w = u.clone();
+    for i in 0..u.len() {
+        let h = 1e-6 * u[i].abs().max(1.0);
+        w[i] = u[i] + h;
+        model.calc(data, x, &w, &mut xp);
+        w[i] = u[i] - h;
+        model.calc(data, x, &w, &mut xm);
+        w[i] = u[i];
+        fu.column_mut(i).copy_from(&((&xp - &xm) / (2.0 * h)));
+    }
+}
+
+/// Value, gradient and Hessian of a stage cost.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CostDerivatives {
+    /// `ℓ`.
+    pub l: f64,
+    /// `ℓ_x`.
+    pub lx: DVector<f64>,
+    /// `ℓ_u`.
+    pub lu: DVector<f64>,
+    /// `ℓ_xx`.
+    pub lxx: DMatrix<f64>,
+    /// `ℓ_uu`.
+    pub luu: DMatrix<f64>,
+    /// `ℓ_ux` (`nu×nx`).
+    pub lux: DMatrix<f64>,
+}
+
+impl CostDerivatives {
+    /// Zeroed storage.
+    pub fn zeros(nx: usize, nu: usize) -> Self {
+        Self {
+            l: 0.0,
+            lx: DVector::zeros(nx),
+            lu: DVector::zeros(nu),
+            lxx: DMatrix::zeros(nx, nx),
+            luu: DMatrix::zeros(nu, nu),
+            lux: DMatrix::zeros(nu, nx),
+        }
+    }
+}
+
+/// A running cost `ℓ(t, x, u)` and a terminal cost `ℓ_T(x)` with derivatives.
+pub trait Cost {
+    /// `ℓ(t, x, u)`.
+    fn running(&self, t: usize, x: &DVector<f64>, u: &DVector<f64>) -> f64;
+    /// `ℓ_T(x)`.
+    fn terminal(&self, x: &DVector<f64>) -> f64;
+    /// Derivatives of the running cost; the default uses finite differences.
+    fn running_diff(&self, t: usize, x: &DVector<f64>, u: &DVector<f64>, d: &mut CostDerivatives) {
+        finite_difference_cost(
+            &|x: &DVector<f64>, u: &DVector<f64>| self.running(t, x, u),
+            x,
+            u,
+            d,
+        );
+    }
+    /// Derivatives of the terminal cost (`lu`, `luu`, `lux` left zero); the default uses
+    /// finite differences.
+    fn terminal_diff(&self, x: &DVector<f64>, d: &mut CostDerivatives) {
+        let u = DVector::zeros(d.lu.len());
+        finite_difference_cost(
+            &|x: &DVector<f64>, _: &DVector<f64>| self.terminal(x),
+            x,
+            &u,
+            d,
+        );
+        d.lu.fill(0.0);
+        d.luu.fill(0.0);
+        d.lux.fill(0.0);
+    }
+}
+
+/// Finite-difference gradient and Hessian of a scalar function of `(x, u)`: second differences
+/// with step `1e-4 · max(1, |z_i|)` (error `O(h²)`, about 1e-7 relative). Allocates.
+pub fn finite_difference_cost(
+    f: &dyn Fn(&DVector<f64>, &DVector<f64>) -> f64,
+    x: &DVector<f64>,
+    u: &DVector<f64>,
+    d: &mut CostDerivatives,
+) {
+    let (nx, nu) = (x.len(), u.len());
+    let n = nx + nu;
+    let mut z = DVector::zeros(n);
+    z.rows_mut(0, nx).copy_from(x);
+    z.rows_mut(nx, nu).copy_from(u);
+    let eval = |z: &DVector<f64>| f(&z.rows(0, nx).into_owned(), &z.rows(nx, nu).into_owned());
+    let f0 = eval(&z);
+    d.l = f0;
+    let hs: Vec<f64> = (0..n).map(|i| 1e-4 * z[i].abs().max(1.0)).collect();
+    let mut g = DVector::zeros(n);
+    let mut hess = DMatrix::zeros(n, n);
+    for i in 0..n {
+        let mut zp = z.clone();
+        zp[i] += hs[i];
+        let mut zm = z.clone();
+        zm[i] -= hs[i];
+        let (fp, fm) = (eval(&zp), eval(&zm));
+        g[i] = (fp - fm) / (2.0 * hs[i]);
+        hess[(i, i)] = (fp - 2.0 * f0 + fm) / (hs[i] * hs[i]);
+        for j in 0..i {
+            let mut zz = z.clone();
+            let mut acc = 0.0;
+            for (si, sj) in [(1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0)] {
+                zz.copy_from(&z);
+                zz[i] += si * hs[i];
+                zz[j] += sj * hs[j];
+                acc += si * sj * eval(&zz);
+            }
+            let h = acc / (4.0 * hs[i] * hs[j]);
+            hess[(i, j)] = h;
+            hess[(j, i)] = h;
+        }
+    }
+    d.lx.copy_from(&g.rows(0, nx));
+    d.lu.copy_from(&g.rows(nx, nu));
+    d.lxx.copy_from(&hess.view((0, 0), (nx, nx)));
+    d.luu.copy_from(&hess.view((nx, nx), (nu, nu)));
+    d.lux.copy_from(&hess.view((nx, 0), (nu, nx)));
+}
+
+/// A quadratic tracking cost: `½ (x−x*)ᵀ Q (x−x*) + ½ uᵀ R u` per step, `½ (x−x*)ᵀ Q_f (x−x*)` at
+/// the end.
+#[derive(Debug, Clone, PartialEq)]
+pub struct QuadraticCost {
+    /// The goal state `x*`.
+    pub x_goal: DVector<f64>,
+    /// State weight per step.
+    pub q: DMatrix<f64>,
+    /// Control weight per step.
+    pub r: DMatrix<f64>,
+    /// Terminal state weight.
+    pub qf: DMatrix<f64>,
+}
+
+impl Cost for QuadraticCost {
+    fn running(&self, _t: usize, x: &DVector<f64>, u: &DVector<f64>) -> f64 {
+        let e = x - &self.x_goal;
+        0.5 * e.dot(&(&self.q * &e)) + 0.5 * u.dot(&(&self.r * u))
+    }
+    fn terminal(&self, x: &DVector<f64>) -> f64 {
+        let e = x - &self.x_goal;
+        0.5 * e.dot(&(&self.qf * &e))
+    }
+    fn running_diff(&self, t: usize, x: &DVector<f64>, u: &DVector<f64>, d: &mut CostDerivatives) {
+        d.l = self.running(t, x, u);
+        let e = x - &self.x_goal;
+        d.lx.gemv(1.0, &self.q, &e, 0.0);
+        d.lu.gemv(1.0, &self.r, u, 0.0);
+        d.lxx.copy_from(&self.q);
+        d.luu.copy_from(&self.r);
+        d.lux.fill(0.0);
+    }
+    fn terminal_diff(&self, x: &DVector<f64>, d: &mut CostDerivatives) {
+        d.l = self.terminal(x);
+        let e = x - &self.x_goal;
+        d.lx.gemv(1.0, &self.qf, &e, 0.0);
+        d.lu.fill(0.0);
+        d.lxx.copy_from(&self.qf);
+        d.luu.fill(0.0);
+        d.lux.fill(0.0);
+    }
+}
+
+/// Settings of the iLQR solver.
+#[derive(Debug, Clone, PartialEq)]
+pub struct IlqrSettings {
+    /// Maximum iterations (100).
+    pub max_iterations: usize,
+    /// Converged when the relative cost improvement of an accepted step is below this (1e-9).
+    pub tolerance: f64,
+    /// Converged when `mean_t max_i |k_t,i| / (|u_t,i| + 1)` is below this (1e-6).
+    pub gradient_tolerance: f64,
+    /// Initial regularisation μ (1e-6).
+    pub mu_init: f64,
+    /// μ below this is set to 0 (1e-8).
+    pub mu_min: f64,
+    /// Give up when μ exceeds this (1e10).
+    pub mu_max: f64,
+    /// The schedule's base factor (1.6, Tassa et al.).
+    pub mu_factor: f64,
+    /// Line-search steps, tried in order (1, ½, …, 2⁻⁹).
+    pub alphas: Vec<f64>,
+    /// Accept a step when actual / expected reduction exceeds this (1e-4).
+    pub min_reduction_ratio: f64,
+    /// Hard torque limits.
+    pub action_limits: Option<ActionLimits>,
+    /// Box-QP settings.
+    pub box_qp: BoxQpSettings,
+}
+
+impl Default for IlqrSettings {
+    fn default() -> Self {
+        Self {
+            max_iterations: 100,
+            tolerance: 1e-9,
+            gradient_tolerance: 1e-6,
+            mu_init: 1e-6,
+            mu_min: 1e-8,
+            mu_max: 1e10,
+            mu_factor: 1.6,
+            alphas: (0..10).map(|i| 0.5_f64.powi(i)).collect(),
+            min_reduction_ratio: 1e-4,
+            action_limits: None,
+            box_qp: BoxQpSettings::default(),
+        }
+    }
+}
+
+impl IlqrSettings {
+    /// A builder starting from the defaults.
+    pub fn builder() -> IlqrSettingsBuilder {
+        IlqrSettingsBuilder { s: Self::default() }
+    }
+
+    /// Checks ranges.
+    pub fn validate(&self, nu: usize) -> Result<(), TrajOptError> {
+        let bad = |name: &'static str, reason: &str| {
+            Err(TrajOptError::Setting {
+                name,
+                reason: reason.into(),
+            })
+        };
+        if self.max_iterations == 0 {
+            return bad("max_iterations", "must be at least 1");
+        }
+        if !(self.mu_factor > 1.0) {
+            return bad("mu_factor", "must be > 1");
+        }
+        if !(self.mu_init >= 0.0 && self.mu_max > self.mu_init) {
+            return bad("mu_init", "need 0 ≤ mu_init < mu_max");
+        }
+        if self.alphas.is_empty() || self.alphas.iter().any(|a| !(*a > 0.0 && *a <= 1.0)) {
+            return bad("alphas", "need at least one step in (0, 1]");
+        }
+        if let Some(l) = &self.action_limits
+            && (l.lo.len() != nu
+                || l.hi.len() != nu
+                || l.lo.iter().zip(l.hi.iter()).any(|(a, b)| !(a <= b)))
+        {
+            return bad("action_limits", "need nu entries with lo ≤ hi");
+        }
+        Ok(())
+    }
+}
+
+/// Builder of [`IlqrSettings`].
+#[derive(Debug, Clone)]
+pub struct IlqrSettingsBuilder {
+    s: IlqrSettings,
+}
+
+impl IlqrSettingsBuilder {
+    /// Maximum iterations.
+    pub fn max_iterations(mut self, n: usize) -> Self {
+        self.s.max_iterations = n;
+        self
+    }
+    /// Relative cost tolerance.
+    pub fn tolerance(mut self, x: f64) -> Self {
+        self.s.tolerance = x;
+        self
+    }
+    /// Initial regularisation.
+    pub fn mu_init(mut self, x: f64) -> Self {
+        self.s.mu_init = x;
+        self
+    }
+    /// Hard torque limits.
+    pub fn action_limits(mut self, l: ActionLimits) -> Self {
+        self.s.action_limits = Some(l);
+        self
+    }
+    /// Returns the settings (validated against the control dimension by the solver).
+    pub fn build(self) -> IlqrSettings {
+        self.s
+    }
+}
+
+/// How an iLQR solve ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum IlqrStatus {
+    /// The cost stopped improving or the step vanished.
+    Converged,
+    /// The iteration limit was reached.
+    MaxIterations,
+    /// μ exceeded `mu_max` (no descent step found).
+    RegularizationLimit,
+    /// A rollout or derivative came out non-finite.
+    NonFinite,
+}
+
+/// Outcome of one iteration.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum IterationOutcome {
+    /// A step was accepted with this step length.
+    Accepted {
+        /// The line-search step.
+        alpha: f64,
+        /// The new cost.
+        cost: f64,
+    },
+    /// The backward pass failed or no step was accepted; μ was raised.
+    Rejected,
+    /// Converged (no further change).
+    Converged,
+}
+
+/// The result of a solve.
+#[derive(Debug, Clone, PartialEq)]
+pub struct IlqrReport {
+    /// How it ended.
+    pub status: IlqrStatus,
+    /// Iterations run.
+    pub iterations: usize,
+    /// Final cost.
+    pub cost: f64,
+    /// Final regularisation.
+    pub mu: f64,
+}
+
+/// The iLQR / box-DDP solver with all its buffers.
+pub struct Ilqr<'a, D: Dynamics, C: Cost> {
+    model: &'a D,
+    cost_model: &'a C,
+    settings: IlqrSettings,
+    data: D::Data,
+    nx: usize,
+    nu: usize,
+    /// Nominal states `x_0 … x_T`.
+    pub xs: Vec<DVector<f64>>,
+    /// Nominal controls `u_0 … u_{T−1}`.
+    pub us: Vec<DVector<f64>>,
+    /// Feedback gains of the last backward pass.
+    pub feedback: Vec<DMatrix<f64>>,
+    /// Feedforward steps of the last backward pass.
+    pub feedforward: Vec<DVector<f64>>,
+    fx: Vec<DMatrix<f64>>,
+    fu: Vec<DMatrix<f64>>,
+    cd: Vec<CostDerivatives>,
+    new_xs: Vec<DVector<f64>>,
+    new_us: Vec<DVector<f64>>,
+    cost: f64,
+    mu: f64,
+    dmu: f64,
+    dv: (f64, f64),
+    // backward buffers
+    vx: DVector<f64>,
+    vxx: DMatrix<f64>,
+    qx: DVector<f64>,
+    qu: DVector<f64>,
+    qxx: DMatrix<f64>,
+    quu: DMatrix<f64>,
+    qux: DMatrix<f64>,
+    vfx: DMatrix<f64>,
+    vfu: DMatrix<f64>,
+    chol: DMatrix<f64>,
+    lo: DVector<f64>,
+    hi: DVector<f64>,
+    box_ws: BoxQpWorkspace,
+    kt_quu: DMatrix<f64>,
+    col: Vec<f64>,
+    iterations: usize,
+}
+
+impl<'a, D: Dynamics, C: Cost> Ilqr<'a, D, C> {
+    /// Validates and allocates; rolls out the initial controls `us` from `x0` (clamped into the
+    /// limits).
+    pub fn new(
+        model: &'a D,
+        cost: &'a C,
+        x0: &DVector<f64>,
+        us: Vec<DVector<f64>>,
+        settings: IlqrSettings,
+    ) -> Result<Self, TrajOptError> {
+        let (nx, nu) = (model.nx(), model.nu());
+        settings.validate(nu)?;
+        check_vec(|| "x0".into(), x0, nx)?;
+        if us.is_empty() {
+            return Err(TrajOptError::Dimension {
+                what: "us".into(),
+                expected: "T ≥ 1 controls".into(),
+                got: "0".into(),
+            });
+        }
+        for (t, u) in us.iter().enumerate() {
+            check_vec(|| format!("us[{t}]"), u, nu)?;
+        }
+        let t_len = us.len();
+        let (lo, hi) = match &settings.action_limits {
+            Some(l) => (l.lo.clone(), l.hi.clone()),
+            None => (
+                DVector::from_element(nu, f64::NEG_INFINITY),
+                DVector::from_element(nu, f64::INFINITY),
+            ),
+        };
+        let mut s = Self {
+            model,
+            cost_model: cost,
+            data: model.create_data(),
+            nx,
+            nu,
+            xs: vec![x0.clone(); t_len + 1],
+            us,
+            feedback: vec![DMatrix::zeros(nu, nx); t_len],
+            feedforward: vec![DVector::zeros(nu); t_len],
+            fx: vec![DMatrix::zeros(nx, nx); t_len],
+            fu: vec![DMatrix::zeros(nx, nu); t_len],
+            cd: vec![CostDerivatives::zeros(nx, nu); t_len + 1],
+            new_xs: vec![x0.clone(); t_len + 1],
+            new_us: vec![DVector::zeros(nu); t_len],
+            cost: 0.0,
+            mu: settings.mu_init,
+            dmu: 1.0,
+            dv: (0.0, 0.0),
+            vx: DVector::zeros(nx),
+            vxx: DMatrix::zeros(nx, nx),
+            qx: DVector::zeros(nx),
+            qu: DVector::zeros(nu),
+            qxx: DMatrix::zeros(nx, nx),
+            quu: DMatrix::zeros(nu, nu),
+            qux: DMatrix::zeros(nu, nx),
+            vfx: DMatrix::zeros(nx, nx),
+            vfu: DMatrix::zeros(nx, nu),
+            chol: DMatrix::zeros(nu, nu),
+            lo,
+            hi,
+            box_ws: BoxQpWorkspace::new(nu),
+            kt_quu: DMatrix::zeros(nx, nu),
+            col: vec![0.0; nu],
+            iterations: 0,
+            settings,
+        };
+        for u in s.us.iter_mut() {
+            for i in 0..nu {
+                u[i] = u[i].clamp(s.lo[i], s.hi[i]);
+            }
+        }
+        let mut cost = 0.0;
+        for t in 0..t_len {
+            let (head, tail) = s.xs.split_at_mut(t + 1);
+            s.model.calc(&mut s.data, &head[t], &s.us[t], &mut tail[0]);
+            cost += s.cost_model.running(t, &head[t], &s.us[t]);
+        }
+        cost += s.cost_model.terminal(&s.xs[t_len]);
+        s.cost = cost;
+        Ok(s)
+    }
+
+    /// The horizon `T`.
+    pub fn horizon(&self) -> usize {
+        self.us.len()
+    }
+
+    /// The cost of the nominal trajectory.
+    pub fn cost(&self) -> f64 {
+        self.cost
+    }
+
+    /// The current regularisation μ.
+    pub fn mu(&self) -> f64 {
+        self.mu
+    }
+
+    fn increase_mu(&mut self) {
+        let f = self.settings.mu_factor;
+        self.dmu = (self.dmu * f).max(f);
+        self.mu = (self.mu * self.dmu).max(self.settings.mu_min);
+    }
+
+    fn decrease_mu(&mut self) {
+        let f = self.settings.mu_factor;
+        self.dmu = (self.dmu / f).min(1.0 / f);
+        self.mu *= self.dmu;
+        if self.mu < self.settings.mu_min {
+            self.mu = 0.0;
+        }
+    }
+
+    /// Derivatives of dynamics and cost along the nominal trajectory.
+    pub fn calc_diff(&mut self) {
+        let t_len = self.horizon();
+        for t in 0..t_len {
+            self.model.calc_diff(
+                &mut self.data,
+                &self.xs[t],
+                &self.us[t],
+                &mut self.fx[t],
+                &mut self.fu[t],
+            );
+            self.cost_model
+                .running_diff(t, &self.xs[t], &self.us[t], &mut self.cd[t]);
+        }
+        self.cost_model
+            .terminal_diff(&self.xs[t_len], &mut self.cd[t_len]);
+    }
+
+    /// The backward pass at the current μ; `false` if some `Q_uu + μI` was not positive definite.
+    pub fn backward(&mut self) -> bool {
+        let (nx, nu) = (self.nx, self.nu);
+        let t_len = self.horizon();
+        let limited = self.settings.action_limits.is_some();
+        self.vx.copy_from(&self.cd[t_len].lx);
+        self.vxx.copy_from(&self.cd[t_len].lxx);
+        self.dv = (0.0, 0.0);
+        for t in (0..t_len).rev() {
+            let (fx, fu, cd) = (&self.fx[t], &self.fu[t], &self.cd[t]);
+            self.qx.copy_from(&cd.lx);
+            self.qx.gemv_tr(1.0, fx, &self.vx, 1.0);
+            self.qu.copy_from(&cd.lu);
+            self.qu.gemv_tr(1.0, fu, &self.vx, 1.0);
+            self.vfx.gemm(1.0, &self.vxx, fx, 0.0);
+            self.vfu.gemm(1.0, &self.vxx, fu, 0.0);
+            self.qxx.copy_from(&cd.lxx);
+            self.qxx.gemm_tr(1.0, fx, &self.vfx, 1.0);
+            self.quu.copy_from(&cd.luu);
+            self.quu.gemm_tr(1.0, fu, &self.vfu, 1.0);
+            symmetrize(&mut self.quu);
+            self.qux.copy_from(&cd.lux);
+            self.qux.gemm_tr(1.0, fu, &self.vfx, 1.0);
+            for i in 0..nu {
+                self.quu[(i, i)] += self.mu;
+            }
+            let (k_fb, k_ff) = (&mut self.feedback[t], &mut self.feedforward[t]);
+            if limited {
+                let u = &self.us[t];
+                let lo = &self.lo - u;
+                let hi = &self.hi - u;
+                let status =
+                    self.box_ws
+                        .solve(&self.settings.box_qp, &self.quu, &self.qu, &lo, &hi, k_ff);
+                if !status.is_ok() {
+                    return false;
+                }
+                k_ff.copy_from(self.box_ws.x());
+                k_fb.fill(0.0);
+                let (idx, l) = self.box_ws.free_factor();
+                let nf = idx.len();
+                for j in 0..nx {
+                    for (a, &i) in idx.iter().enumerate() {
+                        self.col[a] = self.qux[(i, j)];
+                    }
+                    cholesky_solve_slice(l, nf, &mut self.col[..nf]);
+                    for (a, &i) in idx.iter().enumerate() {
+                        k_fb[(i, j)] = -self.col[a];
+                    }
+                }
+            } else {
+                self.chol.copy_from(&self.quu);
+                if !cholesky_in_place(&mut self.chol, nu) {
+                    return false;
+                }
+                k_ff.copy_from(&self.qu);
+                cholesky_solve_vector(&self.chol, nu, k_ff);
+                k_ff.neg_mut();
+                k_fb.copy_from(&self.qux);
+                cholesky_solve_columns(&self.chol, nu, k_fb);
+                k_fb.neg_mut();
+            }
+            // Remove the regularisation from the value update.
+            for i in 0..nu {
+                self.quu[(i, i)] -= self.mu;
+            }
+            self.kt_quu.gemm_tr(1.0, k_fb, &self.quu, 0.0);
+            self.dv.0 += k_ff.dot(&self.qu);
+            self.dv.1 += 0.5 * k_ff.dot(&(&self.quu * &*k_ff));
+            // V = Q_xx + Kᵀ Q_uu K + Kᵀ Q_ux + Q_uxᵀ K,  v = Q_x + Kᵀ Q_uu k + Kᵀ Q_u + Q_uxᵀ k.
+            self.vx.copy_from(&self.qx);
+            self.vx.gemv(1.0, &self.kt_quu, k_ff, 1.0);
+            self.vx.gemv_tr(1.0, k_fb, &self.qu, 1.0);
+            self.vx.gemv_tr(1.0, &self.qux, k_ff, 1.0);
+            self.vxx.copy_from(&self.qxx);
+            self.vxx.gemm(1.0, &self.kt_quu, k_fb, 1.0);
+            self.vxx.gemm_tr(1.0, k_fb, &self.qux, 1.0);
+            self.vxx.gemm_tr(1.0, &self.qux, k_fb, 1.0);
+            symmetrize(&mut self.vxx);
+        }
+        true
+    }
+
+    /// Closed-loop rollout at step `alpha` into the candidate buffers; returns its cost.
+    fn rollout(&mut self, alpha: f64) -> f64 {
+        let t_len = self.horizon();
+        let nu = self.nu;
+        let mut cost = 0.0;
+        self.new_xs[0].copy_from(&self.xs[0]);
+        for t in 0..t_len {
+            let u = &mut self.new_us[t];
+            u.copy_from(&self.us[t]);
+            u.axpy(alpha, &self.feedforward[t], 1.0);
+            let dx = &self.new_xs[t] - &self.xs[t];
+            u.gemv(1.0, &self.feedback[t], &dx, 1.0);
+            for i in 0..nu {
+                u[i] = u[i].clamp(self.lo[i], self.hi[i]);
+            }
+            let (head, tail) = self.new_xs.split_at_mut(t + 1);
+            self.model.calc(&mut self.data, &head[t], u, &mut tail[0]);
+            cost += self.cost_model.running(t, &head[t], u);
+        }
+        cost + self.cost_model.terminal(&self.new_xs[t_len])
+    }
+
+    /// One iteration: derivatives, backward pass (raising μ until it succeeds or passes
+    /// `mu_max`), and the line search.
+    pub fn iterate(&mut self) -> Result<IterationOutcome, IlqrStatus> {
+        self.iterations += 1;
+        self.calc_diff();
+        loop {
+            if self.backward() {
+                break;
+            }
+            self.increase_mu();
+            if self.mu > self.settings.mu_max {
+                return Err(IlqrStatus::RegularizationLimit);
+            }
+        }
+        // Gradient test (Tassa): a vanishing feedforward means a stationary point.
+        let t_len = self.horizon();
+        let g: f64 = (0..t_len)
+            .map(|t| {
+                (0..self.nu)
+                    .map(|i| self.feedforward[t][i].abs() / (self.us[t][i].abs() + 1.0))
+                    .fold(0.0, f64::max)
+            })
+            .sum::<f64>()
+            / t_len as f64;
+        if g < self.settings.gradient_tolerance {
+            self.decrease_mu();
+            return Ok(IterationOutcome::Converged);
+        }
+        let alphas = self.settings.alphas.clone();
+        for alpha in alphas {
+            let new_cost = self.rollout(alpha);
+            if !new_cost.is_finite() {
+                continue;
+            }
+            let expected = -alpha * (self.dv.0 + alpha * self.dv.1);
+            let actual = self.cost - new_cost;
+            let accept = if expected > 0.0 {
+                actual / expected > self.settings.min_reduction_ratio
+            } else {
+                actual > 0.0
+            };
+            if accept {
+                std::mem::swap(&mut self.xs, &mut self.new_xs);
+                std::mem::swap(&mut self.us, &mut self.new_us);
+                let old = self.cost;
+                self.cost = new_cost;
+                self.decrease_mu();
+                if actual < self.settings.tolerance * old.abs().max(1e-12) {
+                    return Ok(IterationOutcome::Converged);
+                }
+                return Ok(IterationOutcome::Accepted {
+                    alpha,
+                    cost: new_cost,
+                });
+            }
+        }
+        self.increase_mu();
+        if self.mu > self.settings.mu_max {
+            return Err(IlqrStatus::RegularizationLimit);
+        }
+        Ok(IterationOutcome::Rejected)
+    }
+
+    /// Iterates until convergence, the iteration limit or a failure.
+    pub fn solve(&mut self) -> IlqrReport {
+        if !self.cost.is_finite() {
+            return self.report(IlqrStatus::NonFinite);
+        }
+        for _ in 0..self.settings.max_iterations {
+            match self.iterate() {
+                Ok(IterationOutcome::Converged) => return self.report(IlqrStatus::Converged),
+                Ok(_) => {}
+                Err(status) => return self.report(status),
+            }
+        }
+        self.report(IlqrStatus::MaxIterations)
+    }
+
+    fn report(&self, status: IlqrStatus) -> IlqrReport {
+        IlqrReport {
+            status,
+            iterations: self.iterations,
+            cost: self.cost,
+            mu: self.mu,
+        }
+    }
+
+    /// The model.
+    pub fn model(&self) -> &D {
+        self.model
+    }
+
+    /// The cost.
+    pub fn cost_model(&self) -> &C {
+        self.cost_model
+    }
+
+    /// Linearisation `f_x`, `f_u` along the nominal trajectory (valid after [`calc_diff`](Self::calc_diff)).
+    pub fn jacobians(&self) -> (&[DMatrix<f64>], &[DMatrix<f64>]) {
+        (&self.fx, &self.fu)
+    }
+
+    /// Cost derivatives along the nominal trajectory (valid after [`calc_diff`](Self::calc_diff)).
+    pub fn cost_derivatives(&self) -> &[CostDerivatives] {
+        &self.cd
+    }
+
+    /// Replaces the nominal controls and rolls them out open loop (clamped into the limits).
+    pub fn set_controls(&mut self, us: &[DVector<f64>]) -> f64 {
+        let t_len = self.horizon();
+        let mut cost = 0.0;
+        for t in 0..t_len {
+            for i in 0..self.nu {
+                self.us[t][i] = us[t][i].clamp(self.lo[i], self.hi[i]);
+            }
+            let (head, tail) = self.xs.split_at_mut(t + 1);
+            self.model
+                .calc(&mut self.data, &head[t], &self.us[t], &mut tail[0]);
+            cost += self.cost_model.running(t, &head[t], &self.us[t]);
+        }
+        cost += self.cost_model.terminal(&self.xs[t_len]);
+        self.cost = cost;
+        cost
+    }
+
+    /// The settings.
+    pub fn settings(&self) -> &IlqrSettings {
+        &self.settings
+    }
+
+    /// Rolls out controls open loop from the nominal `x_0` without changing the solver; returns
+    /// the states and the cost.
+    pub fn simulate(&mut self, us: &[DVector<f64>]) -> (Vec<DVector<f64>>, f64) {
+        let t_len = us.len();
+        let mut xs = vec![self.xs[0].clone(); t_len + 1];
+        let mut cost = 0.0;
+        for t in 0..t_len {
+            let (head, tail) = xs.split_at_mut(t + 1);
+            self.model
+                .calc(&mut self.data, &head[t], &us[t], &mut tail[0]);
+            cost += self.cost_model.running(t, &head[t], &us[t]);
+        }
+        cost += self.cost_model.terminal(&xs[t_len]);
+        (xs, cost)
+    }
+}

@@ -30,6 +30,7 @@ pub mod lg_update;
 pub mod linalg;
 pub mod lqr;
 pub mod models;
+pub mod testing;
 
 /// Malformed input to a trajectory optimiser (wrong dimensions, non-finite values, bad settings).
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
