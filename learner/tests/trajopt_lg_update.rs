@@ -1,0 +1,229 @@
+//! The KL-constrained linear-Gaussian update: KL identities, the η search, PD repair, torque
+//! limits, the Laplace estimate and the step-size rule.
+
+use learner::traj_opt::kl::traj_kl;
+use learner::traj_opt::lg_update::{
+    ActionLimits, LgUpdate, LgUpdateSettings, LgUpdateStatus, StepSizeRule, estimate_cost,
+    forward_pass,
+};
+use learner::traj_opt::testing::{SplitMix64, random_lg_problem};
+use nalgebra::{DMatrix, DVector};
+
+#[test]
+fn kl_of_a_controller_with_itself_is_zero() {
+    let (prev, info) = random_lg_problem(5, 2, 20, 1);
+    let dist = forward_pass(&prev, &info);
+    let kl = traj_kl(&prev, &prev, &dist);
+    assert!(kl.abs() < 1e-12, "{kl}");
+}
+
+#[test]
+fn kl_matches_the_expected_conditional_gaussian_kl() {
+    // Independent formula: E_x KL(N(Kx+k, S) ‖ N(K̄x+k̄, S̄)) =
+    // ½ [tr(S̄⁻¹S) − m + log det S̄ − log det S + E_x (Δᵀ S̄⁻¹ Δ)],  Δ = (K−K̄)x + (k−k̄).
+    let (prev, info) = random_lg_problem(4, 2, 15, 2);
+    let mut solver = LgUpdate::new(&prev, &info, LgUpdateSettings::default()).unwrap();
+    let report = solver.solve_at(0.5);
+    let new = &report.controller;
+    let dist = &report.distribution;
+    let (nx, nu) = (4, 2);
+    let mut total = 0.0;
+    for t in 0..15 {
+        let (s, sb) = (&new.pol_covar[t], &prev.pol_covar[t]);
+        let pb = sb.clone().try_inverse().unwrap();
+        let dk = &new.feedback[t] - &prev.feedback[t];
+        let dkk = &new.feedforward[t] - &prev.feedforward[t];
+        let mx = dist.mu[t].rows(0, nx).into_owned();
+        let sxx = dist.sigma[t].view((0, 0), (nx, nx)).into_owned();
+        let dm = &dk * &mx + &dkk;
+        let e_quad = dm.dot(&(&pb * &dm)) + (dk.transpose() * &pb * &dk).component_mul(&sxx).sum();
+        let kl = 0.5
+            * ((&pb * s).trace() - nu as f64 + sb.determinant().ln() - s.determinant().ln()
+                + e_quad);
+        total += kl.max(0.0);
+    }
+    // Two algebraically equal forms; rounding only (1e-10 relative, gps_algorithm.md 7.2).
+    assert!(
+        (report.kl - total).abs() < 1e-10 * total.max(1.0),
+        "{} vs {total}",
+        report.kl
+    );
+}
+
+#[test]
+fn eta_search_converges_inside_the_kl_band_on_random_problems() {
+    for seed in 0..5 {
+        let (prev, info) = random_lg_problem(6, 2, 30, seed);
+        let settings = LgUpdateSettings::builder().kl_step(0.2).build().unwrap();
+        let mut solver = LgUpdate::new(&prev, &info, settings).unwrap();
+        let r = solver.solve(1.0);
+        assert_eq!(
+            r.status,
+            LgUpdateStatus::Converged,
+            "seed {seed}: {:?}",
+            r.eta_history
+        );
+        assert!((r.kl - r.epsilon).abs() < 0.1 * r.epsilon);
+        assert!(
+            (r.expected_cost - estimate_cost(&r.controller, &info)).abs()
+                < 1e-9 * r.expected_cost.abs().max(1.0)
+        );
+    }
+}
+
+#[test]
+fn larger_eta_gives_a_smaller_kl() {
+    let (prev, info) = random_lg_problem(5, 2, 20, 3);
+    let mut solver = LgUpdate::new(&prev, &info, LgUpdateSettings::default()).unwrap();
+    let kls: Vec<f64> = [0.01, 0.1, 1.0, 10.0, 100.0]
+        .iter()
+        .map(|&e| solver.solve_at(e).kl)
+        .collect();
+    assert!(kls.windows(2).all(|w| w[1] < w[0]), "{kls:?}");
+}
+
+#[test]
+fn non_pd_quu_is_repaired_by_raising_eta_as_gps_does() {
+    let (prev, mut info) = random_lg_problem(3, 1, 10, 4);
+    // Last step: Q_uu = C_uu/η + P̄ = −1/η + 2 (prev Σ = 0.5), PD only for η > 0.5.
+    info.cost.cm[9][(3, 3)] = -1.0;
+    let mut solver = LgUpdate::new(&prev, &info, LgUpdateSettings::default()).unwrap();
+    let r = solver.solve_at(0.1);
+    assert_eq!(r.status, LgUpdateStatus::Solved);
+    // gps_algorithm.md 2.3: the tries are η0 + 1e-4·2^j; the first PD one is j = 12.
+    assert_eq!(r.eta, 0.1 + 1e-4 * 4096.0);
+    assert_eq!(r.backward_passes, 14);
+}
+
+#[test]
+fn impossible_pd_repair_gives_a_typed_status() {
+    let (mut prev, info) = random_lg_problem(3, 1, 10, 5);
+    // An indefinite anchor precision: Q_uu → P̄ as η grows, so no η helps.
+    prev.inv_pol_covar[4] = -DMatrix::identity(1, 1);
+    let mut solver = LgUpdate::new(&prev, &info, LgUpdateSettings::default()).unwrap();
+    let r = solver.solve(1.0);
+    assert_eq!(r.status, LgUpdateStatus::NotPositiveDefinite { t: 4 });
+    assert!(!r.status.is_ok());
+}
+
+#[test]
+fn torque_limits_hold_for_the_mean_action_along_the_predicted_trajectory() {
+    let (prev, info) = random_lg_problem(6, 2, 40, 6);
+    let mut free = LgUpdate::new(&prev, &info, LgUpdateSettings::default()).unwrap();
+    let unconstrained = free.solve(1.0);
+    let peak = unconstrained
+        .distribution
+        .mu
+        .iter()
+        .map(|m| m.rows(6, 2).amax())
+        .fold(0.0, f64::max);
+    let bound = 0.5 * peak;
+    let limits = ActionLimits::symmetric(&DVector::from_element(2, bound));
+    let settings = LgUpdateSettings::builder()
+        .action_limits(limits)
+        .build()
+        .unwrap();
+    let mut solver = LgUpdate::new(&prev, &info, settings).unwrap();
+    let r = solver.solve(1.0);
+    assert!(r.status.is_ok(), "{:?}", r.status);
+    for (t, mu) in r.distribution.mu.iter().enumerate() {
+        for i in 0..2 {
+            assert!(
+                mu[6 + i].abs() <= bound + 1e-12,
+                "t {t}: u{i} = {} > {bound}",
+                mu[6 + i]
+            );
+        }
+    }
+    // The forward pass agrees with the controller that is returned.
+    let again = forward_pass(&r.controller, &info);
+    let err = again
+        .mu
+        .iter()
+        .zip(&r.distribution.mu)
+        .map(|(a, b)| (a - b).amax())
+        .fold(0.0, f64::max);
+    assert!(err < 1e-12);
+}
+
+#[test]
+fn laplace_estimate_agrees_with_monte_carlo() {
+    let (prev, info) = random_lg_problem(3, 1, 8, 7);
+    let laplace = estimate_cost(&prev, &info);
+    let mut r = SplitMix64::new(99);
+    let mut gauss = || {
+        // Box–Muller.
+        let (u1, u2) = (r.uniform(1e-12, 1.0), r.uniform(0.0, 1.0));
+        (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+    };
+    let n = 20_000;
+    let l0 = info.x0sigma.clone().cholesky().unwrap().l();
+    let mut total = 0.0;
+    for _ in 0..n {
+        let e0 = DVector::from_fn(3, |_, _| gauss());
+        let mut x = &info.x0mu + &l0 * e0;
+        for t in 0..8 {
+            let eu = DVector::from_fn(1, |_, _| gauss());
+            let u = &prev.feedback[t] * &x
+                + &prev.feedforward[t]
+                + prev.chol_pol_covar[t].transpose() * eu;
+            let mut y = DVector::zeros(4);
+            y.rows_mut(0, 3).copy_from(&x);
+            y.rows_mut(3, 1).copy_from(&u);
+            total +=
+                info.cost.cc[t] + info.cost.cv[t].dot(&y) + 0.5 * y.dot(&(&info.cost.cm[t] * &y));
+            let ld = info.dynamics.dyn_covar[t].clone().cholesky().unwrap().l();
+            let ex = DVector::from_fn(3, |_, _| gauss());
+            x = &info.dynamics.fm[t] * &y + &info.dynamics.fv[t] + ld * ex;
+        }
+    }
+    let mc = total / n as f64;
+    // Exact for linear-Gaussian systems; 2% covers the Monte-Carlo error at 20k samples.
+    assert!(
+        (mc - laplace).abs() < 0.02 * laplace.abs(),
+        "mc {mc} vs laplace {laplace}"
+    );
+}
+
+#[test]
+fn step_size_rule_follows_the_gps_formula() {
+    let rule = StepSizeRule::default();
+    // Predicted = actual improvement: 10 / (2·1e-4) clipped to 5.
+    assert_eq!(rule.adjust(1.0, 100.0, 90.0, 90.0), 5.0);
+    // Actual improvement half the predicted: 10 / (2·5) = 1.
+    assert_eq!(rule.adjust(2.0, 100.0, 90.0, 95.0), 2.0);
+    // Actual got worse: 10 / (2·20) = 0.25.
+    assert_eq!(rule.adjust(1.0, 100.0, 90.0, 110.0), 0.25);
+    // Clipped to [min_step_mult, max_step_mult] = [0.01, 10].
+    assert_eq!(rule.adjust(4.0, 100.0, 90.0, 90.0), 10.0);
+    assert_eq!(rule.adjust(0.05, 100.0, 110.0, 90.0), 0.01);
+}
+
+#[test]
+fn same_inputs_give_bit_identical_updates() {
+    let (prev, info) = random_lg_problem(5, 2, 20, 8);
+    let a = LgUpdate::new(&prev, &info, LgUpdateSettings::default())
+        .unwrap()
+        .solve(1.0);
+    let b = LgUpdate::new(&prev, &info, LgUpdateSettings::default())
+        .unwrap()
+        .solve(1.0);
+    assert_eq!(a, b);
+}
+
+#[test]
+fn settings_builder_rejects_out_of_range_values() {
+    assert!(LgUpdateSettings::builder().kl_step(-1.0).build().is_err());
+    assert!(
+        LgUpdateSettings::builder()
+            .eta_bracket(1.0, 0.5)
+            .build()
+            .is_err()
+    );
+    assert!(
+        LgUpdateSettings::builder()
+            .max_iterations(0)
+            .build()
+            .is_err()
+    );
+}
