@@ -304,7 +304,7 @@ impl IlqrSettings {
         if self.max_iterations == 0 {
             return bad("max_iterations", "must be at least 1");
         }
-        if !(self.mu_factor > 1.0) {
+        if self.mu_factor <= 1.0 || self.mu_factor.is_nan() {
             return bad("mu_factor", "must be > 1");
         }
         if !(self.mu_init >= 0.0 && self.mu_max > self.mu_init) {
@@ -316,7 +316,10 @@ impl IlqrSettings {
         if let Some(l) = &self.action_limits
             && (l.lo.len() != nu
                 || l.hi.len() != nu
-                || l.lo.iter().zip(l.hi.iter()).any(|(a, b)| !(a <= b)))
+                || l.lo
+                    .iter()
+                    .zip(l.hi.iter())
+                    .any(|(a, b)| a > b || a.is_nan() || b.is_nan()))
         {
             return bad("action_limits", "need nu entries with lo ≤ hi");
         }

@@ -22,6 +22,9 @@
 //! buffers. Solvers return a report with a status when the numerics ran but failed, and
 //! [`TrajOptError`] only for malformed input.
 
+// Index loops mirror the maths (sums over i, j, k) in the small dense kernels.
+#![allow(clippy::needless_range_loop)]
+
 pub mod box_qp;
 pub mod constrained;
 pub mod ilqr;
