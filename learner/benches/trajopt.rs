@@ -1,8 +1,12 @@
 //! Benchmarks of the trajectory optimisers (issue 3), T = 100.
 //!
 //! Run: `cargo bench -p learner --bench trajopt`.
+//!
+//! Times are **thread CPU time** (`CLOCK_THREAD_CPUTIME_ID`), not wall time: the development
+//! machine is shared by several builds, and CPU time is what the solver costs. Set
+//! `TRAJOPT_BENCH_WALL=1` to measure wall time instead.
 
-use criterion::{BatchSize, Criterion, criterion_group, criterion_main};
+use criterion::{BatchSize, Criterion};
 use learner::traj_opt::ilqr::{Ilqr, IlqrSettings, QuadraticCost};
 use learner::traj_opt::lg_update::{ActionLimits, LgUpdate, LgUpdateSettings};
 use learner::traj_opt::lqr::{self, LqrProblem, LqrSolution, LqrWorkspace};
@@ -26,7 +30,7 @@ fn lq_problem(nx: usize, nu: usize) -> LqrProblem {
     }
 }
 
-fn bench_lqr_backward(c: &mut Criterion) {
+fn bench_lqr_backward<M: criterion::measurement::Measurement + 'static>(c: &mut Criterion<M>) {
     for (nx, nu) in [(12, 6), (32, 8)] {
         let p = lq_problem(nx, nu);
         let mut ws = LqrWorkspace::new(nx, nu);
@@ -37,7 +41,7 @@ fn bench_lqr_backward(c: &mut Criterion) {
     }
 }
 
-fn bench_kl_update(c: &mut Criterion) {
+fn bench_kl_update<M: criterion::measurement::Measurement + 'static>(c: &mut Criterion<M>) {
     let (prev, info) = random_lg_problem(26, 6, T, 7);
     // Report how many passes the search takes on this problem.
     let r = LgUpdate::new(&prev, &info, LgUpdateSettings::default())
@@ -72,7 +76,7 @@ fn bench_kl_update(c: &mut Criterion) {
     });
 }
 
-fn bench_ilqr(c: &mut Criterion) {
+fn bench_ilqr<M: criterion::measurement::Measurement + 'static>(c: &mut Criterion<M>) {
     let model = TwoLinkArmModel {
         dt: 0.02,
         ..TwoLinkArmModel::default()
@@ -105,5 +109,91 @@ fn bench_ilqr(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, bench_lqr_backward, bench_kl_update, bench_ilqr);
-criterion_main!(benches);
+/// Thread CPU time as a criterion measurement.
+struct ThreadCpuTime;
+
+fn thread_cpu_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec; the clock id is a constant libc supports.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    if rc != 0 {
+        return 0;
+    }
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+struct NanosFormatter;
+
+impl criterion::measurement::ValueFormatter for NanosFormatter {
+    fn scale_values(&self, typical: f64, values: &mut [f64]) -> &'static str {
+        let (factor, unit) = if typical < 1e3 {
+            (1.0, "ns")
+        } else if typical < 1e6 {
+            (1e-3, "µs")
+        } else if typical < 1e9 {
+            (1e-6, "ms")
+        } else {
+            (1e-9, "s")
+        };
+        values.iter_mut().for_each(|v| *v *= factor);
+        unit
+    }
+    fn scale_throughputs(
+        &self,
+        _typical: f64,
+        _t: &criterion::Throughput,
+        values: &mut [f64],
+    ) -> &'static str {
+        values.iter_mut().for_each(|v| *v = 1e9 / *v);
+        "elem/s"
+    }
+    fn scale_for_machines(&self, _values: &mut [f64]) -> &'static str {
+        "ns"
+    }
+}
+
+impl criterion::measurement::Measurement for ThreadCpuTime {
+    type Intermediate = u64;
+    type Value = u64;
+    fn start(&self) -> u64 {
+        thread_cpu_ns()
+    }
+    fn end(&self, i: u64) -> u64 {
+        thread_cpu_ns().saturating_sub(i)
+    }
+    fn add(&self, a: &u64, b: &u64) -> u64 {
+        a + b
+    }
+    fn zero(&self) -> u64 {
+        0
+    }
+    fn to_f64(&self, v: &u64) -> f64 {
+        *v as f64
+    }
+    fn formatter(&self) -> &dyn criterion::measurement::ValueFormatter {
+        &NanosFormatter
+    }
+}
+
+fn main() {
+    if std::env::var_os("TRAJOPT_BENCH_WALL").is_some() {
+        let mut c = Criterion::default().configure_from_args();
+        run_all(&mut c);
+        c.final_summary();
+    } else {
+        let mut c = Criterion::default()
+            .with_measurement(ThreadCpuTime)
+            .configure_from_args();
+        run_all(&mut c);
+        c.final_summary();
+    }
+}
+
+fn run_all<M: criterion::measurement::Measurement + 'static>(c: &mut Criterion<M>) {
+    bench_lqr_backward(c);
+    bench_kl_update(c);
+    bench_ilqr(c);
+}

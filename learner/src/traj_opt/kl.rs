@@ -10,6 +10,7 @@
 
 use nalgebra::{DMatrix, DVector};
 
+use super::kernels::gemm_acc;
 use super::lg_update::{LinearGaussianController, TrajDistribution};
 
 /// Buffers for the KL evaluation, allocated once per problem size.
@@ -20,6 +21,8 @@ pub struct KlWorkspace {
     a_sigma_at: DMatrix<f64>,
     r: DVector<f64>,
     pr: DVector<f64>,
+    neg_k: DMatrix<f64>,
+    neg_kt: DMatrix<f64>,
 }
 
 impl KlWorkspace {
@@ -32,6 +35,8 @@ impl KlWorkspace {
             a_sigma_at: DMatrix::zeros(nu, nu),
             r: DVector::zeros(nu),
             pr: DVector::zeros(nu),
+            neg_k: DMatrix::zeros(nu, nx),
+            neg_kt: DMatrix::zeros(nx, nu),
         }
     }
 
@@ -45,22 +50,40 @@ impl KlWorkspace {
     ) -> f64 {
         let nu = c.feedforward[t].len();
         let nx = c.feedback[t].ncols();
+        let n = nx + nu;
+        let kf = c.feedback[t].as_slice();
+        let sig = sigma.as_slice();
+        // A Σ with A = [−K, I]: (AΣ)[:, j] = Σ[nx.., j] − K Σ[0..nx, j].
+        let asg = self.a_sigma.as_mut_slice();
+        for j in 0..n {
+            asg[j * nu..(j + 1) * nu].copy_from_slice(&sig[j * n + nx..(j + 1) * n]);
+        }
+        let nk = self.neg_k.as_mut_slice();
+        for (d, s) in nk.iter_mut().zip(kf) {
+            *d = -s;
+        }
+        gemm_acc(false, nu, n, nx, nk, nu, sig, n, asg, nu);
+        // A Σ Aᵀ = (AΣ)[:, nx..] − (AΣ)[:, ..nx] Kᵀ.
+        let asa = self.a_sigma_at.as_mut_slice();
+        for j in 0..nu {
+            asa[j * nu..(j + 1) * nu].copy_from_slice(&asg[(nx + j) * nu..(nx + j + 1) * nu]);
+        }
+        let nkt = self.neg_kt.as_mut_slice();
+        for a in 0..nu {
+            for l in 0..nx {
+                nkt[a * nx + l] = nk[l * nu + a];
+            }
+        }
+        gemm_acc(false, nu, nu, nx, asg, nu, nkt, nx, asa, nu);
         self.a.view_mut((0, 0), (nu, nx)).copy_from(&c.feedback[t]);
         self.a.view_mut((0, 0), (nu, nx)).neg_mut();
         self.a.view_mut((0, nx), (nu, nu)).fill_with_identity();
-        self.a_sigma.gemm(1.0, &self.a, sigma, 0.0);
-        let n = nx + nu;
-        for j in 0..nu {
-            for i in 0..nu {
-                let mut s = 0.0;
-                for l in 0..n {
-                    s += self.a_sigma[(i, l)] * self.a[(j, l)];
-                }
-                self.a_sigma_at[(i, j)] = s;
-            }
-        }
         let p = &c.inv_pol_covar[t];
-        let trace = p.component_mul(&self.a_sigma_at).sum();
+        let trace: f64 = p
+            .iter()
+            .zip(self.a_sigma_at.iter())
+            .map(|(x, y)| x * y)
+            .sum();
         self.r.copy_from(&c.feedforward[t]);
         self.r.gemv(1.0, &self.a, mu, -1.0);
         self.pr.gemv(1.0, p, &self.r, 0.0);

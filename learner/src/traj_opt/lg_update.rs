@@ -18,6 +18,7 @@
 use nalgebra::{DMatrix, DVector};
 
 use super::box_qp::{BoxQpSettings, BoxQpWorkspace};
+use super::kernels::gemm_acc;
 use super::kl::KlWorkspace;
 use super::linalg::{
     cholesky_in_place, cholesky_solve_columns, is_psd, log_det_from_cholesky, symmetrize,
@@ -490,8 +491,6 @@ pub struct LgUpdate<'a> {
     m_bar: Vec<DMatrix<f64>>,
     v_bar: Vec<DVector<f64>>,
     lqr: LqrWorkspace,
-    cm_aug: DMatrix<f64>,
-    cv_aug: DVector<f64>,
     quu: DMatrix<f64>,
     qu_eff: DVector<f64>,
     lo: DVector<f64>,
@@ -574,8 +573,6 @@ impl<'a> LgUpdate<'a> {
             m_bar,
             v_bar,
             lqr: LqrWorkspace::new(nx, nu),
-            cm_aug: DMatrix::zeros(n, n),
-            cv_aug: DVector::zeros(n),
             quu: DMatrix::zeros(nu, nu),
             qu_eff: DVector::zeros(nu),
             lo,
@@ -620,24 +617,21 @@ impl<'a> LgUpdate<'a> {
         let limited = self.settings.action_limits.is_some() && self.nominal.is_some();
         self.lqr.reset_value();
         for t in (0..t_len).rev() {
-            self.cm_aug.copy_from(&self.info.cost.cm[t]);
-            self.cm_aug.unscale_mut(eta);
-            self.cm_aug += &self.m_bar[t];
-            self.cv_aug.copy_from(&self.info.cost.cv[t]);
-            self.cv_aug.unscale_mut(eta);
-            self.cv_aug += &self.v_bar[t];
             let dynamics =
                 (t + 1 < t_len).then(|| (&self.info.dynamics.fm[t], &self.info.dynamics.fv[t]));
-            self.lqr.q_function(&self.cm_aug, &self.cv_aug, dynamics);
+            self.lqr.q_function_aug(
+                &self.info.cost.cm[t],
+                &self.info.cost.cv[t],
+                Some((eta, &self.m_bar[t], &self.v_bar[t])),
+                dynamics,
+            );
             if !self.lqr.factor_quu() {
                 return Err(PassFail::Quu(t));
             }
             // Σ = Q_uu⁻¹, its upper factor, and Σ⁻¹ = Q_uu.
             out.inv_pol_covar[t].copy_from(&self.lqr.q.view((nx, nx), (nu, nu)));
             let sigma = &mut out.pol_covar[t];
-            sigma.fill_with_identity();
-            cholesky_solve_columns(&self.lqr.quu_chol, nu, sigma);
-            symmetrize(sigma);
+            sigma.copy_from(&self.lqr.quu_inv);
             let chol = &mut out.chol_pol_covar[t];
             chol.copy_from(sigma);
             if !cholesky_in_place(chol, nu) {
@@ -672,8 +666,7 @@ impl<'a> LgUpdate<'a> {
         self.qu_eff.copy_from(&self.lqr.qv.rows(nx, nu));
         self.qu_eff.gemv(1.0, &q.view((nx, 0), (nu, nx)), xbar, 1.0);
         // Start from the unconstrained mean action.
-        let mut u0 = self.qu_eff.clone();
-        super::linalg::cholesky_solve_vector(&self.lqr.quu_chol, nu, &mut u0);
+        let mut u0 = &self.lqr.quu_inv * &self.qu_eff;
         u0.neg_mut();
         let _ = self.box_ws.solve(
             &self.settings.box_qp,
@@ -943,26 +936,6 @@ impl<'a> LgUpdate<'a> {
     }
 }
 
-/// `out += a bᵀ` for a view `out` (no temporaries).
-fn add_a_bt<S>(
-    out: &mut nalgebra::Matrix<f64, nalgebra::Dyn, nalgebra::Dyn, S>,
-    a: &DMatrix<f64>,
-    b: &DMatrix<f64>,
-) where
-    S: nalgebra::StorageMut<f64, nalgebra::Dyn, nalgebra::Dyn>,
-{
-    let inner = a.ncols();
-    for j in 0..out.ncols() {
-        for i in 0..out.nrows() {
-            let mut s = 0.0;
-            for l in 0..inner {
-                s += a[(i, l)] * b[(j, l)];
-            }
-            out[(i, j)] += s;
-        }
-    }
-}
-
 fn forward_impl(
     info: &TrajInfo,
     c: &mut LinearGaussianController,
@@ -975,6 +948,8 @@ fn forward_impl(
     let nx = info.x0mu.len();
     let nu = c.nu();
     let mut projected = 0;
+    let mut kt = DMatrix::zeros(nx, nu);
+    let mut ft = DMatrix::zeros(nx + nu, nx);
     dist.mu[0].rows_mut(0, nx).copy_from(&info.x0mu);
     dist.sigma[0]
         .view_mut((0, 0), (nx, nx))
@@ -1004,19 +979,44 @@ fn forward_impl(
         if out {
             projected += 1;
         }
-        // Σ_ux = K Σ_xx, Σ_uu = K Σ_xx Kᵀ + Σ_pol.
-        let sigma = &mut dist.sigma[t];
-        let k = &c.feedback[t];
-        ks.gemm(1.0, k, &sigma.view((0, 0), (nx, nx)), 0.0);
-        sigma.view_mut((nx, 0), (nu, nx)).copy_from(ks);
-        for i in 0..nx {
-            for j in 0..nu {
-                sigma[(i, nx + j)] = ks[(j, i)];
+        // Σ_ux = K Σ_xx, Σ_uu = K Σ_xx Kᵀ + Σ_pol (Σ_xx symmetric).
+        let n = nx + nu;
+        let kf = c.feedback[t].as_slice();
+        {
+            let sig = dist.sigma[t].as_mut_slice();
+            let ksl = ks.as_mut_slice();
+            ksl.fill(0.0);
+            gemm_acc(false, nu, nx, nx, kf, nu, sig, n, ksl, nu);
+            for j in 0..nx {
+                for a in 0..nu {
+                    let x = ksl[j * nu + a];
+                    sig[j * n + nx + a] = x;
+                    sig[(nx + a) * n + j] = x;
+                }
             }
+            let kts = kt.as_mut_slice();
+            for a in 0..nu {
+                for j in 0..nx {
+                    kts[a * nx + j] = kf[j * nu + a];
+                }
+            }
+            let pc = c.pol_covar[t].as_slice();
+            for j in 0..nu {
+                sig[(nx + j) * n + nx..(nx + j) * n + n].copy_from_slice(&pc[j * nu..(j + 1) * nu]);
+            }
+            gemm_acc(
+                false,
+                nu,
+                nu,
+                nx,
+                ksl,
+                nu,
+                kts,
+                nx,
+                &mut sig[nx * n + nx..],
+                n,
+            );
         }
-        let mut suu = sigma.view_mut((nx, nx), (nu, nu));
-        suu.copy_from(&c.pol_covar[t]);
-        add_a_bt(&mut suu, ks, k);
         if t + 1 < t_len {
             let fm = &info.dynamics.fm[t];
             let (head, tail) = dist.mu.split_at_mut(t + 1);
@@ -1024,10 +1024,29 @@ fn forward_impl(
             next_mu.copy_from(&info.dynamics.fv[t]);
             next_mu.gemv(1.0, fm, &head[t], 1.0);
             let (sh, st) = dist.sigma.split_at_mut(t + 1);
-            fs.gemm(1.0, fm, &sh[t], 0.0);
-            let mut sxx = st[0].view_mut((0, 0), (nx, nx));
-            sxx.copy_from(&info.dynamics.dyn_covar[t]);
-            add_a_bt(&mut sxx, fs, fm);
+            // F Σ_t, then Σ_{t+1,xx} = (F Σ_t) Fᵀ + D (upper triangle, mirrored).
+            let f = fm.as_slice();
+            let sig = sh[t].as_slice();
+            let fsl = fs.as_mut_slice();
+            fsl.fill(0.0);
+            gemm_acc(false, nx, n, n, f, nx, sig, n, fsl, nx);
+            let fts = ft.as_mut_slice();
+            for k in 0..nx {
+                for i in 0..n {
+                    fts[k * n + i] = f[i * nx + k];
+                }
+            }
+            let next = st[0].as_mut_slice();
+            let d = info.dynamics.dyn_covar[t].as_slice();
+            for j in 0..nx {
+                next[j * n..j * n + j + 1].copy_from_slice(&d[j * nx..j * nx + j + 1]);
+            }
+            gemm_acc(true, nx, nx, n, fsl, nx, fts, n, next, n);
+            for j in 0..nx {
+                for i in (j + 1)..nx {
+                    next[j * n + i] = next[i * n + j];
+                }
+            }
         }
     }
     projected
@@ -1061,7 +1080,11 @@ pub fn laplace_cost(cost: &CostExpansion, dist: &TrajDistribution) -> f64 {
     for t in 0..cost.cm.len() {
         let (cm, mu) = (&cost.cm[t], &dist.mu[t]);
         total += cost.cc[t]
-            + 0.5 * cm.component_mul(&dist.sigma[t]).sum()
+            + 0.5
+                * cm.iter()
+                    .zip(dist.sigma[t].iter())
+                    .map(|(a, b)| a * b)
+                    .sum::<f64>()
             + 0.5 * mu.dot(&(cm * mu))
             + mu.dot(&cost.cv[t]);
     }

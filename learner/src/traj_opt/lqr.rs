@@ -13,7 +13,7 @@
 
 use nalgebra::{DMatrix, DVector};
 
-use super::linalg::{cholesky_in_place, cholesky_solve_columns, cholesky_solve_vector, symmetrize};
+use super::kernels::{cholesky_inverse, gemm_acc};
 use super::{TrajOptError, check_len, check_mat, check_vec};
 
 /// A time-varying LQ problem: affine dynamics and quadratic costs, one entry per time step.
@@ -113,8 +113,14 @@ pub struct LqrWorkspace {
     pub(crate) vf: DMatrix<f64>,
     /// `V_{t+1} f_t + v_{t+1}`.
     pub(crate) w: DVector<f64>,
+    /// `F_tᵀ`, `(nx+nu) × nx`.
+    pub(crate) ft: DMatrix<f64>,
+    /// `Q_uu`, contiguous.
+    pub(crate) quu_buf: DMatrix<f64>,
     /// Cholesky factor of `Q_uu` (lower).
     pub(crate) quu_chol: DMatrix<f64>,
+    /// `Q_uu⁻¹`.
+    pub(crate) quu_inv: DMatrix<f64>,
     /// `V_{t+1}` on entry of a step, `V_t` on exit.
     pub(crate) vxx: DMatrix<f64>,
     /// `v_{t+1}` on entry of a step, `v_t` on exit.
@@ -132,7 +138,10 @@ impl LqrWorkspace {
             qv: DVector::zeros(n),
             vf: DMatrix::zeros(nx, n),
             w: DVector::zeros(nx),
+            ft: DMatrix::zeros(nx + nu, nx),
+            quu_buf: DMatrix::zeros(nu, nu),
             quu_chol: DMatrix::zeros(nu, nu),
+            quu_inv: DMatrix::zeros(nu, nu),
             vxx: DMatrix::zeros(nx, nx),
             vx: DVector::zeros(nx),
         }
@@ -145,53 +154,142 @@ impl LqrWorkspace {
     }
 
     /// Forms `Q_t`, `q_t` from the cost `C_t`, `c_t`, the dynamics (none at the last step) and
-    /// the carried `V_{t+1}`, `v_{t+1}`; symmetrises `Q_t`.
+    /// the carried `V_{t+1}`, `v_{t+1}`; `Q_t` comes out symmetric.
+    ///
+    /// Column-oriented (every inner loop an axpy over a contiguous column, so it vectorises
+    /// without reassociating sums) and using symmetry: only the upper triangle of `Fᵀ (V F)` is
+    /// formed, then mirrored. Only the upper triangle of `C_t` is read (it is symmetric by contract), so
+    /// `Q_t` is exactly symmetric, as GPS makes it by averaging.
     pub(crate) fn q_function(
         &mut self,
         cm: &DMatrix<f64>,
         cv: &DVector<f64>,
         dynamics: Option<(&DMatrix<f64>, &DVector<f64>)>,
     ) {
-        self.q.copy_from(cm);
-        self.qv.copy_from(cv);
-        if let Some((fm, fv)) = dynamics {
-            self.vf.gemm(1.0, &self.vxx, fm, 0.0);
-            self.q.gemm_tr(1.0, fm, &self.vf, 1.0);
-            self.w.copy_from(&self.vx);
-            self.w.gemv(1.0, &self.vxx, fv, 1.0);
-            self.qv.gemv_tr(1.0, fm, &self.w, 1.0);
-        }
-        symmetrize(&mut self.q);
+        self.q_function_aug(cm, cv, None, dynamics);
     }
 
-    /// Factors `Q_uu` into `quu_chol`; `false` if it is not positive definite.
+    /// [`q_function`](Self::q_function) for the η-augmented cost `C/η + M̄`, `c/η + v̄` when
+    /// `aug = Some((η, M̄, v̄))`, formed on the fly (no copy of the augmented cost).
+    pub(crate) fn q_function_aug(
+        &mut self,
+        cm: &DMatrix<f64>,
+        cv: &DVector<f64>,
+        aug: Option<(f64, &DMatrix<f64>, &DVector<f64>)>,
+        dynamics: Option<(&DMatrix<f64>, &DVector<f64>)>,
+    ) {
+        let (nx, n) = (self.nx, self.nx + self.nu);
+        let q = self.q.as_mut_slice();
+        let c = cm.as_slice();
+        if let Some((eta, m_bar, v_bar)) = aug {
+            let mb = m_bar.as_slice();
+            for j in 0..n {
+                for i in 0..=j {
+                    q[j * n + i] = c[j * n + i] / eta + mb[j * n + i];
+                }
+            }
+            for ((qi, ci), vi) in self.qv.iter_mut().zip(cv.iter()).zip(v_bar.iter()) {
+                *qi = ci / eta + vi;
+            }
+        } else {
+            for j in 0..n {
+                q[j * n..j * n + j + 1].copy_from_slice(&c[j * n..j * n + j + 1]);
+            }
+            self.qv.copy_from(cv);
+        }
+        if let Some((fm, fv)) = dynamics {
+            let f = fm.as_slice();
+            let v = self.vxx.as_slice();
+            // W = V F.
+            let w = self.vf.as_mut_slice();
+            w.fill(0.0);
+            gemm_acc(false, nx, n, nx, v, nx, f, nx, w, nx);
+            // Fᵀ, then the upper triangle of Q += Fᵀ W.
+            let ft = self.ft.as_mut_slice();
+            for k in 0..nx {
+                for i in 0..n {
+                    ft[k * n + i] = f[i * nx + k];
+                }
+            }
+            gemm_acc(true, n, n, nx, ft, n, w, nx, q, n);
+            // w = V f + v, q = c + Fᵀ w.
+            let wv = self.w.as_mut_slice();
+            wv.copy_from_slice(self.vx.as_slice());
+            gemm_acc(false, nx, 1, nx, v, nx, fv.as_slice(), nx, wv, nx);
+            gemm_acc(false, n, 1, nx, ft, n, wv, nx, self.qv.as_mut_slice(), n);
+        }
+        mirror_upper(q, n);
+    }
+
+    /// Factors `Q_uu` into `quu_chol` and inverts it into `quu_inv`; `false` if it is not
+    /// positive definite.
     pub(crate) fn factor_quu(&mut self) -> bool {
         let (nx, nu) = (self.nx, self.nu);
-        self.quu_chol.copy_from(&self.q.view((nx, nx), (nu, nu)));
-        cholesky_in_place(&mut self.quu_chol, nu)
+        let n = nx + nu;
+        let q = self.q.as_slice();
+        let quu = self.quu_buf.as_mut_slice();
+        for j in 0..nu {
+            quu[j * nu..(j + 1) * nu].copy_from_slice(&q[(nx + j) * n + nx..(nx + j) * n + n]);
+        }
+        cholesky_inverse(
+            nu,
+            quu,
+            self.quu_chol.as_mut_slice(),
+            self.quu_inv.as_mut_slice(),
+        )
     }
 
     /// With `Q_uu` factored: `K = −Q_uu⁻¹ Q_ux`, `k = −Q_uu⁻¹ q_u`, and the value function
-    /// `V = Q_xx + Q_xu K` (symmetrised), `v = q_x + Q_xu k` into the carried buffers.
+    /// `V = Q_xx + Q_xu K` (upper triangle formed, then mirrored), `v = q_x + Q_xu k` into the
+    /// carried buffers.
     pub(crate) fn gains_and_value(
         &mut self,
         feedback: &mut DMatrix<f64>,
         feedforward: &mut DVector<f64>,
     ) {
         let (nx, nu) = (self.nx, self.nu);
-        feedback.copy_from(&self.q.view((nx, 0), (nu, nx)));
-        cholesky_solve_columns(&self.quu_chol, nu, feedback);
-        feedback.neg_mut();
-        feedforward.copy_from(&self.qv.rows(nx, nu));
-        cholesky_solve_vector(&self.quu_chol, nu, feedforward);
-        feedforward.neg_mut();
-        self.vxx.copy_from(&self.q.view((0, 0), (nx, nx)));
-        self.vxx
-            .gemm(1.0, &self.q.view((0, nx), (nx, nu)), feedback, 1.0);
-        symmetrize(&mut self.vxx);
-        self.vx.copy_from(&self.qv.rows(0, nx));
-        self.vx
-            .gemv(1.0, &self.q.view((0, nx), (nx, nu)), feedforward, 1.0);
+        let n = nx + nu;
+        let q = self.q.as_slice();
+        let inv = self.quu_inv.as_slice();
+        let kf = feedback.as_mut_slice();
+        kf.fill(0.0);
+        gemm_acc(false, nu, nx, nu, inv, nu, &q[nx..], n, kf, nu);
+        kf.iter_mut().for_each(|x| *x = -*x);
+        let kk = feedforward.as_mut_slice();
+        kk.fill(0.0);
+        gemm_acc(
+            false,
+            nu,
+            1,
+            nu,
+            inv,
+            nu,
+            &self.qv.as_slice()[nx..],
+            n,
+            kk,
+            nu,
+        );
+        kk.iter_mut().for_each(|x| *x = -*x);
+        // V = Q_xx + Q_xu K (upper), Q_xu[:, a] = Q[0..nx, nx + a].
+        let v = self.vxx.as_mut_slice();
+        for j in 0..nx {
+            v[j * nx..j * nx + j + 1].copy_from_slice(&q[j * n..j * n + j + 1]);
+        }
+        gemm_acc(true, nx, nx, nu, &q[nx * n..], n, kf, nu, v, nx);
+        mirror_upper(v, nx);
+        let vx = self.vx.as_mut_slice();
+        vx.copy_from_slice(&self.qv.as_slice()[..nx]);
+        gemm_acc(false, nx, 1, nu, &q[nx * n..], n, kk, nu, vx, nx);
+    }
+}
+
+/// Copies the upper triangle of a column-major `n×n` matrix onto its lower triangle.
+#[inline]
+pub(crate) fn mirror_upper(m: &mut [f64], n: usize) {
+    for j in 0..n {
+        for i in (j + 1)..n {
+            m[j * n + i] = m[i * n + j];
+        }
     }
 }
 

@@ -28,6 +28,7 @@
 pub mod box_qp;
 pub mod constrained;
 pub mod ilqr;
+pub mod kernels;
 pub mod kl;
 pub mod lg_update;
 pub mod linalg;

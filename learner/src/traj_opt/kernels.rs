@@ -1,0 +1,313 @@
+//! Small dense kernels for the Riccati recursions, written for matrices of 6–40 rows.
+//!
+//! Generic BLAS (matrixmultiply, behind nalgebra's dynamic `gemm`) packs its operands, which
+//! costs more than the multiply at these sizes; a naive column loop keeps `C` in memory. The
+//! kernel here keeps an 8-row block of a column of `C` in registers while streaming the
+//! columns of `A`, and can form only the upper triangle of a symmetric product. On x86-64 it
+//! is compiled twice: with AVX2 + FMA (chosen at run time when the CPU has them) and for the
+//! baseline target. The two differ only in rounding (FMA contracts `a·b + c`).
+
+/// `C[i, j] += Σ_l A[i, l] B[l, j]` for `j < p` and `i < m`, with column-major operands and
+/// leading dimensions `lda`, `ldb`, `ldc`. With `upper`, only entries with `i ≤ j` are needed:
+/// the kernel may also update entries below the diagonal (up to its 4-column tile), so the
+/// caller must treat the strict lower triangle as scratch (the recursions mirror it afterwards).
+///
+/// Slices must hold the addressed elements (it panics otherwise, like slice indexing).
+#[allow(clippy::too_many_arguments)]
+#[inline]
+pub fn gemm_acc(
+    upper: bool,
+    m: usize,
+    p: usize,
+    k: usize,
+    a: &[f64],
+    lda: usize,
+    b: &[f64],
+    ldb: usize,
+    c: &mut [f64],
+    ldc: usize,
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if has_avx2_fma() {
+            // SAFETY: the CPU supports AVX2 and FMA (checked at run time just above); the
+            // function body is safe code.
+            unsafe { gemm_acc_avx2(upper, m, p, k, a, lda, b, ldb, c, ldc) };
+            return;
+        }
+    }
+    gemm_acc_generic::<false>(upper, m, p, k, a, lda, b, ldb, c, ldc);
+}
+
+#[cfg(target_arch = "x86_64")]
+fn has_avx2_fma() -> bool {
+    use std::sync::atomic::{AtomicU8, Ordering};
+    static STATE: AtomicU8 = AtomicU8::new(0);
+    match STATE.load(Ordering::Relaxed) {
+        1 => true,
+        2 => false,
+        _ => {
+            let yes = std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma");
+            STATE.store(if yes { 1 } else { 2 }, Ordering::Relaxed);
+            yes
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+fn gemm_acc_avx2(
+    upper: bool,
+    m: usize,
+    p: usize,
+    k: usize,
+    a: &[f64],
+    lda: usize,
+    b: &[f64],
+    ldb: usize,
+    c: &mut [f64],
+    ldc: usize,
+) {
+    gemm_acc_generic::<true>(upper, m, p, k, a, lda, b, ldb, c, ldc);
+}
+
+#[inline(always)]
+fn madd<const FMA: bool>(a: f64, b: f64, c: f64) -> f64 {
+    if FMA { a.mul_add(b, c) } else { c + a * b }
+}
+
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn gemm_acc_generic<const FMA: bool>(
+    upper: bool,
+    m: usize,
+    p: usize,
+    k: usize,
+    a: &[f64],
+    lda: usize,
+    b: &[f64],
+    ldb: usize,
+    c: &mut [f64],
+    ldc: usize,
+) {
+    // Blocks of 4 columns: an 8×4 register tile per 8 rows (8 FMAs per 2 loads of A and 4 of B).
+    let mut j0 = 0;
+    while j0 + 4 <= p {
+        let rows = if upper { (j0 + 4).min(m) } else { m };
+        let b0 = &b[j0 * ldb..j0 * ldb + k];
+        let b1 = &b[(j0 + 1) * ldb..(j0 + 1) * ldb + k];
+        let b2 = &b[(j0 + 2) * ldb..(j0 + 2) * ldb + k];
+        let b3 = &b[(j0 + 3) * ldb..(j0 + 3) * ldb + k];
+        let mut i = 0;
+        while i + 8 <= rows {
+            let mut acc = [[0.0; 8]; 4];
+            for (cc, acc_c) in acc.iter_mut().enumerate() {
+                acc_c.copy_from_slice(&c[(j0 + cc) * ldc + i..(j0 + cc) * ldc + i + 8]);
+            }
+            for l in 0..k {
+                let al: &[f64; 8] = a[l * lda + i..l * lda + i + 8]
+                    .try_into()
+                    .unwrap_or(&[0.0; 8]);
+                let bl = [b0[l], b1[l], b2[l], b3[l]];
+                for cc in 0..4 {
+                    for r in 0..8 {
+                        acc[cc][r] = madd::<FMA>(al[r], bl[cc], acc[cc][r]);
+                    }
+                }
+            }
+            for (cc, acc_c) in acc.iter().enumerate() {
+                c[(j0 + cc) * ldc + i..(j0 + cc) * ldc + i + 8].copy_from_slice(acc_c);
+            }
+            i += 8;
+        }
+        while i + 4 <= rows {
+            let mut acc = [[0.0; 4]; 4];
+            for (cc, acc_c) in acc.iter_mut().enumerate() {
+                acc_c.copy_from_slice(&c[(j0 + cc) * ldc + i..(j0 + cc) * ldc + i + 4]);
+            }
+            for l in 0..k {
+                let al: &[f64; 4] = a[l * lda + i..l * lda + i + 4]
+                    .try_into()
+                    .unwrap_or(&[0.0; 4]);
+                let bl = [b0[l], b1[l], b2[l], b3[l]];
+                for cc in 0..4 {
+                    for r in 0..4 {
+                        acc[cc][r] = madd::<FMA>(al[r], bl[cc], acc[cc][r]);
+                    }
+                }
+            }
+            for (cc, acc_c) in acc.iter().enumerate() {
+                c[(j0 + cc) * ldc + i..(j0 + cc) * ldc + i + 4].copy_from_slice(acc_c);
+            }
+            i += 4;
+        }
+        while i < rows {
+            let mut acc = [
+                c[j0 * ldc + i],
+                c[(j0 + 1) * ldc + i],
+                c[(j0 + 2) * ldc + i],
+                c[(j0 + 3) * ldc + i],
+            ];
+            for l in 0..k {
+                let al = a[l * lda + i];
+                acc[0] = madd::<FMA>(al, b0[l], acc[0]);
+                acc[1] = madd::<FMA>(al, b1[l], acc[1]);
+                acc[2] = madd::<FMA>(al, b2[l], acc[2]);
+                acc[3] = madd::<FMA>(al, b3[l], acc[3]);
+            }
+            for (cc, x) in acc.iter().enumerate() {
+                c[(j0 + cc) * ldc + i] = *x;
+            }
+            i += 1;
+        }
+        j0 += 4;
+    }
+    // Remaining columns one at a time.
+    for j in j0..p {
+        let rows = if upper { (j + 1).min(m) } else { m };
+        let bj = &b[j * ldb..j * ldb + k];
+        let cj = &mut c[j * ldc..j * ldc + rows];
+        let mut i = 0;
+        while i + 8 <= rows {
+            let mut acc = [0.0; 8];
+            acc.copy_from_slice(&cj[i..i + 8]);
+            for (l, &bl) in bj.iter().enumerate() {
+                let al: &[f64; 8] = a[l * lda + i..l * lda + i + 8]
+                    .try_into()
+                    .unwrap_or(&[0.0; 8]);
+                for r in 0..8 {
+                    acc[r] = madd::<FMA>(al[r], bl, acc[r]);
+                }
+            }
+            cj[i..i + 8].copy_from_slice(&acc);
+            i += 8;
+        }
+        while i < rows {
+            let mut acc = cj[i];
+            for (l, &bl) in bj.iter().enumerate() {
+                acc = madd::<FMA>(a[l * lda + i], bl, acc);
+            }
+            cj[i] = acc;
+            i += 1;
+        }
+    }
+}
+
+/// Cholesky `A = L Lᵀ` of a column-major `n×n` matrix (lower triangle of `a` read) into `l`,
+/// and the inverse `A⁻¹` into `inv` (full, symmetric). Returns `false` on a non-positive or
+/// non-finite pivot.
+pub fn cholesky_inverse(n: usize, a: &[f64], l: &mut [f64], inv: &mut [f64]) -> bool {
+    // L, column by column (left-looking), in the lower triangle of `l`.
+    for j in 0..n {
+        let mut d = a[j * n + j];
+        for k in 0..j {
+            d -= l[k * n + j] * l[k * n + j];
+        }
+        if d <= 0.0 || !d.is_finite() {
+            return false;
+        }
+        let d = d.sqrt();
+        l[j * n + j] = d;
+        for i in (j + 1)..n {
+            let mut s = a[j * n + i];
+            for k in 0..j {
+                s -= l[k * n + i] * l[k * n + j];
+            }
+            l[j * n + i] = s / d;
+        }
+        for i in 0..j {
+            l[j * n + i] = 0.0;
+        }
+    }
+    // inv = L⁻ᵀ L⁻¹: solve L Lᵀ X = I column by column.
+    for c in 0..n {
+        let x = &mut inv[c * n..(c + 1) * n];
+        for i in 0..n {
+            let mut s = if i == c { 1.0 } else { 0.0 };
+            for k in 0..i {
+                s -= l[k * n + i] * x[k];
+            }
+            x[i] = s / l[i * n + i];
+        }
+        for i in (0..n).rev() {
+            let mut s = x[i];
+            for k in (i + 1)..n {
+                s -= l[i * n + k] * x[k];
+            }
+            x[i] = s / l[i * n + i];
+        }
+    }
+    // Symmetrise (the two triangular solves agree up to rounding).
+    for j in 0..n {
+        for i in (j + 1)..n {
+            let s = 0.5 * (inv[j * n + i] + inv[i * n + j]);
+            inv[j * n + i] = s;
+            inv[i * n + j] = s;
+        }
+    }
+    true
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::DMatrix;
+
+    #[test]
+    fn gemm_acc_matches_nalgebra_for_odd_sizes() {
+        for (m, p, k) in [(1, 1, 1), (3, 5, 2), (12, 18, 12), (13, 9, 7), (33, 40, 32)] {
+            let a = DMatrix::from_fn(m, k, |i, j| ((i * 7 + j * 3) % 11) as f64 - 5.0);
+            let b = DMatrix::from_fn(k, p, |i, j| ((i * 5 + j * 2) % 13) as f64 - 6.0);
+            let mut c = DMatrix::from_fn(m, p, |i, j| (i + j) as f64);
+            let want = &c + &a * &b;
+            gemm_acc(
+                false,
+                m,
+                p,
+                k,
+                a.as_slice(),
+                m,
+                b.as_slice(),
+                k,
+                c.as_mut_slice(),
+                m,
+            );
+            assert!((&c - &want).amax() < 1e-12, "{m}×{p}×{k}");
+            let mut u = DMatrix::zeros(m, p);
+            gemm_acc(
+                true,
+                m,
+                p,
+                k,
+                a.as_slice(),
+                m,
+                b.as_slice(),
+                k,
+                u.as_mut_slice(),
+                m,
+            );
+            for j in 0..p {
+                for i in 0..=j.min(m - 1) {
+                    assert!((u[(i, j)] - (&a * &b)[(i, j)]).abs() < 1e-12);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn cholesky_inverse_inverts() {
+        let a = DMatrix::from_row_slice(3, 3, &[4.0, 1.0, 0.5, 1.0, 3.0, 0.2, 0.5, 0.2, 2.0]);
+        let (mut l, mut inv) = (vec![0.0; 9], vec![0.0; 9]);
+        assert!(cholesky_inverse(3, a.as_slice(), &mut l, &mut inv));
+        let inv = DMatrix::from_column_slice(3, 3, &inv);
+        assert!((&a * inv - DMatrix::identity(3, 3)).amax() < 1e-14);
+        assert!(!cholesky_inverse(
+            2,
+            &[1.0, 2.0, 2.0, 1.0],
+            &mut l,
+            &mut vec![0.0; 4]
+        ));
+    }
+}
