@@ -11,3 +11,4 @@ pub mod json_io;
 pub mod npz;
 pub mod plot;
 pub mod rundir;
+pub mod traj_opt;

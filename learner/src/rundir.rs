@@ -1,13 +1,15 @@
 //! The run directory: everything a learning run stores, so it can be inspected, reported and
 //! resumed.
 //!
-//!     DIR/config.toml        the configuration used (copied at the start; resume checks it)
-//!     DIR/episodes.dat       the append-only dataset of episode records (see `dataset`)
-//!     DIR/policies/itNNN_cC.policy   the policy run in iteration NNN for condition C (postcard)
-//!     DIR/metrics.jsonl      one line per iteration and condition
-//!     DIR/checkpoint.json    the last complete iteration (written atomically, by rename)
-//!     DIR/summary.json       written at the end
-//!     DIR/report.md, *.png   written by `learner report`
+//! ```text
+//! DIR/config.toml        the configuration used (copied at the start; resume checks it)
+//! DIR/episodes.dat       the append-only dataset of episode records (see `dataset`)
+//! DIR/policies/itNNN_cC.policy   the policy run in iteration NNN for condition C (postcard)
+//! DIR/metrics.jsonl      one line per iteration and condition
+//! DIR/checkpoint.json    the last complete iteration (written atomically, by rename)
+//! DIR/summary.json       written at the end
+//! DIR/report.md, *.png   written by `learner report`
+//! ```
 //!
 //! Every write that matters is made atomic (write a temporary file, fsync, rename), so a crash
 //! leaves either the old or the new file, never half of one.

@@ -1,0 +1,199 @@
+//! Benchmarks of the trajectory optimisers (issue 3), T = 100.
+//!
+//! Run: `cargo bench -p learner --bench trajopt`.
+//!
+//! Times are **thread CPU time** (`CLOCK_THREAD_CPUTIME_ID`), not wall time: the development
+//! machine is shared by several builds, and CPU time is what the solver costs. Set
+//! `TRAJOPT_BENCH_WALL=1` to measure wall time instead.
+
+use criterion::{BatchSize, Criterion};
+use learner::traj_opt::ilqr::{Ilqr, IlqrSettings, QuadraticCost};
+use learner::traj_opt::lg_update::{ActionLimits, LgUpdate, LgUpdateSettings};
+use learner::traj_opt::lqr::{self, LqrProblem, LqrSolution, LqrWorkspace};
+use learner::traj_opt::models::TwoLinkArmModel;
+use learner::traj_opt::testing::random_lg_problem;
+use nalgebra::{DMatrix, DVector};
+use std::hint::black_box;
+
+const T: usize = 100;
+
+/// A well-conditioned LQ problem (the dynamics and cost of a random KL-update problem).
+fn lq_problem(nx: usize, nu: usize) -> LqrProblem {
+    let (_, info) = random_lg_problem(nx, nu, T, 42);
+    LqrProblem {
+        nx,
+        nu,
+        fm: info.dynamics.fm,
+        fv: info.dynamics.fv,
+        cm: info.cost.cm,
+        cv: info.cost.cv,
+    }
+}
+
+fn bench_lqr_backward<M: criterion::measurement::Measurement + 'static>(c: &mut Criterion<M>) {
+    for (nx, nu) in [(12, 6), (32, 8)] {
+        let p = lq_problem(nx, nu);
+        let mut ws = LqrWorkspace::new(nx, nu);
+        let mut sol = LqrSolution::zeros(nx, nu, T);
+        c.bench_function(&format!("lqr_backward/n{nx}_m{nu}_T{T}"), |b| {
+            b.iter(|| black_box(lqr::backward(black_box(&p), &mut ws, &mut sol)))
+        });
+    }
+}
+
+fn bench_kl_update<M: criterion::measurement::Measurement + 'static>(c: &mut Criterion<M>) {
+    let (prev, info) = random_lg_problem(26, 6, T, 7);
+    // Report how many passes the search takes on this problem.
+    let r = LgUpdate::new(&prev, &info, LgUpdateSettings::default())
+        .unwrap()
+        .solve(1.0);
+    eprintln!(
+        "kl_update dX=26 dU=6: status {:?}, {} backward passes, eta {:?}",
+        r.status, r.backward_passes, r.eta_history
+    );
+    c.bench_function("kl_update/eta_search_dx26_du6_T100", |b| {
+        b.iter(|| {
+            let mut s =
+                LgUpdate::new(black_box(&prev), &info, LgUpdateSettings::default()).unwrap();
+            black_box(s.solve(1.0))
+        })
+    });
+    let mut s = LgUpdate::new(&prev, &info, LgUpdateSettings::default()).unwrap();
+    let mut ctrl = s.new_controller();
+    c.bench_function("kl_update/one_backward_dx26_du6_T100", |b| {
+        b.iter(|| black_box(s.backward(black_box(1.0), &mut ctrl)))
+    });
+    let limits = ActionLimits::symmetric(&DVector::from_element(6, 0.5));
+    let settings = LgUpdateSettings::builder()
+        .action_limits(limits)
+        .build()
+        .unwrap();
+    c.bench_function("kl_update/eta_search_torque_limited_dx26_du6_T100", |b| {
+        b.iter(|| {
+            let mut s = LgUpdate::new(black_box(&prev), &info, settings.clone()).unwrap();
+            black_box(s.solve(1.0))
+        })
+    });
+}
+
+fn bench_ilqr<M: criterion::measurement::Measurement + 'static>(c: &mut Criterion<M>) {
+    let model = TwoLinkArmModel {
+        dt: 0.02,
+        ..TwoLinkArmModel::default()
+    };
+    let cost = QuadraticCost {
+        x_goal: DVector::from_vec(vec![1.0, 0.5, 0.0, 0.0]),
+        q: DMatrix::from_diagonal(&DVector::from_vec(vec![1.0, 1.0, 0.1, 0.1])),
+        r: DMatrix::identity(2, 2) * 1e-2,
+        qf: DMatrix::identity(4, 4) * 100.0,
+    };
+    let settings = IlqrSettings::builder()
+        .action_limits(ActionLimits::symmetric(&DVector::from_element(2, 5.0)))
+        .build();
+    let x0 = DVector::zeros(4);
+    c.bench_function("ilqr/one_iteration_two_link_arm_reach_T100", |b| {
+        b.iter_batched(
+            || {
+                Ilqr::new(
+                    &model,
+                    &cost,
+                    &x0,
+                    vec![DVector::zeros(2); T],
+                    settings.clone(),
+                )
+                .unwrap()
+            },
+            |mut s| black_box(s.iterate()),
+            BatchSize::SmallInput,
+        )
+    });
+}
+
+/// Thread CPU time as a criterion measurement.
+struct ThreadCpuTime;
+
+fn thread_cpu_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec; the clock id is a constant libc supports.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    if rc != 0 {
+        return 0;
+    }
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+struct NanosFormatter;
+
+impl criterion::measurement::ValueFormatter for NanosFormatter {
+    fn scale_values(&self, typical: f64, values: &mut [f64]) -> &'static str {
+        let (factor, unit) = if typical < 1e3 {
+            (1.0, "ns")
+        } else if typical < 1e6 {
+            (1e-3, "µs")
+        } else if typical < 1e9 {
+            (1e-6, "ms")
+        } else {
+            (1e-9, "s")
+        };
+        values.iter_mut().for_each(|v| *v *= factor);
+        unit
+    }
+    fn scale_throughputs(
+        &self,
+        _typical: f64,
+        _t: &criterion::Throughput,
+        values: &mut [f64],
+    ) -> &'static str {
+        values.iter_mut().for_each(|v| *v = 1e9 / *v);
+        "elem/s"
+    }
+    fn scale_for_machines(&self, _values: &mut [f64]) -> &'static str {
+        "ns"
+    }
+}
+
+impl criterion::measurement::Measurement for ThreadCpuTime {
+    type Intermediate = u64;
+    type Value = u64;
+    fn start(&self) -> u64 {
+        thread_cpu_ns()
+    }
+    fn end(&self, i: u64) -> u64 {
+        thread_cpu_ns().saturating_sub(i)
+    }
+    fn add(&self, a: &u64, b: &u64) -> u64 {
+        a + b
+    }
+    fn zero(&self) -> u64 {
+        0
+    }
+    fn to_f64(&self, v: &u64) -> f64 {
+        *v as f64
+    }
+    fn formatter(&self) -> &dyn criterion::measurement::ValueFormatter {
+        &NanosFormatter
+    }
+}
+
+fn main() {
+    if std::env::var_os("TRAJOPT_BENCH_WALL").is_some() {
+        let mut c = Criterion::default().configure_from_args();
+        run_all(&mut c);
+        c.final_summary();
+    } else {
+        let mut c = Criterion::default()
+            .with_measurement(ThreadCpuTime)
+            .configure_from_args();
+        run_all(&mut c);
+        c.final_summary();
+    }
+}
+
+fn run_all<M: criterion::measurement::Measurement + 'static>(c: &mut Criterion<M>) {
+    bench_lqr_backward(c);
+    bench_kl_update(c);
+    bench_ilqr(c);
+}
