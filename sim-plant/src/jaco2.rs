@@ -1,0 +1,124 @@
+//! The Kinova Jaco 2 (j2n6s300) plant, built from the project's own model file
+//! `sim-plant/models/jaco2_j2n6s300.toml` (embedded at compile time).
+
+use std::collections::BTreeMap;
+
+use serde::Deserialize;
+
+use crate::error::SimError;
+use crate::loader::parse_toml_model;
+use crate::model::Inertial;
+use crate::plant::{ActuatorMode, ChainPlant, ChainPlantSettings};
+
+/// The embedded j2n6s300 model file.
+pub const JACO2_J2N6S300_TOML: &str = include_str!("../models/jaco2_j2n6s300.toml");
+
+/// Options of the Jaco 2 plant; the default is the rigid-body URDF model in plain torque mode.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Jaco2Settings {
+    /// `Torque` (plain joint torques) or `GravityCompensatedTorque` (the real arm's torque mode,
+    /// in which the base adds its gravity compensation to the command).
+    pub mode: ActuatorMode,
+    /// Lump the six finger links (60 g) into the hand ("with fingers" reference values).
+    pub fingers: bool,
+    /// Joint viscous + Coulomb friction, ASSUMED figures (no public Jaco 2 data).
+    pub friction: bool,
+    /// Reflected rotor inertia (armature), ASSUMED figures.
+    pub armature: bool,
+}
+
+impl Default for Jaco2Settings {
+    fn default() -> Self {
+        Self {
+            mode: ActuatorMode::Torque,
+            fingers: false,
+            friction: false,
+            armature: false,
+        }
+    }
+}
+
+#[derive(Debug, Deserialize)]
+struct HandWithFingers {
+    link: String,
+    mass: f64,
+    com: [f64; 3],
+    inertia: [f64; 6],
+}
+
+#[derive(Debug, Deserialize)]
+struct FrictionTable {
+    coulomb_smoothing_velocity: f64,
+}
+
+#[derive(Debug, Deserialize)]
+struct SensingTable {
+    encoder_resolution: Vec<f64>,
+    reported_velocity_scale: f64,
+}
+
+#[derive(Debug, Deserialize)]
+struct Extras {
+    hand_with_fingers: HandWithFingers,
+    friction: FrictionTable,
+    sensing: SensingTable,
+    named_poses: BTreeMap<String, Vec<f64>>,
+}
+
+/// Figures of the real arm's sensing and named poses, from the model file.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Jaco2Figures {
+    /// Encoder resolution per joint [rad/count].
+    pub encoder_resolution: Vec<f64>,
+    /// Factor the firmware applies to reported joint velocities (about 0.5 on the real arm).
+    pub reported_velocity_scale: f64,
+    /// Named joint configurations [rad] (`candle`, `home`, `horizontal`, …).
+    pub named_poses: BTreeMap<String, Vec<f64>>,
+}
+
+fn extras() -> Result<Extras, SimError> {
+    toml::from_str(JACO2_J2N6S300_TOML).map_err(|e| SimError::Toml {
+        path: "models/jaco2_j2n6s300.toml".into(),
+        message: e.to_string(),
+    })
+}
+
+/// Sensing figures and named poses of the Jaco 2 model file.
+pub fn jaco2_figures() -> Result<Jaco2Figures, SimError> {
+    let e = extras()?;
+    Ok(Jaco2Figures {
+        encoder_resolution: e.sensing.encoder_resolution,
+        reported_velocity_scale: e.sensing.reported_velocity_scale,
+        named_poses: e.named_poses,
+    })
+}
+
+/// Builds the Jaco 2 j2n6s300 plant.
+pub fn jaco2(settings: &Jaco2Settings) -> Result<ChainPlant, SimError> {
+    let path = "models/jaco2_j2n6s300.toml";
+    let (mut desc, ee) = parse_toml_model(JACO2_J2N6S300_TOML, path)?;
+    let extras = extras()?;
+    if settings.fingers {
+        let h = &extras.hand_with_fingers;
+        let link = desc
+            .links
+            .iter_mut()
+            .find(|l| l.name == h.link)
+            .ok_or_else(|| SimError::InvalidModel {
+                model: desc.name.clone(),
+                message: format!("hand_with_fingers names unknown link {}", h.link),
+            })?;
+        link.inertial = Inertial::new(h.mass, h.com, h.inertia);
+    }
+    let model = desc.build(ee.as_deref())?;
+    ChainPlant::new(
+        "jaco2",
+        model,
+        ChainPlantSettings {
+            mode: settings.mode,
+            friction: settings.friction,
+            armature: settings.armature,
+            coulomb_smoothing_velocity: extras.friction.coulomb_smoothing_velocity,
+        },
+    )
+}
