@@ -36,14 +36,19 @@ pub struct IntegratorSettings {
 }
 
 impl Default for IntegratorSettings {
-    /// RK4 at 1 kHz, substeps limiting each to 5 mrad of joint rotation (at most 64). Chosen from
-    /// the energy drift of the unforced, frictionless Jaco released from `horizontal`: see the
-    /// crate README for the measurements.
+    /// RK4 at 1 kHz, split into substeps of at most 10 mrad of joint rotation (at most 64).
+    ///
+    /// Measured on the unforced, frictionless Jaco released at rest from `horizontal` (its wrist
+    /// reaches 250 rad/s): energy drift over 2 s is 7.2e-7 J with this default, 0.59 J with plain
+    /// RK4 at 1 kHz, 1.5e-5 J with RK4 at 10 kHz (8× slower than the default on that run), 16 J
+    /// with semi-implicit Euler at 1 kHz. Below 10 rad/s on every joint (all normal motion: the
+    /// arm's velocity limits are 0.63–0.84 rad/s) a physics step is one RK4 step.
+    /// `cargo run --release -p sim-plant --example energy_drift` reproduces the table.
     fn default() -> Self {
         Self {
             method: Method::Rk4,
             physics_dt: 1e-3,
-            max_substep_rotation: 5e-3,
+            max_substep_rotation: 1e-2,
             max_substeps: 64,
         }
     }

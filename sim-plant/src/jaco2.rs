@@ -25,6 +25,8 @@ pub struct Jaco2Settings {
     pub friction: bool,
     /// Reflected rotor inertia (armature), ASSUMED figures.
     pub armature: bool,
+    /// Joint position limits of joints 2 and 3 as inelastic hard stops.
+    pub position_limits: bool,
 }
 
 impl Default for Jaco2Settings {
@@ -34,6 +36,7 @@ impl Default for Jaco2Settings {
             fingers: false,
             friction: false,
             armature: false,
+            position_limits: true,
         }
     }
 }
@@ -119,6 +122,7 @@ pub fn jaco2(settings: &Jaco2Settings) -> Result<ChainPlant, SimError> {
             friction: settings.friction,
             armature: settings.armature,
             coulomb_smoothing_velocity: extras.friction.coulomb_smoothing_velocity,
+            position_limits: settings.position_limits,
         },
     )
 }

@@ -262,6 +262,9 @@ pub struct ChainPlantSettings {
     pub armature: bool,
     /// Velocity scale of the smoothed Coulomb term `c tanh(q̇ / v)` [rad/s].
     pub coulomb_smoothing_velocity: f64,
+    /// Enforce the model's joint position limits as inelastic hard stops (off: the joints pass
+    /// through, as in a pure rigid-body model).
+    pub position_limits: bool,
 }
 
 impl Default for ChainPlantSettings {
@@ -271,6 +274,7 @@ impl Default for ChainPlantSettings {
             friction: false,
             armature: false,
             coulomb_smoothing_velocity: 0.01,
+            position_limits: true,
         }
     }
 }
@@ -333,7 +337,10 @@ impl ChainPlant {
                 message: "no movable joint".into(),
             });
         }
-        let limits = Limits::from_chain(&model);
+        let mut limits = Limits::from_chain(&model);
+        if !settings.position_limits {
+            limits.position.fill(None);
+        }
         Ok(Self {
             name: name.to_string(),
             model,
