@@ -115,6 +115,29 @@ fn dir(a: f64) -> [f64; 2] {
 
 /// Builds the Box2D world of the arm at `x = [q1, q2, q̇1, q̇2]` (fresh: no warm-start impulses).
 pub fn box2d_world(x: &[f64; 4], u: [f64; 2]) -> World {
+    let (bodies, joints) = arm_parts(x, u);
+    World {
+        bodies: bodies.to_vec(),
+        joints: joints.to_vec(),
+        velocity_iterations: 8,
+        position_iterations: 3,
+        warm_starting: true,
+        inv_dt0: 0.0,
+    }
+}
+
+/// Resets `world` to a fresh arm world at `x` without allocating.
+fn reset_world(world: &mut World, x: &[f64; 4], u: [f64; 2]) {
+    let (bodies, joints) = arm_parts(x, u);
+    world.bodies.clear();
+    world.bodies.extend_from_slice(&bodies);
+    world.joints.clear();
+    world.joints.extend_from_slice(&joints);
+    world.inv_dt0 = 0.0;
+}
+
+/// Bodies (base, link 1, link 2) and joints (in solve order) of the arm at `x`.
+fn arm_parts(x: &[f64; 4], u: [f64; 2]) -> ([Body; 3], [RevoluteJoint; 2]) {
     let [q1, q2, w1, dq2] = *x;
     let w2 = w1 + dq2;
     let (d1, d12) = (dir(q1), dir(q1 + q2));
@@ -139,14 +162,7 @@ pub fn box2d_world(x: &[f64; 4], u: [f64; 2]) -> World {
         j.max_motor_torque = MAX_MOTOR_TORQUE;
         j.motor_speed = s;
     }
-    World {
-        bodies: vec![Body::fixed(BASE, 0.0), link1, link2],
-        joints: vec![joint2, joint1],
-        velocity_iterations: 8,
-        position_iterations: 3,
-        warm_starting: true,
-        inv_dt0: 0.0,
-    }
+    ([Body::fixed(BASE, 0.0), link1, link2], [joint2, joint1])
 }
 
 /// Settings of the [`Arm2d`] plant.
@@ -293,7 +309,7 @@ impl Plant for Arm2d {
             data.world.joints[1].motor_speed = u[0];
             data.world.joints[0].motor_speed = u[1];
         } else {
-            data.world = box2d_world(&xa, [u[0], u[1]]);
+            reset_world(&mut data.world, &xa, [u[0], u[1]]);
         }
         data.world.step(DT);
         let w = &data.world;

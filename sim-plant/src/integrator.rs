@@ -40,7 +40,7 @@ impl Default for IntegratorSettings {
     ///
     /// Measured on the unforced, frictionless Jaco released at rest from `horizontal` (its wrist
     /// reaches 250 rad/s): energy drift over 2 s is 7.2e-7 J with this default, 0.59 J with plain
-    /// RK4 at 1 kHz, 1.5e-5 J with RK4 at 10 kHz (8× slower than the default on that run), 16 J
+    /// RK4 at 1 kHz, 1.5e-5 J with RK4 at 10 kHz (2.7× the default's cost on that run), 16 J
     /// with semi-implicit Euler at 1 kHz. Below 10 rad/s on every joint (all normal motion: the
     /// arm's velocity limits are 0.63–0.84 rad/s) a physics step is one RK4 step.
     /// `cargo run --release -p sim-plant --example energy_drift` reproduces the table.

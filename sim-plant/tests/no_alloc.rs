@@ -1,0 +1,100 @@
+//! Proof that stepping does not allocate: a counting global allocator around many steps of every
+//! plant (its own test binary, so no other test allocates concurrently).
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use sim_plant::sensor::{Sensor, SensorSettings};
+use sim_plant::{ActuatorMode, AnyPlant, IntegratorSettings, Plant, Simulator};
+
+struct Counting;
+static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+
+thread_local! {
+    // Only the test thread counts: the harness's own threads may allocate meanwhile.
+    static COUNTING: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+fn bump() {
+    if COUNTING.try_with(|c| c.get()).unwrap_or(false) {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
+// SAFETY: forwards to the system allocator; only counts.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        bump();
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: same contract as the caller's.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        bump();
+        // SAFETY: same contract as the caller's.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+#[test]
+fn the_counter_sees_allocations() {
+    COUNTING.with(|c| c.set(true));
+    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    let v = std::hint::black_box(vec![1.0f64; 16]);
+    let after = ALLOCATIONS.load(Ordering::Relaxed);
+    COUNTING.with(|c| c.set(false));
+    drop(v);
+    assert!(after > before);
+}
+
+#[test]
+fn stepping_measuring_and_querying_do_not_allocate() {
+    let plants = [
+        AnyPlant::from_name("jaco2", None).unwrap(),
+        AnyPlant::from_name("jaco2", Some(ActuatorMode::GravityCompensatedTorque)).unwrap(),
+        AnyPlant::from_name("arm2d", None).unwrap(),
+        AnyPlant::from_name("arm2d", Some(ActuatorMode::Torque)).unwrap(),
+        AnyPlant::from_name("pointmass", None).unwrap(),
+        AnyPlant::from_name("pointmass", Some(ActuatorMode::Torque)).unwrap(),
+    ];
+    for plant in plants {
+        let n = plant.nq();
+        let mut sim = Simulator::new(plant.clone(), IntegratorSettings::default()).unwrap();
+        let mut x0 = vec![0.5; 2 * n];
+        x0[n..].fill(0.0);
+        sim.reset(&x0).unwrap();
+        let mut sensor = Sensor::new(
+            SensorSettings {
+                latency_steps: 3,
+                position_noise_std: 1e-4,
+                encoder_resolution: vec![1e-5; n],
+                ..SensorSettings::default()
+            },
+            n,
+        )
+        .unwrap();
+        let u = vec![0.1; n];
+        let mut y = vec![0.0; 2 * n];
+        let mut g = vec![0.0; n];
+        let mut m = vec![0.0; n * n];
+        let before = ALLOCATIONS.load(Ordering::Relaxed);
+        COUNTING.with(|c| c.set(true));
+        for _ in 0..500 {
+            sim.step(&u).unwrap();
+            sensor.measure(sim.state(), &mut y).unwrap();
+            let (p, d) = sim.plant_and_data();
+            p.gravity(d, &y[..n], &mut g).unwrap();
+            p.mass_matrix(d, &y[..n], &mut m).unwrap();
+            let _ = p.frame_position(d, None, &y[..n]).unwrap();
+        }
+        COUNTING.with(|c| c.set(false));
+        let after = ALLOCATIONS.load(Ordering::Relaxed);
+        assert_eq!(after - before, 0, "{} allocated", plant.name());
+    }
+}
