@@ -1,1 +1,187 @@
-fn main() {}
+//! `sim-plant`: simulated arms that stand in for the hardware.
+//!
+//! `sim-plant inspect` prints the kinematics and dynamics of a plant at one state as JSON;
+//! `sim-plant serve` (the iceoryx2 actuator link) is not available yet.
+
+use std::process::ExitCode;
+
+use anyhow::Context;
+use clap::{Args, Parser, Subcommand};
+use sim_plant::{ActuatorMode, AnyPlant, Plant, SimError};
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "sim-plant",
+    version,
+    about = "Simulated arms that stand in for the hardware"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Print end-effector position, gravity torque, mass matrix and forward dynamics as JSON.
+    Inspect(InspectArgs),
+    /// Serve the plant on the iceoryx2 actuator link (not available yet).
+    Serve(ServeArgs),
+}
+
+#[derive(Args, Debug)]
+struct InspectArgs {
+    /// Plant: arm2d, pointmass, jaco2, or a path to a .urdf file.
+    #[arg(long)]
+    plant: String,
+    /// Frame whose position is reported as ee_pos (default: the plant's end effector).
+    #[arg(long)]
+    frame: Option<String>,
+    /// Joint positions, comma-separated [rad or m].
+    #[arg(long, value_parser = parse_list, allow_hyphen_values = true)]
+    q: List,
+    /// Joint velocities, comma-separated [rad/s or m/s] (default: zeros).
+    #[arg(long, value_parser = parse_list, allow_hyphen_values = true)]
+    qd: Option<List>,
+    /// Applied joint torques, comma-separated [N·m or N] (default: zeros).
+    #[arg(long, value_parser = parse_list, allow_hyphen_values = true)]
+    tau: Option<List>,
+}
+
+#[derive(Args, Debug)]
+struct ServeArgs {
+    /// Plant: arm2d, pointmass, jaco2, or a path to a .urdf file.
+    #[arg(long)]
+    plant: String,
+    /// Run configuration (TOML).
+    #[arg(long)]
+    config: Option<String>,
+    /// Namespace of the iceoryx2 services.
+    #[arg(long)]
+    prefix: Option<String>,
+    /// Link rate [Hz].
+    #[arg(long)]
+    rate: Option<f64>,
+    /// Run time [s].
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Seed of the sensor noise.
+    #[arg(long)]
+    seed: Option<u64>,
+}
+
+/// A comma-separated list of numbers on the command line.
+#[derive(Debug, Clone)]
+struct List(Vec<f64>);
+
+/// Parses "1,2,3" into finite floats (clap names the flag in its error message).
+fn parse_list(s: &str) -> Result<List, String> {
+    s.split(',')
+        .map(|t| {
+            let t = t.trim();
+            let v: f64 = t
+                .parse()
+                .map_err(|_| format!("{t:?} is not a number (expected comma-separated numbers)"))?;
+            if v.is_finite() {
+                Ok(v)
+            } else {
+                Err(format!("{t:?} is not finite"))
+            }
+        })
+        .collect::<Result<Vec<f64>, String>>()
+        .map(List)
+}
+
+/// A usage error: reported with exit code 2, like clap's own.
+struct Usage(String);
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Inspect(args) => match inspect(&args) {
+            Ok(Ok(json)) => {
+                println!("{json}");
+                ExitCode::SUCCESS
+            }
+            Ok(Err(Usage(msg))) => {
+                eprintln!("error: {msg}");
+                ExitCode::from(2)
+            }
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                ExitCode::FAILURE
+            }
+        },
+        Command::Serve(args) => {
+            let _ = args;
+            eprintln!(
+                "error: `sim-plant serve` is not available yet: it waits for the iceoryx2 link layer \
+                 (shared-types messages); use `sim-plant inspect` or the library"
+            );
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn check_len(flag: &str, plant: &AnyPlant, v: &[f64]) -> Result<(), Usage> {
+    let n = plant.nq();
+    if v.len() == n {
+        Ok(())
+    } else {
+        Err(Usage(format!(
+            "{flag}: expected {n} comma-separated values for plant {} (joints: {}), got {}",
+            plant.name(),
+            plant
+                .chain()
+                .joints
+                .iter()
+                .map(|j| j.name.as_str())
+                .collect::<Vec<_>>()
+                .join(", "),
+            v.len()
+        )))
+    }
+}
+
+fn inspect(args: &InspectArgs) -> anyhow::Result<Result<String, Usage>> {
+    // Torque mode everywhere: inspect reports rigid-body quantities, not a servo's response.
+    let plant = match AnyPlant::from_name(&args.plant, Some(ActuatorMode::Torque)) {
+        Ok(p) => p,
+        Err(e) => return Ok(Err(Usage(format!("--plant {}: {e}", args.plant)))),
+    };
+    let n = plant.nq();
+    let zeros = vec![0.0; n];
+    let q = args.q.0.clone();
+    let qd = args.qd.clone().map_or_else(|| zeros.clone(), |l| l.0);
+    let tau = args.tau.clone().map_or_else(|| zeros.clone(), |l| l.0);
+    for (flag, v) in [("--q", &q), ("--qd", &qd), ("--tau", &tau)] {
+        if let Err(u) = check_len(flag, &plant, v) {
+            return Ok(Err(u));
+        }
+    }
+    let mut data = plant.create_data();
+    let ee = match plant.frame_position(&mut data, args.frame.as_deref(), &q) {
+        Ok(p) => p,
+        Err(e @ SimError::UnknownFrame { .. }) => return Ok(Err(Usage(format!("--frame: {e}")))),
+        Err(e) => return Err(e).context("forward kinematics"),
+    };
+    let mut gravity = vec![0.0; n];
+    plant
+        .gravity(&mut data, &q, &mut gravity)
+        .context("gravity torque")?;
+    let mut m = vec![0.0; n * n];
+    plant
+        .mass_matrix(&mut data, &q, &mut m)
+        .context("mass matrix")?;
+    let mut qdd = vec![0.0; n];
+    plant
+        .forward_dynamics(&mut data, &q, &qd, &tau, &mut qdd)
+        .context("forward dynamics")?;
+    let rows: Vec<&[f64]> = m.chunks(n).collect();
+    let json = serde_json::json!({
+        "ee_pos": ee,
+        "gravity": gravity,
+        "mass_matrix": rows,
+        "qdd": qdd,
+    });
+    Ok(Ok(json.to_string()))
+}

@@ -1,0 +1,132 @@
+//! The `sim-plant inspect` command-line contract (DESIGN.md): one JSON object on stdout, usage
+//! errors with exit code 2 and a message naming the flag.
+
+use std::process::Command;
+
+const BIN: &str = env!("CARGO_BIN_EXE_sim-plant");
+const URDF: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../../shared/models/j2s6s200.urdf"
+);
+
+fn run(args: &[&str]) -> (i32, String, String) {
+    let out = Command::new(BIN).args(args).output().unwrap();
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+fn floats(v: &serde_json::Value) -> Vec<f64> {
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect()
+}
+
+#[test]
+fn inspect_prints_the_reference_values_of_the_jaco_at_horizontal() {
+    let q = "3.141592653589793,1.5707963267948966,3.141592653589793,3.141592653589793,0,1.5707963267948966";
+    let (code, out, err) = run(&["inspect", "--plant", "jaco2", "--q", q]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    let obj = v.as_object().unwrap();
+    let mut keys: Vec<&str> = obj.keys().map(String::as_str).collect();
+    keys.sort();
+    assert_eq!(keys, ["ee_pos", "gravity", "mass_matrix", "qdd"]);
+    let ee = floats(&v["ee_pos"]);
+    assert!((ee[0] + 0.905579).abs() < 1e-6 && (ee[2] - 0.2755).abs() < 1e-6);
+    let g = floats(&v["gravity"]);
+    assert!((g[1] - 19.055753).abs() < 1e-6);
+    let m = v["mass_matrix"].as_array().unwrap();
+    assert_eq!(m.len(), 6);
+    assert!((floats(&m[0])[0] - 1.306854).abs() < 1e-6);
+    let qdd = floats(&v["qdd"]);
+    assert!((qdd[2] + 49.54853).abs() < 1e-5);
+}
+
+#[test]
+fn inspect_accepts_negative_values_velocities_torques_frames_and_urdf_files() {
+    let (code, out, err) = run(&[
+        "inspect",
+        "--plant",
+        "arm2d",
+        "--q",
+        "-0.5,0.25",
+        "--qd",
+        "0.1,-0.1",
+        "--tau",
+        "100,0",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("\"qdd\""));
+    let (code, out, err) = run(&[
+        "inspect",
+        "--plant",
+        URDF,
+        "--frame",
+        "j2s6s200_link_6",
+        "--q",
+        "0,3.141592653589793,3.141592653589793,0,3.141592653589793,0",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(floats(&v["gravity"]).len(), 6);
+    let (code, _, err) = run(&["inspect", "--plant", "pointmass", "--q", "0,5"]);
+    assert_eq!(code, 0, "{err}");
+}
+
+#[test]
+fn bad_flags_exit_with_code_2_and_name_the_flag() {
+    for (args, flag) in [
+        (vec!["inspect", "--plant", "jaco2", "--q", "1,2"], "--q"),
+        (
+            vec!["inspect", "--plant", "jaco2", "--q", "1,2,x,4,5,6"],
+            "--q",
+        ),
+        (
+            vec!["inspect", "--plant", "arm2d", "--q", "1,2", "--qd", "1"],
+            "--qd",
+        ),
+        (
+            vec![
+                "inspect", "--plant", "arm2d", "--q", "1,2", "--tau", "1,nan",
+            ],
+            "--tau",
+        ),
+        (
+            vec!["inspect", "--plant", "robot9000", "--q", "1"],
+            "--plant",
+        ),
+        (
+            vec!["inspect", "--plant", "/no/such.urdf", "--q", "1"],
+            "--plant",
+        ),
+        (
+            vec![
+                "inspect", "--plant", "arm2d", "--q", "1,2", "--frame", "nope",
+            ],
+            "--frame",
+        ),
+        (vec!["inspect", "--q", "1,2"], "--plant"),
+        (
+            vec!["inspect", "--plant", "arm2d", "--q", "1,2", "--bogus"],
+            "--bogus",
+        ),
+    ] {
+        let (code, out, err) = run(&args);
+        assert_eq!(code, 2, "{args:?}: {err}");
+        assert!(out.is_empty(), "{args:?}: stdout {out}");
+        assert!(err.contains(flag), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+    }
+}
+
+#[test]
+fn serve_says_it_is_not_available_yet() {
+    let (code, _, err) = run(&["serve", "--plant", "jaco2"]);
+    assert_eq!(code, 2);
+    assert!(err.contains("not available yet"), "{err}");
+}
