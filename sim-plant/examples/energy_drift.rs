@@ -3,6 +3,9 @@
 //!
 //! `cargo run --release -p sim-plant --example energy_drift`
 
+// Index loops over matrix rows and columns read as the maths does.
+#![allow(clippy::needless_range_loop)]
+
 use std::time::Instant;
 
 use sim_plant::{IntegratorSettings, Jaco2Settings, Method, Plant, Simulator, jaco2};

@@ -144,6 +144,12 @@ impl Plant for AnyPlant {
         dispatch!(self, data, |p, d| p.derivative(d, x, u, xdot))
     }
 
+    fn reset_data(&self, data: &mut AnyData) {
+        if let AnyData::Arm2d(d) = data {
+            d.reset_world();
+        }
+    }
+
     fn discrete_period(&self) -> Option<f64> {
         match self {
             Self::Chain(p) => p.discrete_period(),

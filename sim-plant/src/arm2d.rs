@@ -283,6 +283,10 @@ impl Plant for Arm2d {
         }
     }
 
+    fn reset_data(&self, data: &mut Arm2dData) {
+        data.reset_world();
+    }
+
     fn discrete_period(&self) -> Option<f64> {
         (self.mode == ActuatorMode::MotorSpeed).then_some(DT)
     }
@@ -311,7 +315,7 @@ impl Plant for Arm2d {
         } else {
             reset_world(&mut data.world, &xa, [u[0], u[1]]);
         }
-        data.world.step(DT);
+        data.world.step(DT)?;
         let w = &data.world;
         let (j1, j2) = (&w.joints[1], &w.joints[0]);
         let out = [

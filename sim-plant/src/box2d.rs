@@ -20,6 +20,8 @@
 
 use core::f64::consts::PI;
 
+use crate::error::SimError;
+
 /// Box2D's linear slop [m]: the position solver stops when every joint is this close.
 pub const LINEAR_SLOP: f64 = 0.005;
 /// Box2D's per-step translation cap [m].
@@ -189,13 +191,29 @@ pub struct World {
 }
 
 impl World {
-    /// Advances the world by `dt` seconds (one Box2D `Step`).
+    /// Advances the world by `dt` seconds (one Box2D `Step`); a joint naming a missing body is
+    /// an error and leaves the world untouched.
     ///
     /// # Real-time
-    /// Does not allocate, block, or panic (indices are checked when the world is built).
-    pub fn step(&mut self, dt: f64) {
-        if dt <= 0.0 {
-            return;
+    /// Does not allocate, block, or panic.
+    pub fn step(&mut self, dt: f64) -> Result<(), SimError> {
+        let nb = self.bodies.len();
+        if let Some(j) = self
+            .joints
+            .iter()
+            .find(|j| j.body_a >= nb || j.body_b >= nb)
+        {
+            return Err(SimError::DimensionMismatch {
+                what: "box2d joint body index",
+                expected: nb,
+                got: j.body_a.max(j.body_b),
+            });
+        }
+        if !(dt > 0.0 && dt.is_finite()) {
+            return Err(SimError::InvalidSettings {
+                field: "dt",
+                message: format!("{dt} (expected a finite step > 0 s)"),
+            });
         }
         let h = dt;
         let dt_ratio = self.inv_dt0 * dt;
@@ -326,5 +344,53 @@ impl World {
             }
         }
         self.inv_dt0 = 1.0 / dt;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_free_body_moves_in_a_straight_line_and_damping_follows_box2d() {
+        let mut b = Body::dynamic(1.0, 1.0, [0.0, 0.0], 0.0);
+        b.v = [1.0, 2.0];
+        b.linear_damping = 0.1;
+        let mut w = World {
+            bodies: vec![b],
+            joints: vec![],
+            velocity_iterations: 8,
+            position_iterations: 3,
+            warm_starting: true,
+            inv_dt0: 0.0,
+        };
+        w.step(0.05).unwrap();
+        let v = 1.0 / (1.0 + 0.05 * 0.1);
+        assert!((w.bodies[0].v[0] - v).abs() < 1e-15);
+        assert!((w.bodies[0].c[1] - 0.05 * 2.0 * v).abs() < 1e-15);
+    }
+
+    #[test]
+    fn a_saturated_motor_applies_its_torque_limit() {
+        // A pendulum-free wheel on a pin: the motor can add at most h * max_torque of impulse.
+        let mut j = RevoluteJoint::new(0, 1, [0.0, 0.0], [0.0, 0.0], 0.0);
+        j.enable_motor = true;
+        j.max_motor_torque = 2.0;
+        j.motor_speed = 100.0;
+        let mut w = World {
+            bodies: vec![
+                Body::fixed([0.0, 0.0], 0.0),
+                Body::dynamic(1.0, 0.5, [0.0, 0.0], 0.0),
+            ],
+            joints: vec![j],
+            velocity_iterations: 8,
+            position_iterations: 3,
+            warm_starting: true,
+            inv_dt0: 0.0,
+        };
+        w.step(0.1).unwrap();
+        // Δω = h τ / I = 0.1 · 2 / 0.5.
+        assert!((w.bodies[1].w - 0.4).abs() < 1e-12);
     }
 }

@@ -108,7 +108,8 @@ impl ChainModel {
         ChainData::new(self)
     }
 
-    fn check_data(&self, data: &ChainData) -> Result<(), SimError> {
+    /// Checks that `data` was made for this model.
+    pub(crate) fn check_data(&self, data: &ChainData) -> Result<(), SimError> {
         if data.n != self.nq() {
             return Err(SimError::DimensionMismatch {
                 what: "ChainData (made for another model)",
@@ -127,6 +128,12 @@ impl ChainModel {
     pub fn forward_kinematics(&self, data: &mut ChainData, q: &[f64]) -> Result<(), SimError> {
         self.check_data(data)?;
         check_vec("q", q, self.nq())?;
+        self.fk_checked(data, q);
+        Ok(())
+    }
+
+    /// Forward kinematics once `data` and `q` have been validated.
+    fn fk_checked(&self, data: &mut ChainData, q: &[f64]) {
         for (i, j) in self.joints.iter().enumerate() {
             let (rp, pp) = match j.parent {
                 Some(p) => (data.rot[p], data.pos[p]),
@@ -134,10 +141,25 @@ impl ChainModel {
             };
             let rj = rp * j.origin.rotation;
             let oj = rp * j.origin.translation + pp;
-            let z = rj * j.axis;
+            let z = if j.axis == V3::z() {
+                rj.column(2).into()
+            } else {
+                rj * j.axis
+            };
             match j.kind {
                 JointKind::Revolute | JointKind::Continuous => {
-                    data.rot[i] = rj * rotation_axis_angle(&j.axis, q[i]);
+                    data.rot[i] = if j.axis == V3::z() {
+                        // Fast path for the URDF-usual +z axis: rj · Rz(q) mixes two columns.
+                        let (sn, cs) = q[i].sin_cos();
+                        let (c0, c1) = (rj.column(0), rj.column(1));
+                        M3::from_columns(&[
+                            c0 * cs + c1 * sn,
+                            c1 * cs - c0 * sn,
+                            rj.column(2).into(),
+                        ])
+                    } else {
+                        rj * rotation_axis_angle(&j.axis, q[i])
+                    };
                     data.pos[i] = oj;
                     data.s_w[i] = z;
                     data.s_v[i] = oj.cross(&z);
@@ -156,7 +178,6 @@ impl ChainModel {
             data.h[i] = c * b.mass;
             data.jo[i] = ic + (M3::identity() * c.dot(&c) - c * c.transpose()) * b.mass;
         }
-        Ok(())
     }
 
     /// World pose of frame `frame` (an index into `self.frames`) after [`Self::forward_kinematics`].
@@ -354,10 +375,26 @@ impl ChainModel {
         qdd: &mut [f64],
     ) -> Result<(), SimError> {
         let n = self.nq();
+        self.check_data(data)?;
+        check_vec("q", q, n)?;
         check_vec("qd", qd, n)?;
         check_vec("tau", tau, n)?;
         check_len("qdd", qdd, n)?;
-        self.forward_kinematics(data, q)?;
+        self.forward_dynamics_checked(data, q, qd, tau, armature, qdd)
+    }
+
+    /// Forward dynamics once every argument has been validated (lengths and finiteness).
+    pub(crate) fn forward_dynamics_checked(
+        &self,
+        data: &mut ChainData,
+        q: &[f64],
+        qd: &[f64],
+        tau: &[f64],
+        armature: bool,
+        qdd: &mut [f64],
+    ) -> Result<(), SimError> {
+        let n = self.nq();
+        self.fk_checked(data, q);
         let zeros = std::mem::take(&mut data.zeros);
         let mut bias = std::mem::take(&mut data.bias);
         self.rnea_after_fk(data, qd, &zeros, &mut bias);
@@ -386,13 +423,13 @@ impl ChainModel {
         self.forward_kinematics(data, q)?;
         let mut kinetic = 0.0;
         let mut potential = 0.0;
-        for i in 0..n {
+        for (i, &qdi) in qd.iter().enumerate() {
             let (vw, vv) = match self.joints[i].parent {
                 Some(p) => (data.vel_w[p], data.vel_v[p]),
                 None => (V3::zeros(), V3::zeros()),
             };
-            let wi = vw + data.s_w[i] * qd[i];
-            let vi = vv + data.s_v[i] * qd[i];
+            let wi = vw + data.s_w[i] * qdi;
+            let vi = vv + data.s_v[i] * qdi;
             data.vel_w[i] = wi;
             data.vel_v[i] = vi;
             let m = self.joints[i].inertial.mass;
@@ -400,21 +437,21 @@ impl ChainModel {
             kinetic += 0.5 * (wi.dot(&l) + vi.dot(&p));
             potential -= self.gravity.dot(&data.h[i]);
             if armature {
-                kinetic += 0.5 * self.joints[i].armature * qd[i] * qd[i];
+                kinetic += 0.5 * self.joints[i].armature * qdi * qdi;
             }
         }
         Ok((kinetic, potential))
     }
 }
 
-/// Cholesky factorisation `A = L Lᵀ` of a symmetric row-major n × n matrix into `l` (lower).
+/// Cholesky factorisation `A = L Lᵀ` of a symmetric row-major n × n matrix into the lower
+/// triangle of `l` (the strict upper triangle of `l` is left as it was).
 ///
 /// # Real-time
 /// Does not allocate, block, or panic.
 pub fn cholesky_in_place(a: &[f64], l: &mut [f64], n: usize) -> Result<(), SimError> {
     check_len("cholesky input", a, n * n)?;
     check_len("cholesky factor", l, n * n)?;
-    l.fill(0.0);
     for j in 0..n {
         let mut d = a[j * n + j];
         for k in 0..j {

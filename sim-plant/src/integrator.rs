@@ -63,7 +63,7 @@ impl IntegratorSettings {
                 message: format!("{} (expected a finite step > 0 s)", self.physics_dt),
             });
         }
-        if !(self.max_substep_rotation > 0.0) {
+        if self.max_substep_rotation.is_nan() || self.max_substep_rotation <= 0.0 {
             return Err(SimError::InvalidSettings {
                 field: "max_substep_rotation",
                 message: format!(
@@ -167,13 +167,16 @@ impl<P: Plant> Simulator<P> {
     }
 
     /// Sets the state and restarts time, step and limit counters.
+    ///
+    /// # Real-time
+    /// Does not allocate, block, or panic.
     pub fn reset(&mut self, x: &[f64]) -> Result<(), SimError> {
         check_vec("x", x, self.plant.nx())?;
         self.x.copy_from_slice(x);
         self.time = 0.0;
         self.steps = 0;
         self.limit_hits = 0;
-        self.data = self.plant.create_data();
+        self.plant.reset_data(&mut self.data);
         Ok(())
     }
 
@@ -281,23 +284,22 @@ impl<P: Plant> Simulator<P> {
 
     /// One RK4 step of size `h`, in place.
     fn rk4_substep(&mut self, x: &mut [f64], u: &[f64], h: f64) -> Result<(), SimError> {
-        let nx = x.len();
+        fn axpy(out: &mut [f64], x: &[f64], a: f64, k: &[f64]) {
+            for ((o, &xi), &ki) in out.iter_mut().zip(x).zip(k) {
+                *o = xi + a * ki;
+            }
+        }
         let (p, d) = (&self.plant, &mut self.data);
         p.derivative(d, x, u, &mut self.k1)?;
-        for i in 0..nx {
-            self.xt[i] = x[i] + 0.5 * h * self.k1[i];
-        }
+        axpy(&mut self.xt, x, 0.5 * h, &self.k1);
         p.derivative(d, &self.xt, u, &mut self.k2)?;
-        for i in 0..nx {
-            self.xt[i] = x[i] + 0.5 * h * self.k2[i];
-        }
+        axpy(&mut self.xt, x, 0.5 * h, &self.k2);
         p.derivative(d, &self.xt, u, &mut self.k3)?;
-        for i in 0..nx {
-            self.xt[i] = x[i] + h * self.k3[i];
-        }
+        axpy(&mut self.xt, x, h, &self.k3);
         p.derivative(d, &self.xt, u, &mut self.k4)?;
-        for i in 0..nx {
-            x[i] += h / 6.0 * (self.k1[i] + 2.0 * self.k2[i] + 2.0 * self.k3[i] + self.k4[i]);
+        let (k1, k2, k3, k4) = (&self.k1, &self.k2, &self.k3, &self.k4);
+        for (i, xi) in x.iter_mut().enumerate() {
+            *xi += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
         }
         Ok(())
     }

@@ -42,7 +42,7 @@ pub fn linearize<P: Plant>(
     check_vec("u", u, nu)?;
     check_len("fx", fx, nx * nx)?;
     check_len("fu", fu, nx * nu)?;
-    if settings.steps == 0 || !(settings.rel_step > 0.0) {
+    if settings.steps == 0 || settings.rel_step.is_nan() || settings.rel_step <= 0.0 {
         return Err(SimError::InvalidSettings {
             field: "linearize",
             message: "steps must be >= 1 and rel_step > 0".into(),

@@ -410,7 +410,7 @@ impl TreeDescription {
                 .unwrap_or(0),
         };
         for j in &model.joints {
-            if !(j.inertial.mass >= 0.0) {
+            if j.inertial.mass.is_nan() || j.inertial.mass < 0.0 {
                 return Err(invalid(format!(
                     "body of joint {} has negative mass",
                     j.name
@@ -418,5 +418,55 @@ impl TreeDescription {
             }
         }
         Ok(model)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rpy_follows_the_urdf_fixed_axis_convention() {
+        // Yaw of 90° maps x to y; roll of 90° maps y to z.
+        let r = rotation_rpy([0.0, 0.0, core::f64::consts::FRAC_PI_2]);
+        assert!((r * Vector3::x() - Vector3::y()).norm() < 1e-15);
+        let r = rotation_rpy([core::f64::consts::FRAC_PI_2, 0.0, 0.0]);
+        assert!((r * Vector3::y() - Vector3::z()).norm() < 1e-15);
+        let a = Vector3::new(1.0, 2.0, 2.0) / 3.0;
+        let r = rotation_axis_angle(&a, 0.7);
+        assert!((r * a - a).norm() < 1e-15);
+        assert!((r.determinant() - 1.0).abs() < 1e-14);
+    }
+
+    #[test]
+    fn lumping_two_point_masses_gives_the_parallel_axis_inertia() {
+        let mut a = Inertial::new(1.0, [-1.0, 0.0, 0.0], [0.0; 6]);
+        let b = Inertial::new(1.0, [0.0; 3], [0.0; 6]);
+        a.lump(&b, &Pose::from_xyz_rpy([1.0, 0.0, 0.0], [0.0; 3]));
+        assert_eq!(a.mass, 2.0);
+        assert!(a.com.norm() < 1e-15);
+        // Two 1 kg points 1 m from the COM along x: Iyy = Izz = 2, Ixx = 0.
+        assert!((a.inertia - Matrix3::from_diagonal(&Vector3::new(0.0, 2.0, 2.0))).norm() < 1e-15);
+    }
+
+    #[test]
+    fn rejects_a_model_with_two_roots() {
+        let desc = TreeDescription {
+            name: "two".into(),
+            links: vec![
+                DescLink {
+                    name: "a".into(),
+                    inertial: Inertial::zero(),
+                },
+                DescLink {
+                    name: "b".into(),
+                    inertial: Inertial::zero(),
+                },
+            ],
+            joints: vec![],
+            gravity: [0.0; 3],
+        };
+        let err = desc.build(None).unwrap_err();
+        assert!(err.to_string().contains("more than one root"), "{err}");
     }
 }

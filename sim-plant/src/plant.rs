@@ -166,6 +166,15 @@ pub trait Plant {
         xdot: &mut [f64],
     ) -> Result<(), SimError>;
 
+    /// Forgets whatever the workspace carries from step to step (the Box2D world of `arm2d`), so
+    /// that the next step starts afresh. No-op for stateless workspaces.
+    ///
+    /// # Real-time
+    /// Does not allocate, block, or panic.
+    fn reset_data(&self, data: &mut Self::Data) {
+        let _ = data;
+    }
+
     /// `Some(h)` if the current mode is a discrete-time plant stepped every `h` seconds.
     fn discrete_period(&self) -> Option<f64> {
         None
@@ -381,9 +390,14 @@ impl ChainPlant {
         } else {
             data.g.fill(0.0);
         }
-        for i in 0..n {
-            let lim = self.limits.effort[i];
-            data.tau[i] = (u[i] + data.g[i]).clamp(-lim, lim);
+        for (((t, &ui), &gi), &lim) in data
+            .tau
+            .iter_mut()
+            .zip(u)
+            .zip(&data.g)
+            .zip(&self.limits.effort)
+        {
+            *t = (ui + gi).clamp(-lim, lim);
         }
         if self.settings.friction {
             self.add_friction(qd, &mut data.tau);
@@ -442,11 +456,19 @@ impl Plant for ChainPlant {
         check_vec("x", x, 2 * n)?;
         check_vec("u", u, n)?;
         check_len("xdot", xdot, 2 * n)?;
+        if data.tau.len() != n {
+            return Err(SimError::DimensionMismatch {
+                what: "ChainPlantData (made for another plant)",
+                expected: n,
+                got: data.tau.len(),
+            });
+        }
+        self.model.check_data(&data.chain)?;
         self.applied_torque(data, x, u)?;
         let (q, qd) = x.split_at(n);
         let (xd_q, xd_v) = xdot.split_at_mut(n);
         xd_q.copy_from_slice(qd);
-        self.model.forward_dynamics(
+        self.model.forward_dynamics_checked(
             &mut data.chain,
             q,
             qd,

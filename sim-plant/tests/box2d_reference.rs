@@ -1,6 +1,9 @@
 //! The GPS Box2D worlds against the rollouts in `shared/models/box2d_arm.toml` (pybox2d 2.3.10,
 //! world rebuilt from the published numbers), to 1e-4.
 
+// Index loops over matrix rows and columns read as the maths does.
+#![allow(clippy::needless_range_loop)]
+
 use sim_plant::arm2d::{Arm2d, Arm2dSettings, X0};
 use sim_plant::pointmass::{PointMass, PointMassSettings};
 use sim_plant::{ActuatorMode, IntegratorSettings, Method, Plant, Simulator};

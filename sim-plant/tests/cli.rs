@@ -1,6 +1,9 @@
 //! The `sim-plant inspect` command-line contract (DESIGN.md): one JSON object on stdout, usage
 //! errors with exit code 2 and a message naming the flag.
 
+// Index loops over matrix rows and columns read as the maths does.
+#![allow(clippy::needless_range_loop)]
+
 use std::process::Command;
 
 const BIN: &str = env!("CARGO_BIN_EXE_sim-plant");

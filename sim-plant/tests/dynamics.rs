@@ -1,6 +1,9 @@
 //! Integration-level checks of the Jaco 2 and the j2s6s200 URDF: energy drift, gravity hold,
 //! the URDF as a user would bring it.
 
+// Index loops over matrix rows and columns read as the maths does.
+#![allow(clippy::needless_range_loop)]
+
 use sim_plant::{
     ActuatorMode, ChainPlant, ChainPlantSettings, IntegratorSettings, Jaco2Settings, Plant,
     Simulator, jaco2,

@@ -1,6 +1,9 @@
 //! The j2n6s300 reference values of `shared/models/README.md` §5 ("arm only" unless stated;
 //! computed there with Pinocchio 4.0.0 and a separate numpy implementation, agreeing to 1e-10).
 
+// Index loops over matrix rows and columns read as the maths does.
+#![allow(clippy::needless_range_loop)]
+
 use sim_plant::{Jaco2Settings, Plant, jaco2};
 
 const PI: f64 = std::f64::consts::PI;

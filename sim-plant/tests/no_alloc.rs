@@ -1,24 +1,29 @@
 //! Proof that stepping does not allocate: a counting global allocator around many steps of every
 //! plant (its own test binary, so no other test allocates concurrently).
 
+// Index loops over matrix rows and columns read as the maths does.
+#![allow(clippy::needless_range_loop)]
+
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use sim_plant::sensor::{Sensor, SensorSettings};
 use sim_plant::{ActuatorMode, AnyPlant, IntegratorSettings, Plant, Simulator};
 
 struct Counting;
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
-
 thread_local! {
-    // Only the test thread counts: the harness's own threads may allocate meanwhile.
+    // Per thread: the harness and the other tests may allocate meanwhile.
     static COUNTING: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+    static COUNT: std::cell::Cell<usize> = const { std::cell::Cell::new(0) };
 }
 
 fn bump() {
     if COUNTING.try_with(|c| c.get()).unwrap_or(false) {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        let _ = COUNT.try_with(|c| c.set(c.get() + 1));
     }
+}
+
+fn allocations() -> usize {
+    COUNT.with(|c| c.get())
 }
 
 // SAFETY: forwards to the system allocator; only counts.
@@ -45,9 +50,9 @@ static GLOBAL: Counting = Counting;
 #[test]
 fn the_counter_sees_allocations() {
     COUNTING.with(|c| c.set(true));
-    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    let before = allocations();
     let v = std::hint::black_box(vec![1.0f64; 16]);
-    let after = ALLOCATIONS.load(Ordering::Relaxed);
+    let after = allocations();
     COUNTING.with(|c| c.set(false));
     drop(v);
     assert!(after > before);
@@ -83,7 +88,7 @@ fn stepping_measuring_and_querying_do_not_allocate() {
         let mut y = vec![0.0; 2 * n];
         let mut g = vec![0.0; n];
         let mut m = vec![0.0; n * n];
-        let before = ALLOCATIONS.load(Ordering::Relaxed);
+        let before = allocations();
         COUNTING.with(|c| c.set(true));
         for _ in 0..500 {
             sim.step(&u).unwrap();
@@ -94,7 +99,7 @@ fn stepping_measuring_and_querying_do_not_allocate() {
             let _ = p.frame_position(d, None, &y[..n]).unwrap();
         }
         COUNTING.with(|c| c.set(false));
-        let after = ALLOCATIONS.load(Ordering::Relaxed);
+        let after = allocations();
         assert_eq!(after - before, 0, "{} allocated", plant.name());
     }
 }

@@ -1,6 +1,9 @@
 //! One suite run over every plant and mode: identities of the rigid-body quantities, analytic
 //! Jacobians against finite differences, input validation, determinism, linearisation.
 
+// Index loops over matrix rows and columns read as the maths does.
+#![allow(clippy::needless_range_loop)]
+
 use sim_plant::linearize::{LinearizeSettings, linearize};
 use sim_plant::rng::Rng;
 use sim_plant::{ActuatorMode, AnyPlant, IntegratorSettings, Plant, SimError, Simulator};
