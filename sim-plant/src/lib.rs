@@ -34,6 +34,7 @@ pub mod model;
 pub mod plant;
 pub mod pointmass;
 pub mod rng;
+pub mod runner;
 pub mod sensor;
 
 pub use any::{AnyData, AnyPlant};
@@ -41,3 +42,4 @@ pub use error::SimError;
 pub use integrator::{IntegratorSettings, Method, Simulator};
 pub use jaco2::{Jaco2Settings, jaco2};
 pub use plant::{ActuatorMode, ChainPlant, ChainPlantSettings, Limits, Plant};
+pub use runner::{CommandOutcome, PlantConfig, PlantRunner};
