@@ -174,7 +174,16 @@ impl ChainModel {
             let b = &j.inertial;
             let r = data.rot[i];
             let c = data.pos[i] + r * b.com;
-            let ic = r * b.inertia * r.transpose();
+            let bi = &b.inertia;
+            let ic = if bi[(0, 1)] == 0.0 && bi[(0, 2)] == 0.0 && bi[(1, 2)] == 0.0 {
+                // Principal axes along the body axes (the URDF-usual case): Σ I_k r_k r_kᵀ.
+                let (c0, c1, c2) = (r.column(0), r.column(1), r.column(2));
+                c0 * (c0.transpose() * bi[(0, 0)])
+                    + c1 * (c1.transpose() * bi[(1, 1)])
+                    + c2 * (c2.transpose() * bi[(2, 2)])
+            } else {
+                r * bi * r.transpose()
+            };
             data.h[i] = c * b.mass;
             data.jo[i] = ic + (M3::identity() * c.dot(&c) - c * c.transpose()) * b.mass;
         }
@@ -404,8 +413,7 @@ impl ChainModel {
             qdd[i] = tau[i] - bias[i];
         }
         data.bias = bias;
-        cholesky_in_place(&data.mass, &mut data.chol, n)?;
-        cholesky_solve(&data.chol, n, qdd);
+        solve_spd(&data.mass, &mut data.chol, n, qdd)?;
         Ok(())
     }
 
@@ -453,37 +461,40 @@ pub fn cholesky_in_place(a: &[f64], l: &mut [f64], n: usize) -> Result<(), SimEr
     check_len("cholesky input", a, n * n)?;
     check_len("cholesky factor", l, n * n)?;
     for j in 0..n {
-        let mut d = a[j * n + j];
-        for k in 0..j {
-            d -= l[j * n + k] * l[j * n + k];
-        }
+        // Rows 0..=j of L are final; split so row j can be read while rows below are written.
+        let (done, rest) = l.split_at_mut((j + 1) * n);
+        let row_j = &mut done[j * n..(j + 1) * n];
+        let d = a[j * n + j] - dot(&row_j[..j], &row_j[..j]);
         if !(d > 0.0 && d.is_finite()) {
             return Err(SimError::NotPositiveDefinite { pivot: j });
         }
         let d = d.sqrt();
-        l[j * n + j] = d;
-        for i in (j + 1)..n {
-            let mut s = a[i * n + j];
-            for k in 0..j {
-                s -= l[i * n + k] * l[j * n + k];
-            }
-            l[i * n + j] = s / d;
+        row_j[j] = d;
+        let inv = 1.0 / d;
+        let row_j = &row_j[..j];
+        for (r, row_i) in rest.chunks_exact_mut(n).enumerate() {
+            let i = j + 1 + r;
+            row_i[j] = (a[i * n + j] - dot(&row_i[..j], row_j)) * inv;
         }
     }
     Ok(())
+}
+
+#[inline]
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
 /// Solves `L Lᵀ x = b` in place (`b` becomes `x`) with the factor of [`cholesky_in_place`].
 ///
 /// # Real-time
 /// Does not allocate, block, or panic.
-pub fn cholesky_solve(l: &[f64], n: usize, b: &mut [f64]) {
-    for i in 0..n {
-        let mut s = b[i];
-        for k in 0..i {
-            s -= l[i * n + k] * b[k];
-        }
-        b[i] = s / l[i * n + i];
+pub fn cholesky_solve(l: &[f64], n: usize, b: &mut [f64]) -> Result<(), SimError> {
+    check_len("cholesky factor", l, n * n)?;
+    check_len("right-hand side", b, n)?;
+    for (i, row) in l.chunks_exact(n).enumerate() {
+        let s = b[i] - dot(&row[..i], &b[..i]);
+        b[i] = s / row[i];
     }
     for i in (0..n).rev() {
         let mut s = b[i];
@@ -491,5 +502,122 @@ pub fn cholesky_solve(l: &[f64], n: usize, b: &mut [f64]) {
             s -= l[k * n + i] * b[k];
         }
         b[i] = s / l[i * n + i];
+    }
+    Ok(())
+}
+
+/// Solves `A x = b` in place for a symmetric positive-definite row-major `A` (n × n), using
+/// `scratch` (n × n) for the factor; sizes up to 8 use a fixed-size, fully unrolled path.
+///
+/// # Real-time
+/// Does not allocate, block, or panic.
+pub fn solve_spd(a: &[f64], scratch: &mut [f64], n: usize, b: &mut [f64]) -> Result<(), SimError> {
+    check_len("matrix", a, n * n)?;
+    check_len("right-hand side", b, n)?;
+    match n {
+        1 => solve_spd_fixed::<1>(a, b),
+        2 => solve_spd_fixed::<2>(a, b),
+        3 => solve_spd_fixed::<3>(a, b),
+        4 => solve_spd_fixed::<4>(a, b),
+        5 => solve_spd_fixed::<5>(a, b),
+        6 => solve_spd_fixed::<6>(a, b),
+        7 => solve_spd_fixed::<7>(a, b),
+        8 => solve_spd_fixed::<8>(a, b),
+        _ => {
+            cholesky_in_place(a, scratch, n)?;
+            cholesky_solve(scratch, n, b)
+        }
+    }
+}
+
+// Index loops over the fixed-size factor read as the textbook algorithm and unroll fully.
+#[allow(clippy::needless_range_loop)]
+fn solve_spd_fixed<const N: usize>(a: &[f64], b: &mut [f64]) -> Result<(), SimError> {
+    let mut l = [[0.0f64; N]; N];
+    for (i, row) in l.iter_mut().enumerate() {
+        row.copy_from_slice(&a[i * N..(i + 1) * N]);
+    }
+    let mut inv = [0.0f64; N];
+    for j in 0..N {
+        let mut d = l[j][j];
+        for k in 0..j {
+            d -= l[j][k] * l[j][k];
+        }
+        if !(d > 0.0 && d.is_finite()) {
+            return Err(SimError::NotPositiveDefinite { pivot: j });
+        }
+        let dj = d.sqrt();
+        inv[j] = 1.0 / dj;
+        l[j][j] = dj;
+        for i in (j + 1)..N {
+            let mut s = l[i][j];
+            for k in 0..j {
+                s -= l[i][k] * l[j][k];
+            }
+            l[i][j] = s * inv[j];
+        }
+    }
+    let mut x = [0.0f64; N];
+    x.copy_from_slice(&b[..N]);
+    for i in 0..N {
+        let mut s = x[i];
+        for k in 0..i {
+            s -= l[i][k] * x[k];
+        }
+        x[i] = s * inv[i];
+    }
+    for i in (0..N).rev() {
+        let mut s = x[i];
+        for k in (i + 1)..N {
+            s -= l[k][i] * x[k];
+        }
+        x[i] = s * inv[i];
+    }
+    b[..N].copy_from_slice(&x);
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fixed_and_dynamic_spd_solves_agree() {
+        for n in 1..=10 {
+            // A = B Bᵀ + n I is symmetric positive definite.
+            let b: Vec<f64> = (0..n * n)
+                .map(|k| ((k * 7 + 3) % 11) as f64 / 11.0 - 0.5)
+                .collect();
+            let mut a = vec![0.0; n * n];
+            for i in 0..n {
+                for j in 0..n {
+                    a[i * n + j] = (0..n).map(|k| b[i * n + k] * b[j * n + k]).sum::<f64>()
+                        + if i == j { n as f64 } else { 0.0 };
+                }
+            }
+            let rhs: Vec<f64> = (0..n).map(|i| i as f64 - 1.5).collect();
+            let mut x = rhs.clone();
+            let mut scratch = vec![0.0; n * n];
+            solve_spd(&a, &mut scratch, n, &mut x).unwrap();
+            let mut y = rhs.clone();
+            cholesky_in_place(&a, &mut scratch, n).unwrap();
+            cholesky_solve(&scratch, n, &mut y).unwrap();
+            for i in 0..n {
+                let ax: f64 = (0..n).map(|j| a[i * n + j] * x[j]).sum();
+                assert!((ax - rhs[i]).abs() < 1e-12, "n = {n}");
+                assert!((x[i] - y[i]).abs() < 1e-12, "n = {n}");
+            }
+        }
+    }
+
+    #[test]
+    fn solve_reports_an_indefinite_matrix() {
+        let a = [1.0, 2.0, 2.0, 1.0];
+        let mut b = [1.0, 1.0];
+        let mut s = [0.0; 4];
+        assert!(matches!(
+            solve_spd(&a, &mut s, 2, &mut b),
+            Err(SimError::NotPositiveDefinite { pivot: 1 })
+        ));
     }
 }
