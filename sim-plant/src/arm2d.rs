@@ -23,21 +23,21 @@ use crate::model::{
 };
 use crate::plant::{ActuatorMode, ChainPlant, ChainPlantData, ChainPlantSettings, Limits, Plant};
 
-/// Link mass [kg] (10 m² × 0.5 kg/m²).
+/// Link mass \[kg\] (10 m² × 0.5 kg/m²).
 pub const LINK_MASS: f64 = 5.0;
 /// Link inertia about its centre [kg·m²]: m (w² + l²) / 12 = 5 · 101 / 12.
 pub const LINK_INERTIA: f64 = 5.0 * 101.0 / 12.0;
-/// Joint 1 to joint 2 [m].
+/// Joint 1 to joint 2 \[m\].
 pub const L1: f64 = 9.5;
-/// Joint 1 to link 1's centre [m].
+/// Joint 1 to link 1's centre \[m\].
 pub const LC1: f64 = 5.0;
-/// Joint 2 to link 2's centre (the end-effector point) [m].
+/// Joint 2 to link 2's centre (the end-effector point) \[m\].
 pub const LC2: f64 = 4.5;
-/// Joint 1 (the base point) in the world [m].
+/// Joint 1 (the base point) in the world \[m\].
 pub const BASE: [f64; 2] = [0.0, 15.0];
 /// Motor torque limit [N·m].
 pub const MAX_MOTOR_TORQUE: f64 = 400.0;
-/// Box2D step of the published experiment [s] (20 Hz).
+/// Box2D step of the published experiment \[s\] (20 Hz).
 pub const DT: f64 = 0.05;
 /// Published initial state `[q1, q2, q̇1, q̇2]`: (0.75 π, 0.5 π, 0, 0).
 pub const X0: [f64; 4] = [0.75 * PI, 0.5 * PI, 0.0, 0.0];

@@ -22,11 +22,11 @@ use core::f64::consts::PI;
 
 use crate::error::SimError;
 
-/// Box2D's linear slop [m]: the position solver stops when every joint is this close.
+/// Box2D's linear slop \[m\]: the position solver stops when every joint is this close.
 pub const LINEAR_SLOP: f64 = 0.005;
-/// Box2D's per-step translation cap [m].
+/// Box2D's per-step translation cap \[m\].
 pub const MAX_TRANSLATION: f64 = 2.0;
-/// Box2D's per-step rotation cap [rad].
+/// Box2D's per-step rotation cap \[rad\].
 pub const MAX_ROTATION: f64 = 0.5 * PI;
 
 /// A rigid body of the planar world.
@@ -36,9 +36,9 @@ pub struct Body {
     pub inv_mass: f64,
     /// Inverse rotational inertia about the centre of mass [1/(kg·m²)] (0 for a static body).
     pub inv_inertia: f64,
-    /// Centre-of-mass (= body origin) position [m].
+    /// Centre-of-mass (= body origin) position \[m\].
     pub c: [f64; 2],
-    /// Angle [rad].
+    /// Angle \[rad\].
     pub a: f64,
     /// Linear velocity [m/s].
     pub v: [f64; 2],
@@ -88,11 +88,11 @@ pub struct RevoluteJoint {
     pub body_a: usize,
     /// Index of body B.
     pub body_b: usize,
-    /// Anchor in body A's frame [m].
+    /// Anchor in body A's frame \[m\].
     pub local_anchor_a: [f64; 2],
-    /// Anchor in body B's frame [m].
+    /// Anchor in body B's frame \[m\].
     pub local_anchor_b: [f64; 2],
-    /// `angle_b − angle_a` at which the joint angle is zero [rad].
+    /// `angle_b − angle_a` at which the joint angle is zero \[rad\].
     pub reference_angle: f64,
     /// Whether the motor is on.
     pub enable_motor: bool,
@@ -137,7 +137,7 @@ impl RevoluteJoint {
         }
     }
 
-    /// Joint angle `a_b − a_a − reference` [rad].
+    /// Joint angle `a_b − a_a − reference` \[rad\].
     pub fn angle(&self, bodies: &[Body]) -> f64 {
         bodies[self.body_b].a - bodies[self.body_a].a - self.reference_angle
     }

@@ -26,7 +26,7 @@ pub struct ChainData {
     n: usize,
     /// World rotation of each body frame.
     rot: Vec<M3>,
-    /// World position of each body frame origin [m].
+    /// World position of each body frame origin \[m\].
     pos: Vec<V3>,
     /// Angular part of each joint's world motion subspace.
     s_w: Vec<V3>,
@@ -417,7 +417,7 @@ impl ChainModel {
         Ok(())
     }
 
-    /// Kinetic and potential energy at `(q, q̇)` [J]; potential is `−Σ m g·c` (zero at the root
+    /// Kinetic and potential energy at `(q, q̇)` \[J\]; potential is `−Σ m g·c` (zero at the root
     /// origin). With `armature`, the rotor energy `½ Σ I_a q̇²` is included in the kinetic part.
     pub fn energy(
         &self,

@@ -25,9 +25,9 @@ pub enum Method {
 pub struct IntegratorSettings {
     /// Integration method.
     pub method: Method,
-    /// Physics step [s] (ignored by discrete-time plants, which use their own period).
+    /// Physics step \[s\] (ignored by discrete-time plants, which use their own period).
     pub physics_dt: f64,
-    /// Largest joint rotation per RK4 substep [rad]: a physics step is split into
+    /// Largest joint rotation per RK4 substep \[rad\]: a physics step is split into
     /// `ceil(max |q̇| h / max_substep_rotation)` substeps (at most `max_substeps`).
     /// `f64::INFINITY` turns the refinement off.
     pub max_substep_rotation: f64,
@@ -143,7 +143,7 @@ impl<P: Plant> Simulator<P> {
         &self.x
     }
 
-    /// Simulated time since the last reset [s].
+    /// Simulated time since the last reset \[s\].
     pub fn time(&self) -> f64 {
         self.time
     }
@@ -158,7 +158,7 @@ impl<P: Plant> Simulator<P> {
         self.limit_hits
     }
 
-    /// The step every call to [`Self::step`] advances [s]: the plant's discrete period if it has
+    /// The step every call to [`Self::step`] advances \[s\]: the plant's discrete period if it has
     /// one, else the physics step.
     pub fn dt(&self) -> f64 {
         self.plant

@@ -75,7 +75,7 @@ pub struct Jaco2Figures {
     pub encoder_resolution: Vec<f64>,
     /// Factor the firmware applies to reported joint velocities (about 0.5 on the real arm).
     pub reported_velocity_scale: f64,
-    /// Named joint configurations [rad] (`candle`, `home`, `horizontal`, …).
+    /// Named joint configurations \[rad\] (`candle`, `home`, `horizontal`, …).
     pub named_poses: BTreeMap<String, Vec<f64>>,
 }
 

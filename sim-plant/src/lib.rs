@@ -19,7 +19,8 @@
 //! # Key design decision
 //! Model/Data split as in crocoddyl: plants and models are immutable, every call works in a
 //! workspace made once by `create_data()`, so stepping never allocates. The link layer
-//! (`sim-plant serve`) is a thin shell over [`integrator::Simulator`] and [`sensor::Sensor`].
+//! (`sim-plant serve`) is a thin shell over [`runner::PlantRunner`], which combines an
+//! [`integrator::Simulator`], a [`sensor::Sensor`], command checks and the safe hold.
 
 pub mod any;
 pub mod arm2d;

@@ -58,10 +58,10 @@ struct ServeArgs {
     /// Namespace of the iceoryx2 services.
     #[arg(long)]
     prefix: Option<String>,
-    /// Link rate [Hz].
+    /// Link rate \[Hz\].
     #[arg(long)]
     rate: Option<f64>,
-    /// Run time [s].
+    /// Run time \[s\].
     #[arg(long)]
     duration: Option<f64>,
     /// Seed of the sensor noise.

@@ -14,7 +14,7 @@ use crate::error::SimError;
 pub struct Pose {
     /// Rotation of the child frame in the parent frame.
     pub rotation: Matrix3<f64>,
-    /// Position of the child origin in the parent frame [m].
+    /// Position of the child origin in the parent frame \[m\].
     pub translation: Vector3<f64>,
 }
 
@@ -60,7 +60,7 @@ pub fn rotation_rpy(rpy: [f64; 3]) -> Matrix3<f64> {
     rz * ry * rx
 }
 
-/// Rotation by `angle` [rad] about the unit vector `axis` (Rodrigues).
+/// Rotation by `angle` \[rad\] about the unit vector `axis` (Rodrigues).
 pub fn rotation_axis_angle(axis: &Vector3<f64>, angle: f64) -> Matrix3<f64> {
     let (s, c) = angle.sin_cos();
     let t = 1.0 - c;
@@ -81,9 +81,9 @@ pub fn rotation_axis_angle(axis: &Vector3<f64>, angle: f64) -> Matrix3<f64> {
 /// Mass properties of one rigid body, in its own frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Inertial {
-    /// Mass [kg].
+    /// Mass \[kg\].
     pub mass: f64,
-    /// Centre of mass in the body frame [m].
+    /// Centre of mass in the body frame \[m\].
     pub com: Vector3<f64>,
     /// Rotational inertia about the centre of mass, body-frame axes [kg·m²].
     pub inertia: Matrix3<f64>,
@@ -194,7 +194,7 @@ pub struct ChainModel {
     pub gravity: Vector3<f64>,
     /// Index into `frames` of the default end-effector frame.
     pub end_effector: usize,
-    /// Mass fixed to the root (does not move; not part of the dynamics) [kg].
+    /// Mass fixed to the root (does not move; not part of the dynamics) \[kg\].
     pub root_mass: f64,
 }
 
@@ -220,7 +220,7 @@ impl ChainModel {
             })
     }
 
-    /// Total mass of the moving bodies [kg].
+    /// Total mass of the moving bodies \[kg\].
     pub fn moving_mass(&self) -> f64 {
         self.joints.iter().map(|j| j.inertial.mass).sum()
     }

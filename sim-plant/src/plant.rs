@@ -10,7 +10,7 @@ use crate::model::ChainModel;
 /// How the command vector `u` acts on a plant.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ActuatorMode {
-    /// `u` = joint torques [N·m] (forces [N] on prismatic joints), clamped to the effort limits.
+    /// `u` = joint torques [N·m] (forces \[N\] on prismatic joints), clamped to the effort limits.
     Torque,
     /// The real Jaco 2's torque mode: the base adds its gravity compensation, so the joint torque
     /// is `clamp(u + g(q))` and `u = 0` holds the arm.
@@ -209,7 +209,7 @@ pub trait Plant {
     /// Mass matrix `M(q)` (row-major n × n), armature included when the plant enables it.
     fn mass_matrix(&self, data: &mut Self::Data, q: &[f64], m: &mut [f64]) -> Result<(), SimError>;
 
-    /// Total mechanical energy (kinetic + potential) at `x` [J].
+    /// Total mechanical energy (kinetic + potential) at `x` \[J\].
     fn energy(&self, data: &mut Self::Data, x: &[f64]) -> Result<f64, SimError>;
 
     /// Gravity torque `g(q)` [N·m]: the torque that holds the plant still at `q`.
@@ -217,7 +217,7 @@ pub trait Plant {
         self.chain().gravity_torque(self.chain_data(data), q, g)
     }
 
-    /// World position of frame `frame` (default: the end effector) at `q` [m].
+    /// World position of frame `frame` (default: the end effector) at `q` \[m\].
     fn frame_position(
         &self,
         data: &mut Self::Data,

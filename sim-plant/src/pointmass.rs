@@ -17,19 +17,19 @@ use crate::model::{
 };
 use crate::plant::{ActuatorMode, ChainPlant, ChainPlantData, ChainPlantSettings, Limits, Plant};
 
-/// Body mass [kg].
+/// Body mass \[kg\].
 pub const MASS: f64 = 1.0;
 /// Box2D linear damping [1/s].
 pub const LINEAR_DAMPING: f64 = 0.1;
-/// Box2D step of the published experiment [s].
+/// Box2D step of the published experiment \[s\].
 pub const DT: f64 = 0.05;
-/// Force bound in force mode [N] (chosen, not published).
+/// Force bound in force mode \[N\] (chosen, not published).
 pub const MAX_FORCE: f64 = 100.0;
 /// Published start `[x, y, vx, vy]`.
 pub const X0: [f64; 4] = [0.0, 5.0, 0.0, 0.0];
-/// Published target position [m].
+/// Published target position \[m\].
 pub const TARGET: [f64; 2] = [5.0, 20.0];
-/// Walls: x range and y range [m].
+/// Walls: x range and y range \[m\].
 pub const WALLS: [[f64; 2]; 2] = [[-20.0, 20.0], [0.0, 40.0]];
 
 /// The rigid-body model: two prismatic joints (x, then y) carrying the 1 kg body.

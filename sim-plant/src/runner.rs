@@ -28,15 +28,15 @@ pub struct PlantConfig {
     /// default: the plant's published one (`arm2d` motor_speed, `pointmass` velocity_set,
     /// otherwise torque).
     pub mode: Option<String>,
-    /// Link rate [Hz]: states published and commands applied per second. Default: 100 Hz for
+    /// Link rate \[Hz\]: states published and commands applied per second. Default: 100 Hz for
     /// `jaco2` (the Jaco 2 API's rate), 1000 Hz for URDFs, the Box2D rate (20 Hz) for the GPS
     /// worlds. At most the physics rate.
     pub rate_hz: Option<f64>,
     /// Integration method: `rk4` or `semi_implicit_euler`.
     pub integrator: String,
-    /// Physics step [s] (continuous plants).
+    /// Physics step \[s\] (continuous plants).
     pub physics_dt: f64,
-    /// Largest joint rotation per RK4 substep [rad].
+    /// Largest joint rotation per RK4 substep \[rad\].
     pub max_substep_rotation: f64,
     /// `jaco2` only: lump the finger links into the hand.
     pub fingers: bool,
@@ -294,7 +294,7 @@ impl PlantRunner {
         &self.sim
     }
 
-    /// Link period [s].
+    /// Link period \[s\].
     pub fn period(&self) -> f64 {
         self.period
     }

@@ -7,7 +7,9 @@
 use std::alloc::{GlobalAlloc, Layout, System};
 
 use sim_plant::sensor::{Sensor, SensorSettings};
-use sim_plant::{ActuatorMode, AnyPlant, IntegratorSettings, Plant, Simulator};
+use sim_plant::{
+    ActuatorMode, AnyPlant, IntegratorSettings, Plant, PlantConfig, PlantRunner, Simulator,
+};
 
 struct Counting;
 thread_local! {
@@ -101,5 +103,40 @@ fn stepping_measuring_and_querying_do_not_allocate() {
         COUNTING.with(|c| c.set(false));
         let after = allocations();
         assert_eq!(after - before, 0, "{} allocated", plant.name());
+    }
+}
+
+#[test]
+fn the_runner_tick_commands_hold_and_reset_do_not_allocate() {
+    for plant in ["jaco2", "arm2d", "pointmass"] {
+        let cfg = PlantConfig {
+            plant: plant.into(),
+            latency_steps: 2,
+            position_noise_std: 1e-5,
+            seed: 5,
+            ..PlantConfig::default()
+        };
+        let mut r = PlantRunner::new(&cfg).unwrap();
+        let n = r.command().len();
+        let good = vec![0.1; n];
+        let mut bad = vec![0.1; n];
+        bad[0] = f64::NAN;
+        let x0 = r.initial_state().to_vec();
+        COUNTING.with(|c| c.set(true));
+        let before = allocations();
+        for k in 0..100 {
+            r.apply_command(&good);
+            r.apply_command(&bad);
+            r.tick().unwrap();
+            if k == 50 {
+                r.engage_hold().unwrap();
+            }
+            if k == 80 {
+                r.reset(&x0).unwrap();
+            }
+        }
+        let after = allocations();
+        COUNTING.with(|c| c.set(false));
+        assert_eq!(after - before, 0, "{plant} runner allocated");
     }
 }
