@@ -3,7 +3,7 @@
 use crate::arm2d::{Arm2d, Arm2dData, Arm2dSettings};
 use crate::chain::ChainData;
 use crate::error::SimError;
-use crate::jaco2::{Jaco2Settings, jaco2};
+use crate::jaco2::{Jaco2Settings, Jaco2Variant, jaco2};
 use crate::model::ChainModel;
 use crate::plant::{ActuatorMode, ChainPlant, ChainPlantData, ChainPlantSettings, Limits, Plant};
 use crate::pointmass::{PointMass, PointMassSettings};
@@ -29,8 +29,8 @@ pub enum AnyData {
 }
 
 impl AnyPlant {
-    /// Builds a plant from its command-line name: `arm2d`, `pointmass`, `jaco2`, or a path to a
-    /// `.urdf` file. `mode` overrides the plant's default actuator mode (`arm2d`: motor_speed,
+    /// Builds a plant from its command-line name: `arm2d`, `pointmass`, `jaco2` (6 DoF),
+    /// `jaco2_7dof`, or a path to a `.urdf` file. `mode` overrides the plant's default actuator mode (`arm2d`: motor_speed,
     /// `pointmass`: velocity_set, chains: torque).
     pub fn from_name(name: &str, mode: Option<ActuatorMode>) -> Result<Self, SimError> {
         Ok(match name {
@@ -40,7 +40,12 @@ impl AnyPlant {
             "pointmass" => Self::PointMass(PointMass::new(PointMassSettings {
                 mode: mode.unwrap_or(ActuatorMode::VelocitySet),
             })?),
-            "jaco2" => Self::Chain(jaco2(&Jaco2Settings {
+            "jaco2" | "jaco2_7dof" => Self::Chain(jaco2(&Jaco2Settings {
+                variant: if name == "jaco2" {
+                    Jaco2Variant::J2n6s300
+                } else {
+                    Jaco2Variant::J2s7s300
+                },
                 mode: mode.unwrap_or(ActuatorMode::Torque),
                 ..Jaco2Settings::default()
             })?),
@@ -58,7 +63,7 @@ impl AnyPlant {
                 return Err(SimError::InvalidSettings {
                     field: "plant",
                     message: format!(
-                        "{other:?} (expected arm2d, pointmass, jaco2 or a path ending in .urdf)"
+                        "{other:?} (expected arm2d, pointmass, jaco2, jaco2_7dof or a path ending in .urdf)"
                     ),
                 });
             }

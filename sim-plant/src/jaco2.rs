@@ -1,5 +1,6 @@
-//! The Kinova Jaco 2 (j2n6s300) plant, built from the project's own model file
-//! `sim-plant/models/jaco2_j2n6s300.toml` (embedded at compile time).
+//! The Kinova Jaco 2 plants, built from the project's own model files (embedded at compile time):
+//! `sim-plant/models/jaco2_j2n6s300.toml` (6 DoF, curved wrist; the default) and
+//! `sim-plant/models/jaco2_j2s7s300.toml` (7 DoF, spherical wrist).
 
 use std::collections::BTreeMap;
 
@@ -12,10 +13,41 @@ use crate::plant::{ActuatorMode, ChainPlant, ChainPlantSettings};
 
 /// The embedded j2n6s300 model file.
 pub const JACO2_J2N6S300_TOML: &str = include_str!("../models/jaco2_j2n6s300.toml");
+/// The embedded j2s7s300 model file.
+pub const JACO2_J2S7S300_TOML: &str = include_str!("../models/jaco2_j2s7s300.toml");
+
+/// Which Jaco 2.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Jaco2Variant {
+    /// j2n6s300: 6 DoF, curved 60° wrist, 3 fingers.
+    #[default]
+    J2n6s300,
+    /// j2s7s300: 7 DoF, spherical wrist, 3 fingers.
+    J2s7s300,
+}
+
+impl Jaco2Variant {
+    fn file(self) -> (&'static str, &'static str) {
+        match self {
+            Self::J2n6s300 => (JACO2_J2N6S300_TOML, "models/jaco2_j2n6s300.toml"),
+            Self::J2s7s300 => (JACO2_J2S7S300_TOML, "models/jaco2_j2s7s300.toml"),
+        }
+    }
+
+    /// The plant name: `jaco2` (6 DoF) or `jaco2_7dof`.
+    pub fn plant_name(self) -> &'static str {
+        match self {
+            Self::J2n6s300 => "jaco2",
+            Self::J2s7s300 => "jaco2_7dof",
+        }
+    }
+}
 
 /// Options of the Jaco 2 plant; the default is the rigid-body URDF model in plain torque mode.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Jaco2Settings {
+    /// Which arm (default: the 6-DoF j2n6s300).
+    pub variant: Jaco2Variant,
     /// `Torque` (plain joint torques) or `GravityCompensatedTorque` (the real arm's torque mode,
     /// in which the base adds its gravity compensation to the command).
     pub mode: ActuatorMode,
@@ -32,6 +64,7 @@ pub struct Jaco2Settings {
 impl Default for Jaco2Settings {
     fn default() -> Self {
         Self {
+            variant: Jaco2Variant::J2n6s300,
             mode: ActuatorMode::Torque,
             fingers: false,
             friction: false,
@@ -79,16 +112,17 @@ pub struct Jaco2Figures {
     pub named_poses: BTreeMap<String, Vec<f64>>,
 }
 
-fn extras() -> Result<Extras, SimError> {
-    toml::from_str(JACO2_J2N6S300_TOML).map_err(|e| SimError::Toml {
-        path: "models/jaco2_j2n6s300.toml".into(),
+fn extras(variant: Jaco2Variant) -> Result<Extras, SimError> {
+    let (text, path) = variant.file();
+    toml::from_str(text).map_err(|e| SimError::Toml {
+        path: path.into(),
         message: e.to_string(),
     })
 }
 
-/// Sensing figures and named poses of the Jaco 2 model file.
-pub fn jaco2_figures() -> Result<Jaco2Figures, SimError> {
-    let e = extras()?;
+/// Sensing figures and named poses of a Jaco 2 model file.
+pub fn jaco2_figures(variant: Jaco2Variant) -> Result<Jaco2Figures, SimError> {
+    let e = extras(variant)?;
     Ok(Jaco2Figures {
         encoder_resolution: e.sensing.encoder_resolution,
         reported_velocity_scale: e.sensing.reported_velocity_scale,
@@ -96,11 +130,11 @@ pub fn jaco2_figures() -> Result<Jaco2Figures, SimError> {
     })
 }
 
-/// Builds the Jaco 2 j2n6s300 plant.
+/// Builds a Jaco 2 plant (the 6-DoF j2n6s300 unless `settings.variant` says otherwise).
 pub fn jaco2(settings: &Jaco2Settings) -> Result<ChainPlant, SimError> {
-    let path = "models/jaco2_j2n6s300.toml";
-    let (mut desc, ee) = parse_toml_model(JACO2_J2N6S300_TOML, path)?;
-    let extras = extras()?;
+    let (text, path) = settings.variant.file();
+    let (mut desc, ee) = parse_toml_model(text, path)?;
+    let extras = extras(settings.variant)?;
     if settings.fingers {
         let h = &extras.hand_with_fingers;
         let link = desc
@@ -115,7 +149,7 @@ pub fn jaco2(settings: &Jaco2Settings) -> Result<ChainPlant, SimError> {
     }
     let model = desc.build(ee.as_deref())?;
     ChainPlant::new(
-        "jaco2",
+        settings.variant.plant_name(),
         model,
         ChainPlantSettings {
             mode: settings.mode,

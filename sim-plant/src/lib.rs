@@ -41,6 +41,6 @@ pub mod sensor;
 pub use any::{AnyData, AnyPlant};
 pub use error::SimError;
 pub use integrator::{IntegratorSettings, Method, Simulator};
-pub use jaco2::{Jaco2Settings, jaco2};
+pub use jaco2::{Jaco2Settings, Jaco2Variant, jaco2};
 pub use plant::{ActuatorMode, ChainPlant, ChainPlantSettings, Limits, Plant};
 pub use runner::{CommandOutcome, PlantConfig, PlantRunner};

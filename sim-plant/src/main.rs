@@ -30,7 +30,7 @@ enum Command {
 
 #[derive(Args, Debug)]
 struct InspectArgs {
-    /// Plant: arm2d, pointmass, jaco2, or a path to a .urdf file.
+    /// Plant: arm2d, pointmass, jaco2, jaco2_7dof, or a path to a .urdf file.
     #[arg(long)]
     plant: String,
     /// Frame whose position is reported as ee_pos (default: the plant's end effector).
@@ -49,7 +49,7 @@ struct InspectArgs {
 
 #[derive(Args, Debug)]
 struct ServeArgs {
-    /// Plant: arm2d, pointmass, jaco2, or a path to a .urdf file.
+    /// Plant: arm2d, pointmass, jaco2, jaco2_7dof, or a path to a .urdf file.
     #[arg(long)]
     plant: String,
     /// Run configuration (TOML).

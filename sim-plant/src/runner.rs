@@ -14,7 +14,7 @@ use serde::Deserialize;
 use crate::any::AnyPlant;
 use crate::error::{SimError, check_vec};
 use crate::integrator::{IntegratorSettings, Method, Simulator};
-use crate::jaco2::{Jaco2Settings, jaco2};
+use crate::jaco2::{Jaco2Settings, Jaco2Variant, jaco2};
 use crate::plant::{ActuatorMode, Plant};
 use crate::sensor::{Sensor, SensorSettings};
 
@@ -22,7 +22,7 @@ use crate::sensor::{Sensor, SensorSettings};
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PlantConfig {
-    /// Plant name: `arm2d`, `pointmass`, `jaco2`, or a path to a `.urdf` file.
+    /// Plant name: `arm2d`, `pointmass`, `jaco2`, `jaco2_7dof`, or a path to a `.urdf` file.
     pub plant: String,
     /// Actuator mode (`torque`, `gravity_compensated_torque`, `motor_speed`, `velocity_set`);
     /// default: the plant's published one (`arm2d` motor_speed, `pointmass` velocity_set,
@@ -38,7 +38,7 @@ pub struct PlantConfig {
     pub physics_dt: f64,
     /// Largest joint rotation per RK4 substep \[rad\].
     pub max_substep_rotation: f64,
-    /// `jaco2` only: lump the finger links into the hand.
+    /// Jaco 2 only: lump the finger links into the hand.
     pub fingers: bool,
     /// `jaco2` and URDFs: joint friction (ASSUMED figures for the Jaco 2).
     pub friction: bool,
@@ -149,7 +149,12 @@ impl PlantRunner {
     pub fn new(config: &PlantConfig) -> Result<Self, SimError> {
         let mode = config.mode.as_deref().map(str::parse).transpose()?;
         let plant = match config.plant.as_str() {
-            "jaco2" => AnyPlant::Chain(jaco2(&Jaco2Settings {
+            "jaco2" | "jaco2_7dof" => AnyPlant::Chain(jaco2(&Jaco2Settings {
+                variant: if config.plant == "jaco2" {
+                    Jaco2Variant::J2n6s300
+                } else {
+                    Jaco2Variant::J2s7s300
+                },
                 mode: mode.unwrap_or(ActuatorMode::Torque),
                 fingers: config.fingers,
                 friction: config.friction,
@@ -192,9 +197,14 @@ impl PlantRunner {
         )?;
         let plant = sim.plant();
         let n = plant.nq();
-        let is_jaco = config.plant == "jaco2";
+        let is_jaco = config.plant == "jaco2" || config.plant == "jaco2_7dof";
         let figures = if is_jaco {
-            Some(crate::jaco2::jaco2_figures()?)
+            let variant = if config.plant == "jaco2" {
+                Jaco2Variant::J2n6s300
+            } else {
+                Jaco2Variant::J2s7s300
+            };
+            Some(crate::jaco2::jaco2_figures(variant)?)
         } else {
             None
         };

@@ -169,3 +169,71 @@ fn potential_energy_matches_the_reference() {
         assert!((e - want).abs() < 1e-6, "{name}: {e} vs {want}");
     }
 }
+
+/// The j2s7s300 rows of README §5 (arm only).
+#[test]
+fn seven_dof_variant_matches_its_reference_values() {
+    let plant = jaco2(&Jaco2Settings {
+        variant: sim_plant::Jaco2Variant::J2s7s300,
+        ..Jaco2Settings::default()
+    })
+    .unwrap();
+    assert_eq!(plant.nq(), 7);
+    let mut d = plant.create_data();
+    type Row = (&'static str, [f64; 7], [f64; 3], [f64; 7]);
+    let rows: [Row; 4] = [
+        ("candle", [PI; 7], [0.0, -0.013, 1.2603], [0.0; 7]),
+        (
+            "horizontal",
+            [PI, PI / 2.0, PI, PI, PI, PI, PI],
+            [-0.9848, -0.013, 0.2755],
+            [0.0, 21.805600, -0.271201, 7.974947, 0.000130, 1.816157, 0.0],
+        ),
+        (
+            "home",
+            [4.71, 2.84, 0.0, 0.75, 4.62, 4.48, 4.88],
+            [0.265873, -0.212123, 0.503074],
+            [0.0, -1.682988, 0.603326, 5.791264, -1.527873, 0.910436, 0.0],
+        ),
+        (
+            "arbitrary",
+            [0.3, 2.2, 0.5, 2.0, -0.8, 2.5, 0.4],
+            [0.465186, 0.166714, 0.968621],
+            [0.0, 11.031137, -2.922005, 1.152121, 0.480559, 1.128863, 0.0],
+        ),
+    ];
+    let mut g = [0.0; 7];
+    for (name, q, ee, want_g) in rows {
+        let p = plant.frame_position(&mut d, None, &q).unwrap();
+        // candle / horizontal are printed to 1e-4 m, the others to 1e-6 m.
+        let tol = if name == "candle" || name == "horizontal" {
+            5.1e-5
+        } else {
+            1e-6
+        };
+        assert_close(&format!("{name} EE"), &p, &ee, tol);
+        plant.gravity(&mut d, &q, &mut g).unwrap();
+        assert_close(&format!("{name} gravity"), &g, &want_g, 1e-6);
+    }
+    let mut qdd = [0.0; 7];
+    plant
+        .forward_dynamics(
+            &mut d,
+            &[PI, PI / 2.0, PI, PI, PI, PI, PI],
+            &[0.0; 7],
+            &[0.0; 7],
+            &mut qdd,
+        )
+        .unwrap();
+    assert_close(
+        "7-DoF free fall at horizontal",
+        &qdd,
+        &[
+            0.0, -31.59589, -12.31862, 43.88801, 14.66623, -17.61662, -2.34761,
+        ],
+        5.1e-6,
+    );
+    let mut x = [0.0; 14];
+    x[..7].copy_from_slice(&[PI, PI / 2.0, PI, PI, PI, PI, PI]);
+    assert!((plant.energy(&mut d, &x).unwrap() - 13.165473).abs() < 1e-6);
+}

@@ -20,6 +20,7 @@ fn every_plant() -> Vec<(String, AnyPlant)> {
             "jaco2",
             vec![ActuatorMode::Torque, ActuatorMode::GravityCompensatedTorque],
         ),
+        ("jaco2_7dof", vec![ActuatorMode::Torque]),
         (
             "arm2d",
             vec![ActuatorMode::Torque, ActuatorMode::MotorSpeed],
