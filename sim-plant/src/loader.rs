@@ -169,7 +169,10 @@ pub fn parse_toml_model(
 /// Loads a TOML model from text into a [`ChainModel`].
 pub fn chain_from_toml(text: &str, path: &str) -> Result<ChainModel, SimError> {
     let (desc, ee) = parse_toml_model(text, path)?;
-    desc.build(ee.as_deref())
+    desc.build(ee.as_deref()).map_err(|e| SimError::Toml {
+        path: path.to_string(),
+        message: e.to_string(),
+    })
 }
 
 /// Parses URDF text into a [`TreeDescription`]; `path` only names the source in error messages.
@@ -273,5 +276,10 @@ pub fn chain_from_urdf_file(
         path: path.to_string(),
         source,
     })?;
-    parse_urdf(&text, path, gravity)?.build(end_effector)
+    parse_urdf(&text, path, gravity)?
+        .build(end_effector)
+        .map_err(|e| SimError::Urdf {
+            path: path.to_string(),
+            message: e.to_string(),
+        })
 }

@@ -398,7 +398,9 @@ impl TreeDescription {
             return Err(invalid("some links are not connected to the root".into()));
         }
         model.end_effector = match end_effector {
-            Some(name) => model.frame_index(name)?,
+            Some(name) => model
+                .frame_index(name)
+                .map_err(|e| invalid(format!("end_effector: {e}")))?,
             None => model
                 .frames
                 .iter()
