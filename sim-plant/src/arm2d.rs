@@ -12,6 +12,12 @@
 //!   [rad/s]; Box2D's motors (400 N·m) servo toward it. Discrete at the published 20 Hz step, solved
 //!   with [`crate::box2d`] exactly as Box2D's island solver does (8 velocity and 3 position
 //!   iterations, warm starting).
+//!
+//! Not modelled: the published world lets link 2 collide with the 2 m × 2 m base square at
+//! (0, 15) (only jointed pairs are exempt). The reference rollouts never touch it, and a reaching
+//! task toward the upright target rarely does; a trajectory that sweeps link 2 through the base
+//! passes through it here. Box2D's sleeping is irrelevant: setting a motor speed every step keeps
+//! the bodies awake.
 
 use core::f64::consts::PI;
 
