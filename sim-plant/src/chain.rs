@@ -176,16 +176,31 @@ impl ChainModel {
             let c = data.pos[i] + r * b.com;
             let bi = &b.inertia;
             let ic = if bi[(0, 1)] == 0.0 && bi[(0, 2)] == 0.0 && bi[(1, 2)] == 0.0 {
-                // Principal axes along the body axes (the URDF-usual case): Σ I_k r_k r_kᵀ.
-                let (c0, c1, c2) = (r.column(0), r.column(1), r.column(2));
-                c0 * (c0.transpose() * bi[(0, 0)])
-                    + c1 * (c1.transpose() * bi[(1, 1)])
-                    + c2 * (c2.transpose() * bi[(2, 2)])
+                // Principal axes along the body axes (the URDF-usual case): Σ_k I_k r_k r_kᵀ,
+                // six unique entries.
+                let d = [bi[(0, 0)], bi[(1, 1)], bi[(2, 2)]];
+                let e = |a: usize, b: usize| {
+                    d[0] * r[(a, 0)] * r[(b, 0)]
+                        + d[1] * r[(a, 1)] * r[(b, 1)]
+                        + d[2] * r[(a, 2)] * r[(b, 2)]
+                };
+                let (xx, yy, zz, xy, xz, yz) =
+                    (e(0, 0), e(1, 1), e(2, 2), e(0, 1), e(0, 2), e(1, 2));
+                M3::new(xx, xy, xz, xy, yy, yz, xz, yz, zz)
             } else {
                 r * bi * r.transpose()
             };
-            data.h[i] = c * b.mass;
-            data.jo[i] = ic + (M3::identity() * c.dot(&c) - c * c.transpose()) * b.mass;
+            // Parallel axis to the world origin: J_O = I_c + m (|c|² 1 − c cᵀ).
+            let m = b.mass;
+            let (mx, my, mz) = (m * c.x, m * c.y, m * c.z);
+            let (pxy, pxz, pyz) = (-mx * c.y, -mx * c.z, -my * c.z);
+            let (pxx, pyy, pzz) = (
+                my * c.y + mz * c.z,
+                mx * c.x + mz * c.z,
+                mx * c.x + my * c.y,
+            );
+            data.h[i] = V3::new(mx, my, mz);
+            data.jo[i] = ic + M3::new(pxx, pxy, pxz, pxy, pyy, pyz, pxz, pyz, pzz);
         }
     }
 
@@ -533,26 +548,30 @@ pub fn solve_spd(a: &[f64], scratch: &mut [f64], n: usize, b: &mut [f64]) -> Res
 // Index loops over the fixed-size factor read as the textbook algorithm and unroll fully.
 #[allow(clippy::needless_range_loop)]
 fn solve_spd_fixed<const N: usize>(a: &[f64], b: &mut [f64]) -> Result<(), SimError> {
+    // A = L D Lᵀ with unit lower L: no square roots on the (latency-bound) critical path.
     let mut l = [[0.0f64; N]; N];
     for (i, row) in l.iter_mut().enumerate() {
         row.copy_from_slice(&a[i * N..(i + 1) * N]);
     }
+    let mut d = [0.0f64; N];
     let mut inv = [0.0f64; N];
     for j in 0..N {
-        let mut d = l[j][j];
+        // w_k = l_jk d_k, reused by every row below.
+        let mut w = [0.0f64; N];
+        let mut dj = l[j][j];
         for k in 0..j {
-            d -= l[j][k] * l[j][k];
+            w[k] = l[j][k] * d[k];
+            dj -= l[j][k] * w[k];
         }
-        if !(d > 0.0 && d.is_finite()) {
+        if !(dj > 0.0 && dj.is_finite()) {
             return Err(SimError::NotPositiveDefinite { pivot: j });
         }
-        let dj = d.sqrt();
+        d[j] = dj;
         inv[j] = 1.0 / dj;
-        l[j][j] = dj;
         for i in (j + 1)..N {
             let mut s = l[i][j];
             for k in 0..j {
-                s -= l[i][k] * l[j][k];
+                s -= l[i][k] * w[k];
             }
             l[i][j] = s * inv[j];
         }
@@ -564,14 +583,17 @@ fn solve_spd_fixed<const N: usize>(a: &[f64], b: &mut [f64]) -> Result<(), SimEr
         for k in 0..i {
             s -= l[i][k] * x[k];
         }
-        x[i] = s * inv[i];
+        x[i] = s;
+    }
+    for i in 0..N {
+        x[i] *= inv[i];
     }
     for i in (0..N).rev() {
         let mut s = x[i];
         for k in (i + 1)..N {
             s -= l[k][i] * x[k];
         }
-        x[i] = s * inv[i];
+        x[i] = s;
     }
     b[..N].copy_from_slice(&x);
     Ok(())
