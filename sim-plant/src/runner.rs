@@ -16,7 +16,7 @@ use crate::error::{SimError, check_vec};
 use crate::integrator::{IntegratorSettings, Method, Simulator};
 use crate::jaco2::{Jaco2Settings, Jaco2Variant, jaco2};
 use crate::plant::{ActuatorMode, Plant};
-use crate::sensor::{Sensor, SensorSettings};
+use crate::sensor::{Sensor, SensorFault, SensorSettings};
 
 /// The `[plant]` table of a run configuration; every field is optional.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -418,6 +418,12 @@ impl PlantRunner {
         }
         self.holding = true;
         Ok(())
+    }
+
+    /// Injects a sensor fault (NaN or frozen readings) from the next physics step on; cleared by
+    /// [`SensorFault::None`] or [`Self::reset`].
+    pub fn set_sensor_fault(&mut self, fault: SensorFault) {
+        self.sensor.set_fault(fault);
     }
 
     /// Releases the safe hold: the last accepted command applies again.

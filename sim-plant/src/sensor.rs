@@ -82,6 +82,18 @@ impl SensorSettings {
     }
 }
 
+/// An injected sensor fault, for reliability tests (the link's drop/delay faults live in `serve`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum SensorFault {
+    /// Normal sensing.
+    #[default]
+    None,
+    /// Every reported value is NaN.
+    Nan,
+    /// The last good measurement is repeated (a frozen encoder / stale firmware buffer).
+    Freeze,
+}
+
 /// A stateful sensor: a ring buffer of past states (for the latency) and the noise generator.
 #[derive(Debug, Clone)]
 pub struct Sensor {
@@ -91,6 +103,8 @@ pub struct Sensor {
     ring: Vec<f64>,
     head: usize,
     filled: usize,
+    fault: SensorFault,
+    last: Vec<f64>,
 }
 
 impl Sensor {
@@ -103,6 +117,8 @@ impl Sensor {
             ring: vec![0.0; slots * 2 * nq],
             head: 0,
             filled: 0,
+            fault: SensorFault::None,
+            last: vec![0.0; 2 * nq],
             settings,
             nq,
         })
@@ -113,11 +129,22 @@ impl Sensor {
         &self.settings
     }
 
-    /// Forgets the past states and restarts the noise sequence from the seed.
+    /// Forgets the past states, restarts the noise sequence from the seed and clears any fault.
     pub fn reset(&mut self) {
         self.rng = Rng::new(self.settings.seed);
         self.head = 0;
         self.filled = 0;
+        self.fault = SensorFault::None;
+    }
+
+    /// Injects (or clears, with [`SensorFault::None`]) a sensor fault from the next reading on.
+    pub fn set_fault(&mut self, fault: SensorFault) {
+        self.fault = fault;
+    }
+
+    /// The fault in force.
+    pub fn fault(&self) -> SensorFault {
+        self.fault
     }
 
     /// Records the true state `x` of this step and writes the measurement into `out`. Until
@@ -148,6 +175,11 @@ impl Sensor {
                 *v += s.velocity_noise_std * self.rng.normal();
             }
             *v *= s.velocity_scale;
+        }
+        match self.fault {
+            SensorFault::None => self.last.copy_from_slice(out),
+            SensorFault::Nan => out.fill(f64::NAN),
+            SensorFault::Freeze => out.copy_from_slice(&self.last),
         }
         Ok(())
     }
@@ -202,6 +234,22 @@ mod tests {
             assert!((counts - counts.round()).abs() < 1e-9);
             assert!((ya[0] - 0.12).abs() < 0.011);
         }
+    }
+
+    #[test]
+    fn injected_faults_report_nan_or_the_frozen_value_and_clear() {
+        let mut s = Sensor::new(SensorSettings::default(), 1).unwrap();
+        let mut y = [0.0; 2];
+        s.measure(&[1.0, 2.0], &mut y).unwrap();
+        s.set_fault(SensorFault::Freeze);
+        s.measure(&[3.0, 4.0], &mut y).unwrap();
+        assert_eq!(y, [1.0, 2.0]);
+        s.set_fault(SensorFault::Nan);
+        s.measure(&[3.0, 4.0], &mut y).unwrap();
+        assert!(y.iter().all(|v| v.is_nan()));
+        s.set_fault(SensorFault::None);
+        s.measure(&[5.0, 6.0], &mut y).unwrap();
+        assert_eq!(y, [5.0, 6.0]);
     }
 
     #[test]

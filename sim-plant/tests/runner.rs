@@ -160,3 +160,22 @@ fn sensing_options_apply_and_are_reproducible() {
         "jaco2"
     );
 }
+
+#[test]
+fn sensor_faults_reach_the_measurement_and_reset_clears_them() {
+    use sim_plant::sensor::SensorFault;
+    let mut r = PlantRunner::new(&PlantConfig::default()).unwrap();
+    r.tick().unwrap();
+    let before = r.measurement().to_vec();
+    r.set_sensor_fault(SensorFault::Freeze);
+    for _ in 0..5 {
+        r.tick().unwrap();
+    }
+    assert_eq!(r.measurement(), &before[..], "frozen");
+    assert_ne!(r.simulator().state(), &before[..], "the plant itself moved");
+    r.set_sensor_fault(SensorFault::Nan);
+    assert!(r.tick().unwrap().iter().all(|v| v.is_nan()));
+    let x0 = r.initial_state().to_vec();
+    r.reset(&x0).unwrap();
+    assert_eq!(r.measurement(), &x0[..]);
+}
