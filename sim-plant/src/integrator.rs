@@ -191,8 +191,9 @@ impl<P: Plant> Simulator<P> {
         self.x = x;
         if r.is_ok() {
             std::mem::swap(&mut self.x, &mut xn);
-            self.time += self.dt();
             self.steps += 1;
+            // From the step count, so that long runs do not accumulate rounding.
+            self.time = self.steps as f64 * self.dt();
         }
         self.xn = xn;
         r.map(|hit| {
