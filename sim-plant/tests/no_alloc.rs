@@ -1,0 +1,142 @@
+//! Proof that stepping does not allocate: a counting global allocator around many steps of every
+//! plant (its own test binary, so no other test allocates concurrently).
+
+// Index loops over matrix rows and columns read as the maths does.
+#![allow(clippy::needless_range_loop)]
+
+use std::alloc::{GlobalAlloc, Layout, System};
+
+use sim_plant::sensor::{Sensor, SensorSettings};
+use sim_plant::{
+    ActuatorMode, AnyPlant, IntegratorSettings, Plant, PlantConfig, PlantRunner, Simulator,
+};
+
+struct Counting;
+thread_local! {
+    // Per thread: the harness and the other tests may allocate meanwhile.
+    static COUNTING: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+    static COUNT: std::cell::Cell<usize> = const { std::cell::Cell::new(0) };
+}
+
+fn bump() {
+    if COUNTING.try_with(|c| c.get()).unwrap_or(false) {
+        let _ = COUNT.try_with(|c| c.set(c.get() + 1));
+    }
+}
+
+fn allocations() -> usize {
+    COUNT.with(|c| c.get())
+}
+
+// SAFETY: forwards to the system allocator; only counts.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        bump();
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: same contract as the caller's.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        bump();
+        // SAFETY: same contract as the caller's.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+#[test]
+fn the_counter_sees_allocations() {
+    COUNTING.with(|c| c.set(true));
+    let before = allocations();
+    let v = std::hint::black_box(vec![1.0f64; 16]);
+    let after = allocations();
+    COUNTING.with(|c| c.set(false));
+    drop(v);
+    assert!(after > before);
+}
+
+#[test]
+fn stepping_measuring_and_querying_do_not_allocate() {
+    let plants = [
+        AnyPlant::from_name("jaco2", None).unwrap(),
+        AnyPlant::from_name("jaco2", Some(ActuatorMode::GravityCompensatedTorque)).unwrap(),
+        AnyPlant::from_name("arm2d", None).unwrap(),
+        AnyPlant::from_name("arm2d", Some(ActuatorMode::Torque)).unwrap(),
+        AnyPlant::from_name("pointmass", None).unwrap(),
+        AnyPlant::from_name("pointmass", Some(ActuatorMode::Torque)).unwrap(),
+    ];
+    for plant in plants {
+        let n = plant.nq();
+        let mut sim = Simulator::new(plant.clone(), IntegratorSettings::default()).unwrap();
+        let mut x0 = vec![0.5; 2 * n];
+        x0[n..].fill(0.0);
+        sim.reset(&x0).unwrap();
+        let mut sensor = Sensor::new(
+            SensorSettings {
+                latency_steps: 3,
+                position_noise_std: 1e-4,
+                encoder_resolution: vec![1e-5; n],
+                ..SensorSettings::default()
+            },
+            n,
+        )
+        .unwrap();
+        let u = vec![0.1; n];
+        let mut y = vec![0.0; 2 * n];
+        let mut g = vec![0.0; n];
+        let mut m = vec![0.0; n * n];
+        let before = allocations();
+        COUNTING.with(|c| c.set(true));
+        for _ in 0..500 {
+            sim.step(&u).unwrap();
+            sensor.measure(sim.state(), &mut y).unwrap();
+            let (p, d) = sim.plant_and_data();
+            p.gravity(d, &y[..n], &mut g).unwrap();
+            p.mass_matrix(d, &y[..n], &mut m).unwrap();
+            let _ = p.frame_position(d, None, &y[..n]).unwrap();
+        }
+        COUNTING.with(|c| c.set(false));
+        let after = allocations();
+        assert_eq!(after - before, 0, "{} allocated", plant.name());
+    }
+}
+
+#[test]
+fn the_runner_tick_commands_hold_and_reset_do_not_allocate() {
+    for plant in ["jaco2", "arm2d", "pointmass"] {
+        let cfg = PlantConfig {
+            plant: plant.into(),
+            latency_steps: 2,
+            position_noise_std: 1e-5,
+            seed: 5,
+            ..PlantConfig::default()
+        };
+        let mut r = PlantRunner::new(&cfg).unwrap();
+        let n = r.command().len();
+        let good = vec![0.1; n];
+        let mut bad = vec![0.1; n];
+        bad[0] = f64::NAN;
+        let x0 = r.initial_state().to_vec();
+        COUNTING.with(|c| c.set(true));
+        let before = allocations();
+        for k in 0..100 {
+            r.apply_command(&good);
+            r.apply_command(&bad);
+            r.tick().unwrap();
+            if k == 50 {
+                r.engage_hold().unwrap();
+            }
+            if k == 80 {
+                r.reset(&x0).unwrap();
+            }
+        }
+        let after = allocations();
+        COUNTING.with(|c| c.set(false));
+        assert_eq!(after - before, 0, "{plant} runner allocated");
+    }
+}
