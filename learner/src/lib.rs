@@ -4,4 +4,5 @@
 //! links are thin shells around it.
 
 pub mod cli;
+pub mod dynamics;
 pub mod json_io;

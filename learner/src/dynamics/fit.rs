@@ -1,0 +1,325 @@
+//! Per-time-step linear-Gaussian dynamics fits, with or without the GMM prior, and the
+//! initial-state distribution.
+
+use nalgebra::{DMatrix, DVector};
+
+use super::DynamicsError;
+use super::linreg::{XuRegularization, condition, regularize_xu};
+use super::niw::{mean_and_scatter, posterior_covariance};
+use super::prior::{DynamicsPriorGmm, population_variance};
+
+/// What to do with fewer episodes than the fit can determine.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum SmallSampleRule {
+    /// Fail with [`DynamicsError::TooFewEpisodes`]: without a prior when `N < dX + dU + 1` (the
+    /// `[x, u]` covariance is rank-deficient), with a prior when `N < 2` (as the published code).
+    #[default]
+    Reject,
+    /// Fit with any `N ≥ 1`: with a prior the fit is prior-dominated; without one, it is held
+    /// up by the regularisation alone (ridge regression).
+    Allow,
+}
+
+/// Settings of the per-step fit.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FitSettings {
+    /// Added to the `[x, u]` block of every step's covariance (1e-6).
+    pub regularization: f64,
+    /// Where the regularisation goes: the diagonal (default) or every entry of the block (the
+    /// published code; needed for parity with its results).
+    pub xu_regularization: XuRegularization,
+    /// Too few episodes: error or fit (see [`SmallSampleRule`]).
+    pub small_sample: SmallSampleRule,
+    /// Floor of the initial-state variances (1e-6, `initial_state_var` of the published code).
+    pub initial_state_var: f64,
+}
+
+impl Default for FitSettings {
+    fn default() -> Self {
+        Self {
+            regularization: 1e-6,
+            xu_regularization: XuRegularization::Diagonal,
+            small_sample: SmallSampleRule::Reject,
+            initial_state_var: 1e-6,
+        }
+    }
+}
+
+impl FitSettings {
+    /// The published code's fit: regularisation on every entry of the `[x, u]` block.
+    pub fn gps_compatible() -> Self {
+        Self {
+            xu_regularization: XuRegularization::EveryEntry,
+            ..Self::default()
+        }
+    }
+
+    /// Checks every field's range.
+    pub fn validate(&self) -> Result<(), DynamicsError> {
+        if !(self.regularization >= 0.0 && self.regularization.is_finite()) {
+            return Err(DynamicsError::InvalidSettings {
+                field: "regularization",
+                reason: format!("must be finite and >= 0, got {}", self.regularization),
+            });
+        }
+        if !(self.initial_state_var >= 0.0 && self.initial_state_var.is_finite()) {
+            return Err(DynamicsError::InvalidSettings {
+                field: "initial_state_var",
+                reason: format!("must be finite and >= 0, got {}", self.initial_state_var),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// Time-varying linear-Gaussian dynamics `x_{t+1} ~ N(fm[t] [x_t; u_t] + fv[t], dyn_covar[t])`.
+///
+/// `T` slots; the last (`t = T−1`) is zero, as in the published code.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LinearGaussianDynamics {
+    /// `F_t` (`dX×(dX+dU)`).
+    pub fm: Vec<DMatrix<f64>>,
+    /// `f_t` (`dX`).
+    pub fv: Vec<DVector<f64>>,
+    /// `N_t` (`dX×dX`).
+    pub dyn_covar: Vec<DMatrix<f64>>,
+    /// Jitter added to step `t`'s `[x, u]` block beyond the regularisation (0 unless it was not
+    /// positive definite).
+    pub jitter: Vec<f64>,
+}
+
+/// Checks a data set and returns `(N, T, dX, dU)`.
+///
+/// Every episode must have the first one's shape, `T ≥ 2`, and only finite values; a NaN or
+/// infinity is reported with its episode, step and component.
+pub fn validate_episodes(
+    x: &[DMatrix<f64>],
+    u: &[DMatrix<f64>],
+) -> Result<(usize, usize, usize, usize), DynamicsError> {
+    if x.len() != u.len() {
+        return Err(DynamicsError::EpisodeCountMismatch {
+            x: x.len(),
+            u: u.len(),
+        });
+    }
+    let (Some(x0), Some(u0)) = (x.first(), u.first()) else {
+        return Err(DynamicsError::NoEpisodes);
+    };
+    let (t, dx) = x0.shape();
+    let du = u0.ncols();
+    if t < 2 {
+        return Err(DynamicsError::TooShort { t });
+    }
+    for (what, eps, cols) in [("x", x, dx), ("u", u, du)] {
+        for (i, m) in eps.iter().enumerate() {
+            if m.shape() != (t, cols) {
+                return Err(DynamicsError::EpisodeShape {
+                    what,
+                    episode: i,
+                    rows: t,
+                    cols,
+                    got_rows: m.nrows(),
+                    got_cols: m.ncols(),
+                });
+            }
+            for step in 0..t {
+                if let Some(component) = (0..cols).find(|&c| !m[(step, c)].is_finite()) {
+                    return Err(DynamicsError::NonFinite {
+                        what,
+                        episode: i,
+                        step,
+                        component,
+                    });
+                }
+            }
+        }
+    }
+    Ok((x.len(), t, dx, du))
+}
+
+/// The points `[x_t; u_t; x_{t+1}]` of step `t`, one column per episode (`D×N`).
+pub fn step_points(x: &[DMatrix<f64>], u: &[DMatrix<f64>], t: usize) -> DMatrix<f64> {
+    let dx = x[0].ncols();
+    let du = u[0].ncols();
+    let mut y = DMatrix::zeros(2 * dx + du, x.len());
+    for (i, (xi, ui)) in x.iter().zip(u).enumerate() {
+        let mut c = y.column_mut(i);
+        c.rows_mut(0, dx).tr_copy_from(&xi.row(t));
+        c.rows_mut(dx, du).tr_copy_from(&ui.row(t));
+        c.rows_mut(dx + du, dx).tr_copy_from(&xi.row(t + 1));
+    }
+    y
+}
+
+/// All points `[x_t; u_t; x_{t+1}]`, `t < T−1`, episode by episode (`D×N(T−1)`).
+pub fn all_points(x: &[DMatrix<f64>], u: &[DMatrix<f64>]) -> DMatrix<f64> {
+    let dx = x[0].ncols();
+    let du = u[0].ncols();
+    let t = x[0].nrows();
+    let mut y = DMatrix::zeros(2 * dx + du, x.len() * (t - 1));
+    for (i, (xi, ui)) in x.iter().zip(u).enumerate() {
+        for s in 0..t - 1 {
+            let mut c = y.column_mut(i * (t - 1) + s);
+            c.rows_mut(0, dx).tr_copy_from(&xi.row(s));
+            c.rows_mut(dx, du).tr_copy_from(&ui.row(s));
+            c.rows_mut(dx + du, dx).tr_copy_from(&xi.row(s + 1));
+        }
+    }
+    y
+}
+
+/// Fits per-step dynamics by plain linear regression (the `1/N` joint covariance of each step).
+pub fn fit_lr(
+    x: &[DMatrix<f64>],
+    u: &[DMatrix<f64>],
+    settings: &FitSettings,
+) -> Result<LinearGaussianDynamics, DynamicsError> {
+    fit_impl(x, u, None, settings)
+}
+
+/// Fits per-step dynamics by Bayesian linear regression with the GMM prior's normal-inverse-Wishart
+/// prior for each step.
+pub fn fit_lr_prior(
+    x: &[DMatrix<f64>],
+    u: &[DMatrix<f64>],
+    prior: &DynamicsPriorGmm,
+    settings: &FitSettings,
+) -> Result<LinearGaussianDynamics, DynamicsError> {
+    fit_impl(x, u, Some(prior), settings)
+}
+
+fn fit_impl(
+    x: &[DMatrix<f64>],
+    u: &[DMatrix<f64>],
+    prior: Option<&DynamicsPriorGmm>,
+    settings: &FitSettings,
+) -> Result<LinearGaussianDynamics, DynamicsError> {
+    settings.validate()?;
+    let (n, t_len, dx, du) = validate_episodes(x, u)?;
+    if settings.small_sample == SmallSampleRule::Reject {
+        let (needed, why) = match prior {
+            None => (
+                dx + du + 1,
+                "without a prior the [x, u] covariance needs dX + dU + 1 episodes for full rank; \
+                 use a prior or SmallSampleRule::Allow",
+            ),
+            Some(_) => (
+                2,
+                "one episode has no scatter; use SmallSampleRule::Allow for a prior-dominated fit",
+            ),
+        };
+        if n < needed {
+            return Err(DynamicsError::TooFewEpisodes { n, needed, why });
+        }
+    }
+    let nxu = dx + du;
+    let mut out = LinearGaussianDynamics {
+        fm: vec![DMatrix::zeros(dx, nxu); t_len],
+        fv: vec![DVector::zeros(dx); t_len],
+        dyn_covar: vec![DMatrix::zeros(dx, dx); t_len],
+        jitter: vec![0.0; t_len],
+    };
+    for t in 0..t_len - 1 {
+        let y = step_points(x, u, t);
+        let (mu, scatter) = mean_and_scatter(&y);
+        let mut sigma = match prior {
+            None => scatter / n as f64,
+            Some(p) => {
+                let niw = p.eval(&y)?;
+                if n as f64 + niw.n0 <= 0.0 || niw.n0.is_nan() {
+                    return Err(DynamicsError::InvalidSettings {
+                        field: "prior point count",
+                        reason: format!(
+                            "N + n0 = {} + {} is not positive (N_gmm too small for D)",
+                            n, niw.n0
+                        ),
+                    });
+                }
+                posterior_covariance(&niw, &mu, &scatter, n)
+            }
+        };
+        regularize_xu(
+            &mut sigma,
+            nxu,
+            settings.regularization,
+            settings.xu_regularization,
+        );
+        let c = condition(&mu, &sigma, dx, du, t)?;
+        out.fm[t] = c.fm;
+        out.fv[t] = c.fv;
+        out.dyn_covar[t] = c.covar;
+        out.jitter[t] = c.jitter;
+    }
+    Ok(out)
+}
+
+/// Fits the initial-state distribution `(x0mu, x0sigma)` of the episodes `x`.
+///
+/// `x0mu` is the mean of the `x_0`, `V = diag(max(var(x_0), initial_state_var))`. With a prior
+/// whose buffer is not empty, its initial-state prior `(μ0, Φ, m, n0)` is applied:
+/// `x0sigma = (Φ + N V + N m/(N+m) (x0mu − μ0)(x0mu − μ0)ᵀ) / (N + n0)` with its diagonal floored
+/// at `initial_state_var` again, or with
+/// [`GpsQuirks::inflated_x0sigma`](super::GpsQuirks) the published
+/// `V + Φ + N m/(N+m) (x0mu − μ0)(x0mu − μ0)ᵀ / (N + n0)`.
+pub fn fit_initial_state(
+    x: &[DMatrix<f64>],
+    prior: Option<&DynamicsPriorGmm>,
+    settings: &FitSettings,
+) -> Result<(DVector<f64>, DMatrix<f64>), DynamicsError> {
+    settings.validate()?;
+    let Some(first) = x.first() else {
+        return Err(DynamicsError::NoEpisodes);
+    };
+    let dx = first.ncols();
+    for (i, xi) in x.iter().enumerate() {
+        if xi.nrows() == 0 || xi.ncols() != dx {
+            return Err(DynamicsError::EpisodeShape {
+                what: "x",
+                episode: i,
+                rows: first.nrows().max(1),
+                cols: dx,
+                got_rows: xi.nrows(),
+                got_cols: xi.ncols(),
+            });
+        }
+        if let Some(component) = (0..dx).find(|&c| !xi[(0, c)].is_finite()) {
+            return Err(DynamicsError::NonFinite {
+                what: "x",
+                episode: i,
+                step: 0,
+                component,
+            });
+        }
+    }
+    let n = x.len() as f64;
+    let x0 = DMatrix::from_fn(dx, x.len(), |r, c| x[c][(0, r)]);
+    let x0mu = x0.column_mean();
+    let var = population_variance(&x0, &x0mu).map(|v| v.max(settings.initial_state_var));
+    let v = DMatrix::from_diagonal(&var);
+    let Some((niw, quirk)) =
+        prior.and_then(|p| Some((p.initial_state()?, p.settings().quirks.inflated_x0sigma)))
+    else {
+        return Ok((x0mu, v));
+    };
+    if niw.mu0.len() != dx {
+        return Err(DynamicsError::DimensionMismatch {
+            what: "initial-state prior",
+            expected: dx,
+            got: niw.mu0.len(),
+        });
+    }
+    let d = &x0mu - &niw.mu0;
+    let shift = n * niw.m / (n + niw.m);
+    let mut outer = &d * d.transpose() * shift;
+    let sigma = if quirk {
+        outer /= n + niw.n0;
+        v + &niw.phi + outer
+    } else {
+        let mut s = (&niw.phi + v * n + outer) / (n + niw.n0);
+        for i in 0..dx {
+            s[(i, i)] = s[(i, i)].max(settings.initial_state_var);
+        }
+        s
+    };
+    Ok((x0mu, sigma))
+}

@@ -1,0 +1,702 @@
+//! A Gaussian mixture model over `(x, u, x')` points, fitted by expectation–maximisation.
+//!
+//! Points are the columns of a `D×N` matrix. The log-likelihood of point `n` under cluster `i` is
+//! `log πᵢ − ½ ‖Lᵢ⁻¹(xₙ − μᵢ)‖² − ½ log det Σᵢ − D/2 log 2π` with `Σᵢ = Lᵢ Lᵢᵀ` (Cholesky);
+//! responsibilities are normalised by log-sum-exp. The E-step is one blocked triangular product
+//! per cluster, `Z = Lᵢ⁻¹ (X − μᵢ 1ᵀ)`, over all points at once, cut into row blocks so that each
+//! block is one matrix–matrix product that skips the zero upper triangle.
+//!
+//! Departures from the published EM (which cannot be matched bit for bit anyway: its initial labels
+//! come from numpy's global random stream):
+//! * the default initialisation is k-means++ seeding ([`GmmInit`]); with random labels (the
+//!   published choice),
+//!   initial covariances are the clusters' own `1/count` covariances (the published code scales the
+//!   scatter by `1/K`), and an empty initial cluster starts at a random point with the global
+//!   covariance instead of producing NaN;
+//! * a collapsed cluster (mass below `min_mass / K`) is restarted at the worst-explained point with
+//!   the global covariance and mass `1/K`, instead of at the global mean (where it stays collapsed);
+//! * convergence is `|ℓ − ℓ_prev| ≤ tolerance · |ℓ_prev|` (the published test only fires for a
+//!   positive log-likelihood); a decrease beyond that stops with [`GmmStatus::LikelihoodDecreased`].
+
+use nalgebra::{DMatrix, DMatrixView, DVector, Dyn};
+
+use super::DynamicsError;
+use super::niw::symmetrise;
+use super::rng::Rng;
+
+/// Rows per block of the blocked triangular product in the E-step (tuned on the benchmark).
+const BLOCK_ROWS: usize = 16;
+
+/// How a mixture is (re)initialised.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum GmmInit {
+    /// k-means++ seeding on standardised points (per-dimension standard deviation), a few Lloyd
+    /// iterations, then each cluster's own moments (the default: robust to the symmetric start).
+    #[default]
+    KMeansPlusPlus,
+    /// Uniform random labels, as the published code (all clusters start near the global mean,
+    /// so EM may stop before the clusters separate).
+    RandomLabels,
+}
+
+/// Settings of EM.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GmmSettings {
+    /// Initialisation of a new mixture.
+    pub init: GmmInit,
+    /// Maximum number of EM iterations (100 in the published code).
+    pub max_iterations: usize,
+    /// Relative log-likelihood change that counts as converged (1e-5).
+    pub tolerance: f64,
+    /// Added to the diagonal of every covariance in the M-step (1e-6).
+    pub covariance_reg: f64,
+    /// Added to the diagonal of the initial covariances (2e-6).
+    pub init_covariance_reg: f64,
+    /// A cluster whose mass falls below `min_mass / K` is restarted (1e-4).
+    pub min_mass: f64,
+    /// Points whose responsibility for a cluster is at most this are left out of that cluster's
+    /// M-step moments. 0 (the default) leaves out only responsibilities that underflowed to 0,
+    /// which is exact.
+    pub responsibility_floor: f64,
+}
+
+impl Default for GmmSettings {
+    fn default() -> Self {
+        Self {
+            init: GmmInit::KMeansPlusPlus,
+            max_iterations: 100,
+            tolerance: 1e-5,
+            covariance_reg: 1e-6,
+            init_covariance_reg: 2e-6,
+            min_mass: 1e-4,
+            responsibility_floor: 0.0,
+        }
+    }
+}
+
+impl GmmSettings {
+    /// Checks every field's range.
+    pub fn validate(&self) -> Result<(), DynamicsError> {
+        let bad = |field, reason: &str| {
+            Err(DynamicsError::InvalidSettings {
+                field,
+                reason: reason.into(),
+            })
+        };
+        if self.max_iterations == 0 {
+            return bad("max_iterations", "must be at least 1");
+        }
+        if !(self.tolerance >= 0.0 && self.tolerance.is_finite()) {
+            return bad("tolerance", "must be finite and >= 0");
+        }
+        if !(self.covariance_reg > 0.0 && self.covariance_reg.is_finite()) {
+            return bad("covariance_reg", "must be finite and > 0");
+        }
+        if !(self.init_covariance_reg > 0.0 && self.init_covariance_reg.is_finite()) {
+            return bad("init_covariance_reg", "must be finite and > 0");
+        }
+        if !(0.0..1.0).contains(&self.min_mass) {
+            return bad("min_mass", "must be in [0, 1)");
+        }
+        if !(0.0..1.0).contains(&self.responsibility_floor) {
+            return bad("responsibility_floor", "must be in [0, 1)");
+        }
+        Ok(())
+    }
+}
+
+/// How an EM run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GmmStatus {
+    /// The relative log-likelihood change fell below the tolerance.
+    Converged,
+    /// The iteration limit was reached.
+    MaxIterations,
+    /// The log-likelihood decreased (possible with covariance regularisation); EM stopped there.
+    LikelihoodDecreased,
+}
+
+/// The outcome of an EM run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GmmReport {
+    /// How it ended.
+    pub status: GmmStatus,
+    /// E-steps evaluated (each but the last followed by an M-step).
+    pub iterations: usize,
+    /// Total log-likelihood of the data at the last E-step.
+    pub log_likelihood: f64,
+    /// Whether the mixture was (re)initialised from random labels rather than warm-started.
+    pub reinitialized: bool,
+    /// Number of cluster restarts after collapse.
+    pub restarts: usize,
+}
+
+/// A Gaussian mixture: means, covariances, log-masses, with cached inverse Cholesky factors.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Gmm {
+    mu: Vec<DVector<f64>>,
+    sigma: Vec<DMatrix<f64>>,
+    logmass: DVector<f64>,
+    /// Inverse lower Cholesky factor of each covariance.
+    linv: Vec<DMatrix<f64>>,
+    /// `−½ log det Σᵢ − D/2 log 2π` per cluster.
+    lognorm: Vec<f64>,
+}
+
+/// Inverse lower Cholesky factor and `−½ log det Σ − D/2 log 2π`, or `None` if not PD.
+fn factor(sigma: &DMatrix<f64>) -> Option<(DMatrix<f64>, f64)> {
+    let d = sigma.nrows();
+    let chol = sigma.clone().cholesky()?;
+    let l = chol.l();
+    let logdet: f64 = 2.0 * l.diagonal().iter().map(|v| v.ln()).sum::<f64>();
+    let linv = l.solve_lower_triangular(&DMatrix::identity(d, d))?;
+    let lognorm = -0.5 * logdet - 0.5 * d as f64 * std::f64::consts::TAU.ln();
+    lognorm.is_finite().then_some((linv, lognorm))
+}
+
+/// `log Σ exp(vᵢ)` without overflow; `v` is called twice for the two passes.
+fn logsumexp<I: Iterator<Item = f64>>(v: impl Fn() -> I) -> f64 {
+    let m = v().fold(f64::NEG_INFINITY, f64::max);
+    if !m.is_finite() {
+        return m;
+    }
+    m + v().map(|x| (x - m).exp()).sum::<f64>().ln()
+}
+
+/// Reusable buffers of the E- and M-steps for a data set of `N` points.
+#[derive(Debug, Clone)]
+struct Work {
+    xc: DMatrix<f64>,
+    z: DMatrix<f64>,
+}
+
+impl Work {
+    fn new(d: usize, n: usize) -> Self {
+        Self {
+            xc: DMatrix::zeros(d, n),
+            z: DMatrix::zeros(d, n),
+        }
+    }
+}
+
+impl Gmm {
+    /// A mixture from its parameters (`logmass` is normalised to sum to one in mass).
+    ///
+    /// Fails if the lists differ in length or dimension, a value is non-finite, or a covariance is
+    /// not positive definite.
+    pub fn new(
+        mu: Vec<DVector<f64>>,
+        sigma: Vec<DMatrix<f64>>,
+        logmass: DVector<f64>,
+    ) -> Result<Self, DynamicsError> {
+        let k = mu.len();
+        if k == 0 || sigma.len() != k || logmass.len() != k {
+            return Err(DynamicsError::InvalidGmm {
+                reason: format!(
+                    "{} means, {} covariances, {} log-masses (must be equal and > 0)",
+                    k,
+                    sigma.len(),
+                    logmass.len()
+                ),
+            });
+        }
+        let d = mu[0].len();
+        for (i, (m, s)) in mu.iter().zip(&sigma).enumerate() {
+            if m.len() != d || s.nrows() != d || s.ncols() != d {
+                return Err(DynamicsError::InvalidGmm {
+                    reason: format!("cluster {i} has a mean or covariance not of dimension {d}"),
+                });
+            }
+            if !m.iter().chain(s.iter()).all(|v| v.is_finite()) {
+                return Err(DynamicsError::InvalidGmm {
+                    reason: format!("cluster {i} has a non-finite mean or covariance"),
+                });
+            }
+        }
+        let lse = logsumexp(|| logmass.iter().copied());
+        if !lse.is_finite() {
+            return Err(DynamicsError::InvalidGmm {
+                reason: "log-masses are not finite".into(),
+            });
+        }
+        let mut g = Self {
+            mu,
+            sigma,
+            logmass: logmass.map(|v| v - lse),
+            linv: Vec::with_capacity(k),
+            lognorm: Vec::with_capacity(k),
+        };
+        for i in 0..k {
+            symmetrise(&mut g.sigma[i]);
+            let (linv, ln) = factor(&g.sigma[i])
+                .ok_or(DynamicsError::ClusterNotPositiveDefinite { cluster: i })?;
+            g.linv.push(linv);
+            g.lognorm.push(ln);
+        }
+        Ok(g)
+    }
+
+    /// Number of clusters `K`.
+    pub fn clusters(&self) -> usize {
+        self.mu.len()
+    }
+
+    /// Dimension `D` of the points.
+    pub fn dim(&self) -> usize {
+        self.mu[0].len()
+    }
+
+    /// Cluster means.
+    pub fn means(&self) -> &[DVector<f64>] {
+        &self.mu
+    }
+
+    /// Cluster covariances.
+    pub fn covariances(&self) -> &[DMatrix<f64>] {
+        &self.sigma
+    }
+
+    /// Cluster log-masses (their exponentials sum to one).
+    pub fn logmass(&self) -> &DVector<f64> {
+        &self.logmass
+    }
+
+    /// A new mixture of `k` clusters for the columns of `data` (`D×N`), as `settings.init` says.
+    pub fn init(
+        data: &DMatrix<f64>,
+        k: usize,
+        settings: &GmmSettings,
+        rng: &mut Rng,
+    ) -> Result<Self, DynamicsError> {
+        let n = data.ncols();
+        if k == 0 || n == 0 {
+            return Err(DynamicsError::InvalidGmm {
+                reason: format!("cannot initialise {k} clusters from {n} points"),
+            });
+        }
+        let labels = match settings.init {
+            GmmInit::RandomLabels => (0..n).map(|_| rng.below(k)).collect(),
+            GmmInit::KMeansPlusPlus => kmeans_labels(data, k, rng),
+        };
+        Self::from_labels(data, k, &labels, settings, rng)
+    }
+
+    /// Each cluster takes the mean and `1/count` covariance of its labelled points plus
+    /// `init_covariance_reg · I` (the global covariance when it has at most `D` points, a random
+    /// point and the global covariance when it has none); masses `1/K`.
+    fn from_labels(
+        data: &DMatrix<f64>,
+        k: usize,
+        labels: &[usize],
+        settings: &GmmSettings,
+        rng: &mut Rng,
+    ) -> Result<Self, DynamicsError> {
+        let (d, n) = data.shape();
+        let (_, global_sigma) = moments(data, settings.init_covariance_reg);
+        let mut mu = Vec::with_capacity(k);
+        let mut sigma = Vec::with_capacity(k);
+        for c in 0..k {
+            let idx: Vec<usize> = (0..n).filter(|&j| labels[j] == c).collect();
+            if idx.is_empty() {
+                mu.push(data.column(rng.below(n)).into_owned());
+                sigma.push(global_sigma.clone());
+                continue;
+            }
+            let sub = data.select_columns(idx.iter());
+            let (m, s) = moments(&sub, settings.init_covariance_reg);
+            mu.push(m);
+            sigma.push(if idx.len() > d {
+                s
+            } else {
+                global_sigma.clone()
+            });
+        }
+        let logmass = DVector::from_element(k, -(k as f64).ln());
+        Self::new(mu, sigma, logmass)
+    }
+
+    /// Fills `out` (`N×K`) with `log πᵢ + log N(xₙ | μᵢ, Σᵢ)` for the columns of `data` (`D×N`).
+    fn log_obs_into(&self, data: &DMatrix<f64>, out: &mut DMatrix<f64>, work: &mut Work) {
+        let (d, n) = data.shape();
+        for i in 0..self.clusters() {
+            work.xc.copy_from(data);
+            for mut c in work.xc.column_iter_mut() {
+                c -= &self.mu[i];
+            }
+            // Z = L⁻¹ Xc, block row by block row, skipping the zero upper triangle of L⁻¹.
+            let linv = &self.linv[i];
+            let mut r0 = 0;
+            while r0 < d {
+                let nb = BLOCK_ROWS.min(d - r0);
+                let r1 = r0 + nb;
+                work.z.rows_mut(r0, nb).gemm(
+                    1.0,
+                    &linv.view((r0, 0), (nb, r1)),
+                    &work.xc.rows(0, r1),
+                    0.0,
+                );
+                r0 = r1;
+            }
+            let c = self.logmass[i] + self.lognorm[i];
+            for j in 0..n {
+                out[(j, i)] = c - 0.5 * work.z.column(j).norm_squared();
+            }
+        }
+    }
+
+    /// `log πᵢ + log N(xₙ | μᵢ, Σᵢ)` for the columns of `data` (`D×N`), as an `N×K` matrix.
+    pub fn log_obs(&self, data: &DMatrix<f64>) -> DMatrix<f64> {
+        let (d, n) = data.shape();
+        let mut out = DMatrix::zeros(n, self.clusters());
+        let mut work = Work::new(d, n);
+        self.log_obs_into(data, &mut out, &mut work);
+        out
+    }
+
+    /// Posterior cluster probabilities of each column of `data` (`N×K`, rows sum to one).
+    pub fn responsibilities(&self, data: &DMatrix<f64>) -> DMatrix<f64> {
+        let mut lo = self.log_obs(data);
+        for mut row in lo.row_iter_mut() {
+            let lse = logsumexp(|| row.iter().copied());
+            row.apply(|v| *v = (*v - lse).exp());
+        }
+        lo
+    }
+
+    /// The single Gaussian that moment-matches the mixture reweighted by the average
+    /// responsibilities of the columns of `data`: cluster weights `wᵢ = mean_n r_ni`,
+    /// `μ0 = Σ wᵢ μᵢ`, `Σ = Σ wᵢ (Σᵢ + (μᵢ − μ0)(μᵢ − μ0)ᵀ)`.
+    pub fn moment_match(&self, data: &DMatrix<f64>) -> (DVector<f64>, DMatrix<f64>) {
+        let r = self.responsibilities(data);
+        let n = r.nrows() as f64;
+        let w: Vec<f64> = (0..self.clusters())
+            .map(|i| r.column(i).sum() / n)
+            .collect();
+        let d = self.dim();
+        let mut mu0 = DVector::zeros(d);
+        for (wi, m) in w.iter().zip(&self.mu) {
+            mu0.axpy(*wi, m, 1.0);
+        }
+        let mut sigma = DMatrix::zeros(d, d);
+        for ((&wi, m), s) in w.iter().zip(&self.mu).zip(&self.sigma) {
+            let dm = m - &mu0;
+            sigma.zip_apply(s, |a, b| *a += wi * b);
+            sigma.ger(wi, &dm, &dm, 1.0);
+        }
+        symmetrise(&mut sigma);
+        (mu0, sigma)
+    }
+
+    /// Runs EM from the current parameters on the columns of `data` (`D×N`).
+    ///
+    /// Fails only on a dimension mismatch; numerical trouble is reported in the status or handled
+    /// by restarting clusters.
+    pub fn em(
+        &mut self,
+        data: &DMatrix<f64>,
+        settings: &GmmSettings,
+    ) -> Result<GmmReport, DynamicsError> {
+        settings.validate()?;
+        let (d, n) = data.shape();
+        if d != self.dim() {
+            return Err(DynamicsError::DimensionMismatch {
+                what: "GMM",
+                expected: d,
+                got: self.dim(),
+            });
+        }
+        let k = self.clusters();
+        let mut work = Work::new(d, n);
+        let mut logobs = DMatrix::zeros(n, k);
+        let mut lse = vec![0.0; n];
+        let mut yt = DMatrix::<f64>::zeros(d, n);
+        let mut global: Option<DMatrix<f64>> = None;
+        let mut prev = f64::NEG_INFINITY;
+        let mut restarts = 0;
+        let mut status = GmmStatus::MaxIterations;
+        let mut iterations = 0;
+        let mut ll = f64::NEG_INFINITY;
+        for iter in 0..settings.max_iterations {
+            iterations = iter + 1;
+            // E-step.
+            self.log_obs_into(data, &mut logobs, &mut work);
+            for (j, l) in lse.iter_mut().enumerate() {
+                let row = logobs.row(j);
+                *l = logsumexp(|| row.iter().copied());
+            }
+            ll = lse.iter().sum();
+            if iter > 0 {
+                if (ll - prev).abs() <= settings.tolerance * prev.abs() {
+                    status = GmmStatus::Converged;
+                    break;
+                }
+                if ll < prev {
+                    status = GmmStatus::LikelihoodDecreased;
+                    break;
+                }
+            }
+            prev = ll;
+            if iter + 1 == settings.max_iterations {
+                break;
+            }
+            // M-step: responsibilities in place.
+            for j in 0..n {
+                for i in 0..k {
+                    logobs[(j, i)] = (logobs[(j, i)] - lse[j]).exp();
+                }
+            }
+            let mut worst: Vec<usize> = (0..n).collect();
+            let mut worst_taken = 0;
+            let mut any_restart = false;
+            for i in 0..k {
+                let total: f64 = logobs.column(i).sum();
+                let mass = total / n as f64;
+                let mut restart = mass.is_nan() || mass < settings.min_mass / k as f64;
+                if !restart {
+                    self.mstep_cluster(i, data, &logobs, total, settings, &mut yt);
+                    restart = !self.refactor(i);
+                }
+                if restart {
+                    if !any_restart {
+                        // Worst-explained points first; ties by index for determinism.
+                        worst.sort_by(|&a, &b| lse[a].total_cmp(&lse[b]).then(a.cmp(&b)));
+                        any_restart = true;
+                    }
+                    let g =
+                        global.get_or_insert_with(|| moments(data, settings.init_covariance_reg).1);
+                    self.mu[i] = data.column(worst[worst_taken % n]).into_owned();
+                    worst_taken += 1;
+                    self.sigma[i] = g.clone();
+                    self.logmass[i] = -(k as f64).ln();
+                    if !self.refactor(i) {
+                        return Err(DynamicsError::ClusterNotPositiveDefinite { cluster: i });
+                    }
+                    restarts += 1;
+                }
+            }
+            let lm = logsumexp(|| self.logmass.iter().copied());
+            self.logmass.apply(|v| *v -= lm);
+        }
+        Ok(GmmReport {
+            status,
+            iterations,
+            log_likelihood: ll,
+            reinitialized: false,
+            restarts,
+        })
+    }
+
+    /// M-step for cluster `i` from the responsibilities `resp` (`N×K`), whose column sum is `total`.
+    fn mstep_cluster(
+        &mut self,
+        i: usize,
+        data: &DMatrix<f64>,
+        resp: &DMatrix<f64>,
+        total: f64,
+        settings: &GmmSettings,
+        yt: &mut DMatrix<f64>,
+    ) {
+        let (d, n) = data.shape();
+        self.logmass[i] = (total / n as f64).ln();
+        let mut mu = DVector::zeros(d);
+        for j in 0..n {
+            let w = resp[(j, i)];
+            if w > settings.responsibility_floor {
+                mu.axpy(w / total, &data.column(j), 1.0);
+            }
+        }
+        // Gather sqrt(w)(x - mu) of the active points into the leading columns of yt.
+        let mut m = 0;
+        for j in 0..n {
+            let w = resp[(j, i)];
+            if w > settings.responsibility_floor {
+                let s = (w / total).sqrt();
+                let mut col = yt.column_mut(m);
+                col.copy_from(&data.column(j));
+                col -= &mu;
+                col *= s;
+                m += 1;
+            }
+        }
+        let mut sigma = DMatrix::zeros(d, d);
+        if m > 0 {
+            let y = yt.columns(0, m);
+            // Yᵀ as a strided view of the same (column-major, contiguous) storage, so that gemm
+            // takes matrixmultiply's fast path instead of copying a transpose.
+            let ytr: DMatrixView<'_, f64, Dyn, Dyn> =
+                DMatrixView::from_slice_with_strides(&yt.as_slice()[..m * d], m, d, d, 1);
+            sigma.gemm(1.0, &y, &ytr, 0.0);
+        }
+        symmetrise(&mut sigma);
+        for r in 0..d {
+            sigma[(r, r)] += settings.covariance_reg;
+        }
+        self.mu[i] = mu;
+        self.sigma[i] = sigma;
+    }
+
+    /// Refactors cluster `i`; false if its covariance is not PD.
+    fn refactor(&mut self, i: usize) -> bool {
+        match factor(&self.sigma[i]) {
+            Some((linv, ln)) if self.mu[i].iter().all(|v| v.is_finite()) => {
+                self.linv[i] = linv;
+                self.lognorm[i] = ln;
+                true
+            }
+            _ => false,
+        }
+    }
+}
+
+/// k-means++ seeding and Lloyd iterations on the standardised columns of `data`; returns labels.
+fn kmeans_labels(data: &DMatrix<f64>, k: usize, rng: &mut Rng) -> Vec<usize> {
+    /// Lloyd iterations after seeding: enough to settle the seeds, cheap next to EM.
+    const LLOYD_ITERATIONS: usize = 10;
+    let (d, n) = data.shape();
+    let mean = data.column_mean();
+    let scale: Vec<f64> = (0..d)
+        .map(|r| {
+            let sd = (data
+                .row(r)
+                .iter()
+                .map(|v| (v - mean[r]).powi(2))
+                .sum::<f64>()
+                / n as f64)
+                .sqrt();
+            if sd > 1e-12 { 1.0 / sd } else { 0.0 }
+        })
+        .collect();
+    let z = DMatrix::from_fn(d, n, |r, c| (data[(r, c)] - mean[r]) * scale[r]);
+    let dist2 = |a: &DMatrix<f64>, j: usize, c: &DVector<f64>| (a.column(j) - c).norm_squared();
+    let mut centres: Vec<DVector<f64>> = vec![z.column(rng.below(n)).into_owned()];
+    let mut best: Vec<f64> = (0..n).map(|j| dist2(&z, j, &centres[0])).collect();
+    while centres.len() < k {
+        let total: f64 = best.iter().sum();
+        let pick = if total > 0.0 {
+            let mut target = rng.uniform() * total;
+            let mut chosen = n - 1;
+            for (j, b) in best.iter().enumerate() {
+                target -= b;
+                if target < 0.0 {
+                    chosen = j;
+                    break;
+                }
+            }
+            chosen
+        } else {
+            rng.below(n)
+        };
+        let c = z.column(pick).into_owned();
+        for (j, b) in best.iter_mut().enumerate() {
+            *b = b.min(dist2(&z, j, &c));
+        }
+        centres.push(c);
+    }
+    let mut labels = vec![0; n];
+    for _ in 0..LLOYD_ITERATIONS {
+        let mut changed = false;
+        for (j, l) in labels.iter_mut().enumerate() {
+            let (mut bi, mut bd) = (0, f64::INFINITY);
+            for (i, c) in centres.iter().enumerate() {
+                let dd = dist2(&z, j, c);
+                if dd < bd {
+                    (bi, bd) = (i, dd);
+                }
+            }
+            changed |= *l != bi;
+            *l = bi;
+        }
+        for (i, c) in centres.iter_mut().enumerate() {
+            let idx: Vec<usize> = (0..n).filter(|&j| labels[j] == i).collect();
+            if !idx.is_empty() {
+                *c = z.select_columns(idx.iter()).column_mean();
+            }
+        }
+        if !changed {
+            break;
+        }
+    }
+    labels
+}
+
+/// Mean and `1/N` covariance of the columns of `data`, plus `reg · I`.
+fn moments(data: &DMatrix<f64>, reg: f64) -> (DVector<f64>, DMatrix<f64>) {
+    let d = data.nrows();
+    let mu = data.column_mean();
+    let scale = (1.0 / data.ncols() as f64).sqrt();
+    let mut c = data.clone();
+    for mut col in c.column_iter_mut() {
+        col -= &mu;
+        col *= scale;
+    }
+    let mut s = &c * c.transpose();
+    symmetrise(&mut s);
+    for r in 0..d {
+        s[(r, r)] += reg;
+    }
+    (mu, s)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn two_blobs(rng: &mut Rng, n: usize) -> DMatrix<f64> {
+        DMatrix::from_fn(2, n, |r, c| {
+            let centre = if c % 2 == 0 { -5.0 } else { 5.0 };
+            centre * (1.0 - r as f64) + rng.normal()
+        })
+    }
+
+    #[test]
+    fn em_separates_two_well_separated_blobs() {
+        let mut rng = Rng::new(11);
+        let data = two_blobs(&mut rng, 400);
+        let s = GmmSettings::default();
+        let mut g = Gmm::init(&data, 2, &s, &mut rng).unwrap();
+        let rep = g.em(&data, &s).unwrap();
+        assert_ne!(rep.status, GmmStatus::MaxIterations, "{rep:?}");
+        let mut xs: Vec<f64> = g.means().iter().map(|m| m[0]).collect();
+        xs.sort_by(f64::total_cmp);
+        // Sample means of 200 unit-variance points: standard error 0.07; 0.5 is 7 sigma.
+        assert!(
+            (xs[0] + 5.0).abs() < 0.5 && (xs[1] - 5.0).abs() < 0.5,
+            "{xs:?}"
+        );
+        let mass: Vec<f64> = g.logmass().iter().map(|v| v.exp()).collect();
+        assert!(mass.iter().all(|m| (m - 0.5).abs() < 0.05), "{mass:?}");
+    }
+
+    #[test]
+    fn blocked_log_obs_matches_direct_formula() {
+        let mut rng = Rng::new(5);
+        let d = 37; // not a multiple of the block size
+        let data = DMatrix::from_fn(d, 50, |_, _| rng.normal());
+        let mut a = DMatrix::from_fn(d, d, |_, _| rng.normal());
+        a = &a * a.transpose() + DMatrix::identity(d, d);
+        let mu = DVector::from_fn(d, |_, _| rng.normal());
+        let g = Gmm::new(vec![mu.clone()], vec![a.clone()], DVector::zeros(1)).unwrap();
+        let lo = g.log_obs(&data);
+        let inv = a.clone().try_inverse().unwrap();
+        let logdet = a.determinant().ln();
+        for j in 0..50 {
+            let dx = data.column(j) - &mu;
+            let want = -0.5 * (dx.transpose() * &inv * &dx)[0]
+                - 0.5 * logdet
+                - 0.5 * d as f64 * std::f64::consts::TAU.ln();
+            // Round-off of a 37-dimensional quadratic form: relative 1e-10 is generous.
+            assert!((lo[(j, 0)] - want).abs() < 1e-10 * want.abs(), "{j}");
+        }
+    }
+
+    #[test]
+    fn rejects_non_positive_definite_covariance() {
+        let e = Gmm::new(
+            vec![DVector::zeros(2)],
+            vec![DMatrix::from_row_slice(2, 2, &[1.0, 2.0, 2.0, 1.0])],
+            DVector::zeros(1),
+        )
+        .unwrap_err();
+        assert_eq!(e, DynamicsError::ClusterNotPositiveDefinite { cluster: 0 });
+    }
+}

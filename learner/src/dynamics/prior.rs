@@ -1,0 +1,319 @@
+//! The global dynamics prior: a GMM over buffered `(x_t, u_t, x_{t+1})` tuples.
+//!
+//! Each [`DynamicsPriorGmm::update`] appends the new episodes to a bounded buffer, refits the
+//! mixture by EM (warm-started when the cluster count is unchanged) and
+//! [`DynamicsPriorGmm::eval`] turns it into the normal-inverse-Wishart prior of one time step:
+//! the mixture moment-matched under that step's responsibilities, worth `strength` pseudo-samples
+//! (`m = strength`, `n0 = strength · (N_gmm − D − 2) / N_gmm`, `Φ = m · Σ_mix`).
+
+use nalgebra::{DMatrix, DVector};
+
+use super::DynamicsError;
+use super::fit::{all_points, validate_episodes};
+use super::gmm::{Gmm, GmmInit, GmmReport, GmmSettings};
+use super::niw::NiwPrior;
+use super::rng::Rng;
+
+/// Switches that reproduce the published code's quirks, for parity runs. All are off by default.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct GpsQuirks {
+    /// Keep only `max_samples − 1` trajectories in the buffer (19 for 20), as the published code.
+    pub buffer_off_by_one: bool,
+    /// Use the point count of the last (re)initialisation of the GMM as `N_gmm`, not the current
+    /// buffer's (the published code's stale count).
+    pub stale_point_count: bool,
+    /// Add the initial-state prior's `Φ` to `x0sigma` without the `1/(N + n0)` normalisation,
+    /// which inflates `x0sigma` by about `1 + dX` (the published code).
+    pub inflated_x0sigma: bool,
+}
+
+impl GpsQuirks {
+    /// Every quirk on: the published code's behaviour.
+    pub fn all() -> Self {
+        Self {
+            buffer_off_by_one: true,
+            stale_point_count: true,
+            inflated_x0sigma: true,
+        }
+    }
+}
+
+/// Settings of the GMM prior.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PriorGmmSettings {
+    /// Upper bound on the number of clusters (published default 50; every example uses 20).
+    pub max_clusters: usize,
+    /// `K = max(2, min(max_clusters, ⌊points / min_samples_per_cluster⌋))` (published default 20;
+    /// the examples use 40).
+    pub min_samples_per_cluster: usize,
+    /// Trajectories kept in the buffer, newest last (20).
+    pub max_samples: usize,
+    /// Prior strength in pseudo-samples (1.0).
+    pub strength: f64,
+    /// Warm-start EM from the previous mixture when `K` is unchanged (true).
+    pub warm_start: bool,
+    /// Seed of the random initial labels.
+    pub seed: u64,
+    /// EM settings.
+    pub gmm: GmmSettings,
+    /// Parity switches (all off: the corrected behaviour).
+    pub quirks: GpsQuirks,
+}
+
+impl Default for PriorGmmSettings {
+    fn default() -> Self {
+        Self {
+            max_clusters: 50,
+            min_samples_per_cluster: 20,
+            max_samples: 20,
+            strength: 1.0,
+            warm_start: true,
+            seed: 0,
+            gmm: GmmSettings::default(),
+            quirks: GpsQuirks::default(),
+        }
+    }
+}
+
+impl PriorGmmSettings {
+    /// The settings of every published example: 20 clusters, 40 points per cluster, 20
+    /// trajectories, strength 1, with every [`GpsQuirks`] switched on.
+    pub fn gps_examples() -> Self {
+        Self {
+            max_clusters: 20,
+            min_samples_per_cluster: 40,
+            quirks: GpsQuirks::all(),
+            gmm: GmmSettings {
+                init: GmmInit::RandomLabels,
+                ..GmmSettings::default()
+            },
+            ..Self::default()
+        }
+    }
+
+    /// Checks every field's range.
+    pub fn validate(&self) -> Result<(), DynamicsError> {
+        let bad = |field, reason: &str| {
+            Err(DynamicsError::InvalidSettings {
+                field,
+                reason: reason.into(),
+            })
+        };
+        if self.max_clusters < 2 {
+            return bad("max_clusters", "must be at least 2");
+        }
+        if self.min_samples_per_cluster == 0 {
+            return bad("min_samples_per_cluster", "must be at least 1");
+        }
+        let min_samples = if self.quirks.buffer_off_by_one { 2 } else { 1 };
+        if self.max_samples < min_samples {
+            return bad("max_samples", "must keep at least one trajectory");
+        }
+        if !(self.strength > 0.0 && self.strength.is_finite()) {
+            return bad("strength", "must be finite and > 0");
+        }
+        self.gmm.validate()
+    }
+
+    fn kept(&self) -> usize {
+        if self.quirks.buffer_off_by_one {
+            self.max_samples - 1
+        } else {
+            self.max_samples
+        }
+    }
+}
+
+/// The GMM dynamics prior with its trajectory buffer (model and state in one: it is updated once
+/// per learning iteration).
+#[derive(Debug, Clone)]
+pub struct DynamicsPriorGmm {
+    settings: PriorGmmSettings,
+    rng: Rng,
+    buffer_x: Vec<DMatrix<f64>>,
+    buffer_u: Vec<DMatrix<f64>>,
+    gmm: Option<Gmm>,
+    n_points: usize,
+    last_report: Option<GmmReport>,
+}
+
+impl DynamicsPriorGmm {
+    /// An empty prior (no mixture until the first [`update`](Self::update)).
+    pub fn new(settings: PriorGmmSettings) -> Result<Self, DynamicsError> {
+        settings.validate()?;
+        Ok(Self {
+            rng: Rng::new(settings.seed),
+            settings,
+            buffer_x: Vec::new(),
+            buffer_u: Vec::new(),
+            gmm: None,
+            n_points: 0,
+            last_report: None,
+        })
+    }
+
+    /// A prior from a given mixture fitted on `n_points` points (for example read from a file),
+    /// with an empty buffer.
+    pub fn from_gmm(
+        gmm: Gmm,
+        n_points: usize,
+        settings: PriorGmmSettings,
+    ) -> Result<Self, DynamicsError> {
+        let mut p = Self::new(settings)?;
+        p.gmm = Some(gmm);
+        p.n_points = n_points;
+        Ok(p)
+    }
+
+    /// Replaces the trajectory buffer (oldest first) without refitting the mixture: the buffer
+    /// supplies the initial-state prior and the data of the next update.
+    pub fn set_buffer(
+        &mut self,
+        x: &[DMatrix<f64>],
+        u: &[DMatrix<f64>],
+    ) -> Result<(), DynamicsError> {
+        validate_episodes(x, u)?;
+        self.buffer_x = x.to_vec();
+        self.buffer_u = u.to_vec();
+        self.truncate();
+        Ok(())
+    }
+
+    fn truncate(&mut self) {
+        let keep = self.settings.kept();
+        if self.buffer_x.len() > keep {
+            let drop = self.buffer_x.len() - keep;
+            self.buffer_x.drain(..drop);
+            self.buffer_u.drain(..drop);
+        }
+    }
+
+    /// Appends new episodes (`x[i]` `T×dX`, `u[i]` `T×dU`) to the buffer, keeps the newest
+    /// `max_samples` (or `max_samples − 1` with the quirk), and refits the mixture by EM.
+    pub fn update(
+        &mut self,
+        x: &[DMatrix<f64>],
+        u: &[DMatrix<f64>],
+    ) -> Result<GmmReport, DynamicsError> {
+        let (_, t, dx, du) = validate_episodes(x, u)?;
+        if let (Some(bx), Some(bu)) = (self.buffer_x.first(), self.buffer_u.first())
+            && (bx.shape() != (t, dx) || bu.shape() != (t, du))
+        {
+            return Err(DynamicsError::DimensionMismatch {
+                what: "the buffered episodes (T·dX + T·dU)",
+                expected: t * (dx + du),
+                got: bx.len() + bu.len(),
+            });
+        }
+        self.buffer_x.extend_from_slice(x);
+        self.buffer_u.extend_from_slice(u);
+        self.truncate();
+        let data = all_points(&self.buffer_x, &self.buffer_u);
+        let n = data.ncols();
+        let s = &self.settings;
+        let k = (n / s.min_samples_per_cluster).min(s.max_clusters).max(2);
+        if n < k {
+            return Err(DynamicsError::TooFewEpisodes {
+                n: self.buffer_x.len(),
+                needed: 2,
+                why: "the GMM needs at least two points",
+            });
+        }
+        let warm = s.warm_start
+            && self
+                .gmm
+                .as_ref()
+                .is_some_and(|g| g.clusters() == k && g.dim() == data.nrows());
+        let mut gmm = match (warm, self.gmm.take()) {
+            (true, Some(g)) => g,
+            _ => {
+                self.n_points = n;
+                Gmm::init(&data, k, &s.gmm, &mut self.rng)?
+            }
+        };
+        if !s.quirks.stale_point_count {
+            self.n_points = n;
+        }
+        let mut report = gmm.em(&data, &s.gmm)?;
+        report.reinitialized = !warm;
+        self.gmm = Some(gmm);
+        self.last_report = Some(report.clone());
+        Ok(report)
+    }
+
+    /// The normal-inverse-Wishart prior for one time step whose points are the columns of `pts`
+    /// (`D×N`, `D = 2dX + dU`).
+    pub fn eval(&self, pts: &DMatrix<f64>) -> Result<NiwPrior, DynamicsError> {
+        let gmm = self.gmm.as_ref().ok_or(DynamicsError::InvalidGmm {
+            reason: "the prior has no mixture yet (call update first)".into(),
+        })?;
+        let d = pts.nrows();
+        if gmm.dim() != d {
+            return Err(DynamicsError::DimensionMismatch {
+                what: "GMM prior",
+                expected: d,
+                got: gmm.dim(),
+            });
+        }
+        let (mu0, sigma) = gmm.moment_match(pts);
+        let n_gmm = self.n_points as f64;
+        let m = self.settings.strength;
+        let n0 = self.settings.strength * (n_gmm - 2.0 - d as f64) / n_gmm;
+        Ok(NiwPrior {
+            mu0,
+            phi: sigma * m,
+            m,
+            n0,
+        })
+    }
+
+    /// The prior of the initial state from the buffered `x_0`: `μ0` their mean,
+    /// `Φ = diag(var) · dX · strength`, `m = n0 = dX · strength`; `None` with an empty buffer.
+    pub fn initial_state(&self) -> Option<NiwPrior> {
+        let first = self.buffer_x.first()?;
+        let dx = first.ncols();
+        let x0 = DMatrix::from_fn(dx, self.buffer_x.len(), |r, c| self.buffer_x[c][(0, r)]);
+        let mu0 = x0.column_mean();
+        let var = population_variance(&x0, &mu0);
+        let scale = dx as f64 * self.settings.strength;
+        Some(NiwPrior {
+            mu0,
+            phi: DMatrix::from_diagonal(&(var * scale)),
+            m: scale,
+            n0: scale,
+        })
+    }
+
+    /// The current mixture, if any.
+    pub fn gmm(&self) -> Option<&Gmm> {
+        self.gmm.as_ref()
+    }
+
+    /// `N_gmm`: the point count the prior's pseudo-counts are normalised by.
+    pub fn point_count(&self) -> usize {
+        self.n_points
+    }
+
+    /// Number of buffered trajectories.
+    pub fn buffer_len(&self) -> usize {
+        self.buffer_x.len()
+    }
+
+    /// The settings.
+    pub fn settings(&self) -> &PriorGmmSettings {
+        &self.settings
+    }
+
+    /// The report of the last EM run.
+    pub fn last_report(&self) -> Option<&GmmReport> {
+        self.last_report.as_ref()
+    }
+}
+
+/// `1/N` variance of each row of `x` about `mean`.
+pub(crate) fn population_variance(x: &DMatrix<f64>, mean: &DVector<f64>) -> DVector<f64> {
+    let n = x.ncols() as f64;
+    DVector::from_fn(x.nrows(), |r, _| {
+        x.row(r).iter().map(|v| (v - mean[r]).powi(2)).sum::<f64>() / n
+    })
+}
