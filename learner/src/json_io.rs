@@ -125,10 +125,19 @@ impl JsonProblem {
     /// parser only as errors naming the key, never silently.
     #[allow(clippy::should_implement_trait)]
     pub fn from_str(text: &str) -> Result<Self, InputError> {
-        let value: Value = serde_json::from_str(text).map_err(|e| InputError::NotJson {
-            path: "<input>".into(),
-            reason: e.to_string(),
-        })?;
+        let value: Value = match serde_json::from_str(text) {
+            Ok(v) => v,
+            // Python's json writes NaN / Infinity as bare tokens; read them as null so that the
+            // array reader reports them as non-finite with their key and index.
+            Err(e) => match python_non_finite_to_null(text) {
+                Some(fixed) => serde_json::from_str(&fixed),
+                None => Err(e),
+            }
+            .map_err(|e| InputError::NotJson {
+                path: "<input>".into(),
+                reason: e.to_string(),
+            })?,
+        };
         match value {
             Value::Object(map) => Ok(Self { map }),
             other => Err(InputError::NotJson {
@@ -265,6 +274,42 @@ impl JsonProblem {
     }
 }
 
+/// Replaces the bare tokens `NaN`, `Infinity`, `-Infinity` outside strings by `null`; `None` if
+/// there are none.
+fn python_non_finite_to_null(text: &str) -> Option<String> {
+    let mut out = String::with_capacity(text.len());
+    let mut in_string = false;
+    let mut escaped = false;
+    let mut changed = false;
+    let mut rest = text;
+    while let Some(c) = rest.chars().next() {
+        if in_string {
+            if escaped {
+                escaped = false;
+            } else if c == '\\' {
+                escaped = true;
+            } else if c == '"' {
+                in_string = false;
+            }
+        } else if c == '"' {
+            in_string = true;
+        } else {
+            let token = ["-Infinity", "Infinity", "NaN"]
+                .into_iter()
+                .find(|t| rest.starts_with(t));
+            if let Some(t) = token {
+                out.push_str("null");
+                rest = &rest[t.len()..];
+                changed = true;
+                continue;
+            }
+        }
+        out.push(c);
+        rest = &rest[c.len_utf8()..];
+    }
+    changed.then_some(out)
+}
+
 fn scalar_of(key: &str, v: &Value) -> Result<f64, InputError> {
     let x = match v {
         Value::Number(n) => n.as_f64(),
@@ -312,6 +357,11 @@ fn collect(
     };
     if depth == shape.len() {
         return match v {
+            // null is how JsonWriter writes NaN/Inf (and how Python's NaN tokens are read).
+            Value::Null => Err(InputError::NonFinite {
+                key: key.into(),
+                index: index.clone(),
+            }),
             Value::Number(n) => match n.as_f64() {
                 Some(x) if x.is_finite() => {
                     out.push(x);
@@ -504,6 +554,20 @@ mod tests {
             )),
             Err(e) => assert!(matches!(e, InputError::NotJson { .. })),
         }
+    }
+
+    #[test]
+    fn python_nan_token_is_reported_as_non_finite_with_index() {
+        let p = JsonProblem::from_str(r#"{"s": "NaN stays", "x": [[1, NaN], [-Infinity, 2]]}"#)
+            .unwrap();
+        match p.array("x", &[Some(2), Some(2)]) {
+            Err(InputError::NonFinite { key, index }) => {
+                assert_eq!(key, "x");
+                assert_eq!(index, vec![0, 1]);
+            }
+            other => panic!("{other:?}"),
+        }
+        assert_eq!(p.opt_str("s").unwrap(), Some("NaN stays"));
     }
 
     #[test]

@@ -16,7 +16,8 @@
 //! * a collapsed cluster (mass below `min_mass / K`) is restarted at the worst-explained point with
 //!   the global covariance and mass `1/K`, instead of at the global mean (where it stays collapsed);
 //! * convergence is `|ℓ − ℓ_prev| ≤ tolerance · |ℓ_prev|` (the published test only fires for a
-//!   positive log-likelihood); a decrease beyond that stops with [`GmmStatus::LikelihoodDecreased`].
+//!   positive log-likelihood) or `|ℓ − ℓ_prev| ≤ tolerance_per_point · N`; a decrease beyond that
+//!   stops with [`GmmStatus::LikelihoodDecreased`].
 
 use nalgebra::{DMatrix, DMatrixView, DVector, Dyn};
 
@@ -46,8 +47,13 @@ pub struct GmmSettings {
     pub init: GmmInit,
     /// Maximum number of EM iterations (100 in the published code).
     pub max_iterations: usize,
-    /// Relative log-likelihood change that counts as converged (1e-5).
+    /// Relative log-likelihood change that counts as converged (1e-5, the published value; its
+    /// test only fires for a positive log-likelihood there).
     pub tolerance: f64,
+    /// Change of the log-likelihood per point [nats] that counts as converged too (1e-3, the
+    /// usual choice for EM on Gaussian mixtures): the relative test alone can take tens of slow
+    /// iterations near a large log-likelihood.
+    pub tolerance_per_point: f64,
     /// Added to the diagonal of every covariance in the M-step (1e-6).
     pub covariance_reg: f64,
     /// Added to the diagonal of the initial covariances (2e-6).
@@ -66,6 +72,7 @@ impl Default for GmmSettings {
             init: GmmInit::KMeansPlusPlus,
             max_iterations: 100,
             tolerance: 1e-5,
+            tolerance_per_point: 1e-3,
             covariance_reg: 1e-6,
             init_covariance_reg: 2e-6,
             min_mass: 1e-4,
@@ -88,6 +95,9 @@ impl GmmSettings {
         }
         if !(self.tolerance >= 0.0 && self.tolerance.is_finite()) {
             return bad("tolerance", "must be finite and >= 0");
+        }
+        if !(self.tolerance_per_point >= 0.0 && self.tolerance_per_point.is_finite()) {
+            return bad("tolerance_per_point", "must be finite and >= 0");
         }
         if !(self.covariance_reg > 0.0 && self.covariance_reg.is_finite()) {
             return bad("covariance_reg", "must be finite and > 0");
@@ -125,6 +135,8 @@ pub struct GmmReport {
     pub iterations: usize,
     /// Total log-likelihood of the data at the last E-step.
     pub log_likelihood: f64,
+    /// Total log-likelihood at every E-step, first to last.
+    pub history: Vec<f64>,
     /// Whether the mixture was (re)initialised from random labels rather than warm-started.
     pub reinitialized: bool,
     /// Number of cluster restarts after collapse.
@@ -416,6 +428,7 @@ impl Gmm {
         let mut status = GmmStatus::MaxIterations;
         let mut iterations = 0;
         let mut ll = f64::NEG_INFINITY;
+        let mut history = Vec::new();
         for iter in 0..settings.max_iterations {
             iterations = iter + 1;
             // E-step.
@@ -425,8 +438,12 @@ impl Gmm {
                 *l = logsumexp(|| row.iter().copied());
             }
             ll = lse.iter().sum();
+            history.push(ll);
             if iter > 0 {
-                if (ll - prev).abs() <= settings.tolerance * prev.abs() {
+                let change = (ll - prev).abs();
+                if change <= settings.tolerance * prev.abs()
+                    || change <= settings.tolerance_per_point * n as f64
+                {
                     status = GmmStatus::Converged;
                     break;
                 }
@@ -481,6 +498,7 @@ impl Gmm {
             status,
             iterations,
             log_likelihood: ll,
+            history,
             reinitialized: false,
             restarts,
         })
@@ -567,7 +585,13 @@ fn kmeans_labels(data: &DMatrix<f64>, k: usize, rng: &mut Rng) -> Vec<usize> {
         })
         .collect();
     let z = DMatrix::from_fn(d, n, |r, c| (data[(r, c)] - mean[r]) * scale[r]);
-    let dist2 = |a: &DMatrix<f64>, j: usize, c: &DVector<f64>| (a.column(j) - c).norm_squared();
+    let dist2 = |a: &DMatrix<f64>, j: usize, c: &DVector<f64>| -> f64 {
+        a.column(j)
+            .iter()
+            .zip(c.iter())
+            .map(|(p, q)| (p - q) * (p - q))
+            .sum()
+    };
     let mut centres: Vec<DVector<f64>> = vec![z.column(rng.below(n)).into_owned()];
     let mut best: Vec<f64> = (0..n).map(|j| dist2(&z, j, &centres[0])).collect();
     while centres.len() < k {

@@ -9,6 +9,9 @@ use nalgebra::{DMatrix, DVector};
 use super::DynamicsError;
 use super::niw::symmetrise;
 
+/// Smallest accepted squared Cholesky pivot, relative to the largest diagonal entry.
+const MIN_PIVOT: f64 = 1e-13;
+
 /// One step's linear-Gaussian model `x' ~ N(fm [x; u] + fv, covar)`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Conditional {
@@ -52,7 +55,8 @@ pub fn regularize_xu(sigma: &mut DMatrix<f64>, n_xu: usize, reg: f64, kind: XuRe
 /// Conditions the joint Gaussian `N(mu, sigma)` over `[x, u, x']` on `[x, u]`.
 ///
 /// `sigma` must already carry the regularisation. If its `[x, u]` block is not numerically
-/// positive definite (for example a constant state dimension with zero regularisation), diagonal
+/// positive definite (a Cholesky pivot below 1e-13 of the largest diagonal entry, for example a
+/// constant state dimension with zero regularisation), diagonal
 /// jitter growing from `1e-12` of its mean diagonal is added until the Cholesky factorisation
 /// succeeds; the amount is returned in [`Conditional::jitter`]. `step` only names the step in the
 /// error.
@@ -80,7 +84,16 @@ pub fn condition(
                 aj[(i, i)] += jitter;
             }
         }
-        if let Some(c) = aj.cholesky() {
+        // A pivot below 1e-13 of the largest diagonal entry means a direction with no variance
+        // (a constant component with rounding noise): solving against it would give huge,
+        // meaningless gains, so it counts as a failure too.
+        let max_diag = aj.diagonal().max();
+        if let Some(c) = aj.cholesky()
+            && c.l_dirty()
+                .diagonal()
+                .iter()
+                .all(|p| p * p >= MIN_PIVOT * max_diag)
+        {
             break c;
         }
         // 12 decades of jitter: beyond that the block is not a covariance (non-finite entries).

@@ -1,0 +1,148 @@
+//! Benchmarks of dynamics learning at the size of the Jaco 2 task: `T = 100`, `dX = 26`, `dU = 6`,
+//! a 20-episode buffer, 20 clusters, `N = 5` new episodes per iteration.
+//!
+//! Run with `cargo bench -p learner --bench dynamics`. The data are rollouts of a random
+//! two-regime piecewise-linear system (seeded), so the mixture has structure to find.
+
+use criterion::{BatchSize, Criterion, criterion_group, criterion_main};
+use learner::dynamics::rng::Rng;
+use learner::dynamics::{
+    DynamicsPriorGmm, FitSettings, GmmSettings, PriorGmmSettings, fit_lr_prior,
+};
+use nalgebra::{DMatrix, DVector};
+use std::hint::black_box;
+
+const T: usize = 100;
+const DX: usize = 26;
+const DU: usize = 6;
+
+struct System {
+    a: [DMatrix<f64>; 2],
+    b: [DMatrix<f64>; 2],
+}
+
+fn system(rng: &mut Rng) -> System {
+    let mk_a = |rng: &mut Rng| {
+        DMatrix::from_fn(DX, DX, |r, c| {
+            (if r == c { 0.97 } else { 0.0 }) + 0.03 * rng.normal() / (DX as f64).sqrt()
+        })
+    };
+    let a = [mk_a(rng), mk_a(rng)];
+    let b = [
+        DMatrix::from_fn(DX, DU, |_, _| 0.1 * rng.normal()),
+        DMatrix::from_fn(DX, DU, |_, _| 0.1 * rng.normal()),
+    ];
+    System { a, b }
+}
+
+fn episodes(sys: &System, n: usize, rng: &mut Rng) -> (Vec<DMatrix<f64>>, Vec<DMatrix<f64>>) {
+    let mut xs = Vec::new();
+    let mut us = Vec::new();
+    for _ in 0..n {
+        let mut x = DMatrix::zeros(T, DX);
+        let mut u = DMatrix::zeros(T, DU);
+        let mut xt = DVector::from_fn(DX, |_, _| rng.normal());
+        for t in 0..T {
+            let ut = DVector::from_fn(DU, |_, _| rng.normal());
+            x.row_mut(t).tr_copy_from(&xt);
+            u.row_mut(t).tr_copy_from(&ut);
+            let r = usize::from(xt[0] > 0.0);
+            xt = &sys.a[r] * &xt
+                + &sys.b[r] * &ut
+                + DVector::from_fn(DX, |_, _| 0.01 * rng.normal());
+        }
+        xs.push(x);
+        us.push(u);
+    }
+    (xs, us)
+}
+
+fn settings() -> PriorGmmSettings {
+    PriorGmmSettings {
+        max_clusters: 20,
+        min_samples_per_cluster: 40,
+        max_samples: 20,
+        ..PriorGmmSettings::default()
+    }
+}
+
+fn benches(c: &mut Criterion) {
+    let mut rng = Rng::new(42);
+    let sys = system(&mut rng);
+    let (bx, bu) = episodes(&sys, 20, &mut rng);
+    let (nx, nu) = episodes(&sys, 5, &mut rng);
+    let mut prior = DynamicsPriorGmm::new(settings()).expect("settings");
+    let first = prior.update(&bx, &bu).expect("first update");
+    let fit = FitSettings::default();
+    {
+        let mut p = prior.clone();
+        let warm = p.update(&nx, &nu).expect("warm update");
+        eprintln!(
+            "EM: cold start {} iterations ({:?}); warm-started update {} iterations ({:?}), {} clusters, {} points",
+            first.iterations,
+            first.status,
+            warm.iterations,
+            warm.status,
+            p.gmm().map_or(0, |g| g.clusters()),
+            p.point_count()
+        );
+        eprintln!(
+            "EM log-likelihood per point, warm start: {:?}",
+            warm.history
+                .iter()
+                .map(|l| l / p.point_count() as f64)
+                .collect::<Vec<_>>()
+        );
+    }
+
+    c.bench_function(
+        "dynamics/prior_update_and_fit (N=5, buffer 20, K=20)",
+        |b| {
+            b.iter_batched(
+                || prior.clone(),
+                |mut p| {
+                    p.update(&nx, &nu).expect("update");
+                    black_box(fit_lr_prior(&nx, &nu, &p, &fit).expect("fit"))
+                },
+                BatchSize::LargeInput,
+            )
+        },
+    );
+
+    let mut warm = prior.clone();
+    warm.update(&nx, &nu).expect("update");
+    c.bench_function("dynamics/fit_lr_prior (N=5, T=100)", |b| {
+        b.iter(|| black_box(fit_lr_prior(&nx, &nu, &warm, &fit).expect("fit")))
+    });
+
+    // One EM iteration = E-step + M-step. em() with max_iterations = 2 runs E, M, E; the E-step
+    // alone is benchmarked too, so one iteration = em2 − e_step.
+    let mut all_x = bx[5..].to_vec();
+    all_x.extend_from_slice(&nx);
+    let mut all_u = bu[5..].to_vec();
+    all_u.extend_from_slice(&nu);
+    let data = learner::dynamics::fit::all_points(&all_x, &all_u);
+    let gmm = warm.gmm().expect("gmm").clone();
+    c.bench_function("dynamics/e_step (1980 points, D=58, K=20)", |b| {
+        b.iter(|| black_box(gmm.log_obs(&data)))
+    });
+    let two = GmmSettings {
+        max_iterations: 2,
+        tolerance: 0.0,
+        ..GmmSettings::default()
+    };
+    c.bench_function("dynamics/em_2_iterations (E, M, E)", |b| {
+        b.iter_batched(
+            || gmm.clone(),
+            |mut g| black_box(g.em(&data, &two).expect("em")),
+            BatchSize::LargeInput,
+        )
+    });
+}
+
+criterion_group! {
+    name = dynamics;
+    config = Criterion::default().sample_size(20);
+    targets = benches
+}
+criterion_main!(dynamics);
