@@ -7,6 +7,7 @@ pub mod cli;
 pub mod config;
 pub mod cost;
 pub mod dataset;
+pub mod dynamics;
 pub mod json_io;
 pub mod npz;
 pub mod plot;
