@@ -18,6 +18,8 @@
 
 use nalgebra::{DMatrix, DVector};
 
+use crate::traj_opt::lg_update::CostExpansion;
+
 /// Value and derivatives of a cost along one trajectory.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CostDerivs {
@@ -344,26 +346,15 @@ impl Cost for SumCost {
     }
 }
 
-/// A quadratic expansion about the origin, averaged over samples: `c_t(y) ≈ cc + cvᵀy + ½ yᵀCm y`,
-/// `y = [x; u]` — what the trajectory optimiser consumes (`traj_info/cc, cv, Cm`).
-#[derive(Debug, Clone, PartialEq)]
-pub struct QuadraticCost {
-    /// `cc_t`.
-    pub cc: Vec<f64>,
-    /// `cv_t`, dX+dU.
-    pub cv: Vec<DVector<f64>>,
-    /// `Cm_t`, (dX+dU)².
-    pub cm: Vec<DMatrix<f64>>,
-}
-
 /// One sample for [`quadratic_about_origin`]: its states, actions, and cost derivatives there.
 pub type CostSample<'a> = (&'a [DVector<f64>], &'a [DVector<f64>], &'a CostDerivs);
 
 /// Turns each sample's derivatives at its own `(x̂, û)` into an expansion about the origin
-/// (`cv = g − Cm ŷ`, `cc = l − ŷᵀg + ½ ŷᵀ Cm ŷ`) and averages over the samples.
-pub fn quadratic_about_origin(samples: &[CostSample<'_>]) -> QuadraticCost {
+/// (`cv = g − Cm ŷ`, `cc = l − ŷᵀg + ½ ŷᵀ Cm ŷ`) and averages over the samples: the quadratic
+/// cost `c_t(y) ≈ cc + cvᵀy + ½ yᵀCm y`, `y = [x; u]`, that the trajectory update consumes.
+pub fn quadratic_about_origin(samples: &[CostSample<'_>]) -> CostExpansion {
     let Some((x0, u0, _)) = samples.first() else {
-        return QuadraticCost {
+        return CostExpansion {
             cc: vec![],
             cv: vec![],
             cm: vec![],
@@ -371,7 +362,7 @@ pub fn quadratic_about_origin(samples: &[CostSample<'_>]) -> QuadraticCost {
     };
     let (t_n, dx, du) = (x0.len(), x0[0].len(), u0[0].len());
     let n = dx + du;
-    let mut out = QuadraticCost {
+    let mut out = CostExpansion {
         cc: vec![0.0; t_n],
         cv: vec![DVector::zeros(n); t_n],
         cm: vec![DMatrix::zeros(n, n); t_n],

@@ -1,0 +1,522 @@
+//! The learning iteration on plain data: the lectures' model-based RL step for one condition.
+//!
+//! Given the episodes the current controller produced, one iteration
+//! 1. evaluates the cost and its derivatives on every episode and averages the quadratic
+//!    expansions about the origin (`traj_info/cc, cv, Cm`);
+//! 2. updates the GMM dynamics prior with the episodes and fits per-step linear-Gaussian dynamics
+//!    and the initial-state distribution;
+//! 3. from the second iteration on, adapts the step multiplier from the predicted and the actual
+//!    improvement (three Laplace estimates);
+//! 4. solves the KL-constrained, torque-limited LQR update for the next controller.
+//!
+//! Nothing here knows about processes, links or files: the learning loop (`run`) feeds it the
+//! episodes and ships the controller it returns.
+
+use std::time::Instant;
+
+use nalgebra::{DMatrix, DVector};
+
+use crate::config::{InitialController, RunConfig, StateBlock};
+use crate::cost::{Cost, quadratic_about_origin};
+use crate::dataset::Episode;
+use crate::dynamics::{
+    DynamicsError, DynamicsPriorGmm, FitSettings, PriorGmmSettings, fit_initial_state, fit_lr_prior,
+};
+use crate::traj_opt::TrajOptError;
+use crate::traj_opt::lg_update::{
+    ActionLimits, LgUpdate, LgUpdateSettings, LgUpdateStatus, LinearGaussianController,
+    LinearGaussianDynamics, StepSizeRule, TrajInfo, estimate_cost,
+};
+use crate::traj_opt::lqr::{LqrProblem, LqrStatus, solve as lqr_solve};
+
+/// Failures of a learning iteration.
+#[derive(Debug, thiserror::Error)]
+pub enum GpsError {
+    /// The dynamics could not be fitted.
+    #[error("dynamics fit: {0}")]
+    Dynamics(#[from] DynamicsError),
+    /// The trajectory optimiser refused its input.
+    #[error("trajectory update: {0}")]
+    TrajOpt(#[from] TrajOptError),
+    /// The numerics ran but produced no usable controller.
+    #[error("trajectory update failed: {0}")]
+    UpdateFailed(&'static str),
+    /// No usable episode.
+    #[error("no usable episode for condition {0}")]
+    NoEpisodes(usize),
+    /// The initial controller could not be built.
+    #[error("initial controller: {0}")]
+    Initial(String),
+}
+
+/// What one iteration for one condition produced.
+#[derive(Debug, Clone)]
+pub struct IterationReport {
+    /// The next controller.
+    pub controller: LinearGaussianController,
+    /// Mean over the episodes of the summed true cost.
+    pub mean_cost: f64,
+    /// KL of the new controller's trajectory distribution from the old one's.
+    pub kl: f64,
+    /// η of the update.
+    pub eta: f64,
+    /// The step multiplier used.
+    pub step_mult: f64,
+    /// Laplace estimate of the new controller's expected cost under the fitted model.
+    pub expected_cost: f64,
+    /// Status of the update.
+    pub status: LgUpdateStatus,
+    /// Prior update + fit [ms].
+    pub fit_ms: f64,
+    /// Trajectory update (step adjustment included) [ms].
+    pub update_ms: f64,
+    /// EM iterations of the prior update.
+    pub em_iterations: usize,
+}
+
+/// The learner's state for one condition, carried between iterations.
+#[derive(Debug, Clone)]
+pub struct ConditionLearner {
+    /// The controller the next episodes run with.
+    pub controller: LinearGaussianController,
+    /// The step multiplier.
+    pub step_mult: f64,
+    /// The dual variable η carried over.
+    pub eta: f64,
+    prior: DynamicsPriorGmm,
+    previous: Option<(LinearGaussianController, TrajInfo)>,
+    settings: LearnerSettings,
+}
+
+/// Settings of the iteration, from the run configuration.
+#[derive(Debug, Clone)]
+pub struct LearnerSettings {
+    /// KL step per time step.
+    pub kl_step: f64,
+    /// The step-size rule.
+    pub step_rule: StepSizeRule,
+    /// Symmetric action limits for the mean action.
+    pub action_limits: Option<Vec<f64>>,
+    /// Dynamics fit settings.
+    pub fit: FitSettings,
+    /// Prior settings.
+    pub prior: PriorGmmSettings,
+}
+
+impl LearnerSettings {
+    /// From the configuration.
+    pub fn from_config(cfg: &RunConfig) -> Self {
+        let d = &cfg.dynamics;
+        let prior = PriorGmmSettings {
+            max_clusters: d.max_clusters.max(2),
+            min_samples_per_cluster: d.min_samples_per_cluster,
+            max_samples: d.max_samples,
+            strength: d.strength,
+            seed: cfg.run.seed,
+            ..PriorGmmSettings::default()
+        };
+        Self {
+            kl_step: cfg.algorithm.kl_step,
+            step_rule: StepSizeRule {
+                min_step_mult: cfg.algorithm.min_step_mult,
+                max_step_mult: cfg.algorithm.max_step_mult,
+            },
+            action_limits: cfg.task.action_limits.clone(),
+            fit: FitSettings {
+                regularization: d.regularization,
+                ..FitSettings::default()
+            },
+            prior,
+        }
+    }
+}
+
+fn to_matrix(rows: &[DVector<f64>]) -> DMatrix<f64> {
+    let n = rows.first().map_or(0, |r| r.len());
+    DMatrix::from_fn(rows.len(), n, |t, j| rows[t][j])
+}
+
+impl ConditionLearner {
+    /// A learner starting from `controller`.
+    pub fn new(
+        controller: LinearGaussianController,
+        eta0: f64,
+        settings: LearnerSettings,
+    ) -> Result<Self, GpsError> {
+        let prior = DynamicsPriorGmm::new(settings.prior.clone())?;
+        Ok(Self {
+            controller,
+            step_mult: 1.0,
+            eta: eta0,
+            prior,
+            previous: None,
+            settings,
+        })
+    }
+
+    /// Replays past episodes into the prior's buffer (on resume), without an update of the
+    /// controller.
+    pub fn warm_prior(&mut self, episodes: &[&Episode]) -> Result<(), GpsError> {
+        if episodes.len() >= 2 {
+            let x: Vec<DMatrix<f64>> = episodes.iter().map(|e| to_matrix(&e.x)).collect();
+            let u: Vec<DMatrix<f64>> = episodes.iter().map(|e| to_matrix(&e.u)).collect();
+            self.prior.update(&x, &u)?;
+        }
+        Ok(())
+    }
+
+    /// One iteration from the episodes the current controller produced.
+    pub fn iterate(
+        &mut self,
+        episodes: &[&Episode],
+        cost: &dyn Cost,
+        condition: usize,
+    ) -> Result<IterationReport, GpsError> {
+        if episodes.is_empty() {
+            return Err(GpsError::NoEpisodes(condition));
+        }
+        let derivs: Vec<_> = episodes.iter().map(|e| cost.eval(&e.x, &e.u)).collect();
+        let mean_cost = derivs.iter().map(|d| d.total()).sum::<f64>() / episodes.len() as f64;
+        let samples: Vec<_> = episodes
+            .iter()
+            .zip(&derivs)
+            .map(|(e, d)| (&e.x[..], &e.u[..], d))
+            .collect();
+        let cost_exp = quadratic_about_origin(&samples);
+
+        let tf = Instant::now();
+        let x: Vec<DMatrix<f64>> = episodes.iter().map(|e| to_matrix(&e.x)).collect();
+        let u: Vec<DMatrix<f64>> = episodes.iter().map(|e| to_matrix(&e.u)).collect();
+        let em = self.prior.update(&x, &u)?;
+        let dynamics = fit_lr_prior(&x, &u, &self.prior, &self.settings.fit)?;
+        let (x0mu, x0sigma) = fit_initial_state(&x, Some(&self.prior), &self.settings.fit)?;
+        let fit_ms = tf.elapsed().as_secs_f64() * 1e3;
+
+        let tu = Instant::now();
+        let info = TrajInfo {
+            dynamics: LinearGaussianDynamics {
+                fm: dynamics.fm,
+                fv: dynamics.fv,
+                dyn_covar: dynamics.dyn_covar,
+            },
+            cost: cost_exp,
+            x0mu,
+            x0sigma,
+        };
+        if let Some((prev_ctrl, prev_info)) = &self.previous {
+            let previous = estimate_cost(prev_ctrl, prev_info);
+            let predicted = estimate_cost(&self.controller, prev_info);
+            let actual = estimate_cost(&self.controller, &info);
+            if previous.is_finite() && predicted.is_finite() && actual.is_finite() {
+                self.step_mult =
+                    self.settings
+                        .step_rule
+                        .adjust(self.step_mult, previous, predicted, actual);
+            }
+        }
+        let mut b = LgUpdateSettings::builder()
+            .kl_step(self.settings.kl_step)
+            .step_mult(self.step_mult);
+        if let Some(l) = &self.settings.action_limits {
+            b = b.action_limits(ActionLimits::symmetric(&DVector::from_column_slice(l)));
+        }
+        let settings = b.build()?;
+        let report = LgUpdate::new(&self.controller, &info, settings)?.solve(self.eta);
+        if !report.status.is_ok() {
+            return Err(GpsError::UpdateFailed(report.status.as_str()));
+        }
+        let update_ms = tu.elapsed().as_secs_f64() * 1e3;
+        self.eta = report.next_eta;
+        let new = report.controller;
+        self.previous = Some((std::mem::replace(&mut self.controller, new.clone()), info));
+        Ok(IterationReport {
+            controller: new,
+            mean_cost,
+            kl: report.kl,
+            eta: report.eta,
+            step_mult: self.step_mult,
+            expected_cost: report.expected_cost,
+            status: report.status,
+            fit_ms,
+            update_ms,
+            em_iterations: em.iterations,
+        })
+    }
+}
+
+/// The initial controller of a condition (published `init_lqr` / `init_pd`).
+///
+/// Both assume the state starts with joint positions and then joint velocities (`q`, `q̇`, rest);
+/// `x0` is the condition's initial state.
+pub fn initial_controller(
+    cfg: &RunConfig,
+    x0: &DVector<f64>,
+) -> Result<LinearGaussianController, GpsError> {
+    let (t_n, dx, du, dt) = (cfg.task.horizon, cfg.task.dx(), cfg.task.du(), cfg.task.dt);
+    let q_at = cfg.task.block_start(StateBlock::JointPositions);
+    let qd_at = cfg.task.block_start(StateBlock::JointVelocities);
+    match &cfg.initial_controller {
+        InitialController::Pd {
+            init_var,
+            pos_gains,
+            vel_gains_mult,
+        } => {
+            let mut k = DMatrix::zeros(du, dx);
+            for i in 0..du {
+                if let Some(q) = q_at {
+                    k[(i, q + i)] = -pos_gains;
+                }
+                if let Some(qd) = qd_at {
+                    k[(i, qd + i)] = -pos_gains * vel_gains_mult;
+                }
+            }
+            let kk = -(&k * x0);
+            LinearGaussianController::from_covariance(
+                vec![k; t_n],
+                vec![kk; t_n],
+                vec![DMatrix::identity(du, du) * *init_var; t_n],
+            )
+            .map_err(|e| GpsError::Initial(e.to_string()))
+        }
+        InitialController::Lqr {
+            init_var,
+            stiffness,
+            stiffness_vel,
+            final_weight,
+            init_gains,
+            init_acc,
+        } => {
+            let (Some(q), Some(qd)) = (q_at, qd_at) else {
+                return Err(GpsError::Initial(
+                    "init_lqr needs joint positions and velocities in the state".into(),
+                ));
+            };
+            let gains = init_gains.clone().unwrap_or_else(|| vec![1.0; du]);
+            let acc = init_acc.clone().unwrap_or_else(|| vec![0.0; du]);
+            let n = dx + du;
+            // Guessed dynamics: q' = q + dt q̇ + dt² B u + dt² a, q̇' = q̇ + dt B u + dt a.
+            let mut fm = DMatrix::zeros(dx, n);
+            let mut fv = DVector::zeros(dx);
+            for i in 0..du {
+                fm[(q + i, q + i)] = 1.0;
+                fm[(q + i, qd + i)] = dt;
+                fm[(q + i, dx + i)] = dt * dt * gains[i];
+                fm[(qd + i, qd + i)] = 1.0;
+                fm[(qd + i, dx + i)] = dt * gains[i];
+                fv[q + i] = dt * dt * acc[i];
+                fv[qd + i] = dt * acc[i];
+            }
+            // Cost: diag [stiffness (q), stiffness·stiffness_vel (q̇), 0 (rest), 1 (u)] / init_var,
+            // centred on x0.
+            let mut h = DVector::zeros(n);
+            for i in 0..du {
+                h[q + i] = *stiffness;
+                h[qd + i] = stiffness * stiffness_vel;
+                h[dx + i] = 1.0;
+            }
+            let h = h / *init_var;
+            let mut y0 = DVector::zeros(n);
+            y0.rows_mut(0, dx).copy_from(x0);
+            let cm0 = DMatrix::from_diagonal(&h);
+            let cv0 = -(&cm0 * &y0);
+            let mut cm = vec![cm0.clone(); t_n];
+            let mut cv = vec![cv0.clone(); t_n];
+            if let (Some(c), Some(v)) = (cm.last_mut(), cv.last_mut()) {
+                *c *= *final_weight;
+                *v *= *final_weight;
+            }
+            let problem = LqrProblem {
+                nx: dx,
+                nu: du,
+                fm: vec![fm.clone(); t_n],
+                fv: vec![fv; t_n],
+                cm,
+                cv,
+            };
+            let (status, sol) = lqr_solve(&problem)?;
+            if status != LqrStatus::Solved {
+                return Err(GpsError::Initial(format!(
+                    "LQR of the initial controller: {status:?}"
+                )));
+            }
+            // Σ_t = Q_uu⁻¹ with Q_uu = C_uu + F_uᵀ V_{t+1} F_u.
+            let fu = fm.columns(dx, du).into_owned();
+            let mut covs = Vec::with_capacity(t_n);
+            for t in 0..t_n {
+                let mut quu = problem.cm[t].view((dx, dx), (du, du)).into_owned();
+                if t + 1 < t_n {
+                    quu += fu.transpose() * &sol.vxx[t + 1] * &fu;
+                }
+                let quu = 0.5 * (&quu + quu.transpose());
+                let inv = quu
+                    .clone()
+                    .try_inverse()
+                    .ok_or_else(|| GpsError::Initial(format!("Q_uu singular at {t}")))?;
+                covs.push(0.5 * (&inv + inv.transpose()));
+            }
+            LinearGaussianController::from_covariance(sol.feedback, sol.feedforward, covs)
+                .map_err(|e| GpsError::Initial(e.to_string()))
+        }
+    }
+}
+
+/// Writes a controller into a policy message: `K`, `k`, `x̂ = 0`, `û = 0`, `L = Rᵀ`.
+pub fn controller_to_policy(
+    c: &LinearGaussianController,
+    p: &mut shared_types::PolicyMsg,
+    header: shared_types::PolicyHeader,
+) {
+    p.reset(header);
+    let (nx, nu) = (c.nx(), c.nu());
+    for t in 0..c.horizon().min(shared_types::MAX_T) {
+        for i in 0..nu {
+            p.feedforward[t][i] = c.feedforward[t][i];
+            for j in 0..nx {
+                p.set_feedback(t, i, j, c.feedback[t][(i, j)]);
+            }
+            for j in 0..=i {
+                // L = Rᵀ is lower-triangular: L[i, j] = R[j, i].
+                p.set_noise_chol(t, i, j, c.chol_pol_covar[t][(j, i)]);
+            }
+        }
+    }
+}
+
+/// Reads a controller back from a policy message (`Σ = L Lᵀ`).
+pub fn policy_to_controller(
+    p: &shared_types::PolicyMsg,
+) -> Result<LinearGaussianController, GpsError> {
+    let (t_n, nx, nu) = (p.steps(), p.dx as usize, p.du as usize);
+    let mut k = Vec::with_capacity(t_n);
+    let mut kk = Vec::with_capacity(t_n);
+    let mut cov = Vec::with_capacity(t_n);
+    for t in 0..t_n {
+        k.push(DMatrix::from_fn(nu, nx, |i, j| p.feedback_at(t, i, j)));
+        let mut ff = DVector::from_fn(nu, |i, _| p.feedforward[t][i] + p.u_hat[t][i]);
+        // u = K (x − x̂) + k + û  ⇒  GPS k = k + û − K x̂.
+        let xh = DVector::from_fn(nx, |j, _| p.x_hat[t][j]);
+        ff -= &k[t] * xh;
+        kk.push(ff);
+        let l = DMatrix::from_fn(nu, nu, |i, j| p.noise_chol_at(t, i, j));
+        cov.push(&l * l.transpose());
+    }
+    LinearGaussianController::from_covariance(k, kk, cov)
+        .map_err(|e| GpsError::Initial(e.to_string()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::RunConfig;
+    use shared_types::{PolicyHeader, PolicyMsg, Zeroed};
+
+    fn cfg(init: &str) -> RunConfig {
+        let text = format!(
+            r#"
+[run]
+token = 1
+iterations = 2
+samples_per_iteration = 5
+[task]
+plant = "arm2d"
+horizon = 20
+dt = 0.05
+joints = 2
+state = ["joint_positions", "joint_velocities"]
+[[conditions]]
+reset_q = [1.0, 0.5]
+target_q = [0.0, 0.0]
+[initial_controller]
+{init}
+[[cost.terms]]
+kind = "state"
+weight = 1.0
+block = "joint_positions"
+wp = [1.0, 1.0]
+"#
+        );
+        RunConfig::parse(&text, "t.toml").unwrap()
+    }
+
+    #[test]
+    fn lqr_initial_controller_with_zero_gains_is_pure_exploration() {
+        let c = cfg("kind = \"lqr\"\ninit_var = 0.1\nstiffness = 0.01\ninit_gains = [0.0, 0.0]");
+        let x0 = DVector::from_vec(vec![1.0, 0.5, 0.0, 0.0]);
+        let ctrl = initial_controller(&c, &x0).unwrap();
+        for t in 0..20 {
+            assert!(ctrl.feedback[t].norm() < 1e-12 && ctrl.feedforward[t].norm() < 1e-12);
+            assert!((&ctrl.pol_covar[t] - DMatrix::identity(2, 2) * 0.1).norm() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn lqr_initial_controller_holds_x0() {
+        let c = cfg("kind = \"lqr\"");
+        let x0 = DVector::from_vec(vec![1.0, 0.5, 0.0, 0.0]);
+        let ctrl = initial_controller(&c, &x0).unwrap();
+        // At x0 the hold controller commands (almost) nothing; away from it, it pushes back.
+        let u0 = &ctrl.feedback[0] * &x0 + &ctrl.feedforward[0];
+        assert!(u0.norm() < 1e-9, "{u0}");
+        let mut x = x0.clone();
+        x[0] += 0.1;
+        let u = &ctrl.feedback[0] * &x + &ctrl.feedforward[0];
+        assert!(u[0] < 0.0);
+    }
+
+    #[test]
+    fn pd_initial_controller_matches_the_published_gains() {
+        let c = cfg("kind = \"pd\"\npos_gains = 10.0\ninit_var = 5.0");
+        let x0 = DVector::from_vec(vec![1.0, 0.5, 0.0, 0.0]);
+        let ctrl = initial_controller(&c, &x0).unwrap();
+        assert_eq!(ctrl.feedback[3][(1, 1)], -10.0);
+        assert!((ctrl.feedback[3][(1, 3)] + 0.1).abs() < 1e-15);
+        assert!((&ctrl.feedback[3] * &x0 + &ctrl.feedforward[3]).norm() < 1e-12);
+        assert_eq!(ctrl.pol_covar[0][(0, 0)], 5.0);
+    }
+
+    #[test]
+    fn controller_survives_the_policy_message() {
+        let k = vec![DMatrix::from_fn(2, 4, |i, j| (i * 4 + j) as f64 * 0.1); 3];
+        let kk = vec![DVector::from_vec(vec![0.5, -0.25]); 3];
+        let cov = vec![DMatrix::from_row_slice(2, 2, &[2.0, 0.3, 0.3, 1.0]); 3];
+        let c = LinearGaussianController::from_covariance(k, kk, cov).unwrap();
+        let mut p = PolicyMsg::new_boxed();
+        controller_to_policy(
+            &c,
+            &mut p,
+            PolicyHeader {
+                token: 1,
+                policy_id: 1,
+                condition: 0,
+                horizon: 3,
+                dx: 4,
+                du: 2,
+                dt: 0.05,
+            },
+        );
+        let limits = shared_types::PolicyLimits {
+            token: 1,
+            dx: 4,
+            du: 2,
+            horizon: Some(3),
+            dt_ns: None,
+            max_feedback: 10.0,
+            max_feedforward: 10.0,
+        };
+        assert_eq!(p.validate(&limits, None), Ok(()));
+        let back = policy_to_controller(&p).unwrap();
+        for t in 0..3 {
+            assert!((&back.pol_covar[t] - &c.pol_covar[t]).norm() < 1e-12);
+            assert_eq!(back.feedback[t], c.feedback[t]);
+        }
+        // The policy's control law with ε is u = K x + k + Rᵀ ε.
+        let x = [0.1, 0.2, 0.3, 0.4];
+        let eps = [1.0, -1.0];
+        let mut u = [0.0; 2];
+        p.control(1, &x, &eps, &mut u);
+        let want = &c.feedback[1] * DVector::from_column_slice(&x)
+            + &c.feedforward[1]
+            + c.chol_pol_covar[1].transpose() * DVector::from_column_slice(&eps);
+        assert!((DVector::from_column_slice(&u) - want).norm() < 1e-12);
+    }
+}

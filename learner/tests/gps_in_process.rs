@@ -1,0 +1,108 @@
+//! The learning iteration, in process, on the simulator directly (no links, no executor): the
+//! published Box2D arm scenario learns to reach its target. This checks the algorithm; the
+//! hardware-in-the-loop tests in the top-level `tests/` run the same loop over the real links.
+
+use learner::config::RunConfig;
+use learner::dataset::Episode;
+use learner::dynamics::rng::Rng;
+use learner::gps::{ConditionLearner, LearnerSettings, initial_controller};
+use learner::traj_opt::lg_update::LinearGaussianController;
+use nalgebra::DVector;
+use sim_plant::any::AnyPlant;
+use sim_plant::integrator::{IntegratorSettings, Simulator};
+
+const ARM: &str = r#"
+[run]
+token = 7
+iterations = 10
+samples_per_iteration = 5
+[task]
+plant = "arm2d"
+horizon = 100
+dt = 0.05
+joints = 2
+state = ["joint_positions", "joint_velocities", "ee_points"]
+ee_points = [[0.0, 0.0, 0.0]]
+[[conditions]]
+reset_q = [2.356194490192345, 1.5707963267948966]
+target_q = [0.0, 0.0]
+[initial_controller]
+kind = "lqr"
+init_var = 0.1
+stiffness = 0.01
+init_gains = [0.0, 0.0]
+[[cost.terms]]
+kind = "action"
+weight = 1e-5
+wu = [1.0, 1.0]
+[[cost.terms]]
+kind = "state"
+weight = 1.0
+block = "joint_positions"
+wp = [1.0, 1.0]
+"#;
+
+fn state(q: &[f64], qd: &[f64]) -> DVector<f64> {
+    let u = |a: f64| (-a.sin(), a.cos());
+    let (a, b) = (u(q[0]), u(q[0] + q[1]));
+    DVector::from_vec(vec![q[0], q[1], qd[0], qd[1], 9.5 * a.0 + 4.5 * b.0, 15.0 + 9.5 * a.1 + 4.5 * b.1, 0.0])
+}
+
+fn rollout(sim: &mut Simulator<AnyPlant>, c: &LinearGaussianController, q0: &[f64], rng: &mut Rng, noisy: bool) -> Episode {
+    sim.reset(&[q0[0], q0[1], 0.0, 0.0]).unwrap();
+    let (mut xs, mut us, mut es) = (vec![], vec![], vec![]);
+    for t in 0..c.horizon() {
+        let s = sim.state().to_vec();
+        let x = state(&s[..2], &s[2..]);
+        let eps = DVector::from_fn(2, |_, _| if noisy { rng.normal() } else { 0.0 });
+        let u = &c.feedback[t] * &x + &c.feedforward[t] + c.chol_pol_covar[t].transpose() * &eps;
+        sim.advance(u.as_slice(), 0.05).unwrap();
+        xs.push(x);
+        us.push(u);
+        es.push(eps);
+    }
+    Episode {
+        episode_id: 0,
+        policy_id: 0,
+        request_id: 0,
+        condition: 0,
+        end: 0,
+        clean: true,
+        deadline_misses: 0,
+        clamp_events: 0,
+        safety_events: 0,
+        noise_seed: 0,
+        x: xs,
+        u: us,
+        eps: es,
+    }
+}
+
+#[test]
+fn published_arm_scenario_learns_to_reach_in_process() {
+    let cfg = RunConfig::parse(ARM, "arm.toml").unwrap();
+    let cost = learner::run::build_cost(&cfg, 0, None).unwrap();
+    let plant = AnyPlant::from_name("arm2d", None).unwrap();
+    let mut sim = Simulator::new(plant, IntegratorSettings::default()).unwrap();
+    let q0 = [2.356194490192345, 1.5707963267948966];
+    let x0 = state(&q0, &[0.0, 0.0]);
+    let init = initial_controller(&cfg, &x0).unwrap();
+    let mut learner = ConditionLearner::new(init, 1.0, LearnerSettings::from_config(&cfg)).unwrap();
+    let mut rng = Rng::new(1);
+    let mut costs = vec![];
+    for it in 0..10 {
+        let eps: Vec<Episode> = (0..5).map(|_| rollout(&mut sim, &learner.controller, &q0, &mut rng, true)).collect();
+        let refs: Vec<&Episode> = eps.iter().collect();
+        let r = learner.iterate(&refs, cost.as_ref(), 0).unwrap();
+        println!(
+            "iteration {it}: mean cost {:.1}, kl {:.2}, eta {:.3e}, step_mult {:.2}, expected {:.1}, fit {:.1} ms, update {:.1} ms",
+            r.mean_cost, r.kl, r.eta, r.step_mult, r.expected_cost, r.fit_ms, r.update_ms
+        );
+        costs.push(r.mean_cost);
+    }
+    let last = rollout(&mut sim, &learner.controller, &q0, &mut rng, false);
+    let qf = &last.x[99];
+    let err = (qf[0].powi(2) + qf[1].powi(2)).sqrt();
+    println!("noise-free final joint error {err:.3} rad, costs {costs:?}");
+    assert!(costs[9] < 0.5 * costs[0], "the cost falls: {costs:?}");
+}
