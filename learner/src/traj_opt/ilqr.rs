@@ -443,6 +443,10 @@ pub struct Ilqr<'a, D: Dynamics, C: Cost> {
     box_ws: BoxQpWorkspace,
     kt_quu: DMatrix<f64>,
     col: Vec<f64>,
+    lo_t: DVector<f64>,
+    hi_t: DVector<f64>,
+    quu_k: DVector<f64>,
+    dx: DVector<f64>,
     iterations: usize,
 }
 
@@ -511,6 +515,10 @@ impl<'a, D: Dynamics, C: Cost> Ilqr<'a, D, C> {
             box_ws: BoxQpWorkspace::new(nu),
             kt_quu: DMatrix::zeros(nx, nu),
             col: vec![0.0; nu],
+            lo_t: DVector::zeros(nu),
+            hi_t: DVector::zeros(nu),
+            quu_k: DVector::zeros(nu),
+            dx: DVector::zeros(nx),
             iterations: 0,
             settings,
         };
@@ -607,11 +615,18 @@ impl<'a, D: Dynamics, C: Cost> Ilqr<'a, D, C> {
             let (k_fb, k_ff) = (&mut self.feedback[t], &mut self.feedforward[t]);
             if limited {
                 let u = &self.us[t];
-                let lo = &self.lo - u;
-                let hi = &self.hi - u;
-                let status =
-                    self.box_ws
-                        .solve(&self.settings.box_qp, &self.quu, &self.qu, &lo, &hi, k_ff);
+                self.lo_t.copy_from(&self.lo);
+                self.lo_t -= u;
+                self.hi_t.copy_from(&self.hi);
+                self.hi_t -= u;
+                let status = self.box_ws.solve(
+                    &self.settings.box_qp,
+                    &self.quu,
+                    &self.qu,
+                    &self.lo_t,
+                    &self.hi_t,
+                    k_ff,
+                );
                 if !status.is_ok() {
                     return false;
                 }
@@ -646,7 +661,8 @@ impl<'a, D: Dynamics, C: Cost> Ilqr<'a, D, C> {
             }
             self.kt_quu.gemm_tr(1.0, k_fb, &self.quu, 0.0);
             self.dv.0 += k_ff.dot(&self.qu);
-            self.dv.1 += 0.5 * k_ff.dot(&(&self.quu * &*k_ff));
+            self.quu_k.gemv(1.0, &self.quu, k_ff, 0.0);
+            self.dv.1 += 0.5 * k_ff.dot(&self.quu_k);
             // V = Q_xx + Kᵀ Q_uu K + Kᵀ Q_ux + Q_uxᵀ K,  v = Q_x + Kᵀ Q_uu k + Kᵀ Q_u + Q_uxᵀ k.
             self.vx.copy_from(&self.qx);
             self.vx.gemv(1.0, &self.kt_quu, k_ff, 1.0);
@@ -671,8 +687,9 @@ impl<'a, D: Dynamics, C: Cost> Ilqr<'a, D, C> {
             let u = &mut self.new_us[t];
             u.copy_from(&self.us[t]);
             u.axpy(alpha, &self.feedforward[t], 1.0);
-            let dx = &self.new_xs[t] - &self.xs[t];
-            u.gemv(1.0, &self.feedback[t], &dx, 1.0);
+            self.dx.copy_from(&self.new_xs[t]);
+            self.dx -= &self.xs[t];
+            u.gemv(1.0, &self.feedback[t], &self.dx, 1.0);
             for i in 0..nu {
                 u[i] = u[i].clamp(self.lo[i], self.hi[i]);
             }

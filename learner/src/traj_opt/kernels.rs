@@ -78,6 +78,75 @@ fn madd<const FMA: bool>(a: f64, b: f64, c: f64) -> f64 {
     if FMA { a.mul_add(b, c) } else { c + a * b }
 }
 
+/// Loads `R` consecutive values starting at `at` (zeros past the end, which callers avoid).
+#[inline(always)]
+fn load<const R: usize>(s: &[f64], at: usize) -> [f64; R] {
+    match s.get(at..at + R) {
+        Some(x) => std::array::from_fn(|r| x[r]),
+        None => [0.0; R],
+    }
+}
+
+/// One `R × 4` tile: `C[i0.., j0..j0+4] (+)= A[i0.., :] B[:, j0..j0+4]`, writing rows
+/// `first..R` of the tile (rows below `first` were done by an earlier tile).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn tile4<const R: usize, const FMA: bool>(
+    i0: usize,
+    first: usize,
+    j0: usize,
+    k: usize,
+    a: &[f64],
+    lda: usize,
+    bs: [&[f64]; 4],
+    c: &mut [f64],
+    ldc: usize,
+) {
+    let mut acc = [[0.0; R]; 4];
+    for l in 0..k {
+        let al: [f64; R] = load::<R>(a, l * lda + i0);
+        let bl = [bs[0][l], bs[1][l], bs[2][l], bs[3][l]];
+        for cc in 0..4 {
+            for r in 0..R {
+                acc[cc][r] = madd::<FMA>(al[r], bl[cc], acc[cc][r]);
+            }
+        }
+    }
+    for (cc, acc_c) in acc.iter().enumerate() {
+        let col = &mut c[(j0 + cc) * ldc + i0..(j0 + cc) * ldc + i0 + R];
+        for r in first..R {
+            col[r] += acc_c[r];
+        }
+    }
+}
+
+/// One `R × 1` tile, as [`tile4`].
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn tile1<const R: usize, const FMA: bool>(
+    i0: usize,
+    first: usize,
+    j: usize,
+    k: usize,
+    a: &[f64],
+    lda: usize,
+    bj: &[f64],
+    c: &mut [f64],
+    ldc: usize,
+) {
+    let mut acc = [0.0; R];
+    for (l, &bl) in bj.iter().enumerate().take(k) {
+        let al: [f64; R] = load::<R>(a, l * lda + i0);
+        for r in 0..R {
+            acc[r] = madd::<FMA>(al[r], bl, acc[r]);
+        }
+    }
+    let col = &mut c[j * ldc + i0..j * ldc + i0 + R];
+    for r in first..R {
+        col[r] += acc[r];
+    }
+}
+
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn gemm_acc_generic<const FMA: bool>(
@@ -92,105 +161,57 @@ fn gemm_acc_generic<const FMA: bool>(
     c: &mut [f64],
     ldc: usize,
 ) {
-    // Blocks of 4 columns: an 8×4 register tile per 8 rows (8 FMAs per 2 loads of A and 4 of B).
+    // Row blocks of 8, then 4; a remainder of 1–3 rows is done as a 4-row tile shifted up
+    // (overlapping rows are computed but not written twice), or scalar if m < 4.
     let mut j0 = 0;
     while j0 + 4 <= p {
         let rows = if upper { (j0 + 4).min(m) } else { m };
-        let b0 = &b[j0 * ldb..j0 * ldb + k];
-        let b1 = &b[(j0 + 1) * ldb..(j0 + 1) * ldb + k];
-        let b2 = &b[(j0 + 2) * ldb..(j0 + 2) * ldb + k];
-        let b3 = &b[(j0 + 3) * ldb..(j0 + 3) * ldb + k];
+        let bs = [
+            &b[j0 * ldb..j0 * ldb + k],
+            &b[(j0 + 1) * ldb..(j0 + 1) * ldb + k],
+            &b[(j0 + 2) * ldb..(j0 + 2) * ldb + k],
+            &b[(j0 + 3) * ldb..(j0 + 3) * ldb + k],
+        ];
         let mut i = 0;
         while i + 8 <= rows {
-            let mut acc = [[0.0; 8]; 4];
-            for (cc, acc_c) in acc.iter_mut().enumerate() {
-                acc_c.copy_from_slice(&c[(j0 + cc) * ldc + i..(j0 + cc) * ldc + i + 8]);
-            }
-            for l in 0..k {
-                let al: &[f64; 8] = a[l * lda + i..l * lda + i + 8]
-                    .try_into()
-                    .unwrap_or(&[0.0; 8]);
-                let bl = [b0[l], b1[l], b2[l], b3[l]];
-                for cc in 0..4 {
-                    for r in 0..8 {
-                        acc[cc][r] = madd::<FMA>(al[r], bl[cc], acc[cc][r]);
-                    }
-                }
-            }
-            for (cc, acc_c) in acc.iter().enumerate() {
-                c[(j0 + cc) * ldc + i..(j0 + cc) * ldc + i + 8].copy_from_slice(acc_c);
-            }
+            tile4::<8, FMA>(i, 0, j0, k, a, lda, bs, c, ldc);
             i += 8;
         }
-        while i + 4 <= rows {
-            let mut acc = [[0.0; 4]; 4];
-            for (cc, acc_c) in acc.iter_mut().enumerate() {
-                acc_c.copy_from_slice(&c[(j0 + cc) * ldc + i..(j0 + cc) * ldc + i + 4]);
-            }
-            for l in 0..k {
-                let al: &[f64; 4] = a[l * lda + i..l * lda + i + 4]
-                    .try_into()
-                    .unwrap_or(&[0.0; 4]);
-                let bl = [b0[l], b1[l], b2[l], b3[l]];
-                for cc in 0..4 {
-                    for r in 0..4 {
-                        acc[cc][r] = madd::<FMA>(al[r], bl[cc], acc[cc][r]);
-                    }
-                }
-            }
-            for (cc, acc_c) in acc.iter().enumerate() {
-                c[(j0 + cc) * ldc + i..(j0 + cc) * ldc + i + 4].copy_from_slice(acc_c);
-            }
+        if i + 4 <= rows {
+            tile4::<4, FMA>(i, 0, j0, k, a, lda, bs, c, ldc);
             i += 4;
         }
-        while i < rows {
-            let mut acc = [
-                c[j0 * ldc + i],
-                c[(j0 + 1) * ldc + i],
-                c[(j0 + 2) * ldc + i],
-                c[(j0 + 3) * ldc + i],
-            ];
-            for l in 0..k {
-                let al = a[l * lda + i];
-                acc[0] = madd::<FMA>(al, b0[l], acc[0]);
-                acc[1] = madd::<FMA>(al, b1[l], acc[1]);
-                acc[2] = madd::<FMA>(al, b2[l], acc[2]);
-                acc[3] = madd::<FMA>(al, b3[l], acc[3]);
+        if i < rows {
+            if rows >= 4 {
+                tile4::<4, FMA>(rows - 4, 4 - (rows - i), j0, k, a, lda, bs, c, ldc);
+            } else {
+                for r in i..rows {
+                    tile4::<1, FMA>(r, 0, j0, k, a, lda, bs, c, ldc);
+                }
             }
-            for (cc, x) in acc.iter().enumerate() {
-                c[(j0 + cc) * ldc + i] = *x;
-            }
-            i += 1;
         }
         j0 += 4;
     }
-    // Remaining columns one at a time.
     for j in j0..p {
         let rows = if upper { (j + 1).min(m) } else { m };
         let bj = &b[j * ldb..j * ldb + k];
-        let cj = &mut c[j * ldc..j * ldc + rows];
         let mut i = 0;
         while i + 8 <= rows {
-            let mut acc = [0.0; 8];
-            acc.copy_from_slice(&cj[i..i + 8]);
-            for (l, &bl) in bj.iter().enumerate() {
-                let al: &[f64; 8] = a[l * lda + i..l * lda + i + 8]
-                    .try_into()
-                    .unwrap_or(&[0.0; 8]);
-                for r in 0..8 {
-                    acc[r] = madd::<FMA>(al[r], bl, acc[r]);
-                }
-            }
-            cj[i..i + 8].copy_from_slice(&acc);
+            tile1::<8, FMA>(i, 0, j, k, a, lda, bj, c, ldc);
             i += 8;
         }
-        while i < rows {
-            let mut acc = cj[i];
-            for (l, &bl) in bj.iter().enumerate() {
-                acc = madd::<FMA>(a[l * lda + i], bl, acc);
+        if i + 4 <= rows {
+            tile1::<4, FMA>(i, 0, j, k, a, lda, bj, c, ldc);
+            i += 4;
+        }
+        if i < rows {
+            if rows >= 4 {
+                tile1::<4, FMA>(rows - 4, 4 - (rows - i), j, k, a, lda, bj, c, ldc);
+            } else {
+                for r in i..rows {
+                    tile1::<1, FMA>(r, 0, j, k, a, lda, bj, c, ldc);
+                }
             }
-            cj[i] = acc;
-            i += 1;
         }
     }
 }

@@ -493,6 +493,8 @@ pub struct LgUpdate<'a> {
     lqr: LqrWorkspace,
     quu: DMatrix<f64>,
     qu_eff: DVector<f64>,
+    u0: DVector<f64>,
+    col: Vec<f64>,
     lo: DVector<f64>,
     hi: DVector<f64>,
     box_ws: BoxQpWorkspace,
@@ -575,6 +577,8 @@ impl<'a> LgUpdate<'a> {
             lqr: LqrWorkspace::new(nx, nu),
             quu: DMatrix::zeros(nu, nu),
             qu_eff: DVector::zeros(nu),
+            u0: DVector::zeros(nu),
+            col: vec![0.0; nu],
             lo,
             hi,
             box_ws: BoxQpWorkspace::new(nu),
@@ -666,26 +670,25 @@ impl<'a> LgUpdate<'a> {
         self.qu_eff.copy_from(&self.lqr.qv.rows(nx, nu));
         self.qu_eff.gemv(1.0, &q.view((nx, 0), (nu, nx)), xbar, 1.0);
         // Start from the unconstrained mean action.
-        let mut u0 = &self.lqr.quu_inv * &self.qu_eff;
-        u0.neg_mut();
+        self.u0.gemv(-1.0, &self.lqr.quu_inv, &self.qu_eff, 0.0);
         let _ = self.box_ws.solve(
             &self.settings.box_qp,
             &self.quu,
             &self.qu_eff,
             &self.lo,
             &self.hi,
-            &u0,
+            &self.u0,
         );
         feedback.fill(0.0);
         {
             let (idx, l) = self.box_ws.free_factor();
             let nf = idx.len();
-            let mut col = vec![0.0; nf];
+            let col = &mut self.col[..nf];
             for j in 0..nx {
                 for (a, &i) in idx.iter().enumerate() {
                     col[a] = q[(nx + i, j)];
                 }
-                super::linalg::cholesky_solve_slice(l, nf, &mut col);
+                super::linalg::cholesky_solve_slice(l, nf, col);
                 for (a, &i) in idx.iter().enumerate() {
                     feedback[(i, j)] = -col[a];
                 }
@@ -1143,11 +1146,4 @@ pub fn update(
     eta0: f64,
 ) -> Result<LgUpdateReport, TrajOptError> {
     Ok(LgUpdate::new(prev, info, settings)?.solve(eta0))
-}
-
-/// `log det` helper re-exported for tests of covariance factors.
-pub fn log_det(sigma: &DMatrix<f64>) -> Option<f64> {
-    let n = sigma.nrows();
-    let mut l = sigma.clone();
-    cholesky_in_place(&mut l, n).then(|| log_det_from_cholesky(&l, n))
 }
