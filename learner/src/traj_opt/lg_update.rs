@@ -20,9 +20,7 @@ use nalgebra::{DMatrix, DVector};
 use super::box_qp::{BoxQpSettings, BoxQpWorkspace};
 use super::kernels::gemm_acc;
 use super::kl::KlWorkspace;
-use super::linalg::{
-    cholesky_in_place, cholesky_solve_columns, is_psd, log_det_from_cholesky, symmetrize,
-};
+use super::linalg::{cholesky_in_place, cholesky_solve_columns, is_psd, symmetrize};
 use super::lqr::LqrWorkspace;
 use super::{TrajOptError, check_len, check_mat, check_vec};
 
