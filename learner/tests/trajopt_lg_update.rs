@@ -227,3 +227,17 @@ fn settings_builder_rejects_out_of_range_values() {
             .is_err()
     );
 }
+
+#[test]
+fn kl_shortcut_for_own_marginals_agrees_with_the_general_form() {
+    let (prev, info) = random_lg_problem(6, 2, 25, 9);
+    let mut solver = LgUpdate::new(&prev, &info, LgUpdateSettings::default()).unwrap();
+    let r = solver.solve_at(0.3);
+    let general = traj_kl(&r.controller, &prev, &r.distribution);
+    // Rounding only: E[rᵀ Σ⁻¹ r] = nu exactly in exact arithmetic.
+    assert!(
+        (r.kl - general).abs() < 1e-12 * general,
+        "{} vs {general}",
+        r.kl
+    );
+}

@@ -90,8 +90,9 @@ impl KlWorkspace {
         trace + self.r.dot(&self.pr)
     }
 
-    /// Per-step KL divergences `KL_t(p ‖ p̄)` into `out` (length `T`), with `dist` the forward
-    /// pass of `new`. Returns the sum.
+    /// Per-step KL divergences `KL_t(p ‖ p̄)` into `out` (length `T`), with `dist` the
+    /// state-action marginals under which to take the expectation (normally the forward pass of
+    /// `new`). Returns the sum.
     pub fn kl_per_step(
         &mut self,
         new: &LinearGaussianController,
@@ -99,9 +100,37 @@ impl KlWorkspace {
         dist: &TrajDistribution,
         out: &mut [f64],
     ) -> f64 {
+        self.kl_impl(new, prev, dist, out, false)
+    }
+
+    /// As [`kl_per_step`](Self::kl_per_step) when `dist` is known to be the forward pass of
+    /// `new`: then `u − K x − k ~ N(0, Σ)` exactly and `E[rᵀ Σ⁻¹ r] = nu`, which halves the work.
+    /// Agrees with the general form to rounding.
+    pub fn kl_per_step_own_marginals(
+        &mut self,
+        new: &LinearGaussianController,
+        prev: &LinearGaussianController,
+        dist: &TrajDistribution,
+        out: &mut [f64],
+    ) -> f64 {
+        self.kl_impl(new, prev, dist, out, true)
+    }
+
+    fn kl_impl(
+        &mut self,
+        new: &LinearGaussianController,
+        prev: &LinearGaussianController,
+        dist: &TrajDistribution,
+        out: &mut [f64],
+        own: bool,
+    ) -> f64 {
         let mut total = 0.0;
         for (t, out_t) in out.iter_mut().enumerate().take(new.horizon()) {
-            let e_new = self.expected_quadratic(new, t, &dist.mu[t], &dist.sigma[t]);
+            let e_new = if own {
+                new.nu() as f64
+            } else {
+                self.expected_quadratic(new, t, &dist.mu[t], &dist.sigma[t])
+            };
             let e_prev = self.expected_quadratic(prev, t, &dist.mu[t], &dist.sigma[t]);
             let kl = 0.5 * (e_prev - e_new)
                 + 0.5 * (prev.log_det_pol_covar(t) - new.log_det_pol_covar(t));

@@ -768,7 +768,7 @@ impl<'a> LgUpdate<'a> {
     /// The KL divergence of `controller` (with forward pass `dist`) from the previous controller.
     pub fn kl(&mut self, controller: &LinearGaussianController, dist: &TrajDistribution) -> f64 {
         self.kl_ws
-            .kl_per_step(controller, self.prev, dist, &mut self.kl_steps)
+            .kl_per_step_own_marginals(controller, self.prev, dist, &mut self.kl_steps)
     }
 
     /// Per-step KL of the last [`kl`](Self::kl) call.

@@ -84,7 +84,7 @@ pub(crate) fn check_mat(
             got: format!("{}×{}", m.nrows(), m.ncols()),
         });
     }
-    if m.iter().any(|x| !x.is_finite()) {
+    if !m.as_slice().iter().all(|x| x.is_finite()) {
         return Err(TrajOptError::NonFinite { what: what() });
     }
     Ok(())
@@ -102,7 +102,7 @@ pub(crate) fn check_vec(
             got: format!("{}", v.len()),
         });
     }
-    if v.iter().any(|x| !x.is_finite()) {
+    if !v.as_slice().iter().all(|x| x.is_finite()) {
         return Err(TrajOptError::NonFinite { what: what() });
     }
     Ok(())
