@@ -126,6 +126,18 @@ fn torque_limits_hold_for_the_mean_action_along_the_predicted_trajectory() {
     let mut solver = LgUpdate::new(&prev, &info, settings).unwrap();
     let r = solver.solve(1.0);
     assert!(r.status.is_ok(), "{:?}", r.status);
+    // The box QP in the backward pass does the work; the forward projection is a safety net.
+    assert_eq!(r.projected_steps, 0);
+    let active = r
+        .distribution
+        .mu
+        .iter()
+        .filter(|m| m.rows(6, 2).amax() >= bound - 1e-9)
+        .count();
+    assert!(
+        active > 0,
+        "the limits never bind, so this would test nothing"
+    );
     for (t, mu) in r.distribution.mu.iter().enumerate() {
         for i in 0..2 {
             assert!(

@@ -81,7 +81,10 @@ fn madd<const FMA: bool>(a: f64, b: f64, c: f64) -> f64 {
 /// Loads `R` consecutive values starting at `at` (zeros past the end, which callers avoid).
 #[inline(always)]
 fn load<const R: usize>(s: &[f64], at: usize) -> [f64; R] {
-    match s.get(at..at + R).and_then(|x| <&[f64; R]>::try_from(x).ok()) {
+    match s
+        .get(at..at + R)
+        .and_then(|x| <&[f64; R]>::try_from(x).ok())
+    {
         Some(x) => *x,
         None => [0.0; R],
     }
