@@ -206,7 +206,7 @@ fn invalid(e: TrajOptError) -> InputError {
     }
 }
 
-/// Solves a parsed problem; returns the report and the time spent in the solver [ms].
+/// Solves a parsed problem; returns the report and the time spent in the solver \[ms\].
 pub fn solve_problem(problem: &SolveProblem) -> Result<(LgUpdateReport, f64), InputError> {
     let start = Instant::now();
     let mut solver =

@@ -5,18 +5,18 @@ use nalgebra::{DMatrix, DVector, Matrix2, Vector2};
 
 use super::ilqr::Dynamics;
 
-/// A damped pendulum, `x = [θ, ω]` (θ = 0 hanging down) [rad, rad/s], `u = [τ]` [N·m].
+/// A damped pendulum, `x = [θ, ω]` (θ = 0 hanging down) \[rad, rad/s\], `u = [τ]` \[N·m\].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PendulumModel {
-    /// Mass [kg].
+    /// Mass \[kg\].
     pub mass: f64,
-    /// Length [m].
+    /// Length \[m\].
     pub length: f64,
-    /// Gravity [m/s²].
+    /// Gravity \[m/s²\].
     pub gravity: f64,
-    /// Viscous damping [N·m·s/rad].
+    /// Viscous damping \[N·m·s/rad\].
     pub damping: f64,
-    /// Time step [s].
+    /// Time step \[s\].
     pub dt: f64,
 }
 
@@ -75,20 +75,20 @@ impl Dynamics for PendulumModel {
 }
 
 /// A planar two-link arm in a horizontal plane (no gravity), `x = [q1, q2, q̇1, q̇2]`
-/// [rad, rad/s], `u = [τ1, τ2]` [N·m]; uniform links, viscous joint damping.
+/// \[rad, rad/s\], `u = [τ1, τ2]` \[N·m\]; uniform links, viscous joint damping.
 ///
 /// `M(q) q̈ + h(q, q̇) + B q̇ = τ` with `M = [[a + 2b cos q2, d + b cos q2], [d + b cos q2, d]]`,
 /// `h = b sin q2 [−(2 q̇1 q̇2 + q̇2²), q̇1²]`, `a = I1 + I2 + m1 c1² + m2 (l1² + c2²)`,
 /// `b = m2 l1 c2`, `d = I2 + m2 c2²`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TwoLinkArmModel {
-    /// Link masses [kg].
+    /// Link masses \[kg\].
     pub mass: [f64; 2],
-    /// Link lengths [m].
+    /// Link lengths \[m\].
     pub length: [f64; 2],
-    /// Viscous damping per joint [N·m·s/rad].
+    /// Viscous damping per joint \[N·m·s/rad\].
     pub damping: f64,
-    /// Time step [s].
+    /// Time step \[s\].
     pub dt: f64,
 }
 
@@ -122,7 +122,7 @@ impl TwoLinkArmModel {
         Matrix2::new(a + 2.0 * b * c, d + b * c, d + b * c, d)
     }
 
-    /// Joint accelerations `q̈` [rad/s²] and the inverse mass matrix.
+    /// Joint accelerations `q̈` \[rad/s²\] and the inverse mass matrix.
     fn acceleration(&self, x: &DVector<f64>, u: &DVector<f64>) -> (Vector2<f64>, Matrix2<f64>) {
         let (_, b, _) = self.constants();
         let (q2, v1, v2) = (x[1], x[2], x[3]);
