@@ -8,7 +8,7 @@
 
 use criterion::{BatchSize, Criterion};
 use learner::traj_opt::ilqr::{Ilqr, IlqrSettings, QuadraticCost};
-use learner::traj_opt::lg_update::{ActionLimits, LgUpdate, LgUpdateSettings};
+use learner::traj_opt::lg_update::{ActionLimits, EtaSearch, LgUpdate, LgUpdateSettings};
 use learner::traj_opt::lqr::{self, LqrProblem, LqrSolution, LqrWorkspace};
 use learner::traj_opt::models::TwoLinkArmModel;
 use learner::traj_opt::testing::random_lg_problem;
@@ -55,6 +55,16 @@ fn bench_kl_update<M: criterion::measurement::Measurement + 'static>(c: &mut Cri
         b.iter(|| {
             let mut s =
                 LgUpdate::new(black_box(&prev), &info, LgUpdateSettings::default()).unwrap();
+            black_box(s.solve(1.0))
+        })
+    });
+    let secant = LgUpdateSettings::builder()
+        .eta_search(EtaSearch::LogSecant)
+        .build()
+        .unwrap();
+    c.bench_function("kl_update/eta_search_log_secant_dx26_du6_T100", |b| {
+        b.iter(|| {
+            let mut s = LgUpdate::new(black_box(&prev), &info, secant.clone()).unwrap();
             black_box(s.solve(1.0))
         })
     });

@@ -253,3 +253,50 @@ fn kl_shortcut_for_own_marginals_agrees_with_the_general_form() {
         r.kl
     );
 }
+
+#[test]
+fn log_secant_search_converges_with_fewer_passes_than_gps_in_total() {
+    use learner::traj_opt::lg_update::EtaSearch;
+    let mut total = (0, 0);
+    for seed in 0..8 {
+        for (nx, nu, t) in [(6, 2, 30), (10, 3, 50)] {
+            for kl_step in [0.05, 0.2, 1.0] {
+                for eta0 in [1.0, 1e-3, 1e3] {
+                    let (prev, info) = random_lg_problem(nx, nu, t, seed);
+                    let run = |rule| {
+                        let settings = LgUpdateSettings::builder()
+                            .kl_step(kl_step)
+                            .eta_search(rule)
+                            .build()
+                            .unwrap();
+                        LgUpdate::new(&prev, &info, settings).unwrap().solve(eta0)
+                    };
+                    let (g, s) = (run(EtaSearch::Gps), run(EtaSearch::LogSecant));
+                    assert_eq!(
+                        s.status,
+                        LgUpdateStatus::Converged,
+                        "seed {seed} kl_step {kl_step} eta0 {eta0}: {:?}",
+                        s.eta_history
+                    );
+                    assert!((s.kl - s.epsilon).abs() < 0.1 * s.epsilon);
+                    // Not never worse per problem: at most one extra pass (seen in 13 of 144).
+                    assert!(
+                        s.backward_passes <= g.backward_passes + 1,
+                        "seed {seed}: {:?} vs {:?}",
+                        s.eta_history,
+                        g.eta_history
+                    );
+                    total.0 += g.backward_passes;
+                    total.1 += s.backward_passes;
+                }
+            }
+        }
+    }
+    // Measured: 896 GPS passes vs 678 log-secant passes over these 144 problems.
+    assert!(
+        total.1 * 10 < total.0 * 9,
+        "gps {} vs log-secant {}",
+        total.0,
+        total.1
+    );
+}

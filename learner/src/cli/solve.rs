@@ -7,7 +7,8 @@
 //! `traj_info/x0mu` (dX), `traj_info/x0sigma` (dX×dX), `traj_info/dynamics/Fm` (T×dX×n),
 //! `traj_info/dynamics/fv` (T×dX), `traj_info/dynamics/dyn_covar` (T×dX×dX).
 //! Optional numbers: `eta` (one pass at this η), else the η search with `kl_step` (0.2),
-//! `step_mult` (1) and `eta0` (1); optional torque limits `action_limits/lo`, `action_limits/hi` (dU).
+//! `step_mult` (1) and `eta0` (1); optional `eta_search` (`"gps"`, the default, or
+//! `"log_secant"`); optional torque limits `action_limits/lo`, `action_limits/hi` (dU).
 //!
 //! Output keys: `new/K`, `new/k`, `new/pol_covar`, `new/chol_pol_covar`, `new/inv_pol_covar`,
 //! `forward/mu`, `forward/sigma`, `eta`, `next_eta`, `kl`, `epsilon`, `expected_cost`, `status`,
@@ -21,7 +22,7 @@ use nalgebra::DMatrix;
 use crate::json_io::{InputError, JsonProblem, JsonWriter};
 use crate::traj_opt::TrajOptError;
 use crate::traj_opt::lg_update::{
-    ActionLimits, CostExpansion, LgUpdate, LgUpdateReport, LgUpdateSettings,
+    ActionLimits, CostExpansion, EtaSearch, LgUpdate, LgUpdateReport, LgUpdateSettings,
     LinearGaussianController, LinearGaussianDynamics, PSD_TOL, TrajInfo,
 };
 use crate::traj_opt::linalg::{cholesky_in_place, cholesky_solve_columns, is_psd, symmetrize};
@@ -162,6 +163,16 @@ pub fn problem_from_json(p: &JsonProblem) -> Result<SolveProblem, InputError> {
         kl_step: positive("kl_step", p.opt_scalar("kl_step")?.unwrap_or(0.2))?,
         step_mult: positive("step_mult", p.opt_scalar("step_mult")?.unwrap_or(1.0))?,
         ..LgUpdateSettings::default()
+    };
+    settings.eta_search = match p.opt_str("eta_search")? {
+        None | Some("gps") => EtaSearch::Gps,
+        Some("log_secant") => EtaSearch::LogSecant,
+        Some(other) => {
+            return Err(InputError::Invalid {
+                key: "eta_search".into(),
+                reason: format!("expected \"gps\" or \"log_secant\", got {other:?}"),
+            });
+        }
     };
     match (p.has("action_limits/lo"), p.has("action_limits/hi")) {
         (false, false) => {}

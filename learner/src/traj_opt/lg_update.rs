@@ -301,6 +301,71 @@ pub struct LgUpdateSettings {
     pub action_limits: Option<ActionLimits>,
     /// Box-QP settings (used with limits).
     pub box_qp: BoxQpSettings,
+    /// How to search for η (GPS-compatible by default).
+    pub eta_search: EtaSearch,
+}
+
+/// The rule that picks the next η of the dual search.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum EtaSearch {
+    /// GPS's geometric bisection in `[min_eta, max_eta]`, at most a factor 10 per step
+    /// (reproduces the published η sequence exactly).
+    #[default]
+    Gps,
+    /// Safeguarded secant / false position on `log KL(log η) = log ε` (KL falls monotonically
+    /// with η and is close to a power law in it), falling back to the GPS step when the secant is
+    /// not informative. The band test is the same. On 144 random problems of the test suite it
+    /// took 24 % fewer backward passes in total (678 vs 896), but one pass more than GPS on 13 of
+    /// them, so it is not the default.
+    LogSecant,
+}
+
+/// State of the log-secant search: the last point and the bracket, in `(log η, log KL − log ε)`.
+#[derive(Debug, Clone, Copy, Default)]
+struct LogSecant {
+    last: Option<(f64, f64)>,
+    lo: Option<(f64, f64)>,
+    hi: Option<(f64, f64)>,
+}
+
+impl LogSecant {
+    fn next(&mut self, eta: f64, kl: f64, epsilon: f64, gps_next: f64, bounds: (f64, f64)) -> f64 {
+        let s = eta.ln();
+        let g = kl.max(1e-300).ln() - epsilon.ln();
+        if g > 0.0 {
+            self.lo = Some((s, g));
+        } else {
+            self.hi = Some((s, g));
+        }
+        let last = self.last.replace((s, g));
+        let (lo_b, hi_b) = (bounds.0.ln(), bounds.1.ln());
+        let candidate = match (self.lo, self.hi) {
+            (Some((sl, gl)), Some((sh, gh))) => {
+                // False position inside the bracket, kept 10 % away from its ends.
+                let x = sl - gl * (sh - sl) / (gh - gl);
+                let w = sh - sl;
+                x.clamp(sl + 0.1 * w, sh - 0.1 * w)
+            }
+            _ => match last {
+                Some((s1, g1)) if (g - g1).abs() > 1e-12 => {
+                    // Secant from the last two points, in the right direction, at most ×100.
+                    let x = s - g * (s - s1) / (g - g1);
+                    let step = (x - s).clamp(-100f64.ln(), 100f64.ln());
+                    if (g > 0.0) == (step > 0.0) {
+                        s + step
+                    } else {
+                        gps_next.ln()
+                    }
+                }
+                _ => gps_next.ln(),
+            },
+        };
+        if candidate.is_finite() {
+            candidate.clamp(lo_b, hi_b).exp()
+        } else {
+            gps_next
+        }
+    }
 }
 
 impl Default for LgUpdateSettings {
@@ -315,6 +380,7 @@ impl Default for LgUpdateSettings {
             pd_delta0: 1e-4,
             action_limits: None,
             box_qp: BoxQpSettings::default(),
+            eta_search: EtaSearch::Gps,
         }
     }
 }
@@ -395,6 +461,11 @@ impl LgUpdateSettingsBuilder {
     /// Torque limits on the mean action.
     pub fn action_limits(mut self, limits: ActionLimits) -> Self {
         self.s.action_limits = Some(limits);
+        self
+    }
+    /// The η search rule.
+    pub fn eta_search(mut self, rule: EtaSearch) -> Self {
+        self.s.eta_search = rule;
         self
     }
     /// Validates and returns the settings.
@@ -880,6 +951,7 @@ impl<'a> LgUpdate<'a> {
         let mut passes = 0;
         let mut history = Vec::new();
         let mut last = (f64::NAN, f64::NAN, 0usize);
+        let mut secant = LogSecant::default();
         for _ in 0..self.settings.max_iterations {
             let (res, p) = self.backward(eta, &mut ctrl);
             passes += p;
@@ -914,11 +986,24 @@ impl<'a> LgUpdate<'a> {
             }
             if con < 0.0 {
                 max_eta = eta;
-                eta = (min_eta * max_eta).sqrt().max(0.1 * max_eta);
             } else {
                 min_eta = eta;
-                eta = (min_eta * max_eta).sqrt().min(10.0 * min_eta);
             }
+            let gps_next = if con < 0.0 {
+                (min_eta * max_eta).sqrt().max(0.1 * max_eta)
+            } else {
+                (min_eta * max_eta).sqrt().min(10.0 * min_eta)
+            };
+            eta = match self.settings.eta_search {
+                EtaSearch::Gps => gps_next,
+                EtaSearch::LogSecant => secant.next(
+                    eta,
+                    kl,
+                    epsilon,
+                    gps_next,
+                    (self.settings.min_eta, self.settings.max_eta),
+                ),
+            };
         }
         let expected_cost = laplace_cost(&self.info.cost, &dist);
         LgUpdateReport {
