@@ -5,6 +5,13 @@
 //! Times are **thread CPU time** (`CLOCK_THREAD_CPUTIME_ID`), not wall time: the development
 //! machine is shared by several builds, and CPU time is what the solver costs. Set
 //! `TRAJOPT_BENCH_WALL=1` to measure wall time instead.
+//!
+//! Medians measured 2026-12-12 on the 2-core development VM (Xeon, 2.6 GHz, AVX2+FMA, load
+//! 3–7 from other builds, so ±30 %), CPU time: `lqr_backward` n=12/m=6 ≈ 150–170 µs
+//! (target 60 µs), n=32/m=8 ≈ 0.85–1.0 ms (target 0.8 ms); KL update with the GPS η search,
+//! dX=26/dU=6 ≈ 10 ms in 6 backward passes (target 8 ms), with the log-secant search ≈ 6.9 ms,
+//! with torque limits ≈ 14.6 ms; one box-DDP iteration of the 2-link reach ≈ 106 µs. Callgrind:
+//! 1.47 M instructions per n=12 backward pass.
 
 use criterion::{BatchSize, Criterion};
 use learner::traj_opt::ilqr::{Ilqr, IlqrSettings, QuadraticCost};
