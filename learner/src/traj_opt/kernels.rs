@@ -219,56 +219,64 @@ fn gemm_acc_generic<const FMA: bool>(
     }
 }
 
-/// Cholesky `A = L Lᵀ` of a column-major `n×n` matrix (lower triangle of `a` read) into `l`,
-/// and the inverse `A⁻¹` into `inv` (full, symmetric). Returns `false` on a non-positive or
-/// non-finite pivot.
-pub fn cholesky_inverse(n: usize, a: &[f64], l: &mut [f64], inv: &mut [f64]) -> bool {
-    // L, column by column (left-looking), in the lower triangle of `l`.
+/// Cholesky `A = L Lᵀ` of the `n×n` block of a column-major matrix with leading dimension `lda`
+/// (lower triangle read) into `l` (`n×n`, contiguous), and the inverse `A⁻¹` into `inv`
+/// (full, symmetric), as `L⁻ᵀ L⁻¹`. Returns `false` on a non-positive or non-finite pivot.
+pub fn cholesky_inverse(n: usize, a: &[f64], lda: usize, l: &mut [f64], inv: &mut [f64]) -> bool {
+    let (l, inv) = (&mut l[..n * n], &mut inv[..n * n]);
+    // L, right-looking on columns: copy the lower triangle, then eliminate.
     for j in 0..n {
-        let mut d = a[j * n + j];
-        for k in 0..j {
-            d -= l[k * n + j] * l[k * n + j];
-        }
+        l[j * n + j..(j + 1) * n].copy_from_slice(&a[j * lda + j..j * lda + n]);
+        l[j * n..j * n + j].fill(0.0);
+    }
+    for j in 0..n {
+        let d = l[j * n + j];
         if d <= 0.0 || !d.is_finite() {
             return false;
         }
         let d = d.sqrt();
-        l[j * n + j] = d;
-        for i in (j + 1)..n {
-            let mut s = a[j * n + i];
-            for k in 0..j {
-                s -= l[k * n + i] * l[k * n + j];
+        let (done, rest) = l.split_at_mut((j + 1) * n);
+        let col = &mut done[j * n + j..(j + 1) * n];
+        col[0] = d;
+        let inv_d = 1.0 / d;
+        col[1..].iter_mut().for_each(|x| *x *= inv_d);
+        // Update the trailing columns: L[i, k] -= L[i, j] L[k, j] for k > j, i ≥ k.
+        for k in (j + 1)..n {
+            let lkj = col[k - j];
+            let tgt = &mut rest[(k - j - 1) * n + k..(k - j) * n];
+            for (t, &x) in tgt.iter_mut().zip(&col[k - j..]) {
+                *t -= x * lkj;
             }
-            l[j * n + i] = s / d;
-        }
-        for i in 0..j {
-            l[j * n + i] = 0.0;
         }
     }
-    // inv = L⁻ᵀ L⁻¹: solve L Lᵀ X = I column by column.
+    // W = L⁻¹ (lower triangular), column by column: L W[:, c] = e_c.
+    let w = &mut inv[..];
+    w.fill(0.0);
     for c in 0..n {
-        let x = &mut inv[c * n..(c + 1) * n];
-        for i in 0..n {
-            let mut s = if i == c { 1.0 } else { 0.0 };
-            for k in 0..i {
-                s -= l[k * n + i] * x[k];
+        let wc = &mut w[c * n..(c + 1) * n];
+        wc[c] = 1.0;
+        for i in c..n {
+            let xi = wc[i] / l[i * n + i];
+            wc[i] = xi;
+            let li = &l[i * n + i + 1..(i + 1) * n];
+            for (t, &x) in wc[i + 1..].iter_mut().zip(li) {
+                *t -= x * xi;
             }
-            x[i] = s / l[i * n + i];
-        }
-        for i in (0..n).rev() {
-            let mut s = x[i];
-            for k in (i + 1)..n {
-                s -= l[i * n + k] * x[k];
-            }
-            x[i] = s / l[i * n + i];
         }
     }
-    // Symmetrise (the two triangular solves agree up to rounding).
+    // A⁻¹ = Wᵀ W: (A⁻¹)[i, j] = Σ_{k ≥ max(i, j)} W[k, i] W[k, j]; upper triangle, then mirror.
+    // W is stored in `inv`; form the product in `l` (no longer needed), then copy back.
     for j in 0..n {
-        for i in (j + 1)..n {
-            let s = 0.5 * (inv[j * n + i] + inv[i * n + j]);
-            inv[j * n + i] = s;
-            inv[i * n + j] = s;
+        for i in 0..=j {
+            let (wi, wj) = (&w[i * n + j..(i + 1) * n], &w[j * n + j..(j + 1) * n]);
+            l[j * n + i] = wi.iter().zip(wj).map(|(x, y)| x * y).sum();
+        }
+    }
+    for j in 0..n {
+        for i in 0..=j {
+            let v = l[j * n + i];
+            inv[j * n + i] = v;
+            inv[i * n + j] = v;
         }
     }
     true
@@ -324,14 +332,28 @@ mod tests {
     fn cholesky_inverse_inverts() {
         let a = DMatrix::from_row_slice(3, 3, &[4.0, 1.0, 0.5, 1.0, 3.0, 0.2, 0.5, 0.2, 2.0]);
         let (mut l, mut inv) = (vec![0.0; 9], vec![0.0; 9]);
-        assert!(cholesky_inverse(3, a.as_slice(), &mut l, &mut inv));
+        assert!(cholesky_inverse(3, a.as_slice(), 3, &mut l, &mut inv));
         let inv = DMatrix::from_column_slice(3, 3, &inv);
         assert!((&a * inv - DMatrix::identity(3, 3)).amax() < 1e-14);
         assert!(!cholesky_inverse(
             2,
             &[1.0, 2.0, 2.0, 1.0],
+            2,
             &mut l,
             &mut [0.0; 4]
         ));
+        // A strided block: the lower-right 2×2 of a 3×3 matrix.
+        let (mut l2, mut inv2) = ([0.0; 4], [0.0; 4]);
+        assert!(cholesky_inverse(
+            2,
+            &a.as_slice()[4..],
+            3,
+            &mut l2,
+            &mut inv2
+        ));
+        let b = a.view((1, 1), (2, 2)).into_owned();
+        assert!(
+            (&b * DMatrix::from_column_slice(2, 2, &inv2) - DMatrix::identity(2, 2)).amax() < 1e-14
+        );
     }
 }

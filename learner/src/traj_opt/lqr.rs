@@ -115,9 +115,7 @@ pub struct LqrWorkspace {
     pub(crate) w: DVector<f64>,
     /// `F_tᵀ`, `(nx+nu) × nx`.
     pub(crate) ft: DMatrix<f64>,
-    /// `Q_uu`, contiguous.
-    pub(crate) quu_buf: DMatrix<f64>,
-    /// Cholesky factor of `Q_uu` (lower).
+    /// Scratch of the factorisation of `Q_uu` (its Cholesky factor, then a product).
     pub(crate) quu_chol: DMatrix<f64>,
     /// `Q_uu⁻¹`.
     pub(crate) quu_inv: DMatrix<f64>,
@@ -139,7 +137,6 @@ impl LqrWorkspace {
             vf: DMatrix::zeros(nx, n),
             w: DVector::zeros(nx),
             ft: DMatrix::zeros(nx + nu, nx),
-            quu_buf: DMatrix::zeros(nu, nu),
             quu_chol: DMatrix::zeros(nu, nu),
             quu_inv: DMatrix::zeros(nu, nu),
             vxx: DMatrix::zeros(nx, nx),
@@ -221,19 +218,15 @@ impl LqrWorkspace {
         mirror_upper(q, n);
     }
 
-    /// Factors `Q_uu` into `quu_chol` and inverts it into `quu_inv`; `false` if it is not
+    /// Factors `Q_uu` and inverts it into `quu_inv`; `false` if it is not
     /// positive definite.
     pub(crate) fn factor_quu(&mut self) -> bool {
         let (nx, nu) = (self.nx, self.nu);
         let n = nx + nu;
-        let q = self.q.as_slice();
-        let quu = self.quu_buf.as_mut_slice();
-        for j in 0..nu {
-            quu[j * nu..(j + 1) * nu].copy_from_slice(&q[(nx + j) * n + nx..(nx + j) * n + n]);
-        }
         cholesky_inverse(
             nu,
-            quu,
+            &self.q.as_slice()[nx * n + nx..],
+            n,
             self.quu_chol.as_mut_slice(),
             self.quu_inv.as_mut_slice(),
         )
