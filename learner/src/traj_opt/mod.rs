@@ -15,7 +15,14 @@
 //!   [`ilqr::Cost`] traits (line search, Levenberg–Marquardt schedule);
 //! - [`constrained`]: linear state constraints (joint limits) over the horizon by a sequential
 //!   sparse QP solved with clarabel, warm-started by box-DDP;
-//! - [`models`]: small test plants with analytic derivatives (pendulum, planar 2-link arm).
+//! - [`models`]: small test plants with analytic derivatives (pendulum, planar 2-link arm);
+//! - [`kernels`], [`linalg`]: the small dense kernels (register-tiled GEMM with a run-time AVX2+FMA
+//!   path, guarded Cholesky); [`testing`]: seeded random problems for tests and benchmarks.
+//!
+//! The learning loop calls [`lg_update::LgUpdate::new`] then [`lg_update::LgUpdate::solve`] (η
+//! search from the η carried over) per condition, [`lg_update::estimate_cost`] for the three
+//! Laplace estimates and [`lg_update::StepSizeRule::adjust`] for `step_mult`; known-model
+//! planning uses [`ilqr::Ilqr`] or, with joint limits, [`constrained::solve_constrained`].
 //!
 //! Key design decision: dynamic-size nalgebra matrices with workspaces allocated once per problem
 //! (the learner sizes are only known at run time); the per-step kernels write into preallocated
