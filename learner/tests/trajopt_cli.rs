@@ -172,3 +172,15 @@ fn bad_numbers_exit_2_naming_the_key() {
     p.insert("eta".into(), Value::from("large"));
     assert_bad_input(&p, "eta", &["eta"]);
 }
+
+#[test]
+fn a_failed_update_writes_its_status_and_exits_1() {
+    let mut p = fixture();
+    // A huge negative control weight at t = 50: C_uu/η + P̄ stays indefinite up to η = 1e16.
+    let cm = p.get_mut("traj_info/Cm").unwrap();
+    cm[50][7][7] = Value::from(-1e300);
+    let (code, err, out) = run(&p, "failed");
+    assert_eq!(code, 1, "{err}");
+    assert!(err.contains("NotPositiveDefinite"), "{err}");
+    assert_eq!(out.unwrap()["status"], "not_positive_definite");
+}

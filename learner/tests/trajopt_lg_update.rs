@@ -9,12 +9,21 @@ use learner::traj_opt::lg_update::{
 use learner::traj_opt::testing::{SplitMix64, random_lg_problem};
 use nalgebra::{DMatrix, DVector};
 
-#[test]
-fn kl_of_a_controller_with_itself_is_zero() {
-    let (prev, info) = random_lg_problem(5, 2, 20, 1);
-    let dist = forward_pass(&prev, &info);
-    let kl = traj_kl(&prev, &prev, &dist);
-    assert!(kl.abs() < 1e-12, "{kl}");
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig::with_cases(24))]
+
+    #[test]
+    fn kl_of_a_controller_with_itself_is_zero_and_kl_to_another_is_nonnegative(
+        nx in 1usize..6, nu in 1usize..4, t in 1usize..15, seed in proptest::prelude::any::<u64>(), eta in 0.01f64..100.0
+    ) {
+        let (prev, info) = random_lg_problem(nx, nu, t, seed);
+        let dist = forward_pass(&prev, &info);
+        let kl = traj_kl(&prev, &prev, &dist);
+        proptest::prop_assert!(kl.abs() < 1e-12, "{}", kl);
+        let r = LgUpdate::new(&prev, &info, LgUpdateSettings::default()).unwrap().solve_at(eta);
+        proptest::prop_assert!(r.status.is_ok());
+        proptest::prop_assert!(r.kl >= 0.0 && traj_kl(&r.controller, &prev, &r.distribution) >= 0.0);
+    }
 }
 
 #[test]
