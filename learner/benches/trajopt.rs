@@ -5,10 +5,17 @@
 //! Times are **thread CPU time** (`CLOCK_THREAD_CPUTIME_ID`), not wall time: the development
 //! machine is shared by several builds, and CPU time is what the solver costs. Set
 //! `TRAJOPT_BENCH_WALL=1` to measure wall time instead.
+//!
+//! Medians measured 2026-12-12 on the 2-core development VM (Xeon, 2.6 GHz, AVX2+FMA, load
+//! 3–7 from other builds, so ±30 %), CPU time: `lqr_backward` n=12/m=6 ≈ 150–170 µs
+//! (target 60 µs), n=32/m=8 ≈ 0.85–1.0 ms (target 0.8 ms); KL update with the GPS η search,
+//! dX=26/dU=6 ≈ 10 ms in 6 backward passes (target 8 ms), with the log-secant search ≈ 6.9 ms,
+//! with torque limits ≈ 14.6 ms; one box-DDP iteration of the 2-link reach ≈ 106 µs. Callgrind:
+//! 1.47 M instructions per n=12 backward pass.
 
 use criterion::{BatchSize, Criterion};
 use learner::traj_opt::ilqr::{Ilqr, IlqrSettings, QuadraticCost};
-use learner::traj_opt::lg_update::{ActionLimits, LgUpdate, LgUpdateSettings};
+use learner::traj_opt::lg_update::{ActionLimits, EtaSearch, LgUpdate, LgUpdateSettings};
 use learner::traj_opt::lqr::{self, LqrProblem, LqrSolution, LqrWorkspace};
 use learner::traj_opt::models::TwoLinkArmModel;
 use learner::traj_opt::testing::random_lg_problem;
@@ -55,6 +62,16 @@ fn bench_kl_update<M: criterion::measurement::Measurement + 'static>(c: &mut Cri
         b.iter(|| {
             let mut s =
                 LgUpdate::new(black_box(&prev), &info, LgUpdateSettings::default()).unwrap();
+            black_box(s.solve(1.0))
+        })
+    });
+    let secant = LgUpdateSettings::builder()
+        .eta_search(EtaSearch::LogSecant)
+        .build()
+        .unwrap();
+    c.bench_function("kl_update/eta_search_log_secant_dx26_du6_T100", |b| {
+        b.iter(|| {
+            let mut s = LgUpdate::new(black_box(&prev), &info, secant.clone()).unwrap();
             black_box(s.solve(1.0))
         })
     });

@@ -9,12 +9,21 @@ use learner::traj_opt::lg_update::{
 use learner::traj_opt::testing::{SplitMix64, random_lg_problem};
 use nalgebra::{DMatrix, DVector};
 
-#[test]
-fn kl_of_a_controller_with_itself_is_zero() {
-    let (prev, info) = random_lg_problem(5, 2, 20, 1);
-    let dist = forward_pass(&prev, &info);
-    let kl = traj_kl(&prev, &prev, &dist);
-    assert!(kl.abs() < 1e-12, "{kl}");
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig::with_cases(24))]
+
+    #[test]
+    fn kl_of_a_controller_with_itself_is_zero_and_kl_to_another_is_nonnegative(
+        nx in 1usize..6, nu in 1usize..4, t in 1usize..15, seed in proptest::prelude::any::<u64>(), eta in 0.01f64..100.0
+    ) {
+        let (prev, info) = random_lg_problem(nx, nu, t, seed);
+        let dist = forward_pass(&prev, &info);
+        let kl = traj_kl(&prev, &prev, &dist);
+        proptest::prop_assert!(kl.abs() < 1e-12, "{}", kl);
+        let r = LgUpdate::new(&prev, &info, LgUpdateSettings::default()).unwrap().solve_at(eta);
+        proptest::prop_assert!(r.status.is_ok());
+        proptest::prop_assert!(r.kl >= 0.0 && traj_kl(&r.controller, &prev, &r.distribution) >= 0.0);
+    }
 }
 
 #[test]
@@ -126,6 +135,18 @@ fn torque_limits_hold_for_the_mean_action_along_the_predicted_trajectory() {
     let mut solver = LgUpdate::new(&prev, &info, settings).unwrap();
     let r = solver.solve(1.0);
     assert!(r.status.is_ok(), "{:?}", r.status);
+    // The box QP in the backward pass does the work; the forward projection is a safety net.
+    assert_eq!(r.projected_steps, 0);
+    let active = r
+        .distribution
+        .mu
+        .iter()
+        .filter(|m| m.rows(6, 2).amax() >= bound - 1e-9)
+        .count();
+    assert!(
+        active > 0,
+        "the limits never bind, so this would test nothing"
+    );
     for (t, mu) in r.distribution.mu.iter().enumerate() {
         for i in 0..2 {
             assert!(
@@ -225,5 +246,66 @@ fn settings_builder_rejects_out_of_range_values() {
             .max_iterations(0)
             .build()
             .is_err()
+    );
+}
+
+#[test]
+fn kl_shortcut_for_own_marginals_agrees_with_the_general_form() {
+    let (prev, info) = random_lg_problem(6, 2, 25, 9);
+    let mut solver = LgUpdate::new(&prev, &info, LgUpdateSettings::default()).unwrap();
+    let r = solver.solve_at(0.3);
+    let general = traj_kl(&r.controller, &prev, &r.distribution);
+    // Rounding only: E[rᵀ Σ⁻¹ r] = nu exactly in exact arithmetic.
+    assert!(
+        (r.kl - general).abs() < 1e-12 * general,
+        "{} vs {general}",
+        r.kl
+    );
+}
+
+#[test]
+fn log_secant_search_converges_with_fewer_passes_than_gps_in_total() {
+    use learner::traj_opt::lg_update::EtaSearch;
+    let mut total = (0, 0);
+    for seed in 0..8 {
+        for (nx, nu, t) in [(6, 2, 30), (10, 3, 50)] {
+            for kl_step in [0.05, 0.2, 1.0] {
+                for eta0 in [1.0, 1e-3, 1e3] {
+                    let (prev, info) = random_lg_problem(nx, nu, t, seed);
+                    let run = |rule| {
+                        let settings = LgUpdateSettings::builder()
+                            .kl_step(kl_step)
+                            .eta_search(rule)
+                            .build()
+                            .unwrap();
+                        LgUpdate::new(&prev, &info, settings).unwrap().solve(eta0)
+                    };
+                    let (g, s) = (run(EtaSearch::Gps), run(EtaSearch::LogSecant));
+                    assert_eq!(
+                        s.status,
+                        LgUpdateStatus::Converged,
+                        "seed {seed} kl_step {kl_step} eta0 {eta0}: {:?}",
+                        s.eta_history
+                    );
+                    assert!((s.kl - s.epsilon).abs() < 0.1 * s.epsilon);
+                    // Not never worse per problem: at most one extra pass (seen in 13 of 144).
+                    assert!(
+                        s.backward_passes <= g.backward_passes + 1,
+                        "seed {seed}: {:?} vs {:?}",
+                        s.eta_history,
+                        g.eta_history
+                    );
+                    total.0 += g.backward_passes;
+                    total.1 += s.backward_passes;
+                }
+            }
+        }
+    }
+    // Measured: 896 GPS passes vs 678 log-secant passes over these 144 problems.
+    assert!(
+        total.1 * 10 < total.0 * 9,
+        "gps {} vs log-secant {}",
+        total.0,
+        total.1
     );
 }

@@ -20,9 +20,7 @@ use nalgebra::{DMatrix, DVector};
 use super::box_qp::{BoxQpSettings, BoxQpWorkspace};
 use super::kernels::gemm_acc;
 use super::kl::KlWorkspace;
-use super::linalg::{
-    cholesky_in_place, cholesky_solve_columns, is_psd, log_det_from_cholesky, symmetrize,
-};
+use super::linalg::{cholesky_in_place, cholesky_solve_columns, is_psd, symmetrize};
 use super::lqr::LqrWorkspace;
 use super::{TrajOptError, check_len, check_mat, check_vec};
 
@@ -303,6 +301,71 @@ pub struct LgUpdateSettings {
     pub action_limits: Option<ActionLimits>,
     /// Box-QP settings (used with limits).
     pub box_qp: BoxQpSettings,
+    /// How to search for η (GPS-compatible by default).
+    pub eta_search: EtaSearch,
+}
+
+/// The rule that picks the next η of the dual search.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum EtaSearch {
+    /// GPS's geometric bisection in `[min_eta, max_eta]`, at most a factor 10 per step
+    /// (reproduces the published η sequence exactly).
+    #[default]
+    Gps,
+    /// Safeguarded secant / false position on `log KL(log η) = log ε` (KL falls monotonically
+    /// with η and is close to a power law in it), falling back to the GPS step when the secant is
+    /// not informative. The band test is the same. On 144 random problems of the test suite it
+    /// took 24 % fewer backward passes in total (678 vs 896), but one pass more than GPS on 13 of
+    /// them, so it is not the default.
+    LogSecant,
+}
+
+/// State of the log-secant search: the last point and the bracket, in `(log η, log KL − log ε)`.
+#[derive(Debug, Clone, Copy, Default)]
+struct LogSecant {
+    last: Option<(f64, f64)>,
+    lo: Option<(f64, f64)>,
+    hi: Option<(f64, f64)>,
+}
+
+impl LogSecant {
+    fn next(&mut self, eta: f64, kl: f64, epsilon: f64, gps_next: f64, bounds: (f64, f64)) -> f64 {
+        let s = eta.ln();
+        let g = kl.max(1e-300).ln() - epsilon.ln();
+        if g > 0.0 {
+            self.lo = Some((s, g));
+        } else {
+            self.hi = Some((s, g));
+        }
+        let last = self.last.replace((s, g));
+        let (lo_b, hi_b) = (bounds.0.ln(), bounds.1.ln());
+        let candidate = match (self.lo, self.hi) {
+            (Some((sl, gl)), Some((sh, gh))) => {
+                // False position inside the bracket, kept 10 % away from its ends.
+                let x = sl - gl * (sh - sl) / (gh - gl);
+                let w = sh - sl;
+                x.clamp(sl + 0.1 * w, sh - 0.1 * w)
+            }
+            _ => match last {
+                Some((s1, g1)) if (g - g1).abs() > 1e-12 => {
+                    // Secant from the last two points, in the right direction, at most ×100.
+                    let x = s - g * (s - s1) / (g - g1);
+                    let step = (x - s).clamp(-100f64.ln(), 100f64.ln());
+                    if (g > 0.0) == (step > 0.0) {
+                        s + step
+                    } else {
+                        gps_next.ln()
+                    }
+                }
+                _ => gps_next.ln(),
+            },
+        };
+        if candidate.is_finite() {
+            candidate.clamp(lo_b, hi_b).exp()
+        } else {
+            gps_next
+        }
+    }
 }
 
 impl Default for LgUpdateSettings {
@@ -317,6 +380,7 @@ impl Default for LgUpdateSettings {
             pd_delta0: 1e-4,
             action_limits: None,
             box_qp: BoxQpSettings::default(),
+            eta_search: EtaSearch::Gps,
         }
     }
 }
@@ -397,6 +461,11 @@ impl LgUpdateSettingsBuilder {
     /// Torque limits on the mean action.
     pub fn action_limits(mut self, limits: ActionLimits) -> Self {
         self.s.action_limits = Some(limits);
+        self
+    }
+    /// The η search rule.
+    pub fn eta_search(mut self, rule: EtaSearch) -> Self {
+        self.s.eta_search = rule;
         self
     }
     /// Validates and returns the settings.
@@ -493,6 +562,8 @@ pub struct LgUpdate<'a> {
     lqr: LqrWorkspace,
     quu: DMatrix<f64>,
     qu_eff: DVector<f64>,
+    u0: DVector<f64>,
+    col: Vec<f64>,
     lo: DVector<f64>,
     hi: DVector<f64>,
     box_ws: BoxQpWorkspace,
@@ -575,6 +646,8 @@ impl<'a> LgUpdate<'a> {
             lqr: LqrWorkspace::new(nx, nu),
             quu: DMatrix::zeros(nu, nu),
             qu_eff: DVector::zeros(nu),
+            u0: DVector::zeros(nu),
+            col: vec![0.0; nu],
             lo,
             hi,
             box_ws: BoxQpWorkspace::new(nu),
@@ -666,26 +739,25 @@ impl<'a> LgUpdate<'a> {
         self.qu_eff.copy_from(&self.lqr.qv.rows(nx, nu));
         self.qu_eff.gemv(1.0, &q.view((nx, 0), (nu, nx)), xbar, 1.0);
         // Start from the unconstrained mean action.
-        let mut u0 = &self.lqr.quu_inv * &self.qu_eff;
-        u0.neg_mut();
+        self.u0.gemv(-1.0, &self.lqr.quu_inv, &self.qu_eff, 0.0);
         let _ = self.box_ws.solve(
             &self.settings.box_qp,
             &self.quu,
             &self.qu_eff,
             &self.lo,
             &self.hi,
-            &u0,
+            &self.u0,
         );
         feedback.fill(0.0);
         {
             let (idx, l) = self.box_ws.free_factor();
             let nf = idx.len();
-            let mut col = vec![0.0; nf];
+            let col = &mut self.col[..nf];
             for j in 0..nx {
                 for (a, &i) in idx.iter().enumerate() {
                     col[a] = q[(nx + i, j)];
                 }
-                super::linalg::cholesky_solve_slice(l, nf, &mut col);
+                super::linalg::cholesky_solve_slice(l, nf, col);
                 for (a, &i) in idx.iter().enumerate() {
                     feedback[(i, j)] = -col[a];
                 }
@@ -767,7 +839,7 @@ impl<'a> LgUpdate<'a> {
     /// The KL divergence of `controller` (with forward pass `dist`) from the previous controller.
     pub fn kl(&mut self, controller: &LinearGaussianController, dist: &TrajDistribution) -> f64 {
         self.kl_ws
-            .kl_per_step(controller, self.prev, dist, &mut self.kl_steps)
+            .kl_per_step_own_marginals(controller, self.prev, dist, &mut self.kl_steps)
     }
 
     /// Per-step KL of the last [`kl`](Self::kl) call.
@@ -879,6 +951,7 @@ impl<'a> LgUpdate<'a> {
         let mut passes = 0;
         let mut history = Vec::new();
         let mut last = (f64::NAN, f64::NAN, 0usize);
+        let mut secant = LogSecant::default();
         for _ in 0..self.settings.max_iterations {
             let (res, p) = self.backward(eta, &mut ctrl);
             passes += p;
@@ -913,11 +986,24 @@ impl<'a> LgUpdate<'a> {
             }
             if con < 0.0 {
                 max_eta = eta;
-                eta = (min_eta * max_eta).sqrt().max(0.1 * max_eta);
             } else {
                 min_eta = eta;
-                eta = (min_eta * max_eta).sqrt().min(10.0 * min_eta);
             }
+            let gps_next = if con < 0.0 {
+                (min_eta * max_eta).sqrt().max(0.1 * max_eta)
+            } else {
+                (min_eta * max_eta).sqrt().min(10.0 * min_eta)
+            };
+            eta = match self.settings.eta_search {
+                EtaSearch::Gps => gps_next,
+                EtaSearch::LogSecant => secant.next(
+                    eta,
+                    kl,
+                    epsilon,
+                    gps_next,
+                    (self.settings.min_eta, self.settings.max_eta),
+                ),
+            };
         }
         let expected_cost = laplace_cost(&self.info.cost, &dist);
         LgUpdateReport {
@@ -1143,11 +1229,4 @@ pub fn update(
     eta0: f64,
 ) -> Result<LgUpdateReport, TrajOptError> {
     Ok(LgUpdate::new(prev, info, settings)?.solve(eta0))
-}
-
-/// `log det` helper re-exported for tests of covariance factors.
-pub fn log_det(sigma: &DMatrix<f64>) -> Option<f64> {
-    let n = sigma.nrows();
-    let mut l = sigma.clone();
-    cholesky_in_place(&mut l, n).then(|| log_det_from_cholesky(&l, n))
 }
