@@ -282,9 +282,12 @@ impl Dataset {
         &self.episodes
     }
 
-    /// Whether an episode id is already stored (so a replayed record is not stored twice).
-    pub fn contains(&self, episode_id: u64) -> bool {
-        self.episodes.iter().any(|e| e.episode_id == episode_id)
+    /// Whether the episode of a request is already stored (so a replayed record is not stored
+    /// twice). Keyed by the request too: a restarted controller may count episodes from 1 again.
+    pub fn contains(&self, request_id: u64, episode_id: u64) -> bool {
+        self.episodes
+            .iter()
+            .any(|e| e.request_id == request_id && e.episode_id == episode_id)
     }
 
     /// The file.
@@ -335,7 +338,7 @@ mod tests {
         assert_eq!(r.frames, 5);
         assert!(!r.repaired());
         assert_eq!(ds.episodes()[3].x[2][0], 5.0);
-        assert!(ds.contains(4) && !ds.contains(5));
+        assert!(ds.contains(0, 4) && !ds.contains(0, 5) && !ds.contains(1, 4));
     }
 
     #[test]

@@ -4,6 +4,7 @@
 //! links are thin shells around it.
 
 pub mod cli;
+pub mod client;
 pub mod config;
 pub mod cost;
 pub mod dataset;

@@ -20,6 +20,8 @@ enum Command {
     Solve(cli::solve::SolveArgs),
     /// Per-step linear-Gaussian dynamics fits from a JSON dataset.
     Fit(cli::fit::FitArgs),
+    /// The learning loop against a running controller-rt.
+    Run(cli::run::RunArgs),
     /// The run's dataset as NumPy arrays.
     Export(cli::export::ExportArgs),
 }
@@ -30,6 +32,7 @@ fn main() {
         Command::Solve(args) => cli::solve::run(args),
         Command::Fit(args) => cli::fit::run(args),
         Command::Export(args) => cli::export::run(args),
+        Command::Run(args) => cli::run::run(args),
     };
     if let Err(err) = result {
         eprintln!("learner: {err:#}");

@@ -18,7 +18,9 @@ pub struct PlantKinematics {
 
 impl std::fmt::Debug for PlantKinematics {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("PlantKinematics").field("joints", &self.joints).finish()
+        f.debug_struct("PlantKinematics")
+            .field("joints", &self.joints)
+            .finish()
     }
 }
 
@@ -28,7 +30,10 @@ impl PlantKinematics {
         let p = AnyPlant::from_name(plant, None).map_err(|e| format!("plant {plant}: {e}"))?;
         let d = p.create_data();
         let joints = p.nq();
-        Ok(Self { inner: Mutex::new((p, d)), joints })
+        Ok(Self {
+            inner: Mutex::new((p, d)),
+            joints,
+        })
     }
 }
 
@@ -51,24 +56,50 @@ impl Kinematics for PlantKinematics {
         if p.frame_jacobian(d, None, q, &mut jac).is_err() {
             jac.fill(f64::NAN);
         }
-        (DVector::from_column_slice(&pos), DMatrix::from_row_slice(3, n, &jac[..3 * n]))
+        (
+            DVector::from_column_slice(&pos),
+            DMatrix::from_row_slice(3, n, &jac[..3 * n]),
+        )
     }
 }
 
 /// Builds the configured cost for a condition. `kinematics` is needed only by end-effector terms
 /// (built from `task.plant` when `None`).
-pub fn build_cost(cfg: &RunConfig, condition: usize, kinematics: Option<&str>) -> Result<Box<dyn Cost>, String> {
+pub fn build_cost(
+    cfg: &RunConfig,
+    condition: usize,
+    kinematics: Option<&str>,
+) -> Result<Box<dyn Cost>, String> {
     let task = &cfg.task;
-    let cond = cfg.conditions.get(condition).ok_or_else(|| format!("no condition {condition}"))?;
+    let cond = cfg
+        .conditions
+        .get(condition)
+        .ok_or_else(|| format!("no condition {condition}"))?;
     let mut sum = SumCost::default();
     for term in &cfg.cost.terms {
         match term {
-            CostTerm::Action { weight, wu } => sum.terms.push((*weight, Box::new(ActionCost { wu: wu.clone() }))),
-            CostTerm::State { weight, block, wp, norm, l1, l2, alpha, ramp, final_multiplier } => {
-                let start = task.block_start(*block).ok_or_else(|| format!("{block:?} not in the state"))?;
+            CostTerm::Action { weight, wu } => sum
+                .terms
+                .push((*weight, Box::new(ActionCost { wu: wu.clone() }))),
+            CostTerm::State {
+                weight,
+                block,
+                wp,
+                norm,
+                l1,
+                l2,
+                alpha,
+                ramp,
+                final_multiplier,
+            } => {
+                let start = task
+                    .block_start(*block)
+                    .ok_or_else(|| format!("{block:?} not in the state"))?;
                 let n = task.block_size(*block);
                 let target = match block {
-                    StateBlock::JointPositions => cond.target_q.clone().unwrap_or_else(|| vec![0.0; n]),
+                    StateBlock::JointPositions => {
+                        cond.target_q.clone().unwrap_or_else(|| vec![0.0; n])
+                    }
                     StateBlock::EePoints => cond.target_ee.clone().unwrap_or_else(|| vec![0.0; n]),
                     _ => vec![0.0; n],
                 };
@@ -78,24 +109,47 @@ pub fn build_cost(cfg: &RunConfig, condition: usize, kinematics: Option<&str>) -
                         start,
                         target,
                         wp: wp.clone(),
-                        norm: NormWeights { kind: *norm, l1: *l1, l2: *l2, alpha: *alpha },
+                        norm: NormWeights {
+                            kind: *norm,
+                            l1: *l1,
+                            l2: *l2,
+                            alpha: *alpha,
+                        },
                         ramp: *ramp,
                         final_multiplier: *final_multiplier,
                     }),
                 ));
             }
-            CostTerm::EndEffector { weight, wp, norm, l1, l2, alpha, ramp, final_multiplier } => {
+            CostTerm::EndEffector {
+                weight,
+                wp,
+                norm,
+                l1,
+                l2,
+                alpha,
+                ramp,
+                final_multiplier,
+            } => {
                 let kin = PlantKinematics::new(kinematics.unwrap_or(&task.plant))?;
-                let q_start =
-                    task.block_start(StateBlock::JointPositions).ok_or("end-effector cost needs joint positions in the state")?;
+                let q_start = task
+                    .block_start(StateBlock::JointPositions)
+                    .ok_or("end-effector cost needs joint positions in the state")?;
                 sum.terms.push((
                     *weight,
                     Box::new(EndEffectorCost {
                         kinematics: Box::new(kin),
                         q_start,
-                        target: cond.target_ee.clone().ok_or("end-effector cost needs target_ee")?,
+                        target: cond
+                            .target_ee
+                            .clone()
+                            .ok_or("end-effector cost needs target_ee")?,
                         wp: wp.clone(),
-                        norm: NormWeights { kind: *norm, l1: *l1, l2: *l2, alpha: *alpha },
+                        norm: NormWeights {
+                            kind: *norm,
+                            l1: *l1,
+                            l2: *l2,
+                            alpha: *alpha,
+                        },
                         ramp: *ramp,
                         final_multiplier: *final_multiplier,
                     }),
@@ -104,4 +158,457 @@ pub fn build_cost(cfg: &RunConfig, condition: usize, kinematics: Option<&str>) -
         }
     }
     Ok(Box::new(sum))
+}
+
+/// Failures of a learning run.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// Bad configuration.
+    #[error(transparent)]
+    Config(#[from] crate::config::ConfigError),
+    /// The run directory.
+    #[error(transparent)]
+    RunDir(#[from] crate::rundir::RunDirError),
+    /// The dataset.
+    #[error(transparent)]
+    Dataset(#[from] crate::dataset::DatasetError),
+    /// The controller link.
+    #[error(transparent)]
+    Client(#[from] crate::client::ClientError),
+    /// The learning iteration.
+    #[error(transparent)]
+    Gps(#[from] crate::gps::GpsError),
+    /// Anything else, with a message naming it.
+    #[error("{0}")]
+    Other(String),
+}
+
+/// Options of `learner run`.
+#[derive(Debug, Clone, Default)]
+pub struct RunOptions {
+    /// Continue from the run directory's checkpoint.
+    pub resume: bool,
+    /// Override of `run.prefix`.
+    pub prefix: Option<String>,
+    /// Override of `run.iterations`.
+    pub iterations: Option<usize>,
+    /// Print one line per iteration and condition on stderr.
+    pub verbose: bool,
+}
+
+/// The initial state of a condition: joint positions, zero velocities, end-effector points.
+pub fn initial_state(cfg: &RunConfig, condition: usize) -> Result<DVector<f64>, RunError> {
+    let task = &cfg.task;
+    let q = &cfg.conditions[condition].reset_q;
+    let mut x = DVector::zeros(task.dx());
+    let mut i = 0;
+    for b in &task.state {
+        let n = task.block_size(*b);
+        match b {
+            StateBlock::JointPositions => x.rows_mut(i, n).copy_from_slice(q),
+            StateBlock::EePoints => {
+                let kin = PlantKinematics::new(&task.plant).map_err(RunError::Other)?;
+                let (p, _) = kin.points_and_jacobian(q);
+                for k in 0..n.min(3) {
+                    x[i + k] = p[k];
+                }
+            }
+            _ => {}
+        }
+        i += n;
+    }
+    Ok(x)
+}
+
+/// Final end-effector distance [m] and joint error [rad] of an episode for a condition (NaN when
+/// the condition has no such target).
+pub fn final_errors(
+    cfg: &RunConfig,
+    condition: usize,
+    x: &[DVector<f64>],
+    kin: Option<&PlantKinematics>,
+) -> (f64, f64) {
+    let task = &cfg.task;
+    let cond = &cfg.conditions[condition];
+    let Some(last) = x.last() else {
+        return (f64::NAN, f64::NAN);
+    };
+    let q_at = task.block_start(StateBlock::JointPositions);
+    let joint = match (&cond.target_q, q_at) {
+        (Some(t), Some(s)) => t
+            .iter()
+            .enumerate()
+            .map(|(j, g)| (last[s + j] - g).powi(2))
+            .sum::<f64>()
+            .sqrt(),
+        _ => f64::NAN,
+    };
+    let ee = match (&cond.target_ee, kin, q_at) {
+        (Some(t), Some(k), Some(s)) => {
+            let (p, _) = k.points_and_jacobian(&last.as_slice()[s..s + task.joints]);
+            p.iter()
+                .zip(t)
+                .map(|(a, b)| (a - b).powi(2))
+                .sum::<f64>()
+                .sqrt()
+        }
+        (Some(t), None, _) => match task.block_start(StateBlock::EePoints) {
+            Some(e) => t
+                .iter()
+                .enumerate()
+                .map(|(j, g)| (last[e + j] - g).powi(2))
+                .sum::<f64>()
+                .sqrt(),
+            None => f64::NAN,
+        },
+        _ => f64::NAN,
+    };
+    (ee, joint)
+}
+
+fn mean(v: &[f64]) -> f64 {
+    if v.is_empty() {
+        f64::NAN
+    } else {
+        v.iter().sum::<f64>() / v.len() as f64
+    }
+}
+
+/// Runs (or resumes) a learning run against a running controller-rt; returns the summary.
+pub fn run(
+    cfg: &RunConfig,
+    cfg_text: &str,
+    run_dir: &std::path::Path,
+    opts: &RunOptions,
+) -> Result<crate::rundir::Summary, RunError> {
+    use crate::client::{ControllerClient, blank_request};
+    use crate::dataset::{Dataset, Episode};
+    use crate::gps::{
+        ConditionLearner, LearnerSettings, controller_to_policy, initial_controller,
+        policy_to_controller,
+    };
+    use crate::rundir::{Checkpoint, ConditionState, IterationMetrics, RunDir};
+    use shared_types::{PolicyHeader, PolicyMsg, Zeroed};
+    use std::time::{Duration, Instant};
+
+    let rd = RunDir::create(run_dir)?;
+    let checkpoint = rd.read_checkpoint()?;
+    if checkpoint.is_some() && !opts.resume {
+        return Err(RunError::Other(format!(
+            "{} already holds a run (checkpoint.json); use --resume to continue it, or another --run-dir",
+            run_dir.display()
+        )));
+    }
+    if opts.resume {
+        if let Some(stored) = rd.read_config()?
+            && stored != cfg_text
+        {
+            eprintln!(
+                "learner: warning: the configuration differs from the one stored in the run directory"
+            );
+        }
+    } else {
+        rd.write_config(cfg_text)?;
+    }
+    let (mut dataset, report) = Dataset::open(&rd.path("episodes.dat"))?;
+    if report.repaired() {
+        eprintln!("learner: dataset repaired on open: {report:?}");
+    }
+    let iterations = opts.iterations.unwrap_or(cfg.run.iterations);
+    let n_cond = cfg.conditions.len();
+    let task = &cfg.task;
+    let (t_n, dx, du) = (task.horizon, task.dx(), task.du());
+    let settings = LearnerSettings::from_config(cfg);
+    let kin = PlantKinematics::new(&task.plant).ok();
+    let costs: Vec<Box<dyn Cost>> = (0..n_cond)
+        .map(|c| build_cost(cfg, c, None))
+        .collect::<Result<_, _>>()
+        .map_err(RunError::Other)?;
+
+    // Learners: fresh, or from the checkpoint.
+    let mut learners = Vec::with_capacity(n_cond);
+    let mut next_iteration = 0;
+    let mut next_policy_id = 1;
+    let mut next_request_id = 1;
+    let mut used: Vec<[u64; 2]> = Vec::new();
+    match &checkpoint {
+        Some(ck) if opts.resume => {
+            if ck.conditions.len() != n_cond {
+                return Err(RunError::Other(
+                    "the checkpoint has another number of conditions".into(),
+                ));
+            }
+            next_iteration = ck.next_iteration;
+            next_policy_id = ck.next_policy_id;
+            next_request_id = ck.next_request_id;
+            used = ck.episodes_used.clone();
+            rd.truncate_metrics(next_iteration)?;
+            for (c, cs) in ck.conditions.iter().enumerate() {
+                let p = rd.read_policy(&cs.policy_file)?;
+                let mut l =
+                    ConditionLearner::new(policy_to_controller(&p)?, cs.eta, settings.clone())?;
+                l.step_mult = cs.step_mult;
+                let past: Vec<&Episode> = dataset
+                    .episodes()
+                    .iter()
+                    .filter(|e| {
+                        e.condition as usize == c && used.contains(&[e.request_id, e.episode_id])
+                    })
+                    .collect();
+                let keep = past.len().saturating_sub(cfg.dynamics.max_samples);
+                l.warm_prior(&past[keep..])?;
+                learners.push(l);
+            }
+            eprintln!(
+                "learner: resuming at iteration {next_iteration} with {} episodes already used",
+                used.len()
+            );
+        }
+        _ => {
+            for c in 0..n_cond {
+                let x0 = initial_state(cfg, c)?;
+                learners.push(ConditionLearner::new(
+                    initial_controller(cfg, &x0)?,
+                    cfg.algorithm.eta0,
+                    settings.clone(),
+                )?);
+            }
+        }
+    }
+
+    let prefix = opts
+        .prefix
+        .clone()
+        .unwrap_or_else(|| cfg.run.prefix.clone());
+    let mut client = ControllerClient::open(&prefix, cfg.run.token, cfg.run.heartbeat_timeout_s)?;
+    let status = client.wait_for_controller(Duration::from_secs_f64(
+        cfg.run.heartbeat_timeout_s.max(30.0),
+    ))?;
+    next_request_id = next_request_id.max(status.request_id + 1);
+    next_policy_id = next_policy_id
+        .max(status.active_policy_id + 1)
+        .max(status.last_reject_policy_id + 1);
+
+    let mut policy = PolicyMsg::new_boxed();
+    let header = |id: u64, c: usize| PolicyHeader {
+        token: cfg.run.token,
+        policy_id: id,
+        condition: c as u32,
+        horizon: t_n as u32,
+        dx: dx as u32,
+        du: du as u32,
+        dt: task.dt,
+    };
+    let mut all_metrics = rd.read_metrics()?;
+    let mut torque_violations = 0u64;
+    let run_start = Instant::now();
+    let mut iterations_here = 0usize;
+    let mut learner_ms = 0.0;
+
+    // Collects `n` clean episodes of `policy_id` for condition `c`, retrying aborted requests.
+    let collect = |client: &mut ControllerClient,
+                   dataset: &mut Dataset,
+                   next_request_id: &mut u64,
+                   c: usize,
+                   policy_id: u64,
+                   n: usize,
+                   noisy: bool|
+     -> Result<(Vec<Episode>, usize), RunError> {
+        let mut clean = Vec::new();
+        let mut dropped = 0;
+        let mut attempts = 0;
+        while clean.len() < n {
+            if attempts > cfg.run.retries + n {
+                return Err(crate::client::ClientError::Timeout(
+                    attempts,
+                    cfg.run.episode_timeout_s,
+                )
+                .into());
+            }
+            attempts += 1;
+            let mut req = blank_request();
+            req.request_id = *next_request_id;
+            *next_request_id += 1;
+            req.policy_id = policy_id;
+            req.condition = c as u32;
+            req.n_episodes = (n - clean.len()) as u32;
+            req.noisy = u32::from(noisy);
+            req.noise_seed = cfg
+                .run
+                .seed
+                .wrapping_mul(1_000_003)
+                .wrapping_add(req.request_id * 1000);
+            req.n_joints = task.joints as u32;
+            req.reset_q[..task.joints].copy_from_slice(&cfg.conditions[c].reset_q);
+            let timeout = Duration::from_secs_f64(cfg.run.episode_timeout_s);
+            let got = client.run_request(req, timeout)?;
+            if got.records.is_empty() {
+                // Nothing came: the controller may still be busy with the old request.
+                let _ = client.stop(*next_request_id);
+                *next_request_id += 1;
+                std::thread::sleep(Duration::from_millis(200));
+                continue;
+            }
+            for r in &got.records {
+                if !dataset.contains(r.request_id, r.episode_id) {
+                    dataset.append(r)?;
+                }
+                let e = Episode::from_record(r);
+                if e.clean && e.policy_id == policy_id && e.x.len() == t_n {
+                    clean.push(e);
+                } else {
+                    dropped += 1;
+                }
+            }
+        }
+        Ok((clean, dropped))
+    };
+
+    for it in next_iteration..iterations {
+        let mut states = Vec::with_capacity(n_cond);
+        for c in 0..n_cond {
+            let c_start = Instant::now();
+            let pid = next_policy_id;
+            next_policy_id += 1;
+            controller_to_policy(&learners[c].controller, &mut policy, header(pid, c));
+            rd.write_policy(&RunDir::policy_name(it, c), &policy)?;
+            client.publish_policy(&policy)?;
+            let (episodes, dropped) = collect(
+                &mut client,
+                &mut dataset,
+                &mut next_request_id,
+                c,
+                pid,
+                cfg.run.samples_per_iteration,
+                true,
+            )?;
+            for e in &episodes {
+                used.push([e.request_id, e.episode_id]);
+                torque_violations += limit_violations(task, &e.u);
+            }
+            let refs: Vec<&Episode> = episodes.iter().collect();
+            let r = learners[c].iterate(&refs, costs[c].as_ref(), c)?;
+            learner_ms += r.fit_ms + r.update_ms;
+            let errs: Vec<(f64, f64)> = episodes
+                .iter()
+                .map(|e| final_errors(cfg, c, &e.x, kin.as_ref()))
+                .collect();
+            let m = IterationMetrics {
+                iteration: it,
+                condition: c,
+                mean_cost: r.mean_cost,
+                final_ee_distance: mean(&errs.iter().map(|e| e.0).collect::<Vec<_>>()),
+                final_joint_error: mean(&errs.iter().map(|e| e.1).collect::<Vec<_>>()),
+                kl: r.kl,
+                eta: r.eta,
+                step_mult: r.step_mult,
+                episodes_used: episodes.len(),
+                episodes_dropped: dropped,
+                fit_ms: r.fit_ms,
+                update_ms: r.update_ms,
+                expected_cost: r.expected_cost,
+                wall_s: c_start.elapsed().as_secs_f64(),
+            };
+            if opts.verbose {
+                eprintln!(
+                    "iteration {it:>3} condition {c}: cost {:>10.2}  ee {:.4} m  joint {:.4} rad  kl {:>7.2}  eta {:.2e}  step {:.2}  used {} dropped {}  learner {:.1} ms  wall {:.1} s",
+                    m.mean_cost,
+                    m.final_ee_distance,
+                    m.final_joint_error,
+                    m.kl,
+                    m.eta,
+                    m.step_mult,
+                    m.episodes_used,
+                    m.episodes_dropped,
+                    m.fit_ms + m.update_ms,
+                    m.wall_s
+                );
+            }
+            rd.append_metrics(&m)?;
+            all_metrics.push(m);
+            // The next controller, stored before the checkpoint names it.
+            let next_name = RunDir::policy_name(it + 1, c);
+            controller_to_policy(&learners[c].controller, &mut policy, header(0, c));
+            rd.write_policy(&next_name, &policy)?;
+            states.push(ConditionState {
+                step_mult: learners[c].step_mult,
+                eta: learners[c].eta,
+                policy_file: next_name,
+                policy_id: 0,
+            });
+        }
+        rd.write_checkpoint(&Checkpoint {
+            next_iteration: it + 1,
+            next_policy_id,
+            next_request_id,
+            episodes_used: used.clone(),
+            conditions: states,
+        })?;
+        iterations_here += 1;
+    }
+
+    // A noise-free episode of the last controller per condition.
+    let mut nf_cost = Vec::new();
+    let mut nf_ee = Vec::new();
+    for c in 0..n_cond {
+        let pid = next_policy_id;
+        next_policy_id += 1;
+        controller_to_policy(&learners[c].controller, &mut policy, header(pid, c));
+        client.publish_policy(&policy)?;
+        let (eps, _) = collect(
+            &mut client,
+            &mut dataset,
+            &mut next_request_id,
+            c,
+            pid,
+            1,
+            false,
+        )?;
+        if let Some(e) = eps.first() {
+            nf_cost.push(costs[c].eval(&e.x, &e.u).total());
+            nf_ee.push(final_errors(cfg, c, &e.x, kin.as_ref()).0);
+        }
+    }
+    let first: Vec<f64> = all_metrics
+        .iter()
+        .filter(|m| m.iteration == 0)
+        .map(|m| m.mean_cost)
+        .collect();
+    let last_it = all_metrics.iter().map(|m| m.iteration).max().unwrap_or(0);
+    let last: Vec<&IterationMetrics> = all_metrics
+        .iter()
+        .filter(|m| m.iteration == last_it)
+        .collect();
+    let summary = crate::rundir::Summary {
+        iterations: last_it + 1,
+        mean_cost_first: mean(&first),
+        mean_cost_last: mean(&last.iter().map(|m| m.mean_cost).collect::<Vec<_>>()),
+        final_ee_distance: mean(&last.iter().map(|m| m.final_ee_distance).collect::<Vec<_>>()),
+        final_joint_error: mean(&last.iter().map(|m| m.final_joint_error).collect::<Vec<_>>()),
+        expected_cost_last: mean(&last.iter().map(|m| m.expected_cost).collect::<Vec<_>>()),
+        noise_free_cost_last: mean(&nf_cost),
+        noise_free_final_ee_distance: mean(&nf_ee),
+        known_model_optimal_cost: None,
+        torque_limit_violations: torque_violations,
+        wall_s_per_iteration: run_start.elapsed().as_secs_f64() / iterations_here.max(1) as f64,
+        learner_ms_per_iteration: learner_ms / iterations_here.max(1) as f64,
+    };
+    rd.write_summary(&summary)?;
+    Ok(summary)
+}
+
+/// Commands in an episode beyond the configured action limits (the controller clamps, so any
+/// count here is a defect).
+fn limit_violations(task: &crate::config::TaskSection, u: &[DVector<f64>]) -> u64 {
+    let Some(l) = &task.action_limits else {
+        return 0;
+    };
+    u.iter()
+        .map(|ut| {
+            ut.iter()
+                .zip(l)
+                .filter(|(v, lim)| v.abs() > **lim * (1.0 + 1e-9))
+                .count() as u64
+        })
+        .sum()
 }

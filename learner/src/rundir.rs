@@ -133,8 +133,9 @@ pub struct Checkpoint {
     pub next_policy_id: u64,
     /// Next control request id.
     pub next_request_id: u64,
-    /// Episode ids used for learning so far (so none is fitted twice).
-    pub episodes_used: Vec<u64>,
+    /// `[request_id, episode_id]` of every episode used for learning so far, in order (so none is
+    /// fitted twice, and the dynamics prior can be rebuilt on resume).
+    pub episodes_used: Vec<[u64; 2]>,
     /// Per condition.
     pub conditions: Vec<ConditionState>,
 }
@@ -391,7 +392,7 @@ mod tests {
             next_iteration: 1,
             next_policy_id: 4,
             next_request_id: 2,
-            episodes_used: vec![0, 1, 2],
+            episodes_used: vec![[1, 0], [1, 1], [2, 2]],
             conditions: vec![ConditionState {
                 step_mult: 1.0,
                 eta: 2.0,

@@ -45,10 +45,24 @@ wp = [1.0, 1.0]
 fn state(q: &[f64], qd: &[f64]) -> DVector<f64> {
     let u = |a: f64| (-a.sin(), a.cos());
     let (a, b) = (u(q[0]), u(q[0] + q[1]));
-    DVector::from_vec(vec![q[0], q[1], qd[0], qd[1], 9.5 * a.0 + 4.5 * b.0, 15.0 + 9.5 * a.1 + 4.5 * b.1, 0.0])
+    DVector::from_vec(vec![
+        q[0],
+        q[1],
+        qd[0],
+        qd[1],
+        9.5 * a.0 + 4.5 * b.0,
+        15.0 + 9.5 * a.1 + 4.5 * b.1,
+        0.0,
+    ])
 }
 
-fn rollout(sim: &mut Simulator<AnyPlant>, c: &LinearGaussianController, q0: &[f64], rng: &mut Rng, noisy: bool) -> Episode {
+fn rollout(
+    sim: &mut Simulator<AnyPlant>,
+    c: &LinearGaussianController,
+    q0: &[f64],
+    rng: &mut Rng,
+    noisy: bool,
+) -> Episode {
     sim.reset(&[q0[0], q0[1], 0.0, 0.0]).unwrap();
     let (mut xs, mut us, mut es) = (vec![], vec![], vec![]);
     for t in 0..c.horizon() {
@@ -84,14 +98,16 @@ fn published_arm_scenario_learns_to_reach_in_process() {
     let cost = learner::run::build_cost(&cfg, 0, None).unwrap();
     let plant = AnyPlant::from_name("arm2d", None).unwrap();
     let mut sim = Simulator::new(plant, IntegratorSettings::default()).unwrap();
-    let q0 = [2.356194490192345, 1.5707963267948966];
+    let q0 = [0.75 * std::f64::consts::PI, std::f64::consts::FRAC_PI_2];
     let x0 = state(&q0, &[0.0, 0.0]);
     let init = initial_controller(&cfg, &x0).unwrap();
     let mut learner = ConditionLearner::new(init, 1.0, LearnerSettings::from_config(&cfg)).unwrap();
     let mut rng = Rng::new(1);
     let mut costs = vec![];
     for it in 0..10 {
-        let eps: Vec<Episode> = (0..5).map(|_| rollout(&mut sim, &learner.controller, &q0, &mut rng, true)).collect();
+        let eps: Vec<Episode> = (0..5)
+            .map(|_| rollout(&mut sim, &learner.controller, &q0, &mut rng, true))
+            .collect();
         let refs: Vec<&Episode> = eps.iter().collect();
         let r = learner.iterate(&refs, cost.as_ref(), 0).unwrap();
         println!(

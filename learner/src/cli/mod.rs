@@ -2,6 +2,7 @@
 
 pub mod export;
 pub mod fit;
+pub mod run;
 pub mod solve;
 
 /// Exit code for bad input (a missing key, a wrong shape, a non-finite value).

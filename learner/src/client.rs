@@ -1,0 +1,299 @@
+//! The learner's side of the learner link: publish policies, request episodes, collect records,
+//! watch the controller's heartbeat.
+//!
+//! The protocol (controller-rt's README): a `PolicyMsg` on `policy` (ids strictly increasing,
+//! the run's token), then a `ControlRequest` `RunEpisodes` on `control` (request ids strictly
+//! increasing) naming the policy; the controller resets, runs, and publishes one `EpisodeRecord` per
+//! episode on `episode`. Any abort ends the request; the learner asks again for the rest. Status
+//! heartbeats on `status` carry the mode, counters and the last rejection.
+
+use std::time::{Duration, Instant};
+
+use shared_types::link::{Link, LinkError, Pub, Sub};
+use shared_types::{
+    ControlKind, ControlRequest, ControllerMode, EpisodeRecord, MAX_JOINTS, PolicyMsg,
+    PolicyRejected, StatusMsg, Zeroed,
+};
+
+/// Failures talking to the controller.
+#[derive(Debug, thiserror::Error)]
+pub enum ClientError {
+    /// The link failed.
+    #[error(transparent)]
+    Link(#[from] LinkError),
+    /// No heartbeat from the controller.
+    #[error(
+        "controller-rt is not answering: no status heartbeat for {0:.1} s (is it running with prefix `{1}`?)"
+    )]
+    ControllerGone(f64, String),
+    /// The controller rejected our policy.
+    #[error("controller-rt rejected policy {policy_id}: {reason}")]
+    PolicyRejected {
+        /// The policy.
+        policy_id: u64,
+        /// Why.
+        reason: PolicyRejected,
+    },
+    /// The controller rejected our request.
+    #[error("controller-rt rejected request {request_id} (code {code}, detail {a}/{b})")]
+    RequestRejected {
+        /// The request.
+        request_id: u64,
+        /// The rejection code (101–110).
+        code: u32,
+        /// Detail a.
+        a: u64,
+        /// Detail b.
+        b: u64,
+    },
+    /// Episodes did not come within the time-outs and retries.
+    #[error("no episode record for {0} attempts of {1:.0} s each")]
+    Timeout(usize, f64),
+    /// A shutdown was requested (SIGINT/SIGTERM).
+    #[error("interrupted")]
+    Interrupted,
+}
+
+/// A connection to one controller.
+pub struct ControllerClient {
+    policy: Pub<PolicyMsg>,
+    control: Pub<ControlRequest>,
+    episodes: Sub<EpisodeRecord>,
+    status: Sub<StatusMsg>,
+    last_status: Option<StatusMsg>,
+    last_status_at: Option<Instant>,
+    link: Link,
+    token: u64,
+    /// Seconds without heartbeat after which the controller counts as gone.
+    pub heartbeat_timeout: f64,
+}
+
+impl std::fmt::Debug for ControllerClient {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ControllerClient")
+            .field("prefix", &self.link.prefix())
+            .finish()
+    }
+}
+
+/// What came back for one request.
+#[derive(Debug, Default)]
+pub struct Collected {
+    /// Records of this request (in arrival order), clean or not.
+    pub records: Vec<Box<EpisodeRecord>>,
+    /// Whether the request ended early (an abort or a rejection).
+    pub ended_early: bool,
+}
+
+fn interrupted() -> bool {
+    shared_types::link::shutdown_requested()
+}
+
+impl ControllerClient {
+    /// Opens the learner's ports under `prefix`.
+    pub fn open(prefix: &str, token: u64, heartbeat_timeout: f64) -> Result<Self, ClientError> {
+        let link = Link::open(prefix, "learner")?;
+        Ok(Self {
+            policy: link.publisher()?,
+            control: link.publisher()?,
+            episodes: link.subscriber()?,
+            status: link.subscriber()?,
+            last_status: None,
+            last_status_at: None,
+            link,
+            token,
+            heartbeat_timeout,
+        })
+    }
+
+    /// Reads pending status messages; returns the newest seen so far.
+    pub fn poll_status(&mut self) -> Result<Option<StatusMsg>, ClientError> {
+        while let Some(s) = self.status.receive()? {
+            self.last_status = Some(*s);
+            self.last_status_at = Some(Instant::now());
+        }
+        Ok(self.last_status)
+    }
+
+    /// Waits for a heartbeat (up to `timeout`); says so on stderr while waiting.
+    pub fn wait_for_controller(&mut self, timeout: Duration) -> Result<StatusMsg, ClientError> {
+        let start = Instant::now();
+        let mut said = false;
+        loop {
+            if interrupted() {
+                return Err(ClientError::Interrupted);
+            }
+            self.poll_status()?;
+            if let (Some(s), Some(at)) = (self.last_status, self.last_status_at)
+                && at.elapsed().as_secs_f64() < self.heartbeat_timeout
+                && self.policy.subscribers() > 0
+                && self.control.subscribers() > 0
+            {
+                return Ok(s);
+            }
+            if start.elapsed() > timeout {
+                return Err(ClientError::ControllerGone(
+                    start.elapsed().as_secs_f64(),
+                    self.link.prefix().into(),
+                ));
+            }
+            if !said && start.elapsed() > Duration::from_secs(2) {
+                eprintln!(
+                    "learner: waiting for controller-rt on prefix `{}` ...",
+                    self.link.prefix()
+                );
+                said = true;
+            }
+            self.policy.update_connections()?;
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    /// Publishes a policy (the token is set here).
+    pub fn publish_policy(&mut self, p: &PolicyMsg) -> Result<(), ClientError> {
+        let token = self.token;
+        self.policy.send_with(|m| {
+            *m = *p;
+            m.token = token;
+        })?;
+        Ok(())
+    }
+
+    /// Sends a control request (the token is set here).
+    pub fn send_request(&mut self, mut r: ControlRequest) -> Result<(), ClientError> {
+        r.token = self.token;
+        self.control.send(&r)?;
+        Ok(())
+    }
+
+    /// Asks the controller to stop what runs.
+    pub fn stop(&mut self, request_id: u64) -> Result<(), ClientError> {
+        let mut r = blank_request();
+        r.kind = ControlKind::Stop as u32;
+        r.request_id = request_id;
+        self.send_request(r)
+    }
+
+    /// Runs one request and collects its records until `n` arrived, the request ended early, or
+    /// `timeout` passed without a record. Heartbeat loss is waited out (up to the heartbeat
+    /// time-out, then an error).
+    pub fn run_request(
+        &mut self,
+        req: ControlRequest,
+        timeout: Duration,
+    ) -> Result<Collected, ClientError> {
+        let rid = req.request_id;
+        let pid = req.policy_id;
+        let n = req.n_episodes as usize;
+        self.send_request(req)?;
+        let mut out = Collected::default();
+        let mut last_progress = Instant::now();
+        let mut gone_since: Option<Instant> = None;
+        loop {
+            if interrupted() {
+                return Err(ClientError::Interrupted);
+            }
+            while let Some(r) = self.episodes.receive()? {
+                if r.request_id != rid {
+                    continue; // a record of an older request (e.g. after a retry)
+                }
+                let mut b = EpisodeRecord::new_boxed();
+                b.as_mut().clone_from(&*r);
+                let aborted = !b.is_clean();
+                out.records.push(b);
+                last_progress = Instant::now();
+                if aborted {
+                    out.ended_early = true;
+                    return Ok(out);
+                }
+                if out.records.len() >= n {
+                    return Ok(out);
+                }
+            }
+            if let Some(s) = self.poll_status()? {
+                if s.last_reject_code != 0
+                    && s.last_reject_code < 100
+                    && s.last_reject_policy_id == pid
+                    && let Some(reason) = s.last_reject()
+                {
+                    return Err(ClientError::PolicyRejected {
+                        policy_id: pid,
+                        reason,
+                    });
+                }
+                if s.last_reject_code > 100 && s.last_reject_policy_id == rid {
+                    return Err(ClientError::RequestRejected {
+                        request_id: rid,
+                        code: s.last_reject_code,
+                        a: s.last_reject_a,
+                        b: s.last_reject_b,
+                    });
+                }
+            }
+            let beat_age = self
+                .last_status_at
+                .map_or(f64::INFINITY, |t| t.elapsed().as_secs_f64());
+            if beat_age > self.heartbeat_timeout.min(2.0) {
+                let since = *gone_since.get_or_insert_with(|| {
+                    eprintln!(
+                        "learner: controller-rt heartbeat stopped ({beat_age:.1} s); waiting for it"
+                    );
+                    Instant::now()
+                });
+                if since.elapsed().as_secs_f64() > self.heartbeat_timeout {
+                    return Err(ClientError::ControllerGone(
+                        beat_age,
+                        self.link.prefix().into(),
+                    ));
+                }
+                last_progress = Instant::now();
+            } else if gone_since.take().is_some() {
+                eprintln!("learner: controller-rt is back");
+                // A restarted controller knows nothing of our request: the caller re-requests.
+                out.ended_early = true;
+                return Ok(out);
+            }
+            if last_progress.elapsed() > timeout {
+                return Ok(out);
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+
+    /// The newest status, if any arrived.
+    pub fn last_status(&self) -> Option<StatusMsg> {
+        self.last_status
+    }
+
+    /// Whether the controller is in a mode that accepts a new request.
+    pub fn is_idle(&self) -> bool {
+        self.last_status.is_some_and(|s| {
+            matches!(
+                ControllerMode::from_u32(s.mode),
+                Some(ControllerMode::Hold | ControllerMode::Starting)
+            )
+        })
+    }
+
+    /// Cleans dead nodes' resources (after a crash of a peer).
+    pub fn cleanup(&self) {
+        self.link.cleanup_dead_nodes();
+    }
+}
+
+/// A zeroed request.
+pub fn blank_request() -> ControlRequest {
+    ControlRequest {
+        token: 0,
+        request_id: 0,
+        policy_id: 0,
+        noise_seed: 0,
+        kind: ControlKind::RunEpisodes as u32,
+        condition: 0,
+        n_episodes: 0,
+        noisy: 1,
+        n_joints: 0,
+        reserved: 0,
+        reset_q: [0.0; MAX_JOINTS],
+    }
+}
