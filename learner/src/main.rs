@@ -22,6 +22,8 @@ enum Command {
     Fit(cli::fit::FitArgs),
     /// The learning loop against a running controller-rt.
     Run(cli::run::RunArgs),
+    /// A Markdown report with PNG plots of a run.
+    Report(cli::report::ReportArgs),
     /// The run's dataset as NumPy arrays.
     Export(cli::export::ExportArgs),
 }
@@ -33,6 +35,7 @@ fn main() {
         Command::Fit(args) => cli::fit::run(args),
         Command::Export(args) => cli::export::run(args),
         Command::Run(args) => cli::run::run(args),
+        Command::Report(args) => cli::report::run(args),
     };
     if let Err(err) = result {
         eprintln!("learner: {err:#}");

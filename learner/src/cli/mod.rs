@@ -2,6 +2,7 @@
 
 pub mod export;
 pub mod fit;
+pub mod report;
 pub mod run;
 pub mod solve;
 
