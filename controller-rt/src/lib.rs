@@ -1,1 +1,45 @@
 //! The fixed-rate executor that runs time-varying linear-Gaussian gains on the arm.
+//!
+//! # Problem
+//! The learner hands over controllers `u_t = K_t (x_t − x̂_t) + k_t + û_t + L_t ε_t` (one per
+//! episode of `T` policy steps) and asks for episodes; the arm (or `sim-plant serve`) streams its
+//! state and takes commands. `controller-rt` runs the controller at a fixed rate between the two,
+//! records every episode `(x_t, u_t, ε_t, stamps)` for the learner, and keeps the arm safe whatever
+//! the learner or the link does.
+//!
+//! # Maths
+//! Ticks are released at `t0 + k·P` (default `P` = 10 ms, the Jaco 2 API rate). The policy step
+//! `dt` is a whole number `m` of ticks; the command is held between policy steps (zero-order
+//! hold), so step `t` of an episode is computed at tick `m·t` from the newest state then. `x` is
+//! built by a configured layout: joint positions, joint velocities, end-effector points by
+//! forward kinematics of a serial chain ([`kinematics`]), their velocities `Σ q̇_j z_j × (p − o_j)`.
+//! `ε_t ~ N(0, I)` from xoshiro256++ and Box–Muller ([`noise`]), seeded per episode.
+//!
+//! # Key design decision
+//! Nothing in the tick allocates, locks or blocks: every buffer is sized at start-up; policies
+//! are validated and copied into one of three preallocated slots on a separate intake thread and
+//! handed over by compare-and-swap of slot states ([`slots`]); the tick only swaps slot indices at
+//! an episode boundary. The core ([`executor`]) knows no IPC, clock or thread: it is a state
+//! machine stepped with a state and a time; [`runner`] adds the clock ([`clock::Clock`], injected)
+//! and the link ([`io::Io`], iceoryx2 0.9.3 whose loan/send/receive are allocation-free). A
+//! counting global allocator proves it (`tests/no_alloc.rs`, and `allocations_after_start` in the
+//! binary's `--summary`).
+
+pub mod clock;
+pub mod config;
+pub mod executor;
+pub mod io;
+pub mod kinematics;
+pub mod noise;
+pub mod realtime;
+pub mod runner;
+pub mod slots;
+pub mod summary;
+pub mod timing;
+
+pub use clock::{Clock, ManualClock, MonotonicClock};
+pub use config::{ConfigError, Settings};
+pub use executor::{Counters, Executor, LastReject, RequestRejected};
+pub use io::{Io, IoError, LinkIo};
+pub use runner::Runner;
+pub use slots::{PolicyIntake, PolicySlots, policy_exchange};

@@ -1,0 +1,816 @@
+//! The TOML configuration: parsed, validated, and turned into [`Settings`] (plain fixed-size data
+//! the executor copies at start-up).
+//!
+//! Every field, its unit and its default are documented in `config/jaco2.toml`. A bad file gets a
+//! [`ConfigError`] naming the file, the line and column, and the field.
+
+use core::fmt;
+use std::path::Path;
+
+use serde::Deserialize;
+use shared_types::{CommandMode, MAX_DU, MAX_DX, MAX_JOINTS, MAX_T, PolicyLimits};
+
+use crate::kinematics::{ChainModel, Transform};
+
+/// Largest number of end-effector points in the state vector.
+pub const MAX_EE_POINTS: usize = 4;
+
+/// A configuration problem: where it is and what was expected.
+///
+/// Not a `Copy` enum like the real-time errors: it carries the file name and the field path so
+/// the message is complete, and it only ever occurs at start-up.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ConfigError {
+    /// The file (or the name given to an in-memory text).
+    pub file: String,
+    /// Line, from 1 (0 when unknown).
+    pub line: usize,
+    /// Column, from 1 (0 when unknown).
+    pub column: usize,
+    /// The field, as `section.key`.
+    pub field: String,
+    /// What is wrong and what was expected.
+    pub message: String,
+}
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "{}:{}:{}: field `{}`: {}",
+            self.file, self.line, self.column, self.field, self.message
+        )
+    }
+}
+
+impl std::error::Error for ConfigError {}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FileConfig {
+    run: RunSection,
+    #[serde(default)]
+    timing: TimingSection,
+    #[serde(default)]
+    realtime: RealtimeSection,
+    plant: PlantSection,
+    hold: GainsSection,
+    reset: ResetSection,
+    policy: PolicySection,
+    #[serde(default)]
+    state: StateSection,
+    robot: Option<RobotSection>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RunSection {
+    token: u64,
+    #[serde(default = "one")]
+    first_episode_id: u64,
+    #[serde(default = "ten")]
+    status_rate_hz: f64,
+}
+fn one() -> u64 {
+    1
+}
+fn ten() -> f64 {
+    10.0
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct TimingSection {
+    rate_hz: f64,
+    spin_us: u64,
+}
+impl Default for TimingSection {
+    fn default() -> Self {
+        Self {
+            rate_hz: 100.0,
+            spin_us: 200,
+        }
+    }
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct RealtimeSection {
+    sched_fifo_priority: u32,
+    mlockall: bool,
+    cpu_affinity: Vec<usize>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PlantSection {
+    n_joints: usize,
+    command_mode: String,
+    command_max: Vec<f64>,
+    position_min: Vec<f64>,
+    position_max: Vec<f64>,
+    velocity_max: Vec<f64>,
+    #[serde(default)]
+    position_margin: f64,
+    #[serde(default)]
+    velocity_margin: f64,
+    stale_ticks: u32,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct GainsSection {
+    kp: Vec<f64>,
+    kd: Vec<f64>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ResetSection {
+    kp: Vec<f64>,
+    kd: Vec<f64>,
+    max_speed: f64,
+    settle_position: f64,
+    settle_velocity: f64,
+    settle_time: f64,
+    timeout: f64,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PolicySection {
+    dt: f64,
+    horizon: u32,
+    max_feedback: f64,
+    max_feedforward: f64,
+    #[serde(default = "five")]
+    wait_for_policy: f64,
+}
+fn five() -> f64 {
+    5.0
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct StateSection {
+    joint_positions: bool,
+    joint_velocities: bool,
+    ee_points: Vec<[f64; 3]>,
+    ee_velocities: bool,
+}
+impl Default for StateSection {
+    fn default() -> Self {
+        Self {
+            joint_positions: true,
+            joint_velocities: true,
+            ee_points: Vec::new(),
+            ee_velocities: false,
+        }
+    }
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RobotSection {
+    joints: Vec<JointSection>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct JointSection {
+    xyz: [f64; 3],
+    rpy: [f64; 3],
+}
+
+/// Which parts make up the policy's state vector `x`, in this order: joint positions, joint
+/// velocities, end-effector points (3 each), their velocities (3 each).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StateLayout {
+    /// Include `q` [rad].
+    pub joint_positions: bool,
+    /// Include `q̇` [rad/s].
+    pub joint_velocities: bool,
+    /// Number of end-effector points used.
+    pub n_points: usize,
+    /// The points in the last link frame [m].
+    pub points: [[f64; 3]; MAX_EE_POINTS],
+    /// Include the points' velocities [m/s].
+    pub ee_velocities: bool,
+    /// The resulting `dX`.
+    pub dx: usize,
+}
+
+/// The real-time setup the configuration asks for.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct RealtimeSettings {
+    /// SCHED_FIFO priority (1–99), if asked for.
+    pub fifo_priority: Option<i32>,
+    /// Lock all memory (`mlockall`).
+    pub mlockall: bool,
+    /// CPUs to pin the tick thread to (empty: no pinning).
+    pub cpu_affinity: Vec<usize>,
+}
+
+/// The reset move's parameters.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ResetSettings {
+    /// Position gain per joint [command unit / rad].
+    pub kp: [f64; MAX_JOINTS],
+    /// Velocity gain per joint [command unit / (rad/s)].
+    pub kd: [f64; MAX_JOINTS],
+    /// Speed of the reference's ramp toward the goal [rad/s].
+    pub max_speed: f64,
+    /// Settled when every |q − goal| is below this [rad] ...
+    pub settle_position: f64,
+    /// ... and every |q̇| below this [rad/s] ...
+    pub settle_velocity: f64,
+    /// ... for this many consecutive ticks.
+    pub settle_ticks: u32,
+    /// Give up after this many ticks.
+    pub timeout_ticks: u64,
+}
+
+/// The validated configuration, as plain data.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Settings {
+    /// The trust token policies and control requests must carry.
+    pub token: u64,
+    /// The first episode id.
+    pub first_episode_id: u64,
+    /// Tick rate [Hz].
+    pub rate_hz: f64,
+    /// Tick period [ns].
+    pub period_ns: u64,
+    /// Ticks per policy step (zero-order hold).
+    pub ticks_per_step: u32,
+    /// Spin this long before each deadline [ns].
+    pub spin_ns: u64,
+    /// Heartbeat status every this many ticks.
+    pub status_every_ticks: u64,
+    /// Real-time setup.
+    pub realtime: RealtimeSettings,
+    /// Joints on the link (= dU).
+    pub n_joints: usize,
+    /// How commands are applied (torque or velocity).
+    pub command_mode: CommandMode,
+    /// Command limit per joint [N·m] or [rad/s].
+    pub command_max: [f64; MAX_JOINTS],
+    /// Lower position limit [rad] (−inf: none).
+    pub position_min: [f64; MAX_JOINTS],
+    /// Upper position limit [rad] (+inf: none).
+    pub position_max: [f64; MAX_JOINTS],
+    /// Velocity limit [rad/s].
+    pub velocity_max: [f64; MAX_JOINTS],
+    /// Margin inside the position limits [rad].
+    pub position_margin: f64,
+    /// Margin below the velocity limits [rad/s].
+    pub velocity_margin: f64,
+    /// Ticks without a fresh state before the watchdog holds.
+    pub stale_ticks: u32,
+    /// Hold PD position gain [command unit / rad].
+    pub hold_kp: [f64; MAX_JOINTS],
+    /// Hold PD velocity gain [command unit / (rad/s)].
+    pub hold_kd: [f64; MAX_JOINTS],
+    /// Reset move.
+    pub reset: ResetSettings,
+    /// Policy horizon T [steps].
+    pub horizon: u32,
+    /// Largest |K_ij| accepted.
+    pub max_feedback: f64,
+    /// Largest |k_i + û_i| accepted [command unit].
+    pub max_feedforward: f64,
+    /// Ticks to wait, after the reset, for the requested policy to arrive.
+    pub policy_wait_ticks: u64,
+    /// The state vector.
+    pub layout: StateLayout,
+    /// The robot model for the end-effector points.
+    pub chain: Option<ChainModel>,
+}
+
+impl Settings {
+    /// dU (one action per joint).
+    pub fn du(&self) -> usize {
+        self.n_joints
+    }
+    /// The policy step [ns].
+    pub fn policy_dt_ns(&self) -> u64 {
+        self.period_ns * u64::from(self.ticks_per_step)
+    }
+    /// What a policy must satisfy.
+    pub fn policy_limits(&self) -> PolicyLimits {
+        PolicyLimits {
+            token: self.token,
+            dx: self.layout.dx as u32,
+            du: self.du() as u32,
+            horizon: Some(self.horizon),
+            dt_ns: Some(self.policy_dt_ns()),
+            max_feedback: self.max_feedback,
+            max_feedforward: self.max_feedforward,
+        }
+    }
+
+    /// Reads and validates a configuration file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let name = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
+            file: name.clone(),
+            line: 0,
+            column: 0,
+            field: String::new(),
+            message: format!("cannot read the file: {e}"),
+        })?;
+        Self::from_toml_str(&text, &name)
+    }
+
+    /// Parses and validates configuration text; `file` names it in errors.
+    pub fn from_toml_str(text: &str, file: &str) -> Result<Self, ConfigError> {
+        let raw: FileConfig = toml::from_str(text).map_err(|e| {
+            let (line, column) = e.span().map(|s| line_col(text, s.start)).unwrap_or((0, 0));
+            ConfigError {
+                file: file.to_string(),
+                line,
+                column,
+                field: field_at(text, line),
+                message: e.message().trim().to_string(),
+            }
+        })?;
+        let v = Validator { text, file };
+        v.build(raw)
+    }
+}
+
+fn line_col(text: &str, offset: usize) -> (usize, usize) {
+    let before = &text[..offset.min(text.len())];
+    let line = before.matches('\n').count() + 1;
+    let col = before.len() - before.rfind('\n').map_or(0, |i| i + 1) + 1;
+    (line, col)
+}
+
+/// `section.key` of the key on `line` (1-based), for parse errors.
+fn field_at(text: &str, line: usize) -> String {
+    let mut section = String::new();
+    for (i, l) in text.lines().enumerate() {
+        let t = l.trim();
+        if t.starts_with('[') {
+            section = t.trim_matches(|c| c == '[' || c == ']').to_string();
+        }
+        if i + 1 == line {
+            let key = t.split('=').next().unwrap_or("").trim();
+            if key.starts_with('[') || key.is_empty() {
+                return section;
+            }
+            return if section.is_empty() {
+                key.to_string()
+            } else {
+                format!("{section}.{key}")
+            };
+        }
+    }
+    section
+}
+
+struct Validator<'a> {
+    text: &'a str,
+    file: &'a str,
+}
+
+impl Validator<'_> {
+    /// Finds `key = ...` in `[section]` (or the section header when the key is absent).
+    fn locate(&self, section: &str, key: &str) -> (usize, usize) {
+        let mut in_section = false;
+        let mut header = (0, 0);
+        for (i, l) in self.text.lines().enumerate() {
+            let t = l.trim_start();
+            if t.starts_with('[') {
+                let name = t.split(']').next().unwrap_or("").trim_matches('[').trim();
+                in_section = name == section;
+                if in_section && header == (0, 0) {
+                    header = (i + 1, 1);
+                }
+                continue;
+            }
+            if in_section && t.starts_with(key) && t[key.len()..].trim_start().starts_with('=') {
+                return (i + 1, l.len() - t.len() + 1);
+            }
+        }
+        header
+    }
+
+    fn err(&self, section: &str, key: &str, message: String) -> ConfigError {
+        let (line, column) = self.locate(section, key);
+        ConfigError {
+            file: self.file.to_string(),
+            line,
+            column,
+            field: format!("{section}.{key}"),
+            message,
+        }
+    }
+
+    fn positive(&self, section: &str, key: &str, v: f64, unit: &str) -> Result<f64, ConfigError> {
+        if v.is_finite() && v > 0.0 {
+            Ok(v)
+        } else {
+            Err(self.err(
+                section,
+                key,
+                format!("expected a positive finite number [{unit}], got {v}"),
+            ))
+        }
+    }
+
+    fn non_negative(
+        &self,
+        section: &str,
+        key: &str,
+        v: f64,
+        unit: &str,
+    ) -> Result<f64, ConfigError> {
+        if v.is_finite() && v >= 0.0 {
+            Ok(v)
+        } else {
+            Err(self.err(
+                section,
+                key,
+                format!("expected a finite number >= 0 [{unit}], got {v}"),
+            ))
+        }
+    }
+
+    /// A per-joint array of exactly `n` entries; `allow_inf` for limits that may be absent.
+    fn joints(
+        &self,
+        section: &str,
+        key: &str,
+        v: &[f64],
+        n: usize,
+        min: f64,
+        allow_inf: bool,
+    ) -> Result<[f64; MAX_JOINTS], ConfigError> {
+        if v.len() != n {
+            return Err(self.err(
+                section,
+                key,
+                format!(
+                    "expected {n} entries (one per joint, plant.n_joints), got {}",
+                    v.len()
+                ),
+            ));
+        }
+        let mut out = [0.0; MAX_JOINTS];
+        for (i, (o, &x)) in out.iter_mut().zip(v).enumerate() {
+            let ok = !x.is_nan() && (allow_inf || x.is_finite()) && x >= min;
+            if !ok {
+                return Err(self.err(
+                    section,
+                    key,
+                    format!("entry {i} is {x}: expected a number >= {min}"),
+                ));
+            }
+            *o = x;
+        }
+        Ok(out)
+    }
+
+    fn build(&self, raw: FileConfig) -> Result<Settings, ConfigError> {
+        let rate_hz = self.positive("timing", "rate_hz", raw.timing.rate_hz, "Hz")?;
+        if !(1.0..=20_000.0).contains(&rate_hz) {
+            return Err(self.err(
+                "timing",
+                "rate_hz",
+                format!("expected 1..=20000 Hz, got {rate_hz}"),
+            ));
+        }
+        let period_ns = (1e9 / rate_hz).round() as u64;
+        let dt = self.positive("policy", "dt", raw.policy.dt, "s")?;
+        let ratio = dt * rate_hz;
+        let ticks_per_step = ratio.round();
+        if ticks_per_step < 1.0 || (ratio - ticks_per_step).abs() > 1e-6 {
+            return Err(self.err(
+                "policy",
+                "dt",
+                format!(
+                    "the policy step must be a whole number of ticks: dt = {dt} s is {ratio} ticks at {rate_hz} Hz"
+                ),
+            ));
+        }
+        let status_rate = self.positive("run", "status_rate_hz", raw.run.status_rate_hz, "Hz")?;
+        let status_every_ticks = ((rate_hz / status_rate).round() as u64).max(1);
+
+        let rt = &raw.realtime;
+        let fifo_priority = match rt.sched_fifo_priority {
+            0 => None,
+            p @ 1..=99 => Some(p as i32),
+            p => {
+                return Err(self.err(
+                    "realtime",
+                    "sched_fifo_priority",
+                    format!("expected 0 (off) or 1..=99, got {p}"),
+                ));
+            }
+        };
+
+        let p = &raw.plant;
+        let n = p.n_joints;
+        if n == 0 || n > MAX_JOINTS || n > MAX_DU {
+            return Err(self.err(
+                "plant",
+                "n_joints",
+                format!("expected 1..={MAX_JOINTS}, got {n}"),
+            ));
+        }
+        let command_mode = match p.command_mode.as_str() {
+            "torque" => CommandMode::Torque,
+            "velocity" => CommandMode::Velocity,
+            other => {
+                return Err(self.err(
+                    "plant",
+                    "command_mode",
+                    format!("expected \"torque\" or \"velocity\", got \"{other}\""),
+                ));
+            }
+        };
+        let command_max = self.joints("plant", "command_max", &p.command_max, n, 0.0, false)?;
+        let position_min = self.joints(
+            "plant",
+            "position_min",
+            &p.position_min,
+            n,
+            f64::NEG_INFINITY,
+            true,
+        )?;
+        let position_max = self.joints(
+            "plant",
+            "position_max",
+            &p.position_max,
+            n,
+            f64::NEG_INFINITY,
+            true,
+        )?;
+        let velocity_max = self.joints("plant", "velocity_max", &p.velocity_max, n, 0.0, true)?;
+        let position_margin =
+            self.non_negative("plant", "position_margin", p.position_margin, "rad")?;
+        let velocity_margin =
+            self.non_negative("plant", "velocity_margin", p.velocity_margin, "rad/s")?;
+        for i in 0..n {
+            if position_min[i] + 2.0 * position_margin >= position_max[i] {
+                return Err(self.err(
+                    "plant",
+                    "position_max",
+                    format!(
+                        "joint {i}: position_max ({}) must exceed position_min ({}) by more than twice position_margin",
+                        position_max[i], position_min[i]
+                    ),
+                ));
+            }
+            if velocity_max[i] <= velocity_margin {
+                return Err(self.err(
+                    "plant",
+                    "velocity_max",
+                    format!(
+                        "joint {i}: velocity_max ({}) must exceed velocity_margin ({velocity_margin})",
+                        velocity_max[i]
+                    ),
+                ));
+            }
+        }
+        if p.stale_ticks == 0 {
+            return Err(self.err(
+                "plant",
+                "stale_ticks",
+                "expected at least 1 tick".to_string(),
+            ));
+        }
+
+        let hold_kp = self.joints("hold", "kp", &raw.hold.kp, n, 0.0, false)?;
+        let hold_kd = self.joints("hold", "kd", &raw.hold.kd, n, 0.0, false)?;
+        let r = &raw.reset;
+        let reset = ResetSettings {
+            kp: self.joints("reset", "kp", &r.kp, n, 0.0, false)?,
+            kd: self.joints("reset", "kd", &r.kd, n, 0.0, false)?,
+            max_speed: self.positive("reset", "max_speed", r.max_speed, "rad/s")?,
+            settle_position: self.positive("reset", "settle_position", r.settle_position, "rad")?,
+            settle_velocity: self.positive(
+                "reset",
+                "settle_velocity",
+                r.settle_velocity,
+                "rad/s",
+            )?,
+            settle_ticks: (self.non_negative("reset", "settle_time", r.settle_time, "s")? * rate_hz)
+                .round()
+                .max(1.0) as u32,
+            timeout_ticks: (self.positive("reset", "timeout", r.timeout, "s")? * rate_hz).round()
+                as u64,
+        };
+
+        let pol = &raw.policy;
+        if pol.horizon == 0 || pol.horizon as usize > MAX_T {
+            return Err(self.err(
+                "policy",
+                "horizon",
+                format!("expected 1..={MAX_T} steps, got {}", pol.horizon),
+            ));
+        }
+        let max_feedback = self.positive("policy", "max_feedback", pol.max_feedback, "")?;
+        let max_feedforward =
+            self.positive("policy", "max_feedforward", pol.max_feedforward, "")?;
+        let policy_wait_ticks =
+            (self.non_negative("policy", "wait_for_policy", pol.wait_for_policy, "s")? * rate_hz)
+                .round() as u64;
+
+        let s = &raw.state;
+        if s.ee_points.len() > MAX_EE_POINTS {
+            return Err(self.err(
+                "state",
+                "ee_points",
+                format!("at most {MAX_EE_POINTS} points, got {}", s.ee_points.len()),
+            ));
+        }
+        let mut points = [[0.0; 3]; MAX_EE_POINTS];
+        points[..s.ee_points.len()].copy_from_slice(&s.ee_points);
+        if s.ee_velocities && s.ee_points.is_empty() {
+            return Err(self.err(
+                "state",
+                "ee_velocities",
+                "ee_velocities needs at least one entry in ee_points".to_string(),
+            ));
+        }
+        let np = s.ee_points.len();
+        let dx = n * usize::from(s.joint_positions)
+            + n * usize::from(s.joint_velocities)
+            + 3 * np
+            + 3 * np * usize::from(s.ee_velocities);
+        if dx == 0 || dx > MAX_DX {
+            return Err(self.err(
+                "state",
+                "joint_positions",
+                format!("the state vector has dX = {dx}; expected 1..={MAX_DX}"),
+            ));
+        }
+        let layout = StateLayout {
+            joint_positions: s.joint_positions,
+            joint_velocities: s.joint_velocities,
+            n_points: np,
+            points,
+            ee_velocities: s.ee_velocities,
+            dx,
+        };
+        let chain = match &raw.robot {
+            Some(robot) => {
+                if robot.joints.len() != n {
+                    return Err(self.err(
+                        "robot",
+                        "joints",
+                        format!(
+                            "expected {n} [[robot.joints]] tables (plant.n_joints), got {}",
+                            robot.joints.len()
+                        ),
+                    ));
+                }
+                let tf: Vec<Transform> = robot
+                    .joints
+                    .iter()
+                    .map(|j| Transform::from_xyz_rpy(j.xyz, j.rpy))
+                    .collect();
+                ChainModel::new(&tf)
+            }
+            None => None,
+        };
+        if np > 0 && chain.is_none() {
+            return Err(self.err(
+                "state",
+                "ee_points",
+                "end-effector points need the robot model: add [[robot.joints]] tables".to_string(),
+            ));
+        }
+
+        Ok(Settings {
+            token: raw.run.token,
+            first_episode_id: raw.run.first_episode_id,
+            rate_hz,
+            period_ns,
+            ticks_per_step: ticks_per_step as u32,
+            spin_ns: raw.timing.spin_us.saturating_mul(1000),
+            status_every_ticks,
+            realtime: RealtimeSettings {
+                fifo_priority,
+                mlockall: rt.mlockall,
+                cpu_affinity: rt.cpu_affinity.clone(),
+            },
+            n_joints: n,
+            command_mode,
+            command_max,
+            position_min,
+            position_max,
+            velocity_max,
+            position_margin,
+            velocity_margin,
+            stale_ticks: p.stale_ticks,
+            hold_kp,
+            hold_kd,
+            reset,
+            horizon: pol.horizon,
+            max_feedback,
+            max_feedforward,
+            policy_wait_ticks,
+            layout,
+            chain,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A small valid configuration (2 joints) the tests edit.
+    pub(crate) const SMALL: &str = r#"
+[run]
+token = 77
+[timing]
+rate_hz = 100.0
+[plant]
+n_joints = 2
+command_mode = "torque"
+command_max = [10.0, 10.0]
+position_min = [-3.0, -inf]
+position_max = [3.0, inf]
+velocity_max = [5.0, 5.0]
+position_margin = 0.1
+velocity_margin = 0.5
+stale_ticks = 5
+[hold]
+kp = [20.0, 20.0]
+kd = [2.0, 2.0]
+[reset]
+kp = [20.0, 20.0]
+kd = [2.0, 2.0]
+max_speed = 1.0
+settle_position = 0.01
+settle_velocity = 0.05
+settle_time = 0.05
+timeout = 5.0
+[policy]
+dt = 0.05
+horizon = 10
+max_feedback = 1000.0
+max_feedforward = 100.0
+"#;
+
+    #[test]
+    fn parses_a_small_configuration() {
+        let s = Settings::from_toml_str(SMALL, "small.toml").unwrap();
+        assert_eq!(s.ticks_per_step, 5);
+        assert_eq!(s.period_ns, 10_000_000);
+        assert_eq!(s.layout.dx, 4);
+        assert_eq!(s.position_max[1], f64::INFINITY);
+    }
+
+    #[test]
+    fn a_type_error_names_file_line_and_field() {
+        let bad = SMALL.replace("stale_ticks = 5", "stale_ticks = \"five\"");
+        let e = Settings::from_toml_str(&bad, "bad.toml").unwrap_err();
+        let line = bad.lines().position(|l| l.contains("\"five\"")).unwrap() + 1;
+        assert_eq!((e.file.as_str(), e.line), ("bad.toml", line));
+        assert_eq!(e.field, "plant.stale_ticks");
+        assert!(
+            e.to_string().starts_with(&format!("bad.toml:{line}:")),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn an_unknown_field_is_named() {
+        let bad = SMALL.replace("[hold]\n", "[hold]\nkpp = 3\n");
+        let e = Settings::from_toml_str(&bad, "bad.toml").unwrap_err();
+        assert_eq!(e.field, "hold.kpp", "{e}");
+    }
+
+    #[test]
+    fn a_policy_step_that_is_not_a_whole_number_of_ticks_is_rejected() {
+        let bad = SMALL.replace("dt = 0.05", "dt = 0.055");
+        let e = Settings::from_toml_str(&bad, "bad.toml").unwrap_err();
+        assert_eq!(e.field, "policy.dt");
+        let line = bad.lines().position(|l| l.starts_with("dt =")).unwrap() + 1;
+        assert_eq!(e.line, line);
+    }
+
+    #[test]
+    fn a_wrong_joint_count_is_rejected() {
+        let bad = SMALL.replace("kd = [2.0, 2.0]\n[reset]", "kd = [2.0]\n[reset]");
+        let e = Settings::from_toml_str(&bad, "bad.toml").unwrap_err();
+        assert_eq!(e.field, "hold.kd");
+        assert!(e.message.contains("expected 2 entries"), "{e}");
+    }
+
+    #[test]
+    fn the_shipped_configurations_are_valid() {
+        for f in ["jaco2.toml", "arm2d.toml"] {
+            let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("../config")
+                .join(f);
+            let s = Settings::load(&p).unwrap_or_else(|e| panic!("{e}"));
+            assert!(s.layout.dx <= MAX_DX);
+        }
+    }
+}

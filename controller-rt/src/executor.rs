@@ -1,0 +1,1005 @@
+//! The executor: one tick of the controller, from the newest plant state to the command, with the
+//! modes, the episode recording and the safety rules. No IPC, no threads, no clock: the caller
+//! passes the time and the state in and publishes what comes out ([`crate::runner`]).
+//!
+//! Modes: `Starting` (no state yet: the plant is told to hold), `Hold` (PD hold of the pose where
+//! the hold began; the Jaco's torque mode adds gravity compensation), `Reset` (PD move along a
+//! speed-limited ramp to the request's `reset_q`, until settled), `RunEpisode` (the policy at
+//! every `ticks_per_step`-th tick, zero-order hold in between), `SafeStop` (after NaN/Inf: the
+//! plant's own hold until a control request clears it).
+//!
+//! Safety rules, each counted once per occurrence (a rising edge), reported in the status and in
+//! the episode record: command clamp; position limit (with margin) and velocity limit (with
+//! margin) during a reset or an episode → the episode is aborted and the arm holds; no fresh state
+//! for `stale_ticks` ticks → hold (the plant's own hold while the state stays stale); NaN/Inf in
+//! the state or the computed command → safe-stop; the plant's HOLD flag during an episode → abort.
+#![deny(
+    clippy::unwrap_used,
+    clippy::expect_used,
+    clippy::indexing_slicing,
+    clippy::panic
+)]
+
+use core::fmt;
+
+use shared_types::{
+    Command, CommandMode, ControlKind, ControlRequest, ControllerMode, EpisodeEnd, EpisodeRecord,
+    MAX_DU, MAX_DX, MAX_JOINTS, PlantState, PolicyRejected, SafetyEvent, StateFlags, StatusMsg,
+    Zeroed,
+};
+
+use crate::config::Settings;
+use crate::kinematics::ChainData;
+use crate::noise::NormalRng;
+use crate::slots::PolicySlots;
+use crate::timing::TickTiming;
+
+/// Why a control request was refused, or why an accepted one ended early.
+///
+/// On the status message these use codes from 100 up in `last_reject_code` (policy rejections use
+/// 1–10), with `last_reject_policy_id` = the request id; see [`RequestRejected::to_wire`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RequestRejected {
+    /// The token is not this run's.
+    Untrusted,
+    /// The request id is not above the last one accepted.
+    IdNotIncreasing {
+        /// The last accepted request id.
+        last: u64,
+        /// In the request.
+        got: u64,
+    },
+    /// Episodes are already running (send `Stop` first).
+    Busy,
+    /// The kind is neither `RunEpisodes` nor `Stop`.
+    UnknownKind {
+        /// In the request.
+        kind: u32,
+    },
+    /// `n_episodes` is 0.
+    NoEpisodes,
+    /// `n_joints` differs from the plant's.
+    JointCountMismatch {
+        /// Configured.
+        expected: u32,
+        /// In the request.
+        got: u32,
+    },
+    /// `reset_q` is not finite or not inside the position limits less the margin.
+    ResetPoseOutOfLimits {
+        /// The joint.
+        joint: u32,
+    },
+    /// No plant state yet, or the state is stale.
+    NotReady,
+    /// The reset did not settle within the configured time (the request ended).
+    ResetTimeout,
+    /// The requested policy did not arrive within the configured wait (the request ended).
+    PolicyUnavailable {
+        /// The policy asked for.
+        policy_id: u64,
+    },
+}
+
+impl RequestRejected {
+    /// `(code, a, b)` for the status message (codes 101–110).
+    pub fn to_wire(&self) -> (u32, u64, u64) {
+        match *self {
+            Self::Untrusted => (101, 0, 0),
+            Self::IdNotIncreasing { last, got } => (102, last, got),
+            Self::Busy => (103, 0, 0),
+            Self::UnknownKind { kind } => (104, u64::from(kind), 0),
+            Self::NoEpisodes => (105, 0, 0),
+            Self::JointCountMismatch { expected, got } => {
+                (106, u64::from(expected), u64::from(got))
+            }
+            Self::ResetPoseOutOfLimits { joint } => (107, u64::from(joint), 0),
+            Self::NotReady => (108, 0, 0),
+            Self::ResetTimeout => (109, 0, 0),
+            Self::PolicyUnavailable { policy_id } => (110, policy_id, 0),
+        }
+    }
+
+    /// Decodes `(code, a, b)`; `None` for codes outside 101–110.
+    pub fn from_wire(code: u32, a: u64, b: u64) -> Option<Self> {
+        Some(match code {
+            101 => Self::Untrusted,
+            102 => Self::IdNotIncreasing { last: a, got: b },
+            103 => Self::Busy,
+            104 => Self::UnknownKind { kind: a as u32 },
+            105 => Self::NoEpisodes,
+            106 => Self::JointCountMismatch {
+                expected: a as u32,
+                got: b as u32,
+            },
+            107 => Self::ResetPoseOutOfLimits { joint: a as u32 },
+            108 => Self::NotReady,
+            109 => Self::ResetTimeout,
+            110 => Self::PolicyUnavailable { policy_id: a },
+            _ => return None,
+        })
+    }
+}
+
+impl fmt::Display for RequestRejected {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match *self {
+            Self::Untrusted => f.write_str("control request token does not match this run's token"),
+            Self::IdNotIncreasing { last, got } => {
+                write!(
+                    f,
+                    "request id {got} is not above the last accepted id {last}"
+                )
+            }
+            Self::Busy => f.write_str("episodes are already running; send Stop first"),
+            Self::UnknownKind { kind } => write!(f, "unknown request kind {kind}"),
+            Self::NoEpisodes => f.write_str("n_episodes is 0"),
+            Self::JointCountMismatch { expected, got } => {
+                write!(f, "n_joints mismatch: expected {expected}, got {got}")
+            }
+            Self::ResetPoseOutOfLimits { joint } => {
+                write!(
+                    f,
+                    "reset_q of joint {joint} is not finite or outside the limits"
+                )
+            }
+            Self::NotReady => f.write_str("no fresh plant state"),
+            Self::ResetTimeout => f.write_str("the reset did not settle in time"),
+            Self::PolicyUnavailable { policy_id } => {
+                write!(f, "policy {policy_id} did not arrive in time")
+            }
+        }
+    }
+}
+
+impl core::error::Error for RequestRejected {}
+
+/// What the last rejection was (policy or request), for the status message.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum LastReject {
+    /// A policy was rejected.
+    Policy {
+        /// Its id.
+        policy_id: u64,
+        /// Why.
+        reason: PolicyRejected,
+    },
+    /// A control request was refused or ended early.
+    Request {
+        /// Its id.
+        request_id: u64,
+        /// Why.
+        reason: RequestRejected,
+    },
+}
+
+/// Safety and bookkeeping counters since start.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Counters {
+    /// Ticks stepped.
+    pub ticks: u64,
+    /// Ticks (or policy steps) whose command was clamped.
+    pub clamped: u64,
+    /// Position-limit breaches.
+    pub position_limit: u64,
+    /// Velocity-limit breaches.
+    pub velocity_limit: u64,
+    /// Times the state went stale.
+    pub stale_state: u64,
+    /// Non-finite states.
+    pub non_finite_state: u64,
+    /// Non-finite commands.
+    pub non_finite_command: u64,
+    /// Episodes aborted because the plant reported its hold.
+    pub plant_hold: u64,
+    /// Episode records produced.
+    pub episodes: u64,
+    /// Control requests accepted.
+    pub requests_accepted: u64,
+    /// Control requests refused or ended early.
+    pub requests_rejected: u64,
+    /// Mode changes.
+    pub mode_changes: u64,
+}
+
+impl Counters {
+    /// Safety events other than clamps (the status's `safety_events`).
+    pub fn safety_events(&self) -> u64 {
+        self.position_limit
+            + self.velocity_limit
+            + self.stale_state
+            + self.non_finite_state
+            + self.non_finite_command
+            + self.plant_hold
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Request {
+    request_id: u64,
+    policy_id: u64,
+    noise_seed: u64,
+    condition: u32,
+    n_episodes: u32,
+    done: u32,
+    noisy: bool,
+    reset_q: [f64; MAX_JOINTS],
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Phase {
+    /// No request.
+    Idle,
+    /// Moving to the reset pose.
+    Reset,
+    /// Settled; waiting for the policy.
+    WaitPolicy,
+    /// Running the policy.
+    Run,
+}
+
+/// The controller's state machine and its preallocated buffers.
+pub struct Executor {
+    s: Settings,
+    slots: PolicySlots,
+    mode: ControllerMode,
+    mode_changed: bool,
+    phase: Phase,
+    state: PlantState,
+    have_state: bool,
+    since_fresh: u32,
+    stale: bool,
+    breach: bool,
+    hold_q: [f64; MAX_JOINTS],
+    reset_ref: [f64; MAX_JOINTS],
+    settle: u32,
+    phase_ticks: u64,
+    req: Option<Request>,
+    last_request_id: Option<u64>,
+    step_t: usize,
+    tick_in_step: u32,
+    horizon: usize,
+    record: Box<EpisodeRecord>,
+    record_pending: bool,
+    next_episode_id: u64,
+    rng: NormalRng,
+    x: [f64; MAX_DX],
+    eps: [f64; MAX_DU],
+    u: [f64; MAX_JOINTS],
+    command: Command,
+    chain_data: Option<ChainData>,
+    counters: Counters,
+    last_safety_event: u32,
+    last_reject: Option<LastReject>,
+    status_seq: u64,
+    progress: (u64, u32, u32),
+    resume_next: bool,
+}
+
+impl fmt::Debug for Executor {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("Executor")
+            .field("mode", &self.mode)
+            .field("phase", &self.phase)
+            .field("counters", &self.counters)
+            .finish()
+    }
+}
+
+fn mode_of(kind: CommandMode) -> u32 {
+    kind as u32
+}
+
+impl Executor {
+    /// Makes the executor and allocates its buffers (the 0.4 MB episode record).
+    pub fn new(settings: Settings, slots: PolicySlots) -> Self {
+        let mut command = Command::ZERO;
+        command.n_joints = settings.n_joints as u32;
+        command.mode = CommandMode::Hold as u32;
+        let chain_data = settings.chain.as_ref().map(|c| c.create_data());
+        Self {
+            next_episode_id: settings.first_episode_id,
+            s: settings,
+            slots,
+            mode: ControllerMode::Starting,
+            mode_changed: true,
+            phase: Phase::Idle,
+            state: PlantState::ZERO,
+            have_state: false,
+            since_fresh: 0,
+            stale: false,
+            breach: false,
+            hold_q: [0.0; MAX_JOINTS],
+            reset_ref: [0.0; MAX_JOINTS],
+            settle: 0,
+            phase_ticks: 0,
+            req: None,
+            last_request_id: None,
+            step_t: 0,
+            tick_in_step: 0,
+            horizon: 0,
+            record: EpisodeRecord::new_boxed(),
+            record_pending: false,
+            rng: NormalRng::new(0),
+            x: [0.0; MAX_DX],
+            eps: [0.0; MAX_DU],
+            u: [0.0; MAX_JOINTS],
+            command,
+            chain_data,
+            counters: Counters::default(),
+            last_safety_event: 0,
+            last_reject: None,
+            status_seq: 0,
+            progress: (0, 0, 0),
+            resume_next: false,
+        }
+    }
+
+    /// The settings in use.
+    pub fn settings(&self) -> &Settings {
+        &self.s
+    }
+    /// The current mode.
+    pub fn mode(&self) -> ControllerMode {
+        self.mode
+    }
+    /// The counters.
+    pub fn counters(&self) -> &Counters {
+        &self.counters
+    }
+    /// The policy slots.
+    pub fn slots(&self) -> &PolicySlots {
+        &self.slots
+    }
+    /// The last rejection.
+    pub fn last_reject(&self) -> Option<LastReject> {
+        self.last_reject
+    }
+    /// The command computed by the last [`Executor::step`].
+    pub fn command(&self) -> &Command {
+        &self.command
+    }
+    /// Whether the mode changed since the last [`Executor::take_mode_change`].
+    pub fn take_mode_change(&mut self) -> bool {
+        core::mem::take(&mut self.mode_changed)
+    }
+    /// A finished episode record waiting to be published, if any.
+    pub fn pending_record(&self) -> Option<&EpisodeRecord> {
+        self.record_pending.then_some(&*self.record)
+    }
+    /// Marks the pending record as published (the buffer is reused for the next episode).
+    pub fn record_published(&mut self) {
+        self.record_pending = false;
+    }
+
+    fn set_mode(&mut self, m: ControllerMode) {
+        if self.mode != m {
+            self.mode = m;
+            self.mode_changed = true;
+            self.counters.mode_changes += 1;
+        }
+    }
+
+    fn event(&mut self, e: SafetyEvent) {
+        self.last_safety_event = e as u32;
+        if matches!(self.phase, Phase::Run) {
+            self.record.safety_events |= e as u32;
+        }
+    }
+
+    fn reject_request(&mut self, request_id: u64, reason: RequestRejected) {
+        self.counters.requests_rejected += 1;
+        self.last_reject = Some(LastReject::Request { request_id, reason });
+        self.mode_changed = true; // publish a status now
+    }
+
+    fn enter_hold(&mut self) {
+        let n = self.s.n_joints;
+        for (h, q) in self.hold_q.iter_mut().zip(self.state.q.iter()).take(n) {
+            *h = *q;
+        }
+        self.phase = Phase::Idle;
+        self.set_mode(ControllerMode::Hold);
+    }
+
+    /// Handles one control request (call before [`Executor::step`] in the same tick).
+    ///
+    /// # Real-time
+    /// Does not allocate, block, or panic.
+    pub fn handle_request(&mut self, r: &ControlRequest) {
+        if r.token != self.s.token {
+            self.reject_request(r.request_id, RequestRejected::Untrusted);
+            return;
+        }
+        if let Some(last) = self.last_request_id
+            && r.request_id <= last
+        {
+            self.reject_request(
+                r.request_id,
+                RequestRejected::IdNotIncreasing {
+                    last,
+                    got: r.request_id,
+                },
+            );
+            return;
+        }
+        match ControlKind::from_u32(r.kind) {
+            Some(ControlKind::Stop) => {
+                self.last_request_id = Some(r.request_id);
+                self.counters.requests_accepted += 1;
+                self.abort_request(EpisodeEnd::AbortedStop);
+                self.req = None;
+                if self.have_state && !self.stale && self.state.is_finite() {
+                    self.enter_hold();
+                }
+                self.mode_changed = true;
+            }
+            Some(ControlKind::RunEpisodes) => {
+                if self.phase != Phase::Idle || self.req.is_some() {
+                    self.reject_request(r.request_id, RequestRejected::Busy);
+                    return;
+                }
+                if r.n_episodes == 0 {
+                    self.reject_request(r.request_id, RequestRejected::NoEpisodes);
+                    return;
+                }
+                if r.n_joints as usize != self.s.n_joints {
+                    self.reject_request(
+                        r.request_id,
+                        RequestRejected::JointCountMismatch {
+                            expected: self.s.n_joints as u32,
+                            got: r.n_joints,
+                        },
+                    );
+                    return;
+                }
+                for j in 0..self.s.n_joints {
+                    let (Some(q), Some(lo), Some(hi)) = (
+                        r.reset_q.get(j),
+                        self.s.position_min.get(j),
+                        self.s.position_max.get(j),
+                    ) else {
+                        continue;
+                    };
+                    let m = self.s.position_margin;
+                    if !q.is_finite() || *q <= lo + m || *q >= hi - m {
+                        self.reject_request(
+                            r.request_id,
+                            RequestRejected::ResetPoseOutOfLimits { joint: j as u32 },
+                        );
+                        return;
+                    }
+                }
+                if !self.have_state || self.stale || !self.state.is_finite() {
+                    self.reject_request(r.request_id, RequestRejected::NotReady);
+                    return;
+                }
+                self.last_request_id = Some(r.request_id);
+                self.counters.requests_accepted += 1;
+                self.req = Some(Request {
+                    request_id: r.request_id,
+                    policy_id: r.policy_id,
+                    noise_seed: r.noise_seed,
+                    condition: r.condition,
+                    n_episodes: r.n_episodes,
+                    done: 0,
+                    noisy: r.noisy != 0,
+                    reset_q: r.reset_q,
+                });
+                self.progress = (r.request_id, 0, r.n_episodes);
+                self.begin_reset();
+                self.mode_changed = true;
+            }
+            None => {
+                self.reject_request(r.request_id, RequestRejected::UnknownKind { kind: r.kind })
+            }
+        }
+    }
+
+    fn begin_reset(&mut self) {
+        self.reset_ref = self.state.q;
+        self.settle = 0;
+        self.phase_ticks = 0;
+        self.phase = Phase::Reset;
+        self.set_mode(ControllerMode::Reset);
+        // The record of this attempt: header now, rows once it runs.
+        let Some(req) = self.req else { return };
+        let rec = &mut *self.record;
+        rec.clear_header();
+        rec.episode_id = self.next_episode_id;
+        rec.request_id = req.request_id;
+        rec.condition = req.condition;
+        rec.noise_seed = if req.noisy {
+            req.noise_seed.wrapping_add(u64::from(req.done))
+        } else {
+            0
+        };
+        rec.dx = self.s.layout.dx as u32;
+        rec.du = self.s.du() as u32;
+        rec.policy_id = req.policy_id;
+        rec.horizon = self.s.horizon;
+        rec.end = EpisodeEnd::AbortedStop as u32;
+    }
+
+    /// Ends the current attempt (if any) with `end`, publishing its record; the request goes on
+    /// only after a complete episode.
+    fn end_attempt(&mut self, end: EpisodeEnd) {
+        if self.phase == Phase::Idle {
+            return;
+        }
+        let Some(mut req) = self.req else {
+            self.phase = Phase::Idle;
+            return;
+        };
+        let rec = &mut *self.record;
+        rec.end = end as u32;
+        rec.steps = if self.phase == Phase::Run {
+            self.step_t as u32
+        } else {
+            0
+        };
+        self.record_pending = true;
+        self.next_episode_id += 1;
+        self.counters.episodes += 1;
+        req.done += 1;
+        self.req = Some(req);
+        self.progress = (req.request_id, req.done, req.n_episodes);
+        self.phase = Phase::Idle;
+        self.mode_changed = true;
+        if end == EpisodeEnd::Complete && req.done < req.n_episodes {
+            // The next attempt begins once this record is published (the buffer is reused).
+            self.resume_next = true;
+            for (h, q) in self.hold_q.iter_mut().zip(self.state.q.iter()) {
+                *h = *q;
+            }
+        } else {
+            self.req = None;
+            self.enter_hold();
+        }
+    }
+
+    /// Ends the attempt (if any) and the whole request, also between two episodes.
+    fn abort_request(&mut self, end: EpisodeEnd) {
+        self.end_attempt(end);
+        if self.resume_next {
+            self.resume_next = false;
+            self.req = None;
+            self.enter_hold();
+        }
+    }
+
+    /// Counts deadline misses against the running episode (called by the loop after a tick).
+    ///
+    /// # Real-time
+    /// Does not allocate, block, or panic.
+    pub fn note_deadline_misses(&mut self, missed: u64) {
+        if missed > 0 && self.phase == Phase::Run {
+            self.record.deadline_misses = self
+                .record
+                .deadline_misses
+                .saturating_add(missed.min(u64::from(u32::MAX)) as u32);
+            self.record.safety_events |= SafetyEvent::DeadlineMiss as u32;
+        }
+    }
+
+    /// One tick: takes the newest plant state (`None`: no fresh state this tick) and computes the
+    /// command ([`Executor::command`]); a finished episode leaves its record pending.
+    ///
+    /// # Real-time
+    /// Does not allocate, block, or panic.
+    pub fn step(&mut self, now_ns: u64, fresh: Option<&PlantState>) {
+        self.counters.ticks += 1;
+        if let Some(r) = self.slots.take_rejection() {
+            self.last_reject = Some(LastReject::Policy {
+                policy_id: r.policy_id,
+                reason: r.reason,
+            });
+            self.mode_changed = true;
+        }
+        let n = self.s.n_joints;
+        match fresh {
+            Some(st) => {
+                self.state = *st;
+                self.state.n_joints = n as u32; // only the configured joints are used
+                self.have_state = true;
+                self.since_fresh = 0;
+            }
+            None if self.have_state => self.since_fresh = self.since_fresh.saturating_add(1),
+            None => {}
+        }
+        self.command.stamp_ns = now_ns;
+        self.command.state_seq = self.state.seq;
+        if !self.have_state {
+            self.command_plant_hold();
+            return;
+        }
+        if self.mode == ControllerMode::Starting {
+            self.enter_hold();
+        }
+
+        // NaN/Inf in the state: safe-stop.
+        if fresh.is_some() && !self.state.is_finite() {
+            if self.mode != ControllerMode::SafeStop {
+                self.counters.non_finite_state += 1;
+                self.event(SafetyEvent::NonFiniteState);
+                self.abort_request(EpisodeEnd::AbortedNonFinite);
+                self.set_mode(ControllerMode::SafeStop);
+            }
+            self.command_plant_hold();
+            return;
+        }
+
+        // Stale-state watchdog.
+        if self.since_fresh >= self.s.stale_ticks {
+            if !self.stale {
+                self.stale = true;
+                self.counters.stale_state += 1;
+                self.event(SafetyEvent::StaleState);
+                self.abort_request(EpisodeEnd::AbortedStaleState);
+                self.mode_changed = true;
+            }
+            self.command_plant_hold();
+            return;
+        }
+        if self.stale {
+            // Fresh again: hold where the arm is now.
+            self.stale = false;
+            self.mode_changed = true;
+            if self.mode != ControllerMode::SafeStop {
+                self.enter_hold();
+            }
+        }
+        if self.mode == ControllerMode::SafeStop {
+            self.command_plant_hold();
+            return;
+        }
+
+        if matches!(self.phase, Phase::Reset | Phase::WaitPolicy | Phase::Run) {
+            if StateFlags(self.state.flags).has(StateFlags::HOLD) {
+                self.counters.plant_hold += 1;
+                self.abort_request(EpisodeEnd::AbortedPlantHold);
+            } else if fresh.is_some() {
+                self.check_limits();
+            }
+        } else {
+            self.breach = false;
+        }
+
+        if self.resume_next && !self.record_pending && self.phase == Phase::Idle {
+            self.resume_next = false;
+            self.begin_reset();
+        }
+        match self.phase {
+            Phase::Idle => {
+                let (kp, kd, r) = (self.s.hold_kp, self.s.hold_kd, self.hold_q);
+                self.pd(&kp, &kd, &r);
+            }
+            Phase::Reset | Phase::WaitPolicy => self.reset_tick(),
+            Phase::Run => {}
+        }
+        if self.phase == Phase::Run {
+            self.run_tick();
+        }
+        if self.mode != ControllerMode::SafeStop {
+            self.finish_command();
+        }
+    }
+
+    fn command_plant_hold(&mut self) {
+        self.command.mode = CommandMode::Hold as u32;
+        self.command.u = [0.0; MAX_JOINTS];
+        self.command.seq = self.command.seq.wrapping_add(1);
+    }
+
+    fn finish_command(&mut self) {
+        self.command.mode = mode_of(self.s.command_mode);
+        self.command.u = [0.0; MAX_JOINTS];
+        for (c, u) in self
+            .command
+            .u
+            .iter_mut()
+            .zip(self.u.iter())
+            .take(self.s.n_joints)
+        {
+            *c = *u;
+        }
+        self.command.seq = self.command.seq.wrapping_add(1);
+    }
+
+    fn check_limits(&mut self) {
+        let s = &self.s;
+        let mut pos = false;
+        let mut vel = false;
+        for j in 0..s.n_joints {
+            let (Some(q), Some(qd), Some(lo), Some(hi), Some(vm)) = (
+                self.state.q.get(j),
+                self.state.qd.get(j),
+                s.position_min.get(j),
+                s.position_max.get(j),
+                s.velocity_max.get(j),
+            ) else {
+                continue;
+            };
+            pos |= *q < lo + s.position_margin || *q > hi - s.position_margin;
+            vel |= qd.abs() > vm - s.velocity_margin;
+        }
+        if (pos || vel) && !self.breach {
+            self.breach = true;
+            if pos {
+                self.counters.position_limit += 1;
+                self.record.limit_events += 1;
+                self.event(SafetyEvent::PositionLimit);
+            }
+            if vel {
+                self.counters.velocity_limit += 1;
+                self.record.limit_events += 1;
+                self.event(SafetyEvent::VelocityLimit);
+            }
+            self.abort_request(EpisodeEnd::AbortedLimit);
+        } else if !(pos || vel) {
+            self.breach = false;
+        }
+    }
+
+    /// PD toward `r`: `u = kp (r − q) − kd q̇`, clamped.
+    fn pd(&mut self, kp: &[f64; MAX_JOINTS], kd: &[f64; MAX_JOINTS], r: &[f64; MAX_JOINTS]) {
+        let n = self.s.n_joints;
+        for j in 0..n {
+            let (Some(u), Some(kp), Some(kd), Some(r), Some(q), Some(qd)) = (
+                self.u.get_mut(j),
+                kp.get(j),
+                kd.get(j),
+                r.get(j),
+                self.state.q.get(j),
+                self.state.qd.get(j),
+            ) else {
+                continue;
+            };
+            *u = kp * (r - q) - kd * qd;
+        }
+        if self.clamp() {
+            self.counters.clamped += 1;
+        }
+    }
+
+    /// Clamps `u` to the command limits; returns whether anything was clamped.
+    fn clamp(&mut self) -> bool {
+        let mut any = false;
+        for (u, m) in self
+            .u
+            .iter_mut()
+            .zip(self.s.command_max.iter())
+            .take(self.s.n_joints)
+        {
+            let c = u.clamp(-m, *m);
+            any |= c != *u;
+            *u = c;
+        }
+        any
+    }
+
+    fn reset_tick(&mut self) {
+        let Some(req) = self.req else {
+            self.enter_hold();
+            return;
+        };
+        self.phase_ticks += 1;
+        let n = self.s.n_joints;
+        let step = self.s.reset.max_speed * self.s.period_ns as f64 * 1e-9;
+        let mut settled = true;
+        for j in 0..n {
+            let (Some(r), Some(g), Some(q), Some(qd)) = (
+                self.reset_ref.get_mut(j),
+                req.reset_q.get(j),
+                self.state.q.get(j),
+                self.state.qd.get(j),
+            ) else {
+                continue;
+            };
+            *r += (g - *r).clamp(-step, step);
+            settled &= (q - g).abs() < self.s.reset.settle_position
+                && qd.abs() < self.s.reset.settle_velocity;
+        }
+        let (kp, kd, r) = (self.s.reset.kp, self.s.reset.kd, self.reset_ref);
+        self.pd(&kp, &kd, &r);
+        self.settle = if settled { self.settle + 1 } else { 0 };
+        if self.phase == Phase::Reset {
+            if self.settle >= self.s.reset.settle_ticks {
+                self.phase = Phase::WaitPolicy;
+                self.phase_ticks = 0;
+            } else if self.phase_ticks > self.s.reset.timeout_ticks {
+                self.reject_request(req.request_id, RequestRejected::ResetTimeout);
+                self.end_attempt(EpisodeEnd::AbortedStop);
+                return;
+            }
+        }
+        if self.phase == Phase::WaitPolicy {
+            // The episode boundary: the only place where the active policy changes.
+            let want = (req.policy_id != 0).then_some(req.policy_id);
+            let have = match want {
+                Some(id) => self.slots.active_id() == id || self.slots.swap_to(Some(id)),
+                None => {
+                    self.slots.swap_to(None);
+                    self.slots.active().is_some()
+                }
+            };
+            if have {
+                self.start_episode();
+            } else if self.phase_ticks > self.s.policy_wait_ticks {
+                self.reject_request(
+                    req.request_id,
+                    RequestRejected::PolicyUnavailable {
+                        policy_id: req.policy_id,
+                    },
+                );
+                self.end_attempt(EpisodeEnd::AbortedStop);
+            }
+        }
+    }
+
+    fn start_episode(&mut self) {
+        let Some(p) = self.slots.active() else { return };
+        self.horizon = p.steps();
+        let id = p.policy_id;
+        self.record.policy_id = id;
+        self.record.horizon = self.horizon as u32;
+        self.record.start_ns = self.command.stamp_ns;
+        self.record.end = EpisodeEnd::Complete as u32;
+        let seed = self.record.noise_seed;
+        self.rng.reseed(seed);
+        self.step_t = 0;
+        self.tick_in_step = 0;
+        self.phase = Phase::Run;
+        self.set_mode(ControllerMode::RunEpisode);
+    }
+
+    fn build_x(&mut self) {
+        let n = self.s.n_joints;
+        let l = self.s.layout;
+        let mut k = 0;
+        let mut put = |x: &mut [f64; MAX_DX], v: f64| {
+            if let Some(e) = x.get_mut(k) {
+                *e = v;
+            }
+            k += 1;
+        };
+        if l.joint_positions {
+            for q in self.state.q.iter().take(n) {
+                put(&mut self.x, *q);
+            }
+        }
+        if l.joint_velocities {
+            for qd in self.state.qd.iter().take(n) {
+                put(&mut self.x, *qd);
+            }
+        }
+        if let (Some(chain), Some(data)) = (self.s.chain.as_ref(), self.chain_data.as_mut()) {
+            if l.n_points > 0 {
+                chain.calc(data, self.state.q.get(..n).unwrap_or(&[]));
+            }
+            let mut pos = [[0.0; 3]; crate::config::MAX_EE_POINTS];
+            for (p, local) in pos.iter_mut().zip(l.points.iter()).take(l.n_points) {
+                *p = chain.point(data, *local);
+                for v in p.iter() {
+                    put(&mut self.x, *v);
+                }
+            }
+            if l.ee_velocities {
+                for p in pos.iter().take(l.n_points) {
+                    let v = chain.point_velocity(data, *p, self.state.qd.get(..n).unwrap_or(&[]));
+                    for c in v {
+                        put(&mut self.x, c);
+                    }
+                }
+            }
+        }
+    }
+
+    fn run_tick(&mut self) {
+        if self.tick_in_step == 0 {
+            if self.step_t >= self.horizon {
+                self.end_attempt(EpisodeEnd::Complete);
+                // Hold until the next attempt begins (next tick) or for good.
+                let (kp, kd, r) = (self.s.hold_kp, self.s.hold_kd, self.hold_q);
+                self.pd(&kp, &kd, &r);
+                return;
+            }
+            if self.policy_step().is_err() {
+                return;
+            }
+        }
+        self.tick_in_step += 1;
+        if self.tick_in_step >= self.s.ticks_per_step {
+            self.tick_in_step = 0;
+        }
+    }
+
+    /// One policy step: x, ε, u = π(x, ε), clamp, record. Err: a non-finite command (safe-stop).
+    fn policy_step(&mut self) -> Result<(), ()> {
+        self.build_x();
+        let dx = self.s.layout.dx;
+        let du = self.s.du();
+        let noisy = self.req.is_some_and(|r| r.noisy);
+        if noisy {
+            self.rng
+                .fill_normal(self.eps.get_mut(..du).unwrap_or(&mut []));
+        } else {
+            self.eps = [0.0; MAX_DU];
+        }
+        let t = self.step_t;
+        if let Some(p) = self.slots.active() {
+            p.control(
+                t,
+                self.x.get(..dx).unwrap_or(&[]),
+                self.eps.get(..du).unwrap_or(&[]),
+                self.u.get_mut(..du).unwrap_or(&mut []),
+            );
+        }
+        if !self.u.iter().take(du).all(|v| v.is_finite()) {
+            self.counters.non_finite_command += 1;
+            self.event(SafetyEvent::NonFiniteCommand);
+            self.abort_request(EpisodeEnd::AbortedNonFinite);
+            self.set_mode(ControllerMode::SafeStop);
+            self.command_plant_hold();
+            return Err(());
+        }
+        if self.clamp() {
+            self.counters.clamped += 1;
+            self.record.clamp_events += 1;
+            self.record.safety_events |= SafetyEvent::CommandClamped as u32;
+        }
+        let rec = &mut *self.record;
+        if let (Some(xr), Some(ur), Some(er), Some(sr)) = (
+            rec.x.get_mut(t),
+            rec.u.get_mut(t),
+            rec.eps.get_mut(t),
+            rec.stamp_ns.get_mut(t),
+        ) {
+            for (d, s) in xr.iter_mut().zip(self.x.iter()).take(dx) {
+                *d = *s;
+            }
+            for (d, s) in ur.iter_mut().zip(self.u.iter()).take(du) {
+                *d = *s;
+            }
+            for (d, s) in er.iter_mut().zip(self.eps.iter()).take(du) {
+                *d = *s;
+            }
+            *sr = self.state.stamp_ns;
+        }
+        self.step_t += 1;
+        rec.steps = self.step_t as u32;
+        Ok(())
+    }
+
+    /// Fills a status message from the executor and the loop's timing.
+    ///
+    /// # Real-time
+    /// Does not allocate, block, or panic.
+    pub fn fill_status(&mut self, st: &mut StatusMsg, now_ns: u64, timing: &TickTiming) {
+        self.status_seq += 1;
+        st.seq = self.status_seq;
+        st.stamp_ns = now_ns;
+        st.ticks = self.counters.ticks;
+        st.deadline_misses = timing.deadline_misses;
+        st.max_consecutive_misses = timing.max_consecutive.min(u64::from(u32::MAX)) as u32;
+        st.active_policy_id = self.slots.active_id();
+        st.request_id = self.progress.0;
+        st.episodes_total = self.counters.episodes;
+        st.safety_events = self.counters.safety_events();
+        st.last_safety_event = self.last_safety_event;
+        st.mode = self.mode as u32;
+        st.episodes_done = self.progress.1;
+        st.episodes_requested = self.progress.2;
+        st.policies_accepted = self.slots.accepted().min(u64::from(u32::MAX)) as u32;
+        st.policies_rejected = self.slots.rejected().min(u64::from(u32::MAX)) as u32;
+        let (id, (code, a, b)) = match self.last_reject {
+            Some(LastReject::Policy { policy_id, reason }) => (policy_id, reason.to_wire()),
+            Some(LastReject::Request { request_id, reason }) => (request_id, reason.to_wire()),
+            None => (0, (0, 0, 0)),
+        };
+        st.last_reject_policy_id = id;
+        st.last_reject_code = code;
+        st.last_reject_a = a;
+        st.last_reject_b = b;
+    }
+}

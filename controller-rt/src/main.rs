@@ -1,0 +1,177 @@
+//! `controller-rt --config FILE.toml [--prefix NAME] [--duration SECONDS] [--summary FILE.json]`
+//!
+//! Runs the executor against the iceoryx2 links under `--prefix` until SIGINT/SIGTERM or the
+//! duration ends, then commands the plant's hold and writes the summary. Exit codes: 0 done,
+//! 2 bad configuration or arguments, 1 link failure.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+
+use anyhow::Context;
+use clap::Parser;
+use controller_rt::io::spawn_policy_intake;
+use controller_rt::summary::{Allocations, RunReport, summary_json};
+use controller_rt::{Executor, Io, LinkIo, MonotonicClock, Runner, Settings, policy_exchange};
+use shared_types::link::{install_shutdown_handler, shutdown_requested};
+use shared_types::{Command, CommandMode};
+
+/// Counts allocations: on every thread once `ALL_ON` is set, and on the tick thread separately.
+struct CountingAlloc;
+static ALL_ON: AtomicBool = AtomicBool::new(false);
+static ALL: AtomicU64 = AtomicU64::new(0);
+thread_local! {
+    static TICK_ON: Cell<bool> = const { Cell::new(false) };
+    static TICK: Cell<u64> = const { Cell::new(0) };
+}
+#[inline]
+fn bump() {
+    if ALL_ON.load(Ordering::Relaxed) {
+        ALL.fetch_add(1, Ordering::Relaxed);
+    }
+    let _ = TICK_ON.try_with(|on| {
+        if on.get() {
+            let _ = TICK.try_with(|c| c.set(c.get() + 1));
+        }
+    });
+}
+// SAFETY: forwards to the system allocator; the counters do not allocate.
+unsafe impl GlobalAlloc for CountingAlloc {
+    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        bump();
+        unsafe { System.alloc(l) }
+    }
+    unsafe fn alloc_zeroed(&self, l: Layout) -> *mut u8 {
+        bump();
+        unsafe { System.alloc_zeroed(l) }
+    }
+    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
+        bump();
+        unsafe { System.realloc(p, l, n) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        unsafe { System.dealloc(p, l) }
+    }
+}
+#[global_allocator]
+static GLOBAL: CountingAlloc = CountingAlloc;
+
+/// The fixed-rate controller of the arm.
+#[derive(Debug, Parser)]
+#[command(version, about)]
+struct Cli {
+    /// The configuration (TOML; see config/jaco2.toml for every field and its unit).
+    #[arg(long)]
+    config: PathBuf,
+    /// Namespace of every iceoryx2 service (`<prefix>/state`, ...).
+    #[arg(long, default_value = "armlearn")]
+    prefix: String,
+    /// Stop after this many seconds (default: run until SIGINT/SIGTERM).
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Write the timing and counter summary here on exit (JSON).
+    #[arg(long)]
+    summary: Option<PathBuf>,
+}
+
+fn main() {
+    let cli = Cli::parse();
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let settings = match Settings::load(&cli.config) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("controller-rt: bad configuration: {e}");
+            std::process::exit(2);
+        }
+    };
+    if let Some(d) = cli.duration
+        && !(d.is_finite() && d > 0.0)
+    {
+        eprintln!("controller-rt: --duration must be a positive number of seconds, got {d}");
+        std::process::exit(2);
+    }
+    if let Err(e) = run(&cli, settings) {
+        eprintln!("controller-rt: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run(cli: &Cli, settings: Settings) -> anyhow::Result<()> {
+    install_shutdown_handler();
+    let (slots, intake) = policy_exchange(settings.policy_limits());
+    let intake = spawn_policy_intake(&cli.prefix, intake, |id, r| match r {
+        Ok(_) => tracing::info!(policy_id = id, "policy accepted"),
+        Err(e) => tracing::warn!(policy_id = id, "policy rejected: {e}"),
+    })
+    .context("starting the policy intake")?;
+    let io = LinkIo::open(&cli.prefix).context("opening the links")?;
+    tracing::info!(
+        prefix = %cli.prefix,
+        rate_hz = settings.rate_hz,
+        ticks_per_step = settings.ticks_per_step,
+        dx = settings.layout.dx,
+        du = settings.du(),
+        "controller-rt started"
+    );
+    for w in controller_rt::realtime::apply(&settings.realtime) {
+        tracing::warn!("{w}");
+    }
+    let clock = MonotonicClock::new(settings.spin_ns);
+    let rate = settings.rate_hz;
+    let n_joints = settings.n_joints;
+    let exec = Executor::new(settings, slots);
+    let mut runner = Runner::new(clock, io, exec);
+    let ticks = cli.duration.map(|d| (d * rate).round() as u64);
+
+    let t0 = std::time::Instant::now();
+    ALL_ON.store(true, Ordering::SeqCst);
+    TICK_ON.with(|c| c.set(true));
+    runner.run(ticks, shutdown_requested);
+    TICK_ON.with(|c| c.set(false));
+    ALL_ON.store(false, Ordering::SeqCst);
+    let alloc = Allocations {
+        tick_thread: TICK.with(|c| c.get()),
+        all_threads: ALL.load(Ordering::SeqCst),
+    };
+    let elapsed = t0.elapsed().as_secs_f64();
+
+    // Leave the plant in its own hold.
+    let mut hold = Command::ZERO;
+    hold.mode = CommandMode::Hold as u32;
+    hold.n_joints = n_joints as u32;
+    hold.seq = runner.exec.command().seq.wrapping_add(1);
+    let _ = runner.io.send_command(&hold);
+
+    let c = *runner.exec.counters();
+    let summary = summary_json(&RunReport {
+        rate_hz: rate,
+        duration_s: elapsed,
+        timing: &runner.timing,
+        counters: &c,
+        policies_accepted: runner.exec.slots().accepted(),
+        policies_rejected: runner.exec.slots().rejected(),
+        link: &runner.link_errors,
+        alloc,
+    });
+    tracing::info!(
+        ticks = runner.timing.ticks,
+        deadline_misses = runner.timing.deadline_misses,
+        episodes = c.episodes,
+        allocations = alloc.tick_thread,
+        "controller-rt stopped"
+    );
+    intake.stop();
+    if let Some(path) = &cli.summary {
+        let text = serde_json::to_string_pretty(&summary)?;
+        std::fs::write(path, text + "\n")
+            .with_context(|| format!("writing the summary {}", path.display()))?;
+    }
+    Ok(())
+}

@@ -1,0 +1,173 @@
+//! The fixed-rate loop: waits for each release time on the injected [`Clock`], runs one tick of the
+//! [`Executor`] against an [`Io`], publishes, and keeps the timing record.
+//!
+//! Release times are `t0 + k·period`. A tick misses its deadline when it finishes after the next
+//! release time; when the loop is more than a period late, the release times already past are
+//! skipped (not run in a burst) and each counts as a missed deadline.
+#![deny(
+    clippy::unwrap_used,
+    clippy::expect_used,
+    clippy::indexing_slicing,
+    clippy::panic
+)]
+
+use shared_types::{ControlRequest, PlantState, StatusMsg, Zeroed};
+
+use crate::clock::Clock;
+use crate::executor::Executor;
+use crate::io::{Io, IoError};
+use crate::timing::TickTiming;
+
+/// Link-error counts by direction.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct LinkErrors {
+    /// Receive failures.
+    pub receive: u64,
+    /// Send failures.
+    pub send: u64,
+    /// The last one.
+    pub last: Option<IoError>,
+}
+
+/// The loop: clock, link, executor and timing.
+pub struct Runner<C: Clock, L: Io> {
+    /// The clock.
+    pub clock: C,
+    /// The link.
+    pub io: L,
+    /// The executor.
+    pub exec: Executor,
+    /// The timing record.
+    pub timing: TickTiming,
+    /// Link failures seen.
+    pub link_errors: LinkErrors,
+    next_release: u64,
+    started: bool,
+    state_buf: Box<PlantState>,
+    req_buf: Box<ControlRequest>,
+    status: Box<StatusMsg>,
+    since_status: u64,
+}
+
+impl<C: Clock, L: Io> core::fmt::Debug for Runner<C, L> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Runner")
+            .field("exec", &self.exec)
+            .field("ticks", &self.timing.ticks)
+            .finish()
+    }
+}
+
+impl<C: Clock, L: Io> Runner<C, L> {
+    /// A loop whose first release is one period from now.
+    pub fn new(clock: C, io: L, exec: Executor) -> Self {
+        Self {
+            clock,
+            io,
+            exec,
+            timing: TickTiming::default(),
+            link_errors: LinkErrors::default(),
+            next_release: 0,
+            started: false,
+            state_buf: PlantState::new_boxed(),
+            req_buf: ControlRequest::new_boxed(),
+            status: StatusMsg::new_boxed(),
+            since_status: 0,
+        }
+    }
+
+    /// The next release time [ns].
+    pub fn next_release(&self) -> u64 {
+        self.next_release
+    }
+
+    fn note(&mut self, r: Result<(), IoError>, send: bool) {
+        if let Err(e) = r {
+            if send {
+                self.link_errors.send += 1;
+            } else {
+                self.link_errors.receive += 1;
+            }
+            self.link_errors.last = Some(e);
+        }
+    }
+
+    /// Waits for the next release time and runs one tick.
+    ///
+    /// # Real-time
+    /// Does not allocate or panic; blocks only in the clock's wait.
+    pub fn tick(&mut self) {
+        let period = self.exec.settings().period_ns;
+        if !self.started {
+            self.started = true;
+            self.next_release = self.clock.now_ns() + period;
+        }
+        let release = self.next_release;
+        self.clock.sleep_until(release);
+        let start = self.clock.now_ns();
+        let lateness = start.saturating_sub(release);
+
+        loop {
+            match self.io.next_request(&mut self.req_buf) {
+                Ok(true) => self.exec.handle_request(&self.req_buf),
+                Ok(false) => break,
+                Err(e) => {
+                    self.note(Err(e), false);
+                    break;
+                }
+            }
+        }
+        let fresh = match self.io.latest_state(&mut self.state_buf) {
+            Ok(f) => f,
+            Err(e) => {
+                self.note(Err(e), false);
+                false
+            }
+        };
+        self.exec.step(start, fresh.then_some(&*self.state_buf));
+        let r = self.io.send_command(self.exec.command());
+        self.note(r, true);
+        if let Some(rec) = self.exec.pending_record() {
+            let r = self.io.send_episode(rec);
+            self.note(r, true);
+            self.exec.record_published();
+        }
+        self.since_status += 1;
+        let heartbeat = self.since_status >= self.exec.settings().status_every_ticks;
+        if heartbeat || self.exec.take_mode_change() {
+            self.since_status = 0;
+            self.exec.fill_status(&mut self.status, start, &self.timing);
+            let r = self.io.send_status(&self.status);
+            self.note(r, true);
+            if heartbeat {
+                self.io.maintain();
+            }
+        }
+
+        let end = self.clock.now_ns();
+        let compute = end.saturating_sub(start);
+        // Deadline: the next release time.
+        let mut missed = u64::from(end > release + period);
+        let mut next = release + period;
+        let mut skipped = 0;
+        if end > next {
+            // Skip release times already past; each is a missed deadline.
+            skipped = (end - next) / period;
+            // `next` is now the latest release time already past: it runs late, not skipped.
+            next += skipped * period;
+            missed += skipped;
+        }
+        self.next_release = next;
+        self.exec.note_deadline_misses(missed);
+        self.timing.record(lateness, compute, missed, skipped);
+    }
+
+    /// Runs `n` ticks, or until `stop()` returns true (checked every tick).
+    pub fn run(&mut self, n: Option<u64>, stop: impl Fn() -> bool) {
+        let mut k = 0u64;
+        while n.is_none_or(|n| k < n) && !stop() {
+            self.tick();
+            k += 1;
+        }
+    }
+}

@@ -1,0 +1,337 @@
+//! The policy slots: a lock-free hand-over of validated policies from the intake thread to the
+//! tick.
+//!
+//! Three preallocated slots (3 × 2.9 MB), each `Free`, `Filling` (the intake copies and validates
+//! a policy into it), `Ready` (validated, waiting for an episode boundary) or `Active` (the tick
+//! runs it). The intake ([`PolicyIntake`], one per exchange) is the only writer of slot contents
+//! and only touches `Free`/`Filling` slots; the tick ([`PolicySlots`]) only reads `Active` and
+//! `Ready` slots and swaps by changing states with compare-and-swap, so no policy is ever copied
+//! in the tick and no lock is shared with the non-real-time thread. With one `Active` and at
+//! most one `Ready` slot at any time a `Free` slot always exists for the next policy.
+
+use core::cell::UnsafeCell;
+use core::sync::atomic::{AtomicU32, AtomicU64, Ordering};
+use std::sync::Arc;
+
+use shared_types::{PolicyLimits, PolicyMsg, PolicyRejected, Zeroed};
+
+const FREE: u32 = 0;
+const FILLING: u32 = 1;
+const READY: u32 = 2;
+const ACTIVE: u32 = 3;
+const N_SLOTS: usize = 3;
+
+/// The last rejection, as the status message carries it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Rejection {
+    /// The rejected policy's id.
+    pub policy_id: u64,
+    /// Why.
+    pub reason: PolicyRejected,
+}
+
+struct Exchange {
+    slots: [UnsafeCell<Box<PolicyMsg>>; N_SLOTS],
+    state: [AtomicU32; N_SLOTS],
+    ids: [AtomicU64; N_SLOTS],
+    limits: PolicyLimits,
+    accepted: AtomicU64,
+    rejected: AtomicU64,
+    // The last rejection: written by the intake, then `rejected` is bumped (Release); the tick
+    // reads `rejected`, the fields, and `rejected` again (a seqlock with the counter as version).
+    rej_id: AtomicU64,
+    rej_code: AtomicU64,
+    rej_a: AtomicU64,
+    rej_b: AtomicU64,
+    writing: AtomicU64,
+}
+
+// SAFETY: a slot's contents are written only by the single PolicyIntake while the slot is
+// FILLING (which it acquired by CAS from FREE), and read by the single PolicySlots only while it
+// is READY or ACTIVE; the state changes use Release/Acquire, so the accesses never overlap.
+unsafe impl Sync for Exchange {}
+unsafe impl Send for Exchange {}
+
+/// The tick's side of the exchange.
+pub struct PolicySlots {
+    ex: Arc<Exchange>,
+    active: Option<usize>,
+    seen_rejected: u64,
+}
+
+/// The intake's side of the exchange (one per exchange; `Send`, so it can move to its thread).
+pub struct PolicyIntake {
+    ex: Arc<Exchange>,
+    last_id: Option<u64>,
+}
+
+impl core::fmt::Debug for PolicySlots {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("PolicySlots")
+            .field("active", &self.active)
+            .finish()
+    }
+}
+impl core::fmt::Debug for PolicyIntake {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("PolicyIntake")
+            .field("last_id", &self.last_id)
+            .finish()
+    }
+}
+
+/// Makes an exchange for policies that must satisfy `limits` (allocates the three slots).
+pub fn policy_exchange(limits: PolicyLimits) -> (PolicySlots, PolicyIntake) {
+    let ex = Arc::new(Exchange {
+        slots: core::array::from_fn(|_| UnsafeCell::new(PolicyMsg::new_boxed())),
+        state: core::array::from_fn(|_| AtomicU32::new(FREE)),
+        ids: core::array::from_fn(|_| AtomicU64::new(0)),
+        limits,
+        accepted: AtomicU64::new(0),
+        rejected: AtomicU64::new(0),
+        rej_id: AtomicU64::new(0),
+        rej_code: AtomicU64::new(0),
+        rej_a: AtomicU64::new(0),
+        rej_b: AtomicU64::new(0),
+        writing: AtomicU64::new(0),
+    });
+    (
+        PolicySlots {
+            ex: ex.clone(),
+            active: None,
+            seen_rejected: 0,
+        },
+        PolicyIntake { ex, last_id: None },
+    )
+}
+
+impl PolicyIntake {
+    /// Copies `msg` into a free slot, validates the copy (so a publisher cannot change it after
+    /// the check), and marks it ready; an older ready policy is dropped. Returns the id, or why it
+    /// was rejected (also posted for the status message).
+    pub fn offer(&mut self, msg: &PolicyMsg) -> Result<u64, PolicyRejected> {
+        let ex = &*self.ex;
+        let Some(slot) = (0..N_SLOTS).find(|&i| {
+            ex.state[i]
+                .compare_exchange(FREE, FILLING, Ordering::Acquire, Ordering::Relaxed)
+                .is_ok()
+        }) else {
+            // Cannot happen (one active, at most one ready); treat as not accepted.
+            return Err(PolicyRejected::IdNotIncreasing {
+                last: self.last_id.unwrap_or(0),
+                got: msg.policy_id,
+            });
+        };
+        // SAFETY: the slot is FILLING, owned by this (single) intake.
+        let dst: &mut PolicyMsg = unsafe { &mut *ex.slots[slot].get() };
+        // SAFETY: both are valid PolicyMsg; copy in place (2.9 MB, never on the stack).
+        unsafe { core::ptr::copy_nonoverlapping(msg as *const PolicyMsg, dst as *mut _, 1) };
+        match dst.validate(&ex.limits, self.last_id) {
+            Ok(()) => {
+                let id = dst.policy_id;
+                self.last_id = Some(id);
+                ex.ids[slot].store(id, Ordering::Relaxed);
+                ex.state[slot].store(READY, Ordering::Release);
+                for i in (0..N_SLOTS).filter(|&i| i != slot) {
+                    // An older ready policy is superseded (unless the tick just took it).
+                    let _ = ex.state[i].compare_exchange(
+                        READY,
+                        FREE,
+                        Ordering::AcqRel,
+                        Ordering::Relaxed,
+                    );
+                }
+                ex.accepted.fetch_add(1, Ordering::Release);
+                Ok(id)
+            }
+            Err(reason) => {
+                let id = dst.policy_id;
+                ex.state[slot].store(FREE, Ordering::Release);
+                let (code, a, b) = reason.to_wire();
+                ex.writing.fetch_add(1, Ordering::AcqRel);
+                ex.rej_id.store(id, Ordering::Relaxed);
+                ex.rej_code.store(u64::from(code), Ordering::Relaxed);
+                ex.rej_a.store(a, Ordering::Relaxed);
+                ex.rej_b.store(b, Ordering::Relaxed);
+                ex.rejected.fetch_add(1, Ordering::Release);
+                Err(reason)
+            }
+        }
+    }
+}
+
+impl PolicySlots {
+    /// The active policy, if any.
+    ///
+    /// # Real-time
+    /// Does not allocate, block, or panic.
+    pub fn active(&self) -> Option<&PolicyMsg> {
+        let i = self.active?;
+        let slot = self.ex.slots.get(i)?;
+        // SAFETY: the slot is ACTIVE, so the intake never writes it.
+        Some(unsafe { &**slot.get() })
+    }
+
+    /// The active policy's id (0: none).
+    pub fn active_id(&self) -> u64 {
+        self.active().map_or(0, |p| p.policy_id)
+    }
+
+    /// The newest ready policy's id, if any.
+    ///
+    /// # Real-time
+    /// Does not allocate, block, or panic.
+    pub fn ready_id(&self) -> Option<u64> {
+        self.ex
+            .state
+            .iter()
+            .zip(self.ex.ids.iter())
+            .filter(|(s, _)| s.load(Ordering::Acquire) == READY)
+            .map(|(_, id)| id.load(Ordering::Relaxed))
+            .max()
+    }
+
+    /// Makes the ready policy `id` (or, with `None`, the newest ready one) active, releasing the
+    /// previously active slot; returns whether a swap happened. Call only at an episode boundary.
+    ///
+    /// # Real-time
+    /// Does not allocate, block, or panic (a few compare-and-swaps; no copy).
+    pub fn swap_to(&mut self, id: Option<u64>) -> bool {
+        let want = match id {
+            Some(w) => w,
+            None => match self.ready_id() {
+                Some(w) => w,
+                None => return false,
+            },
+        };
+        for i in 0..N_SLOTS {
+            let (Some(st), Some(sid)) = (self.ex.state.get(i), self.ex.ids.get(i)) else {
+                continue;
+            };
+            if st.load(Ordering::Acquire) == READY
+                && sid.load(Ordering::Relaxed) == want
+                && st
+                    .compare_exchange(READY, ACTIVE, Ordering::AcqRel, Ordering::Relaxed)
+                    .is_ok()
+            {
+                if let Some(old) = self.active.and_then(|o| self.ex.state.get(o)) {
+                    old.store(FREE, Ordering::Release);
+                }
+                self.active = Some(i);
+                return true;
+            }
+        }
+        false
+    }
+
+    /// Policies accepted so far.
+    pub fn accepted(&self) -> u64 {
+        self.ex.accepted.load(Ordering::Acquire)
+    }
+
+    /// Policies rejected so far.
+    pub fn rejected(&self) -> u64 {
+        self.ex.rejected.load(Ordering::Acquire)
+    }
+
+    /// The newest rejection not seen before, if any.
+    ///
+    /// # Real-time
+    /// Does not allocate, block, or panic.
+    pub fn take_rejection(&mut self) -> Option<Rejection> {
+        let ex = &*self.ex;
+        let n = ex.rejected.load(Ordering::Acquire);
+        if n == self.seen_rejected {
+            return None;
+        }
+        let w = ex.writing.load(Ordering::Acquire);
+        if w != n {
+            return None; // a rejection is being written; read it next tick
+        }
+        let id = ex.rej_id.load(Ordering::Relaxed);
+        let code = ex.rej_code.load(Ordering::Relaxed) as u32;
+        let a = ex.rej_a.load(Ordering::Relaxed);
+        let b = ex.rej_b.load(Ordering::Relaxed);
+        core::sync::atomic::fence(Ordering::Acquire);
+        if ex.writing.load(Ordering::Relaxed) != w {
+            return None; // overwritten while reading; read it next tick
+        }
+        self.seen_rejected = n;
+        PolicyRejected::from_wire(code, a, b).map(|reason| Rejection {
+            policy_id: id,
+            reason,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shared_types::PolicyHeader;
+
+    fn limits() -> PolicyLimits {
+        PolicyLimits {
+            token: 5,
+            dx: 2,
+            du: 1,
+            horizon: Some(3),
+            dt_ns: None,
+            max_feedback: 100.0,
+            max_feedforward: 100.0,
+        }
+    }
+
+    fn policy(id: u64, token: u64) -> Box<PolicyMsg> {
+        let mut p = PolicyMsg::new_boxed();
+        p.reset(PolicyHeader {
+            token,
+            policy_id: id,
+            condition: 0,
+            horizon: 3,
+            dx: 2,
+            du: 1,
+            dt: 0.05,
+        });
+        for t in 0..3 {
+            p.set_noise_chol(t, 0, 0, 1.0);
+        }
+        p
+    }
+
+    #[test]
+    fn a_policy_becomes_active_only_when_swapped_in() {
+        let (mut slots, mut intake) = policy_exchange(limits());
+        assert_eq!(intake.offer(&policy(1, 5)), Ok(1));
+        assert_eq!(slots.active_id(), 0);
+        assert_eq!(slots.ready_id(), Some(1));
+        assert!(slots.swap_to(Some(1)));
+        assert_eq!(slots.active_id(), 1);
+        // Many more policies: never runs out of slots, newest wins.
+        for id in 2..20 {
+            intake.offer(&policy(id, 5)).unwrap();
+        }
+        assert_eq!(slots.ready_id(), Some(19));
+        assert!(!slots.swap_to(Some(7)), "superseded policies are gone");
+        assert!(slots.swap_to(None));
+        assert_eq!(slots.active_id(), 19);
+    }
+
+    #[test]
+    fn a_rejected_policy_is_reported_and_the_active_one_stays() {
+        let (mut slots, mut intake) = policy_exchange(limits());
+        intake.offer(&policy(1, 5)).unwrap();
+        slots.swap_to(None);
+        assert_eq!(intake.offer(&policy(2, 6)), Err(PolicyRejected::Untrusted));
+        assert_eq!(
+            slots.take_rejection(),
+            Some(Rejection {
+                policy_id: 2,
+                reason: PolicyRejected::Untrusted
+            })
+        );
+        assert_eq!(slots.take_rejection(), None, "reported once");
+        assert_eq!(slots.active_id(), 1);
+        assert_eq!(slots.ready_id(), None);
+        assert_eq!((slots.accepted(), slots.rejected()), (1, 1));
+    }
+}

@@ -1,0 +1,84 @@
+//! The `--summary FILE.json` report written on exit.
+
+use serde_json::{Value, json};
+
+use crate::executor::Counters;
+use crate::runner::LinkErrors;
+use crate::timing::{Histogram, Percentiles, TickTiming};
+
+fn pct(p: Percentiles) -> Value {
+    json!({"p50": p.p50, "p99": p.p99, "p999": p.p999, "max": p.max})
+}
+
+fn decades(h: &Histogram) -> Value {
+    let d = h.decades();
+    json!({"lt_10us": d[0], "lt_100us": d[1], "lt_1ms": d[2], "lt_10ms": d[3], "lt_100ms": d[4], "ge_100ms": d[5]})
+}
+
+/// Allocation counts after start-up.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Allocations {
+    /// On the tick thread (the contract: 0).
+    pub tick_thread: u64,
+    /// On every thread (the intake thread's logging included).
+    pub all_threads: u64,
+}
+
+/// What the summary reports.
+#[derive(Debug, Clone, Copy)]
+pub struct RunReport<'a> {
+    /// Tick rate [Hz].
+    pub rate_hz: f64,
+    /// Wall time of the loop [s].
+    pub duration_s: f64,
+    /// The loop's timing.
+    pub timing: &'a TickTiming,
+    /// The executor's counters.
+    pub counters: &'a Counters,
+    /// Policies accepted.
+    pub policies_accepted: u64,
+    /// Policies rejected.
+    pub policies_rejected: u64,
+    /// Link failures.
+    pub link: &'a LinkErrors,
+    /// Allocations after start-up.
+    pub alloc: Allocations,
+}
+
+/// The summary object: timing percentiles [µs], counters, and allocations.
+pub fn summary_json(r: &RunReport<'_>) -> Value {
+    let (timing, c, link, alloc) = (r.timing, r.counters, r.link, r.alloc);
+    let (rate_hz, duration_s) = (r.rate_hz, r.duration_s);
+    let (policies_accepted, policies_rejected) = (r.policies_accepted, r.policies_rejected);
+    json!({
+        "rate_hz": rate_hz,
+        "duration_s": duration_s,
+        "ticks": timing.ticks,
+        "deadline_misses": timing.deadline_misses,
+        "skipped_periods": timing.skipped,
+        "max_consecutive_misses": timing.max_consecutive,
+        "lateness_us": pct(timing.lateness.percentiles()),
+        "compute_us": pct(timing.compute.percentiles()),
+        "lateness_histogram": decades(&timing.lateness),
+        "compute_histogram": decades(&timing.compute),
+        "lateness_buckets_us": timing.lateness.nonempty(),
+        "episodes": c.episodes,
+        "policies_accepted": policies_accepted,
+        "policies_rejected": policies_rejected,
+        "requests_accepted": c.requests_accepted,
+        "requests_rejected": c.requests_rejected,
+        "safety_events": {
+            "total": c.safety_events(),
+            "position_limit": c.position_limit,
+            "velocity_limit": c.velocity_limit,
+            "stale_state": c.stale_state,
+            "non_finite_state": c.non_finite_state,
+            "non_finite_command": c.non_finite_command,
+            "plant_hold": c.plant_hold,
+            "clamped_commands": c.clamped,
+        },
+        "link_errors": {"receive": link.receive, "send": link.send},
+        "allocations_after_start": alloc.tick_thread,
+        "allocations_after_start_all_threads": alloc.all_threads,
+    })
+}

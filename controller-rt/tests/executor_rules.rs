@@ -1,0 +1,500 @@
+//! The executor on a manual clock and a fake link: punctual ticks, zero-order hold, swap only at
+//! the episode boundary, and each safety rule firing once and only when it should.
+
+mod common;
+
+use common::*;
+use controller_rt::noise::NormalRng;
+use controller_rt::{LastReject, RequestRejected};
+use shared_types::{
+    CommandMode, ControllerMode, EpisodeEnd, PolicyRejected, SafetyEvent, StateFlags,
+};
+
+const P: u64 = 10_000_000; // 100 Hz
+
+fn small() -> TestRunnerParts {
+    let (r, intake, clock) = runner(settings(SMALL));
+    TestRunnerParts {
+        r,
+        intake,
+        clock,
+        plant: FakePlant::new(2),
+    }
+}
+
+struct TestRunnerParts {
+    r: TestRunner,
+    intake: controller_rt::PolicyIntake,
+    clock: controller_rt::ManualClock,
+    plant: FakePlant,
+}
+
+impl TestRunnerParts {
+    fn drive(&mut self, n: usize) {
+        drive(&mut self.r, &mut self.plant, n);
+    }
+    /// Drives until `n` episode records were published (at most `max` ticks).
+    fn until_episodes(&mut self, n: usize, max: usize) {
+        for _ in 0..max {
+            if self.r.io.episodes.len() >= n {
+                return;
+            }
+            self.drive(1);
+        }
+        panic!(
+            "only {} episodes after {max} ticks",
+            self.r.io.episodes.len()
+        );
+    }
+}
+
+#[test]
+fn ticks_are_released_on_the_period_and_late_ticks_are_counted() {
+    let mut t = small();
+    t.drive(100);
+    let stamps: Vec<u64> = t.r.io.commands.iter().map(|c| c.stamp_ns).collect();
+    for (k, w) in stamps.windows(2).enumerate() {
+        assert_eq!(w[1] - w[0], P, "tick {k}");
+    }
+    assert_eq!(t.r.timing.deadline_misses, 0);
+    assert_eq!(t.r.timing.lateness.max_ns(), 0);
+    // One wake-up 2.5 periods late: its own deadline and one skipped release are missed.
+    t.clock.delay_next_wake(5 * P / 2);
+    t.drive(4);
+    assert_eq!(t.r.timing.deadline_misses, 2);
+    assert_eq!(t.r.timing.max_consecutive, 2);
+    assert_eq!(t.r.timing.skipped, 1);
+    let s = &t.r.io.commands;
+    let n = s.len();
+    // After the late tick the loop is back on the grid (no burst of catch-up ticks).
+    assert_eq!(s[n - 1].stamp_ns - s[n - 2].stamp_ns, P);
+    assert_eq!((s[n - 1].stamp_ns - s[0].stamp_ns) % P, 0);
+}
+
+#[test]
+fn starts_holding_with_the_plant_hold_and_then_pd_holds_the_first_pose() {
+    let mut t = small();
+    t.plant.publishing = false;
+    t.drive(3);
+    assert!(
+        t.r.io
+            .commands
+            .iter()
+            .all(|c| c.mode == CommandMode::Hold as u32)
+    );
+    assert_eq!(t.r.exec.mode(), ControllerMode::Starting);
+    t.plant.publishing = true;
+    t.plant.st.q = [0.3, -0.2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+    t.drive(200);
+    assert_eq!(t.r.exec.mode(), ControllerMode::Hold);
+    assert!((t.plant.st.q[0] - 0.3).abs() < 1e-6 && (t.plant.st.q[1] + 0.2).abs() < 1e-6);
+    assert_eq!(t.r.exec.counters().safety_events(), 0);
+    let modes: Vec<u32> = t.r.io.statuses.iter().map(|s| s.mode).collect();
+    assert!(modes.contains(&(ControllerMode::Starting as u32)));
+    assert!(modes.contains(&(ControllerMode::Hold as u32)));
+}
+
+#[test]
+fn the_policy_command_is_held_for_whole_policy_steps() {
+    let mut t = small();
+    t.drive(5);
+    t.intake
+        .offer(&policy(1, TOKEN, |s, i| {
+            (s + 1) as f64 * if i == 0 { 0.5 } else { -0.5 }
+        }))
+        .unwrap();
+    t.r.io.requests.push_back(run_request(1, 1, 1, false));
+    t.until_episodes(1, 1000);
+    let rec = &t.r.io.episodes[0];
+    assert_eq!(EpisodeEnd::from_u32(rec.end), Some(EpisodeEnd::Complete));
+    assert!(rec.is_clean());
+    assert_eq!(
+        (rec.steps, rec.horizon, rec.policy_id, rec.request_id),
+        (10, 10, 1, 1)
+    );
+    for t_ in 0..10 {
+        assert_eq!(rec.u[t_][0], (t_ + 1) as f64 * 0.5);
+        assert_eq!(rec.u[t_][1], -((t_ + 1) as f64) * 0.5);
+        assert_eq!(rec.eps[t_][..2], [0.0, 0.0]);
+    }
+    // The commands during the episode: each policy value for exactly 5 consecutive ticks.
+    let first =
+        t.r.io
+            .commands
+            .iter()
+            .position(|c| c.u[0] == 0.5 && c.u[1] == -0.5)
+            .unwrap();
+    for k in 0..50 {
+        let want = (k / 5 + 1) as f64 * 0.5;
+        assert_eq!(
+            t.r.io.commands[first + k].u[0],
+            want,
+            "tick {k} of the episode"
+        );
+    }
+    // The state stamps recorded are those of the states at each policy step (5 ticks apart).
+    for w in rec.stamp_ns[..10].windows(2) {
+        assert_eq!(w[1] - w[0], 5 * P);
+    }
+    assert_eq!(rec.x[0][..4], [0.0, 0.0, 0.0, 0.0]);
+}
+
+#[test]
+fn a_new_policy_is_swapped_in_only_at_the_episode_boundary() {
+    let mut t = small();
+    t.drive(5);
+    t.intake.offer(&policy(1, TOKEN, |_, _| 1.0)).unwrap();
+    t.r.io.requests.push_back(run_request(1, 0, 2, false));
+    // Into the first episode, then a new policy arrives.
+    for _ in 0..1000 {
+        if t.r.exec.mode() == ControllerMode::RunEpisode {
+            break;
+        }
+        t.drive(1);
+    }
+    t.drive(12);
+    t.intake.offer(&policy(2, TOKEN, |_, _| 2.0)).unwrap();
+    t.until_episodes(1, 1000);
+    assert_eq!(t.r.io.episodes[0].policy_id, 1);
+    assert!(
+        t.r.io.episodes[0].u[..10].iter().all(|u| u[0] == 1.0),
+        "no mid-episode swap"
+    );
+    t.until_episodes(2, 1000);
+    let e2 = &t.r.io.episodes[1];
+    assert_eq!((e2.policy_id, e2.end), (2, EpisodeEnd::Complete as u32));
+    assert!(e2.u[..10].iter().all(|u| u[0] == 2.0));
+    assert_eq!(e2.episode_id, t.r.io.episodes[0].episode_id + 1);
+    assert_eq!(t.r.exec.slots().active_id(), 2);
+    assert_eq!(t.r.exec.mode(), ControllerMode::Hold);
+    let last = t.r.io.statuses.last().unwrap();
+    assert_eq!((last.episodes_done, last.episodes_requested), (2, 2));
+}
+
+#[test]
+fn a_rejected_policy_is_reported_and_the_running_one_stays() {
+    let mut t = small();
+    t.drive(5);
+    t.intake.offer(&policy(1, TOKEN, |_, _| 1.0)).unwrap();
+    assert_eq!(
+        t.intake.offer(&policy(2, TOKEN + 1, |_, _| 9.0)),
+        Err(PolicyRejected::Untrusted)
+    );
+    let mut bad = policy(3, TOKEN, |_, _| 1.0);
+    bad.feedforward[4][1] = f64::NAN;
+    assert!(matches!(
+        t.intake.offer(&bad),
+        Err(PolicyRejected::NonFinite { step: 4, .. })
+    ));
+    t.r.io.requests.push_back(run_request(1, 0, 1, false));
+    t.until_episodes(1, 1000);
+    assert_eq!(t.r.io.episodes[0].policy_id, 1);
+    let st = t.r.io.statuses.last().unwrap();
+    assert_eq!(st.policies_rejected, 2);
+    assert_eq!(st.policies_accepted, 1);
+    assert!(matches!(
+        st.last_reject(),
+        Some(PolicyRejected::NonFinite { step: 4, .. })
+    ));
+    assert_eq!(st.last_reject_policy_id, 3);
+}
+
+#[test]
+fn noise_is_seeded_per_episode_and_recorded() {
+    let mut t = small();
+    t.drive(5);
+    t.intake.offer(&policy(1, TOKEN, |_, _| 0.0)).unwrap();
+    t.r.io.requests.push_back(run_request(1, 1, 2, true));
+    t.until_episodes(2, 2000);
+    for (i, rec) in t.r.io.episodes.iter().enumerate() {
+        assert_eq!(rec.noise_seed, 1000 + i as u64);
+        let mut rng = NormalRng::new(rec.noise_seed);
+        for s in 0..10 {
+            for j in 0..2 {
+                let e = rng.normal();
+                assert_eq!(rec.eps[s][j], e);
+                assert_eq!(rec.u[s][j], e, "u = L ε with L = I and k = 0");
+            }
+        }
+    }
+}
+
+#[test]
+fn clamping_is_counted_but_keeps_the_episode_clean() {
+    let mut t = small();
+    t.drive(5);
+    t.intake.offer(&policy(1, TOKEN, |_, _| 50.0)).unwrap();
+    t.r.io.requests.push_back(run_request(1, 1, 1, false));
+    t.plant.damping = 50.0; // keep the arm slow under 10 N·m (0.2 rad/s)
+    t.until_episodes(1, 1000);
+    let rec = &t.r.io.episodes[0];
+    assert_eq!(
+        rec.clamp_events,
+        10,
+        "steps {} end {} u {:?}",
+        rec.steps,
+        rec.end,
+        &rec.u[..10]
+    );
+    assert_eq!(rec.u[3][0], 10.0);
+    assert_eq!(rec.steps, 10, "{:?}", rec.end);
+    assert!(
+        rec.is_clean(),
+        "clamps alone do not make the data untrustworthy"
+    );
+    assert_eq!(t.r.exec.counters().safety_events(), 0);
+}
+
+#[test]
+fn a_position_limit_breach_aborts_once_and_holds() {
+    let mut t = small();
+    t.drive(5);
+    // From 2.5 rad, 10 N·m on a unit mass with damping 3 (at most 3.3 rad/s, below the 4.5 rad/s
+    // velocity limit) passes 2.9 rad within the 10 steps.
+    t.plant.damping = 3.0;
+    t.intake
+        .offer(&policy(1, TOKEN, |_, i| if i == 0 { 10.0 } else { 0.0 }))
+        .unwrap();
+    let mut r = run_request(1, 1, 1, false);
+    r.reset_q[0] = 2.5;
+    t.r.io.requests.push_back(r);
+    t.until_episodes(1, 1000);
+    let rec = &t.r.io.episodes[0];
+    assert_eq!(
+        EpisodeEnd::from_u32(rec.end),
+        Some(EpisodeEnd::AbortedLimit)
+    );
+    assert!(rec.safety_events & SafetyEvent::PositionLimit as u32 != 0);
+    assert!(!rec.is_clean());
+    assert!(rec.steps < 10);
+    assert_eq!(t.r.exec.mode(), ControllerMode::Hold);
+    t.drive(300);
+    let c = t.r.exec.counters();
+    assert_eq!(c.position_limit, 1, "fires once");
+    assert_eq!(c.velocity_limit, 0, "only the rule that was breached");
+    assert_eq!((c.stale_state, c.non_finite_state), (0, 0));
+    assert_eq!(t.r.io.episodes.len(), 1);
+}
+
+#[test]
+fn a_velocity_limit_breach_aborts_once() {
+    let mut t = small();
+    t.drive(5);
+    t.plant.damping = 0.0;
+    // Joint 1 has no position limit; 10 N·m reaches 4.5 rad/s in 0.45 s.
+    t.intake
+        .offer(&policy(1, TOKEN, |_, i| if i == 1 { 10.0 } else { 0.0 }))
+        .unwrap();
+    t.r.io.requests.push_back(run_request(1, 1, 1, false));
+    t.until_episodes(1, 1000);
+    let rec = &t.r.io.episodes[0];
+    assert_eq!(
+        EpisodeEnd::from_u32(rec.end),
+        Some(EpisodeEnd::AbortedLimit)
+    );
+    assert!(rec.safety_events & SafetyEvent::VelocityLimit as u32 != 0);
+    t.drive(100);
+    let c = t.r.exec.counters();
+    assert_eq!((c.velocity_limit, c.position_limit), (1, 0));
+}
+
+#[test]
+fn the_watchdog_holds_after_stale_ticks_and_not_before() {
+    let mut t = small();
+    t.drive(10);
+    t.plant.publishing = false;
+    t.drive(4); // stale_ticks = 5: four ticks without a state are tolerated
+    assert_eq!(t.r.exec.counters().stale_state, 0);
+    assert_ne!(t.r.exec.command().mode, CommandMode::Hold as u32);
+    t.plant.publishing = true;
+    t.drive(3);
+    t.plant.publishing = false;
+    t.drive(5);
+    assert_eq!(t.r.exec.counters().stale_state, 1);
+    assert_eq!(
+        t.r.exec.command().mode,
+        CommandMode::Hold as u32,
+        "the plant's own hold"
+    );
+    t.drive(50);
+    assert_eq!(
+        t.r.exec.counters().stale_state,
+        1,
+        "fires once per stale spell"
+    );
+    t.plant.publishing = true;
+    t.drive(5);
+    assert_eq!(t.r.exec.command().mode, CommandMode::Torque as u32);
+    assert_eq!(t.r.exec.mode(), ControllerMode::Hold);
+    assert_eq!(t.r.exec.counters().safety_events(), 1);
+}
+
+#[test]
+fn a_stale_state_aborts_a_running_episode() {
+    let mut t = small();
+    t.drive(5);
+    t.intake.offer(&policy(1, TOKEN, |_, _| 0.0)).unwrap();
+    t.r.io.requests.push_back(run_request(1, 1, 3, false));
+    for _ in 0..1000 {
+        if t.r.exec.mode() == ControllerMode::RunEpisode {
+            break;
+        }
+        t.drive(1);
+    }
+    t.drive(7);
+    t.plant.publishing = false;
+    t.drive(6);
+    assert_eq!(t.r.io.episodes.len(), 1);
+    let rec = &t.r.io.episodes[0];
+    assert_eq!(
+        EpisodeEnd::from_u32(rec.end),
+        Some(EpisodeEnd::AbortedStaleState)
+    );
+    assert!(rec.safety_events & SafetyEvent::StaleState as u32 != 0);
+    t.plant.publishing = true;
+    t.drive(200);
+    assert_eq!(t.r.io.episodes.len(), 1, "the request ends on an abort");
+}
+
+#[test]
+fn a_non_finite_state_safe_stops_until_told_otherwise() {
+    let mut t = small();
+    t.drive(10);
+    t.plant.st.qd[1] = f64::NAN;
+    t.drive(20);
+    assert_eq!(t.r.exec.mode(), ControllerMode::SafeStop);
+    assert_eq!(t.r.exec.counters().non_finite_state, 1);
+    assert_eq!(t.r.exec.command().mode, CommandMode::Hold as u32);
+    t.plant.st.qd[1] = 0.0;
+    t.drive(20);
+    assert_eq!(
+        t.r.exec.mode(),
+        ControllerMode::SafeStop,
+        "stays until told"
+    );
+    t.r.io.requests.push_back(stop_request(1));
+    t.drive(2);
+    assert_eq!(t.r.exec.mode(), ControllerMode::Hold);
+    assert_eq!(t.r.exec.command().mode, CommandMode::Torque as u32);
+    let c = t.r.exec.counters();
+    assert_eq!(
+        (c.non_finite_state, c.non_finite_command, c.stale_state),
+        (1, 0, 0)
+    );
+}
+
+#[test]
+fn a_non_finite_command_safe_stops() {
+    let mut t = small();
+    t.drive(5);
+    let mut p = policy(1, TOKEN, |_, _| 0.0);
+    for s in 0..10 {
+        p.set_feedback(s, 0, 1, 1000.0); // u0 = 1000 q1
+    }
+    t.intake.offer(&p).unwrap();
+    t.r.io.requests.push_back(run_request(1, 1, 1, false));
+    for _ in 0..1000 {
+        if t.r.exec.mode() == ControllerMode::RunEpisode {
+            break;
+        }
+        t.drive(1);
+    }
+    t.plant.st.q[1] = 1e306; // finite, no position limit on joint 1, but 1000 × 1e306 = inf
+    t.plant.damping = 0.0;
+    t.drive(5);
+    assert_eq!(t.r.exec.mode(), ControllerMode::SafeStop);
+    let rec = &t.r.io.episodes[0];
+    assert_eq!(
+        EpisodeEnd::from_u32(rec.end),
+        Some(EpisodeEnd::AbortedNonFinite)
+    );
+    assert!(rec.safety_events & SafetyEvent::NonFiniteCommand as u32 != 0);
+    let c = t.r.exec.counters();
+    assert_eq!((c.non_finite_command, c.non_finite_state), (1, 0));
+}
+
+#[test]
+fn the_plant_hold_flag_aborts_the_episode() {
+    let mut t = small();
+    t.drive(5);
+    t.intake.offer(&policy(1, TOKEN, |_, _| 0.0)).unwrap();
+    t.r.io.requests.push_back(run_request(1, 1, 1, false));
+    for _ in 0..1000 {
+        if t.r.exec.mode() == ControllerMode::RunEpisode {
+            break;
+        }
+        t.drive(1);
+    }
+    t.plant.st.flags = StateFlags::HOLD;
+    t.drive(2);
+    let rec = &t.r.io.episodes[0];
+    assert_eq!(
+        EpisodeEnd::from_u32(rec.end),
+        Some(EpisodeEnd::AbortedPlantHold)
+    );
+    assert_eq!(t.r.exec.counters().plant_hold, 1);
+}
+
+#[test]
+fn untrusted_and_malformed_requests_are_rejected_with_a_reason() {
+    let mut t = small();
+    t.drive(5);
+    let mut r = run_request(5, 1, 1, false);
+    r.token = 1;
+    t.r.io.requests.push_back(r);
+    t.drive(1);
+    assert_eq!(
+        t.r.exec.last_reject(),
+        Some(LastReject::Request {
+            request_id: 5,
+            reason: RequestRejected::Untrusted
+        })
+    );
+    let st = t.r.io.statuses.last().unwrap();
+    assert_eq!(
+        RequestRejected::from_wire(st.last_reject_code, st.last_reject_a, st.last_reject_b),
+        Some(RequestRejected::Untrusted)
+    );
+    let mut r = run_request(6, 1, 1, false);
+    r.reset_q[0] = 2.95; // inside the limit, but within the 0.1 rad margin
+    t.r.io.requests.push_back(r);
+    t.drive(1);
+    assert!(matches!(
+        t.r.exec.last_reject(),
+        Some(LastReject::Request {
+            reason: RequestRejected::ResetPoseOutOfLimits { joint: 0 },
+            ..
+        })
+    ));
+    assert_eq!(t.r.exec.mode(), ControllerMode::Hold);
+    // A request for a policy that never comes ends with a record and PolicyUnavailable.
+    t.r.io.requests.push_back(run_request(7, 42, 1, false));
+    t.until_episodes(1, 1000);
+    assert_eq!(t.r.io.episodes[0].steps, 0);
+    assert!(matches!(
+        t.r.exec.last_reject(),
+        Some(LastReject::Request {
+            reason: RequestRejected::PolicyUnavailable { policy_id: 42 },
+            ..
+        })
+    ));
+    assert_eq!(t.r.exec.counters().safety_events(), 0);
+}
+
+#[test]
+fn the_reset_moves_to_the_requested_pose_before_the_episode() {
+    let mut t = small();
+    t.drive(5);
+    t.intake.offer(&policy(1, TOKEN, |_, _| 0.0)).unwrap();
+    let mut r = run_request(1, 1, 1, false);
+    r.reset_q[0] = 0.8;
+    r.reset_q[1] = -0.5;
+    t.r.io.requests.push_back(r);
+    t.until_episodes(1, 3000);
+    let rec = &t.r.io.episodes[0];
+    assert_eq!(rec.end, EpisodeEnd::Complete as u32);
+    assert!((rec.x[0][0] - 0.8).abs() < 0.01 && (rec.x[0][1] + 0.5).abs() < 0.01);
+    let modes: Vec<u32> = t.r.io.statuses.iter().map(|s| s.mode).collect();
+    let pos = |m: ControllerMode| modes.iter().position(|x| *x == m as u32).unwrap();
+    assert!(pos(ControllerMode::Reset) < pos(ControllerMode::RunEpisode));
+}
