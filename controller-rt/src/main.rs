@@ -131,9 +131,21 @@ fn run(cli: &Cli, settings: Settings) -> anyhow::Result<()> {
     let ticks = cli.duration.map(|d| (d * rate).round() as u64);
 
     let t0 = std::time::Instant::now();
+    // Warm-up, not counted: until the first plant state and one heartbeat later, so the command
+    // and status connections are set up (iceoryx2's first send on a connection allocates).
+    let warmup = runner.exec.settings().status_every_ticks + 1;
+    let mut since_state = 0;
+    let mut done = 0u64;
+    while since_state < warmup && ticks.is_none_or(|n| done < n) && !shutdown_requested() {
+        runner.tick();
+        done += 1;
+        if runner.exec.mode() != shared_types::ControllerMode::Starting {
+            since_state += 1;
+        }
+    }
     ALL_ON.store(true, Ordering::SeqCst);
     TICK_ON.with(|c| c.set(true));
-    runner.run(ticks, shutdown_requested);
+    runner.run(ticks.map(|n| n.saturating_sub(done)), shutdown_requested);
     TICK_ON.with(|c| c.set(false));
     ALL_ON.store(false, Ordering::SeqCst);
     let alloc = Allocations {

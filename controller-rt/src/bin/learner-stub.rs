@@ -1,0 +1,193 @@
+//! A small learner for the cross-process tests: publishes one policy and one `RunEpisodes`
+//! request, then receives the episode records and checks each is intact (header, dimensions,
+//! increasing stamps, and every `u_t` recomputed from the recorded `x_t`, `ε_t` with the policy).
+//!
+//! `learner-stub --prefix P --token T --episodes N [--policy-id ID] [--request-id ID] [--dx 4]
+//!  [--du 2] [--horizon 10] [--dt 0.05] [--linger]`
+//! Prints `record <episode_id> ok` per record and `done N` at the end (exit 0); a bad record prints
+//! `record <id> BAD: why` and exits 4; a time-out exits 3. `--linger` keeps it running after the
+//! last record (to be killed).
+
+use std::time::{Duration, Instant};
+
+use shared_types::link::{Link, install_shutdown_handler, shutdown_requested};
+use shared_types::{
+    ControlKind, ControlRequest, EpisodeEnd, EpisodeRecord, MAX_JOINTS, PolicyHeader, PolicyMsg,
+    StatusMsg, Zeroed,
+};
+
+fn arg<T: std::str::FromStr>(args: &[String], name: &str, default: T) -> T {
+    args.iter()
+        .position(|a| a == name)
+        .and_then(|i| args.get(i + 1))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
+}
+
+/// The policy: K_t[i][j] = 0.01 (i + j) − 0.02, k_t[i] = 0.1 sin(t + i), x̂ = 0, û = 0, L = 0.3 I.
+fn make_policy(p: &mut PolicyMsg, h: PolicyHeader) {
+    p.reset(h);
+    for t in 0..h.horizon as usize {
+        for i in 0..h.du as usize {
+            for j in 0..h.dx as usize {
+                p.set_feedback(t, i, j, 0.01 * (i + j) as f64 - 0.02);
+            }
+            p.feedforward[t][i] = 0.1 * ((t + i) as f64).sin();
+            p.set_noise_chol(t, i, i, 0.3);
+        }
+    }
+}
+
+fn check(rec: &EpisodeRecord, p: &PolicyMsg, request_id: u64) -> Result<(), String> {
+    if rec.policy_id != p.policy_id || rec.request_id != request_id {
+        return Err(format!(
+            "ids: policy {} request {}",
+            rec.policy_id, rec.request_id
+        ));
+    }
+    if rec.dx != p.dx || rec.du != p.du || rec.horizon != p.horizon {
+        return Err(format!("dims {} {} {}", rec.dx, rec.du, rec.horizon));
+    }
+    if EpisodeEnd::from_u32(rec.end).is_none()
+        || rec.steps > rec.horizon
+        || (rec.end == EpisodeEnd::Complete as u32) != (rec.steps == rec.horizon)
+    {
+        return Err(format!("end {} steps {}", rec.end, rec.steps));
+    }
+    let (dx, du) = (rec.dx(), rec.du());
+    let mut u = [0.0; 8];
+    for t in 0..rec.steps() {
+        if t > 0 && rec.stamp_ns[t] <= rec.stamp_ns[t - 1] {
+            return Err(format!("stamp {t} not increasing"));
+        }
+        p.control(t, &rec.x[t][..dx], &rec.eps[t][..du], &mut u[..du]);
+        if rec.clamp_events == 0 {
+            for i in 0..du {
+                if (u[i] - rec.u[t][i]).abs() > 1e-9 {
+                    return Err(format!("u[{t}][{i}] {} vs {}", rec.u[t][i], u[i]));
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let prefix: String = arg(&args, "--prefix", String::new());
+    let token: u64 = arg(&args, "--token", 0);
+    let n: u32 = arg(&args, "--episodes", 1);
+    let policy_id: u64 = arg(&args, "--policy-id", 1);
+    let request_id: u64 = arg(&args, "--request-id", 1);
+    let linger = args.iter().any(|a| a == "--linger");
+    let h = PolicyHeader {
+        token,
+        policy_id,
+        condition: 0,
+        horizon: arg(&args, "--horizon", 10),
+        dx: arg(&args, "--dx", 4),
+        du: arg(&args, "--du", 2),
+        dt: arg(&args, "--dt", 0.05),
+    };
+    install_shutdown_handler();
+    let code = run(&prefix, h, n, request_id, linger);
+    std::process::exit(code);
+}
+
+fn run(prefix: &str, h: PolicyHeader, n: u32, request_id: u64, linger: bool) -> i32 {
+    let fail = |e: shared_types::link::LinkError| {
+        eprintln!("learner-stub: {e}");
+        1
+    };
+    let link = match Link::open(prefix, "learner") {
+        Ok(l) => l,
+        Err(e) => return fail(e),
+    };
+    let (Ok(policies), Ok(control), Ok(episodes), Ok(_status)) = (
+        link.publisher::<PolicyMsg>(),
+        link.publisher::<ControlRequest>(),
+        link.subscriber::<EpisodeRecord>(),
+        link.subscriber::<StatusMsg>(),
+    ) else {
+        eprintln!("learner-stub: cannot open the ports");
+        return 1;
+    };
+    let mut policy = PolicyMsg::new_boxed();
+    make_policy(&mut policy, h);
+    // Wait for the controller's ports (samples sent before they exist are lost).
+    let t0 = Instant::now();
+    while policies.subscribers() == 0 || control.subscribers() == 0 {
+        if t0.elapsed() > Duration::from_secs(30) {
+            eprintln!("learner-stub: no controller");
+            return 3;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    // SAFETY: both are valid PolicyMsg; copied in place.
+    let sent =
+        policies.send_with(|dst| unsafe { core::ptr::copy_nonoverlapping(&*policy, dst, 1) });
+    if let Err(e) = sent {
+        return fail(e);
+    }
+    // Request the episodes at once: the controller waits (policy.wait_for_policy) after the reset
+    // for the named policy to be validated and ready.
+    let mut req = ControlRequest {
+        token: h.token,
+        request_id,
+        policy_id: h.policy_id,
+        noise_seed: 7,
+        kind: ControlKind::RunEpisodes as u32,
+        condition: 0,
+        n_episodes: n,
+        noisy: 1,
+        n_joints: h.du,
+        reserved: 0,
+        reset_q: [0.0; MAX_JOINTS],
+    };
+    if let Err(e) = control.send(&req) {
+        return fail(e);
+    }
+    let mut got = 0u32;
+    let mut last = Instant::now();
+    while got < n || linger {
+        if shutdown_requested() {
+            return 0;
+        }
+        match episodes.receive() {
+            Ok(Some(rec)) => {
+                last = Instant::now();
+                if rec.request_id != req.request_id {
+                    continue; // another learner's
+                }
+                let rec = &*rec;
+                if let Err(why) = check(rec, &policy, req.request_id) {
+                    println!("record {} BAD: {why}", rec.episode_id);
+                    return 4;
+                }
+                if rec.end == EpisodeEnd::Complete as u32 {
+                    println!("record {} ok", rec.episode_id);
+                    got += 1;
+                    if got == n {
+                        println!("done {n}");
+                    }
+                } else {
+                    // Aborted (a VM stall can trip the stale-state watchdog): intact, but the
+                    // request ended; ask again for the rest.
+                    println!("record {} aborted (end {})", rec.episode_id, rec.end);
+                    req.request_id += 1;
+                    req.n_episodes = n.saturating_sub(got).max(1);
+                    if let Err(e) = control.send(&req) {
+                        return fail(e);
+                    }
+                }
+            }
+            Ok(None) => std::thread::sleep(Duration::from_millis(1)),
+            Err(e) => return fail(e),
+        }
+        if !linger && last.elapsed() > Duration::from_secs(60) {
+            eprintln!("learner-stub: no record for 60 s");
+            return 3;
+        }
+    }
+    0
+}

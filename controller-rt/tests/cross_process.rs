@@ -1,0 +1,199 @@
+//! The three processes' links for real: a plant, `controller-rt` and a small learner program.
+//! Every episode record arrives intact, and killing the learner neither stops nor slows the
+//! controller.
+//!
+//! The plant is a parameter: by default the `fake-plant` stand-in of this crate with a generated
+//! 2-joint configuration; set `CONTROLLER_RT_TEST_PLANT` to a command line (for example
+//! `"/path/to/sim-plant serve --plant arm2d"`; `--prefix P` is appended) and
+//! `CONTROLLER_RT_TEST_CONFIG` to a matching controller configuration to run against another plant.
+
+mod common;
+
+use std::time::{Duration, Instant};
+
+use hil_tests::ChildGuard;
+use shared_types::link::{Link, unique_prefix};
+use shared_types::{ControllerMode, StatusMsg};
+
+const SIGKILL: i32 = 9;
+const SIGTERM: i32 = 15;
+
+struct Observer {
+    status: shared_types::link::Sub<StatusMsg>,
+    last: Option<StatusMsg>,
+    _link: Link,
+}
+
+impl Observer {
+    fn poll(&mut self) -> Option<StatusMsg> {
+        let mut last = self.last;
+        let _ = self.status.drain(|s| last = Some(*s));
+        self.last = last;
+        last
+    }
+    fn wait(&mut self, what: &str, secs: u64, f: impl Fn(&StatusMsg) -> bool) -> StatusMsg {
+        let t0 = Instant::now();
+        loop {
+            if let Some(s) = self.poll()
+                && f(&s)
+            {
+                return s;
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(secs),
+                "timed out waiting for {what}; last status {:?}",
+                self.last
+            );
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+}
+
+#[test]
+fn records_arrive_intact_and_a_dead_learner_costs_the_controller_nothing() {
+    let prefix = unique_prefix("xproc");
+    let dir = std::env::temp_dir();
+    let cfg_path = match std::env::var("CONTROLLER_RT_TEST_CONFIG") {
+        Ok(p) => std::path::PathBuf::from(p),
+        Err(_) => {
+            let p = dir.join(format!("{prefix}.toml"));
+            let text = common::SMALL
+                .replace("stale_ticks = 5", "stale_ticks = 50")
+                .replace("wait_for_policy = 0.5", "wait_for_policy = 5.0");
+            std::fs::write(&p, text).unwrap();
+            p
+        }
+    };
+    let summary = dir.join(format!("{prefix}.summary.json"));
+    let plant_cmd = std::env::var("CONTROLLER_RT_TEST_PLANT")
+        .unwrap_or_else(|_| format!("{} --rate 100 --joints 2", env!("CARGO_BIN_EXE_fake-plant")));
+    let mut words: Vec<String> = plant_cmd.split_whitespace().map(String::from).collect();
+    words.push("--prefix".into());
+    words.push(prefix.clone());
+    let plant_args: Vec<&str> = words[1..].iter().map(String::as_str).collect();
+    let _plant = ChildGuard::spawn(&words[0], &plant_args).unwrap();
+    let mut ctrl = ChildGuard::spawn(
+        env!("CARGO_BIN_EXE_controller-rt"),
+        &[
+            "--config",
+            cfg_path.to_str().unwrap(),
+            "--prefix",
+            &prefix,
+            "--summary",
+            summary.to_str().unwrap(),
+        ],
+    )
+    .unwrap();
+    let link = Link::open(&prefix, "observer").unwrap();
+    let mut obs = Observer {
+        status: link.subscriber().unwrap(),
+        last: None,
+        _link: link,
+    };
+    obs.wait("the controller to hold the plant", 60, |s| {
+        s.mode == ControllerMode::Hold as u32
+    });
+
+    // Learner A: three episodes, each checked intact by the learner itself.
+    let learner = env!("CARGO_BIN_EXE_learner-stub");
+    let mut a = ChildGuard::spawn(
+        learner,
+        &[
+            "--prefix",
+            &prefix,
+            "--token",
+            "77",
+            "--episodes",
+            "3",
+            "--policy-id",
+            "1",
+            "--request-id",
+            "1",
+        ],
+    )
+    .unwrap();
+    let (status, out) = a.wait_timeout(Duration::from_secs(180)).unwrap();
+    assert!(status.success(), "learner A: {status:?}\n{out}");
+    assert_eq!(
+        out.lines().filter(|l| l.ends_with(" ok")).count(),
+        3,
+        "{out}"
+    );
+    assert!(out.contains("done 3"), "{out}");
+    assert!(!out.contains("BAD"), "{out}");
+
+    // Learner B asks for many episodes and is killed in the middle of them.
+    let before = obs.poll().unwrap().episodes_total;
+    let b = ChildGuard::spawn(
+        learner,
+        &[
+            "--prefix",
+            &prefix,
+            "--token",
+            "77",
+            "--episodes",
+            "100000",
+            "--policy-id",
+            "2",
+            "--request-id",
+            "100",
+            "--linger",
+        ],
+    )
+    .unwrap();
+    obs.wait("learner B's episodes", 120, |s| {
+        s.episodes_total >= before + 2
+    });
+    b.signal(SIGKILL);
+    drop(b);
+
+    // The controller goes on at its rate and keeps running the request.
+    let s0 = obs.wait("a status after the kill", 30, |_| true);
+    let t0 = Instant::now();
+    std::thread::sleep(Duration::from_secs(3));
+    let s1 = obs.wait("a later status", 30, |s| s.seq > s0.seq);
+    let rate = (s1.ticks - s0.ticks) as f64 / t0.elapsed().as_secs_f64();
+    assert!(
+        rate > 50.0,
+        "the controller slowed to {rate} ticks/s after the learner died"
+    );
+    let s2 = obs.wait("episodes after the learner died", 60, |s| {
+        s.episodes_total >= s1.episodes_total + 2
+    });
+    assert!(
+        matches!(
+            ControllerMode::from_u32(s2.mode),
+            Some(ControllerMode::Reset | ControllerMode::RunEpisode)
+        ),
+        "still running the request: {s2:?}"
+    );
+
+    // Stop: SIGTERM, the summary is written.
+    ctrl.signal(SIGTERM);
+    let (status, _) = ctrl.wait_timeout(Duration::from_secs(30)).unwrap();
+    assert!(status.success(), "controller exit: {status:?}");
+    let text = std::fs::read_to_string(&summary).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    eprintln!("summary: {text}");
+    for key in [
+        "ticks",
+        "deadline_misses",
+        "max_consecutive_misses",
+        "episodes",
+        "policies_rejected",
+        "allocations_after_start",
+    ] {
+        assert!(v[key].is_u64(), "summary lacks {key}: {text}");
+    }
+    for key in ["lateness_us", "compute_us"] {
+        for p in ["p50", "p99", "p999", "max"] {
+            assert!(v[key][p].is_number(), "summary lacks {key}.{p}: {text}");
+        }
+    }
+    assert!(v["episodes"].as_u64().unwrap() >= 5);
+    assert!(v["safety_events"].is_object());
+    let _ = std::fs::remove_file(&summary);
+    if std::env::var("CONTROLLER_RT_TEST_CONFIG").is_err() {
+        let _ = std::fs::remove_file(&cfg_path);
+    }
+}
