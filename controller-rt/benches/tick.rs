@@ -1,1 +1,120 @@
-fn main() {}
+//! One tick's compute: the policy step (u = K(x − x̂) + k + û + Lε), the clamp, the noise draw and
+//! the record row, for dX = 12, dU = 6 and dX = 32, dU = 8 (targets < 1 µs and < 2 µs); and a
+//! whole `Executor::step` with the Jaco 2 configuration (dX = 18 with forward kinematics).
+
+use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+use std::hint::black_box;
+
+use controller_rt::executor::{compute_step, record_row};
+use controller_rt::noise::NormalRng;
+use controller_rt::{Executor, Settings, policy_exchange};
+use shared_types::{
+    ControlKind, ControlRequest, EpisodeRecord, MAX_DU, MAX_DX, MAX_JOINTS, MAX_T, PlantState,
+    PolicyHeader, PolicyMsg, Zeroed,
+};
+
+fn policy(dx: u32, du: u32, horizon: u32, dt: f64, token: u64) -> Box<PolicyMsg> {
+    let mut p = PolicyMsg::new_boxed();
+    p.reset(PolicyHeader {
+        token,
+        policy_id: 1,
+        condition: 0,
+        horizon,
+        dx,
+        du,
+        dt,
+    });
+    for t in 0..horizon as usize {
+        for i in 0..du as usize {
+            for j in 0..dx as usize {
+                p.set_feedback(t, i, j, 0.01 * ((i * 7 + j * 3 + t) % 11) as f64 - 0.05);
+            }
+            for j in 0..=i {
+                p.set_noise_chol(t, i, j, if i == j { 0.5 } else { 0.05 });
+            }
+            p.feedforward[t][i] = 0.1;
+        }
+        for j in 0..dx as usize {
+            p.x_hat[t][j] = 0.01 * j as f64;
+        }
+    }
+    p
+}
+
+fn kernel(c: &mut Criterion) {
+    let mut g = c.benchmark_group("tick_compute");
+    for (dx, du) in [(12u32, 6u32), (32, 8)] {
+        let p = policy(dx, du, MAX_T as u32, 0.01, 1);
+        let mut rec = EpisodeRecord::new_boxed();
+        rec.dx = dx;
+        rec.du = du;
+        let mut rng = NormalRng::new(3);
+        let mut x = [0.0; MAX_DX];
+        for (j, v) in x.iter_mut().enumerate() {
+            *v = 0.1 * j as f64;
+        }
+        let mut eps = [0.0; MAX_DU];
+        let mut u = [0.0; MAX_JOINTS];
+        let max = [5.0; MAX_JOINTS];
+        let mut t = 0usize;
+        g.bench_function(
+            BenchmarkId::new("policy_clamp_noise_record", format!("dx{dx}_du{du}")),
+            |b| {
+                b.iter(|| {
+                    rng.fill_normal(&mut eps[..du as usize]);
+                    let o = compute_step(&p, t, black_box(&x), &eps, &mut u, &max);
+                    record_row(&mut rec, t, &x, &u, &eps, t as u64);
+                    t = (t + 1) % MAX_T;
+                    black_box(o)
+                })
+            },
+        );
+    }
+    g.finish();
+}
+
+fn executor_step(c: &mut Criterion) {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/jaco2.toml");
+    let s = Settings::load(&path).unwrap();
+    let (dx, du) = (s.layout.dx as u32, s.du() as u32);
+    let dt = s.policy_dt_ns() as f64 * 1e-9;
+    let (slots, mut intake) = policy_exchange(s.policy_limits());
+    let mut p = policy(dx, du, s.horizon, dt, s.token);
+    p.policy_id = 1;
+    intake.offer(&p).unwrap();
+    let period = s.period_ns;
+    let mut exec = Executor::new(s, slots);
+    let mut st = PlantState::ZERO;
+    st.n_joints = 6;
+    st.q = [3.0, 3.0, 3.0, 3.0, 3.0, 3.0, 0.0, 0.0];
+    let mut now = 1_000_000_000u64;
+    exec.step(now, Some(&st));
+    let mut reset_q = [0.0; MAX_JOINTS];
+    reset_q[..6].copy_from_slice(&st.q[..6]);
+    exec.handle_request(&ControlRequest {
+        token: exec.settings().token,
+        request_id: 1,
+        policy_id: 1,
+        noise_seed: 1,
+        kind: ControlKind::RunEpisodes as u32,
+        condition: 0,
+        n_episodes: u32::MAX,
+        noisy: 1,
+        n_joints: 6,
+        reserved: 0,
+        reset_q,
+    });
+    c.bench_function("executor_step_jaco2_dx18_du6", |b| {
+        b.iter(|| {
+            now += period;
+            st.seq += 1;
+            st.stamp_ns = now;
+            exec.step(now, Some(black_box(&st)));
+            exec.record_published();
+            black_box(exec.command().u[0])
+        })
+    });
+}
+
+criterion_group!(benches, kernel, executor_step);
+criterion_main!(benches);

@@ -917,7 +917,6 @@ impl Executor {
     /// One policy step: x, ε, u = π(x, ε), clamp, record. Err: a non-finite command (safe-stop).
     fn policy_step(&mut self) -> Result<(), ()> {
         self.build_x();
-        let dx = self.s.layout.dx;
         let du = self.s.du();
         let noisy = self.req.is_some_and(|r| r.noisy);
         if noisy {
@@ -927,15 +926,11 @@ impl Executor {
             self.eps = [0.0; MAX_DU];
         }
         let t = self.step_t;
-        if let Some(p) = self.slots.active() {
-            p.control(
-                t,
-                self.x.get(..dx).unwrap_or(&[]),
-                self.eps.get(..du).unwrap_or(&[]),
-                self.u.get_mut(..du).unwrap_or(&mut []),
-            );
-        }
-        if !self.u.iter().take(du).all(|v| v.is_finite()) {
+        let Some(p) = self.slots.active() else {
+            return Err(());
+        };
+        let out = compute_step(p, t, &self.x, &self.eps, &mut self.u, &self.s.command_max);
+        if out == StepOutcome::NonFinite {
             self.counters.non_finite_command += 1;
             self.event(SafetyEvent::NonFiniteCommand);
             self.abort_request(EpisodeEnd::AbortedNonFinite);
@@ -943,31 +938,20 @@ impl Executor {
             self.command_plant_hold();
             return Err(());
         }
-        if self.clamp() {
+        if out == StepOutcome::Clamped {
             self.counters.clamped += 1;
             self.record.clamp_events += 1;
             self.record.safety_events |= SafetyEvent::CommandClamped as u32;
         }
-        let rec = &mut *self.record;
-        if let (Some(xr), Some(ur), Some(er), Some(sr)) = (
-            rec.x.get_mut(t),
-            rec.u.get_mut(t),
-            rec.eps.get_mut(t),
-            rec.stamp_ns.get_mut(t),
-        ) {
-            for (d, s) in xr.iter_mut().zip(self.x.iter()).take(dx) {
-                *d = *s;
-            }
-            for (d, s) in ur.iter_mut().zip(self.u.iter()).take(du) {
-                *d = *s;
-            }
-            for (d, s) in er.iter_mut().zip(self.eps.iter()).take(du) {
-                *d = *s;
-            }
-            *sr = self.state.stamp_ns;
-        }
+        record_row(
+            &mut self.record,
+            t,
+            &self.x,
+            &self.u,
+            &self.eps,
+            self.state.stamp_ns,
+        );
         self.step_t += 1;
-        rec.steps = self.step_t as u32;
         Ok(())
     }
 
@@ -1001,5 +985,87 @@ impl Executor {
         st.last_reject_code = code;
         st.last_reject_a = a;
         st.last_reject_b = b;
+    }
+}
+
+/// What [`compute_step`] did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StepOutcome {
+    /// The command is within the limits.
+    Ok,
+    /// At least one entry was clamped.
+    Clamped,
+    /// The command is not finite (nothing was clamped; do not send it).
+    NonFinite,
+}
+
+/// The policy part of a tick: `u = K_t (x − x̂_t) + k_t + û_t + L_t ε` for the policy's dX, dU, then
+/// the clamp to `±max` per entry.
+///
+/// # Real-time
+/// Does not allocate, block, or panic.
+#[inline]
+pub fn compute_step(
+    p: &shared_types::PolicyMsg,
+    t: usize,
+    x: &[f64; MAX_DX],
+    eps: &[f64; MAX_DU],
+    u: &mut [f64; MAX_JOINTS],
+    max: &[f64; MAX_JOINTS],
+) -> StepOutcome {
+    let dx = (p.dx as usize).min(MAX_DX);
+    let du = (p.du as usize).min(MAX_DU).min(MAX_JOINTS);
+    let (Some(xs), Some(es), Some(us)) = (x.get(..dx), eps.get(..du), u.get_mut(..du)) else {
+        return StepOutcome::NonFinite;
+    };
+    p.control(t, xs, es, us);
+    if !us.iter().all(|v| v.is_finite()) {
+        return StepOutcome::NonFinite;
+    }
+    let mut clamped = false;
+    for (v, m) in us.iter_mut().zip(max.iter()) {
+        let c = v.clamp(-m, *m);
+        clamped |= c != *v;
+        *v = c;
+    }
+    if clamped {
+        StepOutcome::Clamped
+    } else {
+        StepOutcome::Ok
+    }
+}
+
+/// Writes row `t` of an episode record: `x_t` (dX), `u_t` and `ε_t` (dU) and the state's stamp;
+/// sets `steps = t + 1`. Out-of-range rows are ignored.
+///
+/// # Real-time
+/// Does not allocate, block, or panic.
+#[inline]
+pub fn record_row(
+    rec: &mut EpisodeRecord,
+    t: usize,
+    x: &[f64; MAX_DX],
+    u: &[f64; MAX_JOINTS],
+    eps: &[f64; MAX_DU],
+    stamp_ns: u64,
+) {
+    let (dx, du) = (rec.dx(), rec.du());
+    if let (Some(xr), Some(ur), Some(er), Some(sr)) = (
+        rec.x.get_mut(t),
+        rec.u.get_mut(t),
+        rec.eps.get_mut(t),
+        rec.stamp_ns.get_mut(t),
+    ) {
+        for (d, s) in xr.iter_mut().zip(x.iter()).take(dx) {
+            *d = *s;
+        }
+        for (d, s) in ur.iter_mut().zip(u.iter()).take(du) {
+            *d = *s;
+        }
+        for (d, s) in er.iter_mut().zip(eps.iter()).take(du) {
+            *d = *s;
+        }
+        *sr = stamp_ns;
+        rec.steps = (t + 1) as u32;
     }
 }

@@ -62,9 +62,9 @@ fn check(rec: &EpisodeRecord, p: &PolicyMsg, request_id: u64) -> Result<(), Stri
         }
         p.control(t, &rec.x[t][..dx], &rec.eps[t][..du], &mut u[..du]);
         if rec.clamp_events == 0 {
-            for i in 0..du {
-                if (u[i] - rec.u[t][i]).abs() > 1e-9 {
-                    return Err(format!("u[{t}][{i}] {} vs {}", rec.u[t][i], u[i]));
+            for (i, (a, b)) in u.iter().zip(&rec.u[t]).take(du).enumerate() {
+                if (a - b).abs() > 1e-9 {
+                    return Err(format!("u[{t}][{i}] {b} vs {a}"));
                 }
             }
         }
