@@ -3,7 +3,7 @@
 //! increasing stamps, and every `u_t` recomputed from the recorded `x_t`, `ε_t` with the policy).
 //!
 //! `learner-stub --prefix P --token T --episodes N [--policy-id ID] [--request-id ID] [--dx 4]
-//!  [--du 2] [--horizon 10] [--dt 0.05] [--linger]`
+//!  [--du 2] [--horizon 10] [--dt 0.05] [--gain-scale S] [--reset-q A,B,..] [--linger]`
 //! Prints `record <episode_id> ok` per record and `done N` at the end (exit 0); a bad record prints
 //! `record <id> BAD: why` and exits 4; a time-out exits 3. `--linger` keeps it running after the
 //! last record (to be killed).
@@ -24,16 +24,17 @@ fn arg<T: std::str::FromStr>(args: &[String], name: &str, default: T) -> T {
         .unwrap_or(default)
 }
 
-/// The policy: K_t[i][j] = 0.01 (i + j) − 0.02, k_t[i] = 0.1 sin(t + i), x̂ = 0, û = 0, L = 0.3 I.
-fn make_policy(p: &mut PolicyMsg, h: PolicyHeader) {
+/// The policy, times `--gain-scale` (default 1): K_t[i][j] = 0.01 (i + j) − 0.02,
+/// k_t[i] = 0.1 sin(t + i), x̂ = 0, û = 0, L = 0.3 I.
+fn make_policy(p: &mut PolicyMsg, h: PolicyHeader, scale: f64) {
     p.reset(h);
     for t in 0..h.horizon as usize {
         for i in 0..h.du as usize {
             for j in 0..h.dx as usize {
-                p.set_feedback(t, i, j, 0.01 * (i + j) as f64 - 0.02);
+                p.set_feedback(t, i, j, scale * (0.01 * (i + j) as f64 - 0.02));
             }
-            p.feedforward[t][i] = 0.1 * ((t + i) as f64).sin();
-            p.set_noise_chol(t, i, i, 0.3);
+            p.feedforward[t][i] = scale * 0.1 * ((t + i) as f64).sin();
+            p.set_noise_chol(t, i, i, scale * 0.3);
         }
     }
 }
@@ -80,6 +81,12 @@ fn main() {
     let policy_id: u64 = arg(&args, "--policy-id", 1);
     let request_id: u64 = arg(&args, "--request-id", 1);
     let linger = args.iter().any(|a| a == "--linger");
+    let scale: f64 = arg(&args, "--gain-scale", 1.0);
+    let reset: String = arg(&args, "--reset-q", String::new());
+    let mut reset_q = [0.0; MAX_JOINTS];
+    for (q, v) in reset_q.iter_mut().zip(reset.split(',').filter_map(|v| v.parse().ok())) {
+        *q = v;
+    }
     let h = PolicyHeader {
         token,
         policy_id,
@@ -90,11 +97,19 @@ fn main() {
         dt: arg(&args, "--dt", 0.05),
     };
     install_shutdown_handler();
-    let code = run(&prefix, h, n, request_id, linger);
+    let code = run(&prefix, h, n, request_id, linger, scale, reset_q);
     std::process::exit(code);
 }
 
-fn run(prefix: &str, h: PolicyHeader, n: u32, request_id: u64, linger: bool) -> i32 {
+fn run(
+    prefix: &str,
+    h: PolicyHeader,
+    n: u32,
+    request_id: u64,
+    linger: bool,
+    scale: f64,
+    reset_q: [f64; MAX_JOINTS],
+) -> i32 {
     let fail = |e: shared_types::link::LinkError| {
         eprintln!("learner-stub: {e}");
         1
@@ -113,7 +128,7 @@ fn run(prefix: &str, h: PolicyHeader, n: u32, request_id: u64, linger: bool) -> 
         return 1;
     };
     let mut policy = PolicyMsg::new_boxed();
-    make_policy(&mut policy, h);
+    make_policy(&mut policy, h, scale);
     // Wait for the controller's ports (samples sent before they exist are lost).
     let t0 = Instant::now();
     while policies.subscribers() == 0 || control.subscribers() == 0 {
@@ -142,7 +157,7 @@ fn run(prefix: &str, h: PolicyHeader, n: u32, request_id: u64, linger: bool) -> 
         noisy: 1,
         n_joints: h.du,
         reserved: 0,
-        reset_q: [0.0; MAX_JOINTS],
+        reset_q,
     };
     if let Err(e) = control.send(&req) {
         return fail(e);
