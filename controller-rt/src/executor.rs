@@ -382,7 +382,8 @@ impl Executor {
 
     fn event(&mut self, e: SafetyEvent) {
         self.last_safety_event = e as u32;
-        if matches!(self.phase, Phase::Run) {
+        // The record belongs to the attempt from its reset on.
+        if self.phase != Phase::Idle {
             self.record.safety_events |= e as u32;
         }
     }

@@ -128,24 +128,28 @@ fn run(cli: &Cli, settings: Settings) -> anyhow::Result<()> {
     let n_joints = settings.n_joints;
     let exec = Executor::new(settings, slots);
     let mut runner = Runner::new(clock, io, exec);
-    let ticks = cli.duration.map(|d| (d * rate).round() as u64);
+    // --duration is wall time (skipped periods do not stretch the run).
+    let end_ns = cli
+        .duration
+        .map(|d| shared_types::link::monotonic_ns().saturating_add((d * 1e9) as u64));
+    let stop = move || {
+        shutdown_requested() || end_ns.is_some_and(|e| shared_types::link::monotonic_ns() >= e)
+    };
 
     let t0 = std::time::Instant::now();
     // Warm-up, not counted: until the first plant state and one heartbeat later, so the command
     // and status connections are set up (iceoryx2's first send on a connection allocates).
     let warmup = runner.exec.settings().status_every_ticks + 1;
     let mut since_state = 0;
-    let mut done = 0u64;
-    while since_state < warmup && ticks.is_none_or(|n| done < n) && !shutdown_requested() {
+    while since_state < warmup && !stop() {
         runner.tick();
-        done += 1;
         if runner.exec.mode() != shared_types::ControllerMode::Starting {
             since_state += 1;
         }
     }
     ALL_ON.store(true, Ordering::SeqCst);
     TICK_ON.with(|c| c.set(true));
-    runner.run(ticks.map(|n| n.saturating_sub(done)), shutdown_requested);
+    runner.run(None, stop);
     TICK_ON.with(|c| c.set(false));
     ALL_ON.store(false, Ordering::SeqCst);
     let alloc = Allocations {

@@ -498,3 +498,45 @@ fn the_reset_moves_to_the_requested_pose_before_the_episode() {
     let pos = |m: ControllerMode| modes.iter().position(|x| *x == m as u32).unwrap();
     assert!(pos(ControllerMode::Reset) < pos(ControllerMode::RunEpisode));
 }
+
+#[test]
+fn the_arm2d_state_has_the_published_layout_with_the_end_effector_point() {
+    // config/arm2d.toml: x = [q1, q2, q̇1, q̇2, ee_x, ee_y, ee_z]; at the published x0 the EE
+    // (link 2's centre) is at (−3.535534, 5.100505) (shared/models/README.md, section 5).
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/arm2d.toml");
+    let s = controller_rt::Settings::load(&path).unwrap();
+    assert_eq!(s.layout.dx, 7);
+    let token = s.token;
+    let (mut r, mut intake, _clock) = runner(s);
+    let mut plant = FakePlant::new(2);
+    drive(&mut r, &mut plant, 5);
+    intake
+        .offer(&policy_dims(1, token, 7, 2, 100, 0.05, |_, _| 0.0))
+        .unwrap();
+    let mut req = run_request(1, 1, 1, false);
+    req.token = token;
+    req.reset_q[0] = 0.75 * std::f64::consts::PI;
+    req.reset_q[1] = 0.5 * std::f64::consts::PI;
+    r.io.requests.push_back(req);
+    for _ in 0..5000 {
+        if !r.io.episodes.is_empty() {
+            break;
+        }
+        drive(&mut r, &mut plant, 1);
+    }
+    let rec = &r.io.episodes[0];
+    assert_eq!(rec.end, EpisodeEnd::Complete as u32);
+    let x = &rec.x[0];
+    // Settled within 0.02 rad of x0: the EE moves at most 14 m × 0.02 rad ≈ 0.3 m.
+    assert!((x[0] - req.reset_q[0]).abs() < 0.02 && (x[1] - req.reset_q[1]).abs() < 0.02);
+    let ee = |q1: f64, q2: f64| {
+        (
+            -9.5 * q1.sin() - 4.5 * (q1 + q2).sin(),
+            15.0 + 9.5 * q1.cos() + 4.5 * (q1 + q2).cos(),
+        )
+    };
+    let (ex, ey) = ee(x[0], x[1]);
+    assert!((x[4] - ex).abs() < 1e-9 && (x[5] - ey).abs() < 1e-9 && x[6] == 0.0);
+    let (rx, ry) = ee(req.reset_q[0], req.reset_q[1]);
+    assert!((rx + 3.535534).abs() < 1e-6 && (ry - 5.100505).abs() < 1e-6);
+}

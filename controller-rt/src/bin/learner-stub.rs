@@ -84,7 +84,10 @@ fn main() {
     let scale: f64 = arg(&args, "--gain-scale", 1.0);
     let reset: String = arg(&args, "--reset-q", String::new());
     let mut reset_q = [0.0; MAX_JOINTS];
-    for (q, v) in reset_q.iter_mut().zip(reset.split(',').filter_map(|v| v.parse().ok())) {
+    for (q, v) in reset_q
+        .iter_mut()
+        .zip(reset.split(',').filter_map(|v| v.parse().ok()))
+    {
         *q = v;
     }
     let h = PolicyHeader {
