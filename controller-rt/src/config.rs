@@ -83,12 +83,14 @@ fn ten() -> f64 {
 struct TimingSection {
     rate_hz: f64,
     spin_us: u64,
+    time_scale: f64,
 }
 impl Default for TimingSection {
     fn default() -> Self {
         Self {
             rate_hz: 100.0,
             spin_us: 200,
+            time_scale: 1.0,
         }
     }
 }
@@ -239,8 +241,11 @@ pub struct Settings {
     pub first_episode_id: u64,
     /// Tick rate [Hz].
     pub rate_hz: f64,
-    /// Tick period [ns].
+    /// Tick period [ns] in plant time.
     pub period_ns: u64,
+    /// Tick period [ns] in wall time: `period_ns / time_scale` (a simulated plant run faster than
+    /// real time; 1 on hardware).
+    pub wall_period_ns: u64,
     /// Ticks per policy step (zero-order hold).
     pub ticks_per_step: u32,
     /// Spin this long before each deadline [ns].
@@ -482,6 +487,15 @@ impl Validator<'_> {
             ));
         }
         let period_ns = (1e9 / rate_hz).round() as u64;
+        let time_scale = self.positive("timing", "time_scale", raw.timing.time_scale, "")?;
+        if !(1.0..=100.0).contains(&time_scale) {
+            return Err(self.err(
+                "timing",
+                "time_scale",
+                format!("expected 1..=100 (plant seconds per wall second), got {time_scale}"),
+            ));
+        }
+        let wall_period_ns = (period_ns as f64 / time_scale).round() as u64;
         let dt = self.positive("policy", "dt", raw.policy.dt, "s")?;
         let ratio = dt * rate_hz;
         let ticks_per_step = ratio.round();
@@ -689,6 +703,7 @@ impl Validator<'_> {
             first_episode_id: raw.run.first_episode_id,
             rate_hz,
             period_ns,
+            wall_period_ns,
             ticks_per_step: ticks_per_step as u32,
             spin_ns: raw.timing.spin_us.saturating_mul(1000),
             status_every_ticks,

@@ -97,7 +97,7 @@ impl<C: Clock, L: Io> Runner<C, L> {
     /// # Real-time
     /// Does not allocate or panic; blocks only in the clock's wait.
     pub fn tick(&mut self) {
-        let period = self.exec.settings().period_ns;
+        let period = self.exec.settings().wall_period_ns;
         if !self.started {
             self.started = true;
             self.next_release = self.clock.now_ns() + period;
