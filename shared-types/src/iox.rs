@@ -7,7 +7,7 @@
 
 use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 
-use crate::{Command, ControlRequest, EpisodeRecord, PlantState, PolicyMsg, StatusMsg};
+use crate::{AdminMsg, Command, ControlRequest, EpisodeRecord, PlantState, PolicyMsg, StatusMsg};
 
 macro_rules! zero_copy {
     ($($t:ty => $name:literal),* $(,)?) => {$(
@@ -27,4 +27,5 @@ zero_copy! {
     EpisodeRecord => "armlearn::EpisodeRecord.v1",
     ControlRequest => "armlearn::ControlRequest.v1",
     StatusMsg => "armlearn::StatusMsg.v1",
+    AdminMsg => "armlearn::AdminMsg.v1",
 }

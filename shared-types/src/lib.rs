@@ -17,6 +17,7 @@
 #![cfg_attr(not(feature = "std"), no_std)]
 
 mod actuator;
+mod admin;
 mod control;
 pub mod encode;
 mod episode;
@@ -28,6 +29,7 @@ mod policy;
 mod time;
 
 pub use actuator::{Command, CommandMode, PlantState, StateFlags};
+pub use admin::{AdminMsg, AdminOp, AdminStatus};
 pub use control::{ControlKind, ControlRequest, ControllerMode, RejectWire, StatusMsg};
 pub use episode::{EpisodeEnd, EpisodeRecord, SafetyEvent};
 pub use policy::{PolicyField, PolicyHeader, PolicyLimits, PolicyMsg, PolicyRejected, WhichDim};
@@ -57,6 +59,7 @@ const _: () = {
         size_of::<ControlRequest>() == 56 + 8 * MAX_JOINTS && align_of::<ControlRequest>() == 8
     );
     assert!(size_of::<StatusMsg>() == 120 && align_of::<StatusMsg>() == 8);
+    assert!(size_of::<AdminMsg>() == 48 + 16 * MAX_JOINTS && align_of::<AdminMsg>() == 8);
 };
 
 /// Heap-allocated, zero-filled payloads (std only): the large messages must never be built on the
@@ -85,5 +88,6 @@ impl_zeroed!(
     PlantState,
     Command,
     ControlRequest,
-    StatusMsg
+    StatusMsg,
+    AdminMsg
 );

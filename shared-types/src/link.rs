@@ -1,6 +1,6 @@
 //! The iceoryx2 services of the actuator link and the learner link (feature `link`, std only).
 //!
-//! Six typed publish/subscribe services, named `<prefix>/<topic>`:
+//! Seven typed publish/subscribe services, named `<prefix>/<topic>`:
 //!
 //! | topic     | payload            | from → to                         |
 //! |-----------|--------------------|-----------------------------------|
@@ -10,6 +10,7 @@
 //! | `episode` | [`EpisodeRecord`]  | controller → learner (0.4 MB)     |
 //! | `control` | [`ControlRequest`] | learner → controller              |
 //! | `status`  | [`StatusMsg`]      | controller → learner              |
+//! | `admin`   | [`AdminMsg`]       | test ↔ simulated plant (sim only) |
 //!
 //! Every process opens the services with the same settings ([`Topic::qos`]), so whichever starts
 //! first creates them. `--prefix` namespaces everything, so parallel systems and tests never see
@@ -37,7 +38,7 @@ use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
 
-use crate::{Command, ControlRequest, EpisodeRecord, PlantState, PolicyMsg, StatusMsg};
+use crate::{AdminMsg, Command, ControlRequest, EpisodeRecord, PlantState, PolicyMsg, StatusMsg};
 
 /// A link failure: which operation on which service, and iceoryx2's reason.
 #[derive(Debug, Clone)]
@@ -70,7 +71,7 @@ fn err(op: &'static str, name: &str, reason: impl fmt::Debug) -> LinkError {
     }
 }
 
-/// The six services.
+/// The seven services.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Topic {
     /// [`PlantState`], plant → controller.
@@ -85,6 +86,8 @@ pub enum Topic {
     Control,
     /// [`StatusMsg`], controller → learner.
     Status,
+    /// [`AdminMsg`], test ↔ simulated plant: requests one way, acks back (simulation only).
+    Admin,
 }
 
 /// The quality-of-service settings of one topic.
@@ -112,6 +115,7 @@ impl Topic {
             Topic::Episode => "episode",
             Topic::Control => "control",
             Topic::Status => "status",
+            Topic::Admin => "admin",
         }
     }
 
@@ -163,6 +167,13 @@ impl Topic {
                 max_subscribers: 4,
                 buffer: 16,
                 history: 1,
+                borrowed: 2,
+            },
+            Topic::Admin => Qos {
+                max_publishers: 4,
+                max_subscribers: 4,
+                buffer: 64,
+                history: 0,
                 borrowed: 2,
             },
         }
@@ -329,6 +340,9 @@ impl LinkPayload for ControlRequest {
 }
 impl LinkPayload for StatusMsg {
     const TOPIC: Topic = Topic::Status;
+}
+impl LinkPayload for AdminMsg {
+    const TOPIC: Topic = Topic::Admin;
 }
 
 type Factory<T> =

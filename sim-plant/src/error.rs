@@ -77,6 +77,9 @@ pub enum SimError {
         /// The requested mode.
         mode: String,
     },
+    /// The iceoryx2 link failed (`serve`).
+    #[error("{0}")]
+    Link(String),
     /// Settings failed validation.
     #[error("invalid setting {field}: {message}")]
     InvalidSettings {

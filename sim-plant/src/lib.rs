@@ -37,6 +37,7 @@ pub mod pointmass;
 pub mod rng;
 pub mod runner;
 pub mod sensor;
+pub mod serve;
 
 pub use any::{AnyData, AnyPlant};
 pub use error::SimError;
@@ -44,3 +45,4 @@ pub use integrator::{IntegratorSettings, Method, Simulator};
 pub use jaco2::{Jaco2Settings, Jaco2Variant, jaco2};
 pub use plant::{ActuatorMode, ChainPlant, ChainPlantSettings, Limits, Plant};
 pub use runner::{CommandOutcome, PlantConfig, PlantRunner};
+pub use serve::{ServeCore, ServeReport, ServeSettings, serve};

@@ -1,7 +1,8 @@
 //! `sim-plant`: simulated arms that stand in for the hardware.
 //!
 //! `sim-plant inspect` prints the kinematics and dynamics of a plant at one state as JSON;
-//! `sim-plant serve` (the iceoryx2 actuator link) is not available yet.
+//! `sim-plant serve` runs the plant on the iceoryx2 actuator link and prints a one-line JSON
+//! summary on exit (see `sim_plant::serve`).
 
 use std::process::ExitCode;
 
@@ -24,7 +25,7 @@ struct Cli {
 enum Command {
     /// Print end-effector position, gravity torque, mass matrix and forward dynamics as JSON.
     Inspect(InspectArgs),
-    /// Serve the plant on the iceoryx2 actuator link (not available yet).
+    /// Serve the plant on the iceoryx2 actuator link; one JSON summary line on exit.
     Serve(ServeArgs),
 }
 
@@ -52,21 +53,51 @@ struct ServeArgs {
     /// Plant: arm2d, pointmass, jaco2, jaco2_7dof, or a path to a .urdf file.
     #[arg(long)]
     plant: String,
-    /// Run configuration (TOML).
+    /// Configuration (TOML): a `[plant]` table (sim_plant::PlantConfig) and a `[serve]` table
+    /// (watchdog_ms, time_scale); flags override it.
     #[arg(long)]
     config: Option<String>,
-    /// Namespace of the iceoryx2 services.
+    /// Namespace of the iceoryx2 services (default: armlearn).
     #[arg(long)]
     prefix: Option<String>,
-    /// Link rate \[Hz\].
-    #[arg(long)]
+    /// Link rate \[Hz\] (default: the plant's; 100 Hz for the Jaco 2).
+    #[arg(long, allow_hyphen_values = true)]
     rate: Option<f64>,
-    /// Run time \[s\].
-    #[arg(long)]
+    /// Wall time to run \[s\] (default: until SIGINT/SIGTERM).
+    #[arg(long, allow_hyphen_values = true)]
     duration: Option<f64>,
     /// Seed of the sensor noise.
     #[arg(long)]
     seed: Option<u64>,
+    /// Actuator mode: torque, gravity_compensated_torque, motor_speed, velocity_set.
+    #[arg(long)]
+    mode: Option<String>,
+    /// Command watchdog timeout \[ms\] of wall time (default: 250, the Jaco 2's).
+    #[arg(long, allow_hyphen_values = true)]
+    watchdog_ms: Option<f64>,
+    /// Simulated seconds per wall second (default: 1, real time).
+    #[arg(long, allow_hyphen_values = true)]
+    time_scale: Option<f64>,
+}
+
+/// The `--config` file of `serve`.
+#[derive(Debug, Default, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ServeFile {
+    #[serde(default)]
+    plant: Option<sim_plant::PlantConfig>,
+    #[serde(default)]
+    serve: ServeTable,
+}
+
+/// The `[serve]` table.
+#[derive(Debug, Default, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ServeTable {
+    /// Command watchdog timeout [ms].
+    watchdog_ms: Option<f64>,
+    /// Simulated seconds per wall second.
+    time_scale: Option<f64>,
 }
 
 /// A comma-separated list of numbers on the command line.
@@ -111,15 +142,98 @@ fn main() -> ExitCode {
                 ExitCode::FAILURE
             }
         },
-        Command::Serve(args) => {
-            let _ = args;
-            eprintln!(
-                "error: `sim-plant serve` is not available yet: it waits for the iceoryx2 link layer \
-                 (shared-types messages); use `sim-plant inspect` or the library"
-            );
-            ExitCode::from(2)
-        }
+        Command::Serve(args) => match serve(&args) {
+            Ok(Ok(summary)) => {
+                println!("{summary}");
+                ExitCode::SUCCESS
+            }
+            Ok(Err(Usage(msg))) => {
+                eprintln!("error: {msg}");
+                ExitCode::from(2)
+            }
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                ExitCode::FAILURE
+            }
+        },
     }
+}
+
+/// Maps a settings error to the flag (or file field) that caused it.
+fn settings_usage(e: &SimError, file: Option<&str>) -> Usage {
+    let flag = match e {
+        SimError::InvalidSettings { field, .. } => match *field {
+            "rate_hz" => "--rate",
+            "mode" => "--mode",
+            "watchdog_ms" => "--watchdog-ms",
+            "time_scale" => "--time-scale",
+            "duration" => "--duration",
+            "prefix" => "--prefix",
+            _ => "--plant",
+        },
+        SimError::UnsupportedMode { .. } => "--mode",
+        _ => "--plant",
+    };
+    match file {
+        Some(f) => Usage(format!("{flag} (or {f}): {e}")),
+        None => Usage(format!("{flag}: {e}")),
+    }
+}
+
+fn serve(args: &ServeArgs) -> anyhow::Result<Result<String, Usage>> {
+    let file = match &args.config {
+        Some(path) => {
+            let text = match std::fs::read_to_string(path) {
+                Ok(t) => t,
+                Err(e) => return Ok(Err(Usage(format!("--config {path}: {e}")))),
+            };
+            match toml::from_str::<ServeFile>(&text) {
+                Ok(f) => f,
+                Err(e) => return Ok(Err(Usage(format!("--config {path}: {e}")))),
+            }
+        }
+        None => ServeFile::default(),
+    };
+    let mut config = file.plant.unwrap_or_default();
+    config.plant = args.plant.clone();
+    if let Some(r) = args.rate {
+        config.rate_hz = Some(r);
+    }
+    if let Some(s) = args.seed {
+        config.seed = s;
+    }
+    if let Some(m) = &args.mode {
+        config.mode = Some(m.clone());
+    }
+    let mut settings = sim_plant::ServeSettings::default();
+    if let Some(p) = &args.prefix {
+        settings.prefix = p.clone();
+    }
+    if let Some(w) = args.watchdog_ms.or(file.serve.watchdog_ms) {
+        settings.watchdog_ms = w;
+    }
+    if let Some(t) = args.time_scale.or(file.serve.time_scale) {
+        settings.time_scale = t;
+    }
+    settings.duration_s = args.duration;
+    let cfg_name = args.config.as_deref();
+    if let Err(e) = settings.validate() {
+        return Ok(Err(settings_usage(&e, cfg_name)));
+    }
+    let runner = match sim_plant::PlantRunner::new(&config) {
+        Ok(r) => r,
+        Err(e) => return Ok(Err(settings_usage(&e, cfg_name))),
+    };
+    let plant_name = runner.simulator().plant().name().to_string();
+    let mode = runner.simulator().plant().mode().as_str();
+    let rate_hz = 1.0 / runner.period();
+    let core = match sim_plant::ServeCore::new(runner, settings.watchdog_ms) {
+        Ok(c) => c,
+        Err(e) => return Ok(Err(settings_usage(&e, cfg_name))),
+    };
+    shared_types::link::install_shutdown_handler();
+    let report = sim_plant::serve(core, &settings).context("serve")?;
+    Ok(Ok(report.to_json(&plant_name, mode, rate_hz, &settings)))
 }
 
 fn check_len(flag: &str, plant: &AnyPlant, v: &[f64]) -> Result<(), Usage> {

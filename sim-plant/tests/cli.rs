@@ -128,8 +128,94 @@ fn bad_flags_exit_with_code_2_and_name_the_flag() {
 }
 
 #[test]
-fn serve_says_it_is_not_available_yet() {
-    let (code, _, err) = run(&["serve", "--plant", "jaco2"]);
-    assert_eq!(code, 2);
-    assert!(err.contains("not available yet"), "{err}");
+fn serve_bad_flags_exit_with_code_2_and_name_the_flag() {
+    for (args, flag) in [
+        (vec!["serve", "--plant", "jaco2", "--rate", "0"], "--rate"),
+        (vec!["serve", "--plant", "jaco2", "--rate", "300"], "--rate"),
+        (
+            vec!["serve", "--plant", "jaco2", "--watchdog-ms", "-1"],
+            "--watchdog-ms",
+        ),
+        (
+            vec!["serve", "--plant", "jaco2", "--time-scale", "0"],
+            "--time-scale",
+        ),
+        (
+            vec!["serve", "--plant", "jaco2", "--duration", "nan"],
+            "--duration",
+        ),
+        (
+            vec!["serve", "--plant", "jaco2", "--mode", "motor_speed"],
+            "--mode",
+        ),
+        (
+            vec!["serve", "--plant", "jaco2", "--prefix", "a b"],
+            "--prefix",
+        ),
+        (vec!["serve", "--plant", "robot9000"], "--plant"),
+        (
+            vec!["serve", "--plant", "jaco2", "--config", "/no/such.toml"],
+            "--config",
+        ),
+        (vec!["serve"], "--plant"),
+    ] {
+        let (code, out, err) = run(&args);
+        assert_eq!(code, 2, "{args:?}: {err}");
+        assert!(out.is_empty(), "{args:?}: stdout {out}");
+        assert!(err.contains(flag), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+    }
+}
+
+#[test]
+fn serve_config_file_errors_name_the_file_line_and_field() {
+    let dir = std::env::temp_dir().join(format!("sim_plant_cli_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("bad.toml");
+    std::fs::write(&path, "[plant]\nrate_hz = 100.0\n[serve]\nwatchdog = 3\n").unwrap();
+    let p = path.to_str().unwrap();
+    let (code, _, err) = run(&["serve", "--plant", "jaco2", "--config", p]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains(p) && err.contains("line 4") && err.contains("watchdog"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn serve_runs_for_its_duration_and_prints_a_json_summary() {
+    let prefix = format!("t{}_cli_serve", std::process::id());
+    let dir = std::env::temp_dir().join(format!("sim_plant_cli_ok_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("serve.toml");
+    std::fs::write(
+        &path,
+        "[plant]\nfriction = true\n[serve]\nwatchdog_ms = 100.0\n",
+    )
+    .unwrap();
+    let (code, out, err) = run(&[
+        "serve",
+        "--plant",
+        "arm2d",
+        "--prefix",
+        &prefix,
+        "--duration",
+        "0.5",
+        "--time-scale",
+        "4",
+        "--config",
+        path.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(v["plant"], "arm2d");
+    assert_eq!(v["mode"], "motor_speed");
+    assert_eq!(v["watchdog_ms"], 100.0);
+    assert_eq!(v["time_scale"], 4.0);
+    // 20 Hz Box2D rate, 4x real time: about 40 states in 0.5 s (fewer if the VM stalls).
+    let n = v["states_published"].as_u64().unwrap();
+    assert!(n > 0 && n <= 41, "{n}");
+    assert_eq!(v["commands_received"], 0);
+    std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -1,0 +1,883 @@
+//! `sim-plant serve`: a [`PlantRunner`] on the iceoryx2 actuator link, with a command watchdog and
+//! the simulation-only admin service (reset, fault injection).
+//!
+//! Two layers, as everywhere in the project: [`ServeCore`] knows no IPC and no clock (every call
+//! takes `now_ns`), so its rules are unit-tested; [`serve`] is the thin loop that drains the
+//! `command` and `admin` subscribers, calls the core once per link period on a fixed monotonic
+//! schedule, and publishes what it returns.
+//!
+//! # Rules
+//! - **Schedule.** One state per link period, on the grid `start + k · period / time_scale` of
+//!   `CLOCK_MONOTONIC` (sleep until 200 µs before the deadline, then spin). A period that starts
+//!   more than a tenth of a period after its deadline is *late* (counted); deadlines missed
+//!   altogether are *skipped* (counted), not caught up in a burst: the simulation advances one
+//!   link period per state, so simulated time is `states × period` whatever the wall clock did.
+//! - **Commands.** Every received command is checked, in arrival order; the last one accepted is
+//!   held (zero-order hold) over the physics steps of the period. Refused: `n_joints` other than
+//!   the plant's, a mode that is not the plant's (`Torque` drives the torque modes, `Velocity` the
+//!   motor-speed and velocity-set modes), an unknown mode, a non-finite entry; the previous
+//!   command stays in force. Torque entries beyond the effort limits are clamped. Both are
+//!   counted and flag `COMMAND_REJECTED` on the next state. `Hold` (whatever its `n_joints` and
+//!   `u`) engages the safe hold. Command sequence gaps are counted (`commands_lost`).
+//! - **Watchdog.** A *fresh* command is an accepted, clamped or `Hold` command (a refused one does
+//!   not count). Its time is its `stamp_ns` when that lies between the previous period start and
+//!   its arrival (`CLOCK_MONOTONIC` is shared by the processes), else its arrival (a stamp from
+//!   elsewhere is not trusted). When no fresh command is newer than `watchdog_ms` of wall time,
+//!   the plant goes to its safe hold at the pose where the watchdog fired
+//!   ([`PlantRunner::engage_hold`]), flag `HOLD`; the time from the last fresh command to the trip
+//!   is recorded. The check runs once per period, so it fires within one period of the timeout
+//!   (plus whatever the OS stalls the plant).
+//! - **Hold and release.** The plant holds from start-up until the first fresh command, after a
+//!   watchdog trip, after a `Hold` command and after an admin reset; the first fresh non-`Hold`
+//!   command releases the hold and is applied from that period on.
+//! - **Admin** ([`shared_types::AdminMsg`]): requests are applied at the start of a period, after
+//!   the commands and the watchdog (so a reset's hold shows in that period's state), and acked with the sequence number of the first state they affect. Faults set
+//!   `FAULT_INJECTED` on every state they touch; the simulation itself is never corrupted (only
+//!   what is reported, or when it is published).
+
+use std::collections::VecDeque;
+use std::time::Duration;
+
+use shared_types::link::{Link, monotonic_ns, shutdown_requested};
+use shared_types::{
+    AdminMsg, AdminOp, AdminStatus, Command, CommandMode, MAX_JOINTS, PlantState, StateFlags,
+};
+
+use crate::error::SimError;
+use crate::plant::{ActuatorMode, Plant};
+use crate::runner::{CommandOutcome, PlantRunner};
+
+/// Settings of the link loop (the plant itself is configured by [`crate::PlantConfig`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ServeSettings {
+    /// Namespace of the iceoryx2 services (`<prefix>/state`, `<prefix>/command`, `<prefix>/admin`).
+    pub prefix: String,
+    /// Command watchdog timeout \[ms\] of wall time (the Jaco 2's torque-mode inactivity: 250 ms).
+    pub watchdog_ms: f64,
+    /// Simulated seconds per wall second: the link period in wall time is `period / time_scale`
+    /// (1: real time).
+    pub time_scale: f64,
+    /// Wall time to run \[s\] (`None`: until SIGINT/SIGTERM).
+    pub duration_s: Option<f64>,
+}
+
+impl Default for ServeSettings {
+    fn default() -> Self {
+        Self {
+            prefix: "armlearn".into(),
+            watchdog_ms: 250.0,
+            time_scale: 1.0,
+            duration_s: None,
+        }
+    }
+}
+
+impl ServeSettings {
+    /// Checks the settings.
+    pub fn validate(&self) -> Result<(), SimError> {
+        let bad =
+            |field: &'static str, message: String| SimError::InvalidSettings { field, message };
+        if !(self.watchdog_ms.is_finite() && self.watchdog_ms > 0.0 && self.watchdog_ms <= 60_000.0)
+        {
+            return Err(bad(
+                "watchdog_ms",
+                format!("{} (expected 0 < ms <= 60000)", self.watchdog_ms),
+            ));
+        }
+        if !(self.time_scale.is_finite() && self.time_scale > 0.0 && self.time_scale <= 1000.0) {
+            return Err(bad(
+                "time_scale",
+                format!("{} (expected 0 < S <= 1000)", self.time_scale),
+            ));
+        }
+        if let Some(d) = self.duration_s
+            && !(d.is_finite() && d >= 0.0)
+        {
+            return Err(bad("duration", format!("{d} (expected seconds >= 0)")));
+        }
+        shared_types::link::validate_prefix(&self.prefix).map_err(|e| bad("prefix", e.reason))
+    }
+}
+
+/// Counters of a serve run; [`ServeReport::to_json`] is the one-line summary printed on exit.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ServeReport {
+    /// Link periods run.
+    pub periods: u64,
+    /// States published.
+    pub states_published: u64,
+    /// States not published on purpose ([`AdminOp::DropStates`]).
+    pub states_dropped: u64,
+    /// States published late on purpose ([`AdminOp::DelayStates`]).
+    pub states_delayed: u64,
+    /// Repeated states published ([`AdminOp::RepeatState`]).
+    pub states_repeated: u64,
+    /// Delayed states still queued at exit (not published).
+    pub states_unsent_at_exit: u64,
+    /// Commands received.
+    pub commands_received: u64,
+    /// Commands taken into force (including clamped ones; excluding `Hold`).
+    pub commands_applied: u64,
+    /// Commands with entries clamped to the effort limits.
+    pub commands_clamped: u64,
+    /// Commands refused (sum of the three below).
+    pub commands_rejected: u64,
+    /// Refused: a NaN or infinite entry.
+    pub rejected_non_finite: u64,
+    /// Refused: `n_joints` differs from the plant's.
+    pub rejected_n_joints: u64,
+    /// Refused: the mode is unknown or not the plant's actuator mode.
+    pub rejected_mode: u64,
+    /// `Hold` commands received.
+    pub hold_commands: u64,
+    /// Command sequence numbers skipped (gaps between consecutive commands).
+    pub commands_lost: u64,
+    /// Commands whose `seq` did not increase (a restarted controller starts again from 0).
+    pub commands_seq_restarts: u64,
+    /// Watchdog trips.
+    pub watchdog_trips: u64,
+    /// Per trip (first 64): wall time from the last fresh command (see the watchdog rule) to the
+    /// trip \[ms\].
+    pub watchdog_trip_ms: Vec<f64>,
+    /// Per trip (first 64): from the last fresh command's `stamp_ns` to the trip \[ms\].
+    pub watchdog_trip_since_stamp_ms: Vec<f64>,
+    /// Holds released by a fresh command.
+    pub hold_releases: u64,
+    /// Periods started more than a tenth of a period after their deadline.
+    pub late_periods: u64,
+    /// Deadlines missed altogether (not caught up).
+    pub skipped_periods: u64,
+    /// Largest lateness of a period start \[ms\].
+    pub max_late_ms: f64,
+    /// Admin requests applied.
+    pub admin_applied: u64,
+    /// Admin requests refused.
+    pub admin_refused: u64,
+    /// Wall time of the run \[s\].
+    pub wall_s: f64,
+    /// Simulated time \[s\].
+    pub sim_s: f64,
+}
+
+impl ServeReport {
+    /// The summary as one line of JSON (plus plant name, mode, rate, time scale and watchdog).
+    pub fn to_json(
+        &self,
+        plant: &str,
+        mode: &str,
+        rate_hz: f64,
+        settings: &ServeSettings,
+    ) -> String {
+        serde_json::json!({
+            "plant": plant,
+            "mode": mode,
+            "rate_hz": rate_hz,
+            "time_scale": settings.time_scale,
+            "watchdog_ms": settings.watchdog_ms,
+            "periods": self.periods,
+            "states_published": self.states_published,
+            "states_dropped": self.states_dropped,
+            "states_delayed": self.states_delayed,
+            "states_repeated": self.states_repeated,
+            "states_unsent_at_exit": self.states_unsent_at_exit,
+            "commands_received": self.commands_received,
+            "commands_applied": self.commands_applied,
+            "commands_clamped": self.commands_clamped,
+            "commands_rejected": self.commands_rejected,
+            "rejected_non_finite": self.rejected_non_finite,
+            "rejected_n_joints": self.rejected_n_joints,
+            "rejected_mode": self.rejected_mode,
+            "hold_commands": self.hold_commands,
+            "commands_lost": self.commands_lost,
+            "commands_seq_restarts": self.commands_seq_restarts,
+            "watchdog_trips": self.watchdog_trips,
+            "watchdog_trip_ms": self.watchdog_trip_ms,
+            "watchdog_trip_since_stamp_ms": self.watchdog_trip_since_stamp_ms,
+            "hold_releases": self.hold_releases,
+            "late_periods": self.late_periods,
+            "skipped_periods": self.skipped_periods,
+            "max_late_ms": self.max_late_ms,
+            "admin_applied": self.admin_applied,
+            "admin_refused": self.admin_refused,
+            "wall_s": self.wall_s,
+            "sim_s": self.sim_s,
+        })
+        .to_string()
+    }
+}
+
+/// Delayed states waiting for their time; bounded so a long delay cannot grow without limit.
+const DELAY_QUEUE: usize = 4096;
+/// Trips whose latency is kept for the report.
+const TRIPS_KEPT: usize = 64;
+
+/// Faults in force, each with the number of states it still lasts.
+#[derive(Debug, Clone, Copy, Default)]
+struct Faults {
+    drop: u32,
+    flag_next: bool,
+    delay: u32,
+    delay_ns: u64,
+    nan: u32,
+    nan_joint: usize,
+    freeze: u32,
+    frozen_q: [f64; MAX_JOINTS],
+    frozen_qd: [f64; MAX_JOINTS],
+    repeat: u32,
+    beyond: u32,
+    beyond_joint: usize,
+    beyond_q: f64,
+    spike: u32,
+    spike_joint: usize,
+    spike_qd: f64,
+}
+
+/// The link-less rules of `serve`: command checks, watchdog, hold and release, admin faults, the
+/// state sequence. Every method takes the monotonic time `now_ns` from the caller.
+#[derive(Debug)]
+pub struct ServeCore {
+    runner: PlantRunner,
+    n: usize,
+    command_mode: CommandMode,
+    base_flags: u32,
+    watchdog_ns: u64,
+    seq: u64,
+    last_state: PlantState,
+    have_state: bool,
+    last_fresh_ns: Option<u64>,
+    last_fresh_stamp_ns: u64,
+    prev_period_ns: u64,
+    tripped: bool,
+    last_cmd_seq: Option<u64>,
+    reject_flag: bool,
+    faults: Faults,
+    delayed: VecDeque<(u64, PlantState)>,
+    report: ServeReport,
+}
+
+impl ServeCore {
+    /// Wraps `runner` (built from a [`crate::PlantConfig`]); the plant holds at its initial pose
+    /// until the first fresh command.
+    pub fn new(mut runner: PlantRunner, watchdog_ms: f64) -> Result<Self, SimError> {
+        let n = runner.simulator().plant().nq();
+        if n > MAX_JOINTS {
+            return Err(SimError::InvalidSettings {
+                field: "plant",
+                message: format!("{n} joints (the link carries at most {MAX_JOINTS})"),
+            });
+        }
+        let mode = runner.simulator().plant().mode();
+        let command_mode = match mode {
+            ActuatorMode::Torque | ActuatorMode::GravityCompensatedTorque => CommandMode::Torque,
+            ActuatorMode::MotorSpeed | ActuatorMode::VelocitySet => CommandMode::Velocity,
+        };
+        let mut base_flags = StateFlags::SIMULATED;
+        if mode == ActuatorMode::GravityCompensatedTorque {
+            base_flags |= StateFlags::GRAVITY_COMPENSATED;
+        }
+        runner.engage_hold()?;
+        Ok(Self {
+            runner,
+            n,
+            command_mode,
+            base_flags,
+            watchdog_ns: (watchdog_ms * 1e6) as u64,
+            seq: 0,
+            last_state: PlantState::ZERO,
+            have_state: false,
+            last_fresh_ns: None,
+            last_fresh_stamp_ns: 0,
+            prev_period_ns: 0,
+            tripped: false,
+            last_cmd_seq: None,
+            reject_flag: false,
+            faults: Faults::default(),
+            delayed: VecDeque::with_capacity(DELAY_QUEUE),
+            report: ServeReport {
+                watchdog_trip_ms: Vec::with_capacity(TRIPS_KEPT),
+                watchdog_trip_since_stamp_ms: Vec::with_capacity(TRIPS_KEPT),
+                ..ServeReport::default()
+            },
+        })
+    }
+
+    /// The runner (plant, simulator, hold state).
+    pub fn runner(&self) -> &PlantRunner {
+        &self.runner
+    }
+
+    /// The counters so far.
+    pub fn report(&self) -> &ServeReport {
+        &self.report
+    }
+
+    /// Mutable counters (the link loop adds its timing figures).
+    pub fn report_mut(&mut self) -> &mut ServeReport {
+        &mut self.report
+    }
+
+    /// The `seq` the next new state will carry.
+    pub fn next_seq(&self) -> u64 {
+        self.seq
+    }
+
+    /// Checks and applies one received command (arrival order).
+    pub fn on_command(&mut self, c: &Command, now_ns: u64) {
+        let r = &mut self.report;
+        r.commands_received += 1;
+        match self.last_cmd_seq {
+            Some(last) if c.seq > last => r.commands_lost += c.seq - last - 1,
+            Some(_) => r.commands_seq_restarts += 1,
+            None => {}
+        }
+        self.last_cmd_seq = Some(c.seq);
+        let mode = CommandMode::from_u32(c.mode);
+        if mode == Some(CommandMode::Hold) {
+            r.hold_commands += 1;
+            self.fresh(c, now_ns);
+            // engage_hold only fails on a non-positive-definite mass matrix, which the plant
+            // would have hit while stepping already; the plant then keeps its command.
+            let _ = self.runner.engage_hold();
+            return;
+        }
+        if mode != Some(self.command_mode) {
+            r.commands_rejected += 1;
+            r.rejected_mode += 1;
+            self.reject_flag = true;
+            return;
+        }
+        if c.n_joints as usize != self.n {
+            r.commands_rejected += 1;
+            r.rejected_n_joints += 1;
+            self.reject_flag = true;
+            return;
+        }
+        let n = self.n;
+        match self.runner.apply_command(&c.u[..n]) {
+            CommandOutcome::Rejected => {
+                r.commands_rejected += 1;
+                r.rejected_non_finite += 1;
+                self.reject_flag = true;
+            }
+            outcome => {
+                r.commands_applied += 1;
+                if outcome == CommandOutcome::Clamped {
+                    r.commands_clamped += 1;
+                    self.reject_flag = true;
+                }
+                self.fresh(c, now_ns);
+                if self.runner.holding() {
+                    self.runner.release_hold();
+                    self.report.hold_releases += 1;
+                }
+            }
+        }
+    }
+
+    fn fresh(&mut self, c: &Command, now_ns: u64) {
+        let t = if (self.prev_period_ns..=now_ns).contains(&c.stamp_ns) {
+            c.stamp_ns
+        } else {
+            now_ns
+        };
+        self.last_fresh_ns = Some(self.last_fresh_ns.map_or(t, |f| f.max(t)));
+        self.last_fresh_stamp_ns = c.stamp_ns;
+        self.tripped = false;
+    }
+
+    /// Runs the watchdog, once per period after the commands: returns whether it fired now.
+    pub fn check_watchdog(&mut self, now_ns: u64) -> bool {
+        self.prev_period_ns = now_ns;
+        let Some(rx) = self.last_fresh_ns else {
+            return false; // holding since start-up anyway
+        };
+        if self.tripped || now_ns.saturating_sub(rx) <= self.watchdog_ns {
+            return false;
+        }
+        self.tripped = true;
+        let _ = self.runner.engage_hold();
+        let r = &mut self.report;
+        r.watchdog_trips += 1;
+        if r.watchdog_trip_ms.len() < TRIPS_KEPT {
+            r.watchdog_trip_ms
+                .push(now_ns.saturating_sub(rx) as f64 * 1e-6);
+            let since = if self.last_fresh_stamp_ns <= now_ns {
+                now_ns.saturating_sub(self.last_fresh_stamp_ns) as f64 * 1e-6
+            } else {
+                f64::NAN
+            };
+            r.watchdog_trip_since_stamp_ms.push(since);
+        }
+        true
+    }
+
+    /// Applies an admin request; returns the ack to publish (`None` for messages that are acks).
+    pub fn on_admin(&mut self, m: &AdminMsg) -> Option<AdminMsg> {
+        if !m.is_request() {
+            return None;
+        }
+        let status = self.apply_admin(m);
+        if status == AdminStatus::Applied {
+            self.report.admin_applied += 1;
+        } else {
+            self.report.admin_refused += 1;
+        }
+        let mut ack = *m;
+        ack.status = status as u32;
+        ack.state_seq = self.seq;
+        Some(ack)
+    }
+
+    fn apply_admin(&mut self, m: &AdminMsg) -> AdminStatus {
+        let Some(op) = AdminOp::from_u32(m.op) else {
+            return AdminStatus::UnknownOp;
+        };
+        let n = self.n;
+        let joint = m.joint as usize;
+        let needs_joint = matches!(
+            op,
+            AdminOp::NanJoint | AdminOp::BeyondLimit | AdminOp::VelocitySpike
+        );
+        if needs_joint && joint >= n {
+            return AdminStatus::BadJoint;
+        }
+        let needs_count = !matches!(op, AdminOp::Reset | AdminOp::ClearFaults);
+        if needs_count && m.count == 0 {
+            return AdminStatus::BadValue;
+        }
+        if !m.value.is_finite() {
+            return AdminStatus::BadValue;
+        }
+        let f = &mut self.faults;
+        match op {
+            AdminOp::Reset => {
+                if m.n_joints as usize != n
+                    || m.q[..n].iter().chain(&m.qd[..n]).any(|v| !v.is_finite())
+                {
+                    return AdminStatus::BadValue;
+                }
+                let mut x = [0.0; 2 * MAX_JOINTS];
+                x[..n].copy_from_slice(&m.q[..n]);
+                x[n..2 * n].copy_from_slice(&m.qd[..n]);
+                if self.runner.reset(&x[..2 * n]).is_err() {
+                    return AdminStatus::BadValue;
+                }
+                self.faults = Faults::default();
+                let _ = self.runner.engage_hold();
+            }
+            AdminOp::DropStates => f.drop = m.count,
+            AdminOp::DelayStates => {
+                if !(m.value > 0.0 && m.value <= 10_000.0) {
+                    return AdminStatus::BadValue;
+                }
+                f.delay = m.count;
+                f.delay_ns = (m.value * 1e6) as u64;
+            }
+            AdminOp::NanJoint => {
+                f.nan = m.count;
+                f.nan_joint = joint;
+            }
+            AdminOp::FreezeSensor => {
+                let (q, qd) = (self.last_clean_q(), self.last_clean_qd());
+                let f = &mut self.faults;
+                f.freeze = m.count;
+                f.frozen_q = q;
+                f.frozen_qd = qd;
+            }
+            AdminOp::RepeatState => {
+                if !self.have_state {
+                    return AdminStatus::BadValue;
+                }
+                f.repeat = m.count;
+            }
+            AdminOp::BeyondLimit => {
+                if m.value <= 0.0 {
+                    return AdminStatus::BadValue;
+                }
+                let lim = self
+                    .runner
+                    .simulator()
+                    .plant()
+                    .limits()
+                    .position
+                    .get(joint)
+                    .copied()
+                    .flatten();
+                let Some([_, hi]) = lim else {
+                    return AdminStatus::NoLimit;
+                };
+                let f = &mut self.faults;
+                f.beyond = m.count;
+                f.beyond_joint = joint;
+                f.beyond_q = hi + m.value;
+            }
+            AdminOp::VelocitySpike => {
+                f.spike = m.count;
+                f.spike_joint = joint;
+                f.spike_qd = m.value;
+            }
+            AdminOp::ClearFaults => {
+                self.faults = Faults::default();
+            }
+        }
+        AdminStatus::Applied
+    }
+
+    fn last_clean_q(&self) -> [f64; MAX_JOINTS] {
+        let mut q = [0.0; MAX_JOINTS];
+        q[..self.n].copy_from_slice(&self.runner.measurement()[..self.n]);
+        q
+    }
+
+    fn last_clean_qd(&self) -> [f64; MAX_JOINTS] {
+        let mut qd = [0.0; MAX_JOINTS];
+        qd[..self.n].copy_from_slice(&self.runner.measurement()[self.n..2 * self.n]);
+        qd
+    }
+
+    /// Advances one link period (the simulation steps whatever the faults) and queues the state
+    /// for publishing; then [`Self::due`] hands out what is due.
+    pub fn step(&mut self, now_ns: u64) -> Result<(), SimError> {
+        self.report.periods += 1;
+        let n = self.n;
+        let y = self.runner.tick()?;
+        let mut st = PlantState::ZERO;
+        st.stamp_ns = now_ns;
+        st.n_joints = n as u32;
+        st.q[..n].copy_from_slice(&y[..n]);
+        st.qd[..n].copy_from_slice(&y[n..2 * n]);
+        st.flags = self.base_flags;
+        if self.runner.holding() {
+            st.flags |= StateFlags::HOLD;
+        }
+        if std::mem::take(&mut self.reject_flag) {
+            st.flags |= StateFlags::COMMAND_REJECTED;
+        }
+        let f = &mut self.faults;
+        if f.repeat > 0 {
+            f.repeat -= 1;
+            self.report.states_repeated += 1;
+            let mut copy = self.last_state;
+            copy.flags |= StateFlags::FAULT_INJECTED;
+            self.last_state = copy;
+            self.enqueue(copy, now_ns, 0);
+            return Ok(());
+        }
+        st.seq = self.seq;
+        self.seq += 1;
+        let mut faulted = std::mem::take(&mut f.flag_next);
+        if f.freeze > 0 {
+            f.freeze -= 1;
+            st.q = f.frozen_q;
+            st.qd = f.frozen_qd;
+            faulted = true;
+        }
+        if f.beyond > 0 {
+            f.beyond -= 1;
+            if let Some(q) = st.q.get_mut(f.beyond_joint) {
+                *q = f.beyond_q;
+            }
+            faulted = true;
+        }
+        if f.spike > 0 {
+            f.spike -= 1;
+            if let Some(qd) = st.qd.get_mut(f.spike_joint) {
+                *qd += f.spike_qd;
+            }
+            faulted = true;
+        }
+        if f.nan > 0 {
+            f.nan -= 1;
+            if let Some(q) = st.q.get_mut(f.nan_joint) {
+                *q = f64::NAN;
+            }
+            if let Some(qd) = st.qd.get_mut(f.nan_joint) {
+                *qd = f64::NAN;
+            }
+            faulted = true;
+        }
+        let mut delay = 0;
+        if f.delay > 0 {
+            f.delay -= 1;
+            delay = f.delay_ns;
+            faulted = true;
+            self.report.states_delayed += 1;
+        }
+        if f.drop > 0 {
+            f.drop -= 1;
+            f.flag_next = true;
+            self.report.states_dropped += 1;
+            return Ok(());
+        }
+        if faulted {
+            st.flags |= StateFlags::FAULT_INJECTED;
+        }
+        self.last_state = st;
+        self.have_state = true;
+        self.enqueue(st, now_ns, delay);
+        Ok(())
+    }
+
+    fn enqueue(&mut self, st: PlantState, now_ns: u64, delay_ns: u64) {
+        let due = now_ns.saturating_add(delay_ns);
+        // Order is kept: a state never overtakes a delayed one.
+        let due = self.delayed.back().map_or(due, |(d, _)| due.max(*d));
+        if self.delayed.len() >= DELAY_QUEUE {
+            // Full (an absurd delay at a high rate): publish the oldest now rather than grow.
+            if let Some((_, old)) = self.delayed.pop_front() {
+                self.delayed.push_back((due, st));
+                self.delayed.push_front((0, old));
+                return;
+            }
+        }
+        self.delayed.push_back((due, st));
+    }
+
+    /// The next state due for publishing at `now_ns`, oldest first.
+    pub fn due(&mut self, now_ns: u64) -> Option<PlantState> {
+        match self.delayed.front() {
+            Some((due, _)) if *due <= now_ns => self.delayed.pop_front().map(|(_, s)| s),
+            _ => None,
+        }
+    }
+
+    /// States queued (delayed) and not yet due.
+    pub fn queued(&self) -> usize {
+        self.delayed.len()
+    }
+}
+
+/// Runs `serve` on the link until SIGINT/SIGTERM (after
+/// [`shared_types::link::install_shutdown_handler`]) or the duration; returns the report.
+pub fn serve(mut core: ServeCore, settings: &ServeSettings) -> Result<ServeReport, SimError> {
+    settings.validate()?;
+    let link_err = |e: shared_types::link::LinkError| SimError::Link(e.to_string());
+    let link = Link::open(&settings.prefix, "plant").map_err(link_err)?;
+    let states = link.publisher::<PlantState>().map_err(link_err)?;
+    let commands = link.subscriber::<Command>().map_err(link_err)?;
+    let admin_in = link.subscriber::<AdminMsg>().map_err(link_err)?;
+    let admin_out = link.publisher::<AdminMsg>().map_err(link_err)?;
+
+    let period_ns = ((core.runner().period() / settings.time_scale) * 1e9).round() as u64;
+    let period_ns = period_ns.max(1);
+    let late_ns = period_ns / 10;
+    let start = monotonic_ns();
+    let end = settings
+        .duration_s
+        .map(|d| start.saturating_add((d * 1e9).min(1e18) as u64));
+    let mut deadline = start;
+    let mut last_cleanup = start;
+    let mut acks: Vec<AdminMsg> = Vec::with_capacity(64);
+    loop {
+        if shutdown_requested() || end.is_some_and(|e| deadline >= e) {
+            break;
+        }
+        wait_until(deadline);
+        let now = monotonic_ns();
+        let late = now.saturating_sub(deadline);
+        {
+            let r = core.report_mut();
+            if late > late_ns {
+                r.late_periods += 1;
+            }
+            r.max_late_ms = r.max_late_ms.max(late as f64 * 1e-6);
+            if late >= period_ns {
+                // Missed deadlines are skipped, not caught up in a burst (keep the grid).
+                let missed = late / period_ns;
+                r.skipped_periods += missed;
+                deadline += missed * period_ns;
+            }
+        }
+        commands
+            .drain(|c| core.on_command(c, now))
+            .map_err(link_err)?;
+        core.check_watchdog(now);
+        acks.clear();
+        admin_in
+            .drain(|m| {
+                if let Some(a) = core.on_admin(m)
+                    && acks.len() < acks.capacity()
+                {
+                    acks.push(a);
+                }
+            })
+            .map_err(link_err)?;
+        core.step(now)?;
+        let now = monotonic_ns();
+        while let Some(st) = core.due(now) {
+            states.send(&st).map_err(link_err)?;
+            core.report_mut().states_published += 1;
+        }
+        for a in &acks {
+            admin_out.send(a).map_err(link_err)?;
+        }
+        if now.saturating_sub(last_cleanup) > 1_000_000_000 {
+            last_cleanup = now;
+            link.cleanup_dead_nodes();
+        }
+        deadline += period_ns;
+    }
+    let now = monotonic_ns();
+    let queued = core.queued() as u64;
+    let sim_s = core.runner().simulator().time();
+    let r = core.report_mut();
+    r.states_unsent_at_exit = queued;
+    r.wall_s = now.saturating_sub(start) as f64 * 1e-9;
+    r.sim_s = sim_s;
+    Ok(core.report().clone())
+}
+
+/// Sleeps until 200 µs before `deadline_ns`, then spins to it.
+fn wait_until(deadline_ns: u64) {
+    const SPIN_NS: u64 = 200_000;
+    let now = monotonic_ns();
+    if deadline_ns > now + SPIN_NS {
+        std::thread::sleep(Duration::from_nanos(deadline_ns - now - SPIN_NS));
+    }
+    while monotonic_ns() < deadline_ns {
+        std::hint::spin_loop();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::PlantConfig;
+
+    const MS: u64 = 1_000_000;
+
+    fn core(plant: &str) -> ServeCore {
+        let cfg = PlantConfig {
+            plant: plant.into(),
+            rate_hz: Some(100.0),
+            ..PlantConfig::default()
+        };
+        ServeCore::new(PlantRunner::new(&cfg).unwrap(), 250.0).unwrap()
+    }
+
+    fn torque(seq: u64, u: &[f64]) -> Command {
+        let mut c = Command::ZERO;
+        c.seq = seq;
+        c.n_joints = u.len() as u32;
+        c.u[..u.len()].copy_from_slice(u);
+        c
+    }
+
+    fn next(c: &mut ServeCore, now: u64) -> Option<PlantState> {
+        c.step(now).unwrap();
+        c.due(now)
+    }
+
+    #[test]
+    fn holds_until_the_first_command_then_releases_and_the_watchdog_fires_after_its_timeout() {
+        let mut c = core("jaco2");
+        let s = next(&mut c, 0).unwrap();
+        assert!(StateFlags(s.flags).has(StateFlags::HOLD));
+        assert!(StateFlags(s.flags).has(StateFlags::SIMULATED));
+        c.check_watchdog(0);
+        let mut first = torque(0, &[0.0; 6]);
+        first.stamp_ns = 10 * MS;
+        c.on_command(&first, 12 * MS);
+        assert!(!c.check_watchdog(12 * MS));
+        let s = next(&mut c, 12 * MS).unwrap();
+        assert!(!StateFlags(s.flags).has(StateFlags::HOLD));
+        assert_eq!(s.seq, 1);
+        assert!(!c.check_watchdog(260 * MS));
+        assert!(c.check_watchdog(261 * MS));
+        assert!(!c.check_watchdog(271 * MS), "fires once");
+        let s = next(&mut c, 261 * MS).unwrap();
+        assert!(StateFlags(s.flags).has(StateFlags::HOLD));
+        assert_eq!(c.report().watchdog_trips, 1);
+        assert!((c.report().watchdog_trip_ms[0] - 251.0).abs() < 1e-9);
+        // A stamp from before the previous period start is not trusted: the arrival counts.
+        c.on_command(&torque(1, &[0.0; 6]), 300 * MS);
+        let s = next(&mut c, 300 * MS).unwrap();
+        assert!(!StateFlags(s.flags).has(StateFlags::HOLD));
+        assert_eq!(c.report().hold_releases, 2);
+        assert!(!c.check_watchdog(300 * MS + 250 * MS));
+        assert!(c.check_watchdog(300 * MS + 251 * MS));
+    }
+
+    #[test]
+    fn refuses_nan_wrong_joints_and_wrong_mode_clamps_over_limit_and_flags_the_next_state() {
+        let mut c = core("jaco2");
+        c.on_command(&torque(0, &[0.0, f64::NAN, 0.0, 0.0, 0.0, 0.0]), 0);
+        c.on_command(&torque(1, &[0.0; 5]), 0);
+        let mut v = torque(2, &[0.0; 6]);
+        v.mode = CommandMode::Velocity as u32;
+        c.on_command(&v, 0);
+        let mut bad = torque(3, &[0.0; 6]);
+        bad.mode = 77;
+        c.on_command(&bad, 0);
+        let r = c.report();
+        assert_eq!(
+            (
+                r.commands_rejected,
+                r.rejected_non_finite,
+                r.rejected_n_joints,
+                r.rejected_mode
+            ),
+            (4, 1, 1, 2)
+        );
+        assert!(
+            c.runner().holding(),
+            "refused commands do not release the hold"
+        );
+        let s = next(&mut c, 0).unwrap();
+        assert!(StateFlags(s.flags).has(StateFlags::COMMAND_REJECTED));
+        let s = next(&mut c, 10 * MS).unwrap();
+        assert!(!StateFlags(s.flags).has(StateFlags::COMMAND_REJECTED));
+        c.on_command(&torque(4, &[1e6, 0.0, 0.0, 0.0, 0.0, 0.0]), 20 * MS);
+        assert_eq!(c.report().commands_clamped, 1);
+        assert!(c.runner().command()[0] < 1e6);
+        let s = next(&mut c, 20 * MS).unwrap();
+        assert!(StateFlags(s.flags).has(StateFlags::COMMAND_REJECTED));
+        assert!(s.is_finite());
+        c.on_command(&torque(9, &[0.0; 6]), 30 * MS);
+        assert_eq!(c.report().commands_lost, 4);
+    }
+
+    #[test]
+    fn admin_faults_show_in_the_states_and_are_acked_with_the_first_affected_seq() {
+        let mut c = core("jaco2");
+        c.on_command(&torque(0, &[0.0; 6]), 0);
+        let s0 = next(&mut c, 0).unwrap();
+        assert_eq!(s0.flags & StateFlags::FAULT_INJECTED, 0);
+        let ack = c
+            .on_admin(&AdminMsg::fault(1, AdminOp::DropStates, 0, 2, 0.0))
+            .unwrap();
+        assert_eq!(
+            (ack.status, ack.state_seq),
+            (AdminStatus::Applied as u32, 1)
+        );
+        assert!(next(&mut c, 1).is_none());
+        assert!(next(&mut c, 2).is_none());
+        let s = next(&mut c, 3).unwrap();
+        assert_eq!(s.seq, 3);
+        assert!(StateFlags(s.flags).has(StateFlags::FAULT_INJECTED));
+        c.on_admin(&AdminMsg::fault(2, AdminOp::NanJoint, 2, 1, 0.0));
+        let s = next(&mut c, 4).unwrap();
+        assert!(s.q[2].is_nan() && s.qd[2].is_nan() && s.q[1].is_finite());
+        c.on_admin(&AdminMsg::fault(3, AdminOp::RepeatState, 0, 2, 0.0));
+        let r1 = next(&mut c, 5).unwrap();
+        let r2 = next(&mut c, 6).unwrap();
+        assert_eq!((r1.seq, r2.seq, r1.stamp_ns), (4, 4, 4));
+        let s = next(&mut c, 7).unwrap();
+        assert_eq!(s.seq, 5);
+        let ack = c
+            .on_admin(&AdminMsg::fault(4, AdminOp::BeyondLimit, 0, 1, 0.1))
+            .unwrap();
+        // j2n6s300 joint 1 is continuous.
+        assert_eq!(ack.status, AdminStatus::NoLimit as u32);
+        let ack = c
+            .on_admin(&AdminMsg::fault(5, AdminOp::NanJoint, 9, 1, 0.0))
+            .unwrap();
+        assert_eq!(ack.status, AdminStatus::BadJoint as u32);
+        c.on_admin(&AdminMsg::fault(6, AdminOp::DelayStates, 0, 1, 50.0));
+        c.step(8 * MS).unwrap();
+        assert!(c.due(8 * MS).is_none());
+        let d = c.due(58 * MS).unwrap();
+        assert_eq!((d.seq, d.stamp_ns), (6, 8 * MS));
+        assert!(c.on_admin(&ack).is_none(), "acks are ignored");
+    }
+}
