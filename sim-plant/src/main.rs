@@ -78,6 +78,9 @@ struct ServeArgs {
     /// Simulated seconds per wall second (default: 1, real time).
     #[arg(long, allow_hyphen_values = true)]
     time_scale: Option<f64>,
+    /// Run under SCHED_FIFO at this priority (1-99), memory locked (default: normal scheduling).
+    #[arg(long, allow_hyphen_values = true)]
+    rt_priority: Option<i32>,
 }
 
 /// The `--config` file of `serve`.
@@ -169,6 +172,7 @@ fn settings_usage(e: &SimError, file: Option<&str>) -> Usage {
             "time_scale" => "--time-scale",
             "duration" => "--duration",
             "prefix" => "--prefix",
+            "rt_priority" => "--rt-priority",
             _ => "--plant",
         },
         SimError::UnsupportedMode { .. } => "--mode",
@@ -216,6 +220,7 @@ fn serve(args: &ServeArgs) -> anyhow::Result<Result<String, Usage>> {
         settings.time_scale = t;
     }
     settings.duration_s = args.duration;
+    settings.rt_priority = args.rt_priority;
     let cfg_name = args.config.as_deref();
     if let Err(e) = settings.validate() {
         return Ok(Err(settings_usage(&e, cfg_name)));
@@ -232,7 +237,11 @@ fn serve(args: &ServeArgs) -> anyhow::Result<Result<String, Usage>> {
         Err(e) => return Ok(Err(settings_usage(&e, cfg_name))),
     };
     shared_types::link::install_shutdown_handler();
-    let report = sim_plant::serve(core, &settings).context("serve")?;
+    let report = match sim_plant::serve(core, &settings) {
+        Ok(r) => r,
+        Err(e @ SimError::InvalidSettings { .. }) => return Ok(Err(settings_usage(&e, cfg_name))),
+        Err(e) => return Err(e).context("serve"),
+    };
     Ok(Ok(report.to_json(&plant_name, mode, rate_hz, &settings)))
 }
 

@@ -59,6 +59,9 @@ pub struct ServeSettings {
     pub time_scale: f64,
     /// Wall time to run \[s\] (`None`: until SIGINT/SIGTERM).
     pub duration_s: Option<f64>,
+    /// Run the loop under `SCHED_FIFO` at this priority (1–99) with its memory locked
+    /// (`mlockall`); `None`: the default scheduler.
+    pub rt_priority: Option<i32>,
 }
 
 impl Default for ServeSettings {
@@ -68,6 +71,7 @@ impl Default for ServeSettings {
             watchdog_ms: 250.0,
             time_scale: 1.0,
             duration_s: None,
+            rt_priority: None,
         }
     }
 }
@@ -94,6 +98,11 @@ impl ServeSettings {
             && !(d.is_finite() && d >= 0.0)
         {
             return Err(bad("duration", format!("{d} (expected seconds >= 0)")));
+        }
+        if let Some(p) = self.rt_priority
+            && !(1..=99).contains(&p)
+        {
+            return Err(bad("rt_priority", format!("{p} (expected 1..=99)")));
         }
         shared_types::link::validate_prefix(&self.prefix).map_err(|e| bad("prefix", e.reason))
     }
@@ -657,6 +666,9 @@ pub fn serve(mut core: ServeCore, settings: &ServeSettings) -> Result<ServeRepor
     let commands = link.subscriber::<Command>().map_err(link_err)?;
     let admin_in = link.subscriber::<AdminMsg>().map_err(link_err)?;
     let admin_out = link.publisher::<AdminMsg>().map_err(link_err)?;
+    if let Some(p) = settings.rt_priority {
+        go_real_time(p)?;
+    }
 
     let period_ns = ((core.runner().period() / settings.time_scale) * 1e9).round() as u64;
     let period_ns = period_ns.max(1);
@@ -725,6 +737,30 @@ pub fn serve(mut core: ServeCore, settings: &ServeSettings) -> Result<ServeRepor
     r.wall_s = now.saturating_sub(start) as f64 * 1e-9;
     r.sim_s = sim_s;
     Ok(core.report().clone())
+}
+
+/// `SCHED_FIFO` at `priority` for this thread, and every page locked in memory.
+fn go_real_time(priority: i32) -> Result<(), SimError> {
+    let param = libc::sched_param {
+        sched_priority: priority,
+    };
+    // SAFETY: plain system calls with a valid pointer to a local.
+    let (rc_sched, rc_lock) = unsafe {
+        (
+            libc::sched_setscheduler(0, libc::SCHED_FIFO, &param),
+            libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE),
+        )
+    };
+    if rc_sched != 0 || rc_lock != 0 {
+        return Err(SimError::InvalidSettings {
+            field: "rt_priority",
+            message: format!(
+                "SCHED_FIFO {priority} / mlockall refused: {} (needs CAP_SYS_NICE and CAP_IPC_LOCK)",
+                std::io::Error::last_os_error()
+            ),
+        });
+    }
+    Ok(())
 }
 
 /// Sleeps until 200 µs before `deadline_ns`, then spins to it.

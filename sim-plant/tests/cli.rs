@@ -157,6 +157,10 @@ fn serve_bad_flags_exit_with_code_2_and_name_the_flag() {
             vec!["serve", "--plant", "jaco2", "--config", "/no/such.toml"],
             "--config",
         ),
+        (
+            vec!["serve", "--plant", "jaco2", "--rt-priority", "0"],
+            "--rt-priority",
+        ),
         (vec!["serve"], "--plant"),
     ] {
         let (code, out, err) = run(&args);

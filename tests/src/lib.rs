@@ -92,3 +92,31 @@ pub fn poll_until<T>(timeout: Duration, mut f: impl FnMut() -> Option<T>) -> Opt
         std::thread::sleep(Duration::from_micros(50));
     }
 }
+
+/// The `sim-plant` binary of this build: `target/<profile>/sim-plant`, found from the test
+/// executable's path (`target/<profile>/deps/<test>-<hash>`), or `$SIM_PLANT_BIN` if set.
+///
+/// Cargo's `CARGO_BIN_EXE_<name>` only names binaries of the test's own package, so the tests
+/// look next to themselves; the binary must already be built, which `cargo test -p sim-plant -p
+/// hil-tests` and CI's `cargo nextest run --workspace` do (they build every binary of the packages
+/// they test before running any test). Returns an error naming the path when it is missing.
+pub fn sim_plant_bin() -> Result<std::path::PathBuf, String> {
+    if let Some(p) = std::env::var_os("SIM_PLANT_BIN") {
+        return Ok(p.into());
+    }
+    let exe = std::env::current_exe().map_err(|e| format!("current_exe: {e}"))?;
+    let profile_dir = exe
+        .parent()
+        .and_then(|deps| deps.parent())
+        .ok_or_else(|| format!("cannot find the target directory from {}", exe.display()))?;
+    let bin = profile_dir.join("sim-plant");
+    if bin.is_file() {
+        Ok(bin)
+    } else {
+        Err(format!(
+            "{} is missing: build it first (`cargo test -p sim-plant -p hil-tests` or \
+             `cargo build -p sim-plant`), or set SIM_PLANT_BIN",
+            bin.display()
+        ))
+    }
+}
