@@ -2,7 +2,10 @@
 //! a 20-episode buffer, 20 clusters, `N = 5` new episodes per iteration.
 //!
 //! Run with `cargo bench -p learner --bench dynamics`. The data are rollouts of a random
-//! two-regime piecewise-linear system (seeded), so the mixture has structure to find.
+//! two-regime piecewise-linear system (seeded) under a fixed nominal force plus exploration
+//! noise from nearly the same initial state, as a learning loop records them: a tube of points
+//! along time, which is what the mixture clusters in practice. The EM iteration count on
+//! unstructured blob data (random initial states, white inputs) is printed too.
 
 use criterion::{BatchSize, Criterion, criterion_group, criterion_main};
 use learner::dynamics::rng::Rng;
@@ -35,7 +38,41 @@ fn system(rng: &mut Rng) -> System {
     System { a, b }
 }
 
+/// Episodes as a learning loop records them: every episode starts near the same state and follows
+/// the same smooth nominal force plus exploration noise, so the points form a tube along time
+/// that crosses the regime boundary (`x_0 = 0`) part-way.
 fn episodes(sys: &System, n: usize, rng: &mut Rng) -> (Vec<DMatrix<f64>>, Vec<DMatrix<f64>>) {
+    let mut xs = Vec::new();
+    let mut us = Vec::new();
+    for _ in 0..n {
+        let mut x = DMatrix::zeros(T, DX);
+        let mut u = DMatrix::zeros(T, DU);
+        let mut xt = DVector::from_fn(
+            DX,
+            |r, _| if r == 0 { -1.0 } else { 0.0 } + 0.01 * rng.normal(),
+        );
+        for t in 0..T {
+            let phase = t as f64 / T as f64 * std::f64::consts::TAU;
+            let ut = DVector::from_fn(DU, |r, _| (phase + r as f64).sin() + 0.1 * rng.normal());
+            x.row_mut(t).tr_copy_from(&xt);
+            u.row_mut(t).tr_copy_from(&ut);
+            let r = usize::from(xt[0] > 0.0);
+            xt = &sys.a[r] * &xt
+                + &sys.b[r] * &ut
+                + DVector::from_fn(
+                    DX,
+                    |r, _| if r == 0 { 0.04 } else { 0.0 } + 0.01 * rng.normal(),
+                );
+        }
+        xs.push(x);
+        us.push(u);
+    }
+    (xs, us)
+}
+
+/// Unstructured data: random initial states and white inputs fill a blob with no clusters, the
+/// slow case for EM (reported for comparison).
+fn blob_episodes(sys: &System, n: usize, rng: &mut Rng) -> (Vec<DMatrix<f64>>, Vec<DMatrix<f64>>) {
     let mut xs = Vec::new();
     let mut us = Vec::new();
     for _ in 0..n {
@@ -74,6 +111,20 @@ fn benches(c: &mut Criterion) {
     let mut prior = DynamicsPriorGmm::new(settings()).expect("settings");
     let first = prior.update(&bx, &bu).expect("first update");
     let fit = FitSettings::default();
+    {
+        let (cx, cu) = blob_episodes(&sys, 20, &mut rng);
+        let (dx, du) = blob_episodes(&sys, 5, &mut rng);
+        let mut p = DynamicsPriorGmm::new(settings()).expect("settings");
+        p.update(&cx, &cu).expect("blob update");
+        let start = std::time::Instant::now();
+        let warm = p.update(&dx, &du).expect("blob warm update");
+        eprintln!(
+            "EM on unstructured blob data: warm-started update {} iterations ({:?}) in {:.0} ms",
+            warm.iterations,
+            warm.status,
+            start.elapsed().as_secs_f64() * 1e3
+        );
+    }
     {
         let mut p = prior.clone();
         let warm = p.update(&nx, &nu).expect("warm update");

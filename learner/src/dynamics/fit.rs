@@ -219,13 +219,25 @@ fn fit_impl(
         dyn_covar: vec![DMatrix::zeros(dx, dx); t_len],
         jitter: vec![0.0; t_len],
     };
+    // All steps' points, step after step, so that the prior's E-step runs once over all of them.
+    let d = 2 * dx + du;
+    let mut points = DMatrix::zeros(d, n * (t_len - 1));
     for t in 0..t_len - 1 {
-        let y = step_points(x, u, t);
+        points
+            .columns_mut(t * n, n)
+            .copy_from(&step_points(x, u, t));
+    }
+    let priors = match prior {
+        Some(p) => Some(p.eval_groups(&points, n)?),
+        None => None,
+    };
+    for t in 0..t_len - 1 {
+        let y = points.columns(t * n, n).into_owned();
         let (mu, scatter) = mean_and_scatter(&y);
-        let mut sigma = match prior {
+        let mut sigma = match &priors {
             None => scatter / n as f64,
-            Some(p) => {
-                let niw = p.eval(&y)?;
+            Some(ps) => {
+                let niw = &ps[t];
                 if n as f64 + niw.n0 <= 0.0 || niw.n0.is_nan() {
                     return Err(DynamicsError::InvalidSettings {
                         field: "prior point count",
@@ -235,7 +247,7 @@ fn fit_impl(
                         ),
                     });
                 }
-                posterior_covariance(&niw, &mu, &scatter, n)
+                posterior_covariance(niw, &mu, &scatter, n)
             }
         };
         regularize_xu(

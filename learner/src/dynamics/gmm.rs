@@ -26,7 +26,7 @@ use super::niw::symmetrise;
 use super::rng::Rng;
 
 /// Rows per block of the blocked triangular product in the E-step (tuned on the benchmark).
-const BLOCK_ROWS: usize = 16;
+const BLOCK_ROWS: usize = 32;
 
 /// How a mixture is (re)initialised.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -161,12 +161,34 @@ fn factor(sigma: &DMatrix<f64>) -> Option<(DMatrix<f64>, f64)> {
     let chol = sigma.clone().cholesky()?;
     let l = chol.l();
     let logdet: f64 = 2.0 * l.diagonal().iter().map(|v| v.ln()).sum::<f64>();
-    let linv = l.solve_lower_triangular(&DMatrix::identity(d, d))?;
+    let linv = lower_triangular_inverse(&l);
     let lognorm = -0.5 * logdet - 0.5 * d as f64 * std::f64::consts::TAU.ln();
     lognorm.is_finite().then_some((linv, lognorm))
 }
 
 /// `log Σ exp(vᵢ)` without overflow; `v` is called twice for the two passes.
+/// The inverse of a lower-triangular matrix with a positive diagonal, column by column
+/// (`L x = e_j`, whose first `j` entries are zero), in `D³/6` multiply-adds.
+fn lower_triangular_inverse(l: &DMatrix<f64>) -> DMatrix<f64> {
+    let d = l.nrows();
+    let mut inv = DMatrix::zeros(d, d);
+    for j in 0..d {
+        let x = &mut inv.column_mut(j);
+        x[j] = 1.0;
+        for k in j..d {
+            let xk = x[k] / l[(k, k)];
+            x[k] = xk;
+            if xk != 0.0 {
+                let lk = l.column(k);
+                for i in (k + 1)..d {
+                    x[i] -= xk * lk[i];
+                }
+            }
+        }
+    }
+    inv
+}
+
 fn logsumexp<I: Iterator<Item = f64>>(v: impl Fn() -> I) -> f64 {
     let m = v().fold(f64::NEG_INFINITY, f64::max);
     if !m.is_finite() {
@@ -331,9 +353,16 @@ impl Gmm {
     fn log_obs_into(&self, data: &DMatrix<f64>, out: &mut DMatrix<f64>, work: &mut Work) {
         let (d, n) = data.shape();
         for i in 0..self.clusters() {
-            work.xc.copy_from(data);
-            for mut c in work.xc.column_iter_mut() {
-                c -= &self.mu[i];
+            let mu = self.mu[i].as_slice();
+            for (xc, x) in work
+                .xc
+                .as_mut_slice()
+                .chunks_exact_mut(d)
+                .zip(data.as_slice().chunks_exact(d))
+            {
+                for ((c, v), m) in xc.iter_mut().zip(x).zip(mu) {
+                    *c = v - m;
+                }
             }
             // Z = L⁻¹ Xc, block row by block row, skipping the zero upper triangle of L⁻¹.
             let linv = &self.linv[i];
@@ -379,11 +408,37 @@ impl Gmm {
     /// responsibilities of the columns of `data`: cluster weights `wᵢ = mean_n r_ni`,
     /// `μ0 = Σ wᵢ μᵢ`, `Σ = Σ wᵢ (Σᵢ + (μᵢ − μ0)(μᵢ − μ0)ᵀ)`.
     pub fn moment_match(&self, data: &DMatrix<f64>) -> (DVector<f64>, DMatrix<f64>) {
+        let n = data.ncols();
+        self.moment_match_groups(data, n.max(1))
+            .pop()
+            .unwrap_or_else(|| self.moment_match_weights(&self.logmass.map(f64::exp)))
+    }
+
+    /// [`moment_match`](Self::moment_match) for consecutive groups of `group` columns of `data`
+    /// (for example the points of each time step), with one E-step over all columns: the
+    /// matrix–matrix products then run at full speed instead of on a handful of points each.
+    pub fn moment_match_groups(
+        &self,
+        data: &DMatrix<f64>,
+        group: usize,
+    ) -> Vec<(DVector<f64>, DMatrix<f64>)> {
+        if group == 0 || data.ncols() == 0 {
+            return Vec::new();
+        }
         let r = self.responsibilities(data);
-        let n = r.nrows() as f64;
-        let w: Vec<f64> = (0..self.clusters())
-            .map(|i| r.column(i).sum() / n)
-            .collect();
+        let k = self.clusters();
+        (0..data.ncols().div_ceil(group))
+            .map(|g| {
+                let rows = r.rows(g * group, group.min(data.ncols() - g * group));
+                let n = rows.nrows() as f64;
+                let w = DVector::from_fn(k, |i, _| rows.column(i).sum() / n);
+                self.moment_match_weights(&w)
+            })
+            .collect()
+    }
+
+    /// The moment-matched Gaussian of the mixture under cluster weights `w` (summing to one).
+    fn moment_match_weights(&self, w: &DVector<f64>) -> (DVector<f64>, DMatrix<f64>) {
         let d = self.dim();
         let mut mu0 = DVector::zeros(d);
         for (wi, m) in w.iter().zip(&self.mu) {
@@ -391,6 +446,10 @@ impl Gmm {
         }
         let mut sigma = DMatrix::zeros(d, d);
         for ((&wi, m), s) in w.iter().zip(&self.mu).zip(&self.sigma) {
+            // Clusters whose responsibilities all underflowed contribute exactly nothing.
+            if wi == 0.0 {
+                continue;
+            }
             let dm = m - &mu0;
             sigma.zip_apply(s, |a, b| *a += wi * b);
             sigma.ger(wi, &dm, &dm, 1.0);

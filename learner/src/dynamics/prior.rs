@@ -244,10 +244,30 @@ impl DynamicsPriorGmm {
     /// The normal-inverse-Wishart prior for one time step whose points are the columns of `pts`
     /// (`D×N`, `D = 2dX + dU`).
     pub fn eval(&self, pts: &DMatrix<f64>) -> Result<NiwPrior, DynamicsError> {
+        let gmm = self.checked_gmm(pts.nrows())?;
+        let (mu0, sigma) = gmm.moment_match(pts);
+        Ok(self.niw(mu0, sigma))
+    }
+
+    /// [`eval`](Self::eval) for consecutive groups of `group` columns of `pts` (the points of
+    /// each time step, step after step), with one E-step over all of them.
+    pub fn eval_groups(
+        &self,
+        pts: &DMatrix<f64>,
+        group: usize,
+    ) -> Result<Vec<NiwPrior>, DynamicsError> {
+        let gmm = self.checked_gmm(pts.nrows())?;
+        Ok(gmm
+            .moment_match_groups(pts, group)
+            .into_iter()
+            .map(|(mu0, sigma)| self.niw(mu0, sigma))
+            .collect())
+    }
+
+    fn checked_gmm(&self, d: usize) -> Result<&Gmm, DynamicsError> {
         let gmm = self.gmm.as_ref().ok_or(DynamicsError::InvalidGmm {
             reason: "the prior has no mixture yet (call update first)".into(),
         })?;
-        let d = pts.nrows();
         if gmm.dim() != d {
             return Err(DynamicsError::DimensionMismatch {
                 what: "GMM prior",
@@ -255,16 +275,20 @@ impl DynamicsPriorGmm {
                 got: gmm.dim(),
             });
         }
-        let (mu0, sigma) = gmm.moment_match(pts);
+        Ok(gmm)
+    }
+
+    fn niw(&self, mu0: DVector<f64>, sigma: DMatrix<f64>) -> NiwPrior {
+        let d = mu0.len() as f64;
         let n_gmm = self.n_points as f64;
         let m = self.settings.strength;
-        let n0 = self.settings.strength * (n_gmm - 2.0 - d as f64) / n_gmm;
-        Ok(NiwPrior {
+        let n0 = self.settings.strength * (n_gmm - 2.0 - d) / n_gmm;
+        NiwPrior {
             mu0,
             phi: sigma * m,
             m,
             n0,
-        })
+        }
     }
 
     /// The prior of the initial state from the buffered `x_0`: `μ0` their mean,
