@@ -153,6 +153,8 @@ pub struct Gmm {
     linv: Vec<DMatrix<f64>>,
     /// `−½ log det Σᵢ − D/2 log 2π` per cluster.
     lognorm: Vec<f64>,
+    /// The covariances as the columns of a `D²×K` matrix, so that a weighted sum is one product.
+    sigma_flat: DMatrix<f64>,
 }
 
 /// Inverse lower Cholesky factor and `−½ log det Σ − D/2 log 2π`, or `None` if not PD.
@@ -259,6 +261,7 @@ impl Gmm {
             logmass: logmass.map(|v| v - lse),
             linv: Vec::with_capacity(k),
             lognorm: Vec::with_capacity(k),
+            sigma_flat: DMatrix::zeros(d * d, k),
         };
         for i in 0..k {
             symmetrise(&mut g.sigma[i]);
@@ -266,6 +269,9 @@ impl Gmm {
                 .ok_or(DynamicsError::ClusterNotPositiveDefinite { cluster: i })?;
             g.linv.push(linv);
             g.lognorm.push(ln);
+            g.sigma_flat
+                .column_mut(i)
+                .copy_from_slice(g.sigma[i].as_slice());
         }
         Ok(g)
     }
@@ -437,23 +443,25 @@ impl Gmm {
             .collect()
     }
 
-    /// The moment-matched Gaussian of the mixture under cluster weights `w` (summing to one).
+    /// The moment-matched Gaussian of the mixture under cluster weights `w` (summing to one):
+    /// `Σ wᵢ Σᵢ` as one matrix–vector product, `Σ wᵢ dᵢ dᵢᵀ` (`dᵢ = μᵢ − μ0`) as one product.
     fn moment_match_weights(&self, w: &DVector<f64>) -> (DVector<f64>, DMatrix<f64>) {
         let d = self.dim();
+        let k = self.clusters();
         let mut mu0 = DVector::zeros(d);
         for (wi, m) in w.iter().zip(&self.mu) {
             mu0.axpy(*wi, m, 1.0);
         }
-        let mut sigma = DMatrix::zeros(d, d);
-        for ((&wi, m), s) in w.iter().zip(&self.mu).zip(&self.sigma) {
-            // Clusters whose responsibilities all underflowed contribute exactly nothing.
-            if wi == 0.0 {
-                continue;
-            }
-            let dm = m - &mu0;
-            sigma.zip_apply(s, |a, b| *a += wi * b);
-            sigma.ger(wi, &dm, &dm, 1.0);
+        let flat = &self.sigma_flat * w;
+        let mut sigma = DMatrix::from_column_slice(d, d, flat.as_slice());
+        let mut dw = DMatrix::zeros(d, k);
+        for (i, (m, &wi)) in self.mu.iter().zip(w.iter()).enumerate() {
+            let mut c = dw.column_mut(i);
+            c.copy_from(m);
+            c -= &mu0;
+            c *= wi.max(0.0).sqrt();
         }
+        sigma.gemm(1.0, &dw, &dw.transpose(), 1.0);
         symmetrise(&mut sigma);
         (mu0, sigma)
     }
@@ -618,6 +626,9 @@ impl Gmm {
             Some((linv, ln)) if self.mu[i].iter().all(|v| v.is_finite()) => {
                 self.linv[i] = linv;
                 self.lognorm[i] = ln;
+                self.sigma_flat
+                    .column_mut(i)
+                    .copy_from_slice(self.sigma[i].as_slice());
                 true
             }
             _ => false,
