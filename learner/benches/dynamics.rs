@@ -94,6 +94,30 @@ fn blob_episodes(sys: &System, n: usize, rng: &mut Rng) -> (Vec<DMatrix<f64>>, V
     (xs, us)
 }
 
+/// CPU time of this thread [ms]: on a shared machine it is far steadier than wall time.
+fn thread_cpu_ms() -> f64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes into the timespec we own; CLOCK_THREAD_CPUTIME_ID is valid.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    ts.tv_sec as f64 * 1e3 + ts.tv_nsec as f64 * 1e-6
+}
+
+/// Median thread-CPU time of `reps` runs of `f` [ms].
+fn cpu_median(reps: usize, mut f: impl FnMut()) -> f64 {
+    let mut v: Vec<f64> = (0..reps)
+        .map(|_| {
+            let t0 = thread_cpu_ms();
+            f();
+            thread_cpu_ms() - t0
+        })
+        .collect();
+    v.sort_by(f64::total_cmp);
+    v[reps / 2]
+}
+
 fn settings() -> PriorGmmSettings {
     PriorGmmSettings {
         max_clusters: 20,
@@ -146,6 +170,44 @@ fn benches(c: &mut Criterion) {
         );
     }
 
+    {
+        // Thread-CPU medians of the same operations (steady under other users' load).
+        let mut all_x = bx[5..].to_vec();
+        all_x.extend_from_slice(&nx);
+        let mut all_u = bu[5..].to_vec();
+        all_u.extend_from_slice(&nu);
+        let data = learner::dynamics::fit::all_points(&all_x, &all_u);
+        let mut warm = prior.clone();
+        warm.update(&nx, &nu).expect("update");
+        let gmm = warm.gmm().expect("gmm").clone();
+        let total = cpu_median(15, || {
+            let mut p = prior.clone();
+            p.update(&nx, &nu).expect("update");
+            black_box(fit_lr_prior(&nx, &nu, &p, &fit).expect("fit"));
+        });
+        let fit_only = cpu_median(15, || {
+            black_box(fit_lr_prior(&nx, &nu, &warm, &fit).expect("fit"));
+        });
+        let e = cpu_median(15, || {
+            black_box(gmm.log_obs(&data));
+        });
+        let two = GmmSettings {
+            max_iterations: 2,
+            tolerance: 0.0,
+            tolerance_per_point: 0.0,
+            ..GmmSettings::default()
+        };
+        let em2 = cpu_median(15, || {
+            let mut g = gmm.clone();
+            black_box(g.em(&data, &two).expect("em"));
+        });
+        eprintln!(
+            "thread-CPU medians: update+fit {total:.1} ms, fit {fit_only:.1} ms, E-step {e:.1} ms, \
+             one EM iteration (E+M) {:.1} ms",
+            em2 - e
+        );
+    }
+
     c.bench_function(
         "dynamics/prior_update_and_fit (N=5, buffer 20, K=20)",
         |b| {
@@ -180,6 +242,7 @@ fn benches(c: &mut Criterion) {
     let two = GmmSettings {
         max_iterations: 2,
         tolerance: 0.0,
+        tolerance_per_point: 0.0,
         ..GmmSettings::default()
     };
     c.bench_function("dynamics/em_2_iterations (E, M, E)", |b| {

@@ -61,8 +61,8 @@ pub struct GmmSettings {
     /// A cluster whose mass falls below `min_mass / K` is restarted (1e-4).
     pub min_mass: f64,
     /// Points whose responsibility for a cluster is at most this are left out of that cluster's
-    /// M-step moments. 0 (the default) leaves out only responsibilities that underflowed to 0,
-    /// which is exact.
+    /// M-step covariance (not its mean). 0 (the default) leaves out only responsibilities that
+    /// underflowed to 0, which is exact.
     pub responsibility_floor: f64,
 }
 
@@ -532,12 +532,15 @@ impl Gmm {
             let mut worst: Vec<usize> = (0..n).collect();
             let mut worst_taken = 0;
             let mut any_restart = false;
+            // Responsibility-weighted sums of the points of every cluster, in one product.
+            let sums = data * &logobs;
             for i in 0..k {
                 let total: f64 = logobs.column(i).sum();
                 let mass = total / n as f64;
                 let mut restart = mass.is_nan() || mass < settings.min_mass / k as f64;
                 if !restart {
-                    self.mstep_cluster(i, data, &logobs, total, settings, &mut yt);
+                    let mu = sums.column(i) / total;
+                    self.mstep_cluster(i, mu, data, &logobs, total, settings, &mut yt);
                     restart = !self.refactor(i);
                 }
                 if restart {
@@ -571,10 +574,13 @@ impl Gmm {
         })
     }
 
-    /// M-step for cluster `i` from the responsibilities `resp` (`N×K`), whose column sum is `total`.
+    /// M-step for cluster `i` with new mean `mu`, from the responsibilities `resp` (`N×K`), whose
+    /// column sum is `total`.
+    #[allow(clippy::too_many_arguments)]
     fn mstep_cluster(
         &mut self,
         i: usize,
+        mu: DVector<f64>,
         data: &DMatrix<f64>,
         resp: &DMatrix<f64>,
         total: f64,
@@ -583,13 +589,6 @@ impl Gmm {
     ) {
         let (d, n) = data.shape();
         self.logmass[i] = (total / n as f64).ln();
-        let mut mu = DVector::zeros(d);
-        for j in 0..n {
-            let w = resp[(j, i)];
-            if w > settings.responsibility_floor {
-                mu.axpy(w / total, &data.column(j), 1.0);
-            }
-        }
         // Gather sqrt(w)(x - mu) of the active points into the leading columns of yt.
         let mut m = 0;
         for j in 0..n {
