@@ -272,3 +272,38 @@ fn same_seed_gives_bit_identical_prior_and_fit() {
     assert_eq!(run(5), run(5));
     assert_ne!(run(5), run(6), "the seed matters");
 }
+
+mod property {
+    use super::{DMatrix, DVector, FitSettings, fit_lr, rollouts};
+    use learner::dynamics::rng::Rng;
+    use proptest::prelude::{ProptestConfig, prop_assert, proptest};
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(24))]
+
+        /// Any noiseless linear system with exciting inputs is recovered by the plain fit.
+        #[test]
+        fn noiseless_fit_recovers_random_linear_systems(
+            dx in 1usize..4,
+            du in 1usize..3,
+            seed in 0u64..1000,
+        ) {
+            let mut rng = Rng::new(seed);
+            // Spectral radius kept below ~1 so that the rollouts stay well scaled.
+            let a = DMatrix::from_fn(dx, dx, |_, _| 0.5 * rng.normal() / (dx as f64).sqrt());
+            let b = DMatrix::from_fn(dx, du, |_, _| rng.normal());
+            let c = DVector::from_fn(dx, |_, _| rng.normal());
+            let n = dx + du + 4;
+            let (x, u) = rollouts(&a, &b, &c, &DMatrix::zeros(dx, dx), n, 6, 1.0, &mut rng);
+            let settings = FitSettings { regularization: 0.0, ..FitSettings::default() };
+            let fit = fit_lr(&x, &u, &settings).unwrap();
+            for t in 0..5 {
+                // Relative 1e-7 of the gains' scale: random designs can be conditioned ~1e4.
+                let scale = 1.0 + a.abs().max().max(b.abs().max());
+                prop_assert!((fit.fm[t].columns(0, dx) - &a).abs().max() < 1e-7 * scale);
+                prop_assert!((fit.fm[t].columns(dx, du) - &b).abs().max() < 1e-7 * scale);
+                prop_assert!((&fit.fv[t] - &c).abs().max() < 1e-7 * scale);
+            }
+        }
+    }
+}

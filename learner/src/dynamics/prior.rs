@@ -341,3 +341,63 @@ pub(crate) fn population_variance(x: &DMatrix<f64>, mean: &DVector<f64>) -> DVec
         x.row(r).iter().map(|v| (v - mean[r]).powi(2)).sum::<f64>() / n
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn episodes(n: usize, rng: &mut Rng) -> (Vec<DMatrix<f64>>, Vec<DMatrix<f64>>) {
+        let x = (0..n)
+            .map(|_| DMatrix::from_fn(6, 2, |_, _| rng.normal()))
+            .collect();
+        let u = (0..n)
+            .map(|_| DMatrix::from_fn(6, 1, |_, _| rng.normal()))
+            .collect();
+        (x, u)
+    }
+
+    fn settings(quirks: GpsQuirks) -> PriorGmmSettings {
+        PriorGmmSettings {
+            max_clusters: 2,
+            min_samples_per_cluster: 10,
+            max_samples: 4,
+            quirks,
+            ..PriorGmmSettings::default()
+        }
+    }
+
+    #[test]
+    fn buffer_keeps_max_samples_or_one_less_with_the_quirk() {
+        let mut rng = Rng::new(1);
+        for (quirks, kept) in [(GpsQuirks::default(), 4), (GpsQuirks::all(), 3)] {
+            let mut p = DynamicsPriorGmm::new(settings(quirks)).unwrap();
+            for _ in 0..3 {
+                let (x, u) = episodes(3, &mut rng);
+                p.update(&x, &u).unwrap();
+            }
+            assert_eq!(p.buffer_len(), kept, "{quirks:?}");
+            // 5 transitions per episode.
+            let current = kept * 5;
+            if quirks.stale_point_count {
+                // K = 2 throughout, so the count is the one of the first update (3 episodes).
+                assert_eq!(p.point_count(), 15);
+            } else {
+                assert_eq!(p.point_count(), current);
+            }
+        }
+    }
+
+    #[test]
+    fn eval_gives_about_one_pseudo_sample() {
+        let mut rng = Rng::new(2);
+        let mut p = DynamicsPriorGmm::new(settings(GpsQuirks::default())).unwrap();
+        let (x, u) = episodes(4, &mut rng);
+        p.update(&x, &u).unwrap();
+        let pts = DMatrix::from_fn(5, 3, |_, _| rng.normal());
+        let niw = p.eval(&pts).unwrap();
+        assert_eq!(niw.m, 1.0);
+        // n0 = (N_gmm − D − 2) / N_gmm with N_gmm = 20, D = 5.
+        assert!((niw.n0 - 13.0 / 20.0).abs() < 1e-15);
+        assert!(p.eval(&DMatrix::zeros(4, 3)).is_err(), "dimension checked");
+    }
+}
