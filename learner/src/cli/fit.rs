@@ -11,6 +11,7 @@
 //! | `dyn/prior_X`, `dyn/prior_U` | M×T×dX, M×T×dU | optional: the trajectory buffer of the prior (initial-state prior; with `"gmm"` the data EM is fitted on, else `dyn/X`, `dyn/U`) |
 //! | `gmm/max_clusters`, `gmm/min_samples_per_cluster`, `gmm/max_samples`, `gmm/max_iterations`, `gmm/seed` | integers | EM settings (`"gmm"`; defaults 20, 40, 20, 100, 0) |
 //! | `gmm/tolerance` | number | relative log-likelihood tolerance (1e-5) |
+//! | `gmm/init` | `"kmeans++"` or `"random_labels"` | initialisation of a new mixture (`"kmeans++"`; the published code uses random labels) |
 //! | `gps_quirks` | boolean | reproduce the published code's quirks (default false): every `GpsQuirks` switch and `"xu_regularization": "every_entry"`; needed to reproduce the fixture |
 //! | `regularization` | number | added to the `[x, u]` block (1e-6) |
 //! | `xu_regularization` | `"diagonal"` or `"every_entry"` | where (default `"diagonal"`; `"every_entry"` is the published code's) |
@@ -29,8 +30,8 @@ use nalgebra::{DMatrix, DVector};
 use serde_json::Value;
 
 use crate::dynamics::{
-    DynamicsError, DynamicsPriorGmm, FitSettings, Gmm, GmmStatus, GpsQuirks, PriorGmmSettings,
-    SmallSampleRule, XuRegularization, fit_initial_state, fit_lr, fit_lr_prior,
+    DynamicsError, DynamicsPriorGmm, FitSettings, Gmm, GmmInit, GmmStatus, GpsQuirks,
+    PriorGmmSettings, SmallSampleRule, XuRegularization, fit_initial_state, fit_lr, fit_lr_prior,
 };
 use crate::json_io::{InputError, JsonProblem, JsonWriter, Shape};
 
@@ -237,6 +238,17 @@ pub fn read_problem(p: &JsonProblem) -> Result<FitProblem, InputError> {
     }
     if let Some(v) = p.opt_scalar("gmm/tolerance")? {
         ps.gmm.tolerance = v;
+    }
+    match p.opt_str("gmm/init")? {
+        None => {}
+        Some("kmeans++") => ps.gmm.init = GmmInit::KMeansPlusPlus,
+        Some("random_labels") => ps.gmm.init = GmmInit::RandomLabels,
+        Some(other) => {
+            return Err(invalid(
+                "gmm/init",
+                format!("expected \"kmeans++\" or \"random_labels\", got \"{other}\""),
+            ));
+        }
     }
     ps.validate().map_err(data_error)?;
 
