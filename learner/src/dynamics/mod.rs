@@ -34,18 +34,61 @@
 //! `x_tᵀ`), `u[i]` is `T×dU`. Every episode has the same `T`. Results are per step, `T` slots, the
 //! last (`t = T−1`) left at zero as in the published code.
 //!
+//! # Use from a learning loop
+//!
+//! ```
+//! use learner::dynamics::{
+//!     DynamicsPriorGmm, FitSettings, PriorGmmSettings, fit_initial_state, fit_lr_prior,
+//! };
+//! use nalgebra::DMatrix;
+//!
+//! // One iteration's episodes: T = 10 steps of dX = 2 states and dU = 1 action each.
+//! let x: Vec<DMatrix<f64>> = (0..5)
+//!     .map(|i| DMatrix::from_fn(10, 2, |t, j| ((i * 10 + t) as f64 * 0.37 + j as f64).sin()))
+//!     .collect();
+//! let u: Vec<DMatrix<f64>> = (0..5)
+//!     .map(|i| DMatrix::from_fn(10, 1, |t, _| ((i * 10 + t) as f64 * 0.71).cos()))
+//!     .collect();
+//!
+//! let mut prior = DynamicsPriorGmm::new(PriorGmmSettings {
+//!     max_clusters: 2,
+//!     ..PriorGmmSettings::default()
+//! })?;
+//! let report = prior.update(&x, &u)?; // EM, warm-started from the last iteration's mixture
+//! let settings = FitSettings::default();
+//! let dynamics = fit_lr_prior(&x, &u, &prior, &settings)?;
+//! let (x0mu, x0sigma) = fit_initial_state(&x, Some(&prior), &settings)?;
+//! assert_eq!(dynamics.fm.len(), 10); // T slots, the last one zero
+//! assert_eq!(dynamics.fm[0].shape(), (2, 3)); // dX × (dX + dU)
+//! assert_eq!((x0mu.len(), x0sigma.shape()), (2, (2, 2)));
+//! assert!(report.iterations >= 1);
+//! # Ok::<(), learner::dynamics::DynamicsError>(())
+//! ```
+//!
 //! # Key design decision
 //!
 //! The published code's quirks (a 19-trajectory buffer for `max_samples = 20`, a stale GMM point
 //! count, an `(1 + dX)`-inflated initial-state covariance) are reproduced only behind explicit flags
 //! ([`GpsQuirks`]), and so is its regularisation of every entry of the `[x, u]` block rather than
 //! its diagonal ([`XuRegularization::EveryEntry`], [`FitSettings::gps_compatible`]); the defaults
-//! are the corrected behaviour. With the quirk, the fit reproduces the peer's fixture to about
-//! 1e-11 with the stored GMM; with the diagonal regularisation it differs from it by up to 60 %
+//! are the corrected behaviour. With the quirk, the fit reproduces the peer's fixture to 3e-12
+//! with the stored GMM; with the diagonal regularisation it differs from it by up to 60 %
 //! in directions the five episodes do not determine (the predictions on the data agree).
 //!
-//! The E-step of EM is one blocked triangular solve per cluster against the inverse Cholesky factor,
-//! over all points at once (matrix–matrix products), which is where its time goes.
+//! | behaviour | default (corrected) | parity switch (published code) |
+//! | --- | --- | --- |
+//! | regularisation of the `[x, u]` block | `reg · I` | [`XuRegularization::EveryEntry`]: `reg · 11ᵀ` |
+//! | trajectory buffer for `max_samples = M` | `M` trajectories | [`GpsQuirks::buffer_off_by_one`]: `M − 1` |
+//! | `N_gmm` in the prior's pseudo-counts | current point count | [`GpsQuirks::stale_point_count`]: count at the last re-initialisation |
+//! | initial-state covariance with the prior | `(Φ + N V + …)/(N + n0)`, floored | [`GpsQuirks::inflated_x0sigma`]: `V + Φ + …/(N + n0)` |
+//! | new mixture | k-means++ seeding | [`GmmInit::RandomLabels`] (numpy's stream cannot be matched anyway) |
+//! | `[x, u]` block not PD | growing diagonal jitter, reported | (the published code fails or returns NaN) |
+//!
+//! [`FitSettings::gps_compatible`] and [`PriorGmmSettings::gps_examples`] switch them all on.
+//!
+//! The E-step of EM is one blocked triangular product per cluster, `Z = L⁻¹ (X − μ 1ᵀ)` with the
+//! inverse Cholesky factor, over all points at once (matrix–matrix products), which is where its
+//! time goes; the per-step fit evaluates the prior with one E-step over all steps' points.
 
 pub mod fit;
 pub mod gmm;
