@@ -783,6 +783,31 @@ mod tests {
     }
 
     #[test]
+    fn collapsed_cluster_is_restarted_and_em_stays_finite() {
+        let mut rng = Rng::new(12);
+        let data = two_blobs(&mut rng, 300);
+        // A third cluster far from every point: its responsibilities underflow to zero.
+        let mu = vec![
+            DVector::from_vec(vec![-5.0, 0.0]),
+            DVector::from_vec(vec![5.0, 0.0]),
+            DVector::from_vec(vec![1e3, 1e3]),
+        ];
+        let sigma = vec![DMatrix::identity(2, 2); 3];
+        let mut g = Gmm::new(mu, sigma, DVector::zeros(3)).unwrap();
+        let rep = g.em(&data, &GmmSettings::default()).unwrap();
+        assert!(rep.restarts >= 1, "{rep:?}");
+        assert!(
+            g.means()
+                .iter()
+                .all(|m| m.iter().all(|v| v.is_finite() && v.abs() < 50.0))
+        );
+        assert!(rep.log_likelihood.is_finite());
+        // Masses stay normalised.
+        let total: f64 = g.logmass().iter().map(|v| v.exp()).sum();
+        assert!((total - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
     fn rejects_non_positive_definite_covariance() {
         let e = Gmm::new(
             vec![DVector::zeros(2)],
