@@ -361,4 +361,7 @@ fn cli_fit_rejects_bad_input_with_exit_code_2_naming_key_and_shape() {
     );
 
     assert_bad_input("not_json", "{\"dyn/X\": [", &["not a JSON object"]);
+
+    let empty = r#"{"prior": "none", "dyn/X": [[[], []]], "dyn/U": [[[1.0], [2.0]]]}"#;
+    assert_bad_input("zero_dx", empty, &["dyn/X", "1×2×1"]);
 }

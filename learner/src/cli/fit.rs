@@ -183,6 +183,15 @@ pub fn read_problem(p: &JsonProblem) -> Result<FitProblem, InputError> {
     let dx = x[0].ncols();
     let u = episodes(p, "dyn/U", Some(n), Some(t), None)?;
     let du = u[0].ncols();
+    for (key, dim) in [("dyn/X", dx), ("dyn/U", du)] {
+        if dim == 0 {
+            return Err(InputError::Shape {
+                key: key.into(),
+                expected: Shape(vec![n, t, 1]),
+                got: format!("{n}×{t}×0 (at least one component per step is needed)"),
+            });
+        }
+    }
     let d = 2 * dx + du;
 
     let prior = match p.opt_str("prior")? {
