@@ -2,7 +2,10 @@
 //! a 20-episode buffer, 20 clusters, `N = 5` new episodes per iteration.
 //!
 //! Run with `cargo bench -p learner --bench dynamics`. The data are rollouts of a random
-//! two-regime piecewise-linear system (seeded), so the mixture has structure to find.
+//! two-regime piecewise-linear system (seeded) under a fixed nominal force plus exploration
+//! noise from nearly the same initial state, as a learning loop records them: a tube of points
+//! along time, which is what the mixture clusters in practice. The EM iteration count on
+//! unstructured blob data (random initial states, white inputs) is printed too.
 
 use criterion::{BatchSize, Criterion, criterion_group, criterion_main};
 use learner::dynamics::rng::Rng;
@@ -35,7 +38,41 @@ fn system(rng: &mut Rng) -> System {
     System { a, b }
 }
 
+/// Episodes as a learning loop records them: every episode starts near the same state and follows
+/// the same smooth nominal force plus exploration noise, so the points form a tube along time
+/// that crosses the regime boundary (`x_0 = 0`) part-way.
 fn episodes(sys: &System, n: usize, rng: &mut Rng) -> (Vec<DMatrix<f64>>, Vec<DMatrix<f64>>) {
+    let mut xs = Vec::new();
+    let mut us = Vec::new();
+    for _ in 0..n {
+        let mut x = DMatrix::zeros(T, DX);
+        let mut u = DMatrix::zeros(T, DU);
+        let mut xt = DVector::from_fn(
+            DX,
+            |r, _| if r == 0 { -1.0 } else { 0.0 } + 0.01 * rng.normal(),
+        );
+        for t in 0..T {
+            let phase = t as f64 / T as f64 * std::f64::consts::TAU;
+            let ut = DVector::from_fn(DU, |r, _| (phase + r as f64).sin() + 0.1 * rng.normal());
+            x.row_mut(t).tr_copy_from(&xt);
+            u.row_mut(t).tr_copy_from(&ut);
+            let r = usize::from(xt[0] > 0.0);
+            xt = &sys.a[r] * &xt
+                + &sys.b[r] * &ut
+                + DVector::from_fn(
+                    DX,
+                    |r, _| if r == 0 { 0.04 } else { 0.0 } + 0.01 * rng.normal(),
+                );
+        }
+        xs.push(x);
+        us.push(u);
+    }
+    (xs, us)
+}
+
+/// Unstructured data: random initial states and white inputs fill a blob with no clusters, the
+/// slow case for EM (reported for comparison).
+fn blob_episodes(sys: &System, n: usize, rng: &mut Rng) -> (Vec<DMatrix<f64>>, Vec<DMatrix<f64>>) {
     let mut xs = Vec::new();
     let mut us = Vec::new();
     for _ in 0..n {
@@ -57,6 +94,30 @@ fn episodes(sys: &System, n: usize, rng: &mut Rng) -> (Vec<DMatrix<f64>>, Vec<DM
     (xs, us)
 }
 
+/// CPU time of this thread [ms]: on a shared machine it is far steadier than wall time.
+fn thread_cpu_ms() -> f64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes into the timespec we own; CLOCK_THREAD_CPUTIME_ID is valid.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    ts.tv_sec as f64 * 1e3 + ts.tv_nsec as f64 * 1e-6
+}
+
+/// Median thread-CPU time of `reps` runs of `f` [ms].
+fn cpu_median(reps: usize, mut f: impl FnMut()) -> f64 {
+    let mut v: Vec<f64> = (0..reps)
+        .map(|_| {
+            let t0 = thread_cpu_ms();
+            f();
+            thread_cpu_ms() - t0
+        })
+        .collect();
+    v.sort_by(f64::total_cmp);
+    v[reps / 2]
+}
+
 fn settings() -> PriorGmmSettings {
     PriorGmmSettings {
         max_clusters: 20,
@@ -75,6 +136,20 @@ fn benches(c: &mut Criterion) {
     let first = prior.update(&bx, &bu).expect("first update");
     let fit = FitSettings::default();
     {
+        let (cx, cu) = blob_episodes(&sys, 20, &mut rng);
+        let (dx, du) = blob_episodes(&sys, 5, &mut rng);
+        let mut p = DynamicsPriorGmm::new(settings()).expect("settings");
+        p.update(&cx, &cu).expect("blob update");
+        let start = std::time::Instant::now();
+        let warm = p.update(&dx, &du).expect("blob warm update");
+        eprintln!(
+            "EM on unstructured blob data: warm-started update {} iterations ({:?}) in {:.0} ms",
+            warm.iterations,
+            warm.status,
+            start.elapsed().as_secs_f64() * 1e3
+        );
+    }
+    {
         let mut p = prior.clone();
         let warm = p.update(&nx, &nu).expect("warm update");
         eprintln!(
@@ -92,6 +167,44 @@ fn benches(c: &mut Criterion) {
                 .iter()
                 .map(|l| l / p.point_count() as f64)
                 .collect::<Vec<_>>()
+        );
+    }
+
+    {
+        // Thread-CPU medians of the same operations (steady under other users' load).
+        let mut all_x = bx[5..].to_vec();
+        all_x.extend_from_slice(&nx);
+        let mut all_u = bu[5..].to_vec();
+        all_u.extend_from_slice(&nu);
+        let data = learner::dynamics::fit::all_points(&all_x, &all_u);
+        let mut warm = prior.clone();
+        warm.update(&nx, &nu).expect("update");
+        let gmm = warm.gmm().expect("gmm").clone();
+        let total = cpu_median(15, || {
+            let mut p = prior.clone();
+            p.update(&nx, &nu).expect("update");
+            black_box(fit_lr_prior(&nx, &nu, &p, &fit).expect("fit"));
+        });
+        let fit_only = cpu_median(15, || {
+            black_box(fit_lr_prior(&nx, &nu, &warm, &fit).expect("fit"));
+        });
+        let e = cpu_median(15, || {
+            black_box(gmm.log_obs(&data));
+        });
+        let two = GmmSettings {
+            max_iterations: 2,
+            tolerance: 0.0,
+            tolerance_per_point: 0.0,
+            ..GmmSettings::default()
+        };
+        let em2 = cpu_median(15, || {
+            let mut g = gmm.clone();
+            black_box(g.em(&data, &two).expect("em"));
+        });
+        eprintln!(
+            "thread-CPU medians: update+fit {total:.1} ms, fit {fit_only:.1} ms, E-step {e:.1} ms, \
+             one EM iteration (E+M) {:.1} ms",
+            em2 - e
         );
     }
 
@@ -129,6 +242,7 @@ fn benches(c: &mut Criterion) {
     let two = GmmSettings {
         max_iterations: 2,
         tolerance: 0.0,
+        tolerance_per_point: 0.0,
         ..GmmSettings::default()
     };
     c.bench_function("dynamics/em_2_iterations (E, M, E)", |b| {

@@ -26,7 +26,7 @@ use super::niw::symmetrise;
 use super::rng::Rng;
 
 /// Rows per block of the blocked triangular product in the E-step (tuned on the benchmark).
-const BLOCK_ROWS: usize = 16;
+const BLOCK_ROWS: usize = 32;
 
 /// How a mixture is (re)initialised.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -61,8 +61,8 @@ pub struct GmmSettings {
     /// A cluster whose mass falls below `min_mass / K` is restarted (1e-4).
     pub min_mass: f64,
     /// Points whose responsibility for a cluster is at most this are left out of that cluster's
-    /// M-step moments. 0 (the default) leaves out only responsibilities that underflowed to 0,
-    /// which is exact.
+    /// M-step covariance (not its mean). 0 (the default) leaves out only responsibilities that
+    /// underflowed to 0, which is exact.
     pub responsibility_floor: f64,
 }
 
@@ -153,6 +153,8 @@ pub struct Gmm {
     linv: Vec<DMatrix<f64>>,
     /// `−½ log det Σᵢ − D/2 log 2π` per cluster.
     lognorm: Vec<f64>,
+    /// The covariances as the columns of a `D²×K` matrix, so that a weighted sum is one product.
+    sigma_flat: DMatrix<f64>,
 }
 
 /// Inverse lower Cholesky factor and `−½ log det Σ − D/2 log 2π`, or `None` if not PD.
@@ -161,12 +163,34 @@ fn factor(sigma: &DMatrix<f64>) -> Option<(DMatrix<f64>, f64)> {
     let chol = sigma.clone().cholesky()?;
     let l = chol.l();
     let logdet: f64 = 2.0 * l.diagonal().iter().map(|v| v.ln()).sum::<f64>();
-    let linv = l.solve_lower_triangular(&DMatrix::identity(d, d))?;
+    let linv = lower_triangular_inverse(&l);
     let lognorm = -0.5 * logdet - 0.5 * d as f64 * std::f64::consts::TAU.ln();
     lognorm.is_finite().then_some((linv, lognorm))
 }
 
 /// `log Σ exp(vᵢ)` without overflow; `v` is called twice for the two passes.
+/// The inverse of a lower-triangular matrix with a positive diagonal, column by column
+/// (`L x = e_j`, whose first `j` entries are zero), in `D³/6` multiply-adds.
+fn lower_triangular_inverse(l: &DMatrix<f64>) -> DMatrix<f64> {
+    let d = l.nrows();
+    let mut inv = DMatrix::zeros(d, d);
+    for j in 0..d {
+        let x = &mut inv.column_mut(j);
+        x[j] = 1.0;
+        for k in j..d {
+            let xk = x[k] / l[(k, k)];
+            x[k] = xk;
+            if xk != 0.0 {
+                let lk = l.column(k);
+                for i in (k + 1)..d {
+                    x[i] -= xk * lk[i];
+                }
+            }
+        }
+    }
+    inv
+}
+
 fn logsumexp<I: Iterator<Item = f64>>(v: impl Fn() -> I) -> f64 {
     let m = v().fold(f64::NEG_INFINITY, f64::max);
     if !m.is_finite() {
@@ -237,6 +261,7 @@ impl Gmm {
             logmass: logmass.map(|v| v - lse),
             linv: Vec::with_capacity(k),
             lognorm: Vec::with_capacity(k),
+            sigma_flat: DMatrix::zeros(d * d, k),
         };
         for i in 0..k {
             symmetrise(&mut g.sigma[i]);
@@ -244,6 +269,9 @@ impl Gmm {
                 .ok_or(DynamicsError::ClusterNotPositiveDefinite { cluster: i })?;
             g.linv.push(linv);
             g.lognorm.push(ln);
+            g.sigma_flat
+                .column_mut(i)
+                .copy_from_slice(g.sigma[i].as_slice());
         }
         Ok(g)
     }
@@ -331,9 +359,16 @@ impl Gmm {
     fn log_obs_into(&self, data: &DMatrix<f64>, out: &mut DMatrix<f64>, work: &mut Work) {
         let (d, n) = data.shape();
         for i in 0..self.clusters() {
-            work.xc.copy_from(data);
-            for mut c in work.xc.column_iter_mut() {
-                c -= &self.mu[i];
+            let mu = self.mu[i].as_slice();
+            for (xc, x) in work
+                .xc
+                .as_mut_slice()
+                .chunks_exact_mut(d)
+                .zip(data.as_slice().chunks_exact(d))
+            {
+                for ((c, v), m) in xc.iter_mut().zip(x).zip(mu) {
+                    *c = v - m;
+                }
             }
             // Z = L⁻¹ Xc, block row by block row, skipping the zero upper triangle of L⁻¹.
             let linv = &self.linv[i];
@@ -379,22 +414,54 @@ impl Gmm {
     /// responsibilities of the columns of `data`: cluster weights `wᵢ = mean_n r_ni`,
     /// `μ0 = Σ wᵢ μᵢ`, `Σ = Σ wᵢ (Σᵢ + (μᵢ − μ0)(μᵢ − μ0)ᵀ)`.
     pub fn moment_match(&self, data: &DMatrix<f64>) -> (DVector<f64>, DMatrix<f64>) {
+        let n = data.ncols();
+        self.moment_match_groups(data, n.max(1))
+            .pop()
+            .unwrap_or_else(|| self.moment_match_weights(&self.logmass.map(f64::exp)))
+    }
+
+    /// [`moment_match`](Self::moment_match) for consecutive groups of `group` columns of `data`
+    /// (for example the points of each time step), with one E-step over all columns: the
+    /// matrix–matrix products then run at full speed instead of on a handful of points each.
+    pub fn moment_match_groups(
+        &self,
+        data: &DMatrix<f64>,
+        group: usize,
+    ) -> Vec<(DVector<f64>, DMatrix<f64>)> {
+        if group == 0 || data.ncols() == 0 {
+            return Vec::new();
+        }
         let r = self.responsibilities(data);
-        let n = r.nrows() as f64;
-        let w: Vec<f64> = (0..self.clusters())
-            .map(|i| r.column(i).sum() / n)
-            .collect();
+        let k = self.clusters();
+        (0..data.ncols().div_ceil(group))
+            .map(|g| {
+                let rows = r.rows(g * group, group.min(data.ncols() - g * group));
+                let n = rows.nrows() as f64;
+                let w = DVector::from_fn(k, |i, _| rows.column(i).sum() / n);
+                self.moment_match_weights(&w)
+            })
+            .collect()
+    }
+
+    /// The moment-matched Gaussian of the mixture under cluster weights `w` (summing to one):
+    /// `Σ wᵢ Σᵢ` as one matrix–vector product, `Σ wᵢ dᵢ dᵢᵀ` (`dᵢ = μᵢ − μ0`) as one product.
+    fn moment_match_weights(&self, w: &DVector<f64>) -> (DVector<f64>, DMatrix<f64>) {
         let d = self.dim();
+        let k = self.clusters();
         let mut mu0 = DVector::zeros(d);
         for (wi, m) in w.iter().zip(&self.mu) {
             mu0.axpy(*wi, m, 1.0);
         }
-        let mut sigma = DMatrix::zeros(d, d);
-        for ((&wi, m), s) in w.iter().zip(&self.mu).zip(&self.sigma) {
-            let dm = m - &mu0;
-            sigma.zip_apply(s, |a, b| *a += wi * b);
-            sigma.ger(wi, &dm, &dm, 1.0);
+        let flat = &self.sigma_flat * w;
+        let mut sigma = DMatrix::from_column_slice(d, d, flat.as_slice());
+        let mut dw = DMatrix::zeros(d, k);
+        for (i, (m, &wi)) in self.mu.iter().zip(w.iter()).enumerate() {
+            let mut c = dw.column_mut(i);
+            c.copy_from(m);
+            c -= &mu0;
+            c *= wi.max(0.0).sqrt();
         }
+        sigma.gemm(1.0, &dw, &dw.transpose(), 1.0);
         symmetrise(&mut sigma);
         (mu0, sigma)
     }
@@ -465,12 +532,15 @@ impl Gmm {
             let mut worst: Vec<usize> = (0..n).collect();
             let mut worst_taken = 0;
             let mut any_restart = false;
+            // Responsibility-weighted sums of the points of every cluster, in one product.
+            let sums = data * &logobs;
             for i in 0..k {
                 let total: f64 = logobs.column(i).sum();
                 let mass = total / n as f64;
                 let mut restart = mass.is_nan() || mass < settings.min_mass / k as f64;
                 if !restart {
-                    self.mstep_cluster(i, data, &logobs, total, settings, &mut yt);
+                    let mu = sums.column(i) / total;
+                    self.mstep_cluster(i, mu, data, &logobs, total, settings, &mut yt);
                     restart = !self.refactor(i);
                 }
                 if restart {
@@ -504,10 +574,13 @@ impl Gmm {
         })
     }
 
-    /// M-step for cluster `i` from the responsibilities `resp` (`N×K`), whose column sum is `total`.
+    /// M-step for cluster `i` with new mean `mu`, from the responsibilities `resp` (`N×K`), whose
+    /// column sum is `total`.
+    #[allow(clippy::too_many_arguments)]
     fn mstep_cluster(
         &mut self,
         i: usize,
+        mu: DVector<f64>,
         data: &DMatrix<f64>,
         resp: &DMatrix<f64>,
         total: f64,
@@ -516,13 +589,6 @@ impl Gmm {
     ) {
         let (d, n) = data.shape();
         self.logmass[i] = (total / n as f64).ln();
-        let mut mu = DVector::zeros(d);
-        for j in 0..n {
-            let w = resp[(j, i)];
-            if w > settings.responsibility_floor {
-                mu.axpy(w / total, &data.column(j), 1.0);
-            }
-        }
         // Gather sqrt(w)(x - mu) of the active points into the leading columns of yt.
         let mut m = 0;
         for j in 0..n {
@@ -559,6 +625,9 @@ impl Gmm {
             Some((linv, ln)) if self.mu[i].iter().all(|v| v.is_finite()) => {
                 self.linv[i] = linv;
                 self.lognorm[i] = ln;
+                self.sigma_flat
+                    .column_mut(i)
+                    .copy_from_slice(self.sigma[i].as_slice());
                 true
             }
             _ => false,
@@ -711,6 +780,31 @@ mod tests {
             // Round-off of a 37-dimensional quadratic form: relative 1e-10 is generous.
             assert!((lo[(j, 0)] - want).abs() < 1e-10 * want.abs(), "{j}");
         }
+    }
+
+    #[test]
+    fn collapsed_cluster_is_restarted_and_em_stays_finite() {
+        let mut rng = Rng::new(12);
+        let data = two_blobs(&mut rng, 300);
+        // A third cluster far from every point: its responsibilities underflow to zero.
+        let mu = vec![
+            DVector::from_vec(vec![-5.0, 0.0]),
+            DVector::from_vec(vec![5.0, 0.0]),
+            DVector::from_vec(vec![1e3, 1e3]),
+        ];
+        let sigma = vec![DMatrix::identity(2, 2); 3];
+        let mut g = Gmm::new(mu, sigma, DVector::zeros(3)).unwrap();
+        let rep = g.em(&data, &GmmSettings::default()).unwrap();
+        assert!(rep.restarts >= 1, "{rep:?}");
+        assert!(
+            g.means()
+                .iter()
+                .all(|m| m.iter().all(|v| v.is_finite() && v.abs() < 50.0))
+        );
+        assert!(rep.log_likelihood.is_finite());
+        // Masses stay normalised.
+        let total: f64 = g.logmass().iter().map(|v| v.exp()).sum();
+        assert!((total - 1.0).abs() < 1e-12);
     }
 
     #[test]

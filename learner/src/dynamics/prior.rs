@@ -244,10 +244,30 @@ impl DynamicsPriorGmm {
     /// The normal-inverse-Wishart prior for one time step whose points are the columns of `pts`
     /// (`D×N`, `D = 2dX + dU`).
     pub fn eval(&self, pts: &DMatrix<f64>) -> Result<NiwPrior, DynamicsError> {
+        let gmm = self.checked_gmm(pts.nrows())?;
+        let (mu0, sigma) = gmm.moment_match(pts);
+        Ok(self.niw(mu0, sigma))
+    }
+
+    /// [`eval`](Self::eval) for consecutive groups of `group` columns of `pts` (the points of
+    /// each time step, step after step), with one E-step over all of them.
+    pub fn eval_groups(
+        &self,
+        pts: &DMatrix<f64>,
+        group: usize,
+    ) -> Result<Vec<NiwPrior>, DynamicsError> {
+        let gmm = self.checked_gmm(pts.nrows())?;
+        Ok(gmm
+            .moment_match_groups(pts, group)
+            .into_iter()
+            .map(|(mu0, sigma)| self.niw(mu0, sigma))
+            .collect())
+    }
+
+    fn checked_gmm(&self, d: usize) -> Result<&Gmm, DynamicsError> {
         let gmm = self.gmm.as_ref().ok_or(DynamicsError::InvalidGmm {
             reason: "the prior has no mixture yet (call update first)".into(),
         })?;
-        let d = pts.nrows();
         if gmm.dim() != d {
             return Err(DynamicsError::DimensionMismatch {
                 what: "GMM prior",
@@ -255,16 +275,20 @@ impl DynamicsPriorGmm {
                 got: gmm.dim(),
             });
         }
-        let (mu0, sigma) = gmm.moment_match(pts);
+        Ok(gmm)
+    }
+
+    fn niw(&self, mu0: DVector<f64>, sigma: DMatrix<f64>) -> NiwPrior {
+        let d = mu0.len() as f64;
         let n_gmm = self.n_points as f64;
         let m = self.settings.strength;
-        let n0 = self.settings.strength * (n_gmm - 2.0 - d as f64) / n_gmm;
-        Ok(NiwPrior {
+        let n0 = self.settings.strength * (n_gmm - 2.0 - d) / n_gmm;
+        NiwPrior {
             mu0,
             phi: sigma * m,
             m,
             n0,
-        })
+        }
     }
 
     /// The prior of the initial state from the buffered `x_0`: `μ0` their mean,
@@ -316,4 +340,64 @@ pub(crate) fn population_variance(x: &DMatrix<f64>, mean: &DVector<f64>) -> DVec
     DVector::from_fn(x.nrows(), |r, _| {
         x.row(r).iter().map(|v| (v - mean[r]).powi(2)).sum::<f64>() / n
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn episodes(n: usize, rng: &mut Rng) -> (Vec<DMatrix<f64>>, Vec<DMatrix<f64>>) {
+        let x = (0..n)
+            .map(|_| DMatrix::from_fn(6, 2, |_, _| rng.normal()))
+            .collect();
+        let u = (0..n)
+            .map(|_| DMatrix::from_fn(6, 1, |_, _| rng.normal()))
+            .collect();
+        (x, u)
+    }
+
+    fn settings(quirks: GpsQuirks) -> PriorGmmSettings {
+        PriorGmmSettings {
+            max_clusters: 2,
+            min_samples_per_cluster: 10,
+            max_samples: 4,
+            quirks,
+            ..PriorGmmSettings::default()
+        }
+    }
+
+    #[test]
+    fn buffer_keeps_max_samples_or_one_less_with_the_quirk() {
+        let mut rng = Rng::new(1);
+        for (quirks, kept) in [(GpsQuirks::default(), 4), (GpsQuirks::all(), 3)] {
+            let mut p = DynamicsPriorGmm::new(settings(quirks)).unwrap();
+            for _ in 0..3 {
+                let (x, u) = episodes(3, &mut rng);
+                p.update(&x, &u).unwrap();
+            }
+            assert_eq!(p.buffer_len(), kept, "{quirks:?}");
+            // 5 transitions per episode.
+            let current = kept * 5;
+            if quirks.stale_point_count {
+                // K = 2 throughout, so the count is the one of the first update (3 episodes).
+                assert_eq!(p.point_count(), 15);
+            } else {
+                assert_eq!(p.point_count(), current);
+            }
+        }
+    }
+
+    #[test]
+    fn eval_gives_about_one_pseudo_sample() {
+        let mut rng = Rng::new(2);
+        let mut p = DynamicsPriorGmm::new(settings(GpsQuirks::default())).unwrap();
+        let (x, u) = episodes(4, &mut rng);
+        p.update(&x, &u).unwrap();
+        let pts = DMatrix::from_fn(5, 3, |_, _| rng.normal());
+        let niw = p.eval(&pts).unwrap();
+        assert_eq!(niw.m, 1.0);
+        // n0 = (N_gmm − D − 2) / N_gmm with N_gmm = 20, D = 5.
+        assert!((niw.n0 - 13.0 / 20.0).abs() < 1e-15);
+        assert!(p.eval(&DMatrix::zeros(4, 3)).is_err(), "dimension checked");
+    }
 }
