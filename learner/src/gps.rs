@@ -79,6 +79,8 @@ pub struct IterationReport {
 pub struct ConditionLearner {
     /// The controller the next episodes run with.
     pub controller: LinearGaussianController,
+    /// Its predicted mean state trajectory `x̂_t` (the operating point sent with the policy).
+    pub nominal: Vec<DVector<f64>>,
     /// The step multiplier.
     pub step_mult: f64,
     /// The dual variable η carried over.
@@ -140,12 +142,14 @@ impl ConditionLearner {
     /// A learner starting from `controller`.
     pub fn new(
         controller: LinearGaussianController,
+        nominal: Vec<DVector<f64>>,
         eta0: f64,
         settings: LearnerSettings,
     ) -> Result<Self, GpsError> {
         let prior = DynamicsPriorGmm::new(settings.prior.clone())?;
         Ok(Self {
             controller,
+            nominal,
             step_mult: 1.0,
             eta: eta0,
             prior,
@@ -227,6 +231,13 @@ impl ConditionLearner {
         }
         let update_ms = tu.elapsed().as_secs_f64() * 1e3;
         self.eta = report.next_eta;
+        let nx = self.controller.nx();
+        self.nominal = report
+            .distribution
+            .mu
+            .iter()
+            .map(|m| m.rows(0, nx).into_owned())
+            .collect();
         let new = report.controller;
         self.previous = Some((std::mem::replace(&mut self.controller, new.clone()), info));
         Ok(IterationReport {
@@ -360,17 +371,29 @@ pub fn initial_controller(
     }
 }
 
-/// Writes a controller into a policy message: `K`, `k`, `x̂ = 0`, `û = 0`, `L = Rᵀ`.
+/// Writes a controller into a policy message about its nominal trajectory: `x̂_t` = `nominal[t]`,
+/// `û_t = K_t x̂_t + k_t` (the mean action there), feedforward 0, `L = Rᵀ`; the same law as GPS's
+/// `u = K x + k + Rᵀ ε`, in the form whose terms the controller can bound (`|û| ≤` its limit).
+/// Steps without a nominal state use `x̂ = 0`, `û = k`.
 pub fn controller_to_policy(
     c: &LinearGaussianController,
+    nominal: &[DVector<f64>],
     p: &mut shared_types::PolicyMsg,
     header: shared_types::PolicyHeader,
 ) {
     p.reset(header);
     let (nx, nu) = (c.nx(), c.nu());
     for t in 0..c.horizon().min(shared_types::MAX_T) {
+        let xh = nominal.get(t).filter(|x| x.len() == nx);
+        let uh = match xh {
+            Some(x) => &c.feedback[t] * x + &c.feedforward[t],
+            None => c.feedforward[t].clone(),
+        };
+        if let Some(x) = xh {
+            p.x_hat[t][..nx].copy_from_slice(x.as_slice());
+        }
         for i in 0..nu {
-            p.feedforward[t][i] = c.feedforward[t][i];
+            p.u_hat[t][i] = uh[i];
             for j in 0..nx {
                 p.set_feedback(t, i, j, c.feedback[t][(i, j)]);
             }
@@ -481,8 +504,10 @@ wp = [1.0, 1.0]
         let cov = vec![DMatrix::from_row_slice(2, 2, &[2.0, 0.3, 0.3, 1.0]); 3];
         let c = LinearGaussianController::from_covariance(k, kk, cov).unwrap();
         let mut p = PolicyMsg::new_boxed();
+        let nominal = vec![DVector::from_vec(vec![0.3, -0.1, 0.0, 2.0]); 3];
         controller_to_policy(
             &c,
+            &nominal,
             &mut p,
             PolicyHeader {
                 token: 1,
@@ -508,6 +533,7 @@ wp = [1.0, 1.0]
         for t in 0..3 {
             assert!((&back.pol_covar[t] - &c.pol_covar[t]).norm() < 1e-12);
             assert_eq!(back.feedback[t], c.feedback[t]);
+            assert!((&back.feedforward[t] - &c.feedforward[t]).norm() < 1e-12);
         }
         // The policy's control law with ε is u = K x + k + Rᵀ ε.
         let x = [0.1, 0.2, 0.3, 0.4];

@@ -345,8 +345,11 @@ pub fn run(
             rd.truncate_metrics(next_iteration)?;
             for (c, cs) in ck.conditions.iter().enumerate() {
                 let p = rd.read_policy(&cs.policy_file)?;
-                let mut l =
-                    ConditionLearner::new(policy_to_controller(&p)?, cs.eta, settings.clone())?;
+                let nominal: Vec<DVector<f64>> = (0..p.steps())
+                    .map(|t| DVector::from_column_slice(&p.x_hat[t][..dx]))
+                    .collect();
+                let ctrl = policy_to_controller(&p)?;
+                let mut l = ConditionLearner::new(ctrl, nominal, cs.eta, settings.clone())?;
                 l.step_mult = cs.step_mult;
                 let past: Vec<&Episode> = dataset
                     .episodes()
@@ -369,6 +372,7 @@ pub fn run(
                 let x0 = initial_state(cfg, c)?;
                 learners.push(ConditionLearner::new(
                     initial_controller(cfg, &x0)?,
+                    vec![x0; t_n],
                     cfg.algorithm.eta0,
                     settings.clone(),
                 )?);
@@ -458,6 +462,23 @@ pub fn run(
                     clean.push(e);
                 } else {
                     dropped += 1;
+                    let why = client
+                        .last_status()
+                        .filter(|s| {
+                            s.last_reject_code > 100 && s.last_reject_policy_id == r.request_id
+                        })
+                        .map(|s| format!(", request rejected with code {}", s.last_reject_code))
+                        .unwrap_or_default();
+                    eprintln!(
+                        "learner: dropped episode {} of request {} (policy {}, end {}, {} of {} steps, safety bits {:#x}{why})",
+                        r.episode_id,
+                        r.request_id,
+                        r.policy_id,
+                        r.end,
+                        r.steps,
+                        r.horizon,
+                        r.safety_events
+                    );
                 }
             }
         }
@@ -470,7 +491,12 @@ pub fn run(
             let c_start = Instant::now();
             let pid = next_policy_id;
             next_policy_id += 1;
-            controller_to_policy(&learners[c].controller, &mut policy, header(pid, c));
+            controller_to_policy(
+                &learners[c].controller,
+                &learners[c].nominal,
+                &mut policy,
+                header(pid, c),
+            );
             rd.write_policy(&RunDir::policy_name(it, c), &policy)?;
             client.publish_policy(&policy)?;
             let (episodes, dropped) = collect(
@@ -528,7 +554,12 @@ pub fn run(
             all_metrics.push(m);
             // The next controller, stored before the checkpoint names it.
             let next_name = RunDir::policy_name(it + 1, c);
-            controller_to_policy(&learners[c].controller, &mut policy, header(0, c));
+            controller_to_policy(
+                &learners[c].controller,
+                &learners[c].nominal,
+                &mut policy,
+                header(0, c),
+            );
             rd.write_policy(&next_name, &policy)?;
             states.push(ConditionState {
                 step_mult: learners[c].step_mult,
@@ -553,7 +584,12 @@ pub fn run(
     for c in 0..n_cond {
         let pid = next_policy_id;
         next_policy_id += 1;
-        controller_to_policy(&learners[c].controller, &mut policy, header(pid, c));
+        controller_to_policy(
+            &learners[c].controller,
+            &learners[c].nominal,
+            &mut policy,
+            header(pid, c),
+        );
         client.publish_policy(&policy)?;
         let (eps, _) = collect(
             &mut client,

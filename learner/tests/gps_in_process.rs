@@ -101,7 +101,13 @@ fn published_arm_scenario_learns_to_reach_in_process() {
     let q0 = [0.75 * std::f64::consts::PI, std::f64::consts::FRAC_PI_2];
     let x0 = state(&q0, &[0.0, 0.0]);
     let init = initial_controller(&cfg, &x0).unwrap();
-    let mut learner = ConditionLearner::new(init, 1.0, LearnerSettings::from_config(&cfg)).unwrap();
+    let mut learner = ConditionLearner::new(
+        init,
+        vec![x0.clone(); 100],
+        1.0,
+        LearnerSettings::from_config(&cfg),
+    )
+    .unwrap();
     let mut rng = Rng::new(1);
     let mut costs = vec![];
     for it in 0..10 {
