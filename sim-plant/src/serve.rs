@@ -158,6 +158,12 @@ pub struct ServeReport {
     pub skipped_periods: u64,
     /// Largest lateness of a period start \[ms\].
     pub max_late_ms: f64,
+    /// Largest work time of a period (receive, simulate, publish) \[ms\].
+    pub max_work_ms: f64,
+    /// Mean work time of a period \[ms\].
+    pub mean_work_ms: f64,
+    /// Largest time of one stale-resource cleanup (once a second) \[ms\].
+    pub max_cleanup_ms: f64,
     /// Admin requests applied.
     pub admin_applied: u64,
     /// Admin requests refused.
@@ -206,6 +212,9 @@ impl ServeReport {
             "late_periods": self.late_periods,
             "skipped_periods": self.skipped_periods,
             "max_late_ms": self.max_late_ms,
+            "max_work_ms": self.max_work_ms,
+            "mean_work_ms": self.mean_work_ms,
+            "max_cleanup_ms": self.max_cleanup_ms,
             "admin_applied": self.admin_applied,
             "admin_refused": self.admin_refused,
             "wall_s": self.wall_s,
@@ -680,12 +689,14 @@ pub fn serve(mut core: ServeCore, settings: &ServeSettings) -> Result<ServeRepor
     let mut deadline = start;
     let mut last_cleanup = start;
     let mut acks: Vec<AdminMsg> = Vec::with_capacity(64);
+    let mut work_sum_ms = 0.0;
     loop {
         if shutdown_requested() || end.is_some_and(|e| deadline >= e) {
             break;
         }
         wait_until(deadline);
         let now = monotonic_ns();
+        let start_of_period = now;
         let late = now.saturating_sub(deadline);
         {
             let r = core.report_mut();
@@ -723,9 +734,18 @@ pub fn serve(mut core: ServeCore, settings: &ServeSettings) -> Result<ServeRepor
         for a in &acks {
             admin_out.send(a).map_err(link_err)?;
         }
-        if now.saturating_sub(last_cleanup) > 1_000_000_000 {
-            last_cleanup = now;
+        let done = monotonic_ns();
+        let r = core.report_mut();
+        let work_ms = done.saturating_sub(start_of_period) as f64 * 1e-6;
+        r.max_work_ms = r.max_work_ms.max(work_ms);
+        work_sum_ms += work_ms;
+        if done.saturating_sub(last_cleanup) > 1_000_000_000 {
+            last_cleanup = done;
             link.cleanup_dead_nodes();
+            let r = core.report_mut();
+            r.max_cleanup_ms = r
+                .max_cleanup_ms
+                .max(monotonic_ns().saturating_sub(done) as f64 * 1e-6);
         }
         deadline += period_ns;
     }
@@ -734,6 +754,7 @@ pub fn serve(mut core: ServeCore, settings: &ServeSettings) -> Result<ServeRepor
     let sim_s = core.runner().simulator().time();
     let r = core.report_mut();
     r.states_unsent_at_exit = queued;
+    r.mean_work_ms = work_sum_ms / (r.periods.max(1) as f64);
     r.wall_s = now.saturating_sub(start) as f64 * 1e-9;
     r.sim_s = sim_s;
     Ok(core.report().clone())
@@ -763,14 +784,21 @@ fn go_real_time(priority: i32) -> Result<(), SimError> {
     Ok(())
 }
 
-/// Sleeps until 200 µs before `deadline_ns`, then spins to it.
+/// Sleeps until 200 µs before `deadline_ns` (in slices of at most 50 ms, so a shutdown request
+/// is seen even with a long period), then spins to it.
 fn wait_until(deadline_ns: u64) {
     const SPIN_NS: u64 = 200_000;
-    let now = monotonic_ns();
-    if deadline_ns > now + SPIN_NS {
-        std::thread::sleep(Duration::from_nanos(deadline_ns - now - SPIN_NS));
+    const SLICE_NS: u64 = 50_000_000;
+    loop {
+        let now = monotonic_ns();
+        if deadline_ns <= now + SPIN_NS || shutdown_requested() {
+            break;
+        }
+        std::thread::sleep(Duration::from_nanos(
+            (deadline_ns - now - SPIN_NS).min(SLICE_NS),
+        ));
     }
-    while monotonic_ns() < deadline_ns {
+    while monotonic_ns() < deadline_ns && !shutdown_requested() {
         std::hint::spin_loop();
     }
 }

@@ -140,3 +140,66 @@ fn the_runner_tick_commands_hold_and_reset_do_not_allocate() {
         assert_eq!(after - before, 0, "{plant} runner allocated");
     }
 }
+
+#[test]
+fn the_serve_core_commands_watchdog_faults_and_publishing_do_not_allocate() {
+    use shared_types::{AdminMsg, AdminOp, Command};
+    use sim_plant::ServeCore;
+    let cfg = PlantConfig {
+        plant: "jaco2".into(),
+        rate_hz: Some(1000.0),
+        ..PlantConfig::default()
+    };
+    let mut core = ServeCore::new(PlantRunner::new(&cfg).unwrap(), 250.0).unwrap();
+    let mut cmd = Command::ZERO;
+    cmd.n_joints = 6;
+    let ms = 1_000_000u64;
+    let faults = [
+        AdminMsg::fault(1, AdminOp::DropStates, 0, 3, 0.0),
+        AdminMsg::fault(2, AdminOp::DelayStates, 0, 5, 20.0),
+        AdminMsg::fault(3, AdminOp::NanJoint, 1, 2, 0.0),
+        AdminMsg::fault(4, AdminOp::FreezeSensor, 0, 3, 0.0),
+        AdminMsg::fault(5, AdminOp::RepeatState, 0, 3, 0.0),
+        AdminMsg::fault(6, AdminOp::BeyondLimit, 1, 2, 0.1),
+        AdminMsg::fault(7, AdminOp::VelocitySpike, 2, 1, 5.0),
+        AdminMsg::reset(8, &[4.8, 2.9, 1.0, 4.2, 1.4, 1.3], &[0.0; 6]),
+    ];
+    // Warm-up outside the counted region (one trip, so the trip list has its first entry).
+    let mut t = 0;
+    let mut published = 0u64;
+    let mut period = |core: &mut ServeCore, t: u64, with_cmd: bool, k: u64| {
+        if with_cmd {
+            cmd.seq = k;
+            cmd.stamp_ns = t;
+            cmd.u[0] = if k.is_multiple_of(7) { 1e6 } else { 0.1 };
+            cmd.u[1] = if k.is_multiple_of(11) { f64::NAN } else { 0.0 };
+            core.on_command(&cmd, t);
+        }
+        core.check_watchdog(t);
+        if k.is_multiple_of(50) {
+            let f = faults[(k / 50) as usize % faults.len()];
+            std::hint::black_box(core.on_admin(&f));
+        }
+        core.step(t).unwrap();
+        let mut n = 0;
+        while core.due(t).is_some() {
+            n += 1;
+        }
+        n
+    };
+    for k in 0..400 {
+        t += ms;
+        published += period(&mut core, t, k < 100, k);
+    }
+    COUNTING.with(|c| c.set(true));
+    let before = allocations();
+    for k in 400..4400 {
+        t += ms;
+        // Commands stop for 300 periods now and then: the watchdog trips and releases.
+        published += period(&mut core, t, k % 1000 < 700, k);
+    }
+    let after = allocations();
+    COUNTING.with(|c| c.set(false));
+    assert_eq!(after - before, 0, "allocations in 4000 serve periods");
+    assert!(core.report().watchdog_trips >= 4 && published > 3000);
+}
