@@ -89,6 +89,18 @@ impl Served {
         }
     }
 
+    /// Pumps (answering) until a state with `seq` ≥ `seq` has arrived; panics after 30 s. States
+    /// arrive in order, so every earlier one that was published has arrived too.
+    fn run_until_seq(&mut self, seq: u64) {
+        let t = Instant::now();
+        while !self.log.iter().rev().take(64).any(|(_, s)| s.seq >= seq) {
+            assert!(t.elapsed() < Duration::from_secs(30), "no state {seq}");
+            if self.pump(true) == 0 {
+                std::thread::sleep(Duration::from_micros(500));
+            }
+        }
+    }
+
     /// Waits (answering) for the first state; panics after 30 s.
     fn wait_first_state(&mut self) {
         let t = Instant::now();
@@ -398,13 +410,12 @@ fn every_admin_fault_shows_in_the_states_and_is_acked() {
     p.u0 = 0.2; // joint 0 (continuous) turns, so frozen readings differ from live ones
     p.wait_first_state();
     p.run_for(Duration::from_millis(300));
-    let settle = Duration::from_millis(400);
     let faulted = |s: &PlantState| flag(s, StateFlags::FAULT_INJECTED);
 
     // Drop 3 states: a gap of 3, the first state after it flagged.
     let a = p.admin(AdminMsg::fault(1, AdminOp::DropStates, 0, 3, 0.0));
     assert_eq!(a.status, AdminStatus::Applied as u32);
-    p.run_for(settle);
+    p.run_until_seq(a.state_seq + 10);
     let s0 = a.state_seq;
     for k in 0..3 {
         assert!(p.with_seq(s0 + k).is_empty(), "state {} dropped", s0 + k);
@@ -414,7 +425,7 @@ fn every_admin_fault_shows_in_the_states_and_is_acked() {
 
     // Delay 5 states by 100 ms: flagged, arriving at least ~100 ms after their stamp.
     let a = p.admin(AdminMsg::fault(2, AdminOp::DelayStates, 0, 5, 100.0));
-    p.run_for(settle);
+    p.run_until_seq(a.state_seq + 10);
     for k in 0..5 {
         let (rx, s) = *p
             .log
@@ -432,7 +443,7 @@ fn every_admin_fault_shows_in_the_states_and_is_acked() {
 
     // NaN in joint 1 for 2 states.
     let a = p.admin(AdminMsg::fault(3, AdminOp::NanJoint, 1, 2, 0.0));
-    p.run_for(settle);
+    p.run_until_seq(a.state_seq + 10);
     for k in 0..2 {
         let s = p.with_seq(a.state_seq + k)[0];
         assert!(faulted(&s) && s.q[1].is_nan() && s.qd[1].is_nan() && s.q[0].is_finite());
@@ -441,7 +452,7 @@ fn every_admin_fault_shows_in_the_states_and_is_acked() {
 
     // Frozen sensor for 3 states: the last good reading again, seq and stamp advance.
     let a = p.admin(AdminMsg::fault(4, AdminOp::FreezeSensor, 0, 3, 0.0));
-    p.run_for(settle);
+    p.run_until_seq(a.state_seq + 10);
     let before = p.with_seq(a.state_seq - 1)[0];
     for k in 0..3 {
         let s = p.with_seq(a.state_seq + k)[0];
@@ -452,7 +463,7 @@ fn every_admin_fault_shows_in_the_states_and_is_acked() {
 
     // Repeat the last state 3 times (same seq and stamp), then the sequence continues, no gap.
     let a = p.admin(AdminMsg::fault(5, AdminOp::RepeatState, 0, 3, 0.0));
-    p.run_for(settle);
+    p.run_until_seq(a.state_seq + 10);
     let copies = p.with_seq(a.state_seq - 1);
     assert_eq!(copies.len(), 4, "the original and 3 repeats");
     for c in &copies[1..] {
@@ -464,7 +475,7 @@ fn every_admin_fault_shows_in_the_states_and_is_acked() {
     // Joint 1 beyond its upper limit (5.4629 rad) by 0.2 rad for 2 states.
     let a = p.admin(AdminMsg::fault(6, AdminOp::BeyondLimit, 1, 2, 0.2));
     assert_eq!(a.status, AdminStatus::Applied as u32);
-    p.run_for(settle);
+    p.run_until_seq(a.state_seq + 10);
     for k in 0..2 {
         let s = p.with_seq(a.state_seq + k)[0];
         assert!(faulted(&s) && (s.q[1] - (5.46288055874225 + 0.2)).abs() < 1e-9);
@@ -475,7 +486,7 @@ fn every_admin_fault_shows_in_the_states_and_is_acked() {
 
     // A velocity spike of 5 rad/s on joint 2.
     let a = p.admin(AdminMsg::fault(8, AdminOp::VelocitySpike, 2, 1, 5.0));
-    p.run_for(settle);
+    p.run_until_seq(a.state_seq + 10);
     let s = p.with_seq(a.state_seq)[0];
     let prev = p.with_seq(a.state_seq - 1)[0];
     assert!(faulted(&s) && s.qd[2] - prev.qd[2] > 4.0);
@@ -494,7 +505,7 @@ fn every_admin_fault_shows_in_the_states_and_is_acked() {
     let a = p.admin(AdminMsg::reset(12, &q, &[0.0; 6]));
     assert_eq!(a.status, AdminStatus::Applied as u32);
     p.u0 = 0.0;
-    p.run_for(settle);
+    p.run_until_seq(a.state_seq + 10);
     let s = p.with_seq(a.state_seq)[0];
     assert!(flag(&s, StateFlags::HOLD));
     for (j, (got, want)) in s.q.iter().zip(&q).enumerate() {
