@@ -109,7 +109,7 @@ pub struct AdminMsg {
     pub joint: u32,
     /// Number of states a fault lasts (≥ 1).
     pub count: u32,
-    /// Delay [ms] ([`AdminOp::DelayStates`]), overshoot [rad or m] ([`AdminOp::BeyondLimit`]),
+    /// Delay \[ms\] ([`AdminOp::DelayStates`]), overshoot [rad or m] ([`AdminOp::BeyondLimit`]),
     /// spike [rad/s or m/s] ([`AdminOp::VelocitySpike`]); otherwise 0.
     pub value: f64,
     /// [`AdminOp::Reset`]: entries used in `q` and `qd` (the plant's joint count).
