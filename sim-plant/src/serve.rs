@@ -25,7 +25,8 @@
 //!   elsewhere is not trusted). When no fresh command is newer than `watchdog_ms` of wall time,
 //!   the plant goes to its safe hold at the pose where the watchdog fired
 //!   ([`PlantRunner::engage_hold`]), flag `HOLD`; the time from the last fresh command to the trip
-//!   is recorded. The check runs once per period, so it fires within one period of the timeout
+//!   is recorded. A timeout while the plant already holds (after a `Hold` command, say, the
+//!   controller's last word on exit) changes nothing and is not counted as a trip. The check runs once per period, so it fires within one period of the timeout
 //!   (plus whatever the OS stalls the plant).
 //! - **Hold and release.** The plant holds from start-up until the first fresh command, after a
 //!   watchdog trip, after a `Hold` command and after an admin reset; the first fresh non-`Hold`
@@ -413,6 +414,10 @@ impl ServeCore {
             return false;
         }
         self.tripped = true;
+        if self.runner.holding() {
+            // Already in the safe hold (a `Hold` command, a reset): nothing changes, no trip.
+            return false;
+        }
         let _ = self.runner.engage_hold();
         let r = &mut self.report;
         r.watchdog_trips += 1;
@@ -860,6 +865,15 @@ mod tests {
         assert_eq!(c.report().hold_releases, 2);
         assert!(!c.check_watchdog(300 * MS + 250 * MS));
         assert!(c.check_watchdog(300 * MS + 251 * MS));
+        assert_eq!(c.report().watchdog_trips, 2);
+        // After a Hold command (the controller's last word), silence is not a trip.
+        let mut hold = torque(3, &[0.0; 6]);
+        hold.mode = CommandMode::Hold as u32;
+        c.on_command(&torque(2, &[0.0; 6]), 600 * MS);
+        c.on_command(&hold, 610 * MS);
+        assert!(c.runner().holding());
+        assert!(!c.check_watchdog(2000 * MS));
+        assert_eq!(c.report().watchdog_trips, 2);
     }
 
     #[test]

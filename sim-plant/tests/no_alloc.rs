@@ -176,7 +176,7 @@ fn the_serve_core_commands_watchdog_faults_and_publishing_do_not_allocate() {
             core.on_command(&cmd, t);
         }
         core.check_watchdog(t);
-        if k.is_multiple_of(50) {
+        if with_cmd && k.is_multiple_of(50) {
             let f = faults[(k / 50) as usize % faults.len()];
             std::hint::black_box(core.on_admin(&f));
         }
