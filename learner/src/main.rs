@@ -20,6 +20,8 @@ enum Command {
     Solve(cli::solve::SolveArgs),
     /// Per-step linear-Gaussian dynamics fits from a JSON dataset.
     Fit(cli::fit::FitArgs),
+    /// The whole system in one command: plant, controller and learner; ends with a report.
+    Demo(cli::demo::DemoArgs),
     /// The learning loop against a running controller-rt.
     Run(cli::run::RunArgs),
     /// A Markdown report with PNG plots of a run.
@@ -35,6 +37,7 @@ fn main() {
         Command::Fit(args) => cli::fit::run(args),
         Command::Export(args) => cli::export::run(args),
         Command::Run(args) => cli::run::run(args),
+        Command::Demo(args) => cli::demo::run(args),
         Command::Report(args) => cli::report::run(args),
     };
     if let Err(err) = result {

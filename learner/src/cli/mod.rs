@@ -1,5 +1,6 @@
 //! The `learner` subcommands, as library functions so tests can call them in-process.
 
+pub mod demo;
 pub mod export;
 pub mod fit;
 pub mod report;

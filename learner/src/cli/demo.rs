@@ -1,0 +1,284 @@
+//! `learner demo [--plant arm2d|pointmass|jaco2] [--iterations N] [--run-dir DIR]`: the whole system
+//! in one command — starts `sim-plant serve` and `controller-rt`, runs the learning loop, stops
+//! them, writes the report.
+//!
+//! The configurations are built in (the files in `config/`, with a fresh trust token and a private
+//! iceoryx2 prefix per run) and written into the run directory, so a run can be repeated by hand.
+//! The two other programs are looked up beside this executable; when they are missing and the
+//! demo runs under `cargo run`, it builds them first.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+use anyhow::{Context, bail};
+
+use crate::config::RunConfig;
+use crate::run::{RunOptions, run as run_loop};
+
+/// Arguments of `learner demo`.
+#[derive(Debug, clap::Args)]
+pub struct DemoArgs {
+    /// The plant: arm2d and pointmass are the published Box2D scenarios; jaco2 the arm's reach.
+    #[arg(long, default_value = "arm2d", value_parser = ["arm2d", "pointmass", "jaco2"])]
+    pub plant: String,
+    /// Learning iterations (default: the scenario's).
+    #[arg(long)]
+    pub iterations: Option<usize>,
+    /// The run directory (default: runs/demo-<plant>-<unix time>).
+    #[arg(long)]
+    pub run_dir: Option<PathBuf>,
+    /// Simulated seconds per wall second (plant and controller together; 1 = real time).
+    #[arg(long, default_value_t = 5.0)]
+    pub time_scale: f64,
+}
+
+struct Scenario {
+    learner: &'static str,
+    controller: &'static str,
+    plant_args: &'static [&'static str],
+}
+
+fn scenario(plant: &str) -> anyhow::Result<Scenario> {
+    Ok(match plant {
+        "arm2d" => Scenario {
+            learner: include_str!("../../../config/learn_arm2d.toml"),
+            controller: include_str!("../../../config/arm2d.toml"),
+            plant_args: &["--plant", "arm2d"],
+        },
+        "jaco2" => Scenario {
+            learner: include_str!("../../../config/learn_jaco2.toml"),
+            controller: include_str!("../../../config/jaco2.toml"),
+            plant_args: &["--plant", "jaco2", "--mode", "gravity_compensated_torque"],
+        },
+        other => bail!("--plant {other}: no built-in scenario yet (arm2d, jaco2)"),
+    })
+}
+
+/// Replaces `key = value` at the start of a line in a TOML text (first occurrence).
+fn set_key(text: &str, key: &str, value: &str) -> String {
+    let mut done = false;
+    text.lines()
+        .map(|l| {
+            if !done && l.trim_start().starts_with(&format!("{key} =")) {
+                done = true;
+                format!("{key} = {value}")
+            } else {
+                l.to_string()
+            }
+        })
+        .collect::<Vec<_>>()
+        .join("\n")
+        + "\n"
+}
+
+fn sibling(name: &str) -> anyhow::Result<PathBuf> {
+    let exe = std::env::current_exe().context("locating the learner executable")?;
+    let dir = exe
+        .parent()
+        .context("the learner executable has no directory")?;
+    Ok(dir.join(name))
+}
+
+/// Finds (or, under `cargo run`, builds) the plant and controller programs.
+fn programs() -> anyhow::Result<(PathBuf, PathBuf)> {
+    let (plant, ctrl) = (sibling("sim-plant")?, sibling("controller-rt")?);
+    if plant.exists() && ctrl.exists() {
+        return Ok((plant, ctrl));
+    }
+    let Ok(cargo) = std::env::var("CARGO") else {
+        bail!(
+            "{} or {} is missing: build them with `cargo build --release -p sim-plant -p controller-rt`",
+            plant.display(),
+            ctrl.display()
+        );
+    };
+    let release = plant.parent().is_some_and(|d| d.ends_with("release"));
+    eprintln!("learner demo: building sim-plant and controller-rt ...");
+    let mut cmd = Command::new(cargo);
+    cmd.args(["build", "-p", "sim-plant", "-p", "controller-rt"]);
+    if release {
+        cmd.arg("--release");
+    }
+    let status = cmd.status().context("running cargo build")?;
+    if !status.success() || !plant.exists() || !ctrl.exists() {
+        bail!("building sim-plant and controller-rt failed");
+    }
+    Ok((plant, ctrl))
+}
+
+struct Proc {
+    child: Child,
+    name: &'static str,
+}
+
+impl Proc {
+    fn spawn(name: &'static str, exe: &Path, args: &[String], log: &Path) -> anyhow::Result<Self> {
+        let out =
+            std::fs::File::create(log).with_context(|| format!("creating {}", log.display()))?;
+        let err = out.try_clone()?;
+        let child = Command::new(exe)
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(out)
+            .stderr(err)
+            .spawn()
+            .with_context(|| format!("starting {}", exe.display()))?;
+        Ok(Self { child, name })
+    }
+
+    /// SIGTERM, then SIGKILL after 5 s.
+    fn stop(&mut self) {
+        let pid = self.child.id() as libc::pid_t;
+        // SAFETY: kill(2) on our own child.
+        unsafe { libc::kill(pid, libc::SIGTERM) };
+        for _ in 0..500 {
+            if let Ok(Some(_)) = self.child.try_wait() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        eprintln!(
+            "learner demo: {} did not stop on SIGTERM; killing it",
+            self.name
+        );
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+
+    fn exited(&mut self) -> bool {
+        matches!(self.child.try_wait(), Ok(Some(_)))
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if !self.exited() {
+            self.stop();
+        }
+    }
+}
+
+/// Runs `learner demo`.
+pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
+    shared_types::link::install_shutdown_handler();
+    if !(1.0..=100.0).contains(&args.time_scale) {
+        bail!("--time-scale {}: expected 1 to 100", args.time_scale);
+    }
+    let sc = scenario(&args.plant)?;
+    let (plant_exe, ctrl_exe) = programs()?;
+    let stamp = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    let dir = args
+        .run_dir
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(format!("runs/demo-{}-{stamp}", args.plant)));
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let token = (stamp ^ (u64::from(std::process::id()) << 20)) & ((1 << 62) - 1);
+    let prefix = format!("demo{}", std::process::id());
+
+    // The configurations of this run: a fresh token; the executor's stale-state limit scaled with
+    // the time scale (its ticks come faster, the plant's scheduling jitter does not shrink).
+    let mut ctrl_cfg = set_key(sc.controller, "token", &token.to_string());
+    ctrl_cfg = set_key(&ctrl_cfg, "time_scale", &format!("{:.1}", args.time_scale));
+    let stale: u64 = sc
+        .controller
+        .lines()
+        .find_map(|l| {
+            l.trim()
+                .strip_prefix("stale_ticks =")
+                .and_then(|v| v.trim().parse().ok())
+        })
+        .unwrap_or(20);
+    ctrl_cfg = set_key(
+        &ctrl_cfg,
+        "stale_ticks",
+        &((stale as f64 * args.time_scale).ceil() as u64).to_string(),
+    );
+    let learn_cfg = set_key(sc.learner, "token", &token.to_string());
+    let ctrl_path = dir.join("controller.toml");
+    std::fs::write(&ctrl_path, &ctrl_cfg)?;
+    let (cfg, _) = (
+        RunConfig::parse(&learn_cfg, "built-in learner configuration")?,
+        (),
+    );
+
+    let mut plant_args: Vec<String> = sc.plant_args.iter().map(|s| s.to_string()).collect();
+    plant_args.extend([
+        "--prefix".into(),
+        prefix.clone(),
+        "--time-scale".into(),
+        format!("{}", args.time_scale),
+    ]);
+    let mut plant = Proc::spawn(
+        "sim-plant",
+        &plant_exe,
+        &[vec!["serve".into()], plant_args].concat(),
+        &dir.join("sim-plant.log"),
+    )?;
+    let ctrl_args = vec![
+        "--config".to_string(),
+        ctrl_path.display().to_string(),
+        "--prefix".into(),
+        prefix.clone(),
+        "--summary".into(),
+        dir.join("controller-summary.json").display().to_string(),
+    ];
+    let mut ctrl = Proc::spawn(
+        "controller-rt",
+        &ctrl_exe,
+        &ctrl_args,
+        &dir.join("controller-rt.log"),
+    )?;
+    eprintln!(
+        "learner demo: {} — sim-plant (pid {}) and controller-rt (pid {}) on prefix `{prefix}`, {}× real time; run directory {}",
+        args.plant,
+        plant.child.id(),
+        ctrl.child.id(),
+        args.time_scale,
+        dir.display()
+    );
+    std::thread::sleep(Duration::from_millis(300));
+    if plant.exited() || ctrl.exited() {
+        bail!(
+            "sim-plant or controller-rt exited at start: see {}",
+            dir.display()
+        );
+    }
+    let opts = RunOptions {
+        resume: false,
+        prefix: Some(prefix),
+        iterations: args.iterations,
+        verbose: true,
+    };
+    let result = run_loop(&cfg, &learn_cfg, &dir, &opts);
+    ctrl.stop();
+    plant.stop();
+    match result {
+        Ok(s) => {
+            let report = super::report::write_report(&dir)?;
+            eprintln!(
+                "learner demo: done. cost {:.2} → {:.2} (noise-free {:.2}), final end-effector distance {:.4} m, {:.1} s and {:.1} ms of learner time per iteration",
+                s.mean_cost_first,
+                s.mean_cost_last,
+                s.noise_free_cost_last,
+                s.noise_free_final_ee_distance,
+                s.wall_s_per_iteration,
+                s.learner_ms_per_iteration
+            );
+            println!("{}", report.display());
+            Ok(())
+        }
+        Err(crate::run::RunError::Client(crate::client::ClientError::Interrupted)) => {
+            eprintln!(
+                "learner demo: interrupted. The run directory is resumable: start sim-plant serve and controller-rt with {} and run `learner run --config {}/config.toml --run-dir {} --resume`",
+                ctrl_path.display(),
+                dir.display(),
+                dir.display()
+            );
+            Ok(())
+        }
+        Err(e) => Err(e).with_context(|| format!("learning run in {}", dir.display())),
+    }
+}
