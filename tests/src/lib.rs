@@ -104,18 +104,24 @@ pub fn sim_plant_bin() -> Result<std::path::PathBuf, String> {
     if let Some(p) = std::env::var_os("SIM_PLANT_BIN") {
         return Ok(p.into());
     }
+    workspace_bin("sim-plant")
+}
+
+/// A binary of the workspace (`learner`, `controller-rt`, `sim-plant`) in the target directory of
+/// this test executable. `cargo test --workspace` and `cargo nextest run --workspace` build every
+/// package's binaries before its integration tests run, so they are there.
+pub fn workspace_bin(name: &str) -> Result<std::path::PathBuf, String> {
     let exe = std::env::current_exe().map_err(|e| format!("current_exe: {e}"))?;
     let profile_dir = exe
         .parent()
         .and_then(|deps| deps.parent())
         .ok_or_else(|| format!("cannot find the target directory from {}", exe.display()))?;
-    let bin = profile_dir.join("sim-plant");
+    let bin = profile_dir.join(name);
     if bin.is_file() {
         Ok(bin)
     } else {
         Err(format!(
-            "{} is missing: build it first (`cargo test -p sim-plant -p hil-tests` or \
-             `cargo build -p sim-plant`), or set SIM_PLANT_BIN",
+            "{} is missing: build it first (`cargo test --workspace` or `cargo build -p {name}`)",
             bin.display()
         ))
     }
