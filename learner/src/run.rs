@@ -445,7 +445,17 @@ pub fn run(
             req.n_joints = task.joints as u32;
             req.reset_q[..task.joints].copy_from_slice(&cfg.conditions[c].reset_q);
             let timeout = Duration::from_secs_f64(cfg.run.episode_timeout_s);
-            let got = client.run_request(req, timeout)?;
+            let got = match client.run_request(req, timeout) {
+                // Busy: the controller still runs an earlier request (of a learner that died, or
+                // one we gave up on): stop it and ask again.
+                Err(crate::client::ClientError::RequestRejected { code: 103, .. }) => {
+                    client.stop(*next_request_id)?;
+                    *next_request_id += 1;
+                    std::thread::sleep(Duration::from_millis(200));
+                    continue;
+                }
+                other => other?,
+            };
             if got.records.is_empty() {
                 // Nothing came: the controller may still be busy with the old request.
                 let _ = client.stop(*next_request_id);
