@@ -53,23 +53,69 @@ impl Observer {
 fn records_arrive_intact_and_a_dead_learner_costs_the_controller_nothing() {
     let prefix = unique_prefix("xproc");
     let dir = std::env::temp_dir();
-    let cfg_path = match std::env::var("CONTROLLER_RT_TEST_CONFIG") {
-        Ok(p) => std::path::PathBuf::from(p),
+    let (cfg_path, own_cfg) = match std::env::var("CONTROLLER_RT_TEST_CONFIG") {
+        Ok(p) => (std::path::PathBuf::from(p), false),
         Err(_) => {
             let p = dir.join(format!("{prefix}.toml"));
             let text = common::SMALL
                 .replace("stale_ticks = 5", "stale_ticks = 50")
                 .replace("wait_for_policy = 0.5", "wait_for_policy = 5.0");
             std::fs::write(&p, text).unwrap();
-            p
+            (p, true)
         }
     };
-    let summary = dir.join(format!("{prefix}.summary.json"));
     let plant_cmd = std::env::var("CONTROLLER_RT_TEST_PLANT")
         .unwrap_or_else(|_| format!("{} --rate 100 --joints 2", env!("CARGO_BIN_EXE_fake-plant")));
+    three_processes(&prefix, &plant_cmd, &cfg_path, &[]);
+    if own_cfg {
+        let _ = std::fs::remove_file(&cfg_path);
+    }
+}
+
+/// The same with `sim-plant serve --plant arm2d` as the plant and the shipped
+/// `config/arm2d.toml` (its token set to the stub's, 5× faster than real time).
+#[test]
+fn records_arrive_intact_with_sim_plant_serve_as_the_plant() {
+    let prefix = unique_prefix("xproc_sim");
+    let dir = std::env::temp_dir();
+    let text =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../config/arm2d.toml"))
+            .unwrap();
+    let text = text
+        .replace("token = 4242", "token = 77")
+        .replace("time_scale = 1.0", "time_scale = 5.0")
+        .replace("stale_ticks = 20", "stale_ticks = 100");
+    let cfg_path = dir.join(format!("{prefix}.toml"));
+    std::fs::write(&cfg_path, text).unwrap();
+    let plant = hil_tests::sim_plant_bin().unwrap();
+    let plant_cmd = format!("{} serve --plant arm2d --time-scale 5", plant.display());
+    three_processes(
+        &prefix,
+        &plant_cmd,
+        &cfg_path,
+        &[
+            "--dx",
+            "7",
+            "--du",
+            "2",
+            "--horizon",
+            "100",
+            "--reset-q",
+            "2.356194490192345,1.5707963267948966",
+        ],
+    );
+    let _ = std::fs::remove_file(&cfg_path);
+}
+
+/// A plant (`plant_cmd`, `--prefix` appended), controller-rt with `cfg_path`, and two learner
+/// stubs (with `stub_args` for the policy's shape): all records intact; killing the second learner
+/// neither stops nor slows the controller.
+fn three_processes(prefix: &str, plant_cmd: &str, cfg_path: &std::path::Path, stub_args: &[&str]) {
+    let dir = std::env::temp_dir();
+    let summary = dir.join(format!("{prefix}.summary.json"));
     let mut words: Vec<String> = plant_cmd.split_whitespace().map(String::from).collect();
     words.push("--prefix".into());
-    words.push(prefix.clone());
+    words.push(prefix.to_string());
     let plant_args: Vec<&str> = words[1..].iter().map(String::as_str).collect();
     let _plant = ChildGuard::spawn(&words[0], &plant_args).unwrap();
     let mut ctrl = ChildGuard::spawn(
@@ -78,13 +124,13 @@ fn records_arrive_intact_and_a_dead_learner_costs_the_controller_nothing() {
             "--config",
             cfg_path.to_str().unwrap(),
             "--prefix",
-            &prefix,
+            prefix,
             "--summary",
             summary.to_str().unwrap(),
         ],
     )
     .unwrap();
-    let link = Link::open(&prefix, "observer").unwrap();
+    let link = Link::open(prefix, "observer").unwrap();
     let mut obs = Observer {
         status: link.subscriber().unwrap(),
         last: None,
@@ -96,11 +142,10 @@ fn records_arrive_intact_and_a_dead_learner_costs_the_controller_nothing() {
 
     // Learner A: three episodes, each checked intact by the learner itself.
     let learner = env!("CARGO_BIN_EXE_learner-stub");
-    let mut a = ChildGuard::spawn(
-        learner,
+    let a_args = [
         &[
             "--prefix",
-            &prefix,
+            prefix,
             "--token",
             "77",
             "--episodes",
@@ -109,9 +154,11 @@ fn records_arrive_intact_and_a_dead_learner_costs_the_controller_nothing() {
             "1",
             "--request-id",
             "1",
-        ],
-    )
-    .unwrap();
+        ][..],
+        stub_args,
+    ]
+    .concat();
+    let mut a = ChildGuard::spawn(learner, &a_args).unwrap();
     let (status, out) = a.wait_timeout(Duration::from_secs(180)).unwrap();
     assert!(status.success(), "learner A: {status:?}\n{out}");
     assert_eq!(
@@ -124,11 +171,10 @@ fn records_arrive_intact_and_a_dead_learner_costs_the_controller_nothing() {
 
     // Learner B asks for many episodes and is killed in the middle of them.
     let before = obs.poll().unwrap().episodes_total;
-    let b = ChildGuard::spawn(
-        learner,
+    let b_args = [
         &[
             "--prefix",
-            &prefix,
+            prefix,
             "--token",
             "77",
             "--episodes",
@@ -138,9 +184,11 @@ fn records_arrive_intact_and_a_dead_learner_costs_the_controller_nothing() {
             "--request-id",
             "100",
             "--linger",
-        ],
-    )
-    .unwrap();
+        ][..],
+        stub_args,
+    ]
+    .concat();
+    let b = ChildGuard::spawn(learner, &b_args).unwrap();
     obs.wait("learner B's episodes", 120, |s| {
         s.episodes_total >= before + 2
     });
@@ -193,7 +241,4 @@ fn records_arrive_intact_and_a_dead_learner_costs_the_controller_nothing() {
     assert!(v["episodes"].as_u64().unwrap() >= 5);
     assert!(v["safety_events"].is_object());
     let _ = std::fs::remove_file(&summary);
-    if std::env::var("CONTROLLER_RT_TEST_CONFIG").is_err() {
-        let _ = std::fs::remove_file(&cfg_path);
-    }
 }
