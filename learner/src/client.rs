@@ -149,13 +149,9 @@ impl ControllerClient {
         }
     }
 
-    /// Publishes a policy (the token is set here).
+    /// Publishes a policy (copied into the loaned sample in place; it must carry the run's token).
     pub fn publish_policy(&mut self, p: &PolicyMsg) -> Result<(), ClientError> {
-        let token = self.token;
-        self.policy.send_with(|m| {
-            *m = *p;
-            m.token = token;
-        })?;
+        self.policy.send(p)?;
         Ok(())
     }
 
