@@ -46,12 +46,17 @@ fn scenario(plant: &str) -> anyhow::Result<Scenario> {
             controller: include_str!("../../../config/arm2d.toml"),
             plant_args: &["--plant", "arm2d"],
         },
+        "pointmass" => Scenario {
+            learner: include_str!("../../../config/learn_pointmass.toml"),
+            controller: include_str!("../../../config/pointmass.toml"),
+            plant_args: &["--plant", "pointmass", "--mode", "velocity_set"],
+        },
         "jaco2" => Scenario {
             learner: include_str!("../../../config/learn_jaco2.toml"),
             controller: include_str!("../../../config/jaco2.toml"),
             plant_args: &["--plant", "jaco2", "--mode", "gravity_compensated_torque"],
         },
-        other => bail!("--plant {other}: no built-in scenario yet (arm2d, jaco2)"),
+        other => bail!("--plant {other}: no built-in scenario (arm2d, pointmass, jaco2)"),
     })
 }
 
