@@ -166,9 +166,8 @@ fn every_bad_policy_is_rejected_with_its_reason_and_the_running_one_stays() {
         ),
     ];
     let mut rejected = s.policies_rejected;
-    let mut id = 11;
-    let mut tried = 0;
-    for (what, spoil, want) in cases {
+    let tried = cases.len() + 1;
+    for (id, (what, spoil, want)) in (11u64..).zip(cases) {
         good(&mut p, id);
         spoil(&mut p);
         policies.send(&p).unwrap();
@@ -181,8 +180,6 @@ fn every_bad_policy_is_rejected_with_its_reason_and_the_running_one_stays() {
             "{what}: nothing else was accepted"
         );
         println!("{what}: rejected as {}", s.last_reject().unwrap());
-        id += 1;
-        tried += 1;
     }
     // An id that goes backwards (below the accepted 10).
     good(&mut p, 3);
@@ -193,7 +190,6 @@ fn every_bad_policy_is_rejected_with_its_reason_and_the_running_one_stays() {
         Some(PolicyRejected::IdNotIncreasing { last: 10, got: 3 })
     );
     assert_eq!(s.policies_accepted, accepted);
-    tried += 1;
     println!("{tried} bad policies tried, {tried} rejected, 0 accepted");
     let _ = std::fs::remove_file(&cfg);
 }
