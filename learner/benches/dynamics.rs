@@ -10,7 +10,7 @@
 use criterion::{BatchSize, Criterion, criterion_group, criterion_main};
 use learner::dynamics::rng::Rng;
 use learner::dynamics::{
-    DynamicsPriorGmm, FitSettings, GmmSettings, PriorGmmSettings, fit_lr_prior,
+    DynamicsPriorGmm, FitSettings, GmmSettings, PriorGmmSettings, fit_initial_state, fit_lr_prior,
 };
 use nalgebra::{DMatrix, DVector};
 use std::hint::black_box;
@@ -25,15 +25,20 @@ struct System {
 }
 
 fn system(rng: &mut Rng) -> System {
+    system_sized(DX, DU, rng)
+}
+
+/// A random two-regime system with `dx` states and `du` inputs.
+fn system_sized(dx: usize, du: usize, rng: &mut Rng) -> System {
     let mk_a = |rng: &mut Rng| {
-        DMatrix::from_fn(DX, DX, |r, c| {
-            (if r == c { 0.97 } else { 0.0 }) + 0.03 * rng.normal() / (DX as f64).sqrt()
+        DMatrix::from_fn(dx, dx, |r, c| {
+            (if r == c { 0.97 } else { 0.0 }) + 0.03 * rng.normal() / (dx as f64).sqrt()
         })
     };
     let a = [mk_a(rng), mk_a(rng)];
     let b = [
-        DMatrix::from_fn(DX, DU, |_, _| 0.1 * rng.normal()),
-        DMatrix::from_fn(DX, DU, |_, _| 0.1 * rng.normal()),
+        DMatrix::from_fn(dx, du, |_, _| 0.1 * rng.normal()),
+        DMatrix::from_fn(dx, du, |_, _| 0.1 * rng.normal()),
     ];
     System { a, b }
 }
@@ -42,25 +47,26 @@ fn system(rng: &mut Rng) -> System {
 /// the same smooth nominal force plus exploration noise, so the points form a tube along time
 /// that crosses the regime boundary (`x_0 = 0`) part-way.
 fn episodes(sys: &System, n: usize, rng: &mut Rng) -> (Vec<DMatrix<f64>>, Vec<DMatrix<f64>>) {
+    let (dx, du) = sys.b[0].shape();
     let mut xs = Vec::new();
     let mut us = Vec::new();
     for _ in 0..n {
-        let mut x = DMatrix::zeros(T, DX);
-        let mut u = DMatrix::zeros(T, DU);
+        let mut x = DMatrix::zeros(T, dx);
+        let mut u = DMatrix::zeros(T, du);
         let mut xt = DVector::from_fn(
-            DX,
+            dx,
             |r, _| if r == 0 { -1.0 } else { 0.0 } + 0.01 * rng.normal(),
         );
         for t in 0..T {
             let phase = t as f64 / T as f64 * std::f64::consts::TAU;
-            let ut = DVector::from_fn(DU, |r, _| (phase + r as f64).sin() + 0.1 * rng.normal());
+            let ut = DVector::from_fn(du, |r, _| (phase + r as f64).sin() + 0.1 * rng.normal());
             x.row_mut(t).tr_copy_from(&xt);
             u.row_mut(t).tr_copy_from(&ut);
             let r = usize::from(xt[0] > 0.0);
             xt = &sys.a[r] * &xt
                 + &sys.b[r] * &ut
                 + DVector::from_fn(
-                    DX,
+                    dx,
                     |r, _| if r == 0 { 0.04 } else { 0.0 } + 0.01 * rng.normal(),
                 );
         }
@@ -124,6 +130,60 @@ fn settings() -> PriorGmmSettings {
         min_samples_per_cluster: 40,
         max_samples: 20,
         ..PriorGmmSettings::default()
+    }
+}
+
+/// The Box2D arm's size (`dX = 7`, `dU = 2`, `T = 100`): the learner's fit of one iteration as
+/// `ConditionLearner::iterate` runs it (prior update with 5 new episodes into a full 20-episode
+/// buffer, per-step fit, initial state).
+fn arm_bench(c: &mut Criterion) {
+    let mut rng = Rng::new(7);
+    let sys = system_sized(7, 2, &mut rng);
+    let (bx, bu) = episodes(&sys, 20, &mut rng);
+    let (nx, nu) = episodes(&sys, 5, &mut rng);
+    let mut prior = DynamicsPriorGmm::new(settings()).expect("settings");
+    let first = prior.update(&bx, &bu).expect("first update");
+    let fit = FitSettings::default();
+    let mut p = prior.clone();
+    let warm = p.update(&nx, &nu).expect("warm update");
+    eprintln!(
+        "arm size (D = 16): EM cold start {} iterations ({:?}); warm-started update {} iterations ({:?}), {} clusters, {} points",
+        first.iterations,
+        first.status,
+        warm.iterations,
+        warm.status,
+        p.gmm().map_or(0, |g| g.clusters()),
+        p.point_count()
+    );
+    let mut capped_settings = settings();
+    capped_settings.gmm.max_iterations = learner::gps::LEARNER_EM_MAX_ITERATIONS;
+    let mut capped = DynamicsPriorGmm::new(capped_settings).expect("settings");
+    capped.update(&bx, &bu).expect("first update");
+    for (name, start) in [
+        (
+            "dynamics/arm_fit (dX=7, dU=2, T=100, N=5, buffer 20, K=20; EM to convergence)",
+            &prior,
+        ),
+        (
+            "dynamics/arm_fit (dX=7, dU=2, T=100, N=5, buffer 20, K=20; learner's EM cap)",
+            &capped,
+        ),
+    ] {
+        let mut p = start.clone();
+        let r = p.update(&nx, &nu).expect("update");
+        eprintln!("{name}: {} EM iterations ({:?})", r.iterations, r.status);
+        c.bench_function(name, |b| {
+            b.iter_batched(
+                || start.clone(),
+                |mut p| {
+                    p.update(&nx, &nu).expect("update");
+                    let d = fit_lr_prior(&nx, &nu, &p, &fit).expect("fit");
+                    let x0 = fit_initial_state(&nx, Some(&p), &fit).expect("x0");
+                    black_box((d, x0))
+                },
+                BatchSize::LargeInput,
+            )
+        });
     }
 }
 
@@ -257,6 +317,6 @@ fn benches(c: &mut Criterion) {
 criterion_group! {
     name = dynamics;
     config = Criterion::default().sample_size(20);
-    targets = benches
+    targets = arm_bench, benches
 }
 criterion_main!(dynamics);

@@ -20,7 +20,8 @@ use crate::config::{InitialController, RunConfig, StateBlock};
 use crate::cost::{Cost, quadratic_about_origin};
 use crate::dataset::Episode;
 use crate::dynamics::{
-    DynamicsError, DynamicsPriorGmm, FitSettings, PriorGmmSettings, fit_initial_state, fit_lr_prior,
+    DynamicsError, DynamicsPriorGmm, FitSettings, GmmSettings, PriorGmmSettings, fit_initial_state,
+    fit_lr_prior,
 };
 use crate::traj_opt::TrajOptError;
 use crate::traj_opt::lg_update::{
@@ -105,6 +106,14 @@ pub struct LearnerSettings {
     pub prior: PriorGmmSettings,
 }
 
+/// EM iterations per prior update in the learner (the library default is 100).
+///
+/// Warm-started from the last iteration's mixture, EM gains little after about 10 iterations
+/// on the arm (it creeps at ~1e-3 nats per point per iteration for tens of iterations), while
+/// each iteration costs about 1 ms there: the in-process arm test's mean final cost over 4
+/// rollout seeds was 151.2 with this cap against 149.8 with 100, and the fit 7× faster.
+pub const LEARNER_EM_MAX_ITERATIONS: usize = 10;
+
 impl LearnerSettings {
     /// From the configuration.
     pub fn from_config(cfg: &RunConfig) -> Self {
@@ -115,6 +124,10 @@ impl LearnerSettings {
             max_samples: d.max_samples,
             strength: d.strength,
             seed: cfg.run.seed,
+            gmm: GmmSettings {
+                max_iterations: LEARNER_EM_MAX_ITERATIONS,
+                ..GmmSettings::default()
+            },
             ..PriorGmmSettings::default()
         };
         Self {

@@ -117,8 +117,15 @@ fn published_arm_scenario_learns_to_reach_in_process() {
         let refs: Vec<&Episode> = eps.iter().collect();
         let r = learner.iterate(&refs, cost.as_ref(), 0).unwrap();
         println!(
-            "iteration {it}: mean cost {:.1}, kl {:.2}, eta {:.3e}, step_mult {:.2}, expected {:.1}, fit {:.1} ms, update {:.1} ms",
-            r.mean_cost, r.kl, r.eta, r.step_mult, r.expected_cost, r.fit_ms, r.update_ms
+            "iteration {it}: mean cost {:.1}, kl {:.2}, eta {:.3e}, step_mult {:.2}, expected {:.1}, fit {:.1} ms, update {:.1} ms, EM iterations {}",
+            r.mean_cost,
+            r.kl,
+            r.eta,
+            r.step_mult,
+            r.expected_cost,
+            r.fit_ms,
+            r.update_ms,
+            r.em_iterations
         );
         costs.push(r.mean_cost);
     }

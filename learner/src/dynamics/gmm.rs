@@ -2,9 +2,10 @@
 //!
 //! Points are the columns of a `D×N` matrix. The log-likelihood of point `n` under cluster `i` is
 //! `log πᵢ − ½ ‖Lᵢ⁻¹(xₙ − μᵢ)‖² − ½ log det Σᵢ − D/2 log 2π` with `Σᵢ = Lᵢ Lᵢᵀ` (Cholesky);
-//! responsibilities are normalised by log-sum-exp. The E-step is one blocked triangular product
-//! per cluster, `Z = Lᵢ⁻¹ (X − μᵢ 1ᵀ)`, over all points at once, cut into row blocks so that each
-//! block is one matrix–matrix product that skips the zero upper triangle.
+//! responsibilities are normalised by log-sum-exp. The E-step is one triangular product per
+//! cluster, `Z = Lᵢ⁻¹ (X − μᵢ 1ᵀ)`, over chunks of 16 points held in vector registers (lower
+//! triangle only, no packing: at the arm's `D = 16` a general matrix product spent as long
+//! packing as multiplying).
 //!
 //! Departures from the published EM (which cannot be matched bit for bit anyway: its initial labels
 //! come from numpy's global random stream):
@@ -24,9 +25,6 @@ use nalgebra::{DMatrix, DMatrixView, DVector, Dyn};
 use super::DynamicsError;
 use super::niw::symmetrise;
 use super::rng::Rng;
-
-/// Rows per block of the blocked triangular product in the E-step (tuned on the benchmark).
-const BLOCK_ROWS: usize = 32;
 
 /// How a mixture is (re)initialised.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -196,22 +194,134 @@ fn logsumexp<I: Iterator<Item = f64>>(v: impl Fn() -> I) -> f64 {
     if !m.is_finite() {
         return m;
     }
-    m + v().map(|x| (x - m).exp()).sum::<f64>().ln()
+    m + v().map(|x| exp_or_zero(x - m)).sum::<f64>().ln()
+}
+
+/// `exp(x)`, with the arguments whose exponential underflows to zero (`x < −745.2`) answered
+/// without calling `exp`: libm's underflow path (errno, exception flags) is many times slower,
+/// and most responsibilities of a well-separated mixture take it.
+#[inline]
+fn exp_or_zero(x: f64) -> f64 {
+    // exp(−745.2) is below half the smallest subnormal (exp(−744.44)), so it rounds to 0.
+    if x < -745.2 { 0.0 } else { x.exp() }
 }
 
 /// Reusable buffers of the E- and M-steps for a data set of `N` points.
 #[derive(Debug, Clone)]
 struct Work {
-    xc: DMatrix<f64>,
-    z: DMatrix<f64>,
+    /// The points as rows (`N×D`).
+    xt: DMatrix<f64>,
+    /// One chunk of centred points, dimension by dimension.
+    xc: Vec<[f64; CHUNK]>,
 }
 
 impl Work {
     fn new(d: usize, n: usize) -> Self {
         Self {
-            xc: DMatrix::zeros(d, n),
-            z: DMatrix::zeros(d, n),
+            xt: DMatrix::zeros(n, d),
+            xc: vec![[0.0; CHUNK]; d],
         }
+    }
+}
+
+/// Points per chunk of the E-step's triangular product (four AVX2 registers).
+const CHUNK: usize = 16;
+
+/// `out[j] = c − ½ ‖L⁻¹ (x_j − μ)‖²` for the `n` points `x_j`, the rows of `xt` (`N×D`,
+/// column-major), chunk by chunk: the lower triangle of `L⁻¹` only (`D(D+1)/2` multiply-adds per
+/// point), with the chunk's partial sums in registers.
+fn quad_forms(
+    linv: &DMatrix<f64>,
+    mu: &[f64],
+    xt: &[f64],
+    n: usize,
+    c: f64,
+    out: &mut [f64],
+    xc: &mut [[f64; CHUNK]],
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if has_avx2_fma() {
+            // SAFETY: the CPU supports AVX2 and FMA (checked at run time just above); the
+            // function body is safe code.
+            unsafe { quad_forms_avx2(linv, mu, xt, n, c, out, xc) };
+            return;
+        }
+    }
+    quad_forms_generic::<false>(linv, mu, xt, n, c, out, xc);
+}
+
+#[cfg(target_arch = "x86_64")]
+fn has_avx2_fma() -> bool {
+    use std::sync::atomic::{AtomicU8, Ordering};
+    static STATE: AtomicU8 = AtomicU8::new(0);
+    match STATE.load(Ordering::Relaxed) {
+        1 => true,
+        2 => false,
+        _ => {
+            let yes = std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma");
+            STATE.store(if yes { 1 } else { 2 }, Ordering::Relaxed);
+            yes
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn quad_forms_avx2(
+    linv: &DMatrix<f64>,
+    mu: &[f64],
+    xt: &[f64],
+    n: usize,
+    c: f64,
+    out: &mut [f64],
+    xc: &mut [[f64; CHUNK]],
+) {
+    quad_forms_generic::<true>(linv, mu, xt, n, c, out, xc);
+}
+
+/// The E-step's kernel; `FMA` fuses the multiply-adds (only where the CPU has FMA: elsewhere
+/// `mul_add` is a slow library call).
+#[inline(always)]
+fn quad_forms_generic<const FMA: bool>(
+    linv: &DMatrix<f64>,
+    mu: &[f64],
+    xt: &[f64],
+    n: usize,
+    c: f64,
+    out: &mut [f64],
+    xc: &mut [[f64; CHUNK]],
+) {
+    let d = mu.len();
+    let mut p0 = 0;
+    while p0 < n {
+        let nb = CHUNK.min(n - p0);
+        for (k, (row, m)) in xc.iter_mut().zip(mu).enumerate() {
+            let src = &xt[k * n + p0..k * n + p0 + nb];
+            for (o, v) in row.iter_mut().zip(src) {
+                *o = v - m;
+            }
+            row[nb..].fill(0.0);
+        }
+        let mut q = [0.0; CHUNK];
+        for r in 0..d {
+            let lr = linv.row(r);
+            let mut acc = [0.0; CHUNK];
+            for (k, row) in xc[..=r].iter().enumerate() {
+                let l = lr[k];
+                for (a, v) in acc.iter_mut().zip(row) {
+                    *a = if FMA { l.mul_add(*v, *a) } else { *a + l * v };
+                }
+            }
+            for (qq, a) in q.iter_mut().zip(&acc) {
+                *qq = if FMA { a.mul_add(*a, *qq) } else { *qq + a * a };
+            }
+        }
+        for (o, qq) in out[p0..p0 + nb].iter_mut().zip(&q) {
+            *o = c - 0.5 * qq;
+        }
+        p0 += nb;
     }
 }
 
@@ -357,37 +467,27 @@ impl Gmm {
 
     /// Fills `out` (`N×K`) with `log πᵢ + log N(xₙ | μᵢ, Σᵢ)` for the columns of `data` (`D×N`).
     fn log_obs_into(&self, data: &DMatrix<f64>, out: &mut DMatrix<f64>, work: &mut Work) {
-        let (d, n) = data.shape();
+        // Points as rows (`N×D`): each dimension is contiguous over the points, so the
+        // triangular product below runs over CHUNK points at a time in vector registers.
+        data.transpose_to(&mut work.xt);
+        self.log_obs_rows(out, work);
+    }
+
+    /// [`log_obs_into`](Self::log_obs_into) with the points already in `work.xt` (`N×D`).
+    fn log_obs_rows(&self, out: &mut DMatrix<f64>, work: &mut Work) {
+        let (n, d) = work.xt.shape();
+        let xt = work.xt.as_slice();
         for i in 0..self.clusters() {
-            let mu = self.mu[i].as_slice();
-            for (xc, x) in work
-                .xc
-                .as_mut_slice()
-                .chunks_exact_mut(d)
-                .zip(data.as_slice().chunks_exact(d))
-            {
-                for ((c, v), m) in xc.iter_mut().zip(x).zip(mu) {
-                    *c = v - m;
-                }
-            }
-            // Z = L⁻¹ Xc, block row by block row, skipping the zero upper triangle of L⁻¹.
-            let linv = &self.linv[i];
-            let mut r0 = 0;
-            while r0 < d {
-                let nb = BLOCK_ROWS.min(d - r0);
-                let r1 = r0 + nb;
-                work.z.rows_mut(r0, nb).gemm(
-                    1.0,
-                    &linv.view((r0, 0), (nb, r1)),
-                    &work.xc.rows(0, r1),
-                    0.0,
-                );
-                r0 = r1;
-            }
             let c = self.logmass[i] + self.lognorm[i];
-            for j in 0..n {
-                out[(j, i)] = c - 0.5 * work.z.column(j).norm_squared();
-            }
+            quad_forms(
+                &self.linv[i],
+                self.mu[i].as_slice(),
+                xt,
+                n,
+                c,
+                &mut out.as_mut_slice()[i * n..(i + 1) * n],
+                &mut work.xc[..d],
+            );
         }
     }
 
@@ -486,8 +586,11 @@ impl Gmm {
         }
         let k = self.clusters();
         let mut work = Work::new(d, n);
+        data.transpose_to(&mut work.xt);
         let mut logobs = DMatrix::zeros(n, k);
         let mut lse = vec![0.0; n];
+        let mut rowmax = vec![0.0; n];
+        let mut rowsum = vec![0.0; n];
         let mut yt = DMatrix::<f64>::zeros(d, n);
         let mut global: Option<DMatrix<f64>> = None;
         let mut prev = f64::NEG_INFINITY;
@@ -499,10 +602,24 @@ impl Gmm {
         for iter in 0..settings.max_iterations {
             iterations = iter + 1;
             // E-step.
-            self.log_obs_into(data, &mut logobs, &mut work);
-            for (j, l) in lse.iter_mut().enumerate() {
-                let row = logobs.row(j);
-                *l = logsumexp(|| row.iter().copied());
+            self.log_obs_rows(&mut logobs, &mut work);
+            // Log-sum-exp of every row, column by column (contiguous), keeping exp(ℓ − max) in
+            // place for the responsibilities: one exp per entry instead of two.
+            rowmax.fill(f64::NEG_INFINITY);
+            for col in logobs.as_slice().chunks_exact(n) {
+                for (m, v) in rowmax.iter_mut().zip(col) {
+                    *m = m.max(*v);
+                }
+            }
+            rowsum.fill(0.0);
+            for col in logobs.as_mut_slice().chunks_exact_mut(n) {
+                for ((v, m), s) in col.iter_mut().zip(&rowmax).zip(rowsum.iter_mut()) {
+                    *v = exp_or_zero(*v - m);
+                    *s += *v;
+                }
+            }
+            for ((l, m), s) in lse.iter_mut().zip(&rowmax).zip(&rowsum) {
+                *l = if m.is_finite() { m + s.ln() } else { *m };
             }
             ll = lse.iter().sum();
             history.push(ll);
@@ -524,9 +641,9 @@ impl Gmm {
                 break;
             }
             // M-step: responsibilities in place.
-            for j in 0..n {
-                for i in 0..k {
-                    logobs[(j, i)] = (logobs[(j, i)] - lse[j]).exp();
+            for col in logobs.as_mut_slice().chunks_exact_mut(n) {
+                for (v, s) in col.iter_mut().zip(&rowsum) {
+                    *v /= s;
                 }
             }
             let mut worst: Vec<usize> = (0..n).collect();
@@ -591,14 +708,14 @@ impl Gmm {
         self.logmass[i] = (total / n as f64).ln();
         // Gather sqrt(w)(x - mu) of the active points into the leading columns of yt.
         let mut m = 0;
-        for j in 0..n {
-            let w = resp[(j, i)];
+        let ys = yt.as_mut_slice();
+        let mus = mu.as_slice();
+        for (&w, x) in resp.column(i).iter().zip(data.as_slice().chunks_exact(d)) {
             if w > settings.responsibility_floor {
                 let s = (w / total).sqrt();
-                let mut col = yt.column_mut(m);
-                col.copy_from(&data.column(j));
-                col -= &mu;
-                col *= s;
+                for ((o, v), c) in ys[m * d..(m + 1) * d].iter_mut().zip(x).zip(mus) {
+                    *o = (v - c) * s;
+                }
                 m += 1;
             }
         }
