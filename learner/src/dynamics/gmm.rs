@@ -3,9 +3,10 @@
 //! Points are the columns of a `D×N` matrix. The log-likelihood of point `n` under cluster `i` is
 //! `log πᵢ − ½ ‖Lᵢ⁻¹(xₙ − μᵢ)‖² − ½ log det Σᵢ − D/2 log 2π` with `Σᵢ = Lᵢ Lᵢᵀ` (Cholesky);
 //! responsibilities are normalised by log-sum-exp. The E-step is one triangular product per
-//! cluster, `Z = Lᵢ⁻¹ (X − μᵢ 1ᵀ)`, over chunks of 16 points held in vector registers (lower
-//! triangle only, no packing: at the arm's `D = 16` a general matrix product spent as long
-//! packing as multiplying).
+//! cluster, `Z = Lᵢ⁻¹ (X − μᵢ 1ᵀ)`: for `D ≤ 32` over chunks of 16 points held in vector
+//! registers (lower triangle only, no packing: at the arm's `D = 16` a general matrix product
+//! spent as long packing as multiplying); above, over all points at once, cut into row blocks so
+//! that each block is one matrix–matrix product that skips the zero upper triangle.
 //!
 //! Departures from the published EM (which cannot be matched bit for bit anyway: its initial labels
 //! come from numpy's global random stream):
@@ -209,20 +210,50 @@ fn exp_or_zero(x: f64) -> f64 {
 /// Reusable buffers of the E- and M-steps for a data set of `N` points.
 #[derive(Debug, Clone)]
 struct Work {
-    /// The points as rows (`N×D`).
+    /// `D ≤ KERNEL_MAX_D`: the points as rows (`N×D`).
     xt: DMatrix<f64>,
-    /// One chunk of centred points, dimension by dimension.
+    /// `D ≤ KERNEL_MAX_D`: one chunk of centred points, dimension by dimension.
     xc: Vec<[f64; CHUNK]>,
+    /// `D > KERNEL_MAX_D`: the centred points (`D×N`).
+    xcm: DMatrix<f64>,
+    /// `D > KERNEL_MAX_D`: `L⁻¹` times the centred points (`D×N`).
+    z: DMatrix<f64>,
 }
 
 impl Work {
     fn new(d: usize, n: usize) -> Self {
-        Self {
-            xt: DMatrix::zeros(n, d),
-            xc: vec![[0.0; CHUNK]; d],
+        if d <= KERNEL_MAX_D {
+            Self {
+                xt: DMatrix::zeros(n, d),
+                xc: vec![[0.0; CHUNK]; d],
+                xcm: DMatrix::zeros(0, 0),
+                z: DMatrix::zeros(0, 0),
+            }
+        } else {
+            Self {
+                xt: DMatrix::zeros(0, 0),
+                xc: Vec::new(),
+                xcm: DMatrix::zeros(d, n),
+                z: DMatrix::zeros(d, n),
+            }
+        }
+    }
+
+    /// Takes in the points (`D×N`) for the E-steps that follow.
+    fn prepare(&mut self, data: &DMatrix<f64>) {
+        if data.nrows() <= KERNEL_MAX_D {
+            data.transpose_to(&mut self.xt);
         }
     }
 }
+
+/// Largest `D` for the register-chunked E-step kernel; above it a blocked matrix product
+/// (packing pays off there: at the Jaco's `D = 58` it is 1.5× faster than the kernel).
+const KERNEL_MAX_D: usize = 32;
+
+/// Rows per block of the blocked triangular product in the E-step for `D > KERNEL_MAX_D`
+/// (tuned on the benchmark).
+const BLOCK_ROWS: usize = 32;
 
 /// Points per chunk of the E-step's triangular product (four AVX2 registers).
 const CHUNK: usize = 16;
@@ -466,28 +497,55 @@ impl Gmm {
     }
 
     /// Fills `out` (`N×K`) with `log πᵢ + log N(xₙ | μᵢ, Σᵢ)` for the columns of `data` (`D×N`).
+    /// `work` must have been [`prepare`](Work::prepare)d with `data`.
     fn log_obs_into(&self, data: &DMatrix<f64>, out: &mut DMatrix<f64>, work: &mut Work) {
-        // Points as rows (`N×D`): each dimension is contiguous over the points, so the
-        // triangular product below runs over CHUNK points at a time in vector registers.
-        data.transpose_to(&mut work.xt);
-        self.log_obs_rows(out, work);
-    }
-
-    /// [`log_obs_into`](Self::log_obs_into) with the points already in `work.xt` (`N×D`).
-    fn log_obs_rows(&self, out: &mut DMatrix<f64>, work: &mut Work) {
-        let (n, d) = work.xt.shape();
-        let xt = work.xt.as_slice();
+        let (d, n) = data.shape();
+        if d <= KERNEL_MAX_D {
+            let xt = work.xt.as_slice();
+            for i in 0..self.clusters() {
+                let c = self.logmass[i] + self.lognorm[i];
+                quad_forms(
+                    &self.linv[i],
+                    self.mu[i].as_slice(),
+                    xt,
+                    n,
+                    c,
+                    &mut out.as_mut_slice()[i * n..(i + 1) * n],
+                    &mut work.xc[..d],
+                );
+            }
+            return;
+        }
         for i in 0..self.clusters() {
+            let mu = self.mu[i].as_slice();
+            for (xc, x) in work
+                .xcm
+                .as_mut_slice()
+                .chunks_exact_mut(d)
+                .zip(data.as_slice().chunks_exact(d))
+            {
+                for ((c, v), m) in xc.iter_mut().zip(x).zip(mu) {
+                    *c = v - m;
+                }
+            }
+            // Z = L⁻¹ Xc, block row by block row, skipping the zero upper triangle of L⁻¹.
+            let linv = &self.linv[i];
+            let mut r0 = 0;
+            while r0 < d {
+                let nb = BLOCK_ROWS.min(d - r0);
+                let r1 = r0 + nb;
+                work.z.rows_mut(r0, nb).gemm(
+                    1.0,
+                    &linv.view((r0, 0), (nb, r1)),
+                    &work.xcm.rows(0, r1),
+                    0.0,
+                );
+                r0 = r1;
+            }
             let c = self.logmass[i] + self.lognorm[i];
-            quad_forms(
-                &self.linv[i],
-                self.mu[i].as_slice(),
-                xt,
-                n,
-                c,
-                &mut out.as_mut_slice()[i * n..(i + 1) * n],
-                &mut work.xc[..d],
-            );
+            for j in 0..n {
+                out[(j, i)] = c - 0.5 * work.z.column(j).norm_squared();
+            }
         }
     }
 
@@ -496,6 +554,7 @@ impl Gmm {
         let (d, n) = data.shape();
         let mut out = DMatrix::zeros(n, self.clusters());
         let mut work = Work::new(d, n);
+        work.prepare(data);
         self.log_obs_into(data, &mut out, &mut work);
         out
     }
@@ -586,7 +645,7 @@ impl Gmm {
         }
         let k = self.clusters();
         let mut work = Work::new(d, n);
-        data.transpose_to(&mut work.xt);
+        work.prepare(data);
         let mut logobs = DMatrix::zeros(n, k);
         let mut lse = vec![0.0; n];
         let mut rowmax = vec![0.0; n];
@@ -602,7 +661,7 @@ impl Gmm {
         for iter in 0..settings.max_iterations {
             iterations = iter + 1;
             // E-step.
-            self.log_obs_rows(&mut logobs, &mut work);
+            self.log_obs_into(data, &mut logobs, &mut work);
             // Log-sum-exp of every row, column by column (contiguous), keeping exp(ℓ − max) in
             // place for the responsibilities: one exp per entry instead of two.
             rowmax.fill(f64::NEG_INFINITY);
@@ -878,24 +937,27 @@ mod tests {
     }
 
     #[test]
-    fn blocked_log_obs_matches_direct_formula() {
+    fn log_obs_matches_direct_formula_in_both_e_step_paths() {
         let mut rng = Rng::new(5);
-        let d = 37; // not a multiple of the block size
-        let data = DMatrix::from_fn(d, 50, |_, _| rng.normal());
-        let mut a = DMatrix::from_fn(d, d, |_, _| rng.normal());
-        a = &a * a.transpose() + DMatrix::identity(d, d);
-        let mu = DVector::from_fn(d, |_, _| rng.normal());
-        let g = Gmm::new(vec![mu.clone()], vec![a.clone()], DVector::zeros(1)).unwrap();
-        let lo = g.log_obs(&data);
-        let inv = a.clone().try_inverse().unwrap();
-        let logdet = a.determinant().ln();
-        for j in 0..50 {
-            let dx = data.column(j) - &mu;
-            let want = -0.5 * (dx.transpose() * &inv * &dx)[0]
-                - 0.5 * logdet
-                - 0.5 * d as f64 * std::f64::consts::TAU.ln();
-            // Round-off of a 37-dimensional quadratic form: relative 1e-10 is generous.
-            assert!((lo[(j, 0)] - want).abs() < 1e-10 * want.abs(), "{j}");
+        // 16: the chunked kernel; 37: the blocked product (not a multiple of the block size);
+        // 50 points: not a multiple of the chunk.
+        for d in [16, 37] {
+            let data = DMatrix::from_fn(d, 50, |_, _| rng.normal());
+            let mut a = DMatrix::from_fn(d, d, |_, _| rng.normal());
+            a = &a * a.transpose() + DMatrix::identity(d, d);
+            let mu = DVector::from_fn(d, |_, _| rng.normal());
+            let g = Gmm::new(vec![mu.clone()], vec![a.clone()], DVector::zeros(1)).unwrap();
+            let lo = g.log_obs(&data);
+            let inv = a.clone().try_inverse().unwrap();
+            let logdet = a.determinant().ln();
+            for j in 0..50 {
+                let dx = data.column(j) - &mu;
+                let want = -0.5 * (dx.transpose() * &inv * &dx)[0]
+                    - 0.5 * logdet
+                    - 0.5 * d as f64 * std::f64::consts::TAU.ln();
+                // Round-off of a 37-dimensional quadratic form: relative 1e-10 is generous.
+                assert!((lo[(j, 0)] - want).abs() < 1e-10 * want.abs(), "{d} {j}");
+            }
         }
     }
 
