@@ -108,10 +108,11 @@ pub struct LearnerSettings {
 
 /// EM iterations per prior update in the learner (the library default is 100).
 ///
-/// Warm-started from the last iteration's mixture, EM gains little after about 10 iterations
-/// on the arm (it creeps at ~1e-3 nats per point per iteration for tens of iterations), while
-/// each iteration costs about 1 ms there: the in-process arm test's mean final cost over 4
-/// rollout seeds was 151.2 with this cap against 149.8 with 100, and the fit 7× faster.
+/// The cap applies to cold and warm starts alike. EM gains little after about 10 iterations on
+/// the arm (it creeps at ~1e-3 nats per point per iteration for tens of iterations), while each
+/// iteration costs about 1.2 ms there: in the in-process arm test (4 rollout seeds) the mean
+/// final cost was 151.2 with this cap against 149.8 with 100, with 10 EM iterations per update
+/// instead of 26–38 on average (up to 82).
 pub const LEARNER_EM_MAX_ITERATIONS: usize = 10;
 
 impl LearnerSettings {
