@@ -575,7 +575,6 @@ pub fn run(
                 step_mult: learners[c].step_mult,
                 eta: learners[c].eta,
                 policy_file: next_name,
-                policy_id: 0,
             });
         }
         rd.write_checkpoint(&Checkpoint {

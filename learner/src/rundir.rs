@@ -118,10 +118,8 @@ pub struct ConditionState {
     pub step_mult: f64,
     /// Dual variable η.
     pub eta: f64,
-    /// File (under `policies/`) of the controller to run next.
+    /// File (under `policies/`) of the controller to run next (it gets its id when published).
     pub policy_file: String,
-    /// Id of that policy.
-    pub policy_id: u64,
 }
 
 /// `checkpoint.json`: the last complete iteration.
@@ -397,7 +395,6 @@ mod tests {
                 step_mult: 1.0,
                 eta: 2.0,
                 policy_file: name,
-                policy_id: 3,
             }],
         };
         rd.write_checkpoint(&c).unwrap();
