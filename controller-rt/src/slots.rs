@@ -192,7 +192,8 @@ impl PolicySlots {
     }
 
     /// Makes the ready policy `id` (or, with `None`, the newest ready one) active, releasing the
-    /// previously active slot; returns whether a swap happened. Call only at an episode boundary.
+    /// previously active slot; returns whether the policy asked for is now active. Call only at
+    /// an episode boundary.
     ///
     /// # Real-time
     /// Does not allocate, block, or panic (a few compare-and-swaps; no copy).
@@ -218,7 +219,10 @@ impl PolicySlots {
                     old.store(FREE, Ordering::Release);
                 }
                 self.active = Some(i);
-                return true;
+                // The slot may have been superseded and refilled between the id check and the
+                // compare-and-swap (ABA): it is then a newer valid policy, active now, but not
+                // the one asked for.
+                return self.active_id() == want;
             }
         }
         false
@@ -314,6 +318,46 @@ mod tests {
         assert!(!slots.swap_to(Some(7)), "superseded policies are gone");
         assert!(slots.swap_to(None));
         assert_eq!(slots.active_id(), 19);
+    }
+
+    #[test]
+    fn concurrent_offers_and_swaps_never_show_a_torn_policy() {
+        let (mut slots, mut intake) = policy_exchange(limits());
+        let n = 150u64;
+        let producer = std::thread::spawn(move || {
+            for id in 1..=n {
+                let mut p = policy(id, 5);
+                for t in 0..3 {
+                    p.feedforward[t][0] = id as f64 * 0.5;
+                    p.x_hat[t][1] = id as f64;
+                }
+                intake.offer(&p).unwrap();
+            }
+        });
+        let mut last = 0;
+        let mut swaps = 0;
+        while last < n {
+            assert!(
+                !producer.is_finished() || slots.ready_id().is_some() || last == n,
+                "the producer stopped early"
+            );
+            if slots.swap_to(None) {
+                swaps += 1;
+            }
+            if let Some(p) = slots.active() {
+                let id = p.policy_id;
+                assert!(id >= last, "ids only increase");
+                for t in 0..3 {
+                    assert_eq!(p.feedforward[t][0], id as f64 * 0.5, "torn policy {id}");
+                    assert_eq!(p.x_hat[t][1], id as f64, "torn policy {id}");
+                }
+                last = id;
+            }
+            std::hint::spin_loop();
+        }
+        producer.join().unwrap();
+        assert!(swaps >= 1);
+        assert_eq!(slots.accepted(), n);
     }
 
     #[test]
