@@ -200,6 +200,8 @@ pub struct Counters {
     pub requests_rejected: u64,
     /// Mode changes.
     pub mode_changes: u64,
+    /// States ignored because their `n_joints` differs from the configuration.
+    pub wrong_joint_count: u64,
 }
 
 impl Counters {
@@ -598,10 +600,18 @@ impl Executor {
             self.mode_changed = true;
         }
         let n = self.s.n_joints;
+        // A state for another joint count (a mis-configured plant) is ignored: the watchdog then
+        // holds the plant.
+        let fresh = match fresh {
+            Some(st) if st.n_joints as usize != n => {
+                self.counters.wrong_joint_count += 1;
+                None
+            }
+            f => f,
+        };
         match fresh {
             Some(st) => {
                 self.state = *st;
-                self.state.n_joints = n as u32; // only the configured joints are used
                 self.have_state = true;
                 self.since_fresh = 0;
             }

@@ -540,3 +540,16 @@ fn the_arm2d_state_has_the_published_layout_with_the_end_effector_point() {
     let (rx, ry) = ee(req.reset_q[0], req.reset_q[1]);
     assert!((rx + 3.535534).abs() < 1e-6 && (ry - 5.100505).abs() < 1e-6);
 }
+
+#[test]
+fn a_state_with_another_joint_count_is_ignored_and_the_watchdog_holds() {
+    let mut t = small();
+    t.drive(10);
+    t.plant.st.n_joints = 3;
+    t.drive(4);
+    assert_eq!(t.r.exec.counters().stale_state, 0);
+    t.drive(1);
+    assert_eq!(t.r.exec.counters().stale_state, 1);
+    assert_eq!(t.r.exec.counters().wrong_joint_count, 5);
+    assert_eq!(t.r.exec.command().mode, CommandMode::Hold as u32);
+}
