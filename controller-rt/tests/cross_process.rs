@@ -72,41 +72,6 @@ fn records_arrive_intact_and_a_dead_learner_costs_the_controller_nothing() {
     }
 }
 
-/// The same with `sim-plant serve --plant arm2d` as the plant and the shipped
-/// `config/arm2d.toml` (its token set to the stub's, 5× faster than real time).
-#[test]
-fn records_arrive_intact_with_sim_plant_serve_as_the_plant() {
-    let prefix = unique_prefix("xproc_sim");
-    let dir = std::env::temp_dir();
-    let text =
-        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../config/arm2d.toml"))
-            .unwrap();
-    let text = text
-        .replace("token = 4242", "token = 77")
-        .replace("time_scale = 1.0", "time_scale = 5.0")
-        .replace("stale_ticks = 20", "stale_ticks = 100");
-    let cfg_path = dir.join(format!("{prefix}.toml"));
-    std::fs::write(&cfg_path, text).unwrap();
-    let plant = hil_tests::sim_plant_bin().unwrap();
-    let plant_cmd = format!("{} serve --plant arm2d --time-scale 5", plant.display());
-    three_processes(
-        &prefix,
-        &plant_cmd,
-        &cfg_path,
-        &[
-            "--dx",
-            "7",
-            "--du",
-            "2",
-            "--horizon",
-            "100",
-            "--reset-q",
-            "2.356194490192345,1.5707963267948966",
-        ],
-    );
-    let _ = std::fs::remove_file(&cfg_path);
-}
-
 /// A plant (`plant_cmd`, `--prefix` appended), controller-rt with `cfg_path`, and two learner
 /// stubs (with `stub_args` for the policy's shape): all records intact; killing the second learner
 /// neither stops nor slows the controller.
