@@ -88,6 +88,7 @@ pub struct ConditionLearner {
     pub eta: f64,
     prior: DynamicsPriorGmm,
     previous: Option<(LinearGaussianController, TrajInfo)>,
+    previous_nominal: Vec<DVector<f64>>,
     settings: LearnerSettings,
 }
 
@@ -168,8 +169,23 @@ impl ConditionLearner {
             eta: eta0,
             prior,
             previous: None,
+            previous_nominal: Vec::new(),
             settings,
         })
+    }
+
+    /// Takes back the last update (the controller refused the new policy, e.g. a gain above its
+    /// bound): the previous controller runs again, and the step is halved, so the next update
+    /// stays closer to it. Returns false when there is no previous controller.
+    pub fn reject_last_update(&mut self) -> bool {
+        let Some((ctrl, _)) = &self.previous else {
+            return false;
+        };
+        self.controller = ctrl.clone();
+        self.nominal = std::mem::take(&mut self.previous_nominal);
+        self.previous = None;
+        self.step_mult = (0.5 * self.step_mult).max(self.settings.step_rule.min_step_mult);
+        true
     }
 
     /// Replays past episodes into the prior's buffer (on resume), without an update of the
@@ -246,13 +262,15 @@ impl ConditionLearner {
         let update_ms = tu.elapsed().as_secs_f64() * 1e3;
         self.eta = report.next_eta;
         let nx = self.controller.nx();
-        self.nominal = report
+        let report_nominal: Vec<DVector<f64>> = report
             .distribution
             .mu
             .iter()
             .map(|m| m.rows(0, nx).into_owned())
             .collect();
         let new = report.controller;
+        self.previous_nominal = std::mem::take(&mut self.nominal);
+        self.nominal = report_nominal;
         self.previous = Some((std::mem::replace(&mut self.controller, new.clone()), info));
         Ok(IterationReport {
             controller: new,

@@ -509,7 +509,7 @@ pub fn run(
             );
             rd.write_policy(&RunDir::policy_name(it, c), &policy)?;
             client.publish_policy(&policy)?;
-            let (episodes, dropped) = collect(
+            let first = collect(
                 &mut client,
                 &mut dataset,
                 &mut next_request_id,
@@ -517,7 +517,39 @@ pub fn run(
                 pid,
                 cfg.run.samples_per_iteration,
                 true,
-            )?;
+            );
+            let (episodes, dropped) = match first {
+                Err(RunError::Client(crate::client::ClientError::PolicyRejected {
+                    policy_id,
+                    reason,
+                })) if learners[c].reject_last_update() => {
+                    // The controller keeps the arm safe and says why; run the previous
+                    // controller again and take a smaller step next time.
+                    eprintln!(
+                        "learner: controller-rt rejected policy {policy_id} ({reason}); running the previous controller again with a halved step"
+                    );
+                    let pid = next_policy_id;
+                    next_policy_id += 1;
+                    controller_to_policy(
+                        &learners[c].controller,
+                        &learners[c].nominal,
+                        &mut policy,
+                        header(pid, c),
+                    );
+                    rd.write_policy(&RunDir::policy_name(it, c), &policy)?;
+                    client.publish_policy(&policy)?;
+                    collect(
+                        &mut client,
+                        &mut dataset,
+                        &mut next_request_id,
+                        c,
+                        pid,
+                        cfg.run.samples_per_iteration,
+                        true,
+                    )?
+                }
+                other => other?,
+            };
             for e in &episodes {
                 used.push([e.request_id, e.episode_id]);
                 torque_violations += limit_violations(task, &e.u);
