@@ -42,7 +42,9 @@ fn main() {
     };
     if let Err(err) = result {
         eprintln!("learner: {err:#}");
-        let code = if err.downcast_ref::<learner::json_io::InputError>().is_some() {
+        let code = if err.downcast_ref::<learner::json_io::InputError>().is_some()
+            || err.downcast_ref::<learner::config::ConfigError>().is_some()
+        {
             cli::EXIT_BAD_INPUT
         } else {
             1
