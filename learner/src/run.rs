@@ -499,56 +499,36 @@ pub fn run(
         let mut states = Vec::with_capacity(n_cond);
         for c in 0..n_cond {
             let c_start = Instant::now();
-            let pid = next_policy_id;
-            next_policy_id += 1;
-            controller_to_policy(
-                &learners[c].controller,
-                &learners[c].nominal,
-                &mut policy,
-                header(pid, c),
-            );
-            rd.write_policy(&RunDir::policy_name(it, c), &policy)?;
-            client.publish_policy(&policy)?;
-            let first = collect(
-                &mut client,
-                &mut dataset,
-                &mut next_request_id,
-                c,
-                pid,
-                cfg.run.samples_per_iteration,
-                true,
-            );
-            let (episodes, dropped) = match first {
-                Err(RunError::Client(crate::client::ClientError::PolicyRejected {
-                    policy_id,
-                    reason,
-                })) if learners[c].reject_last_update() => {
-                    // The controller keeps the arm safe and says why; run the previous
-                    // controller again and take a smaller step next time.
-                    eprintln!(
+            // A policy the controller refuses (it keeps the arm safe and says why) is taken
+            // back: the previous controller runs again, and the next update takes a smaller step.
+            let (episodes, dropped) = loop {
+                let pid = next_policy_id;
+                next_policy_id += 1;
+                controller_to_policy(
+                    &learners[c].controller,
+                    &learners[c].nominal,
+                    &mut policy,
+                    header(pid, c),
+                );
+                rd.write_policy(&RunDir::policy_name(it, c), &policy)?;
+                client.publish_policy(&policy)?;
+                match collect(
+                    &mut client,
+                    &mut dataset,
+                    &mut next_request_id,
+                    c,
+                    pid,
+                    cfg.run.samples_per_iteration,
+                    true,
+                ) {
+                    Err(RunError::Client(crate::client::ClientError::PolicyRejected {
+                        policy_id,
+                        reason,
+                    })) if learners[c].reject_last_update() => eprintln!(
                         "learner: controller-rt rejected policy {policy_id} ({reason}); running the previous controller again with a halved step"
-                    );
-                    let pid = next_policy_id;
-                    next_policy_id += 1;
-                    controller_to_policy(
-                        &learners[c].controller,
-                        &learners[c].nominal,
-                        &mut policy,
-                        header(pid, c),
-                    );
-                    rd.write_policy(&RunDir::policy_name(it, c), &policy)?;
-                    client.publish_policy(&policy)?;
-                    collect(
-                        &mut client,
-                        &mut dataset,
-                        &mut next_request_id,
-                        c,
-                        pid,
-                        cfg.run.samples_per_iteration,
-                        true,
-                    )?
+                    ),
+                    other => break other?,
                 }
-                other => other?,
             };
             for e in &episodes {
                 used.push([e.request_id, e.episode_id]);
