@@ -454,6 +454,20 @@ pub fn run(
                     std::thread::sleep(Duration::from_millis(200));
                     continue;
                 }
+                // Not ready (no fresh plant state at that moment) or the reset did not settle:
+                // transient on a loaded machine or a plant that restarts; ask again, within the
+                // attempt budget.
+                Err(crate::client::ClientError::RequestRejected {
+                    code: code @ (108 | 109),
+                    ..
+                }) => {
+                    eprintln!(
+                        "learner: controller-rt turned request {} down (code {code}); asking again",
+                        req.request_id
+                    );
+                    std::thread::sleep(Duration::from_millis(500));
+                    continue;
+                }
                 other => other?,
             };
             if got.records.is_empty() {

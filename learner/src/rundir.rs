@@ -49,6 +49,12 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> RunDirError + '_ {
     }
 }
 
+/// A metric that does not apply (a joint error without a target pose) is NaN, which JSON writes as
+/// `null`: read `null` back as NaN.
+fn nan_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+}
+
 /// One line of `metrics.jsonl`: one iteration of one condition.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct IterationMetrics {
@@ -59,8 +65,10 @@ pub struct IterationMetrics {
     /// Mean over the iteration's episodes of the summed true cost.
     pub mean_cost: f64,
     /// Mean final end-effector distance to the target [m] (point mass: to its target).
+    #[serde(deserialize_with = "nan_if_null")]
     pub final_ee_distance: f64,
     /// Mean final joint error (2-norm) [rad].
+    #[serde(deserialize_with = "nan_if_null")]
     pub final_joint_error: f64,
     /// KL divergence of the new controller from the old.
     pub kl: f64,
@@ -92,14 +100,17 @@ pub struct Summary {
     /// Mean cost of the last iteration.
     pub mean_cost_last: f64,
     /// Final end-effector distance of the last iteration [m].
+    #[serde(deserialize_with = "nan_if_null")]
     pub final_ee_distance: f64,
     /// Final joint error of the last iteration [rad].
+    #[serde(deserialize_with = "nan_if_null")]
     pub final_joint_error: f64,
     /// Expected (Laplace) cost of the last controller.
     pub expected_cost_last: f64,
     /// Cost of a noise-free episode of the last policy on the plant.
     pub noise_free_cost_last: f64,
     /// Final end-effector distance of that noise-free episode [m].
+    #[serde(deserialize_with = "nan_if_null")]
     pub noise_free_final_ee_distance: f64,
     /// The known-model optimum (constrained iLQR on the simulator's model), if computed.
     pub known_model_optimal_cost: Option<f64>,
@@ -367,6 +378,19 @@ mod tests {
         assert_eq!(back[2], metrics(2));
         rd.truncate_metrics(2).unwrap();
         assert_eq!(rd.read_metrics().unwrap().len(), 2);
+    }
+
+    #[test]
+    fn a_metric_that_does_not_apply_reads_back_as_nan() {
+        // The Jaco reach has no target pose: its joint error is NaN, written as null.
+        let rd = tmp("nan");
+        let mut m = metrics(0);
+        m.final_joint_error = f64::NAN;
+        rd.append_metrics(&m).unwrap();
+        let back = rd.read_metrics().unwrap();
+        assert_eq!(back.len(), 1);
+        assert!(back[0].final_joint_error.is_nan());
+        assert_eq!(back[0].final_ee_distance, 0.1);
     }
 
     #[test]

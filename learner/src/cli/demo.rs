@@ -37,6 +37,8 @@ struct Scenario {
     learner: &'static str,
     controller: &'static str,
     plant_args: &'static [&'static str],
+    /// `sim-plant serve --config` file, written into the run directory.
+    plant_config: Option<&'static str>,
 }
 
 fn scenario(plant: &str) -> anyhow::Result<Scenario> {
@@ -45,16 +47,19 @@ fn scenario(plant: &str) -> anyhow::Result<Scenario> {
             learner: include_str!("../../../config/learn_arm2d.toml"),
             controller: include_str!("../../../config/arm2d.toml"),
             plant_args: &["--plant", "arm2d"],
+            plant_config: None,
         },
         "pointmass" => Scenario {
             learner: include_str!("../../../config/learn_pointmass.toml"),
             controller: include_str!("../../../config/pointmass.toml"),
             plant_args: &["--plant", "pointmass", "--mode", "velocity_set"],
+            plant_config: None,
         },
         "jaco2" => Scenario {
             learner: include_str!("../../../config/learn_jaco2.toml"),
             controller: include_str!("../../../config/jaco2.toml"),
-            plant_args: &["--plant", "jaco2", "--mode", "gravity_compensated_torque"],
+            plant_args: &["--plant", "jaco2"],
+            plant_config: Some(include_str!("../../../config/sim_jaco2.toml")),
         },
         other => bail!("--plant {other}: no built-in scenario (arm2d, pointmass, jaco2)"),
     })
@@ -210,6 +215,11 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
     );
 
     let mut plant_args: Vec<String> = sc.plant_args.iter().map(|s| s.to_string()).collect();
+    if let Some(text) = sc.plant_config {
+        let path = dir.join("sim-plant.toml");
+        std::fs::write(&path, text)?;
+        plant_args.extend(["--config".into(), path.display().to_string()]);
+    }
     plant_args.extend([
         "--prefix".into(),
         prefix.clone(),
