@@ -126,3 +126,93 @@ pub fn workspace_bin(name: &str) -> Result<std::path::PathBuf, String> {
         ))
     }
 }
+
+/// A finished `learner demo` run: its directory and what it wrote there.
+pub struct DemoRun {
+    /// The run directory.
+    pub dir: std::path::PathBuf,
+    /// `summary.json`.
+    pub summary: serde_json::Value,
+    /// `metrics.jsonl`, one value per line.
+    pub metrics: Vec<serde_json::Value>,
+    /// `controller-summary.json` (controller-rt's `--summary`).
+    pub controller: serde_json::Value,
+    /// Wall time of the whole demo [s].
+    pub wall_s: f64,
+}
+
+impl DemoRun {
+    /// A number of `summary.json` (NaN when absent or null).
+    pub fn f(&self, key: &str) -> f64 {
+        self.summary[key].as_f64().unwrap_or(f64::NAN)
+    }
+
+    /// A number of every `metrics.jsonl` line, in order (NaN where absent or null).
+    pub fn per_iteration(&self, key: &str) -> Vec<f64> {
+        self.metrics
+            .iter()
+            .map(|m| m[key].as_f64().unwrap_or(f64::NAN))
+            .collect()
+    }
+
+    /// Prints the summary and the executor's counters, and removes the run directory.
+    pub fn finish(self) {
+        println!("summary: {}", self.summary);
+        let c = &self.controller;
+        println!(
+            "controller-rt: ticks {} deadline misses {} episodes {} safety {}; wall time {:.1} s",
+            c["ticks"], c["deadline_misses"], c["episodes"], c["safety_events"], self.wall_s
+        );
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+/// Runs `learner demo --plant PLANT --time-scale SCALE` in a fresh run directory and waits up to
+/// `timeout` for it; panics (this is for tests) unless it succeeded and printed where its report
+/// is. The directory is left for [`DemoRun::finish`] to remove, so a failed assertion keeps it.
+pub fn learner_demo(plant: &str, time_scale: &str, timeout: Duration) -> DemoRun {
+    let learner = workspace_bin("learner").unwrap();
+    let dir = std::env::temp_dir().join(format!("armlearn_hil_{plant}_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let d = dir.display().to_string();
+    let started = std::time::Instant::now();
+    let mut demo = ChildGuard::spawn(
+        &learner.display().to_string(),
+        &[
+            "demo",
+            "--plant",
+            plant,
+            "--time-scale",
+            time_scale,
+            "--run-dir",
+            &d,
+        ],
+    )
+    .unwrap();
+    let (status, out) = demo.wait_timeout(timeout).unwrap();
+    let wall_s = started.elapsed().as_secs_f64();
+    assert!(
+        status.success(),
+        "learner demo failed ({status:?}); logs in {d}"
+    );
+    assert!(
+        out.trim().ends_with("report.md"),
+        "prints where the report is: {out}"
+    );
+    let json = |name: &str| -> serde_json::Value {
+        let text = std::fs::read_to_string(dir.join(name)).unwrap();
+        serde_json::from_str(&text).unwrap()
+    };
+    let metrics = std::fs::read_to_string(dir.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    DemoRun {
+        summary: json("summary.json"),
+        controller: json("controller-summary.json"),
+        metrics,
+        dir,
+        wall_s,
+    }
+}

@@ -9,49 +9,10 @@
 
 use std::time::Duration;
 
-use hil_tests::{ChildGuard, workspace_bin};
-
 #[test]
 fn published_pointmass_scenario_learns_over_the_real_links() {
-    let learner = workspace_bin("learner").unwrap();
-    let dir = std::env::temp_dir().join(format!("armlearn_hil_pointmass_{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    let d = dir.display().to_string();
-    let started = std::time::Instant::now();
-    let mut demo = ChildGuard::spawn(
-        &learner.display().to_string(),
-        &[
-            "demo",
-            "--plant",
-            "pointmass",
-            "--time-scale",
-            "10",
-            "--run-dir",
-            &d,
-        ],
-    )
-    .unwrap();
-    let (status, out) = demo.wait_timeout(Duration::from_secs(170)).unwrap();
-    let wall = started.elapsed().as_secs_f64();
-    assert!(
-        status.success(),
-        "learner demo failed ({status:?}); logs in {d}"
-    );
-    assert!(
-        out.trim().ends_with("report.md"),
-        "prints where the report is: {out}"
-    );
-
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
-    let f = |k: &str| summary[k].as_f64().unwrap_or(f64::NAN);
-    println!("summary: {summary}");
-    let metrics = std::fs::read_to_string(dir.join("metrics.jsonl")).unwrap();
-    let lines: Vec<serde_json::Value> = metrics
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
-    for m in &lines {
+    let run = hil_tests::learner_demo("pointmass", "10", Duration::from_secs(170));
+    for m in &run.metrics {
         println!(
             "iteration {}: mean cost {:.1}, final distance {:.3} m",
             m["iteration"],
@@ -59,8 +20,7 @@ fn published_pointmass_scenario_learns_over_the_real_links() {
             m["final_ee_distance"].as_f64().unwrap_or(f64::NAN)
         );
     }
-    println!("wall time {wall:.1} s");
-    let (first, last) = (f("mean_cost_first"), f("mean_cost_last"));
+    let (first, last) = (run.f("mean_cost_first"), run.f("mean_cost_last"));
     // A motionless point mass costs about 12,500 per episode.
     assert!(
         first > 8000.0,
@@ -71,15 +31,15 @@ fn published_pointmass_scenario_learns_over_the_real_links() {
         "the cost falls clearly from {first} to {last}"
     );
     assert!(
-        f("final_ee_distance") < 0.5,
+        run.f("final_ee_distance") < 0.5,
         "final distance {} m",
-        f("final_ee_distance")
+        run.f("final_ee_distance")
     );
-    assert_eq!(summary["torque_limit_violations"].as_u64(), Some(0));
-    assert_eq!(lines.len(), 10, "one line per iteration");
-    for (i, m) in lines.iter().enumerate() {
+    assert_eq!(run.summary["torque_limit_violations"].as_u64(), Some(0));
+    assert_eq!(run.metrics.len(), 10, "one line per iteration");
+    for (i, m) in run.metrics.iter().enumerate() {
         assert_eq!(m["iteration"].as_u64(), Some(i as u64));
         assert_eq!(m["episodes_used"].as_u64(), Some(5));
     }
-    let _ = std::fs::remove_dir_all(&dir);
+    run.finish();
 }
