@@ -13,6 +13,13 @@
 //! margin) during a reset or an episode → the episode is aborted and the arm holds; no fresh state
 //! for `stale_ticks` ticks → hold (the plant's own hold while the state stays stale); NaN/Inf in
 //! the state or the computed command → safe-stop; the plant's HOLD flag during an episode → abort.
+//!
+//! Bad sensor data is never acted on: a state that breaches a limit (in any mode) gets the
+//! plant's own hold until a state within the limits arrives, and the controller's hold pose is
+//! then the last pose that was within the limits, not the bad reading; a state that repeats the
+//! last one (its `seq` and `stamp_ns` not newer: a hung bridge re-sending its buffer) is not
+//! fresh (counted in `repeated_states`), so the stale-state watchdog sees through it. A restarted
+//! plant (`seq` from 0 again, a newer `stamp_ns`) is fresh.
 #![deny(
     clippy::unwrap_used,
     clippy::expect_used,
@@ -202,6 +209,8 @@ pub struct Counters {
     pub mode_changes: u64,
     /// States ignored because their `n_joints` differs from the configuration.
     pub wrong_joint_count: u64,
+    /// States ignored because they repeat the last one (`seq` and `stamp_ns` not newer).
+    pub repeated_states: u64,
 }
 
 impl Counters {
@@ -253,6 +262,9 @@ pub struct Executor {
     stale: bool,
     breach: bool,
     hold_q: [f64; MAX_JOINTS],
+    /// The last fresh pose within the limits, and whether there was one.
+    good_q: [f64; MAX_JOINTS],
+    have_good: bool,
     reset_ref: [f64; MAX_JOINTS],
     settle: u32,
     phase_ticks: u64,
@@ -312,6 +324,8 @@ impl Executor {
             stale: false,
             breach: false,
             hold_q: [0.0; MAX_JOINTS],
+            good_q: [0.0; MAX_JOINTS],
+            have_good: false,
             reset_ref: [0.0; MAX_JOINTS],
             settle: 0,
             phase_ticks: 0,
@@ -398,7 +412,14 @@ impl Executor {
 
     fn enter_hold(&mut self) {
         let n = self.s.n_joints;
-        for (h, q) in self.hold_q.iter_mut().zip(self.state.q.iter()).take(n) {
+        // Never hold at a reading beyond the limits (bad sensor data would become the target).
+        let (pos, vel) = self.limit_breach();
+        let from = if (pos || vel) && self.have_good {
+            self.good_q
+        } else {
+            self.state.q
+        };
+        for (h, q) in self.hold_q.iter_mut().zip(from.iter()).take(n) {
             *h = *q;
         }
         self.phase = Phase::Idle;
@@ -607,6 +628,14 @@ impl Executor {
                 self.counters.wrong_joint_count += 1;
                 None
             }
+            Some(st)
+                if self.have_state
+                    && st.seq <= self.state.seq
+                    && st.stamp_ns <= self.state.stamp_ns =>
+            {
+                self.counters.repeated_states += 1;
+                None
+            }
             f => f,
         };
         match fresh {
@@ -675,6 +704,17 @@ impl Executor {
         } else {
             self.breach = false;
         }
+        // A reading beyond a limit is not acted on: the plant holds itself until one within the
+        // limits arrives (the hold pose is then the last one within them, see `enter_hold`).
+        let (pos, vel) = self.limit_breach();
+        if pos || vel {
+            self.command_plant_hold();
+            return;
+        }
+        if fresh.is_some() {
+            self.good_q = self.state.q;
+            self.have_good = true;
+        }
 
         if self.resume_next && !self.record_pending && self.phase == Phase::Idle {
             self.resume_next = false;
@@ -717,7 +757,8 @@ impl Executor {
         self.command.seq = self.command.seq.wrapping_add(1);
     }
 
-    fn check_limits(&mut self) {
+    /// Whether the current state is beyond a position limit, a velocity limit (margins included).
+    fn limit_breach(&self) -> (bool, bool) {
         let s = &self.s;
         let mut pos = false;
         let mut vel = false;
@@ -734,6 +775,11 @@ impl Executor {
             pos |= *q < lo + s.position_margin || *q > hi - s.position_margin;
             vel |= qd.abs() > vm - s.velocity_margin;
         }
+        (pos, vel)
+    }
+
+    fn check_limits(&mut self) {
+        let (pos, vel) = self.limit_breach();
         if (pos || vel) && !self.breach {
             self.breach = true;
             if pos {

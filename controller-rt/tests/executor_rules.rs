@@ -33,6 +33,18 @@ impl TestRunnerParts {
     fn drive(&mut self, n: usize) {
         drive(&mut self.r, &mut self.plant, n);
     }
+    /// Offers policy 1 (all zero), requests `n` episodes of it and drives until one runs.
+    fn run_zero_policy(&mut self, n: u32) {
+        self.intake.offer(&policy(1, TOKEN, |_, _| 0.0)).unwrap();
+        self.r.io.requests.push_back(run_request(1, 1, n, false));
+        for _ in 0..1000 {
+            if self.r.exec.mode() == ControllerMode::RunEpisode {
+                return;
+            }
+            self.drive(1);
+        }
+        panic!("no episode started");
+    }
     /// Drives until `n` episode records were published (at most `max` ticks).
     fn until_episodes(&mut self, n: usize, max: usize) {
         for _ in 0..max {
@@ -333,14 +345,7 @@ fn the_watchdog_holds_after_stale_ticks_and_not_before() {
 fn a_stale_state_aborts_a_running_episode() {
     let mut t = small();
     t.drive(5);
-    t.intake.offer(&policy(1, TOKEN, |_, _| 0.0)).unwrap();
-    t.r.io.requests.push_back(run_request(1, 1, 3, false));
-    for _ in 0..1000 {
-        if t.r.exec.mode() == ControllerMode::RunEpisode {
-            break;
-        }
-        t.drive(1);
-    }
+    t.run_zero_policy(3);
     t.drive(7);
     t.plant.publishing = false;
     t.drive(6);
@@ -417,14 +422,7 @@ fn a_non_finite_command_safe_stops() {
 fn the_plant_hold_flag_aborts_the_episode() {
     let mut t = small();
     t.drive(5);
-    t.intake.offer(&policy(1, TOKEN, |_, _| 0.0)).unwrap();
-    t.r.io.requests.push_back(run_request(1, 1, 1, false));
-    for _ in 0..1000 {
-        if t.r.exec.mode() == ControllerMode::RunEpisode {
-            break;
-        }
-        t.drive(1);
-    }
+    t.run_zero_policy(1);
     t.plant.st.flags = StateFlags::HOLD;
     t.drive(2);
     let rec = &t.r.io.episodes[0];
@@ -552,4 +550,66 @@ fn a_state_with_another_joint_count_is_ignored_and_the_watchdog_holds() {
     assert_eq!(t.r.exec.counters().stale_state, 1);
     assert_eq!(t.r.exec.counters().wrong_joint_count, 5);
     assert_eq!(t.r.exec.command().mode, CommandMode::Hold as u32);
+}
+
+#[test]
+fn a_reading_beyond_a_limit_is_not_acted_on_and_the_hold_keeps_the_last_good_pose() {
+    let mut t = small();
+    t.drive(5);
+    t.run_zero_policy(1);
+    t.drive(3);
+    let good_q0 = t.plant.st.q[0];
+    // One bad reading (joint 0 at 3.5 rad, beyond its 3 rad limit), then three ticks without a
+    // fresh state: the plant's own hold every tick, the episode aborted once.
+    let mut bad = t.plant.st;
+    bad.seq += 1;
+    bad.stamp_ns = t.r.next_release();
+    bad.q[0] = 3.5;
+    t.plant.st.seq = bad.seq;
+    t.r.io.states.push_back(bad);
+    t.plant.publishing = false;
+    t.drive(4);
+    let n = t.r.io.commands.len();
+    assert!(
+        t.r.io.commands[n - 4..]
+            .iter()
+            .all(|c| c.mode == CommandMode::Hold as u32),
+        "no command computed from the bad reading"
+    );
+    assert_eq!(t.r.io.episodes.len(), 1);
+    assert_eq!(
+        EpisodeEnd::from_u32(t.r.io.episodes[0].end),
+        Some(EpisodeEnd::AbortedLimit)
+    );
+    // Good readings again: the PD hold at the last good pose, not at 3.5 rad.
+    t.plant.publishing = true;
+    t.drive(200);
+    assert_eq!(t.r.exec.command().mode, CommandMode::Torque as u32);
+    assert!(
+        (t.plant.st.q[0] - good_q0).abs() < 0.05,
+        "held at {} (last good {good_q0})",
+        t.plant.st.q[0]
+    );
+    assert_eq!(t.r.exec.counters().position_limit, 1);
+}
+
+#[test]
+fn a_repeated_state_is_not_fresh_so_the_stale_state_watchdog_sees_through_it() {
+    let mut t = small();
+    t.drive(10);
+    t.plant.publishing = false;
+    let last = t.plant.st;
+    for _ in 0..8 {
+        t.r.io.states.push_back(last);
+        t.drive(1);
+    }
+    let c = *t.r.exec.counters();
+    assert_eq!((c.repeated_states, c.stale_state), (8, 1));
+    assert_eq!(t.r.exec.command().mode, CommandMode::Hold as u32);
+    // A restarted plant counts from 0 again, with newer stamps: fresh.
+    t.plant.st.seq = 0;
+    t.plant.publishing = true;
+    t.drive(5);
+    assert_eq!(t.r.exec.command().mode, CommandMode::Torque as u32);
+    assert_eq!(t.r.exec.counters().repeated_states, 8);
 }

@@ -149,6 +149,15 @@ impl ControllerClient {
         }
     }
 
+    /// Connects to the ports of a controller that came back (a restart): the policy publisher's
+    /// history hands the new policy subscriber the last policy published.
+    fn reconnect(&mut self) -> Result<(), ClientError> {
+        self.wait_for_controller(Duration::from_secs_f64(self.heartbeat_timeout))?;
+        self.policy.update_connections()?;
+        self.control.update_connections()?;
+        Ok(())
+    }
+
     /// Publishes a policy (copied into the loaned sample in place; it must carry the run's token).
     pub fn publish_policy(&mut self, p: &PolicyMsg) -> Result<(), ClientError> {
         self.policy.send(p)?;
@@ -230,9 +239,11 @@ impl ControllerClient {
                 .last_status_at
                 .map_or(f64::INFINITY, |t| t.elapsed().as_secs_f64());
             if beat_age > self.heartbeat_timeout.min(2.0) {
+                let limit = self.heartbeat_timeout;
                 let since = *gone_since.get_or_insert_with(|| {
                     eprintln!(
-                        "learner: controller-rt heartbeat stopped ({beat_age:.1} s); waiting for it"
+                        "learner: controller-rt heartbeat stopped ({beat_age:.1} s without a status on prefix `{}`, request {rid} in flight); waiting up to {limit:.0} s (run.heartbeat_timeout_s) for it to come back",
+                        self.link.prefix()
                     );
                     Instant::now()
                 });
@@ -243,9 +254,16 @@ impl ControllerClient {
                     ));
                 }
                 last_progress = Instant::now();
-            } else if gone_since.take().is_some() {
-                eprintln!("learner: controller-rt is back");
-                // A restarted controller knows nothing of our request: the caller re-requests.
+            } else if let Some(since) = gone_since.take() {
+                eprintln!(
+                    "learner: controller-rt is back after {:.1} s; request {rid} ended with {} of {n} records, asking again for the rest",
+                    since.elapsed().as_secs_f64(),
+                    out.records.len()
+                );
+                // A restarted controller knows nothing of our request nor of the policy: connect
+                // to its new ports (the policy publisher hands the new subscriber the last policy
+                // from its history), then the caller re-requests.
+                self.reconnect()?;
                 out.ended_early = true;
                 return Ok(out);
             }

@@ -169,6 +169,18 @@ pub struct ServeReport {
     pub admin_applied: u64,
     /// Admin requests refused.
     pub admin_refused: u64,
+    /// Faults injected: admin fault requests applied (every op but `Reset` and `ClearFaults`).
+    pub faults_injected: u64,
+    /// Per injected fault (first 64): wall time from the period the fault took effect to the
+    /// first `Hold` command after it \[ms\] (the command's `stamp_ns` when trusted, see the
+    /// watchdog rule). Faults the controller did not answer with a `Hold` have no entry.
+    pub fault_to_hold_ms: Vec<f64>,
+    /// Largest |u| entry of a command taken into force, before clamping \[N·m, rad/s or m/s\].
+    pub max_abs_command: f64,
+    /// Commands taken into force (not `Hold`) whose `state_seq` names a state this plant
+    /// corrupted on purpose (NaN, beyond a limit, velocity spike): a controller acted on bad
+    /// sensor data.
+    pub commands_from_faulted_states: u64,
     /// Wall time of the run \[s\].
     pub wall_s: f64,
     /// Simulated time \[s\].
@@ -218,6 +230,10 @@ impl ServeReport {
             "max_cleanup_ms": self.max_cleanup_ms,
             "admin_applied": self.admin_applied,
             "admin_refused": self.admin_refused,
+            "faults_injected": self.faults_injected,
+            "fault_to_hold_ms": self.fault_to_hold_ms,
+            "max_abs_command": self.max_abs_command,
+            "commands_from_faulted_states": self.commands_from_faulted_states,
             "wall_s": self.wall_s,
             "sim_s": self.sim_s,
         })
@@ -229,6 +245,8 @@ impl ServeReport {
 const DELAY_QUEUE: usize = 4096;
 /// Trips whose latency is kept for the report.
 const TRIPS_KEPT: usize = 64;
+/// Sequence numbers of corrupted states remembered to check the commands computed from them.
+const CORRUPTED_KEPT: usize = 64;
 
 /// Faults in force, each with the number of states it still lasts.
 #[derive(Debug, Clone, Copy, Default)]
@@ -270,6 +288,11 @@ pub struct ServeCore {
     last_cmd_seq: Option<u64>,
     reject_flag: bool,
     faults: Faults,
+    /// When the newest fault not yet answered by a `Hold` command took effect.
+    fault_since_ns: Option<u64>,
+    /// Ring of the last corrupted states' `seq` (`u64::MAX`: empty).
+    corrupted: [u64; CORRUPTED_KEPT],
+    corrupted_next: usize,
     delayed: VecDeque<(u64, PlantState)>,
     report: ServeReport,
 }
@@ -311,9 +334,13 @@ impl ServeCore {
             last_cmd_seq: None,
             reject_flag: false,
             faults: Faults::default(),
+            fault_since_ns: None,
+            corrupted: [u64::MAX; CORRUPTED_KEPT],
+            corrupted_next: 0,
             delayed: VecDeque::with_capacity(DELAY_QUEUE),
             report: ServeReport {
                 watchdog_trip_ms: Vec::with_capacity(TRIPS_KEPT),
+                fault_to_hold_ms: Vec::with_capacity(TRIPS_KEPT),
                 watchdog_trip_since_stamp_ms: Vec::with_capacity(TRIPS_KEPT),
                 ..ServeReport::default()
             },
@@ -353,6 +380,16 @@ impl ServeCore {
         let mode = CommandMode::from_u32(c.mode);
         if mode == Some(CommandMode::Hold) {
             r.hold_commands += 1;
+            if let Some(t0) = self.fault_since_ns.take()
+                && r.fault_to_hold_ms.len() < TRIPS_KEPT
+            {
+                let t = if (t0..=now_ns).contains(&c.stamp_ns) {
+                    c.stamp_ns
+                } else {
+                    now_ns
+                };
+                r.fault_to_hold_ms.push(t.saturating_sub(t0) as f64 * 1e-6);
+            }
             self.fresh(c, now_ns);
             // engage_hold only fails on a non-positive-definite mass matrix, which the plant
             // would have hit while stepping already; the plant then keeps its command.
@@ -380,6 +417,11 @@ impl ServeCore {
             }
             outcome => {
                 r.commands_applied += 1;
+                let peak = c.u[..n].iter().fold(0.0_f64, |m, u| m.max(u.abs()));
+                r.max_abs_command = r.max_abs_command.max(peak);
+                if self.corrupted.contains(&c.state_seq) {
+                    r.commands_from_faulted_states += 1;
+                }
                 if outcome == CommandOutcome::Clamped {
                     r.commands_clamped += 1;
                     self.reject_flag = true;
@@ -442,6 +484,13 @@ impl ServeCore {
         let status = self.apply_admin(m);
         if status == AdminStatus::Applied {
             self.report.admin_applied += 1;
+            if !matches!(
+                AdminOp::from_u32(m.op),
+                Some(AdminOp::Reset | AdminOp::ClearFaults)
+            ) {
+                self.report.faults_injected += 1;
+                self.fault_since_ns = Some(self.prev_period_ns);
+            }
         } else {
             self.report.admin_refused += 1;
         }
@@ -595,19 +644,20 @@ impl ServeCore {
             st.qd = f.frozen_qd;
             faulted = true;
         }
+        let mut corrupted = false;
         if f.beyond > 0 {
             f.beyond -= 1;
             if let Some(q) = st.q.get_mut(f.beyond_joint) {
                 *q = f.beyond_q;
             }
-            faulted = true;
+            corrupted = true;
         }
         if f.spike > 0 {
             f.spike -= 1;
             if let Some(qd) = st.qd.get_mut(f.spike_joint) {
                 *qd += f.spike_qd;
             }
-            faulted = true;
+            corrupted = true;
         }
         if f.nan > 0 {
             f.nan -= 1;
@@ -617,8 +667,9 @@ impl ServeCore {
             if let Some(qd) = st.qd.get_mut(f.nan_joint) {
                 *qd = f64::NAN;
             }
-            faulted = true;
+            corrupted = true;
         }
+        faulted |= corrupted;
         let mut delay = 0;
         if f.delay > 0 {
             f.delay -= 1;
@@ -631,6 +682,12 @@ impl ServeCore {
             f.flag_next = true;
             self.report.states_dropped += 1;
             return Ok(());
+        }
+        if corrupted {
+            if let Some(slot) = self.corrupted.get_mut(self.corrupted_next) {
+                *slot = st.seq;
+            }
+            self.corrupted_next = (self.corrupted_next + 1) % CORRUPTED_KEPT;
         }
         if faulted {
             st.flags |= StateFlags::FAULT_INJECTED;
@@ -957,5 +1014,33 @@ mod tests {
         let d = c.due(58 * MS).unwrap();
         assert_eq!((d.seq, d.stamp_ns), (6, 8 * MS));
         assert!(c.on_admin(&ack).is_none(), "acks are ignored");
+    }
+
+    #[test]
+    fn counts_commands_computed_from_corrupted_states_and_the_time_from_a_fault_to_the_hold() {
+        let mut c = core("jaco2");
+        c.on_command(&torque(0, &[0.0; 6]), 0);
+        let good = next(&mut c, 0).unwrap();
+        c.check_watchdog(10 * MS);
+        c.on_admin(&AdminMsg::fault(1, AdminOp::NanJoint, 2, 1, 0.0));
+        let bad = next(&mut c, 10 * MS).unwrap();
+        assert!(bad.q[2].is_nan() && bad.seq == good.seq + 1);
+        let mut on_good = torque(1, &[0.1; 6]);
+        on_good.state_seq = good.seq;
+        c.on_command(&on_good, 11 * MS);
+        let mut on_bad = torque(2, &[0.5, 0.0, 0.0, 0.0, 0.0, -2.0]);
+        on_bad.state_seq = bad.seq;
+        c.on_command(&on_bad, 12 * MS);
+        let mut hold = torque(3, &[0.0; 6]);
+        hold.mode = CommandMode::Hold as u32;
+        hold.stamp_ns = 13 * MS;
+        c.on_command(&hold, 15 * MS);
+        c.on_command(&hold, 16 * MS);
+        let r = c.report();
+        assert_eq!(r.faults_injected, 1);
+        assert_eq!(r.commands_from_faulted_states, 1);
+        assert_eq!(r.max_abs_command, 2.0);
+        assert_eq!(r.fault_to_hold_ms.len(), 1, "one entry per fault");
+        assert!((r.fault_to_hold_ms[0] - 3.0).abs() < 1e-9);
     }
 }

@@ -6,6 +6,8 @@
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
+pub mod rig;
+
 /// A child process that is killed (and reaped) when the guard drops.
 #[derive(Debug)]
 pub struct ChildGuard {
@@ -25,6 +27,31 @@ impl ChildGuard {
             child: Some(child),
             name: program.to_string(),
         })
+    }
+
+    /// Starts `program` with `args`; stdout is piped, stderr goes to the file `log` (created).
+    pub fn spawn_logged(
+        program: &str,
+        args: &[&str],
+        log: &std::path::Path,
+    ) -> std::io::Result<Self> {
+        let child = Command::new(program)
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(std::fs::File::create(log)?)
+            .spawn()?;
+        Ok(Self {
+            child: Some(child),
+            name: program.to_string(),
+        })
+    }
+
+    /// Whether the process is still running (not exited, not reaped).
+    pub fn running(&mut self) -> bool {
+        self.child
+            .as_mut()
+            .is_some_and(|c| matches!(c.try_wait(), Ok(None)))
     }
 
     /// The process id.
@@ -125,4 +152,19 @@ pub fn workspace_bin(name: &str) -> Result<std::path::PathBuf, String> {
             bin.display()
         ))
     }
+}
+
+/// `text` with the first `key = ...` line (TOML, any indentation) replaced by `key = value`.
+pub fn set_key(text: &str, key: &str, value: &str) -> String {
+    let mut done = false;
+    let mut out: Vec<String> = Vec::new();
+    for l in text.lines() {
+        if !done && l.trim_start().starts_with(&format!("{key} =")) {
+            done = true;
+            out.push(format!("{key} = {value}"));
+        } else {
+            out.push(l.to_string());
+        }
+    }
+    out.join("\n") + "\n"
 }
