@@ -11,7 +11,7 @@
 //! Safety rules, each counted once per occurrence (a rising edge), reported in the status and in
 //! the episode record: command clamp; position limit (with margin) and velocity limit (with
 //! margin) during a reset or an episode → the episode is aborted and the arm holds; no fresh state
-//! for `stale_ticks` ticks → hold (the plant's own hold while the state stays stale); NaN/Inf in
+//! for `stale_ticks` tick periods of the clock (skipped ticks count) → hold (the plant's own hold while the state stays stale); NaN/Inf in
 //! the state or the computed command → safe-stop; the plant's HOLD flag during an episode → abort.
 //!
 //! Bad sensor data is never acted on: a state that breaches a limit (in any mode) gets the
@@ -258,7 +258,10 @@ pub struct Executor {
     phase: Phase,
     state: PlantState,
     have_state: bool,
+    /// Tick periods since the last fresh state, counted on the clock (skipped ticks included).
     since_fresh: u32,
+    /// When the last fresh state was taken \[ns\].
+    fresh_ns: u64,
     stale: bool,
     breach: bool,
     hold_q: [f64; MAX_JOINTS],
@@ -321,6 +324,7 @@ impl Executor {
             state: PlantState::ZERO,
             have_state: false,
             since_fresh: 0,
+            fresh_ns: 0,
             stale: false,
             breach: false,
             hold_q: [0.0; MAX_JOINTS],
@@ -643,8 +647,14 @@ impl Executor {
                 self.state = *st;
                 self.have_state = true;
                 self.since_fresh = 0;
+                self.fresh_ns = now_ns;
             }
-            None if self.have_state => self.since_fresh = self.since_fresh.saturating_add(1),
+            // Counted on the clock, not per tick run: ticks skipped under load count too, so the
+            // hold comes `stale_ticks` periods after the last state whatever the scheduler did.
+            None if self.have_state => {
+                let periods = now_ns.saturating_sub(self.fresh_ns) / self.s.wall_period_ns.max(1);
+                self.since_fresh = u32::try_from(periods).unwrap_or(u32::MAX);
+            }
             None => {}
         }
         self.command.stamp_ns = now_ns;

@@ -613,3 +613,17 @@ fn a_repeated_state_is_not_fresh_so_the_stale_state_watchdog_sees_through_it() {
     assert_eq!(t.r.exec.command().mode, CommandMode::Torque as u32);
     assert_eq!(t.r.exec.counters().repeated_states, 8);
 }
+
+#[test]
+fn ticks_skipped_under_load_count_toward_the_stale_state_limit() {
+    let mut t = small();
+    t.drive(10);
+    t.plant.publishing = false;
+    t.drive(1);
+    assert_eq!(t.r.exec.counters().stale_state, 0);
+    // One wake-up 6 periods late: more than stale_ticks = 5 periods without a state.
+    t.clock.delay_next_wake(6 * P);
+    t.drive(1);
+    assert_eq!(t.r.exec.counters().stale_state, 1);
+    assert_eq!(t.r.exec.command().mode, CommandMode::Hold as u32);
+}

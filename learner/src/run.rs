@@ -421,6 +421,7 @@ pub fn run(
         let mut clean = Vec::new();
         let mut dropped = 0;
         let mut attempts = 0;
+        let mut no_plant_since: Option<Instant> = None;
         while clean.len() < n {
             if attempts > cfg.run.retries + n {
                 return Err(crate::client::ClientError::Timeout(
@@ -454,8 +455,32 @@ pub fn run(
                     std::thread::sleep(Duration::from_millis(200));
                     continue;
                 }
+                // Not ready: the controller holds without fresh plant states (a plant that died,
+                // froze or went silent). Wait for the plant, up to the heartbeat time-out; these
+                // refusals are not attempts.
+                Err(e @ crate::client::ClientError::RequestRejected { code: 108, .. }) => {
+                    attempts -= 1;
+                    let since = *no_plant_since.get_or_insert_with(|| {
+                        eprintln!(
+                            "learner: controller-rt has no fresh plant state (request {} refused); waiting up to {:.0} s (run.heartbeat_timeout_s) for the plant",
+                            req.request_id, cfg.run.heartbeat_timeout_s
+                        );
+                        Instant::now()
+                    });
+                    if since.elapsed().as_secs_f64() > cfg.run.heartbeat_timeout_s {
+                        return Err(e.into());
+                    }
+                    std::thread::sleep(Duration::from_millis(100));
+                    continue;
+                }
                 other => other?,
             };
+            if no_plant_since.take().is_some() {
+                eprintln!(
+                    "learner: the plant is back; request {} accepted",
+                    req.request_id
+                );
+            }
             if got.records.is_empty() {
                 // Nothing came: the controller may still be busy with the old request.
                 let _ = client.stop(*next_request_id);

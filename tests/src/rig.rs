@@ -163,6 +163,8 @@ pub fn stop_and_read_summary(p: ChildGuard, what: &str) -> serde_json::Value {
 pub struct StatusWatch {
     _link: Link,
     sub: Sub<StatusMsg>,
+    /// Statuses read by [`StatusWatch::sleep`] and not yet looked at.
+    backlog: std::collections::VecDeque<StatusMsg>,
     /// The newest status seen.
     pub last: Option<StatusMsg>,
 }
@@ -183,19 +185,36 @@ impl StatusWatch {
         Self {
             _link: link,
             sub,
+            backlog: std::collections::VecDeque::new(),
             last: None,
         }
     }
 
-    /// Reads every pending status; calls `each` on each, oldest first; returns the newest.
+    /// Reads every pending status (the backlog first); calls `each` on each, oldest first;
+    /// returns the newest.
     pub fn poll(&mut self, mut each: impl FnMut(&StatusMsg)) -> Option<StatusMsg> {
         let mut last = self.last;
+        for s in self.backlog.drain(..) {
+            each(&s);
+            last = Some(s);
+        }
         let _ = self.sub.drain(|s| {
             each(s);
             last = Some(*s);
         });
         self.last = last;
         self.last
+    }
+
+    /// Sleeps for `d` while reading the statuses into the backlog (the subscriber's buffer
+    /// holds 16: a longer sleep would lose the oldest), for the next [`StatusWatch::poll`].
+    pub fn sleep(&mut self, d: Duration) {
+        let t0 = Instant::now();
+        while t0.elapsed() < d {
+            let backlog = &mut self.backlog;
+            let _ = self.sub.drain(|s| backlog.push_back(*s));
+            std::thread::sleep(Duration::from_millis(1));
+        }
     }
 
     /// Polls until a status satisfies `f` (checked on every status, oldest first), or panics
@@ -233,7 +252,7 @@ impl StatusWatch {
         loop {
             let running = |s: &StatusMsg| s.mode == ControllerMode::RunEpisode as u32;
             let s = self.until("an episode", timeout, running);
-            std::thread::sleep(into);
+            self.sleep(into);
             if let Some(now) = self.poll(|_| {})
                 && running(&now)
                 && now.episodes_total == s.episodes_total
@@ -395,12 +414,44 @@ impl RunAudit {
         }
     }
 
+    /// Asserts a complete run: `iterations` metrics lines in order, `per_iteration` episodes
+    /// fitted in each, no episode stored twice, none lost.
+    pub fn assert_complete(&self, iterations: u64, per_iteration: u64) {
+        assert_eq!(
+            self.iterations,
+            (0..iterations).collect::<Vec<_>>(),
+            "each iteration once: {self:?}"
+        );
+        assert!(
+            self.used_per_iteration.iter().all(|&u| u == per_iteration),
+            "{self:?}"
+        );
+        assert_eq!((self.duplicates, self.lost()), (0, 0), "{self:?}");
+    }
+
     /// Whether the dataset holds the episode.
     pub fn has(run_dir: &Path, request_id: u64, episode_id: u64) -> bool {
         learner::dataset::Dataset::open(&run_dir.join("episodes.dat"))
             .map(|(d, _)| d.contains(request_id, episode_id))
             .unwrap_or(false)
     }
+}
+
+/// Unsafe commands the plant received (its `sim-plant serve` summary): non-finite entries,
+/// entries beyond its limits (clamped), and commands computed from a state it corrupted.
+pub fn unsafe_commands(plant_summary: &serde_json::Value) -> u64 {
+    [
+        "rejected_non_finite",
+        "commands_clamped",
+        "commands_from_faulted_states",
+    ]
+    .iter()
+    .map(|k| {
+        plant_summary[*k]
+            .as_u64()
+            .unwrap_or_else(|| panic!("no {k} in {plant_summary}"))
+    })
+    .sum()
 }
 
 /// Milliseconds from `from_ns` to `to_ns` (monotonic clock, shared by the processes).

@@ -6,7 +6,7 @@
 
 use std::time::{Duration, Instant};
 
-use hil_tests::rig::{Rig, RunAudit, StatusWatch, stop, stop_and_read_summary};
+use hil_tests::rig::{Rig, RunAudit, StatusWatch, stop, stop_and_read_summary, unsafe_commands};
 use shared_types::ControllerMode;
 use shared_types::link::monotonic_ns;
 
@@ -79,9 +79,7 @@ fn killed_controller_leaves_the_plant_holding_and_a_restarted_one_finishes_the_r
         ps["hold_releases"].as_u64().unwrap() >= 2,
         "released by each controller: {ps}"
     );
-    let unsafe_commands = ps["rejected_non_finite"].as_u64().unwrap()
-        + ps["commands_clamped"].as_u64().unwrap()
-        + ps["commands_from_faulted_states"].as_u64().unwrap();
+    let unsafe_commands = unsafe_commands(&ps);
     assert_eq!(unsafe_commands, 0, "{ps}");
 
     // The dataset: the interrupted episode never stored, so never fitted; nothing lost.
@@ -91,9 +89,7 @@ fn killed_controller_leaves_the_plant_holding_and_a_restarted_one_finishes_the_r
         !RunAudit::has(&rig.run_dir, rid, interrupted),
         "episode {interrupted} of request {rid} was interrupted"
     );
-    assert_eq!(a.iterations, vec![0, 1, 2], "each iteration once");
-    assert!(a.used_per_iteration.iter().all(|&u| u == 5), "{a:?}");
-    assert_eq!((a.duplicates, a.lost()), (0, 0), "{a:?}");
+    a.assert_complete(3, 5);
     let s: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
     assert!(
         s["mean_cost_last"].as_f64().unwrap() < s["mean_cost_first"].as_f64().unwrap(),
