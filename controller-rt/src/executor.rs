@@ -77,7 +77,8 @@ pub enum RequestRejected {
         /// The joint.
         joint: u32,
     },
-    /// No plant state yet, or the state is stale.
+    /// No plant state yet, the state is stale, non-finite or beyond a limit, or the plant holds
+    /// itself (its `HOLD` flag: it lets go at the controller's next command; ask again).
     NotReady,
     /// The reset did not settle within the configured time (the request ended).
     ResetTimeout,
@@ -150,7 +151,9 @@ impl fmt::Display for RequestRejected {
                     "reset_q of joint {joint} is not finite or outside the limits"
                 )
             }
-            Self::NotReady => f.write_str("no fresh plant state"),
+            Self::NotReady => f.write_str(
+                "no fresh plant state within the limits, or the plant holds itself; ask again",
+            ),
             Self::ResetTimeout => f.write_str("the reset did not settle in time"),
             Self::PolicyUnavailable { policy_id } => {
                 write!(f, "policy {policy_id} did not arrive in time")
@@ -499,6 +502,18 @@ impl Executor {
                     }
                 }
                 if !self.have_state || self.stale || !self.state.is_finite() {
+                    self.reject_request(r.request_id, RequestRejected::NotReady);
+                    return;
+                }
+                // A request clears a safe-stop: the controller's own hold from the next tick.
+                if self.mode == ControllerMode::SafeStop {
+                    self.enter_hold();
+                }
+                // The plant still holds itself (after the controller's safe-stop, a bad reading
+                // or the plant's watchdog), or the reading is beyond a limit: a reset now would
+                // abort at once. Not ready; the plant lets go at the next hold command.
+                let (pos, vel) = self.limit_breach();
+                if pos || vel || StateFlags(self.state.flags).has(StateFlags::HOLD) {
                     self.reject_request(r.request_id, RequestRejected::NotReady);
                     return;
                 }

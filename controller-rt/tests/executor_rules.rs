@@ -627,3 +627,38 @@ fn ticks_skipped_under_load_count_toward_the_stale_state_limit() {
     assert_eq!(t.r.exec.counters().stale_state, 1);
     assert_eq!(t.r.exec.command().mode, CommandMode::Hold as u32);
 }
+
+#[test]
+fn a_request_while_the_plant_holds_itself_is_not_ready_and_clears_a_safe_stop() {
+    let mut t = small();
+    t.drive(5);
+    t.plant.st.qd[1] = f64::NAN;
+    t.drive(1);
+    assert_eq!(t.r.exec.mode(), ControllerMode::SafeStop);
+    // The plant answered the safe-stop with its own hold.
+    t.plant.st.qd[1] = 0.0;
+    t.plant.st.flags |= StateFlags::HOLD;
+    t.drive(3);
+    t.intake.offer(&policy(1, TOKEN, |_, _| 0.0)).unwrap();
+    t.r.io.requests.push_back(run_request(1, 1, 1, false));
+    t.drive(1);
+    assert!(matches!(
+        t.r.exec.last_reject(),
+        Some(LastReject::Request {
+            request_id: 1,
+            reason: RequestRejected::NotReady
+        })
+    ));
+    assert_eq!(
+        t.r.exec.mode(),
+        ControllerMode::Hold,
+        "the safe-stop is cleared"
+    );
+    assert_eq!(t.r.exec.command().mode, CommandMode::Torque as u32);
+    // The plant lets go at the controller's command; asked again, the episode runs.
+    t.plant.st.flags &= !StateFlags::HOLD;
+    t.drive(1);
+    t.r.io.requests.push_back(run_request(2, 1, 1, false));
+    t.until_episodes(1, 1000);
+    assert!(t.r.io.episodes[0].is_clean());
+}

@@ -130,6 +130,30 @@ impl Rig {
             .expect("starting the learner")
     }
 
+    /// Waits for the learner to finish (it must succeed), stops the controller and the plant, and
+    /// returns the controller's summary (`<dir>/<controller_log>.json`), the plant's and the
+    /// audit of the run directory.
+    pub fn finish(
+        &self,
+        mut learner: ChildGuard,
+        controller: ChildGuard,
+        controller_log: &str,
+        plant: ChildGuard,
+    ) -> (serde_json::Value, serde_json::Value, RunAudit) {
+        let (status, out) = learner
+            .wait_timeout(Duration::from_secs(120))
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert!(
+            status.success(),
+            "the run completes: {out}\n{}",
+            self.log("learner")
+        );
+        stop(controller, "controller-rt");
+        let cs = self.controller_summary(controller_log);
+        let ps = stop_and_read_summary(plant, "sim-plant");
+        (cs, ps, RunAudit::read(&self.run_dir))
+    }
+
     /// A log file's text (empty when missing).
     pub fn log(&self, name: &str) -> String {
         std::fs::read_to_string(self.dir.join(format!("{name}.log"))).unwrap_or_default()
@@ -243,6 +267,24 @@ impl StatusWatch {
             );
             std::thread::sleep(Duration::from_millis(1));
         }
+    }
+
+    /// After a fault sent at `fault_ns` while `before` was current: waits for the controller's
+    /// hold (its safety-event count goes up, not in an episode), then for a later episode to
+    /// run (it resumed). Returns the time from the fault to the hold's status \[ms\].
+    pub fn hold_then_resume(&mut self, before: &StatusMsg, fault_ns: u64, what: &str) -> f64 {
+        let held = self.until(what, Duration::from_secs(20), |s| {
+            s.safety_events > before.safety_events
+        });
+        assert_ne!(
+            held.mode,
+            ControllerMode::RunEpisode as u32,
+            "{what}: {held:?}"
+        );
+        self.until("a later episode", Duration::from_secs(30), |s| {
+            s.mode == ControllerMode::RunEpisode as u32 && s.episodes_total > held.episodes_total
+        });
+        ms_between(fault_ns, held.stamp_ns)
     }
 
     /// Waits until the controller runs an episode and is `into` wall time into it (still
@@ -427,6 +469,16 @@ impl RunAudit {
             "{self:?}"
         );
         assert_eq!((self.duplicates, self.lost()), (0, 0), "{self:?}");
+    }
+
+    /// Asserts at least `faults` episodes dropped (counted in metrics.jsonl), and exactly the
+    /// records that are not clean.
+    pub fn assert_dropped_at_least(&self, faults: u64) {
+        assert!(
+            self.dropped >= faults,
+            "every bad episode dropped and counted: {self:?}"
+        );
+        assert_eq!(self.dropped as usize, self.unclean, "{self:?}");
     }
 
     /// Whether the dataset holds the episode.

@@ -191,5 +191,9 @@ fn every_bad_policy_is_rejected_with_its_reason_and_the_running_one_stays() {
     );
     assert_eq!(s.policies_accepted, accepted);
     println!("{tried} bad policies tried, {tried} rejected, 0 accepted");
+    println!(
+        "FIGURES scenario=4,5 bad_inputs_tried={tried} (1 from an untrusted publisher) rejected={tried} \
+         accepted=0 running_policy_changed=0"
+    );
     let _ = std::fs::remove_file(&cfg);
 }

@@ -5,6 +5,7 @@
 
 use std::time::{Duration, Instant};
 
+use hil_tests::rig::RunAudit;
 use hil_tests::{ChildGuard, set_key, workspace_bin};
 use shared_types::link::unique_prefix;
 
@@ -103,10 +104,8 @@ fn killed_learner_resumes_without_losing_or_duplicating_an_episode() {
     let mut second = ChildGuard::spawn(&learner, &resume).unwrap();
     let (status, out) = second.wait_timeout(Duration::from_secs(900)).unwrap();
     assert!(status.success(), "resumed run failed: {out}");
-    println!(
-        "resumed {:.1} s after the kill; summary {out}",
-        killed_at.elapsed().as_secs_f64()
-    );
+    let resumed_s = killed_at.elapsed().as_secs_f64();
+    println!("the resumed run ended {resumed_s:.1} s after the kill; summary {out}");
 
     let lines: Vec<serde_json::Value> = std::fs::read_to_string(&metrics)
         .unwrap()
@@ -175,6 +174,19 @@ print(len(pairs), len(set(pairs)))
         ps["watchdog_trips"].as_u64(),
         Some(0),
         "the plant never went without commands: {ps}"
+    );
+    let a = RunAudit::read(&run_dir);
+    assert_eq!((a.duplicates, a.bad_fitted), (0, 0), "{a:?}");
+    println!(
+        "FIGURES scenario=1 faults_injected=1 episodes_stored_twice={} interrupted_fitted={} \
+         clean_stored_not_fitted={} (the killed iteration's episodes: it restarts from its checkpoint) \
+         plant_watchdog_trips={} commands_lost={} kill_to_resumed_run_done_s={:.1}",
+        a.duplicates,
+        a.bad_fitted,
+        a.good_missing,
+        ps["watchdog_trips"],
+        ps["commands_lost"],
+        resumed_s
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
