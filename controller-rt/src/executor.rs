@@ -11,8 +11,9 @@
 //! Safety rules, each counted once per occurrence (a rising edge), reported in the status and in
 //! the episode record: command clamp; position limit (with margin) and velocity limit (with
 //! margin) during a reset or an episode → the episode is aborted and the arm holds; no fresh state
-//! for `stale_ticks` tick periods of the clock (skipped ticks count) → hold (the plant's own hold while the state stays stale); NaN/Inf in
-//! the state or the computed command → safe-stop; the plant's HOLD flag during an episode → abort.
+//! for `stale_ticks` tick periods of the clock (skipped ticks count) → hold (the plant's own hold
+//! while the state stays stale); NaN/Inf in the state or the computed command → safe-stop; the
+//! plant's HOLD flag during an episode → abort.
 //!
 //! Bad sensor data is never acted on: a state that breaches a limit (in any mode) gets the
 //! plant's own hold until a state within the limits arrives, and the controller's hold pose is
