@@ -11,8 +11,16 @@
 //! Safety rules, each counted once per occurrence (a rising edge), reported in the status and in
 //! the episode record: command clamp; position limit (with margin) and velocity limit (with
 //! margin) during a reset or an episode → the episode is aborted and the arm holds; no fresh state
-//! for `stale_ticks` ticks → hold (the plant's own hold while the state stays stale); NaN/Inf in
-//! the state or the computed command → safe-stop; the plant's HOLD flag during an episode → abort.
+//! for `stale_ticks` tick periods of the clock (skipped ticks count) → hold (the plant's own hold
+//! while the state stays stale); NaN/Inf in the state or the computed command → safe-stop; the
+//! plant's HOLD flag during an episode → abort.
+//!
+//! Bad sensor data is never acted on: a state that breaches a limit (in any mode) gets the
+//! plant's own hold until a state within the limits arrives, and the controller's hold pose is
+//! then the last pose that was within the limits, not the bad reading; a state that repeats the
+//! last one (its `seq` and `stamp_ns` not newer: a hung bridge re-sending its buffer) is not
+//! fresh (counted in `repeated_states`), so the stale-state watchdog sees through it. A restarted
+//! plant (`seq` from 0 again, a newer `stamp_ns`) is fresh.
 #![deny(
     clippy::unwrap_used,
     clippy::expect_used,
@@ -70,7 +78,8 @@ pub enum RequestRejected {
         /// The joint.
         joint: u32,
     },
-    /// No plant state yet, or the state is stale.
+    /// No plant state yet, the state is stale, non-finite or beyond a limit, or the plant holds
+    /// itself (its `HOLD` flag: it lets go at the controller's next command; ask again).
     NotReady,
     /// The reset did not settle within the configured time (the request ended).
     ResetTimeout,
@@ -143,7 +152,9 @@ impl fmt::Display for RequestRejected {
                     "reset_q of joint {joint} is not finite or outside the limits"
                 )
             }
-            Self::NotReady => f.write_str("no fresh plant state"),
+            Self::NotReady => f.write_str(
+                "no fresh plant state within the limits, or the plant holds itself; ask again",
+            ),
             Self::ResetTimeout => f.write_str("the reset did not settle in time"),
             Self::PolicyUnavailable { policy_id } => {
                 write!(f, "policy {policy_id} did not arrive in time")
@@ -202,6 +213,8 @@ pub struct Counters {
     pub mode_changes: u64,
     /// States ignored because their `n_joints` differs from the configuration.
     pub wrong_joint_count: u64,
+    /// States ignored because they repeat the last one (`seq` and `stamp_ns` not newer).
+    pub repeated_states: u64,
 }
 
 impl Counters {
@@ -249,10 +262,16 @@ pub struct Executor {
     phase: Phase,
     state: PlantState,
     have_state: bool,
+    /// Tick periods since the last fresh state, counted on the clock (skipped ticks included).
     since_fresh: u32,
+    /// When the last fresh state was taken \[ns\].
+    fresh_ns: u64,
     stale: bool,
     breach: bool,
     hold_q: [f64; MAX_JOINTS],
+    /// The last fresh pose within the limits, and whether there was one.
+    good_q: [f64; MAX_JOINTS],
+    have_good: bool,
     reset_ref: [f64; MAX_JOINTS],
     settle: u32,
     phase_ticks: u64,
@@ -309,9 +328,12 @@ impl Executor {
             state: PlantState::ZERO,
             have_state: false,
             since_fresh: 0,
+            fresh_ns: 0,
             stale: false,
             breach: false,
             hold_q: [0.0; MAX_JOINTS],
+            good_q: [0.0; MAX_JOINTS],
+            have_good: false,
             reset_ref: [0.0; MAX_JOINTS],
             settle: 0,
             phase_ticks: 0,
@@ -398,7 +420,14 @@ impl Executor {
 
     fn enter_hold(&mut self) {
         let n = self.s.n_joints;
-        for (h, q) in self.hold_q.iter_mut().zip(self.state.q.iter()).take(n) {
+        // Never hold at a reading beyond the limits (bad sensor data would become the target).
+        let (pos, vel) = self.limit_breach();
+        let from = if (pos || vel) && self.have_good {
+            self.good_q
+        } else {
+            self.state.q
+        };
+        for (h, q) in self.hold_q.iter_mut().zip(from.iter()).take(n) {
             *h = *q;
         }
         self.phase = Phase::Idle;
@@ -474,6 +503,18 @@ impl Executor {
                     }
                 }
                 if !self.have_state || self.stale || !self.state.is_finite() {
+                    self.reject_request(r.request_id, RequestRejected::NotReady);
+                    return;
+                }
+                // A request clears a safe-stop: the controller's own hold from the next tick.
+                if self.mode == ControllerMode::SafeStop {
+                    self.enter_hold();
+                }
+                // The plant still holds itself (after the controller's safe-stop, a bad reading
+                // or the plant's watchdog), or the reading is beyond a limit: a reset now would
+                // abort at once. Not ready; the plant lets go at the next hold command.
+                let (pos, vel) = self.limit_breach();
+                if pos || vel || StateFlags(self.state.flags).has(StateFlags::HOLD) {
                     self.reject_request(r.request_id, RequestRejected::NotReady);
                     return;
                 }
@@ -607,6 +648,14 @@ impl Executor {
                 self.counters.wrong_joint_count += 1;
                 None
             }
+            Some(st)
+                if self.have_state
+                    && st.seq <= self.state.seq
+                    && st.stamp_ns <= self.state.stamp_ns =>
+            {
+                self.counters.repeated_states += 1;
+                None
+            }
             f => f,
         };
         match fresh {
@@ -614,8 +663,14 @@ impl Executor {
                 self.state = *st;
                 self.have_state = true;
                 self.since_fresh = 0;
+                self.fresh_ns = now_ns;
             }
-            None if self.have_state => self.since_fresh = self.since_fresh.saturating_add(1),
+            // Counted on the clock, not per tick run: ticks skipped under load count too, so the
+            // hold comes `stale_ticks` periods after the last state whatever the scheduler did.
+            None if self.have_state => {
+                let periods = now_ns.saturating_sub(self.fresh_ns) / self.s.wall_period_ns.max(1);
+                self.since_fresh = u32::try_from(periods).unwrap_or(u32::MAX);
+            }
             None => {}
         }
         self.command.stamp_ns = now_ns;
@@ -675,6 +730,17 @@ impl Executor {
         } else {
             self.breach = false;
         }
+        // A reading beyond a limit is not acted on: the plant holds itself until one within the
+        // limits arrives (the hold pose is then the last one within them, see `enter_hold`).
+        let (pos, vel) = self.limit_breach();
+        if pos || vel {
+            self.command_plant_hold();
+            return;
+        }
+        if fresh.is_some() {
+            self.good_q = self.state.q;
+            self.have_good = true;
+        }
 
         if self.resume_next && !self.record_pending && self.phase == Phase::Idle {
             self.resume_next = false;
@@ -717,7 +783,8 @@ impl Executor {
         self.command.seq = self.command.seq.wrapping_add(1);
     }
 
-    fn check_limits(&mut self) {
+    /// Whether the current state is beyond a position limit, a velocity limit (margins included).
+    fn limit_breach(&self) -> (bool, bool) {
         let s = &self.s;
         let mut pos = false;
         let mut vel = false;
@@ -734,6 +801,11 @@ impl Executor {
             pos |= *q < lo + s.position_margin || *q > hi - s.position_margin;
             vel |= qd.abs() > vm - s.velocity_margin;
         }
+        (pos, vel)
+    }
+
+    fn check_limits(&mut self) {
+        let (pos, vel) = self.limit_breach();
         if (pos || vel) && !self.breach {
             self.breach = true;
             if pos {
