@@ -31,6 +31,9 @@ pub struct DemoArgs {
     /// Simulated seconds per wall second (plant and controller together; 1 = real time).
     #[arg(long, default_value_t = 5.0)]
     pub time_scale: f64,
+    /// Seed of the run (exploration noise, the prior's EM); default: the scenario's.
+    #[arg(long)]
+    pub seed: Option<u64>,
 }
 
 struct Scenario {
@@ -206,7 +209,10 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         "stale_ticks",
         &((stale as f64 * args.time_scale).ceil() as u64).to_string(),
     );
-    let learn_cfg = set_key(sc.learner, "token", &token.to_string());
+    let mut learn_cfg = set_key(sc.learner, "token", &token.to_string());
+    if let Some(seed) = args.seed {
+        learn_cfg = set_key(&learn_cfg, "seed", &seed.to_string());
+    }
     let ctrl_path = dir.join("controller.toml");
     std::fs::write(&ctrl_path, &ctrl_cfg)?;
     let (cfg, _) = (
