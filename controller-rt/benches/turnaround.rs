@@ -48,7 +48,8 @@ fn setup() -> Setup {
     intake.offer(&p).unwrap();
     let token = s.token;
     let mut exec = Executor::new(s, slots);
-    let io = LinkIo::open(&prefix).unwrap();
+    // The intake thread is not needed: no requests, no records (its mailbox ends are dropped).
+    let (io, _) = LinkIo::open(&prefix).unwrap();
     let link = Link::open(&prefix, "plant").unwrap();
     let state_pub = link.publisher::<PlantState>().unwrap();
     let cmd_sub = link.subscriber::<Command>().unwrap();

@@ -369,6 +369,11 @@ impl Executor {
     pub fn pending_record(&self) -> Option<&EpisodeRecord> {
         self.record_pending.then_some(&*self.record)
     }
+    /// The pending record's buffer, to hand it over by swapping it for an empty one (no copy);
+    /// then call [`Executor::record_published`].
+    pub fn pending_record_mut(&mut self) -> Option<&mut Box<EpisodeRecord>> {
+        self.record_pending.then_some(&mut self.record)
+    }
     /// Marks the pending record as published (the buffer is reused for the next episode).
     pub fn record_published(&mut self) {
         self.record_pending = false;

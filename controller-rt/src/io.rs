@@ -1,20 +1,40 @@
-//! The tick's view of the links ([`Io`]), its iceoryx2 implementation ([`LinkIo`]), and the policy
-//! intake thread ([`spawn_policy_intake`]).
+//! The tick's view of the links ([`Io`]), its iceoryx2 implementation ([`LinkIo`]), and the intake
+//! thread that serves the learner's side of the links ([`spawn_intake`]).
 //!
-//! Why these calls: iceoryx2 is pinned to 0.9.3, whose `loan_uninit`/`send`/`receive` do not
-//! allocate (0.10.0 allocates an `Rc` in every loan); the tick uses only those three, never a
-//! WaitSet (2 allocations per wait) or an event wait (it must not block). The allocation test
-//! (`tests/no_alloc.rs`) runs the real ports and fails if a dependency change breaks this.
+//! # Why the tick does not allocate, whoever connects when
+//! iceoryx2 is pinned to 0.9.3, whose `loan_uninit`/`send`/`receive` do not allocate in the steady
+//! state (0.10.0 allocates an `Rc` in every loan); the tick never uses a WaitSet (2 allocations
+//! per wait) or an event wait (it must not block). But every `send` and `receive` of 0.9.3 first
+//! updates the port's connections when the set of peers changed, and setting up a connection to a
+//! new peer allocates (75–94 allocations were measured on the tick thread when a learner connected
+//! after start-up). So the tick thread owns only the two ports whose peer is the plant — the state
+//! subscriber and the command publisher — which connect during the warm-up, before the first
+//! counted tick. Everything the learner (or any observer) connects to — policy, control, episode
+//! and status — lives on the intake thread, which may allocate. The two threads exchange data
+//! through preallocated lock-free SPSC mailboxes ([`crate::mailbox`]): control requests in,
+//! statuses and finished episode records out, and empty record buffers back. A 0.4 MB episode
+//! record is handed over as its `Box` (a pointer swap with an empty buffer from a pool made at
+//! start-up), never copied in the tick; the intake thread copies it into the loaned sample.
+//!
+//! What remains: a *new plant-side peer* (a restarted plant, or an extra subscriber of the
+//! command topic) makes the next state `receive` / command `send` set up its connection on the
+//! tick thread, once per change. That is outside the learner's reach and shows in
+//! `allocations_after_start` of `--summary`. The allocation test (`tests/no_alloc.rs`) runs the
+//! real ports with learners connecting and disconnecting after start-up, and fails if a
+//! dependency change brings an allocation into the tick.
 
 use core::fmt;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use shared_types::link::{Link, LinkError, Pub, Sub, Topic};
-use shared_types::{Command, ControlRequest, EpisodeRecord, PlantState, PolicyMsg, StatusMsg};
+use shared_types::{
+    Command, ControlRequest, EpisodeRecord, PlantState, PolicyMsg, StatusMsg, Zeroed,
+};
 
+use crate::mailbox::{Receiver, Sender, mailbox};
 use crate::slots::PolicyIntake;
 
 /// A link operation that failed in the tick.
@@ -24,6 +44,9 @@ pub enum IoError {
     Receive(Topic),
     /// Loaning or sending on a topic failed.
     Send(Topic),
+    /// The mailbox to the intake thread for a topic was full (or, for episodes, no empty record
+    /// buffer was back yet): a status is dropped, a record waits for the next tick.
+    MailboxFull(Topic),
 }
 
 impl fmt::Display for IoError {
@@ -31,6 +54,11 @@ impl fmt::Display for IoError {
         match self {
             Self::Receive(t) => write!(f, "cannot receive on `{}`", t.suffix()),
             Self::Send(t) => write!(f, "cannot send on `{}`", t.suffix()),
+            Self::MailboxFull(t) => write!(
+                f,
+                "the intake thread's mailbox for `{}` is full",
+                t.suffix()
+            ),
         }
     }
 }
@@ -46,48 +74,86 @@ pub trait Io {
     fn next_request(&mut self, out: &mut ControlRequest) -> Result<bool, IoError>;
     /// Publishes a command.
     fn send_command(&mut self, c: &Command) -> Result<(), IoError>;
-    /// Publishes an episode record.
-    fn send_episode(&mut self, r: &EpisodeRecord) -> Result<(), IoError>;
+    /// Takes a finished episode record for publishing by swapping `rec` with an empty record
+    /// buffer (no copy). On an error `rec` is unchanged: the record stays with the caller, who
+    /// tries again on a later tick.
+    fn hand_over_episode(&mut self, rec: &mut Box<EpisodeRecord>) -> Result<(), IoError>;
     /// Publishes a status.
     fn send_status(&mut self, s: &StatusMsg) -> Result<(), IoError>;
-    /// Periodic upkeep (history delivery to late subscribers); called with the heartbeat.
-    fn maintain(&mut self) {}
 }
 
-/// The tick's iceoryx2 ports (created on, and used only by, the tick thread).
+/// What the tick hands to the intake thread, in the order it happened.
+#[derive(Debug)]
+pub enum Outgoing {
+    /// A finished episode record (its buffer comes back through the free-buffer mailbox).
+    Episode(Box<EpisodeRecord>),
+    /// A status.
+    Status(StatusMsg),
+}
+
+/// Control requests waiting for the tick (the control topic itself buffers 16 more).
+const REQUESTS: usize = 16 + 1;
+/// Statuses and records waiting for the intake thread: 1.3 s of 50 Hz statuses.
+const OUTGOING: usize = 64 + 1;
+/// Episode record buffers: one recording, the others in flight (4 × 0.4 MB).
+pub const RECORD_BUFFERS: usize = 4;
+const FREE: usize = RECORD_BUFFERS + 1;
+
+/// The tick's iceoryx2 ports (the plant's two topics) and its ends of the mailboxes to the intake
+/// thread. Created on, and used only by, the tick thread.
 #[derive(Debug)]
 pub struct LinkIo {
     /// Keeps the node alive.
     pub link: Link,
     state: Sub<PlantState>,
-    control: Sub<ControlRequest>,
     command: Pub<Command>,
-    episode: Pub<EpisodeRecord>,
-    status: Pub<StatusMsg>,
+    requests: Receiver<ControlRequest, REQUESTS>,
+    outgoing: Sender<Outgoing, OUTGOING>,
+    free: Receiver<Box<EpisodeRecord>, FREE>,
+}
+
+/// The intake thread's ends of the mailboxes, made with the [`LinkIo`] they belong to; moved
+/// into [`spawn_intake`].
+#[derive(Debug)]
+pub struct LearnerSide {
+    requests: Sender<ControlRequest, REQUESTS>,
+    outgoing: Receiver<Outgoing, OUTGOING>,
+    free: Sender<Box<EpisodeRecord>, FREE>,
 }
 
 impl LinkIo {
-    /// Opens the node `<prefix>/controller` and the tick's five ports.
-    pub fn open(prefix: &str) -> Result<Self, LinkError> {
+    /// Opens the node `<prefix>/controller` with the tick's two ports (state, command), and the
+    /// mailboxes with [`RECORD_BUFFERS`] − 1 empty record buffers (the executor records into its
+    /// own); returns the intake thread's ends with it.
+    pub fn open(prefix: &str) -> Result<(Self, LearnerSide), LinkError> {
         let link = Link::open(prefix, "controller")?;
-        Ok(Self {
-            state: link.subscriber()?,
-            control: link.subscriber()?,
-            command: link.publisher()?,
-            episode: link.publisher()?,
-            status: link.publisher()?,
-            link,
-        })
+        let (req_tx, req_rx) = mailbox();
+        let (out_tx, out_rx) = mailbox();
+        let (mut free_tx, free_rx) = mailbox();
+        for _ in 1..RECORD_BUFFERS {
+            // Cannot fail: the mailbox holds RECORD_BUFFERS.
+            let _ = free_tx.send(EpisodeRecord::new_boxed());
+        }
+        Ok((
+            Self {
+                state: link.subscriber()?,
+                command: link.publisher()?,
+                requests: req_rx,
+                outgoing: out_tx,
+                free: free_rx,
+                link,
+            },
+            LearnerSide {
+                requests: req_tx,
+                outgoing: out_rx,
+                free: free_tx,
+            },
+        ))
     }
 
-    /// Subscribers of the command topic (the plant) connected now.
+    /// Whether the plant is connected now (a command subscriber and a state publisher).
     pub fn plant_connected(&self) -> bool {
         self.command.subscribers() > 0 && self.state.publishers() > 0
-    }
-
-    /// Subscribers on the episode topic now.
-    pub fn episode_subscribers(&self) -> usize {
-        self.episode.subscribers()
     }
 }
 
@@ -108,16 +174,9 @@ impl Io for LinkIo {
         }
     }
     /// # Real-time
-    /// Does not allocate, block, or panic.
+    /// Does not allocate, block, or panic (a mailbox read).
     fn next_request(&mut self, out: &mut ControlRequest) -> Result<bool, IoError> {
-        match self.control.receive() {
-            Ok(Some(r)) => {
-                *out = *r;
-                Ok(true)
-            }
-            Ok(None) => Ok(false),
-            Err(_) => Err(IoError::Receive(Topic::Control)),
-        }
+        Ok(self.requests.recv().map(|r| *out = r).is_some())
     }
     /// # Real-time
     /// Does not allocate, block, or panic.
@@ -127,35 +186,88 @@ impl Io for LinkIo {
             .map_err(|_| IoError::Send(Topic::Command))
     }
     /// # Real-time
-    /// Does not allocate, block, or panic (a 0.4 MB copy into the loaned sample).
-    fn send_episode(&mut self, r: &EpisodeRecord) -> Result<(), IoError> {
-        self.episode
-            .send(r)
-            .map_err(|_| IoError::Send(Topic::Episode))
+    /// Does not allocate, block, or panic: two mailbox operations and a pointer swap.
+    fn hand_over_episode(&mut self, rec: &mut Box<EpisodeRecord>) -> Result<(), IoError> {
+        if !self.outgoing.has_room() {
+            return Err(IoError::MailboxFull(Topic::Episode));
+        }
+        let Some(mut empty) = self.free.recv() else {
+            return Err(IoError::MailboxFull(Topic::Episode));
+        };
+        core::mem::swap(rec, &mut empty);
+        // Cannot fail (checked above, and only this thread sends); were it to, the record would
+        // be dropped here, which frees memory but does not allocate.
+        let _ = self.outgoing.send(Outgoing::Episode(empty));
+        Ok(())
     }
     /// # Real-time
-    /// Does not allocate, block, or panic.
+    /// Does not allocate, block, or panic (a 136-byte copy into the mailbox).
     fn send_status(&mut self, s: &StatusMsg) -> Result<(), IoError> {
-        self.status
-            .send(s)
-            .map_err(|_| IoError::Send(Topic::Status))
-    }
-    fn maintain(&mut self) {
-        let _ = self.status.update_connections();
+        self.outgoing
+            .send(Outgoing::Status(*s))
+            .map_err(|_| IoError::MailboxFull(Topic::Status))
     }
 }
 
-/// A running policy intake thread; stops and joins on drop.
+/// The intake thread's counters (shared with the tick thread's owner for the summary).
+#[derive(Debug, Default)]
+pub struct IntakeStats {
+    episodes_published: AtomicU64,
+    statuses_published: AtomicU64,
+    requests_forwarded: AtomicU64,
+    send_errors: AtomicU64,
+    receive_errors: AtomicU64,
+}
+
+/// A snapshot of [`IntakeStats`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct IntakeCounts {
+    /// Episode records published.
+    pub episodes_published: u64,
+    /// Statuses published.
+    pub statuses_published: u64,
+    /// Control requests passed on to the tick.
+    pub requests_forwarded: u64,
+    /// Failed publishes (episode or status).
+    pub send_errors: u64,
+    /// Failed receives (policy or control).
+    pub receive_errors: u64,
+}
+
+impl IntakeStats {
+    /// The counts now.
+    pub fn counts(&self) -> IntakeCounts {
+        let l = |a: &AtomicU64| a.load(Ordering::Relaxed);
+        IntakeCounts {
+            episodes_published: l(&self.episodes_published),
+            statuses_published: l(&self.statuses_published),
+            requests_forwarded: l(&self.requests_forwarded),
+            send_errors: l(&self.send_errors),
+            receive_errors: l(&self.receive_errors),
+        }
+    }
+    fn bump(a: &AtomicU64) {
+        a.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
+/// A running intake thread; stops (after publishing what the tick handed over) and joins on drop.
 #[derive(Debug)]
 pub struct IntakeThread {
     stop: Arc<AtomicBool>,
+    stats: Arc<IntakeStats>,
     handle: Option<JoinHandle<()>>,
 }
 
 impl IntakeThread {
-    /// Stops the thread and waits for it.
-    pub fn stop(mut self) {
+    /// Its counters.
+    pub fn counts(&self) -> IntakeCounts {
+        self.stats.counts()
+    }
+    /// Stops the thread and waits for it; returns its final counts.
+    pub fn stop(mut self) -> IntakeCounts {
         self.shutdown();
+        self.stats.counts()
     }
     fn shutdown(&mut self) {
         self.stop.store(true, Ordering::SeqCst);
@@ -171,60 +283,162 @@ impl Drop for IntakeThread {
     }
 }
 
-/// Starts the thread that receives policies (its own node `<prefix>/controller-policy`, since
-/// iceoryx2 ports are not `Send`), copies and validates each into a free slot, and removes dead
-/// nodes' resources once a second. Returns once the subscriber exists, or the link error.
+/// The learner's four ports, on the intake thread's own node.
+struct LearnerPorts {
+    link: Link,
+    policy: Sub<PolicyMsg>,
+    control: Sub<ControlRequest>,
+    episode: Pub<EpisodeRecord>,
+    status: Pub<StatusMsg>,
+}
+
+impl LearnerPorts {
+    fn open(prefix: &str) -> Result<Self, LinkError> {
+        let link = Link::open(prefix, "controller-policy")?;
+        Ok(Self {
+            policy: link.subscriber()?,
+            control: link.subscriber()?,
+            episode: link.publisher()?,
+            status: link.publisher()?,
+            link,
+        })
+    }
+}
+
+struct Intake<F> {
+    ports: LearnerPorts,
+    side: LearnerSide,
+    policies: PolicyIntake,
+    on_result: F,
+    stats: Arc<IntakeStats>,
+}
+
+impl<F: Fn(u64, Result<u64, shared_types::PolicyRejected>)> Intake<F> {
+    /// One pass over everything; returns whether there was anything to do.
+    fn pass(&mut self) -> bool {
+        let mut busy = false;
+        loop {
+            match self.ports.policy.receive() {
+                Ok(Some(p)) => {
+                    busy = true;
+                    let id = p.policy_id;
+                    (self.on_result)(id, self.policies.offer(&p));
+                }
+                Ok(None) => break,
+                Err(_) => {
+                    IntakeStats::bump(&self.stats.receive_errors);
+                    break;
+                }
+            }
+        }
+        // Requests the tick has no room for yet stay in the control topic's buffer.
+        while self.side.requests.has_room() {
+            match self.ports.control.receive() {
+                Ok(Some(r)) => {
+                    busy = true;
+                    let _ = self.side.requests.send(*r);
+                    IntakeStats::bump(&self.stats.requests_forwarded);
+                }
+                Ok(None) => break,
+                Err(_) => {
+                    IntakeStats::bump(&self.stats.receive_errors);
+                    break;
+                }
+            }
+        }
+        while let Some(out) = self.side.outgoing.recv() {
+            busy = true;
+            let (sent, counter) = match out {
+                Outgoing::Episode(rec) => {
+                    // SAFETY: both are valid EpisodeRecords; copied in place (0.4 MB, never on
+                    // the stack).
+                    let sent = self
+                        .ports
+                        .episode
+                        .send_with(|dst| unsafe { core::ptr::copy_nonoverlapping(&*rec, dst, 1) });
+                    // Cannot fail: RECORD_BUFFERS boxes exist and the mailbox holds them all.
+                    let _ = self.side.free.send(rec);
+                    (sent, &self.stats.episodes_published)
+                }
+                Outgoing::Status(s) => (self.ports.status.send(&s), &self.stats.statuses_published),
+            };
+            match sent {
+                Ok(()) => IntakeStats::bump(counter),
+                Err(_) => IntakeStats::bump(&self.stats.send_errors),
+            }
+        }
+        busy
+    }
+
+    /// Once a second: history to late status subscribers, dead nodes' resources removed.
+    fn upkeep(&self) {
+        let _ = self.ports.status.update_connections();
+        self.ports.link.cleanup_dead_nodes();
+    }
+}
+
+/// Starts the intake thread, on its own node `<prefix>/controller-policy` (iceoryx2 ports are not
+/// `Send`): it receives policies and copies and validates each into a free slot (`policies`),
+/// passes control requests to the tick, publishes the statuses and episode records the tick
+/// hands over (returning each record buffer), and once a second delivers status history to late
+/// subscribers and removes dead nodes' resources. It polls every millisecond when idle. Returns
+/// once its ports exist, or the link error.
 ///
 /// `on_result` is called for every policy (logging; runs on the intake thread).
-pub fn spawn_policy_intake(
+pub fn spawn_intake(
     prefix: &str,
-    mut intake: PolicyIntake,
+    side: LearnerSide,
+    policies: PolicyIntake,
     on_result: impl Fn(u64, Result<u64, shared_types::PolicyRejected>) + Send + 'static,
 ) -> Result<IntakeThread, LinkError> {
     let stop = Arc::new(AtomicBool::new(false));
+    let stats = Arc::new(IntakeStats::default());
     let (tx, rx) = std::sync::mpsc::channel::<Result<(), LinkError>>();
     let prefix = prefix.to_string();
-    let stop2 = stop.clone();
+    let (stop2, stats2) = (stop.clone(), stats.clone());
     let handle = std::thread::Builder::new()
-        .name("policy-intake".into())
+        .name("intake".into())
         .spawn(move || {
-            let opened = Link::open(&prefix, "controller-policy")
-                .and_then(|l| l.subscriber::<PolicyMsg>().map(|s| (l, s)));
-            let (link, sub) = match opened {
-                Ok(v) => {
+            let ports = match LearnerPorts::open(&prefix) {
+                Ok(p) => {
                     let _ = tx.send(Ok(()));
-                    v
+                    p
                 }
                 Err(e) => {
                     let _ = tx.send(Err(e));
                     return;
                 }
             };
-            let mut last_cleanup = Instant::now();
+            let mut intake = Intake {
+                ports,
+                side,
+                policies,
+                on_result,
+                stats: stats2,
+            };
+            let mut last_upkeep = Instant::now();
             while !stop2.load(Ordering::SeqCst) {
-                let mut got = false;
-                while let Ok(Some(p)) = sub.receive() {
-                    got = true;
-                    let id = p.policy_id;
-                    on_result(id, intake.offer(&p));
+                let busy = intake.pass();
+                if last_upkeep.elapsed() > Duration::from_secs(1) {
+                    intake.upkeep();
+                    last_upkeep = Instant::now();
                 }
-                if last_cleanup.elapsed() > Duration::from_secs(1) {
-                    link.cleanup_dead_nodes();
-                    last_cleanup = Instant::now();
-                }
-                if !got {
+                if !busy {
                     std::thread::sleep(Duration::from_millis(1));
                 }
             }
+            // What the tick handed over before it stopped still goes out.
+            intake.pass();
         })
         .map_err(|e| LinkError {
             op: "spawn",
-            name: "policy-intake".into(),
+            name: "intake".into(),
             reason: e.to_string(),
         })?;
     match rx.recv() {
         Ok(Ok(())) => Ok(IntakeThread {
             stop,
+            stats,
             handle: Some(handle),
         }),
         Ok(Err(e)) => {
@@ -233,7 +447,7 @@ pub fn spawn_policy_intake(
         }
         Err(_) => Err(LinkError {
             op: "start",
-            name: "policy-intake".into(),
+            name: "intake".into(),
             reason: "the thread ended early".into(),
         }),
     }

@@ -21,15 +21,21 @@
 //! handed over by compare-and-swap of slot states ([`slots`]); the tick only swaps slot indices at
 //! an episode boundary. The core ([`executor`]) knows no IPC, clock or thread: it is a state
 //! machine stepped with a state and a time; [`runner`] adds the clock ([`clock::Clock`], injected)
-//! and the link ([`io::Io`], iceoryx2 0.9.3 whose loan/send/receive are allocation-free). A
-//! counting global allocator proves it (`tests/no_alloc.rs`, and `allocations_after_start` in the
-//! binary's `--summary`).
+//! and the link ([`io::Io`], iceoryx2 0.9.3 whose loan/send/receive are allocation-free). The tick
+//! thread owns only the plant's two ports (state, command); the learner's ports (policy, control,
+//! episode, status), whose peers come and go, live on the intake thread, because a port sets up a
+//! connection to a new peer — allocating — in its next send or receive. The two threads exchange
+//! requests, statuses and episode-record buffers through preallocated lock-free mailboxes
+//! ([`mailbox`]; see [`io`] for the whole argument). A counting global allocator proves it
+//! (`tests/no_alloc.rs`, learners connecting and disconnecting mid-run, and
+//! `allocations_after_start` in the binary's `--summary`).
 
 pub mod clock;
 pub mod config;
 pub mod executor;
 pub mod io;
 pub mod kinematics;
+pub mod mailbox;
 pub mod noise;
 pub mod realtime;
 pub mod runner;
@@ -40,6 +46,6 @@ pub mod timing;
 pub use clock::{Clock, ManualClock, MonotonicClock};
 pub use config::{ConfigError, Settings};
 pub use executor::{Counters, Executor, LastReject, RequestRejected};
-pub use io::{Io, IoError, LinkIo};
+pub use io::{Io, IoError, LinkIo, spawn_intake};
 pub use runner::Runner;
 pub use slots::{PolicyIntake, PolicySlots, policy_exchange};

@@ -11,9 +11,10 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use anyhow::Context;
 use clap::Parser;
-use controller_rt::io::spawn_policy_intake;
 use controller_rt::summary::{Allocations, RunReport, summary_json};
-use controller_rt::{Executor, Io, LinkIo, MonotonicClock, Runner, Settings, policy_exchange};
+use controller_rt::{
+    Executor, Io, LinkIo, MonotonicClock, Runner, Settings, policy_exchange, spawn_intake,
+};
 use shared_types::link::{install_shutdown_handler, shutdown_requested};
 use shared_types::{Command, CommandMode};
 
@@ -106,12 +107,13 @@ fn main() {
 fn run(cli: &Cli, settings: Settings) -> anyhow::Result<()> {
     install_shutdown_handler();
     let (slots, intake) = policy_exchange(settings.policy_limits());
-    let intake = spawn_policy_intake(&cli.prefix, intake, |id, r| match r {
+    // The tick thread (this one) keeps the plant's ports; the learner's are on the intake thread.
+    let (io, learner_side) = LinkIo::open(&cli.prefix).context("opening the links")?;
+    let intake = spawn_intake(&cli.prefix, learner_side, intake, |id, r| match r {
         Ok(_) => tracing::info!(policy_id = id, "policy accepted"),
         Err(e) => tracing::warn!(policy_id = id, "policy rejected: {e}"),
     })
-    .context("starting the policy intake")?;
-    let io = LinkIo::open(&cli.prefix).context("opening the links")?;
+    .context("starting the intake thread")?;
     tracing::info!(
         prefix = %cli.prefix,
         rate_hz = settings.rate_hz,
@@ -137,8 +139,9 @@ fn run(cli: &Cli, settings: Settings) -> anyhow::Result<()> {
     };
 
     let t0 = std::time::Instant::now();
-    // Warm-up, not counted: until the first plant state and one heartbeat later, so the command
-    // and status connections are set up (iceoryx2's first send on a connection allocates).
+    // Warm-up, not counted: until the first plant state and one heartbeat later, so the plant's
+    // state and command connections are set up (iceoryx2's first send or receive on a new
+    // connection allocates; the learner's connections are the intake thread's).
     let warmup = runner.exec.settings().status_every_ticks + 1;
     let mut since_state = 0;
     while since_state < warmup && !stop() {
@@ -166,6 +169,8 @@ fn run(cli: &Cli, settings: Settings) -> anyhow::Result<()> {
     let _ = runner.io.send_command(&hold);
 
     let c = *runner.exec.counters();
+    // Publishes what the tick handed over last, then stops.
+    let intake = intake.stop();
     let summary = summary_json(&RunReport {
         rate_hz: rate,
         duration_s: elapsed,
@@ -174,6 +179,7 @@ fn run(cli: &Cli, settings: Settings) -> anyhow::Result<()> {
         policies_accepted: runner.exec.slots().accepted(),
         policies_rejected: runner.exec.slots().rejected(),
         link: &runner.link_errors,
+        intake,
         alloc,
     });
     tracing::info!(
@@ -183,7 +189,6 @@ fn run(cli: &Cli, settings: Settings) -> anyhow::Result<()> {
         allocations = alloc.tick_thread,
         "controller-rt stopped"
     );
-    intake.stop();
     if let Some(path) = &cli.summary {
         let text = serde_json::to_string_pretty(&summary)?;
         std::fs::write(path, text + "\n")

@@ -25,6 +25,9 @@ pub struct LinkErrors {
     pub receive: u64,
     /// Send failures.
     pub send: u64,
+    /// Full mailboxes to the intake thread: statuses dropped, plus ticks a finished record
+    /// waited for an empty buffer.
+    pub mailbox_full: u64,
     /// The last one.
     pub last: Option<IoError>,
 }
@@ -81,12 +84,12 @@ impl<C: Clock, L: Io> Runner<C, L> {
         self.next_release
     }
 
-    fn note(&mut self, r: Result<(), IoError>, send: bool) {
+    fn note(&mut self, r: Result<(), IoError>) {
         if let Err(e) = r {
-            if send {
-                self.link_errors.send += 1;
-            } else {
-                self.link_errors.receive += 1;
+            match e {
+                IoError::Receive(_) => self.link_errors.receive += 1,
+                IoError::Send(_) => self.link_errors.send += 1,
+                IoError::MailboxFull(_) => self.link_errors.mailbox_full += 1,
             }
             self.link_errors.last = Some(e);
         }
@@ -107,12 +110,14 @@ impl<C: Clock, L: Io> Runner<C, L> {
         let start = self.clock.now_ns();
         let lateness = start.saturating_sub(release);
 
-        loop {
+        // While a finished record waits for a buffer, requests wait too: a new episode would
+        // record into the same buffer.
+        while self.exec.pending_record().is_none() {
             match self.io.next_request(&mut self.req_buf) {
                 Ok(true) => self.exec.handle_request(&self.req_buf),
                 Ok(false) => break,
                 Err(e) => {
-                    self.note(Err(e), false);
+                    self.note(Err(e));
                     break;
                 }
             }
@@ -120,17 +125,21 @@ impl<C: Clock, L: Io> Runner<C, L> {
         let fresh = match self.io.latest_state(&mut self.state_buf) {
             Ok(f) => f,
             Err(e) => {
-                self.note(Err(e), false);
+                self.note(Err(e));
                 false
             }
         };
         self.exec.step(start, fresh.then_some(&*self.state_buf));
         let r = self.io.send_command(self.exec.command());
-        self.note(r, true);
-        if let Some(rec) = self.exec.pending_record() {
-            let r = self.io.send_episode(rec);
-            self.note(r, true);
-            self.exec.record_published();
+        self.note(r);
+        if let Some(rec) = self.exec.pending_record_mut() {
+            // Handed over by swapping buffers (no copy); when no empty buffer is back yet the
+            // record stays pending and goes on a later tick.
+            let r = self.io.hand_over_episode(rec);
+            if r.is_ok() {
+                self.exec.record_published();
+            }
+            self.note(r);
         }
         self.since_status += 1;
         let heartbeat = self.since_status >= self.exec.settings().status_every_ticks;
@@ -138,10 +147,7 @@ impl<C: Clock, L: Io> Runner<C, L> {
             self.since_status = 0;
             self.exec.fill_status(&mut self.status, start, &self.timing);
             let r = self.io.send_status(&self.status);
-            self.note(r, true);
-            if heartbeat {
-                self.io.maintain();
-            }
+            self.note(r);
         }
 
         let end = self.clock.now_ns();

@@ -3,6 +3,7 @@
 use serde_json::{Value, json};
 
 use crate::executor::Counters;
+use crate::io::IntakeCounts;
 use crate::runner::LinkErrors;
 use crate::timing::{Histogram, Percentiles, TickTiming};
 
@@ -39,8 +40,10 @@ pub struct RunReport<'a> {
     pub policies_accepted: u64,
     /// Policies rejected.
     pub policies_rejected: u64,
-    /// Link failures.
+    /// Link failures on the tick thread.
     pub link: &'a LinkErrors,
+    /// What the intake thread published and passed on.
+    pub intake: IntakeCounts,
     /// Allocations after start-up.
     pub alloc: Allocations,
 }
@@ -78,7 +81,14 @@ pub fn summary_json(r: &RunReport<'_>) -> Value {
             "plant_hold": c.plant_hold,
             "clamped_commands": c.clamped,
         },
-        "link_errors": {"receive": link.receive, "send": link.send},
+        "link_errors": {
+            "receive": link.receive + r.intake.receive_errors,
+            "send": link.send + r.intake.send_errors,
+            "mailbox_full": link.mailbox_full,
+        },
+        "episodes_published": r.intake.episodes_published,
+        "statuses_published": r.intake.statuses_published,
+        "requests_received": r.intake.requests_forwarded,
         "allocations_after_start": alloc.tick_thread,
         "allocations_after_start_all_threads": alloc.all_threads,
     })

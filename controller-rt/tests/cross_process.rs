@@ -204,6 +204,8 @@ fn three_processes(prefix: &str, plant_cmd: &str, cfg_path: &std::path::Path, st
         }
     }
     assert!(v["episodes"].as_u64().unwrap() >= 5);
+    // The learners connected (and one died) after start-up: their ports are the intake thread's.
+    assert_eq!(v["allocations_after_start"], 0, "{text}");
     assert!(v["safety_events"].is_object());
     let _ = std::fs::remove_file(&summary);
 }

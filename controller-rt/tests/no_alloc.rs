@@ -1,9 +1,12 @@
 //! Zero heap allocations in the tick, the iceoryx2 link calls included: 100 000+ ticks through
-//! episode boundaries, a policy swap, a rejected policy, a stale-state hold and a safe-stop, on
-//! real iceoryx2 ports (in-process, unique prefix), counted by a per-thread counting allocator.
+//! episode boundaries, a policy swap, a rejected policy, a stale-state hold and a safe-stop, while
+//! one learner disconnects and another (and a status observer) connects after start-up, on real
+//! iceoryx2 ports (in-process, unique prefix), counted by a per-thread counting allocator.
 //!
-//! iceoryx2 is pinned to 0.9.3 because 0.10.0 allocates in every `loan_uninit`; if a dependency
-//! update brings an allocation into the tick, this test fails.
+//! iceoryx2 is pinned to 0.9.3 because 0.10.0 allocates in every `loan_uninit`; and since a port
+//! allocates when it sets up a connection to a new peer, the learner's ports are on the intake
+//! thread (see `controller_rt::io`). If a dependency update or a change of that layout brings an
+//! allocation into the tick, this test fails.
 
 mod common;
 
@@ -12,9 +15,8 @@ use std::cell::Cell;
 use std::time::{Duration, Instant};
 
 use common::*;
-use controller_rt::io::spawn_policy_intake;
-use controller_rt::{Executor, LinkIo, ManualClock, Runner, policy_exchange};
-use shared_types::link::{Link, unique_prefix};
+use controller_rt::{Executor, LinkIo, ManualClock, Runner, policy_exchange, spawn_intake};
+use shared_types::link::{Link, Pub, Sub, unique_prefix};
 use shared_types::{
     Command, ControlRequest, ControllerMode, EpisodeRecord, PlantState, PolicyMsg, StatusMsg,
 };
@@ -67,18 +69,66 @@ fn the_counter_sees_allocations() {
     assert!(n >= 1);
 }
 
-/// The plant and learner sides, in the test thread (their calls are not counted).
-struct World {
-    state_pub: shared_types::link::Pub<PlantState>,
-    cmd_sub: shared_types::link::Sub<Command>,
-    policy_pub: shared_types::link::Pub<PolicyMsg>,
-    control_pub: shared_types::link::Pub<ControlRequest>,
-    episode_sub: shared_types::link::Sub<EpisodeRecord>,
-    status_sub: shared_types::link::Sub<StatusMsg>,
-    plant: FakePlant,
+/// A learner's four ports (its own node); dropping them disconnects it.
+struct LearnerPorts {
+    policy: Pub<PolicyMsg>,
+    control: Pub<ControlRequest>,
+    episodes: Sub<EpisodeRecord>,
+    status: Sub<StatusMsg>,
+    _link: Link,
+}
+
+/// A learner and what it received (kept after it disconnects).
+#[derive(Default)]
+struct Learner {
+    ports: Option<LearnerPorts>,
     episodes: Vec<(u64, u64, u32, u32)>, // (episode id, policy id, end, steps)
     statuses: u64,
-    last_status: Option<StatusMsg>,
+}
+
+impl Learner {
+    fn connect(prefix: &str, name: &str) -> Self {
+        let link = Link::open(prefix, name).unwrap();
+        Self {
+            ports: Some(LearnerPorts {
+                policy: link.publisher().unwrap(),
+                control: link.publisher().unwrap(),
+                episodes: link.subscriber().unwrap(),
+                status: link.subscriber().unwrap(),
+                _link: link,
+            }),
+            ..Self::default()
+        }
+    }
+    fn ports(&self) -> &LearnerPorts {
+        self.ports.as_ref().expect("a connected learner")
+    }
+    fn publish_policy(&self, p: &PolicyMsg) {
+        self.ports()
+            .policy
+            // SAFETY: both are valid PolicyMsg; copied in place (2.9 MB never touches the stack).
+            .send_with(|dst| unsafe { core::ptr::copy_nonoverlapping(p, dst, 1) })
+            .unwrap();
+    }
+    fn poll(&mut self) {
+        let Some(p) = &self.ports else { return };
+        while let Some(e) = p.episodes.receive().unwrap() {
+            self.episodes
+                .push((e.episode_id, e.policy_id, e.end, e.steps));
+        }
+        self.statuses += p.status.drain(|_| {}).unwrap() as u64;
+    }
+}
+
+/// The plant and learner sides, in the test thread (their calls are not counted).
+struct World {
+    state_pub: Pub<PlantState>,
+    cmd_sub: Sub<Command>,
+    plant: FakePlant,
+    a: Learner,
+    b: Learner,
+    observer: Option<(Sub<StatusMsg>, Link)>,
+    observed: u64,
     total_allocs: u64,
     counted_ticks: u64,
     request_id: u64,
@@ -86,34 +136,41 @@ struct World {
 }
 
 impl World {
-    fn publish_policy(&self, p: &PolicyMsg) {
-        self.policy_pub
-            // SAFETY: both are valid PolicyMsg; copied in place (2.9 MB never touches the stack).
-            .send_with(|dst| unsafe { core::ptr::copy_nonoverlapping(p, dst, 1) })
+    fn request(&mut self, who: char, n: u32) {
+        self.request_id += 1;
+        let l = if who == 'a' { &self.a } else { &self.b };
+        l.ports()
+            .control
+            .send(&run_request(self.request_id, 0, n, true))
             .unwrap();
     }
 }
 
+fn wait_for(what: &str, mut f: impl FnMut() -> bool) {
+    let t0 = Instant::now();
+    while !f() {
+        assert!(t0.elapsed() < Duration::from_secs(60), "{what} never came");
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
 #[test]
-fn a_hundred_thousand_ticks_with_swaps_rejections_and_holds_do_not_allocate() {
+fn a_hundred_thousand_ticks_with_swaps_rejections_holds_and_late_learners_do_not_allocate() {
     let prefix = unique_prefix("no_alloc");
     let s = settings(SMALL);
     let period = s.period_ns as f64 * 1e-9;
     let (slots, intake) = policy_exchange(s.policy_limits());
-    let intake = spawn_policy_intake(&prefix, intake, |_, _| {}).unwrap();
-    let io = LinkIo::open(&prefix).unwrap();
-    let link = Link::open(&prefix, "world").unwrap();
+    let (io, learner_side) = LinkIo::open(&prefix).unwrap();
+    let intake = spawn_intake(&prefix, learner_side, intake, |_, _| {}).unwrap();
+    let link = Link::open(&prefix, "plant").unwrap();
     let mut w = World {
         state_pub: link.publisher().unwrap(),
         cmd_sub: link.subscriber().unwrap(),
-        policy_pub: link.publisher().unwrap(),
-        control_pub: link.publisher().unwrap(),
-        episode_sub: link.subscriber().unwrap(),
-        status_sub: link.subscriber().unwrap(),
         plant: FakePlant::new(2),
-        episodes: Vec::new(),
-        statuses: 0,
-        last_status: None,
+        a: Learner::connect(&prefix, "learner-a"),
+        b: Learner::default(),
+        observer: None,
+        observed: 0,
         total_allocs: 0,
         counted_ticks: 0,
         request_id: 0,
@@ -123,7 +180,7 @@ fn a_hundred_thousand_ticks_with_swaps_rejections_and_holds_do_not_allocate() {
     let mut r = Runner::new(ManualClock::new(1_000_000_000), io, exec);
 
     // One tick of the world: plant publishes, controller ticks (counted or not), plant applies
-    // the command, learner reads.
+    // the command, the learners read.
     let tick = |r: &mut Runner<ManualClock, LinkIo>, w: &mut World, count: bool| {
         if w.plant.publishing {
             w.plant.st.seq += 1;
@@ -141,136 +198,196 @@ fn a_hundred_thousand_ticks_with_swaps_rejections_and_holds_do_not_allocate() {
             let c = *c;
             w.plant.apply(&c, period);
         }
-        while let Some(e) = w.episode_sub.receive().unwrap() {
-            w.episodes.push((e.episode_id, e.policy_id, e.end, e.steps));
+        w.a.poll();
+        w.b.poll();
+        if let Some((sub, _)) = &w.observer {
+            w.observed += sub.drain(|_| {}).unwrap() as u64;
         }
-        while let Some(st) = w.status_sub.receive().unwrap() {
-            w.statuses += 1;
-            w.last_status = Some(*st);
+        if r.exec.pending_record().is_some() {
+            // A record waits for the intake thread to return a buffer: let it run.
+            std::thread::yield_now();
         }
-    };
-    let wait_ready = |r: &Runner<ManualClock, LinkIo>, id: u64| {
-        let t0 = Instant::now();
-        while r.exec.slots().ready_id() != Some(id) {
-            assert!(
-                t0.elapsed() < Duration::from_secs(60),
-                "policy {id} never arrived"
-            );
-            std::thread::sleep(Duration::from_millis(1));
-        }
-    };
-    let wait_rejected = |r: &Runner<ManualClock, LinkIo>, n: u64| {
-        let t0 = Instant::now();
-        while r.exec.slots().rejected() < n {
-            assert!(
-                t0.elapsed() < Duration::from_secs(60),
-                "rejection never came"
-            );
-            std::thread::sleep(Duration::from_millis(1));
-        }
-    };
-    let request = |w: &mut World, n: u32| {
-        w.request_id += 1;
-        w.control_pub
-            .send(&run_request(w.request_id, 0, n, true))
-            .unwrap();
     };
 
-    // Warm-up, not counted: the ports connect (first sends allocate), every path runs once.
+    // Warm-up, not counted: the plant's ports connect (first sends allocate), every path runs once.
     let t0 = Instant::now();
-    while r.exec.mode() != ControllerMode::Hold || w.statuses == 0 {
+    while r.exec.mode() != ControllerMode::Hold || w.a.statuses == 0 {
         assert!(t0.elapsed() < Duration::from_secs(60));
         tick(&mut r, &mut w, false);
     }
-    w.publish_policy(&policy(1, TOKEN, |t, i| 0.1 * (t + i) as f64));
-    wait_ready(&r, 1);
-    w.publish_policy(&policy(2, TOKEN + 1, |_, _| 0.0)); // untrusted
-    wait_rejected(&r, 1);
-    request(&mut w, 3);
-    for _ in 0..500 {
+    w.a.publish_policy(&policy(1, TOKEN, |t, i| 0.1 * (t + i) as f64));
+    wait_for("policy 1", || r.exec.slots().ready_id() == Some(1));
+    w.a.publish_policy(&policy(2, TOKEN + 1, |_, _| 0.0)); // untrusted
+    wait_for("the first rejection", || r.exec.slots().rejected() == 1);
+    w.request('a', 3);
+    let t0 = Instant::now();
+    while w.a.episodes.len() < 3 {
+        assert!(t0.elapsed() < Duration::from_secs(60), "warm-up episodes");
         tick(&mut r, &mut w, false);
     }
-    assert_eq!(w.episodes.len(), 3, "warm-up episodes");
 
     // Counted: 100 000+ ticks.
     let mut phase = 0;
     let mut k = 0u64;
-    request(&mut w, 5000);
-    while w.counted_ticks < 100_000 || phase < 5 {
+    w.request('a', 5000);
+    while w.counted_ticks < 100_000 || phase < 8 {
         k += 1;
         match (phase, k) {
             (0, 20_000) => {
                 // A new policy: swapped in at the next boundary.
-                w.publish_policy(&policy(3, TOKEN, |_, _| 0.2));
-                wait_ready(&r, 3);
+                w.a.publish_policy(&policy(3, TOKEN, |_, _| 0.2));
+                wait_for("policy 3", || r.exec.slots().ready_id() == Some(3));
                 phase = 1;
             }
             (1, 30_000) => {
                 // A rejected policy (NaN gain); the running one stays.
                 let mut bad = policy(4, TOKEN, |_, _| 0.2);
                 bad.feedback[3][0] = f64::NAN;
-                w.publish_policy(&bad);
-                wait_rejected(&r, 2);
+                w.a.publish_policy(&bad);
+                wait_for("the second rejection", || r.exec.slots().rejected() == 2);
                 phase = 2;
             }
-            (2, 50_000) => {
-                // A stalled plant: the watchdog holds and aborts the episode.
-                w.plant.publishing = false;
+            (2, 40_000) => {
+                // Learner A goes away in the middle of its request; the episodes go on.
+                w.a.ports = None;
                 phase = 3;
             }
-            (3, 50_020) => {
-                w.plant.publishing = true;
-                request(&mut w, 2000);
+            (3, 45_000) => {
+                // Learner B connects after start-up and publishes a policy.
+                w.b = Learner::connect(&prefix, "learner-b");
+                w.b.publish_policy(&policy(5, TOKEN, |_, _| -0.1));
+                wait_for("policy 5", || r.exec.slots().ready_id() == Some(5));
                 phase = 4;
             }
-            (4, 70_000) => {
-                // A NaN state: safe-stop, then told to stop and run again.
-                w.plant.st.q[0] = f64::NAN;
+            (4, 50_000) => {
+                // A stalled plant: the watchdog holds and aborts the episode.
+                w.plant.publishing = false;
                 phase = 5;
             }
-            (5, 70_010) => {
+            (5, 50_020) => {
+                w.plant.publishing = true;
+                w.request('b', 2000);
+                phase = 6;
+            }
+            (6, 60_000) => {
+                // A status observer connects late too.
+                let l = Link::open(&prefix, "observer").unwrap();
+                w.observer = Some((l.subscriber().unwrap(), l));
+                phase = 7;
+            }
+            (7, 70_000) => {
+                // A NaN state: safe-stop, then told to stop and run again.
+                w.plant.st.q[0] = f64::NAN;
+                phase = 8;
+            }
+            (8, 70_010) => {
                 w.plant.st.q[0] = 0.0;
                 w.plant.st.qd = [0.0; 8];
                 w.request_id += 1;
-                w.control_pub.send(&stop_request(w.request_id)).unwrap();
+                let stop = stop_request(w.request_id);
+                w.b.ports().control.send(&stop).unwrap();
             }
-            (5, 70_020) => {
-                request(&mut w, 2000);
-            }
+            (8, 70_020) => w.request('b', 2000),
             _ => {}
         }
         tick(&mut r, &mut w, true);
     }
-    for _ in 0..20 {
+    // Stop, and let every record reach the learner.
+    w.request_id += 1;
+    w.b.ports()
+        .control
+        .send(&stop_request(w.request_id))
+        .unwrap();
+    let t0 = Instant::now();
+    while r.exec.mode() != ControllerMode::Hold
+        || r.exec.pending_record().is_some()
+        || intake.counts().episodes_published < r.exec.counters().episodes
+    {
+        assert!(t0.elapsed() < Duration::from_secs(60), "the last records");
         tick(&mut r, &mut w, false);
     }
-    intake.stop();
+    for _ in 0..200 {
+        tick(&mut r, &mut w, false);
+    }
+    let published = intake.stop();
 
     let c = *r.exec.counters();
     eprintln!(
-        "counted {} ticks, {} episodes, {} statuses, {} allocations",
+        "counted {} ticks, {} episodes (A got {}, B {}), statuses A {} B {} observer {}, \
+         {} mailbox-full ticks, {} allocations",
         w.counted_ticks,
-        w.episodes.len(),
-        w.statuses,
+        c.episodes,
+        w.a.episodes.len(),
+        w.b.episodes.len(),
+        w.a.statuses,
+        w.b.statuses,
+        w.observed,
+        r.link_errors.mailbox_full,
         w.total_allocs
     );
-    let ids: std::collections::BTreeSet<u64> = w.episodes.iter().map(|e| e.1).collect();
+    let ids: std::collections::BTreeSet<u64> =
+        w.a.episodes
+            .iter()
+            .chain(&w.b.episodes)
+            .map(|e| e.1)
+            .collect();
     assert!(
-        ids.contains(&1) && ids.contains(&3),
-        "both policies ran: {ids:?}"
+        ids.contains(&1) && ids.contains(&3) && ids.contains(&5),
+        "the three policies ran: {ids:?}"
     );
-    assert!(w.episodes.len() > 300, "{} episodes", w.episodes.len());
-    for pair in w.episodes.windows(2) {
-        assert_eq!(pair[1].0, pair[0].0 + 1, "every record arrived, in order");
+    for got in [&w.a.episodes, &w.b.episodes] {
+        assert!(got.len() > 50, "{} episodes", got.len());
+        for pair in got.windows(2) {
+            assert_eq!(pair[1].0, pair[0].0 + 1, "every record arrived, in order");
+        }
     }
+    assert!(w.b.episodes[0].0 > w.a.episodes.last().unwrap().0);
+    assert_eq!(
+        published.episodes_published, c.episodes,
+        "every record was published"
+    );
     assert_eq!(r.exec.slots().rejected(), 2);
     assert_eq!(c.stale_state, 1);
     assert_eq!(c.non_finite_state, 1);
-    assert!(w.statuses > 1000);
+    assert!(w.a.statuses > 100 && w.b.statuses > 100 && w.observed > 100);
     assert_eq!(r.link_errors.send + r.link_errors.receive, 0);
+    assert_eq!(published.send_errors + published.receive_errors, 0);
     assert_eq!(
         w.total_allocs, 0,
         "{} allocations in {} counted ticks",
         w.total_allocs, w.counted_ticks
     );
+}
+
+/// The limit of the design, shown: a new peer of one of the tick's own (plant) ports — here a
+/// second command subscriber — makes the tick allocate once to connect to it. This is why the
+/// learner's ports are not on the tick thread, and shows the counter would see it.
+#[test]
+fn a_new_peer_on_a_tick_port_is_what_allocates() {
+    let prefix = unique_prefix("no_alloc_peer");
+    let s = settings(SMALL);
+    let (slots, _intake) = policy_exchange(s.policy_limits());
+    let (io, _learner_side) = LinkIo::open(&prefix).unwrap();
+    let link = Link::open(&prefix, "plant").unwrap();
+    let state_pub: Pub<PlantState> = link.publisher().unwrap();
+    let _cmd_sub: Sub<Command> = link.subscriber().unwrap();
+    let mut r = Runner::new(ManualClock::new(1_000_000_000), io, Executor::new(s, slots));
+    let mut st = FakePlant::new(2).st;
+    let mut ticks = |r: &mut Runner<ManualClock, LinkIo>, n: usize| {
+        let mut allocs = 0;
+        for _ in 0..n {
+            st.seq += 1;
+            st.stamp_ns = r.next_release();
+            state_pub.send(&st).unwrap();
+            allocs += counted(|| r.tick()).1;
+        }
+        allocs
+    };
+    ticks(&mut r, 50);
+    assert_eq!(ticks(&mut r, 50), 0, "steady state");
+    let extra: Sub<Command> = link.subscriber().unwrap();
+    let n = ticks(&mut r, 50);
+    assert!(n > 0, "connecting to a new command subscriber allocates");
+    assert_eq!(ticks(&mut r, 50), 0, "once");
+    drop(extra);
 }

@@ -73,9 +73,9 @@ impl Io for FakeIo {
         self.commands.push(*c);
         Ok(())
     }
-    fn send_episode(&mut self, r: &EpisodeRecord) -> Result<(), IoError> {
+    fn hand_over_episode(&mut self, rec: &mut Box<EpisodeRecord>) -> Result<(), IoError> {
         let mut b = EpisodeRecord::new_boxed();
-        *b = *r;
+        core::mem::swap(rec, &mut b);
         self.episodes.push(b);
         Ok(())
     }
