@@ -11,43 +11,12 @@ mod common;
 
 use std::time::{Duration, Instant};
 
-use hil_tests::ChildGuard;
+use hil_tests::{ChildGuard, StatusWatch};
+use shared_types::ControllerMode;
 use shared_types::link::{Link, unique_prefix};
-use shared_types::{ControllerMode, StatusMsg};
 
 const SIGKILL: i32 = 9;
 const SIGTERM: i32 = 15;
-
-struct Observer {
-    status: shared_types::link::Sub<StatusMsg>,
-    last: Option<StatusMsg>,
-    _link: Link,
-}
-
-impl Observer {
-    fn poll(&mut self) -> Option<StatusMsg> {
-        let mut last = self.last;
-        let _ = self.status.drain(|s| last = Some(*s));
-        self.last = last;
-        last
-    }
-    fn wait(&mut self, what: &str, secs: u64, f: impl Fn(&StatusMsg) -> bool) -> StatusMsg {
-        let t0 = Instant::now();
-        loop {
-            if let Some(s) = self.poll()
-                && f(&s)
-            {
-                return s;
-            }
-            assert!(
-                t0.elapsed() < Duration::from_secs(secs),
-                "timed out waiting for {what}; last status {:?}",
-                self.last
-            );
-            std::thread::sleep(Duration::from_millis(10));
-        }
-    }
-}
 
 #[test]
 fn records_arrive_intact_and_a_dead_learner_costs_the_controller_nothing() {
@@ -96,14 +65,13 @@ fn three_processes(prefix: &str, plant_cmd: &str, cfg_path: &std::path::Path, st
     )
     .unwrap();
     let link = Link::open(prefix, "observer").unwrap();
-    let mut obs = Observer {
-        status: link.subscriber().unwrap(),
-        last: None,
-        _link: link,
-    };
-    obs.wait("the controller to hold the plant", 60, |s| {
-        s.mode == ControllerMode::Hold as u32
-    });
+    let mut obs = StatusWatch::new(&link).unwrap();
+    obs.wait(
+        "the controller to hold the plant",
+        60,
+        || {},
+        |s| s.mode == ControllerMode::Hold as u32,
+    );
 
     // Learner A: three episodes, each checked intact by the learner itself.
     let learner = env!("CARGO_BIN_EXE_learner-stub");
@@ -154,25 +122,31 @@ fn three_processes(prefix: &str, plant_cmd: &str, cfg_path: &std::path::Path, st
     ]
     .concat();
     let b = ChildGuard::spawn(learner, &b_args).unwrap();
-    obs.wait("learner B's episodes", 120, |s| {
-        s.episodes_total >= before + 2
-    });
+    obs.wait(
+        "learner B's episodes",
+        120,
+        || {},
+        |s| s.episodes_total >= before + 2,
+    );
     b.signal(SIGKILL);
     drop(b);
 
     // The controller goes on at its rate and keeps running the request.
-    let s0 = obs.wait("a status after the kill", 30, |_| true);
+    let s0 = obs.wait("a status after the kill", 30, || {}, |_| true);
     let t0 = Instant::now();
     std::thread::sleep(Duration::from_secs(3));
-    let s1 = obs.wait("a later status", 30, |s| s.seq > s0.seq);
+    let s1 = obs.wait("a later status", 30, || {}, |s| s.seq > s0.seq);
     let rate = (s1.ticks - s0.ticks) as f64 / t0.elapsed().as_secs_f64();
     assert!(
         rate > 50.0,
         "the controller slowed to {rate} ticks/s after the learner died"
     );
-    let s2 = obs.wait("episodes after the learner died", 60, |s| {
-        s.episodes_total >= s1.episodes_total + 2
-    });
+    let s2 = obs.wait(
+        "episodes after the learner died",
+        60,
+        || {},
+        |s| s.episodes_total >= s1.episodes_total + 2,
+    );
     assert!(
         matches!(
             ControllerMode::from_u32(s2.mode),

@@ -126,3 +126,77 @@ pub fn workspace_bin(name: &str) -> Result<std::path::PathBuf, String> {
         ))
     }
 }
+
+/// `text` (a TOML file) with the first line `key = ...` replaced by `key = value`.
+pub fn set_key(text: &str, key: &str, value: &str) -> String {
+    let mut done = false;
+    let mut out: Vec<String> = Vec::new();
+    for l in text.lines() {
+        if !done && l.trim_start().starts_with(&format!("{key} =")) {
+            done = true;
+            out.push(format!("{key} = {value}"));
+        } else {
+            out.push(l.to_string());
+        }
+    }
+    out.join("\n") + "\n"
+}
+
+/// The controller's status heartbeat, watched from a test: the newest status, and waits on it.
+pub struct StatusWatch {
+    sub: shared_types::link::Sub<shared_types::StatusMsg>,
+    /// The newest status received so far.
+    pub last: Option<shared_types::StatusMsg>,
+}
+
+impl std::fmt::Debug for StatusWatch {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("StatusWatch")
+            .field("last", &self.last)
+            .finish()
+    }
+}
+
+impl StatusWatch {
+    /// Subscribes to the status topic on `link`.
+    pub fn new(link: &shared_types::link::Link) -> Result<Self, shared_types::link::LinkError> {
+        Ok(Self {
+            sub: link.subscriber()?,
+            last: None,
+        })
+    }
+
+    /// Reads what arrived; the newest status so far.
+    pub fn poll(&mut self) -> Option<shared_types::StatusMsg> {
+        let mut last = self.last;
+        let _ = self.sub.drain(|s| last = Some(*s));
+        self.last = last;
+        last
+    }
+
+    /// Polls (calling `also` each time, for a test's other subscribers) until a status satisfies
+    /// `f`; panics naming `what` and the last status after `secs` seconds.
+    pub fn wait(
+        &mut self,
+        what: &str,
+        secs: u64,
+        mut also: impl FnMut(),
+        f: impl Fn(&shared_types::StatusMsg) -> bool,
+    ) -> shared_types::StatusMsg {
+        let t0 = Instant::now();
+        loop {
+            also();
+            if let Some(s) = self.poll()
+                && f(&s)
+            {
+                return s;
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(secs),
+                "timed out waiting for {what}; last status {:?}",
+                self.last
+            );
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+}

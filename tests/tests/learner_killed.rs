@@ -5,22 +5,8 @@
 
 use std::time::{Duration, Instant};
 
-use hil_tests::{ChildGuard, workspace_bin};
+use hil_tests::{ChildGuard, set_key, workspace_bin};
 use shared_types::link::unique_prefix;
-
-fn set_key(text: &str, key: &str, value: &str) -> String {
-    let mut done = false;
-    let mut out: Vec<String> = Vec::new();
-    for l in text.lines() {
-        if !done && l.trim_start().starts_with(&format!("{key} =")) {
-            done = true;
-            out.push(format!("{key} = {value}"));
-        } else {
-            out.push(l.to_string());
-        }
-    }
-    out.join("\n") + "\n"
-}
 
 #[test]
 fn killed_learner_resumes_without_losing_or_duplicating_an_episode() {

@@ -1,9 +1,13 @@
 //! A small learner for the cross-process tests: publishes one policy and one `RunEpisodes`
 //! request, then receives the episode records and checks each is intact (header, dimensions,
-//! increasing stamps, and every `u_t` recomputed from the recorded `x_t`, `ε_t` with the policy).
+//! stamps that never go backwards, episode ids one after another, and every `u_t` recomputed from
+//! the recorded `x_t`, `ε_t` with the policy). A repeated stamp — the same plant state in two
+//! policy steps, when the plant stalled for a step but not for the stale-state watchdog's ticks —
+//! is not an error but is reported (`record <id> repeats <n>`).
 //!
 //! `learner-stub --prefix P --token T --episodes N [--policy-id ID] [--request-id ID] [--dx 4]
-//!  [--du 2] [--horizon 10] [--dt 0.05] [--gain-scale S] [--reset-q A,B,..] [--linger]`
+//!  [--du 2] [--horizon 10] [--dt 0.05] [--gain-scale S] [--noise SIGMA] [--reset-q A,B,..]
+//!  [--linger]`
 //! Prints `record <episode_id> ok` per record and `done N` at the end (exit 0); a bad record prints
 //! `record <id> BAD: why` and exits 4; a time-out exits 3. `--linger` keeps it running after the
 //! last record (to be killed).
@@ -24,9 +28,13 @@ fn arg<T: std::str::FromStr>(args: &[String], name: &str, default: T) -> T {
         .unwrap_or(default)
 }
 
-/// The policy, times `--gain-scale` (default 1): K_t[i][j] = 0.01 (i + j) − 0.02,
-/// k_t[i] = 0.1 sin(t + i), x̂ = 0, û = 0, L = 0.3 I.
-fn make_policy(p: &mut PolicyMsg, h: PolicyHeader, scale: f64) {
+/// The policy, times `--gain-scale` S (default 1): K_t[i][j] = S (0.01 (i + j) − 0.02),
+/// k_t[i] = 0.1 S sin(t + i), x̂ = 0, û = 0, L = σ I with σ = `--noise` (default 0.3 S).
+///
+/// For a light joint the scale matters: the Jaco 2's wrist (5.8e-4 kg·m², 0.84 rad/s limit)
+/// gains about 86 rad/s per N·m held over one 0.05 s step, so S ≈ 1e-6 and σ ≈ 1e-4 N·m keep an
+/// episode (in gravity-compensated torque mode) well inside its limits.
+fn make_policy(p: &mut PolicyMsg, h: PolicyHeader, scale: f64, noise: f64) {
     p.reset(h);
     for t in 0..h.horizon as usize {
         for i in 0..h.du as usize {
@@ -34,12 +42,13 @@ fn make_policy(p: &mut PolicyMsg, h: PolicyHeader, scale: f64) {
                 p.set_feedback(t, i, j, scale * (0.01 * (i + j) as f64 - 0.02));
             }
             p.feedforward[t][i] = scale * 0.1 * ((t + i) as f64).sin();
-            p.set_noise_chol(t, i, i, scale * 0.3);
+            p.set_noise_chol(t, i, i, noise);
         }
     }
 }
 
-fn check(rec: &EpisodeRecord, p: &PolicyMsg, request_id: u64) -> Result<(), String> {
+/// Why the record is not intact, or how many of its steps repeat the previous step's state.
+fn check(rec: &EpisodeRecord, p: &PolicyMsg, request_id: u64) -> Result<usize, String> {
     if rec.policy_id != p.policy_id || rec.request_id != request_id {
         return Err(format!(
             "ids: policy {} request {}",
@@ -57,9 +66,13 @@ fn check(rec: &EpisodeRecord, p: &PolicyMsg, request_id: u64) -> Result<(), Stri
     }
     let (dx, du) = (rec.dx(), rec.du());
     let mut u = [0.0; 8];
+    let mut repeats = 0;
     for t in 0..rec.steps() {
-        if t > 0 && rec.stamp_ns[t] <= rec.stamp_ns[t - 1] {
-            return Err(format!("stamp {t} not increasing"));
+        if t > 0 && rec.stamp_ns[t] < rec.stamp_ns[t - 1] {
+            return Err(format!("stamp {t} before stamp {}", t - 1));
+        }
+        if t > 0 && rec.stamp_ns[t] == rec.stamp_ns[t - 1] {
+            repeats += 1;
         }
         p.control(t, &rec.x[t][..dx], &rec.eps[t][..du], &mut u[..du]);
         if rec.clamp_events == 0 {
@@ -70,7 +83,7 @@ fn check(rec: &EpisodeRecord, p: &PolicyMsg, request_id: u64) -> Result<(), Stri
             }
         }
     }
-    Ok(())
+    Ok(repeats)
 }
 
 fn main() {
@@ -82,6 +95,7 @@ fn main() {
     let request_id: u64 = arg(&args, "--request-id", 1);
     let linger = args.iter().any(|a| a == "--linger");
     let scale: f64 = arg(&args, "--gain-scale", 1.0);
+    let noise: f64 = arg(&args, "--noise", 0.3 * scale);
     let reset: String = arg(&args, "--reset-q", String::new());
     let mut reset_q = [0.0; MAX_JOINTS];
     for (q, v) in reset_q
@@ -100,7 +114,7 @@ fn main() {
         dt: arg(&args, "--dt", 0.05),
     };
     install_shutdown_handler();
-    let code = run(&prefix, h, n, request_id, linger, scale, reset_q);
+    let code = run(&prefix, h, n, request_id, linger, (scale, noise), reset_q);
     std::process::exit(code);
 }
 
@@ -110,7 +124,7 @@ fn run(
     n: u32,
     request_id: u64,
     linger: bool,
-    scale: f64,
+    (scale, noise): (f64, f64),
     reset_q: [f64; MAX_JOINTS],
 ) -> i32 {
     let fail = |e: shared_types::link::LinkError| {
@@ -131,7 +145,7 @@ fn run(
         return 1;
     };
     let mut policy = PolicyMsg::new_boxed();
-    make_policy(&mut policy, h, scale);
+    make_policy(&mut policy, h, scale, noise);
     // Wait for the controller's ports (samples sent before they exist are lost).
     let t0 = Instant::now();
     while policies.subscribers() == 0 || control.subscribers() == 0 {
@@ -167,6 +181,8 @@ fn run(
     }
     let mut got = 0u32;
     let mut last = Instant::now();
+    // Every record is published to every learner: ids follow one another from the first seen.
+    let mut last_id: Option<u64> = None;
     while got < n || linger {
         if shutdown_requested() {
             return 0;
@@ -174,13 +190,24 @@ fn run(
         match episodes.receive() {
             Ok(Some(rec)) => {
                 last = Instant::now();
+                if let Some(l) = last_id
+                    && rec.episode_id != l + 1
+                {
+                    println!("record {} BAD: after record {l}", rec.episode_id);
+                    return 4;
+                }
+                last_id = Some(rec.episode_id);
                 if rec.request_id != req.request_id {
                     continue; // another learner's
                 }
                 let rec = &*rec;
-                if let Err(why) = check(rec, &policy, req.request_id) {
-                    println!("record {} BAD: {why}", rec.episode_id);
-                    return 4;
+                match check(rec, &policy, req.request_id) {
+                    Err(why) => {
+                        println!("record {} BAD: {why}", rec.episode_id);
+                        return 4;
+                    }
+                    Ok(0) => {}
+                    Ok(n) => println!("record {} repeats {n}", rec.episode_id),
                 }
                 if rec.end == EpisodeEnd::Complete as u32 {
                     println!("record {} ok", rec.episode_id);
