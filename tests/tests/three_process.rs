@@ -244,8 +244,10 @@ fn jaco_records_arrive_intact_and_a_killed_learner_costs_the_controller_nothing(
     assert!(status.success(), "learner A: {status:?}\n{out}");
     assert_eq!(out.matches(" ok\n").count(), 3, "{out}");
     assert!(out.contains("done 3") && !out.contains("BAD"), "{out}");
+    // (A stall longer than the stale-state watchdog could abort one — end 2 — and the stub asks
+    // again; a limit abort — end 1 — would mean the policy or the PD is wrong for the Jaco.)
     assert!(
-        !out.contains("aborted"),
+        !out.contains("(end 1)"),
         "no episode tripped a limit: {out}"
     );
 
