@@ -2,49 +2,20 @@
 //! the record row, for dX = 12, dU = 6 and dX = 32, dU = 8 (targets < 1 µs and < 2 µs); and a
 //! whole `Executor::step` with the Jaco 2 configuration (dX = 18 with forward kinematics).
 
+mod fixture;
+
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
 
 use controller_rt::executor::{compute_step, record_row};
 use controller_rt::noise::NormalRng;
 use controller_rt::{Executor, Settings, policy_exchange};
-use shared_types::{
-    ControlKind, ControlRequest, EpisodeRecord, MAX_DU, MAX_DX, MAX_JOINTS, MAX_T, PlantState,
-    PolicyHeader, PolicyMsg, Zeroed,
-};
-
-fn policy(dx: u32, du: u32, horizon: u32, dt: f64, token: u64) -> Box<PolicyMsg> {
-    let mut p = PolicyMsg::new_boxed();
-    p.reset(PolicyHeader {
-        token,
-        policy_id: 1,
-        condition: 0,
-        horizon,
-        dx,
-        du,
-        dt,
-    });
-    for t in 0..horizon as usize {
-        for i in 0..du as usize {
-            for j in 0..dx as usize {
-                p.set_feedback(t, i, j, 0.01 * ((i * 7 + j * 3 + t) % 11) as f64 - 0.05);
-            }
-            for j in 0..=i {
-                p.set_noise_chol(t, i, j, if i == j { 0.5 } else { 0.05 });
-            }
-            p.feedforward[t][i] = 0.1;
-        }
-        for j in 0..dx as usize {
-            p.x_hat[t][j] = 0.01 * j as f64;
-        }
-    }
-    p
-}
+use shared_types::{EpisodeRecord, MAX_DU, MAX_DX, MAX_JOINTS, MAX_T, PlantState, Zeroed};
 
 fn kernel(c: &mut Criterion) {
     let mut g = c.benchmark_group("tick_compute");
     for (dx, du) in [(12u32, 6u32), (32, 8)] {
-        let p = policy(dx, du, MAX_T as u32, 0.01, 1);
+        let p = fixture::policy(dx, du, MAX_T as u32, 0.01, 1);
         let mut rec = EpisodeRecord::new_boxed();
         rec.dx = dx;
         rec.du = du;
@@ -79,7 +50,7 @@ fn executor_step(c: &mut Criterion) {
     let (dx, du) = (s.layout.dx as u32, s.du() as u32);
     let dt = s.policy_dt_ns() as f64 * 1e-9;
     let (slots, mut intake) = policy_exchange(s.policy_limits());
-    let mut p = policy(dx, du, s.horizon, dt, s.token);
+    let mut p = fixture::policy(dx, du, s.horizon, dt, s.token);
     p.policy_id = 1;
     intake.offer(&p).unwrap();
     let period = s.period_ns;
@@ -89,21 +60,8 @@ fn executor_step(c: &mut Criterion) {
     st.q = [3.0, 3.0, 3.0, 3.0, 3.0, 3.0, 0.0, 0.0];
     let mut now = 1_000_000_000u64;
     exec.step(now, Some(&st));
-    let mut reset_q = [0.0; MAX_JOINTS];
-    reset_q[..6].copy_from_slice(&st.q[..6]);
-    exec.handle_request(&ControlRequest {
-        token: exec.settings().token,
-        request_id: 1,
-        policy_id: 1,
-        noise_seed: 1,
-        kind: ControlKind::RunEpisodes as u32,
-        condition: 0,
-        n_episodes: u32::MAX,
-        noisy: 1,
-        n_joints: 6,
-        reserved: 0,
-        reset_q,
-    });
+    let req = fixture::endless_episodes(exec.settings().token, &st.q[..6]);
+    exec.handle_request(&req);
     c.bench_function("executor_step_jaco2_dx18_du6", |b| {
         b.iter(|| {
             now += period;

@@ -3,14 +3,14 @@
 //! executor (Jaco 2 configuration, an episode running) and publishes the command, and the plant
 //! side receives it. Target: median < 20 µs. Also prints p50/p99 over 100 000 round trips.
 
+mod fixture;
+
 use criterion::{Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
 
 use controller_rt::{Executor, Io, LinkIo, Settings, policy_exchange};
 use shared_types::link::{Link, monotonic_ns, unique_prefix};
-use shared_types::{
-    Command, ControlKind, ControlRequest, MAX_JOINTS, PlantState, PolicyHeader, PolicyMsg, Zeroed,
-};
+use shared_types::{Command, PlantState};
 
 struct Setup {
     io: LinkIo,
@@ -27,24 +27,13 @@ fn setup() -> Setup {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/jaco2.toml");
     let s = Settings::load(&path).unwrap();
     let (slots, mut intake) = policy_exchange(s.policy_limits());
-    let mut p = PolicyMsg::new_boxed();
-    p.reset(PolicyHeader {
-        token: s.token,
-        policy_id: 1,
-        condition: 0,
-        horizon: s.horizon,
-        dx: s.layout.dx as u32,
-        du: 6,
-        dt: s.policy_dt_ns() as f64 * 1e-9,
-    });
-    for t in 0..s.horizon as usize {
-        for i in 0..6 {
-            p.set_noise_chol(t, i, i, 0.1);
-            for j in 0..s.layout.dx {
-                p.set_feedback(t, i, j, 0.01);
-            }
-        }
-    }
+    let p = fixture::policy(
+        s.layout.dx as u32,
+        6,
+        s.horizon,
+        s.policy_dt_ns() as f64 * 1e-9,
+        s.token,
+    );
     intake.offer(&p).unwrap();
     let token = s.token;
     let mut exec = Executor::new(s, slots);
@@ -57,21 +46,7 @@ fn setup() -> Setup {
     st.n_joints = 6;
     st.q = [3.0; 8];
     exec.step(1, Some(&st));
-    let mut reset_q = [0.0; MAX_JOINTS];
-    reset_q[..6].copy_from_slice(&st.q[..6]);
-    exec.handle_request(&ControlRequest {
-        token,
-        request_id: 1,
-        policy_id: 1,
-        noise_seed: 1,
-        kind: ControlKind::RunEpisodes as u32,
-        condition: 0,
-        n_episodes: u32::MAX,
-        noisy: 1,
-        n_joints: 6,
-        reserved: 0,
-        reset_q,
-    });
+    exec.handle_request(&fixture::endless_episodes(token, &st.q[..6]));
     Setup {
         io,
         exec,
