@@ -6,10 +6,11 @@
 //! state (0.10.0 allocates an `Rc` in every loan); the tick never uses a WaitSet (2 allocations
 //! per wait) or an event wait (it must not block). But every `send` and `receive` of 0.9.3 first
 //! updates the port's connections when the set of peers changed, and setting up a connection to a
-//! new peer allocates (75–94 allocations were measured on the tick thread when a learner connected
-//! after start-up). So the tick thread owns only the two ports whose peer is the plant — the state
-//! subscriber and the command publisher — which connect during the warm-up, before the first
-//! counted tick. Everything the learner (or any observer) connects to — policy, control, episode
+//! new peer allocates: with every port but the policy subscriber on the tick thread (the layout
+//! before this one), a learner connecting after start-up (episode and status subscribers, a
+//! control publisher) cost the tick 75 allocations, counted with a counting allocator. So the tick
+//! thread owns only the two ports whose peer is the plant — the state subscriber and the command
+//! publisher — which connect during the warm-up, before the first counted tick. Everything the learner (or any observer) connects to — policy, control, episode
 //! and status — lives on the intake thread, which may allocate. The two threads exchange data
 //! through preallocated lock-free SPSC mailboxes ([`crate::mailbox`]): control requests in,
 //! statuses and finished episode records out, and empty record buffers back. A 0.4 MB episode
