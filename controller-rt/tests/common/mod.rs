@@ -55,6 +55,8 @@ pub struct FakeIo {
     pub commands: Vec<Command>,
     pub episodes: Vec<Box<EpisodeRecord>>,
     pub statuses: Vec<StatusMsg>,
+    /// Hand-overs of a record to refuse (as when no empty buffer is back from the intake thread).
+    pub refuse_episodes: u32,
 }
 
 impl Io for FakeIo {
@@ -74,6 +76,10 @@ impl Io for FakeIo {
         Ok(())
     }
     fn hand_over_episode(&mut self, rec: &mut Box<EpisodeRecord>) -> Result<(), IoError> {
+        if self.refuse_episodes > 0 {
+            self.refuse_episodes -= 1;
+            return Err(IoError::MailboxFull(shared_types::link::Topic::Episode));
+        }
         let mut b = EpisodeRecord::new_boxed();
         core::mem::swap(rec, &mut b);
         self.episodes.push(b);
