@@ -55,6 +55,8 @@ pub struct FakeIo {
     pub commands: Vec<Command>,
     pub episodes: Vec<Box<EpisodeRecord>>,
     pub statuses: Vec<StatusMsg>,
+    /// Hand-overs of a record to refuse (as when no empty buffer is back from the intake thread).
+    pub refuse_episodes: u32,
 }
 
 impl Io for FakeIo {
@@ -73,9 +75,13 @@ impl Io for FakeIo {
         self.commands.push(*c);
         Ok(())
     }
-    fn send_episode(&mut self, r: &EpisodeRecord) -> Result<(), IoError> {
+    fn hand_over_episode(&mut self, rec: &mut Box<EpisodeRecord>) -> Result<(), IoError> {
+        if self.refuse_episodes > 0 {
+            self.refuse_episodes -= 1;
+            return Err(IoError::MailboxFull(shared_types::link::Topic::Episode));
+        }
         let mut b = EpisodeRecord::new_boxed();
-        *b = *r;
+        core::mem::swap(rec, &mut b);
         self.episodes.push(b);
         Ok(())
     }
