@@ -35,11 +35,14 @@ pub struct ConfigError {
 
 impl fmt::Display for ConfigError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(
-            f,
-            "{}:{}:{}: field `{}`: {}",
-            self.file, self.line, self.column, self.field, self.message
-        )
+        write!(f, "{}", self.file)?;
+        if self.line > 0 {
+            write!(f, ":{}:{}", self.line, self.column)?;
+        }
+        if !self.field.is_empty() {
+            write!(f, ": field `{}`", self.field)?;
+        }
+        write!(f, ": {}", self.message)
     }
 }
 
@@ -361,7 +364,7 @@ fn field_at(text: &str, line: usize) -> String {
         }
         if i + 1 == line {
             let key = t.split('=').next().unwrap_or("").trim();
-            if key.starts_with('[') || key.is_empty() {
+            if key.starts_with('[') || key.starts_with('#') || key.is_empty() {
                 return section;
             }
             return if section.is_empty() {
@@ -790,6 +793,23 @@ max_feedforward = 100.0
         assert_eq!(e.field, "plant.stale_ticks");
         assert!(
             e.to_string().starts_with(&format!("bad.toml:{line}:")),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn a_missing_section_is_not_named_after_a_comment() {
+        let e = Settings::from_toml_str("# a comment\n", "bad.toml").unwrap_err();
+        assert!(!e.field.contains('#'), "{e}");
+        assert!(e.to_string().contains("missing field"), "{e}");
+    }
+
+    #[test]
+    fn an_unreadable_file_has_no_made_up_position() {
+        let e = Settings::load(Path::new("/nonexistent/c.toml")).unwrap_err();
+        assert!(
+            e.to_string()
+                .starts_with("/nonexistent/c.toml: cannot read"),
             "{e}"
         );
     }

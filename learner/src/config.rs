@@ -14,35 +14,48 @@ use crate::cost::{NormKind, Ramp};
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
     /// The file could not be read.
-    #[error("{path}: {source}")]
+    #[error("{path}: cannot read the file: {error}")]
     Read {
         /// The file.
         path: String,
-        /// Why.
-        source: std::io::Error,
+        /// Why (not a `source`: the message already says it, once).
+        error: std::io::Error,
     },
     /// The TOML does not parse or does not match the schema.
-    #[error("{path}:{line}:{column}: {message}")]
+    #[error("{path}:{line}:{column}: {}{message}", field_part(.field))]
     Parse {
         /// The file.
         path: String,
-        /// Line (1-based).
+        /// Line (1-based; 0 when toml gives no position).
         line: usize,
-        /// Column (1-based).
+        /// Column (1-based; 0 when toml gives no position).
         column: usize,
-        /// toml's message (names the field).
+        /// The field, dotted (`run.iterations`, `cost.terms[1].wp`); empty when unknown.
+        field: String,
+        /// toml's message.
         message: String,
     },
     /// A value is out of range or inconsistent with another.
-    #[error("{path}: field `{field}`: {message}")]
+    #[error("{path}:{line}: field `{field}`: {message}")]
     Invalid {
         /// The file.
         path: String,
+        /// The line of the field, or of its table when the field itself is not written (1-based;
+        /// 0 when neither is in the file).
+        line: usize,
         /// The field, dotted (`cost.terms[1].wp`).
         field: String,
         /// What is wrong.
         message: String,
     },
+}
+
+fn field_part(field: &str) -> String {
+    if field.is_empty() {
+        String::new()
+    } else {
+        format!("field `{field}`: ")
+    }
 }
 
 /// The whole run configuration.
@@ -384,19 +397,124 @@ impl Default for DynamicsSection {
 }
 
 fn line_col(text: &str, offset: usize) -> (usize, usize) {
-    let before = &text[..offset.min(text.len())];
+    let mut end = offset.min(text.len());
+    while !text.is_char_boundary(end) {
+        end -= 1;
+    }
+    let before = &text[..end];
     let line = before.matches('\n').count() + 1;
     let col = before.len() - before.rfind('\n').map_or(0, |i| i + 1) + 1;
     (line, col)
 }
 
+/// The dotted path each line of a TOML text belongs to, for naming fields in errors: a `key = …`
+/// line gives `table.key` (`run.iterations`, `cost.terms[1].wp`, counting `[[…]]` tables from 0),
+/// a continuation line of a multi-line array the key it continues, a line with a bare word (a key
+/// cut short) `table.word`, a table header, comment or blank line its table.
+fn line_paths(text: &str) -> Vec<String> {
+    let mut seen: std::collections::HashMap<String, usize> = std::collections::HashMap::new();
+    let (mut table, mut last) = (String::new(), String::new());
+    let mut open_brackets = 0i64;
+    let join = |t: &str, k: &str| {
+        if t.is_empty() {
+            k.to_string()
+        } else {
+            format!("{t}.{k}")
+        }
+    };
+    let mut out = Vec::new();
+    for l in text.lines() {
+        let t = l.trim();
+        if let Some(name) = t.strip_prefix("[[") {
+            let name = name.split("]]").next().unwrap_or("").trim().to_string();
+            let n = seen.entry(name.clone()).or_insert(0);
+            table = format!("{name}[{n}]");
+            *n += 1;
+            last = table.clone();
+            out.push(table.clone());
+            continue;
+        }
+        if let Some(name) = t.strip_prefix('[') {
+            table = name.split(']').next().unwrap_or("").trim().to_string();
+            last = table.clone();
+            out.push(table.clone());
+            continue;
+        }
+        if t.is_empty() || t.starts_with('#') {
+            out.push(table.clone());
+            continue;
+        }
+        let depth_of = |v: &str| {
+            let v = v.split('#').next().unwrap_or("");
+            v.matches('[').count() as i64 - v.matches(']').count() as i64
+        };
+        if open_brackets > 0 {
+            // A continuation line of a multi-line array.
+            open_brackets += depth_of(t);
+        } else {
+            let (k, v) = t.split_once('=').unwrap_or((t, ""));
+            let k = k.trim();
+            if !k.is_empty()
+                && k.chars()
+                    .all(|c| c.is_ascii_alphanumeric() || "_-.\"' ".contains(c))
+            {
+                last = join(&table, k);
+            }
+            open_brackets = depth_of(v);
+        }
+        out.push(last.clone());
+    }
+    out
+}
+
+/// The first line (1-based) of `field` (`cost.terms[1].wp`) or, when it is not written, of the
+/// nearest enclosing table that is; 0 when none is.
+fn line_of(paths: &[String], field: &str) -> usize {
+    let mut f = field;
+    loop {
+        if let Some(i) = paths.iter().position(|p| p == f) {
+            return i + 1;
+        }
+        match f.rfind(['.', '[']) {
+            Some(i) => f = &f[..i],
+            None => return 0,
+        }
+    }
+}
+
+/// The dotted path of every non-finite float in a TOML table (`nan` and `inf` are valid TOML).
+fn non_finite(prefix: &str, v: &toml::Value, out: &mut Vec<String>) {
+    match v {
+        toml::Value::Float(x) if !x.is_finite() => out.push(prefix.to_string()),
+        toml::Value::Array(a) => {
+            for (i, x) in a.iter().enumerate() {
+                non_finite(&format!("{prefix}[{i}]"), x, out);
+            }
+        }
+        toml::Value::Table(t) => {
+            for (k, x) in t {
+                let p = if prefix.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{prefix}.{k}")
+                };
+                non_finite(&p, x, out);
+            }
+        }
+        _ => {}
+    }
+}
+
+/// The longest time [s] a timeout may be (one day: longer is a typo, and `Duration` overflows).
+const MAX_TIMEOUT_S: f64 = 86_400.0;
+
 impl RunConfig {
     /// Reads, parses and validates a configuration file.
     pub fn load(path: &Path) -> Result<(Self, String), ConfigError> {
         let p = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+        let text = std::fs::read_to_string(path).map_err(|error| ConfigError::Read {
             path: p.clone(),
-            source,
+            error,
         })?;
         let cfg = Self::parse(&text, &p)?;
         Ok((cfg, text))
@@ -404,22 +522,64 @@ impl RunConfig {
 
     /// Parses and validates configuration text; `path` names it in errors.
     pub fn parse(text: &str, path: &str) -> Result<Self, ConfigError> {
+        let paths = line_paths(text);
         let cfg: RunConfig = toml::from_str(text).map_err(|e| {
             let (line, column) = e.span().map_or((0, 0), |s| line_col(text, s.start));
+            let message = e.message().trim().to_string();
+            let mut field = paths.get(line.wrapping_sub(1)).cloned().unwrap_or_default();
+            // "missing field `token`" points at the table that lacks it: name the field in it.
+            if let Some(missing) = message
+                .strip_prefix("missing field `")
+                .and_then(|m| m.split('`').next())
+            {
+                field = if field.is_empty() {
+                    missing.to_string()
+                } else {
+                    format!("{field}.{missing}")
+                };
+            }
+            // "unknown field `wq`" in a tagged table points at the table (or the array of tables):
+            // name the key itself, the first one spelt so at or after that point.
+            let mut at = (line, column);
+            if let Some(unknown) = message
+                .strip_prefix("unknown field `")
+                .and_then(|m| m.split('`').next())
+                && let Some(i) = (line.saturating_sub(1)..paths.len()).find(|&i| {
+                    paths[i].rsplit('.').next() == Some(unknown)
+                        && paths.get(i.wrapping_sub(1)) != Some(&paths[i])
+                })
+            {
+                field.clone_from(&paths[i]);
+                at = (i + 1, 1);
+            }
             ConfigError::Parse {
                 path: path.into(),
-                line,
-                column,
-                message: e.message().to_string(),
+                line: at.0,
+                column: at.1,
+                field,
+                message,
             }
         })?;
-        cfg.validate(path)?;
+        let mut bad_floats = Vec::new();
+        if let Ok(table) = toml::from_str::<toml::Table>(text) {
+            non_finite("", &toml::Value::Table(table), &mut bad_floats);
+        }
+        if let Some(field) = bad_floats.first() {
+            return Err(ConfigError::Invalid {
+                path: path.into(),
+                line: line_of(&paths, field),
+                field: field.clone(),
+                message: "not a finite number (nan and inf are not accepted anywhere)".into(),
+            });
+        }
+        cfg.validate(path, &paths)?;
         Ok(cfg)
     }
 
-    fn validate(&self, path: &str) -> Result<(), ConfigError> {
+    fn validate(&self, path: &str, paths: &[String]) -> Result<(), ConfigError> {
         let bad = |field: &str, message: String| ConfigError::Invalid {
             path: path.into(),
+            line: line_of(paths, field),
             field: field.into(),
             message,
         };
@@ -475,8 +635,11 @@ impl RunConfig {
                 "the dynamics fit needs at least 2 episodes".into(),
             ));
         }
-        if !(self.run.episode_timeout_s.is_finite() && self.run.episode_timeout_s > 0.0) {
-            return Err(bad("run.episode_timeout_s", "must be positive [s]".into()));
+        if !(self.run.episode_timeout_s > 0.0 && self.run.episode_timeout_s <= MAX_TIMEOUT_S) {
+            return Err(bad(
+                "run.episode_timeout_s",
+                format!("must be in (0, {MAX_TIMEOUT_S}] [s]"),
+            ));
         }
         if self.conditions.is_empty() {
             return Err(bad(
@@ -548,27 +711,47 @@ impl RunConfig {
                 _ => {}
             }
         }
-        let a = &self.algorithm;
-        if !(a.kl_step > 0.0
-            && a.min_step_mult > 0.0
-            && a.min_step_mult <= a.max_step_mult
-            && a.eta0 > 0.0)
-        {
+        if !(self.run.heartbeat_timeout_s > 0.0 && self.run.heartbeat_timeout_s <= MAX_TIMEOUT_S) {
             return Err(bad(
-                "algorithm",
-                "need kl_step > 0, 0 < min_step_mult ≤ max_step_mult, eta0 > 0".into(),
+                "run.heartbeat_timeout_s",
+                format!("must be in (0, {MAX_TIMEOUT_S}] [s]"),
+            ));
+        }
+        let a = &self.algorithm;
+        for (field, v) in [
+            ("algorithm.kl_step", a.kl_step),
+            ("algorithm.min_step_mult", a.min_step_mult),
+            ("algorithm.eta0", a.eta0),
+        ] {
+            if v <= 0.0 {
+                return Err(bad(field, format!("{v} must be > 0")));
+            }
+        }
+        if a.min_step_mult > a.max_step_mult {
+            return Err(bad(
+                "algorithm.max_step_mult",
+                format!(
+                    "{} is below min_step_mult = {}",
+                    a.max_step_mult, a.min_step_mult
+                ),
             ));
         }
         let d = &self.dynamics;
-        if !(d.regularization >= 0.0
-            && d.max_clusters >= 1
-            && d.min_samples_per_cluster >= 1
-            && d.max_samples >= 2)
-        {
-            return Err(bad(
-                "dynamics",
-                "need regularization ≥ 0, max_clusters ≥ 1, max_samples ≥ 2".into(),
-            ));
+        if d.regularization < 0.0 {
+            return Err(bad("dynamics.regularization", "must be ≥ 0".into()));
+        }
+        for (field, v, min) in [
+            ("dynamics.max_clusters", d.max_clusters, 1),
+            (
+                "dynamics.min_samples_per_cluster",
+                d.min_samples_per_cluster,
+                1,
+            ),
+            ("dynamics.max_samples", d.max_samples, 2),
+        ] {
+            if v < min {
+                return Err(bad(field, format!("{v} must be ≥ {min}")));
+            }
         }
         Ok(())
     }
@@ -669,5 +852,86 @@ wp = [1.0, 1.0]
             }
             other => panic!("{other}"),
         }
+    }
+
+    #[test]
+    fn a_wrong_type_names_the_field() {
+        let text = ARM.replace("iterations = 10", "iterations = \"ten\"");
+        let e = RunConfig::parse(&text, "a.toml").unwrap_err().to_string();
+        let line = text.lines().position(|l| l.contains("\"ten\"")).unwrap() + 1;
+        assert!(
+            e.starts_with(&format!("a.toml:{line}:")) && e.contains("field `run.iterations`"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn a_missing_field_is_named_with_its_table() {
+        let e = RunConfig::parse(&ARM.replace("token = 7\n", ""), "a.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("field `run.token`"), "{e}");
+    }
+
+    #[test]
+    fn a_field_in_the_second_array_table_is_named_with_its_index() {
+        let text = ARM.replace("wp = [1.0, 1.0]", "wp = [1.0, 1.0]\nwq = 2");
+        let e = RunConfig::parse(&text, "a.toml").unwrap_err().to_string();
+        assert!(e.contains("field `cost.terms[1].wq`"), "{e}");
+    }
+
+    #[test]
+    fn non_finite_numbers_are_rejected_with_their_line() {
+        let text = ARM.replace("target_q = [0.0, 0.0]", "target_q = [0.0, nan]");
+        let e = RunConfig::parse(&text, "a.toml").unwrap_err();
+        let line = text.lines().position(|l| l.contains("nan")).unwrap() + 1;
+        match &e {
+            ConfigError::Invalid { line: l, field, .. } => {
+                assert_eq!(
+                    (*l, field.as_str()),
+                    (line, "conditions[0].target_q[1]"),
+                    "{e}"
+                );
+            }
+            other => panic!("{other}"),
+        }
+        let e = RunConfig::parse(
+            &ARM.replace(
+                "samples_per_iteration = 5",
+                "samples_per_iteration = 5\nheartbeat_timeout_s = inf",
+            ),
+            "a.toml",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("run.heartbeat_timeout_s"), "{e}");
+    }
+
+    #[test]
+    fn an_invalid_value_names_its_line() {
+        let text = ARM.replace("horizon = 100", "horizon = 0");
+        let e = RunConfig::parse(&text, "a.toml").unwrap_err().to_string();
+        let line = text
+            .lines()
+            .position(|l| l.contains("horizon = 0"))
+            .unwrap()
+            + 1;
+        assert!(
+            e.starts_with(&format!("a.toml:{line}: field `task.horizon`")),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn an_unreadable_file_says_so_once() {
+        let e = RunConfig::load(Path::new("/nonexistent/run.toml"))
+            .unwrap_err()
+            .to_string();
+        assert_eq!(e.matches("No such file").count(), 1, "{e}");
+    }
+
+    #[test]
+    fn a_position_inside_a_multibyte_character_does_not_panic() {
+        assert_eq!(line_col("é\nx", 1), (1, 1));
     }
 }

@@ -170,57 +170,119 @@ fn frame_at(bytes: &[u8], pos: usize, scratch: &mut EpisodeRecord) -> Result<(us
     }
 }
 
-impl Dataset {
-    /// Opens (or creates) the dataset, repairing what a crash or a bad disk left, and loads it.
-    pub fn open(path: &Path) -> Result<(Self, OpenReport), DatasetError> {
-        let mut bytes = Vec::new();
-        if path.exists() {
-            File::open(path)
-                .and_then(|mut f| f.read_to_end(&mut bytes))
-                .map_err(io(path))?;
-        }
-        let mut scratch = EpisodeRecord::new_boxed();
-        let mut report = OpenReport::default();
-        let mut episodes = Vec::new();
-        let mut good: Vec<(usize, usize)> = Vec::new();
-        let mut pos = 0;
-        while pos < bytes.len() {
-            match frame_at(&bytes, pos, &mut scratch) {
-                Ok((_, end)) => {
-                    episodes.push(Episode::from_record(&scratch));
-                    good.push((pos, end));
-                    pos = end;
-                }
-                Err(truncated) => {
-                    // Resynchronise on the next marker that starts a valid frame.
-                    let next = (pos + 1..bytes.len().saturating_sub(3)).find(|&p| {
-                        &bytes[p..p + 4] == MAGIC && frame_at(&bytes, p, &mut scratch).is_ok()
-                    });
-                    match next {
-                        Some(p) => {
-                            report.damaged.push((pos, p));
-                            pos = p;
+/// What a scan of the file's bytes found: the intact episodes, their byte ranges, the damage.
+struct Scan {
+    episodes: Vec<Episode>,
+    good: Vec<(usize, usize)>,
+    report: OpenReport,
+}
+
+fn scan(bytes: &[u8]) -> Scan {
+    let mut scratch = EpisodeRecord::new_boxed();
+    let mut report = OpenReport::default();
+    let mut episodes = Vec::new();
+    let mut good: Vec<(usize, usize)> = Vec::new();
+    let mut pos = 0;
+    while pos < bytes.len() {
+        match frame_at(bytes, pos, &mut scratch) {
+            Ok((_, end)) => {
+                episodes.push(Episode::from_record(&scratch));
+                good.push((pos, end));
+                pos = end;
+            }
+            Err(truncated) => {
+                // Resynchronise on the next marker that starts a valid frame.
+                let next = (pos + 1..bytes.len().saturating_sub(3)).find(|&p| {
+                    &bytes[p..p + 4] == MAGIC && frame_at(bytes, p, &mut scratch).is_ok()
+                });
+                match next {
+                    Some(p) => {
+                        report.damaged.push((pos, p));
+                        pos = p;
+                    }
+                    None => {
+                        if truncated && report.damaged.is_empty() {
+                            report.torn_tail_bytes = bytes.len() - pos;
+                        } else {
+                            report.damaged.push((pos, bytes.len()));
                         }
-                        None => {
-                            if truncated && report.damaged.is_empty() {
-                                report.torn_tail_bytes = bytes.len() - pos;
-                            } else {
-                                report.damaged.push((pos, bytes.len()));
-                            }
-                            break;
-                        }
+                        break;
                     }
                 }
             }
         }
-        report.frames = episodes.len();
-        if !report.damaged.is_empty() {
-            // Keep the original, then rewrite only the intact frames (atomically, by rename).
+    }
+    report.frames = episodes.len();
+    Scan {
+        episodes,
+        good,
+        report,
+    }
+}
+
+fn read_all(path: &Path) -> Result<Vec<u8>, DatasetError> {
+    let mut bytes = Vec::new();
+    if path.exists() {
+        File::open(path)
+            .and_then(|mut f| f.read_to_end(&mut bytes))
+            .map_err(io(path))?;
+    }
+    Ok(bytes)
+}
+
+impl std::fmt::Display for OpenReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} intact episodes", self.frames)?;
+        if self.torn_tail_bytes > 0 {
+            write!(
+                f,
+                "; a torn last frame ({} bytes) left out",
+                self.torn_tail_bytes
+            )?;
+        }
+        if !self.damaged.is_empty() {
+            write!(f, "; damaged bytes skipped:")?;
+            for (s, e) in &self.damaged {
+                write!(f, " {s}..{e}")?;
+            }
+        }
+        if let Some(b) = &self.backup {
+            write!(f, "; the original is kept as {}", b.display())?;
+        }
+        Ok(())
+    }
+}
+
+impl Dataset {
+    /// Reads the intact episodes without changing the file (for readers such as `learner export`
+    /// and `learner report`, which may run while a run appends): damage and a torn tail are
+    /// reported, not repaired.
+    pub fn read(path: &Path) -> Result<(Vec<Episode>, OpenReport), DatasetError> {
+        let s = scan(&read_all(path)?);
+        Ok((s.episodes, s.report))
+    }
+
+    /// Opens (or creates) the dataset, repairing what a crash or a bad disk left, and loads it.
+    ///
+    /// Whenever bytes are dropped (damage, or a torn tail that might be a complete frame with a
+    /// flipped length), the original is first copied beside the file, so nothing stored is lost.
+    pub fn open(path: &Path) -> Result<(Self, OpenReport), DatasetError> {
+        let bytes = read_all(path)?;
+        let Scan {
+            episodes,
+            good,
+            mut report,
+        } = scan(&bytes);
+        if report.repaired() {
             let stamp = std::time::SystemTime::now()
                 .duration_since(std::time::UNIX_EPOCH)
                 .map_or(0, |d| d.as_secs());
             let backup = path.with_extension(format!("dat.damaged-{stamp}"));
             std::fs::copy(path, &backup).map_err(io(path))?;
+            report.backup = Some(backup);
+        }
+        if !report.damaged.is_empty() {
+            // Rewrite only the intact frames (atomically, by rename).
             let tmp = path.with_extension("dat.tmp");
             let mut out = File::create(&tmp).map_err(io(&tmp))?;
             for (s, e) in &good {
@@ -228,7 +290,6 @@ impl Dataset {
             }
             out.sync_all().map_err(io(&tmp))?;
             std::fs::rename(&tmp, path).map_err(io(path))?;
-            report.backup = Some(backup);
         } else if report.torn_tail_bytes > 0 {
             let f = OpenOptions::new()
                 .write(true)
@@ -356,6 +417,7 @@ mod tests {
         let (mut ds, r) = Dataset::open(&p).unwrap();
         assert_eq!(r.frames, 2);
         assert!(r.torn_tail_bytes > 0 && r.damaged.is_empty());
+        assert!(r.backup.is_some(), "the cut bytes are kept");
         ds.append(&rec(9)).unwrap();
         drop(ds);
         let (ds, r) = Dataset::open(&p).unwrap();
@@ -386,6 +448,29 @@ mod tests {
             std::fs::read(backup).unwrap(),
             bytes,
             "the original is kept byte for byte"
+        );
+    }
+
+    #[test]
+    fn reading_reports_damage_and_leaves_the_file_as_it_is() {
+        let p = tmp("read");
+        {
+            let (mut ds, _) = Dataset::open(&p).unwrap();
+            for i in 0..3 {
+                ds.append(&rec(i)).unwrap();
+            }
+        }
+        let mut bytes = std::fs::read(&p).unwrap();
+        bytes.truncate(bytes.len() - 5);
+        std::fs::write(&p, &bytes).unwrap();
+        let (eps, r) = Dataset::read(&p).unwrap();
+        assert_eq!(eps.len(), 2);
+        assert!(r.torn_tail_bytes > 0 && r.backup.is_none());
+        assert!(r.to_string().contains("2 intact episodes"), "{r}");
+        assert_eq!(
+            std::fs::read(&p).unwrap(),
+            bytes,
+            "a reader changes nothing"
         );
     }
 

@@ -28,12 +28,12 @@ impl fmt::Display for Shape {
 #[derive(Debug, thiserror::Error)]
 pub enum InputError {
     /// The file could not be read.
-    #[error("cannot read {path}: {source}")]
+    #[error("cannot read {path}: {error}")]
     Read {
         /// The file.
         path: String,
-        /// Why.
-        source: std::io::Error,
+        /// Why (not a `source`: the message already says it, once).
+        error: std::io::Error,
     },
     /// The file is not valid JSON, or not a JSON object.
     #[error("{path} is not a JSON object: {reason}")]
@@ -108,9 +108,9 @@ fn describe(v: &Value) -> String {
 impl JsonProblem {
     /// Reads and parses a JSON object from a file.
     pub fn from_file(path: &Path) -> Result<Self, InputError> {
-        let text = std::fs::read_to_string(path).map_err(|source| InputError::Read {
+        let text = std::fs::read_to_string(path).map_err(|error| InputError::Read {
             path: path.display().to_string(),
-            source,
+            error,
         })?;
         Self::from_str(&text).map_err(|e| match e {
             InputError::NotJson { reason, .. } => InputError::NotJson {

@@ -44,6 +44,7 @@ fn main() {
         eprintln!("learner: {err:#}");
         let code = if err.downcast_ref::<learner::json_io::InputError>().is_some()
             || err.downcast_ref::<learner::config::ConfigError>().is_some()
+            || err.downcast_ref::<cli::UsageError>().is_some()
         {
             cli::EXIT_BAD_INPUT
         } else {

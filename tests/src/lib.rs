@@ -27,6 +27,24 @@ impl ChildGuard {
         })
     }
 
+    /// Like [`ChildGuard::spawn`], with stderr written to `stderr` (a log file the test reads).
+    pub fn spawn_with_stderr(
+        program: &str,
+        args: &[&str],
+        stderr: std::fs::File,
+    ) -> std::io::Result<Self> {
+        let child = Command::new(program)
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(stderr)
+            .spawn()?;
+        Ok(Self {
+            child: Some(child),
+            name: program.to_string(),
+        })
+    }
+
     /// The process id.
     pub fn id(&self) -> u32 {
         self.child.as_ref().map_or(0, Child::id)

@@ -168,7 +168,11 @@ impl Drop for Proc {
 pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
     shared_types::link::install_shutdown_handler();
     if !(1.0..=100.0).contains(&args.time_scale) {
-        bail!("--time-scale {}: expected 1 to 100", args.time_scale);
+        return Err(super::UsageError(format!(
+            "--time-scale {}: expected 1 to 100",
+            args.time_scale
+        ))
+        .into());
     }
     let sc = scenario(&args.plant)?;
     let (plant_exe, ctrl_exe) = programs()?;

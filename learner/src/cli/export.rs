@@ -28,7 +28,11 @@ pub struct ExportArgs {
 /// Runs `learner export`.
 pub fn run(args: &ExportArgs) -> anyhow::Result<()> {
     if args.format != "npz" {
-        anyhow::bail!("--format {}: only `npz` is supported", args.format);
+        return Err(super::UsageError(format!(
+            "--format {}: only `npz` is supported",
+            args.format
+        ))
+        .into());
     }
     let n = export_npz(&args.run_dir, &args.output)?;
     eprintln!("wrote {n} episodes to {}", args.output.display());
@@ -38,16 +42,21 @@ pub fn run(args: &ExportArgs) -> anyhow::Result<()> {
 /// Writes the run's dataset as `.npz`; returns the number of episodes.
 pub fn export_npz(run_dir: &Path, output: &Path) -> anyhow::Result<usize> {
     let path = run_dir.join("episodes.dat");
-    anyhow::ensure!(
-        path.exists(),
-        "{} has no dataset (episodes.dat)",
-        run_dir.display()
-    );
-    let (ds, report) = Dataset::open(&path)?;
-    if report.repaired() {
-        eprintln!("warning: dataset repaired on open: {report:?}");
+    if !path.exists() {
+        return Err(super::UsageError(format!(
+            "--run-dir {}: no dataset (episodes.dat) there",
+            run_dir.display()
+        ))
+        .into());
     }
-    let eps = ds.episodes();
+    let (eps, damage) = Dataset::read(&path)?;
+    if damage.repaired() {
+        eprintln!(
+            "learner export: {}: damaged: {damage} (exporting the intact episodes; `learner run --resume` repairs the file)",
+            path.display()
+        );
+    }
+    let eps = &eps;
     let n = eps.len();
     let t_max = eps.iter().map(|e| e.x.len()).max().unwrap_or(0);
     let dx = eps

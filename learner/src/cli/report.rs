@@ -39,6 +39,13 @@ fn series(points: Vec<(f64, f64)>, k: usize) -> Series {
 
 /// Writes `report.md` and its plots into the run directory; returns the report's path.
 pub fn write_report(dir: &Path) -> anyhow::Result<PathBuf> {
+    if !dir.join("config.toml").is_file() {
+        return Err(super::UsageError(format!(
+            "--run-dir {}: no run there (config.toml is missing)",
+            dir.display()
+        ))
+        .into());
+    }
     let rd = RunDir::create(dir)?;
     let cfg_text = rd
         .read_config()?
@@ -95,9 +102,14 @@ pub fn write_report(dir: &Path) -> anyhow::Result<PathBuf> {
     let mut traj_note = String::from("no dataset");
     let ds_path = rd.path("episodes.dat");
     if ds_path.exists() {
-        let (ds, _) = Dataset::open(&ds_path)?;
-        let last_policy = ds
-            .episodes()
+        let (episodes, damage) = Dataset::read(&ds_path)?;
+        if damage.repaired() {
+            eprintln!(
+                "learner report: {}: damaged: {damage} (the report uses the intact episodes; `learner run --resume` repairs the file)",
+                ds_path.display()
+            );
+        }
+        let last_policy = episodes
             .iter()
             .filter(|e| e.condition == 0 && e.clean)
             .map(|e| e.policy_id)
@@ -106,8 +118,7 @@ pub fn write_report(dir: &Path) -> anyhow::Result<PathBuf> {
             last_policy,
             cfg.task.block_start(StateBlock::JointPositions),
         ) {
-            let eps: Vec<_> = ds
-                .episodes()
+            let eps: Vec<_> = episodes
                 .iter()
                 .filter(|e| e.policy_id == pid && e.condition == 0)
                 .collect();
@@ -117,7 +128,7 @@ pub fn write_report(dir: &Path) -> anyhow::Result<PathBuf> {
                     s.push(series(
                         e.x.iter()
                             .enumerate()
-                            .map(|(t, x)| (t as f64 * cfg.task.dt, x[q + j]))
+                            .filter_map(|(t, x)| Some((t as f64 * cfg.task.dt, *x.get(q + j)?)))
                             .collect(),
                         j,
                     ));
