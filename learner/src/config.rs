@@ -626,6 +626,15 @@ impl RunConfig {
                 format!("need {} positive limits, got {l:?}", t.joints),
             ));
         }
+        if shared_types::link::validate_prefix(&self.run.prefix).is_err() {
+            return Err(bad(
+                "run.prefix",
+                format!(
+                    "{:?}: expected 1-64 characters of A-Z a-z 0-9 _ - separated by '/'",
+                    self.run.prefix
+                ),
+            ));
+        }
         if self.run.iterations == 0 {
             return Err(bad("run.iterations", "must be at least 1".into()));
         }

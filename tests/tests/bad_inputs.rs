@@ -218,6 +218,13 @@ fn config_cases(dir: &Path) -> Vec<Case> {
         s(&["field `task.hor`", "expected `=`"]),
     );
     learner_case("learner_empty", String::new(), s(&["field `run`"]));
+    let t = learn.replace("prefix = \"armlearn\"", "prefix = \"bad prefix\"");
+    let l = line_of(&t, "bad prefix");
+    learner_case(
+        "learner_bad_prefix",
+        t,
+        vec![format!(":{l}: field `run.prefix`")],
+    );
     // Not UTF-8 (written as bytes below, over the text case's file).
     learner_case("learner_binary", String::new(), s(&["UTF-8"]));
     write(dir, "learner_binary.toml", b"\xff\xfe\x00\x01[run]\x80");
@@ -442,6 +449,20 @@ fn flag_cases() -> Vec<Case> {
                 "-3",
             ],
             &["-3"],
+        ),
+        flag(
+            "learner_run_bad_prefix",
+            "learner",
+            &[
+                "run",
+                "--config",
+                "x.toml",
+                "--run-dir",
+                "d",
+                "--prefix",
+                "a b/..",
+            ],
+            &["--prefix \"a b/..\""],
         ),
         flag(
             "learner_demo_unknown_plant",

@@ -31,6 +31,14 @@ pub struct RunArgs {
 /// Runs `learner run`.
 pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     shared_types::link::install_shutdown_handler();
+    if let Some(p) = &args.prefix
+        && shared_types::link::validate_prefix(p).is_err()
+    {
+        return Err(super::UsageError(format!(
+            "--prefix {p:?}: expected 1-64 characters of A-Z a-z 0-9 _ - separated by '/'"
+        ))
+        .into());
+    }
     let (cfg, text) = RunConfig::load(&args.config)?;
     let opts = RunOptions {
         resume: args.resume,
