@@ -125,6 +125,24 @@ pub fn sim_plant_bin() -> Result<std::path::PathBuf, String> {
     workspace_bin("sim-plant")
 }
 
+/// Starts `learner demo --plant <plant> --time-scale 10 --run-dir <run_dir>`: the whole system
+/// (sim-plant, controller-rt and the learner as three processes) at 10× real time.
+pub fn learner_demo(plant: &str, run_dir: &std::path::Path) -> Result<ChildGuard, String> {
+    let learner = workspace_bin("learner")?;
+    let d = run_dir.display().to_string();
+    let args = [
+        "demo",
+        "--plant",
+        plant,
+        "--time-scale",
+        "10",
+        "--run-dir",
+        &d,
+    ];
+    ChildGuard::spawn(&learner.display().to_string(), &args)
+        .map_err(|e| format!("starting {}: {e}", learner.display()))
+}
+
 /// A binary of the workspace (`learner`, `controller-rt`, `sim-plant`) in the target directory of
 /// this test executable. `cargo test --workspace` and `cargo nextest run --workspace` build every
 /// package's binaries before its integration tests run, so they are there.

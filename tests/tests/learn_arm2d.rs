@@ -8,7 +8,7 @@
 
 use std::time::Duration;
 
-use hil_tests::{ChildGuard, workspace_bin};
+use hil_tests::{learner_demo, workspace_bin};
 
 #[test]
 fn published_arm_scenario_learns_over_the_real_links() {
@@ -16,19 +16,7 @@ fn published_arm_scenario_learns_over_the_real_links() {
     let dir = std::env::temp_dir().join(format!("armlearn_hil_arm2d_{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let d = dir.display().to_string();
-    let mut demo = ChildGuard::spawn(
-        &learner.display().to_string(),
-        &[
-            "demo",
-            "--plant",
-            "arm2d",
-            "--time-scale",
-            "10",
-            "--run-dir",
-            &d,
-        ],
-    )
-    .unwrap();
+    let mut demo = learner_demo("arm2d", &dir).unwrap();
     let (status, out) = demo.wait_timeout(Duration::from_secs(1200)).unwrap();
     assert!(
         status.success(),

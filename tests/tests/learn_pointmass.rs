@@ -9,28 +9,17 @@
 
 use std::time::Duration;
 
-use hil_tests::{ChildGuard, workspace_bin};
+use hil_tests::learner_demo;
+
+mod common;
 
 #[test]
 fn published_pointmass_scenario_learns_over_the_real_links() {
-    let learner = workspace_bin("learner").unwrap();
     let dir = std::env::temp_dir().join(format!("armlearn_hil_pointmass_{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let d = dir.display().to_string();
     let started = std::time::Instant::now();
-    let mut demo = ChildGuard::spawn(
-        &learner.display().to_string(),
-        &[
-            "demo",
-            "--plant",
-            "pointmass",
-            "--time-scale",
-            "10",
-            "--run-dir",
-            &d,
-        ],
-    )
-    .unwrap();
+    let mut demo = learner_demo("pointmass", &dir).unwrap();
     let (status, out) = demo.wait_timeout(Duration::from_secs(170)).unwrap();
     let wall = started.elapsed().as_secs_f64();
     assert!(
@@ -44,7 +33,6 @@ fn published_pointmass_scenario_learns_over_the_real_links() {
 
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
-    let f = |k: &str| summary[k].as_f64().unwrap_or(f64::NAN);
     println!("summary: {summary}");
     let metrics = std::fs::read_to_string(dir.join("metrics.jsonl")).unwrap();
     let lines: Vec<serde_json::Value> = metrics
@@ -60,26 +48,6 @@ fn published_pointmass_scenario_learns_over_the_real_links() {
         );
     }
     println!("wall time {wall:.1} s");
-    let (first, last) = (f("mean_cost_first"), f("mean_cost_last"));
-    // A motionless point mass costs about 12,500 per episode.
-    assert!(
-        first > 8000.0,
-        "starts from the initial controller's cost: {first}"
-    );
-    assert!(
-        last < 0.1 * first,
-        "the cost falls clearly from {first} to {last}"
-    );
-    assert!(
-        f("final_ee_distance") < 0.5,
-        "final distance {} m",
-        f("final_ee_distance")
-    );
-    assert_eq!(summary["torque_limit_violations"].as_u64(), Some(0));
-    assert_eq!(lines.len(), 10, "one line per iteration");
-    for (i, m) in lines.iter().enumerate() {
-        assert_eq!(m["iteration"].as_u64(), Some(i as u64));
-        assert_eq!(m["episodes_used"].as_u64(), Some(5));
-    }
+    common::assert_pointmass_learned(&summary, &lines);
     let _ = std::fs::remove_dir_all(&dir);
 }

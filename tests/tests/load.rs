@@ -1,0 +1,117 @@
+//! Reliability scenario 9, load: the published point-mass scenario learns over the real links
+//! (`learner demo`: sim-plant, controller-rt and the learner as three processes, 10× real time)
+//! while one busy-loop process per core competes for the CPU.
+//!
+//! Asserts that nothing crashes, that the controller counts and reports its deadline misses
+//! (`controller-rt --summary`), that no episode is lost or stored twice (the dataset's episode ids
+//! are exactly 1..=N, every iteration used its five episodes), and that learning still reaches
+//! its target. Prints the figures. The hogs are killed when the test ends, pass or fail
+//! ([`ChildGuard`]).
+
+use std::time::{Duration, Instant};
+
+use hil_tests::{ChildGuard, learner_demo};
+use learner::dataset::Dataset;
+
+mod common;
+
+/// Busy-loop processes, one per core (the machines of this project have two; more cores get
+/// more hogs).
+fn start_hogs() -> Vec<ChildGuard> {
+    let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
+    (0..cores.max(2))
+        .map(|_| ChildGuard::spawn("sh", &["-c", "while :; do :; done"]).unwrap())
+        .collect()
+}
+
+/// CPU time [s] a process has used so far (utime + stime from /proc), to show the hogs ran.
+fn cpu_seconds(pid: u32) -> f64 {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+    let fields: Vec<&str> = stat
+        .rsplit_once(')')
+        .map_or("", |(_, rest)| rest)
+        .split_whitespace()
+        .collect();
+    let ticks: u64 = [11, 12]
+        .iter()
+        .filter_map(|&i| fields.get(i).and_then(|v| v.parse::<u64>().ok()))
+        .sum();
+    ticks as f64 / 100.0
+}
+
+#[test]
+fn pointmass_learns_with_a_cpu_hog_on_every_core_and_loses_no_episode() {
+    let dir = std::env::temp_dir().join(format!("armlearn_hil_load_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let d = dir.display().to_string();
+    let hogs = start_hogs();
+    let started = Instant::now();
+    let mut demo = learner_demo("pointmass", &dir).unwrap();
+    let (status, out) = demo.wait_timeout(Duration::from_secs(300)).unwrap();
+    let wall = started.elapsed().as_secs_f64();
+    let hog_cpu: Vec<f64> = hogs.iter().map(|h| cpu_seconds(h.id())).collect();
+    drop(hogs);
+    assert!(
+        status.success(),
+        "learner demo failed under load ({status:?}); logs in {d}"
+    );
+    assert!(out.trim().ends_with("report.md"), "{out}");
+
+    let read_json = |name: &str| -> serde_json::Value {
+        let text = std::fs::read_to_string(dir.join(name))
+            .unwrap_or_else(|e| panic!("{name} in {d}: {e}"));
+        serde_json::from_str(&text).unwrap_or_else(|e| panic!("{name}: {e}"))
+    };
+    let summary = read_json("summary.json");
+    let ctrl = read_json("controller-summary.json");
+    let metrics: Vec<serde_json::Value> = std::fs::read_to_string(dir.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+
+    // Deadline misses are counted and reported.
+    let ticks = ctrl["ticks"]
+        .as_u64()
+        .expect("controller summary has ticks");
+    let misses = ctrl["deadline_misses"]
+        .as_u64()
+        .expect("controller summary counts deadline misses");
+    assert!(ticks > 0 && misses <= ticks, "{ctrl}");
+
+    // No data lost: every episode the controller published is in the dataset once, ids 1..=N.
+    let (episodes, damage) = Dataset::read(&dir.join("episodes.dat")).unwrap();
+    assert!(!damage.repaired(), "dataset damaged: {damage}");
+    let mut ids: Vec<u64> = episodes.iter().map(|e| e.episode_id).collect();
+    ids.sort_unstable();
+    let n = ids.len() as u64;
+    assert_eq!(ids, (1..=n).collect::<Vec<_>>(), "episode ids complete");
+    assert_eq!(
+        ctrl["episodes"].as_u64(),
+        Some(n),
+        "every published episode stored: {ctrl}"
+    );
+    // Learning still reaches its target, every iteration with its five clean episodes.
+    common::assert_pointmass_learned(&summary, &metrics);
+    let f = |k: &str| summary[k].as_f64().unwrap_or(f64::NAN);
+    let (first, last) = (f("mean_cost_first"), f("mean_cost_last"));
+
+    let safety = &ctrl["safety_events"];
+    let dropped: u64 = metrics
+        .iter()
+        .filter_map(|m| m["episodes_dropped"].as_u64())
+        .sum();
+    println!(
+        "load: {} busy-loop processes ({:?} s of CPU each) during {wall:.1} s of learning; controller: {ticks} ticks, {misses} deadline misses ({:.2} %), longest run {}, lateness p99 {} µs, max {} µs, safety events {}, tick-thread allocations after start {}; dataset: {n} episodes, ids 1..={n}, none lost, {dropped} not fit for learning (re-run); cost {first:.0} → {last:.1}, final distance {:.3} m",
+        hog_cpu.len(),
+        hog_cpu,
+        100.0 * misses as f64 / ticks as f64,
+        ctrl["max_consecutive_misses"],
+        ctrl["lateness_us"]["p99"],
+        ctrl["lateness_us"]["max"],
+        safety["total"],
+        ctrl["allocations_after_start"],
+        f("final_ee_distance"),
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
