@@ -9,6 +9,8 @@
 
 use std::time::Duration;
 
+mod common;
+
 #[test]
 fn published_pointmass_scenario_learns_over_the_real_links() {
     let run = hil_tests::learner_demo("pointmass", "10", Duration::from_secs(170));
@@ -20,26 +22,6 @@ fn published_pointmass_scenario_learns_over_the_real_links() {
             m["final_ee_distance"].as_f64().unwrap_or(f64::NAN)
         );
     }
-    let (first, last) = (run.f("mean_cost_first"), run.f("mean_cost_last"));
-    // A motionless point mass costs about 12,500 per episode.
-    assert!(
-        first > 8000.0,
-        "starts from the initial controller's cost: {first}"
-    );
-    assert!(
-        last < 0.1 * first,
-        "the cost falls clearly from {first} to {last}"
-    );
-    assert!(
-        run.f("final_ee_distance") < 0.5,
-        "final distance {} m",
-        run.f("final_ee_distance")
-    );
-    assert_eq!(run.summary["torque_limit_violations"].as_u64(), Some(0));
-    assert_eq!(run.metrics.len(), 10, "one line per iteration");
-    for (i, m) in run.metrics.iter().enumerate() {
-        assert_eq!(m["iteration"].as_u64(), Some(i as u64));
-        assert_eq!(m["episodes_used"].as_u64(), Some(5));
-    }
+    common::assert_pointmass_learned(&run.summary, &run.metrics);
     run.finish();
 }
