@@ -530,41 +530,63 @@ pub fn run(
         Ok((clean, dropped))
     };
 
+    // Publishes condition `c`'s controller as policy `*next_policy_id` (stored as `file` when
+    // given) and collects `n` episodes of it. A policy the controller refuses (it keeps the arm
+    // safe and says why) is taken back: the previous controller runs again, and the next update
+    // takes a smaller step.
+    #[allow(clippy::too_many_arguments)]
+    let run_policy = |learner: &mut ConditionLearner,
+                      policy: &mut PolicyMsg,
+                      client: &mut ControllerClient,
+                      dataset: &mut Dataset,
+                      next_policy_id: &mut u64,
+                      next_request_id: &mut u64,
+                      c: usize,
+                      n: usize,
+                      noisy: bool,
+                      file: Option<&str>|
+     -> Result<(Vec<Episode>, usize), RunError> {
+        loop {
+            let pid = *next_policy_id;
+            *next_policy_id += 1;
+            controller_to_policy(
+                &learner.controller,
+                &learner.nominal,
+                policy,
+                header(pid, c),
+            );
+            if let Some(f) = file {
+                rd.write_policy(f, policy)?;
+            }
+            client.publish_policy(policy)?;
+            match collect(client, dataset, next_request_id, c, pid, n, noisy) {
+                Err(RunError::Client(crate::client::ClientError::PolicyRejected {
+                    policy_id,
+                    reason,
+                })) if learner.reject_last_update() => eprintln!(
+                    "learner: controller-rt rejected policy {policy_id} ({reason}); running the previous controller again with a halved step"
+                ),
+                other => return other,
+            }
+        }
+    };
+
     for it in next_iteration..iterations {
         let mut states = Vec::with_capacity(n_cond);
         for c in 0..n_cond {
             let c_start = Instant::now();
-            // A policy the controller refuses (it keeps the arm safe and says why) is taken
-            // back: the previous controller runs again, and the next update takes a smaller step.
-            let (episodes, dropped) = loop {
-                let pid = next_policy_id;
-                next_policy_id += 1;
-                controller_to_policy(
-                    &learners[c].controller,
-                    &learners[c].nominal,
-                    &mut policy,
-                    header(pid, c),
-                );
-                rd.write_policy(&RunDir::policy_name(it, c), &policy)?;
-                client.publish_policy(&policy)?;
-                match collect(
-                    &mut client,
-                    &mut dataset,
-                    &mut next_request_id,
-                    c,
-                    pid,
-                    cfg.run.samples_per_iteration,
-                    true,
-                ) {
-                    Err(RunError::Client(crate::client::ClientError::PolicyRejected {
-                        policy_id,
-                        reason,
-                    })) if learners[c].reject_last_update() => eprintln!(
-                        "learner: controller-rt rejected policy {policy_id} ({reason}); running the previous controller again with a halved step"
-                    ),
-                    other => break other?,
-                }
-            };
+            let (episodes, dropped) = run_policy(
+                &mut learners[c],
+                &mut policy,
+                &mut client,
+                &mut dataset,
+                &mut next_policy_id,
+                &mut next_request_id,
+                c,
+                cfg.run.samples_per_iteration,
+                true,
+                Some(&RunDir::policy_name(it, c)),
+            )?;
             for e in &episodes {
                 used.push([e.request_id, e.episode_id]);
                 torque_violations += limit_violations(task, &e.u);
@@ -638,23 +660,17 @@ pub fn run(
     let mut nf_cost = Vec::new();
     let mut nf_ee = Vec::new();
     for c in 0..n_cond {
-        let pid = next_policy_id;
-        next_policy_id += 1;
-        controller_to_policy(
-            &learners[c].controller,
-            &learners[c].nominal,
+        let (eps, _) = run_policy(
+            &mut learners[c],
             &mut policy,
-            header(pid, c),
-        );
-        client.publish_policy(&policy)?;
-        let (eps, _) = collect(
             &mut client,
             &mut dataset,
+            &mut next_policy_id,
             &mut next_request_id,
             c,
-            pid,
             1,
             false,
+            None,
         )?;
         if let Some(e) = eps.first() {
             nf_cost.push(costs[c].eval(&e.x, &e.u).total());
