@@ -9,50 +9,83 @@
 //! moment `h = m c`, rotational inertia `J_O`); its momentum for a velocity `(ω, v)` is
 //! `(J_O ω + h × v, m v + ω × h)`.
 //!
+//! Forward dynamics makes one forward sweep (kinematics, velocities, bias accelerations and
+//! forces) and one backward sweep (bias torques, composite inertias and the mass-matrix rows
+//! together: in world axes a body's composite inertia is final when the sweep reaches it), then an
+//! `L D Lᵀ` solve; the per-body quantities live in one array of structs, so each body is touched
+//! with one bounds check.
+//!
 //! All per-step work happens in the preallocated [`ChainData`]; nothing allocates after
 //! [`ChainData::new`].
 
 use nalgebra::{Matrix3, Vector3};
 
 use crate::error::{SimError, check_len, check_vec};
-use crate::model::{ChainModel, JointKind, Pose, rotation_axis_angle};
+use crate::model::{ChainModel, JointKind, JointModel, Pose, rotation_axis_angle};
 
 type V3 = Vector3<f64>;
 type M3 = Matrix3<f64>;
+
+/// Per-body quantities of the last evaluation, all in world axes about the world origin.
+#[derive(Debug, Clone, Copy)]
+struct Body {
+    /// World rotation of the body frame.
+    rot: M3,
+    /// World position of the body frame origin \[m\].
+    pos: V3,
+    /// Angular part of the joint's world motion subspace.
+    s_w: V3,
+    /// Linear part (about the world origin) of the joint's motion subspace.
+    s_v: V3,
+    /// First moment `m c` about the world origin [kg·m].
+    h: V3,
+    /// Rotational inertia about the world origin [kg·m²].
+    jo: M3,
+    vel_w: V3,
+    vel_v: V3,
+    acc_w: V3,
+    acc_v: V3,
+    f_n: V3,
+    f_f: V3,
+    /// Composite (subtree) inertia: mass, first moment, rotational inertia.
+    mc: f64,
+    hc: V3,
+    jc: M3,
+}
+
+impl Body {
+    fn zero() -> Self {
+        Self {
+            rot: M3::identity(),
+            pos: V3::zeros(),
+            s_w: V3::zeros(),
+            s_v: V3::zeros(),
+            h: V3::zeros(),
+            jo: M3::zeros(),
+            vel_w: V3::zeros(),
+            vel_v: V3::zeros(),
+            acc_w: V3::zeros(),
+            acc_v: V3::zeros(),
+            f_n: V3::zeros(),
+            f_f: V3::zeros(),
+            mc: 0.0,
+            hc: V3::zeros(),
+            jc: M3::zeros(),
+        }
+    }
+}
 
 /// Workspace of the rigid-body algorithms for one [`ChainModel`] (the "Data" of the Model/Data split).
 #[derive(Debug, Clone)]
 pub struct ChainData {
     n: usize,
-    /// World rotation of each body frame.
-    rot: Vec<M3>,
-    /// World position of each body frame origin \[m\].
-    pos: Vec<V3>,
-    /// Angular part of each joint's world motion subspace.
-    s_w: Vec<V3>,
-    /// Linear part (about the world origin) of each joint's motion subspace.
-    s_v: Vec<V3>,
-    /// First moment `m c` of each body about the world origin [kg·m].
-    h: Vec<V3>,
-    /// Rotational inertia of each body about the world origin [kg·m²].
-    jo: Vec<M3>,
-    mc: Vec<f64>,
-    hc: Vec<V3>,
-    jc: Vec<M3>,
-    vel_w: Vec<V3>,
-    vel_v: Vec<V3>,
-    acc_w: Vec<V3>,
-    acc_v: Vec<V3>,
-    f_n: Vec<V3>,
-    f_f: Vec<V3>,
+    bodies: Vec<Body>,
     /// Joint-space mass matrix, row-major n × n.
     mass: Vec<f64>,
     /// Its Cholesky factor (lower, row-major).
     chol: Vec<f64>,
     /// Bias torques `C(q, q̇) q̇ + g(q)`.
     bias: Vec<f64>,
-    /// Zero vector of length n.
-    zeros: Vec<f64>,
 }
 
 impl ChainData {
@@ -61,25 +94,10 @@ impl ChainData {
         let n = model.nq();
         Self {
             n,
-            rot: vec![M3::identity(); n],
-            pos: vec![V3::zeros(); n],
-            s_w: vec![V3::zeros(); n],
-            s_v: vec![V3::zeros(); n],
-            h: vec![V3::zeros(); n],
-            jo: vec![M3::zeros(); n],
-            mc: vec![0.0; n],
-            hc: vec![V3::zeros(); n],
-            jc: vec![M3::zeros(); n],
-            vel_w: vec![V3::zeros(); n],
-            vel_v: vec![V3::zeros(); n],
-            acc_w: vec![V3::zeros(); n],
-            acc_v: vec![V3::zeros(); n],
-            f_n: vec![V3::zeros(); n],
-            f_f: vec![V3::zeros(); n],
+            bodies: vec![Body::zero(); n],
             mass: vec![0.0; n * n],
             chol: vec![0.0; n * n],
             bias: vec![0.0; n],
-            zeros: vec![0.0; n],
         }
     }
 
@@ -90,16 +108,126 @@ impl ChainData {
 
     /// World pose of body `i` after the last forward-kinematics pass.
     pub fn body_pose(&self, i: usize) -> Option<Pose> {
+        let b = self.bodies.get(i)?;
         Some(Pose {
-            rotation: *self.rot.get(i)?,
-            translation: *self.pos.get(i)?,
+            rotation: b.rot,
+            translation: b.pos,
         })
+    }
+
+    /// Angular and linear (about the world origin) parts of joint `i`'s world motion subspace
+    /// after the last forward-kinematics pass.
+    pub fn motion_subspace(&self, i: usize) -> Option<(V3, V3)> {
+        let b = self.bodies.get(i)?;
+        Some((b.s_w, b.s_v))
     }
 }
 
 #[inline]
 fn momentum(m: f64, h: &V3, j: &M3, w: &V3, v: &V3) -> (V3, V3) {
     (j * w + h.cross(v), v * m + w.cross(h))
+}
+
+/// Newton–Euler forward step of body `i` after its kinematics: velocity, acceleration (bias
+/// `Ṡ q̇ = V_i × (S q̇)` plus `S q̈` when `qdd_i` is given; the root accelerates at `a0`) and the
+/// net force `I a + V ×* I V`.
+#[inline]
+fn body_newton_euler(
+    m: f64,
+    parent: Option<&Body>,
+    a0: &V3,
+    qdi: f64,
+    qdd_i: Option<f64>,
+    b: &mut Body,
+) {
+    let (vw, vv, aw, av) = match parent {
+        Some(p) => (p.vel_w, p.vel_v, p.acc_w, p.acc_v),
+        None => (V3::zeros(), V3::zeros(), V3::zeros(), *a0),
+    };
+    let (jw, jv) = (b.s_w * qdi, b.s_v * qdi);
+    let (wi, vi) = (vw + jw, vv + jv);
+    let mut ai_w = aw + wi.cross(&jw);
+    let mut ai_v = av + wi.cross(&jv) + vi.cross(&jw);
+    if let Some(a) = qdd_i {
+        ai_w += b.s_w * a;
+        ai_v += b.s_v * a;
+    }
+    let (ia_n, ia_f) = momentum(m, &b.h, &b.jo, &ai_w, &ai_v);
+    let (pl, pp) = momentum(m, &b.h, &b.jo, &wi, &vi);
+    b.f_n = ia_n + wi.cross(&pl) + vi.cross(&pp);
+    b.f_f = ia_f + wi.cross(&pp);
+    b.vel_w = wi;
+    b.vel_v = vi;
+    b.acc_w = ai_w;
+    b.acc_v = ai_v;
+}
+
+/// Kinematics and world inertia of body `i` given its parent's pose (`None`: the root).
+#[inline]
+fn body_kinematics(j: &JointModel, parent: Option<&Body>, qi: f64, b: &mut Body) {
+    let (rj, oj) = match parent {
+        Some(p) => (
+            p.rot * j.origin.rotation,
+            p.rot * j.origin.translation + p.pos,
+        ),
+        None => (j.origin.rotation, j.origin.translation),
+    };
+    let z_axis = j.axis == V3::z();
+    let z = if z_axis {
+        rj.column(2).into()
+    } else {
+        rj * j.axis
+    };
+    match j.kind {
+        JointKind::Revolute | JointKind::Continuous => {
+            b.rot = if z_axis {
+                // Fast path for the URDF-usual +z axis: rj · Rz(q) mixes two columns.
+                let (sn, cs) = qi.sin_cos();
+                let (c0, c1) = (rj.column(0), rj.column(1));
+                M3::from_columns(&[c0 * cs + c1 * sn, c1 * cs - c0 * sn, z])
+            } else {
+                rj * rotation_axis_angle(&j.axis, qi)
+            };
+            b.pos = oj;
+            b.s_w = z;
+            b.s_v = oj.cross(&z);
+        }
+        JointKind::Prismatic => {
+            b.rot = rj;
+            b.pos = oj + z * qi;
+            b.s_w = V3::zeros();
+            b.s_v = z;
+        }
+    }
+    let bi = &j.inertial;
+    let r = b.rot;
+    let c = b.pos + r * bi.com;
+    let ii = &bi.inertia;
+    let ic = if ii[(0, 1)] == 0.0 && ii[(0, 2)] == 0.0 && ii[(1, 2)] == 0.0 {
+        // Principal axes along the body axes (the URDF-usual case): Σ_k I_k r_k r_kᵀ, six
+        // unique entries.
+        let d = [ii[(0, 0)], ii[(1, 1)], ii[(2, 2)]];
+        let e = |a: usize, b: usize| {
+            d[0] * r[(a, 0)] * r[(b, 0)]
+                + d[1] * r[(a, 1)] * r[(b, 1)]
+                + d[2] * r[(a, 2)] * r[(b, 2)]
+        };
+        let (xx, yy, zz, xy, xz, yz) = (e(0, 0), e(1, 1), e(2, 2), e(0, 1), e(0, 2), e(1, 2));
+        M3::new(xx, xy, xz, xy, yy, yz, xz, yz, zz)
+    } else {
+        r * ii * r.transpose()
+    };
+    // Parallel axis to the world origin: J_O = I_c + m (|c|² 1 − c cᵀ).
+    let m = bi.mass;
+    let (mx, my, mz) = (m * c.x, m * c.y, m * c.z);
+    let (pxy, pxz, pyz) = (-mx * c.y, -mx * c.z, -my * c.z);
+    let (pxx, pyy, pzz) = (
+        my * c.y + mz * c.z,
+        mx * c.x + mz * c.z,
+        mx * c.x + my * c.y,
+    );
+    b.h = V3::new(mx, my, mz);
+    b.jo = ic + M3::new(pxx, pxy, pxz, pxy, pyy, pyz, pxz, pyz, pzz);
 }
 
 impl ChainModel {
@@ -110,7 +238,7 @@ impl ChainModel {
 
     /// Checks that `data` was made for this model.
     pub(crate) fn check_data(&self, data: &ChainData) -> Result<(), SimError> {
-        if data.n != self.nq() {
+        if data.n != self.nq() || data.bodies.len() != self.nq() {
             return Err(SimError::DimensionMismatch {
                 what: "ChainData (made for another model)",
                 expected: self.nq(),
@@ -133,74 +261,11 @@ impl ChainModel {
     }
 
     /// Forward kinematics once `data` and `q` have been validated.
-    fn fk_checked(&self, data: &mut ChainData, q: &[f64]) {
-        for (i, j) in self.joints.iter().enumerate() {
-            let (rp, pp) = match j.parent {
-                Some(p) => (data.rot[p], data.pos[p]),
-                None => (M3::identity(), V3::zeros()),
-            };
-            let rj = rp * j.origin.rotation;
-            let oj = rp * j.origin.translation + pp;
-            let z = if j.axis == V3::z() {
-                rj.column(2).into()
-            } else {
-                rj * j.axis
-            };
-            match j.kind {
-                JointKind::Revolute | JointKind::Continuous => {
-                    data.rot[i] = if j.axis == V3::z() {
-                        // Fast path for the URDF-usual +z axis: rj · Rz(q) mixes two columns.
-                        let (sn, cs) = q[i].sin_cos();
-                        let (c0, c1) = (rj.column(0), rj.column(1));
-                        M3::from_columns(&[
-                            c0 * cs + c1 * sn,
-                            c1 * cs - c0 * sn,
-                            rj.column(2).into(),
-                        ])
-                    } else {
-                        rj * rotation_axis_angle(&j.axis, q[i])
-                    };
-                    data.pos[i] = oj;
-                    data.s_w[i] = z;
-                    data.s_v[i] = oj.cross(&z);
-                }
-                JointKind::Prismatic => {
-                    data.rot[i] = rj;
-                    data.pos[i] = oj + z * q[i];
-                    data.s_w[i] = V3::zeros();
-                    data.s_v[i] = z;
-                }
-            }
-            let b = &j.inertial;
-            let r = data.rot[i];
-            let c = data.pos[i] + r * b.com;
-            let bi = &b.inertia;
-            let ic = if bi[(0, 1)] == 0.0 && bi[(0, 2)] == 0.0 && bi[(1, 2)] == 0.0 {
-                // Principal axes along the body axes (the URDF-usual case): Σ_k I_k r_k r_kᵀ,
-                // six unique entries.
-                let d = [bi[(0, 0)], bi[(1, 1)], bi[(2, 2)]];
-                let e = |a: usize, b: usize| {
-                    d[0] * r[(a, 0)] * r[(b, 0)]
-                        + d[1] * r[(a, 1)] * r[(b, 1)]
-                        + d[2] * r[(a, 2)] * r[(b, 2)]
-                };
-                let (xx, yy, zz, xy, xz, yz) =
-                    (e(0, 0), e(1, 1), e(2, 2), e(0, 1), e(0, 2), e(1, 2));
-                M3::new(xx, xy, xz, xy, yy, yz, xz, yz, zz)
-            } else {
-                r * bi * r.transpose()
-            };
-            // Parallel axis to the world origin: J_O = I_c + m (|c|² 1 − c cᵀ).
-            let m = b.mass;
-            let (mx, my, mz) = (m * c.x, m * c.y, m * c.z);
-            let (pxy, pxz, pyz) = (-mx * c.y, -mx * c.z, -my * c.z);
-            let (pxx, pyy, pzz) = (
-                my * c.y + mz * c.z,
-                mx * c.x + mz * c.z,
-                mx * c.x + my * c.y,
-            );
-            data.h[i] = V3::new(mx, my, mz);
-            data.jo[i] = ic + M3::new(pxx, pxy, pxz, pxy, pyy, pyz, pxz, pyz, pzz);
+    pub(crate) fn fk_checked(&self, data: &mut ChainData, q: &[f64]) {
+        for (i, (j, &qi)) in self.joints.iter().zip(q).enumerate() {
+            let (head, tail) = data.bodies.split_at_mut(i);
+            let parent = j.parent.and_then(|p| head.get(p));
+            body_kinematics(j, parent, qi, &mut tail[0]);
         }
     }
 
@@ -211,10 +276,10 @@ impl ChainModel {
             expected: self.frames.len(),
             got: frame,
         })?;
-        Ok(match f.body {
+        Ok(match f.body.and_then(|b| data.bodies.get(b)) {
             Some(b) => Pose {
-                rotation: data.rot[b],
-                translation: data.pos[b],
+                rotation: b.rot,
+                translation: b.pos,
             }
             .compose(&f.placement),
             None => f.placement,
@@ -233,17 +298,33 @@ impl ChainModel {
         frame: usize,
         jac: &mut [f64],
     ) -> Result<(), SimError> {
+        let p = self.frame_pose(data, frame)?.translation;
+        self.point_jacobian(data, self.frames[frame].body, &p, jac)
+    }
+
+    /// Jacobian (6 × n, row-major, linear rows first) of the point at world position `p` fixed to
+    /// body `body` (`None`: the root, a zero Jacobian) after forward kinematics.
+    ///
+    /// # Real-time
+    /// Does not allocate, block, or panic.
+    pub fn point_jacobian(
+        &self,
+        data: &ChainData,
+        body: Option<usize>,
+        p: &V3,
+        jac: &mut [f64],
+    ) -> Result<(), SimError> {
         let n = self.nq();
         check_len("jacobian", jac, 6 * n)?;
         jac.fill(0.0);
-        let p = self.frame_pose(data, frame)?.translation;
-        let mut body = self.frames[frame].body;
+        let mut body = body;
         while let Some(b) = body {
+            let Some(bd) = data.bodies.get(b) else { break };
             // Velocity of the point p: v_O + ω × p.
-            let lin = data.s_v[b] + data.s_w[b].cross(&p);
+            let lin = bd.s_v + bd.s_w.cross(p);
             for r in 0..3 {
                 jac[r * n + b] = lin[r];
-                jac[(r + 3) * n + b] = data.s_w[b][r];
+                jac[(r + 3) * n + b] = bd.s_w[r];
             }
             body = self.joints[b].parent;
         }
@@ -251,40 +332,29 @@ impl ChainModel {
     }
 
     /// Recursive Newton–Euler inverse dynamics after forward kinematics:
-    /// `tau = M(q) q̈ + C(q, q̇) q̇ + g(q)` (rigid bodies only: no friction, no armature).
-    fn rnea_after_fk(&self, data: &mut ChainData, qd: &[f64], qdd: &[f64], tau: &mut [f64]) {
-        let n = self.nq();
+    /// `tau = M(q) q̈ + C(q, q̇) q̇ + g(q)` (rigid bodies only: no friction, no armature);
+    /// `qdd = None` means zero accelerations (the bias torques).
+    fn rnea_after_fk(
+        &self,
+        data: &mut ChainData,
+        qd: &[f64],
+        qdd: Option<&[f64]>,
+        tau: &mut [f64],
+    ) {
         let a0 = -self.gravity;
-        for i in 0..n {
-            let j = &self.joints[i];
-            let (vw, vv, aw, av) = match j.parent {
-                Some(p) => (data.vel_w[p], data.vel_v[p], data.acc_w[p], data.acc_v[p]),
-                None => (V3::zeros(), V3::zeros(), V3::zeros(), a0),
-            };
-            let (sw, sv) = (data.s_w[i], data.s_v[i]);
-            let (jw, jv) = (sw * qd[i], sv * qd[i]);
-            let (wi, vi) = (vw + jw, vv + jv);
-            // Ṡ q̇ = V_i × (S q̇).
-            let cw = wi.cross(&jw);
-            let cv = wi.cross(&jv) + vi.cross(&jw);
-            let (ai_w, ai_v) = (aw + sw * qdd[i] + cw, av + sv * qdd[i] + cv);
-            let m = j.inertial.mass;
-            let (hh, jo) = (&data.h[i], &data.jo[i]);
-            let (ia_n, ia_f) = momentum(m, hh, jo, &ai_w, &ai_v);
-            let (pl, pp) = momentum(m, hh, jo, &wi, &vi);
-            data.f_n[i] = ia_n + wi.cross(&pl) + vi.cross(&pp);
-            data.f_f[i] = ia_f + wi.cross(&pp);
-            data.vel_w[i] = wi;
-            data.vel_v[i] = vi;
-            data.acc_w[i] = ai_w;
-            data.acc_v[i] = ai_v;
+        for (i, (j, &qdi)) in self.joints.iter().zip(qd).enumerate() {
+            let (head, tail) = data.bodies.split_at_mut(i);
+            let parent = j.parent.and_then(|p| head.get(p));
+            let qdd_i = qdd.map(|a| a[i]);
+            body_newton_euler(j.inertial.mass, parent, &a0, qdi, qdd_i, &mut tail[0]);
         }
-        for i in (0..n).rev() {
-            tau[i] = data.s_w[i].dot(&data.f_n[i]) + data.s_v[i].dot(&data.f_f[i]);
-            if let Some(p) = self.joints[i].parent {
-                let (fnn, ff) = (data.f_n[i], data.f_f[i]);
-                data.f_n[p] += fnn;
-                data.f_f[p] += ff;
+        for i in (0..data.bodies.len()).rev() {
+            let (head, tail) = data.bodies.split_at_mut(i);
+            let b = &tail[0];
+            tau[i] = b.s_w.dot(&b.f_n) + b.s_v.dot(&b.f_f);
+            if let Some(p) = self.joints[i].parent.and_then(|p| head.get_mut(p)) {
+                p.f_n += b.f_n;
+                p.f_f += b.f_f;
             }
         }
     }
@@ -306,11 +376,14 @@ impl ChainModel {
         check_vec("qdd", qdd, n)?;
         check_len("tau", tau, n)?;
         self.forward_kinematics(data, q)?;
-        self.rnea_after_fk(data, qd, qdd, tau);
+        self.rnea_after_fk(data, qd, Some(qdd), tau);
         Ok(())
     }
 
     /// Generalised gravity torque `g(q)`: the torque that holds the chain still at `q` [N·m].
+    ///
+    /// # Real-time
+    /// Does not allocate, block, or panic.
     pub fn gravity_torque(
         &self,
         data: &mut ChainData,
@@ -320,47 +393,68 @@ impl ChainModel {
         let n = self.nq();
         check_len("gravity", g, n)?;
         self.forward_kinematics(data, q)?;
-        let zeros = std::mem::take(&mut data.zeros);
-        self.rnea_after_fk(data, &zeros, &zeros, g);
-        data.zeros = zeros;
+        self.gravity_after_fk(data, g);
         Ok(())
+    }
+
+    /// Gravity torque after forward kinematics: one backward sweep of the bodies' weights.
+    pub(crate) fn gravity_after_fk(&self, data: &mut ChainData, g: &mut [f64]) {
+        // Each body's weight as a world wrench about the origin: force m g at the COM c, moment
+        // c × m g = h × g; the joint torque opposes the subtree's wrench.
+        for (b, j) in data.bodies.iter_mut().zip(&self.joints) {
+            b.f_n = b.h.cross(&self.gravity);
+            b.f_f = self.gravity * j.inertial.mass;
+        }
+        for i in (0..data.bodies.len()).rev() {
+            let (head, tail) = data.bodies.split_at_mut(i);
+            let b = &tail[0];
+            g[i] = -(b.s_w.dot(&b.f_n) + b.s_v.dot(&b.f_f));
+            if let Some(p) = self.joints[i].parent.and_then(|p| head.get_mut(p)) {
+                p.f_n += b.f_n;
+                p.f_f += b.f_f;
+            }
+        }
+    }
+
+    /// Writes row `i` of the mass matrix (and its mirror) from body `i`'s composite inertia:
+    /// `M_ij = S_jᵀ I^c_i S_i` for `j` = `i` and its ancestors.
+    #[inline]
+    fn mass_row(&self, bodies: &[Body], i: usize, mass: &mut [f64], armature: bool) {
+        let n = bodies.len();
+        let b = &bodies[i];
+        let (fl, fp) = momentum(b.mc, &b.hc, &b.jc, &b.s_w, &b.s_v);
+        let mut k = Some(i);
+        while let Some(j) = k {
+            let Some(bj) = bodies.get(j) else { break };
+            let mij = bj.s_w.dot(&fl) + bj.s_v.dot(&fp);
+            mass[i * n + j] = mij;
+            mass[j * n + i] = mij;
+            k = self.joints[j].parent;
+        }
+        if armature {
+            mass[i * n + i] += self.joints[i].armature;
+        }
     }
 
     /// Composite-rigid-body mass matrix after forward kinematics, into `data.mass`.
     fn crba_after_fk(&self, data: &mut ChainData, armature: bool) {
-        let n = self.nq();
-        for i in 0..n {
-            data.mc[i] = self.joints[i].inertial.mass;
-            data.hc[i] = data.h[i];
-            data.jc[i] = data.jo[i];
-        }
-        for i in (0..n).rev() {
-            if let Some(p) = self.joints[i].parent {
-                let (m, h, j) = (data.mc[i], data.hc[i], data.jc[i]);
-                data.mc[p] += m;
-                data.hc[p] += h;
-                data.jc[p] += j;
-            }
+        for (b, j) in data.bodies.iter_mut().zip(&self.joints) {
+            b.mc = j.inertial.mass;
+            b.hc = b.h;
+            b.jc = b.jo;
         }
         data.mass.fill(0.0);
-        for i in 0..n {
-            let (fl, fp) = momentum(
-                data.mc[i],
-                &data.hc[i],
-                &data.jc[i],
-                &data.s_w[i],
-                &data.s_v[i],
-            );
-            let mut k = Some(i);
-            while let Some(j) = k {
-                let mij = data.s_w[j].dot(&fl) + data.s_v[j].dot(&fp);
-                data.mass[i * n + j] = mij;
-                data.mass[j * n + i] = mij;
-                k = self.joints[j].parent;
+        for i in (0..data.bodies.len()).rev() {
+            let (head, tail) = data.bodies.split_at_mut(i);
+            let b = &tail[0];
+            if let Some(p) = self.joints[i].parent.and_then(|p| head.get_mut(p)) {
+                p.mc += b.mc;
+                p.hc += b.hc;
+                p.jc += b.jc;
             }
-            if armature {
-                data.mass[i * n + i] += self.joints[i].armature;
-            }
+        }
+        for i in 0..data.bodies.len() {
+            self.mass_row(&data.bodies, i, &mut data.mass, armature);
         }
     }
 
@@ -407,6 +501,45 @@ impl ChainModel {
         self.forward_dynamics_checked(data, q, qd, tau, armature, qdd)
     }
 
+    /// Kinematics, bias torques `C(q, q̇) q̇ + g(q)` (into `data.bias`) and mass matrix (into
+    /// `data.mass`) in one forward and one backward sweep, once every argument has been validated.
+    pub(crate) fn bias_and_mass_checked(
+        &self,
+        data: &mut ChainData,
+        q: &[f64],
+        qd: &[f64],
+        armature: bool,
+    ) {
+        let a0 = -self.gravity;
+        for (i, ((j, &qi), &qdi)) in self.joints.iter().zip(q).zip(qd).enumerate() {
+            let (head, tail) = data.bodies.split_at_mut(i);
+            let b = &mut tail[0];
+            let parent = j.parent.and_then(|p| head.get(p));
+            body_kinematics(j, parent, qi, b);
+            let m = j.inertial.mass;
+            body_newton_euler(m, parent, &a0, qdi, None, b);
+            b.mc = m;
+            b.hc = b.h;
+            b.jc = b.jo;
+        }
+        for i in (0..data.bodies.len()).rev() {
+            {
+                let (head, tail) = data.bodies.split_at_mut(i);
+                let b = &tail[0];
+                data.bias[i] = b.s_w.dot(&b.f_n) + b.s_v.dot(&b.f_f);
+                if let Some(p) = self.joints[i].parent.and_then(|p| head.get_mut(p)) {
+                    p.f_n += b.f_n;
+                    p.f_f += b.f_f;
+                    p.mc += b.mc;
+                    p.hc += b.hc;
+                    p.jc += b.jc;
+                }
+            }
+            // Every descendant has been added: body i's composite inertia is final.
+            self.mass_row(&data.bodies, i, &mut data.mass, armature);
+        }
+    }
+
     /// Forward dynamics once every argument has been validated (lengths and finiteness).
     pub(crate) fn forward_dynamics_checked(
         &self,
@@ -418,16 +551,10 @@ impl ChainModel {
         qdd: &mut [f64],
     ) -> Result<(), SimError> {
         let n = self.nq();
-        self.fk_checked(data, q);
-        let zeros = std::mem::take(&mut data.zeros);
-        let mut bias = std::mem::take(&mut data.bias);
-        self.rnea_after_fk(data, qd, &zeros, &mut bias);
-        data.zeros = zeros;
-        self.crba_after_fk(data, armature);
-        for i in 0..n {
-            qdd[i] = tau[i] - bias[i];
+        self.bias_and_mass_checked(data, q, qd, armature);
+        for ((a, t), b) in qdd.iter_mut().zip(tau).zip(&data.bias) {
+            *a = t - b;
         }
-        data.bias = bias;
         solve_spd(&data.mass, &mut data.chol, n, qdd)?;
         Ok(())
     }
@@ -446,21 +573,23 @@ impl ChainModel {
         self.forward_kinematics(data, q)?;
         let mut kinetic = 0.0;
         let mut potential = 0.0;
-        for (i, &qdi) in qd.iter().enumerate() {
-            let (vw, vv) = match self.joints[i].parent {
-                Some(p) => (data.vel_w[p], data.vel_v[p]),
+        for (i, (j, &qdi)) in self.joints.iter().zip(qd).enumerate() {
+            let (head, tail) = data.bodies.split_at_mut(i);
+            let b = &mut tail[0];
+            let (vw, vv) = match j.parent.and_then(|p| head.get(p)) {
+                Some(p) => (p.vel_w, p.vel_v),
                 None => (V3::zeros(), V3::zeros()),
             };
-            let wi = vw + data.s_w[i] * qdi;
-            let vi = vv + data.s_v[i] * qdi;
-            data.vel_w[i] = wi;
-            data.vel_v[i] = vi;
-            let m = self.joints[i].inertial.mass;
-            let (l, p) = momentum(m, &data.h[i], &data.jo[i], &wi, &vi);
+            let wi = vw + b.s_w * qdi;
+            let vi = vv + b.s_v * qdi;
+            b.vel_w = wi;
+            b.vel_v = vi;
+            let m = j.inertial.mass;
+            let (l, p) = momentum(m, &b.h, &b.jo, &wi, &vi);
             kinetic += 0.5 * (wi.dot(&l) + vi.dot(&p));
-            potential -= self.gravity.dot(&data.h[i]);
+            potential -= self.gravity.dot(&b.h);
             if armature {
-                kinetic += 0.5 * self.joints[i].armature * qdi * qdi;
+                kinetic += 0.5 * j.armature * qdi * qdi;
             }
         }
         Ok((kinetic, potential))
