@@ -1,5 +1,6 @@
 //! Benchmarks: one RK4 physics step of the Jaco 2 (four forward-dynamics evaluations), one
-//! forward-dynamics evaluation, and simulated seconds per wall second at 1 kHz.
+//! forward-dynamics evaluation, the analytic derivatives of the joint accelerations and of a
+//! semi-implicit Euler step, and simulated seconds per wall second at 1 kHz.
 //!
 //! `cargo bench -p sim-plant`
 
@@ -10,7 +11,8 @@ use std::hint::black_box;
 use std::time::{Duration, Instant};
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use sim_plant::{IntegratorSettings, Jaco2Settings, Plant, Simulator, jaco2};
+use sim_plant::derivatives::{AccelerationDerivatives, StepDerivatives, step_derivatives};
+use sim_plant::{IntegratorSettings, Jaco2Settings, Method, Plant, Simulator, jaco2};
 
 const HOME: [f64; 6] = [4.8046852, 2.92482, 1.002, 4.2031852, 1.4458, 1.3233];
 
@@ -39,6 +41,43 @@ fn benches(c: &mut Criterion) {
                 )
                 .unwrap();
             black_box(qdd[0])
+        })
+    });
+
+    let mut acc = AccelerationDerivatives::new(6);
+    c.bench_function("jaco2_acceleration_derivatives", |b| {
+        b.iter(|| {
+            plant
+                .acceleration_derivatives(&mut d, black_box(&x), &[0.1; 6], &mut acc)
+                .unwrap();
+            black_box(acc.jac[0])
+        })
+    });
+
+    // The discrete step iLQR differentiates: one semi-implicit Euler step of 10 ms, with fx, fu.
+    let euler = IntegratorSettings {
+        method: Method::SemiImplicitEuler,
+        physics_dt: 0.01,
+        ..IntegratorSettings::default()
+    };
+    let mut ws = StepDerivatives::new(6);
+    let (mut xn, mut fx, mut fu) = ([0.0; 12], [0.0; 144], [0.0; 72]);
+    c.bench_function("jaco2_euler_step_derivatives_10ms", |b| {
+        b.iter(|| {
+            step_derivatives(
+                &plant,
+                &mut d,
+                &mut ws,
+                &euler,
+                1,
+                black_box(&x),
+                &[0.1; 6],
+                &mut xn,
+                &mut fx,
+                &mut fu,
+            )
+            .unwrap();
+            black_box(fx[0])
         })
     });
 

@@ -28,29 +28,29 @@ type M3 = Matrix3<f64>;
 
 /// Per-body quantities of the last evaluation, all in world axes about the world origin.
 #[derive(Debug, Clone, Copy)]
-struct Body {
+pub(crate) struct Body {
     /// World rotation of the body frame.
-    rot: M3,
+    pub(crate) rot: M3,
     /// World position of the body frame origin \[m\].
-    pos: V3,
+    pub(crate) pos: V3,
     /// Angular part of the joint's world motion subspace.
-    s_w: V3,
+    pub(crate) s_w: V3,
     /// Linear part (about the world origin) of the joint's motion subspace.
-    s_v: V3,
+    pub(crate) s_v: V3,
     /// First moment `m c` about the world origin [kg·m].
-    h: V3,
+    pub(crate) h: V3,
     /// Rotational inertia about the world origin [kg·m²].
-    jo: M3,
-    vel_w: V3,
-    vel_v: V3,
-    acc_w: V3,
-    acc_v: V3,
-    f_n: V3,
-    f_f: V3,
+    pub(crate) jo: M3,
+    pub(crate) vel_w: V3,
+    pub(crate) vel_v: V3,
+    pub(crate) acc_w: V3,
+    pub(crate) acc_v: V3,
+    pub(crate) f_n: V3,
+    pub(crate) f_f: V3,
     /// Composite (subtree) inertia: mass, first moment, rotational inertia.
-    mc: f64,
-    hc: V3,
-    jc: M3,
+    pub(crate) mc: f64,
+    pub(crate) hc: V3,
+    pub(crate) jc: M3,
 }
 
 impl Body {
@@ -79,7 +79,9 @@ impl Body {
 #[derive(Debug, Clone)]
 pub struct ChainData {
     n: usize,
-    bodies: Vec<Body>,
+    pub(crate) bodies: Vec<Body>,
+    /// Per-body workspace of the RNEA derivatives (empty until first used).
+    pub(crate) deriv: crate::derivatives::RneaDerivData,
     /// Joint-space mass matrix, row-major n × n.
     mass: Vec<f64>,
     /// Its Cholesky factor (lower, row-major).
@@ -95,6 +97,7 @@ impl ChainData {
         Self {
             n,
             bodies: vec![Body::zero(); n],
+            deriv: crate::derivatives::RneaDerivData::new(n),
             mass: vec![0.0; n * n],
             chol: vec![0.0; n * n],
             bias: vec![0.0; n],
@@ -176,7 +179,7 @@ pub fn sin_cos(x: f64) -> (f64, f64) {
 /// `Ṡ q̇ = V_i × (S q̇)` plus `S q̈` when `qdd_i` is given; the root accelerates at `a0`) and the
 /// net force `I a + V ×* I V`.
 #[inline]
-fn body_newton_euler(
+pub(crate) fn body_newton_euler(
     m: f64,
     parent: Option<&Body>,
     a0: &V3,

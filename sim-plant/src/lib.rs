@@ -26,6 +26,7 @@ pub mod any;
 pub mod arm2d;
 pub mod box2d;
 pub mod chain;
+pub mod derivatives;
 pub mod error;
 pub mod integrator;
 pub mod jaco2;
