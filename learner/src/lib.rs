@@ -3,6 +3,7 @@
 //! Everything here is a library function on plain data; the binary (`learner`) and the process
 //! links are thin shells around it.
 
+pub mod baseline;
 pub mod cli;
 pub mod client;
 pub mod config;

@@ -378,6 +378,68 @@ impl ChainModel {
         Ok(())
     }
 
+    /// Body twists `V_i = V_parent + S_i q̇_i` after forward kinematics, into the bodies.
+    fn velocities_after_fk(&self, data: &mut ChainData, qd: &[f64]) {
+        for (i, (j, &qdi)) in self.joints.iter().zip(qd).enumerate() {
+            let (head, tail) = data.bodies.split_at_mut(i);
+            let b = &mut tail[0];
+            let (vw, vv) = match j.parent.and_then(|p| head.get(p)) {
+                Some(p) => (p.vel_w, p.vel_v),
+                None => (V3::zeros(), V3::zeros()),
+            };
+            b.vel_w = vw + b.s_w * qdi;
+            b.vel_v = vv + b.s_v * qdi;
+        }
+    }
+
+    /// `∂v_p/∂q` (3 × n, row-major) of the world velocity `v_p = J_p(q) q̇` of the point at world
+    /// position `p` fixed to body `body`, after forward kinematics (the Jacobian `∂v_p/∂q̇` is
+    /// [`Self::point_jacobian`]'s linear rows). Turning joint `k` moves the body with the twist
+    /// `S_k`: `∂V/∂q_k = S_k × (V − V_λ(k))` for the body's twist `V`, `∂p/∂q_k = s_w,k × p + s_v,k`,
+    /// and `v_p = v_O + ω × p`.
+    ///
+    /// # Real-time
+    /// Does not allocate, block, or panic.
+    pub fn point_velocity_derivative(
+        &self,
+        data: &mut ChainData,
+        body: Option<usize>,
+        p: &V3,
+        qd: &[f64],
+        out: &mut [f64],
+    ) -> Result<(), SimError> {
+        let n = self.nq();
+        check_vec("qd", qd, n)?;
+        check_len("velocity derivative", out, 3 * n)?;
+        self.check_data(data)?;
+        out.fill(0.0);
+        self.velocities_after_fk(data, qd);
+        let Some(bi) = body else { return Ok(()) };
+        let Some(tip) = data.bodies.get(bi) else {
+            return Ok(());
+        };
+        let (ww, wv) = (tip.vel_w, tip.vel_v);
+        let mut k = Some(bi);
+        while let Some(kk) = k {
+            let parent = self.joints[kk].parent;
+            let (lw, lv) = match parent.and_then(|p| data.bodies.get(p)) {
+                Some(pb) => (pb.vel_w, pb.vel_v),
+                None => (V3::zeros(), V3::zeros()),
+            };
+            let bk = &data.bodies[kk];
+            let (rw, rv) = (ww - lw, wv - lv);
+            let dw = bk.s_w.cross(&rw);
+            let dv = bk.s_w.cross(&rv) + bk.s_v.cross(&rw);
+            let dp = bk.s_w.cross(p) + bk.s_v;
+            let d = dv + dw.cross(p) + ww.cross(&dp);
+            for r in 0..3 {
+                out[r * n + kk] = d[r];
+            }
+            k = parent;
+        }
+        Ok(())
+    }
+
     /// Recursive Newton–Euler inverse dynamics after forward kinematics:
     /// `tau = M(q) q̈ + C(q, q̇) q̇ + g(q)` (rigid bodies only: no friction, no armature);
     /// `qdd = None` means zero accelerations (the bias torques).
@@ -620,17 +682,9 @@ impl ChainModel {
         self.forward_kinematics(data, q)?;
         let mut kinetic = 0.0;
         let mut potential = 0.0;
-        for (i, (j, &qdi)) in self.joints.iter().zip(qd).enumerate() {
-            let (head, tail) = data.bodies.split_at_mut(i);
-            let b = &mut tail[0];
-            let (vw, vv) = match j.parent.and_then(|p| head.get(p)) {
-                Some(p) => (p.vel_w, p.vel_v),
-                None => (V3::zeros(), V3::zeros()),
-            };
-            let wi = vw + b.s_w * qdi;
-            let vi = vv + b.s_v * qdi;
-            b.vel_w = wi;
-            b.vel_v = vi;
+        self.velocities_after_fk(data, qd);
+        for ((b, j), &qdi) in data.bodies.iter().zip(&self.joints).zip(qd) {
+            let (wi, vi) = (b.vel_w, b.vel_v);
             let m = j.inertial.mass;
             let (l, p) = momentum(m, &b.h, &b.jo, &wi, &vi);
             kinetic += 0.5 * (wi.dot(&l) + vi.dot(&p));

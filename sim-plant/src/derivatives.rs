@@ -754,6 +754,42 @@ mod tests {
     }
 
     #[test]
+    fn point_velocity_derivative_matches_central_differences() {
+        let plant = jaco2(&Jaco2Settings::default()).unwrap();
+        let model = plant.chain();
+        let mut d = model.create_data();
+        let frame = model.end_effector;
+        let body = model.frames[frame].body;
+        let offset = V3::new(0.01, -0.02, 0.05);
+        let vel = |d: &mut ChainData, q: &[f64]| {
+            model.forward_kinematics(d, q).unwrap();
+            let p = model.frame_pose(d, frame).unwrap().transform_point(&offset);
+            let mut jac = [0.0; 36];
+            model.point_jacobian(d, body, &p, &mut jac).unwrap();
+            let v: Vec<f64> = (0..3)
+                .map(|r| (0..6).map(|k| jac[r * 6 + k] * QD[k]).sum())
+                .collect();
+            (p, v)
+        };
+        let (p, _) = vel(&mut d, &Q);
+        let mut out = [0.0; 18];
+        model
+            .point_velocity_derivative(&mut d, body, &p, &QD, &mut out)
+            .unwrap();
+        let h = 1e-6;
+        for k in 0..6 {
+            let (mut qp, mut qm) = (Q, Q);
+            qp[k] += h;
+            qm[k] -= h;
+            let ((_, vp), (_, vm)) = (vel(&mut d, &qp), vel(&mut d, &qm));
+            for r in 0..3 {
+                let fd = (vp[r] - vm[r]) / (2.0 * h);
+                assert_close(&format!("dv[{r}]/dq[{k}]"), out[r * 6 + k], fd, 1e-7);
+            }
+        }
+    }
+
+    #[test]
     fn rnea_derivatives_match_central_differences_on_the_jaco() {
         let plant = jaco2(&Jaco2Settings::default()).unwrap();
         let model = plant.chain();

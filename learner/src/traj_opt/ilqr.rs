@@ -149,6 +149,23 @@ pub trait Cost {
         d.luu.fill(0.0);
         d.lux.fill(0.0);
     }
+    /// The total cost of a whole trajectory (`xs`: T+1 states, `us`: T controls). The default sums
+    /// [`Cost::running`] and [`Cost::terminal`]; costs that evaluate a trajectory at once (time
+    /// ramps, batched kinematics) override it.
+    fn trajectory_cost(&self, xs: &[DVector<f64>], us: &[DVector<f64>]) -> f64 {
+        let t_len = us.len();
+        let running: f64 = (0..t_len).map(|t| self.running(t, &xs[t], &us[t])).sum();
+        running + self.terminal(&xs[t_len])
+    }
+    /// Derivatives along a whole trajectory into `d` (T+1 entries, the last the terminal's). The
+    /// default calls [`Cost::running_diff`] per step and [`Cost::terminal_diff`].
+    fn trajectory_diff(&self, xs: &[DVector<f64>], us: &[DVector<f64>], d: &mut [CostDerivatives]) {
+        let t_len = us.len();
+        for t in 0..t_len {
+            self.running_diff(t, &xs[t], &us[t], &mut d[t]);
+        }
+        self.terminal_diff(&xs[t_len], &mut d[t_len]);
+    }
 }
 
 /// Finite-difference gradient and Hessian of a scalar function of `(x, u)`: second differences
@@ -527,14 +544,11 @@ impl<'a, D: Dynamics, C: Cost> Ilqr<'a, D, C> {
                 u[i] = u[i].clamp(s.lo[i], s.hi[i]);
             }
         }
-        let mut cost = 0.0;
         for t in 0..t_len {
             let (head, tail) = s.xs.split_at_mut(t + 1);
             s.model.calc(&mut s.data, &head[t], &s.us[t], &mut tail[0]);
-            cost += s.cost_model.running(t, &head[t], &s.us[t]);
         }
-        cost += s.cost_model.terminal(&s.xs[t_len]);
-        s.cost = cost;
+        s.cost = s.cost_model.trajectory_cost(&s.xs, &s.us);
         Ok(s)
     }
 
@@ -579,11 +593,9 @@ impl<'a, D: Dynamics, C: Cost> Ilqr<'a, D, C> {
                 &mut self.fx[t],
                 &mut self.fu[t],
             );
-            self.cost_model
-                .running_diff(t, &self.xs[t], &self.us[t], &mut self.cd[t]);
         }
         self.cost_model
-            .terminal_diff(&self.xs[t_len], &mut self.cd[t_len]);
+            .trajectory_diff(&self.xs, &self.us, &mut self.cd);
     }
 
     /// The backward pass at the current μ; `false` if some `Q_uu + μI` was not positive definite.
@@ -681,7 +693,6 @@ impl<'a, D: Dynamics, C: Cost> Ilqr<'a, D, C> {
     fn rollout(&mut self, alpha: f64) -> f64 {
         let t_len = self.horizon();
         let nu = self.nu;
-        let mut cost = 0.0;
         self.new_xs[0].copy_from(&self.xs[0]);
         for t in 0..t_len {
             let u = &mut self.new_us[t];
@@ -695,9 +706,8 @@ impl<'a, D: Dynamics, C: Cost> Ilqr<'a, D, C> {
             }
             let (head, tail) = self.new_xs.split_at_mut(t + 1);
             self.model.calc(&mut self.data, &head[t], u, &mut tail[0]);
-            cost += self.cost_model.running(t, &head[t], u);
         }
-        cost + self.cost_model.terminal(&self.new_xs[t_len])
+        self.cost_model.trajectory_cost(&self.new_xs, &self.new_us)
     }
 
     /// One iteration: derivatives, backward pass (raising μ until it succeeds or passes
@@ -810,7 +820,6 @@ impl<'a, D: Dynamics, C: Cost> Ilqr<'a, D, C> {
     /// Replaces the nominal controls and rolls them out open loop (clamped into the limits).
     pub fn set_controls(&mut self, us: &[DVector<f64>]) -> f64 {
         let t_len = self.horizon();
-        let mut cost = 0.0;
         for t in 0..t_len {
             for i in 0..self.nu {
                 self.us[t][i] = us[t][i].clamp(self.lo[i], self.hi[i]);
@@ -818,11 +827,9 @@ impl<'a, D: Dynamics, C: Cost> Ilqr<'a, D, C> {
             let (head, tail) = self.xs.split_at_mut(t + 1);
             self.model
                 .calc(&mut self.data, &head[t], &self.us[t], &mut tail[0]);
-            cost += self.cost_model.running(t, &head[t], &self.us[t]);
         }
-        cost += self.cost_model.terminal(&self.xs[t_len]);
-        self.cost = cost;
-        cost
+        self.cost = self.cost_model.trajectory_cost(&self.xs, &self.us);
+        self.cost
     }
 
     /// The settings.
@@ -835,14 +842,12 @@ impl<'a, D: Dynamics, C: Cost> Ilqr<'a, D, C> {
     pub fn simulate(&mut self, us: &[DVector<f64>]) -> (Vec<DVector<f64>>, f64) {
         let t_len = us.len();
         let mut xs = vec![self.xs[0].clone(); t_len + 1];
-        let mut cost = 0.0;
         for t in 0..t_len {
             let (head, tail) = xs.split_at_mut(t + 1);
             self.model
                 .calc(&mut self.data, &head[t], &us[t], &mut tail[0]);
-            cost += self.cost_model.running(t, &head[t], &us[t]);
         }
-        cost += self.cost_model.terminal(&xs[t_len]);
+        let cost = self.cost_model.trajectory_cost(&xs, us);
         (xs, cost)
     }
 }

@@ -1,0 +1,815 @@
+//! The known-model baseline: the torque-limited iLQR of the simulator's own model on the run's task
+//! and cost, from a condition's start, gives the optimum the learned controller is measured
+//! against (`known_model_optimal_cost` in `summary.json`).
+//!
+//! # Model
+//! [`PlantDynamics`] is the policy-step map of a sim-plant plant over the controller's state
+//! vector: `x = [q, q̇, ee points, their velocities]` in the task's block order. One policy step of
+//! `dt` holds `u` constant over `dt / h` physics steps of the plant's own integrator (the
+//! simulator's default: RK4 at 1 kHz with its substep rule; the Box2D plants step at their own
+//! 20 Hz), exactly as `sim-plant serve` advances the plant; the next features are functions of the
+//! next `q`, `q̇` (points `p = T_ee(q) o`, velocities `J_p(q) q̇`). For continuous-time chain plants
+//! (the Jaco) `f_x`, `f_u` are analytic: the chain rule through every RK4 stage of the step
+//! ([`sim_plant::derivatives::step_derivatives`]) and through the feature map (`J_p` and
+//! `∂(J_p q̇)/∂q`); the discrete Box2D plants (`arm2d` motor speed, `pointmass` velocity set) use
+//! central finite differences of the same step.
+//!
+//! # Cost
+//! The run's own trajectory cost (T states, T actions, time ramps on the last step) is the
+//! iLQR's over `T − 1` controls with `x_{T−1}` as the terminal state and `u_{T−1} = 0` (the last
+//! action moves no state the cost sees, so 0 is its optimum).
+
+use std::cell::RefCell;
+
+use nalgebra::{DMatrix, DVector, Vector3};
+use sim_plant::any::{AnyData, AnyPlant};
+use sim_plant::chain::ChainData;
+use sim_plant::derivatives::{StepDerivatives, step_derivatives};
+use sim_plant::model::ChainModel;
+use sim_plant::plant::{ActuatorMode, ChainPlant, ChainPlantData, Plant};
+use sim_plant::{IntegratorSettings, Simulator};
+
+use crate::config::{RunConfig, StateBlock};
+use crate::cost::Cost as TrajectoryCostFn;
+use crate::traj_opt::TrajOptError;
+use crate::traj_opt::ilqr::{
+    Cost, CostDerivatives, Dynamics, Ilqr, IlqrSettings, IlqrStatus, finite_difference_dynamics,
+};
+use crate::traj_opt::lg_update::ActionLimits;
+
+/// Why the baseline could not be computed.
+#[derive(Debug, thiserror::Error)]
+pub enum BaselineError {
+    /// The plant could not be built or stepped.
+    #[error("baseline plant {plant}: {message}")]
+    Plant {
+        /// The plant name.
+        plant: String,
+        /// What went wrong.
+        message: String,
+    },
+    /// The task does not fit the model.
+    #[error("baseline task: {0}")]
+    Task(String),
+    /// The trajectory optimiser rejected the problem.
+    #[error("baseline iLQR: {0}")]
+    TrajOpt(#[from] TrajOptError),
+}
+
+/// The policy-step dynamics of a plant over the controller's state vector (see the module doc).
+#[derive(Debug, Clone)]
+pub struct PlantDynamics {
+    sim: Simulator<AnyPlant>,
+    chain: Option<ChainPlant>,
+    steps: usize,
+    n: usize,
+    layout: Vec<(StateBlock, usize)>,
+    points: Vec<[f64; 3]>,
+    dx: usize,
+    q_at: usize,
+    qd_at: usize,
+}
+
+/// Workspace of [`PlantDynamics`].
+#[derive(Debug, Clone)]
+pub struct PlantDynamicsData {
+    sim: Simulator<AnyPlant>,
+    kin: AnyData,
+    chain: Option<(ChainPlantData, StepDerivatives)>,
+    a: Vec<f64>,
+    b: Vec<f64>,
+    u: Vec<f64>,
+    fx: Vec<f64>,
+    fu: Vec<f64>,
+    g: Vec<f64>,
+    jac: Vec<f64>,
+    dv: Vec<f64>,
+}
+
+impl PlantDynamics {
+    /// The map of `dt` seconds of `plant` under `settings` (continuous plants) over the state
+    /// blocks `layout` (which must hold the joint positions and velocities); `ee_points` are the
+    /// points in the end-effector frame (none: its origin).
+    pub fn new(
+        plant: AnyPlant,
+        settings: IntegratorSettings,
+        dt: f64,
+        layout: &[StateBlock],
+        ee_points: &[[f64; 3]],
+    ) -> Result<Self, BaselineError> {
+        let name = plant.name().to_string();
+        let plant_err = |e: sim_plant::SimError| BaselineError::Plant {
+            plant: name.clone(),
+            message: e.to_string(),
+        };
+        let chain = match &plant {
+            AnyPlant::Chain(c) if plant.discrete_period().is_none() => Some(c.clone()),
+            _ => None,
+        };
+        let n = plant.nq();
+        let sim = Simulator::new(plant, settings).map_err(plant_err)?;
+        let steps = sim.steps_in(dt).map_err(plant_err)?;
+        let points = if ee_points.is_empty() {
+            vec![[0.0; 3]]
+        } else {
+            ee_points.to_vec()
+        };
+        let mut at = 0;
+        let mut blocks = Vec::new();
+        for b in layout {
+            blocks.push((*b, at));
+            at += match b {
+                StateBlock::JointPositions | StateBlock::JointVelocities => n,
+                StateBlock::EePoints | StateBlock::EePointVelocities => 3 * points.len(),
+            };
+        }
+        let find = |want: StateBlock| {
+            blocks
+                .iter()
+                .find(|(b, _)| *b == want)
+                .map(|(_, s)| *s)
+                .ok_or_else(|| {
+                    BaselineError::Task(format!(
+                        "the state needs {want:?} for the known-model dynamics"
+                    ))
+                })
+        };
+        let (q_at, qd_at) = (
+            find(StateBlock::JointPositions)?,
+            find(StateBlock::JointVelocities)?,
+        );
+        Ok(Self {
+            sim,
+            chain,
+            steps,
+            n,
+            layout: blocks,
+            points,
+            dx: at,
+            q_at,
+            qd_at,
+        })
+    }
+
+    /// Physics steps per policy step.
+    pub fn steps_per_policy_step(&self) -> usize {
+        self.steps
+    }
+
+    /// Whether `f_x`, `f_u` are analytic (continuous-time chain plants).
+    pub fn analytic(&self) -> bool {
+        self.chain.is_some()
+    }
+
+    /// The state vector of joint positions `q` and velocities `qd` (features from kinematics).
+    pub fn state_of(&self, data: &mut PlantDynamicsData, q: &[f64], qd: &[f64]) -> DVector<f64> {
+        let mut s = vec![0.0; 2 * self.n];
+        s[..self.n].copy_from_slice(q);
+        s[self.n..].copy_from_slice(qd);
+        let mut x = DVector::zeros(self.dx);
+        self.features(data, &s, &mut x);
+        x
+    }
+
+    /// The controller's state vector of the plant state `s = [q; q̇]` into `x`.
+    fn features(&self, data: &mut PlantDynamicsData, s: &[f64], x: &mut DVector<f64>) {
+        let n = self.n;
+        let (q, qd) = s.split_at(n);
+        let plant = self.sim.plant();
+        let model = plant.chain();
+        let cd = plant.chain_data(&mut data.kin);
+        let have_ee = self
+            .layout
+            .iter()
+            .any(|(b, _)| matches!(b, StateBlock::EePoints | StateBlock::EePointVelocities));
+        let pose = if have_ee && model.forward_kinematics(cd, q).is_ok() {
+            model.frame_pose(cd, model.end_effector).ok()
+        } else {
+            None
+        };
+        let body = model.frames.get(model.end_effector).and_then(|f| f.body);
+        for &(block, at) in &self.layout {
+            match block {
+                StateBlock::JointPositions => x.rows_mut(at, n).copy_from_slice(q),
+                StateBlock::JointVelocities => x.rows_mut(at, n).copy_from_slice(qd),
+                StateBlock::EePoints | StateBlock::EePointVelocities => {
+                    for (k, o) in self.points.iter().enumerate() {
+                        let Some(pose) = pose else {
+                            x.rows_mut(at + 3 * k, 3).fill(f64::NAN);
+                            continue;
+                        };
+                        let p = pose.transform_point(&nalgebra::Vector3::from(*o));
+                        let v = if block == StateBlock::EePoints {
+                            p
+                        } else if model.point_jacobian(cd, body, &p, &mut data.jac).is_ok() {
+                            nalgebra::Vector3::from_fn(|r, _| {
+                                (0..n).map(|c| data.jac[r * n + c] * qd[c]).sum()
+                            })
+                        } else {
+                            nalgebra::Vector3::repeat(f64::NAN)
+                        };
+                        x.rows_mut(at + 3 * k, 3).copy_from(&v);
+                    }
+                }
+            }
+        }
+    }
+
+    /// `[q; q̇]` from the state vector into `data.a`.
+    fn plant_state(&self, data: &mut PlantDynamicsData, x: &DVector<f64>) {
+        let n = self.n;
+        data.a[..n].copy_from_slice(&x.as_slice()[self.q_at..self.q_at + n]);
+        data.a[n..].copy_from_slice(&x.as_slice()[self.qd_at..self.qd_at + n]);
+    }
+
+    /// Rows of `∂x/∂[q; q̇]` of the feature map at the plant state `data.b`, into `data.g`
+    /// (dX × 2n, row-major).
+    fn feature_jacobian(&self, data: &mut PlantDynamicsData) -> bool {
+        let n = self.n;
+        let n2 = 2 * n;
+        data.g.fill(0.0);
+        let plant = self.sim.plant();
+        let model = plant.chain();
+        let cd = plant.chain_data(&mut data.kin);
+        let (q, qd) = data.b.split_at(n);
+        if model.forward_kinematics(cd, q).is_err() {
+            return false;
+        }
+        let body = model.frames.get(model.end_effector).and_then(|f| f.body);
+        let Ok(pose) = model.frame_pose(cd, model.end_effector) else {
+            return false;
+        };
+        for &(block, at) in &self.layout {
+            match block {
+                StateBlock::JointPositions => {
+                    for i in 0..n {
+                        data.g[(at + i) * n2 + i] = 1.0;
+                    }
+                }
+                StateBlock::JointVelocities => {
+                    for i in 0..n {
+                        data.g[(at + i) * n2 + n + i] = 1.0;
+                    }
+                }
+                StateBlock::EePoints | StateBlock::EePointVelocities => {
+                    for (k, o) in self.points.iter().enumerate() {
+                        let p = pose.transform_point(&nalgebra::Vector3::from(*o));
+                        if model.point_jacobian(cd, body, &p, &mut data.jac).is_err() {
+                            return false;
+                        }
+                        let vel = block == StateBlock::EePointVelocities;
+                        if vel
+                            && model
+                                .point_velocity_derivative(cd, body, &p, qd, &mut data.dv)
+                                .is_err()
+                        {
+                            return false;
+                        }
+                        for r in 0..3 {
+                            let row = (at + 3 * k + r) * n2;
+                            for c in 0..n {
+                                let j = data.jac[r * n + c];
+                                if vel {
+                                    data.g[row + c] = data.dv[r * n + c];
+                                    data.g[row + n + c] = j;
+                                } else {
+                                    data.g[row + c] = j;
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        true
+    }
+}
+
+impl Dynamics for PlantDynamics {
+    type Data = PlantDynamicsData;
+
+    fn nx(&self) -> usize {
+        self.dx
+    }
+
+    fn nu(&self) -> usize {
+        self.n
+    }
+
+    fn create_data(&self) -> PlantDynamicsData {
+        let n = self.n;
+        let plant = self.sim.plant();
+        PlantDynamicsData {
+            sim: self.sim.clone(),
+            kin: plant.create_data(),
+            chain: self
+                .chain
+                .as_ref()
+                .map(|c| (c.create_data(), StepDerivatives::new(n))),
+            a: vec![0.0; 2 * n],
+            b: vec![0.0; 2 * n],
+            u: vec![0.0; n],
+            fx: vec![0.0; 4 * n * n],
+            fu: vec![0.0; 2 * n * n],
+            g: vec![0.0; self.dx * 2 * n],
+            jac: vec![0.0; 6 * n],
+            dv: vec![0.0; 3 * n],
+        }
+    }
+
+    fn calc(
+        &self,
+        data: &mut PlantDynamicsData,
+        x: &DVector<f64>,
+        u: &DVector<f64>,
+        x_next: &mut DVector<f64>,
+    ) {
+        self.plant_state(data, x);
+        data.u.copy_from_slice(u.as_slice());
+        for _ in 0..self.steps {
+            if data.sim.step_from(&data.a, &data.u, &mut data.b).is_err() {
+                x_next.fill(f64::NAN);
+                return;
+            }
+            std::mem::swap(&mut data.a, &mut data.b);
+        }
+        let s = std::mem::take(&mut data.a);
+        self.features(data, &s, x_next);
+        data.a = s;
+    }
+
+    fn calc_diff(
+        &self,
+        data: &mut PlantDynamicsData,
+        x: &DVector<f64>,
+        u: &DVector<f64>,
+        fx: &mut DMatrix<f64>,
+        fu: &mut DMatrix<f64>,
+    ) {
+        let Some(chain) = &self.chain else {
+            finite_difference_dynamics(self, data, x, u, fx, fu);
+            return;
+        };
+        let n = self.n;
+        let n2 = 2 * n;
+        self.plant_state(data, x);
+        data.u.copy_from_slice(u.as_slice());
+        let ok = match &mut data.chain {
+            Some((cd, ws)) => step_derivatives(
+                chain,
+                cd,
+                ws,
+                data.sim.settings(),
+                self.steps,
+                &data.a,
+                &data.u,
+                &mut data.b,
+                &mut data.fx,
+                &mut data.fu,
+            )
+            .is_ok(),
+            None => false,
+        };
+        if !ok || !self.feature_jacobian(data) {
+            fx.fill(f64::NAN);
+            fu.fill(f64::NAN);
+            return;
+        }
+        // fx = G · ∂s'/∂s · P (P picks q, q̇ out of x), fu = G · ∂s'/∂u.
+        fx.fill(0.0);
+        for r in 0..self.dx {
+            let grow = &data.g[r * n2..(r + 1) * n2];
+            for c in 0..n2 {
+                let col = if c < n {
+                    self.q_at + c
+                } else {
+                    self.qd_at + c - n
+                };
+                let v: f64 = (0..n2).map(|m| grow[m] * data.fx[m * n2 + c]).sum();
+                fx[(r, col)] = v;
+            }
+            for c in 0..n {
+                fu[(r, c)] = (0..n2).map(|m| grow[m] * data.fu[m * n + c]).sum();
+            }
+        }
+    }
+}
+
+/// The run's trajectory cost as the iLQR's: T − 1 controls, `x_{T−1}` terminal with `u_{T−1} = 0`.
+pub struct TrajectoryCost<'a> {
+    cost: &'a dyn TrajectoryCostFn,
+    horizon: usize,
+    nu: usize,
+}
+
+impl<'a> TrajectoryCost<'a> {
+    /// Wraps a cost over `horizon` states and actions of `nu` entries.
+    pub fn new(cost: &'a dyn TrajectoryCostFn, horizon: usize, nu: usize) -> Self {
+        Self { cost, horizon, nu }
+    }
+
+    fn with_last_action(&self, us: &[DVector<f64>]) -> Vec<DVector<f64>> {
+        let mut v = us.to_vec();
+        v.push(DVector::zeros(self.nu));
+        v
+    }
+}
+
+impl Cost for TrajectoryCost<'_> {
+    fn running(&self, t: usize, x: &DVector<f64>, u: &DVector<f64>) -> f64 {
+        // Each step's term depends only on its own (x_t, u_t) and ramp weight.
+        let c = self.cost.eval(
+            &vec![x.clone(); self.horizon],
+            &vec![u.clone(); self.horizon],
+        );
+        c.l.get(t).copied().unwrap_or(f64::NAN)
+    }
+    fn terminal(&self, x: &DVector<f64>) -> f64 {
+        let c = self.cost.eval(
+            &vec![x.clone(); self.horizon],
+            &vec![DVector::zeros(self.nu); self.horizon],
+        );
+        c.l.last().copied().unwrap_or(f64::NAN)
+    }
+    fn trajectory_cost(&self, xs: &[DVector<f64>], us: &[DVector<f64>]) -> f64 {
+        self.cost.eval(xs, &self.with_last_action(us)).total()
+    }
+    fn trajectory_diff(&self, xs: &[DVector<f64>], us: &[DVector<f64>], d: &mut [CostDerivatives]) {
+        let c = self.cost.eval(xs, &self.with_last_action(us));
+        let last = xs.len() - 1;
+        for (t, dt) in d.iter_mut().enumerate().take(xs.len()) {
+            dt.l = c.l[t];
+            dt.lx.copy_from(&c.lx[t]);
+            dt.lxx.copy_from(&c.lxx[t]);
+            if t < last {
+                dt.lu.copy_from(&c.lu[t]);
+                dt.luu.copy_from(&c.luu[t]);
+                dt.lux.copy_from(&c.lux[t]);
+            } else {
+                dt.lu.fill(0.0);
+                dt.luu.fill(0.0);
+                dt.lux.fill(0.0);
+            }
+        }
+    }
+}
+
+/// The baseline of one condition.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Baseline {
+    /// The optimal noise-free cost (the run's cost of the iLQR trajectory).
+    pub cost: f64,
+    /// How the iLQR ended.
+    pub status: IlqrStatus,
+    /// iLQR iterations.
+    pub iterations: usize,
+    /// Whether the derivatives were analytic.
+    pub analytic: bool,
+    /// The optimal controls `u_0 … u_{T−2}` (`u_{T−1} = 0`).
+    pub controls: Vec<DVector<f64>>,
+}
+
+/// The actuator mode the baseline assumes for a plant name when none is given: the modes
+/// `learner demo` runs the plants in (`jaco2`: the real arm's gravity-compensated torque mode;
+/// `arm2d`: motor speed; `pointmass`: velocity set; URDF chains: torque).
+pub fn default_mode(plant: &str) -> Option<ActuatorMode> {
+    match plant {
+        "jaco2" | "jaco2_7dof" => Some(ActuatorMode::GravityCompensatedTorque),
+        _ => None,
+    }
+}
+
+/// The known-model optimum of condition `condition` of `cfg` under `cost` (the run's cost of that
+/// condition): builds the plant (`mode`, else [`default_mode`]) with the simulator's default
+/// integrator, the [`PlantDynamics`] over the task's state layout at the task's `dt`, and runs the
+/// torque-limited iLQR (box-DDP, limits = the task's `action_limits`) from the condition's start
+/// (`reset_q`, at rest) with zero initial controls.
+pub fn known_model_optimum(
+    cfg: &RunConfig,
+    condition: usize,
+    cost: &dyn TrajectoryCostFn,
+    mode: Option<ActuatorMode>,
+) -> Result<Baseline, BaselineError> {
+    let task = &cfg.task;
+    let cond = cfg
+        .conditions
+        .get(condition)
+        .ok_or_else(|| BaselineError::Task(format!("no condition {condition}")))?;
+    if task.horizon < 2 {
+        return Err(BaselineError::Task(format!(
+            "horizon {} (the baseline needs at least 2 steps)",
+            task.horizon
+        )));
+    }
+    let plant = AnyPlant::from_name(&task.plant, mode.or_else(|| default_mode(&task.plant)))
+        .map_err(|e| BaselineError::Plant {
+            plant: task.plant.clone(),
+            message: e.to_string(),
+        })?;
+    let dynamics = PlantDynamics::new(
+        plant,
+        IntegratorSettings::default(),
+        task.dt,
+        &task.state,
+        &task.ee_points,
+    )?;
+    let n = dynamics.nu();
+    if cond.reset_q.len() != n || n != task.joints {
+        return Err(BaselineError::Task(format!(
+            "condition {condition}: reset_q has {} entries, the plant {} joints, the task {}",
+            cond.reset_q.len(),
+            n,
+            task.joints
+        )));
+    }
+    if dynamics.nx() != task.dx() {
+        return Err(BaselineError::Task(format!(
+            "the state layout gives dX = {}, the task {}",
+            dynamics.nx(),
+            task.dx()
+        )));
+    }
+    let mut data = dynamics.create_data();
+    let x0 = dynamics.state_of(&mut data, &cond.reset_q, &vec![0.0; n]);
+    let mut settings = IlqrSettings::builder().max_iterations(300).build();
+    if let Some(l) = &task.action_limits {
+        settings.action_limits = Some(ActionLimits::symmetric(&DVector::from_column_slice(l)));
+    }
+    let traj_cost = TrajectoryCost::new(cost, task.horizon, n);
+    let us = vec![DVector::zeros(n); task.horizon - 1];
+    let mut ilqr = Ilqr::new(&dynamics, &traj_cost, &x0, us, settings)?;
+    let report = ilqr.solve();
+    Ok(Baseline {
+        cost: report.cost,
+        status: report.status,
+        iterations: report.iterations,
+        analytic: dynamics.analytic(),
+        controls: ilqr.us.clone(),
+    })
+}
+
+/// `known_model_optimal_cost` of a run: the mean over the conditions of [`known_model_optimum`]
+/// with each condition's cost; `None` (with a message on stderr) when a condition fails.
+pub fn summary_optimal_cost(cfg: &RunConfig, costs: &[Box<dyn TrajectoryCostFn>]) -> Option<f64> {
+    let mut sum = 0.0;
+    for (c, cost) in costs.iter().enumerate() {
+        match known_model_optimum(cfg, c, cost.as_ref(), None) {
+            Ok(b) if b.cost.is_finite() => sum += b.cost,
+            Ok(b) => {
+                eprintln!(
+                    "learner: known-model baseline, condition {c}: {:?}",
+                    b.status
+                );
+                return None;
+            }
+            Err(e) => {
+                eprintln!("learner: known-model baseline, condition {c}: {e}");
+                return None;
+            }
+        }
+    }
+    (!costs.is_empty()).then(|| sum / costs.len() as f64)
+}
+
+/// A reach of a chain's end effector for the iLQR benchmark and tests: running cost
+/// `½ w_u |u|² + ½ w_v |q̇|² + ½ w_p |p(q) − p*|²`, terminal `½ w_T |p(q) − p*|² + ½ w_v |q̇|²`
+/// over `x = [q; q̇]`, with the Gauss–Newton Hessian of the position term.
+pub struct ReachCost {
+    model: ChainModel,
+    data: RefCell<ChainData>,
+    jac: RefCell<Vec<f64>>,
+    target: Vector3<f64>,
+    /// Action weight.
+    pub w_u: f64,
+    /// Joint-velocity weight.
+    pub w_v: f64,
+    /// Running end-effector weight.
+    pub w_p: f64,
+    /// Terminal end-effector weight.
+    pub w_terminal: f64,
+}
+
+impl ReachCost {
+    /// A reach of `model`'s end-effector frame origin to `target` \[m\].
+    pub fn new(
+        model: &ChainModel,
+        target: [f64; 3],
+        w_u: f64,
+        w_v: f64,
+        w_p: f64,
+        w_terminal: f64,
+    ) -> Self {
+        let n = model.nq();
+        Self {
+            data: RefCell::new(model.create_data()),
+            jac: RefCell::new(vec![0.0; 6 * n]),
+            model: model.clone(),
+            target: Vector3::from(target),
+            w_u,
+            w_v,
+            w_p,
+            w_terminal,
+        }
+    }
+
+    /// End-effector position error `p(q) − p*` at `q`, and (with `jac`) the position Jacobian
+    /// rows into `self.jac`.
+    pub fn error(&self, q: &[f64], with_jacobian: bool) -> Vector3<f64> {
+        let mut d = self.data.borrow_mut();
+        let frame = self.model.end_effector;
+        if self.model.forward_kinematics(&mut d, q).is_err() {
+            return Vector3::repeat(f64::NAN);
+        }
+        let Ok(pose) = self.model.frame_pose(&d, frame) else {
+            return Vector3::repeat(f64::NAN);
+        };
+        if with_jacobian {
+            let mut j = self.jac.borrow_mut();
+            if self.model.frame_jacobian(&d, frame, &mut j).is_err() {
+                j.fill(f64::NAN);
+            }
+        }
+        pose.translation - self.target
+    }
+
+    fn split<'x>(&self, x: &'x DVector<f64>) -> (&'x [f64], &'x [f64]) {
+        x.as_slice().split_at(self.model.nq())
+    }
+
+    fn position_terms(&self, w: f64, q: &[f64], d: &mut CostDerivatives) -> f64 {
+        let n = self.model.nq();
+        let e = self.error(q, true);
+        let j = self.jac.borrow();
+        for a in 0..n {
+            d.lx[a] += w * (0..3).map(|r| j[r * n + a] * e[r]).sum::<f64>();
+            for b in 0..n {
+                d.lxx[(a, b)] += w * (0..3).map(|r| j[r * n + a] * j[r * n + b]).sum::<f64>();
+            }
+        }
+        0.5 * w * e.norm_squared()
+    }
+
+    fn velocity_terms(&self, qd: &[f64], d: &mut CostDerivatives) -> f64 {
+        let n = self.model.nq();
+        for (i, v) in qd.iter().enumerate() {
+            d.lx[n + i] += self.w_v * v;
+            d.lxx[(n + i, n + i)] += self.w_v;
+        }
+        0.5 * self.w_v * qd.iter().map(|v| v * v).sum::<f64>()
+    }
+}
+
+impl Cost for ReachCost {
+    fn running(&self, _t: usize, x: &DVector<f64>, u: &DVector<f64>) -> f64 {
+        let (q, qd) = self.split(x);
+        0.5 * self.w_u * u.norm_squared()
+            + 0.5 * self.w_v * qd.iter().map(|v| v * v).sum::<f64>()
+            + 0.5 * self.w_p * self.error(q, false).norm_squared()
+    }
+    fn terminal(&self, x: &DVector<f64>) -> f64 {
+        let (q, qd) = self.split(x);
+        0.5 * self.w_v * qd.iter().map(|v| v * v).sum::<f64>()
+            + 0.5 * self.w_terminal * self.error(q, false).norm_squared()
+    }
+    fn running_diff(&self, _t: usize, x: &DVector<f64>, u: &DVector<f64>, d: &mut CostDerivatives) {
+        let (q, qd) = self.split(x);
+        d.lx.fill(0.0);
+        d.lxx.fill(0.0);
+        d.lux.fill(0.0);
+        d.lu.copy_from(&(u * self.w_u));
+        d.luu.fill_with_identity();
+        d.luu *= self.w_u;
+        d.l = 0.5 * self.w_u * u.norm_squared()
+            + self.velocity_terms(qd, d)
+            + self.position_terms(self.w_p, q, d);
+    }
+    fn terminal_diff(&self, x: &DVector<f64>, d: &mut CostDerivatives) {
+        let (q, qd) = self.split(x);
+        d.lx.fill(0.0);
+        d.lxx.fill(0.0);
+        d.lu.fill(0.0);
+        d.luu.fill(0.0);
+        d.lux.fill(0.0);
+        d.l = self.velocity_terms(qd, d) + self.position_terms(self.w_terminal, q, d);
+    }
+}
+
+/// The Jaco 2 reach of the iLQR benchmark and tests: the j2n6s300 in its gravity-compensated
+/// torque mode, `x = [q; q̇]`, one semi-implicit Euler step of `dt` per control (the discrete model
+/// DDP libraries use), from the SRDF home pose at rest to a point 18 cm away (10 cm towards the base
+/// axis, 15 cm down, as `config/learn_jaco2.toml`); the torque limits are the model's effort limits.
+pub fn jaco_reach_problem(
+    dt: f64,
+) -> Result<(PlantDynamics, ReachCost, DVector<f64>, ActionLimits), BaselineError> {
+    let plant = sim_plant::jaco2(&sim_plant::Jaco2Settings {
+        mode: ActuatorMode::GravityCompensatedTorque,
+        ..sim_plant::Jaco2Settings::default()
+    })
+    .map_err(|e| BaselineError::Plant {
+        plant: "jaco2".into(),
+        message: e.to_string(),
+    })?;
+    let limits = DVector::from_vec(plant.limits().effort.clone());
+    let cost = ReachCost::new(
+        plant.chain(),
+        [0.1127, -0.2566, 0.3570],
+        1e-3,
+        1e-2,
+        1.0,
+        1e3,
+    );
+    let dynamics = PlantDynamics::new(
+        AnyPlant::Chain(plant),
+        IntegratorSettings {
+            method: sim_plant::Method::SemiImplicitEuler,
+            physics_dt: dt,
+            ..IntegratorSettings::default()
+        },
+        dt,
+        &[StateBlock::JointPositions, StateBlock::JointVelocities],
+        &[],
+    )?;
+    let home = [4.8046852, 2.92482, 1.002, 4.2031852, 1.4458, 1.3233];
+    let mut x0 = DVector::zeros(12);
+    x0.rows_mut(0, 6).copy_from_slice(&home);
+    Ok((dynamics, cost, x0, ActionLimits::symmetric(&limits)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn jaco_reach_converges_inside_the_torque_limits() {
+        let (dynamics, cost, x0, limits) = jaco_reach_problem(0.01).unwrap();
+        assert!(dynamics.analytic());
+        let settings = IlqrSettings::builder()
+            .max_iterations(200)
+            .action_limits(limits.clone())
+            .build();
+        let us = vec![DVector::zeros(6); 100];
+        let mut ilqr = Ilqr::new(&dynamics, &cost, &x0, us, settings).unwrap();
+        let start = ilqr.cost();
+        let report = ilqr.solve();
+        assert_eq!(report.status, IlqrStatus::Converged, "{report:?}");
+        assert!(report.cost < 0.05 * start, "{report:?} from {start}");
+        let last = ilqr.xs.last().unwrap();
+        let dist = cost.error(&last.as_slice()[..6], false).norm();
+        assert!(dist < 0.01, "final distance {dist} m");
+        for (t, u) in ilqr.us.iter().enumerate() {
+            for i in 0..6 {
+                assert!(
+                    u[i] >= limits.lo[i] && u[i] <= limits.hi[i],
+                    "u[{t}][{i}] = {} outside ±{}",
+                    u[i],
+                    limits.hi[i]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn analytic_feature_map_derivatives_match_finite_differences() {
+        // The Jaco over the learner's 18-entry state (q, q̇, tool point, its velocity), two RK4
+        // physics steps of 1 ms per policy step.
+        let plant = AnyPlant::from_name("jaco2", default_mode("jaco2")).unwrap();
+        let layout = [
+            StateBlock::JointPositions,
+            StateBlock::JointVelocities,
+            StateBlock::EePoints,
+            StateBlock::EePointVelocities,
+        ];
+        let dynamics = PlantDynamics::new(
+            plant,
+            IntegratorSettings::default(),
+            0.002,
+            &layout,
+            &[[0.0, 0.01, 0.02]],
+        )
+        .unwrap();
+        assert_eq!((dynamics.nx(), dynamics.steps_per_policy_step()), (18, 2));
+        let mut d = dynamics.create_data();
+        let x = dynamics.state_of(
+            &mut d,
+            &[4.8046852, 2.92482, 1.002, 4.2031852, 1.4458, 1.3233],
+            &[0.3, -0.2, 0.4, 0.5, -0.6, 0.7],
+        );
+        let u = DVector::from_vec(vec![0.5, -2.0, 1.0, 0.3, 0.2, -0.1]);
+        let (mut fx, mut fu) = (DMatrix::zeros(18, 18), DMatrix::zeros(18, 6));
+        dynamics.calc_diff(&mut d, &x, &u, &mut fx, &mut fu);
+        let (mut fx_fd, mut fu_fd) = (DMatrix::zeros(18, 18), DMatrix::zeros(18, 6));
+        finite_difference_dynamics(&dynamics, &mut d, &x, &u, &mut fx_fd, &mut fu_fd);
+        for (a, b, what) in [(&fx, &fx_fd, "fx"), (&fu, &fu_fd, "fu")] {
+            for r in 0..a.nrows() {
+                for c in 0..a.ncols() {
+                    assert!(
+                        (a[(r, c)] - b[(r, c)]).abs() < 1e-6 * (1.0 + b[(r, c)].abs()),
+                        "{what}[{r},{c}]: analytic {} vs finite difference {}",
+                        a[(r, c)],
+                        b[(r, c)]
+                    );
+                }
+            }
+        }
+    }
+}
