@@ -370,6 +370,18 @@ impl Dynamics for PlantDynamics {
             .is_ok(),
             None => false,
         };
+        if ok && self.layout.len() == 2 && self.dx == n2 && self.q_at == 0 && self.qd_at == n {
+            // x = [q; q̇]: the step's own Jacobians.
+            // Row-major into column-major.
+            fx.as_mut_slice().copy_from_slice(&data.fx);
+            fx.transpose_mut();
+            for r in 0..n2 {
+                for c in 0..n {
+                    fu[(r, c)] = data.fu[r * n + c];
+                }
+            }
+            return;
+        }
         if !ok || !self.feature_jacobian(data) {
             fx.fill(f64::NAN);
             fu.fill(f64::NAN);

@@ -150,14 +150,17 @@ impl ChainModel {
         check_len("tau", tau, n)?;
         check_len("dtau_dq", dtau_dq, n * n)?;
         check_len("dtau_dqd", dtau_dqd, n * n)?;
-        self.rnea_derivatives_checked(data, q, qd, qdd, tau, dtau_dq, dtau_dqd);
+        self.rnea_derivatives_checked(data, true, q, qd, qdd, tau, dtau_dq, dtau_dqd);
         Ok(())
     }
 
+    /// [`Self::rnea_derivatives`] once the arguments are validated; `fk: false` reuses the
+    /// kinematics already in `data` (the caller evaluated this `q` last).
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn rnea_derivatives_checked(
         &self,
         data: &mut ChainData,
+        fk: bool,
         q: &[f64],
         qd: &[f64],
         qdd: &[f64],
@@ -166,8 +169,12 @@ impl ChainModel {
         dtau_dqd: &mut [f64],
     ) {
         let n = self.nq();
-        self.fk_checked(data, q);
+        if fk {
+            self.fk_checked(data, q);
+        }
         let a0 = -self.gravity;
+        // At rest every B vanishes (it is linear in the body twists): the gravity derivative.
+        let moving = qd.iter().any(|v| *v != 0.0);
         let d = &mut data.deriv;
         for (i, ((j, &qdi), &qddi)) in self.joints.iter().zip(qd).zip(qdd).enumerate() {
             let (head, tail) = data.bodies.split_at_mut(i);
@@ -177,7 +184,11 @@ impl ChainModel {
             let m = j.inertial.mass;
             let hx = b.h.cross_matrix();
             let inertia = blocks(&b.jo, &hx, &(-hx), &(M3::identity() * m));
-            d.bc[i] = b_matrix(&inertia, &six(&b.vel_w, &b.vel_v));
+            d.bc[i] = if moving {
+                b_matrix(&inertia, &six(&b.vel_w, &b.vel_v))
+            } else {
+                M6::zeros()
+            };
             d.ic[i] = inertia;
             d.s[i] = six(&b.s_w, &b.s_v);
         }
@@ -400,6 +411,7 @@ impl ChainPlant {
         if gc {
             model.rnea_derivatives_checked(
                 &mut data.chain,
+                true,
                 q,
                 &out.zeros,
                 &out.zeros,
@@ -433,9 +445,10 @@ impl ChainPlant {
             settings.armature,
             &mut out.qdd,
         )?;
-        // The mass matrix of this evaluation (armature included) is in data.chain.
+        // The mass matrix (armature included) and the kinematics of this q are in data.chain.
         model.rnea_derivatives_checked(
             &mut data.chain,
+            false,
             q,
             qd,
             &out.qdd,

@@ -16,11 +16,9 @@
 use nalgebra::{DMatrix, DVector};
 
 use super::box_qp::{BoxQpSettings, BoxQpWorkspace};
+use super::kernels::gemm_acc;
 use super::lg_update::ActionLimits;
-use super::linalg::{
-    cholesky_in_place, cholesky_solve_columns, cholesky_solve_slice, cholesky_solve_vector,
-    symmetrize,
-};
+use super::linalg::{cholesky_in_place, cholesky_solve_columns, cholesky_solve_vector, symmetrize};
 use super::{TrajOptError, check_vec};
 
 /// Discrete-time dynamics `x' = f(x, u)` with derivatives.
@@ -458,8 +456,12 @@ pub struct Ilqr<'a, D: Dynamics, C: Cost> {
     lo: DVector<f64>,
     hi: DVector<f64>,
     box_ws: BoxQpWorkspace,
-    kt_quu: DMatrix<f64>,
-    col: Vec<f64>,
+    fxt: DMatrix<f64>,
+    fut: DMatrix<f64>,
+    kt: DMatrix<f64>,
+    quxt: DMatrix<f64>,
+    w: DMatrix<f64>,
+    rows: Vec<f64>,
     lo_t: DVector<f64>,
     hi_t: DVector<f64>,
     quu_k: DVector<f64>,
@@ -530,8 +532,12 @@ impl<'a, D: Dynamics, C: Cost> Ilqr<'a, D, C> {
             lo,
             hi,
             box_ws: BoxQpWorkspace::new(nu),
-            kt_quu: DMatrix::zeros(nx, nu),
-            col: vec![0.0; nu],
+            fxt: DMatrix::zeros(nx, nx),
+            fut: DMatrix::zeros(nu, nx),
+            kt: DMatrix::zeros(nx, nu),
+            quxt: DMatrix::zeros(nx, nu),
+            w: DMatrix::zeros(nu, nx),
+            rows: vec![0.0; nu * nx],
             lo_t: DVector::zeros(nu),
             hi_t: DVector::zeros(nu),
             quu_k: DVector::zeros(nu),
@@ -599,10 +605,18 @@ impl<'a, D: Dynamics, C: Cost> Ilqr<'a, D, C> {
     }
 
     /// The backward pass at the current μ; `false` if some `Q_uu + μI` was not positive definite.
+    /// The Jaco's size (nx = 12, nu = 6) runs on fixed-size matrices.
     pub fn backward(&mut self) -> bool {
+        if self.nx == 12 && self.nu == 6 {
+            return self.backward_fixed::<12, 6>();
+        }
+        self.backward_dynamic()
+    }
+
+    /// [`Self::backward`] on dynamic-size matrices.
+    fn backward_dynamic(&mut self) -> bool {
         let (nx, nu) = (self.nx, self.nu);
         let t_len = self.horizon();
-        let limited = self.settings.action_limits.is_some();
         self.vx.copy_from(&self.cd[t_len].lx);
         self.vxx.copy_from(&self.cd[t_len].lxx);
         self.dv = (0.0, 0.0);
@@ -612,80 +626,233 @@ impl<'a, D: Dynamics, C: Cost> Ilqr<'a, D, C> {
             self.qx.gemv_tr(1.0, fx, &self.vx, 1.0);
             self.qu.copy_from(&cd.lu);
             self.qu.gemv_tr(1.0, fu, &self.vx, 1.0);
-            self.vfx.gemm(1.0, &self.vxx, fx, 0.0);
-            self.vfu.gemm(1.0, &self.vxx, fu, 0.0);
+            // Column-major products by the register-tiled kernel (nalgebra's dynamic gemm packs
+            // its operands, which costs more than the multiply at these sizes).
+            self.vfx.fill(0.0);
+            gemm_acc(
+                false,
+                nx,
+                nx,
+                nx,
+                self.vxx.as_slice(),
+                nx,
+                fx.as_slice(),
+                nx,
+                self.vfx.as_mut_slice(),
+                nx,
+            );
+            self.vfu.fill(0.0);
+            gemm_acc(
+                false,
+                nx,
+                nu,
+                nx,
+                self.vxx.as_slice(),
+                nx,
+                fu.as_slice(),
+                nx,
+                self.vfu.as_mut_slice(),
+                nx,
+            );
+            fx.transpose_to(&mut self.fxt);
+            fu.transpose_to(&mut self.fut);
             self.qxx.copy_from(&cd.lxx);
-            self.qxx.gemm_tr(1.0, fx, &self.vfx, 1.0);
+            gemm_acc(
+                false,
+                nx,
+                nx,
+                nx,
+                self.fxt.as_slice(),
+                nx,
+                self.vfx.as_slice(),
+                nx,
+                self.qxx.as_mut_slice(),
+                nx,
+            );
+            symmetrize(&mut self.qxx);
             self.quu.copy_from(&cd.luu);
-            self.quu.gemm_tr(1.0, fu, &self.vfu, 1.0);
+            gemm_acc(
+                false,
+                nu,
+                nu,
+                nx,
+                self.fut.as_slice(),
+                nu,
+                self.vfu.as_slice(),
+                nx,
+                self.quu.as_mut_slice(),
+                nu,
+            );
             symmetrize(&mut self.quu);
             self.qux.copy_from(&cd.lux);
-            self.qux.gemm_tr(1.0, fu, &self.vfx, 1.0);
-            for i in 0..nu {
-                self.quu[(i, i)] += self.mu;
+            gemm_acc(
+                false,
+                nu,
+                nx,
+                nx,
+                self.fut.as_slice(),
+                nu,
+                self.vfx.as_slice(),
+                nx,
+                self.qux.as_mut_slice(),
+                nu,
+            );
+            if !self.gains(t) {
+                return false;
             }
-            let (k_fb, k_ff) = (&mut self.feedback[t], &mut self.feedforward[t]);
-            if limited {
-                let u = &self.us[t];
-                self.lo_t.copy_from(&self.lo);
-                self.lo_t -= u;
-                self.hi_t.copy_from(&self.hi);
-                self.hi_t -= u;
-                let status = self.box_ws.solve(
-                    &self.settings.box_qp,
-                    &self.quu,
-                    &self.qu,
-                    &self.lo_t,
-                    &self.hi_t,
-                    k_ff,
-                );
-                if !status.is_ok() {
-                    return false;
-                }
-                k_ff.copy_from(self.box_ws.x());
-                k_fb.fill(0.0);
-                let (idx, l) = self.box_ws.free_factor();
-                let nf = idx.len();
-                for j in 0..nx {
-                    for (a, &i) in idx.iter().enumerate() {
-                        self.col[a] = self.qux[(i, j)];
-                    }
-                    cholesky_solve_slice(l, nf, &mut self.col[..nf]);
-                    for (a, &i) in idx.iter().enumerate() {
-                        k_fb[(i, j)] = -self.col[a];
-                    }
-                }
-            } else {
-                self.chol.copy_from(&self.quu);
-                if !cholesky_in_place(&mut self.chol, nu) {
-                    return false;
-                }
-                k_ff.copy_from(&self.qu);
-                cholesky_solve_vector(&self.chol, nu, k_ff);
-                k_ff.neg_mut();
-                k_fb.copy_from(&self.qux);
-                cholesky_solve_columns(&self.chol, nu, k_fb);
-                k_fb.neg_mut();
-            }
-            // Remove the regularisation from the value update.
-            for i in 0..nu {
-                self.quu[(i, i)] -= self.mu;
-            }
-            self.kt_quu.gemm_tr(1.0, k_fb, &self.quu, 0.0);
-            self.dv.0 += k_ff.dot(&self.qu);
-            self.quu_k.gemv(1.0, &self.quu, k_ff, 0.0);
-            self.dv.1 += 0.5 * k_ff.dot(&self.quu_k);
-            // V = Q_xx + Kᵀ Q_uu K + Kᵀ Q_ux + Q_uxᵀ K,  v = Q_x + Kᵀ Q_uu k + Kᵀ Q_u + Q_uxᵀ k.
+            let (k_fb, k_ff) = (&self.feedback[t], &self.feedforward[t]);
+            // V = Q_xx + Kᵀ (Q_uu K + Q_ux) + Q_uxᵀ K,  v = Q_x + Kᵀ (Q_uu k + Q_u) + Q_uxᵀ k.
+            self.quu_k += &self.qu;
             self.vx.copy_from(&self.qx);
-            self.vx.gemv(1.0, &self.kt_quu, k_ff, 1.0);
-            self.vx.gemv_tr(1.0, k_fb, &self.qu, 1.0);
+            self.vx.gemv_tr(1.0, k_fb, &self.quu_k, 1.0);
             self.vx.gemv_tr(1.0, &self.qux, k_ff, 1.0);
+            self.w.copy_from(&self.qux);
+            gemm_acc(
+                false,
+                nu,
+                nx,
+                nu,
+                self.quu.as_slice(),
+                nu,
+                k_fb.as_slice(),
+                nu,
+                self.w.as_mut_slice(),
+                nu,
+            );
+            k_fb.transpose_to(&mut self.kt);
+            self.qux.transpose_to(&mut self.quxt);
             self.vxx.copy_from(&self.qxx);
-            self.vxx.gemm(1.0, &self.kt_quu, k_fb, 1.0);
-            self.vxx.gemm_tr(1.0, k_fb, &self.qux, 1.0);
-            self.vxx.gemm_tr(1.0, &self.qux, k_fb, 1.0);
+            gemm_acc(
+                false,
+                nx,
+                nx,
+                nu,
+                self.kt.as_slice(),
+                nx,
+                self.w.as_slice(),
+                nu,
+                self.vxx.as_mut_slice(),
+                nx,
+            );
+            gemm_acc(
+                false,
+                nx,
+                nx,
+                nu,
+                self.quxt.as_slice(),
+                nx,
+                k_fb.as_slice(),
+                nu,
+                self.vxx.as_mut_slice(),
+                nx,
+            );
             symmetrize(&mut self.vxx);
         }
+        true
+    }
+
+    /// [`Self::backward`] on fixed-size `NX × NX` / `NU` matrices (fully unrolled products).
+    fn backward_fixed<const NX: usize, const NU: usize>(&mut self) -> bool {
+        use nalgebra::{SMatrix, SVector};
+        let t_len = self.horizon();
+        let mut vx = SVector::<f64, NX>::from_column_slice(self.cd[t_len].lx.as_slice());
+        let mut vxx = SMatrix::<f64, NX, NX>::from_column_slice(self.cd[t_len].lxx.as_slice());
+        self.dv = (0.0, 0.0);
+        for t in (0..t_len).rev() {
+            let cd = &self.cd[t];
+            let fx = SMatrix::<f64, NX, NX>::from_column_slice(self.fx[t].as_slice());
+            let fu = SMatrix::<f64, NX, NU>::from_column_slice(self.fu[t].as_slice());
+            let qx = SVector::<f64, NX>::from_column_slice(cd.lx.as_slice()) + fx.tr_mul(&vx);
+            let qu = SVector::<f64, NU>::from_column_slice(cd.lu.as_slice()) + fu.tr_mul(&vx);
+            let vfx = vxx * fx;
+            let vfu = vxx * fu;
+            let mut qxx =
+                SMatrix::<f64, NX, NX>::from_column_slice(cd.lxx.as_slice()) + fx.tr_mul(&vfx);
+            qxx = (qxx + qxx.transpose()) * 0.5;
+            let mut quu =
+                SMatrix::<f64, NU, NU>::from_column_slice(cd.luu.as_slice()) + fu.tr_mul(&vfu);
+            quu = (quu + quu.transpose()) * 0.5;
+            let qux =
+                SMatrix::<f64, NU, NX>::from_column_slice(cd.lux.as_slice()) + fu.tr_mul(&vfx);
+            self.qu.as_mut_slice().copy_from_slice(qu.as_slice());
+            self.quu.as_mut_slice().copy_from_slice(quu.as_slice());
+            self.qux.as_mut_slice().copy_from_slice(qux.as_slice());
+            if !self.gains(t) {
+                return false;
+            }
+            let k_fb = SMatrix::<f64, NU, NX>::from_column_slice(self.feedback[t].as_slice());
+            let k_ff = SVector::<f64, NU>::from_column_slice(self.feedforward[t].as_slice());
+            let w = quu * k_fb + qux;
+            vx = qx + k_fb.tr_mul(&(quu * k_ff + qu)) + qux.tr_mul(&k_ff);
+            vxx = qxx + k_fb.tr_mul(&w) + qux.tr_mul(&k_fb);
+            vxx = (vxx + vxx.transpose()) * 0.5;
+        }
+        self.vx.as_mut_slice().copy_from_slice(vx.as_slice());
+        self.vxx.as_mut_slice().copy_from_slice(vxx.as_slice());
+        true
+    }
+
+    /// Gains of step `t` from `self.quu` (without μ), `self.qu`, `self.qux`: adds μ, solves the box
+    /// QP (limits) or the plain Newton step, removes μ again, and adds the step's expected-decrease
+    /// terms to `self.dv` (`self.quu_k` = `Q_uu k` after the call).
+    fn gains(&mut self, t: usize) -> bool {
+        let (nx, nu) = (self.nx, self.nu);
+        for i in 0..nu {
+            self.quu[(i, i)] += self.mu;
+        }
+        let (k_fb, k_ff) = (&mut self.feedback[t], &mut self.feedforward[t]);
+        if self.settings.action_limits.is_some() {
+            let u = &self.us[t];
+            self.lo_t.copy_from(&self.lo);
+            self.lo_t -= u;
+            self.hi_t.copy_from(&self.hi);
+            self.hi_t -= u;
+            let status = self.box_ws.solve(
+                &self.settings.box_qp,
+                &self.quu,
+                &self.qu,
+                &self.lo_t,
+                &self.hi_t,
+                k_ff,
+            );
+            if !status.is_ok() {
+                return false;
+            }
+            k_ff.copy_from(self.box_ws.x());
+            k_fb.fill(0.0);
+            // Free rows of K: −H_ff⁻¹ Q_ux,f (all nx columns at once, row-major scratch).
+            let (idx, l) = self.box_ws.free_factor();
+            let nf = idx.len();
+            for (a, &i) in idx.iter().enumerate() {
+                for j in 0..nx {
+                    self.rows[a * nx + j] = self.qux[(i, j)];
+                }
+            }
+            cholesky_solve_rows(l, nf, &mut self.rows[..nf * nx], nx);
+            for (a, &i) in idx.iter().enumerate() {
+                for j in 0..nx {
+                    k_fb[(i, j)] = -self.rows[a * nx + j];
+                }
+            }
+        } else {
+            self.chol.copy_from(&self.quu);
+            if !cholesky_in_place(&mut self.chol, nu) {
+                return false;
+            }
+            k_ff.copy_from(&self.qu);
+            cholesky_solve_vector(&self.chol, nu, k_ff);
+            k_ff.neg_mut();
+            k_fb.copy_from(&self.qux);
+            cholesky_solve_columns(&self.chol, nu, k_fb);
+            k_fb.neg_mut();
+        }
+        // Remove the regularisation from the value update.
+        for i in 0..nu {
+            self.quu[(i, i)] -= self.mu;
+        }
+        self.dv.0 += k_ff.dot(&self.qu);
+        self.quu_k.gemv(1.0, &self.quu, k_ff, 0.0);
+        self.dv.1 += 0.5 * k_ff.dot(&self.quu_k);
         true
     }
 
@@ -849,5 +1016,60 @@ impl<'a, D: Dynamics, C: Cost> Ilqr<'a, D, C> {
         }
         let cost = self.cost_model.trajectory_cost(&xs, us);
         (xs, cost)
+    }
+}
+
+/// Solves `L Lᵀ X = B` for `B` of `n` rows and `m` columns stored row-major in `b` (the columns
+/// are solved together, so the inner loops run along contiguous rows).
+fn cholesky_solve_rows(l: &DMatrix<f64>, n: usize, b: &mut [f64], m: usize) {
+    for i in 0..n {
+        for k in 0..i {
+            let lik = l[(i, k)];
+            let (head, tail) = b.split_at_mut(i * m);
+            for (x, y) in tail[..m].iter_mut().zip(&head[k * m..(k + 1) * m]) {
+                *x -= lik * y;
+            }
+        }
+        let inv = 1.0 / l[(i, i)];
+        b[i * m..(i + 1) * m].iter_mut().for_each(|x| *x *= inv);
+    }
+    for i in (0..n).rev() {
+        for k in (i + 1)..n {
+            let lki = l[(k, i)];
+            let (head, tail) = b.split_at_mut(k * m);
+            for (x, y) in head[i * m..(i + 1) * m].iter_mut().zip(&tail[..m]) {
+                *x -= lki * y;
+            }
+        }
+        let inv = 1.0 / l[(i, i)];
+        b[i * m..(i + 1) * m].iter_mut().for_each(|x| *x *= inv);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fixed_size_backward_pass_equals_the_dynamic_one() {
+        let (dynamics, cost, x0, limits) = crate::baseline::jaco_reach_problem(0.01).unwrap();
+        for limited in [false, true] {
+            let mut b = IlqrSettings::builder();
+            if limited {
+                b = b.action_limits(limits.clone());
+            }
+            let us = vec![DVector::from_element(6, 0.5); 30];
+            let mut s = Ilqr::new(&dynamics, &cost, &x0, us, b.build()).unwrap();
+            s.calc_diff();
+            assert!(s.backward_dynamic());
+            let (k, kf, dv) = (s.feedback.clone(), s.feedforward.clone(), s.dv);
+            assert!(s.backward_fixed::<12, 6>());
+            for t in 0..30 {
+                assert!((&k[t] - &s.feedback[t]).amax() < 1e-9 * (1.0 + k[t].amax()));
+                assert!((&kf[t] - &s.feedforward[t]).amax() < 1e-9 * (1.0 + kf[t].amax()));
+            }
+            assert!((dv.0 - s.dv.0).abs() < 1e-9 * (1.0 + dv.0.abs()));
+            assert!((dv.1 - s.dv.1).abs() < 1e-9 * (1.0 + dv.1.abs()));
+        }
     }
 }
