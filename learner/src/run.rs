@@ -645,7 +645,7 @@ pub fn run(
         expected_cost_last: mean(&last.iter().map(|m| m.expected_cost).collect::<Vec<_>>()),
         noise_free_cost_last: mean(&nf_cost),
         noise_free_final_ee_distance: mean(&nf_ee),
-        known_model_optimal_cost: None,
+        known_model_optimal_cost: crate::baseline::summary_optimal_cost(cfg, &costs),
         torque_limit_violations: torque_violations,
         wall_s_per_iteration: run_start.elapsed().as_secs_f64() / iterations_here.max(1) as f64,
         learner_ms_per_iteration: learner_ms / iterations_here.max(1) as f64,
