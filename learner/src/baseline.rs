@@ -751,6 +751,58 @@ pub fn jaco_reach_problem(
 mod tests {
     use super::*;
 
+    fn config(name: &str) -> RunConfig {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../config")
+            .join(name);
+        RunConfig::load(&path).unwrap().0
+    }
+
+    #[test]
+    fn point_mass_optimum_is_at_most_the_learned_noise_free_cost() {
+        // README: the learned point mass's mean cost ends at 302–316 over 3 runs.
+        let cfg = config("learn_pointmass.toml");
+        let cost = crate::run::build_cost(&cfg, 0, None).unwrap();
+        let b = known_model_optimum(&cfg, 0, cost.as_ref(), None).unwrap();
+        eprintln!(
+            "learn_pointmass.toml: known-model optimum {:.3} ({:?}, {} iterations)",
+            b.cost, b.status, b.iterations
+        );
+        assert_eq!(b.status, IlqrStatus::Converged);
+        assert!(!b.analytic);
+        assert!(b.cost > 250.0 && b.cost < 302.0, "{}", b.cost);
+        assert!(b.controls.iter().all(|u| u.iter().all(|v| v.abs() <= 50.0)));
+    }
+
+    #[test]
+    fn arm_baseline_converges_inside_the_speed_limits() {
+        let cfg = config("learn_arm2d.toml");
+        let cost = crate::run::build_cost(&cfg, 0, None).unwrap();
+        let b = known_model_optimum(&cfg, 0, cost.as_ref(), None).unwrap();
+        eprintln!(
+            "learn_arm2d.toml: known-model iLQR cost {:.3} ({:?}, {} iterations)",
+            b.cost, b.status, b.iterations
+        );
+        assert_eq!(b.status, IlqrStatus::Converged);
+        // From rest at (0.75 π, 0.5 π): 401 with zero speeds; the iLQR must improve on it.
+        assert!(b.cost < 0.6 * 400.0, "{}", b.cost);
+        assert!(b.controls.iter().all(|u| u.iter().all(|v| v.abs() <= 10.0)));
+    }
+
+    #[test]
+    fn baseline_errors_name_what_is_wrong() {
+        let mut cfg = config("learn_pointmass.toml");
+        let cost = crate::run::build_cost(&cfg, 0, None).unwrap();
+        let e = known_model_optimum(&cfg, 3, cost.as_ref(), None).unwrap_err();
+        assert!(e.to_string().contains("no condition 3"), "{e}");
+        cfg.task.state = vec![StateBlock::JointPositions];
+        let e = known_model_optimum(&cfg, 0, cost.as_ref(), None).unwrap_err();
+        assert!(e.to_string().contains("JointVelocities"), "{e}");
+        cfg.task.plant = "nonsense".into();
+        let e = known_model_optimum(&cfg, 0, cost.as_ref(), None).unwrap_err();
+        assert!(e.to_string().contains("nonsense"), "{e}");
+    }
+
     #[test]
     fn jaco_reach_converges_inside_the_torque_limits() {
         let (dynamics, cost, x0, limits) = jaco_reach_problem(0.01).unwrap();
