@@ -479,6 +479,8 @@ pub struct Baseline {
     pub analytic: bool,
     /// The optimal controls `u_0 … u_{T−2}` (`u_{T−1} = 0`).
     pub controls: Vec<DVector<f64>>,
+    /// The optimal states `x_0 … x_{T−1}` (the controller's state vectors).
+    pub states: Vec<DVector<f64>>,
 }
 
 /// The actuator mode the baseline assumes for a plant name when none is given: the modes
@@ -557,6 +559,7 @@ pub fn known_model_optimum(
         iterations: report.iterations,
         analytic: dynamics.analytic(),
         controls: ilqr.us.clone(),
+        states: ilqr.xs.clone(),
     })
 }
 
