@@ -26,6 +26,7 @@ use sim_plant::any::{AnyData, AnyPlant};
 use sim_plant::chain::ChainData;
 use sim_plant::derivatives::{StepDerivatives, step_derivatives};
 use sim_plant::model::ChainModel;
+use sim_plant::jaco2::{Jaco2Settings, Jaco2Variant, jaco2};
 use sim_plant::plant::{ActuatorMode, ChainPlant, ChainPlantData, Plant};
 use sim_plant::{IntegratorSettings, Simulator};
 
@@ -481,6 +482,39 @@ pub struct Baseline {
     pub controls: Vec<DVector<f64>>,
     /// The optimal states `x_0 … x_{T−1}` (the controller's state vectors).
     pub states: Vec<DVector<f64>>,
+    /// The weight of the speed penalty that kept the optimum inside the task's
+    /// `velocity_limits` (`None`: not needed, or the task has none).
+    pub speed_penalty: Option<f64>,
+}
+
+/// How far beyond a speed limit (relative) the penalised optimum may stay.
+const SPEED_TOLERANCE: f64 = 1e-3;
+
+/// The run's cost plus `½ w Σ_j max(0, |q̇_j| − v_j)²` per step: pushes the known-model optimum
+/// inside the executor's speed limits `v`.
+struct SpeedPenalty<'a> {
+    inner: &'a dyn TrajectoryCostFn,
+    qd_at: usize,
+    limits: &'a [f64],
+    weight: f64,
+}
+
+impl TrajectoryCostFn for SpeedPenalty<'_> {
+    fn eval(&self, x: &[DVector<f64>], u: &[DVector<f64>]) -> crate::cost::CostDerivs {
+        let mut c = self.inner.eval(x, u);
+        for (t, xt) in x.iter().enumerate() {
+            for (j, v) in self.limits.iter().enumerate() {
+                let i = self.qd_at + j;
+                let e = xt[i].abs() - v;
+                if e > 0.0 {
+                    c.l[t] += 0.5 * self.weight * e * e;
+                    c.lx[t][i] += self.weight * e * xt[i].signum();
+                    c.lxx[t][(i, i)] += self.weight;
+                }
+            }
+        }
+        c
+    }
 }
 
 /// The actuator mode the baseline assumes for a plant name when none is given: the modes
@@ -515,11 +549,29 @@ pub fn known_model_optimum(
             task.horizon
         )));
     }
-    let plant = AnyPlant::from_name(&task.plant, mode.or_else(|| default_mode(&task.plant)))
-        .map_err(|e| BaselineError::Plant {
-            plant: task.plant.clone(),
-            message: e.to_string(),
-        })?;
+    let mode = mode.or_else(|| default_mode(&task.plant));
+    let plant_err = |e: sim_plant::SimError| BaselineError::Plant {
+        plant: task.plant.clone(),
+        message: e.to_string(),
+    };
+    let plant = match task.plant.as_str() {
+        // The plant as sim-plant serve runs it: with the actuators' rotor inertia when the task
+        // says so.
+        name @ ("jaco2" | "jaco2_7dof") if task.armature => {
+            AnyPlant::Chain(jaco2(&Jaco2Settings {
+                variant: if name == "jaco2" {
+                    Jaco2Variant::J2n6s300
+                } else {
+                    Jaco2Variant::J2s7s300
+                },
+                mode: mode.unwrap_or(ActuatorMode::Torque),
+                armature: true,
+                ..Jaco2Settings::default()
+            })
+            .map_err(plant_err)?)
+        }
+        _ => AnyPlant::from_name(&task.plant, mode).map_err(plant_err)?,
+    };
     let dynamics = PlantDynamics::new(
         plant,
         IntegratorSettings::default(),
@@ -551,16 +603,61 @@ pub fn known_model_optimum(
     }
     let traj_cost = TrajectoryCost::new(cost, task.horizon, n);
     let us = vec![DVector::zeros(n); task.horizon - 1];
-    let mut ilqr = Ilqr::new(&dynamics, &traj_cost, &x0, us, settings)?;
+    let mut ilqr = Ilqr::new(&dynamics, &traj_cost, &x0, us, settings.clone())?;
     let report = ilqr.solve();
-    Ok(Baseline {
+    let mut baseline = Baseline {
         cost: report.cost,
         status: report.status,
         iterations: report.iterations,
         analytic: dynamics.analytic(),
         controls: ilqr.us.clone(),
         states: ilqr.xs.clone(),
-    })
+        speed_penalty: None,
+    };
+    // The executor's speed limits are state constraints box-DDP cannot see (and the log-l2
+    // cost's indefinite Hessian rules out a convex QP over the horizon): when the optimum breaks
+    // them, add a quadratic penalty on the excess speed and raise its weight until the
+    // trajectory keeps to them; the figure is the run's own cost of that trajectory.
+    if let Some(limits) = &task.velocity_limits {
+        let qd_at = task
+            .block_start(StateBlock::JointVelocities)
+            .ok_or_else(|| BaselineError::Task("velocity_limits need joint_velocities".into()))?;
+        let excess = |xs: &[DVector<f64>]| {
+            xs.iter()
+                .flat_map(|x| limits.iter().enumerate().map(move |(j, v)| x[qd_at + j].abs() / v))
+                .fold(0.0, f64::max)
+        };
+        let mut weight = 1e2;
+        while excess(&baseline.states) > 1.0 + SPEED_TOLERANCE && weight <= 1e8 {
+            let penalised = SpeedPenalty {
+                inner: cost,
+                qd_at,
+                limits,
+                weight,
+            };
+            let traj_cost = TrajectoryCost::new(&penalised, task.horizon, n);
+            let mut ilqr = Ilqr::new(
+                &dynamics,
+                &traj_cost,
+                &x0,
+                baseline.controls.clone(),
+                settings.clone(),
+            )?;
+            let report = ilqr.solve();
+            baseline.status = report.status;
+            baseline.iterations += report.iterations;
+            baseline.controls = ilqr.us.clone();
+            baseline.states = ilqr.xs.clone();
+            baseline.speed_penalty = Some(weight);
+            weight *= 10.0;
+        }
+        if baseline.speed_penalty.is_some() {
+            let mut us = baseline.controls.clone();
+            us.push(DVector::zeros(n));
+            baseline.cost = cost.eval(&baseline.states, &us).total();
+        }
+    }
+    Ok(baseline)
 }
 
 /// `known_model_optimal_cost` of a run: the mean over the conditions of [`known_model_optimum`]
@@ -790,6 +887,32 @@ mod tests {
         // From rest at (0.75 π, 0.5 π): 401 with zero speeds; the iLQR must improve on it.
         assert!(b.cost < 0.6 * 400.0, "{}", b.cost);
         assert!(b.controls.iter().all(|u| u.iter().all(|v| v.abs() <= 10.0)));
+    }
+
+    #[test]
+    fn jaco_reach_optimum_keeps_to_the_executors_speed_limits() {
+        // config/learn_jaco2.toml: the plant with its rotor inertia, the executor's speed limits.
+        let cfg = config("learn_jaco2.toml");
+        let cost = crate::run::build_cost(&cfg, 0, None).unwrap();
+        let b = known_model_optimum(&cfg, 0, cost.as_ref(), None).unwrap();
+        let limits = cfg.task.velocity_limits.clone().unwrap();
+        let fastest = b
+            .states
+            .iter()
+            .flat_map(|x| (0..6).map(|j| x[6 + j].abs() / limits[j]).collect::<Vec<_>>())
+            .fold(0.0, f64::max);
+        eprintln!(
+            "learn_jaco2.toml: known-model optimum {:.3} ({:?}, speed penalty {:?}, {} iterations), fastest joint at {:.4} of its limit",
+            b.cost, b.status, b.speed_penalty, b.iterations, fastest
+        );
+        assert!(b.analytic);
+        assert!(fastest <= 1.0 + SPEED_TOLERANCE, "{fastest}");
+        assert!(b.controls.iter().all(|u| u
+            .iter()
+            .zip(cfg.task.action_limits.as_ref().unwrap())
+            .all(|(v, l)| v.abs() <= *l)));
+        // The learned controller's noise-free cost over the links is about −56 (README).
+        assert!(b.cost < -50.0, "{}", b.cost);
     }
 
     #[test]

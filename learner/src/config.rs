@@ -155,6 +155,15 @@ pub struct TaskSection {
     /// inside them.
     #[serde(default)]
     pub action_limits: Option<Vec<f64>>,
+    /// The plant has its actuators' reflected rotor inertia (sim-plant's `armature`), as
+    /// `sim-plant serve` runs it; the known-model baseline uses the same model. Default false.
+    #[serde(default)]
+    pub armature: bool,
+    /// Joint speed limits [rad/s] the executor enforces (controller-rt's `velocity_max` less its
+    /// `velocity_margin`: an episode beyond them is aborted); the known-model baseline keeps to
+    /// them. Default: none.
+    #[serde(default)]
+    pub velocity_limits: Option<Vec<f64>>,
 }
 
 impl TaskSection {
@@ -624,6 +633,14 @@ impl RunConfig {
             return Err(bad(
                 "task.action_limits",
                 format!("need {} positive limits, got {l:?}", t.joints),
+            ));
+        }
+        if let Some(l) = &t.velocity_limits
+            && (l.len() != t.joints || l.iter().any(|v| !(v.is_finite() && *v > 0.0)))
+        {
+            return Err(bad(
+                "task.velocity_limits",
+                format!("need {} positive limits [rad/s], got {l:?}", t.joints),
             ));
         }
         if shared_types::link::validate_prefix(&self.run.prefix).is_err() {

@@ -22,8 +22,11 @@ fn jaco2_learns_to_reach_over_the_real_links() {
         best < 0.01,
         "within 15 iterations the mean final distance falls below 1 cm: {dist:.4?}"
     );
-    let last = dist[dist.len() - 1];
-    assert!(last < 0.02, "and stays near it: {last}");
+    let nf = run.f("noise_free_final_ee_distance");
+    assert!(
+        nf < 0.01,
+        "the last controller's noise-free episode ends within 1 cm: {nf}"
+    );
     assert_eq!(run.summary["torque_limit_violations"].as_u64(), Some(0));
     if let Some(opt) = run.summary["known_model_optimal_cost"].as_f64() {
         let nf = run.f("noise_free_cost_last");
