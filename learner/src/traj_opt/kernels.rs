@@ -2,14 +2,16 @@
 //!
 //! Generic BLAS (matrixmultiply, behind nalgebra's dynamic `gemm`) packs its operands, which
 //! costs more than the multiply at these sizes; a naive column loop keeps `C` in memory. The
-//! kernel here keeps an 8-row block of a column of `C` in registers while streaming the
+//! kernel here keeps a tile of `C` (up to 16 rows × 8 columns) in registers while streaming the
 //! columns of `A`, and can form only the upper triangle of a symmetric product. On x86-64 it
-//! is compiled twice: with AVX2 + FMA (chosen at run time when the CPU has them) and for the
-//! baseline target. The two differ only in rounding (FMA contracts `a·b + c`).
+//! is compiled three times, chosen at run time from what the CPU has: with AVX-512F/VL (32
+//! vector registers: 16 × 8 tiles), with AVX2 + FMA (8 × 4 tiles), and for the baseline target.
+//! They differ only in rounding (FMA contracts `a·b + c`; the tile shapes change the order of
+//! nothing: every entry is one sum over `l` in order).
 
 /// `C[i, j] += Σ_l A[i, l] B[l, j]` for `j < p` and `i < m`, with column-major operands and
 /// leading dimensions `lda`, `ldb`, `ldc`. With `upper`, only entries with `i ≤ j` are needed:
-/// the kernel may also update entries below the diagonal (up to its 4-column tile), so the
+/// the kernel may also update entries below the diagonal (up to its 8-column tile), so the
 /// caller must treat the strict lower triangle as scratch (the recursions mirror it afterwards).
 ///
 /// Slices must hold the addressed elements (it panics otherwise, like slice indexing).
@@ -29,49 +31,95 @@ pub fn gemm_acc(
 ) {
     #[cfg(target_arch = "x86_64")]
     {
-        if has_avx2_fma() {
-            // SAFETY: the CPU supports AVX2 and FMA (checked at run time just above); the
-            // function body is safe code.
-            unsafe { gemm_acc_avx2(upper, m, p, k, a, lda, b, ldb, c, ldc) };
-            return;
+        match simd_level() {
+            SimdLevel::Avx512 => {
+                // SAFETY: the CPU supports AVX-512F/VL, AVX2 and FMA (checked at run time by
+                // `simd_level`); the function body is safe code.
+                unsafe { gemm_acc_avx512(upper, m, p, k, a, lda, b, ldb, c, ldc) };
+                return;
+            }
+            SimdLevel::Avx2 => {
+                // SAFETY: the CPU supports AVX2 and FMA (checked at run time by `simd_level`);
+                // the function body is safe code.
+                unsafe { gemm_acc_avx2(upper, m, p, k, a, lda, b, ldb, c, ldc) };
+                return;
+            }
+            SimdLevel::Baseline => {}
         }
     }
-    gemm_acc_generic::<false>(upper, m, p, k, a, lda, b, ldb, c, ldc);
+    gemm_acc_generic::<false, false>(upper, m, p, k, a, lda, b, ldb, c, ldc);
 }
 
+/// The widest vector instruction set the kernels may use on this CPU.
 #[cfg(target_arch = "x86_64")]
-fn has_avx2_fma() -> bool {
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum SimdLevel {
+    /// AVX-512F + AVX-512VL (32 vector registers, 8-wide FMA) besides AVX2 + FMA.
+    Avx512,
+    /// AVX2 + FMA.
+    Avx2,
+    /// Neither: the baseline x86-64 target.
+    Baseline,
+}
+
+/// Detected once, then cached.
+#[cfg(target_arch = "x86_64")]
+pub(crate) fn simd_level() -> SimdLevel {
     use std::sync::atomic::{AtomicU8, Ordering};
     static STATE: AtomicU8 = AtomicU8::new(0);
     match STATE.load(Ordering::Relaxed) {
-        1 => true,
-        2 => false,
+        1 => SimdLevel::Avx512,
+        2 => SimdLevel::Avx2,
+        3 => SimdLevel::Baseline,
         _ => {
-            let yes = std::arch::is_x86_feature_detected!("avx2")
+            let avx2 = std::arch::is_x86_feature_detected!("avx2")
                 && std::arch::is_x86_feature_detected!("fma");
-            STATE.store(if yes { 1 } else { 2 }, Ordering::Relaxed);
-            yes
+            let avx512 = avx2
+                && std::arch::is_x86_feature_detected!("avx512f")
+                && std::arch::is_x86_feature_detected!("avx512vl");
+            let level = if avx512 {
+                SimdLevel::Avx512
+            } else if avx2 {
+                SimdLevel::Avx2
+            } else {
+                SimdLevel::Baseline
+            };
+            let code = match level {
+                SimdLevel::Avx512 => 1,
+                SimdLevel::Avx2 => 2,
+                SimdLevel::Baseline => 3,
+            };
+            STATE.store(code, Ordering::Relaxed);
+            level
         }
     }
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-#[allow(clippy::too_many_arguments)]
-fn gemm_acc_avx2(
-    upper: bool,
-    m: usize,
-    p: usize,
-    k: usize,
-    a: &[f64],
-    lda: usize,
-    b: &[f64],
-    ldb: usize,
-    c: &mut [f64],
-    ldc: usize,
-) {
-    gemm_acc_generic::<true>(upper, m, p, k, a, lda, b, ldb, c, ldc);
+/// A copy of [`gemm_acc_generic`] compiled for a target feature set (FMA on, `WIDE` as given).
+macro_rules! gemm_acc_for {
+    ($name:ident, $features:literal, $wide:literal) => {
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = $features)]
+        #[allow(clippy::too_many_arguments)]
+        fn $name(
+            upper: bool,
+            m: usize,
+            p: usize,
+            k: usize,
+            a: &[f64],
+            lda: usize,
+            b: &[f64],
+            ldb: usize,
+            c: &mut [f64],
+            ldc: usize,
+        ) {
+            gemm_acc_generic::<true, $wide>(upper, m, p, k, a, lda, b, ldb, c, ldc);
+        }
+    };
 }
+
+gemm_acc_for!(gemm_acc_avx512, "avx512f,avx512vl,avx2,fma", true);
+gemm_acc_for!(gemm_acc_avx2, "avx2,fma", false);
 
 #[inline(always)]
 fn madd<const FMA: bool>(a: f64, b: f64, c: f64) -> f64 {
@@ -90,28 +138,29 @@ fn load<const R: usize>(s: &[f64], at: usize) -> [f64; R] {
     }
 }
 
-/// One `R × 4` tile: `C[i0.., j0..j0+4] (+)= A[i0.., :] B[:, j0..j0+4]`, writing rows
-/// `first..R` of the tile (rows below `first` were done by an earlier tile).
+/// One `R × C` tile: `C[i0.., j0..j0+C] += A[i0.., :] B[:, j0..j0+C]`, writing rows
+/// `first..R` of the tile (rows below `first` were done by an earlier tile). `bs` are the `C`
+/// columns of `B`.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn tile4<const R: usize, const FMA: bool>(
+fn tile<const R: usize, const C: usize, const FMA: bool>(
     i0: usize,
     first: usize,
     j0: usize,
     k: usize,
     a: &[f64],
     lda: usize,
-    bs: [&[f64]; 4],
+    bs: [&[f64]; C],
     c: &mut [f64],
     ldc: usize,
 ) {
-    let mut acc = [[0.0; R]; 4];
+    let mut acc = [[0.0; R]; C];
     for l in 0..k {
         let al: [f64; R] = load::<R>(a, l * lda + i0);
-        let bl = [bs[0][l], bs[1][l], bs[2][l], bs[3][l]];
-        for cc in 0..4 {
+        for (acc_c, b) in acc.iter_mut().zip(&bs) {
+            let bl = b[l];
             for r in 0..R {
-                acc[cc][r] = madd::<FMA>(al[r], bl[cc], acc[cc][r]);
+                acc_c[r] = madd::<FMA>(al[r], bl, acc_c[r]);
             }
         }
     }
@@ -123,36 +172,56 @@ fn tile4<const R: usize, const FMA: bool>(
     }
 }
 
-/// One `R × 1` tile, as [`tile4`].
+/// The columns `j0..j0+C` of the product: row blocks of 16 (with `WIDE`), 8, then 4; a
+/// remainder of 1–3 rows is done as a 4-row tile shifted up (overlapping rows are computed but
+/// not written twice), or row by row if there are fewer than 4.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn tile1<const R: usize, const FMA: bool>(
-    i0: usize,
-    first: usize,
-    j: usize,
+fn column_block<const C: usize, const FMA: bool, const WIDE: bool>(
+    upper: bool,
+    m: usize,
+    j0: usize,
     k: usize,
     a: &[f64],
     lda: usize,
-    bj: &[f64],
+    b: &[f64],
+    ldb: usize,
     c: &mut [f64],
     ldc: usize,
 ) {
-    let mut acc = [0.0; R];
-    for (l, &bl) in bj.iter().enumerate().take(k) {
-        let al: [f64; R] = load::<R>(a, l * lda + i0);
-        for r in 0..R {
-            acc[r] = madd::<FMA>(al[r], bl, acc[r]);
+    let rows = if upper { (j0 + C).min(m) } else { m };
+    let bs: [&[f64]; C] = std::array::from_fn(|cc| &b[(j0 + cc) * ldb..(j0 + cc) * ldb + k]);
+    let mut i = 0;
+    if WIDE {
+        while i + 16 <= rows {
+            tile::<16, C, FMA>(i, 0, j0, k, a, lda, bs, c, ldc);
+            i += 16;
         }
     }
-    let col = &mut c[j * ldc + i0..j * ldc + i0 + R];
-    for r in first..R {
-        col[r] += acc[r];
+    while i + 8 <= rows {
+        tile::<8, C, FMA>(i, 0, j0, k, a, lda, bs, c, ldc);
+        i += 8;
+    }
+    if i + 4 <= rows {
+        tile::<4, C, FMA>(i, 0, j0, k, a, lda, bs, c, ldc);
+        i += 4;
+    }
+    if i < rows {
+        if rows >= 4 {
+            tile::<4, C, FMA>(rows - 4, 4 - (rows - i), j0, k, a, lda, bs, c, ldc);
+        } else {
+            for r in i..rows {
+                tile::<1, C, FMA>(r, 0, j0, k, a, lda, bs, c, ldc);
+            }
+        }
     }
 }
 
+/// The kernel: column blocks of 8 (with `WIDE`: 32 vector registers hold a 16 × 8 tile), then
+/// 4, then single columns.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn gemm_acc_generic<const FMA: bool>(
+fn gemm_acc_generic<const FMA: bool, const WIDE: bool>(
     upper: bool,
     m: usize,
     p: usize,
@@ -164,65 +233,156 @@ fn gemm_acc_generic<const FMA: bool>(
     c: &mut [f64],
     ldc: usize,
 ) {
-    // Row blocks of 8, then 4; a remainder of 1–3 rows is done as a 4-row tile shifted up
-    // (overlapping rows are computed but not written twice), or scalar if m < 4.
     let mut j0 = 0;
+    if WIDE {
+        while j0 + 8 <= p {
+            column_block::<8, FMA, WIDE>(upper, m, j0, k, a, lda, b, ldb, c, ldc);
+            j0 += 8;
+        }
+    }
     while j0 + 4 <= p {
-        let rows = if upper { (j0 + 4).min(m) } else { m };
-        let bs = [
-            &b[j0 * ldb..j0 * ldb + k],
-            &b[(j0 + 1) * ldb..(j0 + 1) * ldb + k],
-            &b[(j0 + 2) * ldb..(j0 + 2) * ldb + k],
-            &b[(j0 + 3) * ldb..(j0 + 3) * ldb + k],
-        ];
-        let mut i = 0;
-        while i + 8 <= rows {
-            tile4::<8, FMA>(i, 0, j0, k, a, lda, bs, c, ldc);
-            i += 8;
-        }
-        if i + 4 <= rows {
-            tile4::<4, FMA>(i, 0, j0, k, a, lda, bs, c, ldc);
-            i += 4;
-        }
-        if i < rows {
-            if rows >= 4 {
-                tile4::<4, FMA>(rows - 4, 4 - (rows - i), j0, k, a, lda, bs, c, ldc);
-            } else {
-                for r in i..rows {
-                    tile4::<1, FMA>(r, 0, j0, k, a, lda, bs, c, ldc);
-                }
-            }
-        }
+        column_block::<4, FMA, WIDE>(upper, m, j0, k, a, lda, b, ldb, c, ldc);
         j0 += 4;
     }
-    for j in j0..p {
-        let rows = if upper { (j + 1).min(m) } else { m };
-        let bj = &b[j * ldb..j * ldb + k];
-        let mut i = 0;
-        while i + 8 <= rows {
-            tile1::<8, FMA>(i, 0, j, k, a, lda, bj, c, ldc);
-            i += 8;
-        }
-        if i + 4 <= rows {
-            tile1::<4, FMA>(i, 0, j, k, a, lda, bj, c, ldc);
-            i += 4;
-        }
-        if i < rows {
-            if rows >= 4 {
-                tile1::<4, FMA>(rows - 4, 4 - (rows - i), j, k, a, lda, bj, c, ldc);
-            } else {
-                for r in i..rows {
-                    tile1::<1, FMA>(r, 0, j, k, a, lda, bj, c, ldc);
-                }
-            }
-        }
+    while j0 < p {
+        column_block::<1, FMA, WIDE>(upper, m, j0, k, a, lda, b, ldb, c, ldc);
+        j0 += 1;
     }
 }
 
 /// Cholesky `A = L Lᵀ` of the `n×n` block of a column-major matrix with leading dimension `lda`
-/// (lower triangle read) into `l` (`n×n`, contiguous), and the inverse `A⁻¹` into `inv`
-/// (full, symmetric), as `L⁻ᵀ L⁻¹`. Returns `false` on a non-positive or non-finite pivot.
+/// (lower triangle read), and the inverse `A⁻¹` into `inv` (full, symmetric), as `L⁻ᵀ L⁻¹`;
+/// `l` (`n×n`, contiguous) is scratch (it holds `L` on return for sizes 1–8 only). Returns
+/// `false` on a non-positive or non-finite pivot.
+///
+/// Sizes 1–8 (every control dimension of the robots here) run a fully unrolled fixed-size
+/// version, which also multiplies by the reciprocals of the pivots instead of dividing by them;
+/// the two agree to rounding.
 pub fn cholesky_inverse(n: usize, a: &[f64], lda: usize, l: &mut [f64], inv: &mut [f64]) -> bool {
+    match n {
+        1 => cholesky_inverse_fixed::<1>(a, lda, l, inv),
+        2 => cholesky_inverse_fixed::<2>(a, lda, l, inv),
+        3 => cholesky_inverse_fixed::<3>(a, lda, l, inv),
+        4 => cholesky_inverse_fixed::<4>(a, lda, l, inv),
+        5 => cholesky_inverse_fixed::<5>(a, lda, l, inv),
+        6 => cholesky_inverse_fixed::<6>(a, lda, l, inv),
+        7 => cholesky_inverse_fixed::<7>(a, lda, l, inv),
+        8 => cholesky_inverse_fixed::<8>(a, lda, l, inv),
+        _ => cholesky_inverse_any(n, a, lda, l, inv),
+    }
+}
+
+/// The lower Cholesky factor (column `j` is `l[j]`, rows `j..`) of the `N×N` block of a
+/// column-major matrix with leading dimension `lda` (lower triangle read), and the reciprocals
+/// of its diagonal; `None` on a non-positive or non-finite pivot.
+#[inline(always)]
+fn factor_fixed<const N: usize>(a: &[f64], lda: usize) -> Option<([[f64; N]; N], [f64; N])> {
+    let mut l = [[0.0; N]; N];
+    for (j, col) in l.iter_mut().enumerate() {
+        col[j..].copy_from_slice(&a[j * lda + j..j * lda + N]);
+    }
+    let mut rdiag = [0.0; N];
+    for j in 0..N {
+        let d = l[j][j];
+        if d <= 0.0 || !d.is_finite() {
+            return None;
+        }
+        let d = d.sqrt();
+        let r = 1.0 / d;
+        rdiag[j] = r;
+        let (done, rest) = l.split_at_mut(j + 1);
+        let col = &mut done[j];
+        col[j] = d;
+        for x in &mut col[j + 1..] {
+            *x *= r;
+        }
+        for (kk, tgt) in rest.iter_mut().enumerate() {
+            let k = j + 1 + kk;
+            let lkj = col[k];
+            for i in k..N {
+                tgt[i] -= col[i] * lkj;
+            }
+        }
+    }
+    Some((l, rdiag))
+}
+
+/// The upper Cholesky factor `R` (`A = Rᵀ R`) of the `n×n` block of a column-major matrix with
+/// leading dimension `lda` (lower triangle read) into `r` (`n×n`, contiguous, zeros below the
+/// diagonal); `false` on a non-positive or non-finite pivot. Sizes 1–8 run unrolled, like
+/// [`cholesky_inverse`]; others return `None` so that the caller uses its general routine.
+pub fn cholesky_upper_small(n: usize, a: &[f64], lda: usize, r: &mut [f64]) -> Option<bool> {
+    Some(match n {
+        1 => upper_fixed::<1>(a, lda, r),
+        2 => upper_fixed::<2>(a, lda, r),
+        3 => upper_fixed::<3>(a, lda, r),
+        4 => upper_fixed::<4>(a, lda, r),
+        5 => upper_fixed::<5>(a, lda, r),
+        6 => upper_fixed::<6>(a, lda, r),
+        7 => upper_fixed::<7>(a, lda, r),
+        8 => upper_fixed::<8>(a, lda, r),
+        _ => return None,
+    })
+}
+
+fn upper_fixed<const N: usize>(a: &[f64], lda: usize, r: &mut [f64]) -> bool {
+    let Some((l, _)) = factor_fixed::<N>(a, lda) else {
+        return false;
+    };
+    // R = Lᵀ: R[j, i] = L[i, j] (column i of R holds row i of L).
+    let r = &mut r[..N * N];
+    for (i, ri) in r.chunks_exact_mut(N).enumerate() {
+        for (j, x) in ri.iter_mut().enumerate() {
+            *x = if j <= i { l[j][i] } else { 0.0 };
+        }
+    }
+    true
+}
+
+/// [`cholesky_inverse`] for a size known at compile time, on local arrays (column `j` of a
+/// matrix is `m[j]`).
+fn cholesky_inverse_fixed<const N: usize>(
+    a: &[f64],
+    lda: usize,
+    l_out: &mut [f64],
+    inv_out: &mut [f64],
+) -> bool {
+    let Some((l, rdiag)) = factor_fixed::<N>(a, lda) else {
+        return false;
+    };
+    // W = L⁻¹ (lower triangular), column by column: L W[:, c] = e_c.
+    let mut w = [[0.0; N]; N];
+    for (c, wc) in w.iter_mut().enumerate() {
+        wc[c] = 1.0;
+        for i in c..N {
+            let xi = wc[i] * rdiag[i];
+            wc[i] = xi;
+            for r in (i + 1)..N {
+                wc[r] -= l[i][r] * xi;
+            }
+        }
+    }
+    // A⁻¹ = Wᵀ W: (A⁻¹)[i, j] = Σ_{k ≥ max(i, j)} W[k, i] W[k, j].
+    let (l_out, inv_out) = (&mut l_out[..N * N], &mut inv_out[..N * N]);
+    for j in 0..N {
+        for i in 0..=j {
+            let mut s = 0.0;
+            for k in j..N {
+                s += w[i][k] * w[j][k];
+            }
+            inv_out[j * N + i] = s;
+            inv_out[i * N + j] = s;
+        }
+        for i in 0..j {
+            l_out[j * N + i] = 0.0;
+        }
+        l_out[j * N + j..(j + 1) * N].copy_from_slice(&l[j][j..]);
+    }
+    true
+}
+
+/// [`cholesky_inverse`] for any size.
+fn cholesky_inverse_any(n: usize, a: &[f64], lda: usize, l: &mut [f64], inv: &mut [f64]) -> bool {
     let (l, inv) = (&mut l[..n * n], &mut inv[..n * n]);
     // L, right-looking on columns: copy the lower triangle, then eliminate.
     for j in 0..n {
@@ -326,6 +486,54 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn unrolled_and_general_cholesky_agree_for_every_size() {
+        for n in 1..=10 {
+            // A strided SPD block: the trailing n×n of an (n+2)×(n+2) matrix.
+            let m = n + 2;
+            let b = DMatrix::from_fn(m, m, |i, j| ((i * 3 + j * 7) % 5) as f64 - 2.0);
+            let a = &b * b.transpose() + DMatrix::identity(m, m) * (m as f64);
+            let block = &a.as_slice()[2 * m + 2..];
+            let (mut l, mut inv) = (vec![0.0; n * n], vec![0.0; n * n]);
+            let (mut scratch, mut inv2) = (vec![0.0; n * n], vec![0.0; n * n]);
+            assert!(cholesky_inverse(n, block, m, &mut l, &mut inv));
+            assert!(cholesky_inverse_any(n, block, m, &mut scratch, &mut inv2));
+            let err = |x: &[f64], y: &[f64]| {
+                x.iter()
+                    .zip(y)
+                    .map(|(p, q)| (p - q).abs())
+                    .fold(0.0, f64::max)
+            };
+            // (The general routine leaves scratch in its `l`; compare the factor with nalgebra's.)
+            let sub = a.view((2, 2), (n, n)).into_owned();
+            let l_ref = sub.clone().cholesky().map(|c| c.l());
+            let l_ref = l_ref.as_ref().map_or(&[][..], |m| m.as_slice());
+            assert!(n > 8 || err(&l, l_ref) < 1e-13, "n = {n}");
+            assert!(err(&inv, &inv2) < 1e-13, "n = {n}");
+            let inv = DMatrix::from_column_slice(n, n, &inv);
+            assert!(
+                (&sub * inv - DMatrix::identity(n, n)).amax() < 1e-12,
+                "n = {n}"
+            );
+            let mut r = vec![0.0; n * n];
+            match cholesky_upper_small(n, block, m, &mut r) {
+                Some(ok) => {
+                    assert!(ok && n <= 8);
+                    let r = DMatrix::from_column_slice(n, n, &r);
+                    let lt = DMatrix::from_column_slice(n, n, &l).transpose();
+                    assert!((&r - lt).amax() < 1e-13, "n = {n}");
+                }
+                None => assert!(n > 8),
+            }
+        }
+        let mut r = [0.0; 4];
+        assert_eq!(
+            cholesky_upper_small(2, &[1.0, 2.0, 2.0, 1.0], 2, &mut r),
+            Some(false)
+        );
+        assert_eq!(cholesky_upper_small(1, &[f64::NAN], 1, &mut r), Some(false));
     }
 
     #[test]

@@ -18,10 +18,10 @@
 use nalgebra::{DMatrix, DVector};
 
 use super::box_qp::{BoxQpSettings, BoxQpWorkspace};
-use super::kernels::gemm_acc;
+use super::kernels::{cholesky_upper_small, gemm_acc};
 use super::kl::KlWorkspace;
 use super::linalg::{cholesky_in_place, cholesky_solve_columns, is_psd, symmetrize};
-use super::lqr::LqrWorkspace;
+use super::lqr::{LqrWorkspace, transpose_into};
 use super::{TrajOptError, check_len, check_mat, check_vec};
 
 /// A time-varying linear-Gaussian controller `u_t = K_t x_t + k_t + R_tᵀ ε_t`, `ε_t ~ N(0, I)`,
@@ -559,6 +559,8 @@ pub struct LgUpdate<'a> {
     nu: usize,
     m_bar: Vec<DMatrix<f64>>,
     v_bar: Vec<DVector<f64>>,
+    /// `F_tᵀ`, `(nx+nu) × nx`, for every pass of the search.
+    ft: Vec<DMatrix<f64>>,
     lqr: LqrWorkspace,
     quu: DMatrix<f64>,
     qu_eff: DVector<f64>,
@@ -628,6 +630,16 @@ impl<'a> LgUpdate<'a> {
             m_bar.push(m);
             v_bar.push(v);
         }
+        let ft = info
+            .dynamics
+            .fm
+            .iter()
+            .map(|f| {
+                let mut ft = DMatrix::zeros(n, nx);
+                transpose_into(f.as_slice(), nx, n, ft.as_mut_slice());
+                ft
+            })
+            .collect();
         let (lo, hi) = match &settings.action_limits {
             Some(l) => (l.lo.clone(), l.hi.clone()),
             None => (
@@ -643,6 +655,7 @@ impl<'a> LgUpdate<'a> {
             nu,
             m_bar,
             v_bar,
+            ft,
             lqr: LqrWorkspace::new(nx, nu),
             quu: DMatrix::zeros(nu, nu),
             qu_eff: DVector::zeros(nu),
@@ -697,6 +710,7 @@ impl<'a> LgUpdate<'a> {
                 &self.info.cost.cv[t],
                 Some((eta, &self.m_bar[t], &self.v_bar[t])),
                 dynamics,
+                Some(&self.ft[t]),
             );
             if !self.lqr.factor_quu() {
                 return Err(PassFail::Quu(t));
@@ -706,11 +720,17 @@ impl<'a> LgUpdate<'a> {
             let sigma = &mut out.pol_covar[t];
             sigma.copy_from(&self.lqr.quu_inv);
             let chol = &mut out.chol_pol_covar[t];
-            chol.copy_from(sigma);
-            if !cholesky_in_place(chol, nu) {
-                return Err(PassFail::Covariance(t));
+            match cholesky_upper_small(nu, sigma.as_slice(), nu, chol.as_mut_slice()) {
+                Some(true) => {}
+                Some(false) => return Err(PassFail::Covariance(t)),
+                None => {
+                    chol.copy_from(sigma);
+                    if !cholesky_in_place(chol, nu) {
+                        return Err(PassFail::Covariance(t));
+                    }
+                    chol.transpose_mut();
+                }
             }
-            chol.transpose_mut();
             if limited {
                 self.constrained_gains(t, &mut out.feedback[t], &mut out.feedforward[t]);
             } else {

@@ -163,35 +163,35 @@ impl LqrWorkspace {
         cv: &DVector<f64>,
         dynamics: Option<(&DMatrix<f64>, &DVector<f64>)>,
     ) {
-        self.q_function_aug(cm, cv, None, dynamics);
+        self.q_function_aug(cm, cv, None, dynamics, None);
     }
 
     /// [`q_function`](Self::q_function) for the η-augmented cost `C/η + M̄`, `c/η + v̄` when
-    /// `aug = Some((η, M̄, v̄))`, formed on the fly (no copy of the augmented cost).
+    /// `aug = Some((η, M̄, v̄))`, formed on the fly (no copy of the augmented cost; `C/η` is
+    /// computed as `C · (1/η)`). `f_transposed` is `F_tᵀ` if the caller has it (a search that
+    /// runs many passes on the same dynamics transposes them once).
     pub(crate) fn q_function_aug(
         &mut self,
         cm: &DMatrix<f64>,
         cv: &DVector<f64>,
         aug: Option<(f64, &DMatrix<f64>, &DVector<f64>)>,
         dynamics: Option<(&DMatrix<f64>, &DVector<f64>)>,
+        f_transposed: Option<&DMatrix<f64>>,
     ) {
         let (nx, n) = (self.nx, self.nx + self.nu);
         let q = self.q.as_mut_slice();
         let c = cm.as_slice();
+        // The whole matrix in one pass (the strict lower triangle is overwritten by the mirror).
         if let Some((eta, m_bar, v_bar)) = aug {
-            let mb = m_bar.as_slice();
-            for j in 0..n {
-                for i in 0..=j {
-                    q[j * n + i] = c[j * n + i] / eta + mb[j * n + i];
-                }
+            let r = 1.0 / eta;
+            for ((qi, ci), mi) in q.iter_mut().zip(c).zip(m_bar.as_slice()) {
+                *qi = ci * r + mi;
             }
             for ((qi, ci), vi) in self.qv.iter_mut().zip(cv.iter()).zip(v_bar.iter()) {
-                *qi = ci / eta + vi;
+                *qi = ci * r + vi;
             }
         } else {
-            for j in 0..n {
-                q[j * n..j * n + j + 1].copy_from_slice(&c[j * n..j * n + j + 1]);
-            }
+            q.copy_from_slice(c);
             self.qv.copy_from(cv);
         }
         if let Some((fm, fv)) = dynamics {
@@ -202,12 +202,13 @@ impl LqrWorkspace {
             w.fill(0.0);
             gemm_acc(false, nx, n, nx, v, nx, f, nx, w, nx);
             // Fᵀ, then the upper triangle of Q += Fᵀ W.
-            let ft = self.ft.as_mut_slice();
-            for k in 0..nx {
-                for i in 0..n {
-                    ft[k * n + i] = f[i * nx + k];
+            let ft = match f_transposed {
+                Some(ft) => ft.as_slice(),
+                None => {
+                    transpose_into(f, nx, n, self.ft.as_mut_slice());
+                    self.ft.as_slice()
                 }
-            }
+            };
             gemm_acc(true, n, n, nx, ft, n, w, nx, q, n);
             // w = V f + v, q = c + Fᵀ w.
             let wv = self.w.as_mut_slice();
@@ -265,8 +266,8 @@ impl LqrWorkspace {
         kk.iter_mut().for_each(|x| *x = -*x);
         // V = Q_xx + Q_xu K (upper), Q_xu[:, a] = Q[0..nx, nx + a].
         let v = self.vxx.as_mut_slice();
-        for j in 0..nx {
-            v[j * nx..j * nx + j + 1].copy_from_slice(&q[j * n..j * n + j + 1]);
+        for (vj, qj) in v.chunks_exact_mut(nx).zip(q.chunks_exact(n)) {
+            vj.copy_from_slice(&qj[..nx]);
         }
         gemm_acc(true, nx, nx, nu, &q[nx * n..], n, kf, nu, v, nx);
         mirror_upper(v, nx);
@@ -279,9 +280,21 @@ impl LqrWorkspace {
 /// Copies the upper triangle of a column-major `n×n` matrix onto its lower triangle.
 #[inline]
 pub(crate) fn mirror_upper(m: &mut [f64], n: usize) {
+    let m = &mut m[..n * n];
     for j in 0..n {
         for i in (j + 1)..n {
             m[j * n + i] = m[i * n + j];
+        }
+    }
+}
+
+/// `out = Aᵀ` for a column-major `r×c` matrix `a` (`out` is `c×r`, column-major).
+#[inline]
+pub(crate) fn transpose_into(a: &[f64], r: usize, c: usize, out: &mut [f64]) {
+    let (a, out) = (&a[..r * c], &mut out[..r * c]);
+    for k in 0..r {
+        for i in 0..c {
+            out[k * c + i] = a[i * r + k];
         }
     }
 }
