@@ -26,6 +26,9 @@ use nalgebra::{DMatrix, DMatrixView, DVector, Dyn};
 use super::DynamicsError;
 use super::niw::symmetrise;
 use super::rng::Rng;
+use crate::traj_opt::kernels::gemm_acc;
+#[cfg(target_arch = "x86_64")]
+use crate::traj_opt::kernels::{SimdLevel, simd_level};
 
 /// How a mixture is (re)initialised.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -272,45 +275,47 @@ fn quad_forms(
 ) {
     #[cfg(target_arch = "x86_64")]
     {
-        if has_avx2_fma() {
-            // SAFETY: the CPU supports AVX2 and FMA (checked at run time just above); the
-            // function body is safe code.
-            unsafe { quad_forms_avx2(linv, mu, xt, n, c, out, xc) };
-            return;
+        match simd_level() {
+            SimdLevel::Avx512 => {
+                // SAFETY: the CPU supports AVX-512F/VL, AVX2 and FMA (checked at run time by
+                // `simd_level`); the function body is safe code.
+                unsafe { quad_forms_avx512(linv, mu, xt, n, c, out, xc) };
+                return;
+            }
+            SimdLevel::Avx2 => {
+                // SAFETY: the CPU supports AVX2 and FMA (checked at run time by `simd_level`);
+                // the function body is safe code.
+                unsafe { quad_forms_avx2(linv, mu, xt, n, c, out, xc) };
+                return;
+            }
+            SimdLevel::Baseline => {}
         }
     }
     quad_forms_generic::<false>(linv, mu, xt, n, c, out, xc);
 }
 
-#[cfg(target_arch = "x86_64")]
-fn has_avx2_fma() -> bool {
-    use std::sync::atomic::{AtomicU8, Ordering};
-    static STATE: AtomicU8 = AtomicU8::new(0);
-    match STATE.load(Ordering::Relaxed) {
-        1 => true,
-        2 => false,
-        _ => {
-            let yes = std::arch::is_x86_feature_detected!("avx2")
-                && std::arch::is_x86_feature_detected!("fma");
-            STATE.store(if yes { 1 } else { 2 }, Ordering::Relaxed);
-            yes
+/// [`quad_forms_generic`] compiled for a target feature set (with AVX-512 a chunk of 16 points
+/// is two registers instead of four).
+macro_rules! quad_forms_for {
+    ($name:ident, $features:literal) => {
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = $features)]
+        fn $name(
+            linv: &DMatrix<f64>,
+            mu: &[f64],
+            xt: &[f64],
+            n: usize,
+            c: f64,
+            out: &mut [f64],
+            xc: &mut [[f64; CHUNK]],
+        ) {
+            quad_forms_generic::<true>(linv, mu, xt, n, c, out, xc);
         }
-    }
+    };
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn quad_forms_avx2(
-    linv: &DMatrix<f64>,
-    mu: &[f64],
-    xt: &[f64],
-    n: usize,
-    c: f64,
-    out: &mut [f64],
-    xc: &mut [[f64; CHUNK]],
-) {
-    quad_forms_generic::<true>(linv, mu, xt, n, c, out, xc);
-}
+quad_forms_for!(quad_forms_avx512, "avx512f,avx512vl,avx2,fma");
+quad_forms_for!(quad_forms_avx2, "avx2,fma");
 
 /// The E-step's kernel; `FMA` fuses the multiply-adds (only where the CPU has FMA: elsewhere
 /// `mul_add` is a slow library call).
@@ -651,6 +656,8 @@ impl Gmm {
         let mut rowmax = vec![0.0; n];
         let mut rowsum = vec![0.0; n];
         let mut yt = DMatrix::<f64>::zeros(d, n);
+        // The same points transposed (`N×D`), for the small-`D` scatter kernel.
+        let mut ytt = DMatrix::<f64>::zeros(if d <= KERNEL_MAX_D { n } else { 0 }, d);
         let mut global: Option<DMatrix<f64>> = None;
         let mut prev = f64::NEG_INFINITY;
         let mut restarts = 0;
@@ -709,14 +716,31 @@ impl Gmm {
             let mut worst_taken = 0;
             let mut any_restart = false;
             // Responsibility-weighted sums of the points of every cluster, in one product.
-            let sums = data * &logobs;
+            let sums = if d <= KERNEL_MAX_D {
+                let mut sums = DMatrix::zeros(d, k);
+                gemm_acc(
+                    false,
+                    d,
+                    k,
+                    n,
+                    data.as_slice(),
+                    d,
+                    logobs.as_slice(),
+                    n,
+                    sums.as_mut_slice(),
+                    d,
+                );
+                sums
+            } else {
+                data * &logobs
+            };
             for i in 0..k {
                 let total: f64 = logobs.column(i).sum();
                 let mass = total / n as f64;
                 let mut restart = mass.is_nan() || mass < settings.min_mass / k as f64;
                 if !restart {
                     let mu = sums.column(i) / total;
-                    self.mstep_cluster(i, mu, data, &logobs, total, settings, &mut yt);
+                    self.mstep_cluster(i, mu, data, &logobs, total, settings, (&mut yt, &mut ytt));
                     restart = !self.refactor(i);
                 }
                 if restart {
@@ -761,14 +785,16 @@ impl Gmm {
         resp: &DMatrix<f64>,
         total: f64,
         settings: &GmmSettings,
-        yt: &mut DMatrix<f64>,
+        (yt, ytt): (&mut DMatrix<f64>, &mut DMatrix<f64>),
     ) {
         let (d, n) = data.shape();
         self.logmass[i] = (total / n as f64).ln();
-        // Gather sqrt(w)(x - mu) of the active points into the leading columns of yt.
+        // Gather sqrt(w)(x - mu) of the active points into the leading columns of yt (and, for
+        // the small-D kernel, the leading rows of ytt).
         let mut m = 0;
         let ys = yt.as_mut_slice();
         let mus = mu.as_slice();
+        let small = d <= KERNEL_MAX_D;
         for (&w, x) in resp.column(i).iter().zip(data.as_slice().chunks_exact(d)) {
             if w > settings.responsibility_floor {
                 let s = (w / total).sqrt();
@@ -779,7 +805,23 @@ impl Gmm {
             }
         }
         let mut sigma = DMatrix::zeros(d, d);
-        if m > 0 {
+        if m > 0 && small {
+            // Σ = Y Yᵀ, upper triangle (symmetrise below mirrors it), without packing.
+            let ld = ytt.nrows();
+            let yts = ytt.as_mut_slice();
+            for (p, col) in ys[..m * d].chunks_exact(d).enumerate() {
+                for (r, v) in col.iter().enumerate() {
+                    yts[r * ld + p] = *v;
+                }
+            }
+            let sg = sigma.as_mut_slice();
+            gemm_acc(true, d, d, m, &ys[..m * d], d, yts, ld, sg, d);
+            for j in 0..d {
+                for r in (j + 1)..d {
+                    sg[j * d + r] = sg[r * d + j];
+                }
+            }
+        } else if m > 0 {
             let y = yt.columns(0, m);
             // Yᵀ as a strided view of the same (column-major, contiguous) storage, so that gemm
             // takes matrixmultiply's fast path instead of copying a transpose.
