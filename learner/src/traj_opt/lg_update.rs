@@ -853,6 +853,7 @@ impl<'a> LgUpdate<'a> {
             },
             &mut self.ks,
             &mut self.fs,
+            Some(&self.ft),
         )
     }
 
@@ -891,6 +892,7 @@ impl<'a> LgUpdate<'a> {
                 None,
                 &mut self.ks,
                 &mut self.fs,
+                Some(&self.ft),
             );
             self.set_nominal_from(&dist);
         }
@@ -1049,6 +1051,7 @@ fn forward_impl(
     limits: Option<(&DVector<f64>, &DVector<f64>)>,
     ks: &mut DMatrix<f64>,
     fs: &mut DMatrix<f64>,
+    f_transposed: Option<&[DMatrix<f64>]>,
 ) -> usize {
     let t_len = info.horizon();
     let nx = info.x0mu.len();
@@ -1064,11 +1067,15 @@ fn forward_impl(
         // Mean action, projected into the limits if asked.
         let (mu_x, mu_u) = dist.mu[t].as_mut_slice().split_at_mut(nx);
         let mut out = false;
-        for i in 0..nu {
-            let mut u = c.feedforward[t][i];
-            for j in 0..nx {
-                u += c.feedback[t][(i, j)] * mu_x[j];
+        // μ_u = k + K μ_x, column by column (the same order of additions per entry).
+        mu_u.copy_from_slice(c.feedforward[t].as_slice());
+        for (kj, xj) in c.feedback[t].as_slice().chunks_exact(nu).zip(mu_x.iter()) {
+            for (u, k) in mu_u.iter_mut().zip(kj) {
+                *u += k * xj;
             }
+        }
+        for i in 0..nu {
+            let mut u = mu_u[i];
             if let Some((lo, hi)) = limits
                 && (u < lo[i] || u > hi[i])
             {
@@ -1136,12 +1143,13 @@ fn forward_impl(
             let fsl = fs.as_mut_slice();
             fsl.fill(0.0);
             gemm_acc(false, nx, n, n, f, nx, sig, n, fsl, nx);
-            let fts = ft.as_mut_slice();
-            for k in 0..nx {
-                for i in 0..n {
-                    fts[k * n + i] = f[i * nx + k];
+            let fts = match f_transposed {
+                Some(all) => all[t].as_slice(),
+                None => {
+                    transpose_into(f, nx, n, ft.as_mut_slice());
+                    ft.as_slice()
                 }
-            }
+            };
             let next = st[0].as_mut_slice();
             let d = info.dynamics.dyn_covar[t].as_slice();
             for j in 0..nx {
@@ -1175,6 +1183,7 @@ pub fn forward_pass(controller: &LinearGaussianController, info: &TrajInfo) -> T
         None,
         &mut DMatrix::zeros(nu, nx),
         &mut DMatrix::zeros(nx, n),
+        None,
     );
     dist
 }
@@ -1185,13 +1194,21 @@ pub fn laplace_cost(cost: &CostExpansion, dist: &TrajDistribution) -> f64 {
     let mut total = 0.0;
     for t in 0..cost.cm.len() {
         let (cm, mu) = (&cost.cm[t], &dist.mu[t]);
+        // μᵀ C μ without forming C μ in a new vector.
+        let n = mu.len();
+        let quad: f64 = cm
+            .as_slice()
+            .chunks_exact(n)
+            .zip(mu.iter())
+            .map(|(col, mj)| col.iter().zip(mu.iter()).map(|(c, m)| c * m).sum::<f64>() * mj)
+            .sum();
         total += cost.cc[t]
             + 0.5
                 * cm.iter()
                     .zip(dist.sigma[t].iter())
                     .map(|(a, b)| a * b)
                     .sum::<f64>()
-            + 0.5 * mu.dot(&(cm * mu))
+            + 0.5 * quad
             + mu.dot(&cost.cv[t]);
     }
     total
