@@ -6,12 +6,12 @@
 //! machine is shared by several builds, and CPU time is what the solver costs. Set
 //! `TRAJOPT_BENCH_WALL=1` to measure wall time instead.
 //!
-//! Medians measured 2026-12-12 on the 2-core development VM (Xeon, 2.6 GHz, AVX2+FMA, load
-//! 3–7 from other builds, so ±30 %), CPU time: `lqr_backward` n=12/m=6 ≈ 150–170 µs
-//! (target 60 µs), n=32/m=8 ≈ 0.85–1.0 ms (target 0.8 ms); KL update with the GPS η search,
-//! dX=26/dU=6 ≈ 10 ms in 6 backward passes (target 8 ms), with the log-secant search ≈ 6.9 ms,
-//! with torque limits ≈ 14.6 ms; one box-DDP iteration of the 2-link reach ≈ 106 µs. Callgrind:
-//! 1.47 M instructions per n=12 backward pass.
+//! Measured 2026-12-12 on the 2-core development VM (Xeon with AVX-512, load 2–4 from other
+//! builds, so ±15 %), thread CPU time, criterion intervals: `lqr_backward` n=12/m=6
+//! 112–117 µs (target 60 µs), n=32/m=8 0.71–0.76 ms (target 0.8 ms); KL update with the GPS
+//! η search, dX=26/dU=6, 8.2–9.5 ms in 6 backward passes (target 8 ms), with the log-secant
+//! search 6.0–6.9 ms; one backward pass of it 0.46–0.50 ms. Before the AVX-512 kernel and the
+//! unrolled Cholesky: 150–170 µs, 0.85–1.0 ms and 10 ms.
 
 use criterion::{BatchSize, Criterion};
 use learner::traj_opt::ilqr::{Ilqr, IlqrSettings, QuadraticCost};
