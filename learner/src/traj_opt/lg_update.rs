@@ -18,10 +18,10 @@
 use nalgebra::{DMatrix, DVector};
 
 use super::box_qp::{BoxQpSettings, BoxQpWorkspace};
-use super::kernels::gemm_acc;
+use super::kernels::{cholesky_upper_small, gemm_acc};
 use super::kl::KlWorkspace;
 use super::linalg::{cholesky_in_place, cholesky_solve_columns, is_psd, symmetrize};
-use super::lqr::LqrWorkspace;
+use super::lqr::{LqrWorkspace, transpose_into};
 use super::{TrajOptError, check_len, check_mat, check_vec};
 
 /// A time-varying linear-Gaussian controller `u_t = K_t x_t + k_t + R_tᵀ ε_t`, `ε_t ~ N(0, I)`,
@@ -559,6 +559,8 @@ pub struct LgUpdate<'a> {
     nu: usize,
     m_bar: Vec<DMatrix<f64>>,
     v_bar: Vec<DVector<f64>>,
+    /// `F_tᵀ`, `(nx+nu) × nx`, for every pass of the search.
+    ft: Vec<DMatrix<f64>>,
     lqr: LqrWorkspace,
     quu: DMatrix<f64>,
     qu_eff: DVector<f64>,
@@ -628,6 +630,16 @@ impl<'a> LgUpdate<'a> {
             m_bar.push(m);
             v_bar.push(v);
         }
+        let ft = info
+            .dynamics
+            .fm
+            .iter()
+            .map(|f| {
+                let mut ft = DMatrix::zeros(n, nx);
+                transpose_into(f.as_slice(), nx, n, ft.as_mut_slice());
+                ft
+            })
+            .collect();
         let (lo, hi) = match &settings.action_limits {
             Some(l) => (l.lo.clone(), l.hi.clone()),
             None => (
@@ -643,6 +655,7 @@ impl<'a> LgUpdate<'a> {
             nu,
             m_bar,
             v_bar,
+            ft,
             lqr: LqrWorkspace::new(nx, nu),
             quu: DMatrix::zeros(nu, nu),
             qu_eff: DVector::zeros(nu),
@@ -697,6 +710,7 @@ impl<'a> LgUpdate<'a> {
                 &self.info.cost.cv[t],
                 Some((eta, &self.m_bar[t], &self.v_bar[t])),
                 dynamics,
+                Some(&self.ft[t]),
             );
             if !self.lqr.factor_quu() {
                 return Err(PassFail::Quu(t));
@@ -706,11 +720,17 @@ impl<'a> LgUpdate<'a> {
             let sigma = &mut out.pol_covar[t];
             sigma.copy_from(&self.lqr.quu_inv);
             let chol = &mut out.chol_pol_covar[t];
-            chol.copy_from(sigma);
-            if !cholesky_in_place(chol, nu) {
-                return Err(PassFail::Covariance(t));
+            match cholesky_upper_small(nu, sigma.as_slice(), nu, chol.as_mut_slice()) {
+                Some(true) => {}
+                Some(false) => return Err(PassFail::Covariance(t)),
+                None => {
+                    chol.copy_from(sigma);
+                    if !cholesky_in_place(chol, nu) {
+                        return Err(PassFail::Covariance(t));
+                    }
+                    chol.transpose_mut();
+                }
             }
-            chol.transpose_mut();
             if limited {
                 self.constrained_gains(t, &mut out.feedback[t], &mut out.feedforward[t]);
             } else {
@@ -833,6 +853,7 @@ impl<'a> LgUpdate<'a> {
             },
             &mut self.ks,
             &mut self.fs,
+            Some(&self.ft),
         )
     }
 
@@ -871,6 +892,7 @@ impl<'a> LgUpdate<'a> {
                 None,
                 &mut self.ks,
                 &mut self.fs,
+                Some(&self.ft),
             );
             self.set_nominal_from(&dist);
         }
@@ -1029,6 +1051,7 @@ fn forward_impl(
     limits: Option<(&DVector<f64>, &DVector<f64>)>,
     ks: &mut DMatrix<f64>,
     fs: &mut DMatrix<f64>,
+    f_transposed: Option<&[DMatrix<f64>]>,
 ) -> usize {
     let t_len = info.horizon();
     let nx = info.x0mu.len();
@@ -1044,11 +1067,15 @@ fn forward_impl(
         // Mean action, projected into the limits if asked.
         let (mu_x, mu_u) = dist.mu[t].as_mut_slice().split_at_mut(nx);
         let mut out = false;
-        for i in 0..nu {
-            let mut u = c.feedforward[t][i];
-            for j in 0..nx {
-                u += c.feedback[t][(i, j)] * mu_x[j];
+        // μ_u = k + K μ_x, column by column (the same order of additions per entry).
+        mu_u.copy_from_slice(c.feedforward[t].as_slice());
+        for (kj, xj) in c.feedback[t].as_slice().chunks_exact(nu).zip(mu_x.iter()) {
+            for (u, k) in mu_u.iter_mut().zip(kj) {
+                *u += k * xj;
             }
+        }
+        for i in 0..nu {
+            let mut u = mu_u[i];
             if let Some((lo, hi)) = limits
                 && (u < lo[i] || u > hi[i])
             {
@@ -1116,12 +1143,13 @@ fn forward_impl(
             let fsl = fs.as_mut_slice();
             fsl.fill(0.0);
             gemm_acc(false, nx, n, n, f, nx, sig, n, fsl, nx);
-            let fts = ft.as_mut_slice();
-            for k in 0..nx {
-                for i in 0..n {
-                    fts[k * n + i] = f[i * nx + k];
+            let fts = match f_transposed {
+                Some(all) => all[t].as_slice(),
+                None => {
+                    transpose_into(f, nx, n, ft.as_mut_slice());
+                    ft.as_slice()
                 }
-            }
+            };
             let next = st[0].as_mut_slice();
             let d = info.dynamics.dyn_covar[t].as_slice();
             for j in 0..nx {
@@ -1155,6 +1183,7 @@ pub fn forward_pass(controller: &LinearGaussianController, info: &TrajInfo) -> T
         None,
         &mut DMatrix::zeros(nu, nx),
         &mut DMatrix::zeros(nx, n),
+        None,
     );
     dist
 }
@@ -1165,13 +1194,21 @@ pub fn laplace_cost(cost: &CostExpansion, dist: &TrajDistribution) -> f64 {
     let mut total = 0.0;
     for t in 0..cost.cm.len() {
         let (cm, mu) = (&cost.cm[t], &dist.mu[t]);
+        // μᵀ C μ without forming C μ in a new vector.
+        let n = mu.len();
+        let quad: f64 = cm
+            .as_slice()
+            .chunks_exact(n)
+            .zip(mu.iter())
+            .map(|(col, mj)| col.iter().zip(mu.iter()).map(|(c, m)| c * m).sum::<f64>() * mj)
+            .sum();
         total += cost.cc[t]
             + 0.5
                 * cm.iter()
                     .zip(dist.sigma[t].iter())
                     .map(|(a, b)| a * b)
                     .sum::<f64>()
-            + 0.5 * mu.dot(&(cm * mu))
+            + 0.5 * quad
             + mu.dot(&cost.cv[t]);
     }
     total
