@@ -100,24 +100,13 @@ fn blob_episodes(sys: &System, n: usize, rng: &mut Rng) -> (Vec<DMatrix<f64>>, V
     (xs, us)
 }
 
-/// CPU time of this thread [ms]: on a shared machine it is far steadier than wall time.
-fn thread_cpu_ms() -> f64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: clock_gettime writes into the timespec we own; CLOCK_THREAD_CPUTIME_ID is valid.
-    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-    ts.tv_sec as f64 * 1e3 + ts.tv_nsec as f64 * 1e-6
-}
-
 /// Median thread-CPU time of `reps` runs of `f` [ms].
 fn cpu_median(reps: usize, mut f: impl FnMut()) -> f64 {
     let mut v: Vec<f64> = (0..reps)
         .map(|_| {
-            let t0 = thread_cpu_ms();
+            let t0 = learner::clock::thread_cpu_ms();
             f();
-            thread_cpu_ms() - t0
+            learner::clock::thread_cpu_ms() - t0
         })
         .collect();
     v.sort_by(f64::total_cmp);

@@ -129,19 +129,6 @@ fn bench_ilqr<M: criterion::measurement::Measurement + 'static>(c: &mut Criterio
 /// Thread CPU time as a criterion measurement.
 struct ThreadCpuTime;
 
-fn thread_cpu_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid, writable timespec; the clock id is a constant libc supports.
-    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-    if rc != 0 {
-        return 0;
-    }
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
-}
-
 struct NanosFormatter;
 
 impl criterion::measurement::ValueFormatter for NanosFormatter {
@@ -176,10 +163,10 @@ impl criterion::measurement::Measurement for ThreadCpuTime {
     type Intermediate = u64;
     type Value = u64;
     fn start(&self) -> u64 {
-        thread_cpu_ns()
+        learner::clock::thread_cpu_ns()
     }
     fn end(&self, i: u64) -> u64 {
-        thread_cpu_ns().saturating_sub(i)
+        learner::clock::thread_cpu_ns().saturating_sub(i)
     }
     fn add(&self, a: &u64, b: &u64) -> u64 {
         a + b

@@ -25,8 +25,8 @@ use nalgebra::{DMatrix, DVector, Vector3};
 use sim_plant::any::{AnyData, AnyPlant};
 use sim_plant::chain::ChainData;
 use sim_plant::derivatives::{StepDerivatives, step_derivatives};
-use sim_plant::model::ChainModel;
 use sim_plant::jaco2::{Jaco2Settings, Jaco2Variant, jaco2};
+use sim_plant::model::ChainModel;
 use sim_plant::plant::{ActuatorMode, ChainPlant, ChainPlantData, Plant};
 use sim_plant::{IntegratorSettings, Simulator};
 
@@ -557,8 +557,8 @@ pub fn known_model_optimum(
     let plant = match task.plant.as_str() {
         // The plant as sim-plant serve runs it: with the actuators' rotor inertia when the task
         // says so.
-        name @ ("jaco2" | "jaco2_7dof") if task.armature => {
-            AnyPlant::Chain(jaco2(&Jaco2Settings {
+        name @ ("jaco2" | "jaco2_7dof") if task.armature => AnyPlant::Chain(
+            jaco2(&Jaco2Settings {
                 variant: if name == "jaco2" {
                     Jaco2Variant::J2n6s300
                 } else {
@@ -568,8 +568,8 @@ pub fn known_model_optimum(
                 armature: true,
                 ..Jaco2Settings::default()
             })
-            .map_err(plant_err)?)
-        }
+            .map_err(plant_err)?,
+        ),
         _ => AnyPlant::from_name(&task.plant, mode).map_err(plant_err)?,
     };
     let dynamics = PlantDynamics::new(
@@ -624,7 +624,12 @@ pub fn known_model_optimum(
             .ok_or_else(|| BaselineError::Task("velocity_limits need joint_velocities".into()))?;
         let excess = |xs: &[DVector<f64>]| {
             xs.iter()
-                .flat_map(|x| limits.iter().enumerate().map(move |(j, v)| x[qd_at + j].abs() / v))
+                .flat_map(|x| {
+                    limits
+                        .iter()
+                        .enumerate()
+                        .map(move |(j, v)| x[qd_at + j].abs() / v)
+                })
                 .fold(0.0, f64::max)
         };
         let mut weight = 1e2;
@@ -899,7 +904,11 @@ mod tests {
         let fastest = b
             .states
             .iter()
-            .flat_map(|x| (0..6).map(|j| x[6 + j].abs() / limits[j]).collect::<Vec<_>>())
+            .flat_map(|x| {
+                (0..6)
+                    .map(|j| x[6 + j].abs() / limits[j])
+                    .collect::<Vec<_>>()
+            })
             .fold(0.0, f64::max);
         eprintln!(
             "learn_jaco2.toml: known-model optimum {:.3} ({:?}, speed penalty {:?}, {} iterations), fastest joint at {:.4} of its limit",
@@ -907,10 +916,11 @@ mod tests {
         );
         assert!(b.analytic);
         assert!(fastest <= 1.0 + SPEED_TOLERANCE, "{fastest}");
-        assert!(b.controls.iter().all(|u| u
-            .iter()
-            .zip(cfg.task.action_limits.as_ref().unwrap())
-            .all(|(v, l)| v.abs() <= *l)));
+        assert!(b.controls.iter().all(|u| {
+            u.iter()
+                .zip(cfg.task.action_limits.as_ref().unwrap())
+                .all(|(v, l)| v.abs() <= *l)
+        }));
         // The learned controller's noise-free cost over the links is about −56 (README).
         assert!(b.cost < -50.0, "{}", b.cost);
     }

@@ -12,8 +12,6 @@
 //! Nothing here knows about processes, links or files: the learning loop (`run`) feeds it the
 //! episodes and ships the controller it returns.
 
-use std::time::Instant;
-
 use nalgebra::{DMatrix, DVector};
 
 use crate::config::{InitialController, RunConfig, StateBlock};
@@ -67,9 +65,9 @@ pub struct IterationReport {
     pub expected_cost: f64,
     /// Status of the update.
     pub status: LgUpdateStatus,
-    /// Prior update + fit [ms].
+    /// Prior update + fit [ms of this thread's CPU time].
     pub fit_ms: f64,
-    /// Trajectory update (step adjustment included) [ms].
+    /// Trajectory update (step adjustment included) [ms of this thread's CPU time].
     pub update_ms: f64,
     /// EM iterations of the prior update.
     pub em_iterations: usize,
@@ -218,15 +216,17 @@ impl ConditionLearner {
             .collect();
         let cost_exp = quadratic_about_origin(&samples);
 
-        let tf = Instant::now();
+        // The learner's own time: CPU time of this thread (crate::clock), not wall time, which on
+        // two shared cores also counts the waits for the plant's and the executor's turns.
+        let tf = crate::clock::thread_cpu_ms();
         let x: Vec<DMatrix<f64>> = episodes.iter().map(|e| to_matrix(&e.x)).collect();
         let u: Vec<DMatrix<f64>> = episodes.iter().map(|e| to_matrix(&e.u)).collect();
         let em = self.prior.update(&x, &u)?;
         let dynamics = fit_lr_prior(&x, &u, &self.prior, &self.settings.fit)?;
         let (x0mu, x0sigma) = fit_initial_state(&x, Some(&self.prior), &self.settings.fit)?;
-        let fit_ms = tf.elapsed().as_secs_f64() * 1e3;
+        let fit_ms = crate::clock::thread_cpu_ms() - tf;
 
-        let tu = Instant::now();
+        let tu = crate::clock::thread_cpu_ms();
         let info = TrajInfo {
             dynamics: LinearGaussianDynamics {
                 fm: dynamics.fm,
@@ -259,7 +259,7 @@ impl ConditionLearner {
         if !report.status.is_ok() {
             return Err(GpsError::UpdateFailed(report.status.as_str()));
         }
-        let update_ms = tu.elapsed().as_secs_f64() * 1e3;
+        let update_ms = crate::clock::thread_cpu_ms() - tu;
         self.eta = report.next_eta;
         let nx = self.controller.nx();
         let report_nominal: Vec<DVector<f64>> = report

@@ -80,9 +80,9 @@ pub struct IterationMetrics {
     pub episodes_used: usize,
     /// Episodes dropped (aborted, safety event, other policy id).
     pub episodes_dropped: usize,
-    /// Time fitting dynamics (prior update + fit) [ms].
+    /// Time fitting dynamics (prior update + fit) [ms of the learner thread's CPU time].
     pub fit_ms: f64,
-    /// Time of the trajectory update [ms].
+    /// Time of the trajectory update [ms of the learner thread's CPU time].
     pub update_ms: f64,
     /// The Laplace estimate of the new controller's expected cost.
     pub expected_cost: f64,
@@ -118,7 +118,7 @@ pub struct Summary {
     pub torque_limit_violations: u64,
     /// Wall time per iteration [s].
     pub wall_s_per_iteration: f64,
-    /// The learner's own time (fit + update) per iteration [ms].
+    /// The learner's own time (fit + update) per iteration [ms of its thread's CPU time].
     pub learner_ms_per_iteration: f64,
 }
 
