@@ -3,7 +3,10 @@
 //! minutes. The executor's rules that matter to learning are reproduced: commands clamped to the
 //! action limits, an episode aborted (and dropped) when a joint speed passes its limit.
 //!
-//! `cargo run --release -p learner --example reach_in_process -- config/learn_jaco2.toml [--armature] [--seed N] [--delay S] [--jitter RAD]`
+//! `cargo run --release -p learner --example reach_in_process -- config/learn_jaco2.toml [--seed N] [--delay S] [--jitter RAD]`
+//!
+//! The plant's rotor inertia and the speed limits come from the configuration's `[task]`
+//! (`armature`, `velocity_limits`).
 
 use anyhow::Context;
 use learner::config::RunConfig;
@@ -17,12 +20,11 @@ use sim_plant::integrator::{IntegratorSettings, Simulator};
 use sim_plant::jaco2::{Jaco2Settings, jaco2};
 use sim_plant::plant::{ActuatorMode, Plant};
 
-/// Joint speed limits of the Jaco 2 less the executor's margin [rad/s] (config/jaco2.toml).
-const SPEED_LIMIT: [f64; 6] = [0.608, 0.608, 0.608, 0.818, 0.818, 0.818];
-
 struct Reach {
     sim: Simulator<AnyPlant>,
     cfg: RunConfig,
+    /// The executor's joint speed limits [rad/s]: an episode beyond them is aborted.
+    speed_limit: Vec<f64>,
     /// The command reaches the plant this long after the state it answers [s] (the link's one
     /// tick over controller-rt and sim-plant serve).
     delay: f64,
@@ -75,7 +77,7 @@ impl Reach {
         let mut clean = true;
         for t in 0..c.horizon() {
             let x = self.features()?;
-            if (0..6).any(|j| x[6 + j].abs() > SPEED_LIMIT[j]) {
+            if (0..6).any(|j| x[6 + j].abs() > self.speed_limit[j]) {
                 clean = false;
                 break;
             }
@@ -127,10 +129,9 @@ impl Reach {
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let path = args.first().context(
-        "usage: reach_in_process CONFIG.toml [--armature] [--seed N] [--delay S] [--jitter RAD]",
-    )?;
-    let armature = args.iter().any(|a| a == "--armature");
+    let path = args
+        .first()
+        .context("usage: reach_in_process CONFIG.toml [--seed N] [--delay S] [--jitter RAD]")?;
     let flag = |name: &str, default: f64| -> anyhow::Result<f64> {
         match args.iter().position(|a| a == name) {
             Some(i) => args
@@ -147,16 +148,22 @@ fn main() -> anyhow::Result<()> {
     let cfg = RunConfig::parse(&text, path).context("config")?;
     let plant = jaco2(&Jaco2Settings {
         mode: ActuatorMode::GravityCompensatedTorque,
-        armature,
+        armature: cfg.task.armature,
         ..Jaco2Settings::default()
     })
     .context("jaco2")?;
     let sim =
         Simulator::new(AnyPlant::Chain(plant), IntegratorSettings::default()).context("sim")?;
     let cost = learner::run::build_cost(&cfg, 0, None).map_err(anyhow::Error::msg)?;
+    let speed_limit = cfg
+        .task
+        .velocity_limits
+        .clone()
+        .unwrap_or_else(|| vec![f64::INFINITY; 6]);
     let mut reach = Reach {
         sim,
         cfg,
+        speed_limit,
         delay,
         jitter,
     };
@@ -195,7 +202,11 @@ fn main() -> anyhow::Result<()> {
         let speed = eps
             .iter()
             .flat_map(|e| e.x.iter())
-            .flat_map(|x| (0..6).map(move |j| x[6 + j].abs() / SPEED_LIMIT[j]))
+            .flat_map(|x| {
+                (0..6)
+                    .map(|j| x[6 + j].abs() / reach.speed_limit[j])
+                    .collect::<Vec<_>>()
+            })
             .fold(0.0, f64::max);
         let r = learner.iterate(&eps, cost.as_ref(), 0).context("iterate")?;
         let nf = reach.rollout(&learner.controller, &mut rng, false)?;
