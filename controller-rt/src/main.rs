@@ -4,10 +4,7 @@
 //! duration ends, then commands the plant's hold and writes the summary. Exit codes: 0 done,
 //! 2 bad configuration or arguments, 1 link failure.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use anyhow::Context;
 use clap::Parser;
@@ -15,46 +12,11 @@ use controller_rt::summary::{Allocations, RunReport, summary_json};
 use controller_rt::{
     Executor, Io, LinkIo, MonotonicClock, Runner, Settings, policy_exchange, spawn_intake,
 };
+use shared_types::alloc_count::{CountingAlloc, counted};
 use shared_types::link::{install_shutdown_handler, shutdown_requested};
 use shared_types::{Command, CommandMode};
 
-/// Counts allocations: on every thread once `ALL_ON` is set, and on the tick thread separately.
-struct CountingAlloc;
-static ALL_ON: AtomicBool = AtomicBool::new(false);
-static ALL: AtomicU64 = AtomicU64::new(0);
-thread_local! {
-    static TICK_ON: Cell<bool> = const { Cell::new(false) };
-    static TICK: Cell<u64> = const { Cell::new(0) };
-}
-#[inline]
-fn bump() {
-    if ALL_ON.load(Ordering::Relaxed) {
-        ALL.fetch_add(1, Ordering::Relaxed);
-    }
-    let _ = TICK_ON.try_with(|on| {
-        if on.get() {
-            let _ = TICK.try_with(|c| c.set(c.get() + 1));
-        }
-    });
-}
-// SAFETY: forwards to the system allocator; the counters do not allocate.
-unsafe impl GlobalAlloc for CountingAlloc {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        bump();
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn alloc_zeroed(&self, l: Layout) -> *mut u8 {
-        bump();
-        unsafe { System.alloc_zeroed(l) }
-    }
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        bump();
-        unsafe { System.realloc(p, l, n) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        unsafe { System.dealloc(p, l) }
-    }
-}
+// Counts allocations after start-up: on the tick thread (this one) and on every thread.
 #[global_allocator]
 static GLOBAL: CountingAlloc = CountingAlloc;
 
@@ -150,14 +112,10 @@ fn run(cli: &Cli, settings: Settings) -> anyhow::Result<()> {
             since_state += 1;
         }
     }
-    ALL_ON.store(true, Ordering::SeqCst);
-    TICK_ON.with(|c| c.set(true));
-    runner.run(None, stop);
-    TICK_ON.with(|c| c.set(false));
-    ALL_ON.store(false, Ordering::SeqCst);
+    let ((), counts) = counted(|| runner.run(None, stop));
     let alloc = Allocations {
-        tick_thread: TICK.with(|c| c.get()),
-        all_threads: ALL.load(Ordering::SeqCst),
+        tick_thread: counts.this_thread,
+        all_threads: counts.all_threads,
     };
     let elapsed = t0.elapsed().as_secs_f64();
 

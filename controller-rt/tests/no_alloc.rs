@@ -10,8 +10,7 @@
 
 mod common;
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
+use shared_types::alloc_count::{self, CountingAlloc};
 use std::time::{Duration, Instant};
 
 use common::*;
@@ -21,46 +20,13 @@ use shared_types::{
     Command, ControlRequest, ControllerMode, EpisodeRecord, PlantState, PolicyMsg, StatusMsg,
 };
 
-struct CountingAlloc;
-thread_local! {
-    static ENABLED: Cell<bool> = const { Cell::new(false) };
-    static COUNT: Cell<u64> = const { Cell::new(0) };
-}
-#[inline]
-fn bump() {
-    let _ = ENABLED.try_with(|e| {
-        if e.get() {
-            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-        }
-    });
-}
-// SAFETY: forwards to the system allocator; the thread-locals are const and need no allocation.
-unsafe impl GlobalAlloc for CountingAlloc {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        bump();
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn alloc_zeroed(&self, l: Layout) -> *mut u8 {
-        bump();
-        unsafe { System.alloc_zeroed(l) }
-    }
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        bump();
-        unsafe { System.realloc(p, l, n) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        unsafe { System.dealloc(p, l) }
-    }
-}
 #[global_allocator]
 static GLOBAL: CountingAlloc = CountingAlloc;
 
+/// Allocations on this thread while `f` runs (the harness's other threads may allocate).
 fn counted<R>(f: impl FnOnce() -> R) -> (R, u64) {
-    COUNT.with(|c| c.set(0));
-    ENABLED.with(|e| e.set(true));
-    let r = f();
-    ENABLED.with(|e| e.set(false));
-    (r, COUNT.with(|c| c.get()))
+    let (r, c) = alloc_count::counted(f);
+    (r, c.this_thread)
 }
 
 #[test]

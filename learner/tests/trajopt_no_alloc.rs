@@ -1,59 +1,21 @@
 //! The backward passes allocate nothing once their workspaces exist (counting allocator,
 //! per thread, as in `shared/reference/iceoryx2_clarabel_notes.md` section 4).
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
 use learner::traj_opt::ilqr::{Ilqr, IlqrSettings, QuadraticCost};
 use learner::traj_opt::lg_update::{ActionLimits, LgUpdate, LgUpdateSettings};
 use learner::traj_opt::lqr::{self, LqrProblem, LqrSolution, LqrWorkspace};
 use learner::traj_opt::models::TwoLinkArmModel;
 use learner::traj_opt::testing::random_lg_problem;
 use nalgebra::{DMatrix, DVector};
-
-struct CountingAlloc;
-
-thread_local! {
-    static ENABLED: Cell<bool> = const { Cell::new(false) };
-    static COUNT: Cell<u64> = const { Cell::new(0) };
-}
-
-fn bump() {
-    let _ = ENABLED.try_with(|e| {
-        if e.get() {
-            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-        }
-    });
-}
-
-// SAFETY: forwards to the system allocator unchanged; only counts.
-unsafe impl GlobalAlloc for CountingAlloc {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        bump();
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn alloc_zeroed(&self, l: Layout) -> *mut u8 {
-        bump();
-        unsafe { System.alloc_zeroed(l) }
-    }
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        bump();
-        unsafe { System.realloc(p, l, n) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        unsafe { System.dealloc(p, l) }
-    }
-}
+use shared_types::alloc_count::{self, CountingAlloc};
 
 #[global_allocator]
 static GLOBAL: CountingAlloc = CountingAlloc;
 
+/// Allocations on this thread while `f` runs (the harness's other threads may allocate).
 fn count_allocs<R>(f: impl FnOnce() -> R) -> (R, u64) {
-    COUNT.with(|c| c.set(0));
-    ENABLED.with(|e| e.set(true));
-    let r = f();
-    ENABLED.with(|e| e.set(false));
-    (r, COUNT.with(|c| c.get()))
+    let (r, c) = alloc_count::counted(f);
+    (r, c.this_thread)
 }
 
 #[test]

@@ -18,6 +18,8 @@
 
 mod actuator;
 mod admin;
+#[cfg(feature = "std")]
+pub mod alloc_count;
 mod control;
 pub mod encode;
 mod episode;

@@ -4,60 +4,27 @@
 // Index loops over matrix rows and columns read as the maths does.
 #![allow(clippy::needless_range_loop)]
 
-use std::alloc::{GlobalAlloc, Layout, System};
+use shared_types::alloc_count::{self, CountingAlloc};
 
 use sim_plant::sensor::{Sensor, SensorSettings};
 use sim_plant::{
     ActuatorMode, AnyPlant, IntegratorSettings, Plant, PlantConfig, PlantRunner, Simulator,
 };
 
-struct Counting;
-thread_local! {
-    // Per thread: the harness and the other tests may allocate meanwhile.
-    static COUNTING: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
-    static COUNT: std::cell::Cell<usize> = const { std::cell::Cell::new(0) };
-}
-
-fn bump() {
-    if COUNTING.try_with(|c| c.get()).unwrap_or(false) {
-        let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-    }
-}
-
-fn allocations() -> usize {
-    COUNT.with(|c| c.get())
-}
-
-// SAFETY: forwards to the system allocator; only counts.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        bump();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        bump();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: CountingAlloc = CountingAlloc;
+
+/// Allocations on this thread while `f` runs (the harness's other threads may allocate).
+fn counted<R>(f: impl FnOnce() -> R) -> (R, u64) {
+    let (r, c) = alloc_count::counted(f);
+    (r, c.this_thread)
+}
 
 #[test]
 fn the_counter_sees_allocations() {
-    COUNTING.with(|c| c.set(true));
-    let before = allocations();
-    let v = std::hint::black_box(vec![1.0f64; 16]);
-    let after = allocations();
-    COUNTING.with(|c| c.set(false));
+    let (v, n) = counted(|| std::hint::black_box(vec![1.0f64; 16]));
     drop(v);
-    assert!(after > before);
+    assert!(n > 0);
 }
 
 #[test]
@@ -90,19 +57,17 @@ fn stepping_measuring_and_querying_do_not_allocate() {
         let mut y = vec![0.0; 2 * n];
         let mut g = vec![0.0; n];
         let mut m = vec![0.0; n * n];
-        let before = allocations();
-        COUNTING.with(|c| c.set(true));
-        for _ in 0..500 {
-            sim.step(&u).unwrap();
-            sensor.measure(sim.state(), &mut y).unwrap();
-            let (p, d) = sim.plant_and_data();
-            p.gravity(d, &y[..n], &mut g).unwrap();
-            p.mass_matrix(d, &y[..n], &mut m).unwrap();
-            let _ = p.frame_position(d, None, &y[..n]).unwrap();
-        }
-        COUNTING.with(|c| c.set(false));
-        let after = allocations();
-        assert_eq!(after - before, 0, "{} allocated", plant.name());
+        let ((), n) = counted(|| {
+            for _ in 0..500 {
+                sim.step(&u).unwrap();
+                sensor.measure(sim.state(), &mut y).unwrap();
+                let (p, d) = sim.plant_and_data();
+                p.gravity(d, &y[..n], &mut g).unwrap();
+                p.mass_matrix(d, &y[..n], &mut m).unwrap();
+                let _ = p.frame_position(d, None, &y[..n]).unwrap();
+            }
+        });
+        assert_eq!(n, 0, "{} allocated", plant.name());
     }
 }
 
@@ -122,22 +87,20 @@ fn the_runner_tick_commands_hold_and_reset_do_not_allocate() {
         let mut bad = vec![0.1; n];
         bad[0] = f64::NAN;
         let x0 = r.initial_state().to_vec();
-        COUNTING.with(|c| c.set(true));
-        let before = allocations();
-        for k in 0..100 {
-            r.apply_command(&good);
-            r.apply_command(&bad);
-            r.tick().unwrap();
-            if k == 50 {
-                r.engage_hold().unwrap();
+        let ((), n) = counted(|| {
+            for k in 0..100 {
+                r.apply_command(&good);
+                r.apply_command(&bad);
+                r.tick().unwrap();
+                if k == 50 {
+                    r.engage_hold().unwrap();
+                }
+                if k == 80 {
+                    r.reset(&x0).unwrap();
+                }
             }
-            if k == 80 {
-                r.reset(&x0).unwrap();
-            }
-        }
-        let after = allocations();
-        COUNTING.with(|c| c.set(false));
-        assert_eq!(after - before, 0, "{plant} runner allocated");
+        });
+        assert_eq!(n, 0, "{plant} runner allocated");
     }
 }
 
@@ -191,15 +154,13 @@ fn the_serve_core_commands_watchdog_faults_and_publishing_do_not_allocate() {
         t += ms;
         published += period(&mut core, t, k < 100, k);
     }
-    COUNTING.with(|c| c.set(true));
-    let before = allocations();
-    for k in 400..4400 {
-        t += ms;
-        // Commands stop for 300 periods now and then: the watchdog trips and releases.
-        published += period(&mut core, t, k % 1000 < 700, k);
-    }
-    let after = allocations();
-    COUNTING.with(|c| c.set(false));
-    assert_eq!(after - before, 0, "allocations in 4000 serve periods");
+    let ((), n) = counted(|| {
+        for k in 400..4400 {
+            t += ms;
+            // Commands stop for 300 periods now and then: the watchdog trips and releases.
+            published += period(&mut core, t, k % 1000 < 700, k);
+        }
+    });
+    assert_eq!(n, 0, "allocations in 4000 serve periods");
     assert!(core.report().watchdog_trips >= 4 && published > 3000);
 }
