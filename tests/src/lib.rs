@@ -244,21 +244,7 @@ pub fn learner_demo(plant: &str, time_scale: &str, timeout: Duration) -> DemoRun
     }
 }
 
-/// `text` with the first `key = ...` line (TOML, any indentation) replaced by `key = value`.
-/// `text` (a TOML file) with the first line `key = ...` replaced by `key = value`.
-pub fn set_key(text: &str, key: &str, value: &str) -> String {
-    let mut done = false;
-    let mut out: Vec<String> = Vec::new();
-    for l in text.lines() {
-        if !done && l.trim_start().starts_with(&format!("{key} =")) {
-            done = true;
-            out.push(format!("{key} = {value}"));
-        } else {
-            out.push(l.to_string());
-        }
-    }
-    out.join("\n") + "\n"
-}
+pub use learner::cli::demo::set_key;
 
 /// The controller's status heartbeat, watched from a test: the newest status, and waits on it.
 pub struct StatusWatch {

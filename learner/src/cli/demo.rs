@@ -68,8 +68,9 @@ fn scenario(plant: &str) -> anyhow::Result<Scenario> {
     })
 }
 
-/// Replaces `key = value` at the start of a line in a TOML text (first occurrence).
-fn set_key(text: &str, key: &str, value: &str) -> String {
+/// `text` (a TOML file) with the first line `key = ...` (any indentation) replaced by
+/// `key = value`.
+pub fn set_key(text: &str, key: &str, value: &str) -> String {
     let mut done = false;
     text.lines()
         .map(|l| {
