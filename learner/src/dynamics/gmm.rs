@@ -361,6 +361,53 @@ fn quad_forms_generic<const FMA: bool>(
     }
 }
 
+/// `v ← exp(v − m)` and `s += v`, entry by entry, for one column of the E-step's
+/// log-likelihoods with the rows' maxima `m` (the fast `exp` of [`super::fastexp`], which
+/// vectorises; entries below `e⁻⁷⁰⁸` of their row's maximum are flushed to zero).
+fn exp_shifted(col: &mut [f64], rowmax: &[f64], rowsum: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        match simd_level() {
+            SimdLevel::Avx512 => {
+                // SAFETY: the CPU supports AVX-512F/VL, AVX2 and FMA (checked at run time by
+                // `simd_level`); the function body is safe code.
+                unsafe { exp_shifted_avx512(col, rowmax, rowsum) };
+                return;
+            }
+            SimdLevel::Avx2 => {
+                // SAFETY: the CPU supports AVX2 and FMA (checked at run time by `simd_level`);
+                // the function body is safe code.
+                unsafe { exp_shifted_avx2(col, rowmax, rowsum) };
+                return;
+            }
+            SimdLevel::Baseline => {}
+        }
+    }
+    exp_shifted_generic::<false>(col, rowmax, rowsum);
+}
+
+/// [`exp_shifted_generic`] compiled for a target feature set.
+macro_rules! exp_shifted_for {
+    ($name:ident, $features:literal) => {
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = $features)]
+        fn $name(col: &mut [f64], rowmax: &[f64], rowsum: &mut [f64]) {
+            exp_shifted_generic::<true>(col, rowmax, rowsum);
+        }
+    };
+}
+
+exp_shifted_for!(exp_shifted_avx512, "avx512f,avx512vl,avx2,fma");
+exp_shifted_for!(exp_shifted_avx2, "avx2,fma");
+
+#[inline(always)]
+fn exp_shifted_generic<const FMA: bool>(col: &mut [f64], rowmax: &[f64], rowsum: &mut [f64]) {
+    for ((v, m), s) in col.iter_mut().zip(rowmax).zip(rowsum.iter_mut()) {
+        *v = super::fastexp::exp::<FMA>(*v - m);
+        *s += *v;
+    }
+}
+
 impl Gmm {
     /// A mixture from its parameters (`logmass` is normalised to sum to one in mass).
     ///
@@ -679,10 +726,7 @@ impl Gmm {
             }
             rowsum.fill(0.0);
             for col in logobs.as_mut_slice().chunks_exact_mut(n) {
-                for ((v, m), s) in col.iter_mut().zip(&rowmax).zip(rowsum.iter_mut()) {
-                    *v = exp_or_zero(*v - m);
-                    *s += *v;
-                }
+                exp_shifted(col, &rowmax, &mut rowsum);
             }
             for ((l, m), s) in lse.iter_mut().zip(&rowmax).zip(&rowsum) {
                 *l = if m.is_finite() { m + s.ln() } else { *m };
@@ -745,8 +789,15 @@ impl Gmm {
                 }
                 if restart {
                     if !any_restart {
-                        // Worst-explained points first; ties by index for determinism.
-                        worst.sort_by(|&a, &b| lse[a].total_cmp(&lse[b]).then(a.cmp(&b)));
+                        // Worst-explained points first; ties by index for determinism. At most
+                        // `k` restarts per iteration, so only the `k` worst need ordering.
+                        let order =
+                            |&a: &usize, &b: &usize| lse[a].total_cmp(&lse[b]).then(a.cmp(&b));
+                        let head = k.min(n);
+                        if head < n {
+                            worst.select_nth_unstable_by(head, order);
+                        }
+                        worst[..head].sort_unstable_by(order);
                         any_restart = true;
                     }
                     let g =
@@ -872,10 +923,12 @@ fn kmeans_labels(data: &DMatrix<f64>, k: usize, rng: &mut Rng) -> Vec<usize> {
         })
         .collect();
     let z = DMatrix::from_fn(d, n, |r, c| (data[(r, c)] - mean[r]) * scale[r]);
+    // On the contiguous columns as slices (nalgebra's strided view iterators cost about 3× more
+    // here); the same sum in the same order.
     let dist2 = |a: &DMatrix<f64>, j: usize, c: &DVector<f64>| -> f64 {
-        a.column(j)
+        a.as_slice()[j * d..(j + 1) * d]
             .iter()
-            .zip(c.iter())
+            .zip(c.as_slice())
             .map(|(p, q)| (p - q) * (p - q))
             .sum()
     };

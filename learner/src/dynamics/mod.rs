@@ -90,6 +90,7 @@
 //! inverse Cholesky factor, over all points at once (matrix–matrix products), which is where its
 //! time goes; the per-step fit evaluates the prior with one E-step over all steps' points.
 
+mod fastexp;
 pub mod fit;
 pub mod gmm;
 pub mod linreg;
