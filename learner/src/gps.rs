@@ -24,7 +24,7 @@ use crate::dynamics::{
 use crate::traj_opt::TrajOptError;
 use crate::traj_opt::lg_update::{
     ActionLimits, LgUpdate, LgUpdateSettings, LgUpdateStatus, LinearGaussianController,
-    LinearGaussianDynamics, StepSizeRule, TrajInfo, estimate_cost,
+    LinearGaussianDynamics, StepSizeRule, TrajInfo, estimate_cost, project_into_limits,
 };
 use crate::traj_opt::lqr::{LqrProblem, LqrStatus, solve as lqr_solve};
 
@@ -251,11 +251,24 @@ impl ConditionLearner {
         let mut b = LgUpdateSettings::builder()
             .kl_step(self.settings.kl_step)
             .step_mult(self.step_mult);
+        // The trust region's reference: the current controller as the executor ran it, its mean
+        // clamped into the limits along the new model's prediction (`project_into_limits`).
+        let mut reference = None;
         if let Some(l) = &self.settings.action_limits {
-            b = b.action_limits(ActionLimits::symmetric(&DVector::from_column_slice(l)));
+            let limits = ActionLimits::symmetric(&DVector::from_column_slice(l));
+            let mut projected = self.controller.clone();
+            if project_into_limits(&mut projected, &info, &limits) > 0 {
+                reference = Some(projected);
+            }
+            b = b.action_limits(limits);
         }
         let settings = b.build()?;
-        let report = LgUpdate::new(&self.controller, &info, settings)?.solve(self.eta);
+        let report = LgUpdate::new(
+            reference.as_ref().unwrap_or(&self.controller),
+            &info,
+            settings,
+        )?
+        .solve(self.eta);
         if !report.status.is_ok() {
             return Err(GpsError::UpdateFailed(report.status.as_str()));
         }

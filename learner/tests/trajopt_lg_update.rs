@@ -4,7 +4,7 @@
 use learner::traj_opt::kl::traj_kl;
 use learner::traj_opt::lg_update::{
     ActionLimits, LgUpdate, LgUpdateSettings, LgUpdateStatus, StepSizeRule, estimate_cost,
-    forward_pass,
+    forward_pass, project_into_limits,
 };
 use learner::traj_opt::testing::{SplitMix64, random_lg_problem};
 use nalgebra::{DMatrix, DVector};
@@ -115,19 +115,84 @@ fn impossible_pd_repair_gives_a_typed_status() {
     assert!(!r.status.is_ok());
 }
 
+/// Symmetric limits at half the largest mean action (`|u|`, the last 2 of 8 entries) of a
+/// predicted trajectory, and that bound.
+fn half_of_the_peak_action(mu: &[DVector<f64>]) -> (f64, ActionLimits) {
+    let peak = mu.iter().map(|m| m.rows(6, 2).amax()).fold(0.0, f64::max);
+    let bound = 0.5 * peak;
+    (
+        bound,
+        ActionLimits::symmetric(&DVector::from_element(2, bound)),
+    )
+}
+
+/// A previous controller whose mean action leaves the limits (the executor clamped it): against
+/// it, no η meets a tight KL bound, since every controller inside the limits is far from it;
+/// against its projection into the limits (what actually ran), the search converges.
+#[test]
+fn a_reference_projected_into_the_limits_keeps_the_trust_region_satisfiable() {
+    let (mut prev, info) = random_lg_problem(6, 2, 40, 6);
+    // A confident previous controller (small Σ̄), as after a few iterations of learning.
+    for t in 0..40 {
+        prev.pol_covar[t] *= 1e-4;
+        prev.chol_pol_covar[t] *= 1e-2;
+        prev.inv_pol_covar[t] *= 1e4;
+    }
+    let (bound, limits) = half_of_the_peak_action(&forward_pass(&prev, &info).mu);
+    let settings = LgUpdateSettings::builder()
+        .action_limits(limits.clone())
+        .kl_step(0.001)
+        .build()
+        .unwrap();
+
+    let raw = LgUpdate::new(&prev, &info, settings.clone())
+        .unwrap()
+        .solve(1.0);
+    assert!(
+        raw.kl > 1.1 * raw.epsilon,
+        "the unprojected reference should make the bound unreachable: KL {} ε {} ({:?})",
+        raw.kl,
+        raw.epsilon,
+        raw.status
+    );
+
+    let mut reference = prev.clone();
+    let changed = project_into_limits(&mut reference, &info, &limits);
+    assert!(
+        changed > 0,
+        "the limits never bind, so this would test nothing"
+    );
+    // Only k moved; the mean action is inside the limits all along its predicted trajectory.
+    assert_eq!(reference.feedback, prev.feedback);
+    assert_eq!(reference.pol_covar, prev.pol_covar);
+    for (t, mu) in forward_pass(&reference, &info).mu.iter().enumerate() {
+        for i in 0..2 {
+            assert!(
+                mu[6 + i].abs() <= bound * (1.0 + 1e-12),
+                "t {t}: u{i} = {}",
+                mu[6 + i]
+            );
+        }
+    }
+    let r = LgUpdate::new(&reference, &info, settings)
+        .unwrap()
+        .solve(1.0);
+    assert_eq!(
+        r.status,
+        LgUpdateStatus::Converged,
+        "KL {} ε {}",
+        r.kl,
+        r.epsilon
+    );
+    assert!((r.kl - r.epsilon).abs() < 0.1 * r.epsilon);
+}
+
 #[test]
 fn torque_limits_hold_for_the_mean_action_along_the_predicted_trajectory() {
     let (prev, info) = random_lg_problem(6, 2, 40, 6);
     let mut free = LgUpdate::new(&prev, &info, LgUpdateSettings::default()).unwrap();
     let unconstrained = free.solve(1.0);
-    let peak = unconstrained
-        .distribution
-        .mu
-        .iter()
-        .map(|m| m.rows(6, 2).amax())
-        .fold(0.0, f64::max);
-    let bound = 0.5 * peak;
-    let limits = ActionLimits::symmetric(&DVector::from_element(2, bound));
+    let (bound, limits) = half_of_the_peak_action(&unconstrained.distribution.mu);
     let settings = LgUpdateSettings::builder()
         .action_limits(limits)
         .build()
@@ -135,8 +200,13 @@ fn torque_limits_hold_for_the_mean_action_along_the_predicted_trajectory() {
     let mut solver = LgUpdate::new(&prev, &info, settings).unwrap();
     let r = solver.solve(1.0);
     assert!(r.status.is_ok(), "{:?}", r.status);
-    // The box QP in the backward pass does the work; the forward projection is a safety net.
-    assert_eq!(r.projected_steps, 0);
+    // The box QP in the backward pass sets the mean at the nominal state; the forward pass
+    // shifts k where the new trajectory moved the mean out again.
+    assert!(
+        r.projected_steps < 40,
+        "{} projected steps",
+        r.projected_steps
+    );
     let active = r
         .distribution
         .mu

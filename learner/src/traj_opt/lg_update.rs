@@ -13,7 +13,11 @@
 //! Differences from the published code, on purpose: both Cholesky factorisations (of `Q_uu` and of
 //! `Σ`) are guarded and raise η by the same rule (`η0 + 1e-4·2^j`); failure is a status, not an
 //! exception; optional torque limits keep the mean action inside the box along the predicted
-//! trajectory (box QP for `k`, zero rows of `K` for clamped dimensions, as in box-DDP).
+//! trajectory: a box QP for the mean action at the nominal state in the backward pass (the
+//! feedback stays the unconstrained one: the limit is on the mean, not on every action as in
+//! box-DDP), and where the forward pass finds the mean outside, `k` shifted onto the box. With limits the
+//! trust region's reference should be the previous controller as the executor ran it, clamped:
+//! [`project_into_limits`].
 
 use nalgebra::{DMatrix, DVector};
 
@@ -741,8 +745,9 @@ impl<'a> LgUpdate<'a> {
         Ok(())
     }
 
-    /// Box-DDP gains about the nominal state `x̄_t`: the mean action `u* = argmin` of the local
-    /// model inside the limits, zero feedback on clamped dimensions, and the general value update.
+    /// Gains about the nominal state `x̄_t` under action limits: the mean action `u* = argmin` of
+    /// the local model inside the limits (a box QP), the unconstrained feedback (also on clamped
+    /// dimensions: see below), and the general value update for these `K`, `k`.
     fn constrained_gains(
         &mut self,
         t: usize,
@@ -769,7 +774,14 @@ impl<'a> LgUpdate<'a> {
             &self.u0,
         );
         feedback.fill(0.0);
-        {
+        if self.box_ws.free_factor().0.len() < nu {
+            // A dimension is clamped: the unconstrained feedback `−Q_uu⁻¹ Q_ux` on every
+            // dimension, the mean at x̄ still the box optimum (through `k` below). The limit is
+            // on the mean action; box-DDP's zero rows (a limit on the action at every state near
+            // x̄) would drop the reference controller's feedback on a dimension as soon as its
+            // mean touches a limit, a KL step that no η shrinks when Σ̄ is small.
+            feedback.gemm(-1.0, &self.lqr.quu_inv, &q.view((nx, 0), (nu, nx)), 0.0);
+        } else {
             let (idx, l) = self.box_ws.free_factor();
             let nf = idx.len();
             let col = &mut self.col[..nf];
@@ -833,9 +845,9 @@ impl<'a> LgUpdate<'a> {
     }
 
     /// The forward pass of `controller` through the dynamics into `dist`. With torque limits it
-    /// also projects the controller: where the mean action leaves the box, the offending rows of
-    /// `K` are zeroed and `k` is clamped, so the mean stays inside at every step. Returns the
-    /// number of projected steps.
+    /// also projects the controller: where the mean action leaves the box, the offending entries
+    /// of `k` are shifted so that the mean is the clamped action (`K` stays), so the mean stays
+    /// inside at every step. Returns the number of projected steps.
     pub fn forward(
         &mut self,
         controller: &mut LinearGaussianController,
@@ -982,8 +994,10 @@ impl<'a> LgUpdate<'a> {
                 Err(status) => return self.failed(status, ctrl, dist, eta, passes, history),
             };
             history.push(eta);
+            // The nominal of the box QP stays the reference's predicted trajectory for the
+            // whole search: moved to each pass's trajectory, it made the KL a function of the
+            // path of the search and not of η alone, and the bisection wandered to its limit.
             let projected = self.forward(&mut ctrl, &mut dist);
-            self.set_nominal_from(&dist);
             let kl = self.kl(&ctrl, &dist);
             if !kl.is_finite() {
                 return self.failed(LgUpdateStatus::NonFinite, ctrl, dist, eta, passes, history);
@@ -1080,10 +1094,7 @@ fn forward_impl(
                 && (u < lo[i] || u > hi[i])
             {
                 let uc = u.clamp(lo[i], hi[i]);
-                for j in 0..nx {
-                    c.feedback[t][(i, j)] = 0.0;
-                }
-                c.feedforward[t][i] = uc;
+                c.feedforward[t][i] += uc - u;
                 u = uc;
                 out = true;
             }
@@ -1186,6 +1197,37 @@ pub fn forward_pass(controller: &LinearGaussianController, info: &TrajInfo) -> T
         None,
     );
     dist
+}
+
+/// The controller as the executor runs it under action limits, to first order: where its mean
+/// action along its own predicted trajectory (`info`'s dynamics) leaves the box, `k` is shifted
+/// so that the mean is the clamped action (the feedback stays). Returns the number of steps
+/// changed.
+///
+/// The executor clamps every command, so a previous controller whose mean action lies beyond a
+/// limit was in effect this projected one; as the reference of the KL trust region, the
+/// projection keeps the constraint satisfiable (η → ∞ gives KL → 0), where the unprojected
+/// controller can sit hundreds of nats away from anything inside the limits.
+pub fn project_into_limits(
+    controller: &mut LinearGaussianController,
+    info: &TrajInfo,
+    limits: &ActionLimits,
+) -> usize {
+    let (nx, nu, t) = (controller.nx(), controller.nu(), controller.horizon());
+    let n = nx + nu;
+    let mut dist = TrajDistribution {
+        mu: vec![DVector::zeros(n); t],
+        sigma: vec![DMatrix::zeros(n, n); t],
+    };
+    forward_impl(
+        info,
+        controller,
+        &mut dist,
+        Some((&limits.lo, &limits.hi)),
+        &mut DMatrix::zeros(nu, nx),
+        &mut DMatrix::zeros(nx, n),
+        None,
+    )
 }
 
 /// The Laplace estimate of the expected cost:
