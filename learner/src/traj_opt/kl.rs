@@ -7,11 +7,17 @@
 //! `u | x ~ N(K x + k, S)` and `r = u − K x − k = A y − k`, `A = [−K, I]`:
 //! `E[rᵀ S⁻¹ r] = tr(S⁻¹ A Σ Aᵀ) + (A μ − k)ᵀ S⁻¹ (A μ − k)`, so
 //! `KL_t = ½ (E[r̄ᵀ P̄ r̄] − E[rᵀ P r]) + ½ (log det S̄ − log det S)`, clipped at 0 as in GPS.
+//!
+//! Inside the η search the previous controller's term is taken from the matrix the augmented
+//! cost already holds: `Āᵀ P̄ Ā = M̄` with `Ā = [−K̄, I]`, so `tr(P̄ Ā Σ Āᵀ) = ⟨M̄, Σ⟩`, one
+//! Frobenius product per step instead of two small matrix products
+//! ([`kl_per_step_with_m_bar`]).
 
 use nalgebra::{DMatrix, DVector};
 
 use super::kernels::gemm_acc;
 use super::lg_update::{LinearGaussianController, TrajDistribution};
+use super::linalg::dot;
 
 /// Buffers for the KL evaluation, allocated once per problem size.
 #[derive(Debug, Clone)]
@@ -139,6 +145,54 @@ impl KlWorkspace {
         }
         total
     }
+}
+
+/// Per-step KL divergences into `out` when `dist` is the forward pass of `new` (as
+/// [`KlWorkspace::kl_per_step_own_marginals`]), with the previous controller's quadratic term
+/// from precomputed matrices: `m_bar[t] = Āᵀ P̄ Ā`, `Ā = [−K̄, I]` (the `M̄` of the augmented
+/// cost), and `prev_log_det[t] = log det Σ̄_t`. Then
+/// `E[r̄ᵀ P̄ r̄] = ⟨M̄_t, Σ_t⟩ + r̄ᵀ P̄ r̄` with `r̄ = μ_u − K̄ μ_x − k̄`. `r` is scratch of length
+/// `nu`. Returns the sum; agrees with the general form to rounding.
+///
+/// # Real-time
+/// Does not allocate or block.
+pub fn kl_per_step_with_m_bar(
+    new: &LinearGaussianController,
+    prev: &LinearGaussianController,
+    m_bar: &[DMatrix<f64>],
+    prev_log_det: &[f64],
+    dist: &TrajDistribution,
+    r: &mut [f64],
+    out: &mut [f64],
+) -> f64 {
+    let (nx, nu) = (new.nx(), new.nu());
+    let r = &mut r[..nu];
+    let mut total = 0.0;
+    for (t, out_t) in out.iter_mut().enumerate().take(new.horizon()) {
+        let trace = dot(m_bar[t].as_slice(), dist.sigma[t].as_slice());
+        // r̄ = μ_u − k̄ − K̄ μ_x, column by column.
+        let mu = dist.mu[t].as_slice();
+        for ((ra, ua), ka) in r.iter_mut().zip(&mu[nx..]).zip(prev.feedforward[t].iter()) {
+            *ra = ua - ka;
+        }
+        for (kj, xj) in prev.feedback[t].as_slice().chunks_exact(nu).zip(&mu[..nx]) {
+            for (ra, k) in r.iter_mut().zip(kj) {
+                *ra -= k * xj;
+            }
+        }
+        let r: &[f64] = r;
+        let quad: f64 = prev.inv_pol_covar[t]
+            .as_slice()
+            .chunks_exact(nu)
+            .zip(r.iter())
+            .map(|(col, rb)| dot(col, r) * rb)
+            .sum();
+        let kl =
+            0.5 * (trace + quad - nu as f64) + 0.5 * (prev_log_det[t] - new.log_det_pol_covar(t));
+        *out_t = kl.max(0.0);
+        total += *out_t;
+    }
+    total
 }
 
 /// The total KL divergence `KL(p ‖ p̄)` between the trajectory distributions of `new` (whose

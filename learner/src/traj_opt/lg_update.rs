@@ -19,8 +19,8 @@ use nalgebra::{DMatrix, DVector};
 
 use super::box_qp::{BoxQpSettings, BoxQpWorkspace};
 use super::kernels::{cholesky_upper_small, gemm_acc};
-use super::kl::KlWorkspace;
-use super::linalg::{cholesky_in_place, cholesky_solve_columns, is_psd, symmetrize};
+use super::kl::kl_per_step_with_m_bar;
+use super::linalg::{cholesky_in_place, cholesky_solve_columns, dot, is_psd, symmetrize};
 use super::lqr::{LqrWorkspace, transpose_into};
 use super::{TrajOptError, check_len, check_mat, check_vec};
 
@@ -559,6 +559,8 @@ pub struct LgUpdate<'a> {
     nu: usize,
     m_bar: Vec<DMatrix<f64>>,
     v_bar: Vec<DVector<f64>>,
+    /// `log det Σ̄_t` of the previous controller, for the KL.
+    prev_log_det: Vec<f64>,
     /// `F_tᵀ`, `(nx+nu) × nx`, for every pass of the search.
     ft: Vec<DMatrix<f64>>,
     lqr: LqrWorkspace,
@@ -570,10 +572,9 @@ pub struct LgUpdate<'a> {
     hi: DVector<f64>,
     box_ws: BoxQpWorkspace,
     kt_quu: DMatrix<f64>,
-    ks: DMatrix<f64>,
-    fs: DMatrix<f64>,
-    kl_ws: KlWorkspace,
+    fwd: ForwardWorkspace,
     kl_steps: Vec<f64>,
+    kl_r: Vec<f64>,
     nominal: Option<Vec<DVector<f64>>>,
 }
 
@@ -607,29 +608,46 @@ impl<'a> LgUpdate<'a> {
             l.validate(nu)?;
         }
         let n = nx + nu;
+        // M̄ = [[K̄ᵀP̄K̄, −K̄ᵀP̄], [−P̄K̄, P̄]] and v̄ = [K̄ᵀP̄k̄; −P̄k̄], with K̄ᵀP̄ = (P̄K̄)ᵀ.
         let mut m_bar = Vec::with_capacity(t);
         let mut v_bar = Vec::with_capacity(t);
+        let mut pk = vec![0.0; nu * nx];
+        let mut kt = vec![0.0; nx * nu];
+        let mut pkk = vec![0.0; nu];
         for i in 0..t {
             let (k, kk, p) = (
-                &prev.feedback[i],
-                &prev.feedforward[i],
-                &prev.inv_pol_covar[i],
+                prev.feedback[i].as_slice(),
+                prev.feedforward[i].as_slice(),
+                prev.inv_pol_covar[i].as_slice(),
             );
-            let pk = p * k;
+            pk.fill(0.0);
+            gemm_acc(false, nu, nx, nu, p, nu, k, nu, &mut pk, nu);
+            transpose_into(k, nu, nx, &mut kt);
             let mut m = DMatrix::zeros(n, n);
-            m.view_mut((0, 0), (nx, nx))
-                .copy_from(&(k.transpose() * &pk));
-            m.view_mut((0, nx), (nx, nu))
-                .copy_from(&(-(k.transpose() * p)));
-            m.view_mut((nx, 0), (nu, nx)).copy_from(&(-&pk));
-            m.view_mut((nx, nx), (nu, nu)).copy_from(p);
-            let pkk = p * kk;
+            let ms = m.as_mut_slice();
+            gemm_acc(false, nx, nx, nu, &kt, nx, &pk, nu, ms, n);
+            for j in 0..nx {
+                for a in 0..nu {
+                    let x = -pk[j * nu + a];
+                    ms[j * n + nx + a] = x;
+                    ms[(nx + a) * n + j] = x;
+                }
+            }
+            for b in 0..nu {
+                ms[(nx + b) * n + nx..(nx + b + 1) * n].copy_from_slice(&p[b * nu..(b + 1) * nu]);
+            }
+            pkk.fill(0.0);
+            gemm_acc(false, nu, 1, nu, p, nu, kk, nu, &mut pkk, nu);
             let mut v = DVector::zeros(n);
-            v.rows_mut(0, nx).copy_from(&(k.transpose() * &pkk));
-            v.rows_mut(nx, nu).copy_from(&(-pkk));
+            let vs = v.as_mut_slice();
+            gemm_acc(false, nx, 1, nu, &kt, nx, &pkk, nu, vs, n);
+            for (d, x) in vs[nx..].iter_mut().zip(&pkk) {
+                *d = -x;
+            }
             m_bar.push(m);
             v_bar.push(v);
         }
+        let prev_log_det = (0..t).map(|i| prev.log_det_pol_covar(i)).collect();
         let ft = info
             .dynamics
             .fm
@@ -655,6 +673,7 @@ impl<'a> LgUpdate<'a> {
             nu,
             m_bar,
             v_bar,
+            prev_log_det,
             ft,
             lqr: LqrWorkspace::new(nx, nu),
             quu: DMatrix::zeros(nu, nu),
@@ -665,10 +684,9 @@ impl<'a> LgUpdate<'a> {
             hi,
             box_ws: BoxQpWorkspace::new(nu),
             kt_quu: DMatrix::zeros(nx, nu),
-            ks: DMatrix::zeros(nu, nx),
-            fs: DMatrix::zeros(nx, n),
-            kl_ws: KlWorkspace::new(nx, nu),
+            fwd: ForwardWorkspace::new(nx, nu),
             kl_steps: vec![0.0; t],
+            kl_r: vec![0.0; nu],
             nominal: None,
         })
     }
@@ -851,16 +869,22 @@ impl<'a> LgUpdate<'a> {
             } else {
                 None
             },
-            &mut self.ks,
-            &mut self.fs,
+            &mut self.fwd,
             Some(&self.ft),
         )
     }
 
     /// The KL divergence of `controller` (with forward pass `dist`) from the previous controller.
     pub fn kl(&mut self, controller: &LinearGaussianController, dist: &TrajDistribution) -> f64 {
-        self.kl_ws
-            .kl_per_step_own_marginals(controller, self.prev, dist, &mut self.kl_steps)
+        kl_per_step_with_m_bar(
+            controller,
+            self.prev,
+            &self.m_bar,
+            &self.prev_log_det,
+            dist,
+            &mut self.kl_r,
+            &mut self.kl_steps,
+        )
     }
 
     /// Per-step KL of the last [`kl`](Self::kl) call.
@@ -890,8 +914,7 @@ impl<'a> LgUpdate<'a> {
                 &mut prev,
                 &mut dist,
                 None,
-                &mut self.ks,
-                &mut self.fs,
+                &mut self.fwd,
                 Some(&self.ft),
             );
             self.set_nominal_from(&dist);
@@ -1044,21 +1067,46 @@ impl<'a> LgUpdate<'a> {
     }
 }
 
+/// Buffers of the forward pass, allocated once per problem size.
+#[derive(Debug, Clone)]
+struct ForwardWorkspace {
+    /// `K Σ_xx`, `nu × nx`.
+    ks: Vec<f64>,
+    /// `Kᵀ`, `nx × nu`.
+    kt: Vec<f64>,
+    /// `F Σ_t`, `nx × (nx+nu)`.
+    fs: Vec<f64>,
+    /// `Fᵀ`, `(nx+nu) × nx`, when the caller has not transposed the dynamics.
+    ft: Vec<f64>,
+}
+
+impl ForwardWorkspace {
+    fn new(nx: usize, nu: usize) -> Self {
+        let n = nx + nu;
+        Self {
+            ks: vec![0.0; nu * nx],
+            kt: vec![0.0; nx * nu],
+            fs: vec![0.0; nx * n],
+            ft: vec![0.0; n * nx],
+        }
+    }
+}
+
+/// The forward pass: means, then `Σ_ux = K Σ_xx`, `Σ_uu = K Σ_xx Kᵀ + Σ_pol` and
+/// `Σ_{t+1,xx} = (F Σ_t) Fᵀ + D` (upper triangle, then mirrored), into `dist`'s storage.
 fn forward_impl(
     info: &TrajInfo,
     c: &mut LinearGaussianController,
     dist: &mut TrajDistribution,
     limits: Option<(&DVector<f64>, &DVector<f64>)>,
-    ks: &mut DMatrix<f64>,
-    fs: &mut DMatrix<f64>,
+    ws: &mut ForwardWorkspace,
     f_transposed: Option<&[DMatrix<f64>]>,
 ) -> usize {
     let t_len = info.horizon();
     let nx = info.x0mu.len();
     let nu = c.nu();
+    let n = nx + nu;
     let mut projected = 0;
-    let mut kt = DMatrix::zeros(nx, nu);
-    let mut ft = DMatrix::zeros(nx + nu, nx);
     dist.mu[0].rows_mut(0, nx).copy_from(&info.x0mu);
     dist.sigma[0]
         .view_mut((0, 0), (nx, nx))
@@ -1093,11 +1141,11 @@ fn forward_impl(
             projected += 1;
         }
         // Σ_ux = K Σ_xx, Σ_uu = K Σ_xx Kᵀ + Σ_pol (Σ_xx symmetric).
-        let n = nx + nu;
         let kf = c.feedback[t].as_slice();
+        let pc = c.pol_covar[t].as_slice();
         {
             let sig = dist.sigma[t].as_mut_slice();
-            let ksl = ks.as_mut_slice();
+            let ksl = ws.ks.as_mut_slice();
             ksl.fill(0.0);
             gemm_acc(false, nu, nx, nx, kf, nu, sig, n, ksl, nu);
             for j in 0..nx {
@@ -1107,13 +1155,7 @@ fn forward_impl(
                     sig[(nx + a) * n + j] = x;
                 }
             }
-            let kts = kt.as_mut_slice();
-            for a in 0..nu {
-                for j in 0..nx {
-                    kts[a * nx + j] = kf[j * nu + a];
-                }
-            }
-            let pc = c.pol_covar[t].as_slice();
+            transpose_into(kf, nu, nx, &mut ws.kt);
             for j in 0..nu {
                 sig[(nx + j) * n + nx..(nx + j) * n + n].copy_from_slice(&pc[j * nu..(j + 1) * nu]);
             }
@@ -1124,7 +1166,7 @@ fn forward_impl(
                 nx,
                 ksl,
                 nu,
-                kts,
+                &ws.kt,
                 nx,
                 &mut sig[nx * n + nx..],
                 n,
@@ -1140,14 +1182,14 @@ fn forward_impl(
             // F Σ_t, then Σ_{t+1,xx} = (F Σ_t) Fᵀ + D (upper triangle, mirrored).
             let f = fm.as_slice();
             let sig = sh[t].as_slice();
-            let fsl = fs.as_mut_slice();
+            let fsl = ws.fs.as_mut_slice();
             fsl.fill(0.0);
             gemm_acc(false, nx, n, n, f, nx, sig, n, fsl, nx);
             let fts = match f_transposed {
                 Some(all) => all[t].as_slice(),
                 None => {
-                    transpose_into(f, nx, n, ft.as_mut_slice());
-                    ft.as_slice()
+                    transpose_into(f, nx, n, &mut ws.ft);
+                    ws.ft.as_slice()
                 }
             };
             let next = st[0].as_mut_slice();
@@ -1181,8 +1223,7 @@ pub fn forward_pass(controller: &LinearGaussianController, info: &TrajInfo) -> T
         &mut c,
         &mut dist,
         None,
-        &mut DMatrix::zeros(nu, nx),
-        &mut DMatrix::zeros(nx, n),
+        &mut ForwardWorkspace::new(nx, nu),
         None,
     );
     dist
@@ -1193,23 +1234,18 @@ pub fn forward_pass(controller: &LinearGaussianController, info: &TrajInfo) -> T
 pub fn laplace_cost(cost: &CostExpansion, dist: &TrajDistribution) -> f64 {
     let mut total = 0.0;
     for t in 0..cost.cm.len() {
-        let (cm, mu) = (&cost.cm[t], &dist.mu[t]);
-        // μᵀ C μ without forming C μ in a new vector.
+        let (cm, mu) = (cost.cm[t].as_slice(), dist.mu[t].as_slice());
         let n = mu.len();
+        // μᵀ C μ column by column, without forming C μ in a new vector.
         let quad: f64 = cm
-            .as_slice()
             .chunks_exact(n)
-            .zip(mu.iter())
-            .map(|(col, mj)| col.iter().zip(mu.iter()).map(|(c, m)| c * m).sum::<f64>() * mj)
+            .zip(mu)
+            .map(|(col, mj)| dot(col, mu) * mj)
             .sum();
         total += cost.cc[t]
-            + 0.5
-                * cm.iter()
-                    .zip(dist.sigma[t].iter())
-                    .map(|(a, b)| a * b)
-                    .sum::<f64>()
+            + 0.5 * dot(cm, dist.sigma[t].as_slice())
             + 0.5 * quad
-            + mu.dot(&cost.cv[t]);
+            + dot(mu, cost.cv[t].as_slice());
     }
     total
 }

@@ -88,6 +88,24 @@ pub fn log_det_from_cholesky(l: &DMatrix<f64>, n: usize) -> f64 {
     (0..n).map(|i| l[(i, i)].ln()).sum::<f64>() * 2.0
 }
 
+/// `Σ_i a_i b_i` over the common length, with four partial sums (so it vectorises); the
+/// Frobenius product `⟨A, B⟩ = tr(Aᵀ B)` when given two matrices' storage.
+#[inline]
+pub fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut s = [0.0; 4];
+    let (ac, bc) = (a.chunks_exact(4), b.chunks_exact(4));
+    let (ar, br) = (ac.remainder(), bc.remainder());
+    for (x, y) in ac.zip(bc) {
+        for i in 0..4 {
+            s[i] += x[i] * y[i];
+        }
+    }
+    let tail: f64 = ar.iter().zip(br).map(|(x, y)| x * y).sum();
+    (s[0] + s[1]) + (s[2] + s[3]) + tail
+}
+
 /// Whether a symmetric matrix is positive semi-definite, up to a relative tolerance: its
 /// Cholesky factorisation after adding `tol · max(1, max|diag|)` to the diagonal succeeds.
 /// Also checks symmetry to the same relative tolerance.
@@ -140,5 +158,17 @@ mod tests {
             &DMatrix::from_row_slice(2, 2, &[1.0, 1.0, 1.0, 1.0]),
             1e-12
         ));
+        assert!(!is_psd(
+            &DMatrix::from_row_slice(2, 2, &[1.0, 0.5, 0.4, 1.0]),
+            1e-12
+        ));
+    }
+
+    #[test]
+    fn dot_is_the_frobenius_product() {
+        let a: Vec<f64> = (0..11).map(|i| i as f64 * 0.5).collect();
+        let b: Vec<f64> = (0..11).map(|i| 1.0 - i as f64).collect();
+        let want: f64 = a.iter().zip(&b).map(|(x, y)| x * y).sum();
+        assert!((dot(&a, &b) - want).abs() < 1e-12);
     }
 }
