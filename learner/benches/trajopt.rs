@@ -12,6 +12,25 @@
 //! η search, dX=26/dU=6, 8.2–9.5 ms in 6 backward passes (target 8 ms), with the log-secant
 //! search 6.0–6.9 ms; one backward pass of it 0.46–0.50 ms. Before the AVX-512 kernel and the
 //! unrolled Cholesky: 150–170 µs, 0.85–1.0 ms and 10 ms.
+//!
+//! KL update after the KL from `M̄` (2026-12-17, issue 3), measured on another VM: AMD EPYC with
+//! AVX2 + FMA and no AVX-512 (so `gemm_acc`'s 8 × 4 tiles), 2 vCPUs, load 4–6.7, which makes
+//! these figures 2–3× the Xeon's and not comparable with them; old and new binaries alternated,
+//! four criterion runs each (medians): GPS search 24.6–28.1 ms before → 22.4–26.9 ms after
+//! (runs paired in time: 25.0/25.8/28.1/24.6 → 22.5/22.4/26.9/22.8), still 6 backward passes
+//! and the same η sequence `[1, 10, 3.162, 5.623, 7.499, 6.494]`; log-secant search
+//! 18.3–19.7 → 15.3–15.9 ms; torque-limited GPS search 30.2–42.3 → 29.0–31.8 ms; one
+//! backward pass (unchanged code) 1.29–1.69 ms both, which is the noise. Callgrind
+//! instructions per update (`LgUpdate::new` + `solve`, `--toggle-collect` on both):
+//! GPS search 175.1 M → 147.0 M (−16 %): KL 26.8 M → 3.7 M per search, Laplace cost
+//! 4.9 M → 0.9 M, setup 11.3 M → 10.4 M; forward passes 71 M and backward passes 61 M
+//! unchanged. Torque-limited search 230.8 M → 202.7 M. Paired runs: 4–13 % less CPU time.
+//! Callgrind: `valgrind --tool=callgrind
+//! --toggle-collect='learner::traj_opt::lg_update::LgUpdate::solve'
+//! --toggle-collect='learner::traj_opt::lg_update::LgUpdate::new'
+//! target/release/deps/trajopt-<hash> --bench kl_update/eta_search_dx26 --profile-time 3`, then
+//! divide by the calls (`callgrind_annotate --tree=calling`; the bench binary makes one more
+//! `LgUpdate` than it solves).
 
 use criterion::{BatchSize, Criterion};
 use learner::traj_opt::ilqr::{Ilqr, IlqrSettings, QuadraticCost};

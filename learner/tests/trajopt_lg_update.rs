@@ -264,6 +264,43 @@ fn kl_shortcut_for_own_marginals_agrees_with_the_general_form() {
 }
 
 #[test]
+fn search_kl_from_m_bar_agrees_with_the_general_form_at_every_step_of_a_search() {
+    // The search takes the previous controller's term as ⟨M̄, Σ⟩ + r̄ᵀP̄r̄; check every iterate
+    // of a search, also with torque limits (a projected controller), against traj_kl.
+    let (prev, info) = random_lg_problem(12, 4, 60, 21);
+    let peak = {
+        let r = LgUpdate::new(&prev, &info, LgUpdateSettings::default())
+            .unwrap()
+            .solve(1.0);
+        r.distribution
+            .mu
+            .iter()
+            .map(|m| m.rows(12, 4).amax())
+            .fold(0.0, f64::max)
+    };
+    let limited = LgUpdateSettings::builder()
+        .action_limits(ActionLimits::symmetric(&DVector::from_element(
+            4,
+            0.5 * peak,
+        )))
+        .build()
+        .unwrap();
+    for settings in [LgUpdateSettings::default(), limited] {
+        let mut solver = LgUpdate::new(&prev, &info, settings).unwrap();
+        for eta in [1e-2, 0.3, 1.0, 10.0, 1e3] {
+            let r = solver.solve_at(eta);
+            assert!(r.status.is_ok());
+            let general = traj_kl(&r.controller, &prev, &r.distribution);
+            assert!(
+                (r.kl - general).abs() <= 1e-10 * general.max(1e-3),
+                "eta {eta}: {} vs {general}",
+                r.kl
+            );
+        }
+    }
+}
+
+#[test]
 fn log_secant_search_converges_with_fewer_passes_than_gps_in_total() {
     use learner::traj_opt::lg_update::EtaSearch;
     let mut total = (0, 0);
