@@ -11,7 +11,7 @@
 //! Inside the η search the previous controller's term is taken from the matrix the augmented
 //! cost already holds: `Āᵀ P̄ Ā = M̄` with `Ā = [−K̄, I]`, so `tr(P̄ Ā Σ Āᵀ) = ⟨M̄, Σ⟩`, one
 //! Frobenius product per step instead of two small matrix products
-//! ([`kl_per_step_with_m_bar`]).
+//! (`kl_per_step_with_m_bar`, used by `LgUpdate`, which holds `M̄`).
 
 use nalgebra::{DMatrix, DVector};
 
@@ -152,11 +152,11 @@ impl KlWorkspace {
 /// from precomputed matrices: `m_bar[t] = Āᵀ P̄ Ā`, `Ā = [−K̄, I]` (the `M̄` of the augmented
 /// cost), and `prev_log_det[t] = log det Σ̄_t`. Then
 /// `E[r̄ᵀ P̄ r̄] = ⟨M̄_t, Σ_t⟩ + r̄ᵀ P̄ r̄` with `r̄ = μ_u − K̄ μ_x − k̄`. `r` is scratch of length
-/// `nu`. Returns the sum; agrees with the general form to rounding.
+/// `nu`. Returns the sum; agrees with the general form to rounding. The slices must be of the
+/// problem's sizes (the caller, `LgUpdate`, sizes them once), or it panics.
 ///
-/// # Real-time
 /// Does not allocate or block.
-pub fn kl_per_step_with_m_bar(
+pub(crate) fn kl_per_step_with_m_bar(
     new: &LinearGaussianController,
     prev: &LinearGaussianController,
     m_bar: &[DMatrix<f64>],
