@@ -6,6 +6,16 @@
 //! machine is shared by several builds, and CPU time is what the solver costs. Set
 //! `TRAJOPT_BENCH_WALL=1` to measure wall time instead.
 //!
+//! Measured 2026-12-17 on the 2-core development VM, now an AMD EPYC with AVX2 + FMA and no
+//! AVX-512 (load 4–5 from other builds), thread CPU time, criterion intervals, run alternately
+//! with the previous build: `lqr_backward` n=12/m=6 178–184 µs with the size-specialised step
+//! (`traj_opt::fixed`, 12-row AVX2 tiles), against 328–339 µs for the general path on the same
+//! machine; n=32/m=8 (general path, unchanged) 1.98–2.03 ms against 1.99–2.12 ms. On this
+//! machine neither target (60 µs, 0.8 ms) is met. Callgrind, one n=12/m=6 pass: 2.43 M
+//! instructions before, 0.77 M after. Measure instruction counts with
+//! `valgrind --tool=callgrind --toggle-collect='learner::traj_opt::lqr::backward*' <bench binary>
+//! --bench --profile-time 2 lqr_backward/n12` (divide by the number of calls of `backward`).
+//!
 //! Measured 2026-12-12 on the 2-core development VM (Xeon with AVX-512, load 2–4 from other
 //! builds, so ±15 %), thread CPU time, criterion intervals: `lqr_backward` n=12/m=6
 //! 112–117 µs (target 60 µs), n=32/m=8 0.71–0.76 ms (target 0.8 ms); KL update with the GPS

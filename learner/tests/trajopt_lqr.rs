@@ -78,6 +78,28 @@ proptest! {
     }
 }
 
+/// The sizes with a size-specialised backward step (the Jaco 2: nx = 12, nu = 6) and a size
+/// next to it (general path) equal the KKT solution too.
+#[test]
+fn lqr_equals_the_dense_kkt_solution_at_the_specialised_sizes() {
+    for (nx, nu) in [(12, 6), (11, 6), (12, 5)] {
+        for seed in [1u64, 2, 3] {
+            let p = random_lqr_problem(nx, nu, 6, seed);
+            let x0 = SplitMix64::new(seed ^ 0xABCD).vector(nx, 1.0);
+            let (status, sol) = lqr::solve(&p).unwrap();
+            assert_eq!(status, LqrStatus::Solved);
+            let (xs, us) = lqr::forward(&p, &sol, &x0);
+            let (xk, uk) = kkt_solve(&p, &x0);
+            let ex = max_rel(&xs, &xk);
+            let eu = max_rel(&us, &uk);
+            assert!(
+                ex < 1e-9 && eu < 1e-9,
+                "nx {nx}, nu {nu}, seed {seed}: state error {ex:e}, control error {eu:e}"
+            );
+        }
+    }
+}
+
 #[test]
 fn lqr_reports_the_step_where_quu_is_not_positive_definite() {
     let mut p = random_lqr_problem(2, 1, 4, 7);

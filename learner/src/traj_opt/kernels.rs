@@ -121,8 +121,9 @@ macro_rules! gemm_acc_for {
 gemm_acc_for!(gemm_acc_avx512, "avx512f,avx512vl,avx2,fma", true);
 gemm_acc_for!(gemm_acc_avx2, "avx2,fma", false);
 
+/// `a·b + c`, contracted to one FMA with `FMA`.
 #[inline(always)]
-fn madd<const FMA: bool>(a: f64, b: f64, c: f64) -> f64 {
+pub(crate) fn madd<const FMA: bool>(a: f64, b: f64, c: f64) -> f64 {
     if FMA { a.mul_add(b, c) } else { c + a * b }
 }
 

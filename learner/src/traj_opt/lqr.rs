@@ -13,6 +13,7 @@
 
 use nalgebra::{DMatrix, DVector};
 
+use super::fixed;
 use super::kernels::{cholesky_inverse, gemm_acc};
 use super::{TrajOptError, check_len, check_mat, check_vec};
 
@@ -170,6 +171,9 @@ impl LqrWorkspace {
     /// `aug = Some((η, M̄, v̄))`, formed on the fly (no copy of the augmented cost; `C/η` is
     /// computed as `C · (1/η)`). `f_transposed` is `F_tᵀ` if the caller has it (a search that
     /// runs many passes on the same dynamics transposes them once).
+    ///
+    /// For `nx = 12`, `nu = 6` the dynamics terms come from the size-specialised step
+    /// (`traj_opt::fixed`), equal to this general path to rounding.
     pub(crate) fn q_function_aug(
         &mut self,
         cm: &DMatrix<f64>,
@@ -178,7 +182,7 @@ impl LqrWorkspace {
         dynamics: Option<(&DMatrix<f64>, &DVector<f64>)>,
         f_transposed: Option<&DMatrix<f64>>,
     ) {
-        let (nx, n) = (self.nx, self.nx + self.nu);
+        let n = self.nx + self.nu;
         let q = self.q.as_mut_slice();
         let c = cm.as_slice();
         // The whole matrix in one pass (the strict lower triangle is overwritten by the mirror).
@@ -195,6 +199,42 @@ impl LqrWorkspace {
             self.qv.copy_from(cv);
         }
         if let Some((fm, fv)) = dynamics {
+            let done = fixed::has_fixed(self.nx, self.nu)
+                && fixed::add_dynamics(
+                    self.nx,
+                    self.nu,
+                    fixed::DynamicsArgs {
+                        q: self.q.as_mut_slice(),
+                        qv: self.qv.as_mut_slice(),
+                        v: self.vxx.as_slice(),
+                        vx: self.vx.as_slice(),
+                        f: fm.as_slice(),
+                        fv: fv.as_slice(),
+                        ft_given: f_transposed.map(|ft| ft.as_slice()),
+                        ft: self.ft.as_mut_slice(),
+                        vf: self.vf.as_mut_slice(),
+                        w: self.w.as_mut_slice(),
+                    },
+                );
+            if done {
+                return;
+            }
+            self.add_dynamics_general(fm, fv, f_transposed);
+        }
+        mirror_upper(self.q.as_mut_slice(), n);
+    }
+
+    /// The general-size part of [`q_function_aug`](Self::q_function_aug) that adds the
+    /// dynamics terms to `Q` (upper triangle) and `q`.
+    pub(super) fn add_dynamics_general(
+        &mut self,
+        fm: &DMatrix<f64>,
+        fv: &DVector<f64>,
+        f_transposed: Option<&DMatrix<f64>>,
+    ) {
+        let (nx, n) = (self.nx, self.nx + self.nu);
+        let q = self.q.as_mut_slice();
+        {
             let f = fm.as_slice();
             let v = self.vxx.as_slice();
             // W = V F.
@@ -216,7 +256,6 @@ impl LqrWorkspace {
             gemm_acc(false, nx, 1, nx, v, nx, fv.as_slice(), nx, wv, nx);
             gemm_acc(false, n, 1, nx, ft, n, wv, nx, self.qv.as_mut_slice(), n);
         }
-        mirror_upper(q, n);
     }
 
     /// Factors `Q_uu` and inverts it into `quu_inv`; `false` if it is not
@@ -237,6 +276,33 @@ impl LqrWorkspace {
     /// `V = Q_xx + Q_xu K` (upper triangle formed, then mirrored), `v = q_x + Q_xu k` into the
     /// carried buffers.
     pub(crate) fn gains_and_value(
+        &mut self,
+        feedback: &mut DMatrix<f64>,
+        feedforward: &mut DVector<f64>,
+    ) {
+        let (nx, nu) = (self.nx, self.nu);
+        if fixed::has_fixed(nx, nu)
+            && fixed::gains_and_value(
+                nx,
+                nu,
+                fixed::GainsArgs {
+                    q: self.q.as_slice(),
+                    qv: self.qv.as_slice(),
+                    inv: self.quu_inv.as_slice(),
+                    kf: feedback.as_mut_slice(),
+                    kk: feedforward.as_mut_slice(),
+                    v: self.vxx.as_mut_slice(),
+                    vx: self.vx.as_mut_slice(),
+                },
+            )
+        {
+            return;
+        }
+        self.gains_and_value_general(feedback, feedforward);
+    }
+
+    /// [`gains_and_value`](Self::gains_and_value) for any size.
+    pub(super) fn gains_and_value_general(
         &mut self,
         feedback: &mut DMatrix<f64>,
         feedforward: &mut DVector<f64>,

@@ -17,7 +17,9 @@
 //!   sparse QP solved with clarabel, warm-started by box-DDP;
 //! - [`models`]: small test plants with analytic derivatives (pendulum, planar 2-link arm);
 //! - [`kernels`], [`linalg`]: the small dense kernels (register-tiled GEMM with a run-time AVX2+FMA
-//!   path, guarded Cholesky); [`testing`]: seeded random problems for tests and benchmarks.
+//!   path, guarded Cholesky), and a private size-specialised Riccati step for `nx = 12`,
+//!   `nu = 6` (the Jaco 2) that `lqr` and `lg_update` take at that size; [`testing`]: seeded
+//!   random problems for tests and benchmarks.
 //!
 //! The learning loop calls [`lg_update::LgUpdate::new`] then [`lg_update::LgUpdate::solve`] (η
 //! search from the η carried over) per condition, [`lg_update::estimate_cost`] for the three
@@ -34,6 +36,7 @@
 
 pub mod box_qp;
 pub mod constrained;
+mod fixed;
 pub mod ilqr;
 pub mod kernels;
 pub mod kl;

@@ -1,0 +1,587 @@
+//! Size-specialised versions of the Riccati step of [`lqr`](super::lqr), for the sizes of the
+//! robots here (the Jaco 2 without end-effector features: `nx = 12`, `nu = 6`).
+//!
+//! With every dimension known at compile time the register tiles of [`kernels`](super::kernels)
+//! unroll completely: no bounds checks, no remainder tiles, and the tile shapes fit the sizes
+//! (a 12-row tile is three 4-wide vectors). The arithmetic is the same as the general path's:
+//! every entry is one sum over the inner index in order, accumulated from zero and then added to
+//! its destination, and the upper triangles that the general path forms are formed here in
+//! the same way, so the two agree to rounding.
+//!
+//! Each function returns `false`, without touching its outputs, when the slices do not have the
+//! fixed sizes; the callers then run the general path.
+
+use super::kernels::madd;
+#[cfg(target_arch = "x86_64")]
+use super::kernels::{SimdLevel, simd_level};
+
+/// The dimensions `(nx, nu)` with a specialised path.
+pub(crate) fn has_fixed(nx: usize, nu: usize) -> bool {
+    matches!((nx, nu), (12, 6))
+}
+
+/// `acc[c][i] = Σ_{l<K} a[l][OA + i] · b[j0 + c][OB + l]` for `i < R`, `c < C`: `a` holds the `K`
+/// columns (leading dimension `LA`) of the left factor, `b` the columns (leading dimension `LB`)
+/// of the right one.
+///
+/// Panics (like slice indexing) if `b` has fewer than `j0 + C` columns.
+#[inline(always)]
+fn tile<
+    const R: usize,
+    const C: usize,
+    const K: usize,
+    const LA: usize,
+    const OA: usize,
+    const LB: usize,
+    const OB: usize,
+    const FMA: bool,
+>(
+    a: &[[f64; LA]; K],
+    b: &[[f64; LB]],
+    j0: usize,
+) -> [[f64; R]; C] {
+    let bs: [&[f64; LB]; C] = std::array::from_fn(|c| &b[j0 + c]);
+    let mut acc = [[0.0; R]; C];
+    for l in 0..K {
+        let al = &a[l];
+        for (acc_c, bc) in acc.iter_mut().zip(&bs) {
+            let blc = bc[OB + l];
+            for i in 0..R {
+                acc_c[i] = madd::<FMA>(al[OA + i], blc, acc_c[i]);
+            }
+        }
+    }
+    acc
+}
+
+/// [`tile`] with `R = 4·RV` rows, the accumulators grouped in 4-wide vectors: for small `K` the
+/// inner loops unroll completely, and this form keeps them vectorised.
+#[inline(always)]
+fn tile4<
+    const RV: usize,
+    const C: usize,
+    const K: usize,
+    const LA: usize,
+    const OA: usize,
+    const LB: usize,
+    const OB: usize,
+    const FMA: bool,
+>(
+    a: &[[f64; LA]; K],
+    b: &[[f64; LB]],
+    j0: usize,
+) -> [[[f64; 4]; RV]; C] {
+    let bs: [&[f64; LB]; C] = std::array::from_fn(|c| &b[j0 + c]);
+    let mut acc = [[[0.0; 4]; RV]; C];
+    for l in 0..K {
+        let al = &a[l];
+        let av: [[f64; 4]; RV] =
+            std::array::from_fn(|v| std::array::from_fn(|e| al[OA + 4 * v + e]));
+        for (acc_c, bc) in acc.iter_mut().zip(&bs) {
+            let blc = bc[OB + l];
+            for (acc_v, a4) in acc_c.iter_mut().zip(&av) {
+                *acc_v = [
+                    madd::<FMA>(a4[0], blc, acc_v[0]),
+                    madd::<FMA>(a4[1], blc, acc_v[1]),
+                    madd::<FMA>(a4[2], blc, acc_v[2]),
+                    madd::<FMA>(a4[3], blc, acc_v[3]),
+                ];
+            }
+        }
+    }
+    acc
+}
+
+/// [`tile4`] with AVX2 + FMA intrinsics (the same operations in the same order): where the
+/// inner loops unroll completely the auto-vectoriser may leave [`tile4`] scalar.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+fn tile4_avx2<
+    const RV: usize,
+    const C: usize,
+    const K: usize,
+    const LA: usize,
+    const OA: usize,
+    const LB: usize,
+    const OB: usize,
+>(
+    a: &[[f64; LA]; K],
+    b: &[[f64; LB]],
+    j0: usize,
+) -> [[[f64; 4]; RV]; C] {
+    use std::arch::x86_64::{
+        __m256d, _mm256_fmadd_pd, _mm256_loadu_pd, _mm256_set1_pd, _mm256_setzero_pd,
+        _mm256_storeu_pd,
+    };
+    let bs: [&[f64; LB]; C] = std::array::from_fn(|c| &b[j0 + c]);
+    let mut acc: [[__m256d; RV]; C] = [[_mm256_setzero_pd(); RV]; C];
+    for l in 0..K {
+        let al = &a[l];
+        let av: [__m256d; RV] = std::array::from_fn(|v| {
+            let x: &[f64; 4] = al[OA + 4 * v..].first_chunk::<4>().unwrap_or(&[0.0; 4]);
+            // SAFETY: `x` is a reference to 4 consecutive f64; an unaligned load reads them.
+            unsafe { _mm256_loadu_pd(x.as_ptr()) }
+        });
+        for (acc_c, bc) in acc.iter_mut().zip(&bs) {
+            let blc = _mm256_set1_pd(bc[OB + l]);
+            for (acc_v, a4) in acc_c.iter_mut().zip(&av) {
+                *acc_v = _mm256_fmadd_pd(*a4, blc, *acc_v);
+            }
+        }
+    }
+    let mut out = [[[0.0; 4]; RV]; C];
+    for (out_c, acc_c) in out.iter_mut().zip(&acc) {
+        for (o, v) in out_c.iter_mut().zip(acc_c) {
+            // SAFETY: `o` is a mutable reference to 4 consecutive f64.
+            unsafe { _mm256_storeu_pd(o.as_mut_ptr(), *v) };
+        }
+    }
+    out
+}
+
+/// [`tile4`], or [`tile4_avx2`] when `FMA` (the instantiation that only the AVX2 + FMA entry
+/// points, `add_dynamics_fma` and `gains_fma`, use).
+#[inline(always)]
+fn tile4_best<
+    const RV: usize,
+    const C: usize,
+    const K: usize,
+    const LA: usize,
+    const OA: usize,
+    const LB: usize,
+    const OB: usize,
+    const FMA: bool,
+>(
+    a: &[[f64; LA]; K],
+    b: &[[f64; LB]],
+    j0: usize,
+) -> [[[f64; 4]; RV]; C] {
+    #[cfg(target_arch = "x86_64")]
+    if FMA {
+        // SAFETY: `FMA` is true only below `add_dynamics_fma` and `gains_fma`, which run only
+        // on CPUs with AVX2 and FMA (checked by `simd_level`).
+        return unsafe { tile4_avx2::<RV, C, K, LA, OA, LB, OB>(a, b, j0) };
+    }
+    tile4::<RV, C, K, LA, OA, LB, OB, FMA>(a, b, j0)
+}
+
+/// A column of [`tile4`] as a plain array.
+#[inline(always)]
+fn flat<const RV: usize, const R: usize>(v: &[[f64; 4]; RV]) -> [f64; R] {
+    std::array::from_fn(|i| v[i / 4][i % 4])
+}
+
+/// `&s[..R·C]` as `C` columns of `R` entries.
+#[inline(always)]
+fn cols<const R: usize, const C: usize>(s: &[f64]) -> Option<&[[f64; R]; C]> {
+    s.get(..R * C)?.as_chunks::<R>().0.try_into().ok()
+}
+
+/// [`cols`], mutable.
+#[inline(always)]
+fn cols_mut<const R: usize, const C: usize>(s: &mut [f64]) -> Option<&mut [[f64; R]; C]> {
+    s.get_mut(..R * C)?.as_chunks_mut::<R>().0.try_into().ok()
+}
+
+/// The buffers of [`add_dynamics`] as slices (column-major).
+pub(crate) struct DynamicsArgs<'a> {
+    /// `Q`, `n × n`: gets `Fᵀ V F` added on its upper triangle, which is then mirrored onto
+    /// the lower one (only the upper triangle is read).
+    pub q: &'a mut [f64],
+    /// `q`, length `n`: gets `Fᵀ (V f + v)` added.
+    pub qv: &'a mut [f64],
+    /// `V_{t+1}`, `nx × nx`, symmetric.
+    pub v: &'a [f64],
+    /// `v_{t+1}`.
+    pub vx: &'a [f64],
+    /// `F_t`, `nx × n`.
+    pub f: &'a [f64],
+    /// `f_t`.
+    pub fv: &'a [f64],
+    /// `F_tᵀ`, `n × nx`, if the caller has it.
+    pub ft_given: Option<&'a [f64]>,
+    /// Scratch for `F_tᵀ` (`n × nx`).
+    pub ft: &'a mut [f64],
+    /// Scratch for `V F` (`nx × n`).
+    pub vf: &'a mut [f64],
+    /// Scratch for `V f + v` (`nx`).
+    pub w: &'a mut [f64],
+}
+
+/// `Q += Fᵀ (V F)` on the upper triangle, then `Q` made symmetric from it, and
+/// `q += Fᵀ (V f + v)` for a specialised size ([`has_fixed`]); `false` if there is none for
+/// `(nx, nu)` or a slice is too short.
+pub(crate) fn add_dynamics(nx: usize, nu: usize, args: DynamicsArgs<'_>) -> bool {
+    match (nx, nu) {
+        (12, 6) => add_dynamics_dispatch::<12, 6, 18, 3>(args),
+        _ => false,
+    }
+}
+
+/// The buffers of [`gains_and_value`] as slices (column-major).
+pub(crate) struct GainsArgs<'a> {
+    /// `Q`, `n × n`, symmetric.
+    pub q: &'a [f64],
+    /// `q`, length `n`.
+    pub qv: &'a [f64],
+    /// `Q_uu⁻¹`, `nu × nu`.
+    pub inv: &'a [f64],
+    /// `K`, `nu × nx` (output).
+    pub kf: &'a mut [f64],
+    /// `k`, length `nu` (output).
+    pub kk: &'a mut [f64],
+    /// `V`, `nx × nx` (output, symmetric).
+    pub v: &'a mut [f64],
+    /// `v`, length `nx` (output).
+    pub vx: &'a mut [f64],
+}
+
+/// `K = −Q_uu⁻¹ Q_ux`, `k = −Q_uu⁻¹ q_u`, `V = Q_xx + Q_xu K` (upper, then mirrored),
+/// `v = q_x + Q_xu k` for a specialised size; `false` if there is none or a slice is too short.
+pub(crate) fn gains_and_value(nx: usize, nu: usize, args: GainsArgs<'_>) -> bool {
+    match (nx, nu) {
+        (12, 6) => gains_dispatch::<12, 6, 18, 3>(args),
+        _ => false,
+    }
+}
+
+/// Chooses the instruction set, like [`kernels::gemm_acc`](super::kernels::gemm_acc).
+#[inline(always)]
+fn add_dynamics_dispatch<const NX: usize, const NU: usize, const N: usize, const XV: usize>(
+    args: DynamicsArgs<'_>,
+) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    if simd_level() != SimdLevel::Baseline {
+        // SAFETY: the CPU supports AVX2 and FMA (checked at run time by `simd_level`); the
+        // function body is safe code.
+        return unsafe { add_dynamics_fma::<NX, NU, N, XV>(args) };
+    }
+    add_dynamics_impl::<NX, NU, N, XV, false>(args)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn add_dynamics_fma<const NX: usize, const NU: usize, const N: usize, const XV: usize>(
+    args: DynamicsArgs<'_>,
+) -> bool {
+    add_dynamics_impl::<NX, NU, N, XV, true>(args)
+}
+
+/// Chooses the instruction set, like [`kernels::gemm_acc`](super::kernels::gemm_acc).
+#[inline(always)]
+fn gains_dispatch<const NX: usize, const NU: usize, const N: usize, const XV: usize>(
+    args: GainsArgs<'_>,
+) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    if simd_level() != SimdLevel::Baseline {
+        // SAFETY: the CPU supports AVX2 and FMA (checked at run time by `simd_level`); the
+        // function body is safe code.
+        return unsafe { gains_fma::<NX, NU, N, XV>(args) };
+    }
+    gains_impl::<NX, NU, N, XV, false>(args)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn gains_fma<const NX: usize, const NU: usize, const N: usize, const XV: usize>(
+    args: GainsArgs<'_>,
+) -> bool {
+    gains_impl::<NX, NU, N, XV, true>(args)
+}
+
+/// `XV = NX / 4` (the number of 4-wide vectors in a column of `V`).
+#[inline(always)]
+fn add_dynamics_impl<
+    const NX: usize,
+    const NU: usize,
+    const N: usize,
+    const XV: usize,
+    const FMA: bool,
+>(
+    args: DynamicsArgs<'_>,
+) -> bool {
+    debug_assert_eq!(N, NX + NU);
+    debug_assert_eq!(4 * XV, NX);
+    let DynamicsArgs {
+        q,
+        qv,
+        v,
+        vx,
+        f,
+        fv,
+        ft_given,
+        ft,
+        vf,
+        w,
+    } = args;
+    let (Some(q), Some(qv), Some(v), Some(vx), Some(f), Some(fv), Some(vf), Some(w)) = (
+        cols_mut::<N, N>(q),
+        cols_mut::<N, 1>(qv),
+        cols::<NX, NX>(v),
+        cols::<NX, 1>(vx),
+        cols::<NX, N>(f),
+        cols::<NX, 1>(fv),
+        cols_mut::<NX, N>(vf),
+        cols_mut::<NX, 1>(w),
+    ) else {
+        return false;
+    };
+    let ft: &[[f64; N]; NX] = match ft_given {
+        Some(g) => match cols::<N, NX>(g) {
+            Some(g) => g,
+            None => return false,
+        },
+        None => {
+            let Some(ft) = cols_mut::<N, NX>(ft) else {
+                return false;
+            };
+            for (l, ftl) in ft.iter_mut().enumerate() {
+                for (i, x) in ftl.iter_mut().enumerate() {
+                    *x = f[i][l];
+                }
+            }
+            ft
+        }
+    };
+    // W = V F, three columns at a time (9 accumulators of 4 for nx = 12).
+    let mut j0 = 0;
+    while j0 + 3 <= N {
+        let acc = tile4_best::<XV, 3, NX, NX, 0, NX, 0, FMA>(v, f, j0);
+        for (c, col) in acc.iter().enumerate() {
+            vf[j0 + c] = flat(col);
+        }
+        j0 += 3;
+    }
+    while j0 < N {
+        let [col] = tile::<NX, 1, NX, NX, 0, NX, 0, FMA>(v, f, j0);
+        vf[j0] = col;
+        j0 += 1;
+    }
+    let vf: &[[f64; NX]; N] = vf;
+    // Upper triangle of Q += Fᵀ W: Q_xx (rows < nx of the first nx columns), then the last nu
+    // columns. Whole tile columns are written: what lands below the diagonal is scratch, which
+    // the mirror below overwrites.
+    let mut j0 = 0;
+    while j0 + 3 <= NX {
+        let acc = tile4_best::<XV, 3, NX, N, 0, NX, 0, FMA>(ft, vf, j0);
+        for (c, col) in acc.iter().enumerate() {
+            let j = j0 + c;
+            let col: [f64; NX] = flat(col);
+            for (qi, x) in q[j].iter_mut().zip(&col) {
+                *qi += x;
+            }
+        }
+        j0 += 3;
+    }
+    while j0 < NX {
+        let [col] = tile::<NX, 1, NX, N, 0, NX, 0, FMA>(ft, vf, j0);
+        for (qi, x) in q[j0].iter_mut().zip(&col) {
+            *qi += x;
+        }
+        j0 += 1;
+    }
+    // Columns nx.. : rows < nx (Q_xu) as 4-wide vectors, then rows nx.. (Q_uu, whole
+    // columns: the part below the diagonal is scratch too).
+    let mut j0 = NX;
+    while j0 + 3 <= N {
+        let top = tile4_best::<XV, 3, NX, N, 0, NX, 0, FMA>(ft, vf, j0);
+        let bottom = tile::<NU, 3, NX, N, NX, NX, 0, FMA>(ft, vf, j0);
+        for (c, (t, b)) in top.iter().zip(&bottom).enumerate() {
+            let t: [f64; NX] = flat(t);
+            let (qt, qb) = q[j0 + c].split_at_mut(NX);
+            for (qi, x) in qt.iter_mut().zip(&t) {
+                *qi += x;
+            }
+            for (qi, x) in qb.iter_mut().zip(b) {
+                *qi += x;
+            }
+        }
+        j0 += 3;
+    }
+    while j0 < N {
+        let [col] = tile::<N, 1, NX, N, 0, NX, 0, FMA>(ft, vf, j0);
+        for (qi, x) in q[j0].iter_mut().zip(&col) {
+            *qi += x;
+        }
+        j0 += 1;
+    }
+    for j in 0..N {
+        for i in (j + 1)..N {
+            q[j][i] = q[i][j];
+        }
+    }
+    // w = V f + v, q += Fᵀ w.
+    let [vfv] = tile::<NX, 1, NX, NX, 0, NX, 0, FMA>(v, fv, 0);
+    for ((wi, a), b) in w[0].iter_mut().zip(&vx[0]).zip(&vfv) {
+        *wi = a + b;
+    }
+    let [ftw] = tile::<N, 1, NX, N, 0, NX, 0, FMA>(ft, &*w, 0);
+    for (qi, x) in qv[0].iter_mut().zip(&ftw) {
+        *qi += x;
+    }
+    true
+}
+
+/// `XV = NX / 4` (the number of 4-wide vectors in a column of `V`).
+#[inline(always)]
+fn gains_impl<
+    const NX: usize,
+    const NU: usize,
+    const N: usize,
+    const XV: usize,
+    const FMA: bool,
+>(
+    args: GainsArgs<'_>,
+) -> bool {
+    debug_assert_eq!(N, NX + NU);
+    debug_assert_eq!(4 * XV, NX);
+    let GainsArgs {
+        q,
+        qv,
+        inv,
+        kf,
+        kk,
+        v,
+        vx,
+    } = args;
+    let (Some(q), Some(qv), Some(inv), Some(kf), Some(kk), Some(v), Some(vx)) = (
+        cols::<N, N>(q),
+        cols::<N, 1>(qv),
+        cols::<NU, NU>(inv),
+        cols_mut::<NU, NX>(kf),
+        cols_mut::<NU, 1>(kk),
+        cols_mut::<NX, NX>(v),
+        cols_mut::<NX, 1>(vx),
+    ) else {
+        return false;
+    };
+    // Q_xu: the last nu columns of Q (rows < nx are read).
+    let Some(q_xu) = q[NX..].first_chunk::<NU>() else {
+        return false;
+    };
+    // Kᵀ = −Q_xu Q_uu⁻¹ (column a of Kᵀ is Σ_b Q_xu[:, b] (Q_uu⁻¹)[a, b], the same products in
+    // the same order as row a of −Q_uu⁻¹ Q_ux, since both Q and Q_uu⁻¹ are exactly symmetric),
+    // as 12-row tiles, then transposed into K.
+    let mut kt = [[0.0; NX]; NU];
+    let mut a0 = 0;
+    while a0 + 3 <= NU {
+        let acc = tile4_best::<XV, 3, NU, N, 0, NU, 0, FMA>(q_xu, inv, a0);
+        for (c, col) in acc.iter().enumerate() {
+            kt[a0 + c] = flat(col);
+        }
+        a0 += 3;
+    }
+    while a0 < NU {
+        let [col] = tile::<NX, 1, NU, N, 0, NU, 0, FMA>(q_xu, inv, a0);
+        kt[a0] = col;
+        a0 += 1;
+    }
+    for (j, kj) in kf.iter_mut().enumerate() {
+        for (a, k) in kj.iter_mut().enumerate() {
+            *k = -kt[a][j];
+        }
+    }
+    let [iq] = tile::<NU, 1, NU, NU, 0, N, NX, FMA>(inv, qv, 0);
+    for (k, x) in kk[0].iter_mut().zip(&iq) {
+        *k = -x;
+    }
+    // V = Q_xx + Q_xu K (upper triangle, then mirrored; the whole columns are formed), and
+    // v = q_x + Q_xu k.
+    let kf: &[[f64; NU]; NX] = kf;
+    let mut j0 = 0;
+    while j0 + 3 <= NX {
+        let acc = tile4_best::<XV, 3, NU, N, 0, NU, 0, FMA>(q_xu, kf, j0);
+        for (c, col) in acc.iter().enumerate() {
+            let j = j0 + c;
+            let col: [f64; NX] = flat(col);
+            for ((vi, qi), x) in v[j].iter_mut().zip(&q[j]).zip(&col) {
+                *vi = qi + x;
+            }
+        }
+        j0 += 3;
+    }
+    while j0 < NX {
+        let [col] = tile::<NX, 1, NU, N, 0, NU, 0, FMA>(q_xu, kf, j0);
+        for ((vi, qi), x) in v[j0].iter_mut().zip(&q[j0]).zip(&col) {
+            *vi = qi + x;
+        }
+        j0 += 1;
+    }
+    for j in 0..NX {
+        for i in (j + 1)..NX {
+            v[j][i] = v[i][j];
+        }
+    }
+    let [qk] = tile::<NX, 1, NU, N, 0, NU, 0, FMA>(q_xu, kk, 0);
+    for ((vi, qi), x) in vx[0].iter_mut().zip(&qv[0]).zip(&qk) {
+        *vi = qi + x;
+    }
+    true
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::lqr::LqrWorkspace;
+    use super::super::testing::SplitMix64;
+    use nalgebra::{DMatrix, DVector};
+
+    /// A random symmetric matrix, positive definite when `shift` is large enough.
+    fn sym(rng: &mut SplitMix64, n: usize, shift: f64) -> DMatrix<f64> {
+        let a = DMatrix::from_fn(n, n, |_, _| rng.vector(1, 1.0)[0]);
+        &a * a.transpose() + DMatrix::identity(n, n) * shift
+    }
+
+    /// One Riccati step on the specialised path and on the general one, from the same carried
+    /// value function: the same `Q`, `q`, gains and value to rounding, with and without the
+    /// η-augmented cost and a given `Fᵀ`.
+    #[test]
+    fn specialised_step_matches_the_general_step() {
+        let (nx, nu) = (12, 6);
+        let n = nx + nu;
+        assert!(super::has_fixed(nx, nu));
+        let mut rng = SplitMix64::new(5);
+        let cm = sym(&mut rng, n, 1.0);
+        let cv = rng.vector(n, 1.0);
+        let fm = DMatrix::from_fn(nx, n, |_, _| rng.vector(1, 0.5)[0]);
+        let fv = rng.vector(nx, 1.0);
+        let m_bar = sym(&mut rng, n, 0.5);
+        let v_bar = rng.vector(n, 1.0);
+        let ft = fm.transpose();
+        let vxx = sym(&mut rng, nx, 0.1);
+        let vx = rng.vector(nx, 1.0);
+        for (aug, given) in [(false, false), (true, true), (true, false)] {
+            let mut fast = LqrWorkspace::new(nx, nu);
+            let mut slow = LqrWorkspace::new(nx, nu);
+            let (mut k1, mut k2) = (DMatrix::zeros(nu, nx), DMatrix::zeros(nu, nx));
+            let (mut f1, mut f2) = (DVector::zeros(nu), DVector::zeros(nu));
+            for ws in [&mut fast, &mut slow] {
+                ws.vxx.copy_from(&vxx);
+                ws.vx.copy_from(&vx);
+            }
+            let a = aug.then_some((2.5, &m_bar, &v_bar));
+            let ftg = given.then_some(&ft);
+            fast.q_function_aug(&cm, &cv, a, Some((&fm, &fv)), ftg);
+            // The general path, as q_function_aug runs it for other sizes.
+            slow.q_function_aug(&cm, &cv, a, None, None);
+            slow.add_dynamics_general(&fm, &fv, ftg);
+            super::super::lqr::mirror_upper(slow.q.as_mut_slice(), n);
+            let close =
+                |x: &DMatrix<f64>, y: &DMatrix<f64>| (x - y).amax() <= 1e-12 * (1.0 + y.amax());
+            assert!(close(&fast.q, &slow.q), "Q, aug {aug}");
+            assert_eq!(fast.q, fast.q.transpose(), "Q symmetric");
+            assert!((&fast.qv - &slow.qv).amax() <= 1e-12 * (1.0 + slow.qv.amax()));
+            assert!(fast.factor_quu() && slow.factor_quu());
+            fast.gains_and_value(&mut k1, &mut f1);
+            slow.gains_and_value_general(&mut k2, &mut f2);
+            assert!(close(&k1, &k2), "K");
+            assert!((&f1 - &f2).amax() <= 1e-12 * (1.0 + f2.amax()), "k");
+            assert!(close(&fast.vxx, &slow.vxx), "V");
+            assert_eq!(fast.vxx, fast.vxx.transpose(), "V symmetric");
+            assert!(
+                (&fast.vx - &slow.vx).amax() <= 1e-12 * (1.0 + slow.vx.amax()),
+                "v"
+            );
+        }
+    }
+}
