@@ -1265,8 +1265,7 @@ pub fn project_into_limits(
         controller,
         &mut dist,
         Some((&limits.lo, &limits.hi)),
-        &mut DMatrix::zeros(nu, nx),
-        &mut DMatrix::zeros(nx, n),
+        &mut ForwardWorkspace::new(nx, nu),
         None,
     )
 }
