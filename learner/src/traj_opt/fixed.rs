@@ -246,49 +246,41 @@ pub(crate) fn gains_and_value(nx: usize, nu: usize, args: GainsArgs<'_>) -> bool
     }
 }
 
-/// Chooses the instruction set, like [`kernels::gemm_acc`](super::kernels::gemm_acc).
-#[inline(always)]
-fn add_dynamics_dispatch<const NX: usize, const NU: usize, const N: usize, const XV: usize>(
-    args: DynamicsArgs<'_>,
-) -> bool {
-    #[cfg(target_arch = "x86_64")]
-    if simd_level() != SimdLevel::Baseline {
-        // SAFETY: the CPU supports AVX2 and FMA (checked at run time by `simd_level`); the
-        // function body is safe code.
-        return unsafe { add_dynamics_fma::<NX, NU, N, XV>(args) };
-    }
-    add_dynamics_impl::<NX, NU, N, XV, false>(args)
+/// `$dispatch` runs `$body::<…, FMA>` through `$fma`, compiled with AVX2 + FMA, when the CPU
+/// has them (checked at run time, like [`kernels::gemm_acc`](super::kernels::gemm_acc)), else
+/// the baseline instantiation.
+macro_rules! dispatch_fixed {
+    ($dispatch:ident, $fma:ident, $body:ident, $args:ident) => {
+        #[inline(always)]
+        fn $dispatch<const NX: usize, const NU: usize, const N: usize, const XV: usize>(
+            args: $args<'_>,
+        ) -> bool {
+            #[cfg(target_arch = "x86_64")]
+            if simd_level() != SimdLevel::Baseline {
+                // SAFETY: the CPU supports AVX2 and FMA (checked at run time by `simd_level`);
+                // the function body is safe code.
+                return unsafe { $fma::<NX, NU, N, XV>(args) };
+            }
+            $body::<NX, NU, N, XV, false>(args)
+        }
+
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2,fma")]
+        fn $fma<const NX: usize, const NU: usize, const N: usize, const XV: usize>(
+            args: $args<'_>,
+        ) -> bool {
+            $body::<NX, NU, N, XV, true>(args)
+        }
+    };
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn add_dynamics_fma<const NX: usize, const NU: usize, const N: usize, const XV: usize>(
-    args: DynamicsArgs<'_>,
-) -> bool {
-    add_dynamics_impl::<NX, NU, N, XV, true>(args)
-}
-
-/// Chooses the instruction set, like [`kernels::gemm_acc`](super::kernels::gemm_acc).
-#[inline(always)]
-fn gains_dispatch<const NX: usize, const NU: usize, const N: usize, const XV: usize>(
-    args: GainsArgs<'_>,
-) -> bool {
-    #[cfg(target_arch = "x86_64")]
-    if simd_level() != SimdLevel::Baseline {
-        // SAFETY: the CPU supports AVX2 and FMA (checked at run time by `simd_level`); the
-        // function body is safe code.
-        return unsafe { gains_fma::<NX, NU, N, XV>(args) };
-    }
-    gains_impl::<NX, NU, N, XV, false>(args)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn gains_fma<const NX: usize, const NU: usize, const N: usize, const XV: usize>(
-    args: GainsArgs<'_>,
-) -> bool {
-    gains_impl::<NX, NU, N, XV, true>(args)
-}
+dispatch_fixed!(
+    add_dynamics_dispatch,
+    add_dynamics_fma,
+    add_dynamics_impl,
+    DynamicsArgs
+);
+dispatch_fixed!(gains_dispatch, gains_fma, gains_impl, GainsArgs);
 
 /// `XV = NX / 4` (the number of 4-wide vectors in a column of `V`).
 #[inline(always)]
