@@ -13,9 +13,9 @@
 //! Differences from the published code, on purpose: both Cholesky factorisations (of `Q_uu` and of
 //! `Σ`) are guarded and raise η by the same rule (`η0 + 1e-4·2^j`); failure is a status, not an
 //! exception; optional torque limits keep the mean action inside the box along the predicted
-//! trajectory: a box QP for the mean action at the nominal state in the backward pass (the
-//! feedback stays the unconstrained one: the limit is on the mean, not on every action as in
-//! box-DDP), and where the forward pass finds the mean outside, `k` shifted onto the box. With limits the
+//! trajectory: a box QP for the mean action at the nominal state in the backward pass (zero
+//! rows of `K` for clamped dimensions, as in box-DDP), and where the forward pass finds the mean
+//! outside, `k` shifted onto the box. With limits the
 //! trust region's reference should be the previous controller as the executor ran it, clamped:
 //! [`project_into_limits`].
 
@@ -763,9 +763,8 @@ impl<'a> LgUpdate<'a> {
         Ok(())
     }
 
-    /// Gains about the nominal state `x̄_t` under action limits: the mean action `u* = argmin` of
-    /// the local model inside the limits (a box QP), the unconstrained feedback (also on clamped
-    /// dimensions: see below), and the general value update for these `K`, `k`.
+    /// Box-DDP gains about the nominal state `x̄_t`: the mean action `u* = argmin` of the local
+    /// model inside the limits, zero feedback on clamped dimensions, and the general value update.
     fn constrained_gains(
         &mut self,
         t: usize,
@@ -792,14 +791,7 @@ impl<'a> LgUpdate<'a> {
             &self.u0,
         );
         feedback.fill(0.0);
-        if self.box_ws.free_factor().0.len() < nu {
-            // A dimension is clamped: the unconstrained feedback `−Q_uu⁻¹ Q_ux` on every
-            // dimension, the mean at x̄ still the box optimum (through `k` below). The limit is
-            // on the mean action; box-DDP's zero rows (a limit on the action at every state near
-            // x̄) would drop the reference controller's feedback on a dimension as soon as its
-            // mean touches a limit, a KL step that no η shrinks when Σ̄ is small.
-            feedback.gemm(-1.0, &self.lqr.quu_inv, &q.view((nx, 0), (nu, nx)), 0.0);
-        } else {
+        {
             let (idx, l) = self.box_ws.free_factor();
             let nf = idx.len();
             let col = &mut self.col[..nf];
