@@ -81,8 +81,20 @@ impl std::fmt::Debug for ControllerClient {
 pub struct Collected {
     /// Records of this request (in arrival order), clean or not.
     pub records: Vec<Box<EpisodeRecord>>,
+    /// Records of other (earlier) requests that arrived meanwhile: not this request's episodes,
+    /// but episodes the arm ran, for the dataset.
+    pub stray: Vec<Box<EpisodeRecord>>,
     /// Whether the request ended early (an abort or a rejection).
     pub ended_early: bool,
+    /// The controller refused the request's policy (then the request ends without an episode:
+    /// see [`ControllerClient::end_rejected`]).
+    pub rejected: Option<PolicyRejected>,
+}
+
+fn copy_record(r: &EpisodeRecord) -> Box<EpisodeRecord> {
+    let mut b = EpisodeRecord::new_boxed();
+    b.as_mut().clone_from(r);
+    b
 }
 
 fn interrupted() -> bool {
@@ -200,10 +212,11 @@ impl ControllerClient {
             }
             while let Some(r) = self.episodes.receive()? {
                 if r.request_id != rid {
-                    continue; // a record of an older request (e.g. after a retry)
+                    // A record of an older request (e.g. after a retry).
+                    out.stray.push(copy_record(&r));
+                    continue;
                 }
-                let mut b = EpisodeRecord::new_boxed();
-                b.as_mut().clone_from(&*r);
+                let b = copy_record(&r);
                 let aborted = !b.is_clean();
                 out.records.push(b);
                 last_progress = Instant::now();
@@ -221,10 +234,9 @@ impl ControllerClient {
                     && s.last_reject_policy_id == pid
                     && let Some(reason) = s.last_reject()
                 {
-                    return Err(ClientError::PolicyRejected {
-                        policy_id: pid,
-                        reason,
-                    });
+                    out.rejected = Some(reason);
+                    out.ended_early = true;
+                    return Ok(out);
                 }
                 if s.last_reject_code > 100 && s.last_reject_policy_id == rid {
                     return Err(ClientError::RequestRejected {
@@ -272,6 +284,35 @@ impl ControllerClient {
             }
             std::thread::sleep(Duration::from_millis(1));
         }
+    }
+
+    /// Ends request `rid` whose policy the controller refused: asks it to stop (with request id
+    /// `stop_id`) and collects into `out` the record that ends the request (an aborted attempt of
+    /// no steps, which still has an episode id) and any other that arrives, for up to `timeout`.
+    pub fn end_rejected(
+        &mut self,
+        rid: u64,
+        stop_id: u64,
+        timeout: Duration,
+        out: &mut Collected,
+    ) -> Result<(), ClientError> {
+        self.stop(stop_id)?;
+        let start = Instant::now();
+        while start.elapsed() < timeout {
+            if interrupted() {
+                return Err(ClientError::Interrupted);
+            }
+            while let Some(r) = self.episodes.receive()? {
+                if r.request_id == rid {
+                    out.records.push(copy_record(&r));
+                    return Ok(());
+                }
+                out.stray.push(copy_record(&r));
+            }
+            self.poll_status()?;
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        Ok(())
     }
 
     /// The newest status, if any arrived.

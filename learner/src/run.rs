@@ -288,7 +288,7 @@ pub fn run(
         policy_to_controller,
     };
     use crate::rundir::{Checkpoint, ConditionState, IterationMetrics, RunDir};
-    use shared_types::{PolicyHeader, PolicyMsg, Zeroed};
+    use shared_types::{PolicyHeader, PolicyMsg, PolicyRejected, Zeroed};
     use std::time::{Duration, Instant};
 
     let rd = RunDir::create(run_dir)?;
@@ -417,7 +417,7 @@ pub fn run(
                    policy_id: u64,
                    n: usize,
                    noisy: bool|
-     -> Result<(Vec<Episode>, usize), RunError> {
+     -> Result<(Vec<Episode>, usize, Option<PolicyRejected>), RunError> {
         let mut clean = Vec::new();
         let mut dropped = 0;
         let mut attempts = 0;
@@ -446,7 +446,7 @@ pub fn run(
             req.n_joints = task.joints as u32;
             req.reset_q[..task.joints].copy_from_slice(&cfg.conditions[c].reset_q);
             let timeout = Duration::from_secs_f64(cfg.run.episode_timeout_s);
-            let got = match client.run_request(req, timeout) {
+            let mut got = match client.run_request(req, timeout) {
                 // Busy: the controller still runs an earlier request (of a learner that died, or
                 // one we gave up on): stop it and ask again.
                 Err(crate::client::ClientError::RequestRejected { code: 103, .. }) => {
@@ -485,6 +485,30 @@ pub fn run(
                 }
                 other => other?,
             };
+            if let Some(reason) = got.rejected {
+                // The request ends without an episode; its record (and any other that comes)
+                // still goes into the dataset, so that no episode id is missing there.
+                let stop_id = *next_request_id;
+                *next_request_id += 1;
+                client.end_rejected(req.request_id, stop_id, timeout, &mut got)?;
+                for r in got.stray.iter().chain(&got.records) {
+                    if !dataset.contains(r.request_id, r.episode_id) {
+                        dataset.append(r)?;
+                        dropped += 1;
+                    }
+                }
+                return Ok((clean, dropped, Some(reason)));
+            }
+            for r in &got.stray {
+                if !dataset.contains(r.request_id, r.episode_id) {
+                    dataset.append(r)?;
+                    dropped += 1;
+                    eprintln!(
+                        "learner: dropped episode {} of the earlier request {} (policy {}, end {}, {} of {} steps)",
+                        r.episode_id, r.request_id, r.policy_id, r.end, r.steps, r.horizon
+                    );
+                }
+            }
             if no_plant_since.take().is_some() {
                 eprintln!(
                     "learner: the plant is back; request {} accepted",
@@ -527,7 +551,7 @@ pub fn run(
                 }
             }
         }
-        Ok((clean, dropped))
+        Ok((clean, dropped, None))
     };
 
     // Publishes condition `c`'s controller as policy `*next_policy_id` (stored as `file` when
@@ -546,6 +570,7 @@ pub fn run(
                       noisy: bool,
                       file: Option<&str>|
      -> Result<(Vec<Episode>, usize), RunError> {
+        let mut dropped_before = 0;
         loop {
             let pid = *next_policy_id;
             *next_policy_id += 1;
@@ -559,14 +584,21 @@ pub fn run(
                 rd.write_policy(f, policy)?;
             }
             client.publish_policy(policy)?;
-            match collect(client, dataset, next_request_id, c, pid, n, noisy) {
-                Err(RunError::Client(crate::client::ClientError::PolicyRejected {
-                    policy_id,
-                    reason,
-                })) if learner.reject_last_update() => eprintln!(
-                    "learner: controller-rt rejected policy {policy_id} ({reason}); running the previous controller again with a halved step"
+            let (clean, dropped, rejected) =
+                collect(client, dataset, next_request_id, c, pid, n, noisy)?;
+            dropped_before += dropped;
+            match rejected {
+                None => return Ok((clean, dropped_before)),
+                Some(reason) if learner.reject_last_update() => eprintln!(
+                    "learner: controller-rt rejected policy {pid} ({reason}); running the previous controller again with a halved step"
                 ),
-                other => return other,
+                Some(reason) => {
+                    return Err(crate::client::ClientError::PolicyRejected {
+                        policy_id: pid,
+                        reason,
+                    }
+                    .into());
+                }
             }
         }
     };

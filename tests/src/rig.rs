@@ -42,6 +42,12 @@ impl Rig {
     /// does: 200 ticks = 0.2 s of wall time), `iterations` learning iterations, and a heartbeat
     /// time-out of 30 s (the learner waits that long for a controller that went away).
     pub fn pointmass(name: &str, iterations: usize) -> Self {
+        Self::pointmass_with(name, iterations, &[])
+    }
+
+    /// [`Rig::pointmass`] with some keys of the controller's configuration set to other values
+    /// (`(key, value)`, as TOML text).
+    pub fn pointmass_with(name: &str, iterations: usize, controller_keys: &[(&str, &str)]) -> Self {
         let root = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
         let prefix = unique_prefix(name);
         let dir = std::env::temp_dir().join(format!("armlearn_{prefix}"));
@@ -55,7 +61,10 @@ impl Rig {
         let ctrl = read("pointmass.toml");
         let ctrl = set_key(&ctrl, "token", &token.to_string());
         let ctrl = set_key(&ctrl, "time_scale", &format!("{TIME_SCALE:.1}"));
-        let ctrl = set_key(&ctrl, "stale_ticks", "200");
+        let mut ctrl = set_key(&ctrl, "stale_ticks", "200");
+        for (k, v) in controller_keys {
+            ctrl = set_key(&ctrl, k, v);
+        }
         let learn = read("learn_pointmass.toml");
         let learn = set_key(&learn, "token", &token.to_string());
         let learn = set_key(&learn, "iterations", &iterations.to_string());
