@@ -15,7 +15,10 @@ use std::path::PathBuf;
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let dir = PathBuf::from(std::env::args().nth(1).ok_or("usage: replay_run RUN_DIR")?);
     let (cfg, _) = RunConfig::load(&dir.join("config.toml"))?;
-    let (episodes, _) = Dataset::read(&dir.join("episodes.dat"))?;
+    let (mut episodes, _) = Dataset::read(&dir.join("episodes.dat"))?;
+    // Only the clean episodes were fitted (a refused policy's request leaves a record of no
+    // steps, and aborted episodes are dropped).
+    episodes.retain(|e| e.clean && e.x.len() == cfg.task.horizon);
     let x0 = initial_state(&cfg, 0)?;
     let cost = build_cost(&cfg, 0, None)?;
     let mut learner = ConditionLearner::new(
@@ -32,7 +35,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let refs: Vec<&Episode> = batch.iter().collect();
         let r = learner.iterate(&refs, cost.as_ref(), 0)?;
         println!(
-            "iteration {it}: policy {} cost {:.1} kl {:.2} eta {:.3e} step {:.2} expected {:.1} status {:?} EM {}",
+            "iteration {it}: policy {} cost {:.1} kl {:.2} eta {:.3e} step {:.2} expected {:.1} status {:?} EM {}, max |K| {:.1} at step 0, {:.1} after",
             batch[0].policy_id,
             r.mean_cost,
             r.kl,
@@ -40,7 +43,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             r.step_mult,
             r.expected_cost,
             r.status,
-            r.em_iterations
+            r.em_iterations,
+            learner.controller.feedback[0].amax(),
+            learner.controller.feedback[1..]
+                .iter()
+                .map(|k| k.amax())
+                .fold(0.0, f64::max)
         );
     }
     Ok(())

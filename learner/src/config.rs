@@ -352,9 +352,9 @@ fn constant() -> Ramp {
     Ramp::Constant
 }
 
-/// `[algorithm]`.
+/// `[algorithm]` (a missing key takes its default).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct AlgorithmSection {
     /// KL step per time step (ε = kl_step · step_mult · T).
     pub kl_step: f64,
@@ -364,6 +364,11 @@ pub struct AlgorithmSection {
     pub max_step_mult: f64,
     /// Initial η.
     pub eta0: f64,
+    /// Largest `|K_ij|` of a new controller: controller-rt's `policy.max_feedback`, which refuses
+    /// a policy with a larger gain. With it, an update whose gains exceed it takes a smaller step
+    /// (a larger η) instead; without it, a refused policy costs an iteration (the previous
+    /// controller runs again).
+    pub max_feedback: Option<f64>,
 }
 
 impl Default for AlgorithmSection {
@@ -373,6 +378,7 @@ impl Default for AlgorithmSection {
             min_step_mult: 0.01,
             max_step_mult: 10.0,
             eta0: 1.0,
+            max_feedback: None,
         }
     }
 }
@@ -752,6 +758,14 @@ impl RunConfig {
             if v <= 0.0 {
                 return Err(bad(field, format!("{v} must be > 0")));
             }
+        }
+        if let Some(v) = a.max_feedback
+            && !(v > 0.0 && v.is_finite())
+        {
+            return Err(bad(
+                "algorithm.max_feedback",
+                format!("{v} must be a finite number > 0"),
+            ));
         }
         if a.min_step_mult > a.max_step_mult {
             return Err(bad(

@@ -23,8 +23,9 @@ use crate::dynamics::{
 };
 use crate::traj_opt::TrajOptError;
 use crate::traj_opt::lg_update::{
-    ActionLimits, LgUpdate, LgUpdateSettings, LgUpdateStatus, LinearGaussianController,
-    LinearGaussianDynamics, StepSizeRule, TrajInfo, estimate_cost, project_into_limits,
+    ActionLimits, LgUpdate, LgUpdateReport, LgUpdateSettings, LgUpdateStatus,
+    LinearGaussianController, LinearGaussianDynamics, StepSizeRule, TrajInfo, estimate_cost,
+    project_into_limits,
 };
 use crate::traj_opt::lqr::{LqrProblem, LqrStatus, solve as lqr_solve};
 
@@ -71,6 +72,9 @@ pub struct IterationReport {
     pub update_ms: f64,
     /// EM iterations of the prior update.
     pub em_iterations: usize,
+    /// Extra backward/forward passes that brought the new gains within `max_feedback` (0: the
+    /// update's gains were within it, or there is no bound).
+    pub gain_bound_passes: usize,
 }
 
 /// The learner's state for one condition, carried between iterations.
@@ -99,6 +103,8 @@ pub struct LearnerSettings {
     pub step_rule: StepSizeRule,
     /// Symmetric action limits for the mean action.
     pub action_limits: Option<Vec<f64>>,
+    /// The largest feedback gain the controller accepts (`algorithm.max_feedback`).
+    pub max_feedback: Option<f64>,
     /// Dynamics fit settings.
     pub fit: FitSettings,
     /// Prior settings.
@@ -137,6 +143,7 @@ impl LearnerSettings {
                 max_step_mult: cfg.algorithm.max_step_mult,
             },
             action_limits: cfg.task.action_limits.clone(),
+            max_feedback: cfg.algorithm.max_feedback,
             fit: FitSettings {
                 regularization: d.regularization,
                 ..FitSettings::default()
@@ -263,14 +270,20 @@ impl ConditionLearner {
             b = b.action_limits(limits);
         }
         let settings = b.build()?;
-        let report = LgUpdate::new(
+        let mut update = LgUpdate::new(
             reference.as_ref().unwrap_or(&self.controller),
             &info,
             settings,
-        )?
-        .solve(self.eta);
+        )?;
+        let mut report = update.solve(self.eta);
         if !report.status.is_ok() {
             return Err(GpsError::UpdateFailed(report.status.as_str()));
+        }
+        let mut gain_bound_passes = 0;
+        if let Some(bound) = self.settings.max_feedback
+            && max_gain(&report.controller) > bound
+        {
+            (report, gain_bound_passes) = within_gain_bound(&mut update, report, bound);
         }
         let update_ms = crate::clock::thread_cpu_ms() - tu;
         self.eta = report.next_eta;
@@ -296,6 +309,7 @@ impl ConditionLearner {
             fit_ms,
             update_ms,
             em_iterations: em.iterations,
+            gain_bound_passes,
         })
     }
 }
@@ -470,6 +484,59 @@ pub fn policy_to_controller(
     }
     LinearGaussianController::from_covariance(k, kk, cov)
         .map_err(|e| GpsError::Initial(e.to_string()))
+}
+
+/// The largest `|K_ij|` over the horizon.
+fn max_gain(c: &LinearGaussianController) -> f64 {
+    c.feedback.iter().map(|k| k.amax()).fold(0.0, f64::max)
+}
+
+/// Passes at most for [`within_gain_bound`]: η grows 4× per pass from the KL search's η (up to
+/// 4¹⁶ ≈ 4·10⁹ times it), then bisects the last bracket in log η.
+const GAIN_BOUND_GROWTH_PASSES: usize = 16;
+const GAIN_BOUND_BISECTIONS: usize = 5;
+
+/// An update whose gains stay within `bound`: the KL search's η raised until they do (a larger η
+/// stays closer to the reference controller, whose gains the controller accepted), then the
+/// smallest such η found by bisection, so the step is shortened no more than needed. Returns the
+/// report and the passes it took; the search's own report if no η within reach satisfies the
+/// bound (the controller then refuses the policy, and the run takes it back).
+fn within_gain_bound(
+    update: &mut LgUpdate<'_>,
+    report: LgUpdateReport,
+    bound: f64,
+) -> (LgUpdateReport, usize) {
+    let mut passes = 0;
+    let mut lo = report.eta;
+    let mut found = None;
+    let mut eta = lo;
+    for _ in 0..GAIN_BOUND_GROWTH_PASSES {
+        eta *= 4.0;
+        passes += 1;
+        let r = update.solve_at(eta);
+        if !r.status.is_ok() {
+            continue;
+        }
+        if max_gain(&r.controller) <= bound {
+            found = Some(r);
+            break;
+        }
+        lo = r.eta;
+    }
+    let Some(mut best) = found else {
+        return (report, passes);
+    };
+    for _ in 0..GAIN_BOUND_BISECTIONS {
+        let mid = (lo * best.eta).sqrt();
+        passes += 1;
+        let r = update.solve_at(mid);
+        if r.status.is_ok() && max_gain(&r.controller) <= bound {
+            best = r;
+        } else {
+            lo = mid;
+        }
+    }
+    (best, passes)
 }
 
 #[cfg(test)]

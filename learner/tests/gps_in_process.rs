@@ -92,22 +92,28 @@ fn rollout(
     }
 }
 
-#[test]
-fn published_arm_scenario_learns_to_reach_in_process() {
-    let cfg = RunConfig::parse(ARM, "arm.toml").unwrap();
-    let cost = learner::run::build_cost(&cfg, 0, None).unwrap();
+/// The simulator and a learner for the scenario `text`, at its initial pose.
+fn setup(text: &str) -> (Simulator<AnyPlant>, ConditionLearner, RunConfig, [f64; 2]) {
+    let cfg = RunConfig::parse(text, "arm.toml").unwrap();
     let plant = AnyPlant::from_name("arm2d", None).unwrap();
-    let mut sim = Simulator::new(plant, IntegratorSettings::default()).unwrap();
+    let sim = Simulator::new(plant, IntegratorSettings::default()).unwrap();
     let q0 = [0.75 * std::f64::consts::PI, std::f64::consts::FRAC_PI_2];
     let x0 = state(&q0, &[0.0, 0.0]);
     let init = initial_controller(&cfg, &x0).unwrap();
-    let mut learner = ConditionLearner::new(
+    let learner = ConditionLearner::new(
         init,
         vec![x0.clone(); 100],
         1.0,
         LearnerSettings::from_config(&cfg),
     )
     .unwrap();
+    (sim, learner, cfg, q0)
+}
+
+#[test]
+fn published_arm_scenario_learns_to_reach_in_process() {
+    let (mut sim, mut learner, cfg, q0) = setup(ARM);
+    let cost = learner::run::build_cost(&cfg, 0, None).unwrap();
     let mut rng = Rng::new(1);
     let mut costs = vec![];
     for it in 0..10 {
@@ -134,4 +140,47 @@ fn published_arm_scenario_learns_to_reach_in_process() {
     let err = (qf[0].powi(2) + qf[1].powi(2)).sqrt();
     println!("noise-free final joint error {err:.3} rad, costs {costs:?}");
     assert!(costs[9] < 0.5 * costs[0], "the cost falls: {costs:?}");
+}
+
+/// With `algorithm.max_feedback` (controller-rt's gain bound) below the gains the arm learns
+/// (about 4 after a few iterations), every update keeps its gains within the bound by taking a
+/// smaller step (a larger η, a smaller KL), and the arm still learns.
+#[test]
+fn updates_keep_their_gains_within_the_controllers_bound() {
+    let bound = 1.0;
+    let text = format!("{ARM}[algorithm]\nmax_feedback = {bound}\n");
+    let (mut sim, mut learner, cfg, q0) = setup(&text);
+    let cost = learner::run::build_cost(&cfg, 0, None).unwrap();
+    let mut rng = Rng::new(1);
+    let (mut costs, mut limited) = (vec![], 0);
+    for it in 0..6 {
+        let eps: Vec<Episode> = (0..5)
+            .map(|_| rollout(&mut sim, &learner.controller, &q0, &mut rng, true))
+            .collect();
+        let refs: Vec<&Episode> = eps.iter().collect();
+        let r = learner.iterate(&refs, cost.as_ref(), 0).unwrap();
+        let gain = r
+            .controller
+            .feedback
+            .iter()
+            .map(|k| k.amax())
+            .fold(0.0, f64::max);
+        println!(
+            "iteration {it}: mean cost {:.1}, kl {:.2}, eta {:.3e}, max |K| {gain:.3}, extra passes {}",
+            r.mean_cost, r.kl, r.eta, r.gain_bound_passes
+        );
+        assert!(
+            gain <= bound,
+            "iteration {it}: max |K| {gain} above {bound}"
+        );
+        assert!(
+            r.kl.is_finite() && r.kl >= 0.0,
+            "iteration {it}: kl {}",
+            r.kl
+        );
+        limited += usize::from(r.gain_bound_passes > 0);
+        costs.push(r.mean_cost);
+    }
+    assert!(limited > 0, "the bound shortened at least one step");
+    assert!(costs[5] < 0.8 * costs[0], "the cost still falls: {costs:?}");
 }

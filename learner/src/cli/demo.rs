@@ -308,3 +308,20 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         Err(e) => Err(e).with_context(|| format!("learning run in {}", dir.display())),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The learner keeps its gains within the controller's bound only if both say the same.
+    #[test]
+    fn every_scenario_bounds_the_learners_gains_by_the_controllers() {
+        for plant in ["arm2d", "pointmass", "jaco2"] {
+            let s = scenario(plant).unwrap();
+            let cfg = crate::config::RunConfig::parse(s.learner, "learner.toml").unwrap();
+            let ctrl: toml::Table = s.controller.parse().unwrap();
+            let bound = ctrl["policy"]["max_feedback"].as_float();
+            assert_eq!(cfg.algorithm.max_feedback, bound, "{plant}");
+        }
+    }
+}
