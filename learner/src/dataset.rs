@@ -378,16 +378,20 @@ mod tests {
         r
     }
 
-    fn tmp(name: &str) -> PathBuf {
-        let d = std::env::temp_dir().join(format!("armlearn_ds_{}_{name}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&d);
-        std::fs::create_dir_all(&d).unwrap();
-        d.join("episodes.dat")
+    /// A fresh directory and the dataset path in it; the directory is removed when the returned
+    /// guard drops, pass or fail.
+    fn tmp(name: &str) -> (tempfile::TempDir, PathBuf) {
+        let d = tempfile::Builder::new()
+            .prefix(&format!("armlearn_ds_{name}_"))
+            .tempdir()
+            .unwrap();
+        let p = d.path().join("episodes.dat");
+        (d, p)
     }
 
     #[test]
     fn appended_episodes_survive_a_reopen() {
-        let p = tmp("reopen");
+        let (_dir, p) = tmp("reopen");
         {
             let (mut ds, r) = Dataset::open(&p).unwrap();
             assert_eq!(r, OpenReport::default());
@@ -404,7 +408,7 @@ mod tests {
 
     #[test]
     fn torn_tail_is_cut_and_the_rest_kept() {
-        let p = tmp("torn");
+        let (_dir, p) = tmp("torn");
         {
             let (mut ds, _) = Dataset::open(&p).unwrap();
             for i in 0..3 {
@@ -428,7 +432,7 @@ mod tests {
 
     #[test]
     fn flipped_bit_in_the_middle_loses_only_that_frame_and_keeps_a_backup() {
-        let p = tmp("flip");
+        let (_dir, p) = tmp("flip");
         {
             let (mut ds, _) = Dataset::open(&p).unwrap();
             for i in 0..4 {
@@ -453,7 +457,7 @@ mod tests {
 
     #[test]
     fn reading_reports_damage_and_leaves_the_file_as_it_is() {
-        let p = tmp("read");
+        let (_dir, p) = tmp("read");
         {
             let (mut ds, _) = Dataset::open(&p).unwrap();
             for i in 0..3 {
@@ -476,7 +480,7 @@ mod tests {
 
     #[test]
     fn garbage_file_opens_empty_without_panic() {
-        let p = tmp("garbage");
+        let (_dir, p) = tmp("garbage");
         std::fs::write(&p, b"ALEPnot a frame at all \x00\x01\x02").unwrap();
         let (ds, r) = Dataset::open(&p).unwrap();
         assert_eq!(ds.episodes().len(), 0);

@@ -338,10 +338,15 @@ mod tests {
     use super::*;
     use shared_types::PolicyHeader;
 
-    fn tmp(name: &str) -> RunDir {
-        let d = std::env::temp_dir().join(format!("armlearn_rd_{}_{name}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&d);
-        RunDir::create(&d).unwrap()
+    /// A run directory in a fresh temporary directory, removed when the returned guard drops,
+    /// pass or fail.
+    fn tmp(name: &str) -> (tempfile::TempDir, RunDir) {
+        let d = tempfile::Builder::new()
+            .prefix(&format!("armlearn_rd_{name}_"))
+            .tempdir()
+            .unwrap();
+        let rd = RunDir::create(d.path()).unwrap();
+        (d, rd)
     }
 
     fn metrics(it: usize) -> IterationMetrics {
@@ -365,7 +370,7 @@ mod tests {
 
     #[test]
     fn metrics_append_and_a_torn_last_line_is_ignored() {
-        let rd = tmp("metrics");
+        let (_dir, rd) = tmp("metrics");
         for i in 0..3 {
             rd.append_metrics(&metrics(i)).unwrap();
         }
@@ -383,7 +388,7 @@ mod tests {
     #[test]
     fn a_metric_that_does_not_apply_reads_back_as_nan() {
         // The Jaco reach has no target pose: its joint error is NaN, written as null.
-        let rd = tmp("nan");
+        let (_dir, rd) = tmp("nan");
         let mut m = metrics(0);
         m.final_joint_error = f64::NAN;
         rd.append_metrics(&m).unwrap();
@@ -395,7 +400,7 @@ mod tests {
 
     #[test]
     fn policies_and_checkpoints_round_trip() {
-        let rd = tmp("policy");
+        let (_dir, rd) = tmp("policy");
         let mut p = PolicyMsg::new_boxed();
         p.reset(PolicyHeader {
             token: 1,
@@ -427,7 +432,7 @@ mod tests {
 
     #[test]
     fn a_damaged_policy_file_is_an_error_naming_the_file() {
-        let rd = tmp("badpolicy");
+        let (_dir, rd) = tmp("badpolicy");
         std::fs::write(
             rd.root().join("policies").join("x.policy"),
             b"\x01\x02garbage",

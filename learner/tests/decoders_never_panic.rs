@@ -77,10 +77,15 @@ fn record(id: u64, steps: u32) -> Box<EpisodeRecord> {
     r
 }
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("armlearn_dec_{}_{name}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d.join("episodes.dat")
+/// A fresh directory and the dataset path in it; the directory is removed when the returned guard
+/// drops, pass or fail.
+fn tmp(name: &str) -> (tempfile::TempDir, PathBuf) {
+    let d = tempfile::Builder::new()
+        .prefix(&format!("armlearn_dec_{name}_"))
+        .tempdir()
+        .unwrap();
+    let p = d.path().join("episodes.dat");
+    (d, p)
 }
 
 /// A dataset of `n` episodes; returns the bytes and each frame's byte range.
@@ -154,7 +159,7 @@ proptest! {
     fn random_bytes_read_as_a_dataset_give_no_episode_and_no_panic(
         bytes in proptest::collection::vec(any::<u8>(), 0..4096), with_magic in any::<bool>(),
     ) {
-        let path = tmp("random");
+        let (_dir, path) = tmp("random");
         let mut b = bytes;
         if with_magic && b.len() > 16 {
             b[..4].copy_from_slice(b"ALEP");
@@ -170,7 +175,7 @@ proptest! {
         flips in proptest::collection::vec((any::<usize>(), any::<u8>()), 1..6),
         cut in proptest::option::of(any::<usize>()),
     ) {
-        let path = tmp("mutated");
+        let (_dir, path) = tmp("mutated");
         let (mut bytes, ranges) = dataset(&path, 6);
         let mut touched = vec![false; ranges.len()];
         for (pos, val) in &flips {

@@ -1,7 +1,6 @@
 //! Robustness the published code lacks: constant state dimensions, too few episodes, non-finite
 //! data; and the `learner fit` command line on bad input (exit code 2, key and shape named).
 
-use std::path::PathBuf;
 use std::process::Command;
 
 use learner::dynamics::rng::Rng;
@@ -193,10 +192,12 @@ fn non_finite_data_is_rejected_naming_episode_and_step() {
 
 // ---- the command line ----
 
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("learner-dynamics-tests-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir.join(name)
+/// A fresh directory for one run's files, removed when the guard drops, pass or fail.
+fn scratch() -> tempfile::TempDir {
+    tempfile::Builder::new()
+        .prefix("learner-dynamics-tests-")
+        .tempdir()
+        .unwrap()
 }
 
 fn to_json(eps: &[DMatrix<f64>]) -> Value {
@@ -214,10 +215,10 @@ fn to_json(eps: &[DMatrix<f64>]) -> Value {
 }
 
 fn run_fit(name: &str, input: &str) -> (i32, String, Option<Value>) {
-    let inp = scratch(&format!("{name}.json"));
-    let outp = scratch(&format!("{name}.out.json"));
+    let dir = scratch();
+    let inp = dir.path().join(format!("{name}.json"));
+    let outp = dir.path().join(format!("{name}.out.json"));
     std::fs::write(&inp, input).unwrap();
-    let _ = std::fs::remove_file(&outp);
     let out = Command::new(env!("CARGO_BIN_EXE_learner"))
         .args(["fit", "--input"])
         .arg(&inp)

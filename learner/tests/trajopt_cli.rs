@@ -1,6 +1,5 @@
 //! `learner solve` as a user runs it: the built binary, JSON in and out, exit codes.
 
-use std::path::PathBuf;
 use std::process::Command;
 
 use serde_json::Value;
@@ -18,17 +17,19 @@ fn fixture() -> serde_json::Map<String, Value> {
     }
 }
 
-fn temp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("learner-trajopt-cli-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir.join(name)
+/// A fresh directory for one run's files, removed when the guard drops, pass or fail.
+fn temp() -> tempfile::TempDir {
+    tempfile::Builder::new()
+        .prefix("learner-trajopt-cli-")
+        .tempdir()
+        .unwrap()
 }
 
 fn run(input: &serde_json::Map<String, Value>, name: &str) -> (i32, String, Option<Value>) {
-    let inp = temp(&format!("{name}.in.json"));
-    let out = temp(&format!("{name}.out.json"));
+    let dir = temp();
+    let inp = dir.path().join(format!("{name}.in.json"));
+    let out = dir.path().join(format!("{name}.out.json"));
     std::fs::write(&inp, serde_json::to_string(input).unwrap()).unwrap();
-    let _ = std::fs::remove_file(&out);
     let o = Command::new(env!("CARGO_BIN_EXE_learner"))
         .args([
             "solve",
