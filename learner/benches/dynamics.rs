@@ -144,6 +144,22 @@ fn arm_bench(c: &mut Criterion) {
         p.gmm().map_or(0, |g| g.clusters()),
         p.point_count()
     );
+    {
+        // The E-step alone at the arm's size (the register-chunked kernel, `D ≤ 32`).
+        let mut all_x = bx[5..].to_vec();
+        all_x.extend_from_slice(&nx);
+        let mut all_u = bu[5..].to_vec();
+        all_u.extend_from_slice(&nu);
+        let data = learner::dynamics::fit::all_points(&all_x, &all_u);
+        let gmm = p.gmm().expect("gmm").clone();
+        let name = format!(
+            "dynamics/e_step arm size ({} points, D={}, K={})",
+            data.ncols(),
+            data.nrows(),
+            gmm.clusters()
+        );
+        c.bench_function(&name, |b| b.iter(|| black_box(gmm.log_obs(&data))));
+    }
     let mut capped_settings = settings();
     capped_settings.gmm.max_iterations = learner::gps::LEARNER_EM_MAX_ITERATIONS;
     let mut capped = DynamicsPriorGmm::new(capped_settings).expect("settings");

@@ -217,6 +217,8 @@ struct Work {
     xt: DMatrix<f64>,
     /// `D ≤ KERNEL_MAX_D`: one chunk of centred points, dimension by dimension.
     xc: Vec<[f64; CHUNK]>,
+    /// `D ≤ KERNEL_MAX_D`: one cluster's `L⁻¹`, packed for the AVX2 kernel (`D(D+1)/2`).
+    lpack: Vec<f64>,
     /// `D > KERNEL_MAX_D`: the centred points (`D×N`).
     xcm: DMatrix<f64>,
     /// `D > KERNEL_MAX_D`: `L⁻¹` times the centred points (`D×N`).
@@ -229,6 +231,7 @@ impl Work {
             Self {
                 xt: DMatrix::zeros(n, d),
                 xc: vec![[0.0; CHUNK]; d],
+                lpack: vec![0.0; d * (d + 1) / 2],
                 xcm: DMatrix::zeros(0, 0),
                 z: DMatrix::zeros(0, 0),
             }
@@ -236,6 +239,7 @@ impl Work {
             Self {
                 xt: DMatrix::zeros(0, 0),
                 xc: Vec::new(),
+                lpack: Vec::new(),
                 xcm: DMatrix::zeros(d, n),
                 z: DMatrix::zeros(d, n),
             }
@@ -263,7 +267,12 @@ const CHUNK: usize = 16;
 
 /// `out[j] = c − ½ ‖L⁻¹ (x_j − μ)‖²` for the `n` points `x_j`, the rows of `xt` (`N×D`,
 /// column-major), chunk by chunk: the lower triangle of `L⁻¹` only (`D(D+1)/2` multiply-adds per
-/// point), with the chunk's partial sums in registers.
+/// point), with the chunk's partial sums in registers. `xc` and `lpack` are scratch buffers of
+/// `Work`.
+#[expect(
+    clippy::too_many_arguments,
+    reason = "the kernel's inputs and its two scratch buffers, borrowed apart from `Work::xt`"
+)]
 fn quad_forms(
     linv: &DMatrix<f64>,
     mu: &[f64],
@@ -272,6 +281,7 @@ fn quad_forms(
     c: f64,
     out: &mut [f64],
     xc: &mut [[f64; CHUNK]],
+    lpack: &mut [f64],
 ) {
     #[cfg(target_arch = "x86_64")]
     {
@@ -283,14 +293,18 @@ fn quad_forms(
                 return;
             }
             SimdLevel::Avx2 => {
+                let lpack = &mut lpack[..mu.len() * (mu.len() + 1) / 2];
+                pack_linv(linv, lpack);
                 // SAFETY: the CPU supports AVX2 and FMA (checked at run time by `simd_level`);
-                // the function body is safe code.
-                unsafe { quad_forms_avx2(linv, mu, xt, n, c, out, xc) };
+                // the function's loads and stores are of references to 4 f64.
+                unsafe { quad_forms_avx2(lpack, mu, xt, n, c, out, xc) };
                 return;
             }
             SimdLevel::Baseline => {}
         }
     }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = lpack;
     quad_forms_generic::<false>(linv, mu, xt, n, c, out, xc);
 }
 
@@ -315,7 +329,173 @@ macro_rules! quad_forms_for {
 }
 
 quad_forms_for!(quad_forms_avx512, "avx512f,avx512vl,avx2,fma");
-quad_forms_for!(quad_forms_avx2, "avx2,fma");
+
+/// Rows of `L⁻¹` per block of [`quad_forms_avx2`]: each loaded register of a chunk row feeds
+/// three multiply-adds (12 accumulators, 3 broadcasts and the loaded register: 16 registers).
+#[cfg(target_arch = "x86_64")]
+const AVX2_ROWS: usize = 3;
+
+/// Packs the lower triangle of `linv` (`D×D`) for [`quad_forms_avx2`] into `lpack`
+/// (`D(D+1)/2` entries), block of [`AVX2_ROWS`] rows by block (the last block holds the `D mod 3`
+/// rows left, if any). A block of `R` rows `r0..r0+R` holds first the columns `0..=r0` that all
+/// its rows have, column by column (`R` entries each: `L⁻¹[r0+i, k]` for `i < R`), then the
+/// entries of its own triangle right of column `r0`, column by column (`L⁻¹[r0+i, r0+j]` for
+/// `0 < j ≤ i < R`).
+#[cfg(target_arch = "x86_64")]
+fn pack_linv(linv: &DMatrix<f64>, lpack: &mut [f64]) {
+    let d = linv.nrows();
+    let mut o = 0;
+    let mut r0 = 0;
+    while r0 < d {
+        let rows = AVX2_ROWS.min(d - r0);
+        for k in 0..=r0 {
+            for i in 0..rows {
+                lpack[o] = linv[(r0 + i, k)];
+                o += 1;
+            }
+        }
+        for j in 1..rows {
+            for i in j..rows {
+                lpack[o] = linv[(r0 + i, r0 + j)];
+                o += 1;
+            }
+        }
+        r0 += rows;
+    }
+    debug_assert_eq!(o, d * (d + 1) / 2);
+}
+
+/// [`quad_forms_generic`] with AVX2 + FMA intrinsics, `L⁻¹` packed by [`pack_linv`] in
+/// `lpack`: the same operations in the same order (the results are identical), but the rows of
+/// `L⁻¹` go in blocks of [`AVX2_ROWS`], so that each loaded register of centred points feeds
+/// three multiply-adds, and a chunk's 16 points are four full registers.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn quad_forms_avx2(
+    lpack: &[f64],
+    mu: &[f64],
+    xt: &[f64],
+    n: usize,
+    c: f64,
+    out: &mut [f64],
+    xc: &mut [[f64; CHUNK]],
+) {
+    use std::arch::x86_64::{
+        __m256d, _mm256_fnmadd_pd, _mm256_loadu_pd, _mm256_set1_pd, _mm256_setzero_pd,
+        _mm256_storeu_pd, _mm256_sub_pd,
+    };
+    let d = mu.len();
+    let cv = _mm256_set1_pd(c);
+    let half = _mm256_set1_pd(0.5);
+    let mut p0 = 0;
+    while p0 < n {
+        let nb = CHUNK.min(n - p0);
+        for (k, (row, m)) in xc.iter_mut().zip(mu).enumerate() {
+            let src = &xt[k * n + p0..k * n + p0 + nb];
+            if let Some(src) = src.first_chunk::<CHUNK>() {
+                let mv = _mm256_set1_pd(*m);
+                for (o, s) in row
+                    .as_chunks_mut::<4>()
+                    .0
+                    .iter_mut()
+                    .zip(src.as_chunks::<4>().0)
+                {
+                    // SAFETY: `s` and `o` are references to 4 consecutive f64; unaligned loads
+                    // and stores access them.
+                    unsafe {
+                        _mm256_storeu_pd(
+                            o.as_mut_ptr(),
+                            _mm256_sub_pd(_mm256_loadu_pd(s.as_ptr()), mv),
+                        )
+                    };
+                }
+            } else {
+                for (o, v) in row.iter_mut().zip(src) {
+                    *o = v - m;
+                }
+                row[nb..].fill(0.0);
+            }
+        }
+        let mut q = [_mm256_setzero_pd(); CHUNK / 4];
+        let mut r0 = 0;
+        let mut o = 0;
+        while r0 < d {
+            let rows = AVX2_ROWS.min(d - r0);
+            let len = rows * (r0 + 1) + rows * (rows - 1) / 2;
+            let block = &lpack[o..o + len];
+            match rows {
+                3 => rows_avx2::<3>(block, &xc[..r0 + 3], &mut q),
+                2 => rows_avx2::<2>(block, &xc[..r0 + 2], &mut q),
+                _ => rows_avx2::<1>(block, &xc[..r0 + 1], &mut q),
+            }
+            o += len;
+            r0 += rows;
+        }
+        let mut res = [0.0; CHUNK];
+        for (o, qv) in res.as_chunks_mut::<4>().0.iter_mut().zip(&q) {
+            // c − ½q: ½q is exact, so the fused form rounds as the generic kernel's.
+            let v: __m256d = _mm256_fnmadd_pd(half, *qv, cv);
+            // SAFETY: `o` is a mutable reference to 4 consecutive f64.
+            unsafe { _mm256_storeu_pd(o.as_mut_ptr(), v) };
+        }
+        out[p0..p0 + nb].copy_from_slice(&res[..nb]);
+        p0 += nb;
+    }
+}
+
+/// `q += Σᵢ (L⁻¹ xc)ᵣ₀₊ᵢ²` over the `R` rows `r0..r0+R` of `L⁻¹` (`r0 = xc.len() − R`),
+/// their entries packed in `block` by [`pack_linv`], `xc` the chunk's centred points up to
+/// dimension `r0+R−1`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+fn rows_avx2<const R: usize>(
+    block: &[f64],
+    xc: &[[f64; CHUNK]],
+    q: &mut [std::arch::x86_64::__m256d; CHUNK / 4],
+) {
+    use std::arch::x86_64::{
+        __m256d, _mm256_fmadd_pd, _mm256_loadu_pd, _mm256_set1_pd, _mm256_setzero_pd,
+    };
+    let r0 = xc.len() - R;
+    let load = |row: &[f64; CHUNK]| -> [__m256d; CHUNK / 4] {
+        std::array::from_fn(|v| {
+            let x: &[f64; 4] = row[4 * v..].first_chunk::<4>().unwrap_or(&[0.0; 4]);
+            // SAFETY: `x` is a reference to 4 consecutive f64; an unaligned load reads them.
+            unsafe { _mm256_loadu_pd(x.as_ptr()) }
+        })
+    };
+    let mut acc = [[_mm256_setzero_pd(); CHUNK / 4]; R];
+    let (head, tail) = block.split_at(R * (r0 + 1));
+    let head = head.as_chunks::<R>().0;
+    for (x, l) in xc[..=r0].iter().zip(head) {
+        // Register by register of the chunk row, so that 12 accumulators, 3 broadcasts and the
+        // loaded register fit in the 16 registers.
+        let lv: [__m256d; R] = std::array::from_fn(|i| _mm256_set1_pd(l[i]));
+        for (v, x4) in x.as_chunks::<4>().0.iter().enumerate() {
+            // SAFETY: `x4` is a reference to 4 consecutive f64; an unaligned load reads them.
+            let xx = unsafe { _mm256_loadu_pd(x4.as_ptr()) };
+            for (acc_i, l_i) in acc.iter_mut().zip(&lv) {
+                acc_i[v] = _mm256_fmadd_pd(*l_i, xx, acc_i[v]);
+            }
+        }
+    }
+    let mut t = tail.iter();
+    for j in 1..R {
+        let xv = load(&xc[r0 + j]);
+        for acc_i in &mut acc[j..] {
+            let lv = _mm256_set1_pd(t.next().copied().unwrap_or(0.0));
+            for (a, xx) in acc_i.iter_mut().zip(&xv) {
+                *a = _mm256_fmadd_pd(lv, *xx, *a);
+            }
+        }
+    }
+    for acc_i in &acc {
+        for (qq, a) in q.iter_mut().zip(acc_i) {
+            *qq = _mm256_fmadd_pd(*a, *a, *qq);
+        }
+    }
+}
 
 /// The E-step's kernel; `FMA` fuses the multiply-adds (only where the CPU has FMA: elsewhere
 /// `mul_add` is a slow library call).
@@ -564,6 +744,7 @@ impl Gmm {
                     c,
                     &mut out.as_mut_slice()[i * n..(i + 1) * n],
                     &mut work.xc[..d],
+                    &mut work.lpack,
                 );
             }
             return;
@@ -1034,9 +1215,10 @@ mod tests {
     #[test]
     fn log_obs_matches_direct_formula_in_both_e_step_paths() {
         let mut rng = Rng::new(5);
-        // 16: the chunked kernel; 37: the blocked product (not a multiple of the block size);
-        // 50 points: not a multiple of the chunk.
-        for d in [16, 37] {
+        // 1..=32: the chunked kernel (blocks of 3 rows in the AVX2 kernel: all remainders, odd
+        // D, the largest D); 37: the blocked product (not a multiple of the block size); 50
+        // points: not a multiple of the chunk.
+        for d in [1, 2, 5, 7, 16, 32, 37] {
             let data = DMatrix::from_fn(d, 50, |_, _| rng.normal());
             let mut a = DMatrix::from_fn(d, d, |_, _| rng.normal());
             a = &a * a.transpose() + DMatrix::identity(d, d);
@@ -1052,6 +1234,31 @@ mod tests {
                     - 0.5 * d as f64 * std::f64::consts::TAU.ln();
                 // Round-off of a 37-dimensional quadratic form: relative 1e-10 is generous.
                 assert!((lo[(j, 0)] - want).abs() < 1e-10 * want.abs(), "{d} {j}");
+            }
+        }
+    }
+
+    #[test]
+    fn e_step_kernel_matches_generic_kernel() {
+        let mut rng = Rng::new(9);
+        for d in 1..=KERNEL_MAX_D {
+            for n in [1, 15, 16, 17, 50] {
+                let xt: Vec<f64> = (0..n * d).map(|_| 3.0 * rng.normal()).collect();
+                let mu: Vec<f64> = (0..d).map(|_| rng.normal()).collect();
+                let mut linv = DMatrix::from_fn(d, d, |_, _| rng.normal());
+                linv.fill_upper_triangle(0.0, 1);
+                let c = rng.normal();
+                let mut xc = vec![[0.0; CHUNK]; d];
+                let mut lpack = vec![0.0; d * (d + 1) / 2];
+                let mut got = vec![0.0; n];
+                quad_forms(&linv, &mu, &xt, n, c, &mut got, &mut xc, &mut lpack);
+                let mut want = vec![0.0; n];
+                quad_forms_generic::<true>(&linv, &mu, &xt, n, c, &mut want, &mut xc);
+                for (j, (g, w)) in got.iter().zip(&want).enumerate() {
+                    // The same operations in the same order: equal up to the rounding of the
+                    // generic kernel's compiled form.
+                    assert!((g - w).abs() <= 1e-12 * w.abs(), "{d} {n} {j}: {g} {w}");
+                }
             }
         }
     }
