@@ -589,9 +589,17 @@ pub fn run(
             dropped_before += dropped;
             match rejected {
                 None => return Ok((clean, dropped_before)),
-                Some(reason) if learner.reject_last_update() => eprintln!(
-                    "learner: controller-rt rejected policy {pid} ({reason}); running the previous controller again with a halved step"
-                ),
+                Some(reason) if learner.reject_last_update() => {
+                    let kept = match file {
+                        Some(f) => {
+                            format!(" (kept as policies/{})", rd.keep_refused_policy(f, pid)?)
+                        }
+                        None => String::new(),
+                    };
+                    eprintln!(
+                        "learner: controller-rt rejected policy {pid} ({reason}){kept}; running the previous controller again with a halved step"
+                    );
+                }
                 Some(reason) => {
                     return Err(crate::client::ClientError::PolicyRejected {
                         policy_id: pid,

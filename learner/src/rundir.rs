@@ -5,6 +5,7 @@
 //! DIR/config.toml        the configuration used (copied at the start; resume checks it)
 //! DIR/episodes.dat       the append-only dataset of episode records (see `dataset`)
 //! DIR/policies/itNNN_cC.policy   the policy run in iteration NNN for condition C (postcard)
+//! DIR/policies/itNNN_cC.refusedP.policy   policy P of that iteration, refused by controller-rt
 //! DIR/metrics.jsonl      one line per iteration and condition
 //! DIR/checkpoint.json    the last complete iteration (written atomically, by rename)
 //! DIR/summary.json       written at the end
@@ -258,6 +259,24 @@ impl RunDir {
         format!("it{iteration:03}_c{condition}.policy")
     }
 
+    /// The name a refused policy is kept under: `itNNN_cC.policy` becomes
+    /// `itNNN_cC.refusedP.policy`, `P` its policy id.
+    pub fn refused_policy_name(name: &str, policy_id: u64) -> String {
+        let stem = name.strip_suffix(".policy").unwrap_or(name);
+        format!("{stem}.refused{policy_id}.policy")
+    }
+
+    /// Keeps the stored policy `name`, which controller-rt refused, under
+    /// [`refused_policy_name`](Self::refused_policy_name), so that the policy run instead (stored
+    /// under `name` next) does not overwrite it. Returns the new name.
+    pub fn keep_refused_policy(&self, name: &str, policy_id: u64) -> Result<String, RunDirError> {
+        let dir = self.root.join("policies");
+        let kept = Self::refused_policy_name(name, policy_id);
+        let from = dir.join(name);
+        std::fs::rename(&from, dir.join(&kept)).map_err(io(&from))?;
+        Ok(kept)
+    }
+
     /// Stores a policy.
     pub fn write_policy(&self, name: &str, p: &PolicyMsg) -> Result<(), RunDirError> {
         let path = self.root.join("policies").join(name);
@@ -428,6 +447,38 @@ mod tests {
         };
         rd.write_checkpoint(&c).unwrap();
         assert_eq!(rd.read_checkpoint().unwrap(), Some(c));
+    }
+
+    #[test]
+    fn a_refused_policy_is_kept_beside_the_one_run_instead() {
+        let (_dir, rd) = tmp("refused");
+        let name = RunDir::policy_name(5, 1);
+        let policy = |id: u64, k: f64| {
+            let mut p = PolicyMsg::new_boxed();
+            p.reset(PolicyHeader {
+                token: 1,
+                policy_id: id,
+                condition: 1,
+                horizon: 10,
+                dx: 4,
+                du: 2,
+                dt: 0.05,
+            });
+            p.set_feedback(0, 0, 0, k);
+            p
+        };
+        let refused = policy(9, 250.0);
+        rd.write_policy(&name, &refused).unwrap();
+        let kept = rd.keep_refused_policy(&name, 9).unwrap();
+        assert_eq!(kept, "it005_c1.refused9.policy");
+        // The previous controller, run again, is stored under the iteration's name.
+        let previous = policy(10, 2.0);
+        rd.write_policy(&name, &previous).unwrap();
+        assert_eq!(*rd.read_policy(&kept).unwrap(), *refused);
+        assert_eq!(*rd.read_policy(&name).unwrap(), *previous);
+        // A policy that is not there is an error naming it.
+        let e = rd.keep_refused_policy("it006_c0.policy", 10).unwrap_err();
+        assert!(e.to_string().contains("it006_c0.policy"), "{e}");
     }
 
     #[test]

@@ -7,6 +7,7 @@
 //! 1..=N, as many as the controller published.
 
 use hil_tests::rig::Rig;
+use shared_types::Zeroed;
 
 #[test]
 fn refused_policies_are_taken_back_and_every_episode_record_is_stored() {
@@ -46,5 +47,30 @@ fn refused_policies_are_taken_back_and_every_episode_record_is_stored() {
             .count()
     });
     assert_eq!(audit.dropped, in_iterations as u64, "{audit:?}\n{log}");
+    // Each policy refused during the iterations is kept beside the one run instead, with the
+    // gain the controller refused.
+    let policies = rig.run_dir.join("policies");
+    let mut kept: Vec<String> = std::fs::read_dir(&policies)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.contains(".refused"))
+        .collect();
+    kept.sort();
+    assert_eq!(kept.len(), in_iterations, "{kept:?}\n{log}");
+    for name in &kept {
+        assert!(
+            log.contains(&format!("kept as policies/{name}")),
+            "{name}\n{log}"
+        );
+        let bytes = std::fs::read(policies.join(name)).unwrap();
+        let mut p = shared_types::PolicyMsg::new_boxed();
+        shared_types::encode::decode_policy(&bytes, &mut p).unwrap();
+        let (t, dx, du) = (p.horizon as usize, p.dx as usize, p.du as usize);
+        let max_k = (0..t)
+            .flat_map(|s| (0..du).flat_map(move |i| (0..dx).map(move |j| (s, i, j))))
+            .map(|(s, i, j)| p.feedback_at(s, i, j).abs())
+            .fold(0.0, f64::max);
+        assert!(max_k > 5.0, "{name}: max |K| {max_k}");
+    }
     let _ = std::fs::remove_dir_all(&rig.dir);
 }
