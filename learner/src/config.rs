@@ -352,9 +352,10 @@ fn constant() -> Ramp {
     Ramp::Constant
 }
 
-/// `[algorithm]` (a missing key takes its default).
+/// `[algorithm]` (the whole section may be left out for the published values; `max_feedback`
+/// may be left out for no bound).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct AlgorithmSection {
     /// KL step per time step (ε = kl_step · step_mult · T).
     pub kl_step: f64,
@@ -368,6 +369,7 @@ pub struct AlgorithmSection {
     /// a policy with a larger gain. With it, an update whose gains exceed it takes a smaller step
     /// (a larger η) instead; without it, a refused policy costs an iteration (the previous
     /// controller runs again).
+    #[serde(default)]
     pub max_feedback: Option<f64>,
 }
 

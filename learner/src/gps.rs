@@ -279,6 +279,8 @@ impl ConditionLearner {
         if !report.status.is_ok() {
             return Err(GpsError::UpdateFailed(report.status.as_str()));
         }
+        // The next search starts from this search's η, not from one raised for the gain bound.
+        let next_eta = report.next_eta;
         let mut gain_bound_passes = 0;
         if let Some(bound) = self.settings.max_feedback
             && max_gain(&report.controller) > bound
@@ -286,7 +288,7 @@ impl ConditionLearner {
             (report, gain_bound_passes) = within_gain_bound(&mut update, report, bound);
         }
         let update_ms = crate::clock::thread_cpu_ms() - tu;
-        self.eta = report.next_eta;
+        self.eta = next_eta;
         let nx = self.controller.nx();
         let report_nominal: Vec<DVector<f64>> = report
             .distribution
@@ -522,18 +524,24 @@ fn within_gain_bound(
             break;
         }
         lo = r.eta;
+        eta = eta.max(r.eta);
     }
     let Some(mut best) = found else {
         return (report, passes);
     };
+    // `r.eta` is the η a pass used: at least the one asked for (a non-PD `Q_uu` raises it).
     for _ in 0..GAIN_BOUND_BISECTIONS {
         let mid = (lo * best.eta).sqrt();
         passes += 1;
         let r = update.solve_at(mid);
-        if r.status.is_ok() && max_gain(&r.controller) <= bound {
+        if r.status.is_ok() && r.eta < best.eta && max_gain(&r.controller) <= bound {
             best = r;
         } else {
-            lo = mid;
+            lo = if r.status.is_ok() {
+                r.eta.min(best.eta)
+            } else {
+                mid
+            };
         }
     }
     (best, passes)

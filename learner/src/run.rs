@@ -590,10 +590,10 @@ pub fn run(
             match rejected {
                 None => return Ok((clean, dropped_before)),
                 Some(reason) if learner.reject_last_update() => {
-                    let kept = match file {
-                        Some(f) => {
-                            format!(" (kept as policies/{})", rd.keep_refused_policy(f, pid)?)
-                        }
+                    // A copy for diagnosis: failing to write it does not stop the run.
+                    let kept = match file.map(|f| rd.keep_refused_policy(f, policy)) {
+                        Some(Ok(name)) => format!(" (kept as policies/{name})"),
+                        Some(Err(e)) => format!(" (not kept: {e})"),
                         None => String::new(),
                     };
                     eprintln!(
@@ -654,6 +654,12 @@ pub fn run(
                 expected_cost: r.expected_cost,
                 wall_s: c_start.elapsed().as_secs_f64(),
             };
+            if r.gain_bound_passes > 0 {
+                eprintln!(
+                    "learner: iteration {it} condition {c}: the update's gains exceeded algorithm.max_feedback; η raised to {:.2e} ({} extra passes)",
+                    r.eta, r.gain_bound_passes
+                );
+            }
             if opts.verbose {
                 eprintln!(
                     "iteration {it:>3} condition {c}: cost {:>10.2}  ee {:.4} m  joint {:.4} rad  kl {:>7.2}  eta {:.2e}  step {:.2}  used {} dropped {}  learner {:.1} ms  wall {:.1} s",

@@ -266,14 +266,13 @@ impl RunDir {
         format!("{stem}.refused{policy_id}.policy")
     }
 
-    /// Keeps the stored policy `name`, which controller-rt refused, under
-    /// [`refused_policy_name`](Self::refused_policy_name), so that the policy run instead (stored
-    /// under `name` next) does not overwrite it. Returns the new name.
-    pub fn keep_refused_policy(&self, name: &str, policy_id: u64) -> Result<String, RunDirError> {
-        let dir = self.root.join("policies");
-        let kept = Self::refused_policy_name(name, policy_id);
-        let from = dir.join(name);
-        std::fs::rename(&from, dir.join(&kept)).map_err(io(&from))?;
+    /// Stores `p`, a policy controller-rt refused that was stored as `name`, under
+    /// [`refused_policy_name`](Self::refused_policy_name) too, so that the policy run instead
+    /// (stored under `name` next) does not take its only copy; `name` itself is left alone (a
+    /// checkpoint may name it). Returns the new name.
+    pub fn keep_refused_policy(&self, name: &str, p: &PolicyMsg) -> Result<String, RunDirError> {
+        let kept = Self::refused_policy_name(name, p.policy_id);
+        self.write_policy(&kept, p)?;
         Ok(kept)
     }
 
@@ -469,16 +468,15 @@ mod tests {
         };
         let refused = policy(9, 250.0);
         rd.write_policy(&name, &refused).unwrap();
-        let kept = rd.keep_refused_policy(&name, 9).unwrap();
+        let kept = rd.keep_refused_policy(&name, &refused).unwrap();
         assert_eq!(kept, "it005_c1.refused9.policy");
-        // The previous controller, run again, is stored under the iteration's name.
+        // The iteration's file is still there (a checkpoint may name it) until the previous
+        // controller, run again, is stored under its name.
+        assert_eq!(*rd.read_policy(&name).unwrap(), *refused);
         let previous = policy(10, 2.0);
         rd.write_policy(&name, &previous).unwrap();
         assert_eq!(*rd.read_policy(&kept).unwrap(), *refused);
         assert_eq!(*rd.read_policy(&name).unwrap(), *previous);
-        // A policy that is not there is an error naming it.
-        let e = rd.keep_refused_policy("it006_c0.policy", 10).unwrap_err();
-        assert!(e.to_string().contains("it006_c0.policy"), "{e}");
     }
 
     #[test]

@@ -148,7 +148,9 @@ fn published_arm_scenario_learns_to_reach_in_process() {
 #[test]
 fn updates_keep_their_gains_within_the_controllers_bound() {
     let bound = 1.0;
-    let text = format!("{ARM}[algorithm]\nmax_feedback = {bound}\n");
+    let text = format!(
+        "{ARM}[algorithm]\nkl_step = 0.2\nmin_step_mult = 0.01\nmax_step_mult = 10.0\neta0 = 1.0\nmax_feedback = {bound}\n"
+    );
     let (mut sim, mut learner, cfg, q0) = setup(&text);
     let cost = learner::run::build_cost(&cfg, 0, None).unwrap();
     let mut rng = Rng::new(1);

@@ -1240,6 +1240,13 @@ mod tests {
 
     #[test]
     fn e_step_kernel_matches_generic_kernel() {
+        // The AVX2 kernel itself, whatever `quad_forms` dispatches to on this CPU (an AVX-512
+        // CPU takes another path).
+        #[cfg(target_arch = "x86_64")]
+        let avx2 = std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma");
+        #[cfg(not(target_arch = "x86_64"))]
+        let avx2 = false;
         let mut rng = Rng::new(9);
         for d in 1..=KERNEL_MAX_D {
             for n in [1, 15, 16, 17, 50] {
@@ -1252,9 +1259,18 @@ mod tests {
                 let mut lpack = vec![0.0; d * (d + 1) / 2];
                 let mut got = vec![0.0; n];
                 quad_forms(&linv, &mu, &xt, n, c, &mut got, &mut xc, &mut lpack);
+                let mut kernels = vec![got];
+                #[cfg(target_arch = "x86_64")]
+                if avx2 {
+                    let mut got = vec![0.0; n];
+                    pack_linv(&linv, &mut lpack);
+                    // SAFETY: the CPU has AVX2 and FMA (checked above).
+                    unsafe { quad_forms_avx2(&lpack, &mu, &xt, n, c, &mut got, &mut xc) };
+                    kernels.push(got);
+                }
                 let mut want = vec![0.0; n];
                 quad_forms_generic::<true>(&linv, &mu, &xt, n, c, &mut want, &mut xc);
-                for (j, (g, w)) in got.iter().zip(&want).enumerate() {
+                for (j, (g, w)) in kernels.iter().flat_map(|g| g.iter().zip(&want)).enumerate() {
                     // The same operations in the same order: equal up to the rounding of the
                     // generic kernel's compiled form.
                     assert!((g - w).abs() <= 1e-12 * w.abs(), "{d} {n} {j}: {g} {w}");
