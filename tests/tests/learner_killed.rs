@@ -118,8 +118,12 @@ fn killed_learner_resumes_without_losing_or_duplicating_an_episode() {
         .collect();
     assert_eq!(its, vec![0, 1, 2, 3], "each iteration once");
     let s: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    // A sanity check, not a learning target: the resumed run lowers the cost (without a kill,
+    // about 410 → 165–185 in these 4 iterations; in one CI run under load the update of
+    // iteration 0 took a poor step and the step multiplier then fell: 410 → 314). A resume that
+    // lost the controller or the model would stay near 410.
     assert!(
-        s["mean_cost_last"].as_f64().unwrap() < 0.7 * s["mean_cost_first"].as_f64().unwrap(),
+        s["mean_cost_last"].as_f64().unwrap() < 0.85 * s["mean_cost_first"].as_f64().unwrap(),
         "still learns: {s}"
     );
 
