@@ -13,13 +13,14 @@
 //! episodes and ships the controller it returns.
 
 use nalgebra::{DMatrix, DVector};
+use serde::{Deserialize, Serialize};
 
 use crate::config::{InitialController, RunConfig, StateBlock};
 use crate::cost::{Cost, quadratic_about_origin};
 use crate::dataset::Episode;
 use crate::dynamics::{
-    DynamicsError, DynamicsPriorGmm, FitSettings, GmmSettings, PriorGmmSettings, fit_initial_state,
-    fit_lr_prior,
+    DynamicsError, DynamicsPriorGmm, FitSettings, GmmSettings, PriorGmmSettings, PriorState,
+    fit_initial_state, fit_lr_prior,
 };
 use crate::traj_opt::TrajOptError;
 use crate::traj_opt::lg_update::{
@@ -89,9 +90,40 @@ pub struct ConditionLearner {
     /// The dual variable η carried over.
     pub eta: f64,
     prior: DynamicsPriorGmm,
-    previous: Option<(LinearGaussianController, TrajInfo)>,
+    /// The controller that ran before `controller` (what a refused update falls back to).
+    previous: Option<LinearGaussianController>,
     previous_nominal: Vec<DVector<f64>>,
+    /// The step-size rule's inputs from the last iteration, for the next one.
+    step_estimates: Option<StepEstimates>,
     settings: LearnerSettings,
+}
+
+/// The two Laplace cost estimates the step-size rule takes from the last iteration's model: of
+/// the controller that ran then (`previous`) and of the one that runs next (`predicted`). The
+/// next iteration compares them with its own estimate of the latter under the new model.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct StepEstimates {
+    /// The estimated cost of the controller that ran, under its own iteration's model.
+    pub previous: f64,
+    /// The estimated cost of the updated controller, under the same model.
+    pub predicted: f64,
+}
+
+/// A condition learner's state between iterations besides its controllers (which the run
+/// directory keeps as policy files) and its prior's trajectories (which its dataset keeps): what
+/// a resumed run needs to go on exactly as an uninterrupted one.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LearnerState {
+    /// The step multiplier.
+    pub step_mult: f64,
+    /// η carried over.
+    pub eta: f64,
+    /// The step-size rule's inputs for the next iteration (none before the first update, or after
+    /// a refused one).
+    pub step_estimates: Option<StepEstimates>,
+    /// The dynamics prior; `None` rebuilds it from the buffered trajectories by one EM run (what
+    /// checkpoints written before this state existed need).
+    pub prior: Option<PriorState>,
 }
 
 /// Settings of the iteration, from the run configuration.
@@ -175,27 +207,69 @@ impl ConditionLearner {
             prior,
             previous: None,
             previous_nominal: Vec::new(),
+            step_estimates: None,
             settings,
         })
+    }
+
+    /// The learner as it was when `state` was taken ([`state`](Self::state)), running
+    /// `controller` with its operating point `nominal` next, with `previous` (controller and
+    /// operating point) the one that ran before it, and `buffer` the episodes the prior held
+    /// (oldest first; a longer list is cut to the newest the prior kept). With a saved prior, the
+    /// next iteration computes exactly what it would have without the interruption; without one,
+    /// the prior is refitted on `buffer`.
+    pub fn restore(
+        controller: LinearGaussianController,
+        nominal: Vec<DVector<f64>>,
+        previous: Option<(LinearGaussianController, Vec<DVector<f64>>)>,
+        state: &LearnerState,
+        buffer: &[&Episode],
+        settings: LearnerSettings,
+    ) -> Result<Self, GpsError> {
+        let mut l = Self::new(controller, nominal, state.eta, settings)?;
+        l.step_mult = state.step_mult;
+        l.step_estimates = state.step_estimates;
+        if let Some((ctrl, nominal)) = previous {
+            l.previous = Some(ctrl);
+            l.previous_nominal = nominal;
+        }
+        match &state.prior {
+            Some(p) => {
+                let x: Vec<DMatrix<f64>> = buffer.iter().map(|e| to_matrix(&e.x)).collect();
+                let u: Vec<DMatrix<f64>> = buffer.iter().map(|e| to_matrix(&e.u)).collect();
+                l.prior = DynamicsPriorGmm::restore(l.settings.prior.clone(), p, &x, &u)?;
+            }
+            None => l.warm_prior(buffer)?,
+        }
+        Ok(l)
+    }
+
+    /// The state [`restore`](Self::restore) takes.
+    pub fn state(&self) -> LearnerState {
+        LearnerState {
+            step_mult: self.step_mult,
+            eta: self.eta,
+            step_estimates: self.step_estimates,
+            prior: Some(self.prior.state()),
+        }
     }
 
     /// Takes back the last update (the controller refused the new policy, e.g. a gain above its
     /// bound): the previous controller runs again, and the step is halved, so the next update
     /// stays closer to it. Returns false when there is no previous controller.
     pub fn reject_last_update(&mut self) -> bool {
-        let Some((ctrl, _)) = &self.previous else {
+        let Some(ctrl) = self.previous.take() else {
             return false;
         };
-        self.controller = ctrl.clone();
+        self.controller = ctrl;
         self.nominal = std::mem::take(&mut self.previous_nominal);
-        self.previous = None;
+        self.step_estimates = None;
         self.step_mult = (0.5 * self.step_mult).max(self.settings.step_rule.min_step_mult);
         true
     }
 
-    /// Replays past episodes into the prior's buffer (on resume), without an update of the
-    /// controller.
-    pub fn warm_prior(&mut self, episodes: &[&Episode]) -> Result<(), GpsError> {
+    /// Replays past episodes into the prior's buffer, without an update of the controller.
+    fn warm_prior(&mut self, episodes: &[&Episode]) -> Result<(), GpsError> {
         if episodes.len() >= 2 {
             let x: Vec<DMatrix<f64>> = episodes.iter().map(|e| to_matrix(&e.x)).collect();
             let u: Vec<DMatrix<f64>> = episodes.iter().map(|e| to_matrix(&e.u)).collect();
@@ -244,9 +318,11 @@ impl ConditionLearner {
             x0mu,
             x0sigma,
         };
-        if let Some((prev_ctrl, prev_info)) = &self.previous {
-            let previous = estimate_cost(prev_ctrl, prev_info);
-            let predicted = estimate_cost(&self.controller, prev_info);
+        if let Some(StepEstimates {
+            previous,
+            predicted,
+        }) = self.step_estimates.take()
+        {
             let actual = estimate_cost(&self.controller, &info);
             if previous.is_finite() && predicted.is_finite() && actual.is_finite() {
                 self.step_mult =
@@ -287,6 +363,15 @@ impl ConditionLearner {
         {
             (report, gain_bound_passes) = within_gain_bound(&mut update, report, bound);
         }
+        // The next iteration's step-size inputs, under this iteration's model.
+        // (Only finite ones: the rule ignores others, and JSON has no NaN.)
+        let previous = estimate_cost(&self.controller, &info);
+        let predicted = estimate_cost(&report.controller, &info);
+        self.step_estimates =
+            (previous.is_finite() && predicted.is_finite()).then_some(StepEstimates {
+                previous,
+                predicted,
+            });
         let update_ms = crate::clock::thread_cpu_ms() - tu;
         self.eta = next_eta;
         let nx = self.controller.nx();
@@ -299,7 +384,7 @@ impl ConditionLearner {
         let new = report.controller;
         self.previous_nominal = std::mem::take(&mut self.nominal);
         self.nominal = report_nominal;
-        self.previous = Some((std::mem::replace(&mut self.controller, new.clone()), info));
+        self.previous = Some(std::mem::replace(&mut self.controller, new.clone()));
         Ok(IterationReport {
             controller: new,
             mean_cost,

@@ -284,7 +284,7 @@ pub fn run(
     use crate::client::{ControllerClient, blank_request};
     use crate::dataset::{Dataset, Episode};
     use crate::gps::{
-        ConditionLearner, LearnerSettings, controller_to_policy, initial_controller,
+        ConditionLearner, LearnerSettings, LearnerState, controller_to_policy, initial_controller,
         policy_to_controller,
     };
     use crate::rundir::{Checkpoint, ConditionState, IterationMetrics, RunDir};
@@ -343,24 +343,70 @@ pub fn run(
             next_request_id = ck.next_request_id;
             used = ck.episodes_used.clone();
             rd.truncate_metrics(next_iteration)?;
-            for (c, cs) in ck.conditions.iter().enumerate() {
-                let p = rd.read_policy(&cs.policy_file)?;
+            // A policy file as a controller and its operating point.
+            let controller_of = |p: &PolicyMsg| -> Result<_, RunError> {
                 let nominal: Vec<DVector<f64>> = (0..p.steps())
                     .map(|t| DVector::from_column_slice(&p.x_hat[t][..dx]))
                     .collect();
-                let ctrl = policy_to_controller(&p)?;
-                let mut l = ConditionLearner::new(ctrl, nominal, cs.eta, settings.clone())?;
-                l.step_mult = cs.step_mult;
-                let past: Vec<&Episode> = dataset
-                    .episodes()
+                Ok((policy_to_controller(p)?, nominal))
+            };
+            let by_id: std::collections::HashMap<[u64; 2], &Episode> = dataset
+                .episodes()
+                .iter()
+                .map(|e| ([e.request_id, e.episode_id], e))
+                .collect();
+            for (c, cs) in ck.conditions.iter().enumerate() {
+                let (ctrl, nominal) = controller_of(&*rd.read_policy(&cs.policy_file)?)?;
+                // The controller that ran in the last complete iteration: what a refused first
+                // policy falls back to. Without it the run goes on, but cannot fall back.
+                let previous = match next_iteration.checked_sub(1) {
+                    Some(it) => {
+                        let name = RunDir::policy_name(it, c);
+                        match rd
+                            .read_policy(&name)
+                            .map_err(RunError::from)
+                            .and_then(|p| controller_of(&p))
+                        {
+                            Ok(prev) => Some(prev),
+                            Err(e) => {
+                                eprintln!(
+                                    "learner: warning: policies/{name}, the controller of the last iteration, is unusable ({e}); a refused policy cannot fall back to it"
+                                );
+                                None
+                            }
+                        }
+                    }
+                    None => None,
+                };
+                // The episodes learnt from, in the order the prior took them.
+                let past: Vec<&Episode> = used
                     .iter()
-                    .filter(|e| {
-                        e.condition as usize == c && used.contains(&[e.request_id, e.episode_id])
-                    })
+                    .filter_map(|id| by_id.get(id).copied())
+                    .filter(|e| e.condition as usize == c)
                     .collect();
                 let keep = past.len().saturating_sub(cfg.dynamics.max_samples);
-                l.warm_prior(&past[keep..])?;
-                learners.push(l);
+                let state = LearnerState {
+                    step_mult: cs.step_mult,
+                    eta: cs.eta,
+                    step_estimates: cs.step_estimates,
+                    prior: cs.prior.clone(),
+                };
+                learners.push(
+                    ConditionLearner::restore(
+                        ctrl,
+                        nominal,
+                        previous,
+                        &state,
+                        &past[keep..],
+                        settings.clone(),
+                    )
+                    .map_err(|e| {
+                        RunError::Other(format!(
+                            "{}: condition {c}'s learner state: {e}",
+                            rd.path("checkpoint.json").display()
+                        ))
+                    })?,
+                );
             }
             eprintln!(
                 "learner: resuming at iteration {next_iteration} with {} episodes already used",
@@ -686,10 +732,13 @@ pub fn run(
                 header(0, c),
             );
             rd.write_policy(&next_name, &policy)?;
+            let state = learners[c].state();
             states.push(ConditionState {
-                step_mult: learners[c].step_mult,
-                eta: learners[c].eta,
+                step_mult: state.step_mult,
+                eta: state.eta,
                 policy_file: next_name,
+                step_estimates: state.step_estimates,
+                prior: state.prior,
             });
         }
         rd.write_checkpoint(&Checkpoint {

@@ -19,6 +19,9 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
+
+use crate::dynamics::PriorState;
+use crate::gps::StepEstimates;
 use shared_types::encode::{decode_policy, encode_policy, policy_encoded_max};
 use shared_types::{PolicyMsg, Zeroed};
 
@@ -132,6 +135,14 @@ pub struct ConditionState {
     pub eta: f64,
     /// File (under `policies/`) of the controller to run next (it gets its id when published).
     pub policy_file: String,
+    /// The step-size rule's inputs for the next iteration (absent in checkpoints of versions
+    /// before 2026-12-18, and before the first update).
+    #[serde(default)]
+    pub step_estimates: Option<StepEstimates>,
+    /// The dynamics prior's mixture and generator (absent in checkpoints of versions before
+    /// 2026-12-18: a resume then refits the prior on the buffered episodes).
+    #[serde(default)]
+    pub prior: Option<PriorState>,
 }
 
 /// `checkpoint.json`: the last complete iteration.
@@ -310,7 +321,8 @@ impl RunDir {
 
     /// Stores the checkpoint.
     pub fn write_checkpoint(&self, c: &Checkpoint) -> Result<(), RunDirError> {
-        let text = serde_json::to_string_pretty(c).unwrap_or_default();
+        // Compact: the prior's mixture is thousands of numbers.
+        let text = serde_json::to_string(c).unwrap_or_default();
         write_atomic(&self.path("checkpoint.json"), text.as_bytes())
     }
 
@@ -442,10 +454,26 @@ mod tests {
                 step_mult: 1.0,
                 eta: 2.0,
                 policy_file: name,
+                step_estimates: Some(StepEstimates {
+                    previous: 150.25,
+                    predicted: 0.1 + 0.2,
+                }),
+                prior: None,
             }],
         };
         rd.write_checkpoint(&c).unwrap();
         assert_eq!(rd.read_checkpoint().unwrap(), Some(c));
+    }
+
+    #[test]
+    fn a_checkpoint_of_an_older_version_still_reads() {
+        let (_dir, rd) = tmp("oldck");
+        let text = r#"{"next_iteration":3,"next_policy_id":5,"next_request_id":9,"episodes_used":[[1,0]],"conditions":[{"step_mult":0.5,"eta":2.0,"policy_file":"it003_c0.policy"}]}"#;
+        std::fs::write(rd.path("checkpoint.json"), text).unwrap();
+        let ck = rd.read_checkpoint().unwrap().unwrap();
+        assert_eq!(ck.conditions[0].step_estimates, None);
+        assert_eq!(ck.conditions[0].prior, None);
+        assert_eq!(ck.conditions[0].step_mult, 0.5);
     }
 
     #[test]

@@ -5,7 +5,7 @@
 use learner::config::RunConfig;
 use learner::dataset::Episode;
 use learner::dynamics::rng::Rng;
-use learner::gps::{ConditionLearner, LearnerSettings, initial_controller};
+use learner::gps::{ConditionLearner, LearnerSettings, LearnerState, initial_controller};
 use learner::traj_opt::lg_update::LinearGaussianController;
 use nalgebra::DVector;
 use sim_plant::any::AnyPlant;
@@ -185,4 +185,85 @@ fn updates_keep_their_gains_within_the_controllers_bound() {
     }
     assert!(limited > 0, "the bound shortened at least one step");
     assert!(costs[5] < 0.8 * costs[0], "the cost still falls: {costs:?}");
+}
+
+/// A learner restored from its state (through JSON, as the run directory's checkpoint keeps it),
+/// its two controllers and the episodes its prior held goes on exactly as the uninterrupted one:
+/// the same step multiplier, η, KL and controller, bit for bit. One restored without the saved
+/// state (as from a checkpoint of an older version) goes another way.
+#[test]
+fn a_restored_learner_continues_exactly_as_the_uninterrupted_one() {
+    let (mut sim, mut learner, cfg, q0) = setup(ARM);
+    let cost = learner::run::build_cost(&cfg, 0, None).unwrap();
+    let mut rng = Rng::new(3);
+    let mut seen: Vec<Episode> = vec![];
+    let mut previous = None;
+    for _ in 0..3 {
+        let eps: Vec<Episode> = (0..5)
+            .map(|_| rollout(&mut sim, &learner.controller, &q0, &mut rng, true))
+            .collect();
+        previous = Some((learner.controller.clone(), learner.nominal.clone()));
+        learner
+            .iterate(&eps.iter().collect::<Vec<_>>(), cost.as_ref(), 0)
+            .unwrap();
+        seen.extend(eps);
+    }
+    let text = serde_json::to_string(&learner.state()).unwrap();
+    let state: LearnerState = serde_json::from_str(&text).unwrap();
+    assert_eq!(state, learner.state(), "the JSON round trip is exact");
+    assert!(state.step_estimates.is_some() && state.prior.is_some());
+    let buffer: Vec<&Episode> = seen.iter().collect();
+    let restore = |state: &LearnerState| {
+        ConditionLearner::restore(
+            learner.controller.clone(),
+            learner.nominal.clone(),
+            previous.clone(),
+            state,
+            &buffer,
+            LearnerSettings::from_config(&cfg),
+        )
+        .unwrap()
+    };
+    let mut restored = restore(&state);
+    let mut rebuilt = restore(&LearnerState {
+        step_estimates: None,
+        prior: None,
+        ..state.clone()
+    });
+    let mut differs = false;
+    for it in 3..6 {
+        let eps: Vec<Episode> = (0..5)
+            .map(|_| rollout(&mut sim, &learner.controller, &q0, &mut rng, true))
+            .collect();
+        let refs: Vec<&Episode> = eps.iter().collect();
+        let a = learner.iterate(&refs, cost.as_ref(), 0).unwrap();
+        let b = restored.iterate(&refs, cost.as_ref(), 0).unwrap();
+        let c = rebuilt.iterate(&refs, cost.as_ref(), 0).unwrap();
+        println!(
+            "iteration {it}: step_mult {} / {} / {} (uninterrupted / restored / rebuilt), eta {} / {} / {}",
+            a.step_mult, b.step_mult, c.step_mult, a.eta, b.eta, c.eta
+        );
+        for (what, x, y) in [
+            ("step_mult", a.step_mult, b.step_mult),
+            ("eta", a.eta, b.eta),
+            ("kl", a.kl, b.kl),
+            ("expected cost", a.expected_cost, b.expected_cost),
+        ] {
+            assert_eq!(
+                x.to_bits(),
+                y.to_bits(),
+                "iteration {it}: {what} {x} vs {y}"
+            );
+        }
+        assert_eq!(
+            a.controller, b.controller,
+            "iteration {it}: the controllers"
+        );
+        differs |= a.step_mult != c.step_mult || a.controller != c.controller;
+    }
+    assert_eq!(learner.state(), restored.state());
+    assert!(
+        differs,
+        "without the saved state the restored learner goes another way"
+    );
 }

@@ -100,6 +100,26 @@ fn killed_learner_resumes_without_losing_or_duplicating_an_episode() {
         "controller-rt is still running"
     );
 
+    // The checkpoint carries what the step-size rule and the dynamics prior need to go on as
+    // without the kill.
+    let ck: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run_dir.join("checkpoint.json")).unwrap())
+            .unwrap();
+    let cond = &ck["conditions"][0];
+    assert!(
+        cond["step_estimates"]["predicted"].is_f64(),
+        "step estimates in the checkpoint: {}",
+        cond["step_estimates"]
+    );
+    // K = ⌊5 · 99 / 40⌋ = 12 clusters after one iteration, 20 (the most) after more.
+    let k = if ck["next_iteration"] == 1 { 12 } else { 20 };
+    assert_eq!(
+        cond["prior"]["gmm"]["mu"].as_array().map(Vec::len),
+        Some(k),
+        "the prior's mixture in the checkpoint after {} iterations",
+        ck["next_iteration"]
+    );
+
     let resume = [&args[..], &["--resume"]].concat();
     let mut second = ChildGuard::spawn(&learner, &resume).unwrap();
     let (status, out) = second.wait_timeout(Duration::from_secs(900)).unwrap();

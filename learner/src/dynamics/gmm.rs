@@ -22,6 +22,7 @@
 //!   stops with [`GmmStatus::LikelihoodDecreased`].
 
 use nalgebra::{DMatrix, DMatrixView, DVector, Dyn};
+use serde::{Deserialize, Serialize};
 
 use super::DynamicsError;
 use super::niw::symmetrise;
@@ -588,7 +589,66 @@ fn exp_shifted_generic<const FMA: bool>(col: &mut [f64], rowmax: &[f64], rowsum:
     }
 }
 
+/// A mixture's parameters as plain numbers, for a checkpoint (`serde`): the factorisations are
+/// recomputed on restore, and they are a function of the covariances alone, so a restored mixture
+/// computes exactly what the saved one would have.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GmmState {
+    /// Cluster means, `K` vectors of `D`.
+    pub mu: Vec<Vec<f64>>,
+    /// Cluster covariances, `K` column-major `D×D` matrices.
+    pub sigma: Vec<Vec<f64>>,
+    /// Normalised log-masses, `K`.
+    pub logmass: Vec<f64>,
+}
+
 impl Gmm {
+    /// The parameters, for [`from_state`](Self::from_state).
+    pub fn state(&self) -> GmmState {
+        GmmState {
+            mu: self.mu.iter().map(|m| m.as_slice().to_vec()).collect(),
+            sigma: self.sigma.iter().map(|s| s.as_slice().to_vec()).collect(),
+            logmass: self.logmass.as_slice().to_vec(),
+        }
+    }
+
+    /// The mixture of a [`state`](Self::state), bit for bit (the log-masses are not
+    /// renormalised). Fails, naming what is wrong, on lists of different lengths, a matrix that is
+    /// not `D×D`, a non-finite value, log-masses whose masses do not sum to one, or a covariance
+    /// that is not positive definite.
+    pub fn from_state(state: &GmmState) -> Result<Self, DynamicsError> {
+        let d = state.mu.first().map_or(0, Vec::len);
+        if let Some(i) = state.sigma.iter().position(|s| s.len() != d * d) {
+            return Err(DynamicsError::InvalidGmm {
+                reason: format!(
+                    "covariance {i} has {} entries, not {d}×{d}",
+                    state.sigma[i].len()
+                ),
+            });
+        }
+        let lse = logsumexp(|| state.logmass.iter().copied());
+        if lse.is_nan() || lse.abs() > 1e-9 {
+            return Err(DynamicsError::InvalidGmm {
+                reason: format!("the masses sum to {}, not 1", lse.exp()),
+            });
+        }
+        let mut g = Self::new(
+            state
+                .mu
+                .iter()
+                .map(|m| DVector::from_column_slice(m))
+                .collect(),
+            state
+                .sigma
+                .iter()
+                .map(|s| DMatrix::from_column_slice(d, d, s))
+                .collect(),
+            DVector::from_column_slice(&state.logmass),
+        )?;
+        g.logmass.copy_from_slice(&state.logmass);
+        Ok(g)
+    }
+
     /// A mixture from its parameters (`logmass` is normalised to sum to one in mass).
     ///
     /// Fails if the lists differ in length or dimension, a value is non-finite, or a covariance is

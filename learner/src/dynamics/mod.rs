@@ -102,10 +102,10 @@ pub use fit::{
     FitSettings, LinearGaussianDynamics, SmallSampleRule, fit_initial_state, fit_lr, fit_lr_prior,
     validate_episodes,
 };
-pub use gmm::{Gmm, GmmInit, GmmReport, GmmSettings, GmmStatus};
+pub use gmm::{Gmm, GmmInit, GmmReport, GmmSettings, GmmState, GmmStatus};
 pub use linreg::XuRegularization;
 pub use niw::NiwPrior;
-pub use prior::{DynamicsPriorGmm, GpsQuirks, PriorGmmSettings};
+pub use prior::{DynamicsPriorGmm, GpsQuirks, PriorGmmSettings, PriorState};
 
 /// Errors of dynamics fitting: bad data, bad settings, or numerics that cannot proceed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

@@ -7,10 +7,11 @@
 //! (`m = strength`, `n0 = strength · (N_gmm − D − 2) / N_gmm`, `Φ = m · Σ_mix`).
 
 use nalgebra::{DMatrix, DVector};
+use serde::{Deserialize, Serialize};
 
 use super::DynamicsError;
 use super::fit::{all_points, validate_episodes};
-use super::gmm::{Gmm, GmmInit, GmmReport, GmmSettings};
+use super::gmm::{Gmm, GmmInit, GmmReport, GmmSettings, GmmState};
 use super::niw::NiwPrior;
 use super::rng::Rng;
 
@@ -124,6 +125,20 @@ impl PriorGmmSettings {
     }
 }
 
+/// A prior's state besides its buffered trajectories (which a run directory's dataset holds), for
+/// a checkpoint: see [`DynamicsPriorGmm::state`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PriorState {
+    /// The state of the generator that initialises the mixture when its cluster count changes.
+    pub rng: [u64; 4],
+    /// `N_gmm`.
+    pub n_points: usize,
+    /// The mixture, if one was fitted.
+    pub gmm: Option<GmmState>,
+    /// How many trajectories the buffer held.
+    pub buffered: usize,
+}
+
 /// The GMM dynamics prior with its trajectory buffer (model and state in one: it is updated once
 /// per learning iteration).
 #[derive(Debug, Clone)]
@@ -162,6 +177,63 @@ impl DynamicsPriorGmm {
         let mut p = Self::new(settings)?;
         p.gmm = Some(gmm);
         p.n_points = n_points;
+        Ok(p)
+    }
+
+    /// What [`restore`](Self::restore) needs besides the buffered trajectories.
+    pub fn state(&self) -> PriorState {
+        PriorState {
+            rng: self.rng.state(),
+            n_points: self.n_points,
+            gmm: self.gmm.as_ref().map(Gmm::state),
+            buffered: self.buffer_x.len(),
+        }
+    }
+
+    /// The prior whose [`state`](Self::state) `state` is, with its buffer refilled from `x`, `u`
+    /// (the trajectories it held, oldest first; longer lists are cut to the newest
+    /// `state.buffered`). It then computes exactly what the saved prior would have. Fails,
+    /// naming what is wrong, on too few trajectories, a mixture of another dimension than the
+    /// trajectories' points, or an invalid mixture or generator state.
+    pub fn restore(
+        settings: PriorGmmSettings,
+        state: &PriorState,
+        x: &[DMatrix<f64>],
+        u: &[DMatrix<f64>],
+    ) -> Result<Self, DynamicsError> {
+        let mut p = Self::new(settings)?;
+        p.rng = Rng::from_state(state.rng).ok_or_else(|| DynamicsError::InvalidGmm {
+            reason: "the prior's random generator state is all zero".into(),
+        })?;
+        if x.len() < state.buffered || state.buffered > p.settings.kept() {
+            return Err(DynamicsError::InvalidGmm {
+                reason: format!(
+                    "the prior held {} trajectories; {} given, at most {} kept",
+                    state.buffered,
+                    x.len(),
+                    p.settings.kept()
+                ),
+            });
+        }
+        if state.buffered > 0 {
+            let from = x.len() - state.buffered;
+            p.set_buffer(&x[from..], &u[from..])?;
+        }
+        if let Some(g) = &state.gmm {
+            let gmm = Gmm::from_state(g)?;
+            if let (Some(bx), Some(bu)) = (p.buffer_x.first(), p.buffer_u.first()) {
+                let d = 2 * bx.ncols() + bu.ncols();
+                if d != gmm.dim() {
+                    return Err(DynamicsError::DimensionMismatch {
+                        what: "the saved mixture (D = 2dX + dU)",
+                        expected: d,
+                        got: gmm.dim(),
+                    });
+                }
+            }
+            p.gmm = Some(gmm);
+        }
+        p.n_points = state.n_points;
         Ok(p)
     }
 
@@ -385,6 +457,65 @@ mod tests {
                 assert_eq!(p.point_count(), current);
             }
         }
+    }
+
+    #[test]
+    fn a_restored_prior_updates_exactly_as_the_saved_one() {
+        let mut rng = Rng::new(5);
+        let s = settings(GpsQuirks::default());
+        let mut p = DynamicsPriorGmm::new(s.clone()).unwrap();
+        let mut all = (vec![], vec![]);
+        for _ in 0..2 {
+            let (x, u) = episodes(3, &mut rng);
+            p.update(&x, &u).unwrap();
+            all.0.extend(x);
+            all.1.extend(u);
+        }
+        let state: PriorState =
+            serde_json::from_str(&serde_json::to_string(&p.state()).unwrap()).unwrap();
+        let mut q = DynamicsPriorGmm::restore(s.clone(), &state, &all.0, &all.1).unwrap();
+        assert_eq!(q.buffer_len(), p.buffer_len());
+        let (x, u) = episodes(3, &mut rng);
+        let (a, b) = (p.update(&x, &u).unwrap(), q.update(&x, &u).unwrap());
+        assert_eq!(a.history, b.history);
+        assert_eq!(p.state(), q.state());
+        let pts = all_points(&x, &u);
+        let (ea, eb) = (p.eval(&pts).unwrap(), q.eval(&pts).unwrap());
+        assert_eq!((ea.mu0, ea.phi), (eb.mu0, eb.phi));
+    }
+
+    #[test]
+    fn a_malformed_prior_state_is_refused_with_what_is_wrong() {
+        let mut rng = Rng::new(6);
+        let s = settings(GpsQuirks::default());
+        let mut p = DynamicsPriorGmm::new(s.clone()).unwrap();
+        let (x, u) = episodes(3, &mut rng);
+        p.update(&x, &u).unwrap();
+        let good = p.state();
+        let err = |st: &PriorState, x: &[DMatrix<f64>], u: &[DMatrix<f64>]| {
+            DynamicsPriorGmm::restore(s.clone(), st, x, u)
+                .unwrap_err()
+                .to_string()
+        };
+        let zero_rng = PriorState {
+            rng: [0; 4],
+            ..good.clone()
+        };
+        assert!(err(&zero_rng, &x, &u).contains("all zero"));
+        assert!(err(&good, &x[..2], &u[..2]).contains("held 3 trajectories; 2 given"));
+        let mut bad = good.clone();
+        bad.gmm.as_mut().unwrap().sigma[1].pop();
+        assert!(err(&bad, &x, &u).contains("covariance 1 has 24 entries, not 5×5"));
+        let mut bad = good.clone();
+        bad.gmm.as_mut().unwrap().logmass[0] += 1.0;
+        assert!(err(&bad, &x, &u).contains("masses sum to"));
+        let mut bad = good.clone();
+        bad.gmm.as_mut().unwrap().mu[0][2] = f64::NAN;
+        assert!(err(&bad, &x, &u).contains("non-finite"));
+        // Trajectories of another dimension than the mixture's.
+        let (x1, u1) = episodes(3, &mut rng);
+        let u2: Vec<DMatrix<f64>> = u1.iter().map(|m| m.clone().insert_column(1, 0.0)).collect();
+        assert!(err(&good, &x1, &u2).contains("the saved mixture"));
     }
 
     #[test]

@@ -26,6 +26,17 @@ impl Rng {
         }
     }
 
+    /// The generator's state, to continue its stream later with [`from_state`](Self::from_state).
+    pub fn state(&self) -> [u64; 4] {
+        self.s
+    }
+
+    /// A generator that continues the stream of the one whose [`state`](Self::state) this is;
+    /// `None` for the all-zero state, which no generator reaches (xoshiro would stay at zero).
+    pub fn from_state(s: [u64; 4]) -> Option<Self> {
+        (s != [0; 4]).then_some(Self { s })
+    }
+
     /// The next 64 random bits.
     pub fn next_u64(&mut self) -> u64 {
         let s = &mut self.s;
