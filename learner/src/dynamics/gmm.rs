@@ -27,9 +27,9 @@ use serde::{Deserialize, Serialize};
 use super::DynamicsError;
 use super::niw::symmetrise;
 use super::rng::Rng;
-use crate::traj_opt::kernels::gemm_acc;
 #[cfg(target_arch = "x86_64")]
 use crate::traj_opt::kernels::{SimdLevel, simd_level};
+use crate::traj_opt::kernels::{gemm_acc, syrk_acc_upper};
 
 /// How a mixture is (re)initialised.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -944,8 +944,6 @@ impl Gmm {
         let mut rowmax = vec![0.0; n];
         let mut rowsum = vec![0.0; n];
         let mut yt = DMatrix::<f64>::zeros(d, n);
-        // The same points transposed (`N×D`), for the small-`D` scatter kernel.
-        let mut ytt = DMatrix::<f64>::zeros(if d <= KERNEL_MAX_D { n } else { 0 }, d);
         let mut global: Option<DMatrix<f64>> = None;
         let mut prev = f64::NEG_INFINITY;
         let mut restarts = 0;
@@ -1020,12 +1018,12 @@ impl Gmm {
                 data * &logobs
             };
             for i in 0..k {
-                let total: f64 = logobs.column(i).sum();
+                let total: f64 = logobs.as_slice()[i * n..(i + 1) * n].iter().sum();
                 let mass = total / n as f64;
                 let mut restart = mass.is_nan() || mass < settings.min_mass / k as f64;
                 if !restart {
                     let mu = sums.column(i) / total;
-                    self.mstep_cluster(i, mu, data, &logobs, total, settings, (&mut yt, &mut ytt));
+                    self.mstep_cluster(i, mu, data, &logobs, total, settings, &mut yt);
                     restart = !self.refactor(i);
                 }
                 if restart {
@@ -1077,17 +1075,17 @@ impl Gmm {
         resp: &DMatrix<f64>,
         total: f64,
         settings: &GmmSettings,
-        (yt, ytt): (&mut DMatrix<f64>, &mut DMatrix<f64>),
+        yt: &mut DMatrix<f64>,
     ) {
         let (d, n) = data.shape();
         self.logmass[i] = (total / n as f64).ln();
-        // Gather sqrt(w)(x - mu) of the active points into the leading columns of yt (and, for
-        // the small-D kernel, the leading rows of ytt).
+        // Gather sqrt(w)(x - mu) of the active points into the leading columns of yt.
         let mut m = 0;
         let ys = yt.as_mut_slice();
         let mus = mu.as_slice();
         let small = d <= KERNEL_MAX_D;
-        for (&w, x) in resp.column(i).iter().zip(data.as_slice().chunks_exact(d)) {
+        let weights = &resp.as_slice()[i * n..(i + 1) * n];
+        for (&w, x) in weights.iter().zip(data.as_slice().chunks_exact(d)) {
             if w > settings.responsibility_floor {
                 let s = (w / total).sqrt();
                 for ((o, v), c) in ys[m * d..(m + 1) * d].iter_mut().zip(x).zip(mus) {
@@ -1099,15 +1097,8 @@ impl Gmm {
         let mut sigma = DMatrix::zeros(d, d);
         if m > 0 && small {
             // Σ = Y Yᵀ, upper triangle (symmetrise below mirrors it), without packing.
-            let ld = ytt.nrows();
-            let yts = ytt.as_mut_slice();
-            for (p, col) in ys[..m * d].chunks_exact(d).enumerate() {
-                for (r, v) in col.iter().enumerate() {
-                    yts[r * ld + p] = *v;
-                }
-            }
             let sg = sigma.as_mut_slice();
-            gemm_acc(true, d, d, m, &ys[..m * d], d, yts, ld, sg, d);
+            syrk_acc_upper(d, m, &ys[..m * d], d, sg, d);
             for j in 0..d {
                 for r in (j + 1)..d {
                     sg[j * d + r] = sg[r * d + j];

@@ -29,25 +29,52 @@ pub fn gemm_acc(
     c: &mut [f64],
     ldc: usize,
 ) {
+    dispatch::<false>(upper, m, p, k, a, lda, b, ldb, c, ldc);
+}
+
+/// `C[i, j] += Σ_l A[i, l] A[j, l]` for `i ≤ j < m` (`C += A Aᵀ`, upper triangle), `A` column-major
+/// `m×k` with leading dimension `lda`: [`gemm_acc`] with `upper` and `B = Aᵀ`, without forming
+/// the transpose, and with the same result bit for bit. The strict lower triangle of `C` is
+/// scratch, as there.
+#[inline]
+pub fn syrk_acc_upper(m: usize, k: usize, a: &[f64], lda: usize, c: &mut [f64], ldc: usize) {
+    dispatch::<true>(true, m, m, k, a, lda, a, lda, c, ldc);
+}
+
+/// The kernel for this CPU; with `BT`, `b` holds `Bᵀ` (leading dimension `ldb`).
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn dispatch<const BT: bool>(
+    upper: bool,
+    m: usize,
+    p: usize,
+    k: usize,
+    a: &[f64],
+    lda: usize,
+    b: &[f64],
+    ldb: usize,
+    c: &mut [f64],
+    ldc: usize,
+) {
     #[cfg(target_arch = "x86_64")]
     {
         match simd_level() {
             SimdLevel::Avx512 => {
                 // SAFETY: the CPU supports AVX-512F/VL, AVX2 and FMA (checked at run time by
                 // `simd_level`); the function body is safe code.
-                unsafe { gemm_acc_avx512(upper, m, p, k, a, lda, b, ldb, c, ldc) };
+                unsafe { gemm_acc_avx512::<BT>(upper, m, p, k, a, lda, b, ldb, c, ldc) };
                 return;
             }
             SimdLevel::Avx2 => {
                 // SAFETY: the CPU supports AVX2 and FMA (checked at run time by `simd_level`);
                 // the function body is safe code.
-                unsafe { gemm_acc_avx2(upper, m, p, k, a, lda, b, ldb, c, ldc) };
+                unsafe { gemm_acc_avx2::<BT>(upper, m, p, k, a, lda, b, ldb, c, ldc) };
                 return;
             }
             SimdLevel::Baseline => {}
         }
     }
-    gemm_acc_generic::<false, false>(upper, m, p, k, a, lda, b, ldb, c, ldc);
+    gemm_acc_generic::<false, false, BT>(upper, m, p, k, a, lda, b, ldb, c, ldc);
 }
 
 /// The widest vector instruction set the kernels may use on this CPU.
@@ -101,7 +128,7 @@ macro_rules! gemm_acc_for {
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = $features)]
         #[allow(clippy::too_many_arguments)]
-        fn $name(
+        fn $name<const BT: bool>(
             upper: bool,
             m: usize,
             p: usize,
@@ -113,7 +140,7 @@ macro_rules! gemm_acc_for {
             c: &mut [f64],
             ldc: usize,
         ) {
-            gemm_acc_generic::<true, $wide>(upper, m, p, k, a, lda, b, ldb, c, ldc);
+            gemm_acc_generic::<true, $wide, BT>(upper, m, p, k, a, lda, b, ldb, c, ldc);
         }
     };
 }
@@ -141,10 +168,11 @@ fn load<const R: usize>(s: &[f64], at: usize) -> [f64; R] {
 
 /// One `R × C` tile: `C[i0.., j0..j0+C] += A[i0.., :] B[:, j0..j0+C]`, writing rows
 /// `first..R` of the tile (rows below `first` were done by an earlier tile). `bs` are the `C`
-/// columns of `B`.
+/// columns of `B`; with `BT`, `B` is given transposed instead (`B[l, j] = bt[l·ldbt + j]`, and
+/// `bs` is unused).
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn tile<const R: usize, const C: usize, const FMA: bool>(
+fn tile<const R: usize, const C: usize, const FMA: bool, const BT: bool>(
     i0: usize,
     first: usize,
     j0: usize,
@@ -152,14 +180,20 @@ fn tile<const R: usize, const C: usize, const FMA: bool>(
     a: &[f64],
     lda: usize,
     bs: [&[f64]; C],
+    (bt, ldbt): (&[f64], usize),
     c: &mut [f64],
     ldc: usize,
 ) {
     let mut acc = [[0.0; R]; C];
     for l in 0..k {
         let al: [f64; R] = load::<R>(a, l * lda + i0);
-        for (acc_c, b) in acc.iter_mut().zip(&bs) {
-            let bl = b[l];
+        let btl: [f64; C] = if BT {
+            load::<C>(bt, l * ldbt + j0)
+        } else {
+            [0.0; C]
+        };
+        for (cc, (acc_c, b)) in acc.iter_mut().zip(&bs).enumerate() {
+            let bl = if BT { btl[cc] } else { b[l] };
             for r in 0..R {
                 acc_c[r] = madd::<FMA>(al[r], bl, acc_c[r]);
             }
@@ -178,7 +212,7 @@ fn tile<const R: usize, const C: usize, const FMA: bool>(
 /// not written twice), or row by row if there are fewer than 4.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn column_block<const C: usize, const FMA: bool, const WIDE: bool>(
+fn column_block<const C: usize, const FMA: bool, const WIDE: bool, const BT: bool>(
     upper: bool,
     m: usize,
     j0: usize,
@@ -191,28 +225,33 @@ fn column_block<const C: usize, const FMA: bool, const WIDE: bool>(
     ldc: usize,
 ) {
     let rows = if upper { (j0 + C).min(m) } else { m };
-    let bs: [&[f64]; C] = std::array::from_fn(|cc| &b[(j0 + cc) * ldb..(j0 + cc) * ldb + k]);
+    let bs: [&[f64]; C] = if BT {
+        [b; C]
+    } else {
+        std::array::from_fn(|cc| &b[(j0 + cc) * ldb..(j0 + cc) * ldb + k])
+    };
+    let bt = (b, ldb);
     let mut i = 0;
     if WIDE {
         while i + 16 <= rows {
-            tile::<16, C, FMA>(i, 0, j0, k, a, lda, bs, c, ldc);
+            tile::<16, C, FMA, BT>(i, 0, j0, k, a, lda, bs, bt, c, ldc);
             i += 16;
         }
     }
     while i + 8 <= rows {
-        tile::<8, C, FMA>(i, 0, j0, k, a, lda, bs, c, ldc);
+        tile::<8, C, FMA, BT>(i, 0, j0, k, a, lda, bs, bt, c, ldc);
         i += 8;
     }
     if i + 4 <= rows {
-        tile::<4, C, FMA>(i, 0, j0, k, a, lda, bs, c, ldc);
+        tile::<4, C, FMA, BT>(i, 0, j0, k, a, lda, bs, bt, c, ldc);
         i += 4;
     }
     if i < rows {
         if rows >= 4 {
-            tile::<4, C, FMA>(rows - 4, 4 - (rows - i), j0, k, a, lda, bs, c, ldc);
+            tile::<4, C, FMA, BT>(rows - 4, 4 - (rows - i), j0, k, a, lda, bs, bt, c, ldc);
         } else {
             for r in i..rows {
-                tile::<1, C, FMA>(r, 0, j0, k, a, lda, bs, c, ldc);
+                tile::<1, C, FMA, BT>(r, 0, j0, k, a, lda, bs, bt, c, ldc);
             }
         }
     }
@@ -222,7 +261,7 @@ fn column_block<const C: usize, const FMA: bool, const WIDE: bool>(
 /// 4, then single columns.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn gemm_acc_generic<const FMA: bool, const WIDE: bool>(
+fn gemm_acc_generic<const FMA: bool, const WIDE: bool, const BT: bool>(
     upper: bool,
     m: usize,
     p: usize,
@@ -237,16 +276,16 @@ fn gemm_acc_generic<const FMA: bool, const WIDE: bool>(
     let mut j0 = 0;
     if WIDE {
         while j0 + 8 <= p {
-            column_block::<8, FMA, WIDE>(upper, m, j0, k, a, lda, b, ldb, c, ldc);
+            column_block::<8, FMA, WIDE, BT>(upper, m, j0, k, a, lda, b, ldb, c, ldc);
             j0 += 8;
         }
     }
     while j0 + 4 <= p {
-        column_block::<4, FMA, WIDE>(upper, m, j0, k, a, lda, b, ldb, c, ldc);
+        column_block::<4, FMA, WIDE, BT>(upper, m, j0, k, a, lda, b, ldb, c, ldc);
         j0 += 4;
     }
     while j0 < p {
-        column_block::<1, FMA, WIDE>(upper, m, j0, k, a, lda, b, ldb, c, ldc);
+        column_block::<1, FMA, WIDE, BT>(upper, m, j0, k, a, lda, b, ldb, c, ldc);
         j0 += 1;
     }
 }
@@ -484,6 +523,34 @@ mod tests {
             for j in 0..p {
                 for i in 0..=j.min(m - 1) {
                     assert!((u[(i, j)] - (&a * &b)[(i, j)]).abs() < 1e-12);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn syrk_is_gemm_with_the_transpose_bit_for_bit() {
+        let mut rng = crate::traj_opt::testing::SplitMix64::new(11);
+        for (m, k) in [(1, 3), (5, 7), (9, 40), (16, 33), (17, 5), (26, 61)] {
+            let lda = m + 2;
+            let a: Vec<f64> = (0..lda * k).map(|_| rng.uniform(-0.5, 0.5)).collect();
+            let mut at = vec![0.0; k * m];
+            for l in 0..k {
+                for i in 0..m {
+                    at[i * k + l] = a[l * lda + i];
+                }
+            }
+            let mut c1 = vec![0.25; m * m];
+            let mut c2 = c1.clone();
+            gemm_acc(true, m, m, k, &a, lda, &at, k, &mut c1, m);
+            syrk_acc_upper(m, k, &a, lda, &mut c2, m);
+            for j in 0..m {
+                for i in 0..=j {
+                    assert_eq!(
+                        c1[j * m + i].to_bits(),
+                        c2[j * m + i].to_bits(),
+                        "{m}×{k} ({i}, {j})"
+                    );
                 }
             }
         }
