@@ -109,6 +109,90 @@ pub struct StepEstimates {
     pub predicted: f64,
 }
 
+/// A controller and its operating point exactly, for a checkpoint. (A policy file holds what the
+/// executor runs, `û = K x̂ + k`, from which `k` comes back only to rounding.)
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ControllerState {
+    /// `K_t`, column-major `dU×dX`.
+    pub feedback: Vec<Vec<f64>>,
+    /// `k_t`.
+    pub feedforward: Vec<Vec<f64>>,
+    /// `Σ_t`, column-major `dU×dU`.
+    pub pol_covar: Vec<Vec<f64>>,
+    /// `R_t` (`Σ_t = R_tᵀ R_t`), column-major.
+    pub chol_pol_covar: Vec<Vec<f64>>,
+    /// `Σ_t⁻¹`, column-major.
+    pub inv_pol_covar: Vec<Vec<f64>>,
+    /// `x̂_t`.
+    pub nominal: Vec<Vec<f64>>,
+}
+
+impl ControllerState {
+    /// The state of `controller` with its operating point `nominal`.
+    pub fn of(controller: &LinearGaussianController, nominal: &[DVector<f64>]) -> Self {
+        let flat = |v: &[DMatrix<f64>]| v.iter().map(|m| m.as_slice().to_vec()).collect();
+        let vecs = |v: &[DVector<f64>]| v.iter().map(|m| m.as_slice().to_vec()).collect();
+        Self {
+            feedback: flat(&controller.feedback),
+            feedforward: vecs(&controller.feedforward),
+            pol_covar: flat(&controller.pol_covar),
+            chol_pol_covar: flat(&controller.chol_pol_covar),
+            inv_pol_covar: flat(&controller.inv_pol_covar),
+            nominal: vecs(nominal),
+        }
+    }
+
+    /// The controller and operating point, for `horizon` steps of `dx` states and `du` actions;
+    /// an error names the first list or entry of the wrong size, or what
+    /// [`LinearGaussianController::validate`] refuses.
+    pub fn controller(
+        &self,
+        horizon: usize,
+        dx: usize,
+        du: usize,
+    ) -> Result<(LinearGaussianController, Vec<DVector<f64>>), String> {
+        let mats = |name: &str, v: &[Vec<f64>], r: usize, c: usize| {
+            if v.len() != horizon {
+                return Err(format!("{name}: {} steps, not {horizon}", v.len()));
+            }
+            v.iter()
+                .enumerate()
+                .map(|(t, m)| {
+                    if m.len() == r * c {
+                        Ok(DMatrix::from_column_slice(r, c, m))
+                    } else {
+                        Err(format!("{name}[{t}]: {} values, not {r}×{c}", m.len()))
+                    }
+                })
+                .collect::<Result<Vec<_>, String>>()
+        };
+        let vecs = |name: &str, v: &[Vec<f64>], n: usize| {
+            Ok::<_, String>(
+                mats(name, v, n, 1)?
+                    .into_iter()
+                    .map(|m| DVector::from_column_slice(m.as_slice()))
+                    .collect::<Vec<_>>(),
+            )
+        };
+        let c = LinearGaussianController {
+            feedback: mats("feedback", &self.feedback, du, dx)?,
+            feedforward: vecs("feedforward", &self.feedforward, du)?,
+            pol_covar: mats("pol_covar", &self.pol_covar, du, du)?,
+            chol_pol_covar: mats("chol_pol_covar", &self.chol_pol_covar, du, du)?,
+            inv_pol_covar: mats("inv_pol_covar", &self.inv_pol_covar, du, du)?,
+        };
+        c.validate().map_err(|e| e.to_string())?;
+        let nominal = vecs("nominal", &self.nominal, dx)?;
+        if let Some(t) = nominal
+            .iter()
+            .position(|x| x.iter().any(|v| !v.is_finite()))
+        {
+            return Err(format!("nominal[{t}] is not finite"));
+        }
+        Ok((c, nominal))
+    }
+}
+
 /// A condition learner's state between iterations besides its controllers (which the run
 /// directory keeps as policy files) and its prior's trajectories (which its dataset keeps): what
 /// a resumed run needs to go on exactly as an uninterrupted one.
@@ -118,8 +202,8 @@ pub struct LearnerState {
     pub step_mult: f64,
     /// η carried over.
     pub eta: f64,
-    /// The step-size rule's inputs for the next iteration (none before the first update, or after
-    /// a refused one).
+    /// The step-size rule's inputs for the next iteration (none before the first update, after a
+    /// refused one, or when an estimate was not finite).
     pub step_estimates: Option<StepEstimates>,
     /// The dynamics prior; `None` rebuilds it from the buffered trajectories by one EM run (what
     /// checkpoints written before this state existed need).

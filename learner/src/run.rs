@@ -284,8 +284,8 @@ pub fn run(
     use crate::client::{ControllerClient, blank_request};
     use crate::dataset::{Dataset, Episode};
     use crate::gps::{
-        ConditionLearner, LearnerSettings, LearnerState, controller_to_policy, initial_controller,
-        policy_to_controller,
+        ConditionLearner, ControllerState, LearnerSettings, LearnerState, controller_to_policy,
+        initial_controller, policy_to_controller,
     };
     use crate::rundir::{Checkpoint, ConditionState, IterationMetrics, RunDir};
     use shared_types::{PolicyHeader, PolicyMsg, PolicyRejected, Zeroed};
@@ -355,8 +355,18 @@ pub fn run(
                 .iter()
                 .map(|e| ([e.request_id, e.episode_id], e))
                 .collect();
+            let bad_state = |c: usize, e: String| {
+                RunError::Other(format!(
+                    "{}: condition {c}'s learner state: {e}",
+                    rd.path("checkpoint.json").display()
+                ))
+            };
             for (c, cs) in ck.conditions.iter().enumerate() {
-                let (ctrl, nominal) = controller_of(&*rd.read_policy(&cs.policy_file)?)?;
+                // Exactly as it was, or (older checkpoints) from the policy file.
+                let (ctrl, nominal) = match &cs.controller {
+                    Some(s) => s.controller(t_n, dx, du).map_err(|e| bad_state(c, e))?,
+                    None => controller_of(&*rd.read_policy(&cs.policy_file)?)?,
+                };
                 // The controller that ran in the last complete iteration: what a refused first
                 // policy falls back to. Without it the run goes on, but cannot fall back.
                 let previous = match next_iteration.checked_sub(1) {
@@ -379,12 +389,19 @@ pub fn run(
                     None => None,
                 };
                 // The episodes learnt from, in the order the prior took them.
+                let missing = used.iter().filter(|id| !by_id.contains_key(*id)).count();
+                if missing > 0 {
+                    eprintln!(
+                        "learner: warning: {missing} of the {} episodes the checkpoint lists as learnt from are not in the dataset; the dynamics prior's buffer is refilled without them",
+                        used.len()
+                    );
+                }
                 let past: Vec<&Episode> = used
                     .iter()
                     .filter_map(|id| by_id.get(id).copied())
                     .filter(|e| e.condition as usize == c)
                     .collect();
-                let keep = past.len().saturating_sub(cfg.dynamics.max_samples);
+                let skip = past.len().saturating_sub(cfg.dynamics.max_samples);
                 let state = LearnerState {
                     step_mult: cs.step_mult,
                     eta: cs.eta,
@@ -397,15 +414,10 @@ pub fn run(
                         nominal,
                         previous,
                         &state,
-                        &past[keep..],
+                        &past[skip..],
                         settings.clone(),
                     )
-                    .map_err(|e| {
-                        RunError::Other(format!(
-                            "{}: condition {c}'s learner state: {e}",
-                            rd.path("checkpoint.json").display()
-                        ))
-                    })?,
+                    .map_err(|e| bad_state(c, e.to_string()))?,
                 );
             }
             eprintln!(
@@ -737,6 +749,10 @@ pub fn run(
                 step_mult: state.step_mult,
                 eta: state.eta,
                 policy_file: next_name,
+                controller: Some(ControllerState::of(
+                    &learners[c].controller,
+                    &learners[c].nominal,
+                )),
                 step_estimates: state.step_estimates,
                 prior: state.prior,
             });

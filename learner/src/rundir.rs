@@ -21,7 +21,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::dynamics::PriorState;
-use crate::gps::StepEstimates;
+use crate::gps::{ControllerState, StepEstimates};
 use shared_types::encode::{decode_policy, encode_policy, policy_encoded_max};
 use shared_types::{PolicyMsg, Zeroed};
 
@@ -135,8 +135,12 @@ pub struct ConditionState {
     pub eta: f64,
     /// File (under `policies/`) of the controller to run next (it gets its id when published).
     pub policy_file: String,
+    /// The controller to run next and its operating point, exactly (absent in checkpoints of
+    /// versions before 2026-12-18: `policy_file` is read instead).
+    #[serde(default)]
+    pub controller: Option<ControllerState>,
     /// The step-size rule's inputs for the next iteration (absent in checkpoints of versions
-    /// before 2026-12-18, and before the first update).
+    /// before 2026-12-18, or when an estimate was not finite: the rule then skips an iteration).
     #[serde(default)]
     pub step_estimates: Option<StepEstimates>,
     /// The dynamics prior's mixture and generator (absent in checkpoints of versions before
@@ -322,8 +326,12 @@ impl RunDir {
     /// Stores the checkpoint.
     pub fn write_checkpoint(&self, c: &Checkpoint) -> Result<(), RunDirError> {
         // Compact: the prior's mixture is thousands of numbers.
-        let text = serde_json::to_string(c).unwrap_or_default();
-        write_atomic(&self.path("checkpoint.json"), text.as_bytes())
+        let p = self.path("checkpoint.json");
+        let text = serde_json::to_string(c).map_err(|e| RunDirError::Corrupt {
+            path: p.clone(),
+            reason: format!("not written: {e}"),
+        })?;
+        write_atomic(&p, text.as_bytes())
     }
 
     /// The checkpoint, if one was written.
@@ -454,6 +462,7 @@ mod tests {
                 step_mult: 1.0,
                 eta: 2.0,
                 policy_file: name,
+                controller: None,
                 step_estimates: Some(StepEstimates {
                     previous: 150.25,
                     predicted: 0.1 + 0.2,

@@ -5,7 +5,9 @@
 use learner::config::RunConfig;
 use learner::dataset::Episode;
 use learner::dynamics::rng::Rng;
-use learner::gps::{ConditionLearner, LearnerSettings, LearnerState, initial_controller};
+use learner::gps::{
+    ConditionLearner, ControllerState, LearnerSettings, LearnerState, initial_controller,
+};
 use learner::traj_opt::lg_update::LinearGaussianController;
 use nalgebra::DVector;
 use sim_plant::any::AnyPlant;
@@ -187,8 +189,9 @@ fn updates_keep_their_gains_within_the_controllers_bound() {
     assert!(costs[5] < 0.8 * costs[0], "the cost still falls: {costs:?}");
 }
 
-/// A learner restored from its state (through JSON, as the run directory's checkpoint keeps it),
-/// its two controllers and the episodes its prior held goes on exactly as the uninterrupted one:
+/// A learner restored from its state and its controller (through JSON, as the run directory's
+/// checkpoint keeps them), the previous controller and the episodes its prior held goes on
+/// exactly as the uninterrupted one:
 /// the same step multiplier, η, KL and controller, bit for bit. One restored without the saved
 /// state (as from a checkpoint of an older version) goes another way.
 #[test]
@@ -211,12 +214,25 @@ fn a_restored_learner_continues_exactly_as_the_uninterrupted_one() {
     let text = serde_json::to_string(&learner.state()).unwrap();
     let state: LearnerState = serde_json::from_str(&text).unwrap();
     assert_eq!(state, learner.state(), "the JSON round trip is exact");
+    let text = serde_json::to_string(&ControllerState::of(&learner.controller, &learner.nominal));
+    let (controller, nominal) = serde_json::from_str::<ControllerState>(&text.unwrap())
+        .unwrap()
+        .controller(100, 7, 2)
+        .unwrap();
+    assert_eq!(
+        (&controller, &nominal),
+        (&learner.controller, &learner.nominal)
+    );
     assert!(state.step_estimates.is_some() && state.prior.is_some());
+    let mut bad = ControllerState::of(&learner.controller, &learner.nominal);
+    bad.feedback[3].pop();
+    let e = bad.controller(100, 7, 2).unwrap_err();
+    assert!(e.contains("feedback[3]: 13 values, not 2×7"), "{e}");
     let buffer: Vec<&Episode> = seen.iter().collect();
     let restore = |state: &LearnerState| {
         ConditionLearner::restore(
-            learner.controller.clone(),
-            learner.nominal.clone(),
+            controller.clone(),
+            nominal.clone(),
             previous.clone(),
             state,
             &buffer,

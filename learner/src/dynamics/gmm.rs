@@ -617,7 +617,25 @@ impl Gmm {
     /// not `D×D`, a non-finite value, log-masses whose masses do not sum to one, or a covariance
     /// that is not positive definite.
     pub fn from_state(state: &GmmState) -> Result<Self, DynamicsError> {
-        let d = state.mu.first().map_or(0, Vec::len);
+        let k = state.mu.len();
+        if k == 0 || state.sigma.len() != k || state.logmass.len() != k {
+            return Err(DynamicsError::InvalidGmm {
+                reason: format!(
+                    "{k} means, {} covariances, {} log-masses (must be equal and > 0)",
+                    state.sigma.len(),
+                    state.logmass.len()
+                ),
+            });
+        }
+        let d = state.mu[0].len();
+        if let Some(i) = state.mu.iter().position(|m| m.len() != d || d == 0) {
+            return Err(DynamicsError::InvalidGmm {
+                reason: format!(
+                    "mean {i} has {} entries, mean 0 {d} (must be equal and > 0)",
+                    state.mu[i].len()
+                ),
+            });
+        }
         if let Some(i) = state.sigma.iter().position(|s| s.len() != d * d) {
             return Err(DynamicsError::InvalidGmm {
                 reason: format!(

@@ -205,6 +205,17 @@ impl DynamicsPriorGmm {
         p.rng = Rng::from_state(state.rng).ok_or_else(|| DynamicsError::InvalidGmm {
             reason: "the prior's random generator state is all zero".into(),
         })?;
+        if state.n_points == 0 {
+            return Err(DynamicsError::InvalidGmm {
+                reason: "the prior's point count is 0".into(),
+            });
+        }
+        if x.len() != u.len() {
+            return Err(DynamicsError::EpisodeCountMismatch {
+                x: x.len(),
+                u: u.len(),
+            });
+        }
         if x.len() < state.buffered || state.buffered > p.settings.kept() {
             return Err(DynamicsError::InvalidGmm {
                 reason: format!(
