@@ -485,6 +485,9 @@ pub struct Baseline {
     /// The weight of the speed penalty that kept the optimum inside the task's
     /// `velocity_limits` (`None`: not needed, or the task has none).
     pub speed_penalty: Option<f64>,
+    /// Whether the optimum came from the given start (the learned controller's actions) rather
+    /// than from zero controls.
+    pub from_start: bool,
 }
 
 /// How far beyond a speed limit (relative) the penalised optimum may stay.
@@ -531,12 +534,15 @@ pub fn default_mode(plant: &str) -> Option<ActuatorMode> {
 /// condition): builds the plant (`mode`, else [`default_mode`]) with the simulator's default
 /// integrator, the [`PlantDynamics`] over the task's state layout at the task's `dt`, and runs the
 /// torque-limited iLQR (box-DDP, limits = the task's `action_limits`) from the condition's start
-/// (`reset_q`, at rest) with zero initial controls.
+/// (`reset_q`, at rest) with zero initial controls, and also from `start` when given (for
+/// example the actions of the learned controller's noise-free episode; clamped into the limits):
+/// box-DDP finds a local optimum, and the lower of the two is the figure.
 pub fn known_model_optimum(
     cfg: &RunConfig,
     condition: usize,
     cost: &dyn TrajectoryCostFn,
     mode: Option<ActuatorMode>,
+    start: Option<&[DVector<f64>]>,
 ) -> Result<Baseline, BaselineError> {
     let task = &cfg.task;
     let cond = cfg
@@ -602,18 +608,49 @@ pub fn known_model_optimum(
         settings.action_limits = Some(ActionLimits::symmetric(&DVector::from_column_slice(l)));
     }
     let traj_cost = TrajectoryCost::new(cost, task.horizon, n);
-    let us = vec![DVector::zeros(n); task.horizon - 1];
-    let mut ilqr = Ilqr::new(&dynamics, &traj_cost, &x0, us, settings.clone())?;
-    let report = ilqr.solve();
-    let mut baseline = Baseline {
-        cost: report.cost,
-        status: report.status,
-        iterations: report.iterations,
-        analytic: dynamics.analytic(),
-        controls: ilqr.us.clone(),
-        states: ilqr.xs.clone(),
-        speed_penalty: None,
+    let solve_from = |us: Vec<DVector<f64>>, from_start: bool| -> Result<Baseline, BaselineError> {
+        let mut ilqr = Ilqr::new(&dynamics, &traj_cost, &x0, us, settings.clone())?;
+        let report = ilqr.solve();
+        Ok(Baseline {
+            cost: report.cost,
+            status: report.status,
+            iterations: report.iterations,
+            analytic: dynamics.analytic(),
+            controls: ilqr.us.clone(),
+            states: ilqr.xs.clone(),
+            speed_penalty: None,
+            from_start,
+        })
     };
+    let mut baseline = solve_from(vec![DVector::zeros(n); task.horizon - 1], false)?;
+    if let Some(start) = start {
+        let steps = task.horizon - 1;
+        if start.len() < steps {
+            return Err(BaselineError::Task(format!(
+                "condition {condition}: the start has {} actions, the horizon needs {steps}",
+                start.len()
+            )));
+        }
+        if let Some(t) = start[..steps]
+            .iter()
+            .position(|u| u.len() != n || u.iter().any(|v| !v.is_finite()))
+        {
+            return Err(BaselineError::Task(format!(
+                "condition {condition}: start action {t} is not {n} finite numbers"
+            )));
+        }
+        let us = start[..steps]
+            .iter()
+            .map(|u| match &task.action_limits {
+                Some(l) => DVector::from_fn(n, |i, _| u[i].clamp(-l[i], l[i])),
+                None => u.clone(),
+            })
+            .collect();
+        let other = solve_from(us, true)?;
+        if other.cost.is_finite() && (baseline.cost.is_nan() || other.cost < baseline.cost) {
+            baseline = other;
+        }
+    }
     // The executor's speed limits are state constraints box-DDP cannot see (and the log-l2
     // cost's indefinite Hessian rules out a convex QP over the horizon): when the optimum breaks
     // them, add a quadratic penalty on the excess speed and raise its weight until the
@@ -666,11 +703,17 @@ pub fn known_model_optimum(
 }
 
 /// `known_model_optimal_cost` of a run: the mean over the conditions of [`known_model_optimum`]
-/// with each condition's cost; `None` (with a message on stderr) when a condition fails.
-pub fn summary_optimal_cost(cfg: &RunConfig, costs: &[Box<dyn TrajectoryCostFn>]) -> Option<f64> {
+/// with each condition's cost and start (`starts[c]`, when there is one); `None` (with a
+/// message on stderr) when a condition fails.
+pub fn summary_optimal_cost(
+    cfg: &RunConfig,
+    costs: &[Box<dyn TrajectoryCostFn>],
+    starts: &[Option<Vec<DVector<f64>>>],
+) -> Option<f64> {
     let mut sum = 0.0;
     for (c, cost) in costs.iter().enumerate() {
-        match known_model_optimum(cfg, c, cost.as_ref(), None) {
+        let start = starts.get(c).and_then(|s| s.as_deref());
+        match known_model_optimum(cfg, c, cost.as_ref(), None, start) {
             Ok(b) if b.cost.is_finite() => sum += b.cost,
             Ok(b) => {
                 eprintln!(
@@ -868,7 +911,7 @@ mod tests {
         // README: the learned point mass's mean cost ends at 302–316 over 3 runs.
         let cfg = config("learn_pointmass.toml");
         let cost = crate::run::build_cost(&cfg, 0, None).unwrap();
-        let b = known_model_optimum(&cfg, 0, cost.as_ref(), None).unwrap();
+        let b = known_model_optimum(&cfg, 0, cost.as_ref(), None, None).unwrap();
         eprintln!(
             "learn_pointmass.toml: known-model optimum {:.3} ({:?}, {} iterations)",
             b.cost, b.status, b.iterations
@@ -883,7 +926,7 @@ mod tests {
     fn arm_baseline_converges_inside_the_speed_limits() {
         let cfg = config("learn_arm2d.toml");
         let cost = crate::run::build_cost(&cfg, 0, None).unwrap();
-        let b = known_model_optimum(&cfg, 0, cost.as_ref(), None).unwrap();
+        let b = known_model_optimum(&cfg, 0, cost.as_ref(), None, None).unwrap();
         eprintln!(
             "learn_arm2d.toml: known-model iLQR cost {:.3} ({:?}, {} iterations)",
             b.cost, b.status, b.iterations
@@ -899,7 +942,7 @@ mod tests {
         // config/learn_jaco2.toml: the plant with its rotor inertia, the executor's speed limits.
         let cfg = config("learn_jaco2.toml");
         let cost = crate::run::build_cost(&cfg, 0, None).unwrap();
-        let b = known_model_optimum(&cfg, 0, cost.as_ref(), None).unwrap();
+        let b = known_model_optimum(&cfg, 0, cost.as_ref(), None, None).unwrap();
         let limits = cfg.task.velocity_limits.clone().unwrap();
         let fastest = b
             .states
@@ -929,13 +972,13 @@ mod tests {
     fn baseline_errors_name_what_is_wrong() {
         let mut cfg = config("learn_pointmass.toml");
         let cost = crate::run::build_cost(&cfg, 0, None).unwrap();
-        let e = known_model_optimum(&cfg, 3, cost.as_ref(), None).unwrap_err();
+        let e = known_model_optimum(&cfg, 3, cost.as_ref(), None, None).unwrap_err();
         assert!(e.to_string().contains("no condition 3"), "{e}");
         cfg.task.state = vec![StateBlock::JointPositions];
-        let e = known_model_optimum(&cfg, 0, cost.as_ref(), None).unwrap_err();
+        let e = known_model_optimum(&cfg, 0, cost.as_ref(), None, None).unwrap_err();
         assert!(e.to_string().contains("JointVelocities"), "{e}");
         cfg.task.plant = "nonsense".into();
-        let e = known_model_optimum(&cfg, 0, cost.as_ref(), None).unwrap_err();
+        let e = known_model_optimum(&cfg, 0, cost.as_ref(), None, None).unwrap_err();
         assert!(e.to_string().contains("nonsense"), "{e}");
     }
 

@@ -770,6 +770,8 @@ pub fn run(
     // A noise-free episode of the last controller per condition.
     let mut nf_cost = Vec::new();
     let mut nf_ee = Vec::new();
+    // Its actions: the known-model baseline also starts from them.
+    let mut nf_u = vec![None; n_cond];
     for c in 0..n_cond {
         let (eps, _) = run_policy(
             &mut learners[c],
@@ -786,6 +788,7 @@ pub fn run(
         if let Some(e) = eps.first() {
             nf_cost.push(costs[c].eval(&e.x, &e.u).total());
             nf_ee.push(final_errors(cfg, c, &e.x, kin.as_ref()).0);
+            nf_u[c] = Some(e.u.clone());
         }
     }
     let first: Vec<f64> = all_metrics
@@ -807,7 +810,7 @@ pub fn run(
         expected_cost_last: mean(&last.iter().map(|m| m.expected_cost).collect::<Vec<_>>()),
         noise_free_cost_last: mean(&nf_cost),
         noise_free_final_ee_distance: mean(&nf_ee),
-        known_model_optimal_cost: crate::baseline::summary_optimal_cost(cfg, &costs),
+        known_model_optimal_cost: crate::baseline::summary_optimal_cost(cfg, &costs, &nf_u),
         torque_limit_violations: torque_violations,
         wall_s_per_iteration: run_start.elapsed().as_secs_f64() / iterations_here.max(1) as f64,
         learner_ms_per_iteration: learner_ms / iterations_here.max(1) as f64,

@@ -142,6 +142,23 @@ fn published_arm_scenario_learns_to_reach_in_process() {
     let err = (qf[0].powi(2) + qf[1].powi(2)).sqrt();
     println!("noise-free final joint error {err:.3} rad, costs {costs:?}");
     assert!(costs[9] < 0.5 * costs[0], "the cost falls: {costs:?}");
+    // The known-model baseline, from zero controls and from the learned actions: box-DDP on the
+    // simulator's model ends at or below the learned noise-free cost, not in the local optimum
+    // that zero controls lead to.
+    let learned = cost.eval(&last.x, &last.u).total();
+    let b = learner::baseline::known_model_optimum(&cfg, 0, cost.as_ref(), None, Some(&last.u))
+        .unwrap();
+    let zero = learner::baseline::known_model_optimum(&cfg, 0, cost.as_ref(), None, None).unwrap();
+    println!(
+        "known-model baseline {:.2} ({:?}, from the learned actions: {}); from zero controls {:.2}; learned noise-free {learned:.2}",
+        b.cost, b.status, b.from_start, zero.cost
+    );
+    assert!(
+        b.cost <= learned + 1e-6 * learned.abs(),
+        "{} vs {learned}",
+        b.cost
+    );
+    assert!(b.cost <= zero.cost);
 }
 
 /// With `algorithm.max_feedback` (controller-rt's gain bound) below the gains the arm learns

@@ -186,7 +186,7 @@ pub fn write_report(dir: &Path) -> anyhow::Result<PathBuf> {
             Some(k) => {
                 let _ = writeln!(
                     md,
-                    "| known-model optimum (constrained iLQR on the true model) | {k:.3} |"
+                    "| known-model optimum (constrained iLQR on the true model, the better of two starts: zero controls and the noise-free episode's actions) | {k:.3} |"
                 );
             }
             None => {
