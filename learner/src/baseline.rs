@@ -622,9 +622,8 @@ pub fn known_model_optimum(
             from_start,
         })
     };
-    let mut baseline = solve_from(vec![DVector::zeros(n); task.horizon - 1], false)?;
+    let steps = task.horizon - 1;
     if let Some(start) = start {
-        let steps = task.horizon - 1;
         if start.len() < steps {
             return Err(BaselineError::Task(format!(
                 "condition {condition}: the start has {} actions, the horizon needs {steps}",
@@ -639,6 +638,9 @@ pub fn known_model_optimum(
                 "condition {condition}: start action {t} is not {n} finite numbers"
             )));
         }
+    }
+    let mut baseline = solve_from(vec![DVector::zeros(n); steps], false)?;
+    if let Some(start) = start {
         let us = start[..steps]
             .iter()
             .map(|u| match &task.action_limits {
@@ -974,6 +976,13 @@ mod tests {
         let cost = crate::run::build_cost(&cfg, 0, None).unwrap();
         let e = known_model_optimum(&cfg, 3, cost.as_ref(), None, None).unwrap_err();
         assert!(e.to_string().contains("no condition 3"), "{e}");
+        let short = vec![DVector::zeros(2); 10];
+        let e = known_model_optimum(&cfg, 0, cost.as_ref(), None, Some(&short)).unwrap_err();
+        assert!(e.to_string().contains("the start has 10 actions"), "{e}");
+        let mut bad = vec![DVector::zeros(2); cfg.task.horizon];
+        bad[7][1] = f64::NAN;
+        let e = known_model_optimum(&cfg, 0, cost.as_ref(), None, Some(&bad)).unwrap_err();
+        assert!(e.to_string().contains("start action 7"), "{e}");
         cfg.task.state = vec![StateBlock::JointPositions];
         let e = known_model_optimum(&cfg, 0, cost.as_ref(), None, None).unwrap_err();
         assert!(e.to_string().contains("JointVelocities"), "{e}");
