@@ -193,9 +193,10 @@ impl ControllerState {
     }
 }
 
-/// A condition learner's state between iterations besides its controllers (which the run
-/// directory keeps as policy files) and its prior's trajectories (which its dataset keeps): what
-/// a resumed run needs to go on exactly as an uninterrupted one.
+/// A condition learner's state between iterations besides its controllers (the checkpoint keeps
+/// the next one as a [`ControllerState`], the run directory the previous one as a policy file)
+/// and its prior's trajectories (which its dataset keeps): what a resumed run needs to go on
+/// exactly as an uninterrupted one.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LearnerState {
     /// The step multiplier.

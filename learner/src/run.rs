@@ -355,6 +355,13 @@ pub fn run(
                 .iter()
                 .map(|e| ([e.request_id, e.episode_id], e))
                 .collect();
+            let missing = used.iter().filter(|id| !by_id.contains_key(*id)).count();
+            if missing > 0 {
+                eprintln!(
+                    "learner: warning: {missing} of the {} episodes the checkpoint lists as learnt from are not in the dataset; the dynamics prior's buffer is refilled without them",
+                    used.len()
+                );
+            }
             let bad_state = |c: usize, e: String| {
                 RunError::Other(format!(
                     "{}: condition {c}'s learner state: {e}",
@@ -369,39 +376,24 @@ pub fn run(
                 };
                 // The controller that ran in the last complete iteration: what a refused first
                 // policy falls back to. Without it the run goes on, but cannot fall back.
-                let previous = match next_iteration.checked_sub(1) {
-                    Some(it) => {
-                        let name = RunDir::policy_name(it, c);
-                        match rd
-                            .read_policy(&name)
-                            .map_err(RunError::from)
-                            .and_then(|p| controller_of(&p))
-                        {
-                            Ok(prev) => Some(prev),
-                            Err(e) => {
-                                eprintln!(
-                                    "learner: warning: policies/{name}, the controller of the last iteration, is unusable ({e}); a refused policy cannot fall back to it"
-                                );
-                                None
-                            }
-                        }
-                    }
-                    None => None,
-                };
-                // The episodes learnt from, in the order the prior took them.
-                let missing = used.iter().filter(|id| !by_id.contains_key(*id)).count();
-                if missing > 0 {
-                    eprintln!(
-                        "learner: warning: {missing} of the {} episodes the checkpoint lists as learnt from are not in the dataset; the dynamics prior's buffer is refilled without them",
-                        used.len()
-                    );
-                }
+                let previous = next_iteration.checked_sub(1).and_then(|it| {
+                    let name = RunDir::policy_name(it, c);
+                    let read = rd.read_policy(&name).map_err(RunError::from);
+                    read.and_then(|p| controller_of(&p))
+                        .inspect_err(|e| {
+                            eprintln!(
+                                "learner: warning: policies/{name}, the controller of the last iteration, is unusable ({e}); a refused policy cannot fall back to it"
+                            )
+                        })
+                        .ok()
+                });
+                // The episodes learnt from, in the order the prior took them (the prior keeps
+                // the newest it held).
                 let past: Vec<&Episode> = used
                     .iter()
                     .filter_map(|id| by_id.get(id).copied())
                     .filter(|e| e.condition as usize == c)
                     .collect();
-                let skip = past.len().saturating_sub(cfg.dynamics.max_samples);
                 let state = LearnerState {
                     step_mult: cs.step_mult,
                     eta: cs.eta,
@@ -414,7 +406,7 @@ pub fn run(
                         nominal,
                         previous,
                         &state,
-                        &past[skip..],
+                        &past,
                         settings.clone(),
                     )
                     .map_err(|e| bad_state(c, e.to_string()))?,

@@ -617,6 +617,8 @@ impl Gmm {
     /// not `D×D`, a non-finite value, log-masses whose masses do not sum to one, or a covariance
     /// that is not positive definite.
     pub fn from_state(state: &GmmState) -> Result<Self, DynamicsError> {
+        // `new` checks the means' dimension and finiteness; the lists must match and the
+        // covariances have D² entries to be read at all.
         let k = state.mu.len();
         if k == 0 || state.sigma.len() != k || state.logmass.len() != k {
             return Err(DynamicsError::InvalidGmm {
@@ -628,26 +630,12 @@ impl Gmm {
             });
         }
         let d = state.mu[0].len();
-        if let Some(i) = state.mu.iter().position(|m| m.len() != d || d == 0) {
-            return Err(DynamicsError::InvalidGmm {
-                reason: format!(
-                    "mean {i} has {} entries, mean 0 {d} (must be equal and > 0)",
-                    state.mu[i].len()
-                ),
-            });
-        }
         if let Some(i) = state.sigma.iter().position(|s| s.len() != d * d) {
             return Err(DynamicsError::InvalidGmm {
                 reason: format!(
                     "covariance {i} has {} entries, not {d}×{d}",
                     state.sigma[i].len()
                 ),
-            });
-        }
-        let lse = logsumexp(|| state.logmass.iter().copied());
-        if lse.is_nan() || lse.abs() > 1e-9 {
-            return Err(DynamicsError::InvalidGmm {
-                reason: format!("the masses sum to {}, not 1", lse.exp()),
             });
         }
         let mut g = Self::new(
@@ -663,6 +651,12 @@ impl Gmm {
                 .collect(),
             DVector::from_column_slice(&state.logmass),
         )?;
+        let lse = logsumexp(|| state.logmass.iter().copied());
+        if lse.abs() > 1e-9 {
+            return Err(DynamicsError::InvalidGmm {
+                reason: format!("the masses sum to {}, not 1", lse.exp()),
+            });
+        }
         g.logmass.copy_from_slice(&state.logmass);
         Ok(g)
     }
