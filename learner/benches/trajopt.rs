@@ -6,6 +6,15 @@
 //! machine is shared by several builds, and CPU time is what the solver costs. Set
 //! `TRAJOPT_BENCH_WALL=1` to measure wall time instead.
 //!
+//! Measured 2026-12-21 on an AMD EPYC with AVX-512 (family 26), idle but for the benchmark,
+//! thread CPU time: `lqr_backward` n=12/m=6 with the AVX-512 step (`traj_opt::fixed`, six
+//! 12-row columns per tile) against the AVX2 one, the two binaries alternated: 72.2 / 71.8 /
+//! 61.1 / 77.9 µs against 75.5 / 83.2 / 89.5 / 72.5 µs (a full run: 59.8 µs, interval
+//! 56.9–63.6); the minimum of 4 000 passes 51–61 µs against 63–85 µs. The target (60 µs) is met
+//! only in some runs. n=32/m=8 631 µs (target 800), KL update 6.56 ms (target 8). Callgrind
+//! (which runs the AVX2 step: valgrind has no AVX-512), one n=12 pass: 0.77 M → 0.69 M
+//! instructions (the value function goes to the solution by a swap of buffers, not a copy).
+//!
 //! Measured 2026-12-17 on the 2-core development VM, now an AMD EPYC with AVX2 + FMA and no
 //! AVX-512 (load 4–5 from other builds), thread CPU time, criterion intervals, run alternately
 //! with the previous build: `lqr_backward` n=12/m=6 178–184 µs with the size-specialised step

@@ -3,7 +3,9 @@
 //!
 //! With every dimension known at compile time the register tiles of [`kernels`](super::kernels)
 //! unroll completely: no bounds checks, no remainder tiles, and the tile shapes fit the sizes
-//! (a 12-row tile is three 4-wide vectors). The arithmetic is the same as the general path's:
+//! (a 12-row column is three 4-wide vectors with AVX2, three columns per tile; with AVX-512 one
+//! 8-wide and one 4-wide vector, six columns per tile in its 32 registers: 5–30 % less time
+//! than the AVX2 tiles in paired runs on an AVX-512 CPU, about 20 % by the minimum of many). The arithmetic is the same as the general path's:
 //! every entry is one sum over the inner index in order, accumulated from zero and then added to
 //! its destination, and the upper triangles that the general path forms are formed here in
 //! the same way, so the two agree to rounding.
@@ -140,8 +142,8 @@ fn tile4_avx2<
     out
 }
 
-/// [`tile4`], or [`tile4_avx2`] when `FMA` (the instantiation that only the AVX2 + FMA entry
-/// points, `add_dynamics_fma` and `gains_fma`, use).
+/// [`tile4`], or [`tile4_avx2`] when `FMA` (the instantiation that only the entry points
+/// compiled with AVX2 + FMA, `add_dynamics_fma`, `gains_fma` and their AVX-512 versions, use).
 #[inline(always)]
 fn tile4_best<
     const RV: usize,
@@ -159,11 +161,167 @@ fn tile4_best<
 ) -> [[[f64; 4]; RV]; C] {
     #[cfg(target_arch = "x86_64")]
     if FMA {
-        // SAFETY: `FMA` is true only below `add_dynamics_fma` and `gains_fma`, which run only
-        // on CPUs with AVX2 and FMA (checked by `simd_level`).
+        // SAFETY: `FMA` is true only below `add_dynamics_fma`, `gains_fma` and their AVX-512
+        // versions, which run only on CPUs with AVX2 and FMA (checked by `simd_level`).
         return unsafe { tile4_avx2::<RV, C, K, LA, OA, LB, OB>(a, b, j0) };
     }
     tile4::<RV, C, K, LA, OA, LB, OB, FMA>(a, b, j0)
+}
+
+/// [`tile`] with AVX-512 intrinsics (the same operations in the same order as [`tile4_avx2`]
+/// with `FMA`, so the results are the same to the bit): a column's `R` rows in `RZ = ⌈R/8⌉`
+/// 8-wide vectors. A last vector of 4 rows is loaded and stored with 4-wide instructions; other
+/// remainders are masked. (Masked stores of the 12-row columns, read back at once, made the
+/// step slower than the AVX2 one: 80–85 µs against 64–85 µs per n = 12 pass, minimum of 4 000;
+/// with 4-wide stores 51–61 µs.) The 32 vector registers hold six 12-row columns at once.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
+#[inline]
+fn tile_avx512<
+    const R: usize,
+    const RZ: usize,
+    const C: usize,
+    const K: usize,
+    const LA: usize,
+    const OA: usize,
+    const LB: usize,
+    const OB: usize,
+>(
+    a: &[[f64; LA]; K],
+    b: &[[f64; LB]],
+    j0: usize,
+) -> [[f64; R]; C] {
+    use std::arch::x86_64::{
+        __m512d, _mm256_loadu_pd, _mm256_storeu_pd, _mm512_castpd512_pd256, _mm512_fmadd_pd,
+        _mm512_loadu_pd, _mm512_mask_storeu_pd, _mm512_maskz_loadu_pd, _mm512_set1_pd,
+        _mm512_setzero_pd, _mm512_storeu_pd, _mm512_zextpd256_pd512,
+    };
+    debug_assert_eq!(RZ, R.div_ceil(8));
+    // Lanes of vector `v` that hold rows (all 8 but in the last vector).
+    let lanes = |v: usize| (R - 8 * v).min(8);
+    let bs: [&[f64; LB]; C] = std::array::from_fn(|c| &b[j0 + c]);
+    let mut acc: [[__m512d; RZ]; C] = [[_mm512_setzero_pd(); RZ]; C];
+    for l in 0..K {
+        let al = &a[l][OA..OA + R];
+        let av: [__m512d; RZ] = std::array::from_fn(|v| {
+            let x = &al[8 * v..];
+            if lanes(v) == 8 {
+                // SAFETY: `x` holds at least 8 consecutive f64 (`lanes` is 8).
+                unsafe { _mm512_loadu_pd(x.as_ptr()) }
+            } else if lanes(v) == 4 {
+                // SAFETY: `x` holds 4 consecutive f64.
+                _mm512_zextpd256_pd512(unsafe { _mm256_loadu_pd(x.as_ptr()) })
+            } else {
+                // SAFETY: the mask enables the `x.len()` lanes that `x` holds; masked-off
+                // lanes are not read.
+                unsafe { _mm512_maskz_loadu_pd((1u8 << lanes(v)) - 1, x.as_ptr()) }
+            }
+        });
+        for (acc_c, bc) in acc.iter_mut().zip(&bs) {
+            let blc = _mm512_set1_pd(bc[OB + l]);
+            for (acc_v, a8) in acc_c.iter_mut().zip(&av) {
+                *acc_v = _mm512_fmadd_pd(*a8, blc, *acc_v);
+            }
+        }
+    }
+    let mut out = [[0.0; R]; C];
+    for (out_c, acc_c) in out.iter_mut().zip(&acc) {
+        for (v, x) in acc_c.iter().enumerate() {
+            let o = &mut out_c[8 * v..];
+            if lanes(v) == 8 {
+                // SAFETY: `o` holds at least 8 consecutive f64.
+                unsafe { _mm512_storeu_pd(o.as_mut_ptr(), *x) };
+            } else if lanes(v) == 4 {
+                // SAFETY: `o` holds 4 consecutive f64.
+                unsafe { _mm256_storeu_pd(o.as_mut_ptr(), _mm512_castpd512_pd256(*x)) };
+            } else {
+                // SAFETY: the mask enables the `o.len()` lanes that `o` holds; masked-off
+                // lanes are not written.
+                unsafe { _mm512_mask_storeu_pd(o.as_mut_ptr(), (1u8 << lanes(v)) - 1, *x) };
+            }
+        }
+    }
+    out
+}
+
+/// [`tile`] by the widest kernel the instantiation allows: [`tile_avx512`] with `W512`, else
+/// [`tile4_best`] when `R = 4·RV` (`RV > 0`), else [`tile`]. All give the same bits for the
+/// same `FMA`.
+#[inline(always)]
+fn tile_best<
+    const R: usize,
+    const RV: usize,
+    const RZ: usize,
+    const C: usize,
+    const K: usize,
+    const LA: usize,
+    const OA: usize,
+    const LB: usize,
+    const OB: usize,
+    const FMA: bool,
+    const W512: bool,
+>(
+    a: &[[f64; LA]; K],
+    b: &[[f64; LB]],
+    j0: usize,
+) -> [[f64; R]; C] {
+    #[cfg(target_arch = "x86_64")]
+    if W512 {
+        // SAFETY: `W512` is true only below `add_dynamics_avx512` and `gains_avx512`, which run
+        // only on CPUs with AVX-512F/VL, AVX2 and FMA (checked by `simd_level`).
+        return unsafe { tile_avx512::<R, RZ, C, K, LA, OA, LB, OB>(a, b, j0) };
+    }
+    if RV > 0 && 4 * RV == R {
+        let acc = tile4_best::<RV, C, K, LA, OA, LB, OB, FMA>(a, b, j0);
+        return std::array::from_fn(|c| flat(&acc[c]));
+    }
+    tile::<R, C, K, LA, OA, LB, OB, FMA>(a, b, j0)
+}
+
+/// Columns `from..to` of the product whose column `j` is `Σ_{l<K} a[l][OA..OA + R] ·
+/// b[j][OB + l]` (see [`tile`]), handed to `put(j, column)` in order: six columns per tile
+/// with `W512` (its 32 registers), else three, then one at a time.
+#[inline(always)]
+fn product_cols<
+    const R: usize,
+    const RV: usize,
+    const RZ: usize,
+    const K: usize,
+    const LA: usize,
+    const OA: usize,
+    const LB: usize,
+    const OB: usize,
+    const FMA: bool,
+    const W512: bool,
+>(
+    a: &[[f64; LA]; K],
+    b: &[[f64; LB]],
+    from: usize,
+    to: usize,
+    mut put: impl FnMut(usize, &[f64; R]),
+) {
+    let mut j0 = from;
+    if W512 {
+        while j0 + 6 <= to {
+            let acc = tile_best::<R, RV, RZ, 6, K, LA, OA, LB, OB, FMA, W512>(a, b, j0);
+            for (c, col) in acc.iter().enumerate() {
+                put(j0 + c, col);
+            }
+            j0 += 6;
+        }
+    }
+    while j0 + 3 <= to {
+        let acc = tile_best::<R, RV, RZ, 3, K, LA, OA, LB, OB, FMA, W512>(a, b, j0);
+        for (c, col) in acc.iter().enumerate() {
+            put(j0 + c, col);
+        }
+        j0 += 3;
+    }
+    while j0 < to {
+        let [col] = tile_best::<R, RV, RZ, 1, K, LA, OA, LB, OB, FMA, W512>(a, b, j0);
+        put(j0, &col);
+        j0 += 1;
+    }
 }
 
 /// A column of [`tile4`] as a plain array.
@@ -214,7 +372,7 @@ pub(crate) struct DynamicsArgs<'a> {
 /// `(nx, nu)` or a slice is too short.
 pub(crate) fn add_dynamics(nx: usize, nu: usize, args: DynamicsArgs<'_>) -> bool {
     match (nx, nu) {
-        (12, 6) => add_dynamics_dispatch::<12, 6, 18, 3>(args),
+        (12, 6) => add_dynamics_dispatch::<12, 6, 18, 3, 2, 1>(args),
         _ => false,
     }
 }
@@ -241,60 +399,128 @@ pub(crate) struct GainsArgs<'a> {
 /// `v = q_x + Q_xu k` for a specialised size; `false` if there is none or a slice is too short.
 pub(crate) fn gains_and_value(nx: usize, nu: usize, args: GainsArgs<'_>) -> bool {
     match (nx, nu) {
-        (12, 6) => gains_dispatch::<12, 6, 18, 3>(args),
+        (12, 6) => gains_dispatch::<12, 6, 18, 3, 2, 1>(args),
         _ => false,
     }
 }
 
-/// `$dispatch` runs `$body::<…, FMA>` through `$fma`, compiled with AVX2 + FMA, when the CPU
-/// has them (checked at run time, like [`kernels::gemm_acc`](super::kernels::gemm_acc)), else
-/// the baseline instantiation.
+/// `$dispatch` runs `$body` through `$avx512` (compiled with AVX-512F/VL, AVX2 and FMA) or
+/// `$fma` (AVX2 + FMA) when the CPU has them (checked at run time, like
+/// [`kernels::gemm_acc`](super::kernels::gemm_acc)), else the baseline instantiation.
+/// `$at` runs it at a given level, for tests that compare the levels.
 macro_rules! dispatch_fixed {
-    ($dispatch:ident, $fma:ident, $body:ident, $args:ident) => {
+    ($dispatch:ident, $at:ident, $avx512:ident, $fma:ident, $body:ident, $args:ident) => {
         #[inline(always)]
-        fn $dispatch<const NX: usize, const NU: usize, const N: usize, const XV: usize>(
+        fn $dispatch<
+            const NX: usize,
+            const NU: usize,
+            const N: usize,
+            const XV: usize,
+            const XZ: usize,
+            const UZ: usize,
+        >(
             args: $args<'_>,
         ) -> bool {
             #[cfg(target_arch = "x86_64")]
-            if simd_level() != SimdLevel::Baseline {
-                // SAFETY: the CPU supports AVX2 and FMA (checked at run time by `simd_level`);
-                // the function body is safe code.
-                return unsafe { $fma::<NX, NU, N, XV>(args) };
+            {
+                // SAFETY: the level is the CPU's own (detected at run time by `simd_level`).
+                unsafe { $at::<NX, NU, N, XV, XZ, UZ>(simd_level(), args) }
             }
-            $body::<NX, NU, N, XV, false>(args)
+            #[cfg(not(target_arch = "x86_64"))]
+            $body::<NX, NU, N, XV, XZ, UZ, false, false>(args)
+        }
+
+        /// # Safety
+        /// The CPU must support `level`'s instructions.
+        #[cfg(target_arch = "x86_64")]
+        #[inline(always)]
+        unsafe fn $at<
+            const NX: usize,
+            const NU: usize,
+            const N: usize,
+            const XV: usize,
+            const XZ: usize,
+            const UZ: usize,
+        >(
+            level: SimdLevel,
+            args: $args<'_>,
+        ) -> bool {
+            match level {
+                // SAFETY: the caller guarantees the CPU has the level's features; the function
+                // bodies are safe code.
+                SimdLevel::Avx512 => unsafe { $avx512::<NX, NU, N, XV, XZ, UZ>(args) },
+                SimdLevel::Avx2 => unsafe { $fma::<NX, NU, N, XV, XZ, UZ>(args) },
+                SimdLevel::Baseline => $body::<NX, NU, N, XV, XZ, UZ, false, false>(args),
+            }
+        }
+
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
+        fn $avx512<
+            const NX: usize,
+            const NU: usize,
+            const N: usize,
+            const XV: usize,
+            const XZ: usize,
+            const UZ: usize,
+        >(
+            args: $args<'_>,
+        ) -> bool {
+            $body::<NX, NU, N, XV, XZ, UZ, true, true>(args)
         }
 
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = "avx2,fma")]
-        fn $fma<const NX: usize, const NU: usize, const N: usize, const XV: usize>(
+        fn $fma<
+            const NX: usize,
+            const NU: usize,
+            const N: usize,
+            const XV: usize,
+            const XZ: usize,
+            const UZ: usize,
+        >(
             args: $args<'_>,
         ) -> bool {
-            $body::<NX, NU, N, XV, true>(args)
+            $body::<NX, NU, N, XV, XZ, UZ, true, false>(args)
         }
     };
 }
 
 dispatch_fixed!(
     add_dynamics_dispatch,
+    add_dynamics_at,
+    add_dynamics_avx512,
     add_dynamics_fma,
     add_dynamics_impl,
     DynamicsArgs
 );
-dispatch_fixed!(gains_dispatch, gains_fma, gains_impl, GainsArgs);
+dispatch_fixed!(
+    gains_dispatch,
+    gains_at,
+    gains_avx512,
+    gains_fma,
+    gains_impl,
+    GainsArgs
+);
 
-/// `XV = NX / 4` (the number of 4-wide vectors in a column of `V`).
+/// `XV = NX / 4` (the number of 4-wide vectors in a column of `V`), `XZ = ⌈NX/8⌉` and
+/// `UZ = ⌈NU/8⌉` (8-wide ones in `NX` and `NU` rows).
 #[inline(always)]
 fn add_dynamics_impl<
     const NX: usize,
     const NU: usize,
     const N: usize,
     const XV: usize,
+    const XZ: usize,
+    const UZ: usize,
     const FMA: bool,
+    const W512: bool,
 >(
     args: DynamicsArgs<'_>,
 ) -> bool {
     debug_assert_eq!(N, NX + NU);
     debug_assert_eq!(4 * XV, NX);
+    debug_assert_eq!((XZ, UZ), (NX.div_ceil(8), NU.div_ceil(8)));
     let DynamicsArgs {
         q,
         qv,
@@ -336,68 +562,22 @@ fn add_dynamics_impl<
             ft
         }
     };
-    // W = V F, three columns at a time (9 accumulators of 4 for nx = 12).
-    let mut j0 = 0;
-    while j0 + 3 <= N {
-        let acc = tile4_best::<XV, 3, NX, NX, 0, NX, 0, FMA>(v, f, j0);
-        for (c, col) in acc.iter().enumerate() {
-            vf[j0 + c] = flat(col);
-        }
-        j0 += 3;
-    }
-    while j0 < N {
-        let [col] = tile::<NX, 1, NX, NX, 0, NX, 0, FMA>(v, f, j0);
-        vf[j0] = col;
-        j0 += 1;
-    }
+    // W = V F (9 accumulators of 4 for nx = 12 with AVX2; 12 of 8 with AVX-512).
+    product_cols::<NX, XV, XZ, NX, NX, 0, NX, 0, FMA, W512>(v, f, 0, N, |j, col| vf[j] = *col);
     let vf: &[[f64; NX]; N] = vf;
-    // Upper triangle of Q += Fᵀ W: Q_xx (rows < nx of the first nx columns), then the last nu
-    // columns. Whole tile columns are written: what lands below the diagonal is scratch, which
-    // the mirror below overwrites.
-    let mut j0 = 0;
-    while j0 + 3 <= NX {
-        let acc = tile4_best::<XV, 3, NX, N, 0, NX, 0, FMA>(ft, vf, j0);
-        for (c, col) in acc.iter().enumerate() {
-            let j = j0 + c;
-            let col: [f64; NX] = flat(col);
-            for (qi, x) in q[j].iter_mut().zip(&col) {
-                *qi += x;
-            }
-        }
-        j0 += 3;
-    }
-    while j0 < NX {
-        let [col] = tile::<NX, 1, NX, N, 0, NX, 0, FMA>(ft, vf, j0);
-        for (qi, x) in q[j0].iter_mut().zip(&col) {
+    // Upper triangle of Q += Fᵀ W: rows < nx of every column (Q_xx, Q_xu), then rows nx.. of
+    // the last nu columns (Q_uu). Whole tile columns are written: what lands below the diagonal
+    // is scratch, which the mirror below overwrites.
+    product_cols::<NX, XV, XZ, NX, N, 0, NX, 0, FMA, W512>(ft, vf, 0, N, |j, col| {
+        for (qi, x) in q[j].iter_mut().zip(col) {
             *qi += x;
         }
-        j0 += 1;
-    }
-    // Columns nx.. : rows < nx (Q_xu) as 4-wide vectors, then rows nx.. (Q_uu, whole
-    // columns: the part below the diagonal is scratch too).
-    let mut j0 = NX;
-    while j0 + 3 <= N {
-        let top = tile4_best::<XV, 3, NX, N, 0, NX, 0, FMA>(ft, vf, j0);
-        let bottom = tile::<NU, 3, NX, N, NX, NX, 0, FMA>(ft, vf, j0);
-        for (c, (t, b)) in top.iter().zip(&bottom).enumerate() {
-            let t: [f64; NX] = flat(t);
-            let (qt, qb) = q[j0 + c].split_at_mut(NX);
-            for (qi, x) in qt.iter_mut().zip(&t) {
-                *qi += x;
-            }
-            for (qi, x) in qb.iter_mut().zip(b) {
-                *qi += x;
-            }
-        }
-        j0 += 3;
-    }
-    while j0 < N {
-        let [col] = tile::<N, 1, NX, N, 0, NX, 0, FMA>(ft, vf, j0);
-        for (qi, x) in q[j0].iter_mut().zip(&col) {
+    });
+    product_cols::<NU, 0, UZ, NX, N, NX, NX, 0, FMA, W512>(ft, vf, NX, N, |j, col| {
+        for (qi, x) in q[j][NX..].iter_mut().zip(col) {
             *qi += x;
         }
-        j0 += 1;
-    }
+    });
     for j in 0..N {
         for i in (j + 1)..N {
             q[j][i] = q[i][j];
@@ -415,19 +595,24 @@ fn add_dynamics_impl<
     true
 }
 
-/// `XV = NX / 4` (the number of 4-wide vectors in a column of `V`).
+/// `XV = NX / 4` (the number of 4-wide vectors in a column of `V`), `XZ = ⌈NX/8⌉` and
+/// `UZ = ⌈NU/8⌉` (8-wide ones in `NX` and `NU` rows).
 #[inline(always)]
 fn gains_impl<
     const NX: usize,
     const NU: usize,
     const N: usize,
     const XV: usize,
+    const XZ: usize,
+    const UZ: usize,
     const FMA: bool,
+    const W512: bool,
 >(
     args: GainsArgs<'_>,
 ) -> bool {
     debug_assert_eq!(N, NX + NU);
     debug_assert_eq!(4 * XV, NX);
+    debug_assert_eq!((XZ, UZ), (NX.div_ceil(8), NU.div_ceil(8)));
     let GainsArgs {
         q,
         qv,
@@ -456,19 +641,7 @@ fn gains_impl<
     // the same order as row a of −Q_uu⁻¹ Q_ux, since both Q and Q_uu⁻¹ are exactly symmetric),
     // as 12-row tiles, then transposed into K.
     let mut kt = [[0.0; NX]; NU];
-    let mut a0 = 0;
-    while a0 + 3 <= NU {
-        let acc = tile4_best::<XV, 3, NU, N, 0, NU, 0, FMA>(q_xu, inv, a0);
-        for (c, col) in acc.iter().enumerate() {
-            kt[a0 + c] = flat(col);
-        }
-        a0 += 3;
-    }
-    while a0 < NU {
-        let [col] = tile::<NX, 1, NU, N, 0, NU, 0, FMA>(q_xu, inv, a0);
-        kt[a0] = col;
-        a0 += 1;
-    }
+    product_cols::<NX, XV, XZ, NU, N, 0, NU, 0, FMA, W512>(q_xu, inv, 0, NU, |a, col| kt[a] = *col);
     for (j, kj) in kf.iter_mut().enumerate() {
         for (a, k) in kj.iter_mut().enumerate() {
             *k = -kt[a][j];
@@ -481,25 +654,11 @@ fn gains_impl<
     // V = Q_xx + Q_xu K (upper triangle, then mirrored; the whole columns are formed), and
     // v = q_x + Q_xu k.
     let kf: &[[f64; NU]; NX] = kf;
-    let mut j0 = 0;
-    while j0 + 3 <= NX {
-        let acc = tile4_best::<XV, 3, NU, N, 0, NU, 0, FMA>(q_xu, kf, j0);
-        for (c, col) in acc.iter().enumerate() {
-            let j = j0 + c;
-            let col: [f64; NX] = flat(col);
-            for ((vi, qi), x) in v[j].iter_mut().zip(&q[j]).zip(&col) {
-                *vi = qi + x;
-            }
-        }
-        j0 += 3;
-    }
-    while j0 < NX {
-        let [col] = tile::<NX, 1, NU, N, 0, NU, 0, FMA>(q_xu, kf, j0);
-        for ((vi, qi), x) in v[j0].iter_mut().zip(&q[j0]).zip(&col) {
+    product_cols::<NX, XV, XZ, NU, N, 0, NU, 0, FMA, W512>(q_xu, kf, 0, NX, |j, col| {
+        for ((vi, qi), x) in v[j].iter_mut().zip(&q[j]).zip(col) {
             *vi = qi + x;
         }
-        j0 += 1;
-    }
+    });
     for j in 0..NX {
         for i in (j + 1)..NX {
             v[j][i] = v[i][j];
@@ -522,6 +681,69 @@ mod tests {
     fn sym(rng: &mut SplitMix64, n: usize, shift: f64) -> DMatrix<f64> {
         let a = DMatrix::from_fn(n, n, |_, _| rng.vector(1, 1.0)[0]);
         &a * a.transpose() + DMatrix::identity(n, n) * shift
+    }
+
+    /// The AVX-512 step runs the AVX2 step's operations in the same order: the same bits, on a
+    /// CPU that has both (elsewhere there is nothing to compare).
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn avx512_step_equals_the_avx2_step_to_the_bit() {
+        use super::super::kernels::{SimdLevel, simd_level};
+        if simd_level() != SimdLevel::Avx512 {
+            eprintln!("no AVX-512 on this CPU: nothing to compare");
+            return;
+        }
+        let (nx, nu) = (12, 6);
+        let n = nx + nu;
+        let mut rng = SplitMix64::new(11);
+        let q0 = sym(&mut rng, n, 1.0);
+        let qv0 = rng.vector(n, 1.0);
+        let fm = DMatrix::from_fn(nx, n, |_, _| rng.vector(1, 0.5)[0]);
+        let fv = rng.vector(nx, 1.0);
+        let vxx = sym(&mut rng, nx, 0.1);
+        let vx = rng.vector(nx, 1.0);
+        let inv = sym(&mut rng, nu, 1.0);
+        let run = |level: SimdLevel| {
+            let (mut q, mut qv) = (q0.clone(), qv0.clone());
+            let (mut ft, mut vf, mut w) = (vec![0.0; n * nx], vec![0.0; nx * n], vec![0.0; nx]);
+            let args = super::DynamicsArgs {
+                q: q.as_mut_slice(),
+                qv: qv.as_mut_slice(),
+                v: vxx.as_slice(),
+                vx: vx.as_slice(),
+                f: fm.as_slice(),
+                fv: fv.as_slice(),
+                ft_given: None,
+                ft: &mut ft,
+                vf: &mut vf,
+                w: &mut w,
+            };
+            // SAFETY: both levels compared are at most the CPU's (checked above).
+            assert!(unsafe { super::add_dynamics_at::<12, 6, 18, 3, 2, 1>(level, args) });
+            let (mut kf, mut kk, mut v, mut vv) = (
+                vec![0.0; nu * nx],
+                vec![0.0; nu],
+                vec![0.0; nx * nx],
+                vec![0.0; nx],
+            );
+            let args = super::GainsArgs {
+                q: q.as_slice(),
+                qv: qv.as_slice(),
+                inv: inv.as_slice(),
+                kf: &mut kf,
+                kk: &mut kk,
+                v: &mut v,
+                vx: &mut vv,
+            };
+            // SAFETY: as above.
+            assert!(unsafe { super::gains_at::<12, 6, 18, 3, 2, 1>(level, args) });
+            (q, qv, kf, kk, v, vv)
+        };
+        let (a, b) = (run(SimdLevel::Avx512), run(SimdLevel::Avx2));
+        assert_eq!(a, b);
+        // The products did something.
+        assert_ne!(a.0, q0);
+        assert_ne!(a.4, vec![0.0; nx * nx]);
     }
 
     /// One Riccati step on the specialised path and on the general one, from the same carried

@@ -378,12 +378,20 @@ pub fn backward(
     for t in (0..t_len).rev() {
         let dynamics = (t + 1 < t_len).then(|| (&problem.fm[t], &problem.fv[t]));
         ws.q_function(&problem.cm[t], &problem.cv[t], dynamics);
+        if t + 1 < t_len {
+            // `V_{t+1}` is used up: it goes to the solution by a swap of buffers instead of a
+            // copy, and the gains overwrite the whole buffer the workspace gets back.
+            std::mem::swap(&mut ws.vxx, &mut solution.vxx[t + 1]);
+            std::mem::swap(&mut ws.vx, &mut solution.vx[t + 1]);
+        }
         if !ws.factor_quu() {
             return LqrStatus::NotPositiveDefinite { t };
         }
         ws.gains_and_value(&mut solution.feedback[t], &mut solution.feedforward[t]);
-        solution.vxx[t].copy_from(&ws.vxx);
-        solution.vx[t].copy_from(&ws.vx);
+    }
+    if t_len > 0 {
+        std::mem::swap(&mut ws.vxx, &mut solution.vxx[0]);
+        std::mem::swap(&mut ws.vx, &mut solution.vx[0]);
     }
     LqrStatus::Solved
 }
