@@ -13,7 +13,8 @@
 //! 56.9–63.6); the minimum of 4 000 passes 51–61 µs against 63–85 µs. The target (60 µs) is met
 //! only in some runs. n=32/m=8 631 µs (target 800), KL update 6.56 ms (target 8). Callgrind
 //! (which runs the AVX2 step: valgrind has no AVX-512), one n=12 pass: 0.77 M → 0.69 M
-//! instructions (the value function goes to the solution by a swap of buffers, not a copy).
+//! instructions (the value function goes to the solution by a swap of buffers, not a copy)
+//! → 0.64 M (`Fᵀ`, `K` and the mirrored triangles of `Q` and `V` by 4×4 register transposes).
 //!
 //! Measured 2026-12-17 on the 2-core development VM, now an AMD EPYC with AVX2 + FMA and no
 //! AVX-512 (load 4–5 from other builds), thread CPU time, criterion intervals, run alternately

@@ -324,6 +324,141 @@ fn product_cols<
     }
 }
 
+/// `ft = fᵀ` (negated with `NEG`): `f` holds `C` columns of `R` rows, `ft` `R` columns of `C`.
+/// With `FMA` (AVX2 is then on) 4×4 blocks are transposed in registers when `R` is a multiple of
+/// 4, the remaining columns of `f` one entry at a time.
+#[inline(always)]
+fn transpose<const R: usize, const C: usize, const NEG: bool, const FMA: bool>(
+    f: &[[f64; R]; C],
+    ft: &mut [[f64; C]; R],
+) {
+    let mut j0 = 0;
+    #[cfg(target_arch = "x86_64")]
+    if FMA && R.is_multiple_of(4) {
+        while j0 + 4 <= C {
+            for i0 in (0..R).step_by(4) {
+                // SAFETY: `FMA` is true only below the entry points compiled with AVX2 + FMA,
+                // which run only on CPUs that have them (checked by `simd_level`).
+                unsafe { transpose4_avx2::<R, C, NEG>(f, ft, i0, j0) };
+            }
+            j0 += 4;
+        }
+    }
+    for j in j0..C {
+        for (i, x) in f[j].iter().enumerate() {
+            ft[i][j] = if NEG { -*x } else { *x };
+        }
+    }
+}
+
+/// The 4×4 block of [`transpose`] at rows `i0..i0 + 4` and columns `j0..j0 + 4` of `f`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+fn transpose4_avx2<const R: usize, const C: usize, const NEG: bool>(
+    f: &[[f64; R]; C],
+    ft: &mut [[f64; C]; R],
+    i0: usize,
+    j0: usize,
+) {
+    use std::arch::x86_64::{
+        __m256d, _mm256_loadu_pd, _mm256_permute2f128_pd, _mm256_set1_pd, _mm256_storeu_pd,
+        _mm256_unpackhi_pd, _mm256_unpacklo_pd, _mm256_xor_pd,
+    };
+    let a: [__m256d; 4] = std::array::from_fn(|c| {
+        let x = &f[j0 + c][i0..i0 + 4];
+        // SAFETY: `x` holds 4 consecutive f64.
+        unsafe { _mm256_loadu_pd(x.as_ptr()) }
+    });
+    let (t0, t1) = (
+        _mm256_unpacklo_pd(a[0], a[1]),
+        _mm256_unpackhi_pd(a[0], a[1]),
+    );
+    let (t2, t3) = (
+        _mm256_unpacklo_pd(a[2], a[3]),
+        _mm256_unpackhi_pd(a[2], a[3]),
+    );
+    let rows = [
+        _mm256_permute2f128_pd::<0x20>(t0, t2),
+        _mm256_permute2f128_pd::<0x20>(t1, t3),
+        _mm256_permute2f128_pd::<0x31>(t0, t2),
+        _mm256_permute2f128_pd::<0x31>(t1, t3),
+    ];
+    // Negation flips the sign bit, as `-x` does.
+    let sign = _mm256_set1_pd(-0.0);
+    for (i, r) in rows.into_iter().enumerate() {
+        let r = if NEG { _mm256_xor_pd(r, sign) } else { r };
+        let o = &mut ft[i0 + i][j0..j0 + 4];
+        // SAFETY: `o` holds 4 consecutive f64.
+        unsafe { _mm256_storeu_pd(o.as_mut_ptr(), r) };
+    }
+}
+
+/// Copies the upper triangle of the symmetric `m` onto its lower one (`m[j][i] = m[i][j]` for
+/// `i > j`; `m` holds `N` columns). With `FMA` (AVX2 on), whole 4×4 blocks below the diagonal
+/// are transposed from above it in registers; the diagonal blocks and the rows past the last
+/// whole block go one entry at a time.
+#[inline(always)]
+fn mirror<const N: usize, const FMA: bool>(m: &mut [[f64; N]; N]) {
+    let mut whole = 0;
+    #[cfg(target_arch = "x86_64")]
+    if FMA {
+        whole = N / 4 * 4;
+        for j0 in (0..whole).step_by(4) {
+            for i0 in ((j0 + 4)..whole).step_by(4) {
+                // SAFETY: as in `transpose`.
+                unsafe { mirror4_avx2::<N>(m, i0, j0) };
+            }
+            for j in j0..j0 + 4 {
+                for i in (j + 1)..j0 + 4 {
+                    m[j][i] = m[i][j];
+                }
+            }
+        }
+    }
+    for j in 0..N {
+        for i in (j + 1).max(whole)..N {
+            m[j][i] = m[i][j];
+        }
+    }
+}
+
+/// The block of [`mirror`] at rows `i0..i0 + 4` of columns `j0..j0 + 4` (`i0 > j0`).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+fn mirror4_avx2<const N: usize>(m: &mut [[f64; N]; N], i0: usize, j0: usize) {
+    use std::arch::x86_64::{
+        __m256d, _mm256_loadu_pd, _mm256_permute2f128_pd, _mm256_storeu_pd, _mm256_unpackhi_pd,
+        _mm256_unpacklo_pd,
+    };
+    // Rows j0.. of columns i0..: the block above the diagonal.
+    let a: [__m256d; 4] = std::array::from_fn(|c| {
+        let x = &m[i0 + c][j0..j0 + 4];
+        // SAFETY: `x` holds 4 consecutive f64.
+        unsafe { _mm256_loadu_pd(x.as_ptr()) }
+    });
+    let (t0, t1) = (
+        _mm256_unpacklo_pd(a[0], a[1]),
+        _mm256_unpackhi_pd(a[0], a[1]),
+    );
+    let (t2, t3) = (
+        _mm256_unpacklo_pd(a[2], a[3]),
+        _mm256_unpackhi_pd(a[2], a[3]),
+    );
+    let cols = [
+        _mm256_permute2f128_pd::<0x20>(t0, t2),
+        _mm256_permute2f128_pd::<0x20>(t1, t3),
+        _mm256_permute2f128_pd::<0x31>(t0, t2),
+        _mm256_permute2f128_pd::<0x31>(t1, t3),
+    ];
+    for (c, x) in cols.into_iter().enumerate() {
+        let o = &mut m[j0 + c][i0..i0 + 4];
+        // SAFETY: `o` holds 4 consecutive f64.
+        unsafe { _mm256_storeu_pd(o.as_mut_ptr(), x) };
+    }
+}
+
 /// A column of [`tile4`] as a plain array.
 #[inline(always)]
 fn flat<const RV: usize, const R: usize>(v: &[[f64; 4]; RV]) -> [f64; R] {
@@ -554,11 +689,7 @@ fn add_dynamics_impl<
             let Some(ft) = cols_mut::<N, NX>(ft) else {
                 return false;
             };
-            for (l, ftl) in ft.iter_mut().enumerate() {
-                for (i, x) in ftl.iter_mut().enumerate() {
-                    *x = f[i][l];
-                }
-            }
+            transpose::<NX, N, false, FMA>(f, ft);
             ft
         }
     };
@@ -578,11 +709,7 @@ fn add_dynamics_impl<
             *qi += x;
         }
     });
-    for j in 0..N {
-        for i in (j + 1)..N {
-            q[j][i] = q[i][j];
-        }
-    }
+    mirror::<N, FMA>(q);
     // w = V f + v, q += Fᵀ w.
     let [vfv] = tile::<NX, 1, NX, NX, 0, NX, 0, FMA>(v, fv, 0);
     for ((wi, a), b) in w[0].iter_mut().zip(&vx[0]).zip(&vfv) {
@@ -642,11 +769,7 @@ fn gains_impl<
     // as 12-row tiles, then transposed into K.
     let mut kt = [[0.0; NX]; NU];
     product_cols::<NX, XV, XZ, NU, N, 0, NU, 0, FMA, W512>(q_xu, inv, 0, NU, |a, col| kt[a] = *col);
-    for (j, kj) in kf.iter_mut().enumerate() {
-        for (a, k) in kj.iter_mut().enumerate() {
-            *k = -kt[a][j];
-        }
-    }
+    transpose::<NX, NU, true, FMA>(&kt, kf);
     let [iq] = tile::<NU, 1, NU, NU, 0, N, NX, FMA>(inv, qv, 0);
     for (k, x) in kk[0].iter_mut().zip(&iq) {
         *k = -x;
@@ -659,11 +782,7 @@ fn gains_impl<
             *vi = qi + x;
         }
     });
-    for j in 0..NX {
-        for i in (j + 1)..NX {
-            v[j][i] = v[i][j];
-        }
-    }
+    mirror::<NX, FMA>(v);
     let [qk] = tile::<NX, 1, NU, N, 0, NU, 0, FMA>(q_xu, kk, 0);
     for ((vi, qi), x) in vx[0].iter_mut().zip(&qv[0]).zip(&qk) {
         *vi = qi + x;
@@ -744,6 +863,38 @@ mod tests {
         // The products did something.
         assert_ne!(a.0, q0);
         assert_ne!(a.4, vec![0.0; nx * nx]);
+    }
+
+    /// The register-block transposes and mirror give what the entry-by-entry loops give, with
+    /// sizes that leave remainders (18 = 4·4 + 2, 6 = 4 + 2).
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn block_transpose_and_mirror_equal_the_entrywise_ones() {
+        use super::super::kernels::{SimdLevel, simd_level};
+        if simd_level() == SimdLevel::Baseline {
+            eprintln!("no AVX2 on this CPU: nothing to compare");
+            return;
+        }
+        let mut rng = SplitMix64::new(3);
+        let mut draw = || rng.vector(1, 1.0)[0];
+        let f: [[f64; 12]; 18] = std::array::from_fn(|_| std::array::from_fn(|_| draw()));
+        let g: [[f64; 12]; 6] = std::array::from_fn(|_| std::array::from_fn(|_| draw()));
+        let m: [[f64; 18]; 18] = std::array::from_fn(|_| std::array::from_fn(|_| draw()));
+        let (mut a, mut b) = ([[0.0; 18]; 12], [[0.0; 18]; 12]);
+        super::transpose::<12, 18, false, true>(&f, &mut a);
+        super::transpose::<12, 18, false, false>(&f, &mut b);
+        assert_eq!(a, b);
+        assert_eq!(a[3][17], f[17][3]);
+        let (mut a, mut b) = ([[0.0; 6]; 12], [[0.0; 6]; 12]);
+        super::transpose::<12, 6, true, true>(&g, &mut a);
+        super::transpose::<12, 6, true, false>(&g, &mut b);
+        assert_eq!(a, b);
+        assert_eq!(a[5][4], -g[4][5]);
+        let (mut a, mut b) = (m, m);
+        super::mirror::<18, true>(&mut a);
+        super::mirror::<18, false>(&mut b);
+        assert_eq!(a, b);
+        assert_eq!((a[2][17], a[17][2]), (m[17][2], m[17][2]));
     }
 
     /// One Riccati step on the specialised path and on the general one, from the same carried
