@@ -7,11 +7,12 @@
 //! `TRAJOPT_BENCH_WALL=1` to measure wall time instead.
 //!
 //! Measured 2026-12-21 on an AMD EPYC with AVX-512 (family 26), idle but for the benchmark,
-//! thread CPU time: `lqr_backward` n=12/m=6 with the AVX-512 step (`traj_opt::fixed`, six
-//! 12-row columns per tile) against the AVX2 one, the two binaries alternated: 72.2 / 71.8 /
-//! 61.1 / 77.9 µs against 75.5 / 83.2 / 89.5 / 72.5 µs (a full run: 59.8 µs, interval
-//! 56.9–63.6); the minimum of 4 000 passes 51–61 µs against 63–85 µs. The target (60 µs) is met
-//! only in some runs. n=32/m=8 631 µs (target 800), KL update 6.56 ms (target 8). Callgrind
+//! thread CPU time, final code of the day: `lqr_backward` n=12/m=6 49.2 µs (target 60), n=32/m=8
+//! 364 µs (target 800), KL update 4.16 ms (target 8); n=12 alternated with the build before the
+//! day's changes (the AVX-512 step of `traj_opt::fixed`, six 12-row columns per tile; the
+//! buffer swap; the register transposes): 45.3 / 44.7 / 48.7 µs against 58.3 / 59.3 / 60.2 µs.
+//! The host is slower by spells (the unchanged KL update 6.6–7.7 ms): then n=12 took 55–78 µs
+//! against 73–105 µs, so the 60 µs target is met only outside them. Callgrind
 //! (which runs the AVX2 step: valgrind has no AVX-512), one n=12 pass: 0.77 M → 0.69 M
 //! instructions (the value function goes to the solution by a swap of buffers, not a copy)
 //! → 0.64 M (`Fᵀ`, `K` and the mirrored triangles of `Q` and `V` by 4×4 register transposes).
