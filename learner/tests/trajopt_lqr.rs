@@ -115,3 +115,97 @@ fn lqr_rejects_problems_with_wrong_dimensions() {
     p.fm[1] = DMatrix::zeros(2, 2);
     assert!(lqr::solve(&p).is_err());
 }
+
+/// The Riccati recursion written directly with nalgebra: `(K_t, k_t, V_t, v_t)` for every `t`.
+#[allow(clippy::type_complexity)]
+fn dense_riccati(p: &LqrProblem) -> Vec<(DMatrix<f64>, DVector<f64>, DMatrix<f64>, DVector<f64>)> {
+    let (nx, nu, t_len) = (p.nx, p.nu, p.horizon());
+    let mut v = DMatrix::zeros(nx, nx);
+    let mut vv = DVector::zeros(nx);
+    let mut out = Vec::with_capacity(t_len);
+    for t in (0..t_len).rev() {
+        let mut q = p.cm[t].clone();
+        let mut qv = p.cv[t].clone();
+        if t + 1 < t_len {
+            let f = &p.fm[t];
+            q += f.transpose() * &v * f;
+            qv += f.transpose() * (&v * &p.fv[t] + &vv);
+        }
+        let quu = q.view((nx, nx), (nu, nu)).into_owned();
+        let quu_inv = quu.try_inverse().expect("Q_uu invertible");
+        let qxu = q.view((0, nx), (nx, nu)).into_owned();
+        let k_fb = -&quu_inv * qxu.transpose();
+        let k_ff = -&quu_inv * qv.rows(nx, nu);
+        v = q.view((0, 0), (nx, nx)) + &qxu * &k_fb;
+        v = (&v + v.transpose()) * 0.5;
+        vv = qv.rows(0, nx) + &qxu * &k_ff;
+        out.push((k_fb, k_ff, v.clone(), vv.clone()));
+    }
+    out.reverse();
+    out
+}
+
+/// The value function the backward pass leaves in the solution (`V_t`, `v_t`, handed over by
+/// swapping buffers) and its gains equal the directly written recursion, at a general and at
+/// the specialised size, for horizons 1 and 6, over two passes on the same buffers.
+#[test]
+fn lqr_value_function_equals_the_direct_recursion() {
+    for (nx, nu) in [(3, 2), (12, 6)] {
+        for t_len in [1, 6] {
+            let mut ws = lqr::LqrWorkspace::new(nx, nu);
+            let mut sol = lqr::LqrSolution::zeros(nx, nu, t_len);
+            for seed in [3, 4] {
+                let p = random_lqr_problem(nx, nu, t_len, seed);
+                assert_eq!(lqr::backward(&p, &mut ws, &mut sol), LqrStatus::Solved);
+                let want = dense_riccati(&p);
+                let rel = |a: &DMatrix<f64>, b: &DMatrix<f64>| (a - b).amax() / (1.0 + b.amax());
+                for (t, (k_fb, k_ff, v, vv)) in want.iter().enumerate() {
+                    let ctx = format!("nx {nx}, T {t_len}, seed {seed}, t {t}");
+                    assert!(rel(&sol.feedback[t], k_fb) < 1e-9, "K, {ctx}");
+                    assert!(
+                        (&sol.feedforward[t] - k_ff).amax() < 1e-9 * (1.0 + k_ff.amax()),
+                        "k, {ctx}"
+                    );
+                    assert!(rel(&sol.vxx[t], v) < 1e-9, "V, {ctx}");
+                    assert!(
+                        (&sol.vx[t] - vv).amax() < 1e-9 * (1.0 + vv.amax()),
+                        "v, {ctx}"
+                    );
+                }
+            }
+        }
+    }
+}
+
+/// A pass that stops at a non-positive-definite `Q_uu` has handed over the value function of
+/// the later steps.
+#[test]
+fn lqr_stopped_pass_keeps_the_later_value_function() {
+    let mut p = random_lqr_problem(3, 2, 5, 9);
+    p.cm[2][(3, 3)] = -1e6;
+    let mut ws = lqr::LqrWorkspace::new(3, 2);
+    let mut sol = lqr::LqrSolution::zeros(3, 2, 5);
+    assert_eq!(
+        lqr::backward(&p, &mut ws, &mut sol),
+        LqrStatus::NotPositiveDefinite { t: 2 }
+    );
+    // V_3, V_4 depend only on steps 3 and 4.
+    let mut tail = p.clone();
+    tail.fm.drain(..3);
+    tail.fv.drain(..3);
+    tail.cm.drain(..3);
+    tail.cv.drain(..3);
+    let want = dense_riccati(&tail);
+    for (s, (_, _, v, vv)) in want.iter().enumerate() {
+        assert!(
+            (&sol.vxx[3 + s] - v).amax() < 1e-9 * (1.0 + v.amax()),
+            "V at {}",
+            3 + s
+        );
+        assert!(
+            (&sol.vx[3 + s] - vv).amax() < 1e-9 * (1.0 + vv.amax()),
+            "v at {}",
+            3 + s
+        );
+    }
+}

@@ -2,10 +2,11 @@
 //! robots here (the Jaco 2 without end-effector features: `nx = 12`, `nu = 6`).
 //!
 //! With every dimension known at compile time the register tiles of [`kernels`](super::kernels)
-//! unroll completely: no bounds checks, no remainder tiles, and the tile shapes fit the sizes
-//! (a 12-row column is three 4-wide vectors with AVX2, three columns per tile; with AVX-512 one
-//! 8-wide and one 4-wide vector, six columns per tile in its 32 registers: 5–30 % less time
-//! than the AVX2 tiles in paired runs on an AVX-512 CPU, about 20 % by the minimum of many). The arithmetic is the same as the general path's:
+//! unroll completely: no bounds checks, and the tile shapes fit the sizes (a 12-row column is
+//! three 4-wide vectors with AVX2, three columns per tile; with AVX-512 one 8-wide and one 4-wide
+//! vector, six columns per tile in its 32 registers; only the 6-row `Q_uu` block takes a masked
+//! vector). Transposes and mirrored triangles go by 4×4 blocks in registers. The figures are in
+//! `learner/benches/trajopt.rs`. The arithmetic is the same as the general path's:
 //! every entry is one sum over the inner index in order, accumulated from zero and then added to
 //! its destination, and the upper triangles that the general path forms are formed here in
 //! the same way, so the two agree to rounding.
@@ -142,8 +143,9 @@ fn tile4_avx2<
     out
 }
 
-/// [`tile4`], or [`tile4_avx2`] when `FMA` (the instantiation that only the entry points
-/// compiled with AVX2 + FMA, `add_dynamics_fma`, `gains_fma` and their AVX-512 versions, use).
+/// [`tile4`], or [`tile4_avx2`] when `FMA` (the instantiation that only the AVX2 + FMA entry
+/// points, `add_dynamics_fma` and `gains_fma`, use: with AVX-512, [`tile_best`] goes to
+/// [`tile_avx512`] instead).
 #[inline(always)]
 fn tile4_best<
     const RV: usize,
@@ -161,8 +163,8 @@ fn tile4_best<
 ) -> [[[f64; 4]; RV]; C] {
     #[cfg(target_arch = "x86_64")]
     if FMA {
-        // SAFETY: `FMA` is true only below `add_dynamics_fma`, `gains_fma` and their AVX-512
-        // versions, which run only on CPUs with AVX2 and FMA (checked by `simd_level`).
+        // SAFETY: `FMA` is true only below the entry points compiled with AVX2 + FMA (and
+        // AVX-512), which run only on CPUs that have them (checked by `simd_level`).
         return unsafe { tile4_avx2::<RV, C, K, LA, OA, LB, OB>(a, b, j0) };
     }
     tile4::<RV, C, K, LA, OA, LB, OB, FMA>(a, b, j0)
@@ -172,8 +174,8 @@ fn tile4_best<
 /// with `FMA`, so the results are the same to the bit): a column's `R` rows in `RZ = ⌈R/8⌉`
 /// 8-wide vectors. A last vector of 4 rows is loaded and stored with 4-wide instructions; other
 /// remainders are masked. (Masked stores of the 12-row columns, read back at once, made the
-/// step slower than the AVX2 one: 80–85 µs against 64–85 µs per n = 12 pass, minimum of 4 000;
-/// with 4-wide stores 51–61 µs.) The 32 vector registers hold six 12-row columns at once.
+/// whole step slower than the AVX2 one; with 4-wide stores it is faster.) The 32 vector
+/// registers hold six 12-row columns at once.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
 #[inline]
@@ -196,7 +198,7 @@ fn tile_avx512<
         _mm512_loadu_pd, _mm512_mask_storeu_pd, _mm512_maskz_loadu_pd, _mm512_set1_pd,
         _mm512_setzero_pd, _mm512_storeu_pd, _mm512_zextpd256_pd512,
     };
-    debug_assert_eq!(RZ, R.div_ceil(8));
+    const { assert!(RZ == R.div_ceil(8)) };
     // Lanes of vector `v` that hold rows (all 8 but in the last vector).
     let lanes = |v: usize| (R - 8 * v).min(8);
     let bs: [&[f64; LB]; C] = std::array::from_fn(|c| &b[j0 + c]);
@@ -244,9 +246,9 @@ fn tile_avx512<
     out
 }
 
-/// [`tile`] by the widest kernel the instantiation allows: [`tile_avx512`] with `W512`, else
-/// [`tile4_best`] when `R = 4·RV` (`RV > 0`), else [`tile`]. All give the same bits for the
-/// same `FMA`.
+/// [`tile`] by the widest kernel the instantiation allows: [`tile_avx512`] with `W512` (which
+/// fuses, so `W512` requires `FMA`), else [`tile4_best`] when `R = 4·RV` (`RV > 0`), else
+/// [`tile`]. All give the same bits for the same `FMA`.
 #[inline(always)]
 fn tile_best<
     const R: usize,
@@ -265,6 +267,7 @@ fn tile_best<
     b: &[[f64; LB]],
     j0: usize,
 ) -> [[f64; R]; C] {
+    const { assert!(FMA || !W512) };
     #[cfg(target_arch = "x86_64")]
     if W512 {
         // SAFETY: `W512` is true only below `add_dynamics_avx512` and `gains_avx512`, which run
@@ -332,6 +335,7 @@ fn transpose<const R: usize, const C: usize, const NEG: bool, const FMA: bool>(
     f: &[[f64; R]; C],
     ft: &mut [[f64; C]; R],
 ) {
+    #[cfg_attr(not(target_arch = "x86_64"), allow(unused_mut))]
     let mut j0 = 0;
     #[cfg(target_arch = "x86_64")]
     if FMA && R.is_multiple_of(4) {
@@ -400,6 +404,7 @@ fn transpose4_avx2<const R: usize, const C: usize, const NEG: bool>(
 /// whole block go one entry at a time.
 #[inline(always)]
 fn mirror<const N: usize, const FMA: bool>(m: &mut [[f64; N]; N]) {
+    #[cfg_attr(not(target_arch = "x86_64"), allow(unused_mut))]
     let mut whole = 0;
     #[cfg(target_arch = "x86_64")]
     if FMA {
@@ -542,7 +547,7 @@ pub(crate) fn gains_and_value(nx: usize, nu: usize, args: GainsArgs<'_>) -> bool
 /// `$dispatch` runs `$body` through `$avx512` (compiled with AVX-512F/VL, AVX2 and FMA) or
 /// `$fma` (AVX2 + FMA) when the CPU has them (checked at run time, like
 /// [`kernels::gemm_acc`](super::kernels::gemm_acc)), else the baseline instantiation.
-/// `$at` runs it at a given level, for tests that compare the levels.
+/// `$at` runs it at a given level (`$dispatch` passes the CPU's; tests compare the levels).
 macro_rules! dispatch_fixed {
     ($dispatch:ident, $at:ident, $avx512:ident, $fma:ident, $body:ident, $args:ident) => {
         #[inline(always)]
@@ -655,7 +660,7 @@ fn add_dynamics_impl<
 ) -> bool {
     debug_assert_eq!(N, NX + NU);
     debug_assert_eq!(4 * XV, NX);
-    debug_assert_eq!((XZ, UZ), (NX.div_ceil(8), NU.div_ceil(8)));
+    const { assert!(XZ == NX.div_ceil(8) && UZ == NU.div_ceil(8)) };
     let DynamicsArgs {
         q,
         qv,
@@ -739,7 +744,7 @@ fn gains_impl<
 ) -> bool {
     debug_assert_eq!(N, NX + NU);
     debug_assert_eq!(4 * XV, NX);
-    debug_assert_eq!((XZ, UZ), (NX.div_ceil(8), NU.div_ceil(8)));
+    const { assert!(XZ == NX.div_ceil(8) && UZ == NU.div_ceil(8)) };
     let GainsArgs {
         q,
         qv,

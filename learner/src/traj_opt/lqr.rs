@@ -120,9 +120,10 @@ pub struct LqrWorkspace {
     pub(crate) quu_chol: DMatrix<f64>,
     /// `Q_uu⁻¹`.
     pub(crate) quu_inv: DMatrix<f64>,
-    /// `V_{t+1}` on entry of a step, `V_t` on exit.
+    /// `V_{t+1}` on entry of a step, `V_t` on exit (after [`backward`], a spent buffer: the
+    /// pass hands its values to the solution by swapping buffers).
     pub(crate) vxx: DMatrix<f64>,
-    /// `v_{t+1}` on entry of a step, `v_t` on exit.
+    /// `v_{t+1}` on entry of a step, `v_t` on exit (after [`backward`], as `vxx`).
     pub(crate) vx: DVector<f64>,
 }
 
@@ -367,13 +368,26 @@ pub(crate) fn transpose_into(a: &[f64], r: usize, c: usize, out: &mut [f64]) {
 
 /// Runs the LQR backward pass into `solution` (sized by [`LqrSolution::zeros`]).
 ///
-/// The problem must have passed [`LqrProblem::validate`]. Allocates nothing.
+/// The problem must have passed [`LqrProblem::validate`], and `ws` and `solution` must be of
+/// its sizes (panics otherwise). Allocates nothing.
 pub fn backward(
     problem: &LqrProblem,
     ws: &mut LqrWorkspace,
     solution: &mut LqrSolution,
 ) -> LqrStatus {
     let t_len = problem.horizon();
+    let (nx, nu) = (problem.nx, problem.nu);
+    // The buffers are swapped below, not copied: a wrong size would pass silently.
+    assert!(
+        (ws.nx, ws.nu) == (nx, nu)
+            && solution.feedback.len() == t_len
+            && solution.feedforward.len() == t_len
+            && solution.vxx.len() == t_len
+            && solution.vx.len() == t_len
+            && solution.vxx.iter().all(|m| m.shape() == (nx, nx))
+            && solution.vx.iter().all(|v| v.len() == nx),
+        "lqr::backward: workspace or solution not of the problem's sizes"
+    );
     ws.reset_value();
     for t in (0..t_len).rev() {
         let dynamics = (t + 1 < t_len).then(|| (&problem.fm[t], &problem.fv[t]));
