@@ -19,8 +19,9 @@ use crate::run::{RunOptions, run as run_loop};
 /// Arguments of `learner demo`.
 #[derive(Debug, clap::Args)]
 pub struct DemoArgs {
-    /// The plant: arm2d and pointmass are the published Box2D scenarios; jaco2 the arm's reach.
-    #[arg(long, default_value = "arm2d", value_parser = ["arm2d", "pointmass", "jaco2"])]
+    /// The plant: jaco2 the arm's reach (the default); arm2d and pointmass the published Box2D
+    /// scenarios.
+    #[arg(long, default_value = "jaco2", value_parser = ["arm2d", "pointmass", "jaco2"])]
     pub plant: String,
     /// Learning iterations (default: the scenario's).
     #[arg(long)]
@@ -28,9 +29,10 @@ pub struct DemoArgs {
     /// The run directory (default: runs/demo-<plant>-<unix time>).
     #[arg(long)]
     pub run_dir: Option<PathBuf>,
-    /// Simulated seconds per wall second (plant and controller together; 1 = real time).
-    #[arg(long, default_value_t = 5.0)]
-    pub time_scale: f64,
+    /// Simulated seconds per wall second (plant and controller together; 1 = real time; default:
+    /// 2 for jaco2, whose executor runs at 1 kHz, 5 for the Box2D scenarios at 20 Hz).
+    #[arg(long)]
+    pub time_scale: Option<f64>,
     /// Seed of the run (exploration noise, the prior's EM); default: the scenario's.
     #[arg(long)]
     pub seed: Option<u64>,
@@ -42,6 +44,8 @@ struct Scenario {
     plant_args: &'static [&'static str],
     /// `sim-plant serve --config` file, written into the run directory.
     plant_config: Option<&'static str>,
+    /// The time scale without `--time-scale`.
+    time_scale: f64,
 }
 
 fn scenario(plant: &str) -> anyhow::Result<Scenario> {
@@ -51,18 +55,21 @@ fn scenario(plant: &str) -> anyhow::Result<Scenario> {
             controller: include_str!("../../../config/arm2d.toml"),
             plant_args: &["--plant", "arm2d"],
             plant_config: None,
+            time_scale: 5.0,
         },
         "pointmass" => Scenario {
             learner: include_str!("../../../config/learn_pointmass.toml"),
             controller: include_str!("../../../config/pointmass.toml"),
             plant_args: &["--plant", "pointmass", "--mode", "velocity_set"],
             plant_config: None,
+            time_scale: 5.0,
         },
         "jaco2" => Scenario {
             learner: include_str!("../../../config/learn_jaco2.toml"),
             controller: include_str!("../../../config/jaco2.toml"),
             plant_args: &["--plant", "jaco2"],
             plant_config: Some(include_str!("../../../config/sim_jaco2.toml")),
+            time_scale: 2.0,
         },
         other => bail!("--plant {other}: no built-in scenario (arm2d, pointmass, jaco2)"),
     })
@@ -176,14 +183,13 @@ impl Drop for Proc {
 /// Runs `learner demo`.
 pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
     shared_types::link::install_shutdown_handler();
-    if !(1.0..=100.0).contains(&args.time_scale) {
-        return Err(super::UsageError(format!(
-            "--time-scale {}: expected 1 to 100",
-            args.time_scale
-        ))
-        .into());
-    }
     let sc = scenario(&args.plant)?;
+    let time_scale = args.time_scale.unwrap_or(sc.time_scale);
+    if !(1.0..=100.0).contains(&time_scale) {
+        return Err(
+            super::UsageError(format!("--time-scale {time_scale}: expected 1 to 100")).into(),
+        );
+    }
     let (plant_exe, ctrl_exe) = programs()?;
     let stamp = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
@@ -199,7 +205,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
     // The configurations of this run: a fresh token; the executor's stale-state limit scaled with
     // the time scale (its ticks come faster, the plant's scheduling jitter does not shrink).
     let mut ctrl_cfg = set_key(sc.controller, "token", &token.to_string());
-    ctrl_cfg = set_key(&ctrl_cfg, "time_scale", &format!("{:.1}", args.time_scale));
+    ctrl_cfg = set_key(&ctrl_cfg, "time_scale", &format!("{:.1}", time_scale));
     let stale: u64 = sc
         .controller
         .lines()
@@ -212,7 +218,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
     ctrl_cfg = set_key(
         &ctrl_cfg,
         "stale_ticks",
-        &((stale as f64 * args.time_scale).ceil() as u64).to_string(),
+        &((stale as f64 * time_scale).ceil() as u64).to_string(),
     );
     let mut learn_cfg = set_key(sc.learner, "token", &token.to_string());
     if let Some(seed) = args.seed {
@@ -235,7 +241,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         "--prefix".into(),
         prefix.clone(),
         "--time-scale".into(),
-        format!("{}", args.time_scale),
+        format!("{}", time_scale),
     ]);
     let mut plant = Proc::spawn(
         "sim-plant",
@@ -262,7 +268,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         args.plant,
         plant.child.id(),
         ctrl.child.id(),
-        args.time_scale,
+        time_scale,
         dir.display()
     );
     std::thread::sleep(Duration::from_millis(300));
