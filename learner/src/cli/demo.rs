@@ -30,7 +30,7 @@ pub struct DemoArgs {
     #[arg(long)]
     pub run_dir: Option<PathBuf>,
     /// Simulated seconds per wall second (plant and controller together; 1 = real time; default:
-    /// 2 for jaco2, whose executor runs at 1 kHz, 5 for the Box2D scenarios at 20 Hz).
+    /// 2 for jaco2, as its hil test runs it, 5 for the Box2D scenarios).
     #[arg(long)]
     pub time_scale: Option<f64>,
     /// Seed of the run (exploration noise, the prior's EM); default: the scenario's.
