@@ -355,6 +355,29 @@ fn transpose<const R: usize, const C: usize, const NEG: bool, const FMA: bool>(
     }
 }
 
+/// The transpose of the 4×4 block whose columns are `a` (lane `i` of vector `c` is entry
+/// `(i, c)`): vector `i` of the result holds entry `(i, c)` in lane `c`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+fn transpose4x4_avx2(a: [std::arch::x86_64::__m256d; 4]) -> [std::arch::x86_64::__m256d; 4] {
+    use std::arch::x86_64::{_mm256_permute2f128_pd, _mm256_unpackhi_pd, _mm256_unpacklo_pd};
+    let (t0, t1) = (
+        _mm256_unpacklo_pd(a[0], a[1]),
+        _mm256_unpackhi_pd(a[0], a[1]),
+    );
+    let (t2, t3) = (
+        _mm256_unpacklo_pd(a[2], a[3]),
+        _mm256_unpackhi_pd(a[2], a[3]),
+    );
+    [
+        _mm256_permute2f128_pd::<0x20>(t0, t2),
+        _mm256_permute2f128_pd::<0x20>(t1, t3),
+        _mm256_permute2f128_pd::<0x31>(t0, t2),
+        _mm256_permute2f128_pd::<0x31>(t1, t3),
+    ]
+}
+
 /// The 4×4 block of [`transpose`] at rows `i0..i0 + 4` and columns `j0..j0 + 4` of `f`.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
@@ -366,28 +389,14 @@ fn transpose4_avx2<const R: usize, const C: usize, const NEG: bool>(
     j0: usize,
 ) {
     use std::arch::x86_64::{
-        __m256d, _mm256_loadu_pd, _mm256_permute2f128_pd, _mm256_set1_pd, _mm256_storeu_pd,
-        _mm256_unpackhi_pd, _mm256_unpacklo_pd, _mm256_xor_pd,
+        __m256d, _mm256_loadu_pd, _mm256_set1_pd, _mm256_storeu_pd, _mm256_xor_pd,
     };
     let a: [__m256d; 4] = std::array::from_fn(|c| {
         let x = &f[j0 + c][i0..i0 + 4];
         // SAFETY: `x` holds 4 consecutive f64.
         unsafe { _mm256_loadu_pd(x.as_ptr()) }
     });
-    let (t0, t1) = (
-        _mm256_unpacklo_pd(a[0], a[1]),
-        _mm256_unpackhi_pd(a[0], a[1]),
-    );
-    let (t2, t3) = (
-        _mm256_unpacklo_pd(a[2], a[3]),
-        _mm256_unpackhi_pd(a[2], a[3]),
-    );
-    let rows = [
-        _mm256_permute2f128_pd::<0x20>(t0, t2),
-        _mm256_permute2f128_pd::<0x20>(t1, t3),
-        _mm256_permute2f128_pd::<0x31>(t0, t2),
-        _mm256_permute2f128_pd::<0x31>(t1, t3),
-    ];
+    let rows = transpose4x4_avx2(a);
     // Negation flips the sign bit, as `-x` does.
     let sign = _mm256_set1_pd(-0.0);
     for (i, r) in rows.into_iter().enumerate() {
@@ -433,30 +442,14 @@ fn mirror<const N: usize, const FMA: bool>(m: &mut [[f64; N]; N]) {
 #[target_feature(enable = "avx2")]
 #[inline]
 fn mirror4_avx2<const N: usize>(m: &mut [[f64; N]; N], i0: usize, j0: usize) {
-    use std::arch::x86_64::{
-        __m256d, _mm256_loadu_pd, _mm256_permute2f128_pd, _mm256_storeu_pd, _mm256_unpackhi_pd,
-        _mm256_unpacklo_pd,
-    };
+    use std::arch::x86_64::{__m256d, _mm256_loadu_pd, _mm256_storeu_pd};
     // Rows j0.. of columns i0..: the block above the diagonal.
     let a: [__m256d; 4] = std::array::from_fn(|c| {
         let x = &m[i0 + c][j0..j0 + 4];
         // SAFETY: `x` holds 4 consecutive f64.
         unsafe { _mm256_loadu_pd(x.as_ptr()) }
     });
-    let (t0, t1) = (
-        _mm256_unpacklo_pd(a[0], a[1]),
-        _mm256_unpackhi_pd(a[0], a[1]),
-    );
-    let (t2, t3) = (
-        _mm256_unpacklo_pd(a[2], a[3]),
-        _mm256_unpackhi_pd(a[2], a[3]),
-    );
-    let cols = [
-        _mm256_permute2f128_pd::<0x20>(t0, t2),
-        _mm256_permute2f128_pd::<0x20>(t1, t3),
-        _mm256_permute2f128_pd::<0x31>(t0, t2),
-        _mm256_permute2f128_pd::<0x31>(t1, t3),
-    ];
+    let cols = transpose4x4_avx2(a);
     for (c, x) in cols.into_iter().enumerate() {
         let o = &mut m[j0 + c][i0..i0 + 4];
         // SAFETY: `o` holds 4 consecutive f64.
