@@ -5,8 +5,10 @@
 //! Modes: `Starting` (no state yet: the plant is told to hold), `Hold` (PD hold of the pose where
 //! the hold began; the Jaco's torque mode adds gravity compensation), `Reset` (PD move along a
 //! speed-limited ramp to the request's `reset_q`, until settled), `RunEpisode` (the policy at
-//! every `ticks_per_step`-th tick, zero-order hold in between), `SafeStop` (after NaN/Inf: the
-//! plant's own hold until a control request clears it).
+//! every `ticks_per_step`-th tick of the clock, skipped ticks included, zero-order hold in
+//! between; the first step waits for a tick that brings a state, a later one for a state newer
+//! than the previous step's), `SafeStop` (after NaN/Inf: the plant's own hold until a control
+//! request clears it).
 //!
 //! Safety rules, each counted once per occurrence (a rising edge), reported in the status and in
 //! the episode record: command clamp; position limit (with margin) and velocity limit (with
@@ -215,6 +217,10 @@ pub struct Counters {
     pub wrong_joint_count: u64,
     /// States ignored because they repeat the last one (`seq` and `stamp_ns` not newer).
     pub repeated_states: u64,
+    /// Fresh states taken (every state the executor acted on as new).
+    pub fresh_states: u64,
+    /// Ticks a due policy step waited for the plant's next state (see [`Executor::step`]).
+    pub step_waits: u64,
 }
 
 impl Counters {
@@ -279,6 +285,14 @@ pub struct Executor {
     last_request_id: Option<u64>,
     step_t: usize,
     tick_in_step: u32,
+    /// `counters.fresh_states` when the last policy step was taken.
+    step_fresh: u64,
+    /// Whether this tick took a fresh state.
+    fresh_tick: bool,
+    /// Tick periods the loop skipped since the last tick ([`Executor::note_skipped_ticks`]).
+    skipped_ticks: u64,
+    /// Ticks the due policy step is behind its place on the clock (its tick was skipped).
+    step_late: u32,
     horizon: usize,
     record: Box<EpisodeRecord>,
     record_pending: bool,
@@ -341,6 +355,10 @@ impl Executor {
             last_request_id: None,
             step_t: 0,
             tick_in_step: 0,
+            step_fresh: 0,
+            fresh_tick: false,
+            skipped_ticks: 0,
+            step_late: 0,
             horizon: 0,
             record: EpisodeRecord::new_boxed(),
             record_pending: false,
@@ -617,6 +635,18 @@ impl Executor {
         }
     }
 
+    /// Tick periods the loop skipped after this tick (release times already past, not run; called
+    /// by the loop after a tick): they count toward the running policy step, so the steps keep
+    /// their phase to the clock, and to a plant that skips its own late periods the same way.
+    ///
+    /// # Real-time
+    /// Does not allocate, block, or panic.
+    pub fn note_skipped_ticks(&mut self, skipped: u64) {
+        if self.phase == Phase::Run {
+            self.skipped_ticks = self.skipped_ticks.saturating_add(skipped);
+        }
+    }
+
     /// Counts deadline misses against the running episode (called by the loop after a tick).
     ///
     /// # Real-time
@@ -663,8 +693,10 @@ impl Executor {
             }
             f => f,
         };
+        self.fresh_tick = fresh.is_some();
         match fresh {
             Some(st) => {
+                self.counters.fresh_states += 1;
                 self.state = *st;
                 self.have_state = true;
                 self.since_fresh = 0;
@@ -937,6 +969,8 @@ impl Executor {
         self.rng.reseed(seed);
         self.step_t = 0;
         self.tick_in_step = 0;
+        self.skipped_ticks = 0;
+        self.step_late = 0;
         self.phase = Phase::Run;
         self.set_mode(ControllerMode::RunEpisode);
     }
@@ -984,6 +1018,19 @@ impl Executor {
     }
 
     fn run_tick(&mut self) {
+        let skipped = core::mem::take(&mut self.skipped_ticks);
+        if self.tick_in_step > 0 && skipped > 0 {
+            // Skipped ticks count toward the step in progress; when its end was among them the
+            // next step is due now, and the one after comes at its place on the clock.
+            let tps = u64::from(self.s.ticks_per_step);
+            let t = u64::from(self.tick_in_step).saturating_add(skipped);
+            if t >= tps {
+                self.tick_in_step = 0;
+                self.step_late = ((t - tps) % tps) as u32;
+            } else {
+                self.tick_in_step = t as u32;
+            }
+        }
         if self.tick_in_step == 0 {
             if self.step_t >= self.horizon {
                 self.end_attempt(EpisodeEnd::Complete);
@@ -992,9 +1039,27 @@ impl Executor {
                 self.pd(&kp, &kd, &r);
                 return;
             }
+            // The first step is taken on a tick that brought a state, and each later one answers
+            // a state newer than the previous step's. With a plant that publishes once per policy
+            // step (a discrete-time plant, or a sensor slower than the tick) a step waits, a tick
+            // at a time, for that state instead of reusing the old one: the steps lock to the
+            // tick after the plant's, so no state is used twice and each command has nearly a
+            // whole step to reach the plant. A plant that publishes every tick never waits; one
+            // that stops publishing is the stale-state watchdog's (it aborts the episode).
+            let waiting = if self.step_t == 0 {
+                !self.fresh_tick
+            } else {
+                self.counters.fresh_states == self.step_fresh
+            };
+            if waiting {
+                self.counters.step_waits += 1;
+                return;
+            }
             if self.policy_step().is_err() {
                 return;
             }
+            self.step_fresh = self.counters.fresh_states;
+            self.tick_in_step = core::mem::take(&mut self.step_late);
         }
         self.tick_in_step += 1;
         if self.tick_in_step >= self.s.ticks_per_step {

@@ -72,6 +72,7 @@ pub fn summary_json(r: &RunReport<'_>) -> Value {
         "requests_rejected": c.requests_rejected,
         "states_with_wrong_joint_count": c.wrong_joint_count,
         "states_repeated": c.repeated_states,
+        "policy_step_waits": c.step_waits,
         "safety_events": {
             "total": c.safety_events(),
             "position_limit": c.position_limit,

@@ -662,3 +662,103 @@ fn a_request_while_the_plant_holds_itself_is_not_ready_and_clears_a_safe_stop() 
     t.until_episodes(1, 1000);
     assert!(t.r.io.episodes[0].is_clean());
 }
+
+/// A plant that publishes once per policy step (a discrete-time plant such as the Box2D worlds at
+/// 20 Hz), its state arriving either just before the tick that reads it or one tick late: every
+/// policy step answers the plant's next state, none reused and none skipped, whatever the phase
+/// of the plant's clock. The first step waits for a tick that brings a state (so it does not act
+/// on one nearly a step old), a later step whose state is late waits for it, and the steps stay on
+/// the tick after the plant's, so the plant gets each command before its next step.
+#[test]
+fn policy_steps_lock_to_a_plant_that_publishes_once_per_step() {
+    let mut waits = 0;
+    for offset in 0..5u64 {
+        let (mut r, mut intake, _clock) = runner(settings(
+            &SMALL.replace("stale_ticks = 5", "stale_ticks = 20"),
+        ));
+        let mut plant = FakePlant::new(2);
+        let dt = P as f64 * 1e-9;
+        intake
+            .offer(&policy(1, TOKEN, |s, i| (s + i) as f64 * 0.1))
+            .unwrap();
+        let mut late: Option<shared_types::PlantState> = None;
+        let mut k = 0u64;
+        while r.io.episodes.len() < 3 {
+            assert!(
+                k < 2000,
+                "offset {offset}: {} episodes",
+                r.io.episodes.len()
+            );
+            if k == 10 {
+                r.io.requests.push_back(run_request(1, 1, 3, false));
+            }
+            if let Some(s) = late.take() {
+                r.io.states.push_back(s);
+            }
+            if (k + offset).is_multiple_of(5) {
+                // The plant's period i: measured on its grid, sent on time or a tick late.
+                let i = (k + offset) / 5;
+                let mut s = plant.st;
+                s.seq = i + 1;
+                s.stamp_ns = r.next_release();
+                if (i * 7 + 3) % 5 < 2 {
+                    late = Some(s);
+                } else {
+                    r.io.states.push_back(s);
+                }
+            }
+            r.tick();
+            let c = *r.exec.command();
+            plant.apply(&c, dt);
+            k += 1;
+        }
+        for rec in &r.io.episodes {
+            assert!(rec.is_clean(), "offset {offset}");
+            assert_eq!(rec.steps, 10);
+            // The first state is at most a tick older than the episode's start.
+            assert!(
+                rec.stamp_ns[0] + P >= rec.start_ns,
+                "offset {offset}: first state {} for a start at {}",
+                rec.stamp_ns[0],
+                rec.start_ns
+            );
+            for w in rec.stamp_ns[..10].windows(2) {
+                assert_eq!(
+                    w[1] - w[0],
+                    5 * P,
+                    "offset {offset}: {:?}",
+                    &rec.stamp_ns[..10]
+                );
+            }
+        }
+        waits += r.exec.counters().step_waits;
+    }
+    // Steps did wait: for the first state of an episode, or for a late one.
+    assert!(waits > 0);
+}
+
+/// Ticks skipped under load count toward the running policy step: the steps keep their places on
+/// the clock (every 5 ticks from the first), so they keep their phase to a plant that runs on the
+/// same clock. A step whose own tick was skipped comes on the next tick that runs.
+#[test]
+fn ticks_skipped_in_an_episode_count_toward_the_policy_step() {
+    let mut t = small();
+    t.drive(5);
+    t.run_zero_policy(1);
+    // Step 0 ran at tick S. Tick S+3 wakes 3 periods late: S+4 and S+5 are skipped, and step 1,
+    // due at S+5, runs at S+6.
+    t.drive(2);
+    t.clock.delay_next_wake(3 * P);
+    t.drive(1);
+    // Tick S+11 wakes 2 periods late (S+12 skipped) within step 2 (S+10 .. S+14).
+    t.drive(5);
+    t.clock.delay_next_wake(2 * P);
+    t.drive(1);
+    t.until_episodes(1, 1000);
+    let rec = &t.r.io.episodes[0];
+    assert_eq!(rec.steps, 10);
+    assert!(rec.deadline_misses >= 3, "{}", rec.deadline_misses);
+    let s = &rec.stamp_ns[..10];
+    let since: Vec<u64> = s.iter().map(|v| (v - s[0]) / P).collect();
+    assert_eq!(since, [0, 6, 10, 15, 20, 25, 30, 35, 40, 45]);
+}

@@ -182,6 +182,21 @@ impl DemoRun {
             .collect()
     }
 
+    /// Steps of the dataset's episodes whose recorded state equals the previous step's, bit for
+    /// bit, and all steps. A moving, noise-driven arm never repeats a state: a repeat is a policy
+    /// step that acted on the plant state an earlier step had already used.
+    pub fn repeated_states(&self) -> (usize, usize) {
+        let (episodes, _) = learner::dataset::Dataset::read(&self.dir.join("episodes.dat"))
+            .unwrap_or_else(|e| panic!("the run's dataset: {e}"));
+        let mut repeated = 0;
+        let mut steps = 0;
+        for e in &episodes {
+            steps += e.x.len();
+            repeated += e.x.windows(2).filter(|w| w[0] == w[1]).count();
+        }
+        (repeated, steps)
+    }
+
     /// Prints the summary and the executor's counters, and removes the run directory.
     pub fn finish(self) {
         println!("summary: {}", self.summary);

@@ -28,6 +28,13 @@ fn published_arm_scenario_learns_over_the_real_links() {
         run.f("noise_free_cost_last")
     );
     assert_eq!(run.summary["torque_limit_violations"].as_u64(), Some(0));
+    // The plant publishes once per policy step (20 Hz): each step must act on the next state.
+    let (repeated, steps) = run.repeated_states();
+    assert!(steps >= 50 * 100, "{steps} recorded steps");
+    assert_eq!(
+        repeated, 0,
+        "{repeated} of {steps} steps repeat the previous step's state"
+    );
     assert_eq!(run.metrics.len(), 10, "one line per iteration");
     for (i, m) in run.metrics.iter().enumerate() {
         assert_eq!(m["iteration"].as_u64(), Some(i as u64));

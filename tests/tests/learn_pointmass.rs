@@ -23,5 +23,12 @@ fn published_pointmass_scenario_learns_over_the_real_links() {
         );
     }
     common::assert_pointmass_learned(&run.summary, &run.metrics);
+    // The plant publishes once per policy step (20 Hz): each step must act on the next state.
+    let (repeated, steps) = run.repeated_states();
+    assert!(steps >= 50 * 100, "{steps} recorded steps");
+    assert_eq!(
+        repeated, 0,
+        "{repeated} of {steps} steps repeat the previous step's state"
+    );
     run.finish();
 }
