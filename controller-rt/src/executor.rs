@@ -5,9 +5,10 @@
 //! Modes: `Starting` (no state yet: the plant is told to hold), `Hold` (PD hold of the pose where
 //! the hold began; the Jaco's torque mode adds gravity compensation), `Reset` (PD move along a
 //! speed-limited ramp to the request's `reset_q`, until settled), `RunEpisode` (the policy at
-//! every `ticks_per_step`-th tick of the clock, skipped ticks included, zero-order hold in
-//! between; the first step waits for a tick that brings a state, a later one for a state newer
-//! than the previous step's), `SafeStop` (after NaN/Inf: the plant's own hold until a control
+//! every `ticks_per_step`-th tick, zero-order hold in between; with a plant that publishes once
+//! per step the steps follow its states: the first waits for a tick that brings a state, a later
+//! one for a state newer than the previous step's, and one whose state is already there on its
+//! last tick is taken then), `SafeStop` (after NaN/Inf: the plant's own hold until a control
 //! request clears it).
 //!
 //! Safety rules, each counted once per occurrence (a rising edge), reported in the status and in
@@ -217,10 +218,16 @@ pub struct Counters {
     pub wrong_joint_count: u64,
     /// States ignored because they repeat the last one (`seq` and `stamp_ns` not newer).
     pub repeated_states: u64,
-    /// Fresh states taken (every state the executor acted on as new).
+    /// Fresh states received (new `seq` or `stamp_ns`, the configured joint count), whether or
+    /// not they were then acted on.
     pub fresh_states: u64,
-    /// Ticks a due policy step waited for the plant's next state (see [`Executor::step`]).
+    /// Ticks a due policy step waited for a state: for an episode's first, a tick that brings
+    /// one (up to a policy step's ticks with a plant that publishes once per step, without any
+    /// jitter); for a later one, a state newer than the previous step's (a late state).
     pub step_waits: u64,
+    /// Policy steps taken a tick early because their state was already there (a plant that
+    /// publishes once per step, coming back to the tick that brings its state after a wait).
+    pub steps_early: u64,
 }
 
 impl Counters {
@@ -289,10 +296,6 @@ pub struct Executor {
     step_fresh: u64,
     /// Whether this tick took a fresh state.
     fresh_tick: bool,
-    /// Tick periods the loop skipped since the last tick ([`Executor::note_skipped_ticks`]).
-    skipped_ticks: u64,
-    /// Ticks the due policy step is behind its place on the clock (its tick was skipped).
-    step_late: u32,
     horizon: usize,
     record: Box<EpisodeRecord>,
     record_pending: bool,
@@ -357,8 +360,6 @@ impl Executor {
             tick_in_step: 0,
             step_fresh: 0,
             fresh_tick: false,
-            skipped_ticks: 0,
-            step_late: 0,
             horizon: 0,
             record: EpisodeRecord::new_boxed(),
             record_pending: false,
@@ -632,18 +633,6 @@ impl Executor {
             self.resume_next = false;
             self.req = None;
             self.enter_hold();
-        }
-    }
-
-    /// Tick periods the loop skipped after this tick (release times already past, not run; called
-    /// by the loop after a tick): they count toward the running policy step, so the steps keep
-    /// their phase to the clock, and to a plant that skips its own late periods the same way.
-    ///
-    /// # Real-time
-    /// Does not allocate, block, or panic.
-    pub fn note_skipped_ticks(&mut self, skipped: u64) {
-        if self.phase == Phase::Run {
-            self.skipped_ticks = self.skipped_ticks.saturating_add(skipped);
         }
     }
 
@@ -969,8 +958,6 @@ impl Executor {
         self.rng.reseed(seed);
         self.step_t = 0;
         self.tick_in_step = 0;
-        self.skipped_ticks = 0;
-        self.step_late = 0;
         self.phase = Phase::Run;
         self.set_mode(ControllerMode::RunEpisode);
     }
@@ -1018,18 +1005,17 @@ impl Executor {
     }
 
     fn run_tick(&mut self) {
-        let skipped = core::mem::take(&mut self.skipped_ticks);
-        if self.tick_in_step > 0 && skipped > 0 {
-            // Skipped ticks count toward the step in progress; when its end was among them the
-            // next step is due now, and the one after comes at its place on the clock.
-            let tps = u64::from(self.s.ticks_per_step);
-            let t = u64::from(self.tick_in_step).saturating_add(skipped);
-            if t >= tps {
-                self.tick_in_step = 0;
-                self.step_late = ((t - tps) % tps) as u32;
-            } else {
-                self.tick_in_step = t as u32;
-            }
+        let new_states = self.counters.fresh_states.saturating_sub(self.step_fresh);
+        if self.step_t > 0
+            && self.step_t < self.horizon
+            && self.tick_in_step + 1 == self.s.ticks_per_step
+            && new_states == 1
+        {
+            // A plant that publishes once per policy step, its next state already here on the
+            // step's last tick: the step is taken now, a tick early, so that after a late state
+            // the steps come back to the tick that brings the state (see below).
+            self.counters.steps_early += 1;
+            self.tick_in_step = 0;
         }
         if self.tick_in_step == 0 {
             if self.step_t >= self.horizon {
@@ -1042,10 +1028,11 @@ impl Executor {
             // The first step is taken on a tick that brought a state, and each later one answers
             // a state newer than the previous step's. With a plant that publishes once per policy
             // step (a discrete-time plant, or a sensor slower than the tick) a step waits, a tick
-            // at a time, for that state instead of reusing the old one: the steps lock to the
-            // tick after the plant's, so no state is used twice and each command has nearly a
-            // whole step to reach the plant. A plant that publishes every tick never waits; one
-            // that stops publishing is the stale-state watchdog's (it aborts the episode).
+            // at a time, for that state instead of reusing the old one; with the early step
+            // above, the steps stay on the tick that brings the plant's state, so no state is
+            // used twice and each command has nearly a whole step to reach the plant. A plant
+            // that publishes every tick never waits and is never early; one that stops
+            // publishing is the stale-state watchdog's (it aborts the episode).
             let waiting = if self.step_t == 0 {
                 !self.fresh_tick
             } else {
@@ -1059,7 +1046,6 @@ impl Executor {
                 return;
             }
             self.step_fresh = self.counters.fresh_states;
-            self.tick_in_step = core::mem::take(&mut self.step_late);
         }
         self.tick_in_step += 1;
         if self.tick_in_step >= self.s.ticks_per_step {

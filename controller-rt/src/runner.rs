@@ -165,7 +165,6 @@ impl<C: Clock, L: Io> Runner<C, L> {
         }
         self.next_release = next;
         self.exec.note_deadline_misses(missed);
-        self.exec.note_skipped_ticks(skipped);
         self.timing.record(lateness, compute, missed, skipped);
     }
 

@@ -73,6 +73,7 @@ pub fn summary_json(r: &RunReport<'_>) -> Value {
         "states_with_wrong_joint_count": c.wrong_joint_count,
         "states_repeated": c.repeated_states,
         "policy_step_waits": c.step_waits,
+        "policy_steps_early": c.steps_early,
         "safety_events": {
             "total": c.safety_events(),
             "position_limit": c.position_limit,

@@ -737,28 +737,77 @@ fn policy_steps_lock_to_a_plant_that_publishes_once_per_step() {
     assert!(waits > 0);
 }
 
-/// Ticks skipped under load count toward the running policy step: the steps keep their places on
-/// the clock (every 5 ticks from the first), so they keep their phase to a plant that runs on the
-/// same clock. A step whose own tick was skipped comes on the next tick that runs.
+/// After a late state the steps come back to the tick that brings the plant's state: a step
+/// whose state is already there on its last tick is taken then, a tick early, so one late state
+/// does not leave every later command with less time to reach the plant.
 #[test]
-fn ticks_skipped_in_an_episode_count_toward_the_policy_step() {
-    let mut t = small();
-    t.drive(5);
-    t.run_zero_policy(1);
-    // Step 0 ran at tick S. Tick S+3 wakes 3 periods late: S+4 and S+5 are skipped, and step 1,
-    // due at S+5, runs at S+6.
-    t.drive(2);
-    t.clock.delay_next_wake(3 * P);
-    t.drive(1);
-    // Tick S+11 wakes 2 periods late (S+12 skipped) within step 2 (S+10 .. S+14).
-    t.drive(5);
-    t.clock.delay_next_wake(2 * P);
-    t.drive(1);
-    t.until_episodes(1, 1000);
-    let rec = &t.r.io.episodes[0];
+fn after_a_late_state_the_steps_come_back_to_the_plant() {
+    let (mut r, mut intake, _clock) = runner(settings(
+        &SMALL.replace("stale_ticks = 5", "stale_ticks = 20"),
+    ));
+    let mut plant = FakePlant::new(2);
+    let dt = P as f64 * 1e-9;
+    intake
+        .offer(&policy(
+            1,
+            TOKEN,
+            |s, i| if i == 0 { (s + 1) as f64 } else { 0.0 },
+        ))
+        .unwrap();
+    // Tick of arrival of each plant state, by stamp; the tick each step's command first showed.
+    let mut arrived = std::collections::HashMap::new();
+    let mut step_tick = [None; 10];
+    let mut late: Option<(u64, shared_types::PlantState)> = None;
+    let mut first_period = None;
+    for k in 0..400u64 {
+        if k == 10 {
+            r.io.requests.push_back(run_request(1, 1, 1, false));
+        }
+        if let Some((at, s)) = late
+            && at == k
+        {
+            r.io.states.push_back(s);
+            arrived.insert(s.stamp_ns, k);
+            late = None;
+        }
+        if k.is_multiple_of(5) {
+            let i = k / 5;
+            let mut s = plant.st;
+            s.seq = i + 1;
+            s.stamp_ns = r.next_release();
+            // The state of the episode's third step comes 3 ticks late.
+            if r.exec.mode() == ControllerMode::RunEpisode
+                && first_period.is_some_and(|f| i == f + 3)
+            {
+                late = Some((k + 3, s));
+            } else {
+                r.io.states.push_back(s);
+                arrived.insert(s.stamp_ns, k);
+            }
+        }
+        r.tick();
+        if r.exec.mode() == ControllerMode::RunEpisode && first_period.is_none() {
+            first_period = Some(k / 5);
+        }
+        let c = *r.exec.command();
+        for (t, st) in step_tick.iter_mut().enumerate() {
+            if st.is_none() && c.u[0] == (t + 1) as f64 {
+                *st = Some(k);
+            }
+        }
+        plant.apply(&c, dt);
+    }
+    let rec = &r.io.episodes[0];
     assert_eq!(rec.steps, 10);
-    assert!(rec.deadline_misses >= 3, "{}", rec.deadline_misses);
-    let s = &rec.stamp_ns[..10];
-    let since: Vec<u64> = s.iter().map(|v| (v - s[0]) / P).collect();
-    assert_eq!(since, [0, 6, 10, 15, 20, 25, 30, 35, 40, 45]);
+    let lag: Vec<u64> = (0..10)
+        .map(|t| step_tick[t].unwrap() - arrived[&rec.stamp_ns[t]])
+        .collect();
+    // Each step on the tick its state arrived (the third waited for it), except the two after
+    // the late one (2, then 1).
+    assert_eq!(
+        lag,
+        [0, 0, 0, 2, 1, 0, 0, 0, 0, 0],
+        "ticks from state to step"
+    );
+    assert!(r.exec.counters().steps_early >= 2);
 }
