@@ -120,6 +120,8 @@ struct PlantSection {
     #[serde(default)]
     velocity_margin: f64,
     stale_ticks: u32,
+    #[serde(default)]
+    state_per_step: bool,
 }
 
 #[derive(Debug, Deserialize)]
@@ -275,6 +277,9 @@ pub struct Settings {
     pub velocity_margin: f64,
     /// Ticks without a fresh state before the watchdog holds.
     pub stale_ticks: u32,
+    /// The plant publishes one state per policy step (a discrete-time plant, or a sensor at the
+    /// policy's rate): the policy steps follow its states (see [`crate::executor`]).
+    pub state_per_step: bool,
     /// Hold PD position gain [command unit / rad].
     pub hold_kp: [f64; MAX_JOINTS],
     /// Hold PD velocity gain [command unit / (rad/s)].
@@ -701,6 +706,16 @@ impl Validator<'_> {
             ));
         }
 
+        if p.state_per_step && f64::from(p.stale_ticks) <= ticks_per_step {
+            return Err(self.err(
+                "plant",
+                "stale_ticks",
+                format!(
+                    "a plant that publishes once per policy step ({ticks_per_step} ticks, plant.state_per_step) needs more ticks than that before its state is stale, got {}",
+                    p.stale_ticks
+                ),
+            ));
+        }
         Ok(Settings {
             token: raw.run.token,
             first_episode_id: raw.run.first_episode_id,
@@ -724,6 +739,7 @@ impl Validator<'_> {
             position_margin,
             velocity_margin,
             stale_ticks: p.stale_ticks,
+            state_per_step: p.state_per_step,
             hold_kp,
             hold_kd,
             reset,

@@ -6,9 +6,9 @@
 //! the hold began; the Jaco's torque mode adds gravity compensation), `Reset` (PD move along a
 //! speed-limited ramp to the request's `reset_q`, until settled), `RunEpisode` (the policy at
 //! every `ticks_per_step`-th tick, zero-order hold in between; with a plant that publishes once
-//! per step the steps follow its states: the first waits for a tick that brings a state, a later
-//! one for a state newer than the previous step's, and one whose state is already there on its
-//! last tick is taken then), `SafeStop` (after NaN/Inf: the plant's own hold until a control
+//! per step, `plant.state_per_step`, the steps follow its states: the first waits for a tick
+//! that brings a state, a later one for a state newer than the previous step's, and one whose
+//! state is already there on its last tick is taken then), `SafeStop` (after NaN/Inf: the plant's own hold until a control
 //! request clears it).
 //!
 //! Safety rules, each counted once per occurrence (a rising edge), reported in the status and in
@@ -1006,14 +1006,16 @@ impl Executor {
 
     fn run_tick(&mut self) {
         let new_states = self.counters.fresh_states.saturating_sub(self.step_fresh);
-        if self.step_t > 0
+        let follow = self.s.state_per_step;
+        if follow
+            && self.step_t > 0
             && self.step_t < self.horizon
             && self.tick_in_step + 1 == self.s.ticks_per_step
             && new_states == 1
         {
-            // A plant that publishes once per policy step, its next state already here on the
-            // step's last tick: the step is taken now, a tick early, so that after a late state
-            // the steps come back to the tick that brings the state (see below).
+            // The plant's next state is already here on the step's last tick: the step is taken
+            // now, a tick early, so that after a late state the steps come back to the tick that
+            // brings the state (see below).
             self.counters.steps_early += 1;
             self.tick_in_step = 0;
         }
@@ -1025,19 +1027,20 @@ impl Executor {
                 self.pd(&kp, &kd, &r);
                 return;
             }
-            // The first step is taken on a tick that brought a state, and each later one answers
-            // a state newer than the previous step's. With a plant that publishes once per policy
-            // step (a discrete-time plant, or a sensor slower than the tick) a step waits, a tick
-            // at a time, for that state instead of reusing the old one; with the early step
+            // With a plant that publishes once per policy step (`plant.state_per_step`: a
+            // discrete-time plant, or a sensor at the policy's rate) the first step is taken on a
+            // tick that brought a state, and a later one waits, a tick at a time, for a state
+            // newer than the previous step's instead of reusing the old one; with the early step
             // above, the steps stay on the tick that brings the plant's state, so no state is
             // used twice and each command has nearly a whole step to reach the plant. A plant
-            // that publishes every tick never waits and is never early; one that stops
-            // publishing is the stale-state watchdog's (it aborts the episode).
-            let waiting = if self.step_t == 0 {
-                !self.fresh_tick
-            } else {
-                self.counters.fresh_states == self.step_fresh
-            };
+            // that stops publishing is the stale-state watchdog's (it aborts the episode). Other
+            // plants: a step every `ticks_per_step` ticks, on the newest state.
+            let waiting = follow
+                && if self.step_t == 0 {
+                    !self.fresh_tick
+                } else {
+                    new_states == 0
+                };
             if waiting {
                 self.counters.step_waits += 1;
                 return;

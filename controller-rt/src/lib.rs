@@ -10,7 +10,9 @@
 //! # Maths
 //! Ticks are released at `t0 + k·P` (default `P` = 10 ms, the Jaco 2 API rate). The policy step
 //! `dt` is a whole number `m` of ticks; the command is held between policy steps (zero-order
-//! hold), so step `t` of an episode is computed at tick `m·t` from the newest state then. `x` is
+//! hold), so step `t` of an episode is computed at tick `m·t` from the newest state then (with
+//! `plant.state_per_step`, a plant that publishes once per step, at the tick that brings the
+//! plant's `t`-th state after the episode's first, see [`executor`]). `x` is
 //! built by a configured layout: joint positions, joint velocities, end-effector points by
 //! forward kinematics of a serial chain ([`kinematics`]), their velocities `Σ q̇_j z_j × (p − o_j)`.
 //! `ε_t ~ N(0, I)` from xoshiro256++ and Box–Muller ([`noise`]), seeded per episode.

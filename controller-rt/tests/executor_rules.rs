@@ -666,15 +666,15 @@ fn a_request_while_the_plant_holds_itself_is_not_ready_and_clears_a_safe_stop() 
 /// A plant that publishes once per policy step (a discrete-time plant such as the Box2D worlds at
 /// 20 Hz), its state arriving either just before the tick that reads it or one tick late: every
 /// policy step answers the plant's next state, none reused and none skipped, whatever the phase
-/// of the plant's clock. The first step waits for a tick that brings a state (so it does not act
-/// on one nearly a step old), a later step whose state is late waits for it, and the steps stay on
-/// the tick after the plant's, so the plant gets each command before its next step.
+/// of the plant's clock (`plant.state_per_step`). The first step waits for a tick that brings a
+/// state (so it does not act on one nearly a step old), a later step whose state is late waits
+/// for it, and the steps stay on the tick that brings the plant's state.
 #[test]
 fn policy_steps_lock_to_a_plant_that_publishes_once_per_step() {
     let mut waits = 0;
     for offset in 0..5u64 {
         let (mut r, mut intake, _clock) = runner(settings(
-            &SMALL.replace("stale_ticks = 5", "stale_ticks = 20"),
+            &SMALL.replace("stale_ticks = 5", "stale_ticks = 20\nstate_per_step = true"),
         ));
         let mut plant = FakePlant::new(2);
         let dt = P as f64 * 1e-9;
@@ -743,7 +743,7 @@ fn policy_steps_lock_to_a_plant_that_publishes_once_per_step() {
 #[test]
 fn after_a_late_state_the_steps_come_back_to_the_plant() {
     let (mut r, mut intake, _clock) = runner(settings(
-        &SMALL.replace("stale_ticks = 5", "stale_ticks = 20"),
+        &SMALL.replace("stale_ticks = 5", "stale_ticks = 20\nstate_per_step = true"),
     ));
     let mut plant = FakePlant::new(2);
     let dt = P as f64 * 1e-9;
@@ -810,4 +810,34 @@ fn after_a_late_state_the_steps_come_back_to_the_plant() {
         "ticks from state to step"
     );
     assert!(r.exec.counters().steps_early >= 2);
+}
+
+/// Without `plant.state_per_step` the steps keep every `ticks_per_step`-th tick whatever the
+/// states do: a plant that publishes every tick but misses a few keeps its cadence, and the
+/// flag needs a stale-state limit above a policy step.
+#[test]
+fn without_state_per_step_the_steps_keep_their_ticks() {
+    let mut t = small();
+    t.drive(5);
+    t.run_zero_policy(1);
+    // No state on three ticks in the middle of a step, then every tick again.
+    t.drive(1);
+    t.plant.publishing = false;
+    t.drive(3);
+    t.plant.publishing = true;
+    t.until_episodes(1, 1000);
+    let rec = &t.r.io.episodes[0];
+    assert_eq!(rec.steps, 10);
+    for w in rec.stamp_ns[..10].windows(2) {
+        assert_eq!(w[1] - w[0], 5 * P, "{:?}", &rec.stamp_ns[..10]);
+    }
+    let c = t.r.exec.counters();
+    assert_eq!((c.step_waits, c.steps_early), (0, 0));
+
+    let e = controller_rt::Settings::from_toml_str(
+        &SMALL.replace("stale_ticks = 5", "stale_ticks = 5\nstate_per_step = true"),
+        "test.toml",
+    )
+    .unwrap_err();
+    assert_eq!(e.field, "plant.stale_ticks", "{e}");
 }
