@@ -8,8 +8,8 @@
 //! every `ticks_per_step`-th tick, zero-order hold in between; with a plant that publishes once
 //! per step, `plant.state_per_step`, the steps follow its states: the first waits for a tick
 //! that brings a state, a later one for a state newer than the previous step's, and one whose
-//! state is already there on its last tick is taken then), `SafeStop` (after NaN/Inf: the plant's own hold until a control
-//! request clears it).
+//! state is already there on its last tick is taken then), `SafeStop` (after NaN/Inf: the
+//! plant's own hold until a control request clears it).
 //!
 //! Safety rules, each counted once per occurrence (a rising edge), reported in the status and in
 //! the episode record: command clamp; position limit (with margin) and velocity limit (with

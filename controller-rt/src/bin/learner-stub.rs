@@ -2,8 +2,9 @@
 //! request, then receives the episode records and checks each is intact (header, dimensions,
 //! stamps that never go backwards, episode ids one after another, and every `u_t` recomputed from
 //! the recorded `x_t`, `ε_t` with the policy). A repeated stamp — the same plant state in two
-//! policy steps, which the executor prevents by waiting for a newer state — is reported
-//! (`record <id> repeats <n>`) for the tests to judge.
+//! policy steps, when the plant stalled for a step but not for the stale-state watchdog's ticks
+//! (with `plant.state_per_step` the executor waits for a newer state instead) — is not an error
+//! but is reported (`record <id> repeats <n>`).
 //!
 //! `learner-stub --prefix P --token T --episodes N [--policy-id ID] [--request-id ID] [--dx 4]
 //!  [--du 2] [--horizon 10] [--dt 0.05] [--gain-scale S] [--noise SIGMA] [--reset-q A,B,..]
