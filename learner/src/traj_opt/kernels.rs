@@ -172,7 +172,7 @@ fn load<const R: usize>(s: &[f64], at: usize) -> [f64; R] {
 /// `bs` is unused).
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn tile<const R: usize, const C: usize, const FMA: bool, const BT: bool>(
+fn tile<const R: usize, const C: usize, const FMA: bool, const WIDE: bool, const BT: bool>(
     i0: usize,
     first: usize,
     j0: usize,
@@ -184,14 +184,23 @@ fn tile<const R: usize, const C: usize, const FMA: bool, const BT: bool>(
     c: &mut [f64],
     ldc: usize,
 ) {
+    #[cfg(target_arch = "x86_64")]
+    if WIDE && (R == 8 || R == 16) {
+        // SAFETY: `WIDE` is set only in `gemm_acc_avx512`, which `dispatch` calls only when the
+        // CPU supports AVX-512F/VL, AVX2 and FMA.
+        unsafe {
+            if R == 16 {
+                tile_avx512::<2, C, BT>(i0, first, j0, k, a, lda, bs, (bt, ldbt), c, ldc);
+            } else {
+                tile_avx512::<1, C, BT>(i0, first, j0, k, a, lda, bs, (bt, ldbt), c, ldc);
+            }
+        }
+        return;
+    }
     let mut acc = [[0.0; R]; C];
     for l in 0..k {
         let al: [f64; R] = load::<R>(a, l * lda + i0);
-        let btl: [f64; C] = if BT {
-            load::<C>(bt, l * ldbt + j0)
-        } else {
-            [0.0; C]
-        };
+        let btl: &[f64] = if BT { &bt[l * ldbt + j0..][..C] } else { &[] };
         for (cc, (acc_c, b)) in acc.iter_mut().zip(&bs).enumerate() {
             let bl = if BT { btl[cc] } else { b[l] };
             for r in 0..R {
@@ -203,6 +212,58 @@ fn tile<const R: usize, const C: usize, const FMA: bool, const BT: bool>(
         let col = &mut c[(j0 + cc) * ldc + i0..(j0 + cc) * ldc + i0 + R];
         for r in first..R {
             col[r] += acc_c[r];
+        }
+    }
+}
+
+/// [`tile`] for `R = 8·RZ` rows with AVX-512 intrinsics: the accumulators are `RZ × C` vector
+/// registers. Left to itself, the compiler kept the generic tile's accumulators in memory here
+/// (a gather and a scatter around every multiply-add of the 16 × 8 tile). The operations and
+/// their order are the generic tile's (one fused multiply-add per entry and `l`, in order, then
+/// one addition into `C`), so the results are identical.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+fn tile_avx512<const RZ: usize, const C: usize, const BT: bool>(
+    i0: usize,
+    first: usize,
+    j0: usize,
+    k: usize,
+    a: &[f64],
+    lda: usize,
+    bs: [&[f64]; C],
+    (bt, ldbt): (&[f64], usize),
+    c: &mut [f64],
+    ldc: usize,
+) {
+    use std::arch::x86_64::{
+        __m512d, _mm512_fmadd_pd, _mm512_loadu_pd, _mm512_set1_pd, _mm512_setzero_pd,
+        _mm512_storeu_pd,
+    };
+    let mut acc: [[__m512d; RZ]; C] = [[_mm512_setzero_pd(); RZ]; C];
+    for l in 0..k {
+        let al = &a[l * lda + i0..][..8 * RZ];
+        let av: [__m512d; RZ] = std::array::from_fn(|v| {
+            // SAFETY: `al` holds 8·RZ consecutive f64, so 8 from `8·v`.
+            unsafe { _mm512_loadu_pd(al[8 * v..].as_ptr()) }
+        });
+        let btl: &[f64] = if BT { &bt[l * ldbt + j0..][..C] } else { &[] };
+        for (cc, (acc_c, b)) in acc.iter_mut().zip(&bs).enumerate() {
+            let bl = _mm512_set1_pd(if BT { btl[cc] } else { b[l] });
+            for (acc_v, a8) in acc_c.iter_mut().zip(&av) {
+                *acc_v = _mm512_fmadd_pd(*a8, bl, *acc_v);
+            }
+        }
+    }
+    for (cc, acc_c) in acc.iter().enumerate() {
+        let mut sums = [0.0; 16];
+        for (v, x) in acc_c.iter().enumerate() {
+            // SAFETY: `sums` holds 16 ≥ 8·RZ f64, so 8 from `8·v`.
+            unsafe { _mm512_storeu_pd(sums[8 * v..].as_mut_ptr(), *x) };
+        }
+        let col = &mut c[(j0 + cc) * ldc + i0..][..8 * RZ];
+        for r in first..8 * RZ {
+            col[r] += sums[r];
         }
     }
 }
@@ -234,24 +295,24 @@ fn column_block<const C: usize, const FMA: bool, const WIDE: bool, const BT: boo
     let mut i = 0;
     if WIDE {
         while i + 16 <= rows {
-            tile::<16, C, FMA, BT>(i, 0, j0, k, a, lda, bs, bt, c, ldc);
+            tile::<16, C, FMA, WIDE, BT>(i, 0, j0, k, a, lda, bs, bt, c, ldc);
             i += 16;
         }
     }
     while i + 8 <= rows {
-        tile::<8, C, FMA, BT>(i, 0, j0, k, a, lda, bs, bt, c, ldc);
+        tile::<8, C, FMA, WIDE, BT>(i, 0, j0, k, a, lda, bs, bt, c, ldc);
         i += 8;
     }
     if i + 4 <= rows {
-        tile::<4, C, FMA, BT>(i, 0, j0, k, a, lda, bs, bt, c, ldc);
+        tile::<4, C, FMA, WIDE, BT>(i, 0, j0, k, a, lda, bs, bt, c, ldc);
         i += 4;
     }
     if i < rows {
         if rows >= 4 {
-            tile::<4, C, FMA, BT>(rows - 4, 4 - (rows - i), j0, k, a, lda, bs, bt, c, ldc);
+            tile::<4, C, FMA, WIDE, BT>(rows - 4, 4 - (rows - i), j0, k, a, lda, bs, bt, c, ldc);
         } else {
             for r in i..rows {
-                tile::<1, C, FMA, BT>(r, 0, j0, k, a, lda, bs, bt, c, ldc);
+                tile::<1, C, FMA, WIDE, BT>(r, 0, j0, k, a, lda, bs, bt, c, ldc);
             }
         }
     }
@@ -523,6 +584,58 @@ mod tests {
             for j in 0..p {
                 for i in 0..=j.min(m - 1) {
                     assert!((u[(i, j)] - (&a * &b)[(i, j)]).abs() < 1e-12);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_dispatched_kernel_is_the_generic_fused_kernel_bit_for_bit() {
+        // On a CPU with AVX-512 this compares its intrinsic tiles (8 and 16 rows) with the
+        // portable code, on shapes that take every tile: full, upper, and with `B` transposed.
+        let mut rng = crate::traj_opt::testing::SplitMix64::new(5);
+        for (m, p, k) in [
+            (16, 16, 40),
+            (14, 20, 33),
+            (8, 8, 5),
+            (26, 9, 17),
+            (33, 40, 7),
+        ] {
+            let (lda, ldb, ldc) = (m + 1, k + 3, m + 2);
+            let a: Vec<f64> = (0..lda * k).map(|_| rng.uniform(-1.0, 1.0)).collect();
+            let b: Vec<f64> = (0..ldb * p).map(|_| rng.uniform(-1.0, 1.0)).collect();
+            let bt: Vec<f64> = (0..k * (p + 1)).map(|_| rng.uniform(-1.0, 1.0)).collect();
+            let c0: Vec<f64> = (0..ldc * p).map(|_| rng.uniform(-1.0, 1.0)).collect();
+            for upper in [false, true] {
+                let (mut c1, mut c2) = (c0.clone(), c0.clone());
+                gemm_acc(upper, m, p, k, &a, lda, &b, ldb, &mut c1, ldc);
+                gemm_acc_generic::<true, false, false>(
+                    upper, m, p, k, &a, lda, &b, ldb, &mut c2, ldc,
+                );
+                let (mut t1, mut t2) = (c0.clone(), c0.clone());
+                dispatch::<true>(upper, m, p, k, &a, lda, &bt, p + 1, &mut t1, ldc);
+                gemm_acc_generic::<true, false, true>(
+                    upper,
+                    m,
+                    p,
+                    k,
+                    &a,
+                    lda,
+                    &bt,
+                    p + 1,
+                    &mut t2,
+                    ldc,
+                );
+                for j in 0..p {
+                    for i in 0..if upper { (j + 1).min(m) } else { m } {
+                        let at = j * ldc + i;
+                        assert_eq!(c1[at].to_bits(), c2[at].to_bits(), "{m}×{p}×{k} ({i}, {j})");
+                        assert_eq!(
+                            t1[at].to_bits(),
+                            t2[at].to_bits(),
+                            "Bᵀ {m}×{p}×{k} ({i}, {j})"
+                        );
+                    }
                 }
             }
         }
