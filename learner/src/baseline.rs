@@ -1,6 +1,6 @@
 //! The known-model baseline: the torque-limited iLQR of the simulator's own model on the run's task
 //! and cost, from a condition's start, gives the optimum the learned controller is measured
-//! against (`known_model_optimal_cost` in `summary.json`).
+//! against (`known_model_optimal_cost` in `summary.json`, with the optimum's final errors).
 //!
 //! # Model
 //! [`PlantDynamics`] is the policy-step map of a sim-plant plant over the controller's state
@@ -704,19 +704,20 @@ pub fn known_model_optimum(
     Ok(baseline)
 }
 
-/// `known_model_optimal_cost` of a run: the mean over the conditions of [`known_model_optimum`]
-/// with each condition's cost and start (`starts[c]`, when there is one); `None` (with a
-/// message on stderr) when a condition fails.
-pub fn summary_optimal_cost(
+/// The known-model optimum of every condition of a run (`known_model_optimal_cost` and the
+/// optimum's final errors in `summary.json`): [`known_model_optimum`] with each condition's cost
+/// and start (`starts[c]`, when there is one); `None` (with a message on stderr) when a
+/// condition fails.
+pub fn summary_optima(
     cfg: &RunConfig,
     costs: &[Box<dyn TrajectoryCostFn>],
     starts: &[Option<Vec<DVector<f64>>>],
-) -> Option<f64> {
-    let mut sum = 0.0;
+) -> Option<Vec<Baseline>> {
+    let mut optima = Vec::with_capacity(costs.len());
     for (c, cost) in costs.iter().enumerate() {
         let start = starts.get(c).and_then(|s| s.as_deref());
         match known_model_optimum(cfg, c, cost.as_ref(), None, start) {
-            Ok(b) if b.cost.is_finite() => sum += b.cost,
+            Ok(b) if b.cost.is_finite() => optima.push(b),
             Ok(b) => {
                 eprintln!(
                     "learner: known-model baseline, condition {c}: {:?}",
@@ -730,7 +731,7 @@ pub fn summary_optimal_cost(
             }
         }
     }
-    (!costs.is_empty()).then(|| sum / costs.len() as f64)
+    (!optima.is_empty()).then_some(optima)
 }
 
 /// A reach of a chain's end effector for the iLQR benchmark and tests: running cost

@@ -762,6 +762,7 @@ pub fn run(
     // A noise-free episode of the last controller per condition.
     let mut nf_cost = Vec::new();
     let mut nf_ee = Vec::new();
+    let mut nf_joint = Vec::new();
     // Its actions: the known-model baseline also starts from them.
     let mut nf_u = vec![None; n_cond];
     for c in 0..n_cond {
@@ -779,7 +780,9 @@ pub fn run(
         )?;
         if let Some(e) = eps.first() {
             nf_cost.push(costs[c].eval(&e.x, &e.u).total());
-            nf_ee.push(final_errors(cfg, c, &e.x, kin.as_ref()).0);
+            let (ee, joint) = final_errors(cfg, c, &e.x, kin.as_ref());
+            nf_ee.push(ee);
+            nf_joint.push(joint);
             nf_u[c] = Some(e.u.clone());
         }
     }
@@ -793,6 +796,17 @@ pub fn run(
         .iter()
         .filter(|m| m.iteration == last_it)
         .collect();
+    let optima = crate::baseline::summary_optima(cfg, &costs, &nf_u);
+    let optimum_mean = |f: &dyn Fn(usize, &crate::baseline::Baseline) -> f64| {
+        optima.as_ref().map(|o| {
+            mean(
+                &o.iter()
+                    .enumerate()
+                    .map(|(c, b)| f(c, b))
+                    .collect::<Vec<_>>(),
+            )
+        })
+    };
     let summary = crate::rundir::Summary {
         iterations: last_it + 1,
         mean_cost_first: mean(&first),
@@ -802,7 +816,14 @@ pub fn run(
         expected_cost_last: mean(&last.iter().map(|m| m.expected_cost).collect::<Vec<_>>()),
         noise_free_cost_last: mean(&nf_cost),
         noise_free_final_ee_distance: mean(&nf_ee),
-        known_model_optimal_cost: crate::baseline::summary_optimal_cost(cfg, &costs, &nf_u),
+        noise_free_final_joint_error: mean(&nf_joint),
+        known_model_optimal_cost: optimum_mean(&|_, b| b.cost),
+        known_model_optimal_final_ee_distance: optimum_mean(&|c, b| {
+            final_errors(cfg, c, &b.states, kin.as_ref()).0
+        }),
+        known_model_optimal_final_joint_error: optimum_mean(&|c, b| {
+            final_errors(cfg, c, &b.states, kin.as_ref()).1
+        }),
         torque_limit_violations: torque_violations,
         wall_s_per_iteration: run_start.elapsed().as_secs_f64() / iterations_here.max(1) as f64,
         learner_ms_per_iteration: learner_ms / iterations_here.max(1) as f64,

@@ -53,6 +53,11 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> RunDirError + '_ {
     }
 }
 
+/// The value of a metric missing from an older file.
+fn nan() -> f64 {
+    f64::NAN
+}
+
 /// A metric that does not apply (a joint error without a target pose) is NaN, which JSON writes as
 /// `null`: read `null` back as NaN.
 fn nan_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
@@ -116,8 +121,19 @@ pub struct Summary {
     /// Final end-effector distance of that noise-free episode [m].
     #[serde(deserialize_with = "nan_if_null")]
     pub noise_free_final_ee_distance: f64,
+    /// Final joint error of that noise-free episode [rad] (absent in runs of before 2026-12-21).
+    #[serde(default = "nan", deserialize_with = "nan_if_null")]
+    pub noise_free_final_joint_error: f64,
     /// The known-model optimum (constrained iLQR on the simulator's model), if computed.
     pub known_model_optimal_cost: Option<f64>,
+    /// Final end-effector distance of the optimum's trajectory [m], if computed (`null` also
+    /// when the task has no end-effector target).
+    #[serde(default)]
+    pub known_model_optimal_final_ee_distance: Option<f64>,
+    /// Final joint error of the optimum's trajectory [rad], if computed (`null` also when the
+    /// task has no joint target).
+    #[serde(default)]
+    pub known_model_optimal_final_joint_error: Option<f64>,
     /// Commands beyond the torque limits that reached the plant.
     pub torque_limit_violations: u64,
     /// Wall time per iteration [s].

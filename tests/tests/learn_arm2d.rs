@@ -27,6 +27,22 @@ fn published_arm_scenario_learns_over_the_real_links() {
         "noise-free cost {}",
         run.f("noise_free_cost_last")
     );
+    // The known-model optimum and its own final joint error, which the report sets beside the
+    // learned controller's: the cost weighs the whole swing, so its optimum ends off target too.
+    let opt = run.f("known_model_optimal_cost");
+    assert!(opt > 100.0 && opt < 200.0, "known-model optimum {opt}");
+    let opt_error = run.f("known_model_optimal_final_joint_error");
+    assert!(
+        (0.0..1.0).contains(&opt_error),
+        "the optimum's final joint error {opt_error}"
+    );
+    let nf_error = run.f("noise_free_final_joint_error");
+    assert!(
+        (0.0..1.0).contains(&nf_error),
+        "noise-free final joint error {nf_error}"
+    );
+    let report = std::fs::read_to_string(run.dir.join("report.md")).unwrap();
+    assert!(report.contains("| known-model optimum: final joint error [rad] |"));
     assert_eq!(run.summary["torque_limit_violations"].as_u64(), Some(0));
     // The plant publishes once per policy step (20 Hz): each step must act on the next state.
     let (repeated, steps) = run.repeated_states();

@@ -182,12 +182,31 @@ pub fn write_report(dir: &Path) -> anyhow::Result<PathBuf> {
             "| noise-free episode: final end-effector distance [m] | {:.4} |",
             s.noise_free_final_ee_distance
         );
+        let _ = writeln!(
+            md,
+            "| noise-free episode: final joint error [rad] | {:.4} |",
+            s.noise_free_final_joint_error
+        );
         match s.known_model_optimal_cost {
             Some(k) => {
                 let _ = writeln!(
                     md,
                     "| known-model optimum (constrained iLQR on the true model, the better of two starts: zero controls and the noise-free episode's actions) | {k:.3} |"
                 );
+                // The optimum's own final errors: what the cost itself asks for at the last step
+                // (the cost weighs the whole trajectory, so even its optimum may end off target).
+                if let Some(e) = s.known_model_optimal_final_ee_distance {
+                    let _ = writeln!(
+                        md,
+                        "| known-model optimum: final end-effector distance [m] | {e:.4} |"
+                    );
+                }
+                if let Some(e) = s.known_model_optimal_final_joint_error {
+                    let _ = writeln!(
+                        md,
+                        "| known-model optimum: final joint error [rad] | {e:.4} |"
+                    );
+                }
             }
             None => {
                 let _ = writeln!(md, "| known-model optimum | not computed for this plant |");
