@@ -207,6 +207,12 @@ pub fn write_report(dir: &Path) -> anyhow::Result<PathBuf> {
                         "| known-model optimum: final joint error [rad] | {e:.4} |"
                     );
                 }
+                if s.noise_free_cost_last < k {
+                    let _ = writeln!(
+                        md,
+                        "| note | the learned controller's noise-free episode costs less than the known-model figure: box-DDP stopped at a local optimum |"
+                    );
+                }
             }
             None => {
                 let _ = writeln!(md, "| known-model optimum | not computed for this plant |");
