@@ -453,6 +453,20 @@ mod tests {
     }
 
     #[test]
+    fn a_summary_written_before_the_final_error_keys_still_loads() {
+        let old = r#"{"iterations": 10, "mean_cost_first": 405.1, "mean_cost_last": 150.1,
+            "final_ee_distance": 3.68, "final_joint_error": 0.259, "expected_cost_last": 146.7,
+            "noise_free_cost_last": 149.7, "noise_free_final_ee_distance": 3.49,
+            "known_model_optimal_cost": 150.3, "torque_limit_violations": 0,
+            "wall_s_per_iteration": 6.88, "learner_ms_per_iteration": 28.3}"#;
+        let s: Summary = serde_json::from_str(old).unwrap();
+        assert!(s.noise_free_final_joint_error.is_nan());
+        assert_eq!(s.known_model_optimal_cost, Some(150.3));
+        assert_eq!(s.known_model_optimal_final_ee_distance, None);
+        assert_eq!(s.known_model_optimal_final_joint_error, None);
+    }
+
+    #[test]
     fn policies_and_checkpoints_round_trip() {
         let (_dir, rd) = tmp("policy");
         let mut p = PolicyMsg::new_boxed();

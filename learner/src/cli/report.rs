@@ -207,10 +207,13 @@ pub fn write_report(dir: &Path) -> anyhow::Result<PathBuf> {
                         "| known-model optimum: final joint error [rad] | {e:.4} |"
                     );
                 }
-                if s.noise_free_cost_last < k {
+                if s.noise_free_cost_last < k - 1e-6 * k.abs().max(1.0) {
+                    // box-DDP also starts from the episode's actions and only accepts steps
+                    // that lower the cost, so the difference is in the start: the figure's is
+                    // the exact reset pose at rest.
                     let _ = writeln!(
                         md,
-                        "| note | the learned controller's noise-free episode costs less than the known-model figure: box-DDP stopped at a local optimum |"
+                        "| note | the learned controller's noise-free episode costs less than the known-model figure, a local optimum from the exact reset pose at rest: the episode starts where the plant was when it began, and on the model the same actions from the exact pose cost more |"
                     );
                 }
             }

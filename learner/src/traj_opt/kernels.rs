@@ -185,7 +185,7 @@ fn tile<const R: usize, const C: usize, const FMA: bool, const WIDE: bool, const
     ldc: usize,
 ) {
     #[cfg(target_arch = "x86_64")]
-    if WIDE && (R == 8 || R == 16) {
+    if WIDE && FMA && (R == 8 || R == 16) {
         // SAFETY: `WIDE` is set only in `gemm_acc_avx512`, which `dispatch` calls only when the
         // CPU supports AVX-512F/VL, AVX2 and FMA.
         unsafe {
@@ -589,10 +589,16 @@ mod tests {
         }
     }
 
+    /// The AVX-512 tiles (8 and 16 rows, intrinsics) against the portable fused code, on shapes
+    /// that take every tile: full, upper, and with `B` transposed (elsewhere there is nothing to
+    /// compare: the AVX2 kernel is the portable code).
+    #[cfg(target_arch = "x86_64")]
     #[test]
-    fn the_dispatched_kernel_is_the_generic_fused_kernel_bit_for_bit() {
-        // On a CPU with AVX-512 this compares its intrinsic tiles (8 and 16 rows) with the
-        // portable code, on shapes that take every tile: full, upper, and with `B` transposed.
+    fn the_avx512_kernel_is_the_generic_fused_kernel_bit_for_bit() {
+        if simd_level() != SimdLevel::Avx512 {
+            eprintln!("no AVX-512 on this CPU: nothing to compare");
+            return;
+        }
         let mut rng = crate::traj_opt::testing::SplitMix64::new(5);
         for (m, p, k) in [
             (16, 16, 40),
