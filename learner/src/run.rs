@@ -796,16 +796,18 @@ pub fn run(
         .iter()
         .filter(|m| m.iteration == last_it)
         .collect();
-    let optima = crate::baseline::summary_optima(cfg, &costs, &nf_u);
-    let optimum_mean = |f: &dyn Fn(usize, &crate::baseline::Baseline) -> f64| {
-        optima.as_ref().map(|o| {
-            mean(
-                &o.iter()
-                    .enumerate()
-                    .map(|(c, b)| f(c, b))
-                    .collect::<Vec<_>>(),
-            )
-        })
+    // The known-model optimum of each condition: its cost and its trajectory's final errors.
+    let optima: Option<Vec<(f64, (f64, f64))>> =
+        crate::baseline::summary_optima(cfg, &costs, &nf_u).map(|o| {
+            o.iter()
+                .enumerate()
+                .map(|(c, b)| (b.cost, final_errors(cfg, c, &b.states, kin.as_ref())))
+                .collect()
+        });
+    let optimum_mean = |f: fn(&(f64, (f64, f64))) -> f64| {
+        optima
+            .as_ref()
+            .map(|o| mean(&o.iter().map(f).collect::<Vec<_>>()))
     };
     let summary = crate::rundir::Summary {
         iterations: last_it + 1,
@@ -817,13 +819,9 @@ pub fn run(
         noise_free_cost_last: mean(&nf_cost),
         noise_free_final_ee_distance: mean(&nf_ee),
         noise_free_final_joint_error: mean(&nf_joint),
-        known_model_optimal_cost: optimum_mean(&|_, b| b.cost),
-        known_model_optimal_final_ee_distance: optimum_mean(&|c, b| {
-            final_errors(cfg, c, &b.states, kin.as_ref()).0
-        }),
-        known_model_optimal_final_joint_error: optimum_mean(&|c, b| {
-            final_errors(cfg, c, &b.states, kin.as_ref()).1
-        }),
+        known_model_optimal_cost: optimum_mean(|o| o.0),
+        known_model_optimal_final_ee_distance: optimum_mean(|o| o.1.0),
+        known_model_optimal_final_joint_error: optimum_mean(|o| o.1.1),
         torque_limit_violations: torque_violations,
         wall_s_per_iteration: run_start.elapsed().as_secs_f64() / iterations_here.max(1) as f64,
         learner_ms_per_iteration: learner_ms / iterations_here.max(1) as f64,
