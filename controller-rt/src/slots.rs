@@ -131,9 +131,10 @@ impl PolicyIntake {
                 let id = dst.policy_id;
                 self.last_id = Some(id);
                 ex.ids[slot].store(id, Ordering::Relaxed);
-                ex.state[slot].store(READY, Ordering::Release);
+                // An older ready policy is superseded (unless the tick just took it) before this
+                // one is ready, so at most one slot is ever ready. The other order let the tick
+                // take this policy and then, at its next boundary, the older one still ready.
                 for i in (0..N_SLOTS).filter(|&i| i != slot) {
-                    // An older ready policy is superseded (unless the tick just took it).
                     let _ = ex.state[i].compare_exchange(
                         READY,
                         FREE,
@@ -141,6 +142,7 @@ impl PolicyIntake {
                         Ordering::Relaxed,
                     );
                 }
+                ex.state[slot].store(READY, Ordering::Release);
                 ex.accepted.fetch_add(1, Ordering::Release);
                 Ok(id)
             }
