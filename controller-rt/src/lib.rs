@@ -19,7 +19,7 @@
 //!
 //! # Key design decision
 //! Nothing in the tick allocates, locks or blocks: every buffer is sized at start-up; policies
-//! are validated and copied into one of three preallocated slots on a separate intake thread and
+//! are validated and copied into one of four preallocated slots on a separate intake thread and
 //! handed over by compare-and-swap of slot states ([`slots`]); the tick only swaps slot indices at
 //! an episode boundary. The core ([`executor`]) knows no IPC, clock or thread: it is a state
 //! machine stepped with a state and a time; [`runner`] adds the clock ([`clock::Clock`], injected)

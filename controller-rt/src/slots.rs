@@ -1,13 +1,16 @@
 //! The policy slots: a lock-free hand-over of validated policies from the intake thread to the
 //! tick.
 //!
-//! Three preallocated slots (3 × 2.9 MB), each `Free`, `Filling` (the intake copies and validates
+//! Four preallocated slots (4 × 2.9 MB), each `Free`, `Filling` (the intake copies and validates
 //! a policy into it), `Ready` (validated, waiting for an episode boundary) or `Active` (the tick
 //! runs it). The intake ([`PolicyIntake`], one per exchange) is the only writer of slot contents
 //! and only touches `Free`/`Filling` slots; the tick ([`PolicySlots`]) only reads `Active` and
 //! `Ready` slots and swaps by changing states with compare-and-swap, so no policy is ever copied
-//! in the tick and no lock is shared with the non-real-time thread. With one `Active` and at
-//! most one `Ready` slot at any time a `Free` slot always exists for the next policy.
+//! in the tick and no lock is shared with the non-real-time thread. When the intake looks for a
+//! `Free` slot, at most three are taken: at most one `Ready` (the intake supersedes the older
+//! one before it marks a new one ready) and one `Active`, or two for a moment while the tick
+//! swaps (the new slot becomes `Active` before the old one is released). Four slots, so one is
+//! always `Free`: with three, the intake could find none during a swap and refuse a valid policy.
 
 use core::cell::UnsafeCell;
 use core::sync::atomic::{AtomicU32, AtomicU64, Ordering};
@@ -19,7 +22,7 @@ const FREE: u32 = 0;
 const FILLING: u32 = 1;
 const READY: u32 = 2;
 const ACTIVE: u32 = 3;
-const N_SLOTS: usize = 3;
+const N_SLOTS: usize = 4;
 
 /// The last rejection, as the status message carries it.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -80,7 +83,7 @@ impl core::fmt::Debug for PolicyIntake {
     }
 }
 
-/// Makes an exchange for policies that must satisfy `limits` (allocates the three slots).
+/// Makes an exchange for policies that must satisfy `limits` (allocates the four slots).
 pub fn policy_exchange(limits: PolicyLimits) -> (PolicySlots, PolicyIntake) {
     let ex = Arc::new(Exchange {
         slots: core::array::from_fn(|_| UnsafeCell::new(PolicyMsg::new_boxed())),
@@ -116,7 +119,8 @@ impl PolicyIntake {
                 .compare_exchange(FREE, FILLING, Ordering::Acquire, Ordering::Relaxed)
                 .is_ok()
         }) else {
-            // Cannot happen (one active, at most one ready); treat as not accepted.
+            // Cannot happen (see the module's notes: at most three slots are taken); treat as not
+            // accepted.
             return Err(PolicyRejected::IdNotIncreasing {
                 last: self.last_id.unwrap_or(0),
                 got: msg.policy_id,
@@ -150,7 +154,11 @@ impl PolicyIntake {
                 let id = dst.policy_id;
                 ex.state[slot].store(FREE, Ordering::Release);
                 let (code, a, b) = reason.to_wire();
-                ex.writing.fetch_add(1, Ordering::AcqRel);
+                // The seqlock's write side: the version bump must be visible before any field
+                // (a release fence after it; a release operation would only order what precedes
+                // it), so a reader that sees a new field also sees the bump and retries.
+                ex.writing.fetch_add(1, Ordering::Relaxed);
+                core::sync::atomic::fence(Ordering::Release);
                 ex.rej_id.store(id, Ordering::Relaxed);
                 ex.rej_code.store(u64::from(code), Ordering::Relaxed);
                 ex.rej_a.store(a, Ordering::Relaxed);
@@ -360,6 +368,24 @@ mod tests {
         producer.join().unwrap();
         assert!(swaps >= 1);
         assert_eq!(slots.accepted(), n);
+    }
+
+    #[test]
+    fn offers_find_a_free_slot_while_the_tick_is_midway_through_a_swap() {
+        let (mut slots, mut intake) = policy_exchange(limits());
+        intake.offer(&policy(1, 5)).unwrap();
+        assert!(slots.swap_to(Some(1)));
+        intake.offer(&policy(2, 5)).unwrap();
+        // The tick's compare-and-swap has made policy 2 active, and it has not yet released the
+        // slot of policy 1: two slots are active.
+        let ready = (0..N_SLOTS)
+            .find(|&i| slots.ex.state[i].load(Ordering::Acquire) == READY)
+            .unwrap();
+        slots.ex.state[ready].store(ACTIVE, Ordering::Release);
+        for id in 3..6 {
+            assert_eq!(intake.offer(&policy(id, 5)), Ok(id), "policy {id}");
+        }
+        assert_eq!(slots.ready_id(), Some(5));
     }
 
     #[test]
