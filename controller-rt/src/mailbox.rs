@@ -127,7 +127,9 @@ mod tests {
             while i < n {
                 match tx.send(Box::new(i)) {
                     Ok(()) => i += 1,
-                    Err(_) => std::hint::spin_loop(),
+                    // Yield rather than spin: on one core, spinning hands over a few boxes per
+                    // time slice (24 s for the test under `taskset -c 0`).
+                    Err(_) => std::thread::yield_now(),
                 }
             }
             // Left in the mailbox when both ends drop: freed with it.
@@ -135,9 +137,12 @@ mod tests {
         });
         let mut next = 0;
         while next < n {
-            if let Some(b) = rx.recv() {
-                assert_eq!(*b, next, "in order, none lost");
-                next += 1;
+            match rx.recv() {
+                Some(b) => {
+                    assert_eq!(*b, next, "in order, none lost");
+                    next += 1;
+                }
+                None => std::thread::yield_now(),
             }
         }
         producer.join().unwrap();
