@@ -291,10 +291,11 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         Ok(s) => {
             let report = super::report::write_report(&dir)?;
             eprintln!(
-                "learner demo: done. cost {:.2} → {:.2} (noise-free {:.2}), final end-effector distance {:.4} m, {:.1} s and {:.1} ms of learner time per iteration",
+                "learner demo: done. cost {:.2} → {:.2} (noise-free {:.2}), final end-effector distance {:.4} m (noise-free {:.4} m), {:.1} s and {:.1} ms of learner time per iteration",
                 s.mean_cost_first,
                 s.mean_cost_last,
                 s.noise_free_cost_last,
+                s.final_ee_distance,
                 s.noise_free_final_ee_distance,
                 s.wall_s_per_iteration,
                 s.learner_ms_per_iteration
