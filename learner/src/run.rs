@@ -804,10 +804,12 @@ pub fn run(
                 .map(|(c, b)| (b.cost, final_errors(cfg, c, &b.states, kin.as_ref())))
                 .collect()
         });
+    // A figure that does not apply (no target of that kind: NaN) is `None`, as the file reads back.
     let optimum_mean = |f: fn(&(f64, (f64, f64))) -> f64| {
         optima
             .as_ref()
             .map(|o| mean(&o.iter().map(f).collect::<Vec<_>>()))
+            .filter(|v| !v.is_nan())
     };
     let summary = crate::rundir::Summary {
         iterations: last_it + 1,
