@@ -4,6 +4,17 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
+echo "== the repository stands alone (no path outside it in any tracked file)"
+# A user's clone has nothing beside it, so no tracked file may name the reference folder beside the
+# checkout or an absolute path of a developer's machine. (CI runs with that folder beside the
+# clone, so a test reading it would pass there and fail for every user.)
+outside=$(git grep -nIE '\.\./shared([^-]|$)|(^|[^A-Za-z0-9_.~-])/(work|root|home)/[A-Za-z]' -- . || true)
+if [ -n "$outside" ]; then
+  echo "tracked files name a path outside the repository:"
+  echo "$outside"
+  exit 1
+fi
+
 echo "== cargo fmt --check"
 cargo fmt --all -- --check
 
@@ -15,3 +26,6 @@ cargo build --release --locked --manifest-path shared-types/nostd-check/Cargo.to
 
 echo "== tests (nextest: one process per test, so iceoryx2 nodes and allocation counters never mix)"
 cargo nextest run --workspace --locked --no-fail-fast
+
+echo "== doctests (nextest does not run them)"
+cargo test --workspace --locked --doc

@@ -177,7 +177,7 @@ mod tests {
     use super::*;
     use core::f64::consts::{FRAC_PI_2, FRAC_PI_3, PI};
 
-    /// The j2n6s300 chain of `/work/shared/models/jaco2.toml` (kinova-ros URDF origins).
+    /// The j2n6s300 chain of `tests/data/models/jaco2.toml` (kinova-ros URDF origins).
     fn jaco() -> ChainModel {
         let j = [
             ([0.0, 0.0, 0.15675], [0.0, PI, 0.0]),

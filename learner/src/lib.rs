@@ -14,6 +14,7 @@ pub mod dynamics;
 pub mod gps;
 pub mod json_io;
 pub mod npz;
+pub mod observer;
 pub mod plot;
 pub mod run;
 pub mod rundir;

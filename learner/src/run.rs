@@ -280,6 +280,7 @@ pub fn run(
     cfg_text: &str,
     run_dir: &std::path::Path,
     opts: &RunOptions,
+    obs: &mut dyn crate::observer::RunObserver,
 ) -> Result<crate::rundir::Summary, RunError> {
     use crate::client::{ControllerClient, blank_request};
     use crate::dataset::{Dataset, Episode};
@@ -661,6 +662,7 @@ pub fn run(
         }
     };
 
+    obs.run_started(next_iteration, iterations, n_cond);
     for it in next_iteration..iterations {
         let mut states = Vec::with_capacity(n_cond);
         for c in 0..n_cond {
@@ -726,6 +728,7 @@ pub fn run(
                 );
             }
             rd.append_metrics(&m)?;
+            obs.iteration_done(&m, iterations);
             all_metrics.push(m);
             // The next controller, stored before the checkpoint names it.
             let next_name = RunDir::policy_name(it + 1, c);
@@ -760,6 +763,7 @@ pub fn run(
     }
 
     // A noise-free episode of the last controller per condition.
+    obs.evaluation_started();
     let mut nf_cost = Vec::new();
     let mut nf_ee = Vec::new();
     let mut nf_joint = Vec::new();
@@ -797,6 +801,7 @@ pub fn run(
         .filter(|m| m.iteration == last_it)
         .collect();
     // The known-model optimum of each condition: its cost and its trajectory's final errors.
+    obs.baseline_started(n_cond);
     let optima: Option<Vec<(f64, (f64, f64))>> =
         crate::baseline::summary_optima(cfg, &costs, &nf_u).map(|o| {
             o.iter()
@@ -804,6 +809,7 @@ pub fn run(
                 .map(|(c, b)| (b.cost, final_errors(cfg, c, &b.states, kin.as_ref())))
                 .collect()
         });
+    obs.baseline_done();
     // A figure that does not apply (no target of that kind: NaN) is `None`, as the file reads back.
     let optimum_mean = |f: fn(&(f64, (f64, f64))) -> f64| {
         optima
@@ -829,6 +835,7 @@ pub fn run(
         learner_ms_per_iteration: learner_ms / iterations_here.max(1) as f64,
     };
     rd.write_summary(&summary)?;
+    obs.run_finished();
     Ok(summary)
 }
 

@@ -14,7 +14,7 @@ use shared_types::{EpisodeEnd, EpisodeRecord, Zeroed};
 
 const FIXTURE: &str = include_str!(concat!(
     env!("CARGO_MANIFEST_DIR"),
-    "/../../shared/fixtures/gps_box2d_arm_lqr.json"
+    "/../tests/data/fixtures/gps_box2d_arm_lqr.json"
 ));
 
 fn fixture() -> Map<String, Value> {

@@ -6,7 +6,7 @@ use serde_json::Value;
 
 const FIXTURE: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
-    "/../../shared/fixtures/gps_box2d_arm_lqr.json"
+    "/../tests/data/fixtures/gps_box2d_arm_lqr.json"
 );
 
 fn fixture() -> serde_json::Map<String, Value> {

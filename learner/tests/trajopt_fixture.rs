@@ -12,7 +12,7 @@ use nalgebra::{DMatrix, DVector};
 
 const FIXTURE: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
-    "/../../shared/fixtures/gps_box2d_arm_lqr.json"
+    "/../tests/data/fixtures/gps_box2d_arm_lqr.json"
 );
 
 /// Fixture README: 1e-9 relative for the backward and forward passes.

@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
-"""Writes sim-plant's Jaco 2 model files from the figures collected in shared/models/.
+"""Writes sim-plant's Jaco 2 model files from the figures collected in tests/data/models/ (copied from the reference folder).
 
 Run once by hand when those figures change (python3 >= 3.11, standard library only):
-    python3 sim-plant/models/generate.py ../shared/models
+    python3 sim-plant/models/generate.py tests/data/models
 The output files are this project's own model files; the product embeds them and never reads
 shared/ at run time.
 """
@@ -115,7 +115,7 @@ def write(src_path, out_path, title, xacro, horizontal):
 
 
 def main():
-    shared = sys.argv[1] if len(sys.argv) > 1 else os.path.join(os.path.dirname(__file__), "../../../shared/models")
+    shared = sys.argv[1] if len(sys.argv) > 1 else os.path.join(os.path.dirname(__file__), "../../tests/data/models")
     here = os.path.dirname(os.path.abspath(__file__))
     for src, (out, title, xacro, horizontal) in VARIANTS.items():
         write(os.path.join(shared, src), os.path.join(here, out), title, xacro, horizontal)

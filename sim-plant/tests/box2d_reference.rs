@@ -10,7 +10,7 @@ use sim_plant::{ActuatorMode, IntegratorSettings, Method, Plant, Simulator};
 
 const TOML_PATH: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
-    "/../../shared/models/box2d_arm.toml"
+    "/../tests/data/models/box2d_arm.toml"
 );
 
 fn reference() -> toml::Table {

@@ -9,7 +9,7 @@ use std::process::Command;
 const BIN: &str = env!("CARGO_BIN_EXE_sim-plant");
 const URDF: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
-    "/../../shared/models/j2s6s200.urdf"
+    "/../tests/data/models/j2s6s200.urdf"
 );
 
 fn run(args: &[&str]) -> (i32, String, String) {

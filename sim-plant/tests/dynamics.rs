@@ -14,7 +14,7 @@ const HORIZONTAL: [f64; 6] = [PI, PI / 2.0, PI, PI, 0.0, PI / 2.0];
 const HOME: [f64; 6] = [4.8046852, 2.92482, 1.002, 4.2031852, 1.4458, 1.3233];
 const URDF: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
-    "/../../shared/models/j2s6s200.urdf"
+    "/../tests/data/models/j2s6s200.urdf"
 );
 
 fn state(q: &[f64; 6]) -> [f64; 12] {

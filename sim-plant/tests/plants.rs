@@ -10,7 +10,7 @@ use sim_plant::{ActuatorMode, AnyPlant, IntegratorSettings, Plant, SimError, Sim
 
 const URDF: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
-    "/../../shared/models/j2s6s200.urdf"
+    "/../tests/data/models/j2s6s200.urdf"
 );
 
 fn every_plant() -> Vec<(String, AnyPlant)> {

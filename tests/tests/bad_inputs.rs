@@ -333,7 +333,7 @@ fn model_file_cases(dir: &Path) -> Vec<Case> {
 
 fn json_cases(dir: &Path) -> Vec<Case> {
     let fixture: serde_json::Map<String, serde_json::Value> =
-        serde_json::from_str(&repo_file("../shared/fixtures/gps_box2d_arm_lqr.json")).unwrap();
+        serde_json::from_str(&repo_file("tests/data/fixtures/gps_box2d_arm_lqr.json")).unwrap();
     let mut cases = Vec::new();
     let mut json = |name: &'static str, cmd: &str, text: String, says: &[&str]| {
         let f = write(dir, &format!("{name}.json"), text);
@@ -400,7 +400,7 @@ fn json_cases(dir: &Path) -> Vec<Case> {
         &["\"dyn/gmm_N\""],
     );
     let text = write(dir, "truncated_fixture.json", "");
-    let full = repo_file("../shared/fixtures/gps_box2d_arm_lqr.json");
+    let full = repo_file("tests/data/fixtures/gps_box2d_arm_lqr.json");
     std::fs::write(&text, &full[..full.len() / 2]).unwrap();
     cases.push(Case {
         name: "solve_truncated",
