@@ -24,8 +24,9 @@ cargo clippy --workspace --all-targets --locked -- -D warnings
 echo "== no_std + no alloc build of shared-types (staticlib with its own panic handler)"
 cargo build --release --locked --manifest-path shared-types/nostd-check/Cargo.toml
 
+echo "== doctests (nextest does not run them; before nextest, whose summary closes the run)"
+cargo test --workspace --locked --doc
+
 echo "== tests (nextest: one process per test, so iceoryx2 nodes and allocation counters never mix)"
 cargo nextest run --workspace --locked --no-fail-fast
 
-echo "== doctests (nextest does not run them)"
-cargo test --workspace --locked --doc
