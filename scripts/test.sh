@@ -15,6 +15,9 @@ if [ -n "$outside" ]; then
   exit 1
 fi
 
+echo "== no import cycles between the modules of any crate"
+python3 scripts/check_module_cycles.py
+
 echo "== cargo fmt --check"
 cargo fmt --all -- --check
 
