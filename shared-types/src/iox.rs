@@ -7,7 +7,10 @@
 
 use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 
-use crate::{AdminMsg, Command, ControlRequest, EpisodeRecord, PlantState, PolicyMsg, StatusMsg};
+use crate::{
+    AdminMsg, Command, ControlRequest, EpisodeRecord, PlantState, PolicyMsg, RobotDescription,
+    StatusMsg,
+};
 
 macro_rules! zero_copy {
     ($($t:ty => $name:literal),* $(,)?) => {$(
@@ -28,4 +31,5 @@ zero_copy! {
     ControlRequest => "armlearn::ControlRequest.v1",
     StatusMsg => "armlearn::StatusMsg.v1",
     AdminMsg => "armlearn::AdminMsg.v1",
+    RobotDescription => "armlearn::RobotDescription.v1",
 }

@@ -3,7 +3,8 @@
 //! Three processes talk through iceoryx2 shared memory: `sim-plant` (or a hardware bridge) publishes
 //! [`PlantState`] and applies [`Command`]; `controller-rt` runs a time-varying linear-Gaussian
 //! controller ([`PolicyMsg`]) and records [`EpisodeRecord`]s; `learner` sends policies and
-//! [`ControlRequest`]s and reads [`StatusMsg`]s.
+//! [`ControlRequest`]s and reads [`StatusMsg`]s. The plant also publishes its
+//! [`RobotDescription`], which the controller checks against its own model at start-up.
 //!
 //! Every payload is `#[repr(C)]`, fixed-size and pointer-free, so it can live in shared memory and be
 //! read by a C or C++ bridge (`include/armlearn_link.h`). Sizes are bounded by [`MAX_JOINTS`],
@@ -28,6 +29,9 @@ mod iox;
 #[cfg(feature = "link")]
 pub mod link;
 mod policy;
+mod robot;
+#[cfg(feature = "link")]
+pub mod rt_setup;
 mod time;
 
 pub use actuator::{Command, CommandMode, PlantState, StateFlags};
@@ -35,6 +39,7 @@ pub use admin::{AdminMsg, AdminOp, AdminStatus};
 pub use control::{ControlKind, ControlRequest, ControllerMode, RejectWire, StatusMsg};
 pub use episode::{EpisodeEnd, EpisodeRecord, SafetyEvent};
 pub use policy::{PolicyField, PolicyHeader, PolicyLimits, PolicyMsg, PolicyRejected, WhichDim};
+pub use robot::{JointDescKind, JointDescription, RobotDescription};
 pub use time::{Nanos, Tick};
 
 /// Largest number of joints (actuated degrees of freedom) on the actuator link.
@@ -62,6 +67,11 @@ const _: () = {
     );
     assert!(size_of::<StatusMsg>() == 120 && align_of::<StatusMsg>() == 8);
     assert!(size_of::<AdminMsg>() == 48 + 16 * MAX_JOINTS && align_of::<AdminMsg>() == 8);
+    assert!(size_of::<JointDescription>() == 112 && align_of::<JointDescription>() == 8);
+    assert!(
+        size_of::<RobotDescription>() == 88 + 112 * MAX_JOINTS
+            && align_of::<RobotDescription>() == 8
+    );
 };
 
 /// Heap-allocated, zero-filled payloads (std only): the large messages must never be built on the
@@ -91,5 +101,6 @@ impl_zeroed!(
     Command,
     ControlRequest,
     StatusMsg,
-    AdminMsg
+    AdminMsg,
+    RobotDescription
 );

@@ -1,6 +1,6 @@
 //! The iceoryx2 services of the actuator link and the learner link (feature `link`, std only).
 //!
-//! Seven typed publish/subscribe services, named `<prefix>/<topic>`:
+//! Eight typed publish/subscribe services, named `<prefix>/<topic>`:
 //!
 //! | topic     | payload            | from → to                         |
 //! |-----------|--------------------|-----------------------------------|
@@ -11,6 +11,7 @@
 //! | `control` | [`ControlRequest`] | learner → controller              |
 //! | `status`  | [`StatusMsg`]      | controller → learner              |
 //! | `admin`   | [`AdminMsg`]       | test ↔ simulated plant (sim only) |
+//! | `robot`   | [`RobotDescription`] | plant → controller (once, history) |
 //!
 //! Every process opens the services with the same settings ([`Topic::qos`]), so whichever starts
 //! first creates them. `--prefix` namespaces everything, so parallel systems and tests never see
@@ -38,7 +39,10 @@ use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
 
-use crate::{AdminMsg, Command, ControlRequest, EpisodeRecord, PlantState, PolicyMsg, StatusMsg};
+use crate::{
+    AdminMsg, Command, ControlRequest, EpisodeRecord, PlantState, PolicyMsg, RobotDescription,
+    StatusMsg,
+};
 
 /// A link failure: which operation on which service, and iceoryx2's reason.
 #[derive(Debug, Clone)]
@@ -71,7 +75,7 @@ fn err(op: &'static str, name: &str, reason: impl fmt::Debug) -> LinkError {
     }
 }
 
-/// The seven services.
+/// The eight services.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Topic {
     /// [`PlantState`], plant → controller.
@@ -88,6 +92,8 @@ pub enum Topic {
     Status,
     /// [`AdminMsg`], test ↔ simulated plant: requests one way, acks back (simulation only).
     Admin,
+    /// [`RobotDescription`], plant → controller: published once at start-up, kept as history.
+    Robot,
 }
 
 /// The quality-of-service settings of one topic.
@@ -116,6 +122,7 @@ impl Topic {
             Topic::Control => "control",
             Topic::Status => "status",
             Topic::Admin => "admin",
+            Topic::Robot => "robot",
         }
     }
 
@@ -174,6 +181,13 @@ impl Topic {
                 max_subscribers: 4,
                 buffer: 64,
                 history: 0,
+                borrowed: 2,
+            },
+            Topic::Robot => Qos {
+                max_publishers: 2,
+                max_subscribers: 8,
+                buffer: 2,
+                history: 1,
                 borrowed: 2,
             },
         }
@@ -343,6 +357,9 @@ impl LinkPayload for StatusMsg {
 }
 impl LinkPayload for AdminMsg {
     const TOPIC: Topic = Topic::Admin;
+}
+impl LinkPayload for RobotDescription {
+    const TOPIC: Topic = Topic::Robot;
 }
 
 type Factory<T> =

@@ -24,25 +24,9 @@ use core::f64::consts::PI;
 use crate::box2d::{Body, RevoluteJoint, World};
 use crate::chain::ChainData;
 use crate::error::{SimError, check_len, check_vec};
-use crate::model::{
-    ChainModel, DescJoint, DescJointKind, DescLink, Inertial, JointKind, Pose, TreeDescription,
-};
+use crate::model::ChainModel;
 use crate::plant::{ActuatorMode, ChainPlant, ChainPlantData, ChainPlantSettings, Limits, Plant};
 
-/// Link mass \[kg\] (10 m² × 0.5 kg/m²).
-pub const LINK_MASS: f64 = 5.0;
-/// Link inertia about its centre [kg·m²]: m (w² + l²) / 12 = 5 · 101 / 12.
-pub const LINK_INERTIA: f64 = 5.0 * 101.0 / 12.0;
-/// Joint 1 to joint 2 \[m\].
-pub const L1: f64 = 9.5;
-/// Joint 1 to link 1's centre \[m\].
-pub const LC1: f64 = 5.0;
-/// Joint 2 to link 2's centre (the end-effector point) \[m\].
-pub const LC2: f64 = 4.5;
-/// Joint 1 (the base point) in the world \[m\].
-pub const BASE: [f64; 2] = [0.0, 15.0];
-/// Motor torque limit [N·m].
-pub const MAX_MOTOR_TORQUE: f64 = 400.0;
 /// Box2D step of the published experiment \[s\] (20 Hz).
 pub const DT: f64 = 0.05;
 /// Published initial state `[q1, q2, q̇1, q̇2]`: (0.75 π, 0.5 π, 0, 0).
@@ -50,68 +34,14 @@ pub const X0: [f64; 4] = [0.75 * PI, 0.5 * PI, 0.0, 0.0];
 /// Published target joint angles (straight up).
 pub const TARGET_Q: [f64; 2] = [0.0, 0.0];
 
-/// The rigid-body model of the arm (planar chain about world z, gravity off).
+pub use robot_model::builtin::arm2d::{
+    BASE, L1, LC1, LC2, LINK_INERTIA, LINK_MASS, MAX_MOTOR_TORQUE,
+};
+
+/// The rigid-body model of the arm (planar chain about world z, gravity off):
+/// [`robot_model::builtin::arm2d::model`].
 pub fn arm2d_model() -> Result<ChainModel, SimError> {
-    let link = |name: &str| DescLink {
-        name: name.into(),
-        inertial: Inertial::new(
-            LINK_MASS,
-            [0.0, LC1, 0.0],
-            [
-                LINK_MASS * 100.0 / 12.0,
-                0.0,
-                0.0,
-                LINK_MASS / 12.0,
-                0.0,
-                LINK_INERTIA,
-            ],
-        ),
-    };
-    let mut link2 = link("link_2");
-    link2.inertial.com.y = LC2;
-    let joint = |name: &str, parent: &str, child: &str, y: [f64; 3]| DescJoint {
-        name: name.into(),
-        kind: DescJointKind::Movable(JointKind::Continuous),
-        parent: parent.into(),
-        child: child.into(),
-        origin: Pose::from_xyz_rpy(y, [0.0; 3]),
-        axis: [0.0, 0.0, 1.0],
-        position_limit: None,
-        velocity_limit: f64::INFINITY,
-        effort_limit: MAX_MOTOR_TORQUE,
-        damping: 0.0,
-        friction: 0.0,
-        armature: 0.0,
-    };
-    let mut ee = joint(
-        "end_effector_fixed",
-        "link_2",
-        "end_effector",
-        [0.0, LC2, 0.0],
-    );
-    ee.kind = DescJointKind::Fixed;
-    TreeDescription {
-        name: "arm2d".into(),
-        links: vec![
-            DescLink {
-                name: "base".into(),
-                inertial: Inertial::zero(),
-            },
-            link("link_1"),
-            link2,
-            DescLink {
-                name: "end_effector".into(),
-                inertial: Inertial::zero(),
-            },
-        ],
-        joints: vec![
-            joint("joint_1", "base", "link_1", [BASE[0], BASE[1], 0.0]),
-            joint("joint_2", "link_1", "link_2", [0.0, L1, 0.0]),
-            ee,
-        ],
-        gravity: [0.0; 3],
-    }
-    .build(Some("end_effector"))
+    Ok(robot_model::builtin::arm2d::model()?)
 }
 
 /// Direction of a link at absolute angle `a` from straight up: `(−sin a, cos a)`.

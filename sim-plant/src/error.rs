@@ -1,5 +1,6 @@
 //! The crate's one error type.
 
+use robot_model::ModelError;
 use thiserror::Error;
 
 /// Everything that can go wrong in `sim-plant`: bad model files, bad inputs, failed numerics.
@@ -88,6 +89,33 @@ pub enum SimError {
         /// What was expected.
         message: String,
     },
+}
+
+impl From<ModelError> for SimError {
+    fn from(e: ModelError) -> Self {
+        match e {
+            ModelError::Io { path, source } => Self::Io { path, source },
+            ModelError::Toml { path, message } => Self::Toml { path, message },
+            ModelError::Urdf { path, message } => Self::Urdf { path, message },
+            ModelError::InvalidModel { model, message } => Self::InvalidModel { model, message },
+            ModelError::DimensionMismatch {
+                what,
+                expected,
+                got,
+            } => Self::DimensionMismatch {
+                what,
+                expected,
+                got,
+            },
+            ModelError::NonFinite { what, index } => Self::NonFinite { what, index },
+            ModelError::NotPositiveDefinite { pivot } => Self::NotPositiveDefinite { pivot },
+            ModelError::UnknownFrame { name, known } => Self::UnknownFrame { name, known },
+            ModelError::UnknownModel { name, message } => Self::InvalidSettings {
+                field: "plant",
+                message: format!("{name:?}: {message}"),
+            },
+        }
+    }
 }
 
 /// Checks that a slice has the expected length and finite entries.

@@ -1,6 +1,6 @@
-//! The Kinova Jaco 2 plants, built from the project's own model files (embedded at compile time):
-//! `sim-plant/models/jaco2_j2n6s300.toml` (6 DoF, curved wrist; the default) and
-//! `sim-plant/models/jaco2_j2s7s300.toml` (7 DoF, spherical wrist).
+//! The Kinova Jaco 2 plants, built from the project's own model files (embedded in `robot-model`):
+//! `robot-model/models/jaco2_j2n6s300.toml` (6 DoF, curved wrist; the default) and
+//! `robot-model/models/jaco2_j2s7s300.toml` (7 DoF, spherical wrist).
 
 use std::collections::BTreeMap;
 
@@ -11,10 +11,8 @@ use crate::loader::parse_toml_model;
 use crate::model::Inertial;
 use crate::plant::{ActuatorMode, ChainPlant, ChainPlantSettings};
 
-/// The embedded j2n6s300 model file.
-pub const JACO2_J2N6S300_TOML: &str = include_str!("../models/jaco2_j2n6s300.toml");
-/// The embedded j2s7s300 model file.
-pub const JACO2_J2S7S300_TOML: &str = include_str!("../models/jaco2_j2s7s300.toml");
+use robot_model::builtin::{JACO2_J2N6S300_PATH, JACO2_J2S7S300_PATH};
+pub use robot_model::builtin::{JACO2_J2N6S300_TOML, JACO2_J2S7S300_TOML};
 
 /// Which Jaco 2.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -29,8 +27,8 @@ pub enum Jaco2Variant {
 impl Jaco2Variant {
     fn file(self) -> (&'static str, &'static str) {
         match self {
-            Self::J2n6s300 => (JACO2_J2N6S300_TOML, "models/jaco2_j2n6s300.toml"),
-            Self::J2s7s300 => (JACO2_J2S7S300_TOML, "models/jaco2_j2s7s300.toml"),
+            Self::J2n6s300 => (JACO2_J2N6S300_TOML, JACO2_J2N6S300_PATH),
+            Self::J2s7s300 => (JACO2_J2S7S300_TOML, JACO2_J2S7S300_PATH),
         }
     }
 

@@ -10,7 +10,8 @@
 //! A plant is continuous, `ẋ = f(x, u)` with `x = [q; q̇]`; rigid chains follow
 //! `M(q) q̈ + C(q, q̇) q̇ + g(q) = τ`, with `g` and `C q̇` from the recursive Newton–Euler algorithm
 //! and `M` from the composite-rigid-body algorithm, all in world-frame spatial vectors
-//! ([`chain`]); `q̈` is a Cholesky solve. An [`integrator::Simulator`] advances a plant with RK4 or
+//! ([`chain`], from the `robot-model` crate, the one home of the robot description, its
+//! kinematics and dynamics); `q̈` is a Cholesky solve. An [`integrator::Simulator`] advances a plant with RK4 or
 //! semi-implicit Euler at a fixed physics step, substepped under the link period (zero-order hold
 //! of the command). The Box2D motor-speed servo of `arm2d` and the velocity-set point mass are
 //! discrete-time plants at the published 20 Hz step ([`box2d`] reproduces Box2D's
@@ -23,16 +24,15 @@
 //! [`integrator::Simulator`], a [`sensor::Sensor`], command checks and the safe hold.
 
 pub mod any;
+// The robot model lives in `robot-model`; these paths stay for the learner and older code.
+pub use robot_model::{chain, loader, model};
 pub mod arm2d;
 pub mod box2d;
-pub mod chain;
 pub mod derivatives;
 pub mod error;
 pub mod integrator;
 pub mod jaco2;
 pub mod linearize;
-pub mod loader;
-pub mod model;
 pub mod plant;
 pub mod pointmass;
 pub mod rng;

@@ -214,7 +214,7 @@ pub trait Plant {
 
     /// Gravity torque `g(q)` [N·m]: the torque that holds the plant still at `q`.
     fn gravity(&self, data: &mut Self::Data, q: &[f64], g: &mut [f64]) -> Result<(), SimError> {
-        self.chain().gravity_torque(self.chain_data(data), q, g)
+        Ok(self.chain().gravity_torque(self.chain_data(data), q, g)?)
     }
 
     /// World position of frame `frame` (default: the end effector) at `q` \[m\].
@@ -251,7 +251,7 @@ pub trait Plant {
         };
         let cd = self.chain_data(data);
         chain.forward_kinematics(cd, q)?;
-        chain.frame_jacobian(cd, index, jac)
+        Ok(chain.frame_jacobian(cd, index, jac)?)
     }
 
     /// Clamps a state into the position limits (inelastic stops); returns whether it clamped.
@@ -468,14 +468,14 @@ impl Plant for ChainPlant {
         let (q, qd) = x.split_at(n);
         let (xd_q, xd_v) = xdot.split_at_mut(n);
         xd_q.copy_from_slice(qd);
-        self.model.forward_dynamics_checked(
+        Ok(self.model.forward_dynamics_checked(
             &mut data.chain,
             q,
             qd,
             &data.tau,
             self.settings.armature,
             xd_v,
-        )
+        )?)
     }
 
     fn forward_dynamics(
@@ -493,14 +493,14 @@ impl Plant for ChainPlant {
         if self.settings.friction {
             self.add_friction(qd, &mut data.tau);
         }
-        self.model.forward_dynamics(
+        Ok(self.model.forward_dynamics(
             &mut data.chain,
             q,
             qd,
             &data.tau,
             self.settings.armature,
             qdd,
-        )
+        )?)
     }
 
     fn mass_matrix(
@@ -509,8 +509,9 @@ impl Plant for ChainPlant {
         q: &[f64],
         m: &mut [f64],
     ) -> Result<(), SimError> {
-        self.model
-            .crba(&mut data.chain, q, self.settings.armature, m)
+        Ok(self
+            .model
+            .crba(&mut data.chain, q, self.settings.armature, m)?)
     }
 
     fn energy(&self, data: &mut ChainPlantData, x: &[f64]) -> Result<f64, SimError> {

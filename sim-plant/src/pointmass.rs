@@ -12,60 +12,21 @@
 
 use crate::chain::ChainData;
 use crate::error::{SimError, check_len, check_vec};
-use crate::model::{
-    ChainModel, DescJoint, DescJointKind, DescLink, Inertial, JointKind, Pose, TreeDescription,
-};
+use crate::model::ChainModel;
 use crate::plant::{ActuatorMode, ChainPlant, ChainPlantData, ChainPlantSettings, Limits, Plant};
 
-/// Body mass \[kg\].
-pub const MASS: f64 = 1.0;
-/// Box2D linear damping [1/s].
-pub const LINEAR_DAMPING: f64 = 0.1;
 /// Box2D step of the published experiment \[s\].
 pub const DT: f64 = 0.05;
-/// Force bound in force mode \[N\] (chosen, not published).
-pub const MAX_FORCE: f64 = 100.0;
 /// Published start `[x, y, vx, vy]`.
 pub const X0: [f64; 4] = [0.0, 5.0, 0.0, 0.0];
 /// Published target position \[m\].
 pub const TARGET: [f64; 2] = [5.0, 20.0];
-/// Walls: x range and y range \[m\].
-pub const WALLS: [[f64; 2]; 2] = [[-20.0, 20.0], [0.0, 40.0]];
+pub use robot_model::builtin::pointmass::{LINEAR_DAMPING, MASS, MAX_FORCE, WALLS};
 
-/// The rigid-body model: two prismatic joints (x, then y) carrying the 1 kg body.
+/// The rigid-body model: two prismatic joints (x, then y) carrying the 1 kg body
+/// ([`robot_model::builtin::pointmass::model`]).
 pub fn pointmass_model() -> Result<ChainModel, SimError> {
-    let joint = |name: &str, parent: &str, child: &str, axis: [f64; 3], lim: [f64; 2]| DescJoint {
-        name: name.into(),
-        kind: DescJointKind::Movable(JointKind::Prismatic),
-        parent: parent.into(),
-        child: child.into(),
-        origin: Pose::identity(),
-        axis,
-        position_limit: Some(lim),
-        velocity_limit: f64::INFINITY,
-        effort_limit: MAX_FORCE,
-        damping: MASS * LINEAR_DAMPING,
-        friction: 0.0,
-        armature: 0.0,
-    };
-    let link = |name: &str, mass: f64| DescLink {
-        name: name.into(),
-        inertial: Inertial::new(mass, [0.0; 3], [0.0; 6]),
-    };
-    TreeDescription {
-        name: "pointmass".into(),
-        links: vec![
-            link("world", 0.0),
-            link("carriage_x", 0.0),
-            link("body", MASS),
-        ],
-        joints: vec![
-            joint("x", "world", "carriage_x", [1.0, 0.0, 0.0], WALLS[0]),
-            joint("y", "carriage_x", "body", [0.0, 1.0, 0.0], WALLS[1]),
-        ],
-        gravity: [0.0; 3],
-    }
-    .build(Some("body"))
+    Ok(robot_model::builtin::pointmass::model()?)
 }
 
 /// Settings of the [`PointMass`] plant.

@@ -40,8 +40,10 @@ use std::collections::VecDeque;
 use std::time::Duration;
 
 use shared_types::link::{Link, monotonic_ns, shutdown_requested};
+use shared_types::rt_setup::{self, RtRequest};
 use shared_types::{
-    AdminMsg, AdminOp, AdminStatus, Command, CommandMode, MAX_JOINTS, PlantState, StateFlags,
+    AdminMsg, AdminOp, AdminStatus, Command, CommandMode, MAX_JOINTS, PlantState, RobotDescription,
+    StateFlags,
 };
 
 use crate::error::SimError;
@@ -737,6 +739,10 @@ pub fn serve(mut core: ServeCore, settings: &ServeSettings) -> Result<ServeRepor
     let commands = link.subscriber::<Command>().map_err(link_err)?;
     let admin_in = link.subscriber::<AdminMsg>().map_err(link_err)?;
     let admin_out = link.publisher::<AdminMsg>().map_err(link_err)?;
+    // The robot description, once, kept as history for controllers that connect later.
+    let robot = link.publisher::<RobotDescription>().map_err(link_err)?;
+    let description = core.runner().simulator().plant().chain().description()?;
+    robot.send(&description).map_err(link_err)?;
     if let Some(p) = settings.rt_priority {
         go_real_time(p)?;
     }
@@ -750,6 +756,7 @@ pub fn serve(mut core: ServeCore, settings: &ServeSettings) -> Result<ServeRepor
         .map(|d| start.saturating_add((d * 1e9).min(1e18) as u64));
     let mut deadline = start;
     let mut last_cleanup = start;
+    let mut last_history = start;
     let mut acks: Vec<AdminMsg> = Vec::with_capacity(64);
     let mut work_sum_ms = 0.0;
     loop {
@@ -801,6 +808,11 @@ pub fn serve(mut core: ServeCore, settings: &ServeSettings) -> Result<ServeRepor
         let work_ms = done.saturating_sub(start_of_period) as f64 * 1e-6;
         r.max_work_ms = r.max_work_ms.max(work_ms);
         work_sum_ms += work_ms;
+        if done.saturating_sub(last_history) > 20_000_000 {
+            // A late subscriber gets the description only when the publisher updates.
+            last_history = done;
+            robot.update_connections().map_err(link_err)?;
+        }
         if done.saturating_sub(last_cleanup) > 1_000_000_000 {
             last_cleanup = done;
             link.cleanup_dead_nodes();
@@ -822,26 +834,21 @@ pub fn serve(mut core: ServeCore, settings: &ServeSettings) -> Result<ServeRepor
     Ok(core.report().clone())
 }
 
-/// `SCHED_FIFO` at `priority` for this thread, and every page locked in memory.
+/// `SCHED_FIFO` at `priority` for this thread, and every page locked in memory
+/// ([`shared_types::rt_setup`]); a refused step is an error.
 fn go_real_time(priority: i32) -> Result<(), SimError> {
-    let param = libc::sched_param {
-        sched_priority: priority,
+    let bad = |message: String| SimError::InvalidSettings {
+        field: "rt_priority",
+        message,
     };
-    // SAFETY: plain system calls with a valid pointer to a local.
-    let (rc_sched, rc_lock) = unsafe {
-        (
-            libc::sched_setscheduler(0, libc::SCHED_FIFO, &param),
-            libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE),
-        )
-    };
-    if rc_sched != 0 || rc_lock != 0 {
-        return Err(SimError::InvalidSettings {
-            field: "rt_priority",
-            message: format!(
-                "SCHED_FIFO {priority} / mlockall refused: {} (needs CAP_SYS_NICE and CAP_IPC_LOCK)",
-                std::io::Error::last_os_error()
-            ),
-        });
+    let refused = rt_setup::apply(&RtRequest {
+        fifo_priority: Some(priority),
+        mlockall: true,
+        cpu_affinity: Vec::new(),
+    })
+    .map_err(|e| bad(e.to_string()))?;
+    if let Some(r) = refused.first() {
+        return Err(bad(r.to_string()));
     }
     Ok(())
 }

@@ -21,8 +21,8 @@ const LEARN_CONFIGS: [&str; 3] = [
     include_str!("../../config/learn_jaco2.toml"),
 ];
 const MODELS: [&str; 2] = [
-    include_str!("../../sim-plant/models/jaco2_j2n6s300.toml"),
-    include_str!("../../sim-plant/models/jaco2_j2s7s300.toml"),
+    include_str!("../../robot-model/models/jaco2_j2n6s300.toml"),
+    include_str!("../../robot-model/models/jaco2_j2s7s300.toml"),
 ];
 const URDF: &str = r#"<?xml version="1.0"?>
 <robot name="two_link">

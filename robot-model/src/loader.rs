@@ -38,7 +38,7 @@
 
 use serde::Deserialize;
 
-use crate::error::SimError;
+use crate::error::ModelError;
 use crate::model::{
     ChainModel, DescJoint, DescJointKind, DescLink, Inertial, JointKind, Pose, TreeDescription,
 };
@@ -100,13 +100,13 @@ struct TomlModel {
 pub fn parse_toml_model(
     text: &str,
     path: &str,
-) -> Result<(TreeDescription, Option<String>), SimError> {
-    let m: TomlModel = toml::from_str(text).map_err(|e| SimError::Toml {
+) -> Result<(TreeDescription, Option<String>), ModelError> {
+    let m: TomlModel = toml::from_str(text).map_err(|e| ModelError::Toml {
         path: path.to_string(),
         message: e.to_string(),
     })?;
     if m.schema_version != 1 {
-        return Err(SimError::Toml {
+        return Err(ModelError::Toml {
             path: path.to_string(),
             message: format!("schema_version {} (expected 1)", m.schema_version),
         });
@@ -127,7 +127,7 @@ pub fn parse_toml_model(
             "prismatic" => DescJointKind::Movable(JointKind::Prismatic),
             "fixed" => DescJointKind::Fixed,
             other => {
-                return Err(SimError::Toml {
+                return Err(ModelError::Toml {
                     path: path.to_string(),
                     message: format!(
                         "joint {}: type {other:?} (expected revolute, continuous, prismatic or fixed)",
@@ -167,9 +167,9 @@ pub fn parse_toml_model(
 }
 
 /// Loads a TOML model from text into a [`ChainModel`].
-pub fn chain_from_toml(text: &str, path: &str) -> Result<ChainModel, SimError> {
+pub fn chain_from_toml(text: &str, path: &str) -> Result<ChainModel, ModelError> {
     let (desc, ee) = parse_toml_model(text, path)?;
-    desc.build(ee.as_deref()).map_err(|e| SimError::Toml {
+    desc.build(ee.as_deref()).map_err(|e| ModelError::Toml {
         path: path.to_string(),
         message: e.to_string(),
     })
@@ -180,8 +180,12 @@ pub fn chain_from_toml(text: &str, path: &str) -> Result<ChainModel, SimError> {
 /// Revolute, continuous, prismatic and fixed joints are supported; floating, planar and
 /// spherical joints are refused. Mimic tags are ignored (the joint is simulated as independent).
 /// A URDF has no gravity; `gravity` is used.
-pub fn parse_urdf(text: &str, path: &str, gravity: [f64; 3]) -> Result<TreeDescription, SimError> {
-    let robot = urdf_rs::read_from_string(text).map_err(|e| SimError::Urdf {
+pub fn parse_urdf(
+    text: &str,
+    path: &str,
+    gravity: [f64; 3],
+) -> Result<TreeDescription, ModelError> {
+    let robot = urdf_rs::read_from_string(text).map_err(|e| ModelError::Urdf {
         path: path.to_string(),
         message: e.to_string(),
     })?;
@@ -220,7 +224,7 @@ pub fn parse_urdf(text: &str, path: &str, gravity: [f64; 3]) -> Result<TreeDescr
             T::Prismatic => DescJointKind::Movable(JointKind::Prismatic),
             T::Fixed => DescJointKind::Fixed,
             ref other => {
-                return Err(SimError::Urdf {
+                return Err(ModelError::Urdf {
                     path: path.to_string(),
                     message: format!(
                         "joint {}: type {other:?} is not supported (revolute, continuous, prismatic, fixed)",
@@ -271,14 +275,14 @@ pub fn chain_from_urdf_file(
     path: &str,
     gravity: [f64; 3],
     end_effector: Option<&str>,
-) -> Result<ChainModel, SimError> {
-    let text = std::fs::read_to_string(path).map_err(|source| SimError::Io {
+) -> Result<ChainModel, ModelError> {
+    let text = std::fs::read_to_string(path).map_err(|source| ModelError::Io {
         path: path.to_string(),
         source,
     })?;
     parse_urdf(&text, path, gravity)?
         .build(end_effector)
-        .map_err(|e| SimError::Urdf {
+        .map_err(|e| ModelError::Urdf {
             path: path.to_string(),
             message: e.to_string(),
         })

@@ -1,8 +1,8 @@
 //! Model files from outside: the TOML format's error messages name the file, the field and what
 //! was expected; a small hand-written chain loads and behaves.
 
-use sim_plant::loader::chain_from_toml;
-use sim_plant::model::JointKind;
+use robot_model::loader::chain_from_toml;
+use robot_model::model::JointKind;
 
 const PENDULUM: &str = r#"
 schema_version = 1

@@ -20,8 +20,10 @@
 
 use nalgebra::{Matrix3, Vector3};
 
-use crate::error::{SimError, check_len, check_vec};
-use crate::model::{ChainModel, JointKind, JointModel, Pose, rotation_axis_angle};
+use crate::error::{ModelError, check_len, check_vec};
+use crate::model::{ChainModel, JointModel, Pose};
+pub use crate::transform::sin_cos;
+use crate::transform::{BodyFrame, joint_frame};
 
 type V3 = Vector3<f64>;
 type M3 = Matrix3<f64>;
@@ -131,50 +133,6 @@ fn momentum(m: f64, h: &V3, j: &M3, w: &V3, v: &V3) -> (V3, V3) {
     (j * w + h.cross(v), v * m + w.cross(h))
 }
 
-/// `(sin x, cos x)` by Cody–Waite reduction to `[−π/4, π/4]` and the fdlibm kernel polynomials
-/// (degree 13 / 14): within 2 ulp of the libm result for |x| ≤ 1e5 rad, fewer instructions
-/// than the libm call (6 calls per forward-dynamics evaluation). Larger or
-/// non-finite arguments go to libm.
-// The fdlibm constants as published (they round to the intended doubles).
-#[allow(clippy::excessive_precision)]
-#[inline]
-pub fn sin_cos(x: f64) -> (f64, f64) {
-    const TWO_OVER_PI: f64 = std::f64::consts::FRAC_2_PI;
-    // π/2 split in a 33-bit head (exact n·head for |n| < 2^20) and the rest.
-    const PIO2_HI: f64 = 1.570_796_326_734_125_614_17;
-    const PIO2_LO: f64 = 6.077_100_506_506_192_249_32e-11;
-    if x.is_nan() || x.abs() > 1e5 {
-        return x.sin_cos();
-    }
-    // Round to nearest by the 1.5·2^52 shift (no libm call; exact for |x · 2/π| < 2^51).
-    const SHIFT: f64 = 6_755_399_441_055_744.0;
-    let n = (x * TWO_OVER_PI + SHIFT) - SHIFT;
-    let r = (x - n * PIO2_HI) - n * PIO2_LO;
-    let z = r * r;
-    let s = r + r
-        * z
-        * (-1.666_666_666_666_663_243_48e-1
-            + z * (8.333_333_333_322_489_461_24e-3
-                + z * (-1.984_126_982_985_794_931_34e-4
-                    + z * (2.755_731_370_707_006_767_89e-6
-                        + z * (-2.505_076_025_340_686_341_95e-8
-                            + z * 1.589_690_995_211_550_102_21e-10)))));
-    let c = 1.0 - 0.5 * z
-        + z * z
-            * (4.166_666_666_666_660_190_37e-2
-                + z * (-1.388_888_888_887_410_957_49e-3
-                    + z * (2.480_158_728_947_672_941_78e-5
-                        + z * (-2.755_731_435_139_066_330_35e-7
-                            + z * (2.087_572_321_298_174_827_90e-9
-                                + z * -1.135_964_755_778_819_482_65e-11)))));
-    match (n as i64) & 3 {
-        0 => (s, c),
-        1 => (c, -s),
-        2 => (-s, -c),
-        _ => (-c, s),
-    }
-}
-
 /// Newton–Euler forward step of body `i` after its kinematics: velocity, acceleration (bias
 /// `Ṡ q̇ = V_i × (S q̇)` plus `S q̈` when `qdd_i` is given; the root accelerates at `a0`) and the
 /// net force `I a + V ×* I V`.
@@ -212,40 +170,17 @@ pub(crate) fn body_newton_euler(
 /// Kinematics and world inertia of body `i` given its parent's pose (`None`: the root).
 #[inline]
 fn body_kinematics(j: &JointModel, parent: Option<&Body>, qi: f64, b: &mut Body) {
-    let (rj, oj) = match parent {
-        Some(p) => (
-            p.rot * j.origin.rotation,
-            p.rot * j.origin.translation + p.pos,
-        ),
-        None => (j.origin.rotation, j.origin.translation),
-    };
-    let z_axis = j.axis == V3::z();
-    let z = if z_axis {
-        rj.column(2).into()
-    } else {
-        rj * j.axis
-    };
-    match j.kind {
-        JointKind::Revolute | JointKind::Continuous => {
-            b.rot = if z_axis {
-                // Fast path for the URDF-usual +z axis: rj · Rz(q) mixes two columns.
-                let (sn, cs) = sin_cos(qi);
-                let (c0, c1) = (rj.column(0), rj.column(1));
-                M3::from_columns(&[c0 * cs + c1 * sn, c1 * cs - c0 * sn, z])
-            } else {
-                rj * rotation_axis_angle(&j.axis, qi)
-            };
-            b.pos = oj;
-            b.s_w = z;
-            b.s_v = oj.cross(&z);
-        }
-        JointKind::Prismatic => {
-            b.rot = rj;
-            b.pos = oj + z * qi;
-            b.s_w = V3::zeros();
-            b.s_v = z;
-        }
-    }
+    let BodyFrame { rot, pos, s_w, s_v } = joint_frame(
+        parent.map(|p| (&p.rot, &p.pos)),
+        &j.origin,
+        &j.axis,
+        j.kind,
+        qi,
+    );
+    b.rot = rot;
+    b.pos = pos;
+    b.s_w = s_w;
+    b.s_v = s_v;
     let bi = &j.inertial;
     let r = b.rot;
     let c = b.pos + r * bi.com;
@@ -284,9 +219,9 @@ impl ChainModel {
     }
 
     /// Checks that `data` was made for this model.
-    pub(crate) fn check_data(&self, data: &ChainData) -> Result<(), SimError> {
+    pub fn check_data(&self, data: &ChainData) -> Result<(), ModelError> {
         if data.n != self.nq() || data.bodies.len() != self.nq() {
-            return Err(SimError::DimensionMismatch {
+            return Err(ModelError::DimensionMismatch {
                 what: "ChainData (made for another model)",
                 expected: self.nq(),
                 got: data.n,
@@ -300,15 +235,15 @@ impl ChainModel {
     ///
     /// # Real-time
     /// Does not allocate, block, or panic.
-    pub fn forward_kinematics(&self, data: &mut ChainData, q: &[f64]) -> Result<(), SimError> {
+    pub fn forward_kinematics(&self, data: &mut ChainData, q: &[f64]) -> Result<(), ModelError> {
         self.check_data(data)?;
         check_vec("q", q, self.nq())?;
         self.fk_checked(data, q);
         Ok(())
     }
 
-    /// Forward kinematics once `data` and `q` have been validated.
-    pub(crate) fn fk_checked(&self, data: &mut ChainData, q: &[f64]) {
+    /// Forward kinematics once `data` and `q` have been validated (lengths: [`Self::check_data`]).
+    pub fn fk_checked(&self, data: &mut ChainData, q: &[f64]) {
         for (i, (j, &qi)) in self.joints.iter().zip(q).enumerate() {
             let (head, tail) = data.bodies.split_at_mut(i);
             let parent = j.parent.and_then(|p| head.get(p));
@@ -317,12 +252,15 @@ impl ChainModel {
     }
 
     /// World pose of frame `frame` (an index into `self.frames`) after [`Self::forward_kinematics`].
-    pub fn frame_pose(&self, data: &ChainData, frame: usize) -> Result<Pose, SimError> {
-        let f = self.frames.get(frame).ok_or(SimError::DimensionMismatch {
-            what: "frame index",
-            expected: self.frames.len(),
-            got: frame,
-        })?;
+    pub fn frame_pose(&self, data: &ChainData, frame: usize) -> Result<Pose, ModelError> {
+        let f = self
+            .frames
+            .get(frame)
+            .ok_or(ModelError::DimensionMismatch {
+                what: "frame index",
+                expected: self.frames.len(),
+                got: frame,
+            })?;
         Ok(match f.body.and_then(|b| data.bodies.get(b)) {
             Some(b) => Pose {
                 rotation: b.rot,
@@ -344,7 +282,7 @@ impl ChainModel {
         data: &ChainData,
         frame: usize,
         jac: &mut [f64],
-    ) -> Result<(), SimError> {
+    ) -> Result<(), ModelError> {
         let p = self.frame_pose(data, frame)?.translation;
         self.point_jacobian(data, self.frames[frame].body, &p, jac)
     }
@@ -360,7 +298,7 @@ impl ChainModel {
         body: Option<usize>,
         p: &V3,
         jac: &mut [f64],
-    ) -> Result<(), SimError> {
+    ) -> Result<(), ModelError> {
         let n = self.nq();
         check_len("jacobian", jac, 6 * n)?;
         jac.fill(0.0);
@@ -407,7 +345,7 @@ impl ChainModel {
         p: &V3,
         qd: &[f64],
         out: &mut [f64],
-    ) -> Result<(), SimError> {
+    ) -> Result<(), ModelError> {
         let n = self.nq();
         check_vec("qd", qd, n)?;
         check_len("velocity derivative", out, 3 * n)?;
@@ -479,7 +417,7 @@ impl ChainModel {
         qd: &[f64],
         qdd: &[f64],
         tau: &mut [f64],
-    ) -> Result<(), SimError> {
+    ) -> Result<(), ModelError> {
         let n = self.nq();
         check_vec("qd", qd, n)?;
         check_vec("qdd", qdd, n)?;
@@ -498,7 +436,7 @@ impl ChainModel {
         data: &mut ChainData,
         q: &[f64],
         g: &mut [f64],
-    ) -> Result<(), SimError> {
+    ) -> Result<(), ModelError> {
         let n = self.nq();
         check_len("gravity", g, n)?;
         self.forward_kinematics(data, q)?;
@@ -578,7 +516,7 @@ impl ChainModel {
         q: &[f64],
         armature: bool,
         mass: &mut [f64],
-    ) -> Result<(), SimError> {
+    ) -> Result<(), ModelError> {
         let n = self.nq();
         check_len("mass_matrix", mass, n * n)?;
         self.forward_kinematics(data, q)?;
@@ -600,7 +538,7 @@ impl ChainModel {
         tau: &[f64],
         armature: bool,
         qdd: &mut [f64],
-    ) -> Result<(), SimError> {
+    ) -> Result<(), ModelError> {
         let n = self.nq();
         self.check_data(data)?;
         check_vec("q", q, n)?;
@@ -649,8 +587,9 @@ impl ChainModel {
         }
     }
 
-    /// Forward dynamics once every argument has been validated (lengths and finiteness).
-    pub(crate) fn forward_dynamics_checked(
+    /// Forward dynamics once every argument has been validated (lengths and finiteness, as
+    /// [`Self::forward_dynamics`] does).
+    pub fn forward_dynamics_checked(
         &self,
         data: &mut ChainData,
         q: &[f64],
@@ -658,7 +597,7 @@ impl ChainModel {
         tau: &[f64],
         armature: bool,
         qdd: &mut [f64],
-    ) -> Result<(), SimError> {
+    ) -> Result<(), ModelError> {
         let n = self.nq();
         self.bias_and_mass_checked(data, q, qd, armature);
         for ((a, t), b) in qdd.iter_mut().zip(tau).zip(&data.bias) {
@@ -676,7 +615,7 @@ impl ChainModel {
         q: &[f64],
         qd: &[f64],
         armature: bool,
-    ) -> Result<(f64, f64), SimError> {
+    ) -> Result<(f64, f64), ModelError> {
         let n = self.nq();
         check_vec("qd", qd, n)?;
         self.forward_kinematics(data, q)?;
@@ -702,7 +641,7 @@ impl ChainModel {
 ///
 /// # Real-time
 /// Does not allocate, block, or panic.
-pub fn cholesky_in_place(a: &[f64], l: &mut [f64], n: usize) -> Result<(), SimError> {
+pub fn cholesky_in_place(a: &[f64], l: &mut [f64], n: usize) -> Result<(), ModelError> {
     check_len("cholesky input", a, n * n)?;
     check_len("cholesky factor", l, n * n)?;
     for j in 0..n {
@@ -711,7 +650,7 @@ pub fn cholesky_in_place(a: &[f64], l: &mut [f64], n: usize) -> Result<(), SimEr
         let row_j = &mut done[j * n..(j + 1) * n];
         let d = a[j * n + j] - dot(&row_j[..j], &row_j[..j]);
         if !(d > 0.0 && d.is_finite()) {
-            return Err(SimError::NotPositiveDefinite { pivot: j });
+            return Err(ModelError::NotPositiveDefinite { pivot: j });
         }
         let d = d.sqrt();
         row_j[j] = d;
@@ -734,7 +673,7 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
 ///
 /// # Real-time
 /// Does not allocate, block, or panic.
-pub fn cholesky_solve(l: &[f64], n: usize, b: &mut [f64]) -> Result<(), SimError> {
+pub fn cholesky_solve(l: &[f64], n: usize, b: &mut [f64]) -> Result<(), ModelError> {
     check_len("cholesky factor", l, n * n)?;
     check_len("right-hand side", b, n)?;
     for (i, row) in l.chunks_exact(n).enumerate() {
@@ -756,7 +695,12 @@ pub fn cholesky_solve(l: &[f64], n: usize, b: &mut [f64]) -> Result<(), SimError
 ///
 /// # Real-time
 /// Does not allocate, block, or panic.
-pub fn solve_spd(a: &[f64], scratch: &mut [f64], n: usize, b: &mut [f64]) -> Result<(), SimError> {
+pub fn solve_spd(
+    a: &[f64],
+    scratch: &mut [f64],
+    n: usize,
+    b: &mut [f64],
+) -> Result<(), ModelError> {
     check_len("matrix", a, n * n)?;
     check_len("right-hand side", b, n)?;
     match n {
@@ -777,7 +721,7 @@ pub fn solve_spd(a: &[f64], scratch: &mut [f64], n: usize, b: &mut [f64]) -> Res
 
 // Index loops over the fixed-size factor read as the textbook algorithm and unroll fully.
 #[allow(clippy::needless_range_loop)]
-fn solve_spd_fixed<const N: usize>(a: &[f64], b: &mut [f64]) -> Result<(), SimError> {
+fn solve_spd_fixed<const N: usize>(a: &[f64], b: &mut [f64]) -> Result<(), ModelError> {
     // A = L D Lᵀ with unit lower L: no square roots on the (latency-bound) critical path.
     let mut l = [[0.0f64; N]; N];
     for (i, row) in l.iter_mut().enumerate() {
@@ -794,7 +738,7 @@ fn solve_spd_fixed<const N: usize>(a: &[f64], b: &mut [f64]) -> Result<(), SimEr
             dj -= l[j][k] * w[k];
         }
         if !(dj > 0.0 && dj.is_finite()) {
-            return Err(SimError::NotPositiveDefinite { pivot: j });
+            return Err(ModelError::NotPositiveDefinite { pivot: j });
         }
         d[j] = dj;
         inv[j] = 1.0 / dj;
@@ -863,41 +807,13 @@ mod tests {
     }
 
     #[test]
-    fn fast_sin_cos_matches_libm_to_a_few_ulp() {
-        let mut worst: f64 = 0.0;
-        for k in -200_000..=200_000 {
-            let x = k as f64 * 1.234_567e-4 * (1.0 + (k as f64 * 0.37).sin() * 1e-3);
-            let (s, c) = sin_cos(x);
-            let (s0, c0) = x.sin_cos();
-            worst = worst.max((s - s0).abs()).max((c - c0).abs());
-        }
-        for x in [
-            0.0,
-            -0.0,
-            1e-300,
-            1e5,
-            -1e5,
-            3.0e4,
-            std::f64::consts::FRAC_PI_4,
-        ] {
-            let (s, c) = sin_cos(x);
-            let (s0, c0) = x.sin_cos();
-            worst = worst.max((s - s0).abs()).max((c - c0).abs());
-        }
-        assert!(worst < 4.5e-16, "worst error {worst:e}");
-        let (s, c) = sin_cos(f64::NAN);
-        assert!(s.is_nan() && c.is_nan());
-        assert_eq!(sin_cos(2e6), 2e6f64.sin_cos());
-    }
-
-    #[test]
     fn solve_reports_an_indefinite_matrix() {
         let a = [1.0, 2.0, 2.0, 1.0];
         let mut b = [1.0, 1.0];
         let mut s = [0.0; 4];
         assert!(matches!(
             solve_spd(&a, &mut s, 2, &mut b),
-            Err(SimError::NotPositiveDefinite { pivot: 1 })
+            Err(ModelError::NotPositiveDefinite { pivot: 1 })
         ));
     }
 }

@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
-"""Writes sim-plant's Jaco 2 model files from the figures collected in tests/data/models/ (copied from the reference folder).
+"""Writes the shipped Jaco 2 model files (robot-model) from the figures collected in tests/data/models/ (copied from the reference folder).
 
 Run once by hand when those figures change (python3 >= 3.11, standard library only):
-    python3 sim-plant/models/generate.py tests/data/models
+    python3 robot-model/models/generate.py tests/data/models
 The output files are this project's own model files; the product embeds them and never reads
 shared/ at run time.
 """
@@ -30,11 +30,11 @@ def write(src_path, out_path, title, xacro, horizontal):
     hand = src["end_effector"]["parent"]
     out = []
     w = out.append
-    w(f"# Kinova Jaco 2, {title} (robot type {name}): the sim-plant model.")
-    w("# Written for this project by sim-plant/models/generate.py from the public figures collected in")
+    w(f"# Kinova Jaco 2, {title} (robot type {name}): the shipped robot model.")
+    w("# Written for this project by robot-model/models/generate.py from the public figures collected in")
     w(f"# shared/models/{os.path.basename(src_path)} (kinova-ros kinova_description {xacro} and kinova_inertial.xacro,")
     w("# noetic-devel 924781d3; see that file's [source]).")
-    w("# Format: sim-plant TOML model, schema_version 1 (documented in sim-plant/src/loader.rs).")
+    w("# Format: robot-model TOML model, schema_version 1 (documented in robot-model/src/loader.rs).")
     w("# SI units: m, kg, kg*m^2, rad, rad/s, N*m. Values marked ASSUMED are not published figures.")
     w("")
     w("schema_version = 1")

@@ -7,76 +7,11 @@
 
 use nalgebra::{Matrix3, Vector3};
 
-use crate::error::SimError;
+use shared_types::RobotDescription;
 
-/// A rigid transform: `p_parent = rotation * p_child + translation`.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Pose {
-    /// Rotation of the child frame in the parent frame.
-    pub rotation: Matrix3<f64>,
-    /// Position of the child origin in the parent frame \[m\].
-    pub translation: Vector3<f64>,
-}
-
-impl Pose {
-    /// The identity transform.
-    pub fn identity() -> Self {
-        Self {
-            rotation: Matrix3::identity(),
-            translation: Vector3::zeros(),
-        }
-    }
-
-    /// URDF convention: `Trans(xyz) · Rz(yaw) · Ry(pitch) · Rx(roll)`.
-    pub fn from_xyz_rpy(xyz: [f64; 3], rpy: [f64; 3]) -> Self {
-        Self {
-            rotation: rotation_rpy(rpy),
-            translation: Vector3::from(xyz),
-        }
-    }
-
-    /// `self ∘ other`: the pose of `other`'s child in `self`'s parent.
-    pub fn compose(&self, other: &Pose) -> Pose {
-        Pose {
-            rotation: self.rotation * other.rotation,
-            translation: self.rotation * other.translation + self.translation,
-        }
-    }
-
-    /// Maps a point from the child frame to the parent frame.
-    pub fn transform_point(&self, p: &Vector3<f64>) -> Vector3<f64> {
-        self.rotation * p + self.translation
-    }
-}
-
-/// `Rz(yaw) · Ry(pitch) · Rx(roll)` (URDF fixed-axis roll-pitch-yaw).
-pub fn rotation_rpy(rpy: [f64; 3]) -> Matrix3<f64> {
-    let (sr, cr) = rpy[0].sin_cos();
-    let (sp, cp) = rpy[1].sin_cos();
-    let (sy, cy) = rpy[2].sin_cos();
-    let rx = Matrix3::new(1.0, 0.0, 0.0, 0.0, cr, -sr, 0.0, sr, cr);
-    let ry = Matrix3::new(cp, 0.0, sp, 0.0, 1.0, 0.0, -sp, 0.0, cp);
-    let rz = Matrix3::new(cy, -sy, 0.0, sy, cy, 0.0, 0.0, 0.0, 1.0);
-    rz * ry * rx
-}
-
-/// Rotation by `angle` \[rad\] about the unit vector `axis` (Rodrigues).
-pub fn rotation_axis_angle(axis: &Vector3<f64>, angle: f64) -> Matrix3<f64> {
-    let (s, c) = angle.sin_cos();
-    let t = 1.0 - c;
-    let (x, y, z) = (axis.x, axis.y, axis.z);
-    Matrix3::new(
-        t * x * x + c,
-        t * x * y - s * z,
-        t * x * z + s * y,
-        t * x * y + s * z,
-        t * y * y + c,
-        t * y * z - s * x,
-        t * x * z - s * y,
-        t * y * z + s * x,
-        t * z * z + c,
-    )
-}
+use crate::error::ModelError;
+use crate::fixed::{FixedChain, FixedJoint};
+pub use crate::transform::{JointKind, Pose, rotation_axis_angle, rotation_rpy, rpy_from_rotation};
 
 /// Mass properties of one rigid body, in its own frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -126,17 +61,6 @@ impl Inertial {
         self.com = com;
         self.mass = m;
     }
-}
-
-/// Kind of a movable joint (fixed joints are merged away when a model is built).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum JointKind {
-    /// Rotation about the axis, with position limits.
-    Revolute,
-    /// Rotation about the axis, unlimited.
-    Continuous,
-    /// Translation along the axis.
-    Prismatic,
 }
 
 /// One movable joint and the body it carries.
@@ -205,11 +129,11 @@ impl ChainModel {
     }
 
     /// Index of the frame called `name`.
-    pub fn frame_index(&self, name: &str) -> Result<usize, SimError> {
+    pub fn frame_index(&self, name: &str) -> Result<usize, ModelError> {
         self.frames
             .iter()
             .position(|f| f.name == name)
-            .ok_or_else(|| SimError::UnknownFrame {
+            .ok_or_else(|| ModelError::UnknownFrame {
                 name: name.to_string(),
                 known: self
                     .frames
@@ -223,6 +147,49 @@ impl ChainModel {
     /// Total mass of the moving bodies \[kg\].
     pub fn moving_mass(&self) -> f64 {
         self.joints.iter().map(|j| j.inertial.mass).sum()
+    }
+}
+
+impl ChainModel {
+    /// The fixed-size chain ([`FixedChain`], the controller's tick) of this model, with the
+    /// default end-effector frame.
+    pub fn fixed_chain(&self) -> Result<FixedChain, ModelError> {
+        self.fixed_chain_at(self.end_effector)
+    }
+
+    /// The fixed-size chain of this model with frame `frame` (an index into `frames`) as its
+    /// end effector.
+    pub fn fixed_chain_at(&self, frame: usize) -> Result<FixedChain, ModelError> {
+        let f = self
+            .frames
+            .get(frame)
+            .ok_or(ModelError::DimensionMismatch {
+                what: "frame index",
+                expected: self.frames.len(),
+                got: frame,
+            })?;
+        let joints: Vec<FixedJoint> = self
+            .joints
+            .iter()
+            .map(|j| FixedJoint {
+                parent: j.parent,
+                origin: j.origin,
+                axis: j.axis,
+                kind: j.kind,
+                position_limit: j.position_limit,
+                velocity_limit: j.velocity_limit,
+                effort_limit: j.effort_limit,
+            })
+            .collect();
+        FixedChain::new(&joints, f.body, f.placement).map_err(|e| ModelError::InvalidModel {
+            model: self.name.clone(),
+            message: e.to_string(),
+        })
+    }
+
+    /// The description of this model for the actuator link (`<prefix>/robot`).
+    pub fn description(&self) -> Result<RobotDescription, ModelError> {
+        Ok(self.fixed_chain()?.description(&self.name))
     }
 }
 
@@ -291,8 +258,8 @@ impl TreeDescription {
     ///
     /// `end_effector` names the default end-effector frame; without it the first frame whose name
     /// ends in `end_effector` is taken, else the last body's frame.
-    pub fn build(&self, end_effector: Option<&str>) -> Result<ChainModel, SimError> {
-        let invalid = |message: String| SimError::InvalidModel {
+    pub fn build(&self, end_effector: Option<&str>) -> Result<ChainModel, ModelError> {
+        let invalid = |message: String| ModelError::InvalidModel {
             model: self.name.clone(),
             message,
         };
@@ -426,19 +393,6 @@ impl TreeDescription {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn rpy_follows_the_urdf_fixed_axis_convention() {
-        // Yaw of 90° maps x to y; roll of 90° maps y to z.
-        let r = rotation_rpy([0.0, 0.0, core::f64::consts::FRAC_PI_2]);
-        assert!((r * Vector3::x() - Vector3::y()).norm() < 1e-15);
-        let r = rotation_rpy([core::f64::consts::FRAC_PI_2, 0.0, 0.0]);
-        assert!((r * Vector3::y() - Vector3::z()).norm() < 1e-15);
-        let a = Vector3::new(1.0, 2.0, 2.0) / 3.0;
-        let r = rotation_axis_angle(&a, 0.7);
-        assert!((r * a - a).norm() < 1e-15);
-        assert!((r.determinant() - 1.0).abs() < 1e-14);
-    }
 
     #[test]
     fn lumping_two_point_masses_gives_the_parallel_axis_inertia() {
