@@ -278,7 +278,7 @@ pub struct Settings {
     /// Ticks without a fresh state before the watchdog holds.
     pub stale_ticks: u32,
     /// The plant publishes one state per policy step (a discrete-time plant, or a sensor at the
-    /// policy's rate): the policy steps follow its states (see [`crate::executor`]).
+    /// policy's rate): the policy steps follow its states (see [`crate::rt::executor`]).
     pub state_per_step: bool,
     /// Hold PD position gain [command unit / rad].
     pub hold_kp: [f64; MAX_JOINTS],

@@ -12,7 +12,7 @@
 //! thread owns only the two ports whose peer is the plant — the state subscriber and the command
 //! publisher — which connect during the warm-up, before the first counted tick. Everything the learner (or any observer) connects to — policy, control, episode
 //! and status — lives on the intake thread, which may allocate. The two threads exchange data
-//! through preallocated lock-free SPSC mailboxes ([`crate::mailbox`]): control requests in,
+//! through preallocated lock-free SPSC mailboxes ([`crate::rt::mailbox`]): control requests in,
 //! statuses and finished episode records out, and empty record buffers back. A 0.4 MB episode
 //! record is handed over as its `Box` (a pointer swap with an empty buffer from a pool made at
 //! start-up), never copied in the tick; the intake thread copies it into the loaned sample.
@@ -35,8 +35,8 @@ use shared_types::{
     Command, ControlRequest, EpisodeRecord, PlantState, PolicyMsg, StatusMsg, Zeroed,
 };
 
-use crate::mailbox::{Receiver, Sender, mailbox};
-use crate::slots::PolicyIntake;
+use crate::rt::mailbox::{Receiver, Sender, mailbox};
+use crate::rt::slots::PolicyIntake;
 
 /// A link operation that failed in the tick.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -12,38 +12,36 @@
 //! `dt` is a whole number `m` of ticks; the command is held between policy steps (zero-order
 //! hold), so step `t` of an episode is computed at tick `m·t` from the newest state then (with
 //! `plant.state_per_step`, a plant that publishes once per step, at the tick that brings the
-//! plant's `t`-th state after the episode's first, see [`executor`]). `x` is
+//! plant's `t`-th state after the episode's first, see [`rt::executor`]). `x` is
 //! built by a configured layout: joint positions, joint velocities, end-effector points by
 //! forward kinematics of a serial chain ([`kinematics`]), their velocities `Σ q̇_j z_j × (p − o_j)`.
-//! `ε_t ~ N(0, I)` from xoshiro256++ and Box–Muller ([`noise`]), seeded per episode.
+//! `ε_t ~ N(0, I)` from xoshiro256++ and Box–Muller ([`rt::noise`]), seeded per episode.
 //!
 //! # Key design decision
 //! Nothing in the tick allocates, locks or blocks: every buffer is sized at start-up; policies
 //! are validated and copied into one of four preallocated slots on a separate intake thread and
-//! handed over by compare-and-swap of slot states ([`slots`]); the tick only swaps slot indices at
-//! an episode boundary. The core ([`executor`]) knows no IPC, clock or thread: it is a state
-//! machine stepped with a state and a time; [`runner`] adds the clock ([`clock::Clock`], injected)
+//! handed over by compare-and-swap of slot states ([`rt::slots`]); the tick only swaps slot indices at
+//! an episode boundary. Everything the tick runs lives in [`rt`]. The core ([`rt::executor`]) knows no IPC, clock or thread: it is a state
+//! machine stepped with a state and a time; [`rt::runner`] adds the clock ([`clock::Clock`], injected)
 //! and the link ([`io::Io`], iceoryx2 0.9.3 whose loan/send/receive are allocation-free). The tick
 //! thread owns only the plant's two ports (state, command); the learner's ports (policy, control,
 //! episode, status), whose peers come and go, live on the intake thread, because a port sets up a
 //! connection to a new peer — allocating — in its next send or receive. The two threads exchange
 //! requests, statuses and episode-record buffers through preallocated lock-free mailboxes
-//! ([`mailbox`]; see [`io`] for the whole argument). A counting global allocator proves it
+//! ([`rt::mailbox`]; see [`io`] for the whole argument). A counting global allocator proves it
 //! (`tests/no_alloc.rs`, learners connecting and disconnecting mid-run, and
 //! `allocations_after_start` in the binary's `--summary`).
 
 pub mod clock;
 pub mod config;
-pub mod executor;
 pub mod io;
 pub mod kinematics;
-pub mod mailbox;
-pub mod noise;
 pub mod realtime;
-pub mod runner;
-pub mod slots;
+pub mod rt;
 pub mod summary;
-pub mod timing;
+
+// The real-time modules keep their old paths too (benches, tests, other crates).
+pub use rt::{executor, mailbox, noise, runner, slots, timing};
 
 pub use clock::{Clock, ManualClock, MonotonicClock};
 pub use config::{ConfigError, Settings};

@@ -2,10 +2,10 @@
 
 use serde_json::{Value, json};
 
-use crate::executor::Counters;
 use crate::io::IntakeCounts;
-use crate::runner::LinkErrors;
-use crate::timing::{Histogram, Percentiles, TickTiming};
+use crate::rt::executor::Counters;
+use crate::rt::runner::LinkErrors;
+use crate::rt::timing::{Histogram, Percentiles, TickTiming};
 
 fn pct(p: Percentiles) -> Value {
     json!({"p50": p.p50, "p99": p.p99, "p999": p.p999, "max": p.max})

@@ -4,19 +4,13 @@
 //! Release times are `t0 + k·period`. A tick misses its deadline when it finishes after the next
 //! release time; when the loop is more than a period late, the release times already past are
 //! skipped (not run in a burst) and each counts as a missed deadline.
-#![deny(
-    clippy::unwrap_used,
-    clippy::expect_used,
-    clippy::indexing_slicing,
-    clippy::panic
-)]
 
 use shared_types::{ControlRequest, PlantState, StatusMsg, Zeroed};
 
 use crate::clock::Clock;
-use crate::executor::Executor;
 use crate::io::{Io, IoError};
-use crate::timing::TickTiming;
+use crate::rt::executor::Executor;
+use crate::rt::timing::TickTiming;
 
 /// Link-error counts by direction.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]

@@ -100,6 +100,8 @@ impl<T, const N: usize> Receiver<T, N> {
 }
 
 #[cfg(test)]
+// Tests may panic: a failed unwrap is a failed test.
+#[allow(clippy::unwrap_used, clippy::indexing_slicing)]
 mod tests {
     use super::*;
 

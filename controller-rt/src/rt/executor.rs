@@ -1,6 +1,6 @@
 //! The executor: one tick of the controller, from the newest plant state to the command, with the
 //! modes, the episode recording and the safety rules. No IPC, no threads, no clock: the caller
-//! passes the time and the state in and publishes what comes out ([`crate::runner`]).
+//! passes the time and the state in and publishes what comes out ([`crate::rt::runner`]).
 //!
 //! Modes: `Starting` (no state yet: the plant is told to hold), `Hold` (PD hold of the pose where
 //! the hold began; the Jaco's torque mode adds gravity compensation), `Reset` (PD move along a
@@ -24,12 +24,6 @@
 //! last one (its `seq` and `stamp_ns` not newer: a hung bridge re-sending its buffer) is not
 //! fresh (counted in `repeated_states`), so the stale-state watchdog sees through it. A restarted
 //! plant (`seq` from 0 again, a newer `stamp_ns`) is fresh.
-#![deny(
-    clippy::unwrap_used,
-    clippy::expect_used,
-    clippy::indexing_slicing,
-    clippy::panic
-)]
 
 use core::fmt;
 
@@ -41,9 +35,9 @@ use shared_types::{
 
 use crate::config::Settings;
 use crate::kinematics::ChainData;
-use crate::noise::NormalRng;
-use crate::slots::PolicySlots;
-use crate::timing::TickTiming;
+use crate::rt::noise::NormalRng;
+use crate::rt::slots::PolicySlots;
+use crate::rt::timing::TickTiming;
 
 /// Why a control request was refused, or why an accepted one ended early.
 ///

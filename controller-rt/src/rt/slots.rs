@@ -114,45 +114,45 @@ impl PolicyIntake {
     /// was rejected (also posted for the status message).
     pub fn offer(&mut self, msg: &PolicyMsg) -> Result<u64, PolicyRejected> {
         let ex = &*self.ex;
-        let Some(slot) = (0..N_SLOTS).find(|&i| {
-            ex.state[i]
-                .compare_exchange(FREE, FILLING, Ordering::Acquire, Ordering::Relaxed)
+        // Cannot fail (see the module's notes: at most three slots are taken); treated as not
+        // accepted.
+        let full = PolicyRejected::IdNotIncreasing {
+            last: self.last_id.unwrap_or(0),
+            got: msg.policy_id,
+        };
+        let Some((slot, state)) = ex.state.iter().enumerate().find(|(_, s)| {
+            s.compare_exchange(FREE, FILLING, Ordering::Acquire, Ordering::Relaxed)
                 .is_ok()
         }) else {
-            // Cannot happen (see the module's notes: at most three slots are taken); treat as not
-            // accepted.
-            return Err(PolicyRejected::IdNotIncreasing {
-                last: self.last_id.unwrap_or(0),
-                got: msg.policy_id,
-            });
+            return Err(full);
+        };
+        let (Some(cell), Some(id_store)) = (ex.slots.get(slot), ex.ids.get(slot)) else {
+            state.store(FREE, Ordering::Release);
+            return Err(full);
         };
         // SAFETY: the slot is FILLING, owned by this (single) intake.
-        let dst: &mut PolicyMsg = unsafe { &mut *ex.slots[slot].get() };
+        let dst: &mut PolicyMsg = unsafe { &mut *cell.get() };
         // SAFETY: both are valid PolicyMsg; copy in place (2.9 MB, never on the stack).
         unsafe { core::ptr::copy_nonoverlapping(msg as *const PolicyMsg, dst as *mut _, 1) };
         match dst.validate(&ex.limits, self.last_id) {
             Ok(()) => {
                 let id = dst.policy_id;
                 self.last_id = Some(id);
-                ex.ids[slot].store(id, Ordering::Relaxed);
+                id_store.store(id, Ordering::Relaxed);
                 // An older ready policy is superseded (unless the tick just took it) before this
                 // one is ready, so at most one slot is ever ready. The other order let the tick
                 // take this policy and then, at its next boundary, the older one still ready.
-                for i in (0..N_SLOTS).filter(|&i| i != slot) {
-                    let _ = ex.state[i].compare_exchange(
-                        READY,
-                        FREE,
-                        Ordering::AcqRel,
-                        Ordering::Relaxed,
-                    );
+                for (_, other) in ex.state.iter().enumerate().filter(|(i, _)| *i != slot) {
+                    let _ =
+                        other.compare_exchange(READY, FREE, Ordering::AcqRel, Ordering::Relaxed);
                 }
-                ex.state[slot].store(READY, Ordering::Release);
+                state.store(READY, Ordering::Release);
                 ex.accepted.fetch_add(1, Ordering::Release);
                 Ok(id)
             }
             Err(reason) => {
                 let id = dst.policy_id;
-                ex.state[slot].store(FREE, Ordering::Release);
+                state.store(FREE, Ordering::Release);
                 let (code, a, b) = reason.to_wire();
                 // The seqlock's write side: the version bump must be visible before any field
                 // (a release fence after it; a release operation would only order what precedes
@@ -279,6 +279,8 @@ impl PolicySlots {
 }
 
 #[cfg(test)]
+// Tests may panic: a failed unwrap is a failed test.
+#[allow(clippy::unwrap_used, clippy::indexing_slicing)]
 mod tests {
     use super::*;
     use shared_types::PolicyHeader;
