@@ -10,7 +10,7 @@ use std::path::Path;
 use serde::Deserialize;
 use shared_types::{CommandMode, MAX_DU, MAX_DX, MAX_JOINTS, MAX_T, PolicyLimits};
 
-use crate::kinematics::{ChainModel, Transform};
+use robot_model::FixedChain;
 
 /// Largest number of end-effector points in the state vector.
 pub const MAX_EE_POINTS: usize = 4;
@@ -179,14 +179,10 @@ impl Default for StateSection {
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RobotSection {
-    joints: Vec<JointSection>,
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct JointSection {
-    xyz: [f64; 3],
-    rpy: [f64; 3],
+    model: String,
+    end_effector: Option<String>,
+    #[serde(default = "ten")]
+    wait_for_description: f64,
 }
 
 /// Which parts make up the policy's state vector `x`, in this order: joint positions, joint
@@ -199,7 +195,7 @@ pub struct StateLayout {
     pub joint_velocities: bool,
     /// Number of end-effector points used.
     pub n_points: usize,
-    /// The points in the last link frame [m].
+    /// The points in the robot model's end-effector frame [m].
     pub points: [[f64; 3]; MAX_EE_POINTS],
     /// Include the points' velocities [m/s].
     pub ee_velocities: bool,
@@ -296,8 +292,28 @@ pub struct Settings {
     pub policy_wait_ticks: u64,
     /// The state vector.
     pub layout: StateLayout,
-    /// The robot model for the end-effector points.
-    pub chain: Option<ChainModel>,
+    /// The robot model (`[robot]`), if the configuration names one.
+    pub robot: Option<RobotSettings>,
+}
+
+/// The robot model the configuration names, loaded.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RobotSettings {
+    /// `robot.model` as written (a shipped model's name or a model file).
+    pub model: String,
+    /// The model's own name (from the model file).
+    pub name: String,
+    /// Its fixed-size kinematics, with the end-effector frame the points are given in.
+    pub chain: FixedChain,
+    /// How long to wait at start-up for the plant's description [s] ([`crate::robot_check`]).
+    pub wait_for_description_s: f64,
+}
+
+impl RobotSettings {
+    /// The description to compare with the plant's (`<prefix>/robot`).
+    pub fn description(&self) -> shared_types::RobotDescription {
+        self.chain.description(&self.name)
+    }
 }
 
 impl Settings {
@@ -532,6 +548,14 @@ impl Validator<'_> {
             }
         };
 
+        let realtime = RealtimeSettings {
+            fifo_priority,
+            mlockall: rt.mlockall,
+            cpu_affinity: rt.cpu_affinity.clone(),
+        };
+        shared_types::rt_setup::check(&crate::realtime::request(&realtime))
+            .map_err(|e| self.err("realtime", "cpu_affinity", e.to_string()))?;
+
         let p = &raw.plant;
         let n = p.n_joints;
         if n == 0 || n > MAX_JOINTS || n > MAX_DU {
@@ -677,32 +701,16 @@ impl Validator<'_> {
             ee_velocities: s.ee_velocities,
             dx,
         };
-        let chain = match &raw.robot {
-            Some(robot) => {
-                if robot.joints.len() != n {
-                    return Err(self.err(
-                        "robot",
-                        "joints",
-                        format!(
-                            "expected {n} [[robot.joints]] tables (plant.n_joints), got {}",
-                            robot.joints.len()
-                        ),
-                    ));
-                }
-                let tf: Vec<Transform> = robot
-                    .joints
-                    .iter()
-                    .map(|j| Transform::from_xyz_rpy(j.xyz, j.rpy))
-                    .collect();
-                ChainModel::new(&tf)
-            }
+        let robot = match &raw.robot {
+            Some(r) => Some(self.robot(r, n)?),
             None => None,
         };
-        if np > 0 && chain.is_none() {
+        if np > 0 && robot.is_none() {
             return Err(self.err(
                 "state",
                 "ee_points",
-                "end-effector points need the robot model: add [[robot.joints]] tables".to_string(),
+                "end-effector points need the robot model: add [robot] model = \"jaco2\" (or a model file)"
+                    .to_string(),
             ));
         }
 
@@ -725,11 +733,7 @@ impl Validator<'_> {
             ticks_per_step: ticks_per_step as u32,
             spin_ns: raw.timing.spin_us.saturating_mul(1000),
             status_every_ticks,
-            realtime: RealtimeSettings {
-                fifo_priority,
-                mlockall: rt.mlockall,
-                cpu_affinity: rt.cpu_affinity.clone(),
-            },
+            realtime,
             n_joints: n,
             command_mode,
             command_max,
@@ -748,7 +752,38 @@ impl Validator<'_> {
             max_feedforward,
             policy_wait_ticks,
             layout,
+            robot,
+        })
+    }
+
+    /// Loads `[robot]`: a shipped model by name or a model file relative to the configuration
+    /// file; its joints must be the plant's.
+    fn robot(&self, r: &RobotSection, n: usize) -> Result<RobotSettings, ConfigError> {
+        let base = Path::new(self.file).parent().unwrap_or(Path::new(""));
+        let model =
+            robot_model::builtin::load_by_name_or_path(&r.model, base, r.end_effector.as_deref())
+                .map_err(|e| self.err("robot", "model", e.to_string()))?;
+        if model.nq() != n {
+            return Err(self.err(
+                "robot",
+                "model",
+                format!(
+                    "the model {} has {} joints; plant.n_joints is {n}",
+                    model.name,
+                    model.nq()
+                ),
+            ));
+        }
+        let chain = model
+            .fixed_chain()
+            .map_err(|e| self.err("robot", "model", e.to_string()))?;
+        let wait_for_description_s =
+            self.positive("robot", "wait_for_description", r.wait_for_description, "s")?;
+        Ok(RobotSettings {
+            model: r.model.clone(),
+            name: model.name.clone(),
             chain,
+            wait_for_description_s,
         })
     }
 }
@@ -856,12 +891,76 @@ max_feedforward = 100.0
 
     #[test]
     fn the_shipped_configurations_are_valid() {
-        for f in ["jaco2.toml", "arm2d.toml"] {
+        for f in ["jaco2.toml", "arm2d.toml", "pointmass.toml"] {
             let p = Path::new(env!("CARGO_MANIFEST_DIR"))
                 .join("../config")
                 .join(f);
             let s = Settings::load(&p).unwrap_or_else(|e| panic!("{e}"));
             assert!(s.layout.dx <= MAX_DX);
+            let robot = s.robot.unwrap_or_else(|| panic!("{f} names a robot model"));
+            assert_eq!(robot.chain.nq(), s.n_joints, "{f}");
         }
+    }
+
+    fn with_robot(robot: &str) -> String {
+        format!("{SMALL}[robot]\n{robot}\n")
+    }
+
+    #[test]
+    fn the_robot_model_is_loaded_by_name() {
+        let s = Settings::from_toml_str(&with_robot("model = \"arm2d\""), "c.toml").unwrap();
+        let r = s.robot.unwrap();
+        assert_eq!((r.model.as_str(), r.name.as_str()), ("arm2d", "arm2d"));
+        assert_eq!(r.wait_for_description_s, 10.0);
+        assert_eq!(r.description().n_joints, 2);
+    }
+
+    #[test]
+    fn a_robot_model_with_another_joint_count_is_rejected() {
+        let e = Settings::from_toml_str(&with_robot("model = \"jaco2\""), "c.toml").unwrap_err();
+        assert_eq!(e.field, "robot.model");
+        assert!(
+            e.message.contains("has 6 joints; plant.n_joints is 2"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn an_unknown_robot_model_is_named() {
+        let e = Settings::from_toml_str(&with_robot("model = \"jaco3\""), "c.toml").unwrap_err();
+        assert_eq!(e.field, "robot.model");
+        assert!(e.message.contains("\"jaco3\""), "{e}");
+        assert!(
+            e.message.contains("jaco2, jaco2_7dof, arm2d, pointmass"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn a_robot_model_file_is_found_relative_to_the_configuration() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(
+            dir.path().join("planar.urdf"),
+            r#"<robot name="planar"><link name="base"/><link name="a"/><link name="b"/>
+<joint name="j1" type="continuous"><parent link="base"/><child link="a"/><axis xyz="0 0 1"/></joint>
+<joint name="j2" type="continuous"><parent link="a"/><child link="b"/><origin xyz="1 0 0"/><axis xyz="0 0 1"/></joint>
+</robot>"#,
+        )
+        .unwrap();
+        let cfg = dir.path().join("c.toml");
+        std::fs::write(&cfg, with_robot("model = \"planar.urdf\"")).unwrap();
+        let s = Settings::load(&cfg).unwrap();
+        assert_eq!(s.robot.unwrap().name, "planar");
+        std::fs::write(&cfg, with_robot("model = \"missing.urdf\"")).unwrap();
+        let e = Settings::load(&cfg).unwrap_err();
+        assert!(e.message.contains("missing.urdf"), "{e}");
+    }
+
+    #[test]
+    fn a_cpu_the_machine_does_not_have_is_a_configuration_error() {
+        let bad = SMALL.replace("[timing]", "[realtime]\ncpu_affinity = [100000]\n[timing]");
+        let e = Settings::from_toml_str(&bad, "c.toml").unwrap_err();
+        assert_eq!(e.field, "realtime.cpu_affinity");
+        assert!(e.message.contains("CPU 100000 does not exist"), "{e}");
     }
 }

@@ -14,7 +14,9 @@
 //! `plant.state_per_step`, a plant that publishes once per step, at the tick that brings the
 //! plant's `t`-th state after the episode's first, see [`rt::executor`]). `x` is
 //! built by a configured layout: joint positions, joint velocities, end-effector points by
-//! forward kinematics of a serial chain ([`kinematics`]), their velocities `Σ q̇_j z_j × (p − o_j)`.
+//! forward kinematics of the configured robot model (`robot-model`'s fixed-size
+//! [`robot_model::FixedChain`], the same kinematics the simulator uses), their velocities
+//! `Σ q̇_j (s_v,j + s_w,j × p)`.
 //! `ε_t ~ N(0, I)` from xoshiro256++ and Box–Muller ([`rt::noise`]), seeded per episode.
 //!
 //! # Key design decision
@@ -35,8 +37,8 @@
 pub mod clock;
 pub mod config;
 pub mod io;
-pub mod kinematics;
 pub mod realtime;
+pub mod robot_check;
 pub mod rt;
 pub mod summary;
 

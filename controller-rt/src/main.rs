@@ -62,7 +62,9 @@ fn main() {
     }
     if let Err(e) = run(&cli, settings) {
         eprintln!("controller-rt: {e:#}");
-        std::process::exit(1);
+        // A plant that is not the configured robot is bad input, not a failure.
+        let refused = e.downcast_ref::<controller_rt::robot_check::RobotCheckError>();
+        std::process::exit(if refused.is_some() { 2 } else { 1 });
     }
 }
 
@@ -71,6 +73,12 @@ fn run(cli: &Cli, settings: Settings) -> anyhow::Result<()> {
     let (slots, intake) = policy_exchange(settings.policy_limits());
     // The tick thread (this one) keeps the plant's ports; the learner's are on the intake thread.
     let (io, learner_side) = LinkIo::open(&cli.prefix).context("opening the links")?;
+    if let Some(robot) = &settings.robot {
+        let wait = std::time::Duration::from_secs_f64(robot.wait_for_description_s);
+        let ours = robot.description();
+        controller_rt::robot_check::check_plant_robot(&io.link, &ours, wait, shutdown_requested)?;
+        tracing::info!(model = %robot.model, "the plant's robot description matches");
+    }
     let intake = spawn_intake(&cli.prefix, learner_side, intake, |id, r| match r {
         Ok(_) => tracing::info!(policy_id = id, "policy accepted"),
         Err(e) => tracing::warn!(policy_id = id, "policy rejected: {e}"),

@@ -357,3 +357,71 @@ fn a_new_peer_on_a_tick_port_is_what_allocates() {
     assert_eq!(ticks(&mut r, 50), 0, "once");
     drop(extra);
 }
+
+/// SMALL with the arm2d robot model and one end-effector point with its velocity (dX = 10).
+fn with_end_effector() -> String {
+    let text = SMALL.replace(
+        "[policy]",
+        "[state]\nee_points = [[0.0, 0.0, 0.0]]\nee_velocities = true\n[policy]",
+    );
+    format!("{text}[robot]\nmodel = \"arm2d\"\n")
+}
+
+#[test]
+fn end_effector_points_on_the_tick_come_from_the_robot_model_and_do_not_allocate() {
+    let s = settings(&with_end_effector());
+    assert_eq!(s.layout.dx, 10);
+    let dt = s.period_ns as f64 * 1e-9;
+    let period = s.period_ns;
+    let (slots, mut intake) = policy_exchange(s.policy_limits());
+    let mut exec = Executor::new(s, slots);
+    intake
+        .offer(&policy_dims(1, TOKEN, 10, 2, 10, 0.05, |t, i| {
+            0.5 * (t as f64 * 0.3 + i as f64).sin()
+        }))
+        .unwrap();
+    let model = robot_model::builtin::load("arm2d").unwrap();
+    let fixed = model.fixed_chain().unwrap();
+    let mut data = fixed.create_data();
+    let mut plant = FakePlant::new(2);
+    plant.st.q[..2].copy_from_slice(&[0.3, -0.2]);
+    let mut now = 1_000_000_000u64;
+    let (mut allocs, mut counted_ticks, mut records, mut checked) = (0u64, 0u64, 0u64, 0usize);
+    let mut requested = false;
+    let t0 = Instant::now();
+    while records < 6 {
+        assert!(t0.elapsed() < Duration::from_secs(60), "{records} episodes");
+        plant.st.seq += 1;
+        plant.st.stamp_ns = now;
+        // The first two episodes are warm-up (every path runs once), the rest are counted.
+        let count = records >= 2;
+        let st = plant.st;
+        let ((), n) = counted(|| exec.step(now, Some(&st)));
+        if count {
+            allocs += n;
+            counted_ticks += 1;
+        }
+        if exec.mode() == ControllerMode::Hold && !requested {
+            exec.handle_request(&run_request(1, 1, 6, true));
+            requested = true;
+        }
+        plant.apply(exec.command(), dt);
+        if let Some(rec) = exec.pending_record() {
+            records += 1;
+            // x = [q1, q2, q̇1, q̇2, p (3), ṗ (3)]: p and ṗ by the model's kinematics.
+            for x in rec.x.iter().take(rec.steps as usize) {
+                fixed.calc(&mut data, &x[..2]);
+                let p = fixed.ee_point(&data, [0.0; 3]);
+                let v = fixed.ee_point_velocity(&data, p, &x[2..4]);
+                assert_eq!(&x[4..7], &p, "end-effector point at q {:?}", &x[..2]);
+                assert_eq!(&x[7..10], &v, "end-effector velocity");
+                checked += 1;
+            }
+            exec.record_published();
+        }
+        now += period;
+    }
+    assert!(checked >= 60, "{checked} steps checked");
+    assert!(counted_ticks > 100, "{counted_ticks} ticks counted");
+    assert_eq!(allocs, 0, "{allocs} allocations in {counted_ticks} ticks");
+}

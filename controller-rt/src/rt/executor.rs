@@ -34,10 +34,10 @@ use shared_types::{
 };
 
 use crate::config::Settings;
-use crate::kinematics::ChainData;
 use crate::rt::noise::NormalRng;
 use crate::rt::slots::PolicySlots;
 use crate::rt::timing::TickTiming;
+use robot_model::FixedData;
 
 /// Why a control request was refused, or why an accepted one ended early.
 ///
@@ -299,7 +299,7 @@ pub struct Executor {
     eps: [f64; MAX_DU],
     u: [f64; MAX_JOINTS],
     command: Command,
-    chain_data: Option<ChainData>,
+    chain_data: Option<FixedData>,
     counters: Counters,
     last_safety_event: u32,
     last_reject: Option<LastReject>,
@@ -328,7 +328,7 @@ impl Executor {
         let mut command = Command::ZERO;
         command.n_joints = settings.n_joints as u32;
         command.mode = CommandMode::Hold as u32;
-        let chain_data = settings.chain.as_ref().map(|c| c.create_data());
+        let chain_data = settings.robot.as_ref().map(|r| r.chain.create_data());
         Self {
             next_episode_id: settings.first_episode_id,
             s: settings,
@@ -976,20 +976,22 @@ impl Executor {
                 put(&mut self.x, *qd);
             }
         }
-        if let (Some(chain), Some(data)) = (self.s.chain.as_ref(), self.chain_data.as_mut()) {
+        let chain = self.s.robot.as_ref().map(|r| &r.chain);
+        if let (Some(chain), Some(data)) = (chain, self.chain_data.as_mut()) {
             if l.n_points > 0 {
                 chain.calc(data, self.state.q.get(..n).unwrap_or(&[]));
             }
             let mut pos = [[0.0; 3]; crate::config::MAX_EE_POINTS];
             for (p, local) in pos.iter_mut().zip(l.points.iter()).take(l.n_points) {
-                *p = chain.point(data, *local);
+                *p = chain.ee_point(data, *local);
                 for v in p.iter() {
                     put(&mut self.x, *v);
                 }
             }
             if l.ee_velocities {
                 for p in pos.iter().take(l.n_points) {
-                    let v = chain.point_velocity(data, *p, self.state.qd.get(..n).unwrap_or(&[]));
+                    let v =
+                        chain.ee_point_velocity(data, *p, self.state.qd.get(..n).unwrap_or(&[]));
                     for c in v {
                         put(&mut self.x, c);
                     }
