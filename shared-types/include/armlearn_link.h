@@ -1,10 +1,11 @@
 /*
  * armlearn actuator link: the payloads a hardware bridge exchanges with controller-rt over
- * iceoryx2 (C/C++ bindings), services "<prefix>/state" and "<prefix>/command".
+ * iceoryx2 (C/C++ bindings), services "<prefix>/state", "<prefix>/command" and "<prefix>/robot".
  *
  * Mirrors shared-types (Rust, #[repr(C)]); the layout is checked by shared-types/tests/c_layout.rs,
  * which compiles a program against this header and compares sizeof/offsetof with Rust.
- * iceoryx2 type names: "armlearn::PlantState.v1", "armlearn::Command.v1".
+ * iceoryx2 type names: "armlearn::PlantState.v1", "armlearn::Command.v1",
+ * "armlearn::RobotDescription.v1".
  */
 #ifndef ARMLEARN_LINK_H
 #define ARMLEARN_LINK_H
@@ -47,9 +48,42 @@ typedef struct armlearn_command {
     double u[ARMLEARN_MAX_JOINTS];       /* per joint, in the unit of mode */
 } armlearn_command;
 
+/* armlearn_joint_description.kind values */
+#define ARMLEARN_JOINT_REVOLUTE   0u /* rotation about the axis, with position limits */
+#define ARMLEARN_JOINT_CONTINUOUS 1u /* rotation about the axis, unlimited */
+#define ARMLEARN_JOINT_PRISMATIC  2u /* translation along the axis */
+
+/* One movable joint of the robot description. 112 bytes, 8-byte aligned. */
+typedef struct armlearn_joint_description {
+    uint32_t kind;                       /* ARMLEARN_JOINT_* */
+    int32_t parent;                      /* parent joint's body index, -1 = the fixed base */
+    double origin_xyz[3];                /* joint frame origin in the parent body frame [m] */
+    double origin_rpy[3];                /* joint frame orientation, URDF roll-pitch-yaw [rad]:
+                                            R = Rz(yaw) Ry(pitch) Rx(roll) */
+    double axis[3];                      /* unit joint axis in the joint frame */
+    double position_min;                 /* lower position limit [rad or m], -inf if none */
+    double position_max;                 /* upper position limit [rad or m], +inf if none */
+    double velocity_max;                 /* velocity limit [rad/s or m/s], +inf if none */
+    double effort_max;                   /* effort limit [N*m or N], +inf if none */
+} armlearn_joint_description;
+
+/* The plant's robot: published once at start-up on "<prefix>/robot" with history (a late
+ * subscriber gets it); controller-rt refuses to run when it differs from its own model.
+ * Fixed joints are merged into the following joint's origin. 984 bytes, 8-byte aligned. */
+typedef struct armlearn_robot_description {
+    uint32_t n_joints;                   /* joints in use (<= ARMLEARN_MAX_JOINTS), = state n_joints */
+    int32_t ee_parent;                   /* body the end-effector frame is fixed to, -1 = base */
+    uint8_t name[32];                    /* model name, UTF-8, NUL-padded (messages only) */
+    armlearn_joint_description joints[ARMLEARN_MAX_JOINTS]; /* base to tip; unused are zero */
+    double ee_xyz[3];                    /* end-effector frame origin in its body frame [m] */
+    double ee_rpy[3];                    /* end-effector frame orientation, roll-pitch-yaw [rad] */
+} armlearn_robot_description;
+
 #if defined(__STDC_VERSION__) && __STDC_VERSION__ >= 201112L
 _Static_assert(sizeof(armlearn_plant_state) == 216, "armlearn_plant_state layout");
 _Static_assert(sizeof(armlearn_command) == 96, "armlearn_command layout");
+_Static_assert(sizeof(armlearn_joint_description) == 112, "armlearn_joint_description layout");
+_Static_assert(sizeof(armlearn_robot_description) == 984, "armlearn_robot_description layout");
 #endif
 
 #endif /* ARMLEARN_LINK_H */

@@ -140,3 +140,26 @@ impl RobotDescription {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_long_name_is_cut_on_a_character_boundary() {
+        let mut d = RobotDescription::EMPTY;
+        d.set_name("j2n6s300");
+        assert_eq!(d.name_str(), "j2n6s300");
+        d.set_name(&"é".repeat(20));
+        assert_eq!(d.name_str(), "é".repeat(15));
+        assert_eq!(d.name[31], 0);
+    }
+
+    #[test]
+    fn used_joints_never_reads_past_the_array() {
+        let mut d = RobotDescription::EMPTY;
+        d.n_joints = 1000;
+        assert_eq!(d.used_joints().len(), MAX_JOINTS);
+        assert_eq!(JointDescKind::from_u32(3), None);
+    }
+}

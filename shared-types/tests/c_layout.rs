@@ -5,7 +5,10 @@
 use std::mem::{align_of, offset_of, size_of};
 use std::process::Command as Proc;
 
-use shared_types::{Command, CommandMode, MAX_JOINTS, PlantState, StateFlags};
+use shared_types::{
+    Command, CommandMode, JointDescKind, JointDescription, MAX_JOINTS, PlantState,
+    RobotDescription, StateFlags,
+};
 
 const PROGRAM: &str = r#"
 #include <stdio.h>
@@ -22,6 +25,20 @@ int main(void) {
     printf("armlearn_command.align %zu\n", _Alignof(armlearn_command));
     F(armlearn_command, seq); F(armlearn_command, state_seq); F(armlearn_command, stamp_ns);
     F(armlearn_command, mode); F(armlearn_command, n_joints); F(armlearn_command, u);
+    printf("armlearn_joint_description.size %zu\n", sizeof(armlearn_joint_description));
+    printf("armlearn_joint_description.align %zu\n", _Alignof(armlearn_joint_description));
+    F(armlearn_joint_description, kind); F(armlearn_joint_description, parent);
+    F(armlearn_joint_description, origin_xyz); F(armlearn_joint_description, origin_rpy);
+    F(armlearn_joint_description, axis); F(armlearn_joint_description, position_min);
+    F(armlearn_joint_description, position_max); F(armlearn_joint_description, velocity_max);
+    F(armlearn_joint_description, effort_max);
+    printf("armlearn_robot_description.size %zu\n", sizeof(armlearn_robot_description));
+    printf("armlearn_robot_description.align %zu\n", _Alignof(armlearn_robot_description));
+    F(armlearn_robot_description, n_joints); F(armlearn_robot_description, ee_parent);
+    F(armlearn_robot_description, name); F(armlearn_robot_description, joints);
+    F(armlearn_robot_description, ee_xyz); F(armlearn_robot_description, ee_rpy);
+    printf("JOINT_REVOLUTE %u\nJOINT_CONTINUOUS %u\nJOINT_PRISMATIC %u\n",
+        ARMLEARN_JOINT_REVOLUTE, ARMLEARN_JOINT_CONTINUOUS, ARMLEARN_JOINT_PRISMATIC);
     printf("MAX_JOINTS %d\n", ARMLEARN_MAX_JOINTS);
     printf("STATE_HOLD %u\nSTATE_TORQUE_MEASURED %u\nSTATE_SIMULATED %u\nSTATE_FAULT_INJECTED %u\n",
         ARMLEARN_STATE_HOLD, ARMLEARN_STATE_TORQUE_MEASURED, ARMLEARN_STATE_SIMULATED, ARMLEARN_STATE_FAULT_INJECTED);
@@ -89,6 +106,85 @@ fn c_header_layout_matches_rust() {
         ("armlearn_command.mode", offset_of!(Command, mode)),
         ("armlearn_command.n_joints", offset_of!(Command, n_joints)),
         ("armlearn_command.u", offset_of!(Command, u)),
+        (
+            "armlearn_joint_description.size",
+            size_of::<JointDescription>(),
+        ),
+        (
+            "armlearn_joint_description.align",
+            align_of::<JointDescription>(),
+        ),
+        (
+            "armlearn_joint_description.kind",
+            offset_of!(JointDescription, kind),
+        ),
+        (
+            "armlearn_joint_description.parent",
+            offset_of!(JointDescription, parent),
+        ),
+        (
+            "armlearn_joint_description.origin_xyz",
+            offset_of!(JointDescription, origin_xyz),
+        ),
+        (
+            "armlearn_joint_description.origin_rpy",
+            offset_of!(JointDescription, origin_rpy),
+        ),
+        (
+            "armlearn_joint_description.axis",
+            offset_of!(JointDescription, axis),
+        ),
+        (
+            "armlearn_joint_description.position_min",
+            offset_of!(JointDescription, position_min),
+        ),
+        (
+            "armlearn_joint_description.position_max",
+            offset_of!(JointDescription, position_max),
+        ),
+        (
+            "armlearn_joint_description.velocity_max",
+            offset_of!(JointDescription, velocity_max),
+        ),
+        (
+            "armlearn_joint_description.effort_max",
+            offset_of!(JointDescription, effort_max),
+        ),
+        (
+            "armlearn_robot_description.size",
+            size_of::<RobotDescription>(),
+        ),
+        (
+            "armlearn_robot_description.align",
+            align_of::<RobotDescription>(),
+        ),
+        (
+            "armlearn_robot_description.n_joints",
+            offset_of!(RobotDescription, n_joints),
+        ),
+        (
+            "armlearn_robot_description.ee_parent",
+            offset_of!(RobotDescription, ee_parent),
+        ),
+        (
+            "armlearn_robot_description.name",
+            offset_of!(RobotDescription, name),
+        ),
+        (
+            "armlearn_robot_description.joints",
+            offset_of!(RobotDescription, joints),
+        ),
+        (
+            "armlearn_robot_description.ee_xyz",
+            offset_of!(RobotDescription, ee_xyz),
+        ),
+        (
+            "armlearn_robot_description.ee_rpy",
+            offset_of!(RobotDescription, ee_rpy),
+        ),
+        ("JOINT_REVOLUTE", JointDescKind::Revolute as usize),
+        ("JOINT_CONTINUOUS", JointDescKind::Continuous as usize),
+        ("JOINT_PRISMATIC", JointDescKind::Prismatic as usize),
         ("MAX_JOINTS", MAX_JOINTS),
         ("STATE_HOLD", StateFlags::HOLD as usize),
         (
