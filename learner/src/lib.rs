@@ -16,6 +16,7 @@ pub mod json_io;
 pub mod npz;
 pub mod observer;
 pub mod plot;
+pub mod progress;
 pub mod run;
 pub mod rundir;
 pub mod traj_opt;

@@ -1,15 +1,21 @@
 //! The `learner` binary: the offline learner's command line (see DESIGN.md, Command-line contract).
 
+use std::process::ExitCode;
+
 use clap::{Parser, Subcommand};
+use cli_common::{EXIT_CODES_HELP, Verbosity, exit};
 use learner::cli;
 
 #[derive(Debug, Parser)]
 #[command(
     name = "learner",
     version,
-    about = "Model-based RL learner for robot arms"
+    about = "Model-based RL learner for robot arms",
+    after_help = EXIT_CODES_HELP
 )]
 struct Cli {
+    #[command(flatten)]
+    verbosity: Verbosity,
     #[command(subcommand)]
     command: Command,
 }
@@ -17,39 +23,53 @@ struct Cli {
 #[derive(Debug, Subcommand)]
 enum Command {
     /// One KL-constrained LQR update from a JSON problem.
+    #[command(after_help = EXIT_CODES_HELP)]
     Solve(cli::solve::SolveArgs),
     /// Per-step linear-Gaussian dynamics fits from a JSON dataset.
+    #[command(after_help = EXIT_CODES_HELP)]
     Fit(cli::fit::FitArgs),
     /// The whole system in one command: plant, controller and learner; ends with a report.
+    #[command(after_help = EXIT_CODES_HELP)]
     Demo(cli::demo::DemoArgs),
     /// The learning loop against a running controller-rt.
+    #[command(after_help = EXIT_CODES_HELP)]
     Run(cli::run::RunArgs),
     /// A Markdown report with PNG plots of a run.
+    #[command(after_help = EXIT_CODES_HELP)]
     Report(cli::report::ReportArgs),
-    /// The run's dataset as NumPy arrays.
+    /// The run's episodes and learned controllers as NumPy arrays.
+    #[command(after_help = EXIT_CODES_HELP)]
     Export(cli::export::ExportArgs),
 }
 
-fn main() {
+fn main() -> ExitCode {
     let cli = Cli::parse();
+    cli_common::init_logging_to(cli.verbosity, learner::progress::LogWriter);
+    let v = cli.verbosity;
     let result = match &cli.command {
         Command::Solve(args) => cli::solve::run(args),
         Command::Fit(args) => cli::fit::run(args),
         Command::Export(args) => cli::export::run(args),
-        Command::Run(args) => cli::run::run(args),
-        Command::Demo(args) => cli::demo::run(args),
+        Command::Run(args) => cli::run::run(args, v),
+        Command::Demo(args) => cli::demo::run(args, v),
         Command::Report(args) => cli::report::run(args),
     };
-    if let Err(err) = result {
-        eprintln!("learner: {err:#}");
-        let code = if err.downcast_ref::<learner::json_io::InputError>().is_some()
-            || err.downcast_ref::<learner::config::ConfigError>().is_some()
-            || err.downcast_ref::<cli::UsageError>().is_some()
-        {
-            cli::EXIT_BAD_INPUT
-        } else {
-            1
-        };
-        std::process::exit(code);
+    match result {
+        Ok(()) => ExitCode::from(exit::DONE),
+        Err(err) if err.downcast_ref::<cli::Interrupted>().is_some() => {
+            eprintln!("learner: {err:#}");
+            ExitCode::from(exit::INTERRUPTED)
+        }
+        Err(err) => {
+            eprintln!("learner: {err:#}");
+            if err.downcast_ref::<learner::json_io::InputError>().is_some()
+                || err.downcast_ref::<learner::config::ConfigError>().is_some()
+                || err.downcast_ref::<cli::UsageError>().is_some()
+            {
+                ExitCode::from(exit::BAD_INPUT)
+            } else {
+                ExitCode::from(exit::FAILURE)
+            }
+        }
     }
 }

@@ -1,5 +1,5 @@
 //! NumPy `.npz` export: a ZIP archive (stored, uncompressed) of `.npy` arrays, readable with
-//! `numpy.load(path)` and nothing else installed.
+//! `numpy.load(path)` and nothing else installed; and the same arrays as JSON nested lists.
 //!
 //! Written by hand (`.npy` format version 1.0 and the few ZIP records needed) rather than pulling
 //! a ZIP crate with compression backends: the arrays are small and stored uncompressed.
@@ -115,6 +115,45 @@ pub fn write_npz(mut w: impl Write, arrays: &[(&str, NpyArray)]) -> std::io::Res
     w.write_all(&end)
 }
 
+/// An array as nested JSON lists (outermost dimension first; NaN and infinities as null).
+pub fn json_value(a: &NpyArray) -> serde_json::Value {
+    use serde_json::Value;
+    fn nest(shape: &[usize], data: &[Value]) -> Value {
+        match shape.split_first() {
+            None => data.first().cloned().unwrap_or(Value::Null),
+            Some((&n, rest)) => {
+                let stride: usize = rest.iter().product();
+                Value::Array(
+                    (0..n)
+                        .map(|i| nest(rest, data.get(i * stride..(i + 1) * stride).unwrap_or(&[])))
+                        .collect(),
+                )
+            }
+        }
+    }
+    let (shape, data): (&[usize], Vec<Value>) = match a {
+        NpyArray::F64 { shape, data } => (
+            shape,
+            data.iter()
+                .map(|v| serde_json::Number::from_f64(*v).map_or(Value::Null, Value::Number))
+                .collect(),
+        ),
+        NpyArray::I64 { shape, data } => (shape, data.iter().map(|v| Value::from(*v)).collect()),
+    };
+    nest(shape, &data)
+}
+
+/// Writes named arrays as one JSON object of nested lists (see [`json_value`]).
+pub fn write_json(mut w: impl Write, arrays: &[(&str, NpyArray)]) -> std::io::Result<()> {
+    let obj: serde_json::Map<String, serde_json::Value> = arrays
+        .iter()
+        .map(|(name, a)| (name.to_string(), json_value(a)))
+        .collect();
+    serde_json::to_writer(&mut w, &obj).map_err(std::io::Error::other)?;
+    w.write_all(b"\n")?;
+    w.flush()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -130,6 +169,25 @@ mod tests {
         let header = std::str::from_utf8(&b[10..10 + hlen]).unwrap();
         assert!(header.contains("'shape': (2, 3)") && header.ends_with('\n'));
         assert_eq!(&b[10 + hlen..10 + hlen + 8], &1.0f64.to_le_bytes());
+    }
+
+    #[test]
+    fn json_nests_by_shape_and_writes_nan_as_null() {
+        let v = json_value(&NpyArray::F64 {
+            shape: vec![2, 1, 2],
+            data: vec![1.0, f64::NAN, 3.0, 4.5],
+        });
+        assert_eq!(v.to_string(), "[[[1.0,null]],[[3.0,4.5]]]");
+        let empty = json_value(&NpyArray::I64 {
+            shape: vec![0, 3],
+            data: vec![],
+        });
+        assert_eq!(empty.to_string(), "[]");
+        let zero_inner = json_value(&NpyArray::I64 {
+            shape: vec![2, 0],
+            data: vec![],
+        });
+        assert_eq!(zero_inner.to_string(), "[[],[]]");
     }
 
     /// Python's standard library (zipfile + struct) reads the archive back; numpy is not needed.

@@ -19,10 +19,9 @@ use crate::run::{RunOptions, run as run_loop};
 /// Arguments of `learner demo`.
 #[derive(Debug, clap::Args)]
 pub struct DemoArgs {
-    /// The plant: jaco2 the arm's reach (the default); arm2d and pointmass the published Box2D
-    /// scenarios.
-    #[arg(long, default_value = "jaco2", value_parser = ["arm2d", "pointmass", "jaco2"])]
-    pub plant: String,
+    /// The plant and its built-in scenario.
+    #[arg(long, value_enum, default_value_t = DemoPlant::Jaco2)]
+    pub plant: DemoPlant,
     /// Learning iterations (default: the scenario's).
     #[arg(long)]
     pub iterations: Option<usize>,
@@ -38,6 +37,28 @@ pub struct DemoArgs {
     pub seed: Option<u64>,
 }
 
+/// The plants `learner demo` has a built-in scenario for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum DemoPlant {
+    /// The Kinova Jaco 2's reach (6 joints, torque control).
+    Jaco2,
+    /// The published Box2D two-link arm.
+    Arm2d,
+    /// The published Box2D point mass (velocity control).
+    Pointmass,
+}
+
+impl DemoPlant {
+    /// The name used on the command line and in file names.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Jaco2 => "jaco2",
+            Self::Arm2d => "arm2d",
+            Self::Pointmass => "pointmass",
+        }
+    }
+}
+
 struct Scenario {
     learner: &'static str,
     controller: &'static str,
@@ -48,31 +69,30 @@ struct Scenario {
     time_scale: f64,
 }
 
-fn scenario(plant: &str) -> anyhow::Result<Scenario> {
-    Ok(match plant {
-        "arm2d" => Scenario {
+fn scenario(plant: DemoPlant) -> Scenario {
+    match plant {
+        DemoPlant::Arm2d => Scenario {
             learner: include_str!("../../../config/learn_arm2d.toml"),
             controller: include_str!("../../../config/arm2d.toml"),
             plant_args: &["--plant", "arm2d"],
             plant_config: None,
             time_scale: 5.0,
         },
-        "pointmass" => Scenario {
+        DemoPlant::Pointmass => Scenario {
             learner: include_str!("../../../config/learn_pointmass.toml"),
             controller: include_str!("../../../config/pointmass.toml"),
             plant_args: &["--plant", "pointmass", "--mode", "velocity_set"],
             plant_config: None,
             time_scale: 5.0,
         },
-        "jaco2" => Scenario {
+        DemoPlant::Jaco2 => Scenario {
             learner: include_str!("../../../config/learn_jaco2.toml"),
             controller: include_str!("../../../config/jaco2.toml"),
             plant_args: &["--plant", "jaco2"],
             plant_config: Some(include_str!("../../../config/sim_jaco2.toml")),
             time_scale: 2.0,
         },
-        other => bail!("--plant {other}: no built-in scenario (arm2d, pointmass, jaco2)"),
-    })
+    }
 }
 
 /// `text` (a TOML file) with the first line `key = ...` (any indentation) replaced by
@@ -115,7 +135,7 @@ fn programs() -> anyhow::Result<(PathBuf, PathBuf)> {
         );
     };
     let release = plant.parent().is_some_and(|d| d.ends_with("release"));
-    eprintln!("learner demo: building sim-plant and controller-rt ...");
+    tracing::info!("building sim-plant and controller-rt ...");
     let mut cmd = Command::new(cargo);
     cmd.args(["build", "-p", "sim-plant", "-p", "controller-rt"]);
     if release {
@@ -159,10 +179,7 @@ impl Proc {
             }
             std::thread::sleep(Duration::from_millis(10));
         }
-        eprintln!(
-            "learner demo: {} did not stop on SIGTERM; killing it",
-            self.name
-        );
+        tracing::warn!("{} did not stop on SIGTERM; killing it", self.name);
         let _ = self.child.kill();
         let _ = self.child.wait();
     }
@@ -180,10 +197,11 @@ impl Drop for Proc {
     }
 }
 
-/// Runs `learner demo`.
-pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
-    shared_types::link::install_shutdown_handler();
-    let sc = scenario(&args.plant)?;
+/// Runs `learner demo`: progress on stderr (see [`crate::progress`]), the report's path on stdout.
+pub fn run(args: &DemoArgs, v: cli_common::Verbosity) -> anyhow::Result<()> {
+    cli_common::install_signal_handlers();
+    let sc = scenario(args.plant);
+    let plant_name = args.plant.name();
     let time_scale = args.time_scale.unwrap_or(sc.time_scale);
     if !(1.0..=100.0).contains(&time_scale) {
         return Err(
@@ -197,7 +215,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
     let dir = args
         .run_dir
         .clone()
-        .unwrap_or_else(|| PathBuf::from(format!("runs/demo-{}-{stamp}", args.plant)));
+        .unwrap_or_else(|| PathBuf::from(format!("runs/demo-{plant_name}-{stamp}")));
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     let token = (stamp ^ (u64::from(std::process::id()) << 20)) & ((1 << 62) - 1);
     let prefix = format!("demo{}", std::process::id());
@@ -263,9 +281,8 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         &ctrl_args,
         &dir.join("controller-rt.log"),
     )?;
-    eprintln!(
-        "learner demo: {} — sim-plant (pid {}) and controller-rt (pid {}) on prefix `{prefix}`, {}× real time; run directory {}",
-        args.plant,
+    tracing::info!(
+        "{plant_name}: sim-plant (pid {}) and controller-rt (pid {}) on prefix `{prefix}`, {}× real time; run directory {}",
         plant.child.id(),
         ctrl.child.id(),
         time_scale,
@@ -282,16 +299,19 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         resume: false,
         prefix: Some(prefix),
         iterations: args.iterations,
-        verbose: true,
+        // The per-condition detail line; the progress shows the iteration's mean.
+        verbose: v.verbose > 0,
     };
-    let result = run_loop(&cfg, &learn_cfg, &dir, &opts, &mut crate::observer::NoObserver);
+    let mut progress = crate::progress::Progress::stderr("learner demo", v.quiet);
+    let result = run_loop(&cfg, &learn_cfg, &dir, &opts, &mut progress);
+    drop(progress);
     ctrl.stop();
     plant.stop();
     match result {
         Ok(s) => {
             let report = super::report::write_report(&dir)?;
-            eprintln!(
-                "learner demo: done. cost {:.2} → {:.2} (noise-free {:.2}), final end-effector distance {:.4} m (noise-free {:.4} m), {:.1} s and {:.1} ms of learner time per iteration",
+            tracing::info!(
+                "done. cost {:.2} → {:.2} (noise-free {:.2}), final end-effector distance {:.4} m (noise-free {:.4} m), {:.1} s and {:.1} ms of learner time per iteration",
                 s.mean_cost_first,
                 s.mean_cost_last,
                 s.noise_free_cost_last,
@@ -304,13 +324,13 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
             Ok(())
         }
         Err(crate::run::RunError::Client(crate::client::ClientError::Interrupted)) => {
-            eprintln!(
-                "learner demo: interrupted. The run directory is resumable: start sim-plant serve and controller-rt with {} and run `learner run --config {}/config.toml --run-dir {} --resume`",
+            Err(super::Interrupted(format!(
+                "the run directory is resumable: start sim-plant serve and controller-rt with {} and run `learner run --config {}/config.toml --run-dir {} --resume`",
                 ctrl_path.display(),
                 dir.display(),
                 dir.display()
-            );
-            Ok(())
+            ))
+            .into())
         }
         Err(e) => Err(e).with_context(|| format!("learning run in {}", dir.display())),
     }
@@ -323,12 +343,12 @@ mod tests {
     /// The learner keeps its gains within the controller's bound only if both say the same.
     #[test]
     fn every_scenario_bounds_the_learners_gains_by_the_controllers() {
-        for plant in ["arm2d", "pointmass", "jaco2"] {
-            let s = scenario(plant).unwrap();
+        for plant in [DemoPlant::Arm2d, DemoPlant::Pointmass, DemoPlant::Jaco2] {
+            let s = scenario(plant);
             let cfg = crate::config::RunConfig::parse(s.learner, "learner.toml").unwrap();
             let ctrl: toml::Table = s.controller.parse().unwrap();
             let bound = ctrl["policy"]["max_feedback"].as_float();
-            assert_eq!(cfg.algorithm.max_feedback, bound, "{plant}");
+            assert_eq!(cfg.algorithm.max_feedback, bound, "{plant:?}");
         }
     }
 }

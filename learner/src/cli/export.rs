@@ -1,8 +1,19 @@
-//! `learner export --run-dir DIR --format npz --output FILE`: the dataset as NumPy arrays.
+//! `learner export --run-dir DIR --format npz|json --output FILE`: the run's episodes and learned
+//! controllers as arrays, for Python (`numpy.load`, or `json.load` and nothing else installed).
 //!
-//! Arrays (N episodes, padded to the longest T with NaN; `steps` says how many rows are real):
+//! Episodes (N episodes, padded to the longest T with NaN; `steps` says how many rows are real):
 //! `X` N×T×dX, `U` N×T×dU, `noise` N×T×dU, `steps`, `episode_id`, `policy_id`, `request_id`,
 //! `condition`, `end` (EpisodeEnd code), `clean` (1 if fit for learning), `noise_seed`.
+//!
+//! Controllers (the policy files `policies/itNNN_cC.policy`; I iterations + 1, C conditions; entry
+//! `[i, c]` is the controller that ran in iteration `i`, the last one the controller learned after
+//! the last update; a missing file is NaN, `controller_present` 0), for
+//! `u_t = K_t (x_t - x̂_t) + k_t + û_t + L_t ε_t`:
+//! `K` I×C×T×dU×dX (feedback), `k` I×C×T×dU (feed-forward), `x_hat` I×C×T×dX, `u_hat` I×C×T×dU,
+//! `noise_chol` I×C×T×dU×dU (L_t, lower triangular: Σ_t = L_t L_tᵀ), `controller_policy_id` I×C,
+//! `controller_present` I×C, `controller_dt` (the policy step [s], one value).
+//!
+//! JSON: one object, each array as nested lists (NaN as null).
 
 use std::path::{Path, PathBuf};
 
@@ -10,6 +21,16 @@ use anyhow::Context;
 
 use crate::dataset::Dataset;
 use crate::npz::{NpyArray, write_npz};
+use crate::rundir::RunDir;
+
+/// The export formats.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ExportFormat {
+    /// NumPy `.npz` (`numpy.load(FILE)`).
+    Npz,
+    /// One JSON object of nested lists (`json.load`), NaN as null.
+    Json,
+}
 
 /// Arguments of `learner export`.
 #[derive(Debug, clap::Args)]
@@ -17,9 +38,9 @@ pub struct ExportArgs {
     /// The run directory.
     #[arg(long)]
     pub run_dir: PathBuf,
-    /// Output format (only `npz`).
-    #[arg(long, default_value = "npz")]
-    pub format: String,
+    /// Output format.
+    #[arg(long, value_enum, default_value_t = ExportFormat::Npz)]
+    pub format: ExportFormat,
     /// The output file.
     #[arg(long)]
     pub output: PathBuf,
@@ -27,20 +48,41 @@ pub struct ExportArgs {
 
 /// Runs `learner export`.
 pub fn run(args: &ExportArgs) -> anyhow::Result<()> {
-    if args.format != "npz" {
-        return Err(super::UsageError(format!(
-            "--format {}: only `npz` is supported",
-            args.format
-        ))
-        .into());
-    }
-    let n = export_npz(&args.run_dir, &args.output)?;
-    eprintln!("wrote {n} episodes to {}", args.output.display());
+    let (n, c) = export(&args.run_dir, &args.output, args.format)?;
+    tracing::info!(
+        "wrote {n} episodes and {c} controllers to {}",
+        args.output.display()
+    );
     Ok(())
 }
 
-/// Writes the run's dataset as `.npz`; returns the number of episodes.
+/// Writes the run's episodes and controllers as `.npz`; returns the number of episodes.
 pub fn export_npz(run_dir: &Path, output: &Path) -> anyhow::Result<usize> {
+    export(run_dir, output, ExportFormat::Npz).map(|(n, _)| n)
+}
+
+/// Writes the run's episodes and controllers in `format`; returns the numbers of episodes and of
+/// controllers.
+pub fn export(
+    run_dir: &Path,
+    output: &Path,
+    format: ExportFormat,
+) -> anyhow::Result<(usize, usize)> {
+    let (n, mut arrays) = episode_arrays(run_dir)?;
+    let (n_ctrl, ctrl) = controller_arrays(run_dir)?;
+    arrays.extend(ctrl);
+    let file =
+        std::fs::File::create(output).with_context(|| format!("creating {}", output.display()))?;
+    let w = std::io::BufWriter::new(file);
+    match format {
+        ExportFormat::Npz => write_npz(w, &arrays),
+        ExportFormat::Json => crate::npz::write_json(w, &arrays),
+    }
+    .with_context(|| format!("writing {}", output.display()))?;
+    Ok((n, n_ctrl))
+}
+
+fn episode_arrays(run_dir: &Path) -> anyhow::Result<(usize, Vec<(&'static str, NpyArray)>)> {
     let path = run_dir.join("episodes.dat");
     if !path.exists() {
         return Err(super::UsageError(format!(
@@ -51,8 +93,8 @@ pub fn export_npz(run_dir: &Path, output: &Path) -> anyhow::Result<usize> {
     }
     let (eps, damage) = Dataset::read(&path)?;
     if damage.repaired() {
-        eprintln!(
-            "learner export: {}: damaged: {damage} (exporting the intact episodes; `learner run --resume` repairs the file)",
+        tracing::warn!(
+            "{}: damaged: {damage} (exporting the intact episodes; `learner run --resume` repairs the file)",
             path.display()
         );
     }
@@ -88,32 +130,13 @@ pub fn export_npz(run_dir: &Path, output: &Path) -> anyhow::Result<usize> {
         shape: vec![n],
         data: eps.iter().map(f).collect(),
     };
-    let file =
-        std::fs::File::create(output).with_context(|| format!("creating {}", output.display()))?;
-    write_npz(
-        std::io::BufWriter::new(file),
-        &[
-            (
-                "X",
-                NpyArray::F64 {
-                    shape: vec![n, t_max, dx],
-                    data: x,
-                },
-            ),
-            (
-                "U",
-                NpyArray::F64 {
-                    shape: vec![n, t_max, du],
-                    data: u,
-                },
-            ),
-            (
-                "noise",
-                NpyArray::F64 {
-                    shape: vec![n, t_max, du],
-                    data: noise,
-                },
-            ),
+    let f64s = |shape: Vec<usize>, data| NpyArray::F64 { shape, data };
+    Ok((
+        n,
+        vec![
+            ("X", f64s(vec![n, t_max, dx], x)),
+            ("U", f64s(vec![n, t_max, du], u)),
+            ("noise", f64s(vec![n, t_max, du], noise)),
             ("steps", ints(&|e| e.x.len() as i64)),
             ("episode_id", ints(&|e| e.episode_id as i64)),
             ("policy_id", ints(&|e| e.policy_id as i64)),
@@ -123,7 +146,110 @@ pub fn export_npz(run_dir: &Path, output: &Path) -> anyhow::Result<usize> {
             ("clean", ints(&|e| i64::from(e.clean))),
             ("noise_seed", ints(&|e| e.noise_seed as i64)),
         ],
-    )
-    .with_context(|| format!("writing {}", output.display()))?;
-    Ok(n)
+    ))
+}
+
+/// `itNNN_cC.policy` → `(NNN, C)`; refused copies and other files are not controllers that ran.
+fn parse_policy_name(name: &str) -> Option<(usize, usize)> {
+    let rest = name.strip_prefix("it")?.strip_suffix(".policy")?;
+    let (it, c) = rest.split_once("_c")?;
+    Some((it.parse().ok()?, c.parse().ok()?))
+}
+
+fn controller_arrays(run_dir: &Path) -> anyhow::Result<(usize, Vec<(&'static str, NpyArray)>)> {
+    let dir = run_dir.join("policies");
+    let mut found = Vec::new();
+    if dir.is_dir() {
+        for entry in
+            std::fs::read_dir(&dir).with_context(|| format!("listing {}", dir.display()))?
+        {
+            let entry = entry.with_context(|| format!("listing {}", dir.display()))?;
+            if let Some(ic) = entry.file_name().to_str().and_then(parse_policy_name) {
+                found.push(ic);
+            }
+        }
+    }
+    let n_it = found.iter().map(|f| f.0 + 1).max().unwrap_or(0);
+    let n_cond = found.iter().map(|f| f.1 + 1).max().unwrap_or(0);
+    let rd = RunDir::create(run_dir)?;
+    let mut policies = Vec::with_capacity(found.len());
+    for &(i, c) in &found {
+        let name = RunDir::policy_name(i, c);
+        let p = rd
+            .read_policy(&name)
+            .with_context(|| format!("reading policies/{name}"))?;
+        policies.push((i, c, p));
+    }
+    let first = policies.first().map(|(_, _, p)| p);
+    let (t_n, dx, du) = first.map_or((0, 0, 0), |p| {
+        (p.horizon as usize, p.dx as usize, p.du as usize)
+    });
+    let dt = first.map_or(f64::NAN, |p| p.dt);
+    let cells = n_it * n_cond;
+    let mut k_fb = vec![f64::NAN; cells * t_n * du * dx];
+    let mut k_ff = vec![f64::NAN; cells * t_n * du];
+    let mut x_hat = vec![f64::NAN; cells * t_n * dx];
+    let mut u_hat = vec![f64::NAN; cells * t_n * du];
+    let mut chol = vec![f64::NAN; cells * t_n * du * du];
+    let mut ids = vec![-1i64; cells];
+    let mut present = vec![0i64; cells];
+    for (i, c, p) in &policies {
+        anyhow::ensure!(
+            (p.horizon as usize, p.dx as usize, p.du as usize) == (t_n, dx, du),
+            "policies/{}: T {} dX {} dU {}, another shape than the first policy's (T {t_n} dX {dx} dU {du})",
+            RunDir::policy_name(*i, *c),
+            p.horizon,
+            p.dx,
+            p.du
+        );
+        let cell = i * n_cond + c;
+        ids[cell] = p.policy_id as i64;
+        present[cell] = 1;
+        for t in 0..t_n {
+            let ct = cell * t_n + t;
+            // K and L are packed column-major; the arrays are C order (row-major).
+            for r in 0..du {
+                for col in 0..dx {
+                    k_fb[(ct * du + r) * dx + col] = p.feedback[t][r + col * du];
+                }
+                for col in 0..du {
+                    chol[(ct * du + r) * du + col] = p.noise_chol[t][r + col * du];
+                }
+            }
+            k_ff[ct * du..(ct + 1) * du].copy_from_slice(&p.feedforward[t][..du]);
+            u_hat[ct * du..(ct + 1) * du].copy_from_slice(&p.u_hat[t][..du]);
+            x_hat[ct * dx..(ct + 1) * dx].copy_from_slice(&p.x_hat[t][..dx]);
+        }
+    }
+    let f64s = |shape: Vec<usize>, data| NpyArray::F64 { shape, data };
+    let ints = |data| NpyArray::I64 {
+        shape: vec![n_it, n_cond],
+        data,
+    };
+    Ok((
+        policies.len(),
+        vec![
+            ("K", f64s(vec![n_it, n_cond, t_n, du, dx], k_fb)),
+            ("k", f64s(vec![n_it, n_cond, t_n, du], k_ff)),
+            ("x_hat", f64s(vec![n_it, n_cond, t_n, dx], x_hat)),
+            ("u_hat", f64s(vec![n_it, n_cond, t_n, du], u_hat)),
+            ("noise_chol", f64s(vec![n_it, n_cond, t_n, du, du], chol)),
+            ("controller_policy_id", ints(ids)),
+            ("controller_present", ints(present)),
+            ("controller_dt", f64s(vec![1], vec![dt])),
+        ],
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn policy_file_names_give_iteration_and_condition() {
+        assert_eq!(parse_policy_name("it003_c1.policy"), Some((3, 1)));
+        assert_eq!(parse_policy_name("it012_c0.policy"), Some((12, 0)));
+        assert_eq!(parse_policy_name("it003_c1.refused7.policy"), None);
+        assert_eq!(parse_policy_name("notes.txt"), None);
+    }
 }

@@ -28,9 +28,10 @@ pub struct RunArgs {
     pub iterations: Option<usize>,
 }
 
-/// Runs `learner run`.
-pub fn run(args: &RunArgs) -> anyhow::Result<()> {
-    shared_types::link::install_shutdown_handler();
+/// Runs `learner run`: progress on stderr (see [`crate::progress`]), the summary as one JSON line
+/// on stdout.
+pub fn run(args: &RunArgs, v: cli_common::Verbosity) -> anyhow::Result<()> {
+    cli_common::install_signal_handlers();
     if let Some(p) = &args.prefix
         && shared_types::link::validate_prefix(p).is_err()
     {
@@ -44,10 +45,21 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         resume: args.resume,
         prefix: args.prefix.clone(),
         iterations: args.iterations,
-        verbose: true,
+        // The per-condition detail line; the progress shows the iteration's mean.
+        verbose: v.verbose > 0,
     };
-    let s = run_loop(&cfg, &text, &args.run_dir, &opts, &mut crate::observer::NoObserver)
-        .with_context(|| format!("run in {}", args.run_dir.display()))?;
+    let mut progress = crate::progress::Progress::stderr("learner run", v.quiet);
+    let s = match run_loop(&cfg, &text, &args.run_dir, &opts, &mut progress) {
+        Err(crate::run::RunError::Client(crate::client::ClientError::Interrupted)) => {
+            return Err(super::Interrupted(format!(
+                "the run directory {} is resumable: run the same command with --resume",
+                args.run_dir.display()
+            ))
+            .into());
+        }
+        r => r.with_context(|| format!("run in {}", args.run_dir.display()))?,
+    };
+    drop(progress);
     println!("{}", serde_json::to_string(&s)?);
     Ok(())
 }
