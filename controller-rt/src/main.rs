@@ -1,8 +1,10 @@
-//! `controller-rt --config FILE.toml [--prefix NAME] [--duration SECONDS] [--summary FILE.json]`
+//! `controller-rt --config FILE.toml [--prefix NAME] [--duration SECONDS] [--summary FILE.json]
+//! [--time-scale X] [-q|-v]`
 //!
 //! Runs the executor against the iceoryx2 links under `--prefix` until SIGINT/SIGTERM or the
-//! duration ends, then commands the plant's hold and writes the summary. Exit codes: 0 done,
-//! 2 bad configuration or arguments, 1 link failure.
+//! duration ends, then commands the plant's hold and writes the summary. Exit codes
+//! (`cli_common::exit`): 0 done (the duration ended, or SIGTERM), 1 link failure, 2 bad
+//! configuration or arguments, 130 interrupted (SIGINT).
 
 use std::path::PathBuf;
 
@@ -13,7 +15,7 @@ use controller_rt::{
     Executor, Io, LinkIo, MonotonicClock, Runner, Settings, policy_exchange, spawn_intake,
 };
 use shared_types::alloc_count::{CountingAlloc, counted};
-use shared_types::link::{install_shutdown_handler, shutdown_requested};
+use shared_types::link::shutdown_requested;
 use shared_types::{Command, CommandMode};
 
 // Counts allocations after start-up: on the tick thread (this one) and on every thread.
@@ -22,7 +24,7 @@ static GLOBAL: CountingAlloc = CountingAlloc;
 
 /// The fixed-rate controller of the arm.
 #[derive(Debug, Parser)]
-#[command(version, about)]
+#[command(version, about, after_help = cli_common::SERVICE_EXIT_CODES_HELP)]
 struct Cli {
     /// The configuration (TOML; see config/jaco2.toml for every field and its unit).
     #[arg(long)]
@@ -36,38 +38,62 @@ struct Cli {
     /// Write the timing and counter summary here on exit (JSON).
     #[arg(long)]
     summary: Option<PathBuf>,
+    /// Plant seconds per wall second, 1 to 100 (overrides the file's timing.time_scale; for a
+    /// simulated plant run as fast, e.g. `sim-plant serve --time-scale 2`). The stale-state limit
+    /// (plant.stale_ticks) grows with it, as the plant's scheduling jitter does not shrink.
+    #[arg(long, allow_hyphen_values = true)]
+    time_scale: Option<f64>,
+    #[command(flatten)]
+    verbosity: cli_common::Verbosity,
 }
 
-fn main() {
+fn main() -> std::process::ExitCode {
+    use cli_common::exit;
+    use std::process::ExitCode;
     let cli = Cli::parse();
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .with_writer(std::io::stderr)
-        .init();
-    let settings = match Settings::load(&cli.config) {
+    cli_common::init_logging(cli.verbosity);
+    let mut settings = match Settings::load(&cli.config) {
         Ok(s) => s,
         Err(e) => {
             eprintln!("controller-rt: bad configuration: {e}");
-            std::process::exit(2);
+            return ExitCode::from(exit::BAD_INPUT);
         }
     };
     if let Some(d) = cli.duration
         && !(d.is_finite() && d > 0.0)
     {
         eprintln!("controller-rt: --duration must be a positive number of seconds, got {d}");
-        std::process::exit(2);
+        return ExitCode::from(exit::BAD_INPUT);
     }
+    if let Some(x) = cli.time_scale {
+        if !(1.0..=100.0).contains(&x) {
+            eprintln!(
+                "controller-rt: --time-scale {x}: expected 1 to 100 (plant seconds per wall second)"
+            );
+            return ExitCode::from(exit::BAD_INPUT);
+        }
+        set_time_scale(&mut settings, x);
+    }
+    cli_common::install_signal_handlers();
     if let Err(e) = run(&cli, settings) {
         eprintln!("controller-rt: {e:#}");
-        std::process::exit(1);
+        return ExitCode::from(exit::FAILURE);
+    }
+    ExitCode::from(cli_common::service_exit_code())
+}
+
+/// `--time-scale x`: the wall tick period `period / x`; the stale-state limit in ticks scaled by
+/// how much faster than the file's scale the ticks come.
+fn set_time_scale(settings: &mut Settings, x: f64) {
+    let file_scale = settings.period_ns as f64 / settings.wall_period_ns.max(1) as f64;
+    settings.wall_period_ns = ((settings.period_ns as f64 / x).round() as u64).max(1);
+    let ratio = x / file_scale;
+    if ratio > 1.0 {
+        settings.stale_ticks = (f64::from(settings.stale_ticks) * ratio).ceil() as u32;
     }
 }
 
 fn run(cli: &Cli, settings: Settings) -> anyhow::Result<()> {
-    install_shutdown_handler();
     let (slots, intake) = policy_exchange(settings.policy_limits());
     // The tick thread (this one) keeps the plant's ports; the learner's are on the intake thread.
     let (io, learner_side) = LinkIo::open(&cli.prefix).context("opening the links")?;

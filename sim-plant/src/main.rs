@@ -2,21 +2,27 @@
 //!
 //! `sim-plant inspect` prints the kinematics and dynamics of a plant at one state as JSON;
 //! `sim-plant serve` runs the plant on the iceoryx2 actuator link and prints a one-line JSON
-//! summary on exit (see `sim_plant::serve`).
+//! summary on exit (see `sim_plant::serve`). Exit codes (`cli_common::exit`): 0 done (serve: the
+//! duration ended, or SIGTERM), 1 failure, 2 bad input, 130 interrupted (SIGINT).
 
 use std::process::ExitCode;
 
 use anyhow::Context;
+use clap::builder::{PossibleValue, TypedValueParser};
 use clap::{Args, Parser, Subcommand};
+use cli_common::exit;
 use sim_plant::{ActuatorMode, AnyPlant, Plant, SimError};
 
 #[derive(Parser, Debug)]
 #[command(
     name = "sim-plant",
     version,
-    about = "Simulated arms that stand in for the hardware"
+    about = "Simulated arms that stand in for the hardware",
+    after_help = cli_common::EXIT_CODES_HELP
 )]
 struct Cli {
+    #[command(flatten)]
+    verbosity: cli_common::Verbosity,
     #[command(subcommand)]
     command: Command,
 }
@@ -24,15 +30,91 @@ struct Cli {
 #[derive(Subcommand, Debug)]
 enum Command {
     /// Print end-effector position, gravity torque, mass matrix and forward dynamics as JSON.
+    #[command(after_help = cli_common::EXIT_CODES_HELP)]
     Inspect(InspectArgs),
     /// Serve the plant on the iceoryx2 actuator link; one JSON summary line on exit.
+    #[command(after_help = cli_common::SERVICE_EXIT_CODES_HELP)]
     Serve(ServeArgs),
+}
+
+/// The built-in plants, with what they are.
+const NAMED_PLANTS: [(&str, &str); 4] = [
+    ("arm2d", "the published Box2D two-link arm (motor speeds)"),
+    ("pointmass", "the published Box2D point mass (velocity set)"),
+    ("jaco2", "the Kinova Jaco 2, 6 joints (j2n6s300)"),
+    ("jaco2_7dof", "the Kinova Jaco 2, 7 joints (j2s7s300)"),
+];
+
+/// `--plant`: a built-in plant's name or a URDF file (a serial chain); help lists both.
+#[derive(Debug, Clone, Copy)]
+struct PlantParser;
+
+impl TypedValueParser for PlantParser {
+    type Value = String;
+
+    fn parse_ref(
+        &self,
+        cmd: &clap::Command,
+        arg: Option<&clap::Arg>,
+        value: &std::ffi::OsStr,
+    ) -> Result<String, clap::Error> {
+        let s = clap::builder::StringValueParser::new().parse_ref(cmd, arg, value)?;
+        if NAMED_PLANTS.iter().any(|(n, _)| *n == s) || s.to_ascii_lowercase().ends_with(".urdf") {
+            return Ok(s);
+        }
+        let mut err = clap::Error::new(clap::error::ErrorKind::InvalidValue).with_cmd(cmd);
+        use clap::error::{ContextKind, ContextValue};
+        if let Some(a) = arg {
+            err.insert(ContextKind::InvalidArg, ContextValue::String(a.to_string()));
+        }
+        err.insert(ContextKind::InvalidValue, ContextValue::String(s));
+        let mut valid: Vec<String> = NAMED_PLANTS.iter().map(|(n, _)| n.to_string()).collect();
+        valid.push("FILE.urdf".into());
+        err.insert(ContextKind::ValidValue, ContextValue::Strings(valid));
+        Err(err)
+    }
+
+    fn possible_values(&self) -> Option<Box<dyn Iterator<Item = PossibleValue> + '_>> {
+        Some(Box::new(
+            NAMED_PLANTS
+                .iter()
+                .map(|(n, h)| PossibleValue::new(*n).help(*h))
+                .chain(std::iter::once(
+                    PossibleValue::new("FILE.urdf").help("a URDF file of a serial chain"),
+                )),
+        ))
+    }
+}
+
+/// `--mode`: how the plant reads its command.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[value(rename_all = "snake_case")]
+enum ModeArg {
+    /// Joint torques [N·m] (forces [N] on prismatic joints).
+    Torque,
+    /// The real Jaco 2's torque mode: the base adds its gravity compensation.
+    GravityCompensatedTorque,
+    /// Joint motor target speeds [rad/s] (the Box2D arm).
+    MotorSpeed,
+    /// Body linear velocity [m/s] (the Box2D point mass).
+    VelocitySet,
+}
+
+impl ModeArg {
+    fn mode(self) -> ActuatorMode {
+        match self {
+            Self::Torque => ActuatorMode::Torque,
+            Self::GravityCompensatedTorque => ActuatorMode::GravityCompensatedTorque,
+            Self::MotorSpeed => ActuatorMode::MotorSpeed,
+            Self::VelocitySet => ActuatorMode::VelocitySet,
+        }
+    }
 }
 
 #[derive(Args, Debug)]
 struct InspectArgs {
-    /// Plant: arm2d, pointmass, jaco2, jaco2_7dof, or a path to a .urdf file.
-    #[arg(long)]
+    /// The plant: a built-in one or a URDF file.
+    #[arg(long, value_parser = PlantParser)]
     plant: String,
     /// Frame whose position is reported as ee_pos (default: the plant's end effector).
     #[arg(long)]
@@ -50,8 +132,8 @@ struct InspectArgs {
 
 #[derive(Args, Debug)]
 struct ServeArgs {
-    /// Plant: arm2d, pointmass, jaco2, jaco2_7dof, or a path to a .urdf file.
-    #[arg(long)]
+    /// The plant: a built-in one or a URDF file.
+    #[arg(long, value_parser = PlantParser)]
     plant: String,
     /// Configuration (TOML): a `[plant]` table (sim_plant::PlantConfig) and a `[serve]` table
     /// (watchdog_ms, time_scale); flags override it.
@@ -69,9 +151,9 @@ struct ServeArgs {
     /// Seed of the sensor noise.
     #[arg(long)]
     seed: Option<u64>,
-    /// Actuator mode: torque, gravity_compensated_torque, motor_speed, velocity_set.
-    #[arg(long)]
-    mode: Option<String>,
+    /// Actuator mode (default: the plant's own).
+    #[arg(long, value_enum)]
+    mode: Option<ModeArg>,
     /// Command watchdog timeout \[ms\] of wall time (default: 250, the Jaco 2's).
     #[arg(long, allow_hyphen_values = true)]
     watchdog_ms: Option<f64>,
@@ -130,6 +212,7 @@ struct Usage(String);
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    cli_common::init_logging(cli.verbosity);
     match cli.command {
         Command::Inspect(args) => match inspect(&args) {
             Ok(Ok(json)) => {
@@ -138,25 +221,25 @@ fn main() -> ExitCode {
             }
             Ok(Err(Usage(msg))) => {
                 eprintln!("error: {msg}");
-                ExitCode::from(2)
+                ExitCode::from(exit::BAD_INPUT)
             }
             Err(e) => {
                 eprintln!("error: {e:#}");
-                ExitCode::FAILURE
+                ExitCode::from(exit::FAILURE)
             }
         },
         Command::Serve(args) => match serve(&args) {
             Ok(Ok(summary)) => {
                 println!("{summary}");
-                ExitCode::SUCCESS
+                ExitCode::from(cli_common::service_exit_code())
             }
             Ok(Err(Usage(msg))) => {
                 eprintln!("error: {msg}");
-                ExitCode::from(2)
+                ExitCode::from(exit::BAD_INPUT)
             }
             Err(e) => {
                 eprintln!("error: {e:#}");
-                ExitCode::FAILURE
+                ExitCode::from(exit::FAILURE)
             }
         },
     }
@@ -206,8 +289,8 @@ fn serve(args: &ServeArgs) -> anyhow::Result<Result<String, Usage>> {
     if let Some(s) = args.seed {
         config.seed = s;
     }
-    if let Some(m) = &args.mode {
-        config.mode = Some(m.clone());
+    if let Some(m) = args.mode {
+        config.mode = Some(m.mode().as_str().to_string());
     }
     let mut settings = sim_plant::ServeSettings::default();
     if let Some(p) = &args.prefix {
@@ -236,7 +319,15 @@ fn serve(args: &ServeArgs) -> anyhow::Result<Result<String, Usage>> {
         Ok(c) => c,
         Err(e) => return Ok(Err(settings_usage(&e, cfg_name))),
     };
-    shared_types::link::install_shutdown_handler();
+    cli_common::install_signal_handlers();
+    tracing::info!(
+        plant = %plant_name,
+        mode,
+        rate_hz,
+        prefix = %settings.prefix,
+        time_scale = settings.time_scale,
+        "sim-plant serving"
+    );
     let report = match sim_plant::serve(core, &settings) {
         Ok(r) => r,
         Err(e @ SimError::InvalidSettings { .. }) => return Ok(Err(settings_usage(&e, cfg_name))),
