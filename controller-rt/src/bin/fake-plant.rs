@@ -5,36 +5,53 @@
 //! 250 ms or the command says Hold.
 //!
 //! `fake-plant --prefix P [--rate HZ] [--joints N] [--damping C] [--duration S] [--q0 A,B,..]`
-//! Runs until SIGINT/SIGTERM or the duration; prints `fake-plant published N states` on exit.
+//! Runs until SIGINT/SIGTERM or the duration; prints `fake-plant published N states` on exit
+//! (exit 0, 130 after SIGINT; 2 on a bad flag).
 
 use std::time::Duration;
 
-use shared_types::link::{Link, install_shutdown_handler, monotonic_ns, shutdown_requested};
+use shared_types::link::{Link, monotonic_ns, shutdown_requested};
 use shared_types::{Command, CommandMode, MAX_JOINTS, PlantState, StateFlags};
 
-fn arg<T: std::str::FromStr>(args: &[String], name: &str, default: T) -> T {
-    args.iter()
-        .position(|a| a == name)
-        .and_then(|i| args.get(i + 1))
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(default)
+/// A plant stand-in: unit-mass damped joints on the actuator link.
+#[derive(Debug, clap::Parser)]
+#[command(version, after_help = cli_common::SERVICE_EXIT_CODES_HELP)]
+struct Args {
+    /// Namespace of the iceoryx2 services.
+    #[arg(long)]
+    prefix: String,
+    /// State rate [Hz].
+    #[arg(long, default_value_t = 100.0)]
+    rate: f64,
+    /// Joints (1 to MAX_JOINTS).
+    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u64).range(1..=MAX_JOINTS as u64))]
+    joints: u64,
+    /// Viscous damping c [1/s].
+    #[arg(long, default_value_t = 5.0, allow_hyphen_values = true)]
+    damping: f64,
+    /// Stop after this many seconds (default: until SIGINT/SIGTERM).
+    #[arg(long, default_value_t = f64::INFINITY)]
+    duration: f64,
+    /// Initial joint positions, comma-separated [rad].
+    #[arg(long, default_value = "", allow_hyphen_values = true)]
+    q0: String,
+    #[command(flatten)]
+    verbosity: cli_common::Verbosity,
 }
 
-fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    let prefix: String = arg(&args, "--prefix", String::new());
-    if prefix.is_empty() {
-        eprintln!(
-            "usage: fake-plant --prefix P [--rate HZ] [--joints N] [--damping C] [--duration S] [--q0 A,B,..]"
-        );
-        std::process::exit(2);
-    }
-    let rate: f64 = arg(&args, "--rate", 100.0);
-    let n: usize = arg::<usize>(&args, "--joints", 2).clamp(1, MAX_JOINTS);
-    let damping: f64 = arg(&args, "--damping", 5.0);
-    let duration: f64 = arg(&args, "--duration", f64::INFINITY);
-    let q0: String = arg(&args, "--q0", String::new());
-    install_shutdown_handler();
+fn main() -> std::process::ExitCode {
+    let args = <Args as clap::Parser>::parse();
+    cli_common::init_logging(args.verbosity);
+    let Args {
+        prefix,
+        rate,
+        damping,
+        duration,
+        q0,
+        ..
+    } = args;
+    let n = args.joints as usize;
+    cli_common::install_signal_handlers();
     let fail = |e: shared_types::link::LinkError| -> ! {
         eprintln!("fake-plant: {e}");
         std::process::exit(1);
@@ -101,4 +118,5 @@ fn main() {
         }
     }
     println!("fake-plant published {} states", st.seq);
+    std::process::ExitCode::from(cli_common::service_exit_code())
 }

@@ -15,18 +15,60 @@
 
 use std::time::{Duration, Instant};
 
-use shared_types::link::{Link, install_shutdown_handler, shutdown_requested};
+use shared_types::link::{Link, shutdown_requested};
 use shared_types::{
     ControlKind, ControlRequest, EpisodeEnd, EpisodeRecord, MAX_JOINTS, PolicyHeader, PolicyMsg,
     StatusMsg, Zeroed,
 };
 
-fn arg<T: std::str::FromStr>(args: &[String], name: &str, default: T) -> T {
-    args.iter()
-        .position(|a| a == name)
-        .and_then(|i| args.get(i + 1))
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(default)
+/// A small learner for the cross-process tests (see the module doc).
+#[derive(Debug, clap::Parser)]
+#[command(
+    version,
+    after_help = "Exit codes: 0 every record intact, 1 link failure, 2 bad flag, 3 time-out, 4 a bad record."
+)]
+struct Args {
+    /// Namespace of the iceoryx2 services.
+    #[arg(long, default_value = "")]
+    prefix: String,
+    /// The controller's trust token.
+    #[arg(long, default_value_t = 0)]
+    token: u64,
+    /// Episodes to request.
+    #[arg(long, default_value_t = 1)]
+    episodes: u32,
+    /// The policy id.
+    #[arg(long, default_value_t = 1)]
+    policy_id: u64,
+    /// The request id.
+    #[arg(long, default_value_t = 1)]
+    request_id: u64,
+    /// Keep running after the last record (to be killed).
+    #[arg(long)]
+    linger: bool,
+    /// Gain scale S (see `make_policy`).
+    #[arg(long, default_value_t = 1.0, allow_hyphen_values = true)]
+    gain_scale: f64,
+    /// Exploration noise σ (default: 0.3 S).
+    #[arg(long, allow_hyphen_values = true)]
+    noise: Option<f64>,
+    /// Reset joint positions, comma-separated [rad].
+    #[arg(long, default_value = "", allow_hyphen_values = true)]
+    reset_q: String,
+    /// Horizon [steps].
+    #[arg(long, default_value_t = 10)]
+    horizon: u32,
+    /// State dimension.
+    #[arg(long, default_value_t = 4)]
+    dx: u32,
+    /// Action dimension.
+    #[arg(long, default_value_t = 2)]
+    du: u32,
+    /// Policy step [s].
+    #[arg(long, default_value_t = 0.05)]
+    dt: f64,
+    #[command(flatten)]
+    verbosity: cli_common::Verbosity,
 }
 
 /// The policy, times `--gain-scale` S (default 1): K_t[i][j] = S (0.01 (i + j) − 0.02),
@@ -88,34 +130,36 @@ fn check(rec: &EpisodeRecord, p: &PolicyMsg, request_id: u64) -> Result<usize, S
 }
 
 fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    let prefix: String = arg(&args, "--prefix", String::new());
-    let token: u64 = arg(&args, "--token", 0);
-    let n: u32 = arg(&args, "--episodes", 1);
-    let policy_id: u64 = arg(&args, "--policy-id", 1);
-    let request_id: u64 = arg(&args, "--request-id", 1);
-    let linger = args.iter().any(|a| a == "--linger");
-    let scale: f64 = arg(&args, "--gain-scale", 1.0);
-    let noise: f64 = arg(&args, "--noise", 0.3 * scale);
-    let reset: String = arg(&args, "--reset-q", String::new());
+    let args = <Args as clap::Parser>::parse();
+    cli_common::init_logging(args.verbosity);
+    let scale = args.gain_scale;
+    let noise = args.noise.unwrap_or(0.3 * scale);
     let mut reset_q = [0.0; MAX_JOINTS];
     for (q, v) in reset_q
         .iter_mut()
-        .zip(reset.split(',').filter_map(|v| v.parse().ok()))
+        .zip(args.reset_q.split(',').filter_map(|v| v.parse().ok()))
     {
         *q = v;
     }
     let h = PolicyHeader {
-        token,
-        policy_id,
+        token: args.token,
+        policy_id: args.policy_id,
         condition: 0,
-        horizon: arg(&args, "--horizon", 10),
-        dx: arg(&args, "--dx", 4),
-        du: arg(&args, "--du", 2),
-        dt: arg(&args, "--dt", 0.05),
+        horizon: args.horizon,
+        dx: args.dx,
+        du: args.du,
+        dt: args.dt,
     };
-    install_shutdown_handler();
-    let code = run(&prefix, h, n, request_id, linger, (scale, noise), reset_q);
+    cli_common::install_signal_handlers();
+    let code = run(
+        &args.prefix,
+        h,
+        args.episodes,
+        args.request_id,
+        args.linger,
+        (scale, noise),
+        reset_q,
+    );
     std::process::exit(code);
 }
 

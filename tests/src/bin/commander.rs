@@ -1,5 +1,5 @@
 //! A stand-in controller for the `sim-plant serve` tests: answers every plant state with one
-//! command, until killed (the watchdog test SIGKILLs it).
+//! command, until killed (the watchdog test SIGKILLs it) or stopped (SIGTERM: exit 0; SIGINT: 130).
 //!
 //! `commander --prefix P [--mode torque|velocity] [--u0 V]`: command `u = [V, 0, …]` (default 0)
 //! for the state's `n_joints`, `state_seq` = the state's `seq`, `stamp_ns` = now.
@@ -9,29 +9,42 @@ use std::time::Duration;
 use shared_types::link::{Link, monotonic_ns};
 use shared_types::{Command, CommandMode, PlantState};
 
-fn arg(args: &[String], name: &str) -> Option<String> {
-    args.iter()
-        .position(|a| a == name)
-        .and_then(|i| args.get(i + 1).cloned())
+/// The command mode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Mode {
+    /// Joint torques.
+    Torque,
+    /// Joint velocities.
+    Velocity,
 }
 
-fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    let Some(prefix) = arg(&args, "--prefix") else {
-        eprintln!("usage: commander --prefix P [--mode torque|velocity] [--u0 V]");
-        std::process::exit(2);
+/// A stand-in controller: one command per plant state (see the module doc).
+#[derive(Debug, clap::Parser)]
+#[command(version, after_help = cli_common::SERVICE_EXIT_CODES_HELP)]
+struct Args {
+    /// Namespace of the iceoryx2 services.
+    #[arg(long)]
+    prefix: String,
+    /// The command mode.
+    #[arg(long, value_enum, default_value_t = Mode::Torque)]
+    mode: Mode,
+    /// The first joint's command (the others 0).
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    u0: f64,
+    #[command(flatten)]
+    verbosity: cli_common::Verbosity,
+}
+
+fn main() -> std::process::ExitCode {
+    let args = <Args as clap::Parser>::parse();
+    cli_common::init_logging(args.verbosity);
+    cli_common::install_signal_handlers();
+    let prefix = args.prefix;
+    let u0 = args.u0;
+    let mode = match args.mode {
+        Mode::Torque => CommandMode::Torque,
+        Mode::Velocity => CommandMode::Velocity,
     };
-    let mode = match arg(&args, "--mode").as_deref() {
-        None | Some("torque") => CommandMode::Torque,
-        Some("velocity") => CommandMode::Velocity,
-        Some(other) => {
-            eprintln!("commander: unknown --mode {other}");
-            std::process::exit(2);
-        }
-    };
-    let u0: f64 = arg(&args, "--u0")
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(0.0);
     let fail = |e: shared_types::link::LinkError| -> ! {
         eprintln!("commander: {e}");
         std::process::exit(1);
@@ -41,7 +54,7 @@ fn main() {
     let commands = link.publisher::<Command>().unwrap_or_else(|e| fail(e));
     let mut cmd = Command::ZERO;
     cmd.mode = mode as u32;
-    loop {
+    while !shared_types::link::shutdown_requested() {
         let mut got = false;
         while let Some(s) = states.receive().unwrap_or_else(|e| fail(e)) {
             got = true;
@@ -57,4 +70,5 @@ fn main() {
             std::thread::sleep(Duration::from_micros(500));
         }
     }
+    std::process::ExitCode::from(cli_common::service_exit_code())
 }

@@ -12,19 +12,42 @@ use std::time::{Duration, Instant};
 use shared_types::link::{Link, monotonic_ns};
 use shared_types::{Command, PlantState};
 
-fn arg(args: &[String], name: &str) -> Option<String> {
-    args.iter()
-        .position(|a| a == name)
-        .and_then(|i| args.get(i + 1).cloned())
+/// What the peer does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Role {
+    /// The plant in lockstep: a state, then the command that answers it, `--count` times.
+    Echo,
+    /// Stamped states every `--period-us` until killed.
+    Stream,
+}
+
+/// A second process on the actuator link (see the module doc).
+#[derive(Debug, clap::Parser)]
+#[command(
+    version,
+    after_help = "Exit codes: 0 all commands in order, 1 link failure, 2 bad flag, 3 time-out, 4 sequence error."
+)]
+struct Args {
+    /// Namespace of the iceoryx2 services.
+    #[arg(long)]
+    prefix: String,
+    /// What to do.
+    #[arg(long, value_enum)]
+    role: Role,
+    /// States to exchange (echo).
+    #[arg(long, default_value_t = 10_000)]
+    count: u64,
+    /// Period between states [µs] (stream).
+    #[arg(long, default_value_t = 500)]
+    period_us: u64,
+    #[command(flatten)]
+    verbosity: cli_common::Verbosity,
 }
 
 fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    let (Some(prefix), Some(role)) = (arg(&args, "--prefix"), arg(&args, "--role")) else {
-        eprintln!("usage: link-peer --prefix P --role echo|stream [--count N] [--period-us U]");
-        std::process::exit(2);
-    };
-    let code = match run(&prefix, &role, &args) {
+    let args = <Args as clap::Parser>::parse();
+    cli_common::init_logging(args.verbosity);
+    let code = match run(&args) {
         Ok(()) => 0,
         Err((code, msg)) => {
             eprintln!("link-peer: {msg}");
@@ -34,17 +57,16 @@ fn main() {
     std::process::exit(code);
 }
 
-fn run(prefix: &str, role: &str, args: &[String]) -> Result<(), (i32, String)> {
+fn run(args: &Args) -> Result<(), (i32, String)> {
+    let prefix = args.prefix.as_str();
     let fail = |e: shared_types::link::LinkError| (1, e.to_string());
     let link = Link::open(prefix, "peer").map_err(fail)?;
     let states = link.publisher::<PlantState>().map_err(fail)?;
     let mut st = PlantState::ZERO;
     st.n_joints = 6;
-    match role {
-        "echo" => {
-            let count: u64 = arg(args, "--count")
-                .and_then(|c| c.parse().ok())
-                .unwrap_or(10_000);
+    match args.role {
+        Role::Echo => {
+            let count = args.count;
             let commands = link.subscriber::<Command>().map_err(fail)?;
             // Wait for the other side's ports, or early samples are lost (iceoryx2 pitfall I5).
             let t0 = Instant::now();
@@ -92,12 +114,8 @@ fn run(prefix: &str, role: &str, args: &[String]) -> Result<(), (i32, String)> {
             println!("peer ok {count}");
             Ok(())
         }
-        "stream" => {
-            let period = Duration::from_micros(
-                arg(args, "--period-us")
-                    .and_then(|c| c.parse().ok())
-                    .unwrap_or(500),
-            );
+        Role::Stream => {
+            let period = Duration::from_micros(args.period_us);
             let mut seq = 0;
             loop {
                 st.seq = seq;
@@ -107,6 +125,5 @@ fn run(prefix: &str, role: &str, args: &[String]) -> Result<(), (i32, String)> {
                 std::thread::sleep(period);
             }
         }
-        other => Err((2, format!("unknown role {other}"))),
     }
 }
