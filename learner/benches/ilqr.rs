@@ -10,7 +10,7 @@ use std::time::Duration;
 
 use criterion::{BatchSize, Criterion, criterion_group, criterion_main};
 use learner::baseline::jaco_reach_problem;
-use learner::traj_opt::ilqr::{Ilqr, IlqrSettings};
+use learner_core::traj_opt::ilqr::{Ilqr, IlqrSettings};
 use nalgebra::DVector;
 
 fn benches(c: &mut Criterion) {

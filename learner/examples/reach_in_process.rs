@@ -11,9 +11,10 @@
 use anyhow::Context;
 use learner::config::RunConfig;
 use learner::dataset::Episode;
-use learner::dynamics::rng::Rng;
-use learner::gps::{ConditionLearner, LearnerSettings, initial_controller};
-use learner::traj_opt::lg_update::LinearGaussianController;
+use learner::gps::{initial_controller, iterate_timed, learner_settings};
+use learner_core::dynamics::rng::Rng;
+use learner_core::gps::ConditionLearner;
+use learner_core::traj_opt::lg_update::LinearGaussianController;
 use nalgebra::DVector;
 use sim_plant::any::AnyPlant;
 use sim_plant::integrator::{IntegratorSettings, Simulator};
@@ -180,7 +181,7 @@ fn main() -> anyhow::Result<()> {
         init,
         vec![x0.clone(); t_n],
         1.0,
-        LearnerSettings::from_config(&reach.cfg),
+        learner_settings(&reach.cfg),
     )
     .context("learner")?;
     let mut rng = Rng::new(seed);
@@ -208,7 +209,8 @@ fn main() -> anyhow::Result<()> {
                     .collect::<Vec<_>>()
             })
             .fold(0.0, f64::max);
-        let r = learner.iterate(&eps, cost.as_ref(), 0).context("iterate")?;
+        let timed = iterate_timed(&mut learner, &eps, cost.as_ref(), 0).context("iterate")?;
+        let r = &timed.report;
         let nf = reach.rollout(&learner.controller, &mut rng, false)?;
         println!(
             "iteration {it}: cost {:.2}, dist {:.4} m ({} dropped), speed {:.2} of the limit, kl {:.2}, eta {:.2e}, step {:.2}, expected {:.2}, fit {:.1} ms, update {:.1} ms; next noise-free: cost {:.2}, dist {:.4}{}",
@@ -220,8 +222,8 @@ fn main() -> anyhow::Result<()> {
             r.eta,
             r.step_mult,
             r.expected_cost,
-            r.fit_ms,
-            r.update_ms,
+            timed.fit_ms,
+            timed.update_ms,
             cost.eval(&nf.x, &nf.u).total(),
             reach.distance(nf.x.last().context("an empty episode")?)?,
             if nf.clean { "" } else { " (aborted)" }

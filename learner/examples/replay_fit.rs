@@ -6,8 +6,8 @@
 
 use learner::config::RunConfig;
 use learner::dataset::Dataset;
-use learner::dynamics::{DynamicsPriorGmm, fit_initial_state, fit_lr_prior};
-use learner::gps::LearnerSettings;
+use learner::gps::learner_settings;
+use learner_core::dynamics::{DynamicsPriorGmm, fit_initial_state, fit_lr_prior};
 use nalgebra::{DMatrix, DVector};
 use std::path::PathBuf;
 
@@ -20,7 +20,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let dir = PathBuf::from(std::env::args().nth(1).ok_or("usage: replay_fit RUN_DIR")?);
     let (cfg, _) = RunConfig::load(&dir.join("config.toml"))?;
     let (episodes, _) = Dataset::read(&dir.join("episodes.dat"))?;
-    let settings = LearnerSettings::from_config(&cfg);
+    let settings = learner_settings(&cfg);
     let mut prior = DynamicsPriorGmm::new(settings.prior.clone())?;
     let n = cfg.run.samples_per_iteration;
     let mut total = 0.0;

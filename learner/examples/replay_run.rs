@@ -8,8 +8,9 @@
 
 use learner::config::RunConfig;
 use learner::dataset::{Dataset, Episode};
-use learner::gps::{ConditionLearner, LearnerSettings, initial_controller};
+use learner::gps::{initial_controller, learner_settings, trajectories};
 use learner::run::{build_cost, initial_state};
+use learner_core::gps::ConditionLearner;
 use std::path::PathBuf;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -25,7 +26,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         initial_controller(&cfg, &x0)?,
         vec![x0; cfg.task.horizon],
         cfg.algorithm.eta0,
-        LearnerSettings::from_config(&cfg),
+        learner_settings(&cfg),
     )?;
     let n = cfg.run.samples_per_iteration;
     for (it, batch) in episodes.chunks(n).enumerate() {
@@ -33,7 +34,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             break;
         }
         let refs: Vec<&Episode> = batch.iter().collect();
-        let r = learner.iterate(&refs, cost.as_ref(), 0)?;
+        let r = learner.iterate(&trajectories(&refs), cost.as_ref(), 0)?;
         println!(
             "iteration {it}: policy {} cost {:.1} kl {:.2} eta {:.3e} step {:.2} expected {:.1} status {:?} EM {}, max |K| {:.1} at step 0, {:.1} after",
             batch[0].policy_id,

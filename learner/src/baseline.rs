@@ -31,12 +31,12 @@ use sim_plant::plant::{ActuatorMode, ChainPlant, ChainPlantData, Plant};
 use sim_plant::{IntegratorSettings, Simulator};
 
 use crate::config::{RunConfig, StateBlock};
-use crate::cost::Cost as TrajectoryCostFn;
-use crate::traj_opt::TrajOptError;
-use crate::traj_opt::ilqr::{
+use learner_core::cost::Cost as TrajectoryCostFn;
+use learner_core::traj_opt::TrajOptError;
+use learner_core::traj_opt::ilqr::{
     Cost, CostDerivatives, Dynamics, Ilqr, IlqrSettings, IlqrStatus, finite_difference_dynamics,
 };
-use crate::traj_opt::lg_update::ActionLimits;
+use learner_core::traj_opt::lg_update::ActionLimits;
 
 /// Why the baseline could not be computed.
 #[derive(Debug, thiserror::Error)]
@@ -503,7 +503,7 @@ struct SpeedPenalty<'a> {
 }
 
 impl TrajectoryCostFn for SpeedPenalty<'_> {
-    fn eval(&self, x: &[DVector<f64>], u: &[DVector<f64>]) -> crate::cost::CostDerivs {
+    fn eval(&self, x: &[DVector<f64>], u: &[DVector<f64>]) -> learner_core::cost::CostDerivs {
         let mut c = self.inner.eval(x, u);
         for (t, xt) in x.iter().enumerate() {
             for (j, v) in self.limits.iter().enumerate() {

@@ -8,7 +8,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::cost::{NormKind, Ramp};
+use learner_core::cost::{NormKind, Ramp};
 
 /// A configuration error: the file, where in it, and what is wrong.
 #[derive(Debug, thiserror::Error)]

@@ -1,525 +1,71 @@
-//! The learning iteration on plain data: the lectures' model-based RL step for one condition.
+//! The application side of the learning iteration: the core's [`ConditionLearner`] fed from the
+//! run configuration and the dataset, its stages timed, and controllers converted to and from the
+//! link's policy message.
 //!
-//! Given the episodes the current controller produced, one iteration
-//! 1. evaluates the cost and its derivatives on every episode and averages the quadratic
-//!    expansions about the origin (`traj_info/cc, cv, Cm`);
-//! 2. updates the GMM dynamics prior with the episodes and fits per-step linear-Gaussian dynamics
-//!    and the initial-state distribution;
-//! 3. from the second iteration on, adapts the step multiplier from the predicted and the actual
-//!    improvement (three Laplace estimates);
-//! 4. solves the KL-constrained, torque-limited LQR update for the next controller.
-//!
-//! Nothing here knows about processes, links or files: the learning loop (`run`) feeds it the
-//! episodes and ships the controller it returns.
+//! The iteration itself (cost, fit, KL-constrained update, step adjustment) is
+//! [`learner_core::gps`], on plain data; this module is the thin shell around it.
 
+use learner_core::cost::Cost;
+use learner_core::dynamics::FitSettings;
+use learner_core::dynamics::{GmmSettings, PriorGmmSettings};
+use learner_core::gps::{
+    ConditionLearner, GpsError, InitialControllerSettings, IterationReport,
+    LEARNER_EM_MAX_ITERATIONS, LearnerSettings, StateLayout, Trajectory,
+};
+use learner_core::traj_opt::lg_update::{LinearGaussianController, StepSizeRule};
 use nalgebra::{DMatrix, DVector};
-use serde::{Deserialize, Serialize};
 
+use crate::clock::thread_cpu_ms;
 use crate::config::{InitialController, RunConfig, StateBlock};
-use crate::cost::{Cost, quadratic_about_origin};
 use crate::dataset::Episode;
-use crate::dynamics::{
-    DynamicsError, DynamicsPriorGmm, FitSettings, GmmSettings, PriorGmmSettings, PriorState,
-    fit_initial_state, fit_lr_prior,
-};
-use crate::traj_opt::TrajOptError;
-use crate::traj_opt::lg_update::{
-    ActionLimits, LgUpdate, LgUpdateReport, LgUpdateSettings, LgUpdateStatus,
-    LinearGaussianController, LinearGaussianDynamics, StepSizeRule, TrajInfo, estimate_cost,
-    project_into_limits,
-};
-use crate::traj_opt::lqr::{LqrProblem, LqrStatus, solve as lqr_solve};
 
-/// Failures of a learning iteration.
-#[derive(Debug, thiserror::Error)]
-pub enum GpsError {
-    /// The dynamics could not be fitted.
-    #[error("dynamics fit: {0}")]
-    Dynamics(#[from] DynamicsError),
-    /// The trajectory optimiser refused its input.
-    #[error("trajectory update: {0}")]
-    TrajOpt(#[from] TrajOptError),
-    /// The numerics ran but produced no usable controller.
-    #[error("trajectory update failed: {0}")]
-    UpdateFailed(&'static str),
-    /// No usable episode.
-    #[error("no usable episode for condition {0}")]
-    NoEpisodes(usize),
-    /// The initial controller could not be built.
-    #[error("initial controller: {0}")]
-    Initial(String),
-}
-
-/// What one iteration for one condition produced.
-#[derive(Debug, Clone)]
-pub struct IterationReport {
-    /// The next controller.
-    pub controller: LinearGaussianController,
-    /// Mean over the episodes of the summed true cost.
-    pub mean_cost: f64,
-    /// KL of the new controller's trajectory distribution from the old one's.
-    pub kl: f64,
-    /// η of the update.
-    pub eta: f64,
-    /// The step multiplier used.
-    pub step_mult: f64,
-    /// Laplace estimate of the new controller's expected cost under the fitted model.
-    pub expected_cost: f64,
-    /// Status of the update.
-    pub status: LgUpdateStatus,
-    /// Prior update + fit [ms of this thread's CPU time].
-    pub fit_ms: f64,
-    /// Trajectory update (step adjustment included) [ms of this thread's CPU time].
-    pub update_ms: f64,
-    /// EM iterations of the prior update.
-    pub em_iterations: usize,
-    /// Extra backward/forward passes that brought the new gains within `max_feedback` (0: the
-    /// update's gains were within it, or there is no bound).
-    pub gain_bound_passes: usize,
-}
-
-/// The learner's state for one condition, carried between iterations.
-#[derive(Debug, Clone)]
-pub struct ConditionLearner {
-    /// The controller the next episodes run with.
-    pub controller: LinearGaussianController,
-    /// Its predicted mean state trajectory `x̂_t` (the operating point sent with the policy).
-    pub nominal: Vec<DVector<f64>>,
-    /// The step multiplier.
-    pub step_mult: f64,
-    /// The dual variable η carried over.
-    pub eta: f64,
-    prior: DynamicsPriorGmm,
-    /// The controller that ran before `controller` (what a refused update falls back to).
-    previous: Option<LinearGaussianController>,
-    previous_nominal: Vec<DVector<f64>>,
-    /// The step-size rule's inputs from the last iteration, for the next one.
-    step_estimates: Option<StepEstimates>,
-    settings: LearnerSettings,
-}
-
-/// The two Laplace cost estimates the step-size rule takes from the last iteration's model: of
-/// the controller that ran then (`previous`) and of the one that runs next (`predicted`). The
-/// next iteration compares them with its own estimate of the latter under the new model.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct StepEstimates {
-    /// The estimated cost of the controller that ran, under its own iteration's model.
-    pub previous: f64,
-    /// The estimated cost of the updated controller, under the same model.
-    pub predicted: f64,
-}
-
-/// A controller and its operating point exactly, for a checkpoint. (A policy file holds what the
-/// executor runs, `û = K x̂ + k`, from which `k` comes back only to rounding.)
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct ControllerState {
-    /// `K_t`, column-major `dU×dX`.
-    pub feedback: Vec<Vec<f64>>,
-    /// `k_t`.
-    pub feedforward: Vec<Vec<f64>>,
-    /// `Σ_t`, column-major `dU×dU`.
-    pub pol_covar: Vec<Vec<f64>>,
-    /// `R_t` (`Σ_t = R_tᵀ R_t`), column-major.
-    pub chol_pol_covar: Vec<Vec<f64>>,
-    /// `Σ_t⁻¹`, column-major.
-    pub inv_pol_covar: Vec<Vec<f64>>,
-    /// `x̂_t`.
-    pub nominal: Vec<Vec<f64>>,
-}
-
-impl ControllerState {
-    /// The state of `controller` with its operating point `nominal`.
-    pub fn of(controller: &LinearGaussianController, nominal: &[DVector<f64>]) -> Self {
-        let flat = |v: &[DMatrix<f64>]| v.iter().map(|m| m.as_slice().to_vec()).collect();
-        let vecs = |v: &[DVector<f64>]| v.iter().map(|m| m.as_slice().to_vec()).collect();
-        Self {
-            feedback: flat(&controller.feedback),
-            feedforward: vecs(&controller.feedforward),
-            pol_covar: flat(&controller.pol_covar),
-            chol_pol_covar: flat(&controller.chol_pol_covar),
-            inv_pol_covar: flat(&controller.inv_pol_covar),
-            nominal: vecs(nominal),
-        }
-    }
-
-    /// The controller and operating point, for `horizon` steps of `dx` states and `du` actions;
-    /// an error names the first list or entry of the wrong size, or what
-    /// [`LinearGaussianController::validate`] refuses.
-    pub fn controller(
-        &self,
-        horizon: usize,
-        dx: usize,
-        du: usize,
-    ) -> Result<(LinearGaussianController, Vec<DVector<f64>>), String> {
-        let mats = |name: &str, v: &[Vec<f64>], r: usize, c: usize| {
-            if v.len() != horizon {
-                return Err(format!("{name}: {} steps, not {horizon}", v.len()));
-            }
-            v.iter()
-                .enumerate()
-                .map(|(t, m)| {
-                    if m.len() == r * c {
-                        Ok(DMatrix::from_column_slice(r, c, m))
-                    } else {
-                        Err(format!("{name}[{t}]: {} values, not {r}×{c}", m.len()))
-                    }
-                })
-                .collect::<Result<Vec<_>, String>>()
-        };
-        let vecs = |name: &str, v: &[Vec<f64>], n: usize| {
-            Ok::<_, String>(
-                mats(name, v, n, 1)?
-                    .into_iter()
-                    .map(|m| DVector::from_column_slice(m.as_slice()))
-                    .collect::<Vec<_>>(),
-            )
-        };
-        let c = LinearGaussianController {
-            feedback: mats("feedback", &self.feedback, du, dx)?,
-            feedforward: vecs("feedforward", &self.feedforward, du)?,
-            pol_covar: mats("pol_covar", &self.pol_covar, du, du)?,
-            chol_pol_covar: mats("chol_pol_covar", &self.chol_pol_covar, du, du)?,
-            inv_pol_covar: mats("inv_pol_covar", &self.inv_pol_covar, du, du)?,
-        };
-        c.validate().map_err(|e| e.to_string())?;
-        let nominal = vecs("nominal", &self.nominal, dx)?;
-        if let Some(t) = nominal
-            .iter()
-            .position(|x| x.iter().any(|v| !v.is_finite()))
-        {
-            return Err(format!("nominal[{t}] is not finite"));
-        }
-        Ok((c, nominal))
+/// The learner's settings from the run configuration.
+pub fn learner_settings(cfg: &RunConfig) -> LearnerSettings {
+    let d = &cfg.dynamics;
+    let prior = PriorGmmSettings {
+        max_clusters: d.max_clusters.max(2),
+        min_samples_per_cluster: d.min_samples_per_cluster,
+        max_samples: d.max_samples,
+        strength: d.strength,
+        seed: cfg.run.seed,
+        gmm: GmmSettings {
+            max_iterations: LEARNER_EM_MAX_ITERATIONS,
+            ..GmmSettings::default()
+        },
+        ..PriorGmmSettings::default()
+    };
+    LearnerSettings {
+        kl_step: cfg.algorithm.kl_step,
+        step_rule: StepSizeRule {
+            min_step_mult: cfg.algorithm.min_step_mult,
+            max_step_mult: cfg.algorithm.max_step_mult,
+        },
+        action_limits: cfg.task.action_limits.clone(),
+        max_feedback: cfg.algorithm.max_feedback,
+        fit: FitSettings {
+            regularization: d.regularization,
+            ..FitSettings::default()
+        },
+        prior,
     }
 }
 
-/// A condition learner's state between iterations besides its controllers (the checkpoint keeps
-/// the next one as a [`ControllerState`], the run directory the previous one as a policy file)
-/// and its prior's trajectories (which its dataset keeps): what a resumed run needs to go on
-/// exactly as an uninterrupted one.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct LearnerState {
-    /// The step multiplier.
-    pub step_mult: f64,
-    /// η carried over.
-    pub eta: f64,
-    /// The step-size rule's inputs for the next iteration (none before the first update, after a
-    /// refused one, or when an estimate was not finite).
-    pub step_estimates: Option<StepEstimates>,
-    /// The dynamics prior; `None` rebuilds it from the buffered trajectories by one EM run (what
-    /// checkpoints written before this state existed need).
-    pub prior: Option<PriorState>,
-}
-
-/// Settings of the iteration, from the run configuration.
-#[derive(Debug, Clone)]
-pub struct LearnerSettings {
-    /// KL step per time step.
-    pub kl_step: f64,
-    /// The step-size rule.
-    pub step_rule: StepSizeRule,
-    /// Symmetric action limits for the mean action.
-    pub action_limits: Option<Vec<f64>>,
-    /// The largest feedback gain the controller accepts (`algorithm.max_feedback`).
-    pub max_feedback: Option<f64>,
-    /// Dynamics fit settings.
-    pub fit: FitSettings,
-    /// Prior settings.
-    pub prior: PriorGmmSettings,
-}
-
-/// EM iterations per prior update in the learner (the library default is 100).
-///
-/// The cap applies to cold and warm starts alike. EM gains little after about 10 iterations on
-/// the arm (it creeps at ~1e-3 nats per point per iteration for tens of iterations), while each
-/// iteration costs about 1.2 ms there: in the in-process arm test (4 rollout seeds) the mean
-/// final cost was 151.2 with this cap against 149.8 with 100, with 10 EM iterations per update
-/// instead of 26–38 on average (up to 82).
-pub const LEARNER_EM_MAX_ITERATIONS: usize = 10;
-
-impl LearnerSettings {
-    /// From the configuration.
-    pub fn from_config(cfg: &RunConfig) -> Self {
-        let d = &cfg.dynamics;
-        let prior = PriorGmmSettings {
-            max_clusters: d.max_clusters.max(2),
-            min_samples_per_cluster: d.min_samples_per_cluster,
-            max_samples: d.max_samples,
-            strength: d.strength,
-            seed: cfg.run.seed,
-            gmm: GmmSettings {
-                max_iterations: LEARNER_EM_MAX_ITERATIONS,
-                ..GmmSettings::default()
-            },
-            ..PriorGmmSettings::default()
-        };
-        Self {
-            kl_step: cfg.algorithm.kl_step,
-            step_rule: StepSizeRule {
-                min_step_mult: cfg.algorithm.min_step_mult,
-                max_step_mult: cfg.algorithm.max_step_mult,
-            },
-            action_limits: cfg.task.action_limits.clone(),
-            max_feedback: cfg.algorithm.max_feedback,
-            fit: FitSettings {
-                regularization: d.regularization,
-                ..FitSettings::default()
-            },
-            prior,
-        }
+/// The task's state layout as the core needs it.
+pub fn state_layout(cfg: &RunConfig) -> StateLayout {
+    let task = &cfg.task;
+    StateLayout {
+        horizon: task.horizon,
+        dt: task.dt,
+        dx: task.dx(),
+        du: task.du(),
+        joint_positions: task.block_start(StateBlock::JointPositions),
+        joint_velocities: task.block_start(StateBlock::JointVelocities),
     }
 }
 
-fn to_matrix(rows: &[DVector<f64>]) -> DMatrix<f64> {
-    let n = rows.first().map_or(0, |r| r.len());
-    DMatrix::from_fn(rows.len(), n, |t, j| rows[t][j])
-}
-
-impl ConditionLearner {
-    /// A learner starting from `controller`.
-    pub fn new(
-        controller: LinearGaussianController,
-        nominal: Vec<DVector<f64>>,
-        eta0: f64,
-        settings: LearnerSettings,
-    ) -> Result<Self, GpsError> {
-        let prior = DynamicsPriorGmm::new(settings.prior.clone())?;
-        Ok(Self {
-            controller,
-            nominal,
-            step_mult: 1.0,
-            eta: eta0,
-            prior,
-            previous: None,
-            previous_nominal: Vec::new(),
-            step_estimates: None,
-            settings,
-        })
-    }
-
-    /// The learner as it was when `state` was taken ([`state`](Self::state)), running
-    /// `controller` with its operating point `nominal` next, with `previous` (controller and
-    /// operating point) the one that ran before it, and `buffer` the episodes the prior held
-    /// (oldest first; a longer list is cut to the newest the prior kept). With a saved prior, the
-    /// next iteration computes exactly what it would have without the interruption; without one,
-    /// the prior is refitted on `buffer`.
-    pub fn restore(
-        controller: LinearGaussianController,
-        nominal: Vec<DVector<f64>>,
-        previous: Option<(LinearGaussianController, Vec<DVector<f64>>)>,
-        state: &LearnerState,
-        buffer: &[&Episode],
-        settings: LearnerSettings,
-    ) -> Result<Self, GpsError> {
-        let mut l = Self::new(controller, nominal, state.eta, settings)?;
-        l.step_mult = state.step_mult;
-        l.step_estimates = state.step_estimates;
-        if let Some((ctrl, nominal)) = previous {
-            l.previous = Some(ctrl);
-            l.previous_nominal = nominal;
-        }
-        match &state.prior {
-            Some(p) => {
-                let x: Vec<DMatrix<f64>> = buffer.iter().map(|e| to_matrix(&e.x)).collect();
-                let u: Vec<DMatrix<f64>> = buffer.iter().map(|e| to_matrix(&e.u)).collect();
-                l.prior = DynamicsPriorGmm::restore(l.settings.prior.clone(), p, &x, &u)?;
-            }
-            None => l.warm_prior(buffer)?,
-        }
-        Ok(l)
-    }
-
-    /// The state [`restore`](Self::restore) takes.
-    pub fn state(&self) -> LearnerState {
-        LearnerState {
-            step_mult: self.step_mult,
-            eta: self.eta,
-            step_estimates: self.step_estimates,
-            prior: Some(self.prior.state()),
-        }
-    }
-
-    /// Takes back the last update (the controller refused the new policy, e.g. a gain above its
-    /// bound): the previous controller runs again, and the step is halved, so the next update
-    /// stays closer to it. Returns false when there is no previous controller.
-    pub fn reject_last_update(&mut self) -> bool {
-        let Some(ctrl) = self.previous.take() else {
-            return false;
-        };
-        self.controller = ctrl;
-        self.nominal = std::mem::take(&mut self.previous_nominal);
-        self.step_estimates = None;
-        self.step_mult = (0.5 * self.step_mult).max(self.settings.step_rule.min_step_mult);
-        true
-    }
-
-    /// Replays past episodes into the prior's buffer, without an update of the controller.
-    fn warm_prior(&mut self, episodes: &[&Episode]) -> Result<(), GpsError> {
-        if episodes.len() >= 2 {
-            let x: Vec<DMatrix<f64>> = episodes.iter().map(|e| to_matrix(&e.x)).collect();
-            let u: Vec<DMatrix<f64>> = episodes.iter().map(|e| to_matrix(&e.u)).collect();
-            self.prior.update(&x, &u)?;
-        }
-        Ok(())
-    }
-
-    /// One iteration from the episodes the current controller produced.
-    pub fn iterate(
-        &mut self,
-        episodes: &[&Episode],
-        cost: &dyn Cost,
-        condition: usize,
-    ) -> Result<IterationReport, GpsError> {
-        if episodes.is_empty() {
-            return Err(GpsError::NoEpisodes(condition));
-        }
-        let derivs: Vec<_> = episodes.iter().map(|e| cost.eval(&e.x, &e.u)).collect();
-        let mean_cost = derivs.iter().map(|d| d.total()).sum::<f64>() / episodes.len() as f64;
-        let samples: Vec<_> = episodes
-            .iter()
-            .zip(&derivs)
-            .map(|(e, d)| (&e.x[..], &e.u[..], d))
-            .collect();
-        let cost_exp = quadratic_about_origin(&samples);
-
-        // The learner's own time: CPU time of this thread (crate::clock), not wall time, which on
-        // two shared cores also counts the waits for the plant's and the executor's turns.
-        let tf = crate::clock::thread_cpu_ms();
-        let x: Vec<DMatrix<f64>> = episodes.iter().map(|e| to_matrix(&e.x)).collect();
-        let u: Vec<DMatrix<f64>> = episodes.iter().map(|e| to_matrix(&e.u)).collect();
-        let em = self.prior.update(&x, &u)?;
-        let dynamics = fit_lr_prior(&x, &u, &self.prior, &self.settings.fit)?;
-        let (x0mu, x0sigma) = fit_initial_state(&x, Some(&self.prior), &self.settings.fit)?;
-        let fit_ms = crate::clock::thread_cpu_ms() - tf;
-
-        let tu = crate::clock::thread_cpu_ms();
-        let info = TrajInfo {
-            dynamics: LinearGaussianDynamics {
-                fm: dynamics.fm,
-                fv: dynamics.fv,
-                dyn_covar: dynamics.dyn_covar,
-            },
-            cost: cost_exp,
-            x0mu,
-            x0sigma,
-        };
-        if let Some(StepEstimates {
-            previous,
-            predicted,
-        }) = self.step_estimates.take()
-        {
-            let actual = estimate_cost(&self.controller, &info);
-            if previous.is_finite() && predicted.is_finite() && actual.is_finite() {
-                self.step_mult =
-                    self.settings
-                        .step_rule
-                        .adjust(self.step_mult, previous, predicted, actual);
-            }
-        }
-        let mut b = LgUpdateSettings::builder()
-            .kl_step(self.settings.kl_step)
-            .step_mult(self.step_mult);
-        // The trust region's reference: the current controller as the executor ran it, its mean
-        // clamped into the limits along the new model's prediction (`project_into_limits`).
-        let mut reference = None;
-        if let Some(l) = &self.settings.action_limits {
-            let limits = ActionLimits::symmetric(&DVector::from_column_slice(l));
-            let mut projected = self.controller.clone();
-            if project_into_limits(&mut projected, &info, &limits) > 0 {
-                reference = Some(projected);
-            }
-            b = b.action_limits(limits);
-        }
-        let settings = b.build()?;
-        let mut update = LgUpdate::new(
-            reference.as_ref().unwrap_or(&self.controller),
-            &info,
-            settings,
-        )?;
-        let mut report = update.solve(self.eta);
-        if !report.status.is_ok() {
-            return Err(GpsError::UpdateFailed(report.status.as_str()));
-        }
-        // The next search starts from this search's η, not from one raised for the gain bound.
-        let next_eta = report.next_eta;
-        let mut gain_bound_passes = 0;
-        if let Some(bound) = self.settings.max_feedback
-            && max_gain(&report.controller) > bound
-        {
-            (report, gain_bound_passes) = within_gain_bound(&mut update, report, bound);
-        }
-        // The next iteration's step-size inputs, under this iteration's model.
-        // (Only finite ones: the rule ignores others, and JSON has no NaN.)
-        let previous = estimate_cost(&self.controller, &info);
-        let predicted = estimate_cost(&report.controller, &info);
-        self.step_estimates =
-            (previous.is_finite() && predicted.is_finite()).then_some(StepEstimates {
-                previous,
-                predicted,
-            });
-        let update_ms = crate::clock::thread_cpu_ms() - tu;
-        self.eta = next_eta;
-        let nx = self.controller.nx();
-        let report_nominal: Vec<DVector<f64>> = report
-            .distribution
-            .mu
-            .iter()
-            .map(|m| m.rows(0, nx).into_owned())
-            .collect();
-        let new = report.controller;
-        self.previous_nominal = std::mem::take(&mut self.nominal);
-        self.nominal = report_nominal;
-        self.previous = Some(std::mem::replace(&mut self.controller, new.clone()));
-        Ok(IterationReport {
-            controller: new,
-            mean_cost,
-            kl: report.kl,
-            eta: report.eta,
-            step_mult: self.step_mult,
-            expected_cost: report.expected_cost,
-            status: report.status,
-            fit_ms,
-            update_ms,
-            em_iterations: em.iterations,
-            gain_bound_passes,
-        })
-    }
-}
-
-/// The initial controller of a condition (published `init_lqr` / `init_pd`).
-///
-/// Both assume the state starts with joint positions and then joint velocities (`q`, `q̇`, rest);
-/// `x0` is the condition's initial state.
-pub fn initial_controller(
-    cfg: &RunConfig,
-    x0: &DVector<f64>,
-) -> Result<LinearGaussianController, GpsError> {
-    let (t_n, dx, du, dt) = (cfg.task.horizon, cfg.task.dx(), cfg.task.du(), cfg.task.dt);
-    let q_at = cfg.task.block_start(StateBlock::JointPositions);
-    let qd_at = cfg.task.block_start(StateBlock::JointVelocities);
-    match &cfg.initial_controller {
-        InitialController::Pd {
-            init_var,
-            pos_gains,
-            vel_gains_mult,
-        } => {
-            let mut k = DMatrix::zeros(du, dx);
-            for i in 0..du {
-                if let Some(q) = q_at {
-                    k[(i, q + i)] = -pos_gains;
-                }
-                if let Some(qd) = qd_at {
-                    k[(i, qd + i)] = -pos_gains * vel_gains_mult;
-                }
-            }
-            let kk = -(&k * x0);
-            LinearGaussianController::from_covariance(
-                vec![k; t_n],
-                vec![kk; t_n],
-                vec![DMatrix::identity(du, du) * *init_var; t_n],
-            )
-            .map_err(|e| GpsError::Initial(e.to_string()))
-        }
+/// The configured initial controller as the core's settings.
+pub fn initial_controller_settings(init: &InitialController) -> InitialControllerSettings {
+    match init.clone() {
         InitialController::Lqr {
             init_var,
             stiffness,
@@ -527,79 +73,81 @@ pub fn initial_controller(
             final_weight,
             init_gains,
             init_acc,
-        } => {
-            let (Some(q), Some(qd)) = (q_at, qd_at) else {
-                return Err(GpsError::Initial(
-                    "init_lqr needs joint positions and velocities in the state".into(),
-                ));
-            };
-            let gains = init_gains.clone().unwrap_or_else(|| vec![1.0; du]);
-            let acc = init_acc.clone().unwrap_or_else(|| vec![0.0; du]);
-            let n = dx + du;
-            // Guessed dynamics: q' = q + dt q̇ + dt² B u + dt² a, q̇' = q̇ + dt B u + dt a.
-            let mut fm = DMatrix::zeros(dx, n);
-            let mut fv = DVector::zeros(dx);
-            for i in 0..du {
-                fm[(q + i, q + i)] = 1.0;
-                fm[(q + i, qd + i)] = dt;
-                fm[(q + i, dx + i)] = dt * dt * gains[i];
-                fm[(qd + i, qd + i)] = 1.0;
-                fm[(qd + i, dx + i)] = dt * gains[i];
-                fv[q + i] = dt * dt * acc[i];
-                fv[qd + i] = dt * acc[i];
-            }
-            // Cost: diag [stiffness (q), stiffness·stiffness_vel (q̇), 0 (rest), 1 (u)] / init_var,
-            // centred on x0.
-            let mut h = DVector::zeros(n);
-            for i in 0..du {
-                h[q + i] = *stiffness;
-                h[qd + i] = stiffness * stiffness_vel;
-                h[dx + i] = 1.0;
-            }
-            let h = h / *init_var;
-            let mut y0 = DVector::zeros(n);
-            y0.rows_mut(0, dx).copy_from(x0);
-            let cm0 = DMatrix::from_diagonal(&h);
-            let cv0 = -(&cm0 * &y0);
-            let mut cm = vec![cm0.clone(); t_n];
-            let mut cv = vec![cv0.clone(); t_n];
-            if let (Some(c), Some(v)) = (cm.last_mut(), cv.last_mut()) {
-                *c *= *final_weight;
-                *v *= *final_weight;
-            }
-            let problem = LqrProblem {
-                nx: dx,
-                nu: du,
-                fm: vec![fm.clone(); t_n],
-                fv: vec![fv; t_n],
-                cm,
-                cv,
-            };
-            let (status, sol) = lqr_solve(&problem)?;
-            if status != LqrStatus::Solved {
-                return Err(GpsError::Initial(format!(
-                    "LQR of the initial controller: {status:?}"
-                )));
-            }
-            // Σ_t = Q_uu⁻¹ with Q_uu = C_uu + F_uᵀ V_{t+1} F_u.
-            let fu = fm.columns(dx, du).into_owned();
-            let mut covs = Vec::with_capacity(t_n);
-            for t in 0..t_n {
-                let mut quu = problem.cm[t].view((dx, dx), (du, du)).into_owned();
-                if t + 1 < t_n {
-                    quu += fu.transpose() * &sol.vxx[t + 1] * &fu;
-                }
-                let quu = 0.5 * (&quu + quu.transpose());
-                let inv = quu
-                    .clone()
-                    .try_inverse()
-                    .ok_or_else(|| GpsError::Initial(format!("Q_uu singular at {t}")))?;
-                covs.push(0.5 * (&inv + inv.transpose()));
-            }
-            LinearGaussianController::from_covariance(sol.feedback, sol.feedforward, covs)
-                .map_err(|e| GpsError::Initial(e.to_string()))
-        }
+        } => InitialControllerSettings::Lqr {
+            init_var,
+            stiffness,
+            stiffness_vel,
+            final_weight,
+            init_gains,
+            init_acc,
+        },
+        InitialController::Pd {
+            init_var,
+            pos_gains,
+            vel_gains_mult,
+        } => InitialControllerSettings::Pd {
+            init_var,
+            pos_gains,
+            vel_gains_mult,
+        },
     }
+}
+
+/// The configured initial controller of a condition whose initial state is `x0` (published
+/// `init_lqr` / `init_pd`, [`learner_core::gps::initial_controller`]).
+pub fn initial_controller(
+    cfg: &RunConfig,
+    x0: &DVector<f64>,
+) -> Result<LinearGaussianController, GpsError> {
+    learner_core::gps::initial_controller(
+        &initial_controller_settings(&cfg.initial_controller),
+        &state_layout(cfg),
+        x0,
+    )
+}
+
+/// Episodes as the core's trajectories.
+pub fn trajectories<'a>(episodes: &[&'a Episode]) -> Vec<Trajectory<'a>> {
+    episodes
+        .iter()
+        .map(|e| Trajectory { x: &e.x, u: &e.u })
+        .collect()
+}
+
+/// An iteration's report and the learner's own time in its stages.
+#[derive(Debug, Clone)]
+pub struct TimedIteration {
+    /// What the iteration produced.
+    pub report: IterationReport,
+    /// Prior update + fit [ms of this thread's CPU time].
+    pub fit_ms: f64,
+    /// Trajectory update (step adjustment included) [ms of this thread's CPU time].
+    pub update_ms: f64,
+}
+
+/// One iteration of `learner` on `episodes`, the fit and the update timed.
+///
+/// The learner's own time is the CPU time of this thread ([`crate::clock`]), not wall time, which
+/// on two shared cores also counts the waits for the plant's and the executor's turns.
+pub fn iterate_timed(
+    learner: &mut ConditionLearner,
+    episodes: &[&Episode],
+    cost: &dyn Cost,
+    condition: usize,
+) -> Result<TimedIteration, GpsError> {
+    let trajectories = trajectories(episodes);
+    let evaluated = learner.evaluate_cost(&trajectories, cost, condition)?;
+    let tf = thread_cpu_ms();
+    let model = learner.fit(&trajectories)?;
+    let fit_ms = thread_cpu_ms() - tf;
+    let tu = thread_cpu_ms();
+    let report = learner.update(evaluated, model)?;
+    let update_ms = thread_cpu_ms() - tu;
+    Ok(TimedIteration {
+        report,
+        fit_ms,
+        update_ms,
+    })
 }
 
 /// Writes a controller into a policy message about its nominal trajectory: `x̂_t` = `nominal[t]`,
@@ -658,134 +206,10 @@ pub fn policy_to_controller(
         .map_err(|e| GpsError::Initial(e.to_string()))
 }
 
-/// The largest `|K_ij|` over the horizon.
-fn max_gain(c: &LinearGaussianController) -> f64 {
-    c.feedback.iter().map(|k| k.amax()).fold(0.0, f64::max)
-}
-
-/// Passes at most for [`within_gain_bound`]: η grows 4× per pass from the KL search's η (up to
-/// 4¹⁶ ≈ 4·10⁹ times it), then bisects the last bracket in log η.
-const GAIN_BOUND_GROWTH_PASSES: usize = 16;
-const GAIN_BOUND_BISECTIONS: usize = 5;
-
-/// An update whose gains stay within `bound`: the KL search's η raised until they do (a larger η
-/// stays closer to the reference controller, whose gains the controller accepted), then the
-/// smallest such η found by bisection, so the step is shortened no more than needed. Returns the
-/// report and the passes it took; the search's own report if no η within reach satisfies the
-/// bound (the controller then refuses the policy, and the run takes it back).
-fn within_gain_bound(
-    update: &mut LgUpdate<'_>,
-    report: LgUpdateReport,
-    bound: f64,
-) -> (LgUpdateReport, usize) {
-    let mut passes = 0;
-    let mut lo = report.eta;
-    let mut found = None;
-    let mut eta = lo;
-    for _ in 0..GAIN_BOUND_GROWTH_PASSES {
-        eta *= 4.0;
-        passes += 1;
-        let r = update.solve_at(eta);
-        if !r.status.is_ok() {
-            continue;
-        }
-        if max_gain(&r.controller) <= bound {
-            found = Some(r);
-            break;
-        }
-        lo = r.eta;
-        eta = eta.max(r.eta);
-    }
-    let Some(mut best) = found else {
-        return (report, passes);
-    };
-    // `r.eta` is the η a pass used: at least the one asked for (a non-PD `Q_uu` raises it).
-    for _ in 0..GAIN_BOUND_BISECTIONS {
-        let mid = (lo * best.eta).sqrt();
-        passes += 1;
-        let r = update.solve_at(mid);
-        if r.status.is_ok() && r.eta < best.eta && max_gain(&r.controller) <= bound {
-            best = r;
-        } else {
-            lo = if r.status.is_ok() {
-                r.eta.min(best.eta)
-            } else {
-                mid
-            };
-        }
-    }
-    (best, passes)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::RunConfig;
     use shared_types::{PolicyHeader, PolicyMsg, Zeroed};
-
-    fn cfg(init: &str) -> RunConfig {
-        let text = format!(
-            r#"
-[run]
-token = 1
-iterations = 2
-samples_per_iteration = 5
-[task]
-plant = "arm2d"
-horizon = 20
-dt = 0.05
-joints = 2
-state = ["joint_positions", "joint_velocities"]
-[[conditions]]
-reset_q = [1.0, 0.5]
-target_q = [0.0, 0.0]
-[initial_controller]
-{init}
-[[cost.terms]]
-kind = "state"
-weight = 1.0
-block = "joint_positions"
-wp = [1.0, 1.0]
-"#
-        );
-        RunConfig::parse(&text, "t.toml").unwrap()
-    }
-
-    #[test]
-    fn lqr_initial_controller_with_zero_gains_is_pure_exploration() {
-        let c = cfg("kind = \"lqr\"\ninit_var = 0.1\nstiffness = 0.01\ninit_gains = [0.0, 0.0]");
-        let x0 = DVector::from_vec(vec![1.0, 0.5, 0.0, 0.0]);
-        let ctrl = initial_controller(&c, &x0).unwrap();
-        for t in 0..20 {
-            assert!(ctrl.feedback[t].norm() < 1e-12 && ctrl.feedforward[t].norm() < 1e-12);
-            assert!((&ctrl.pol_covar[t] - DMatrix::identity(2, 2) * 0.1).norm() < 1e-12);
-        }
-    }
-
-    #[test]
-    fn lqr_initial_controller_holds_x0() {
-        let c = cfg("kind = \"lqr\"");
-        let x0 = DVector::from_vec(vec![1.0, 0.5, 0.0, 0.0]);
-        let ctrl = initial_controller(&c, &x0).unwrap();
-        // At x0 the hold controller commands (almost) nothing; away from it, it pushes back.
-        let u0 = &ctrl.feedback[0] * &x0 + &ctrl.feedforward[0];
-        assert!(u0.norm() < 1e-9, "{u0}");
-        let mut x = x0.clone();
-        x[0] += 0.1;
-        let u = &ctrl.feedback[0] * &x + &ctrl.feedforward[0];
-        assert!(u[0] < 0.0);
-    }
-
-    #[test]
-    fn pd_initial_controller_matches_the_published_gains() {
-        let c = cfg("kind = \"pd\"\npos_gains = 10.0\ninit_var = 5.0");
-        let x0 = DVector::from_vec(vec![1.0, 0.5, 0.0, 0.0]);
-        let ctrl = initial_controller(&c, &x0).unwrap();
-        assert_eq!(ctrl.feedback[3][(1, 1)], -10.0);
-        assert!((ctrl.feedback[3][(1, 3)] + 0.1).abs() < 1e-15);
-        assert!((&ctrl.feedback[3] * &x0 + &ctrl.feedforward[3]).norm() < 1e-12);
-        assert_eq!(ctrl.pol_covar[0][(0, 0)], 5.0);
-    }
 
     #[test]
     fn controller_survives_the_policy_message() {

@@ -1,16 +1,18 @@
-//! The offline learner: dynamics fitting, trajectory optimisation and the learning loop.
+//! The offline learner as an application: the learning loop over the process links, the run
+//! directory, the episode dataset, checkpoints, reports, plots and the command line.
 //!
-//! Everything here is a library function on plain data; the binary (`learner`) and the process
-//! links are thin shells around it.
+//! The algorithms (dynamics fitting, trajectory optimisation, costs, the GPS iteration) are the
+//! `learner-core` crate, on plain data; this crate is the shell around it: it reads the
+//! configuration and the dataset, talks to controller-rt, times the core's stages and writes what
+//! a run produces. The known-model baseline ([`baseline`]) is the one place that uses the
+//! simulator's model of the plant.
 
 pub mod baseline;
 pub mod cli;
 pub mod client;
 pub mod clock;
 pub mod config;
-pub mod cost;
 pub mod dataset;
-pub mod dynamics;
 pub mod gps;
 pub mod json_io;
 pub mod npz;
@@ -18,4 +20,3 @@ pub mod observer;
 pub mod plot;
 pub mod run;
 pub mod rundir;
-pub mod traj_opt;

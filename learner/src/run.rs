@@ -7,7 +7,9 @@ use sim_plant::any::{AnyData, AnyPlant};
 use sim_plant::plant::Plant;
 
 use crate::config::{CostTerm, RunConfig, StateBlock};
-use crate::cost::{ActionCost, Cost, EndEffectorCost, Kinematics, NormWeights, StateCost, SumCost};
+use learner_core::cost::{
+    ActionCost, Cost, EndEffectorCost, Kinematics, NormWeights, StateCost, SumCost,
+};
 
 /// End-effector kinematics from the simulator's own model of the plant (frame origin of the
 /// end effector, world axes).
@@ -177,7 +179,7 @@ pub enum RunError {
     Client(#[from] crate::client::ClientError),
     /// The learning iteration.
     #[error(transparent)]
-    Gps(#[from] crate::gps::GpsError),
+    Gps(#[from] learner_core::gps::GpsError),
     /// Anything else, with a message naming it.
     #[error("{0}")]
     Other(String),
@@ -285,10 +287,11 @@ pub fn run(
     use crate::client::{ControllerClient, blank_request};
     use crate::dataset::{Dataset, Episode};
     use crate::gps::{
-        ConditionLearner, ControllerState, LearnerSettings, LearnerState, controller_to_policy,
-        initial_controller, policy_to_controller,
+        controller_to_policy, initial_controller, iterate_timed, learner_settings,
+        policy_to_controller, trajectories,
     };
     use crate::rundir::{Checkpoint, ConditionState, IterationMetrics, RunDir};
+    use learner_core::gps::{ConditionLearner, ControllerState, LearnerState};
     use shared_types::{PolicyHeader, PolicyMsg, PolicyRejected, Zeroed};
     use std::time::{Duration, Instant};
 
@@ -319,7 +322,7 @@ pub fn run(
     let n_cond = cfg.conditions.len();
     let task = &cfg.task;
     let (t_n, dx, du) = (task.horizon, task.dx(), task.du());
-    let settings = LearnerSettings::from_config(cfg);
+    let settings = learner_settings(cfg);
     let kin = PlantKinematics::new(&task.plant).ok();
     let costs: Vec<Box<dyn Cost>> = (0..n_cond)
         .map(|c| build_cost(cfg, c, None))
@@ -407,7 +410,7 @@ pub fn run(
                         nominal,
                         previous,
                         &state,
-                        &past,
+                        &trajectories(&past),
                         settings.clone(),
                     )
                     .map_err(|e| bad_state(c, e.to_string()))?,
@@ -684,8 +687,9 @@ pub fn run(
                 torque_violations += limit_violations(task, &e.u);
             }
             let refs: Vec<&Episode> = episodes.iter().collect();
-            let r = learners[c].iterate(&refs, costs[c].as_ref(), c)?;
-            learner_ms += r.fit_ms + r.update_ms;
+            let timed = iterate_timed(&mut learners[c], &refs, costs[c].as_ref(), c)?;
+            let r = &timed.report;
+            learner_ms += timed.fit_ms + timed.update_ms;
             let errs: Vec<(f64, f64)> = episodes
                 .iter()
                 .map(|e| final_errors(cfg, c, &e.x, kin.as_ref()))
@@ -701,8 +705,8 @@ pub fn run(
                 step_mult: r.step_mult,
                 episodes_used: episodes.len(),
                 episodes_dropped: dropped,
-                fit_ms: r.fit_ms,
-                update_ms: r.update_ms,
+                fit_ms: timed.fit_ms,
+                update_ms: timed.update_ms,
                 expected_cost: r.expected_cost,
                 wall_s: c_start.elapsed().as_secs_f64(),
             };

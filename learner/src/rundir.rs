@@ -20,8 +20,8 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::dynamics::PriorState;
-use crate::gps::{ControllerState, StepEstimates};
+use learner_core::dynamics::PriorState;
+use learner_core::gps::{ControllerState, StepEstimates};
 use shared_types::encode::{decode_policy, encode_policy, policy_encoded_max};
 use shared_types::{PolicyMsg, Zeroed};
 

@@ -9,11 +9,11 @@
 //! conditioned around 1e7; the published code itself reproduces them to about 1e-9).
 
 use learner::cli::fit::{fit_parsed, read_problem};
-use learner::dynamics::{
+use learner::json_io::JsonProblem;
+use learner_core::dynamics::{
     DynamicsPriorGmm, FitSettings, Gmm, GpsQuirks, PriorGmmSettings, fit_initial_state,
     fit_lr_prior,
 };
-use learner::json_io::JsonProblem;
 use nalgebra::{DMatrix, DVector};
 
 const FIXTURE: &str = concat!(

@@ -4,11 +4,10 @@
 
 use learner::config::RunConfig;
 use learner::dataset::Episode;
-use learner::dynamics::rng::Rng;
-use learner::gps::{
-    ConditionLearner, ControllerState, LearnerSettings, LearnerState, initial_controller,
-};
-use learner::traj_opt::lg_update::LinearGaussianController;
+use learner::gps::{initial_controller, iterate_timed, learner_settings, trajectories};
+use learner_core::dynamics::rng::Rng;
+use learner_core::gps::{ConditionLearner, ControllerState, LearnerState};
+use learner_core::traj_opt::lg_update::LinearGaussianController;
 use nalgebra::DVector;
 use sim_plant::any::AnyPlant;
 use sim_plant::integrator::{IntegratorSettings, Simulator};
@@ -102,13 +101,8 @@ fn setup(text: &str) -> (Simulator<AnyPlant>, ConditionLearner, RunConfig, [f64;
     let q0 = [0.75 * std::f64::consts::PI, std::f64::consts::FRAC_PI_2];
     let x0 = state(&q0, &[0.0, 0.0]);
     let init = initial_controller(&cfg, &x0).unwrap();
-    let learner = ConditionLearner::new(
-        init,
-        vec![x0.clone(); 100],
-        1.0,
-        LearnerSettings::from_config(&cfg),
-    )
-    .unwrap();
+    let learner =
+        ConditionLearner::new(init, vec![x0.clone(); 100], 1.0, learner_settings(&cfg)).unwrap();
     (sim, learner, cfg, q0)
 }
 
@@ -123,7 +117,8 @@ fn published_arm_scenario_learns_to_reach_in_process() {
             .map(|_| rollout(&mut sim, &learner.controller, &q0, &mut rng, true))
             .collect();
         let refs: Vec<&Episode> = eps.iter().collect();
-        let r = learner.iterate(&refs, cost.as_ref(), 0).unwrap();
+        let timed = iterate_timed(&mut learner, &refs, cost.as_ref(), 0).unwrap();
+        let r = &timed.report;
         println!(
             "iteration {it}: mean cost {:.1}, kl {:.2}, eta {:.3e}, step_mult {:.2}, expected {:.1}, fit {:.1} ms, update {:.1} ms, EM iterations {}",
             r.mean_cost,
@@ -131,8 +126,8 @@ fn published_arm_scenario_learns_to_reach_in_process() {
             r.eta,
             r.step_mult,
             r.expected_cost,
-            r.fit_ms,
-            r.update_ms,
+            timed.fit_ms,
+            timed.update_ms,
             r.em_iterations
         );
         costs.push(r.mean_cost);
@@ -179,7 +174,9 @@ fn updates_keep_their_gains_within_the_controllers_bound() {
             .map(|_| rollout(&mut sim, &learner.controller, &q0, &mut rng, true))
             .collect();
         let refs: Vec<&Episode> = eps.iter().collect();
-        let r = learner.iterate(&refs, cost.as_ref(), 0).unwrap();
+        let r = learner
+            .iterate(&trajectories(&refs), cost.as_ref(), 0)
+            .unwrap();
         let gain = r
             .controller
             .feedback
@@ -224,7 +221,11 @@ fn a_restored_learner_continues_exactly_as_the_uninterrupted_one() {
             .collect();
         previous = Some((learner.controller.clone(), learner.nominal.clone()));
         learner
-            .iterate(&eps.iter().collect::<Vec<_>>(), cost.as_ref(), 0)
+            .iterate(
+                &trajectories(&eps.iter().collect::<Vec<_>>()),
+                cost.as_ref(),
+                0,
+            )
             .unwrap();
         seen.extend(eps);
     }
@@ -252,8 +253,8 @@ fn a_restored_learner_continues_exactly_as_the_uninterrupted_one() {
             nominal.clone(),
             previous.clone(),
             state,
-            &buffer,
-            LearnerSettings::from_config(&cfg),
+            &trajectories(&buffer),
+            learner_settings(&cfg),
         )
         .unwrap()
     };
@@ -269,9 +270,15 @@ fn a_restored_learner_continues_exactly_as_the_uninterrupted_one() {
             .map(|_| rollout(&mut sim, &learner.controller, &q0, &mut rng, true))
             .collect();
         let refs: Vec<&Episode> = eps.iter().collect();
-        let a = learner.iterate(&refs, cost.as_ref(), 0).unwrap();
-        let b = restored.iterate(&refs, cost.as_ref(), 0).unwrap();
-        let c = rebuilt.iterate(&refs, cost.as_ref(), 0).unwrap();
+        let a = learner
+            .iterate(&trajectories(&refs), cost.as_ref(), 0)
+            .unwrap();
+        let b = restored
+            .iterate(&trajectories(&refs), cost.as_ref(), 0)
+            .unwrap();
+        let c = rebuilt
+            .iterate(&trajectories(&refs), cost.as_ref(), 0)
+            .unwrap();
         println!(
             "iteration {it}: step_mult {} / {} / {} (uninterrupted / restored / rebuilt), eta {} / {} / {}",
             a.step_mult, b.step_mult, c.step_mult, a.eta, b.eta, c.eta

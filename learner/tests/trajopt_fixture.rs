@@ -7,7 +7,7 @@ use std::path::Path;
 
 use learner::cli::solve::{SolveProblem, problem_from_json};
 use learner::json_io::JsonProblem;
-use learner::traj_opt::lg_update::{LgUpdate, LinearGaussianController, forward_pass};
+use learner_core::traj_opt::lg_update::{LgUpdate, LinearGaussianController, forward_pass};
 use nalgebra::{DMatrix, DVector};
 
 const FIXTURE: &str = concat!(
@@ -128,7 +128,7 @@ fn eta_search_on_the_fixture_converges_inside_the_kl_band_at_final_eta() {
     );
     assert_eq!(
         report.status,
-        learner::traj_opt::lg_update::LgUpdateStatus::Converged
+        learner_core::traj_opt::lg_update::LgUpdateStatus::Converged
     );
     assert!((report.kl - report.epsilon).abs() < 0.1 * report.epsilon);
     // gps_algorithm.md 7.2: the discrete η sequence of the DGD is reproduced exactly; from

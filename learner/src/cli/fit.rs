@@ -29,11 +29,11 @@ use std::time::Instant;
 use nalgebra::{DMatrix, DVector};
 use serde_json::Value;
 
-use crate::dynamics::{
+use crate::json_io::{InputError, JsonProblem, JsonWriter, Shape};
+use learner_core::dynamics::{
     DynamicsError, DynamicsPriorGmm, FitSettings, Gmm, GmmInit, GmmStatus, GpsQuirks,
     PriorGmmSettings, SmallSampleRule, XuRegularization, fit_initial_state, fit_lr, fit_lr_prior,
 };
-use crate::json_io::{InputError, JsonProblem, JsonWriter, Shape};
 
 /// Arguments of `learner fit`.
 #[derive(Debug, clap::Args)]

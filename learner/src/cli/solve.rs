@@ -20,12 +20,14 @@ use std::time::Instant;
 use nalgebra::DMatrix;
 
 use crate::json_io::{InputError, JsonProblem, JsonWriter};
-use crate::traj_opt::TrajOptError;
-use crate::traj_opt::lg_update::{
+use learner_core::traj_opt::TrajOptError;
+use learner_core::traj_opt::lg_update::{
     ActionLimits, CostExpansion, EtaSearch, LgUpdate, LgUpdateReport, LgUpdateSettings,
     LinearGaussianController, LinearGaussianDynamics, PSD_TOL, TrajInfo,
 };
-use crate::traj_opt::linalg::{cholesky_in_place, cholesky_solve_columns, is_psd, symmetrize};
+use learner_core::traj_opt::linalg::{
+    cholesky_in_place, cholesky_solve_columns, is_psd, symmetrize,
+};
 
 /// Arguments of `learner solve`.
 #[derive(Debug, clap::Args)]

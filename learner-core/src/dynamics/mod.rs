@@ -37,7 +37,7 @@
 //! # Use from a learning loop
 //!
 //! ```
-//! use learner::dynamics::{
+//! use learner_core::dynamics::{
 //!     DynamicsPriorGmm, FitSettings, PriorGmmSettings, fit_initial_state, fit_lr_prior,
 //! };
 //! use nalgebra::DMatrix;
@@ -62,7 +62,7 @@
 //! assert_eq!(dynamics.fm[0].shape(), (2, 3)); // dX × (dX + dU)
 //! assert_eq!((x0mu.len(), x0sigma.shape()), (2, (2, 2)));
 //! assert!(report.iterations >= 1);
-//! # Ok::<(), learner::dynamics::DynamicsError>(())
+//! # Ok::<(), learner_core::dynamics::DynamicsError>(())
 //! ```
 //!
 //! # Key design decision

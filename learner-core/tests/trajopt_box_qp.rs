@@ -1,8 +1,8 @@
 //! The projected-Newton box QP against brute force on random small problems.
 
-use learner::traj_opt::box_qp::{BoxQpSettings, BoxQpStatus, BoxQpWorkspace};
-use learner::traj_opt::linalg::{cholesky_in_place, cholesky_solve_slice};
-use learner::traj_opt::testing::SplitMix64;
+use learner_core::traj_opt::box_qp::{BoxQpSettings, BoxQpStatus, BoxQpWorkspace};
+use learner_core::traj_opt::linalg::{cholesky_in_place, cholesky_solve_slice};
+use learner_core::traj_opt::testing::SplitMix64;
 use nalgebra::{DMatrix, DVector};
 use proptest::prelude::*;
 

@@ -1,11 +1,11 @@
 //! The backward passes allocate nothing once their workspaces exist (counting allocator,
 //! per thread, as in `shared/reference/iceoryx2_clarabel_notes.md` section 4).
 
-use learner::traj_opt::ilqr::{Ilqr, IlqrSettings, QuadraticCost};
-use learner::traj_opt::lg_update::{ActionLimits, LgUpdate, LgUpdateSettings};
-use learner::traj_opt::lqr::{self, LqrProblem, LqrSolution, LqrWorkspace};
-use learner::traj_opt::models::TwoLinkArmModel;
-use learner::traj_opt::testing::random_lg_problem;
+use learner_core::traj_opt::ilqr::{Ilqr, IlqrSettings, QuadraticCost};
+use learner_core::traj_opt::lg_update::{ActionLimits, LgUpdate, LgUpdateSettings};
+use learner_core::traj_opt::lqr::{self, LqrProblem, LqrSolution, LqrWorkspace};
+use learner_core::traj_opt::models::TwoLinkArmModel;
+use learner_core::traj_opt::testing::random_lg_problem;
 use nalgebra::{DMatrix, DVector};
 use shared_types::alloc_count::{self, CountingAlloc};
 

@@ -1,15 +1,15 @@
 //! iLQR / box-DDP on the test plants, derivative checks, and the state-constrained reach.
 
-use learner::traj_opt::constrained::{
+use learner_core::traj_opt::constrained::{
     ConstrainedSettings, ConstrainedStatus, LinearStateConstraint, solve_constrained,
 };
-use learner::traj_opt::ilqr::{
+use learner_core::traj_opt::ilqr::{
     Cost, CostDerivatives, Dynamics, Ilqr, IlqrSettings, IlqrStatus, QuadraticCost,
     finite_difference_dynamics,
 };
-use learner::traj_opt::lg_update::ActionLimits;
-use learner::traj_opt::models::{PendulumModel, TwoLinkArmModel};
-use learner::traj_opt::testing::SplitMix64;
+use learner_core::traj_opt::lg_update::ActionLimits;
+use learner_core::traj_opt::models::{PendulumModel, TwoLinkArmModel};
+use learner_core::traj_opt::testing::SplitMix64;
 use nalgebra::{DMatrix, DVector};
 
 /// A model that hides the analytic derivatives, so the trait's finite differences are used.

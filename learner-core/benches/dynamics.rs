@@ -1,15 +1,17 @@
 //! Benchmarks of dynamics learning at the size of the Jaco 2 task: `T = 100`, `dX = 26`, `dU = 6`,
 //! a 20-episode buffer, 20 clusters, `N = 5` new episodes per iteration.
 //!
-//! Run with `cargo bench -p learner --bench dynamics`. The data are rollouts of a random
+//! Run with `cargo bench -p learner-core --bench dynamics`. The data are rollouts of a random
 //! two-regime piecewise-linear system (seeded) under a fixed nominal force plus exploration
 //! noise from nearly the same initial state, as a learning loop records them: a tube of points
 //! along time, which is what the mixture clusters in practice. The EM iteration count on
 //! unstructured blob data (random initial states, white inputs) is printed too.
 
+mod cpu_time;
+
 use criterion::{BatchSize, Criterion, criterion_group, criterion_main};
-use learner::dynamics::rng::Rng;
-use learner::dynamics::{
+use learner_core::dynamics::rng::Rng;
+use learner_core::dynamics::{
     DynamicsPriorGmm, FitSettings, GmmSettings, PriorGmmSettings, fit_initial_state, fit_lr_prior,
 };
 use nalgebra::{DMatrix, DVector};
@@ -104,9 +106,9 @@ fn blob_episodes(sys: &System, n: usize, rng: &mut Rng) -> (Vec<DMatrix<f64>>, V
 fn cpu_median(reps: usize, mut f: impl FnMut()) -> f64 {
     let mut v: Vec<f64> = (0..reps)
         .map(|_| {
-            let t0 = learner::clock::thread_cpu_ms();
+            let t0 = cpu_time::thread_cpu_ms();
             f();
-            learner::clock::thread_cpu_ms() - t0
+            cpu_time::thread_cpu_ms() - t0
         })
         .collect();
     v.sort_by(f64::total_cmp);
@@ -150,7 +152,7 @@ fn arm_bench(c: &mut Criterion) {
         all_x.extend_from_slice(&nx);
         let mut all_u = bu[5..].to_vec();
         all_u.extend_from_slice(&nu);
-        let data = learner::dynamics::fit::all_points(&all_x, &all_u);
+        let data = learner_core::dynamics::fit::all_points(&all_x, &all_u);
         let gmm = p.gmm().expect("gmm").clone();
         let name = format!(
             "dynamics/e_step arm size ({} points, D={}, K={})",
@@ -161,7 +163,7 @@ fn arm_bench(c: &mut Criterion) {
         c.bench_function(&name, |b| b.iter(|| black_box(gmm.log_obs(&data))));
     }
     let mut capped_settings = settings();
-    capped_settings.gmm.max_iterations = learner::gps::LEARNER_EM_MAX_ITERATIONS;
+    capped_settings.gmm.max_iterations = learner_core::gps::LEARNER_EM_MAX_ITERATIONS;
     let mut capped = DynamicsPriorGmm::new(capped_settings).expect("settings");
     capped.update(&bx, &bu).expect("first update");
     for (name, start) in [
@@ -241,7 +243,7 @@ fn benches(c: &mut Criterion) {
         all_x.extend_from_slice(&nx);
         let mut all_u = bu[5..].to_vec();
         all_u.extend_from_slice(&nu);
-        let data = learner::dynamics::fit::all_points(&all_x, &all_u);
+        let data = learner_core::dynamics::fit::all_points(&all_x, &all_u);
         let mut warm = prior.clone();
         warm.update(&nx, &nu).expect("update");
         let gmm = warm.gmm().expect("gmm").clone();
@@ -299,7 +301,7 @@ fn benches(c: &mut Criterion) {
     all_x.extend_from_slice(&nx);
     let mut all_u = bu[5..].to_vec();
     all_u.extend_from_slice(&nu);
-    let data = learner::dynamics::fit::all_points(&all_x, &all_u);
+    let data = learner_core::dynamics::fit::all_points(&all_x, &all_u);
     let gmm = warm.gmm().expect("gmm").clone();
     c.bench_function("dynamics/e_step (1980 points, D=58, K=20)", |b| {
         b.iter(|| black_box(gmm.log_obs(&data)))

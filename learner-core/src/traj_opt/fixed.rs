@@ -6,7 +6,7 @@
 //! three 4-wide vectors with AVX2, three columns per tile; with AVX-512 one 8-wide and one 4-wide
 //! vector, six columns per tile in its 32 registers; only the 6-row `Q_uu` block takes a masked
 //! vector). Transposes and mirrored triangles go by 4×4 blocks in registers. The figures are in
-//! `learner/benches/trajopt.rs`. The arithmetic is the same as the general path's:
+//! `learner-core/benches/trajopt.rs`. The arithmetic is the same as the general path's:
 //! every entry is one sum over the inner index in order, accumulated from zero and then added to
 //! its destination, and the upper triangles that the general path forms are formed here in
 //! the same way, so the two agree to rounding.

@@ -2,8 +2,8 @@
 //! the noise covariance of a noisy one within sampling error, the benefit of the GMM prior on a
 //! two-regime system with five episodes per iteration, and determinism.
 
-use learner::dynamics::rng::Rng;
-use learner::dynamics::{
+use learner_core::dynamics::rng::Rng;
+use learner_core::dynamics::{
     DynamicsPriorGmm, FitSettings, LinearGaussianDynamics, PriorGmmSettings, fit_lr, fit_lr_prior,
 };
 use nalgebra::{DMatrix, DVector};
@@ -275,7 +275,7 @@ fn same_seed_gives_bit_identical_prior_and_fit() {
 
 mod property {
     use super::{DMatrix, DVector, FitSettings, fit_lr, rollouts};
-    use learner::dynamics::rng::Rng;
+    use learner_core::dynamics::rng::Rng;
     use proptest::prelude::{ProptestConfig, prop_assert, proptest};
 
     proptest! {

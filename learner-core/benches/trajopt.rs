@@ -1,6 +1,6 @@
 //! Benchmarks of the trajectory optimisers (issue 3), T = 100.
 //!
-//! Run: `cargo bench -p learner --bench trajopt`.
+//! Run: `cargo bench -p learner-core --bench trajopt`.
 //!
 //! Times are **thread CPU time** (`CLOCK_THREAD_CPUTIME_ID`), not wall time: the development
 //! machine is shared by several builds, and CPU time is what the solver costs. Set
@@ -24,7 +24,7 @@
 //! machine; n=32/m=8 (general path, unchanged) 1.98–2.03 ms against 1.99–2.12 ms. On this
 //! machine neither target (60 µs, 0.8 ms) is met. Callgrind, one n=12/m=6 pass: 2.43 M
 //! instructions before, 0.77 M after. Measure instruction counts with
-//! `valgrind --tool=callgrind --toggle-collect='learner::traj_opt::lqr::backward*' <bench binary>
+//! `valgrind --tool=callgrind --toggle-collect='learner_core::traj_opt::lqr::backward*' <bench binary>
 //! --bench --profile-time 2 lqr_backward/n12` (divide by the number of calls of `backward`).
 //!
 //! Measured 2026-12-12 on the 2-core development VM (Xeon with AVX-512, load 2–4 from other
@@ -47,18 +47,20 @@
 //! 4.9 M → 0.9 M, setup 11.3 M → 10.4 M; forward passes 71 M and backward passes 61 M
 //! unchanged. Torque-limited search 230.8 M → 202.7 M. Paired runs: 4–13 % less CPU time.
 //! Callgrind: `valgrind --tool=callgrind
-//! --toggle-collect='learner::traj_opt::lg_update::LgUpdate::solve'
-//! --toggle-collect='learner::traj_opt::lg_update::LgUpdate::new'
+//! --toggle-collect='learner_core::traj_opt::lg_update::LgUpdate::solve'
+//! --toggle-collect='learner_core::traj_opt::lg_update::LgUpdate::new'
 //! target/release/deps/trajopt-<hash> --bench kl_update/eta_search_dx26 --profile-time 3`, then
 //! divide by the calls (`callgrind_annotate --tree=calling`; the bench binary makes one more
 //! `LgUpdate` than it solves).
 
+mod cpu_time;
+
 use criterion::{BatchSize, Criterion};
-use learner::traj_opt::ilqr::{Ilqr, IlqrSettings, QuadraticCost};
-use learner::traj_opt::lg_update::{ActionLimits, EtaSearch, LgUpdate, LgUpdateSettings};
-use learner::traj_opt::lqr::{self, LqrProblem, LqrSolution, LqrWorkspace};
-use learner::traj_opt::models::TwoLinkArmModel;
-use learner::traj_opt::testing::random_lg_problem;
+use learner_core::traj_opt::ilqr::{Ilqr, IlqrSettings, QuadraticCost};
+use learner_core::traj_opt::lg_update::{ActionLimits, EtaSearch, LgUpdate, LgUpdateSettings};
+use learner_core::traj_opt::lqr::{self, LqrProblem, LqrSolution, LqrWorkspace};
+use learner_core::traj_opt::models::TwoLinkArmModel;
+use learner_core::traj_opt::testing::random_lg_problem;
 use nalgebra::{DMatrix, DVector};
 use std::hint::black_box;
 
@@ -203,10 +205,10 @@ impl criterion::measurement::Measurement for ThreadCpuTime {
     type Intermediate = u64;
     type Value = u64;
     fn start(&self) -> u64 {
-        learner::clock::thread_cpu_ns()
+        cpu_time::thread_cpu_ns()
     }
     fn end(&self, i: u64) -> u64 {
-        learner::clock::thread_cpu_ns().saturating_sub(i)
+        cpu_time::thread_cpu_ns().saturating_sub(i)
     }
     fn add(&self, a: &u64, b: &u64) -> u64 {
         a + b

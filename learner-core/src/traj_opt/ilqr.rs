@@ -1050,9 +1050,53 @@ fn cholesky_solve_rows(l: &DMatrix<f64>, n: usize, b: &mut [f64], m: usize) {
 mod tests {
     use super::*;
 
+    /// `x' = A x + B u` with 12 states and 6 controls, the size the fixed-size path takes.
+    struct Linear12x6 {
+        a: DMatrix<f64>,
+        b: DMatrix<f64>,
+    }
+
+    impl Dynamics for Linear12x6 {
+        type Data = ();
+        fn nx(&self) -> usize {
+            12
+        }
+        fn nu(&self) -> usize {
+            6
+        }
+        fn create_data(&self) {}
+        fn calc(&self, _: &mut (), x: &DVector<f64>, u: &DVector<f64>, x_next: &mut DVector<f64>) {
+            x_next.gemv(1.0, &self.a, x, 0.0);
+            x_next.gemv(1.0, &self.b, u, 1.0);
+        }
+        fn calc_diff(
+            &self,
+            _: &mut (),
+            _: &DVector<f64>,
+            _: &DVector<f64>,
+            fx: &mut DMatrix<f64>,
+            fu: &mut DMatrix<f64>,
+        ) {
+            fx.copy_from(&self.a);
+            fu.copy_from(&self.b);
+        }
+    }
+
     #[test]
     fn fixed_size_backward_pass_equals_the_dynamic_one() {
-        let (dynamics, cost, x0, limits) = crate::baseline::jaco_reach_problem(0.01).unwrap();
+        let mut r = crate::traj_opt::testing::SplitMix64::new(11);
+        let dynamics = Linear12x6 {
+            a: DMatrix::identity(12, 12) + r.matrix(12, 12, 0.05),
+            b: r.matrix(12, 6, 0.1),
+        };
+        let cost = QuadraticCost {
+            x_goal: r.vector(12, 1.0),
+            q: r.spd(12, 1.0, 0.1),
+            r: r.spd(6, 0.1, 0.01),
+            qf: r.spd(12, 1.0, 1.0),
+        };
+        let x0 = r.vector(12, 0.5);
+        let limits = ActionLimits::symmetric(&DVector::from_element(6, 0.8));
         for limited in [false, true] {
             let mut b = IlqrSettings::builder();
             if limited {

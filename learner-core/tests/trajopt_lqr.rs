@@ -1,7 +1,7 @@
 //! LQR equals the dense equality-constrained QP (KKT) solution on random problems.
 
-use learner::traj_opt::lqr::{self, LqrProblem, LqrStatus};
-use learner::traj_opt::testing::{SplitMix64, random_lqr_problem};
+use learner_core::traj_opt::lqr::{self, LqrProblem, LqrStatus};
+use learner_core::traj_opt::testing::{SplitMix64, random_lqr_problem};
 use nalgebra::{DMatrix, DVector};
 use proptest::prelude::*;
 

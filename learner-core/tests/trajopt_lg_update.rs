@@ -1,12 +1,12 @@
 //! The KL-constrained linear-Gaussian update: KL identities, the η search, PD repair, torque
 //! limits, the Laplace estimate and the step-size rule.
 
-use learner::traj_opt::kl::traj_kl;
-use learner::traj_opt::lg_update::{
+use learner_core::traj_opt::kl::traj_kl;
+use learner_core::traj_opt::lg_update::{
     ActionLimits, LgUpdate, LgUpdateSettings, LgUpdateStatus, StepSizeRule, estimate_cost,
     forward_pass, project_into_limits,
 };
-use learner::traj_opt::testing::{SplitMix64, random_lg_problem};
+use learner_core::traj_opt::testing::{SplitMix64, random_lg_problem};
 use nalgebra::{DMatrix, DVector};
 
 proptest::proptest! {
@@ -367,7 +367,7 @@ fn search_kl_from_m_bar_agrees_with_the_general_form_at_every_step_of_a_search()
 
 #[test]
 fn log_secant_search_converges_with_fewer_passes_than_gps_in_total() {
-    use learner::traj_opt::lg_update::EtaSearch;
+    use learner_core::traj_opt::lg_update::EtaSearch;
     let mut total = (0, 0);
     for seed in 0..8 {
         for (nx, nu, t) in [(6, 2, 30), (10, 3, 50)] {
