@@ -152,7 +152,7 @@ fn arm_bench(c: &mut Criterion) {
         all_x.extend_from_slice(&nx);
         let mut all_u = bu[5..].to_vec();
         all_u.extend_from_slice(&nu);
-        let data = learner_core::dynamics::fit::all_points(&all_x, &all_u);
+        let data = learner_core::dynamics::episodes::all_points(&all_x, &all_u);
         let gmm = p.gmm().expect("gmm").clone();
         let name = format!(
             "dynamics/e_step arm size ({} points, D={}, K={})",
@@ -243,7 +243,7 @@ fn benches(c: &mut Criterion) {
         all_x.extend_from_slice(&nx);
         let mut all_u = bu[5..].to_vec();
         all_u.extend_from_slice(&nu);
-        let data = learner_core::dynamics::fit::all_points(&all_x, &all_u);
+        let data = learner_core::dynamics::episodes::all_points(&all_x, &all_u);
         let mut warm = prior.clone();
         warm.update(&nx, &nu).expect("update");
         let gmm = warm.gmm().expect("gmm").clone();
@@ -301,7 +301,7 @@ fn benches(c: &mut Criterion) {
     all_x.extend_from_slice(&nx);
     let mut all_u = bu[5..].to_vec();
     all_u.extend_from_slice(&nu);
-    let data = learner_core::dynamics::fit::all_points(&all_x, &all_u);
+    let data = learner_core::dynamics::episodes::all_points(&all_x, &all_u);
     let gmm = warm.gmm().expect("gmm").clone();
     c.bench_function("dynamics/e_step (1980 points, D=58, K=20)", |b| {
         b.iter(|| black_box(gmm.log_obs(&data)))

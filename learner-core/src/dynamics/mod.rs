@@ -90,6 +90,7 @@
 //! inverse Cholesky factor, over all points at once (matrix–matrix products), which is where its
 //! time goes; the per-step fit evaluates the prior with one E-step over all steps' points.
 
+pub mod episodes;
 mod fastexp;
 pub mod fit;
 pub mod gmm;
@@ -98,9 +99,9 @@ pub mod niw;
 pub mod prior;
 pub mod rng;
 
+pub use episodes::validate_episodes;
 pub use fit::{
     FitSettings, LinearGaussianDynamics, SmallSampleRule, fit_initial_state, fit_lr, fit_lr_prior,
-    validate_episodes,
 };
 pub use gmm::{Gmm, GmmInit, GmmReport, GmmSettings, GmmState, GmmStatus};
 pub use linreg::XuRegularization;

@@ -10,7 +10,7 @@ use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
 use super::DynamicsError;
-use super::fit::{all_points, validate_episodes};
+use super::episodes::{all_points, population_variance, validate_episodes};
 use super::gmm::{Gmm, GmmInit, GmmReport, GmmSettings, GmmState};
 use super::niw::NiwPrior;
 use super::rng::Rng;
@@ -415,14 +415,6 @@ impl DynamicsPriorGmm {
     pub fn last_report(&self) -> Option<&GmmReport> {
         self.last_report.as_ref()
     }
-}
-
-/// `1/N` variance of each row of `x` about `mean`.
-pub(crate) fn population_variance(x: &DMatrix<f64>, mean: &DVector<f64>) -> DVector<f64> {
-    let n = x.ncols() as f64;
-    DVector::from_fn(x.nrows(), |r, _| {
-        x.row(r).iter().map(|v| (v - mean[r]).powi(2)).sum::<f64>() / n
-    })
 }
 
 #[cfg(test)]

@@ -17,8 +17,8 @@ use nalgebra::{DMatrix, DVector};
 
 use super::box_qp::{BoxQpSettings, BoxQpWorkspace};
 use super::kernels::gemm_acc;
-use super::lg_update::ActionLimits;
 use super::linalg::{cholesky_in_place, cholesky_solve_columns, cholesky_solve_vector, symmetrize};
+use super::linear_gaussian::ActionLimits;
 use super::{TrajOptError, check_vec};
 
 /// Discrete-time dynamics `x' = f(x, u)` with derivatives.

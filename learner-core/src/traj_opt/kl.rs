@@ -16,8 +16,8 @@
 use nalgebra::{DMatrix, DVector};
 
 use super::kernels::gemm_acc;
-use super::lg_update::{LinearGaussianController, TrajDistribution};
 use super::linalg::dot;
+use super::linear_gaussian::{LinearGaussianController, TrajDistribution};
 
 /// Buffers for the KL evaluation, allocated once per problem size.
 #[derive(Debug, Clone)]

@@ -9,6 +9,8 @@
 //!   fitted linear-Gaussian dynamics (η-augmented cost, maximum-entropy covariance `Σ = Q_uu⁻¹`,
 //!   forward pass of the trajectory distribution, the dual search on η, the Laplace cost estimate
 //!   and the step-size rule), optionally inside torque limits;
+//! - [`linear_gaussian`]: the controller, dynamics, cost expansion and trajectory distribution
+//!   the optimisers share;
 //! - [`kl`]: the closed-form KL divergence between two trajectory distributions;
 //! - [`box_qp`]: the projected-Newton box-constrained QP used per time step for hard torque limits;
 //! - [`ilqr`]: iLQR / box-DDP for a known nonlinear model behind the [`ilqr::Dynamics`] and
@@ -42,6 +44,7 @@ pub mod kernels;
 pub mod kl;
 pub mod lg_update;
 pub mod linalg;
+pub mod linear_gaussian;
 pub mod lqr;
 pub mod models;
 pub mod testing;

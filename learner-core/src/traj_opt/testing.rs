@@ -2,7 +2,9 @@
 
 use nalgebra::{DMatrix, DVector};
 
-use super::lg_update::{CostExpansion, LinearGaussianController, LinearGaussianDynamics, TrajInfo};
+use super::linear_gaussian::{
+    CostExpansion, LinearGaussianController, LinearGaussianDynamics, TrajInfo,
+};
 use super::lqr::LqrProblem;
 
 /// SplitMix64: a small, fast, seedable generator (Steele, Lea, Flood 2014).
