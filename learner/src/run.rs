@@ -1,12 +1,25 @@
 //! The learning loop over the real links: `learner run`.
 
 use std::sync::Mutex;
+use std::time::{Duration, Instant};
 
+use learner_core::gps::{
+    ConditionLearner, ControllerState, CostEvaluation, FittedDynamics, IterationReport,
+    LearnerState,
+};
 use nalgebra::{DMatrix, DVector};
+use shared_types::{PolicyHeader, PolicyMsg, PolicyRejected, Zeroed};
 use sim_plant::any::{AnyData, AnyPlant};
 use sim_plant::plant::Plant;
 
+use crate::client::{ControllerClient, blank_request};
+use crate::clock::thread_cpu_ms;
 use crate::config::{CostTerm, RunConfig, StateBlock};
+use crate::dataset::{Dataset, Episode};
+use crate::gps::{
+    controller_to_policy, initial_controller, learner_settings, policy_to_controller, trajectories,
+};
+use crate::rundir::{Checkpoint, ConditionState, IterationMetrics, RunDir};
 use learner_core::cost::{
     ActionCost, Cost, EndEffectorCost, Kinematics, NormWeights, StateCost, SumCost,
 };
@@ -277,6 +290,10 @@ fn mean(v: &[f64]) -> f64 {
 }
 
 /// Runs (or resumes) a learning run against a running controller-rt; returns the summary.
+///
+/// The stages of [`LearningRun`] in order: per iteration and condition collect (publish the
+/// controller, gather its episodes), fit, update, record; a checkpoint per iteration; then the
+/// noise-free evaluation, the known-model baseline and the report. `obs` hears of each.
 pub fn run(
     cfg: &RunConfig,
     cfg_text: &str,
@@ -284,194 +301,299 @@ pub fn run(
     opts: &RunOptions,
     obs: &mut dyn crate::observer::RunObserver,
 ) -> Result<crate::rundir::Summary, RunError> {
-    use crate::client::{ControllerClient, blank_request};
-    use crate::dataset::{Dataset, Episode};
-    use crate::gps::{
-        controller_to_policy, initial_controller, iterate_timed, learner_settings,
-        policy_to_controller, trajectories,
-    };
-    use crate::rundir::{Checkpoint, ConditionState, IterationMetrics, RunDir};
-    use learner_core::gps::{ConditionLearner, ControllerState, LearnerState};
-    use shared_types::{PolicyHeader, PolicyMsg, PolicyRejected, Zeroed};
-    use std::time::{Duration, Instant};
-
-    let rd = RunDir::create(run_dir)?;
-    let checkpoint = rd.read_checkpoint()?;
-    if checkpoint.is_some() && !opts.resume {
-        return Err(RunError::Other(format!(
-            "{} already holds a run (checkpoint.json); use --resume to continue it, or another --run-dir",
-            run_dir.display()
-        )));
-    }
-    if opts.resume {
-        if let Some(stored) = rd.read_config()?
-            && stored != cfg_text
-        {
-            eprintln!(
-                "learner: warning: the configuration differs from the one stored in the run directory"
-            );
-        }
-    } else {
-        rd.write_config(cfg_text)?;
-    }
-    let (mut dataset, report) = Dataset::open(&rd.path("episodes.dat"))?;
-    if report.repaired() {
-        eprintln!("learner: dataset repaired on open: {report:?}");
-    }
-    let iterations = opts.iterations.unwrap_or(cfg.run.iterations);
+    let mut run = LearningRun::open(cfg, cfg_text, run_dir, opts)?;
     let n_cond = cfg.conditions.len();
-    let task = &cfg.task;
-    let (t_n, dx, du) = (task.horizon, task.dx(), task.du());
-    let settings = learner_settings(cfg);
-    let kin = PlantKinematics::new(&task.plant).ok();
-    let costs: Vec<Box<dyn Cost>> = (0..n_cond)
-        .map(|c| build_cost(cfg, c, None))
-        .collect::<Result<_, _>>()
-        .map_err(RunError::Other)?;
+    obs.run_started(run.next_iteration, run.iterations, n_cond);
+    for it in run.next_iteration..run.iterations {
+        run.iteration(it, obs)?;
+    }
+    obs.evaluation_started();
+    let noise_free = run.evaluate()?;
+    obs.baseline_started(n_cond);
+    let optima = run.baseline(&noise_free);
+    obs.baseline_done();
+    let summary = run.report(&noise_free, optima)?;
+    obs.run_finished();
+    Ok(summary)
+}
 
-    // Learners: fresh, or from the checkpoint.
-    let mut learners = Vec::with_capacity(n_cond);
-    let mut next_iteration = 0;
-    let mut next_policy_id = 1;
-    let mut next_request_id = 1;
-    let mut used: Vec<[u64; 2]> = Vec::new();
-    match &checkpoint {
-        Some(ck) if opts.resume => {
-            if ck.conditions.len() != n_cond {
-                return Err(RunError::Other(
-                    "the checkpoint has another number of conditions".into(),
-                ));
-            }
-            next_iteration = ck.next_iteration;
-            next_policy_id = ck.next_policy_id;
-            next_request_id = ck.next_request_id;
-            used = ck.episodes_used.clone();
-            rd.truncate_metrics(next_iteration)?;
-            // A policy file as a controller and its operating point.
-            let controller_of = |p: &PolicyMsg| -> Result<_, RunError> {
-                let nominal: Vec<DVector<f64>> = (0..p.steps())
-                    .map(|t| DVector::from_column_slice(&p.x_hat[t][..dx]))
-                    .collect();
-                Ok((policy_to_controller(p)?, nominal))
-            };
-            let by_id: std::collections::HashMap<[u64; 2], &Episode> = dataset
-                .episodes()
-                .iter()
-                .map(|e| ([e.request_id, e.episode_id], e))
-                .collect();
-            let missing = used.iter().filter(|id| !by_id.contains_key(*id)).count();
-            if missing > 0 {
-                eprintln!(
-                    "learner: warning: {missing} of the {} episodes the checkpoint lists as learnt from are not in the dataset; the dynamics prior's buffer is refilled without them",
-                    used.len()
-                );
-            }
-            let bad_state = |c: usize, e: String| {
-                RunError::Other(format!(
-                    "{}: condition {c}'s learner state: {e}",
-                    rd.path("checkpoint.json").display()
-                ))
-            };
-            for (c, cs) in ck.conditions.iter().enumerate() {
-                // Exactly as it was, or (older checkpoints) from the policy file.
-                let (ctrl, nominal) = match &cs.controller {
-                    Some(s) => s.controller(t_n, dx, du).map_err(|e| bad_state(c, e))?,
-                    None => controller_of(&*rd.read_policy(&cs.policy_file)?)?,
-                };
-                // The controller that ran in the last complete iteration: what a refused first
-                // policy falls back to. Without it the run goes on, but cannot fall back.
-                let previous = next_iteration.checked_sub(1).and_then(|it| {
-                    let name = RunDir::policy_name(it, c);
-                    let read = rd.read_policy(&name).map_err(RunError::from);
-                    read.and_then(|p| controller_of(&p))
-                        .inspect_err(|e| {
-                            eprintln!(
-                                "learner: warning: policies/{name}, the controller of the last iteration, is unusable ({e}); a refused policy cannot fall back to it"
-                            )
-                        })
-                        .ok()
-                });
-                // The episodes learnt from, in the order the prior took them (the prior keeps
-                // the newest it held).
-                let past: Vec<&Episode> = used
-                    .iter()
-                    .filter_map(|id| by_id.get(id).copied())
-                    .filter(|e| e.condition as usize == c)
-                    .collect();
-                let state = LearnerState {
-                    step_mult: cs.step_mult,
-                    eta: cs.eta,
-                    step_estimates: cs.step_estimates,
-                    prior: cs.prior.clone(),
-                };
-                learners.push(
-                    ConditionLearner::restore(
-                        ctrl,
-                        nominal,
-                        previous,
-                        &state,
-                        &trajectories(&past),
-                        settings.clone(),
-                    )
-                    .map_err(|e| bad_state(c, e.to_string()))?,
-                );
-            }
-            eprintln!(
-                "learner: resuming at iteration {next_iteration} with {} episodes already used",
-                used.len()
-            );
+/// Episodes of one policy: the clean ones, how many were dropped, and the controller's refusal
+/// of the policy if it refused it.
+type Collected = (Vec<Episode>, usize, Option<PolicyRejected>);
+
+/// The noise-free episode of each condition's last controller.
+#[derive(Debug, Default)]
+struct NoiseFree {
+    /// Its cost, per condition that has one.
+    cost: Vec<f64>,
+    /// Its final end-effector distance [m].
+    ee: Vec<f64>,
+    /// Its final joint error [rad].
+    joint: Vec<f64>,
+    /// Its actions, per condition (the known-model baseline starts from them).
+    u: Vec<Option<Vec<DVector<f64>>>>,
+}
+
+/// A learning run in progress: everything its stages share, from the run directory and the link
+/// to the learners and the counters a checkpoint keeps.
+struct LearningRun<'a> {
+    cfg: &'a RunConfig,
+    opts: &'a RunOptions,
+    rd: RunDir,
+    dataset: Dataset,
+    client: ControllerClient,
+    /// The message every policy is written into before it is published or stored.
+    policy: Box<PolicyMsg>,
+    learners: Vec<ConditionLearner>,
+    costs: Vec<Box<dyn Cost>>,
+    kin: Option<PlantKinematics>,
+    /// The last iteration to run, exclusive.
+    iterations: usize,
+    next_iteration: usize,
+    next_policy_id: u64,
+    next_request_id: u64,
+    /// `[request id, episode id]` of every episode learnt from, in order.
+    used: Vec<[u64; 2]>,
+    all_metrics: Vec<IterationMetrics>,
+    torque_violations: u64,
+    run_start: Instant,
+    iterations_here: usize,
+    learner_ms: f64,
+}
+
+impl<'a> LearningRun<'a> {
+    /// Opens the run directory and the dataset, builds the learners (fresh, or restored from the
+    /// checkpoint with `--resume`) and connects to the controller.
+    fn open(
+        cfg: &'a RunConfig,
+        cfg_text: &str,
+        run_dir: &std::path::Path,
+        opts: &'a RunOptions,
+    ) -> Result<Self, RunError> {
+        let rd = RunDir::create(run_dir)?;
+        let checkpoint = rd.read_checkpoint()?;
+        if checkpoint.is_some() && !opts.resume {
+            return Err(RunError::Other(format!(
+                "{} already holds a run (checkpoint.json); use --resume to continue it, or another --run-dir",
+                run_dir.display()
+            )));
         }
-        _ => {
-            for c in 0..n_cond {
-                let x0 = initial_state(cfg, c)?;
-                learners.push(ConditionLearner::new(
-                    initial_controller(cfg, &x0)?,
-                    vec![x0; t_n],
-                    cfg.algorithm.eta0,
-                    settings.clone(),
-                )?);
+        if opts.resume {
+            if let Some(stored) = rd.read_config()?
+                && stored != cfg_text
+            {
+                eprintln!(
+                    "learner: warning: the configuration differs from the one stored in the run directory"
+                );
+            }
+        } else {
+            rd.write_config(cfg_text)?;
+        }
+        let (dataset, report) = Dataset::open(&rd.path("episodes.dat"))?;
+        if report.repaired() {
+            eprintln!("learner: dataset repaired on open: {report:?}");
+        }
+        let n_cond = cfg.conditions.len();
+        let kin = PlantKinematics::new(&cfg.task.plant).ok();
+        let costs: Vec<Box<dyn Cost>> = (0..n_cond)
+            .map(|c| build_cost(cfg, c, None))
+            .collect::<Result<_, _>>()
+            .map_err(RunError::Other)?;
+        let mut next_iteration = 0;
+        let mut next_policy_id = 1;
+        let mut next_request_id = 1;
+        let mut used: Vec<[u64; 2]> = Vec::new();
+        let learners = match &checkpoint {
+            Some(ck) if opts.resume => {
+                next_iteration = ck.next_iteration;
+                next_policy_id = ck.next_policy_id;
+                next_request_id = ck.next_request_id;
+                used = ck.episodes_used.clone();
+                restore_learners(cfg, &rd, &dataset, ck)?
+            }
+            _ => fresh_learners(cfg)?,
+        };
+
+        let prefix = opts
+            .prefix
+            .clone()
+            .unwrap_or_else(|| cfg.run.prefix.clone());
+        let mut client =
+            ControllerClient::open(&prefix, cfg.run.token, cfg.run.heartbeat_timeout_s)?;
+        let status = client.wait_for_controller(Duration::from_secs_f64(
+            cfg.run.heartbeat_timeout_s.max(30.0),
+        ))?;
+        next_request_id = next_request_id.max(status.request_id + 1);
+        next_policy_id = next_policy_id
+            .max(status.active_policy_id + 1)
+            .max(status.last_reject_policy_id + 1);
+        let all_metrics = rd.read_metrics()?;
+        Ok(Self {
+            cfg,
+            opts,
+            rd,
+            dataset,
+            client,
+            policy: PolicyMsg::new_boxed(),
+            learners,
+            costs,
+            kin,
+            iterations: opts.iterations.unwrap_or(cfg.run.iterations),
+            next_iteration,
+            next_policy_id,
+            next_request_id,
+            used,
+            all_metrics,
+            torque_violations: 0,
+            run_start: Instant::now(),
+            iterations_here: 0,
+            learner_ms: 0.0,
+        })
+    }
+
+    /// The header of policy `id` for condition `c`.
+    fn header(&self, id: u64, c: usize) -> PolicyHeader {
+        let task = &self.cfg.task;
+        PolicyHeader {
+            token: self.cfg.run.token,
+            policy_id: id,
+            condition: c as u32,
+            horizon: task.horizon as u32,
+            dx: task.dx() as u32,
+            du: task.du() as u32,
+            dt: task.dt,
+        }
+    }
+
+    /// One iteration: every condition's episodes collected, its dynamics fitted, its controller
+    /// updated and recorded; then the checkpoint.
+    fn iteration(
+        &mut self,
+        it: usize,
+        obs: &mut dyn crate::observer::RunObserver,
+    ) -> Result<(), RunError> {
+        let n_cond = self.cfg.conditions.len();
+        let mut states = Vec::with_capacity(n_cond);
+        for c in 0..n_cond {
+            let c_start = Instant::now();
+            let n = self.cfg.run.samples_per_iteration;
+            let (episodes, dropped) =
+                self.collect(c, n, true, Some(&RunDir::policy_name(it, c)))?;
+            for e in &episodes {
+                self.used.push([e.request_id, e.episode_id]);
+                self.torque_violations += limit_violations(&self.cfg.task, &e.u);
+            }
+            let refs: Vec<&Episode> = episodes.iter().collect();
+            let (cost, model, fit_ms) = self.fit(c, &refs)?;
+            let (r, update_ms) = self.update(c, cost, model)?;
+            self.learner_ms += fit_ms + update_ms;
+            let errs: Vec<(f64, f64)> = episodes
+                .iter()
+                .map(|e| final_errors(self.cfg, c, &e.x, self.kin.as_ref()))
+                .collect();
+            let m = IterationMetrics {
+                iteration: it,
+                condition: c,
+                mean_cost: r.mean_cost,
+                final_ee_distance: mean(&errs.iter().map(|e| e.0).collect::<Vec<_>>()),
+                final_joint_error: mean(&errs.iter().map(|e| e.1).collect::<Vec<_>>()),
+                kl: r.kl,
+                eta: r.eta,
+                step_mult: r.step_mult,
+                episodes_used: episodes.len(),
+                episodes_dropped: dropped,
+                fit_ms,
+                update_ms,
+                expected_cost: r.expected_cost,
+                wall_s: c_start.elapsed().as_secs_f64(),
+            };
+            if r.gain_bound_passes > 0 {
+                eprintln!(
+                    "learner: iteration {it} condition {c}: the update's gains exceeded algorithm.max_feedback; η raised to {:.2e} ({} extra passes)",
+                    r.eta, r.gain_bound_passes
+                );
+            }
+            self.log_iteration(&m);
+            self.rd.append_metrics(&m)?;
+            obs.iteration_done(&m, self.iterations);
+            self.all_metrics.push(m);
+            states.push(self.publish_next(it, c)?);
+        }
+        self.checkpoint(it, states)
+    }
+
+    /// Stage collect: publishes condition `c`'s controller as the next policy (stored as `file`
+    /// when given) and collects `n` episodes of it. A policy the controller refuses (it keeps
+    /// the arm safe and says why) is taken back: the previous controller runs again, and the
+    /// next update takes a smaller step. Returns the clean episodes and how many were dropped.
+    fn collect(
+        &mut self,
+        c: usize,
+        n: usize,
+        noisy: bool,
+        file: Option<&str>,
+    ) -> Result<(Vec<Episode>, usize), RunError> {
+        let mut dropped_before = 0;
+        loop {
+            let pid = self.publish(c, file)?;
+            let (clean, dropped, rejected) = self.request_episodes(c, pid, n, noisy)?;
+            dropped_before += dropped;
+            match rejected {
+                None => return Ok((clean, dropped_before)),
+                Some(reason) if self.learners[c].reject_last_update() => {
+                    // A copy for diagnosis: failing to write it does not stop the run.
+                    let kept = match file.map(|f| self.rd.keep_refused_policy(f, &self.policy)) {
+                        Some(Ok(name)) => format!(" (kept as policies/{name})"),
+                        Some(Err(e)) => format!(" (not kept: {e})"),
+                        None => String::new(),
+                    };
+                    eprintln!(
+                        "learner: controller-rt rejected policy {pid} ({reason}){kept}; running the previous controller again with a halved step"
+                    );
+                }
+                Some(reason) => {
+                    return Err(crate::client::ClientError::PolicyRejected {
+                        policy_id: pid,
+                        reason,
+                    }
+                    .into());
+                }
             }
         }
     }
 
-    let prefix = opts
-        .prefix
-        .clone()
-        .unwrap_or_else(|| cfg.run.prefix.clone());
-    let mut client = ControllerClient::open(&prefix, cfg.run.token, cfg.run.heartbeat_timeout_s)?;
-    let status = client.wait_for_controller(Duration::from_secs_f64(
-        cfg.run.heartbeat_timeout_s.max(30.0),
-    ))?;
-    next_request_id = next_request_id.max(status.request_id + 1);
-    next_policy_id = next_policy_id
-        .max(status.active_policy_id + 1)
-        .max(status.last_reject_policy_id + 1);
+    /// Stage publish: condition `c`'s controller as policy `next_policy_id`, stored as `file`
+    /// when given and sent to the controller. Returns the policy id.
+    fn publish(&mut self, c: usize, file: Option<&str>) -> Result<u64, RunError> {
+        let pid = self.next_policy_id;
+        self.next_policy_id += 1;
+        let header = self.header(pid, c);
+        let learner = &self.learners[c];
+        controller_to_policy(
+            &learner.controller,
+            &learner.nominal,
+            &mut self.policy,
+            header,
+        );
+        if let Some(f) = file {
+            self.rd.write_policy(f, &self.policy)?;
+        }
+        self.client.publish_policy(&self.policy)?;
+        Ok(pid)
+    }
 
-    let mut policy = PolicyMsg::new_boxed();
-    let header = |id: u64, c: usize| PolicyHeader {
-        token: cfg.run.token,
-        policy_id: id,
-        condition: c as u32,
-        horizon: t_n as u32,
-        dx: dx as u32,
-        du: du as u32,
-        dt: task.dt,
-    };
-    let mut all_metrics = rd.read_metrics()?;
-    let mut torque_violations = 0u64;
-    let run_start = Instant::now();
-    let mut iterations_here = 0usize;
-    let mut learner_ms = 0.0;
-
-    // Collects `n` clean episodes of `policy_id` for condition `c`, retrying aborted requests.
-    let collect = |client: &mut ControllerClient,
-                   dataset: &mut Dataset,
-                   next_request_id: &mut u64,
-                   c: usize,
-                   policy_id: u64,
-                   n: usize,
-                   noisy: bool|
-     -> Result<(Vec<Episode>, usize, Option<PolicyRejected>), RunError> {
+    /// Collects `n` clean episodes of `policy_id` for condition `c`, retrying aborted requests;
+    /// every record that comes goes into the dataset.
+    fn request_episodes(
+        &mut self,
+        c: usize,
+        policy_id: u64,
+        n: usize,
+        noisy: bool,
+    ) -> Result<Collected, RunError> {
+        let cfg = self.cfg;
+        let task = &cfg.task;
+        let t_n = task.horizon;
         let mut clean = Vec::new();
         let mut dropped = 0;
         let mut attempts = 0;
@@ -486,8 +608,8 @@ pub fn run(
             }
             attempts += 1;
             let mut req = blank_request();
-            req.request_id = *next_request_id;
-            *next_request_id += 1;
+            req.request_id = self.next_request_id;
+            self.next_request_id += 1;
             req.policy_id = policy_id;
             req.condition = c as u32;
             req.n_episodes = (n - clean.len()) as u32;
@@ -500,12 +622,12 @@ pub fn run(
             req.n_joints = task.joints as u32;
             req.reset_q[..task.joints].copy_from_slice(&cfg.conditions[c].reset_q);
             let timeout = Duration::from_secs_f64(cfg.run.episode_timeout_s);
-            let mut got = match client.run_request(req, timeout) {
+            let mut got = match self.client.run_request(req, timeout) {
                 // Busy: the controller still runs an earlier request (of a learner that died, or
                 // one we gave up on): stop it and ask again.
                 Err(crate::client::ClientError::RequestRejected { code: 103, .. }) => {
-                    client.stop(*next_request_id)?;
-                    *next_request_id += 1;
+                    self.client.stop(self.next_request_id)?;
+                    self.next_request_id += 1;
                     std::thread::sleep(Duration::from_millis(200));
                     continue;
                 }
@@ -542,20 +664,21 @@ pub fn run(
             if let Some(reason) = got.rejected {
                 // The request ends without an episode; its record (and any other that comes)
                 // still goes into the dataset, so that no episode id is missing there.
-                let stop_id = *next_request_id;
-                *next_request_id += 1;
-                client.end_rejected(req.request_id, stop_id, timeout, &mut got)?;
+                let stop_id = self.next_request_id;
+                self.next_request_id += 1;
+                self.client
+                    .end_rejected(req.request_id, stop_id, timeout, &mut got)?;
                 for r in got.stray.iter().chain(&got.records) {
-                    if !dataset.contains(r.request_id, r.episode_id) {
-                        dataset.append(r)?;
+                    if !self.dataset.contains(r.request_id, r.episode_id) {
+                        self.dataset.append(r)?;
                         dropped += 1;
                     }
                 }
                 return Ok((clean, dropped, Some(reason)));
             }
             for r in &got.stray {
-                if !dataset.contains(r.request_id, r.episode_id) {
-                    dataset.append(r)?;
+                if !self.dataset.contains(r.request_id, r.episode_id) {
+                    self.dataset.append(r)?;
                     dropped += 1;
                     eprintln!(
                         "learner: dropped episode {} of the earlier request {} (policy {}, end {}, {} of {} steps)",
@@ -571,21 +694,22 @@ pub fn run(
             }
             if got.records.is_empty() {
                 // Nothing came: the controller may still be busy with the old request.
-                let _ = client.stop(*next_request_id);
-                *next_request_id += 1;
+                let _ = self.client.stop(self.next_request_id);
+                self.next_request_id += 1;
                 std::thread::sleep(Duration::from_millis(200));
                 continue;
             }
             for r in &got.records {
-                if !dataset.contains(r.request_id, r.episode_id) {
-                    dataset.append(r)?;
+                if !self.dataset.contains(r.request_id, r.episode_id) {
+                    self.dataset.append(r)?;
                 }
                 let e = Episode::from_record(r);
                 if e.clean && e.policy_id == policy_id && e.x.len() == t_n {
                     clean.push(e);
                 } else {
                     dropped += 1;
-                    let why = client
+                    let why = self
+                        .client
                         .last_status()
                         .filter(|s| {
                             s.last_reject_code > 100 && s.last_reject_policy_id == r.request_id
@@ -606,241 +730,291 @@ pub fn run(
             }
         }
         Ok((clean, dropped, None))
-    };
+    }
 
-    // Publishes condition `c`'s controller as policy `*next_policy_id` (stored as `file` when
-    // given) and collects `n` episodes of it. A policy the controller refuses (it keeps the arm
-    // safe and says why) is taken back: the previous controller runs again, and the next update
-    // takes a smaller step.
-    #[allow(clippy::too_many_arguments)]
-    let run_policy = |learner: &mut ConditionLearner,
-                      policy: &mut PolicyMsg,
-                      client: &mut ControllerClient,
-                      dataset: &mut Dataset,
-                      next_policy_id: &mut u64,
-                      next_request_id: &mut u64,
-                      c: usize,
-                      n: usize,
-                      noisy: bool,
-                      file: Option<&str>|
-     -> Result<(Vec<Episode>, usize), RunError> {
-        let mut dropped_before = 0;
-        loop {
-            let pid = *next_policy_id;
-            *next_policy_id += 1;
-            controller_to_policy(
-                &learner.controller,
-                &learner.nominal,
-                policy,
-                header(pid, c),
-            );
-            if let Some(f) = file {
-                rd.write_policy(f, policy)?;
-            }
-            client.publish_policy(policy)?;
-            let (clean, dropped, rejected) =
-                collect(client, dataset, next_request_id, c, pid, n, noisy)?;
-            dropped_before += dropped;
-            match rejected {
-                None => return Ok((clean, dropped_before)),
-                Some(reason) if learner.reject_last_update() => {
-                    // A copy for diagnosis: failing to write it does not stop the run.
-                    let kept = match file.map(|f| rd.keep_refused_policy(f, policy)) {
-                        Some(Ok(name)) => format!(" (kept as policies/{name})"),
-                        Some(Err(e)) => format!(" (not kept: {e})"),
-                        None => String::new(),
-                    };
-                    eprintln!(
-                        "learner: controller-rt rejected policy {pid} ({reason}){kept}; running the previous controller again with a halved step"
-                    );
-                }
-                Some(reason) => {
-                    return Err(crate::client::ClientError::PolicyRejected {
-                        policy_id: pid,
-                        reason,
-                    }
-                    .into());
-                }
-            }
-        }
-    };
+    /// Stage fit: condition `c`'s cost on its episodes, and its dynamics prior and model fitted
+    /// to them. Returns both and the learner's time in the fit [ms of thread CPU time].
+    fn fit(
+        &mut self,
+        c: usize,
+        episodes: &[&Episode],
+    ) -> Result<(CostEvaluation, FittedDynamics, f64), RunError> {
+        let trajectories = trajectories(episodes);
+        let learner = &mut self.learners[c];
+        let cost = learner.evaluate_cost(&trajectories, self.costs[c].as_ref(), c)?;
+        // The learner's own time: CPU time of this thread (crate::clock), not wall time, which
+        // on two shared cores also counts the waits for the plant's and the executor's turns.
+        let t0 = thread_cpu_ms();
+        let model = learner.fit(&trajectories)?;
+        Ok((cost, model, thread_cpu_ms() - t0))
+    }
 
-    obs.run_started(next_iteration, iterations, n_cond);
-    for it in next_iteration..iterations {
-        let mut states = Vec::with_capacity(n_cond);
-        for c in 0..n_cond {
-            let c_start = Instant::now();
-            let (episodes, dropped) = run_policy(
-                &mut learners[c],
-                &mut policy,
-                &mut client,
-                &mut dataset,
-                &mut next_policy_id,
-                &mut next_request_id,
-                c,
-                cfg.run.samples_per_iteration,
-                true,
-                Some(&RunDir::policy_name(it, c)),
-            )?;
-            for e in &episodes {
-                used.push([e.request_id, e.episode_id]);
-                torque_violations += limit_violations(task, &e.u);
-            }
-            let refs: Vec<&Episode> = episodes.iter().collect();
-            let timed = iterate_timed(&mut learners[c], &refs, costs[c].as_ref(), c)?;
-            let r = &timed.report;
-            learner_ms += timed.fit_ms + timed.update_ms;
-            let errs: Vec<(f64, f64)> = episodes
-                .iter()
-                .map(|e| final_errors(cfg, c, &e.x, kin.as_ref()))
-                .collect();
-            let m = IterationMetrics {
-                iteration: it,
-                condition: c,
-                mean_cost: r.mean_cost,
-                final_ee_distance: mean(&errs.iter().map(|e| e.0).collect::<Vec<_>>()),
-                final_joint_error: mean(&errs.iter().map(|e| e.1).collect::<Vec<_>>()),
-                kl: r.kl,
-                eta: r.eta,
-                step_mult: r.step_mult,
-                episodes_used: episodes.len(),
-                episodes_dropped: dropped,
-                fit_ms: timed.fit_ms,
-                update_ms: timed.update_ms,
-                expected_cost: r.expected_cost,
-                wall_s: c_start.elapsed().as_secs_f64(),
-            };
-            if r.gain_bound_passes > 0 {
-                eprintln!(
-                    "learner: iteration {it} condition {c}: the update's gains exceeded algorithm.max_feedback; η raised to {:.2e} ({} extra passes)",
-                    r.eta, r.gain_bound_passes
-                );
-            }
-            if opts.verbose {
-                eprintln!(
-                    "iteration {it:>3} condition {c}: cost {:>10.2}  ee {:.4} m  joint {:.4} rad  kl {:>7.2}  eta {:.2e}  step {:.2}  used {} dropped {}  learner {:.1} ms  wall {:.1} s",
-                    m.mean_cost,
-                    m.final_ee_distance,
-                    m.final_joint_error,
-                    m.kl,
-                    m.eta,
-                    m.step_mult,
-                    m.episodes_used,
-                    m.episodes_dropped,
-                    m.fit_ms + m.update_ms,
-                    m.wall_s
-                );
-            }
-            rd.append_metrics(&m)?;
-            obs.iteration_done(&m, iterations);
-            all_metrics.push(m);
-            // The next controller, stored before the checkpoint names it.
-            let next_name = RunDir::policy_name(it + 1, c);
-            controller_to_policy(
-                &learners[c].controller,
-                &learners[c].nominal,
-                &mut policy,
-                header(0, c),
+    /// Stage update: condition `c`'s KL-constrained update on the fitted model. Returns its
+    /// report and the learner's time in it [ms of thread CPU time].
+    fn update(
+        &mut self,
+        c: usize,
+        cost: CostEvaluation,
+        model: FittedDynamics,
+    ) -> Result<(IterationReport, f64), RunError> {
+        let t0 = thread_cpu_ms();
+        let report = self.learners[c].update(cost, model)?;
+        Ok((report, thread_cpu_ms() - t0))
+    }
+
+    /// The per-iteration line (`-v`: at info level, otherwise at debug level).
+    fn log_iteration(&self, m: &IterationMetrics) {
+        if self.opts.verbose {
+            eprintln!(
+                "iteration {:>3} condition {}: cost {:>10.2}  ee {:.4} m  joint {:.4} rad  kl {:>7.2}  eta {:.2e}  step {:.2}  used {} dropped {}  learner {:.1} ms  wall {:.1} s",
+                m.iteration,
+                m.condition,
+                m.mean_cost,
+                m.final_ee_distance,
+                m.final_joint_error,
+                m.kl,
+                m.eta,
+                m.step_mult,
+                m.episodes_used,
+                m.episodes_dropped,
+                m.fit_ms + m.update_ms,
+                m.wall_s
             );
-            rd.write_policy(&next_name, &policy)?;
-            let state = learners[c].state();
-            states.push(ConditionState {
-                step_mult: state.step_mult,
-                eta: state.eta,
-                policy_file: next_name,
-                controller: Some(ControllerState::of(
-                    &learners[c].controller,
-                    &learners[c].nominal,
-                )),
-                step_estimates: state.step_estimates,
-                prior: state.prior,
-            });
         }
-        rd.write_checkpoint(&Checkpoint {
+    }
+
+    /// Stores condition `c`'s next controller as the policy file of iteration `it + 1` (before
+    /// the checkpoint names it) and returns its state for the checkpoint.
+    fn publish_next(&mut self, it: usize, c: usize) -> Result<ConditionState, RunError> {
+        let next_name = RunDir::policy_name(it + 1, c);
+        let header = self.header(0, c);
+        let learner = &self.learners[c];
+        controller_to_policy(
+            &learner.controller,
+            &learner.nominal,
+            &mut self.policy,
+            header,
+        );
+        self.rd.write_policy(&next_name, &self.policy)?;
+        let state = learner.state();
+        Ok(ConditionState {
+            step_mult: state.step_mult,
+            eta: state.eta,
+            policy_file: next_name,
+            controller: Some(ControllerState::of(&learner.controller, &learner.nominal)),
+            step_estimates: state.step_estimates,
+            prior: state.prior,
+        })
+    }
+
+    /// Stage checkpoint: what a resume needs after iteration `it`.
+    fn checkpoint(&mut self, it: usize, states: Vec<ConditionState>) -> Result<(), RunError> {
+        self.rd.write_checkpoint(&Checkpoint {
             next_iteration: it + 1,
-            next_policy_id,
-            next_request_id,
-            episodes_used: used.clone(),
+            next_policy_id: self.next_policy_id,
+            next_request_id: self.next_request_id,
+            episodes_used: self.used.clone(),
             conditions: states,
         })?;
-        iterations_here += 1;
+        self.iterations_here += 1;
+        Ok(())
     }
 
-    // A noise-free episode of the last controller per condition.
-    obs.evaluation_started();
-    let mut nf_cost = Vec::new();
-    let mut nf_ee = Vec::new();
-    let mut nf_joint = Vec::new();
-    // Its actions: the known-model baseline also starts from them.
-    let mut nf_u = vec![None; n_cond];
-    for c in 0..n_cond {
-        let (eps, _) = run_policy(
-            &mut learners[c],
-            &mut policy,
-            &mut client,
-            &mut dataset,
-            &mut next_policy_id,
-            &mut next_request_id,
-            c,
-            1,
-            false,
-            None,
-        )?;
-        if let Some(e) = eps.first() {
-            nf_cost.push(costs[c].eval(&e.x, &e.u).total());
-            let (ee, joint) = final_errors(cfg, c, &e.x, kin.as_ref());
-            nf_ee.push(ee);
-            nf_joint.push(joint);
-            nf_u[c] = Some(e.u.clone());
+    /// A noise-free episode of the last controller per condition.
+    fn evaluate(&mut self) -> Result<NoiseFree, RunError> {
+        let n_cond = self.cfg.conditions.len();
+        let mut nf = NoiseFree {
+            u: vec![None; n_cond],
+            ..NoiseFree::default()
+        };
+        for c in 0..n_cond {
+            let (eps, _) = self.collect(c, 1, false, None)?;
+            if let Some(e) = eps.first() {
+                nf.cost.push(self.costs[c].eval(&e.x, &e.u).total());
+                let (ee, joint) = final_errors(self.cfg, c, &e.x, self.kin.as_ref());
+                nf.ee.push(ee);
+                nf.joint.push(joint);
+                nf.u[c] = Some(e.u.clone());
+            }
         }
+        Ok(nf)
     }
-    let first: Vec<f64> = all_metrics
-        .iter()
-        .filter(|m| m.iteration == 0)
-        .map(|m| m.mean_cost)
-        .collect();
-    let last_it = all_metrics.iter().map(|m| m.iteration).max().unwrap_or(0);
-    let last: Vec<&IterationMetrics> = all_metrics
-        .iter()
-        .filter(|m| m.iteration == last_it)
-        .collect();
-    // The known-model optimum of each condition: its cost and its trajectory's final errors.
-    obs.baseline_started(n_cond);
-    let optima: Option<Vec<(f64, (f64, f64))>> =
-        crate::baseline::summary_optima(cfg, &costs, &nf_u).map(|o| {
+
+    /// The known-model optimum of each condition, from the noise-free episode's actions: its
+    /// cost and its trajectory's final errors (`None` when the baseline does not apply).
+    fn baseline(&self, nf: &NoiseFree) -> Option<Vec<(f64, (f64, f64))>> {
+        crate::baseline::summary_optima(self.cfg, &self.costs, &nf.u).map(|o| {
             o.iter()
                 .enumerate()
-                .map(|(c, b)| (b.cost, final_errors(cfg, c, &b.states, kin.as_ref())))
+                .map(|(c, b)| {
+                    (
+                        b.cost,
+                        final_errors(self.cfg, c, &b.states, self.kin.as_ref()),
+                    )
+                })
                 .collect()
+        })
+    }
+
+    /// Stage report: the run's summary, written to the run directory.
+    fn report(
+        &self,
+        nf: &NoiseFree,
+        optima: Option<Vec<(f64, (f64, f64))>>,
+    ) -> Result<crate::rundir::Summary, RunError> {
+        let all_metrics = &self.all_metrics;
+        let first: Vec<f64> = all_metrics
+            .iter()
+            .filter(|m| m.iteration == 0)
+            .map(|m| m.mean_cost)
+            .collect();
+        let last_it = all_metrics.iter().map(|m| m.iteration).max().unwrap_or(0);
+        let last: Vec<&IterationMetrics> = all_metrics
+            .iter()
+            .filter(|m| m.iteration == last_it)
+            .collect();
+        // A figure that does not apply (no target of that kind: NaN) is `None`, as the file reads
+        // back.
+        let optimum_mean = |f: fn(&(f64, (f64, f64))) -> f64| {
+            optima
+                .as_ref()
+                .map(|o| mean(&o.iter().map(f).collect::<Vec<_>>()))
+                .filter(|v| !v.is_nan())
+        };
+        let iterations_here = self.iterations_here.max(1) as f64;
+        let summary = crate::rundir::Summary {
+            iterations: last_it + 1,
+            mean_cost_first: mean(&first),
+            mean_cost_last: mean(&last.iter().map(|m| m.mean_cost).collect::<Vec<_>>()),
+            final_ee_distance: mean(&last.iter().map(|m| m.final_ee_distance).collect::<Vec<_>>()),
+            final_joint_error: mean(&last.iter().map(|m| m.final_joint_error).collect::<Vec<_>>()),
+            expected_cost_last: mean(&last.iter().map(|m| m.expected_cost).collect::<Vec<_>>()),
+            noise_free_cost_last: mean(&nf.cost),
+            noise_free_final_ee_distance: mean(&nf.ee),
+            noise_free_final_joint_error: mean(&nf.joint),
+            known_model_optimal_cost: optimum_mean(|o| o.0),
+            known_model_optimal_final_ee_distance: optimum_mean(|o| o.1.0),
+            known_model_optimal_final_joint_error: optimum_mean(|o| o.1.1),
+            torque_limit_violations: self.torque_violations,
+            wall_s_per_iteration: self.run_start.elapsed().as_secs_f64() / iterations_here,
+            learner_ms_per_iteration: self.learner_ms / iterations_here,
+        };
+        self.rd.write_summary(&summary)?;
+        Ok(summary)
+    }
+}
+
+/// Fresh learners, one per condition, from the configured initial controller.
+fn fresh_learners(cfg: &RunConfig) -> Result<Vec<ConditionLearner>, RunError> {
+    let settings = learner_settings(cfg);
+    (0..cfg.conditions.len())
+        .map(|c| {
+            let x0 = initial_state(cfg, c)?;
+            Ok(ConditionLearner::new(
+                initial_controller(cfg, &x0)?,
+                vec![x0; cfg.task.horizon],
+                cfg.algorithm.eta0,
+                settings.clone(),
+            )?)
+        })
+        .collect()
+}
+
+/// The learners as the checkpoint `ck` left them: their controllers, the previous ones (for a
+/// refused first policy), their state and the episodes their priors held.
+fn restore_learners(
+    cfg: &RunConfig,
+    rd: &RunDir,
+    dataset: &Dataset,
+    ck: &Checkpoint,
+) -> Result<Vec<ConditionLearner>, RunError> {
+    let n_cond = cfg.conditions.len();
+    let task = &cfg.task;
+    let (t_n, dx, du) = (task.horizon, task.dx(), task.du());
+    if ck.conditions.len() != n_cond {
+        return Err(RunError::Other(
+            "the checkpoint has another number of conditions".into(),
+        ));
+    }
+    let next_iteration = ck.next_iteration;
+    let used = &ck.episodes_used;
+    rd.truncate_metrics(next_iteration)?;
+    let settings = learner_settings(cfg);
+    // A policy file as a controller and its operating point.
+    let controller_of = |p: &PolicyMsg| -> Result<_, RunError> {
+        let nominal: Vec<DVector<f64>> = (0..p.steps())
+            .map(|t| DVector::from_column_slice(&p.x_hat[t][..dx]))
+            .collect();
+        Ok((policy_to_controller(p)?, nominal))
+    };
+    let by_id: std::collections::HashMap<[u64; 2], &Episode> = dataset
+        .episodes()
+        .iter()
+        .map(|e| ([e.request_id, e.episode_id], e))
+        .collect();
+    let missing = used.iter().filter(|id| !by_id.contains_key(*id)).count();
+    if missing > 0 {
+        eprintln!(
+            "learner: warning: {missing} of the {} episodes the checkpoint lists as learnt from are not in the dataset; the dynamics prior's buffer is refilled without them",
+            used.len()
+        );
+    }
+    let bad_state = |c: usize, e: String| {
+        RunError::Other(format!(
+            "{}: condition {c}'s learner state: {e}",
+            rd.path("checkpoint.json").display()
+        ))
+    };
+    let mut learners = Vec::with_capacity(n_cond);
+    for (c, cs) in ck.conditions.iter().enumerate() {
+        // Exactly as it was, or (older checkpoints) from the policy file.
+        let (ctrl, nominal) = match &cs.controller {
+            Some(s) => s.controller(t_n, dx, du).map_err(|e| bad_state(c, e))?,
+            None => controller_of(&*rd.read_policy(&cs.policy_file)?)?,
+        };
+        // The controller that ran in the last complete iteration: what a refused first
+        // policy falls back to. Without it the run goes on, but cannot fall back.
+        let previous = next_iteration.checked_sub(1).and_then(|it| {
+            let name = RunDir::policy_name(it, c);
+            let read = rd.read_policy(&name).map_err(RunError::from);
+            read.and_then(|p| controller_of(&p))
+                .inspect_err(|e| {
+                    eprintln!(
+                        "learner: warning: policies/{name}, the controller of the last iteration, is unusable ({e}); a refused policy cannot fall back to it"
+                    )
+                })
+                .ok()
         });
-    obs.baseline_done();
-    // A figure that does not apply (no target of that kind: NaN) is `None`, as the file reads back.
-    let optimum_mean = |f: fn(&(f64, (f64, f64))) -> f64| {
-        optima
-            .as_ref()
-            .map(|o| mean(&o.iter().map(f).collect::<Vec<_>>()))
-            .filter(|v| !v.is_nan())
-    };
-    let summary = crate::rundir::Summary {
-        iterations: last_it + 1,
-        mean_cost_first: mean(&first),
-        mean_cost_last: mean(&last.iter().map(|m| m.mean_cost).collect::<Vec<_>>()),
-        final_ee_distance: mean(&last.iter().map(|m| m.final_ee_distance).collect::<Vec<_>>()),
-        final_joint_error: mean(&last.iter().map(|m| m.final_joint_error).collect::<Vec<_>>()),
-        expected_cost_last: mean(&last.iter().map(|m| m.expected_cost).collect::<Vec<_>>()),
-        noise_free_cost_last: mean(&nf_cost),
-        noise_free_final_ee_distance: mean(&nf_ee),
-        noise_free_final_joint_error: mean(&nf_joint),
-        known_model_optimal_cost: optimum_mean(|o| o.0),
-        known_model_optimal_final_ee_distance: optimum_mean(|o| o.1.0),
-        known_model_optimal_final_joint_error: optimum_mean(|o| o.1.1),
-        torque_limit_violations: torque_violations,
-        wall_s_per_iteration: run_start.elapsed().as_secs_f64() / iterations_here.max(1) as f64,
-        learner_ms_per_iteration: learner_ms / iterations_here.max(1) as f64,
-    };
-    rd.write_summary(&summary)?;
-    obs.run_finished();
-    Ok(summary)
+        // The episodes learnt from, in the order the prior took them (the prior keeps
+        // the newest it held).
+        let past: Vec<&Episode> = used
+            .iter()
+            .filter_map(|id| by_id.get(id).copied())
+            .filter(|e| e.condition as usize == c)
+            .collect();
+        let state = LearnerState {
+            step_mult: cs.step_mult,
+            eta: cs.eta,
+            step_estimates: cs.step_estimates,
+            prior: cs.prior.clone(),
+        };
+        learners.push(
+            ConditionLearner::restore(
+                ctrl,
+                nominal,
+                previous,
+                &state,
+                &trajectories(&past),
+                settings.clone(),
+            )
+            .map_err(|e| bad_state(c, e.to_string()))?,
+        );
+    }
+    eprintln!(
+        "learner: resuming at iteration {next_iteration} with {} episodes already used",
+        used.len()
+    );
+    Ok(learners)
 }
 
 /// Commands in an episode beyond the configured action limits (the controller clamps, so any
