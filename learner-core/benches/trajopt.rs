@@ -56,7 +56,8 @@
 mod cpu_time;
 
 use criterion::{BatchSize, Criterion};
-use learner_core::traj_opt::ilqr::{Ilqr, IlqrSettings, QuadraticCost};
+use learner_core::cost::QuadraticCost;
+use learner_core::traj_opt::ilqr::{Ilqr, IlqrSettings};
 use learner_core::traj_opt::lg_update::{ActionLimits, EtaSearch, LgUpdate, LgUpdateSettings};
 use learner_core::traj_opt::lqr::{self, LqrProblem, LqrSolution, LqrWorkspace};
 use learner_core::traj_opt::models::TwoLinkArmModel;

@@ -1,8 +1,11 @@
-//! Costs as in the published GPS system, composable, with analytic derivatives.
+//! The cost family: one [`Cost`] model trait for the KL-constrained update, iLQR / box-DDP and
+//! the known-model baseline, with the published GPS system's terms, composable, with analytic
+//! derivatives.
 //!
-//! Every cost evaluates a whole trajectory (`x_t`, `u_t`, t < T) and returns [`CostDerivs`]: the
-//! value `l_t` and the derivatives `lx, lu, lxx, luu, lux` per step, which the trajectory optimiser
-//! turns into a quadratic expansion ([`quadratic_about_origin`]).
+//! A cost model evaluates a whole trajectory of knots (`x_t`, `u_t`) into its [`CostData`]: the
+//! value `l_t` and the derivatives `lx, lu, lxx, luu, lux` per knot. The learner turns them into
+//! a quadratic expansion ([`quadratic_about_origin`]); iLQR reads them along its nominal
+//! trajectory, whose last knot is terminal (no action).
 //!
 //! Terms (maths in `reference/gps_algorithm.md`, section 4):
 //! - [`ActionCost`]: `½ Σ w_u u²`.
@@ -11,6 +14,7 @@
 //!   through a [`Kinematics`] model) to targets, l1/l2 or log-l2 norm, Gauss–Newton Hessian
 //!   (`Jᵀ H J`, no second-order kinematics term, as published).
 //! - [`SumCost`]: a weighted sum.
+//! - [`QuadraticCost`]: quadratic tracking with a terminal weight (the iLQR test problems).
 //!
 //! Each norm term takes per-dimension weights `wp` and a time [`Ramp`] with a final multiplier.
 //! The log-l2 Hessian is the exact one by default; the published code drops a factor 2 in its
@@ -18,40 +22,64 @@
 
 use nalgebra::{DMatrix, DVector};
 
-use crate::traj_opt::lg_update::CostExpansion;
+use crate::traj_opt::linear_gaussian::CostExpansion;
 
-/// Value and derivatives of a cost along one trajectory.
+/// Value and derivatives of a cost along one trajectory: the data a [`Cost`] model fills, one
+/// entry per knot.
 #[derive(Debug, Clone, PartialEq)]
-pub struct CostDerivs {
+pub struct CostData {
     /// `l_t`.
     pub l: Vec<f64>,
     /// `∂l/∂x`, dX.
     pub lx: Vec<DVector<f64>>,
-    /// `∂l/∂u`, dU.
+    /// `∂l/∂u`, dU (zero at a terminal knot).
     pub lu: Vec<DVector<f64>>,
     /// `∂²l/∂x²`, dX×dX.
     pub lxx: Vec<DMatrix<f64>>,
-    /// `∂²l/∂u²`, dU×dU.
+    /// `∂²l/∂u²`, dU×dU (zero at a terminal knot).
     pub luu: Vec<DMatrix<f64>>,
-    /// `∂²l/∂u∂x`, dU×dX.
+    /// `∂²l/∂u∂x`, dU×dX (zero at a terminal knot).
     pub lux: Vec<DMatrix<f64>>,
 }
 
-impl CostDerivs {
-    /// All zeros for `t_n` steps.
-    pub fn zeros(t_n: usize, dx: usize, du: usize) -> Self {
+impl CostData {
+    /// All zeros for `knots` knots.
+    pub fn zeros(knots: usize, dx: usize, du: usize) -> Self {
         Self {
-            l: vec![0.0; t_n],
-            lx: vec![DVector::zeros(dx); t_n],
-            lu: vec![DVector::zeros(du); t_n],
-            lxx: vec![DMatrix::zeros(dx, dx); t_n],
-            luu: vec![DMatrix::zeros(du, du); t_n],
-            lux: vec![DMatrix::zeros(du, dx); t_n],
+            l: vec![0.0; knots],
+            lx: vec![DVector::zeros(dx); knots],
+            lu: vec![DVector::zeros(du); knots],
+            lxx: vec![DMatrix::zeros(dx, dx); knots],
+            luu: vec![DMatrix::zeros(du, du); knots],
+            lux: vec![DMatrix::zeros(du, dx); knots],
         }
     }
 
+    /// The number of knots.
+    pub fn knots(&self) -> usize {
+        self.l.len()
+    }
+
+    /// Zeros for `knots` knots of `dx` states and `du` actions: in place when the data has those
+    /// sizes (no allocation), reallocated otherwise.
+    pub fn reset(&mut self, knots: usize, dx: usize, du: usize) {
+        let fits = self.l.len() == knots
+            && self.lx.first().is_none_or(|v| v.len() == dx)
+            && self.lu.first().is_none_or(|v| v.len() == du);
+        if !fits {
+            *self = Self::zeros(knots, dx, du);
+            return;
+        }
+        self.l.fill(0.0);
+        self.lx.iter_mut().for_each(|v| v.fill(0.0));
+        self.lu.iter_mut().for_each(|v| v.fill(0.0));
+        self.lxx.iter_mut().for_each(|m| m.fill(0.0));
+        self.luu.iter_mut().for_each(|m| m.fill(0.0));
+        self.lux.iter_mut().for_each(|m| m.fill(0.0));
+    }
+
     /// `self += w · other`.
-    pub fn add_scaled(&mut self, w: f64, other: &CostDerivs) {
+    pub fn add_scaled(&mut self, w: f64, other: &CostData) {
         for t in 0..self.l.len() {
             self.l[t] += w * other.l[t];
             self.lx[t] += w * &other.lx[t];
@@ -68,10 +96,207 @@ impl CostDerivs {
     }
 }
 
-/// A cost over a trajectory.
-pub trait Cost: Send + Sync {
-    /// Evaluates the cost and its derivatives along `x` (T states) and `u` (T actions).
-    fn eval(&self, x: &[DVector<f64>], u: &[DVector<f64>]) -> CostDerivs;
+/// The sizes of `data` for a trajectory: knots and dX from `x`, dU from `u` (from `data` when the
+/// trajectory has no action).
+fn dims(data: &CostData, x: &[DVector<f64>], u: &[DVector<f64>]) -> (usize, usize, usize) {
+    let du = u.first().or(data.lu.first()).map_or(0, |v| v.len());
+    (x.len(), x.first().map_or(0, |v| v.len()), du)
+}
+
+/// The sizes of a trajectory: knots, dX, dU (dU from the actions, 0 without any).
+fn sizes(x: &[DVector<f64>], u: &[DVector<f64>]) -> (usize, usize, usize) {
+    (
+        x.len(),
+        x.first().map_or(0, |v| v.len()),
+        u.first().map_or(0, |v| v.len()),
+    )
+}
+
+/// A cost model over a trajectory of knots `(x_t, u_t)`, crocoddyl's model / data split: the
+/// model holds immutable parameters, [`create_data`](Cost::create_data) makes its workspace once,
+/// [`calc`](Cost::calc) fills the values `l_t`, [`calc_diff`](Cost::calc_diff) the values and the
+/// derivatives.
+///
+/// `x` has one state per knot; `u` has one action per knot, or one fewer: then the last knot is
+/// terminal, a function of its state alone (`lu`, `luu`, `lux` zero there). The learner's episodes
+/// give an action at every knot (`T` of each); iLQR passes `T + 1` states and `T` controls. Each
+/// knot's value depends only on its own `(x_t, u_t)` (and on `t`, through time-varying weights).
+///
+/// One family serves the KL-constrained update (through [`quadratic_about_origin`]), iLQR /
+/// box-DDP and the known-model baseline.
+pub trait Cost {
+    /// The workspace for `knots` knots of `dx` states and `du` actions.
+    fn create_data(&self, knots: usize, dx: usize, du: usize) -> CostData {
+        CostData::zeros(knots, dx, du)
+    }
+
+    /// The values `l_t` into `data.l` (an implementation may fill the derivatives too).
+    fn calc(&self, data: &mut CostData, x: &[DVector<f64>], u: &[DVector<f64>]);
+
+    /// The values and their derivatives into `data`. The default uses finite differences of
+    /// [`calc`](Cost::calc) ([`finite_difference_cost`]).
+    fn calc_diff(&self, data: &mut CostData, x: &[DVector<f64>], u: &[DVector<f64>]) {
+        finite_difference_cost(self, data, x, u);
+    }
+
+    /// Values and derivatives along `x`, `u` in fresh data (allocates; a convenience).
+    fn eval(&self, x: &[DVector<f64>], u: &[DVector<f64>]) -> CostData {
+        let (t_n, dx, du) = sizes(x, u);
+        let mut d = self.create_data(t_n, dx, du);
+        self.calc_diff(&mut d, x, u);
+        d
+    }
+}
+
+/// Finite-difference derivatives of a cost model: second differences with step
+/// `1e-4 · max(1, |z_i|)` per knot (error `O(h²)`, about 1e-7 relative), every knot perturbed at
+/// once (knots are independent). Allocates; a fallback, not a fast path.
+pub fn finite_difference_cost<C: Cost + ?Sized>(
+    cost: &C,
+    data: &mut CostData,
+    x: &[DVector<f64>],
+    u: &[DVector<f64>],
+) {
+    let (t_n, dx, _) = sizes(x, u);
+    let du = data.lu.first().map_or(0, |v| v.len());
+    data.reset(t_n, dx, du);
+    let n = dx + du;
+    let mut scratch = cost.create_data(t_n, dx, du);
+    // Knot t's variables z_t = [x_t; u_t] (u_t only where the knot has an action).
+    let has_u = |t: usize| t < u.len();
+    let get = |xs: &[DVector<f64>], us: &[DVector<f64>], t: usize, i: usize| {
+        if i < dx { xs[t][i] } else { us[t][i - dx] }
+    };
+    let h: Vec<Vec<f64>> = (0..t_n)
+        .map(|t| {
+            (0..n)
+                .map(|i| {
+                    if i >= dx && !has_u(t) {
+                        0.0
+                    } else {
+                        1e-4 * get(x, u, t, i).abs().max(1.0)
+                    }
+                })
+                .collect()
+        })
+        .collect();
+    // The values with the listed (component, sign) steps applied at every knot.
+    let mut values = |steps: &[(usize, f64)]| -> Vec<f64> {
+        let (mut xs, mut us) = (x.to_vec(), u.to_vec());
+        for t in 0..t_n {
+            for &(i, s) in steps {
+                if i < dx {
+                    xs[t][i] += s * h[t][i];
+                } else if has_u(t) {
+                    us[t][i - dx] += s * h[t][i];
+                }
+            }
+        }
+        cost.calc(&mut scratch, &xs, &us);
+        scratch.l.clone()
+    };
+    let f0 = values(&[]);
+    let mut g = vec![DVector::<f64>::zeros(n); t_n];
+    let mut hess = vec![DMatrix::<f64>::zeros(n, n); t_n];
+    for i in 0..n {
+        let (fp, fm) = (values(&[(i, 1.0)]), values(&[(i, -1.0)]));
+        for t in 0..t_n {
+            if h[t][i] == 0.0 {
+                continue;
+            }
+            g[t][i] = (fp[t] - fm[t]) / (2.0 * h[t][i]);
+            hess[t][(i, i)] = (fp[t] - 2.0 * f0[t] + fm[t]) / (h[t][i] * h[t][i]);
+        }
+        for j in 0..i {
+            let mut acc = vec![0.0; t_n];
+            for (si, sj) in [(1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0)] {
+                let f = values(&[(i, si), (j, sj)]);
+                for t in 0..t_n {
+                    acc[t] += si * sj * f[t];
+                }
+            }
+            for t in 0..t_n {
+                if h[t][i] == 0.0 || h[t][j] == 0.0 {
+                    continue;
+                }
+                let v = acc[t] / (4.0 * h[t][i] * h[t][j]);
+                hess[t][(i, j)] = v;
+                hess[t][(j, i)] = v;
+            }
+        }
+    }
+    for t in 0..t_n {
+        data.l[t] = f0[t];
+        data.lx[t].copy_from(&g[t].rows(0, dx));
+        data.lxx[t].copy_from(&hess[t].view((0, 0), (dx, dx)));
+        if has_u(t) {
+            data.lu[t].copy_from(&g[t].rows(dx, du));
+            data.luu[t].copy_from(&hess[t].view((dx, dx), (du, du)));
+            data.lux[t].copy_from(&hess[t].view((dx, 0), (du, dx)));
+        }
+    }
+}
+
+/// A quadratic tracking cost: `½ (x−x*)ᵀ Q (x−x*) + ½ uᵀ R u` at every knot with an action,
+/// `½ (x−x*)ᵀ Q_f (x−x*)` at a terminal one.
+#[derive(Debug, Clone, PartialEq)]
+pub struct QuadraticCost {
+    /// The goal state `x*`.
+    pub x_goal: DVector<f64>,
+    /// State weight per step.
+    pub q: DMatrix<f64>,
+    /// Control weight per step.
+    pub r: DMatrix<f64>,
+    /// Terminal state weight.
+    pub qf: DMatrix<f64>,
+}
+
+impl QuadraticCost {
+    /// `½ (x−x*)ᵀ Q (x−x*) + ½ uᵀ R u`.
+    pub fn running(&self, x: &DVector<f64>, u: &DVector<f64>) -> f64 {
+        let e = x - &self.x_goal;
+        0.5 * e.dot(&(&self.q * &e)) + 0.5 * u.dot(&(&self.r * u))
+    }
+
+    /// `½ (x−x*)ᵀ Q_f (x−x*)`.
+    pub fn terminal(&self, x: &DVector<f64>) -> f64 {
+        let e = x - &self.x_goal;
+        0.5 * e.dot(&(&self.qf * &e))
+    }
+}
+
+impl Cost for QuadraticCost {
+    fn calc(&self, data: &mut CostData, x: &[DVector<f64>], u: &[DVector<f64>]) {
+        for (t, xt) in x.iter().enumerate() {
+            data.l[t] = match u.get(t) {
+                Some(ut) => self.running(xt, ut),
+                None => self.terminal(xt),
+            };
+        }
+    }
+
+    fn calc_diff(&self, data: &mut CostData, x: &[DVector<f64>], u: &[DVector<f64>]) {
+        for (t, xt) in x.iter().enumerate() {
+            let e = xt - &self.x_goal;
+            match u.get(t) {
+                Some(ut) => {
+                    data.l[t] = self.running(xt, ut);
+                    data.lx[t].gemv(1.0, &self.q, &e, 0.0);
+                    data.lu[t].gemv(1.0, &self.r, ut, 0.0);
+                    data.lxx[t].copy_from(&self.q);
+                    data.luu[t].copy_from(&self.r);
+                }
+                None => {
+                    data.l[t] = self.terminal(xt);
+                    data.lx[t].gemv(1.0, &self.qf, &e, 0.0);
+                    data.lu[t].fill(0.0);
+                    data.lxx[t].copy_from(&self.qf);
+                    data.luu[t].fill(0.0);
+                }
+            }
+            data.lux[t].fill(0.0);
+        }
+    }
 }
 
 /// A time profile of the weights.
@@ -174,22 +399,19 @@ pub struct ActionCost {
 }
 
 impl Cost for ActionCost {
-    fn eval(&self, x: &[DVector<f64>], u: &[DVector<f64>]) -> CostDerivs {
-        let t_n = u.len();
-        let (dx, du) = (x.first().map_or(0, |v| v.len()), self.wu.len());
-        let mut c = CostDerivs::zeros(t_n, dx, du);
+    fn calc(&self, data: &mut CostData, x: &[DVector<f64>], u: &[DVector<f64>]) {
+        self.calc_diff(data, x, u);
+    }
+
+    fn calc_diff(&self, data: &mut CostData, x: &[DVector<f64>], u: &[DVector<f64>]) {
+        let dx = x.first().map_or(0, |v| v.len());
+        data.reset(x.len(), dx, self.wu.len());
         let wu = DVector::from_column_slice(&self.wu);
-        for t in 0..t_n {
-            c.l[t] = 0.5
-                * u[t]
-                    .iter()
-                    .zip(&self.wu)
-                    .map(|(u, w)| w * u * u)
-                    .sum::<f64>();
-            c.lu[t] = u[t].component_mul(&wu);
-            c.luu[t] = DMatrix::from_diagonal(&wu);
+        for (t, ut) in u.iter().enumerate().take(x.len()) {
+            data.l[t] = 0.5 * ut.iter().zip(&self.wu).map(|(u, w)| w * u * u).sum::<f64>();
+            data.lu[t] = ut.component_mul(&wu);
+            data.luu[t] = DMatrix::from_diagonal(&wu);
         }
-        c
     }
 }
 
@@ -211,28 +433,27 @@ pub struct StateCost {
 }
 
 impl Cost for StateCost {
-    fn eval(&self, x: &[DVector<f64>], u: &[DVector<f64>]) -> CostDerivs {
-        let t_n = x.len();
-        let (dx, du) = (
-            x.first().map_or(0, |v| v.len()),
-            u.first().map_or(0, |v| v.len()),
-        );
+    fn calc(&self, data: &mut CostData, x: &[DVector<f64>], u: &[DVector<f64>]) {
+        self.calc_diff(data, x, u);
+    }
+
+    fn calc_diff(&self, data: &mut CostData, x: &[DVector<f64>], u: &[DVector<f64>]) {
+        let (t_n, dx, du) = dims(data, x, u);
+        data.reset(t_n, dx, du);
         let n = self.target.len();
         let ramp = ramp_multipliers(self.ramp, t_n, self.final_multiplier);
-        let mut c = CostDerivs::zeros(t_n, dx, du);
         for t in 0..t_n {
             let wp: Vec<f64> = self.wp.iter().map(|w| w * ramp[t]).collect();
             let d: Vec<f64> = (0..n)
                 .map(|j| x[t][self.start + j] - self.target[j])
                 .collect();
             let (l, g, h) = norm_term(&self.norm, &wp, &d);
-            c.l[t] = l;
-            c.lx[t].rows_mut(self.start, n).copy_from(&g);
-            c.lxx[t]
+            data.l[t] = l;
+            data.lx[t].rows_mut(self.start, n).copy_from(&g);
+            data.lxx[t]
                 .view_mut((self.start, self.start), (n, n))
                 .copy_from(&h);
         }
-        c
     }
 }
 
@@ -290,30 +511,29 @@ impl EndEffectorCost {
 }
 
 impl Cost for EndEffectorCost {
-    fn eval(&self, x: &[DVector<f64>], u: &[DVector<f64>]) -> CostDerivs {
-        let t_n = x.len();
-        let (dx, du) = (
-            x.first().map_or(0, |v| v.len()),
-            u.first().map_or(0, |v| v.len()),
-        );
+    fn calc(&self, data: &mut CostData, x: &[DVector<f64>], u: &[DVector<f64>]) {
+        self.calc_diff(data, x, u);
+    }
+
+    fn calc_diff(&self, data: &mut CostData, x: &[DVector<f64>], u: &[DVector<f64>]) {
+        let (t_n, dx, du) = dims(data, x, u);
+        data.reset(t_n, dx, du);
         let nq = self.kinematics.joints();
         let ramp = ramp_multipliers(self.ramp, t_n, self.final_multiplier);
-        let mut c = CostDerivs::zeros(t_n, dx, du);
         for t in 0..t_n {
             let q = &x[t].as_slice()[self.q_start..self.q_start + nq];
             let (p, j) = self.kinematics.points_and_jacobian(q);
             let wp: Vec<f64> = self.wp.iter().map(|w| w * ramp[t]).collect();
             let d: Vec<f64> = p.iter().zip(&self.target).map(|(p, g)| p - g).collect();
             let (l, g, h) = norm_term(&self.norm, &wp, &d);
-            c.l[t] = l;
-            c.lx[t]
+            data.l[t] = l;
+            data.lx[t]
                 .rows_mut(self.q_start, nq)
                 .copy_from(&(j.transpose() * &g));
-            c.lxx[t]
+            data.lxx[t]
                 .view_mut((self.q_start, self.q_start), (nq, nq))
                 .copy_from(&(j.transpose() * &h * &j));
         }
-        c
     }
 }
 
@@ -333,21 +553,23 @@ impl std::fmt::Debug for SumCost {
 }
 
 impl Cost for SumCost {
-    fn eval(&self, x: &[DVector<f64>], u: &[DVector<f64>]) -> CostDerivs {
-        let (dx, du) = (
-            x.first().map_or(0, |v| v.len()),
-            u.first().map_or(0, |v| v.len()),
-        );
-        let mut c = CostDerivs::zeros(x.len(), dx, du);
+    fn calc(&self, data: &mut CostData, x: &[DVector<f64>], u: &[DVector<f64>]) {
+        self.calc_diff(data, x, u);
+    }
+
+    fn calc_diff(&self, data: &mut CostData, x: &[DVector<f64>], u: &[DVector<f64>]) {
+        let (t_n, dx, du) = dims(data, x, u);
+        data.reset(t_n, dx, du);
+        let mut term_data = CostData::zeros(t_n, dx, du);
         for (w, term) in &self.terms {
-            c.add_scaled(*w, &term.eval(x, u));
+            term.calc_diff(&mut term_data, x, u);
+            data.add_scaled(*w, &term_data);
         }
-        c
     }
 }
 
 /// One sample for [`quadratic_about_origin`]: its states, actions, and cost derivatives there.
-pub type CostSample<'a> = (&'a [DVector<f64>], &'a [DVector<f64>], &'a CostDerivs);
+pub type CostSample<'a> = (&'a [DVector<f64>], &'a [DVector<f64>], &'a CostData);
 
 /// Turns each sample's derivatives at its own `(x̂, û)` into an expansion about the origin
 /// (`cv = g − Cm ŷ`, `cc = l − ŷᵀg + ½ ŷᵀ Cm ŷ`) and averages over the samples: the quadratic

@@ -1,11 +1,11 @@
 //! iLQR / box-DDP on the test plants, derivative checks, and the state-constrained reach.
 
+use learner_core::cost::{Cost, CostData, QuadraticCost};
 use learner_core::traj_opt::constrained::{
     ConstrainedSettings, ConstrainedStatus, LinearStateConstraint, solve_constrained,
 };
 use learner_core::traj_opt::ilqr::{
-    Cost, CostDerivatives, Dynamics, Ilqr, IlqrSettings, IlqrStatus, QuadraticCost,
-    finite_difference_dynamics,
+    Dynamics, Ilqr, IlqrSettings, IlqrStatus, finite_difference_dynamics,
 };
 use learner_core::traj_opt::lg_update::ActionLimits;
 use learner_core::traj_opt::models::{PendulumModel, TwoLinkArmModel};
@@ -64,15 +64,12 @@ fn two_link_arm_derivatives_match_finite_differences() {
     check_derivatives(&TwoLinkArmModel::default(), 3.0, 2);
 }
 
-/// The quadratic cost through the trait's finite-difference defaults.
+/// The quadratic cost through the trait's finite-difference default.
 struct FdCost(QuadraticCost);
 
 impl Cost for FdCost {
-    fn running(&self, t: usize, x: &DVector<f64>, u: &DVector<f64>) -> f64 {
-        self.0.running(t, x, u)
-    }
-    fn terminal(&self, x: &DVector<f64>) -> f64 {
-        self.0.terminal(x)
+    fn calc(&self, data: &mut CostData, x: &[DVector<f64>], u: &[DVector<f64>]) {
+        self.0.calc(data, x, u)
     }
 }
 
@@ -89,20 +86,25 @@ fn arm_cost(goal: [f64; 2]) -> QuadraticCost {
 fn cost_derivatives_match_finite_differences() {
     let c = arm_cost([1.0, 0.5]);
     let mut r = SplitMix64::new(3);
+    // Two knots: a running one (x, u) and the terminal one (x).
     let (x, u) = (r.vector(4, 1.0), r.vector(2, 1.0));
-    let (mut a, mut b) = (CostDerivatives::zeros(4, 2), CostDerivatives::zeros(4, 2));
-    c.running_diff(0, &x, &u, &mut a);
-    FdCost(c.clone()).running_diff(0, &x, &u, &mut b);
+    let (xs, us) = (vec![x.clone(), x], vec![u]);
+    let (mut a, mut b) = (CostData::zeros(2, 4, 2), CostData::zeros(2, 4, 2));
+    c.calc_diff(&mut a, &xs, &us);
+    FdCost(c).calc_diff(&mut b, &xs, &us);
     // Second differences with h = 1e-4 of a quadratic: exact up to rounding ~1e-8.
-    assert!((&a.lx - &b.lx).amax() < 1e-7 && (&a.lu - &b.lu).amax() < 1e-7);
+    assert!((&a.lx[0] - &b.lx[0]).amax() < 1e-7 && (&a.lu[0] - &b.lu[0]).amax() < 1e-7);
     assert!(
-        (&a.lxx - &b.lxx).amax() < 1e-5
-            && (&a.luu - &b.luu).amax() < 1e-5
-            && (&a.lux - &b.lux).amax() < 1e-5
+        (&a.lxx[0] - &b.lxx[0]).amax() < 1e-5
+            && (&a.luu[0] - &b.luu[0]).amax() < 1e-5
+            && (&a.lux[0] - &b.lux[0]).amax() < 1e-5
     );
-    c.terminal_diff(&x, &mut a);
-    FdCost(c).terminal_diff(&x, &mut b);
-    assert!((&a.lx - &b.lx).amax() < 1e-6 && (&a.lxx - &b.lxx).amax() < 1e-3);
+    assert!((&a.lx[1] - &b.lx[1]).amax() < 1e-6 && (&a.lxx[1] - &b.lxx[1]).amax() < 1e-3);
+    assert_eq!(
+        (b.lu[1].amax(), b.luu[1].amax()),
+        (0.0, 0.0),
+        "no action at the terminal knot"
+    );
 }
 
 fn arm_reach(

@@ -1,7 +1,8 @@
 //! The backward passes allocate nothing once their workspaces exist (counting allocator,
 //! per thread, as in `shared/reference/iceoryx2_clarabel_notes.md` section 4).
 
-use learner_core::traj_opt::ilqr::{Ilqr, IlqrSettings, QuadraticCost};
+use learner_core::cost::QuadraticCost;
+use learner_core::traj_opt::ilqr::{Ilqr, IlqrSettings};
 use learner_core::traj_opt::lg_update::{ActionLimits, LgUpdate, LgUpdateSettings};
 use learner_core::traj_opt::lqr::{self, LqrProblem, LqrSolution, LqrWorkspace};
 use learner_core::traj_opt::models::TwoLinkArmModel;

@@ -2,6 +2,10 @@
 //! and cost, from a condition's start, gives the optimum the learned controller is measured
 //! against (`known_model_optimal_cost` in `summary.json`, with the optimum's final errors).
 //!
+//! This module is the learner's one seam to the simulator's model (`sim-plant`): the baseline's
+//! dynamics and cost, and [`PlantKinematics`], the end-effector kinematics the run's end-effector
+//! costs and final-error metrics use. Nothing else in the learner imports `sim_plant`.
+//!
 //! # Model
 //! [`PlantDynamics`] is the policy-step map of a sim-plant plant over the controller's state
 //! vector: `x = [q, q̇, ee points, their velocities]` in the task's block order. One policy step of
@@ -15,11 +19,12 @@
 //! central finite differences of the same step.
 //!
 //! # Cost
-//! The run's own trajectory cost (T states, T actions, time ramps on the last step) is the
-//! iLQR's over `T − 1` controls with `x_{T−1}` as the terminal state and `u_{T−1} = 0` (the last
-//! action moves no state the cost sees, so 0 is its optimum).
+//! The run's own cost model (T knots, time ramps on the last one) is the iLQR's over `T − 1`
+//! controls: `x_{T−1}` is the terminal knot, evaluated without an action (the last action moves
+//! no state the cost sees, so 0 is its optimum, and the cost takes it as 0).
 
 use std::cell::RefCell;
+use std::sync::Mutex;
 
 use nalgebra::{DMatrix, DVector, Vector3};
 use sim_plant::any::{AnyData, AnyPlant};
@@ -31,10 +36,10 @@ use sim_plant::plant::{ActuatorMode, ChainPlant, ChainPlantData, Plant};
 use sim_plant::{IntegratorSettings, Simulator};
 
 use crate::config::{RunConfig, StateBlock};
-use learner_core::cost::Cost as TrajectoryCostFn;
+use learner_core::cost::{Cost, CostData, Kinematics};
 use learner_core::traj_opt::TrajOptError;
 use learner_core::traj_opt::ilqr::{
-    Cost, CostDerivatives, Dynamics, Ilqr, IlqrSettings, IlqrStatus, finite_difference_dynamics,
+    Dynamics, Ilqr, IlqrSettings, IlqrStatus, finite_difference_dynamics,
 };
 use learner_core::traj_opt::lg_update::ActionLimits;
 
@@ -408,65 +413,6 @@ impl Dynamics for PlantDynamics {
     }
 }
 
-/// The run's trajectory cost as the iLQR's: T − 1 controls, `x_{T−1}` terminal with `u_{T−1} = 0`.
-pub struct TrajectoryCost<'a> {
-    cost: &'a dyn TrajectoryCostFn,
-    horizon: usize,
-    nu: usize,
-}
-
-impl<'a> TrajectoryCost<'a> {
-    /// Wraps a cost over `horizon` states and actions of `nu` entries.
-    pub fn new(cost: &'a dyn TrajectoryCostFn, horizon: usize, nu: usize) -> Self {
-        Self { cost, horizon, nu }
-    }
-
-    fn with_last_action(&self, us: &[DVector<f64>]) -> Vec<DVector<f64>> {
-        let mut v = us.to_vec();
-        v.push(DVector::zeros(self.nu));
-        v
-    }
-}
-
-impl Cost for TrajectoryCost<'_> {
-    fn running(&self, t: usize, x: &DVector<f64>, u: &DVector<f64>) -> f64 {
-        // Each step's term depends only on its own (x_t, u_t) and ramp weight.
-        let c = self.cost.eval(
-            &vec![x.clone(); self.horizon],
-            &vec![u.clone(); self.horizon],
-        );
-        c.l.get(t).copied().unwrap_or(f64::NAN)
-    }
-    fn terminal(&self, x: &DVector<f64>) -> f64 {
-        let c = self.cost.eval(
-            &vec![x.clone(); self.horizon],
-            &vec![DVector::zeros(self.nu); self.horizon],
-        );
-        c.l.last().copied().unwrap_or(f64::NAN)
-    }
-    fn trajectory_cost(&self, xs: &[DVector<f64>], us: &[DVector<f64>]) -> f64 {
-        self.cost.eval(xs, &self.with_last_action(us)).total()
-    }
-    fn trajectory_diff(&self, xs: &[DVector<f64>], us: &[DVector<f64>], d: &mut [CostDerivatives]) {
-        let c = self.cost.eval(xs, &self.with_last_action(us));
-        let last = xs.len() - 1;
-        for (t, dt) in d.iter_mut().enumerate().take(xs.len()) {
-            dt.l = c.l[t];
-            dt.lx.copy_from(&c.lx[t]);
-            dt.lxx.copy_from(&c.lxx[t]);
-            if t < last {
-                dt.lu.copy_from(&c.lu[t]);
-                dt.luu.copy_from(&c.luu[t]);
-                dt.lux.copy_from(&c.lux[t]);
-            } else {
-                dt.lu.fill(0.0);
-                dt.luu.fill(0.0);
-                dt.lux.fill(0.0);
-            }
-        }
-    }
-}
-
 /// The baseline of one condition.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Baseline {
@@ -496,27 +442,39 @@ const SPEED_TOLERANCE: f64 = 1e-3;
 /// The run's cost plus `½ w Σ_j max(0, |q̇_j| − v_j)²` per step: pushes the known-model optimum
 /// inside the executor's speed limits `v`.
 struct SpeedPenalty<'a> {
-    inner: &'a dyn TrajectoryCostFn,
+    inner: &'a dyn Cost,
     qd_at: usize,
     limits: &'a [f64],
     weight: f64,
 }
 
-impl TrajectoryCostFn for SpeedPenalty<'_> {
-    fn eval(&self, x: &[DVector<f64>], u: &[DVector<f64>]) -> learner_core::cost::CostDerivs {
-        let mut c = self.inner.eval(x, u);
+impl SpeedPenalty<'_> {
+    /// Adds the penalty's values (and, with `diff`, its derivatives) to `data`.
+    fn add(&self, data: &mut CostData, x: &[DVector<f64>], diff: bool) {
         for (t, xt) in x.iter().enumerate() {
             for (j, v) in self.limits.iter().enumerate() {
                 let i = self.qd_at + j;
                 let e = xt[i].abs() - v;
                 if e > 0.0 {
-                    c.l[t] += 0.5 * self.weight * e * e;
-                    c.lx[t][i] += self.weight * e * xt[i].signum();
-                    c.lxx[t][(i, i)] += self.weight;
+                    data.l[t] += 0.5 * self.weight * e * e;
+                    if diff {
+                        data.lx[t][i] += self.weight * e * xt[i].signum();
+                        data.lxx[t][(i, i)] += self.weight;
+                    }
                 }
             }
         }
-        c
+    }
+}
+
+impl Cost for SpeedPenalty<'_> {
+    fn calc(&self, data: &mut CostData, x: &[DVector<f64>], u: &[DVector<f64>]) {
+        self.inner.calc(data, x, u);
+        self.add(data, x, false);
+    }
+    fn calc_diff(&self, data: &mut CostData, x: &[DVector<f64>], u: &[DVector<f64>]) {
+        self.inner.calc_diff(data, x, u);
+        self.add(data, x, true);
     }
 }
 
@@ -540,7 +498,7 @@ pub fn default_mode(plant: &str) -> Option<ActuatorMode> {
 pub fn known_model_optimum(
     cfg: &RunConfig,
     condition: usize,
-    cost: &dyn TrajectoryCostFn,
+    cost: &dyn Cost,
     mode: Option<ActuatorMode>,
     start: Option<&[DVector<f64>]>,
 ) -> Result<Baseline, BaselineError> {
@@ -607,9 +565,8 @@ pub fn known_model_optimum(
     if let Some(l) = &task.action_limits {
         settings.action_limits = Some(ActionLimits::symmetric(&DVector::from_column_slice(l)));
     }
-    let traj_cost = TrajectoryCost::new(cost, task.horizon, n);
     let solve_from = |us: Vec<DVector<f64>>, from_start: bool| -> Result<Baseline, BaselineError> {
-        let mut ilqr = Ilqr::new(&dynamics, &traj_cost, &x0, us, settings.clone())?;
+        let mut ilqr = Ilqr::new(&dynamics, cost, &x0, us, settings.clone())?;
         let report = ilqr.solve();
         Ok(Baseline {
             cost: report.cost,
@@ -679,10 +636,9 @@ pub fn known_model_optimum(
                 limits,
                 weight,
             };
-            let traj_cost = TrajectoryCost::new(&penalised, task.horizon, n);
             let mut ilqr = Ilqr::new(
                 &dynamics,
-                &traj_cost,
+                &penalised,
                 &x0,
                 baseline.controls.clone(),
                 settings.clone(),
@@ -696,9 +652,7 @@ pub fn known_model_optimum(
             weight *= 10.0;
         }
         if baseline.speed_penalty.is_some() {
-            let mut us = baseline.controls.clone();
-            us.push(DVector::zeros(n));
-            baseline.cost = cost.eval(&baseline.states, &us).total();
+            baseline.cost = cost.eval(&baseline.states, &baseline.controls).total();
         }
     }
     Ok(baseline)
@@ -710,7 +664,7 @@ pub fn known_model_optimum(
 /// condition fails.
 pub fn summary_optima(
     cfg: &RunConfig,
-    costs: &[Box<dyn TrajectoryCostFn>],
+    costs: &[Box<dyn Cost>],
     starts: &[Option<Vec<DVector<f64>>>],
 ) -> Option<Vec<Baseline>> {
     let mut optima = Vec::with_capacity(costs.len());
@@ -799,61 +753,83 @@ impl ReachCost {
         x.as_slice().split_at(self.model.nq())
     }
 
-    fn position_terms(&self, w: f64, q: &[f64], d: &mut CostDerivatives) -> f64 {
+    fn position_terms(
+        &self,
+        w: f64,
+        q: &[f64],
+        lx: &mut DVector<f64>,
+        lxx: &mut DMatrix<f64>,
+    ) -> f64 {
         let n = self.model.nq();
         let e = self.error(q, true);
         let j = self.jac.borrow();
         for a in 0..n {
-            d.lx[a] += w * (0..3).map(|r| j[r * n + a] * e[r]).sum::<f64>();
+            lx[a] += w * (0..3).map(|r| j[r * n + a] * e[r]).sum::<f64>();
             for b in 0..n {
-                d.lxx[(a, b)] += w * (0..3).map(|r| j[r * n + a] * j[r * n + b]).sum::<f64>();
+                lxx[(a, b)] += w * (0..3).map(|r| j[r * n + a] * j[r * n + b]).sum::<f64>();
             }
         }
         0.5 * w * e.norm_squared()
     }
 
-    fn velocity_terms(&self, qd: &[f64], d: &mut CostDerivatives) -> f64 {
+    fn velocity_terms(&self, qd: &[f64], lx: &mut DVector<f64>, lxx: &mut DMatrix<f64>) -> f64 {
         let n = self.model.nq();
         for (i, v) in qd.iter().enumerate() {
-            d.lx[n + i] += self.w_v * v;
-            d.lxx[(n + i, n + i)] += self.w_v;
+            lx[n + i] += self.w_v * v;
+            lxx[(n + i, n + i)] += self.w_v;
         }
         0.5 * self.w_v * qd.iter().map(|v| v * v).sum::<f64>()
     }
-}
 
-impl Cost for ReachCost {
-    fn running(&self, _t: usize, x: &DVector<f64>, u: &DVector<f64>) -> f64 {
+    /// `ℓ(x, u)` at a knot with an action.
+    fn running(&self, x: &DVector<f64>, u: &DVector<f64>) -> f64 {
         let (q, qd) = self.split(x);
         0.5 * self.w_u * u.norm_squared()
             + 0.5 * self.w_v * qd.iter().map(|v| v * v).sum::<f64>()
             + 0.5 * self.w_p * self.error(q, false).norm_squared()
     }
+
+    /// `ℓ_T(x)` at the terminal knot.
     fn terminal(&self, x: &DVector<f64>) -> f64 {
         let (q, qd) = self.split(x);
         0.5 * self.w_v * qd.iter().map(|v| v * v).sum::<f64>()
             + 0.5 * self.w_terminal * self.error(q, false).norm_squared()
     }
-    fn running_diff(&self, _t: usize, x: &DVector<f64>, u: &DVector<f64>, d: &mut CostDerivatives) {
-        let (q, qd) = self.split(x);
-        d.lx.fill(0.0);
-        d.lxx.fill(0.0);
-        d.lux.fill(0.0);
-        d.lu.copy_from(&(u * self.w_u));
-        d.luu.fill_with_identity();
-        d.luu *= self.w_u;
-        d.l = 0.5 * self.w_u * u.norm_squared()
-            + self.velocity_terms(qd, d)
-            + self.position_terms(self.w_p, q, d);
+}
+
+impl Cost for ReachCost {
+    fn calc(&self, data: &mut CostData, x: &[DVector<f64>], u: &[DVector<f64>]) {
+        for (t, xt) in x.iter().enumerate() {
+            data.l[t] = match u.get(t) {
+                Some(ut) => self.running(xt, ut),
+                None => self.terminal(xt),
+            };
+        }
     }
-    fn terminal_diff(&self, x: &DVector<f64>, d: &mut CostDerivatives) {
-        let (q, qd) = self.split(x);
-        d.lx.fill(0.0);
-        d.lxx.fill(0.0);
-        d.lu.fill(0.0);
-        d.luu.fill(0.0);
-        d.lux.fill(0.0);
-        d.l = self.velocity_terms(qd, d) + self.position_terms(self.w_terminal, q, d);
+    fn calc_diff(&self, data: &mut CostData, x: &[DVector<f64>], u: &[DVector<f64>]) {
+        for (t, xt) in x.iter().enumerate() {
+            let (q, qd) = self.split(xt);
+            let (lx, lxx) = (&mut data.lx[t], &mut data.lxx[t]);
+            lx.fill(0.0);
+            lxx.fill(0.0);
+            data.lux[t].fill(0.0);
+            match u.get(t) {
+                Some(ut) => {
+                    data.lu[t].copy_from(&(ut * self.w_u));
+                    data.luu[t].fill_with_identity();
+                    data.luu[t] *= self.w_u;
+                    data.l[t] = 0.5 * self.w_u * ut.norm_squared()
+                        + self.velocity_terms(qd, lx, lxx)
+                        + self.position_terms(self.w_p, q, lx, lxx);
+                }
+                None => {
+                    data.lu[t].fill(0.0);
+                    data.luu[t].fill(0.0);
+                    data.l[t] = self.velocity_terms(qd, lx, lxx)
+                        + self.position_terms(self.w_terminal, q, lx, lxx);
+                }
+            }
+        }
     }
 }
 
@@ -896,6 +872,60 @@ pub fn jaco_reach_problem(
     let mut x0 = DVector::zeros(12);
     x0.rows_mut(0, 6).copy_from_slice(&home);
     Ok((dynamics, cost, x0, ActionLimits::symmetric(&limits)))
+}
+
+/// End-effector kinematics from the simulator's own model of the plant (frame origin of the
+/// end effector, world axes).
+pub struct PlantKinematics {
+    inner: Mutex<(AnyPlant, AnyData)>,
+    joints: usize,
+}
+
+impl std::fmt::Debug for PlantKinematics {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PlantKinematics")
+            .field("joints", &self.joints)
+            .finish()
+    }
+}
+
+impl PlantKinematics {
+    /// The kinematics of a named plant (`arm2d`, `pointmass`, `jaco2`, a URDF path).
+    pub fn new(plant: &str) -> Result<Self, String> {
+        let p = AnyPlant::from_name(plant, None).map_err(|e| format!("plant {plant}: {e}"))?;
+        let d = p.create_data();
+        let joints = p.nq();
+        Ok(Self {
+            inner: Mutex::new((p, d)),
+            joints,
+        })
+    }
+}
+
+impl Kinematics for PlantKinematics {
+    fn joints(&self) -> usize {
+        self.joints
+    }
+    fn points(&self) -> usize {
+        1
+    }
+    fn points_and_jacobian(&self, q: &[f64]) -> (DVector<f64>, DMatrix<f64>) {
+        let n = self.joints;
+        let mut guard = match self.inner.lock() {
+            Ok(g) => g,
+            Err(poisoned) => poisoned.into_inner(),
+        };
+        let (p, d) = &mut *guard;
+        let pos = p.frame_position(d, None, q).unwrap_or([f64::NAN; 3]);
+        let mut jac = vec![0.0; 6 * n];
+        if p.frame_jacobian(d, None, q, &mut jac).is_err() {
+            jac.fill(f64::NAN);
+        }
+        (
+            DVector::from_column_slice(&pos),
+            DMatrix::from_row_slice(3, n, &jac[..3 * n]),
+        )
+    }
 }
 
 #[cfg(test)]

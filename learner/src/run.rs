@@ -1,17 +1,15 @@
 //! The learning loop over the real links: `learner run`.
 
-use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use learner_core::gps::{
     ConditionLearner, ControllerState, CostEvaluation, FittedDynamics, IterationReport,
     LearnerState,
 };
-use nalgebra::{DMatrix, DVector};
+use nalgebra::DVector;
 use shared_types::{PolicyHeader, PolicyMsg, PolicyRejected, Zeroed};
-use sim_plant::any::{AnyData, AnyPlant};
-use sim_plant::plant::Plant;
 
+use crate::baseline::PlantKinematics;
 use crate::client::{ControllerClient, blank_request};
 use crate::clock::thread_cpu_ms;
 use crate::config::{CostTerm, RunConfig, StateBlock};
@@ -23,60 +21,6 @@ use crate::rundir::{Checkpoint, ConditionState, IterationMetrics, RunDir};
 use learner_core::cost::{
     ActionCost, Cost, EndEffectorCost, Kinematics, NormWeights, StateCost, SumCost,
 };
-
-/// End-effector kinematics from the simulator's own model of the plant (frame origin of the
-/// end effector, world axes).
-pub struct PlantKinematics {
-    inner: Mutex<(AnyPlant, AnyData)>,
-    joints: usize,
-}
-
-impl std::fmt::Debug for PlantKinematics {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("PlantKinematics")
-            .field("joints", &self.joints)
-            .finish()
-    }
-}
-
-impl PlantKinematics {
-    /// The kinematics of a named plant (`arm2d`, `pointmass`, `jaco2`, a URDF path).
-    pub fn new(plant: &str) -> Result<Self, String> {
-        let p = AnyPlant::from_name(plant, None).map_err(|e| format!("plant {plant}: {e}"))?;
-        let d = p.create_data();
-        let joints = p.nq();
-        Ok(Self {
-            inner: Mutex::new((p, d)),
-            joints,
-        })
-    }
-}
-
-impl Kinematics for PlantKinematics {
-    fn joints(&self) -> usize {
-        self.joints
-    }
-    fn points(&self) -> usize {
-        1
-    }
-    fn points_and_jacobian(&self, q: &[f64]) -> (DVector<f64>, DMatrix<f64>) {
-        let n = self.joints;
-        let mut guard = match self.inner.lock() {
-            Ok(g) => g,
-            Err(poisoned) => poisoned.into_inner(),
-        };
-        let (p, d) = &mut *guard;
-        let pos = p.frame_position(d, None, q).unwrap_or([f64::NAN; 3]);
-        let mut jac = vec![0.0; 6 * n];
-        if p.frame_jacobian(d, None, q, &mut jac).is_err() {
-            jac.fill(f64::NAN);
-        }
-        (
-            DVector::from_column_slice(&pos),
-            DMatrix::from_row_slice(3, n, &jac[..3 * n]),
-        )
-    }
-}
 
 /// Builds the configured cost for a condition. `kinematics` is needed only by end-effector terms
 /// (built from `task.plant` when `None`).

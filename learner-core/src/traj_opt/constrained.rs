@@ -23,7 +23,8 @@ use clarabel::solver::{
 use nalgebra::{DMatrix, DVector};
 
 use super::TrajOptError;
-use super::ilqr::{Cost, Dynamics, Ilqr, IlqrReport, IlqrSettings};
+use super::ilqr::{Dynamics, Ilqr, IlqrReport, IlqrSettings};
+use crate::cost::Cost;
 
 /// Linear state constraints `G x_t ≤ h` at every step `t = 1 … T`.
 #[derive(Debug, Clone, PartialEq)]
@@ -164,7 +165,7 @@ impl Triplets {
 
 /// Solves a reach with hard torque limits (box-DDP) and linear state constraints (SQP with
 /// clarabel), from `x0` and initial controls `us`.
-pub fn solve_constrained<D: Dynamics, C: Cost>(
+pub fn solve_constrained<D: Dynamics, C: Cost + ?Sized>(
     model: &D,
     cost: &C,
     x0: &DVector<f64>,
@@ -223,35 +224,35 @@ pub fn solve_constrained<D: Dynamics, C: Cost>(
         let mut p = Triplets::new();
         let mut q = vec![0.0; n_var];
         for t in 0..t_len {
-            let c = &cd[t];
+            let (lx, lu, luu, lux) = (&cd.lx[t], &cd.lu[t], &cd.luu[t], &cd.lux[t]);
             for a in 0..nu {
-                q[du(t, a)] += c.lu[a];
+                q[du(t, a)] += lu[a];
                 for b in a..nu {
                     p.push(
                         du(t, a),
                         du(t, b),
-                        c.luu[(a, b)] + if a == b { settings.proximal } else { 0.0 },
+                        luu[(a, b)] + if a == b { settings.proximal } else { 0.0 },
                     );
                 }
             }
             if t >= 1 {
                 for a in 0..nx {
-                    q[dx(t, a)] += c.lx[a];
+                    q[dx(t, a)] += lx[a];
                     for b in a..nx {
-                        p.push(dx(t, a), dx(t, b), c.lxx[(a, b)]);
+                        p.push(dx(t, a), dx(t, b), cd.lxx[t][(a, b)]);
                     }
                     // Cross term ℓ_ux: the u block comes first in the variable order.
                     for b in 0..nu {
-                        p.push(du(t, b), dx(t, a), c.lux[(b, a)]);
+                        p.push(du(t, b), dx(t, a), lux[(b, a)]);
                     }
                 }
             }
         }
-        let c = &cd[t_len];
+        let (lx, lxx) = (&cd.lx[t_len], &cd.lxx[t_len]);
         for a in 0..nx {
-            q[dx(t_len, a)] += c.lx[a];
+            q[dx(t_len, a)] += lx[a];
             for b in a..nx {
-                p.push(dx(t_len, a), dx(t_len, b), c.lxx[(a, b)]);
+                p.push(dx(t_len, a), dx(t_len, b), lxx[(a, b)]);
             }
         }
         // Constraints: dynamics (zero cone), torque box, state constraints (nonnegative cone).

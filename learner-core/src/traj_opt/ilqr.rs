@@ -11,9 +11,12 @@
 //!
 //! The model side follows crocoddyl's Model / Data split: a [`Dynamics`] model is immutable and
 //! creates its workspace once (`create_data`); `calc` fills the next state, `calc_diff` the
-//! derivatives.
+//! derivatives. The cost is a [`crate::cost::Cost`] model of the same shape over the `T + 1`
+//! knots `(x_t, u_t)`, the last one terminal (no control).
 
 use nalgebra::{DMatrix, DVector};
+
+use crate::cost::{Cost, CostData};
 
 use super::box_qp::{BoxQpSettings, BoxQpWorkspace};
 use super::kernels::gemm_acc;
@@ -84,176 +87,6 @@ pub fn finite_difference_dynamics<D: Dynamics + ?Sized>(
         model.calc(data, x, &w, &mut xm);
         w[i] = u[i];
         fu.column_mut(i).copy_from(&((&xp - &xm) / (2.0 * h)));
-    }
-}
-
-/// Value, gradient and Hessian of a stage cost.
-#[derive(Debug, Clone, PartialEq)]
-pub struct CostDerivatives {
-    /// `ℓ`.
-    pub l: f64,
-    /// `ℓ_x`.
-    pub lx: DVector<f64>,
-    /// `ℓ_u`.
-    pub lu: DVector<f64>,
-    /// `ℓ_xx`.
-    pub lxx: DMatrix<f64>,
-    /// `ℓ_uu`.
-    pub luu: DMatrix<f64>,
-    /// `ℓ_ux` (`nu×nx`).
-    pub lux: DMatrix<f64>,
-}
-
-impl CostDerivatives {
-    /// Zeroed storage.
-    pub fn zeros(nx: usize, nu: usize) -> Self {
-        Self {
-            l: 0.0,
-            lx: DVector::zeros(nx),
-            lu: DVector::zeros(nu),
-            lxx: DMatrix::zeros(nx, nx),
-            luu: DMatrix::zeros(nu, nu),
-            lux: DMatrix::zeros(nu, nx),
-        }
-    }
-}
-
-/// A running cost `ℓ(t, x, u)` and a terminal cost `ℓ_T(x)` with derivatives.
-pub trait Cost {
-    /// `ℓ(t, x, u)`.
-    fn running(&self, t: usize, x: &DVector<f64>, u: &DVector<f64>) -> f64;
-    /// `ℓ_T(x)`.
-    fn terminal(&self, x: &DVector<f64>) -> f64;
-    /// Derivatives of the running cost; the default uses finite differences.
-    fn running_diff(&self, t: usize, x: &DVector<f64>, u: &DVector<f64>, d: &mut CostDerivatives) {
-        finite_difference_cost(
-            &|x: &DVector<f64>, u: &DVector<f64>| self.running(t, x, u),
-            x,
-            u,
-            d,
-        );
-    }
-    /// Derivatives of the terminal cost (`lu`, `luu`, `lux` left zero); the default uses
-    /// finite differences.
-    fn terminal_diff(&self, x: &DVector<f64>, d: &mut CostDerivatives) {
-        let u = DVector::zeros(d.lu.len());
-        finite_difference_cost(
-            &|x: &DVector<f64>, _: &DVector<f64>| self.terminal(x),
-            x,
-            &u,
-            d,
-        );
-        d.lu.fill(0.0);
-        d.luu.fill(0.0);
-        d.lux.fill(0.0);
-    }
-    /// The total cost of a whole trajectory (`xs`: T+1 states, `us`: T controls). The default sums
-    /// [`Cost::running`] and [`Cost::terminal`]; costs that evaluate a trajectory at once (time
-    /// ramps, batched kinematics) override it.
-    fn trajectory_cost(&self, xs: &[DVector<f64>], us: &[DVector<f64>]) -> f64 {
-        let t_len = us.len();
-        let running: f64 = (0..t_len).map(|t| self.running(t, &xs[t], &us[t])).sum();
-        running + self.terminal(&xs[t_len])
-    }
-    /// Derivatives along a whole trajectory into `d` (T+1 entries, the last the terminal's). The
-    /// default calls [`Cost::running_diff`] per step and [`Cost::terminal_diff`].
-    fn trajectory_diff(&self, xs: &[DVector<f64>], us: &[DVector<f64>], d: &mut [CostDerivatives]) {
-        let t_len = us.len();
-        for t in 0..t_len {
-            self.running_diff(t, &xs[t], &us[t], &mut d[t]);
-        }
-        self.terminal_diff(&xs[t_len], &mut d[t_len]);
-    }
-}
-
-/// Finite-difference gradient and Hessian of a scalar function of `(x, u)`: second differences
-/// with step `1e-4 · max(1, |z_i|)` (error `O(h²)`, about 1e-7 relative). Allocates.
-pub fn finite_difference_cost(
-    f: &dyn Fn(&DVector<f64>, &DVector<f64>) -> f64,
-    x: &DVector<f64>,
-    u: &DVector<f64>,
-    d: &mut CostDerivatives,
-) {
-    let (nx, nu) = (x.len(), u.len());
-    let n = nx + nu;
-    let mut z = DVector::zeros(n);
-    z.rows_mut(0, nx).copy_from(x);
-    z.rows_mut(nx, nu).copy_from(u);
-    let eval = |z: &DVector<f64>| f(&z.rows(0, nx).into_owned(), &z.rows(nx, nu).into_owned());
-    let f0 = eval(&z);
-    d.l = f0;
-    let hs: Vec<f64> = (0..n).map(|i| 1e-4 * z[i].abs().max(1.0)).collect();
-    let mut g = DVector::zeros(n);
-    let mut hess = DMatrix::zeros(n, n);
-    for i in 0..n {
-        let mut zp = z.clone();
-        zp[i] += hs[i];
-        let mut zm = z.clone();
-        zm[i] -= hs[i];
-        let (fp, fm) = (eval(&zp), eval(&zm));
-        g[i] = (fp - fm) / (2.0 * hs[i]);
-        hess[(i, i)] = (fp - 2.0 * f0 + fm) / (hs[i] * hs[i]);
-        for j in 0..i {
-            let mut zz = z.clone();
-            let mut acc = 0.0;
-            for (si, sj) in [(1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0)] {
-                zz.copy_from(&z);
-                zz[i] += si * hs[i];
-                zz[j] += sj * hs[j];
-                acc += si * sj * eval(&zz);
-            }
-            let h = acc / (4.0 * hs[i] * hs[j]);
-            hess[(i, j)] = h;
-            hess[(j, i)] = h;
-        }
-    }
-    d.lx.copy_from(&g.rows(0, nx));
-    d.lu.copy_from(&g.rows(nx, nu));
-    d.lxx.copy_from(&hess.view((0, 0), (nx, nx)));
-    d.luu.copy_from(&hess.view((nx, nx), (nu, nu)));
-    d.lux.copy_from(&hess.view((nx, 0), (nu, nx)));
-}
-
-/// A quadratic tracking cost: `½ (x−x*)ᵀ Q (x−x*) + ½ uᵀ R u` per step, `½ (x−x*)ᵀ Q_f (x−x*)` at
-/// the end.
-#[derive(Debug, Clone, PartialEq)]
-pub struct QuadraticCost {
-    /// The goal state `x*`.
-    pub x_goal: DVector<f64>,
-    /// State weight per step.
-    pub q: DMatrix<f64>,
-    /// Control weight per step.
-    pub r: DMatrix<f64>,
-    /// Terminal state weight.
-    pub qf: DMatrix<f64>,
-}
-
-impl Cost for QuadraticCost {
-    fn running(&self, _t: usize, x: &DVector<f64>, u: &DVector<f64>) -> f64 {
-        let e = x - &self.x_goal;
-        0.5 * e.dot(&(&self.q * &e)) + 0.5 * u.dot(&(&self.r * u))
-    }
-    fn terminal(&self, x: &DVector<f64>) -> f64 {
-        let e = x - &self.x_goal;
-        0.5 * e.dot(&(&self.qf * &e))
-    }
-    fn running_diff(&self, t: usize, x: &DVector<f64>, u: &DVector<f64>, d: &mut CostDerivatives) {
-        d.l = self.running(t, x, u);
-        let e = x - &self.x_goal;
-        d.lx.gemv(1.0, &self.q, &e, 0.0);
-        d.lu.gemv(1.0, &self.r, u, 0.0);
-        d.lxx.copy_from(&self.q);
-        d.luu.copy_from(&self.r);
-        d.lux.fill(0.0);
-    }
-    fn terminal_diff(&self, x: &DVector<f64>, d: &mut CostDerivatives) {
-        d.l = self.terminal(x);
-        let e = x - &self.x_goal;
-        d.lx.gemv(1.0, &self.qf, &e, 0.0);
-        d.lu.fill(0.0);
-        d.lxx.copy_from(&self.qf);
-        d.luu.fill(0.0);
-        d.lux.fill(0.0);
     }
 }
 
@@ -418,7 +251,7 @@ pub struct IlqrReport {
 }
 
 /// The iLQR / box-DDP solver with all its buffers.
-pub struct Ilqr<'a, D: Dynamics, C: Cost> {
+pub struct Ilqr<'a, D: Dynamics, C: Cost + ?Sized> {
     model: &'a D,
     cost_model: &'a C,
     settings: IlqrSettings,
@@ -435,7 +268,9 @@ pub struct Ilqr<'a, D: Dynamics, C: Cost> {
     pub feedforward: Vec<DVector<f64>>,
     fx: Vec<DMatrix<f64>>,
     fu: Vec<DMatrix<f64>>,
-    cd: Vec<CostDerivatives>,
+    cd: CostData,
+    /// The values of the candidate trajectories (the line search's, `simulate`'s).
+    cd_trial: CostData,
     new_xs: Vec<DVector<f64>>,
     new_us: Vec<DVector<f64>>,
     cost: f64,
@@ -469,7 +304,7 @@ pub struct Ilqr<'a, D: Dynamics, C: Cost> {
     iterations: usize,
 }
 
-impl<'a, D: Dynamics, C: Cost> Ilqr<'a, D, C> {
+impl<'a, D: Dynamics, C: Cost + ?Sized> Ilqr<'a, D, C> {
     /// Validates and allocates; rolls out the initial controls `us` from `x0` (clamped into the
     /// limits).
     pub fn new(
@@ -512,7 +347,8 @@ impl<'a, D: Dynamics, C: Cost> Ilqr<'a, D, C> {
             feedforward: vec![DVector::zeros(nu); t_len],
             fx: vec![DMatrix::zeros(nx, nx); t_len],
             fu: vec![DMatrix::zeros(nx, nu); t_len],
-            cd: vec![CostDerivatives::zeros(nx, nu); t_len + 1],
+            cd: cost.create_data(t_len + 1, nx, nu),
+            cd_trial: cost.create_data(t_len + 1, nx, nu),
             new_xs: vec![x0.clone(); t_len + 1],
             new_us: vec![DVector::zeros(nu); t_len],
             cost: 0.0,
@@ -554,7 +390,8 @@ impl<'a, D: Dynamics, C: Cost> Ilqr<'a, D, C> {
             let (head, tail) = s.xs.split_at_mut(t + 1);
             s.model.calc(&mut s.data, &head[t], &s.us[t], &mut tail[0]);
         }
-        s.cost = s.cost_model.trajectory_cost(&s.xs, &s.us);
+        s.cost_model.calc(&mut s.cd_trial, &s.xs, &s.us);
+        s.cost = s.cd_trial.total();
         Ok(s)
     }
 
@@ -600,8 +437,7 @@ impl<'a, D: Dynamics, C: Cost> Ilqr<'a, D, C> {
                 &mut self.fu[t],
             );
         }
-        self.cost_model
-            .trajectory_diff(&self.xs, &self.us, &mut self.cd);
+        self.cost_model.calc_diff(&mut self.cd, &self.xs, &self.us);
     }
 
     /// The backward pass at the current μ; `false` if some `Q_uu + μI` was not positive definite.
@@ -617,14 +453,14 @@ impl<'a, D: Dynamics, C: Cost> Ilqr<'a, D, C> {
     fn backward_dynamic(&mut self) -> bool {
         let (nx, nu) = (self.nx, self.nu);
         let t_len = self.horizon();
-        self.vx.copy_from(&self.cd[t_len].lx);
-        self.vxx.copy_from(&self.cd[t_len].lxx);
+        self.vx.copy_from(&self.cd.lx[t_len]);
+        self.vxx.copy_from(&self.cd.lxx[t_len]);
         self.dv = (0.0, 0.0);
         for t in (0..t_len).rev() {
-            let (fx, fu, cd) = (&self.fx[t], &self.fu[t], &self.cd[t]);
-            self.qx.copy_from(&cd.lx);
+            let (fx, fu, cd) = (&self.fx[t], &self.fu[t], &self.cd);
+            self.qx.copy_from(&cd.lx[t]);
             self.qx.gemv_tr(1.0, fx, &self.vx, 1.0);
-            self.qu.copy_from(&cd.lu);
+            self.qu.copy_from(&cd.lu[t]);
             self.qu.gemv_tr(1.0, fu, &self.vx, 1.0);
             // Column-major products by the register-tiled kernel (nalgebra's dynamic gemm packs
             // its operands, which costs more than the multiply at these sizes).
@@ -656,7 +492,7 @@ impl<'a, D: Dynamics, C: Cost> Ilqr<'a, D, C> {
             );
             fx.transpose_to(&mut self.fxt);
             fu.transpose_to(&mut self.fut);
-            self.qxx.copy_from(&cd.lxx);
+            self.qxx.copy_from(&cd.lxx[t]);
             gemm_acc(
                 false,
                 nx,
@@ -670,7 +506,7 @@ impl<'a, D: Dynamics, C: Cost> Ilqr<'a, D, C> {
                 nx,
             );
             symmetrize(&mut self.qxx);
-            self.quu.copy_from(&cd.luu);
+            self.quu.copy_from(&cd.luu[t]);
             gemm_acc(
                 false,
                 nu,
@@ -684,7 +520,7 @@ impl<'a, D: Dynamics, C: Cost> Ilqr<'a, D, C> {
                 nu,
             );
             symmetrize(&mut self.quu);
-            self.qux.copy_from(&cd.lux);
+            self.qux.copy_from(&cd.lux[t]);
             gemm_acc(
                 false,
                 nu,
@@ -755,25 +591,25 @@ impl<'a, D: Dynamics, C: Cost> Ilqr<'a, D, C> {
     fn backward_fixed<const NX: usize, const NU: usize>(&mut self) -> bool {
         use nalgebra::{SMatrix, SVector};
         let t_len = self.horizon();
-        let mut vx = SVector::<f64, NX>::from_column_slice(self.cd[t_len].lx.as_slice());
-        let mut vxx = SMatrix::<f64, NX, NX>::from_column_slice(self.cd[t_len].lxx.as_slice());
+        let mut vx = SVector::<f64, NX>::from_column_slice(self.cd.lx[t_len].as_slice());
+        let mut vxx = SMatrix::<f64, NX, NX>::from_column_slice(self.cd.lxx[t_len].as_slice());
         self.dv = (0.0, 0.0);
         for t in (0..t_len).rev() {
-            let cd = &self.cd[t];
+            let cd = &self.cd;
             let fx = SMatrix::<f64, NX, NX>::from_column_slice(self.fx[t].as_slice());
             let fu = SMatrix::<f64, NX, NU>::from_column_slice(self.fu[t].as_slice());
-            let qx = SVector::<f64, NX>::from_column_slice(cd.lx.as_slice()) + fx.tr_mul(&vx);
-            let qu = SVector::<f64, NU>::from_column_slice(cd.lu.as_slice()) + fu.tr_mul(&vx);
+            let qx = SVector::<f64, NX>::from_column_slice(cd.lx[t].as_slice()) + fx.tr_mul(&vx);
+            let qu = SVector::<f64, NU>::from_column_slice(cd.lu[t].as_slice()) + fu.tr_mul(&vx);
             let vfx = vxx * fx;
             let vfu = vxx * fu;
             let mut qxx =
-                SMatrix::<f64, NX, NX>::from_column_slice(cd.lxx.as_slice()) + fx.tr_mul(&vfx);
+                SMatrix::<f64, NX, NX>::from_column_slice(cd.lxx[t].as_slice()) + fx.tr_mul(&vfx);
             qxx = (qxx + qxx.transpose()) * 0.5;
             let mut quu =
-                SMatrix::<f64, NU, NU>::from_column_slice(cd.luu.as_slice()) + fu.tr_mul(&vfu);
+                SMatrix::<f64, NU, NU>::from_column_slice(cd.luu[t].as_slice()) + fu.tr_mul(&vfu);
             quu = (quu + quu.transpose()) * 0.5;
             let qux =
-                SMatrix::<f64, NU, NX>::from_column_slice(cd.lux.as_slice()) + fu.tr_mul(&vfx);
+                SMatrix::<f64, NU, NX>::from_column_slice(cd.lux[t].as_slice()) + fu.tr_mul(&vfx);
             self.qu.as_mut_slice().copy_from_slice(qu.as_slice());
             self.quu.as_mut_slice().copy_from_slice(quu.as_slice());
             self.qux.as_mut_slice().copy_from_slice(qux.as_slice());
@@ -874,7 +710,9 @@ impl<'a, D: Dynamics, C: Cost> Ilqr<'a, D, C> {
             let (head, tail) = self.new_xs.split_at_mut(t + 1);
             self.model.calc(&mut self.data, &head[t], u, &mut tail[0]);
         }
-        self.cost_model.trajectory_cost(&self.new_xs, &self.new_us)
+        self.cost_model
+            .calc(&mut self.cd_trial, &self.new_xs, &self.new_us);
+        self.cd_trial.total()
     }
 
     /// One iteration: derivatives, backward pass (raising μ until it succeeds or passes
@@ -980,7 +818,7 @@ impl<'a, D: Dynamics, C: Cost> Ilqr<'a, D, C> {
     }
 
     /// Cost derivatives along the nominal trajectory (valid after [`calc_diff`](Self::calc_diff)).
-    pub fn cost_derivatives(&self) -> &[CostDerivatives] {
+    pub fn cost_derivatives(&self) -> &CostData {
         &self.cd
     }
 
@@ -995,7 +833,8 @@ impl<'a, D: Dynamics, C: Cost> Ilqr<'a, D, C> {
             self.model
                 .calc(&mut self.data, &head[t], &self.us[t], &mut tail[0]);
         }
-        self.cost = self.cost_model.trajectory_cost(&self.xs, &self.us);
+        self.cost_model.calc(&mut self.cd_trial, &self.xs, &self.us);
+        self.cost = self.cd_trial.total();
         self.cost
     }
 
@@ -1014,8 +853,9 @@ impl<'a, D: Dynamics, C: Cost> Ilqr<'a, D, C> {
             self.model
                 .calc(&mut self.data, &head[t], &us[t], &mut tail[0]);
         }
-        let cost = self.cost_model.trajectory_cost(&xs, us);
-        (xs, cost)
+        let mut data = self.cost_model.create_data(t_len + 1, self.nx, self.nu);
+        self.cost_model.calc(&mut data, &xs, us);
+        (xs, data.total())
     }
 }
 
@@ -1049,6 +889,7 @@ fn cholesky_solve_rows(l: &DMatrix<f64>, n: usize, b: &mut [f64], m: usize) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::cost::QuadraticCost;
 
     /// `x' = A x + B u` with 12 states and 6 controls, the size the fixed-size path takes.
     struct Linear12x6 {

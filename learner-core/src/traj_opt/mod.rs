@@ -14,7 +14,7 @@
 //! - [`kl`]: the closed-form KL divergence between two trajectory distributions;
 //! - [`box_qp`]: the projected-Newton box-constrained QP used per time step for hard torque limits;
 //! - [`ilqr`]: iLQR / box-DDP for a known nonlinear model behind the [`ilqr::Dynamics`] and
-//!   [`ilqr::Cost`] traits (line search, Levenberg–Marquardt schedule);
+//!   [`crate::cost::Cost`] traits (line search, Levenberg–Marquardt schedule);
 //! - [`constrained`]: linear state constraints (joint limits) over the horizon by a sequential
 //!   sparse QP solved with clarabel, warm-started by box-DDP;
 //! - [`models`]: small test plants with analytic derivatives (pendulum, planar 2-link arm);
