@@ -25,6 +25,7 @@
 
 use std::cell::RefCell;
 use std::sync::Mutex;
+use tracing::warn;
 
 use nalgebra::{DMatrix, DVector, Vector3};
 use sim_plant::any::{AnyData, AnyPlant};
@@ -673,14 +674,11 @@ pub fn summary_optima(
         match known_model_optimum(cfg, c, cost.as_ref(), None, start) {
             Ok(b) if b.cost.is_finite() => optima.push(b),
             Ok(b) => {
-                eprintln!(
-                    "learner: known-model baseline, condition {c}: {:?}",
-                    b.status
-                );
+                warn!("known-model baseline, condition {c}: {:?}", b.status);
                 return None;
             }
             Err(e) => {
-                eprintln!("learner: known-model baseline, condition {c}: {e}");
+                warn!("known-model baseline, condition {c}: {e}");
                 return None;
             }
         }

@@ -8,6 +8,7 @@
 //! heartbeats on `status` carry the mode, counters and the last rejection.
 
 use std::time::{Duration, Instant};
+use tracing::{info, warn};
 
 use shared_types::link::{Link, LinkError, Pub, Sub};
 use shared_types::{
@@ -150,8 +151,8 @@ impl ControllerClient {
                 ));
             }
             if !said && start.elapsed() > Duration::from_secs(2) {
-                eprintln!(
-                    "learner: waiting for controller-rt on prefix `{}` ...",
+                info!(
+                    "waiting for controller-rt on prefix `{}` ...",
                     self.link.prefix()
                 );
                 said = true;
@@ -253,8 +254,8 @@ impl ControllerClient {
             if beat_age > self.heartbeat_timeout.min(2.0) {
                 let limit = self.heartbeat_timeout;
                 let since = *gone_since.get_or_insert_with(|| {
-                    eprintln!(
-                        "learner: controller-rt heartbeat stopped ({beat_age:.1} s without a status on prefix `{}`, request {rid} in flight); waiting up to {limit:.0} s (run.heartbeat_timeout_s) for it to come back",
+                    warn!(
+                        "controller-rt heartbeat stopped ({beat_age:.1} s without a status on prefix `{}`, request {rid} in flight); waiting up to {limit:.0} s (run.heartbeat_timeout_s) for it to come back",
                         self.link.prefix()
                     );
                     Instant::now()
@@ -267,8 +268,8 @@ impl ControllerClient {
                 }
                 last_progress = Instant::now();
             } else if let Some(since) = gone_since.take() {
-                eprintln!(
-                    "learner: controller-rt is back after {:.1} s; request {rid} ended with {} of {n} records, asking again for the rest",
+                info!(
+                    "controller-rt is back after {:.1} s; request {rid} ended with {} of {n} records, asking again for the rest",
                     since.elapsed().as_secs_f64(),
                     out.records.len()
                 );

@@ -8,6 +8,7 @@ use learner_core::gps::{
 };
 use nalgebra::DVector;
 use shared_types::{PolicyHeader, PolicyMsg, PolicyRejected, Zeroed};
+use tracing::{debug, info, warn};
 
 use crate::baseline::PlantKinematics;
 use crate::client::{ControllerClient, blank_request};
@@ -151,7 +152,7 @@ pub struct RunOptions {
     pub prefix: Option<String>,
     /// Override of `run.iterations`.
     pub iterations: Option<usize>,
-    /// Print one line per iteration and condition on stderr.
+    /// Log one line per iteration and condition at info level (otherwise at debug level).
     pub verbose: bool,
 }
 
@@ -326,16 +327,14 @@ impl<'a> LearningRun<'a> {
             if let Some(stored) = rd.read_config()?
                 && stored != cfg_text
             {
-                eprintln!(
-                    "learner: warning: the configuration differs from the one stored in the run directory"
-                );
+                warn!("the configuration differs from the one stored in the run directory");
             }
         } else {
             rd.write_config(cfg_text)?;
         }
         let (dataset, report) = Dataset::open(&rd.path("episodes.dat"))?;
         if report.repaired() {
-            eprintln!("learner: dataset repaired on open: {report:?}");
+            warn!("dataset repaired on open: {report:?}");
         }
         let n_cond = cfg.conditions.len();
         let kin = PlantKinematics::new(&cfg.task.plant).ok();
@@ -452,8 +451,8 @@ impl<'a> LearningRun<'a> {
                 wall_s: c_start.elapsed().as_secs_f64(),
             };
             if r.gain_bound_passes > 0 {
-                eprintln!(
-                    "learner: iteration {it} condition {c}: the update's gains exceeded algorithm.max_feedback; η raised to {:.2e} ({} extra passes)",
+                warn!(
+                    "iteration {it} condition {c}: the update's gains exceeded algorithm.max_feedback; η raised to {:.2e} ({} extra passes)",
                     r.eta, r.gain_bound_passes
                 );
             }
@@ -491,8 +490,8 @@ impl<'a> LearningRun<'a> {
                         Some(Err(e)) => format!(" (not kept: {e})"),
                         None => String::new(),
                     };
-                    eprintln!(
-                        "learner: controller-rt rejected policy {pid} ({reason}){kept}; running the previous controller again with a halved step"
+                    warn!(
+                        "controller-rt rejected policy {pid} ({reason}){kept}; running the previous controller again with a halved step"
                     );
                 }
                 Some(reason) => {
@@ -581,8 +580,8 @@ impl<'a> LearningRun<'a> {
                 Err(e @ crate::client::ClientError::RequestRejected { code: 108, .. }) => {
                     attempts -= 1;
                     let since = *no_plant_since.get_or_insert_with(|| {
-                        eprintln!(
-                            "learner: controller-rt has no fresh plant state (request {} refused); waiting up to {:.0} s (run.heartbeat_timeout_s) for the plant",
+                        warn!(
+                            "controller-rt has no fresh plant state (request {} refused); waiting up to {:.0} s (run.heartbeat_timeout_s) for the plant",
                             req.request_id, cfg.run.heartbeat_timeout_s
                         );
                         Instant::now()
@@ -596,8 +595,8 @@ impl<'a> LearningRun<'a> {
                 // The reset did not settle in time (a loaded machine): ask again, within the
                 // attempt budget.
                 Err(crate::client::ClientError::RequestRejected { code: 109, .. }) => {
-                    eprintln!(
-                        "learner: controller-rt's reset for request {} did not settle; asking again",
+                    warn!(
+                        "controller-rt's reset for request {} did not settle; asking again",
                         req.request_id
                     );
                     std::thread::sleep(Duration::from_millis(500));
@@ -624,17 +623,14 @@ impl<'a> LearningRun<'a> {
                 if !self.dataset.contains(r.request_id, r.episode_id) {
                     self.dataset.append(r)?;
                     dropped += 1;
-                    eprintln!(
-                        "learner: dropped episode {} of the earlier request {} (policy {}, end {}, {} of {} steps)",
+                    warn!(
+                        "dropped episode {} of the earlier request {} (policy {}, end {}, {} of {} steps)",
                         r.episode_id, r.request_id, r.policy_id, r.end, r.steps, r.horizon
                     );
                 }
             }
             if no_plant_since.take().is_some() {
-                eprintln!(
-                    "learner: the plant is back; request {} accepted",
-                    req.request_id
-                );
+                info!("the plant is back; request {} accepted", req.request_id);
             }
             if got.records.is_empty() {
                 // Nothing came: the controller may still be busy with the old request.
@@ -660,8 +656,8 @@ impl<'a> LearningRun<'a> {
                         })
                         .map(|s| format!(", request rejected with code {}", s.last_reject_code))
                         .unwrap_or_default();
-                    eprintln!(
-                        "learner: dropped episode {} of request {} (policy {}, end {}, {} of {} steps, safety bits {:#x}{why})",
+                    warn!(
+                        "dropped episode {} of request {} (policy {}, end {}, {} of {} steps, safety bits {:#x}{why})",
                         r.episode_id,
                         r.request_id,
                         r.policy_id,
@@ -706,24 +702,28 @@ impl<'a> LearningRun<'a> {
         Ok((report, thread_cpu_ms() - t0))
     }
 
-    /// The per-iteration line (`-v`: at info level, otherwise at debug level).
+    /// The per-iteration line: at info level with `-v` (`RunOptions::verbose`), at debug level
+    /// otherwise.
     fn log_iteration(&self, m: &IterationMetrics) {
+        let line = format!(
+            "iteration {:>3} condition {}: cost {:>10.2}  ee {:.4} m  joint {:.4} rad  kl {:>7.2}  eta {:.2e}  step {:.2}  used {} dropped {}  learner {:.1} ms  wall {:.1} s",
+            m.iteration,
+            m.condition,
+            m.mean_cost,
+            m.final_ee_distance,
+            m.final_joint_error,
+            m.kl,
+            m.eta,
+            m.step_mult,
+            m.episodes_used,
+            m.episodes_dropped,
+            m.fit_ms + m.update_ms,
+            m.wall_s
+        );
         if self.opts.verbose {
-            eprintln!(
-                "iteration {:>3} condition {}: cost {:>10.2}  ee {:.4} m  joint {:.4} rad  kl {:>7.2}  eta {:.2e}  step {:.2}  used {} dropped {}  learner {:.1} ms  wall {:.1} s",
-                m.iteration,
-                m.condition,
-                m.mean_cost,
-                m.final_ee_distance,
-                m.final_joint_error,
-                m.kl,
-                m.eta,
-                m.step_mult,
-                m.episodes_used,
-                m.episodes_dropped,
-                m.fit_ms + m.update_ms,
-                m.wall_s
-            );
+            info!("{line}");
+        } else {
+            debug!("{line}");
         }
     }
 
@@ -898,8 +898,8 @@ fn restore_learners(
         .collect();
     let missing = used.iter().filter(|id| !by_id.contains_key(*id)).count();
     if missing > 0 {
-        eprintln!(
-            "learner: warning: {missing} of the {} episodes the checkpoint lists as learnt from are not in the dataset; the dynamics prior's buffer is refilled without them",
+        warn!(
+            "{missing} of the {} episodes the checkpoint lists as learnt from are not in the dataset; the dynamics prior's buffer is refilled without them",
             used.len()
         );
     }
@@ -923,8 +923,8 @@ fn restore_learners(
             let read = rd.read_policy(&name).map_err(RunError::from);
             read.and_then(|p| controller_of(&p))
                 .inspect_err(|e| {
-                    eprintln!(
-                        "learner: warning: policies/{name}, the controller of the last iteration, is unusable ({e}); a refused policy cannot fall back to it"
+                    warn!(
+                        "policies/{name}, the controller of the last iteration, is unusable ({e}); a refused policy cannot fall back to it"
                     )
                 })
                 .ok()
@@ -954,8 +954,8 @@ fn restore_learners(
             .map_err(|e| bad_state(c, e.to_string()))?,
         );
     }
-    eprintln!(
-        "learner: resuming at iteration {next_iteration} with {} episodes already used",
+    info!(
+        "resuming at iteration {next_iteration} with {} episodes already used",
         used.len()
     );
     Ok(learners)
