@@ -236,7 +236,7 @@ fn mean(v: &[f64]) -> f64 {
 
 /// Runs (or resumes) a learning run against a running controller-rt; returns the summary.
 ///
-/// The stages of [`LearningRun`] in order: per iteration and condition collect (publish the
+/// The stages of the run (a private `LearningRun`) in order: per iteration and condition collect (publish the
 /// controller, gather its episodes), fit, update, record; a checkpoint per iteration; then the
 /// noise-free evaluation, the known-model baseline and the report. `obs` hears of each.
 pub fn run(
