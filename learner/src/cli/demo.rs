@@ -284,7 +284,13 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         iterations: args.iterations,
         verbose: true,
     };
-    let result = run_loop(&cfg, &learn_cfg, &dir, &opts, &mut crate::observer::NoObserver);
+    let result = run_loop(
+        &cfg,
+        &learn_cfg,
+        &dir,
+        &opts,
+        &mut crate::observer::NoObserver,
+    );
     ctrl.stop();
     plant.stop();
     match result {

@@ -46,8 +46,14 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         iterations: args.iterations,
         verbose: true,
     };
-    let s = run_loop(&cfg, &text, &args.run_dir, &opts, &mut crate::observer::NoObserver)
-        .with_context(|| format!("run in {}", args.run_dir.display()))?;
+    let s = run_loop(
+        &cfg,
+        &text,
+        &args.run_dir,
+        &opts,
+        &mut crate::observer::NoObserver,
+    )
+    .with_context(|| format!("run in {}", args.run_dir.display()))?;
     println!("{}", serde_json::to_string(&s)?);
     Ok(())
 }
