@@ -37,7 +37,7 @@
 //! # Use from a learning loop
 //!
 //! ```
-//! use learner::dynamics::{
+//! use learner_core::dynamics::{
 //!     DynamicsPriorGmm, FitSettings, PriorGmmSettings, fit_initial_state, fit_lr_prior,
 //! };
 //! use nalgebra::DMatrix;
@@ -62,7 +62,7 @@
 //! assert_eq!(dynamics.fm[0].shape(), (2, 3)); // dX × (dX + dU)
 //! assert_eq!((x0mu.len(), x0sigma.shape()), (2, (2, 2)));
 //! assert!(report.iterations >= 1);
-//! # Ok::<(), learner::dynamics::DynamicsError>(())
+//! # Ok::<(), learner_core::dynamics::DynamicsError>(())
 //! ```
 //!
 //! # Key design decision
@@ -90,6 +90,7 @@
 //! inverse Cholesky factor, over all points at once (matrix–matrix products), which is where its
 //! time goes; the per-step fit evaluates the prior with one E-step over all steps' points.
 
+pub mod episodes;
 mod fastexp;
 pub mod fit;
 pub mod gmm;
@@ -98,9 +99,9 @@ pub mod niw;
 pub mod prior;
 pub mod rng;
 
+pub use episodes::validate_episodes;
 pub use fit::{
     FitSettings, LinearGaussianDynamics, SmallSampleRule, fit_initial_state, fit_lr, fit_lr_prior,
-    validate_episodes,
 };
 pub use gmm::{Gmm, GmmInit, GmmReport, GmmSettings, GmmState, GmmStatus};
 pub use linreg::XuRegularization;
