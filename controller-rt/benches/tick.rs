@@ -8,8 +8,8 @@ use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
 
 use controller_rt::executor::{compute_step, record_row};
-use controller_rt::noise::NormalRng;
 use controller_rt::{Executor, Settings, policy_exchange};
+use shared_types::rng::Rng;
 use shared_types::{EpisodeRecord, MAX_DU, MAX_DX, MAX_JOINTS, MAX_T, PlantState, Zeroed};
 
 fn kernel(c: &mut Criterion) {
@@ -19,7 +19,7 @@ fn kernel(c: &mut Criterion) {
         let mut rec = EpisodeRecord::new_boxed();
         rec.dx = dx;
         rec.du = du;
-        let mut rng = NormalRng::new(3);
+        let mut rng = Rng::new(3);
         let mut x = [0.0; MAX_DX];
         for (j, v) in x.iter_mut().enumerate() {
             *v = 0.1 * j as f64;

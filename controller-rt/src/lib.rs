@@ -17,7 +17,8 @@
 //! forward kinematics of the configured robot model (`robot-model`'s fixed-size
 //! [`robot_model::FixedChain`], the same kinematics the simulator uses), their velocities
 //! `Σ q̇_j (s_v,j + s_w,j × p)`.
-//! `ε_t ~ N(0, I)` from xoshiro256++ and Box–Muller ([`rt::noise`]), seeded per episode.
+//! `ε_t ~ N(0, I)` from the workspace's one generator (`shared_types::rng`: xoshiro256++ and
+//! Box–Muller), seeded per episode.
 //!
 //! # Key design decision
 //! Nothing in the tick allocates, locks or blocks: every buffer is sized at start-up; policies
@@ -43,7 +44,7 @@ pub mod rt;
 pub mod summary;
 
 // The real-time modules keep their old paths too (benches, tests, other crates).
-pub use rt::{executor, mailbox, noise, runner, slots, timing};
+pub use rt::{executor, mailbox, runner, slots, timing};
 
 pub use clock::{Clock, ManualClock, MonotonicClock};
 pub use config::{ConfigError, Settings};

@@ -4,8 +4,8 @@
 mod common;
 
 use common::*;
-use controller_rt::noise::NormalRng;
 use controller_rt::{LastReject, RequestRejected};
+use shared_types::rng::Rng;
 use shared_types::{
     CommandMode, ControllerMode, EpisodeEnd, PolicyRejected, SafetyEvent, StateFlags,
 };
@@ -220,7 +220,7 @@ fn noise_is_seeded_per_episode_and_recorded() {
     t.until_episodes(2, 2000);
     for (i, rec) in t.r.io.episodes.iter().enumerate() {
         assert_eq!(rec.noise_seed, 1000 + i as u64);
-        let mut rng = NormalRng::new(rec.noise_seed);
+        let mut rng = Rng::new(rec.noise_seed);
         for s in 0..10 {
             for j in 0..2 {
                 let e = rng.normal();

@@ -10,11 +10,11 @@
 mod cpu_time;
 
 use criterion::{BatchSize, Criterion, criterion_group, criterion_main};
-use learner_core::dynamics::rng::Rng;
 use learner_core::dynamics::{
     DynamicsPriorGmm, FitSettings, GmmSettings, PriorGmmSettings, fit_initial_state, fit_lr_prior,
 };
 use nalgebra::{DMatrix, DVector};
+use shared_types::rng::Rng;
 use std::hint::black_box;
 
 const T: usize = 100;

@@ -2,11 +2,11 @@
 //! the noise covariance of a noisy one within sampling error, the benefit of the GMM prior on a
 //! two-regime system with five episodes per iteration, and determinism.
 
-use learner_core::dynamics::rng::Rng;
 use learner_core::dynamics::{
     DynamicsPriorGmm, FitSettings, LinearGaussianDynamics, PriorGmmSettings, fit_lr, fit_lr_prior,
 };
 use nalgebra::{DMatrix, DVector};
+use shared_types::rng::Rng;
 
 /// Rolls out `x' = A x + B u + c + noise_chol · ε` with i.i.d. standard-normal inputs (scaled by
 /// `u_scale`) from `x0 ~ N(x0_mean, I)`.
@@ -275,8 +275,8 @@ fn same_seed_gives_bit_identical_prior_and_fit() {
 
 mod property {
     use super::{DMatrix, DVector, FitSettings, fit_lr, rollouts};
-    use learner_core::dynamics::rng::Rng;
     use proptest::prelude::{ProptestConfig, prop_assert, proptest};
+    use shared_types::rng::Rng;
 
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(24))]

@@ -1,12 +1,12 @@
 //! Robustness the published code lacks: constant state dimensions, too few episodes, non-finite
 //! data; the command line is tested in the learner crate (`fit_cli_robustness`).
 
-use learner_core::dynamics::rng::Rng;
 use learner_core::dynamics::{
     DynamicsError, DynamicsPriorGmm, FitSettings, PriorGmmSettings, SmallSampleRule,
     XuRegularization, fit_initial_state, fit_lr, fit_lr_prior,
 };
 use nalgebra::{DMatrix, DVector};
+use shared_types::rng::Rng;
 
 /// Episodes of a 3-state, 1-input linear system whose last state component is always 0.25.
 fn with_constant_dimension(

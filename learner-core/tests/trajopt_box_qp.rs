@@ -2,7 +2,7 @@
 
 use learner_core::traj_opt::box_qp::{BoxQpSettings, BoxQpStatus, BoxQpWorkspace};
 use learner_core::traj_opt::linalg::{cholesky_in_place, cholesky_solve_slice};
-use learner_core::traj_opt::testing::SplitMix64;
+use learner_core::traj_opt::testing::TestRng;
 use nalgebra::{DMatrix, DVector};
 use proptest::prelude::*;
 
@@ -68,7 +68,7 @@ proptest! {
 
     #[test]
     fn box_qp_matches_brute_force_on_random_problems(n in 1usize..6, seed in any::<u64>()) {
-        let mut r = SplitMix64::new(seed);
+        let mut r = TestRng::new(seed);
         let h = r.spd(n, 2.0, 0.1);
         let g = r.vector(n, 5.0);
         let lo = DVector::from_fn(n, |_, _| r.uniform(-2.0, 0.0));
@@ -111,7 +111,7 @@ fn box_qp_reports_an_indefinite_hessian() {
 
 #[test]
 fn box_qp_with_infinite_bounds_is_the_newton_step() {
-    let mut r = SplitMix64::new(3);
+    let mut r = TestRng::new(3);
     let h = r.spd(4, 1.0, 0.5);
     let g = r.vector(4, 1.0);
     let inf = DVector::from_element(4, f64::INFINITY);

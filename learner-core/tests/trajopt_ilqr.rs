@@ -9,7 +9,7 @@ use learner_core::traj_opt::ilqr::{
 };
 use learner_core::traj_opt::lg_update::ActionLimits;
 use learner_core::traj_opt::models::{PendulumModel, TwoLinkArmModel};
-use learner_core::traj_opt::testing::SplitMix64;
+use learner_core::traj_opt::testing::TestRng;
 use nalgebra::{DMatrix, DVector};
 
 /// A model that hides the analytic derivatives, so the trait's finite differences are used.
@@ -35,7 +35,7 @@ impl<D: Dynamics> Dynamics for FiniteDifferenced<D> {
 /// every model).
 fn check_derivatives<D: Dynamics>(model: &D, scale: f64, seed: u64) {
     let (nx, nu) = (model.nx(), model.nu());
-    let mut r = SplitMix64::new(seed);
+    let mut r = TestRng::new(seed);
     let mut data = model.create_data();
     for _ in 0..20 {
         let x = r.vector(nx, scale);
@@ -85,7 +85,7 @@ fn arm_cost(goal: [f64; 2]) -> QuadraticCost {
 #[test]
 fn cost_derivatives_match_finite_differences() {
     let c = arm_cost([1.0, 0.5]);
-    let mut r = SplitMix64::new(3);
+    let mut r = TestRng::new(3);
     // Two knots: a running one (x, u) and the terminal one (x).
     let (x, u) = (r.vector(4, 1.0), r.vector(2, 1.0));
     let (xs, us) = (vec![x.clone(), x], vec![u]);

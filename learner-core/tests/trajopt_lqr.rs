@@ -1,7 +1,7 @@
 //! LQR equals the dense equality-constrained QP (KKT) solution on random problems.
 
 use learner_core::traj_opt::lqr::{self, LqrProblem, LqrStatus};
-use learner_core::traj_opt::testing::{SplitMix64, random_lqr_problem};
+use learner_core::traj_opt::testing::{TestRng, random_lqr_problem};
 use nalgebra::{DMatrix, DVector};
 use proptest::prelude::*;
 
@@ -66,7 +66,7 @@ proptest! {
         nx in 1usize..5, nu in 1usize..4, t in 1usize..8, seed in any::<u64>()
     ) {
         let p = random_lqr_problem(nx, nu, t, seed);
-        let x0 = SplitMix64::new(seed ^ 0xABCD).vector(nx, 1.0);
+        let x0 = TestRng::new(seed ^ 0xABCD).vector(nx, 1.0);
         let (status, sol) = lqr::solve(&p).unwrap();
         prop_assert_eq!(status, LqrStatus::Solved);
         let (xs, us) = lqr::forward(&p, &sol, &x0);
@@ -85,7 +85,7 @@ fn lqr_equals_the_dense_kkt_solution_at_the_specialised_sizes() {
     for (nx, nu) in [(12, 6), (11, 6), (12, 5)] {
         for seed in [1u64, 2, 3] {
             let p = random_lqr_problem(nx, nu, 6, seed);
-            let x0 = SplitMix64::new(seed ^ 0xABCD).vector(nx, 1.0);
+            let x0 = TestRng::new(seed ^ 0xABCD).vector(nx, 1.0);
             let (status, sol) = lqr::solve(&p).unwrap();
             assert_eq!(status, LqrStatus::Solved);
             let (xs, us) = lqr::forward(&p, &sol, &x0);

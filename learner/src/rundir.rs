@@ -44,6 +44,19 @@ pub enum RunDirError {
         /// What is wrong.
         reason: String,
     },
+    /// A file of another format version than this learner reads (it is left as it is).
+    #[error(
+        "{path}: format version {found}, this learner reads version {reads}; resume it with the \
+         learner that wrote it, or start a new run directory"
+    )]
+    Version {
+        /// The file.
+        path: PathBuf,
+        /// Its version (1 for a file without one: those written before versions were).
+        found: u64,
+        /// The version this learner reads and writes.
+        reads: u64,
+    },
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> RunDirError + '_ {
@@ -151,21 +164,24 @@ pub struct ConditionState {
     pub eta: f64,
     /// File (under `policies/`) of the controller to run next (it gets its id when published).
     pub policy_file: String,
-    /// The controller to run next and its operating point, exactly (absent in checkpoints of
-    /// versions before 2026-12-18: `policy_file` is read instead).
+    /// The controller to run next and its operating point, exactly (always written; if absent,
+    /// `policy_file` is read instead).
     #[serde(default)]
     pub controller: Option<ControllerState>,
-    /// The step-size rule's inputs for the next iteration (absent in checkpoints of versions
-    /// before 2026-12-18, or when an estimate was not finite: the rule then skips an iteration).
+    /// The step-size rule's inputs for the next iteration (absent when an estimate was not
+    /// finite: the rule then skips an iteration).
     #[serde(default)]
     pub step_estimates: Option<StepEstimates>,
-    /// The dynamics prior's mixture and generator (absent in checkpoints of versions before
-    /// 2026-12-18: a resume then refits the prior on the buffered episodes).
+    /// The dynamics prior's mixture and generator (always written; if absent, a resume refits the
+    /// prior on the buffered episodes).
     #[serde(default)]
     pub prior: Option<PriorState>,
 }
 
 /// `checkpoint.json`: the last complete iteration.
+///
+/// The file carries [`CHECKPOINT_FORMAT_VERSION`] beside these fields (`"format_version"`); a
+/// file of another version is refused ([`RunDirError::Version`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Checkpoint {
     /// Iterations completed (the next one to run).
@@ -179,6 +195,28 @@ pub struct Checkpoint {
     pub episodes_used: Vec<[u64; 2]>,
     /// Per condition.
     pub conditions: Vec<ConditionState>,
+}
+
+/// The format version of `checkpoint.json` this learner writes, and the only one it resumes.
+///
+/// 1: the files without a `format_version` (before 2026-12-22). 2: the generators became the
+/// workspace's one (`shared_types::rng`): the exploration and sensor noise of a seed changed, so a
+/// version-1 run resumed now would not go on as it started.
+pub const CHECKPOINT_FORMAT_VERSION: u64 = 2;
+
+/// What `checkpoint.json` holds: the version, then the checkpoint's fields.
+#[derive(Serialize)]
+struct VersionedCheckpoint<'a> {
+    format_version: u64,
+    #[serde(flatten)]
+    checkpoint: &'a Checkpoint,
+}
+
+/// The version of a `checkpoint.json`, read before anything else of it.
+#[derive(Deserialize)]
+struct CheckpointVersion {
+    /// Absent in version 1.
+    format_version: Option<u64>,
 }
 
 /// A run directory.
@@ -343,26 +381,41 @@ impl RunDir {
     pub fn write_checkpoint(&self, c: &Checkpoint) -> Result<(), RunDirError> {
         // Compact: the prior's mixture is thousands of numbers.
         let p = self.path("checkpoint.json");
-        let text = serde_json::to_string(c).map_err(|e| RunDirError::Corrupt {
+        let versioned = VersionedCheckpoint {
+            format_version: CHECKPOINT_FORMAT_VERSION,
+            checkpoint: c,
+        };
+        let text = serde_json::to_string(&versioned).map_err(|e| RunDirError::Corrupt {
             path: p.clone(),
             reason: format!("not written: {e}"),
         })?;
         write_atomic(&p, text.as_bytes())
     }
 
-    /// The checkpoint, if one was written.
+    /// The checkpoint, if one was written; a file of another format version than
+    /// [`CHECKPOINT_FORMAT_VERSION`] is an error naming both versions (the file is left alone).
     pub fn read_checkpoint(&self) -> Result<Option<Checkpoint>, RunDirError> {
         let p = self.path("checkpoint.json");
         if !p.exists() {
             return Ok(None);
         }
         let text = std::fs::read_to_string(&p).map_err(io(&p))?;
-        serde_json::from_str(&text)
-            .map(Some)
-            .map_err(|e| RunDirError::Corrupt {
+        let corrupt = |e: serde_json::Error| RunDirError::Corrupt {
+            path: p.clone(),
+            reason: e.to_string(),
+        };
+        let found = serde_json::from_str::<CheckpointVersion>(&text)
+            .map_err(corrupt)?
+            .format_version
+            .unwrap_or(1);
+        if found != CHECKPOINT_FORMAT_VERSION {
+            return Err(RunDirError::Version {
                 path: p,
-                reason: e.to_string(),
-            })
+                found,
+                reads: CHECKPOINT_FORMAT_VERSION,
+            });
+        }
+        serde_json::from_str(&text).map(Some).map_err(corrupt)
     }
 
     /// Stores the summary.
@@ -505,14 +558,51 @@ mod tests {
     }
 
     #[test]
-    fn a_checkpoint_of_an_older_version_still_reads() {
+    fn a_checkpoint_of_another_format_version_is_refused_naming_both_versions() {
         let (_dir, rd) = tmp("oldck");
-        let text = r#"{"next_iteration":3,"next_policy_id":5,"next_request_id":9,"episodes_used":[[1,0]],"conditions":[{"step_mult":0.5,"eta":2.0,"policy_file":"it003_c0.policy"}]}"#;
-        std::fs::write(rd.path("checkpoint.json"), text).unwrap();
-        let ck = rd.read_checkpoint().unwrap().unwrap();
-        assert_eq!(ck.conditions[0].step_estimates, None);
-        assert_eq!(ck.conditions[0].prior, None);
-        assert_eq!(ck.conditions[0].step_mult, 0.5);
+        // Version 1: a checkpoint as the learner wrote it before format versions (no
+        // `format_version`), with its generator state in the prior.
+        let v1 = r#"{"next_iteration":3,"next_policy_id":5,"next_request_id":9,"episodes_used":[[1,0]],"conditions":[{"step_mult":0.5,"eta":2.0,"policy_file":"it003_c0.policy","prior":{"rng":[1,2,3,4],"n_points":40,"gmm":null,"buffered":1}}]}"#;
+        let newer = v1.replacen('{', r#"{"format_version":3,"#, 1);
+        for (text, found) in [(v1.to_string(), 1), (newer, 3)] {
+            let path = rd.path("checkpoint.json");
+            std::fs::write(&path, &text).unwrap();
+            let e = rd.read_checkpoint().unwrap_err();
+            assert!(
+                matches!(e, RunDirError::Version { found: f, reads: 2, .. } if f == found),
+                "{e:?}"
+            );
+            let msg = e.to_string();
+            assert!(msg.starts_with(&format!("{}: ", path.display())), "{msg}");
+            assert!(
+                msg.contains(&format!(
+                    "format version {found}, this learner reads version 2; resume it with the \
+                     learner that wrote it, or start a new run directory"
+                )),
+                "{msg}"
+            );
+            assert_eq!(
+                std::fs::read_to_string(&path).unwrap(),
+                text,
+                "left as it was"
+            );
+        }
+    }
+
+    #[test]
+    fn a_checkpoint_file_names_its_format_version_first() {
+        let (_dir, rd) = tmp("ckversion");
+        let c = Checkpoint {
+            next_iteration: 0,
+            next_policy_id: 1,
+            next_request_id: 1,
+            episodes_used: vec![],
+            conditions: vec![],
+        };
+        rd.write_checkpoint(&c).unwrap();
+        let text = std::fs::read_to_string(rd.path("checkpoint.json")).unwrap();
+        assert!(text.starts_with(r#"{"format_version":2,"#), "{text}");
+        assert_eq!(CHECKPOINT_FORMAT_VERSION, 2);
     }
 
     #[test]

@@ -3,9 +3,9 @@
 
 use std::process::Command;
 
-use learner_core::dynamics::rng::Rng;
 use nalgebra::{DMatrix, DVector};
 use serde_json::{Value, json};
+use shared_types::rng::Rng;
 
 /// Episodes of a 3-state, 1-input linear system whose last state component is always 0.25.
 fn with_constant_dimension(

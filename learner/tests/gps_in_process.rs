@@ -5,10 +5,10 @@
 use learner::config::RunConfig;
 use learner::dataset::Episode;
 use learner::gps::{initial_controller, iterate_timed, learner_settings, trajectories};
-use learner_core::dynamics::rng::Rng;
 use learner_core::gps::{ConditionLearner, ControllerState, LearnerState};
 use learner_core::traj_opt::lg_update::LinearGaussianController;
 use nalgebra::DVector;
+use shared_types::rng::Rng;
 use sim_plant::any::AnyPlant;
 use sim_plant::integrator::{IntegratorSettings, Simulator};
 

@@ -29,6 +29,7 @@ mod iox;
 #[cfg(feature = "link")]
 pub mod link;
 mod policy;
+pub mod rng;
 mod robot;
 #[cfg(feature = "link")]
 pub mod rt_setup;

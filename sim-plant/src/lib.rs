@@ -35,7 +35,6 @@ pub mod jaco2;
 pub mod linearize;
 pub mod plant;
 pub mod pointmass;
-pub mod rng;
 pub mod runner;
 pub mod sensor;
 pub mod serve;

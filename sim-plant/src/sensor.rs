@@ -2,7 +2,7 @@
 //! and the firmware's velocity scale. Everything is off by default (the measurement is the state).
 
 use crate::error::{SimError, check_len, check_vec};
-use crate::rng::Rng;
+use shared_types::rng::Rng;
 
 /// Settings of a [`Sensor`]; the default is a perfect sensor.
 #[derive(Debug, Clone, PartialEq)]

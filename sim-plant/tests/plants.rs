@@ -4,8 +4,8 @@
 // Index loops over matrix rows and columns read as the maths does.
 #![allow(clippy::needless_range_loop)]
 
+use shared_types::rng::Rng;
 use sim_plant::linearize::{LinearizeSettings, linearize};
-use sim_plant::rng::Rng;
 use sim_plant::{ActuatorMode, AnyPlant, IntegratorSettings, Plant, SimError, Simulator};
 
 const URDF: &str = concat!(

@@ -34,10 +34,10 @@ use shared_types::{
 };
 
 use crate::config::Settings;
-use crate::rt::noise::NormalRng;
 use crate::rt::slots::PolicySlots;
 use crate::rt::timing::TickTiming;
 use robot_model::FixedData;
+use shared_types::rng::Rng;
 
 /// Why a control request was refused, or why an accepted one ended early.
 ///
@@ -294,7 +294,7 @@ pub struct Executor {
     record: Box<EpisodeRecord>,
     record_pending: bool,
     next_episode_id: u64,
-    rng: NormalRng,
+    rng: Rng,
     x: [f64; MAX_DX],
     eps: [f64; MAX_DU],
     u: [f64; MAX_JOINTS],
@@ -357,7 +357,7 @@ impl Executor {
             horizon: 0,
             record: EpisodeRecord::new_boxed(),
             record_pending: false,
-            rng: NormalRng::new(0),
+            rng: Rng::new(0),
             x: [0.0; MAX_DX],
             eps: [0.0; MAX_DU],
             u: [0.0; MAX_JOINTS],

@@ -1,9 +1,10 @@
 //! The real-time path: everything the tick runs, in one place.
 //!
 //! [`executor`] (the state machine stepped once per tick), [`runner`] (the fixed-rate loop around
-//! it), [`slots`] and [`mailbox`] (the lock-free hand-overs with the intake thread), [`noise`]
-//! (the exploration noise), [`timing`] (the lateness record), and the end-effector kinematics,
-//! which are `robot-model`'s fixed-size [`robot_model::FixedChain`].
+//! it), [`slots`] and [`mailbox`] (the lock-free hand-overs with the intake thread), [`timing`] (the
+//! lateness record), the exploration noise, drawn from the workspace's one generator
+//! (`shared_types::rng`), and the end-effector kinematics, which are `robot-model`'s fixed-size
+//! [`robot_model::FixedChain`].
 //!
 //! Nothing here allocates, locks or blocks after start-up, and nothing may panic: the lints
 //! below deny `unwrap`, `expect`, indexing that can go out of bounds and `panic!` in the whole
@@ -17,7 +18,6 @@
 
 pub mod executor;
 pub mod mailbox;
-pub mod noise;
 pub mod runner;
 pub mod slots;
 pub mod timing;

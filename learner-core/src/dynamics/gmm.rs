@@ -26,10 +26,10 @@ use serde::{Deserialize, Serialize};
 
 use super::DynamicsError;
 use super::niw::symmetrise;
-use super::rng::Rng;
 #[cfg(target_arch = "x86_64")]
 use crate::traj_opt::kernels::{SimdLevel, simd_level};
 use crate::traj_opt::kernels::{gemm_acc, syrk_acc_upper};
+use shared_types::rng::Rng;
 
 /// How a mixture is (re)initialised.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]

@@ -97,7 +97,6 @@ pub mod gmm;
 pub mod linreg;
 pub mod niw;
 pub mod prior;
-pub mod rng;
 
 pub use episodes::validate_episodes;
 pub use fit::{

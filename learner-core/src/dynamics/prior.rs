@@ -13,7 +13,7 @@ use super::DynamicsError;
 use super::episodes::{all_points, population_variance, validate_episodes};
 use super::gmm::{Gmm, GmmInit, GmmReport, GmmSettings, GmmState};
 use super::niw::NiwPrior;
-use super::rng::Rng;
+use shared_types::rng::Rng;
 
 /// Switches that reproduce the published code's quirks, for parity runs. All are off by default.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]

@@ -791,11 +791,11 @@ fn gains_impl<
 #[cfg(test)]
 mod tests {
     use super::super::lqr::LqrWorkspace;
-    use super::super::testing::SplitMix64;
+    use super::super::testing::TestRng;
     use nalgebra::{DMatrix, DVector};
 
     /// A random symmetric matrix, positive definite when `shift` is large enough.
-    fn sym(rng: &mut SplitMix64, n: usize, shift: f64) -> DMatrix<f64> {
+    fn sym(rng: &mut TestRng, n: usize, shift: f64) -> DMatrix<f64> {
         let a = DMatrix::from_fn(n, n, |_, _| rng.vector(1, 1.0)[0]);
         &a * a.transpose() + DMatrix::identity(n, n) * shift
     }
@@ -812,7 +812,7 @@ mod tests {
         }
         let (nx, nu) = (12, 6);
         let n = nx + nu;
-        let mut rng = SplitMix64::new(11);
+        let mut rng = TestRng::new(11);
         let q0 = sym(&mut rng, n, 1.0);
         let qv0 = rng.vector(n, 1.0);
         let fm = DMatrix::from_fn(nx, n, |_, _| rng.vector(1, 0.5)[0]);
@@ -873,7 +873,7 @@ mod tests {
             eprintln!("no AVX2 on this CPU: nothing to compare");
             return;
         }
-        let mut rng = SplitMix64::new(3);
+        let mut rng = TestRng::new(3);
         let mut draw = || rng.vector(1, 1.0)[0];
         let f: [[f64; 12]; 18] = std::array::from_fn(|_| std::array::from_fn(|_| draw()));
         let g: [[f64; 12]; 6] = std::array::from_fn(|_| std::array::from_fn(|_| draw()));
@@ -903,7 +903,7 @@ mod tests {
         let (nx, nu) = (12, 6);
         let n = nx + nu;
         assert!(super::has_fixed(nx, nu));
-        let mut rng = SplitMix64::new(5);
+        let mut rng = TestRng::new(5);
         let cm = sym(&mut rng, n, 1.0);
         let cv = rng.vector(n, 1.0);
         let fm = DMatrix::from_fn(nx, n, |_, _| rng.vector(1, 0.5)[0]);

@@ -925,7 +925,7 @@ mod tests {
 
     #[test]
     fn fixed_size_backward_pass_equals_the_dynamic_one() {
-        let mut r = crate::traj_opt::testing::SplitMix64::new(11);
+        let mut r = crate::traj_opt::testing::TestRng::new(11);
         let dynamics = Linear12x6 {
             a: DMatrix::identity(12, 12) + r.matrix(12, 12, 0.05),
             b: r.matrix(12, 6, 0.1),

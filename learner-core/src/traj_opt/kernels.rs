@@ -599,7 +599,7 @@ mod tests {
             eprintln!("no AVX-512 on this CPU: nothing to compare");
             return;
         }
-        let mut rng = crate::traj_opt::testing::SplitMix64::new(5);
+        let mut rng = crate::traj_opt::testing::TestRng::new(5);
         for (m, p, k) in [
             (16, 16, 40),
             (14, 20, 33),
@@ -649,7 +649,7 @@ mod tests {
 
     #[test]
     fn syrk_is_gemm_with_the_transpose_bit_for_bit() {
-        let mut rng = crate::traj_opt::testing::SplitMix64::new(11);
+        let mut rng = crate::traj_opt::testing::TestRng::new(11);
         for (m, k) in [(1, 3), (5, 7), (9, 40), (16, 33), (17, 5), (26, 61)] {
             let lda = m + 2;
             let a: Vec<f64> = (0..lda * k).map(|_| rng.uniform(-0.5, 0.5)).collect();

@@ -1,34 +1,32 @@
-//! Deterministic random problems for tests and benchmarks (no external RNG, reproducible by seed).
+//! Deterministic random problems for tests and benchmarks (reproducible by seed).
 
 use nalgebra::{DMatrix, DVector};
+use shared_types::rng::Rng;
 
 use super::linear_gaussian::{
     CostExpansion, LinearGaussianController, LinearGaussianDynamics, TrajInfo,
 };
 use super::lqr::LqrProblem;
 
-/// SplitMix64: a small, fast, seedable generator (Steele, Lea, Flood 2014).
+/// Uniform numbers, matrices and vectors for random test problems, from the workspace's generator
+/// ([`shared_types::rng::Rng`]).
 #[derive(Debug, Clone)]
-pub struct SplitMix64(u64);
+pub struct TestRng(Rng);
 
-impl SplitMix64 {
-    /// A generator from a seed.
+impl TestRng {
+    /// A source whose whole stream is fixed by `seed`.
     pub fn new(seed: u64) -> Self {
-        Self(seed)
-    }
-
-    /// The next 64 random bits.
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
+        Self(Rng::new(seed))
     }
 
     /// Uniform in `[a, b)`.
     pub fn uniform(&mut self, a: f64, b: f64) -> f64 {
-        a + (b - a) * ((self.next_u64() >> 11) as f64 / (1u64 << 53) as f64)
+        a + (b - a) * self.0.uniform()
+    }
+
+    /// A standard-normal sample.
+    pub fn normal(&mut self) -> f64 {
+        self.0.normal()
     }
 
     /// A matrix with entries uniform in `[-s, s)`.
@@ -50,7 +48,7 @@ impl SplitMix64 {
 
 /// A random strictly convex LQ problem: `F` entries in `[-1, 1)`, `C = M Mᵀ/n + 0.1 I`.
 pub fn random_lqr_problem(nx: usize, nu: usize, t: usize, seed: u64) -> LqrProblem {
-    let mut r = SplitMix64::new(seed);
+    let mut r = TestRng::new(seed);
     let n = nx + nu;
     LqrProblem {
         nx,
@@ -71,7 +69,7 @@ pub fn random_lg_problem(
     t: usize,
     seed: u64,
 ) -> (LinearGaussianController, TrajInfo) {
-    let mut r = SplitMix64::new(seed);
+    let mut r = TestRng::new(seed);
     let n = nx + nu;
     let mut fm = Vec::with_capacity(t);
     let mut fv = Vec::with_capacity(t);
