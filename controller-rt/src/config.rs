@@ -10,6 +10,7 @@ use std::path::Path;
 use serde::Deserialize;
 use shared_types::{CommandMode, MAX_DU, MAX_DX, MAX_JOINTS, MAX_T, PolicyLimits};
 
+pub use crate::realtime::RealtimeSettings;
 use robot_model::FixedChain;
 
 /// Largest number of end-effector points in the state vector.
@@ -201,17 +202,6 @@ pub struct StateLayout {
     pub ee_velocities: bool,
     /// The resulting `dX`.
     pub dx: usize,
-}
-
-/// The real-time setup the configuration asks for.
-#[derive(Debug, Clone, PartialEq, Eq, Default)]
-pub struct RealtimeSettings {
-    /// SCHED_FIFO priority (1–99), if asked for.
-    pub fifo_priority: Option<i32>,
-    /// Lock all memory (`mlockall`).
-    pub mlockall: bool,
-    /// CPUs to pin the tick thread to (empty: no pinning).
-    pub cpu_affinity: Vec<usize>,
 }
 
 /// The reset move's parameters.

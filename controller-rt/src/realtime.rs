@@ -4,8 +4,6 @@
 
 use shared_types::rt_setup::{self, RtRequest};
 
-use crate::config::RealtimeSettings;
-
 /// The request `rt` makes.
 pub fn request(rt: &RealtimeSettings) -> RtRequest {
     RtRequest {
@@ -25,4 +23,15 @@ pub fn apply(rt: &RealtimeSettings) -> Vec<String> {
             .collect(),
         Err(e) => vec![format!("realtime: {e}; nothing was set up")],
     }
+}
+
+/// The real-time setup the configuration asks for.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct RealtimeSettings {
+    /// SCHED_FIFO priority (1–99), if asked for.
+    pub fifo_priority: Option<i32>,
+    /// Lock all memory (`mlockall`).
+    pub mlockall: bool,
+    /// CPUs to pin the tick thread to (empty: no pinning).
+    pub cpu_affinity: Vec<usize>,
 }

@@ -18,7 +18,10 @@
 //! All per-step work happens in the preallocated [`ChainData`]; nothing allocates after
 //! [`ChainData::new`].
 
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
+
+type V6 = Vector6<f64>;
+type M6 = Matrix6<f64>;
 
 use crate::error::{ModelError, check_len, check_vec};
 use crate::model::{ChainModel, JointModel, Pose};
@@ -83,7 +86,7 @@ pub struct ChainData {
     n: usize,
     pub(crate) bodies: Vec<Body>,
     /// Per-body workspace of the RNEA derivatives (empty until first used).
-    pub(crate) deriv: crate::derivatives::RneaDerivData,
+    pub(crate) deriv: RneaDerivData,
     /// Joint-space mass matrix, row-major n × n.
     mass: Vec<f64>,
     /// Its Cholesky factor (lower, row-major).
@@ -99,7 +102,7 @@ impl ChainData {
         Self {
             n,
             bodies: vec![Body::zero(); n],
-            deriv: crate::derivatives::RneaDerivData::new(n),
+            deriv: RneaDerivData::new(n),
             mass: vec![0.0; n * n],
             chol: vec![0.0; n * n],
             bias: vec![0.0; n],
@@ -771,6 +774,37 @@ fn solve_spd_fixed<const N: usize>(a: &[f64], b: &mut [f64]) -> Result<(), Model
     }
     b[..N].copy_from_slice(&x);
     Ok(())
+}
+
+/// Per-body workspace of [`ChainModel::rnea_derivatives`] (in `derivatives`); it lives here,
+/// inside [`ChainData`], so that the chain's data owns every buffer and `derivatives` only uses it.
+#[derive(Debug, Clone)]
+pub(crate) struct RneaDerivData {
+    pub(crate) ic: Vec<M6>,
+    pub(crate) bc: Vec<M6>,
+    pub(crate) s: Vec<V6>,
+    pub(crate) psi: Vec<V6>,
+    pub(crate) alpha: Vec<V6>,
+    pub(crate) phi: Vec<V6>,
+    pub(crate) theta: Vec<V6>,
+    pub(crate) u: Vec<V6>,
+    pub(crate) w: Vec<V6>,
+}
+
+impl RneaDerivData {
+    pub(crate) fn new(n: usize) -> Self {
+        Self {
+            ic: vec![M6::zeros(); n],
+            bc: vec![M6::zeros(); n],
+            s: vec![V6::zeros(); n],
+            psi: vec![V6::zeros(); n],
+            alpha: vec![V6::zeros(); n],
+            phi: vec![V6::zeros(); n],
+            theta: vec![V6::zeros(); n],
+            u: vec![V6::zeros(); n],
+            w: vec![V6::zeros(); n],
+        }
+    }
 }
 
 #[cfg(test)]

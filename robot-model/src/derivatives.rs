@@ -82,36 +82,6 @@ fn b_matrix(inertia: &M6, v: &V6) -> M6 {
     p + p.transpose() - x
 }
 
-/// Per-body workspace of [`ChainModel::rnea_derivatives`].
-#[derive(Debug, Clone)]
-pub(crate) struct RneaDerivData {
-    ic: Vec<M6>,
-    bc: Vec<M6>,
-    s: Vec<V6>,
-    psi: Vec<V6>,
-    alpha: Vec<V6>,
-    phi: Vec<V6>,
-    theta: Vec<V6>,
-    u: Vec<V6>,
-    w: Vec<V6>,
-}
-
-impl RneaDerivData {
-    pub(crate) fn new(n: usize) -> Self {
-        Self {
-            ic: vec![M6::zeros(); n],
-            bc: vec![M6::zeros(); n],
-            s: vec![V6::zeros(); n],
-            psi: vec![V6::zeros(); n],
-            alpha: vec![V6::zeros(); n],
-            phi: vec![V6::zeros(); n],
-            theta: vec![V6::zeros(); n],
-            u: vec![V6::zeros(); n],
-            w: vec![V6::zeros(); n],
-        }
-    }
-}
-
 impl ChainModel {
     /// Inverse dynamics `τ = RNEA(q, q̇, q̈)` and its partial derivatives `∂τ/∂q`, `∂τ/∂q̇`
     /// (row-major n × n, entry `[i n + k] = ∂τ_i/∂x_k`) of the rigid bodies (no friction, no
