@@ -299,8 +299,8 @@ pub fn run(args: &DemoArgs, v: cli_common::Verbosity) -> anyhow::Result<()> {
         resume: false,
         prefix: Some(prefix),
         iterations: args.iterations,
-        // The per-condition detail line; the progress shows the iteration's mean.
-        verbose: v.verbose > 0,
+        // The per-condition detail line (beside the progress's k/N, mean and ETA), unless -q.
+        verbose: !v.quiet,
     };
     let mut progress = crate::progress::Progress::stderr("learner demo", v.quiet);
     let result = run_loop(&cfg, &learn_cfg, &dir, &opts, &mut progress);

@@ -32,6 +32,43 @@ pub enum ExportFormat {
     Json,
 }
 
+/// `--format`: an [`ExportFormat`]; a bad value is named with the flag (`--format csv: ...`), and
+/// help lists the formats.
+#[derive(Debug, Clone, Copy)]
+struct FormatParser;
+
+impl clap::builder::TypedValueParser for FormatParser {
+    type Value = ExportFormat;
+
+    fn parse_ref(
+        &self,
+        cmd: &clap::Command,
+        _arg: Option<&clap::Arg>,
+        value: &std::ffi::OsStr,
+    ) -> Result<ExportFormat, clap::Error> {
+        use clap::ValueEnum;
+        let s = value.to_string_lossy();
+        ExportFormat::from_str(&s, true).map_err(|_| {
+            clap::Error::raw(
+                clap::error::ErrorKind::InvalidValue,
+                format!("--format {s}: expected one of npz, json\n"),
+            )
+            .with_cmd(cmd)
+        })
+    }
+
+    fn possible_values(
+        &self,
+    ) -> Option<Box<dyn Iterator<Item = clap::builder::PossibleValue> + '_>> {
+        use clap::ValueEnum;
+        Some(Box::new(
+            ExportFormat::value_variants()
+                .iter()
+                .filter_map(ExportFormat::to_possible_value),
+        ))
+    }
+}
+
 /// Arguments of `learner export`.
 #[derive(Debug, clap::Args)]
 pub struct ExportArgs {
@@ -39,7 +76,7 @@ pub struct ExportArgs {
     #[arg(long)]
     pub run_dir: PathBuf,
     /// Output format.
-    #[arg(long, value_enum, default_value_t = ExportFormat::Npz)]
+    #[arg(long, value_parser = FormatParser, default_value = "npz")]
     pub format: ExportFormat,
     /// The output file.
     #[arg(long)]

@@ -45,8 +45,8 @@ pub fn run(args: &RunArgs, v: cli_common::Verbosity) -> anyhow::Result<()> {
         resume: args.resume,
         prefix: args.prefix.clone(),
         iterations: args.iterations,
-        // The per-condition detail line; the progress shows the iteration's mean.
-        verbose: v.verbose > 0,
+        // The per-condition detail line (beside the progress's k/N, mean and ETA), unless -q.
+        verbose: !v.quiet,
     };
     let mut progress = crate::progress::Progress::stderr("learner run", v.quiet);
     let s = match run_loop(&cfg, &text, &args.run_dir, &opts, &mut progress) {
