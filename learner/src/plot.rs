@@ -260,6 +260,20 @@ impl Plot {
                 label(*v)
             }
         };
+        // On a log axis only 1, 2 and 5 times a power of ten are labelled (the others crowd).
+        let log_y = self.log_y;
+        let y_label = move |v: &f64| {
+            if log_y && *v > 0.0 {
+                let m = v / 10f64.powf(v.log10().floor());
+                if ![1.0, 2.0, 5.0, 10.0]
+                    .iter()
+                    .any(|k| (m - k).abs() < 1e-6 * k)
+                {
+                    return String::new();
+                }
+            }
+            label(*v)
+        };
         let (x0, x1) = {
             let r = chart.x_range();
             (r.start, r.end)
@@ -275,7 +289,7 @@ impl Plot {
             .y_desc(&self.y_label)
             .x_labels(x_ticks)
             .x_label_formatter(&x_label)
-            .y_label_formatter(&|v| label(*v))
+            .y_label_formatter(&y_label)
             .label_style((FONT, 13))
             .axis_desc_style((FONT, 14))
             .light_line_style(RGBColor(238, 238, 238))

@@ -583,9 +583,9 @@ fn trajectory_pictures(
         Figure {
             width: 380 * cols as u32,
             height: 300 * rows + 40,
-            title: Some(format!(
-                "Joint positions, condition 0: mean ± 2σ over the episodes of {what}"
-            )),
+            title: Some(
+                "Joint positions, condition 0: mean ± 2σ over each iteration's episodes".into(),
+            ),
             columns: cols,
             panels,
         },
@@ -678,9 +678,10 @@ fn trajectory_pictures(
         Figure {
             width: 1140,
             height: 340,
-            title: Some(format!(
-                "End-effector position, condition 0: mean ± 2σ over the episodes of {what}"
-            )),
+            title: Some(
+                "End-effector position, condition 0: mean ± 2σ over each iteration's episodes"
+                    .into(),
+            ),
             columns: 3,
             panels,
         },
