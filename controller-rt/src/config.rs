@@ -295,6 +295,10 @@ pub struct RobotSettings {
     pub name: String,
     /// Its fixed-size kinematics, with the end-effector frame the points are given in.
     pub chain: FixedChain,
+    /// The model with its own (default) end-effector frame: what the plant publishes, so what is
+    /// compared. `robot.end_effector` picks the frame the state's points are given in, which is
+    /// the controller's choice of state layout, not a property of the robot.
+    pub plant_view: FixedChain,
     /// How long to wait at start-up for the plant's description [s] ([`crate::robot_check`]).
     pub wait_for_description_s: f64,
 }
@@ -302,7 +306,7 @@ pub struct RobotSettings {
 impl RobotSettings {
     /// The description to compare with the plant's (`<prefix>/robot`).
     pub fn description(&self) -> shared_types::RobotDescription {
-        self.chain.description(&self.name)
+        self.plant_view.description(&self.name)
     }
 }
 
@@ -767,12 +771,19 @@ impl Validator<'_> {
         let chain = model
             .fixed_chain()
             .map_err(|e| self.err("robot", "model", e.to_string()))?;
+        let plant_view = match r.end_effector {
+            None => chain,
+            Some(_) => robot_model::builtin::load_by_name_or_path(&r.model, base, None)
+                .and_then(|m| m.fixed_chain())
+                .map_err(|e| self.err("robot", "model", e.to_string()))?,
+        };
         let wait_for_description_s =
             self.positive("robot", "wait_for_description", r.wait_for_description, "s")?;
         Ok(RobotSettings {
             model: r.model.clone(),
             name: model.name.clone(),
             chain,
+            plant_view,
             wait_for_description_s,
         })
     }

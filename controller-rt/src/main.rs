@@ -77,12 +77,13 @@ fn main() -> std::process::ExitCode {
     cli_common::install_signal_handlers();
     if let Err(e) = run(&cli, settings) {
         eprintln!("controller-rt: {e:#}");
-        // A plant that is not the configured robot is bad input, not a failure.
-        let refused = e.downcast_ref::<controller_rt::robot_check::RobotCheckError>();
-        return ExitCode::from(if refused.is_some() {
-            exit::BAD_INPUT
-        } else {
-            exit::FAILURE
+        // A plant that is not the configured robot is bad input, not a failure; a stop during
+        // the check is an interrupt.
+        use controller_rt::robot_check::RobotCheckError;
+        return ExitCode::from(match e.downcast_ref::<RobotCheckError>() {
+            Some(RobotCheckError::Interrupted) => cli_common::service_exit_code(),
+            Some(r) if r.is_bad_input() => exit::BAD_INPUT,
+            _ => exit::FAILURE,
         });
     }
     ExitCode::from(cli_common::service_exit_code())

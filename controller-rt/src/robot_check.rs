@@ -37,6 +37,16 @@ pub enum RobotCheckError {
     },
     /// The link failed while reading the description.
     Link(LinkError),
+    /// A stop (SIGINT, SIGTERM) came during the wait.
+    Interrupted,
+}
+
+impl RobotCheckError {
+    /// Whether the error is the plant's fault as configured (a different robot, or none
+    /// published): bad input, exit 2. A link failure is a failure, and an interrupt an interrupt.
+    pub fn is_bad_input(&self) -> bool {
+        matches!(self, Self::Differs { .. } | Self::NotPublished { .. })
+    }
 }
 
 impl fmt::Display for RobotCheckError {
@@ -57,6 +67,9 @@ impl fmt::Display for RobotCheckError {
                  is the robot of robot.model"
             ),
             Self::Link(e) => write!(f, "reading the plant's robot description: {e}"),
+            Self::Interrupted => {
+                write!(f, "stopped while waiting for the plant's robot description")
+            }
         }
     }
 }
@@ -87,7 +100,10 @@ pub fn check_plant_robot(
                 }),
             };
         }
-        if start.elapsed() >= wait || stop() {
+        if stop() {
+            return Err(RobotCheckError::Interrupted);
+        }
+        if start.elapsed() >= wait {
             return Err(RobotCheckError::NotPublished {
                 service: sub.name().to_string(),
                 waited_s: start.elapsed().as_secs_f64(),

@@ -62,14 +62,30 @@ fn main() -> ExitCode {
         }
         Err(err) => {
             eprintln!("learner: {err:#}");
-            if err.downcast_ref::<learner::json_io::InputError>().is_some()
-                || err.downcast_ref::<learner::config::ConfigError>().is_some()
-                || err.downcast_ref::<cli::UsageError>().is_some()
-            {
+            if is_bad_input(&err) {
                 ExitCode::from(exit::BAD_INPUT)
             } else {
                 ExitCode::from(exit::FAILURE)
             }
         }
     }
+}
+
+/// Whether anything in the error's chain is bad input from outside (a file, a flag): exit 2.
+/// A run directory's file of another format version counts too.
+fn is_bad_input(err: &anyhow::Error) -> bool {
+    use learner::run::RunError;
+    use learner::rundir::RunDirError;
+    let version = |e: &RunDirError| matches!(e, RunDirError::Version { .. });
+    err.chain().any(|e| {
+        e.downcast_ref::<learner::json_io::InputError>().is_some()
+            || e.downcast_ref::<learner::config::ConfigError>().is_some()
+            || e.downcast_ref::<cli::UsageError>().is_some()
+            || e.downcast_ref::<RunDirError>().is_some_and(version)
+            || match e.downcast_ref::<RunError>() {
+                Some(RunError::Config(_)) => true,
+                Some(RunError::RunDir(r)) => version(r),
+                _ => false,
+            }
+    })
 }

@@ -68,7 +68,7 @@ fn resume_refuses_a_checkpoint_written_before_format_versions_and_keeps_the_run_
     };
     let mut stderr = String::new();
     std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut stderr).unwrap();
-    assert_eq!(status.code(), Some(1), "{stderr}");
+    assert_eq!(status.code(), Some(2), "{stderr}");
     assert!(
         stderr.contains(&format!(
             "{}: format version 1, this learner reads version 2; resume it with the learner that \

@@ -6,6 +6,14 @@
 //! it, and their velocities `v = Σ_k q̇_k (s_v,k + s_w,k × p)` over the joints that carry the
 //! end effector.
 
+// The controller's tick runs this code: no panic path (the same lints as controller-rt's rt/).
+#![deny(
+    clippy::unwrap_used,
+    clippy::expect_used,
+    clippy::indexing_slicing,
+    clippy::panic
+)]
+
 use nalgebra::{Matrix3, Vector3};
 use shared_types::{JointDescKind, JointDescription, MAX_JOINTS, RobotDescription};
 

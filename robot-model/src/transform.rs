@@ -7,6 +7,14 @@
 //! Everything here is `no_std`: the trigonometry is the std one when the `std` feature is on (so
 //! the simulator's results do not change with this crate's features) and `libm` without it.
 
+// The controller's tick runs this code: no panic path (the same lints as controller-rt's rt/).
+#![deny(
+    clippy::unwrap_used,
+    clippy::expect_used,
+    clippy::indexing_slicing,
+    clippy::panic
+)]
+
 use nalgebra::{Matrix3, Vector3};
 
 type V3 = Vector3<f64>;
@@ -239,6 +247,12 @@ pub fn joint_frame(
 }
 
 #[cfg(test)]
+#[allow(
+    clippy::unwrap_used,
+    clippy::expect_used,
+    clippy::indexing_slicing,
+    clippy::panic
+)]
 mod tests {
     use super::*;
 

@@ -41,7 +41,9 @@ fn refused_policies_are_taken_back_and_every_episode_record_is_stored() {
     // records of refusals during the iterations are counted as dropped in metrics.jsonl; one
     // during the final noise-free episode is not (it has no metrics line).
     assert_eq!(audit.unclean, refusals, "{audit:?}");
-    let in_iterations = log.rfind("\niteration ").map_or(0, |end| {
+    // The last iteration's per-condition line (`iteration   7 condition 0: cost …`, logged by
+    // learner::run): refusals logged before it happened during the iterations.
+    let in_iterations = log.rfind(" condition 0: cost ").map_or(0, |end| {
         log[..end]
             .matches("running the previous controller again")
             .count()

@@ -51,6 +51,27 @@ fn main() -> std::process::ExitCode {
         ..
     } = args;
     let n = args.joints as usize;
+    let bad = |msg: String| {
+        eprintln!("fake-plant: {msg}");
+        std::process::ExitCode::from(cli_common::exit::BAD_INPUT)
+    };
+    if !(rate.is_finite() && rate > 0.0 && rate <= 1e5) {
+        return bad(format!("--rate {rate}: expected 0 < HZ <= 100000"));
+    }
+    if duration.is_nan() || duration <= 0.0 {
+        return bad(format!(
+            "--duration {duration}: expected a positive number of seconds"
+        ));
+    }
+    let q0: Vec<f64> = match q0
+        .split(',')
+        .filter(|v| !v.trim().is_empty())
+        .map(|v| v.trim().parse::<f64>().map_err(|_| v.to_string()))
+        .collect()
+    {
+        Ok(q) => q,
+        Err(v) => return bad(format!("--q0: {v:?} is not a number [rad]")),
+    };
     cli_common::install_signal_handlers();
     let fail = |e: shared_types::link::LinkError| -> ! {
         eprintln!("fake-plant: {e}");
@@ -63,10 +84,7 @@ fn main() -> std::process::ExitCode {
     let mut st = PlantState::ZERO;
     st.n_joints = n as u32;
     st.flags = StateFlags::SIMULATED | StateFlags::HOLD;
-    for (q, v) in
-        st.q.iter_mut()
-            .zip(q0.split(',').filter_map(|v| v.parse().ok()))
-    {
+    for (q, v) in st.q.iter_mut().zip(q0) {
         *q = v;
     }
     let period_ns = (1e9 / rate) as u64;

@@ -137,9 +137,15 @@ fn main() {
     let mut reset_q = [0.0; MAX_JOINTS];
     for (q, v) in reset_q
         .iter_mut()
-        .zip(args.reset_q.split(',').filter_map(|v| v.parse().ok()))
+        .zip(args.reset_q.split(',').filter(|v| !v.trim().is_empty()))
     {
-        *q = v;
+        match v.trim().parse() {
+            Ok(v) => *q = v,
+            Err(_) => {
+                eprintln!("learner-stub: --reset-q: {v:?} is not a number [rad]");
+                std::process::exit(i32::from(cli_common::exit::BAD_INPUT));
+            }
+        }
     }
     let h = PolicyHeader {
         token: args.token,
@@ -230,7 +236,7 @@ fn run(
     let mut last_id: Option<u64> = None;
     while got < n || linger {
         if shutdown_requested() {
-            return 0;
+            return i32::from(cli_common::service_exit_code());
         }
         match episodes.receive() {
             Ok(Some(rec)) => {
