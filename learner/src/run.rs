@@ -705,13 +705,21 @@ impl<'a> LearningRun<'a> {
     /// The per-iteration line: at info level with `-v` (`RunOptions::verbose`), at debug level
     /// otherwise.
     fn log_iteration(&self, m: &IterationMetrics) {
+        // A figure that does not apply (no target of that kind) is NaN: shown as "—".
+        let or_dash = |v: f64, unit: &str| {
+            if v.is_nan() {
+                "—".to_string()
+            } else {
+                format!("{v:.4} {unit}")
+            }
+        };
         let line = format!(
-            "iteration {:>3} condition {}: cost {:>10.2}  ee {:.4} m  joint {:.4} rad  kl {:>7.2}  eta {:.2e}  step {:.2}  used {} dropped {}  learner {:.1} ms  wall {:.1} s",
+            "iteration {:>3} condition {}: cost {:>10.2}  ee {}  joint {}  kl {:>7.2}  eta {:.2e}  step {:.2}  used {} dropped {}  learner {:.1} ms  wall {:.1} s",
             m.iteration,
             m.condition,
             m.mean_cost,
-            m.final_ee_distance,
-            m.final_joint_error,
+            or_dash(m.final_ee_distance, "m"),
+            or_dash(m.final_joint_error, "rad"),
             m.kl,
             m.eta,
             m.step_mult,
