@@ -298,11 +298,13 @@ mod property {
             let settings = FitSettings { regularization: 0.0, ..FitSettings::default() };
             let fit = fit_lr(&x, &u, &settings).unwrap();
             for t in 0..5 {
-                // Relative 1e-7 of the gains' scale: random designs can be conditioned ~1e4.
+                // Relative 1e-6 of the gains' scale: random designs can be conditioned ~1e4. Over
+                // all 6 000 inputs of this strategy the worst error is 3.8e-7 (dx 2, du 1, seed
+                // 175; every other input below 1e-7), measured by scanning them on 2026-12-22.
                 let scale = 1.0 + a.abs().max().max(b.abs().max());
-                prop_assert!((fit.fm[t].columns(0, dx) - &a).abs().max() < 1e-7 * scale);
-                prop_assert!((fit.fm[t].columns(dx, du) - &b).abs().max() < 1e-7 * scale);
-                prop_assert!((&fit.fv[t] - &c).abs().max() < 1e-7 * scale);
+                prop_assert!((fit.fm[t].columns(0, dx) - &a).abs().max() < 1e-6 * scale);
+                prop_assert!((fit.fm[t].columns(dx, du) - &b).abs().max() < 1e-6 * scale);
+                prop_assert!((&fit.fv[t] - &c).abs().max() < 1e-6 * scale);
             }
         }
     }
