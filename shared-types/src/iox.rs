@@ -8,8 +8,8 @@
 use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 
 use crate::{
-    AdminMsg, Command, ControlRequest, EpisodeRecord, PlantState, PolicyMsg, RobotDescription,
-    StatusMsg,
+    AdminMsg, Command, ControlRequest, EpisodeRecord, LockstepAck, LockstepTick, PlantState,
+    PolicyMsg, RobotDescription, StatusMsg,
 };
 
 macro_rules! zero_copy {
@@ -32,4 +32,6 @@ zero_copy! {
     StatusMsg => "armlearn::StatusMsg.v1",
     AdminMsg => "armlearn::AdminMsg.v1",
     RobotDescription => "armlearn::RobotDescription.v1",
+    LockstepTick => "armlearn::LockstepTick.v1",
+    LockstepAck => "armlearn::LockstepAck.v1",
 }

@@ -28,6 +28,7 @@ mod episode;
 mod iox;
 #[cfg(feature = "link")]
 pub mod link;
+pub mod lockstep;
 mod policy;
 pub mod rng;
 mod robot;
@@ -39,6 +40,7 @@ pub use actuator::{Command, CommandMode, PlantState, StateFlags};
 pub use admin::{AdminMsg, AdminOp, AdminStatus};
 pub use control::{ControlKind, ControlRequest, ControllerMode, RejectWire, StatusMsg};
 pub use episode::{EpisodeEnd, EpisodeRecord, SafetyEvent};
+pub use lockstep::{AckKind, LockstepAck, LockstepTick};
 pub use policy::{PolicyField, PolicyHeader, PolicyLimits, PolicyMsg, PolicyRejected, WhichDim};
 pub use robot::{JointDescKind, JointDescription, RobotDescription};
 pub use time::{Nanos, Tick};
@@ -73,6 +75,8 @@ const _: () = {
         size_of::<RobotDescription>() == 88 + 112 * MAX_JOINTS
             && align_of::<RobotDescription>() == 8
     );
+    assert!(size_of::<LockstepTick>() == 40 && align_of::<LockstepTick>() == 8);
+    assert!(size_of::<LockstepAck>() == 24 && align_of::<LockstepAck>() == 8);
 };
 
 /// Heap-allocated, zero-filled payloads (std only): the large messages must never be built on the
@@ -103,5 +107,7 @@ impl_zeroed!(
     ControlRequest,
     StatusMsg,
     AdminMsg,
-    RobotDescription
+    RobotDescription,
+    LockstepTick,
+    LockstepAck
 );

@@ -1,6 +1,6 @@
 //! The iceoryx2 services of the actuator link and the learner link (feature `link`, std only).
 //!
-//! Eight typed publish/subscribe services, named `<prefix>/<topic>`:
+//! Ten typed publish/subscribe services, named `<prefix>/<topic>`:
 //!
 //! | topic     | payload            | from → to                         |
 //! |-----------|--------------------|-----------------------------------|
@@ -12,6 +12,11 @@
 //! | `status`  | [`StatusMsg`]      | controller → learner              |
 //! | `admin`   | [`AdminMsg`]       | test ↔ simulated plant (sim only) |
 //! | `robot`   | [`RobotDescription`] | plant → controller (once, history) |
+//! | `lockstep/tick` | [`crate::LockstepTick`] | plant → participants (simulated time only) |
+//! | `lockstep/ack`  | [`crate::LockstepAck`]  | participants → plant (simulated time only) |
+//!
+//! The two lockstep services have event services of the same names for the wake-up
+//! ([`lockstep`]).
 //!
 //! Every process opens the services with the same settings ([`Topic::qos`]), so whichever starts
 //! first creates them. `--prefix` namespaces everything, so parallel systems and tests never see
@@ -38,6 +43,8 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
+
+pub mod lockstep;
 
 use crate::{
     AdminMsg, Command, ControlRequest, EpisodeRecord, PlantState, PolicyMsg, RobotDescription,
@@ -94,6 +101,10 @@ pub enum Topic {
     Admin,
     /// [`RobotDescription`], plant → controller: published once at start-up, kept as history.
     Robot,
+    /// Lockstep ticks, plant → participants ([`crate::lockstep`]).
+    LockstepTick,
+    /// Lockstep answers, participants → plant.
+    LockstepAck,
 }
 
 /// The quality-of-service settings of one topic.
@@ -123,6 +134,8 @@ impl Topic {
             Topic::Status => "status",
             Topic::Admin => "admin",
             Topic::Robot => "robot",
+            Topic::LockstepTick => "lockstep/tick",
+            Topic::LockstepAck => "lockstep/ack",
         }
     }
 
@@ -179,6 +192,20 @@ impl Topic {
             Topic::Admin => Qos {
                 max_publishers: 4,
                 max_subscribers: 4,
+                buffer: 64,
+                history: 0,
+                borrowed: 2,
+            },
+            Topic::LockstepTick => Qos {
+                max_publishers: 1,
+                max_subscribers: 4,
+                buffer: 16,
+                history: 0,
+                borrowed: 2,
+            },
+            Topic::LockstepAck => Qos {
+                max_publishers: 4,
+                max_subscribers: 1,
                 buffer: 64,
                 history: 0,
                 borrowed: 2,
@@ -266,6 +293,31 @@ impl Link {
 
     fn service_name(&self, topic: Topic) -> String {
         std::format!("{}/{}", self.prefix, topic.suffix())
+    }
+
+    /// The event service `<prefix>/<topic>` (the wake-up beside a lockstep topic).
+    fn event_factory(
+        &self,
+        topic: Topic,
+    ) -> Result<
+        (
+            String,
+            iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
+        ),
+        LinkError,
+    > {
+        let name = self.service_name(topic);
+        let sn: ServiceName = name
+            .as_str()
+            .try_into()
+            .map_err(|e| err("name service", &name, e))?;
+        let f = self
+            .node
+            .service_builder(&sn)
+            .event()
+            .open_or_create()
+            .map_err(|e| err("open event service", &name, e))?;
+        Ok((name, f))
     }
 
     fn factory<T: fmt::Debug + ZeroCopySend + 'static>(
@@ -361,6 +413,12 @@ impl LinkPayload for AdminMsg {
 impl LinkPayload for RobotDescription {
     const TOPIC: Topic = Topic::Robot;
 }
+impl LinkPayload for crate::LockstepTick {
+    const TOPIC: Topic = Topic::LockstepTick;
+}
+impl LinkPayload for crate::LockstepAck {
+    const TOPIC: Topic = Topic::LockstepAck;
+}
 
 type Factory<T> =
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
@@ -417,6 +475,22 @@ impl<T: LinkPayload> Pub<T> {
         Ok(())
     }
 
+    /// [`Self::send`] with a bare error: the failing path does not build a message either.
+    ///
+    /// # Real-time
+    /// Does not allocate or block (also when it fails).
+    pub(crate) fn send_quiet(&self, value: &T) -> Result<(), ()> {
+        let mut s = self.inner.loan_uninit().map_err(|_| ())?;
+        // SAFETY: as in `send`.
+        unsafe {
+            core::ptr::copy_nonoverlapping(value as *const T, s.payload_mut().as_mut_ptr(), 1);
+            s.assume_init()
+        }
+        .send()
+        .map(|_| ())
+        .map_err(|_| ())
+    }
+
     /// Delivers history to subscribers that connected since the last send.
     pub fn update_connections(&self) -> Result<(), LinkError> {
         self.inner
@@ -460,6 +534,18 @@ impl<T: LinkPayload> Sub<T> {
         self.inner
             .receive()
             .map_err(|e| err("receive", &self.name, e))
+    }
+
+    /// The next unread sample, copied, with a bare error.
+    ///
+    /// # Real-time
+    /// Does not allocate or block (also when it fails).
+    pub(crate) fn receive_quiet(&self) -> Result<Option<T>, ()> {
+        match self.inner.receive() {
+            Ok(Some(s)) => Ok(Some(*s)),
+            Ok(None) => Ok(None),
+            Err(_) => Err(()),
+        }
     }
 
     /// Copies every unread sample into `f`, oldest first; returns how many.
