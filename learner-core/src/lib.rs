@@ -39,6 +39,7 @@
 //! values and `calc_diff` derivatives, so each solver is written once over a trait.
 
 pub mod cost;
+pub mod cpu;
 pub mod dynamics;
 pub mod gps;
 pub mod traj_opt;

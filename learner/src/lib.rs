@@ -20,4 +20,5 @@ pub mod observer;
 pub mod plot;
 pub mod progress;
 pub mod run;
+pub mod run_info;
 pub mod rundir;

@@ -89,37 +89,59 @@ pub(crate) enum SimdLevel {
     Baseline,
 }
 
-/// Detected once, then cached.
+/// The level in use: 0 not yet detected, else [`SimdLevel::code`].
+#[cfg(target_arch = "x86_64")]
+static LEVEL: std::sync::atomic::AtomicU8 = std::sync::atomic::AtomicU8::new(0);
+
+#[cfg(target_arch = "x86_64")]
+impl SimdLevel {
+    fn code(self) -> u8 {
+        match self {
+            SimdLevel::Avx512 => 1,
+            SimdLevel::Avx2 => 2,
+            SimdLevel::Baseline => 3,
+        }
+    }
+}
+
+/// The widest level this CPU supports.
+#[cfg(target_arch = "x86_64")]
+pub(crate) fn detected_simd_level() -> SimdLevel {
+    let avx2 =
+        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma");
+    let avx512 = avx2
+        && std::arch::is_x86_feature_detected!("avx512f")
+        && std::arch::is_x86_feature_detected!("avx512vl");
+    if avx512 {
+        SimdLevel::Avx512
+    } else if avx2 {
+        SimdLevel::Avx2
+    } else {
+        SimdLevel::Baseline
+    }
+}
+
+/// The level in use: detected once, then cached, unless [`force_simd_level`] chose one.
 #[cfg(target_arch = "x86_64")]
 pub(crate) fn simd_level() -> SimdLevel {
-    use std::sync::atomic::{AtomicU8, Ordering};
-    static STATE: AtomicU8 = AtomicU8::new(0);
-    match STATE.load(Ordering::Relaxed) {
+    use std::sync::atomic::Ordering;
+    match LEVEL.load(Ordering::Relaxed) {
         1 => SimdLevel::Avx512,
         2 => SimdLevel::Avx2,
         3 => SimdLevel::Baseline,
         _ => {
-            let avx2 = std::arch::is_x86_feature_detected!("avx2")
-                && std::arch::is_x86_feature_detected!("fma");
-            let avx512 = avx2
-                && std::arch::is_x86_feature_detected!("avx512f")
-                && std::arch::is_x86_feature_detected!("avx512vl");
-            let level = if avx512 {
-                SimdLevel::Avx512
-            } else if avx2 {
-                SimdLevel::Avx2
-            } else {
-                SimdLevel::Baseline
-            };
-            let code = match level {
-                SimdLevel::Avx512 => 1,
-                SimdLevel::Avx2 => 2,
-                SimdLevel::Baseline => 3,
-            };
-            STATE.store(code, Ordering::Relaxed);
+            let level = detected_simd_level();
+            LEVEL.store(level.code(), Ordering::Relaxed);
             level
         }
     }
+}
+
+/// Uses `level` from now on (it must not be wider than [`detected_simd_level`]: the caller
+/// checks).
+#[cfg(target_arch = "x86_64")]
+pub(crate) fn force_simd_level(level: SimdLevel) {
+    LEVEL.store(level.code(), std::sync::atomic::Ordering::Relaxed);
 }
 
 /// A copy of [`gemm_acc_generic`] compiled for a target feature set (FMA on, `WIDE` as given).
