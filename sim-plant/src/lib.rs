@@ -45,4 +45,7 @@ pub use integrator::{IntegratorSettings, Method, Simulator};
 pub use jaco2::{Jaco2Settings, Jaco2Variant, jaco2};
 pub use plant::{ActuatorMode, ChainPlant, ChainPlantSettings, Limits, Plant};
 pub use runner::{CommandOutcome, PlantConfig, PlantRunner};
-pub use serve::{ServeCore, ServeReport, ServeSettings, serve};
+pub use serve::{
+    ClockMode, MAX_COMMAND_DELAY, ServeCore, ServeReport, ServeSettings, lockstep_periods, serve,
+    serve_lockstep,
+};

@@ -163,6 +163,32 @@ struct ServeArgs {
     /// Run under SCHED_FIFO at this priority (1-99), memory locked (default: normal scheduling).
     #[arg(long, allow_hyphen_values = true)]
     rt_priority: Option<i32>,
+    /// `wall`: real time (times --time-scale); `sim`: simulated time, in lockstep with
+    /// controller-rt (`controller-rt --clock sim`), as fast as the CPU allows.
+    #[arg(long, value_enum, default_value_t = ClockArg::Wall)]
+    clock: ClockArg,
+    /// Lockstep tick rate [Hz]: the executor's rate (default: the plant's own rate; the plant's
+    /// period must be a whole number of ticks, e.g. 100 for the 20 Hz Box2D worlds under a 100 Hz
+    /// controller).
+    #[arg(long, allow_hyphen_values = true)]
+    tick_hz: Option<f64>,
+    /// Plant periods a command waits before the plant applies it: 1 is the real arm's one-cycle
+    /// delay (default for the Jaco 2 and URDF chains), 0 applies it over the next period (default
+    /// for the Box2D worlds, stepped with their state's action as in the published code).
+    #[arg(long)]
+    command_delay: Option<u32>,
+    /// Lockstep: seconds of wall time after which a silent controller counts as gone (default 10).
+    #[arg(long, allow_hyphen_values = true)]
+    lockstep_timeout: Option<f64>,
+}
+
+/// `--clock`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum ClockArg {
+    /// Real time (times --time-scale).
+    Wall,
+    /// Simulated time, in lockstep.
+    Sim,
 }
 
 /// The `--config` file of `serve`.
@@ -183,6 +209,8 @@ struct ServeTable {
     watchdog_ms: Option<f64>,
     /// Simulated seconds per wall second.
     time_scale: Option<f64>,
+    /// Plant periods a command waits before it is applied.
+    command_delay: Option<u32>,
 }
 
 /// A comma-separated list of numbers on the command line.
@@ -256,6 +284,9 @@ fn settings_usage(e: &SimError, file: Option<&str>) -> Usage {
             "duration" => "--duration",
             "prefix" => "--prefix",
             "rt_priority" => "--rt-priority",
+            "tick_hz" => "--tick-hz",
+            "command_delay" => "--command-delay",
+            "lockstep_timeout" => "--lockstep-timeout",
             _ => "--plant",
         },
         SimError::UnsupportedMode { .. } => "--mode",
@@ -304,6 +335,21 @@ fn serve(args: &ServeArgs) -> anyhow::Result<Result<String, Usage>> {
     }
     settings.duration_s = args.duration;
     settings.rt_priority = args.rt_priority;
+    settings.clock = match args.clock {
+        ClockArg::Wall => sim_plant::ClockMode::Wall,
+        ClockArg::Sim => sim_plant::ClockMode::Sim,
+    };
+    settings.tick_hz = args.tick_hz;
+    // The real arm's one-cycle delay for arms; none for the Box2D worlds (discrete-time plants
+    // stepped with the action of their state, as the published code steps them).
+    let box2d = matches!(args.plant.as_str(), "arm2d" | "pointmass");
+    settings.command_delay_periods = args
+        .command_delay
+        .or(file.serve.command_delay)
+        .unwrap_or(u32::from(!box2d));
+    if let Some(t) = args.lockstep_timeout {
+        settings.lockstep_timeout_s = t;
+    }
     let cfg_name = args.config.as_deref();
     if let Err(e) = settings.validate() {
         return Ok(Err(settings_usage(&e, cfg_name)));
@@ -325,7 +371,9 @@ fn serve(args: &ServeArgs) -> anyhow::Result<Result<String, Usage>> {
         mode,
         rate_hz,
         prefix = %settings.prefix,
+        clock = settings.clock.as_str(),
         time_scale = settings.time_scale,
+        command_delay_periods = settings.command_delay_periods,
         "sim-plant serving"
     );
     let report = match sim_plant::serve(core, &settings) {

@@ -65,6 +65,38 @@ pub struct ServeSettings {
     /// Run the loop under `SCHED_FIFO` at this priority (1–99) with its memory locked
     /// (`mlockall`); `None`: the default scheduler.
     pub rt_priority: Option<i32>,
+    /// Wall clock (real time at `time_scale`) or simulated time (lockstep, [`serve_lockstep`]).
+    pub clock: ClockMode,
+    /// Lockstep: the tick rate \[Hz\] (the executor's rate; `None`: the plant's own rate). The
+    /// plant's period must be a whole number of ticks.
+    pub tick_hz: Option<f64>,
+    /// Plant periods between the period a command arrives in and the first period the plant
+    /// applies it over: 0 applies a command over the period after the state it answers; 1 is
+    /// the real arm's one-cycle delay (its 100 Hz loop measures and actuates at the same
+    /// instants, so a command computed from one reading acts from the next cycle on).
+    pub command_delay_periods: u32,
+    /// Lockstep: wall time after which a silent participant counts as gone \[s\].
+    pub lockstep_timeout_s: f64,
+}
+
+/// Which clock `serve` follows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ClockMode {
+    /// Real time (times `time_scale`): one state per period of `CLOCK_MONOTONIC`.
+    #[default]
+    Wall,
+    /// Simulated time in lockstep with the participants: as fast as they answer.
+    Sim,
+}
+
+impl ClockMode {
+    /// `wall` or `sim`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Wall => "wall",
+            Self::Sim => "sim",
+        }
+    }
 }
 
 impl Default for ServeSettings {
@@ -75,9 +107,16 @@ impl Default for ServeSettings {
             time_scale: 1.0,
             duration_s: None,
             rt_priority: None,
+            clock: ClockMode::Wall,
+            tick_hz: None,
+            command_delay_periods: 0,
+            lockstep_timeout_s: 10.0,
         }
     }
 }
+
+/// The largest command delay \[plant periods\].
+pub const MAX_COMMAND_DELAY: u32 = 100;
 
 impl ServeSettings {
     /// Checks the settings.
@@ -106,6 +145,44 @@ impl ServeSettings {
             && !(1..=99).contains(&p)
         {
             return Err(bad("rt_priority", format!("{p} (expected 1..=99)")));
+        }
+        if self.command_delay_periods > MAX_COMMAND_DELAY {
+            return Err(bad(
+                "command_delay",
+                format!(
+                    "{} (expected 0 to {MAX_COMMAND_DELAY} periods)",
+                    self.command_delay_periods
+                ),
+            ));
+        }
+        if let Some(h) = self.tick_hz
+            && !(h.is_finite() && h > 0.0 && h <= 100_000.0)
+        {
+            return Err(bad("tick_hz", format!("{h} (expected 0 < Hz <= 100000)")));
+        }
+        if !(self.lockstep_timeout_s.is_finite()
+            && self.lockstep_timeout_s > 0.0
+            && self.lockstep_timeout_s <= 3600.0)
+        {
+            return Err(bad(
+                "lockstep_timeout",
+                format!("{} (expected 0 < s <= 3600)", self.lockstep_timeout_s),
+            ));
+        }
+        if self.clock == ClockMode::Sim && self.time_scale != 1.0 {
+            return Err(bad(
+                "time_scale",
+                format!(
+                    "{} with the simulated clock (the time scale applies to the wall clock only)",
+                    self.time_scale
+                ),
+            ));
+        }
+        if self.clock == ClockMode::Wall && self.tick_hz.is_some() {
+            return Err(bad(
+                "tick_hz",
+                "the tick rate applies to the simulated clock only (--clock sim)".into(),
+            ));
         }
         shared_types::link::validate_prefix(&self.prefix).map_err(|e| bad("prefix", e.reason))
     }
@@ -187,6 +264,21 @@ pub struct ServeReport {
     pub wall_s: f64,
     /// Simulated time \[s\].
     pub sim_s: f64,
+    /// Lockstep: ticks run.
+    pub lockstep_ticks: u64,
+    /// Lockstep: mean wall time from a tick to the last answer \[µs\].
+    pub lockstep_mean_wait_us: f64,
+    /// Lockstep: longest such wait \[ms\] (the learner's computing between episodes included).
+    pub lockstep_max_wait_ms: f64,
+    /// Lockstep: ticks answered while the plant was still polling (no event wake-up needed).
+    pub lockstep_answered_in_spin: u64,
+    /// Lockstep: "waiting for the learner" keepalives received.
+    pub lockstep_keepalives: u64,
+    /// Lockstep: mean wall time of the plant's own work per period (receive, simulate,
+    /// publish) \[µs\].
+    pub lockstep_mean_work_us: f64,
+    /// Commands dropped because the delay line was full.
+    pub commands_dropped_delay: u64,
 }
 
 impl ServeReport {
@@ -198,7 +290,7 @@ impl ServeReport {
         rate_hz: f64,
         settings: &ServeSettings,
     ) -> String {
-        serde_json::json!({
+        let mut v = serde_json::json!({
             "plant": plant,
             "mode": mode,
             "rate_hz": rate_hz,
@@ -238,8 +330,22 @@ impl ServeReport {
             "commands_from_faulted_states": self.commands_from_faulted_states,
             "wall_s": self.wall_s,
             "sim_s": self.sim_s,
-        })
-        .to_string()
+        });
+        let more = serde_json::json!({
+            "clock": settings.clock.as_str(),
+            "command_delay_periods": settings.command_delay_periods,
+            "lockstep_ticks": self.lockstep_ticks,
+            "lockstep_mean_wait_us": self.lockstep_mean_wait_us,
+            "lockstep_max_wait_ms": self.lockstep_max_wait_ms,
+            "lockstep_answered_in_spin": self.lockstep_answered_in_spin,
+            "lockstep_keepalives": self.lockstep_keepalives,
+            "lockstep_mean_work_us": self.lockstep_mean_work_us,
+            "commands_dropped_delay": self.commands_dropped_delay,
+        });
+        if let (Some(o), serde_json::Value::Object(m)) = (v.as_object_mut(), more) {
+            o.extend(m);
+        }
+        v.to_string()
     }
 }
 
@@ -729,23 +835,98 @@ impl ServeCore {
     }
 }
 
+/// Commands waiting out the command delay: each is tagged with the period it was taken in and
+/// applied `delay` periods later. Bounded (the oldest go first when full, and are counted).
+#[derive(Debug)]
+struct CommandDelay {
+    delay: u64,
+    queue: VecDeque<(u64, Command)>,
+}
+
+/// Commands the delay line holds at most.
+const DELAY_LINE: usize = 1024;
+
+impl CommandDelay {
+    fn new(delay_periods: u32) -> Self {
+        Self {
+            delay: u64::from(delay_periods),
+            queue: VecDeque::with_capacity(DELAY_LINE),
+        }
+    }
+
+    /// Takes `c`, received in period `period`; returns whether an old command had to be dropped.
+    fn push(&mut self, period: u64, c: &Command) -> bool {
+        let full = self.queue.len() >= DELAY_LINE;
+        if full {
+            self.queue.pop_front();
+        }
+        self.queue.push_back((period, *c));
+        full
+    }
+
+    /// Hands `apply` every command due in period `period`, oldest first.
+    fn release(&mut self, period: u64, mut apply: impl FnMut(&Command)) {
+        while let Some((p, c)) = self.queue.front() {
+            if p.saturating_add(self.delay) > period {
+                break;
+            }
+            apply(c);
+            self.queue.pop_front();
+        }
+    }
+}
+
+fn link_err(e: shared_types::link::LinkError) -> SimError {
+    SimError::Link(e.to_string())
+}
+
+/// The plant's ports on the link.
+struct Ports {
+    link: Link,
+    states: shared_types::link::Pub<PlantState>,
+    commands: shared_types::link::Sub<Command>,
+    admin_in: shared_types::link::Sub<AdminMsg>,
+    admin_out: shared_types::link::Pub<AdminMsg>,
+    robot: shared_types::link::Pub<RobotDescription>,
+}
+
+impl Ports {
+    /// Opens the node `<prefix>/plant` and its ports, publishes the robot description (kept as
+    /// history for controllers that connect later) and applies the real-time request.
+    fn open(core: &ServeCore, settings: &ServeSettings) -> Result<Self, SimError> {
+        let link = Link::open(&settings.prefix, "plant").map_err(link_err)?;
+        let p = Self {
+            states: link.publisher().map_err(link_err)?,
+            commands: link.subscriber().map_err(link_err)?,
+            admin_in: link.subscriber().map_err(link_err)?,
+            admin_out: link.publisher().map_err(link_err)?,
+            robot: link.publisher().map_err(link_err)?,
+            link,
+        };
+        let description = core.runner().simulator().plant().chain().description()?;
+        p.robot.send(&description).map_err(link_err)?;
+        if let Some(prio) = settings.rt_priority {
+            go_real_time(prio)?;
+        }
+        Ok(p)
+    }
+}
+
 /// Runs `serve` on the link until SIGINT/SIGTERM (after
 /// [`shared_types::link::install_shutdown_handler`]) or the duration; returns the report.
 pub fn serve(mut core: ServeCore, settings: &ServeSettings) -> Result<ServeReport, SimError> {
     settings.validate()?;
-    let link_err = |e: shared_types::link::LinkError| SimError::Link(e.to_string());
-    let link = Link::open(&settings.prefix, "plant").map_err(link_err)?;
-    let states = link.publisher::<PlantState>().map_err(link_err)?;
-    let commands = link.subscriber::<Command>().map_err(link_err)?;
-    let admin_in = link.subscriber::<AdminMsg>().map_err(link_err)?;
-    let admin_out = link.publisher::<AdminMsg>().map_err(link_err)?;
-    // The robot description, once, kept as history for controllers that connect later.
-    let robot = link.publisher::<RobotDescription>().map_err(link_err)?;
-    let description = core.runner().simulator().plant().chain().description()?;
-    robot.send(&description).map_err(link_err)?;
-    if let Some(p) = settings.rt_priority {
-        go_real_time(p)?;
+    if settings.clock == ClockMode::Sim {
+        return serve_lockstep(core, settings);
     }
+    let Ports {
+        link,
+        states,
+        commands,
+        admin_in,
+        admin_out,
+        robot,
+    } = Ports::open(&core, settings)?;
 
     let period_ns = ((core.runner().period() / settings.time_scale) * 1e9).round() as u64;
     let period_ns = period_ns.max(1);
@@ -759,6 +940,8 @@ pub fn serve(mut core: ServeCore, settings: &ServeSettings) -> Result<ServeRepor
     let mut last_history = start;
     let mut acks: Vec<AdminMsg> = Vec::with_capacity(64);
     let mut work_sum_ms = 0.0;
+    let mut delay = CommandDelay::new(settings.command_delay_periods);
+    let mut period: u64 = 0;
     loop {
         if shutdown_requested() || end.is_some_and(|e| deadline >= e) {
             break;
@@ -780,9 +963,13 @@ pub fn serve(mut core: ServeCore, settings: &ServeSettings) -> Result<ServeRepor
                 deadline += missed * period_ns;
             }
         }
+        let mut dropped = 0;
         commands
-            .drain(|c| core.on_command(c, now))
+            .drain(|c| dropped += u64::from(delay.push(period, c)))
             .map_err(link_err)?;
+        core.report_mut().commands_dropped_delay += dropped;
+        delay.release(period, |c| core.on_command(c, now));
+        period += 1;
         core.check_watchdog(now);
         acks.clear();
         admin_in
@@ -831,6 +1018,181 @@ pub fn serve(mut core: ServeCore, settings: &ServeSettings) -> Result<ServeRepor
     r.mean_work_ms = work_sum_ms / (r.periods.max(1) as f64);
     r.wall_s = now.saturating_sub(start) as f64 * 1e-9;
     r.sim_s = sim_s;
+    Ok(core.report().clone())
+}
+
+/// The lockstep's tick and the plant's period in it: `(tick_ns, ticks per plant period)`.
+pub fn lockstep_periods(plant_period_s: f64, tick_hz: Option<f64>) -> Result<(u64, u64), SimError> {
+    let bad = |message: String| SimError::InvalidSettings {
+        field: "tick_hz",
+        message,
+    };
+    let plant_ns = (plant_period_s * 1e9).round() as u64;
+    let tick_ns = match tick_hz {
+        Some(h) => (1e9 / h).round() as u64,
+        None => plant_ns,
+    };
+    if tick_ns == 0 || plant_ns == 0 {
+        return Err(bad(format!("{tick_ns} ns ticks (too fast)")));
+    }
+    let m = (plant_ns as f64 / tick_ns as f64).round() as u64;
+    if m == 0 || m * tick_ns != plant_ns {
+        return Err(bad(format!(
+            "the plant's period ({:.3} ms) is not a whole number of ticks of {:.3} ms",
+            plant_ns as f64 * 1e-6,
+            tick_ns as f64 * 1e-6
+        )));
+    }
+    Ok((tick_ns, m))
+}
+
+/// `serve` in simulated time: the plant is the clock of a lockstep with controller-rt
+/// ([`shared_types::lockstep`]). Per tick (the executor's period): publish the states due at the
+/// tick's simulated time, publish the tick, wait until the controller answered it (its command
+/// is then in the command queue). After the last tick of a plant period: the commands of the
+/// period go through the delay line, then watchdog, admin requests and one period of physics,
+/// whose state is due at the next period's first tick. No wall-clock sleep anywhere: it runs as
+/// fast as the participants answer, and the same commands give the same states to the bit.
+///
+/// Every rule is counted in simulated time (the watchdog, the admin faults' delays). A
+/// participant silent for `lockstep_timeout_s` of wall time ends the run with an error naming
+/// it; one that leaves cleanly is waited for again (a controller may rejoin).
+pub fn serve_lockstep(
+    mut core: ServeCore,
+    settings: &ServeSettings,
+) -> Result<ServeReport, SimError> {
+    use shared_types::link::lockstep::{Clockmaster, Round, WaitSettings};
+    use shared_types::lockstep::{LockstepTick, participant};
+
+    let (tick_ns, per_period) = lockstep_periods(core.runner().period(), settings.tick_hz)?;
+    let Ports {
+        link,
+        states,
+        commands,
+        admin_in,
+        admin_out,
+        robot: _robot,
+    } = Ports::open(&core, settings)?;
+    let lockstep_err =
+        |e: shared_types::link::lockstep::LockstepError| SimError::Link(e.to_string());
+    let mut master = Clockmaster::open(
+        &link,
+        &[participant::CONTROLLER],
+        WaitSettings {
+            timeout: Duration::from_secs_f64(settings.lockstep_timeout_s),
+            ..WaitSettings::default()
+        },
+    )
+    .map_err(link_err)?;
+    let start = monotonic_ns();
+    let end = settings
+        .duration_s
+        .map(|d| start.saturating_add((d * 1e9).min(1e18) as u64));
+    let stop = move || shutdown_requested() || end.is_some_and(|e| monotonic_ns() >= e);
+    let stop: &dyn Fn() -> bool = &stop;
+
+    let mut acks: Vec<AdminMsg> = Vec::with_capacity(64);
+    let mut delay = CommandDelay::new(settings.command_delay_periods);
+    let mut work_ns: u64 = 0;
+    let wait_for_controller = |master: &mut Clockmaster| {
+        tracing::info!("lockstep: waiting for controller-rt to join");
+        master.wait_for_participants(stop, |s| {
+            tracing::info!("lockstep: still waiting for controller-rt to join ({s:.0} s)")
+        })
+    };
+    let mut running = match wait_for_controller(&mut master) {
+        Ok(()) => true,
+        Err(shared_types::link::lockstep::LockstepError::Interrupted) => false,
+        Err(e) => return Err(lockstep_err(e)),
+    };
+    // The first state: one period under the hold (as in real time), due at 0.
+    core.check_watchdog(0);
+    core.step(0)?;
+    let mut k: u64 = 0;
+    let mut last_cleanup = start;
+    while running {
+        let t = k.saturating_mul(tick_ns);
+        let w0 = monotonic_ns();
+        while let Some(st) = core.due(t) {
+            states.send(&st).map_err(link_err)?;
+            core.report_mut().states_published += 1;
+        }
+        master
+            .publish(&LockstepTick {
+                seq: k,
+                sim_ns: t,
+                period_ns: tick_ns,
+                plant_period_ns: tick_ns * per_period,
+                command_delay_ticks: settings
+                    .command_delay_periods
+                    .saturating_mul(per_period as u32),
+                flags: 0,
+            })
+            .map_err(lockstep_err)?;
+        work_ns += monotonic_ns().saturating_sub(w0);
+        match master.wait_done(k, t, stop) {
+            Ok(Round::Done) => {}
+            Ok(Round::Deserted) => {
+                tracing::info!(tick = k, "lockstep: controller-rt left");
+                match wait_for_controller(&mut master) {
+                    // The tick again, for the participant that joined.
+                    Ok(()) => continue,
+                    Err(shared_types::link::lockstep::LockstepError::Interrupted) => break,
+                    Err(e) => return Err(lockstep_err(e)),
+                }
+            }
+            Err(shared_types::link::lockstep::LockstepError::Interrupted) => break,
+            Err(e) => return Err(lockstep_err(e)),
+        }
+        let w0 = monotonic_ns();
+        let period = k / per_period;
+        let mut dropped = 0;
+        commands
+            .drain(|c| dropped += u64::from(delay.push(period, c)))
+            .map_err(link_err)?;
+        core.report_mut().commands_dropped_delay += dropped;
+        if (k + 1).is_multiple_of(per_period) {
+            // The period ends with this tick: its physics, with the commands now in force.
+            delay.release(period, |c| core.on_command(c, t));
+            core.check_watchdog(t);
+            acks.clear();
+            admin_in
+                .drain(|m| {
+                    if let Some(a) = core.on_admin(m)
+                        && acks.len() < acks.capacity()
+                    {
+                        acks.push(a);
+                    }
+                })
+                .map_err(link_err)?;
+            core.step(t + tick_ns)?;
+            for a in &acks {
+                admin_out.send(a).map_err(link_err)?;
+            }
+        }
+        let done = monotonic_ns();
+        work_ns += done.saturating_sub(w0);
+        if done.saturating_sub(last_cleanup) > 1_000_000_000 {
+            last_cleanup = done;
+            link.cleanup_dead_nodes();
+        }
+        k += 1;
+        running = !stop();
+    }
+    let now = monotonic_ns();
+    let queued = core.queued() as u64;
+    let sim_s = core.runner().simulator().time();
+    let stats = master.stats();
+    let r = core.report_mut();
+    r.states_unsent_at_exit = queued;
+    r.wall_s = now.saturating_sub(start) as f64 * 1e-9;
+    r.sim_s = sim_s;
+    r.lockstep_ticks = k;
+    r.lockstep_mean_wait_us = stats.mean_wait_us();
+    r.lockstep_max_wait_ms = stats.max_wait_ns as f64 * 1e-6;
+    r.lockstep_answered_in_spin = stats.answered_in_spin;
+    r.lockstep_keepalives = stats.keepalives;
+    r.lockstep_mean_work_us = work_ns as f64 * 1e-3 / r.periods.max(1) as f64;
     Ok(core.report().clone())
 }
 
