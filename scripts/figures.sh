@@ -4,32 +4,40 @@
 #
 #   scripts/figures.sh [SCENARIO...]      SCENARIO: arm2d, pointmass, jaco2 (default: all three)
 #   SEEDS="1 2 3" OUT=runs/figures scripts/figures.sh arm2d
+#   CLOCK=wall scripts/figures.sh jaco2  (real time: 2x for the Jaco 2, 10x for Box2D)
 #
-# Needs python3 (standard library only) to read the summaries. Takes about 1 min per Box2D run
-# and 5 min per Jaco 2 run on this project's 2-core machine kind (real-time mode).
+# Needs python3 (standard library only) to read the summaries. In simulated time (the default,
+# CLOCK=sim) every run is reproducible by its seed and takes seconds; in real time about 1 min per
+# Box2D run and 5 min per Jaco 2 run on this project's 2-core machine kind.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 scenarios=("$@")
 [ ${#scenarios[@]} -gt 0 ] || scenarios=(arm2d pointmass jaco2)
 seeds=${SEEDS:-"1 2 3"}
+clock=${CLOCK:-sim}
 out=${OUT:-runs/figures-$(date +%Y%m%d-%H%M%S)}
 
 cargo build --release --locked -p learner -p controller-rt -p sim-plant
 mkdir -p "$out"
 for s in "${scenarios[@]}"; do
   case "$s" in
-    arm2d|pointmass) extra=(--time-scale 10) ;;
-    jaco2) extra=() ;;
+    arm2d|pointmass) scale=10 ;;
+    jaco2) scale=2 ;;
     *) echo "figures.sh: unknown scenario '$s' (arm2d, pointmass, jaco2)" >&2; exit 2 ;;
+  esac
+  case "$clock" in
+    sim) extra=(--clock sim) ;;
+    wall) extra=(--clock wall --time-scale "$scale") ;;
+    *) echo "figures.sh: CLOCK must be sim or wall, not '$clock'" >&2; exit 2 ;;
   esac
   for seed in $seeds; do
     dir="$out/$s-seed$seed"
     echo "== $s seed $seed -> $dir"
-    start=$(date +%s)
+    start=$(date +%s.%N)
     ./target/release/learner demo --plant "$s" --seed "$seed" --run-dir "$dir" "${extra[@]}" >"$dir.log" 2>&1 \
       || { echo "learner demo failed; see $dir.log" >&2; exit 1; }
-    echo "$(( $(date +%s) - start ))" > "$dir/wall_seconds"
+    awk -v a="$start" -v b="$(date +%s.%N)" 'BEGIN { printf "%.1f\n", b - a }' > "$dir/wall_seconds"
   done
 done
 
@@ -42,13 +50,13 @@ for name in sorted(os.listdir(out)):
     if not os.path.isfile(p):
         continue
     s = json.load(open(p))
-    s["wall"] = int(open(os.path.join(out, name, "wall_seconds")).read())
+    s["wall"] = float(open(os.path.join(out, name, "wall_seconds")).read())
     runs.setdefault(name.rsplit("-seed", 1)[0], []).append((name, s))
 def f(v, fmt):
     return "—" if v is None else format(v, fmt)
 keys = [("mean_cost_last", ".2f"), ("noise_free_cost_last", ".2f"), ("known_model_optimal_cost", ".2f"),
         ("final_ee_distance", ".4f"), ("final_joint_error", ".3f"), ("learner_ms_per_iteration", ".1f"),
-        ("torque_limit_violations", "d"), ("wall", "d")]
+        ("torque_limit_violations", "d"), ("wall", ".1f")]
 print("\nrun | " + " | ".join(k for k, _ in keys))
 for scen, rs in runs.items():
     for name, s in rs:
