@@ -1,5 +1,5 @@
 //! The injected clock: a monotonic real clock with a sleep-then-spin wait, and a manual clock for
-//! tests.
+//! tests (the simulated plant's clock is [`crate::lockstep::LockstepClock`]).
 
 use std::cell::Cell;
 use std::rc::Rc;
@@ -10,6 +10,13 @@ pub trait Clock {
     fn now_ns(&self) -> u64;
     /// Returns at `deadline_ns` or (unavoidably) a little later; returns at once if it has passed.
     fn sleep_until(&mut self, deadline_ns: u64);
+    /// Called while the tick waits for the learner with the learner gate on
+    /// ([`crate::Runner::set_learner_gate`]): keeps the clock where it is for a short while of
+    /// wall time and returns whether to go on waiting. The default (real time: time cannot be
+    /// held) returns `false` at once.
+    fn hold_still(&mut self) -> bool {
+        false
+    }
 }
 
 /// `CLOCK_MONOTONIC` with a hybrid wait: an absolute `clock_nanosleep` until `spin_ns` before the

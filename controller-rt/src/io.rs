@@ -81,6 +81,10 @@ pub trait Io {
     fn hand_over_episode(&mut self, rec: &mut Box<EpisodeRecord>) -> Result<(), IoError>;
     /// Publishes a status.
     fn send_status(&mut self, s: &StatusMsg) -> Result<(), IoError>;
+    /// Whether a control request is waiting for [`Io::next_request`] (it is not taken).
+    fn request_waiting(&self) -> bool;
+    /// Whether [`Io::hand_over_episode`] would succeed now (an empty record buffer is back).
+    fn record_buffer_free(&self) -> bool;
 }
 
 /// What the tick hands to the intake thread, in the order it happened.
@@ -99,6 +103,8 @@ const OUTGOING: usize = 64 + 1;
 /// Episode record buffers: one recording, the others in flight (4 × 0.4 MB).
 pub const RECORD_BUFFERS: usize = 4;
 const FREE: usize = RECORD_BUFFERS + 1;
+/// Wall time without a status after which the intake thread publishes the newest one again.
+pub const STATUS_SILENCE: Duration = Duration::from_secs(1);
 
 /// The tick's iceoryx2 ports (the plant's two topics) and its ends of the mailboxes to the intake
 /// thread. Created on, and used only by, the tick thread.
@@ -208,6 +214,16 @@ impl Io for LinkIo {
             .send(Outgoing::Status(*s))
             .map_err(|_| IoError::MailboxFull(Topic::Status))
     }
+    /// # Real-time
+    /// Does not allocate, block, or panic (an atomic load).
+    fn request_waiting(&self) -> bool {
+        self.requests.has_item()
+    }
+    /// # Real-time
+    /// Does not allocate, block, or panic (two atomic loads).
+    fn record_buffer_free(&self) -> bool {
+        self.outgoing.has_room() && self.free.has_item()
+    }
 }
 
 /// The intake thread's counters (shared with the tick thread's owner for the summary).
@@ -215,6 +231,7 @@ impl Io for LinkIo {
 pub struct IntakeStats {
     episodes_published: AtomicU64,
     statuses_published: AtomicU64,
+    statuses_repeated: AtomicU64,
     requests_forwarded: AtomicU64,
     send_errors: AtomicU64,
     receive_errors: AtomicU64,
@@ -227,6 +244,9 @@ pub struct IntakeCounts {
     pub episodes_published: u64,
     /// Statuses published.
     pub statuses_published: u64,
+    /// Of those, the newest status published again after a second of wall time without one
+    /// (the tick publishes none while it holds simulated time still for the learner).
+    pub statuses_repeated: u64,
     /// Control requests passed on to the tick.
     pub requests_forwarded: u64,
     /// Failed publishes (episode or status).
@@ -242,6 +262,7 @@ impl IntakeStats {
         IntakeCounts {
             episodes_published: l(&self.episodes_published),
             statuses_published: l(&self.statuses_published),
+            statuses_repeated: l(&self.statuses_repeated),
             requests_forwarded: l(&self.requests_forwarded),
             send_errors: l(&self.send_errors),
             receive_errors: l(&self.receive_errors),
@@ -312,6 +333,9 @@ struct Intake<F> {
     policies: PolicyIntake,
     on_result: F,
     stats: Arc<IntakeStats>,
+    /// The newest status the tick handed over, and when a status last went out.
+    last_status: Option<StatusMsg>,
+    status_at: Instant,
 }
 
 impl<F: Fn(u64, Result<u64, shared_types::PolicyRejected>)> Intake<F> {
@@ -361,7 +385,11 @@ impl<F: Fn(u64, Result<u64, shared_types::PolicyRejected>)> Intake<F> {
                     let _ = self.side.free.send(rec);
                     (sent, &self.stats.episodes_published)
                 }
-                Outgoing::Status(s) => (self.ports.status.send(&s), &self.stats.statuses_published),
+                Outgoing::Status(s) => {
+                    self.last_status = Some(s);
+                    self.status_at = Instant::now();
+                    (self.ports.status.send(&s), &self.stats.statuses_published)
+                }
             };
             match sent {
                 Ok(()) => IntakeStats::bump(counter),
@@ -369,6 +397,25 @@ impl<F: Fn(u64, Result<u64, shared_types::PolicyRejected>)> Intake<F> {
             }
         }
         busy
+    }
+
+    /// After [`STATUS_SILENCE`] without a status, publishes the newest one again: the learner
+    /// takes any status as the controller's heartbeat, and a tick holding simulated time still
+    /// for the learner publishes none (at 10 Hz in real time this never fires).
+    fn repeat_status(&mut self) {
+        if self.status_at.elapsed() < STATUS_SILENCE {
+            return;
+        }
+        self.status_at = Instant::now();
+        if let Some(s) = &self.last_status {
+            match self.ports.status.send(s) {
+                Ok(()) => {
+                    IntakeStats::bump(&self.stats.statuses_published);
+                    IntakeStats::bump(&self.stats.statuses_repeated);
+                }
+                Err(_) => IntakeStats::bump(&self.stats.send_errors),
+            }
+        }
     }
 
     /// Once a second: history to late status subscribers, dead nodes' resources removed.
@@ -381,7 +428,8 @@ impl<F: Fn(u64, Result<u64, shared_types::PolicyRejected>)> Intake<F> {
 /// Starts the intake thread, on its own node `<prefix>/controller-policy` (iceoryx2 ports are not
 /// `Send`): it receives policies and copies and validates each into a free slot (`policies`),
 /// passes control requests to the tick, publishes the statuses and episode records the tick
-/// hands over (returning each record buffer), and once a second delivers status history to late
+/// hands over (returning each record buffer), publishes the newest status again after
+/// [`STATUS_SILENCE`] without one, and once a second delivers status history to late
 /// subscribers and removes dead nodes' resources. It polls every millisecond when idle. Returns
 /// once its ports exist, or the link error.
 ///
@@ -416,10 +464,13 @@ pub fn spawn_intake(
                 policies,
                 on_result,
                 stats: stats2,
+                last_status: None,
+                status_at: Instant::now(),
             };
             let mut last_upkeep = Instant::now();
             while !stop2.load(Ordering::SeqCst) {
                 let busy = intake.pass();
+                intake.repeat_status();
                 if last_upkeep.elapsed() > Duration::from_secs(1) {
                     intake.upkeep();
                     last_upkeep = Instant::now();

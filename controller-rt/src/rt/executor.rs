@@ -414,6 +414,43 @@ impl Executor {
         self.record_pending = false;
     }
 
+    /// Whether the next tick would only wait for the learner, so that in simulated time
+    /// (lockstep) the clock must not advance until this changes ([`crate::rt::runner`]'s learner
+    /// gate): (a) nothing to do — no request, no next attempt, no record pending, and no control
+    /// request waiting (`request_waiting`); (b) settled after a reset, waiting for a policy that
+    /// is neither ready nor active, with no rejection of it to report and no request (a `Stop`)
+    /// waiting; (c) a finished record waits for an empty buffer from the intake thread
+    /// (`record_buffer_free` false). The rules are the same in every mode; this only says when
+    /// time passing would change nothing but the wall clock.
+    ///
+    /// # Real-time
+    /// Does not allocate, block, or panic.
+    pub fn waits_for_learner(&self, request_waiting: bool, record_buffer_free: bool) -> bool {
+        if self.record_pending {
+            return !record_buffer_free;
+        }
+        if request_waiting {
+            return false;
+        }
+        match self.phase {
+            Phase::Idle => self.req.is_none() && !self.resume_next,
+            Phase::WaitPolicy => {
+                let want = self.req.map_or(0, |r| r.policy_id);
+                let have = if want == 0 {
+                    self.slots.ready_id().is_some() || self.slots.active().is_some()
+                } else {
+                    self.slots.active_id() == want || self.slots.ready_id() == Some(want)
+                };
+                let rejected = self
+                    .slots
+                    .peek_rejection()
+                    .is_some_and(|r| want == 0 || r.policy_id == want);
+                !have && !rejected
+            }
+            Phase::Reset | Phase::Run => false,
+        }
+    }
+
     fn set_mode(&mut self, m: ControllerMode) {
         if self.mode != m {
             self.mode = m;

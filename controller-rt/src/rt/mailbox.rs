@@ -97,6 +97,15 @@ impl<T, const N: usize> Receiver<T, N> {
     pub fn recv(&mut self) -> Option<T> {
         self.c.dequeue()
     }
+
+    /// Whether a value is waiting (the next [`Receiver::recv`] will return one); takes nothing.
+    ///
+    /// # Real-time
+    /// Does not allocate, block, or panic.
+    #[inline]
+    pub fn has_item(&self) -> bool {
+        self.c.ready()
+    }
 }
 
 #[cfg(test)]
@@ -109,11 +118,13 @@ mod tests {
     fn values_arrive_in_order_and_a_full_mailbox_hands_the_value_back() {
         let (mut tx, mut rx) = mailbox::<u32, 4>();
         assert_eq!(rx.recv(), None);
+        assert!(!rx.has_item());
         for i in 0..3 {
             assert!(tx.has_room());
             tx.send(i).unwrap();
         }
         assert!(!tx.has_room());
+        assert!(rx.has_item() && rx.has_item(), "looking takes nothing");
         assert_eq!(tx.send(9), Err(9));
         assert_eq!((rx.recv(), rx.recv()), (Some(0), Some(1)));
         tx.send(3).unwrap();

@@ -44,6 +44,7 @@ pub struct Runner<C: Clock, L: Io> {
     req_buf: Box<ControlRequest>,
     status: Box<StatusMsg>,
     since_status: u64,
+    learner_gate: bool,
 }
 
 impl<C: Clock, L: Io> core::fmt::Debug for Runner<C, L> {
@@ -70,7 +71,18 @@ impl<C: Clock, L: Io> Runner<C, L> {
             req_buf: ControlRequest::new_boxed(),
             status: StatusMsg::new_boxed(),
             since_status: 0,
+            learner_gate: false,
         }
+    }
+
+    /// Turns the learner gate on or off (off at first): while it is on, each tick, once the
+    /// clock's wait is over, waits as long as the executor only waits for the learner
+    /// ([`Executor::waits_for_learner`]), calling [`Clock::hold_still`] until that changes or it
+    /// returns `false`. In simulated time (lockstep) this keeps the plant's time still while the
+    /// learner computes, so a run does not depend on how fast the learner was; a real-time clock
+    /// does not hold, so the gate costs it nothing.
+    pub fn set_learner_gate(&mut self, on: bool) {
+        self.learner_gate = on;
     }
 
     /// The next release time [ns].
@@ -92,7 +104,8 @@ impl<C: Clock, L: Io> Runner<C, L> {
     /// Waits for the next release time and runs one tick.
     ///
     /// # Real-time
-    /// Does not allocate or panic; blocks only in the clock's wait.
+    /// Does not allocate or panic; blocks only in the clock's wait (and, with the learner gate
+    /// on, in [`Clock::hold_still`]).
     pub fn tick(&mut self) {
         let period = self.exec.settings().wall_period_ns;
         if !self.started {
@@ -104,6 +117,25 @@ impl<C: Clock, L: Io> Runner<C, L> {
         let start = self.clock.now_ns();
         let lateness = start.saturating_sub(release);
 
+        if self.learner_gate {
+            while self
+                .exec
+                .waits_for_learner(self.io.request_waiting(), self.io.record_buffer_free())
+            {
+                if !self.clock.hold_still() {
+                    break;
+                }
+            }
+        }
+        // A record left from the last tick goes before the step once a buffer is back, so the
+        // tick the next attempt begins on does not depend on how fast the intake thread returned
+        // one (a failed try is counted once, after the step).
+        if self.io.record_buffer_free()
+            && let Some(rec) = self.exec.pending_record_mut()
+            && self.io.hand_over_episode(rec).is_ok()
+        {
+            self.exec.record_published();
+        }
         // While a finished record waits for a buffer, requests wait too: a new episode would
         // record into the same buffer.
         while self.exec.pending_record().is_none() {

@@ -253,6 +253,22 @@ impl PolicySlots {
     /// # Real-time
     /// Does not allocate, block, or panic.
     pub fn take_rejection(&mut self) -> Option<Rejection> {
+        let (n, r) = self.read_rejection()?;
+        self.seen_rejected = n;
+        r
+    }
+
+    /// The newest rejection not seen before, if any, without taking it (the next
+    /// [`PolicySlots::take_rejection`] still returns it).
+    ///
+    /// # Real-time
+    /// Does not allocate, block, or panic.
+    pub fn peek_rejection(&self) -> Option<Rejection> {
+        self.read_rejection().and_then(|(_, r)| r)
+    }
+
+    /// `(the rejection count, the rejection)` when a rejection not seen before can be read now.
+    fn read_rejection(&self) -> Option<(u64, Option<Rejection>)> {
         let ex = &*self.ex;
         let n = ex.rejected.load(Ordering::Acquire);
         if n == self.seen_rejected {
@@ -270,11 +286,13 @@ impl PolicySlots {
         if ex.writing.load(Ordering::Relaxed) != w {
             return None; // overwritten while reading; read it next tick
         }
-        self.seen_rejected = n;
-        PolicyRejected::from_wire(code, a, b).map(|reason| Rejection {
-            policy_id: id,
-            reason,
-        })
+        Some((
+            n,
+            PolicyRejected::from_wire(code, a, b).map(|reason| Rejection {
+                policy_id: id,
+                reason,
+            }),
+        ))
     }
 }
 
@@ -396,6 +414,9 @@ mod tests {
         intake.offer(&policy(1, 5)).unwrap();
         slots.swap_to(None);
         assert_eq!(intake.offer(&policy(2, 6)), Err(PolicyRejected::Untrusted));
+        let peeked = slots.peek_rejection();
+        assert_eq!(peeked.map(|r| r.policy_id), Some(2));
+        assert_eq!(slots.peek_rejection(), peeked, "peeking takes nothing");
         assert_eq!(
             slots.take_rejection(),
             Some(Rejection {
@@ -404,6 +425,7 @@ mod tests {
             })
         );
         assert_eq!(slots.take_rejection(), None, "reported once");
+        assert_eq!(slots.peek_rejection(), None);
         assert_eq!(slots.active_id(), 1);
         assert_eq!(slots.ready_id(), None);
         assert_eq!((slots.accepted(), slots.rejected()), (1, 1));

@@ -89,6 +89,12 @@ impl Io for FakeIo {
         self.statuses.push(*s);
         Ok(())
     }
+    fn request_waiting(&self) -> bool {
+        !self.requests.is_empty()
+    }
+    fn record_buffer_free(&self) -> bool {
+        self.refuse_episodes == 0
+    }
 }
 
 /// Unit-mass joints with viscous damping: q̈ = u − c q̇ (torque), q̇ = u (velocity), q̇ = 0 (hold).
