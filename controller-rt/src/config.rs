@@ -88,6 +88,7 @@ struct TimingSection {
     rate_hz: f64,
     spin_us: u64,
     time_scale: f64,
+    clock: String,
 }
 impl Default for TimingSection {
     fn default() -> Self {
@@ -95,6 +96,36 @@ impl Default for TimingSection {
             rate_hz: 100.0,
             spin_us: 200,
             time_scale: 1.0,
+            clock: "wall".into(),
+        }
+    }
+}
+
+/// Whose time the executor ticks on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ClockKind {
+    /// The wall clock (`CLOCK_MONOTONIC`): real time, for hardware and real-time simulation.
+    #[default]
+    Wall,
+    /// The simulated plant's time, in lockstep with it ([`crate::lockstep`]).
+    Sim,
+}
+
+impl ClockKind {
+    /// `"wall"` or `"sim"`, as in the configuration and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Wall => "wall",
+            Self::Sim => "sim",
+        }
+    }
+
+    /// From its name (`"wall"`, `"sim"`).
+    pub fn from_name(s: &str) -> Option<Self> {
+        match s {
+            "wall" => Some(Self::Wall),
+            "sim" => Some(Self::Sim),
+            _ => None,
         }
     }
 }
@@ -235,8 +266,10 @@ pub struct Settings {
     /// Tick period [ns] in plant time.
     pub period_ns: u64,
     /// Tick period [ns] in wall time: `period_ns / time_scale` (a simulated plant run faster than
-    /// real time; 1 on hardware).
+    /// real time; 1 on hardware). With [`ClockKind::Sim`], `period_ns` (the clock is the plant's).
     pub wall_period_ns: u64,
+    /// Whose time the executor ticks on (`timing.clock`; `--clock` overrides it).
+    pub clock: ClockKind,
     /// Ticks per policy step (zero-order hold).
     pub ticks_per_step: u32,
     /// Spin this long before each deadline [ns].
@@ -513,6 +546,20 @@ impl Validator<'_> {
                 format!("expected 1..=100 (plant seconds per wall second), got {time_scale}"),
             ));
         }
+        let clock = ClockKind::from_name(&raw.timing.clock).ok_or_else(|| {
+            self.err(
+                "timing",
+                "clock",
+                format!("expected \"wall\" or \"sim\", got {:?}", raw.timing.clock),
+            )
+        })?;
+        if clock == ClockKind::Sim && time_scale != 1.0 {
+            return Err(self.err(
+                "timing",
+                "time_scale",
+                format!("{time_scale}: the time scale applies to clock = \"wall\" only"),
+            ));
+        }
         let wall_period_ns = (period_ns as f64 / time_scale).round() as u64;
         let dt = self.positive("policy", "dt", raw.policy.dt, "s")?;
         let ratio = dt * rate_hz;
@@ -724,6 +771,7 @@ impl Validator<'_> {
             rate_hz,
             period_ns,
             wall_period_ns,
+            clock,
             ticks_per_step: ticks_per_step as u32,
             spin_ns: raw.timing.spin_us.saturating_mul(1000),
             status_every_ticks,
@@ -826,6 +874,24 @@ horizon = 10
 max_feedback = 1000.0
 max_feedforward = 100.0
 "#;
+
+    #[test]
+    fn the_clock_is_wall_by_default_sim_on_request_and_anything_else_is_refused() {
+        let s = Settings::from_toml_str(SMALL, "small.toml").unwrap();
+        assert_eq!(s.clock, ClockKind::Wall);
+        let sim = SMALL.replace("rate_hz = 100.0", "rate_hz = 100.0\nclock = \"sim\"");
+        let s = Settings::from_toml_str(&sim, "sim.toml").unwrap();
+        assert_eq!(s.clock, ClockKind::Sim);
+        assert_eq!(s.wall_period_ns, s.period_ns);
+        let bad = SMALL.replace("rate_hz = 100.0", "rate_hz = 100.0\nclock = \"simulated\"");
+        let e = Settings::from_toml_str(&bad, "bad.toml").unwrap_err();
+        assert_eq!(e.field, "timing.clock");
+        assert!(e.message.contains("\"simulated\""), "{e}");
+        let scaled = sim.replace("clock = \"sim\"", "clock = \"sim\"\ntime_scale = 2.0");
+        let e = Settings::from_toml_str(&scaled, "bad.toml").unwrap_err();
+        assert_eq!(e.field, "timing.time_scale");
+        assert!(e.message.contains("wall"), "{e}");
+    }
 
     #[test]
     fn parses_a_small_configuration() {

@@ -34,10 +34,16 @@
 //! ([`rt::mailbox`]; see [`io`] for the whole argument). A counting global allocator proves it
 //! (`tests/no_alloc.rs`, learners connecting and disconnecting mid-run, and
 //! `allocations_after_start` in the binary's `--summary`).
+//!
+//! In simulated time (`--clock sim`) the clock is the simulated plant's ([`lockstep`]): the tick
+//! waits for the plant's next tick — the one wait the tick makes, allocation-free and given up
+//! after a wall-clock timeout — and, with the learner gate ([`Runner::set_learner_gate`]), keeps
+//! the plant's time still while it only waits for the learner, so a run is reproducible by seed.
 
 pub mod clock;
 pub mod config;
 pub mod io;
+pub mod lockstep;
 pub mod realtime;
 pub mod robot_check;
 pub mod rt;
@@ -47,8 +53,9 @@ pub mod summary;
 pub use rt::{executor, mailbox, runner, slots, timing};
 
 pub use clock::{Clock, ManualClock, MonotonicClock};
-pub use config::{ConfigError, Settings};
+pub use config::{ClockKind, ConfigError, Settings};
 pub use executor::{Counters, Executor, LastReject, RequestRejected};
 pub use io::{Io, IoError, LinkIo, spawn_intake};
+pub use lockstep::{LockstepClock, LockstepStats};
 pub use runner::Runner;
 pub use slots::{PolicyIntake, PolicySlots, policy_exchange};

@@ -2,7 +2,9 @@
 
 use serde_json::{Value, json};
 
+use crate::config::ClockKind;
 use crate::io::IntakeCounts;
+use crate::lockstep::LockstepStats;
 use crate::rt::executor::Counters;
 use crate::rt::runner::LinkErrors;
 use crate::rt::timing::{Histogram, Percentiles, TickTiming};
@@ -46,14 +48,33 @@ pub struct RunReport<'a> {
     pub intake: IntakeCounts,
     /// Allocations after start-up.
     pub alloc: Allocations,
+    /// Whose time the executor ticked on.
+    pub clock: ClockKind,
+    /// With [`ClockKind::Sim`]: what the lockstep cost.
+    pub lockstep: Option<LockstepStats>,
 }
 
-/// The summary object: timing percentiles [µs], counters, and allocations.
+fn lockstep_json(l: &LockstepStats) -> Value {
+    json!({
+        "waits": l.wait.waits,
+        "answered_in_spin": l.wait.answered_in_spin,
+        "mean_wait_us": l.wait.mean_wait_us(),
+        "max_wait_us": l.wait.max_wait_ns as f64 * 1e-3,
+        "keepalives": l.wait.keepalives,
+        "gated_on_learner_s": l.gated_ns as f64 * 1e-9,
+        "gated_ticks": l.gated_ticks,
+        "simulated_s": l.sim_ns as f64 * 1e-9,
+    })
+}
+
+/// The summary object: timing percentiles [µs], counters, and allocations; the clock, and in
+/// simulated time the lockstep's waits (`lockstep`).
 pub fn summary_json(r: &RunReport<'_>) -> Value {
     let (timing, c, link, alloc) = (r.timing, r.counters, r.link, r.alloc);
     let (rate_hz, duration_s) = (r.rate_hz, r.duration_s);
     let (policies_accepted, policies_rejected) = (r.policies_accepted, r.policies_rejected);
-    json!({
+    let mut v = json!({
+        "clock": r.clock.name(),
         "rate_hz": rate_hz,
         "duration_s": duration_s,
         "ticks": timing.ticks,
@@ -91,8 +112,13 @@ pub fn summary_json(r: &RunReport<'_>) -> Value {
         },
         "episodes_published": r.intake.episodes_published,
         "statuses_published": r.intake.statuses_published,
+        "statuses_repeated": r.intake.statuses_repeated,
         "requests_received": r.intake.requests_forwarded,
         "allocations_after_start": alloc.tick_thread,
         "allocations_after_start_all_threads": alloc.all_threads,
-    })
+    });
+    if let (Some(l), Some(o)) = (&r.lockstep, v.as_object_mut()) {
+        o.insert("lockstep".into(), lockstep_json(l));
+    }
+    v
 }
