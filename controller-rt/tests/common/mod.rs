@@ -1,6 +1,8 @@
 //! Test helpers: a fake link, a damped double-integrator plant, policies and requests.
 #![allow(dead_code)]
 
+pub mod master;
+
 use std::collections::VecDeque;
 
 use controller_rt::{
