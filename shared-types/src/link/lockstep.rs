@@ -4,10 +4,11 @@
 //! # Waiting
 //! Each wait first polls its subscriber for a short spin (`spin`, tens of microseconds: on this
 //! machine kind an event wake-up of a halted vCPU costs ~75 µs, and the other side's work per tick
-//! is often shorter), then blocks on the event service with `Listener::timed_wait_one` in slices
-//! of at most 50 ms, checking the stop flag between them. `timed_wait_one` does not allocate
-//! (`timed_wait_all` allocates once per call in iceoryx2 0.9.3), so a participant's tick stays
-//! allocation-free in lockstep too. A wait gives up after `timeout` of wall time and names who
+//! is often shorter), then blocks on the event service's socket (`ppoll`, then
+//! `Listener::try_wait_one`) in slices of at most 50 ms, checking the stop flag between them.
+//! Neither allocates (iceoryx2 0.9.3's `timed_wait_one` and `timed_wait_all` both allocate once
+//! per call), so a participant's tick stays allocation-free in lockstep too
+//! (`controller-rt/tests/no_alloc.rs` counts it). A wait gives up after `timeout` of wall time and names who
 //! stopped answering ([`LockstepError`]); a [`AckKind::Waiting`] answer (a participant waiting for
 //! the learner while simulated time stands still) restarts that participant's timeout.
 //!
@@ -203,17 +204,38 @@ impl Events {
             .map_err(|_| LockstepError::Link { op: "notify" })
     }
 
-    /// Blocks until an event or `d`.
+    /// Blocks until an event or `d` (at most [`SLICE`]).
+    ///
+    /// `Listener::timed_wait_one` formats its error context into a `String` on every call
+    /// (iceoryx2 0.9.3's unix-datagram-socket events), so it allocates once per wait; this polls
+    /// the listener's socket (`ppoll`, which does not) and takes the event with `try_wait_one`
+    /// (a literal context).
     ///
     /// # Real-time
     /// Does not allocate.
     fn block(&self, d: Duration) -> Result<(), LockstepError> {
-        self.listener
-            .timed_wait_one(d.min(SLICE))
-            .map(|_| ())
-            .map_err(|_| LockstepError::Link {
-                op: "wait for an event",
-            })
+        let d = d.min(SLICE);
+        let ts = libc::timespec {
+            tv_sec: d.as_secs() as libc::time_t,
+            tv_nsec: d.subsec_nanos() as libc::c_long,
+        };
+        let mut pfd = libc::pollfd {
+            // SAFETY: the listener's own descriptor, open while the listener lives.
+            fd: unsafe { self.listener.file_descriptor().native_handle() },
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        // SAFETY: one valid pollfd and a valid timeout; no signal mask. An interrupted wait
+        // (EINTR) is a spurious wake-up, which the callers allow.
+        let n = unsafe { libc::ppoll(&mut pfd, 1, &ts, core::ptr::null()) };
+        if n > 0 {
+            self.listener
+                .try_wait_one()
+                .map_err(|_| LockstepError::Link {
+                    op: "wait for an event",
+                })?;
+        }
+        Ok(())
     }
 }
 
