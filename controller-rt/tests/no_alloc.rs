@@ -425,3 +425,165 @@ fn end_effector_points_on_the_tick_come_from_the_robot_model_and_do_not_allocate
     assert!(counted_ticks > 100, "{counted_ticks} ticks counted");
     assert_eq!(allocs, 0, "{allocs} allocations in {counted_ticks} ticks");
 }
+
+/// What the learner thread of the lockstep test saw.
+#[derive(Debug, Default)]
+struct LockstepLearner {
+    /// (episode id, policy id, end).
+    episodes: Vec<(u64, u64, u32)>,
+    /// Plant ticks before and after each 300 ms wait while the controller waited for it.
+    stood_still: Vec<(u64, u64)>,
+    /// Statuses received during a 1.5 s gated wait at the end.
+    statuses_while_gated: u64,
+}
+
+/// The learner of the lockstep test, on its own thread: it lets the controller wait idle, then
+/// for a policy its request names, then idle again, checking each time that the plant's time
+/// stood still.
+fn lockstep_learner(
+    prefix: &str,
+    master_ticks: &std::sync::atomic::AtomicU64,
+    n: u32,
+) -> LockstepLearner {
+    use std::sync::atomic::Ordering;
+    let link = Link::open(prefix, "learner").unwrap();
+    let policy_pub: Pub<PolicyMsg> = link.publisher().unwrap();
+    let control: Pub<ControlRequest> = link.publisher().unwrap();
+    let episodes: Sub<EpisodeRecord> = link.subscriber().unwrap();
+    let status: Sub<StatusMsg> = link.subscriber().unwrap();
+    let mut out = LockstepLearner::default();
+    wait_for("the controller's subscribers", || {
+        policy_pub.subscribers() > 0 && control.subscribers() > 0
+    });
+    // Until the plant's time stands still for 100 ms, then 300 ms more.
+    let still = |out: &mut LockstepLearner| {
+        let mut last = (master_ticks.load(Ordering::SeqCst), Instant::now());
+        wait_for("the plant's time to stand still", || {
+            let t = master_ticks.load(Ordering::SeqCst);
+            if t != last.0 {
+                last = (t, Instant::now());
+            }
+            last.1.elapsed() > Duration::from_millis(100)
+        });
+        let before = master_ticks.load(Ordering::SeqCst);
+        std::thread::sleep(Duration::from_millis(300));
+        out.stood_still
+            .push((before, master_ticks.load(Ordering::SeqCst)));
+    };
+    let send_policy = |p: &PolicyMsg| {
+        // SAFETY: both are valid PolicyMsg; copied in place.
+        policy_pub
+            .send_with(|dst| unsafe { core::ptr::copy_nonoverlapping(p, dst, 1) })
+            .unwrap();
+    };
+    let collect = |out: &mut LockstepLearner, k: usize| {
+        let t0 = Instant::now();
+        while out.episodes.len() < k {
+            assert!(t0.elapsed() < Duration::from_secs(120), "episodes");
+            while let Some(e) = episodes.receive().unwrap() {
+                out.episodes.push((e.episode_id, e.policy_id, e.end));
+            }
+            let _ = status.drain(|_| {});
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    };
+    // Idle: the controller waits for a request.
+    still(&mut out);
+    send_policy(&policy(1, TOKEN, |t, i| 0.1 * (t + i) as f64));
+    control.send(&run_request(1, 1, n, true)).unwrap();
+    collect(&mut out, n as usize);
+    // A request for a policy not sent yet: the controller waits for it after its reset.
+    control.send(&run_request(2, 2, n, true)).unwrap();
+    still(&mut out);
+    send_policy(&policy(2, TOKEN, |_, _| -0.2));
+    collect(&mut out, 2 * n as usize);
+    // Idle again, long enough for the intake thread to repeat the last status.
+    still(&mut out);
+    let _ = status.drain(|_| {});
+    std::thread::sleep(Duration::from_millis(1500));
+    out.statuses_while_gated = status.drain(|_| {}).unwrap() as u64;
+    out
+}
+
+/// In simulated time, on the real ports: the tick waits for a Clockmaster's ticks (another
+/// thread) and, with the learner gate on, holds the plant's time still while it only waits for a
+/// learner (idle, then for a policy its request names); thousands of ticks and 40 episodes on
+/// the counted thread, gated waits included, allocate nothing.
+#[test]
+fn lockstep_ticks_with_gated_waits_and_episodes_do_not_allocate() {
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, Ordering};
+
+    let prefix = unique_prefix("no_alloc_lockstep");
+    let s = settings(SMALL);
+    let period = s.period_ns;
+    let (slots, intake) = policy_exchange(s.policy_limits());
+    let (io, learner_side) = LinkIo::open(&prefix).unwrap();
+    let intake = spawn_intake(&prefix, learner_side, intake, |_, _| {}).unwrap();
+    let master = common::master::Master::spawn(&prefix, period, None);
+    let done = Arc::new(AtomicBool::new(false));
+    let d = done.clone();
+    let mut clock =
+        controller_rt::LockstepClock::open(&io.link, period, Duration::from_secs(10), move || {
+            d.load(Ordering::SeqCst)
+        })
+        .unwrap();
+    clock.join().unwrap();
+    let mut r = Runner::new(clock, io, Executor::new(s, slots));
+    // Warm-up, not counted, as in the binary: the first state, then a heartbeat.
+    while r.exec.mode() != ControllerMode::Hold || r.exec.counters().ticks < 50 {
+        r.tick();
+        assert!(r.clock.error().is_none());
+    }
+    r.set_learner_gate(true);
+
+    let n = 20;
+    let (ticks, p2) = (master.ticks.clone(), prefix.clone());
+    let d = done.clone();
+    let learner = std::thread::spawn(move || {
+        let out = lockstep_learner(&p2, &ticks, n);
+        d.store(true, Ordering::SeqCst);
+        out
+    });
+    let (mut allocs, mut counted_ticks) = (0u64, 0u64);
+    while !done.load(Ordering::SeqCst) {
+        let ((), a) = counted(|| r.tick());
+        allocs += a;
+        counted_ticks += 1;
+        assert!(r.clock.error().is_none(), "{:?}", r.clock.error());
+    }
+    let seen = learner.join().unwrap();
+    r.clock.leave();
+    let report = master.join();
+    let published = intake.stop();
+    let stats = r.clock.stats();
+    eprintln!(
+        "lockstep: counted {counted_ticks} ticks, {} episodes, {allocs} allocations; {stats:?}; \
+         stood still {:?}; {} statuses while gated ({} repeated); master {report:?}",
+        seen.episodes.len(),
+        seen.stood_still,
+        seen.statuses_while_gated,
+        published.statuses_repeated,
+    );
+    assert_eq!(seen.episodes.len(), 2 * n as usize);
+    for (k, e) in seen.episodes.iter().enumerate() {
+        let want = if k < n as usize { 1 } else { 2 };
+        assert_eq!((e.1, e.2), (want, 0), "episode {k}: policy, complete");
+    }
+    for (before, after) in &seen.stood_still {
+        assert_eq!(before, after, "the plant's time stood still while gated");
+    }
+    assert!(seen.statuses_while_gated >= 1 && published.statuses_repeated >= 1);
+    assert!(
+        stats.gated_ticks >= 3 && stats.gated_ns > 900_000_000,
+        "{stats:?}"
+    );
+    assert!(stats.wait.keepalives >= 3, "{stats:?}");
+    assert!(report.deserted && report.error.is_none(), "{report:?}");
+    assert_eq!(r.timing.deadline_misses, 0);
+    assert!(counted_ticks > 2000, "{counted_ticks} ticks");
+    assert_eq!(
+        allocs, 0,
+        "{allocs} allocations in {counted_ticks} counted lockstep ticks"
+    );
+}
