@@ -786,10 +786,11 @@ fn after_a_late_state_the_steps_come_back_to_the_plant() {
             }
         }
         r.tick();
-        if r.exec.mode() == ControllerMode::RunEpisode && first_period.is_none() {
-            first_period = Some(k / 5);
-        }
         let c = *r.exec.command();
+        // The plant period before the one of the episode's first step.
+        if r.exec.mode() == ControllerMode::RunEpisode && first_period.is_none() && c.u[0] == 1.0 {
+            first_period = Some(k / 5 - 1);
+        }
         for (t, st) in step_tick.iter_mut().enumerate() {
             if st.is_none() && c.u[0] == (t + 1) as f64 {
                 *st = Some(k);

@@ -945,8 +945,13 @@ impl Executor {
         self.settle = if settled { self.settle + 1 } else { 0 };
         if self.phase == Phase::Reset {
             if self.settle >= self.s.reset.settle_ticks {
+                // The policy is looked for from the next tick on, never on the tick that
+                // settled: whether it is there is then known before that tick's step (the
+                // learner gate, `waits_for_learner`), so in simulated time the tick the episode
+                // begins on does not depend on when the policy arrived.
                 self.phase = Phase::WaitPolicy;
                 self.phase_ticks = 0;
+                return;
             } else if self.phase_ticks > self.s.reset.timeout_ticks {
                 self.reject_request(req.request_id, RequestRejected::ResetTimeout);
                 self.end_attempt(EpisodeEnd::AbortedStop);
