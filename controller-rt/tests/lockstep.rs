@@ -131,3 +131,104 @@ fn a_shutdown_interrupts_the_wait_for_a_silent_plant() {
     );
     master.stop();
 }
+
+/// One lockstep run on the real ports with the learner gate: a learner thread that waits
+/// `delay` of wall time before each policy (the first after its request's reset, so the
+/// controller waits for it). Returns every record's contents, bit for bit.
+fn gated_run(delay: Duration) -> Vec<Vec<u64>> {
+    use shared_types::link::{Pub, Sub};
+    use shared_types::{ControlRequest, EpisodeRecord, PolicyMsg};
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, Ordering};
+
+    let prefix = unique_prefix("lockstep_determinism");
+    let s = settings(SMALL);
+    let (slots, intake) = policy_exchange(s.policy_limits());
+    let (io, side) = LinkIo::open(&prefix).unwrap();
+    let intake = controller_rt::spawn_intake(&prefix, side, intake, |_, _| {}).unwrap();
+    let master = Master::spawn(&prefix, P, None);
+    let done = Arc::new(AtomicBool::new(false));
+    let d = done.clone();
+    let mut clock = LockstepClock::open(&io.link, P, Duration::from_secs(10), move || {
+        d.load(Ordering::SeqCst)
+    })
+    .unwrap();
+    clock.join().unwrap();
+    let mut r = Runner::new(clock, io, Executor::new(s, slots));
+    while r.exec.mode() != ControllerMode::Hold || r.exec.counters().ticks < 50 {
+        r.tick();
+    }
+    r.set_learner_gate(true);
+    let (p2, d) = (prefix.clone(), done.clone());
+    let learner = std::thread::spawn(move || {
+        let link = Link::open(&p2, "learner").unwrap();
+        let policy_pub: Pub<PolicyMsg> = link.publisher().unwrap();
+        let control: Pub<ControlRequest> = link.publisher().unwrap();
+        let episodes: Sub<EpisodeRecord> = link.subscriber().unwrap();
+        let t0 = Instant::now();
+        while policy_pub.subscribers() == 0 || control.subscribers() == 0 {
+            assert!(t0.elapsed() < Duration::from_secs(60));
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        let send_policy = |p: &PolicyMsg| {
+            // SAFETY: both are valid PolicyMsg; copied in place.
+            policy_pub
+                .send_with(|dst| unsafe { core::ptr::copy_nonoverlapping(p, dst, 1) })
+                .unwrap();
+        };
+        let mut out = Vec::new();
+        let collect = |k: usize, out: &mut Vec<Vec<u64>>| {
+            let t0 = Instant::now();
+            while out.len() < k {
+                assert!(t0.elapsed() < Duration::from_secs(60), "episodes");
+                while let Some(e) = episodes.receive().unwrap() {
+                    let mut v = vec![e.episode_id, e.policy_id, e.start_ns, u64::from(e.end)];
+                    v.push(u64::from(e.steps));
+                    for t in 0..e.steps as usize {
+                        v.extend(e.x[t].iter().map(|x| x.to_bits()));
+                        v.extend(e.u[t].iter().map(|x| x.to_bits()));
+                        v.extend(e.eps[t].iter().map(|x| x.to_bits()));
+                        v.push(e.stamp_ns[t]);
+                    }
+                    out.push(v);
+                }
+                std::thread::sleep(Duration::from_millis(1));
+            }
+        };
+        std::thread::sleep(delay);
+        control.send(&run_request(1, 1, 3, true)).unwrap();
+        std::thread::sleep(delay);
+        send_policy(&policy(1, TOKEN, |t, i| 0.3 * (t as f64 - 4.0 + i as f64)));
+        collect(3, &mut out);
+        std::thread::sleep(delay);
+        control.send(&run_request(2, 2, 2, true)).unwrap();
+        std::thread::sleep(delay);
+        send_policy(&policy(2, TOKEN, |t, _| -0.2 * t as f64));
+        collect(5, &mut out);
+        d.store(true, Ordering::SeqCst);
+        out
+    });
+    while !done.load(Ordering::SeqCst) {
+        r.tick();
+        assert!(r.clock.error().is_none(), "{:?}", r.clock.error());
+    }
+    let out = learner.join().unwrap();
+    r.clock.leave();
+    assert!(master.join().deserted);
+    intake.stop();
+    out
+}
+
+#[test]
+fn with_the_learner_gate_the_learners_speed_does_not_change_the_run() {
+    let quick = gated_run(Duration::ZERO);
+    let slow = gated_run(Duration::from_millis(150));
+    assert_eq!(quick.len(), 5);
+    for (k, (a, b)) in quick.iter().zip(&slow).enumerate() {
+        assert!(a.len() > 5 + 10 * 4, "episode {k} ran");
+        assert_eq!(
+            a, b,
+            "episode {k} (id, policy, start, end, steps, rows) bit for bit"
+        );
+    }
+}
