@@ -1,6 +1,8 @@
 //! Test helpers: a fake link, a damped double-integrator plant, policies and requests.
 #![allow(dead_code)]
 
+pub mod master;
+
 use std::collections::VecDeque;
 
 use controller_rt::{
@@ -88,6 +90,12 @@ impl Io for FakeIo {
     fn send_status(&mut self, s: &StatusMsg) -> Result<(), IoError> {
         self.statuses.push(*s);
         Ok(())
+    }
+    fn request_waiting(&self) -> bool {
+        !self.requests.is_empty()
+    }
+    fn record_buffer_free(&self) -> bool {
+        self.refuse_episodes == 0
     }
 }
 
