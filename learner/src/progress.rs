@@ -307,10 +307,7 @@ mod tests {
             step_mult: 1.0,
             episodes_used: 5,
             episodes_dropped: 0,
-            fit_ms: 1.0,
-            update_ms: 1.0,
             expected_cost: cost,
-            wall_s: 1.0,
         }
     }
 

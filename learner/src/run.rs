@@ -18,7 +18,7 @@ use crate::dataset::{Dataset, Episode};
 use crate::gps::{
     controller_to_policy, initial_controller, learner_settings, policy_to_controller, trajectories,
 };
-use crate::rundir::{Checkpoint, ConditionState, IterationMetrics, RunDir};
+use crate::rundir::{Checkpoint, ConditionState, IterationMetrics, IterationTimings, RunDir};
 use learner_core::cost::{
     ActionCost, Cost, EndEffectorCost, Kinematics, NormWeights, StateCost, SumCost,
 };
@@ -445,9 +445,13 @@ impl<'a> LearningRun<'a> {
                 step_mult: r.step_mult,
                 episodes_used: episodes.len(),
                 episodes_dropped: dropped,
+                expected_cost: r.expected_cost,
+            };
+            let t = IterationTimings {
+                iteration: it,
+                condition: c,
                 fit_ms,
                 update_ms,
-                expected_cost: r.expected_cost,
                 wall_s: c_start.elapsed().as_secs_f64(),
             };
             if r.gain_bound_passes > 0 {
@@ -456,8 +460,9 @@ impl<'a> LearningRun<'a> {
                     r.eta, r.gain_bound_passes
                 );
             }
-            self.log_iteration(&m);
+            self.log_iteration(&m, &t);
             self.rd.append_metrics(&m)?;
+            self.rd.append_timings(&t)?;
             obs.iteration_done(&m, self.iterations);
             self.all_metrics.push(m);
             states.push(self.publish_next(it, c)?);
@@ -704,7 +709,7 @@ impl<'a> LearningRun<'a> {
 
     /// The per-iteration line: at info level with `-v` (`RunOptions::verbose`), at debug level
     /// otherwise.
-    fn log_iteration(&self, m: &IterationMetrics) {
+    fn log_iteration(&self, m: &IterationMetrics, t: &IterationTimings) {
         // A figure that does not apply (no target of that kind) is NaN: shown as "—".
         let or_dash = |v: f64, unit: &str| {
             if v.is_nan() {
@@ -725,8 +730,8 @@ impl<'a> LearningRun<'a> {
             m.step_mult,
             m.episodes_used,
             m.episodes_dropped,
-            m.fit_ms + m.update_ms,
-            m.wall_s
+            t.fit_ms + t.update_ms,
+            t.wall_s
         );
         if self.opts.verbose {
             info!("{line}");

@@ -6,7 +6,8 @@
 //! DIR/episodes.dat       the append-only dataset of episode records (see `dataset`)
 //! DIR/policies/itNNN_cC.policy   the policy run in iteration NNN for condition C (postcard)
 //! DIR/policies/itNNN_cC.refusedP.policy   policy P of that iteration, refused by controller-rt
-//! DIR/metrics.jsonl      one line per iteration and condition
+//! DIR/metrics.jsonl      one line per iteration and condition: what the seed fixes
+//! DIR/timings.jsonl      one line per iteration and condition: the measured times
 //! DIR/checkpoint.json    the last complete iteration (written atomically, by rename)
 //! DIR/summary.json       written at the end
 //! DIR/report.md, *.png   written by `learner report`
@@ -14,6 +15,12 @@
 //!
 //! Every write that matters is made atomic (write a temporary file, fsync, rename), so a crash
 //! leaves either the old or the new file, never half of one.
+//!
+//! What a seed fixes is kept apart from what is measured: in simulated time (lockstep) two runs
+//! with one seed write the same `episodes.dat`, `policies/`, `metrics.jsonl` and
+//! `checkpoint.json`, byte for byte, and the same `summary.json` but for its
+//! [`MEASURED_SUMMARY_KEYS`]; the measured times (CPU and wall time of the learner's stages) go
+//! to `timings.jsonl`, and [`MEASURED_FILES`] names every file whose contents are measured.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -102,15 +109,46 @@ pub struct IterationMetrics {
     pub episodes_used: usize,
     /// Episodes dropped (aborted, safety event, other policy id).
     pub episodes_dropped: usize,
-    /// Time fitting dynamics (prior update + fit) [ms of the learner thread's CPU time].
-    pub fit_ms: f64,
-    /// Time of the trajectory update [ms of the learner thread's CPU time].
-    pub update_ms: f64,
     /// The Laplace estimate of the new controller's expected cost.
     pub expected_cost: f64,
+}
+
+/// One line of `timings.jsonl`: the measured times of one iteration of one condition (kept out of
+/// `metrics.jsonl`, which a seed fixes).
+///
+/// Run directories of before `timings.jsonl` had these keys in `metrics.jsonl`; they are read
+/// from there ([`RunDir::read_timings`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct IterationTimings {
+    /// Iteration (0-based).
+    pub iteration: usize,
+    /// Condition.
+    pub condition: usize,
+    /// Time fitting dynamics (prior update + fit) [ms of the learner thread's CPU time].
+    #[serde(default = "nan", deserialize_with = "nan_if_null")]
+    pub fit_ms: f64,
+    /// Time of the trajectory update [ms of the learner thread's CPU time].
+    #[serde(default = "nan", deserialize_with = "nan_if_null")]
+    pub update_ms: f64,
     /// Wall time of the iteration for this condition (episodes included) [s].
+    #[serde(default = "nan", deserialize_with = "nan_if_null")]
     pub wall_s: f64,
 }
+
+/// The keys of `summary.json` whose values are measured times, not fixed by the seed: a
+/// comparison of two runs of one seed skips exactly these.
+pub const MEASURED_SUMMARY_KEYS: &[&str] = &["wall_s_per_iteration", "learner_ms_per_iteration"];
+
+/// The files of a run directory whose contents are measured (times, logs), not fixed by the seed:
+/// the times of each iteration, the report (it shows them), controller-rt's summary (its tick
+/// lateness) and the two programs' logs of a `learner demo`.
+pub const MEASURED_FILES: &[&str] = &[
+    "timings.jsonl",
+    "report.md",
+    "controller-summary.json",
+    "sim-plant.log",
+    "controller-rt.log",
+];
 
 /// `summary.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -234,6 +272,60 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), RunDirError> {
     std::fs::rename(&tmp, path).map_err(io(path))
 }
 
+/// `v` as one JSON line, or an error naming `path`.
+fn json_line<T: Serialize>(path: &Path, v: &T) -> Result<String, RunDirError> {
+    serde_json::to_string(v).map_err(|e| RunDirError::Corrupt {
+        path: path.to_path_buf(),
+        reason: format!("not written: {e}"),
+    })
+}
+
+/// Appends `v` as one line to the JSON-lines file `path` (created if missing) and flushes it.
+fn append_jsonl<T: Serialize>(path: &Path, v: &T) -> Result<(), RunDirError> {
+    let line = json_line(path, v)?;
+    let mut f = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(path)
+        .map_err(io(path))?;
+    writeln!(f, "{line}").map_err(io(path))?;
+    f.sync_data().map_err(io(path))
+}
+
+/// Replaces the JSON-lines file `path` with `items`, one a line (atomically).
+fn write_jsonl<T: Serialize>(path: &Path, items: &[T]) -> Result<(), RunDirError> {
+    let mut text = String::new();
+    for v in items {
+        text.push_str(&json_line(path, v)?);
+        text.push('\n');
+    }
+    write_atomic(path, text.as_bytes())
+}
+
+/// Every line of the JSON-lines file `path` (none if it is missing); a torn last line (a crash
+/// mid-write) is ignored, any other bad line is an error naming the file and the line.
+fn read_jsonl<T: serde::de::DeserializeOwned>(path: &Path) -> Result<Vec<T>, RunDirError> {
+    if !path.exists() {
+        return Ok(vec![]);
+    }
+    let text = std::fs::read_to_string(path).map_err(io(path))?;
+    let lines: Vec<&str> = text.lines().filter(|l| !l.trim().is_empty()).collect();
+    let mut out = Vec::with_capacity(lines.len());
+    for (i, l) in lines.iter().enumerate() {
+        match serde_json::from_str(l) {
+            Ok(m) => out.push(m),
+            Err(_) if i + 1 == lines.len() && !text.ends_with('\n') => break,
+            Err(e) => {
+                return Err(RunDirError::Corrupt {
+                    path: path.to_path_buf(),
+                    reason: format!("line {}: {e}", i + 1),
+                });
+            }
+        }
+    }
+    Ok(out)
+}
+
 impl RunDir {
     /// Creates (or opens) a run directory.
     pub fn create(root: &Path) -> Result<Self, RunDirError> {
@@ -269,58 +361,46 @@ impl RunDir {
 
     /// Appends one metrics line (and flushes it).
     pub fn append_metrics(&self, m: &IterationMetrics) -> Result<(), RunDirError> {
-        let p = self.path("metrics.jsonl");
-        let mut f = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(&p)
-            .map_err(io(&p))?;
-        let line = serde_json::to_string(m).map_err(|e| RunDirError::Corrupt {
-            path: p.clone(),
-            reason: e.to_string(),
-        })?;
-        writeln!(f, "{line}").map_err(io(&p))?;
-        f.sync_data().map_err(io(&p))
+        append_jsonl(&self.path("metrics.jsonl"), m)
     }
 
     /// Every metrics line; a torn last line (a crash mid-write) is ignored.
     pub fn read_metrics(&self) -> Result<Vec<IterationMetrics>, RunDirError> {
-        let p = self.path("metrics.jsonl");
-        if !p.exists() {
-            return Ok(vec![]);
-        }
-        let text = std::fs::read_to_string(&p).map_err(io(&p))?;
-        let lines: Vec<&str> = text.lines().filter(|l| !l.trim().is_empty()).collect();
-        let mut out = Vec::with_capacity(lines.len());
-        for (i, l) in lines.iter().enumerate() {
-            match serde_json::from_str(l) {
-                Ok(m) => out.push(m),
-                Err(_) if i + 1 == lines.len() && !text.ends_with('\n') => break,
-                Err(e) => {
-                    return Err(RunDirError::Corrupt {
-                        path: p,
-                        reason: format!("line {}: {e}", i + 1),
-                    });
-                }
-            }
-        }
-        Ok(out)
+        read_jsonl(&self.path("metrics.jsonl"))
     }
 
-    /// Keeps only the metrics of iterations before `next_iteration` (on resume: an iteration that
-    /// did not complete is run again and must not be counted twice).
+    /// Appends one line of measured times (and flushes it).
+    pub fn append_timings(&self, t: &IterationTimings) -> Result<(), RunDirError> {
+        append_jsonl(&self.path("timings.jsonl"), t)
+    }
+
+    /// Every line of measured times; a torn last line is ignored. A run directory of before
+    /// `timings.jsonl` has them in `metrics.jsonl`: read from there (NaN where a line has none).
+    pub fn read_timings(&self) -> Result<Vec<IterationTimings>, RunDirError> {
+        let p = self.path("timings.jsonl");
+        if p.exists() {
+            read_jsonl(&p)
+        } else {
+            read_jsonl(&self.path("metrics.jsonl"))
+        }
+    }
+
+    /// Keeps only the metrics and times of iterations before `next_iteration` (on resume: an
+    /// iteration that did not complete is run again and must not be counted twice). The times of
+    /// a run directory of before `timings.jsonl` move there.
     pub fn truncate_metrics(&self, next_iteration: usize) -> Result<(), RunDirError> {
-        let keep: Vec<IterationMetrics> = self
+        let timings: Vec<IterationTimings> = self
+            .read_timings()?
+            .into_iter()
+            .filter(|t| t.iteration < next_iteration)
+            .collect();
+        write_jsonl(&self.path("timings.jsonl"), &timings)?;
+        let metrics: Vec<IterationMetrics> = self
             .read_metrics()?
             .into_iter()
             .filter(|m| m.iteration < next_iteration)
             .collect();
-        let mut text = String::new();
-        for m in &keep {
-            text.push_str(&serde_json::to_string(m).unwrap_or_default());
-            text.push('\n');
-        }
-        write_atomic(&self.path("metrics.jsonl"), text.as_bytes())
+        write_jsonl(&self.path("metrics.jsonl"), &metrics)
     }
 
     /// The policy file name of an iteration and condition.
@@ -468,9 +548,16 @@ mod tests {
             step_mult: 1.0,
             episodes_used: 5,
             episodes_dropped: 0,
-            fit_ms: 1.0,
-            update_ms: 2.0,
             expected_cost: 90.0,
+        }
+    }
+
+    fn timings(it: usize) -> IterationTimings {
+        IterationTimings {
+            iteration: it,
+            condition: 0,
+            fit_ms: 1.0 + it as f64,
+            update_ms: 2.0,
             wall_s: 3.0,
         }
     }
@@ -490,6 +577,74 @@ mod tests {
         assert_eq!(back[2], metrics(2));
         rd.truncate_metrics(2).unwrap();
         assert_eq!(rd.read_metrics().unwrap().len(), 2);
+    }
+
+    #[test]
+    fn the_times_go_to_their_own_file_and_are_truncated_with_the_metrics() {
+        let (_dir, rd) = tmp("timings");
+        for i in 0..3 {
+            rd.append_metrics(&metrics(i)).unwrap();
+            rd.append_timings(&timings(i)).unwrap();
+        }
+        let text = std::fs::read_to_string(rd.path("metrics.jsonl")).unwrap();
+        for key in ["fit_ms", "update_ms", "wall_s"] {
+            assert!(!text.contains(key), "metrics.jsonl has no {key}: {text}");
+        }
+        assert_eq!(
+            rd.read_timings().unwrap(),
+            (0..3).map(timings).collect::<Vec<_>>()
+        );
+        rd.truncate_metrics(1).unwrap();
+        assert_eq!(rd.read_metrics().unwrap(), vec![metrics(0)]);
+        assert_eq!(rd.read_timings().unwrap(), vec![timings(0)]);
+    }
+
+    #[test]
+    fn the_times_of_a_run_of_before_timings_jsonl_are_read_from_its_metrics() {
+        let (_dir, rd) = tmp("oldtimings");
+        // A line as the learner wrote it before 2026-12-22: the times among the metrics.
+        let old = r#"{"iteration":0,"condition":0,"mean_cost":100.0,"final_ee_distance":0.1,"final_joint_error":0.2,"kl":20.0,"eta":1.0,"step_mult":1.0,"episodes_used":5,"episodes_dropped":0,"fit_ms":1.0,"update_ms":2.0,"expected_cost":90.0,"wall_s":3.0}"#;
+        let older = old.replace(r#"{"iteration":0"#, r#"{"iteration":1"#);
+        std::fs::write(rd.path("metrics.jsonl"), format!("{old}\n{older}\n")).unwrap();
+        assert_eq!(
+            rd.read_metrics().unwrap(),
+            vec![metrics(0), {
+                let mut m = metrics(0);
+                m.iteration = 1;
+                m
+            }]
+        );
+        assert_eq!(rd.read_timings().unwrap()[0], timings(0));
+        // A resume's truncation moves them to timings.jsonl.
+        rd.truncate_metrics(1).unwrap();
+        assert!(rd.path("timings.jsonl").exists());
+        assert_eq!(rd.read_timings().unwrap(), vec![timings(0)]);
+        assert_eq!(rd.read_metrics().unwrap(), vec![metrics(0)]);
+    }
+
+    #[test]
+    fn the_measured_summary_keys_are_keys_of_the_summary() {
+        let s = Summary {
+            iterations: 1,
+            mean_cost_first: 1.0,
+            mean_cost_last: 1.0,
+            final_ee_distance: 1.0,
+            final_joint_error: 1.0,
+            expected_cost_last: 1.0,
+            noise_free_cost_last: 1.0,
+            noise_free_final_ee_distance: 1.0,
+            noise_free_final_joint_error: 1.0,
+            known_model_optimal_cost: None,
+            known_model_optimal_final_ee_distance: None,
+            known_model_optimal_final_joint_error: None,
+            torque_limit_violations: 0,
+            wall_s_per_iteration: 1.0,
+            learner_ms_per_iteration: 1.0,
+        };
+        let v = serde_json::to_value(&s).unwrap();
+        for key in MEASURED_SUMMARY_KEYS {
+            assert!(v.get(key).is_some(), "{key} is not a summary key: {v}");
+        }
     }
 
     #[test]

@@ -3,7 +3,7 @@
 //! plots are written at their sizes, the report reads "—" for what does not apply and names the
 //! known-model method, and the export carries the controllers.
 
-use learner::rundir::{IterationMetrics, RunDir, Summary};
+use learner::rundir::{IterationMetrics, IterationTimings, RunDir, Summary};
 use shared_types::{EpisodeEnd, EpisodeRecord, PolicyMsg, Zeroed};
 
 const ITERATIONS: usize = 3;
@@ -76,9 +76,14 @@ fn synthetic_run(dir: &std::path::Path) {
             step_mult: 1.0,
             episodes_used: EPISODES as usize,
             episodes_dropped: 0,
+            expected_cost: 380.0 / (1.0 + it as f64),
+        })
+        .unwrap();
+        rd.append_timings(&IterationTimings {
+            iteration: it,
+            condition: 0,
             fit_ms: 5.0,
             update_ms: 7.0,
-            expected_cost: 380.0 / (1.0 + it as f64),
             wall_s: 10.0,
         })
         .unwrap();
@@ -145,6 +150,8 @@ fn the_report_draws_every_picture_and_reads_a_dash_where_nothing_applies() {
     );
     assert!(md.contains("box-DDP with speed penalties"), "{md}");
     assert!(!md.contains("constrained iLQR"), "{md}");
+    // The per-iteration times come from timings.jsonl (fit 5 ms, update 7 ms).
+    assert!(md.contains("| 5 | 0 | 5.0 | 7.0 |"), "{md}");
     assert!(
         md.contains("iteration 0 (5 episodes) and iteration 2 (5 episodes)"),
         "{md}"

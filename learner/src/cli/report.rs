@@ -172,6 +172,7 @@ pub fn write_report(dir: &Path) -> anyhow::Result<PathBuf> {
         .with_context(|| format!("{} has no config.toml", dir.display()))?;
     let cfg = RunConfig::parse(&cfg_text, &rd.path("config.toml").display().to_string())?;
     let metrics = rd.read_metrics()?;
+    let timings = rd.read_timings()?;
     let summary = rd.read_summary()?;
     let n_cond = cfg.conditions.len();
     let n_it = metrics.iter().map(|m| m.iteration + 1).max().unwrap_or(0);
@@ -444,6 +445,11 @@ pub fn write_report(dir: &Path) -> anyhow::Result<PathBuf> {
         "## Per iteration\n\n| iteration | condition | mean cost | ee [m] | joint [{ju}] | KL | η | step | used | dropped | fit [ms] | update [ms] |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"
     );
     for m in metrics {
+        // The measured times of the line, from timings.jsonl ("—" where it has none).
+        let t = timings
+            .iter()
+            .rfind(|t| t.iteration == m.iteration && t.condition == m.condition);
+        let (fit_ms, update_ms) = t.map_or((f64::NAN, f64::NAN), |t| (t.fit_ms, t.update_ms));
         let eta = if m.eta.is_finite() {
             format!("{:.3e}", m.eta)
         } else {
@@ -461,8 +467,8 @@ pub fn write_report(dir: &Path) -> anyhow::Result<PathBuf> {
             fmt_value(m.step_mult, 2),
             m.episodes_used,
             m.episodes_dropped,
-            fmt_value(m.fit_ms, 1),
-            fmt_value(m.update_ms, 1)
+            fmt_value(fit_ms, 1),
+            fmt_value(update_ms, 1)
         );
     }
     let path = rd.path("report.md");
