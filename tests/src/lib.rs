@@ -160,8 +160,10 @@ pub struct DemoRun {
     pub dir: std::path::PathBuf,
     /// `summary.json`.
     pub summary: serde_json::Value,
-    /// `metrics.jsonl`, one value per line.
+    /// `metrics.jsonl`, one value per line (what the seed fixes).
     pub metrics: Vec<serde_json::Value>,
+    /// `timings.jsonl`, one value per line (the measured times of each iteration).
+    pub timings: Vec<serde_json::Value>,
     /// `controller-summary.json` (controller-rt's `--summary`).
     pub controller: serde_json::Value,
     /// Wall time of the whole demo [s].
@@ -209,33 +211,24 @@ impl DemoRun {
     }
 }
 
-/// Runs `learner demo --plant PLANT --time-scale SCALE` in a fresh run directory and waits up to
-/// `timeout` for it; panics (this is for tests) unless it succeeded and printed where its report
-/// is. The directory is left for [`DemoRun::finish`] to remove, so a failed assertion keeps it.
-pub fn learner_demo(plant: &str, time_scale: &str, timeout: Duration) -> DemoRun {
+/// Runs `learner demo --plant PLANT ARGS...` in a fresh run directory (e.g. `&["--clock",
+/// "sim"]`, or `&["--clock", "wall", "--time-scale", "10"]`) and waits up to `timeout` for it;
+/// panics (this is for tests) unless it succeeded and printed where its report is. The directory
+/// is left for [`DemoRun::finish`] to remove, so a failed assertion keeps it.
+pub fn learner_demo(plant: &str, args: &[&str], timeout: Duration) -> DemoRun {
     let learner = workspace_bin("learner").unwrap();
     let dir = std::env::temp_dir().join(format!("armlearn_hil_{plant}_{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let d = dir.display().to_string();
     let started = std::time::Instant::now();
-    let mut demo = ChildGuard::spawn(
-        &learner.display().to_string(),
-        &[
-            "demo",
-            "--plant",
-            plant,
-            "--time-scale",
-            time_scale,
-            "--run-dir",
-            &d,
-        ],
-    )
-    .unwrap();
+    let mut all = vec!["demo", "--plant", plant, "--run-dir", &d];
+    all.extend_from_slice(args);
+    let mut demo = ChildGuard::spawn(&learner.display().to_string(), &all).unwrap();
     let (status, out) = demo.wait_timeout(timeout).unwrap();
     let wall_s = started.elapsed().as_secs_f64();
     assert!(
         status.success(),
-        "learner demo failed ({status:?}); logs in {d}"
+        "learner demo {all:?} failed ({status:?}); logs in {d}"
     );
     assert!(
         out.trim().ends_with("report.md"),
@@ -245,15 +238,18 @@ pub fn learner_demo(plant: &str, time_scale: &str, timeout: Duration) -> DemoRun
         let text = std::fs::read_to_string(dir.join(name)).unwrap();
         serde_json::from_str(&text).unwrap()
     };
-    let metrics = std::fs::read_to_string(dir.join("metrics.jsonl"))
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
+    let lines = |name: &str| -> Vec<serde_json::Value> {
+        std::fs::read_to_string(dir.join(name))
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect()
+    };
     DemoRun {
         summary: json("summary.json"),
         controller: json("controller-summary.json"),
-        metrics,
+        metrics: lines("metrics.jsonl"),
+        timings: lines("timings.jsonl"),
         dir,
         wall_s,
     }

@@ -1,6 +1,9 @@
 //! Hardware-in-the-loop: the published Box2D arm scenario learns over the real links — three OS
 //! processes (`sim-plant serve`, `controller-rt`, the learner) started by `learner demo`, the
-//! fixed-rate executor in the loop, the plant and the executor 10× faster than real time.
+//! fixed-rate executor in the loop, in simulated time (`--clock sim`: the plant is the clock of a
+//! lockstep with the executor, as fast as the CPU allows). Lockstep, because a learning outcome
+//! must not depend on how the host schedules the three processes: the seed fixes the run, so the
+//! assertions hold or fail the same on every machine.
 //!
 //! Asserts what learning must show (the cost falls to the published level's neighbourhood, no
 //! command beyond the limits, every iteration used its five clean episodes, no episode stored
@@ -12,7 +15,7 @@ use hil_tests::workspace_bin;
 
 #[test]
 fn published_arm_scenario_learns_over_the_real_links() {
-    let run = hil_tests::learner_demo("arm2d", "10", Duration::from_secs(1200));
+    let run = hil_tests::learner_demo("arm2d", &["--clock", "sim"], Duration::from_secs(1200));
     let (first, last) = (run.f("mean_cost_first"), run.f("mean_cost_last"));
     assert!(
         first > 300.0,
@@ -52,6 +55,11 @@ fn published_arm_scenario_learns_over_the_real_links() {
         "{repeated} of {steps} steps repeat the previous step's state"
     );
     assert_eq!(run.metrics.len(), 10, "one line per iteration");
+    assert_eq!(
+        run.timings.len(),
+        10,
+        "one line of measured times per iteration"
+    );
     for (i, m) in run.metrics.iter().enumerate() {
         assert_eq!(m["iteration"].as_u64(), Some(i as u64));
         assert_eq!(m["episodes_used"].as_u64(), Some(5));

@@ -1,7 +1,10 @@
 //! Hardware-in-the-loop: the Jaco 2 learns to reach a point 18 cm from its start over the real
 //! links — `sim-plant serve` (torque mode with the base's gravity compensation, the actuators'
 //! rotor inertia on), `controller-rt` at 100 Hz and the learner, started by `learner demo --plant
-//! jaco2`, the plant and the executor 2× faster than real time.
+//! jaco2`, in simulated time (`--clock sim`: the plant is the clock of a lockstep with the
+//! executor, with the real arm's one-cycle command delay, as fast as the CPU allows). Lockstep,
+//! because a learning outcome must not depend on how the host schedules the three processes: the
+//! seed fixes the run, so the assertions hold or fail the same on every machine.
 //!
 //! Asserts what issue 7 asks of the reach: within 15 iterations of 5 episodes the mean final
 //! end-effector distance is below 1 cm, no torque command beyond the limits reached the plant, and
@@ -12,7 +15,7 @@ use std::time::Duration;
 
 #[test]
 fn jaco2_learns_to_reach_over_the_real_links() {
-    let run = hil_tests::learner_demo("jaco2", "2", Duration::from_secs(1500));
+    let run = hil_tests::learner_demo("jaco2", &["--clock", "sim"], Duration::from_secs(1500));
     let dist = run.per_iteration("final_ee_distance");
     println!("mean final end-effector distance per iteration [m]: {dist:.4?}");
     assert_eq!(dist.len(), 15, "one metrics line per iteration");

@@ -1,7 +1,10 @@
 //! Hardware-in-the-loop: the published Box2D point-mass scenario learns over the real links —
 //! three OS processes (`sim-plant serve --plant pointmass` in its velocity_set mode,
 //! `controller-rt`, the learner) started by `learner demo`, the fixed-rate executor in the loop,
-//! the plant and the executor 10× faster than real time.
+//! in simulated time (`--clock sim`: the plant is the clock of a lockstep with the executor, as
+//! fast as the CPU allows). Lockstep, because a learning outcome must not depend on how the host
+//! schedules the three processes: the seed fixes the run, so the assertions hold or fail the same
+//! on every machine.
 //!
 //! Asserts what learning must show (the cost falls clearly from the motionless level, the final
 //! distance to the target is small, no command beyond the limits, every iteration used its five
@@ -13,7 +16,7 @@ mod common;
 
 #[test]
 fn published_pointmass_scenario_learns_over_the_real_links() {
-    let run = hil_tests::learner_demo("pointmass", "10", Duration::from_secs(170));
+    let run = hil_tests::learner_demo("pointmass", &["--clock", "sim"], Duration::from_secs(170));
     for m in &run.metrics {
         println!(
             "iteration {}: mean cost {:.1}, final distance {:.3} m",

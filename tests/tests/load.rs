@@ -7,6 +7,10 @@
 //! are exactly 1..=N, every iteration used its five episodes), and that learning still reaches
 //! its target. Prints the figures. The hogs are killed when the test ends, pass or fail
 //! ([`ChildGuard`]).
+//!
+//! It keeps the wall clock (`--clock wall --time-scale 10`): what it tests is how the real-time
+//! executor copes when the host's scheduling is bad (deadline misses counted, no episode lost),
+//! which simulated time, where nothing runs against a clock, would not show.
 
 use std::time::Duration;
 
@@ -42,7 +46,11 @@ fn cpu_seconds(pid: u32) -> f64 {
 #[test]
 fn pointmass_learns_with_a_cpu_hog_on_every_core_and_loses_no_episode() {
     let hogs = start_hogs();
-    let run = learner_demo("pointmass", "10", Duration::from_secs(300));
+    let run = learner_demo(
+        "pointmass",
+        &["--clock", "wall", "--time-scale", "10"],
+        Duration::from_secs(300),
+    );
     let wall = run.wall_s;
     let hog_cpu: Vec<f64> = hogs.iter().map(|h| cpu_seconds(h.id())).collect();
     drop(hogs);
