@@ -19,8 +19,8 @@ cargo build --release --locked -p learner -p controller-rt -p sim-plant
 mkdir -p "$out"
 for s in "${scenarios[@]}"; do
   case "$s" in
-    arm2d|pointmass) extra=(--clock wall --time-scale 10) ;;
-    jaco2) extra=(--clock wall) ;;
+    arm2d|pointmass) extra=(--time-scale 10) ;;
+    jaco2) extra=() ;;
     *) echo "figures.sh: unknown scenario '$s' (arm2d, pointmass, jaco2)" >&2; exit 2 ;;
   esac
   for seed in $seeds; do
