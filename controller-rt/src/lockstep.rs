@@ -12,7 +12,8 @@
 //! learner's compute time does not move the arm and a seed fixes the whole run.
 //!
 //! This wait is the one exception to "the tick never blocks": it is the point of the lockstep. It
-//! does not allocate (`Listener::timed_wait_one`), and it gives up after the wall-clock timeout,
+//! does not allocate (a `ppoll` on the event's socket, then `Listener::try_wait_one`: iceoryx2
+//! 0.9.3's `timed_wait_one` allocates), and it gives up after the wall-clock timeout,
 //! naming sim-plant ([`LockstepError::PlantSilent`]); the error is kept ([`LockstepClock::error`])
 //! for the caller to end the run, and the clock stops advancing.
 

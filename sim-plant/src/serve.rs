@@ -1071,7 +1071,7 @@ pub fn serve_lockstep(
         commands,
         admin_in,
         admin_out,
-        robot: _robot,
+        robot,
     } = Ports::open(&core, settings)?;
     let lockstep_err =
         |e: shared_types::link::lockstep::LockstepError| SimError::Link(e.to_string());
@@ -1096,8 +1096,17 @@ pub fn serve_lockstep(
     let mut work_ns: u64 = 0;
     let wait_for_controller = |master: &mut Clockmaster| {
         tracing::info!("lockstep: waiting for controller-rt to join");
+        let mut said = 0.0;
         master.wait_for_participants(stop, |s| {
-            tracing::info!("lockstep: still waiting for controller-rt to join ({s:.0} s)")
+            // A controller that connects now gets the robot description only when its publisher
+            // updates its connections.
+            let _ = robot.update_connections();
+            if s >= said + 5.0 {
+                said = s.floor();
+                if s >= 5.0 {
+                    tracing::info!("lockstep: still waiting for controller-rt to join ({s:.0} s)");
+                }
+            }
         })
     };
     let mut running = match wait_for_controller(&mut master) {

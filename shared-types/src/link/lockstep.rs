@@ -379,14 +379,14 @@ impl Clockmaster {
     }
 
     /// Waits until every participant said it is ready (indefinitely: a plant waits for its
-    /// controller), calling `waiting(seconds)` about every 5 s meanwhile.
+    /// controller), calling `waiting(seconds waited)` every 20 ms or so meanwhile (to log, and to
+    /// deliver history to late subscribers).
     pub fn wait_for_participants(
         &mut self,
         stop: &dyn Fn() -> bool,
         mut waiting: impl FnMut(f64),
     ) -> Result<(), LockstepError> {
         let t0 = monotonic_ns();
-        let mut said = t0;
         let mut none = [false; MAX_PARTICIPANTS];
         loop {
             self.read_acks(None, &mut none)?;
@@ -396,12 +396,8 @@ impl Clockmaster {
             if stop() {
                 return Err(LockstepError::Interrupted);
             }
-            let now = monotonic_ns();
-            if now.saturating_sub(said) > 5_000_000_000 {
-                said = now;
-                waiting(now.saturating_sub(t0) as f64 * 1e-9);
-            }
-            self.events.block(SLICE)?;
+            waiting(monotonic_ns().saturating_sub(t0) as f64 * 1e-9);
+            self.events.block(Duration::from_millis(20))?;
         }
     }
 
