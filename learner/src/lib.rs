@@ -11,6 +11,7 @@ pub mod baseline;
 pub mod cli;
 pub mod client;
 pub mod clock;
+pub mod compare;
 pub mod config;
 pub mod dataset;
 pub mod gps;
