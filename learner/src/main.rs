@@ -40,6 +40,9 @@ enum Command {
     /// The run's episodes and learned controllers as NumPy arrays.
     #[command(after_help = EXIT_CODES_HELP)]
     Export(cli::export::ExportArgs),
+    /// Runs a recorded lockstep run again and reports the first difference.
+    #[command(after_help = EXIT_CODES_HELP)]
+    Replay(cli::replay::ReplayArgs),
 }
 
 fn main() -> ExitCode {
@@ -53,6 +56,7 @@ fn main() -> ExitCode {
         Command::Run(args) => cli::run::run(args, v),
         Command::Demo(args) => cli::demo::run(args, v),
         Command::Report(args) => cli::report::run(args),
+        Command::Replay(args) => cli::replay::run(args, v),
     };
     match result {
         Ok(()) => ExitCode::from(exit::DONE),
