@@ -1,7 +1,8 @@
 //! `learner::compare` on pairs of run directories written with the run directory's and the
 //! dataset's own writers, alike but for one value: the comparison names exactly that value, says
 //! "identical" when only measured times (or the per-run token) differ, and reports the earliest of
-//! two differences in the order the run made them.
+//! two differences in the order the run made them. And `learner replay` refuses, with exit 2 and
+//! before it runs anything, a directory it cannot replay exactly.
 
 use std::path::Path;
 
@@ -446,4 +447,57 @@ fn of_two_differences_the_one_the_run_made_first_is_reported() {
         diff.to_string().starts_with("metrics.jsonl line 1"),
         "{diff}"
     );
+}
+
+#[test]
+fn learner_replay_refuses_a_run_it_cannot_replay_exactly_with_exit_2() {
+    let d = tempfile::tempdir().unwrap();
+    synthetic_run(d.path(), Tweak::None);
+    let replay = || {
+        std::process::Command::new(env!("CARGO_BIN_EXE_learner"))
+            .args(["replay", "--run-dir"])
+            .arg(d.path())
+            .output()
+            .unwrap()
+    };
+    let out = replay();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains(
+            "run.json: not there: only a lockstep run (learner demo --clock sim) replays exactly"
+        ),
+        "{err}"
+    );
+    let mut info = learner::run_info::RunInfo {
+        format_version: learner::run_info::RUN_INFO_VERSION,
+        plant: "arm2d".into(),
+        clock: "wall".into(),
+        seed: 5,
+        iterations: 2,
+        command_delay_ticks: None,
+        time_scale: Some(5.0),
+        kernels: "portable".into(),
+        learner_version: "0.1.0".into(),
+    };
+    info.write(d.path()).unwrap();
+    let out = replay();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("clock `wall`: only a lockstep run"), "{err}");
+    info.clock = "sim".into();
+    info.kernels = "sse9".into();
+    info.write(d.path()).unwrap();
+    let out = replay();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("kernels `sse9`: expected avx512, avx2 or portable"),
+        "{err}"
+    );
+    let left = std::fs::read_dir(d.path())
+        .unwrap()
+        .filter_map(Result::ok)
+        .any(|e| e.file_name().to_string_lossy().starts_with("replay-"));
+    assert!(!left, "nothing is run, no replay directory made");
 }
