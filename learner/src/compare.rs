@@ -7,9 +7,8 @@
 //! - `episodes.dat`: every episode record, frame by frame — its header fields, then per step the
 //!   stamp, `x`, `u` and `eps` (the exploration noise);
 //! - every file under `policies/`: decoded, so a difference names the step and the field (`K`,
-//!   `k`, `x_hat`, `u_hat`, `L`); a file that does not decode is compared byte by byte. The
-//!   policy's trust `token` is left out: the demo draws a fresh one per run, it authenticates
-//!   the learner to its controller and is no result of the run;
+//!   `k`, `x_hat`, `u_hat`, `L`); a file that does not decode is compared byte by byte (the
+//!   trust `token` is compared too: a lockstep demo derives it from the seed);
 //! - `metrics.jsonl` line by line and key by key, `checkpoint.json` key path by key path, and
 //!   `summary.json`, all but the keys that measure time (the learner's CPU time, the wall time).
 //!
@@ -36,7 +35,8 @@ use shared_types::{EpisodeRecord, PolicyMsg, Zeroed};
 /// one seed). The coordinator switches this to `rundir::MEASURED_SUMMARY_KEYS` once that exists.
 const MEASURED_SUMMARY_KEYS: &[&str] = &["wall_s_per_iteration", "learner_ms_per_iteration"];
 
-/// The keys of a `metrics.jsonl` line that measure time, not results.
+/// The keys of a `metrics.jsonl` line that measure time, not results: the lines of run
+/// directories of before `timings.jsonl` carry them.
 const MEASURED_METRICS_KEYS: &[&str] = &["fit_ms", "update_ms", "wall_s"];
 
 /// The marker that starts a frame of `episodes.dat` (see [`crate::dataset`]).
@@ -365,10 +365,11 @@ fn decode_policy_file(bytes: &[u8]) -> Option<Box<PolicyMsg>> {
     }
 }
 
-/// The first difference between two decoded policies, the `token` left out: the step (`None`
-/// for the header) and the field.
+/// The first difference between two decoded policies: the step (`None` for the header) and the
+/// field.
 fn policy_difference(a: &PolicyMsg, b: &PolicyMsg) -> Option<(Option<usize>, Field)> {
-    let header = int_field("policy_id", a.policy_id, b.policy_id)
+    let header = int_field("token", a.token, b.token)
+        .or_else(|| int_field("policy_id", a.policy_id, b.policy_id))
         .or_else(|| int_field("created_ns", a.created_ns, b.created_ns))
         .or_else(|| float_field(|| "dt".into(), a.dt, b.dt))
         .or_else(|| int_field("condition", a.condition, b.condition))

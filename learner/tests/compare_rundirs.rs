@@ -1,6 +1,6 @@
 //! `learner::compare` on pairs of run directories written with the run directory's and the
 //! dataset's own writers, alike but for one value: the comparison names exactly that value, says
-//! "identical" when only measured times (or the per-run token) differ, and reports the earliest of
+//! "identical" when only measured times differ, and reports the earliest of
 //! two differences in the order the run made them. And `learner replay` refuses, with exit 2 and
 //! before it runs anything, a directory it cannot replay exactly.
 
@@ -8,7 +8,7 @@ use std::path::Path;
 
 use learner::compare::{Counts, Outcome, Place, compare_run_dirs};
 use learner::dataset::Dataset;
-use learner::rundir::{Checkpoint, ConditionState, IterationMetrics, RunDir, Summary};
+use learner::rundir::{Checkpoint, ConditionState, RunDir, Summary};
 use shared_types::{EpisodeEnd, EpisodeRecord, PolicyMsg, Zeroed};
 
 const ITERATIONS: usize = 2;
@@ -44,7 +44,7 @@ enum Tweak {
         iteration: usize,
         step: usize,
     },
-    /// The policy's trust token (a fresh one per run: not compared).
+    /// The policies' trust token.
     PolicyToken,
     /// A policy file left out.
     PolicyMissing {
@@ -54,7 +54,7 @@ enum Tweak {
     MetricsKl {
         line: usize,
     },
-    /// `fit_ms` and `wall_s` of every metrics line (measured: not compared).
+    /// The measured times of every metrics line (of before `timings.jsonl`: not compared).
     MetricsTimes,
     /// `eta` of the checkpoint's condition.
     CheckpointEta,
@@ -109,6 +109,7 @@ fn synthetic_run(dir: &Path, tweak: Tweak) {
     }
     let (mut ds, _) = Dataset::open(&rd.path("episodes.dat")).unwrap();
     let mut n = 0;
+    let mut metrics = String::new();
     for it in 0..ITERATIONS {
         for e in 0..EPISODES {
             if tweak == Tweak::LastEpisodeMissing && n + 1 == ITERATIONS * EPISODES {
@@ -145,33 +146,36 @@ fn synthetic_run(dir: &Path, tweak: Tweak) {
             ds.append(&r).unwrap();
             n += 1;
         }
-        let mut m = IterationMetrics {
-            iteration: it,
-            condition: 0,
-            mean_cost: 100.0 / (it + 1) as f64,
-            final_ee_distance: 0.1,
-            final_joint_error: f64::NAN,
-            kl: 0.2,
-            eta: 1.5,
-            step_mult: 1.0,
-            episodes_used: EPISODES,
-            episodes_dropped: 0,
-            fit_ms: 1.0,
-            update_ms: 2.0,
-            expected_cost: 90.0,
-            wall_s: 3.0,
-        };
+        // Written as text: the keys of a line as `RunDir::append_metrics` writes them, and the
+        // measured times that lines of before `timings.jsonl` carried.
+        let mut m = serde_json::json!({
+            "iteration": it,
+            "condition": 0,
+            "mean_cost": 100.0 / (it + 1) as f64,
+            "final_ee_distance": 0.1,
+            "final_joint_error": null,
+            "kl": 0.2,
+            "eta": 1.5,
+            "step_mult": 1.0,
+            "episodes_used": EPISODES,
+            "episodes_dropped": 0,
+            "expected_cost": 90.0,
+            "fit_ms": 1.0,
+            "update_ms": 2.0,
+            "wall_s": 3.0,
+        });
         match tweak {
-            Tweak::MetricsKl { line } if line == it + 1 => m.kl = 0.21,
+            Tweak::MetricsKl { line } if line == it + 1 => m["kl"] = 0.21.into(),
             Tweak::MetricsTimes => {
-                m.fit_ms = 1.5;
-                m.update_ms = 2.5;
-                m.wall_s = 3.5;
+                m["fit_ms"] = 1.5.into();
+                m["update_ms"] = 2.5.into();
+                m["wall_s"] = 3.5.into();
             }
             _ => {}
         }
-        rd.append_metrics(&m).unwrap();
+        metrics.push_str(&format!("{m}\n"));
     }
+    std::fs::write(rd.path("metrics.jsonl"), metrics).unwrap();
     rd.write_checkpoint(&Checkpoint {
         next_iteration: ITERATIONS,
         next_policy_id: 1 + ITERATIONS as u64 + 1,
@@ -262,10 +266,18 @@ fn two_copies_of_one_run_are_identical() {
 }
 
 #[test]
-fn measured_times_and_the_token_are_not_compared() {
-    for t in [Tweak::MetricsTimes, Tweak::SummaryTimes, Tweak::PolicyToken] {
+fn measured_times_are_not_compared() {
+    for t in [Tweak::MetricsTimes, Tweak::SummaryTimes] {
         assert!(matches!(compare(t), Outcome::Identical(_)), "{t:?}");
     }
+}
+
+#[test]
+fn the_policies_token_is_compared() {
+    assert_eq!(
+        message(Tweak::PolicyToken),
+        "policies/it000_c0.policy: token recorded 7 replayed 99"
+    );
 }
 
 #[test]
