@@ -31,9 +31,7 @@ use serde_json::Value;
 use shared_types::encode::{decode_episode, decode_policy};
 use shared_types::{EpisodeRecord, PolicyMsg, Zeroed};
 
-/// The keys of `summary.json` that measure time, not results (they differ between two runs of
-/// one seed). The coordinator switches this to `rundir::MEASURED_SUMMARY_KEYS` once that exists.
-const MEASURED_SUMMARY_KEYS: &[&str] = &["wall_s_per_iteration", "learner_ms_per_iteration"];
+use crate::rundir::MEASURED_SUMMARY_KEYS;
 
 /// The keys of a `metrics.jsonl` line that measure time, not results: the lines of run
 /// directories of before `timings.jsonl` carry them.

@@ -17,7 +17,7 @@ use anyhow::{Context, anyhow};
 use clap::ValueEnum;
 
 use super::UsageError;
-use super::demo::{DemoArgs, DemoPlant};
+use super::demo::{Clock, DemoArgs, DemoPlant};
 use crate::compare::{Outcome, compare_run_dirs};
 use crate::run_info::{self, RunInfo};
 use learner_core::cpu::{self, Kernels};
@@ -67,13 +67,13 @@ fn demo_args(info: &RunInfo, dir: &Path) -> Result<DemoArgs, UsageError> {
             info.plant
         ))
     })?;
-    // The lockstep's command delay (`info.command_delay_ticks`) and the clock (`sim`) are
-    // passed too once `learner demo` takes them.
     Ok(DemoArgs {
         plant,
         iterations: Some(info.iterations),
         run_dir: Some(dir.to_path_buf()),
+        clock: Clock::Sim,
         time_scale: info.time_scale,
+        command_delay: info.command_delay_ticks,
         seed: Some(info.seed),
     })
 }
@@ -81,7 +81,7 @@ fn demo_args(info: &RunInfo, dir: &Path) -> Result<DemoArgs, UsageError> {
 /// Runs the recorded run again into `dir`.
 fn rerun(info: &RunInfo, dir: &Path, v: cli_common::Verbosity) -> anyhow::Result<()> {
     let args = demo_args(info, dir)?;
-    super::demo::run(&args, v)
+    super::demo::run_demo(&args, v).map(|_| ())
 }
 
 /// Runs `learner replay`: the outcome on stdout, progress on stderr.
@@ -186,13 +186,15 @@ mod tests {
     }
 
     #[test]
-    fn the_demo_is_run_with_the_recorded_plant_seed_and_iterations() {
+    fn the_demo_is_run_with_the_recorded_plant_seed_iterations_and_command_delay() {
         let a = demo_args(&info("sim"), Path::new("x/replay-1")).unwrap();
         assert_eq!(a.plant, DemoPlant::Arm2d);
         assert_eq!(a.seed, Some(5));
         assert_eq!(a.iterations, Some(2));
         assert_eq!(a.run_dir.as_deref(), Some(Path::new("x/replay-1")));
         assert_eq!(a.time_scale, None);
+        assert_eq!(a.clock, Clock::Sim);
+        assert_eq!(a.command_delay, Some(1));
         let mut bad = info("sim");
         bad.plant = "ur5".into();
         let e = demo_args(&bad, Path::new("x")).unwrap_err().to_string();
