@@ -3,8 +3,9 @@
 //! of one of them says so — for every scenario, one test each.
 //!
 //! So that "identical" cannot come from a comparison that sees nothing: the runs hold episodes,
-//! policies and metrics; a run of another seed differs, first at the noise seed of its first
-//! request; and one flipped bit of a recorded episode is named by its step and field.
+//! policies and metrics; a run of another seed differs, first at the token (derived from the
+//! seed) of its first policy; and one flipped bit of a recorded episode is named by its episode,
+//! step and field.
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -110,25 +111,23 @@ fn lockstep_runs_of_one_seed_are_identical(plant: &str) {
         "{plant}: the replay's directory is removed"
     );
 
-    // Another seed: the learner's first request asks for another noise seed.
+    // Another seed: the first thing it changes is the run's trust token (a lockstep demo
+    // derives it from the seed), in the first policy the run stores.
     let d3 = base.join("seed6");
     demo(plant, SEED + 1, &d3);
     let diff = differs(&d1, &d3);
-    let noise_seed = |seed: u64| seed.wrapping_mul(1_000_003).wrapping_add(1000);
     assert!(
-        matches!(
-            diff.place,
-            Place::Episode {
-                iteration: Some(0),
-                request_id: 1,
-                step: None,
-                ..
-            }
-        ) && diff.what == "noise_seed"
-            && diff.recorded == noise_seed(SEED).to_string()
-            && diff.replayed == noise_seed(SEED + 1).to_string(),
+        diff.file == "policies/it000_c0.policy"
+            && diff.place == (Place::Policy { step: None })
+            && diff.what == "token",
         "{plant}: seed {} against {SEED}: {diff}",
         SEED + 1
+    );
+    let episodes = |d: &Path| std::fs::read(d.join("episodes.dat")).unwrap();
+    assert_ne!(
+        episodes(&d1),
+        episodes(&d3),
+        "{plant}: another seed, other episodes"
     );
     println!("{plant}: seed {} against {SEED}: {diff}", SEED + 1);
 
