@@ -11,6 +11,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use hil_tests::{ChildGuard, workspace_bin};
+use learner::cli::demo::sim_token;
 use learner::compare::{Outcome, Place, compare_run_dirs};
 
 /// Generous: a lockstep run goes as fast as the CPU allows, on a machine the tests share.
@@ -119,7 +120,9 @@ fn lockstep_runs_of_one_seed_are_identical(plant: &str) {
     assert!(
         diff.file == "policies/it000_c0.policy"
             && diff.place == (Place::Policy { step: None })
-            && diff.what == "token",
+            && diff.what == "token"
+            && diff.recorded == sim_token(SEED).to_string()
+            && diff.replayed == sim_token(SEED + 1).to_string(),
         "{plant}: seed {} against {SEED}: {diff}",
         SEED + 1
     );
