@@ -84,7 +84,8 @@ pub enum Place {
     File,
     /// An episode of `episodes.dat`.
     Episode {
-        /// The iteration it ran in (of the policy that ran it; `None` if no policy file names it).
+        /// The iteration it ran in (of the policy that ran it; `None` if no policy file holds
+        /// that policy id).
         iteration: Option<usize>,
         /// Its condition.
         condition: u32,
@@ -539,12 +540,15 @@ fn compare_episodes(
         return Ok(fa.len());
     }
     let (mut ra, mut rb) = (EpisodeRecord::new_boxed(), EpisodeRecord::new_boxed());
+    // The iteration of the episode's policy names it; one whose policy no file holds (a policy
+    // stored under another id) is ordered after the episodes before it.
     let mut iteration = None;
     for (n, (xa, xb)) in fa.iter().zip(&fb).enumerate() {
         let (ok_a, ok_b) = (decode_frame(&a, xa, &mut ra), decode_frame(&b, xb, &mut rb));
-        if ok_a {
-            iteration = iteration_of.get(&ra.policy_id).copied().or(iteration);
-        }
+        let labelled = ok_a
+            .then(|| iteration_of.get(&ra.policy_id).copied())
+            .flatten();
+        iteration = labelled.or(iteration);
         if a[xa.clone()] == b[xb.clone()] {
             continue;
         }
@@ -556,7 +560,7 @@ fn compare_episodes(
             Some((step, (what, recorded, replayed))) => Difference {
                 file: FILE.into(),
                 place: Place::Episode {
-                    iteration,
+                    iteration: labelled,
                     condition: ra.condition,
                     episode_id: ra.episode_id,
                     request_id: ra.request_id,
