@@ -301,6 +301,10 @@ fn plan(args: &DemoArgs, dir: &Path, prefix: &str, wall_token: u64) -> anyhow::R
     if let Some(seed) = args.seed {
         learn_cfg = set_key(&learn_cfg, "seed", &seed.to_string());
     }
+    // Written into the run directory's config.toml, so that a resume runs as many.
+    if let Some(n) = args.iterations {
+        learn_cfg = set_key(&learn_cfg, "iterations", &n.to_string());
+    }
     let seed = RunConfig::parse(&learn_cfg, "built-in learner configuration")?
         .run
         .seed;
