@@ -880,6 +880,46 @@ fn link_err(e: shared_types::link::LinkError) -> SimError {
     SimError::Link(e.to_string())
 }
 
+/// Drains the command topic into the delay line, tagged with `period`.
+fn take_commands(
+    core: &mut ServeCore,
+    commands: &shared_types::link::Sub<Command>,
+    delay: &mut CommandDelay,
+    period: u64,
+) -> Result<(), SimError> {
+    let mut dropped = 0;
+    commands
+        .drain(|c| dropped += u64::from(delay.push(period, c)))
+        .map_err(link_err)?;
+    core.report_mut().commands_dropped_delay += dropped;
+    Ok(())
+}
+
+/// What comes before a period's physics, in both clocks: the commands due in `period` (in
+/// arrival order), the watchdog, then the admin requests (their acks into `acks`).
+fn start_period(
+    core: &mut ServeCore,
+    delay: &mut CommandDelay,
+    period: u64,
+    now_ns: u64,
+    admin_in: &shared_types::link::Sub<AdminMsg>,
+    acks: &mut Vec<AdminMsg>,
+) -> Result<(), SimError> {
+    delay.release(period, |c| core.on_command(c, now_ns));
+    core.check_watchdog(now_ns);
+    acks.clear();
+    admin_in
+        .drain(|m| {
+            if let Some(a) = core.on_admin(m)
+                && acks.len() < acks.capacity()
+            {
+                acks.push(a);
+            }
+        })
+        .map_err(link_err)?;
+    Ok(())
+}
+
 /// The plant's ports on the link.
 struct Ports {
     link: Link,
@@ -963,24 +1003,9 @@ pub fn serve(mut core: ServeCore, settings: &ServeSettings) -> Result<ServeRepor
                 deadline += missed * period_ns;
             }
         }
-        let mut dropped = 0;
-        commands
-            .drain(|c| dropped += u64::from(delay.push(period, c)))
-            .map_err(link_err)?;
-        core.report_mut().commands_dropped_delay += dropped;
-        delay.release(period, |c| core.on_command(c, now));
+        take_commands(&mut core, &commands, &mut delay, period)?;
+        start_period(&mut core, &mut delay, period, now, &admin_in, &mut acks)?;
         period += 1;
-        core.check_watchdog(now);
-        acks.clear();
-        admin_in
-            .drain(|m| {
-                if let Some(a) = core.on_admin(m)
-                    && acks.len() < acks.capacity()
-                {
-                    acks.push(a);
-                }
-            })
-            .map_err(link_err)?;
         core.step(now)?;
         let now = monotonic_ns();
         while let Some(st) = core.due(now) {
@@ -1155,25 +1180,10 @@ pub fn serve_lockstep(
         }
         let w0 = monotonic_ns();
         let period = k / per_period;
-        let mut dropped = 0;
-        commands
-            .drain(|c| dropped += u64::from(delay.push(period, c)))
-            .map_err(link_err)?;
-        core.report_mut().commands_dropped_delay += dropped;
+        take_commands(&mut core, &commands, &mut delay, period)?;
         if (k + 1).is_multiple_of(per_period) {
             // The period ends with this tick: its physics, with the commands now in force.
-            delay.release(period, |c| core.on_command(c, t));
-            core.check_watchdog(t);
-            acks.clear();
-            admin_in
-                .drain(|m| {
-                    if let Some(a) = core.on_admin(m)
-                        && acks.len() < acks.capacity()
-                    {
-                        acks.push(a);
-                    }
-                })
-                .map_err(link_err)?;
+            start_period(&mut core, &mut delay, period, t, &admin_in, &mut acks)?;
             core.step(t + tick_ns)?;
             for a in &acks {
                 admin_out.send(a).map_err(link_err)?;

@@ -13,7 +13,9 @@ use shared_types::{AdminMsg, AdminOp, AdminStatus, ControllerMode, StatusMsg};
 
 use crate::{ChildGuard, set_key, workspace_bin};
 
-/// Plant and controller seconds per wall second.
+/// Plant and controller seconds per wall second. The rig keeps the wall clock (not the lockstep of
+/// `--clock sim`): its tests are about what real time does to the system — stalls, kills, late,
+/// missing and bad states, watchdogs — which simulated time would take away.
 pub const TIME_SCALE: f64 = 10.0;
 
 /// The files and names of one rig.

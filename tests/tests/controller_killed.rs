@@ -3,6 +3,9 @@
 //! heartbeat stop, says so and waits; a restarted controller (on the same prefix, over the dead
 //! one's shared-memory resources) connects, the learner asks again, the interrupted episode is
 //! never stored nor fitted, no good episode is missing, and the run completes.
+//!
+//! On the wall clock, not in lockstep: the plant's watchdog and the learner's heartbeat are real-time
+//! mechanisms (a killed process in lockstep: tests/tests/lockstep_killed.rs).
 
 use std::time::{Duration, Instant};
 

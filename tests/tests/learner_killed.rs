@@ -2,6 +2,9 @@
 //! keeps commanding the plant (no watchdog trip, no lost command), `learner run --resume` continues
 //! from the last complete iteration, and the dataset has no duplicated episode; learning still
 //! lowers the cost.
+//!
+//! On the wall clock (10× real time), not in lockstep: it shows that the controller keeps commanding
+//! the plant, in real time, while no learner is there.
 
 use std::time::{Duration, Instant};
 

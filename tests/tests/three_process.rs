@@ -20,6 +20,9 @@
 //!
 //! Needs the `sim-plant`, `controller-rt` and `learner-stub` binaries built (`cargo build -p
 //! sim-plant -p controller-rt`, or a workspace test run).
+//!
+//! On the wall clock (2× real time), not in lockstep: the test is about the tick's rate and deadline
+//! misses while a learner dies, which only real time has.
 
 use std::time::{Duration, Instant};
 
