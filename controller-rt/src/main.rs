@@ -89,9 +89,9 @@ fn main() -> std::process::ExitCode {
         return ExitCode::from(exit::BAD_INPUT);
     }
     let t = cli.lockstep_timeout;
-    if !(t.is_finite() && t > 0.0) {
+    if !(t.is_finite() && t > 0.0 && t <= 3600.0) {
         eprintln!(
-            "controller-rt: --lockstep-timeout must be a positive number of seconds, got {t}"
+            "controller-rt: --lockstep-timeout must be a number of seconds, 0 < s <= 3600, got {t}"
         );
         return ExitCode::from(exit::BAD_INPUT);
     }
@@ -212,7 +212,14 @@ fn run(cli: &Cli, settings: Settings) -> anyhow::Result<Ended> {
             // the next one).
             let first = match clock.join() {
                 Ok(t) => t,
-                Err(e) => return Ok(Ended::Lockstep(e)),
+                Err(e) => {
+                    // The plant counts us in once it heard us: tell it we are not staying (a
+                    // period mismatch, a link failure), so it does not wait its timeout for us.
+                    if !matches!(e, LockstepError::PlantSilent { .. }) {
+                        clock.leave();
+                    }
+                    return Ok(Ended::Lockstep(e));
+                }
             };
             tracing::info!(
                 seq = first.seq,
@@ -247,7 +254,7 @@ struct Driven<C: Clock> {
 }
 
 /// Warm-up and the counted loop, until `stop()` or the clock's error (`failed`); with `gate`, the
-/// learner gate is on after the warm-up.
+/// learner gate is on from the first tick.
 fn drive<C: Clock>(
     mut runner: Runner<C, LinkIo>,
     stop: impl Fn() -> bool,
@@ -261,13 +268,15 @@ fn drive<C: Clock>(
     // connection allocates; the learner's connections are the intake thread's).
     let warmup = runner.exec.settings().status_every_ticks + 1;
     let mut since_state = 0;
+    // On from the first tick: a learner that asks during the warm-up must not find the request
+    // taken on whatever tick it happened to arrive (the gate lets the first state in first).
+    runner.set_learner_gate(gate);
     while since_state < warmup && !done(&runner) {
         runner.tick();
         if runner.exec.mode() != shared_types::ControllerMode::Starting {
             since_state += 1;
         }
     }
-    runner.set_learner_gate(gate);
     let ((), counts) = counted(|| {
         while !done(&runner) {
             runner.tick();

@@ -151,9 +151,9 @@ fn in_simulated_time_it_ticks_on_the_plant_holds_still_without_a_learner_and_lea
     assert_eq!(v["deadline_misses"], 0);
     assert_eq!(v["allocations_after_start"], 0);
     let ticks = v["ticks"].as_u64().unwrap();
-    // The warm-up (the first state and a heartbeat), then the gate holds the plant's time: no
-    // learner asks for anything.
-    assert!((11..100).contains(&ticks), "{ticks} ticks");
+    // The first states (until the plant lets go of its own hold), then the gate holds the
+    // plant's time: no learner asks for anything.
+    assert!((2..100).contains(&ticks), "{ticks} ticks");
     assert!(report.ticks.abs_diff(ticks) <= 1, "{report:?} vs {ticks}");
     let l = &v["lockstep"];
     assert_eq!(l["waits"].as_u64(), Some(ticks));

@@ -194,3 +194,26 @@ fn the_gate_holds_the_clock_while_the_executor_waits_for_the_learner_and_only_wi
     assert_eq!(r.clock.holds, 25);
     assert_eq!(r.exec.mode(), ControllerMode::Reset);
 }
+
+#[test]
+fn while_the_plant_still_holds_itself_time_passes_and_a_request_waits_for_it_to_let_go() {
+    let (mut r, _intake, _clock) = runner(settings(SMALL));
+    r.set_learner_gate(true);
+    let mut plant = FakePlant::new(2);
+    // The plant holds itself (as from its start-up until its first fresh command).
+    plant.st.flags |= shared_types::StateFlags::HOLD;
+    drive(&mut r, &mut plant, 3);
+    assert_eq!(r.exec.mode(), ControllerMode::Hold);
+    assert!(r.exec.plant_holds_before_hold());
+    assert!(!waits(&r), "the plant's time must pass, not the learner's");
+    r.io.requests.push_back(run_request(1, 0, 1, false));
+    drive(&mut r, &mut plant, 2);
+    assert_eq!(r.io.requests.len(), 1, "the request waits in the mailbox");
+    assert_eq!(r.exec.counters().requests_rejected, 0, "not refused as not ready");
+    // The plant lets go: the request is taken on the next tick.
+    plant.st.flags &= !shared_types::StateFlags::HOLD;
+    drive(&mut r, &mut plant, 2);
+    assert!(r.io.requests.is_empty());
+    assert_eq!(r.exec.mode(), ControllerMode::Reset);
+    assert_eq!(r.exec.counters().requests_rejected, 0);
+}

@@ -26,9 +26,14 @@ pub struct RunInfo {
     pub seed: u64,
     /// Learning iterations asked for.
     pub iterations: usize,
-    /// Lockstep: ticks between a command and the first tick it is applied over (`None` with the
-    /// wall clock).
-    pub command_delay_ticks: Option<u32>,
+    /// The plant's command delay \[plant periods\] (`sim-plant serve --command-delay`; `None`:
+    /// the plant's default, with the wall clock).
+    #[serde(alias = "command_delay_ticks")]
+    pub command_delay_periods: Option<u32>,
+    /// Whether `learner run --resume` continued this run (a replay runs straight through, so it
+    /// cannot repeat a resumed run).
+    #[serde(default)]
+    pub resumed: bool,
     /// The time scale (`None` in lockstep).
     pub time_scale: Option<f64>,
     /// The CPU kernels the learner ran on ([`learner_core::cpu::Kernels::name`]).
@@ -87,7 +92,8 @@ mod tests {
             clock: "sim".into(),
             seed: 3,
             iterations: 2,
-            command_delay_ticks: Some(1),
+            command_delay_periods: Some(1),
+            resumed: false,
             time_scale: None,
             kernels: "avx2".into(),
             learner_version: "0.1.0".into(),

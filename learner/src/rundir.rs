@@ -20,7 +20,8 @@
 //! with one seed write the same `episodes.dat`, `policies/`, `metrics.jsonl` and
 //! `checkpoint.json`, byte for byte, and the same `summary.json` but for its
 //! [`MEASURED_SUMMARY_KEYS`]; the measured times (CPU and wall time of the learner's stages) go
-//! to `timings.jsonl`, and [`MEASURED_FILES`] names every file whose contents are measured.
+//! to `timings.jsonl` (the report, controller-rt's summary and the two programs' logs of a
+//! `learner demo` are measured too; `learner::compare` compares none of them).
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -138,17 +139,6 @@ pub struct IterationTimings {
 /// The keys of `summary.json` whose values are measured times, not fixed by the seed: a
 /// comparison of two runs of one seed skips exactly these.
 pub const MEASURED_SUMMARY_KEYS: &[&str] = &["wall_s_per_iteration", "learner_ms_per_iteration"];
-
-/// The files of a run directory whose contents are measured (times, logs), not fixed by the seed:
-/// the times of each iteration, the report (it shows them), controller-rt's summary (its tick
-/// lateness) and the two programs' logs of a `learner demo`.
-pub const MEASURED_FILES: &[&str] = &[
-    "timings.jsonl",
-    "report.md",
-    "controller-summary.json",
-    "sim-plant.log",
-    "controller-rt.log",
-];
 
 /// `summary.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -160,13 +160,14 @@ impl ServeSettings {
         {
             return Err(bad("tick_hz", format!("{h} (expected 0 < Hz <= 100000)")));
         }
+        // At least 1 s: a controller waiting for the learner says it is alive every 0.5 s.
         if !(self.lockstep_timeout_s.is_finite()
-            && self.lockstep_timeout_s > 0.0
+            && self.lockstep_timeout_s >= 1.0
             && self.lockstep_timeout_s <= 3600.0)
         {
             return Err(bad(
                 "lockstep_timeout",
-                format!("{} (expected 0 < s <= 3600)", self.lockstep_timeout_s),
+                format!("{} (expected 1 <= s <= 3600)", self.lockstep_timeout_s),
             ));
         }
         if self.clock == ClockMode::Sim && self.time_scale != 1.0 {
@@ -1089,6 +1090,7 @@ pub fn serve_lockstep(
     use shared_types::link::lockstep::{Clockmaster, Round, WaitSettings};
     use shared_types::lockstep::{LockstepTick, participant};
 
+    settings.validate()?;
     let (tick_ns, per_period) = lockstep_periods(core.runner().period(), settings.tick_hz)?;
     let Ports {
         link,

@@ -3,7 +3,8 @@
 //! died and how, within seconds, and exits 1 with the resume instructions; the plant dies with the
 //! demo (no orphan keeps waiting for its lockstep). The run directory stays resumable: a fresh
 //! plant and controller in lockstep and `learner run --resume` finish the run, with every
-//! iteration once and no episode lost or stored twice.
+//! iteration once and no episode lost or stored twice (and `learner replay`, which runs straight
+//! through, refuses the resumed run).
 //!
 //! (That the plant alone names a silent controller, and controller-rt a silent plant, after the
 //! lockstep's wall-clock timeout is shown by `sim-plant/tests/lockstep.rs` and controller-rt's
@@ -153,5 +154,13 @@ fn a_killed_controller_is_named_the_plant_goes_with_the_demo_and_the_run_resumes
     assert!(status.success(), "the resumed run finishes: {status:?}");
     assert_eq!(metric_lines(&run_dir), ITERATIONS);
     RunAudit::read(&run_dir).assert_complete(ITERATIONS as u64, 5);
+    // A replay runs straight through: it refuses a resumed run instead of reporting a difference.
+    let out = std::process::Command::new(&learner)
+        .args(["replay", "--run-dir", &rd])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("resumed"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -426,6 +426,12 @@ impl Executor {
     /// # Real-time
     /// Does not allocate, block, or panic.
     pub fn waits_for_learner(&self, request_waiting: bool, record_buffer_free: bool) -> bool {
+        if self.plant_holds_before_hold() {
+            // No plant state yet, or the plant still holds itself while the controller holds
+            // the arm (it lets go at the controller's next commands): time has to pass for the
+            // plant, whatever the learner does.
+            return false;
+        }
         if self.record_pending {
             return !record_buffer_free;
         }
@@ -449,6 +455,21 @@ impl Executor {
             }
             Phase::Reset | Phase::Run => false,
         }
+    }
+
+    /// Whether the executor waits for the plant, not the learner: no plant state yet, or idle in
+    /// the controller's own hold while the plant still holds itself (its `HOLD` flag, as from
+    /// start-up until its first fresh command); a request now would be refused as not ready.
+    ///
+    /// # Real-time
+    /// Does not allocate, block, or panic.
+    pub fn plant_holds_before_hold(&self) -> bool {
+        self.mode == ControllerMode::Starting
+            || (self.mode == ControllerMode::Hold
+                && self.phase == Phase::Idle
+                && self.req.is_none()
+                && !self.resume_next
+                && StateFlags(self.state.flags).has(StateFlags::HOLD))
     }
 
     fn set_mode(&mut self, m: ControllerMode) {

@@ -137,8 +137,13 @@ impl<C: Clock, L: Io> Runner<C, L> {
             self.exec.record_published();
         }
         // While a finished record waits for a buffer, requests wait too: a new episode would
-        // record into the same buffer.
-        while self.exec.pending_record().is_none() {
+        // record into the same buffer. With the gate on, a request also waits (in the mailbox)
+        // while the plant still holds itself before it let go for the controller's own hold
+        // (start-up): taken now it would only be refused as not ready, and taken when the plant
+        // lets go it starts on the same tick whenever it arrived.
+        while self.exec.pending_record().is_none()
+            && !(self.learner_gate && self.exec.plant_holds_before_hold())
+        {
             match self.io.next_request(&mut self.req_buf) {
                 Ok(true) => self.exec.handle_request(&self.req_buf),
                 Ok(false) => break,

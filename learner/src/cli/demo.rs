@@ -382,7 +382,8 @@ fn plan(args: &DemoArgs, dir: &Path, prefix: &str, wall_token: u64) -> anyhow::R
         clock: args.clock.name().into(),
         seed,
         iterations: args.iterations.unwrap_or(cfg.run.iterations),
-        command_delay_ticks: command_delay,
+        command_delay_periods: command_delay,
+        resumed: false,
         time_scale,
         kernels: learner_core::cpu::active().name().into(),
         learner_version: env!("CARGO_PKG_VERSION").into(),
@@ -908,7 +909,7 @@ mod tests {
             (
                 p.info.clock.as_str(),
                 p.info.seed,
-                p.info.command_delay_ticks,
+                p.info.command_delay_periods,
                 p.info.time_scale
             ),
             ("sim", 3, Some(1), None)
@@ -924,7 +925,7 @@ mod tests {
         assert_eq!(arm.info.iterations, 4);
         let arm = plan_of(&["--plant", "arm2d", "--command-delay", "2"], 7).unwrap();
         assert!(arm.plant_args.join(" ").ends_with("--command-delay 2"));
-        assert_eq!(arm.info.command_delay_ticks, Some(2));
+        assert_eq!(arm.info.command_delay_periods, Some(2));
     }
 
     #[test]
@@ -966,7 +967,7 @@ mod tests {
         assert_eq!(
             (
                 p.info.clock.as_str(),
-                p.info.command_delay_ticks,
+                p.info.command_delay_periods,
                 p.info.time_scale
             ),
             ("wall", None, Some(2.0))

@@ -55,6 +55,12 @@ fn replayable(dir: &Path) -> Result<RunInfo, UsageError> {
             info.clock
         )));
     }
+    if info.resumed {
+        return Err(UsageError(format!(
+            "{}: the run was resumed (learner run --resume): a replay runs straight through, so it cannot repeat the interrupted iteration's records",
+            path.display()
+        )));
+    }
     Ok(info)
 }
 
@@ -73,7 +79,7 @@ fn demo_args(info: &RunInfo, dir: &Path) -> Result<DemoArgs, UsageError> {
         run_dir: Some(dir.to_path_buf()),
         clock: Clock::Sim,
         time_scale: info.time_scale,
-        command_delay: info.command_delay_ticks,
+        command_delay: info.command_delay_periods,
         seed: Some(info.seed),
     })
 }
@@ -158,7 +164,8 @@ mod tests {
             clock: clock.into(),
             seed: 5,
             iterations: 2,
-            command_delay_ticks: Some(1),
+            command_delay_periods: Some(1),
+            resumed: false,
             time_scale: None,
             kernels: "portable".into(),
             learner_version: "0.1.0".into(),

@@ -41,6 +41,16 @@ pub fn run(args: &RunArgs, v: cli_common::Verbosity) -> anyhow::Result<()> {
         .into());
     }
     let (cfg, text) = RunConfig::load(&args.config)?;
+    if args.resume {
+        // A demo run's record of how it was made says it was resumed: `learner replay` runs
+        // straight through and refuses it.
+        if let Some(mut info) = crate::run_info::RunInfo::read(&args.run_dir)?
+            && !info.resumed
+        {
+            info.resumed = true;
+            info.write(&args.run_dir)?;
+        }
+    }
     let opts = RunOptions {
         resume: args.resume,
         prefix: args.prefix.clone(),

@@ -549,7 +549,9 @@ impl Participant {
         let timeout = self.settings.timeout.as_nanos() as u64;
         loop {
             self.send(AckKind::Ready)?;
-            let deadline = monotonic_ns().saturating_add(50_000_000).min(t0 + timeout);
+            let deadline = monotonic_ns()
+                .saturating_add(50_000_000)
+                .min(t0.saturating_add(timeout));
             let ticks = &self.ticks;
             let (t, _) = wait_with(
                 &self.events,
@@ -574,7 +576,7 @@ impl Participant {
                 self.answered = false;
                 return Ok(t);
             }
-            if monotonic_ns() >= t0 + timeout {
+            if monotonic_ns() >= t0.saturating_add(timeout) {
                 return Err(LockstepError::PlantSilent {
                     last_seq: None,
                     sim_ns: 0,
