@@ -12,10 +12,11 @@
 //! within 10 % of the known-model optimum (when the run computed one). Prints the figures.
 //!
 //! The spread these bounds were set against, measured in lockstep on 2026-12-22 (seeds 1–10, this
-//! machine kind; docs/simulated_time.md): last-iteration mean final distance 2.8–18.7 mm in 9 of
-//! 10 seeds, noise-free final distance 1.2–9.2 mm in 9 of 10, noise-free cost 0.9–1.6 % above the
-//! optimum in 9 of 10; seed 6 learns slower (61.9 mm, 12.4 %). This test's seed (0, the demo's)
-//! ends at 9.7 mm, its noise-free episode at 21.8 mm (bound: 2.5 cm) and 2.2 % above the optimum.
+//! machine kind; docs/simulated_time.md): last-iteration mean final distance 2.8–5.9 mm in 7 of
+//! 10 seeds and 12.3–18.7 mm in three, best iteration below 1 cm in 9 of 10, noise-free final
+//! distance 1.2–9.2 mm and noise-free cost 0.9–3.6 % above the optimum in all ten. This test's
+//! seed (0, the demo's) ends at 9.7 mm, its noise-free episode at 21.8 mm (bound: 2.5 cm) and
+//! 2.2 % above the optimum.
 
 use std::time::Duration;
 
