@@ -209,7 +209,11 @@ fn while_the_plant_still_holds_itself_time_passes_and_a_request_waits_for_it_to_
     r.io.requests.push_back(run_request(1, 0, 1, false));
     drive(&mut r, &mut plant, 2);
     assert_eq!(r.io.requests.len(), 1, "the request waits in the mailbox");
-    assert_eq!(r.exec.counters().requests_rejected, 0, "not refused as not ready");
+    assert_eq!(
+        r.exec.counters().requests_rejected,
+        0,
+        "not refused as not ready"
+    );
     // The plant lets go: the request is taken on the next tick.
     plant.st.flags &= !shared_types::StateFlags::HOLD;
     drive(&mut r, &mut plant, 2);
