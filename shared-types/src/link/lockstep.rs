@@ -107,7 +107,7 @@ impl fmt::Display for LockstepError {
                 ..
             } => write!(
                 f,
-                "lockstep: no tick from sim-plant for {waited_s:.1} s of wall time (is `sim-plant serve --clock sim` running on this prefix?)"
+                "lockstep: no tick from sim-plant for {waited_s:.1} s of wall time (is `sim-plant serve --clock sim` running on this prefix, and not still waiting for a controller that died? It names that one after its own timeout)"
             ),
             Self::ParticipantSilent {
                 participant: p,
