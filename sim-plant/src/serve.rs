@@ -275,9 +275,6 @@ pub struct ServeReport {
     pub lockstep_answered_in_spin: u64,
     /// Lockstep: "waiting for the learner" keepalives received.
     pub lockstep_keepalives: u64,
-    /// Lockstep: mean wall time of the plant's own work per period (receive, simulate,
-    /// publish) \[µs\].
-    pub lockstep_mean_work_us: f64,
     /// Commands dropped because the delay line was full.
     pub commands_dropped_delay: u64,
 }
@@ -340,7 +337,6 @@ impl ServeReport {
             "lockstep_max_wait_ms": self.lockstep_max_wait_ms,
             "lockstep_answered_in_spin": self.lockstep_answered_in_spin,
             "lockstep_keepalives": self.lockstep_keepalives,
-            "lockstep_mean_work_us": self.lockstep_mean_work_us,
             "commands_dropped_delay": self.commands_dropped_delay,
         });
         if let (Some(o), serde_json::Value::Object(m)) = (v.as_object_mut(), more) {
@@ -956,10 +952,10 @@ impl Ports {
 /// Runs `serve` on the link until SIGINT/SIGTERM (after
 /// [`shared_types::link::install_shutdown_handler`]) or the duration; returns the report.
 pub fn serve(mut core: ServeCore, settings: &ServeSettings) -> Result<ServeReport, SimError> {
-    settings.validate()?;
     if settings.clock == ClockMode::Sim {
         return serve_lockstep(core, settings);
     }
+    settings.validate()?;
     let Ports {
         link,
         states,
@@ -1120,7 +1116,8 @@ pub fn serve_lockstep(
 
     let mut acks: Vec<AdminMsg> = Vec::with_capacity(64);
     let mut delay = CommandDelay::new(settings.command_delay_periods);
-    let mut work_ns: u64 = 0;
+    // The plant's own work (publish, receive, simulate), summed over the ticks of a period.
+    let (mut work_ns, mut period_work_ns): (u64, u64) = (0, 0);
     let wait_for_controller = |master: &mut Clockmaster| {
         tracing::info!("lockstep: waiting for controller-rt to join");
         let mut said = 0.0;
@@ -1165,7 +1162,7 @@ pub fn serve_lockstep(
                 flags: 0,
             })
             .map_err(lockstep_err)?;
-        work_ns += monotonic_ns().saturating_sub(w0);
+        period_work_ns += monotonic_ns().saturating_sub(w0);
         match master.wait_done(k, t, stop) {
             Ok(Round::Done) => {}
             Ok(Round::Deserted) => {
@@ -1192,7 +1189,13 @@ pub fn serve_lockstep(
             }
         }
         let done = monotonic_ns();
-        work_ns += done.saturating_sub(w0);
+        period_work_ns += done.saturating_sub(w0);
+        if (k + 1).is_multiple_of(per_period) {
+            work_ns += period_work_ns;
+            let r = core.report_mut();
+            r.max_work_ms = r.max_work_ms.max(period_work_ns as f64 * 1e-6);
+            period_work_ns = 0;
+        }
         if done.saturating_sub(last_cleanup) > 1_000_000_000 {
             last_cleanup = done;
             link.cleanup_dead_nodes();
@@ -1213,7 +1216,7 @@ pub fn serve_lockstep(
     r.lockstep_max_wait_ms = stats.max_wait_ns as f64 * 1e-6;
     r.lockstep_answered_in_spin = stats.answered_in_spin;
     r.lockstep_keepalives = stats.keepalives;
-    r.lockstep_mean_work_us = work_ns as f64 * 1e-3 / r.periods.max(1) as f64;
+    r.mean_work_ms = work_ns as f64 * 1e-6 / r.periods.max(1) as f64;
     Ok(core.report().clone())
 }
 
