@@ -26,7 +26,8 @@ pub enum EncodeError {
         /// An upper bound of the bytes needed.
         needed: usize,
     },
-    /// The record's own dimensions exceed the bounds (it was never valid).
+    /// The record's own dimensions exceed the bounds, or its steps its horizon (it was never
+    /// valid).
     DimensionOutOfRange,
 }
 
@@ -57,6 +58,13 @@ pub enum DecodeError {
         /// Which field.
         field: &'static str,
     },
+    /// The record claims more recorded steps than its horizon.
+    StepsBeyondHorizon {
+        /// The steps found.
+        steps: u32,
+        /// The horizon found.
+        horizon: u32,
+    },
     /// A dimension or length exceeds the bounds or disagrees with the header.
     Length {
         /// Which field.
@@ -77,6 +85,12 @@ impl fmt::Display for DecodeError {
                 "unknown format version {got} (expected {FORMAT_VERSION})"
             ),
             Self::Malformed { field } => write!(f, "malformed field `{field}`"),
+            Self::StepsBeyondHorizon { steps, horizon } => {
+                write!(
+                    f,
+                    "field `steps`: {steps} steps beyond the horizon of {horizon}"
+                )
+            }
             Self::Length {
                 field,
                 got,
@@ -151,6 +165,7 @@ impl Writer<'_> {
     }
 }
 
+#[derive(Clone, Copy)]
 struct Reader<'a> {
     buf: &'a [u8],
     start: usize,
@@ -188,6 +203,14 @@ impl<'a> Reader<'a> {
         }
         Ok(())
     }
+    /// Checks a vector of `n` values without storing it.
+    fn skip_vec(&mut self, field: &'static str, n: usize) -> Result<(), DecodeError> {
+        self.take_len(field, n)?;
+        for _ in 0..n {
+            let _: f64 = self.take(field)?;
+        }
+        Ok(())
+    }
     fn consumed(&self, total: usize) -> usize {
         total - self.buf.len() - self.start
     }
@@ -217,7 +240,12 @@ pub fn encode_episode<'b>(
     rec: &EpisodeRecord,
     buf: &'b mut [u8],
 ) -> Result<&'b mut [u8], EncodeError> {
-    if rec.steps as usize > MAX_T || rec.dx as usize > MAX_DX || rec.du as usize > MAX_DU {
+    if rec.steps as usize > MAX_T
+        || rec.horizon as usize > MAX_T
+        || rec.steps > rec.horizon
+        || rec.dx as usize > MAX_DX
+        || rec.du as usize > MAX_DU
+    {
         return Err(EncodeError::DimensionOutOfRange);
     }
     let (steps, dx, du) = (rec.steps(), rec.dx(), rec.du());
@@ -254,6 +282,10 @@ pub fn encode_episode<'b>(
 }
 
 /// Decodes an episode record into `rec` (rows beyond `steps` are zeroed); returns the bytes used.
+///
+/// Everything is checked before anything is written: on an error `rec` is left exactly as it was.
+/// The rows are read twice (a checking pass, then a writing pass), so no second record (0.4 MB)
+/// is needed on the stack or the heap.
 pub fn decode_episode(bytes: &[u8], rec: &mut EpisodeRecord) -> Result<usize, DecodeError> {
     let mut r = Reader {
         buf: bytes,
@@ -265,12 +297,29 @@ pub fn decode_episode(bytes: &[u8], rec: &mut EpisodeRecord) -> Result<usize, De
     }
     let steps = check_dim("steps", head.steps, MAX_T)?;
     check_dim("horizon", head.horizon, MAX_T)?;
+    if head.steps > head.horizon {
+        return Err(DecodeError::StepsBeyondHorizon {
+            steps: head.steps,
+            horizon: head.horizon,
+        });
+    }
     let dx = check_dim("dx", head.dx, MAX_DX)?;
     let du = check_dim("du", head.du, MAX_DU)?;
     if crate::EpisodeEnd::from_u32(head.end).is_none() {
         return Err(DecodeError::Malformed { field: "end" });
     }
     r.take_len("rows", steps)?;
+    // The checking pass: every row's lengths and values, nothing stored.
+    let rows = r;
+    for _ in 0..steps {
+        r.skip_vec("x", dx)?;
+        r.skip_vec("u", du)?;
+        r.skip_vec("eps", du)?;
+        let _: u64 = r.take("stamp_ns")?;
+    }
+    let used = r.consumed(bytes.len());
+    // The writing pass over the same bytes, which the checking pass accepted.
+    let mut r = rows;
     rec.episode_id = head.episode_id;
     rec.policy_id = head.policy_id;
     rec.request_id = head.request_id;
@@ -302,7 +351,7 @@ pub fn decode_episode(bytes: &[u8], rec: &mut EpisodeRecord) -> Result<usize, De
             rec.stamp_ns[t] = 0;
         }
     }
-    Ok(r.consumed(bytes.len()))
+    Ok(used)
 }
 
 /// Upper bound of the encoded size of a policy with these dimensions.

@@ -109,6 +109,96 @@ fn oversized_dimensions_are_rejected_not_written() {
     );
 }
 
+/// The record's bytes, for a bit-for-bit comparison (NaN payloads and padding-free layout
+/// included).
+fn bytes_of(r: &EpisodeRecord) -> &[u8] {
+    // SAFETY: `EpisodeRecord` is `#[repr(C)]` integers and floats without padding (its size is
+    // pinned in the crate), so every byte is initialised.
+    unsafe {
+        std::slice::from_raw_parts(
+            (r as *const EpisodeRecord).cast::<u8>(),
+            size_of::<EpisodeRecord>(),
+        )
+    }
+}
+
+fn encoded(r: &EpisodeRecord) -> Vec<u8> {
+    let mut buf = vec![0u8; encode::episode_encoded_max(r.steps(), r.dx(), r.du())];
+    let n = encode::encode_episode(r, &mut buf).unwrap().len();
+    buf.truncate(n);
+    buf
+}
+
+#[test]
+fn steps_beyond_the_horizon_are_refused_with_a_named_error() {
+    // Two encodings that differ only in the horizon (20 and 19, one varint byte each) locate the
+    // horizon's byte; a record of 20 steps then gets a horizon of 19.
+    let mut a = record(19, 4, 2, 1);
+    a.horizon = 20;
+    let mut b = record(19, 4, 2, 1);
+    b.horizon = 19;
+    let (ea, eb) = (encoded(&a), encoded(&b));
+    let at: Vec<usize> = (0..ea.len()).filter(|&i| ea[i] != eb[i]).collect();
+    assert_eq!(at.len(), 1, "one byte holds the horizon");
+    let mut bad = encoded(&record(20, 4, 2, 1));
+    assert_eq!(bad[at[0]], 20);
+    bad[at[0]] = 19;
+    let mut back = EpisodeRecord::new_boxed();
+    assert_eq!(
+        encode::decode_episode(&bad, &mut back),
+        Err(DecodeError::StepsBeyondHorizon {
+            steps: 20,
+            horizon: 19
+        })
+    );
+    let e = encode::decode_episode(&bad, &mut back)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("steps") && e.contains("20") && e.contains("19"),
+        "{e}"
+    );
+    // Nor is such a record ever written.
+    let mut c = record(20, 4, 2, 1);
+    c.horizon = 19;
+    let mut buf = vec![0u8; encode::episode_encoded_max(20, 4, 2)];
+    assert_eq!(
+        encode::encode_episode(&c, &mut buf).unwrap_err(),
+        encode::EncodeError::DimensionOutOfRange
+    );
+}
+
+#[test]
+fn a_failed_decode_leaves_the_record_bit_identical() {
+    let good = encoded(&record(20, 4, 2, 1));
+    // The caller's record holds another episode (more steps, other dimensions, a NaN payload).
+    let mut before = record(50, 7, 3, 99);
+    before.x[3][1] = f64::from_bits(0x7ff8_dead_beef_0001);
+    let mut rec = EpisodeRecord::new_boxed();
+    *rec = *before;
+    let mut errors = 0;
+    let mut check = |bytes: &[u8], what: &str| {
+        if encode::decode_episode(bytes, &mut rec).is_err() {
+            errors += 1;
+            assert!(
+                bytes_of(&rec) == bytes_of(&before),
+                "{what}: the record was changed by a failed decode"
+            );
+        } else {
+            *rec = *before;
+        }
+    };
+    for cut in 0..good.len() {
+        check(&good[..cut], &format!("cut at {cut}"));
+    }
+    for i in 0..good.len() {
+        let mut bad = good.clone();
+        bad[i] ^= 1 << (i % 8);
+        check(&bad, &format!("bit {} of byte {i} flipped", i % 8));
+    }
+    assert!(errors > good.len(), "{errors} failed decodes");
+}
+
 proptest! {
     #![proptest_config(ProptestConfig { cases: 512, ..ProptestConfig::default() })]
 
