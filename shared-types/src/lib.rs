@@ -24,6 +24,8 @@ pub mod alloc_count;
 mod control;
 pub mod encode;
 mod episode;
+#[cfg(feature = "fuzz-bodies")]
+pub mod fuzz_bodies;
 #[cfg(feature = "iox")]
 mod iox;
 #[cfg(feature = "link")]
