@@ -1,6 +1,8 @@
 //! The append-only dataset of episode records: framed, checksummed, and self-repairing.
 //!
-//! A frame is `b"ALEP"`, the payload length (u32 LE), the CRC-32 of the payload (u32 LE), then the
+//! The file starts with its header, `b"ALDS"` and the format version [`DATASET_VERSION`] (u32
+//! LE); a file of another version (or one without the header: version 1) is refused, naming both
+//! versions, and left as it is. Then come the frames. A frame is `b"ALEP"`, the payload length (u32 LE), the CRC-32 of the payload (u32 LE), then the
 //! payload: an [`EpisodeRecord`] in the postcard encoding of `shared_types::encode`. Frames are
 //! only ever appended and each append is flushed to disk (`fsync`) before it counts.
 //!
@@ -20,6 +22,16 @@ use nalgebra::DVector;
 use shared_types::encode::{decode_episode, encode_episode, episode_encoded_max};
 use shared_types::{EpisodeRecord, Zeroed};
 
+/// The format version of the dataset this learner writes, and the only one it reads.
+///
+/// 1: frames only, no file header (before 2026-12-25). 2: the file header `b"ALDS"` + this
+/// version (u32 LE), then the frames. Bump it when the file header, the frames or the record
+/// encoding (`shared_types::encode::FORMAT_VERSION`) change.
+pub const DATASET_VERSION: u32 = 2;
+/// The file header's magic.
+const FILE_MAGIC: &[u8; 4] = b"ALDS";
+/// The file header's length: the magic and the version.
+const FILE_HEADER: usize = 8;
 const MAGIC: &[u8; 4] = b"ALEP";
 const HEADER: usize = 12;
 /// The largest payload a frame may claim (a full 1000×32 episode is about 0.5 MB).
@@ -35,6 +47,28 @@ pub enum DatasetError {
         path: PathBuf,
         /// Why.
         source: std::io::Error,
+    },
+    /// The file is of another format version than this learner reads (it is left as it is).
+    #[error(
+        "dataset {path}: format version {found}, this learner reads version {supported}; use the \
+         learner that wrote it, or start a new run directory"
+    )]
+    Version {
+        /// The file.
+        path: PathBuf,
+        /// Its version (1 for a file without the header: those written before versions were).
+        found: u32,
+        /// The version this learner reads and writes ([`DATASET_VERSION`]).
+        supported: u32,
+    },
+    /// The file is not a dataset: it starts with neither the header nor a frame (it is left as
+    /// it is).
+    #[error("dataset {path}: not an episode dataset (it starts with {start:02x?}, not \"ALDS\")")]
+    NotADataset {
+        /// The file.
+        path: PathBuf,
+        /// Its first bytes.
+        start: Vec<u8>,
     },
     /// A record could not be encoded (its dimensions are out of range).
     #[error("dataset {path}: cannot encode episode {episode_id}: {reason}")]
@@ -177,12 +211,12 @@ struct Scan {
     report: OpenReport,
 }
 
-fn scan(bytes: &[u8]) -> Scan {
+fn scan(bytes: &[u8], start: usize) -> Scan {
     let mut scratch = EpisodeRecord::new_boxed();
     let mut report = OpenReport::default();
     let mut episodes = Vec::new();
     let mut good: Vec<(usize, usize)> = Vec::new();
-    let mut pos = 0;
+    let mut pos = start;
     while pos < bytes.len() {
         match frame_at(bytes, pos, &mut scratch) {
             Ok((_, end)) => {
@@ -218,6 +252,40 @@ fn scan(bytes: &[u8]) -> Scan {
         good,
         report,
     }
+}
+
+/// The file header of this version.
+fn file_header() -> [u8; FILE_HEADER] {
+    let mut h = [0u8; FILE_HEADER];
+    h[..4].copy_from_slice(FILE_MAGIC);
+    h[4..].copy_from_slice(&DATASET_VERSION.to_le_bytes());
+    h
+}
+
+/// Checks the file header of a dataset's bytes; returns where the frames start (0 for an empty
+/// file: a new dataset).
+fn check_header(path: &Path, bytes: &[u8]) -> Result<usize, DatasetError> {
+    if bytes.is_empty() {
+        return Ok(0);
+    }
+    let found = if bytes.len() >= FILE_HEADER && &bytes[..4] == FILE_MAGIC {
+        u32::from_le_bytes([bytes[4], bytes[5], bytes[6], bytes[7]])
+    } else if bytes.len() >= 4 && &bytes[..4] == MAGIC {
+        1
+    } else {
+        return Err(DatasetError::NotADataset {
+            path: path.to_path_buf(),
+            start: bytes[..bytes.len().min(8)].to_vec(),
+        });
+    };
+    if found != DATASET_VERSION {
+        return Err(DatasetError::Version {
+            path: path.to_path_buf(),
+            found,
+            supported: DATASET_VERSION,
+        });
+    }
+    Ok(FILE_HEADER)
 }
 
 fn read_all(path: &Path) -> Result<Vec<u8>, DatasetError> {
@@ -257,22 +325,52 @@ impl Dataset {
     /// Reads the intact episodes without changing the file (for readers such as `learner export`
     /// and `learner report`, which may run while a run appends): damage and a torn tail are
     /// reported, not repaired.
+    ///
+    /// A file of another format version is an error ([`DatasetError::Version`]).
     pub fn read(path: &Path) -> Result<(Vec<Episode>, OpenReport), DatasetError> {
-        let s = scan(&read_all(path)?);
+        let bytes = read_all(path)?;
+        let s = scan(&bytes, check_header(path, &bytes)?);
         Ok((s.episodes, s.report))
+    }
+
+    /// Checks the file's header only (its first bytes): `Ok` for a dataset of this version, or
+    /// none yet; the errors of [`Dataset::open`] otherwise. Nothing is written.
+    pub fn check_version(path: &Path) -> Result<(), DatasetError> {
+        let mut head = Vec::with_capacity(FILE_HEADER);
+        match File::open(path) {
+            Ok(f) => {
+                f.take(FILE_HEADER as u64)
+                    .read_to_end(&mut head)
+                    .map_err(io(path))?;
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => return Err(io(path)(e)),
+        }
+        check_header(path, &head).map(|_| ())
     }
 
     /// Opens (or creates) the dataset, repairing what a crash or a bad disk left, and loads it.
     ///
     /// Whenever bytes are dropped (damage, or a torn tail that might be a complete frame with a
     /// flipped length), the original is first copied beside the file, so nothing stored is lost.
+    /// A file of another format version, or one that is not a dataset, is an error and is left as
+    /// it is; a new (or empty) file gets the header of [`DATASET_VERSION`].
     pub fn open(path: &Path) -> Result<(Self, OpenReport), DatasetError> {
         let bytes = read_all(path)?;
+        let start = check_header(path, &bytes)?;
+        if start == 0 {
+            // A new dataset: its header, written whole (by rename) so a crash leaves none or all.
+            let tmp = path.with_extension("dat.tmp");
+            let mut out = File::create(&tmp).map_err(io(&tmp))?;
+            out.write_all(&file_header()).map_err(io(&tmp))?;
+            out.sync_all().map_err(io(&tmp))?;
+            std::fs::rename(&tmp, path).map_err(io(path))?;
+        }
         let Scan {
             episodes,
             good,
             mut report,
-        } = scan(&bytes);
+        } = scan(&bytes, start);
         if report.repaired() {
             let stamp = std::time::SystemTime::now()
                 .duration_since(std::time::UNIX_EPOCH)
@@ -285,6 +383,7 @@ impl Dataset {
             // Rewrite only the intact frames (atomically, by rename).
             let tmp = path.with_extension("dat.tmp");
             let mut out = File::create(&tmp).map_err(io(&tmp))?;
+            out.write_all(&file_header()).map_err(io(&tmp))?;
             for (s, e) in &good {
                 out.write_all(&bytes[*s..*e]).map_err(io(&tmp))?;
             }
@@ -481,9 +580,79 @@ mod tests {
     #[test]
     fn garbage_file_opens_empty_without_panic() {
         let (_dir, p) = tmp("garbage");
-        std::fs::write(&p, b"ALEPnot a frame at all \x00\x01\x02").unwrap();
+        let mut bytes = file_header().to_vec();
+        bytes.extend_from_slice(b"ALEPnot a frame at all \x00\x01\x02");
+        std::fs::write(&p, &bytes).unwrap();
         let (ds, r) = Dataset::open(&p).unwrap();
         assert_eq!(ds.episodes().len(), 0);
         assert!(r.repaired());
+    }
+
+    #[test]
+    fn a_new_dataset_starts_with_its_header_and_version() {
+        let (_dir, p) = tmp("header");
+        {
+            let (mut ds, _) = Dataset::open(&p).unwrap();
+            ds.append(&rec(1)).unwrap();
+        }
+        let bytes = std::fs::read(&p).unwrap();
+        assert_eq!(&bytes[..4], b"ALDS");
+        assert_eq!(bytes[4..8], DATASET_VERSION.to_le_bytes());
+        assert_eq!(DATASET_VERSION, 2);
+        assert_eq!(&bytes[8..12], MAGIC);
+    }
+
+    /// A dataset of another version (or none: version 1) is refused by `open` and `read`, naming
+    /// the file and both versions, and the file is left byte for byte.
+    #[test]
+    fn another_version_is_refused_naming_both_and_left_as_it_is() {
+        let (_dir, p) = tmp("version");
+        {
+            let (mut ds, _) = Dataset::open(&p).unwrap();
+            for i in 0..3 {
+                ds.append(&rec(i)).unwrap();
+            }
+        }
+        let current = std::fs::read(&p).unwrap();
+        // Version 1: the same frames without the file header, as the learner wrote before.
+        let old = current[FILE_HEADER..].to_vec();
+        let mut newer = current.clone();
+        newer[4..8].copy_from_slice(&3u32.to_le_bytes());
+        for (bytes, found) in [(old, 1), (newer, 3)] {
+            std::fs::write(&p, &bytes).unwrap();
+            for e in [
+                Dataset::open(&p).map(|_| ()).unwrap_err(),
+                Dataset::read(&p).map(|_| ()).unwrap_err(),
+            ] {
+                assert!(
+                    matches!(e, DatasetError::Version { found: f, supported: 2, .. } if f == found),
+                    "{e}"
+                );
+                assert!(
+                    e.to_string().contains(&format!(
+                        "dataset {}: format version {found}, this learner reads version 2",
+                        p.display()
+                    )),
+                    "{e}"
+                );
+            }
+            assert_eq!(std::fs::read(&p).unwrap(), bytes, "left as it is");
+            let siblings = std::fs::read_dir(p.parent().unwrap()).unwrap().count();
+            assert_eq!(siblings, 1, "no backup, no temporary file");
+        }
+        // The current version opens with its three episodes.
+        std::fs::write(&p, &current).unwrap();
+        let (ds, r) = Dataset::open(&p).unwrap();
+        assert_eq!((ds.episodes().len(), r.repaired()), (3, false));
+    }
+
+    #[test]
+    fn a_file_that_is_not_a_dataset_is_refused_and_left_as_it_is() {
+        let (_dir, p) = tmp("notds");
+        std::fs::write(&p, b"PK\x03\x04 a zip file").unwrap();
+        let e = Dataset::open(&p).map(|_| ()).unwrap_err().to_string();
+        assert!(e.contains("not an episode dataset"), "{e}");
+        assert!(e.contains(&p.display().to_string()), "{e}");
+        assert_eq!(std::fs::read(&p).unwrap(), b"PK\x03\x04 a zip file");
     }
 }

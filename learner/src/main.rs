@@ -76,19 +76,28 @@ fn main() -> ExitCode {
 }
 
 /// Whether anything in the error's chain is bad input from outside (a file, a flag): exit 2.
-/// A run directory's file of another format version counts too.
+/// A run directory's file of another format version (or a dataset that is not one) counts too.
 fn is_bad_input(err: &anyhow::Error) -> bool {
+    use learner::dataset::DatasetError;
     use learner::run::RunError;
     use learner::rundir::RunDirError;
     let version = |e: &RunDirError| matches!(e, RunDirError::Version { .. });
+    let dataset = |e: &DatasetError| {
+        matches!(
+            e,
+            DatasetError::Version { .. } | DatasetError::NotADataset { .. }
+        )
+    };
     err.chain().any(|e| {
         e.downcast_ref::<learner::json_io::InputError>().is_some()
             || e.downcast_ref::<learner::config::ConfigError>().is_some()
             || e.downcast_ref::<cli::UsageError>().is_some()
             || e.downcast_ref::<RunDirError>().is_some_and(version)
+            || e.downcast_ref::<DatasetError>().is_some_and(dataset)
             || match e.downcast_ref::<RunError>() {
                 Some(RunError::Config(_)) => true,
                 Some(RunError::RunDir(r)) => version(r),
+                Some(RunError::Dataset(d)) => dataset(d),
                 _ => false,
             }
     })

@@ -323,6 +323,9 @@ impl<'a> LearningRun<'a> {
                 run_dir.display()
             )));
         }
+        // The dataset first: one of another format version is refused before the configuration
+        // is written.
+        let (dataset, report) = Dataset::open(&rd.path("episodes.dat"))?;
         if opts.resume {
             if let Some(stored) = rd.read_config()?
                 && stored != cfg_text
@@ -332,7 +335,6 @@ impl<'a> LearningRun<'a> {
         } else {
             rd.write_config(cfg_text)?;
         }
-        let (dataset, report) = Dataset::open(&rd.path("episodes.dat"))?;
         if report.repaired() {
             warn!("dataset repaired on open: {report:?}");
         }

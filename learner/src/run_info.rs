@@ -10,7 +10,9 @@ use crate::rundir::{RunDirError, write_atomic};
 /// The file's name in a run directory.
 pub const FILE: &str = "run.json";
 
-/// The format version this learner writes and reads.
+/// The format version of `run.json` this learner writes, and the only one it reads (a file
+/// without `format_version` counts as version 0). Bump it when a field changes meaning or is
+/// added without a default.
 pub const RUN_INFO_VERSION: u32 = 1;
 
 /// How a run was made.
@@ -63,17 +65,27 @@ impl RunInfo {
                 return Err(RunDirError::Io { path: p, source: e });
             }
         };
-        let info: Self = serde_json::from_str(&text).map_err(|e| RunDirError::Corrupt {
+        // The version first, alone: a file of another version may not have this one's fields.
+        #[derive(Deserialize)]
+        struct Version {
+            format_version: Option<u32>,
+        }
+        let corrupt = |e: serde_json::Error| RunDirError::Corrupt {
             path: p.clone(),
             reason: e.to_string(),
-        })?;
-        if info.format_version != RUN_INFO_VERSION {
+        };
+        let found = serde_json::from_str::<Version>(&text)
+            .map_err(corrupt)?
+            .format_version
+            .unwrap_or(0);
+        if found != RUN_INFO_VERSION {
             return Err(RunDirError::Version {
                 path: p,
-                found: u64::from(info.format_version),
+                found: u64::from(found),
                 reads: u64::from(RUN_INFO_VERSION),
             });
         }
+        let info: Self = serde_json::from_str(&text).map_err(corrupt)?;
         Ok(Some(info))
     }
 }
@@ -108,5 +120,36 @@ mod tests {
         .unwrap();
         let e = RunInfo::read(d.path()).unwrap_err().to_string();
         assert!(e.contains("format version 9"), "{e}");
+    }
+
+    /// Older (no `format_version`: 0), newer (and with fields this version lacks): refused with
+    /// a version error naming the file and both versions, not a "missing field".
+    #[test]
+    fn an_older_or_newer_run_json_is_refused_naming_both_versions() {
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join(FILE);
+        for (text, found) in [
+            (r#"{"plant": "arm2d", "clock": "sim", "seed": 3}"#, 0),
+            (
+                r#"{"format_version": 2, "plant": "arm2d", "scenario": {"x": 1}}"#,
+                2,
+            ),
+        ] {
+            std::fs::write(&p, text).unwrap();
+            let e = RunInfo::read(d.path()).unwrap_err();
+            assert!(
+                matches!(e, RunDirError::Version { found: f, reads: 1, .. } if f == found),
+                "{e}"
+            );
+            let e = e.to_string();
+            assert!(
+                e.contains(&format!(
+                    "{}: format version {found}, this learner reads version 1",
+                    p.display()
+                )),
+                "{e}"
+            );
+            assert_eq!(std::fs::read_to_string(&p).unwrap(), text);
+        }
     }
 }

@@ -93,7 +93,8 @@ fn dataset(path: &std::path::Path, n: u64) -> (Vec<u8>, Vec<(usize, usize)>) {
     let _ = std::fs::remove_file(path);
     let (mut ds, _) = Dataset::open(path).unwrap();
     let mut ranges = Vec::new();
-    let mut start = 0;
+    // After the file header (its damage is a refusal, tested in the dataset's unit tests).
+    let mut start = std::fs::metadata(path).unwrap().len() as usize;
     for i in 1..=n {
         ds.append(&record(i, 5 + i as u32)).unwrap();
         let end = std::fs::metadata(path).unwrap().len() as usize;
@@ -160,9 +161,16 @@ proptest! {
         bytes in proptest::collection::vec(any::<u8>(), 0..4096), with_magic in any::<bool>(),
     ) {
         let (_dir, path) = tmp("random");
-        let mut b = bytes;
-        if with_magic && b.len() > 16 {
-            b[..4].copy_from_slice(b"ALEP");
+        // Random bytes without the file header are refused as a whole (not a dataset, or one of
+        // another version); behind the header they are read as damaged frames.
+        std::fs::write(&path, &bytes).unwrap();
+        if !bytes.is_empty() {
+            prop_assert!(Dataset::read(&path).is_err());
+        }
+        let mut b = b"ALDS\x02\x00\x00\x00".to_vec();
+        b.extend_from_slice(&bytes);
+        if with_magic && b.len() > 24 {
+            b[8..12].copy_from_slice(b"ALEP");
         }
         std::fs::write(&path, &b).unwrap();
         let (eps, report) = Dataset::read(&path).unwrap();
@@ -178,13 +186,14 @@ proptest! {
         let (_dir, path) = tmp("mutated");
         let (mut bytes, ranges) = dataset(&path, 6);
         let mut touched = vec![false; ranges.len()];
+        let first = ranges[0].0;
         for (pos, val) in &flips {
-            let i = pos % bytes.len();
+            let i = first + pos % (bytes.len() - first);
             bytes[i] ^= val | 1;
             touched[ranges.iter().position(|(s, e)| (*s..*e).contains(&i)).unwrap()] = true;
         }
         if let Some(c) = cut {
-            let c = c % bytes.len();
+            let c = first + c % (bytes.len() - first);
             bytes.truncate(c);
             for (f, (_, e)) in ranges.iter().enumerate() {
                 if *e > c {

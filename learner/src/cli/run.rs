@@ -42,6 +42,9 @@ pub fn run(args: &RunArgs, v: cli_common::Verbosity) -> anyhow::Result<()> {
     }
     let (cfg, text) = RunConfig::load(&args.config)?;
     if args.resume {
+        // Every stored file of another format version is refused before anything is written.
+        crate::dataset::Dataset::check_version(&args.run_dir.join("episodes.dat"))?;
+        crate::rundir::RunDir::create(&args.run_dir)?.read_checkpoint()?;
         // A demo run's record of how it was made says it was resumed: `learner replay` runs
         // straight through and refuses it.
         if let Some(mut info) = crate::run_info::RunInfo::read(&args.run_dir)?
