@@ -4,13 +4,25 @@
  *
  * Mirrors shared-types (Rust, #[repr(C)]); the layout is checked by shared-types/tests/c_layout.rs,
  * which compiles a program against this header and compares sizeof/offsetof with Rust.
- * iceoryx2 type names: "armlearn::PlantState.v1", "armlearn::Command.v1",
- * "armlearn::RobotDescription.v1".
+ * iceoryx2 type names: ARMLEARN_PLANT_STATE_TYPE_NAME, ARMLEARN_COMMAND_TYPE_NAME and
+ * ARMLEARN_ROBOT_DESCRIPTION_TYPE_NAME below ("armlearn::PlantState.v1", ...), which end in the
+ * layout version: iceoryx2 refuses to connect a bridge whose type names differ from controller-rt's.
  */
 #ifndef ARMLEARN_LINK_H
 #define ARMLEARN_LINK_H
 
 #include <stdint.h>
+
+/* The layout version of the payloads below (shared_types::LINK_LAYOUT_VERSION); bumped on every
+ * layout change. */
+#define ARMLEARN_LINK_LAYOUT_VERSION 1
+#define ARMLEARN_STR_(x) #x
+#define ARMLEARN_STR(x) ARMLEARN_STR_(x)
+/* The iceoryx2 type names to register the payloads under (shared_types::type_names). */
+#define ARMLEARN_PLANT_STATE_TYPE_NAME "armlearn::PlantState.v" ARMLEARN_STR(ARMLEARN_LINK_LAYOUT_VERSION)
+#define ARMLEARN_COMMAND_TYPE_NAME "armlearn::Command.v" ARMLEARN_STR(ARMLEARN_LINK_LAYOUT_VERSION)
+#define ARMLEARN_ROBOT_DESCRIPTION_TYPE_NAME \
+    "armlearn::RobotDescription.v" ARMLEARN_STR(ARMLEARN_LINK_LAYOUT_VERSION)
 
 #define ARMLEARN_MAX_JOINTS 8
 

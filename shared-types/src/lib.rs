@@ -17,6 +17,21 @@
 //! iceoryx2 services themselves (std).
 #![cfg_attr(not(feature = "std"), no_std)]
 
+// The layout versions of the link payloads (one place each; see `LINK_LAYOUT_VERSION`). Macros so
+// that the iceoryx2 type names below are literals built from them.
+/// The actuator link's layout version (the C header's `ARMLEARN_LINK_LAYOUT_VERSION`).
+macro_rules! link_layout_version {
+    () => {
+        1
+    };
+}
+/// The Rust-only payloads' layout version (learner link, admin, lockstep).
+macro_rules! learner_link_layout_version {
+    () => {
+        1
+    };
+}
+
 mod actuator;
 mod admin;
 #[cfg(feature = "std")]
@@ -46,6 +61,48 @@ pub use lockstep::{AckKind, LockstepAck, LockstepTick};
 pub use policy::{PolicyField, PolicyHeader, PolicyLimits, PolicyMsg, PolicyRejected, WhichDim};
 pub use robot::{JointDescKind, JointDescription, RobotDescription};
 pub use time::{Nanos, Tick};
+
+/// The layout version of the actuator link's payloads ([`PlantState`], [`Command`],
+/// [`RobotDescription`]), which `include/armlearn_link.h` mirrors as
+/// `ARMLEARN_LINK_LAYOUT_VERSION`. It ends their iceoryx2 type names ([`type_names`]), and
+/// iceoryx2 checks the type name when a process opens a service: a process or a C bridge built
+/// against another layout cannot connect. Bump it (the `link_layout_version!` macro at the top of
+/// this file, and the header's `#define`) when any of these payloads changes;
+/// `tests/c_layout.rs` checks that the header agrees.
+pub const LINK_LAYOUT_VERSION: u32 = link_layout_version!();
+/// The layout version of the Rust-only payloads ([`PolicyMsg`], [`EpisodeRecord`],
+/// [`ControlRequest`], [`StatusMsg`], [`AdminMsg`], [`LockstepTick`], [`LockstepAck`]), the end of
+/// their iceoryx2 type names. Bump it (the `learner_link_layout_version!` macro at the top of this
+/// file) when any of them changes.
+pub const LEARNER_LINK_LAYOUT_VERSION: u32 = learner_link_layout_version!();
+
+/// The iceoryx2 type names of the payloads: the cross-process (and cross-language) identity of
+/// each, ending in its link's layout version.
+pub mod type_names {
+    /// [`crate::PlantState`].
+    pub const PLANT_STATE: &str = concat!("armlearn::PlantState.v", link_layout_version!());
+    /// [`crate::Command`].
+    pub const COMMAND: &str = concat!("armlearn::Command.v", link_layout_version!());
+    /// [`crate::RobotDescription`].
+    pub const ROBOT_DESCRIPTION: &str =
+        concat!("armlearn::RobotDescription.v", link_layout_version!());
+    /// [`crate::PolicyMsg`].
+    pub const POLICY: &str = concat!("armlearn::PolicyMsg.v", learner_link_layout_version!());
+    /// [`crate::EpisodeRecord`].
+    pub const EPISODE: &str = concat!("armlearn::EpisodeRecord.v", learner_link_layout_version!());
+    /// [`crate::ControlRequest`].
+    pub const CONTROL: &str = concat!("armlearn::ControlRequest.v", learner_link_layout_version!());
+    /// [`crate::StatusMsg`].
+    pub const STATUS: &str = concat!("armlearn::StatusMsg.v", learner_link_layout_version!());
+    /// [`crate::AdminMsg`].
+    pub const ADMIN: &str = concat!("armlearn::AdminMsg.v", learner_link_layout_version!());
+    /// [`crate::LockstepTick`].
+    pub const LOCKSTEP_TICK: &str =
+        concat!("armlearn::LockstepTick.v", learner_link_layout_version!());
+    /// [`crate::LockstepAck`].
+    pub const LOCKSTEP_ACK: &str =
+        concat!("armlearn::LockstepAck.v", learner_link_layout_version!());
+}
 
 /// Largest number of joints (actuated degrees of freedom) on the actuator link.
 pub const MAX_JOINTS: usize = 8;

@@ -6,8 +6,8 @@ use std::mem::{align_of, offset_of, size_of};
 use std::process::Command as Proc;
 
 use shared_types::{
-    Command, CommandMode, JointDescKind, JointDescription, MAX_JOINTS, PlantState,
-    RobotDescription, StateFlags,
+    Command, CommandMode, JointDescKind, JointDescription, LINK_LAYOUT_VERSION, MAX_JOINTS,
+    PlantState, RobotDescription, StateFlags, type_names,
 };
 
 const PROGRAM: &str = r#"
@@ -40,6 +40,10 @@ int main(void) {
     printf("JOINT_REVOLUTE %u\nJOINT_CONTINUOUS %u\nJOINT_PRISMATIC %u\n",
         ARMLEARN_JOINT_REVOLUTE, ARMLEARN_JOINT_CONTINUOUS, ARMLEARN_JOINT_PRISMATIC);
     printf("MAX_JOINTS %d\n", ARMLEARN_MAX_JOINTS);
+    printf("LINK_LAYOUT_VERSION %d\n", ARMLEARN_LINK_LAYOUT_VERSION);
+    printf("TYPE_NAME PlantState %s\n", ARMLEARN_PLANT_STATE_TYPE_NAME);
+    printf("TYPE_NAME Command %s\n", ARMLEARN_COMMAND_TYPE_NAME);
+    printf("TYPE_NAME RobotDescription %s\n", ARMLEARN_ROBOT_DESCRIPTION_TYPE_NAME);
     printf("STATE_HOLD %u\nSTATE_TORQUE_MEASURED %u\nSTATE_SIMULATED %u\nSTATE_FAULT_INJECTED %u\n",
         ARMLEARN_STATE_HOLD, ARMLEARN_STATE_TORQUE_MEASURED, ARMLEARN_STATE_SIMULATED, ARMLEARN_STATE_FAULT_INJECTED);
     printf("STATE_COMMAND_REJECTED %u\nSTATE_GRAVITY_COMPENSATED %u\n",
@@ -186,6 +190,7 @@ fn c_header_layout_matches_rust() {
         ("JOINT_CONTINUOUS", JointDescKind::Continuous as usize),
         ("JOINT_PRISMATIC", JointDescKind::Prismatic as usize),
         ("MAX_JOINTS", MAX_JOINTS),
+        ("LINK_LAYOUT_VERSION", LINK_LAYOUT_VERSION as usize),
         ("STATE_HOLD", StateFlags::HOLD as usize),
         (
             "STATE_TORQUE_MEASURED",
@@ -207,5 +212,23 @@ fn c_header_layout_matches_rust() {
     ];
     for (k, v) in want {
         assert_eq!(get(k), v, "{k}: C vs Rust");
+    }
+    // The type names a bridge registers its payloads under are controller-rt's, and end in the
+    // layout version.
+    for (ty, rust) in [
+        ("PlantState", type_names::PLANT_STATE),
+        ("Command", type_names::COMMAND),
+        ("RobotDescription", type_names::ROBOT_DESCRIPTION),
+    ] {
+        let c = text
+            .lines()
+            .find_map(|l| l.strip_prefix(&format!("TYPE_NAME {ty} ")))
+            .unwrap_or_else(|| panic!("type name of {ty} missing from C output:\n{text}"));
+        assert_eq!(c, rust, "{ty}: C vs Rust type name");
+        assert_eq!(
+            rust,
+            format!("armlearn::{ty}.v{LINK_LAYOUT_VERSION}"),
+            "{ty}: the type name ends in the layout version"
+        );
     }
 }
