@@ -182,6 +182,10 @@ struct PolicySection {
     horizon: u32,
     max_feedback: f64,
     max_feedforward: f64,
+    /// Largest |L_ij| of a policy's noise factor [command unit]; default: a quarter of the
+    /// smallest `plant.command_max` ([`crate::policy_limits`]).
+    #[serde(default)]
+    max_noise: Option<f64>,
     #[serde(default = "five")]
     wait_for_policy: f64,
 }
@@ -311,6 +315,8 @@ pub struct Settings {
     pub max_feedback: f64,
     /// Largest |k_i + û_i| accepted [command unit].
     pub max_feedforward: f64,
+    /// Largest |L_ij| of a policy's noise factor accepted [command unit] (`policy.max_noise`).
+    pub max_noise: f64,
     /// Ticks to wait, after the reset, for the requested policy to arrive.
     pub policy_wait_ticks: u64,
     /// The state vector.
@@ -353,16 +359,11 @@ impl Settings {
         self.period_ns * u64::from(self.ticks_per_step)
     }
     /// What a policy must satisfy.
+    ///
+    /// The state range of x̂, the per-joint bound on `k + û` and the noise bound come from
+    /// [`crate::policy_limits`].
     pub fn policy_limits(&self) -> PolicyLimits {
-        PolicyLimits {
-            token: self.token,
-            dx: self.layout.dx as u32,
-            du: self.du() as u32,
-            horizon: Some(self.horizon),
-            dt_ns: Some(self.policy_dt_ns()),
-            max_feedback: self.max_feedback,
-            max_feedforward: self.max_feedforward,
-        }
+        crate::policy_limits::policy_limits(self)
     }
 
     /// Reads and validates a configuration file.
@@ -701,6 +702,10 @@ impl Validator<'_> {
         let max_feedback = self.positive("policy", "max_feedback", pol.max_feedback, "")?;
         let max_feedforward =
             self.positive("policy", "max_feedforward", pol.max_feedforward, "")?;
+        let max_noise = match pol.max_noise {
+            Some(v) => self.positive("policy", "max_noise", v, "command unit")?,
+            None => crate::policy_limits::default_max_noise(&command_max[..n]),
+        };
         let policy_wait_ticks =
             (self.non_negative("policy", "wait_for_policy", pol.wait_for_policy, "s")? * rate_hz)
                 .round() as u64;
@@ -792,6 +797,7 @@ impl Validator<'_> {
             horizon: pol.horizon,
             max_feedback,
             max_feedforward,
+            max_noise,
             policy_wait_ticks,
             layout,
             robot,

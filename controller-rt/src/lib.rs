@@ -44,6 +44,7 @@ pub mod clock;
 pub mod config;
 pub mod io;
 pub mod lockstep;
+pub mod policy_limits;
 pub mod realtime;
 pub mod robot_check;
 pub mod rt;

@@ -13,6 +13,7 @@ pub fn receive(p: &PolicyMsg, max_gain: f64) {
         dt_ns: None,
         max_feedback: max_gain,
         max_feedforward: max_gain,
+        ..PolicyLimits::shape_only(0, 0, 0, 0.0)
     };
     if p.validate(&limits, None).is_ok() {
         let (x, eps) = ([0.5; MAX_DX], [0.1; MAX_DU]);

@@ -241,6 +241,7 @@ mod tests {
             dt_ns: None,
             max_feedback: 10.0,
             max_feedforward: 10.0,
+            ..shared_types::PolicyLimits::shape_only(0, 0, 0, 0.0)
         };
         assert_eq!(p.validate(&limits, None), Ok(()));
         let back = policy_to_controller(&p).unwrap();

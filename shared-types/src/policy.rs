@@ -178,6 +178,29 @@ pub enum PolicyRejected {
         /// In the message.
         got: u64,
     },
+    /// An entry of the state operating point x̂ lies outside the configured state range (the
+    /// joint limits, velocity limits and workspace, with their margins).
+    OperatingPointOutOfRange {
+        /// Which state component (index into x).
+        index: u32,
+        /// At which time step.
+        step: u32,
+    },
+    /// The mean command at the nominal state, `k_i + û_i`, exceeds the joint's command limit
+    /// with its margin.
+    MeanCommandAboveLimit {
+        /// Which action (joint).
+        joint: u32,
+        /// At which time step.
+        step: u32,
+    },
+    /// An entry of the noise factor L exceeds the configured noise bound in magnitude.
+    NoiseAboveBound {
+        /// Which row of L (the action the noise enters).
+        row: u32,
+        /// At which time step.
+        step: u32,
+    },
 }
 
 impl PolicyRejected {
@@ -194,6 +217,9 @@ impl PolicyRejected {
             Self::NoiseFactorDiagonalNotPositive { .. } => 8,
             Self::GainAboveBound { .. } => 9,
             Self::IdNotIncreasing { .. } => 10,
+            Self::OperatingPointOutOfRange { .. } => 11,
+            Self::MeanCommandAboveLimit { .. } => 12,
+            Self::NoiseAboveBound { .. } => 13,
         }
     }
 
@@ -218,6 +244,9 @@ impl PolicyRejected {
             Self::NoiseFactorNotLowerTriangular { step }
             | Self::NoiseFactorDiagonalNotPositive { step } => (0, u64::from(step)),
             Self::IdNotIncreasing { last, got } => (last, got),
+            Self::OperatingPointOutOfRange { index: i, step }
+            | Self::MeanCommandAboveLimit { joint: i, step }
+            | Self::NoiseAboveBound { row: i, step } => (u64::from(i), u64::from(step)),
         };
         (self.code(), a, b)
     }
@@ -257,6 +286,15 @@ impl PolicyRejected {
                 step: b32,
             },
             10 => Self::IdNotIncreasing { last: a, got: b },
+            11 => Self::OperatingPointOutOfRange {
+                index: lo,
+                step: b32,
+            },
+            12 => Self::MeanCommandAboveLimit {
+                joint: lo,
+                step: b32,
+            },
+            13 => Self::NoiseAboveBound { row: lo, step: b32 },
             _ => return None,
         })
     }
@@ -314,6 +352,21 @@ impl fmt::Display for PolicyRejected {
                     "policy id {got} is not above the last accepted id {last}"
                 )
             }
+            Self::OperatingPointOutOfRange { index, step } => write!(
+                f,
+                "x_hat[{index}] at step {step} is outside the configured state range \
+                 (joint, velocity or workspace limits with their margins)"
+            ),
+            Self::MeanCommandAboveLimit { joint, step } => write!(
+                f,
+                "k + u_hat of joint {joint} at step {step} exceeds its command limit \
+                 (plant.command_max with the margin)"
+            ),
+            Self::NoiseAboveBound { row, step } => write!(
+                f,
+                "noise factor L row {row} at step {step} exceeds the configured noise bound \
+                 (policy.max_noise)"
+            ),
         }
     }
 }
@@ -337,6 +390,36 @@ pub struct PolicyLimits {
     pub max_feedback: f64,
     /// Largest |k_i + û_i| accepted (action units).
     pub max_feedforward: f64,
+    /// Smallest x̂_i accepted, per state component (state units; −inf: no bound).
+    pub x_hat_min: [f64; MAX_DX],
+    /// Largest x̂_i accepted, per state component (state units; +inf: no bound).
+    pub x_hat_max: [f64; MAX_DX],
+    /// Largest |k_i + û_i| accepted per action: the command limit with its margin (action
+    /// units; +inf: no bound beyond `max_feedforward`).
+    pub mean_command_max: [f64; MAX_DU],
+    /// Largest |L_ij| accepted (action units).
+    pub max_noise: f64,
+}
+
+impl PolicyLimits {
+    /// Limits with only the shape and gain checks: no horizon or dt requirement, no state range,
+    /// no per-action command limit, no noise bound (tests, fuzzing, and the learner's own
+    /// self-check of what it sends).
+    pub fn shape_only(token: u64, dx: u32, du: u32, max_gain: f64) -> Self {
+        Self {
+            token,
+            dx,
+            du,
+            horizon: None,
+            dt_ns: None,
+            max_feedback: max_gain,
+            max_feedforward: max_gain,
+            x_hat_min: [f64::NEG_INFINITY; MAX_DX],
+            x_hat_max: [f64::INFINITY; MAX_DX],
+            mean_command_max: [f64::INFINITY; MAX_DU],
+            max_noise: f64::INFINITY,
+        }
+    }
 }
 
 fn all_finite(v: &[f64]) -> bool {
@@ -358,7 +441,13 @@ impl PolicyMsg {
     /// Validates the message against the limits and the last accepted policy id.
     ///
     /// Checks, in order: token, dimensions, horizon, dt, id, then per step finiteness, the noise
-    /// factor's shape and diagonal, and the gain bounds. The first failure is returned.
+    /// factor's shape and diagonal, the gain bounds, the operating point x̂ against the state
+    /// range, the mean command at the nominal state (k + û) against the command limits, and the
+    /// noise factor's entries against the noise bound. The first failure is returned.
+    ///
+    /// A bound on `K·x̂` itself would refuse valid policies (joint angles of several radians times
+    /// gains in the hundreds); with x̂ inside the state range and |K| bounded, the feedback term
+    /// `K (x − x̂)` is bounded for every state inside the range.
     ///
     /// # Real-time
     /// Does not allocate, block, or panic (it is still O(T·dU·dX), so run it off the tick).
@@ -467,6 +556,15 @@ impl PolicyMsg {
                     step,
                 });
             }
+            let means = k_ff.iter().zip(u_hat).zip(&limits.mean_command_max);
+            for (i, ((k, u), max)) in means.enumerate() {
+                if !((k + u).abs() <= *max) {
+                    return Err(PolicyRejected::MeanCommandAboveLimit {
+                        joint: i as u32,
+                        step,
+                    });
+                }
+            }
             if k_ff
                 .iter()
                 .zip(u_hat)
@@ -476,6 +574,25 @@ impl PolicyMsg {
                     field: PolicyField::Feedforward,
                     step,
                 });
+            }
+            let ranges = limits.x_hat_min.iter().zip(&limits.x_hat_max);
+            for (i, (x, (lo, hi))) in self.x_hat[t][..dx].iter().zip(ranges).enumerate() {
+                if !(*lo <= *x && *x <= *hi) {
+                    return Err(PolicyRejected::OperatingPointOutOfRange {
+                        index: i as u32,
+                        step,
+                    });
+                }
+            }
+            for j in 0..du {
+                for i in j..du {
+                    if !(l[i + j * du].abs() <= limits.max_noise) {
+                        return Err(PolicyRejected::NoiseAboveBound {
+                            row: i as u32,
+                            step,
+                        });
+                    }
+                }
             }
         }
         Ok(())

@@ -43,6 +43,7 @@ fn limits(p: &PolicyMsg) -> PolicyLimits {
         dt_ns: None,
         max_feedback: 1e3,
         max_feedforward: 1e3,
+        ..PolicyLimits::shape_only(0, 0, 0, 0.0)
     }
 }
 

@@ -1,7 +1,8 @@
 //! Validation of policy messages: every rejection fires, with its reason, and only when it should.
 
 use shared_types::{
-    PolicyField, PolicyHeader, PolicyLimits, PolicyMsg, PolicyRejected, WhichDim, Zeroed,
+    MAX_DU, MAX_DX, PolicyField, PolicyHeader, PolicyLimits, PolicyMsg, PolicyRejected, StatusMsg,
+    WhichDim, Zeroed,
 };
 
 const TOKEN: u64 = 0xfeed_beef;
@@ -15,6 +16,7 @@ fn limits() -> PolicyLimits {
         dt_ns: Some(50_000_000),
         max_feedback: 100.0,
         max_feedforward: 50.0,
+        ..PolicyLimits::shape_only(0, 0, 0, 0.0)
     }
 }
 
@@ -210,6 +212,94 @@ fn rejects_gains_above_the_bound() {
     );
 }
 
+/// [`limits`] with a state range, per-joint command limits and a noise bound.
+fn bounded() -> PolicyLimits {
+    let mut l = limits();
+    l.x_hat_min = [-3.0; MAX_DX];
+    l.x_hat_max = [3.0; MAX_DX];
+    l.mean_command_max = [f64::INFINITY; MAX_DU];
+    l.mean_command_max[..2].copy_from_slice(&[20.0, 2.0]);
+    l.max_noise = 1.0;
+    l
+}
+
+#[test]
+fn bounded_limits_accept_the_valid_policy() {
+    assert_eq!(valid().validate(&bounded(), None), Ok(()));
+}
+
+#[test]
+fn rejects_a_huge_noise_factor() {
+    // L = 1e6·I: lower-triangular, positive diagonal, finite, and full-torque random exploration.
+    let mut p = valid();
+    for t in 0..10 {
+        for i in 0..2 {
+            p.set_noise_chol(t, i, i, 1e6);
+        }
+    }
+    assert_eq!(
+        p.validate(&limits(), None),
+        Ok(()),
+        "shape checks alone pass it"
+    );
+    assert_eq!(
+        p.validate(&bounded(), None),
+        Err(PolicyRejected::NoiseAboveBound { row: 0, step: 0 })
+    );
+    // An off-diagonal entry counts too.
+    let mut p = valid();
+    p.set_noise_chol(6, 1, 0, -1.5);
+    assert_eq!(
+        p.validate(&bounded(), None),
+        Err(PolicyRejected::NoiseAboveBound { row: 1, step: 6 })
+    );
+}
+
+#[test]
+fn rejects_an_operating_point_outside_the_state_range() {
+    let mut p = valid();
+    p.x_hat[0][2] = 1e300;
+    assert_eq!(
+        p.validate(&limits(), None),
+        Ok(()),
+        "finite, so it passed before"
+    );
+    assert_eq!(
+        p.validate(&bounded(), None),
+        Err(PolicyRejected::OperatingPointOutOfRange { index: 2, step: 0 })
+    );
+    let mut p = valid();
+    p.x_hat[9][3] = -3.01;
+    assert_eq!(
+        p.validate(&bounded(), None),
+        Err(PolicyRejected::OperatingPointOutOfRange { index: 3, step: 9 })
+    );
+    // On the bound is inside.
+    let mut p = valid();
+    p.x_hat[9][3] = -3.0;
+    assert_eq!(p.validate(&bounded(), None), Ok(()));
+}
+
+#[test]
+fn rejects_a_mean_command_beyond_the_command_limit() {
+    let mut p = valid();
+    // Joint 1's limit is 2: k + û = 1.5 + 0.6 is beyond it, though far below max_feedforward.
+    p.feedforward[4][1] = 1.5;
+    p.u_hat[4][1] = 0.6;
+    assert_eq!(p.validate(&limits(), None), Ok(()));
+    assert_eq!(
+        p.validate(&bounded(), None),
+        Err(PolicyRejected::MeanCommandAboveLimit { joint: 1, step: 4 })
+    );
+    let mut p = valid();
+    p.feedforward[4][1] = -2.0;
+    assert_eq!(
+        p.validate(&bounded(), None),
+        Ok(()),
+        "on the limit is inside"
+    );
+}
+
 #[test]
 fn rejects_policy_id_that_goes_backwards() {
     let p = valid();
@@ -260,11 +350,21 @@ fn rejection_survives_the_wire() {
             last: 1 << 40,
             got: 5,
         },
+        PolicyRejected::OperatingPointOutOfRange {
+            index: 17,
+            step: 999,
+        },
+        PolicyRejected::MeanCommandAboveLimit { joint: 5, step: 3 },
+        PolicyRejected::NoiseAboveBound { row: 4, step: 77 },
     ];
     for r in all {
         let (c, a, b) = r.to_wire();
         assert_eq!(PolicyRejected::from_wire(c, a, b), Some(r));
         assert!(!r.to_string().is_empty());
+        // Through the status message, as the learner reads it.
+        let mut s = StatusMsg::new_boxed();
+        (s.last_reject_code, s.last_reject_a, s.last_reject_b) = (c, a, b);
+        assert_eq!(s.last_reject(), Some(r));
     }
     assert_eq!(PolicyRejected::from_wire(0, 0, 0), None);
     assert_eq!(PolicyRejected::from_wire(99, 0, 0), None);

@@ -1,7 +1,8 @@
 //! Reliability, scenarios 4 and 5: bad policies published over the real link to a running
 //! controller-rt (with sim-plant serve as its plant) — NaN and Inf gains, wrong dimensions, wrong
-//! horizon, a noise factor that is not a Cholesky factor, gains above the bound, an id that goes
-//! backwards, and a policy from a publisher without the run's token — are each rejected with
+//! horizon, a noise factor that is not a Cholesky factor, gains above the bound, a huge noise
+//! factor, an operating point x̂ outside the state range, a mean command k + û beyond the torque
+//! limit, an id that goes backwards, and a policy from a publisher without the run's token — are each rejected with
 //! their reason on the status service, and the running policy stays.
 
 use std::time::{Duration, Instant};
@@ -158,6 +159,29 @@ fn every_bad_policy_is_rejected_with_its_reason_and_the_running_one_stays() {
                 field: PolicyField::Feedback,
                 step: 9,
             },
+        ),
+        (
+            "noise factor 1e6·I",
+            |p| {
+                for t in 0..100 {
+                    p.set_noise_chol(t, 0, 0, 1e6);
+                    p.set_noise_chol(t, 1, 1, 1e6);
+                }
+            },
+            PolicyRejected::NoiseAboveBound { row: 0, step: 0 },
+        ),
+        (
+            "operating point x_hat = 1e300",
+            |p| p.x_hat[7][2] = 1e300,
+            PolicyRejected::OperatingPointOutOfRange { index: 2, step: 7 },
+        ),
+        (
+            "mean command k + u_hat beyond the torque limit",
+            |p| {
+                p.feedforward[3][1] = 6.0;
+                p.u_hat[3][1] = 6.0;
+            },
+            PolicyRejected::MeanCommandAboveLimit { joint: 1, step: 3 },
         ),
         (
             "untrusted publisher",

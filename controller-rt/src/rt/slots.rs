@@ -312,6 +312,7 @@ mod tests {
             dt_ns: None,
             max_feedback: 100.0,
             max_feedforward: 100.0,
+            ..PolicyLimits::shape_only(0, 0, 0, 0.0)
         }
     }
 

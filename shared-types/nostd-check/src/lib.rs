@@ -29,6 +29,7 @@ pub unsafe extern "C" fn armlearn_check_policy(
         dt_ns: None,
         max_feedback: 1e6,
         max_feedforward: 1e6,
+        ..PolicyLimits::shape_only(0, 0, 0, 0.0)
     };
     if let Err(e) = p.validate(&limits, None) {
         return e.code();
