@@ -558,7 +558,7 @@ impl PolicyMsg {
             }
             let means = k_ff.iter().zip(u_hat).zip(&limits.mean_command_max);
             for (i, ((k, u), max)) in means.enumerate() {
-                if !((k + u).abs() <= *max) {
+                if (k + u).abs() > *max {
                     return Err(PolicyRejected::MeanCommandAboveLimit {
                         joint: i as u32,
                         step,
@@ -577,7 +577,7 @@ impl PolicyMsg {
             }
             let ranges = limits.x_hat_min.iter().zip(&limits.x_hat_max);
             for (i, (x, (lo, hi))) in self.x_hat[t][..dx].iter().zip(ranges).enumerate() {
-                if !(*lo <= *x && *x <= *hi) {
+                if *x < *lo || *x > *hi {
                     return Err(PolicyRejected::OperatingPointOutOfRange {
                         index: i as u32,
                         step,
@@ -586,7 +586,7 @@ impl PolicyMsg {
             }
             for j in 0..du {
                 for i in j..du {
-                    if !(l[i + j * du].abs() <= limits.max_noise) {
+                    if l[i + j * du].abs() > limits.max_noise {
                         return Err(PolicyRejected::NoiseAboveBound {
                             row: i as u32,
                             step,
