@@ -30,7 +30,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use shared_types::link::{Link, LinkError, Pub, Sub, Topic};
+use shared_types::link::{Link, LinkError, LinkFault, Pub, Sub, Topic};
 use shared_types::{
     Command, ControlRequest, EpisodeRecord, PlantState, PolicyMsg, StatusMsg, Zeroed,
 };
@@ -38,13 +38,15 @@ use shared_types::{
 use crate::rt::mailbox::{Receiver, Sender, mailbox};
 use crate::rt::slots::PolicyIntake;
 
-/// A link operation that failed in the tick.
+/// A link operation that failed in the tick. `Copy`, built without allocating (iceoryx2's own
+/// error codes, [`LinkFault`]); the descriptive [`LinkError`] is made off the tick
+/// ([`IoError::describe`], for the summary and the log).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum IoError {
     /// Receiving on a topic failed.
-    Receive(Topic),
+    Receive(LinkFault),
     /// Loaning or sending on a topic failed.
-    Send(Topic),
+    Send(LinkFault),
     /// The mailbox to the intake thread for a topic was full (or, for episodes, no empty record
     /// buffer was back yet): a status is dropped, a record waits for the next tick.
     MailboxFull(Topic),
@@ -53,8 +55,7 @@ pub enum IoError {
 impl fmt::Display for IoError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            Self::Receive(t) => write!(f, "cannot receive on `{}`", t.suffix()),
-            Self::Send(t) => write!(f, "cannot send on `{}`", t.suffix()),
+            Self::Receive(e) | Self::Send(e) => e.fmt(f),
             Self::MailboxFull(t) => write!(
                 f,
                 "the intake thread's mailbox for `{}` is full",
@@ -65,6 +66,16 @@ impl fmt::Display for IoError {
 }
 
 impl core::error::Error for IoError {}
+
+impl IoError {
+    /// The descriptive error, naming the service under `prefix` (allocates: not on the tick).
+    pub fn describe(&self, prefix: &str) -> String {
+        match self {
+            Self::Receive(e) | Self::Send(e) => e.describe(prefix).to_string(),
+            Self::MailboxFull(_) => std::format!("{self} (prefix `{prefix}`)"),
+        }
+    }
+}
 
 /// What the tick reads from and writes to the links.
 pub trait Io {
@@ -166,17 +177,18 @@ impl LinkIo {
 
 impl Io for LinkIo {
     /// # Real-time
-    /// Does not allocate, block, or panic.
+    /// Does not allocate, block, or panic, also when the receive fails (`receive_quiet`: a
+    /// `Copy` error, no message built).
     fn latest_state(&mut self, out: &mut PlantState) -> Result<bool, IoError> {
         let mut got = false;
         loop {
-            match self.state.receive() {
+            match self.state.receive_quiet() {
                 Ok(Some(s)) => {
-                    *out = *s;
+                    *out = s;
                     got = true;
                 }
                 Ok(None) => return Ok(got),
-                Err(_) => return Err(IoError::Receive(Topic::State)),
+                Err(e) => return Err(IoError::Receive(e)),
             }
         }
     }
@@ -186,11 +198,9 @@ impl Io for LinkIo {
         Ok(self.requests.recv().map(|r| *out = r).is_some())
     }
     /// # Real-time
-    /// Does not allocate, block, or panic.
+    /// Does not allocate, block, or panic, also when the send fails (`send_quiet`).
     fn send_command(&mut self, c: &Command) -> Result<(), IoError> {
-        self.command
-            .send(c)
-            .map_err(|_| IoError::Send(Topic::Command))
+        self.command.send_quiet(c).map_err(IoError::Send)
     }
     /// # Real-time
     /// Does not allocate, block, or panic: two mailbox operations and a pointer swap.

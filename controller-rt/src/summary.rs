@@ -109,6 +109,8 @@ pub fn summary_json(r: &RunReport<'_>) -> Value {
             "receive": link.receive + r.intake.receive_errors,
             "send": link.send + r.intake.send_errors,
             "mailbox_full": link.mailbox_full,
+            // The tick keeps only the `Copy` error; its text is made here, after the run.
+            "last_on_tick": link.last.map(|e| e.to_string()),
         },
         "episodes_published": r.intake.episodes_published,
         "statuses_published": r.intake.statuses_published,

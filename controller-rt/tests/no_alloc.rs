@@ -587,3 +587,95 @@ fn lockstep_ticks_with_gated_waits_and_episodes_do_not_allocate() {
         "{allocs} allocations in {counted_ticks} counted lockstep ticks"
     );
 }
+
+/// The tick's link calls fail without allocating (issue 21, item 2): the state receive and the
+/// command send use `receive_quiet` / `send_quiet`, whose error is a `Copy` [`LinkFault`] with
+/// iceoryx2's own error code. Made to fail for real: a subscriber holding its two borrowed
+/// samples cannot receive a third (`ExceedsMaxBorrows`); a publisher holding its two loans cannot
+/// loan a third (`ExceedsMaxLoans`). The allocating variants (`receive`, `send`, which build a
+/// `LinkError` of `String`s) are counted on the same failures, so this test sees an allocation
+/// on the error path when there is one.
+#[test]
+fn a_failing_receive_and_a_failing_send_on_the_tick_paths_do_not_allocate() {
+    use shared_types::Zeroed;
+    use shared_types::link::{FaultCause, LinkFault, LoanError, ReceiveError, Topic};
+    let prefix = unique_prefix("no_alloc_fail");
+    let link = Link::open(&prefix, "t").unwrap();
+    let states: Pub<PlantState> = link.publisher().unwrap();
+    let sub: Sub<PlantState> = link.subscriber().unwrap();
+    let state = *PlantState::new_boxed();
+    let command = *Command::new_boxed();
+    for _ in 0..4 {
+        states.send_quiet(&state).unwrap();
+    }
+
+    // Receive: hold the two borrowed samples.
+    let _a = sub.receive().unwrap().unwrap();
+    let _b = sub.receive().unwrap().unwrap();
+    let _ = sub.receive_quiet(); // warm-up, not counted
+    let (mut quiet_allocs, mut loud_allocs) = (0, 0);
+    for _ in 0..100 {
+        let (r, n) = counted(|| sub.receive_quiet());
+        quiet_allocs += n;
+        assert!(
+            matches!(
+                r,
+                Err(LinkFault {
+                    topic: Topic::State,
+                    cause: FaultCause::Receive(ReceiveError::ExceedsMaxBorrows)
+                })
+            ),
+            "{r:?}"
+        );
+        let (r, n) = counted(|| sub.receive().map(|_| ()));
+        loud_allocs += n;
+        assert!(r.is_err());
+    }
+    assert_eq!(quiet_allocs, 0, "a failing receive_quiet allocated");
+    assert!(
+        loud_allocs >= 100,
+        "the allocating receive allocated {loud_allocs} times in 100 failures: the counter would not see it"
+    );
+    // The descriptive error, made off the tick.
+    let e = sub.receive_quiet().unwrap_err();
+    let text = e.describe(&prefix).to_string();
+    assert!(
+        text.contains(&format!("{prefix}/state")) && text.contains("ExceedsMaxBorrows"),
+        "{text}"
+    );
+
+    // Send: hold the publisher's two loans (send_with loans until its closure returns).
+    let commands: Pub<Command> = link.publisher().unwrap();
+    let (mut quiet_allocs, mut loud_allocs, mut failures) = (0, 0, 0);
+    commands
+        .send_with(|_| {
+            commands
+                .send_with(|_| {
+                    let _ = commands.send_quiet(&command); // warm-up
+                    for _ in 0..100 {
+                        let (r, n) = counted(|| commands.send_quiet(&command));
+                        quiet_allocs += n;
+                        if matches!(
+                            r,
+                            Err(LinkFault {
+                                topic: Topic::Command,
+                                cause: FaultCause::Loan(LoanError::ExceedsMaxLoans)
+                            })
+                        ) {
+                            failures += 1;
+                        }
+                        let (r, n) = counted(|| commands.send(&command));
+                        loud_allocs += n;
+                        assert!(r.is_err());
+                    }
+                })
+                .unwrap();
+        })
+        .unwrap();
+    assert_eq!(failures, 100, "send_quiet did fail with ExceedsMaxLoans");
+    assert_eq!(quiet_allocs, 0, "a failing send_quiet allocated");
+    assert!(
+        loud_allocs >= 100,
+        "the allocating send allocated {loud_allocs} times in 100 failures"
+    );
+}

@@ -344,13 +344,9 @@ impl Clockmaster {
     /// Reads every answer; `on_done(participant)` for each `Done` of tick `seq`.
     fn read_acks(&mut self, seq: Option<u64>, done: &mut [bool]) -> Result<(), LockstepError> {
         let now = monotonic_ns();
-        while let Some(a) = self
-            .acks
-            .receive_quiet()
-            .map_err(|()| LockstepError::Link {
-                op: "receive lockstep answers",
-            })?
-        {
+        while let Some(a) = self.acks.receive_quiet().map_err(|_| LockstepError::Link {
+            op: "receive lockstep answers",
+        })? {
             let n = self.n_members;
             let Some(i) = self.members[..n].iter().position(|m| m.0 == a.participant) else {
                 continue;
@@ -405,7 +401,7 @@ impl Clockmaster {
     pub fn publish(&mut self, tick: &LockstepTick) -> Result<(), LockstepError> {
         self.ticks
             .send_quiet(tick)
-            .map_err(|()| LockstepError::Link {
+            .map_err(|_| LockstepError::Link {
                 op: "publish a lockstep tick",
             })?;
         self.events.notify()
@@ -526,7 +522,7 @@ impl Participant {
         let (seq, sim_ns) = self.current.map_or((0, 0), |t| (t.seq, t.sim_ns));
         self.acks
             .send_quiet(&LockstepAck::new(self.id, kind, seq, sim_ns))
-            .map_err(|()| LockstepError::Link {
+            .map_err(|_| LockstepError::Link {
                 op: "answer a lockstep tick",
             })?;
         self.events.notify()
@@ -559,7 +555,7 @@ impl Participant {
                 || deadline,
                 stop,
                 || {
-                    ticks.receive_quiet().map_err(|()| LockstepError::Link {
+                    ticks.receive_quiet().map_err(|_| LockstepError::Link {
                         op: "receive a lockstep tick",
                     })
                 },
@@ -610,7 +606,7 @@ impl Participant {
                     match ticks.receive_quiet() {
                         Ok(Some(t)) if after.is_some_and(|a| t.seq <= a) => continue,
                         Ok(t) => return Ok(t),
-                        Err(()) => {
+                        Err(_) => {
                             return Err(LockstepError::Link {
                                 op: "receive a lockstep tick",
                             });

@@ -46,6 +46,9 @@ use iceoryx2::sample::Sample;
 
 pub mod lockstep;
 
+/// iceoryx2's error codes carried by [`LinkFault`].
+pub use iceoryx2::port::{LoanError, ReceiveError, SendError};
+
 use crate::{
     AdminMsg, Command, ControlRequest, EpisodeRecord, PlantState, PolicyMsg, RobotDescription,
     StatusMsg,
@@ -73,6 +76,68 @@ impl fmt::Display for LinkError {
 }
 
 impl std::error::Error for LinkError {}
+
+/// What iceoryx2 reported on a real-time path (all `Copy`: nothing is formatted).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FaultCause {
+    /// Loaning a sample failed.
+    Loan(LoanError),
+    /// Sending a loaned sample failed.
+    Send(SendError),
+    /// Receiving failed.
+    Receive(ReceiveError),
+}
+
+/// A link failure on a real-time path ([`Pub::send_quiet`], [`Sub::receive_quiet`]): `Copy` and
+/// built without allocating, so the tick can keep it; [`LinkFault::describe`] makes the
+/// descriptive [`LinkError`] (with the service name) later, off the tick.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct LinkFault {
+    /// The topic.
+    pub topic: Topic,
+    /// iceoryx2's reason.
+    pub cause: FaultCause,
+}
+
+impl LinkFault {
+    /// The operation, as in [`LinkError::op`].
+    pub fn op(&self) -> &'static str {
+        match self.cause {
+            FaultCause::Loan(_) => "loan",
+            FaultCause::Send(_) => "send",
+            FaultCause::Receive(_) => "receive",
+        }
+    }
+
+    /// The descriptive error, naming the service `<prefix>/<topic>` (allocates: not on the tick).
+    pub fn describe(&self, prefix: &str) -> LinkError {
+        let name = std::format!("{prefix}/{}", self.topic.suffix());
+        match self.cause {
+            FaultCause::Loan(e) => err(self.op(), &name, e),
+            FaultCause::Send(e) => err(self.op(), &name, e),
+            FaultCause::Receive(e) => err(self.op(), &name, e),
+        }
+    }
+}
+
+impl fmt::Display for LinkFault {
+    /// Writes without allocating (the formatter's sink may, which is the caller's choice).
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "link: cannot {} on `{}`: ",
+            self.op(),
+            self.topic.suffix()
+        )?;
+        match self.cause {
+            FaultCause::Loan(e) => write!(f, "{e:?}"),
+            FaultCause::Send(e) => write!(f, "{e:?}"),
+            FaultCause::Receive(e) => write!(f, "{e:?}"),
+        }
+    }
+}
+
+impl std::error::Error for LinkFault {}
 
 fn err(op: &'static str, name: &str, reason: impl fmt::Debug) -> LinkError {
     LinkError {
@@ -440,7 +505,9 @@ impl<T: LinkPayload> Pub<T> {
     /// Publishes a copy of `value` (loan, write, send).
     ///
     /// # Real-time
-    /// Does not allocate (iceoryx2 0.9.3; guarded by controller-rt's allocation test) or block.
+    /// Does not allocate (iceoryx2 0.9.3; guarded by controller-rt's allocation test) or block
+    /// when it succeeds; a failure builds a [`LinkError`] (`String`s). On a real-time path use
+    /// [`Self::send_quiet`].
     pub fn send(&self, value: &T) -> Result<(), LinkError> {
         let mut s = self
             .inner
@@ -475,12 +542,17 @@ impl<T: LinkPayload> Pub<T> {
         Ok(())
     }
 
-    /// [`Self::send`] with a bare error: the failing path does not build a message either.
+    /// [`Self::send`] with a `Copy` error: the failing path builds no message either (make one
+    /// off the tick with [`LinkFault::describe`]). The tick's command publisher uses it.
     ///
     /// # Real-time
-    /// Does not allocate or block (also when it fails).
-    pub(crate) fn send_quiet(&self, value: &T) -> Result<(), ()> {
-        let mut s = self.inner.loan_uninit().map_err(|_| ())?;
+    /// Does not allocate or block (also when it fails; controller-rt's `tests/no_alloc.rs`).
+    pub fn send_quiet(&self, value: &T) -> Result<(), LinkFault> {
+        let topic = T::TOPIC;
+        let mut s = self.inner.loan_uninit().map_err(|e| LinkFault {
+            topic,
+            cause: FaultCause::Loan(e),
+        })?;
         // SAFETY: as in `send`.
         unsafe {
             core::ptr::copy_nonoverlapping(value as *const T, s.payload_mut().as_mut_ptr(), 1);
@@ -488,7 +560,10 @@ impl<T: LinkPayload> Pub<T> {
         }
         .send()
         .map(|_| ())
-        .map_err(|_| ())
+        .map_err(|e| LinkFault {
+            topic,
+            cause: FaultCause::Send(e),
+        })
     }
 
     /// Delivers history to subscribers that connected since the last send.
@@ -529,22 +604,27 @@ impl<T: LinkPayload> Sub<T> {
     /// The oldest unread sample, if any.
     ///
     /// # Real-time
-    /// Does not allocate or block.
+    /// Does not allocate or block when it succeeds; a failure builds a [`LinkError`]
+    /// (`String`s). On a real-time path use [`Self::receive_quiet`].
     pub fn receive(&self) -> Result<Option<Received<T>>, LinkError> {
         self.inner
             .receive()
             .map_err(|e| err("receive", &self.name, e))
     }
 
-    /// The next unread sample, copied, with a bare error.
+    /// The next unread sample, copied, with a `Copy` error (make the message off the tick with
+    /// [`LinkFault::describe`]). The tick's state subscriber uses it.
     ///
     /// # Real-time
-    /// Does not allocate or block (also when it fails).
-    pub(crate) fn receive_quiet(&self) -> Result<Option<T>, ()> {
+    /// Does not allocate or block (also when it fails; controller-rt's `tests/no_alloc.rs`).
+    pub fn receive_quiet(&self) -> Result<Option<T>, LinkFault> {
         match self.inner.receive() {
             Ok(Some(s)) => Ok(Some(*s)),
             Ok(None) => Ok(None),
-            Err(_) => Err(()),
+            Err(e) => Err(LinkFault {
+                topic: T::TOPIC,
+                cause: FaultCause::Receive(e),
+            }),
         }
     }
 
