@@ -21,15 +21,7 @@ pub const TARGETS: [&str; 3] = ["policy_decode", "episode_decode", "policy_image
 /// control law at the first, a middle, the last and an out-of-range step. Returns whether it was
 /// accepted.
 pub fn receive(p: &PolicyMsg, max_gain: f64) -> bool {
-    let limits = PolicyLimits {
-        token: p.token,
-        dx: p.dx,
-        du: p.du,
-        horizon: None,
-        dt_ns: None,
-        max_feedback: max_gain,
-        max_feedforward: max_gain,
-    };
+    let limits = PolicyLimits::shape_only(p.token, p.dx, p.du, max_gain);
     let accepted = p.validate(&limits, None).is_ok();
     if accepted {
         let (x, eps) = ([0.5; MAX_DX], [0.1; MAX_DU]);
