@@ -1,7 +1,8 @@
 //! The real-time path: everything the tick runs, in one place.
 //!
 //! [`executor`] (the state machine stepped once per tick), [`runner`] (the fixed-rate loop around
-//! it), [`slots`] and [`mailbox`] (the lock-free hand-overs with the intake thread), [`timing`] (the
+//! it), [`slots`] and [`mailbox`] (the lock-free hand-overs with the intake thread, built on the
+//! `handover` crate, which is model-checked with loom), [`timing`] (the
 //! lateness record), the exploration noise, drawn from the workspace's one generator
 //! (`shared_types::rng`), and the end-effector kinematics, which are `robot-model`'s fixed-size
 //! [`robot_model::FixedChain`].
@@ -17,7 +18,9 @@
 )]
 
 pub mod executor;
-pub mod mailbox;
 pub mod runner;
 pub mod slots;
 pub mod timing;
+
+/// The mailboxes between the tick and the intake thread (`handover`'s SPSC ring).
+pub use handover::mailbox;

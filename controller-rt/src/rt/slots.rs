@@ -1,28 +1,16 @@
 //! The policy slots: a lock-free hand-over of validated policies from the intake thread to the
 //! tick.
 //!
-//! Four preallocated slots (4 × 2.9 MB), each `Free`, `Filling` (the intake copies and validates
-//! a policy into it), `Ready` (validated, waiting for an episode boundary) or `Active` (the tick
-//! runs it). The intake ([`PolicyIntake`], one per exchange) is the only writer of slot contents
-//! and only touches `Free`/`Filling` slots; the tick ([`PolicySlots`]) only reads `Active` and
-//! `Ready` slots and swaps by changing states with compare-and-swap, so no policy is ever copied
-//! in the tick and no lock is shared with the non-real-time thread. When the intake looks for a
-//! `Free` slot, at most three are taken: at most one `Ready` (the intake supersedes the older
-//! one before it marks a new one ready) and one `Active`, or two for a moment while the tick
-//! swaps (the new slot becomes `Active` before the old one is released). Four slots, so one is
-//! always `Free`: with three, the intake could find none during a swap and refuse a valid policy.
+//! The hand-over itself is `handover::slots` (four preallocated slots of 2.9 MB, filled in place
+//! by the intake and swapped in by the tick by compare-and-swap of slot states; see that module for
+//! the protocol) and `handover::seqlock` (the last rejection, which the status message carries);
+//! both are model-checked with loom (`handover/tests/loom.rs`). This module adds what is the
+//! policies' own: the intake copies a policy into a free slot and validates the copy there (so a
+//! publisher cannot change it after the check), and posts a rejection for the tick.
 
-use core::cell::UnsafeCell;
-use core::sync::atomic::{AtomicU32, AtomicU64, Ordering};
-use std::sync::Arc;
-
+use handover::seqlock::{self, seqlock};
+use handover::slots::{self, OfferError, exchange};
 use shared_types::{PolicyLimits, PolicyMsg, PolicyRejected, Zeroed};
-
-const FREE: u32 = 0;
-const FILLING: u32 = 1;
-const READY: u32 = 2;
-const ACTIVE: u32 = 3;
-const N_SLOTS: usize = 4;
 
 /// The last rejection, as the status message carries it.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -33,78 +21,40 @@ pub struct Rejection {
     pub reason: PolicyRejected,
 }
 
-struct Exchange {
-    slots: [UnsafeCell<Box<PolicyMsg>>; N_SLOTS],
-    state: [AtomicU32; N_SLOTS],
-    ids: [AtomicU64; N_SLOTS],
-    limits: PolicyLimits,
-    accepted: AtomicU64,
-    rejected: AtomicU64,
-    // The last rejection: written by the intake, then `rejected` is bumped (Release); the tick
-    // reads `rejected`, the fields, and `rejected` again (a seqlock with the counter as version).
-    rej_id: AtomicU64,
-    rej_code: AtomicU64,
-    rej_a: AtomicU64,
-    rej_b: AtomicU64,
-    writing: AtomicU64,
-}
-
-// SAFETY: a slot's contents are written only by the single PolicyIntake while the slot is
-// FILLING (which it acquired by CAS from FREE), and read by the single PolicySlots only while it
-// is READY or ACTIVE; the state changes use Release/Acquire, so the accesses never overlap.
-unsafe impl Sync for Exchange {}
-unsafe impl Send for Exchange {}
+/// The words of a rejection in the seqlock: the policy id, then `PolicyRejected::to_wire`.
+type RejectionWords = [u64; 4];
 
 /// The tick's side of the exchange.
+#[derive(Debug)]
 pub struct PolicySlots {
-    ex: Arc<Exchange>,
-    active: Option<usize>,
-    seen_rejected: u64,
+    slots: slots::Slots<PolicyMsg>,
+    rejections: seqlock::Reader<4>,
 }
 
 /// The intake's side of the exchange (one per exchange; `Send`, so it can move to its thread).
+#[derive(Debug)]
 pub struct PolicyIntake {
-    ex: Arc<Exchange>,
+    slots: slots::Intake<PolicyMsg>,
+    rejections: seqlock::Writer<4>,
+    limits: PolicyLimits,
     last_id: Option<u64>,
-}
-
-impl core::fmt::Debug for PolicySlots {
-    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        f.debug_struct("PolicySlots")
-            .field("active", &self.active)
-            .finish()
-    }
-}
-impl core::fmt::Debug for PolicyIntake {
-    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        f.debug_struct("PolicyIntake")
-            .field("last_id", &self.last_id)
-            .finish()
-    }
 }
 
 /// Makes an exchange for policies that must satisfy `limits` (allocates the four slots).
 pub fn policy_exchange(limits: PolicyLimits) -> (PolicySlots, PolicyIntake) {
-    let ex = Arc::new(Exchange {
-        slots: core::array::from_fn(|_| UnsafeCell::new(PolicyMsg::new_boxed())),
-        state: core::array::from_fn(|_| AtomicU32::new(FREE)),
-        ids: core::array::from_fn(|_| AtomicU64::new(0)),
-        limits,
-        accepted: AtomicU64::new(0),
-        rejected: AtomicU64::new(0),
-        rej_id: AtomicU64::new(0),
-        rej_code: AtomicU64::new(0),
-        rej_a: AtomicU64::new(0),
-        rej_b: AtomicU64::new(0),
-        writing: AtomicU64::new(0),
-    });
+    let (slots, intake) = exchange(PolicyMsg::new_boxed);
+    let (writer, reader) = seqlock();
     (
         PolicySlots {
-            ex: ex.clone(),
-            active: None,
-            seen_rejected: 0,
+            slots,
+            rejections: reader,
         },
-        PolicyIntake { ex, last_id: None },
+        PolicyIntake {
+            slots: intake,
+            rejections: writer,
+            limits,
+            last_id: None,
+        },
     )
 }
 
@@ -113,61 +63,39 @@ impl PolicyIntake {
     /// the check), and marks it ready; an older ready policy is dropped. Returns the id, or why it
     /// was rejected (also posted for the status message).
     pub fn offer(&mut self, msg: &PolicyMsg) -> Result<u64, PolicyRejected> {
-        let ex = &*self.ex;
-        // Cannot fail (see the module's notes: at most three slots are taken); treated as not
-        // accepted.
-        let full = PolicyRejected::IdNotIncreasing {
-            last: self.last_id.unwrap_or(0),
-            got: msg.policy_id,
-        };
-        let Some((slot, state)) = ex.state.iter().enumerate().find(|(_, s)| {
-            s.compare_exchange(FREE, FILLING, Ordering::Acquire, Ordering::Relaxed)
-                .is_ok()
-        }) else {
-            return Err(full);
-        };
-        let (Some(cell), Some(id_store)) = (ex.slots.get(slot), ex.ids.get(slot)) else {
-            state.store(FREE, Ordering::Release);
-            return Err(full);
-        };
-        // SAFETY: the slot is FILLING, owned by this (single) intake.
-        let dst: &mut PolicyMsg = unsafe { &mut *cell.get() };
-        // SAFETY: both are valid PolicyMsg; copy in place (2.9 MB, never on the stack).
-        unsafe { core::ptr::copy_nonoverlapping(msg as *const PolicyMsg, dst as *mut _, 1) };
-        match dst.validate(&ex.limits, self.last_id) {
-            Ok(()) => {
-                let id = dst.policy_id;
+        let (limits, last_id) = (&self.limits, self.last_id);
+        let offered = self.slots.offer(|dst: &mut PolicyMsg| {
+            // SAFETY: both are valid PolicyMsg, and `dst` (a slot the intake owns while it fills
+            // it) cannot overlap `msg`; copied in place (2.9 MB, never through the stack).
+            unsafe { core::ptr::copy_nonoverlapping(msg as *const PolicyMsg, dst as *mut _, 1) };
+            let id = dst.policy_id;
+            dst.validate(limits, last_id)
+                .map(|()| id)
+                .map_err(|reason| (id, reason))
+        });
+        match offered {
+            Ok(id) => {
                 self.last_id = Some(id);
-                id_store.store(id, Ordering::Relaxed);
-                // An older ready policy is superseded (unless the tick just took it) before this
-                // one is ready, so at most one slot is ever ready. The other order let the tick
-                // take this policy and then, at its next boundary, the older one still ready.
-                for (_, other) in ex.state.iter().enumerate().filter(|(i, _)| *i != slot) {
-                    let _ =
-                        other.compare_exchange(READY, FREE, Ordering::AcqRel, Ordering::Relaxed);
-                }
-                state.store(READY, Ordering::Release);
-                ex.accepted.fetch_add(1, Ordering::Release);
                 Ok(id)
             }
-            Err(reason) => {
-                let id = dst.policy_id;
-                state.store(FREE, Ordering::Release);
+            Err(OfferError::Refused((id, reason))) => {
                 let (code, a, b) = reason.to_wire();
-                // The seqlock's write side: the version bump must be visible before any field
-                // (a release fence after it; a release operation would only order what precedes
-                // it), so a reader that sees a new field also sees the bump and retries.
-                ex.writing.fetch_add(1, Ordering::Relaxed);
-                core::sync::atomic::fence(Ordering::Release);
-                ex.rej_id.store(id, Ordering::Relaxed);
-                ex.rej_code.store(u64::from(code), Ordering::Relaxed);
-                ex.rej_a.store(a, Ordering::Relaxed);
-                ex.rej_b.store(b, Ordering::Relaxed);
-                ex.rejected.fetch_add(1, Ordering::Release);
+                self.rejections.write([id, u64::from(code), a, b]);
                 Err(reason)
             }
+            // Cannot happen (handover::slots: one slot is always free); treated as not accepted.
+            Err(OfferError::NoFreeSlot) => Err(PolicyRejected::IdNotIncreasing {
+                last: self.last_id.unwrap_or(0),
+                got: msg.policy_id,
+            }),
         }
     }
+}
+
+fn rejection(words: RejectionWords) -> Option<Rejection> {
+    let [policy_id, code, a, b] = words;
+    let reason = PolicyRejected::from_wire(u32::try_from(code).ok()?, a, b)?;
+    Some(Rejection { policy_id, reason })
 }
 
 impl PolicySlots {
@@ -176,15 +104,12 @@ impl PolicySlots {
     /// # Real-time
     /// Does not allocate, block, or panic.
     pub fn active(&self) -> Option<&PolicyMsg> {
-        let i = self.active?;
-        let slot = self.ex.slots.get(i)?;
-        // SAFETY: the slot is ACTIVE, so the intake never writes it.
-        Some(unsafe { &**slot.get() })
+        self.slots.active()
     }
 
     /// The active policy's id (0: none).
     pub fn active_id(&self) -> u64 {
-        self.active().map_or(0, |p| p.policy_id)
+        self.slots.active_id().unwrap_or(0)
     }
 
     /// The newest ready policy's id, if any.
@@ -192,13 +117,7 @@ impl PolicySlots {
     /// # Real-time
     /// Does not allocate, block, or panic.
     pub fn ready_id(&self) -> Option<u64> {
-        self.ex
-            .state
-            .iter()
-            .zip(self.ex.ids.iter())
-            .filter(|(s, _)| s.load(Ordering::Acquire) == READY)
-            .map(|(_, id)| id.load(Ordering::Relaxed))
-            .max()
+        self.slots.ready_id()
     }
 
     /// Makes the ready policy `id` (or, with `None`, the newest ready one) active, releasing the
@@ -208,44 +127,17 @@ impl PolicySlots {
     /// # Real-time
     /// Does not allocate, block, or panic (a few compare-and-swaps; no copy).
     pub fn swap_to(&mut self, id: Option<u64>) -> bool {
-        let want = match id {
-            Some(w) => w,
-            None => match self.ready_id() {
-                Some(w) => w,
-                None => return false,
-            },
-        };
-        for i in 0..N_SLOTS {
-            let (Some(st), Some(sid)) = (self.ex.state.get(i), self.ex.ids.get(i)) else {
-                continue;
-            };
-            if st.load(Ordering::Acquire) == READY
-                && sid.load(Ordering::Relaxed) == want
-                && st
-                    .compare_exchange(READY, ACTIVE, Ordering::AcqRel, Ordering::Relaxed)
-                    .is_ok()
-            {
-                if let Some(old) = self.active.and_then(|o| self.ex.state.get(o)) {
-                    old.store(FREE, Ordering::Release);
-                }
-                self.active = Some(i);
-                // The slot may have been superseded and refilled between the id check and the
-                // compare-and-swap (ABA): it is then a newer valid policy, active now, but not
-                // the one asked for.
-                return self.active_id() == want;
-            }
-        }
-        false
+        self.slots.swap_to(id)
     }
 
     /// Policies accepted so far.
     pub fn accepted(&self) -> u64 {
-        self.ex.accepted.load(Ordering::Acquire)
+        self.slots.accepted()
     }
 
     /// Policies rejected so far.
     pub fn rejected(&self) -> u64 {
-        self.ex.rejected.load(Ordering::Acquire)
+        self.rejections.written()
     }
 
     /// The newest rejection not seen before, if any.
@@ -253,9 +145,7 @@ impl PolicySlots {
     /// # Real-time
     /// Does not allocate, block, or panic.
     pub fn take_rejection(&mut self) -> Option<Rejection> {
-        let (n, r) = self.read_rejection()?;
-        self.seen_rejected = n;
-        r
+        self.rejections.take().and_then(rejection)
     }
 
     /// The newest rejection not seen before, if any, without taking it (the next
@@ -264,35 +154,7 @@ impl PolicySlots {
     /// # Real-time
     /// Does not allocate, block, or panic.
     pub fn peek_rejection(&self) -> Option<Rejection> {
-        self.read_rejection().and_then(|(_, r)| r)
-    }
-
-    /// `(the rejection count, the rejection)` when a rejection not seen before can be read now.
-    fn read_rejection(&self) -> Option<(u64, Option<Rejection>)> {
-        let ex = &*self.ex;
-        let n = ex.rejected.load(Ordering::Acquire);
-        if n == self.seen_rejected {
-            return None;
-        }
-        let w = ex.writing.load(Ordering::Acquire);
-        if w != n {
-            return None; // a rejection is being written; read it next tick
-        }
-        let id = ex.rej_id.load(Ordering::Relaxed);
-        let code = ex.rej_code.load(Ordering::Relaxed) as u32;
-        let a = ex.rej_a.load(Ordering::Relaxed);
-        let b = ex.rej_b.load(Ordering::Relaxed);
-        core::sync::atomic::fence(Ordering::Acquire);
-        if ex.writing.load(Ordering::Relaxed) != w {
-            return None; // overwritten while reading; read it next tick
-        }
-        Some((
-            n,
-            PolicyRejected::from_wire(code, a, b).map(|reason| Rejection {
-                policy_id: id,
-                reason,
-            }),
-        ))
+        self.rejections.peek().and_then(rejection)
     }
 }
 
@@ -348,64 +210,11 @@ mod tests {
         assert!(!slots.swap_to(Some(7)), "superseded policies are gone");
         assert!(slots.swap_to(None));
         assert_eq!(slots.active_id(), 19);
-    }
-
-    #[test]
-    fn concurrent_offers_and_swaps_never_show_a_torn_policy() {
-        let (mut slots, mut intake) = policy_exchange(limits());
-        let n = 150u64;
-        let producer = std::thread::spawn(move || {
-            for id in 1..=n {
-                let mut p = policy(id, 5);
-                for t in 0..3 {
-                    p.feedforward[t][0] = id as f64 * 0.5;
-                    p.x_hat[t][1] = id as f64;
-                }
-                intake.offer(&p).unwrap();
-            }
-        });
-        let mut last = 0;
-        let mut swaps = 0;
-        while last < n {
-            assert!(
-                !producer.is_finished() || slots.ready_id().is_some() || last == n,
-                "the producer stopped early"
-            );
-            if slots.swap_to(None) {
-                swaps += 1;
-            }
-            if let Some(p) = slots.active() {
-                let id = p.policy_id;
-                assert!(id >= last, "ids only increase");
-                for t in 0..3 {
-                    assert_eq!(p.feedforward[t][0], id as f64 * 0.5, "torn policy {id}");
-                    assert_eq!(p.x_hat[t][1], id as f64, "torn policy {id}");
-                }
-                last = id;
-            }
-            std::hint::spin_loop();
-        }
-        producer.join().unwrap();
-        assert!(swaps >= 1);
-        assert_eq!(slots.accepted(), n);
-    }
-
-    #[test]
-    fn offers_find_a_free_slot_while_the_tick_is_midway_through_a_swap() {
-        let (mut slots, mut intake) = policy_exchange(limits());
-        intake.offer(&policy(1, 5)).unwrap();
-        assert!(slots.swap_to(Some(1)));
-        intake.offer(&policy(2, 5)).unwrap();
-        // The tick's compare-and-swap has made policy 2 active, and it has not yet released the
-        // slot of policy 1: two slots are active.
-        let ready = (0..N_SLOTS)
-            .find(|&i| slots.ex.state[i].load(Ordering::Acquire) == READY)
-            .unwrap();
-        slots.ex.state[ready].store(ACTIVE, Ordering::Release);
-        for id in 3..6 {
-            assert_eq!(intake.offer(&policy(id, 5)), Ok(id), "policy {id}");
-        }
-        assert_eq!(slots.ready_id(), Some(5));
+        assert_eq!(
+            slots.active().map(|p| p.policy_id),
+            Some(19),
+            "the copy is the policy"
+        );
     }
 
     #[test]
