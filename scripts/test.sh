@@ -30,6 +30,14 @@ cargo build --release --locked --manifest-path shared-types/nostd-check/Cargo.to
 echo "== doctests (nextest does not run them; before nextest, whose summary closes the run)"
 cargo test --workspace --locked --doc
 
+echo "== loom model checks of the lock-free hand-over (handover/tests/loom.rs)"
+# Every interleaving of the tick and the intake up to 3 preemptions, with loom's atomics and cells
+# (handover built with --cfg loom). A target directory of its own: --cfg loom in RUSTFLAGS would
+# otherwise invalidate the main build's cache. Cold 3 min 22 s on 2 loaded cores, nearly all of it
+# building loom's dependencies; the checks themselves take 2-4 s (docs/design.md).
+LOOM_MAX_PREEMPTIONS=3 RUSTFLAGS="--cfg loom" CARGO_TARGET_DIR=target/loom \
+  cargo test -p handover --release --locked --test loom
+
 echo "== tests (nextest: one process per test, so iceoryx2 nodes and allocation counters never mix)"
 cargo nextest run --workspace --locked --no-fail-fast
 
