@@ -458,11 +458,11 @@ fn compare_policies(
 // ---------------------------------------------------------------------------------------------
 // Episodes.
 
-/// The whole frames of an `episodes.dat` as byte ranges (header included), up to the first that
-/// is not whole.
+/// The whole frames of an `episodes.dat` as byte ranges (frame header included; after the file
+/// header), up to the first that is not whole.
 fn frames(bytes: &[u8]) -> Vec<std::ops::Range<usize>> {
     let mut out = Vec::new();
-    let mut pos = 0;
+    let mut pos = crate::dataset::frames_start(bytes);
     while let Some(head) = bytes.get(pos..pos + FRAME_HEADER) {
         if &head[..4] != FRAME_MAGIC {
             break;

@@ -262,6 +262,17 @@ fn file_header() -> [u8; FILE_HEADER] {
     h
 }
 
+/// Where the frames of a dataset's bytes start: after the file header when there is one (of any
+/// version), else at 0 (a version-1 file). For readers that walk the frames themselves
+/// (`learner::compare`); [`Dataset::read`] also checks the version.
+pub fn frames_start(bytes: &[u8]) -> usize {
+    if bytes.len() >= FILE_HEADER && &bytes[..4] == FILE_MAGIC {
+        FILE_HEADER
+    } else {
+        0
+    }
+}
+
 /// Checks the file header of a dataset's bytes; returns where the frames start (0 for an empty
 /// file: a new dataset).
 fn check_header(path: &Path, bytes: &[u8]) -> Result<usize, DatasetError> {

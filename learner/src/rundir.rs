@@ -440,6 +440,12 @@ impl RunDir {
                 path,
                 reason: format!("{} trailing bytes", bytes.len() - n),
             }),
+            // A policy file of another encoding version (its first byte).
+            Err(shared_types::encode::DecodeError::Version { got }) => Err(RunDirError::Version {
+                path,
+                found: u64::from(got),
+                reads: u64::from(shared_types::encode::FORMAT_VERSION),
+            }),
             Err(e) => Err(RunDirError::Corrupt {
                 path,
                 reason: e.to_string(),
@@ -731,6 +737,44 @@ mod tests {
                 text,
                 "left as it was"
             );
+        }
+    }
+
+    #[test]
+    fn a_policy_file_of_another_encoding_version_is_refused_naming_both_versions() {
+        let (_dir, rd) = tmp("polversion");
+        let mut p = PolicyMsg::new_boxed();
+        p.reset(shared_types::PolicyHeader {
+            token: 1,
+            policy_id: 2,
+            condition: 0,
+            horizon: 3,
+            dx: 2,
+            du: 1,
+            dt: 0.01,
+        });
+        rd.write_policy("it000_c0.policy", &p).unwrap();
+        assert_eq!(*rd.read_policy("it000_c0.policy").unwrap(), *p);
+        let path = rd.path("policies").join("it000_c0.policy");
+        let current = std::fs::read(&path).unwrap();
+        assert_eq!(current[0], shared_types::encode::FORMAT_VERSION);
+        for found in [0u8, 2] {
+            let mut bytes = current.clone();
+            bytes[0] = found;
+            std::fs::write(&path, &bytes).unwrap();
+            let e = rd.read_policy("it000_c0.policy").unwrap_err();
+            assert!(
+                matches!(e, RunDirError::Version { found: f, reads: 1, .. } if f == u64::from(found)),
+                "{e}"
+            );
+            assert!(
+                e.to_string().contains(&format!(
+                    "{}: format version {found}, this learner reads version 1",
+                    path.display()
+                )),
+                "{e}"
+            );
+            assert_eq!(std::fs::read(&path).unwrap(), bytes);
         }
     }
 

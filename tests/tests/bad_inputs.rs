@@ -593,13 +593,33 @@ fn dataset_cases(dir: &Path) -> Vec<(Case, PathBuf, Vec<u8>)> {
     damage("dataset_bit_flip_export", 5, &flip, true, 0, &says);
     let says = ["damaged bytes skipped", "4 intact episodes"];
     damage("dataset_bit_flip_report", 5, &flip, false, 0, &says);
-    let garbage = |b: &mut Vec<u8>| {
-        *b = (0..4096u32)
+    // Garbage behind the file header: no frame; without the header: not a dataset (exit 2).
+    let noise = || {
+        (0..4096u32)
             .map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8)
-            .collect();
+            .collect::<Vec<u8>>()
+    };
+    let garbage = |b: &mut Vec<u8>| {
+        b.truncate(8);
+        b.extend(noise());
     };
     let says = ["0 intact episodes", "wrote 0 episodes"];
     damage("dataset_garbage_export", 0, &garbage, true, 0, &says);
+    let says = ["not an episode dataset"];
+    damage(
+        "dataset_not_a_dataset_export",
+        0,
+        &|b| *b = noise(),
+        true,
+        2,
+        &says,
+    );
+    // A dataset of another format version (version 1: no file header): refused, exit 2.
+    let says = ["format version 1, this learner reads version 2"];
+    let old = |b: &mut Vec<u8>| {
+        b.drain(..8);
+    };
+    damage("dataset_version_1_report", 3, &old, false, 2, &says);
     // A damaged file the learner wrote beside the dataset: an error naming it (exit 1: not user
     // input), the dataset untouched.
     let d = damage(
