@@ -36,9 +36,12 @@ fn corpus_dir(target: &str) -> PathBuf {
 
 /// Seconds of random and mutated inputs per target.
 fn budget() -> Duration {
-    match std::env::var("ARMLEARN_FUZZ_SECS") {
-        Err(_) => Duration::from_secs(20),
-        Ok(v) => match v.trim().parse::<f64>() {
+    match std::env::var("ARMLEARN_FUZZ_SECS")
+        .ok()
+        .filter(|v| !v.is_empty())
+    {
+        None => Duration::from_secs(20),
+        Some(v) => match v.trim().parse::<f64>() {
             Ok(s) if s.is_finite() && s >= 0.0 => Duration::from_secs_f64(s),
             _ => panic!("ARMLEARN_FUZZ_SECS={v:?}: expected a number of seconds ≥ 0"),
         },
@@ -46,8 +49,11 @@ fn budget() -> Duration {
 }
 
 fn seed() -> u64 {
-    match std::env::var("ARMLEARN_FUZZ_SEED") {
-        Ok(v) => {
+    match std::env::var("ARMLEARN_FUZZ_SEED")
+        .ok()
+        .filter(|v| !v.is_empty())
+    {
+        Some(v) => {
             let v = v.trim();
             let parsed = match v.strip_prefix("0x") {
                 Some(h) => u64::from_str_radix(h, 16),
@@ -55,7 +61,7 @@ fn seed() -> u64 {
             };
             parsed.unwrap_or_else(|_| panic!("ARMLEARN_FUZZ_SEED={v:?}: expected an integer"))
         }
-        Err(_) => {
+        None => {
             let t = std::time::SystemTime::now()
                 .duration_since(std::time::UNIX_EPOCH)
                 .map_or(0, |d| d.as_nanos() as u64);
