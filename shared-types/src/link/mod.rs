@@ -347,8 +347,40 @@ impl Link {
             .subscriber_max_borrowed_samples(q.borrowed)
             .enable_safe_overflow(true)
             .open_or_create()
-            .map_err(|e| err("open service", &name, e))?;
+            .map_err(|e| {
+                // A payload of another layout version (another process or bridge build): name
+                // both type names, not only iceoryx2's `IncompatibleTypes`.
+                let mut e = err("open service", &name, e);
+                if let Some(offered) = self.offered_type(&sn) {
+                    // SAFETY: `type_name` only returns a constant string.
+                    let ours = unsafe { T::type_name() };
+                    if offered != ours {
+                        e.reason = std::format!(
+                            "the service carries `{offered}`, this program's payload is `{ours}` \
+                             (layout versions differ: build both against the same shared-types \
+                             or header); {}",
+                            e.reason
+                        );
+                    }
+                }
+                e
+            })?;
         Ok((name, f))
+    }
+
+    /// The payload type name of the existing publish-subscribe service `sn`, if there is one.
+    fn offered_type(&self, sn: &ServiceName) -> Option<String> {
+        let details =
+            ipc::Service::details(sn, self.node.config(), MessagingPattern::PublishSubscribe)
+                .ok()??;
+        let pubsub = details.static_details.publish_subscribe();
+        Some(
+            pubsub
+                .message_type_details()
+                .payload
+                .type_name()
+                .to_string(),
+        )
     }
 
     /// A publisher on `topic`, which must carry `T`.
