@@ -346,6 +346,8 @@ struct Intake<F> {
     /// The newest status the tick handed over, and when a status last went out.
     last_status: Option<StatusMsg>,
     status_at: Instant,
+    /// [`Intake::peers`] after the last dead-node cleanup.
+    peers_seen: [usize; 4],
 }
 
 impl<F: Fn(u64, Result<u64, shared_types::PolicyRejected>)> Intake<F> {
@@ -428,10 +430,33 @@ impl<F: Fn(u64, Result<u64, shared_types::PolicyRejected>)> Intake<F> {
         }
     }
 
-    /// Once a second: history to late status subscribers, dead nodes' resources removed.
-    fn upkeep(&self) {
+    /// The learner-side peer counts: policy and control publishers, episode and status
+    /// subscribers (reads of the services' shared-memory counters; no allocation).
+    fn peers(&self) -> [usize; 4] {
+        [
+            self.ports.policy.publishers(),
+            self.ports.control.publishers(),
+            self.ports.episode.subscribers(),
+            self.ports.status.subscribers(),
+        ]
+    }
+
+    /// Once a second: history to late status subscribers; and, when the learner-side peers
+    /// changed since the last look, dead nodes' resources removed.
+    ///
+    /// The cleanup lists every iceoryx2 node on the machine (a directory scan and a formatted
+    /// name per entry): about 2,400 allocations per call on the test machine, which made the
+    /// whole of the controller's steady-state allocation rate when it ran once a second (issue
+    /// 21, item 12). A dead learner's ports stay counted until then; the next process to open a
+    /// node (a restarted learner) removes them itself ([`Link::open`]), and its ports change the
+    /// counts, which runs this cleanup too.
+    fn upkeep(&mut self) {
         let _ = self.ports.status.update_connections();
-        self.ports.link.cleanup_dead_nodes();
+        let now = self.peers();
+        if now != self.peers_seen {
+            self.ports.link.cleanup_dead_nodes();
+            self.peers_seen = self.peers();
+        }
     }
 }
 
@@ -440,7 +465,7 @@ impl<F: Fn(u64, Result<u64, shared_types::PolicyRejected>)> Intake<F> {
 /// passes control requests to the tick, publishes the statuses and episode records the tick
 /// hands over (returning each record buffer), publishes the newest status again after
 /// [`STATUS_SILENCE`] without one, and once a second delivers status history to late
-/// subscribers and removes dead nodes' resources. It polls every millisecond when idle. Returns
+/// subscribers and, when the learner-side peers changed, removes dead nodes' resources. It polls every millisecond when idle. Returns
 /// once its ports exist, or the link error.
 ///
 /// `on_result` is called for every policy (logging; runs on the intake thread).
@@ -476,7 +501,9 @@ pub fn spawn_intake(
                 stats: stats2,
                 last_status: None,
                 status_at: Instant::now(),
+                peers_seen: [0; 4],
             };
+            intake.peers_seen = intake.peers();
             let mut last_upkeep = Instant::now();
             while !stop2.load(Ordering::SeqCst) {
                 let busy = intake.pass();

@@ -47,6 +47,26 @@ impl ChildGuard {
         })
     }
 
+    /// [`Self::spawn_logged`] with extra environment variables (e.g. `LD_PRELOAD`).
+    pub fn spawn_logged_with_env(
+        program: &str,
+        args: &[&str],
+        env: &[(&str, &str)],
+        log: &std::path::Path,
+    ) -> std::io::Result<Self> {
+        let child = Command::new(program)
+            .args(args)
+            .envs(env.iter().copied())
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(std::fs::File::create(log)?)
+            .spawn()?;
+        Ok(Self {
+            child: Some(child),
+            name: program.to_string(),
+        })
+    }
+
     /// Whether the process is still running (not exited, not reaped).
     pub fn running(&mut self) -> bool {
         self.child
