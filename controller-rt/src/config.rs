@@ -154,6 +154,19 @@ struct PlantSection {
     stale_ticks: u32,
     #[serde(default)]
     state_per_step: bool,
+    #[serde(default = "default_frozen_states")]
+    frozen_states: u32,
+}
+
+/// The frozen-sensor rule's default: 20 fresh states in a row with every channel bit-identical
+/// while a policy commands a non-zero command (1 s of a 20 Hz plant, 0.2 s of a 100 Hz one). A
+/// simulated plant integrates in double precision, so any non-zero command changes its readings
+/// at the next state; a real arm's encoders are quantised and repeat their value when the arm
+/// barely moves (at rest, against friction or a stop), so a hardware configuration sets
+/// `plant.frozen_states` above the longest such run it measured under a policy (0 turns the rule
+/// off).
+fn default_frozen_states() -> u32 {
+    20
 }
 
 #[derive(Debug, Deserialize)]
@@ -299,6 +312,10 @@ pub struct Settings {
     /// The plant publishes one state per policy step (a discrete-time plant, or a sensor at the
     /// policy's rate): the policy steps follow its states (see [`crate::rt::executor`]).
     pub state_per_step: bool,
+    /// Fresh states in a row with every channel bit-identical, while a policy commands a
+    /// non-zero command, after which the sensor counts as frozen (safe-stop); 0: off
+    /// (`plant.frozen_states`, default 20: see the configuration files).
+    pub frozen_states: u32,
     /// Hold PD position gain [command unit / rad].
     pub hold_kp: [f64; MAX_JOINTS],
     /// Hold PD velocity gain [command unit / (rad/s)].
@@ -786,6 +803,7 @@ impl Validator<'_> {
             velocity_margin,
             stale_ticks: p.stale_ticks,
             state_per_step: p.state_per_step,
+            frozen_states: p.frozen_states,
             hold_kp,
             hold_kd,
             reset,

@@ -91,6 +91,7 @@ pub fn summary_json(r: &RunReport<'_>) -> Value {
         "policies_rejected": policies_rejected,
         "requests_accepted": c.requests_accepted,
         "requests_rejected": c.requests_rejected,
+        "requests_untrusted": c.requests_untrusted,
         "states_with_wrong_joint_count": c.wrong_joint_count,
         "states_repeated": c.repeated_states,
         "policy_step_waits": c.step_waits,
@@ -103,6 +104,7 @@ pub fn summary_json(r: &RunReport<'_>) -> Value {
             "non_finite_state": c.non_finite_state,
             "non_finite_command": c.non_finite_command,
             "plant_hold": c.plant_hold,
+            "frozen_state": c.frozen_state,
             "clamped_commands": c.clamped,
         },
         "link_errors": {

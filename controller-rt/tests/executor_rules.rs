@@ -842,3 +842,197 @@ fn without_state_per_step_the_steps_keep_their_ticks() {
     .unwrap_err();
     assert_eq!(e.field, "plant.stale_ticks", "{e}");
 }
+
+impl TestRunnerParts {
+    /// `n` ticks in which the plant's readings are frozen at `at` (q, q̇, τ) while its `seq` and
+    /// `stamp_ns` advance; the plant itself keeps moving underneath.
+    fn drive_frozen(&mut self, at: &shared_types::PlantState, n: usize) {
+        let dt = self.r.exec.settings().period_ns as f64 * 1e-9;
+        for _ in 0..n {
+            self.plant.st.seq += 1;
+            let mut st = *at;
+            st.seq = self.plant.st.seq;
+            st.stamp_ns = self.r.next_release();
+            self.r.io.states.push_back(st);
+            self.r.tick();
+            let c = *self.r.exec.command();
+            self.plant.apply(&c, dt);
+        }
+    }
+}
+
+#[test]
+fn a_frozen_sensor_under_a_non_zero_command_safe_stops_with_its_own_cause() {
+    let mut t = small();
+    assert_eq!(t.r.exec.settings().frozen_states, 20, "the default");
+    t.drive(5);
+    t.intake.offer(&policy(1, TOKEN, |_, _| 1.0)).unwrap();
+    t.r.io.requests.push_back(run_request(1, 1, 1, false));
+    for _ in 0..1000 {
+        if t.r.exec.mode() == ControllerMode::RunEpisode {
+            break;
+        }
+        t.drive(1);
+    }
+    t.drive(3);
+    let at = t.plant.st;
+    // 19 frozen states (the first repeats the last live one: 20 readings alike) do not trip.
+    t.drive_frozen(&at, 19);
+    assert_eq!(t.r.exec.mode(), ControllerMode::RunEpisode);
+    assert_eq!(t.r.exec.counters().frozen_state, 0);
+    t.drive_frozen(&at, 2);
+    assert_eq!(t.r.exec.mode(), ControllerMode::SafeStop);
+    assert_eq!(t.r.exec.command().mode, CommandMode::Hold as u32);
+    let c = *t.r.exec.counters();
+    assert_eq!(
+        (c.frozen_state, c.stale_state, c.non_finite_state),
+        (1, 0, 0)
+    );
+    assert_eq!(c.safety_events(), 1);
+    let rec = &t.r.io.episodes[0];
+    assert_eq!(
+        EpisodeEnd::from_u32(rec.end),
+        Some(EpisodeEnd::AbortedFrozenState)
+    );
+    assert!(rec.safety_events & SafetyEvent::FrozenState as u32 != 0);
+    assert!(!rec.is_clean());
+    // Counted once: the readings stay frozen, the controller stays in safe-stop.
+    t.drive_frozen(&at, 50);
+    assert_eq!(t.r.exec.counters().frozen_state, 1);
+    assert_eq!(t.r.exec.mode(), ControllerMode::SafeStop);
+    let st = t.r.io.statuses.last().unwrap();
+    assert_eq!(st.last_safety_event, SafetyEvent::FrozenState as u32);
+}
+
+#[test]
+fn readings_that_change_in_one_bit_are_not_frozen() {
+    let mut t = small();
+    t.drive(5);
+    t.run_zero_policy(1);
+    t.intake.offer(&policy(2, TOKEN, |_, _| 1.0)).unwrap();
+    t.until_episodes(1, 1000);
+    t.r.io.requests.push_back(run_request(2, 2, 1, false));
+    for _ in 0..1000 {
+        if t.r.exec.mode() == ControllerMode::RunEpisode {
+            break;
+        }
+        t.drive(1);
+    }
+    t.drive(3);
+    let mut at = t.plant.st;
+    for k in 0..30 {
+        // The velocity of joint 1 toggles its last bit: not bit-identical.
+        at.qd[1] = f64::from_bits(at.qd[1].to_bits() ^ (k & 1));
+        t.drive_frozen(&at, 1);
+    }
+    assert_eq!(t.r.exec.counters().frozen_state, 0);
+    assert_eq!(t.r.exec.mode(), ControllerMode::RunEpisode);
+}
+
+#[test]
+fn frozen_readings_at_rest_or_under_a_zero_command_are_not_a_fault() {
+    let mut t = small();
+    t.drive(5);
+    // Holding: a real arm at rest repeats its quantised readings.
+    let at = t.plant.st;
+    t.drive_frozen(&at, 100);
+    assert_eq!(t.r.exec.mode(), ControllerMode::Hold);
+    // A policy that commands exactly zero (noise-free): the arm is not driven.
+    t.run_zero_policy(1);
+    let at = t.plant.st;
+    t.drive_frozen(&at, 40);
+    assert_eq!(t.r.exec.counters().frozen_state, 0);
+    assert_eq!(t.r.exec.counters().safety_events(), 0);
+    // With the rule off (0), even a driven arm's frozen readings are not acted on.
+    let text = SMALL.replace("stale_ticks = 5", "stale_ticks = 5\nfrozen_states = 0");
+    let (r, intake, clock) = runner(settings(&text));
+    let mut t = TestRunnerParts {
+        r,
+        intake,
+        clock,
+        plant: FakePlant::new(2),
+    };
+    t.drive(5);
+    t.intake.offer(&policy(1, TOKEN, |_, _| 1.0)).unwrap();
+    t.r.io.requests.push_back(run_request(1, 1, 1, false));
+    for _ in 0..1000 {
+        if t.r.exec.mode() == ControllerMode::RunEpisode {
+            break;
+        }
+        t.drive(1);
+    }
+    let at = t.plant.st;
+    t.drive_frozen(&at, 40);
+    assert_eq!(t.r.exec.counters().frozen_state, 0);
+}
+
+#[test]
+fn a_measured_torque_that_changes_keeps_the_readings_live() {
+    let mut t = small();
+    t.drive(5);
+    t.intake.offer(&policy(1, TOKEN, |_, _| 1.0)).unwrap();
+    t.r.io.requests.push_back(run_request(1, 1, 1, false));
+    for _ in 0..1000 {
+        if t.r.exec.mode() == ControllerMode::RunEpisode {
+            break;
+        }
+        t.drive(1);
+    }
+    let mut at = t.plant.st;
+    at.flags |= StateFlags::TORQUE_MEASURED;
+    for k in 0..30 {
+        at.tau[0] = k as f64;
+        t.drive_frozen(&at, 1);
+    }
+    assert_eq!(t.r.exec.counters().frozen_state, 0);
+    // Unflagged, the same τ is not a channel: q and q̇ alone are frozen.
+    at.flags &= !StateFlags::TORQUE_MEASURED;
+    for k in 0..30 {
+        at.tau[0] = k as f64;
+        t.drive_frozen(&at, 1);
+    }
+    assert_eq!(t.r.exec.counters().frozen_state, 1);
+}
+
+#[test]
+fn status_and_records_carry_the_token_the_accepted_ids_and_the_plant_clamps() {
+    let mut t = small();
+    t.drive(5);
+    t.intake.offer(&policy(3, TOKEN, |_, _| 1.0)).unwrap();
+    t.r.io.requests.push_back(stop_request(7));
+    t.drive(2);
+    let st = *t.r.io.statuses.last().unwrap();
+    assert_eq!(st.token, TOKEN);
+    // Ready, not active: the status still names it as accepted.
+    assert_eq!((st.active_policy_id, st.last_accepted_policy_id), (0, 3));
+    assert_eq!((st.request_id, st.stop_request_id), (0, 7));
+    // An untrusted request is refused and counted, and names nothing on the status's ids.
+    let mut bad = run_request(50, 3, 1, false);
+    bad.token = TOKEN + 1;
+    t.r.io.requests.push_back(bad);
+    t.r.io.requests.push_back(run_request(8, 3, 1, false));
+    t.drive(1);
+    assert_eq!(t.r.exec.counters().requests_untrusted, 1);
+    // Every state of the run says the plant clamped the last command.
+    for _ in 0..1000 {
+        if t.r.exec.mode() == ControllerMode::RunEpisode {
+            break;
+        }
+        t.drive(1);
+    }
+    t.plant.st.flags = StateFlags::COMMAND_REJECTED;
+    t.until_episodes(1, 1000);
+    let rec = &t.r.io.episodes[0];
+    assert_eq!(rec.token, TOKEN);
+    assert_eq!(rec.request_id, 8);
+    assert!(
+        rec.plant_clamp_events >= 40 && rec.plant_clamp_events <= 51,
+        "{}",
+        rec.plant_clamp_events
+    );
+    assert_eq!(rec.clamp_events, 0);
+    t.drive(2);
+    let st = *t.r.io.statuses.last().unwrap();
+    assert_eq!((st.active_policy_id, st.last_accepted_policy_id), (3, 3));
+    assert_eq!((st.request_id, st.stop_request_id), (8, 7));
+}

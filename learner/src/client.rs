@@ -24,7 +24,7 @@ pub enum ClientError {
     Link(#[from] LinkError),
     /// No heartbeat from the controller.
     #[error(
-        "controller-rt is not answering: no status heartbeat for {0:.1} s (is it running with prefix `{1}`?)"
+        "controller-rt is not answering: no status heartbeat for {0:.1} s (is it running with prefix `{1}` and this run's token, run.token?)"
     )]
     ControllerGone(f64, String),
     /// The controller rejected our policy.
@@ -65,8 +65,23 @@ pub struct ControllerClient {
     last_status_at: Option<Instant>,
     link: Link,
     token: u64,
+    /// Messages dropped because they do not carry the run's token.
+    untrusted: Untrusted,
+    /// Fresh plant states with the plant's `COMMAND_REJECTED` flag, summed over the records
+    /// received (`EpisodeRecord::plant_clamp_events`).
+    plant_clamp_events: u64,
     /// Seconds without heartbeat after which the controller counts as gone.
     pub heartbeat_timeout: f64,
+}
+
+/// Learner-link messages dropped because their token is not the run's (another run's controller
+/// on the same prefix, a misconfigured or stray process).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Untrusted {
+    /// Episode records.
+    pub records: u64,
+    /// Status messages.
+    pub statuses: u64,
 }
 
 impl std::fmt::Debug for ControllerClient {
@@ -115,13 +130,28 @@ impl ControllerClient {
             last_status_at: None,
             link,
             token,
+            untrusted: Untrusted::default(),
+            plant_clamp_events: 0,
             heartbeat_timeout,
         })
     }
 
-    /// Reads pending status messages; returns the newest seen so far.
+    /// Reads pending status messages; returns the newest seen so far. A status without the
+    /// run's token is dropped and counted ([`ControllerClient::untrusted`]).
     pub fn poll_status(&mut self) -> Result<Option<StatusMsg>, ClientError> {
         while let Some(s) = self.status.receive()? {
+            if s.token != self.token {
+                self.untrusted.statuses += 1;
+                if self.untrusted.statuses == 1 {
+                    warn!(
+                        "dropped a status message without this run's token (token {}, seq {}) on prefix `{}`: another run or a stray process publishes there; counted in the summary",
+                        s.token,
+                        s.seq,
+                        self.link.prefix()
+                    );
+                }
+                continue;
+            }
             self.last_status = Some(*s);
             self.last_status_at = Some(Instant::now());
         }
@@ -212,6 +242,9 @@ impl ControllerClient {
                 return Err(ClientError::Interrupted);
             }
             while let Some(r) = self.episodes.receive()? {
+                if !self.trusted(&r) {
+                    continue;
+                }
                 if r.request_id != rid {
                     // A record of an older request (e.g. after a retry).
                     out.stray.push(copy_record(&r));
@@ -239,7 +272,12 @@ impl ControllerClient {
                     out.ended_early = true;
                     return Ok(out);
                 }
-                if s.last_reject_code > 100 && s.last_reject_policy_id == rid {
+                // 101 (untrusted) never names a request of ours (they carry the token): it is a
+                // stray process's request that took our id.
+                if s.last_reject_code > 100
+                    && s.last_reject_code != 101
+                    && s.last_reject_policy_id == rid
+                {
                     return Err(ClientError::RequestRejected {
                         request_id: rid,
                         code: s.last_reject_code,
@@ -304,6 +342,9 @@ impl ControllerClient {
                 return Err(ClientError::Interrupted);
             }
             while let Some(r) = self.episodes.receive()? {
+                if !self.trusted(&r) {
+                    continue;
+                }
                 if r.request_id == rid {
                     out.records.push(copy_record(&r));
                     return Ok(());
@@ -314,6 +355,36 @@ impl ControllerClient {
             std::thread::sleep(Duration::from_millis(1));
         }
         Ok(())
+    }
+
+    /// Whether a record carries the run's token; one that does not is counted and dropped, one
+    /// that does adds its plant clamps to the count.
+    fn trusted(&mut self, r: &EpisodeRecord) -> bool {
+        if r.token != self.token {
+            self.untrusted.records += 1;
+            if self.untrusted.records == 1 {
+                warn!(
+                    "dropped an episode record without this run's token (token {}, request {}, episode {}) on prefix `{}`: another run or a stray process publishes there; counted in the summary",
+                    r.token,
+                    r.request_id,
+                    r.episode_id,
+                    self.link.prefix()
+                );
+            }
+            return false;
+        }
+        self.plant_clamp_events += u64::from(r.plant_clamp_events);
+        true
+    }
+
+    /// Messages dropped so far for want of the run's token.
+    pub fn untrusted(&self) -> Untrusted {
+        self.untrusted
+    }
+
+    /// The plant's clamp flags summed over the trusted records received so far.
+    pub fn plant_clamp_events(&self) -> u64 {
+        self.plant_clamp_events
     }
 
     /// The newest status, if any arrived.

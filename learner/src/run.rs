@@ -300,7 +300,10 @@ struct LearningRun<'a> {
     /// `[request id, episode id]` of every episode learnt from, in order.
     used: Vec<[u64; 2]>,
     all_metrics: Vec<IterationMetrics>,
-    torque_violations: u64,
+    /// Policies resent under a new id because the controller already had theirs.
+    policy_ids_retaken: u64,
+    /// Requests resent under a new id because the controller already had theirs.
+    request_ids_retaken: u64,
     run_start: Instant,
     iterations_here: usize,
     learner_ms: f64,
@@ -366,9 +369,14 @@ impl<'a> LearningRun<'a> {
         let status = client.wait_for_controller(Duration::from_secs_f64(
             cfg.run.heartbeat_timeout_s.max(30.0),
         ))?;
-        next_request_id = next_request_id.max(status.request_id + 1);
+        // Above every id the controller already has: a policy published before a crash may be
+        // ready there (accepted, not yet active), a Stop accepted.
+        next_request_id = next_request_id
+            .max(status.request_id + 1)
+            .max(status.stop_request_id + 1);
         next_policy_id = next_policy_id
             .max(status.active_policy_id + 1)
+            .max(status.last_accepted_policy_id + 1)
             .max(status.last_reject_policy_id + 1);
         let all_metrics = rd.read_metrics()?;
         Ok(Self {
@@ -387,7 +395,8 @@ impl<'a> LearningRun<'a> {
             next_request_id,
             used,
             all_metrics,
-            torque_violations: 0,
+            policy_ids_retaken: 0,
+            request_ids_retaken: 0,
             run_start: Instant::now(),
             iterations_here: 0,
             learner_ms: 0.0,
@@ -424,7 +433,6 @@ impl<'a> LearningRun<'a> {
                 self.collect(c, n, true, Some(&RunDir::policy_name(it, c)))?;
             for e in &episodes {
                 self.used.push([e.request_id, e.episode_id]);
-                self.torque_violations += limit_violations(&self.cfg.task, &e.u);
             }
             let refs: Vec<&Episode> = episodes.iter().collect();
             let (cost, model, fit_ms) = self.fit(c, &refs)?;
@@ -488,6 +496,16 @@ impl<'a> LearningRun<'a> {
             dropped_before += dropped;
             match rejected {
                 None => return Ok((clean, dropped_before)),
+                // The controller already has this id (a policy published before a crash or a
+                // restart, ready there): not a refused update. Take the next id and resend.
+                Some(PolicyRejected::IdNotIncreasing { last, .. }) => {
+                    self.next_policy_id = self.next_policy_id.max(last + 1);
+                    self.policy_ids_retaken += 1;
+                    info!(
+                        "controller-rt already has policy id {last} (policy {pid} not above it); sending the same controller again as policy {}",
+                        self.next_policy_id
+                    );
+                }
                 Some(reason) if self.learners[c].reject_last_update() => {
                     // A copy for diagnosis: failing to write it does not stop the run.
                     let kept = match file.map(|f| self.rd.keep_refused_policy(f, &self.policy)) {
@@ -595,6 +613,20 @@ impl<'a> LearningRun<'a> {
                         return Err(e.into());
                     }
                     std::thread::sleep(Duration::from_millis(100));
+                    continue;
+                }
+                // The controller already has this request id (a request or a Stop of ours sent
+                // before a crash): take the next id and ask again; not an attempt.
+                Err(crate::client::ClientError::RequestRejected {
+                    code: 102, a: last, ..
+                }) => {
+                    attempts -= 1;
+                    self.next_request_id = self.next_request_id.max(last + 1);
+                    self.request_ids_retaken += 1;
+                    info!(
+                        "controller-rt already has request id {last} (request {} not above it); asking again as request {}",
+                        req.request_id, self.next_request_id
+                    );
                     continue;
                 }
                 // The reset did not settle in time (a loaded machine): ask again, within the
@@ -852,7 +884,17 @@ impl<'a> LearningRun<'a> {
             known_model_optimal_cost: optimum_mean(|o| o.0),
             known_model_optimal_final_ee_distance: optimum_mean(|o| o.1.0),
             known_model_optimal_final_joint_error: optimum_mean(|o| o.1.1),
-            torque_limit_violations: self.torque_violations,
+            torque_limit_violations: self
+                .dataset
+                .episodes()
+                .iter()
+                .map(|e| u64::from(e.clamp_events))
+                .sum(),
+            plant_commands_clamped: self.client.plant_clamp_events(),
+            untrusted_records_dropped: self.client.untrusted().records,
+            untrusted_statuses_dropped: self.client.untrusted().statuses,
+            policy_ids_retaken: self.policy_ids_retaken,
+            request_ids_retaken: self.request_ids_retaken,
             wall_s_per_iteration: self.run_start.elapsed().as_secs_f64() / iterations_here,
             learner_ms_per_iteration: self.learner_ms / iterations_here,
         };
@@ -972,20 +1014,4 @@ fn restore_learners(
         used.len()
     );
     Ok(learners)
-}
-
-/// Commands in an episode beyond the configured action limits (the controller clamps, so any
-/// count here is a defect).
-fn limit_violations(task: &crate::config::TaskSection, u: &[DVector<f64>]) -> u64 {
-    let Some(l) = &task.action_limits else {
-        return 0;
-    };
-    u.iter()
-        .map(|ut| {
-            ut.iter()
-                .zip(l)
-                .filter(|(v, lim)| v.abs() > **lim * (1.0 + 1e-9))
-                .count() as u64
-        })
-        .sum()
 }

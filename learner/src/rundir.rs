@@ -175,8 +175,30 @@ pub struct Summary {
     /// task has no joint target).
     #[serde(default)]
     pub known_model_optimal_final_joint_error: Option<f64>,
-    /// Commands beyond the torque limits that reached the plant.
+    /// Policy steps whose command, as the policy asked for it before the controller's clamp,
+    /// exceeded the command (torque or velocity) limit of at least one joint, summed over every
+    /// episode record in the dataset (`EpisodeRecord::clamp_events`; the recorded `u` is the
+    /// clamped command, so it never shows them). Not a count of commands that reached the plant
+    /// beyond its limits: those are `plant_commands_clamped`.
     pub torque_limit_violations: u64,
+    /// The plant's own count of commands it refused or clamped, as it flagged them on its states
+    /// (`COMMAND_REJECTED`) during the episodes this learner process received (a resumed run
+    /// counts from its resume); 0 unless the plant's limits are tighter than the controller's.
+    #[serde(default)]
+    pub plant_commands_clamped: u64,
+    /// Episode records dropped because they did not carry the run's token.
+    #[serde(default)]
+    pub untrusted_records_dropped: u64,
+    /// Status messages dropped because they did not carry the run's token.
+    #[serde(default)]
+    pub untrusted_statuses_dropped: u64,
+    /// Policies sent again under a new id because the controller already had theirs (one
+    /// published before a crash); not refused updates.
+    #[serde(default)]
+    pub policy_ids_retaken: u64,
+    /// Requests sent again under a new id because the controller already had theirs.
+    #[serde(default)]
+    pub request_ids_retaken: u64,
     /// Wall time per iteration [s].
     pub wall_s_per_iteration: f64,
     /// The learner's own time (fit + update) per iteration [ms of its thread's CPU time].
@@ -628,6 +650,11 @@ mod tests {
             known_model_optimal_final_ee_distance: None,
             known_model_optimal_final_joint_error: None,
             torque_limit_violations: 0,
+            plant_commands_clamped: 0,
+            untrusted_records_dropped: 0,
+            untrusted_statuses_dropped: 0,
+            policy_ids_retaken: 0,
+            request_ids_retaken: 0,
             wall_s_per_iteration: 1.0,
             learner_ms_per_iteration: 1.0,
         };

@@ -216,6 +216,11 @@ fn synthetic_run(dir: &Path, tweak: Tweak) {
         known_model_optimal_final_ee_distance: None,
         known_model_optimal_final_joint_error: None,
         torque_limit_violations: 0,
+        plant_commands_clamped: 0,
+        untrusted_records_dropped: 0,
+        untrusted_statuses_dropped: 0,
+        policy_ids_retaken: 0,
+        request_ids_retaken: 0,
         wall_s_per_iteration: if measured { 7.0 } else { 6.0 },
         learner_ms_per_iteration: if measured { 31.0 } else { 30.0 },
     })

@@ -102,6 +102,11 @@ fn synthetic_run(dir: &std::path::Path) {
         known_model_optimal_final_ee_distance: Some(0.01),
         known_model_optimal_final_joint_error: None,
         torque_limit_violations: 0,
+        plant_commands_clamped: 0,
+        untrusted_records_dropped: 0,
+        untrusted_statuses_dropped: 0,
+        policy_ids_retaken: 0,
+        request_ids_retaken: 0,
         wall_s_per_iteration: 10.0,
         learner_ms_per_iteration: 12.0,
     })

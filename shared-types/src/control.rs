@@ -89,6 +89,9 @@ pub type RejectWire = (u32, u64, u64);
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[repr(C)]
 pub struct StatusMsg {
+    /// The run's trust token (the controller's `run.token`): the learner drops a status without
+    /// it (cross-talk from another run, a misconfigured or stray process).
+    pub token: u64,
     /// Sequence number, +1 per status.
     pub seq: u64,
     /// Time [ns], controller's monotonic clock.
@@ -111,6 +114,13 @@ pub struct StatusMsg {
     pub last_reject_a: u64,
     /// Detail `b` of the last rejection.
     pub last_reject_b: u64,
+    /// The highest policy id the controller accepted (ready or active; 0: none). A learner that
+    /// starts or resumes takes its next policy id above it (a ready policy it published before a
+    /// crash would otherwise be republished with a taken id).
+    pub last_accepted_policy_id: u64,
+    /// The id of the last accepted `Stop` request (0: none); `request_id` names the last accepted
+    /// `RunEpisodes` request. A learner takes its next request id above both.
+    pub stop_request_id: u64,
     /// A [`ControllerMode`] as `u32`.
     pub mode: u32,
     /// Episodes of the current request done.

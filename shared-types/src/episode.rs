@@ -18,6 +18,9 @@ pub enum EpisodeEnd {
     AbortedStop = 4,
     /// Aborted: the plant reported its own hold (its watchdog fired).
     AbortedPlantHold = 5,
+    /// Aborted: a frozen sensor (fresh states, every channel bit-identical for the configured
+    /// number of states while a non-zero command acts); safe-stop.
+    AbortedFrozenState = 6,
 }
 
 impl EpisodeEnd {
@@ -30,6 +33,7 @@ impl EpisodeEnd {
             3 => Self::AbortedNonFinite,
             4 => Self::AbortedStop,
             5 => Self::AbortedPlantHold,
+            6 => Self::AbortedFrozenState,
             _ => return None,
         })
     }
@@ -53,12 +57,18 @@ pub enum SafetyEvent {
     NonFiniteCommand = 1 << 5,
     /// A deadline was missed.
     DeadlineMiss = 1 << 6,
+    /// The sensor froze: fresh states whose every channel stayed bit-identical.
+    FrozenState = 1 << 7,
 }
 
 /// One recorded episode: `x_t`, `u_t`, `ε_t` and timestamps per policy step.
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[repr(C)]
 pub struct EpisodeRecord {
+    /// The run's trust token (the controller's `run.token`): the learner drops a record without
+    /// it (cross-talk from another run, a misconfigured or stray process). Not stored in the
+    /// dataset.
+    pub token: u64,
     /// Episode id, unique and increasing over the controller's life (and continued across
     /// restarts from the configured start id).
     pub episode_id: u64,
@@ -86,8 +96,15 @@ pub struct EpisodeRecord {
     pub deadline_misses: u32,
     /// Bits of [`SafetyEvent`] seen during the episode.
     pub safety_events: u32,
-    /// Commands clamped to a limit during the episode.
+    /// Policy steps whose command, as the policy computed it (before the clamp), exceeded the
+    /// command (torque or velocity) limit of at least one joint; the recorded `u` is clamped.
     pub clamp_events: u32,
+    /// Fresh plant states during the episode that carried the plant's own `COMMAND_REJECTED`
+    /// flag (it refused or clamped a command): the plant's count, as seen over the link. Not
+    /// stored in the dataset.
+    pub plant_clamp_events: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
     /// Limit breaches (position or velocity) during the episode.
     pub limit_events: u32,
     /// `x_t` per step, dX (state units).
@@ -120,13 +137,17 @@ impl EpisodeRecord {
             | SafetyEvent::VelocityLimit as u32
             | SafetyEvent::StaleState as u32
             | SafetyEvent::NonFiniteState as u32
-            | SafetyEvent::NonFiniteCommand as u32;
+            | SafetyEvent::NonFiniteCommand as u32
+            | SafetyEvent::FrozenState as u32;
         self.end == EpisodeEnd::Complete as u32
             && self.safety_events & bad == 0
             && self.steps == self.horizon
     }
     /// Clears the header and the counters (arrays are left as they are; only `steps` rows count).
     pub fn clear_header(&mut self) {
+        self.token = 0;
+        self.plant_clamp_events = 0;
+        self.reserved = 0;
         self.episode_id = 0;
         self.policy_id = 0;
         self.request_id = 0;

@@ -63,12 +63,12 @@ const _: () = {
             == 48 + MAX_T * 8 * (MAX_DU * MAX_DX + MAX_DU + MAX_DX + MAX_DU + MAX_DU * MAX_DU)
     );
     assert!(align_of::<PolicyMsg>() == 8);
-    assert!(size_of::<EpisodeRecord>() == 80 + MAX_T * 8 * (MAX_DX + 2 * MAX_DU + 1));
+    assert!(size_of::<EpisodeRecord>() == 96 + MAX_T * 8 * (MAX_DX + 2 * MAX_DU + 1));
     assert!(align_of::<EpisodeRecord>() == 8);
     assert!(
         size_of::<ControlRequest>() == 56 + 8 * MAX_JOINTS && align_of::<ControlRequest>() == 8
     );
-    assert!(size_of::<StatusMsg>() == 120 && align_of::<StatusMsg>() == 8);
+    assert!(size_of::<StatusMsg>() == 144 && align_of::<StatusMsg>() == 8);
     assert!(size_of::<AdminMsg>() == 48 + 16 * MAX_JOINTS && align_of::<AdminMsg>() == 8);
     assert!(size_of::<JointDescription>() == 112 && align_of::<JointDescription>() == 8);
     assert!(

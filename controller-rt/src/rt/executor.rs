@@ -200,6 +200,12 @@ pub struct Counters {
     pub non_finite_command: u64,
     /// Episodes aborted because the plant reported its hold.
     pub plant_hold: u64,
+    /// Frozen sensors: `frozen_states` fresh states in a row, every channel bit-identical, while
+    /// a policy commanded a non-zero command (safe-stop).
+    pub frozen_state: u64,
+    /// Control requests dropped because their token is not this run's (also counted in
+    /// `requests_rejected`).
+    pub requests_untrusted: u64,
     /// Episode records produced.
     pub episodes: u64,
     /// Control requests accepted.
@@ -233,6 +239,7 @@ impl Counters {
             + self.non_finite_state
             + self.non_finite_command
             + self.plant_hold
+            + self.frozen_state
     }
 }
 
@@ -306,6 +313,13 @@ pub struct Executor {
     status_seq: u64,
     progress: (u64, u32, u32),
     resume_next: bool,
+    /// Fresh states in a row that repeated the previous one's values bit for bit while a
+    /// non-zero policy command acted (the frozen-sensor rule).
+    frozen_run: u32,
+    /// The highest policy id seen accepted (ready or active), for the status.
+    max_accepted_policy: u64,
+    /// The last accepted `Stop` request's id, for the status.
+    stop_request_id: u64,
 }
 
 impl fmt::Debug for Executor {
@@ -369,6 +383,9 @@ impl Executor {
             status_seq: 0,
             progress: (0, 0, 0),
             resume_next: false,
+            frozen_run: 0,
+            max_accepted_policy: 0,
+            stop_request_id: 0,
         }
     }
 
@@ -516,6 +533,7 @@ impl Executor {
     /// Does not allocate, block, or panic.
     pub fn handle_request(&mut self, r: &ControlRequest) {
         if r.token != self.s.token {
+            self.counters.requests_untrusted += 1;
             self.reject_request(r.request_id, RequestRejected::Untrusted);
             return;
         }
@@ -534,6 +552,7 @@ impl Executor {
         match ControlKind::from_u32(r.kind) {
             Some(ControlKind::Stop) => {
                 self.last_request_id = Some(r.request_id);
+                self.stop_request_id = r.request_id;
                 self.counters.requests_accepted += 1;
                 self.abort_request(EpisodeEnd::AbortedStop);
                 self.req = None;
@@ -626,6 +645,7 @@ impl Executor {
         let Some(req) = self.req else { return };
         let rec = &mut *self.record;
         rec.clear_header();
+        rec.token = self.s.token;
         rec.episode_id = self.next_episode_id;
         rec.request_id = req.request_id;
         rec.condition = req.condition;
@@ -737,6 +757,7 @@ impl Executor {
         self.fresh_tick = fresh.is_some();
         match fresh {
             Some(st) => {
+                self.note_frozen(st);
                 self.counters.fresh_states += 1;
                 self.state = *st;
                 self.have_state = true;
@@ -767,6 +788,19 @@ impl Executor {
                 self.counters.non_finite_state += 1;
                 self.event(SafetyEvent::NonFiniteState);
                 self.abort_request(EpisodeEnd::AbortedNonFinite);
+                self.set_mode(ControllerMode::SafeStop);
+            }
+            self.command_plant_hold();
+            return;
+        }
+
+        // Frozen sensor: fresh states, values bit-identical, while the policy commands.
+        if self.s.frozen_states > 0 && self.frozen_run >= self.s.frozen_states {
+            self.frozen_run = 0;
+            if self.mode != ControllerMode::SafeStop {
+                self.counters.frozen_state += 1;
+                self.event(SafetyEvent::FrozenState);
+                self.abort_request(EpisodeEnd::AbortedFrozenState);
                 self.set_mode(ControllerMode::SafeStop);
             }
             self.command_plant_hold();
@@ -833,11 +867,45 @@ impl Executor {
             Phase::Run => {}
         }
         if self.phase == Phase::Run {
+            if fresh.is_some() && StateFlags(self.state.flags).has(StateFlags::COMMAND_REJECTED) {
+                self.record.plant_clamp_events = self.record.plant_clamp_events.saturating_add(1);
+            }
             self.run_tick();
         }
         if self.mode != ControllerMode::SafeStop {
             self.finish_command();
         }
+    }
+
+    /// The frozen-sensor rule's count, before the fresh state `st` replaces the previous one:
+    /// +1 when, during an episode's run and with a non-zero command in force (the last one sent),
+    /// every channel of `st` — q, q̇ and, where measured, τ — is bit-identical to the previous
+    /// fresh state's; otherwise back to 0. At rest (hold, reset, zero command) a real arm's
+    /// quantised readings repeat, so nothing is counted there.
+    fn note_frozen(&mut self, st: &PlantState) {
+        let n = self.s.n_joints;
+        let commanding = self.phase == Phase::Run
+            && self.command.mode != CommandMode::Hold as u32
+            && self.command.u.iter().take(n).any(|u| *u != 0.0);
+        if !(commanding && self.have_state) {
+            self.frozen_run = 0;
+            return;
+        }
+        let same = |a: &[f64; MAX_JOINTS], b: &[f64; MAX_JOINTS]| {
+            a.iter()
+                .zip(b.iter())
+                .take(n)
+                .all(|(x, y)| x.to_bits() == y.to_bits())
+        };
+        let torque = StateFlags(st.flags).has(StateFlags::TORQUE_MEASURED);
+        let frozen = same(&st.q, &self.state.q)
+            && same(&st.qd, &self.state.qd)
+            && (!torque || same(&st.tau, &self.state.tau));
+        self.frozen_run = if frozen {
+            self.frozen_run.saturating_add(1)
+        } else {
+            0
+        };
     }
 
     fn command_plant_hold(&mut self) {
@@ -1162,12 +1230,21 @@ impl Executor {
     /// Does not allocate, block, or panic.
     pub fn fill_status(&mut self, st: &mut StatusMsg, now_ns: u64, timing: &TickTiming) {
         self.status_seq += 1;
+        st.token = self.s.token;
         st.seq = self.status_seq;
         st.stamp_ns = now_ns;
         st.ticks = self.counters.ticks;
         st.deadline_misses = timing.deadline_misses;
         st.max_consecutive_misses = timing.max_consecutive.min(u64::from(u32::MAX)) as u32;
         st.active_policy_id = self.slots.active_id();
+        // Policy ids only increase (the intake refuses any other), so the highest id seen ready
+        // or active is the last accepted one, even when a newer one superseded it unseen.
+        self.max_accepted_policy = self
+            .max_accepted_policy
+            .max(st.active_policy_id)
+            .max(self.slots.ready_id().unwrap_or(0));
+        st.last_accepted_policy_id = self.max_accepted_policy;
+        st.stop_request_id = self.stop_request_id;
         st.request_id = self.progress.0;
         st.episodes_total = self.counters.episodes;
         st.safety_events = self.counters.safety_events();

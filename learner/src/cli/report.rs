@@ -404,8 +404,19 @@ pub fn write_report(dir: &Path) -> anyhow::Result<PathBuf> {
                 fmt_value(s.final_joint_error, 4),
             ),
             (
-                "torque-limit violations sent".into(),
+                "policy steps beyond the command limits, before the clamp".into(),
                 s.torque_limit_violations.to_string(),
+            ),
+            (
+                "commands the plant clamped or refused (its own flags)".into(),
+                s.plant_commands_clamped.to_string(),
+            ),
+            (
+                "untrusted messages dropped (records / statuses)".into(),
+                format!(
+                    "{} / {}",
+                    s.untrusted_records_dropped, s.untrusted_statuses_dropped
+                ),
             ),
             (
                 "wall time per iteration [s]".into(),
