@@ -6,11 +6,20 @@
 //!
 //! `link-peer --prefix P --role stream --period-us U`: publishes stamped states every U µs until
 //! killed (for the one-way latency benchmark).
+//!
+//! `link-peer --prefix P --role forge --token T --count N`: a forger on the learner link. For each
+//! of the first N episode records and N status messages the controller publishes, it publishes a
+//! copy with token T (not the run's): the record with `episode_id + FORGED_EPISODE_OFFSET`, the
+//! status saying that the requested policy was rejected. Exits 0 after N of each (or when killed
+//! with SIGTERM), printing `{"records": r, "statuses": s}`, what it published.
 
 use std::time::{Duration, Instant};
 
 use shared_types::link::{Link, monotonic_ns};
-use shared_types::{Command, PlantState};
+use shared_types::{Command, EpisodeRecord, PlantState, StatusMsg, Zeroed};
+
+/// Added to a forged record's episode id, so that a test can look for it in the dataset.
+const FORGED_EPISODE_OFFSET: u64 = 1_000_000;
 
 /// What the peer does.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -19,6 +28,8 @@ enum Role {
     Echo,
     /// Stamped states every `--period-us` until killed.
     Stream,
+    /// Forged episode records and statuses on the learner link (wrong token).
+    Forge,
 }
 
 /// A second process on the actuator link (see the module doc).
@@ -40,6 +51,9 @@ struct Args {
     /// Period between states [µs] (stream).
     #[arg(long, default_value_t = 500)]
     period_us: u64,
+    /// The token the forged messages carry (forge).
+    #[arg(long, default_value_t = 0)]
+    token: u64,
     #[command(flatten)]
     verbosity: cli_common::Verbosity,
 }
@@ -61,6 +75,9 @@ fn run(args: &Args) -> Result<(), (i32, String)> {
     let prefix = args.prefix.as_str();
     let fail = |e: shared_types::link::LinkError| (1, e.to_string());
     let link = Link::open(prefix, "peer").map_err(fail)?;
+    if args.role == Role::Forge {
+        return forge(&link, args);
+    }
     let states = link.publisher::<PlantState>().map_err(fail)?;
     let mut st = PlantState::ZERO;
     st.n_joints = 6;
@@ -114,6 +131,7 @@ fn run(args: &Args) -> Result<(), (i32, String)> {
             println!("peer ok {count}");
             Ok(())
         }
+        Role::Forge => Ok(()),
         Role::Stream => {
             let period = Duration::from_micros(args.period_us);
             let mut seq = 0;
@@ -126,4 +144,53 @@ fn run(args: &Args) -> Result<(), (i32, String)> {
             }
         }
     }
+}
+
+/// The forger (see the module doc): copies of the controller's messages with the wrong token.
+fn forge(link: &Link, args: &Args) -> Result<(), (i32, String)> {
+    let fail = |e: shared_types::link::LinkError| (1, e.to_string());
+    shared_types::link::install_shutdown_handler();
+    let records_in = link.subscriber::<EpisodeRecord>().map_err(fail)?;
+    let status_in = link.subscriber::<StatusMsg>().map_err(fail)?;
+    let records_out = link.publisher::<EpisodeRecord>().map_err(fail)?;
+    let status_out = link.publisher::<StatusMsg>().map_err(fail)?;
+    let (mut records, mut statuses) = (0u64, 0u64);
+    let mut last_status_seq = 0;
+    while (records < args.count || statuses < args.count)
+        && !shared_types::link::shutdown_requested()
+    {
+        while let Some(r) = records_in.receive().map_err(fail)? {
+            if r.token == args.token || records >= args.count {
+                continue; // our own, or enough
+            }
+            let mut f = EpisodeRecord::new_boxed();
+            f.as_mut().clone_from(&r);
+            f.token = args.token;
+            f.episode_id += FORGED_EPISODE_OFFSET;
+            records_out.send(&f).map_err(fail)?;
+            records += 1;
+        }
+        while let Some(s) = status_in.receive().map_err(fail)? {
+            // One forgery per tenth status of the controller's, while a request runs.
+            if s.token == args.token || statuses >= args.count || s.request_id == 0 {
+                continue;
+            }
+            if s.seq < last_status_seq + 10 {
+                continue;
+            }
+            last_status_seq = s.seq;
+            let mut f = *s;
+            f.token = args.token;
+            f.seq += 1;
+            // "Your policy was refused": a learner that believed it would throw its update away.
+            let (code, a, b) = shared_types::PolicyRejected::Untrusted.to_wire();
+            (f.last_reject_code, f.last_reject_a, f.last_reject_b) = (code, a, b);
+            f.last_reject_policy_id = s.last_accepted_policy_id.max(s.active_policy_id);
+            status_out.send(&f).map_err(fail)?;
+            statuses += 1;
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    println!("{{\"records\": {records}, \"statuses\": {statuses}}}");
+    Ok(())
 }
