@@ -235,7 +235,16 @@ fn noise_is_seeded_per_episode_and_recorded() {
 fn clamping_is_counted_but_keeps_the_episode_clean() {
     let mut t = small();
     t.drive(5);
-    t.intake.offer(&policy(1, TOKEN, |_, _| 50.0)).unwrap();
+    // k + û stays 0 (a mean command beyond the limits is refused, issue 21): the feedback term
+    // K (x − x̂) asks for about 50 N·m against the 10 N·m limit, from the reset pose q = 0.
+    let mut p = policy(1, TOKEN, |_, _| 0.0);
+    for step in 0..10 {
+        for i in 0..2 {
+            p.set_feedback(step, i, i, 100.0);
+            p.x_hat[step][i] = -0.5;
+        }
+    }
+    t.intake.offer(&p).unwrap();
     t.r.io.requests.push_back(run_request(1, 1, 1, false));
     t.plant.damping = 50.0; // keep the arm slow under 10 N·m (0.2 rad/s)
     t.until_episodes(1, 1000);
