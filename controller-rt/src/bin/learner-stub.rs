@@ -72,14 +72,24 @@ struct Args {
 }
 
 /// The policy, times `--gain-scale` S (default 1): K_t[i][j] = S (0.01 (i + j) − 0.02),
-/// k_t[i] = 0.1 S sin(t + i), x̂ = 0, û = 0, L = σ I with σ = `--noise` (default 0.3 S).
+/// k_t[i] = 0.1 S sin(t + i), x̂ = `--reset-q` in its first dU entries (the joint positions,
+/// where the episodes start; controller-rt refuses an x̂ outside the joint limits) and 0 after,
+/// û = 0, L = σ I with σ = `--noise` (default 0.3 S).
 ///
 /// For a light joint the scale matters: the Jaco 2's wrist (5.8e-4 kg·m², 0.84 rad/s limit)
 /// gains about 86 rad/s per N·m held over one 0.05 s step, so S ≈ 1e-6 and σ ≈ 1e-4 N·m keep an
 /// episode (in gravity-compensated torque mode) well inside its limits.
-fn make_policy(p: &mut PolicyMsg, h: PolicyHeader, scale: f64, noise: f64) {
+fn make_policy(
+    p: &mut PolicyMsg,
+    h: PolicyHeader,
+    scale: f64,
+    noise: f64,
+    reset_q: &[f64; MAX_JOINTS],
+) {
     p.reset(h);
     for t in 0..h.horizon as usize {
+        let n = (h.du as usize).min(h.dx as usize).min(MAX_JOINTS);
+        p.x_hat[t][..n].copy_from_slice(&reset_q[..n]);
         for i in 0..h.du as usize {
             for j in 0..h.dx as usize {
                 p.set_feedback(t, i, j, scale * (0.01 * (i + j) as f64 - 0.02));
@@ -196,7 +206,7 @@ fn run(
         return 1;
     };
     let mut policy = PolicyMsg::new_boxed();
-    make_policy(&mut policy, h, scale, noise);
+    make_policy(&mut policy, h, scale, noise, &reset_q);
     // Wait for the controller's ports (samples sent before they exist are lost).
     let t0 = Instant::now();
     while policies.subscribers() == 0 || control.subscribers() == 0 {
