@@ -872,30 +872,41 @@ pub fn jaco_reach_problem(
     Ok((dynamics, cost, x0, ActionLimits::symmetric(&limits)))
 }
 
-/// End-effector kinematics from the simulator's own model of the plant (frame origin of the
-/// end effector, world axes).
+/// End-effector kinematics from the simulator's own model of the plant: the task's end-effector
+/// points (offsets in the end-effector frame; none: its origin), world axes, through the robot
+/// model's [`robot_model::chain::ChainModel::frame_points`], the definition the baseline's state
+/// features and the controller's share.
 pub struct PlantKinematics {
     inner: Mutex<(AnyPlant, AnyData)>,
     joints: usize,
+    points: Vec<[f64; 3]>,
 }
 
 impl std::fmt::Debug for PlantKinematics {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("PlantKinematics")
             .field("joints", &self.joints)
+            .field("points", &self.points)
             .finish()
     }
 }
 
 impl PlantKinematics {
-    /// The kinematics of a named plant (`arm2d`, `pointmass`, `jaco2`, a URDF path).
-    pub fn new(plant: &str) -> Result<Self, String> {
+    /// The kinematics of the points `ee_points` (none: the frame origin) of a named plant
+    /// (`arm2d`, `pointmass`, `jaco2`, a URDF path).
+    pub fn new(plant: &str, ee_points: &[[f64; 3]]) -> Result<Self, String> {
         let p = AnyPlant::from_name(plant, None).map_err(|e| format!("plant {plant}: {e}"))?;
         let d = p.create_data();
         let joints = p.nq();
+        let points = if ee_points.is_empty() {
+            vec![[0.0; 3]]
+        } else {
+            ee_points.to_vec()
+        };
         Ok(Self {
             inner: Mutex::new((p, d)),
             joints,
+            points,
         })
     }
 }
@@ -905,23 +916,31 @@ impl Kinematics for PlantKinematics {
         self.joints
     }
     fn points(&self) -> usize {
-        1
+        self.points.len()
     }
     fn points_and_jacobian(&self, q: &[f64]) -> (DVector<f64>, DMatrix<f64>) {
-        let n = self.joints;
+        let (n, k) = (self.joints, self.points.len());
         let mut guard = match self.inner.lock() {
             Ok(g) => g,
             Err(poisoned) => poisoned.into_inner(),
         };
         let (p, d) = &mut *guard;
-        let pos = p.frame_position(d, None, q).unwrap_or([f64::NAN; 3]);
-        let mut jac = vec![0.0; 6 * n];
-        if p.frame_jacobian(d, None, q, &mut jac).is_err() {
+        let mut pos = vec![0.0; 3 * k];
+        let mut jac = vec![0.0; 3 * k * n];
+        let model = p.chain();
+        let ee = model.end_effector;
+        let cd = p.chain_data(d);
+        let ok = model.forward_kinematics(cd, q).is_ok()
+            && model
+                .frame_points(cd, ee, &self.points, &mut pos, &mut jac)
+                .is_ok();
+        if !ok {
+            pos.fill(f64::NAN);
             jac.fill(f64::NAN);
         }
         (
             DVector::from_column_slice(&pos),
-            DMatrix::from_row_slice(3, n, &jac[..3 * n]),
+            DMatrix::from_row_slice(3 * k, n, &jac),
         )
     }
 }
@@ -935,6 +954,94 @@ mod tests {
             .join("../config")
             .join(name);
         RunConfig::load(&path).unwrap().0
+    }
+
+    /// The Jaco 2 reach with two end-effector points, the second off the frame origin, and the
+    /// end-effector cost term `cost` (its `kind` line and the block the state cost sees).
+    fn two_points(cost: &str) -> RunConfig {
+        let text = format!(
+            r#"
+[run]
+token = 7
+iterations = 1
+samples_per_iteration = 5
+[task]
+plant = "jaco2"
+horizon = 20
+dt = 0.05
+joints = 6
+state = ["joint_positions", "joint_velocities", "ee_points"]
+ee_points = [[0.0, 0.0, 0.0], [0.05, -0.02, 0.12]]
+[[conditions]]
+reset_q = [4.8046852, 2.92482, 1.002, 4.2031852, 1.4458, 1.3233]
+target_ee = [0.1, -0.3, 0.4, 0.12, -0.3, 0.5]
+[initial_controller]
+kind = "lqr"
+init_var = 0.1
+stiffness = 0.01
+init_gains = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+[[cost.terms]]
+{cost}
+weight = 1.0
+wp = [1.0, 2.0, 3.0, 0.5, 1.5, 2.5]
+norm = "log_l2"
+l1 = 0.1
+l2 = 10.0
+alpha = 1e-5
+ramp = "quadratic"
+final_multiplier = 10.0
+"#
+        );
+        RunConfig::parse(&text, "two_points.toml").unwrap()
+    }
+
+    #[test]
+    fn end_effector_cost_applies_every_configured_point_as_the_baseline_does() {
+        // The learner's end-effector cost (forward kinematics of the joint block) against the same
+        // norm on the state's end-effector block, which the baseline's model of the plant fills
+        // with the configured points: on the same trajectory the two are one cost. Before the
+        // offsets were applied the learner's kinematics gave the frame origin alone, and the cost
+        // zipped its 3 values against the 6 targets.
+        let learner_cfg = two_points(r#"kind = "end_effector""#);
+        let state_cfg = two_points("kind = \"state\"\nblock = \"ee_points\"");
+        let learner_cost = crate::run::build_cost(&learner_cfg, 0, None).unwrap();
+        let state_cost = crate::run::build_cost(&state_cfg, 0, None).unwrap();
+        let task = &learner_cfg.task;
+        let plant = AnyPlant::from_name("jaco2", None).unwrap();
+        let dynamics = PlantDynamics::new(
+            plant,
+            IntegratorSettings::default(),
+            task.dt,
+            &task.state,
+            &task.ee_points,
+        )
+        .unwrap();
+        let mut data = dynamics.create_data();
+        let q0 = &learner_cfg.conditions[0].reset_q;
+        let xs: Vec<DVector<f64>> = (0..task.horizon)
+            .map(|t| {
+                let q: Vec<f64> = q0
+                    .iter()
+                    .enumerate()
+                    .map(|(j, v)| v + 0.02 * t as f64 * (j as f64 - 2.5))
+                    .collect();
+                dynamics.state_of(&mut data, &q, &[0.1; 6])
+            })
+            .collect();
+        let us = vec![DVector::zeros(6); task.horizon - 1];
+        let (a, b) = (
+            learner_cost.eval(&xs, &us).total(),
+            state_cost.eval(&xs, &us).total(),
+        );
+        assert!(a.is_finite() && a != 0.0, "{a}");
+        assert!(
+            (a - b).abs() <= 1e-9 * b.abs(),
+            "the learner's end-effector cost {a}, the baseline's on the same trajectory {b}"
+        );
+        // And the learner's initial state holds both points, as the baseline's does.
+        let x0 = crate::run::initial_state(&learner_cfg, 0).unwrap();
+        let b0 = dynamics.state_of(&mut data, q0, &[0.0; 6]);
+        assert!((x0 - b0).amax() < 1e-12);
     }
 
     #[test]

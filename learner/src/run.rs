@@ -90,7 +90,20 @@ pub fn build_cost(
                 ramp,
                 final_multiplier,
             } => {
-                let kin = PlantKinematics::new(kinematics.unwrap_or(&task.plant))?;
+                let kin = PlantKinematics::new(kinematics.unwrap_or(&task.plant), &task.ee_points)?;
+                let target = cond
+                    .target_ee
+                    .clone()
+                    .ok_or("end-effector cost needs target_ee")?;
+                if target.len() != 3 * kin.points() || wp.len() != target.len() {
+                    return Err(format!(
+                        "end-effector cost: {} end-effector point(s) need {} target_ee and wp values, got {} and {}",
+                        kin.points(),
+                        3 * kin.points(),
+                        target.len(),
+                        wp.len()
+                    ));
+                }
                 let q_start = task
                     .block_start(StateBlock::JointPositions)
                     .ok_or("end-effector cost needs joint positions in the state")?;
@@ -99,10 +112,7 @@ pub fn build_cost(
                     Box::new(EndEffectorCost {
                         kinematics: Box::new(kin),
                         q_start,
-                        target: cond
-                            .target_ee
-                            .clone()
-                            .ok_or("end-effector cost needs target_ee")?,
+                        target,
                         wp: wp.clone(),
                         norm: NormWeights {
                             kind: *norm,
@@ -167,11 +177,16 @@ pub fn initial_state(cfg: &RunConfig, condition: usize) -> Result<DVector<f64>, 
         match b {
             StateBlock::JointPositions => x.rows_mut(i, n).copy_from_slice(q),
             StateBlock::EePoints => {
-                let kin = PlantKinematics::new(&task.plant).map_err(RunError::Other)?;
+                let kin =
+                    PlantKinematics::new(&task.plant, &task.ee_points).map_err(RunError::Other)?;
                 let (p, _) = kin.points_and_jacobian(q);
-                for k in 0..n.min(3) {
-                    x[i + k] = p[k];
+                if p.len() != n {
+                    return Err(RunError::Other(format!(
+                        "the end-effector points give {} values, the state's block {n}",
+                        p.len()
+                    )));
                 }
+                x.rows_mut(i, n).copy_from(&p);
             }
             _ => {}
         }
@@ -337,7 +352,7 @@ impl<'a> LearningRun<'a> {
             warn!("dataset repaired on open: {report:?}");
         }
         let n_cond = cfg.conditions.len();
-        let kin = PlantKinematics::new(&cfg.task.plant).ok();
+        let kin = PlantKinematics::new(&cfg.task.plant, &cfg.task.ee_points).ok();
         let costs: Vec<Box<dyn Cost>> = (0..n_cond)
             .map(|c| build_cost(cfg, c, None))
             .collect::<Result<_, _>>()

@@ -153,7 +153,27 @@ fn published_arm_scenario_learns_to_reach_in_process() {
         "{} vs {learned}",
         b.cost
     );
-    assert!(b.cost <= zero.cost);
+    // The baseline's figure is the cost of a trajectory the plant really follows: its controls,
+    // replayed open loop on the simulator (not the baseline's own model of it), give states whose
+    // cost is the figure. (It used to assert `b.cost <= zero.cost`, true by construction: the
+    // baseline is the lower of the two starts.)
+    sim.reset(&[q0[0], q0[1], 0.0, 0.0]).unwrap();
+    let mut xs = Vec::new();
+    for u in &b.controls {
+        let s = sim.state().to_vec();
+        xs.push(state(&s[..2], &s[2..]));
+        sim.advance(u.as_slice(), 0.05).unwrap();
+    }
+    let s = sim.state().to_vec();
+    xs.push(state(&s[..2], &s[2..]));
+    assert_eq!(xs.len(), b.states.len());
+    let replayed = cost.eval(&xs, &b.controls).total();
+    println!("the baseline's controls replayed on the simulator: cost {replayed:.6}");
+    assert!(
+        (replayed - b.cost).abs() <= 1e-6 * b.cost.abs(),
+        "replayed {replayed} against the baseline's {}",
+        b.cost
+    );
 }
 
 /// With `algorithm.max_feedback` (controller-rt's gain bound) below the gains the arm learns

@@ -290,6 +290,43 @@ impl ChainModel {
         self.point_jacobian(data, self.frames[frame].body, &p, jac)
     }
 
+    /// World positions (3 per point, into `pos`) and linear Jacobians (3·k × n, row-major, into
+    /// `jac`) of the k points fixed to frame `frame` at `offsets` (in the frame's axes, from its
+    /// origin), after forward kinematics: the end-effector points of a task, the one definition
+    /// the learner's cost and the known-model baseline share. No offsets: nothing to write.
+    ///
+    /// # Real-time
+    /// Does not allocate, block, or panic.
+    pub fn frame_points(
+        &self,
+        data: &ChainData,
+        frame: usize,
+        offsets: &[[f64; 3]],
+        pos: &mut [f64],
+        jac: &mut [f64],
+    ) -> Result<(), ModelError> {
+        let n = self.nq();
+        check_len("frame points", pos, 3 * offsets.len())?;
+        check_len("frame points jacobian", jac, 3 * offsets.len() * n)?;
+        let pose = self.frame_pose(data, frame)?;
+        let body = self.frames.get(frame).and_then(|f| f.body);
+        jac.fill(0.0);
+        for (k, o) in offsets.iter().enumerate() {
+            let p = pose.transform_point(&V3::from(*o));
+            pos[3 * k..3 * k + 3].copy_from_slice(p.as_slice());
+            let mut b = body;
+            while let Some(i) = b {
+                let Some(bd) = data.bodies.get(i) else { break };
+                let lin = bd.s_v + bd.s_w.cross(&p);
+                for r in 0..3 {
+                    jac[(3 * k + r) * n + i] = lin[r];
+                }
+                b = self.joints[i].parent;
+            }
+        }
+        Ok(())
+    }
+
     /// Jacobian (6 × n, row-major, linear rows first) of the point at world position `p` fixed to
     /// body `body` (`None`: the root, a zero Jacobian) after forward kinematics.
     ///
@@ -838,6 +875,64 @@ mod tests {
                 assert!((x[i] - y[i]).abs() < 1e-12, "n = {n}");
             }
         }
+    }
+
+    #[test]
+    fn frame_points_apply_the_offsets_and_match_finite_differences() {
+        let model = crate::builtin::load("jaco2").unwrap();
+        let mut data = model.create_data();
+        let n = model.nq();
+        let q: Vec<f64> = (0..n).map(|i| 0.3 + 0.4 * i as f64).collect();
+        let offsets = [[0.0, 0.0, 0.0], [0.05, -0.02, 0.1]];
+        let ee = model.end_effector;
+        let points = |data: &mut ChainData, q: &[f64]| {
+            model.forward_kinematics(data, q).unwrap();
+            let mut pos = vec![0.0; 6];
+            let mut jac = vec![0.0; 6 * n];
+            model
+                .frame_points(data, ee, &offsets, &mut pos, &mut jac)
+                .unwrap();
+            (pos, jac)
+        };
+        let (pos, mut jac) = points(&mut data, &q);
+        // The first point is the frame origin, the second is off it by the offset's length.
+        let origin = model.frame_pose(&data, ee).unwrap().translation;
+        for r in 0..3 {
+            assert!((pos[r] - origin[r]).abs() < 1e-15);
+        }
+        let d = ((pos[3] - pos[0]).powi(2) + (pos[4] - pos[1]).powi(2) + (pos[5] - pos[2]).powi(2))
+            .sqrt();
+        let len = (0.05f64.powi(2) + 0.02f64.powi(2) + 0.1f64.powi(2)).sqrt();
+        assert!((d - len).abs() < 1e-12, "{d} against {len}");
+        // The first point's rows are the frame Jacobian's linear rows.
+        let mut fj = vec![0.0; 6 * n];
+        model.frame_jacobian(&data, ee, &mut fj).unwrap();
+        for i in 0..3 * n {
+            assert!((jac[i] - fj[i]).abs() < 1e-12);
+        }
+        // Every row against central differences.
+        let h = 1e-6;
+        for c in 0..n {
+            let (mut qp, mut qm) = (q.clone(), q.clone());
+            qp[c] += h;
+            qm[c] -= h;
+            let (pp, _) = points(&mut data, &qp);
+            let (pm, _) = points(&mut data, &qm);
+            for r in 0..6 {
+                let fd = (pp[r] - pm[r]) / (2.0 * h);
+                assert!(
+                    (jac[r * n + c] - fd).abs() < 1e-6,
+                    "row {r}, joint {c}: {} against {fd}",
+                    jac[r * n + c]
+                );
+            }
+        }
+        let mut short = vec![0.0; 3];
+        assert!(
+            model
+                .frame_points(&data, ee, &offsets, &mut short, &mut jac)
+                .is_err()
+        );
     }
 
     #[test]
