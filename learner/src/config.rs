@@ -708,6 +708,72 @@ impl RunConfig {
                 ));
             }
         }
+        // The joint positions of the conditions against the plant's position limits, where the
+        // plant is one the learner can load (a URDF path is checked when the run loads it).
+        if let Ok(plant) = sim_plant::any::AnyPlant::from_name(&t.plant, None) {
+            use sim_plant::plant::Plant;
+            let limits = &plant.limits().position;
+            for (i, c) in self.conditions.iter().enumerate() {
+                let qs = [
+                    ("reset_q", Some(&c.reset_q)),
+                    ("target_q", c.target_q.as_ref()),
+                ];
+                for (key, q) in qs {
+                    let Some(q) = q else { continue };
+                    for (j, (v, lim)) in q.iter().zip(limits).enumerate() {
+                        if let Some([lo, hi]) = lim
+                            && !(lo..=hi).contains(&v)
+                        {
+                            return Err(bad(
+                                &format!("conditions[{i}].{key}"),
+                                format!(
+                                    "joint {j}: {v} is outside the plant's position limits [{lo}, {hi}]"
+                                ),
+                            ));
+                        }
+                    }
+                }
+            }
+        }
+        // The initial controller's numbers: a zero or negative noise variance or stiffness makes
+        // no positive-definite controller and would fail only when the run starts.
+        let positive = |field: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(bad(field, format!("{v} must be a finite number > 0")))
+            }
+        };
+        let non_negative = |field: &str, v: f64| {
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err(bad(field, format!("{v} must be a finite number ≥ 0")))
+            }
+        };
+        match &self.initial_controller {
+            InitialController::Lqr {
+                init_var,
+                stiffness,
+                stiffness_vel,
+                final_weight,
+                ..
+            } => {
+                positive("initial_controller.init_var", *init_var)?;
+                positive("initial_controller.stiffness", *stiffness)?;
+                non_negative("initial_controller.stiffness_vel", *stiffness_vel)?;
+                positive("initial_controller.final_weight", *final_weight)?;
+            }
+            InitialController::Pd {
+                init_var,
+                pos_gains,
+                vel_gains_mult,
+            } => {
+                positive("initial_controller.init_var", *init_var)?;
+                non_negative("initial_controller.pos_gains", *pos_gains)?;
+                non_negative("initial_controller.vel_gains_mult", *vel_gains_mult)?;
+            }
+        }
         if self.cost.terms.is_empty() {
             return Err(bad("cost.terms", "at least one cost term is needed".into()));
         }
@@ -947,6 +1013,67 @@ wp = [1.0, 1.0]
         .unwrap_err()
         .to_string();
         assert!(e.contains("run.heartbeat_timeout_s"), "{e}");
+    }
+
+    #[test]
+    fn initial_controller_values_that_fail_at_run_time_are_refused_with_their_line() {
+        for (from, to, field) in [
+            (
+                "init_var = 0.1",
+                "init_var = 0.0",
+                "initial_controller.init_var",
+            ),
+            (
+                "init_var = 0.1",
+                "init_var = -1.0",
+                "initial_controller.init_var",
+            ),
+            (
+                "stiffness = 0.01",
+                "stiffness = -0.01",
+                "initial_controller.stiffness",
+            ),
+        ] {
+            let text = ARM.replace(from, to);
+            let line = text.lines().position(|l| l == to).unwrap() + 1;
+            let e = RunConfig::parse(&text, "a.toml").unwrap_err().to_string();
+            assert!(
+                e.starts_with(&format!("a.toml:{line}: field `{field}`")),
+                "{to}: {e}"
+            );
+        }
+        // The values the run refused before: it fails at the start naming no field.
+        let text = ARM.replace("init_var = 0.1", "init_var = 1e-3");
+        assert!(RunConfig::parse(&text, "a.toml").is_ok());
+    }
+
+    #[test]
+    fn joint_positions_outside_the_plants_limits_are_refused() {
+        // The point mass moves within its walls, x in [-20, 20] m and y in [0, 40] m.
+        const PM: &str = include_str!("../../config/learn_pointmass.toml");
+        assert!(RunConfig::parse(PM, "p.toml").is_ok());
+        for (from, to, field, what) in [
+            (
+                "reset_q = [0.0, 5.0]",
+                "reset_q = [0.0, -5.0]",
+                "conditions[0].reset_q",
+                "joint 1: -5 is outside",
+            ),
+            (
+                "target_q = [5.0, 20.0]",
+                "target_q = [25.0, 20.0]",
+                "conditions[0].target_q",
+                "joint 0: 25 is outside",
+            ),
+        ] {
+            let text = PM.replace(from, to);
+            let line = text.lines().position(|l| l == to).unwrap() + 1;
+            let e = RunConfig::parse(&text, "p.toml").unwrap_err().to_string();
+            assert!(
+                e.starts_with(&format!("p.toml:{line}: field `{field}`")) && e.contains(what),
+                "{to}: {e}"
+            );
+        }
     }
 
     #[test]
