@@ -21,19 +21,28 @@ fn published_arm_scenario_learns_over_the_real_links() {
         first > 300.0,
         "starts from the initial controller's cost: {first}"
     );
+    // The README's claim is a cost ≤ 153 (published 150). Seed 0, this test's, gives 149.14
+    // (noise-free 148.59, the known-model optimum 149.03) in lockstep, the same on every run;
+    // over seeds 1–10 (docs/simulated_time.md) the cost is 148.69–150.18 in nine and 156.05 in
+    // one (seed 6), the optimum 148.9–149.8 over seeds 1–3: the claim's bound leaves seed 0 a
+    // margin of 3.9, more than the spread of the nine seeds that meet it (1.5).
     assert!(
-        last < 0.5 * first && last < 170.0,
-        "the cost falls from {first} to {last}"
+        last < 0.5 * first && last <= 153.0,
+        "the cost falls from {first} to {last} (claim: ≤ 153)"
     );
-    assert!(
-        run.f("noise_free_cost_last") < 200.0,
-        "noise-free cost {}",
-        run.f("noise_free_cost_last")
-    );
+    let nf = run.f("noise_free_cost_last");
+    assert!(nf <= 153.0, "noise-free cost {nf} (claim: ≤ 153)");
     // The known-model optimum and its own final joint error, which the report sets beside the
     // learned controller's: the cost weighs the whole swing, so its optimum ends off target too.
     let opt = run.f("known_model_optimal_cost");
-    assert!(opt > 100.0 && opt < 200.0, "known-model optimum {opt}");
+    assert!(
+        opt > 145.0 && opt <= 153.0,
+        "known-model optimum {opt} (149.03 for seed 0)"
+    );
+    assert!(
+        last - opt < 0.03 * opt,
+        "the learned cost {last} within 3 % of the known-model optimum {opt} (seed 0: 0.07 %)"
+    );
     let opt_error = run.f("known_model_optimal_final_joint_error");
     assert!(
         (0.0..1.0).contains(&opt_error),

@@ -6,10 +6,11 @@
 //! because a learning outcome must not depend on how the host schedules the three processes: the
 //! seed fixes the run, so the assertions hold or fail the same on every machine.
 //!
-//! Asserts what issue 7 asks of the reach: within 15 iterations of 5 episodes the mean final
-//! end-effector distance is below 1 cm (and still is at the last iteration), no torque command
-//! beyond the limits reached the plant, and the noise-free cost of the learned controller is
-//! within 10 % of the known-model optimum (when the run computed one). Prints the figures.
+//! Asserts what issue 7 asks of the reach: after 15 iterations of 5 episodes the last
+//! iteration's mean final end-effector distance is below 1 cm, no torque command beyond the
+//! limits reached the plant, and the noise-free cost of the learned controller is within 5 % of
+//! the known-model optimum (the claim: 10 %), which the run must have computed. Prints the
+//! figures.
 //!
 //! The spread these bounds were set against, measured in lockstep on 2026-12-22 (seeds 1–10, this
 //! machine kind; docs/simulated_time.md): last-iteration mean final distance 2.8–5.9 mm in 7 of
@@ -27,11 +28,10 @@ fn jaco2_learns_to_reach_over_the_real_links() {
     println!("mean final end-effector distance per iteration [m]: {dist:.4?}");
     assert_eq!(dist.len(), 15, "one metrics line per iteration");
     assert!(dist[0] > 0.15, "starts 18 cm away: {}", dist[0]);
-    let best = dist.iter().copied().fold(f64::INFINITY, f64::min);
-    assert!(
-        best < 0.01,
-        "within 15 iterations the mean final distance falls below 1 cm: {dist:.4?}"
-    );
+    // The claim (README): the last iteration's mean final distance is below 1 cm. Seed 0, this
+    // test's, ends at 9.7 mm in lockstep, the same on every run (measured again 2026-12-25: 9.74
+    // mm); seeds 1–10 end at 2.8–5.9 mm in seven and 12.3–18.7 mm in three. The test used to
+    // take the best of the 15 iterations (4.3 mm for seed 0), which says less than the claim.
     let last = dist[dist.len() - 1];
     assert!(
         last < 0.01,
@@ -43,13 +43,29 @@ fn jaco2_learns_to_reach_over_the_real_links() {
         "the last controller's noise-free episode ends within 2.5 cm: {nf}"
     );
     assert_eq!(run.summary["torque_limit_violations"].as_u64(), Some(0));
-    if let Some(opt) = run.summary["known_model_optimal_cost"].as_f64() {
-        let nf = run.f("noise_free_cost_last");
-        println!("noise-free cost {nf:.3}, known-model optimum {opt:.3}");
-        assert!(
-            (nf - opt).abs() <= 0.1 * opt.abs(),
-            "noise-free cost {nf} within 10 % of the known-model optimum {opt}"
-        );
-    }
+    // The known-model optimum must be there: a baseline that returns nothing fails the test.
+    let opt = run.summary["known_model_optimal_cost"]
+        .as_f64()
+        .filter(|v| v.is_finite())
+        .unwrap_or_else(|| {
+            panic!(
+                "the run computed no known-model optimum: {}",
+                run.summary["known_model_optimal_cost"]
+            )
+        });
+    let nf = run.f("noise_free_cost_last");
+    let above = (nf - opt) / opt.abs();
+    println!(
+        "noise-free cost {nf:.3}, known-model optimum {opt:.3} ({:.1} % above)",
+        100.0 * above
+    );
+    // The claim is ≤ 10 % above the optimum; seed 0 gives 2.2 %, seeds 1–10 0.9–3.6 %: the bound
+    // is 5 %; below the optimum by more than 0.5 % would mean the optimum is not one (no seed of
+    // 0–10 ends below it).
+    assert!(
+        (-0.005..=0.05).contains(&above),
+        "noise-free cost {nf} is {:.2} % above the known-model optimum {opt} (bound 5 %)",
+        100.0 * above
+    );
     run.finish();
 }

@@ -25,7 +25,23 @@ fn published_pointmass_scenario_learns_over_the_real_links() {
             m["final_ee_distance"].as_f64().unwrap_or(f64::NAN)
         );
     }
-    common::assert_pointmass_learned(&run.summary, &run.metrics);
+    // Seed 0, this test's, in lockstep (the same on every run): mean final distance 0.0203 m at
+    // the last iteration, its noise-free episode 0.03 mm from the target, cost 301.18 against the
+    // known-model optimum 301.63 (measured 2026-12-25). Over seeds 1–10 (docs/simulated_time.md)
+    // the final distance is 0.002–0.128 m (mean 0.032) and the cost 300.85–310.35: the seed
+    // decides, so the bound is seed 0's figure with a quarter of margin, 0.025 m — the claim for
+    // this seed — and not the spread over seeds.
+    common::assert_pointmass_learned(&run.summary, &run.metrics, 0.025);
+    let nf = run.f("noise_free_final_ee_distance");
+    assert!(
+        nf < 0.001,
+        "the noise-free episode ends within 1 mm: {nf} m"
+    );
+    let (last, opt) = (run.f("mean_cost_last"), run.f("known_model_optimal_cost"));
+    assert!(
+        (last - opt).abs() < 0.01 * opt,
+        "the cost {last} within 1 % of the known-model optimum {opt}"
+    );
     // The plant publishes once per policy step (20 Hz): each step must act on the next state.
     let (repeated, steps) = run.repeated_states();
     assert!(steps >= 50 * 100, "{steps} recorded steps");

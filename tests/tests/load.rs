@@ -63,7 +63,31 @@ fn pointmass_learns_with_a_cpu_hog_on_every_core_and_loses_no_episode() {
     let misses = ctrl["deadline_misses"]
         .as_u64()
         .expect("controller summary counts deadline misses");
-    assert!(ticks > 0 && misses <= ticks, "{ctrl}");
+    // Every tick the controller counts went through its lateness histogram, and every release
+    // time of the run was either ticked or skipped: ticks + skipped against the run's wall time
+    // at 10× the configured rate (independent of the miss counting). (It used to assert
+    // `misses <= ticks`, which no count could break.) Measured 2026-12-25 under the hogs: 42 878
+    // ticks + 14 900 skipped = 57 778 against 57 780 (the last release is cut by the stop).
+    let skipped = ctrl["skipped_periods"].as_u64().expect("skipped_periods");
+    let histogram: u64 = ctrl["lateness_buckets_us"]
+        .as_array()
+        .expect("lateness_buckets_us")
+        .iter()
+        .map(|b| b[1].as_u64().unwrap_or(0))
+        .sum();
+    assert_eq!(histogram, ticks, "lateness histogram against ticks: {ctrl}");
+    let releases = ctrl["duration_s"].as_f64().unwrap() * ctrl["rate_hz"].as_f64().unwrap() * 10.0;
+    println!(
+        "load: ticks {ticks} + skipped {skipped} = {}, releases in the run's wall time {releases:.0}",
+        ticks + skipped
+    );
+    let ratio = (ticks + skipped) as f64 / releases;
+    assert!(
+        (0.99..=1.001).contains(&ratio),
+        "ticks + skipped periods = {} against {releases:.0} release times: {ctrl}",
+        ticks + skipped
+    );
+    assert!(ticks > 0, "{ctrl}");
 
     // No data lost: every episode the controller published is in the dataset once, ids 1..=N.
     let (episodes, damage) = Dataset::read(&run.dir.join("episodes.dat")).unwrap();
@@ -78,7 +102,10 @@ fn pointmass_learns_with_a_cpu_hog_on_every_core_and_loses_no_episode() {
         "every published episode stored: {ctrl}"
     );
     // Learning still reaches its target, every iteration with its five clean episodes.
-    common::assert_pointmass_learned(summary, metrics);
+    // Real time on a loaded host cannot be repeated: the bound is not the lockstep claim (0.025 m
+    // for seed 0, learn_pointmass.rs) but what real-time runs have shown (0.003–0.130 m over six
+    // idle runs of seeds 1–3, docs/results/box2d_arm.md) with room for the load.
+    common::assert_pointmass_learned(summary, metrics, 0.5);
     let f = |k: &str| summary[k].as_f64().unwrap_or(f64::NAN);
     let (first, last) = (f("mean_cost_first"), f("mean_cost_last"));
 

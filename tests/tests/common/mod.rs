@@ -2,9 +2,17 @@
 
 /// Asserts the learning targets of the published point-mass scenario on a run's `summary.json`
 /// and `metrics.jsonl` lines: the cost falls from the motionless level (about 12,500 per episode)
-/// to below a tenth of it, the final distance to the target is below 0.5 m, no command beyond the
-/// limits, and each of the 10 iterations used its five clean episodes.
-pub fn assert_pointmass_learned(summary: &serde_json::Value, metrics: &[serde_json::Value]) {
+/// to below a tenth of it, the final distance to the target is below `max_final_distance`, no command
+/// beyond the limits, and each of the 10 iterations used its five clean episodes.
+///
+/// `max_final_distance` [m] bounds the last iteration's mean final distance to the target: the
+/// claim's bound for a lockstep run of a fixed seed, a looser one in real time (whose runs cannot
+/// be repeated).
+pub fn assert_pointmass_learned(
+    summary: &serde_json::Value,
+    metrics: &[serde_json::Value],
+    max_final_distance: f64,
+) {
     let f = |k: &str| summary[k].as_f64().unwrap_or(f64::NAN);
     let (first, last) = (f("mean_cost_first"), f("mean_cost_last"));
     assert!(
@@ -16,8 +24,8 @@ pub fn assert_pointmass_learned(summary: &serde_json::Value, metrics: &[serde_js
         "the cost falls clearly from {first} to {last}"
     );
     assert!(
-        f("final_ee_distance") < 0.5,
-        "final distance {} m",
+        f("final_ee_distance") < max_final_distance,
+        "final distance {} m (bound {max_final_distance} m)",
         f("final_ee_distance")
     );
     assert_eq!(summary["torque_limit_violations"].as_u64(), Some(0));
