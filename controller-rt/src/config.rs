@@ -538,6 +538,20 @@ impl Validator<'_> {
             ));
         }
         let period_ns = (1e9 / rate_hz).round() as u64;
+        // The clock spins for the last spin_us before each deadline: more than a tick period
+        // would spin through whole periods (and a huge value overflowed to a wait that never
+        // sleeps).
+        if raw.timing.spin_us.saturating_mul(1000) > period_ns {
+            return Err(self.err(
+                "timing",
+                "spin_us",
+                format!(
+                    "{} µs is longer than the tick period ({} µs at {rate_hz} Hz)",
+                    raw.timing.spin_us,
+                    period_ns / 1000
+                ),
+            ));
+        }
         let time_scale = self.positive("timing", "time_scale", raw.timing.time_scale, "")?;
         if !(1.0..=100.0).contains(&time_scale) {
             return Err(self.err(
@@ -1021,6 +1035,17 @@ max_feedforward = 100.0
         std::fs::write(&cfg, with_robot("model = \"missing.urdf\"")).unwrap();
         let e = Settings::load(&cfg).unwrap_err();
         assert!(e.message.contains("missing.urdf"), "{e}");
+    }
+
+    #[test]
+    fn a_spin_longer_than_the_period_is_a_configuration_error() {
+        let bad = SMALL.replace("[timing]", "[timing]\nspin_us = 10001");
+        let e = Settings::from_toml_str(&bad, "c.toml").unwrap_err();
+        assert_eq!(e.field, "timing.spin_us", "{e}");
+        assert!(e.message.contains("longer than the tick period"), "{e}");
+        assert!(e.line > 0, "{e}");
+        let ok = SMALL.replace("[timing]", "[timing]\nspin_us = 10000");
+        assert!(Settings::from_toml_str(&ok, "c.toml").is_ok());
     }
 
     #[test]
