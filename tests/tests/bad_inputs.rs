@@ -190,6 +190,35 @@ fn config_cases(dir: &Path) -> Vec<Case> {
         t,
         s(&["field `run.heartbeat_timeout_s`"]),
     );
+    for (name, to) in [
+        ("learner_zero_init_var", "init_var = 0.0"),
+        ("learner_negative_init_var", "init_var = -1.0"),
+    ] {
+        let t = learn.replace("init_var = 5.0", to);
+        let l = line_of(&t, to);
+        learner_case(
+            name,
+            t,
+            vec![format!(":{l}: field `initial_controller.init_var`")],
+        );
+    }
+    let t = learn.replace("reset_q = [0.0, 5.0]", "reset_q = [0.0, -5.0]");
+    let l = line_of(&t, "reset_q = [0.0, -5.0]");
+    learner_case(
+        "learner_reset_q_beyond_the_limits",
+        t,
+        vec![
+            format!(":{l}: field `conditions[0].reset_q`"),
+            "outside the plant's position limits".into(),
+        ],
+    );
+    let t = learn.replace("target_q = [5.0, 20.0]", "target_q = [25.0, 20.0]");
+    let l = line_of(&t, "target_q = [25.0");
+    learner_case(
+        "learner_target_q_beyond_the_limits",
+        t,
+        vec![format!(":{l}: field `conditions[0].target_q`")],
+    );
     let t = learn.replace("reset_q = [0.0, 5.0]", "reset_q = [0.0]");
     learner_case(
         "learner_wrong_length",
@@ -260,6 +289,25 @@ fn config_cases(dir: &Path) -> Vec<Case> {
         "controller_unknown_field",
         t,
         vec![format!(":{l}:"), "field `timing.spin_ns`".into()],
+    );
+    let t = ctrl.replace("spin_us = 200", "spin_us = 18446744073709551");
+    let l = line_of(&t, "spin_us = 1844");
+    ctrl_case(
+        "controller_spin_beyond_the_period",
+        t,
+        vec![format!(":{l}:"), "field `timing.spin_us`".into()],
+    );
+    // Used to abort controller-rt inside CPU_SET (exit 134).
+    let t = ctrl.replace("cpu_affinity = []", "cpu_affinity = [5000]");
+    let l = line_of(&t, "cpu_affinity = [5000]");
+    ctrl_case(
+        "controller_cpu_beyond_the_machine",
+        t,
+        vec![
+            format!(":{l}:"),
+            "field `realtime.cpu_affinity`".into(),
+            "CPU 5000 does not exist".into(),
+        ],
     );
     let cut = ctrl.find("[timing]").unwrap() + 12;
     ctrl_case(
