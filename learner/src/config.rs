@@ -708,10 +708,18 @@ impl RunConfig {
                 ));
             }
         }
-        // The joint positions of the conditions against the plant's position limits, where the
-        // plant is one the learner can load (a URDF path is checked when the run loads it).
-        if let Ok(plant) = sim_plant::any::AnyPlant::from_name(&t.plant, None) {
+        // The plant (its kinematics and the baseline need it), its joint count, and the joint
+        // positions of the conditions against its position limits.
+        {
             use sim_plant::plant::Plant;
+            let plant = sim_plant::any::AnyPlant::from_name(&t.plant, None)
+                .map_err(|e| bad("task.plant", format!("{:?}: {e}", t.plant)))?;
+            if plant.nq() != t.joints {
+                return Err(bad(
+                    "task.joints",
+                    format!("{}: the plant {:?} has {}", t.joints, t.plant, plant.nq()),
+                ));
+            }
             let limits = &plant.limits().position;
             for (i, c) in self.conditions.iter().enumerate() {
                 let qs = [

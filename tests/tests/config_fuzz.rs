@@ -102,8 +102,31 @@ fn check_learner_error(text: &str, e: &ConfigError) -> Result<(), TestCaseError>
     Ok(())
 }
 
+/// What a run builds from an accepted configuration before it talks to anyone: per condition the
+/// initial state, the initial controller and the cost. A configuration that passes the loader
+/// and fails here would fail at run time naming no field.
+fn learner_builds_what_it_loaded(cfg: &RunConfig) -> Result<(), TestCaseError> {
+    for c in 0..cfg.conditions.len() {
+        let x0 = learner::run::initial_state(cfg, c);
+        prop_assert!(x0.is_ok(), "initial state: {:?}", x0.err());
+        let x0 = x0.unwrap();
+        let k = learner::gps::initial_controller(cfg, &x0);
+        prop_assert!(k.is_ok(), "initial controller: {:?}", k.err());
+        let cost = learner::run::build_cost(cfg, c, None);
+        prop_assert!(cost.is_ok(), "cost: {:?}", cost.err());
+    }
+    Ok(())
+}
+
 #[test]
 fn the_unmutated_inputs_load() {
+    for c in LEARN_CONFIGS {
+        learner_builds_what_it_loaded(&RunConfig::parse(c, "c.toml").unwrap()).unwrap();
+    }
+    for c in CONTROLLER_CONFIGS {
+        let s = Settings::from_toml_str(c, "c.toml").unwrap();
+        shared_types::rt_setup::check(&controller_rt::realtime::request(&s.realtime)).unwrap();
+    }
     for c in LEARN_CONFIGS {
         RunConfig::parse(c, "c.toml").unwrap();
     }
@@ -127,8 +150,9 @@ proptest! {
         which in 0usize..3, line in any::<usize>(), op in 0u8..5, junk in junk(),
     ) {
         let text = mutate(LEARN_CONFIGS[which], line, op, &junk);
-        if let Err(e) = RunConfig::parse(&text, "c.toml") {
-            check_learner_error(&text, &e)?;
+        match RunConfig::parse(&text, "c.toml") {
+            Err(e) => check_learner_error(&text, &e)?,
+            Ok(cfg) => learner_builds_what_it_loaded(&cfg)?,
         }
     }
 
@@ -146,10 +170,22 @@ proptest! {
         which in 0usize..3, line in any::<usize>(), op in 0u8..5, junk in junk(),
     ) {
         let text = mutate(CONTROLLER_CONFIGS[which], line, op, &junk);
-        if let Err(e) = Settings::from_toml_str(&text, "c.toml") {
-            prop_assert!(e.line <= text.lines().count() + 1, "{}", e);
-            prop_assert!(e.to_string().starts_with("c.toml"), "{}", e);
-            prop_assert!(!e.field.starts_with('#'), "{}", e);
+        match Settings::from_toml_str(&text, "c.toml") {
+            Err(e) => {
+                prop_assert!(e.line <= text.lines().count() + 1, "{}", e);
+                prop_assert!(e.to_string().starts_with("c.toml"), "{}", e);
+                prop_assert!(!e.field.starts_with('#'), "{}", e);
+            }
+            // The real-time set-up it asks for, validated against this machine without applying
+            // it (CI runs as root: applying would pin and re-schedule the test process).
+            Ok(s) => {
+                let req = controller_rt::realtime::request(&s.realtime);
+                prop_assert!(
+                    shared_types::rt_setup::check(&req).is_ok(),
+                    "an accepted configuration's real-time request fails: {:?}",
+                    req
+                );
+            }
         }
     }
 
