@@ -765,8 +765,22 @@ impl RunConfig {
                 stiffness,
                 stiffness_vel,
                 final_weight,
-                ..
+                init_gains,
+                init_acc,
             } => {
+                for (field, v) in [
+                    ("initial_controller.init_gains", init_gains),
+                    ("initial_controller.init_acc", init_acc),
+                ] {
+                    if let Some(v) = v
+                        && v.len() != t.joints
+                    {
+                        return Err(bad(
+                            field,
+                            format!("need {} values (one per joint), got {}", t.joints, v.len()),
+                        ));
+                    }
+                }
                 positive("initial_controller.init_var", *init_var)?;
                 positive("initial_controller.stiffness", *stiffness)?;
                 non_negative("initial_controller.stiffness_vel", *stiffness_vel)?;
@@ -1050,7 +1064,12 @@ wp = [1.0, 1.0]
                 "{to}: {e}"
             );
         }
-        // The values the run refused before: it fails at the start naming no field.
+        // Found by config_fuzz: a guessed gain per joint, of which an empty list gave none, and
+        // the run's start panicked indexing it.
+        let text = ARM.replace("init_gains = [0.0, 0.0]", "init_gains = []");
+        let e = RunConfig::parse(&text, "a.toml").unwrap_err().to_string();
+        assert!(e.contains("field `initial_controller.init_gains`"), "{e}");
+        // A small positive variance is fine.
         let text = ARM.replace("init_var = 0.1", "init_var = 1e-3");
         assert!(RunConfig::parse(&text, "a.toml").is_ok());
     }

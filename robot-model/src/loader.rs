@@ -95,6 +95,51 @@ struct TomlModel {
     joints: Vec<TomlJoint>,
 }
 
+/// The largest joint origin offset a model may give [m]: a serial arm's links are centimetres to
+/// metres; beyond this a value is a unit or typing mistake.
+pub const MAX_ORIGIN_XYZ_M: f64 = 100.0;
+
+/// Checks a joint origin: `xyz` finite and within ±[`MAX_ORIGIN_XYZ_M`], `rpy` finite and within
+/// ±2π (one turn). The message names the key and the value.
+fn check_origin(xyz: &[f64; 3], rpy: &[f64; 3]) -> Result<(), String> {
+    if let Some(v) = xyz
+        .iter()
+        .find(|v| !(v.is_finite() && v.abs() <= MAX_ORIGIN_XYZ_M))
+    {
+        return Err(format!(
+            "origin xyz {xyz:?}: {v} is not a finite offset within ±{MAX_ORIGIN_XYZ_M} m"
+        ));
+    }
+    let turn = 2.0 * core::f64::consts::PI;
+    if let Some(v) = rpy
+        .iter()
+        .find(|v| !(v.is_finite() && v.abs() <= turn + 1e-9))
+    {
+        return Err(format!(
+            "origin rpy {rpy:?}: {v} is not a finite angle within ±2π rad"
+        ));
+    }
+    Ok(())
+}
+
+/// The 1-based line of `key` in the `n`-th `[[joints]]` table of a TOML model (0 if not found).
+fn joint_key_line(text: &str, n: usize, key: &str) -> usize {
+    let mut seen = 0;
+    let mut inside = false;
+    for (i, l) in text.lines().enumerate() {
+        let t = l.trim_start();
+        if t.starts_with("[[joints]]") {
+            inside = seen == n;
+            seen += 1;
+        } else if t.starts_with('[') {
+            inside = false;
+        } else if inside && t.starts_with(key) && t[key.len()..].trim_start().starts_with('=') {
+            return i + 1;
+        }
+    }
+    0
+}
+
 /// Parses a TOML model (see the module docs) into a [`TreeDescription`] and the default
 /// end-effector frame name; `path` only names the source in error messages.
 pub fn parse_toml_model(
@@ -120,7 +165,22 @@ pub fn parse_toml_model(
         })
         .collect();
     let mut joints = Vec::with_capacity(m.joints.len());
-    for j in &m.joints {
+    for (n, j) in m.joints.iter().enumerate() {
+        if let Err(message) = check_origin(&j.origin_xyz, &j.origin_rpy) {
+            let key = if message.starts_with("origin xyz") {
+                "origin_xyz"
+            } else {
+                "origin_rpy"
+            };
+            return Err(ModelError::Toml {
+                path: path.to_string(),
+                message: format!(
+                    "line {}: joints[{n}].{key} (joint {}): {message}",
+                    joint_key_line(text, n, key),
+                    j.name
+                ),
+            });
+        }
         let kind = match j.kind.as_str() {
             "revolute" => DescJointKind::Movable(JointKind::Revolute),
             "continuous" => DescJointKind::Movable(JointKind::Continuous),
@@ -233,6 +293,12 @@ pub fn parse_urdf(
                 });
             }
         };
+        if let Err(message) = check_origin(&j.origin.xyz.0, &j.origin.rpy.0) {
+            return Err(ModelError::Urdf {
+                path: path.to_string(),
+                message: format!("joint {}: {message}", j.name),
+            });
+        }
         let lim = &j.limit;
         let position_limit = match kind {
             DescJointKind::Movable(JointKind::Revolute | JointKind::Prismatic)

@@ -99,3 +99,58 @@ fn bad_model_files_name_the_file_and_the_problem() {
         );
     }
 }
+
+#[test]
+fn joint_origins_out_of_range_name_the_file_line_and_field() {
+    let at = |text: &str, needle: &str| text.lines().position(|l| l.contains(needle)).unwrap() + 1;
+    for (to, field) in [
+        ("origin_xyz = [0.0, 0.0, -1000.0]", "joints[1].origin_xyz"),
+        ("origin_xyz = [0.0, nan, -1.0]", "joints[1].origin_xyz"),
+        (
+            "origin_xyz = [0.0, 0.0, -1.0]\norigin_rpy = [0.0, 7.0, 0.0]",
+            "joints[1].origin_rpy",
+        ),
+    ] {
+        let text = PENDULUM.replace("origin_xyz = [0.0, 0.0, -1.0]", to);
+        let key = field.rsplit('.').next().unwrap();
+        let line = at(&text, &format!("{key} ="));
+        let err = chain_from_toml(&text, "pendulum.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("pendulum.toml")
+                && err.contains(&format!("line {line}: {field} (joint tip_fixed)")),
+            "{to}: {err}"
+        );
+    }
+    // One turn is still an angle.
+    let text = PENDULUM.replace(
+        "origin_xyz = [0.0, 0.0, -1.0]",
+        "origin_xyz = [0.0, 0.0, -1.0]\norigin_rpy = [0.0, 6.283185307179586, 0.0]",
+    );
+    assert!(chain_from_toml(&text, "pendulum.toml").is_ok());
+}
+
+#[test]
+fn urdf_joint_origins_out_of_range_name_the_file_and_joint() {
+    let urdf = |origin: &str| {
+        format!(
+            r#"<robot name="x"><link name="a"/><link name="b"><inertial><mass value="1"/><inertia ixx="0.1" ixy="0" ixz="0" iyy="0.1" iyz="0" izz="0.1"/></inertial></link>
+<joint name="j" type="continuous"><parent link="a"/><child link="b"/><origin {origin}/><axis xyz="0 0 1"/></joint></robot>"#
+        )
+    };
+    let gravity = [0.0, 0.0, -9.81];
+    assert!(robot_model::loader::parse_urdf(&urdf(r#"xyz="0 0 1""#), "r.urdf", gravity).is_ok());
+    for (origin, says) in [
+        (r#"xyz="0 0 1e6""#, "origin xyz"),
+        (r#"xyz="0 0 1" rpy="0 0 100""#, "origin rpy"),
+    ] {
+        let err = robot_model::loader::parse_urdf(&urdf(origin), "r.urdf", gravity)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("r.urdf") && err.contains("joint j") && err.contains(says),
+            "{origin}: {err}"
+        );
+    }
+}
