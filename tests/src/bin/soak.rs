@@ -150,6 +150,8 @@ struct Seen {
     /// stamp whose total is ≥ n.
     episodes: Vec<(u64, u64)>,
     safety: Vec<SafetySeen>,
+    /// (stamp, deadline misses since the previous status) where misses were counted.
+    misses: Vec<(u64, u64)>,
     statuses: u64,
     /// Statuses that were not the controller's (a seq far from the running one's): forged ones
     /// that reached this subscriber.
@@ -259,7 +261,7 @@ fn run(args: Args) -> Result<bool, String> {
     shared_types::link::validate_prefix(&prefix).unwrap_or_else(|e| bad_flag(&e.to_string()));
 
     // Configurations: the published point-mass ones with the run's token, the time scale and the
-    // rig's stale-state limit (200 ticks = 0.2 s of wall time), a learner run that outlasts the
+    // rig's stale-state limit (200 ticks of 100 Hz: 0.4 s of wall time at 5x), a learner run that outlasts the
     // soak (it is stopped at the end) and waits 30 s for a controller that went away.
     let mut rng = Rng::new(args.seed);
     let token = 1 + (rng.next_u64() >> 16);
@@ -353,6 +355,10 @@ impl Soak {
                 if st.seq > l.seq + 100_000 || st.seq < l.seq {
                     seen.odd_statuses += 1;
                     return;
+                }
+                if st.deadline_misses > l.deadline_misses {
+                    seen.misses
+                        .push((st.stamp_ns, st.deadline_misses - l.deadline_misses));
                 }
                 if st.episodes_total > l.episodes_total {
                     seen.episodes.push((st.episodes_total, st.stamp_ns));
@@ -1032,6 +1038,12 @@ impl Soak {
                 ev.stamp_ns + 500_000_000 >= f.start_ns
                     && ev.stamp_ns <= f.end_ns.saturating_add(5_000_000_000)
             });
+            // A host stall: the controller itself missed at least 100 deadlines (half its
+            // 200-tick stale limit) from 2 s before the event to 0.5 s after.
+            let host_stall = !in_window
+                && self.seen.misses.iter().any(|&(t, n)| {
+                    n >= 100 && t + 2_000_000_000 >= ev.stamp_ns && t <= ev.stamp_ns + 500_000_000
+                });
             let names = bit_names(ev.bits);
             let name = if names.is_empty() {
                 format!("bits {:#x}", ev.bits)
@@ -1039,6 +1051,7 @@ impl Soak {
                 names.join("+")
             };
             let explained = in_window
+                || host_stall
                 || (ev.bits != 0
                     && ev.bits
                         & !(limit_bits
@@ -1047,6 +1060,8 @@ impl Soak {
                         == 0);
             let key = if in_window {
                 format!("{name} (in a plant-stall or CPU-load window)")
+            } else if host_stall {
+                format!("{name} (host stall: controller-rt missed ≥ 100 deadlines then)")
             } else {
                 name
             };
