@@ -198,11 +198,8 @@ fn main() {
             1
         }
     };
-    let code = if shutdown_requested() && code == 0 {
-        130
-    } else {
-        code
-    };
+    // Interrupted: 130, whatever the checks of the shortened soak said.
+    let code = if shutdown_requested() { 130 } else { code };
     std::process::exit(code);
 }
 
@@ -472,6 +469,11 @@ impl Soak {
                 hogs.clear();
                 self.faults[idx].end_ns = monotonic_ns();
                 hogs_until = None;
+            }
+            // Ctrl-C in a terminal reaches the whole process group: the children stop by
+            // themselves then, which is not a fault.
+            if shutdown_requested() {
+                break;
             }
             // A learner that exited on its own (it must not) is reported and resumed.
             if let Some(l) = learner.as_mut()
@@ -1196,6 +1198,28 @@ impl Soak {
             "| **commands beyond the limits** | {} |",
             beyond_limits.map_or("not measured".into(), |n| n.to_string())
         );
+        // What the policies asked for beyond the limits before the clamp, where controller-rt's
+        // summary counts it (any key naming `beyond`, `pre_clamp` or `violation`).
+        let mut asked = Vec::new();
+        if let Some(m) = cs.as_object() {
+            for (k, v) in m {
+                let kl = k.to_lowercase();
+                if (kl.contains("beyond") || kl.contains("pre_clamp") || kl.contains("violation"))
+                    && (v.is_u64() || v.is_object())
+                {
+                    asked.push((k.clone(), v.clone()));
+                }
+            }
+        }
+        if asked.is_empty() {
+            let _ = writeln!(
+                md,
+                "| commanded beyond the limits before the clamp (controller-rt) | not measured (no such counter in its summary) |"
+            );
+        }
+        for (k, v) in &asked {
+            let _ = writeln!(md, "| controller-rt {k} | {v} |");
+        }
         let _ = writeln!(
             md,
             "\n| safety events (controller-rt's summary, by cause) | count |\n|---|---|"
@@ -1290,6 +1314,7 @@ impl Soak {
             },
             "plant": ps,
             "commands_beyond_limits": beyond_limits,
+            "controller_beyond_limit_counters": asked.iter().cloned().collect::<serde_json::Map<_, _>>(),
             "safety_events": cs["safety_events"],
             "safety_events_seen": by_cause.iter().map(|(k, (a, b))| (k.clone(), json!({"explained": a, "unexplained": b}))).collect::<serde_json::Map<_, _>>(),
             "policies": {"sent": self.policies.len(), "refused": self.policies.len() - unrefused.len()},
@@ -1305,7 +1330,13 @@ impl Soak {
         println!("{md}");
         println!(
             "soak: {} — figures in {}",
-            if ok { "PASSED" } else { "FAILED" },
+            if e.interrupted {
+                "INTERRUPTED"
+            } else if ok {
+                "PASSED"
+            } else {
+                "FAILED"
+            },
             out.join("figures.md").display()
         );
         Ok(ok)
