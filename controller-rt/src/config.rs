@@ -154,6 +154,19 @@ struct PlantSection {
     stale_ticks: u32,
     #[serde(default)]
     state_per_step: bool,
+    #[serde(default = "default_frozen_states")]
+    frozen_states: u32,
+}
+
+/// The frozen-sensor rule's default: 20 fresh states in a row with every channel bit-identical
+/// while a policy commands a non-zero command (1 s of a 20 Hz plant, 0.2 s of a 100 Hz one). A
+/// simulated plant integrates in double precision, so any non-zero command changes its readings
+/// at the next state; a real arm's encoders are quantised and repeat their value when the arm
+/// barely moves (at rest, against friction or a stop), so a hardware configuration sets
+/// `plant.frozen_states` above the longest such run it measured under a policy (0 turns the rule
+/// off).
+fn default_frozen_states() -> u32 {
+    20
 }
 
 #[derive(Debug, Deserialize)]
@@ -182,6 +195,10 @@ struct PolicySection {
     horizon: u32,
     max_feedback: f64,
     max_feedforward: f64,
+    /// Largest |L_ij| of a policy's noise factor [command unit]; default: a quarter of the
+    /// smallest `plant.command_max` ([`crate::policy_limits`]).
+    #[serde(default)]
+    max_noise: Option<f64>,
     #[serde(default = "five")]
     wait_for_policy: f64,
 }
@@ -299,6 +316,10 @@ pub struct Settings {
     /// The plant publishes one state per policy step (a discrete-time plant, or a sensor at the
     /// policy's rate): the policy steps follow its states (see [`crate::rt::executor`]).
     pub state_per_step: bool,
+    /// Fresh states in a row with every channel bit-identical, while a policy commands a
+    /// non-zero command, after which the sensor counts as frozen (safe-stop); 0: off
+    /// (`plant.frozen_states`, default 20: see the configuration files).
+    pub frozen_states: u32,
     /// Hold PD position gain [command unit / rad].
     pub hold_kp: [f64; MAX_JOINTS],
     /// Hold PD velocity gain [command unit / (rad/s)].
@@ -311,6 +332,8 @@ pub struct Settings {
     pub max_feedback: f64,
     /// Largest |k_i + û_i| accepted [command unit].
     pub max_feedforward: f64,
+    /// Largest |L_ij| of a policy's noise factor accepted [command unit] (`policy.max_noise`).
+    pub max_noise: f64,
     /// Ticks to wait, after the reset, for the requested policy to arrive.
     pub policy_wait_ticks: u64,
     /// The state vector.
@@ -353,16 +376,11 @@ impl Settings {
         self.period_ns * u64::from(self.ticks_per_step)
     }
     /// What a policy must satisfy.
+    ///
+    /// The state range of x̂, the per-joint bound on `k + û` and the noise bound come from
+    /// [`crate::policy_limits`].
     pub fn policy_limits(&self) -> PolicyLimits {
-        PolicyLimits {
-            token: self.token,
-            dx: self.layout.dx as u32,
-            du: self.du() as u32,
-            horizon: Some(self.horizon),
-            dt_ns: Some(self.policy_dt_ns()),
-            max_feedback: self.max_feedback,
-            max_feedforward: self.max_feedforward,
-        }
+        crate::policy_limits::policy_limits(self)
     }
 
     /// Reads and validates a configuration file.
@@ -701,6 +719,10 @@ impl Validator<'_> {
         let max_feedback = self.positive("policy", "max_feedback", pol.max_feedback, "")?;
         let max_feedforward =
             self.positive("policy", "max_feedforward", pol.max_feedforward, "")?;
+        let max_noise = match pol.max_noise {
+            Some(v) => self.positive("policy", "max_noise", v, "command unit")?,
+            None => crate::policy_limits::default_max_noise(&command_max[..n]),
+        };
         let policy_wait_ticks =
             (self.non_negative("policy", "wait_for_policy", pol.wait_for_policy, "s")? * rate_hz)
                 .round() as u64;
@@ -786,12 +808,14 @@ impl Validator<'_> {
             velocity_margin,
             stale_ticks: p.stale_ticks,
             state_per_step: p.state_per_step,
+            frozen_states: p.frozen_states,
             hold_kp,
             hold_kd,
             reset,
             horizon: pol.horizon,
             max_feedback,
             max_feedforward,
+            max_noise,
             policy_wait_ticks,
             layout,
             robot,

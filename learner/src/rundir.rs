@@ -175,8 +175,30 @@ pub struct Summary {
     /// task has no joint target).
     #[serde(default)]
     pub known_model_optimal_final_joint_error: Option<f64>,
-    /// Commands beyond the torque limits that reached the plant.
+    /// Policy steps whose command, as the policy asked for it before the controller's clamp,
+    /// exceeded the command (torque or velocity) limit of at least one joint, summed over every
+    /// episode record in the dataset (`EpisodeRecord::clamp_events`; the recorded `u` is the
+    /// clamped command, so it never shows them). Not a count of commands that reached the plant
+    /// beyond its limits: those are `plant_commands_clamped`.
     pub torque_limit_violations: u64,
+    /// The plant's own count of commands it refused or clamped, as it flagged them on its states
+    /// (`COMMAND_REJECTED`) during the episodes this learner process received (a resumed run
+    /// counts from its resume); 0 unless the plant's limits are tighter than the controller's.
+    #[serde(default)]
+    pub plant_commands_clamped: u64,
+    /// Episode records dropped because they did not carry the run's token.
+    #[serde(default)]
+    pub untrusted_records_dropped: u64,
+    /// Status messages dropped because they did not carry the run's token.
+    #[serde(default)]
+    pub untrusted_statuses_dropped: u64,
+    /// Policies sent again under a new id because the controller already had theirs (one
+    /// published before a crash); not refused updates.
+    #[serde(default)]
+    pub policy_ids_retaken: u64,
+    /// Requests sent again under a new id because the controller already had theirs.
+    #[serde(default)]
+    pub request_ids_retaken: u64,
     /// Wall time per iteration [s].
     pub wall_s_per_iteration: f64,
     /// The learner's own time (fit + update) per iteration [ms of its thread's CPU time].
@@ -440,6 +462,12 @@ impl RunDir {
                 path,
                 reason: format!("{} trailing bytes", bytes.len() - n),
             }),
+            // A policy file of another encoding version (its first byte).
+            Err(shared_types::encode::DecodeError::Version { got }) => Err(RunDirError::Version {
+                path,
+                found: u64::from(got),
+                reads: u64::from(shared_types::encode::FORMAT_VERSION),
+            }),
             Err(e) => Err(RunDirError::Corrupt {
                 path,
                 reason: e.to_string(),
@@ -628,6 +656,11 @@ mod tests {
             known_model_optimal_final_ee_distance: None,
             known_model_optimal_final_joint_error: None,
             torque_limit_violations: 0,
+            plant_commands_clamped: 0,
+            untrusted_records_dropped: 0,
+            untrusted_statuses_dropped: 0,
+            policy_ids_retaken: 0,
+            request_ids_retaken: 0,
             wall_s_per_iteration: 1.0,
             learner_ms_per_iteration: 1.0,
         };
@@ -731,6 +764,44 @@ mod tests {
                 text,
                 "left as it was"
             );
+        }
+    }
+
+    #[test]
+    fn a_policy_file_of_another_encoding_version_is_refused_naming_both_versions() {
+        let (_dir, rd) = tmp("polversion");
+        let mut p = PolicyMsg::new_boxed();
+        p.reset(shared_types::PolicyHeader {
+            token: 1,
+            policy_id: 2,
+            condition: 0,
+            horizon: 3,
+            dx: 2,
+            du: 1,
+            dt: 0.01,
+        });
+        rd.write_policy("it000_c0.policy", &p).unwrap();
+        assert_eq!(*rd.read_policy("it000_c0.policy").unwrap(), *p);
+        let path = rd.path("policies").join("it000_c0.policy");
+        let current = std::fs::read(&path).unwrap();
+        assert_eq!(current[0], shared_types::encode::FORMAT_VERSION);
+        for found in [0u8, 2] {
+            let mut bytes = current.clone();
+            bytes[0] = found;
+            std::fs::write(&path, &bytes).unwrap();
+            let e = rd.read_policy("it000_c0.policy").unwrap_err();
+            assert!(
+                matches!(e, RunDirError::Version { found: f, reads: 1, .. } if f == u64::from(found)),
+                "{e}"
+            );
+            assert!(
+                e.to_string().contains(&format!(
+                    "{}: format version {found}, this learner reads version 1",
+                    path.display()
+                )),
+                "{e}"
+            );
+            assert_eq!(std::fs::read(&path).unwrap(), bytes);
         }
     }
 

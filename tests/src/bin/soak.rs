@@ -68,8 +68,9 @@ const DX: u32 = 4;
 const DU: u32 = 2;
 const HORIZON: u32 = 100;
 const DT: f64 = 0.05;
-/// First id of the forged episode records.
-const FORGED_BASE: u64 = 1 << 62;
+/// What `link-peer --role forge` adds to the episode id of a record it forges (its
+/// `FORGED_EPISODE_OFFSET`): ids from here in the dataset are forged ones.
+const FORGED_BASE: u64 = 1_000_000;
 
 /// The kinds of fault.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
@@ -183,6 +184,9 @@ struct Soak {
     gaps: Vec<(u64, u64)>,
     /// Bad policies whose id a status showed as the active policy.
     installed: Vec<u64>,
+    /// Forged records and statuses published (what link-peer says it sent).
+    forged_sent: u64,
+    forged_statuses: u64,
     notes: Vec<String>,
 }
 
@@ -305,6 +309,8 @@ fn run(args: Args) -> Result<bool, String> {
         learner_exits: Vec::new(),
         gaps: Vec::new(),
         installed: Vec::new(),
+        forged_sent: 0,
+        forged_statuses: 0,
         notes: Vec::new(),
     };
     s.soak(rng)
@@ -345,8 +351,13 @@ impl Soak {
     /// Reads the pending statuses.
     fn pump(&mut self) {
         let seen = &mut self.seen;
+        let token = self.token;
         let _ = self.status.drain(|st| {
             seen.statuses += 1;
+            if st.token != token {
+                seen.odd_statuses += 1;
+                return;
+            }
             if let Some(l) = seen.last {
                 // A controller's seq goes up by one per status; forged ones jump.
                 if st.seq > l.seq + 100_000 || st.seq < l.seq {
@@ -459,7 +470,6 @@ impl Soak {
         // round of seven.
         let mut deck: Vec<Kind> = Vec::new();
         let mut bad_kind = 0usize;
-        let mut forged_next = FORGED_BASE;
         while Instant::now() < deadline && !shutdown_requested() {
             self.pump();
             std::thread::sleep(Duration::from_millis(2));
@@ -560,9 +570,10 @@ impl Soak {
                     self.policies.push((id, what, refused));
                 }
                 Kind::Forged => {
-                    let n = 3;
-                    let (c, m) = (n.to_string(), forged_next.to_string());
-                    let (dx, du, h) = (DX.to_string(), DU.to_string(), HORIZON.to_string());
+                    // Copies of the next 3 records and statuses the controller publishes, with a
+                    // wrong token (the records' ids + FORGED_BASE, the statuses saying the
+                    // policy was refused); stopped after 60 s if the controller published fewer.
+                    let wrong = (self.token ^ 0x0f0f_0f0f).to_string();
                     let log = format!("forge-{}.log", self.faults.len());
                     let mut f = self.spawn(
                         "link-peer",
@@ -571,32 +582,31 @@ impl Soak {
                             &self.prefix,
                             "--role",
                             "forge",
+                            "--token",
+                            &wrong,
                             "--count",
-                            &c,
-                            "--marker",
-                            &m,
-                            "--dx",
-                            &dx,
-                            "--du",
-                            &du,
-                            "--horizon",
-                            &h,
+                            "3",
                         ],
                         &log,
                     )?;
                     let t0 = Instant::now();
-                    while f.running() && t0.elapsed() < Duration::from_secs(20) {
+                    while f.running() && t0.elapsed() < Duration::from_secs(60) {
                         self.wait(Duration::from_millis(20));
                     }
-                    let outcome = match f.wait_timeout(Duration::from_secs(1)) {
-                        Ok((st, out)) if st.success() => out.trim().to_string(),
+                    f.signal(15);
+                    let outcome = match f.wait_timeout(Duration::from_secs(5)) {
+                        Ok((st, out)) if st.success() || st.code() == Some(130) => {
+                            let v: Value = serde_json::from_str(out.trim()).unwrap_or(Value::Null);
+                            self.forged_sent += v["records"].as_u64().unwrap_or(0);
+                            self.forged_statuses += v["statuses"].as_u64().unwrap_or(0);
+                            out.trim().to_string()
+                        }
                         Ok((st, _)) => format!(
                             "link-peer failed ({st}): {}",
                             std::fs::read_to_string(self.args.out.join(&log)).unwrap_or_default()
                         ),
                         Err(e) => e,
                     };
-                    forged_next += n;
                     self.push(kind, outcome, start_ns, monotonic_ns());
                 }
                 Kind::CpuLoad => {
@@ -1122,12 +1132,7 @@ impl Soak {
             trust_counters(&v, "summary", &mut trust);
         }
         trust_counters(&cs, "controller", &mut trust);
-        let forged_sent = self
-            .faults
-            .iter()
-            .filter(|f| f.kind == Kind::Forged)
-            .count() as u64
-            * 3;
+        let forged_sent = self.forged_sent;
         checks.push((
             "no forged record stored".into(),
             forged_stored == 0,
@@ -1255,16 +1260,21 @@ impl Soak {
             cs["policies_rejected"]
         );
         let _ = writeln!(md, "| forged records sent | {forged_sent} |");
+        let _ = writeln!(md, "| forged statuses sent | {} |", self.forged_statuses);
         let _ = writeln!(md, "| forged records stored | {forged_stored} |");
-        if trust.is_empty() {
+        if !trust
+            .keys()
+            .any(|k| k.starts_with("metrics") || k.starts_with("summary"))
+        {
+            // learner run writes its untrusted_*_dropped in summary.json at the end of a
+            // completed run; the soak stops it with SIGTERM, so there is none.
             let _ = writeln!(
                 md,
-                "| forged messages dropped by the learner | not measured (no such counter in its summaries) |"
+                "| forged messages dropped by the learner | not measured (no such counter in its metrics.jsonl or summary.json) |"
             );
-        } else {
-            for (k, v) in &trust {
-                let _ = writeln!(md, "| {k} | {v} |");
-            }
+        }
+        for (k, v) in &trust {
+            let _ = writeln!(md, "| {k} | {v} |");
         }
         let _ = writeln!(md, "\n| check | result | detail |\n|---|---|---|");
         for (name, pass, detail) in &checks {
