@@ -8,7 +8,16 @@ use hil_tests::rig::Rig;
 
 #[test]
 fn commands_asked_beyond_the_limits_are_counted_before_the_clamp() {
-    let rig = Rig::pointmass_with("limits", 2, &[("command_max", "[2.0, 2.0]")]);
+    // The noise bound stays that of the 50 m/s limit the learner plans for (its default follows
+    // command_max: a quarter of 2 m/s would refuse the initial controller's noise, sqrt(5) m/s).
+    let rig = Rig::pointmass_with(
+        "limits",
+        2,
+        &[
+            ("command_max", "[2.0, 2.0]"),
+            ("max_feedforward", "200.0\nmax_noise = 12.5"),
+        ],
+    );
     let plant = rig.spawn_plant("plant");
     let ctrl = rig.spawn_controller("controller");
     let learner = rig.spawn_learner();
