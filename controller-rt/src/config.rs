@@ -556,26 +556,28 @@ impl Validator<'_> {
             ));
         }
         let period_ns = (1e9 / rate_hz).round() as u64;
-        // The clock spins for the last spin_us before each deadline: more than a tick period
-        // would spin through whole periods (and a huge value overflowed to a wait that never
-        // sleeps).
-        if raw.timing.spin_us.saturating_mul(1000) > period_ns {
-            return Err(self.err(
-                "timing",
-                "spin_us",
-                format!(
-                    "{} µs is longer than the tick period ({} µs at {rate_hz} Hz)",
-                    raw.timing.spin_us,
-                    period_ns / 1000
-                ),
-            ));
-        }
         let time_scale = self.positive("timing", "time_scale", raw.timing.time_scale, "")?;
         if !(1.0..=100.0).contains(&time_scale) {
             return Err(self.err(
                 "timing",
                 "time_scale",
                 format!("expected 1..=100 (plant seconds per wall second), got {time_scale}"),
+            ));
+        }
+        // The clock spins for the last spin_us before each deadline, in wall time: more than a
+        // tick period of wall time (`period / time_scale`) would spin through whole periods (and
+        // a huge value overflowed to a wait that never sleeps).
+        let wall_period_ns = (period_ns as f64 / time_scale).round() as u64;
+        if raw.timing.spin_us.saturating_mul(1000) > wall_period_ns {
+            return Err(self.err(
+                "timing",
+                "spin_us",
+                format!(
+                    "{} µs is longer than the tick period in wall time ({} µs at {rate_hz} Hz, \
+                     time scale {time_scale})",
+                    raw.timing.spin_us,
+                    wall_period_ns / 1000
+                ),
             ));
         }
         let clock = ClockKind::from_name(&raw.timing.clock).ok_or_else(|| {
@@ -592,7 +594,6 @@ impl Validator<'_> {
                 format!("{time_scale}: the time scale applies to clock = \"wall\" only"),
             ));
         }
-        let wall_period_ns = (period_ns as f64 / time_scale).round() as u64;
         let dt = self.positive("policy", "dt", raw.policy.dt, "s")?;
         let ratio = dt * rate_hz;
         let ticks_per_step = ratio.round();
@@ -1070,6 +1071,11 @@ max_feedforward = 100.0
         assert!(e.line > 0, "{e}");
         let ok = SMALL.replace("[timing]", "[timing]\nspin_us = 10000");
         assert!(Settings::from_toml_str(&ok, "c.toml").is_ok());
+        // At 5 times real time the tick period is 2 ms of wall time, which the spin must fit in.
+        let fast = SMALL.replace("[timing]", "[timing]\nspin_us = 10000\ntime_scale = 5.0");
+        let e = Settings::from_toml_str(&fast, "c.toml").unwrap_err();
+        assert_eq!(e.field, "timing.spin_us", "{e}");
+        assert!(e.message.contains("2000 µs"), "{e}");
     }
 
     #[test]

@@ -20,11 +20,11 @@
 //!   reaches 49.8 m/s (limit 60).
 //! - **k + û** per joint: `≤ 1.1 · command_max` (and `≤ max_feedforward`, as before): a nominal
 //!   command beyond the limit is clamped on every tick anyway; the learned point-mass policies
-//!   sit exactly on their limit (50 N), the Jaco's at ≤ 0.25 N·m (gravity is compensated).
+//!   sit exactly on their limit (50 m/s: a velocity command), the Jaco's at ≤ 0.25 N·m (gravity is compensated).
 //! - **L** every entry `≤ policy.max_noise` [command unit]; default a quarter of the smallest
-//!   `command_max` (Jaco 2: 5 N·m, arm2d: 2.5 N·m, point mass: 12.5 N). Measured largest entries
-//!   of the learned policies: Jaco 2 0.102 N·m (init_var 0.01), arm2d 0.316 N·m (0.1), point
-//!   mass 2.24 N (5.0).
+//!   `command_max` (Jaco 2: 5 N·m; arm2d: 2.5 rad/s, point mass: 12.5 m/s, both velocity commands).
+//!   Measured largest entries of the learned policies: Jaco 2 0.102 N·m (init_var 0.01), arm2d
+//!   0.316 rad/s (0.1), point mass 2.24 m/s (5.0).
 
 use robot_model::JointKind;
 use shared_types::{MAX_DU, MAX_DX, PolicyLimits};

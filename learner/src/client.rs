@@ -263,8 +263,11 @@ impl ControllerClient {
                 }
             }
             if let Some(s) = self.poll_status()? {
+                // Untrusted (code 1) never names a policy of ours (they carry the token): it is a
+                // stray process's policy that took our id, not a refusal of our update.
                 if s.last_reject_code != 0
                     && s.last_reject_code < 100
+                    && s.last_reject_code != shared_types::PolicyRejected::Untrusted.code()
                     && s.last_reject_policy_id == pid
                     && let Some(reason) = s.last_reject()
                 {

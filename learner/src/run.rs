@@ -388,13 +388,29 @@ impl<'a> LearningRun<'a> {
         ))?;
         // Above every id the controller already has: a policy published before a crash may be
         // ready there (accepted, not yet active), a Stop accepted.
+        // A rejection of an untrusted policy (code 1) or request (101) names a stray process's
+        // id, which must not push ours (up to overflow).
+        let untrusted_reject = matches!(status.last_reject_code, 1 | 101);
+        let rejected_id = if untrusted_reject {
+            0
+        } else {
+            status.last_reject_policy_id
+        };
         next_request_id = next_request_id
-            .max(status.request_id + 1)
-            .max(status.stop_request_id + 1);
+            .max(status.request_id.saturating_add(1))
+            .max(status.stop_request_id.saturating_add(1));
         next_policy_id = next_policy_id
-            .max(status.active_policy_id + 1)
-            .max(status.last_accepted_policy_id + 1)
-            .max(status.last_reject_policy_id + 1);
+            .max(status.active_policy_id.saturating_add(1))
+            .max(status.last_accepted_policy_id.saturating_add(1))
+            .max(rejected_id.saturating_add(1));
+        if opts.resume && status.last_accepted_policy_id > status.active_policy_id {
+            tracing::info!(
+                "resuming while the controller holds policy {} accepted and not yet active \
+                 (active: {}); the next policy id is {next_policy_id}",
+                status.last_accepted_policy_id,
+                status.active_policy_id
+            );
+        }
         let all_metrics = rd.read_metrics()?;
         Ok(Self {
             cfg,

@@ -1,6 +1,8 @@
 //! Item 11 of issue 21: a stray process on the learner link (`link-peer --role forge`) publishes
 //! copies of the controller's episode records and statuses with a wrong token — the records
-//! under new episode ids, the statuses saying that the requested policy was refused. The learner
+//! under new episode ids, the statuses saying that the requested policy was refused — and policies
+//! with a wrong token under the learner's next id, which the controller refuses as untrusted,
+//! naming that id. The learner
 //! drops and counts every one: none is stored in the dataset, no update is thrown away, and the
 //! run completes with no episode lost.
 
@@ -37,8 +39,12 @@ fn forged_records_and_statuses_are_dropped_counted_and_never_stored() {
     let sent: serde_json::Value =
         serde_json::from_str(forger_out.lines().last().unwrap_or("{}")).unwrap();
     assert_eq!(
-        (sent["records"].as_u64(), sent["statuses"].as_u64()),
-        (Some(4), Some(4)),
+        (
+            sent["records"].as_u64(),
+            sent["statuses"].as_u64(),
+            sent["policies"].as_u64()
+        ),
+        (Some(4), Some(4), Some(4)),
         "{sent}"
     );
 
@@ -76,6 +82,12 @@ fn forged_records_and_statuses_are_dropped_counted_and_never_stored() {
     );
     assert!(log.contains("without this run's token"), "{log}");
     assert_eq!(cs["requests_untrusted"].as_u64(), Some(0), "{cs}");
+    // The forged policies were refused as untrusted, naming the learner's next ids; the learner's
+    // own policies under those ids were accepted (the run completes with no update thrown away).
+    assert!(
+        cs["policies_rejected"].as_u64().is_some_and(|n| n >= 1),
+        "the controller refused the forged policies: {cs}"
+    );
     a.assert_complete(2, 5);
     println!(
         "FIGURES item=11 forged_records_sent=4 forged_statuses_sent=4 records_dropped={records} \

@@ -79,6 +79,15 @@ fn a_learner_killed_between_publish_and_activation_resumes_without_losing_the_up
 
     let (cs, ps, a) = rig.finish(second, ctrl, "controller", plant);
     let log = rig.log("learner");
+    // The scenario happened: the resumed learner found the killed one's policy still ready (were
+    // it active by then, `active + 1` alone would have avoided the collision).
+    assert!(
+        log.contains(&format!(
+            "controller holds policy {} accepted and not yet active",
+            ready.last_accepted_policy_id
+        )),
+        "the resumed learner did not start while the policy was ready:\n{log}"
+    );
     assert!(
         !log.contains("rejected policy"),
         "an update was thrown away:\n{log}"

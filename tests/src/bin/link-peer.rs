@@ -10,13 +10,15 @@
 //! `link-peer --prefix P --role forge --token T --count N`: a forger on the learner link. For each
 //! of the first N episode records and N status messages the controller publishes, it publishes a
 //! copy with token T (not the run's): the record with `episode_id + FORGED_EPISODE_OFFSET`, the
-//! status saying that the requested policy was rejected. Exits 0 after N of each (or when killed
-//! with SIGTERM), printing `{"records": r, "statuses": s}`, what it published.
+//! status saying that the requested policy was rejected, and with each status a policy with token
+//! T under the learner's next policy id (which the controller refuses as untrusted, naming that
+//! id). Exits 0 after N of each (or when killed with SIGTERM), printing
+//! `{"records": r, "statuses": s, "policies": p}`, what it published.
 
 use std::time::{Duration, Instant};
 
 use shared_types::link::{Link, monotonic_ns};
-use shared_types::{Command, EpisodeRecord, PlantState, StatusMsg, Zeroed};
+use shared_types::{Command, EpisodeRecord, PlantState, PolicyMsg, StatusMsg, Zeroed};
 
 /// Added to a forged record's episode id, so that a test can look for it in the dataset.
 const FORGED_EPISODE_OFFSET: u64 = 1_000_000;
@@ -154,7 +156,9 @@ fn forge(link: &Link, args: &Args) -> Result<(), (i32, String)> {
     let status_in = link.subscriber::<StatusMsg>().map_err(fail)?;
     let records_out = link.publisher::<EpisodeRecord>().map_err(fail)?;
     let status_out = link.publisher::<StatusMsg>().map_err(fail)?;
-    let (mut records, mut statuses) = (0u64, 0u64);
+    let policy_out = link.publisher::<PolicyMsg>().map_err(fail)?;
+    let mut policy = PolicyMsg::new_boxed();
+    let (mut records, mut statuses, mut policies) = (0u64, 0u64, 0u64);
     let mut last_status_seq = 0;
     while (records < args.count || statuses < args.count)
         && !shared_types::link::shutdown_requested()
@@ -188,9 +192,16 @@ fn forge(link: &Link, args: &Args) -> Result<(), (i32, String)> {
             f.last_reject_policy_id = s.last_accepted_policy_id.max(s.active_policy_id);
             status_out.send(&f).map_err(fail)?;
             statuses += 1;
+            // A policy with the wrong token under the learner's next id: the controller refuses
+            // it as untrusted, and its status names that id, which the learner's own policy takes
+            // next. A learner that believed it would throw its update away.
+            policy.token = args.token;
+            policy.policy_id = s.last_accepted_policy_id.max(s.active_policy_id) + 1;
+            policy_out.send(&policy).map_err(fail)?;
+            policies += 1;
         }
         std::thread::sleep(Duration::from_millis(1));
     }
-    println!("{{\"records\": {records}, \"statuses\": {statuses}}}");
+    println!("{{\"records\": {records}, \"statuses\": {statuses}, \"policies\": {policies}}}");
     Ok(())
 }
