@@ -8,7 +8,7 @@ use core::fmt;
 use std::path::Path;
 
 use serde::Deserialize;
-use shared_types::{CommandMode, MAX_DU, MAX_DX, MAX_JOINTS, MAX_T, PolicyLimits};
+use shared_types::{CommandMode, MAX_DU, MAX_DX, MAX_JOINTS, MAX_T};
 
 pub use crate::realtime::RealtimeSettings;
 use robot_model::FixedChain;
@@ -375,13 +375,6 @@ impl Settings {
     pub fn policy_dt_ns(&self) -> u64 {
         self.period_ns * u64::from(self.ticks_per_step)
     }
-    /// What a policy must satisfy.
-    ///
-    /// The state range of x̂, the per-joint bound on `k + û` and the noise bound come from
-    /// [`crate::policy_limits`].
-    pub fn policy_limits(&self) -> PolicyLimits {
-        crate::policy_limits::policy_limits(self)
-    }
 
     /// Reads and validates a configuration file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
@@ -736,7 +729,7 @@ impl Validator<'_> {
             self.positive("policy", "max_feedforward", pol.max_feedforward, "")?;
         let max_noise = match pol.max_noise {
             Some(v) => self.positive("policy", "max_noise", v, "command unit")?,
-            None => crate::policy_limits::default_max_noise(&command_max[..n]),
+            None => default_max_noise(&command_max[..n]),
         };
         let policy_wait_ticks =
             (self.non_negative("policy", "wait_for_policy", pol.wait_for_policy, "s")? * rate_hz)
@@ -873,6 +866,20 @@ impl Validator<'_> {
             plant_view,
             wait_for_description_s,
         })
+    }
+}
+
+/// The default `policy.max_noise`: a quarter of the smallest positive command limit.
+pub fn default_max_noise(command_max: &[f64]) -> f64 {
+    let smallest = command_max
+        .iter()
+        .copied()
+        .filter(|v| *v > 0.0)
+        .fold(f64::INFINITY, f64::min);
+    if smallest.is_finite() {
+        0.25 * smallest
+    } else {
+        0.0
     }
 }
 

@@ -44,22 +44,18 @@ pub const WORKSPACE_FACTOR: f64 = 1.1;
 /// `k + û` up to this multiple of the command limit.
 pub const MEAN_COMMAND_FACTOR: f64 = 1.1;
 
-/// The default `policy.max_noise`: a quarter of the smallest positive command limit.
-pub fn default_max_noise(command_max: &[f64]) -> f64 {
-    let smallest = command_max
-        .iter()
-        .copied()
-        .filter(|v| *v > 0.0)
-        .fold(f64::INFINITY, f64::min);
-    if smallest.is_finite() {
-        0.25 * smallest
-    } else {
-        0.0
+impl Settings {
+    /// What a policy must satisfy.
+    ///
+    /// The state range of x̂, the per-joint bound on `k + û` and the noise bound come from
+    /// [`crate::policy_limits`].
+    pub fn policy_limits(&self) -> PolicyLimits {
+        policy_limits(self)
     }
 }
 
 /// The limits for `s` (see the module documentation).
-pub fn policy_limits(s: &Settings) -> PolicyLimits {
+fn policy_limits(s: &Settings) -> PolicyLimits {
     let n = s.n_joints.min(MAX_DU);
     let mut x_hat_min = [f64::NEG_INFINITY; MAX_DX];
     let mut x_hat_max = [f64::INFINITY; MAX_DX];
