@@ -5,7 +5,7 @@
  * Mirrors shared-types (Rust, #[repr(C)]); the layout is checked by shared-types/tests/c_layout.rs,
  * which compiles a program against this header and compares sizeof/offsetof with Rust.
  * iceoryx2 type names: ARMLEARN_PLANT_STATE_TYPE_NAME, ARMLEARN_COMMAND_TYPE_NAME and
- * ARMLEARN_ROBOT_DESCRIPTION_TYPE_NAME below ("armlearn::PlantState.v1", ...), which end in the
+ * ARMLEARN_ROBOT_DESCRIPTION_TYPE_NAME below ("armlearn::PlantState.v2", ...), which end in the
  * layout version: iceoryx2 refuses to connect a bridge whose type names differ from controller-rt's.
  */
 #ifndef ARMLEARN_LINK_H
@@ -15,7 +15,7 @@
 
 /* The layout version of the payloads below (shared_types::LINK_LAYOUT_VERSION); bumped on every
  * layout change. */
-#define ARMLEARN_LINK_LAYOUT_VERSION 1
+#define ARMLEARN_LINK_LAYOUT_VERSION 2
 #define ARMLEARN_STR_(x) #x
 #define ARMLEARN_STR(x) ARMLEARN_STR_(x)
 /* The iceoryx2 type names to register the payloads under (shared_types::type_names). */
@@ -50,11 +50,12 @@ typedef struct armlearn_plant_state {
     double tau[ARMLEARN_MAX_JOINTS];     /* measured joint torques [N*m], if TORQUE_MEASURED */
 } armlearn_plant_state;
 
-/* One actuator command, answering one state. 96 bytes, 8-byte aligned. */
+/* One actuator command, answering one state. 104 bytes, 8-byte aligned. */
 typedef struct armlearn_command {
     uint64_t seq;                        /* +1 per published command, from 0 at controller start */
     uint64_t state_seq;                  /* seq of the state this command was computed from */
     uint64_t stamp_ns;                   /* time the command was computed [ns], CLOCK_MONOTONIC */
+    uint64_t token;                      /* the run's trust token: the plant side refuses any other */
     uint32_t mode;                       /* ARMLEARN_MODE_* */
     uint32_t n_joints;                   /* joints in use (<= ARMLEARN_MAX_JOINTS) */
     double u[ARMLEARN_MAX_JOINTS];       /* per joint, in the unit of mode */
@@ -93,7 +94,7 @@ typedef struct armlearn_robot_description {
 
 #if defined(__STDC_VERSION__) && __STDC_VERSION__ >= 201112L
 _Static_assert(sizeof(armlearn_plant_state) == 216, "armlearn_plant_state layout");
-_Static_assert(sizeof(armlearn_command) == 96, "armlearn_command layout");
+_Static_assert(sizeof(armlearn_command) == 104, "armlearn_command layout");
 _Static_assert(sizeof(armlearn_joint_description) == 112, "armlearn_joint_description layout");
 _Static_assert(sizeof(armlearn_robot_description) == 984, "armlearn_robot_description layout");
 #endif

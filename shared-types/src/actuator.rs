@@ -108,6 +108,10 @@ pub struct Command {
     pub state_seq: u64,
     /// Time the command was computed [ns], controller's monotonic clock.
     pub stamp_ns: u64,
+    /// The run's trust token (controller-rt's `run.token`): the plant side (sim-plant, a hardware
+    /// bridge) refuses a command whose token is not the one it was started with, so that no other
+    /// local process can drive the plant through the command topic.
+    pub token: u64,
     /// A [`CommandMode`] as `u32`.
     pub mode: u32,
     /// Number of joints in use (≤ [`MAX_JOINTS`]).
@@ -122,6 +126,7 @@ impl Command {
         seq: 0,
         state_seq: 0,
         stamp_ns: 0,
+        token: 0,
         mode: CommandMode::Torque as u32,
         n_joints: 0,
         u: [0.0; MAX_JOINTS],

@@ -22,7 +22,7 @@
 /// The actuator link's layout version (the C header's `ARMLEARN_LINK_LAYOUT_VERSION`).
 macro_rules! link_layout_version {
     () => {
-        1
+        2
     };
 }
 /// The Rust-only payloads' layout version (learner link, admin, lockstep).
@@ -116,7 +116,7 @@ pub const MAX_T: usize = 1000;
 const _: () = {
     use core::mem::{align_of, size_of};
     assert!(size_of::<PlantState>() == 216 && align_of::<PlantState>() == 8);
-    assert!(size_of::<Command>() == 96 && align_of::<Command>() == 8);
+    assert!(size_of::<Command>() == 104 && align_of::<Command>() == 8);
     assert!(
         size_of::<PolicyMsg>()
             == 48 + MAX_T * 8 * (MAX_DU * MAX_DX + MAX_DU + MAX_DX + MAX_DU + MAX_DU * MAX_DU)

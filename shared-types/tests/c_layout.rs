@@ -24,6 +24,7 @@ int main(void) {
     printf("armlearn_command.size %zu\n", sizeof(armlearn_command));
     printf("armlearn_command.align %zu\n", _Alignof(armlearn_command));
     F(armlearn_command, seq); F(armlearn_command, state_seq); F(armlearn_command, stamp_ns);
+    F(armlearn_command, token);
     F(armlearn_command, mode); F(armlearn_command, n_joints); F(armlearn_command, u);
     printf("armlearn_joint_description.size %zu\n", sizeof(armlearn_joint_description));
     printf("armlearn_joint_description.align %zu\n", _Alignof(armlearn_joint_description));
@@ -107,6 +108,7 @@ fn c_header_layout_matches_rust() {
         ("armlearn_command.seq", offset_of!(Command, seq)),
         ("armlearn_command.state_seq", offset_of!(Command, state_seq)),
         ("armlearn_command.stamp_ns", offset_of!(Command, stamp_ns)),
+        ("armlearn_command.token", offset_of!(Command, token)),
         ("armlearn_command.mode", offset_of!(Command, mode)),
         ("armlearn_command.n_joints", offset_of!(Command, n_joints)),
         ("armlearn_command.u", offset_of!(Command, u)),
