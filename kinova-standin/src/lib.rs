@@ -1,0 +1,1 @@
+//! The stand-in library (issue 18, part 3): being built.
