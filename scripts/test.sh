@@ -38,6 +38,11 @@ echo "== loom model checks of the lock-free hand-over (handover/tests/loom.rs)"
 LOOM_MAX_PREEMPTIONS=3 RUSTFLAGS="--cfg loom" CARGO_TARGET_DIR=target/loom \
   cargo test -p handover --release --locked --test loom
 
+echo "== the stand-in for the vendor's Kinova library (a cdylib: nextest does not build it)"
+# tests/tests/bridge_*.rs load target/debug/libkinova_standin.so into jaco-bridge
+# (hil_tests::bridge::standin_sdk).
+cargo build -p kinova-standin --locked
+
 echo "== tests (nextest: one process per test, so iceoryx2 nodes and allocation counters never mix)"
 cargo nextest run --workspace --locked --no-fail-fast
 

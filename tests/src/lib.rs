@@ -6,6 +6,7 @@
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
+pub mod bridge;
 pub mod rig;
 
 /// A child process that is killed (and reaped) when the guard drops.
