@@ -77,7 +77,7 @@ pub struct BridgeRig {
     pub call_log: PathBuf,
     /// The bridge's summary file (`--summary`).
     pub bridge_summary: PathBuf,
-    /// The bridge's profile, `config/jaco2_real.toml`.
+    /// The bridge's profile: `config/jaco2_real.toml` with the stand-in's velocity scale (1).
     pub profile: PathBuf,
     /// The stand-in's configuration file (`KINOVA_STANDIN_CONFIG`).
     pub standin_cfg: PathBuf,
@@ -158,8 +158,18 @@ impl BridgeRig {
             ),
         )
         .expect("writing standin.toml");
-        let profile = repo_root().join("config").join("jaco2_real.toml");
-        let torque_max = toml_floats(&read_config("jaco2_real.toml"), "limits", "torque_max");
+        // The real-arm profile, its limits as they are; only the velocity scale is the stand-in's:
+        // the real Jaco 2 reports about half its joint velocities (the profile's 0.5), the
+        // stand-in the true ones (1.0).
+        let real = read_config("jaco2_real.toml");
+        let torque_max = toml_floats(&real, "limits", "torque_max");
+        let profile = dir.join("jaco2_real_standin.toml");
+        let text = if real.contains("reported_velocity_scale =") {
+            set_key(&real, "reported_velocity_scale", "1.0")
+        } else {
+            real
+        };
+        std::fs::write(&profile, text).expect("writing the profile");
         Self {
             run_dir: dir.join("run"),
             bridge_summary: dir.join("bridge-summary.json"),
