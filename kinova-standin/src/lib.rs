@@ -1,1 +1,872 @@
-//! The stand-in library (issue 18, part 3): being built.
+//! A stand-in for the Kinova Gen2 command layer (`USBCommandLayerUbuntu.so`): a shared library
+//! that exports the vendor API's C symbols (every name in [`kinova_api::BRIDGE_SYMBOLS`], with the
+//! signatures of kinova-api's aliases, checked at compile time) plus [`ArmlearnStandInStep`],
+//! behind which runs sim-plant's Jaco 2 with the vendor's conventions.
+//!
+//! - Configuration: the TOML file named by `KINOVA_STANDIN_CONFIG`, read by [`InitAPI`]
+//!   ([`config::Settings`]); a bad file prints `kinova-standin: <file>: <field>: <what>` and
+//!   `InitAPI` returns 2001 (ERROR_INIT_API).
+//! - The base loop: 100 Hz; a background thread (`clock = "wall"`, started by `InitAPI`) or
+//!   [`ArmlearnStandInStep`] (`clock = "stepped"`). A torque command received during period k acts
+//!   over period k+1.
+//! - Every call is logged (`call_log`), one JSON line, before it returns.
+//! - No exported function panics or unwinds into C: each runs under `catch_unwind` and returns
+//!   666 (UNKNOWN_ERROR) if something panicked. One mutex around the state: the caller's threads
+//!   and the base loop share it (the vendor side, not a real-time path).
+
+use std::ffi::{c_char, c_float, c_int, c_uint};
+use std::panic::AssertUnwindSafe;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use kinova_api::{
+    AngularInfo, AngularPosition, COMMAND_SIZE, ERROR_API_NOT_INITIALIZED, ERROR_INIT_API,
+    ERROR_INVALID_PARAM, ERROR_LIBUSB_NO_DEVICE, ERROR_LOAD_COMM_DLL, ERROR_NO_DEVICE_FOUND,
+    KinovaDevice, MAX_ACTUATORS, NO_ERROR_KINOVA, POSITION, TORQUE, UNKNOWN_ERROR,
+};
+
+pub mod base;
+pub mod calllog;
+pub mod config;
+
+use base::{Base, Event};
+use calllog::{Args, CallLog};
+use config::{Clock, PERIOD_MS, Settings};
+
+/// The environment variable naming the configuration file.
+pub const CONFIG_ENV: &str = "KINOVA_STANDIN_CONFIG";
+
+/// The API version `GetAPIVersion` reports (the Gen2 SDK's 5.2.0).
+pub const API_VERSION: [c_int; 3] = [5, 2, 0];
+/// The firmware version `GetDevices` reports.
+pub const FIRMWARE_VERSION: [c_int; 3] = [6, 2, 5];
+
+/// The state between `InitAPI` and `CloseAPI`.
+struct Api {
+    settings: Settings,
+    /// `None`: `faults.no_device`.
+    base: Option<Base>,
+    fail_passed: Vec<u64>,
+    fail_failed: Vec<u64>,
+    slow_seen: Vec<u64>,
+    slow_done: Vec<u64>,
+    control_started: bool,
+    angular_control: bool,
+    /// Firmware events not yet logged (period, event).
+    pending: Vec<(u64, Event)>,
+}
+
+impl Api {
+    fn new(settings: Settings, base: Option<Base>) -> Api {
+        let (f, s) = (settings.faults.fail.len(), settings.faults.slow.len());
+        Api {
+            settings,
+            base,
+            fail_passed: vec![0; f],
+            fail_failed: vec![0; f],
+            slow_seen: vec![0; s],
+            slow_done: vec![0; s],
+            control_started: false,
+            angular_control: false,
+            pending: Vec::new(),
+        }
+    }
+
+    /// The code a fail rule gives this call, if any (and counts it).
+    fn fail_code(&mut self, call: &str) -> Option<c_int> {
+        let mut code = None;
+        for (i, r) in self.settings.faults.fail.iter().enumerate() {
+            if r.call != call {
+                continue;
+            }
+            let failing = self.fail_passed[i] >= r.after
+                && (r.times == 0 || self.fail_failed[i] < r.times)
+                && code.is_none();
+            if failing {
+                self.fail_failed[i] += 1;
+                code = Some(r.code);
+            } else {
+                self.fail_passed[i] += 1;
+            }
+        }
+        code
+    }
+
+    /// The extra time a slow rule gives this call (and counts it).
+    fn slow_delay(&mut self, call: &str) -> u64 {
+        let mut ms = 0;
+        for (i, r) in self.settings.faults.slow.iter().enumerate() {
+            if r.call != call {
+                continue;
+            }
+            self.slow_seen[i] += 1;
+            if self.slow_seen[i] > r.after && (r.times == 0 || self.slow_done[i] < r.times) {
+                self.slow_done[i] += 1;
+                ms += r.ms;
+            }
+        }
+        ms
+    }
+
+    fn mode_str(&self) -> &'static str {
+        match &self.base {
+            Some(b) if b.mode() == TORQUE => "torque",
+            Some(_) => "position",
+            None => "none",
+        }
+    }
+
+    fn period(&self) -> u64 {
+        self.base.as_ref().map_or(0, Base::period)
+    }
+
+    /// One base-loop period (the wall-clock thread or the step).
+    fn tick(&mut self) -> Result<(), String> {
+        if let Some(b) = &mut self.base
+            && let Some(e) = b.tick()?
+        {
+            self.pending.push((b.period(), e));
+        }
+        Ok(())
+    }
+}
+
+struct Global {
+    api: Option<Api>,
+    log: CallLog,
+    seq: u64,
+    thread: Option<(Arc<AtomicBool>, JoinHandle<()>)>,
+}
+
+impl Global {
+    /// Logs the firmware's own mode changes, then the call.
+    fn log_call(&mut self, call: &str, ret: c_int, args: &Args) {
+        let (period, mode) = self
+            .api
+            .as_ref()
+            .map_or((0, "none"), |a| (a.period(), a.mode_str()));
+        if let Some(api) = &mut self.api {
+            for (p, e) in api.pending.drain(..) {
+                let ev = Args {
+                    event: Some(e.as_str()),
+                    ..Args::default()
+                };
+                self.log
+                    .write(self.seq, p, "firmware", NO_ERROR_KINOVA, "position", &ev);
+                self.seq += 1;
+            }
+        }
+        if !call.is_empty() {
+            self.log.write(self.seq, period, call, ret, mode, args);
+            self.seq += 1;
+        }
+    }
+}
+
+static GLOBAL: Mutex<Global> = Mutex::new(Global {
+    api: None,
+    log: CallLog::none(),
+    seq: 0,
+    thread: None,
+});
+
+fn lock() -> MutexGuard<'static, Global> {
+    GLOBAL.lock().unwrap_or_else(PoisonError::into_inner)
+}
+
+/// Runs `f`, turning a panic into UNKNOWN_ERROR (666): nothing unwinds into C.
+fn guard(f: impl FnOnce() -> c_int) -> c_int {
+    std::panic::catch_unwind(AssertUnwindSafe(f)).unwrap_or(UNKNOWN_ERROR)
+}
+
+/// One ordinary call: not initialised → 2101; a slow rule sleeps (without the lock); the device
+/// gone → 1011; a fail rule's code; else `body`. Logged before it returns.
+fn call(name: &'static str, body: impl FnOnce(&mut Api, &mut Args) -> c_int) -> c_int {
+    guard(|| {
+        let mut g = lock();
+        let delay = match &mut g.api {
+            Some(api) => api.slow_delay(name),
+            None => 0,
+        };
+        if delay > 0 {
+            drop(g);
+            std::thread::sleep(Duration::from_millis(delay));
+            g = lock();
+        }
+        let mut args = Args::default();
+        let ret = match &mut g.api {
+            None => ERROR_API_NOT_INITIALIZED,
+            Some(api) if api.base.as_ref().is_some_and(Base::gone) => ERROR_LIBUSB_NO_DEVICE,
+            Some(api) => match api.fail_code(name) {
+                Some(code) => code,
+                None => body(api, &mut args),
+            },
+        };
+        g.log_call(name, ret, &args);
+        ret
+    })
+}
+
+/// [`call`] on a present device (`faults.no_device`: 1015).
+fn call_base(name: &'static str, body: impl FnOnce(&mut Base, &mut Args) -> c_int) -> c_int {
+    call(name, |api, args| match &mut api.base {
+        Some(b) => body(b, args),
+        None => ERROR_NO_DEVICE_FOUND,
+    })
+}
+
+#[cfg(test)]
+thread_local! {
+    /// Tests name the configuration file here instead of the environment.
+    static TEST_CONFIG: std::cell::RefCell<Option<Option<PathBuf>>> = const { std::cell::RefCell::new(None) };
+}
+
+fn config_path() -> Option<PathBuf> {
+    #[cfg(test)]
+    if let Some(p) = TEST_CONFIG.with(|c| c.borrow().clone()) {
+        return p;
+    }
+    std::env::var_os(CONFIG_ENV).map(PathBuf::from)
+}
+
+/// Stops the wall-clock thread, if one runs (joined without the lock held).
+fn stop_base_loop() {
+    let t = lock().thread.take();
+    if let Some((stop, handle)) = t {
+        stop.store(true, Ordering::Release);
+        let _ = handle.join();
+    }
+}
+
+/// The wall clock: one period per 10 ms of CLOCK_MONOTONIC; after a stall of more than 10
+/// periods it resynchronises rather than running a burst.
+fn base_loop(stop: Arc<AtomicBool>) {
+    let period = Duration::from_millis(PERIOD_MS);
+    let mut next = Instant::now() + period;
+    let mut reported = false;
+    while !stop.load(Ordering::Acquire) {
+        let now = Instant::now();
+        if next > now {
+            std::thread::sleep(next - now);
+        }
+        if stop.load(Ordering::Acquire) {
+            break;
+        }
+        {
+            let mut g = lock();
+            if let Some(api) = &mut g.api {
+                if let Err(e) = api.tick()
+                    && !reported
+                {
+                    eprintln!("kinova-standin: the base loop: {e}");
+                    reported = true;
+                }
+                g.log_call("", NO_ERROR_KINOVA, &Args::default());
+            }
+        }
+        next += period;
+        let now = Instant::now();
+        if now > next + 10 * period {
+            next = now + period;
+        }
+    }
+}
+
+fn init_api() -> c_int {
+    stop_base_loop();
+    let mut g = lock();
+    g.api = None;
+    g.seq = 0;
+    let path = config_path();
+    let settings = match &path {
+        None => Settings::default(),
+        Some(p) => match Settings::load(p) {
+            Ok(s) => s,
+            Err(e) => {
+                eprintln!("kinova-standin: {e}");
+                return ERROR_INIT_API;
+            }
+        },
+    };
+    g.log = match &settings.call_log {
+        None => CallLog::none(),
+        Some(log) => match CallLog::open(log) {
+            Ok(l) => l,
+            Err(e) => {
+                let file = path
+                    .as_ref()
+                    .map_or(String::new(), |p| p.display().to_string());
+                eprintln!(
+                    "kinova-standin: {file}: call_log: cannot open {}: {e}",
+                    log.display()
+                );
+                return ERROR_INIT_API;
+            }
+        },
+    };
+    let mut api = Api::new(settings, None);
+    let delay = api.slow_delay("InitAPI");
+    if delay > 0 {
+        std::thread::sleep(Duration::from_millis(delay));
+    }
+    let ret = if let Some(code) = api.fail_code("InitAPI") {
+        code
+    } else if api.settings.faults.comm_layer_missing {
+        ERROR_LOAD_COMM_DLL
+    } else if api.settings.faults.no_device {
+        g.api = Some(api);
+        ERROR_NO_DEVICE_FOUND
+    } else {
+        match Base::new(&api.settings) {
+            Ok(b) => {
+                api.base = Some(b);
+                let wall = api.settings.clock == Clock::Wall;
+                g.api = Some(api);
+                if wall {
+                    let stop = Arc::new(AtomicBool::new(false));
+                    let s = Arc::clone(&stop);
+                    match std::thread::Builder::new()
+                        .name("kinova-base".into())
+                        .spawn(move || base_loop(s))
+                    {
+                        Ok(h) => g.thread = Some((stop, h)),
+                        Err(e) => {
+                            eprintln!("kinova-standin: cannot start the base loop: {e}");
+                            g.api = None;
+                        }
+                    }
+                }
+                if g.api.is_some() {
+                    NO_ERROR_KINOVA
+                } else {
+                    ERROR_INIT_API
+                }
+            }
+            Err(e) => {
+                eprintln!("kinova-standin: {e}");
+                ERROR_INIT_API
+            }
+        }
+    };
+    g.log_call("InitAPI", ret, &Args::default());
+    ret
+}
+
+/// `int InitAPI(void)`: reads the configuration, builds the simulated arm (position mode, holding
+/// its initial pose) and starts the base loop (wall clock). Faults: 1015 (`no_device`), 2002
+/// (`comm_layer_missing`); a bad configuration file: 2001.
+#[unsafe(no_mangle)]
+pub extern "C" fn InitAPI() -> c_int {
+    guard(init_api)
+}
+
+/// `int CloseAPI(void)`: stops the base loop and drops the arm (the call log stays open, so later
+/// calls, answered 2101, are still recorded).
+#[unsafe(no_mangle)]
+pub extern "C" fn CloseAPI() -> c_int {
+    guard(|| {
+        stop_base_loop();
+        let mut g = lock();
+        let ret = match &mut g.api {
+            None => ERROR_API_NOT_INITIALIZED,
+            Some(api) if api.base.as_ref().is_some_and(Base::gone) => ERROR_LIBUSB_NO_DEVICE,
+            Some(api) => api.fail_code("CloseAPI").unwrap_or(NO_ERROR_KINOVA),
+        };
+        g.log_call("CloseAPI", ret, &Args::default());
+        g.api = None;
+        ret
+    })
+}
+
+/// `int RefresDevicesList(void)` (sic).
+#[unsafe(no_mangle)]
+pub extern "C" fn RefresDevicesList() -> c_int {
+    call("RefresDevicesList", |_, _| NO_ERROR_KINOVA)
+}
+
+fn device_of(s: &Settings) -> KinovaDevice {
+    let mut d = KinovaDevice::ZERO;
+    for (o, b) in d.SerialNumber.iter_mut().zip(s.serial.bytes()) {
+        *o = b as c_char;
+    }
+    for (o, b) in d.Model.iter_mut().zip(s.model().bytes()) {
+        *o = b as c_char;
+    }
+    [d.VersionMajor, d.VersionMinor, d.VersionRelease] = FIRMWARE_VERSION;
+    d.DeviceType = s.device_type;
+    d
+}
+
+/// `int GetDevices(KinovaDevice devices[20], int *result)`: the number of arms (1; 0 with
+/// `no_device`), `*result` the return code. A null pointer: 2100 (and `*result` 2100 if it is
+/// not the null one).
+///
+/// # Safety
+/// `devices` must point to at least one writable `KinovaDevice` (the API's contract: 20),
+/// `result` to a writable `int`, or be null.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn GetDevices(devices: *mut KinovaDevice, result: *mut c_int) -> c_int {
+    let mut count = 0;
+    let code = call("GetDevices", |api, args| {
+        if devices.is_null() || result.is_null() {
+            return ERROR_INVALID_PARAM;
+        }
+        if api.base.is_some() {
+            // SAFETY: non-null, and the caller provides at least one element (contract above).
+            unsafe { devices.write(device_of(&api.settings)) };
+            count = 1;
+        }
+        args.arg = Some(f64::from(count));
+        NO_ERROR_KINOVA
+    });
+    if !result.is_null() {
+        // SAFETY: non-null and writable (contract above).
+        unsafe { result.write(code) };
+    }
+    if code == NO_ERROR_KINOVA {
+        count
+    } else if result.is_null() {
+        code
+    } else {
+        0
+    }
+}
+
+/// `int SetActiveDevice(KinovaDevice)`: 1 for our serial number, else 1015.
+#[unsafe(no_mangle)]
+pub extern "C" fn SetActiveDevice(device: KinovaDevice) -> c_int {
+    call("SetActiveDevice", |api, _| {
+        let ours = device_of(&api.settings);
+        if api.base.is_some() && device.SerialNumber == ours.SerialNumber {
+            NO_ERROR_KINOVA
+        } else {
+            ERROR_NO_DEVICE_FOUND
+        }
+    })
+}
+
+/// `int StartControlAPI(void)`.
+#[unsafe(no_mangle)]
+pub extern "C" fn StartControlAPI() -> c_int {
+    call("StartControlAPI", |api, _| {
+        api.control_started = true;
+        NO_ERROR_KINOVA
+    })
+}
+
+/// `int StopControlAPI(void)`: the API gives up control; the arm goes to position mode.
+#[unsafe(no_mangle)]
+pub extern "C" fn StopControlAPI() -> c_int {
+    call("StopControlAPI", |api, _| {
+        api.control_started = false;
+        match &mut api.base {
+            Some(b) => match b.switch(POSITION) {
+                Ok(()) => NO_ERROR_KINOVA,
+                Err(e) => {
+                    eprintln!("kinova-standin: {e}");
+                    UNKNOWN_ERROR
+                }
+            },
+            None => ERROR_NO_DEVICE_FOUND,
+        }
+    })
+}
+
+/// `int SetAngularControl(void)`.
+#[unsafe(no_mangle)]
+pub extern "C" fn SetAngularControl() -> c_int {
+    call("SetAngularControl", |api, _| {
+        api.angular_control = true;
+        NO_ERROR_KINOVA
+    })
+}
+
+/// Writes the first joints of `v` into `*out` (fingers zero), logging them.
+///
+/// # Safety
+/// `out` non-null and writable.
+unsafe fn put(out: *mut AngularPosition, v: [f32; MAX_ACTUATORS], n: usize, args: &mut Args) {
+    let mut a = [0.0; MAX_ACTUATORS];
+    a[..n].copy_from_slice(&v[..n]);
+    args.values = Some(a[..n].to_vec());
+    let p = AngularPosition {
+        Actuators: AngularInfo::from_array(a),
+        ..AngularPosition::default()
+    };
+    // SAFETY: non-null and writable (the caller's contract).
+    unsafe { out.write(p) };
+}
+
+fn getter(
+    name: &'static str,
+    out: *mut AngularPosition,
+    f: impl FnOnce(&Base, bool) -> [f32; MAX_ACTUATORS],
+) -> c_int {
+    call(name, |api, args| {
+        let wrapped = api.settings.velocity_wrapped;
+        let Some(b) = &api.base else {
+            return ERROR_NO_DEVICE_FOUND;
+        };
+        if out.is_null() {
+            return ERROR_INVALID_PARAM;
+        }
+        // SAFETY: non-null; the exported getters' callers pass a writable AngularPosition.
+        unsafe { put(out, f(b, wrapped), b.joints(), args) };
+        NO_ERROR_KINOVA
+    })
+}
+
+/// `int GetAngularPosition(AngularPosition *)`: joint angles [deg].
+///
+/// # Safety
+/// `out` must be null or point to a writable `AngularPosition`.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn GetAngularPosition(out: *mut AngularPosition) -> c_int {
+    getter("GetAngularPosition", out, |b, _| b.reading().q_deg)
+}
+
+/// `int GetAngularVelocity(AngularPosition *)`: joint velocities [°/s], in the 0..180 / 360..181
+/// encoding when `velocity_wrapped`.
+///
+/// # Safety
+/// `out` must be null or point to a writable `AngularPosition`.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn GetAngularVelocity(out: *mut AngularPosition) -> c_int {
+    getter("GetAngularVelocity", out, |b, wrapped| {
+        let mut v = b.reading().qd_deg;
+        if wrapped {
+            for x in &mut v[..b.joints()] {
+                *x = kinova_api::encode_velocity_deg(*x);
+            }
+        }
+        v
+    })
+}
+
+/// `int GetAngularForce(AngularPosition *)`: the joint torques [N·m], gravity included.
+///
+/// # Safety
+/// `out` must be null or point to a writable `AngularPosition`.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn GetAngularForce(out: *mut AngularPosition) -> c_int {
+    getter("GetAngularForce", out, |b, _| b.reading().tau)
+}
+
+/// `int GetAngularForceGravityFree(AngularPosition *)`: the joint torques without gravity [N·m].
+///
+/// # Safety
+/// `out` must be null or point to a writable `AngularPosition`.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn GetAngularForceGravityFree(out: *mut AngularPosition) -> c_int {
+    getter("GetAngularForceGravityFree", out, |b, _| {
+        b.reading().tau_gravity_free
+    })
+}
+
+/// `int GetAngularCommand(AngularPosition *)`: in torque mode the torque command in force
+/// [N·m], in position mode the pose held [deg].
+///
+/// # Safety
+/// `out` must be null or point to a writable `AngularPosition`.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn GetAngularCommand(out: *mut AngularPosition) -> c_int {
+    getter("GetAngularCommand", out, |b, _| {
+        if b.mode() == TORQUE {
+            let mut v = [0.0; MAX_ACTUATORS];
+            for (o, c) in v.iter_mut().zip(b.latest_command()) {
+                *o = *c as f32;
+            }
+            v
+        } else {
+            b.hold_pose_deg()
+        }
+    })
+}
+
+/// `int SwitchTrajectoryTorque(GENERALCONTROL_TYPE)`: 0 position (holds the pose where it is),
+/// 1 torque (a zero command over gravity compensation until the first command); else 2100.
+#[unsafe(no_mangle)]
+pub extern "C" fn SwitchTrajectoryTorque(mode: c_int) -> c_int {
+    call_base("SwitchTrajectoryTorque", |b, args| {
+        args.arg = Some(f64::from(mode));
+        if mode != POSITION && mode != TORQUE {
+            return ERROR_INVALID_PARAM;
+        }
+        match b.switch(mode) {
+            Ok(()) => NO_ERROR_KINOVA,
+            Err(e) => {
+                eprintln!("kinova-standin: {e}");
+                UNKNOWN_ERROR
+            }
+        }
+    })
+}
+
+/// `int GetTrajectoryTorqueMode(int *)`: 0 position, 1 torque.
+///
+/// # Safety
+/// `out` must be null or point to a writable `int`.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn GetTrajectoryTorqueMode(out: *mut c_int) -> c_int {
+    call_base("GetTrajectoryTorqueMode", |b, args| {
+        if out.is_null() {
+            return ERROR_INVALID_PARAM;
+        }
+        args.arg = Some(f64::from(b.mode()));
+        // SAFETY: non-null and writable (contract above).
+        unsafe { out.write(b.mode()) };
+        NO_ERROR_KINOVA
+    })
+}
+
+fn int_setter(name: &'static str, v: c_int, ok: bool, f: impl FnOnce(&mut Base)) -> c_int {
+    call_base(name, |b, args| {
+        args.arg = Some(f64::from(v));
+        if !ok {
+            return ERROR_INVALID_PARAM;
+        }
+        f(b);
+        NO_ERROR_KINOVA
+    })
+}
+
+/// `int SetTorqueControlType(TORQUECONTROL_TYPE)`: 0..=2, recorded (the simulation is direct
+/// torque).
+#[unsafe(no_mangle)]
+pub extern "C" fn SetTorqueControlType(t: c_int) -> c_int {
+    int_setter("SetTorqueControlType", t, (0..=2).contains(&t), |b| {
+        b.firmware.torque_control_type = t
+    })
+}
+
+/// `int SetGravityType(GRAVITY_TYPE)`: 0 or 1, recorded (the compensation is exact either way).
+#[unsafe(no_mangle)]
+pub extern "C" fn SetGravityType(t: c_int) -> c_int {
+    int_setter("SetGravityType", t, (0..=1).contains(&t), |b| {
+        b.firmware.gravity_type = t
+    })
+}
+
+/// `int SetTorqueInactivityTimeMainController(int ms)`: the torque-inactivity fallback [ms] (> 0).
+#[unsafe(no_mangle)]
+pub extern "C" fn SetTorqueInactivityTimeMainController(ms: c_int) -> c_int {
+    int_setter("SetTorqueInactivityTimeMainController", ms, ms > 0, |b| {
+        b.firmware.inactivity_ms = ms as u64
+    })
+}
+
+/// `int SetTorqueSafetyFactor(float)`: finite and > 0, recorded.
+#[unsafe(no_mangle)]
+pub extern "C" fn SetTorqueSafetyFactor(f: c_float) -> c_int {
+    call_base("SetTorqueSafetyFactor", |b, args| {
+        args.arg = Some(f64::from(f));
+        if !(f.is_finite() && f > 0.0) {
+            return ERROR_INVALID_PARAM;
+        }
+        b.firmware.safety_factor = f;
+        NO_ERROR_KINOVA
+    })
+}
+
+/// Reads the first `joints` floats of a `float[70]` argument (logged).
+///
+/// # Safety
+/// `p` non-null and readable for `n` ≤ 70 floats.
+unsafe fn read_array(p: *const c_float, n: usize, args: &mut Args) -> [f32; MAX_ACTUATORS] {
+    let mut v = [0.0; MAX_ACTUATORS];
+    // SAFETY: the caller's contract (a float[COMMAND_SIZE]; only the first n ≤ 7 are read).
+    let s = unsafe { std::slice::from_raw_parts(p, n.min(COMMAND_SIZE)) };
+    v[..n].copy_from_slice(s);
+    args.values = Some(s.to_vec());
+    v
+}
+
+fn array_call(
+    name: &'static str,
+    p: *mut c_float,
+    f: impl FnOnce(&mut Base, &[f32]) -> c_int,
+) -> c_int {
+    call_base(name, |b, args| {
+        if p.is_null() {
+            return ERROR_INVALID_PARAM;
+        }
+        let n = b.joints();
+        // SAFETY: non-null; the exported array calls' callers pass a float[COMMAND_SIZE].
+        let v = unsafe { read_array(p, n, args) };
+        f(b, &v[..n])
+    })
+}
+
+/// `int SendAngularTorqueCommand(float Command[70])`: joint torques [N·m] in the first `joints`
+/// entries, clamped by `SetTorqueCommandMax`; acts over the period after the one it arrived in.
+/// Ignored in position mode. A non-finite entry: 2100, not applied.
+///
+/// # Safety
+/// `command` must be null or point to 70 readable floats.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn SendAngularTorqueCommand(command: *mut c_float) -> c_int {
+    array_call("SendAngularTorqueCommand", command, |b, v| {
+        if v.iter().any(|x| !x.is_finite()) {
+            return ERROR_INVALID_PARAM;
+        }
+        b.command(v);
+        NO_ERROR_KINOVA
+    })
+}
+
+fn positive_limits(v: &[f32]) -> Option<[f64; MAX_ACTUATORS]> {
+    let mut out = [f64::INFINITY; MAX_ACTUATORS];
+    for (o, x) in out.iter_mut().zip(v) {
+        if !(x.is_finite() && *x > 0.0) {
+            return None;
+        }
+        *o = f64::from(*x);
+    }
+    Some(out)
+}
+
+/// `int SetTorqueCommandMax(float[70])` [N·m]: torque commands are clamped to ± these (finite,
+/// > 0; else 2100).
+///
+/// # Safety
+/// `max` must be null or point to 70 readable floats.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn SetTorqueCommandMax(max: *mut c_float) -> c_int {
+    array_call("SetTorqueCommandMax", max, |b, v| {
+        match positive_limits(v) {
+            Some(l) => {
+                b.firmware.torque_max = l;
+                NO_ERROR_KINOVA
+            }
+            None => ERROR_INVALID_PARAM,
+        }
+    })
+}
+
+/// `int SetActuatorMaxVelocity(float[70])` [°/s]: a joint faster than this in torque mode makes
+/// the base leave torque mode by itself (finite, > 0; else 2100).
+///
+/// # Safety
+/// `max` must be null or point to 70 readable floats.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn SetActuatorMaxVelocity(max: *mut c_float) -> c_int {
+    array_call(
+        "SetActuatorMaxVelocity",
+        max,
+        |b, v| match positive_limits(v) {
+            Some(l) => {
+                b.firmware.max_velocity_deg = l;
+                NO_ERROR_KINOVA
+            }
+            None => ERROR_INVALID_PARAM,
+        },
+    )
+}
+
+/// `int GetAPIVersion(int version[3])`: [`API_VERSION`].
+///
+/// # Safety
+/// `version` must be null or point to 3 writable ints.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn GetAPIVersion(version: *mut c_int) -> c_int {
+    call("GetAPIVersion", |_, _| {
+        if version.is_null() {
+            return ERROR_INVALID_PARAM;
+        }
+        // SAFETY: non-null, 3 writable ints (contract above).
+        unsafe { version.cast::<[c_int; 3]>().write_unaligned(API_VERSION) };
+        NO_ERROR_KINOVA
+    })
+}
+
+/// `int GetSystemErrorCount(unsigned *)`: the mode changes the firmware made by itself
+/// (inactivity, max velocity, device gone).
+///
+/// # Safety
+/// `count` must be null or point to a writable `unsigned int`.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn GetSystemErrorCount(count: *mut c_uint) -> c_int {
+    call_base("GetSystemErrorCount", |b, args| {
+        if count.is_null() {
+            return ERROR_INVALID_PARAM;
+        }
+        args.arg = Some(f64::from(b.events()));
+        // SAFETY: non-null and writable (contract above).
+        unsafe { count.write(b.events()) };
+        NO_ERROR_KINOVA
+    })
+}
+
+/// `int ArmlearnStandInStep(int periods)` (the stand-in's own): with `clock = "stepped"`
+/// advances `periods` ≥ 0 base-loop periods and returns 1; with the wall clock (or a negative
+/// count) 2100. Not affected by the device disappearing (time goes on).
+#[unsafe(no_mangle)]
+pub extern "C" fn ArmlearnStandInStep(periods: c_int) -> c_int {
+    guard(|| {
+        let mut g = lock();
+        let mut args = Args {
+            arg: Some(f64::from(periods)),
+            ..Args::default()
+        };
+        let ret = match &mut g.api {
+            None => ERROR_API_NOT_INITIALIZED,
+            Some(api) => match api.fail_code(kinova_api::STANDIN_STEP_SYMBOL) {
+                Some(code) => code,
+                None if api.settings.clock != Clock::Stepped || periods < 0 => ERROR_INVALID_PARAM,
+                None => {
+                    let mut ret = NO_ERROR_KINOVA;
+                    for _ in 0..periods {
+                        if let Err(e) = api.tick() {
+                            eprintln!("kinova-standin: the base loop: {e}");
+                            ret = UNKNOWN_ERROR;
+                            break;
+                        }
+                    }
+                    ret
+                }
+            },
+        };
+        args.values = None;
+        g.log_call(kinova_api::STANDIN_STEP_SYMBOL, ret, &args);
+        ret
+    })
+}
+
+// Every export against the ABI's alias: the bridge and the stand-in cannot disagree.
+const _: kinova_api::VoidFn = InitAPI;
+const _: kinova_api::VoidFn = CloseAPI;
+const _: kinova_api::VoidFn = RefresDevicesList;
+const _: kinova_api::GetDevicesFn = GetDevices;
+const _: kinova_api::SetActiveDeviceFn = SetActiveDevice;
+const _: kinova_api::VoidFn = StartControlAPI;
+const _: kinova_api::VoidFn = StopControlAPI;
+const _: kinova_api::VoidFn = SetAngularControl;
+const _: kinova_api::GetAngularFn = GetAngularPosition;
+const _: kinova_api::GetAngularFn = GetAngularVelocity;
+const _: kinova_api::GetAngularFn = GetAngularForce;
+const _: kinova_api::GetAngularFn = GetAngularForceGravityFree;
+const _: kinova_api::GetAngularFn = GetAngularCommand;
+const _: kinova_api::IntArgFn = SwitchTrajectoryTorque;
+const _: kinova_api::GetIntFn = GetTrajectoryTorqueMode;
+const _: kinova_api::IntArgFn = SetTorqueControlType;
+const _: kinova_api::FloatArrayFn = SendAngularTorqueCommand;
+const _: kinova_api::FloatArgFn = SetTorqueSafetyFactor;
+const _: kinova_api::IntArgFn = SetGravityType;
+const _: kinova_api::FloatArrayFn = SetTorqueCommandMax;
+const _: kinova_api::FloatArrayFn = SetActuatorMaxVelocity;
+const _: kinova_api::IntArgFn = SetTorqueInactivityTimeMainController;
+const _: kinova_api::GetApiVersionFn = GetAPIVersion;
+const _: kinova_api::GetUintFn = GetSystemErrorCount;
+const _: kinova_api::StandInStepFn = ArmlearnStandInStep;
+
+/// Tests: the simulated base, read under the lock.
+#[cfg(test)]
+fn with_base<R>(f: impl FnOnce(&Base) -> R) -> Option<R> {
+    lock().api.as_ref().and_then(|a| a.base.as_ref()).map(f)
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,335 @@
+//! The simulated Gen2 base: sim-plant's Jaco 2 (the configuration of `config/sim_jaco2.toml`:
+//! gravity-compensated torque mode, rotor inertia on) behind the firmware's conventions — degrees,
+//! the 100 Hz loop with its one-period command delay, the position/torque mode switch, the
+//! firmware's own limits and fallbacks.
+
+use kinova_api::{MAX_ACTUATORS, POSITION, TORQUE};
+use sim_plant::{AnyData, AnyPlant, Plant, PlantConfig, PlantRunner};
+
+use crate::config::{PERIOD_MS, Settings};
+
+/// The `[plant]` table `sim-plant serve --plant jaco2 --config config/sim_jaco2.toml` runs with.
+const SIM_JACO2_TOML: &str = include_str!("../../config/sim_jaco2.toml");
+
+#[derive(serde::Deserialize)]
+struct SimFile {
+    plant: PlantConfig,
+}
+
+/// A mode change the firmware made by itself.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Event {
+    /// No torque command for the inactivity time.
+    Inactivity,
+    /// A joint beyond `SetActuatorMaxVelocity`.
+    MaxVelocity,
+    /// The device disappeared (`faults.disappear_after_periods`).
+    DeviceGone,
+}
+
+impl Event {
+    /// The call log's `event`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Event::Inactivity => "inactivity",
+            Event::MaxVelocity => "max_velocity",
+            Event::DeviceGone => "device_gone",
+        }
+    }
+}
+
+/// What the getters report, in the vendor's units, refreshed at the end of each period (unless
+/// the sensor is frozen).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Reading {
+    /// Joint angles [deg].
+    pub q_deg: [f32; MAX_ACTUATORS],
+    /// Joint velocities [°/s], signed (encoded on the way out).
+    pub qd_deg: [f32; MAX_ACTUATORS],
+    /// Total joint torques [N·m] (gravity included).
+    pub tau: [f32; MAX_ACTUATORS],
+    /// Joint torques without gravity [N·m].
+    pub tau_gravity_free: [f32; MAX_ACTUATORS],
+}
+
+/// The firmware settings a caller made (recorded; some act).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Firmware {
+    /// `SetTorqueCommandMax` [N·m] (default: the model's effort limits).
+    pub torque_max: [f64; MAX_ACTUATORS],
+    /// `SetActuatorMaxVelocity` [°/s] (default: none).
+    pub max_velocity_deg: [f64; MAX_ACTUATORS],
+    /// `SetTorqueInactivityTimeMainController` [ms].
+    pub inactivity_ms: u64,
+    /// `SetTorqueRateLimiter` (recorded only).
+    pub rate_limiter: Option<[f64; MAX_ACTUATORS]>,
+    /// `SetTorqueControlType`.
+    pub torque_control_type: i32,
+    /// `SetGravityType`.
+    pub gravity_type: i32,
+    /// `SetTorqueSafetyFactor`.
+    pub safety_factor: f32,
+}
+
+/// The simulated base.
+pub struct Base {
+    n: usize,
+    runner: PlantRunner,
+    data: AnyData,
+    gravity: Vec<f64>,
+    mass: Vec<f64>,
+    hold_bandwidth: f64,
+    hold_damping: f64,
+    hold_q: [f64; MAX_ACTUATORS],
+    hold_kp: [f64; MAX_ACTUATORS],
+    hold_kd: [f64; MAX_ACTUATORS],
+    mode: i32,
+    /// Completed base-loop periods.
+    period: u64,
+    /// The newest torque command [N·m] (clamped) and the period it came in.
+    latest: [f64; MAX_ACTUATORS],
+    last_activity: u64,
+    /// The command acting over the current period.
+    active: [f64; MAX_ACTUATORS],
+    /// The torque the actuators applied over the last period, gravity excluded.
+    applied: [f64; MAX_ACTUATORS],
+    reading: Reading,
+    /// The firmware settings.
+    pub firmware: Firmware,
+    frozen_after: Option<u64>,
+    disappear_after: Option<u64>,
+    gone: bool,
+    events: u32,
+}
+
+impl Base {
+    /// The simulated Jaco 2 of `settings`, in position mode (holding its initial pose), at period 0.
+    pub fn new(settings: &Settings) -> Result<Base, String> {
+        let file: SimFile = toml::from_str(SIM_JACO2_TOML)
+            .map_err(|e| format!("config/sim_jaco2.toml: {}", e.message()))?;
+        let mut config = file.plant;
+        config.plant = if settings.joints == 7 {
+            "jaco2_7dof".into()
+        } else {
+            "jaco2".into()
+        };
+        config.initial_q = settings
+            .initial_q_deg
+            .as_ref()
+            .map(|q| q.iter().map(|d| d.to_radians()).collect());
+        let runner = PlantRunner::new(&config).map_err(|e| format!("the simulated arm: {e}"))?;
+        let plant = runner.simulator().plant();
+        let n = plant.nq();
+        if n != settings.joints {
+            return Err(format!(
+                "the simulated arm has {n} joints, the configuration {}",
+                settings.joints
+            ));
+        }
+        let mut torque_max = [0.0; MAX_ACTUATORS];
+        for (t, e) in torque_max.iter_mut().zip(&plant.limits().effort) {
+            *t = *e;
+        }
+        let data = plant.create_data();
+        let mut base = Base {
+            n,
+            data,
+            gravity: vec![0.0; n],
+            mass: vec![0.0; n * n],
+            hold_bandwidth: config.hold_bandwidth,
+            hold_damping: config.hold_damping_ratio,
+            hold_q: [0.0; MAX_ACTUATORS],
+            hold_kp: [0.0; MAX_ACTUATORS],
+            hold_kd: [0.0; MAX_ACTUATORS],
+            runner,
+            mode: TORQUE,
+            period: 0,
+            latest: [0.0; MAX_ACTUATORS],
+            last_activity: 0,
+            active: [0.0; MAX_ACTUATORS],
+            applied: [0.0; MAX_ACTUATORS],
+            reading: Reading::default(),
+            firmware: Firmware {
+                torque_max,
+                max_velocity_deg: [f64::INFINITY; MAX_ACTUATORS],
+                inactivity_ms: settings.inactivity_ms,
+                rate_limiter: None,
+                torque_control_type: kinova_api::DIRECTTORQUE,
+                gravity_type: kinova_api::MANUAL_INPUT,
+                safety_factor: 1.0,
+            },
+            frozen_after: settings.faults.frozen_after_periods,
+            disappear_after: settings.faults.disappear_after_periods,
+            gone: false,
+            events: 0,
+        };
+        base.enter_position()?;
+        base.refresh_reading()?;
+        Ok(base)
+    }
+
+    /// Joints.
+    pub fn joints(&self) -> usize {
+        self.n
+    }
+
+    /// [`POSITION`] or [`TORQUE`].
+    pub fn mode(&self) -> i32 {
+        self.mode
+    }
+
+    /// Completed base-loop periods.
+    pub fn period(&self) -> u64 {
+        self.period
+    }
+
+    /// Whether the device has disappeared.
+    pub fn gone(&self) -> bool {
+        self.gone
+    }
+
+    /// Mode changes the firmware made by itself so far.
+    pub fn events(&self) -> u32 {
+        self.events
+    }
+
+    /// What the getters report.
+    pub fn reading(&self) -> &Reading {
+        &self.reading
+    }
+
+    /// The simulated state `[q; q̇]` [rad, rad/s] (for tests).
+    pub fn state(&self) -> &[f64] {
+        self.runner.simulator().state()
+    }
+
+    /// The newest torque command [N·m] (first `joints` entries).
+    pub fn latest_command(&self) -> &[f64] {
+        &self.latest[..self.n]
+    }
+
+    /// The pose position mode holds [deg].
+    pub fn hold_pose_deg(&self) -> [f32; MAX_ACTUATORS] {
+        let mut out = [0.0; MAX_ACTUATORS];
+        for (o, q) in out.iter_mut().zip(&self.hold_q[..self.n]) {
+            *o = q.to_degrees() as f32;
+        }
+        out
+    }
+
+    /// `SwitchTrajectoryTorque`: [`POSITION`] holds the pose where it is; [`TORQUE`] starts with
+    /// a zero command over gravity compensation.
+    pub fn switch(&mut self, mode: i32) -> Result<(), String> {
+        match mode {
+            POSITION => self.enter_position(),
+            TORQUE if self.mode != TORQUE => {
+                self.latest = [0.0; MAX_ACTUATORS];
+                self.active = [0.0; MAX_ACTUATORS];
+                self.last_activity = self.period;
+                self.runner.release_hold();
+                self.mode = TORQUE;
+                Ok(())
+            }
+            _ => Ok(()),
+        }
+    }
+
+    fn enter_position(&mut self) -> Result<(), String> {
+        if self.mode == POSITION {
+            return Ok(());
+        }
+        self.runner
+            .engage_hold()
+            .map_err(|e| format!("the hold: {e}"))?;
+        // The same gains as the runner's hold (per joint kp = M_ii ω², kd = 2 ζ M_ii ω at the pose
+        // where it engaged), to report the torque it applies.
+        let n = self.n;
+        self.hold_q[..n].copy_from_slice(&self.runner.simulator().state()[..n]);
+        let plant = self.runner.simulator().plant();
+        plant
+            .mass_matrix(&mut self.data, &self.hold_q[..n], &mut self.mass)
+            .map_err(|e| format!("the hold: {e}"))?;
+        let (w, z) = (self.hold_bandwidth, self.hold_damping);
+        for i in 0..n {
+            let m = self.mass[i * n + i];
+            self.hold_kp[i] = m * w * w;
+            self.hold_kd[i] = 2.0 * z * m * w;
+        }
+        self.mode = POSITION;
+        Ok(())
+    }
+
+    /// `SendAngularTorqueCommand` [N·m], already checked finite: clamped by `SetTorqueCommandMax`,
+    /// it acts over the period after the one it arrived in. Ignored in position mode.
+    pub fn command(&mut self, u: &[f32]) {
+        if self.mode != TORQUE {
+            return;
+        }
+        let max = &self.firmware.torque_max;
+        for ((l, &v), &m) in self.latest.iter_mut().zip(u).zip(max).take(self.n) {
+            *l = f64::from(v).clamp(-m, m);
+        }
+        self.last_activity = self.period;
+    }
+
+    /// One base-loop period: the physics under the command that arrived during the previous
+    /// period (or the hold), then the firmware's checks and a new reading.
+    pub fn tick(&mut self) -> Result<Option<Event>, String> {
+        let n = self.n;
+        if self.mode == TORQUE {
+            self.runner.apply_command(&self.active[..n]);
+            self.applied = self.active;
+        }
+        self.runner
+            .tick()
+            .map_err(|e| format!("the physics: {e}"))?;
+        self.period += 1;
+        self.active = self.latest;
+        let mut event = None;
+        if !self.gone && self.disappear_after.is_some_and(|p| self.period >= p) {
+            self.gone = true;
+            event = Some(Event::DeviceGone);
+        } else if self.mode == TORQUE {
+            let qd = &self.runner.simulator().state()[n..];
+            if (0..n).any(|i| qd[i].to_degrees().abs() > self.firmware.max_velocity_deg[i]) {
+                event = Some(Event::MaxVelocity);
+            } else if (self.period - self.last_activity) * PERIOD_MS >= self.firmware.inactivity_ms
+            {
+                event = Some(Event::Inactivity);
+            }
+        }
+        if event.is_some() {
+            self.events += 1;
+            self.enter_position()?;
+        }
+        if self.frozen_after.is_none_or(|p| self.period < p) {
+            self.refresh_reading()?;
+        }
+        Ok(event)
+    }
+
+    fn refresh_reading(&mut self) -> Result<(), String> {
+        let n = self.n;
+        let x = self.runner.measurement();
+        let (q, qd) = x.split_at(n);
+        if self.mode == POSITION {
+            for i in 0..n {
+                self.applied[i] =
+                    self.hold_kp[i] * (self.hold_q[i] - q[i]) - self.hold_kd[i] * qd[i];
+            }
+        }
+        let plant: &AnyPlant = self.runner.simulator().plant();
+        plant
+            .gravity(&mut self.data, q, &mut self.gravity)
+            .map_err(|e| format!("the gravity torque: {e}"))?;
+        let mut r = Reading::default();
+        for i in 0..n {
+            r.q_deg[i] = q[i].to_degrees() as f32;
+            r.qd_deg[i] = qd[i].to_degrees() as f32;
+            r.tau[i] = (self.gravity[i] + self.applied[i]) as f32;
+            r.tau_gravity_free[i] = self.applied[i] as f32;
+        }
+        self.reading = r;
+        Ok(())
+    }
+}
