@@ -80,6 +80,8 @@ pub struct Base {
     mass: Vec<f64>,
     hold_bandwidth: f64,
     hold_damping: f64,
+    sign: [f64; MAX_ACTUATORS],
+    offset: [f64; MAX_ACTUATORS],
     hold_q: [f64; MAX_ACTUATORS],
     hold_kp: [f64; MAX_ACTUATORS],
     hold_kd: [f64; MAX_ACTUATORS],
@@ -113,10 +115,13 @@ impl Base {
         } else {
             "jaco2".into()
         };
-        config.initial_q = settings
-            .initial_q_deg
-            .as_ref()
-            .map(|q| q.iter().map(|d| d.to_radians()).collect());
+        let (sign, offset) = (settings.joint_sign, settings.joint_offset_deg);
+        config.initial_q = settings.initial_q_deg.as_ref().map(|q| {
+            q.iter()
+                .enumerate()
+                .map(|(i, d)| (sign[i] * (d - offset[i])).to_radians())
+                .collect()
+        });
         let runner = PlantRunner::new(&config).map_err(|e| format!("the simulated arm: {e}"))?;
         let plant = runner.simulator().plant();
         let n = plant.nq();
@@ -138,6 +143,8 @@ impl Base {
             mass: vec![0.0; n * n],
             hold_bandwidth: config.hold_bandwidth,
             hold_damping: config.hold_damping_ratio,
+            sign,
+            offset,
             hold_q: [0.0; MAX_ACTUATORS],
             hold_kp: [0.0; MAX_ACTUATORS],
             hold_kd: [0.0; MAX_ACTUATORS],
@@ -203,18 +210,31 @@ impl Base {
         self.runner.simulator().state()
     }
 
-    /// The newest torque command [N·m] (first `joints` entries).
-    pub fn latest_command(&self) -> &[f64] {
-        &self.latest[..self.n]
+    /// The newest torque command [N·m], as the vendor's API gives it.
+    pub fn latest_command(&self) -> [f32; MAX_ACTUATORS] {
+        std::array::from_fn(|i| {
+            if i < self.n {
+                (self.sign[i] * self.latest[i]) as f32
+            } else {
+                0.0
+            }
+        })
     }
 
     /// The pose position mode holds [deg].
     pub fn hold_pose_deg(&self) -> [f32; MAX_ACTUATORS] {
-        let mut out = [0.0; MAX_ACTUATORS];
-        for (o, q) in out.iter_mut().zip(&self.hold_q[..self.n]) {
-            *o = q.to_degrees() as f32;
-        }
-        out
+        std::array::from_fn(|i| {
+            if i < self.n {
+                self.vendor_deg(i, self.hold_q[i]) as f32
+            } else {
+                0.0
+            }
+        })
+    }
+
+    /// The vendor's angle of joint `i` [deg] from the model's [rad].
+    fn vendor_deg(&self, i: usize, q: f64) -> f64 {
+        self.sign[i] * q.to_degrees() + self.offset[i]
     }
 
     /// `SwitchTrajectoryTorque`: [`POSITION`] holds the pose where it is; [`TORQUE`] starts with
@@ -259,15 +279,15 @@ impl Base {
         Ok(())
     }
 
-    /// `SendAngularTorqueCommand` [N·m], already checked finite: clamped by `SetTorqueCommandMax`,
+    /// `SendAngularTorqueCommand` [N·m] (the vendor's signs), already checked finite: clamped by `SetTorqueCommandMax`,
     /// it acts over the period after the one it arrived in. Ignored in position mode.
     pub fn command(&mut self, u: &[f32]) {
         if self.mode != TORQUE {
             return;
         }
-        let max = &self.firmware.torque_max;
-        for ((l, &v), &m) in self.latest.iter_mut().zip(u).zip(max).take(self.n) {
-            *l = f64::from(v).clamp(-m, m);
+        for (i, &v) in u.iter().enumerate().take(self.n) {
+            let m = self.firmware.torque_max[i];
+            self.latest[i] = self.sign[i] * f64::from(v).clamp(-m, m);
         }
         self.last_activity = self.period;
     }
@@ -324,10 +344,11 @@ impl Base {
             .map_err(|e| format!("the gravity torque: {e}"))?;
         let mut r = Reading::default();
         for i in 0..n {
-            r.q_deg[i] = q[i].to_degrees() as f32;
-            r.qd_deg[i] = qd[i].to_degrees() as f32;
-            r.tau[i] = (self.gravity[i] + self.applied[i]) as f32;
-            r.tau_gravity_free[i] = self.applied[i] as f32;
+            let s = self.sign[i];
+            r.q_deg[i] = self.vendor_deg(i, q[i]) as f32;
+            r.qd_deg[i] = (s * qd[i].to_degrees()) as f32;
+            r.tau[i] = (s * (self.gravity[i] + self.applied[i])) as f32;
+            r.tau_gravity_free[i] = (s * self.applied[i]) as f32;
         }
         self.reading = r;
         Ok(())

@@ -87,6 +87,8 @@ struct File {
     clock: Option<String>,
     velocity_wrapped: Option<bool>,
     initial_q_deg: Option<Vec<f64>>,
+    joint_sign: Option<Vec<f64>>,
+    joint_offset_deg: Option<Vec<f64>>,
     inactivity_ms: Option<i64>,
     serial: Option<String>,
     device_type: Option<i32>,
@@ -106,6 +108,12 @@ pub struct Settings {
     pub velocity_wrapped: bool,
     /// The initial pose [deg]; `None`: the simulated plant's (its `home`).
     pub initial_q_deg: Option<Vec<f64>>,
+    /// Per joint ±1: the vendor's angle = sign · (the model's angle) + offset (velocities and
+    /// torques: sign ·), so the stand-in can mimic an arm whose conventions differ from the URDF.
+    /// Default: all +1.
+    pub joint_sign: [f64; kinova_api::MAX_ACTUATORS],
+    /// Per joint offset [deg] (see `joint_sign`). Default: all 0.
+    pub joint_offset_deg: [f64; kinova_api::MAX_ACTUATORS],
     /// The torque-inactivity fallback [ms].
     pub inactivity_ms: u64,
     /// The device's serial number.
@@ -187,6 +195,27 @@ impl Settings {
                 return Err(format!("initial_q_deg: {v} (expected finite degrees)"));
             }
         }
+        let per_joint = |field: &str, v: &Option<Vec<f64>>, default: f64| {
+            let mut out = [default; kinova_api::MAX_ACTUATORS];
+            if let Some(v) = v {
+                if v.len() != joints {
+                    return Err(format!(
+                        "{field}: {} values (expected {joints}, one per joint)",
+                        v.len()
+                    ));
+                }
+                if let Some(x) = v.iter().find(|x| !x.is_finite()) {
+                    return Err(format!("{field}: {x} (expected finite values)"));
+                }
+                out[..joints].copy_from_slice(v);
+            }
+            Ok(out)
+        };
+        let joint_sign = per_joint("joint_sign", &f.joint_sign, 1.0)?;
+        if let Some(x) = joint_sign.iter().find(|x| x.abs() != 1.0) {
+            return Err(format!("joint_sign: {x} (expected 1 or -1)"));
+        }
+        let joint_offset_deg = per_joint("joint_offset_deg", &f.joint_offset_deg, 0.0)?;
         let inactivity_ms = match f.inactivity_ms.unwrap_or(250) {
             ms @ 1..=3_600_000 => ms as u64,
             ms => return Err(format!("inactivity_ms: {ms} (expected 1..=3600000 ms)")),
@@ -225,6 +254,8 @@ impl Settings {
             clock,
             velocity_wrapped: f.velocity_wrapped.unwrap_or(true),
             initial_q_deg: f.initial_q_deg,
+            joint_sign,
+            joint_offset_deg,
             inactivity_ms,
             serial,
             device_type,
@@ -269,6 +300,8 @@ mod tests {
             ),
             ("joints = \"six\"", "joints:"),
             ("jionts = 6", "unknown field"),
+            ("joint_sign = [1, 1, 1, 1, 1, 0.5]", "joint_sign:"),
+            ("joint_offset_deg = [0.0]", "joint_offset_deg:"),
         ] {
             let e = Settings::parse(text).unwrap_err();
             assert!(e.contains(field), "{text:?}: {e}");

@@ -575,11 +575,7 @@ pub unsafe extern "C" fn GetAngularForceGravityFree(out: *mut AngularPosition) -
 pub unsafe extern "C" fn GetAngularCommand(out: *mut AngularPosition) -> c_int {
     getter("GetAngularCommand", out, |b, _| {
         if b.mode() == TORQUE {
-            let mut v = [0.0; MAX_ACTUATORS];
-            for (o, c) in v.iter_mut().zip(b.latest_command()) {
-                *o = *c as f32;
-            }
-            v
+            b.latest_command()
         } else {
             b.hold_pose_deg()
         }

@@ -672,3 +672,99 @@ fn the_stepped_clock_advances_only_when_stepped() {
 fn a_panic_becomes_unknown_error() {
     assert_eq!(guard(|| panic!("inside")), UNKNOWN_ERROR);
 }
+
+#[test]
+fn joint_signs_and_offsets_map_the_vendor_angles_onto_the_model() {
+    let _s = Session::stepped(
+        "joint_sign = [-1, 1, 1, 1, 1, 1]\njoint_offset_deg = [180.0, 0.0, 0.0, 0.0, 0.0, 10.0]\n\
+         initial_q_deg = [90.0, 160.0, 60.0, 240.0, 80.0, 85.0]\ninactivity_ms = 100000\n\
+         velocity_wrapped = false\n",
+    );
+    let x = state();
+    assert!(
+        (x[0] - 90f64.to_radians()).abs() < 1e-9,
+        "-(90 - 180) = 90°: {}",
+        x[0]
+    );
+    assert!(
+        (x[5] - 75f64.to_radians()).abs() < 1e-9,
+        "85 - 10 = 75°: {}",
+        x[5]
+    );
+    assert!((pos()[0] - 90.0).abs() < 1e-3);
+    SwitchTrajectoryTorque(TORQUE);
+    send(&[2.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+    step(5);
+    assert!(
+        state()[6] < 0.0,
+        "the model turns the other way: {}",
+        state()[6]
+    );
+    assert!(
+        vel()[0] > 0.0,
+        "the vendor's velocity follows its torque: {}",
+        vel()[0]
+    );
+    assert_eq!(read(GetAngularForceGravityFree)[0], 2.0);
+    assert_eq!(read(GetAngularCommand)[0], 2.0);
+}
+
+#[test]
+fn callers_on_several_threads_share_the_base_loop() {
+    let s = Session::start(Some("inactivity_ms = 100000\n"));
+    assert_eq!(s.init, NO_ERROR_KINOVA);
+    assert_eq!(SwitchTrajectoryTorque(TORQUE), NO_ERROR_KINOVA);
+    let threads: Vec<_> = (0..4)
+        .map(|t| {
+            std::thread::spawn(move || {
+                let mut codes = Vec::new();
+                for _ in 0..200 {
+                    let mut p = AngularPosition::default();
+                    // SAFETY: a valid AngularPosition.
+                    codes.push(unsafe { GetAngularForce(&mut p) });
+                    codes.push(send(&[0.0, 0.0, 0.0, 0.0, 0.0, 0.01 * t as f32]));
+                    std::thread::sleep(Duration::from_micros(500));
+                }
+                codes
+            })
+        })
+        .collect();
+    for t in threads {
+        assert!(t.join().unwrap().iter().all(|c| *c == NO_ERROR_KINOVA));
+    }
+    assert_eq!(mode(), TORQUE);
+    assert!(period() > 0);
+    let log = s.log();
+    assert_eq!(
+        log.iter()
+            .filter(|l| l["call"] == "SendAngularTorqueCommand")
+            .count(),
+        800
+    );
+    for (i, l) in log.iter().enumerate() {
+        assert_eq!(l["seq"], i as u64, "one line per call, in order");
+    }
+}
+
+#[test]
+fn every_bridge_symbol_is_exported_and_checked_against_its_alias() {
+    // The compile-time checks (`const _: kinova_api::XFn = X;`) cover the signatures; this covers
+    // the list: a name added to BRIDGE_SYMBOLS without an export here fails.
+    let src = include_str!("lib.rs");
+    for name in BRIDGE_SYMBOLS.iter().chain([&STANDIN_STEP_SYMBOL]) {
+        let check = src.lines().any(|l| {
+            l.starts_with("const _: kinova_api::") && l.ends_with(&format!("Fn = {name};"))
+        });
+        assert!(check, "{name}: no compile-time alias check");
+        let export = format!("extern \"C\" fn {name}(");
+        let pos = src
+            .find(&export)
+            .unwrap_or_else(|| panic!("{name}: not exported"));
+        let before = &src[..pos];
+        let attr = before.rfind("#[unsafe(no_mangle)]").unwrap();
+        assert!(
+            before[attr..].lines().count() <= 2,
+            "{name}: #[unsafe(no_mangle)] right above"
+        );
+    }
+}
