@@ -3,7 +3,15 @@
 //!
 //! Units: the bridge's own limits are SI (rad, rad/s, N·m, m, ms); the firmware's are the
 //! vendor's (N·m, °/s, ms), as the vendor's calls take them.
+//!
+//! [`BridgeConfig::load`] reads and validates a profile: unknown keys are refused, every vector
+//! has one entry per joint of the robot model, every limit is finite and positive, the torque
+//! and speed limits stay within the model's, the firmware's torque maximum covers the bridge's.
+//! An error names the file, the line, the field and the value ([`ConfigError`]).
 
+use std::path::{Path, PathBuf};
+
+use robot_model::ChainModel;
 use serde::Deserialize;
 
 /// The whole profile.
@@ -16,6 +24,10 @@ pub struct BridgeConfig {
     pub limits: LimitsConfig,
     /// What the bridge sets in the firmware at start-up.
     pub firmware: FirmwareConfig,
+    /// The folder of the profile file: a relative `arm.model` path is relative to it (set by
+    /// [`BridgeConfig::load`] / [`BridgeConfig::parse`], not read from the file).
+    #[serde(skip)]
+    pub dir: PathBuf,
 }
 
 /// `[arm]`.
@@ -33,6 +45,10 @@ pub struct ArmConfig {
     /// `EthCommandLayerUbuntu.so` for Ethernet).
     #[serde(default)]
     pub library: Option<String>,
+    /// The `KinovaDevice.DeviceType` the arm must report (default: any); an arm of another type
+    /// is refused at start-up.
+    #[serde(default)]
+    pub device_type: Option<i32>,
     /// Whether the arm reports velocities as 0..180 (positive) and 360..181 (negative) °/s.
     pub velocity_wrapped: bool,
     /// Per joint, URDF q = sign · (vendor angle + offset) · π/180 [°] (default 0).
@@ -41,6 +57,22 @@ pub struct ArmConfig {
     /// Per joint, +1 or −1 (default +1); also applies to velocities and torques.
     #[serde(default)]
     pub sign: Option<Vec<f64>>,
+}
+
+impl ArmConfig {
+    /// The conventions `check` assumes without a profile: `model`, velocities in the wrapped
+    /// encoding (kinova-ros's default), no offsets, no sign flips, any device type.
+    pub fn defaults(model: &str) -> Self {
+        Self {
+            model: model.to_string(),
+            serial: None,
+            library: None,
+            device_type: None,
+            velocity_wrapped: true,
+            angle_offset_deg: None,
+            sign: None,
+        }
+    }
 }
 
 /// `[limits]`: each a reason to leave torque mode within one period.
@@ -78,4 +110,616 @@ pub struct FirmwareConfig {
     pub torque_safety_factor: f64,
     /// `SetGravityType`: `"manual_input"` (the base's defaults) or `"optimal"` (estimated).
     pub gravity: String,
+}
+
+impl FirmwareConfig {
+    /// `SetGravityType`'s argument for [`FirmwareConfig::gravity`] (`None` if it is neither
+    /// `"manual_input"` nor `"optimal"`; a loaded profile always has one).
+    pub fn gravity_type(&self) -> Option<i32> {
+        match self.gravity.as_str() {
+            "manual_input" => Some(kinova_api::MANUAL_INPUT),
+            "optimal" => Some(kinova_api::OPTIMAL),
+            _ => None,
+        }
+    }
+}
+
+/// The longest stale-command time accepted [ms]: a second without a command is far beyond any
+/// controller's hiccup; longer is a typo.
+pub const MAX_STALE_COMMAND_MS: f64 = 1000.0;
+/// The longest firmware torque-inactivity time accepted [ms]: the firmware's fallback must come
+/// soon after the bridge died.
+pub const MAX_TORQUE_INACTIVITY_MS: i32 = 2000;
+
+/// A profile that cannot be used: the file, the line (0 when the field is not written in the
+/// file), the field (`limits.torque_max[1]`) and what is wrong, with the value.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{file}:{line}: {field}: {message}")]
+pub struct ConfigError {
+    /// The profile's path as given.
+    pub file: String,
+    /// 1-based line of the field (or of its table), 0 if neither is in the file.
+    pub line: usize,
+    /// The dotted field path.
+    pub field: String,
+    /// What is wrong, naming the value.
+    pub message: String,
+}
+
+impl BridgeConfig {
+    /// Reads, parses and validates a profile.
+    pub fn load(path: &Path) -> Result<BridgeConfig, ConfigError> {
+        let file = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
+            file: file.clone(),
+            line: 0,
+            field: String::new(),
+            message: format!("cannot read the profile: {e}"),
+        })?;
+        let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        Self::parse(&text, &file, &dir)
+    }
+
+    /// Parses and validates profile text; `file` names it in errors, `dir` is the folder a
+    /// relative `arm.model` path is taken from.
+    pub fn parse(text: &str, file: &str, dir: &Path) -> Result<BridgeConfig, ConfigError> {
+        let mut cfg: BridgeConfig = toml::from_str(text).map_err(|e| {
+            let line = e.span().map_or(0, |s| line_of_offset(text, s.start));
+            ConfigError {
+                file: file.to_string(),
+                line,
+                field: field_on_line(text, line),
+                message: e.message().trim().to_string(),
+            }
+        })?;
+        cfg.dir = dir.to_path_buf();
+        let v = Validator { text, file };
+        let model = cfg.model().map_err(|e| v.err("arm.model", e.message))?;
+        v.validate(&cfg, &model)?;
+        Ok(cfg)
+    }
+
+    /// The robot model `arm.model` names (a shipped one, or a file relative to the profile).
+    /// The error names only the field and the model's error (no line: see [`BridgeConfig::load`],
+    /// which has already loaded it once).
+    pub fn model(&self) -> Result<ChainModel, ConfigError> {
+        robot_model::builtin::load_by_name_or_path(&self.arm.model, &self.dir, None).map_err(|e| {
+            ConfigError {
+                file: String::new(),
+                line: 0,
+                field: "arm.model".into(),
+                message: format!("{:?}: {e}", self.arm.model),
+            }
+        })
+    }
+
+    /// The joints of the model (= the length of every per-joint vector of a loaded profile).
+    pub fn joints(&self) -> usize {
+        self.limits.torque_max.len()
+    }
+}
+
+/// 1-based line of a byte offset.
+fn line_of_offset(text: &str, offset: usize) -> usize {
+    let mut end = offset.min(text.len());
+    while !text.is_char_boundary(end) {
+        end -= 1;
+    }
+    text[..end].matches('\n').count() + 1
+}
+
+/// `table.key` of the key written on `line` (1-based), for parse errors; the table alone for a
+/// header, a comment or a continuation line.
+fn field_on_line(text: &str, line: usize) -> String {
+    let mut table = String::new();
+    for (i, l) in text.lines().enumerate() {
+        let t = l.trim();
+        if let Some(rest) = t.strip_prefix('[') {
+            table = rest.split(']').next().unwrap_or("").trim().to_string();
+        }
+        if i + 1 == line {
+            let key = t.split('=').next().unwrap_or("").trim();
+            let bare = !key.is_empty()
+                && t.contains('=')
+                && key
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-');
+            return match (bare, table.is_empty()) {
+                (true, true) => key.to_string(),
+                (true, false) => format!("{table}.{key}"),
+                (false, _) => table,
+            };
+        }
+    }
+    table
+}
+
+struct Validator<'a> {
+    text: &'a str,
+    file: &'a str,
+}
+
+impl Validator<'_> {
+    /// The line of `field` (`limits.torque_max[2]`): the element's, else the key's, else its
+    /// table's; 0 if none is written.
+    fn line(&self, field: &str) -> usize {
+        let Ok(doc) = toml::de::DeTable::parse(self.text) else {
+            return 0;
+        };
+        let root = toml::de::DeValue::Table(doc.into_inner());
+        let mut cur = &root;
+        let mut line = 0;
+        for part in field.split('.') {
+            let (key, index) = match part.split_once('[') {
+                Some((k, rest)) => (k, rest.trim_end_matches(']').parse::<usize>().ok()),
+                None => (part, None),
+            };
+            let Some(v) = cur.get(key) else { break };
+            line = line_of_offset(self.text, v.span().start);
+            cur = v.get_ref();
+            if let Some(i) = index {
+                let Some(e) = cur.get(i) else { break };
+                line = line_of_offset(self.text, e.span().start);
+                cur = e.get_ref();
+            }
+        }
+        line
+    }
+
+    fn err(&self, field: &str, message: impl Into<String>) -> ConfigError {
+        ConfigError {
+            file: self.file.to_string(),
+            line: self.line(field),
+            field: field.to_string(),
+            message: message.into(),
+        }
+    }
+
+    /// A per-joint vector: `n` entries, each finite and, if `positive`, above 0.
+    fn per_joint(
+        &self,
+        field: &str,
+        v: &[f64],
+        n: usize,
+        unit: &str,
+        positive: bool,
+    ) -> Result<(), ConfigError> {
+        if v.len() != n {
+            return Err(self.err(
+                field,
+                format!(
+                    "{} entries, the model has {n} joints (one value per joint) [{unit}]",
+                    v.len()
+                ),
+            ));
+        }
+        for (i, &x) in v.iter().enumerate() {
+            let f = format!("{field}[{i}]");
+            if !x.is_finite() {
+                return Err(self.err(&f, format!("{x} {unit} is not finite")));
+            }
+            if positive && x <= 0.0 {
+                return Err(self.err(&f, format!("{x} {unit} must be positive")));
+            }
+        }
+        Ok(())
+    }
+
+    fn positive(&self, field: &str, x: f64, unit: &str) -> Result<(), ConfigError> {
+        if !x.is_finite() {
+            return Err(self.err(field, format!("{x} {unit} is not finite")));
+        }
+        if x <= 0.0 {
+            return Err(self.err(field, format!("{x} {unit} must be positive")));
+        }
+        Ok(())
+    }
+
+    fn validate(&self, cfg: &BridgeConfig, model: &ChainModel) -> Result<(), ConfigError> {
+        let n = model.nq();
+        let name = &cfg.arm.model;
+        if n == 0 || n > kinova_api::MAX_ACTUATORS {
+            return Err(self.err(
+                "arm.model",
+                format!(
+                    "{name:?} has {n} joints; a Kinova Gen2 arm has 1 to {} actuators",
+                    kinova_api::MAX_ACTUATORS
+                ),
+            ));
+        }
+        self.arm(&cfg.arm, n)?;
+        self.limits(&cfg.limits, &cfg.firmware, model)?;
+        self.firmware(&cfg.firmware, model)
+    }
+
+    fn arm(&self, arm: &ArmConfig, n: usize) -> Result<(), ConfigError> {
+        if let Some(s) = &arm.serial
+            && s.trim().is_empty()
+        {
+            return Err(self.err(
+                "arm.serial",
+                "an empty serial number (leave it out to use the first arm)",
+            ));
+        }
+        if let Some(l) = &arm.library
+            && (l.is_empty() || l.contains('/'))
+        {
+            return Err(self.err(
+                "arm.library",
+                format!("{l:?}: a file name in the SDK folder (e.g. \"USBCommandLayerUbuntu.so\"), no path"),
+            ));
+        }
+        if let Some(o) = &arm.angle_offset_deg {
+            self.per_joint("arm.angle_offset_deg", o, n, "°", false)?;
+        }
+        if let Some(s) = &arm.sign {
+            self.per_joint("arm.sign", s, n, "1", false)?;
+            for (i, &x) in s.iter().enumerate() {
+                if x != 1.0 && x != -1.0 {
+                    return Err(
+                        self.err(&format!("arm.sign[{i}]"), format!("{x}: a sign is 1 or -1"))
+                    );
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn limits(
+        &self,
+        l: &LimitsConfig,
+        fw: &FirmwareConfig,
+        model: &ChainModel,
+    ) -> Result<(), ConfigError> {
+        let n = model.nq();
+        self.per_joint("limits.torque_max", &l.torque_max, n, "N·m", true)?;
+        self.per_joint("limits.velocity_max", &l.velocity_max, n, "rad/s", true)?;
+        for (i, j) in model.joints.iter().enumerate() {
+            let t = l.torque_max[i];
+            if t > j.effort_limit {
+                return Err(self.err(
+                    &format!("limits.torque_max[{i}]"),
+                    format!(
+                        "{t} N·m is beyond the model's effort limit {} N·m of {}",
+                        j.effort_limit, j.name
+                    ),
+                ));
+            }
+            if let Some(&c) = fw.torque_command_max.get(i)
+                && t > c
+            {
+                return Err(self.err(
+                    &format!("limits.torque_max[{i}]"),
+                    format!(
+                        "{t} N·m is beyond firmware.torque_command_max[{i}] = {c} N·m (the firmware would clamp what the bridge allows)"
+                    ),
+                ));
+            }
+            let v = l.velocity_max[i];
+            if v > j.velocity_limit {
+                return Err(self.err(
+                    &format!("limits.velocity_max[{i}]"),
+                    format!(
+                        "{v} rad/s is beyond the model's velocity limit {} rad/s of {}",
+                        j.velocity_limit, j.name
+                    ),
+                ));
+            }
+        }
+        self.positive("limits.position_margin", l.position_margin, "rad")?;
+        for j in &model.joints {
+            if let Some([lo, hi]) = j.position_limit
+                && 2.0 * l.position_margin >= hi - lo
+            {
+                return Err(self.err(
+                    "limits.position_margin",
+                    format!(
+                        "{} rad leaves nothing of {}'s range {lo}..{hi} rad",
+                        l.position_margin, j.name
+                    ),
+                ));
+            }
+        }
+        for (i, axis) in ["x", "y", "z"].iter().enumerate() {
+            let (lo, hi) = (l.workspace_min[i], l.workspace_max[i]);
+            if !lo.is_finite() {
+                return Err(self.err(
+                    &format!("limits.workspace_min[{i}]"),
+                    format!("{lo} m ({axis}) is not finite"),
+                ));
+            }
+            if !hi.is_finite() {
+                return Err(self.err(
+                    &format!("limits.workspace_max[{i}]"),
+                    format!("{hi} m ({axis}) is not finite"),
+                ));
+            }
+            if lo >= hi {
+                return Err(self.err(
+                    &format!("limits.workspace_min[{i}]"),
+                    format!("{lo} m ({axis}) must be below workspace_max[{i}] = {hi} m"),
+                ));
+            }
+        }
+        let s = l.stale_command_ms;
+        if !(s.is_finite() && s > 0.0 && s <= MAX_STALE_COMMAND_MS) {
+            return Err(self.err(
+                "limits.stale_command_ms",
+                format!("{s} ms is outside (0, {MAX_STALE_COMMAND_MS}] ms"),
+            ));
+        }
+        Ok(())
+    }
+
+    fn firmware(&self, fw: &FirmwareConfig, model: &ChainModel) -> Result<(), ConfigError> {
+        let n = model.nq();
+        let t = fw.torque_inactivity_ms;
+        if t <= 0 || t > MAX_TORQUE_INACTIVITY_MS {
+            return Err(self.err(
+                "firmware.torque_inactivity_ms",
+                format!("{t} ms is outside (0, {MAX_TORQUE_INACTIVITY_MS}] ms"),
+            ));
+        }
+        self.per_joint(
+            "firmware.torque_command_max",
+            &fw.torque_command_max,
+            n,
+            "N·m",
+            true,
+        )?;
+        for (i, j) in model.joints.iter().enumerate() {
+            let c = fw.torque_command_max[i];
+            if c > j.effort_limit {
+                return Err(self.err(
+                    &format!("firmware.torque_command_max[{i}]"),
+                    format!(
+                        "{c} N·m is beyond the model's effort limit {} N·m of {}",
+                        j.effort_limit, j.name
+                    ),
+                ));
+            }
+        }
+        self.per_joint(
+            "firmware.actuator_max_velocity_deg_s",
+            &fw.actuator_max_velocity_deg_s,
+            n,
+            "°/s",
+            true,
+        )?;
+        self.positive("firmware.torque_safety_factor", fw.torque_safety_factor, "")?;
+        if fw.gravity_type().is_none() {
+            return Err(self.err(
+                "firmware.gravity",
+                format!(
+                    "{:?}: expected \"manual_input\" (the base's defaults) or \"optimal\" (estimated)",
+                    fw.gravity
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The shipped real-arm profile.
+    const REAL: &str = include_str!("../../config/jaco2_real.toml");
+
+    fn parse(text: &str) -> Result<BridgeConfig, ConfigError> {
+        BridgeConfig::parse(text, "p.toml", Path::new("."))
+    }
+
+    /// The real profile with `from` (a whole line, trimmed) replaced by `to`.
+    fn with(from: &str, to: &str) -> String {
+        let mut hit = false;
+        let out: Vec<String> = REAL
+            .lines()
+            .map(|l| {
+                if l.trim() == from {
+                    hit = true;
+                    to.to_string()
+                } else {
+                    l.to_string()
+                }
+            })
+            .collect();
+        assert!(hit, "no line {from:?} in config/jaco2_real.toml");
+        out.join("\n")
+    }
+
+    fn line_of(text: &str, needle: &str) -> usize {
+        text.lines().position(|l| l.contains(needle)).unwrap() + 1
+    }
+
+    fn key_line(key: &str) -> String {
+        REAL.lines()
+            .find(|l| l.trim_start().starts_with(&format!("{key} =")))
+            .unwrap_or_else(|| panic!("{key} not in the profile"))
+            .trim()
+            .to_string()
+    }
+
+    #[test]
+    fn the_real_profile_loads() {
+        let cfg = BridgeConfig::load(Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../config/jaco2_real.toml"
+        )))
+        .unwrap();
+        assert_eq!(cfg.joints(), 6);
+        assert_eq!(cfg.model().unwrap().nq(), 6);
+        assert_eq!(cfg.firmware.gravity_type(), Some(kinova_api::MANUAL_INPUT));
+    }
+
+    #[test]
+    fn a_torque_limit_beyond_the_effort_names_file_line_field_and_value() {
+        let text = with(
+            &key_line("torque_max"),
+            "torque_max = [10.0, 90.0, 10.0, 5.0, 5.0, 5.0]",
+        );
+        let e = parse(&text).unwrap_err();
+        assert_eq!(e.field, "limits.torque_max[1]");
+        assert_eq!(e.line, line_of(&text, "torque_max = [10.0, 90.0"));
+        assert_eq!(e.file, "p.toml");
+        assert!(
+            e.message.contains("90 N·m") && e.message.contains("80"),
+            "{e}"
+        );
+        assert!(
+            e.to_string()
+                .starts_with(&format!("p.toml:{}: limits.torque_max[1]: ", e.line))
+        );
+    }
+
+    #[test]
+    fn a_torque_limit_beyond_the_firmware_maximum_is_refused() {
+        let text = with(
+            &key_line("torque_max"),
+            "torque_max = [10.0, 20.0, 10.0, 5.0, 5.0, 19.0]",
+        );
+        let e = parse(&text).unwrap_err();
+        assert_eq!(e.field, "limits.torque_max[5]");
+        assert!(e.message.contains("firmware.torque_command_max[5]"), "{e}");
+    }
+
+    #[test]
+    fn a_wrong_vector_length_is_refused() {
+        let text = with(&key_line("velocity_max"), "velocity_max = [0.3, 0.3, 0.3]");
+        let e = parse(&text).unwrap_err();
+        assert_eq!(e.field, "limits.velocity_max");
+        assert!(
+            e.message.contains("3 entries") && e.message.contains("6 joints"),
+            "{e}"
+        );
+        assert_eq!(e.line, line_of(&text, "velocity_max = [0.3, 0.3, 0.3]"));
+    }
+
+    #[test]
+    fn a_speed_limit_beyond_the_model_is_refused() {
+        let text = with(
+            &key_line("velocity_max"),
+            "velocity_max = [0.3, 0.3, 0.3, 0.3, 0.9, 0.3]",
+        );
+        let e = parse(&text).unwrap_err();
+        assert_eq!(e.field, "limits.velocity_max[4]");
+        assert!(e.message.contains("0.9 rad/s"), "{e}");
+    }
+
+    #[test]
+    fn non_finite_and_non_positive_limits_are_refused() {
+        let text = with(
+            &key_line("velocity_max"),
+            "velocity_max = [0.3, nan, 0.3, 0.3, 0.3, 0.3]",
+        );
+        assert_eq!(parse(&text).unwrap_err().field, "limits.velocity_max[1]");
+        let text = with(&key_line("position_margin"), "position_margin = 0.0");
+        let e = parse(&text).unwrap_err();
+        assert_eq!(e.field, "limits.position_margin");
+        assert!(e.message.contains("positive"), "{e}");
+        let text = with(
+            &key_line("torque_safety_factor"),
+            "torque_safety_factor = inf",
+        );
+        assert_eq!(
+            parse(&text).unwrap_err().field,
+            "firmware.torque_safety_factor"
+        );
+    }
+
+    #[test]
+    fn ranges_of_times_workspace_gravity_and_signs() {
+        for (key, bad, field) in [
+            (
+                "stale_command_ms",
+                "stale_command_ms = 0.0",
+                "limits.stale_command_ms",
+            ),
+            (
+                "stale_command_ms",
+                "stale_command_ms = 1500.0",
+                "limits.stale_command_ms",
+            ),
+            (
+                "torque_inactivity_ms",
+                "torque_inactivity_ms = 0",
+                "firmware.torque_inactivity_ms",
+            ),
+            (
+                "torque_inactivity_ms",
+                "torque_inactivity_ms = 2500",
+                "firmware.torque_inactivity_ms",
+            ),
+            ("gravity", "gravity = \"estimated\"", "firmware.gravity"),
+            (
+                "workspace_min",
+                "workspace_min = [-0.9, 0.95, 0.05]",
+                "limits.workspace_min[1]",
+            ),
+            (
+                "sign",
+                "sign = [1.0, 1.0, -1.0, 1.0, 0.5, 1.0]",
+                "arm.sign[4]",
+            ),
+        ] {
+            let text = with(&key_line(key), bad);
+            let e = parse(&text).unwrap_err();
+            assert_eq!(e.field, field, "{bad}: {e}");
+            assert_eq!(e.line, line_of(&text, bad), "{bad}: {e}");
+        }
+    }
+
+    #[test]
+    fn unknown_keys_and_parse_errors_name_their_line() {
+        let text = with(
+            &key_line("stale_command_ms"),
+            "stale_command_ms = 50.0\nstale_ms = 3",
+        );
+        let e = parse(&text).unwrap_err();
+        assert_eq!(e.line, line_of(&text, "stale_ms = 3"), "{e}");
+        assert!(e.message.contains("unknown field `stale_ms`"), "{e}");
+        assert_eq!(e.field, "limits.stale_ms");
+        let text = with(&key_line("position_margin"), "position_margin = \"wide\"");
+        let e = parse(&text).unwrap_err();
+        assert_eq!(e.line, line_of(&text, "position_margin = \"wide\""), "{e}");
+        assert_eq!(e.field, "limits.position_margin");
+    }
+
+    #[test]
+    fn an_unknown_model_and_a_relative_model_file() {
+        let text = with(&key_line("model"), "model = \"jaco3\"");
+        let e = parse(&text).unwrap_err();
+        assert_eq!(e.field, "arm.model");
+        assert_eq!(e.line, line_of(&text, "model = \"jaco3\""));
+        assert!(e.message.contains("jaco3"), "{e}");
+
+        // A model file next to the profile, named relatively: the shipped j2n6s300 file.
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(
+            dir.path().join("arm.toml"),
+            robot_model::builtin::JACO2_J2N6S300_TOML,
+        )
+        .unwrap();
+        let p = dir.path().join("profile.toml");
+        std::fs::write(&p, with(&key_line("model"), "model = \"arm.toml\"")).unwrap();
+        let cfg = BridgeConfig::load(&p).unwrap();
+        assert_eq!(cfg.model().unwrap().nq(), 6);
+        let missing = dir.path().join("other.toml");
+        std::fs::write(
+            &missing,
+            with(&key_line("model"), "model = \"nothere.toml\""),
+        )
+        .unwrap();
+        let e = BridgeConfig::load(&missing).unwrap_err();
+        assert_eq!(e.field, "arm.model");
+        assert!(e.message.contains("nothere.toml"), "{e}");
+    }
+
+    #[test]
+    fn a_missing_file_is_named() {
+        let e = BridgeConfig::load(Path::new("no/such/profile.toml")).unwrap_err();
+        assert_eq!(e.file, "no/such/profile.toml");
+        assert!(e.message.contains("cannot read"), "{e}");
+    }
 }
