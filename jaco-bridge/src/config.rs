@@ -28,6 +28,9 @@ pub struct BridgeConfig {
     /// [`BridgeConfig::load`] / [`BridgeConfig::parse`], not read from the file).
     #[serde(skip)]
     pub dir: PathBuf,
+    /// The profile file as named (set by [`BridgeConfig::load`] / [`BridgeConfig::parse`]).
+    #[serde(skip)]
+    pub file: String,
 }
 
 /// `[arm]`.
@@ -173,6 +176,7 @@ impl BridgeConfig {
             }
         })?;
         cfg.dir = dir.to_path_buf();
+        cfg.file = file.to_string();
         let v = Validator { text, file };
         let model = cfg.model().map_err(|e| v.err("arm.model", e.message))?;
         v.validate(&cfg, &model)?;

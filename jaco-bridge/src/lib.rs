@@ -15,5 +15,6 @@
 //! - [`check`]: `jaco-bridge check`, the first sanity check of conventions, signs and offsets.
 
 pub mod arm;
+pub mod check;
 pub mod config;
 pub mod vendor;
