@@ -205,7 +205,7 @@ impl fmt::Display for CheckReport {
             )?,
             None => writeln!(
                 f,
-                "robot model: {} ({} joints) for DeviceType {} (no profile: velocities decoded as wrapped, no angle offsets, no sign flips; give --config to use a profile's)",
+                "robot model: {} ({} joints) for DeviceType {} (no profile: velocities decoded as wrapped and taken as true (scale 1), no angle offsets, no sign flips; give --config to use a profile's)",
                 self.model, self.joints, id.device_type
             )?,
         }

@@ -54,6 +54,10 @@ pub struct ArmConfig {
     pub device_type: Option<i32>,
     /// Whether the arm reports velocities as 0..180 (positive) and 360..181 (negative) °/s.
     pub velocity_wrapped: bool,
+    /// The factor the firmware applies to the velocities it reports: reported = scale · true, so
+    /// the bridge divides by it (default 1; the real Jaco 2 reports about half, 0.5).
+    #[serde(default)]
+    pub reported_velocity_scale: Option<f64>,
     /// Per joint, URDF q = sign · (vendor angle + offset) · π/180 [°] (default 0).
     #[serde(default)]
     pub angle_offset_deg: Option<Vec<f64>>,
@@ -72,6 +76,7 @@ impl ArmConfig {
             library: None,
             device_type: None,
             velocity_wrapped: true,
+            reported_velocity_scale: None,
             angle_offset_deg: None,
             sign: None,
         }
@@ -133,6 +138,10 @@ pub const MAX_STALE_COMMAND_MS: f64 = 1000.0;
 /// The longest firmware torque-inactivity time accepted [ms]: the firmware's fallback must come
 /// soon after the bridge died.
 pub const MAX_TORQUE_INACTIVITY_MS: i32 = 2000;
+
+/// The largest `arm.reported_velocity_scale` accepted [1]: a firmware reporting velocities more
+/// than ten times too fast is a typo.
+pub const MAX_VELOCITY_SCALE: f64 = 10.0;
 
 /// A profile that cannot be used: the file, the line (0 when the field is not written in the
 /// file), the field (`limits.torque_max[1]`) and what is wrong, with the value.
@@ -351,6 +360,14 @@ impl Validator<'_> {
             return Err(self.err(
                 "arm.library",
                 format!("{l:?}: a file name in the SDK folder (e.g. \"USBCommandLayerUbuntu.so\"), no path"),
+            ));
+        }
+        if let Some(k) = arm.reported_velocity_scale
+            && !(k.is_finite() && k > 0.0 && k <= MAX_VELOCITY_SCALE)
+        {
+            return Err(self.err(
+                "arm.reported_velocity_scale",
+                format!("{k} is outside (0, {MAX_VELOCITY_SCALE}] (reported velocity = scale · true velocity)"),
             ));
         }
         if let Some(o) = &arm.angle_offset_deg {

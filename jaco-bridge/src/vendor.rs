@@ -473,6 +473,8 @@ pub struct Conventions {
     pub sign: [f64; MAX_ACTUATORS],
     /// Velocities in the 0..180 / 360..181 encoding.
     pub velocity_wrapped: bool,
+    /// Reported velocity = scale · true velocity [1].
+    pub velocity_scale: f64,
 }
 
 impl Conventions {
@@ -488,7 +490,14 @@ impl Conventions {
             offset_deg: [0.0; MAX_ACTUATORS],
             sign: [1.0; MAX_ACTUATORS],
             velocity_wrapped: arm.velocity_wrapped,
+            velocity_scale: arm.reported_velocity_scale.unwrap_or(1.0),
         };
+        let k = c.velocity_scale;
+        if !(k.is_finite() && k > 0.0) {
+            return Err(BridgeError::Conventions(format!(
+                "arm.reported_velocity_scale = {k}: a positive factor"
+            )));
+        }
         for (field, src, dst) in [
             (
                 "arm.angle_offset_deg",
@@ -528,10 +537,12 @@ impl Conventions {
         (self.sign[i] * q).to_degrees() - self.offset_deg[i]
     }
 
-    /// Joint `i`'s vendor velocity [°/s, encoded if wrapped] → URDF [rad/s].
+    /// Joint `i`'s vendor velocity [°/s, encoded if wrapped, scaled by the firmware] → URDF
+    /// [rad/s]: decoded, divided by the scale, signed.
     #[inline]
     pub fn velocity_to_urdf(&self, i: usize, v: f32) -> f64 {
-        self.sign[i] * f64::from(k::decode_velocity_deg(v, self.velocity_wrapped)).to_radians()
+        let decoded = f64::from(k::decode_velocity_deg(v, self.velocity_wrapped));
+        self.sign[i] * (decoded / self.velocity_scale).to_radians()
     }
 
     /// Joint `i`'s vendor torque → URDF [N·m] (and back: the sign is its own inverse).
@@ -812,6 +823,19 @@ mod tests {
         c.command(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0], &mut cmd);
         assert_eq!(&cmd[..7], &[1.0, -2.0, 3.0, 4.0, 5.0, -6.0, 0.0]);
         assert!(cmd[7..].iter().all(|&x| x == 0.0));
+    }
+
+    #[test]
+    fn a_firmware_reporting_half_the_velocity_is_scaled_back() {
+        let mut a = arm(None, Some(vec![1.0, -1.0, 1.0, 1.0, 1.0, 1.0]), true);
+        a.reported_velocity_scale = Some(0.5);
+        let c = Conventions::from_config(&a, 6).unwrap();
+        // 10 °/s reported is 20 °/s; 350 encoded is −10 reported, −20 true; joint 2 flips it.
+        assert!((c.velocity_to_urdf(0, 10.0) - 20f64.to_radians()).abs() < 1e-12);
+        assert!((c.velocity_to_urdf(0, 350.0) + 20f64.to_radians()).abs() < 1e-12);
+        assert!((c.velocity_to_urdf(1, 350.0) - 20f64.to_radians()).abs() < 1e-12);
+        a.reported_velocity_scale = Some(0.0);
+        assert!(Conventions::from_config(&a, 6).is_err());
     }
 
     #[test]
