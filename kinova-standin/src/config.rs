@@ -126,13 +126,12 @@ pub struct Settings {
     pub faults: Faults,
 }
 
-impl Default for Settings {
-    fn default() -> Self {
-        Self::from_file(File::default()).unwrap_or_else(|_| unreachable!("the defaults are valid"))
-    }
-}
-
 impl Settings {
+    /// The settings without a configuration file.
+    pub fn defaults() -> Result<Settings, String> {
+        Self::from_file(File::default())
+    }
+
     /// The model name `GetDevices` reports (at most 19 bytes: `KinovaDevice.Model` is 20).
     pub fn model(&self) -> &'static str {
         if self.joints == 7 {
@@ -271,7 +270,8 @@ mod tests {
 
     #[test]
     fn defaults_are_the_documented_ones() {
-        let s = Settings::parse("").unwrap();
+        let s = Settings::defaults().unwrap();
+        assert_eq!(s, Settings::parse("").unwrap());
         assert_eq!(s.joints, 6);
         assert_eq!(s.clock, Clock::Wall);
         assert!(s.velocity_wrapped);

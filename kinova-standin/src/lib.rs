@@ -282,14 +282,15 @@ fn init_api() -> c_int {
     g.seq = 0;
     let path = config_path();
     let settings = match &path {
-        None => Settings::default(),
-        Some(p) => match Settings::load(p) {
-            Ok(s) => s,
-            Err(e) => {
-                eprintln!("kinova-standin: {e}");
-                return ERROR_INIT_API;
-            }
-        },
+        None => Settings::defaults(),
+        Some(p) => Settings::load(p),
+    };
+    let settings = match settings {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("kinova-standin: {e}");
+            return ERROR_INIT_API;
+        }
     };
     g.log = match &settings.call_log {
         None => CallLog::none(),
