@@ -82,6 +82,7 @@ pub struct Base {
     hold_damping: f64,
     sign: [f64; MAX_ACTUATORS],
     offset: [f64; MAX_ACTUATORS],
+    velocity_scale: f64,
     hold_q: [f64; MAX_ACTUATORS],
     hold_kp: [f64; MAX_ACTUATORS],
     hold_kd: [f64; MAX_ACTUATORS],
@@ -115,11 +116,11 @@ impl Base {
         } else {
             "jaco2".into()
         };
-        let (sign, offset) = (settings.joint_sign, settings.joint_offset_deg);
+        let (sign, offset) = (settings.sign, settings.angle_offset_deg);
         config.initial_q = settings.initial_q_deg.as_ref().map(|q| {
             q.iter()
                 .enumerate()
-                .map(|(i, d)| (sign[i] * (d - offset[i])).to_radians())
+                .map(|(i, d)| (sign[i] * (d + offset[i])).to_radians())
                 .collect()
         });
         let runner = PlantRunner::new(&config).map_err(|e| format!("the simulated arm: {e}"))?;
@@ -145,6 +146,7 @@ impl Base {
             hold_damping: config.hold_damping_ratio,
             sign,
             offset,
+            velocity_scale: settings.reported_velocity_scale,
             hold_q: [0.0; MAX_ACTUATORS],
             hold_kp: [0.0; MAX_ACTUATORS],
             hold_kd: [0.0; MAX_ACTUATORS],
@@ -232,9 +234,10 @@ impl Base {
         })
     }
 
-    /// The vendor's angle of joint `i` [deg] from the model's [rad].
+    /// The vendor's angle of joint `i` [deg] from the model's [rad] (the inverse of the
+    /// bridge's `q = sign · (vendor + offset)`).
     fn vendor_deg(&self, i: usize, q: f64) -> f64 {
-        self.sign[i] * q.to_degrees() + self.offset[i]
+        self.sign[i] * q.to_degrees() - self.offset[i]
     }
 
     /// `SwitchTrajectoryTorque`: [`POSITION`] holds the pose where it is; [`TORQUE`] starts with
@@ -346,7 +349,7 @@ impl Base {
         for i in 0..n {
             let s = self.sign[i];
             r.q_deg[i] = self.vendor_deg(i, q[i]) as f32;
-            r.qd_deg[i] = (s * qd[i].to_degrees()) as f32;
+            r.qd_deg[i] = (self.velocity_scale * s * qd[i].to_degrees()) as f32;
             r.tau[i] = (s * (self.gravity[i] + self.applied[i])) as f32;
             r.tau_gravity_free[i] = (s * self.applied[i]) as f32;
         }

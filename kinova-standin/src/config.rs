@@ -87,8 +87,9 @@ struct File {
     clock: Option<String>,
     velocity_wrapped: Option<bool>,
     initial_q_deg: Option<Vec<f64>>,
-    joint_sign: Option<Vec<f64>>,
-    joint_offset_deg: Option<Vec<f64>>,
+    sign: Option<Vec<f64>>,
+    angle_offset_deg: Option<Vec<f64>>,
+    reported_velocity_scale: Option<f64>,
     inactivity_ms: Option<i64>,
     serial: Option<String>,
     device_type: Option<i32>,
@@ -108,12 +109,15 @@ pub struct Settings {
     pub velocity_wrapped: bool,
     /// The initial pose [deg]; `None`: the simulated plant's (its `home`).
     pub initial_q_deg: Option<Vec<f64>>,
-    /// Per joint ±1: the vendor's angle = sign · (the model's angle) + offset (velocities and
-    /// torques: sign ·), so the stand-in can mimic an arm whose conventions differ from the URDF.
-    /// Default: all +1.
-    pub joint_sign: [f64; kinova_api::MAX_ACTUATORS],
-    /// Per joint offset [deg] (see `joint_sign`). Default: all 0.
-    pub joint_offset_deg: [f64; kinova_api::MAX_ACTUATORS],
+    /// Per joint ±1, jaco-bridge's profile convention: the model's angle = sign · (the vendor's
+    /// angle + offset) (velocities and torques: sign ·), so the stand-in can mimic an arm whose
+    /// conventions differ from the URDF's. Default: all +1.
+    pub sign: [f64; kinova_api::MAX_ACTUATORS],
+    /// Per joint offset [deg] (see `sign`). Default: all 0.
+    pub angle_offset_deg: [f64; kinova_api::MAX_ACTUATORS],
+    /// Reported velocity = scale · true velocity (the real Jaco 2's firmware: about 0.5).
+    /// Default 1.
+    pub reported_velocity_scale: f64,
     /// The torque-inactivity fallback [ms].
     pub inactivity_ms: u64,
     /// The device's serial number.
@@ -210,11 +214,17 @@ impl Settings {
             }
             Ok(out)
         };
-        let joint_sign = per_joint("joint_sign", &f.joint_sign, 1.0)?;
-        if let Some(x) = joint_sign.iter().find(|x| x.abs() != 1.0) {
-            return Err(format!("joint_sign: {x} (expected 1 or -1)"));
+        let sign = per_joint("sign", &f.sign, 1.0)?;
+        if let Some(x) = sign.iter().find(|x| x.abs() != 1.0) {
+            return Err(format!("sign: {x} (expected 1 or -1)"));
         }
-        let joint_offset_deg = per_joint("joint_offset_deg", &f.joint_offset_deg, 0.0)?;
+        let angle_offset_deg = per_joint("angle_offset_deg", &f.angle_offset_deg, 0.0)?;
+        let reported_velocity_scale = f.reported_velocity_scale.unwrap_or(1.0);
+        if !(reported_velocity_scale.is_finite() && reported_velocity_scale > 0.0) {
+            return Err(format!(
+                "reported_velocity_scale: {reported_velocity_scale} (expected a finite factor > 0)"
+            ));
+        }
         let inactivity_ms = match f.inactivity_ms.unwrap_or(250) {
             ms @ 1..=3_600_000 => ms as u64,
             ms => return Err(format!("inactivity_ms: {ms} (expected 1..=3600000 ms)")),
@@ -253,8 +263,9 @@ impl Settings {
             clock,
             velocity_wrapped: f.velocity_wrapped.unwrap_or(true),
             initial_q_deg: f.initial_q_deg,
-            joint_sign,
-            joint_offset_deg,
+            sign,
+            angle_offset_deg,
+            reported_velocity_scale,
             inactivity_ms,
             serial,
             device_type,
@@ -300,8 +311,9 @@ mod tests {
             ),
             ("joints = \"six\"", "joints:"),
             ("jionts = 6", "unknown field"),
-            ("joint_sign = [1, 1, 1, 1, 1, 0.5]", "joint_sign:"),
-            ("joint_offset_deg = [0.0]", "joint_offset_deg:"),
+            ("sign = [1, 1, 1, 1, 1, 0.5]", "sign:"),
+            ("angle_offset_deg = [0.0]", "angle_offset_deg:"),
+            ("reported_velocity_scale = 0.0", "reported_velocity_scale:"),
         ] {
             let e = Settings::parse(text).unwrap_err();
             assert!(e.contains(field), "{text:?}: {e}");

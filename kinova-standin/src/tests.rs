@@ -674,36 +674,37 @@ fn a_panic_becomes_unknown_error() {
 }
 
 #[test]
-fn joint_signs_and_offsets_map_the_vendor_angles_onto_the_model() {
-    let _s = Session::stepped(
-        "joint_sign = [-1, 1, 1, 1, 1, 1]\njoint_offset_deg = [180.0, 0.0, 0.0, 0.0, 0.0, 10.0]\n\
-         initial_q_deg = [90.0, 160.0, 60.0, 240.0, 80.0, 85.0]\ninactivity_ms = 100000\n\
-         velocity_wrapped = false\n",
-    );
+fn signs_offsets_and_the_velocity_scale_mimic_the_real_arm() {
+    let _s = Session::stepped(concat!(
+        "sign = [-1, 1, 1, 1, 1, 1]\n",
+        "angle_offset_deg = [-180.0, 0.0, 0.0, 0.0, 0.0, 10.0]\n",
+        "initial_q_deg = [90.0, 160.0, 60.0, 240.0, 80.0, 65.0]\n",
+        "inactivity_ms = 100000\nvelocity_wrapped = false\nreported_velocity_scale = 0.5\n",
+    ));
+    // jaco-bridge's profile convention: q = sign · (vendor + offset).
     let x = state();
     assert!(
         (x[0] - 90f64.to_radians()).abs() < 1e-9,
-        "-(90 - 180) = 90°: {}",
+        "-(90 - 180): {}",
         x[0]
     );
     assert!(
         (x[5] - 75f64.to_radians()).abs() < 1e-9,
-        "85 - 10 = 75°: {}",
+        "65 + 10: {}",
         x[5]
     );
     assert!((pos()[0] - 90.0).abs() < 1e-3);
+    assert!((pos()[5] - 65.0).abs() < 1e-3);
     SwitchTrajectoryTorque(TORQUE);
     send(&[2.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
     step(5);
+    let w = state()[6];
+    assert!(w < 0.0, "the model turns the other way: {w}");
+    let v = vel()[0];
+    let half = -0.5 * w.to_degrees();
     assert!(
-        state()[6] < 0.0,
-        "the model turns the other way: {}",
-        state()[6]
-    );
-    assert!(
-        vel()[0] > 0.0,
-        "the vendor's velocity follows its torque: {}",
-        vel()[0]
+        (f64::from(v) - half).abs() < 1e-3,
+        "the sign, at half the speed: {v} vs {half}"
     );
     assert_eq!(read(GetAngularForceGravityFree)[0], 2.0);
     assert_eq!(read(GetAngularCommand)[0], 2.0);
