@@ -77,7 +77,7 @@ pub struct BridgeRig {
     pub call_log: PathBuf,
     /// The bridge's summary file (`--summary`).
     pub bridge_summary: PathBuf,
-    /// The bridge's profile: `config/jaco2_real.toml` with the stand-in's velocity scale (1).
+    /// The bridge's profile, `config/jaco2_real.toml`.
     pub profile: PathBuf,
     /// The stand-in's configuration file (`KINOVA_STANDIN_CONFIG`).
     pub standin_cfg: PathBuf,
@@ -98,6 +98,13 @@ fn bin(name: &str) -> String {
 fn read_config(name: &str) -> String {
     let p = repo_root().join("config").join(name);
     std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+}
+
+/// `[table] key` of a TOML text as a number, if it is there.
+fn toml_number(text: &str, table: &str, key: &str) -> Option<f64> {
+    let t: toml::Table = text.parse().ok()?;
+    let v = t.get(table)?.get(key)?;
+    v.as_float().or_else(|| v.as_integer().map(|i| i as f64))
 }
 
 /// `[table] key` of a TOML text as a list of numbers (panics: a test's own configuration).
@@ -150,26 +157,21 @@ impl BridgeRig {
             RigClock::Sim => "stepped",
             RigClock::Wall => "wall",
         };
+        // The real-arm profile as shipped; the stand-in mimics the firmware it describes (the
+        // real Jaco 2 reports about half its joint velocities: the profile's
+        // reported_velocity_scale, which the bridge divides by).
+        let profile = repo_root().join("config").join("jaco2_real.toml");
+        let real = read_config("jaco2_real.toml");
+        let torque_max = toml_floats(&real, "limits", "torque_max");
+        let scale = toml_number(&real, "arm", "reported_velocity_scale").unwrap_or(1.0);
         std::fs::write(
             &standin_cfg,
             format!(
-                "clock = \"{clock_name}\"\ncall_log = \"{}\"\n{standin_extra}\n",
+                "clock = \"{clock_name}\"\ncall_log = \"{}\"\nreported_velocity_scale = {scale:?}\n{standin_extra}\n",
                 call_log.display()
             ),
         )
         .expect("writing standin.toml");
-        // The real-arm profile, its limits as they are; only the velocity scale is the stand-in's:
-        // the real Jaco 2 reports about half its joint velocities (the profile's 0.5), the
-        // stand-in the true ones (1.0).
-        let real = read_config("jaco2_real.toml");
-        let torque_max = toml_floats(&real, "limits", "torque_max");
-        let profile = dir.join("jaco2_real_standin.toml");
-        let text = if real.contains("reported_velocity_scale =") {
-            set_key(&real, "reported_velocity_scale", "1.0")
-        } else {
-            real
-        };
-        std::fs::write(&profile, text).expect("writing the profile");
         Self {
             run_dir: dir.join("run"),
             bridge_summary: dir.join("bridge-summary.json"),
@@ -279,6 +281,50 @@ impl BridgeRig {
         read_call_log(&self.call_log).unwrap_or_else(|e| panic!("{e}"))
     }
 
+    /// Polls the call log (every 20 ms) until `f` holds for it; panics naming `what`, the last
+    /// calls and the bridge's log after `timeout`.
+    pub fn wait_for_calls(
+        &self,
+        what: &str,
+        timeout: Duration,
+        f: impl Fn(&[Call]) -> bool,
+    ) -> Vec<Call> {
+        let t0 = std::time::Instant::now();
+        loop {
+            let calls = read_call_log(&self.call_log).unwrap_or_default();
+            if f(&calls) {
+                return calls;
+            }
+            if t0.elapsed() > timeout {
+                let tail = &calls[calls.len().saturating_sub(5)..];
+                panic!(
+                    "timed out after {timeout:?} waiting for {what}; the last calls {tail:?}\nbridge:\n{}\ncontroller:\n{}",
+                    self.log("bridge"),
+                    self.log("controller")
+                );
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// Polls until the bridge has been in torque mode (a successful `SwitchTrajectoryTorque(1)`)
+    /// and the library received `n` torque commands since; returns the call log.
+    pub fn wait_for_torque_mode(&self, n: usize, timeout: Duration) -> Vec<Call> {
+        self.wait_for_calls(
+            &format!("torque mode and {n} torque commands"),
+            timeout,
+            |calls| {
+                switches(calls, 1).first().is_some_and(|on| {
+                    calls
+                        .iter()
+                        .filter(|c| c.seq > on.seq && c.call == "SendAngularTorqueCommand")
+                        .count()
+                        >= n
+                })
+            },
+        )
+    }
+
     /// The bridge's summary file (panics naming the file when it is missing or not JSON).
     pub fn summary(&self) -> serde_json::Value {
         read_json(&self.bridge_summary)
@@ -287,6 +333,52 @@ impl BridgeRig {
     /// Removes the rig's directory (call it when the test passed; a failed one keeps it).
     pub fn remove(self) {
         let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+/// A process of the test's own on the command topic: it publishes `Command`s with the token it
+/// is given (the run's, or a stranger's), as any local process could.
+pub struct CommandSender {
+    _link: shared_types::link::Link,
+    pub_: shared_types::link::Pub<shared_types::Command>,
+    seq: u64,
+}
+
+impl std::fmt::Debug for CommandSender {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("CommandSender")
+            .field("seq", &self.seq)
+            .finish()
+    }
+}
+
+impl CommandSender {
+    /// Opens a command publisher on `prefix`.
+    pub fn new(prefix: &str) -> Self {
+        let link = shared_types::link::Link::open(prefix, "test-commander")
+            .unwrap_or_else(|e| panic!("opening the link: {e}"));
+        let pub_ = link
+            .publisher()
+            .unwrap_or_else(|e| panic!("a command publisher: {e}"));
+        Self {
+            _link: link,
+            pub_,
+            seq: 1_000_000,
+        }
+    }
+
+    /// Publishes one torque command `u` (6 joints) with `token`.
+    pub fn send(&mut self, token: u64, u: &[f64]) {
+        let mut c = shared_types::Command::ZERO;
+        self.seq += 1;
+        c.seq = self.seq;
+        c.stamp_ns = monotonic_ns();
+        c.token = token;
+        c.n_joints = u.len() as u32;
+        c.u[..u.len()].copy_from_slice(u);
+        self.pub_
+            .send(&c)
+            .unwrap_or_else(|e| panic!("publishing a command: {e}"));
     }
 }
 
@@ -432,6 +524,25 @@ pub fn torques_after_until_reentry(calls: &[Call], seq: u64) -> Vec<&Call> {
     out
 }
 
+/// The bridge's cycles between the last torque command before the call `sw` (a switch to
+/// position mode) and `sw`: the `GetAngularPosition` calls in between (the bridge reads the arm
+/// once per cycle, then sends the cycle's torques or switches). 1 = the switch came in the cycle
+/// after the last torque, i.e. torque mode was left in the very cycle the bridge stopped
+/// sending; `None` when no torque came before `sw`.
+pub fn cycles_from_last_torque(calls: &[Call], sw: &Call) -> Option<usize> {
+    let last = calls
+        .iter()
+        .filter(|c| c.seq < sw.seq && c.call == "SendAngularTorqueCommand")
+        .map(|c| c.seq)
+        .max()?;
+    Some(
+        calls
+            .iter()
+            .filter(|c| c.seq > last && c.seq < sw.seq && c.call == "GetAngularPosition")
+            .count(),
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -467,6 +578,8 @@ mod tests {
         assert!(beyond[1].2.is_nan());
         assert_eq!(switches(&calls, 0).len(), 1);
         assert_eq!(torques_after_until_reentry(&calls, 3).len(), 1);
+        assert_eq!(cycles_from_last_torque(&calls, &calls[3]), Some(0));
+        assert_eq!(cycles_from_last_torque(&calls, &calls[1]), None);
         // A bad line before the last one is an error naming the file and line.
         std::fs::write(&p, "{\"seq\":0}\nnot json\n{\"seq\":2}\n").unwrap();
         let e = read_call_log(&p).unwrap_err();
