@@ -29,7 +29,7 @@ if [ "$mode" = fifo ]; then
 fi
 
 "$bin/sim-plant" serve --plant jaco2 --mode gravity_compensated_torque --rate "$rate" \
-    --prefix "$prefix" > "$dir/plant.json" 2> "$dir/plant.err" &
+    --prefix "$prefix" --token 77 > "$dir/plant.json" 2> "$dir/plant.err" &
 sleep 0.5
 RUST_LOG=warn "$bin/controller-rt" --config "$dir/c.toml" --prefix "$prefix" \
     --duration "$secs" --summary "$dir/s.json" 2> "$dir/ctrl.err" &

@@ -304,6 +304,7 @@ fn send_hold<C: Clock>(d: &mut Driven<C>) {
     hold.mode = CommandMode::Hold as u32;
     hold.n_joints = r.exec.settings().n_joints as u32;
     hold.seq = r.exec.command().seq.wrapping_add(1);
+    hold.token = r.exec.settings().token;
     let _ = r.io.send_command(&hold);
 }
 

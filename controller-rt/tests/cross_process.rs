@@ -4,8 +4,9 @@
 //!
 //! The plant is a parameter: by default the `fake-plant` stand-in of this crate with a generated
 //! 2-joint configuration; set `CONTROLLER_RT_TEST_PLANT` to a command line (for example
-//! `"/path/to/sim-plant serve --plant arm2d"`; `--prefix P` is appended) and
-//! `CONTROLLER_RT_TEST_CONFIG` to a matching controller configuration to run against another plant.
+//! `"/path/to/sim-plant serve --plant arm2d"`; `--prefix P --token T` is appended, T the
+//! configuration's `run.token`) and `CONTROLLER_RT_TEST_CONFIG` to a matching controller
+//! configuration to run against another plant.
 
 mod common;
 
@@ -33,8 +34,11 @@ fn records_arrive_intact_and_a_dead_learner_costs_the_controller_nothing() {
             (p, true)
         }
     };
-    let plant_cmd = std::env::var("CONTROLLER_RT_TEST_PLANT")
-        .unwrap_or_else(|_| format!("{} --rate 100 --joints 2", env!("CARGO_BIN_EXE_fake-plant")));
+    let plant_cmd = match std::env::var("CONTROLLER_RT_TEST_PLANT") {
+        // A real plant refuses commands without the run's trust token.
+        Ok(cmd) => format!("{cmd} --token {}", hil_tests::run_token(&cfg_path)),
+        Err(_) => format!("{} --rate 100 --joints 2", env!("CARGO_BIN_EXE_fake-plant")),
+    };
     three_processes(&prefix, &plant_cmd, &cfg_path, &[]);
     if own_cfg {
         let _ = std::fs::remove_file(&cfg_path);

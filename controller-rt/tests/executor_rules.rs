@@ -1045,3 +1045,26 @@ fn status_and_records_carry_the_token_the_accepted_ids_and_the_plant_clamps() {
     assert_eq!((st.active_policy_id, st.last_accepted_policy_id), (3, 3));
     assert_eq!((st.request_id, st.stop_request_id), (8, 7));
 }
+
+#[test]
+fn every_command_carries_the_run_token_in_every_mode() {
+    let mut t = small();
+    t.plant.publishing = false;
+    t.drive(3); // Starting: the plant's own hold
+    t.plant.publishing = true;
+    t.drive(50); // Hold: the PD hold
+    t.run_zero_policy(1);
+    t.until_episodes(1, 5000); // an episode, then back to hold
+    let c = &t.r.io.commands;
+    let modes: Vec<u32> = c.iter().map(|c| c.mode).collect();
+    assert!(modes.contains(&(CommandMode::Hold as u32)));
+    assert!(modes.iter().any(|m| *m != CommandMode::Hold as u32));
+    assert!(c.len() > 100);
+    for (k, cmd) in c.iter().enumerate() {
+        assert_eq!(
+            cmd.token, TOKEN,
+            "command {k} (seq {}, mode {})",
+            cmd.seq, cmd.mode
+        );
+    }
+}

@@ -136,12 +136,16 @@ struct ServeArgs {
     #[arg(long, value_parser = PlantParser)]
     plant: String,
     /// Configuration (TOML): a `[plant]` table (sim_plant::PlantConfig) and a `[serve]` table
-    /// (watchdog_ms, time_scale); flags override it.
+    /// (token, watchdog_ms, time_scale, command_delay); flags override it.
     #[arg(long)]
     config: Option<String>,
     /// Namespace of the iceoryx2 services (default: armlearn).
     #[arg(long)]
     prefix: Option<String>,
+    /// The run's trust token (controller-rt's `run.token`; or `[serve] token` in --config):
+    /// commands carrying another token are refused. Required.
+    #[arg(long)]
+    token: Option<u64>,
     /// Link rate \[Hz\] (default: the plant's; 100 Hz for the Jaco 2).
     #[arg(long, allow_hyphen_values = true)]
     rate: Option<f64>,
@@ -205,6 +209,8 @@ struct ServeFile {
 #[derive(Debug, Default, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 struct ServeTable {
+    /// The run's trust token (controller-rt's `run.token`).
+    token: Option<u64>,
     /// Command watchdog timeout [ms].
     watchdog_ms: Option<f64>,
     /// Simulated seconds per wall second.
@@ -358,10 +364,20 @@ fn serve(args: &ServeArgs) -> anyhow::Result<Result<String, Usage>> {
         Ok(r) => r,
         Err(e) => return Ok(Err(settings_usage(&e, cfg_name))),
     };
+    // Checked last, so a bad flag is named first.
+    match args.token.or(file.serve.token) {
+        Some(t) => settings.token = t,
+        None => {
+            return Ok(Err(Usage(
+                "sim-plant serve needs the run's trust token: --token (controller-rt's run.token)"
+                    .into(),
+            )));
+        }
+    }
     let plant_name = runner.simulator().plant().name().to_string();
     let mode = runner.simulator().plant().mode().as_str();
     let rate_hz = 1.0 / runner.period();
-    let core = match sim_plant::ServeCore::new(runner, settings.watchdog_ms) {
+    let core = match sim_plant::ServeCore::new(runner, settings.watchdog_ms, settings.token) {
         Ok(c) => c,
         Err(e) => return Ok(Err(settings_usage(&e, cfg_name))),
     };

@@ -13,7 +13,11 @@
 //!   altogether are *skipped* (counted), not caught up in a burst: the simulation advances one
 //!   link period per state, so simulated time is `states × period` whatever the wall clock did.
 //! - **Commands.** Every received command is checked, in arrival order; the last one accepted is
-//!   held (zero-order hold) over the physics steps of the period. Refused: `n_joints` other than
+//!   held (zero-order hold) over the physics steps of the period. Refused: a `token` other than
+//!   the run's trust token ([`ServeSettings::token`], controller-rt's `run.token`: any other
+//!   local process could otherwise drive the plant past controller-rt's limits; a `Hold` with
+//!   another token is refused too, it is not fresh for the watchdog; the first such command is
+//!   logged with its token and seq, later ones only counted), `n_joints` other than
 //!   the plant's, a mode that is not the plant's (`Torque` drives the torque modes, `Velocity` the
 //!   motor-speed and velocity-set modes), an unknown mode, a non-finite entry; the previous
 //!   command stays in force. Torque entries beyond the effort limits are clamped. Both are
@@ -55,6 +59,9 @@ use crate::runner::{CommandOutcome, PlantRunner};
 pub struct ServeSettings {
     /// Namespace of the iceoryx2 services (`<prefix>/state`, `<prefix>/command`, `<prefix>/admin`).
     pub prefix: String,
+    /// The run's trust token (controller-rt's `run.token`): a command carrying another one is
+    /// refused.
+    pub token: u64,
     /// Command watchdog timeout \[ms\] of wall time (the Jaco 2's torque-mode inactivity: 250 ms).
     pub watchdog_ms: f64,
     /// Simulated seconds per wall second: the link period in wall time is `period / time_scale`
@@ -103,6 +110,7 @@ impl Default for ServeSettings {
     fn default() -> Self {
         Self {
             prefix: "armlearn".into(),
+            token: 0,
             watchdog_ms: 250.0,
             time_scale: 1.0,
             duration_s: None,
@@ -210,8 +218,10 @@ pub struct ServeReport {
     pub commands_applied: u64,
     /// Commands with entries clamped to the effort limits.
     pub commands_clamped: u64,
-    /// Commands refused (sum of the three below).
+    /// Commands refused (sum of the four below).
     pub commands_rejected: u64,
+    /// Refused: the command's `token` is not the run's trust token (a `Hold` included).
+    pub rejected_untrusted: u64,
     /// Refused: a NaN or infinite entry.
     pub rejected_non_finite: u64,
     /// Refused: `n_joints` differs from the plant's.
@@ -304,6 +314,7 @@ impl ServeReport {
             "commands_applied": self.commands_applied,
             "commands_clamped": self.commands_clamped,
             "commands_rejected": self.commands_rejected,
+            "rejected_untrusted": self.rejected_untrusted,
             "rejected_non_finite": self.rejected_non_finite,
             "rejected_n_joints": self.rejected_n_joints,
             "rejected_mode": self.rejected_mode,
@@ -383,6 +394,7 @@ pub struct ServeCore {
     command_mode: CommandMode,
     base_flags: u32,
     watchdog_ns: u64,
+    token: u64,
     seq: u64,
     last_state: PlantState,
     have_state: bool,
@@ -404,8 +416,8 @@ pub struct ServeCore {
 
 impl ServeCore {
     /// Wraps `runner` (built from a [`crate::PlantConfig`]); the plant holds at its initial pose
-    /// until the first fresh command.
-    pub fn new(mut runner: PlantRunner, watchdog_ms: f64) -> Result<Self, SimError> {
+    /// until the first fresh command carrying `token` (the run's trust token).
+    pub fn new(mut runner: PlantRunner, watchdog_ms: f64, token: u64) -> Result<Self, SimError> {
         let n = runner.simulator().plant().nq();
         if n > MAX_JOINTS {
             return Err(SimError::InvalidSettings {
@@ -429,6 +441,7 @@ impl ServeCore {
             command_mode,
             base_flags,
             watchdog_ns: (watchdog_ms * 1e6) as u64,
+            token,
             seq: 0,
             last_state: PlantState::ZERO,
             have_state: false,
@@ -476,6 +489,24 @@ impl ServeCore {
     pub fn on_command(&mut self, c: &Command, now_ns: u64) {
         let r = &mut self.report;
         r.commands_received += 1;
+        if c.token != self.token {
+            // Before anything else: an untrusted command changes no state (not the sequence
+            // accounting, not the watchdog, not the hold), it only flags the next state.
+            r.commands_rejected += 1;
+            r.rejected_untrusted += 1;
+            if r.rejected_untrusted == 1 {
+                tracing::warn!(
+                    token = c.token,
+                    seq = c.seq,
+                    mode = c.mode,
+                    "refused a command without this run's trust token (token {}, seq {}): another process publishes on the command topic; later ones are only counted (rejected_untrusted)",
+                    c.token,
+                    c.seq
+                );
+            }
+            self.reject_flag = true;
+            return;
+        }
         match self.last_cmd_seq {
             Some(last) if c.seq > last => r.commands_lost += c.seq - last - 1,
             Some(_) => r.commands_seq_restarts += 1,
@@ -1264,6 +1295,8 @@ mod tests {
     use crate::PlantConfig;
 
     const MS: u64 = 1_000_000;
+    /// The run's trust token of these tests.
+    const TOKEN: u64 = 0x5eed_0018;
 
     fn core(plant: &str) -> ServeCore {
         let cfg = PlantConfig {
@@ -1271,12 +1304,13 @@ mod tests {
             rate_hz: Some(100.0),
             ..PlantConfig::default()
         };
-        ServeCore::new(PlantRunner::new(&cfg).unwrap(), 250.0).unwrap()
+        ServeCore::new(PlantRunner::new(&cfg).unwrap(), 250.0, TOKEN).unwrap()
     }
 
     fn torque(seq: u64, u: &[f64]) -> Command {
         let mut c = Command::ZERO;
         c.seq = seq;
+        c.token = TOKEN;
         c.n_joints = u.len() as u32;
         c.u[..u.len()].copy_from_slice(u);
         c
@@ -1363,6 +1397,78 @@ mod tests {
         assert!(s.is_finite());
         c.on_command(&torque(9, &[0.0; 6]), 30 * MS);
         assert_eq!(c.report().commands_lost, 4);
+    }
+
+    #[test]
+    fn refuses_commands_without_the_run_token_neither_releasing_nor_feeding_the_watchdog() {
+        let mut c = core("jaco2");
+        let q0 = next(&mut c, 0).unwrap().q;
+        c.check_watchdog(0);
+        // Untrusted torques, then an untrusted Hold: none counts, none releases the hold.
+        for (k, token) in [0, TOKEN + 1, u64::MAX].into_iter().enumerate() {
+            let mut f = torque(100 + k as u64, &[5.0; 6]);
+            f.token = token;
+            c.on_command(&f, MS);
+        }
+        let mut forged_hold = torque(200, &[0.0; 6]);
+        forged_hold.mode = CommandMode::Hold as u32;
+        forged_hold.token = 1;
+        c.on_command(&forged_hold, MS);
+        let r = c.report();
+        assert_eq!(
+            (
+                r.commands_received,
+                r.commands_rejected,
+                r.rejected_untrusted,
+                r.commands_applied,
+                r.hold_commands,
+                r.commands_lost,
+                r.commands_seq_restarts
+            ),
+            (4, 4, 4, 0, 0, 0, 0)
+        );
+        assert!(
+            c.runner().holding(),
+            "untrusted commands do not release the hold"
+        );
+        let s = next(&mut c, 10 * MS).unwrap();
+        assert!(StateFlags(s.flags).has(StateFlags::COMMAND_REJECTED));
+        assert!(StateFlags(s.flags).has(StateFlags::HOLD));
+        // Still holding after many periods of untrusted torques: the pose stays.
+        for k in 2..50u64 {
+            let mut f = torque(300 + k, &[5.0; 6]);
+            f.token = 9;
+            c.on_command(&f, k * 10 * MS);
+            let s = next(&mut c, k * 10 * MS).unwrap();
+            assert!(StateFlags(s.flags).has(StateFlags::HOLD), "period {k}");
+        }
+        let q = next(&mut c, 500 * MS).unwrap().q;
+        for (a, b) in q.iter().zip(q0.iter()).take(6) {
+            assert!((a - b).abs() < 1e-3, "{q:?} vs {q0:?}");
+        }
+        assert_eq!(c.report().rejected_untrusted, 52);
+        // A trusted command releases the hold and is the first seq seen (no gap counted).
+        let mut trusted = torque(0, &[0.0; 6]);
+        trusted.stamp_ns = 510 * MS;
+        c.on_command(&trusted, 510 * MS);
+        assert!(!c.runner().holding());
+        assert_eq!(c.report().hold_releases, 1);
+        assert_eq!(c.report().commands_lost, 0);
+        // Untrusted commands are not fresh for the watchdog: it fires 250 ms after the trusted one.
+        for k in 0..30u64 {
+            let mut f = torque(1 + k, &[0.0; 6]);
+            f.token = TOKEN ^ 1;
+            c.on_command(&f, (520 + 10 * k) * MS);
+        }
+        assert!(!c.check_watchdog(760 * MS));
+        assert!(c.check_watchdog(761 * MS));
+        assert_eq!(c.report().watchdog_trips, 1);
+        assert_eq!(c.report().rejected_untrusted, 82);
+        assert!(
+            c.report()
+                .to_json("jaco2", "torque", 100.0, &ServeSettings::default())
+                .contains("\"rejected_untrusted\":82")
+        );
     }
 
     #[test]

@@ -172,6 +172,22 @@ fn serve_bad_flags_exit_with_code_2_and_name_the_flag() {
 }
 
 #[test]
+fn serve_without_the_run_token_exits_2_naming_the_flag() {
+    let (code, out, err) = run(&["serve", "--plant", "jaco2", "--duration", "0.1"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(out.is_empty(), "{out}");
+    assert!(
+        err.contains(
+            "sim-plant serve needs the run's trust token: --token (controller-rt's run.token)"
+        ),
+        "{err}"
+    );
+    let (code, _, err) = run(&["serve", "--plant", "jaco2", "--token", "x"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("--token"), "{err}");
+}
+
+#[test]
 fn serve_config_file_errors_name_the_file_line_and_field() {
     let dir = std::env::temp_dir().join(format!("sim_plant_cli_{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
@@ -195,7 +211,7 @@ fn serve_runs_for_its_duration_and_prints_a_json_summary() {
     let path = dir.join("serve.toml");
     std::fs::write(
         &path,
-        "[plant]\nfriction = true\n[serve]\nwatchdog_ms = 100.0\n",
+        "[plant]\nfriction = true\n[serve]\nwatchdog_ms = 100.0\ntoken = 18\n",
     )
     .unwrap();
     let (code, out, err) = run(&[

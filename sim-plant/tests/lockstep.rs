@@ -17,12 +17,17 @@ use shared_types::lockstep::participant;
 use shared_types::{Command, CommandMode, PlantState};
 
 const BIN: &str = env!("CARGO_BIN_EXE_sim-plant");
+/// The run's trust token the plant is started with, and the commands carry.
+const TOKEN: u64 = 1818;
+const TOKEN_ARG: &str = "1818";
 
 struct Plant(Child);
 
 impl Plant {
     fn start(prefix: &str, extra: &[&str]) -> Self {
-        let mut args = vec!["serve", "--clock", "sim", "--prefix", prefix];
+        let mut args = vec![
+            "serve", "--clock", "sim", "--prefix", prefix, "--token", TOKEN_ARG,
+        ];
         args.extend_from_slice(extra);
         let child = Process::new(BIN)
             .args(&args)
@@ -107,6 +112,7 @@ impl Controller {
         self.states.drain(|s| got.push(*s)).unwrap();
         let mut c = Command::ZERO;
         c.seq = self.seq;
+        c.token = TOKEN;
         self.seq += 1;
         c.stamp_ns = self.me.current().unwrap().sim_ns;
         match u {
@@ -281,6 +287,8 @@ fn lockstep_flags_are_checked() {
             "sim",
             "--tick-hz",
             "30",
+            "--token",
+            TOKEN_ARG,
         ])
         .output()
         .unwrap();
@@ -299,13 +307,23 @@ fn lockstep_flags_are_checked() {
             "sim",
             "--time-scale",
             "2",
+            "--token",
+            TOKEN_ARG,
         ])
         .output()
         .unwrap();
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("--time-scale"));
     let out = Process::new(BIN)
-        .args(["serve", "--plant", "jaco2", "--tick-hz", "100"])
+        .args([
+            "serve",
+            "--plant",
+            "jaco2",
+            "--tick-hz",
+            "100",
+            "--token",
+            TOKEN_ARG,
+        ])
         .output()
         .unwrap();
     assert_eq!(out.status.code(), Some(2));

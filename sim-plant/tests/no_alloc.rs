@@ -113,9 +113,10 @@ fn the_serve_core_commands_watchdog_faults_and_publishing_do_not_allocate() {
         rate_hz: Some(1000.0),
         ..PlantConfig::default()
     };
-    let mut core = ServeCore::new(PlantRunner::new(&cfg).unwrap(), 250.0).unwrap();
+    let mut core = ServeCore::new(PlantRunner::new(&cfg).unwrap(), 250.0, 42).unwrap();
     let mut cmd = Command::ZERO;
     cmd.n_joints = 6;
+    cmd.token = 42;
     let ms = 1_000_000u64;
     let faults = [
         AdminMsg::fault(1, AdminOp::DropStates, 0, 3, 0.0),

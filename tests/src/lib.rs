@@ -140,6 +140,20 @@ pub fn poll_until<T>(timeout: Duration, mut f: impl FnMut() -> Option<T>) -> Opt
     }
 }
 
+/// The run's trust token (`token = N` of the `[run]` table) of a controller or learner
+/// configuration file, as text: what `sim-plant serve --token` needs to accept the commands of a
+/// controller-rt started with that file. Panics (a test helper) when the file has none.
+pub fn run_token(config: &std::path::Path) -> String {
+    let text = std::fs::read_to_string(config)
+        .unwrap_or_else(|e| panic!("reading {}: {e}", config.display()));
+    text.lines()
+        .filter_map(|l| l.trim().strip_prefix("token"))
+        .filter_map(|rest| rest.trim_start().strip_prefix('='))
+        .map(|v| v.split('#').next().unwrap_or("").trim().to_string())
+        .find(|v| v.parse::<u64>().is_ok())
+        .unwrap_or_else(|| panic!("{}: no `token = N`", config.display()))
+}
+
 /// The `sim-plant` binary of this build: `target/<profile>/sim-plant`, found from the test
 /// executable's path (`target/<profile>/deps/<test>-<hash>`), or `$SIM_PLANT_BIN` if set.
 ///

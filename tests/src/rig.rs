@@ -27,6 +27,8 @@ pub struct Rig {
     pub prefix: String,
     /// The learner's run directory.
     pub run_dir: PathBuf,
+    /// The run's trust token (controller and learner configurations, `sim-plant serve --token`).
+    pub token: u64,
     controller_cfg: PathBuf,
     learn_cfg: PathBuf,
 }
@@ -79,6 +81,7 @@ impl Rig {
             run_dir: dir.join("run"),
             dir,
             prefix,
+            token,
             controller_cfg,
             learn_cfg,
         }
@@ -87,12 +90,15 @@ impl Rig {
     /// `sim-plant serve --plant pointmass` at the time scale; stderr to `<dir>/<log>.log`.
     pub fn spawn_plant(&self, log: &str) -> ChildGuard {
         let ts = format!("{TIME_SCALE}");
+        let token = self.token.to_string();
         let args = [
             "serve",
             "--plant",
             "pointmass",
             "--prefix",
             &self.prefix,
+            "--token",
+            &token,
             "--time-scale",
             &ts,
         ];

@@ -578,6 +578,12 @@ fn flag_cases() -> Vec<Case> {
             &["--rate"],
         ),
         flag(
+            "plant_no_token",
+            "sim-plant",
+            &["serve", "--plant", "arm2d", "--duration", "1"],
+            &["--token", "run.token"],
+        ),
+        flag(
             "plant_wrong_joint_count",
             "sim-plant",
             &["inspect", "--plant", "arm2d", "--q", "0"],

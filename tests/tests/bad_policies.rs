@@ -74,7 +74,15 @@ fn every_bad_policy_is_rejected_with_its_reason_and_the_running_one_stays() {
     .unwrap();
     let _plant = ChildGuard::spawn(
         &workspace_bin("sim-plant").unwrap().display().to_string(),
-        &["serve", "--plant", "arm2d", "--prefix", &prefix],
+        &[
+            "serve",
+            "--plant",
+            "arm2d",
+            "--prefix",
+            &prefix,
+            "--token",
+            &TOKEN.to_string(),
+        ],
     )
     .unwrap();
     let _ctrl = ChildGuard::spawn(

@@ -42,6 +42,8 @@ fn killed_learner_resumes_without_losing_or_duplicating_an_episode() {
             "arm2d",
             "--prefix",
             &prefix,
+            "--token",
+            token,
             "--time-scale",
             "10",
         ],

@@ -105,6 +105,8 @@ fn a_killed_controller_is_named_the_plant_goes_with_the_demo_and_the_run_resumes
 
     // Resume with a fresh plant and controller in lockstep.
     let prefix = unique_prefix("lskill");
+    // The token the demo wrote into the run directory's controller configuration.
+    let token = hil_tests::run_token(&run_dir.join("controller.toml"));
     let _plant = ChildGuard::spawn(
         &workspace_bin("sim-plant").unwrap().display().to_string(),
         &[
@@ -113,6 +115,8 @@ fn a_killed_controller_is_named_the_plant_goes_with_the_demo_and_the_run_resumes
             "arm2d",
             "--prefix",
             &prefix,
+            "--token",
+            &token,
             "--clock",
             "sim",
             "--tick-hz",

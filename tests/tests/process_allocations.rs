@@ -54,13 +54,16 @@ fn controller_holding_the_jaco_allocates_nothing_in_steady_state() {
     let counts = dir.join("counts.txt");
     let summary = dir.join("summary.json");
     let bin = |n: &str| workspace_bin(n).unwrap().display().to_string();
+    let cfg = root.join("config/jaco2.toml").display().to_string();
+    let token = hil_tests::run_token(Path::new(&cfg));
     let _plant = ChildGuard::spawn_logged(
         &bin("sim-plant"),
-        &["serve", "--plant", "jaco2", "--prefix", &prefix],
+        &[
+            "serve", "--plant", "jaco2", "--prefix", &prefix, "--token", &token,
+        ],
         &dir.join("plant.log"),
     )
     .unwrap();
-    let cfg = root.join("config/jaco2.toml").display().to_string();
     let started = Instant::now();
     let mut ctrl = ChildGuard::spawn_logged_with_env(
         &bin("controller-rt"),

@@ -62,10 +62,14 @@ fn run_controller(dir: &Path, cfg: &str, prefix: &str, duration: &str) -> (Optio
     (status.code(), std::fs::read_to_string(&log).unwrap())
 }
 
-fn serve_jaco(prefix: &str) -> ChildGuard {
+/// `sim-plant serve` of the Jaco 2 with the token of the controller configuration `cfg`.
+fn serve_jaco(prefix: &str, cfg: &str) -> ChildGuard {
+    let token = hil_tests::run_token(Path::new(cfg));
     ChildGuard::spawn(
         &workspace_bin("sim-plant").unwrap().display().to_string(),
-        &["serve", "--plant", "jaco2", "--prefix", prefix],
+        &[
+            "serve", "--plant", "jaco2", "--prefix", prefix, "--token", &token,
+        ],
     )
     .unwrap()
 }
@@ -85,7 +89,7 @@ fn a_controller_whose_model_has_another_link_length_refuses_to_run_and_names_it(
     assert_ne!(model, changed, "the model file has joint 3's origin");
     std::fs::write(dir.path().join("longer_arm.toml"), changed).unwrap();
     let cfg = controller_config(dir.path(), "longer_arm.toml", 20.0);
-    let _plant = serve_jaco(&prefix);
+    let _plant = serve_jaco(&prefix, &cfg);
     let (code, log) = run_controller(dir.path(), &cfg, &prefix, "30");
     assert_eq!(code, Some(2), "exit code; log:\n{log}");
     assert!(
@@ -101,7 +105,7 @@ fn a_controller_with_the_plants_model_runs() {
     let prefix = unique_prefix("robot_matches");
     let dir = Dir::new(&prefix);
     let cfg = controller_config(dir.path(), "jaco2", 20.0);
-    let _plant = serve_jaco(&prefix);
+    let _plant = serve_jaco(&prefix, &cfg);
     let (code, log) = run_controller(dir.path(), &cfg, &prefix, "2");
     assert_eq!(code, Some(0), "exit code; log:\n{log}");
     assert!(log.contains("robot description matches"), "{log}");

@@ -15,6 +15,9 @@ use shared_types::{
 };
 
 const SIGKILL: i32 = 9;
+/// The run's trust token the plant is started with (`--token`), and the commands carry.
+const TOKEN: u64 = 0x18;
+const TOKEN_ARG: &str = "24";
 const SIGTERM: i32 = 15;
 
 /// A `sim-plant serve` process and this test's ports on its link (the test is the controller).
@@ -41,11 +44,12 @@ impl Served {
         let admin = link.publisher::<AdminMsg>().unwrap();
         let acks = link.subscriber::<AdminMsg>().unwrap();
         let bin = sim_plant_bin().unwrap();
-        let mut args = vec!["serve", "--prefix", &prefix];
+        let mut args = vec!["serve", "--prefix", &prefix, "--token", TOKEN_ARG];
         args.extend_from_slice(extra);
         let plant = ChildGuard::spawn(bin.to_str().unwrap(), &args).unwrap();
         let mut cmd = Command::ZERO;
         cmd.mode = CommandMode::Torque as u32;
+        cmd.token = TOKEN;
         Self {
             plant,
             _link: link,
@@ -236,6 +240,8 @@ fn watchdog_holds_the_arm_within_one_period_of_its_timeout_after_the_commander_i
             "serve",
             "--prefix",
             &prefix,
+            "--token",
+            TOKEN_ARG,
             "--plant",
             "jaco2",
             "--mode",
@@ -251,7 +257,9 @@ fn watchdog_holds_the_arm_within_one_period_of_its_timeout_after_the_commander_i
     .unwrap();
     let commander = ChildGuard::spawn(
         env!("CARGO_BIN_EXE_commander"),
-        &["--prefix", &prefix, "--mode", "torque"],
+        &[
+            "--prefix", &prefix, "--token", TOKEN_ARG, "--mode", "torque",
+        ],
     )
     .unwrap();
     // Wait until the commander drives the plant (states without HOLD) for 1 s.

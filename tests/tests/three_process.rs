@@ -168,6 +168,8 @@ fn jaco_records_arrive_intact_and_a_killed_learner_costs_the_controller_nothing(
             &TIME_SCALE.to_string(),
             "--prefix",
             &prefix,
+            "--token",
+            "77",
         ],
     )
     .unwrap();

@@ -342,6 +342,8 @@ impl Executor {
         let mut command = Command::ZERO;
         command.n_joints = settings.n_joints as u32;
         command.mode = CommandMode::Hold as u32;
+        // Every command carries the run's trust token: the plant side refuses any other.
+        command.token = settings.token;
         let chain_data = settings.robot.as_ref().map(|r| r.chain.create_data());
         Self {
             next_episode_id: settings.first_episode_id,

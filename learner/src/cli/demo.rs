@@ -322,6 +322,8 @@ fn plan(args: &DemoArgs, dir: &Path, prefix: &str, wall_token: u64) -> anyhow::R
         plant_args.extend(["--config".into(), path_arg(&dir.join("sim-plant.toml"))]);
     }
     plant_args.extend(["--prefix".into(), prefix.to_string()]);
+    // The plant refuses commands without the run's trust token (controller-rt stamps it).
+    plant_args.extend(["--token".into(), token.to_string()]);
     let mut ctrl_args = vec![
         "--config".to_string(),
         path_arg(&dir.join("controller.toml")),
@@ -904,6 +906,10 @@ mod tests {
         let token = i64::try_from(sim_token(3)).unwrap();
         assert_eq!(key(&p.ctrl_cfg, "run", "token").as_integer(), Some(token));
         assert_eq!(p.cfg.run.token, sim_token(3));
+        assert!(
+            joined.contains(&format!("--token {} ", sim_token(3))),
+            "the plant gets the run's token: {joined}"
+        );
         assert_eq!(p.cfg.run.seed, 3);
         assert_eq!(
             (
@@ -945,7 +951,7 @@ mod tests {
         let p = plan_of(&["--plant", "jaco2", "--clock", "wall"], 77).unwrap();
         let joined = p.plant_args.join(" ");
         assert!(
-            joined.ends_with("--prefix demo1 --time-scale 2"),
+            joined.ends_with("--prefix demo1 --token 77 --time-scale 2"),
             "{joined}"
         );
         assert!(!joined.contains("--clock"), "{joined}");

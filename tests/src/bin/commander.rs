@@ -1,8 +1,9 @@
 //! A stand-in controller for the `sim-plant serve` tests: answers every plant state with one
 //! command, until killed (the watchdog test SIGKILLs it) or stopped (SIGTERM: exit 0; SIGINT: 130).
 //!
-//! `commander --prefix P [--mode torque|velocity] [--u0 V]`: command `u = [V, 0, …]` (default 0)
-//! for the state's `n_joints`, `state_seq` = the state's `seq`, `stamp_ns` = now.
+//! `commander --prefix P --token T [--mode torque|velocity] [--u0 V]`: command `u = [V, 0, …]`
+//! (default 0) for the state's `n_joints`, `state_seq` = the state's `seq`, `stamp_ns` = now,
+//! `token` = T (the run's trust token the plant was started with).
 
 use std::time::Duration;
 
@@ -25,6 +26,9 @@ struct Args {
     /// Namespace of the iceoryx2 services.
     #[arg(long)]
     prefix: String,
+    /// The trust token every command carries (`sim-plant serve --token`).
+    #[arg(long)]
+    token: u64,
     /// The command mode.
     #[arg(long, value_enum, default_value_t = Mode::Torque)]
     mode: Mode,
@@ -54,6 +58,7 @@ fn main() -> std::process::ExitCode {
     let commands = link.publisher::<Command>().unwrap_or_else(|e| fail(e));
     let mut cmd = Command::ZERO;
     cmd.mode = mode as u32;
+    cmd.token = args.token;
     while !shared_types::link::shutdown_requested() {
         let mut got = false;
         while let Some(s) = states.receive().unwrap_or_else(|e| fail(e)) {

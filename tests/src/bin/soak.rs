@@ -405,6 +405,7 @@ impl Soak {
 
     fn soak(&mut self, mut rng: Rng) -> Result<bool, String> {
         let ts = format!("{}", self.args.time_scale);
+        let token = self.token.to_string();
         let plant = self.spawn(
             "sim-plant",
             &[
@@ -413,6 +414,8 @@ impl Soak {
                 "pointmass",
                 "--prefix",
                 &self.prefix,
+                "--token",
+                &token,
                 "--time-scale",
                 &ts,
             ],
