@@ -14,11 +14,20 @@
 //! T under the learner's next policy id (which the controller refuses as untrusted, naming that
 //! id). Exits 0 after N of each (or when killed with SIGTERM), printing
 //! `{"records": r, "statuses": s, "policies": p}`, what it published.
+//!
+//! `link-peer --prefix P --role forge-commands --token T --count N [--u0 V]`: a forger on the
+//! actuator link, beside the controller: answers each of the next N plant states with a `Torque`
+//! command of V N·m on every joint (default 10), carrying token T (not the run's), the state's
+//! `seq` as `state_seq` and its own `seq` counting on from the controller's newest command (so
+//! only the token tells them apart). Exits 0 after N (or when killed with SIGTERM), printing
+//! `{"commands": c}`, what it published; 3 when no plant state came within 20 s.
 
 use std::time::{Duration, Instant};
 
 use shared_types::link::{Link, monotonic_ns};
-use shared_types::{Command, EpisodeRecord, PlantState, PolicyMsg, StatusMsg, Zeroed};
+use shared_types::{
+    Command, CommandMode, EpisodeRecord, MAX_JOINTS, PlantState, PolicyMsg, StatusMsg, Zeroed,
+};
 
 /// Added to a forged record's episode id, so that a test can look for it in the dataset.
 const FORGED_EPISODE_OFFSET: u64 = 1_000_000;
@@ -32,6 +41,8 @@ enum Role {
     Stream,
     /// Forged episode records and statuses on the learner link (wrong token).
     Forge,
+    /// Forged torque commands on the actuator link (wrong token).
+    ForgeCommands,
 }
 
 /// A second process on the actuator link (see the module doc).
@@ -53,9 +64,12 @@ struct Args {
     /// Period between states [µs] (stream).
     #[arg(long, default_value_t = 500)]
     period_us: u64,
-    /// The token the forged messages carry (forge).
+    /// The token the forged messages carry (forge, forge-commands).
     #[arg(long, default_value_t = 0)]
     token: u64,
+    /// The torque of every joint in a forged command [N·m] (forge-commands).
+    #[arg(long, default_value_t = 10.0, allow_hyphen_values = true)]
+    u0: f64,
     #[command(flatten)]
     verbosity: cli_common::Verbosity,
 }
@@ -77,8 +91,10 @@ fn run(args: &Args) -> Result<(), (i32, String)> {
     let prefix = args.prefix.as_str();
     let fail = |e: shared_types::link::LinkError| (1, e.to_string());
     let link = Link::open(prefix, "peer").map_err(fail)?;
-    if args.role == Role::Forge {
-        return forge(&link, args);
+    match args.role {
+        Role::Forge => return forge(&link, args),
+        Role::ForgeCommands => return forge_commands(&link, args),
+        Role::Echo | Role::Stream => {}
     }
     let states = link.publisher::<PlantState>().map_err(fail)?;
     let mut st = PlantState::ZERO;
@@ -133,7 +149,7 @@ fn run(args: &Args) -> Result<(), (i32, String)> {
             println!("peer ok {count}");
             Ok(())
         }
-        Role::Forge => Ok(()),
+        Role::Forge | Role::ForgeCommands => Ok(()),
         Role::Stream => {
             let period = Duration::from_micros(args.period_us);
             let mut seq = 0;
@@ -146,6 +162,53 @@ fn run(args: &Args) -> Result<(), (i32, String)> {
             }
         }
     }
+}
+
+/// The command forger (see the module doc): torque commands with the wrong token, one per state.
+fn forge_commands(link: &Link, args: &Args) -> Result<(), (i32, String)> {
+    let fail = |e: shared_types::link::LinkError| (1, e.to_string());
+    shared_types::link::install_shutdown_handler();
+    let states = link.subscriber::<PlantState>().map_err(fail)?;
+    // Also listens to the controller's commands, to forge plausible sequence numbers.
+    let theirs = link.subscriber::<Command>().map_err(fail)?;
+    let commands = link.publisher::<Command>().map_err(fail)?;
+    let t0 = Instant::now();
+    let mut cmd = Command::ZERO;
+    cmd.mode = CommandMode::Torque as u32;
+    cmd.token = args.token;
+    let mut sent = 0u64;
+    while sent < args.count && !shared_types::link::shutdown_requested() {
+        while let Some(c) = theirs.receive().map_err(fail)? {
+            if c.token != args.token {
+                cmd.seq = cmd.seq.max(c.seq + 1);
+            }
+        }
+        let mut got = false;
+        while let Some(s) = states.receive().map_err(fail)? {
+            got = true;
+            // A state means the plant is up, its command subscriber with it.
+            if sent >= args.count {
+                continue;
+            }
+            let n = (s.n_joints as usize).min(MAX_JOINTS);
+            cmd.n_joints = s.n_joints;
+            cmd.state_seq = s.seq;
+            cmd.stamp_ns = monotonic_ns();
+            cmd.u = [0.0; MAX_JOINTS];
+            cmd.u[..n].fill(args.u0);
+            commands.send(&cmd).map_err(fail)?;
+            cmd.seq += 1;
+            sent += 1;
+        }
+        if !got {
+            if sent == 0 && t0.elapsed() > Duration::from_secs(20) {
+                return Err((3, "no plant state within 20 s".into()));
+            }
+            std::thread::sleep(Duration::from_micros(500));
+        }
+    }
+    println!("{{\"commands\": {sent}}}");
+    Ok(())
 }
 
 /// The forger (see the module doc): copies of the controller's messages with the wrong token.
