@@ -34,8 +34,8 @@ fn deviation(
         let _ = states.drain(|s| {
             count += 1;
             flagged |= StateFlags(s.flags).has(flag);
-            for i in 0..n {
-                dev = dev.max((s.q[i] - q_ref[i]).abs());
+            for (q, r) in s.q.iter().zip(q_ref).take(n) {
+                dev = dev.max((q - r).abs());
             }
         });
         std::thread::sleep(Duration::from_millis(1));
