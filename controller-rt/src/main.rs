@@ -43,7 +43,7 @@ struct Cli {
     #[arg(long)]
     config: PathBuf,
     /// Namespace of every iceoryx2 service (`<prefix>/state`, ...).
-    #[arg(long, default_value = "armlearn")]
+    #[arg(long, default_value = shared_types::link::DEFAULT_PREFIX)]
     prefix: String,
     /// Stop after this many seconds of wall time (default: run until SIGINT/SIGTERM).
     #[arg(long)]

@@ -7,6 +7,9 @@
  * iceoryx2 type names: ARMLEARN_PLANT_STATE_TYPE_NAME, ARMLEARN_COMMAND_TYPE_NAME and
  * ARMLEARN_ROBOT_DESCRIPTION_TYPE_NAME below ("armlearn::PlantState.v2", ...), which end in the
  * layout version: iceoryx2 refuses to connect a bridge whose type names differ from controller-rt's.
+ * The services' names, settings and the iceoryx2 release are stated below the type names
+ * (ARMLEARN_*_SERVICE_SUFFIX, ARMLEARN_*_MAX_PUBLISHERS, ..., ARMLEARN_ICEORYX2_VERSION), checked
+ * by the same test against shared_types::link.
  */
 #ifndef ARMLEARN_LINK_H
 #define ARMLEARN_LINK_H
@@ -25,6 +28,64 @@
     "armlearn::RobotDescription.v" ARMLEARN_STR(ARMLEARN_LINK_LAYOUT_VERSION)
 
 #define ARMLEARN_MAX_JOINTS 8
+
+/* ---- The iceoryx2 services a bridge written against iceoryx2's C bindings must match ----------
+ *
+ * iceoryx2 release: ARMLEARN_ICEORYX2_VERSION (every Rust process is built with exactly this one,
+ * pinned in the root Cargo.toml; services are not compatible across releases).
+ *
+ * Service names: "<prefix>/" ARMLEARN_*_SERVICE_SUFFIX, publish-subscribe, the prefix given to
+ * every process with --prefix (default ARMLEARN_DEFAULT_PREFIX; 1-64 characters of A-Z a-z 0-9 _ -
+ * separated by '/').
+ *
+ * Each service is opened (open-or-create: whichever process comes first creates it) with the
+ * payload type details of its struct below (type name ARMLEARN_*_TYPE_NAME, size and alignment of
+ * the struct, no user header) and exactly these settings; iceoryx2 refuses to open a service
+ * whose stored settings are incompatible with the requested ones:
+ *   ARMLEARN_<S>_MAX_PUBLISHERS                 max publishers
+ *   ARMLEARN_<S>_MAX_SUBSCRIBERS                max subscribers
+ *   ARMLEARN_<S>_SUBSCRIBER_MAX_BUFFER_SIZE     subscriber max buffer size (and each subscriber's
+ *                                               own buffer size)
+ *   ARMLEARN_<S>_HISTORY_SIZE                   history size
+ *   ARMLEARN_<S>_SUBSCRIBER_MAX_BORROWED_SAMPLES subscriber max borrowed samples
+ *   ARMLEARN_<S>_SAFE_OVERFLOW                  1: safe overflow enabled
+ * and publishers with ARMLEARN_PUBLISHER_MAX_LOANED_SAMPLES loaned samples at most. Max nodes and
+ * everything else: iceoryx2's defaults.
+ *
+ * The plant side publishes "state" and "robot" and subscribes to "command". Every command it
+ * takes into force must carry the run's trust token (armlearn_command.token = controller-rt's
+ * [run] token, given to the plant side with --token): a command with another token is refused
+ * like a bad one, it neither feeds the command watchdog nor releases the hold. Otherwise any local
+ * process could drive the arm past controller-rt's limits through the command topic.
+ */
+#define ARMLEARN_ICEORYX2_VERSION "0.9.3"
+#define ARMLEARN_DEFAULT_PREFIX "armlearn"
+
+#define ARMLEARN_STATE_SERVICE_SUFFIX "state"
+#define ARMLEARN_STATE_MAX_PUBLISHERS 2
+#define ARMLEARN_STATE_MAX_SUBSCRIBERS 4
+#define ARMLEARN_STATE_SUBSCRIBER_MAX_BUFFER_SIZE 256
+#define ARMLEARN_STATE_HISTORY_SIZE 1
+#define ARMLEARN_STATE_SUBSCRIBER_MAX_BORROWED_SAMPLES 2
+#define ARMLEARN_STATE_SAFE_OVERFLOW 1
+
+#define ARMLEARN_COMMAND_SERVICE_SUFFIX "command"
+#define ARMLEARN_COMMAND_MAX_PUBLISHERS 2
+#define ARMLEARN_COMMAND_MAX_SUBSCRIBERS 4
+#define ARMLEARN_COMMAND_SUBSCRIBER_MAX_BUFFER_SIZE 256
+#define ARMLEARN_COMMAND_HISTORY_SIZE 0
+#define ARMLEARN_COMMAND_SUBSCRIBER_MAX_BORROWED_SAMPLES 2
+#define ARMLEARN_COMMAND_SAFE_OVERFLOW 1
+
+#define ARMLEARN_ROBOT_SERVICE_SUFFIX "robot"
+#define ARMLEARN_ROBOT_MAX_PUBLISHERS 2
+#define ARMLEARN_ROBOT_MAX_SUBSCRIBERS 8
+#define ARMLEARN_ROBOT_SUBSCRIBER_MAX_BUFFER_SIZE 2
+#define ARMLEARN_ROBOT_HISTORY_SIZE 1
+#define ARMLEARN_ROBOT_SUBSCRIBER_MAX_BORROWED_SAMPLES 2
+#define ARMLEARN_ROBOT_SAFE_OVERFLOW 1
+
+#define ARMLEARN_PUBLISHER_MAX_LOANED_SAMPLES 2
 
 /* PlantState.flags bits */
 #define ARMLEARN_STATE_HOLD                (1u << 0) /* plant in its safe hold (watchdog fired) */

@@ -1,10 +1,14 @@
 //! The C header `include/armlearn_link.h` describes the same layout as the Rust payloads: a C
 //! program compiled against it with the machine's `cc` prints sizeof/alignof/offsetof, and they
-//! must equal Rust's.
+//! must equal Rust's. It also states the actuator link's services — names, settings, the iceoryx2
+//! release — and they must equal `shared_types::link`'s ([`Topic::suffix`], [`Topic::qos`],
+//! [`link::SAFE_OVERFLOW`], the services as iceoryx2 actually opened them, and the iceoryx2
+//! version that `Cargo.lock` resolved).
 
 use std::mem::{align_of, offset_of, size_of};
 use std::process::Command as Proc;
 
+use shared_types::link::{self, Link, Topic, unique_prefix};
 use shared_types::{
     Command, CommandMode, JointDescKind, JointDescription, LINK_LAYOUT_VERSION, MAX_JOINTS,
     PlantState, RobotDescription, StateFlags, type_names,
@@ -50,6 +54,18 @@ int main(void) {
     printf("STATE_COMMAND_REJECTED %u\nSTATE_GRAVITY_COMPENSATED %u\n",
         ARMLEARN_STATE_COMMAND_REJECTED, ARMLEARN_STATE_GRAVITY_COMPENSATED);
     printf("MODE_TORQUE %u\nMODE_VELOCITY %u\nMODE_HOLD %u\n", ARMLEARN_MODE_TORQUE, ARMLEARN_MODE_VELOCITY, ARMLEARN_MODE_HOLD);
+    printf("ICEORYX2_VERSION %s\n", ARMLEARN_ICEORYX2_VERSION);
+    printf("DEFAULT_PREFIX %s\n", ARMLEARN_DEFAULT_PREFIX);
+    printf("PUBLISHER_MAX_LOANED_SAMPLES %d\n", ARMLEARN_PUBLISHER_MAX_LOANED_SAMPLES);
+#define SERVICE(S) \
+    printf(#S ".suffix %s\n", ARMLEARN_##S##_SERVICE_SUFFIX); \
+    printf(#S ".max_publishers %d\n", ARMLEARN_##S##_MAX_PUBLISHERS); \
+    printf(#S ".max_subscribers %d\n", ARMLEARN_##S##_MAX_SUBSCRIBERS); \
+    printf(#S ".buffer %d\n", ARMLEARN_##S##_SUBSCRIBER_MAX_BUFFER_SIZE); \
+    printf(#S ".history %d\n", ARMLEARN_##S##_HISTORY_SIZE); \
+    printf(#S ".borrowed %d\n", ARMLEARN_##S##_SUBSCRIBER_MAX_BORROWED_SAMPLES); \
+    printf(#S ".safe_overflow %d\n", ARMLEARN_##S##_SAFE_OVERFLOW)
+    SERVICE(STATE); SERVICE(COMMAND); SERVICE(ROBOT);
     return 0;
 }
 "#;
@@ -233,4 +249,79 @@ fn c_header_layout_matches_rust() {
             "{ty}: the type name ends in the layout version"
         );
     }
+    check_services(&text);
+}
+
+/// The header's service statements against the Rust definitions and the services as opened.
+fn check_services(text: &str) {
+    let get = |k: &str| -> &str {
+        text.lines()
+            .find_map(|l| l.strip_prefix(k).and_then(|r| r.strip_prefix(' ')))
+            .unwrap_or_else(|| panic!("{k} missing from C output:\n{text}"))
+            .trim()
+    };
+    let num = |k: &str| -> usize {
+        get(k)
+            .parse()
+            .unwrap_or_else(|e| panic!("{k} = {:?}: {e}", get(k)))
+    };
+    assert_eq!(get("ICEORYX2_VERSION"), link::ICEORYX2_VERSION);
+    assert_eq!(get("DEFAULT_PREFIX"), link::DEFAULT_PREFIX);
+    assert_eq!(
+        num("PUBLISHER_MAX_LOANED_SAMPLES"),
+        link::PUBLISHER_MAX_LOANED_SAMPLES
+    );
+    // The services as iceoryx2 opened them (a fresh prefix: this test creates them).
+    let l = Link::open(&unique_prefix("c_layout"), "c_layout").unwrap();
+    let opened = [
+        l.publisher::<PlantState>().unwrap().service_settings(),
+        l.publisher::<Command>().unwrap().service_settings(),
+        l.publisher::<RobotDescription>()
+            .unwrap()
+            .service_settings(),
+    ];
+    for ((c, topic), opened) in [
+        ("STATE", Topic::State),
+        ("COMMAND", Topic::Command),
+        ("ROBOT", Topic::Robot),
+    ]
+    .into_iter()
+    .zip(opened)
+    {
+        let q = topic.qos();
+        assert_eq!(get(&format!("{c}.suffix")), topic.suffix(), "{c}");
+        for (field, rust) in [
+            ("max_publishers", q.max_publishers),
+            ("max_subscribers", q.max_subscribers),
+            ("buffer", q.buffer),
+            ("history", q.history),
+            ("borrowed", q.borrowed),
+            ("safe_overflow", usize::from(link::SAFE_OVERFLOW)),
+        ] {
+            assert_eq!(num(&format!("{c}.{field}")), rust, "{c}.{field}: C vs Rust");
+        }
+        assert_eq!(opened.qos, q, "{c}: the service as opened vs Topic::qos");
+        assert_eq!(
+            opened.safe_overflow,
+            link::SAFE_OVERFLOW,
+            "{c}: safe overflow as opened"
+        );
+    }
+    // The iceoryx2 release: the constant (and so the header) is what Cargo.lock resolved.
+    let lock = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../Cargo.lock"))
+        .expect("the workspace's Cargo.lock");
+    let locked: Vec<&str> = lock
+        .split("[[package]]")
+        .filter(|p| p.lines().any(|l| l.trim() == "name = \"iceoryx2\""))
+        .filter_map(|p| {
+            p.lines()
+                .find_map(|l| l.trim().strip_prefix("version = \""))
+                .map(|v| v.trim_end_matches('"'))
+        })
+        .collect();
+    assert_eq!(
+        locked,
+        [link::ICEORYX2_VERSION],
+        "iceoryx2 in Cargo.lock vs shared_types::link::ICEORYX2_VERSION"
+    );
 }

@@ -109,7 +109,7 @@ impl ClockMode {
 impl Default for ServeSettings {
     fn default() -> Self {
         Self {
-            prefix: "armlearn".into(),
+            prefix: shared_types::link::DEFAULT_PREFIX.into(),
             token: 0,
             watchdog_ms: 250.0,
             time_scale: 1.0,

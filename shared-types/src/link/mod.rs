@@ -172,6 +172,33 @@ pub enum Topic {
     LockstepAck,
 }
 
+/// The iceoryx2 release every process on the links is built with (pinned `=0.9.3` in the root
+/// `Cargo.toml`). Services are not compatible across iceoryx2 releases, so a bridge written against
+/// iceoryx2's C bindings must use this one too (`ARMLEARN_ICEORYX2_VERSION` in
+/// `include/armlearn_link.h`); `tests/c_layout.rs` checks both against `Cargo.lock`.
+pub const ICEORYX2_VERSION: &str = "0.9.3";
+
+/// The prefix of the services when none is given (`--prefix`).
+pub const DEFAULT_PREFIX: &str = "armlearn";
+
+/// Every publish-subscribe service is opened with iceoryx2's safe overflow: a publisher sending
+/// to a full subscriber buffer overwrites that subscriber's oldest sample instead of failing or
+/// blocking (a gap then shows as a sequence-number gap).
+pub const SAFE_OVERFLOW: bool = true;
+
+/// Samples a publisher may loan at once (`publisher_builder().max_loaned_samples`).
+pub const PUBLISHER_MAX_LOANED_SAMPLES: usize = 2;
+
+/// The settings of an opened publish-subscribe service, as iceoryx2 stored them (the first
+/// process to open it created it with them).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ServiceSettings {
+    /// Publishers, subscribers, buffer, history, borrowed samples.
+    pub qos: Qos,
+    /// iceoryx2's safe overflow.
+    pub safe_overflow: bool,
+}
+
 /// The quality-of-service settings of one topic.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Qos {
@@ -410,7 +437,7 @@ impl Link {
             .subscriber_max_buffer_size(q.buffer)
             .history_size(q.history)
             .subscriber_max_borrowed_samples(q.borrowed)
-            .enable_safe_overflow(true)
+            .enable_safe_overflow(SAFE_OVERFLOW)
             .open_or_create()
             .map_err(|e| {
                 // A payload of another layout version (another process or bridge build): name
@@ -453,7 +480,7 @@ impl Link {
         let (name, f) = self.factory::<T>(T::TOPIC)?;
         let inner = f
             .publisher_builder()
-            .max_loaned_samples(2)
+            .max_loaned_samples(PUBLISHER_MAX_LOANED_SAMPLES)
             .create()
             .map_err(|e| err("create publisher", &name, e))?;
         Ok(Pub {
@@ -534,6 +561,21 @@ impl<T: LinkPayload> fmt::Debug for Pub<T> {
 }
 
 impl<T: LinkPayload> Pub<T> {
+    /// The settings of the service this publisher sends on, read back from iceoryx2.
+    pub fn service_settings(&self) -> ServiceSettings {
+        let c = self.factory.static_config();
+        ServiceSettings {
+            qos: Qos {
+                max_publishers: c.max_publishers(),
+                max_subscribers: c.max_subscribers(),
+                buffer: c.subscriber_max_buffer_size(),
+                history: c.history_size(),
+                borrowed: c.subscriber_max_borrowed_samples(),
+            },
+            safe_overflow: c.has_safe_overflow(),
+        }
+    }
+
     /// Publishes a copy of `value` (loan, write, send).
     ///
     /// # Real-time
