@@ -1,0 +1,361 @@
+//! jaco-bridge's vendor layer and `check` against the project's stand-in library
+//! (`kinova-standin`, our simulated Jaco 2 behind the vendor's API): the start-up errors of its
+//! fault modes (1015, 2002, a wrong DeviceType, an unknown serial), `check`'s report, the
+//! conventions of `KinovaArm`.
+//!
+//! Needs the stand-in built (`cargo build -p kinova-standin`, or a test build of the workspace).
+//! Each test loads its own copy of the library (a copy in a temporary SDK folder, named as the
+//! vendor's `USBCommandLayerUbuntu.so`): a copy at another path is another instance, so tests
+//! in one process do not share the stand-in's state. The stand-in reads its configuration from
+//! `KINOVA_STANDIN_CONFIG` in `InitAPI`; the tests set it under one lock.
+
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+use jaco_bridge::arm::{Arm, ArmMode, ArmReading};
+use jaco_bridge::check;
+use jaco_bridge::config::BridgeConfig;
+use jaco_bridge::vendor::{BridgeError, DEFAULT_LIBRARY, Vendor};
+
+/// Serialises the environment variable and `InitAPI` across the tests of this process.
+static ENV: Mutex<()> = Mutex::new(());
+
+/// The SRDF home pose of the j2n6s300 [rad] (robot-model's named pose `home`): the model's
+/// gravity torques there are about (0, −2.8, 5.4, −1.6, −0.05, 0) N·m.
+const HOME: [f64; 6] = [4.8046852, 2.92482, 1.002, 4.2031852, 1.4458, 1.3233];
+
+/// The stand-in library of this build: `target/<profile>/libkinova_standin.so` (what `cargo
+/// build -p kinova-standin` leaves), else its copy in `deps/` (what a test build of the
+/// workspace, `cargo nextest run --workspace`, leaves).
+fn standin_library() -> PathBuf {
+    // The test binary is target/<profile>/deps/standin-<hash>.
+    let exe = std::env::current_exe().unwrap();
+    let deps = exe.parent().unwrap();
+    let profile_dir = deps.parent().unwrap();
+    let name = "libkinova_standin.so";
+    [profile_dir.join(name), deps.join(name)]
+        .into_iter()
+        .find(|p| p.is_file())
+        .unwrap_or_else(|| {
+            panic!(
+                "{} is missing: run `cargo build -p kinova-standin` first",
+                profile_dir.join(name).display()
+            )
+        })
+}
+
+/// A temporary SDK folder holding a copy of the stand-in named as the vendor's command layer,
+/// and the stand-in's configuration file.
+struct Sdk {
+    dir: tempfile::TempDir,
+}
+
+impl Sdk {
+    fn new(standin_toml: &str) -> Self {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::copy(standin_library(), dir.path().join(DEFAULT_LIBRARY)).unwrap();
+        let log = dir.path().join("calls.jsonl");
+        std::fs::write(
+            dir.path().join("standin.toml"),
+            format!(
+                "call_log = {:?}\nreported_velocity_scale = 0.5\n{standin_toml}",
+                log.display().to_string()
+            ),
+        )
+        .unwrap();
+        Sdk { dir }
+    }
+
+    fn path(&self) -> &Path {
+        self.dir.path()
+    }
+
+    /// Runs `f` with `KINOVA_STANDIN_CONFIG` pointing at this folder's configuration.
+    fn with_env<T>(&self, f: impl FnOnce() -> T) -> T {
+        let _g = ENV.lock().unwrap_or_else(|e| e.into_inner());
+        // SAFETY: every access to the environment in this test binary happens under `ENV`
+        // (nextest runs one test per process anyway), so nothing reads it concurrently.
+        unsafe { std::env::set_var("KINOVA_STANDIN_CONFIG", self.path().join("standin.toml")) };
+        f()
+    }
+
+    /// The calls the stand-in received, one JSON object each.
+    fn calls(&self) -> Vec<serde_json::Value> {
+        let text = std::fs::read_to_string(self.path().join("calls.jsonl")).unwrap_or_default();
+        text.lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect()
+    }
+}
+
+/// config/jaco2_real.toml as it is (the stand-in's configurations below mimic the real arm's
+/// velocity scale, 0.5).
+fn real_profile() -> BridgeConfig {
+    BridgeConfig::load(Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../config/jaco2_real.toml"
+    )))
+    .unwrap()
+}
+
+fn deg(q: &[f64]) -> String {
+    let v: Vec<String> = q.iter().map(|x| format!("{}", x.to_degrees())).collect();
+    format!("[{}]", v.join(", "))
+}
+
+fn home_config() -> String {
+    format!("clock = \"stepped\"\ninitial_q_deg = {}\n", deg(&HOME))
+}
+
+fn no_torque_mode_nor_command(calls: &[serde_json::Value]) {
+    assert!(!calls.is_empty(), "the call log is empty");
+    for c in calls {
+        let call = c["call"].as_str().unwrap_or("");
+        assert_ne!(call, "SendAngularTorqueCommand", "check sent a torque: {c}");
+        if call == "SwitchTrajectoryTorque" {
+            assert_ne!(c["arg"].as_i64(), Some(1), "check entered torque mode: {c}");
+        }
+        for setter in [
+            "SetTorqueCommandMax",
+            "SetActuatorMaxVelocity",
+            "SetTorqueInactivityTimeMainController",
+            "SetTorqueSafetyFactor",
+            "SetGravityType",
+        ] {
+            assert_ne!(call, setter, "check changed a firmware setting: {c}");
+        }
+    }
+}
+
+#[test]
+fn check_on_the_6dof_standin_agrees_with_the_model_and_never_moves_the_arm() {
+    let sdk = Sdk::new(&home_config());
+    let cfg = real_profile();
+    let r = sdk
+        .with_env(|| check::run(sdk.path(), DEFAULT_LIBRARY, Some(&cfg), None))
+        .unwrap();
+    println!("{r}");
+    assert_eq!(r.joints, 6);
+    assert_eq!(r.identity.serial, "PJ00000001");
+    assert_eq!(r.identity.device_type, 3);
+    assert_eq!(r.mode, ArmMode::Position);
+    for (i, (&q, &h)) in r.q.iter().zip(&HOME).enumerate() {
+        // The stand-in reports float degrees: 1e-4 rad is far above their rounding.
+        assert!((q - h).abs() < 1e-4, "joint {}: q {q} vs {h}", i + 1);
+    }
+    // The model's gravity torques at home are several N·m on joints 2 and 3: the comparison
+    // means something there.
+    assert!(
+        r.gravity[1].abs() > 2.0 && r.gravity[2].abs() > 4.0,
+        "{:?}",
+        r.gravity
+    );
+    assert!(r.agrees(), "{r}");
+    // The stand-in's plant is the same model: equal up to the vendor's float32 values.
+    for i in 0..6 {
+        assert!(
+            (r.tau[i] - r.gravity[i]).abs() < 0.01,
+            "joint {}: measured {} vs model {}\n{r}",
+            i + 1,
+            r.tau[i],
+            r.gravity[i]
+        );
+    }
+    let text = r.to_string();
+    assert!(text.contains("serial PJ00000001"), "{text}");
+    assert!(
+        text.contains("GetAngularForce (the measured joint torque, gravity included)"),
+        "{text}"
+    );
+    assert!(
+        text.contains("result: the measured torques agree with the model on all 6 joints"),
+        "{text}"
+    );
+    no_torque_mode_nor_command(&sdk.calls());
+}
+
+#[test]
+fn check_flags_a_sign_flip_and_an_angle_offset() {
+    // A flipped joint 3 reads as −1.0 rad, outside its 0.33..5.95 rad range.
+    let sdk = Sdk::new(&home_config());
+    let mut cfg = real_profile();
+    cfg.arm.sign = Some(vec![1.0, 1.0, -1.0, 1.0, 1.0, 1.0]);
+    let r = sdk
+        .with_env(|| check::run(sdk.path(), DEFAULT_LIBRARY, Some(&cfg), None))
+        .unwrap();
+    assert_eq!(r.outside_limits, vec![2], "{r}");
+    assert!(!r.agrees());
+    assert!(
+        r.to_string()
+            .contains("joint 3 outside the model's position limits"),
+        "{r}"
+    );
+
+    // 40° off on joint 2 stays inside its limits, but the model's gravity torques at that pose
+    // are not the measured ones.
+    let sdk = Sdk::new(&home_config());
+    let mut cfg = real_profile();
+    cfg.arm.angle_offset_deg = Some(vec![0.0, 40.0, 0.0, 0.0, 0.0, 0.0]);
+    let r = sdk
+        .with_env(|| check::run(sdk.path(), DEFAULT_LIBRARY, Some(&cfg), None))
+        .unwrap();
+    println!("{r}");
+    assert!(r.outside_limits.is_empty(), "{r}");
+    assert!(r.disagreeing.contains(&1), "{r}");
+    assert!(!r.agrees());
+    assert!(r.to_string().contains("disagree with the model"), "{r}");
+}
+
+#[test]
+fn check_without_a_profile_takes_the_model_of_the_device_type() {
+    let sdk = Sdk::new(&home_config());
+    let r = sdk
+        .with_env(|| check::run(sdk.path(), DEFAULT_LIBRARY, None, None))
+        .unwrap();
+    assert_eq!(r.model, "jaco2");
+    assert_eq!(r.joints, 6);
+    assert!(r.agrees(), "{r}");
+    assert!(r.to_string().contains("no profile"), "{r}");
+}
+
+#[test]
+fn check_on_the_7dof_standin_without_a_profile() {
+    let sdk = Sdk::new("clock = \"stepped\"\njoints = 7\n");
+    let r = sdk
+        .with_env(|| check::run(sdk.path(), DEFAULT_LIBRARY, None, None))
+        .unwrap();
+    assert_eq!(r.identity.device_type, 8);
+    assert_eq!(r.model, "jaco2_7dof");
+    assert_eq!(r.joints, 7);
+    assert!(r.agrees(), "{r}");
+}
+
+fn start_up_error(
+    standin_toml: &str,
+    cfg: Option<&BridgeConfig>,
+    serial: Option<&str>,
+) -> BridgeError {
+    let sdk = Sdk::new(standin_toml);
+    sdk.with_env(|| check::run(sdk.path(), DEFAULT_LIBRARY, cfg, serial))
+        .unwrap_err()
+}
+
+#[test]
+fn no_device_is_init_api_1015() {
+    let e = start_up_error("[faults]\nno_device = true\n", Some(&real_profile()), None);
+    assert!(
+        e.to_string()
+            .starts_with("InitAPI returned 1015 (ERROR_NO_DEVICE_FOUND): no arm found on USB"),
+        "{e}"
+    );
+    assert_eq!(e.exit_code(), 2);
+}
+
+#[test]
+fn a_missing_comm_layer_is_init_api_2002() {
+    let e = start_up_error(
+        "[faults]\ncomm_layer_missing = true\n",
+        Some(&real_profile()),
+        None,
+    );
+    let s = e.to_string();
+    assert!(
+        s.starts_with("InitAPI returned 2002 (ERROR_LOAD_COMM_DLL): the command layer could not load the communication layer USBCommLayerUbuntu.so or libusb-1.0"),
+        "{s}"
+    );
+    assert!(
+        s.contains("LD_LIBRARY_PATH") && s.contains("libusb-1.0-0"),
+        "{s}"
+    );
+    assert_eq!(e.exit_code(), 2);
+}
+
+#[test]
+fn an_arm_of_another_device_type_is_refused() {
+    let e = start_up_error("device_type = 8\n", Some(&real_profile()), None);
+    let s = e.to_string();
+    assert!(
+        matches!(
+            e,
+            BridgeError::WrongModel {
+                device_type: 8,
+                expected: 3,
+                ..
+            }
+        ),
+        "{s}"
+    );
+    assert!(
+        s.starts_with("the arm PJ00000001 (")
+            && s.contains("reports DeviceType 8; the profile's arm.device_type expects 3"),
+        "{s}"
+    );
+}
+
+#[test]
+fn an_unknown_serial_lists_the_serials_found() {
+    let e = start_up_error("", Some(&real_profile()), Some("PJ99"));
+    assert_eq!(
+        e.to_string(),
+        "no arm with serial \"PJ99\": found PJ00000001"
+    );
+}
+
+#[test]
+fn kinova_arm_reads_urdf_radians_and_sends_the_70_float_command() {
+    let sdk = Sdk::new(&home_config());
+    let cfg = real_profile();
+    let mut arm = sdk.with_env(|| {
+        let v = Vendor::load(sdk.path(), DEFAULT_LIBRARY).unwrap();
+        assert!(v.has_stepped_clock());
+        v.connect(&cfg.arm, 6).unwrap()
+    });
+    assert_eq!(arm.joints(), 6);
+    let mut r = ArmReading::zero(6);
+    arm.read(&mut r).unwrap();
+    for (i, &h) in HOME.iter().enumerate() {
+        assert!(
+            (r.q[i] - h).abs() < 1e-4,
+            "joint {}: {} vs {}",
+            i + 1,
+            r.q[i],
+            h
+        );
+        assert!(r.qd[i].abs() < 1e-3, "joint {} moves: {}", i + 1, r.qd[i]);
+    }
+    arm.apply_firmware_limits(&cfg.firmware).unwrap();
+    assert_eq!(arm.mode().unwrap(), ArmMode::Position);
+    arm.set_mode(ArmMode::Torque).unwrap();
+    assert_eq!(arm.mode().unwrap(), ArmMode::Torque);
+    arm.send_torques(&[0.5, -0.25, 0.0, 0.0, 0.0, 0.125])
+        .unwrap();
+    assert!(matches!(arm.step(), Some(Ok(()))));
+    assert_eq!(arm.position_switch().engage(), 1);
+    assert_eq!(arm.mode().unwrap(), ArmMode::Position);
+    drop(arm);
+    let calls = sdk.calls();
+    let find = |name: &str| {
+        calls
+            .iter()
+            .find(|c| c["call"] == name)
+            .unwrap_or_else(|| panic!("no {name} in the call log"))
+            .clone()
+    };
+    let send = find("SendAngularTorqueCommand");
+    assert_eq!(
+        send["values"],
+        serde_json::json!([0.5, -0.25, 0, 0, 0, 0.125])
+    );
+    assert_eq!(
+        find("SetTorqueCommandMax")["values"],
+        serde_json::json!([12, 24, 12, 6, 6, 6])
+    );
+    assert_eq!(find("SetTorqueInactivityTimeMainController")["arg"], 100);
+    // Drop: StopControlAPI, then CloseAPI, last.
+    let names: Vec<&str> = calls.iter().filter_map(|c| c["call"].as_str()).collect();
+    assert_eq!(
+        &names[names.len() - 2..],
+        &["StopControlAPI", "CloseAPI"],
+        "{names:?}"
+    );
+}
