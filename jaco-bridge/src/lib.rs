@@ -16,3 +16,4 @@
 
 pub mod arm;
 pub mod config;
+pub mod safety;
