@@ -16,4 +16,7 @@
 
 pub mod arm;
 pub mod config;
+pub mod fake;
 pub mod safety;
+pub mod serve;
+pub mod stop;

@@ -1,0 +1,1451 @@
+//! `jaco-bridge serve`: the arm on the actuator link, drop-in for `sim-plant serve`, with the
+//! rules of [`crate::safety`] between every command and the arm.
+//!
+//! Two layers, as in sim-plant: [`BridgeCore`] is the cycle on plain data (the [`Arm`], the
+//! [`Safety`] rules, the state it publishes, its counters; every call takes `now_ns`), and
+//! [`serve`] is the loop on the link around it.
+//!
+//! # The cycle (one per base-loop period, 10 ms)
+//! Read the arm (and, in torque mode, the mode the base reports) → publish [`PlantState`] on
+//! `<prefix>/state` → drain `<prefix>/command` into the rules → decide → switch mode or send the
+//! torques. Flags: `TORQUE_MEASURED | GRAVITY_COMPENSATED` always, `HOLD` while in position mode,
+//! `SIMULATED` with `--clock sim`, `COMMAND_REJECTED` after a refused trusted command. The
+//! model's [`RobotDescription`] is published once on `<prefix>/robot` (history 1, delivered to
+//! late subscribers as sim-plant does).
+//!
+//! - **Wall clock**: the grid `start + k · 10 ms` of `CLOCK_MONOTONIC` (sleep until 200 µs before,
+//!   then spin); a late start is counted, missed periods are skipped, not caught up.
+//! - **Simulated clock** (`--clock sim`, the stand-in library only): the bridge is the lockstep's
+//!   Clockmaster, as sim-plant's `serve_lockstep` (tick 10 ms, `command_delay_ticks` 1): each
+//!   tick reads, publishes the state and the tick, waits for controller-rt's answer, runs the
+//!   rules on the commands, and ends with [`Arm::step`] (one base-loop period of the stand-in).
+//! - **Side thread** (off the cycle): every 20 ms it removes dead nodes' resources, watches the
+//!   command topic's publishers (a controller that had one and has none now is *gone*: the
+//!   rules leave torque mode within the cycle that sees the flag, well inside the stale-command
+//!   time), and polls `<prefix>/bridge/stop` ([`crate::stop`]).
+//! - **Every way out** leaves torque mode: the rules on a stop, a signal or a vendor error; the
+//!   [`PositionGuard`] on drop and on unwind; a panic hook on any thread (through a static).
+//! - **Dry run**: the same rules on the same commands, but the arm is never switched to torque
+//!   mode and never sent a torque; what would have been sent is counted (and logged, rate-limited).
+//! - **Ends**: the duration, SIGINT/SIGTERM, `jaco-bridge stop`, or a vendor error (the arm goes
+//!   to position mode first; the report carries the failure, the binary exits 1).
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use shared_types::link::{Link, LinkFault, monotonic_ns, shutdown_requested};
+use shared_types::{Command, MAX_JOINTS, PlantState, RobotDescription, StateFlags};
+
+use crate::arm::{Arm, ArmMode, ArmReading, VendorError};
+use crate::safety::{Cause, CycleInput, Decision, ExternalFlags, Safety, SafetyCounts};
+use crate::stop::StopListener;
+
+/// The base loop's period, and the bridge's \[ns\] (the Jaco 2's 100 Hz).
+pub const PERIOD_NS: u64 = 10_000_000;
+
+/// How often the side thread looks \[ms\].
+pub const WATCH_MS: u64 = 20;
+
+/// Which clock the bridge follows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ClockMode {
+    /// Real time: one cycle per 10 ms of `CLOCK_MONOTONIC`.
+    #[default]
+    Wall,
+    /// Simulated time, in lockstep with controller-rt (the stand-in's stepped clock).
+    Sim,
+}
+
+impl ClockMode {
+    /// `wall` or `sim`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Wall => "wall",
+            Self::Sim => "sim",
+        }
+    }
+}
+
+/// Settings of the loop.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ServeSettings {
+    /// Namespace of the services.
+    pub prefix: String,
+    /// Never leave position mode; count what would be sent.
+    pub dry_run: bool,
+    /// The clock.
+    pub clock: ClockMode,
+    /// Wall time to run \[s\] (`None`: until stopped).
+    pub duration_s: Option<f64>,
+    /// Lockstep: wall time after which a silent controller counts as gone \[s\].
+    pub lockstep_timeout_s: f64,
+}
+
+impl Default for ServeSettings {
+    fn default() -> Self {
+        Self {
+            prefix: "armlearn".into(),
+            dry_run: false,
+            clock: ClockMode::Wall,
+            duration_s: None,
+            lockstep_timeout_s: 10.0,
+        }
+    }
+}
+
+/// Why `serve` could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    /// A setting out of range (the flag is named).
+    #[error("{flag}: {message}")]
+    Settings {
+        /// The flag.
+        flag: &'static str,
+        /// What is wrong.
+        message: String,
+    },
+    /// The link failed.
+    #[error("{0}")]
+    Link(String),
+    /// The stop service failed.
+    #[error(transparent)]
+    Stop(#[from] crate::stop::StopError),
+    /// A vendor call failed at start-up.
+    #[error("{0}")]
+    Vendor(VendorError),
+    /// `--clock sim` with a library that has no stepped clock.
+    #[error(
+        "--clock sim needs the stand-in library's stepped clock (`{}`); this library has none (the vendor's arm runs in real time only: use --clock wall)",
+        kinova_api::STANDIN_STEP_SYMBOL
+    )]
+    NoSteppedClock,
+}
+
+impl ServeError {
+    /// The exit code: 2 for settings and start-up failures, 1 for a link failure mid-run.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            ServeError::Link(_) => cli_common::exit::FAILURE,
+            _ => cli_common::exit::BAD_INPUT,
+        }
+    }
+}
+
+impl ServeSettings {
+    /// Checks the settings.
+    pub fn validate(&self) -> Result<(), ServeError> {
+        if let Some(d) = self.duration_s
+            && !(d.is_finite() && d >= 0.0)
+        {
+            return Err(ServeError::Settings {
+                flag: "--duration",
+                message: format!("{d} (expected seconds >= 0)"),
+            });
+        }
+        if !(self.lockstep_timeout_s.is_finite()
+            && (1.0..=3600.0).contains(&self.lockstep_timeout_s))
+        {
+            return Err(ServeError::Settings {
+                flag: "--lockstep-timeout",
+                message: format!("{} (expected 1 <= s <= 3600)", self.lockstep_timeout_s),
+            });
+        }
+        shared_types::link::validate_prefix(&self.prefix).map_err(|e| ServeError::Settings {
+            flag: "--prefix",
+            message: e.reason,
+        })
+    }
+}
+
+/// How the run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum EndReason {
+    /// Still running / not ended yet.
+    #[default]
+    Running,
+    /// `--duration` ran out.
+    Duration,
+    /// SIGINT / SIGTERM.
+    Signal,
+    /// `jaco-bridge stop`.
+    Stop,
+    /// A vendor error (exit 1).
+    VendorError,
+    /// The lockstep ended (a participant silent).
+    Lockstep,
+}
+
+impl EndReason {
+    /// The name in the summary.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Running => "running",
+            Self::Duration => "duration",
+            Self::Signal => "signal",
+            Self::Stop => "stop",
+            Self::VendorError => "vendor_error",
+            Self::Lockstep => "lockstep",
+        }
+    }
+}
+
+/// The figures of a run besides the rules' counts.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct LoopCounts {
+    /// Cycles run.
+    pub periods: u64,
+    /// States published.
+    pub states_published: u64,
+    /// Periods started more than 1 ms after their deadline.
+    pub late_periods: u64,
+    /// Deadlines missed altogether (skipped).
+    pub skipped_periods: u64,
+    /// Largest lateness of a cycle start \[ms\].
+    pub max_late_ms: f64,
+    /// Sum of the cycles' work \[ns\].
+    pub work_ns_sum: u64,
+    /// Largest work of one cycle \[ns\].
+    pub work_ns_max: u64,
+    /// Dry run: torque commands that would have been sent.
+    pub would_send: u64,
+    /// Dry run: times torque mode would have been entered.
+    pub would_enter: u64,
+    /// Switches to position mode made (`SwitchTrajectoryTorque(POSITION)`).
+    pub position_switches: u64,
+    /// Lockstep ticks.
+    pub lockstep_ticks: u64,
+    /// Lockstep: mean wait for the controller \[µs\].
+    pub lockstep_mean_wait_us: f64,
+    /// Lockstep: longest wait \[ms\].
+    pub lockstep_max_wait_ms: f64,
+    /// Wall time \[s\].
+    pub wall_s: f64,
+    /// How it ended.
+    pub end: EndReason,
+    /// The failure that ended it (a vendor error, the link), for the exit code 1.
+    pub failure: Option<String>,
+}
+
+/// The cycle on plain data: the arm, the rules, the state, the counters.
+#[derive(Debug)]
+pub struct BridgeCore<A: Arm> {
+    arm: A,
+    safety: Safety,
+    dry_run: bool,
+    base_flags: u32,
+    reading: ArmReading,
+    read_result: Result<(), VendorError>,
+    base_mode: Option<Result<ArmMode, VendorError>>,
+    seq: u64,
+    refused_seen: u64,
+    fatal: Option<VendorError>,
+    counts: LoopCounts,
+    last_decision: Decision,
+    /// Dry run: what was last logged (cycle).
+    dry_logged: u64,
+}
+
+impl<A: Arm> BridgeCore<A> {
+    /// The cycle for `arm` under `safety`; `simulated` sets the `SIMULATED` flag.
+    pub fn new(arm: A, safety: Safety, dry_run: bool, simulated: bool) -> Self {
+        let n = arm.joints();
+        let mut base_flags = StateFlags::TORQUE_MEASURED | StateFlags::GRAVITY_COMPENSATED;
+        if simulated {
+            base_flags |= StateFlags::SIMULATED;
+        }
+        Self {
+            arm,
+            safety,
+            dry_run,
+            base_flags,
+            reading: ArmReading::zero(n),
+            read_result: Ok(()),
+            base_mode: None,
+            seq: 0,
+            refused_seen: 0,
+            fatal: None,
+            counts: LoopCounts::default(),
+            last_decision: Decision::StayPosition,
+            dry_logged: 0,
+        }
+    }
+
+    /// Puts the arm in position mode (start-up: whatever mode it was left in).
+    pub fn start(&mut self) -> Result<(), VendorError> {
+        self.arm.set_mode(ArmMode::Position)?;
+        self.counts.position_switches += 1;
+        Ok(())
+    }
+
+    /// The arm.
+    pub fn arm(&self) -> &A {
+        &self.arm
+    }
+
+    /// The arm, mutable (the lockstep's step, tests).
+    pub fn arm_mut(&mut self) -> &mut A {
+        &mut self.arm
+    }
+
+    /// The rules' counts.
+    pub fn safety(&self) -> &Safety {
+        &self.safety
+    }
+
+    /// The loop's counts.
+    pub fn counts(&self) -> &LoopCounts {
+        &self.counts
+    }
+
+    /// The loop's counts, mutable (the link loop adds its figures).
+    pub fn counts_mut(&mut self) -> &mut LoopCounts {
+        &mut self.counts
+    }
+
+    /// The vendor error that ends the run, if one came.
+    pub fn fatal(&self) -> Option<VendorError> {
+        self.fatal
+    }
+
+    /// The last decision carried out.
+    pub fn last_decision(&self) -> Decision {
+        self.last_decision
+    }
+
+    /// Step 1: reads the arm (and, in torque mode, the base's mode); returns the state to
+    /// publish (`None` when the read failed: nothing trustworthy to say).
+    ///
+    /// # Real-time
+    /// Does not allocate (the bridge's own code; the vendor's is the vendor's).
+    pub fn read(&mut self, now_ns: u64) -> Option<PlantState> {
+        self.counts.periods += 1;
+        self.read_result = self.arm.read(&mut self.reading);
+        self.base_mode = if !self.dry_run && self.safety.mode() == ArmMode::Torque {
+            Some(self.arm.mode())
+        } else {
+            None
+        };
+        if self.read_result.is_err() {
+            return None;
+        }
+        let n = self.reading.n.min(MAX_JOINTS);
+        let mut st = PlantState::ZERO;
+        st.seq = self.seq;
+        self.seq += 1;
+        st.stamp_ns = now_ns;
+        st.n_joints = n as u32;
+        st.q = self.reading.q;
+        st.qd = self.reading.qd;
+        st.tau = self.reading.tau;
+        st.flags = self.base_flags;
+        if self.safety.mode() == ArmMode::Position || self.dry_run {
+            st.flags |= StateFlags::HOLD;
+        }
+        let refused = self.safety.counts().refused.total();
+        if refused != self.refused_seen {
+            self.refused_seen = refused;
+            st.flags |= StateFlags::COMMAND_REJECTED;
+        }
+        Some(st)
+    }
+
+    /// Step 2: one received command (arrival order).
+    ///
+    /// # Real-time
+    /// Does not allocate.
+    pub fn on_command(&mut self, c: &Command, now_ns: u64) {
+        self.safety.on_command(c, now_ns);
+    }
+
+    /// Step 3: the rules decide and the decision is carried out on the arm (a dry run counts
+    /// what it would send instead).
+    ///
+    /// # Real-time
+    /// Does not allocate.
+    pub fn act(&mut self, now_ns: u64, flags: ExternalFlags) -> Decision {
+        let reading = match self.read_result {
+            Ok(()) => Ok(&self.reading),
+            Err(e) => Err(e),
+        };
+        let base_mode = self.base_mode.take();
+        let input = CycleInput {
+            now_ns,
+            reading,
+            base_mode,
+            flags,
+        };
+        let mut d = self.safety.decide(&input);
+        // A failed read or mode query ends the run (after the switch to position mode).
+        if let Err(e) = self.read_result {
+            self.fatal.get_or_insert(e);
+        }
+        if let Some(Err(e)) = base_mode {
+            self.fatal.get_or_insert(e);
+        }
+        if self.dry_run {
+            match d {
+                Decision::EnterTorque => {
+                    self.counts.would_enter += 1;
+                    self.counts.would_send += 1;
+                }
+                Decision::Torque => self.counts.would_send += 1,
+                Decision::StayPosition | Decision::ToPosition => {}
+            }
+            self.last_decision = d;
+            return d;
+        }
+        let result = match d {
+            Decision::StayPosition => Ok(()),
+            Decision::ToPosition => {
+                self.counts.position_switches += 1;
+                self.arm.set_mode(ArmMode::Position)
+            }
+            Decision::EnterTorque => self
+                .arm
+                .set_mode(ArmMode::Torque)
+                .and_then(|()| self.arm.send_torques(self.safety.torques())),
+            Decision::Torque => self.arm.send_torques(self.safety.torques()),
+        };
+        if let Err(e) = result {
+            self.fatal.get_or_insert(e);
+            if d != Decision::ToPosition {
+                d = self.safety.on_vendor_error(e);
+                self.counts.position_switches += 1;
+                // Best effort: the call that failed may be the link to the arm itself.
+                let _ = self.arm.set_mode(ArmMode::Position);
+            }
+        }
+        self.last_decision = d;
+        d
+    }
+
+    /// Off the hot path: logs the rules' new events (and, in a dry run, what would be sent,
+    /// once a second).
+    pub fn log_events(&mut self) {
+        while let Some(e) = self.safety.take_event() {
+            tracing::warn!(
+                cause = e.cause.as_str(),
+                cycle = e.cycle,
+                "safety event: {e}; position mode"
+            );
+        }
+        if self.dry_run
+            && matches!(self.last_decision, Decision::EnterTorque | Decision::Torque)
+            && (self.dry_logged == 0 || self.counts.periods >= self.dry_logged + 100)
+        {
+            self.dry_logged = self.counts.periods;
+            tracing::info!(
+                cycle = self.counts.periods,
+                would_send = self.counts.would_send,
+                "dry run: would send torques {:?} N·m",
+                self.safety.torques()
+            );
+        }
+    }
+
+    /// The summary (one JSON object).
+    pub fn summary(&self, settings: &ServeSettings) -> serde_json::Value {
+        summary_json(
+            self.safety.counts(),
+            &self.counts,
+            settings,
+            self.arm.joints(),
+        )
+    }
+}
+
+/// The summary as JSON: the loop's and the rules' counts.
+pub fn summary_json(
+    s: &SafetyCounts,
+    l: &LoopCounts,
+    settings: &ServeSettings,
+    joints: usize,
+) -> serde_json::Value {
+    let n = joints.min(MAX_JOINTS);
+    let events: serde_json::Map<String, serde_json::Value> = Cause::ALL
+        .iter()
+        .map(|c| (c.as_str().to_string(), s.events_of(*c).into()))
+        .collect();
+    let recorded: Vec<serde_json::Value> = s
+        .recorded_events()
+        .map(|e| {
+            serde_json::json!({
+                "cause": e.cause.as_str(),
+                "cycle": e.cycle,
+                "switch_cycle": e.cycle,
+                "joint": e.joint,
+                "value": finite_or_null(e.value),
+                "limit": finite_or_null(e.limit),
+                "call": if e.call.is_empty() { None } else { Some(e.call) },
+            })
+        })
+        .collect();
+    let periods = l.periods.max(1) as f64;
+    let mut v = serde_json::json!({
+        "plant": "jaco-bridge",
+        "dry_run": settings.dry_run,
+        "clock": settings.clock.as_str(),
+        "prefix": settings.prefix,
+        "rate_hz": 1e9 / PERIOD_NS as f64,
+        "end": l.end.as_str(),
+        "failure": l.failure,
+        "periods": l.periods,
+        "states_published": l.states_published,
+        "commands_received": s.commands_received,
+        "commands_accepted": s.commands_accepted,
+        "commands_applied": s.commands_applied,
+        "commands_refused": s.refused.total(),
+        "refused_n_joints": s.refused.n_joints,
+        "refused_mode": s.refused.mode,
+        "refused_non_finite": s.refused.non_finite,
+        "refused_torque_limit": s.refused.torque_limit,
+        "commands_untrusted": s.untrusted,
+        "first_untrusted": s.first_untrusted.map(|(token, seq)| serde_json::json!({"token": token, "seq": seq})),
+        "hold_commands": s.hold_commands,
+        "torque_mode_entries": if settings.dry_run { 0 } else { s.torque_entries },
+        "torque_cycles": if settings.dry_run { 0 } else { s.torque_cycles },
+        "would_enter_torque_mode": l.would_enter,
+        "would_send": l.would_send,
+        "position_switches": l.position_switches,
+        "safety_events": events,
+        "safety_events_total": s.events_total(),
+        "safety_event_list": recorded,
+        "events_not_logged": s.events_not_logged,
+        "max_abs_torque_sent": if settings.dry_run { vec![0.0; n] } else { s.max_abs_torque[..n].to_vec() },
+        "max_abs_torque_would_send": if settings.dry_run { s.max_abs_torque[..n].to_vec() } else { vec![0.0; n] },
+    });
+    let more = serde_json::json!({
+        "vendor_errors": s.vendor_errors,
+        "firmware_switches": s.firmware_switches,
+        "controller_gone_cycles": s.controller_gone_cycles,
+        "late_periods": l.late_periods,
+        "skipped_periods": l.skipped_periods,
+        "max_late_ms": l.max_late_ms,
+        "work_mean_us": l.work_ns_sum as f64 * 1e-3 / periods,
+        "work_max_us": l.work_ns_max as f64 * 1e-3,
+        "lockstep_ticks": l.lockstep_ticks,
+        "lockstep_mean_wait_us": l.lockstep_mean_wait_us,
+        "lockstep_max_wait_ms": l.lockstep_max_wait_ms,
+        "wall_s": l.wall_s,
+    });
+    if let (Some(o), serde_json::Value::Object(m)) = (v.as_object_mut(), more) {
+        o.extend(m);
+    }
+    v
+}
+
+fn finite_or_null(v: f64) -> Option<f64> {
+    v.is_finite().then_some(v)
+}
+
+/// Writes `text` to `path` atomically (a temporary file beside it, then a rename).
+pub fn write_atomically(path: &std::path::Path, text: &str) -> std::io::Result<()> {
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = std::path::PathBuf::from(tmp);
+    std::fs::write(&tmp, text)?;
+    std::fs::rename(&tmp, path)
+}
+
+/// The position-mode switch of the arm, for the guard and the panic hook: a call that needs
+/// nothing but itself (the vendor's `SwitchTrajectoryTorque(POSITION)` through a fn pointer).
+pub type Engage = Arc<dyn Fn() -> i32 + Send + Sync>;
+
+/// The switch the panic hook uses (the serve running now).
+static PANIC_ENGAGE: Mutex<Option<Engage>> = Mutex::new(None);
+static HOOK: std::sync::Once = std::sync::Once::new();
+
+/// Switches the arm to position mode when dropped, on every way out of `serve` (return, error,
+/// unwind), and installs a panic hook (once per process) that does the same on any thread.
+pub struct PositionGuard {
+    engage: Engage,
+}
+
+impl core::fmt::Debug for PositionGuard {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str("PositionGuard")
+    }
+}
+
+impl PositionGuard {
+    /// Arms the guard and the panic hook with `engage`.
+    pub fn new(engage: Engage) -> Self {
+        if let Ok(mut g) = PANIC_ENGAGE.lock() {
+            *g = Some(engage.clone());
+        }
+        HOOK.call_once(|| {
+            let prev = std::panic::take_hook();
+            std::panic::set_hook(Box::new(move |info| {
+                // try_lock: a panic while the slot is held must not deadlock the hook.
+                if let Ok(g) = PANIC_ENGAGE.try_lock()
+                    && let Some(e) = g.as_ref()
+                {
+                    let code = e();
+                    eprintln!(
+                        "jaco-bridge: panic: the arm was switched to position mode (SwitchTrajectoryTorque returned {code})"
+                    );
+                }
+                prev(info);
+            }));
+        });
+        Self { engage }
+    }
+}
+
+impl Drop for PositionGuard {
+    fn drop(&mut self) {
+        let code = (self.engage)();
+        if code != kinova_api::NO_ERROR_KINOVA {
+            tracing::warn!(
+                code,
+                "switching to position mode on the way out returned {code}"
+            );
+        }
+        if let Ok(mut g) = PANIC_ENGAGE.lock() {
+            *g = None;
+        }
+    }
+}
+
+/// The side thread's flags.
+#[derive(Debug, Default)]
+struct WatchFlags {
+    controller_gone: AtomicBool,
+    user_stop: AtomicBool,
+    quit: AtomicBool,
+}
+
+/// The side thread: dead-node cleanup, the controller's presence, the stop service.
+#[derive(Debug)]
+pub struct Watch {
+    flags: Arc<WatchFlags>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Watch {
+    /// Starts the side thread under `prefix`; returns when its services are open.
+    pub fn spawn(prefix: &str) -> Result<Self, ServeError> {
+        let flags = Arc::new(WatchFlags::default());
+        let (tx, rx) = std::sync::mpsc::channel::<Result<(), ServeError>>();
+        let f = flags.clone();
+        let prefix = prefix.to_string();
+        let thread = std::thread::Builder::new()
+            .name("bridge-watch".into())
+            .spawn(move || {
+                let opened = (|| {
+                    let link = Link::open(&prefix, "bridge-watch")
+                        .map_err(|e| ServeError::Link(e.to_string()))?;
+                    let sub = link
+                        .subscriber::<Command>()
+                        .map_err(|e| ServeError::Link(e.to_string()))?;
+                    let stop = StopListener::open(&prefix)?;
+                    Ok((link, sub, stop))
+                })();
+                let (link, sub, stop) = match opened {
+                    Ok(p) => {
+                        let _ = tx.send(Ok(()));
+                        p
+                    }
+                    Err(e) => {
+                        let _ = tx.send(Err(e));
+                        return;
+                    }
+                };
+                let mut seen = false;
+                while !f.quit.load(Ordering::SeqCst) {
+                    link.cleanup_dead_nodes();
+                    // Our own subscriber is not a publisher: the count is the controllers'.
+                    let publishers = sub.publishers();
+                    if publishers > 0 {
+                        if !seen {
+                            tracing::debug!("a command publisher is connected");
+                        }
+                        seen = true;
+                        f.controller_gone.store(false, Ordering::SeqCst);
+                    } else if seen && !f.controller_gone.swap(true, Ordering::SeqCst) {
+                        tracing::info!("the controller's command publisher is gone");
+                    }
+                    // Drain the samples the controller sends us too.
+                    let _ = sub.drain(|_| {});
+                    if stop.requested() {
+                        tracing::info!("jaco-bridge stop: leaving torque mode and exiting");
+                        f.user_stop.store(true, Ordering::SeqCst);
+                    }
+                    std::thread::sleep(Duration::from_millis(WATCH_MS));
+                }
+            })
+            .map_err(|e| ServeError::Link(format!("cannot start the side thread: {e}")))?;
+        match rx.recv() {
+            Ok(Ok(())) => Ok(Self {
+                flags,
+                thread: Some(thread),
+            }),
+            Ok(Err(e)) => {
+                let _ = thread.join();
+                Err(e)
+            }
+            Err(_) => {
+                let _ = thread.join();
+                Err(ServeError::Link("the side thread ended at start-up".into()))
+            }
+        }
+    }
+
+    /// The flags for this cycle.
+    ///
+    /// # Real-time
+    /// Does not allocate (atomic loads).
+    pub fn flags(&self) -> ExternalFlags {
+        ExternalFlags {
+            controller_gone: self.flags.controller_gone.load(Ordering::Relaxed),
+            user_stop: self.flags.user_stop.load(Ordering::Relaxed),
+            shutdown: shutdown_requested(),
+        }
+    }
+}
+
+impl Drop for Watch {
+    fn drop(&mut self) {
+        self.flags.quit.store(true, Ordering::SeqCst);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// The bridge's ports on the link.
+struct Ports {
+    _link: Link,
+    states: shared_types::link::Pub<PlantState>,
+    commands: shared_types::link::Sub<Command>,
+    robot: shared_types::link::Pub<RobotDescription>,
+}
+
+fn link_err(e: shared_types::link::LinkError) -> ServeError {
+    ServeError::Link(e.to_string())
+}
+
+impl Ports {
+    fn open(prefix: &str, description: &RobotDescription) -> Result<Self, ServeError> {
+        let link = Link::open(prefix, "jaco-bridge").map_err(link_err)?;
+        let p = Self {
+            states: link.publisher().map_err(link_err)?,
+            commands: link.subscriber().map_err(link_err)?,
+            robot: link.publisher().map_err(link_err)?,
+            _link: link,
+        };
+        p.robot.send(description).map_err(link_err)?;
+        Ok(p)
+    }
+}
+
+/// One cycle's link work around the core: publish the state, drain the commands (no
+/// allocation: the quiet send and receive).
+fn publish_and_drain<A: Arm>(
+    core: &mut BridgeCore<A>,
+    ports: &Ports,
+    now: u64,
+) -> Result<(), LinkFault> {
+    if let Some(st) = core.read(now) {
+        ports.states.send_quiet(&st)?;
+        core.counts.states_published += 1;
+    }
+    while let Some(c) = ports.commands.receive_quiet()? {
+        core.on_command(&c, now);
+    }
+    Ok(())
+}
+
+/// Runs the bridge on the link until the duration, a signal, `jaco-bridge stop` or a vendor
+/// error; returns the core with its counts (and the failure, if one ended the run).
+pub fn serve<A: Arm>(
+    mut core: BridgeCore<A>,
+    description: &RobotDescription,
+    settings: &ServeSettings,
+    engage: Engage,
+) -> Result<BridgeCore<A>, ServeError> {
+    settings.validate()?;
+    let _guard = PositionGuard::new(engage);
+    core.start().map_err(ServeError::Vendor)?;
+    let ports = Ports::open(&settings.prefix, description)?;
+    let watch = Watch::spawn(&settings.prefix)?;
+    let start = monotonic_ns();
+    let end = settings
+        .duration_s
+        .map(|d| start.saturating_add((d * 1e9).min(1e18) as u64));
+    let result = match settings.clock {
+        ClockMode::Wall => run_wall(&mut core, &ports, &watch, start, end),
+        ClockMode::Sim => run_lockstep(&mut core, &ports, &watch, settings, end),
+    };
+    core.counts.wall_s = monotonic_ns().saturating_sub(start) as f64 * 1e-9;
+    if let Err(e) = result {
+        core.counts.failure.get_or_insert(e.to_string());
+    }
+    if let Some(e) = core.fatal() {
+        core.counts.end = EndReason::VendorError;
+        core.counts.failure.get_or_insert(e.to_string());
+    }
+    core.log_events();
+    drop(watch);
+    Ok(core)
+}
+
+/// Whether the run ends after this cycle, and why.
+fn end_of<A: Arm>(
+    core: &BridgeCore<A>,
+    flags: ExternalFlags,
+    deadline_passed: bool,
+) -> Option<EndReason> {
+    if core.fatal().is_some() {
+        Some(EndReason::VendorError)
+    } else if flags.user_stop {
+        Some(EndReason::Stop)
+    } else if flags.shutdown {
+        Some(EndReason::Signal)
+    } else if deadline_passed {
+        Some(EndReason::Duration)
+    } else {
+        None
+    }
+}
+
+fn run_wall<A: Arm>(
+    core: &mut BridgeCore<A>,
+    ports: &Ports,
+    watch: &Watch,
+    start: u64,
+    end: Option<u64>,
+) -> Result<(), ServeError> {
+    let late_ns = PERIOD_NS / 10;
+    let mut deadline = start;
+    let mut last_history = start;
+    loop {
+        wait_until(deadline);
+        let now = monotonic_ns();
+        let late = now.saturating_sub(deadline);
+        {
+            let c = &mut core.counts;
+            if late > late_ns {
+                c.late_periods += 1;
+            }
+            c.max_late_ms = c.max_late_ms.max(late as f64 * 1e-6);
+            if late >= PERIOD_NS {
+                let missed = late / PERIOD_NS;
+                c.skipped_periods += missed;
+                deadline += missed * PERIOD_NS;
+            }
+        }
+        let linked = publish_and_drain(core, ports, now);
+        let flags = watch.flags();
+        let flags = ExternalFlags {
+            // A broken link is the controller gone, as far as the arm is concerned.
+            controller_gone: flags.controller_gone || linked.is_err(),
+            ..flags
+        };
+        core.act(now, flags);
+        let done = monotonic_ns();
+        let work = done.saturating_sub(now);
+        core.counts.work_ns_sum += work;
+        core.counts.work_ns_max = core.counts.work_ns_max.max(work);
+        core.log_events();
+        if let Err(f) = linked {
+            return Err(ServeError::Link(f.to_string()));
+        }
+        if done.saturating_sub(last_history) > 20_000_000 {
+            // A late subscriber gets the description only when the publisher updates.
+            last_history = done;
+            ports.robot.update_connections().map_err(link_err)?;
+        }
+        deadline += PERIOD_NS;
+        if let Some(r) = end_of(core, flags, end.is_some_and(|e| deadline > e)) {
+            core.counts.end = r;
+            return Ok(());
+        }
+    }
+}
+
+fn run_lockstep<A: Arm>(
+    core: &mut BridgeCore<A>,
+    ports: &Ports,
+    watch: &Watch,
+    settings: &ServeSettings,
+    end: Option<u64>,
+) -> Result<(), ServeError> {
+    use shared_types::link::lockstep::{Clockmaster, LockstepError, Round, WaitSettings};
+    use shared_types::lockstep::{LockstepTick, participant};
+
+    let link = Link::open(&settings.prefix, "jaco-bridge-clock").map_err(link_err)?;
+    let mut master = Clockmaster::open(
+        &link,
+        &[participant::CONTROLLER],
+        WaitSettings {
+            timeout: Duration::from_secs_f64(settings.lockstep_timeout_s),
+            ..WaitSettings::default()
+        },
+    )
+    .map_err(link_err)?;
+    let stop = || {
+        let f = watch.flags();
+        f.shutdown || f.user_stop || end.is_some_and(|e| monotonic_ns() >= e)
+    };
+    let stop: &dyn Fn() -> bool = &stop;
+    let robot = &ports.robot;
+    let wait_for_controller = |master: &mut Clockmaster| {
+        tracing::info!("lockstep: waiting for controller-rt to join");
+        master.wait_for_participants(stop, |_| {
+            let _ = robot.update_connections();
+        })
+    };
+    let finish = |core: &mut BridgeCore<A>, t: u64| {
+        // Leave torque mode before the run ends (the rules see the flags that ended it).
+        let flags = watch.flags();
+        core.act(t, flags);
+        core.log_events();
+        let deadline = end.is_some_and(|e| monotonic_ns() >= e);
+        core.counts.end = end_of(core, flags, deadline).unwrap_or(EndReason::Signal);
+    };
+    let lockstep_fail = |core: &mut BridgeCore<A>, t: u64, e: LockstepError| {
+        let gone = ExternalFlags {
+            controller_gone: true,
+            ..watch.flags()
+        };
+        core.act(t, gone);
+        core.log_events();
+        core.counts.end = EndReason::Lockstep;
+        ServeError::Link(e.to_string())
+    };
+    match wait_for_controller(&mut master) {
+        Ok(()) => {}
+        Err(LockstepError::Interrupted) => {
+            finish(core, 0);
+            return Ok(());
+        }
+        Err(e) => return Err(lockstep_fail(core, 0, e)),
+    }
+    let mut k: u64 = 0;
+    loop {
+        let t = k.saturating_mul(PERIOD_NS);
+        let w0 = monotonic_ns();
+        let linked = publish_and_drain(core, ports, t);
+        if let Err(f) = linked {
+            return Err(lockstep_fail(core, t, LockstepError::Link { op: f.op() }));
+        }
+        master
+            .publish(&LockstepTick {
+                seq: k,
+                sim_ns: t,
+                period_ns: PERIOD_NS,
+                plant_period_ns: PERIOD_NS,
+                command_delay_ticks: 1,
+                flags: 0,
+            })
+            .map_err(|e| lockstep_fail(core, t, e))?;
+        let mut work = monotonic_ns().saturating_sub(w0);
+        match master.wait_done(k, t, stop) {
+            Ok(Round::Done) => {}
+            Ok(Round::Deserted) => {
+                tracing::info!(tick = k, "lockstep: controller-rt left");
+                let gone = ExternalFlags {
+                    controller_gone: true,
+                    ..watch.flags()
+                };
+                // Torque mode ends before simulated time stands still.
+                core.act(t, gone);
+                core.log_events();
+                match wait_for_controller(&mut master) {
+                    Ok(()) => {
+                        k += 1;
+                        if let Some(Err(e)) = core.arm_mut().step() {
+                            core.fatal.get_or_insert(e);
+                        }
+                        continue;
+                    }
+                    Err(LockstepError::Interrupted) => {
+                        finish(core, t);
+                        return Ok(());
+                    }
+                    Err(e) => return Err(lockstep_fail(core, t, e)),
+                }
+            }
+            Err(LockstepError::Interrupted) => {
+                finish(core, t);
+                return Ok(());
+            }
+            Err(e) => return Err(lockstep_fail(core, t, e)),
+        }
+        let w1 = monotonic_ns();
+        // The controller's answer is in the queue now.
+        while let Ok(Some(c)) = ports.commands.receive_quiet() {
+            core.on_command(&c, t);
+        }
+        let flags = watch.flags();
+        core.act(t, flags);
+        match core.arm_mut().step() {
+            Some(Ok(())) => {}
+            Some(Err(e)) => {
+                core.fatal.get_or_insert(e);
+                // The rules see it next cycle; switch now.
+                let d = core.safety.on_vendor_error(e);
+                if d == Decision::ToPosition {
+                    let _ = core.arm.set_mode(ArmMode::Position);
+                }
+            }
+            None => return Err(ServeError::NoSteppedClock),
+        }
+        work += monotonic_ns().saturating_sub(w1);
+        core.counts.work_ns_sum += work;
+        core.counts.work_ns_max = core.counts.work_ns_max.max(work);
+        core.log_events();
+        k += 1;
+        core.counts.lockstep_ticks = k;
+        let stats = master.stats();
+        core.counts.lockstep_mean_wait_us = stats.mean_wait_us();
+        core.counts.lockstep_max_wait_ms = stats.max_wait_ns as f64 * 1e-6;
+        if let Some(r) = end_of(core, flags, end.is_some_and(|e| monotonic_ns() >= e)) {
+            core.counts.end = r;
+            return Ok(());
+        }
+    }
+}
+
+/// Sleeps until 200 µs before `deadline_ns` (in slices of at most 50 ms, so a shutdown request
+/// is seen), then spins to it.
+fn wait_until(deadline_ns: u64) {
+    const SPIN_NS: u64 = 200_000;
+    const SLICE_NS: u64 = 50_000_000;
+    loop {
+        let now = monotonic_ns();
+        if deadline_ns <= now + SPIN_NS || shutdown_requested() {
+            break;
+        }
+        std::thread::sleep(Duration::from_nanos(
+            (deadline_ns - now - SPIN_NS).min(SLICE_NS),
+        ));
+    }
+    while monotonic_ns() < deadline_ns && !shutdown_requested() {
+        std::hint::spin_loop();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::LimitsConfig;
+    use crate::fake::FakeArm;
+    use crate::safety::SafetyLimits;
+    use shared_types::CommandMode;
+    use std::sync::atomic::AtomicU32;
+
+    const TOKEN: u64 = 42;
+    const Q0: [f64; 6] = [0.0, 3.1, 3.1, 0.0, 0.0, 0.0];
+
+    fn limits() -> LimitsConfig {
+        LimitsConfig {
+            torque_max: vec![10.0; 6],
+            velocity_max: vec![2.0; 6],
+            position_margin: 0.05,
+            workspace_min: [-2.0, -2.0, -1.0],
+            workspace_max: [2.0, 2.0, 2.0],
+            stale_command_ms: 50.0,
+        }
+    }
+
+    fn model() -> robot_model::ChainModel {
+        robot_model::builtin::load("jaco2").unwrap()
+    }
+
+    fn core(dry_run: bool) -> BridgeCore<FakeArm> {
+        let chain = model().fixed_chain().unwrap();
+        let safety = Safety::new(SafetyLimits::new(&limits(), chain).unwrap(), TOKEN);
+        BridgeCore::new(FakeArm::new(6, &Q0), safety, dry_run, false)
+    }
+
+    fn torque(seq: u64, u: f64) -> Command {
+        let mut c = Command::ZERO;
+        c.seq = seq;
+        c.token = TOKEN;
+        c.n_joints = 6;
+        c.u[..6].fill(u);
+        c
+    }
+
+    /// One cycle at `k` · 10 ms, with `cmd` received.
+    fn cycle(
+        c: &mut BridgeCore<FakeArm>,
+        k: u64,
+        cmd: Option<Command>,
+    ) -> (Option<PlantState>, Decision) {
+        let now = k * PERIOD_NS;
+        let st = c.read(now);
+        if let Some(mut cmd) = cmd {
+            cmd.stamp_ns = now;
+            c.on_command(&cmd, now);
+        }
+        (st, c.act(now, ExternalFlags::default()))
+    }
+
+    #[test]
+    fn torques_reach_the_arm_in_torque_mode_and_a_stale_controller_ends_it() {
+        let mut c = core(false);
+        c.start().unwrap();
+        let (st, d) = cycle(&mut c, 0, Some(torque(0, 0.5)));
+        let st = st.unwrap();
+        assert!(StateFlags(st.flags).has(StateFlags::HOLD));
+        assert!(
+            StateFlags(st.flags).has(StateFlags::TORQUE_MEASURED | StateFlags::GRAVITY_COMPENSATED)
+        );
+        assert!(!StateFlags(st.flags).has(StateFlags::SIMULATED));
+        assert_eq!((st.seq, st.n_joints, st.q[1]), (0, 6, 3.1));
+        assert_eq!(d, Decision::EnterTorque);
+        assert_eq!(
+            (c.arm().mode, c.arm().sends, c.arm().switches),
+            (ArmMode::Torque, 1, (1, 1))
+        );
+        let (st, d) = cycle(&mut c, 1, Some(torque(1, -0.25)));
+        let st = st.unwrap();
+        assert!(!StateFlags(st.flags).has(StateFlags::HOLD));
+        assert_eq!(st.tau[0], 0.5, "the measured torque is the arm's");
+        assert_eq!(d, Decision::Torque);
+        for k in 2..=6 {
+            assert_eq!(
+                cycle(&mut c, k, None).1,
+                Decision::Torque,
+                "{k}: {:?}",
+                c.safety().counts().recorded_events().collect::<Vec<_>>()
+            );
+        }
+        assert_eq!(cycle(&mut c, 7, None).1, Decision::ToPosition);
+        assert_eq!(c.arm().mode, ArmMode::Position);
+        assert_eq!(c.arm().sends, 7);
+        assert_eq!(c.arm().max_abs_tau[0], 0.5);
+        let s = c.summary(&ServeSettings::default());
+        assert_eq!(s["periods"], 8);
+        assert_eq!(s["commands_received"], 2);
+        assert_eq!(s["commands_applied"], 2);
+        assert_eq!(s["torque_mode_entries"], 1);
+        assert_eq!(s["torque_cycles"], 7);
+        assert_eq!(s["safety_events"]["stale_command"], 1);
+        assert_eq!(s["safety_events_total"], 1);
+        assert_eq!(s["safety_event_list"][0]["cause"], "stale_command");
+        assert_eq!(s["safety_event_list"][0]["cycle"], 7);
+        assert_eq!(s["max_abs_torque_sent"][0], 0.5);
+        assert_eq!(s["position_switches"], 2);
+        assert_eq!(s["would_send"], 0);
+    }
+
+    #[test]
+    fn a_dry_run_checks_and_counts_but_never_leaves_position_mode() {
+        let mut c = core(true);
+        c.start().unwrap();
+        for k in 0..20 {
+            let (st, d) = cycle(&mut c, k, Some(torque(k, 1.0)));
+            assert!(StateFlags(st.unwrap().flags).has(StateFlags::HOLD));
+            assert_eq!(
+                d,
+                if k == 0 {
+                    Decision::EnterTorque
+                } else {
+                    Decision::Torque
+                }
+            );
+        }
+        // A command beyond the limit: refused, an event, as it would be for real.
+        let (_, d) = cycle(&mut c, 20, Some(torque(20, 11.0)));
+        assert_eq!(d, Decision::ToPosition);
+        let (st, _) = cycle(&mut c, 21, None);
+        assert!(StateFlags(st.unwrap().flags).has(StateFlags::COMMAND_REJECTED));
+        let a = c.arm();
+        assert_eq!(
+            (a.mode, a.sends, a.switches.1),
+            (ArmMode::Position, 0, 0),
+            "never a torque, never torque mode"
+        );
+        let s = c.summary(&ServeSettings {
+            dry_run: true,
+            ..ServeSettings::default()
+        });
+        assert_eq!(s["dry_run"], true);
+        assert_eq!(s["would_send"], 20);
+        assert_eq!(s["would_enter_torque_mode"], 1);
+        assert_eq!(s["torque_mode_entries"], 0);
+        assert_eq!(s["max_abs_torque_would_send"][3], 1.0);
+        assert_eq!(s["max_abs_torque_sent"][3], 0.0);
+        assert_eq!(s["refused_torque_limit"], 1);
+        assert_eq!(s["safety_events"]["torque_limit"], 1);
+    }
+
+    #[test]
+    fn a_failed_read_switches_to_position_mode_and_ends_the_run() {
+        let mut c = core(false);
+        c.arm_mut().fail_read_from = Some((3, 1011));
+        for k in 0..3 {
+            assert!(cycle(&mut c, k, Some(torque(k, 0.1))).0.is_some());
+        }
+        assert_eq!(c.arm().mode, ArmMode::Torque);
+        let (st, d) = cycle(&mut c, 3, Some(torque(3, 0.1)));
+        assert!(st.is_none(), "no state from a failed read");
+        assert_eq!(d, Decision::ToPosition);
+        assert_eq!(c.arm().mode, ArmMode::Position);
+        let e = c.fatal().unwrap();
+        assert_eq!((e.call, e.code), ("GetAngularPosition", 1011));
+        assert_eq!(c.safety().counts().events_of(Cause::VendorError), 1);
+    }
+
+    #[test]
+    fn the_firmware_leaving_torque_mode_stops_the_torques() {
+        let mut c = core(false);
+        c.arm_mut().firmware_switch_at = Some(4);
+        for k in 0..4 {
+            cycle(&mut c, k, Some(torque(k, 0.1)));
+        }
+        let sends = c.arm().sends;
+        assert_eq!(sends, 4);
+        for k in 4..30 {
+            let (st, d) = cycle(&mut c, k, Some(torque(k, 0.1)));
+            assert!(StateFlags(st.unwrap().flags).has(StateFlags::HOLD) || k == 4);
+            assert_ne!(d, Decision::Torque);
+        }
+        assert_eq!(c.arm().sends, sends, "no more torques");
+        assert_eq!(c.safety().counts().firmware_switches, 1);
+        assert!(c.fatal().is_none(), "not a vendor error: the run goes on");
+    }
+
+    #[test]
+    fn a_hold_command_and_untrusted_commands() {
+        let mut c = core(false);
+        cycle(&mut c, 0, Some(torque(0, 0.1)));
+        let mut hold = torque(1, 0.0);
+        hold.mode = CommandMode::Hold as u32;
+        assert_eq!(cycle(&mut c, 1, Some(hold)).1, Decision::ToPosition);
+        let mut other = torque(2, 0.1);
+        other.token = 7;
+        assert_eq!(cycle(&mut c, 2, Some(other)).1, Decision::StayPosition);
+        let s = c.summary(&ServeSettings::default());
+        assert_eq!(s["hold_commands"], 1);
+        assert_eq!(s["commands_untrusted"], 1);
+        assert_eq!(s["first_untrusted"]["token"], 7);
+        assert_eq!(s["safety_events_total"], 0);
+    }
+
+    #[test]
+    fn the_guard_switches_to_position_mode_on_drop_and_on_a_panic() {
+        static CALLS: AtomicU32 = AtomicU32::new(0);
+        let engage: Engage = Arc::new(|| {
+            CALLS.fetch_add(1, Ordering::SeqCst);
+            kinova_api::NO_ERROR_KINOVA
+        });
+        drop(PositionGuard::new(engage.clone()));
+        assert_eq!(CALLS.load(Ordering::SeqCst), 1);
+        let g = PositionGuard::new(engage);
+        let r = std::thread::spawn(|| panic!("a panic on another thread")).join();
+        assert!(r.is_err());
+        assert_eq!(CALLS.load(Ordering::SeqCst), 2, "the hook engaged");
+        let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(move || {
+            let _g = g;
+            panic!("unwinding through the guard");
+        }));
+        assert!(r.is_err());
+        // The hook (3), then the guard's drop on unwind (4).
+        assert_eq!(CALLS.load(Ordering::SeqCst), 4);
+    }
+
+    #[test]
+    fn summary_files_are_written_atomically() {
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("summary.json");
+        write_atomically(&p, "{\"a\":1}\n").unwrap();
+        write_atomically(&p, "{\"a\":2}\n").unwrap();
+        assert_eq!(std::fs::read_to_string(&p).unwrap(), "{\"a\":2}\n");
+        assert_eq!(
+            std::fs::read_dir(d.path()).unwrap().count(),
+            1,
+            "no temporary left"
+        );
+    }
+}
+
+#[cfg(test)]
+mod link_tests {
+    use super::*;
+    use crate::config::LimitsConfig;
+    use crate::fake::FakeArm;
+    use crate::safety::SafetyLimits;
+    use shared_types::link::unique_prefix;
+    use std::time::Instant;
+
+    const TOKEN: u64 = 99;
+
+    fn core(stale_ms: f64) -> BridgeCore<FakeArm> {
+        let chain = robot_model::builtin::load("jaco2")
+            .unwrap()
+            .fixed_chain()
+            .unwrap();
+        let cfg = LimitsConfig {
+            torque_max: vec![10.0; 6],
+            velocity_max: vec![2.0; 6],
+            position_margin: 0.05,
+            workspace_min: [-2.0, -2.0, -1.0],
+            workspace_max: [2.0, 2.0, 2.0],
+            stale_command_ms: stale_ms,
+        };
+        let safety = Safety::new(SafetyLimits::new(&cfg, chain).unwrap(), TOKEN);
+        BridgeCore::new(
+            FakeArm::new(6, &[0.0, 3.1, 3.1, 0.0, 0.0, 0.0]),
+            safety,
+            false,
+            false,
+        )
+    }
+
+    fn description() -> RobotDescription {
+        robot_model::builtin::load("jaco2")
+            .unwrap()
+            .description()
+            .unwrap()
+    }
+
+    fn wait_for(what: &str, mut f: impl FnMut() -> bool) {
+        let t0 = Instant::now();
+        while !f() {
+            assert!(t0.elapsed() < Duration::from_secs(30), "{what} never came");
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+
+    /// A controller on the link: answers every state with a trusted command.
+    struct Controller {
+        states: shared_types::link::Sub<PlantState>,
+        commands: shared_types::link::Pub<Command>,
+        robot: shared_types::link::Sub<RobotDescription>,
+        seq: u64,
+        last: Option<PlantState>,
+        _link: Link,
+    }
+
+    impl Controller {
+        fn open(prefix: &str) -> Self {
+            let link = Link::open(prefix, "controller").unwrap();
+            Self {
+                states: link.subscriber().unwrap(),
+                commands: link.publisher().unwrap(),
+                robot: link.subscriber().unwrap(),
+                seq: 0,
+                last: None,
+                _link: link,
+            }
+        }
+        /// Answers the states received so far; returns how many.
+        fn answer(&mut self, token: u64) -> usize {
+            let mut n = 0;
+            while let Some(st) = self.states.receive_quiet().unwrap() {
+                let mut c = Command::ZERO;
+                c.seq = self.seq;
+                c.state_seq = st.seq;
+                c.stamp_ns = monotonic_ns();
+                c.token = token;
+                c.n_joints = 6;
+                c.u[..6].fill(0.2);
+                self.commands.send(&c).unwrap();
+                self.seq += 1;
+                self.last = Some(st);
+                n += 1;
+            }
+            n
+        }
+    }
+
+    #[test]
+    fn serve_publishes_states_and_the_robot_takes_trusted_commands_and_stops_on_request() {
+        let prefix = unique_prefix("bridge_serve");
+        let settings = ServeSettings {
+            prefix: prefix.clone(),
+            duration_s: Some(60.0),
+            ..ServeSettings::default()
+        };
+        let engaged = Arc::new(AtomicBool::new(false));
+        let e = engaged.clone();
+        let engage: Engage = Arc::new(move || {
+            e.store(true, Ordering::SeqCst);
+            kinova_api::NO_ERROR_KINOVA
+        });
+        let mut ctl = Controller::open(&prefix);
+        let s2 = settings.clone();
+        let t = std::thread::spawn(move || serve(core(500.0), &description(), &s2, engage));
+        // The description comes as history.
+        wait_for("the robot description", || {
+            ctl.robot
+                .receive_quiet()
+                .unwrap()
+                .is_some_and(|d| d.n_joints == 6)
+        });
+        let mut answered = 0;
+        let mut torque_states = 0;
+        wait_for("states out of hold", || {
+            let before = ctl.seq;
+            answered += ctl.answer(TOKEN);
+            if ctl.seq > before
+                && let Some(st) = ctl.last
+                && !StateFlags(st.flags).has(StateFlags::HOLD)
+            {
+                torque_states += 1;
+            }
+            torque_states >= 20
+        });
+        // An untrusted publisher does not stop anything.
+        ctl.answer(TOKEN + 1);
+        crate::stop::request_stop(&prefix, Duration::from_secs(30)).unwrap();
+        let core = t.join().unwrap().unwrap();
+        assert!(
+            engaged.load(Ordering::SeqCst),
+            "the guard engaged position mode"
+        );
+        let c = core.counts();
+        assert_eq!(c.end, EndReason::Stop);
+        assert!(c.failure.is_none());
+        assert_eq!(core.arm().mode, ArmMode::Position);
+        let s = core.safety().counts();
+        assert!(s.commands_accepted >= 20 && s.torque_entries == 1, "{s:?}");
+        assert_eq!(s.events_of(Cause::UserStop), 1);
+        assert!(core.arm().sends >= 20);
+        assert!(c.states_published >= answered as u64);
+        let summary = core.summary(&settings);
+        assert_eq!(summary["end"], "stop");
+        assert!(summary["work_max_us"].as_f64().unwrap() > 0.0);
+    }
+
+    #[test]
+    fn the_controller_vanishing_is_noticed_off_the_cycle_before_the_stale_time() {
+        let prefix = unique_prefix("bridge_gone");
+        let settings = ServeSettings {
+            prefix: prefix.clone(),
+            duration_s: Some(60.0),
+            ..ServeSettings::default()
+        };
+        let engage: Engage = Arc::new(|| kinova_api::NO_ERROR_KINOVA);
+        let mut ctl = Controller::open(&prefix);
+        let s2 = settings.clone();
+        // A stale time far beyond the test: only the side thread can end torque mode.
+        let t = std::thread::spawn(move || serve(core(30_000.0), &description(), &s2, engage));
+        wait_for("torque mode", || {
+            ctl.answer(TOKEN);
+            ctl.last
+                .is_some_and(|st| !StateFlags(st.flags).has(StateFlags::HOLD))
+        });
+        let t_gone = Instant::now();
+        drop(ctl);
+        let watcher = Link::open(&prefix, "watcher").unwrap();
+        let states: shared_types::link::Sub<PlantState> = watcher.subscriber().unwrap();
+        wait_for(
+            "a state in hold",
+            || matches!(states.receive_quiet(), Ok(Some(st)) if StateFlags(st.flags).has(StateFlags::HOLD)),
+        );
+        assert!(t_gone.elapsed() < Duration::from_secs(10));
+        crate::stop::request_stop(&prefix, Duration::from_secs(30)).unwrap();
+        let core = t.join().unwrap().unwrap();
+        let s = core.safety().counts();
+        assert_eq!(s.events_of(Cause::ControllerGone), 1, "{s:?}");
+        assert_eq!(s.events_of(Cause::StaleCommand), 0);
+        assert_eq!(core.arm().mode, ArmMode::Position);
+    }
+}
