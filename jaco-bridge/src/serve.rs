@@ -34,7 +34,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use shared_types::link::{Link, LinkFault, monotonic_ns, shutdown_requested};
+use shared_types::link::{Link, LinkFault, Pub, Sub, monotonic_ns, shutdown_requested};
 use shared_types::{Command, MAX_JOINTS, PlantState, RobotDescription, StateFlags};
 
 use crate::arm::{Arm, ArmMode, ArmReading, VendorError};
@@ -276,6 +276,15 @@ impl<A: Arm> BridgeCore<A> {
         self.arm.set_mode(ArmMode::Position)?;
         self.counts.position_switches += 1;
         Ok(())
+    }
+
+    /// Sets or clears the `SIMULATED` flag of the states (serve sets it from its clock).
+    pub fn set_simulated(&mut self, simulated: bool) {
+        if simulated {
+            self.base_flags |= StateFlags::SIMULATED;
+        } else {
+            self.base_flags &= !StateFlags::SIMULATED;
+        }
     }
 
     /// The arm.
@@ -717,9 +726,9 @@ impl Drop for Watch {
 /// The bridge's ports on the link.
 struct Ports {
     _link: Link,
-    states: shared_types::link::Pub<PlantState>,
-    commands: shared_types::link::Sub<Command>,
-    robot: shared_types::link::Pub<RobotDescription>,
+    states: Pub<PlantState>,
+    commands: Sub<Command>,
+    robot: Pub<RobotDescription>,
 }
 
 fn link_err(e: shared_types::link::LinkError) -> ServeError {
@@ -740,21 +749,56 @@ impl Ports {
     }
 }
 
-/// One cycle's link work around the core: publish the state, drain the commands (no
-/// allocation: the quiet send and receive).
-fn publish_and_drain<A: Arm>(
+/// Step 1 on the link: reads the arm and publishes its state (none when the read failed).
+///
+/// # Real-time
+/// Does not allocate (the quiet send; `tests/no_alloc.rs`).
+pub fn publish_state<A: Arm>(
     core: &mut BridgeCore<A>,
-    ports: &Ports,
-    now: u64,
+    states: &Pub<PlantState>,
+    now_ns: u64,
 ) -> Result<(), LinkFault> {
-    if let Some(st) = core.read(now) {
-        ports.states.send_quiet(&st)?;
+    if let Some(st) = core.read(now_ns) {
+        states.send_quiet(&st)?;
         core.counts.states_published += 1;
     }
-    while let Some(c) = ports.commands.receive_quiet()? {
-        core.on_command(&c, now);
+    Ok(())
+}
+
+/// Step 2 on the link: every command received since the last cycle, into the rules.
+///
+/// # Real-time
+/// Does not allocate (the quiet receive; `tests/no_alloc.rs`).
+pub fn drain_commands<A: Arm>(
+    core: &mut BridgeCore<A>,
+    commands: &Sub<Command>,
+    now_ns: u64,
+) -> Result<(), LinkFault> {
+    while let Some(c) = commands.receive_quiet()? {
+        core.on_command(&c, now_ns);
     }
     Ok(())
+}
+
+/// One wall-clock cycle on the link: read, publish, drain, decide, act. A link failure counts as
+/// the controller gone for the rules (the arm leaves torque mode) and is returned.
+///
+/// # Real-time
+/// Does not allocate (`tests/no_alloc.rs`); `benches/cycle.rs` times it.
+pub fn link_cycle<A: Arm>(
+    core: &mut BridgeCore<A>,
+    states: &Pub<PlantState>,
+    commands: &Sub<Command>,
+    now_ns: u64,
+    flags: ExternalFlags,
+) -> (Decision, Result<(), LinkFault>) {
+    let linked =
+        publish_state(core, states, now_ns).and_then(|()| drain_commands(core, commands, now_ns));
+    let flags = ExternalFlags {
+        controller_gone: flags.controller_gone || linked.is_err(),
+        ..flags
+    };
+    (core.act(now_ns, flags), linked)
 }
 
 /// Runs the bridge on the link until the duration, a signal, `jaco-bridge stop` or a vendor
@@ -767,7 +811,17 @@ pub fn serve<A: Arm>(
 ) -> Result<BridgeCore<A>, ServeError> {
     settings.validate()?;
     let _guard = PositionGuard::new(engage);
+    core.set_simulated(settings.clock == ClockMode::Sim);
     core.start().map_err(ServeError::Vendor)?;
+    if settings.clock == ClockMode::Sim {
+        // Refused before anything opens when the library has no stepped clock (one period of
+        // the stand-in in position mode otherwise).
+        match core.arm_mut().step() {
+            None => return Err(ServeError::NoSteppedClock),
+            Some(Err(e)) => return Err(ServeError::Vendor(e)),
+            Some(Ok(())) => {}
+        }
+    }
     let ports = Ports::open(&settings.prefix, description)?;
     let watch = Watch::spawn(&settings.prefix)?;
     let start = monotonic_ns();
@@ -836,14 +890,8 @@ fn run_wall<A: Arm>(
                 deadline += missed * PERIOD_NS;
             }
         }
-        let linked = publish_and_drain(core, ports, now);
         let flags = watch.flags();
-        let flags = ExternalFlags {
-            // A broken link is the controller gone, as far as the arm is concerned.
-            controller_gone: flags.controller_gone || linked.is_err(),
-            ..flags
-        };
-        core.act(now, flags);
+        let (_, linked) = link_cycle(core, &ports.states, &ports.commands, now, flags);
         let done = monotonic_ns();
         let work = done.saturating_sub(now);
         core.counts.work_ns_sum += work;
@@ -927,8 +975,7 @@ fn run_lockstep<A: Arm>(
     loop {
         let t = k.saturating_mul(PERIOD_NS);
         let w0 = monotonic_ns();
-        let linked = publish_and_drain(core, ports, t);
-        if let Err(f) = linked {
+        if let Err(f) = publish_state(core, &ports.states, t) {
             return Err(lockstep_fail(core, t, LockstepError::Link { op: f.op() }));
         }
         master
@@ -976,10 +1023,9 @@ fn run_lockstep<A: Arm>(
         }
         let w1 = monotonic_ns();
         // The controller's answer is in the queue now.
-        while let Ok(Some(c)) = ports.commands.receive_quiet() {
-            core.on_command(&c, t);
-        }
-        let flags = watch.flags();
+        let drained = drain_commands(core, &ports.commands, t);
+        let mut flags = watch.flags();
+        flags.controller_gone |= drained.is_err();
         core.act(t, flags);
         match core.arm_mut().step() {
             Some(Ok(())) => {}
@@ -999,6 +1045,10 @@ fn run_lockstep<A: Arm>(
         core.log_events();
         k += 1;
         core.counts.lockstep_ticks = k;
+        if let Err(f) = drained {
+            core.counts.end = EndReason::Lockstep;
+            return Err(ServeError::Link(f.to_string()));
+        }
         let stats = master.stats();
         core.counts.lockstep_mean_wait_us = stats.mean_wait_us();
         core.counts.lockstep_max_wait_ms = stats.max_wait_ns as f64 * 1e-6;
@@ -1266,17 +1316,15 @@ mod tests {
 }
 
 #[cfg(test)]
-mod link_tests {
+mod link_tests_support {
     use super::*;
     use crate::config::LimitsConfig;
     use crate::fake::FakeArm;
     use crate::safety::SafetyLimits;
-    use shared_types::link::unique_prefix;
-    use std::time::Instant;
 
-    const TOKEN: u64 = 99;
+    pub const TOKEN: u64 = 99;
 
-    fn core(stale_ms: f64) -> BridgeCore<FakeArm> {
+    pub fn core(stale_ms: f64) -> BridgeCore<FakeArm> {
         let chain = robot_model::builtin::load("jaco2")
             .unwrap()
             .fixed_chain()
@@ -1298,12 +1346,20 @@ mod link_tests {
         )
     }
 
-    fn description() -> RobotDescription {
+    pub fn description() -> RobotDescription {
         robot_model::builtin::load("jaco2")
             .unwrap()
             .description()
             .unwrap()
     }
+}
+
+#[cfg(test)]
+mod link_tests {
+    use super::link_tests_support::*;
+    use super::*;
+    use shared_types::link::unique_prefix;
+    use std::time::Instant;
 
     fn wait_for(what: &str, mut f: impl FnMut() -> bool) {
         let t0 = Instant::now();
@@ -1447,5 +1503,93 @@ mod link_tests {
         assert_eq!(s.events_of(Cause::ControllerGone), 1, "{s:?}");
         assert_eq!(s.events_of(Cause::StaleCommand), 0);
         assert_eq!(core.arm().mode, ArmMode::Position);
+    }
+}
+
+#[cfg(test)]
+mod lockstep_tests {
+    use super::link_tests_support::*;
+    use super::*;
+    use shared_types::link::lockstep::{Participant, WaitSettings};
+    use shared_types::link::unique_prefix;
+    use shared_types::lockstep::participant;
+
+    #[test]
+    fn in_lockstep_each_tick_ends_with_a_step_and_a_leaving_controller_ends_torque_mode() {
+        let prefix = unique_prefix("bridge_lockstep");
+        let settings = ServeSettings {
+            prefix: prefix.clone(),
+            clock: ClockMode::Sim,
+            duration_s: Some(120.0),
+            ..ServeSettings::default()
+        };
+        let engage: Engage = Arc::new(|| kinova_api::NO_ERROR_KINOVA);
+        let link = Link::open(&prefix, "controller").unwrap();
+        let states: Sub<PlantState> = link.subscriber().unwrap();
+        let commands: Pub<Command> = link.publisher().unwrap();
+        let s2 = settings.clone();
+        let mut arm_core = core(50.0);
+        arm_core.arm_mut().stepped = true;
+        let t = std::thread::spawn(move || serve(arm_core, &description(), &s2, engage));
+        let mut p = Participant::open(
+            &link,
+            participant::CONTROLLER,
+            PERIOD_NS,
+            WaitSettings::default(),
+        )
+        .unwrap();
+        let no = || false;
+        let mut tick = p.join(&no).unwrap();
+        assert_eq!((tick.seq, tick.sim_ns, tick.command_delay_ticks), (0, 0, 1));
+        let mut seen = Vec::new();
+        for k in 0..50u64 {
+            // The state of the tick was published before it.
+            let st = states.receive_quiet().unwrap().expect("the tick's state");
+            assert!(StateFlags(st.flags).has(StateFlags::SIMULATED));
+            assert_eq!(st.stamp_ns, tick.sim_ns);
+            seen.push(StateFlags(st.flags).has(StateFlags::HOLD));
+            let mut c = Command::ZERO;
+            c.seq = k;
+            c.state_seq = st.seq;
+            c.stamp_ns = tick.sim_ns;
+            c.token = TOKEN;
+            c.n_joints = 6;
+            c.u[..6].fill(0.1);
+            commands.send(&c).unwrap();
+            tick = p.advance(&no).unwrap();
+            assert_eq!(tick.seq, k + 1);
+        }
+        assert!(seen[0] && !seen[1..].iter().any(|h| *h), "{seen:?}");
+        p.leave();
+        drop(p);
+        crate::stop::request_stop(&prefix, Duration::from_secs(60)).unwrap();
+        let core = t.join().unwrap().unwrap();
+        let s = core.safety().counts();
+        assert_eq!(s.torque_entries, 1);
+        assert_eq!(s.commands_accepted, 50);
+        assert_eq!(s.events_of(Cause::ControllerGone), 1, "{s:?}");
+        assert_eq!(
+            s.events_of(Cause::StaleCommand),
+            0,
+            "simulated time stood still"
+        );
+        assert_eq!(core.arm().mode, ArmMode::Position);
+        // The probe at start-up, then one step per answered tick.
+        assert_eq!(core.arm().steps, 1 + 50);
+        assert_eq!(core.counts().end, EndReason::Stop);
+    }
+
+    #[test]
+    fn lockstep_is_refused_without_a_stepped_clock() {
+        let settings = ServeSettings {
+            prefix: unique_prefix("bridge_nostep"),
+            clock: ClockMode::Sim,
+            ..ServeSettings::default()
+        };
+        let engage: Engage = Arc::new(|| kinova_api::NO_ERROR_KINOVA);
+        let e = serve(core(50.0), &description(), &settings, engage).unwrap_err();
+        assert!(matches!(e, ServeError::NoSteppedClock), "{e}");
+        assert!(e.to_string().contains("ArmlearnStandInStep"), "{e}");
+        assert_eq!(e.exit_code(), 2);
     }
 }
