@@ -429,6 +429,14 @@ impl<A: Arm> BridgeCore<A> {
         d
     }
 
+    /// The rules' oldest event not yet handed out (what [`Self::log_events`] logs).
+    ///
+    /// # Real-time
+    /// Does not allocate.
+    pub fn take_event(&mut self) -> Option<crate::safety::SafetyEvent> {
+        self.safety.take_event()
+    }
+
     /// Off the hot path: logs the rules' new events (and, in a dry run, what would be sent,
     /// once a second).
     pub fn log_events(&mut self) {
