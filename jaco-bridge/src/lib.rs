@@ -15,8 +15,10 @@
 //! - [`check`]: `jaco-bridge check`, the first sanity check of conventions, signs and offsets.
 
 pub mod arm;
+pub mod check;
 pub mod config;
 pub mod fake;
 pub mod safety;
 pub mod serve;
 pub mod stop;
+pub mod vendor;

@@ -244,6 +244,7 @@ pub struct BridgeCore<A: Arm> {
     last_decision: Decision,
     /// Dry run: what was last logged (cycle).
     dry_logged: u64,
+    untrusted_logged: bool,
 }
 
 impl<A: Arm> BridgeCore<A> {
@@ -268,6 +269,7 @@ impl<A: Arm> BridgeCore<A> {
             counts: LoopCounts::default(),
             last_decision: Decision::StayPosition,
             dry_logged: 0,
+            untrusted_logged: false,
         }
     }
 
@@ -351,7 +353,8 @@ impl<A: Arm> BridgeCore<A> {
         if self.safety.mode() == ArmMode::Position || self.dry_run {
             st.flags |= StateFlags::HOLD;
         }
-        let refused = self.safety.counts().refused.total();
+        // Refused trusted commands and untrusted ones alike (as sim-plant flags them).
+        let refused = self.safety.counts().refused.total() + self.safety.counts().untrusted;
         if refused != self.refused_seen {
             self.refused_seen = refused;
             st.flags |= StateFlags::COMMAND_REJECTED;
@@ -440,6 +443,16 @@ impl<A: Arm> BridgeCore<A> {
     /// Off the hot path: logs the rules' new events (and, in a dry run, what would be sent,
     /// once a second).
     pub fn log_events(&mut self) {
+        if !self.untrusted_logged
+            && let Some((token, seq)) = self.safety.counts().first_untrusted
+        {
+            self.untrusted_logged = true;
+            tracing::warn!(
+                token,
+                seq,
+                "refused a command with another trust token (token {token}, seq {seq}): not the run's controller"
+            );
+        }
         while let Some(e) = self.safety.take_event() {
             tracing::warn!(
                 cause = e.cause.as_str(),
