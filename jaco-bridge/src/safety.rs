@@ -788,12 +788,13 @@ impl Safety {
         if input.flags.controller_gone {
             self.counts.controller_gone_cycles += 1;
             blocked = true;
-            if in_torque && !leave {
+            // A `Hold` in the same cycle was the controller's last word: no fault.
+            if in_torque && !leave && !self.cyc_hold {
                 self.record((Cause::ControllerGone, None, f64::NAN, f64::NAN), "");
                 leave = true;
             }
         }
-        if in_torque && !leave {
+        if in_torque && !leave && !self.cyc_hold {
             let since = now.saturating_sub(self.last_fresh_ns.unwrap_or(0));
             if since > self.limits.stale_ns {
                 self.record(
@@ -1379,6 +1380,36 @@ mod tests {
         s.on_command(&torque(3, &[1.0; 6]), 530 * MS);
         s.on_command(&hold, 530 * MS);
         assert_eq!(s.decide(&input(530 * MS, &r)), Decision::ToPosition);
+    }
+
+    #[test]
+    fn a_hold_as_the_last_word_of_a_controller_that_leaves_is_no_event() {
+        let mut s = armed();
+        let r = reading();
+        let mut hold = torque(1, &[0.0; 6]);
+        hold.mode = CommandMode::Hold as u32;
+        s.on_command(&hold, 10 * MS);
+        let d = s.decide(&CycleInput {
+            flags: ExternalFlags {
+                controller_gone: true,
+                ..ExternalFlags::default()
+            },
+            ..input(10 * MS, &r)
+        });
+        assert_eq!(d, Decision::ToPosition);
+        assert_eq!(s.counts().events_total(), 0);
+        // Without the Hold, the same cycle is an event.
+        let mut s = armed();
+        s.on_command(&torque(1, &[0.0; 6]), 10 * MS);
+        let d = s.decide(&CycleInput {
+            flags: ExternalFlags {
+                controller_gone: true,
+                ..ExternalFlags::default()
+            },
+            ..input(10 * MS, &r)
+        });
+        assert_eq!(d, Decision::ToPosition);
+        assert_eq!(s.counts().events_of(Cause::ControllerGone), 1);
     }
 
     #[test]

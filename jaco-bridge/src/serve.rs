@@ -839,7 +839,14 @@ pub fn serve<A: Arm>(
         // the stand-in in position mode otherwise).
         match core.arm_mut().step() {
             None => return Err(ServeError::NoSteppedClock),
-            Some(Err(e)) => return Err(ServeError::Vendor(e)),
+            Some(Err(e)) => {
+                return Err(ServeError::Settings {
+                    flag: "--clock sim",
+                    message: format!(
+                        "{e}: the library's stepped clock is off (the stand-in: clock = \"stepped\" in the file KINOVA_STANDIN_CONFIG names)"
+                    ),
+                });
+            }
             Some(Ok(())) => {}
         }
     }
@@ -1014,6 +1021,8 @@ fn run_lockstep<A: Arm>(
             Ok(Round::Done) => {}
             Ok(Round::Deserted) => {
                 tracing::info!(tick = k, "lockstep: controller-rt left");
+                // Its last words (the exit Hold) first.
+                let _ = drain_commands(core, &ports.commands, t);
                 let gone = ExternalFlags {
                     controller_gone: true,
                     ..watch.flags()
