@@ -17,4 +17,8 @@
 pub mod arm;
 pub mod check;
 pub mod config;
+pub mod fake;
+pub mod safety;
+pub mod serve;
+pub mod stop;
 pub mod vendor;
