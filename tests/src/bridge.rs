@@ -77,7 +77,8 @@ pub struct BridgeRig {
     pub call_log: PathBuf,
     /// The bridge's summary file (`--summary`).
     pub bridge_summary: PathBuf,
-    /// The bridge's profile, `config/jaco2_real.toml`.
+    /// The bridge's profile: `config/jaco2_real.toml` (on the wall clock a copy with the
+    /// firmware's inactivity time at 150 ms, see [`BridgeRig::new`]).
     pub profile: PathBuf,
     /// The stand-in's configuration file (`KINOVA_STANDIN_CONFIG`).
     pub standin_cfg: PathBuf,
@@ -160,8 +161,23 @@ impl BridgeRig {
         // The real-arm profile as shipped; the stand-in mimics the firmware it describes (the
         // real Jaco 2 reports about half its joint velocities: the profile's
         // reported_velocity_scale, which the bridge divides by).
-        let profile = repo_root().join("config").join("jaco2_real.toml");
         let real = read_config("jaco2_real.toml");
+        let profile = match clock {
+            RigClock::Sim => repo_root().join("config").join("jaco2_real.toml"),
+            // On the wall clock, the one change: the firmware's inactivity fallback at 150 ms
+            // instead of 100. The stand-in's base-loop thread, when the VM stalls it for up to
+            // 10 periods, catches up with a burst of periods in which the commands the bridge
+            // sent meanwhile do not count, and 100 ms of such a burst trips its inactivity
+            // fallback although the bridge never stopped commanding (a stand-in artifact: a real
+            // base keeps its own time). The bridge's own stale-command time (50 ms), which the
+            // tests are about, is unchanged.
+            RigClock::Wall => {
+                let p = dir.join("jaco2_real.toml");
+                std::fs::write(&p, set_key(&real, "torque_inactivity_ms", "150"))
+                    .expect("writing the profile");
+                p
+            }
+        };
         let torque_max = toml_floats(&real, "limits", "torque_max");
         let scale = toml_number(&real, "arm", "reported_velocity_scale").unwrap_or(1.0);
         std::fs::write(

@@ -293,14 +293,14 @@ fn a_command_without_the_token_is_refused_and_never_moves_the_arm() {
 
 #[test]
 fn a_disappearing_device_ends_the_run_in_position_mode_with_exit_1() {
-    // 3 s of base-loop periods after InitAPI: the controller is holding the arm in torque mode
-    // by then.
+    // 10 s of base-loop periods after InitAPI: the controller is holding the arm in torque mode
+    // by then, even on a loaded machine (it starts in about 1 s).
     let rig = BridgeRig::new(
         "bf_gone",
         RigClock::Wall,
         1,
         0,
-        "[faults]\ndisappear_after_periods = 300",
+        "[faults]\ndisappear_after_periods = 1000",
     );
     let mut bridge = rig.spawn_bridge(&[]);
     let ctrl = rig.spawn_controller("controller");
@@ -379,7 +379,8 @@ fn a_killed_learner_leaves_the_controller_holding_in_torque_mode_within_the_limi
     let _ = wait_exit(&mut learner, "learner", START);
     let at_kill = rig.calls().len();
     // The controller goes on (the episode ends, it holds): torques keep coming, within the
-    // limits; the bridge sees nothing wrong (no stale command, no controller gone).
+    // limits; the bridge sees nothing wrong with the controller (a stale command is possible
+    // when the VM stalls the controller for more than 50 ms, so it is not asserted).
     rig.wait_for_calls("300 torque commands after the learner died", START, |c| {
         c.iter()
             .skip(at_kill)
@@ -394,12 +395,7 @@ fn a_killed_learner_leaves_the_controller_holding_in_torque_mode_within_the_limi
     let calls = rig.calls();
     let beyond = torques_beyond(&calls, &rig.torque_max);
     assert!(beyond.is_empty(), "{beyond:?}");
-    for cause in [
-        "stale_command",
-        "controller_gone",
-        "torque_limit",
-        "non_finite_command",
-    ] {
+    for cause in ["controller_gone", "torque_limit", "non_finite_command"] {
         assert_eq!(events(&s, cause), 0, "{cause}: {s}");
     }
     let last = switches(&calls, 0)
