@@ -17,8 +17,10 @@
 //! Measured on 2026-12-25 (seed 0, dev build, this machine kind): last iteration 1.9 mm (from
 //! 186 mm), noise-free episode 2.5 mm and −56.92 against c* = −57.24 (0.57 % above); 51 895
 //! torque commands reached the library, none beyond the limits (the largest 1.39 N·m, joint 2);
-//! 60 s. On sim-plant the same configurations gave 2.6 mm and 1.0 % for this seed
-//! (docs/real-arm.md).
+//! 60 s; the run repeats to the bit. On sim-plant the same configurations gave 2.6 mm and 1.0 %
+//! for this seed. Not every seed meets the claim over the bridge: of seeds 0–6, 0, 2 and 4 do; the
+//! real-arm speed limits abort 6–19 of a run's ~90 episodes, and seed 6's learner gave up
+//! (docs/real-arm.md, "Figures"). This test fixes the seed and shows the loop works end to end.
 
 use std::time::Duration;
 
