@@ -14,13 +14,12 @@
 //! limits ((c − c*)/|c*| ≤ 0.10), and that no torque beyond the profile's `torque_max` reached
 //! the library (every `SendAngularTorqueCommand` of the stand-in's call log). Prints the figures.
 //!
-//! Measured on 2026-12-25 (seed 0, dev build, this machine kind): last iteration 1.9 mm (from
-//! 186 mm), noise-free episode 2.5 mm and −56.92 against c* = −57.24 (0.57 % above); 51 895
-//! torque commands reached the library, none beyond the limits (the largest 1.39 N·m, joint 2);
-//! 60 s; the run repeats to the bit. On sim-plant the same configurations gave 2.6 mm and 1.0 %
-//! for this seed. Not every seed meets the claim over the bridge: of seeds 0–6, 0, 2 and 4 do; the
-//! real-arm speed limits abort 6–19 of a run's ~90 episodes, and seed 6's learner gave up
-//! (docs/real-arm.md, "Figures"). This test fixes the seed and shows the loop works end to end.
+//! Measured on 2026-12-25 (seed 0, dev build, this machine kind): last iteration 4.6 mm (from
+//! 186 mm), noise-free episode 6.3 mm and −55.67 against c* = −56.39 (1.29 % above); 50 268
+//! torque commands reached the library, none beyond the limits; 22–60 s. The run repeats to the
+//! bit. Seeds 1–6 over the bridge: last iteration 1.8–9.3 mm, 0.82–2.40 % above c*
+//! (docs/real-arm.md, "Figures", with the spread before the learner's joint-velocity cost was
+//! raised, when only three of seven seeds met the claim).
 
 use std::time::Duration;
 
