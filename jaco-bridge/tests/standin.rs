@@ -264,3 +264,55 @@ fn kinova_arm_reads_urdf_radians_and_sends_the_70_float_command() {
         "{names:?}"
     );
 }
+
+/// The calls' names in the stand-in's log.
+fn names(sdk: &Sdk) -> Vec<String> {
+    sdk.calls()
+        .iter()
+        .filter_map(|c| c["call"].as_str().map(String::from))
+        .collect()
+}
+
+#[test]
+fn a_failure_after_init_closes_the_api_and_names_the_call() {
+    // StartControlAPI fails: the API is closed, control was never started.
+    let sdk = Sdk::new(
+        "[faults]\nfail = [{ call = \"StartControlAPI\", code = 1022, after = 0, times = 0 }]\n",
+    );
+    let cfg = real_profile();
+    let e = sdk
+        .with_env(|| {
+            Vendor::load(sdk.path(), DEFAULT_LIBRARY)
+                .unwrap()
+                .connect(&cfg.arm, 6)
+        })
+        .unwrap_err();
+    assert!(
+        e.to_string().starts_with(
+            "StartControlAPI returned 1022 (ERROR_COMM_TIMEOUT): the arm does not answer"
+        ),
+        "{e}"
+    );
+    let n = names(&sdk);
+    assert_eq!(n.last().map(String::as_str), Some("CloseAPI"), "{n:?}");
+    assert!(!n.iter().any(|c| c == "StopControlAPI"), "{n:?}");
+
+    // SetAngularControl fails after control started: StopControlAPI, then CloseAPI.
+    let sdk = Sdk::new(
+        "[faults]\nfail = [{ call = \"SetAngularControl\", code = 2004, after = 0, times = 0 }]\n",
+    );
+    let e = sdk
+        .with_env(|| {
+            Vendor::load(sdk.path(), DEFAULT_LIBRARY)
+                .unwrap()
+                .connect(&cfg.arm, 6)
+        })
+        .unwrap_err();
+    assert!(
+        e.to_string()
+            .starts_with("SetAngularControl returned 2004 (ERROR_COMMUNICATION): "),
+        "{e}"
+    );
+    let n = names(&sdk);
+    assert_eq!(&n[n.len() - 2..], &["StopControlAPI", "CloseAPI"], "{n:?}");
+}
