@@ -256,13 +256,13 @@ impl fmt::Display for CheckReport {
             )?;
         }
         if self.disagreeing.is_empty() {
-            write!(
+            writeln!(
                 f,
                 "result: the measured torques agree with the model on all {} joints",
                 self.joints
             )
         } else {
-            write!(
+            writeln!(
                 f,
                 "result: joint {} disagree with the model: a sign problem shows as τ ≈ −g (arm.sign), an angle offset as g of another pose (arm.angle_offset_deg); a joint whose g is small tells little, so rerun at another pose",
                 joint_list(&self.disagreeing)
