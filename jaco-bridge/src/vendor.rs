@@ -184,6 +184,7 @@ pub struct Vendor {
     path: PathBuf,
     init_api: k::VoidFn,
     close_api: k::VoidFn,
+    refresh_devices_list: k::VoidFn,
     get_devices: k::GetDevicesFn,
     set_active_device: k::SetActiveDeviceFn,
     start_control_api: k::VoidFn,
@@ -193,6 +194,7 @@ pub struct Vendor {
     get_angular_velocity: k::GetAngularFn,
     get_angular_force: k::GetAngularFn,
     get_angular_force_gravity_free: k::GetAngularFn,
+    get_angular_command: k::GetAngularFn,
     switch_trajectory_torque: k::IntArgFn,
     get_trajectory_torque_mode: k::GetIntFn,
     set_torque_control_type: k::IntArgFn,
@@ -203,6 +205,7 @@ pub struct Vendor {
     set_actuator_max_velocity: k::FloatArrayFn,
     set_torque_inactivity_time: k::IntArgFn,
     get_api_version: k::GetApiVersionFn,
+    get_system_error_count: k::GetUintFn,
     step: Option<k::StandInStepFn>,
 }
 
@@ -274,6 +277,7 @@ impl Vendor {
             Vendor {
                 init_api: get(lib, "InitAPI", &path)?,
                 close_api: get(lib, "CloseAPI", &path)?,
+                refresh_devices_list: get(lib, "RefresDevicesList", &path)?,
                 get_devices: get(lib, "GetDevices", &path)?,
                 set_active_device: get(lib, "SetActiveDevice", &path)?,
                 start_control_api: get(lib, "StartControlAPI", &path)?,
@@ -283,6 +287,7 @@ impl Vendor {
                 get_angular_velocity: get(lib, "GetAngularVelocity", &path)?,
                 get_angular_force: get(lib, "GetAngularForce", &path)?,
                 get_angular_force_gravity_free: get(lib, "GetAngularForceGravityFree", &path)?,
+                get_angular_command: get(lib, "GetAngularCommand", &path)?,
                 switch_trajectory_torque: get(lib, "SwitchTrajectoryTorque", &path)?,
                 get_trajectory_torque_mode: get(lib, "GetTrajectoryTorqueMode", &path)?,
                 set_torque_control_type: get(lib, "SetTorqueControlType", &path)?,
@@ -297,6 +302,7 @@ impl Vendor {
                     &path,
                 )?,
                 get_api_version: get(lib, "GetAPIVersion", &path)?,
+                get_system_error_count: get(lib, "GetSystemErrorCount", &path)?,
                 step: get(lib, k::STANDIN_STEP_SYMBOL, &path).ok(),
                 path,
             }
@@ -701,6 +707,30 @@ impl KinovaArm {
             *o = self.conv.torque(i, f64::from(t));
         }
         Ok(())
+    }
+
+    /// `GetAngularCommand` in the vendor's units (what the base is executing: in torque mode the
+    /// torque command in force [N·m], in position mode the pose it holds [°]).
+    pub fn read_command_raw(&mut self) -> Result<[f32; MAX_ACTUATORS], VendorError> {
+        self.get("GetAngularCommand", self.v().get_angular_command)
+    }
+
+    /// `GetSystemErrorCount`: the errors the base has recorded.
+    pub fn system_error_count(&mut self) -> Result<u32, VendorError> {
+        let mut n: core::ffi::c_uint = 0;
+        // SAFETY: `n` is a valid, writable unsigned int.
+        rcheck("GetSystemErrorCount", unsafe {
+            (self.v().get_system_error_count)(&mut n)
+        })?;
+        Ok(n)
+    }
+
+    /// `RefresDevicesList` (sic): has the API look for arms again (`connect` does not need it).
+    pub fn refresh_devices_list(&mut self) -> Result<(), VendorError> {
+        // SAFETY: no arguments; the API is initialised.
+        rcheck("RefresDevicesList", unsafe {
+            (self.v().refresh_devices_list)()
+        })
     }
 
     /// Every reading in the vendor's own units (for `check`).

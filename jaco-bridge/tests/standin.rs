@@ -235,6 +235,13 @@ fn kinova_arm_reads_urdf_radians_and_sends_the_70_float_command() {
     arm.send_torques(&[0.5, -0.25, 0.0, 0.0, 0.0, 0.125])
         .unwrap();
     assert!(matches!(arm.step(), Some(Ok(()))));
+    // The base executes the command received during the last period.
+    assert_eq!(
+        &arm.read_command_raw().unwrap()[..6],
+        &[0.5, -0.25, 0.0, 0.0, 0.0, 0.125]
+    );
+    assert_eq!(arm.system_error_count().unwrap(), 0);
+    arm.refresh_devices_list().unwrap();
     assert_eq!(arm.position_switch().engage(), 1);
     assert_eq!(arm.mode().unwrap(), ArmMode::Position);
     drop(arm);
