@@ -22,7 +22,9 @@
 //! - **Side thread** (off the cycle): every 20 ms it removes dead nodes' resources, watches the
 //!   command topic's publishers (a controller that had one and has none now is *gone*: the
 //!   rules leave torque mode within the cycle that sees the flag, well inside the stale-command
-//!   time), and polls `<prefix>/bridge/stop` ([`crate::stop`]).
+//!   time), and polls `<prefix>/bridge/stop` ([`crate::stop`]). It counts publishers, not
+//!   tokens: while another process (an untrusted one) keeps a command publisher open, a dead
+//!   controller is caught by the stale-command rule instead.
 //! - **Every way out** leaves torque mode: the rules on a stop, a signal or a vendor error; the
 //!   [`PositionGuard`] on drop and on unwind; a panic hook on any thread (through a static).
 //! - **Dry run**: the same rules on the same commands, but the arm is never switched to torque
