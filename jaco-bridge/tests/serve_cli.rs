@@ -57,10 +57,14 @@ impl Run {
     }
 
     fn serve(&self, extra: &[&str]) -> Proc {
+        self.serve_at(&sdk(), extra)
+    }
+
+    fn serve_at(&self, sdk_dir: &Path, extra: &[&str]) -> Proc {
         let mut p = Proc::new(bridge());
         p.arg("serve")
             .arg("--sdk")
-            .arg(sdk())
+            .arg(sdk_dir)
             .args(["--library", "libkinova_standin.so", "--config"])
             .arg(profile())
             .args(["--prefix", &self.prefix])
@@ -327,4 +331,87 @@ fn sigint_ends_with_130_and_sigterm_with_0_both_with_the_summary() {
         assert_eq!(s["end"], "signal");
         assert_eq!(s["safety_events"]["shutdown"], 1);
     }
+}
+
+/// `check` or `serve` as a process; returns (exit code, stderr).
+fn start_up(sub: &str, standin: &str, sdk_dir: Option<&Path>) -> (Option<i32>, String) {
+    let r = Run::new("start_up", standin);
+    let mut p = if sub == "serve" {
+        r.serve_at(
+            &sdk_dir.map_or_else(sdk, Path::to_path_buf),
+            &["--token", "1", "--duration", "1"],
+        )
+    } else {
+        let mut p = Proc::new(bridge());
+        p.arg("check")
+            .arg("--sdk")
+            .arg(sdk_dir.map_or_else(sdk, Path::to_path_buf))
+            .args(["--library", "libkinova_standin.so", "--config"])
+            .arg(profile())
+            .env("KINOVA_STANDIN_CONFIG", r.dir.path().join("standin.toml"));
+        p
+    };
+    let out = p.output().unwrap();
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stderr).to_string(),
+    )
+}
+
+#[test]
+fn check_and_serve_exit_2_naming_the_cause_and_code_at_start_up() {
+    let empty = tempfile::tempdir().unwrap();
+    for sub in ["check", "serve"] {
+        let (code, err) = start_up(sub, "[faults]\nno_device = true\n", None);
+        assert_eq!(code, Some(2), "{sub}: {err}");
+        assert!(
+            err.contains("InitAPI returned 1015 (ERROR_NO_DEVICE_FOUND)"),
+            "{sub}: {err}"
+        );
+        let (code, err) = start_up(sub, "[faults]\ncomm_layer_missing = true\n", None);
+        assert_eq!(code, Some(2), "{sub}: {err}");
+        assert!(
+            err.contains("InitAPI returned 2002 (ERROR_LOAD_COMM_DLL)"),
+            "{sub}: {err}"
+        );
+        let (code, err) = start_up(sub, "", Some(empty.path()));
+        assert_eq!(code, Some(2), "{sub}: {err}");
+        assert!(
+            err.contains("library not found:") && err.contains("--sdk"),
+            "{sub}: {err}"
+        );
+    }
+}
+
+#[test]
+fn check_prints_the_arm_and_never_moves_it() {
+    let r = Run::new("check_ok", "");
+    let out = Proc::new(bridge())
+        .arg("check")
+        .arg("--sdk")
+        .arg(sdk())
+        .args(["--library", "libkinova_standin.so", "--config"])
+        .arg(profile())
+        .env("KINOVA_STANDIN_CONFIG", r.dir.path().join("standin.toml"))
+        .output()
+        .unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("serial PJ00000001"), "{text}");
+    let calls = r.calls();
+    assert!(
+        !calls
+            .iter()
+            .any(|c| c["call"] == "SendAngularTorqueCommand")
+    );
+    assert!(
+        !calls
+            .iter()
+            .any(|c| c["call"] == "SwitchTrajectoryTorque" && c["arg"] == 1)
+    );
 }
