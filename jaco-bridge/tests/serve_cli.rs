@@ -50,10 +50,24 @@ impl Run {
             ),
         )
         .unwrap();
+        // The shipped profile with the two time limits a stall of the VM can trip (the host
+        // stalls it for 10-160 ms every few seconds): these tests are about exits, counts and
+        // the call log, not about the 50 ms stale-command time or the firmware's 100 ms
+        // inactivity fallback (tests/tests/bridge_faults.rs keeps those).
+        let shipped = std::fs::read_to_string(profile()).unwrap();
+        let relaxed = shipped
+            .replace("stale_command_ms = 50.0", "stale_command_ms = 1000.0")
+            .replace("torque_inactivity_ms = 100", "torque_inactivity_ms = 2000");
+        assert_ne!(relaxed, shipped, "the profile's time limits moved");
+        std::fs::write(dir.path().join("profile.toml"), relaxed).unwrap();
         Self {
             dir,
             prefix: unique_prefix(name),
         }
+    }
+
+    fn relaxed_profile(&self) -> PathBuf {
+        self.dir.path().join("profile.toml")
     }
 
     fn serve(&self, extra: &[&str]) -> Proc {
@@ -66,7 +80,7 @@ impl Run {
             .arg("--sdk")
             .arg(sdk_dir)
             .args(["--library", "libkinova_standin.so", "--config"])
-            .arg(profile())
+            .arg(self.relaxed_profile())
             .args(["--prefix", &self.prefix])
             .arg("--summary")
             .arg(self.dir.path().join("summary.json"))
