@@ -239,3 +239,64 @@ fn serve_runs_for_its_duration_and_prints_a_json_summary() {
     assert_eq!(v["commands_received"], 0);
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn serve_takes_the_token_from_its_config_file_and_the_flag_wins() {
+    use shared_types::link::{Link, unique_prefix};
+    use shared_types::{Command as Cmd, CommandMode, PlantState};
+    let prefix = unique_prefix("cli_token");
+    let dir = std::env::temp_dir().join(format!("sim_plant_cli_token_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("serve.toml");
+    std::fs::write(&path, "[serve]\ntoken = 1\n").unwrap();
+    let link = Link::open(&prefix, "test").unwrap();
+    let states = link.subscriber::<PlantState>().unwrap();
+    let commands = link.publisher::<Cmd>().unwrap();
+    let child = Command::new(BIN)
+        .args([
+            "serve",
+            "--plant",
+            "jaco2",
+            "--prefix",
+            &prefix,
+            "--duration",
+            "3",
+            "--config",
+            path.to_str().unwrap(),
+            "--token",
+            "2",
+        ])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // A state: the plant and its command subscriber are up.
+    let t0 = std::time::Instant::now();
+    while states.receive().unwrap().is_none() {
+        assert!(t0.elapsed().as_secs() < 30, "no state from sim-plant");
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    }
+    for (seq, token) in [(0, 1), (1, 2)] {
+        let mut c = Cmd::ZERO;
+        c.seq = seq;
+        c.token = token;
+        c.mode = CommandMode::Torque as u32;
+        c.n_joints = 6;
+        commands.send(&c).unwrap();
+    }
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(0), "{err}");
+    let v: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&out.stdout).trim()).unwrap();
+    assert_eq!(
+        (
+            v["rejected_untrusted"].as_u64(),
+            v["commands_applied"].as_u64()
+        ),
+        (Some(1), Some(1)),
+        "the file's token 1 refused, the flag's 2 taken: {v}"
+    );
+    assert!(err.contains("token 1, seq 0"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
