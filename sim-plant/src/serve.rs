@@ -485,28 +485,41 @@ impl ServeCore {
         self.seq
     }
 
-    /// Checks and applies one received command (arrival order).
-    pub fn on_command(&mut self, c: &Command, now_ns: u64) {
+    /// Refuses `c` (counted as received and refused, flagged on the next state, the first one
+    /// logged) when it does not carry the run's trust token; returns whether it did. The link
+    /// loop calls it as a command arrives, so that no untrusted command takes a place in the
+    /// command delay line; [`Self::on_command`] calls it too.
+    pub fn refuse_untrusted(&mut self, c: &Command) -> bool {
+        if c.token == self.token {
+            return false;
+        }
+        // Before anything else: an untrusted command changes no state (not the sequence
+        // accounting, not the watchdog, not the hold), it only flags the next state.
         let r = &mut self.report;
         r.commands_received += 1;
-        if c.token != self.token {
-            // Before anything else: an untrusted command changes no state (not the sequence
-            // accounting, not the watchdog, not the hold), it only flags the next state.
-            r.commands_rejected += 1;
-            r.rejected_untrusted += 1;
-            if r.rejected_untrusted == 1 {
-                tracing::warn!(
-                    token = c.token,
-                    seq = c.seq,
-                    mode = c.mode,
-                    "refused a command without this run's trust token (token {}, seq {}): another process publishes on the command topic; later ones are only counted (rejected_untrusted)",
-                    c.token,
-                    c.seq
-                );
-            }
-            self.reject_flag = true;
+        r.commands_rejected += 1;
+        r.rejected_untrusted += 1;
+        if r.rejected_untrusted == 1 {
+            tracing::warn!(
+                token = c.token,
+                seq = c.seq,
+                mode = c.mode,
+                "refused a command without this run's trust token (token {}, seq {}): another process publishes on the command topic; later ones are only counted (rejected_untrusted)",
+                c.token,
+                c.seq
+            );
+        }
+        self.reject_flag = true;
+        true
+    }
+
+    /// Checks and applies one received command (arrival order).
+    pub fn on_command(&mut self, c: &Command, now_ns: u64) {
+        if self.refuse_untrusted(c) {
             return;
         }
+        let r = &mut self.report;
+        r.commands_received += 1;
         match self.last_cmd_seq {
             Some(last) if c.seq > last => r.commands_lost += c.seq - last - 1,
             Some(_) => r.commands_seq_restarts += 1,
@@ -908,7 +921,8 @@ fn link_err(e: shared_types::link::LinkError) -> SimError {
     SimError::Link(e.to_string())
 }
 
-/// Drains the command topic into the delay line, tagged with `period`.
+/// Drains the command topic into the delay line, tagged with `period`; a command without the
+/// run's trust token is refused on arrival and takes no place in the line.
 fn take_commands(
     core: &mut ServeCore,
     commands: &shared_types::link::Sub<Command>,
@@ -917,7 +931,11 @@ fn take_commands(
 ) -> Result<(), SimError> {
     let mut dropped = 0;
     commands
-        .drain(|c| dropped += u64::from(delay.push(period, c)))
+        .drain(|c| {
+            if !core.refuse_untrusted(c) {
+                dropped += u64::from(delay.push(period, c));
+            }
+        })
         .map_err(link_err)?;
     core.report_mut().commands_dropped_delay += dropped;
     Ok(())
