@@ -203,6 +203,7 @@ pub struct Vendor {
     set_gravity_type: k::IntArgFn,
     set_torque_command_max: k::FloatArrayFn,
     set_actuator_max_velocity: k::FloatArrayFn,
+    set_torque_inactivity_type: k::IntArgFn,
     set_torque_inactivity_time: k::IntArgFn,
     get_api_version: k::GetApiVersionFn,
     get_system_error_count: k::GetUintFn,
@@ -296,6 +297,7 @@ impl Vendor {
                 set_gravity_type: get(lib, "SetGravityType", &path)?,
                 set_torque_command_max: get(lib, "SetTorqueCommandMax", &path)?,
                 set_actuator_max_velocity: get(lib, "SetActuatorMaxVelocity", &path)?,
+                set_torque_inactivity_type: get(lib, "SetTorqueInactivityType", &path)?,
                 set_torque_inactivity_time: get(
                     lib,
                     "SetTorqueInactivityTimeMainController",
@@ -640,7 +642,8 @@ impl KinovaArm {
 
     /// Sets the firmware's own limits: `SetTorqueControlType(DIRECTTORQUE)`, `SetGravityType`,
     /// `SetTorqueSafetyFactor`, `SetTorqueCommandMax` [N·m], `SetActuatorMaxVelocity` [°/s],
-    /// `SetTorqueInactivityTimeMainController` [ms]. Per-joint vectors fill the first `n` of
+    /// `SetTorqueInactivityType(0)` (back to position mode, not the Jaco 2's default of zero
+    /// torque in torque mode), `SetTorqueInactivityTimeMainController` [ms]. Per-joint vectors fill the first `n` of
     /// the 70 floats (the rest 0); a missing entry is an `ERROR_INVALID_PARAM` of that call.
     pub fn apply_firmware_limits(&mut self, fw: &FirmwareConfig) -> Result<(), VendorError> {
         let v = self.v();
@@ -683,6 +686,13 @@ impl KinovaArm {
             rcheck(
                 "SetActuatorMaxVelocity",
                 (v.set_actuator_max_velocity)(a.as_mut_ptr()),
+            )?;
+            // Type 0: after the inactivity time the arm returns to position mode. The Jaco 2's
+            // default (1) only zeroes the torque and stays in torque mode, floating on the gravity
+            // compensation: no protection when the bridge dies (docs/kinova_jaco2_sdk.md).
+            rcheck(
+                "SetTorqueInactivityType",
+                (v.set_torque_inactivity_type)(k::INACTIVITY_POSITION),
             )?;
             rcheck(
                 "SetTorqueInactivityTimeMainController",

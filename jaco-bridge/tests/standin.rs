@@ -24,6 +24,7 @@ fn no_torque_mode_nor_command(calls: &[serde_json::Value]) {
             "SetTorqueCommandMax",
             "SetActuatorMaxVelocity",
             "SetTorqueInactivityTimeMainController",
+            "SetTorqueInactivityType",
             "SetTorqueSafetyFactor",
             "SetGravityType",
         ] {
@@ -263,6 +264,7 @@ fn kinova_arm_reads_urdf_radians_and_sends_the_70_float_command() {
         serde_json::json!([12, 24, 12, 6, 6, 6])
     );
     assert_eq!(find("SetTorqueInactivityTimeMainController")["arg"], 100);
+    assert_eq!(find("SetTorqueInactivityType")["arg"], 0);
     // Drop: StopControlAPI, then CloseAPI, last.
     let names: Vec<&str> = calls.iter().filter_map(|c| c["call"].as_str()).collect();
     assert_eq!(
@@ -322,4 +324,62 @@ fn a_failure_after_init_closes_the_api_and_names_the_call() {
     );
     let n = names(&sdk);
     assert_eq!(&n[n.len() - 2..], &["StopControlAPI", "CloseAPI"], "{n:?}");
+}
+
+/// The bridge "dies" in torque mode: after a torque command it makes no call any more (what a
+/// SIGKILL leaves; the stand-in lives in the bridge's process, so the test keeps the process and
+/// only runs the base's clock). `limits`: whether `apply_firmware_limits` ran first. Returns the
+/// firmware's events from the call log and the mode the base is in at the end (from the log's
+/// last step), without calling the arm again.
+fn die_in_torque_mode(limits: bool) -> (Vec<serde_json::Value>, String, [f32; 7]) {
+    let sdk = Sdk::new(&format!("{}inactivity_ms = 100\n", home_config()));
+    let cfg = real_profile();
+    let mut arm = sdk.with_env(|| {
+        Vendor::load(sdk.path(), DEFAULT_LIBRARY)
+            .unwrap()
+            .connect(&cfg.arm, 6)
+            .unwrap()
+    });
+    if limits {
+        arm.apply_firmware_limits(&cfg.firmware).unwrap();
+    }
+    arm.set_mode(ArmMode::Torque).unwrap();
+    arm.send_torques(&[0.0, 0.5, 0.0, 0.0, 0.0, 0.0]).unwrap();
+    // 300 ms of the base loop without a command (the profile's inactivity time is 100 ms).
+    for _ in 0..30 {
+        assert!(matches!(arm.step(), Some(Ok(()))));
+    }
+    // What the base executes now (a read only: in torque mode the command in force [N·m]).
+    let in_force = arm.read_command_raw().unwrap();
+    let calls = sdk.calls();
+    // The arm is not dropped: a killed bridge closes nothing.
+    std::mem::forget(arm);
+    let events: Vec<_> = calls
+        .iter()
+        .filter(|c| c["call"] == "firmware")
+        .cloned()
+        .collect();
+    let last = calls.last().unwrap().clone();
+    let mode = last["mode"].as_str().unwrap().to_string();
+    (events, mode, in_force)
+}
+
+#[test]
+fn a_bridge_killed_in_torque_mode_leaves_the_arm_in_position_mode_by_the_firmware() {
+    let (events, mode, _) = die_in_torque_mode(true);
+    assert_eq!(events.len(), 1, "{events:?}");
+    assert_eq!(events[0]["event"], "inactivity");
+    assert_eq!(events[0]["mode"], "position", "{events:?}");
+    assert_eq!(mode, "position");
+}
+
+#[test]
+fn without_set_torque_inactivity_type_0_the_arm_stays_in_torque_mode_with_zero_torque() {
+    // The Jaco 2's default inactivity type (1), which the bridge's firmware limits override.
+    let (events, mode, in_force) = die_in_torque_mode(false);
+    assert_eq!(events.len(), 1, "{events:?}");
+    assert_eq!(events[0]["event"], "inactivity");
+    assert_eq!(events[0]["mode"], "torque", "{events:?}");
+    assert_eq!(mode, "torque");
+    assert_eq!(&in_force[..6], &[0.0; 6], "the 0.5 N·m command is zeroed");
 }

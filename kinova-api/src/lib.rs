@@ -242,6 +242,7 @@ pub type SetActiveDeviceFn = unsafe extern "C" fn(KinovaDevice) -> c_int;
 /// `int GetAngularPosition(AngularPosition *)` and the other `GetAngular*` calls.
 pub type GetAngularFn = unsafe extern "C" fn(*mut AngularPosition) -> c_int;
 /// `int f(int)`: `SwitchTrajectoryTorque`, `SetTorqueControlType`, `SetGravityType`,
+/// `SetTorqueInactivityType` ([`INACTIVITY_POSITION`] or [`INACTIVITY_ZERO_TORQUE`]),
 /// `SetTorqueInactivityTimeMainController` [ms].
 pub type IntArgFn = unsafe extern "C" fn(c_int) -> c_int;
 /// `int GetTrajectoryTorqueMode(int *)`: [`POSITION`] or [`TORQUE`].
@@ -260,11 +261,18 @@ pub type GetUintFn = unsafe extern "C" fn(*mut c_uint) -> c_int;
 /// such symbol; `jaco-bridge --clock sim` needs it.
 pub type StandInStepFn = unsafe extern "C" fn(c_int) -> c_int;
 
+/// `SetTorqueInactivityType(0)`: after the inactivity time the robot returns to position mode.
+pub const INACTIVITY_POSITION: c_int = 0;
+/// `SetTorqueInactivityType(1)`: after the inactivity time the torque commands are set to zero
+/// and the robot stays in torque mode (the documented default of the Jaco 2 and Mico; not
+/// verified on an arm here, see docs/kinova_jaco2_sdk.md).
+pub const INACTIVITY_ZERO_TORQUE: c_int = 1;
+
 /// The name of [`StandInStepFn`]'s symbol.
 pub const STANDIN_STEP_SYMBOL: &str = "ArmlearnStandInStep";
 
 /// Every vendor symbol `jaco-bridge` resolves at start-up, in the order it resolves them.
-pub const BRIDGE_SYMBOLS: [&str; 24] = [
+pub const BRIDGE_SYMBOLS: [&str; 25] = [
     "InitAPI",
     "CloseAPI",
     "RefresDevicesList",
@@ -286,6 +294,7 @@ pub const BRIDGE_SYMBOLS: [&str; 24] = [
     "SetGravityType",
     "SetTorqueCommandMax",
     "SetActuatorMaxVelocity",
+    "SetTorqueInactivityType",
     "SetTorqueInactivityTimeMainController",
     "GetAPIVersion",
     "GetSystemErrorCount",

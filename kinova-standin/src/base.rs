@@ -3,7 +3,7 @@
 //! the 100 Hz loop with its one-period command delay, the position/torque mode switch, the
 //! firmware's own limits and fallbacks.
 
-use kinova_api::{MAX_ACTUATORS, POSITION, TORQUE};
+use kinova_api::{INACTIVITY_ZERO_TORQUE, MAX_ACTUATORS, POSITION, TORQUE};
 use sim_plant::{AnyData, AnyPlant, Plant, PlantConfig, PlantRunner};
 
 use crate::config::{PERIOD_MS, Settings};
@@ -61,6 +61,10 @@ pub struct Firmware {
     pub max_velocity_deg: [f64; MAX_ACTUATORS],
     /// `SetTorqueInactivityTimeMainController` [ms].
     pub inactivity_ms: u64,
+    /// `SetTorqueInactivityType`: [`INACTIVITY_ZERO_TORQUE`] (the Jaco 2's documented default:
+    /// the command is set to zero, the base stays in torque mode) or `INACTIVITY_POSITION`
+    /// (back to position mode).
+    pub inactivity_type: i32,
     /// `SetTorqueRateLimiter` (recorded only).
     pub rate_limiter: Option<[f64; MAX_ACTUATORS]>,
     /// `SetTorqueControlType`.
@@ -92,6 +96,8 @@ pub struct Base {
     /// The newest torque command [N·m] (clamped) and the period it came in.
     latest: [f64; MAX_ACTUATORS],
     last_activity: u64,
+    /// The inactivity fallback zeroed the command (type 1) and no command came since.
+    zeroed: bool,
     /// The command acting over the current period.
     active: [f64; MAX_ACTUATORS],
     /// The torque the actuators applied over the last period, gravity excluded.
@@ -155,6 +161,7 @@ impl Base {
             period: 0,
             latest: [0.0; MAX_ACTUATORS],
             last_activity: 0,
+            zeroed: false,
             active: [0.0; MAX_ACTUATORS],
             applied: [0.0; MAX_ACTUATORS],
             reading: Reading::default(),
@@ -162,6 +169,7 @@ impl Base {
                 torque_max,
                 max_velocity_deg: [f64::INFINITY; MAX_ACTUATORS],
                 inactivity_ms: settings.inactivity_ms,
+                inactivity_type: settings.inactivity_type,
                 rate_limiter: None,
                 torque_control_type: kinova_api::DIRECTTORQUE,
                 gravity_type: kinova_api::MANUAL_INPUT,
@@ -249,6 +257,7 @@ impl Base {
                 self.latest = [0.0; MAX_ACTUATORS];
                 self.active = [0.0; MAX_ACTUATORS];
                 self.last_activity = self.period;
+                self.zeroed = false;
                 self.runner.release_hold();
                 self.mode = TORQUE;
                 Ok(())
@@ -293,6 +302,7 @@ impl Base {
             self.latest[i] = self.sign[i] * f64::from(v).clamp(-m, m);
         }
         self.last_activity = self.period;
+        self.zeroed = false;
     }
 
     /// One base-loop period: the physics under the command that arrived during the previous
@@ -316,14 +326,26 @@ impl Base {
             let qd = &self.runner.simulator().state()[n..];
             if (0..n).any(|i| qd[i].to_degrees().abs() > self.firmware.max_velocity_deg[i]) {
                 event = Some(Event::MaxVelocity);
-            } else if (self.period - self.last_activity) * PERIOD_MS >= self.firmware.inactivity_ms
+            } else if !self.zeroed
+                && (self.period - self.last_activity) * PERIOD_MS >= self.firmware.inactivity_ms
             {
                 event = Some(Event::Inactivity);
             }
         }
-        if event.is_some() {
-            self.events += 1;
-            self.enter_position()?;
+        match event {
+            Some(Event::Inactivity) if self.firmware.inactivity_type == INACTIVITY_ZERO_TORQUE => {
+                // Type 1: the torque command is set to zero, the base stays in torque mode (the
+                // arm floats on the gravity compensation alone) until a new command comes.
+                self.events += 1;
+                self.latest = [0.0; MAX_ACTUATORS];
+                self.active = [0.0; MAX_ACTUATORS];
+                self.zeroed = true;
+            }
+            Some(_) => {
+                self.events += 1;
+                self.enter_position()?;
+            }
+            None => {}
         }
         if self.frozen_after.is_none_or(|p| self.period < p) {
             self.refresh_reading()?;

@@ -91,6 +91,7 @@ struct File {
     angle_offset_deg: Option<Vec<f64>>,
     reported_velocity_scale: Option<f64>,
     inactivity_ms: Option<i64>,
+    inactivity_type: Option<i64>,
     serial: Option<String>,
     device_type: Option<i32>,
     call_log: Option<PathBuf>,
@@ -120,6 +121,10 @@ pub struct Settings {
     pub reported_velocity_scale: f64,
     /// The torque-inactivity fallback [ms].
     pub inactivity_ms: u64,
+    /// What the inactivity fallback does (`SetTorqueInactivityType` overrides): 1 (the Jaco 2's
+    /// documented default) sets the torque command to zero and stays in torque mode, 0 returns
+    /// to position mode. Default 1.
+    pub inactivity_type: i32,
     /// The device's serial number.
     pub serial: String,
     /// `KinovaDevice.DeviceType`.
@@ -229,6 +234,14 @@ impl Settings {
             ms @ 1..=3_600_000 => ms as u64,
             ms => return Err(format!("inactivity_ms: {ms} (expected 1..=3600000 ms)")),
         };
+        let inactivity_type = match f.inactivity_type.unwrap_or(1) {
+            t @ 0..=1 => t as i32,
+            t => {
+                return Err(format!(
+                    "inactivity_type: {t} (expected 0: back to position mode, or 1: zero torque, the default)"
+                ));
+            }
+        };
         let serial = f.serial.unwrap_or_else(|| "PJ00000001".into());
         if serial.is_empty() || serial.len() > 19 || !serial.bytes().all(|b| b.is_ascii_graphic()) {
             return Err(format!(
@@ -267,6 +280,7 @@ impl Settings {
             angle_offset_deg,
             reported_velocity_scale,
             inactivity_ms,
+            inactivity_type,
             serial,
             device_type,
             call_log: f.call_log,
@@ -287,6 +301,7 @@ mod tests {
         assert_eq!(s.clock, Clock::Wall);
         assert!(s.velocity_wrapped);
         assert_eq!(s.inactivity_ms, 250);
+        assert_eq!(s.inactivity_type, 1);
         assert_eq!(s.serial, "PJ00000001");
         assert_eq!(s.device_type, 3);
         assert_eq!(s.model(), "Jaco2 6DOF stand-in");
@@ -300,6 +315,7 @@ mod tests {
             ("clock = \"fast\"", "clock:"),
             ("initial_q_deg = [1.0, 2.0]", "initial_q_deg:"),
             ("inactivity_ms = 0", "inactivity_ms:"),
+            ("inactivity_type = 2", "inactivity_type:"),
             ("serial = \"a very long serial number\"", "serial:"),
             (
                 "[faults]\nfail = [{ call = \"Nope\", code = 1 }]",

@@ -55,8 +55,8 @@ struct Api {
     slow_done: Vec<u64>,
     control_started: bool,
     angular_control: bool,
-    /// Firmware events not yet logged (period, event).
-    pending: Vec<(u64, Event)>,
+    /// Firmware events not yet logged (period, event, the mode after it).
+    pending: Vec<(u64, Event, &'static str)>,
 }
 
 impl Api {
@@ -128,7 +128,12 @@ impl Api {
         if let Some(b) = &mut self.base
             && let Some(e) = b.tick()?
         {
-            self.pending.push((b.period(), e));
+            let mode = if b.mode() == TORQUE {
+                "torque"
+            } else {
+                "position"
+            };
+            self.pending.push((b.period(), e, mode));
         }
         Ok(())
     }
@@ -149,13 +154,13 @@ impl Global {
             .as_ref()
             .map_or((0, "none"), |a| (a.period(), a.mode_str()));
         if let Some(api) = &mut self.api {
-            for (p, e) in api.pending.drain(..) {
+            for (p, e, m) in api.pending.drain(..) {
                 let ev = Args {
                     event: Some(e.as_str()),
                     ..Args::default()
                 };
                 self.log
-                    .write(self.seq, p, "firmware", NO_ERROR_KINOVA, "position", &ev);
+                    .write(self.seq, p, "firmware", NO_ERROR_KINOVA, m, &ev);
                 self.seq += 1;
             }
         }
@@ -655,6 +660,16 @@ pub extern "C" fn SetTorqueInactivityTimeMainController(ms: c_int) -> c_int {
     })
 }
 
+/// `int SetTorqueInactivityType(int)`: what the inactivity fallback does: 0 back to position
+/// mode, 1 (the Jaco 2's documented default) the torque command set to zero, still in torque
+/// mode; else 2100.
+#[unsafe(no_mangle)]
+pub extern "C" fn SetTorqueInactivityType(t: c_int) -> c_int {
+    int_setter("SetTorqueInactivityType", t, (0..=1).contains(&t), |b| {
+        b.firmware.inactivity_type = t
+    })
+}
+
 /// `int SetTorqueSafetyFactor(float)`: finite and > 0, recorded.
 #[unsafe(no_mangle)]
 pub extern "C" fn SetTorqueSafetyFactor(f: c_float) -> c_int {
@@ -854,6 +869,7 @@ const _: kinova_api::FloatArgFn = SetTorqueSafetyFactor;
 const _: kinova_api::IntArgFn = SetGravityType;
 const _: kinova_api::FloatArrayFn = SetTorqueCommandMax;
 const _: kinova_api::FloatArrayFn = SetActuatorMaxVelocity;
+const _: kinova_api::IntArgFn = SetTorqueInactivityType;
 const _: kinova_api::IntArgFn = SetTorqueInactivityTimeMainController;
 const _: kinova_api::GetApiVersionFn = GetAPIVersion;
 const _: kinova_api::GetUintFn = GetSystemErrorCount;

@@ -369,9 +369,49 @@ fn a_command_acts_one_period_after_the_one_it_arrived_in() {
     assert_eq!(read(GetAngularForceGravityFree)[5], 1.0);
 }
 
+/// The Jaco 2's documented default (type 1): after the inactivity time the torque command is
+/// zeroed and the base stays in torque mode, floating on gravity compensation.
 #[test]
-fn torque_inactivity_falls_back_to_position_mode() {
+fn torque_inactivity_by_default_zeroes_the_command_and_stays_in_torque_mode() {
     let s = Session::stepped("inactivity_ms = 100\n");
+    SwitchTrajectoryTorque(TORQUE);
+    send(&[0.0, 0.0, 0.0, 0.0, 0.0, 1.0]);
+    step(9);
+    assert_eq!(read(GetAngularCommand)[5], 1.0);
+    step(1);
+    assert_eq!(mode(), TORQUE, "type 1 stays in torque mode");
+    assert_eq!(read(GetAngularCommand)[5], 0.0, "the command is zeroed");
+    // Once only; a new command re-arms it.
+    step(30);
+    assert_eq!(mode(), TORQUE);
+    send(&[0.0; 6]);
+    step(10);
+    assert_eq!(mode(), TORQUE);
+    let events: Vec<_> = s
+        .log()
+        .into_iter()
+        .filter(|l| l["call"] == "firmware")
+        .collect();
+    assert_eq!(events.len(), 2, "{events:?}");
+    assert!(
+        events
+            .iter()
+            .all(|e| e["event"] == "inactivity" && e["mode"] == "torque"),
+        "{events:?}"
+    );
+    // The configuration key chooses type 0.
+    drop(s);
+    let _s = Session::stepped("inactivity_ms = 100\ninactivity_type = 0\n");
+    SwitchTrajectoryTorque(TORQUE);
+    step(10);
+    assert_eq!(mode(), POSITION);
+}
+
+#[test]
+fn torque_inactivity_type_0_falls_back_to_position_mode() {
+    let s = Session::stepped("inactivity_ms = 100\n");
+    assert_eq!(SetTorqueInactivityType(2), ERROR_INVALID_PARAM);
+    assert_eq!(SetTorqueInactivityType(0), NO_ERROR_KINOVA);
     SwitchTrajectoryTorque(TORQUE);
     send(&[0.0; 6]);
     step(9);
