@@ -217,6 +217,12 @@ impl fmt::Display for CheckReport {
                 ArmMode::Torque => "torque",
             }
         )?;
+        if self.mode == ArmMode::Torque {
+            writeln!(
+                f,
+                "warning: the arm was found in torque mode (a program left it there, e.g. a bridge that was killed): check switches it to position mode, which holds the pose, when it closes the API"
+            )?;
+        }
         writeln!(
             f,
             "joint  angle [°]   q [rad]   vel raw [°/s]  q̇ [rad/s]  τ measured [N·m]  g(q) model [N·m]  τ − g [N·m]  τ gravity-free [N·m]"

@@ -425,8 +425,9 @@ fn c_text(a: &[core::ffi::c_char]) -> String {
     }
 }
 
-/// The API from a successful `InitAPI` on: closes it on drop (and stops the control API if it
-/// was started).
+/// The API from a successful `InitAPI` on: closes it on drop (and, if control was started,
+/// first switches to position mode and stops the control API: an arm found or left in torque
+/// mode is never handed back in it).
 #[derive(Debug)]
 struct Session {
     v: &'static Vendor,
@@ -436,6 +437,8 @@ struct Session {
 impl Drop for Session {
     fn drop(&mut self) {
         if self.control {
+            // SAFETY: `int f(int)` with POSITION; the API was initialised and control started.
+            let _ = unsafe { (self.v.switch_trajectory_torque)(k::POSITION) };
             // SAFETY: no arguments; the API was initialised and control started.
             let _ = unsafe { (self.v.stop_control_api)() };
         }
@@ -602,7 +605,8 @@ impl PositionSwitch {
     }
 }
 
-/// The arm over the vendor's API. Dropping it stops the control API and closes the API.
+/// The arm over the vendor's API. Dropping it switches to position mode, stops the control API
+/// and closes the API.
 #[derive(Debug)]
 pub struct KinovaArm {
     session: Session,

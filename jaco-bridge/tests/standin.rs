@@ -265,11 +265,11 @@ fn kinova_arm_reads_urdf_radians_and_sends_the_70_float_command() {
     );
     assert_eq!(find("SetTorqueInactivityTimeMainController")["arg"], 100);
     assert_eq!(find("SetTorqueInactivityType")["arg"], 0);
-    // Drop: StopControlAPI, then CloseAPI, last.
+    // Drop: position mode, StopControlAPI, then CloseAPI, last.
     let names: Vec<&str> = calls.iter().filter_map(|c| c["call"].as_str()).collect();
     assert_eq!(
-        &names[names.len() - 2..],
-        &["StopControlAPI", "CloseAPI"],
+        &names[names.len() - 3..],
+        &["SwitchTrajectoryTorque", "StopControlAPI", "CloseAPI"],
         "{names:?}"
     );
 }
@@ -306,7 +306,7 @@ fn a_failure_after_init_closes_the_api_and_names_the_call() {
     assert_eq!(n.last().map(String::as_str), Some("CloseAPI"), "{n:?}");
     assert!(!n.iter().any(|c| c == "StopControlAPI"), "{n:?}");
 
-    // SetAngularControl fails after control started: StopControlAPI, then CloseAPI.
+    // SetAngularControl fails after control started: position mode, StopControlAPI, CloseAPI.
     let sdk = Sdk::new(
         "[faults]\nfail = [{ call = \"SetAngularControl\", code = 2004, after = 0, times = 0 }]\n",
     );
@@ -323,7 +323,11 @@ fn a_failure_after_init_closes_the_api_and_names_the_call() {
         "{e}"
     );
     let n = names(&sdk);
-    assert_eq!(&n[n.len() - 2..], &["StopControlAPI", "CloseAPI"], "{n:?}");
+    assert_eq!(
+        &n[n.len() - 3..],
+        &["SwitchTrajectoryTorque", "StopControlAPI", "CloseAPI"],
+        "{n:?}"
+    );
 }
 
 /// The bridge "dies" in torque mode: after a torque command it makes no call any more (what a
@@ -382,4 +386,63 @@ fn without_set_torque_inactivity_type_0_the_arm_stays_in_torque_mode_with_zero_t
     assert_eq!(events[0]["mode"], "torque", "{events:?}");
     assert_eq!(mode, "torque");
     assert_eq!(&in_force[..6], &[0.0; 6], "the 0.5 N·m command is zeroed");
+}
+
+/// The call log's line of the last call named `name`.
+fn last_call(calls: &[serde_json::Value], name: &str) -> serde_json::Value {
+    calls
+        .iter()
+        .rev()
+        .find(|c| c["call"] == name)
+        .unwrap_or_else(|| panic!("no {name} in the call log"))
+        .clone()
+}
+
+#[test]
+fn dropping_the_arm_in_torque_mode_switches_to_position_mode_before_closing() {
+    // The stand-in's StopControlAPI leaves the mode alone: only the bridge's own switch counts.
+    let sdk = Sdk::new(&home_config());
+    let cfg = real_profile();
+    let mut arm = sdk.with_env(|| {
+        Vendor::load(sdk.path(), DEFAULT_LIBRARY)
+            .unwrap()
+            .connect(&cfg.arm, 6)
+            .unwrap()
+    });
+    arm.set_mode(ArmMode::Torque).unwrap();
+    drop(arm);
+    let calls = sdk.calls();
+    let n: Vec<&str> = calls.iter().filter_map(|c| c["call"].as_str()).collect();
+    assert_eq!(
+        &n[n.len() - 3..],
+        &["SwitchTrajectoryTorque", "StopControlAPI", "CloseAPI"],
+        "{n:?}"
+    );
+    let switch = &calls[calls.len() - 3];
+    assert_eq!(switch["arg"], 0, "{switch}");
+    assert_eq!(last_call(&calls, "StopControlAPI")["mode"], "position");
+}
+
+#[test]
+fn check_warns_of_an_arm_found_in_torque_mode_and_leaves_it_in_position_mode() {
+    let sdk = Sdk::new(&format!("{}start_in_torque_mode = true\n", home_config()));
+    let cfg = real_profile();
+    let r = sdk
+        .with_env(|| check::run(sdk.path(), DEFAULT_LIBRARY, Some(&cfg), None))
+        .unwrap();
+    assert_eq!(r.mode, ArmMode::Torque);
+    let text = r.to_string();
+    assert!(
+        text.contains("warning: the arm was found in torque mode"),
+        "{text}"
+    );
+    let calls = sdk.calls();
+    no_torque_mode_nor_command(&calls);
+    assert_eq!(last_call(&calls, "StopControlAPI")["mode"], "position");
+    // An arm found in position mode gets no warning.
+    let sdk = Sdk::new(&home_config());
+    let r = sdk
+        .with_env(|| check::run(sdk.path(), DEFAULT_LIBRARY, Some(&cfg), None))
+        .unwrap();
+    assert!(!r.to_string().contains("warning: the arm was found"), "{r}");
 }

@@ -112,7 +112,8 @@ pub struct Base {
 }
 
 impl Base {
-    /// The simulated Jaco 2 of `settings`, in position mode (holding its initial pose), at period 0.
+    /// The simulated Jaco 2 of `settings`, in position mode (holding its initial pose; torque mode
+    /// with `start_in_torque_mode`), at period 0.
     pub fn new(settings: &Settings) -> Result<Base, String> {
         let file: SimFile = toml::from_str(SIM_JACO2_TOML)
             .map_err(|e| format!("config/sim_jaco2.toml: {}", e.message()))?;
@@ -181,6 +182,9 @@ impl Base {
             events: 0,
         };
         base.enter_position()?;
+        if settings.start_in_torque_mode {
+            base.switch(TORQUE)?;
+        }
         base.refresh_reading()?;
         Ok(base)
     }

@@ -92,6 +92,7 @@ struct File {
     reported_velocity_scale: Option<f64>,
     inactivity_ms: Option<i64>,
     inactivity_type: Option<i64>,
+    start_in_torque_mode: Option<bool>,
     serial: Option<String>,
     device_type: Option<i32>,
     call_log: Option<PathBuf>,
@@ -125,6 +126,9 @@ pub struct Settings {
     /// documented default) sets the torque command to zero and stays in torque mode, 0 returns
     /// to position mode. Default 1.
     pub inactivity_type: i32,
+    /// `InitAPI` finds the base in torque mode (a program left it there, e.g. a bridge killed
+    /// while the firmware kept torque mode). Default false: position mode.
+    pub start_in_torque_mode: bool,
     /// The device's serial number.
     pub serial: String,
     /// `KinovaDevice.DeviceType`.
@@ -281,6 +285,7 @@ impl Settings {
             reported_velocity_scale,
             inactivity_ms,
             inactivity_type,
+            start_in_torque_mode: f.start_in_torque_mode.unwrap_or(false),
             serial,
             device_type,
             call_log: f.call_log,

@@ -463,19 +463,15 @@ pub extern "C" fn StartControlAPI() -> c_int {
     })
 }
 
-/// `int StopControlAPI(void)`: the API gives up control; the arm goes to position mode.
+/// `int StopControlAPI(void)`: the API gives up control. The mode is left as it is (nothing
+/// documents the vendor's library switching to position mode here, so the stand-in does not
+/// forgive a caller that forgets to): a caller leaves torque mode itself first.
 #[unsafe(no_mangle)]
 pub extern "C" fn StopControlAPI() -> c_int {
     call("StopControlAPI", |api, _| {
         api.control_started = false;
-        match &mut api.base {
-            Some(b) => match b.switch(POSITION) {
-                Ok(()) => NO_ERROR_KINOVA,
-                Err(e) => {
-                    eprintln!("kinova-standin: {e}");
-                    UNKNOWN_ERROR
-                }
-            },
+        match &api.base {
+            Some(_) => NO_ERROR_KINOVA,
             None => ERROR_NO_DEVICE_FOUND,
         }
     })
