@@ -92,8 +92,9 @@ pub fn run(
     let vendor = Vendor::load(sdk, library)?;
     let mut arm_cfg = match cfg {
         Some(c) => c.arm.clone(),
-        // The model is chosen from the DeviceType once connected: read all seven actuators.
-        None => ArmConfig::defaults("jaco2"),
+        // The model is chosen from the DeviceType once connected: read all seven actuators,
+        // expect no DeviceType (no model named yet).
+        None => ArmConfig::defaults(""),
     };
     if let Some(s) = serial {
         arm_cfg.serial = Some(s.to_string());

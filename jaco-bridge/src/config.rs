@@ -48,8 +48,9 @@ pub struct ArmConfig {
     /// `EthCommandLayerUbuntu.so` for Ethernet).
     #[serde(default)]
     pub library: Option<String>,
-    /// The `KinovaDevice.DeviceType` the arm must report (default: any); an arm of another type
-    /// is refused at start-up.
+    /// The `KinovaDevice.DeviceType` the arm must report; an arm of another type is refused at
+    /// start-up. Default: the type of a shipped `model` (`jaco2` 3, `jaco2_7dof` 8,
+    /// [`device_type_of_model`]); required with a model file.
     #[serde(default)]
     pub device_type: Option<i32>,
     /// Whether the arm reports velocities as 0..180 (positive) and 360..181 (negative) °/s.
@@ -66,7 +67,37 @@ pub struct ArmConfig {
     pub sign: Option<Vec<f64>>,
 }
 
+/// The `KinovaDevice.DeviceType` of a shipped robot model (the vendor's `ROBOT_TYPE` as
+/// kinova-ros's `KinovaTypes.h` numbers it: 3 JACOV2_6DOF_SERVICE, the j2n6s300; 8
+/// SPHERICAL_7DOF_SERVICE, the j2s7s300); `None` for other names and model files. Type 6
+/// (JACOV2_6DOF_ASSISTIVE) is not mapped: that it has the j2n6s300's kinematics is not verified,
+/// so such an arm needs a profile that says `device_type = 6`.
+pub fn device_type_of_model(model: &str) -> Option<i32> {
+    match model {
+        "jaco2" => Some(3),
+        "jaco2_7dof" => Some(8),
+        _ => None,
+    }
+}
+
+/// The shipped robot model of a DeviceType (the inverse of [`device_type_of_model`]).
+pub fn shipped_model_of_device_type(device_type: i32) -> Option<&'static str> {
+    match device_type {
+        3 => Some("jaco2"),
+        8 => Some("jaco2_7dof"),
+        _ => None,
+    }
+}
+
 impl ArmConfig {
+    /// The DeviceType the arm must report: `device_type`, else the shipped model's
+    /// ([`device_type_of_model`]); `None` only for a model file without `device_type` (which a
+    /// loaded profile refuses).
+    pub fn expected_device_type(&self) -> Option<i32> {
+        self.device_type
+            .or_else(|| device_type_of_model(&self.model))
+    }
+
     /// The conventions `check` assumes without a profile: `model`, velocities in the wrapped
     /// encoding (kinova-ros's default), no offsets, no sign flips, any device type.
     pub fn defaults(model: &str) -> Self {
@@ -346,6 +377,30 @@ impl Validator<'_> {
     }
 
     fn arm(&self, arm: &ArmConfig, n: usize) -> Result<(), ConfigError> {
+        let shipped = device_type_of_model(&arm.model);
+        match (arm.device_type, shipped) {
+            (None, None) => {
+                return Err(self.err(
+                    "arm.device_type",
+                    format!(
+                        "required with the model {:?} (not a shipped Jaco 2 model): the KinovaDevice.DeviceType of the arm it describes (jaco-bridge check prints it), so that another arm is refused",
+                        arm.model
+                    ),
+                ));
+            }
+            (Some(t), Some(s)) if t != s => {
+                if let Some(other) = shipped_model_of_device_type(t) {
+                    return Err(self.err(
+                        "arm.device_type",
+                        format!(
+                            "{t} is the DeviceType of the shipped model {other:?}, not of arm.model = {:?} (DeviceType {s})",
+                            arm.model
+                        ),
+                    ));
+                }
+            }
+            _ => {}
+        }
         if let Some(s) = &arm.serial
             && s.trim().is_empty()
         {
@@ -735,6 +790,47 @@ mod tests {
         let e = BridgeConfig::load(&missing).unwrap_err();
         assert_eq!(e.field, "arm.model");
         assert!(e.message.contains("nothere.toml"), "{e}");
+    }
+
+    #[test]
+    fn the_device_type_defaults_to_the_shipped_models_and_a_model_file_requires_it() {
+        // Without device_type: the shipped model's type is expected.
+        let cfg = parse(&with("device_type = 3", "")).unwrap();
+        assert_eq!(cfg.arm.device_type, None);
+        assert_eq!(cfg.arm.expected_device_type(), Some(3));
+        // Another shipped model's type is a contradiction.
+        let text = with("device_type = 3", "device_type = 8");
+        let e = parse(&text).unwrap_err();
+        assert_eq!(e.field, "arm.device_type");
+        assert_eq!(e.line, line_of(&text, "device_type = 8"));
+        assert!(e.message.contains("\"jaco2_7dof\""), "{e}");
+        // An unmapped type (e.g. 6, JACOV2_6DOF_ASSISTIVE) is the user's statement.
+        let cfg = parse(&with("device_type = 3", "device_type = 6")).unwrap();
+        assert_eq!(cfg.arm.expected_device_type(), Some(6));
+
+        // A model file needs device_type.
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(
+            dir.path().join("arm.toml"),
+            robot_model::builtin::JACO2_J2N6S300_TOML,
+        )
+        .unwrap();
+        let text = with(&key_line("model"), "model = \"arm.toml\"");
+        let e = BridgeConfig::parse(&with_in(&text, "device_type = 3", ""), "p.toml", dir.path())
+            .unwrap_err();
+        assert_eq!(e.field, "arm.device_type");
+        assert!(e.message.contains("required"), "{e}");
+        let cfg = BridgeConfig::parse(&text, "p.toml", dir.path()).unwrap();
+        assert_eq!(cfg.arm.expected_device_type(), Some(3));
+    }
+
+    /// `text` with the line `from` (trimmed) replaced by `to`.
+    fn with_in(text: &str, from: &str, to: &str) -> String {
+        assert!(text.lines().any(|l| l.trim() == from), "no line {from:?}");
+        text.lines()
+            .map(|l| if l.trim() == from { to } else { l })
+            .collect::<Vec<_>>()
+            .join("\n")
     }
 
     #[test]

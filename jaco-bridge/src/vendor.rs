@@ -81,7 +81,7 @@ pub enum BridgeError {
     },
     /// The arm is not of the profile's model.
     #[error(
-        "the arm {serial} ({model}) reports DeviceType {device_type}; the profile's arm.device_type expects {expected}: use the profile of this arm's model"
+        "the arm {serial} ({model}) reports DeviceType {device_type}; the profile's arm.device_type expects {expected}: use a profile written for this arm's model (arm.model and arm.device_type; jaco2 is DeviceType 3, jaco2_7dof 8)"
     )]
     WrongModel {
         /// The arm's serial.
@@ -334,7 +334,7 @@ impl Vendor {
     }
 
     /// Finds the arm and takes control of it: `InitAPI`, `GetDevices` (the first arm, or
-    /// `arm.serial`), the model check (`arm.device_type`), `SetActiveDevice`, `StartControlAPI`,
+    /// `arm.serial`), the model check (`arm.device_type`, else the shipped model's type), `SetActiveDevice`, `StartControlAPI`,
     /// `SetAngularControl`, `GetAPIVersion`. `joints` is the robot model's joint count.
     pub fn connect(
         &'static self,
@@ -371,7 +371,7 @@ impl Vendor {
         };
         let serial = c_text(&device.SerialNumber);
         let model = c_text(&device.Model);
-        if let Some(expected) = arm.device_type
+        if let Some(expected) = arm.expected_device_type()
             && device.DeviceType != expected
         {
             return Err(BridgeError::WrongModel {
@@ -464,13 +464,10 @@ pub struct Identity {
 
 /// The shipped robot model of a `KinovaDevice.DeviceType` (the vendor's `ROBOT_TYPE`, as
 /// kinova-ros's `KinovaTypes.h` numbers it: 3 JACOV2_6DOF_SERVICE, the j2n6s300; 8
-/// SPHERICAL_7DOF_SERVICE, the j2s7s300), for `check` without a profile.
+/// SPHERICAL_7DOF_SERVICE, the j2s7s300), for `check` without a profile
+/// ([`crate::config::shipped_model_of_device_type`]).
 pub fn model_for_device_type(device_type: i32) -> Option<&'static str> {
-    match device_type {
-        3 => Some("jaco2"),
-        8 => Some("jaco2_7dof"),
-        _ => None,
-    }
+    crate::config::shipped_model_of_device_type(device_type)
 }
 
 /// The vendor's conventions against the URDF's, per joint (pure: unit-tested without a library).

@@ -199,6 +199,32 @@ fn an_arm_of_another_device_type_is_refused() {
 }
 
 #[test]
+fn a_profile_without_device_type_refuses_an_arm_of_another_model() {
+    // The 6-DoF profile without arm.device_type on the 7-DoF stand-in (DeviceType 8).
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../config/jaco2_real.toml"
+    ))
+    .unwrap()
+    .replace("\ndevice_type = 3\n", "\n");
+    let cfg = BridgeConfig::parse(&text, "p.toml", std::path::Path::new(".")).unwrap();
+    assert_eq!(cfg.arm.device_type, None);
+    let e = start_up_error("joints = 7\n", Some(&cfg), None);
+    assert!(
+        matches!(
+            e,
+            BridgeError::WrongModel {
+                device_type: 8,
+                expected: 3,
+                ..
+            }
+        ),
+        "{e}"
+    );
+    assert_eq!(e.exit_code(), 2);
+}
+
+#[test]
 fn an_unknown_serial_lists_the_serials_found() {
     let e = start_up_error("", Some(&real_profile()), Some("PJ99"));
     assert_eq!(
