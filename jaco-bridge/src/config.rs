@@ -166,6 +166,11 @@ impl FirmwareConfig {
 /// The longest stale-command time accepted [ms]: a second without a command is far beyond any
 /// controller's hiccup; longer is a typo.
 pub const MAX_STALE_COMMAND_MS: f64 = 1000.0;
+/// The shortest stale-command time accepted [ms]: two periods of the 100 Hz loop.
+pub const MIN_STALE_COMMAND_MS: f64 = 20.0;
+/// The shortest firmware torque-inactivity time accepted [ms]: three base periods (the bridge's
+/// grid and the base loop's drift against each other by up to a period).
+pub const MIN_TORQUE_INACTIVITY_MS: i32 = 30;
 /// The longest firmware torque-inactivity time accepted [ms]: the firmware's fallback must come
 /// soon after the bridge died.
 pub const MAX_TORQUE_INACTIVITY_MS: i32 = 2000;
@@ -371,9 +376,25 @@ impl Validator<'_> {
                 ),
             ));
         }
+        for j in &model.joints {
+            for (what, x, unit) in [
+                ("effort limit", j.effort_limit, "N·m"),
+                ("velocity limit", j.velocity_limit, "rad/s"),
+            ] {
+                if !(x.is_finite() && x > 0.0) {
+                    return Err(self.err(
+                        "arm.model",
+                        format!(
+                            "{name:?}: joint {} has the {what} {x} {unit}; the bridge checks its limits against the model's, which must be finite and positive",
+                            j.name
+                        ),
+                    ));
+                }
+            }
+        }
         self.arm(&cfg.arm, n)?;
         self.limits(&cfg.limits, &cfg.firmware, model)?;
-        self.firmware(&cfg.firmware, model)
+        self.firmware(&cfg.firmware, &cfg.limits, model)
     }
 
     fn arm(&self, arm: &ArmConfig, n: usize) -> Result<(), ConfigError> {
@@ -524,16 +545,39 @@ impl Validator<'_> {
                 format!("{s} ms is outside (0, {MAX_STALE_COMMAND_MS}] ms"),
             ));
         }
+        if s < MIN_STALE_COMMAND_MS {
+            return Err(self.err(
+                "limits.stale_command_ms",
+                format!(
+                    "{s} ms is below {MIN_STALE_COMMAND_MS} ms (two periods of the 100 Hz loop: a shorter time finds every command stale)"
+                ),
+            ));
+        }
         Ok(())
     }
 
-    fn firmware(&self, fw: &FirmwareConfig, model: &ChainModel) -> Result<(), ConfigError> {
+    fn firmware(
+        &self,
+        fw: &FirmwareConfig,
+        l: &LimitsConfig,
+        model: &ChainModel,
+    ) -> Result<(), ConfigError> {
         let n = model.nq();
         let t = fw.torque_inactivity_ms;
         if t <= 0 || t > MAX_TORQUE_INACTIVITY_MS {
             return Err(self.err(
                 "firmware.torque_inactivity_ms",
                 format!("{t} ms is outside (0, {MAX_TORQUE_INACTIVITY_MS}] ms"),
+            ));
+        }
+        let least = (l.stale_command_ms + 10.0).max(f64::from(MIN_TORQUE_INACTIVITY_MS));
+        if f64::from(t) < least {
+            return Err(self.err(
+                "firmware.torque_inactivity_ms",
+                format!(
+                    "{t} ms is below {least} ms: at least {MIN_TORQUE_INACTIVITY_MS} ms (three base periods, so the firmware does not drop torque mode between two commands) and one period above limits.stale_command_ms = {} ms (the bridge acts first)",
+                    l.stale_command_ms
+                ),
             ));
         }
         self.per_joint(
@@ -562,7 +606,31 @@ impl Validator<'_> {
             "°/s",
             true,
         )?;
-        self.positive("firmware.torque_safety_factor", fw.torque_safety_factor, "")?;
+        // Compared as true speeds: the value is sent as it is (whether the firmware compares it
+        // with the true or the reported speed is not verified; the profile's comment says so).
+        for (i, j) in model.joints.iter().enumerate() {
+            let f = fw.actuator_max_velocity_deg_s[i];
+            let lo = l.velocity_max[i].to_degrees();
+            let hi = j.velocity_limit.to_degrees();
+            if f < lo - 1e-9 || f > hi + 1e-9 {
+                return Err(self.err(
+                    &format!("firmware.actuator_max_velocity_deg_s[{i}]"),
+                    format!(
+                        "{f} °/s is outside [{lo:.1}, {hi:.1}] °/s: at least limits.velocity_max[{i}] (the bridge acts first) and at most the model's velocity limit of {} (else the firmware's backstop is no protection)",
+                        j.name
+                    ),
+                ));
+            }
+        }
+        let k = fw.torque_safety_factor;
+        if !(k.is_finite() && k > 0.0 && k <= 1.0) {
+            return Err(self.err(
+                "firmware.torque_safety_factor",
+                format!(
+                    "{k} is outside (0, 1] (kinova-ros: the velocity threshold at which the robot switches from torque to position control, between 0 and 1)"
+                ),
+            ));
+        }
         if fw.gravity_type().is_none() {
             return Err(self.err(
                 "firmware.gravity",
@@ -831,6 +899,134 @@ mod tests {
             .map(|l| if l.trim() == from { to } else { l })
             .collect::<Vec<_>>()
             .join("\n")
+    }
+
+    #[test]
+    fn times_must_fit_the_100_hz_loop_and_the_firmware_comes_after_the_bridge() {
+        let e = parse(&with(
+            &key_line("stale_command_ms"),
+            "stale_command_ms = 15.0",
+        ))
+        .unwrap_err();
+        assert_eq!(e.field, "limits.stale_command_ms");
+        assert!(e.message.contains("below 20 ms"), "{e}");
+        for bad in ["torque_inactivity_ms = 20", "torque_inactivity_ms = 55"] {
+            let e = parse(&with(&key_line("torque_inactivity_ms"), bad)).unwrap_err();
+            assert_eq!(e.field, "firmware.torque_inactivity_ms", "{bad}");
+            assert!(e.message.contains("stale_command_ms = 50"), "{e}");
+        }
+        parse(&with(
+            &key_line("torque_inactivity_ms"),
+            "torque_inactivity_ms = 60",
+        ))
+        .unwrap();
+        // With a short stale time the floor is 30 ms.
+        let text = with(&key_line("stale_command_ms"), "stale_command_ms = 20.0");
+        let e = BridgeConfig::parse(
+            &with_in(
+                &text,
+                &key_line("torque_inactivity_ms"),
+                "torque_inactivity_ms = 29",
+            ),
+            "p.toml",
+            Path::new("."),
+        )
+        .unwrap_err();
+        assert!(e.message.contains("below 30 ms"), "{e}");
+    }
+
+    #[test]
+    fn the_firmware_speed_lies_between_the_bridge_s_and_the_model_s() {
+        for (bad, joint) in [
+            (
+                "actuator_max_velocity_deg_s = [30.0, 30.0, 30.0, 40.0, 3000.0, 40.0]",
+                4,
+            ),
+            (
+                "actuator_max_velocity_deg_s = [30.0, 5.0, 30.0, 40.0, 40.0, 40.0]",
+                1,
+            ),
+        ] {
+            let e = parse(&with(&key_line("actuator_max_velocity_deg_s"), bad)).unwrap_err();
+            assert_eq!(
+                e.field,
+                format!("firmware.actuator_max_velocity_deg_s[{joint}]"),
+                "{e}"
+            );
+        }
+    }
+
+    #[test]
+    fn the_torque_safety_factor_is_at_most_1() {
+        let line = key_line("torque_safety_factor");
+        for bad in ["torque_safety_factor = 5.0", "torque_safety_factor = 0.0"] {
+            let e = parse(&with(&line, bad)).unwrap_err();
+            assert_eq!(e.field, "firmware.torque_safety_factor");
+            assert!(e.message.contains("(0, 1]"), "{e}");
+        }
+        parse(&with(&line, "torque_safety_factor = 0.5")).unwrap();
+    }
+
+    #[test]
+    fn a_model_without_finite_limits_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let model = robot_model::builtin::JACO2_J2N6S300_TOML;
+        let no_effort = model.replacen("effort_limit = 80.0", "# no effort", 1);
+        assert_ne!(
+            no_effort, model,
+            "the model file changed: no joint 2 effort line"
+        );
+        std::fs::write(dir.path().join("arm.toml"), no_effort).unwrap();
+        let text = with(&key_line("model"), "model = \"arm.toml\"");
+        let e = BridgeConfig::parse(&text, "p.toml", dir.path()).unwrap_err();
+        assert_eq!(e.field, "arm.model");
+        assert!(e.message.contains("effort limit inf"), "{e}");
+    }
+
+    /// The largest |gravity torque| of `model` per joint over random poses within its limits.
+    fn largest_gravity(model: &ChainModel, samples: usize) -> Vec<f64> {
+        let n = model.nq();
+        let mut data = model.create_data();
+        let (mut q, mut g, mut most) = (vec![0.0; n], vec![0.0; n], vec![0.0f64; n]);
+        let mut x: u64 = 0x9E37_79B9_7F4A_7C15;
+        for _ in 0..samples {
+            for (qi, j) in q.iter_mut().zip(&model.joints) {
+                x ^= x << 13;
+                x ^= x >> 7;
+                x ^= x << 17;
+                let u = (x >> 11) as f64 / (1u64 << 53) as f64;
+                let pi = std::f64::consts::PI;
+                let [lo, hi] = j.position_limit.unwrap_or([-pi, pi]);
+                *qi = lo + u * (hi - lo);
+            }
+            model.gravity_torque(&mut data, &q, &mut g).unwrap();
+            for (m, gi) in most.iter_mut().zip(&g) {
+                *m = m.max(gi.abs());
+            }
+        }
+        most
+    }
+
+    /// Should the firmware clamp the total torque (gravity included) rather than the command on
+    /// top of its compensation, the profile's maximum still lets every allowed command through.
+    #[test]
+    fn the_firmware_torque_maximum_covers_the_limit_plus_gravity_up_to_the_effort() {
+        let cfg = parse(REAL).unwrap();
+        let model = cfg.model().unwrap();
+        let g = largest_gravity(&model, 5000);
+        assert!(g[1] > 18.0, "joint 2's gravity torque {}", g[1]);
+        for (i, j) in model.joints.iter().enumerate() {
+            let need = (cfg.limits.torque_max[i] + g[i]).min(j.effort_limit);
+            let have = cfg.firmware.torque_command_max[i];
+            assert!(
+                have >= need,
+                "joint {}: torque_command_max {have} < torque_max {} + gravity {:.1} (capped at {})",
+                i + 1,
+                cfg.limits.torque_max[i],
+                g[i],
+                j.effort_limit
+            );
+        }
     }
 
     #[test]

@@ -287,7 +287,7 @@ fn kinova_arm_reads_urdf_radians_and_sends_the_70_float_command() {
     );
     assert_eq!(
         find("SetTorqueCommandMax")["values"],
-        serde_json::json!([12, 24, 12, 6, 6, 6])
+        serde_json::json!([12, 40, 18, 8, 7, 6])
     );
     assert_eq!(find("SetTorqueInactivityTimeMainController")["arg"], 100);
     assert_eq!(find("SetTorqueInactivityType")["arg"], 0);
