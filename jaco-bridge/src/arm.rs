@@ -48,8 +48,34 @@ pub struct VendorError {
     pub code: i32,
 }
 
+impl VendorError {
+    /// A code the vendor never returns (its codes are positive): the bridge refused to make the
+    /// call because an argument had the wrong length.
+    pub const REFUSED_LENGTH: i32 = -1;
+    /// The bridge refused to make the call because a value was not finite (NaN, ±inf, or beyond
+    /// `f32` once converted).
+    pub const REFUSED_NON_FINITE: i32 = -2;
+}
+
 impl core::fmt::Display for VendorError {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self.code {
+            Self::REFUSED_LENGTH => {
+                return write!(
+                    f,
+                    "{} not called: the bridge refused a vector of the wrong length",
+                    self.call
+                );
+            }
+            Self::REFUSED_NON_FINITE => {
+                return write!(
+                    f,
+                    "{} not called: the bridge refused a non-finite value (NaN, infinite, or beyond f32)",
+                    self.call
+                );
+            }
+            _ => {}
+        }
         match kinova_api::code_name(self.code) {
             Some(name) => write!(f, "{} returned {} ({name})", self.call, self.code),
             None => write!(f, "{} returned {}", self.call, self.code),
@@ -67,9 +93,12 @@ impl std::error::Error for VendorError {}
 pub trait Arm {
     /// Joints in use.
     fn joints(&self) -> usize;
-    /// Reads positions, velocities and measured torques into `out`.
+    /// Reads positions, velocities and measured torques into `out`. On `Err`, `out` may be
+    /// partly updated (a later call of the three failed): the caller discards it.
     fn read(&mut self, out: &mut ArmReading) -> Result<(), VendorError>;
-    /// Sends one torque command (N·m, `joints()` entries) for the next base-loop period.
+    /// Sends one torque command (N·m, `joints()` entries) for the next base-loop period. A
+    /// command of another length or with a value not finite (as sent) is refused without calling
+    /// the arm ([`VendorError::REFUSED_LENGTH`], [`VendorError::REFUSED_NON_FINITE`]).
     fn send_torques(&mut self, tau: &[f64]) -> Result<(), VendorError>;
     /// Switches the base to `mode`.
     fn set_mode(&mut self, mode: ArmMode) -> Result<(), VendorError>;

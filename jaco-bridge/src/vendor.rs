@@ -210,6 +210,22 @@ pub struct Vendor {
     step: Option<k::StandInStepFn>,
 }
 
+/// A symbol's address as the fn-pointer type `T`; `None` for a null address (dlsym can return
+/// one without an error, and a null `extern "C" fn` is undefined behaviour).
+///
+/// # Safety
+/// `T` must be an `unsafe extern "C" fn` type (pointer-sized, checked at compile time) whose
+/// signature is that of the function at `p`.
+unsafe fn fn_from_address<T: Copy>(p: *mut core::ffi::c_void) -> Option<T> {
+    const { assert!(core::mem::size_of::<T>() == core::mem::size_of::<*mut core::ffi::c_void>()) };
+    if p.is_null() {
+        None
+    } else {
+        // SAFETY: same size (above), non-null, and the caller's contract on `T`.
+        Some(unsafe { core::mem::transmute_copy::<*mut core::ffi::c_void, T>(&p) })
+    }
+}
+
 /// `name` as a NUL-terminated byte string for `dlsym`.
 fn c_name(name: &str) -> Vec<u8> {
     let mut b = Vec::with_capacity(name.len() + 1);
@@ -223,7 +239,14 @@ impl Vendor {
     /// one, in [`kinova_api::BRIDGE_SYMBOLS`]' order, is named). The library stays loaded for
     /// the rest of the process.
     pub fn load(sdk_dir: &Path, library: &str) -> Result<&'static Vendor, BridgeError> {
-        let path = sdk_dir.join(library);
+        // An empty folder means the current one: "./" keeps dlopen from searching the library
+        // path for a bare name (it would load another file than the one checked here).
+        let dir = if sdk_dir.as_os_str().is_empty() {
+            Path::new(".")
+        } else {
+            sdk_dir
+        };
+        let path = dir.join(library);
         if !path.is_file() {
             return Err(BridgeError::LibraryNotFound { path });
         }
@@ -245,7 +268,8 @@ impl Vendor {
         for name in k::BRIDGE_SYMBOLS {
             // SAFETY: only looks the symbol up; the untyped pointer is never called.
             let found = unsafe { lib.get::<*const core::ffi::c_void>(&c_name(name)) };
-            if found.is_err() {
+            // dlsym may give a null address without an error (a weak or IFUNC symbol): as absent.
+            if found.is_err() || found.is_ok_and(|p| p.is_null()) {
                 return Err(BridgeError::SymbolMissing {
                     name,
                     path: path.clone(),
@@ -261,15 +285,17 @@ impl Vendor {
             name: &'static str,
             path: &Path,
         ) -> Result<T, BridgeError> {
-            // SAFETY: the caller guarantees `T` is the symbol's signature; the library is
-            // leaked, so the pointer stays valid for the rest of the process.
-            match unsafe { lib.get::<T>(&c_name(name)) } {
-                Ok(s) => Ok(*s),
-                Err(_) => Err(BridgeError::SymbolMissing {
-                    name,
-                    path: path.to_path_buf(),
-                }),
-            }
+            // SAFETY: only looks the symbol up as an untyped address.
+            let p = match unsafe { lib.get::<*mut core::ffi::c_void>(&c_name(name)) } {
+                Ok(s) => *s,
+                Err(_) => core::ptr::null_mut(),
+            };
+            // SAFETY: the caller guarantees `T` is the symbol's fn-pointer signature; the
+            // library is leaked, so the address stays valid for the rest of the process.
+            unsafe { fn_from_address(p) }.ok_or_else(|| BridgeError::SymbolMissing {
+                name,
+                path: path.to_path_buf(),
+            })
         }
         // SAFETY (every `get` below): each alias is kinova-api's transcription of the vendor's
         // C signature (docs/kinova_jaco2_sdk.md), the same the stand-in library is checked
@@ -560,14 +586,62 @@ impl Conventions {
     }
 
     /// Fills the vendor's 70-float command: joint torques [N·m] in the first `n` entries, the
-    /// rest 0.
+    /// rest 0. Refuses (`cmd` then all 0) a `tau` of another length than `n`
+    /// ([`VendorError::REFUSED_LENGTH`]) or a value not finite as an `f32` (NaN, ±inf, or beyond
+    /// `f32::MAX`: [`VendorError::REFUSED_NON_FINITE`]).
     #[inline]
-    pub fn command(&self, tau: &[f64], cmd: &mut [f32; COMMAND_SIZE]) {
+    pub fn command(&self, tau: &[f64], cmd: &mut [f32; COMMAND_SIZE]) -> Result<(), VendorError> {
         *cmd = [0.0; COMMAND_SIZE];
-        for (i, (c, &t)) in cmd.iter_mut().zip(tau).take(self.n).enumerate() {
-            *c = self.torque(i, t) as f32;
+        let refuse = |code| VendorError {
+            call: "SendAngularTorqueCommand",
+            code,
+        };
+        if tau.len() != self.n {
+            return Err(refuse(VendorError::REFUSED_LENGTH));
+        }
+        for (i, (c, &t)) in cmd.iter_mut().zip(tau).enumerate() {
+            let v = self.torque(i, t) as f32;
+            if !v.is_finite() {
+                *cmd = [0.0; COMMAND_SIZE];
+                return Err(refuse(VendorError::REFUSED_NON_FINITE));
+            }
+            *c = v;
+        }
+        Ok(())
+    }
+}
+
+/// A per-joint firmware limit as the vendor's 70 floats: the `n` joints' values, the unused
+/// actuator slots up to [`MAX_ACTUATORS`] the largest of them (what the firmware does with a 0
+/// limit on a slot without an actuator is not known), the rest 0. Refused without calling the
+/// vendor: another length than `n` ([`VendorError::REFUSED_LENGTH`]), a value not finite as an
+/// `f32` ([`VendorError::REFUSED_NON_FINITE`]).
+pub fn firmware_vector(
+    call: &'static str,
+    src: &[f64],
+    n: usize,
+) -> Result<[f32; COMMAND_SIZE], VendorError> {
+    if src.len() != n || n == 0 || n > MAX_ACTUATORS {
+        return Err(VendorError {
+            call,
+            code: VendorError::REFUSED_LENGTH,
+        });
+    }
+    let mut a = [0.0f32; COMMAND_SIZE];
+    for (d, &s) in a.iter_mut().zip(src) {
+        *d = s as f32;
+        if !d.is_finite() {
+            return Err(VendorError {
+                call,
+                code: VendorError::REFUSED_NON_FINITE,
+            });
         }
     }
+    let largest = a[..n].iter().copied().fold(f32::MIN, f32::max);
+    for d in &mut a[n..MAX_ACTUATORS] {
+        *d = largest;
+    }
+    Ok(a)
 }
 
 /// Raw readings in the vendor's units, for `check`.
@@ -644,27 +718,15 @@ impl KinovaArm {
     /// Sets the firmware's own limits: `SetTorqueControlType(DIRECTTORQUE)`, `SetGravityType`,
     /// `SetTorqueSafetyFactor`, `SetTorqueCommandMax` [N·m], `SetActuatorMaxVelocity` [°/s],
     /// `SetTorqueInactivityType(0)` (back to position mode, not the Jaco 2's default of zero
-    /// torque in torque mode), `SetTorqueInactivityTimeMainController` [ms]. Per-joint vectors fill the first `n` of
-    /// the 70 floats (the rest 0); a missing entry is an `ERROR_INVALID_PARAM` of that call.
+    /// torque in torque mode), `SetTorqueInactivityTimeMainController` [ms]. Per-joint vectors
+    /// as [`firmware_vector`] makes them (refused without a call if their length is not `n`).
     pub fn apply_firmware_limits(&mut self, fw: &FirmwareConfig) -> Result<(), VendorError> {
         let v = self.v();
         let n = self.conv.n;
-        let fill = |call: &'static str, src: &[f64]| -> Result<[f32; COMMAND_SIZE], VendorError> {
-            if src.len() < n {
-                return Err(VendorError {
-                    call,
-                    code: k::ERROR_INVALID_PARAM,
-                });
-            }
-            let mut a = [0.0f32; COMMAND_SIZE];
-            for (d, &s) in a.iter_mut().zip(src).take(n) {
-                *d = s as f32;
-            }
-            Ok(a)
-        };
+        let fill = |call, src: &[f64]| firmware_vector(call, src, n);
         let gravity = fw.gravity_type().ok_or(VendorError {
             call: "SetGravityType",
-            code: k::ERROR_INVALID_PARAM,
+            code: VendorError::REFUSED_NON_FINITE,
         })?;
         // SAFETY (each call below): `int f(int)` / `int f(float)` with a plain value, or
         // `int f(float[70])` with a pointer to 70 floats that lives across the call.
@@ -785,7 +847,7 @@ impl Arm for KinovaArm {
     }
 
     fn send_torques(&mut self, tau: &[f64]) -> Result<(), VendorError> {
-        self.conv.command(tau, &mut self.cmd);
+        self.conv.command(tau, &mut self.cmd)?;
         // SAFETY: `cmd` holds COMMAND_SIZE (70) floats, as `float Command[COMMAND_SIZE]` asks.
         rcheck("SendAngularTorqueCommand", unsafe {
             (self.v().send_angular_torque_command)(self.cmd.as_mut_ptr())
@@ -861,9 +923,84 @@ mod tests {
         assert_eq!(c.torque(5, 2.0), -2.0);
         assert_eq!(c.torque(4, 2.0), 2.0);
         let mut cmd = [9.0f32; COMMAND_SIZE];
-        c.command(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0], &mut cmd);
+        c.command(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0], &mut cmd)
+            .unwrap();
         assert_eq!(&cmd[..7], &[1.0, -2.0, 3.0, 4.0, 5.0, -6.0, 0.0]);
         assert!(cmd[7..].iter().all(|&x| x == 0.0));
+    }
+
+    #[test]
+    fn a_command_of_the_wrong_length_or_not_finite_is_refused_unsent() {
+        let c = Conventions::from_config(&arm(None, None, true), 6).unwrap();
+        let mut cmd = [9.0f32; COMMAND_SIZE];
+        for (tau, code) in [
+            (&[1.0; 5][..], VendorError::REFUSED_LENGTH),
+            (&[1.0; 7][..], VendorError::REFUSED_LENGTH),
+            (
+                &[1.0, 1.0, f64::NAN, 1.0, 1.0, 1.0][..],
+                VendorError::REFUSED_NON_FINITE,
+            ),
+            (
+                &[1.0, 1.0, 1.0, 1.0, 1.0, f64::INFINITY][..],
+                VendorError::REFUSED_NON_FINITE,
+            ),
+            // Finite as f64, infinite as the f32 the vendor takes.
+            (
+                &[1.0, 1e39, 1.0, 1.0, 1.0, 1.0][..],
+                VendorError::REFUSED_NON_FINITE,
+            ),
+        ] {
+            let e = c.command(tau, &mut cmd).unwrap_err();
+            assert_eq!(e.code, code, "{tau:?}");
+            assert!(cmd.iter().all(|&x| x == 0.0), "{tau:?}: {cmd:?}");
+            assert!(
+                e.to_string()
+                    .starts_with("SendAngularTorqueCommand not called: the bridge refused"),
+                "{e}"
+            );
+        }
+    }
+
+    #[test]
+    fn firmware_vectors_fill_the_unused_actuators_with_the_largest_value() {
+        let a = firmware_vector("SetTorqueCommandMax", &[1.0, 4.0, 2.0, 1.0, 1.0, 1.0], 6).unwrap();
+        assert_eq!(&a[..7], &[1.0, 4.0, 2.0, 1.0, 1.0, 1.0, 4.0]);
+        assert!(a[7..].iter().all(|&x| x == 0.0));
+        let e = firmware_vector("SetTorqueCommandMax", &[1.0; 5], 6).unwrap_err();
+        assert_eq!(e.code, VendorError::REFUSED_LENGTH);
+        assert_eq!(e.call, "SetTorqueCommandMax");
+        let e = firmware_vector(
+            "SetActuatorMaxVelocity",
+            &[1.0, 1.0, 1.0, 1.0, 1.0, 1e40],
+            6,
+        )
+        .unwrap_err();
+        assert_eq!(e.code, VendorError::REFUSED_NON_FINITE);
+    }
+
+    #[test]
+    fn a_null_symbol_address_is_no_function() {
+        // SAFETY: `VoidFn` is a pointer-sized `unsafe extern "C" fn`; the null address is
+        // refused before anything could call it, and a real address is only converted.
+        assert!(unsafe { fn_from_address::<k::VoidFn>(core::ptr::null_mut()) }.is_none());
+        extern "C" fn one() -> c_int {
+            1
+        }
+        let f: k::VoidFn = one;
+        // SAFETY: the address of `one`, whose signature is `VoidFn`'s.
+        let g = unsafe { fn_from_address::<k::VoidFn>(f as *mut core::ffi::c_void) }.unwrap();
+        // SAFETY: `one` takes nothing and returns 1.
+        assert_eq!(unsafe { g() }, 1);
+    }
+
+    #[test]
+    fn an_empty_sdk_folder_is_the_current_one() {
+        let e = Vendor::load(Path::new(""), "no_such_kinova_library.so").unwrap_err();
+        assert!(
+            e.to_string()
+                .starts_with("library not found: ./no_such_kinova_library.so"),
+            "{e}"
+        );
     }
 
     #[test]
