@@ -25,6 +25,8 @@ pub enum Event {
     MaxVelocity,
     /// The device disappeared (`faults.disappear_after_periods`).
     DeviceGone,
+    /// The simulation failed (a physics error): the stand-in's own fault, every later call 666.
+    Fault,
 }
 
 impl Event {
@@ -34,6 +36,7 @@ impl Event {
             Event::Inactivity => "inactivity",
             Event::MaxVelocity => "max_velocity",
             Event::DeviceGone => "device_gone",
+            Event::Fault => "fault",
         }
     }
 }

@@ -260,6 +260,11 @@ impl Settings {
                     r.call
                 ));
             }
+            if r.code == kinova_api::NO_ERROR_KINOVA {
+                return Err(format!(
+                    "faults.fail[{i}].code: 1 is NO_ERROR_KINOVA, success (a failing call returns an error code)"
+                ));
+            }
         }
         for (i, r) in f.faults.slow.iter().enumerate() {
             if !known_call(&r.call) {
@@ -323,8 +328,12 @@ mod tests {
             ("inactivity_type = 2", "inactivity_type:"),
             ("serial = \"a very long serial number\"", "serial:"),
             (
-                "[faults]\nfail = [{ call = \"Nope\", code = 1 }]",
+                "[faults]\nfail = [{ call = \"Nope\", code = 1022 }]",
                 "faults.fail[0].call:",
+            ),
+            (
+                "[faults]\nfail = [{ call = \"GetAngularForce\", code = 1 }]",
+                "faults.fail[0].code:",
             ),
             (
                 "[faults]\nslow = [{ call = \"InitAPI\", ms = 99999 }]",

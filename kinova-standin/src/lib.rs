@@ -25,7 +25,8 @@ use std::time::{Duration, Instant};
 use kinova_api::{
     AngularInfo, AngularPosition, COMMAND_SIZE, ERROR_API_NOT_INITIALIZED, ERROR_INIT_API,
     ERROR_INVALID_PARAM, ERROR_LIBUSB_NO_DEVICE, ERROR_LOAD_COMM_DLL, ERROR_NO_DEVICE_FOUND,
-    KinovaDevice, MAX_ACTUATORS, NO_ERROR_KINOVA, POSITION, TORQUE, UNKNOWN_ERROR,
+    ERROR_NOT_INITIALIZED, KinovaDevice, MAX_ACTUATORS, NO_ERROR_KINOVA, POSITION, TORQUE,
+    UNKNOWN_ERROR,
 };
 
 pub mod base;
@@ -55,6 +56,12 @@ struct Api {
     slow_done: Vec<u64>,
     control_started: bool,
     angular_control: bool,
+    /// The simulation failed (a physics error): the base went to position mode (if it could)
+    /// and every later call answers 666.
+    fault: bool,
+    /// Tests: the next period fails as a physics error would.
+    #[cfg(test)]
+    inject_fault: bool,
     /// Firmware events not yet logged (period, event, the mode after it).
     pending: Vec<(u64, Event, &'static str)>,
 }
@@ -71,6 +78,9 @@ impl Api {
             slow_done: vec![0; s],
             control_started: false,
             angular_control: false,
+            fault: false,
+            #[cfg(test)]
+            inject_fault: false,
             pending: Vec::new(),
         }
     }
@@ -123,11 +133,40 @@ impl Api {
         self.base.as_ref().map_or(0, Base::period)
     }
 
-    /// One base-loop period (the wall-clock thread or the step).
+    /// One base-loop period (the wall-clock thread or the step). A failure of the simulation
+    /// is a fault: logged as a `firmware` event `fault`, the base to position mode if it can,
+    /// nothing simulated any more; the error is returned once.
     fn tick(&mut self) -> Result<(), String> {
-        if let Some(b) = &mut self.base
-            && let Some(e) = b.tick()?
-        {
+        if self.fault {
+            return Ok(());
+        }
+        let Some(b) = &mut self.base else {
+            return Ok(());
+        };
+        #[cfg(test)]
+        let injected = std::mem::take(&mut self.inject_fault);
+        #[cfg(not(test))]
+        let injected = false;
+        let result = if injected {
+            Err("the physics: an injected fault".to_string())
+        } else {
+            b.tick()
+        };
+        let event = match result {
+            Ok(e) => e,
+            Err(e) => {
+                self.fault = true;
+                let _ = b.switch(POSITION);
+                let mode = if b.mode() == TORQUE {
+                    "torque"
+                } else {
+                    "position"
+                };
+                self.pending.push((b.period(), Event::Fault, mode));
+                return Err(e);
+            }
+        };
+        if let Some(e) = event {
             let mode = if b.mode() == TORQUE {
                 "torque"
             } else {
@@ -139,8 +178,14 @@ impl Api {
     }
 }
 
+/// The `InitAPI` fail rules' counters, kept across sessions (`faults.fail` as they applied, and
+/// per rule: calls passed, calls failed), so that `after ≥ 1` lets a first connection succeed
+/// and fails a reconnection.
+type InitCounters = (Vec<config::FailRule>, Vec<u64>, Vec<u64>);
+
 struct Global {
     api: Option<Api>,
+    init_counters: Option<InitCounters>,
     log: CallLog,
     seq: u64,
     thread: Option<(Arc<AtomicBool>, JoinHandle<()>)>,
@@ -173,6 +218,7 @@ impl Global {
 
 static GLOBAL: Mutex<Global> = Mutex::new(Global {
     api: None,
+    init_counters: None,
     log: CallLog::none(),
     seq: 0,
     thread: None,
@@ -182,15 +228,26 @@ fn lock() -> MutexGuard<'static, Global> {
     GLOBAL.lock().unwrap_or_else(PoisonError::into_inner)
 }
 
-/// Runs `f`, turning a panic into UNKNOWN_ERROR (666): nothing unwinds into C.
-fn guard(f: impl FnOnce() -> c_int) -> c_int {
-    std::panic::catch_unwind(AssertUnwindSafe(f)).unwrap_or(UNKNOWN_ERROR)
+/// Runs `f`, turning a panic into UNKNOWN_ERROR (666): nothing unwinds into C. A call that
+/// panicked is still logged (its line has ret 666).
+fn guard(name: &'static str, f: impl FnOnce() -> c_int) -> c_int {
+    match std::panic::catch_unwind(AssertUnwindSafe(f)) {
+        Ok(ret) => ret,
+        Err(_) => {
+            // The panicking call's lock guard was dropped while unwinding; a poisoned lock is
+            // taken as it is.
+            let _ = std::panic::catch_unwind(AssertUnwindSafe(|| {
+                lock().log_call(name, UNKNOWN_ERROR, &Args::default())
+            }));
+            UNKNOWN_ERROR
+        }
+    }
 }
 
 /// One ordinary call: not initialised → 2101; a slow rule sleeps (without the lock); the device
 /// gone → 1011; a fail rule's code; else `body`. Logged before it returns.
 fn call(name: &'static str, body: impl FnOnce(&mut Api, &mut Args) -> c_int) -> c_int {
-    guard(|| {
+    guard(name, || {
         let mut g = lock();
         let delay = match &mut g.api {
             Some(api) => api.slow_delay(name),
@@ -205,6 +262,7 @@ fn call(name: &'static str, body: impl FnOnce(&mut Api, &mut Args) -> c_int) -> 
         let ret = match &mut g.api {
             None => ERROR_API_NOT_INITIALIZED,
             Some(api) if api.base.as_ref().is_some_and(Base::gone) => ERROR_LIBUSB_NO_DEVICE,
+            Some(api) if api.fault => UNKNOWN_ERROR,
             Some(api) => match api.fail_code(name) {
                 Some(code) => code,
                 None => body(api, &mut args),
@@ -212,6 +270,20 @@ fn call(name: &'static str, body: impl FnOnce(&mut Api, &mut Args) -> c_int) -> 
         };
         g.log_call(name, ret, &args);
         ret
+    })
+}
+
+/// [`call_base`] for what needs the control API started (`StartControlAPI`, not yet
+/// `StopControlAPI`): else 1010 (ERROR_NOT_INITIALIZED), ignored.
+fn call_controlled(
+    name: &'static str,
+    needs_control: impl FnOnce() -> bool,
+    body: impl FnOnce(&mut Base, &mut Args) -> c_int,
+) -> c_int {
+    call(name, |api, args| match &mut api.base {
+        Some(_) if !api.control_started && needs_control() => ERROR_NOT_INITIALIZED,
+        Some(b) => body(b, args),
+        None => ERROR_NO_DEVICE_FOUND,
     })
 }
 
@@ -266,7 +338,9 @@ fn base_loop(stop: Arc<AtomicBool>) {
                 if let Err(e) = api.tick()
                     && !reported
                 {
-                    eprintln!("kinova-standin: the base loop: {e}");
+                    eprintln!(
+                        "kinova-standin: the base loop: {e} (the base is faulted: every call answers 666)"
+                    );
                     reported = true;
                 }
                 g.log_call("", NO_ERROR_KINOVA, &Args::default());
@@ -285,6 +359,8 @@ fn init_api() -> c_int {
     let mut g = lock();
     g.api = None;
     g.seq = 0;
+    // Not the previous session's file: until this one's log is open, nothing is logged.
+    g.log = CallLog::none();
     let path = config_path();
     let settings = match &path {
         None => Settings::defaults(),
@@ -318,7 +394,24 @@ fn init_api() -> c_int {
     if delay > 0 {
         std::thread::sleep(Duration::from_millis(delay));
     }
-    let ret = if let Some(code) = api.fail_code("InitAPI") {
+    // The InitAPI rules count across sessions while the rules stay the same.
+    if let Some((rules, passed, failed)) = &g.init_counters
+        && *rules == api.settings.faults.fail
+    {
+        for (i, r) in rules.iter().enumerate() {
+            if r.call == "InitAPI" {
+                api.fail_passed[i] = passed[i];
+                api.fail_failed[i] = failed[i];
+            }
+        }
+    }
+    let init_fail = api.fail_code("InitAPI");
+    g.init_counters = Some((
+        api.settings.faults.fail.clone(),
+        api.fail_passed.clone(),
+        api.fail_failed.clone(),
+    ));
+    let ret = if let Some(code) = init_fail {
         code
     } else if api.settings.faults.comm_layer_missing {
         ERROR_LOAD_COMM_DLL
@@ -366,14 +459,14 @@ fn init_api() -> c_int {
 /// (`comm_layer_missing`); a bad configuration file: 2001.
 #[unsafe(no_mangle)]
 pub extern "C" fn InitAPI() -> c_int {
-    guard(init_api)
+    guard("InitAPI", init_api)
 }
 
 /// `int CloseAPI(void)`: stops the base loop and drops the arm (the call log stays open, so later
 /// calls, answered 2101, are still recorded).
 #[unsafe(no_mangle)]
 pub extern "C" fn CloseAPI() -> c_int {
-    guard(|| {
+    guard("CloseAPI", || {
         stop_base_loop();
         let mut g = lock();
         let ret = match &mut g.api {
@@ -585,22 +678,27 @@ pub unsafe extern "C" fn GetAngularCommand(out: *mut AngularPosition) -> c_int {
 }
 
 /// `int SwitchTrajectoryTorque(GENERALCONTROL_TYPE)`: 0 position (holds the pose where it is),
-/// 1 torque (a zero command over gravity compensation until the first command); else 2100.
+/// 1 torque (a zero command over gravity compensation until the first command; 1010, refused,
+/// outside `StartControlAPI` … `StopControlAPI`); else 2100.
 #[unsafe(no_mangle)]
 pub extern "C" fn SwitchTrajectoryTorque(mode: c_int) -> c_int {
-    call_base("SwitchTrajectoryTorque", |b, args| {
-        args.arg = Some(f64::from(mode));
-        if mode != POSITION && mode != TORQUE {
-            return ERROR_INVALID_PARAM;
-        }
-        match b.switch(mode) {
-            Ok(()) => NO_ERROR_KINOVA,
-            Err(e) => {
-                eprintln!("kinova-standin: {e}");
-                UNKNOWN_ERROR
+    call_controlled(
+        "SwitchTrajectoryTorque",
+        || mode == TORQUE,
+        |b, args| {
+            args.arg = Some(f64::from(mode));
+            if mode != POSITION && mode != TORQUE {
+                return ERROR_INVALID_PARAM;
             }
-        }
-    })
+            match b.switch(mode) {
+                Ok(()) => NO_ERROR_KINOVA,
+                Err(e) => {
+                    eprintln!("kinova-standin: {e}");
+                    UNKNOWN_ERROR
+                }
+            }
+        },
+    )
 }
 
 /// `int GetTrajectoryTorqueMode(int *)`: 0 position, 1 torque.
@@ -692,31 +790,42 @@ unsafe fn read_array(p: *const c_float, n: usize, args: &mut Args) -> [f32; MAX_
     v
 }
 
+/// A `float[70]` call; `controlled`: refused with 1010 (the values still logged) outside
+/// `StartControlAPI` … `StopControlAPI`.
 fn array_call(
     name: &'static str,
     p: *mut c_float,
+    controlled: bool,
     f: impl FnOnce(&mut Base, &[f32]) -> c_int,
 ) -> c_int {
-    call_base(name, |b, args| {
+    call(name, |api, args| {
+        let started = api.control_started;
+        let Some(b) = &mut api.base else {
+            return ERROR_NO_DEVICE_FOUND;
+        };
         if p.is_null() {
             return ERROR_INVALID_PARAM;
         }
         let n = b.joints();
         // SAFETY: non-null; the exported array calls' callers pass a float[COMMAND_SIZE].
         let v = unsafe { read_array(p, n, args) };
+        if controlled && !started {
+            return ERROR_NOT_INITIALIZED;
+        }
         f(b, &v[..n])
     })
 }
 
 /// `int SendAngularTorqueCommand(float Command[70])`: joint torques [N·m] in the first `joints`
 /// entries, clamped by `SetTorqueCommandMax`; acts over the period after the one it arrived in.
-/// Ignored in position mode. A non-finite entry: 2100, not applied.
+/// Ignored in position mode. A non-finite entry: 2100, not applied. Outside `StartControlAPI` …
+/// `StopControlAPI`: 1010 (ERROR_NOT_INITIALIZED), not applied.
 ///
 /// # Safety
 /// `command` must be null or point to 70 readable floats.
 #[unsafe(no_mangle)]
 pub unsafe extern "C" fn SendAngularTorqueCommand(command: *mut c_float) -> c_int {
-    array_call("SendAngularTorqueCommand", command, |b, v| {
+    array_call("SendAngularTorqueCommand", command, true, |b, v| {
         if v.iter().any(|x| !x.is_finite()) {
             return ERROR_INVALID_PARAM;
         }
@@ -743,15 +852,18 @@ fn positive_limits(v: &[f32]) -> Option<[f64; MAX_ACTUATORS]> {
 /// `max` must be null or point to 70 readable floats.
 #[unsafe(no_mangle)]
 pub unsafe extern "C" fn SetTorqueCommandMax(max: *mut c_float) -> c_int {
-    array_call("SetTorqueCommandMax", max, |b, v| {
-        match positive_limits(v) {
+    array_call(
+        "SetTorqueCommandMax",
+        max,
+        false,
+        |b, v| match positive_limits(v) {
             Some(l) => {
                 b.firmware.torque_max = l;
                 NO_ERROR_KINOVA
             }
             None => ERROR_INVALID_PARAM,
-        }
-    })
+        },
+    )
 }
 
 /// `int SetActuatorMaxVelocity(float[70])` [°/s]: a joint faster than this in torque mode makes
@@ -764,6 +876,7 @@ pub unsafe extern "C" fn SetActuatorMaxVelocity(max: *mut c_float) -> c_int {
     array_call(
         "SetActuatorMaxVelocity",
         max,
+        false,
         |b, v| match positive_limits(v) {
             Some(l) => {
                 b.firmware.max_velocity_deg = l;
@@ -813,7 +926,7 @@ pub unsafe extern "C" fn GetSystemErrorCount(count: *mut c_uint) -> c_int {
 /// count) 2100. Not affected by the device disappearing (time goes on).
 #[unsafe(no_mangle)]
 pub extern "C" fn ArmlearnStandInStep(periods: c_int) -> c_int {
-    guard(|| {
+    guard(kinova_api::STANDIN_STEP_SYMBOL, || {
         let mut g = lock();
         let mut args = Args {
             arg: Some(f64::from(periods)),
@@ -821,6 +934,7 @@ pub extern "C" fn ArmlearnStandInStep(periods: c_int) -> c_int {
         };
         let ret = match &mut g.api {
             None => ERROR_API_NOT_INITIALIZED,
+            Some(api) if api.fault => UNKNOWN_ERROR,
             Some(api) => match api.fail_code(kinova_api::STANDIN_STEP_SYMBOL) {
                 Some(code) => code,
                 None if api.settings.clock != Clock::Stepped || periods < 0 => ERROR_INVALID_PARAM,

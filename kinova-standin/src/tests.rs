@@ -45,9 +45,11 @@ impl Session {
         }
     }
 
+    /// The stepped clock, control started (`StartControlAPI`).
     fn stepped(extra: &str) -> Session {
         let s = Session::start(Some(&format!("clock = \"stepped\"\n{extra}")));
         assert_eq!(s.init, NO_ERROR_KINOVA);
+        assert_eq!(StartControlAPI(), NO_ERROR_KINOVA);
         s
     }
 
@@ -608,6 +610,7 @@ fn the_call_log_records_every_call() {
         calls,
         [
             "InitAPI",
+            "StartControlAPI",
             "SwitchTrajectoryTorque",
             "SendAngularTorqueCommand",
             "SendAngularTorqueCommand",
@@ -621,23 +624,23 @@ fn the_call_log_records_every_call() {
         assert_eq!(l["seq"], i as u64);
         assert!(l["t_ns"].as_u64().unwrap() > 0);
     }
-    assert_eq!(log[1]["arg"], 1.0);
-    assert_eq!(log[1]["mode"], "torque");
-    let values: Vec<f64> = log[2]["values"]
+    assert_eq!(log[2]["arg"], 1.0);
+    assert_eq!(log[2]["mode"], "torque");
+    let values: Vec<f64> = log[3]["values"]
         .as_array()
         .unwrap()
         .iter()
         .map(|v| v.as_f64().unwrap())
         .collect();
     assert_eq!(values, [0.5, -0.25, 0.0, 0.0, 0.0, 1.5]);
-    assert_eq!(log[2]["ret"], 1);
-    assert_eq!(log[3]["values"][0], "NaN");
-    assert_eq!(log[3]["ret"], 2100);
-    assert_eq!(log[4]["arg"], 3.0);
-    assert_eq!(log[4]["period"], 3);
-    assert_eq!(log[5]["values"].as_array().unwrap().len(), 6);
-    assert_eq!(log[7]["ret"], 2101);
-    assert_eq!(log[7]["mode"], "none");
+    assert_eq!(log[3]["ret"], 1);
+    assert_eq!(log[4]["values"][0], "NaN");
+    assert_eq!(log[4]["ret"], 2100);
+    assert_eq!(log[5]["arg"], 3.0);
+    assert_eq!(log[5]["period"], 3);
+    assert_eq!(log[6]["values"].as_array().unwrap().len(), 6);
+    assert_eq!(log[8]["ret"], 2101);
+    assert_eq!(log[8]["mode"], "none");
 }
 
 #[test]
@@ -709,8 +712,83 @@ fn the_stepped_clock_advances_only_when_stepped() {
 }
 
 #[test]
-fn a_panic_becomes_unknown_error() {
-    assert_eq!(guard(|| panic!("inside")), UNKNOWN_ERROR);
+fn a_panic_becomes_unknown_error_and_is_logged() {
+    // Holds SERIAL like every test: the panic reads RUST_BACKTRACE from the environment, which
+    // another test may be setting (a data race under `cargo test`).
+    let s = Session::stepped("");
+    assert_eq!(guard("GetAngularForce", || panic!("inside")), UNKNOWN_ERROR);
+    let log = s.log();
+    let last = log.last().unwrap();
+    assert_eq!(last["call"], "GetAngularForce", "{last}");
+    assert_eq!(last["ret"], 666, "{last}");
+}
+
+#[test]
+fn a_physics_fault_is_logged_holds_the_arm_and_fails_every_later_call() {
+    let s = Session::stepped("");
+    assert_eq!(SwitchTrajectoryTorque(TORQUE), NO_ERROR_KINOVA);
+    lock().api.as_mut().unwrap().inject_fault = true;
+    assert_eq!(ArmlearnStandInStep(1), UNKNOWN_ERROR);
+    assert_eq!(with_base(Base::mode), Some(POSITION));
+    let mut p = AngularPosition::default();
+    // SAFETY: a valid, writable AngularPosition.
+    assert_eq!(unsafe { GetAngularPosition(&mut p) }, UNKNOWN_ERROR);
+    assert_eq!(ArmlearnStandInStep(1), UNKNOWN_ERROR);
+    let log = s.log();
+    let fault: Vec<_> = log.iter().filter(|l| l["call"] == "firmware").collect();
+    assert_eq!(fault.len(), 1, "{log:?}");
+    assert_eq!(fault[0]["event"], "fault");
+    assert_eq!(fault[0]["mode"], "position");
+}
+
+#[test]
+fn a_failed_init_api_does_not_log_into_the_previous_session_s_file() {
+    let s = Session::stepped("");
+    let before = s.log().len();
+    // A configuration that fails: InitAPI 2001, then calls answer 2101, logged nowhere.
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad.toml");
+    std::fs::write(&bad, "joints = 9\n").unwrap();
+    TEST_CONFIG.with(|c| *c.borrow_mut() = Some(Some(bad)));
+    assert_eq!(InitAPI(), ERROR_INIT_API);
+    assert_eq!(RefresDevicesList(), ERROR_API_NOT_INITIALIZED);
+    assert_eq!(s.log().len(), before);
+}
+
+#[test]
+fn torque_mode_and_commands_need_the_control_api() {
+    let s = Session::start(Some("clock = \"stepped\"\n"));
+    assert_eq!(s.init, NO_ERROR_KINOVA);
+    assert_eq!(SwitchTrajectoryTorque(TORQUE), ERROR_NOT_INITIALIZED);
+    assert_eq!(mode(), POSITION);
+    assert_eq!(send(&[1.0; 6]), ERROR_NOT_INITIALIZED);
+    assert_eq!(StartControlAPI(), NO_ERROR_KINOVA);
+    assert_eq!(SwitchTrajectoryTorque(TORQUE), NO_ERROR_KINOVA);
+    assert_eq!(send(&[0.0; 6]), NO_ERROR_KINOVA);
+    // StopControlAPI leaves the mode alone, and refuses commands after it.
+    assert_eq!(StopControlAPI(), NO_ERROR_KINOVA);
+    assert_eq!(mode(), TORQUE);
+    assert_eq!(send(&[1.0; 6]), ERROR_NOT_INITIALIZED);
+    // Position mode needs no control API (a caller can always leave torque mode).
+    assert_eq!(SwitchTrajectoryTorque(POSITION), NO_ERROR_KINOVA);
+    assert_eq!(mode(), POSITION);
+    let refused = s
+        .log()
+        .into_iter()
+        .filter(|l| l["ret"] == ERROR_NOT_INITIALIZED)
+        .count();
+    assert_eq!(refused, 3);
+}
+
+#[test]
+fn an_init_api_rule_counts_across_sessions_so_a_reconnection_can_fail() {
+    let s = Session::start(Some(
+        "clock = \"stepped\"\n[faults]\nfail = [{ call = \"InitAPI\", code = 1015, after = 1, times = 1 }]\n",
+    ));
+    assert_eq!(s.init, NO_ERROR_KINOVA);
+    assert_eq!(CloseAPI(), NO_ERROR_KINOVA);
+    assert_eq!(InitAPI(), ERROR_NO_DEVICE_FOUND, "the reconnection fails");
+    assert_eq!(InitAPI(), NO_ERROR_KINOVA, "times = 1");
 }
 
 #[test]
@@ -754,6 +832,7 @@ fn signs_offsets_and_the_velocity_scale_mimic_the_real_arm() {
 fn callers_on_several_threads_share_the_base_loop() {
     let s = Session::start(Some("inactivity_ms = 100000\n"));
     assert_eq!(s.init, NO_ERROR_KINOVA);
+    assert_eq!(StartControlAPI(), NO_ERROR_KINOVA);
     assert_eq!(SwitchTrajectoryTorque(TORQUE), NO_ERROR_KINOVA);
     let threads: Vec<_> = (0..4)
         .map(|t| {
