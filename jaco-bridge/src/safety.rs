@@ -32,7 +32,7 @@
 //!   `velocity_max`; the end-effector frame's origin outside the workspace box (forward
 //!   kinematics on the model's [`FixedChain`]); a vendor error; the base leaving torque mode by
 //!   itself (it reports position mode while we command torques); the controller's node gone; a
-//!   user's stop; SIGINT/SIGTERM. Each is counted, and recorded with its values (joint, value,
+//!   user's stop; SIGINT/SIGTERM; a panic on any of the bridge's threads. Each is counted, and recorded with its values (joint, value,
 //!   limit) and the cycle it was seen in. A cause seen while already in position mode is not an
 //!   event (nothing to leave), except the latching ones, which are counted once.
 //! - **Entering torque mode** needs, in the same cycle: no latched cause, the controller not
@@ -40,7 +40,7 @@
 //!   after a `Hold`, one such cycle is enough (as sim-plant releases its hold on the first fresh
 //!   command).
 //! - **Re-arming after an event.** [`Cause::latches`]: a vendor error, the firmware's own switch,
-//!   a user's stop and a shutdown end torque mode for the rest of the run. Every other cause
+//!   a user's stop, a shutdown and a panic end torque mode for the rest of the run. Every other cause
 //!   ("the controller misbehaved or vanished", "the arm is out of bounds") re-arms only after
 //!   [`REARM_CYCLES`] consecutive cycles each with a fresh accepted torque command, no refused
 //!   trusted command, the controller present and the reading inside every limit. (A joint that
@@ -91,10 +91,13 @@ pub enum Cause {
     UserStop,
     /// SIGINT / SIGTERM.
     Shutdown,
+    /// A panic on one of the bridge's threads (the panic hook switched the arm to position
+    /// mode at once; this records it).
+    Panic,
 }
 
 /// Number of [`Cause`]s.
-pub const CAUSES: usize = 12;
+pub const CAUSES: usize = 13;
 
 impl Cause {
     /// Every cause, in [`Cause::index`] order.
@@ -111,6 +114,7 @@ impl Cause {
         Cause::ControllerGone,
         Cause::UserStop,
         Cause::Shutdown,
+        Cause::Panic,
     ];
 
     /// The position in [`Cause::ALL`] (and in the per-cause counts).
@@ -133,6 +137,7 @@ impl Cause {
             Cause::ControllerGone => "controller_gone",
             Cause::UserStop => "user_stop",
             Cause::Shutdown => "shutdown",
+            Cause::Panic => "panic",
         }
     }
 
@@ -140,7 +145,11 @@ impl Cause {
     pub const fn latches(self) -> bool {
         matches!(
             self,
-            Cause::VendorError | Cause::FirmwareSwitch | Cause::UserStop | Cause::Shutdown
+            Cause::VendorError
+                | Cause::FirmwareSwitch
+                | Cause::UserStop
+                | Cause::Shutdown
+                | Cause::Panic
         )
     }
 }
@@ -228,6 +237,8 @@ pub struct ExternalFlags {
     pub user_stop: bool,
     /// SIGINT / SIGTERM.
     pub shutdown: bool,
+    /// A thread of the bridge panicked (the panic hook counted it).
+    pub panic: bool,
 }
 
 /// What the cycle knows besides the commands.
@@ -506,6 +517,7 @@ pub struct Safety {
     log_len: usize,
     user_stop_seen: bool,
     shutdown_seen: bool,
+    panic_seen: bool,
 }
 
 impl Safety {
@@ -535,6 +547,7 @@ impl Safety {
             log_len: 0,
             user_stop_seen: false,
             shutdown_seen: false,
+            panic_seen: false,
         }
     }
 
@@ -746,6 +759,10 @@ impl Safety {
         if input.flags.user_stop && !self.user_stop_seen {
             self.user_stop_seen = true;
             self.record((Cause::UserStop, None, f64::NAN, f64::NAN), "");
+        }
+        if input.flags.panic && !self.panic_seen {
+            self.panic_seen = true;
+            self.record((Cause::Panic, None, f64::NAN, f64::NAN), "");
         }
         let mut vendor = input.reading.err();
         let mut firmware = false;
@@ -1273,13 +1290,14 @@ mod tests {
     }
 
     #[test]
-    fn a_user_stop_and_a_shutdown_latch_in_any_mode_and_count_once() {
-        for (user, cause) in [(true, Cause::UserStop), (false, Cause::Shutdown)] {
+    fn a_user_stop_a_shutdown_and_a_panic_latch_in_any_mode_and_count_once() {
+        for cause in [Cause::UserStop, Cause::Shutdown, Cause::Panic] {
             let mut s = armed();
             let r = reading();
             let flags = ExternalFlags {
-                user_stop: user,
-                shutdown: !user,
+                user_stop: cause == Cause::UserStop,
+                shutdown: cause == Cause::Shutdown,
+                panic: cause == Cause::Panic,
                 controller_gone: false,
             };
             for t in 1..5 {

@@ -32,7 +32,7 @@
 //! - **Ends**: the duration, SIGINT/SIGTERM, `jaco-bridge stop`, or a vendor error (the arm goes
 //!   to position mode first; the report carries the failure, the binary exits 1).
 
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
@@ -176,6 +176,8 @@ pub enum EndReason {
     VendorError,
     /// The lockstep ended (a participant silent).
     Lockstep,
+    /// A thread of the bridge panicked (exit 1).
+    Panic,
 }
 
 impl EndReason {
@@ -188,6 +190,7 @@ impl EndReason {
             Self::Stop => "stop",
             Self::VendorError => "vendor_error",
             Self::Lockstep => "lockstep",
+            Self::Panic => "panic",
         }
     }
 }
@@ -584,14 +587,26 @@ pub fn write_atomically(path: &std::path::Path, text: &str) -> std::io::Result<(
 /// nothing but itself (the vendor's `SwitchTrajectoryTorque(POSITION)` through a fn pointer).
 pub type Engage = Arc<dyn Fn() -> i32 + Send + Sync>;
 
-/// The switch the panic hook uses (the serve running now).
-static PANIC_ENGAGE: Mutex<Option<Engage>> = Mutex::new(None);
+/// The switches the panic hook uses: one per live [`PositionGuard`] (one in a bridge process;
+/// tests in one process may hold several), each under its guard's id, so that a guard's drop
+/// removes its own and no other.
+static PANIC_ENGAGE: Mutex<Vec<(u64, Engage)>> = Mutex::new(Vec::new());
+static NEXT_GUARD: AtomicU64 = AtomicU64::new(0);
 static HOOK: std::sync::Once = std::sync::Once::new();
+/// Panics seen by the hook while a guard was live (any thread), for the safety rules.
+static PANICS: AtomicU32 = AtomicU32::new(0);
+
+/// Panics seen by the panic hook while a [`PositionGuard`] was live, since the process started.
+pub fn panics() -> u32 {
+    PANICS.load(Ordering::Relaxed)
+}
 
 /// Switches the arm to position mode when dropped, on every way out of `serve` (return, error,
-/// unwind), and installs a panic hook (once per process) that does the same on any thread.
+/// unwind), and installs a panic hook (once per process) that does the same on any thread and
+/// counts the panic ([`panics`]: the cycle then records [`crate::safety::Cause::Panic`]).
 pub struct PositionGuard {
     engage: Engage,
+    id: u64,
 }
 
 impl core::fmt::Debug for PositionGuard {
@@ -603,25 +618,30 @@ impl core::fmt::Debug for PositionGuard {
 impl PositionGuard {
     /// Arms the guard and the panic hook with `engage`.
     pub fn new(engage: Engage) -> Self {
-        if let Ok(mut g) = PANIC_ENGAGE.lock() {
-            *g = Some(engage.clone());
-        }
+        let id = NEXT_GUARD.fetch_add(1, Ordering::Relaxed);
+        PANIC_ENGAGE
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .push((id, engage.clone()));
         HOOK.call_once(|| {
             let prev = std::panic::take_hook();
             std::panic::set_hook(Box::new(move |info| {
-                // try_lock: a panic while the slot is held must not deadlock the hook.
+                // try_lock: a panic while the list is held must not deadlock the hook.
                 if let Ok(g) = PANIC_ENGAGE.try_lock()
-                    && let Some(e) = g.as_ref()
+                    && !g.is_empty()
                 {
-                    let code = e();
-                    eprintln!(
-                        "jaco-bridge: panic: the arm was switched to position mode (SwitchTrajectoryTorque returned {code})"
-                    );
+                    PANICS.fetch_add(1, Ordering::SeqCst);
+                    for (_, e) in g.iter() {
+                        let code = e();
+                        eprintln!(
+                            "jaco-bridge: panic: the arm was switched to position mode (SwitchTrajectoryTorque returned {code})"
+                        );
+                    }
                 }
                 prev(info);
             }));
         });
-        Self { engage }
+        Self { engage, id }
     }
 }
 
@@ -634,9 +654,10 @@ impl Drop for PositionGuard {
                 "switching to position mode on the way out returned {code}"
             );
         }
-        if let Ok(mut g) = PANIC_ENGAGE.lock() {
-            *g = None;
-        }
+        PANIC_ENGAGE
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .retain(|(id, _)| *id != self.id);
     }
 }
 
@@ -653,11 +674,14 @@ struct WatchFlags {
 pub struct Watch {
     flags: Arc<WatchFlags>,
     thread: Option<std::thread::JoinHandle<()>>,
+    /// [`panics`] when it started: only later panics are this run's.
+    panics_at_start: u32,
 }
 
 impl Watch {
     /// Starts the side thread under `prefix`; returns when its services are open.
     pub fn spawn(prefix: &str) -> Result<Self, ServeError> {
+        let panics_at_start = panics();
         let flags = Arc::new(WatchFlags::default());
         let (tx, rx) = std::sync::mpsc::channel::<Result<(), ServeError>>();
         let f = flags.clone();
@@ -712,6 +736,7 @@ impl Watch {
             Ok(Ok(())) => Ok(Self {
                 flags,
                 thread: Some(thread),
+                panics_at_start,
             }),
             Ok(Err(e)) => {
                 let _ = thread.join();
@@ -733,6 +758,8 @@ impl Watch {
             controller_gone: self.flags.controller_gone.load(Ordering::Relaxed),
             user_stop: self.flags.user_stop.load(Ordering::Relaxed),
             shutdown: shutdown_requested(),
+            // A side thread's panic (the watch, or any other): the cycle goes on to record it.
+            panic: panics() > self.panics_at_start,
         }
     }
 }
@@ -858,10 +885,29 @@ pub fn serve<A: Arm>(
     let end = settings
         .duration_s
         .map(|d| start.saturating_add((d * 1e9).min(1e18) as u64));
-    let result = match settings.clock {
+    // A panic on the cycle's own thread: the hook has switched the arm to position mode; the
+    // run ends as a panic with its summary rather than unwinding out of `serve`.
+    let run = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| match settings.clock {
         ClockMode::Wall => run_wall(&mut core, &ports, &watch, start, end),
         ClockMode::Sim => run_lockstep(&mut core, &ports, &watch, settings, end),
+    }));
+    let result = match run {
+        Ok(r) => r,
+        Err(_) => {
+            let flags = ExternalFlags {
+                panic: true,
+                ..watch.flags()
+            };
+            core.act(monotonic_ns(), flags);
+            core.counts.end = EndReason::Panic;
+            Ok(())
+        }
     };
+    if core.counts.end == EndReason::Panic {
+        core.counts.failure.get_or_insert_with(|| {
+            "a thread of the bridge panicked: the arm was switched to position mode".to_string()
+        });
+    }
     core.counts.wall_s = monotonic_ns().saturating_sub(start) as f64 * 1e-9;
     if let Err(e) = result {
         core.counts.failure.get_or_insert(e.to_string());
@@ -883,6 +929,8 @@ fn end_of<A: Arm>(
 ) -> Option<EndReason> {
     if core.fatal().is_some() {
         Some(EndReason::VendorError)
+    } else if flags.panic {
+        Some(EndReason::Panic)
     } else if flags.user_stop {
         Some(EndReason::Stop)
     } else if flags.shutdown {
@@ -1310,6 +1358,9 @@ mod tests {
         assert_eq!(s["safety_events_total"], 0);
     }
 
+    /// Robust under `cargo test` (tests in parallel threads of one process): each guard
+    /// removes only its own switch, so another test's guard cannot disarm this one; another
+    /// test's panic may only add hook calls, never remove them (hence the lower bounds).
     #[test]
     fn the_guard_switches_to_position_mode_on_drop_and_on_a_panic() {
         static CALLS: AtomicU32 = AtomicU32::new(0);
@@ -1318,18 +1369,50 @@ mod tests {
             kinova_api::NO_ERROR_KINOVA
         });
         drop(PositionGuard::new(engage.clone()));
-        assert_eq!(CALLS.load(Ordering::SeqCst), 1);
+        assert_eq!(CALLS.load(Ordering::SeqCst), 1, "the drop engaged");
         let g = PositionGuard::new(engage);
+        // Another guard coming and going does not disarm this one.
+        drop(PositionGuard::new(Arc::new(|| kinova_api::NO_ERROR_KINOVA)));
+        let panics_before = panics();
         let r = std::thread::spawn(|| panic!("a panic on another thread")).join();
         assert!(r.is_err());
-        assert_eq!(CALLS.load(Ordering::SeqCst), 2, "the hook engaged");
+        assert!(CALLS.load(Ordering::SeqCst) >= 2, "the hook engaged");
+        assert!(panics() > panics_before, "the hook counted the panic");
+        let before = CALLS.load(Ordering::SeqCst);
         let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(move || {
             let _g = g;
             panic!("unwinding through the guard");
         }));
         assert!(r.is_err());
-        // The hook (3), then the guard's drop on unwind (4).
-        assert_eq!(CALLS.load(Ordering::SeqCst), 4);
+        // The hook, then the guard's drop on unwind.
+        assert!(CALLS.load(Ordering::SeqCst) >= before + 2);
+        // Gone with its guard: a later panic does not call it.
+        let after = CALLS.load(Ordering::SeqCst);
+        let _ = std::thread::spawn(|| panic!("no guard of ours")).join();
+        assert_eq!(
+            CALLS.load(Ordering::SeqCst),
+            after,
+            "the dropped guard's switch was removed"
+        );
+    }
+
+    #[test]
+    fn a_panic_ends_the_run_first_among_the_flags() {
+        let c = core(false);
+        let flags = ExternalFlags {
+            panic: true,
+            shutdown: true,
+            ..ExternalFlags::default()
+        };
+        assert_eq!(end_of(&c, flags, false), Some(EndReason::Panic));
+        assert_eq!(EndReason::Panic.as_str(), "panic");
+        assert_eq!(end_of(&c, ExternalFlags::default(), false), None);
+        // The cycle records it as a safety cause, in the summary.
+        let mut c = core(false);
+        c.start().unwrap();
+        c.act(10_000_000, flags);
+        let s = c.summary(&ServeSettings::default());
+        assert_eq!(s["safety_events"]["panic"], 1, "{s}");
     }
 
     #[test]
