@@ -657,8 +657,12 @@ pub struct VendorReading {
     pub torque_gravity_free: [f32; MAX_ACTUATORS],
 }
 
-/// Switches the arm to position mode from anywhere (a drop guard, a panic hook): a copy of the
-/// `SwitchTrajectoryTorque` function pointer.
+/// Switches the arm to position mode from a drop guard or a panic hook: a copy of the
+/// `SwitchTrajectoryTorque` function pointer. Two prohibitions (not enforced): never after the
+/// [`KinovaArm`] it came from was dropped (the API is closed then; calling into a closed vendor
+/// API is undefined), and never from a signal handler (the vendor's library, and the stand-in's
+/// mutex, are not async-signal-safe: an interrupted call would deadlock). serve's guard and hook
+/// live inside the arm's lifetime, and its signal handlers only set flags.
 #[derive(Clone, Copy)]
 pub struct PositionSwitch(k::IntArgFn);
 
