@@ -24,6 +24,7 @@ fn no_torque_mode_nor_command(calls: &[serde_json::Value]) {
             "SetTorqueCommandMax",
             "SetActuatorMaxVelocity",
             "SetTorqueInactivityTimeMainController",
+            "SetTorqueInactivityType",
             "SetTorqueSafetyFactor",
             "SetGravityType",
         ] {
@@ -198,6 +199,32 @@ fn an_arm_of_another_device_type_is_refused() {
 }
 
 #[test]
+fn a_profile_without_device_type_refuses_an_arm_of_another_model() {
+    // The 6-DoF profile without arm.device_type on the 7-DoF stand-in (DeviceType 8).
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../config/jaco2_real.toml"
+    ))
+    .unwrap()
+    .replace("\ndevice_type = 3\n", "\n");
+    let cfg = BridgeConfig::parse(&text, "p.toml", std::path::Path::new(".")).unwrap();
+    assert_eq!(cfg.arm.device_type, None);
+    let e = start_up_error("joints = 7\n", Some(&cfg), None);
+    assert!(
+        matches!(
+            e,
+            BridgeError::WrongModel {
+                device_type: 8,
+                expected: 3,
+                ..
+            }
+        ),
+        "{e}"
+    );
+    assert_eq!(e.exit_code(), 2);
+}
+
+#[test]
 fn an_unknown_serial_lists_the_serials_found() {
     let e = start_up_error("", Some(&real_profile()), Some("PJ99"));
     assert_eq!(
@@ -260,14 +287,15 @@ fn kinova_arm_reads_urdf_radians_and_sends_the_70_float_command() {
     );
     assert_eq!(
         find("SetTorqueCommandMax")["values"],
-        serde_json::json!([12, 24, 12, 6, 6, 6])
+        serde_json::json!([12, 40, 18, 8, 7, 6])
     );
     assert_eq!(find("SetTorqueInactivityTimeMainController")["arg"], 100);
-    // Drop: StopControlAPI, then CloseAPI, last.
+    assert_eq!(find("SetTorqueInactivityType")["arg"], 0);
+    // Drop: position mode, StopControlAPI, then CloseAPI, last.
     let names: Vec<&str> = calls.iter().filter_map(|c| c["call"].as_str()).collect();
     assert_eq!(
-        &names[names.len() - 2..],
-        &["StopControlAPI", "CloseAPI"],
+        &names[names.len() - 3..],
+        &["SwitchTrajectoryTorque", "StopControlAPI", "CloseAPI"],
         "{names:?}"
     );
 }
@@ -304,7 +332,7 @@ fn a_failure_after_init_closes_the_api_and_names_the_call() {
     assert_eq!(n.last().map(String::as_str), Some("CloseAPI"), "{n:?}");
     assert!(!n.iter().any(|c| c == "StopControlAPI"), "{n:?}");
 
-    // SetAngularControl fails after control started: StopControlAPI, then CloseAPI.
+    // SetAngularControl fails after control started: position mode, StopControlAPI, CloseAPI.
     let sdk = Sdk::new(
         "[faults]\nfail = [{ call = \"SetAngularControl\", code = 2004, after = 0, times = 0 }]\n",
     );
@@ -321,5 +349,126 @@ fn a_failure_after_init_closes_the_api_and_names_the_call() {
         "{e}"
     );
     let n = names(&sdk);
-    assert_eq!(&n[n.len() - 2..], &["StopControlAPI", "CloseAPI"], "{n:?}");
+    assert_eq!(
+        &n[n.len() - 3..],
+        &["SwitchTrajectoryTorque", "StopControlAPI", "CloseAPI"],
+        "{n:?}"
+    );
+}
+
+/// The bridge "dies" in torque mode: after a torque command it makes no call any more (what a
+/// SIGKILL leaves; the stand-in lives in the bridge's process, so the test keeps the process and
+/// only runs the base's clock). `limits`: whether `apply_firmware_limits` ran first. Returns the
+/// firmware's events from the call log and the mode the base is in at the end (from the log's
+/// last step), without calling the arm again.
+fn die_in_torque_mode(limits: bool) -> (Vec<serde_json::Value>, String, [f32; 7]) {
+    let sdk = Sdk::new(&format!("{}inactivity_ms = 100\n", home_config()));
+    let cfg = real_profile();
+    let mut arm = sdk.with_env(|| {
+        Vendor::load(sdk.path(), DEFAULT_LIBRARY)
+            .unwrap()
+            .connect(&cfg.arm, 6)
+            .unwrap()
+    });
+    if limits {
+        arm.apply_firmware_limits(&cfg.firmware).unwrap();
+    }
+    arm.set_mode(ArmMode::Torque).unwrap();
+    arm.send_torques(&[0.0, 0.5, 0.0, 0.0, 0.0, 0.0]).unwrap();
+    // 300 ms of the base loop without a command (the profile's inactivity time is 100 ms).
+    for _ in 0..30 {
+        assert!(matches!(arm.step(), Some(Ok(()))));
+    }
+    // What the base executes now (a read only: in torque mode the command in force [N·m]).
+    let in_force = arm.read_command_raw().unwrap();
+    let calls = sdk.calls();
+    // The arm is not dropped: a killed bridge closes nothing.
+    std::mem::forget(arm);
+    let events: Vec<_> = calls
+        .iter()
+        .filter(|c| c["call"] == "firmware")
+        .cloned()
+        .collect();
+    let last = calls.last().unwrap().clone();
+    let mode = last["mode"].as_str().unwrap().to_string();
+    (events, mode, in_force)
+}
+
+#[test]
+fn a_bridge_killed_in_torque_mode_leaves_the_arm_in_position_mode_by_the_firmware() {
+    let (events, mode, _) = die_in_torque_mode(true);
+    assert_eq!(events.len(), 1, "{events:?}");
+    assert_eq!(events[0]["event"], "inactivity");
+    assert_eq!(events[0]["mode"], "position", "{events:?}");
+    assert_eq!(mode, "position");
+}
+
+#[test]
+fn without_set_torque_inactivity_type_0_the_arm_stays_in_torque_mode_with_zero_torque() {
+    // The Jaco 2's default inactivity type (1), which the bridge's firmware limits override.
+    let (events, mode, in_force) = die_in_torque_mode(false);
+    assert_eq!(events.len(), 1, "{events:?}");
+    assert_eq!(events[0]["event"], "inactivity");
+    assert_eq!(events[0]["mode"], "torque", "{events:?}");
+    assert_eq!(mode, "torque");
+    assert_eq!(&in_force[..6], &[0.0; 6], "the 0.5 N·m command is zeroed");
+}
+
+/// The call log's line of the last call named `name`.
+fn last_call(calls: &[serde_json::Value], name: &str) -> serde_json::Value {
+    calls
+        .iter()
+        .rev()
+        .find(|c| c["call"] == name)
+        .unwrap_or_else(|| panic!("no {name} in the call log"))
+        .clone()
+}
+
+#[test]
+fn dropping_the_arm_in_torque_mode_switches_to_position_mode_before_closing() {
+    // The stand-in's StopControlAPI leaves the mode alone: only the bridge's own switch counts.
+    let sdk = Sdk::new(&home_config());
+    let cfg = real_profile();
+    let mut arm = sdk.with_env(|| {
+        Vendor::load(sdk.path(), DEFAULT_LIBRARY)
+            .unwrap()
+            .connect(&cfg.arm, 6)
+            .unwrap()
+    });
+    arm.set_mode(ArmMode::Torque).unwrap();
+    drop(arm);
+    let calls = sdk.calls();
+    let n: Vec<&str> = calls.iter().filter_map(|c| c["call"].as_str()).collect();
+    assert_eq!(
+        &n[n.len() - 3..],
+        &["SwitchTrajectoryTorque", "StopControlAPI", "CloseAPI"],
+        "{n:?}"
+    );
+    let switch = &calls[calls.len() - 3];
+    assert_eq!(switch["arg"], 0, "{switch}");
+    assert_eq!(last_call(&calls, "StopControlAPI")["mode"], "position");
+}
+
+#[test]
+fn check_warns_of_an_arm_found_in_torque_mode_and_leaves_it_in_position_mode() {
+    let sdk = Sdk::new(&format!("{}start_in_torque_mode = true\n", home_config()));
+    let cfg = real_profile();
+    let r = sdk
+        .with_env(|| check::run(sdk.path(), DEFAULT_LIBRARY, Some(&cfg), None))
+        .unwrap();
+    assert_eq!(r.mode, ArmMode::Torque);
+    let text = r.to_string();
+    assert!(
+        text.contains("warning: the arm was found in torque mode"),
+        "{text}"
+    );
+    let calls = sdk.calls();
+    no_torque_mode_nor_command(&calls);
+    assert_eq!(last_call(&calls, "StopControlAPI")["mode"], "position");
+    // An arm found in position mode gets no warning.
+    let sdk = Sdk::new(&home_config());
+    let r = sdk
+        .with_env(|| check::run(sdk.path(), DEFAULT_LIBRARY, Some(&cfg), None))
+        .unwrap();
+    assert!(!r.to_string().contains("warning: the arm was found"), "{r}");
 }
