@@ -92,8 +92,9 @@ pub fn run(
     let vendor = Vendor::load(sdk, library)?;
     let mut arm_cfg = match cfg {
         Some(c) => c.arm.clone(),
-        // The model is chosen from the DeviceType once connected: read all seven actuators.
-        None => ArmConfig::defaults("jaco2"),
+        // The model is chosen from the DeviceType once connected: read all seven actuators,
+        // expect no DeviceType (no model named yet).
+        None => ArmConfig::defaults(""),
     };
     if let Some(s) = serial {
         arm_cfg.serial = Some(s.to_string());
@@ -217,6 +218,12 @@ impl fmt::Display for CheckReport {
                 ArmMode::Torque => "torque",
             }
         )?;
+        if self.mode == ArmMode::Torque {
+            writeln!(
+                f,
+                "warning: the arm was found in torque mode (a program left it there, e.g. a bridge that was killed): check switches it to position mode, which holds the pose, when it closes the API"
+            )?;
+        }
         writeln!(
             f,
             "joint  angle [°]   q [rad]   vel raw [°/s]  q̇ [rad/s]  τ measured [N·m]  g(q) model [N·m]  τ − g [N·m]  τ gravity-free [N·m]"
@@ -256,13 +263,13 @@ impl fmt::Display for CheckReport {
             )?;
         }
         if self.disagreeing.is_empty() {
-            write!(
+            writeln!(
                 f,
                 "result: the measured torques agree with the model on all {} joints",
                 self.joints
             )
         } else {
-            write!(
+            writeln!(
                 f,
                 "result: joint {} disagree with the model: a sign problem shows as τ ≈ −g (arm.sign), an angle offset as g of another pose (arm.angle_offset_deg); a joint whose g is small tells little, so rerun at another pose",
                 joint_list(&self.disagreeing)

@@ -50,19 +50,37 @@ impl Run {
             ),
         )
         .unwrap();
+        // The shipped profile with the two time limits a stall of the VM can trip (the host
+        // stalls it for 10-160 ms every few seconds): these tests are about exits, counts and
+        // the call log, not about the 50 ms stale-command time or the firmware's 100 ms
+        // inactivity fallback (tests/tests/bridge_faults.rs keeps those).
+        let shipped = std::fs::read_to_string(profile()).unwrap();
+        let relaxed = shipped
+            .replace("stale_command_ms = 50.0", "stale_command_ms = 1000.0")
+            .replace("torque_inactivity_ms = 100", "torque_inactivity_ms = 2000");
+        assert_ne!(relaxed, shipped, "the profile's time limits moved");
+        std::fs::write(dir.path().join("profile.toml"), relaxed).unwrap();
         Self {
             dir,
             prefix: unique_prefix(name),
         }
     }
 
+    fn relaxed_profile(&self) -> PathBuf {
+        self.dir.path().join("profile.toml")
+    }
+
     fn serve(&self, extra: &[&str]) -> Proc {
+        self.serve_at(&sdk(), extra)
+    }
+
+    fn serve_at(&self, sdk_dir: &Path, extra: &[&str]) -> Proc {
         let mut p = Proc::new(bridge());
         p.arg("serve")
             .arg("--sdk")
-            .arg(sdk())
+            .arg(sdk_dir)
             .args(["--library", "libkinova_standin.so", "--config"])
-            .arg(profile())
+            .arg(self.relaxed_profile())
             .args(["--prefix", &self.prefix])
             .arg("--summary")
             .arg(self.dir.path().join("summary.json"))
@@ -327,4 +345,87 @@ fn sigint_ends_with_130_and_sigterm_with_0_both_with_the_summary() {
         assert_eq!(s["end"], "signal");
         assert_eq!(s["safety_events"]["shutdown"], 1);
     }
+}
+
+/// `check` or `serve` as a process; returns (exit code, stderr).
+fn start_up(sub: &str, standin: &str, sdk_dir: Option<&Path>) -> (Option<i32>, String) {
+    let r = Run::new("start_up", standin);
+    let mut p = if sub == "serve" {
+        r.serve_at(
+            &sdk_dir.map_or_else(sdk, Path::to_path_buf),
+            &["--token", "1", "--duration", "1"],
+        )
+    } else {
+        let mut p = Proc::new(bridge());
+        p.arg("check")
+            .arg("--sdk")
+            .arg(sdk_dir.map_or_else(sdk, Path::to_path_buf))
+            .args(["--library", "libkinova_standin.so", "--config"])
+            .arg(profile())
+            .env("KINOVA_STANDIN_CONFIG", r.dir.path().join("standin.toml"));
+        p
+    };
+    let out = p.output().unwrap();
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stderr).to_string(),
+    )
+}
+
+#[test]
+fn check_and_serve_exit_2_naming_the_cause_and_code_at_start_up() {
+    let empty = tempfile::tempdir().unwrap();
+    for sub in ["check", "serve"] {
+        let (code, err) = start_up(sub, "[faults]\nno_device = true\n", None);
+        assert_eq!(code, Some(2), "{sub}: {err}");
+        assert!(
+            err.contains("InitAPI returned 1015 (ERROR_NO_DEVICE_FOUND)"),
+            "{sub}: {err}"
+        );
+        let (code, err) = start_up(sub, "[faults]\ncomm_layer_missing = true\n", None);
+        assert_eq!(code, Some(2), "{sub}: {err}");
+        assert!(
+            err.contains("InitAPI returned 2002 (ERROR_LOAD_COMM_DLL)"),
+            "{sub}: {err}"
+        );
+        let (code, err) = start_up(sub, "", Some(empty.path()));
+        assert_eq!(code, Some(2), "{sub}: {err}");
+        assert!(
+            err.contains("library not found:") && err.contains("--sdk"),
+            "{sub}: {err}"
+        );
+    }
+}
+
+#[test]
+fn check_prints_the_arm_and_never_moves_it() {
+    let r = Run::new("check_ok", "");
+    let out = Proc::new(bridge())
+        .arg("check")
+        .arg("--sdk")
+        .arg(sdk())
+        .args(["--library", "libkinova_standin.so", "--config"])
+        .arg(profile())
+        .env("KINOVA_STANDIN_CONFIG", r.dir.path().join("standin.toml"))
+        .output()
+        .unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("serial PJ00000001"), "{text}");
+    let calls = r.calls();
+    assert!(
+        !calls
+            .iter()
+            .any(|c| c["call"] == "SendAngularTorqueCommand")
+    );
+    assert!(
+        !calls
+            .iter()
+            .any(|c| c["call"] == "SwitchTrajectoryTorque" && c["arg"] == 1)
+    );
 }
