@@ -599,6 +599,13 @@ impl Validator<'_> {
                 ),
             ));
         }
+        if raw.run.token == 0 {
+            return Err(self.err(
+                "run",
+                "token",
+                "0 is refused: it is the default of an unset field (a zero-initialised command carries it); pick a non-zero token".into(),
+            ));
+        }
         let status_rate = self.positive("run", "status_rate_hz", raw.run.status_rate_hz, "Hz")?;
         let status_every_ticks = ((rate_hz / status_rate).round() as u64).max(1);
 
@@ -946,6 +953,18 @@ max_feedforward = 100.0
         assert_eq!(s.period_ns, 10_000_000);
         assert_eq!(s.layout.dx, 4);
         assert_eq!(s.position_max[1], f64::INFINITY);
+    }
+
+    #[test]
+    fn token_0_is_refused_naming_file_line_and_field() {
+        let bad = SMALL.replace("token = 77", "token = 0");
+        let e = Settings::from_toml_str(&bad, "bad.toml").unwrap_err();
+        let line = bad.lines().position(|l| l == "token = 0").unwrap() + 1;
+        assert_eq!(
+            (e.file.as_str(), e.line, e.field.as_str()),
+            ("bad.toml", line, "run.token")
+        );
+        assert!(e.message.contains("0 is refused"), "{e}");
     }
 
     #[test]

@@ -600,6 +600,12 @@ impl RunConfig {
             field: field.into(),
             message,
         };
+        if self.run.token == 0 {
+            return Err(bad(
+                "run.token",
+                "0 is refused: it is the default of an unset field (a zero-initialised message carries it); pick a non-zero token (controller-rt's run.token)".into(),
+            ));
+        }
         let t = &self.task;
         if t.horizon == 0 || t.horizon > shared_types::MAX_T {
             return Err(bad(
@@ -991,6 +997,18 @@ wp = [1.0, 1.0]
         let line = text.lines().position(|l| l.contains("\"ten\"")).unwrap() + 1;
         assert!(
             e.starts_with(&format!("a.toml:{line}:")) && e.contains("field `run.iterations`"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn token_0_is_refused_naming_file_line_and_field() {
+        let text = ARM.replace("token = 7\n", "token = 0\n");
+        let e = RunConfig::parse(&text, "a.toml").unwrap_err().to_string();
+        let line = text.lines().position(|l| l == "token = 0").unwrap() + 1;
+        assert!(
+            e.starts_with(&format!("a.toml:{line}: field `run.token`"))
+                && e.contains("0 is refused"),
             "{e}"
         );
     }

@@ -366,6 +366,12 @@ fn serve(args: &ServeArgs) -> anyhow::Result<Result<String, Usage>> {
     };
     // Checked last, so a bad flag is named first.
     match args.token.or(file.serve.token) {
+        Some(0) => {
+            return Ok(Err(Usage(
+                "sim-plant serve: token 0 is refused (--token or [serve] token): it is the default of an unset field, which a zero-initialised command carries; use controller-rt's non-zero run.token"
+                    .into(),
+            )));
+        }
         Some(t) => settings.token = t,
         None => {
             return Ok(Err(Usage(

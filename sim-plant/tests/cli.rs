@@ -188,6 +188,42 @@ fn serve_without_the_run_token_exits_2_naming_the_flag() {
 }
 
 #[test]
+fn serve_refuses_token_0_from_the_flag_and_the_config_file() {
+    let (code, out, err) = run(&[
+        "serve",
+        "--plant",
+        "jaco2",
+        "--duration",
+        "0.1",
+        "--token",
+        "0",
+    ]);
+    assert_eq!(code, 2, "{err}");
+    assert!(out.is_empty(), "{out}");
+    assert!(err.contains("token 0 is refused"), "{err}");
+    let dir = std::env::temp_dir().join(format!("sim_plant_cli_token0_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("serve.toml");
+    std::fs::write(&path, "[serve]\ntoken = 0\n").unwrap();
+    let p = path.to_str().unwrap();
+    let (code, _, err) = run(&[
+        "serve",
+        "--plant",
+        "jaco2",
+        "--duration",
+        "0.1",
+        "--config",
+        p,
+    ]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("token 0 is refused") && err.contains("[serve] token"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn serve_config_file_errors_name_the_file_line_and_field() {
     let dir = std::env::temp_dir().join(format!("sim_plant_cli_{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
