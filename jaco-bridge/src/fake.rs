@@ -33,6 +33,10 @@ pub struct FakeArm {
     pub fail_read_from: Option<(u64, i32)>,
     /// The base leaves torque mode by itself at this read.
     pub firmware_switch_at: Option<u64>,
+    /// The next this many switches to position mode fail (code 1022), leaving the mode as it is.
+    pub fail_position_switches: u32,
+    /// The last torques received (whatever the mode).
+    pub last_sent: [f64; MAX_JOINTS],
     /// Whether [`Arm::step`] is supported (the stand-in's stepped clock).
     pub stepped: bool,
     /// Steps taken.
@@ -60,6 +64,8 @@ impl FakeArm {
             reads: 0,
             fail_read_from: None,
             firmware_switch_at: None,
+            fail_position_switches: 0,
+            last_sent: [0.0; MAX_JOINTS],
             stepped: false,
             steps: 0,
             dt: 0.01,
@@ -110,6 +116,10 @@ impl Arm for FakeArm {
 
     fn send_torques(&mut self, tau: &[f64]) -> Result<(), VendorError> {
         self.sends += 1;
+        self.last_sent = [0.0; MAX_JOINTS];
+        for (d, s) in self.last_sent.iter_mut().zip(tau) {
+            *d = *s;
+        }
         if self.mode == ArmMode::Torque {
             for (j, (d, s)) in self.tau.iter_mut().zip(tau).enumerate() {
                 *d = *s;
@@ -122,6 +132,13 @@ impl Arm for FakeArm {
     }
 
     fn set_mode(&mut self, mode: ArmMode) -> Result<(), VendorError> {
+        if mode == ArmMode::Position && self.fail_position_switches > 0 {
+            self.fail_position_switches -= 1;
+            return Err(VendorError {
+                call: "SwitchTrajectoryTorque",
+                code: 1022,
+            });
+        }
         match mode {
             ArmMode::Position => {
                 self.switches.0 += 1;

@@ -48,7 +48,8 @@ enum Cmd {
     /// summary line on exit.
     #[command(after_help = cli_common::SERVICE_EXIT_CODES_HELP)]
     Serve(ServeArgs),
-    /// Tell the running `jaco-bridge serve` to leave torque mode and exit (waits until it has).
+    /// Tell the running `jaco-bridge serve` to leave torque mode and exit (waits until it has
+    /// left torque mode and written its summary).
     #[command(after_help = cli_common::EXIT_CODES_HELP)]
     Stop(StopArgs),
 }
@@ -187,12 +188,22 @@ fn check(a: &CheckArgs) -> Result<u8, Failure> {
     Ok(exit::DONE)
 }
 
-fn serve(a: &ServeArgs) -> Result<u8, Failure> {
-    let Some(token) = a.token else {
-        return Err(Failure::bad_input(
+/// The run's trust token from `--token`: required, and never 0 (the default of an unset field,
+/// which a zero-initialised command carries: the stranger the token exists to refuse).
+fn run_token(token: Option<u64>) -> Result<u64, Failure> {
+    match token {
+        None => Err(Failure::bad_input(
             "jaco-bridge serve needs the run's trust token: --token (controller-rt's run.token)",
-        ));
-    };
+        )),
+        Some(0) => Err(Failure::bad_input(
+            "--token: token 0 is refused: it is the default of an unset field, which a zero-initialised command carries; use controller-rt's non-zero run.token",
+        )),
+        Some(t) => Ok(t),
+    }
+}
+
+fn serve(a: &ServeArgs) -> Result<u8, Failure> {
+    let token = run_token(a.token)?;
     let cfg = load_config(&a.config)?;
     let file = a.config.display().to_string();
     let model = cfg
@@ -257,7 +268,7 @@ fn serve(a: &ServeArgs) -> Result<u8, Failure> {
         a.dry_run,
         clock == ClockMode::Sim,
     );
-    let core = jaco_bridge::serve::serve(core, &description, &settings, engage)
+    let mut core = jaco_bridge::serve::serve(core, &description, &settings, engage)
         .map_err(|e| Failure(e.exit_code(), e.to_string()))?;
     let mut summary = core.summary(&settings);
     if let Some(o) = summary.as_object_mut() {
@@ -274,6 +285,8 @@ fn serve(a: &ServeArgs) -> Result<u8, Failure> {
             format!("--summary {}: {e}", path.display()),
         ));
     }
+    // The summary is out: a waiting `jaco-bridge stop` may return now.
+    core.close();
     if let Some(f) = &core.counts().failure {
         eprintln!("error: {f}");
         return Ok(exit::FAILURE);
@@ -291,7 +304,7 @@ fn stop(a: &StopArgs) -> Result<u8, Failure> {
     match jaco_bridge::stop::request_stop(&a.prefix, Duration::from_secs_f64(a.timeout)) {
         Ok(()) => {
             eprintln!(
-                "jaco-bridge under prefix `{}` left torque mode and exited",
+                "jaco-bridge under prefix `{}` left torque mode and wrote its summary",
                 a.prefix
             );
             Ok(exit::DONE)
@@ -302,5 +315,25 @@ fn stop(a: &StopArgs) -> Result<u8, Failure> {
             },
         ) => Err(Failure::bad_input(format!("--prefix: {e}"))),
         Err(e) => Err(Failure(exit::FAILURE, e.to_string())),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_token_is_required_and_0_is_refused() {
+        let Err(Failure(code, msg)) = run_token(None) else {
+            panic!("no token accepted")
+        };
+        assert_eq!(code, exit::BAD_INPUT);
+        assert!(msg.contains("--token"), "{msg}");
+        let Err(Failure(code, msg)) = run_token(Some(0)) else {
+            panic!("token 0 accepted")
+        };
+        assert_eq!(code, exit::BAD_INPUT);
+        assert!(msg.contains("token 0 is refused"), "{msg}");
+        assert!(matches!(run_token(Some(7)), Ok(7)));
     }
 }

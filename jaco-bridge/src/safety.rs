@@ -18,14 +18,18 @@
 //! # Rules
 //! - **Commands.** A command whose `token` is not the run's is *untrusted*: counted, otherwise
 //!   ignored (not fresh, does not disturb anything). A trusted command with `n_joints` other than
-//!   the arm's, or a mode other than `Torque` / `Hold`, is refused and counted (not fresh). A
+//!   the arm's, or a mode other than `Torque` / `Hold`, is refused, counted (not fresh) and is a
+//!   safety event ([`Cause::RefusedCommand`]: the torque in force was computed by a controller
+//!   that now sends what the arm cannot take). A
 //!   trusted torque command with a non-finite entry or an entry beyond `torque_max` is refused
 //!   (never sent) and is a safety event ([`Cause::NonFiniteCommand`], [`Cause::TorqueLimit`]).
 //!   An accepted torque command is *fresh* and becomes the command in force (zero-order hold
 //!   until the next one, as on sim-plant); the last word of the cycle wins. A trusted `Hold`
 //!   command is fresh and puts the arm in position mode (not a fault).
-//! - **Fresh time.** A fresh command's time is its `stamp_ns` when that lies between the previous
-//!   cycle and its arrival (`CLOCK_MONOTONIC` is shared), else its arrival.
+//! - **Fresh time.** A fresh command's time is the earlier of its `stamp_ns` and its arrival
+//!   (`CLOCK_MONOTONIC` is shared: a stamp in the past is when the command was computed, however
+//!   old; only a stamp from the future falls back to the arrival). A command older than
+//!   `stale_command_ms` by its stamp does not enter torque mode.
 //! - **Leaving torque mode** (within the cycle the cause is seen), on each [`Cause`]: no fresh
 //!   command for `stale_command_ms`; a refused command (above); a non-finite reading; a joint
 //!   within `position_margin` of the model's position limit; a joint faster than
@@ -47,6 +51,12 @@
 //!   stopped inside its limit margin, or an end effector that stopped outside the box, therefore
 //!   keeps the arm in position mode until it is moved back: the bridge never drives towards a
 //!   limit on its own.)
+//! - **Re-arming is bounded.** The [`REPEAT_LIMIT`]-th non-latching event within
+//!   [`REPEAT_WINDOW_NS`] (5 within 10 s) latches [`Cause::RepeatedFaults`]: a fault that keeps
+//!   coming back (a policy that overspeeds a joint every time it gets the arm, a controller that
+//!   stalls every few cycles) ends torque mode for the run instead of switching the arm between
+//!   its modes for as long as it lasts. The event is counted, and logged with the causes that led
+//!   to it ([`Safety::repeated_causes`]).
 
 use robot_model::{FixedChain, FixedData};
 use shared_types::{Command, CommandMode, MAX_JOINTS};
@@ -57,6 +67,13 @@ use crate::config::LimitsConfig;
 /// Consecutive valid cycles before torque mode is re-entered after a non-latching event (100 ms
 /// at 100 Hz).
 pub const REARM_CYCLES: u32 = 10;
+
+/// Non-latching events within [`REPEAT_WINDOW_NS`] after which torque mode latches off
+/// ([`Cause::RepeatedFaults`]).
+pub const REPEAT_LIMIT: usize = 5;
+
+/// The window of [`REPEAT_LIMIT`] \[ns\] (10 s).
+pub const REPEAT_WINDOW_NS: u64 = 10_000_000_000;
 
 /// Events kept for the summary, in order (the counts go on beyond).
 pub const EVENTS_KEPT: usize = 64;
@@ -94,10 +111,15 @@ pub enum Cause {
     /// A panic on one of the bridge's threads (the panic hook switched the arm to position
     /// mode at once; this records it).
     Panic,
+    /// A trusted command refused for its `n_joints` (other than the arm's) or its mode (neither
+    /// `Torque` nor `Hold`).
+    RefusedCommand,
+    /// [`REPEAT_LIMIT`] non-latching events within [`REPEAT_WINDOW_NS`]: re-arming ends.
+    RepeatedFaults,
 }
 
 /// Number of [`Cause`]s.
-pub const CAUSES: usize = 13;
+pub const CAUSES: usize = 15;
 
 impl Cause {
     /// Every cause, in [`Cause::index`] order.
@@ -115,6 +137,8 @@ impl Cause {
         Cause::UserStop,
         Cause::Shutdown,
         Cause::Panic,
+        Cause::RefusedCommand,
+        Cause::RepeatedFaults,
     ];
 
     /// The position in [`Cause::ALL`] (and in the per-cause counts).
@@ -138,6 +162,8 @@ impl Cause {
             Cause::UserStop => "user_stop",
             Cause::Shutdown => "shutdown",
             Cause::Panic => "panic",
+            Cause::RefusedCommand => "refused_command",
+            Cause::RepeatedFaults => "repeated_faults",
         }
     }
 
@@ -150,6 +176,7 @@ impl Cause {
                 | Cause::UserStop
                 | Cause::Shutdown
                 | Cause::Panic
+                | Cause::RepeatedFaults
         )
     }
 }
@@ -159,8 +186,17 @@ impl Cause {
 pub struct SafetyEvent {
     /// The cause.
     pub cause: Cause,
-    /// The cycle it was seen in (the arm was switched to position mode in the same cycle).
+    /// The cycle it was seen in.
     pub cycle: u64,
+    /// The time of that cycle \[ns\] (`CLOCK_MONOTONIC` with the wall clock, the simulated
+    /// time in lockstep).
+    pub cause_ns: u64,
+    /// The cycle in which `SwitchTrajectoryTorque(POSITION)` returned success for it (set by
+    /// the caller through [`Safety::note_position_switch`]); `None`: no switch was made (the arm
+    /// was in position mode already) or every attempt failed.
+    pub switch_cycle: Option<u64>,
+    /// `CLOCK_MONOTONIC` when that switch returned \[ns\].
+    pub switch_ns: Option<u64>,
     /// The joint (0-based; the axis 0–2 = x, y, z for [`Cause::Workspace`]), if one is to blame.
     pub joint: Option<u8>,
     /// The offending value (rad, rad/s, N·m, m; the stale time in ms; the vendor's code).
@@ -505,7 +541,6 @@ pub struct Safety {
     current_sent: bool,
     /// Newest fresh command's time \[ns\].
     last_fresh_ns: Option<u64>,
-    prev_cycle_ns: u64,
     // This cycle's commands.
     cyc_fresh_torque: bool,
     cyc_hold: bool,
@@ -518,6 +553,15 @@ pub struct Safety {
     user_stop_seen: bool,
     shutdown_seen: bool,
     panic_seen: bool,
+    /// The cycle being decided (the last [`Self::decide`]'s) and its time.
+    cycle_now: u64,
+    now_ns: u64,
+    /// The last [`REPEAT_LIMIT`] non-latching events (time, cause), a ring at `recent_head`.
+    recent: [Option<(u64, Cause)>; REPEAT_LIMIT],
+    recent_head: usize,
+    /// `recent` when [`Cause::RepeatedFaults`] latched.
+    repeated: [Option<(u64, Cause)>; REPEAT_LIMIT],
+    repeated_head: usize,
 }
 
 impl Safety {
@@ -536,7 +580,6 @@ impl Safety {
             current: None,
             current_sent: false,
             last_fresh_ns: None,
-            prev_cycle_ns: 0,
             cyc_fresh_torque: false,
             cyc_hold: false,
             cyc_refused: false,
@@ -548,6 +591,12 @@ impl Safety {
             user_stop_seen: false,
             shutdown_seen: false,
             panic_seen: false,
+            cycle_now: 0,
+            now_ns: 0,
+            recent: [None; REPEAT_LIMIT],
+            recent_head: 0,
+            repeated: [None; REPEAT_LIMIT],
+            repeated_head: 0,
         }
     }
 
@@ -603,12 +652,24 @@ impl Safety {
         if mode != Some(CommandMode::Torque) {
             cn.refused.mode += 1;
             self.cyc_refused = true;
+            self.cyc_breach.get_or_insert((
+                Cause::RefusedCommand,
+                None,
+                f64::from(c.mode),
+                f64::NAN,
+            ));
             return;
         }
         let n = self.limits.n;
         if c.n_joints as usize != n {
             cn.refused.n_joints += 1;
             self.cyc_refused = true;
+            self.cyc_breach.get_or_insert((
+                Cause::RefusedCommand,
+                None,
+                f64::from(c.n_joints),
+                n as f64,
+            ));
             return;
         }
         let u = c.u.get(..n).unwrap_or(&[]);
@@ -645,11 +706,9 @@ impl Safety {
     }
 
     fn fresh(&mut self, c: &Command, now_ns: u64) {
-        let t = if (self.prev_cycle_ns..=now_ns).contains(&c.stamp_ns) {
-            c.stamp_ns
-        } else {
-            now_ns
-        };
+        // min(stamp, arrival): a stamp in the past is real information (the clock is shared),
+        // however old; only a stamp from the future falls back to the arrival.
+        let t = c.stamp_ns.min(now_ns);
         self.last_fresh_ns = Some(self.last_fresh_ns.map_or(t, |f| f.max(t)));
     }
 
@@ -702,10 +761,13 @@ impl Safety {
 
     fn record(&mut self, b: Breach, call: &'static str) {
         let (cause, joint, value, limit) = b;
-        let cycle = self.counts.cycles;
+        let cycle = self.cycle_now;
         let e = SafetyEvent {
             cause,
             cycle,
+            cause_ns: self.now_ns,
+            switch_cycle: None,
+            switch_ns: None,
             joint,
             value,
             limit,
@@ -731,8 +793,65 @@ impl Safety {
             self.latched.get_or_insert(cause);
         } else {
             self.need_run = REARM_CYCLES;
+            if let Some(slot) = self.recent.get_mut(self.recent_head) {
+                *slot = Some((self.now_ns, cause));
+            }
+            self.recent_head = (self.recent_head + 1) % REPEAT_LIMIT;
+            // The ring is full and its oldest entry (the next to be overwritten) lies within the
+            // window: too many faults to go on re-arming.
+            let oldest = self.recent.get(self.recent_head).copied().flatten();
+            if self.latched.is_none()
+                && let Some((t0, _)) = oldest
+                && self.now_ns.saturating_sub(t0) < REPEAT_WINDOW_NS
+            {
+                self.repeated = self.recent;
+                self.repeated_head = self.recent_head;
+                self.record(
+                    (
+                        Cause::RepeatedFaults,
+                        None,
+                        REPEAT_LIMIT as f64,
+                        REPEAT_WINDOW_NS as f64 * 1e-9,
+                    ),
+                    "",
+                );
+            }
         }
         self.run = 0;
+    }
+
+    /// The non-latching causes (time, cause; oldest first) that latched
+    /// [`Cause::RepeatedFaults`], if it did.
+    pub fn repeated_causes(&self) -> impl Iterator<Item = (u64, Cause)> + '_ {
+        let h = self.repeated_head;
+        self.repeated
+            .iter()
+            .cycle()
+            .skip(h)
+            .take(REPEAT_LIMIT)
+            .flatten()
+            .copied()
+    }
+
+    /// The carrying-out of this cycle's [`Decision::ToPosition`] succeeded: the events recorded
+    /// in this cycle (the last [`Self::decide`], and [`Self::on_vendor_error`] after it) get
+    /// the switch's cycle and `switch_ns` (`CLOCK_MONOTONIC` when the call returned).
+    ///
+    /// # Real-time
+    /// Does not allocate.
+    pub fn note_position_switch(&mut self, switch_ns: u64) {
+        let cycle = self.cycle_now;
+        let mark = |e: &mut Option<SafetyEvent>| {
+            if let Some(e) = e
+                && e.cycle == cycle
+                && e.switch_cycle.is_none()
+            {
+                e.switch_cycle = Some(cycle);
+                e.switch_ns = Some(switch_ns);
+            }
+        };
+        self.counts.first_events.iter_mut().for_each(mark);
+        self.log.iter_mut().for_each(mark);
     }
 
     /// The oldest event not yet handed out, for logging (off the hot path).
@@ -749,6 +868,8 @@ impl Safety {
     /// Decides the cycle (after this cycle's [`Self::on_command`] calls).
     pub fn decide(&mut self, input: &CycleInput<'_>) -> Decision {
         let now = input.now_ns;
+        self.cycle_now = self.counts.cycles;
+        self.now_ns = now;
         let in_torque = self.mode == ArmMode::Torque;
         let mut leave = false;
         // Causes that latch, seen in any mode (counted once each).
@@ -829,8 +950,9 @@ impl Safety {
         let hold = core::mem::take(&mut self.cyc_hold);
         let fresh = core::mem::take(&mut self.cyc_fresh_torque);
         let refused = core::mem::take(&mut self.cyc_refused);
-        let valid = fresh && !refused && !blocked && !hold;
-        self.prev_cycle_ns = now;
+        // A fresh command computed more than the stale time ago (its stamp) does not arm.
+        let old = now.saturating_sub(self.last_fresh_ns.unwrap_or(0)) > self.limits.stale_ns;
+        let valid = fresh && !refused && !blocked && !hold && !old;
         self.counts.cycles += 1;
         self.run = if valid { self.run.saturating_add(1) } else { 0 };
         if leave || hold || blocked {
@@ -879,6 +1001,13 @@ impl Safety {
                 *m = m.max(v.abs());
             }
         }
+    }
+
+    /// The run ends with the arm in torque mode (the duration ran out): the caller switches it
+    /// to position mode; no event, nothing latched.
+    pub fn end_torque_mode(&mut self) {
+        self.current = None;
+        self.mode = ArmMode::Position;
     }
 
     /// A vendor call made to carry out the decision failed (`SwitchTrajectoryTorque`,
@@ -941,6 +1070,15 @@ mod tests {
         c
     }
 
+    /// Takes `c` at `now_ns`, stamped then unless it carries a stamp (as controller-rt stamps).
+    fn on(s: &mut Safety, c: &Command, now_ns: u64) {
+        let mut c = *c;
+        if c.stamp_ns == 0 {
+            c.stamp_ns = now_ns;
+        }
+        s.on_command(&c, now_ns);
+    }
+
     fn input(now_ns: u64, r: &ArmReading) -> CycleInput<'_> {
         CycleInput {
             now_ns,
@@ -953,7 +1091,7 @@ mod tests {
     /// One cycle at `t` ms with one command `u` (None: no command).
     fn cycle(s: &mut Safety, t: u64, u: Option<&[f64]>, r: &ArmReading) -> Decision {
         if let Some(u) = u {
-            s.on_command(&torque(t, u), t * MS);
+            on(s, &torque(t, u), t * MS);
         }
         s.decide(&input(t * MS, r))
     }
@@ -982,7 +1120,7 @@ mod tests {
         assert_eq!(cycle(&mut s, 0, None, &r), Decision::StayPosition);
         let mut c = torque(0, &[1.0; 6]);
         c.token = 7;
-        s.on_command(&c, 10 * MS);
+        on(&mut s, &c, 10 * MS);
         assert_eq!(s.decide(&input(10 * MS, &r)), Decision::StayPosition);
         assert_eq!(s.counts().untrusted, 1);
         assert_eq!(s.counts().first_untrusted, Some((7, 0)));
@@ -1011,12 +1149,12 @@ mod tests {
         for t in (10..=50).step_by(10) {
             let mut c = torque(t, &[1.0; 6]);
             c.token = TOKEN + 1;
-            s.on_command(&c, t * MS);
+            on(&mut s, &c, t * MS);
             assert_eq!(s.decide(&input(t * MS, &r)), Decision::Torque, "{t}");
         }
         let mut c = torque(60, &[1.0; 6]);
         c.token = 0;
-        s.on_command(&c, 60 * MS);
+        on(&mut s, &c, 60 * MS);
         assert_eq!(s.decide(&input(60 * MS, &r)), Decision::ToPosition);
         assert_eq!(s.counts().events_of(Cause::StaleCommand), 1);
         assert_eq!(s.counts().untrusted, 6);
@@ -1044,7 +1182,7 @@ mod tests {
         // Computed at 5 ms, arrived at 20 ms: fresh from 5 ms on, stale after 55 ms.
         let mut c = torque(1, &[1.0; 6]);
         c.stamp_ns = 5 * MS;
-        s.on_command(&c, 20 * MS);
+        on(&mut s, &c, 20 * MS);
         assert_eq!(s.decide(&input(20 * MS, &r)), Decision::Torque);
         assert_eq!(cycle(&mut s, 55, None, &r), Decision::Torque);
         assert_eq!(cycle(&mut s, 56, None, &r), Decision::ToPosition);
@@ -1090,8 +1228,8 @@ mod tests {
     #[test]
     fn a_refused_command_is_an_event_even_when_a_valid_one_follows_in_the_cycle() {
         let mut s = armed();
-        s.on_command(&torque(1, &[99.0; 6]), 10 * MS);
-        s.on_command(&torque(2, &[1.0; 6]), 10 * MS);
+        on(&mut s, &torque(1, &[99.0; 6]), 10 * MS);
+        on(&mut s, &torque(2, &[1.0; 6]), 10 * MS);
         assert_eq!(s.decide(&input(10 * MS, &reading())), Decision::ToPosition);
     }
 
@@ -1201,7 +1339,7 @@ mod tests {
             call: "GetAngularForce",
             code: 1022,
         };
-        s.on_command(&torque(1, &[1.0; 6]), 10 * MS);
+        on(&mut s, &torque(1, &[1.0; 6]), 10 * MS);
         let d = s.decide(&CycleInput {
             reading: Err(e),
             ..input(10 * MS, &r)
@@ -1258,13 +1396,13 @@ mod tests {
         let mut s = armed();
         let r = reading();
         // While we command torques, the base says torque: fine.
-        s.on_command(&torque(1, &[1.0; 6]), 10 * MS);
+        on(&mut s, &torque(1, &[1.0; 6]), 10 * MS);
         let d = s.decide(&CycleInput {
             base_mode: Some(Ok(ArmMode::Torque)),
             ..input(10 * MS, &r)
         });
         assert_eq!(d, Decision::Torque);
-        s.on_command(&torque(2, &[1.0; 6]), 20 * MS);
+        on(&mut s, &torque(2, &[1.0; 6]), 20 * MS);
         let d = s.decide(&CycleInput {
             base_mode: Some(Ok(ArmMode::Position)),
             ..input(20 * MS, &r)
@@ -1301,7 +1439,7 @@ mod tests {
                 controller_gone: false,
             };
             for t in 1..5 {
-                s.on_command(&torque(t, &[1.0; 6]), t * 10 * MS);
+                on(&mut s, &torque(t, &[1.0; 6]), t * 10 * MS);
                 let d = s.decide(&CycleInput {
                     flags,
                     ..input(t * 10 * MS, &r)
@@ -1325,7 +1463,7 @@ mod tests {
         // Before torque mode was ever entered: counted, and it never is.
         let mut s = safety();
         let r = reading();
-        s.on_command(&torque(0, &[1.0; 6]), 0);
+        on(&mut s, &torque(0, &[1.0; 6]), 0);
         let d = s.decide(&CycleInput {
             flags: ExternalFlags {
                 shutdown: true,
@@ -1345,7 +1483,7 @@ mod tests {
             controller_gone: true,
             ..ExternalFlags::default()
         };
-        s.on_command(&torque(1, &[1.0; 6]), 10 * MS);
+        on(&mut s, &torque(1, &[1.0; 6]), 10 * MS);
         let d = s.decide(&CycleInput {
             flags: gone,
             ..input(10 * MS, &r)
@@ -1353,7 +1491,7 @@ mod tests {
         assert_eq!(d, Decision::ToPosition);
         assert_eq!(s.counts().events_of(Cause::ControllerGone), 1);
         for t in 2..30 {
-            s.on_command(&torque(t, &[1.0; 6]), t * 10 * MS);
+            on(&mut s, &torque(t, &[1.0; 6]), t * 10 * MS);
             let d = s.decide(&CycleInput {
                 flags: gone,
                 ..input(t * 10 * MS, &r)
@@ -1379,7 +1517,7 @@ mod tests {
         let mut hold = torque(1, &[0.0; 6]);
         hold.mode = CommandMode::Hold as u32;
         hold.n_joints = 0; // whatever its n_joints
-        s.on_command(&hold, 10 * MS);
+        on(&mut s, &hold, 10 * MS);
         assert_eq!(s.decide(&input(10 * MS, &r)), Decision::ToPosition);
         assert_eq!(s.counts().events_total(), 0);
         assert_eq!(s.counts().hold_commands, 1);
@@ -1392,11 +1530,11 @@ mod tests {
         );
         assert_eq!(s.counts().torque_entries, 2);
         // A torque command after a hold in the same cycle: the last word wins.
-        s.on_command(&hold, 520 * MS);
-        s.on_command(&torque(2, &[1.0; 6]), 520 * MS);
+        on(&mut s, &hold, 520 * MS);
+        on(&mut s, &torque(2, &[1.0; 6]), 520 * MS);
         assert_eq!(s.decide(&input(520 * MS, &r)), Decision::Torque);
-        s.on_command(&torque(3, &[1.0; 6]), 530 * MS);
-        s.on_command(&hold, 530 * MS);
+        on(&mut s, &torque(3, &[1.0; 6]), 530 * MS);
+        on(&mut s, &hold, 530 * MS);
         assert_eq!(s.decide(&input(530 * MS, &r)), Decision::ToPosition);
     }
 
@@ -1406,7 +1544,7 @@ mod tests {
         let r = reading();
         let mut hold = torque(1, &[0.0; 6]);
         hold.mode = CommandMode::Hold as u32;
-        s.on_command(&hold, 10 * MS);
+        on(&mut s, &hold, 10 * MS);
         let d = s.decide(&CycleInput {
             flags: ExternalFlags {
                 controller_gone: true,
@@ -1418,7 +1556,7 @@ mod tests {
         assert_eq!(s.counts().events_total(), 0);
         // Without the Hold, the same cycle is an event.
         let mut s = armed();
-        s.on_command(&torque(1, &[0.0; 6]), 10 * MS);
+        on(&mut s, &torque(1, &[0.0; 6]), 10 * MS);
         let d = s.decide(&CycleInput {
             flags: ExternalFlags {
                 controller_gone: true,
@@ -1431,32 +1569,146 @@ mod tests {
     }
 
     #[test]
-    fn wrong_joints_and_modes_are_refused_and_counted_but_are_no_event() {
+    fn wrong_joints_and_modes_are_refused_counted_and_leave_torque_mode() {
         let mut s = armed();
         let r = reading();
-        s.on_command(&torque(1, &[1.0; 5]), 10 * MS);
+        on(&mut s, &torque(1, &[1.0; 5]), 10 * MS);
         let mut v = torque(2, &[1.0; 6]);
         v.mode = CommandMode::Velocity as u32;
-        s.on_command(&v, 10 * MS);
+        on(&mut s, &v, 10 * MS);
         let mut u = torque(3, &[1.0; 6]);
         u.mode = 99;
-        s.on_command(&u, 10 * MS);
+        on(&mut s, &u, 10 * MS);
         assert_eq!(
             s.decide(&input(10 * MS, &r)),
-            Decision::Torque,
-            "the command in force stays"
+            Decision::ToPosition,
+            "the torque in force does not stay"
         );
+        assert!(s.torques().is_empty());
         let c = s.counts();
         assert_eq!(
             (c.refused.n_joints, c.refused.mode, c.refused.total()),
             (1, 2, 3)
         );
-        assert_eq!(c.events_total(), 0);
-        // …and not fresh: the stale rule fires on time.
-        assert_eq!(cycle(&mut s, 50, None, &r), Decision::Torque);
-        s.on_command(&torque(4, &[1.0; 5]), 51 * MS);
-        assert_eq!(s.decide(&input(51 * MS, &r)), Decision::ToPosition);
+        assert_eq!(c.events_of(Cause::RefusedCommand), 1);
+        assert_eq!(c.events_total(), 1);
+        let e = s.take_event().unwrap();
+        assert_eq!((e.value, e.limit), (5.0, 6.0), "the first: 5 joints for 6");
+        // A wrong mode alone does it too, and neither arms again.
+        let mut s = armed();
+        on(&mut s, &v, 10 * MS);
+        assert_eq!(s.decide(&input(10 * MS, &r)), Decision::ToPosition);
+        assert_eq!(s.counts().events_of(Cause::RefusedCommand), 1);
+        for t in 2..40 {
+            on(&mut s, &torque(t, &[1.0; 5]), t * 10 * MS);
+            assert_eq!(s.decide(&input(t * 10 * MS, &r)), Decision::StayPosition);
+        }
+    }
+
+    #[test]
+    fn a_command_stamped_long_before_its_arrival_is_old_not_fresh() {
+        // In torque mode: stamped 60 ms before it arrives (controller-rt stopped between
+        // stamping and publishing): the stale rule fires in the cycle it arrives.
+        let mut s = armed();
+        let r = reading();
+        assert_eq!(cycle(&mut s, 40, None, &r), Decision::Torque);
+        let mut c = torque(1, &[1.0; 6]);
+        c.stamp_ns = MS;
+        on(&mut s, &c, 61 * MS);
+        assert_eq!(s.decide(&input(61 * MS, &r)), Decision::ToPosition);
         assert_eq!(s.counts().events_of(Cause::StaleCommand), 1);
+        // In position mode: it does not enter torque mode.
+        let mut s = safety();
+        let mut c = torque(1, &[1.0; 6]);
+        c.stamp_ns = 10 * MS;
+        on(&mut s, &c, 100 * MS);
+        assert_eq!(s.decide(&input(100 * MS, &r)), Decision::StayPosition);
+        // A stamp from the future counts from the arrival.
+        let mut c = torque(2, &[1.0; 6]);
+        c.stamp_ns = 900 * MS;
+        on(&mut s, &c, 110 * MS);
+        assert_eq!(s.decide(&input(110 * MS, &r)), Decision::EnterTorque);
+        assert_eq!(cycle(&mut s, 160, None, &r), Decision::Torque);
+        assert_eq!(cycle(&mut s, 161, None, &r), Decision::ToPosition);
+    }
+
+    /// Enters torque mode from `t` ms on, then a NaN command: one non-latching event; returns
+    /// the time after it and the decision of the event's cycle.
+    fn one_fault(s: &mut Safety, mut t: u64, r: &ArmReading) -> (u64, Decision) {
+        let mut n = 0;
+        while cycle(s, t, Some(&[1.0; 6]), r) != Decision::EnterTorque {
+            t += 10;
+            n += 1;
+            if n > 100 {
+                return (t, Decision::StayPosition);
+            }
+        }
+        t += 10;
+        (t + 10, cycle(s, t, Some(&[f64::NAN; 6]), r))
+    }
+
+    #[test]
+    fn repeated_faults_within_the_window_latch_position_mode() {
+        let mut s = safety();
+        let r = reading();
+        let mut t = 0;
+        for k in 0..REPEAT_LIMIT {
+            let (t2, d) = one_fault(&mut s, t, &r);
+            assert_eq!(d, Decision::ToPosition, "fault {k}");
+            t = t2;
+        }
+        assert_eq!(s.latched(), Some(Cause::RepeatedFaults));
+        assert_eq!(s.counts().events_of(Cause::RepeatedFaults), 1);
+        assert_eq!(s.counts().events_of(Cause::NonFiniteCommand), 5);
+        let causes: Vec<Cause> = s.repeated_causes().map(|(_, c)| c).collect();
+        assert_eq!(causes, vec![Cause::NonFiniteCommand; REPEAT_LIMIT]);
+        for k in 0..200 {
+            assert_eq!(
+                cycle(&mut s, t + 10 * k, Some(&[1.0; 6]), &r),
+                Decision::StayPosition
+            );
+        }
+        // The same faults spread over more than the window re-arm every time.
+        let mut s = safety();
+        let mut t = 0;
+        for k in 0..3 * REPEAT_LIMIT {
+            let (t2, d) = one_fault(&mut s, t, &r);
+            assert_eq!(d, Decision::ToPosition, "fault {k}");
+            t = t2 + 2_600;
+        }
+        assert_eq!(s.latched(), None);
+        assert_eq!(s.counts().events_of(Cause::RepeatedFaults), 0);
+    }
+
+    #[test]
+    fn a_noted_switch_marks_the_events_of_its_cycle_only() {
+        let mut s = armed();
+        let r = reading();
+        assert_eq!(cycle(&mut s, 50, None, &r), Decision::Torque);
+        assert_eq!(cycle(&mut s, 61, None, &r), Decision::ToPosition);
+        s.note_position_switch(123);
+        let e = *s.counts().recorded_events().next().unwrap();
+        assert_eq!(
+            (e.cycle, e.cause_ns, e.switch_cycle, e.switch_ns),
+            (2, 61 * MS, Some(2), Some(123))
+        );
+        assert_eq!(s.take_event(), Some(e), "the log's copy too");
+        // An event seen in position mode (no switch made) keeps none, even after a later one.
+        let d = s.decide(&CycleInput {
+            flags: ExternalFlags {
+                user_stop: true,
+                ..ExternalFlags::default()
+            },
+            ..input(70 * MS, &r)
+        });
+        assert_eq!(d, Decision::StayPosition);
+        assert_eq!(cycle(&mut s, 80, None, &r), Decision::StayPosition);
+        s.note_position_switch(456);
+        let e = s.take_event().unwrap();
+        assert_eq!(
+            (e.cause, e.switch_cycle, e.switch_ns),
+            (Cause::UserStop, None, None)
+        );
     }
 
     #[test]
@@ -1543,7 +1795,8 @@ mod tests {
                 cycle(&mut s, t, Some(&[f64::NAN; 6]), &r),
                 Decision::ToPosition
             );
-            t += 10;
+            // Spread out: no more than four events in the re-arming window.
+            t += 2_600;
         }
         let c = s.counts();
         assert_eq!(c.events_of(Cause::NonFiniteCommand), 100);

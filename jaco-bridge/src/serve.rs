@@ -26,7 +26,21 @@
 //!   tokens: while another process (an untrusted one) keeps a command publisher open, a dead
 //!   controller is caught by the stale-command rule instead.
 //! - **Every way out** leaves torque mode: the rules on a stop, a signal or a vendor error; the
-//!   [`PositionGuard`] on drop and on unwind; a panic hook on any thread (through a static).
+//!   cycle's thread itself at the end of the duration or the lockstep, before the side thread is
+//!   joined ([`BridgeCore::leave_torque_mode`]); the [`PositionGuard`] on drop and on unwind; a
+//!   panic hook on any thread (through a static).
+//! - **A failed switch to position mode** (`SwitchTrajectoryTorque(POSITION)` returning an
+//!   error): one all-zero torque command, then again, [`SWITCH_ATTEMPTS`] attempts in the period
+//!   (the guard and the hook retry alike); every failure is counted, the run ends (exit 1).
+//! - **Lockstep, a controller that vanishes** without leaving (SIGKILL): the wait for its answer
+//!   watches the side thread's flag, so torque mode ends at once and the run ends (exit 1),
+//!   not after `--lockstep-timeout`.
+//! - **The summary's events** carry the detection (`cycle`, `cause_ns`) and the switch that was
+//!   actually made for them (`switch_cycle`, `switch_ns`: `CLOCK_MONOTONIC` when the call
+//!   returned; null when no switch was needed or every attempt failed).
+//! - **`jaco-bridge stop`** returns when the stop listener closes: the side thread lives on in
+//!   the returned core until [`BridgeCore::close`] (the binary calls it after writing the
+//!   summary).
 //! - **Dry run**: the same rules on the same commands, but the arm is never switched to torque
 //!   mode and never sent a torque; what would have been sent is counted (and logged, rate-limited).
 //! - **Ends**: the duration, SIGINT/SIGTERM, `jaco-bridge stop`, or a vendor error (the arm goes
@@ -45,6 +59,9 @@ use crate::stop::StopListener;
 
 /// The base loop's period, and the bridge's \[ns\] (the Jaco 2's 100 Hz).
 pub const PERIOD_NS: u64 = 10_000_000;
+
+/// Attempts at `SwitchTrajectoryTorque(POSITION)` within one cycle (and in the guard).
+pub const SWITCH_ATTEMPTS: u32 = 3;
 
 /// How often the side thread looks \[ms\].
 pub const WATCH_MS: u64 = 20;
@@ -107,9 +124,13 @@ pub enum ServeError {
         /// What is wrong.
         message: String,
     },
-    /// The link failed.
+    /// The link failed while running.
     #[error("{0}")]
     Link(String),
+    /// The link's services or the side thread could not be opened before the first cycle (a
+    /// prefix in use, iceoryx2's resources).
+    #[error("cannot start serving on the link: {0}")]
+    StartUp(String),
     /// The stop service failed.
     #[error(transparent)]
     Stop(#[from] crate::stop::StopError),
@@ -216,8 +237,12 @@ pub struct LoopCounts {
     pub would_send: u64,
     /// Dry run: times torque mode would have been entered.
     pub would_enter: u64,
-    /// Switches to position mode made (`SwitchTrajectoryTorque(POSITION)`).
+    /// Switches to position mode made (`SwitchTrajectoryTorque(POSITION)` returned success).
     pub position_switches: u64,
+    /// `SwitchTrajectoryTorque(POSITION)` calls that failed (each attempt).
+    pub position_switch_failures: u64,
+    /// Switches made at the end of the run by [`BridgeCore::leave_torque_mode`] (0 or 1).
+    pub end_switches: u64,
     /// Lockstep ticks.
     pub lockstep_ticks: u64,
     /// Lockstep: mean wait for the controller \[µs\].
@@ -250,6 +275,11 @@ pub struct BridgeCore<A: Arm> {
     /// Dry run: what was last logged (cycle).
     dry_logged: u64,
     untrusted_logged: bool,
+    /// The outcome of this cycle's [`BridgeCore::switch_to_position`], if it ran.
+    last_switch: Option<Result<(), VendorError>>,
+    /// The side thread, kept after the run until the core is dropped (its stop listener closes
+    /// then: `jaco-bridge stop` returns after the summary is written).
+    watch: Option<Watch>,
 }
 
 impl<A: Arm> BridgeCore<A> {
@@ -275,6 +305,8 @@ impl<A: Arm> BridgeCore<A> {
             last_decision: Decision::StayPosition,
             dry_logged: 0,
             untrusted_logged: false,
+            last_switch: None,
+            watch: None,
         }
     }
 
@@ -292,6 +324,12 @@ impl<A: Arm> BridgeCore<A> {
         } else {
             self.base_flags &= !StateFlags::SIMULATED;
         }
+    }
+
+    /// Joins the side thread kept after the run and closes its stop listener: call after the
+    /// summary is written (`jaco-bridge stop` returns then). Dropping the core does it too.
+    pub fn close(&mut self) {
+        self.watch = None;
     }
 
     /// The arm.
@@ -392,6 +430,7 @@ impl<A: Arm> BridgeCore<A> {
             base_mode,
             flags,
         };
+        let was_torque = self.safety.mode() == ArmMode::Torque;
         let mut d = self.safety.decide(&input);
         // A failed read or mode query ends the run (after the switch to position mode).
         if let Err(e) = self.read_result {
@@ -414,10 +453,7 @@ impl<A: Arm> BridgeCore<A> {
         }
         let result = match d {
             Decision::StayPosition => Ok(()),
-            Decision::ToPosition => {
-                self.counts.position_switches += 1;
-                self.arm.set_mode(ArmMode::Position)
-            }
+            Decision::ToPosition => self.switch_to_position(was_torque, true),
             Decision::EnterTorque => self
                 .arm
                 .set_mode(ArmMode::Torque)
@@ -426,15 +462,74 @@ impl<A: Arm> BridgeCore<A> {
         };
         if let Err(e) = result {
             self.fatal.get_or_insert(e);
-            if d != Decision::ToPosition {
+            if self.last_switch.is_none() {
+                // A call of torque mode failed (the switch to it, or the send): leave at once
+                // (the call may be the link to the arm itself).
                 d = self.safety.on_vendor_error(e);
-                self.counts.position_switches += 1;
-                // Best effort: the call that failed may be the link to the arm itself.
-                let _ = self.arm.set_mode(ArmMode::Position);
+                let _ = self.switch_to_position(true, false);
             }
         }
+        self.last_switch = None;
         self.last_decision = d;
         d
+    }
+
+    /// `SwitchTrajectoryTorque(POSITION)`, up to [`SWITCH_ATTEMPTS`] times; after a first
+    /// failure while the base may be in torque mode (`torque`), one all-zero torque command
+    /// goes first, so that a switch that keeps failing leaves no torque in force. Each failed
+    /// attempt is counted (`position_switch_failures`), each success in `position_switches`; on
+    /// success the rules' events of this cycle get the switch ([`Safety::note_position_switch`]).
+    ///
+    /// # Real-time
+    /// Does not allocate.
+    /// A failure ends the run (`fatal`); the run's first vendor error is, with `record`, the
+    /// rules' vendor error event too (the switch, if a retry makes it, is noted on it).
+    fn switch_to_position(&mut self, torque: bool, record: bool) -> Result<(), VendorError> {
+        let mut last = Ok(());
+        for attempt in 0..SWITCH_ATTEMPTS {
+            match self.arm.set_mode(ArmMode::Position) {
+                Ok(()) => {
+                    self.counts.position_switches += 1;
+                    self.safety.note_position_switch(monotonic_ns());
+                    self.last_switch = Some(Ok(()));
+                    return Ok(());
+                }
+                Err(e) => {
+                    self.counts.position_switch_failures += 1;
+                    last = Err(e);
+                    // The run's first vendor error is the rules' event too; a switch failing
+                    // after another vendor error (the device gone) is counted above only.
+                    if attempt == 0 && self.fatal.is_none() {
+                        self.fatal = Some(e);
+                        if record {
+                            self.safety.on_vendor_error(e);
+                        }
+                    }
+                    if attempt == 0 && torque {
+                        let zeros = [0.0; MAX_JOINTS];
+                        let n = self.arm.joints().min(MAX_JOINTS);
+                        let _ = self.arm.send_torques(zeros.get(..n).unwrap_or(&[]));
+                    }
+                }
+            }
+        }
+        self.last_switch = Some(last);
+        last
+    }
+
+    /// Leaves torque mode at the end of the run (the duration ran out, the lockstep's deadline,
+    /// a link failure): not a safety event of the arm, but a switch made by the cycle before
+    /// anything else closes, counted in `position_switches` (and `end_switches`). Nothing when
+    /// the rules have the arm in position mode already (or in a dry run).
+    pub fn leave_torque_mode(&mut self) {
+        if self.dry_run || self.safety.mode() != ArmMode::Torque {
+            return;
+        }
+        self.safety.end_torque_mode();
+        self.counts.end_switches += 1;
+        let _ = self.switch_to_position(true, true);
+        self.last_switch = None;
+        self.last_decision = Decision::ToPosition;
     }
 
     /// The rules' oldest event not yet handed out (what [`Self::log_events`] logs).
@@ -464,6 +559,20 @@ impl<A: Arm> BridgeCore<A> {
                 cycle = e.cycle,
                 "safety event: {e}; position mode"
             );
+            if e.cause == Cause::RepeatedFaults {
+                let causes: Vec<&str> = self
+                    .safety
+                    .repeated_causes()
+                    .map(|(_, c)| c.as_str())
+                    .collect();
+                tracing::warn!(
+                    ?causes,
+                    "{} faults within {} s ({}): torque mode stays off for the rest of the run",
+                    crate::safety::REPEAT_LIMIT,
+                    crate::safety::REPEAT_WINDOW_NS / 1_000_000_000,
+                    causes.join(", ")
+                );
+            }
         }
         if self.dry_run
             && matches!(self.last_decision, Decision::EnterTorque | Decision::Torque)
@@ -481,12 +590,21 @@ impl<A: Arm> BridgeCore<A> {
 
     /// The summary (one JSON object).
     pub fn summary(&self, settings: &ServeSettings) -> serde_json::Value {
-        summary_json(
+        let mut v = summary_json(
             self.safety.counts(),
             &self.counts,
             settings,
             self.arm.joints(),
-        )
+        );
+        let repeated: Vec<&str> = self
+            .safety
+            .repeated_causes()
+            .map(|(_, c)| c.as_str())
+            .collect();
+        if let Some(o) = v.as_object_mut() {
+            o.insert("repeated_fault_causes".into(), repeated.into());
+        }
+        v
     }
 }
 
@@ -508,7 +626,9 @@ pub fn summary_json(
             serde_json::json!({
                 "cause": e.cause.as_str(),
                 "cycle": e.cycle,
-                "switch_cycle": e.cycle,
+                "cause_ns": e.cause_ns,
+                "switch_cycle": e.switch_cycle,
+                "switch_ns": e.switch_ns,
                 "joint": e.joint,
                 "value": finite_or_null(e.value),
                 "limit": finite_or_null(e.limit),
@@ -543,6 +663,8 @@ pub fn summary_json(
         "would_enter_torque_mode": l.would_enter,
         "would_send": l.would_send,
         "position_switches": l.position_switches,
+        "position_switch_failures": l.position_switch_failures,
+        "end_switches": l.end_switches,
         "safety_events": events,
         "safety_events_total": s.events_total(),
         "safety_event_list": recorded,
@@ -632,7 +754,7 @@ impl PositionGuard {
                 {
                     PANICS.fetch_add(1, Ordering::SeqCst);
                     for (_, e) in g.iter() {
-                        let code = e();
+                        let (code, _) = engage_with_retries(e);
                         eprintln!(
                             "jaco-bridge: panic: the arm was switched to position mode (SwitchTrajectoryTorque returned {code})"
                         );
@@ -645,13 +767,27 @@ impl PositionGuard {
     }
 }
 
+/// `engage` until it returns `NO_ERROR_KINOVA`, at most [`SWITCH_ATTEMPTS`] times: (the last
+/// code, the attempts made).
+pub fn engage_with_retries(engage: &Engage) -> (i32, u32) {
+    let mut code = kinova_api::NO_ERROR_KINOVA;
+    for attempt in 1..=SWITCH_ATTEMPTS {
+        code = engage();
+        if code == kinova_api::NO_ERROR_KINOVA {
+            return (code, attempt);
+        }
+    }
+    (code, SWITCH_ATTEMPTS)
+}
+
 impl Drop for PositionGuard {
     fn drop(&mut self) {
-        let code = (self.engage)();
+        let (code, attempts) = engage_with_retries(&self.engage);
         if code != kinova_api::NO_ERROR_KINOVA {
             tracing::warn!(
                 code,
-                "switching to position mode on the way out returned {code}"
+                attempts,
+                "switching to position mode on the way out returned {code} ({attempts} attempts)"
             );
         }
         PANIC_ENGAGE
@@ -665,6 +801,8 @@ impl Drop for PositionGuard {
 #[derive(Debug, Default)]
 struct WatchFlags {
     controller_gone: AtomicBool,
+    /// Times a controller was seen to go (the flag rising).
+    gone_count: AtomicU64,
     user_stop: AtomicBool,
     quit: AtomicBool,
 }
@@ -720,6 +858,7 @@ impl Watch {
                         seen = true;
                         f.controller_gone.store(false, Ordering::SeqCst);
                     } else if seen && !f.controller_gone.swap(true, Ordering::SeqCst) {
+                        f.gone_count.fetch_add(1, Ordering::SeqCst);
                         tracing::info!("the controller's command publisher is gone");
                     }
                     // Drain the samples the controller sends us too.
@@ -747,6 +886,11 @@ impl Watch {
                 Err(ServeError::Link("the side thread ended at start-up".into()))
             }
         }
+    }
+
+    /// Times the side thread saw a controller go (its command publisher vanish).
+    pub fn gone_count(&self) -> u64 {
+        self.flags.gone_count.load(Ordering::SeqCst)
     }
 
     /// The flags for this cycle.
@@ -879,8 +1023,8 @@ pub fn serve<A: Arm>(
             Some(Ok(())) => {}
         }
     }
-    let ports = Ports::open(&settings.prefix, description)?;
-    let watch = Watch::spawn(&settings.prefix)?;
+    let ports = Ports::open(&settings.prefix, description).map_err(start_up)?;
+    let watch = Watch::spawn(&settings.prefix).map_err(start_up)?;
     let start = monotonic_ns();
     let end = settings
         .duration_s
@@ -916,9 +1060,24 @@ pub fn serve<A: Arm>(
         core.counts.end = EndReason::VendorError;
         core.counts.failure.get_or_insert(e.to_string());
     }
+    // Whatever ended the run, the cycle's thread leaves torque mode now, before the side
+    // thread is joined (the duration's end is no event of the arm: the rules had it in torque
+    // mode).
+    core.leave_torque_mode();
     core.log_events();
-    drop(watch);
+    // The side thread (and its stop listener) lives on with the core: `jaco-bridge stop`
+    // returns once the caller has written the summary and dropped the core.
+    core.watch = Some(watch);
     Ok(core)
+}
+
+/// A failure before the first cycle is a start-up failure (exit 2), named in one line.
+fn start_up(e: ServeError) -> ServeError {
+    match e {
+        ServeError::Link(m) => ServeError::StartUp(m),
+        ServeError::Stop(e) => ServeError::StartUp(e.to_string()),
+        e => e,
+    }
 }
 
 /// Whether the run ends after this cycle, and why.
@@ -1016,6 +1175,12 @@ fn run_lockstep<A: Arm>(
         f.shutdown || f.user_stop || end.is_some_and(|e| monotonic_ns() >= e)
     };
     let stop: &dyn Fn() -> bool = &stop;
+    // The wait for the controller's answer also ends when its node vanished (a SIGKILLed
+    // controller-rt sends no leave): counted from the controller's last join.
+    let gone_base = std::cell::Cell::new(watch.gone_count());
+    let gone = || watch.gone_count() > gone_base.get();
+    let stop_or_gone = || stop() || gone();
+    let stop_or_gone: &dyn Fn() -> bool = &stop_or_gone;
     let robot = &ports.robot;
     let wait_for_controller = |master: &mut Clockmaster| {
         tracing::info!("lockstep: waiting for controller-rt to join");
@@ -1042,7 +1207,7 @@ fn run_lockstep<A: Arm>(
         ServeError::Link(e.to_string())
     };
     match wait_for_controller(&mut master) {
-        Ok(()) => {}
+        Ok(()) => gone_base.set(watch.gone_count()),
         Err(LockstepError::Interrupted) => {
             finish(core, 0);
             return Ok(());
@@ -1067,8 +1232,25 @@ fn run_lockstep<A: Arm>(
             })
             .map_err(|e| lockstep_fail(core, t, e))?;
         let mut work = monotonic_ns().saturating_sub(w0);
-        match master.wait_done(k, t, stop) {
+        match master.wait_done(k, t, stop_or_gone) {
             Ok(Round::Done) => {}
+            Err(LockstepError::Interrupted) if !stop() && gone() => {
+                tracing::warn!(
+                    tick = k,
+                    "lockstep: controller-rt's node is gone without leaving (killed?)"
+                );
+                let _ = drain_commands(core, &ports.commands, t);
+                let gone = ExternalFlags {
+                    controller_gone: true,
+                    ..watch.flags()
+                };
+                core.act(t, gone);
+                core.log_events();
+                core.counts.end = EndReason::Lockstep;
+                return Err(ServeError::Link(format!(
+                    "lockstep: controller-rt's node vanished at tick {k} without leaving (killed?); the arm was switched to position mode"
+                )));
+            }
             Ok(Round::Deserted) => {
                 tracing::info!(tick = k, "lockstep: controller-rt left");
                 // Its last words (the exit Hold) first.
@@ -1082,6 +1264,7 @@ fn run_lockstep<A: Arm>(
                 core.log_events();
                 match wait_for_controller(&mut master) {
                     Ok(()) => {
+                        gone_base.set(watch.gone_count());
                         k += 1;
                         if let Some(Err(e)) = core.arm_mut().step() {
                             core.fatal.get_or_insert(e);
@@ -1323,6 +1506,134 @@ mod tests {
     }
 
     #[test]
+    fn the_summary_records_the_real_switch_of_each_event() {
+        let mut c = core(false);
+        c.start().unwrap();
+        cycle(&mut c, 0, Some(torque(0, 0.1)));
+        // Stale at cycle 6 (60 ms > 50 ms): detected and switched in that cycle.
+        for k in 1..=6 {
+            cycle(&mut c, k, None);
+        }
+        assert_eq!(c.last_decision(), Decision::ToPosition);
+        let t0 = monotonic_ns();
+        let s = c.summary(&ServeSettings::default());
+        let e = &s["safety_event_list"][0];
+        assert_eq!(e["cause"], "stale_command");
+        assert_eq!(
+            (e["cycle"].as_u64(), e["switch_cycle"].as_u64()),
+            (Some(6), Some(6))
+        );
+        assert_eq!(e["cause_ns"].as_u64(), Some(6 * PERIOD_NS));
+        let sw = e["switch_ns"].as_u64().unwrap();
+        assert!(sw > 0 && sw <= t0, "CLOCK_MONOTONIC of the switch: {sw}");
+        // An event whose switch failed every time has none.
+        let mut c = core(false);
+        cycle(&mut c, 0, Some(torque(0, 0.1)));
+        c.arm_mut().fail_position_switches = 100;
+        let (_, d) = cycle(&mut c, 1, Some(torque(1, 99.0)));
+        assert_eq!(d, Decision::ToPosition);
+        let s = c.summary(&ServeSettings::default());
+        let e = &s["safety_event_list"][0];
+        assert_eq!(
+            (e["cause"].as_str(), e["cycle"].as_u64()),
+            (Some("torque_limit"), Some(1))
+        );
+        assert!(
+            e["switch_cycle"].is_null() && e["switch_ns"].is_null(),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn a_failed_switch_to_position_mode_zeroes_the_torque_and_is_retried() {
+        let mut c = core(false);
+        cycle(&mut c, 0, Some(torque(0, 0.5)));
+        assert_eq!(c.arm().mode, ArmMode::Torque);
+        c.arm_mut().fail_position_switches = 2;
+        let sends = c.arm().sends;
+        // An over-limit command: leave torque mode; the switch fails twice, then works.
+        let (_, d) = cycle(&mut c, 1, Some(torque(1, 99.0)));
+        assert_eq!(d, Decision::ToPosition);
+        assert_eq!(c.arm().mode, ArmMode::Position);
+        assert_eq!(c.arm().sends, sends + 1, "one command between the attempts");
+        assert_eq!(c.arm().last_sent[..6], [0.0; 6], "all zeros");
+        let s = c.summary(&ServeSettings::default());
+        assert_eq!(s["position_switch_failures"], 2);
+        assert_eq!(s["position_switches"], 1);
+        assert_eq!(s["safety_events"]["vendor_error"], 1, "{s}");
+        assert_eq!(c.fatal().map(|e| e.code), Some(1022), "the run ends");
+        // Both events of the cycle carry the switch the retry made.
+        let list = s["safety_event_list"].as_array().unwrap();
+        assert_eq!(list.len(), 2);
+        assert!(list.iter().all(|e| e["switch_cycle"] == 1), "{list:?}");
+        // A switch that always fails: SWITCH_ATTEMPTS attempts, one zero command.
+        let mut c = core(false);
+        cycle(&mut c, 0, Some(torque(0, 0.5)));
+        c.arm_mut().fail_position_switches = 100;
+        let sends = c.arm().sends;
+        cycle(&mut c, 1, Some(torque(1, 99.0)));
+        assert_eq!(
+            c.counts().position_switch_failures,
+            u64::from(SWITCH_ATTEMPTS)
+        );
+        assert_eq!(c.arm().sends, sends + 1);
+        assert_eq!(c.arm().tau[..6], [0.0; 6], "no torque in force");
+    }
+
+    #[test]
+    fn the_guard_retries_a_failed_switch() {
+        let calls = Arc::new(AtomicU32::new(0));
+        let k = calls.clone();
+        let engage: Engage = Arc::new(move || {
+            if k.fetch_add(1, Ordering::SeqCst) < 2 {
+                1022
+            } else {
+                kinova_api::NO_ERROR_KINOVA
+            }
+        });
+        assert_eq!(
+            engage_with_retries(&engage),
+            (kinova_api::NO_ERROR_KINOVA, 3)
+        );
+        calls.store(0, Ordering::SeqCst);
+        drop(PositionGuard::new(engage.clone()));
+        assert_eq!(calls.load(Ordering::SeqCst), 3);
+        let never: Engage = Arc::new(|| 1022);
+        assert_eq!(engage_with_retries(&never), (1022, SWITCH_ATTEMPTS));
+    }
+
+    #[test]
+    fn leaving_torque_mode_at_the_end_is_a_switch_not_an_event() {
+        let mut c = core(false);
+        cycle(&mut c, 0, Some(torque(0, 0.5)));
+        cycle(&mut c, 1, Some(torque(1, 0.5)));
+        assert_eq!(c.arm().mode, ArmMode::Torque);
+        c.leave_torque_mode();
+        assert_eq!(c.arm().mode, ArmMode::Position);
+        assert_eq!(c.safety().mode(), ArmMode::Position);
+        let s = c.summary(&ServeSettings::default());
+        assert_eq!(
+            (s["position_switches"].as_u64(), s["end_switches"].as_u64()),
+            (Some(1), Some(1))
+        );
+        assert_eq!(s["safety_events_total"], 0);
+        // In position mode already: nothing.
+        c.leave_torque_mode();
+        assert_eq!(c.counts().position_switches, 1);
+    }
+
+    #[test]
+    fn a_link_failure_at_start_up_exits_2() {
+        let e = start_up(ServeError::Link("cannot create publisher".into()));
+        assert_eq!(e.exit_code(), 2);
+        assert_eq!(
+            e.to_string(),
+            "cannot start serving on the link: cannot create publisher"
+        );
+        assert_eq!(ServeError::Link("x".into()).exit_code(), 1, "mid-run: 1");
+    }
+
+    #[test]
     fn the_firmware_leaving_torque_mode_stops_the_torques() {
         let mut c = core(false);
         c.arm_mut().firmware_switch_at = Some(4);
@@ -1461,6 +1772,18 @@ mod link_tests_support {
         )
     }
 
+    /// `serve`, then [`BridgeCore::close`] (as the binary does after writing its summary).
+    pub fn serve_and_close(
+        core: BridgeCore<FakeArm>,
+        settings: &ServeSettings,
+        engage: Engage,
+    ) -> Result<BridgeCore<FakeArm>, ServeError> {
+        serve(core, &description(), settings, engage).map(|mut c| {
+            c.close();
+            c
+        })
+    }
+
     pub fn description() -> RobotDescription {
         robot_model::builtin::load("jaco2")
             .unwrap()
@@ -1542,7 +1865,7 @@ mod link_tests {
         });
         let mut ctl = Controller::open(&prefix);
         let s2 = settings.clone();
-        let t = std::thread::spawn(move || serve(core(500.0), &description(), &s2, engage));
+        let t = std::thread::spawn(move || serve_and_close(core(500.0), &s2, engage));
         // The description comes as history.
         wait_for("the robot description", || {
             ctl.robot
@@ -1586,6 +1909,67 @@ mod link_tests {
     }
 
     #[test]
+    fn at_the_end_of_the_duration_the_cycle_leaves_torque_mode() {
+        let prefix = unique_prefix("bridge_duration");
+        let settings = ServeSettings {
+            prefix: prefix.clone(),
+            duration_s: Some(1.5),
+            ..ServeSettings::default()
+        };
+        // The guard's switch is not the arm's: only the cycle can put the FakeArm in position
+        // mode.
+        let engage: Engage = Arc::new(|| kinova_api::NO_ERROR_KINOVA);
+        let mut ctl = Controller::open(&prefix);
+        let s2 = settings.clone();
+        let t = std::thread::spawn(move || serve_and_close(core(30_000.0), &s2, engage));
+        while !t.is_finished() {
+            ctl.answer(TOKEN);
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        let core = t.join().unwrap().unwrap();
+        assert_eq!(core.counts().end, EndReason::Duration);
+        assert_eq!(
+            core.safety().counts().torque_entries,
+            1,
+            "it was in torque mode"
+        );
+        assert_eq!(core.arm().mode, ArmMode::Position);
+        assert_eq!(core.counts().end_switches, 1);
+        assert_eq!(core.safety().counts().events_total(), 0);
+    }
+
+    #[test]
+    fn stop_returns_after_the_bridge_closed_its_core() {
+        let prefix = unique_prefix("bridge_stop_summary");
+        let settings = ServeSettings {
+            prefix: prefix.clone(),
+            duration_s: Some(60.0),
+            ..ServeSettings::default()
+        };
+        let engage: Engage = Arc::new(|| kinova_api::NO_ERROR_KINOVA);
+        let written = Arc::new(AtomicBool::new(false));
+        let w = written.clone();
+        let s2 = settings.clone();
+        let t = std::thread::spawn(move || {
+            let mut c = serve(core(500.0), &description(), &s2, engage).unwrap();
+            // As the binary: the summary is written after `serve` returns.
+            std::thread::sleep(Duration::from_millis(300));
+            w.store(true, Ordering::SeqCst);
+            c.close();
+            c
+        });
+        let watcher = Link::open(&prefix, "watcher").unwrap();
+        let states: shared_types::link::Sub<PlantState> = watcher.subscriber().unwrap();
+        wait_for("a state", || matches!(states.receive_quiet(), Ok(Some(_))));
+        crate::stop::request_stop(&prefix, Duration::from_secs(30)).unwrap();
+        assert!(
+            written.load(Ordering::SeqCst),
+            "stop returned before the summary"
+        );
+        assert_eq!(t.join().unwrap().counts().end, EndReason::Stop);
+    }
+
+    #[test]
     fn the_controller_vanishing_is_noticed_off_the_cycle_before_the_stale_time() {
         let prefix = unique_prefix("bridge_gone");
         let settings = ServeSettings {
@@ -1597,7 +1981,7 @@ mod link_tests {
         let mut ctl = Controller::open(&prefix);
         let s2 = settings.clone();
         // A stale time far beyond the test: only the side thread can end torque mode.
-        let t = std::thread::spawn(move || serve(core(30_000.0), &description(), &s2, engage));
+        let t = std::thread::spawn(move || serve_and_close(core(30_000.0), &s2, engage));
         wait_for("torque mode", || {
             ctl.answer(TOKEN);
             ctl.last
@@ -1645,7 +2029,7 @@ mod lockstep_tests {
         let s2 = settings.clone();
         let mut arm_core = core(50.0);
         arm_core.arm_mut().stepped = true;
-        let t = std::thread::spawn(move || serve(arm_core, &description(), &s2, engage));
+        let t = std::thread::spawn(move || serve_and_close(arm_core, &s2, engage));
         let mut p = Participant::open(
             &link,
             participant::CONTROLLER,
@@ -1692,6 +2076,72 @@ mod lockstep_tests {
         // The probe at start-up, then one step per answered tick.
         assert_eq!(core.arm().steps, 1 + 50);
         assert_eq!(core.counts().end, EndReason::Stop);
+    }
+
+    #[test]
+    fn in_lockstep_a_killed_controller_ends_torque_mode_without_waiting_for_the_timeout() {
+        let prefix = unique_prefix("bridge_lockstep_kill");
+        let settings = ServeSettings {
+            prefix: prefix.clone(),
+            clock: ClockMode::Sim,
+            duration_s: Some(300.0),
+            lockstep_timeout_s: 300.0,
+            ..ServeSettings::default()
+        };
+        let engage: Engage = Arc::new(|| kinova_api::NO_ERROR_KINOVA);
+        let link = Link::open(&prefix, "controller").unwrap();
+        let states: Sub<PlantState> = link.subscriber().unwrap();
+        let commands: Pub<Command> = link.publisher().unwrap();
+        let s2 = settings.clone();
+        let mut arm_core = core(50.0);
+        arm_core.arm_mut().stepped = true;
+        let t = std::thread::spawn(move || serve_and_close(arm_core, &s2, engage));
+        let mut p = Participant::open(
+            &link,
+            participant::CONTROLLER,
+            PERIOD_NS,
+            WaitSettings::default(),
+        )
+        .unwrap();
+        let no = || false;
+        let mut tick = p.join(&no).unwrap();
+        for k in 0..20u64 {
+            let st = states.receive_quiet().unwrap().expect("the tick's state");
+            let mut c = Command::ZERO;
+            c.seq = k;
+            c.state_seq = st.seq;
+            c.stamp_ns = tick.sim_ns;
+            c.token = TOKEN;
+            c.n_joints = 6;
+            c.u[..6].fill(0.1);
+            commands.send(&c).unwrap();
+            tick = p.advance(&no).unwrap();
+        }
+        // Killed: no leave, its ports vanish.
+        let t_kill = std::time::Instant::now();
+        drop(p);
+        drop(commands);
+        let core = t.join().unwrap().unwrap();
+        assert!(
+            t_kill.elapsed() < Duration::from_secs(60),
+            "acted on after {:?}, not at the lockstep timeout",
+            t_kill.elapsed()
+        );
+        assert_eq!(core.counts().end, EndReason::Lockstep);
+        assert!(
+            core.counts()
+                .failure
+                .as_deref()
+                .is_some_and(|f| f.contains("vanished")),
+            "{:?}",
+            core.counts().failure
+        );
+        let s = core.safety().counts();
+        assert_eq!(s.torque_entries, 1);
+        assert_eq!(s.events_of(Cause::ControllerGone), 1, "{s:?}");
+        assert_eq!(core.arm().mode, ArmMode::Position);
+        let e = s.recorded_events().next().unwrap();
+        assert!(e.switch_cycle.is_some(), "{e:?}");
     }
 
     #[test]

@@ -2,8 +2,11 @@
 //!
 //! The bridge's own iceoryx2 event service `<prefix>/bridge/stop` (not one of the link's
 //! publish-subscribe topics): the running `serve` keeps a listener on it (polled by its side
-//! thread, off the cycle); `stop` notifies it and waits until the bridge's listener is gone,
-//! which happens when `serve` has switched the arm to position mode and returned.
+//! thread, off the cycle); `stop` notifies it and waits until the bridge's listener is gone.
+//! The bridge closes it last: after it switched the arm to position mode, returned from
+//! `serve`, and printed its summary line and wrote `--summary FILE` (only the arm's
+//! `StopControlAPI` / `CloseAPI` and the process's exit come after). So when `stop` returns,
+//! the summary file is there.
 
 use std::time::{Duration, Instant};
 
@@ -119,8 +122,8 @@ impl StopListener {
     }
 }
 
-/// `jaco-bridge stop`: notifies the bridge under `prefix` and waits up to `timeout` until it has
-/// left (its listener closed). Errors: no bridge there, or it did not exit in time.
+/// `jaco-bridge stop`: notifies the bridge under `prefix` and waits up to `timeout` until its
+/// listener closed (the bridge left torque mode and wrote its summary). Errors: no bridge there, or it did not exit in time.
 pub fn request_stop(prefix: &str, timeout: Duration) -> Result<(), StopError> {
     let (node, f) = open(prefix, "bridge-stop-request")?;
     let name = service_name(prefix);

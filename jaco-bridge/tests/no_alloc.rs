@@ -43,9 +43,10 @@ fn core(dry_run: bool) -> BridgeCore<FakeArm> {
 }
 
 /// What the controller sends in cycle `k`: a pattern with silences (stale), a refused command,
-/// untrusted ones and Holds.
+/// untrusted ones and Holds; one period of 6 s holds two events, so that re-arming never hits
+/// the repeated-faults limit (5 events within 10 s).
 fn command_for(k: u64) -> Option<Command> {
-    let phase = k % 200;
+    let phase = k % 600;
     if (100..110).contains(&phase) {
         return None; // silent 100 ms: the stale rule fires
     }
@@ -113,11 +114,12 @@ fn twenty_thousand_cycles_on_the_link_through_every_rule_do_not_allocate() {
         }
         let s = c.safety().counts();
         // The pattern went through the rules it was meant to.
-        assert!(s.events_of(Cause::StaleCommand) >= 50, "{s:?}");
-        assert!(s.events_of(Cause::TorqueLimit) >= 50, "{s:?}");
-        assert!(s.events_of(Cause::NonFiniteCommand) == 0 || s.refused.non_finite >= 50);
-        assert!(s.refused.n_joints >= 50 && s.untrusted >= 50 && s.hold_commands >= 50);
-        assert!(s.torque_entries >= 100, "{s:?}");
+        assert!(s.events_of(Cause::StaleCommand) >= 20, "{s:?}");
+        assert!(s.events_of(Cause::TorqueLimit) >= 20, "{s:?}");
+        assert!(s.events_of(Cause::NonFiniteCommand) == 0 || s.refused.non_finite >= 20);
+        assert!(s.refused.n_joints >= 30 && s.untrusted >= 30 && s.hold_commands >= 30);
+        assert!(s.torque_entries >= 60, "{s:?}");
+        assert_eq!(s.events_of(Cause::RepeatedFaults), 0, "{s:?}");
         if dry_run {
             assert_eq!(c.arm().sends, 0);
             assert!(c.counts().would_send > 10_000);
