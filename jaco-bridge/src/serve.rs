@@ -476,7 +476,8 @@ impl<A: Arm> BridgeCore<A> {
 
     /// `SwitchTrajectoryTorque(POSITION)`, up to [`SWITCH_ATTEMPTS`] times; after a first
     /// failure while the base may be in torque mode (`torque`), one all-zero torque command
-    /// goes first, so that a switch that keeps failing leaves no torque in force. Each failed
+    /// goes first, so that a switch that keeps failing leaves no torque in force (not after
+    /// 1011, `ERROR_LIBUSB_NO_DEVICE`: the device is gone). Each failed
     /// attempt is counted (`position_switch_failures`), each success in `position_switches`; on
     /// success the rules' events of this cycle get the switch ([`Safety::note_position_switch`]).
     ///
@@ -505,7 +506,8 @@ impl<A: Arm> BridgeCore<A> {
                             self.safety.on_vendor_error(e);
                         }
                     }
-                    if attempt == 0 && torque {
+                    // (Not when the device is gone: every call fails, there is nothing to zero.)
+                    if attempt == 0 && torque && e.code != kinova_api::ERROR_LIBUSB_NO_DEVICE {
                         let zeros = [0.0; MAX_JOINTS];
                         let n = self.arm.joints().min(MAX_JOINTS);
                         let _ = self.arm.send_torques(zeros.get(..n).unwrap_or(&[]));
@@ -1578,6 +1580,59 @@ mod tests {
         );
         assert_eq!(c.arm().sends, sends + 1);
         assert_eq!(c.arm().tau[..6], [0.0; 6], "no torque in force");
+    }
+
+    #[test]
+    fn no_zero_command_to_a_device_that_is_gone() {
+        struct Gone(FakeArm);
+        impl Arm for Gone {
+            fn joints(&self) -> usize {
+                self.0.joints()
+            }
+            fn read(&mut self, out: &mut ArmReading) -> Result<(), VendorError> {
+                self.0.read(out)
+            }
+            fn send_torques(&mut self, tau: &[f64]) -> Result<(), VendorError> {
+                self.0.send_torques(tau)
+            }
+            fn set_mode(&mut self, mode: ArmMode) -> Result<(), VendorError> {
+                if mode == ArmMode::Position && self.0.sends > 0 {
+                    return Err(VendorError {
+                        call: "SwitchTrajectoryTorque",
+                        code: kinova_api::ERROR_LIBUSB_NO_DEVICE,
+                    });
+                }
+                self.0.set_mode(mode)
+            }
+            fn mode(&mut self) -> Result<ArmMode, VendorError> {
+                self.0.mode()
+            }
+            fn step(&mut self) -> Option<Result<(), VendorError>> {
+                None
+            }
+        }
+        let chain = robot_model::builtin::load("jaco2")
+            .unwrap()
+            .fixed_chain()
+            .unwrap();
+        let safety = Safety::new(SafetyLimits::new(&limits(), chain).unwrap(), TOKEN);
+        let mut c = BridgeCore::new(Gone(FakeArm::new(6, &Q0)), safety, false, false);
+        c.read(0);
+        let mut cmd = torque(0, 0.5);
+        c.on_command(&cmd, 0);
+        assert_eq!(c.act(0, ExternalFlags::default()), Decision::EnterTorque);
+        c.read(PERIOD_NS);
+        cmd = torque(1, 99.0);
+        c.on_command(&cmd, PERIOD_NS);
+        assert_eq!(
+            c.act(PERIOD_NS, ExternalFlags::default()),
+            Decision::ToPosition
+        );
+        assert_eq!(
+            c.counts().position_switch_failures,
+            u64::from(SWITCH_ATTEMPTS)
+        );
+        assert_eq!(c.arm().0.sends, 1, "no zero command after 1011");
     }
 
     #[test]
