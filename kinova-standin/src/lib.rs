@@ -247,6 +247,15 @@ fn guard(name: &'static str, f: impl FnOnce() -> c_int) -> c_int {
 /// One ordinary call: not initialised → 2101; a slow rule sleeps (without the lock); the device
 /// gone → 1011; a fail rule's code; else `body`. Logged before it returns.
 fn call(name: &'static str, body: impl FnOnce(&mut Api, &mut Args) -> c_int) -> c_int {
+    call_logging(name, None, body)
+}
+
+/// [`call`] with the int/float argument `arg` logged whatever the answer (a refused call too).
+fn call_logging(
+    name: &'static str,
+    arg: Option<f64>,
+    body: impl FnOnce(&mut Api, &mut Args) -> c_int,
+) -> c_int {
     guard(name, || {
         let mut g = lock();
         let delay = match &mut g.api {
@@ -258,7 +267,10 @@ fn call(name: &'static str, body: impl FnOnce(&mut Api, &mut Args) -> c_int) -> 
             std::thread::sleep(Duration::from_millis(delay));
             g = lock();
         }
-        let mut args = Args::default();
+        let mut args = Args {
+            arg,
+            ..Args::default()
+        };
         let ret = match &mut g.api {
             None => ERROR_API_NOT_INITIALIZED,
             Some(api) if api.base.as_ref().is_some_and(Base::gone) => ERROR_LIBUSB_NO_DEVICE,
@@ -270,20 +282,6 @@ fn call(name: &'static str, body: impl FnOnce(&mut Api, &mut Args) -> c_int) -> 
         };
         g.log_call(name, ret, &args);
         ret
-    })
-}
-
-/// [`call_base`] for what needs the control API started (`StartControlAPI`, not yet
-/// `StopControlAPI`): else 1010 (ERROR_NOT_INITIALIZED), ignored.
-fn call_controlled(
-    name: &'static str,
-    needs_control: impl FnOnce() -> bool,
-    body: impl FnOnce(&mut Base, &mut Args) -> c_int,
-) -> c_int {
-    call(name, |api, args| match &mut api.base {
-        Some(_) if !api.control_started && needs_control() => ERROR_NOT_INITIALIZED,
-        Some(b) => body(b, args),
-        None => ERROR_NO_DEVICE_FOUND,
     })
 }
 
@@ -682,23 +680,30 @@ pub unsafe extern "C" fn GetAngularCommand(out: *mut AngularPosition) -> c_int {
 /// outside `StartControlAPI` … `StopControlAPI`); else 2100.
 #[unsafe(no_mangle)]
 pub extern "C" fn SwitchTrajectoryTorque(mode: c_int) -> c_int {
-    call_controlled(
+    // The mode asked for is logged also when the call is refused (the device gone, a fail rule).
+    call_logging(
         "SwitchTrajectoryTorque",
-        || mode == TORQUE,
-        |b, args| {
-            args.arg = Some(f64::from(mode));
-            if mode != POSITION && mode != TORQUE {
-                return ERROR_INVALID_PARAM;
-            }
-            match b.switch(mode) {
-                Ok(()) => NO_ERROR_KINOVA,
-                Err(e) => {
-                    eprintln!("kinova-standin: {e}");
-                    UNKNOWN_ERROR
-                }
-            }
+        Some(f64::from(mode)),
+        |api, args| match &mut api.base {
+            Some(_) if !api.control_started && mode == TORQUE => ERROR_NOT_INITIALIZED,
+            Some(b) => switch_body(b, mode, args),
+            None => ERROR_NO_DEVICE_FOUND,
         },
     )
+}
+
+fn switch_body(b: &mut Base, mode: c_int, args: &mut Args) -> c_int {
+    args.arg = Some(f64::from(mode));
+    if mode != POSITION && mode != TORQUE {
+        return ERROR_INVALID_PARAM;
+    }
+    match b.switch(mode) {
+        Ok(()) => NO_ERROR_KINOVA,
+        Err(e) => {
+            eprintln!("kinova-standin: {e}");
+            UNKNOWN_ERROR
+        }
+    }
 }
 
 /// `int GetTrajectoryTorqueMode(int *)`: 0 position, 1 torque.

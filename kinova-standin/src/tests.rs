@@ -549,6 +549,7 @@ fn the_device_disappears_mid_run() {
     );
     assert_eq!(send(&[0.0; 6]), ERROR_LIBUSB_NO_DEVICE);
     assert_eq!(SwitchTrajectoryTorque(TORQUE), ERROR_LIBUSB_NO_DEVICE);
+    assert_eq!(SwitchTrajectoryTorque(POSITION), ERROR_LIBUSB_NO_DEVICE);
     assert_eq!(
         with_base(Base::mode),
         Some(POSITION),
@@ -561,6 +562,13 @@ fn the_device_disappears_mid_run() {
     assert_eq!(fw.len(), 1);
     assert_eq!(fw[0]["event"], "device_gone");
     assert_eq!(fw[0]["period"], 5);
+    // A refused switch is logged with the mode it asked for.
+    let refused: Vec<_> = log
+        .iter()
+        .filter(|l| l["call"] == "SwitchTrajectoryTorque" && l["ret"] == 1011)
+        .map(|l| l["arg"].as_i64())
+        .collect();
+    assert_eq!(refused, [Some(1), Some(0)]);
 }
 
 #[test]
