@@ -84,6 +84,9 @@ pub struct BridgeRig {
     pub standin_cfg: PathBuf,
     /// The profile's `[limits] torque_max` [N·m].
     pub torque_max: Vec<f64>,
+    /// The profile's `[limits] stale_command_ms` [ms] (the bridge leaves torque mode when the
+    /// newest trusted command is older).
+    pub stale_command_ms: f64,
     clock: RigClock,
     controller_cfg: PathBuf,
     learn_cfg: PathBuf,
@@ -179,6 +182,8 @@ impl BridgeRig {
             }
         };
         let torque_max = toml_floats(&real, "limits", "torque_max");
+        let stale_command_ms = toml_number(&real, "limits", "stale_command_ms")
+            .unwrap_or_else(|| panic!("config/jaco2_real.toml: no [limits] stale_command_ms"));
         let scale = toml_number(&real, "arm", "reported_velocity_scale").unwrap_or(1.0);
         std::fs::write(
             &standin_cfg,
@@ -198,6 +203,7 @@ impl BridgeRig {
             profile,
             standin_cfg,
             torque_max,
+            stale_command_ms,
             clock,
             controller_cfg,
             learn_cfg,
@@ -323,22 +329,26 @@ impl BridgeRig {
         }
     }
 
-    /// Polls until the bridge has been in torque mode (a successful `SwitchTrajectoryTorque(1)`)
-    /// and the library received `n` torque commands since; returns the call log.
+    /// Polls until the arm is in torque mode now (see [`torque_mode_at`] for the log's last
+    /// call) and the library received `n` torque commands since the last switch into it; returns
+    /// the call log.
     pub fn wait_for_torque_mode(&self, n: usize, timeout: Duration) -> Vec<Call> {
         self.wait_for_calls(
             &format!("torque mode and {n} torque commands"),
             timeout,
-            |calls| {
-                switches(calls, 1).first().is_some_and(|on| {
-                    calls
-                        .iter()
-                        .filter(|c| c.seq > on.seq && c.call == "SendAngularTorqueCommand")
-                        .count()
-                        >= n
-                })
-            },
+            |calls| in_torque_mode_for(calls, n),
         )
+    }
+
+    /// The moment of a fault, read right after injecting it: the call log's last line.
+    pub fn mark(&self) -> Mark {
+        mark_of(&self.calls())
+    }
+
+    /// The bound, in base-loop periods, on a reaction to a stale command: the stale time in
+    /// periods plus 2 (the cycle it is seen in and the one-period grid).
+    pub fn stale_bound_periods(&self) -> u64 {
+        (self.stale_command_ms / 10.0).ceil() as u64 + 2
     }
 
     /// The bridge's summary file (panics naming the file when it is missing or not JSON).
@@ -558,6 +568,90 @@ pub fn cycles_from_last_torque(calls: &[Call], sw: &Call) -> Option<usize> {
             .count(),
     )
 }
+
+/// A moment in the call log: its last line when a fault was injected.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Mark {
+    /// The last call's `seq` (later calls came after the fault).
+    pub seq: u64,
+    /// Its base-loop period.
+    pub period: u64,
+    /// Its `CLOCK_MONOTONIC` time [ns].
+    pub t_ns: u64,
+    /// Whether the arm was in torque mode then ([`torque_mode_at`]).
+    pub torque: bool,
+}
+
+/// The mark of a call log: its last line (an empty log: seq 0, not in torque mode).
+pub fn mark_of(calls: &[Call]) -> Mark {
+    match calls.last() {
+        Some(c) => Mark {
+            seq: c.seq,
+            period: c.period,
+            t_ns: c.t_ns,
+            torque: torque_mode_at(calls, c.seq),
+        },
+        None => Mark {
+            seq: 0,
+            period: 0,
+            t_ns: 0,
+            torque: false,
+        },
+    }
+}
+
+/// Whether the arm was in torque mode after the call `seq`: the last successful
+/// `SwitchTrajectoryTorque` up to it asked for torque (1), and the base reported torque mode
+/// after the call (no firmware fallback since).
+pub fn torque_mode_at(calls: &[Call], seq: u64) -> bool {
+    let upto = || calls.iter().rev().filter(move |c| c.seq <= seq);
+    let last_switch = upto().find(|c| c.call == "SwitchTrajectoryTorque" && c.ret == 1);
+    let last = upto().next();
+    last_switch.is_some_and(|c| c.arg.map(|a| a as i64) == Some(1))
+        && last.is_some_and(|c| c.mode == "torque")
+}
+
+/// Whether the log ends in torque mode with at least `n` torque commands since the last
+/// successful switch into it.
+pub fn in_torque_mode_for(calls: &[Call], n: usize) -> bool {
+    let Some(last) = calls.last() else {
+        return false;
+    };
+    let Some(on) = switches(calls, 1).last().map(|c| c.seq) else {
+        return false;
+    };
+    torque_mode_at(calls, last.seq)
+        && calls
+            .iter()
+            .filter(|c| c.seq > on && c.call == "SendAngularTorqueCommand")
+            .count()
+            >= n
+}
+
+/// The first `SwitchTrajectoryTorque(0)` (position mode; whatever it answered) after the call
+/// `seq`.
+pub fn first_position_switch_after(calls: &[Call], seq: u64) -> Option<&Call> {
+    calls.iter().find(|c| {
+        c.seq > seq && c.call == "SwitchTrajectoryTorque" && c.arg.map(|a| a as i64) == Some(0)
+    })
+}
+
+/// The longest time [ms] between two consecutive calls from the call `from` to the call `to`:
+/// the bridge calls the library every 10 ms cycle, so a gap of more than a few periods is the VM
+/// (or the bridge) stalled — a window in which a bound in periods says nothing.
+pub fn longest_gap_ms(calls: &[Call], from: u64, to: u64) -> f64 {
+    let w: Vec<&Call> = calls
+        .iter()
+        .filter(|c| c.seq >= from && c.seq <= to && c.call != "firmware")
+        .collect();
+    w.windows(2)
+        .map(|p| p[1].t_ns.saturating_sub(p[0].t_ns) as f64 * 1e-6)
+        .fold(0.0, f64::max)
+}
+
+/// A stall of the VM in a test's window: the longest gap between calls beyond this [ms] (two
+/// bridge cycles and a half) makes the attempt inconclusive; the test retries it.
+pub const STALL_MS: f64 = 25.0;
 
 #[cfg(test)]
 mod tests {
