@@ -93,12 +93,14 @@ impl Run {
         p
     }
 
-    fn spawn(&self, extra: &[&str]) -> Child {
-        self.serve(extra)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap()
+    fn spawn(&self, extra: &[&str]) -> Guard {
+        Guard(Some(
+            self.serve(extra)
+                .stdout(Stdio::piped())
+                .stderr(Stdio::piped())
+                .spawn()
+                .unwrap(),
+        ))
     }
 
     fn stop(&self) -> Output {
@@ -124,8 +126,32 @@ impl Run {
     }
 }
 
-fn wait(child: Child) -> (Output, serde_json::Value) {
-    let out = child.wait_with_output().unwrap();
+/// A `serve` child that is killed (SIGKILL) and reaped when dropped: a test that fails before it
+/// waits for the bridge leaves none running.
+struct Guard(Option<Child>);
+
+impl Guard {
+    fn id(&self) -> u32 {
+        self.0.as_ref().map_or(0, Child::id)
+    }
+}
+
+impl Drop for Guard {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.0.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+fn wait(mut child: Guard) -> (Output, serde_json::Value) {
+    let out = child
+        .0
+        .take()
+        .expect("a running child")
+        .wait_with_output()
+        .unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout).to_string();
     let line = stdout.lines().last().unwrap_or("").to_string();
     let v = serde_json::from_str(&line).unwrap_or_else(|e| {
@@ -230,7 +256,15 @@ fn torque_mode_with_a_trusted_controller_then_stop_leaves_it_and_exits_0() {
     while out_of_hold < 30 && t0.elapsed() < Duration::from_secs(30) {
         out_of_hold += ctl.run_for(Duration::from_millis(50), 0.02);
     }
-    let stop = r.stop();
+    // `jaco-bridge stop` on a thread, the controller answering until it returns: a slow start of
+    // the stop process must not make the commands stale.
+    let stop = std::thread::scope(|sc| {
+        let h = sc.spawn(|| r.stop());
+        while !h.is_finished() {
+            ctl.run_for(Duration::from_millis(20), 0.02);
+        }
+        h.join().unwrap()
+    });
     assert_eq!(
         stop.status.code(),
         Some(0),
@@ -329,14 +363,14 @@ fn the_device_gone_mid_run_ends_in_position_mode_with_exit_1() {
 fn sigint_ends_with_130_and_sigterm_with_0_both_with_the_summary() {
     for (sig, code) in [(libc::SIGINT, 130), (libc::SIGTERM, 0)] {
         let r = Run::new("signal", "");
-        let child = r.spawn(&["--token", "1"]);
-        // Wait until it publishes.
-        let link = Link::open(&r.prefix, "watcher").unwrap();
-        let states: Sub<PlantState> = link.subscriber().unwrap();
+        let child = r.spawn(&["--token", &TOKEN.to_string()]);
+        // In torque mode (out of hold) under a trusted controller when the signal comes.
+        let mut ctl = Controller::open(&r.prefix);
         let t0 = Instant::now();
-        while states.receive_quiet().unwrap().is_none() {
-            assert!(t0.elapsed() < Duration::from_secs(30), "no state");
-            std::thread::sleep(Duration::from_millis(5));
+        let mut out_of_hold = 0;
+        while out_of_hold < 30 {
+            assert!(t0.elapsed() < Duration::from_secs(30), "never out of hold");
+            out_of_hold += ctl.run_for(Duration::from_millis(50), 0.02);
         }
         // SAFETY: kill(2) on our own child's pid.
         unsafe { libc::kill(child.id() as i32, sig) };
@@ -344,6 +378,21 @@ fn sigint_ends_with_130_and_sigterm_with_0_both_with_the_summary() {
         assert_eq!(out.status.code(), Some(code));
         assert_eq!(s["end"], "signal");
         assert_eq!(s["safety_events"]["shutdown"], 1);
+        assert_eq!(s["torque_mode_entries"], 1, "{s}");
+        // The arm left torque mode: the last switch is to position mode, no torque after it.
+        let calls = r.calls();
+        let last_switch = calls
+            .iter()
+            .rposition(|c| c["call"] == "SwitchTrajectoryTorque")
+            .expect("switches");
+        assert_eq!(calls[last_switch]["arg"], 0, "signal {sig}");
+        assert_eq!(calls[last_switch]["ret"], 1, "signal {sig}");
+        assert!(
+            !calls[last_switch..]
+                .iter()
+                .any(|c| c["call"] == "SendAngularTorqueCommand"),
+            "signal {sig}: a torque after the switch to position mode"
+        );
     }
 }
 
