@@ -337,6 +337,16 @@ fn a_command_without_the_token_is_refused_and_never_moves_the_arm() {
         std::thread::sleep(Duration::from_millis(10));
     }
     let m = rig.mark();
+    let stranger = rig.calls();
+    assert!(
+        switches(&stranger, 1).is_empty(),
+        "the bridge entered torque mode on a stranger's commands"
+    );
+    let sent = stranger
+        .iter()
+        .filter(|c| c.call == "SendAngularTorqueCommand")
+        .count();
+    assert_eq!(sent, 0, "a stranger's torques reached the library");
     // The positive control: the same sender with the run's token moves the arm (a bridge that
     // ignored every command, or never heard this sender, fails here).
     let t0 = std::time::Instant::now();
@@ -359,18 +369,6 @@ fn a_command_without_the_token_is_refused_and_never_moves_the_arm() {
     };
     drop(sender);
     let s = stop_bridge(&rig, bridge);
-    let before: Vec<&Call> = calls.iter().filter(|c| c.seq <= m.seq).collect();
-    assert!(
-        !before
-            .iter()
-            .any(|c| c.call == "SwitchTrajectoryTorque" && c.arg.map(|a| a as i64) == Some(1)),
-        "the bridge entered torque mode on a stranger's commands"
-    );
-    let sent = before
-        .iter()
-        .filter(|c| c.call == "SendAngularTorqueCommand")
-        .count();
-    assert_eq!(sent, 0, "a stranger's torques reached the library");
     assert!(
         switches(&calls, 1).iter().any(|c| c.seq > m.seq),
         "the trusted commands entered torque mode"
