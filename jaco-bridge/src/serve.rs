@@ -1114,7 +1114,7 @@ fn run_wall<A: Arm>(
     let mut deadline = start;
     let mut last_history = start;
     loop {
-        wait_until(deadline);
+        shared_types::link::wait_until(deadline);
         let now = monotonic_ns();
         let late = now.saturating_sub(deadline);
         {
@@ -1321,25 +1321,6 @@ fn run_lockstep<A: Arm>(
             core.counts.end = r;
             return Ok(());
         }
-    }
-}
-
-/// Sleeps until 200 µs before `deadline_ns` (in slices of at most 50 ms, so a shutdown request
-/// is seen), then spins to it.
-fn wait_until(deadline_ns: u64) {
-    const SPIN_NS: u64 = 200_000;
-    const SLICE_NS: u64 = 50_000_000;
-    loop {
-        let now = monotonic_ns();
-        if deadline_ns <= now + SPIN_NS || shutdown_requested() {
-            break;
-        }
-        std::thread::sleep(Duration::from_nanos(
-            (deadline_ns - now - SPIN_NS).min(SLICE_NS),
-        ));
-    }
-    while monotonic_ns() < deadline_ns && !shutdown_requested() {
-        std::hint::spin_loop();
     }
 }
 

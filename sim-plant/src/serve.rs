@@ -1032,7 +1032,7 @@ pub fn serve(mut core: ServeCore, settings: &ServeSettings) -> Result<ServeRepor
         if shutdown_requested() || end.is_some_and(|e| deadline >= e) {
             break;
         }
-        wait_until(deadline);
+        shared_types::link::wait_until(deadline);
         let now = monotonic_ns();
         let start_of_period = now;
         let late = now.saturating_sub(deadline);
@@ -1286,25 +1286,6 @@ fn go_real_time(priority: i32) -> Result<(), SimError> {
         return Err(bad(r.to_string()));
     }
     Ok(())
-}
-
-/// Sleeps until 200 µs before `deadline_ns` (in slices of at most 50 ms, so a shutdown request
-/// is seen even with a long period), then spins to it.
-fn wait_until(deadline_ns: u64) {
-    const SPIN_NS: u64 = 200_000;
-    const SLICE_NS: u64 = 50_000_000;
-    loop {
-        let now = monotonic_ns();
-        if deadline_ns <= now + SPIN_NS || shutdown_requested() {
-            break;
-        }
-        std::thread::sleep(Duration::from_nanos(
-            (deadline_ns - now - SPIN_NS).min(SLICE_NS),
-        ));
-    }
-    while monotonic_ns() < deadline_ns && !shutdown_requested() {
-        std::hint::spin_loop();
-    }
 }
 
 #[cfg(test)]

@@ -778,3 +778,23 @@ pub fn monotonic_ns() -> u64 {
         .wrapping_mul(1_000_000_000)
         .wrapping_add(ts.tv_nsec as u64)
 }
+
+/// Sleeps until 200 µs before `deadline_ns` of [`monotonic_ns`] (in slices of at most 50 ms, so
+/// a shutdown request is seen even with a long period), then spins to it; returns early on
+/// [`shutdown_requested`]. The fixed-rate loops of `sim-plant serve` and `jaco-bridge serve`.
+pub fn wait_until(deadline_ns: u64) {
+    const SPIN_NS: u64 = 200_000;
+    const SLICE_NS: u64 = 50_000_000;
+    loop {
+        let now = monotonic_ns();
+        if deadline_ns <= now + SPIN_NS || shutdown_requested() {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_nanos(
+            (deadline_ns - now - SPIN_NS).min(SLICE_NS),
+        ));
+    }
+    while monotonic_ns() < deadline_ns && !shutdown_requested() {
+        std::hint::spin_loop();
+    }
+}
