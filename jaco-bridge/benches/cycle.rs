@@ -12,9 +12,8 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
 use std::time::{Duration, Instant};
 
-use jaco_bridge::config::LimitsConfig;
 use jaco_bridge::fake::FakeArm;
-use jaco_bridge::safety::{Decision, ExternalFlags, Safety, SafetyLimits};
+use jaco_bridge::safety::{Decision, ExternalFlags};
 use jaco_bridge::serve::{BridgeCore, PERIOD_NS, link_cycle};
 use shared_types::link::{Link, Pub, Sub, unique_prefix};
 use shared_types::{Command, PlantState};
@@ -22,24 +21,11 @@ use shared_types::{Command, PlantState};
 const TOKEN: u64 = 1;
 
 fn core() -> BridgeCore<FakeArm> {
-    let chain = robot_model::builtin::load("jaco2")
-        .expect("the shipped model")
-        .fixed_chain()
-        .expect("its chain");
-    let cfg = LimitsConfig {
-        torque_max: vec![10.0; 6],
-        velocity_max: vec![2.0; 6],
-        position_margin: 0.05,
-        workspace_min: [-2.0, -2.0, -1.0],
-        workspace_max: [2.0, 2.0, 2.0],
-        // Long enough that the benchmark's fake clock never makes the command stale.
-        stale_command_ms: 60_000.0,
-    };
-    let safety = Safety::new(SafetyLimits::new(&cfg, chain).expect("limits"), TOKEN);
-    let mut arm = FakeArm::new(6, &[0.0, 3.1, 3.1, 0.0, 0.0, 0.0]);
+    // A stale time long enough that the benchmark's fake clock never makes the command stale.
+    let mut c = jaco_bridge::fake::fake_core(60_000.0, TOKEN, false);
     // Hardly any motion: the arm stays inside its limits however long the benchmark runs.
-    arm.dt = 1e-9;
-    BridgeCore::new(arm, safety, false, false)
+    c.arm_mut().dt = 1e-9;
+    c
 }
 
 fn command(k: u64) -> Command {

@@ -163,3 +163,42 @@ impl Arm for FakeArm {
         Some(Ok(()))
     }
 }
+
+/// The Jaco 2 pose the fake core starts at [rad] (joints 2 and 3 inside their limits).
+pub const FAKE_Q0: [f64; 6] = [0.0, 3.1, 3.1, 0.0, 0.0, 0.0];
+
+/// Wide limits for the fake core (torque 10 N·m, speed 2 rad/s, a 4 m box), with the given stale
+/// time [ms].
+pub fn fake_limits(stale_command_ms: f64) -> crate::config::LimitsConfig {
+    crate::config::LimitsConfig {
+        torque_max: vec![10.0; 6],
+        velocity_max: vec![2.0; 6],
+        position_margin: 0.05,
+        workspace_min: [-2.0, -2.0, -1.0],
+        workspace_max: [2.0, 2.0, 2.0],
+        stale_command_ms,
+    }
+}
+
+/// A bridge core over a 6-joint [`FakeArm`] at [`FAKE_Q0`], the shipped Jaco 2 model and
+/// [`fake_limits`]: what the bridge's tests, its benchmark and its allocation test run.
+///
+/// # Panics
+/// If the shipped model or the limits do not load (a test fixture).
+pub fn fake_core(
+    stale_command_ms: f64,
+    token: u64,
+    dry_run: bool,
+) -> crate::serve::BridgeCore<FakeArm> {
+    let chain = robot_model::builtin::load("jaco2")
+        .and_then(|m| m.fixed_chain())
+        .expect("the shipped Jaco 2 model");
+    let limits = crate::safety::SafetyLimits::new(&fake_limits(stale_command_ms), chain)
+        .expect("the fake core's limits");
+    crate::serve::BridgeCore::new(
+        FakeArm::new(6, &FAKE_Q0),
+        crate::safety::Safety::new(limits, token),
+        dry_run,
+        false,
+    )
+}

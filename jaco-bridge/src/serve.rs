@@ -66,25 +66,9 @@ pub const SWITCH_ATTEMPTS: u32 = 3;
 /// How often the side thread looks \[ms\].
 pub const WATCH_MS: u64 = 20;
 
-/// Which clock the bridge follows.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum ClockMode {
-    /// Real time: one cycle per 10 ms of `CLOCK_MONOTONIC`.
-    #[default]
-    Wall,
-    /// Simulated time, in lockstep with controller-rt (the stand-in's stepped clock).
-    Sim,
-}
-
-impl ClockMode {
-    /// `wall` or `sim`.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Self::Wall => "wall",
-            Self::Sim => "sim",
-        }
-    }
-}
+/// Which clock the bridge follows: the wall (one cycle per 10 ms of `CLOCK_MONOTONIC`) or the
+/// lockstep's (the stand-in's stepped clock).
+pub use shared_types::link::lockstep::ClockMode;
 
 /// Settings of the loop.
 #[derive(Debug, Clone, PartialEq)]
@@ -1327,34 +1311,17 @@ fn run_lockstep<A: Arm>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::LimitsConfig;
     use crate::fake::FakeArm;
+    use crate::fake::{FAKE_Q0, fake_core, fake_limits};
     use crate::safety::SafetyLimits;
     use shared_types::CommandMode;
     use std::sync::atomic::AtomicU32;
 
     const TOKEN: u64 = 42;
-    const Q0: [f64; 6] = [0.0, 3.1, 3.1, 0.0, 0.0, 0.0];
-
-    fn limits() -> LimitsConfig {
-        LimitsConfig {
-            torque_max: vec![10.0; 6],
-            velocity_max: vec![2.0; 6],
-            position_margin: 0.05,
-            workspace_min: [-2.0, -2.0, -1.0],
-            workspace_max: [2.0, 2.0, 2.0],
-            stale_command_ms: 50.0,
-        }
-    }
-
-    fn model() -> robot_model::ChainModel {
-        robot_model::builtin::load("jaco2").unwrap()
-    }
+    const Q0: [f64; 6] = FAKE_Q0;
 
     fn core(dry_run: bool) -> BridgeCore<FakeArm> {
-        let chain = model().fixed_chain().unwrap();
-        let safety = Safety::new(SafetyLimits::new(&limits(), chain).unwrap(), TOKEN);
-        BridgeCore::new(FakeArm::new(6, &Q0), safety, dry_run, false)
+        fake_core(50.0, TOKEN, dry_run)
     }
 
     fn torque(seq: u64, u: f64) -> Command {
@@ -1596,7 +1563,7 @@ mod tests {
             .unwrap()
             .fixed_chain()
             .unwrap();
-        let safety = Safety::new(SafetyLimits::new(&limits(), chain).unwrap(), TOKEN);
+        let safety = Safety::new(SafetyLimits::new(&fake_limits(50.0), chain).unwrap(), TOKEN);
         let mut c = BridgeCore::new(Gone(FakeArm::new(6, &Q0)), safety, false, false);
         c.read(0);
         let mut cmd = torque(0, 0.5);
@@ -1780,32 +1747,12 @@ mod tests {
 #[cfg(test)]
 mod link_tests_support {
     use super::*;
-    use crate::config::LimitsConfig;
     use crate::fake::FakeArm;
-    use crate::safety::SafetyLimits;
 
     pub const TOKEN: u64 = 99;
 
     pub fn core(stale_ms: f64) -> BridgeCore<FakeArm> {
-        let chain = robot_model::builtin::load("jaco2")
-            .unwrap()
-            .fixed_chain()
-            .unwrap();
-        let cfg = LimitsConfig {
-            torque_max: vec![10.0; 6],
-            velocity_max: vec![2.0; 6],
-            position_margin: 0.05,
-            workspace_min: [-2.0, -2.0, -1.0],
-            workspace_max: [2.0, 2.0, 2.0],
-            stale_command_ms: stale_ms,
-        };
-        let safety = Safety::new(SafetyLimits::new(&cfg, chain).unwrap(), TOKEN);
-        BridgeCore::new(
-            FakeArm::new(6, &[0.0, 3.1, 3.1, 0.0, 0.0, 0.0]),
-            safety,
-            false,
-            false,
-        )
+        crate::fake::fake_core(stale_ms, TOKEN, false)
     }
 
     /// `serve`, then [`BridgeCore::close`] (as the binary does after writing its summary).

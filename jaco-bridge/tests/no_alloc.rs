@@ -8,9 +8,8 @@
 
 use shared_types::alloc_count::{self, CountingAlloc};
 
-use jaco_bridge::config::LimitsConfig;
 use jaco_bridge::fake::FakeArm;
-use jaco_bridge::safety::{Cause, ExternalFlags, Safety, SafetyLimits};
+use jaco_bridge::safety::{Cause, ExternalFlags};
 use jaco_bridge::serve::{BridgeCore, PERIOD_NS, link_cycle};
 use shared_types::link::{Link, Pub, Sub, unique_prefix};
 use shared_types::{Command, CommandMode, PlantState};
@@ -21,25 +20,7 @@ static GLOBAL: CountingAlloc = CountingAlloc;
 const TOKEN: u64 = 5;
 
 fn core(dry_run: bool) -> BridgeCore<FakeArm> {
-    let chain = robot_model::builtin::load("jaco2")
-        .unwrap()
-        .fixed_chain()
-        .unwrap();
-    let cfg = LimitsConfig {
-        torque_max: vec![10.0; 6],
-        velocity_max: vec![2.0; 6],
-        position_margin: 0.05,
-        workspace_min: [-2.0, -2.0, -1.0],
-        workspace_max: [2.0, 2.0, 2.0],
-        stale_command_ms: 50.0,
-    };
-    let safety = Safety::new(SafetyLimits::new(&cfg, chain).unwrap(), TOKEN);
-    BridgeCore::new(
-        FakeArm::new(6, &[0.0, 3.1, 3.1, 0.0, 0.0, 0.0]),
-        safety,
-        dry_run,
-        false,
-    )
+    jaco_bridge::fake::fake_core(50.0, TOKEN, dry_run)
 }
 
 /// What the controller sends in cycle `k`: a pattern with silences (stale), a refused command,

@@ -86,25 +86,9 @@ pub struct ServeSettings {
     pub lockstep_timeout_s: f64,
 }
 
-/// Which clock `serve` follows.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum ClockMode {
-    /// Real time (times `time_scale`): one state per period of `CLOCK_MONOTONIC`.
-    #[default]
-    Wall,
-    /// Simulated time in lockstep with the participants: as fast as they answer.
-    Sim,
-}
-
-impl ClockMode {
-    /// `wall` or `sim`.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Self::Wall => "wall",
-            Self::Sim => "sim",
-        }
-    }
-}
+/// Which clock `serve` follows: the wall (times `time_scale`, one state per period of
+/// `CLOCK_MONOTONIC`) or the lockstep's (as fast as the participants answer).
+pub use shared_types::link::lockstep::ClockMode;
 
 impl Default for ServeSettings {
     fn default() -> Self {

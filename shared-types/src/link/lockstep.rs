@@ -25,6 +25,27 @@ use iceoryx2::prelude::*;
 use super::{Link, LinkError, Pub, Sub, Topic, err, monotonic_ns};
 use crate::lockstep::{AckKind, LockstepAck, LockstepTick, participant};
 
+/// Which clock a plant's loop (`sim-plant serve`, `jaco-bridge serve`) follows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ClockMode {
+    /// Real time: one period per period of `CLOCK_MONOTONIC` (times the loop's time scale).
+    #[default]
+    Wall,
+    /// Simulated time: the plant is the [`Clockmaster`] of a lockstep, as fast as the
+    /// participants answer.
+    Sim,
+}
+
+impl ClockMode {
+    /// `wall` or `sim`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Wall => "wall",
+            Self::Sim => "sim",
+        }
+    }
+}
+
 /// Participants a plant can wait for at once.
 pub const MAX_PARTICIPANTS: usize = 4;
 
