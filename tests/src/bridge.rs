@@ -11,7 +11,8 @@ use std::time::Duration;
 
 use shared_types::link::{monotonic_ns, unique_prefix};
 
-use crate::{ChildGuard, set_key, workspace_bin};
+use crate::rig::bin;
+use crate::{ChildGuard, set_key};
 
 /// The repository's root (this crate's parent).
 pub fn repo_root() -> PathBuf {
@@ -90,13 +91,6 @@ pub struct BridgeRig {
     clock: RigClock,
     controller_cfg: PathBuf,
     learn_cfg: PathBuf,
-}
-
-fn bin(name: &str) -> String {
-    workspace_bin(name)
-        .unwrap_or_else(|e| panic!("{e}"))
-        .display()
-        .to_string()
 }
 
 fn read_config(name: &str) -> String {
@@ -254,43 +248,22 @@ impl BridgeRig {
     /// `controller-rt` on the real-arm configuration (`--clock sim` in a simulated rig), its
     /// summary to `<dir>/<log>.json`; stderr to `<dir>/<log>.log`.
     pub fn spawn_controller(&self, log: &str) -> ChildGuard {
-        let cfg = self.controller_cfg.display().to_string();
-        let summary = self.dir.join(format!("{log}.json")).display().to_string();
-        let mut args = vec![
-            "--config",
-            &cfg,
-            "--prefix",
-            &self.prefix,
-            "--summary",
-            &summary,
-        ];
-        if self.clock == RigClock::Sim {
-            args.extend(["--clock", "sim"]);
-        }
-        ChildGuard::spawn_logged(
-            &bin("controller-rt"),
-            &args,
-            &self.dir.join(format!("{log}.log")),
-        )
-        .expect("starting controller-rt")
+        let extra: &[&str] = match self.clock {
+            RigClock::Sim => &["--clock", "sim"],
+            RigClock::Wall => &[],
+        };
+        crate::rig::spawn_controller_in(&self.dir, &self.controller_cfg, &self.prefix, log, extra)
     }
 
     /// `learner run` on the real-arm configuration; stderr to `<dir>/learner.log`.
     pub fn spawn_learner(&self) -> ChildGuard {
-        let cfg = self.learn_cfg.display().to_string();
-        let rd = self.run_dir.display().to_string();
-        let args = [
-            "run",
-            "--config",
-            &cfg,
-            "--run-dir",
-            &rd,
-            "--prefix",
+        crate::rig::spawn_learner_in(
+            &self.dir,
+            &self.learn_cfg,
+            &self.run_dir,
             &self.prefix,
-            "-q",
-        ];
-        ChildGuard::spawn_logged(&bin("learner"), &args, &self.dir.join("learner.log"))
-            .expect("starting the learner")
+            &["-q"],
+        )
     }
 
     /// A log file's text (empty when missing).

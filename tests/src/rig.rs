@@ -33,7 +33,8 @@ pub struct Rig {
     learn_cfg: PathBuf,
 }
 
-fn bin(name: &str) -> String {
+/// A workspace binary's path (panics naming how to build it when it is missing).
+pub(crate) fn bin(name: &str) -> String {
     workspace_bin(name)
         .unwrap_or_else(|e| panic!("{e}"))
         .display()
@@ -112,39 +113,12 @@ impl Rig {
 
     /// `controller-rt` writing its summary to `<dir>/<log>.json`; stderr to `<dir>/<log>.log`.
     pub fn spawn_controller(&self, log: &str) -> ChildGuard {
-        let cfg = self.controller_cfg.display().to_string();
-        let summary = self.dir.join(format!("{log}.json")).display().to_string();
-        let args = [
-            "--config",
-            &cfg,
-            "--prefix",
-            &self.prefix,
-            "--summary",
-            &summary,
-        ];
-        ChildGuard::spawn_logged(
-            &bin("controller-rt"),
-            &args,
-            &self.dir.join(format!("{log}.log")),
-        )
-        .expect("starting controller-rt")
+        spawn_controller_in(&self.dir, &self.controller_cfg, &self.prefix, log, &[])
     }
 
     /// `learner run`; stderr to `<dir>/learner.log`.
     pub fn spawn_learner(&self) -> ChildGuard {
-        let cfg = self.learn_cfg.display().to_string();
-        let rd = self.run_dir.display().to_string();
-        let args = [
-            "run",
-            "--config",
-            &cfg,
-            "--run-dir",
-            &rd,
-            "--prefix",
-            &self.prefix,
-        ];
-        ChildGuard::spawn_logged(&bin("learner"), &args, &self.dir.join("learner.log"))
-            .expect("starting the learner")
+        spawn_learner_in(&self.dir, &self.learn_cfg, &self.run_dir, &self.prefix, &[])
     }
 
     /// Waits for the learner to finish (it must succeed), stops the controller and the plant, and
@@ -182,6 +156,52 @@ impl Rig {
         let text = std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
         serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
     }
+}
+
+/// `controller-rt --config cfg --prefix prefix` with `extra` flags, its summary to
+/// `<dir>/<log>.json` and stderr to `<dir>/<log>.log` (the rigs' one way to start it).
+pub fn spawn_controller_in(
+    dir: &Path,
+    cfg: &Path,
+    prefix: &str,
+    log: &str,
+    extra: &[&str],
+) -> ChildGuard {
+    let cfg = cfg.display().to_string();
+    let summary = dir.join(format!("{log}.json")).display().to_string();
+    let mut args = vec!["--config", &cfg, "--prefix", prefix, "--summary", &summary];
+    args.extend_from_slice(extra);
+    ChildGuard::spawn_logged(
+        &bin("controller-rt"),
+        &args,
+        &dir.join(format!("{log}.log")),
+    )
+    .expect("starting controller-rt")
+}
+
+/// `learner run --config cfg --run-dir run_dir --prefix prefix` with `extra` flags; stderr to
+/// `<dir>/learner.log`.
+pub fn spawn_learner_in(
+    dir: &Path,
+    cfg: &Path,
+    run_dir: &Path,
+    prefix: &str,
+    extra: &[&str],
+) -> ChildGuard {
+    let cfg = cfg.display().to_string();
+    let rd = run_dir.display().to_string();
+    let mut args = vec![
+        "run",
+        "--config",
+        &cfg,
+        "--run-dir",
+        &rd,
+        "--prefix",
+        prefix,
+    ];
+    args.extend_from_slice(extra);
+    ChildGuard::spawn_logged(&bin("learner"), &args, &dir.join("learner.log"))
+        .expect("starting the learner")
 }
 
 /// Stops a process with SIGTERM, waits for it, and returns its stdout.
