@@ -423,7 +423,7 @@ pub fn blank_request() -> ControlRequest {
         n_episodes: 0,
         noisy: 1,
         n_joints: 0,
-        reserved: 0,
+        planned: 0,
         reset_q: [0.0; MAX_JOINTS],
     }
 }

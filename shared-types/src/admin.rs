@@ -36,8 +36,19 @@ pub enum AdminOp {
     BeyondLimit = 7,
     /// Add `value` [rad/s or m/s] to the reported velocity of `joint` for `count` states.
     VelocitySpike = 8,
-    /// End every fault now.
+    /// End every fault now (and disarm an armed [`AdminOp::Impulse`]; a payload stays).
     ClearFaults = 9,
+    /// Arm an external torque impulse: from the first plant period after the controller reports
+    /// policy step `count` of an episode (its step service, `<prefix>/controller/step`), add
+    /// `q[j]` [N·m, or N for a prismatic joint] to joint `j`'s applied torque (`n_joints`
+    /// entries) for `value` seconds (0 < `value` ≤ 1). `joint` = how many episodes it applies
+    /// to (1: once; 0: every episode until `ClearFaults` or `Reset`). The plant's physics
+    /// only: the torque is not reported in the state. Simulation only.
+    Impulse = 10,
+    /// Attach a point mass of `value` kg (0 ≤ `value` ≤ 20; 0 removes it) at `q[0..3]` [m] in the
+    /// end-effector frame, from the next period until changed (`Reset` keeps it). Simulation
+    /// only.
+    Payload = 11,
 }
 
 impl AdminOp {
@@ -53,6 +64,8 @@ impl AdminOp {
             7 => Self::BeyondLimit,
             8 => Self::VelocitySpike,
             9 => Self::ClearFaults,
+            10 => Self::Impulse,
+            11 => Self::Payload,
             _ => return None,
         })
     }
@@ -162,6 +175,37 @@ impl AdminMsg {
         }
         for (d, s) in m.qd.iter_mut().zip(qd).take(n) {
             *d = *s;
+        }
+        m
+    }
+
+    /// An impulse request ([`AdminOp::Impulse`]): `tau` (one entry per joint) for `duration_s`
+    /// from policy step `step`, for `episodes` episodes (0: every one).
+    pub fn impulse(seq: u64, step: u32, duration_s: f64, tau: &[f64], episodes: u32) -> Self {
+        let mut m = Self::ZERO;
+        m.seq = seq;
+        m.op = AdminOp::Impulse as u32;
+        m.count = step;
+        m.value = duration_s;
+        m.joint = episodes;
+        let n = tau.len().min(MAX_JOINTS);
+        m.n_joints = n as u32;
+        for (d, s) in m.q.iter_mut().zip(tau) {
+            *d = *s;
+        }
+        m
+    }
+
+    /// A payload request ([`AdminOp::Payload`]): `mass_kg` at `offset` [m] in the end-effector
+    /// frame.
+    pub fn payload(seq: u64, mass_kg: f64, offset: [f64; 3]) -> Self {
+        let mut m = Self::ZERO;
+        m.seq = seq;
+        m.op = AdminOp::Payload as u32;
+        m.value = mass_kg;
+        m.n_joints = 3;
+        for (d, s) in m.q.iter_mut().zip(offset) {
+            *d = s;
         }
         m
     }

@@ -45,8 +45,10 @@ pub struct ControlRequest {
     pub noisy: u32,
     /// Joints used in `reset_q`.
     pub n_joints: u32,
-    /// Reserved, zero.
-    pub reserved: u32,
+    /// 1: MPC re-plans this request's episodes (the controller publishes each step on
+    /// `<prefix>/controller/step` and, on simulated time, waits at each step from the second
+    /// for the plan of that step); 0: the policy alone.
+    pub planned: u32,
     /// The pose to reset to before each episode [rad].
     pub reset_q: [f64; MAX_JOINTS],
 }
@@ -137,9 +139,38 @@ pub struct StatusMsg {
     pub max_consecutive_misses: u32,
     /// Bits of the last safety event kind ([`crate::SafetyEvent`]).
     pub last_safety_event: u32,
+    /// The plan in use, from the plan service (0: none, or the episode's policy).
+    pub active_plan_id: u64,
+    /// Plans applied (used for at least one step) since start.
+    pub plans_applied: u64,
+    /// The id of the last rejected plan (plans have ids of their own; see `last_reject_*` for
+    /// policies and requests).
+    pub last_plan_reject_id: u64,
+    /// Detail `a` of the last plan rejection.
+    pub last_plan_reject_a: u64,
+    /// Detail `b` of the last plan rejection.
+    pub last_plan_reject_b: u64,
+    /// Plans accepted since start.
+    pub plans_accepted: u32,
+    /// Plans rejected since start.
+    pub plans_rejected: u32,
+    /// Code of the last plan rejection ([`crate::PolicyRejected::code`]; 0: none).
+    pub last_plan_reject_code: u32,
+    /// Steps of planned episodes (from the second) taken before their plan had arrived: they
+    /// ran on the gains in force (on simulated time, waits for a plan that timed out).
+    pub plan_steps_late: u32,
 }
 
 impl StatusMsg {
+    /// The last plan rejection, decoded.
+    pub fn last_plan_reject(&self) -> Option<crate::PolicyRejected> {
+        crate::PolicyRejected::from_wire(
+            self.last_plan_reject_code,
+            self.last_plan_reject_a,
+            self.last_plan_reject_b,
+        )
+    }
+
     /// The last rejection, decoded.
     pub fn last_reject(&self) -> Option<crate::PolicyRejected> {
         crate::PolicyRejected::from_wire(

@@ -103,8 +103,8 @@ pub struct EpisodeRecord {
     /// flag (it refused or clamped a command): the plant's count, as seen over the link. Not
     /// stored in the dataset.
     pub plant_clamp_events: u32,
-    /// Reserved, zero.
-    pub reserved: u32,
+    /// Plans (MPC) that produced at least one step's action in the episode.
+    pub plans_applied: u32,
     /// Limit breaches (position or velocity) during the episode.
     pub limit_events: u32,
     /// `x_t` per step, dX (state units).
@@ -115,6 +115,9 @@ pub struct EpisodeRecord {
     pub eps: [[f64; MAX_DU]; MAX_T],
     /// Time of the state `x_t` [ns], plant's clock.
     pub stamp_ns: [u64; MAX_T],
+    /// Which policy produced `u_t`: 0 = the episode's policy (`policy_id`), otherwise the id of
+    /// the plan (MPC) whose gains ran at step `t`.
+    pub plan_id: [u64; MAX_T],
 }
 
 impl EpisodeRecord {
@@ -147,7 +150,7 @@ impl EpisodeRecord {
     pub fn clear_header(&mut self) {
         self.token = 0;
         self.plant_clamp_events = 0;
-        self.reserved = 0;
+        self.plans_applied = 0;
         self.episode_id = 0;
         self.policy_id = 0;
         self.request_id = 0;

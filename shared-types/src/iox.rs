@@ -12,7 +12,7 @@ use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 use crate::type_names as names;
 use crate::{
     AdminMsg, Command, ControlRequest, EpisodeRecord, LockstepAck, LockstepTick, PlantState,
-    PolicyMsg, RobotDescription, StatusMsg,
+    PolicyMsg, RobotDescription, StatusMsg, StepMsg,
 };
 
 macro_rules! zero_copy {
@@ -37,4 +37,5 @@ zero_copy! {
     RobotDescription => names::ROBOT_DESCRIPTION,
     LockstepTick => names::LOCKSTEP_TICK,
     LockstepAck => names::LOCKSTEP_ACK,
+    StepMsg => names::STEP,
 }

@@ -28,7 +28,7 @@ macro_rules! link_layout_version {
 /// The Rust-only payloads' layout version (learner link, admin, lockstep).
 macro_rules! learner_link_layout_version {
     () => {
-        2
+        3
     };
 }
 
@@ -51,6 +51,7 @@ pub mod rng;
 mod robot;
 #[cfg(feature = "link")]
 pub mod rt_setup;
+mod step;
 mod time;
 
 pub use actuator::{Command, CommandMode, PlantState, StateFlags};
@@ -60,6 +61,7 @@ pub use episode::{EpisodeEnd, EpisodeRecord, SafetyEvent};
 pub use lockstep::{AckKind, LockstepAck, LockstepTick};
 pub use policy::{PolicyField, PolicyHeader, PolicyLimits, PolicyMsg, PolicyRejected, WhichDim};
 pub use robot::{JointDescKind, JointDescription, RobotDescription};
+pub use step::StepMsg;
 pub use time::{Nanos, Tick};
 
 /// The layout version of the actuator link's payloads ([`PlantState`], [`Command`],
@@ -102,6 +104,8 @@ pub mod type_names {
     /// [`crate::LockstepAck`].
     pub const LOCKSTEP_ACK: &str =
         concat!("armlearn::LockstepAck.v", learner_link_layout_version!());
+    /// [`crate::StepMsg`].
+    pub const STEP: &str = concat!("armlearn::StepMsg.v", learner_link_layout_version!());
 }
 
 /// Largest number of joints (actuated degrees of freedom) on the actuator link.
@@ -119,15 +123,16 @@ const _: () = {
     assert!(size_of::<Command>() == 104 && align_of::<Command>() == 8);
     assert!(
         size_of::<PolicyMsg>()
-            == 48 + MAX_T * 8 * (MAX_DU * MAX_DX + MAX_DU + MAX_DX + MAX_DU + MAX_DU * MAX_DU)
+            == 64 + MAX_T * 8 * (MAX_DU * MAX_DX + MAX_DU + MAX_DX + MAX_DU + MAX_DU * MAX_DU)
     );
     assert!(align_of::<PolicyMsg>() == 8);
-    assert!(size_of::<EpisodeRecord>() == 96 + MAX_T * 8 * (MAX_DX + 2 * MAX_DU + 1));
+    assert!(size_of::<EpisodeRecord>() == 96 + MAX_T * 8 * (MAX_DX + 2 * MAX_DU + 2));
     assert!(align_of::<EpisodeRecord>() == 8);
     assert!(
         size_of::<ControlRequest>() == 56 + 8 * MAX_JOINTS && align_of::<ControlRequest>() == 8
     );
-    assert!(size_of::<StatusMsg>() == 144 && align_of::<StatusMsg>() == 8);
+    assert!(size_of::<StatusMsg>() == 200 && align_of::<StatusMsg>() == 8);
+    assert!(size_of::<StepMsg>() == 72 + 8 * (MAX_DX + MAX_DU) && align_of::<StepMsg>() == 8);
     assert!(size_of::<AdminMsg>() == 48 + 16 * MAX_JOINTS && align_of::<AdminMsg>() == 8);
     assert!(size_of::<JointDescription>() == 112 && align_of::<JointDescription>() == 8);
     assert!(
@@ -168,5 +173,6 @@ impl_zeroed!(
     AdminMsg,
     RobotDescription,
     LockstepTick,
-    LockstepAck
+    LockstepAck,
+    StepMsg
 );

@@ -31,6 +31,14 @@ pub struct PolicyMsg {
     pub dx: u32,
     /// Action dimension `dU`, 1..=[`MAX_DU`].
     pub du: u32,
+    /// A plan's first step (MPC, [`PolicyMsg::validate_plan`]): rows before it are not used and
+    /// not validated. 0 for an iteration's policy.
+    pub start_step: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
+    /// A plan's episode (the controller's episode id it was computed in); 0 for an iteration's
+    /// policy.
+    pub episode_id: u64,
     /// `K_t`, dU×dX, column-major packed (unit: action unit per state unit).
     pub feedback: [[f64; MAX_DU * MAX_DX]; MAX_T],
     /// `k_t`, dU (action unit, e.g. [N·m]).
@@ -201,6 +209,35 @@ pub enum PolicyRejected {
         /// At which time step.
         step: u32,
     },
+    /// A plan's `start_step` is not below its horizon.
+    StartBeyondHorizon {
+        /// In the message.
+        start: u32,
+        /// The horizon.
+        horizon: u32,
+    },
+    /// A policy on the policy link carries a plan's fields (`start_step` or `episode_id` not 0).
+    PlanFieldsInPolicy {
+        /// `start_step` in the message.
+        start: u32,
+        /// `episode_id` in the message.
+        episode_id: u64,
+    },
+    /// A plan for an episode that is not the one running (it ended, or the plan is stale).
+    PlanForAnotherEpisode {
+        /// The plan's episode.
+        got: u64,
+        /// The running episode (0: none).
+        running: u64,
+    },
+    /// A plan starting at a step whose state cannot have been measured yet (beyond the first
+    /// step not yet started).
+    PlanStartsAhead {
+        /// The plan's first step.
+        start: u32,
+        /// The first step not yet started.
+        next: u32,
+    },
 }
 
 impl PolicyRejected {
@@ -220,6 +257,10 @@ impl PolicyRejected {
             Self::OperatingPointOutOfRange { .. } => 11,
             Self::MeanCommandAboveLimit { .. } => 12,
             Self::NoiseAboveBound { .. } => 13,
+            Self::StartBeyondHorizon { .. } => 14,
+            Self::PlanFieldsInPolicy { .. } => 15,
+            Self::PlanForAnotherEpisode { .. } => 16,
+            Self::PlanStartsAhead { .. } => 17,
         }
     }
 
@@ -247,6 +288,10 @@ impl PolicyRejected {
             Self::OperatingPointOutOfRange { index: i, step }
             | Self::MeanCommandAboveLimit { joint: i, step }
             | Self::NoiseAboveBound { row: i, step } => (u64::from(i), u64::from(step)),
+            Self::StartBeyondHorizon { start, horizon } => (u64::from(start), u64::from(horizon)),
+            Self::PlanFieldsInPolicy { start, episode_id } => (u64::from(start), episode_id),
+            Self::PlanForAnotherEpisode { got, running } => (got, running),
+            Self::PlanStartsAhead { start, next } => (u64::from(start), u64::from(next)),
         };
         (self.code(), a, b)
     }
@@ -295,6 +340,19 @@ impl PolicyRejected {
                 step: b32,
             },
             13 => Self::NoiseAboveBound { row: lo, step: b32 },
+            14 => Self::StartBeyondHorizon {
+                start: lo,
+                horizon: b32,
+            },
+            15 => Self::PlanFieldsInPolicy {
+                start: lo,
+                episode_id: b,
+            },
+            16 => Self::PlanForAnotherEpisode { got: a, running: b },
+            17 => Self::PlanStartsAhead {
+                start: lo,
+                next: b32,
+            },
             _ => return None,
         })
     }
@@ -366,6 +424,23 @@ impl fmt::Display for PolicyRejected {
                 f,
                 "noise factor L row {row} at step {step} exceeds the configured noise bound \
                  (policy.max_noise)"
+            ),
+            Self::StartBeyondHorizon { start, horizon } => write!(
+                f,
+                "plan start step {start} is not below the horizon {horizon}"
+            ),
+            Self::PlanFieldsInPolicy { start, episode_id } => write!(
+                f,
+                "a policy carries plan fields (start_step {start}, episode_id {episode_id}); \
+                 plans go to the plan service"
+            ),
+            Self::PlanForAnotherEpisode { got, running } => write!(
+                f,
+                "plan for episode {got}, but the running episode is {running} (0: none)"
+            ),
+            Self::PlanStartsAhead { start, next } => write!(
+                f,
+                "plan starts at step {start}, beyond the first step not yet started ({next})"
             ),
         }
     }
@@ -456,6 +531,64 @@ impl PolicyMsg {
         limits: &PolicyLimits,
         last_id: Option<u64>,
     ) -> Result<(), PolicyRejected> {
+        if self.token == limits.token && (self.start_step != 0 || self.episode_id != 0) {
+            return Err(PolicyRejected::PlanFieldsInPolicy {
+                start: self.start_step,
+                episode_id: self.episode_id,
+            });
+        }
+        self.validate_rows(limits, last_id)
+    }
+
+    /// Validates a plan (MPC's re-optimised rest of an episode) as [`PolicyMsg::validate`] does a
+    /// policy, over its rows from `start_step` on, and against the episode running:
+    /// `running` = (its episode id, 0 if none; the first step not yet started). Checks, after the
+    /// token: the plan's episode is the running one, `start_step` is below the horizon and not
+    /// beyond the first step not yet started (a plan for a step already passed is valid: the
+    /// executor applies it from the first step not yet started); then everything
+    /// [`PolicyMsg::validate`] checks. `last_id` is the last accepted *plan* id (plans have an
+    /// id sequence of their own).
+    ///
+    /// # Real-time
+    /// Does not allocate, block, or panic (O((T − start)·dU·dX): run it off the tick).
+    pub fn validate_plan(
+        &self,
+        limits: &PolicyLimits,
+        last_id: Option<u64>,
+        running: (u64, u32),
+    ) -> Result<(), PolicyRejected> {
+        if self.token != limits.token {
+            return Err(PolicyRejected::Untrusted);
+        }
+        let (episode, next) = running;
+        if self.episode_id != episode || episode == 0 {
+            return Err(PolicyRejected::PlanForAnotherEpisode {
+                got: self.episode_id,
+                running: episode,
+            });
+        }
+        if self.start_step >= self.horizon {
+            return Err(PolicyRejected::StartBeyondHorizon {
+                start: self.start_step,
+                horizon: self.horizon,
+            });
+        }
+        if self.start_step > next {
+            return Err(PolicyRejected::PlanStartsAhead {
+                start: self.start_step,
+                next,
+            });
+        }
+        self.validate_rows(limits, last_id)
+    }
+
+    /// The checks [`PolicyMsg::validate`] and [`PolicyMsg::validate_plan`] share, over the rows
+    /// from `start_step` on (all rows for a policy).
+    fn validate_rows(
+        &self,
+        limits: &PolicyLimits,
+        last_id: Option<u64>,
+    ) -> Result<(), PolicyRejected> {
         if self.token != limits.token {
             return Err(PolicyRejected::Untrusted);
         }
@@ -522,7 +655,7 @@ impl PolicyMsg {
             });
         }
         let (dx, du) = self.dims();
-        for t in 0..self.steps() {
+        for t in (self.start_step as usize).min(MAX_T)..self.steps() {
             let step = t as u32;
             let k_fb = &self.feedback[t][..du * dx];
             let k_ff = &self.feedforward[t][..du];
@@ -678,6 +811,9 @@ impl PolicyMsg {
         self.horizon = h.horizon;
         self.dx = h.dx;
         self.du = h.du;
+        self.start_step = 0;
+        self.reserved = 0;
+        self.episode_id = 0;
         for row in self.feedback.iter_mut() {
             row.fill(0.0);
         }

@@ -646,7 +646,7 @@ impl ServeCore {
         if needs_joint && joint >= n {
             return AdminStatus::BadJoint;
         }
-        let needs_count = !matches!(op, AdminOp::Reset | AdminOp::ClearFaults);
+        let needs_count = !matches!(op, AdminOp::Reset | AdminOp::ClearFaults | AdminOp::Payload);
         if needs_count && m.count == 0 {
             return AdminStatus::BadValue;
         }
@@ -655,6 +655,8 @@ impl ServeCore {
         }
         let f = &mut self.faults;
         match op {
+            // Disturbances: implemented with the plant's step subscription (issue #19).
+            AdminOp::Impulse | AdminOp::Payload => return AdminStatus::UnknownOp,
             AdminOp::Reset => {
                 if m.n_joints as usize != n
                     || m.q[..n].iter().chain(&m.qd[..n]).any(|v| !v.is_finite())

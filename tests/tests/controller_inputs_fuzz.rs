@@ -58,7 +58,7 @@ fn request(token: u64) -> impl Strategy<Value = ControlRequest> {
                 n_episodes,
                 noisy,
                 n_joints,
-                reserved,
+                planned: reserved,
                 reset_q,
             },
         )

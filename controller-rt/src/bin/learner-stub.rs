@@ -234,7 +234,7 @@ fn run(
         n_episodes: n,
         noisy: 1,
         n_joints: h.du,
-        reserved: 0,
+        planned: 0,
         reset_q,
     };
     if let Err(e) = control.send(&req) {

@@ -209,7 +209,7 @@ pub fn run_request(id: u64, policy_id: u64, n: u32, noisy: bool) -> ControlReque
         n_episodes: n,
         noisy: u32::from(noisy),
         n_joints: 2,
-        reserved: 0,
+        planned: 0,
         reset_q: [0.0; MAX_JOINTS],
     }
 }

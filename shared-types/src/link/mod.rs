@@ -147,7 +147,7 @@ fn err(op: &'static str, name: &str, reason: impl fmt::Debug) -> LinkError {
     }
 }
 
-/// The eight services.
+/// The services.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Topic {
     /// [`PlantState`], plant → controller.
@@ -170,6 +170,11 @@ pub enum Topic {
     LockstepTick,
     /// Lockstep answers, participants → plant.
     LockstepAck,
+    /// [`PolicyMsg`] plans (MPC), planner → controller: the rest of an episode re-optimised
+    /// from a measured state ([`PolicyMsg::validate_plan`]).
+    Plan,
+    /// [`crate::StepMsg`], controller → planner and observers: each policy step taken.
+    Step,
 }
 
 /// The iceoryx2 release every process on the links is built with (pinned `=0.9.3` in the root
@@ -228,6 +233,8 @@ impl Topic {
             Topic::Robot => "robot",
             Topic::LockstepTick => "lockstep/tick",
             Topic::LockstepAck => "lockstep/ack",
+            Topic::Plan => "plan",
+            Topic::Step => "controller/step",
         }
     }
 
@@ -307,6 +314,23 @@ impl Topic {
                 max_subscribers: 8,
                 buffer: 2,
                 history: 1,
+                borrowed: 2,
+            },
+            // Like the policy's (an untrusted publisher is seen and refused), without history:
+            // a plan is for the step it was made in, never for a late subscriber.
+            Topic::Plan => Qos {
+                max_publishers: 4,
+                max_subscribers: 2,
+                buffer: 4,
+                history: 0,
+                borrowed: 2,
+            },
+            // Every step of an episode reaches the planner: 64 steps of buffer (3.2 s at 20 Hz).
+            Topic::Step => Qos {
+                max_publishers: 2,
+                max_subscribers: 4,
+                buffer: 64,
+                history: 0,
                 borrowed: 2,
             },
         }
@@ -477,7 +501,13 @@ impl Link {
 
     /// A publisher on `topic`, which must carry `T`.
     pub fn publisher<T: LinkPayload>(&self) -> Result<Pub<T>, LinkError> {
-        let (name, f) = self.factory::<T>(T::TOPIC)?;
+        self.publisher_on::<T>(T::TOPIC)
+    }
+
+    /// A publisher of `T` on `topic` (a payload that travels on more than one topic: plans are
+    /// [`PolicyMsg`]s on [`Topic::Plan`]).
+    pub fn publisher_on<T: LinkPayload>(&self, topic: Topic) -> Result<Pub<T>, LinkError> {
+        let (name, f) = self.factory::<T>(topic)?;
         let inner = f
             .publisher_builder()
             .max_loaned_samples(PUBLISHER_MAX_LOANED_SAMPLES)
@@ -492,8 +522,13 @@ impl Link {
 
     /// A subscriber on the topic of `T`.
     pub fn subscriber<T: LinkPayload>(&self) -> Result<Sub<T>, LinkError> {
-        let (name, f) = self.factory::<T>(T::TOPIC)?;
-        let q = T::TOPIC.qos();
+        self.subscriber_on::<T>(T::TOPIC)
+    }
+
+    /// A subscriber of `T` on `topic` (see [`Link::publisher_on`]).
+    pub fn subscriber_on<T: LinkPayload>(&self, topic: Topic) -> Result<Sub<T>, LinkError> {
+        let (name, f) = self.factory::<T>(topic)?;
+        let q = topic.qos();
         let inner = f
             .subscriber_builder()
             .buffer_size(q.buffer)
@@ -542,6 +577,9 @@ impl LinkPayload for crate::LockstepTick {
 }
 impl LinkPayload for crate::LockstepAck {
     const TOPIC: Topic = Topic::LockstepAck;
+}
+impl LinkPayload for crate::StepMsg {
+    const TOPIC: Topic = Topic::Step;
 }
 
 type Factory<T> =
