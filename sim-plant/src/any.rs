@@ -191,4 +191,23 @@ impl Plant for AnyPlant {
     fn energy(&self, data: &mut AnyData, x: &[f64]) -> Result<f64, SimError> {
         dispatch!(self, data, |p, d| p.energy(d, x))
     }
+    fn set_external_torque(&self, data: &mut AnyData, tau: &[f64]) -> Result<(), SimError> {
+        dispatch!(self, data, |p, d| p.set_external_torque(d, tau))
+    }
+
+    fn set_payload(&mut self, mass_kg: f64, offset: [f64; 3]) -> Result<(), SimError> {
+        match self {
+            Self::Chain(p) => p.set_payload(mass_kg, offset),
+            Self::PointMass(p) => p.set_payload(mass_kg, offset),
+            Self::Arm2d(p) => p.set_payload(mass_kg, offset),
+        }
+    }
+
+    fn payload(&self) -> (f64, [f64; 3]) {
+        match self {
+            Self::Chain(p) => p.payload(),
+            Self::PointMass(p) => p.payload(),
+            Self::Arm2d(p) => p.payload(),
+        }
+    }
 }

@@ -285,4 +285,29 @@ impl Plant for Arm2d {
     fn energy(&self, data: &mut Arm2dData, x: &[f64]) -> Result<f64, SimError> {
         self.inner.energy(&mut data.inner, x)
     }
+    /// Torque mode only (the motor-speed servo sets velocities).
+    fn set_external_torque(&self, data: &mut Arm2dData, tau: &[f64]) -> Result<(), SimError> {
+        match self.mode {
+            ActuatorMode::Torque => self.inner.set_external_torque(&mut data.inner, tau),
+            mode => Err(SimError::UnsupportedMode {
+                plant: "arm2d".into(),
+                mode: format!("{mode} (no external torque: the motors set the speeds)"),
+            }),
+        }
+    }
+
+    /// Torque mode only (the Box2D world has its own bodies).
+    fn set_payload(&mut self, mass_kg: f64, offset: [f64; 3]) -> Result<(), SimError> {
+        match self.mode {
+            ActuatorMode::Torque => self.inner.set_payload(mass_kg, offset),
+            mode => Err(SimError::UnsupportedMode {
+                plant: "arm2d".into(),
+                mode: format!("{mode} (no payload: the Box2D world has its own bodies)"),
+            }),
+        }
+    }
+
+    fn payload(&self) -> (f64, [f64; 3]) {
+        self.inner.payload()
+    }
 }

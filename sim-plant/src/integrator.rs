@@ -128,6 +128,11 @@ impl<P: Plant> Simulator<P> {
         &self.plant
     }
 
+    /// The plant, to change it between steps (a payload: [`Plant::set_payload`]).
+    pub fn plant_mut(&mut self) -> &mut P {
+        &mut self.plant
+    }
+
     /// The plant and its workspace, for queries (gravity, kinematics) between steps.
     pub fn plant_and_data(&mut self) -> (&P, &mut P::Data) {
         (&self.plant, &mut self.data)

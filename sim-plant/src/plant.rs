@@ -5,7 +5,8 @@ use std::str::FromStr;
 
 use crate::chain::ChainData;
 use crate::error::{SimError, check_len, check_vec};
-use crate::model::ChainModel;
+use crate::model::{ChainModel, Inertial};
+use nalgebra::{Matrix3, Vector3};
 
 /// How the command vector `u` acts on a plant.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -258,6 +259,40 @@ pub trait Plant {
     fn project_limits(&self, x: &mut [f64]) -> bool {
         self.limits().project(x)
     }
+
+    /// Sets the external joint torque `tau` [N·m, or N] that [`Plant::derivative`] adds to the
+    /// actuators' torque from now on (a disturbance: not clamped to the effort limits, not
+    /// compensated, kept in `data` until set again; zeros remove it). Refused by a
+    /// discrete-time servo mode, whose actuator sets velocities.
+    ///
+    /// # Real-time
+    /// Does not allocate, block, or panic.
+    fn set_external_torque(&self, data: &mut Self::Data, tau: &[f64]) -> Result<(), SimError> {
+        let _ = (data, tau);
+        Err(SimError::UnsupportedMode {
+            plant: self.name().to_string(),
+            mode: format!("{} (no external torque)", self.mode()),
+        })
+    }
+
+    /// Attaches a point mass of `mass_kg` at `offset` [m] in the end-effector frame (0 removes
+    /// it; a new one replaces the old): the dynamics include its weight and inertia from the
+    /// next call on. Refused by a discrete-time servo mode.
+    ///
+    /// # Real-time
+    /// Does not allocate, block, or panic.
+    fn set_payload(&mut self, mass_kg: f64, offset: [f64; 3]) -> Result<(), SimError> {
+        let _ = (mass_kg, offset);
+        Err(SimError::UnsupportedMode {
+            plant: self.name().to_string(),
+            mode: format!("{} (no payload)", self.mode()),
+        })
+    }
+
+    /// The payload in force: mass \[kg\] and offset [m] in the end-effector frame.
+    fn payload(&self) -> (f64, [f64; 3]) {
+        (0.0, [0.0; 3])
+    }
 }
 
 /// Settings of a [`ChainPlant`].
@@ -320,6 +355,8 @@ pub struct ChainPlantData {
     pub chain: ChainData,
     tau: Vec<f64>,
     g: Vec<f64>,
+    /// External joint torque added to the actuators' ([`Plant::set_external_torque`]).
+    ext: Vec<f64>,
 }
 
 /// A torque-driven serial-chain plant (the Jaco 2, any URDF, and the torque modes of the 2-D
@@ -330,6 +367,13 @@ pub struct ChainPlant {
     model: ChainModel,
     settings: ChainPlantSettings,
     limits: Limits,
+    /// The end effector's body and its inertial without a payload (`None`: the end effector is
+    /// on the fixed root).
+    tip: Option<(usize, Inertial)>,
+    /// [`ActuatorMode::GravityCompensatedTorque`]: the model the base compensates with (without
+    /// the payload: the real arm's base does not know one it was not told about).
+    base_model: Option<Box<ChainModel>>,
+    payload: (f64, [f64; 3]),
 }
 
 impl ChainPlant {
@@ -350,11 +394,21 @@ impl ChainPlant {
         if !settings.position_limits {
             limits.position.fill(None);
         }
+        let tip = model
+            .frames
+            .get(model.end_effector)
+            .and_then(|f| f.body)
+            .and_then(|b| Some((b, model.joints.get(b)?.inertial)));
+        let base_model = (settings.mode == ActuatorMode::GravityCompensatedTorque)
+            .then(|| Box::new(model.clone()));
         Ok(Self {
             name: name.to_string(),
             model,
             settings,
             limits,
+            tip,
+            base_model,
+            payload: (0.0, [0.0; 3]),
         })
     }
 
@@ -386,7 +440,8 @@ impl ChainPlant {
         let n = self.nq();
         let (q, qd) = x.split_at(n);
         if self.settings.mode == ActuatorMode::GravityCompensatedTorque {
-            self.model.gravity_torque(&mut data.chain, q, &mut data.g)?;
+            let base = self.base_model.as_deref().unwrap_or(&self.model);
+            base.gravity_torque(&mut data.chain, q, &mut data.g)?;
         } else {
             data.g.fill(0.0);
         }
@@ -401,6 +456,9 @@ impl ChainPlant {
         }
         if self.settings.friction {
             self.add_friction(qd, &mut data.tau);
+        }
+        for (t, e) in data.tau.iter_mut().zip(&data.ext) {
+            *t += e;
         }
         Ok(())
     }
@@ -422,6 +480,7 @@ impl Plant for ChainPlant {
             chain: self.model.create_data(),
             tau: vec![0.0; n],
             g: vec![0.0; n],
+            ext: vec![0.0; n],
         }
     }
 
@@ -521,5 +580,54 @@ impl Plant for ChainPlant {
             self.model
                 .energy(&mut data.chain, &x[..n], &x[n..], self.settings.armature)?;
         Ok(k + p)
+    }
+    fn set_external_torque(&self, data: &mut ChainPlantData, tau: &[f64]) -> Result<(), SimError> {
+        check_vec("external torque", tau, self.nq())?;
+        check_len(
+            "ChainPlantData (made for another plant)",
+            &data.ext,
+            self.nq(),
+        )?;
+        data.ext.copy_from_slice(tau);
+        Ok(())
+    }
+
+    /// The point mass is lumped into the end effector's body (robot-model's
+    /// [`crate::model::Inertial::lump`]: mass, first moment, rotational inertia about the body's
+    /// new centre of mass), so gravity, the mass matrix and the Coriolis terms all follow. In
+    /// [`ActuatorMode::GravityCompensatedTorque`] the base keeps compensating the model without
+    /// the payload.
+    fn set_payload(&mut self, mass_kg: f64, offset: [f64; 3]) -> Result<(), SimError> {
+        if !(mass_kg.is_finite() && mass_kg >= 0.0) || offset.iter().any(|v| !v.is_finite()) {
+            return Err(SimError::InvalidSettings {
+                field: "payload",
+                message: format!("{mass_kg} kg at {offset:?} m (expected a finite mass >= 0)"),
+            });
+        }
+        let Some((body, nominal)) = self.tip else {
+            return Err(SimError::InvalidSettings {
+                field: "payload",
+                message: format!("{}: the end effector is not on a moving body", self.name),
+            });
+        };
+        let frame = self.model.frames[self.model.end_effector].placement;
+        let mut inertial = nominal;
+        if mass_kg > 0.0 {
+            let point = Inertial {
+                mass: mass_kg,
+                com: Vector3::from(offset),
+                inertia: Matrix3::zeros(),
+            };
+            inertial.lump(&point, &frame);
+        }
+        if let Some(j) = self.model.joints.get_mut(body) {
+            j.inertial = inertial;
+        }
+        self.payload = (mass_kg, offset);
+        Ok(())
+    }
+
+    fn payload(&self) -> (f64, [f64; 3]) {
+        self.payload
     }
 }

@@ -174,4 +174,29 @@ impl Plant for PointMass {
     fn energy(&self, data: &mut ChainPlantData, x: &[f64]) -> Result<f64, SimError> {
         self.inner.energy(data, x)
     }
+    /// Torque (force) mode only (velocity_set sets the velocity).
+    fn set_external_torque(&self, data: &mut ChainPlantData, tau: &[f64]) -> Result<(), SimError> {
+        match self.mode {
+            ActuatorMode::Torque => self.inner.set_external_torque(data, tau),
+            mode => Err(SimError::UnsupportedMode {
+                plant: "pointmass".into(),
+                mode: format!("{mode} (no external force: the velocity is set every step)"),
+            }),
+        }
+    }
+
+    /// Torque (force) mode only.
+    fn set_payload(&mut self, mass_kg: f64, offset: [f64; 3]) -> Result<(), SimError> {
+        match self.mode {
+            ActuatorMode::Torque => self.inner.set_payload(mass_kg, offset),
+            mode => Err(SimError::UnsupportedMode {
+                plant: "pointmass".into(),
+                mode: format!("{mode} (no payload: the velocity is set every step)"),
+            }),
+        }
+    }
+
+    fn payload(&self) -> (f64, [f64; 3]) {
+        self.inner.payload()
+    }
 }

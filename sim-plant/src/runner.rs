@@ -137,6 +137,11 @@ pub struct PlantRunner {
     clamped: u64,
     rejected: u64,
     initial: Vec<f64>,
+    /// The impulse's torque and the physics steps it still lasts ([`Self::start_impulse`]).
+    impulse_tau: Vec<f64>,
+    impulse_left: u64,
+    impulse_on: bool,
+    impulse_steps: u64,
 }
 
 fn bad(field: &'static str, message: String) -> SimError {
@@ -294,6 +299,10 @@ impl PlantRunner {
             clamped: 0,
             rejected: 0,
             initial: initial.clone(),
+            impulse_tau: vec![0.0; n],
+            impulse_left: 0,
+            impulse_on: false,
+            impulse_steps: 0,
         };
         runner.reset(&initial)?;
         Ok(runner)
@@ -348,7 +357,9 @@ impl PlantRunner {
     ///
     /// # Real-time
     /// Does not allocate, block, or panic.
+    /// An impulse in progress ends; a payload stays.
     pub fn reset(&mut self, x: &[f64]) -> Result<(), SimError> {
+        self.stop_impulse();
         self.sim.reset(x)?;
         self.sensor.reset();
         self.command.fill(0.0);
@@ -420,6 +431,64 @@ impl PlantRunner {
         Ok(())
     }
 
+    /// Starts an external torque impulse: `tau` (one entry per joint) added to the joint torques
+    /// of the next `duration_s` of physics, rounded to whole physics steps (at least one), then
+    /// removed; a new impulse replaces one in progress. Returns the steps it lasts. Refused by
+    /// a discrete-time servo mode ([`Plant::set_external_torque`]), for a non-finite entry and
+    /// a duration that is not finite and > 0.
+    ///
+    /// # Real-time
+    /// Does not allocate, block, or panic.
+    pub fn start_impulse(&mut self, tau: &[f64], duration_s: f64) -> Result<u64, SimError> {
+        check_vec("impulse torque", tau, self.impulse_tau.len())?;
+        if !(duration_s.is_finite() && duration_s > 0.0) {
+            return Err(bad(
+                "impulse",
+                format!("{duration_s} s (expected a finite duration > 0)"),
+            ));
+        }
+        if self.sim.plant().discrete_period().is_some() {
+            let (p, d) = self.sim.plant_and_data();
+            // Refused with the plant's own reason.
+            p.set_external_torque(d, tau)?;
+        }
+        let steps = ((duration_s / self.sim.dt()).round() as u64).max(1);
+        self.stop_impulse();
+        self.impulse_tau.copy_from_slice(tau);
+        self.impulse_left = steps;
+        Ok(steps)
+    }
+
+    /// Ends an impulse in progress (no-op without one).
+    ///
+    /// # Real-time
+    /// Does not allocate, block, or panic.
+    pub fn stop_impulse(&mut self) {
+        self.impulse_left = 0;
+        if self.impulse_on {
+            self.impulse_on = false;
+            self.impulse_tau.fill(0.0);
+            let (p, d) = self.sim.plant_and_data();
+            let _ = p.set_external_torque(d, &self.impulse_tau);
+        }
+    }
+
+    /// Physics steps of the impulse in progress still to come.
+    pub fn impulse_remaining(&self) -> u64 {
+        self.impulse_left
+    }
+
+    /// Physics steps run under an impulse since the runner was built.
+    pub fn impulse_steps(&self) -> u64 {
+        self.impulse_steps
+    }
+
+    /// Attaches a point mass at the end effector ([`Plant::set_payload`]) from the next physics
+    /// step on; 0 kg removes it. Kept by [`Self::reset`].
+    pub fn set_payload(&mut self, mass_kg: f64, offset: [f64; 3]) -> Result<(), SimError> {
+        self.sim.plant_mut().set_payload(mass_kg, offset)
+    }
+
     /// Injects a sensor fault (NaN or frozen readings) from the next physics step on; cleared by
     /// [`SensorFault::None`] or [`Self::reset`].
     pub fn set_sensor_fault(&mut self, fault: SensorFault) {
@@ -444,8 +513,25 @@ impl PlantRunner {
         Ok(&self.measured)
     }
 
-    /// One physics step under the command in force or the hold.
+    /// One physics step under the command in force or the hold, and the impulse in progress.
     fn physics_step(&mut self) -> Result<(), SimError> {
+        if self.impulse_left > 0 && !self.impulse_on {
+            let (p, d) = self.sim.plant_and_data();
+            p.set_external_torque(d, &self.impulse_tau)?;
+            self.impulse_on = true;
+        }
+        let r = self.actuated_step();
+        if self.impulse_on {
+            self.impulse_steps += 1;
+            self.impulse_left = self.impulse_left.saturating_sub(1);
+            if self.impulse_left == 0 {
+                self.stop_impulse();
+            }
+        }
+        r
+    }
+
+    fn actuated_step(&mut self) -> Result<(), SimError> {
         {
             match self.holding {
                 false => self.sim.step(&self.command)?,

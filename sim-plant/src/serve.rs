@@ -43,11 +43,12 @@
 use std::collections::VecDeque;
 use std::time::Duration;
 
+use shared_types::link::Topic;
 use shared_types::link::{Link, monotonic_ns, shutdown_requested};
 use shared_types::rt_setup::{self, RtRequest};
 use shared_types::{
     AdminMsg, AdminOp, AdminStatus, Command, CommandMode, MAX_JOINTS, PlantState, RobotDescription,
-    StateFlags,
+    StateFlags, StepMsg,
 };
 
 use crate::error::SimError;
@@ -271,6 +272,24 @@ pub struct ServeReport {
     pub lockstep_keepalives: u64,
     /// Commands dropped because the delay line was full.
     pub commands_dropped_delay: u64,
+    /// Step messages read (`<prefix>/controller/step`).
+    pub steps_received: u64,
+    /// Impulses armed ([`AdminOp::Impulse`] requests applied).
+    pub impulses_armed: u64,
+    /// Impulses started (a step message matched an armed impulse).
+    pub impulses_applied: u64,
+    /// Per impulse started (first 64): the `seq` of the first state whose period ran under it.
+    pub impulse_state_seq: Vec<u64>,
+    /// Per impulse started (first 64): simulated time at its start \[s\].
+    pub impulse_sim_s: Vec<f64>,
+    /// Physics steps run under an impulse.
+    pub impulse_physics_steps: u64,
+    /// Payload requests applied ([`AdminOp::Payload`]).
+    pub payload_changes: u64,
+    /// The payload in force at exit \[kg\].
+    pub payload_kg: f64,
+    /// Its offset in the end-effector frame \[m\].
+    pub payload_offset_m: [f64; 3],
 }
 
 impl ServeReport {
@@ -333,6 +352,15 @@ impl ServeReport {
             "lockstep_answered_in_spin": self.lockstep_answered_in_spin,
             "lockstep_keepalives": self.lockstep_keepalives,
             "commands_dropped_delay": self.commands_dropped_delay,
+            "steps_received": self.steps_received,
+            "impulses_armed": self.impulses_armed,
+            "impulses_applied": self.impulses_applied,
+            "impulse_state_seq": self.impulse_state_seq,
+            "impulse_sim_s": self.impulse_sim_s,
+            "impulse_physics_steps": self.impulse_physics_steps,
+            "payload_changes": self.payload_changes,
+            "payload_kg": self.payload_kg,
+            "payload_offset_m": self.payload_offset_m,
         });
         if let (Some(o), serde_json::Value::Object(m)) = (v.as_object_mut(), more) {
             o.extend(m);
@@ -369,6 +397,26 @@ struct Faults {
     spike_qd: f64,
 }
 
+/// The largest impulse torque entry accepted [N·m or N].
+pub const MAX_IMPULSE_TORQUE: f64 = 1000.0;
+/// The largest payload accepted \[kg\].
+pub const MAX_PAYLOAD_KG: f64 = 20.0;
+/// The largest payload offset from the end effector accepted, per axis \[m\].
+pub const MAX_PAYLOAD_OFFSET_M: f64 = 2.0;
+
+/// An armed [`AdminOp::Impulse`].
+#[derive(Debug, Clone, Copy)]
+struct ArmedImpulse {
+    /// The policy step whose message starts it.
+    step: u32,
+    duration_s: f64,
+    tau: [f64; MAX_JOINTS],
+    /// Episodes it still applies to (0: every one).
+    episodes_left: u32,
+    /// The episode it last started in (once per episode).
+    last_episode: Option<u64>,
+}
+
 /// The link-less rules of `serve`: command checks, watchdog, hold and release, admin faults, the
 /// state sequence. Every method takes the monotonic time `now_ns` from the caller.
 #[derive(Debug)]
@@ -395,6 +443,7 @@ pub struct ServeCore {
     corrupted: [u64; CORRUPTED_KEPT],
     corrupted_next: usize,
     delayed: VecDeque<(u64, PlantState)>,
+    impulse: Option<ArmedImpulse>,
     report: ServeReport,
 }
 
@@ -440,7 +489,10 @@ impl ServeCore {
             corrupted: [u64::MAX; CORRUPTED_KEPT],
             corrupted_next: 0,
             delayed: VecDeque::with_capacity(DELAY_QUEUE),
+            impulse: None,
             report: ServeReport {
+                impulse_state_seq: Vec::with_capacity(TRIPS_KEPT),
+                impulse_sim_s: Vec::with_capacity(TRIPS_KEPT),
                 watchdog_trip_ms: Vec::with_capacity(TRIPS_KEPT),
                 fault_to_hold_ms: Vec::with_capacity(TRIPS_KEPT),
                 watchdog_trip_since_stamp_ms: Vec::with_capacity(TRIPS_KEPT),
@@ -617,12 +669,15 @@ impl ServeCore {
         let status = self.apply_admin(m);
         if status == AdminStatus::Applied {
             self.report.admin_applied += 1;
-            if !matches!(
-                AdminOp::from_u32(m.op),
-                Some(AdminOp::Reset | AdminOp::ClearFaults)
-            ) {
-                self.report.faults_injected += 1;
-                self.fault_since_ns = Some(self.prev_period_ns);
+            match AdminOp::from_u32(m.op) {
+                Some(AdminOp::Reset | AdminOp::ClearFaults) => {}
+                // Disturbances of the physics, not faults for the controller to answer.
+                Some(AdminOp::Impulse) => self.report.impulses_armed += 1,
+                Some(AdminOp::Payload) => self.report.payload_changes += 1,
+                _ => {
+                    self.report.faults_injected += 1;
+                    self.fault_since_ns = Some(self.prev_period_ns);
+                }
             }
         } else {
             self.report.admin_refused += 1;
@@ -646,7 +701,10 @@ impl ServeCore {
         if needs_joint && joint >= n {
             return AdminStatus::BadJoint;
         }
-        let needs_count = !matches!(op, AdminOp::Reset | AdminOp::ClearFaults | AdminOp::Payload);
+        let needs_count = !matches!(
+            op,
+            AdminOp::Reset | AdminOp::ClearFaults | AdminOp::Payload | AdminOp::Impulse
+        );
         if needs_count && m.count == 0 {
             return AdminStatus::BadValue;
         }
@@ -655,8 +713,41 @@ impl ServeCore {
         }
         let f = &mut self.faults;
         match op {
-            // Disturbances: implemented with the plant's step subscription (issue #19).
-            AdminOp::Impulse | AdminOp::Payload => return AdminStatus::UnknownOp,
+            AdminOp::Impulse => {
+                let tau = &m.q[..n];
+                if !(m.value > 0.0 && m.value <= 1.0)
+                    || m.n_joints as usize != n
+                    || tau
+                        .iter()
+                        .any(|t| !(t.is_finite() && t.abs() <= MAX_IMPULSE_TORQUE))
+                    // A discrete-time servo (the Box2D worlds' published modes) sets velocities.
+                    || self.runner.simulator().plant().discrete_period().is_some()
+                {
+                    return AdminStatus::BadValue;
+                }
+                let mut armed = ArmedImpulse {
+                    step: m.count,
+                    duration_s: m.value,
+                    tau: [0.0; MAX_JOINTS],
+                    episodes_left: m.joint,
+                    last_episode: None,
+                };
+                armed.tau[..n].copy_from_slice(tau);
+                self.impulse = Some(armed);
+            }
+            AdminOp::Payload => {
+                let offset = [m.q[0], m.q[1], m.q[2]];
+                if !(0.0..=MAX_PAYLOAD_KG).contains(&m.value)
+                    || offset
+                        .iter()
+                        .any(|v| !(v.is_finite() && v.abs() <= MAX_PAYLOAD_OFFSET_M))
+                    || self.runner.set_payload(m.value, offset).is_err()
+                {
+                    return AdminStatus::BadValue;
+                }
+                self.report.payload_kg = m.value;
+                self.report.payload_offset_m = offset;
+            }
             AdminOp::Reset => {
                 if m.n_joints as usize != n
                     || m.q[..n].iter().chain(&m.qd[..n]).any(|v| !v.is_finite())
@@ -670,6 +761,7 @@ impl ServeCore {
                     return AdminStatus::BadValue;
                 }
                 self.faults = Faults::default();
+                self.impulse = None;
                 let _ = self.runner.engage_hold();
             }
             AdminOp::DropStates => f.drop = m.count,
@@ -725,9 +817,54 @@ impl ServeCore {
             }
             AdminOp::ClearFaults => {
                 self.faults = Faults::default();
+                self.impulse = None;
+                self.runner.stop_impulse();
             }
         }
         AdminStatus::Applied
+    }
+
+    /// Reads one step message (`<prefix>/controller/step`, at the start of a period, after the
+    /// admin requests): the armed impulse starts with this period's physics when the message
+    /// reports its step of an episode it has not started in yet.
+    pub fn on_step(&mut self, s: &StepMsg) {
+        self.report.steps_received += 1;
+        let Some(a) = self.impulse.as_mut() else {
+            return;
+        };
+        if s.step != a.step || a.last_episode == Some(s.episode_id) {
+            return;
+        }
+        a.last_episode = Some(s.episode_id);
+        let armed = *a;
+        match armed.episodes_left {
+            0 => {}
+            1 => self.impulse = None,
+            k => {
+                if let Some(a) = self.impulse.as_mut() {
+                    a.episodes_left = k - 1;
+                }
+            }
+        }
+        // Checked when armed (lengths, values, the plant's mode): cannot fail here.
+        if self
+            .runner
+            .start_impulse(&armed.tau[..self.n], armed.duration_s)
+            .is_ok()
+        {
+            let sim_s = self.runner.simulator().time();
+            let r = &mut self.report;
+            r.impulses_applied += 1;
+            if r.impulse_state_seq.len() < TRIPS_KEPT {
+                r.impulse_state_seq.push(self.seq);
+                r.impulse_sim_s.push(sim_s);
+            }
+        }
+    }
+
+    /// Whether an impulse is armed (not yet started in the episodes it applies to).
+    pub fn impulse_armed(&self) -> bool {
+        self.impulse.is_some()
     }
 
     fn last_clean_q(&self) -> [f64; MAX_JOINTS] {
@@ -747,7 +884,9 @@ impl ServeCore {
     pub fn step(&mut self, now_ns: u64) -> Result<(), SimError> {
         self.report.periods += 1;
         let n = self.n;
-        let y = self.runner.tick()?;
+        self.runner.tick()?;
+        self.report.impulse_physics_steps = self.runner.impulse_steps();
+        let y = self.runner.measurement();
         let mut st = PlantState::ZERO;
         st.stamp_ns = now_ns;
         st.n_joints = n as u32;
@@ -928,15 +1067,20 @@ fn take_commands(
 }
 
 /// What comes before a period's physics, in both clocks: the commands due in `period` (in
-/// arrival order), the watchdog, then the admin requests (their acks into `acks`).
+/// arrival order), the watchdog, the admin requests (their acks into `acks`), then the step
+/// messages (an armed impulse starts with this period's physics).
 fn start_period(
     core: &mut ServeCore,
     delay: &mut CommandDelay,
     period: u64,
     now_ns: u64,
-    admin_in: &shared_types::link::Sub<AdminMsg>,
+    ports: (
+        &shared_types::link::Sub<AdminMsg>,
+        &shared_types::link::Sub<StepMsg>,
+    ),
     acks: &mut Vec<AdminMsg>,
 ) -> Result<(), SimError> {
+    let (admin_in, steps) = ports;
     delay.release(period, |c| core.on_command(c, now_ns));
     core.check_watchdog(now_ns);
     acks.clear();
@@ -949,6 +1093,7 @@ fn start_period(
             }
         })
         .map_err(link_err)?;
+    steps.drain(|s| core.on_step(s)).map_err(link_err)?;
     Ok(())
 }
 
@@ -960,6 +1105,7 @@ struct Ports {
     admin_in: shared_types::link::Sub<AdminMsg>,
     admin_out: shared_types::link::Pub<AdminMsg>,
     robot: shared_types::link::Pub<RobotDescription>,
+    steps: shared_types::link::Sub<StepMsg>,
 }
 
 impl Ports {
@@ -973,6 +1119,7 @@ impl Ports {
             admin_in: link.subscriber().map_err(link_err)?,
             admin_out: link.publisher().map_err(link_err)?,
             robot: link.publisher().map_err(link_err)?,
+            steps: link.subscriber_on(Topic::Step).map_err(link_err)?,
             link,
         };
         let description = core.runner().simulator().plant().chain().description()?;
@@ -998,6 +1145,7 @@ pub fn serve(mut core: ServeCore, settings: &ServeSettings) -> Result<ServeRepor
         admin_in,
         admin_out,
         robot,
+        steps,
     } = Ports::open(&core, settings)?;
 
     let period_ns = ((core.runner().period() / settings.time_scale) * 1e9).round() as u64;
@@ -1036,7 +1184,14 @@ pub fn serve(mut core: ServeCore, settings: &ServeSettings) -> Result<ServeRepor
             }
         }
         take_commands(&mut core, &commands, &mut delay, period)?;
-        start_period(&mut core, &mut delay, period, now, &admin_in, &mut acks)?;
+        start_period(
+            &mut core,
+            &mut delay,
+            period,
+            now,
+            (&admin_in, &steps),
+            &mut acks,
+        )?;
         period += 1;
         core.step(now)?;
         let now = monotonic_ns();
@@ -1130,6 +1285,7 @@ pub fn serve_lockstep(
         admin_in,
         admin_out,
         robot,
+        steps,
     } = Ports::open(&core, settings)?;
     let lockstep_err =
         |e: shared_types::link::lockstep::LockstepError| SimError::Link(e.to_string());
@@ -1217,7 +1373,14 @@ pub fn serve_lockstep(
         take_commands(&mut core, &commands, &mut delay, period)?;
         if (k + 1).is_multiple_of(per_period) {
             // The period ends with this tick: its physics, with the commands now in force.
-            start_period(&mut core, &mut delay, period, t, &admin_in, &mut acks)?;
+            start_period(
+                &mut core,
+                &mut delay,
+                period,
+                t,
+                (&admin_in, &steps),
+                &mut acks,
+            )?;
             core.step(t + tick_ns)?;
             for a in &acks {
                 admin_out.send(a).map_err(link_err)?;
@@ -1526,5 +1689,256 @@ mod tests {
         assert_eq!(r.max_abs_command, 2.0);
         assert_eq!(r.fault_to_hold_ms.len(), 1, "one entry per fault");
         assert!((r.fault_to_hold_ms[0] - 3.0).abs() < 1e-9);
+    }
+
+    fn step_msg(episode_id: u64, step: u32) -> StepMsg {
+        let mut s = StepMsg::ZERO;
+        s.episode_id = episode_id;
+        s.step = step;
+        s.horizon = 100;
+        s
+    }
+
+    /// `g(q)` of the Jaco 2 at its initial pose (the command that holds it, nearly).
+    fn jaco_gravity(c: &ServeCore) -> Vec<f64> {
+        let mut sim = c.runner().simulator().clone();
+        let q0 = c.runner().initial_state()[..6].to_vec();
+        let (p, d) = sim.plant_and_data();
+        let mut g = vec![0.0; 6];
+        p.gravity(d, &q0, &mut g).unwrap();
+        g
+    }
+
+    /// Runs `periods` periods of `c` under the command `u`, a step message every fifth period
+    /// (policy step `period / 5` of `episode`), the impulse request `arm` (if any) applied in
+    /// period `arm_at`; returns the states.
+    fn run_policy(
+        c: &mut ServeCore,
+        u: &[f64],
+        episode: u64,
+        periods: u64,
+        arm: Option<(u64, AdminMsg)>,
+    ) -> Vec<PlantState> {
+        let mut out = Vec::new();
+        for k in 0..periods {
+            let now = k * 10 * MS;
+            c.on_command(&torque(k, u), now);
+            c.check_watchdog(now);
+            if let Some((at, m)) = arm
+                && at == k
+            {
+                let ack = c.on_admin(&m).unwrap();
+                assert_eq!(ack.status, AdminStatus::Applied as u32);
+            }
+            if k % 5 == 0 {
+                c.on_step(&step_msg(episode, (k / 5) as u32));
+            }
+            out.push(next(c, now).unwrap());
+        }
+        out
+    }
+
+    const TAU: [f64; 6] = [3.0, -2.0, 1.5, 0.5, 0.3, -0.2];
+
+    #[test]
+    fn an_impulse_starts_with_its_step_lasts_its_duration_and_adds_m_inverse_tau_dt() {
+        let (mut a, mut b) = (core("jaco2"), core("jaco2"));
+        let g = jaco_gravity(&a);
+        // Armed in period 2 for policy step 3 (read in period 15), 25 ms: 25 physics steps over
+        // periods 15, 16 and half of 17.
+        let arm = AdminMsg::impulse(1, 3, 0.025, &TAU, 1);
+        let sa = run_policy(&mut a, &g, 7, 40, Some((2, arm)));
+        let sb = run_policy(&mut b, &g, 7, 40, None);
+        let bits = |s: &PlantState| -> Vec<u64> {
+            s.q[..6]
+                .iter()
+                .chain(&s.qd[..6])
+                .map(|v| v.to_bits())
+                .collect()
+        };
+        for k in 0..15 {
+            assert_eq!(
+                bits(&sa[k]),
+                bits(&sb[k]),
+                "state {k}: nothing before step 3"
+            );
+        }
+        assert_ne!(
+            bits(&sa[15]),
+            bits(&sb[15]),
+            "the impulse acts in period 15"
+        );
+        let r = a.report();
+        assert_eq!((r.impulses_armed, r.impulses_applied), (1, 1));
+        assert_eq!(r.impulse_state_seq, vec![15]);
+        assert!(
+            (r.impulse_sim_s[0] - 0.15).abs() < 1e-12,
+            "{:?}",
+            r.impulse_sim_s
+        );
+        assert_eq!(r.impulse_physics_steps, 25, "25 ms of 1 ms physics steps");
+        assert_eq!(a.runner().impulse_remaining(), 0);
+        assert!(!a.impulse_armed(), "once (episodes = 1)");
+        assert_eq!(r.faults_injected, 0, "a disturbance, not a sensor fault");
+        assert_eq!(sa[15].flags, sb[15].flags, "not flagged in the state");
+        // Δq̇ ≈ M(q)⁻¹ τ Δt over the impulse (the arm barely moves in 25 ms).
+        let mut sim = a.runner().simulator().clone();
+        let (p, d) = sim.plant_and_data();
+        let mut m = vec![0.0; 36];
+        p.mass_matrix(d, &sa[14].q[..6], &mut m).unwrap();
+        let mut want = TAU.map(|t| t * 0.025);
+        crate::chain::solve_spd(&m, &mut [0.0; 36], 6, &mut want).unwrap();
+        let dqd = |k: usize| -> Vec<f64> { (0..6).map(|j| sa[k].qd[j] - sb[k].qd[j]).collect() };
+        let norm = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
+        let err: Vec<f64> = dqd(17).iter().zip(&want).map(|(x, y)| x - y).collect();
+        assert!(
+            norm(&err) < 0.05 * norm(&want),
+            "Δq̇ {:?} vs M⁻¹τΔt {want:?}",
+            dqd(17)
+        );
+        // Nothing after the duration: from the end of period 18 on, the plant runs exactly as a
+        // copy of it with no external torque does.
+        let mut a2 = core("jaco2");
+        run_policy(&mut a2, &g, 7, 19, Some((2, arm)));
+        let mut copy = a2.runner().simulator().clone();
+        {
+            let (p, d) = copy.plant_and_data();
+            p.set_external_torque(d, &[0.0; 6]).unwrap();
+        }
+        run_policy(&mut a2, &g, 7, 10, None);
+        for _ in 0..100 {
+            copy.step(&g).unwrap();
+        }
+        let xbits = |x: &[f64]| -> Vec<u64> { x.iter().map(|v| v.to_bits()).collect() };
+        assert_eq!(
+            xbits(a2.runner().simulator().state()),
+            xbits(copy.state()),
+            "no torque after the impulse's 25 ms"
+        );
+        // Once: a new episode's step 3 does not start it again.
+        run_policy(&mut a, &g, 8, 20, None);
+        assert_eq!(a.report().impulses_applied, 1);
+        assert_eq!(a.report().impulse_physics_steps, 25);
+    }
+
+    #[test]
+    fn impulse_episodes_count_clear_faults_disarms_and_ends_it_reset_clears_it() {
+        let mut c = core("jaco2");
+        let g = jaco_gravity(&c);
+        let applied = |c: &ServeCore| c.report().impulses_applied;
+        // Every episode (0): once per episode, whatever repeats its step message.
+        run_policy(
+            &mut c,
+            &g,
+            1,
+            3,
+            Some((0, AdminMsg::impulse(1, 0, 0.005, &TAU, 0))),
+        );
+        c.on_step(&step_msg(1, 0));
+        assert_eq!(applied(&c), 1, "once per episode");
+        c.on_step(&step_msg(2, 0));
+        c.on_step(&step_msg(3, 1));
+        c.on_step(&step_msg(3, 0));
+        assert_eq!(applied(&c), 3);
+        assert!(c.impulse_armed());
+        // Two episodes, then disarmed.
+        c.on_admin(&AdminMsg::impulse(2, 4, 0.005, &TAU, 2));
+        for e in 10..14 {
+            c.on_step(&step_msg(e, 4));
+        }
+        assert_eq!(applied(&c), 5);
+        assert!(!c.impulse_armed());
+        // ClearFaults disarms, and ends one in progress.
+        c.on_admin(&AdminMsg::impulse(3, 0, 1.0, &TAU, 0));
+        c.on_step(&step_msg(20, 0));
+        assert_eq!(applied(&c), 6);
+        next(&mut c, 0).unwrap();
+        assert_eq!(c.runner().impulse_remaining(), 990);
+        let ack = c
+            .on_admin(&AdminMsg::fault(4, AdminOp::ClearFaults, 0, 0, 0.0))
+            .unwrap();
+        assert_eq!(ack.status, AdminStatus::Applied as u32);
+        assert!(!c.impulse_armed());
+        assert_eq!(c.runner().impulse_remaining(), 0);
+        let before = c.report().impulse_physics_steps;
+        c.on_step(&step_msg(21, 0));
+        next(&mut c, 0).unwrap();
+        assert_eq!(applied(&c), 6);
+        assert_eq!(c.report().impulse_physics_steps, before);
+        // Reset clears an armed one and one in progress.
+        c.on_admin(&AdminMsg::impulse(5, 0, 1.0, &TAU, 0));
+        c.on_step(&step_msg(22, 0));
+        assert!(c.runner().impulse_remaining() > 0);
+        let q0 = c.runner().initial_state()[..6].to_vec();
+        let ack = c.on_admin(&AdminMsg::reset(6, &q0, &[0.0; 6])).unwrap();
+        assert_eq!(ack.status, AdminStatus::Applied as u32);
+        assert!(!c.impulse_armed());
+        assert_eq!(c.runner().impulse_remaining(), 0);
+        let r = c.report();
+        assert_eq!((r.impulses_armed, r.faults_injected), (4, 0));
+        assert!(
+            c.report()
+                .to_json("jaco2", "torque", 100.0, &ServeSettings::default())
+                .contains("\"impulses_applied\":7")
+        );
+    }
+
+    #[test]
+    fn bad_impulses_and_payloads_are_refused() {
+        let mut c = core("jaco2");
+        let status = |c: &mut ServeCore, m: AdminMsg| c.on_admin(&m).unwrap().status;
+        let bad = AdminStatus::BadValue as u32;
+        for d in [0.0, -0.1, 1.5, f64::NAN, f64::INFINITY] {
+            assert_eq!(
+                status(&mut c, AdminMsg::impulse(1, 3, d, &TAU, 1)),
+                bad,
+                "{d} s"
+            );
+        }
+        assert_eq!(
+            status(&mut c, AdminMsg::impulse(2, 3, 0.1, &TAU[..5], 1)),
+            bad
+        );
+        for t in [f64::NAN, 1e4, -f64::INFINITY] {
+            let mut tau = TAU;
+            tau[2] = t;
+            assert_eq!(
+                status(&mut c, AdminMsg::impulse(3, 3, 0.1, &tau, 1)),
+                bad,
+                "{t}"
+            );
+        }
+        for m in [-1.0, 20.5, f64::NAN] {
+            assert_eq!(
+                status(&mut c, AdminMsg::payload(4, m, [0.0; 3])),
+                bad,
+                "{m} kg"
+            );
+        }
+        for o in [f64::NAN, 2.5] {
+            assert_eq!(
+                status(&mut c, AdminMsg::payload(5, 1.0, [0.0, o, 0.0])),
+                bad
+            );
+        }
+        assert!(!c.impulse_armed());
+        assert_eq!(c.report().admin_refused, 14);
+        assert_eq!(c.report().payload_kg, 0.0);
+        // The Box2D arm's published mode sets motor speeds: neither applies.
+        let cfg = PlantConfig {
+            plant: "arm2d".into(),
+            ..PlantConfig::default()
+        };
+        let mut b = ServeCore::new(PlantRunner::new(&cfg).unwrap(), 250.0, TOKEN).unwrap();
+        assert_eq!(
+            status(&mut b, AdminMsg::impulse(1, 3, 0.1, &[1.0, 1.0], 1)),
+            bad
+        );
+        assert_eq!(status(&mut b, AdminMsg::payload(2, 1.0, [0.0; 3])), bad);
+        // Step 0 is a valid step.
+        assert_eq!(
+            status(&mut c, AdminMsg::impulse(6, 0, 0.1, &TAU, 1)),
+            AdminStatus::Applied as u32
+        );
     }
 }

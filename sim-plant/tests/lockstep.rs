@@ -6,7 +6,9 @@
 //! arm under 100 Hz ticks), stamped with simulated time; the same commands give bit-identical
 //! states in two runs; the command delay is what it says (a command answering the state of
 //! period j acts over period j + delay); and a participant that stops answering is named by the
-//! plant, which exits 1 after its timeout instead of waiting forever.
+//! plant, which exits 1 after its timeout instead of waiting forever; an impulse armed through the
+//! admin service and started by a step message acts from the period that reads the message, the
+//! same in two runs to the bit.
 
 use std::process::{Child, Command as Process, Stdio};
 use std::time::{Duration, Instant};
@@ -14,7 +16,7 @@ use std::time::{Duration, Instant};
 use shared_types::link::lockstep::{Participant, WaitSettings};
 use shared_types::link::{Link, Pub, Sub, unique_prefix};
 use shared_types::lockstep::participant;
-use shared_types::{Command, CommandMode, PlantState};
+use shared_types::{AdminMsg, AdminStatus, Command, CommandMode, PlantState, StepMsg};
 
 const BIN: &str = env!("CARGO_BIN_EXE_sim-plant");
 /// The run's trust token the plant is started with, and the commands carry.
@@ -328,4 +330,81 @@ fn lockstep_flags_are_checked() {
         .unwrap();
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("--clock sim"));
+}
+
+/// A lockstep run of the Jaco 2 under a constant torque: a step message (policy step
+/// `tick / 5`, episode 1) with every fifth tick's command, and `impulse` (if any) requested at
+/// tick 3. Returns the states and the plant's summary.
+fn impulse_run(name: &str, impulse: Option<AdminMsg>) -> (Vec<PlantState>, serde_json::Value) {
+    let prefix = unique_prefix(name);
+    let plant = Plant::start(&prefix, &["--plant", "jaco2"]);
+    let mut c = Controller::join(&prefix, 10_000_000, Duration::from_secs(10));
+    let link = Link::open(&prefix, "test-disturber").unwrap();
+    let steps: Pub<StepMsg> = link.publisher().unwrap();
+    let admin: Pub<AdminMsg> = link.publisher().unwrap();
+    let acks: Sub<AdminMsg> = link.subscriber().unwrap();
+    let mut seen = Vec::new();
+    for k in 0..60u64 {
+        if k == 3
+            && let Some(m) = impulse
+        {
+            admin.send(&m).unwrap();
+        }
+        if k % 5 == 0 {
+            let mut s = StepMsg::ZERO;
+            s.episode_id = 1;
+            s.step = (k / 5) as u32;
+            s.horizon = 12;
+            steps.send(&s).unwrap();
+        }
+        seen.extend(c.tick(Some(&[0.5, 0.0, -0.5, 0.1, 0.0, 0.0])));
+    }
+    let mut got_ack = Vec::new();
+    acks.drain(|a| {
+        if !a.is_request() {
+            got_ack.push(a.status)
+        }
+    })
+    .unwrap();
+    if impulse.is_some() {
+        assert_eq!(got_ack, vec![AdminStatus::Applied as u32]);
+    }
+    c.me.leave();
+    let (code, summary, err) = plant.stop();
+    assert_eq!(code, 0, "{err}");
+    (seen, summary)
+}
+
+#[test]
+fn an_impulse_starts_with_the_period_that_reads_its_step_and_repeats_bit_for_bit() {
+    // Policy step 4 is announced with tick 20's command: the impulse acts over period 20, so
+    // state 21 is the first it changes.
+    let m = AdminMsg::impulse(1, 4, 0.03, &[4.0, -3.0, 2.0, 0.0, 0.0, 0.5], 1);
+    let (a, sa) = impulse_run("ls_imp_a", Some(m));
+    let (b, sb) = impulse_run("ls_imp_b", Some(m));
+    let (c, _) = impulse_run("ls_imp_none", None);
+    let bits = |s: &PlantState| {
+        s.q.iter()
+            .chain(&s.qd)
+            .map(|v| v.to_bits())
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(a.len(), 60);
+    for (x, y) in a.iter().zip(&b) {
+        assert_eq!(bits(x), bits(y), "state {} differs between two runs", x.seq);
+    }
+    for (x, y) in a.iter().zip(&c).take(21) {
+        assert_eq!(bits(x), bits(y), "state {}: nothing before the step", x.seq);
+    }
+    assert_ne!(
+        bits(&a[21]),
+        bits(&c[21]),
+        "the impulse acts over period 20"
+    );
+    for s in [&sa, &sb] {
+        assert_eq!(s["impulses_applied"], 1, "{s}");
+        assert_eq!(s["impulse_state_seq"], serde_json::json!([21]), "{s}");
+        assert_eq!(s["impulse_physics_steps"], 30, "{s}");
+        assert_eq!(s["steps_received"], 12, "{s}");
+    }
 }
