@@ -64,6 +64,19 @@ struct FileConfig {
     #[serde(default)]
     state: StateSection,
     robot: Option<RobotSection>,
+    #[serde(default)]
+    mpc: MpcSection,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct MpcSection {
+    plan_wait_s: f64,
+}
+impl Default for MpcSection {
+    fn default() -> Self {
+        Self { plan_wait_s: 5.0 }
+    }
 }
 
 #[derive(Debug, Deserialize)]
@@ -336,6 +349,9 @@ pub struct Settings {
     pub max_noise: f64,
     /// Ticks to wait, after the reset, for the requested policy to arrive.
     pub policy_wait_ticks: u64,
+    /// In simulated time, the wall time a step of a planned episode waits for its plan (MPC)
+    /// before it goes on with the gains in force [ns] (`mpc.plan_wait_s`, default 5 s).
+    pub plan_wait_ns: u64,
     /// The state vector.
     pub layout: StateLayout,
     /// The robot model (`[robot]`), if the configuration names one.
@@ -723,6 +739,15 @@ impl Validator<'_> {
                 as u64,
         };
 
+        let plan_wait_s = raw.mpc.plan_wait_s;
+        if !(plan_wait_s.is_finite() && plan_wait_s > 0.0 && plan_wait_s <= 3600.0) {
+            return Err(self.err(
+                "mpc",
+                "plan_wait_s",
+                format!("expected a number of seconds, 0 < s <= 3600, got {plan_wait_s}"),
+            ));
+        }
+        let plan_wait_ns = (plan_wait_s * 1e9).round() as u64;
         let pol = &raw.policy;
         if pol.horizon == 0 || pol.horizon as usize > MAX_T {
             return Err(self.err(
@@ -832,6 +857,7 @@ impl Validator<'_> {
             max_feedforward,
             max_noise,
             policy_wait_ticks,
+            plan_wait_ns,
             layout,
             robot,
         })
@@ -944,6 +970,30 @@ max_feedforward = 100.0
         let e = Settings::from_toml_str(&scaled, "bad.toml").unwrap_err();
         assert_eq!(e.field, "timing.time_scale");
         assert!(e.message.contains("wall"), "{e}");
+    }
+
+    #[test]
+    fn the_plan_wait_is_5_s_by_default_and_must_be_a_positive_number_of_seconds() {
+        let s = Settings::from_toml_str(SMALL, "small.toml").unwrap();
+        assert_eq!(s.plan_wait_ns, 5_000_000_000);
+        let set = |v: &str| format!("{SMALL}[mpc]\nplan_wait_s = {v}\n");
+        let s = Settings::from_toml_str(&set("0.25"), "mpc.toml").unwrap();
+        assert_eq!(s.plan_wait_ns, 250_000_000);
+        for bad in ["0.0", "-1.0", "nan", "inf", "4000.0"] {
+            let text = set(bad);
+            let e = Settings::from_toml_str(&text, "bad.toml").unwrap_err();
+            assert_eq!(e.field, "mpc.plan_wait_s", "{bad}: {e}");
+            let line = text
+                .lines()
+                .position(|l| l.starts_with("plan_wait_s"))
+                .unwrap()
+                + 1;
+            assert_eq!(e.line, line, "{bad}: {e}");
+            assert!(e.message.contains("0 < s <= 3600"), "{e}");
+        }
+        let e = Settings::from_toml_str(&format!("{SMALL}[mpc]\nplan_wait = 1.0\n"), "bad.toml")
+            .unwrap_err();
+        assert!(e.to_string().contains("plan_wait"), "{e}");
     }
 
     #[test]

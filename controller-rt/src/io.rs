@@ -17,6 +17,16 @@
 //! record is handed over as its `Box` (a pointer swap with an empty buffer from a pool made at
 //! start-up), never copied in the tick; the intake thread copies it into the loaned sample.
 //!
+//! The step topic (`<prefix>/controller/step`, a [`StepMsg`] per policy step, for the planner and
+//! the simulated plant's disturbances) and the plan topic (`<prefix>/plan`, MPC's plans) have
+//! peers that come and go too (a planner starts after the controller), so they are the intake
+//! thread's as well: the tick hands each step over through the same outgoing mailbox (a 384-byte
+//! copy), and the intake thread validates each plan into the plan exchange
+//! ([`crate::rt::slots::plan_exchange`]). With the learner gate on (simulated time) the tick
+//! waits until the step is published ([`Io::steps_pending`]), so the plant and the planner see
+//! it before the plant's next period; in real time it costs the planner the intake thread's
+//! poll (at most a millisecond when idle).
+//!
 //! What remains: a *new plant-side peer* (a restarted plant, or an extra subscriber of the
 //! command topic) makes the next state `receive` / command `send` set up its connection on the
 //! tick thread, once per change. That is outside the learner's reach and shows in
@@ -32,7 +42,8 @@ use std::time::{Duration, Instant};
 
 use shared_types::link::{Link, LinkError, LinkFault, Pub, Sub, Topic};
 use shared_types::{
-    Command, ControlRequest, EpisodeRecord, PlantState, PolicyMsg, StatusMsg, Zeroed,
+    Command, ControlRequest, EpisodeRecord, PlantState, PolicyMsg, PolicyRejected, StatusMsg,
+    StepMsg, Zeroed,
 };
 
 use crate::rt::mailbox::{Receiver, Sender, mailbox};
@@ -96,6 +107,10 @@ pub trait Io {
     fn request_waiting(&self) -> bool;
     /// Whether [`Io::hand_over_episode`] would succeed now (an empty record buffer is back).
     fn record_buffer_free(&self) -> bool;
+    /// Publishes a policy step on the step topic.
+    fn send_step(&mut self, s: &StepMsg) -> Result<(), IoError>;
+    /// Whether steps handed to [`Io::send_step`] are not yet published (the intake thread's).
+    fn steps_pending(&self) -> bool;
 }
 
 /// What the tick hands to the intake thread, in the order it happened.
@@ -105,6 +120,8 @@ pub enum Outgoing {
     Episode(Box<EpisodeRecord>),
     /// A status.
     Status(StatusMsg),
+    /// A policy step, for the step topic.
+    Step(StepMsg),
 }
 
 /// Control requests waiting for the tick (the control topic itself buffers 16 more).
@@ -128,6 +145,9 @@ pub struct LinkIo {
     requests: Receiver<ControlRequest, REQUESTS>,
     outgoing: Sender<Outgoing, OUTGOING>,
     free: Receiver<Box<EpisodeRecord>, FREE>,
+    /// Steps handed over, and (the intake thread's count) published or given up on.
+    steps_sent: u64,
+    steps_done: Arc<AtomicU64>,
 }
 
 /// The intake thread's ends of the mailboxes, made with the [`LinkIo`] they belong to; moved
@@ -137,6 +157,7 @@ pub struct LearnerSide {
     requests: Sender<ControlRequest, REQUESTS>,
     outgoing: Receiver<Outgoing, OUTGOING>,
     free: Sender<Box<EpisodeRecord>, FREE>,
+    steps_done: Arc<AtomicU64>,
 }
 
 impl LinkIo {
@@ -152,6 +173,7 @@ impl LinkIo {
             // Cannot fail: the mailbox holds RECORD_BUFFERS.
             let _ = free_tx.send(EpisodeRecord::new_boxed());
         }
+        let steps_done = Arc::new(AtomicU64::new(0));
         Ok((
             Self {
                 state: link.subscriber()?,
@@ -159,12 +181,15 @@ impl LinkIo {
                 requests: req_rx,
                 outgoing: out_tx,
                 free: free_rx,
+                steps_sent: 0,
+                steps_done: steps_done.clone(),
                 link,
             },
             LearnerSide {
                 requests: req_tx,
                 outgoing: out_rx,
                 free: free_tx,
+                steps_done,
             },
         ))
     }
@@ -234,6 +259,20 @@ impl Io for LinkIo {
     fn record_buffer_free(&self) -> bool {
         self.outgoing.has_room() && self.free.has_item()
     }
+    /// # Real-time
+    /// Does not allocate, block, or panic (a 384-byte copy into the mailbox).
+    fn send_step(&mut self, s: &StepMsg) -> Result<(), IoError> {
+        self.outgoing
+            .send(Outgoing::Step(*s))
+            .map_err(|_| IoError::MailboxFull(Topic::Step))?;
+        self.steps_sent += 1;
+        Ok(())
+    }
+    /// # Real-time
+    /// Does not allocate, block, or panic (an atomic load).
+    fn steps_pending(&self) -> bool {
+        self.steps_done.load(Ordering::Acquire) < self.steps_sent
+    }
 }
 
 /// The intake thread's counters (shared with the tick thread's owner for the summary).
@@ -245,6 +284,8 @@ pub struct IntakeStats {
     requests_forwarded: AtomicU64,
     send_errors: AtomicU64,
     receive_errors: AtomicU64,
+    steps_published: AtomicU64,
+    plans_received: AtomicU64,
 }
 
 /// A snapshot of [`IntakeStats`].
@@ -261,8 +302,12 @@ pub struct IntakeCounts {
     pub requests_forwarded: u64,
     /// Failed publishes (episode or status).
     pub send_errors: u64,
-    /// Failed receives (policy or control).
+    /// Failed receives (policy, plan or control).
     pub receive_errors: u64,
+    /// Policy steps published on the step topic.
+    pub steps_published: u64,
+    /// Plans received on the plan topic (accepted or not).
+    pub plans_received: u64,
 }
 
 impl IntakeStats {
@@ -276,6 +321,8 @@ impl IntakeStats {
             requests_forwarded: l(&self.requests_forwarded),
             send_errors: l(&self.send_errors),
             receive_errors: l(&self.receive_errors),
+            steps_published: l(&self.steps_published),
+            plans_received: l(&self.plans_received),
         }
     }
     fn bump(a: &AtomicU64) {
@@ -315,45 +362,78 @@ impl Drop for IntakeThread {
     }
 }
 
-/// The learner's four ports, on the intake thread's own node.
+/// The learner's four ports, the step publisher and (with a plan intake) the plan subscriber, on
+/// the intake thread's own node.
 struct LearnerPorts {
     link: Link,
     policy: Sub<PolicyMsg>,
     control: Sub<ControlRequest>,
     episode: Pub<EpisodeRecord>,
     status: Pub<StatusMsg>,
+    step: Pub<StepMsg>,
+    plan: Option<Sub<PolicyMsg>>,
 }
 
 impl LearnerPorts {
-    fn open(prefix: &str) -> Result<Self, LinkError> {
+    fn open(prefix: &str, plans: bool) -> Result<Self, LinkError> {
         let link = Link::open(prefix, "controller-policy")?;
         Ok(Self {
             policy: link.subscriber()?,
             control: link.subscriber()?,
             episode: link.publisher()?,
             status: link.publisher()?,
+            step: link.publisher()?,
+            plan: if plans {
+                Some(link.subscriber_on(Topic::Plan)?)
+            } else {
+                None
+            },
             link,
         })
     }
 }
 
-struct Intake<F> {
+struct Intake<F, G> {
     ports: LearnerPorts,
     side: LearnerSide,
     policies: PolicyIntake,
+    plans: Option<PolicyIntake>,
     on_result: F,
+    on_plan: G,
     stats: Arc<IntakeStats>,
     /// The newest status the tick handed over, and when a status last went out.
     last_status: Option<StatusMsg>,
     status_at: Instant,
     /// [`Intake::peers`] after the last dead-node cleanup.
-    peers_seen: [usize; 4],
+    peers_seen: [usize; 6],
 }
 
-impl<F: Fn(u64, Result<u64, shared_types::PolicyRejected>)> Intake<F> {
+impl<F, G> Intake<F, G>
+where
+    F: Fn(u64, Result<u64, PolicyRejected>),
+    G: Fn(u64, Result<u64, PolicyRejected>),
+{
     /// One pass over everything; returns whether there was anything to do.
     fn pass(&mut self) -> bool {
         let mut busy = false;
+        // Plans first: each is for the step the planner saw last, and the tick may be waiting.
+        if let (Some(sub), Some(plans)) = (&self.ports.plan, self.plans.as_mut()) {
+            loop {
+                match sub.receive() {
+                    Ok(Some(p)) => {
+                        busy = true;
+                        IntakeStats::bump(&self.stats.plans_received);
+                        let id = p.policy_id;
+                        (self.on_plan)(id, plans.offer(&p));
+                    }
+                    Ok(None) => break,
+                    Err(_) => {
+                        IntakeStats::bump(&self.stats.receive_errors);
+                        break;
+                    }
+                }
+            }
+        }
         loop {
             match self.ports.policy.receive() {
                 Ok(Some(p)) => {
@@ -402,6 +482,12 @@ impl<F: Fn(u64, Result<u64, shared_types::PolicyRejected>)> Intake<F> {
                     self.status_at = Instant::now();
                     (self.ports.status.send(&s), &self.stats.statuses_published)
                 }
+                Outgoing::Step(s) => {
+                    let sent = self.ports.step.send(&s);
+                    // Published or given up on: the tick waits for neither any longer.
+                    self.side.steps_done.fetch_add(1, Ordering::Release);
+                    (sent, &self.stats.steps_published)
+                }
             };
             match sent {
                 Ok(()) => IntakeStats::bump(counter),
@@ -430,14 +516,16 @@ impl<F: Fn(u64, Result<u64, shared_types::PolicyRejected>)> Intake<F> {
         }
     }
 
-    /// The learner-side peer counts: policy and control publishers, episode and status
-    /// subscribers (reads of the services' shared-memory counters; no allocation).
-    fn peers(&self) -> [usize; 4] {
+    /// The learner-side peer counts: policy, control and plan publishers, episode, status and
+    /// step subscribers (reads of the services' shared-memory counters; no allocation).
+    fn peers(&self) -> [usize; 6] {
         [
             self.ports.policy.publishers(),
             self.ports.control.publishers(),
             self.ports.episode.subscribers(),
             self.ports.status.subscribers(),
+            self.ports.step.subscribers(),
+            self.ports.plan.as_ref().map_or(0, |p| p.publishers()),
         ]
     }
 
@@ -469,11 +557,39 @@ impl<F: Fn(u64, Result<u64, shared_types::PolicyRejected>)> Intake<F> {
 /// once its ports exist, or the link error.
 ///
 /// `on_result` is called for every policy (logging; runs on the intake thread).
+///
+/// It also publishes the policy steps the tick hands over on `<prefix>/controller/step`. Without
+/// a plan intake no plan is taken ([`spawn_intake_with_plans`]).
 pub fn spawn_intake(
     prefix: &str,
     side: LearnerSide,
     policies: PolicyIntake,
-    on_result: impl Fn(u64, Result<u64, shared_types::PolicyRejected>) + Send + 'static,
+    on_result: impl Fn(u64, Result<u64, PolicyRejected>) + Send + 'static,
+) -> Result<IntakeThread, LinkError> {
+    start_intake(prefix, side, policies, None, on_result, |_, _| {})
+}
+
+/// As [`spawn_intake`], and subscribes `<prefix>/plan` (MPC): each plan is copied and validated
+/// into the plan exchange (`plans`, from [`crate::rt::slots::plan_exchange`]) against the
+/// episode running; `on_plan` is called for every plan (logging; runs on the intake thread).
+pub fn spawn_intake_with_plans(
+    prefix: &str,
+    side: LearnerSide,
+    policies: PolicyIntake,
+    plans: PolicyIntake,
+    on_result: impl Fn(u64, Result<u64, PolicyRejected>) + Send + 'static,
+    on_plan: impl Fn(u64, Result<u64, PolicyRejected>) + Send + 'static,
+) -> Result<IntakeThread, LinkError> {
+    start_intake(prefix, side, policies, Some(plans), on_result, on_plan)
+}
+
+fn start_intake(
+    prefix: &str,
+    side: LearnerSide,
+    policies: PolicyIntake,
+    plans: Option<PolicyIntake>,
+    on_result: impl Fn(u64, Result<u64, PolicyRejected>) + Send + 'static,
+    on_plan: impl Fn(u64, Result<u64, PolicyRejected>) + Send + 'static,
 ) -> Result<IntakeThread, LinkError> {
     let stop = Arc::new(AtomicBool::new(false));
     let stats = Arc::new(IntakeStats::default());
@@ -483,7 +599,7 @@ pub fn spawn_intake(
     let handle = std::thread::Builder::new()
         .name("intake".into())
         .spawn(move || {
-            let ports = match LearnerPorts::open(&prefix) {
+            let ports = match LearnerPorts::open(&prefix, plans.is_some()) {
                 Ok(p) => {
                     let _ = tx.send(Ok(()));
                     p
@@ -497,11 +613,13 @@ pub fn spawn_intake(
                 ports,
                 side,
                 policies,
+                plans,
                 on_result,
+                on_plan,
                 stats: stats2,
                 last_status: None,
                 status_at: Instant::now(),
-                peers_seen: [0; 4],
+                peers_seen: [0; 6],
             };
             intake.peers_seen = intake.peers();
             let mut last_upkeep = Instant::now();

@@ -15,7 +15,7 @@ use clap::Parser;
 use controller_rt::summary::{Allocations, RunReport, summary_json};
 use controller_rt::{
     Clock, ClockKind, Executor, Io, LinkIo, LockstepClock, LockstepStats, MonotonicClock, Runner,
-    Settings, policy_exchange, spawn_intake,
+    Settings, plan_exchange, policy_exchange, spawn_intake_with_plans,
 };
 use shared_types::alloc_count::{CountingAlloc, counted};
 use shared_types::link::lockstep::LockstepError;
@@ -163,6 +163,8 @@ enum Ended {
 
 fn run(cli: &Cli, settings: Settings) -> anyhow::Result<Ended> {
     let (slots, intake) = policy_exchange(settings.policy_limits());
+    // Plans (MPC) meet the policies' limits, and are for the episode running.
+    let (plans, plan_intake) = plan_exchange(settings.policy_limits());
     // The tick thread (this one) keeps the plant's ports; the learner's are on the intake thread.
     let (io, learner_side) = LinkIo::open(&cli.prefix).context("opening the links")?;
     if let Some(robot) = &settings.robot {
@@ -171,10 +173,20 @@ fn run(cli: &Cli, settings: Settings) -> anyhow::Result<Ended> {
         controller_rt::robot_check::check_plant_robot(&io.link, &ours, wait, shutdown_requested)?;
         tracing::info!(model = %robot.model, "the plant's robot description matches");
     }
-    let intake = spawn_intake(&cli.prefix, learner_side, intake, |id, r| match r {
-        Ok(_) => tracing::info!(policy_id = id, "policy accepted"),
-        Err(e) => tracing::warn!(policy_id = id, "policy rejected: {e}"),
-    })
+    let intake = spawn_intake_with_plans(
+        &cli.prefix,
+        learner_side,
+        intake,
+        plan_intake,
+        |id, r| match r {
+            Ok(_) => tracing::info!(policy_id = id, "policy accepted"),
+            Err(e) => tracing::warn!(policy_id = id, "policy rejected: {e}"),
+        },
+        |id, r| match r {
+            Ok(_) => tracing::debug!(plan_id = id, "plan accepted"),
+            Err(e) => tracing::warn!(plan_id = id, "plan rejected: {e}"),
+        },
+    )
     .context("starting the intake thread")?;
     tracing::info!(
         prefix = %cli.prefix,
@@ -199,7 +211,8 @@ fn run(cli: &Cli, settings: Settings) -> anyhow::Result<Ended> {
     match settings.clock {
         ClockKind::Wall => {
             let clock = MonotonicClock::new(settings.spin_ns);
-            let runner = Runner::new(clock, io, Executor::new(exec_settings, slots));
+            let exec = Executor::with_plans(exec_settings, slots, plans);
+            let runner = Runner::new(clock, io, exec);
             let d = drive(runner, stop, |_| None, false);
             finish(cli, d, intake, None)?;
             Ok(Ended::Clean)
@@ -226,7 +239,8 @@ fn run(cli: &Cli, settings: Settings) -> anyhow::Result<Ended> {
                 sim_ns = first.sim_ns,
                 "joined the lockstep"
             );
-            let runner = Runner::new(clock, io, Executor::new(exec_settings, slots));
+            let exec = Executor::with_plans(exec_settings, slots, plans);
+            let runner = Runner::new(clock, io, exec);
             let mut d = drive(runner, stop, LockstepClock::error, true);
             let failed = d
                 .runner
@@ -327,6 +341,8 @@ fn finish<C: Clock>(
         counters: &c,
         policies_accepted: runner.exec.slots().accepted(),
         policies_rejected: runner.exec.slots().rejected(),
+        plans_accepted: runner.exec.plans().map_or(0, |p| p.accepted()),
+        plans_rejected: runner.exec.plans().map_or(0, |p| p.rejected()),
         link: &runner.link_errors,
         intake,
         alloc,

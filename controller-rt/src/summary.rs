@@ -42,6 +42,10 @@ pub struct RunReport<'a> {
     pub policies_accepted: u64,
     /// Policies rejected.
     pub policies_rejected: u64,
+    /// Plans (MPC) accepted.
+    pub plans_accepted: u64,
+    /// Plans rejected.
+    pub plans_rejected: u64,
     /// Link failures on the tick thread.
     pub link: &'a LinkErrors,
     /// What the intake thread published and passed on.
@@ -94,6 +98,13 @@ pub fn summary_json(r: &RunReport<'_>) -> Value {
         "requests_untrusted": c.requests_untrusted,
         "states_with_wrong_joint_count": c.wrong_joint_count,
         "states_repeated": c.repeated_states,
+        "plans_received": r.intake.plans_received,
+        "plans_accepted": r.plans_accepted,
+        "plans_rejected": r.plans_rejected,
+        "plans_applied": c.plans_applied,
+        "plan_steps_late": c.plan_steps_late,
+        "plan_waits_expired": c.plan_waits_expired,
+        "steps_published": r.intake.steps_published,
         "policy_step_waits": c.step_waits,
         "policy_steps_early": c.steps_early,
         "safety_events": {

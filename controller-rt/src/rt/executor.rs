@@ -29,12 +29,12 @@ use core::fmt;
 
 use shared_types::{
     Command, CommandMode, ControlKind, ControlRequest, ControllerMode, EpisodeEnd, EpisodeRecord,
-    MAX_DU, MAX_DX, MAX_JOINTS, PlantState, PolicyRejected, SafetyEvent, StateFlags, StatusMsg,
-    Zeroed,
+    MAX_DU, MAX_DX, MAX_JOINTS, PlantState, PolicyMsg, PolicyRejected, SafetyEvent, StateFlags,
+    StatusMsg, StepMsg, Zeroed,
 };
 
 use crate::config::Settings;
-use crate::rt::slots::PolicySlots;
+use crate::rt::slots::{PlanSlots, PolicySlots, Rejection};
 use crate::rt::timing::TickTiming;
 use robot_model::FixedData;
 use shared_types::rng::Rng;
@@ -228,6 +228,14 @@ pub struct Counters {
     /// Policy steps taken a tick early because their state was already there (a plant that
     /// publishes once per step, coming back to the tick that brings its state after a wait).
     pub steps_early: u64,
+    /// Plans (MPC) that produced at least one step's action.
+    pub plans_applied: u64,
+    /// Steps of planned episodes, from the second, that ran without a plan starting at that
+    /// step (on older gains: the plan was late, refused, or never came).
+    pub plan_steps_late: u64,
+    /// Waits for a plan (simulated time) that ran out of `mpc.plan_wait_s`; each turns the
+    /// waiting off for the rest of its episode.
+    pub plan_waits_expired: u64,
 }
 
 impl Counters {
@@ -252,6 +260,8 @@ struct Request {
     n_episodes: u32,
     done: u32,
     noisy: bool,
+    /// MPC re-plans these episodes (`ControlRequest::planned`).
+    planned: bool,
     reset_q: [f64; MAX_JOINTS],
 }
 
@@ -320,6 +330,21 @@ pub struct Executor {
     max_accepted_policy: u64,
     /// The last accepted `Stop` request's id, for the status.
     stop_request_id: u64,
+    /// The plan exchange (MPC), if plans are taken at all.
+    plans: Option<PlanSlots>,
+    /// The last plan rejection (never in `last_reject`: the learner matches that to its policies).
+    last_plan_reject: Option<Rejection>,
+    /// The plan whose gains ran at the last policy step of the episode running (0: its policy).
+    plan_in_use: u64,
+    /// The last plan counted in `plans_applied`.
+    last_applied_plan: u64,
+    /// The rest of this episode does not wait for plans (a wait ran out of `plan_wait_s`).
+    plan_wait_off: bool,
+    /// The step (+1; 0: none) whose wait for a plan a plan rejection ended.
+    plan_wait_released: usize,
+    /// The last policy step, for the step topic, and whether it is still to be published.
+    step_msg: StepMsg,
+    step_ready: bool,
 }
 
 impl fmt::Debug for Executor {
@@ -337,8 +362,18 @@ fn mode_of(kind: CommandMode) -> u32 {
 }
 
 impl Executor {
-    /// Makes the executor and allocates its buffers (the 0.4 MB episode record).
+    /// Makes the executor without plans (every episode runs its policy alone) and allocates its
+    /// buffers (the 0.4 MB episode record).
     pub fn new(settings: Settings, slots: PolicySlots) -> Self {
+        Self::build(settings, slots, None)
+    }
+
+    /// Makes the executor with the plan exchange (MPC, [`crate::rt::slots::plan_exchange`]).
+    pub fn with_plans(settings: Settings, slots: PolicySlots, plans: PlanSlots) -> Self {
+        Self::build(settings, slots, Some(plans))
+    }
+
+    fn build(settings: Settings, slots: PolicySlots, plans: Option<PlanSlots>) -> Self {
         let mut command = Command::ZERO;
         command.n_joints = settings.n_joints as u32;
         command.mode = CommandMode::Hold as u32;
@@ -388,6 +423,14 @@ impl Executor {
             frozen_run: 0,
             max_accepted_policy: 0,
             stop_request_id: 0,
+            plans,
+            last_plan_reject: None,
+            plan_in_use: 0,
+            last_applied_plan: 0,
+            plan_wait_off: false,
+            plan_wait_released: 0,
+            step_msg: StepMsg::ZERO,
+            step_ready: false,
         }
     }
 
@@ -410,6 +453,27 @@ impl Executor {
     /// The last rejection.
     pub fn last_reject(&self) -> Option<LastReject> {
         self.last_reject
+    }
+    /// The plan exchange, if the executor takes plans.
+    pub fn plans(&self) -> Option<&PlanSlots> {
+        self.plans.as_ref()
+    }
+    /// The last plan rejection seen.
+    pub fn last_plan_reject(&self) -> Option<Rejection> {
+        self.last_plan_reject
+    }
+    /// The plan whose gains ran at the last policy step of the episode running (0: its policy,
+    /// or no episode runs).
+    pub fn plan_in_use(&self) -> u64 {
+        self.plan_in_use
+    }
+    /// The policy step taken by the last [`Executor::step`], once, for the step topic
+    /// (`<prefix>/controller/step`): `None` when that tick took no step or it was taken already.
+    ///
+    /// # Real-time
+    /// Does not allocate, block, or panic.
+    pub fn take_step(&mut self) -> Option<&StepMsg> {
+        core::mem::take(&mut self.step_ready).then_some(&self.step_msg)
     }
     /// The command computed by the last [`Executor::step`].
     pub fn command(&self) -> &Command {
@@ -473,6 +537,56 @@ impl Executor {
                 !have && !rejected
             }
             Phase::Reset | Phase::Run => false,
+        }
+    }
+
+    /// Whether the next tick would only wait for a plan (MPC), so that in simulated time the
+    /// clock must not advance until this changes (the runner's gate, with
+    /// [`Executor::plan_wait_expired`] after `mpc.plan_wait_s` of wall time): in an episode of a
+    /// `planned` request, the next step `t ≥ 1` has no plan for this episode with
+    /// `start_step ≥ t` active or ready, no plan rejection came since the last one seen (one
+    /// ends the wait for this step: the planner answered), and no wait ran out in this episode.
+    /// A ready plan is swapped in here (the newest wins, as at a step).
+    ///
+    /// # Real-time
+    /// Does not allocate, block, or panic (a few compare-and-swaps; no copy).
+    pub fn waits_for_plan(&mut self) -> bool {
+        let planned = self.req.is_some_and(|r| r.planned);
+        let t = self.step_t;
+        if self.phase != Phase::Run
+            || !planned
+            || self.plan_wait_off
+            || t == 0
+            || t >= self.horizon
+            || self.plan_wait_released == t + 1
+        {
+            return false;
+        }
+        let Some(pl) = self.plans.as_mut() else {
+            return false;
+        };
+        if pl.peek_rejection().is_some() {
+            self.plan_wait_released = t + 1;
+            return false;
+        }
+        if pl.ready_id().is_some() {
+            pl.swap_to(None);
+        }
+        let ep = self.record.episode_id;
+        !pl.active()
+            .is_some_and(|p| p.episode_id == ep && p.start_step as usize >= t)
+    }
+
+    /// The wait for a plan ran out of `mpc.plan_wait_s`: the step goes on with the gains in
+    /// force, and the rest of this episode does not wait (a planner that stopped answering costs
+    /// one wait).
+    ///
+    /// # Real-time
+    /// Does not allocate, block, or panic.
+    pub fn plan_wait_expired(&mut self) {
+        if !self.plan_wait_off {
+            self.plan_wait_off = true;
+            self.counters.plan_waits_expired += 1;
         }
     }
 
@@ -625,6 +739,7 @@ impl Executor {
                     n_episodes: r.n_episodes,
                     done: 0,
                     noisy: r.noisy != 0,
+                    planned: r.planned != 0,
                     reset_q: r.reset_q,
                 });
                 self.progress = (r.request_id, 0, r.n_episodes);
@@ -673,6 +788,7 @@ impl Executor {
             self.phase = Phase::Idle;
             return;
         };
+        self.plan_in_use = 0;
         let rec = &mut *self.record;
         rec.end = end as u32;
         rec.steps = if self.phase == Phase::Run {
@@ -730,6 +846,27 @@ impl Executor {
     /// # Real-time
     /// Does not allocate, block, or panic.
     pub fn step(&mut self, now_ns: u64, fresh: Option<&PlantState>) {
+        self.step_ready = false;
+        if let Some(r) = self.plans.as_mut().and_then(|p| p.take_rejection()) {
+            self.last_plan_reject = Some(r);
+            self.mode_changed = true; // publish a status now
+        }
+        self.step_inner(now_ns, fresh);
+        // The episode running, for the plan intake's validation: a planned episode's id and its
+        // first step not yet started, else none (an episode that is not planned runs its policy
+        // alone: every plan is refused as for another episode).
+        let planned = self.req.is_some_and(|r| r.planned);
+        let running = if self.phase == Phase::Run && planned {
+            (self.record.episode_id, self.step_t as u32)
+        } else {
+            (0, 0)
+        };
+        if let Some(p) = self.plans.as_mut() {
+            p.set_running(running.0, running.1);
+        }
+    }
+
+    fn step_inner(&mut self, now_ns: u64, fresh: Option<&PlantState>) {
         self.counters.ticks += 1;
         if let Some(r) = self.slots.take_rejection() {
             self.last_reject = Some(LastReject::Policy {
@@ -1085,6 +1222,9 @@ impl Executor {
         self.rng.reseed(seed);
         self.step_t = 0;
         self.tick_in_step = 0;
+        self.plan_in_use = 0;
+        self.plan_wait_off = false;
+        self.plan_wait_released = 0;
         self.phase = Phase::Run;
         self.set_mode(ControllerMode::RunEpisode);
     }
@@ -1197,8 +1337,25 @@ impl Executor {
             self.eps = [0.0; MAX_DU];
         }
         let t = self.step_t;
-        let Some(p) = self.slots.active() else {
-            return Err(());
+        let planned = self.req.is_some_and(|r| r.planned);
+        // MPC: the newest ready plan is taken (two in one step: the second runs), and its row t
+        // is used when it is for this episode and starts at or before t (a plan for a step
+        // already passed runs from here); else the episode's policy's row t.
+        if let Some(pl) = self.plans.as_mut()
+            && pl.ready_id().is_some()
+        {
+            pl.swap_to(None);
+        }
+        let ep = self.record.episode_id;
+        let plan = self.plans.as_ref().and_then(|pl| pl.active()).filter(|p| {
+            planned && p.episode_id == ep && p.start_step as usize <= t && t < p.steps()
+        });
+        let (p, plan_id, plan_start): (&PolicyMsg, u64, Option<u32>) = match plan {
+            Some(p) => (p, p.policy_id, Some(p.start_step)),
+            None => match self.slots.active() {
+                Some(p) => (p, 0, None),
+                None => return Err(()),
+            },
         };
         let out = compute_step(p, t, &self.x, &self.eps, &mut self.u, &self.s.command_max);
         if out == StepOutcome::NonFinite {
@@ -1222,8 +1379,45 @@ impl Executor {
             &self.eps,
             self.state.stamp_ns,
         );
+        if let Some(d) = self.record.plan_id.get_mut(t) {
+            *d = plan_id;
+        }
+        self.plan_in_use = plan_id;
+        if plan_id != 0 && plan_id != self.last_applied_plan {
+            self.last_applied_plan = plan_id;
+            self.counters.plans_applied += 1;
+            self.record.plans_applied = self.record.plans_applied.saturating_add(1);
+        }
+        if planned && t >= 1 && plan_start != Some(t as u32) {
+            self.counters.plan_steps_late += 1;
+        }
+        self.fill_step_msg(t, plan_id, planned);
         self.step_t += 1;
         Ok(())
+    }
+
+    /// The step topic's message for step `t`, as recorded.
+    fn fill_step_msg(&mut self, t: usize, plan_id: u64, planned: bool) {
+        let rec = &*self.record;
+        let m = &mut self.step_msg;
+        m.token = self.s.token;
+        m.episode_id = rec.episode_id;
+        m.policy_id = rec.policy_id;
+        m.plan_id = plan_id;
+        m.request_id = rec.request_id;
+        m.stamp_ns = self.state.stamp_ns;
+        m.condition = rec.condition;
+        m.step = t as u32;
+        m.horizon = self.horizon as u32;
+        m.dx = rec.dx;
+        m.du = rec.du;
+        m.planned = u32::from(planned);
+        m.x = self.x;
+        m.u = [0.0; MAX_DU];
+        for (d, s) in m.u.iter_mut().zip(self.u.iter()).take(rec.du()) {
+            *d = *s;
+        }
+        self.step_ready = true;
     }
 
     /// Fills a status message from the executor and the loop's timing.
@@ -1265,6 +1459,24 @@ impl Executor {
         st.last_reject_code = code;
         st.last_reject_a = a;
         st.last_reject_b = b;
+        let sat = |v: u64| v.min(u64::from(u32::MAX)) as u32;
+        st.active_plan_id = self.plan_in_use;
+        st.plans_applied = self.counters.plans_applied;
+        st.plan_steps_late = sat(self.counters.plan_steps_late);
+        let (accepted, rejected) = self
+            .plans
+            .as_ref()
+            .map_or((0, 0), |p| (p.accepted(), p.rejected()));
+        st.plans_accepted = sat(accepted);
+        st.plans_rejected = sat(rejected);
+        let (id, (code, a, b)) = match self.last_plan_reject {
+            Some(r) => (r.policy_id, r.reason.to_wire()),
+            None => (0, (0, 0, 0)),
+        };
+        st.last_plan_reject_id = id;
+        st.last_plan_reject_code = code;
+        st.last_plan_reject_a = a;
+        st.last_plan_reject_b = b;
     }
 }
 

@@ -4,6 +4,13 @@
 //! Release times are `t0 + k·period`. A tick misses its deadline when it finishes after the next
 //! release time; when the loop is more than a period late, the release times already past are
 //! skipped (not run in a burst) and each counts as a missed deadline.
+//!
+//! Each policy step goes out on the step topic ([`Io::send_step`]) after the tick that took it.
+//! With the learner gate on (simulated time), the tick also holds the plant's time still (a) until
+//! the intake thread published that step (so the plant and the planner see step `t` before the
+//! plant's next period, whatever the intake thread's timing), and (b) at a step of a planned
+//! episode until its plan is there ([`Executor::waits_for_plan`]), at most `mpc.plan_wait_s` of
+//! wall time per step ([`Executor::plan_wait_expired`]).
 
 use shared_types::{ControlRequest, PlantState, StatusMsg, Zeroed};
 
@@ -45,6 +52,8 @@ pub struct Runner<C: Clock, L: Io> {
     status: Box<StatusMsg>,
     since_status: u64,
     learner_gate: bool,
+    /// Wall time the current wait for a plan began \[ns\].
+    plan_wait_since: Option<u64>,
 }
 
 impl<C: Clock, L: Io> core::fmt::Debug for Runner<C, L> {
@@ -72,6 +81,7 @@ impl<C: Clock, L: Io> Runner<C, L> {
             status: StatusMsg::new_boxed(),
             since_status: 0,
             learner_gate: false,
+            plan_wait_since: None,
         }
     }
 
@@ -126,6 +136,7 @@ impl<C: Clock, L: Io> Runner<C, L> {
                     break;
                 }
             }
+            self.wait_for_plan();
         }
         // A record left from the last tick goes before the step once a buffer is back, so the
         // tick the next attempt begins on does not depend on how fast the intake thread returned
@@ -163,6 +174,10 @@ impl<C: Clock, L: Io> Runner<C, L> {
         self.exec.step(start, fresh.then_some(&*self.state_buf));
         let r = self.io.send_command(self.exec.command());
         self.note(r);
+        if let Some(m) = self.exec.take_step() {
+            let r = self.io.send_step(m);
+            self.note(r);
+        }
         if let Some(rec) = self.exec.pending_record_mut() {
             // Handed over by swapping buffers (no copy); when no empty buffer is back yet the
             // record stays pending and goes on a later tick.
@@ -181,6 +196,16 @@ impl<C: Clock, L: Io> Runner<C, L> {
             self.note(r);
         }
 
+        if self.learner_gate {
+            // The step goes out before the plant's next period (the plant and the planner read
+            // it there): simulated time stands still until the intake thread published it.
+            while self.io.steps_pending() {
+                if !self.clock.hold_still() {
+                    break;
+                }
+            }
+        }
+
         let end = self.clock.now_ns();
         let compute = end.saturating_sub(start);
         // Deadline: the next release time.
@@ -197,6 +222,27 @@ impl<C: Clock, L: Io> Runner<C, L> {
         self.next_release = next;
         self.exec.note_deadline_misses(missed);
         self.timing.record(lateness, compute, missed, skipped);
+    }
+
+    /// The gate's wait for a plan (simulated time): while the executor only waits for the plan
+    /// of its next step, holds the clock still, for at most `mpc.plan_wait_s` of wall time per
+    /// step; then the step goes on with the gains in force and the episode waits no more.
+    fn wait_for_plan(&mut self) {
+        let limit = self.exec.settings().plan_wait_ns;
+        while self.exec.waits_for_plan() {
+            let now = shared_types::link::monotonic_ns();
+            let since = *self.plan_wait_since.get_or_insert(now);
+            if now.saturating_sub(since) >= limit {
+                self.exec.plan_wait_expired();
+                break;
+            }
+            if !self.clock.hold_still() {
+                break;
+            }
+        }
+        if !self.exec.waits_for_plan() {
+            self.plan_wait_since = None;
+        }
     }
 
     /// Runs `n` ticks, or until `stop()` returns true (checked every tick).

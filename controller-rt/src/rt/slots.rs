@@ -7,6 +7,13 @@
 //! both are model-checked with loom (`handover/tests/loom.rs`). This module adds what is the
 //! policies' own: the intake copies a policy into a free slot and validates the copy there (so a
 //! publisher cannot change it after the check), and posts a rejection for the tick.
+//!
+//! Plans (MPC, `<prefix>/plan`) use a second exchange of the same kind ([`plan_exchange`]): its
+//! own four slots, its own rejection seqlock and its own last id (plans have an id sequence of
+//! their own). Its intake validates each plan with [`PolicyMsg::validate_plan`] against the
+//! episode running, which the tick publishes through one more seqlock ([`PlanSlots::set_running`]:
+//! the episode id, 0 when no planned episode runs, and the first step not yet started). The tick
+//! may swap a plan in at any policy step ([`PolicySlots::swap_to`]), not only at a boundary.
 
 use handover::seqlock::{self, seqlock};
 use handover::slots::{self, OfferError, exchange};
@@ -38,6 +45,66 @@ pub struct PolicyIntake {
     rejections: seqlock::Writer<4>,
     limits: PolicyLimits,
     last_id: Option<u64>,
+    /// A plan intake: the episode running, as the tick publishes it, and the last value read.
+    running: Option<(seqlock::Reader<2>, (u64, u32))>,
+}
+
+/// The tick's side of the plan exchange: the plan slots, and the episode running for the
+/// intake's validation.
+#[derive(Debug)]
+pub struct PlanSlots {
+    slots: PolicySlots,
+    running: seqlock::Writer<2>,
+    published: (u64, u32),
+}
+
+/// Makes an exchange for plans (MPC) that must satisfy `limits`, as policies do, and be for the
+/// episode running (allocates the four slots). No episode runs until
+/// [`PlanSlots::set_running`] says so: every plan is refused as for another episode until then.
+pub fn plan_exchange(limits: PolicyLimits) -> (PlanSlots, PolicyIntake) {
+    let (slots, mut intake) = policy_exchange(limits);
+    let (writer, reader) = seqlock();
+    intake.running = Some((reader, (0, 0)));
+    (
+        PlanSlots {
+            slots,
+            running: writer,
+            published: (0, 0),
+        },
+        intake,
+    )
+}
+
+impl PlanSlots {
+    /// Tells the intake which episode runs (`episode_id`, 0: none) and the first step not yet
+    /// started (`next_step`); written only when it changed.
+    ///
+    /// # Real-time
+    /// Does not allocate, block, or panic.
+    pub fn set_running(&mut self, episode_id: u64, next_step: u32) {
+        if self.published != (episode_id, next_step) {
+            self.published = (episode_id, next_step);
+            self.running.write([episode_id, u64::from(next_step)]);
+        }
+    }
+
+    /// What [`PlanSlots::set_running`] last published.
+    pub fn running(&self) -> (u64, u32) {
+        self.published
+    }
+}
+
+impl core::ops::Deref for PlanSlots {
+    type Target = PolicySlots;
+    fn deref(&self) -> &PolicySlots {
+        &self.slots
+    }
+}
+
+impl core::ops::DerefMut for PlanSlots {
+    fn deref_mut(&mut self) -> &mut PolicySlots {
+        &mut self.slots
+    }
 }
 
 /// Makes an exchange for policies that must satisfy `limits` (allocates the four slots).
@@ -54,6 +121,7 @@ pub fn policy_exchange(limits: PolicyLimits) -> (PolicySlots, PolicyIntake) {
             rejections: writer,
             limits,
             last_id: None,
+            running: None,
         },
     )
 }
@@ -62,16 +130,23 @@ impl PolicyIntake {
     /// Copies `msg` into a free slot, validates the copy (so a publisher cannot change it after
     /// the check), and marks it ready; an older ready policy is dropped. Returns the id, or why it
     /// was rejected (also posted for the status message).
+    ///
+    /// A plan intake ([`plan_exchange`]) validates with [`PolicyMsg::validate_plan`] against the
+    /// episode running as the tick last published it.
     pub fn offer(&mut self, msg: &PolicyMsg) -> Result<u64, PolicyRejected> {
+        let running = self.read_running();
         let (limits, last_id) = (&self.limits, self.last_id);
         let offered = self.slots.offer(|dst: &mut PolicyMsg| {
             // SAFETY: both are valid PolicyMsg, and `dst` (a slot the intake owns while it fills
             // it) cannot overlap `msg`; copied in place (2.9 MB, never through the stack).
             unsafe { core::ptr::copy_nonoverlapping(msg as *const PolicyMsg, dst as *mut _, 1) };
             let id = dst.policy_id;
-            dst.validate(limits, last_id)
-                .map(|()| id)
-                .map_err(|reason| (id, reason))
+            match running {
+                Some(r) => dst.validate_plan(limits, last_id, r),
+                None => dst.validate(limits, last_id),
+            }
+            .map(|()| id)
+            .map_err(|reason| (id, reason))
         });
         match offered {
             Ok(id) => {
@@ -89,6 +164,30 @@ impl PolicyIntake {
                 got: msg.policy_id,
             }),
         }
+    }
+}
+
+impl PolicyIntake {
+    /// Whether this is a plan intake ([`plan_exchange`]).
+    pub fn is_plan_intake(&self) -> bool {
+        self.running.is_some()
+    }
+
+    /// The episode running, for a plan intake: the tick's last publication (re-read while a write
+    /// is under way; the tick writes two words, so the retry is short).
+    fn read_running(&mut self) -> Option<(u64, u32)> {
+        let (reader, last) = self.running.as_mut()?;
+        for _ in 0..10_000 {
+            if let Some([episode, next]) = reader.peek() {
+                *last = (episode, u32::try_from(next).unwrap_or(u32::MAX));
+                break;
+            }
+            if reader.written() == 0 {
+                break; // nothing published yet: no episode runs
+            }
+            core::hint::spin_loop();
+        }
+        Some(*last)
     }
 }
 

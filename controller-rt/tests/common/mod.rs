@@ -10,7 +10,7 @@ use controller_rt::{
 };
 use shared_types::{
     Command, CommandMode, ControlKind, ControlRequest, EpisodeRecord, MAX_JOINTS, PlantState,
-    PolicyHeader, PolicyMsg, StatusMsg, Zeroed,
+    PolicyHeader, PolicyMsg, StatusMsg, StepMsg, Zeroed,
 };
 
 /// The small 2-joint configuration of the tests (100 Hz, dt = 5 ticks, T = 10).
@@ -57,6 +57,7 @@ pub struct FakeIo {
     pub commands: Vec<Command>,
     pub episodes: Vec<Box<EpisodeRecord>>,
     pub statuses: Vec<StatusMsg>,
+    pub steps: Vec<StepMsg>,
     /// Hand-overs of a record to refuse (as when no empty buffer is back from the intake thread).
     pub refuse_episodes: u32,
 }
@@ -96,6 +97,13 @@ impl Io for FakeIo {
     }
     fn record_buffer_free(&self) -> bool {
         self.refuse_episodes == 0
+    }
+    fn send_step(&mut self, s: &StepMsg) -> Result<(), IoError> {
+        self.steps.push(*s);
+        Ok(())
+    }
+    fn steps_pending(&self) -> bool {
+        false
     }
 }
 
