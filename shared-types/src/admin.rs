@@ -38,16 +38,19 @@ pub enum AdminOp {
     VelocitySpike = 8,
     /// End every fault now (and disarm an armed [`AdminOp::Impulse`]; a payload stays).
     ClearFaults = 9,
-    /// Arm an external torque impulse: from the first plant period after the controller reports
-    /// policy step `count` of an episode (its step service, `<prefix>/controller/step`), add
-    /// `q[j]` [N·m, or N for a prismatic joint] to joint `j`'s applied torque (`n_joints`
-    /// entries) for `value` seconds (0 < `value` ≤ 1). `joint` = how many episodes it applies
-    /// to (1: once; 0: every episode until `ClearFaults` or `Reset`). The plant's physics
-    /// only: the torque is not reported in the state. Simulation only.
+    /// Arm an external torque impulse: from the plant period that reads the controller's report
+    /// of policy step `count` (exactly) of an episode (its step service,
+    /// `<prefix>/controller/step`, read at each period start), add `q[j]` [N·m, or N for a
+    /// prismatic joint; |`q[j]`| ≤ 1000] to joint `j`'s applied torque (`n_joints` entries, the
+    /// plant's joint count) for `value` seconds (0 < `value` ≤ 1; whole physics steps), at most
+    /// once per episode. `joint` = how many episodes it applies to (1: once; 0: every episode
+    /// until `ClearFaults` or `Reset`). The plant's physics only: the torque is not reported in
+    /// the state. Re-arming replaces it. Simulation only; refused by plants whose actuator sets
+    /// velocities (the Box2D worlds' published modes).
     Impulse = 10,
-    /// Attach a point mass of `value` kg (0 ≤ `value` ≤ 20; 0 removes it) at `q[0..3]` [m] in the
-    /// end-effector frame, from the next period until changed (`Reset` keeps it). Simulation
-    /// only.
+    /// Attach a point mass of `value` kg (0 ≤ `value` ≤ 20; 0 removes it) at `q[0..3]` [m, each
+    /// |·| ≤ 2] in the end-effector frame, from the next period until changed (`Reset` keeps
+    /// it). Simulation only; refused like [`AdminOp::Impulse`].
     Payload = 11,
 }
 

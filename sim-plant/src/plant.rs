@@ -275,7 +275,7 @@ pub trait Plant {
         })
     }
 
-    /// Attaches a point mass of `mass_kg` at `offset` [m] in the end-effector frame (0 removes
+    /// Attaches a point mass of `mass_kg` at `offset` \[m\] in the end-effector frame (0 removes
     /// it; a new one replaces the old): the dynamics include its weight and inertia from the
     /// next call on. Refused by a discrete-time servo mode.
     ///
@@ -289,7 +289,7 @@ pub trait Plant {
         })
     }
 
-    /// The payload in force: mass \[kg\] and offset [m] in the end-effector frame.
+    /// The payload in force: mass \[kg\] and offset \[m\] in the end-effector frame.
     fn payload(&self) -> (f64, [f64; 3]) {
         (0.0, [0.0; 3])
     }

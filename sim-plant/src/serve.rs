@@ -39,6 +39,26 @@
 //!   the commands and the watchdog (so a reset's hold shows in that period's state), and acked with the sequence number of the first state they affect. Faults set
 //!   `FAULT_INJECTED` on every state they touch; the simulation itself is never corrupted (only
 //!   what is reported, or when it is published).
+//! - **Disturbances** (simulation only, issue 19): the physics itself is disturbed, nothing is
+//!   flagged in the states, and neither counts as an injected fault.
+//!   - [`AdminOp::Impulse`] arms an impulse; the plant reads the controller's step messages
+//!     (`<prefix>/controller/step`, [`StepMsg`]) at the start of every period, after the admin
+//!     requests. When a message reports policy step `count` (exactly) of an episode the armed
+//!     impulse has not started in (any episode id; the token is not checked), `q[..n]` is added
+//!     to the joint torques from the physics of *that* period on, for `value` s rounded to
+//!     whole physics steps (1 ms; it may run on into later periods), unclamped and not
+//!     compensated. `joint` episodes (0: every one), then disarmed. In lockstep, where the
+//!     controller publishes step k (built from state j) before it answers tick j, the impulse
+//!     acts from the start of period j, at the simulated time of the message's `stamp_ns`, and
+//!     state j + 1 is the first it changes (`impulse_state_seq` in the summary): the period the
+//!     command of step k first acts in with `--command-delay 0`, one period before it with the
+//!     default 1. In real time the message is read at the first period start after it arrives. A new impulse
+//!     replaces one in progress; `ClearFaults` disarms and ends it, `Reset` too.
+//!   - [`AdminOp::Payload`] lumps a point mass into the end effector's body
+//!     ([`crate::plant::Plant::set_payload`]) from this period's physics on; `Reset` and
+//!     `ClearFaults` keep it, 0 kg removes it.
+//!   - Both are refused (`BadValue`) by the Box2D worlds' published modes (motor speeds,
+//!     velocities: no joint torque to add to).
 
 use std::collections::VecDeque;
 use std::time::Duration;
