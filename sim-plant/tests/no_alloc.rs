@@ -127,7 +127,15 @@ fn the_serve_core_commands_watchdog_faults_and_publishing_do_not_allocate() {
         AdminMsg::fault(6, AdminOp::BeyondLimit, 1, 2, 0.1),
         AdminMsg::fault(7, AdminOp::VelocitySpike, 2, 1, 5.0),
         AdminMsg::reset(8, &[4.8, 2.9, 1.0, 4.2, 1.4, 1.3], &[0.0; 6]),
+        // The disturbances: an impulse every episode (started by the step messages below), a
+        // payload, a ClearFaults that ends an impulse in progress.
+        AdminMsg::impulse(9, 2, 0.03, &[1.0, -1.0, 0.5, 0.1, 0.1, 0.1], 0),
+        AdminMsg::payload(10, 1.0, [0.0, 0.0, 0.05]),
+        AdminMsg::fault(11, AdminOp::ClearFaults, 0, 0, 0.0),
+        AdminMsg::impulse(12, 1, 0.5, &[0.5; 6], 1),
+        AdminMsg::payload(13, 0.0, [0.0; 3]),
     ];
+    let mut step = shared_types::StepMsg::ZERO;
     // Warm-up outside the counted region (one trip, so the trip list has its first entry).
     let mut t = 0;
     let mut published = 0u64;
@@ -143,6 +151,12 @@ fn the_serve_core_commands_watchdog_faults_and_publishing_do_not_allocate() {
         if with_cmd && k.is_multiple_of(50) {
             let f = faults[(k / 50) as usize % faults.len()];
             std::hint::black_box(core.on_admin(&f));
+        }
+        if k.is_multiple_of(10) {
+            // A 10-step episode every 100 periods.
+            step.episode_id = k / 100;
+            step.step = ((k / 10) % 10) as u32;
+            core.on_step(&step);
         }
         core.step(t).unwrap();
         let mut n = 0;
@@ -164,4 +178,6 @@ fn the_serve_core_commands_watchdog_faults_and_publishing_do_not_allocate() {
     });
     assert_eq!(n, 0, "allocations in 4000 serve periods");
     assert!(core.report().watchdog_trips >= 4 && published > 3000);
+    let r = core.report();
+    assert!(r.impulses_applied >= 10 && r.payload_changes >= 8, "{r:?}");
 }
