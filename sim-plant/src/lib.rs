@@ -29,6 +29,7 @@ pub use robot_model::{chain, loader, model};
 pub mod arm2d;
 pub mod box2d;
 pub mod derivatives;
+pub mod disturb;
 pub mod error;
 pub mod integrator;
 pub mod jaco2;

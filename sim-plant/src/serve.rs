@@ -71,6 +71,7 @@ use shared_types::{
     StateFlags, StepMsg,
 };
 
+use crate::disturb::Disturbances;
 use crate::error::SimError;
 use crate::plant::{ActuatorMode, Plant};
 use crate::runner::{CommandOutcome, PlantRunner};
@@ -417,25 +418,7 @@ struct Faults {
     spike_qd: f64,
 }
 
-/// The largest impulse torque entry accepted [N·m or N].
-pub const MAX_IMPULSE_TORQUE: f64 = 1000.0;
-/// The largest payload accepted \[kg\].
-pub const MAX_PAYLOAD_KG: f64 = 20.0;
-/// The largest payload offset from the end effector accepted, per axis \[m\].
-pub const MAX_PAYLOAD_OFFSET_M: f64 = 2.0;
-
-/// An armed [`AdminOp::Impulse`].
-#[derive(Debug, Clone, Copy)]
-struct ArmedImpulse {
-    /// The policy step whose message starts it.
-    step: u32,
-    duration_s: f64,
-    tau: [f64; MAX_JOINTS],
-    /// Episodes it still applies to (0: every one).
-    episodes_left: u32,
-    /// The episode it last started in (once per episode).
-    last_episode: Option<u64>,
-}
+pub use crate::disturb::{MAX_IMPULSE_TORQUE, MAX_PAYLOAD_KG, MAX_PAYLOAD_OFFSET_M};
 
 /// The link-less rules of `serve`: command checks, watchdog, hold and release, admin faults, the
 /// state sequence. Every method takes the monotonic time `now_ns` from the caller.
@@ -463,7 +446,7 @@ pub struct ServeCore {
     corrupted: [u64; CORRUPTED_KEPT],
     corrupted_next: usize,
     delayed: VecDeque<(u64, PlantState)>,
-    impulse: Option<ArmedImpulse>,
+    disturb: Disturbances,
     report: ServeReport,
 }
 
@@ -509,7 +492,7 @@ impl ServeCore {
             corrupted: [u64::MAX; CORRUPTED_KEPT],
             corrupted_next: 0,
             delayed: VecDeque::with_capacity(DELAY_QUEUE),
-            impulse: None,
+            disturb: Disturbances::new(),
             report: ServeReport {
                 impulse_state_seq: Vec::with_capacity(TRIPS_KEPT),
                 impulse_sim_s: Vec::with_capacity(TRIPS_KEPT),
@@ -734,39 +717,21 @@ impl ServeCore {
         let f = &mut self.faults;
         match op {
             AdminOp::Impulse => {
-                let tau = &m.q[..n];
-                if !(m.value > 0.0 && m.value <= 1.0)
-                    || m.n_joints as usize != n
-                    || tau
-                        .iter()
-                        .any(|t| !(t.is_finite() && t.abs() <= MAX_IMPULSE_TORQUE))
-                    // A discrete-time servo (the Box2D worlds' published modes) sets velocities.
-                    || self.runner.simulator().plant().discrete_period().is_some()
-                {
-                    return AdminStatus::BadValue;
-                }
-                let mut armed = ArmedImpulse {
-                    step: m.count,
-                    duration_s: m.value,
-                    tau: [0.0; MAX_JOINTS],
-                    episodes_left: m.joint,
-                    last_episode: None,
-                };
-                armed.tau[..n].copy_from_slice(tau);
-                self.impulse = Some(armed);
+                return self
+                    .disturb
+                    .apply(m, &mut self.runner)
+                    .unwrap_or(AdminStatus::UnknownOp);
             }
             AdminOp::Payload => {
-                let offset = [m.q[0], m.q[1], m.q[2]];
-                if !(0.0..=MAX_PAYLOAD_KG).contains(&m.value)
-                    || offset
-                        .iter()
-                        .any(|v| !(v.is_finite() && v.abs() <= MAX_PAYLOAD_OFFSET_M))
-                    || self.runner.set_payload(m.value, offset).is_err()
-                {
-                    return AdminStatus::BadValue;
+                let status = self
+                    .disturb
+                    .apply(m, &mut self.runner)
+                    .unwrap_or(AdminStatus::UnknownOp);
+                if status == AdminStatus::Applied {
+                    self.report.payload_kg = m.value;
+                    self.report.payload_offset_m = [m.q[0], m.q[1], m.q[2]];
                 }
-                self.report.payload_kg = m.value;
-                self.report.payload_offset_m = offset;
+                return status;
             }
             AdminOp::Reset => {
                 if m.n_joints as usize != n
@@ -781,7 +746,7 @@ impl ServeCore {
                     return AdminStatus::BadValue;
                 }
                 self.faults = Faults::default();
-                self.impulse = None;
+                self.disturb.disarm(&mut self.runner, false);
                 let _ = self.runner.engage_hold();
             }
             AdminOp::DropStates => f.drop = m.count,
@@ -837,8 +802,7 @@ impl ServeCore {
             }
             AdminOp::ClearFaults => {
                 self.faults = Faults::default();
-                self.impulse = None;
-                self.runner.stop_impulse();
+                self.disturb.disarm(&mut self.runner, true);
             }
         }
         AdminStatus::Applied
@@ -849,29 +813,7 @@ impl ServeCore {
     /// reports its step of an episode it has not started in yet.
     pub fn on_step(&mut self, s: &StepMsg) {
         self.report.steps_received += 1;
-        let Some(a) = self.impulse.as_mut() else {
-            return;
-        };
-        if s.step != a.step || a.last_episode == Some(s.episode_id) {
-            return;
-        }
-        a.last_episode = Some(s.episode_id);
-        let armed = *a;
-        match armed.episodes_left {
-            0 => {}
-            1 => self.impulse = None,
-            k => {
-                if let Some(a) = self.impulse.as_mut() {
-                    a.episodes_left = k - 1;
-                }
-            }
-        }
-        // Checked when armed (lengths, values, the plant's mode): cannot fail here.
-        if self
-            .runner
-            .start_impulse(&armed.tau[..self.n], armed.duration_s)
-            .is_ok()
-        {
+        if self.disturb.on_step(s, &mut self.runner) {
             let sim_s = self.runner.simulator().time();
             let r = &mut self.report;
             r.impulses_applied += 1;
@@ -884,7 +826,7 @@ impl ServeCore {
 
     /// Whether an impulse is armed (not yet started in the episodes it applies to).
     pub fn impulse_armed(&self) -> bool {
-        self.impulse.is_some()
+        self.disturb.armed()
     }
 
     fn last_clean_q(&self) -> [f64; MAX_JOINTS] {
