@@ -4,6 +4,8 @@
 //! firmware's own limits and fallbacks.
 
 use kinova_api::{INACTIVITY_ZERO_TORQUE, MAX_ACTUATORS, POSITION, TORQUE};
+use shared_types::{AdminMsg, AdminOp, AdminStatus, StepMsg};
+use sim_plant::disturb::Disturbances;
 use sim_plant::{AnyData, AnyPlant, Plant, PlantConfig, PlantRunner};
 
 use crate::config::{PERIOD_MS, Settings};
@@ -112,6 +114,9 @@ pub struct Base {
     disappear_after: Option<u64>,
     gone: bool,
     events: u32,
+    disturb: Disturbances,
+    /// Impulses started, and the base-loop period each started in (the first 64).
+    impulses: Vec<u64>,
 }
 
 impl Base {
@@ -183,6 +188,8 @@ impl Base {
             disappear_after: settings.faults.disappear_after_periods,
             gone: false,
             events: 0,
+            disturb: Disturbances::new(),
+            impulses: Vec::with_capacity(64),
         };
         base.enter_position()?;
         if settings.start_in_torque_mode {
@@ -310,6 +317,42 @@ impl Base {
         }
         self.last_activity = self.period;
         self.zeroed = false;
+    }
+
+    /// An admin request (the disturbances, read at the start of a period): `Impulse` and
+    /// `Payload` as `sim-plant serve` applies them ([`Disturbances`]), `ClearFaults` disarms
+    /// and ends an impulse; every other op is `UnknownOp` (the stand-in's faults come from its
+    /// configuration).
+    pub fn admin(&mut self, m: &AdminMsg) -> AdminStatus {
+        match AdminOp::from_u32(m.op) {
+            Some(AdminOp::ClearFaults) => {
+                self.disturb.disarm(&mut self.runner, true);
+                AdminStatus::Applied
+            }
+            _ => self
+                .disturb
+                .apply(m, &mut self.runner)
+                .unwrap_or(AdminStatus::UnknownOp),
+        }
+    }
+
+    /// A controller's step message (read at the start of a period, after the admin requests):
+    /// an armed impulse for its step starts with this period's physics.
+    pub fn step_message(&mut self, s: &StepMsg) {
+        if self.disturb.on_step(s, &mut self.runner) && self.impulses.len() < 64 {
+            self.impulses.push(self.period);
+        }
+    }
+
+    /// The base-loop periods impulses started in (the first 64): the period whose physics the
+    /// impulse first acts in is the next one completed.
+    pub fn impulses(&self) -> &[u64] {
+        &self.impulses
+    }
+
+    /// The payload in force: mass \[kg\], offset \[m\] in the end-effector frame.
+    pub fn payload(&self) -> (f64, [f64; 3]) {
+        self.runner.simulator().plant().payload()
     }
 
     /// One base-loop period: the physics under the command that arrived during the previous

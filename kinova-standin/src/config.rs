@@ -96,6 +96,7 @@ struct File {
     serial: Option<String>,
     device_type: Option<i32>,
     call_log: Option<PathBuf>,
+    admin_prefix: Option<String>,
     #[serde(default)]
     faults: Faults,
 }
@@ -135,6 +136,10 @@ pub struct Settings {
     pub device_type: i32,
     /// Where every call is logged, one JSON line each.
     pub call_log: Option<PathBuf>,
+    /// The prefix of the simulation-only admin service and the controller's step messages
+    /// (`<prefix>/admin`, `<prefix>/controller/step`) the base loop reads for the disturbances
+    /// (`AdminOp::Impulse`, `AdminOp::Payload`, `AdminOp::ClearFaults`); `None`: no admin service.
+    pub admin_prefix: Option<String>,
     /// The fault switches.
     pub faults: Faults,
 }
@@ -253,6 +258,10 @@ impl Settings {
             ));
         }
         let device_type = f.device_type.unwrap_or(if joints == 7 { 8 } else { 3 });
+        if let Some(p) = &f.admin_prefix {
+            shared_types::link::validate_prefix(p)
+                .map_err(|e| format!("admin_prefix: {p:?}: {}", e.reason))?;
+        }
         for (i, r) in f.faults.fail.iter().enumerate() {
             if !known_call(&r.call) {
                 return Err(format!(
@@ -291,6 +300,7 @@ impl Settings {
             inactivity_ms,
             inactivity_type,
             start_in_torque_mode: f.start_in_torque_mode.unwrap_or(false),
+            admin_prefix: f.admin_prefix,
             serial,
             device_type,
             call_log: f.call_log,

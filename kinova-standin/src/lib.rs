@@ -10,6 +10,9 @@
 //!   [`ArmlearnStandInStep`] (`clock = "stepped"`). A torque command received during period k acts
 //!   over period k+1.
 //! - Every call is logged (`call_log`), one JSON line, before it returns.
+//! - The disturbances (`admin_prefix`): at the start of every period the base loop reads the
+//!   simulation-only admin service and the controller's step messages, with `sim-plant serve`'s
+//!   rules ([`sim_plant::disturb`]): `Impulse`, `Payload`, `ClearFaults`; other ops `UnknownOp`.
 //! - No exported function panics or unwinds into C: each runs under `catch_unwind` and returns
 //!   666 (UNKNOWN_ERROR) if something panicked. One mutex around the state: the caller's threads
 //!   and the base loop share it (the vendor side, not a real-time path).
@@ -64,6 +67,41 @@ struct Api {
     inject_fault: bool,
     /// Firmware events not yet logged (period, event, the mode after it).
     pending: Vec<(u64, Event, &'static str)>,
+    /// This session's number (the admin ports of a thread belong to one session).
+    session: u64,
+    /// The admin ports could not be opened (said once; not retried in this session).
+    admin_failed: bool,
+}
+
+/// Sessions started (`InitAPI` calls that built an [`Api`]).
+static SESSIONS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
+/// The admin service and the step messages (`admin_prefix`), opened by the thread that runs
+/// the base loop (iceoryx2's ports stay on the thread that made them): the wall clock's thread,
+/// or the caller of [`ArmlearnStandInStep`].
+struct AdminPorts {
+    session: u64,
+    _link: shared_types::link::Link,
+    admin_in: shared_types::link::Sub<shared_types::AdminMsg>,
+    admin_out: shared_types::link::Pub<shared_types::AdminMsg>,
+    steps: shared_types::link::Sub<shared_types::StepMsg>,
+}
+
+impl AdminPorts {
+    fn open(prefix: &str, session: u64) -> Result<Self, shared_types::link::LinkError> {
+        let link = shared_types::link::Link::open(prefix, "kinova-standin")?;
+        Ok(Self {
+            session,
+            admin_in: link.subscriber()?,
+            admin_out: link.publisher()?,
+            steps: link.subscriber()?,
+            _link: link,
+        })
+    }
+}
+
+thread_local! {
+    static ADMIN: std::cell::RefCell<Option<AdminPorts>> = const { std::cell::RefCell::new(None) };
 }
 
 impl Api {
@@ -82,7 +120,58 @@ impl Api {
             #[cfg(test)]
             inject_fault: false,
             pending: Vec::new(),
+            session: SESSIONS.fetch_add(1, Ordering::Relaxed) + 1,
+            admin_failed: false,
         }
+    }
+
+    /// The start of a base-loop period with `admin_prefix`: the admin requests (each acked with
+    /// `state_seq` = the periods completed so far), then the step messages.
+    fn read_admin(&mut self) {
+        let Api {
+            settings,
+            base,
+            session,
+            admin_failed,
+            ..
+        } = self;
+        let (Some(prefix), Some(b)) = (settings.admin_prefix.as_deref(), base.as_mut()) else {
+            return;
+        };
+        if *admin_failed {
+            return;
+        }
+        ADMIN.with(|cell| {
+            let mut slot = cell.borrow_mut();
+            if slot.as_ref().is_none_or(|p| p.session != *session) {
+                *slot = None;
+                match AdminPorts::open(prefix, *session) {
+                    Ok(p) => *slot = Some(p),
+                    Err(e) => {
+                        eprintln!("kinova-standin: admin_prefix {prefix:?}: {e}");
+                        *admin_failed = true;
+                        return;
+                    }
+                }
+            }
+            let Some(p) = slot.as_mut() else { return };
+            let (admin_in, admin_out, steps) = (&p.admin_in, &p.admin_out, &p.steps);
+            let drained = admin_in.drain(|m| {
+                if m.is_request() {
+                    let mut ack = *m;
+                    ack.status = b.admin(m) as u32;
+                    ack.state_seq = b.period();
+                    if let Err(e) = admin_out.send(&ack) {
+                        eprintln!("kinova-standin: the admin ack: {e}");
+                    }
+                }
+            });
+            let drained = drained.and_then(|_| steps.drain(|s| b.step_message(s)));
+            if let Err(e) = drained {
+                eprintln!("kinova-standin: admin_prefix {prefix:?}: {e}");
+                *admin_failed = true;
+            }
+        });
     }
 
     /// The code a fail rule gives this call, if any (and counts it).
@@ -140,6 +229,7 @@ impl Api {
         if self.fault {
             return Ok(());
         }
+        self.read_admin();
         let Some(b) = &mut self.base else {
             return Ok(());
         };
@@ -474,6 +564,8 @@ pub extern "C" fn CloseAPI() -> c_int {
         };
         g.log_call("CloseAPI", ret, &Args::default());
         g.api = None;
+        // A stepping caller's admin ports (the wall clock's went with its thread).
+        ADMIN.with(|c| c.borrow_mut().take());
         ret
     })
 }

@@ -249,6 +249,7 @@ fn a_bad_configuration_gives_2001() {
         "joints = 5",
         "clock = \"fast\"",
         "[faults]\nfail = [{ call = \"X\", code = 1 }]",
+        "admin_prefix = \"bad prefix\"",
     ] {
         let s = Session::start(Some(bad));
         assert_eq!(s.init, ERROR_INIT_API, "{bad}");
@@ -895,4 +896,79 @@ fn every_bridge_symbol_is_exported_and_checked_against_its_alias() {
             "{name}: #[unsafe(no_mangle)] right above"
         );
     }
+}
+
+/// The disturbances through the admin service (`admin_prefix`): an impulse started by the
+/// controller's step message with the next period's physics, a payload, ClearFaults; other ops
+/// refused.
+#[test]
+fn admin_impulse_and_payload_act_on_the_simulated_arm() {
+    use shared_types::link::{Link, Pub, Sub, unique_prefix};
+    use shared_types::{AdminMsg, AdminOp, AdminStatus, StepMsg};
+    let prefix = unique_prefix("standin_admin");
+    let _s = Session::stepped(&format!(
+        "inactivity_ms = 100000\nadmin_prefix = {prefix:?}\n"
+    ));
+    let link = Link::open(&prefix, "test").unwrap();
+    let admin: Pub<AdminMsg> = link.publisher().unwrap();
+    let acks: Sub<AdminMsg> = link.subscriber().unwrap();
+    let steps: Pub<StepMsg> = link.publisher().unwrap();
+    SwitchTrajectoryTorque(TORQUE);
+    step(1); // opens the stand-in's ports
+    let t = Instant::now();
+    while admin.subscribers() < 2 || steps.subscribers() < 1 {
+        assert!(t.elapsed() < Duration::from_secs(10), "no stand-in ports");
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let request = |m: AdminMsg| -> AdminMsg {
+        admin.send(&m).unwrap();
+        send(&[0.0; 6]);
+        step(1);
+        let mut got = None;
+        acks.drain(|a| {
+            if !a.is_request() && a.seq == m.seq {
+                got = Some(*a);
+            }
+        })
+        .unwrap();
+        got.unwrap_or_else(|| panic!("no ack for {m:?}"))
+    };
+    let still = || state()[6..].iter().all(|v| v.abs() < 1e-9);
+    let a = request(AdminMsg::impulse(
+        1,
+        3,
+        0.05,
+        &[0.5, 0.0, 0.0, 0.0, 0.0, 0.0],
+        1,
+    ));
+    assert_eq!(a.status, AdminStatus::Applied as u32);
+    assert_eq!(a.state_seq, 1, "applied at the start of period 1");
+    let step_msg = |k: u32| {
+        let mut s = StepMsg::ZERO;
+        s.episode_id = 4;
+        s.step = k;
+        steps.send(&s).unwrap();
+    };
+    for k in 0..3 {
+        step_msg(k);
+        send(&[0.0; 6]);
+        step(1);
+        assert!(still(), "nothing before step 3: {:?}", state());
+    }
+    step_msg(3);
+    let p = period();
+    step(1);
+    assert!(state()[6] > 1e-3, "joint 1 pushed: {:?}", &state()[6..]);
+    assert_eq!(with_base(|b| b.impulses().to_vec()).unwrap(), vec![p]);
+    // A payload; ClearFaults keeps it; other ops are not the stand-in's.
+    let a = request(AdminMsg::payload(2, 1.5, [0.0, 0.0, 0.05]));
+    assert_eq!(a.status, AdminStatus::Applied as u32);
+    assert_eq!(with_base(Base::payload).unwrap(), (1.5, [0.0, 0.0, 0.05]));
+    let a = request(AdminMsg::fault(3, AdminOp::ClearFaults, 0, 0, 0.0));
+    assert_eq!(a.status, AdminStatus::Applied as u32);
+    assert_eq!(with_base(Base::payload).unwrap().0, 1.5);
+    let a = request(AdminMsg::fault(4, AdminOp::NanJoint, 0, 1, 0.0));
+    assert_eq!(a.status, AdminStatus::UnknownOp as u32);
+    let a = request(AdminMsg::impulse(5, 3, 2.0, &[0.5; 6], 1));
+    assert_eq!(a.status, AdminStatus::BadValue as u32);
 }
