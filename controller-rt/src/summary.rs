@@ -98,6 +98,7 @@ pub fn summary_json(r: &RunReport<'_>) -> Value {
         "requests_untrusted": c.requests_untrusted,
         "states_with_wrong_joint_count": c.wrong_joint_count,
         "states_repeated": c.repeated_states,
+        "policy_steps": c.policy_steps,
         "plans_received": r.intake.plans_received,
         "plans_accepted": r.plans_accepted,
         "plans_rejected": r.plans_rejected,

@@ -187,3 +187,157 @@ fn three_processes(prefix: &str, plant_cmd: &str, cfg_path: &std::path::Path, st
     assert!(v["safety_events"].is_object());
     let _ = std::fs::remove_file(&summary);
 }
+
+/// MPC over the real link: a planner (this test) subscribes to the controller's steps and, after
+/// step 3 of the first planned episode, publishes a plan from step 4 and two bad ones. The plan
+/// runs from the first step not yet started when it arrived (step 4 unless the VM stalled), the
+/// record names it per step, the bad ones are refused with their reason on the status (the
+/// policies' rejection fields untouched), the next episode runs its policy alone, and the
+/// planner connecting after start-up costs the tick no allocation.
+#[test]
+fn a_plan_over_the_real_link_swaps_in_mid_episode_and_a_refused_one_is_reported() {
+    use shared_types::link::{Pub, Sub, Topic};
+    use shared_types::{ControlRequest, EpisodeRecord, PolicyMsg, PolicyRejected, StepMsg};
+
+    let prefix = unique_prefix("xproc_plan");
+    let dir = std::env::temp_dir();
+    let cfg = dir.join(format!("{prefix}.toml"));
+    let summary = dir.join(format!("{prefix}.summary.json"));
+    let text = common::SMALL
+        .replace("stale_ticks = 5", "stale_ticks = 50")
+        .replace("wait_for_policy = 0.5", "wait_for_policy = 5.0");
+    std::fs::write(&cfg, text).unwrap();
+    let plant = env!("CARGO_BIN_EXE_fake-plant");
+    let _plant = ChildGuard::spawn(
+        plant,
+        &["--rate", "100", "--joints", "2", "--prefix", &prefix],
+    )
+    .unwrap();
+    let mut ctrl = ChildGuard::spawn(
+        env!("CARGO_BIN_EXE_controller-rt"),
+        &[
+            "--config",
+            cfg.to_str().unwrap(),
+            "--prefix",
+            &prefix,
+            "--summary",
+            summary.to_str().unwrap(),
+        ],
+    )
+    .unwrap();
+    let link = Link::open(&prefix, "planner").unwrap();
+    let mut obs = StatusWatch::new(&link).unwrap();
+    obs.wait(
+        "the controller to hold the plant",
+        60,
+        || {},
+        |s| s.mode == ControllerMode::Hold as u32,
+    );
+    // Connected after the controller's warm-up: the learner's and the planner's ports.
+    let policy_pub: Pub<PolicyMsg> = link.publisher().unwrap();
+    let control: Pub<ControlRequest> = link.publisher().unwrap();
+    let episodes: Sub<EpisodeRecord> = link.subscriber().unwrap();
+    let steps: Sub<StepMsg> = link.subscriber().unwrap();
+    let plans: Pub<PolicyMsg> = link.publisher_on(Topic::Plan).unwrap();
+    let send = |p: &Pub<PolicyMsg>, m: &PolicyMsg| {
+        // SAFETY: both are valid PolicyMsg; copied in place.
+        p.send_with(|dst| unsafe { core::ptr::copy_nonoverlapping(m, dst, 1) })
+            .unwrap();
+    };
+    obs.wait(
+        "the controller's subscribers",
+        30,
+        || {},
+        |_| policy_pub.subscribers() > 0 && control.subscribers() > 0 && plans.subscribers() > 0,
+    );
+    send(&policy_pub, &common::policy(1, common::TOKEN, |_, _| 0.0));
+    let mut req = common::run_request(1, 1, 2, false);
+    req.planned = 1;
+    control.send(&req).unwrap();
+
+    let plan = |id: u64, token: u64, episode: u64, start: u32| {
+        let mut p = common::policy(id, token, |t, i| 1.0 + 0.01 * (t + i) as f64);
+        p.start_step = start;
+        p.episode_id = episode;
+        p
+    };
+    let (mut recs, mut seen, mut planned_ep) = (Vec::new(), Vec::new(), None);
+    let t0 = Instant::now();
+    while recs.len() < 2 {
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "records: {}",
+            recs.len()
+        );
+        while let Some(m) = steps.receive().unwrap() {
+            seen.push(*m);
+            if planned_ep.is_none() && m.planned == 1 && m.step == 3 {
+                planned_ep = Some(m.episode_id);
+                send(&plans, &plan(5, common::TOKEN, m.episode_id, 4));
+                send(&plans, &plan(6, common::TOKEN + 1, m.episode_id, 4));
+                send(&plans, &plan(7, common::TOKEN, m.episode_id + 5, 4));
+            }
+        }
+        while let Some(e) = episodes.receive().unwrap() {
+            recs.push(Box::new(*e));
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let ep = planned_ep.expect("step 3 was published");
+    let (a, b) = (&recs[0], &recs[1]);
+    assert_eq!((a.episode_id, a.steps, a.plans_applied), (ep, 10, 1));
+    let first = (0..10).find(|&t| a.plan_id[t] != 0).unwrap();
+    assert!((4..10).contains(&first), "the plan ran from step {first}");
+    for t in 0..10 {
+        let (id, u) = if t < first {
+            (0, 0.0)
+        } else {
+            (5, 1.0 + 0.01 * t as f64)
+        };
+        assert_eq!((a.plan_id[t], a.u[t][0]), (id, u), "step {t}");
+    }
+    assert!(b.plan_id[..10].iter().all(|id| *id == 0) && b.plans_applied == 0);
+    // Every step of both episodes reached the planner, as recorded.
+    assert_eq!(seen.len(), 20);
+    for (m, rec) in seen
+        .iter()
+        .zip([a, b].iter().flat_map(|r| std::iter::repeat_n(r, 10)))
+    {
+        let t = m.step as usize;
+        assert_eq!((m.episode_id, m.plan_id), (rec.episode_id, rec.plan_id[t]));
+        assert_eq!((m.x(), m.u()), (&rec.x[t][..4], &rec.u[t][..2]));
+    }
+    let st = obs.wait("the plan counters", 30, || {}, |s| s.plans_rejected == 2);
+    assert_eq!((st.plans_accepted, st.plans_applied), (1, 1));
+    assert_eq!(st.last_plan_reject_id, 7);
+    assert!(
+        matches!(
+            st.last_plan_reject(),
+            Some(PolicyRejected::PlanForAnotherEpisode { got, .. }) if got == ep + 5
+        ),
+        "{st:?}"
+    );
+    assert_eq!((st.last_reject_code, st.policies_rejected), (0, 0));
+
+    ctrl.signal(SIGTERM);
+    let (status, _) = ctrl.wait_timeout(Duration::from_secs(30)).unwrap();
+    assert!(status.success(), "controller exit: {status:?}");
+    let text = std::fs::read_to_string(&summary).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    for (key, want) in [
+        ("plans_received", 3),
+        ("plans_accepted", 1),
+        ("plans_rejected", 2),
+        ("plans_applied", 1),
+        ("policy_steps", 20),
+        ("steps_published", 20),
+        ("allocations_after_start", 0),
+    ] {
+        assert_eq!(v[key], want, "{key}: {text}");
+    }
+    // Steps 1..9 of both episodes, but for the step the plan was made for when it came in time.
+    let late = 18 - u64::from(first == 4);
+    assert_eq!(v["plan_steps_late"], late, "{text}");
+    let _ = std::fs::remove_file(&summary);
+    let _ = std::fs::remove_file(&cfg);
+}

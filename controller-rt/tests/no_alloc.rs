@@ -1,7 +1,9 @@
 //! Zero heap allocations in the tick, the iceoryx2 link calls included: 100 000+ ticks through
-//! episode boundaries, a policy swap, a rejected policy, a stale-state hold and a safe-stop, while
-//! one learner disconnects and another (and a status observer) connects after start-up, on real
-//! iceoryx2 ports (in-process, unique prefix), counted by a per-thread counting allocator.
+//! episode boundaries, a policy swap, a rejected policy, mid-episode plan swaps (MPC) and a
+//! rejected plan, every policy step published, a stale-state hold and a safe-stop, while one
+//! learner (with its planner) disconnects and another (and a status observer) connects after
+//! start-up, on real iceoryx2 ports (in-process, unique prefix), counted by a per-thread counting
+//! allocator.
 //!
 //! iceoryx2 is pinned to 0.9.3 because 0.10.0 allocates in every `loan_uninit`; and since a port
 //! allocates when it sets up a connection to a new peer, the learner's ports are on the intake
@@ -14,10 +16,14 @@ use shared_types::alloc_count::{self, CountingAlloc};
 use std::time::{Duration, Instant};
 
 use common::*;
-use controller_rt::{Executor, LinkIo, ManualClock, Runner, policy_exchange, spawn_intake};
-use shared_types::link::{Link, Pub, Sub, unique_prefix};
+use controller_rt::{
+    Executor, Io, LinkIo, ManualClock, Runner, plan_exchange, policy_exchange, spawn_intake,
+    spawn_intake_with_plans,
+};
+use shared_types::link::{Link, Pub, Sub, Topic, unique_prefix};
 use shared_types::{
     Command, ControlRequest, ControllerMode, EpisodeRecord, PlantState, PolicyMsg, StatusMsg,
+    StepMsg,
 };
 
 #[global_allocator]
@@ -35,12 +41,14 @@ fn the_counter_sees_allocations() {
     assert!(n >= 1);
 }
 
-/// A learner's four ports (its own node); dropping them disconnects it.
+/// A learner's four ports and its planner's two (its own node); dropping them disconnects it.
 struct LearnerPorts {
     policy: Pub<PolicyMsg>,
     control: Pub<ControlRequest>,
     episodes: Sub<EpisodeRecord>,
     status: Sub<StatusMsg>,
+    steps: Sub<StepMsg>,
+    plan: Pub<PolicyMsg>,
     _link: Link,
 }
 
@@ -48,7 +56,7 @@ struct LearnerPorts {
 #[derive(Default)]
 struct Learner {
     ports: Option<LearnerPorts>,
-    episodes: Vec<(u64, u64, u32, u32)>, // (episode id, policy id, end, steps)
+    episodes: Vec<(u64, u64, u32, u32, u32)>, // (episode id, policy id, end, steps, plans applied)
     statuses: u64,
 }
 
@@ -61,6 +69,8 @@ impl Learner {
                 control: link.publisher().unwrap(),
                 episodes: link.subscriber().unwrap(),
                 status: link.subscriber().unwrap(),
+                steps: link.subscriber().unwrap(),
+                plan: link.publisher_on(Topic::Plan).unwrap(),
                 _link: link,
             }),
             ..Self::default()
@@ -76,11 +86,18 @@ impl Learner {
             .send_with(|dst| unsafe { core::ptr::copy_nonoverlapping(p, dst, 1) })
             .unwrap();
     }
+    fn publish_plan(&self, p: &PolicyMsg) {
+        self.ports()
+            .plan
+            // SAFETY: both are valid PolicyMsg; copied in place.
+            .send_with(|dst| unsafe { core::ptr::copy_nonoverlapping(p, dst, 1) })
+            .unwrap();
+    }
     fn poll(&mut self) {
         let Some(p) = &self.ports else { return };
         while let Some(e) = p.episodes.receive().unwrap() {
             self.episodes
-                .push((e.episode_id, e.policy_id, e.end, e.steps));
+                .push((e.episode_id, e.policy_id, e.end, e.steps, e.plans_applied));
         }
         self.statuses += p.status.drain(|_| {}).unwrap() as u64;
     }
@@ -98,6 +115,13 @@ struct World {
     total_allocs: u64,
     counted_ticks: u64,
     request_id: u64,
+    /// The last plan id published, the last episode planned, steps seen by the planner.
+    plan_id: u64,
+    planned_episode: u64,
+    steps_seen: u64,
+    /// Episodes that got two plans in one step (and a refused one).
+    doubled: u64,
+    ticks: u64,
     _link: Link,
 }
 
@@ -105,10 +129,63 @@ impl World {
     fn request(&mut self, who: char, n: u32) {
         self.request_id += 1;
         let l = if who == 'a' { &self.a } else { &self.b };
-        l.ports()
-            .control
-            .send(&run_request(self.request_id, 0, n, true))
-            .unwrap();
+        let mut r = run_request(self.request_id, 0, n, true);
+        r.planned = 1;
+        l.ports().control.send(&r).unwrap();
+    }
+
+    /// The planner of the connected learner, after a tick: in every third planned episode, once
+    /// its step 2 is published, a plan from step 3 (waited for until it is ready, so the swap
+    /// happens on the tick it would on a real link without delay); every 12th episode a second
+    /// plan in the same step, and one with a bad token.
+    fn plan(&mut self, r: &Runner<ManualClock, LinkIo>) {
+        let (episode, next) = r.exec.plans().unwrap().running();
+        if episode == 0
+            || !episode.is_multiple_of(3)
+            || next != 3
+            || self.planned_episode == episode
+        {
+            return;
+        }
+        let l = match (&self.a.ports, &self.b.ports) {
+            (Some(_), _) => &self.a,
+            (None, Some(_)) => &self.b,
+            _ => return,
+        };
+        self.planned_episode = episode;
+        wait_for("step 2 published", || !r.io.steps_pending());
+        let mut seen = None;
+        wait_for("step 2 received", || {
+            while let Some(m) = l.ports().steps.receive().unwrap() {
+                self.steps_seen += 1;
+                seen = Some(*m);
+            }
+            seen.is_some_and(|m| m.episode_id == episode && m.step == 2)
+        });
+        let m = seen.unwrap();
+        assert_eq!((m.token, m.planned, m.horizon), (TOKEN, 1, 10));
+        let plans = r.exec.plans().unwrap();
+        let rejected = plans.rejected();
+        let n = if episode.is_multiple_of(12) { 2 } else { 1 };
+        for k in 0..n {
+            self.plan_id += 1;
+            let mut p = policy(self.plan_id, TOKEN, move |t, i| {
+                0.3 + 0.01 * (t + i + k) as f64
+            });
+            p.start_step = 3;
+            p.episode_id = episode;
+            l.publish_plan(&p);
+        }
+        let id = self.plan_id;
+        wait_for("the plan", || plans.ready_id() == Some(id));
+        if n == 2 {
+            self.doubled += 1;
+            let mut bad = policy(self.plan_id + 1, TOKEN + 1, |_, _| 0.0);
+            bad.start_step = 3;
+            bad.episode_id = episode;
+            l.publish_plan(&bad);
+            wait_for("the plan's rejection", || plans.rejected() == rejected + 1);
+        }
     }
 }
 
@@ -126,8 +203,17 @@ fn a_hundred_thousand_ticks_with_swaps_rejections_holds_and_late_learners_do_not
     let s = settings(SMALL);
     let period = s.period_ns as f64 * 1e-9;
     let (slots, intake) = policy_exchange(s.policy_limits());
+    let (plan_slots, plan_intake) = plan_exchange(s.policy_limits());
     let (io, learner_side) = LinkIo::open(&prefix).unwrap();
-    let intake = spawn_intake(&prefix, learner_side, intake, |_, _| {}).unwrap();
+    let intake = spawn_intake_with_plans(
+        &prefix,
+        learner_side,
+        intake,
+        plan_intake,
+        |_, _| {},
+        |_, _| {},
+    )
+    .unwrap();
     let link = Link::open(&prefix, "plant").unwrap();
     let mut w = World {
         state_pub: link.publisher().unwrap(),
@@ -140,9 +226,14 @@ fn a_hundred_thousand_ticks_with_swaps_rejections_holds_and_late_learners_do_not
         total_allocs: 0,
         counted_ticks: 0,
         request_id: 0,
+        plan_id: 0,
+        planned_episode: 0,
+        steps_seen: 0,
+        doubled: 0,
+        ticks: 0,
         _link: link,
     };
-    let exec = Executor::new(s, slots);
+    let exec = Executor::with_plans(s, slots, plan_slots);
     let mut r = Runner::new(ManualClock::new(1_000_000_000), io, exec);
 
     // One tick of the world: plant publishes, controller ticks (counted or not), plant applies
@@ -164,6 +255,13 @@ fn a_hundred_thousand_ticks_with_swaps_rejections_holds_and_late_learners_do_not
             let c = *c;
             w.plant.apply(&c, period);
         }
+        // The world runs far faster than real time: every 40 ticks (8 steps and 4 statuses, of
+        // the outgoing mailbox's 64) it lets the intake thread catch up, so no step is dropped.
+        w.ticks += 1;
+        if w.ticks.is_multiple_of(40) {
+            wait_for("the intake thread", || !r.io.steps_pending());
+        }
+        w.plan(r);
         w.a.poll();
         w.b.poll();
         if let Some((sub, _)) = &w.observer {
@@ -278,9 +376,11 @@ fn a_hundred_thousand_ticks_with_swaps_rejections_holds_and_late_learners_do_not
     let published = intake.stop();
 
     let c = *r.exec.counters();
+    let plans = r.exec.plans().unwrap();
     eprintln!(
         "counted {} ticks, {} episodes (A got {}, B {}), statuses A {} B {} observer {}, \
-         {} mailbox-full ticks, {} allocations",
+         {} mailbox-full ticks, {} allocations; plans {} accepted, {} applied, {} rejected; \
+         {} steps published",
         w.counted_ticks,
         c.episodes,
         w.a.episodes.len(),
@@ -289,8 +389,37 @@ fn a_hundred_thousand_ticks_with_swaps_rejections_holds_and_late_learners_do_not
         w.b.statuses,
         w.observed,
         r.link_errors.mailbox_full,
-        w.total_allocs
+        w.total_allocs,
+        plans.accepted(),
+        c.plans_applied,
+        plans.rejected(),
+        published.steps_published,
     );
+    // Mid-episode swaps happened, in both learners' episodes, and the tick took every one.
+    let planned = |l: &Learner| l.episodes.iter().filter(|e| e.4 > 0).count();
+    assert!(
+        planned(&w.a) > 50 && planned(&w.b) > 50,
+        "{} {}",
+        planned(&w.a),
+        planned(&w.b)
+    );
+    // Of two plans in one step only the second runs (an episode may end before its plan ran).
+    let (accepted, doubled) = (plans.accepted(), w.doubled);
+    assert!(
+        (accepted - doubled - 2..=accepted - doubled).contains(&c.plans_applied),
+        "{} applied of {accepted} accepted, {doubled} superseded",
+        c.plans_applied
+    );
+    assert!(
+        doubled >= 20 && plans.rejected() == doubled,
+        "{}",
+        plans.rejected()
+    );
+    assert_eq!(
+        published.steps_published, c.policy_steps,
+        "every step went out"
+    );
+    assert!(w.steps_seen > 1000, "{}", w.steps_seen);
     let ids: std::collections::BTreeSet<u64> =
         w.a.episodes
             .iter()

@@ -228,6 +228,8 @@ pub struct Counters {
     /// Policy steps taken a tick early because their state was already there (a plant that
     /// publishes once per step, coming back to the tick that brings its state after a wait).
     pub steps_early: u64,
+    /// Policy steps taken (each published on the step topic).
+    pub policy_steps: u64,
     /// Plans (MPC) that produced at least one step's action.
     pub plans_applied: u64,
     /// Steps of planned episodes, from the second, that ran without a plan starting at that
@@ -1392,6 +1394,7 @@ impl Executor {
             self.counters.plan_steps_late += 1;
         }
         self.fill_step_msg(t, plan_id, planned);
+        self.counters.policy_steps += 1;
         self.step_t += 1;
         Ok(())
     }
