@@ -9,7 +9,7 @@ use std::thread::JoinHandle;
 use shared_types::link::lockstep::{Clockmaster, LockstepError, Round, WaitSettings, WaitStats};
 use shared_types::link::{Link, Pub, Sub};
 use shared_types::lockstep::{LockstepTick, participant};
-use shared_types::{Command, PlantState};
+use shared_types::{Command, PlantState, StepMsg};
 
 use super::FakePlant;
 
@@ -24,6 +24,11 @@ pub struct MasterReport {
     pub stats: WaitStats,
     /// Why it stopped otherwise.
     pub error: Option<LockstepError>,
+    /// Policy steps it read on `<prefix>/controller/step` (at the start of each period, as
+    /// sim-plant's disturbances do).
+    pub steps_seen: u64,
+    /// Of those, steps not there at the start of the period right after the tick that took them.
+    pub steps_late: u64,
 }
 
 /// A running stand-in.
@@ -81,6 +86,7 @@ fn run(
     let link = Link::open(prefix, "plant").unwrap();
     let state_pub: Pub<PlantState> = link.publisher().unwrap();
     let cmd_sub: Sub<Command> = link.subscriber().unwrap();
+    let step_sub: Sub<StepMsg> = link.subscriber().unwrap();
     let mut m =
         Clockmaster::open(&link, &[participant::CONTROLLER], WaitSettings::default()).unwrap();
     let stop = || quit.load(Ordering::SeqCst);
@@ -100,6 +106,13 @@ fn run(
             break;
         }
         let sim_ns = seq * period_ns;
+        // Steps taken in the last period (from its state, stamped with its time) are here now.
+        while let Some(m) = step_sub.receive().unwrap() {
+            report.steps_seen += 1;
+            if m.stamp_ns + period_ns != sim_ns {
+                report.steps_late += 1;
+            }
+        }
         plant.st.seq = seq + 1;
         plant.st.stamp_ns = sim_ns;
         state_pub.send(&plant.st).unwrap();
