@@ -326,6 +326,13 @@ impl ConditionLearner {
         Ok(l)
     }
 
+    /// The dynamics prior (the mixture over `[x, u, x']` of the buffered episodes) as the last
+    /// [`fit`](Self::fit) left it: what a learned model for MPC is built from
+    /// ([`crate::mpc::LearnedModelData::from_fit`]).
+    pub fn prior(&self) -> &DynamicsPriorGmm {
+        &self.prior
+    }
+
     /// The state [`restore`](Self::restore) takes.
     pub fn state(&self) -> LearnerState {
         LearnerState {

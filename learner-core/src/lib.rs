@@ -42,4 +42,5 @@ pub mod cost;
 pub mod cpu;
 pub mod dynamics;
 pub mod gps;
+pub mod mpc;
 pub mod traj_opt;
