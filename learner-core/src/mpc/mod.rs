@@ -32,6 +32,9 @@
 //!
 //! Nothing here does I/O: files, links and clocks are the `learner` crate's.
 
+pub mod model;
+pub mod planner;
+
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
@@ -40,6 +43,9 @@ use crate::dynamics::niw::{mean_and_scatter, posterior_covariance};
 use crate::dynamics::{DynamicsError, DynamicsPriorGmm, GmmState};
 use crate::gps::{FittedDynamics, Trajectory};
 use crate::traj_opt::TrajOptError;
+
+pub use model::{LearnedModel, LearnedModelWork, ModelSettings, ModelUsed};
+pub use planner::{Plan, PlanSettings, Planner, StepModel, TrueModel, WarmStart, write_plan};
 
 /// Errors of the MPC module: a model or a plan request that does not fit.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

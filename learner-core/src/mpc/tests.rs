@@ -9,6 +9,7 @@ use crate::dynamics::{FitSettings, PriorGmmSettings, fit_lr_prior};
 use crate::gps::FittedDynamics;
 use crate::traj_opt::lg_update::LinearGaussianDynamics as LgDynamics;
 use crate::traj_opt::testing::TestRng;
+use shared_types::PolicyHeader;
 
 /// A linear system `x' = A x + B u + c + w` (dX = 2, dU = 1) and episodes of it driven by random
 /// actions from random starts.
@@ -163,4 +164,346 @@ fn from_fit_refuses_a_prior_without_a_mixture() {
     let empty = DynamicsPriorGmm::new(PriorGmmSettings::default()).unwrap();
     let e = LearnedModelData::from_fit(&empty, &fitted, &trajectories(&xs, &us)).unwrap_err();
     assert!(e.to_string().contains("no mixture"), "{e}");
+}
+
+// ---- the model ----
+
+use crate::cost::{Cost, QuadraticCost};
+use crate::traj_opt::ilqr::{Dynamics, Ilqr, IlqrSettings, IlqrStatus};
+use crate::traj_opt::lg_update::ActionLimits;
+use crate::traj_opt::models::PendulumModel;
+
+impl Dynamics for LinearSystem {
+    type Data = ();
+    fn nx(&self) -> usize {
+        2
+    }
+    fn nu(&self) -> usize {
+        1
+    }
+    fn create_data(&self) {}
+    fn calc(&self, _: &mut (), x: &DVector<f64>, u: &DVector<f64>, x_next: &mut DVector<f64>) {
+        x_next.copy_from(&self.c);
+        x_next.gemv(1.0, &self.a, x, 1.0);
+        x_next.gemv(1.0, &self.b, u, 1.0);
+    }
+    fn calc_diff(
+        &self,
+        _: &mut (),
+        _: &DVector<f64>,
+        _: &DVector<f64>,
+        fx: &mut DMatrix<f64>,
+        fu: &mut DMatrix<f64>,
+    ) {
+        fx.copy_from(&self.a);
+        fu.copy_from(&self.b);
+    }
+}
+
+#[test]
+fn the_mixture_conditioned_anywhere_recovers_a_and_b_of_a_linear_system() {
+    let sys = LinearSystem::new();
+    let (xs, us) = sys.episodes(20, 30, 0.01, 4);
+    let (prior, _) = fit(&xs, &us, 4);
+    assert!(prior.gmm().unwrap().clusters() >= 2);
+    let data = LearnedModelData::global(&prior, 2, 1, 30).unwrap();
+    let model = LearnedModel::new(&data, ModelSettings::default()).unwrap();
+    let mut w = model.work();
+    let ab = DMatrix::from_fn(
+        2,
+        3,
+        |i, j| {
+            if j < 2 { sys.a[(i, j)] } else { sys.b[(i, 0)] }
+        },
+    );
+    for (x, u) in [([0.0, 0.0], 0.0), ([0.8, -0.5], 0.7), ([-1.0, 1.2], -0.9)] {
+        let (x, u) = (DVector::from_row_slice(&x), DVector::from_element(1, u));
+        assert_eq!(model.linear_at(&mut w, 5, &x, &u), ModelUsed::Mixture);
+        let err = (w.fm() - &ab).amax();
+        assert!(err < 0.02, "F = {} vs [A B] = {ab}", w.fm());
+        assert!((w.fv() - &sys.c).amax() < 0.02, "f = {}", w.fv());
+        // The prediction is the linear model's.
+        let mut xn = DVector::zeros(2);
+        model.predict(&mut w, 5, &x, &u, &mut xn);
+        let truth = &sys.a * &x + &sys.b * &u + &sys.c;
+        assert!((xn - truth).amax() < 0.03);
+    }
+}
+
+#[test]
+fn the_step_fit_answers_near_its_data_and_the_mixture_away_from_it() {
+    let sys = LinearSystem::new();
+    let (xs, us) = sys.episodes(8, 10, 0.01, 5);
+    let (prior, fitted) = fit(&xs, &us, 2);
+    let data = LearnedModelData::from_fit(&prior, &fitted, &trajectories(&xs, &us)).unwrap();
+    let model = LearnedModel::new(&data, ModelSettings::default()).unwrap();
+    let mut w = model.work();
+    let t = 3;
+    let mean = &data.steps[t].mean;
+    let (x, u) = (
+        DVector::from_row_slice(&mean[..2]),
+        DVector::from_row_slice(&mean[2..]),
+    );
+    assert_eq!(model.linear_at(&mut w, t, &x, &u), ModelUsed::StepFit);
+    assert_eq!(w.fm().as_slice(), &data.steps[t].fm[..]);
+    // Every episode's own point is near its step.
+    for e in 0..8 {
+        let (d2, thr) = model.distance2(&mut w, t, &xs[e][t], &us[e][t]).unwrap();
+        assert!(d2 <= thr, "episode {e}: d² = {d2} > {thr}");
+    }
+    // Far from the data: the mixture.
+    let far = DVector::from_row_slice(&[mean[0] + 30.0, mean[1] - 30.0]);
+    let (d2, thr) = model.distance2(&mut w, t, &far, &u).unwrap();
+    assert!(d2 > thr);
+    assert_eq!(model.linear_at(&mut w, t, &far, &u), ModelUsed::Mixture);
+    // Beyond the fitted steps: the mixture; never near: the mixture everywhere.
+    assert_eq!(model.linear_at(&mut w, 9, &x, &u), ModelUsed::Mixture);
+    let never = LearnedModel::new(
+        &data,
+        ModelSettings {
+            near_sigmas: f64::NEG_INFINITY,
+            ..ModelSettings::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(never.linear_at(&mut w, t, &x, &u), ModelUsed::Mixture);
+}
+
+#[test]
+fn a_model_with_a_singular_cluster_is_refused_naming_it() {
+    let sys = LinearSystem::new();
+    let (xs, us) = sys.episodes(6, 10, 0.01, 6);
+    let (prior, _) = fit(&xs, &us, 2);
+    let mut data = LearnedModelData::global(&prior, 2, 1, 10).unwrap();
+    data.gmm.sigma[1] = vec![0.0; 25];
+    let e = LearnedModel::new(&data, ModelSettings::default()).unwrap_err();
+    assert!(
+        e.to_string().contains("cluster 1") || e.to_string().contains("sigma[1]"),
+        "{e}"
+    );
+}
+
+// ---- the planner ----
+
+fn pendulum_problem(t_len: usize) -> (PendulumModel, QuadraticCost, DVector<f64>) {
+    let model = PendulumModel::default();
+    let cost = QuadraticCost {
+        x_goal: DVector::from_vec(vec![std::f64::consts::PI, 0.0]),
+        q: DMatrix::from_diagonal(&DVector::from_vec(vec![0.1, 0.01])),
+        r: DMatrix::from_element(1, 1, 1e-3),
+        qf: DMatrix::from_diagonal(&DVector::from_vec(vec![100.0, 10.0])),
+    };
+    let _ = t_len;
+    (model, cost, DVector::from_vec(vec![0.0, 0.0]))
+}
+
+fn settings(iterations: usize, limit: f64) -> IlqrSettings {
+    IlqrSettings::builder()
+        .max_iterations(iterations)
+        .action_limits(ActionLimits::symmetric(&DVector::from_element(1, limit)))
+        .build()
+}
+
+#[test]
+fn a_plan_from_the_start_is_the_ilqr_optimum() {
+    let t_len = 80;
+    let (model, cost, x0) = pendulum_problem(t_len);
+    let s = settings(200, 4.0);
+    let mut ilqr = Ilqr::new(
+        &model,
+        &cost,
+        &x0,
+        vec![DVector::zeros(1); t_len - 1],
+        s.clone(),
+    )
+    .unwrap();
+    let report = ilqr.solve();
+    assert_eq!(report.status, IlqrStatus::Converged);
+    let true_model = TrueModel(&model);
+    let mut planner = Planner::new(&true_model, &cost, t_len, s).unwrap();
+    let plan = planner.plan(0, &x0, WarmStart::Controls(&[])).unwrap();
+    assert_eq!(plan.status, IlqrStatus::Converged);
+    assert!(
+        (plan.cost - report.cost).abs() < 1e-6 * report.cost.abs(),
+        "{} vs {}",
+        plan.cost,
+        report.cost
+    );
+    assert_eq!(plan.xs.len(), t_len);
+    assert_eq!(plan.us.len(), t_len - 1);
+    assert!(plan.models.iter().all(|m| *m == ModelUsed::True));
+    for t in 0..t_len - 1 {
+        assert!((&plan.us[t] - &ilqr.us[t]).amax() < 1e-3);
+    }
+}
+
+#[test]
+fn a_plan_from_a_later_step_optimises_only_the_rest() {
+    let t_len = 80;
+    let (model, cost, x0) = pendulum_problem(t_len);
+    let true_model = TrueModel(&model);
+    let mut planner = Planner::new(&true_model, &cost, t_len, settings(200, 4.0)).unwrap();
+    let full = planner.plan(0, &x0, WarmStart::Controls(&[])).unwrap();
+    let t0 = 30;
+    let tail = planner
+        .plan(t0, full.x_at(t0).unwrap(), WarmStart::Controls(&[]))
+        .unwrap();
+    assert_eq!(
+        (tail.t0, tail.xs.len(), tail.us.len()),
+        (t0, t_len - t0, t_len - 1 - t0)
+    );
+    // Bellman: the rest of the optimum is optimal for the rest.
+    let rest: f64 = {
+        let d = cost.eval(&full.xs, &full.us);
+        d.l[t0..].iter().sum()
+    };
+    assert!(
+        (tail.cost - rest).abs() < 1e-4 * rest.abs(),
+        "{} vs {rest}",
+        tail.cost
+    );
+    // A bad start is refused.
+    assert!(
+        planner
+            .plan(t_len - 1, &x0, WarmStart::Controls(&[]))
+            .is_err()
+    );
+    assert!(
+        planner
+            .plan(0, &DVector::zeros(3), WarmStart::Controls(&[]))
+            .is_err()
+    );
+}
+
+#[test]
+fn the_shifted_previous_plan_warm_starts_in_fewer_iterations() {
+    let t_len = 80;
+    let (model, cost, x0) = pendulum_problem(t_len);
+    let true_model = TrueModel(&model);
+    let mut planner = Planner::new(&true_model, &cost, t_len, settings(200, 4.0)).unwrap();
+    let first = planner.plan(0, &x0, WarmStart::Controls(&[])).unwrap();
+    // One step later, the measured state is a little off the plan.
+    let t0 = 1;
+    let x1 = first.x_at(t0).unwrap() + DVector::from_vec(vec![0.02, -0.05]);
+    let warm = planner.plan(t0, &x1, WarmStart::Plan(&first)).unwrap();
+    let cold = planner.plan(t0, &x1, WarmStart::Controls(&[])).unwrap();
+    assert_eq!(warm.status, IlqrStatus::Converged);
+    assert_eq!(cold.status, IlqrStatus::Converged);
+    assert!(
+        warm.iterations < cold.iterations,
+        "warm {} vs cold {}",
+        warm.iterations,
+        cold.iterations
+    );
+    assert!(
+        warm.cost <= cold.cost * (1.0 - 1e-6)
+            || (warm.cost - cold.cost).abs() < 1e-3 * cold.cost.abs()
+    );
+    // The budget is a budget.
+    let one = planner
+        .plan_with_budget(t0, &x1, WarmStart::Controls(&[]), 1)
+        .unwrap();
+    assert_eq!((one.iterations, one.status), (1, IlqrStatus::MaxIterations));
+}
+
+#[test]
+fn a_plan_on_the_learned_model_of_a_linear_system_is_the_true_models_plan() {
+    let sys = LinearSystem::new();
+    let (xs, us) = sys.episodes(20, 30, 0.005, 7);
+    let (prior, fitted) = fit(&xs, &us, 4);
+    let data = LearnedModelData::from_fit(&prior, &fitted, &trajectories(&xs, &us)).unwrap();
+    let learned = LearnedModel::new(&data, ModelSettings::default()).unwrap();
+    let cost = QuadraticCost {
+        x_goal: DVector::from_vec(vec![0.5, -0.3]),
+        q: DMatrix::identity(2, 2),
+        r: DMatrix::from_element(1, 1, 0.1),
+        qf: DMatrix::identity(2, 2) * 10.0,
+    };
+    let x0 = DVector::from_vec(vec![-0.4, 0.6]);
+    let s = settings(20, 2.0);
+    let mut on_learned = Planner::new(&learned, &cost, 30, s.clone()).unwrap();
+    let p = on_learned.plan(0, &x0, WarmStart::Controls(&[])).unwrap();
+    let truth = TrueModel(&sys);
+    let mut on_truth = Planner::new(&truth, &cost, 30, s).unwrap();
+    let q = on_truth.plan(0, &x0, WarmStart::Controls(&[])).unwrap();
+    // The per-step fits' own errors (20 transitions each) make the actions differ step by step;
+    // on average they agree.
+    let mean_diff = (0..29)
+        .map(|t| (p.us[t][0] - q.us[t][0]).abs())
+        .sum::<f64>()
+        / 29.0;
+    assert!(mean_diff < 0.05, "mean |Δu| = {mean_diff}");
+    // The learned plan's actions run on the true system cost about what the true plan costs.
+    let (run, _) = {
+        let mut x = vec![x0.clone()];
+        for t in 0..29 {
+            let next = &sys.a * &x[t] + &sys.b * &p.us[t] + &sys.c;
+            x.push(next);
+        }
+        (cost.eval(&x, &p.us).total(), ())
+    };
+    assert!(run <= q.cost * 1.02 + 1e-9, "{run} vs {}", q.cost);
+    let (s_fit, mix, tru) = p.model_counts();
+    assert_eq!(tru, 0);
+    assert_eq!(s_fit + mix, 29);
+}
+
+#[test]
+fn a_written_plan_is_a_valid_plan_message_from_its_start() {
+    use shared_types::{PolicyLimits, PolicyMsg, Zeroed};
+    let t_len = 40;
+    let (model, cost, x0) = pendulum_problem(t_len);
+    let true_model = TrueModel(&model);
+    let mut planner = Planner::new(&true_model, &cost, t_len, settings(50, 4.0)).unwrap();
+    let plan = planner.plan(12, &x0, WarmStart::Controls(&[])).unwrap();
+    let noise = vec![vec![0.3]; t_len];
+    let header = PolicyHeader {
+        token: 7,
+        policy_id: 5,
+        condition: 0,
+        horizon: t_len as u32,
+        dx: 2,
+        du: 1,
+        dt: 0.02,
+    };
+    let mut p = PolicyMsg::new_boxed();
+    let big = planner::write_plan(&plan, &noise, header, 99, 1e9, &mut p).unwrap();
+    assert_eq!(big, 0);
+    assert_eq!((p.start_step, p.episode_id, p.policy_id), (12, 99, 5));
+    let limits = PolicyLimits::shape_only(7, 2, 1, 1e9);
+    assert_eq!(p.validate_plan(&limits, Some(4), (99, 12)), Ok(()));
+    for t in 0..12 {
+        assert_eq!(p.x_hat[t][..2], [0.0, 0.0]);
+        assert_eq!(p.noise_chol[t][0], 0.0);
+    }
+    for t in 12..t_len - 1 {
+        assert_eq!(p.x_hat[t][..2], *plan.x_at(t).unwrap().as_slice());
+        assert_eq!(p.u_hat[t][0], plan.u_at(t).unwrap()[0]);
+        assert_eq!(p.feedback_at(t, 0, 1), plan.k_at(t).unwrap()[(0, 1)]);
+        assert_eq!(p.feedforward[t][0], 0.0);
+    }
+    assert_eq!(p.u_hat[t_len - 1][0], 0.0);
+    // The control law at a step is the plan's: û + K (x − x̂).
+    let t = 20;
+    let x = [0.3, -0.2];
+    let mut u = [0.0];
+    p.control(t, &x, &[0.0], &mut u);
+    let dx = DVector::from_row_slice(&x) - plan.x_at(t).unwrap();
+    let want = plan.u_at(t).unwrap()[0] + (plan.k_at(t).unwrap() * dx)[0];
+    assert!((u[0] - want).abs() < 1e-12);
+    // Gains beyond the executor's bound are clipped to it, and counted.
+    let kmax = plan.feedback.iter().map(|k| k.amax()).fold(0.0, f64::max);
+    assert!(kmax > 0.0);
+    let clipped = planner::write_plan(&plan, &noise, header, 99, 0.5 * kmax, &mut p).unwrap();
+    assert!(clipped > 0);
+    assert!(
+        p.validate_plan(
+            &PolicyLimits::shape_only(7, 2, 1, 0.5 * kmax),
+            None,
+            (99, 12)
+        )
+        .is_ok()
+    );
+    // Too few noise rows: refused.
+    assert!(planner::write_plan(&plan, &noise[..3], header, 99, 1e9, &mut p).is_err());
 }

@@ -1,0 +1,378 @@
+//! The learned model at any `(t, x, u)`: the per-step fit near the step's data, the GMM
+//! conditioned at `(x, u)` elsewhere.
+//!
+//! With `z = [x; u]` (`n = dX + dU`):
+//!
+//! * **Near test.** Step `t`'s `[x; u]` Gaussian `N(μ_t, Σ_t)` ([`StepFit`]): `z` is near when
+//!   `d² = (z − μ_t)ᵀ Σ_t⁻¹ (z − μ_t) ≤ n + s·√(2n)` with `s` =
+//!   [`ModelSettings::near_sigmas`] (3): a point drawn from that Gaussian has `d² ~ χ²_n`, of
+//!   mean `n` and standard deviation `√(2n)`, so the test accepts the step's own data and refuses
+//!   what lies `s` standard deviations of `d²` beyond it. Then `x' = F_t z + f_t`.
+//! * **Mixture.** Otherwise (and at steps without a fit) cluster `k` of the mixture over
+//!   `[x; u; x']` gives the marginal `N(μ_k^z, Σ_k^zz)` of `z` and the conditional regression
+//!   `x' ≈ F_k z + f_k`, `F_k = Σ_k^{x'z} (Σ_k^zz)⁻¹`, `f_k = μ_k^{x'} − F_k μ_k^z`; the
+//!   responsibilities `r_k(z) ∝ π_k N(z | μ_k^z, Σ_k^zz)` weight them:
+//!   `x' = Σ_k r_k(z) (F_k z + f_k)`. The linearisation at `z` is `A = Σ_k r_k(z) F_k^x`,
+//!   `B = Σ_k r_k(z) F_k^u` — the responsibilities held fixed (their own derivative is left
+//!   out: the local model is the mixture of the clusters' regressions *at* `z`, as the GPS
+//!   prior conditions a mixture into one Gaussian, and it keeps the planner's linearisation
+//!   smooth where two clusters meet).
+//!
+//! The switch between the two is a hard one at the threshold: the model is continuous in `z`
+//! within each region and the planner's line search only needs a descent, which it checks on
+//! the model itself.
+
+// Index loops mirror the maths (sums over i, j, k) in the small dense kernels.
+#![allow(clippy::needless_range_loop)]
+
+use nalgebra::{DMatrix, DVector};
+use serde::{Deserialize, Serialize};
+
+use super::{LearnedModelData, MpcError, invalid};
+use crate::dynamics::linreg::condition;
+use crate::dynamics::{DynamicsError, Gmm};
+
+/// Which model gave the prediction at a step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ModelUsed {
+    /// The step's own linear fit (`(x, u)` near the step's data).
+    StepFit,
+    /// The GMM conditioned at `(x, u)`.
+    Mixture,
+    /// A known model (the simulator's: the yardstick).
+    True,
+}
+
+impl ModelUsed {
+    /// One letter for compact logs: `s` step fit, `g` mixture (GMM), `t` true model.
+    pub fn letter(self) -> char {
+        match self {
+            Self::StepFit => 's',
+            Self::Mixture => 'g',
+            Self::True => 't',
+        }
+    }
+}
+
+/// Settings of the learned model.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ModelSettings {
+    /// The near test's threshold in standard deviations of `d²` beyond its mean:
+    /// `d² ≤ n + near_sigmas·√(2n)` (3.0). Negative infinity: never near (the mixture
+    /// everywhere); infinity: the step fits wherever there is one.
+    pub near_sigmas: f64,
+    /// Added to the diagonal of every `[x; u]` covariance (the clusters' and the steps') before
+    /// it is factored (1e-6, as the fit's regularisation).
+    pub regularization: f64,
+    /// Clusters whose responsibility is below this are left out of the mixture's regression
+    /// (1e-9; their share is renormalised away).
+    pub min_responsibility: f64,
+}
+
+impl Default for ModelSettings {
+    fn default() -> Self {
+        Self {
+            near_sigmas: 3.0,
+            regularization: 1e-6,
+            min_responsibility: 1e-9,
+        }
+    }
+}
+
+impl ModelSettings {
+    /// Checks ranges.
+    pub fn validate(&self) -> Result<(), MpcError> {
+        if self.near_sigmas.is_nan() {
+            return Err(invalid("near_sigmas", "is NaN"));
+        }
+        if !(self.regularization >= 0.0 && self.regularization.is_finite()) {
+            return Err(invalid(
+                "regularization",
+                format!("{} (must be finite and ≥ 0)", self.regularization),
+            ));
+        }
+        if !(0.0..1.0).contains(&self.min_responsibility) {
+            return Err(invalid(
+                "min_responsibility",
+                format!("{} (must be in [0, 1))", self.min_responsibility),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// One cluster's marginal over `z` and its regression of `x'` on `z`.
+#[derive(Debug, Clone)]
+struct Cluster {
+    /// `log π_k − ½ log det Σ_k^zz − n/2 log 2π`.
+    log_c: f64,
+    mu: DVector<f64>,
+    /// `(L_k)⁻¹`, `Σ_k^zz = L_k L_kᵀ`.
+    linv: DMatrix<f64>,
+    fm: DMatrix<f64>,
+    fv: DVector<f64>,
+}
+
+/// One step's fit and its near test.
+#[derive(Debug, Clone)]
+struct Step {
+    fm: DMatrix<f64>,
+    fv: DVector<f64>,
+    mean: DVector<f64>,
+    linv: DMatrix<f64>,
+    threshold: f64,
+}
+
+/// The learned model (see the module doc), built once from [`LearnedModelData`].
+#[derive(Debug, Clone)]
+pub struct LearnedModel {
+    dx: usize,
+    du: usize,
+    horizon: usize,
+    settings: ModelSettings,
+    clusters: Vec<Cluster>,
+    steps: Vec<Step>,
+}
+
+/// The workspace of one evaluation of a [`LearnedModel`].
+#[derive(Debug, Clone)]
+pub struct LearnedModelWork {
+    z: DVector<f64>,
+    c: DVector<f64>,
+    w: DVector<f64>,
+    logr: Vec<f64>,
+    fm: DMatrix<f64>,
+    fv: DVector<f64>,
+}
+
+/// `Lᵀ`-free inverse of the lower Cholesky factor of `a` (`a = L Lᵀ`), and `log det a`.
+fn inverse_factor(a: &DMatrix<f64>) -> Option<(DMatrix<f64>, f64)> {
+    let chol = a.clone().cholesky()?;
+    let l = chol.l();
+    let logdet = 2.0 * l.diagonal().iter().map(|v| v.ln()).sum::<f64>();
+    let n = a.nrows();
+    let linv = l.solve_lower_triangular(&DMatrix::identity(n, n))?;
+    (logdet.is_finite() && linv.iter().all(|v| v.is_finite())).then_some((linv, logdet))
+}
+
+/// `|L⁻¹ (z − μ)|²` with `c` as the scratch for `z − μ` (`linv` lower-triangular).
+fn mahalanobis2(
+    linv: &DMatrix<f64>,
+    mu: &DVector<f64>,
+    z: &DVector<f64>,
+    c: &mut DVector<f64>,
+) -> f64 {
+    let n = z.len();
+    for i in 0..n {
+        c[i] = z[i] - mu[i];
+    }
+    let mut s = 0.0;
+    for i in 0..n {
+        let mut v = 0.0;
+        for j in 0..=i {
+            v += linv[(i, j)] * c[j];
+        }
+        s += v * v;
+    }
+    s
+}
+
+impl LearnedModel {
+    /// Builds the model: factors every cluster's and step's `[x; u]` covariance and conditions
+    /// every cluster (fails, naming it, on a covariance that is not positive definite).
+    pub fn new(data: &LearnedModelData, settings: ModelSettings) -> Result<Self, MpcError> {
+        settings.validate()?;
+        data.validate()?;
+        let (dx, du) = (data.dx, data.du);
+        let n = dx + du;
+        let gmm = Gmm::from_state(&data.gmm)?;
+        let mut clusters = Vec::with_capacity(gmm.clusters());
+        let half_log_2pi = 0.5 * n as f64 * std::f64::consts::TAU.ln();
+        for (k, (mu, sigma)) in gmm.means().iter().zip(gmm.covariances()).enumerate() {
+            let mut s = sigma.clone();
+            for i in 0..n {
+                s[(i, i)] += settings.regularization;
+            }
+            let c = condition(mu, &s, dx, du, k).map_err(|e| match e {
+                DynamicsError::NotPositiveDefinite { .. } => invalid(
+                    format!("gmm.sigma[{k}]"),
+                    "the [x, u] block is not positive definite",
+                ),
+                e => MpcError::Dynamics(e),
+            })?;
+            let szz = s.view((0, 0), (n, n)).into_owned();
+            let (linv, logdet) = inverse_factor(&szz).ok_or_else(|| {
+                invalid(
+                    format!("gmm.sigma[{k}]"),
+                    "the [x, u] block is not positive definite",
+                )
+            })?;
+            clusters.push(Cluster {
+                log_c: gmm.logmass()[k] - 0.5 * logdet - half_log_2pi,
+                mu: mu.rows(0, n).into_owned(),
+                linv,
+                fm: c.fm,
+                fv: c.fv,
+            });
+        }
+        let threshold = n as f64 + settings.near_sigmas * (2.0 * n as f64).sqrt();
+        let mut steps = Vec::with_capacity(data.steps.len());
+        for (t, s) in data.steps.iter().enumerate() {
+            let mut cov = DMatrix::from_column_slice(n, n, &s.cov);
+            crate::dynamics::niw::symmetrise(&mut cov);
+            for i in 0..n {
+                cov[(i, i)] += settings.regularization;
+            }
+            let (linv, _) = inverse_factor(&cov)
+                .ok_or_else(|| invalid(format!("steps[{t}].cov"), "not positive definite"))?;
+            steps.push(Step {
+                fm: DMatrix::from_column_slice(dx, n, &s.fm),
+                fv: DVector::from_column_slice(&s.fv),
+                mean: DVector::from_column_slice(&s.mean),
+                linv,
+                threshold,
+            });
+        }
+        Ok(Self {
+            dx,
+            du,
+            horizon: data.horizon,
+            settings,
+            clusters,
+            steps,
+        })
+    }
+
+    /// State dimension.
+    pub fn dx(&self) -> usize {
+        self.dx
+    }
+
+    /// Action dimension.
+    pub fn du(&self) -> usize {
+        self.du
+    }
+
+    /// The episode horizon the model was fitted for.
+    pub fn horizon(&self) -> usize {
+        self.horizon
+    }
+
+    /// The settings.
+    pub fn settings(&self) -> &ModelSettings {
+        &self.settings
+    }
+
+    /// A workspace for [`linear_at`](Self::linear_at).
+    pub fn work(&self) -> LearnedModelWork {
+        let n = self.dx + self.du;
+        LearnedModelWork {
+            z: DVector::zeros(n),
+            c: DVector::zeros(n),
+            w: DVector::zeros(self.clusters.len()),
+            logr: vec![0.0; self.clusters.len()],
+            fm: DMatrix::zeros(self.dx, n),
+            fv: DVector::zeros(self.dx),
+        }
+    }
+
+    /// The squared Mahalanobis distance of `(x, u)` from step `t`'s data and the threshold of the
+    /// near test; `None` at a step without a fit.
+    pub fn distance2(
+        &self,
+        w: &mut LearnedModelWork,
+        t: usize,
+        x: &DVector<f64>,
+        u: &DVector<f64>,
+    ) -> Option<(f64, f64)> {
+        let s = self.steps.get(t)?;
+        self.load(w, x, u);
+        Some((mahalanobis2(&s.linv, &s.mean, &w.z, &mut w.c), s.threshold))
+    }
+
+    fn load(&self, w: &mut LearnedModelWork, x: &DVector<f64>, u: &DVector<f64>) {
+        w.z.rows_mut(0, self.dx).copy_from(x);
+        w.z.rows_mut(self.dx, self.du).copy_from(u);
+    }
+
+    /// The local linear model `x' ≈ F [x; u] + f` at step `t` and `(x, u)` into the workspace's
+    /// `fm`, `fv` ([`LearnedModelWork::fm`]), and which model it is.
+    pub fn linear_at(
+        &self,
+        w: &mut LearnedModelWork,
+        t: usize,
+        x: &DVector<f64>,
+        u: &DVector<f64>,
+    ) -> ModelUsed {
+        self.load(w, x, u);
+        if let Some(s) = self.steps.get(t)
+            && mahalanobis2(&s.linv, &s.mean, &w.z, &mut w.c) <= s.threshold
+        {
+            w.fm.copy_from(&s.fm);
+            w.fv.copy_from(&s.fv);
+            return ModelUsed::StepFit;
+        }
+        // Responsibilities at z.
+        let mut max = f64::NEG_INFINITY;
+        for (k, c) in self.clusters.iter().enumerate() {
+            let l = c.log_c - 0.5 * mahalanobis2(&c.linv, &c.mu, &w.z, &mut w.c);
+            w.logr[k] = l;
+            max = max.max(l);
+        }
+        let mut sum = 0.0;
+        for (k, l) in w.logr.iter().enumerate() {
+            let r = if max.is_finite() {
+                (l - max).exp()
+            } else {
+                1.0
+            };
+            w.w[k] = r;
+            sum += r;
+        }
+        w.fm.fill(0.0);
+        w.fv.fill(0.0);
+        let mut kept = 0.0;
+        for (k, c) in self.clusters.iter().enumerate() {
+            let r = w.w[k] / sum;
+            if r < self.settings.min_responsibility {
+                continue;
+            }
+            kept += r;
+            w.fm.zip_apply(&c.fm, |a, b| *a += r * b);
+            w.fv.axpy(r, &c.fv, 1.0);
+        }
+        if kept > 0.0 && kept != 1.0 {
+            w.fm /= kept;
+            w.fv /= kept;
+        }
+        ModelUsed::Mixture
+    }
+
+    /// The prediction `x' = F [x; u] + f` of the local model at `(t, x, u)` into `x_next`.
+    pub fn predict(
+        &self,
+        w: &mut LearnedModelWork,
+        t: usize,
+        x: &DVector<f64>,
+        u: &DVector<f64>,
+        x_next: &mut DVector<f64>,
+    ) -> ModelUsed {
+        let used = self.linear_at(w, t, x, u);
+        x_next.copy_from(&w.fv);
+        x_next.gemv(1.0, &w.fm, &w.z, 1.0);
+        used
+    }
+}
+
+impl LearnedModelWork {
+    /// `F` of the last [`LearnedModel::linear_at`] (`dX×(dX+dU)`).
+    pub fn fm(&self) -> &DMatrix<f64> {
+        &self.fm
+    }
+
+    /// `f` of the last [`LearnedModel::linear_at`] (`dX`).
+    pub fn fv(&self) -> &DVector<f64> {
+        &self.fv
+    }
+}
