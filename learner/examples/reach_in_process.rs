@@ -113,6 +113,8 @@ impl Reach {
             x: xs,
             u: us,
             eps: es,
+            plan_id: Vec::new(),
+            plans_applied: 0,
         })
     }
 

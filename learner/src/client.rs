@@ -427,3 +427,129 @@ pub fn blank_request() -> ControlRequest {
         reset_q: [0.0; MAX_JOINTS],
     }
 }
+
+/// The learner's client of a simulated plant's admin service (`<prefix>/admin`), for the
+/// evaluation's disturbances (`[disturbance]`): it sends a request without waiting (in lockstep
+/// the plant takes admin requests only while simulated time runs, that is during the next
+/// request's episode) and checks the plant's ack afterwards.
+pub struct AdminClient {
+    _link: Link,
+    tx: Pub<shared_types::AdminMsg>,
+    acks: Sub<shared_types::AdminMsg>,
+    seq: u64,
+    /// Requests sent whose ack has not come yet: `(seq, what)`.
+    pending: Vec<(u64, String)>,
+}
+
+impl std::fmt::Debug for AdminClient {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("AdminClient")
+            .field("seq", &self.seq)
+            .field("pending", &self.pending)
+            .finish()
+    }
+}
+
+/// A failure of the admin service.
+#[derive(Debug, thiserror::Error)]
+pub enum AdminError {
+    /// The link failed.
+    #[error(transparent)]
+    Link(#[from] LinkError),
+    /// No simulated plant answers on the prefix.
+    #[error(
+        "no simulated plant's admin service on prefix `{0}`: a disturbance ([disturbance]) needs sim-plant (a real arm has none)"
+    )]
+    NoPlant(String),
+    /// The plant refused the request.
+    #[error("the plant refused {what}: {status}")]
+    Refused {
+        /// The request.
+        what: String,
+        /// The ack's status.
+        status: String,
+    },
+    /// No ack came.
+    #[error("the plant did not acknowledge {0} within {1:.0} s")]
+    NoAck(String, f64),
+}
+
+impl AdminClient {
+    /// Opens `<prefix>/admin` (a publisher and the ack subscriber).
+    pub fn open(prefix: &str) -> Result<Self, AdminError> {
+        let link = Link::open(prefix, "learner-admin")?;
+        let tx = link.publisher()?;
+        let acks = link.subscriber()?;
+        Ok(Self {
+            _link: link,
+            tx,
+            acks,
+            seq: 0,
+            pending: Vec::new(),
+        })
+    }
+
+    /// Sends `m` (its `seq` set here), named `what` in errors; waits up to `timeout` for the
+    /// plant's admin subscriber to be there.
+    pub fn send(
+        &mut self,
+        mut m: shared_types::AdminMsg,
+        what: &str,
+        timeout: Duration,
+    ) -> Result<(), AdminError> {
+        let t0 = Instant::now();
+        while self.tx.subscribers() < 2 {
+            // Our own ack subscriber is one; the plant's is the other.
+            if t0.elapsed() > timeout {
+                return Err(AdminError::NoPlant(self._link.prefix().into()));
+            }
+            self.tx.update_connections()?;
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        self.seq += 1;
+        m.seq = self.seq;
+        self.tx.send(&m)?;
+        self.pending.push((m.seq, what.to_string()));
+        Ok(())
+    }
+
+    /// Reads the acks that came; the first refusal among them is an error.
+    pub fn poll(&mut self) -> Result<(), AdminError> {
+        let mut refused = None;
+        let pending = &mut self.pending;
+        self.acks.drain(|a| {
+            if a.is_request() {
+                return;
+            }
+            if let Some(i) = pending.iter().position(|(s, _)| *s == a.seq) {
+                let (_, what) = pending.remove(i);
+                if a.status != shared_types::AdminStatus::Applied as u32 && refused.is_none() {
+                    let status = shared_types::AdminStatus::from_u32(a.status)
+                        .map_or_else(|| format!("status {}", a.status), |s| format!("{s:?}"));
+                    refused = Some(AdminError::Refused { what, status });
+                }
+            }
+        })?;
+        refused.map_or(Ok(()), Err)
+    }
+
+    /// Waits up to `timeout` for every pending ack (simulated time must run meanwhile).
+    pub fn settle(&mut self, timeout: Duration) -> Result<(), AdminError> {
+        let t0 = Instant::now();
+        loop {
+            self.poll()?;
+            let Some((_, what)) = self.pending.first() else {
+                return Ok(());
+            };
+            if t0.elapsed() > timeout {
+                return Err(AdminError::NoAck(what.clone(), timeout.as_secs_f64()));
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+
+    /// Requests not yet acknowledged.
+    pub fn pending(&self) -> usize {
+        self.pending.len()
+    }
+}

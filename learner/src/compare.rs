@@ -478,9 +478,23 @@ fn frames(bytes: &[u8]) -> Vec<std::ops::Range<usize>> {
     out
 }
 
+/// Decodes a frame into `rec`: the record, then (dataset version 3 on) its plan ids.
 fn decode_frame(bytes: &[u8], frame: &std::ops::Range<usize>, rec: &mut EpisodeRecord) -> bool {
     let payload = &bytes[frame.start + FRAME_HEADER..frame.end];
-    matches!(decode_episode(payload, rec), Ok(n) if n == payload.len())
+    let with_plans =
+        crate::dataset::file_version(bytes) > crate::dataset::DATASET_VERSION_WITHOUT_PLANS;
+    match decode_episode(payload, rec) {
+        Ok(n) if !with_plans => {
+            rec.plan_id.fill(0);
+            rec.plans_applied = 0;
+            n == payload.len()
+        }
+        Ok(n) => matches!(
+            crate::dataset::decode_plan_ids(&payload[n..], rec),
+            Some(m) if n + m == payload.len()
+        ),
+        Err(_) => false,
+    }
 }
 
 /// The first difference between two episode records: the step (`None` for the header) and the
@@ -504,6 +518,7 @@ fn episode_difference(a: &EpisodeRecord, b: &EpisodeRecord) -> Option<(Option<us
             .or_else(|| row_field("x", &a.x[t][..dx], &b.x[t][..dx]))
             .or_else(|| row_field("u", &a.u[t][..du], &b.u[t][..du]))
             .or_else(|| row_field("eps", &a.eps[t][..du], &b.eps[t][..du]))
+            .or_else(|| int_field("plan_id", a.plan_id[t], b.plan_id[t]))
             .map(|f| (Some(t), f))
     });
     // The counters and how it ended follow from the rows; a shorter episode shows at its end.
@@ -514,6 +529,7 @@ fn episode_difference(a: &EpisodeRecord, b: &EpisodeRecord) -> Option<(Option<us
             .or_else(|| int_field("safety_events", a.safety_events, b.safety_events))
             .or_else(|| int_field("clamp_events", a.clamp_events, b.clamp_events))
             .or_else(|| int_field("limit_events", a.limit_events, b.limit_events))
+            .or_else(|| int_field("plans_applied", a.plans_applied, b.plans_applied))
             .map(|f| (Some(a.steps().min(b.steps())), f))
     })
 }

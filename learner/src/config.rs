@@ -78,6 +78,9 @@ pub struct RunConfig {
     /// Dynamics fitting.
     #[serde(default)]
     pub dynamics: DynamicsSection,
+    /// The disturbance of the evaluation after learning (none by default).
+    #[serde(default)]
+    pub disturbance: DisturbanceSection,
 }
 
 /// `[run]`.
@@ -352,35 +355,187 @@ fn constant() -> Ramp {
     Ramp::Constant
 }
 
-/// `[algorithm]` (the whole section may be left out for the published values; `max_feedback`
-/// may be left out for no bound).
+/// Which learning algorithm a run uses (`[algorithm] kind`, `learner demo --algorithm`): the
+/// lectures' model-based RL progression.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+pub enum AlgorithmKind {
+    /// v2.0, guided policy search: local linear-Gaussian models under a GMM prior and a KL trust
+    /// region (the default; the loop as it always was).
+    #[default]
+    #[serde(rename = "gps")]
+    #[value(name = "gps")]
+    Gps,
+    /// v1.5: v1.0, with every episode from iteration 1 on re-planned at every policy step by the
+    /// MPC process (`learner mpc`) on the latest learned model.
+    #[serde(rename = "mpc")]
+    #[value(name = "mpc")]
+    Mpc,
+    /// v0.5: iteration 0 runs the initial controller (its noise as exploration); one global model
+    /// (the GMM over `[x, u, x']` + per-step fits) is fitted on those episodes once; every later
+    /// iteration runs the iLQR plan on it from the condition's start.
+    #[serde(rename = "mbrl-v0.5")]
+    #[value(name = "mbrl-v0.5")]
+    MbrlV05,
+    /// v1.0: v0.5, refitting the model on all data and re-planning (warm-started) every iteration.
+    #[serde(rename = "mbrl-v1.0")]
+    #[value(name = "mbrl-v1.0")]
+    MbrlV10,
+}
+
+impl AlgorithmKind {
+    /// The name in the configuration and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Gps => "gps",
+            Self::Mpc => "mpc",
+            Self::MbrlV05 => "mbrl-v0.5",
+            Self::MbrlV10 => "mbrl-v1.0",
+        }
+    }
+
+    /// Every kind, in the lectures' order.
+    pub const ALL: [AlgorithmKind; 4] = [Self::MbrlV05, Self::MbrlV10, Self::Mpc, Self::Gps];
+
+    /// The kind of a name (`gps`, `mpc`, `mbrl-v0.5`, `mbrl-v1.0`).
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|k| k.name() == name)
+    }
+
+    /// Whether the iterations plan on a global learned model (v0.5, v1.0, MPC) rather than run
+    /// GPS's KL-constrained update.
+    pub fn is_model_based_planning(self) -> bool {
+        !matches!(self, Self::Gps)
+    }
+}
+
+/// `[algorithm]` (the whole section may be left out for the published values, and so may each
+/// field; `max_feedback` may be left out for no bound).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AlgorithmSection {
-    /// KL step per time step (ε = kl_step · step_mult · T).
+    /// The algorithm: `"gps"` (default), `"mpc"`, `"mbrl-v0.5"` or `"mbrl-v1.0"`.
+    #[serde(default)]
+    pub kind: AlgorithmKind,
+    /// KL step per time step (ε = kl_step · step_mult · T). GPS only.
+    #[serde(default = "default_kl_step")]
     pub kl_step: f64,
-    /// Lower bound of the step multiplier.
+    /// Lower bound of the step multiplier. GPS only.
+    #[serde(default = "default_min_step_mult")]
     pub min_step_mult: f64,
-    /// Upper bound of the step multiplier.
+    /// Upper bound of the step multiplier. GPS only.
+    #[serde(default = "default_max_step_mult")]
     pub max_step_mult: f64,
-    /// Initial η.
+    /// Initial η. GPS only.
+    #[serde(default = "one")]
     pub eta0: f64,
     /// Largest `|K_ij|` of a new controller: controller-rt's `policy.max_feedback`, which refuses
     /// a policy with a larger gain. With it, an update whose gains exceed it takes a smaller step
     /// (a larger η) instead; without it, a refused policy costs an iteration (the previous
-    /// controller runs again).
+    /// controller runs again). The model-based algorithms clip their plans' gains to it.
     #[serde(default)]
     pub max_feedback: Option<f64>,
+    /// iLQR iterations of the model-based algorithms' plan from the condition's start, per
+    /// learning iteration (v0.5, v1.0, MPC's iterations; default 20).
+    #[serde(default = "default_plan_iterations")]
+    pub plan_iterations: usize,
+}
+
+fn default_kl_step() -> f64 {
+    0.2
+}
+fn default_min_step_mult() -> f64 {
+    0.01
+}
+fn default_max_step_mult() -> f64 {
+    10.0
+}
+fn default_plan_iterations() -> usize {
+    20
 }
 
 impl Default for AlgorithmSection {
     fn default() -> Self {
         Self {
+            kind: AlgorithmKind::Gps,
             kl_step: 0.2,
             min_step_mult: 0.01,
             max_step_mult: 10.0,
             eta0: 1.0,
             max_feedback: None,
+            plan_iterations: default_plan_iterations(),
+        }
+    }
+}
+
+/// What disturbs the evaluation episodes (c) and (d) after learning (`[disturbance] kind`,
+/// `learner demo --disturbance`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum DisturbanceKind {
+    /// No disturbed evaluation (the default).
+    #[default]
+    None,
+    /// An external torque impulse mid-episode (sim-plant's admin `Impulse`).
+    Impulse,
+    /// A point mass at the end effector for the whole episode (sim-plant's admin `Payload`).
+    Payload,
+}
+
+impl DisturbanceKind {
+    /// The name in the configuration and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::None => "none",
+            Self::Impulse => "impulse",
+            Self::Payload => "payload",
+        }
+    }
+}
+
+/// `[disturbance]`: the disturbance of the evaluation after learning. With a kind other than
+/// `none`, the run ends with four noise-free episodes of the last policy, on the same seed: (a)
+/// undisturbed alone, (b) undisturbed with MPC, (c) disturbed alone, (d) disturbed with MPC.
+/// Simulated plants only (sim-plant's admin service).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DisturbanceSection {
+    /// `"none"` (default), `"impulse"` or `"payload"`.
+    #[serde(default)]
+    pub kind: DisturbanceKind,
+    /// Impulse: it starts at the first plant period after policy step `step` [policy steps].
+    #[serde(default = "default_disturbance_step")]
+    pub step: u32,
+    /// Impulse: how long it lasts [s] (0 < duration ≤ 1).
+    #[serde(default = "default_disturbance_duration")]
+    pub duration_s: f64,
+    /// Impulse: the torque added to each joint [N·m, or N for a prismatic joint], one per joint
+    /// (empty: none; required for `kind = "impulse"`).
+    #[serde(default)]
+    pub tau: Vec<f64>,
+    /// Payload: the point mass at the end effector [kg] (0 to 20).
+    #[serde(default = "one")]
+    pub payload_kg: f64,
+    /// Payload: where it sits in the end-effector frame [m].
+    #[serde(default)]
+    pub payload_offset: [f64; 3],
+}
+
+fn default_disturbance_step() -> u32 {
+    50
+}
+fn default_disturbance_duration() -> f64 {
+    0.1
+}
+
+impl Default for DisturbanceSection {
+    fn default() -> Self {
+        Self {
+            kind: DisturbanceKind::None,
+            step: default_disturbance_step(),
+            duration_s: default_disturbance_duration(),
+            tau: Vec::new(),
+            payload_kg: 1.0,
+            payload_offset: [0.0; 3],
         }
     }
 }
@@ -889,6 +1044,43 @@ impl RunConfig {
                 return Err(bad(field, format!("{v} must be ≥ {min}")));
             }
         }
+        if a.plan_iterations == 0 || a.plan_iterations > 1000 {
+            return Err(bad(
+                "algorithm.plan_iterations",
+                format!("{} is not in 1..=1000", a.plan_iterations),
+            ));
+        }
+        let ds = &self.disturbance;
+        if ds.tau.len() > t.joints
+            || (ds.kind == DisturbanceKind::Impulse && ds.tau.len() != t.joints)
+        {
+            return Err(bad(
+                "disturbance.tau",
+                format!(
+                    "need {} torques (one per joint), got {}",
+                    t.joints,
+                    ds.tau.len()
+                ),
+            ));
+        }
+        if ds.kind == DisturbanceKind::Impulse && ds.step as usize >= t.horizon {
+            return Err(bad(
+                "disturbance.step",
+                format!("{} is not below the horizon {}", ds.step, t.horizon),
+            ));
+        }
+        if !(ds.duration_s > 0.0 && ds.duration_s <= 1.0) {
+            return Err(bad(
+                "disturbance.duration_s",
+                format!("{} is not in (0, 1] [s]", ds.duration_s),
+            ));
+        }
+        if !(0.0..=20.0).contains(&ds.payload_kg) {
+            return Err(bad(
+                "disturbance.payload_kg",
+                format!("{} is not in [0, 20] [kg]", ds.payload_kg),
+            ));
+        }
         Ok(())
     }
 }
@@ -1134,6 +1326,80 @@ wp = [1.0, 1.0]
             e.starts_with(&format!("a.toml:{line}: field `task.horizon`")),
             "{e}"
         );
+    }
+
+    #[test]
+    fn the_algorithm_kind_parses_defaults_to_gps_and_an_unknown_one_is_named() {
+        assert_eq!(
+            RunConfig::parse(ARM, "a.toml").unwrap().algorithm.kind,
+            AlgorithmKind::Gps
+        );
+        for kind in AlgorithmKind::ALL {
+            let text = format!("{ARM}\n[algorithm]\nkind = \"{}\"\n", kind.name());
+            let c = RunConfig::parse(&text, "a.toml").unwrap();
+            assert_eq!(c.algorithm.kind, kind);
+            // The other fields keep their published values.
+            assert_eq!(
+                (c.algorithm.kl_step, c.algorithm.plan_iterations),
+                (0.2, 20)
+            );
+            assert_eq!(AlgorithmKind::from_name(kind.name()), Some(kind));
+        }
+        let text = format!("{ARM}\n[algorithm]\nkind = \"mbrl-v2\"\n");
+        let e = RunConfig::parse(&text, "a.toml").unwrap_err().to_string();
+        let line = text.lines().position(|l| l.contains("mbrl-v2")).unwrap() + 1;
+        assert!(
+            e.starts_with(&format!("a.toml:{line}:"))
+                && e.contains("field `algorithm.kind`")
+                && e.contains("mbrl-v0.5"),
+            "{e}"
+        );
+        let text = format!("{ARM}\n[algorithm]\nplan_iterations = 0\n");
+        let e = RunConfig::parse(&text, "a.toml").unwrap_err().to_string();
+        assert!(e.contains("field `algorithm.plan_iterations`"), "{e}");
+    }
+
+    #[test]
+    fn the_disturbance_is_validated_naming_its_field() {
+        let c = RunConfig::parse(ARM, "a.toml").unwrap();
+        assert_eq!(c.disturbance.kind, DisturbanceKind::None);
+        let ok = format!(
+            "{ARM}\n[disturbance]\nkind = \"impulse\"\nstep = 40\nduration_s = 0.2\ntau = [1.0, 2.0]\n"
+        );
+        let c = RunConfig::parse(&ok, "a.toml").unwrap();
+        assert_eq!(
+            (
+                c.disturbance.kind,
+                c.disturbance.step,
+                c.disturbance.tau.len()
+            ),
+            (DisturbanceKind::Impulse, 40, 2)
+        );
+        for (from, to, field) in [
+            ("tau = [1.0, 2.0]", "tau = [1.0]", "disturbance.tau"),
+            ("step = 40", "step = 100", "disturbance.step"),
+            (
+                "duration_s = 0.2",
+                "duration_s = 0.0",
+                "disturbance.duration_s",
+            ),
+            (
+                "duration_s = 0.2",
+                "duration_s = 2.0",
+                "disturbance.duration_s",
+            ),
+            ("kind = \"impulse\"", "kind = \"push\"", "disturbance.kind"),
+        ] {
+            let text = ok.replace(from, to);
+            let e = RunConfig::parse(&text, "a.toml").unwrap_err().to_string();
+            assert!(e.contains(&format!("field `{field}`")), "{to}: {e}");
+        }
+        let text = format!("{ARM}\n[disturbance]\nkind = \"payload\"\npayload_kg = 25.0\n");
+        let e = RunConfig::parse(&text, "a.toml").unwrap_err().to_string();
+        assert!(e.contains("field `disturbance.payload_kg`"), "{e}");
+        // A payload needs no torques.
+        let text = format!("{ARM}\n[disturbance]\nkind = \"payload\"\n");
+        assert!(RunConfig::parse(&text, "a.toml").is_ok());
     }
 
     #[test]

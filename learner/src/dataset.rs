@@ -3,8 +3,15 @@
 //! The file starts with its header, `b"ALDS"` and the format version [`DATASET_VERSION`] (u32
 //! LE); a file of another version (or one without the header: version 1) is refused, naming both
 //! versions, and left as it is. Then come the frames. A frame is `b"ALEP"`, the payload length (u32 LE), the CRC-32 of the payload (u32 LE), then the
-//! payload: an [`EpisodeRecord`] in the postcard encoding of `shared_types::encode`. Frames are
-//! only ever appended and each append is flushed to disk (`fsync`) before it counts.
+//! payload: an [`EpisodeRecord`] in the postcard encoding of `shared_types::encode`, then (from
+//! version 3) the record's per-step plan ids ([`encode_plan_ids`]: which policy produced each
+//! action, 0 = the episode's policy, else the MPC plan's id). Frames are only ever appended and
+//! each append is flushed to disk (`fsync`) before it counts.
+//!
+//! Version 2 files (before the plan ids) are read by [`Dataset::read`] (`learner report`,
+//! `export`, the comparison) with every plan id 0 — what ran then was always the episode's
+//! policy —, but refused by [`Dataset::open`] (a run or a resume appends, and one file holds one
+//! version).
 //!
 //! On open the file is scanned frame by frame:
 //! - a torn tail (a frame cut short by a crash) is reported and cut off; every complete frame is
@@ -25,9 +32,12 @@ use shared_types::{EpisodeRecord, Zeroed};
 /// The format version of the dataset this learner writes, and the only one it reads.
 ///
 /// 1: frames only, no file header (before 2026-12-25). 2: the file header `b"ALDS"` + this
-/// version (u32 LE), then the frames. Bump it when the file header, the frames or the record
-/// encoding (`shared_types::encode::FORMAT_VERSION`) change.
-pub const DATASET_VERSION: u32 = 2;
+/// version (u32 LE), then the frames. 3: each frame's payload ends with the record's per-step
+/// plan ids and plan count ([`encode_plan_ids`]). Bump it when the file header, the frames or the
+/// record encoding (`shared_types::encode::FORMAT_VERSION`) change.
+pub const DATASET_VERSION: u32 = 3;
+/// The older version [`Dataset::read`] still reads (its plan ids read as 0).
+pub const DATASET_VERSION_WITHOUT_PLANS: u32 = 2;
 /// The file header's magic.
 const FILE_MAGIC: &[u8; 4] = b"ALDS";
 /// The file header's length: the magic and the version.
@@ -111,6 +121,11 @@ pub struct Episode {
     pub u: Vec<DVector<f64>>,
     /// Noise `ε_t`, T × dU.
     pub eps: Vec<DVector<f64>>,
+    /// Which policy produced `u_t`, T entries: 0 = the episode's policy (`policy_id`), else the
+    /// id of the MPC plan whose gains ran at step `t`.
+    pub plan_id: Vec<u64>,
+    /// Plans that produced at least one step's action.
+    pub plans_applied: u32,
 }
 
 impl Episode {
@@ -137,8 +152,75 @@ impl Episode {
             eps: (0..steps)
                 .map(|t| DVector::from_column_slice(&r.eps[t][..du]))
                 .collect(),
+            plan_id: r.plan_id[..steps].to_vec(),
+            plans_applied: r.plans_applied,
         }
     }
+
+    /// Whether any step ran on an MPC plan's gains.
+    pub fn planned(&self) -> bool {
+        self.plan_id.iter().any(|&p| p != 0)
+    }
+}
+
+/// Appends LEB128 `v` to `out`.
+fn put_varint(out: &mut Vec<u8>, mut v: u64) {
+    loop {
+        let b = (v & 0x7f) as u8;
+        v >>= 7;
+        if v == 0 {
+            out.push(b);
+            return;
+        }
+        out.push(b | 0x80);
+    }
+}
+
+/// The LEB128 value at `bytes[*pos..]`, advancing `pos`; `None` when malformed or cut short.
+fn take_varint(bytes: &[u8], pos: &mut usize) -> Option<u64> {
+    let mut v = 0u64;
+    for shift in (0..64).step_by(7) {
+        let b = *bytes.get(*pos)?;
+        *pos += 1;
+        v |= u64::from(b & 0x7f) << shift;
+        if b & 0x80 == 0 {
+            return Some(v);
+        }
+    }
+    None
+}
+
+/// The plan-id trailer of a version-3 frame, appended to `out`: `plans_applied`, then the number
+/// of ids `n` (the record's steps, or 0 when every id is 0: an episode of its policy alone), then
+/// the `n` ids, each an LEB128 varint (postcard's encoding of `(u32, Vec<u64>)`).
+pub fn encode_plan_ids(r: &EpisodeRecord, out: &mut Vec<u8>) {
+    let ids = &r.plan_id[..r.steps()];
+    put_varint(out, u64::from(r.plans_applied));
+    if ids.iter().all(|&p| p == 0) {
+        put_varint(out, 0);
+    } else {
+        put_varint(out, ids.len() as u64);
+        for &p in ids {
+            put_varint(out, p);
+        }
+    }
+}
+
+/// Reads the trailer of [`encode_plan_ids`] from `bytes` into `r` (every id 0 when `n` is 0);
+/// returns the bytes used, `None` when it is malformed or does not fit the record's steps.
+pub fn decode_plan_ids(bytes: &[u8], r: &mut EpisodeRecord) -> Option<usize> {
+    let mut pos = 0;
+    let applied = u32::try_from(take_varint(bytes, &mut pos)?).ok()?;
+    let n = usize::try_from(take_varint(bytes, &mut pos)?).ok()?;
+    if n != 0 && n != r.steps() {
+        return None;
+    }
+    r.plan_id.fill(0);
+    for t in 0..n {
+        r.plan_id[t] = take_varint(bytes, &mut pos)?;
+    }
+    r.plans_applied = applied;
+    Some(pos)
 }
 
 /// What opening the dataset found.
@@ -179,7 +261,12 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> DatasetError + '_ {
 
 /// The payload range of the frame at `pos`, decoded into `scratch`; `Err(true)` when the bytes end
 /// inside the frame (a torn tail), `Err(false)` when it is not a valid frame.
-fn frame_at(bytes: &[u8], pos: usize, scratch: &mut EpisodeRecord) -> Result<(usize, usize), bool> {
+fn frame_at(
+    bytes: &[u8],
+    pos: usize,
+    scratch: &mut EpisodeRecord,
+    version: u32,
+) -> Result<(usize, usize), bool> {
     let Some(head) = bytes.get(pos..pos + HEADER) else {
         return Err(true);
     };
@@ -199,7 +286,17 @@ fn frame_at(bytes: &[u8], pos: usize, scratch: &mut EpisodeRecord) -> Result<(us
         return Err(false);
     }
     match decode_episode(payload, scratch) {
-        Ok(n) if n == len => Ok((start, start + len)),
+        Ok(n) if version == DATASET_VERSION_WITHOUT_PLANS && n == len => {
+            scratch.plan_id.fill(0);
+            scratch.plans_applied = 0;
+            Ok((start, start + len))
+        }
+        Ok(n) if version != DATASET_VERSION_WITHOUT_PLANS => {
+            match decode_plan_ids(&payload[n..], scratch) {
+                Some(m) if n + m == len => Ok((start, start + len)),
+                _ => Err(false),
+            }
+        }
         _ => Err(false),
     }
 }
@@ -211,14 +308,14 @@ struct Scan {
     report: OpenReport,
 }
 
-fn scan(bytes: &[u8], start: usize) -> Scan {
+fn scan(bytes: &[u8], start: usize, version: u32) -> Scan {
     let mut scratch = EpisodeRecord::new_boxed();
     let mut report = OpenReport::default();
     let mut episodes = Vec::new();
     let mut good: Vec<(usize, usize)> = Vec::new();
     let mut pos = start;
     while pos < bytes.len() {
-        match frame_at(bytes, pos, &mut scratch) {
+        match frame_at(bytes, pos, &mut scratch, version) {
             Ok((_, end)) => {
                 episodes.push(Episode::from_record(&scratch));
                 good.push((pos, end));
@@ -227,7 +324,7 @@ fn scan(bytes: &[u8], start: usize) -> Scan {
             Err(truncated) => {
                 // Resynchronise on the next marker that starts a valid frame.
                 let next = (pos + 1..bytes.len().saturating_sub(3)).find(|&p| {
-                    &bytes[p..p + 4] == MAGIC && frame_at(bytes, p, &mut scratch).is_ok()
+                    &bytes[p..p + 4] == MAGIC && frame_at(bytes, p, &mut scratch, version).is_ok()
                 });
                 match next {
                     Some(p) => {
@@ -274,10 +371,10 @@ pub fn frames_start(bytes: &[u8]) -> usize {
 }
 
 /// Checks the file header of a dataset's bytes; returns where the frames start (0 for an empty
-/// file: a new dataset).
-fn check_header(path: &Path, bytes: &[u8]) -> Result<usize, DatasetError> {
+/// file: a new dataset) and the file's version. `read_old`: version 2 is accepted too.
+fn check_header(path: &Path, bytes: &[u8], read_old: bool) -> Result<(usize, u32), DatasetError> {
     if bytes.is_empty() {
-        return Ok(0);
+        return Ok((0, DATASET_VERSION));
     }
     let found = if bytes.len() >= FILE_HEADER && &bytes[..4] == FILE_MAGIC {
         u32::from_le_bytes([bytes[4], bytes[5], bytes[6], bytes[7]])
@@ -289,14 +386,24 @@ fn check_header(path: &Path, bytes: &[u8]) -> Result<usize, DatasetError> {
             start: bytes[..bytes.len().min(8)].to_vec(),
         });
     };
-    if found != DATASET_VERSION {
+    if found != DATASET_VERSION && !(read_old && found == DATASET_VERSION_WITHOUT_PLANS) {
         return Err(DatasetError::Version {
             path: path.to_path_buf(),
             found,
             supported: DATASET_VERSION,
         });
     }
-    Ok(FILE_HEADER)
+    Ok((FILE_HEADER, found))
+}
+
+/// The version in a dataset's file header (1 without one), for readers that walk the frames
+/// themselves (`learner::compare`).
+pub fn file_version(bytes: &[u8]) -> u32 {
+    if bytes.len() >= FILE_HEADER && &bytes[..4] == FILE_MAGIC {
+        u32::from_le_bytes([bytes[4], bytes[5], bytes[6], bytes[7]])
+    } else {
+        1
+    }
 }
 
 fn read_all(path: &Path) -> Result<Vec<u8>, DatasetError> {
@@ -337,10 +444,12 @@ impl Dataset {
     /// and `learner report`, which may run while a run appends): damage and a torn tail are
     /// reported, not repaired.
     ///
-    /// A file of another format version is an error ([`DatasetError::Version`]).
+    /// A file of another format version is an error ([`DatasetError::Version`]), but for version
+    /// 2 ([`DATASET_VERSION_WITHOUT_PLANS`]), whose plan ids read as 0.
     pub fn read(path: &Path) -> Result<(Vec<Episode>, OpenReport), DatasetError> {
         let bytes = read_all(path)?;
-        let s = scan(&bytes, check_header(path, &bytes)?);
+        let (start, version) = check_header(path, &bytes, true)?;
+        let s = scan(&bytes, start, version);
         Ok((s.episodes, s.report))
     }
 
@@ -357,7 +466,7 @@ impl Dataset {
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
             Err(e) => return Err(io(path)(e)),
         }
-        check_header(path, &head).map(|_| ())
+        check_header(path, &head, false).map(|_| ())
     }
 
     /// Opens (or creates) the dataset, repairing what a crash or a bad disk left, and loads it.
@@ -368,7 +477,7 @@ impl Dataset {
     /// it is; a new (or empty) file gets the header of [`DATASET_VERSION`].
     pub fn open(path: &Path) -> Result<(Self, OpenReport), DatasetError> {
         let bytes = read_all(path)?;
-        let start = check_header(path, &bytes)?;
+        let (start, version) = check_header(path, &bytes, false)?;
         if start == 0 {
             // A new dataset: its header, written whole (by rename) so a crash leaves none or all.
             let tmp = path.with_extension("dat.tmp");
@@ -381,7 +490,7 @@ impl Dataset {
             episodes,
             good,
             mut report,
-        } = scan(&bytes, start);
+        } = scan(&bytes, start, version);
         if report.repaired() {
             let stamp = std::time::SystemTime::now()
                 .duration_since(std::time::UNIX_EPOCH)
@@ -436,6 +545,9 @@ impl Dataset {
                 reason: e.to_string(),
             })?
             .len();
+        self.buf.truncate(HEADER + n);
+        encode_plan_ids(rec, &mut self.buf);
+        let n = self.buf.len() - HEADER;
         let crc = crc32fast::hash(&self.buf[HEADER..HEADER + n]);
         self.buf[..4].copy_from_slice(MAGIC);
         self.buf[4..8].copy_from_slice(&(n as u32).to_le_bytes());
@@ -609,7 +721,7 @@ mod tests {
         let bytes = std::fs::read(&p).unwrap();
         assert_eq!(&bytes[..4], b"ALDS");
         assert_eq!(bytes[4..8], DATASET_VERSION.to_le_bytes());
-        assert_eq!(DATASET_VERSION, 2);
+        assert_eq!(DATASET_VERSION, 3);
         assert_eq!(&bytes[8..12], MAGIC);
     }
 
@@ -628,20 +740,20 @@ mod tests {
         // Version 1: the same frames without the file header, as the learner wrote before.
         let old = current[FILE_HEADER..].to_vec();
         let mut newer = current.clone();
-        newer[4..8].copy_from_slice(&3u32.to_le_bytes());
-        for (bytes, found) in [(old, 1), (newer, 3)] {
+        newer[4..8].copy_from_slice(&4u32.to_le_bytes());
+        for (bytes, found) in [(old, 1), (newer, 4)] {
             std::fs::write(&p, &bytes).unwrap();
             for e in [
                 Dataset::open(&p).map(|_| ()).unwrap_err(),
                 Dataset::read(&p).map(|_| ()).unwrap_err(),
             ] {
                 assert!(
-                    matches!(e, DatasetError::Version { found: f, supported: 2, .. } if f == found),
+                    matches!(e, DatasetError::Version { found: f, supported: 3, .. } if f == found),
                     "{e}"
                 );
                 assert!(
                     e.to_string().contains(&format!(
-                        "dataset {}: format version {found}, this learner reads version 2",
+                        "dataset {}: format version {found}, this learner reads version 3",
                         p.display()
                     )),
                     "{e}"
@@ -655,6 +767,76 @@ mod tests {
         std::fs::write(&p, &current).unwrap();
         let (ds, r) = Dataset::open(&p).unwrap();
         assert_eq!((ds.episodes().len(), r.repaired()), (3, false));
+    }
+
+    /// The frames of a version-2 file: the records without their plan ids.
+    fn version_2_file(records: &[Box<EpisodeRecord>]) -> Vec<u8> {
+        let mut bytes = FILE_MAGIC.to_vec();
+        bytes.extend_from_slice(&DATASET_VERSION_WITHOUT_PLANS.to_le_bytes());
+        for r in records {
+            let mut buf = vec![0u8; episode_encoded_max(r.steps(), r.dx(), r.du())];
+            let payload = encode_episode(r, &mut buf).unwrap();
+            bytes.extend_from_slice(MAGIC);
+            bytes.extend_from_slice(&(payload.len() as u32).to_le_bytes());
+            bytes.extend_from_slice(&crc32fast::hash(payload).to_le_bytes());
+            bytes.extend_from_slice(payload);
+        }
+        bytes
+    }
+
+    /// Version 2 (before the plan ids): read with every plan id 0, refused for appending.
+    #[test]
+    fn a_version_2_dataset_reads_with_plan_id_0_and_is_not_appended_to() {
+        let (_dir, p) = tmp("v2");
+        let mut r1 = rec(1);
+        // What a version-2 learner never wrote: it is not in the frame, so it reads as 0.
+        r1.plan_id[3] = 9;
+        let bytes = version_2_file(&[rec(0), r1]);
+        std::fs::write(&p, &bytes).unwrap();
+        let (eps, report) = Dataset::read(&p).unwrap();
+        assert_eq!((eps.len(), report.repaired()), (2, false));
+        assert!(eps.iter().all(|e| e.plan_id == vec![0; 10] && !e.planned()));
+        assert_eq!(eps[1].x[2][0], 3.0);
+        let e = Dataset::open(&p).map(|_| ()).unwrap_err().to_string();
+        assert!(
+            e.contains("format version 2, this learner reads version 3"),
+            "{e}"
+        );
+        assert_eq!(std::fs::read(&p).unwrap(), bytes, "left as it is");
+    }
+
+    /// The per-step plan ids and the plan count survive the file; a policy-only episode stores
+    /// one byte for its ids.
+    #[test]
+    fn plan_ids_survive_a_reopen() {
+        let (_dir, p) = tmp("plans");
+        let mut planned = rec(2);
+        for t in 1..10 {
+            planned.plan_id[t] = 100 + t as u64 / 3;
+        }
+        planned.plans_applied = 4;
+        {
+            let (mut ds, _) = Dataset::open(&p).unwrap();
+            ds.append(&rec(1)).unwrap();
+            ds.append(&planned).unwrap();
+            assert_eq!(ds.episodes()[1].plan_id[9], 103);
+        }
+        let (ds, r) = Dataset::open(&p).unwrap();
+        assert!(!r.repaired());
+        let e = &ds.episodes()[1];
+        assert_eq!(e.plan_id[..], planned.plan_id[..10]);
+        assert_eq!((e.plans_applied, e.planned()), (4, true));
+        assert_eq!(ds.episodes()[0].plan_id, vec![0; 10]);
+        let mut a = Vec::new();
+        encode_plan_ids(&rec(1), &mut a);
+        assert_eq!(a, vec![0, 0]);
+        // A trailer whose count is not the steps' is refused.
+        let mut b = Vec::new();
+        encode_plan_ids(&planned, &mut b);
+        let mut short = rec(3);
+        short.steps = 5;
+        assert_eq!(decode_plan_ids(&b, &mut short), None);
+        assert_eq!(decode_plan_ids(&b[..b.len() - 1], &mut rec(3)), None);
     }
 
     #[test]

@@ -16,6 +16,8 @@ pub mod config;
 pub mod dataset;
 pub mod gps;
 pub mod json_io;
+pub mod mbrl;
+pub mod mpc_hook;
 pub mod npz;
 pub mod observer;
 pub mod plot;

@@ -6,18 +6,23 @@ use learner_core::gps::{
     ConditionLearner, ControllerState, CostEvaluation, FittedDynamics, IterationReport,
     LearnerState,
 };
-use nalgebra::DVector;
+/// Per-step fits `F_t`, `f_t`.
+type StepFits = (Vec<DMatrix<f64>>, Vec<DVector<f64>>);
+/// The mean and covariance of one step's `[x_t; u_t]`.
+type StepStats = (DVector<f64>, DMatrix<f64>);
+use nalgebra::{DMatrix, DVector};
 use shared_types::{PolicyHeader, PolicyMsg, PolicyRejected, Zeroed};
 use tracing::{debug, info, warn};
 
 use crate::baseline::PlantKinematics;
 use crate::client::{ControllerClient, blank_request};
 use crate::clock::thread_cpu_ms;
-use crate::config::{CostTerm, RunConfig, StateBlock};
+use crate::config::{AlgorithmKind, CostTerm, DisturbanceKind, RunConfig, StateBlock};
 use crate::dataset::{Dataset, Episode};
 use crate::gps::{
     controller_to_policy, initial_controller, learner_settings, policy_to_controller, trajectories,
 };
+use crate::mbrl::ModelLearner;
 use crate::rundir::{Checkpoint, ConditionState, IterationMetrics, IterationTimings, RunDir};
 use learner_core::cost::{
     ActionCost, Cost, EndEffectorCost, Kinematics, NormWeights, StateCost, SumCost,
@@ -148,6 +153,9 @@ pub enum RunError {
     /// The learning iteration.
     #[error(transparent)]
     Gps(#[from] learner_core::gps::GpsError),
+    /// The plant's admin service (the evaluation's disturbances).
+    #[error(transparent)]
+    Admin(#[from] crate::client::AdminError),
     /// Anything else, with a message naming it.
     #[error("{0}")]
     Other(String),
@@ -164,6 +172,9 @@ pub struct RunOptions {
     pub iterations: Option<usize>,
     /// Log one line per iteration and condition at info level (otherwise at debug level).
     pub verbose: bool,
+    /// Skip the known-model baseline (its summary keys are then `null`): the comparison of the
+    /// algorithms runs many runs and needs it once per scenario at most.
+    pub skip_baseline: bool,
 }
 
 /// The initial state of a condition: joint positions, zero velocities, end-effector points.
@@ -241,6 +252,17 @@ pub fn final_errors(
     (ee, joint)
 }
 
+/// The median and the 99th percentile (nearest rank) of `v`, `None` when it is empty.
+fn percentiles(v: &[f64]) -> (Option<f64>, Option<f64>) {
+    let mut s: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
+    if s.is_empty() {
+        return (None, None);
+    }
+    s.sort_by(f64::total_cmp);
+    let rank = |p: f64| s[((p * s.len() as f64).ceil() as usize).clamp(1, s.len()) - 1];
+    (Some(rank(0.5)), Some(rank(0.99)))
+}
+
 fn mean(v: &[f64]) -> f64 {
     if v.is_empty() {
         f64::NAN
@@ -270,7 +292,11 @@ pub fn run(
     obs.evaluation_started();
     let noise_free = run.evaluate()?;
     obs.baseline_started(n_cond);
-    let optima = run.baseline(&noise_free);
+    let optima = if opts.skip_baseline {
+        None
+    } else {
+        run.baseline(&noise_free)
+    };
     obs.baseline_done();
     let summary = run.report(&noise_free, optima)?;
     obs.run_finished();
@@ -292,6 +318,18 @@ struct NoiseFree {
     joint: Vec<f64>,
     /// Its actions, per condition (the known-model baseline starts from them).
     u: Vec<Option<Vec<DVector<f64>>>>,
+    /// The evaluation's episodes (a)–(d), as `evaluation.json` lists them.
+    episodes: Vec<crate::rundir::EvaluationEpisode>,
+}
+
+/// The mean of the `f` of the evaluation episodes labelled `label`, `None` without any.
+fn eval_mean(
+    eps: &[crate::rundir::EvaluationEpisode],
+    label: &str,
+    f: fn(&crate::rundir::EvaluationEpisode) -> f64,
+) -> Option<f64> {
+    let v: Vec<f64> = eps.iter().filter(|e| e.label == label).map(f).collect();
+    (!v.is_empty()).then(|| mean(&v))
 }
 
 /// A learning run in progress: everything its stages share, from the run directory and the link
@@ -305,6 +343,13 @@ struct LearningRun<'a> {
     /// The message every policy is written into before it is published or stored.
     policy: Box<PolicyMsg>,
     learners: Vec<ConditionLearner>,
+    /// The algorithm.
+    kind: AlgorithmKind,
+    /// Per condition, the global model and plan of the model-based algorithms (`None` for GPS).
+    models: Vec<Option<ModelLearner>>,
+    /// GPS: per condition, the last iteration's per-step fit and the per-step statistics of its
+    /// data (the learned model MPC plans on).
+    gps_fits: Vec<Option<(StepFits, Vec<StepStats>)>>,
     costs: Vec<Box<dyn Cost>>,
     kin: Option<PlantKinematics>,
     /// The last iteration to run, exclusive.
@@ -315,6 +360,10 @@ struct LearningRun<'a> {
     /// `[request id, episode id]` of every episode learnt from, in order.
     used: Vec<[u64; 2]>,
     all_metrics: Vec<IterationMetrics>,
+    /// The admin client of a simulated plant (the evaluation's disturbances), once opened.
+    admin: Option<crate::client::AdminClient>,
+    /// The MPC process, once started.
+    planner: Option<crate::mpc_hook::Planner>,
     /// Policies resent under a new id because the controller already had theirs.
     policy_ids_retaken: u64,
     /// Requests resent under a new id because the controller already had theirs.
@@ -366,7 +415,7 @@ impl<'a> LearningRun<'a> {
         let mut next_policy_id = 1;
         let mut next_request_id = 1;
         let mut used: Vec<[u64; 2]> = Vec::new();
-        let learners = match &checkpoint {
+        let (learners, models) = match &checkpoint {
             Some(ck) if opts.resume => {
                 next_iteration = ck.next_iteration;
                 next_policy_id = ck.next_policy_id;
@@ -374,7 +423,7 @@ impl<'a> LearningRun<'a> {
                 used = ck.episodes_used.clone();
                 restore_learners(cfg, &rd, &dataset, ck)?
             }
-            _ => fresh_learners(cfg)?,
+            _ => (fresh_learners(cfg)?, fresh_models(cfg)?),
         };
 
         let prefix = opts
@@ -420,6 +469,9 @@ impl<'a> LearningRun<'a> {
             client,
             policy: PolicyMsg::new_boxed(),
             learners,
+            kind: cfg.algorithm.kind,
+            models,
+            gps_fits: vec![None; n_cond],
             costs,
             kin,
             iterations: opts.iterations.unwrap_or(cfg.run.iterations),
@@ -428,6 +480,8 @@ impl<'a> LearningRun<'a> {
             next_request_id,
             used,
             all_metrics,
+            admin: None,
+            planner: None,
             policy_ids_retaken: 0,
             request_ids_retaken: 0,
             run_start: Instant::now(),
@@ -462,14 +516,26 @@ impl<'a> LearningRun<'a> {
         for c in 0..n_cond {
             let c_start = Instant::now();
             let n = self.cfg.run.samples_per_iteration;
+            // MPC (v1.5): from iteration 1 on, the MPC process re-plans every episode.
+            let planned = self.kind == AlgorithmKind::Mpc && it >= 1;
             let (episodes, dropped) =
-                self.collect(c, n, true, Some(&RunDir::policy_name(it, c)))?;
+                self.collect(c, n, true, Some(&RunDir::policy_name(it, c)), planned)?;
             for e in &episodes {
                 self.used.push([e.request_id, e.episode_id]);
             }
             let refs: Vec<&Episode> = episodes.iter().collect();
-            let (cost, model, fit_ms) = self.fit(c, &refs)?;
-            let (r, update_ms) = self.update(c, cost, model)?;
+            let (r, fit_ms, update_ms) = if self.kind.is_model_based_planning() {
+                self.model_step(it, c, &refs)?
+            } else {
+                let (cost, model, fit_ms) = self.fit(c, &refs)?;
+                let (x, u) = crate::mbrl::episode_matrices(&trajectories(&refs));
+                self.gps_fits[c] = Some((
+                    (model.dynamics.fm.clone(), model.dynamics.fv.clone()),
+                    crate::mbrl::step_statistics(&x, &u),
+                ));
+                let (r, update_ms) = self.update(c, cost, model)?;
+                (r, fit_ms, update_ms)
+            };
             self.learner_ms += fit_ms + update_ms;
             let errs: Vec<(f64, f64)> = episodes
                 .iter()
@@ -521,11 +587,12 @@ impl<'a> LearningRun<'a> {
         n: usize,
         noisy: bool,
         file: Option<&str>,
+        planned: bool,
     ) -> Result<(Vec<Episode>, usize), RunError> {
         let mut dropped_before = 0;
         loop {
-            let pid = self.publish(c, file)?;
-            let (clean, dropped, rejected) = self.request_episodes(c, pid, n, noisy)?;
+            let pid = self.publish(c, file, planned)?;
+            let (clean, dropped, rejected) = self.request_episodes(c, pid, n, noisy, planned)?;
             dropped_before += dropped;
             match rejected {
                 None => return Ok((clean, dropped_before)),
@@ -539,7 +606,7 @@ impl<'a> LearningRun<'a> {
                         self.next_policy_id
                     );
                 }
-                Some(reason) if self.learners[c].reject_last_update() => {
+                Some(reason) if self.take_back(c) => {
                     // A copy for diagnosis: failing to write it does not stop the run.
                     let kept = match file.map(|f| self.rd.keep_refused_policy(f, &self.policy)) {
                         Some(Ok(name)) => format!(" (kept as policies/{name})"),
@@ -562,10 +629,15 @@ impl<'a> LearningRun<'a> {
     }
 
     /// Stage publish: condition `c`'s controller as policy `next_policy_id`, stored as `file`
-    /// when given and sent to the controller. Returns the policy id.
-    fn publish(&mut self, c: usize, file: Option<&str>) -> Result<u64, RunError> {
+    /// when given and sent to the controller; for `planned` episodes its learned model is written
+    /// for the MPC process first, and the process started. Returns the policy id.
+    fn publish(&mut self, c: usize, file: Option<&str>, planned: bool) -> Result<u64, RunError> {
         let pid = self.next_policy_id;
         self.next_policy_id += 1;
+        if planned {
+            self.write_model(c, pid)?;
+            self.ensure_planner()?;
+        }
         let header = self.header(pid, c);
         let learner = &self.learners[c];
         controller_to_policy(
@@ -589,6 +661,7 @@ impl<'a> LearningRun<'a> {
         policy_id: u64,
         n: usize,
         noisy: bool,
+        planned: bool,
     ) -> Result<Collected, RunError> {
         let cfg = self.cfg;
         let task = &cfg.task;
@@ -613,6 +686,8 @@ impl<'a> LearningRun<'a> {
             req.condition = c as u32;
             req.n_episodes = (n - clean.len()) as u32;
             req.noisy = u32::from(noisy);
+            // MPC re-plans these episodes (controller-rt waits for, and applies, its plans).
+            req.planned = u32::from(planned);
             req.noise_seed = cfg
                 .run
                 .seed
@@ -772,6 +847,106 @@ impl<'a> LearningRun<'a> {
         Ok((report, thread_cpu_ms() - t0))
     }
 
+    /// Transitions `(x_t, u_t, x_{t+1})` of the episodes learnt from.
+    fn transitions_used(&self) -> u64 {
+        let used: std::collections::HashSet<[u64; 2]> = self.used.iter().copied().collect();
+        self.dataset
+            .episodes()
+            .iter()
+            .filter(|e| used.contains(&[e.request_id, e.episode_id]))
+            .map(|e| e.x.len().saturating_sub(1) as u64)
+            .sum()
+    }
+
+    /// Takes back condition `c`'s last update after the controller refused its policy: GPS's
+    /// previous controller with a halved step, or the model-based algorithms' previous
+    /// controller. False when there is none.
+    fn take_back(&mut self, c: usize) -> bool {
+        match self.models[c].as_mut().map(ModelLearner::take_back) {
+            None => self.learners[c].reject_last_update(),
+            Some(Some((ctrl, nominal))) => {
+                self.learners[c].controller = ctrl;
+                self.learners[c].nominal = nominal;
+                true
+            }
+            Some(None) => false,
+        }
+    }
+
+    /// The model-based algorithms' iteration for condition `c` on its episodes of iteration
+    /// `it`: their mean cost; the global model fitted (v0.5: on iteration 0 only; v1.0 and MPC:
+    /// every iteration, on all data); the iLQR plan from the condition's start on it (after each
+    /// fit, warm-started from the last plan) made the next controller. Returns the iteration's
+    /// report (no KL, η or step multiplier: `NaN`; the expected cost is the plan's cost under the
+    /// model) and the learner's time in the fit and the plan [ms of thread CPU time].
+    fn model_step(
+        &mut self,
+        it: usize,
+        c: usize,
+        episodes: &[&Episode],
+    ) -> Result<(IterationReport, f64, f64), RunError> {
+        if episodes.is_empty() {
+            return Err(learner_core::gps::GpsError::NoEpisodes(c).into());
+        }
+        let mean_cost = mean(
+            &episodes
+                .iter()
+                .map(|e| self.costs[c].eval(&e.x, &e.u).total())
+                .collect::<Vec<_>>(),
+        );
+        let refit = self.kind != AlgorithmKind::MbrlV05 || it == 0;
+        let x0 = initial_state(self.cfg, c)?;
+        let alg = &self.cfg.algorithm;
+        let model = self.models[c]
+            .as_mut()
+            .ok_or_else(|| RunError::Other(format!("condition {c} has no learned model")))?;
+        let t0 = thread_cpu_ms();
+        let em_iterations = if refit {
+            model.fit(&trajectories(episodes))?
+        } else {
+            0
+        };
+        let fit_ms = thread_cpu_ms() - t0;
+        let t1 = thread_cpu_ms();
+        if refit || model.plan.is_none() {
+            let plan = model.replan(
+                self.costs[c].as_ref(),
+                &x0,
+                self.cfg.task.action_limits.as_deref(),
+                alg.plan_iterations,
+                alg.max_feedback,
+            )?;
+            if plan.gains_clipped > 0 {
+                warn!(
+                    "iteration {it} condition {c}: {} gains of the plan clipped to algorithm.max_feedback",
+                    plan.gains_clipped
+                );
+            }
+        }
+        let learner = &mut self.learners[c];
+        let running = (learner.controller.clone(), learner.nominal.clone());
+        let (ctrl, nominal) = model.controller(running)?;
+        let update_ms = thread_cpu_ms() - t1;
+        let expected_cost = model.plan.as_ref().map_or(f64::NAN, |p| p.cost);
+        learner.controller = ctrl.clone();
+        learner.nominal = nominal;
+        Ok((
+            IterationReport {
+                controller: ctrl,
+                mean_cost,
+                kl: f64::NAN,
+                eta: f64::NAN,
+                step_mult: f64::NAN,
+                expected_cost,
+                status: learner_core::traj_opt::lg_update::LgUpdateStatus::Converged,
+                em_iterations,
+                gain_bound_passes: 0,
+            },
+            fit_ms,
+            update_ms,
+        ))
+    }
+
     /// The per-iteration line: at info level with `-v` (`RunOptions::verbose`), at debug level
     /// otherwise.
     fn log_iteration(&self, m: &IterationMetrics, t: &IterationTimings) {
@@ -819,13 +994,18 @@ impl<'a> LearningRun<'a> {
         );
         self.rd.write_policy(&next_name, &self.policy)?;
         let state = learner.state();
+        // The model-based algorithms keep their global model's prior (GPS's is not used).
+        let prior = match &self.models[c] {
+            Some(m) => Some(m.prior_state()),
+            None => state.prior,
+        };
         Ok(ConditionState {
             step_mult: state.step_mult,
             eta: state.eta,
             policy_file: next_name,
             controller: Some(ControllerState::of(&learner.controller, &learner.nominal)),
             step_estimates: state.step_estimates,
-            prior: state.prior,
+            prior,
         })
     }
 
@@ -842,24 +1022,268 @@ impl<'a> LearningRun<'a> {
         Ok(())
     }
 
-    /// A noise-free episode of the last controller per condition.
+    /// The evaluation after learning, per condition: (a) a noise-free episode of the last
+    /// controller; with MPC (`kind = "mpc"`) or a disturbance, (b) the same with MPC re-planning
+    /// it; with a disturbance (`[disturbance]`), (c) the same disturbed, the controller alone, and
+    /// (d) disturbed with MPC — the same policy, noise-free, so the same seed and disturbance.
+    /// Every episode is stored and listed in `evaluation.json`.
     fn evaluate(&mut self) -> Result<NoiseFree, RunError> {
         let n_cond = self.cfg.conditions.len();
         let mut nf = NoiseFree {
             u: vec![None; n_cond],
             ..NoiseFree::default()
         };
+        let dist = self.cfg.disturbance.kind;
+        let with_mpc = self.kind == AlgorithmKind::Mpc || dist != DisturbanceKind::None;
         for c in 0..n_cond {
-            let (eps, _) = self.collect(c, 1, false, None)?;
-            if let Some(e) = eps.first() {
-                nf.cost.push(self.costs[c].eval(&e.x, &e.u).total());
-                let (ee, joint) = final_errors(self.cfg, c, &e.x, self.kin.as_ref());
-                nf.ee.push(ee);
-                nf.joint.push(joint);
-                nf.u[c] = Some(e.u.clone());
+            let (eps, _) = self.collect(c, 1, false, None, false)?;
+            let Some(e) = eps.first() else { continue };
+            nf.cost.push(self.costs[c].eval(&e.x, &e.u).total());
+            let (ee, joint) = final_errors(self.cfg, c, &e.x, self.kin.as_ref());
+            nf.ee.push(ee);
+            nf.joint.push(joint);
+            nf.u[c] = Some(e.u.clone());
+            nf.episodes.push(self.evaluation_episode("a", c, e, false));
+            let pid = e.policy_id;
+            if with_mpc {
+                self.write_model(c, pid)?;
+                let b = self.evaluation_request(c, pid, true, false)?;
+                nf.episodes.push(self.evaluation_episode("b", c, &b, false));
+            }
+            if dist != DisturbanceKind::None {
+                let cc = self.evaluation_request(c, pid, false, true)?;
+                nf.episodes.push(self.evaluation_episode("c", c, &cc, true));
+                let d = self.evaluation_request(c, pid, true, true)?;
+                nf.episodes.push(self.evaluation_episode("d", c, &d, true));
+                if dist == DisturbanceKind::Payload
+                    && let Some(admin) = self.admin.as_mut()
+                {
+                    // Off again for what follows (acknowledged once simulated time runs).
+                    admin.send(
+                        shared_types::AdminMsg::payload(0, 0.0, [0.0; 3]),
+                        "removing the payload",
+                        Duration::from_secs(5),
+                    )?;
+                }
             }
         }
+        if !nf.episodes.is_empty() {
+            self.rd.write_evaluation(&nf.episodes)?;
+        }
         Ok(nf)
+    }
+
+    /// The line of `evaluation.json` for episode `e` of condition `c`.
+    fn evaluation_episode(
+        &self,
+        label: &str,
+        c: usize,
+        e: &Episode,
+        disturbed: bool,
+    ) -> crate::rundir::EvaluationEpisode {
+        let (ee, joint) = final_errors(self.cfg, c, &e.x, self.kin.as_ref());
+        crate::rundir::EvaluationEpisode {
+            label: label.into(),
+            condition: c,
+            request_id: e.request_id,
+            episode_id: e.episode_id,
+            policy_id: e.policy_id,
+            planned: e.planned(),
+            plans_applied: e.plans_applied,
+            disturbance: if disturbed {
+                self.cfg.disturbance.kind.name().into()
+            } else {
+                "none".into()
+            },
+            clean: e.clean,
+            cost: self.costs[c].eval(&e.x, &e.u).total(),
+            final_ee_distance: ee,
+            final_joint_error: joint,
+        }
+    }
+
+    /// Arms the configured disturbance for the next episode through the plant's admin service.
+    fn arm_disturbance(&mut self) -> Result<(), RunError> {
+        let d = &self.cfg.disturbance;
+        let prefix = self.client_prefix();
+        if self.admin.is_none() {
+            self.admin = Some(crate::client::AdminClient::open(&prefix)?);
+        }
+        let Some(admin) = self.admin.as_mut() else {
+            return Ok(());
+        };
+        let wait = Duration::from_secs(5);
+        match d.kind {
+            DisturbanceKind::None => {}
+            DisturbanceKind::Impulse => admin.send(
+                shared_types::AdminMsg::impulse(0, d.step, d.duration_s, &d.tau, 1),
+                &format!(
+                    "the impulse {:?} N·m for {} s after step {}",
+                    d.tau, d.duration_s, d.step
+                ),
+                wait,
+            )?,
+            DisturbanceKind::Payload => admin.send(
+                shared_types::AdminMsg::payload(0, d.payload_kg, d.payload_offset),
+                &format!("the payload of {} kg", d.payload_kg),
+                wait,
+            )?,
+        }
+        Ok(())
+    }
+
+    /// The iceoryx2 prefix of the run.
+    fn client_prefix(&self) -> String {
+        self.opts
+            .prefix
+            .clone()
+            .unwrap_or_else(|| self.cfg.run.prefix.clone())
+    }
+
+    /// One noise-free evaluation episode of policy `pid` (already published) for condition `c`,
+    /// re-planned by MPC when `planned`, disturbed when `disturbed`: one request, its record
+    /// whatever it is (a disturbance may abort it; it is not asked again, which would run it
+    /// undisturbed), stored in the dataset.
+    fn evaluation_request(
+        &mut self,
+        c: usize,
+        pid: u64,
+        planned: bool,
+        disturbed: bool,
+    ) -> Result<Episode, RunError> {
+        if planned {
+            self.ensure_planner()?;
+        }
+        let timeout = Duration::from_secs_f64(self.cfg.run.episode_timeout_s);
+        for _ in 0..=self.cfg.run.retries {
+            if disturbed {
+                self.arm_disturbance()?;
+            }
+            let mut req = blank_request();
+            req.request_id = self.next_request_id;
+            self.next_request_id += 1;
+            req.policy_id = pid;
+            req.condition = c as u32;
+            req.n_episodes = 1;
+            req.noisy = 0;
+            req.planned = u32::from(planned);
+            req.noise_seed = self.cfg.run.seed.wrapping_mul(1_000_003);
+            let task = &self.cfg.task;
+            req.n_joints = task.joints as u32;
+            req.reset_q[..task.joints].copy_from_slice(&self.cfg.conditions[c].reset_q);
+            let got = match self.client.run_request(req, timeout) {
+                // Busy or not ready: ask again (no episode ran, so an armed impulse waits).
+                Err(crate::client::ClientError::RequestRejected {
+                    code: 103 | 108 | 109,
+                    ..
+                }) => {
+                    let _ = self.client.stop(self.next_request_id);
+                    self.next_request_id += 1;
+                    std::thread::sleep(Duration::from_millis(200));
+                    continue;
+                }
+                other => other?,
+            };
+            for r in &got.stray {
+                if !self.dataset.contains(r.request_id, r.episode_id) {
+                    self.dataset.append(r)?;
+                }
+            }
+            if let Some(r) = got.records.first() {
+                if !self.dataset.contains(r.request_id, r.episode_id) {
+                    self.dataset.append(r)?;
+                }
+                if disturbed && let Some(admin) = self.admin.as_mut() {
+                    admin.settle(Duration::from_secs(5))?;
+                }
+                let e = Episode::from_record(r);
+                if !e.clean {
+                    warn!(
+                        "evaluation episode {} of condition {c} (MPC {planned}, disturbed {disturbed}) ended early (end {}, {} of {} steps, safety bits {:#x})",
+                        e.episode_id, r.end, r.steps, r.horizon, r.safety_events
+                    );
+                }
+                return Ok(e);
+            }
+            if let Some(reason) = got.rejected {
+                return Err(crate::client::ClientError::PolicyRejected {
+                    policy_id: pid,
+                    reason,
+                }
+                .into());
+            }
+        }
+        Err(crate::client::ClientError::Timeout(
+            self.cfg.run.retries + 1,
+            self.cfg.run.episode_timeout_s,
+        )
+        .into())
+    }
+
+    /// Starts the MPC process if it is not running.
+    fn ensure_planner(&mut self) -> Result<(), RunError> {
+        if self.planner.is_none() {
+            let prefix = self.client_prefix();
+            self.planner = Some(
+                crate::mpc_hook::Planner::spawn(self.rd.root(), &prefix)
+                    .map_err(RunError::Other)?,
+            );
+        }
+        Ok(())
+    }
+
+    /// Writes the learned model behind policy `pid` of condition `c` for the MPC process
+    /// (`models/policy-<pid>.model`): the model-based algorithms' global model, or GPS's prior
+    /// and last per-step fit.
+    fn write_model(&mut self, c: usize, pid: u64) -> Result<(), RunError> {
+        let learner = &self.learners[c];
+        let (gmm, fit, stats) = match &self.models[c] {
+            Some(m) => (
+                m.prior().gmm().map(|g| g.state()),
+                m.fitted.as_ref().map(|f| (f.fm.clone(), f.fv.clone())),
+                m.step_statistics(),
+            ),
+            None => {
+                let (fit, stats) = self.gps_fits[c].clone().unzip();
+                (
+                    learner.state().prior.and_then(|p| p.gmm),
+                    fit,
+                    stats.unwrap_or_default(),
+                )
+            }
+        };
+        let (Some(gmm), Some(fit)) = (gmm, fit) else {
+            return Err(RunError::Other(format!(
+                "MPC for policy {pid}: condition {c} has no learned model yet"
+            )));
+        };
+        let steps = fit
+            .0
+            .into_iter()
+            .zip(fit.1)
+            .zip(stats)
+            .map(|((fm, fv), (mean, cov))| (fm, fv, mean, cov))
+            .collect();
+        let c_ctrl = &learner.controller;
+        let inputs = crate::mpc_hook::ModelInputs {
+            policy_id: pid,
+            condition: c,
+            gmm,
+            steps,
+            nominal_x: learner.nominal.clone(),
+            nominal_u: (0..c_ctrl.horizon())
+                .map(|t| match learner.nominal.get(t) {
+                    Some(x) => &c_ctrl.feedback[t] * x + &c_ctrl.feedforward[t],
+                    None => c_ctrl.feedforward[t].clone(),
+                })
+                .collect(),
+            noise_chol: c_ctrl
+                .chol_pol_covar
+                .iter()
+                .map(|r| r.transpose())
+                .collect(),
+        };
+        crate::mpc_hook::write_model(self.rd.root(), &inputs).map_err(RunError::Other)
     }
 
     /// The known-model optimum of each condition, from the noise-free episode's actions: its
@@ -904,6 +1328,16 @@ impl<'a> LearningRun<'a> {
                 .filter(|v| !v.is_nan())
         };
         let iterations_here = self.iterations_here.max(1) as f64;
+        let planned_ids: Vec<u64> = nf
+            .episodes
+            .iter()
+            .filter(|e| e.label == "b" || e.label == "d")
+            .map(|e| e.episode_id)
+            .collect();
+        let latency = percentiles(&crate::mpc_hook::Planner::latencies(
+            self.rd.root(),
+            &planned_ids,
+        ));
         let summary = crate::rundir::Summary {
             iterations: last_it + 1,
             mean_cost_first: mean(&first),
@@ -930,6 +1364,22 @@ impl<'a> LearningRun<'a> {
             request_ids_retaken: self.request_ids_retaken,
             wall_s_per_iteration: self.run_start.elapsed().as_secs_f64() / iterations_here,
             learner_ms_per_iteration: self.learner_ms / iterations_here,
+            algorithm: self.kind.name().into(),
+            episodes_total: self.dataset.episodes().len() as u64,
+            transitions_used: self.transitions_used(),
+            mpc_noise_free_cost: eval_mean(&nf.episodes, "b", |e| e.cost),
+            mpc_noise_free_final_ee_distance: eval_mean(&nf.episodes, "b", |e| e.final_ee_distance)
+                .filter(|v| !v.is_nan()),
+            disturbance: (self.cfg.disturbance.kind != DisturbanceKind::None)
+                .then(|| self.cfg.disturbance.kind.name().to_string()),
+            disturbed_final_ee_distance: eval_mean(&nf.episodes, "c", |e| e.final_ee_distance)
+                .filter(|v| !v.is_nan()),
+            disturbed_mpc_final_ee_distance: eval_mean(&nf.episodes, "d", |e| e.final_ee_distance)
+                .filter(|v| !v.is_nan()),
+            disturbed_cost: eval_mean(&nf.episodes, "c", |e| e.cost),
+            disturbed_mpc_cost: eval_mean(&nf.episodes, "d", |e| e.cost),
+            mpc_plan_latency_ms_median: latency.0,
+            mpc_plan_latency_ms_p99: latency.1,
         };
         self.rd.write_summary(&summary)?;
         Ok(summary)
@@ -952,14 +1402,35 @@ fn fresh_learners(cfg: &RunConfig) -> Result<Vec<ConditionLearner>, RunError> {
         .collect()
 }
 
+/// The model-based algorithms' fresh models, one per condition (none for GPS).
+fn fresh_models(cfg: &RunConfig) -> Result<Vec<Option<ModelLearner>>, RunError> {
+    (0..cfg.conditions.len())
+        .map(|c| {
+            if !cfg.algorithm.kind.is_model_based_planning() {
+                return Ok(None);
+            }
+            let x0 = initial_state(cfg, c)?;
+            Ok(Some(ModelLearner::new(
+                cfg,
+                &initial_controller(cfg, &x0)?,
+            )?))
+        })
+        .collect()
+}
+
+/// Learners and models.
+type Restored = (Vec<ConditionLearner>, Vec<Option<ModelLearner>>);
+
 /// The learners as the checkpoint `ck` left them: their controllers, the previous ones (for a
-/// refused first policy), their state and the episodes their priors held.
+/// refused first policy), their state and the episodes their priors held; for the model-based
+/// algorithms, their models (the prior's state over the episodes it held: all of the condition's
+/// for v1.0 and MPC, iteration 0's for v0.5).
 fn restore_learners(
     cfg: &RunConfig,
     rd: &RunDir,
     dataset: &Dataset,
     ck: &Checkpoint,
-) -> Result<Vec<ConditionLearner>, RunError> {
+) -> Result<Restored, RunError> {
     let n_cond = cfg.conditions.len();
     let task = &cfg.task;
     let (t_n, dx, du) = (task.horizon, task.dx(), task.du());
@@ -998,6 +1469,8 @@ fn restore_learners(
         ))
     };
     let mut learners = Vec::with_capacity(n_cond);
+    let mut models = Vec::with_capacity(n_cond);
+    let kind = cfg.algorithm.kind;
     for (c, cs) in ck.conditions.iter().enumerate() {
         // Exactly as it was, or (older checkpoints) from the policy file.
         let (ctrl, nominal) = match &cs.controller {
@@ -1024,11 +1497,47 @@ fn restore_learners(
             .filter_map(|id| by_id.get(id).copied())
             .filter(|e| e.condition as usize == c)
             .collect();
+        if kind.is_model_based_planning() {
+            let buffer: Vec<&Episode> = if kind == AlgorithmKind::MbrlV05 {
+                past.iter()
+                    .take(cfg.run.samples_per_iteration)
+                    .copied()
+                    .collect()
+            } else {
+                past.clone()
+            };
+            let x0 = initial_state(cfg, c)?;
+            let initial = initial_controller(cfg, &x0)?;
+            let model = match &cs.prior {
+                Some(p) => ModelLearner::restore(
+                    cfg,
+                    &initial,
+                    p,
+                    &trajectories(&buffer),
+                    (&ctrl, &nominal),
+                )
+                .map_err(|e| bad_state(c, e.to_string()))?,
+                None => ModelLearner::new(cfg, &initial)?,
+            };
+            models.push(Some(model));
+        } else {
+            models.push(None);
+        }
         let state = LearnerState {
             step_mult: cs.step_mult,
             eta: cs.eta,
             step_estimates: cs.step_estimates,
-            prior: cs.prior.clone(),
+            // The model-based algorithms' prior is their model's, restored above.
+            prior: if kind.is_model_based_planning() {
+                None
+            } else {
+                cs.prior.clone()
+            },
+        };
+        let gps_buffer = if kind.is_model_based_planning() {
+            Vec::new()
+        } else {
+            trajectories(&past)
         };
         learners.push(
             ConditionLearner::restore(
@@ -1036,7 +1545,7 @@ fn restore_learners(
                 nominal,
                 previous,
                 &state,
-                &trajectories(&past),
+                &gps_buffer,
                 settings.clone(),
             )
             .map_err(|e| bad_state(c, e.to_string()))?,
@@ -1046,5 +1555,5 @@ fn restore_learners(
         "resuming at iteration {next_iteration} with {} episodes already used",
         used.len()
     );
-    Ok(learners)
+    Ok((learners, models))
 }

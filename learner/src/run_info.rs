@@ -42,6 +42,19 @@ pub struct RunInfo {
     pub kernels: String,
     /// The learner's version.
     pub learner_version: String,
+    /// The algorithm (`learner demo --algorithm`; absent in runs of before 2026-12-25: `gps`).
+    #[serde(default = "gps")]
+    pub algorithm: String,
+    /// The evaluation's disturbance (`learner demo --disturbance`; absent: `none`).
+    #[serde(default = "none")]
+    pub disturbance: String,
+}
+
+fn gps() -> String {
+    "gps".into()
+}
+fn none() -> String {
+    "none".into()
 }
 
 impl RunInfo {
@@ -109,6 +122,8 @@ mod tests {
             time_scale: None,
             kernels: "avx2".into(),
             learner_version: "0.1.0".into(),
+            algorithm: "gps".into(),
+            disturbance: "none".into(),
         };
         info.write(d.path()).unwrap();
         assert_eq!(RunInfo::read(d.path()).unwrap(), Some(info.clone()));

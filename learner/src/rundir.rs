@@ -100,17 +100,23 @@ pub struct IterationMetrics {
     /// Mean final joint error (2-norm) [rad].
     #[serde(deserialize_with = "nan_if_null")]
     pub final_joint_error: f64,
-    /// KL divergence of the new controller from the old.
+    /// KL divergence of the new controller from the old (GPS; `null` for the model-based
+    /// algorithms, which have no trust region).
+    #[serde(deserialize_with = "nan_if_null")]
     pub kl: f64,
-    /// The dual variable η of the update.
+    /// The dual variable η of the update (GPS; `null` otherwise).
+    #[serde(deserialize_with = "nan_if_null")]
     pub eta: f64,
-    /// The step multiplier used.
+    /// The step multiplier used (GPS; `null` otherwise).
+    #[serde(deserialize_with = "nan_if_null")]
     pub step_mult: f64,
     /// Episodes fitted.
     pub episodes_used: usize,
     /// Episodes dropped (aborted, safety event, other policy id).
     pub episodes_dropped: usize,
-    /// The Laplace estimate of the new controller's expected cost.
+    /// The Laplace estimate of the new controller's expected cost (GPS), or the cost of the
+    /// next plan under the learned model (the model-based algorithms).
+    #[serde(deserialize_with = "nan_if_null")]
     pub expected_cost: f64,
 }
 
@@ -138,7 +144,12 @@ pub struct IterationTimings {
 
 /// The keys of `summary.json` whose values are measured times, not fixed by the seed: a
 /// comparison of two runs of one seed skips exactly these.
-pub const MEASURED_SUMMARY_KEYS: &[&str] = &["wall_s_per_iteration", "learner_ms_per_iteration"];
+pub const MEASURED_SUMMARY_KEYS: &[&str] = &[
+    "wall_s_per_iteration",
+    "learner_ms_per_iteration",
+    "mpc_plan_latency_ms_median",
+    "mpc_plan_latency_ms_p99",
+];
 
 /// `summary.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -203,6 +214,81 @@ pub struct Summary {
     pub wall_s_per_iteration: f64,
     /// The learner's own time (fit + update) per iteration [ms of its thread's CPU time].
     pub learner_ms_per_iteration: f64,
+    /// The algorithm (`gps`, `mpc`, `mbrl-v0.5`, `mbrl-v1.0`; absent before 2026-12-25: `gps`).
+    #[serde(default = "gps_name")]
+    pub algorithm: String,
+    /// Episodes in the dataset (every episode the controller ran for the run, the evaluation's
+    /// included).
+    #[serde(default)]
+    pub episodes_total: u64,
+    /// Transitions `(x_t, u_t, x_{t+1})` of the episodes learnt from.
+    #[serde(default)]
+    pub transitions_used: u64,
+    /// The evaluation's episode (b): noise-free, undisturbed, re-planned by MPC on the learned
+    /// model: its cost (`null` when not run: no `[disturbance]`).
+    #[serde(default)]
+    pub mpc_noise_free_cost: Option<f64>,
+    /// Its final end-effector distance [m].
+    #[serde(default)]
+    pub mpc_noise_free_final_ee_distance: Option<f64>,
+    /// The disturbance of episodes (c) and (d) (`none`, `impulse`, `payload`).
+    #[serde(default)]
+    pub disturbance: Option<String>,
+    /// (c): noise-free, disturbed, the last policy alone: its final end-effector distance [m].
+    #[serde(default)]
+    pub disturbed_final_ee_distance: Option<f64>,
+    /// (d): the same disturbance and seed, with MPC: its final end-effector distance [m].
+    #[serde(default)]
+    pub disturbed_mpc_final_ee_distance: Option<f64>,
+    /// (c)'s cost.
+    #[serde(default)]
+    pub disturbed_cost: Option<f64>,
+    /// (d)'s cost.
+    #[serde(default)]
+    pub disturbed_mpc_cost: Option<f64>,
+    /// MPC's plan latency over episodes (b) and (d) (state in → plan published, the planner's
+    /// `mpc.jsonl`), median [ms]. Measured.
+    #[serde(default)]
+    pub mpc_plan_latency_ms_median: Option<f64>,
+    /// The same, 99th percentile [ms]. Measured.
+    #[serde(default)]
+    pub mpc_plan_latency_ms_p99: Option<f64>,
+}
+
+fn gps_name() -> String {
+    "gps".into()
+}
+
+/// One episode of the evaluation after learning, a line of `evaluation.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvaluationEpisode {
+    /// `a`: noise-free, undisturbed, the last policy alone; `b`: the same with MPC; `c`: disturbed
+    /// alone; `d`: disturbed with MPC.
+    pub label: String,
+    /// The condition.
+    pub condition: usize,
+    /// Its request (with `episode_id`, its key in `episodes.dat`).
+    pub request_id: u64,
+    /// Its episode id.
+    pub episode_id: u64,
+    /// The policy that ran.
+    pub policy_id: u64,
+    /// Whether any step ran on an MPC plan.
+    pub planned: bool,
+    /// Plans that produced at least one action.
+    pub plans_applied: u32,
+    /// The disturbance it ran under (`none`, `impulse`, `payload`).
+    pub disturbance: String,
+    /// Whether it ran to the end without a safety event.
+    pub clean: bool,
+    /// Its cost.
+    pub cost: f64,
+    /// Its final end-effector distance [m] (`null` without an end-effector target).
+    #[serde(deserialize_with = "nan_if_null")]
+    pub final_ee_distance: f64,
+    /// Its final joint error [rad] (`null` without a joint target).
+    #[serde(deserialize_with = "nan_if_null")]
+    pub final_joint_error: f64,
 }
 
 /// Per-condition state carried from one iteration to the next.
@@ -522,6 +608,31 @@ impl RunDir {
         write_atomic(&self.path("summary.json"), text.as_bytes())
     }
 
+    /// Writes `evaluation.json` (the evaluation's episodes, atomically).
+    pub fn write_evaluation(&self, eps: &[EvaluationEpisode]) -> Result<(), RunDirError> {
+        let p = self.path("evaluation.json");
+        let text = serde_json::to_string_pretty(eps).map_err(|e| RunDirError::Corrupt {
+            path: p.clone(),
+            reason: format!("not written: {e}"),
+        })?;
+        write_atomic(&p, text.as_bytes())
+    }
+
+    /// `evaluation.json`, if written.
+    pub fn read_evaluation(&self) -> Result<Option<Vec<EvaluationEpisode>>, RunDirError> {
+        let p = self.path("evaluation.json");
+        if !p.exists() {
+            return Ok(None);
+        }
+        let text = std::fs::read_to_string(&p).map_err(io(&p))?;
+        serde_json::from_str(&text)
+            .map(Some)
+            .map_err(|e| RunDirError::Corrupt {
+                path: p,
+                reason: e.to_string(),
+            })
+    }
+
     /// The summary, if written.
     pub fn read_summary(&self) -> Result<Option<Summary>, RunDirError> {
         let p = self.path("summary.json");
@@ -663,6 +774,18 @@ mod tests {
             request_ids_retaken: 0,
             wall_s_per_iteration: 1.0,
             learner_ms_per_iteration: 1.0,
+            algorithm: "gps".into(),
+            episodes_total: 0,
+            transitions_used: 0,
+            mpc_noise_free_cost: None,
+            mpc_noise_free_final_ee_distance: None,
+            disturbance: None,
+            disturbed_final_ee_distance: None,
+            disturbed_mpc_final_ee_distance: None,
+            disturbed_cost: None,
+            disturbed_mpc_cost: None,
+            mpc_plan_latency_ms_median: Some(1.0),
+            mpc_plan_latency_ms_p99: Some(2.0),
         };
         let v = serde_json::to_value(&s).unwrap();
         for key in MEASURED_SUMMARY_KEYS {

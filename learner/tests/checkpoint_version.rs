@@ -122,11 +122,14 @@ fn resume_refuses_a_dataset_of_another_version_and_keeps_the_run_directory() {
         .tempdir()
         .unwrap();
     let config = std::fs::read_to_string(CONFIG).unwrap();
-    // A frame as version 1 wrote them (no file header), and the header of a newer version 3.
+    // A frame as version 1 wrote them (no file header), the header of version 2 (before the
+    // per-step plan ids: read by the report, not appended to) and of a newer version 4.
     let frame = b"ALEP\x05\x00\x00\x00\x00\x00\x00\x00hello".to_vec();
-    let mut newer = b"ALDS\x03\x00\x00\x00".to_vec();
+    let mut v2 = b"ALDS\x02\x00\x00\x00".to_vec();
+    v2.extend_from_slice(&frame);
+    let mut newer = b"ALDS\x04\x00\x00\x00".to_vec();
     newer.extend_from_slice(&frame);
-    for (bytes, found) in [(frame, 1), (newer, 3)] {
+    for (bytes, found) in [(frame, 1), (v2, 2), (newer, 4)] {
         let run_dir = tmp.path().join(format!("run{found}"));
         std::fs::create_dir_all(run_dir.join("policies")).unwrap();
         std::fs::write(run_dir.join("config.toml"), &config).unwrap();
@@ -141,7 +144,7 @@ fn resume_refuses_a_dataset_of_another_version_and_keeps_the_run_directory() {
         assert_eq!(code, Some(2), "{stderr}");
         assert!(
             stderr.contains(&format!(
-                "dataset {}: format version {found}, this learner reads version 2",
+                "dataset {}: format version {found}, this learner reads version 3",
                 run_dir.join("episodes.dat").display()
             )),
             "{stderr}"

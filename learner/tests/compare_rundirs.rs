@@ -223,6 +223,18 @@ fn synthetic_run(dir: &Path, tweak: Tweak) {
         request_ids_retaken: 0,
         wall_s_per_iteration: if measured { 7.0 } else { 6.0 },
         learner_ms_per_iteration: if measured { 31.0 } else { 30.0 },
+        algorithm: "gps".into(),
+        episodes_total: 0,
+        transitions_used: 0,
+        mpc_noise_free_cost: None,
+        mpc_noise_free_final_ee_distance: None,
+        disturbance: None,
+        disturbed_final_ee_distance: None,
+        disturbed_mpc_final_ee_distance: None,
+        disturbed_cost: None,
+        disturbed_mpc_cost: None,
+        mpc_plan_latency_ms_median: None,
+        mpc_plan_latency_ms_p99: None,
     })
     .unwrap();
     // Files of the machine, not the run: never compared.
@@ -497,6 +509,8 @@ fn learner_replay_refuses_a_run_it_cannot_replay_exactly_with_exit_2() {
         time_scale: Some(5.0),
         kernels: "portable".into(),
         learner_version: "0.1.0".into(),
+        algorithm: "gps".into(),
+        disturbance: "none".into(),
     };
     info.write(d.path()).unwrap();
     let out = replay();

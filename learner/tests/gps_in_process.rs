@@ -90,6 +90,8 @@ fn rollout(
         x: xs,
         u: us,
         eps: es,
+        plan_id: Vec::new(),
+        plans_applied: 0,
     }
 }
 

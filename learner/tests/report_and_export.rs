@@ -109,6 +109,18 @@ fn synthetic_run(dir: &std::path::Path) {
         request_ids_retaken: 0,
         wall_s_per_iteration: 10.0,
         learner_ms_per_iteration: 12.0,
+        algorithm: "gps".into(),
+        episodes_total: 0,
+        transitions_used: 0,
+        mpc_noise_free_cost: None,
+        mpc_noise_free_final_ee_distance: None,
+        disturbance: None,
+        disturbed_final_ee_distance: None,
+        disturbed_mpc_final_ee_distance: None,
+        disturbed_cost: None,
+        disturbed_mpc_cost: None,
+        mpc_plan_latency_ms_median: None,
+        mpc_plan_latency_ms_p99: None,
     })
     .unwrap();
 }

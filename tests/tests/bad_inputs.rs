@@ -669,7 +669,7 @@ fn dataset_cases(dir: &Path) -> Vec<(Case, PathBuf, Vec<u8>)> {
         &says,
     );
     // A dataset of another format version (version 1: no file header): refused, exit 2.
-    let says = ["format version 1, this learner reads version 2"];
+    let says = ["format version 1, this learner reads version 3"];
     let old = |b: &mut Vec<u8>| {
         b.drain(..8);
     };

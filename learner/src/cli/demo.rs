@@ -29,7 +29,7 @@ use std::time::Duration;
 use anyhow::{Context, bail};
 
 use super::UsageError;
-use crate::config::RunConfig;
+use crate::config::{AlgorithmKind, DisturbanceKind, RunConfig};
 use crate::run::{RunOptions, run as run_loop};
 use crate::run_info::{RUN_INFO_VERSION, RunInfo};
 use crate::rundir::Summary;
@@ -62,6 +62,18 @@ pub struct DemoArgs {
     /// Seed of the run (exploration noise, the prior's EM); default: the scenario's.
     #[arg(long)]
     pub seed: Option<u64>,
+    /// The learning algorithm, the lectures' progression: `mbrl-v0.5` (a global model fitted
+    /// once on the initial controller's episodes, its iLQR plan run), `mbrl-v1.0` (refitted on
+    /// all data and re-planned every iteration), `mpc` (v1.0 with every episode re-planned each
+    /// step by the MPC process), `gps` (guided policy search; `[algorithm] kind` of the run's
+    /// configuration).
+    #[arg(long, value_enum, default_value_t = AlgorithmKind::Gps)]
+    pub algorithm: AlgorithmKind,
+    /// After learning, evaluate the last policy disturbed, alone and with MPC, beside the
+    /// undisturbed episodes (`[disturbance]` of the scenario's configuration: an impulse
+    /// mid-episode, or a payload at the end effector).
+    #[arg(long, value_enum)]
+    pub disturbance: Option<DisturbanceKind>,
 }
 
 /// Where a demo's time comes from.
@@ -207,6 +219,39 @@ pub fn set_key(text: &str, key: &str, value: &str) -> String {
         + "\n"
 }
 
+/// `text` (a TOML file) with `key = value` in `[table]`: the key's line replaced when the table
+/// has it, else added after the table's header; the table appended when the text has none.
+pub fn set_table_key(text: &str, table: &str, key: &str, value: &str) -> String {
+    let header = format!("[{table}]");
+    let mut out: Vec<String> = Vec::new();
+    let (mut in_table, mut done, mut seen) = (false, false, false);
+    for l in text.lines() {
+        let t = l.trim_start();
+        if t.starts_with('[') {
+            if in_table && !done {
+                // The table ends without the key: add it at its end.
+                out.push(format!("{key} = {value}"));
+                done = true;
+            }
+            in_table = t.trim_end() == header;
+            seen |= in_table;
+        } else if in_table && !done && t.starts_with(&format!("{key} =")) {
+            out.push(format!("{key} = {value}"));
+            done = true;
+            continue;
+        }
+        out.push(l.to_string());
+    }
+    if in_table && !done {
+        out.push(format!("{key} = {value}"));
+    } else if !seen {
+        out.push(String::new());
+        out.push(header);
+        out.push(format!("{key} = {value}"));
+    }
+    out.join("\n") + "\n"
+}
+
 fn sibling(name: &str) -> anyhow::Result<PathBuf> {
     let exe = std::env::current_exe().context("locating the learner executable")?;
     let dir = exe
@@ -305,6 +350,20 @@ fn plan(args: &DemoArgs, dir: &Path, prefix: &str, wall_token: u64) -> anyhow::R
     if let Some(n) = args.iterations {
         learn_cfg = set_key(&learn_cfg, "iterations", &n.to_string());
     }
+    learn_cfg = set_table_key(
+        &learn_cfg,
+        "algorithm",
+        "kind",
+        &format!("\"{}\"", args.algorithm.name()),
+    );
+    if let Some(d) = args.disturbance {
+        learn_cfg = set_table_key(
+            &learn_cfg,
+            "disturbance",
+            "kind",
+            &format!("\"{}\"", d.name()),
+        );
+    }
     let seed = RunConfig::parse(&learn_cfg, "built-in learner configuration")?
         .run
         .seed;
@@ -378,6 +437,13 @@ fn plan(args: &DemoArgs, dir: &Path, prefix: &str, wall_token: u64) -> anyhow::R
             )
         }
     };
+    let mut mode = mode;
+    if args.algorithm != AlgorithmKind::Gps {
+        mode.push_str(&format!(", algorithm {}", args.algorithm.name()));
+    }
+    if let Some(d) = args.disturbance {
+        mode.push_str(&format!(", disturbance {}", d.name()));
+    }
     let info = RunInfo {
         format_version: RUN_INFO_VERSION,
         plant: plant_name.into(),
@@ -389,6 +455,8 @@ fn plan(args: &DemoArgs, dir: &Path, prefix: &str, wall_token: u64) -> anyhow::R
         time_scale,
         kernels: learner_core::cpu::active().name().into(),
         learner_version: env!("CARGO_PKG_VERSION").into(),
+        algorithm: args.algorithm.name().into(),
+        disturbance: args.disturbance.unwrap_or_default().name().into(),
     };
     Ok(Plan {
         learn_cfg,
@@ -745,6 +813,7 @@ pub fn run_demo(args: &DemoArgs, v: cli_common::Verbosity) -> anyhow::Result<Dem
         iterations: args.iterations,
         // The per-condition detail line (beside the progress's k/N, mean and ETA), unless -q.
         verbose: !v.quiet,
+        skip_baseline: false,
     };
     let mut progress = crate::progress::Progress::stderr("learner demo", v.quiet);
     let result = run_loop(&plan.cfg, &plan.learn_cfg, &dir, &opts, &mut progress);
@@ -995,6 +1064,65 @@ mod tests {
         assert_eq!(
             key(&p.ctrl_cfg, "plant", "stale_ticks").as_integer(),
             Some(200)
+        );
+    }
+
+    #[test]
+    fn the_algorithm_and_the_disturbance_go_into_the_configuration_and_run_json() {
+        let p = plan_of(&["--plant", "arm2d"], 7).unwrap();
+        assert_eq!(p.cfg.algorithm.kind, AlgorithmKind::Gps);
+        assert_eq!(p.cfg.disturbance.kind, DisturbanceKind::None);
+        assert_eq!(
+            (p.info.algorithm.as_str(), p.info.disturbance.as_str()),
+            ("gps", "none")
+        );
+        for plant in ["arm2d", "jaco2"] {
+            for kind in AlgorithmKind::ALL {
+                let p = plan_of(
+                    &[
+                        "--plant",
+                        plant,
+                        "--algorithm",
+                        kind.name(),
+                        "--disturbance",
+                        "impulse",
+                    ],
+                    7,
+                )
+                .unwrap();
+                assert_eq!(p.cfg.algorithm.kind, kind);
+                assert_eq!(p.cfg.disturbance.kind, DisturbanceKind::Impulse);
+                // The scenario's own [algorithm] values are kept.
+                assert!(p.cfg.algorithm.max_feedback.is_some());
+                assert_eq!(p.info.algorithm, kind.name());
+                assert_eq!(p.info.disturbance, "impulse");
+                // The text stored in the run directory says it too.
+                let again = RunConfig::parse(&p.learn_cfg, "config.toml").unwrap();
+                assert_eq!(again, p.cfg);
+            }
+        }
+        let p = plan_of(&["--plant", "jaco2", "--disturbance", "payload"], 7).unwrap();
+        assert_eq!(p.cfg.disturbance.kind, DisturbanceKind::Payload);
+        assert!(p.mode.ends_with(", disturbance payload"), "{}", p.mode);
+        assert!(parse(&["--algorithm", "mbrl-v2"]).is_err());
+        assert!(parse(&["--disturbance", "push"]).is_err());
+    }
+
+    #[test]
+    fn a_table_key_is_replaced_added_or_its_table_appended() {
+        let t = "[a]\nkind = 1\n[b]\nkind = 2\nx = 3\n";
+        assert_eq!(
+            set_table_key(t, "b", "kind", "9"),
+            "[a]\nkind = 1\n[b]\nkind = 9\nx = 3\n"
+        );
+        assert_eq!(
+            set_table_key(t, "a", "y", "5"),
+            "[a]\nkind = 1\ny = 5\n[b]\nkind = 2\nx = 3\n"
+        );
+        assert_eq!(set_table_key(t, "b", "y", "5"), format!("{t}y = 5\n"));
+        assert_eq!(
+            set_table_key(t, "c", "k", "1"),
+            format!("{t}\n[c]\nk = 1\n")
         );
     }
 

@@ -19,6 +19,7 @@ use clap::ValueEnum;
 use super::UsageError;
 use super::demo::{Clock, DemoArgs, DemoPlant};
 use crate::compare::{Outcome, compare_run_dirs};
+use crate::config::{AlgorithmKind, DisturbanceKind};
 use crate::run_info::{self, RunInfo};
 use learner_core::cpu::{self, Kernels};
 
@@ -73,8 +74,24 @@ fn demo_args(info: &RunInfo, dir: &Path) -> Result<DemoArgs, UsageError> {
             info.plant
         ))
     })?;
+    let algorithm = AlgorithmKind::from_name(&info.algorithm).ok_or_else(|| {
+        UsageError(format!(
+            "{}: algorithm `{}`: expected gps, mpc, mbrl-v0.5 or mbrl-v1.0",
+            run_info::FILE,
+            info.algorithm
+        ))
+    })?;
+    let disturbance = DisturbanceKind::from_str(&info.disturbance, false).map_err(|_| {
+        UsageError(format!(
+            "{}: disturbance `{}`: expected none, impulse or payload",
+            run_info::FILE,
+            info.disturbance
+        ))
+    })?;
     Ok(DemoArgs {
         plant,
+        algorithm,
+        disturbance: (disturbance != DisturbanceKind::None).then_some(disturbance),
         iterations: Some(info.iterations),
         run_dir: Some(dir.to_path_buf()),
         clock: Clock::Sim,
@@ -169,6 +186,8 @@ mod tests {
             time_scale: None,
             kernels: "portable".into(),
             learner_version: "0.1.0".into(),
+            algorithm: "mbrl-v1.0".into(),
+            disturbance: "impulse".into(),
         }
     }
 

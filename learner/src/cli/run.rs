@@ -60,6 +60,7 @@ pub fn run(args: &RunArgs, v: cli_common::Verbosity) -> anyhow::Result<()> {
         iterations: args.iterations,
         // The per-condition detail line (beside the progress's k/N, mean and ETA), unless -q.
         verbose: !v.quiet,
+        skip_baseline: false,
     };
     let mut progress = crate::progress::Progress::stderr("learner run", v.quiet);
     let s = match run_loop(&cfg, &text, &args.run_dir, &opts, &mut progress) {

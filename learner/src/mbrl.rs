@@ -1,0 +1,497 @@
+//! The lectures' model-based RL before GPS, per condition: one global learned model and an iLQR
+//! plan on it (`[algorithm] kind = "mbrl-v0.5"`, `"mbrl-v1.0"`, and `"mpc"`'s iterations).
+//!
+//! - **The model**: the GMM over `[x_t; u_t; x_{t+1}]` of every episode given to it (the dynamics
+//!   prior of GPS, its buffer raised to hold them all: [`model_prior_settings`]), and per-step
+//!   linear-Gaussian fits `x_{t+1} ≈ F_t [x_t; u_t] + f_t` on the same episodes under that prior
+//!   (Bayesian linear regression with the GMM's normal-inverse-Wishart prior at each step).
+//!   v0.5 fits it once, on iteration 0's episodes of the initial controller; v1.0 and MPC add each
+//!   iteration's episodes and refit.
+//! - **The plan**: iLQR from the condition's start on the per-step fits (time-varying affine
+//!   dynamics, the configured non-quadratic cost expanded to second order about the current
+//!   nominal each iteration, Levenberg–Marquardt regularisation of `Q_uu`, a backtracking line
+//!   search on the model's rollout, actions clamped into the limits), warm-started from the
+//!   previous plan's actions. Its feedback gains `K_t`, states `x̂_t` and actions `û_t` become the
+//!   next policy `u = K_t (x − x̂_t) + û_t + L_t ε_t`, with the exploration noise `L_t` of the
+//!   initial controller.
+//!
+//! The plan trusts the model everywhere it goes: no trust region keeps it near the data (GPS's KL
+//! bound does), which is the distribution mismatch the lectures warn of.
+
+use learner_core::cost::{Cost, quadratic_about_origin};
+use learner_core::dynamics::{
+    DynamicsPriorGmm, FitSettings, LinearGaussianDynamics, PriorGmmSettings, PriorState,
+    fit_lr_prior,
+};
+use learner_core::gps::{GpsError, Trajectory};
+use learner_core::traj_opt::lg_update::LinearGaussianController;
+use learner_core::traj_opt::lqr::{LqrProblem, LqrStatus, solve as lqr_solve};
+use nalgebra::{DMatrix, DVector};
+
+use crate::config::RunConfig;
+
+/// The prior settings of the model-based algorithms: GPS's (`[dynamics]`), the buffer raised to
+/// every episode the run collects (`run.iterations × run.samples_per_iteration`, at least
+/// `dynamics.max_samples`), so the GMM is fitted on all data.
+pub fn model_prior_settings(cfg: &RunConfig) -> PriorGmmSettings {
+    let mut s = crate::gps::learner_settings(cfg).prior;
+    let all = cfg.run.iterations * cfg.run.samples_per_iteration + 1;
+    s.max_samples = s.max_samples.max(all);
+    s
+}
+
+/// An iLQR plan over the whole horizon: what the next policy runs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Plan {
+    /// Planned states `x̂_t`, `T`.
+    pub x: Vec<DVector<f64>>,
+    /// Planned actions `û_t`, `T`.
+    pub u: Vec<DVector<f64>>,
+    /// Feedback gains `K_t` (`dU×dX`), `T`.
+    pub k: Vec<DMatrix<f64>>,
+    /// The plan's cost under the model.
+    pub cost: f64,
+    /// iLQR iterations that improved the cost.
+    pub iterations: usize,
+    /// Gain entries clipped to `algorithm.max_feedback`.
+    pub gains_clipped: usize,
+}
+
+/// One condition's global model and plan.
+#[derive(Debug, Clone)]
+pub struct ModelLearner {
+    prior: DynamicsPriorGmm,
+    fit_settings: FitSettings,
+    /// The episodes the model is fitted on (`T×dX`, `T×dU`), oldest first.
+    x: Vec<DMatrix<f64>>,
+    u: Vec<DMatrix<f64>>,
+    /// The per-step fits on them (after the first [`fit`](Self::fit)).
+    pub fitted: Option<LinearGaussianDynamics>,
+    /// The exploration noise covariance `Σ_t` of the plans' policies (the initial controller's).
+    noise: Vec<DMatrix<f64>>,
+    /// The last plan.
+    pub plan: Option<Plan>,
+    /// The controller that ran before the last plan's (what a refused policy falls back to).
+    previous: Option<(LinearGaussianController, Vec<DVector<f64>>)>,
+}
+
+fn to_matrix(rows: &[DVector<f64>]) -> DMatrix<f64> {
+    let n = rows.first().map_or(0, |r| r.len());
+    DMatrix::from_fn(rows.len(), n, |t, j| rows[t][j])
+}
+
+impl ModelLearner {
+    /// A learner with no data yet; its plans explore with `initial`'s noise.
+    pub fn new(cfg: &RunConfig, initial: &LinearGaussianController) -> Result<Self, GpsError> {
+        Ok(Self {
+            prior: DynamicsPriorGmm::new(model_prior_settings(cfg))?,
+            fit_settings: crate::gps::learner_settings(cfg).fit,
+            x: Vec::new(),
+            u: Vec::new(),
+            fitted: None,
+            noise: initial.pol_covar.clone(),
+            plan: None,
+            previous: None,
+        })
+    }
+
+    /// The learner as a checkpoint left it: the prior's `state` over the `buffer` episodes it
+    /// held (re-fitted per step, exactly as before), the plan to warm-start from (`current`'s
+    /// actions and gains about its nominal).
+    pub fn restore(
+        cfg: &RunConfig,
+        initial: &LinearGaussianController,
+        state: &PriorState,
+        buffer: &[Trajectory<'_>],
+        current: (&LinearGaussianController, &[DVector<f64>]),
+    ) -> Result<Self, GpsError> {
+        let mut l = Self::new(cfg, initial)?;
+        l.x = buffer.iter().map(|e| to_matrix(e.x)).collect();
+        l.u = buffer.iter().map(|e| to_matrix(e.u)).collect();
+        l.prior = DynamicsPriorGmm::restore(model_prior_settings(cfg), state, &l.x, &l.u)?;
+        if l.x.len() >= 2 {
+            l.fitted = Some(fit_lr_prior(&l.x, &l.u, &l.prior, &l.fit_settings)?);
+        }
+        let (c, nominal) = current;
+        if nominal.len() == c.horizon() {
+            l.plan = Some(Plan {
+                x: nominal.to_vec(),
+                u: (0..c.horizon())
+                    .map(|t| &c.feedback[t] * &nominal[t] + &c.feedforward[t])
+                    .collect(),
+                k: c.feedback.clone(),
+                cost: f64::NAN,
+                iterations: 0,
+                gains_clipped: 0,
+            });
+        }
+        Ok(l)
+    }
+
+    /// The prior's state, for the checkpoint.
+    pub fn prior_state(&self) -> PriorState {
+        self.prior.state()
+    }
+
+    /// The prior (the GMM over `[x, u, x']`).
+    pub fn prior(&self) -> &DynamicsPriorGmm {
+        &self.prior
+    }
+
+    /// The episodes the model is fitted on.
+    pub fn episodes(&self) -> usize {
+        self.x.len()
+    }
+
+    /// Adds `episodes` to the model's data and refits it: the GMM by EM (warm-started), then the
+    /// per-step fits on all its data. Returns the EM iterations.
+    pub fn fit(&mut self, episodes: &[Trajectory<'_>]) -> Result<usize, GpsError> {
+        let x: Vec<DMatrix<f64>> = episodes.iter().map(|e| to_matrix(e.x)).collect();
+        let u: Vec<DMatrix<f64>> = episodes.iter().map(|e| to_matrix(e.u)).collect();
+        let em = self.prior.update(&x, &u)?;
+        self.x.extend(x);
+        self.u.extend(u);
+        self.fitted = Some(fit_lr_prior(
+            &self.x,
+            &self.u,
+            &self.prior,
+            &self.fit_settings,
+        )?);
+        Ok(em.iterations)
+    }
+
+    /// Per step, the mean and covariance of `[x_t; u_t]` over the model's data (what decides
+    /// whether a state is near the per-step fit's data).
+    pub fn step_statistics(&self) -> Vec<(DVector<f64>, DMatrix<f64>)> {
+        step_statistics(&self.x, &self.u)
+    }
+
+    /// The noise covariances `Σ_t` of the plans' policies.
+    pub fn noise(&self) -> &[DMatrix<f64>] {
+        &self.noise
+    }
+
+    /// Plans from `x0` on the fitted model with `cost` (iLQR, `iterations` at most), warm-started
+    /// from the last plan's actions (zeros at first), actions within `limits`, gains clipped to
+    /// `max_feedback`. The plan is kept ([`plan`](Self::plan)).
+    pub fn replan(
+        &mut self,
+        cost: &dyn Cost,
+        x0: &DVector<f64>,
+        limits: Option<&[f64]>,
+        iterations: usize,
+        max_feedback: Option<f64>,
+    ) -> Result<&Plan, GpsError> {
+        let fit = self
+            .fitted
+            .as_ref()
+            .ok_or(GpsError::UpdateFailed("no model fitted yet"))?;
+        let (t_n, nu) = (fit.fm.len(), fit.fm[0].ncols() - x0.len());
+        let warm = match &self.plan {
+            Some(p) if p.u.len() == t_n => p.u.clone(),
+            _ => vec![DVector::zeros(nu); t_n],
+        };
+        let mut plan = ilqr_on_fits(fit, cost, x0, warm, limits, iterations)?;
+        if let Some(b) = max_feedback {
+            for k in &mut plan.k {
+                for v in k.iter_mut() {
+                    if v.abs() > b {
+                        *v = v.signum() * b;
+                        plan.gains_clipped += 1;
+                    }
+                }
+            }
+        }
+        Ok(self.plan.insert(plan))
+    }
+
+    /// The last plan as a controller and its nominal states: `K_t`, `k_t = û_t − K_t x̂_t`, and
+    /// the initial controller's noise `Σ_t`. Remembers `running` (the controller it replaces) for
+    /// [`take_back`](Self::take_back).
+    pub fn controller(
+        &mut self,
+        running: (LinearGaussianController, Vec<DVector<f64>>),
+    ) -> Result<(LinearGaussianController, Vec<DVector<f64>>), GpsError> {
+        let p = self
+            .plan
+            .as_ref()
+            .ok_or(GpsError::UpdateFailed("no plan yet"))?;
+        let kk = (0..p.u.len())
+            .map(|t| &p.u[t] - &p.k[t] * &p.x[t])
+            .collect();
+        let c = LinearGaussianController::from_covariance(p.k.clone(), kk, self.noise.clone())
+            .map_err(|e| GpsError::Initial(e.to_string()))?;
+        self.previous = Some(running);
+        Ok((c, p.x.clone()))
+    }
+
+    /// The controller that ran before the last plan's, once (a refused policy falls back to it).
+    pub fn take_back(&mut self) -> Option<(LinearGaussianController, Vec<DVector<f64>>)> {
+        self.previous.take()
+    }
+}
+
+/// Per step, the mean and (population) covariance of `[x_t; u_t]` over episodes (`T×dX`,
+/// `T×dU` each).
+pub fn step_statistics(
+    x: &[DMatrix<f64>],
+    u: &[DMatrix<f64>],
+) -> Vec<(DVector<f64>, DMatrix<f64>)> {
+    let (Some(x0), Some(u0)) = (x.first(), u.first()) else {
+        return Vec::new();
+    };
+    let (t_n, dx, du) = (x0.nrows(), x0.ncols(), u0.ncols());
+    let n = x.len() as f64;
+    (0..t_n)
+        .map(|t| {
+            let ys: Vec<DVector<f64>> = x
+                .iter()
+                .zip(u)
+                .map(|(x, u)| {
+                    let mut y = DVector::zeros(dx + du);
+                    y.rows_mut(0, dx).copy_from(&x.row(t).transpose());
+                    y.rows_mut(dx, du).copy_from(&u.row(t).transpose());
+                    y
+                })
+                .collect();
+            let mean = ys.iter().fold(DVector::zeros(dx + du), |a, y| a + y) / n;
+            let cov = ys.iter().fold(DMatrix::zeros(dx + du, dx + du), |a, y| {
+                let d = y - &mean;
+                a + &d * d.transpose()
+            }) / n;
+            (mean, cov)
+        })
+        .collect()
+}
+
+/// Episodes as the `T×dX`, `T×dU` matrices of the dynamics fits.
+pub fn episode_matrices(episodes: &[Trajectory<'_>]) -> (Vec<DMatrix<f64>>, Vec<DMatrix<f64>>) {
+    (
+        episodes.iter().map(|e| to_matrix(e.x)).collect(),
+        episodes.iter().map(|e| to_matrix(e.u)).collect(),
+    )
+}
+
+/// The model's rollout of `us` from `x0`: `T` states (`x_{t+1} = F_t [x_t; u_t] + f_t`).
+fn rollout(
+    fit: &LinearGaussianDynamics,
+    x0: &DVector<f64>,
+    us: &[DVector<f64>],
+) -> Vec<DVector<f64>> {
+    let nx = x0.len();
+    let mut xs = Vec::with_capacity(us.len());
+    let mut x = x0.clone();
+    for (t, u) in us.iter().enumerate() {
+        if t + 1 < us.len() {
+            let mut y = DVector::zeros(nx + u.len());
+            y.rows_mut(0, nx).copy_from(&x);
+            y.rows_mut(nx, u.len()).copy_from(u);
+            let next = &fit.fm[t] * y + &fit.fv[t];
+            xs.push(std::mem::replace(&mut x, next));
+        } else {
+            xs.push(x.clone());
+        }
+    }
+    xs
+}
+
+fn clamp(u: &mut DVector<f64>, limits: Option<&[f64]>) {
+    if let Some(l) = limits {
+        for (v, b) in u.iter_mut().zip(l) {
+            *v = v.clamp(-b, *b);
+        }
+    }
+}
+
+/// iLQR on time-varying affine dynamics (the per-step fits) with a non-quadratic cost: per
+/// iteration the cost's second-order expansion about the nominal, an LQR backward pass (`μ I`
+/// added to `C_uu`), and a line search `u = ū + α (K x̄ + k − ū) + K (x − x̄)` on the model's
+/// rollout; μ grows ×10 on a failed iteration and shrinks ÷2 on a success.
+pub fn ilqr_on_fits(
+    fit: &LinearGaussianDynamics,
+    cost: &dyn Cost,
+    x0: &DVector<f64>,
+    mut us: Vec<DVector<f64>>,
+    limits: Option<&[f64]>,
+    iterations: usize,
+) -> Result<Plan, GpsError> {
+    let (nx, t_n) = (x0.len(), us.len());
+    let nu = us.first().map_or(0, |u| u.len());
+    for u in &mut us {
+        clamp(u, limits);
+    }
+    let mut xs = rollout(fit, x0, &us);
+    let mut j = cost.eval(&xs, &us).total();
+    if !j.is_finite() {
+        return Err(GpsError::UpdateFailed(
+            "the warm start's cost is not finite",
+        ));
+    }
+    let mut mu = 1e-6;
+    let mut accepted = 0;
+    let mut gains = vec![DMatrix::zeros(nu, nx); t_n];
+    let mut have_gains = false;
+    for _ in 0..iterations.max(1) + 1 {
+        let d = cost.eval(&xs, &us);
+        let e = quadratic_about_origin(&[(&xs, &us, &d)]);
+        let mut cm = e.cm;
+        for c in &mut cm {
+            for i in nx..nx + nu {
+                c[(i, i)] += mu;
+            }
+        }
+        let problem = LqrProblem {
+            nx,
+            nu,
+            fm: fit.fm.clone(),
+            fv: fit.fv.clone(),
+            cm,
+            cv: e.cv,
+        };
+        let (status, sol) = lqr_solve(&problem)?;
+        if status != LqrStatus::Solved {
+            mu = (mu * 10.0).max(1e-4);
+            if mu > 1e10 {
+                break;
+            }
+            continue;
+        }
+        gains.clone_from(&sol.feedback);
+        have_gains = true;
+        if accepted >= iterations {
+            // The last pass only refreshes the gains about the final nominal.
+            break;
+        }
+        let mut improved = false;
+        for alpha in (0..10).map(|i| 0.5_f64.powi(i)) {
+            let mut x = x0.clone();
+            let mut new_x = Vec::with_capacity(t_n);
+            let mut new_u = Vec::with_capacity(t_n);
+            for t in 0..t_n {
+                let star = &sol.feedback[t] * &xs[t] + &sol.feedforward[t];
+                let mut u = &us[t] + alpha * (star - &us[t]) + &sol.feedback[t] * (&x - &xs[t]);
+                clamp(&mut u, limits);
+                let next = if t + 1 < t_n {
+                    let mut y = DVector::zeros(nx + nu);
+                    y.rows_mut(0, nx).copy_from(&x);
+                    y.rows_mut(nx, nu).copy_from(&u);
+                    Some(&fit.fm[t] * y + &fit.fv[t])
+                } else {
+                    None
+                };
+                new_x.push(x.clone());
+                new_u.push(u);
+                if let Some(n) = next {
+                    x = n;
+                }
+            }
+            let jn = cost.eval(&new_x, &new_u).total();
+            if jn.is_finite() && jn < j {
+                xs = new_x;
+                us = new_u;
+                j = jn;
+                improved = true;
+                break;
+            }
+        }
+        if improved {
+            accepted += 1;
+            mu = (mu * 0.5).max(1e-6);
+        } else {
+            mu = (mu * 10.0).max(1e-4);
+            if mu > 1e10 {
+                break;
+            }
+            // Converged (no descent left) when even a tiny step does not help at small μ.
+            if mu > 1e3 {
+                break;
+            }
+        }
+    }
+    if !have_gains {
+        return Err(GpsError::UpdateFailed(
+            "iLQR on the learned model: no positive-definite backward pass",
+        ));
+    }
+    Ok(Plan {
+        x: xs,
+        u: us,
+        k: gains,
+        cost: j,
+        iterations: accepted,
+        gains_clipped: 0,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use learner_core::cost::{ActionCost, NormKind, NormWeights, Ramp, StateCost, SumCost};
+
+    /// A double integrator per joint, `x = [q; q̇]`, dt = 0.05: the per-step "fits" exact.
+    fn double_integrator(t_n: usize) -> LinearGaussianDynamics {
+        let dt = 0.05;
+        let mut fm = DMatrix::zeros(2, 3);
+        fm[(0, 0)] = 1.0;
+        fm[(0, 1)] = dt;
+        fm[(1, 1)] = 1.0;
+        fm[(0, 2)] = dt * dt;
+        fm[(1, 2)] = dt;
+        LinearGaussianDynamics {
+            fm: vec![fm; t_n],
+            fv: vec![DVector::zeros(2); t_n],
+            dyn_covar: vec![DMatrix::identity(2, 2) * 1e-6; t_n],
+            jitter: vec![0.0; t_n],
+        }
+    }
+
+    fn reach_cost() -> SumCost {
+        let mut c = SumCost::default();
+        c.terms.push((1e-3, Box::new(ActionCost { wu: vec![1.0] })));
+        c.terms.push((
+            1.0,
+            Box::new(StateCost {
+                start: 0,
+                target: vec![1.0],
+                wp: vec![1.0],
+                norm: NormWeights {
+                    kind: NormKind::L1L2,
+                    l1: 0.0,
+                    l2: 1.0,
+                    alpha: 1e-2,
+                },
+                ramp: Ramp::Constant,
+                final_multiplier: 1.0,
+            }),
+        ));
+        c
+    }
+
+    #[test]
+    fn the_plan_reaches_the_target_on_the_model_within_the_limits() {
+        let fit = double_integrator(60);
+        let cost = reach_cost();
+        let x0 = DVector::from_vec(vec![0.0, 0.0]);
+        let start = cost
+            .eval(
+                &rollout(&fit, &x0, &vec![DVector::zeros(1); 60]),
+                &vec![DVector::zeros(1); 60],
+            )
+            .total();
+        let p = ilqr_on_fits(
+            &fit,
+            &cost,
+            &x0,
+            vec![DVector::zeros(1); 60],
+            Some(&[5.0]),
+            20,
+        )
+        .unwrap();
+        assert!(p.cost < 0.2 * start, "{} vs {start}", p.cost);
+        assert!((p.x[59][0] - 1.0).abs() < 0.05, "{}", p.x[59]);
+        assert!(p.u.iter().all(|u| u[0].abs() <= 5.0));
+        // The feedback pushes back towards the plan: more position → less action.
+        assert!(p.k[10][(0, 0)] < 0.0, "{}", p.k[10]);
+        assert!(p.iterations >= 1);
+    }
+}
