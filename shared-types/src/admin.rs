@@ -41,7 +41,7 @@ pub enum AdminOp {
     /// Arm an external torque impulse: from the plant period that reads the controller's report
     /// of policy step `count` (exactly) of an episode (its step service,
     /// `<prefix>/controller/step`, read at each period start), add `q[j]` [N·m, or N for a
-    /// prismatic joint; |`q[j]`| ≤ 1000] to joint `j`'s applied torque (`n_joints` entries, the
+    /// prismatic joint; |`q[j]`| ≤ the joint's effort limit and ≤ 1000] to joint `j`'s applied torque (`n_joints` entries, the
     /// plant's joint count) for `value` seconds (0 < `value` ≤ 1; whole physics steps), at most
     /// once per episode. `joint` = how many episodes it applies to (1: once; 0: every episode
     /// until `ClearFaults` or `Reset`). The plant's physics only: the torque is not reported in

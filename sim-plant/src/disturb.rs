@@ -44,7 +44,8 @@ impl Disturbances {
     /// Applies an [`AdminOp::Impulse`] (arms it, replacing one armed) or an [`AdminOp::Payload`]
     /// (on `runner`'s plant from its next physics step) request; `None` for every other op.
     /// `BadValue`: a duration outside (0, 1] s, `n_joints` other than the plant's, a torque
-    /// entry not finite or beyond [`MAX_IMPULSE_TORQUE`], a mass outside
+    /// entry not finite or beyond its joint's effort limit (or [`MAX_IMPULSE_TORQUE`]), a mass
+    /// outside
     /// [0, [`MAX_PAYLOAD_KG`]], an offset entry not finite or beyond [`MAX_PAYLOAD_OFFSET_M`],
     /// or a plant whose actuator sets velocities (the Box2D worlds' published modes).
     ///
@@ -56,11 +57,17 @@ impl Disturbances {
         Some(match AdminOp::from_u32(m.op)? {
             AdminOp::Impulse => {
                 let tau = &m.q[..n];
+                // A push beyond the joint's own effort limit is off the scale this plant
+                // models (and drives the light wrist of a Jaco 2 to a diverging integration).
+                let effort = &runner.simulator().plant().limits().effort;
+                let within = |j: usize, t: f64| {
+                    let e = effort.get(j).copied().filter(|e| e.is_finite() && *e > 0.0);
+                    t.is_finite()
+                        && t.abs() <= e.unwrap_or(MAX_IMPULSE_TORQUE).min(MAX_IMPULSE_TORQUE)
+                };
                 if !(m.value > 0.0 && m.value <= 1.0)
                     || m.n_joints as usize != n
-                    || tau
-                        .iter()
-                        .any(|t| !(t.is_finite() && t.abs() <= MAX_IMPULSE_TORQUE))
+                    || tau.iter().enumerate().any(|(j, t)| !within(j, *t))
                     || velocity_servo
                 {
                     return Some(AdminStatus::BadValue);
@@ -78,7 +85,10 @@ impl Disturbances {
             }
             AdminOp::Payload => {
                 let offset = [m.q[0], m.q[1], m.q[2]];
-                if !(0.0..=MAX_PAYLOAD_KG).contains(&m.value)
+                // A velocity-servo plant has no payload; refused before asking it (its error
+                // allocates a message, and this runs in the plant's loop).
+                if velocity_servo
+                    || !(0.0..=MAX_PAYLOAD_KG).contains(&m.value)
                     || offset
                         .iter()
                         .any(|v| !(v.is_finite() && v.abs() <= MAX_PAYLOAD_OFFSET_M))

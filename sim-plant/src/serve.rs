@@ -1870,6 +1870,14 @@ mod tests {
                 "{t}"
             );
         }
+        // Beyond the joint's effort limit (the Jaco 2's wrist: far below 1000 N·m).
+        let mut tau = TAU;
+        tau[5] = 900.0;
+        assert_eq!(
+            status(&mut c, AdminMsg::impulse(3, 3, 0.1, &tau, 1)),
+            bad,
+            "beyond the effort limit"
+        );
         for m in [-1.0, 20.5, f64::NAN] {
             assert_eq!(
                 status(&mut c, AdminMsg::payload(4, m, [0.0; 3])),
@@ -1884,7 +1892,7 @@ mod tests {
             );
         }
         assert!(!c.impulse_armed());
-        assert_eq!(c.report().admin_refused, 14);
+        assert_eq!(c.report().admin_refused, 15);
         assert_eq!(c.report().payload_kg, 0.0);
         // The Box2D arm's published mode sets motor speeds: neither applies.
         let cfg = PlantConfig {
