@@ -35,10 +35,17 @@
 //! (`tests/no_alloc.rs`, learners connecting and disconnecting mid-run, and
 //! `allocations_after_start` in the binary's `--summary`).
 //!
+//! MPC: a planner (`learner mpc`) reads every policy step on `<prefix>/controller/step` and sends
+//! plans (the rest of the episode re-optimised from the measured state) on `<prefix>/plan`; they
+//! go through a second exchange of four slots, validated against the episode running, and the
+//! tick swaps one in at any policy step of a planned episode, with the same guarantees as a
+//! policy at an episode boundary ([`rt::executor`], [`rt::slots::plan_exchange`]).
+//!
 //! In simulated time (`--clock sim`) the clock is the simulated plant's ([`lockstep`]): the tick
 //! waits for the plant's next tick — the one wait the tick makes, allocation-free and given up
 //! after a wall-clock timeout — and, with the learner gate ([`Runner::set_learner_gate`]), keeps
-//! the plant's time still while it only waits for the learner, so a run is reproducible by seed.
+//! the plant's time still while it only waits for the learner (or, in a planned episode, for the
+//! plan of its next step, at most `mpc.plan_wait_s`), so a run is reproducible by seed.
 
 pub mod clock;
 pub mod config;

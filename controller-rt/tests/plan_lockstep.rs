@@ -100,6 +100,17 @@ fn run(
     delay: Duration,
     silent: impl Fn(u64, u32) -> bool + Send + 'static,
 ) -> Ran {
+    run_with(tag, config, move |p| {
+        planner_and_learner(p, n, delay, silent)
+    })
+}
+
+/// As [`run`], against `other` (on its own thread, given the prefix).
+fn run_with(
+    tag: &str,
+    config: &str,
+    other: impl FnOnce(&str) -> (Made, Vec<Box<EpisodeRecord>>) + Send + 'static,
+) -> Ran {
     let prefix = unique_prefix(tag);
     let s = settings(config);
     let period = s.period_ns;
@@ -123,7 +134,7 @@ fn run(
     r.set_learner_gate(true);
     let (p, d) = (prefix.clone(), done.clone());
     let other = std::thread::spawn(move || {
-        let out = planner_and_learner(&p, n, delay, silent);
+        let out = other(&p);
         d.store(true, Ordering::SeqCst);
         out
     });
@@ -230,4 +241,47 @@ fn a_planner_that_stops_answering_costs_one_wait_and_the_episode_completes() {
     // One wait ran out (at step 5); steps 5..9 ran on the plan from step 3.
     assert_eq!((c.plan_waits_expired, c.plan_steps_late), (1, 5));
     assert!(ran.gated_s >= 0.5, "{} s", ran.gated_s);
+}
+
+#[test]
+fn a_stop_ends_the_wait_for_a_plan_at_once() {
+    // A planner that never answers, a wait of up to a minute, and the learner's Stop after 0.3 s.
+    let config = format!("{SMALL}[mpc]\nplan_wait_s = 60.0\n");
+    let t0 = Instant::now();
+    let ran = run_with("plan_lockstep_stop", &config, |prefix| {
+        let link = Link::open(prefix, "learner").unwrap();
+        let policy_pub: Pub<PolicyMsg> = link.publisher().unwrap();
+        let control: Pub<ControlRequest> = link.publisher().unwrap();
+        let episodes: Sub<EpisodeRecord> = link.subscriber().unwrap();
+        let steps: Sub<StepMsg> = link.subscriber().unwrap();
+        while policy_pub.subscribers() == 0 || control.subscribers() == 0 {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        let p = policy(1, TOKEN, |_, _| 0.0);
+        // SAFETY: both are valid PolicyMsg; copied in place.
+        policy_pub
+            .send_with(|dst| unsafe { core::ptr::copy_nonoverlapping(&*p, dst, 1) })
+            .unwrap();
+        let mut req = run_request(1, 1, 1, false);
+        req.planned = 1;
+        control.send(&req).unwrap();
+        while steps.receive().unwrap().is_none() {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        std::thread::sleep(Duration::from_millis(300));
+        control.send(&stop_request(2)).unwrap();
+        loop {
+            if let Some(e) = episodes.receive().unwrap() {
+                return (Made::new(), vec![Box::new(*e)]);
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    });
+    let rec = &ran.recs[0];
+    assert_eq!(
+        (rec.end, rec.steps),
+        (shared_types::EpisodeEnd::AbortedStop as u32, 1)
+    );
+    assert_eq!(ran.counters.plan_waits_expired, 0);
+    assert!(t0.elapsed() < Duration::from_secs(30), "{:?}", t0.elapsed());
 }

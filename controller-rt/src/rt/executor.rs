@@ -11,6 +11,19 @@
 //! state is already there on its last tick is taken then), `SafeStop` (after NaN/Inf: the
 //! plant's own hold until a control request clears it).
 //!
+//! Plans (MPC; [`Executor::with_plans`]): in an episode of a `planned` request, each policy step
+//! `t` first takes the newest ready plan from the plan exchange (a swap of slot states: two plans
+//! in one step, the second runs) and uses its row `t` when the plan is for this episode and
+//! starts at or before `t` (a plan for a step already passed runs from the first step not yet
+//! started), else the episode policy's row `t`. The record's `plan_id[t]` says which ran, its
+//! `plans_applied` counts the plans that ran a step; `plan_steps_late` counts steps `t ≥ 1` that
+//! ran without a plan starting at `t`. After every tick the executor publishes the planned episode
+//! running and its first step not yet started for the plan intake's validation (none between
+//! episodes, in a reset, after a Stop or an abort, or for a request that is not planned), so a
+//! plan never outlives its episode. Every policy step, planned or not, is kept for the step topic
+//! ([`Executor::take_step`]). In simulated time the runner holds the clock while
+//! [`Executor::waits_for_plan`].
+//!
 //! Safety rules, each counted once per occurrence (a rising edge), reported in the status and in
 //! the episode record: command clamp; position limit (with margin) and velocity limit (with
 //! margin) during a reset or an episode → the episode is aborted and the arm holds; no fresh state

@@ -226,10 +226,11 @@ impl<C: Clock, L: Io> Runner<C, L> {
 
     /// The gate's wait for a plan (simulated time): while the executor only waits for the plan
     /// of its next step, holds the clock still, for at most `mpc.plan_wait_s` of wall time per
-    /// step; then the step goes on with the gains in force and the episode waits no more.
+    /// step; then the step goes on with the gains in force and the episode waits no more. A
+    /// control request (a `Stop`) ends the wait for this tick: it is taken now.
     fn wait_for_plan(&mut self) {
         let limit = self.exec.settings().plan_wait_ns;
-        while self.exec.waits_for_plan() {
+        while !self.io.request_waiting() && self.exec.waits_for_plan() {
             let now = shared_types::link::monotonic_ns();
             let since = *self.plan_wait_since.get_or_insert(now);
             if now.saturating_sub(since) >= limit {
