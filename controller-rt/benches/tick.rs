@@ -12,7 +12,9 @@ use std::hint::black_box;
 use controller_rt::executor::{compute_step, record_row};
 use controller_rt::{Executor, Settings, plan_exchange, policy_exchange};
 use shared_types::rng::Rng;
-use shared_types::{EpisodeRecord, MAX_DU, MAX_DX, MAX_JOINTS, MAX_T, PlantState, Zeroed};
+use shared_types::{
+    EpisodeRecord, MAX_DU, MAX_DX, MAX_JOINTS, MAX_T, PlantState, PolicyMsg, Zeroed,
+};
 
 fn kernel(c: &mut Criterion) {
     let mut g = c.benchmark_group("tick_compute");
@@ -69,15 +71,24 @@ fn executor_step(c: &mut Criterion) {
             now += period;
             st.seq += 1;
             st.stamp_ns = now;
+            // A reading that changes (a frozen one would be a safe-stop after 20 states).
+            st.q[0] = 3.0 + 1e-6 * (st.seq % 2) as f64;
             exec.step(now, Some(black_box(&st)));
             exec.record_published();
             black_box(exec.command().u[0])
         })
     });
+    // (Only when it ran, not filtered out.)
+    let c = exec.counters();
+    assert!(
+        c.ticks < 100 || (c.policy_steps > 1000 && c.safety_events() == 0),
+        "{c:?}"
+    );
 }
 
 /// A policy step's ticks of a planned Jaco 2 episode, timed alone (`iter_custom`); with `swap`, a
-/// new plan from the next step is offered (untimed: the intake thread's work) before each.
+/// new plan from the next step is offered (untimed: the intake thread's work) before each;
+/// without, the same 2.9 MB copy goes to a scratch buffer, so both start from the same caches.
 fn planned_step(c: &mut Criterion) {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/jaco2.toml");
     let s = Settings::load(&path).unwrap();
@@ -94,6 +105,7 @@ fn planned_step(c: &mut Criterion) {
         p.policy_id = 1;
         intake.offer(&p).unwrap();
         let mut plan = fixture::policy(dx, du, s.horizon, dt, s.token);
+        let mut scratch = PolicyMsg::new_boxed();
         let period = s.period_ns;
         let mut exec = Executor::with_plans(s, slots, plan_slots);
         let mut st = PlantState::ZERO;
@@ -115,18 +127,23 @@ fn planned_step(c: &mut Criterion) {
                 let mut total = std::time::Duration::ZERO;
                 for _ in 0..iters {
                     let (episode, next) = exec.plans().unwrap().running();
-                    if swap && episode != 0 {
+                    if swap && episode != 0 && next < exec.settings().horizon {
                         id += 1;
                         plan.policy_id = id;
                         plan.episode_id = episode;
                         plan.start_step = next;
                         plans.offer(&plan).unwrap();
+                    } else {
+                        // SAFETY: both are valid PolicyMsg and do not overlap; copied in place.
+                        unsafe { core::ptr::copy_nonoverlapping(&*plan, &mut *scratch, 1) };
+                        black_box(&scratch);
                     }
                     let t0 = std::time::Instant::now();
                     for _ in 0..ticks {
                         now += period;
                         st.seq += 1;
                         st.stamp_ns = now;
+                        st.q[0] = 3.0 + 1e-6 * (st.seq % 2) as f64;
                         exec.step(now, Some(black_box(&st)));
                         exec.record_published();
                         black_box(exec.take_step());
@@ -136,8 +153,14 @@ fn planned_step(c: &mut Criterion) {
                 total
             })
         });
-        if swap {
-            assert!(exec.counters().plans_applied > 0);
+        let c = exec.counters();
+        assert!(
+            c.ticks < 100 || (c.policy_steps > 1000 && c.safety_events() == 0),
+            "{c:?}"
+        );
+        if swap && c.ticks >= 100 {
+            // Every step but an episode's first runs a plan of its own.
+            assert!(c.plans_applied * 10 > c.policy_steps * 9, "{c:?}");
         }
     }
     g.finish();
