@@ -385,3 +385,97 @@ fn an_executor_without_plans_publishes_its_steps_and_runs_its_policies() {
     assert_eq!(r.io.steps.len(), 10);
     assert!(r.exec.plans().is_none());
 }
+
+/// Random plans (ids, episodes, start steps, gains up to and beyond the bounds, NaN now and then)
+/// at random moments of planned episodes, with Stops and new requests between: the executor never
+/// panics, never commands beyond the limits, every accepted plan runs only in its own episode and
+/// from its start step, and the records name only accepted plans.
+#[test]
+fn random_plans_at_random_moments_never_break_the_rules() {
+    use shared_types::rng::Rng;
+    use std::collections::HashMap;
+    let mut t = with_plans();
+    let mut rng = Rng::new(19);
+    let max = t.r.exec.settings().command_max;
+    let (mut request_id, mut plan_id) = (0u64, 0u64);
+    // Accepted plans: id → (episode, start).
+    let mut accepted: HashMap<u64, (u64, u32)> = HashMap::new();
+    let mut offers = 0;
+    for _ in 0..12_000 {
+        if t.r.exec.mode() == ControllerMode::Hold && t.r.io.requests.is_empty() {
+            request_id += 1;
+            t.r.io
+                .requests
+                .push_back(planned_request(request_id, 1 + rng.below(3) as u32));
+        }
+        if rng.below(400) == 0 {
+            request_id += 1;
+            t.r.io.requests.push_back(stop_request(request_id));
+        }
+        if rng.below(3) == 0 && !t.r.io.steps.is_empty() {
+            let (ep, next) = (t.episode(), t.next_step());
+            plan_id += if rng.below(10) == 0 {
+                0
+            } else {
+                1 + rng.below(2) as u64
+            };
+            let episode = match rng.below(8) {
+                0 => ep + 1,
+                1 => ep.saturating_sub(1),
+                _ => ep,
+            };
+            let start = match rng.below(6) {
+                0 => next + 1,
+                1 => 10,
+                2 => 0,
+                _ => next.saturating_sub(rng.below(3) as u32),
+            };
+            let value = 20.0 * (rng.uniform() - 0.5);
+            let mut p = plan(plan_id, episode, start, value);
+            for row in p.feedback.iter_mut().take(10) {
+                for k in row.iter_mut().take(8) {
+                    *k = 40.0 * (rng.uniform() - 0.5);
+                }
+            }
+            if rng.below(20) == 0 {
+                p.x_hat[rng.below(10)][rng.below(4)] = f64::NAN;
+            }
+            offers += 1;
+            if t.plans.offer(&p).is_ok() {
+                accepted.insert(plan_id, (episode, start));
+            }
+        }
+        t.drive(1 + rng.below(3));
+        let c = *t.r.exec.command();
+        for (u, m) in c.u.iter().zip(max.iter()).take(2) {
+            assert!(u.abs() <= *m, "command {u} beyond ±{m}");
+        }
+    }
+    assert!(
+        offers > 2000 && accepted.len() > 300,
+        "{offers} offers, {} accepted",
+        accepted.len()
+    );
+    let mut applied = 0;
+    for rec in &t.r.io.episodes {
+        for s in 0..rec.steps as usize {
+            let id = rec.plan_id[s];
+            if id == 0 {
+                continue;
+            }
+            let (ep, start) = accepted[&id];
+            assert_eq!(ep, rec.episode_id, "plan {id} in another episode");
+            assert!(
+                start as usize <= s,
+                "plan {id} from {start} ran at step {s}"
+            );
+            applied += 1;
+        }
+    }
+    eprintln!(
+        "{offers} offers, {} accepted, {applied} planned steps",
+        accepted.len()
+    );
+    assert!(applied > 500, "{applied} planned steps");
+    assert_eq!(t.r.exec.counters().safety_events(), 0);
+}
