@@ -348,6 +348,7 @@ fn finish<C: Clock>(
         alloc,
         clock: runner.exec.settings().clock,
         lockstep,
+        plan_waits: runner.plan_waits(),
     });
     tracing::info!(
         ticks = runner.timing.ticks,

@@ -6,7 +6,7 @@ use crate::config::ClockKind;
 use crate::io::IntakeCounts;
 use crate::lockstep::LockstepStats;
 use crate::rt::executor::Counters;
-use crate::rt::runner::LinkErrors;
+use crate::rt::runner::{LinkErrors, PlanWaits};
 use crate::rt::timing::{Histogram, Percentiles, TickTiming};
 
 fn pct(p: Percentiles) -> Value {
@@ -56,10 +56,15 @@ pub struct RunReport<'a> {
     pub clock: ClockKind,
     /// With [`ClockKind::Sim`]: what the lockstep cost.
     pub lockstep: Option<LockstepStats>,
+    /// The waits for plans (simulated time).
+    pub plan_waits: PlanWaits,
 }
 
-fn lockstep_json(l: &LockstepStats) -> Value {
+fn lockstep_json(l: &LockstepStats, p: &PlanWaits) -> Value {
     json!({
+        "plan_wait_ticks": p.ticks,
+        "waited_for_plans_s": p.wall_ns as f64 * 1e-9,
+        "max_plan_wait_ms": p.max_ns as f64 * 1e-6,
         "waits": l.wait.waits,
         "answered_in_spin": l.wait.answered_in_spin,
         "mean_wait_us": l.wait.mean_wait_us(),
@@ -134,7 +139,7 @@ pub fn summary_json(r: &RunReport<'_>) -> Value {
         "allocations_after_start_all_threads": alloc.all_threads,
     });
     if let (Some(l), Some(o)) = (&r.lockstep, v.as_object_mut()) {
-        o.insert("lockstep".into(), lockstep_json(l));
+        o.insert("lockstep".into(), lockstep_json(l, &r.plan_waits));
     }
     v
 }

@@ -161,4 +161,16 @@ fn in_simulated_time_it_ticks_on_the_plant_holds_still_without_a_learner_and_lea
     assert_eq!(l["gated_ticks"], 1);
     assert!(l["keepalives"].as_u64().unwrap() >= 1, "{l}");
     assert!(v["statuses_repeated"].as_u64().unwrap() >= 1, "{v}");
+    // No planned episode: no wait for a plan, no step.
+    assert_eq!(
+        (
+            l["plan_wait_ticks"].as_u64(),
+            l["waited_for_plans_s"].as_f64()
+        ),
+        (Some(0), Some(0.0))
+    );
+    assert_eq!(
+        (v["policy_steps"].as_u64(), v["steps_published"].as_u64()),
+        (Some(0), Some(0))
+    );
 }

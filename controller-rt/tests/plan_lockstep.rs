@@ -89,6 +89,7 @@ struct Ran {
     counters: controller_rt::Counters,
     gated_s: f64,
     plans_rejected: u64,
+    plan_waits: controller_rt::runner::PlanWaits,
 }
 
 /// Runs the controller (this thread) in lockstep with the stand-in plant, the learner gate on,
@@ -160,6 +161,7 @@ fn run_with(
         counters: c,
         gated_s: r.clock.stats().gated_ns as f64 * 1e-9,
         plans_rejected: r.exec.plans().unwrap().rejected(),
+        plan_waits: r.plan_waits(),
     }
 }
 
@@ -197,6 +199,16 @@ fn in_lockstep_the_plan_made_from_step_t_minus_1_runs_at_step_t_however_slow_the
         (27, 0, 0)
     );
     assert_eq!(ran.plans_rejected, 0);
+    let w = ran.plan_waits;
+    eprintln!(
+        "{} waits for 27 plans of 20 ms: {:.3} s, {:.2} ms each beyond the planner's time, \
+         longest {:.2} ms",
+        w.ticks,
+        w.wall_ns as f64 * 1e-9,
+        (w.wall_ns as f64 * 1e-6 / 27.0) - 20.0,
+        w.max_ns as f64 * 1e-6
+    );
+    assert_eq!(w.ticks, 27, "one wait per planned step");
     assert!(
         ran.gated_s > 27.0 * 0.015,
         "the plant's time stood still: {} s",

@@ -54,6 +54,19 @@ pub struct Runner<C: Clock, L: Io> {
     learner_gate: bool,
     /// Wall time the current wait for a plan began \[ns\].
     plan_wait_since: Option<u64>,
+    /// Wall time the tick held the clock still for plans, and the waits \[ns\].
+    plan_waits: PlanWaits,
+}
+
+/// The waits for plans (simulated time), for the summary.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct PlanWaits {
+    /// Ticks that waited for a plan.
+    pub ticks: u64,
+    /// Wall time they waited \[ns\].
+    pub wall_ns: u64,
+    /// The longest wait of one tick \[ns\].
+    pub max_ns: u64,
 }
 
 impl<C: Clock, L: Io> core::fmt::Debug for Runner<C, L> {
@@ -82,6 +95,7 @@ impl<C: Clock, L: Io> Runner<C, L> {
             since_status: 0,
             learner_gate: false,
             plan_wait_since: None,
+            plan_waits: PlanWaits::default(),
         }
     }
 
@@ -93,6 +107,11 @@ impl<C: Clock, L: Io> Runner<C, L> {
     /// does not hold, so the gate costs it nothing.
     pub fn set_learner_gate(&mut self, on: bool) {
         self.learner_gate = on;
+    }
+
+    /// The waits for plans so far (simulated time; none in real time).
+    pub fn plan_waits(&self) -> PlanWaits {
+        self.plan_waits
     }
 
     /// The next release time [ns].
@@ -230,8 +249,10 @@ impl<C: Clock, L: Io> Runner<C, L> {
     /// control request (a `Stop`) ends the wait for this tick: it is taken now.
     fn wait_for_plan(&mut self) {
         let limit = self.exec.settings().plan_wait_ns;
+        let mut began = None;
         while !self.io.request_waiting() && self.exec.waits_for_plan() {
             let now = shared_types::link::monotonic_ns();
+            began.get_or_insert(now);
             let since = *self.plan_wait_since.get_or_insert(now);
             if now.saturating_sub(since) >= limit {
                 self.exec.plan_wait_expired();
@@ -243,6 +264,12 @@ impl<C: Clock, L: Io> Runner<C, L> {
         }
         if !self.exec.waits_for_plan() {
             self.plan_wait_since = None;
+        }
+        if let Some(b) = began {
+            let w = shared_types::link::monotonic_ns().saturating_sub(b);
+            self.plan_waits.ticks += 1;
+            self.plan_waits.wall_ns += w;
+            self.plan_waits.max_ns = self.plan_waits.max_ns.max(w);
         }
     }
 
