@@ -203,8 +203,9 @@ fn a_plan_over_the_real_link_swaps_in_mid_episode_and_a_refused_one_is_reported(
     let dir = std::env::temp_dir();
     let cfg = dir.join(format!("{prefix}.toml"));
     let summary = dir.join(format!("{prefix}.summary.json"));
+    // 3 s without a state before the watchdog aborts: the VM stalls up to 160 ms now and then.
     let text = common::SMALL
-        .replace("stale_ticks = 5", "stale_ticks = 50")
+        .replace("stale_ticks = 5", "stale_ticks = 300")
         .replace("wait_for_policy = 0.5", "wait_for_policy = 5.0");
     std::fs::write(&cfg, text).unwrap();
     let plant = env!("CARGO_BIN_EXE_fake-plant");
@@ -251,9 +252,24 @@ fn a_plan_over_the_real_link_swaps_in_mid_episode_and_a_refused_one_is_reported(
         |_| policy_pub.subscribers() > 0 && control.subscribers() > 0 && plans.subscribers() > 0,
     );
     send(&policy_pub, &common::policy(1, common::TOKEN, |_, _| 0.0));
+    // Asked until accepted: refused as not ready (108) while the plant still holds itself.
     let mut req = common::run_request(1, 1, 2, false);
     req.planned = 1;
-    control.send(&req).unwrap();
+    loop {
+        control.send(&req).unwrap();
+        let st = obs.wait(
+            "the request's fate",
+            30,
+            || {},
+            |s| s.request_id == req.request_id || s.last_reject_policy_id == req.request_id,
+        );
+        if st.request_id == req.request_id {
+            break;
+        }
+        assert_eq!(st.last_reject_code, 108, "{st:?}");
+        req.request_id += 1;
+        std::thread::sleep(Duration::from_millis(100));
+    }
 
     let plan = |id: u64, token: u64, episode: u64, start: u32| {
         let mut p = common::policy(id, token, |t, i| 1.0 + 0.01 * (t + i) as f64);
@@ -279,6 +295,11 @@ fn a_plan_over_the_real_link_swaps_in_mid_episode_and_a_refused_one_is_reported(
             }
         }
         while let Some(e) = episodes.receive().unwrap() {
+            assert_eq!(
+                e.end, 0,
+                "episode {} ended early ({} steps)",
+                e.episode_id, e.steps
+            );
             recs.push(Box::new(*e));
         }
         std::thread::sleep(Duration::from_millis(1));
@@ -317,7 +338,9 @@ fn a_plan_over_the_real_link_swaps_in_mid_episode_and_a_refused_one_is_reported(
         ),
         "{st:?}"
     );
-    assert_eq!((st.last_reject_code, st.policies_rejected), (0, 0));
+    // The policies' (and requests') rejection fields carry no plan's: at most a not-ready request.
+    assert!(matches!(st.last_reject_code, 0 | 108), "{st:?}");
+    assert_eq!(st.policies_rejected, 0);
 
     ctrl.signal(SIGTERM);
     let (status, _) = ctrl.wait_timeout(Duration::from_secs(30)).unwrap();
