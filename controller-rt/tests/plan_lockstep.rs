@@ -3,6 +3,7 @@
 //! `t ≥ 1` of a planned episode the tick holds the plant's time still until the plan made from
 //! step `t − 1` is there, however long the planner takes, so that plan runs at step `t`; a planner
 //! that stops answering costs one `mpc.plan_wait_s` and the episode completes on the last gains.
+//! The tick's waits for plans and for its steps to go out allocate nothing (counted per thread).
 
 mod common;
 
@@ -16,8 +17,12 @@ use controller_rt::{
     Executor, LinkIo, LockstepClock, Runner, plan_exchange, policy_exchange,
     spawn_intake_with_plans,
 };
+use shared_types::alloc_count::{self, CountingAlloc};
 use shared_types::link::{Link, Pub, Sub, Topic, unique_prefix};
 use shared_types::{ControlRequest, ControllerMode, EpisodeRecord, PolicyMsg, StepMsg};
+
+#[global_allocator]
+static GLOBAL: CountingAlloc = CountingAlloc;
 
 /// What the planner made: (episode id, the step it planned from, plan id).
 type Made = Vec<(u64, u32, u64)>;
@@ -90,6 +95,8 @@ struct Ran {
     gated_s: f64,
     plans_rejected: u64,
     plan_waits: controller_rt::runner::PlanWaits,
+    /// Allocations on the tick thread after the warm-up.
+    allocs: u64,
 }
 
 /// Runs the controller (this thread) in lockstep with the stand-in plant, the learner gate on,
@@ -139,8 +146,10 @@ fn run_with(
         d.store(true, Ordering::SeqCst);
         out
     });
+    let mut allocs = 0;
     while !done.load(Ordering::SeqCst) {
-        r.tick();
+        let ((), n) = alloc_count::counted(|| r.tick());
+        allocs += n.this_thread;
         assert!(r.clock.error().is_none(), "{:?}", r.clock.error());
     }
     let (made, recs) = other.join().unwrap();
@@ -162,6 +171,7 @@ fn run_with(
         gated_s: r.clock.stats().gated_ns as f64 * 1e-9,
         plans_rejected: r.exec.plans().unwrap().rejected(),
         plan_waits: r.plan_waits(),
+        allocs,
     }
 }
 
@@ -209,6 +219,7 @@ fn in_lockstep_the_plan_made_from_step_t_minus_1_runs_at_step_t_however_slow_the
         w.max_ns as f64 * 1e-6
     );
     assert_eq!(w.ticks, 27, "one wait per planned step");
+    assert_eq!(ran.allocs, 0, "allocations on the tick");
     assert!(
         ran.gated_s > 27.0 * 0.015,
         "the plant's time stood still: {} s",
@@ -253,6 +264,7 @@ fn a_planner_that_stops_answering_costs_one_wait_and_the_episode_completes() {
     // One wait ran out (at step 5); steps 5..9 ran on the plan from step 3.
     assert_eq!((c.plan_waits_expired, c.plan_steps_late), (1, 5));
     assert!(ran.gated_s >= 0.5, "{} s", ran.gated_s);
+    assert_eq!(ran.allocs, 0, "allocations on the tick");
 }
 
 #[test]
@@ -295,5 +307,6 @@ fn a_stop_ends_the_wait_for_a_plan_at_once() {
         (shared_types::EpisodeEnd::AbortedStop as u32, 1)
     );
     assert_eq!(ran.counters.plan_waits_expired, 0);
+    assert_eq!(ran.allocs, 0, "allocations on the tick");
     assert!(t0.elapsed() < Duration::from_secs(30), "{:?}", t0.elapsed());
 }
