@@ -3,6 +3,7 @@
 //! `t ≥ 1` of a planned episode the tick holds the plant's time still until the plan made from
 //! step `t − 1` is there, however long the planner takes, so that plan runs at step `t`; a planner
 //! that stops answering costs one `mpc.plan_wait_s` and the episode completes on the last gains.
+//! The tick's waits for plans and for its steps to go out allocate nothing (counted per thread).
 
 mod common;
 
@@ -16,8 +17,12 @@ use controller_rt::{
     Executor, LinkIo, LockstepClock, Runner, plan_exchange, policy_exchange,
     spawn_intake_with_plans,
 };
+use shared_types::alloc_count::{self, CountingAlloc};
 use shared_types::link::{Link, Pub, Sub, Topic, unique_prefix};
 use shared_types::{ControlRequest, ControllerMode, EpisodeRecord, PolicyMsg, StepMsg};
+
+#[global_allocator]
+static GLOBAL: CountingAlloc = CountingAlloc;
 
 /// What the planner made: (episode id, the step it planned from, plan id).
 type Made = Vec<(u64, u32, u64)>;
@@ -89,6 +94,9 @@ struct Ran {
     counters: controller_rt::Counters,
     gated_s: f64,
     plans_rejected: u64,
+    plan_waits: controller_rt::runner::PlanWaits,
+    /// Allocations on the tick thread after the warm-up.
+    allocs: u64,
 }
 
 /// Runs the controller (this thread) in lockstep with the stand-in plant, the learner gate on,
@@ -99,6 +107,17 @@ fn run(
     n: u32,
     delay: Duration,
     silent: impl Fn(u64, u32) -> bool + Send + 'static,
+) -> Ran {
+    run_with(tag, config, move |p| {
+        planner_and_learner(p, n, delay, silent)
+    })
+}
+
+/// As [`run`], against `other` (on its own thread, given the prefix).
+fn run_with(
+    tag: &str,
+    config: &str,
+    other: impl FnOnce(&str) -> (Made, Vec<Box<EpisodeRecord>>) + Send + 'static,
 ) -> Ran {
     let prefix = unique_prefix(tag);
     let s = settings(config);
@@ -123,12 +142,14 @@ fn run(
     r.set_learner_gate(true);
     let (p, d) = (prefix.clone(), done.clone());
     let other = std::thread::spawn(move || {
-        let out = planner_and_learner(&p, n, delay, silent);
+        let out = other(&p);
         d.store(true, Ordering::SeqCst);
         out
     });
+    let mut allocs = 0;
     while !done.load(Ordering::SeqCst) {
-        r.tick();
+        let ((), n) = alloc_count::counted(|| r.tick());
+        allocs += n.this_thread;
         assert!(r.clock.error().is_none(), "{:?}", r.clock.error());
     }
     let (made, recs) = other.join().unwrap();
@@ -149,6 +170,8 @@ fn run(
         counters: c,
         gated_s: r.clock.stats().gated_ns as f64 * 1e-9,
         plans_rejected: r.exec.plans().unwrap().rejected(),
+        plan_waits: r.plan_waits(),
+        allocs,
     }
 }
 
@@ -186,6 +209,17 @@ fn in_lockstep_the_plan_made_from_step_t_minus_1_runs_at_step_t_however_slow_the
         (27, 0, 0)
     );
     assert_eq!(ran.plans_rejected, 0);
+    let w = ran.plan_waits;
+    eprintln!(
+        "{} waits for 27 plans of 20 ms: {:.3} s, {:.2} ms each beyond the planner's time, \
+         longest {:.2} ms",
+        w.ticks,
+        w.wall_ns as f64 * 1e-9,
+        (w.wall_ns as f64 * 1e-6 / 27.0) - 20.0,
+        w.max_ns as f64 * 1e-6
+    );
+    assert_eq!(w.ticks, 27, "one wait per planned step");
+    assert_eq!(ran.allocs, 0, "allocations on the tick");
     assert!(
         ran.gated_s > 27.0 * 0.015,
         "the plant's time stood still: {} s",
@@ -230,4 +264,49 @@ fn a_planner_that_stops_answering_costs_one_wait_and_the_episode_completes() {
     // One wait ran out (at step 5); steps 5..9 ran on the plan from step 3.
     assert_eq!((c.plan_waits_expired, c.plan_steps_late), (1, 5));
     assert!(ran.gated_s >= 0.5, "{} s", ran.gated_s);
+    assert_eq!(ran.allocs, 0, "allocations on the tick");
+}
+
+#[test]
+fn a_stop_ends_the_wait_for_a_plan_at_once() {
+    // A planner that never answers, a wait of up to a minute, and the learner's Stop after 0.3 s.
+    let config = format!("{SMALL}[mpc]\nplan_wait_s = 60.0\n");
+    let t0 = Instant::now();
+    let ran = run_with("plan_lockstep_stop", &config, |prefix| {
+        let link = Link::open(prefix, "learner").unwrap();
+        let policy_pub: Pub<PolicyMsg> = link.publisher().unwrap();
+        let control: Pub<ControlRequest> = link.publisher().unwrap();
+        let episodes: Sub<EpisodeRecord> = link.subscriber().unwrap();
+        let steps: Sub<StepMsg> = link.subscriber().unwrap();
+        while policy_pub.subscribers() == 0 || control.subscribers() == 0 {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        let p = policy(1, TOKEN, |_, _| 0.0);
+        // SAFETY: both are valid PolicyMsg; copied in place.
+        policy_pub
+            .send_with(|dst| unsafe { core::ptr::copy_nonoverlapping(&*p, dst, 1) })
+            .unwrap();
+        let mut req = run_request(1, 1, 1, false);
+        req.planned = 1;
+        control.send(&req).unwrap();
+        while steps.receive().unwrap().is_none() {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        std::thread::sleep(Duration::from_millis(300));
+        control.send(&stop_request(2)).unwrap();
+        loop {
+            if let Some(e) = episodes.receive().unwrap() {
+                return (Made::new(), vec![Box::new(*e)]);
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    });
+    let rec = &ran.recs[0];
+    assert_eq!(
+        (rec.end, rec.steps),
+        (shared_types::EpisodeEnd::AbortedStop as u32, 1)
+    );
+    assert_eq!(ran.counters.plan_waits_expired, 0);
+    assert_eq!(ran.allocs, 0, "allocations on the tick");
+    assert!(t0.elapsed() < Duration::from_secs(30), "{:?}", t0.elapsed());
 }
