@@ -78,15 +78,40 @@ impl CostData {
         self.lux.iter_mut().for_each(|m| m.fill(0.0));
     }
 
+    /// [`reset`](Self::reset) of the knots `first..` only (all of them when the sizes change).
+    pub fn reset_from(&mut self, first: usize, knots: usize, dx: usize, du: usize) {
+        let fits = self.l.len() == knots
+            && self.lx.first().is_none_or(|v| v.len() == dx)
+            && self.lu.first().is_none_or(|v| v.len() == du);
+        if !fits || first == 0 {
+            self.reset(knots, dx, du);
+            return;
+        }
+        for t in first.min(knots)..knots {
+            self.l[t] = 0.0;
+            self.lx[t].fill(0.0);
+            self.lu[t].fill(0.0);
+            self.lxx[t].fill(0.0);
+            self.luu[t].fill(0.0);
+            self.lux[t].fill(0.0);
+        }
+    }
+
     /// `self += w · other`.
     pub fn add_scaled(&mut self, w: f64, other: &CostData) {
-        for t in 0..self.l.len() {
+        self.add_scaled_from(0, w, other);
+    }
+
+    /// `self += w · other` on the knots `first..`.
+    pub fn add_scaled_from(&mut self, first: usize, w: f64, other: &CostData) {
+        // In place (no temporaries): `a + w·b`, rounded as `a + (w·b)`.
+        for t in first.min(self.l.len())..self.l.len() {
             self.l[t] += w * other.l[t];
-            self.lx[t] += w * &other.lx[t];
-            self.lu[t] += w * &other.lu[t];
-            self.lxx[t] += w * &other.lxx[t];
-            self.luu[t] += w * &other.luu[t];
-            self.lux[t] += w * &other.lux[t];
+            self.lx[t].zip_apply(&other.lx[t], |a, b| *a += w * b);
+            self.lu[t].zip_apply(&other.lu[t], |a, b| *a += w * b);
+            self.lxx[t].zip_apply(&other.lxx[t], |a, b| *a += w * b);
+            self.luu[t].zip_apply(&other.luu[t], |a, b| *a += w * b);
+            self.lux[t].zip_apply(&other.lux[t], |a, b| *a += w * b);
         }
     }
 
@@ -137,6 +162,21 @@ pub trait Cost {
     /// [`calc`](Cost::calc) ([`finite_difference_cost`]).
     fn calc_diff(&self, data: &mut CostData, x: &[DVector<f64>], u: &[DVector<f64>]) {
         finite_difference_cost(self, data, x, u);
+    }
+
+    /// [`calc_diff`](Cost::calc_diff) of the knots `first..` only, for a receding-horizon planner
+    /// that plans the rest of an episode: the knots before `first` are passed (the time profile
+    /// counts every knot, as in a full call) but need not be evaluated — their entries in `data`
+    /// are unspecified (left as they were, or evaluated). The default evaluates every knot.
+    fn calc_diff_from(
+        &self,
+        data: &mut CostData,
+        x: &[DVector<f64>],
+        u: &[DVector<f64>],
+        first: usize,
+    ) {
+        let _ = first;
+        self.calc_diff(data, x, u);
     }
 
     /// Values and derivatives along `x`, `u` in fresh data (allocates; a convenience).
@@ -404,10 +444,20 @@ impl Cost for ActionCost {
     }
 
     fn calc_diff(&self, data: &mut CostData, x: &[DVector<f64>], u: &[DVector<f64>]) {
+        self.calc_diff_from(data, x, u, 0);
+    }
+
+    fn calc_diff_from(
+        &self,
+        data: &mut CostData,
+        x: &[DVector<f64>],
+        u: &[DVector<f64>],
+        first: usize,
+    ) {
         let dx = x.first().map_or(0, |v| v.len());
-        data.reset(x.len(), dx, self.wu.len());
+        data.reset_from(first, x.len(), dx, self.wu.len());
         let wu = DVector::from_column_slice(&self.wu);
-        for (t, ut) in u.iter().enumerate().take(x.len()) {
+        for (t, ut) in u.iter().enumerate().take(x.len()).skip(first) {
             data.l[t] = 0.5 * ut.iter().zip(&self.wu).map(|(u, w)| w * u * u).sum::<f64>();
             data.lu[t] = ut.component_mul(&wu);
             data.luu[t] = DMatrix::from_diagonal(&wu);
@@ -438,11 +488,21 @@ impl Cost for StateCost {
     }
 
     fn calc_diff(&self, data: &mut CostData, x: &[DVector<f64>], u: &[DVector<f64>]) {
+        self.calc_diff_from(data, x, u, 0);
+    }
+
+    fn calc_diff_from(
+        &self,
+        data: &mut CostData,
+        x: &[DVector<f64>],
+        u: &[DVector<f64>],
+        first: usize,
+    ) {
         let (t_n, dx, du) = dims(data, x, u);
-        data.reset(t_n, dx, du);
+        data.reset_from(first, t_n, dx, du);
         let n = self.target.len();
         let ramp = ramp_multipliers(self.ramp, t_n, self.final_multiplier);
-        for t in 0..t_n {
+        for t in first.min(t_n)..t_n {
             let wp: Vec<f64> = self.wp.iter().map(|w| w * ramp[t]).collect();
             let d: Vec<f64> = (0..n)
                 .map(|j| x[t][self.start + j] - self.target[j])
@@ -516,11 +576,21 @@ impl Cost for EndEffectorCost {
     }
 
     fn calc_diff(&self, data: &mut CostData, x: &[DVector<f64>], u: &[DVector<f64>]) {
+        self.calc_diff_from(data, x, u, 0);
+    }
+
+    fn calc_diff_from(
+        &self,
+        data: &mut CostData,
+        x: &[DVector<f64>],
+        u: &[DVector<f64>],
+        first: usize,
+    ) {
         let (t_n, dx, du) = dims(data, x, u);
-        data.reset(t_n, dx, du);
+        data.reset_from(first, t_n, dx, du);
         let nq = self.kinematics.joints();
         let ramp = ramp_multipliers(self.ramp, t_n, self.final_multiplier);
-        for t in 0..t_n {
+        for t in first.min(t_n)..t_n {
             let q = &x[t].as_slice()[self.q_start..self.q_start + nq];
             let (p, j) = self.kinematics.points_and_jacobian(q);
             let wp: Vec<f64> = self.wp.iter().map(|w| w * ramp[t]).collect();
@@ -542,6 +612,19 @@ impl Cost for EndEffectorCost {
 pub struct SumCost {
     /// `(weight, cost)` pairs.
     pub terms: Vec<(f64, Box<dyn Cost>)>,
+    /// The terms' workspace, kept between calls (a trajectory's worth of matrices: allocating it
+    /// each call was most of an MPC plan's cost evaluation).
+    scratch: std::sync::Mutex<Option<CostData>>,
+}
+
+impl SumCost {
+    /// A sum of `terms`.
+    pub fn new(terms: Vec<(f64, Box<dyn Cost>)>) -> Self {
+        Self {
+            terms,
+            scratch: std::sync::Mutex::new(None),
+        }
+    }
 }
 
 impl std::fmt::Debug for SumCost {
@@ -558,12 +641,28 @@ impl Cost for SumCost {
     }
 
     fn calc_diff(&self, data: &mut CostData, x: &[DVector<f64>], u: &[DVector<f64>]) {
+        self.calc_diff_from(data, x, u, 0);
+    }
+
+    fn calc_diff_from(
+        &self,
+        data: &mut CostData,
+        x: &[DVector<f64>],
+        u: &[DVector<f64>],
+        first: usize,
+    ) {
         let (t_n, dx, du) = dims(data, x, u);
-        data.reset(t_n, dx, du);
-        let mut term_data = CostData::zeros(t_n, dx, du);
+        data.reset_from(first, t_n, dx, du);
+        let mut guard = match self.scratch.lock() {
+            Ok(g) => g,
+            Err(poisoned) => poisoned.into_inner(),
+        };
+        let term_data = guard.get_or_insert_with(|| CostData::zeros(t_n, dx, du));
+        // Every term fills the workspace's knots `first..` (each resets them first), so nothing
+        // of the last term or call is left in them.
         for (w, term) in &self.terms {
-            term.calc_diff(&mut term_data, x, u);
-            data.add_scaled(*w, &term_data);
+            term.calc_diff_from(term_data, x, u, first);
+            data.add_scaled_from(first, *w, term_data);
         }
     }
 }
@@ -809,9 +908,7 @@ mod tests {
         };
         let (x, u) = traj(4, 4, 2);
         let want = 1e-5 * a.eval(&x, &u).total() + s.eval(&x, &u).total();
-        let sum = SumCost {
-            terms: vec![(1e-5, Box::new(a)), (1.0, Box::new(s))],
-        };
+        let sum = SumCost::new(vec![(1e-5, Box::new(a)), (1.0, Box::new(s))]);
         assert!((sum.eval(&x, &u).total() - want).abs() < 1e-12);
         check_fd(&sum, 4, 2, true);
     }

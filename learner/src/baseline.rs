@@ -489,31 +489,16 @@ pub fn default_mode(plant: &str) -> Option<ActuatorMode> {
     }
 }
 
-/// The known-model optimum of condition `condition` of `cfg` under `cost` (the run's cost of that
-/// condition): builds the plant (`mode`, else [`default_mode`]) with the simulator's default
-/// integrator, the [`PlantDynamics`] over the task's state layout at the task's `dt`, and runs the
-/// torque-limited iLQR (box-DDP, limits = the task's `action_limits`) from the condition's start
-/// (`reset_q`, at rest) with zero initial controls, and also from `start` when given (for
-/// example the actions of the learned controller's noise-free episode; clamped into the limits):
-/// box-DDP finds a local optimum, and the lower of the two is the figure.
-pub fn known_model_optimum(
+/// The simulator's policy-step model of the run's plant ([`PlantDynamics`]): the plant as
+/// `sim-plant serve` runs it (`mode`, else [`default_mode`]; the actuators' rotor inertia when
+/// the task says so), the simulator's default integrator, over the task's state layout at the
+/// task's `dt`. The known-model baseline and MPC's true-model yardstick (`learner mpc --model
+/// true`) plan on it.
+pub fn plant_dynamics(
     cfg: &RunConfig,
-    condition: usize,
-    cost: &dyn Cost,
     mode: Option<ActuatorMode>,
-    start: Option<&[DVector<f64>]>,
-) -> Result<Baseline, BaselineError> {
+) -> Result<PlantDynamics, BaselineError> {
     let task = &cfg.task;
-    let cond = cfg
-        .conditions
-        .get(condition)
-        .ok_or_else(|| BaselineError::Task(format!("no condition {condition}")))?;
-    if task.horizon < 2 {
-        return Err(BaselineError::Task(format!(
-            "horizon {} (the baseline needs at least 2 steps)",
-            task.horizon
-        )));
-    }
     let mode = mode.or_else(|| default_mode(&task.plant));
     let plant_err = |e: sim_plant::SimError| BaselineError::Plant {
         plant: task.plant.clone(),
@@ -544,6 +529,35 @@ pub fn known_model_optimum(
         &task.state,
         &task.ee_points,
     )?;
+    Ok(dynamics)
+}
+
+/// The known-model optimum of condition `condition` of `cfg` under `cost` (the run's cost of that
+/// condition): builds the plant (`mode`, else [`default_mode`]) with the simulator's default
+/// integrator, the [`PlantDynamics`] over the task's state layout at the task's `dt`, and runs the
+/// torque-limited iLQR (box-DDP, limits = the task's `action_limits`) from the condition's start
+/// (`reset_q`, at rest) with zero initial controls, and also from `start` when given (for
+/// example the actions of the learned controller's noise-free episode; clamped into the limits):
+/// box-DDP finds a local optimum, and the lower of the two is the figure.
+pub fn known_model_optimum(
+    cfg: &RunConfig,
+    condition: usize,
+    cost: &dyn Cost,
+    mode: Option<ActuatorMode>,
+    start: Option<&[DVector<f64>]>,
+) -> Result<Baseline, BaselineError> {
+    let task = &cfg.task;
+    let cond = cfg
+        .conditions
+        .get(condition)
+        .ok_or_else(|| BaselineError::Task(format!("no condition {condition}")))?;
+    if task.horizon < 2 {
+        return Err(BaselineError::Task(format!(
+            "horizon {} (the baseline needs at least 2 steps)",
+            task.horizon
+        )));
+    }
+    let dynamics = plant_dynamics(cfg, mode)?;
     let n = dynamics.nu();
     if cond.reset_q.len() != n || n != task.joints {
         return Err(BaselineError::Task(format!(

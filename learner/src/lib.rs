@@ -16,6 +16,7 @@ pub mod config;
 pub mod dataset;
 pub mod gps;
 pub mod json_io;
+pub mod mpc;
 pub mod mpc_model;
 pub mod npz;
 pub mod observer;

@@ -3,7 +3,7 @@
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
-use cli_common::{EXIT_CODES_HELP, Verbosity, exit};
+use cli_common::{EXIT_CODES_HELP, SERVICE_EXIT_CODES_HELP, Verbosity, exit};
 use learner::cli;
 
 #[derive(Debug, Parser)]
@@ -43,6 +43,10 @@ enum Command {
     /// Runs a recorded lockstep run again and reports the first difference.
     #[command(after_help = EXIT_CODES_HELP)]
     Replay(cli::replay::ReplayArgs),
+    /// The receding-horizon planner (MPC) beside a running controller-rt: re-plans the rest of
+    /// every planned episode at each step.
+    #[command(after_help = SERVICE_EXIT_CODES_HELP)]
+    Mpc(cli::mpc::MpcArgs),
 }
 
 fn main() -> ExitCode {
@@ -57,6 +61,7 @@ fn main() -> ExitCode {
         Command::Demo(args) => cli::demo::run(args, v),
         Command::Report(args) => cli::report::run(args),
         Command::Replay(args) => cli::replay::run(args, v),
+        Command::Mpc(args) => cli::mpc::run(args),
     };
     match result {
         Ok(()) => ExitCode::from(exit::DONE),

@@ -20,6 +20,8 @@
 use std::path::{Path, PathBuf};
 
 use learner_core::mpc::LearnedModelData;
+use learner_core::traj_opt::lg_update::LinearGaussianController;
+use nalgebra::DVector;
 use serde::{Deserialize, Serialize};
 
 use crate::rundir::{RunDirError, write_atomic};
@@ -49,6 +51,40 @@ pub struct MpcModelFile {
 }
 
 impl MpcModelFile {
+    /// The file for a policy made from `controller` about its nominal states `nominal` (`x̄_t`,
+    /// one per step): `ū_t = K_t x̄_t + k_t` (the policy message's `û`), `L_t = R_tᵀ` (its noise
+    /// factor).
+    pub fn from_controller(
+        policy_id: u64,
+        condition: u32,
+        model: LearnedModelData,
+        controller: &LinearGaussianController,
+        nominal: &[DVector<f64>],
+    ) -> Self {
+        let t_len = controller.horizon().min(nominal.len());
+        let nominal_u = (0..t_len)
+            .map(|t| {
+                (&controller.feedback[t] * &nominal[t] + &controller.feedforward[t])
+                    .as_slice()
+                    .to_vec()
+            })
+            .collect();
+        let noise_chol = (0..t_len)
+            .map(|t| controller.chol_pol_covar[t].transpose().as_slice().to_vec())
+            .collect();
+        Self {
+            policy_id,
+            condition,
+            model,
+            nominal_x: nominal[..t_len]
+                .iter()
+                .map(|x| x.as_slice().to_vec())
+                .collect(),
+            nominal_u,
+            noise_chol,
+        }
+    }
+
     /// Checks that every field fits the model's dimensions and is finite.
     pub fn validate(&self) -> Result<(), String> {
         self.model.validate().map_err(|e| e.to_string())?;

@@ -107,9 +107,6 @@ impl ModelSettings {
 struct Cluster {
     /// `log π_k − ½ log det Σ_k^zz − n/2 log 2π`.
     log_c: f64,
-    mu: DVector<f64>,
-    /// `(L_k)⁻¹`, `Σ_k^zz = L_k L_kᵀ`.
-    linv: DMatrix<f64>,
     fm: DMatrix<f64>,
     fv: DVector<f64>,
 }
@@ -119,8 +116,10 @@ struct Cluster {
 struct Step {
     fm: DMatrix<f64>,
     fv: DVector<f64>,
-    mean: DVector<f64>,
+    /// `L⁻¹` of the step's `[x; u]` covariance.
     linv: DMatrix<f64>,
+    /// `L⁻¹ μ`: the distance is `|L⁻¹ z − L⁻¹ μ|`.
+    linv_mean: DVector<f64>,
     threshold: f64,
 }
 
@@ -132,6 +131,11 @@ pub struct LearnedModel {
     horizon: usize,
     settings: ModelSettings,
     clusters: Vec<Cluster>,
+    /// Every cluster's `L_k⁻¹` (`Σ_k^zz = L_k L_kᵀ`) stacked (`K·n × n`), so that all the
+    /// responsibilities' distances come from one matrix–vector product.
+    linv_stack: DMatrix<f64>,
+    /// Every cluster's `L_k⁻¹ μ_k^z` stacked (`K·n`).
+    linv_mean_stack: DVector<f64>,
     steps: Vec<Step>,
 }
 
@@ -140,6 +144,7 @@ pub struct LearnedModel {
 pub struct LearnedModelWork {
     z: DVector<f64>,
     c: DVector<f64>,
+    v: DVector<f64>,
     w: DVector<f64>,
     logr: Vec<f64>,
     fm: DMatrix<f64>,
@@ -156,26 +161,16 @@ fn inverse_factor(a: &DMatrix<f64>) -> Option<(DMatrix<f64>, f64)> {
     (logdet.is_finite() && linv.iter().all(|v| v.is_finite())).then_some((linv, logdet))
 }
 
-/// `|L⁻¹ (z − μ)|²` with `c` as the scratch for `z − μ` (`linv` lower-triangular).
+/// `|L⁻¹ z − L⁻¹ μ|²` with `c` as the scratch.
 fn mahalanobis2(
     linv: &DMatrix<f64>,
-    mu: &DVector<f64>,
+    linv_mu: &DVector<f64>,
     z: &DVector<f64>,
     c: &mut DVector<f64>,
 ) -> f64 {
-    let n = z.len();
-    for i in 0..n {
-        c[i] = z[i] - mu[i];
-    }
-    let mut s = 0.0;
-    for i in 0..n {
-        let mut v = 0.0;
-        for j in 0..=i {
-            v += linv[(i, j)] * c[j];
-        }
-        s += v * v;
-    }
-    s
+    c.copy_from(linv_mu);
+    c.gemv(1.0, linv, z, -1.0);
+    c.norm_squared()
 }
 
 impl LearnedModel {
@@ -188,6 +183,8 @@ impl LearnedModel {
         let n = dx + du;
         let gmm = Gmm::from_state(&data.gmm)?;
         let mut clusters = Vec::with_capacity(gmm.clusters());
+        let mut linv_stack = DMatrix::zeros(gmm.clusters() * n, n);
+        let mut linv_mean_stack = DVector::zeros(gmm.clusters() * n);
         let half_log_2pi = 0.5 * n as f64 * std::f64::consts::TAU.ln();
         for (k, (mu, sigma)) in gmm.means().iter().zip(gmm.covariances()).enumerate() {
             let mut s = sigma.clone();
@@ -208,10 +205,12 @@ impl LearnedModel {
                     "the [x, u] block is not positive definite",
                 )
             })?;
+            linv_mean_stack
+                .rows_mut(k * n, n)
+                .copy_from(&(&linv * mu.rows(0, n)));
+            linv_stack.rows_mut(k * n, n).copy_from(&linv);
             clusters.push(Cluster {
                 log_c: gmm.logmass()[k] - 0.5 * logdet - half_log_2pi,
-                mu: mu.rows(0, n).into_owned(),
-                linv,
                 fm: c.fm,
                 fv: c.fv,
             });
@@ -229,7 +228,7 @@ impl LearnedModel {
             steps.push(Step {
                 fm: DMatrix::from_column_slice(dx, n, &s.fm),
                 fv: DVector::from_column_slice(&s.fv),
-                mean: DVector::from_column_slice(&s.mean),
+                linv_mean: &linv * DVector::from_column_slice(&s.mean),
                 linv,
                 threshold,
             });
@@ -240,6 +239,8 @@ impl LearnedModel {
             horizon: data.horizon,
             settings,
             clusters,
+            linv_stack,
+            linv_mean_stack,
             steps,
         })
     }
@@ -270,6 +271,7 @@ impl LearnedModel {
         LearnedModelWork {
             z: DVector::zeros(n),
             c: DVector::zeros(n),
+            v: DVector::zeros(self.clusters.len() * n),
             w: DVector::zeros(self.clusters.len()),
             logr: vec![0.0; self.clusters.len()],
             fm: DMatrix::zeros(self.dx, n),
@@ -288,7 +290,10 @@ impl LearnedModel {
     ) -> Option<(f64, f64)> {
         let s = self.steps.get(t)?;
         self.load(w, x, u);
-        Some((mahalanobis2(&s.linv, &s.mean, &w.z, &mut w.c), s.threshold))
+        Some((
+            mahalanobis2(&s.linv, &s.linv_mean, &w.z, &mut w.c),
+            s.threshold,
+        ))
     }
 
     fn load(&self, w: &mut LearnedModelWork, x: &DVector<f64>, u: &DVector<f64>) {
@@ -307,16 +312,19 @@ impl LearnedModel {
     ) -> ModelUsed {
         self.load(w, x, u);
         if let Some(s) = self.steps.get(t)
-            && mahalanobis2(&s.linv, &s.mean, &w.z, &mut w.c) <= s.threshold
+            && mahalanobis2(&s.linv, &s.linv_mean, &w.z, &mut w.c) <= s.threshold
         {
             w.fm.copy_from(&s.fm);
             w.fv.copy_from(&s.fv);
             return ModelUsed::StepFit;
         }
-        // Responsibilities at z.
+        // Responsibilities at z: every cluster's L⁻¹ z − L⁻¹ μ from one product.
+        let n = self.dx + self.du;
+        w.v.copy_from(&self.linv_mean_stack);
+        w.v.gemv(1.0, &self.linv_stack, &w.z, -1.0);
         let mut max = f64::NEG_INFINITY;
         for (k, c) in self.clusters.iter().enumerate() {
-            let l = c.log_c - 0.5 * mahalanobis2(&c.linv, &c.mu, &w.z, &mut w.c);
+            let l = c.log_c - 0.5 * w.v.rows(k * n, n).norm_squared();
             w.logr[k] = l;
             max = max.max(l);
         }

@@ -56,6 +56,22 @@ pub trait StepModel {
         u: &DVector<f64>,
         x_next: &mut DVector<f64>,
     ) -> ModelUsed;
+    /// [`step`](Self::step), and `f_x`, `f_u` at `(x, u)` too when the model gets them with the
+    /// prediction at no extra cost (returns `true` then): the learned model's prediction *is* its
+    /// local linear model, so a rollout linearises the trajectory it produces for free.
+    #[allow(clippy::too_many_arguments)]
+    fn step_linearized(
+        &self,
+        data: &mut Self::Data,
+        t: usize,
+        x: &DVector<f64>,
+        u: &DVector<f64>,
+        x_next: &mut DVector<f64>,
+        _fx: &mut DMatrix<f64>,
+        _fu: &mut DMatrix<f64>,
+    ) -> (ModelUsed, bool) {
+        (self.step(data, t, x, u, x_next), false)
+    }
     /// `f_x` (`nx×nx`) and `f_u` (`nx×nu`) of `f_t` at `(x, u)`; returns which model answered.
     fn linearize(
         &self,
@@ -88,6 +104,22 @@ impl StepModel for LearnedModel {
         x_next: &mut DVector<f64>,
     ) -> ModelUsed {
         self.predict(data, t, x, u, x_next)
+    }
+    fn step_linearized(
+        &self,
+        data: &mut LearnedModelWork,
+        t: usize,
+        x: &DVector<f64>,
+        u: &DVector<f64>,
+        x_next: &mut DVector<f64>,
+        fx: &mut DMatrix<f64>,
+        fu: &mut DMatrix<f64>,
+    ) -> (ModelUsed, bool) {
+        let used = self.predict(data, t, x, u, x_next);
+        let dx = self.dx();
+        fx.copy_from(&data.fm().columns(0, dx));
+        fu.copy_from(&data.fm().columns(dx, self.du()));
+        (used, true)
     }
     fn linearize(
         &self,
@@ -165,6 +197,8 @@ pub struct Plan {
     pub iterations: usize,
     /// How the solve ended (`MaxIterations`: the budget ran out).
     pub status: IlqrStatus,
+    /// Line-search rollouts run (each a pass of the model and the cost over the plan).
+    pub rollouts: usize,
     /// Which model predicted each transition `t0 … T−2` of `xs`.
     pub models: Vec<ModelUsed>,
 }
@@ -221,6 +255,13 @@ pub struct Planner<'a, M: StepModel, C: Cost + ?Sized> {
     new_models: Vec<ModelUsed>,
     fx: Vec<DMatrix<f64>>,
     fu: Vec<DMatrix<f64>>,
+    new_fx: Vec<DMatrix<f64>>,
+    new_fu: Vec<DMatrix<f64>>,
+    /// `fx`, `fu` hold the nominal's linearisation (from its rollout, or computed).
+    lin_valid: bool,
+    rollouts: usize,
+    /// `cd` holds the nominal's cost derivatives.
+    diff_valid: bool,
     kfb: Vec<DMatrix<f64>>,
     kff: Vec<DVector<f64>>,
     cd: CostData,
@@ -288,6 +329,11 @@ impl<'a, M: StepModel, C: Cost + ?Sized> Planner<'a, M, C> {
             new_models: vec![ModelUsed::True; steps],
             fx: vec![DMatrix::zeros(nx, nx); steps],
             fu: vec![DMatrix::zeros(nx, nu); steps],
+            new_fx: vec![DMatrix::zeros(nx, nx); steps],
+            new_fu: vec![DMatrix::zeros(nx, nu); steps],
+            lin_valid: false,
+            rollouts: 0,
+            diff_valid: false,
             kfb: vec![DMatrix::zeros(nu, nx); steps],
             kff: vec![DVector::zeros(nu); steps],
             cd: cost.create_data(horizon, nx, nu),
@@ -327,8 +373,9 @@ impl<'a, M: StepModel, C: Cost + ?Sized> Planner<'a, M, C> {
         &self.settings
     }
 
-    /// Plans steps `t0 … T−1` from `x0 = x_{t0}` (`t0 ≤ T − 2`), starting from `warm`, with at
-    /// most `settings.max_iterations` iterations.
+    /// Plans steps `t0 … T−1` from `x0 = x_{t0}` (`t0 < T`), starting from `warm`, with at
+    /// most `settings.max_iterations` iterations. At `t0 = T − 1` there is nothing to optimise:
+    /// the plan is the state alone (0 iterations).
     pub fn plan(
         &mut self,
         t0: usize,
@@ -347,13 +394,10 @@ impl<'a, M: StepModel, C: Cost + ?Sized> Planner<'a, M, C> {
         budget: usize,
     ) -> Result<Plan, MpcError> {
         let t_len = self.horizon;
-        if t0 + 1 >= t_len {
+        if t0 >= t_len {
             return Err(invalid(
                 "t0",
-                format!(
-                    "{t0}: a plan needs a control, so t0 ≤ T − 2 = {}",
-                    t_len - 2
-                ),
+                format!("{t0}: beyond the last step T − 1 = {}", t_len - 1),
             ));
         }
         if x0.len() != self.nx || x0.iter().any(|v| !v.is_finite()) {
@@ -383,6 +427,26 @@ impl<'a, M: StepModel, C: Cost + ?Sized> Planner<'a, M, C> {
             self.us[t].fill(0.0);
             self.new_us[t].fill(0.0);
         }
+        if t0 + 1 == t_len {
+            // The last step alone: nothing to optimise (its action moves no state the episode
+            // sees; the plan's row holds û = 0, K = 0).
+            self.cost_model
+                .calc_diff_from(&mut self.cd_trial, &self.xs, &self.us, t0);
+            return Ok(Plan {
+                t0,
+                horizon: t_len,
+                xs: vec![x0.clone()],
+                us: Vec::new(),
+                feedback: Vec::new(),
+                cost: self.cd_trial.l[t0],
+                iterations: 0,
+                status: IlqrStatus::Converged,
+                rollouts: 0,
+                models: Vec::new(),
+            });
+        }
+        self.rollouts = 0;
+        let mut lin_all = true;
         for t in t0..t_len - 1 {
             let u = &mut self.us[t];
             match warm {
@@ -404,12 +468,24 @@ impl<'a, M: StepModel, C: Cost + ?Sized> Planner<'a, M, C> {
                 u[i] = u[i].clamp(self.lo[i], self.hi[i]);
             }
             let (head, tail) = self.xs.split_at_mut(t + 1);
-            self.models[t] =
-                self.model
-                    .step(&mut self.data, t, &head[t], &self.us[t], &mut tail[0]);
+            let (used, lin) = self.model.step_linearized(
+                &mut self.data,
+                t,
+                &head[t],
+                &self.us[t],
+                &mut tail[0],
+                &mut self.fx[t],
+                &mut self.fu[t],
+            );
+            self.models[t] = used;
+            lin_all &= lin;
         }
-        self.cost_model.calc(&mut self.cd_trial, &self.xs, &self.us);
-        self.cost = self.cd_trial.l[t0..].iter().sum();
+        self.lin_valid = lin_all;
+        // The derivatives with the values: the run's costs compute both in one pass anyway.
+        self.cost_model
+            .calc_diff_from(&mut self.cd, &self.xs, &self.us, t0);
+        self.diff_valid = true;
+        self.cost = self.cd.l[t0..].iter().sum();
         self.mu = self.settings.mu_init;
         self.dmu = 1.0;
         for k in &mut self.kfb[t0..] {
@@ -444,6 +520,7 @@ impl<'a, M: StepModel, C: Cost + ?Sized> Planner<'a, M, C> {
             cost: self.cost,
             iterations,
             status,
+            rollouts: self.rollouts,
             models: self.models[t0..].to_vec(),
         })
     }
@@ -466,17 +543,24 @@ impl<'a, M: StepModel, C: Cost + ?Sized> Planner<'a, M, C> {
     /// One iteration; `Ok(true)` when converged.
     fn iterate(&mut self, t0: usize) -> Result<bool, IlqrStatus> {
         let t_len = self.horizon;
-        for t in t0..t_len - 1 {
-            self.model.linearize(
-                &mut self.data,
-                t,
-                &self.xs[t],
-                &self.us[t],
-                &mut self.fx[t],
-                &mut self.fu[t],
-            );
+        if !self.lin_valid {
+            for t in t0..t_len - 1 {
+                self.model.linearize(
+                    &mut self.data,
+                    t,
+                    &self.xs[t],
+                    &self.us[t],
+                    &mut self.fx[t],
+                    &mut self.fu[t],
+                );
+            }
+            self.lin_valid = true;
         }
-        self.cost_model.calc_diff(&mut self.cd, &self.xs, &self.us);
+        if !self.diff_valid {
+            self.cost_model
+                .calc_diff_from(&mut self.cd, &self.xs, &self.us, t0);
+            self.diff_valid = true;
+        }
         loop {
             if self.backward(t0) {
                 break;
@@ -501,7 +585,7 @@ impl<'a, M: StepModel, C: Cost + ?Sized> Planner<'a, M, C> {
         }
         for ai in 0..self.settings.alphas.len() {
             let alpha = self.settings.alphas[ai];
-            let new_cost = self.rollout(t0, alpha);
+            let (new_cost, lin) = self.rollout(t0, alpha);
             if !new_cost.is_finite() {
                 continue;
             }
@@ -516,6 +600,10 @@ impl<'a, M: StepModel, C: Cost + ?Sized> Planner<'a, M, C> {
                 std::mem::swap(&mut self.xs, &mut self.new_xs);
                 std::mem::swap(&mut self.us, &mut self.new_us);
                 std::mem::swap(&mut self.models, &mut self.new_models);
+                std::mem::swap(&mut self.fx, &mut self.new_fx);
+                std::mem::swap(&mut self.fu, &mut self.new_fu);
+                std::mem::swap(&mut self.cd, &mut self.cd_trial);
+                self.lin_valid = lin;
                 let old = self.cost;
                 self.cost = new_cost;
                 self.decrease_mu();
@@ -529,8 +617,12 @@ impl<'a, M: StepModel, C: Cost + ?Sized> Planner<'a, M, C> {
         Ok(false)
     }
 
-    /// The closed-loop rollout at step `alpha` into the candidate buffers; its tail cost.
-    fn rollout(&mut self, t0: usize, alpha: f64) -> f64 {
+    /// The closed-loop rollout at step `alpha` into the candidate buffers (with its linearisation
+    /// when the model gives it, and its cost derivatives); its tail cost, and whether it was
+    /// linearised.
+    fn rollout(&mut self, t0: usize, alpha: f64) -> (f64, bool) {
+        self.rollouts += 1;
+        let mut lin_all = true;
         let t_len = self.horizon;
         self.new_xs[t0].copy_from(&self.xs[t0]);
         for t in t0..t_len - 1 {
@@ -544,18 +636,75 @@ impl<'a, M: StepModel, C: Cost + ?Sized> Planner<'a, M, C> {
                 u[i] = u[i].clamp(self.lo[i], self.hi[i]);
             }
             let (head, tail) = self.new_xs.split_at_mut(t + 1);
-            self.new_models[t] = self
-                .model
-                .step(&mut self.data, t, &head[t], u, &mut tail[0]);
+            let (used, lin) = self.model.step_linearized(
+                &mut self.data,
+                t,
+                &head[t],
+                u,
+                &mut tail[0],
+                &mut self.new_fx[t],
+                &mut self.new_fu[t],
+            );
+            self.new_models[t] = used;
+            lin_all &= lin;
         }
         self.cost_model
-            .calc(&mut self.cd_trial, &self.new_xs, &self.new_us);
-        self.cd_trial.l[t0..].iter().sum()
+            .calc_diff_from(&mut self.cd_trial, &self.new_xs, &self.new_us, t0);
+        (self.cd_trial.l[t0..].iter().sum(), lin_all)
     }
 
     /// The Riccati pass over steps `T−2 … t0` at the current μ; false if some `Q_uu + μI` was
-    /// not positive definite.
+    /// not positive definite. The Jaco's sizes (`nx` = 18 or 12, `nu` = 6) run on fixed-size
+    /// matrices.
     fn backward(&mut self, t0: usize) -> bool {
+        match (self.nx, self.nu) {
+            (18, 6) => self.backward_fixed::<18, 6>(t0),
+            (12, 6) => self.backward_fixed::<12, 6>(t0),
+            _ => self.backward_dynamic(t0),
+        }
+    }
+
+    /// [`Self::backward`] on fixed-size `NX × NX` / `NU` matrices (unrolled products).
+    fn backward_fixed<const NX: usize, const NU: usize>(&mut self, t0: usize) -> bool {
+        use nalgebra::{SMatrix, SVector};
+        let t_len = self.horizon;
+        let mut vx = SVector::<f64, NX>::from_column_slice(self.cd.lx[t_len - 1].as_slice());
+        let mut vxx = SMatrix::<f64, NX, NX>::from_column_slice(self.cd.lxx[t_len - 1].as_slice());
+        self.dv = (0.0, 0.0);
+        for t in (t0..t_len - 1).rev() {
+            let cd = &self.cd;
+            let fx = SMatrix::<f64, NX, NX>::from_column_slice(self.fx[t].as_slice());
+            let fu = SMatrix::<f64, NX, NU>::from_column_slice(self.fu[t].as_slice());
+            let qx = SVector::<f64, NX>::from_column_slice(cd.lx[t].as_slice()) + fx.tr_mul(&vx);
+            let qu = SVector::<f64, NU>::from_column_slice(cd.lu[t].as_slice()) + fu.tr_mul(&vx);
+            let vfx = vxx * fx;
+            let vfu = vxx * fu;
+            let mut qxx =
+                SMatrix::<f64, NX, NX>::from_column_slice(cd.lxx[t].as_slice()) + fx.tr_mul(&vfx);
+            qxx = (qxx + qxx.transpose()) * 0.5;
+            let mut quu =
+                SMatrix::<f64, NU, NU>::from_column_slice(cd.luu[t].as_slice()) + fu.tr_mul(&vfu);
+            quu = (quu + quu.transpose()) * 0.5;
+            let qux =
+                SMatrix::<f64, NU, NX>::from_column_slice(cd.lux[t].as_slice()) + fu.tr_mul(&vfx);
+            self.qu.as_mut_slice().copy_from_slice(qu.as_slice());
+            self.quu.as_mut_slice().copy_from_slice(quu.as_slice());
+            self.qux.as_mut_slice().copy_from_slice(qux.as_slice());
+            if !self.gains(t) {
+                return false;
+            }
+            let k_fb = SMatrix::<f64, NU, NX>::from_column_slice(self.kfb[t].as_slice());
+            let k_ff = SVector::<f64, NU>::from_column_slice(self.kff[t].as_slice());
+            let w = quu * k_fb + qux;
+            vx = qx + k_fb.tr_mul(&(quu * k_ff + qu)) + qux.tr_mul(&k_ff);
+            vxx = qxx + k_fb.tr_mul(&w) + qux.tr_mul(&k_fb);
+            vxx = (vxx + vxx.transpose()) * 0.5;
+        }
+        true
+    }
+
+    /// [`Self::backward`] on dynamic-size matrices.
+    fn backward_dynamic(&mut self, t0: usize) -> bool {
         let t_len = self.horizon;
         self.vx.copy_from(&self.cd.lx[t_len - 1]);
         self.vxx.copy_from(&self.cd.lxx[t_len - 1]);

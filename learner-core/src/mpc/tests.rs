@@ -362,12 +362,12 @@ fn a_plan_from_a_later_step_optimises_only_the_rest() {
         "{} vs {rest}",
         tail.cost
     );
-    // A bad start is refused.
-    assert!(
-        planner
-            .plan(t_len - 1, &x0, WarmStart::Controls(&[]))
-            .is_err()
-    );
+    // The last step alone is a plan without controls; beyond it, refused.
+    let last = planner
+        .plan(t_len - 1, &x0, WarmStart::Controls(&[]))
+        .unwrap();
+    assert_eq!((last.xs.len(), last.us.len(), last.iterations), (1, 0, 0));
+    assert!(planner.plan(t_len, &x0, WarmStart::Controls(&[])).is_err());
     assert!(
         planner
             .plan(0, &DVector::zeros(3), WarmStart::Controls(&[]))
@@ -506,4 +506,79 @@ fn a_written_plan_is_a_valid_plan_message_from_its_start() {
     );
     // Too few noise rows: refused.
     assert!(planner::write_plan(&plan, &noise[..3], header, 99, 1e9, &mut p).is_err());
+}
+
+/// `x' = A x + B u` with 18 states and 6 controls: the Jaco's size, which the planner's
+/// fixed-size backward pass takes.
+struct Linear18x6 {
+    a: DMatrix<f64>,
+    b: DMatrix<f64>,
+}
+
+impl Dynamics for Linear18x6 {
+    type Data = ();
+    fn nx(&self) -> usize {
+        18
+    }
+    fn nu(&self) -> usize {
+        6
+    }
+    fn create_data(&self) {}
+    fn calc(&self, _: &mut (), x: &DVector<f64>, u: &DVector<f64>, x_next: &mut DVector<f64>) {
+        x_next.gemv(1.0, &self.a, x, 0.0);
+        x_next.gemv(1.0, &self.b, u, 1.0);
+    }
+    fn calc_diff(
+        &self,
+        _: &mut (),
+        _: &DVector<f64>,
+        _: &DVector<f64>,
+        fx: &mut DMatrix<f64>,
+        fu: &mut DMatrix<f64>,
+    ) {
+        fx.copy_from(&self.a);
+        fu.copy_from(&self.b);
+    }
+}
+
+#[test]
+fn the_fixed_size_backward_pass_plans_what_the_ilqr_does() {
+    let mut r = TestRng::new(12);
+    let dynamics = Linear18x6 {
+        a: DMatrix::identity(18, 18) + r.matrix(18, 18, 0.03),
+        b: r.matrix(18, 6, 0.1),
+    };
+    let cost = QuadraticCost {
+        x_goal: r.vector(18, 1.0),
+        q: r.spd(18, 1.0, 0.1),
+        r: r.spd(6, 0.1, 0.01),
+        qf: r.spd(18, 1.0, 1.0),
+    };
+    let x0 = r.vector(18, 0.5);
+    let t_len = 25;
+    let s = IlqrSettings::builder()
+        .max_iterations(50)
+        .action_limits(ActionLimits::symmetric(&DVector::from_element(6, 0.8)))
+        .build();
+    let mut ilqr = Ilqr::new(
+        &dynamics,
+        &cost,
+        &x0,
+        vec![DVector::zeros(6); t_len - 1],
+        s.clone(),
+    )
+    .unwrap();
+    let report = ilqr.solve();
+    let truth = TrueModel(&dynamics);
+    let mut planner = Planner::new(&truth, &cost, t_len, s).unwrap();
+    let plan = planner.plan(0, &x0, WarmStart::Controls(&[])).unwrap();
+    assert!(
+        (plan.cost - report.cost).abs() < 1e-6 * report.cost.abs(),
+        "{} vs {}",
+        plan.cost,
+        report.cost
+    );
+    for t in 0..t_len - 1 {
+        assert!((&plan.us[t] - &ilqr.us[t]).amax() < 1e-4);
+    }
 }

@@ -6,6 +6,7 @@
 pub mod demo;
 pub mod export;
 pub mod fit;
+pub mod mpc;
 pub mod replay;
 pub mod report;
 pub mod run;
