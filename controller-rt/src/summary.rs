@@ -6,7 +6,7 @@ use crate::config::ClockKind;
 use crate::io::IntakeCounts;
 use crate::lockstep::LockstepStats;
 use crate::rt::executor::Counters;
-use crate::rt::runner::LinkErrors;
+use crate::rt::runner::{LinkErrors, PlanWaits};
 use crate::rt::timing::{Histogram, Percentiles, TickTiming};
 
 fn pct(p: Percentiles) -> Value {
@@ -42,6 +42,10 @@ pub struct RunReport<'a> {
     pub policies_accepted: u64,
     /// Policies rejected.
     pub policies_rejected: u64,
+    /// Plans (MPC) accepted.
+    pub plans_accepted: u64,
+    /// Plans rejected.
+    pub plans_rejected: u64,
     /// Link failures on the tick thread.
     pub link: &'a LinkErrors,
     /// What the intake thread published and passed on.
@@ -52,10 +56,15 @@ pub struct RunReport<'a> {
     pub clock: ClockKind,
     /// With [`ClockKind::Sim`]: what the lockstep cost.
     pub lockstep: Option<LockstepStats>,
+    /// The waits for plans (simulated time).
+    pub plan_waits: PlanWaits,
 }
 
-fn lockstep_json(l: &LockstepStats) -> Value {
+fn lockstep_json(l: &LockstepStats, p: &PlanWaits) -> Value {
     json!({
+        "plan_wait_ticks": p.ticks,
+        "waited_for_plans_s": p.wall_ns as f64 * 1e-9,
+        "max_plan_wait_ms": p.max_ns as f64 * 1e-6,
         "waits": l.wait.waits,
         "answered_in_spin": l.wait.answered_in_spin,
         "mean_wait_us": l.wait.mean_wait_us(),
@@ -94,6 +103,14 @@ pub fn summary_json(r: &RunReport<'_>) -> Value {
         "requests_untrusted": c.requests_untrusted,
         "states_with_wrong_joint_count": c.wrong_joint_count,
         "states_repeated": c.repeated_states,
+        "policy_steps": c.policy_steps,
+        "plans_received": r.intake.plans_received,
+        "plans_accepted": r.plans_accepted,
+        "plans_rejected": r.plans_rejected,
+        "plans_applied": c.plans_applied,
+        "plan_steps_late": c.plan_steps_late,
+        "plan_waits_expired": c.plan_waits_expired,
+        "steps_published": r.intake.steps_published,
         "policy_step_waits": c.step_waits,
         "policy_steps_early": c.steps_early,
         "safety_events": {
@@ -122,7 +139,7 @@ pub fn summary_json(r: &RunReport<'_>) -> Value {
         "allocations_after_start_all_threads": alloc.all_threads,
     });
     if let (Some(l), Some(o)) = (&r.lockstep, v.as_object_mut()) {
-        o.insert("lockstep".into(), lockstep_json(l));
+        o.insert("lockstep".into(), lockstep_json(l, &r.plan_waits));
     }
     v
 }
