@@ -23,7 +23,7 @@ use shared_types::link::{Link, Topic, unique_prefix};
 use shared_types::{EpisodeRecord, PolicyHeader, PolicyMsg, StepMsg, Zeroed};
 
 #[test]
-#[ignore = "needs the controller's plan intake (helper rt's controller-rt work, not yet on main)"]
+
 fn a_killed_planner_leaves_the_last_accepted_plan_running_to_the_end() {
     let root = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
     let prefix = unique_prefix("mpckill");
@@ -33,7 +33,11 @@ fn a_killed_planner_leaves_the_last_accepted_plan_running_to_the_end() {
     std::fs::create_dir_all(&run_dir).unwrap();
     let token = 57_575u64;
     let learn = std::fs::read_to_string(format!("{root}/config/learn_jaco2.toml")).unwrap();
+    // The task: hold the start (the target is where the end effector starts), so that the plans
+    // on a model fitted on hold episodes stay where the model was fitted; what is under test is
+    // the plans' hand-over and the planner's death, not the reach.
     let learn = set_key(&learn, "token", &token.to_string());
+    let learn = set_key(&learn, "target_ee", "[0.2127, -0.2566, 0.5070]");
     let learn_path = dir.join("learn.toml");
     std::fs::write(&learn_path, &learn).unwrap();
     let cfg = RunConfig::parse(&learn, "learn.toml").unwrap();
@@ -199,7 +203,15 @@ fn a_killed_planner_leaves_the_last_accepted_plan_running_to_the_end() {
         std::thread::sleep(Duration::from_millis(2));
     }
     let r = record.unwrap();
-    let killed_at = killed_at.expect("plans ran before the episode ended") as usize;
+    let killed_at = killed_at.unwrap_or_else(|| {
+        panic!(
+            "no plan ran before the episode ended (end {}, {} steps, plans applied {}); mpc log: {}",
+            r.end,
+            r.steps,
+            r.plans_applied,
+            std::fs::read_to_string(dir.join("mpc.log")).unwrap_or_default()
+        )
+    }) as usize;
     let (status, _) = mpc.wait_timeout(Duration::from_secs(10)).unwrap();
     assert_eq!(
         std::os::unix::process::ExitStatusExt::signal(&status),
@@ -235,6 +247,12 @@ fn a_killed_planner_leaves_the_last_accepted_plan_running_to_the_end() {
     // mpc.jsonl has a line per plan published before the kill.
     let lines = std::fs::read_to_string(run_dir.join("mpc.jsonl")).unwrap();
     assert!(lines.lines().count() >= r.plans_applied as usize);
+    if let Ok(Some((median, p99))) = learner::mpc::latency_figures(&run_dir) {
+        println!(
+            "{} plans before the kill at step {killed_at}: latency median {median:.2} ms, p99 {p99:.2} ms",
+            lines.lines().count()
+        );
+    }
     drop(client);
     ctrl.signal(15);
     let _ = ctrl.wait_timeout(Duration::from_secs(20));
