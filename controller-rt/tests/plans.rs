@@ -161,6 +161,28 @@ fn a_plan_for_a_step_already_passed_runs_from_the_first_step_not_yet_started() {
 }
 
 #[test]
+fn a_plan_with_id_0_which_stands_for_the_policy_is_refused_and_never_runs() {
+    let mut t = with_plans();
+    t.r.io.requests.push_back(planned_request(1, 1));
+    t.until_steps(2);
+    let ep = t.episode();
+    let zero = PolicyRejected::IdNotIncreasing { last: 0, got: 0 };
+    assert_eq!(t.plans.offer(&plan(0, ep, 2, 1.0)), Err(zero));
+    let st = t.status();
+    assert_eq!(st.last_plan_reject(), Some(zero));
+    assert_eq!((st.plans_accepted, st.plans_rejected), (0, 1));
+    t.until_steps(5);
+    assert_eq!(t.plans.offer(&plan(1, ep, 5, 2.0)), Ok(1));
+    t.until_episodes(1);
+    let rec = t.record(0);
+    for s in 0..10 {
+        let (want_id, want_u) = if s < 5 { (0, 0.0) } else { (1, row(2.0, s)) };
+        assert_eq!((rec.plan_id[s], rec.u[s][0]), (want_id, want_u), "step {s}");
+    }
+    assert_eq!(rec.plans_applied, 1);
+}
+
+#[test]
 fn of_two_plans_in_one_step_the_newer_runs_and_a_later_one_swaps_in_mid_episode() {
     let mut t = with_plans();
     t.r.io.requests.push_back(planned_request(1, 1));

@@ -179,7 +179,8 @@ pub enum PolicyRejected {
         /// At which time step.
         step: u32,
     },
-    /// The policy id is not above the last accepted one.
+    /// The policy id is not above the last accepted one (for a plan, also id 0, reserved for
+    /// "the episode's policy": `last` is then the last accepted plan id, 0 if none).
     IdNotIncreasing {
         /// The last accepted id.
         last: u64,
@@ -545,7 +546,8 @@ impl PolicyMsg {
     /// `running` = (its episode id, 0 if none; the first step not yet started). Checks, after the
     /// token: the plan's episode is the running one, `start_step` is below the horizon and not
     /// beyond the first step not yet started (a plan for a step already passed is valid: the
-    /// executor applies it from the first step not yet started); then everything
+    /// executor applies it from the first step not yet started), its id is not 0 (reserved for
+    /// the policy: [`PolicyRejected::IdNotIncreasing`]); then everything
     /// [`PolicyMsg::validate`] checks. `last_id` is the last accepted *plan* id (plans have an
     /// id sequence of their own).
     ///
@@ -577,6 +579,15 @@ impl PolicyMsg {
             return Err(PolicyRejected::PlanStartsAhead {
                 start: self.start_step,
                 next,
+            });
+        }
+        // Plan id 0 is reserved: it stands for the episode's policy in `EpisodeRecord.plan_id`,
+        // `StepMsg.plan_id` and `StatusMsg.active_plan_id`, so a plan numbered 0 would be
+        // recorded as the policy. Refused as not above the last accepted plan (0 if none).
+        if self.policy_id == 0 {
+            return Err(PolicyRejected::IdNotIncreasing {
+                last: last_id.unwrap_or(0),
+                got: 0,
             });
         }
         self.validate_rows(limits, last_id)

@@ -401,3 +401,25 @@ fn control_law_never_panics_on_short_slices_or_late_steps() {
     p.control(10_000, &[1.0], &[], &mut u);
     p.control(0, &[], &[], &mut []);
 }
+
+/// `valid()` as a plan for episode 3 from step 2.
+fn plan(id: u64) -> Box<PolicyMsg> {
+    let mut p = valid();
+    p.policy_id = id;
+    p.episode_id = 3;
+    p.start_step = 2;
+    p
+}
+
+#[test]
+fn refuses_a_plan_with_id_0_which_stands_for_the_policy() {
+    assert_eq!(plan(1).validate_plan(&limits(), None, (3, 2)), Ok(()));
+    assert_eq!(
+        plan(0).validate_plan(&limits(), None, (3, 2)),
+        Err(PolicyRejected::IdNotIncreasing { last: 0, got: 0 })
+    );
+    assert_eq!(
+        plan(0).validate_plan(&limits(), Some(4), (3, 2)),
+        Err(PolicyRejected::IdNotIncreasing { last: 4, got: 0 })
+    );
+}
