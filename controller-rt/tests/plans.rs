@@ -182,6 +182,47 @@ fn a_plan_with_id_0_which_stands_for_the_policy_is_refused_and_never_runs() {
     assert_eq!(rec.plans_applied, 1);
 }
 
+/// The lockstep wait for step t's plan ends on the refusal of a plan the planner made for step
+/// t of this episode (it answered), not on the refusal of a stale plan (an earlier episode's, or
+/// one made for an earlier step) nor of a foreign (untrusted) message.
+#[test]
+fn only_the_refusal_of_a_plan_for_this_step_ends_the_wait_for_it() {
+    let mut t = with_plans();
+    t.r.io.requests.push_back(planned_request(1, 2));
+    t.until_steps(11);
+    let ep = t.episode();
+    let prev = t.r.io.steps[0].episode_id;
+    assert!(ep > prev);
+    assert_eq!(t.next_step(), 1);
+    assert!(t.r.exec.waits_for_plan(), "step 1 waits for its plan");
+    let stale = PolicyRejected::PlanForAnotherEpisode {
+        got: prev,
+        running: ep,
+    };
+    assert_eq!(t.plans.offer(&plan(5, prev, 9, 1.0)), Err(stale));
+    assert!(t.r.exec.waits_for_plan(), "a stale plan's refusal");
+    let mut untrusted = plan(6, ep, 1, 1.0);
+    untrusted.token = TOKEN + 1;
+    assert_eq!(t.plans.offer(&untrusted), Err(PolicyRejected::Untrusted));
+    assert!(t.r.exec.waits_for_plan(), "a foreign message's refusal");
+    let nan = PolicyRejected::NonFinite {
+        field: shared_types::PolicyField::Feedback,
+        step: 9,
+    };
+    let mut early = plan(7, ep, 0, 1.0);
+    early.feedback[9][0] = f64::NAN;
+    assert_eq!(t.plans.offer(&early), Err(nan));
+    assert!(
+        t.r.exec.waits_for_plan(),
+        "the refusal of a plan for step 0"
+    );
+    let mut bad = plan(8, ep, 1, 1.0);
+    bad.feedback[9][0] = f64::NAN;
+    assert_eq!(t.plans.offer(&bad), Err(nan));
+    assert!(!t.r.exec.waits_for_plan(), "the planner answered step 1");
+    assert!(!t.r.exec.waits_for_plan(), "and step 1 does not wait again");
+}
+
 #[test]
 fn of_two_plans_in_one_step_the_newer_runs_and_a_later_one_swaps_in_mid_episode() {
     let mut t = with_plans();

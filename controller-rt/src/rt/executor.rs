@@ -559,8 +559,15 @@ impl Executor {
     /// clock must not advance until this changes (the runner's gate, with
     /// [`Executor::plan_wait_expired`] after `mpc.plan_wait_s` of wall time): in an episode of a
     /// `planned` request, the next step `t ≥ 1` has no plan for this episode with
-    /// `start_step ≥ t` active or ready, no plan rejection came since the last one seen (one
-    /// ends the wait for this step: the planner answered), and no wait ran out in this episode.
+    /// `start_step ≥ t` active or ready, no plan rejection that answers this step came since the
+    /// last one seen (one ends the wait for this step: the planner answered), and no wait ran out
+    /// in this episode. A rejection answers step `t` if the refused plan carried the run's token
+    /// and named this episode and a `start_step ≥ t` ([`Rejection::answers_plan_wait`]); the
+    /// refusal of a stale plan (of an earlier episode, or made for an earlier step, e.g. after a
+    /// wait ran out) does not end the wait, so one late answer does not make the next steps'
+    /// timing depend on wall time. The rejection seqlock holds only the newest rejection: if a
+    /// stale one overwrites an answering one before the tick looks, the wait goes on (at most
+    /// until `plan_wait_s`).
     /// A ready plan is swapped in here (the newest wins, as at a step).
     ///
     /// # Real-time
@@ -580,14 +587,17 @@ impl Executor {
         let Some(pl) = self.plans.as_mut() else {
             return false;
         };
-        if pl.peek_rejection().is_some() {
+        let ep = self.record.episode_id;
+        if pl
+            .peek_rejection()
+            .is_some_and(|r| r.answers_plan_wait(ep, t))
+        {
             self.plan_wait_released = t + 1;
             return false;
         }
         if pl.ready_id().is_some() {
             pl.swap_to(None);
         }
-        let ep = self.record.episode_id;
         !pl.active()
             .is_some_and(|p| p.episode_id == ep && p.start_step as usize >= t)
     }

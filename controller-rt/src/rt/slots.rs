@@ -26,23 +26,43 @@ pub struct Rejection {
     pub policy_id: u64,
     /// Why.
     pub reason: PolicyRejected,
+    /// The episode the rejected message named (`PolicyMsg::episode_id`: a plan's episode; 0 for
+    /// a policy), as it came (untrusted when `reason` is `Untrusted`).
+    pub episode_id: u64,
+    /// The first step the rejected message named (`PolicyMsg::start_step`; 0 for a policy).
+    pub start_step: u32,
 }
 
-/// The words of a rejection in the seqlock: the policy id, then `PolicyRejected::to_wire`.
-type RejectionWords = [u64; 4];
+impl Rejection {
+    /// Whether this rejection answers the wait for a plan at step `t` of episode `episode`
+    /// (lockstep, [`crate::Executor::waits_for_plan`]): the refused plan carried the run's token
+    /// (an `Untrusted` message is not the planner's, and its fields mean nothing), named this
+    /// episode, and started at `t` or later. A refusal of a stale plan (another episode, or one
+    /// made for an earlier step of this one) does not answer step `t`.
+    pub fn answers_plan_wait(&self, episode: u64, t: usize) -> bool {
+        !matches!(self.reason, PolicyRejected::Untrusted)
+            && episode != 0
+            && self.episode_id == episode
+            && self.start_step as usize >= t
+    }
+}
+
+/// The words of a rejection in the seqlock: the policy id, then `PolicyRejected::to_wire`, then
+/// the message's `episode_id` and `start_step`.
+type RejectionWords = [u64; 6];
 
 /// The tick's side of the exchange.
 #[derive(Debug)]
 pub struct PolicySlots {
     slots: slots::Slots<PolicyMsg>,
-    rejections: seqlock::Reader<4>,
+    rejections: seqlock::Reader<6>,
 }
 
 /// The intake's side of the exchange (one per exchange; `Send`, so it can move to its thread).
 #[derive(Debug)]
 pub struct PolicyIntake {
     slots: slots::Intake<PolicyMsg>,
-    rejections: seqlock::Writer<4>,
+    rejections: seqlock::Writer<6>,
     limits: PolicyLimits,
     last_id: Option<u64>,
     /// A plan intake: the episode running, as the tick publishes it, and the last value read.
@@ -136,6 +156,7 @@ impl PolicyIntake {
     pub fn offer(&mut self, msg: &PolicyMsg) -> Result<u64, PolicyRejected> {
         let running = self.read_running();
         let (limits, last_id) = (&self.limits, self.last_id);
+        let (episode_id, start_step) = (msg.episode_id, msg.start_step);
         let offered = self.slots.offer(|dst: &mut PolicyMsg| {
             // SAFETY: both are valid PolicyMsg, and `dst` (a slot the intake owns while it fills
             // it) cannot overlap `msg`; copied in place (2.9 MB, never through the stack).
@@ -155,7 +176,14 @@ impl PolicyIntake {
             }
             Err(OfferError::Refused((id, reason))) => {
                 let (code, a, b) = reason.to_wire();
-                self.rejections.write([id, u64::from(code), a, b]);
+                self.rejections.write([
+                    id,
+                    u64::from(code),
+                    a,
+                    b,
+                    episode_id,
+                    u64::from(start_step),
+                ]);
                 Err(reason)
             }
             // Cannot happen (handover::slots: one slot is always free); treated as not accepted.
@@ -168,11 +196,6 @@ impl PolicyIntake {
 }
 
 impl PolicyIntake {
-    /// Whether this is a plan intake ([`plan_exchange`]).
-    pub fn is_plan_intake(&self) -> bool {
-        self.running.is_some()
-    }
-
     /// The episode running, for a plan intake: the tick's last publication (re-read while a write
     /// is under way; the tick writes two words, so the retry is short).
     fn read_running(&mut self) -> Option<(u64, u32)> {
@@ -192,9 +215,14 @@ impl PolicyIntake {
 }
 
 fn rejection(words: RejectionWords) -> Option<Rejection> {
-    let [policy_id, code, a, b] = words;
+    let [policy_id, code, a, b, episode_id, start_step] = words;
     let reason = PolicyRejected::from_wire(u32::try_from(code).ok()?, a, b)?;
-    Some(Rejection { policy_id, reason })
+    Some(Rejection {
+        policy_id,
+        reason,
+        episode_id,
+        start_step: u32::try_from(start_step).unwrap_or(u32::MAX),
+    })
 }
 
 impl PolicySlots {
@@ -220,8 +248,9 @@ impl PolicySlots {
     }
 
     /// Makes the ready policy `id` (or, with `None`, the newest ready one) active, releasing the
-    /// previously active slot; returns whether the policy asked for is now active. Call only at
-    /// an episode boundary.
+    /// previously active slot; returns whether the policy asked for is now active. The tick swaps
+    /// policies in at an episode boundary, and plans at any policy step (or during a lockstep
+    /// wait for a plan); the slot it releases is one the tick no longer reads.
     ///
     /// # Real-time
     /// Does not allocate, block, or panic (a few compare-and-swaps; no copy).
@@ -330,7 +359,9 @@ mod tests {
             slots.take_rejection(),
             Some(Rejection {
                 policy_id: 2,
-                reason: PolicyRejected::Untrusted
+                reason: PolicyRejected::Untrusted,
+                episode_id: 0,
+                start_step: 0,
             })
         );
         assert_eq!(slots.take_rejection(), None, "reported once");
