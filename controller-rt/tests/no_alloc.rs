@@ -405,8 +405,13 @@ fn a_hundred_thousand_ticks_with_swaps_rejections_holds_and_late_learners_do_not
     );
     // Of two plans in one step only the second runs (an episode may end before its plan ran).
     let (accepted, doubled) = (plans.accepted(), w.doubled);
+    // Saturating: too few plans accepted fails this assert, not with an overflow.
+    let (low, high) = (
+        accepted.saturating_sub(doubled + 2),
+        accepted.saturating_sub(doubled),
+    );
     assert!(
-        (accepted - doubled - 2..=accepted - doubled).contains(&c.plans_applied),
+        (low..=high).contains(&c.plans_applied),
         "{} applied of {accepted} accepted, {doubled} superseded",
         c.plans_applied
     );

@@ -73,8 +73,8 @@ pub use time::{Nanos, Tick};
 /// `tests/c_layout.rs` checks that the header agrees.
 pub const LINK_LAYOUT_VERSION: u32 = link_layout_version!();
 /// The layout version of the Rust-only payloads ([`PolicyMsg`], [`EpisodeRecord`],
-/// [`ControlRequest`], [`StatusMsg`], [`AdminMsg`], [`LockstepTick`], [`LockstepAck`]), the end of
-/// their iceoryx2 type names. Bump it (the `learner_link_layout_version!` macro at the top of this
+/// [`ControlRequest`], [`StatusMsg`], [`AdminMsg`], [`LockstepTick`], [`LockstepAck`],
+/// [`StepMsg`]), the end of their iceoryx2 type names. Bump it (the `learner_link_layout_version!` macro at the top of this
 /// file) when any of them changes.
 pub const LEARNER_LINK_LAYOUT_VERSION: u32 = learner_link_layout_version!();
 
