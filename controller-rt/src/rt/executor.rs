@@ -568,6 +568,14 @@ impl Executor {
     /// timing depend on wall time. The rejection seqlock holds only the newest rejection: if a
     /// stale one overwrites an answering one before the tick looks, the wait goes on (at most
     /// until `plan_wait_s`).
+    ///
+    /// The wait holds from the tick right after step `t − 1` was taken (this looks at `t` only,
+    /// not at the tick within the step): the plant's time stands still from there, so the planner
+    /// plans in zero simulated time, and the step's remaining ticks and step `t` run once the
+    /// plan is there (the same plan and state as a wait at step `t` itself would give). It ends on
+    /// the first acceptable plan: in simulated time a planner sends one plan per step (a second
+    /// one for the same step may or may not arrive before step `t`, by wall time; the newest
+    /// ready at step `t` runs).
     /// A ready plan is swapped in here (the newest wins, as at a step).
     ///
     /// # Real-time

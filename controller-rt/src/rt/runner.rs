@@ -10,7 +10,8 @@
 //! the intake thread published that step (so the plant and the planner see step `t` before the
 //! plant's next period, whatever the intake thread's timing), and (b) at a step of a planned
 //! episode until its plan is there ([`Executor::waits_for_plan`]), at most `mpc.plan_wait_s` of
-//! wall time per step ([`Executor::plan_wait_expired`]).
+//! wall time per step ([`Executor::plan_wait_expired`]); that hold starts at the tick right after
+//! step `t − 1` was taken, so the planner plans in zero simulated time.
 
 use shared_types::{ControlRequest, PlantState, StatusMsg, Zeroed};
 
