@@ -223,6 +223,34 @@ fn only_the_refusal_of_a_plan_for_this_step_ends_the_wait_for_it() {
     assert!(!t.r.exec.waits_for_plan(), "and step 1 does not wait again");
 }
 
+/// The race of the brief: a plan validated against episode E after E's last policy step was
+/// taken (so for no step E will run) is swapped in at E+1 and filtered out there: E+1 runs its
+/// policy, with nothing applied and nothing recorded as planned.
+#[test]
+fn a_plan_accepted_after_the_last_step_of_an_episode_does_not_run_in_the_next() {
+    let mut t = with_plans();
+    t.r.io.requests.push_back(planned_request(1, 2));
+    t.until_steps(10);
+    let ep = t.episode();
+    assert_eq!(t.next_step(), 10);
+    assert_eq!(t.r.io.episodes.len(), 0, "episode {ep} has not ended yet");
+    assert_eq!(t.plans.offer(&plan(4, ep, 9, 1.0)), Ok(4));
+    t.until_episodes(2);
+    for k in 0..2 {
+        let rec = t.record(k);
+        assert_eq!(rec.plans_applied, 0, "episode {k}");
+        for s in 0..10 {
+            assert_eq!(
+                (rec.plan_id[s], rec.u[s][0]),
+                (0, 0.0),
+                "episode {k} step {s}"
+            );
+        }
+    }
+    assert_eq!(t.record(1).episode_id, ep + 1);
+    assert_eq!(t.r.exec.counters().plans_applied, 0);
+}
+
 #[test]
 fn of_two_plans_in_one_step_the_newer_runs_and_a_later_one_swaps_in_mid_episode() {
     let mut t = with_plans();
