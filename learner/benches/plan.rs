@@ -20,7 +20,7 @@ use criterion::Criterion;
 use learner::baseline::plant_dynamics;
 use learner::config::RunConfig;
 use learner::gps::{initial_controller, learner_settings};
-use learner::mpc::{DEFAULT_ITERATIONS, plan_settings, quantile, simulate_episodes};
+use learner::mpc::{DEFAULT_ITERATIONS, plan_settings, planning_cost, quantile, simulate_episodes};
 use learner::mpc_model::MpcModelFile;
 use learner::run::build_cost;
 use learner_core::cost::Cost;
@@ -36,8 +36,7 @@ struct Setup {
     model: LearnedModel,
     cost: Box<dyn Cost>,
     file: MpcModelFile,
-    /// Per remaining horizon: the start step, the state, the previous plan.
-    cases: Vec<(usize, usize, DVector<f64>, Plan)>,
+    nominal: Vec<DVector<f64>>,
 }
 
 fn setup() -> Setup {
@@ -74,11 +73,24 @@ fn setup() -> Setup {
     let model = LearnedModel::new(&data, ModelSettings::default()).expect("the model");
     let file = MpcModelFile::from_controller(1, 0, data, &controller, &nominal);
     let cost = build_cost(&cfg, 0, None).expect("the cost");
-    let settings = plan_settings(&cfg, DEFAULT_ITERATIONS);
+    Setup {
+        cfg,
+        model,
+        cost,
+        file,
+        nominal,
+    }
+}
+
+/// Per remaining horizon: the start step, the state, the previous plan (on the planner's cost).
+fn cases(s: &Setup, cost: &dyn Cost) -> Vec<(usize, usize, DVector<f64>, Plan)> {
+    let (cfg, model, file, nominal) = (&s.cfg, &s.model, &s.file, &s.nominal);
+    let (t_len, n) = (cfg.task.horizon, cfg.task.joints);
+    let settings = plan_settings(cfg, DEFAULT_ITERATIONS);
     let mut cases = Vec::new();
     for remaining in [100, 50, 10] {
         let t0 = t_len - remaining;
-        let mut planner = Planner::new(&model, cost.as_ref(), t_len, settings.clone()).unwrap();
+        let mut planner = Planner::new(model, cost, t_len, settings.clone()).unwrap();
         let from = t0.saturating_sub(1);
         let us: Vec<DVector<f64>> = file.nominal_u[from..]
             .iter()
@@ -93,17 +105,14 @@ fn setup() -> Setup {
         }
         cases.push((remaining, t0, x, first));
     }
-    Setup {
-        cfg,
-        model,
-        cost,
-        file,
-        cases,
-    }
+    cases
 }
 
 fn main() {
     let s = setup();
+    // The planner's cost, as `learner mpc` plans with it (the speed penalty on top).
+    let cost = planning_cost(&s.cfg, s.cost.as_ref());
+    let cases = cases(&s, cost.as_ref());
     let t_len = s.cfg.task.horizon;
     let mut c = Criterion::default()
         .warm_up_time(Duration::from_secs(1))
@@ -111,11 +120,11 @@ fn main() {
         .sample_size(30)
         .configure_from_args();
     let mut percentiles = Vec::new();
-    for (remaining, t0, x, prev) in &s.cases {
+    for (remaining, t0, x, prev) in &cases {
         for (label, budget) in [("1_iteration", 1), ("default_budget", DEFAULT_ITERATIONS)] {
             let settings = plan_settings(&s.cfg, budget);
             let mut planner =
-                Planner::new(&s.model, s.cost.as_ref(), t_len, settings).expect("a planner");
+                Planner::new(&s.model, cost.as_ref(), t_len, settings).expect("a planner");
             let name = format!("mpc_plan_jaco2_learned_remaining_{remaining}_{label}");
             c.bench_function(&name, |b| {
                 b.iter(|| black_box(planner.plan(*t0, x, WarmStart::Plan(prev)).unwrap().cost))
@@ -126,7 +135,7 @@ fn main() {
                 let t = Instant::now();
                 // A fresh planner per plan, as `learner mpc` makes one.
                 let settings = plan_settings(&s.cfg, budget);
-                let mut fresh = Planner::new(&s.model, s.cost.as_ref(), t_len, settings).unwrap();
+                let mut fresh = Planner::new(&s.model, cost.as_ref(), t_len, settings).unwrap();
                 plan = Some(black_box(
                     fresh.plan(*t0, x, WarmStart::Plan(prev)).unwrap(),
                 ));
@@ -144,7 +153,7 @@ fn main() {
         }
     }
     // Writing the plan into the link's message (2.9 MB: zeroed, then the rows filled).
-    let (_, _, _, prev) = &s.cases[0];
+    let (_, _, _, prev) = &cases[0];
     let mut msg = PolicyMsg::new_boxed();
     let header = PolicyHeader {
         token: 1,
@@ -168,7 +177,7 @@ fn main() {
         })
     });
     let mut w = s.model.work();
-    let (_, t0, x, prev) = &s.cases[1];
+    let (_, t0, x, prev) = &cases[1];
     let u = prev.u_at(*t0).unwrap().clone();
     let mut next = DVector::zeros(x.len());
     c.bench_function("mpc_learned_model_predict", |b| {

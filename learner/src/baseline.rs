@@ -441,18 +441,22 @@ pub struct Baseline {
 const SPEED_TOLERANCE: f64 = 1e-3;
 
 /// The run's cost plus `½ w Σ_j max(0, |q̇_j| − v_j)²` per step: pushes the known-model optimum
-/// inside the executor's speed limits `v`.
-struct SpeedPenalty<'a> {
-    inner: &'a dyn Cost,
-    qd_at: usize,
-    limits: &'a [f64],
-    weight: f64,
+/// (and MPC's plans) inside the executor's speed limits `v`.
+pub struct SpeedPenalty<'a> {
+    /// The run's cost.
+    pub inner: &'a dyn Cost,
+    /// First state index of the joint velocities.
+    pub qd_at: usize,
+    /// The speed limits `v` [rad/s], one per joint.
+    pub limits: &'a [f64],
+    /// The weight `w`.
+    pub weight: f64,
 }
 
 impl SpeedPenalty<'_> {
-    /// Adds the penalty's values (and, with `diff`, its derivatives) to `data`.
-    fn add(&self, data: &mut CostData, x: &[DVector<f64>], diff: bool) {
-        for (t, xt) in x.iter().enumerate() {
+    /// Adds the penalty's values (and, with `diff`, its derivatives) to `data`, knots `first..`.
+    fn add(&self, data: &mut CostData, x: &[DVector<f64>], diff: bool, first: usize) {
+        for (t, xt) in x.iter().enumerate().skip(first) {
             for (j, v) in self.limits.iter().enumerate() {
                 let i = self.qd_at + j;
                 let e = xt[i].abs() - v;
@@ -471,11 +475,21 @@ impl SpeedPenalty<'_> {
 impl Cost for SpeedPenalty<'_> {
     fn calc(&self, data: &mut CostData, x: &[DVector<f64>], u: &[DVector<f64>]) {
         self.inner.calc(data, x, u);
-        self.add(data, x, false);
+        self.add(data, x, false, 0);
     }
     fn calc_diff(&self, data: &mut CostData, x: &[DVector<f64>], u: &[DVector<f64>]) {
         self.inner.calc_diff(data, x, u);
-        self.add(data, x, true);
+        self.add(data, x, true, 0);
+    }
+    fn calc_diff_from(
+        &self,
+        data: &mut CostData,
+        x: &[DVector<f64>],
+        u: &[DVector<f64>],
+        first: usize,
+    ) {
+        self.inner.calc_diff_from(data, x, u, first);
+        self.add(data, x, true, first);
     }
 }
 

@@ -31,7 +31,7 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use learner_core::cost::Cost;
+use learner_core::cost::{Cost, CostData};
 use learner_core::mpc::{
     LearnedModel, ModelSettings, Plan, PlanSettings, Planner, StepModel, TrueModel, WarmStart,
     write_plan,
@@ -45,9 +45,10 @@ use shared_types::rng::Rng;
 use shared_types::{PolicyHeader, PolicyMsg, StepMsg};
 use tracing::{info, warn};
 
-use crate::baseline::{PlantDynamics, plant_dynamics};
+use crate::baseline::{PlantDynamics, SpeedPenalty, plant_dynamics};
 use crate::cli::UsageError;
 use crate::config::RunConfig;
+use crate::config::StateBlock;
 use crate::mpc_model::{MpcModelFile, model_path, read_model};
 use crate::rundir::RunDirError;
 
@@ -70,6 +71,12 @@ impl ModelKind {
         }
     }
 }
+
+/// The weight of the plans' speed penalty `½ w Σ_j max(0, |q̇_j| − v_j)²` per step (the task's
+/// `velocity_limits` `v`, the executor's limits less their margin): a plan that would drive a
+/// joint past them would end the episode (the executor aborts at its limit), so the planner's
+/// cost keeps them, as the known-model baseline's does.
+pub const SPEED_PENALTY_WEIGHT: f64 = 1e3;
 
 /// The default iteration budget per plan.
 pub const DEFAULT_ITERATIONS: usize = 2;
@@ -108,7 +115,9 @@ pub struct PlanLine {
     pub latency_ms: f64,
     /// iLQR iterations.
     pub iterations: usize,
-    /// The run's cost of steps `s + 1 … T − 1` along the plan, under the model.
+    /// The planner's cost of steps `s + 1 … T − 1` along the plan, under the model (the run's
+    /// cost, plus the speed penalty of [`SPEED_PENALTY_WEIGHT`] where the plan breaks the
+    /// task's `velocity_limits`).
     pub predicted_cost: f64,
     /// How the solve ended (`converged`, `max_iterations`, …).
     pub status: String,
@@ -130,14 +139,14 @@ pub struct MpcSummary {
     pub steps_skipped: usize,
     /// Step messages refused (another token, dimensions, no model file).
     pub steps_refused: usize,
-    /// Median plan latency [ms] (NaN without plans).
-    pub latency_ms_median: f64,
+    /// Median plan latency [ms] (none without plans).
+    pub latency_ms_median: Option<f64>,
     /// 99th percentile of the plan latency [ms].
-    pub latency_ms_p99: f64,
+    pub latency_ms_p99: Option<f64>,
     /// Largest plan latency [ms].
-    pub latency_ms_max: f64,
+    pub latency_ms_max: Option<f64>,
     /// Mean iLQR iterations per plan.
-    pub iterations_mean: f64,
+    pub iterations_mean: Option<f64>,
     /// Why it stopped.
     pub stopped: String,
 }
@@ -186,6 +195,45 @@ pub fn latency_figures(run_dir: &Path) -> Result<Option<(f64, f64)>, RunDirError
 /// step, and an iteration whose step does not pass by 1/8 leaves the warm start (a valid plan)
 /// in place.
 pub const PLAN_ALPHAS: [f64; 4] = [1.0, 0.5, 0.25, 0.125];
+
+/// The planner's cost: the run's `cost`, with the speed penalty of [`SPEED_PENALTY_WEIGHT`] when
+/// the task has `velocity_limits` (and joint velocities in its state).
+pub fn planning_cost<'a>(cfg: &'a RunConfig, cost: &'a dyn Cost) -> Box<dyn Cost + 'a> {
+    let t = &cfg.task;
+    match (
+        &t.velocity_limits,
+        t.block_start(StateBlock::JointVelocities),
+    ) {
+        (Some(limits), Some(qd_at)) => Box::new(SpeedPenalty {
+            inner: cost,
+            qd_at,
+            limits,
+            weight: SPEED_PENALTY_WEIGHT,
+        }),
+        _ => Box::new(Borrowed(cost)),
+    }
+}
+
+/// A borrowed cost as a boxed one.
+struct Borrowed<'a>(&'a dyn Cost);
+
+impl Cost for Borrowed<'_> {
+    fn calc(&self, data: &mut CostData, x: &[DVector<f64>], u: &[DVector<f64>]) {
+        self.0.calc(data, x, u);
+    }
+    fn calc_diff(&self, data: &mut CostData, x: &[DVector<f64>], u: &[DVector<f64>]) {
+        self.0.calc_diff(data, x, u);
+    }
+    fn calc_diff_from(
+        &self,
+        data: &mut CostData,
+        x: &[DVector<f64>],
+        u: &[DVector<f64>],
+        first: usize,
+    ) {
+        self.0.calc_diff_from(data, x, u, first);
+    }
+}
 
 /// The iLQR settings of a plan: the task's torque limits, `iterations` per plan, the line
 /// search of [`PLAN_ALPHAS`].
@@ -398,7 +446,8 @@ impl State {
         let x = DVector::from_column_slice(&s.x[..dx]);
         let u = DVector::from_column_slice(&s.u[..du]);
         let pm = &self.models[&s.policy_id];
-        let cost = self.costs[&s.condition].as_ref();
+        let planning = planning_cost(&self.cfg, self.costs[&s.condition].as_ref());
+        let cost = planning.as_ref();
         let mut x1 = DVector::zeros(dx);
         let previous = self
             .last
@@ -581,14 +630,10 @@ pub fn run(opts: &MpcOptions, stop: &dyn Fn() -> bool) -> anyhow::Result<MpcSumm
         plans: n,
         steps_skipped: skipped,
         steps_refused: state.refused,
-        latency_ms_median: quantile(&state.latencies, 0.5),
-        latency_ms_p99: quantile(&state.latencies, 0.99),
-        latency_ms_max: state.latencies.iter().copied().fold(f64::NAN, f64::max),
-        iterations_mean: if n > 0 {
-            state.iterations_sum as f64 / n as f64
-        } else {
-            f64::NAN
-        },
+        latency_ms_median: (n > 0).then(|| quantile(&state.latencies, 0.5)),
+        latency_ms_p99: (n > 0).then(|| quantile(&state.latencies, 0.99)),
+        latency_ms_max: (n > 0).then(|| state.latencies.iter().copied().fold(0.0, f64::max)),
+        iterations_mean: (n > 0).then(|| state.iterations_sum as f64 / n as f64),
         stopped,
     };
     let text = serde_json::to_string_pretty(&summary)?;
@@ -596,8 +641,8 @@ pub fn run(opts: &MpcOptions, stop: &dyn Fn() -> bool) -> anyhow::Result<MpcSumm
     info!(
         "{} plans, latency median {:.3} ms, p99 {:.3} ms ({}); {} steps skipped, {} refused",
         n,
-        summary.latency_ms_median,
-        summary.latency_ms_p99,
+        summary.latency_ms_median.unwrap_or(f64::NAN),
+        summary.latency_ms_p99.unwrap_or(f64::NAN),
         summary.stopped,
         skipped,
         state.refused
