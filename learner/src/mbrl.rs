@@ -181,7 +181,8 @@ impl ModelLearner {
         limits: Option<&[f64]>,
         iterations: usize,
         max_feedback: Option<f64>,
-    ) -> Result<&Plan, GpsError> {
+        tracking: Option<&DVector<f64>>,
+    ) -> Result<&mut Plan, GpsError> {
         let fit = self
             .fitted
             .as_ref()
@@ -191,7 +192,7 @@ impl ModelLearner {
             Some(p) if p.u.len() == t_n => p.u.clone(),
             _ => vec![DVector::zeros(nu); t_n],
         };
-        let mut plan = ilqr_on_fits(fit, cost, x0, warm, limits, iterations)?;
+        let mut plan = ilqr_on_fits(fit, cost, x0, warm, limits, iterations, tracking)?;
         if let Some(b) = max_feedback {
             for k in &mut plan.k {
                 for v in k.iter_mut() {
@@ -229,6 +230,158 @@ impl ModelLearner {
     pub fn take_back(&mut self) -> Option<(LinearGaussianController, Vec<DVector<f64>>)> {
         self.previous.take()
     }
+}
+
+/// The fraction of the executor's speed limits (`task.velocity_limits`) a plan keeps to: the
+/// plan's speeds are a learned model's prediction, and the arm that runs the policy deviates
+/// from them.
+pub const PLAN_SPEED_FRACTION: f64 = 0.4;
+
+/// The weight of the plan's speed penalty, per (rad/s)² beyond the limit and step.
+pub const PLAN_SPEED_WEIGHT: f64 = 1e5;
+
+/// A cost plus `½ w Σ_j max(0, |q̇_j| − v_j)²` per step: the plan on a learned model kept within
+/// the executor's speed limits `v` (which abort an episode beyond them), as the known-model
+/// baseline is.
+pub struct SpeedLimited<'a> {
+    /// The run's cost.
+    pub inner: &'a dyn Cost,
+    /// The first joint-velocity index of the state.
+    pub qd_at: usize,
+    /// The limits `v_j` [rad/s].
+    pub limits: Vec<f64>,
+    /// `w`.
+    pub weight: f64,
+}
+
+impl SpeedLimited<'_> {
+    fn add(&self, data: &mut learner_core::cost::CostData, x: &[DVector<f64>], diff: bool) {
+        for (t, xt) in x.iter().enumerate() {
+            for (j, v) in self.limits.iter().enumerate() {
+                let i = self.qd_at + j;
+                let e = xt[i].abs() - v;
+                if e > 0.0 {
+                    data.l[t] += 0.5 * self.weight * e * e;
+                    if diff {
+                        data.lx[t][i] += self.weight * e * xt[i].signum();
+                        data.lxx[t][(i, i)] += self.weight;
+                    }
+                }
+            }
+        }
+    }
+}
+
+impl Cost for SpeedLimited<'_> {
+    fn calc(
+        &self,
+        data: &mut learner_core::cost::CostData,
+        x: &[DVector<f64>],
+        u: &[DVector<f64>],
+    ) {
+        self.inner.calc(data, x, u);
+        self.add(data, x, false);
+    }
+    fn calc_diff(
+        &self,
+        data: &mut learner_core::cost::CostData,
+        x: &[DVector<f64>],
+        u: &[DVector<f64>],
+    ) {
+        self.inner.calc_diff(data, x, u);
+        self.add(data, x, true);
+    }
+}
+
+/// Makes a plan's states `x̂_t` consistent with the arm, in place: joint positions clamped into
+/// the plant's position limits less `margin` [rad], joint speeds into `task.velocity_limits`
+/// (when given), and the end-effector points and their velocities recomputed from the joints by
+/// the plant's kinematics. A plan on a learned model predicts the end-effector blocks by the
+/// model's linear fits, which far from the data put them where the arm cannot be (and
+/// controller-rt refuses a policy whose `x̂` leaves its state range); the policy's feedback then
+/// acts about a state the arm can be in.
+pub fn consistent_nominal(
+    cfg: &RunConfig,
+    kin: Option<&crate::baseline::PlantKinematics>,
+    margin: f64,
+    xs: &mut [DVector<f64>],
+) {
+    use crate::config::StateBlock;
+    use learner_core::cost::Kinematics;
+    use sim_plant::plant::Plant;
+    let task = &cfg.task;
+    let n = task.joints;
+    let q_at = task.block_start(StateBlock::JointPositions);
+    let qd_at = task.block_start(StateBlock::JointVelocities);
+    let ee_at = task.block_start(StateBlock::EePoints);
+    let eev_at = task.block_start(StateBlock::EePointVelocities);
+    let limits = sim_plant::any::AnyPlant::from_name(&task.plant, None)
+        .map(|p| p.limits().position.clone())
+        .unwrap_or_default();
+    for x in xs.iter_mut() {
+        if let Some(q) = q_at {
+            for (j, lim) in limits.iter().enumerate().take(n) {
+                if let Some([lo, hi]) = lim {
+                    x[q + j] = x[q + j].clamp(lo + margin, hi - margin);
+                }
+            }
+        }
+        if let (Some(qd), Some(v)) = (qd_at, &task.velocity_limits) {
+            for (j, b) in v.iter().enumerate().take(n) {
+                x[qd + j] = x[qd + j].clamp(-0.95 * b, 0.95 * b);
+            }
+        }
+        let (Some(q), Some(k)) = (q_at, kin) else {
+            continue;
+        };
+        let qv: Vec<f64> = x.as_slice()[q..q + n].to_vec();
+        let (p, jac) = k.points_and_jacobian(&qv);
+        if p.iter().any(|v| !v.is_finite()) {
+            continue;
+        }
+        if let Some(e) = ee_at
+            && e + p.len() <= x.len()
+        {
+            x.rows_mut(e, p.len()).copy_from(&p);
+        }
+        if let (Some(ev), Some(qd)) = (eev_at, qd_at) {
+            let v = &jac * x.rows(qd, n);
+            if ev + v.len() <= x.len() {
+                x.rows_mut(ev, v.len()).copy_from(&v);
+            }
+        }
+    }
+}
+
+/// The tracking weights of the plans' feedback: the initial controller's LQR hold cost
+/// (`init_lqr`: `stiffness / init_var` on the joint positions, `stiffness · stiffness_vel /
+/// init_var` on the joint speeds, `1 / init_var` on the actions), so the plan's policy holds to
+/// its nominal against the exploration noise at least as the initial controller held its start
+/// (with the task's cost alone the gains come out weak: the cost hardly weighs the state). `None`
+/// for `init_pd`.
+pub fn tracking_weights(cfg: &RunConfig) -> Option<DVector<f64>> {
+    use crate::config::{InitialController, StateBlock};
+    let InitialController::Lqr {
+        init_var,
+        stiffness,
+        stiffness_vel,
+        ..
+    } = &cfg.initial_controller
+    else {
+        return None;
+    };
+    let task = &cfg.task;
+    let (dx, du) = (task.dx(), task.du());
+    let mut h = DVector::zeros(dx + du);
+    if let Some(q) = task.block_start(StateBlock::JointPositions) {
+        h.rows_mut(q, task.joints).fill(stiffness / init_var);
+    }
+    if let Some(qd) = task.block_start(StateBlock::JointVelocities) {
+        h.rows_mut(qd, task.joints)
+            .fill(stiffness * stiffness_vel / init_var);
+    }
+    h.rows_mut(dx, du).fill(1.0 / init_var);
+    Some(h)
 }
 
 /// Per step, the mean and (population) covariance of `[x_t; u_t]` over episodes (`T×dX`,
@@ -307,6 +460,10 @@ fn clamp(u: &mut DVector<f64>, limits: Option<&[f64]>) {
 /// iteration the cost's second-order expansion about the nominal, an LQR backward pass (`μ I`
 /// added to `C_uu`), and a line search `u = ū + α (K x̄ + k − ū) + K (x − x̄)` on the model's
 /// rollout; μ grows ×10 on a failed iteration and shrinks ÷2 on a success.
+///
+/// The feedback gains come from a last backward pass about the final nominal with `tracking`
+/// (diagonal weights over `[x; u]`, when given) added to the cost's Hessian: an LQR tracking
+/// controller about the plan at least as stiff as that cost makes it ([`tracking_weights`]).
 pub fn ilqr_on_fits(
     fit: &LinearGaussianDynamics,
     cost: &dyn Cost,
@@ -314,6 +471,7 @@ pub fn ilqr_on_fits(
     mut us: Vec<DVector<f64>>,
     limits: Option<&[f64]>,
     iterations: usize,
+    tracking: Option<&DVector<f64>>,
 ) -> Result<Plan, GpsError> {
     let (nx, t_n) = (x0.len(), us.len());
     let nu = us.first().map_or(0, |u| u.len());
@@ -331,13 +489,21 @@ pub fn ilqr_on_fits(
     let mut accepted = 0;
     let mut gains = vec![DMatrix::zeros(nu, nx); t_n];
     let mut have_gains = false;
-    for _ in 0..iterations.max(1) + 1 {
+    // The optimisation passes, then one pass about the final nominal for the gains (with the
+    // tracking weights), however the optimisation ended.
+    let mut last_pass = false;
+    for _ in 0..iterations.max(1) + 40 {
         let d = cost.eval(&xs, &us);
         let e = quadratic_about_origin(&[(&xs, &us, &d)]);
         let mut cm = e.cm;
         for c in &mut cm {
             for i in nx..nx + nu {
                 c[(i, i)] += mu;
+            }
+            if last_pass && let Some(h) = tracking {
+                for i in 0..(nx + nu).min(h.len()) {
+                    c[(i, i)] += h[i];
+                }
             }
         }
         let problem = LqrProblem {
@@ -354,13 +520,21 @@ pub fn ilqr_on_fits(
             if mu > 1e10 {
                 break;
             }
+            if !last_pass && mu > 1e3 {
+                last_pass = true;
+                mu = 1e-6;
+            }
             continue;
         }
-        gains.clone_from(&sol.feedback);
-        have_gains = true;
-        if accepted >= iterations {
-            // The last pass only refreshes the gains about the final nominal.
+        if last_pass {
+            gains.clone_from(&sol.feedback);
+            have_gains = true;
             break;
+        }
+        if accepted >= iterations {
+            last_pass = true;
+            mu = 1e-6;
+            continue;
         }
         let mut improved = false;
         for alpha in (0..10).map(|i| 0.5_f64.powi(i)) {
@@ -399,12 +573,10 @@ pub fn ilqr_on_fits(
             mu = (mu * 0.5).max(1e-6);
         } else {
             mu = (mu * 10.0).max(1e-4);
-            if mu > 1e10 {
-                break;
-            }
-            // Converged (no descent left) when even a tiny step does not help at small μ.
+            // Converged (no descent left) when even a tiny step does not help at a large μ.
             if mu > 1e3 {
-                break;
+                last_pass = true;
+                mu = 1e-6;
             }
         }
     }
@@ -485,6 +657,7 @@ mod tests {
             vec![DVector::zeros(1); 60],
             Some(&[5.0]),
             20,
+            None,
         )
         .unwrap();
         assert!(p.cost < 0.2 * start, "{} vs {start}", p.cost);

@@ -909,13 +909,40 @@ impl<'a> LearningRun<'a> {
         let fit_ms = thread_cpu_ms() - t0;
         let t1 = thread_cpu_ms();
         if refit || model.plan.is_none() {
+            let speed = match (
+                self.cfg.task.block_start(StateBlock::JointVelocities),
+                &self.cfg.task.velocity_limits,
+            ) {
+                (Some(qd_at), Some(v)) => Some(crate::mbrl::SpeedLimited {
+                    inner: self.costs[c].as_ref(),
+                    qd_at,
+                    limits: v.iter().map(|b| b * crate::mbrl::PLAN_SPEED_FRACTION).collect(),
+                    weight: crate::mbrl::PLAN_SPEED_WEIGHT,
+                }),
+                _ => None,
+            };
+            let cost: &dyn Cost = match &speed {
+                Some(s) => s,
+                None => self.costs[c].as_ref(),
+            };
             let plan = model.replan(
-                self.costs[c].as_ref(),
+                cost,
                 &x0,
                 self.cfg.task.action_limits.as_deref(),
                 alg.plan_iterations,
                 alg.max_feedback,
+                crate::mbrl::tracking_weights(self.cfg).as_ref(),
             )?;
+            debug!(
+                "iteration {it} condition {c}: plan cost {:.3} after {} iLQR iterations, largest |x̂|: {:?}, largest |K|: {:.1}",
+                plan.cost,
+                plan.iterations,
+                (0..plan.x[0].len())
+                    .map(|i| plan.x.iter().map(|x| x[i].abs()).fold(0.0, f64::max))
+                    .collect::<Vec<_>>(),
+                plan.k.iter().map(|k| k.amax()).fold(0.0, f64::max)
+            );
+            crate::mbrl::consistent_nominal(self.cfg, self.kin.as_ref(), 0.06, &mut plan.x);
             if plan.gains_clipped > 0 {
                 warn!(
                     "iteration {it} condition {c}: {} gains of the plan clipped to algorithm.max_feedback",
