@@ -18,6 +18,7 @@ pub mod gps;
 pub mod json_io;
 pub mod mbrl;
 pub mod mpc_hook;
+pub mod mpc_model;
 pub mod npz;
 pub mod observer;
 pub mod plot;
