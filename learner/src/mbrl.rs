@@ -75,6 +75,10 @@ pub struct ModelLearner {
     previous: Option<(LinearGaussianController, Vec<DVector<f64>>)>,
 }
 
+fn rows(m: &DMatrix<f64>) -> Vec<DVector<f64>> {
+    (0..m.nrows()).map(|t| m.row(t).transpose()).collect()
+}
+
 fn to_matrix(rows: &[DVector<f64>]) -> DMatrix<f64> {
     let n = rows.first().map_or(0, |r| r.len());
     DMatrix::from_fn(rows.len(), n, |t, j| rows[t][j])
@@ -160,10 +164,36 @@ impl ModelLearner {
         Ok(em.iterations)
     }
 
-    /// Per step, the mean and covariance of `[x_t; u_t]` over the model's data (what decides
-    /// whether a state is near the per-step fit's data).
-    pub fn step_statistics(&self) -> Vec<(DVector<f64>, DMatrix<f64>)> {
-        step_statistics(&self.x, &self.u)
+    /// The model as the MPC process reads it: the mixture, and per step the fit with the mean
+    /// and posterior covariance of `[x_t; u_t]` over the model's data.
+    pub fn learned_model(
+        &self,
+    ) -> Result<learner_core::mpc::LearnedModelData, learner_core::mpc::MpcError> {
+        let fitted = self
+            .fitted
+            .as_ref()
+            .ok_or_else(|| learner_core::mpc::MpcError::Invalid {
+                field: "steps".into(),
+                reason: "no model fitted yet".into(),
+            })?;
+        let fd = learner_core::gps::FittedDynamics {
+            dynamics: learner_core::traj_opt::lg_update::LinearGaussianDynamics {
+                fm: fitted.fm.clone(),
+                fv: fitted.fv.clone(),
+                dyn_covar: fitted.dyn_covar.clone(),
+            },
+            x0mu: DVector::zeros(0),
+            x0sigma: DMatrix::zeros(0, 0),
+            em_iterations: 0,
+        };
+        let xs: Vec<Vec<DVector<f64>>> = self.x.iter().map(rows).collect();
+        let us: Vec<Vec<DVector<f64>>> = self.u.iter().map(rows).collect();
+        let trajectories: Vec<Trajectory<'_>> = xs
+            .iter()
+            .zip(&us)
+            .map(|(x, u)| Trajectory { x, u })
+            .collect();
+        learner_core::mpc::LearnedModelData::from_fit(&self.prior, &fd, &trajectories)
     }
 
     /// The noise covariances `Σ_t` of the plans' policies.
@@ -240,9 +270,14 @@ pub const PLAN_SPEED_FRACTION: f64 = 0.4;
 /// The weight of the plan's speed penalty, per (rad/s)² beyond the limit and step.
 pub const PLAN_SPEED_WEIGHT: f64 = 1e5;
 
-/// A cost plus `½ w Σ_j max(0, |q̇_j| − v_j)²` per step: the plan on a learned model kept within
-/// the executor's speed limits `v` (which abort an episode beyond them), as the known-model
-/// baseline is.
+/// How far inside the plant's joint position limits a plan keeps [rad] (the executor aborts an
+/// episode within its `position_margin`, 0.05 rad for the Jaco 2).
+pub const PLAN_POSITION_MARGIN: f64 = 0.15;
+
+/// A cost plus `½ w Σ_j max(0, |q̇_j| − v_j)²` and `½ w Σ_j (distance of q_j beyond [lo_j, hi_j])²`
+/// per step: the plan on a learned model kept within the executor's speed limits `v` and inside
+/// the joint position limits (both abort an episode beyond them), as the known-model baseline
+/// keeps to the speed limits.
 pub struct SpeedLimited<'a> {
     /// The run's cost.
     pub inner: &'a dyn Cost,
@@ -250,6 +285,9 @@ pub struct SpeedLimited<'a> {
     pub qd_at: usize,
     /// The limits `v_j` [rad/s].
     pub limits: Vec<f64>,
+    /// The first joint-position index of the state and the ranges `[lo_j, hi_j]` (`None`:
+    /// unlimited).
+    pub positions: Option<(usize, Vec<Option<[f64; 2]>>)>,
     /// `w`.
     pub weight: f64,
 }
@@ -257,19 +295,45 @@ pub struct SpeedLimited<'a> {
 impl SpeedLimited<'_> {
     fn add(&self, data: &mut learner_core::cost::CostData, x: &[DVector<f64>], diff: bool) {
         for (t, xt) in x.iter().enumerate() {
-            for (j, v) in self.limits.iter().enumerate() {
-                let i = self.qd_at + j;
-                let e = xt[i].abs() - v;
+            let mut hinge = |i: usize, e: f64, sign: f64| {
                 if e > 0.0 {
                     data.l[t] += 0.5 * self.weight * e * e;
                     if diff {
-                        data.lx[t][i] += self.weight * e * xt[i].signum();
+                        data.lx[t][i] += self.weight * e * sign;
                         data.lxx[t][(i, i)] += self.weight;
+                    }
+                }
+            };
+            for (j, v) in self.limits.iter().enumerate() {
+                let i = self.qd_at + j;
+                hinge(i, xt[i].abs() - v, xt[i].signum());
+            }
+            if let Some((q_at, ranges)) = &self.positions {
+                for (j, r) in ranges.iter().enumerate() {
+                    if let Some([lo, hi]) = r {
+                        let i = q_at + j;
+                        hinge(i, xt[i] - hi, 1.0);
+                        hinge(i, lo - xt[i], -1.0);
                     }
                 }
             }
         }
     }
+}
+
+/// The joint position ranges a plan keeps to: the plant's limits less `margin` (`None` for an
+/// unlimited joint).
+pub fn plan_position_ranges(cfg: &RunConfig, margin: f64) -> Vec<Option<[f64; 2]>> {
+    use sim_plant::plant::Plant;
+    sim_plant::any::AnyPlant::from_name(&cfg.task.plant, None)
+        .map(|p| {
+            p.limits()
+                .position
+                .iter()
+                .map(|l| l.map(|[lo, hi]| [lo + margin, hi - margin]))
+                .collect()
+        })
+        .unwrap_or_default()
 }
 
 impl Cost for SpeedLimited<'_> {
@@ -353,6 +417,11 @@ pub fn consistent_nominal(
     }
 }
 
+/// How much stiffer than the initial controller's hold the plans' tracking is (its state weights
+/// × this): a plan on a learned model leads the arm where the model is least accurate, and weak
+/// gains let the arm drift from the plan into the executor's limits.
+pub const TRACKING_STIFFNESS: f64 = 100.0;
+
 /// The tracking weights of the plans' feedback: the initial controller's LQR hold cost
 /// (`init_lqr`: `stiffness / init_var` on the joint positions, `stiffness · stiffness_vel /
 /// init_var` on the joint speeds, `1 / init_var` on the actions), so the plan's policy holds to
@@ -380,49 +449,9 @@ pub fn tracking_weights(cfg: &RunConfig) -> Option<DVector<f64>> {
         h.rows_mut(qd, task.joints)
             .fill(stiffness * stiffness_vel / init_var);
     }
+    h.rows_mut(0, dx).scale_mut(TRACKING_STIFFNESS);
     h.rows_mut(dx, du).fill(1.0 / init_var);
     Some(h)
-}
-
-/// Per step, the mean and (population) covariance of `[x_t; u_t]` over episodes (`T×dX`,
-/// `T×dU` each).
-pub fn step_statistics(
-    x: &[DMatrix<f64>],
-    u: &[DMatrix<f64>],
-) -> Vec<(DVector<f64>, DMatrix<f64>)> {
-    let (Some(x0), Some(u0)) = (x.first(), u.first()) else {
-        return Vec::new();
-    };
-    let (t_n, dx, du) = (x0.nrows(), x0.ncols(), u0.ncols());
-    let n = x.len() as f64;
-    (0..t_n)
-        .map(|t| {
-            let ys: Vec<DVector<f64>> = x
-                .iter()
-                .zip(u)
-                .map(|(x, u)| {
-                    let mut y = DVector::zeros(dx + du);
-                    y.rows_mut(0, dx).copy_from(&x.row(t).transpose());
-                    y.rows_mut(dx, du).copy_from(&u.row(t).transpose());
-                    y
-                })
-                .collect();
-            let mean = ys.iter().fold(DVector::zeros(dx + du), |a, y| a + y) / n;
-            let cov = ys.iter().fold(DMatrix::zeros(dx + du, dx + du), |a, y| {
-                let d = y - &mean;
-                a + &d * d.transpose()
-            }) / n;
-            (mean, cov)
-        })
-        .collect()
-}
-
-/// Episodes as the `T×dX`, `T×dU` matrices of the dynamics fits.
-pub fn episode_matrices(episodes: &[Trajectory<'_>]) -> (Vec<DMatrix<f64>>, Vec<DMatrix<f64>>) {
-    (
-        episodes.iter().map(|e| to_matrix(e.x)).collect(),
-        episodes.iter().map(|e| to_matrix(e.u)).collect(),
-    )
 }
 
 /// The model's rollout of `us` from `x0`: `T` states (`x_{t+1} = F_t [x_t; u_t] + f_t`).

@@ -6,11 +6,7 @@ use learner_core::gps::{
     ConditionLearner, ControllerState, CostEvaluation, FittedDynamics, IterationReport,
     LearnerState,
 };
-/// Per-step fits `F_t`, `f_t`.
-type StepFits = (Vec<DMatrix<f64>>, Vec<DVector<f64>>);
-/// The mean and covariance of one step's `[x_t; u_t]`.
-type StepStats = (DVector<f64>, DMatrix<f64>);
-use nalgebra::{DMatrix, DVector};
+use nalgebra::DVector;
 use shared_types::{PolicyHeader, PolicyMsg, PolicyRejected, Zeroed};
 use tracing::{debug, info, warn};
 
@@ -153,6 +149,9 @@ pub enum RunError {
     /// The learning iteration.
     #[error(transparent)]
     Gps(#[from] learner_core::gps::GpsError),
+    /// The learned model for MPC.
+    #[error(transparent)]
+    Mpc(#[from] learner_core::mpc::MpcError),
     /// The plant's admin service (the evaluation's disturbances).
     #[error(transparent)]
     Admin(#[from] crate::client::AdminError),
@@ -288,6 +287,9 @@ pub fn run(
     obs.run_started(run.next_iteration, run.iterations, n_cond);
     for it in run.next_iteration..run.iterations {
         run.iteration(it, obs)?;
+        if run.stopped_at.is_some() {
+            break;
+        }
     }
     obs.evaluation_started();
     let noise_free = run.evaluate()?;
@@ -347,9 +349,9 @@ struct LearningRun<'a> {
     kind: AlgorithmKind,
     /// Per condition, the global model and plan of the model-based algorithms (`None` for GPS).
     models: Vec<Option<ModelLearner>>,
-    /// GPS: per condition, the last iteration's per-step fit and the per-step statistics of its
-    /// data (the learned model MPC plans on).
-    gps_fits: Vec<Option<(StepFits, Vec<StepStats>)>>,
+    /// GPS: per condition, the learned model of the last iteration's fit (what MPC plans on in
+    /// the evaluation), when the run needs one.
+    gps_models: Vec<Option<learner_core::mpc::LearnedModelData>>,
     costs: Vec<Box<dyn Cost>>,
     kin: Option<PlantKinematics>,
     /// The last iteration to run, exclusive.
@@ -360,6 +362,9 @@ struct LearningRun<'a> {
     /// `[request id, episode id]` of every episode learnt from, in order.
     used: Vec<[u64; 2]>,
     all_metrics: Vec<IterationMetrics>,
+    /// The iteration at which a model-based run stopped learning (every episode of its plan
+    /// aborted), if it did.
+    stopped_at: Option<usize>,
     /// The admin client of a simulated plant (the evaluation's disturbances), once opened.
     admin: Option<crate::client::AdminClient>,
     /// The MPC process, once started.
@@ -471,7 +476,7 @@ impl<'a> LearningRun<'a> {
             learners,
             kind: cfg.algorithm.kind,
             models,
-            gps_fits: vec![None; n_cond],
+            gps_models: vec![None; n_cond],
             costs,
             kin,
             iterations: opts.iterations.unwrap_or(cfg.run.iterations),
@@ -482,6 +487,7 @@ impl<'a> LearningRun<'a> {
             all_metrics,
             admin: None,
             planner: None,
+            stopped_at: None,
             policy_ids_retaken: 0,
             request_ids_retaken: 0,
             run_start: Instant::now(),
@@ -518,8 +524,24 @@ impl<'a> LearningRun<'a> {
             let n = self.cfg.run.samples_per_iteration;
             // MPC (v1.5): from iteration 1 on, the MPC process re-plans every episode.
             let planned = self.kind == AlgorithmKind::Mpc && it >= 1;
-            let (episodes, dropped) =
-                self.collect(c, n, true, Some(&RunDir::policy_name(it, c)), planned)?;
+            let collected = self.collect(c, n, true, Some(&RunDir::policy_name(it, c)), planned);
+            let (episodes, dropped) = match collected {
+                // A model-based plan that the executor aborts in every episode (its speed or
+                // position limits) gives no data to learn from: the learning stops, and the
+                // evaluation runs the controller before it.
+                Err(RunError::Client(crate::client::ClientError::Timeout(attempts, _)))
+                    if self.kind.is_model_based_planning() && it > 0 =>
+                {
+                    warn!(
+                        "iteration {it} condition {c}: no clean episode of the {} plan in {attempts} attempts (aborted by the executor's limits); the learning stops, the evaluation runs the previous controller",
+                        self.kind.name()
+                    );
+                    self.take_back(c);
+                    self.stopped_at = Some(it);
+                    return Ok(());
+                }
+                other => other?,
+            };
             for e in &episodes {
                 self.used.push([e.request_id, e.episode_id]);
             }
@@ -528,11 +550,13 @@ impl<'a> LearningRun<'a> {
                 self.model_step(it, c, &refs)?
             } else {
                 let (cost, model, fit_ms) = self.fit(c, &refs)?;
-                let (x, u) = crate::mbrl::episode_matrices(&trajectories(&refs));
-                self.gps_fits[c] = Some((
-                    (model.dynamics.fm.clone(), model.dynamics.fv.clone()),
-                    crate::mbrl::step_statistics(&x, &u),
-                ));
+                if self.cfg.disturbance.kind != DisturbanceKind::None {
+                    self.gps_models[c] = Some(learner_core::mpc::LearnedModelData::from_fit(
+                        self.learners[c].prior(),
+                        &model,
+                        &trajectories(&refs),
+                    )?);
+                }
                 let (r, update_ms) = self.update(c, cost, model)?;
                 (r, fit_ms, update_ms)
             };
@@ -916,7 +940,23 @@ impl<'a> LearningRun<'a> {
                 (Some(qd_at), Some(v)) => Some(crate::mbrl::SpeedLimited {
                     inner: self.costs[c].as_ref(),
                     qd_at,
-                    limits: v.iter().map(|b| b * crate::mbrl::PLAN_SPEED_FRACTION).collect(),
+                    limits: v
+                        .iter()
+                        .map(|b| b * crate::mbrl::PLAN_SPEED_FRACTION)
+                        .collect(),
+                    positions: self
+                        .cfg
+                        .task
+                        .block_start(StateBlock::JointPositions)
+                        .map(|q| {
+                            (
+                                q,
+                                crate::mbrl::plan_position_ranges(
+                                    self.cfg,
+                                    crate::mbrl::PLAN_POSITION_MARGIN,
+                                ),
+                            )
+                        }),
                     weight: crate::mbrl::PLAN_SPEED_WEIGHT,
                 }),
                 _ => None,
@@ -1263,54 +1303,50 @@ impl<'a> LearningRun<'a> {
     /// (`models/policy-<pid>.model`): the model-based algorithms' global model, or GPS's prior
     /// and last per-step fit.
     fn write_model(&mut self, c: usize, pid: u64) -> Result<(), RunError> {
-        let learner = &self.learners[c];
-        let (gmm, fit, stats) = match &self.models[c] {
-            Some(m) => (
-                m.prior().gmm().map(|g| g.state()),
-                m.fitted.as_ref().map(|f| (f.fm.clone(), f.fv.clone())),
-                m.step_statistics(),
-            ),
-            None => {
-                let (fit, stats) = self.gps_fits[c].clone().unzip();
-                (
-                    learner.state().prior.and_then(|p| p.gmm),
-                    fit,
-                    stats.unwrap_or_default(),
-                )
-            }
+        let model = match &self.models[c] {
+            Some(m) => Some(m.learned_model()?),
+            None => self.gps_models[c].clone(),
         };
-        let (Some(gmm), Some(fit)) = (gmm, fit) else {
+        let Some(model) = model else {
             return Err(RunError::Other(format!(
                 "MPC for policy {pid}: condition {c} has no learned model yet"
             )));
         };
-        let steps = fit
-            .0
-            .into_iter()
-            .zip(fit.1)
-            .zip(stats)
-            .map(|((fm, fv), (mean, cov))| (fm, fv, mean, cov))
-            .collect();
-        let c_ctrl = &learner.controller;
-        let inputs = crate::mpc_hook::ModelInputs {
+        let learner = &self.learners[c];
+        let ctrl = &learner.controller;
+        let t_n = ctrl.horizon();
+        let file = crate::mpc_model::MpcModelFile {
             policy_id: pid,
-            condition: c,
-            gmm,
-            steps,
-            nominal_x: learner.nominal.clone(),
-            nominal_u: (0..c_ctrl.horizon())
-                .map(|t| match learner.nominal.get(t) {
-                    Some(x) => &c_ctrl.feedback[t] * x + &c_ctrl.feedforward[t],
-                    None => c_ctrl.feedforward[t].clone(),
+            condition: c as u32,
+            model,
+            nominal_x: (0..t_n)
+                .map(|t| {
+                    learner
+                        .nominal
+                        .get(t)
+                        .map_or_else(|| vec![0.0; ctrl.nx()], |x| x.as_slice().to_vec())
                 })
                 .collect(),
-            noise_chol: c_ctrl
+            nominal_u: (0..t_n)
+                .map(|t| {
+                    let u = match learner.nominal.get(t) {
+                        Some(x) => &ctrl.feedback[t] * x + &ctrl.feedforward[t],
+                        None => ctrl.feedforward[t].clone(),
+                    };
+                    u.as_slice().to_vec()
+                })
+                .collect(),
+            // L = Rᵀ (Σ = Rᵀ R), column-major.
+            noise_chol: ctrl
                 .chol_pol_covar
                 .iter()
-                .map(|r| r.transpose())
+                .map(|r| r.transpose().as_slice().to_vec())
                 .collect(),
         };
-        crate::mpc_hook::write_model(self.rd.root(), &inputs).map_err(RunError::Other)
+        file.validate()
+            .map_err(|e| RunError::Other(format!("the model file of policy {pid}: {e}")))?;
+        crate::mpc_model::write_model(self.rd.root(), &file)?;
+        Ok(())
     }
 
     /// The known-model optimum of each condition, from the noise-free episode's actions: its
@@ -1392,6 +1428,7 @@ impl<'a> LearningRun<'a> {
             wall_s_per_iteration: self.run_start.elapsed().as_secs_f64() / iterations_here,
             learner_ms_per_iteration: self.learner_ms / iterations_here,
             algorithm: self.kind.name().into(),
+            stopped_at_iteration: self.stopped_at,
             episodes_total: self.dataset.episodes().len() as u64,
             transitions_used: self.transitions_used(),
             mpc_noise_free_cost: eval_mean(&nf.episodes, "b", |e| e.cost),

@@ -217,6 +217,10 @@ pub struct Summary {
     /// The algorithm (`gps`, `mpc`, `mbrl-v0.5`, `mbrl-v1.0`; absent before 2026-12-25: `gps`).
     #[serde(default = "gps_name")]
     pub algorithm: String,
+    /// The iteration at which a model-based run stopped learning because the executor aborted
+    /// every episode of its plan (`null`: it ran every iteration).
+    #[serde(default)]
+    pub stopped_at_iteration: Option<usize>,
     /// Episodes in the dataset (every episode the controller ran for the run, the evaluation's
     /// included).
     #[serde(default)]
@@ -775,6 +779,7 @@ mod tests {
             wall_s_per_iteration: 1.0,
             learner_ms_per_iteration: 1.0,
             algorithm: "gps".into(),
+            stopped_at_iteration: None,
             episodes_total: 0,
             transitions_used: 0,
             mpc_noise_free_cost: None,

@@ -224,6 +224,7 @@ fn synthetic_run(dir: &Path, tweak: Tweak) {
         wall_s_per_iteration: if measured { 7.0 } else { 6.0 },
         learner_ms_per_iteration: if measured { 31.0 } else { 30.0 },
         algorithm: "gps".into(),
+        stopped_at_iteration: None,
         episodes_total: 0,
         transitions_used: 0,
         mpc_noise_free_cost: None,

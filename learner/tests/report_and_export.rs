@@ -110,6 +110,7 @@ fn synthetic_run(dir: &std::path::Path) {
         wall_s_per_iteration: 10.0,
         learner_ms_per_iteration: 12.0,
         algorithm: "gps".into(),
+        stopped_at_iteration: None,
         episodes_total: 0,
         transitions_used: 0,
         mpc_noise_free_cost: None,
