@@ -43,6 +43,9 @@ enum Command {
     /// Runs a recorded lockstep run again and reports the first difference.
     #[command(after_help = EXIT_CODES_HELP)]
     Replay(cli::replay::ReplayArgs),
+    /// The model-based RL progression side by side: algorithms × seeds, a table and plots.
+    #[command(after_help = EXIT_CODES_HELP)]
+    Compare(cli::compare::CompareArgs),
 }
 
 fn main() -> ExitCode {
@@ -57,6 +60,7 @@ fn main() -> ExitCode {
         Command::Demo(args) => cli::demo::run(args, v),
         Command::Report(args) => cli::report::run(args),
         Command::Replay(args) => cli::replay::run(args, v),
+        Command::Compare(args) => cli::compare::run(args, v),
     };
     match result {
         Ok(()) => ExitCode::from(exit::DONE),

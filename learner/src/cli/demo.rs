@@ -74,6 +74,9 @@ pub struct DemoArgs {
     /// mid-episode, or a payload at the end effector).
     #[arg(long, value_enum)]
     pub disturbance: Option<DisturbanceKind>,
+    /// Skip the known-model baseline (its summary keys are then null).
+    #[arg(long)]
+    pub no_baseline: bool,
 }
 
 /// Where a demo's time comes from.
@@ -813,7 +816,7 @@ pub fn run_demo(args: &DemoArgs, v: cli_common::Verbosity) -> anyhow::Result<Dem
         iterations: args.iterations,
         // The per-condition detail line (beside the progress's k/N, mean and ETA), unless -q.
         verbose: !v.quiet,
-        skip_baseline: false,
+        skip_baseline: args.no_baseline,
     };
     let mut progress = crate::progress::Progress::stderr("learner demo", v.quiet);
     let result = run_loop(&plan.cfg, &plan.learn_cfg, &dir, &opts, &mut progress);

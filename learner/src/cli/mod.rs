@@ -3,6 +3,7 @@
 //! Exit codes (the binary maps these errors): 0 done, 1 failure, 2 bad input ([`UsageError`], a
 //! bad configuration or input file), 130 interrupted ([`Interrupted`]); see `cli_common::exit`.
 
+pub mod compare;
 pub mod demo;
 pub mod export;
 pub mod fit;

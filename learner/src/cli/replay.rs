@@ -92,6 +92,7 @@ fn demo_args(info: &RunInfo, dir: &Path) -> Result<DemoArgs, UsageError> {
         plant,
         algorithm,
         disturbance: (disturbance != DisturbanceKind::None).then_some(disturbance),
+        no_baseline: false,
         iterations: Some(info.iterations),
         run_dir: Some(dir.to_path_buf()),
         clock: Clock::Sim,

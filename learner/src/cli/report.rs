@@ -104,6 +104,8 @@ struct RunData {
     episodes: Vec<Episode>,
     /// The policy id that ran in iteration `i` for condition `c`: `policy_ids[i][c]`.
     policy_ids: Vec<Vec<Option<u64>>>,
+    /// The evaluation's episodes (`evaluation.json`; empty for runs of before it).
+    evaluation: Vec<crate::rundir::EvaluationEpisode>,
 }
 
 impl RunData {
@@ -122,8 +124,22 @@ impl RunData {
             .collect()
     }
 
+    /// The evaluation episode `label` (`a`–`d`) of condition `c`, if the run has it.
+    fn evaluation_episode(&self, label: &str, c: usize) -> Option<&Episode> {
+        let ev = self
+            .evaluation
+            .iter()
+            .find(|e| e.label == label && e.condition == c)?;
+        self.episodes
+            .iter()
+            .find(|e| e.request_id == ev.request_id && e.episode_id == ev.episode_id)
+    }
+
     /// The noise-free episode of the final controller (after the last iteration's), if any.
     fn noise_free_episode(&self, last_it: usize, c: usize) -> Option<&Episode> {
+        if !self.evaluation.is_empty() {
+            return self.evaluation_episode("a", c);
+        }
         let pid = self.policy_ids.get(last_it)?.get(c).copied().flatten()?;
         self.episodes
             .iter()
@@ -205,6 +221,7 @@ pub fn write_report(dir: &Path) -> anyhow::Result<PathBuf> {
         metrics,
         episodes,
         policy_ids,
+        evaluation: rd.read_evaluation()?.unwrap_or_default(),
     };
     let cfg = &run.cfg;
     let metrics = &run.metrics;
@@ -346,6 +363,7 @@ pub fn write_report(dir: &Path) -> anyhow::Result<PathBuf> {
 
     // Trajectory distributions, condition 0: the first and the last iteration.
     let traj_notes = trajectory_pictures(&run, n_it, &rd, &mut pictures)?;
+    evaluation_picture(&run, &rd, &mut pictures)?;
 
     let mut md = String::new();
     let _ = writeln!(md, "# Learning run: {}\n", dir.display());
@@ -418,6 +436,53 @@ pub fn write_report(dir: &Path) -> anyhow::Result<PathBuf> {
                     s.untrusted_records_dropped, s.untrusted_statuses_dropped
                 ),
             ),
+            ("algorithm".into(), s.algorithm.clone()),
+            (
+                "learning stopped early (every episode of the plan aborted) at iteration".into(),
+                s.stopped_at_iteration
+                    .map_or_else(|| NOT_APPLICABLE.to_string(), |i| i.to_string()),
+            ),
+            (
+                "episodes run / transitions learnt from".into(),
+                format!("{} / {}", s.episodes_total, s.transitions_used),
+            ),
+            (
+                "(b) noise-free with MPC: cost".into(),
+                fmt_opt(s.mpc_noise_free_cost, 3),
+            ),
+            (
+                "(b) noise-free with MPC: final end-effector distance [m]".into(),
+                fmt_opt(s.mpc_noise_free_final_ee_distance, 4),
+            ),
+            (
+                "disturbance of (c) and (d)".into(),
+                s.disturbance.clone().unwrap_or_else(|| NOT_APPLICABLE.into()),
+            ),
+            (
+                "(c) disturbed, the controller alone: cost / final end-effector distance [m]"
+                    .into(),
+                format!(
+                    "{} / {}",
+                    fmt_opt(s.disturbed_cost, 3),
+                    fmt_opt(s.disturbed_final_ee_distance, 4)
+                ),
+            ),
+            (
+                "(d) disturbed, with MPC: cost / final end-effector distance [m]".into(),
+                format!(
+                    "{} / {}",
+                    fmt_opt(s.disturbed_mpc_cost, 3),
+                    fmt_opt(s.disturbed_mpc_final_ee_distance, 4)
+                ),
+            ),
+            (
+                "MPC plan latency (state in → plan published), median / p99 [ms]".into(),
+                format!(
+                    "{} / {}",
+                    fmt_opt(s.mpc_plan_latency_ms_median, 2),
+                    fmt_opt(s.mpc_plan_latency_ms_p99, 2)
+                ),
+            ),
             (
                 "wall time per iteration [s]".into(),
                 fmt_value(s.wall_s_per_iteration, 2),
@@ -485,6 +550,99 @@ pub fn write_report(dir: &Path) -> anyhow::Result<PathBuf> {
     let path = rd.path("report.md");
     crate::rundir::write_atomic(&path, md.as_bytes())?;
     Ok(path)
+}
+
+/// The labels of the evaluation's episodes and what they are.
+const EVALUATION_LABELS: [(&str, &str); 4] = [
+    ("a", "(a) undisturbed, the controller alone"),
+    ("b", "(b) undisturbed, with MPC"),
+    ("c", "(c) disturbed, the controller alone"),
+    ("d", "(d) disturbed, with MPC"),
+];
+
+/// The end-effector distance to the target over time of the evaluation's episodes (a)–(d) of
+/// condition 0 (`evaluation_distance.png`), when the run has (b), (c) or (d) and an end-effector
+/// target.
+fn evaluation_picture(
+    run: &RunData,
+    rd: &RunDir,
+    pictures: &mut Vec<(&'static str, &'static str, String)>,
+) -> anyhow::Result<()> {
+    let task = &run.cfg.task;
+    let (Some(target), Some(q_at)) = (
+        run.cfg.conditions[0].target_ee.as_ref(),
+        task.block_start(StateBlock::JointPositions),
+    ) else {
+        return Ok(());
+    };
+    if !run.evaluation.iter().any(|e| e.label != "a") {
+        return Ok(());
+    }
+    let Ok(plant) = AnyPlant::from_name(&task.plant, None) else {
+        return Ok(());
+    };
+    let mut data = plant.create_data();
+    let mut series = Vec::new();
+    for (i, (label, name)) in EVALUATION_LABELS.iter().enumerate() {
+        let Some(e) = run.evaluation_episode(label, 0) else {
+            continue;
+        };
+        let points = ee_path(&plant, &mut data, e, q_at, task.joints)
+            .iter()
+            .enumerate()
+            .map(|(t, p)| {
+                let d = (0..3)
+                    .map(|k| (p[k] - target.get(k).copied().unwrap_or(0.0)).powi(2))
+                    .sum::<f64>()
+                    .sqrt();
+                (t as f64 * task.dt, d)
+            })
+            .collect();
+        let color = PALETTE[i % PALETTE.len()];
+        series.push(if *label == "a" || *label == "c" {
+            Series::dashed(*name, points, color)
+        } else {
+            Series::line(*name, points, color)
+        });
+    }
+    let d = &run.cfg.disturbance;
+    let what = match d.kind {
+        crate::config::DisturbanceKind::Impulse => format!(
+            "an impulse of {:?} N·m for {} s from policy step {} ({:.2} s)",
+            d.tau,
+            d.duration_s,
+            d.step,
+            f64::from(d.step) * task.dt
+        ),
+        crate::config::DisturbanceKind::Payload => {
+            format!("a payload of {} kg at the end effector", d.payload_kg)
+        }
+        crate::config::DisturbanceKind::None => "none".into(),
+    };
+    rd_save(
+        rd,
+        "evaluation_distance.png",
+        Figure::single(
+            760,
+            400,
+            Plot {
+                title: "End-effector distance to the target: the last policy alone and with MPC"
+                    .into(),
+                x_label: "time [s]".into(),
+                y_label: "distance [m]".into(),
+                series,
+                ..Plot::default()
+            },
+        ),
+    )?;
+    pictures.push((
+        "Disturbed and undisturbed, alone and with MPC",
+        "evaluation_distance.png",
+        format!(
+            "Noise-free episodes of the last policy, condition 0, the same seed: dashed the policy alone, solid re-planned by MPC every policy step on the learned model; disturbance of (c) and (d): {what}."
+        ),
+    ));
+    Ok(())
 }
 
 /// The trajectory-distribution pictures of condition 0 (first and last iteration): joint
