@@ -161,6 +161,69 @@ fn a_plan_for_a_step_already_passed_runs_from_the_first_step_not_yet_started() {
 }
 
 #[test]
+fn a_plan_with_id_0_which_stands_for_the_policy_is_refused_and_never_runs() {
+    let mut t = with_plans();
+    t.r.io.requests.push_back(planned_request(1, 1));
+    t.until_steps(2);
+    let ep = t.episode();
+    let zero = PolicyRejected::IdNotIncreasing { last: 0, got: 0 };
+    assert_eq!(t.plans.offer(&plan(0, ep, 2, 1.0)), Err(zero));
+    let st = t.status();
+    assert_eq!(st.last_plan_reject(), Some(zero));
+    assert_eq!((st.plans_accepted, st.plans_rejected), (0, 1));
+    t.until_steps(5);
+    assert_eq!(t.plans.offer(&plan(1, ep, 5, 2.0)), Ok(1));
+    t.until_episodes(1);
+    let rec = t.record(0);
+    for s in 0..10 {
+        let (want_id, want_u) = if s < 5 { (0, 0.0) } else { (1, row(2.0, s)) };
+        assert_eq!((rec.plan_id[s], rec.u[s][0]), (want_id, want_u), "step {s}");
+    }
+    assert_eq!(rec.plans_applied, 1);
+}
+
+/// The lockstep wait for step t's plan ends on the refusal of a plan the planner made for step
+/// t of this episode (it answered), not on the refusal of a stale plan (an earlier episode's, or
+/// one made for an earlier step) nor of a foreign (untrusted) message.
+#[test]
+fn only_the_refusal_of_a_plan_for_this_step_ends_the_wait_for_it() {
+    let mut t = with_plans();
+    t.r.io.requests.push_back(planned_request(1, 2));
+    t.until_steps(11);
+    let ep = t.episode();
+    let prev = t.r.io.steps[0].episode_id;
+    assert!(ep > prev);
+    assert_eq!(t.next_step(), 1);
+    assert!(t.r.exec.waits_for_plan(), "step 1 waits for its plan");
+    let stale = PolicyRejected::PlanForAnotherEpisode {
+        got: prev,
+        running: ep,
+    };
+    assert_eq!(t.plans.offer(&plan(5, prev, 9, 1.0)), Err(stale));
+    assert!(t.r.exec.waits_for_plan(), "a stale plan's refusal");
+    let mut untrusted = plan(6, ep, 1, 1.0);
+    untrusted.token = TOKEN + 1;
+    assert_eq!(t.plans.offer(&untrusted), Err(PolicyRejected::Untrusted));
+    assert!(t.r.exec.waits_for_plan(), "a foreign message's refusal");
+    let nan = PolicyRejected::NonFinite {
+        field: shared_types::PolicyField::Feedback,
+        step: 9,
+    };
+    let mut early = plan(7, ep, 0, 1.0);
+    early.feedback[9][0] = f64::NAN;
+    assert_eq!(t.plans.offer(&early), Err(nan));
+    assert!(
+        t.r.exec.waits_for_plan(),
+        "the refusal of a plan for step 0"
+    );
+    let mut bad = plan(8, ep, 1, 1.0);
+    bad.feedback[9][0] = f64::NAN;
+    assert_eq!(t.plans.offer(&bad), Err(nan));
+    assert!(!t.r.exec.waits_for_plan(), "the planner answered step 1");
+    assert!(!t.r.exec.waits_for_plan(), "and step 1 does not wait again");
+}
+
+#[test]
 fn of_two_plans_in_one_step_the_newer_runs_and_a_later_one_swaps_in_mid_episode() {
     let mut t = with_plans();
     t.r.io.requests.push_back(planned_request(1, 1));
@@ -384,4 +447,98 @@ fn an_executor_without_plans_publishes_its_steps_and_runs_its_policies() {
     assert!(r.io.episodes[0].u[..10].iter().all(|u| u[0] == 0.5));
     assert_eq!(r.io.steps.len(), 10);
     assert!(r.exec.plans().is_none());
+}
+
+/// Random plans (ids, episodes, start steps, gains up to and beyond the bounds, NaN now and then)
+/// at random moments of planned episodes, with Stops and new requests between: the executor never
+/// panics, never commands beyond the limits, every accepted plan runs only in its own episode and
+/// from its start step, and the records name only accepted plans.
+#[test]
+fn random_plans_at_random_moments_never_break_the_rules() {
+    use shared_types::rng::Rng;
+    use std::collections::HashMap;
+    let mut t = with_plans();
+    let mut rng = Rng::new(19);
+    let max = t.r.exec.settings().command_max;
+    let (mut request_id, mut plan_id) = (0u64, 0u64);
+    // Accepted plans: id → (episode, start).
+    let mut accepted: HashMap<u64, (u64, u32)> = HashMap::new();
+    let mut offers = 0;
+    for _ in 0..12_000 {
+        if t.r.exec.mode() == ControllerMode::Hold && t.r.io.requests.is_empty() {
+            request_id += 1;
+            t.r.io
+                .requests
+                .push_back(planned_request(request_id, 1 + rng.below(3) as u32));
+        }
+        if rng.below(400) == 0 {
+            request_id += 1;
+            t.r.io.requests.push_back(stop_request(request_id));
+        }
+        if rng.below(3) == 0 && !t.r.io.steps.is_empty() {
+            let (ep, next) = (t.episode(), t.next_step());
+            plan_id += if rng.below(10) == 0 {
+                0
+            } else {
+                1 + rng.below(2) as u64
+            };
+            let episode = match rng.below(8) {
+                0 => ep + 1,
+                1 => ep.saturating_sub(1),
+                _ => ep,
+            };
+            let start = match rng.below(6) {
+                0 => next + 1,
+                1 => 10,
+                2 => 0,
+                _ => next.saturating_sub(rng.below(3) as u32),
+            };
+            let value = 20.0 * (rng.uniform() - 0.5);
+            let mut p = plan(plan_id, episode, start, value);
+            for row in p.feedback.iter_mut().take(10) {
+                for k in row.iter_mut().take(8) {
+                    *k = 40.0 * (rng.uniform() - 0.5);
+                }
+            }
+            if rng.below(20) == 0 {
+                p.x_hat[rng.below(10)][rng.below(4)] = f64::NAN;
+            }
+            offers += 1;
+            if t.plans.offer(&p).is_ok() {
+                accepted.insert(plan_id, (episode, start));
+            }
+        }
+        t.drive(1 + rng.below(3));
+        let c = *t.r.exec.command();
+        for (u, m) in c.u.iter().zip(max.iter()).take(2) {
+            assert!(u.abs() <= *m, "command {u} beyond ±{m}");
+        }
+    }
+    assert!(
+        offers > 2000 && accepted.len() > 300,
+        "{offers} offers, {} accepted",
+        accepted.len()
+    );
+    let mut applied = 0;
+    for rec in &t.r.io.episodes {
+        for s in 0..rec.steps as usize {
+            let id = rec.plan_id[s];
+            if id == 0 {
+                continue;
+            }
+            let (ep, start) = accepted[&id];
+            assert_eq!(ep, rec.episode_id, "plan {id} in another episode");
+            assert!(
+                start as usize <= s,
+                "plan {id} from {start} ran at step {s}"
+            );
+            applied += 1;
+        }
+    }
+    eprintln!(
+        "{offers} offers, {} accepted, {applied} planned steps",
+        accepted.len()
+    );
+    assert!(applied > 500, "{applied} planned steps");
+    assert_eq!(t.r.exec.counters().safety_events(), 0);
 }

@@ -17,6 +17,7 @@ pub mod dataset;
 pub mod gps;
 pub mod json_io;
 pub mod mbrl;
+pub mod mpc;
 pub mod mpc_hook;
 pub mod mpc_model;
 pub mod npz;

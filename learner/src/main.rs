@@ -3,7 +3,7 @@
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
-use cli_common::{EXIT_CODES_HELP, Verbosity, exit};
+use cli_common::{EXIT_CODES_HELP, SERVICE_EXIT_CODES_HELP, Verbosity, exit};
 use learner::cli;
 
 #[derive(Debug, Parser)]
@@ -46,6 +46,10 @@ enum Command {
     /// The model-based RL progression side by side: algorithms × seeds, a table and plots.
     #[command(after_help = EXIT_CODES_HELP)]
     Compare(cli::compare::CompareArgs),
+    /// The receding-horizon planner (MPC) beside a running controller-rt: re-plans the rest of
+    /// every planned episode at each step.
+    #[command(after_help = SERVICE_EXIT_CODES_HELP)]
+    Mpc(cli::mpc::MpcArgs),
 }
 
 fn main() -> ExitCode {
@@ -61,6 +65,7 @@ fn main() -> ExitCode {
         Command::Report(args) => cli::report::run(args),
         Command::Replay(args) => cli::replay::run(args, v),
         Command::Compare(args) => cli::compare::run(args, v),
+        Command::Mpc(args) => cli::mpc::run(args),
     };
     match result {
         Ok(()) => ExitCode::from(exit::DONE),

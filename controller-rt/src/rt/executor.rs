@@ -11,6 +11,19 @@
 //! state is already there on its last tick is taken then), `SafeStop` (after NaN/Inf: the
 //! plant's own hold until a control request clears it).
 //!
+//! Plans (MPC; [`Executor::with_plans`]): in an episode of a `planned` request, each policy step
+//! `t` first takes the newest ready plan from the plan exchange (a swap of slot states: two plans
+//! in one step, the second runs) and uses its row `t` when the plan is for this episode and
+//! starts at or before `t` (a plan for a step already passed runs from the first step not yet
+//! started), else the episode policy's row `t`. The record's `plan_id[t]` says which ran, its
+//! `plans_applied` counts the plans that ran a step; `plan_steps_late` counts steps `t ≥ 1` that
+//! ran without a plan starting at `t`. After every tick the executor publishes the planned episode
+//! running and its first step not yet started for the plan intake's validation (none between
+//! episodes, in a reset, after a Stop or an abort, or for a request that is not planned), so a
+//! plan never outlives its episode. Every policy step, planned or not, is kept for the step topic
+//! ([`Executor::take_step`]). In simulated time the runner holds the clock while
+//! [`Executor::waits_for_plan`].
+//!
 //! Safety rules, each counted once per occurrence (a rising edge), reported in the status and in
 //! the episode record: command clamp; position limit (with margin) and velocity limit (with
 //! margin) during a reset or an episode → the episode is aborted and the arm holds; no fresh state
@@ -546,8 +559,15 @@ impl Executor {
     /// clock must not advance until this changes (the runner's gate, with
     /// [`Executor::plan_wait_expired`] after `mpc.plan_wait_s` of wall time): in an episode of a
     /// `planned` request, the next step `t ≥ 1` has no plan for this episode with
-    /// `start_step ≥ t` active or ready, no plan rejection came since the last one seen (one
-    /// ends the wait for this step: the planner answered), and no wait ran out in this episode.
+    /// `start_step ≥ t` active or ready, no plan rejection that answers this step came since the
+    /// last one seen (one ends the wait for this step: the planner answered), and no wait ran out
+    /// in this episode. A rejection answers step `t` if the refused plan carried the run's token
+    /// and named this episode and a `start_step ≥ t` ([`Rejection::answers_plan_wait`]); the
+    /// refusal of a stale plan (of an earlier episode, or made for an earlier step, e.g. after a
+    /// wait ran out) does not end the wait, so one late answer does not make the next steps'
+    /// timing depend on wall time. The rejection seqlock holds only the newest rejection: if a
+    /// stale one overwrites an answering one before the tick looks, the wait goes on (at most
+    /// until `plan_wait_s`).
     /// A ready plan is swapped in here (the newest wins, as at a step).
     ///
     /// # Real-time
@@ -567,14 +587,17 @@ impl Executor {
         let Some(pl) = self.plans.as_mut() else {
             return false;
         };
-        if pl.peek_rejection().is_some() {
+        let ep = self.record.episode_id;
+        if pl
+            .peek_rejection()
+            .is_some_and(|r| r.answers_plan_wait(ep, t))
+        {
             self.plan_wait_released = t + 1;
             return false;
         }
         if pl.ready_id().is_some() {
             pl.swap_to(None);
         }
-        let ep = self.record.episode_id;
         !pl.active()
             .is_some_and(|p| p.episode_id == ep && p.start_step as usize >= t)
     }

@@ -7,6 +7,7 @@ pub mod compare;
 pub mod demo;
 pub mod export;
 pub mod fit;
+pub mod mpc;
 pub mod replay;
 pub mod report;
 pub mod run;
