@@ -681,6 +681,12 @@ fn non_finite(prefix: &str, v: &toml::Value, out: &mut Vec<String>) {
 const MAX_TIMEOUT_S: f64 = 86_400.0;
 
 impl RunConfig {
+    /// Whether the run has episodes MPC re-plans (`kind = "mpc"`, or the evaluation's (b) and
+    /// (d) with a disturbance): `learner run` / `demo` then start the MPC process.
+    pub fn needs_mpc(&self) -> bool {
+        self.algorithm.kind == AlgorithmKind::Mpc || self.disturbance.kind != DisturbanceKind::None
+    }
+
     /// Reads, parses and validates a configuration file.
     pub fn load(path: &Path) -> Result<(Self, String), ConfigError> {
         let p = path.display().to_string();

@@ -1,27 +1,38 @@
-//! The learning loop's side of the MPC process (`learner mpc`), started when the algorithm or the
-//! evaluation asks for it.
-//!
-//! PLACEHOLDER until `learner::mpc::spawn_planner` (helper `plan`) is on this branch: starting
-//! it returns an error naming what is missing.
+//! The plan latencies of a run's MPC episodes, from the MPC process's `mpc.jsonl`.
 
 use std::path::Path;
 
-/// The MPC process, stopped when dropped.
-#[derive(Debug)]
-pub struct Planner {
-    _private: (),
+/// The plan latencies (state in → plan published) of the episodes `episode_ids`, from the
+/// MPC process's `mpc.jsonl` (one line per plan: `episode` or `episode_id`, `latency_ms`)
+/// [ms]; none when the file is missing. Lines that do not parse are skipped.
+pub fn latencies(run_dir: &Path, episode_ids: &[u64]) -> Vec<f64> {
+    let Ok(text) = std::fs::read_to_string(run_dir.join("mpc.jsonl")) else {
+        return Vec::new();
+    };
+    text.lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|v| {
+            let e = v.get("episode").or_else(|| v.get("episode_id"));
+            e.and_then(serde_json::Value::as_u64)
+                .is_some_and(|e| episode_ids.contains(&e))
+        })
+        .filter_map(|v| v.get("latency_ms").and_then(serde_json::Value::as_f64))
+        .collect()
 }
 
-impl Planner {
-    /// Starts `learner mpc` on the run directory and prefix.
-    pub fn spawn(run_dir: &Path, prefix: &str) -> Result<Self, String> {
-        let _ = (run_dir, prefix);
-        Err("MPC: the planner process (learner mpc) is not in this build yet".into())
-    }
+#[cfg(test)]
+mod tests {
+    use super::*;
 
-    /// The plan latencies of the episodes `episode_ids` from `mpc.jsonl` [ms].
-    pub fn latencies(run_dir: &Path, episode_ids: &[u64]) -> Vec<f64> {
-        let _ = (run_dir, episode_ids);
-        Vec::new()
+    #[test]
+    fn the_latencies_of_the_asked_episodes_are_read_from_mpc_jsonl() {
+        let d = tempfile::tempdir().unwrap();
+        assert!(latencies(d.path(), &[1]).is_empty());
+        std::fs::write(
+            d.path().join("mpc.jsonl"),
+            "{\"episode\":3,\"latency_ms\":1.5}\n{\"episode\":4,\"latency_ms\":2.5}\nnot json\n{\"episode_id\":3,\"latency_ms\":0.5}\n",
+        )
+        .unwrap();
+        assert_eq!(latencies(d.path(), &[3]), vec![1.5, 0.5]);
     }
 }

@@ -174,6 +174,9 @@ pub struct RunOptions {
     /// Skip the known-model baseline (its summary keys are then `null`): the comparison of the
     /// algorithms runs many runs and needs it once per scenario at most.
     pub skip_baseline: bool,
+    /// An MPC process (`learner mpc`) serves the run's prefix and run directory (`learner run` /
+    /// `demo` start one when [`RunConfig::needs_mpc`]): planned episodes may be requested.
+    pub mpc: bool,
 }
 
 /// The initial state of a condition: joint positions, zero velocities, end-effector points.
@@ -367,8 +370,6 @@ struct LearningRun<'a> {
     stopped_at: Option<usize>,
     /// The admin client of a simulated plant (the evaluation's disturbances), once opened.
     admin: Option<crate::client::AdminClient>,
-    /// The MPC process, once started.
-    planner: Option<crate::mpc_hook::Planner>,
     /// Policies resent under a new id because the controller already had theirs.
     policy_ids_retaken: u64,
     /// Requests resent under a new id because the controller already had theirs.
@@ -486,7 +487,6 @@ impl<'a> LearningRun<'a> {
             used,
             all_metrics,
             admin: None,
-            planner: None,
             stopped_at: None,
             policy_ids_retaken: 0,
             request_ids_retaken: 0,
@@ -1101,7 +1101,12 @@ impl<'a> LearningRun<'a> {
             ..NoiseFree::default()
         };
         let dist = self.cfg.disturbance.kind;
-        let with_mpc = self.kind == AlgorithmKind::Mpc || dist != DisturbanceKind::None;
+        let mut with_mpc = self.kind == AlgorithmKind::Mpc || dist != DisturbanceKind::None;
+        if with_mpc && let Err(e) = self.ensure_planner() {
+            // The evaluation goes on without its MPC episodes (their summary keys are null).
+            warn!("the evaluation's MPC episodes (b) and (d) are not run: {e}");
+            with_mpc = false;
+        }
         for c in 0..n_cond {
             let (eps, _) = self.collect(c, 1, false, None, false)?;
             let Some(e) = eps.first() else { continue };
@@ -1120,8 +1125,10 @@ impl<'a> LearningRun<'a> {
             if dist != DisturbanceKind::None {
                 let cc = self.evaluation_request(c, pid, false, true)?;
                 nf.episodes.push(self.evaluation_episode("c", c, &cc, true));
-                let d = self.evaluation_request(c, pid, true, true)?;
-                nf.episodes.push(self.evaluation_episode("d", c, &d, true));
+                if with_mpc {
+                    let d = self.evaluation_request(c, pid, true, true)?;
+                    nf.episodes.push(self.evaluation_episode("d", c, &d, true));
+                }
                 if dist == DisturbanceKind::Payload
                     && let Some(admin) = self.admin.as_mut()
                 {
@@ -1287,16 +1294,16 @@ impl<'a> LearningRun<'a> {
         .into())
     }
 
-    /// Starts the MPC process if it is not running.
+    /// Whether planned episodes can run: an MPC process serves the run ([`RunOptions::mpc`]).
     fn ensure_planner(&mut self) -> Result<(), RunError> {
-        if self.planner.is_none() {
-            let prefix = self.client_prefix();
-            self.planner = Some(
-                crate::mpc_hook::Planner::spawn(self.rd.root(), &prefix)
-                    .map_err(RunError::Other)?,
-            );
+        if self.opts.mpc {
+            Ok(())
+        } else {
+            Err(RunError::Other(format!(
+                "planned episodes need the MPC process on prefix `{}` (learner run and learner demo start it when the configuration asks for MPC)",
+                self.client_prefix()
+            )))
         }
-        Ok(())
     }
 
     /// Writes the learned model behind policy `pid` of condition `c` for the MPC process
@@ -1397,10 +1404,7 @@ impl<'a> LearningRun<'a> {
             .filter(|e| e.label == "b" || e.label == "d")
             .map(|e| e.episode_id)
             .collect();
-        let latency = percentiles(&crate::mpc_hook::Planner::latencies(
-            self.rd.root(),
-            &planned_ids,
-        ));
+        let latency = percentiles(&crate::mpc_hook::latencies(self.rd.root(), &planned_ids));
         let summary = crate::rundir::Summary {
             iterations: last_it + 1,
             mean_cost_first: mean(&first),

@@ -809,6 +809,25 @@ pub fn run_demo(args: &DemoArgs, v: cli_common::Verbosity) -> anyhow::Result<Dem
             .into());
         }
     }
+    // The MPC process, for the algorithm's planned episodes or the evaluation's (b) and (d); it
+    // reads the configuration the run directory is given.
+    let planner = if plan.cfg.needs_mpc() {
+        let cfg_path = dir.join("config.toml");
+        std::fs::write(&cfg_path, &plan.learn_cfg)
+            .with_context(|| format!("writing {}", cfg_path.display()))?;
+        let exe = std::env::current_exe().context("locating the learner executable")?;
+        let p = crate::mpc::spawn_planner_with(
+            &exe,
+            &dir,
+            &prefix,
+            crate::mpc::ModelKind::Learned,
+            &["--config".into(), path_arg(&cfg_path)],
+        )?;
+        tracing::info!("learner mpc (pid {}) on prefix `{prefix}`", p.id());
+        Some(p)
+    } else {
+        None
+    };
     let watcher = Watcher::start(procs, shutdown);
     let opts = RunOptions {
         resume: false,
@@ -817,11 +836,13 @@ pub fn run_demo(args: &DemoArgs, v: cli_common::Verbosity) -> anyhow::Result<Dem
         // The per-condition detail line (beside the progress's k/N, mean and ETA), unless -q.
         verbose: !v.quiet,
         skip_baseline: args.no_baseline,
+        mpc: planner.is_some(),
     };
     let mut progress = crate::progress::Progress::stderr("learner demo", v.quiet);
     let result = run_loop(&plan.cfg, &plan.learn_cfg, &dir, &opts, &mut progress);
     drop(progress);
     let exit = watcher.stop();
+    drop(planner);
     match (result, exit) {
         (Ok(summary), None) => {
             let report = super::report::write_report(&dir)?;

@@ -54,6 +54,25 @@ pub fn run(args: &RunArgs, v: cli_common::Verbosity) -> anyhow::Result<()> {
             info.write(&args.run_dir)?;
         }
     }
+    // The MPC process, for the algorithm's planned episodes or the evaluation's (b) and (d).
+    let planner = if cfg.needs_mpc() {
+        std::fs::create_dir_all(&args.run_dir)
+            .with_context(|| format!("creating {}", args.run_dir.display()))?;
+        let exe = std::env::current_exe().context("locating the learner executable")?;
+        let prefix = args
+            .prefix
+            .clone()
+            .unwrap_or_else(|| cfg.run.prefix.clone());
+        Some(crate::mpc::spawn_planner_with(
+            &exe,
+            &args.run_dir,
+            &prefix,
+            crate::mpc::ModelKind::Learned,
+            &["--config".into(), args.config.display().to_string()],
+        )?)
+    } else {
+        None
+    };
     let opts = RunOptions {
         resume: args.resume,
         prefix: args.prefix.clone(),
@@ -61,6 +80,7 @@ pub fn run(args: &RunArgs, v: cli_common::Verbosity) -> anyhow::Result<()> {
         // The per-condition detail line (beside the progress's k/N, mean and ETA), unless -q.
         verbose: !v.quiet,
         skip_baseline: false,
+        mpc: planner.is_some(),
     };
     let mut progress = crate::progress::Progress::stderr("learner run", v.quiet);
     let s = match run_loop(&cfg, &text, &args.run_dir, &opts, &mut progress) {
@@ -74,6 +94,7 @@ pub fn run(args: &RunArgs, v: cli_common::Verbosity) -> anyhow::Result<()> {
         r => r.with_context(|| format!("run in {}", args.run_dir.display()))?,
     };
     drop(progress);
+    drop(planner);
     println!("{}", serde_json::to_string(&s)?);
     Ok(())
 }
