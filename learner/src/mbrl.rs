@@ -7,25 +7,26 @@
 //!   (Bayesian linear regression with the GMM's normal-inverse-Wishart prior at each step).
 //!   v0.5 fits it once, on iteration 0's episodes of the initial controller; v1.0 and MPC add each
 //!   iteration's episodes and refit.
-//! - **The plan**: iLQR from the condition's start on the per-step fits (time-varying affine
-//!   dynamics, the configured non-quadratic cost expanded to second order about the current
-//!   nominal each iteration, Levenberg–Marquardt regularisation of `Q_uu`, a backtracking line
-//!   search on the model's rollout, actions clamped into the limits), warm-started from the
-//!   previous plan's actions. Its feedback gains `K_t`, states `x̂_t` and actions `û_t` become the
-//!   next policy `u = K_t (x − x̂_t) + û_t + L_t ε_t`, with the exploration noise `L_t` of the
-//!   initial controller.
+//! - **The plan**: the MPC process's planner (`learner_core::mpc::Planner`, one iLQR for v0.5,
+//!   v1.0 and MPC) from the condition's start on that model (the per-step fits near their data,
+//!   the GMM conditioned at `(x, u)` elsewhere), the run's cost plus a penalty beyond 40 % of the
+//!   executor's speed limits and inside the joint position limits ([`SpeedLimited`]), actions in
+//!   the limits, warm-started from the previous plan's actions. Its gains `K_t` (clipped to
+//!   `algorithm.max_feedback`), states `x̂_t` (made consistent with the arm:
+//!   [`consistent_nominal`]) and actions `û_t` become the next policy
+//!   `u = K_t (x − x̂_t) + û_t + L_t ε_t`, with the exploration noise `L_t` of the initial
+//!   controller.
 //!
 //! The plan trusts the model everywhere it goes: no trust region keeps it near the data (GPS's KL
 //! bound does), which is the distribution mismatch the lectures warn of.
 
-use learner_core::cost::{Cost, quadratic_about_origin};
+use learner_core::cost::Cost;
 use learner_core::dynamics::{
     DynamicsPriorGmm, FitSettings, LinearGaussianDynamics, PriorGmmSettings, PriorState,
     fit_lr_prior,
 };
 use learner_core::gps::{GpsError, Trajectory};
 use learner_core::traj_opt::lg_update::LinearGaussianController;
-use learner_core::traj_opt::lqr::{LqrProblem, LqrStatus, solve as lqr_solve};
 use nalgebra::{DMatrix, DVector};
 
 use crate::config::RunConfig;
@@ -211,18 +212,17 @@ impl ModelLearner {
         limits: Option<&[f64]>,
         iterations: usize,
         max_feedback: Option<f64>,
-        tracking: Option<&DVector<f64>>,
     ) -> Result<&mut Plan, GpsError> {
-        let fit = self
-            .fitted
-            .as_ref()
-            .ok_or(GpsError::UpdateFailed("no model fitted yet"))?;
-        let (t_n, nu) = (fit.fm.len(), fit.fm[0].ncols() - x0.len());
+        let data = self
+            .learned_model()
+            .map_err(|e| GpsError::Initial(e.to_string()))?;
+        let t_n = data.horizon;
+        let nu = data.du;
         let warm = match &self.plan {
             Some(p) if p.u.len() == t_n => p.u.clone(),
             _ => vec![DVector::zeros(nu); t_n],
         };
-        let mut plan = ilqr_on_fits(fit, cost, x0, warm, limits, iterations, tracking)?;
+        let mut plan = plan_on_learned_model(&data, cost, x0, &warm, limits, iterations)?;
         if let Some(b) = max_feedback {
             for k in &mut plan.k {
                 for v in k.iter_mut() {
@@ -417,209 +417,51 @@ pub fn consistent_nominal(
     }
 }
 
-/// How much stiffer than the initial controller's hold the plans' tracking is (its state weights
-/// × this): a plan on a learned model leads the arm where the model is least accurate, and weak
-/// gains let the arm drift from the plan into the executor's limits.
-pub const TRACKING_STIFFNESS: f64 = 100.0;
-
-/// The tracking weights of the plans' feedback: the initial controller's LQR hold cost
-/// (`init_lqr`: `stiffness / init_var` on the joint positions, `stiffness · stiffness_vel /
-/// init_var` on the joint speeds, `1 / init_var` on the actions), so the plan's policy holds to
-/// its nominal against the exploration noise at least as the initial controller held its start
-/// (with the task's cost alone the gains come out weak: the cost hardly weighs the state). `None`
-/// for `init_pd`.
-pub fn tracking_weights(cfg: &RunConfig) -> Option<DVector<f64>> {
-    use crate::config::{InitialController, StateBlock};
-    let InitialController::Lqr {
-        init_var,
-        stiffness,
-        stiffness_vel,
-        ..
-    } = &cfg.initial_controller
-    else {
-        return None;
-    };
-    let task = &cfg.task;
-    let (dx, du) = (task.dx(), task.du());
-    let mut h = DVector::zeros(dx + du);
-    if let Some(q) = task.block_start(StateBlock::JointPositions) {
-        h.rows_mut(q, task.joints).fill(stiffness / init_var);
-    }
-    if let Some(qd) = task.block_start(StateBlock::JointVelocities) {
-        h.rows_mut(qd, task.joints)
-            .fill(stiffness * stiffness_vel / init_var);
-    }
-    h.rows_mut(0, dx).scale_mut(TRACKING_STIFFNESS);
-    h.rows_mut(dx, du).fill(1.0 / init_var);
-    Some(h)
-}
-
-/// The model's rollout of `us` from `x0`: `T` states (`x_{t+1} = F_t [x_t; u_t] + f_t`).
-fn rollout(
-    fit: &LinearGaussianDynamics,
-    x0: &DVector<f64>,
-    us: &[DVector<f64>],
-) -> Vec<DVector<f64>> {
-    let nx = x0.len();
-    let mut xs = Vec::with_capacity(us.len());
-    let mut x = x0.clone();
-    for (t, u) in us.iter().enumerate() {
-        if t + 1 < us.len() {
-            let mut y = DVector::zeros(nx + u.len());
-            y.rows_mut(0, nx).copy_from(&x);
-            y.rows_mut(nx, u.len()).copy_from(u);
-            let next = &fit.fm[t] * y + &fit.fv[t];
-            xs.push(std::mem::replace(&mut x, next));
-        } else {
-            xs.push(x.clone());
-        }
-    }
-    xs
-}
-
-fn clamp(u: &mut DVector<f64>, limits: Option<&[f64]>) {
-    if let Some(l) = limits {
-        for (v, b) in u.iter_mut().zip(l) {
-            *v = v.clamp(-b, *b);
-        }
-    }
-}
-
-/// iLQR on time-varying affine dynamics (the per-step fits) with a non-quadratic cost: per
-/// iteration the cost's second-order expansion about the nominal, an LQR backward pass (`μ I`
-/// added to `C_uu`), and a line search `u = ū + α (K x̄ + k − ū) + K (x − x̄)` on the model's
-/// rollout; μ grows ×10 on a failed iteration and shrinks ÷2 on a success.
-///
-/// The feedback gains come from a last backward pass about the final nominal with `tracking`
-/// (diagonal weights over `[x; u]`, when given) added to the cost's Hessian: an LQR tracking
-/// controller about the plan at least as stiff as that cost makes it ([`tracking_weights`]).
-pub fn ilqr_on_fits(
-    fit: &LinearGaussianDynamics,
+/// The plan from the condition's start on the learned model with the MPC process's planner
+/// (`learner_core::mpc::Planner`: iLQR over the per-step fits near their data and the GMM
+/// conditioned at `(x, u)` elsewhere), `iterations` at most, from the controls `warm`, actions
+/// within `limits`. The plan has `T` states, actions and gains (the last action and gain repeat
+/// the step before: the last step's action moves nothing the cost sees).
+pub fn plan_on_learned_model(
+    data: &learner_core::mpc::LearnedModelData,
     cost: &dyn Cost,
     x0: &DVector<f64>,
-    mut us: Vec<DVector<f64>>,
+    warm: &[DVector<f64>],
     limits: Option<&[f64]>,
     iterations: usize,
-    tracking: Option<&DVector<f64>>,
 ) -> Result<Plan, GpsError> {
-    let (nx, t_n) = (x0.len(), us.len());
-    let nu = us.first().map_or(0, |u| u.len());
-    for u in &mut us {
-        clamp(u, limits);
+    use learner_core::mpc::{LearnedModel, ModelSettings, Planner, WarmStart};
+    use learner_core::traj_opt::ilqr::IlqrSettings;
+    let err = |e: learner_core::mpc::MpcError| GpsError::Initial(format!("the plan: {e}"));
+    let model = LearnedModel::new(data, ModelSettings::default()).map_err(err)?;
+    let mut settings = IlqrSettings::builder().max_iterations(iterations.max(1));
+    if let Some(l) = limits {
+        let b = DVector::from_column_slice(l);
+        settings = settings
+            .action_limits(learner_core::traj_opt::linear_gaussian::ActionLimits::symmetric(&b));
     }
-    let mut xs = rollout(fit, x0, &us);
-    let mut j = cost.eval(&xs, &us).total();
-    if !j.is_finite() {
+    let t_n = data.horizon;
+    let mut planner = Planner::new(&model, cost, t_n, settings.build()).map_err(err)?;
+    let p = planner
+        .plan(0, x0, WarmStart::Controls(&warm[..warm.len().min(t_n - 1)]))
+        .map_err(err)?;
+    let mut u = p.us.clone();
+    let mut k = p.feedback.clone();
+    if let (Some(lu), Some(lk)) = (u.last().cloned(), k.last().cloned()) {
+        u.push(lu);
+        k.push(lk);
+    }
+    if !(p.cost.is_finite() && p.xs.len() == t_n && u.len() == t_n) {
         return Err(GpsError::UpdateFailed(
-            "the warm start's cost is not finite",
-        ));
-    }
-    let mut mu = 1e-6;
-    let mut accepted = 0;
-    let mut gains = vec![DMatrix::zeros(nu, nx); t_n];
-    let mut have_gains = false;
-    // The optimisation passes, then one pass about the final nominal for the gains (with the
-    // tracking weights), however the optimisation ended.
-    let mut last_pass = false;
-    for _ in 0..iterations.max(1) + 40 {
-        let d = cost.eval(&xs, &us);
-        let e = quadratic_about_origin(&[(&xs, &us, &d)]);
-        let mut cm = e.cm;
-        for c in &mut cm {
-            for i in nx..nx + nu {
-                c[(i, i)] += mu;
-            }
-            if last_pass && let Some(h) = tracking {
-                for i in 0..(nx + nu).min(h.len()) {
-                    c[(i, i)] += h[i];
-                }
-            }
-        }
-        let problem = LqrProblem {
-            nx,
-            nu,
-            fm: fit.fm.clone(),
-            fv: fit.fv.clone(),
-            cm,
-            cv: e.cv,
-        };
-        let (status, sol) = lqr_solve(&problem)?;
-        if status != LqrStatus::Solved {
-            mu = (mu * 10.0).max(1e-4);
-            if mu > 1e10 {
-                break;
-            }
-            if !last_pass && mu > 1e3 {
-                last_pass = true;
-                mu = 1e-6;
-            }
-            continue;
-        }
-        if last_pass {
-            gains.clone_from(&sol.feedback);
-            have_gains = true;
-            break;
-        }
-        if accepted >= iterations {
-            last_pass = true;
-            mu = 1e-6;
-            continue;
-        }
-        let mut improved = false;
-        for alpha in (0..10).map(|i| 0.5_f64.powi(i)) {
-            let mut x = x0.clone();
-            let mut new_x = Vec::with_capacity(t_n);
-            let mut new_u = Vec::with_capacity(t_n);
-            for t in 0..t_n {
-                let star = &sol.feedback[t] * &xs[t] + &sol.feedforward[t];
-                let mut u = &us[t] + alpha * (star - &us[t]) + &sol.feedback[t] * (&x - &xs[t]);
-                clamp(&mut u, limits);
-                let next = if t + 1 < t_n {
-                    let mut y = DVector::zeros(nx + nu);
-                    y.rows_mut(0, nx).copy_from(&x);
-                    y.rows_mut(nx, nu).copy_from(&u);
-                    Some(&fit.fm[t] * y + &fit.fv[t])
-                } else {
-                    None
-                };
-                new_x.push(x.clone());
-                new_u.push(u);
-                if let Some(n) = next {
-                    x = n;
-                }
-            }
-            let jn = cost.eval(&new_x, &new_u).total();
-            if jn.is_finite() && jn < j {
-                xs = new_x;
-                us = new_u;
-                j = jn;
-                improved = true;
-                break;
-            }
-        }
-        if improved {
-            accepted += 1;
-            mu = (mu * 0.5).max(1e-6);
-        } else {
-            mu = (mu * 10.0).max(1e-4);
-            // Converged (no descent left) when even a tiny step does not help at a large μ.
-            if mu > 1e3 {
-                last_pass = true;
-                mu = 1e-6;
-            }
-        }
-    }
-    if !have_gains {
-        return Err(GpsError::UpdateFailed(
-            "iLQR on the learned model: no positive-definite backward pass",
+            "the plan on the learned model is not finite",
         ));
     }
     Ok(Plan {
-        x: xs,
-        u: us,
-        k: gains,
-        cost: j,
-        iterations: accepted,
+        x: p.xs,
+        u,
+        k,
+        cost: p.cost,
+        iterations: p.iterations,
         gains_clipped: 0,
     })
 }
@@ -627,73 +469,51 @@ pub fn ilqr_on_fits(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use learner_core::cost::{ActionCost, NormKind, NormWeights, Ramp, StateCost, SumCost};
 
-    /// A double integrator per joint, `x = [q; q̇]`, dt = 0.05: the per-step "fits" exact.
-    fn double_integrator(t_n: usize) -> LinearGaussianDynamics {
-        let dt = 0.05;
-        let mut fm = DMatrix::zeros(2, 3);
-        fm[(0, 0)] = 1.0;
-        fm[(0, 1)] = dt;
-        fm[(1, 1)] = 1.0;
-        fm[(0, 2)] = dt * dt;
-        fm[(1, 2)] = dt;
-        LinearGaussianDynamics {
-            fm: vec![fm; t_n],
-            fv: vec![DVector::zeros(2); t_n],
-            dyn_covar: vec![DMatrix::identity(2, 2) * 1e-6; t_n],
-            jitter: vec![0.0; t_n],
-        }
-    }
-
-    fn reach_cost() -> SumCost {
-        let mut c = SumCost::default();
-        c.terms.push((1e-3, Box::new(ActionCost { wu: vec![1.0] })));
-        c.terms.push((
-            1.0,
-            Box::new(StateCost {
-                start: 0,
-                target: vec![1.0],
-                wp: vec![1.0],
-                norm: NormWeights {
-                    kind: NormKind::L1L2,
-                    l1: 0.0,
-                    l2: 1.0,
-                    alpha: 1e-2,
-                },
-                ramp: Ramp::Constant,
-                final_multiplier: 1.0,
-            }),
-        ));
-        c
-    }
-
+    /// The Box2D arm scenario, its initial controller's noisy episodes on the simulator's model.
     #[test]
-    fn the_plan_reaches_the_target_on_the_model_within_the_limits() {
-        let fit = double_integrator(60);
-        let cost = reach_cost();
-        let x0 = DVector::from_vec(vec![0.0, 0.0]);
-        let start = cost
-            .eval(
-                &rollout(&fit, &x0, &vec![DVector::zeros(1); 60]),
-                &vec![DVector::zeros(1); 60],
-            )
-            .total();
-        let p = ilqr_on_fits(
-            &fit,
-            &cost,
-            &x0,
-            vec![DVector::zeros(1); 60],
-            Some(&[5.0]),
-            20,
-            None,
+    fn the_plan_on_the_learned_model_improves_on_the_initial_controller() {
+        let cfg = RunConfig::parse(
+            include_str!("../../config/learn_arm2d.toml"),
+            "learn_arm2d.toml",
         )
         .unwrap();
-        assert!(p.cost < 0.2 * start, "{} vs {start}", p.cost);
-        assert!((p.x[59][0] - 1.0).abs() < 0.05, "{}", p.x[59]);
-        assert!(p.u.iter().all(|u| u[0].abs() <= 5.0));
-        // The feedback pushes back towards the plan: more position → less action.
-        assert!(p.k[10][(0, 0)] < 0.0, "{}", p.k[10]);
-        assert!(p.iterations >= 1);
+        let x0 = crate::run::initial_state(&cfg, 0).unwrap();
+        let initial = crate::gps::initial_controller(&cfg, &x0).unwrap();
+        let dynamics = crate::baseline::plant_dynamics(&cfg, None).unwrap();
+        let limits = cfg.task.action_limits.clone();
+        let eps =
+            crate::mpc::simulate_episodes(&dynamics, &x0, &initial, limits.as_deref(), 1.0, 5, 3);
+        let cost = crate::run::build_cost(&cfg, 0, None).unwrap();
+        let trajectories: Vec<Trajectory<'_>> =
+            eps.iter().map(|(x, u)| Trajectory { x, u }).collect();
+        let start = eps
+            .iter()
+            .map(|(x, u)| cost.eval(x, u).total())
+            .sum::<f64>()
+            / eps.len() as f64;
+        let mut m = ModelLearner::new(&cfg, &initial).unwrap();
+        m.fit(&trajectories).unwrap();
+        assert_eq!(m.episodes(), 5);
+        let plan = m
+            .replan(cost.as_ref(), &x0, limits.as_deref(), 20, Some(100.0))
+            .unwrap()
+            .clone();
+        assert_eq!((plan.x.len(), plan.u.len(), plan.k.len()), (100, 100, 100));
+        assert!(
+            plan.cost < start,
+            "plan {} vs the episodes' {start}",
+            plan.cost
+        );
+        assert!(plan.k.iter().all(|k| k.amax() <= 100.0));
+        assert!(plan.u.iter().all(|u| u.amax() <= 10.0 + 1e-9));
+        // The policy: û = K x̂ + k, the initial controller's noise.
+        let (c, nominal) = m
+            .controller((initial.clone(), vec![x0.clone(); 100]))
+            .unwrap();
+        let u5 = &c.feedback[5] * &nominal[5] + &c.feedforward[5];
+        assert!((u5 - &plan.u[5]).norm() < 1e-9);
+        assert_eq!(c.pol_covar[7], initial.pol_covar[7]);
+        assert!(m.take_back().is_some() && m.take_back().is_none());
     }
 }

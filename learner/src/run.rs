@@ -971,7 +971,6 @@ impl<'a> LearningRun<'a> {
                 self.cfg.task.action_limits.as_deref(),
                 alg.plan_iterations,
                 alg.max_feedback,
-                crate::mbrl::tracking_weights(self.cfg).as_ref(),
             )?;
             debug!(
                 "iteration {it} condition {c}: plan cost {:.3} after {} iLQR iterations, largest |x̂|: {:?}, largest |K|: {:.1}",
