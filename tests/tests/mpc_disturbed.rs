@@ -56,6 +56,10 @@ fn mpc_on_the_learned_model_brings_a_pushed_jaco_closer_to_its_target() {
     assert_eq!(of("d")["planned"], true, "{text}");
     assert!(of("d")["plans_applied"].as_u64() > Some(1), "{text}");
     assert_eq!(of("c")["disturbance"], "impulse", "{text}");
+    // Both ran to the end: an episode the executor aborted (its speed limits) ends where the
+    // abort left it, which says nothing of where the arm would have ended.
+    assert_eq!(of("c")["clean"], true, "{text}");
+    assert_eq!(of("d")["clean"], true, "{text}");
     // The executor with mid-episode swaps: no allocation on the tick, no deadline missed.
     let c = &run.controller;
     assert_eq!(c["allocations_after_start"], 0, "{c}");
