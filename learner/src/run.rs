@@ -1309,9 +1309,19 @@ impl<'a> LearningRun<'a> {
     /// (`models/policy-<pid>.model`): the model-based algorithms' global model, or GPS's prior
     /// and last per-step fit.
     fn write_model(&mut self, c: usize, pid: u64) -> Result<(), RunError> {
+        let task = &self.cfg.task;
         let model = match &self.models[c] {
             Some(m) => Some(m.learned_model()?),
-            None => self.gps_models[c].clone(),
+            // A resumed run has no fit of its own yet: the prior's mixture alone.
+            None => match &self.gps_models[c] {
+                Some(m) => Some(m.clone()),
+                None => Some(learner_core::mpc::LearnedModelData::global(
+                    self.learners[c].prior(),
+                    task.dx(),
+                    task.du(),
+                    task.horizon,
+                )?),
+            },
         };
         let Some(model) = model else {
             return Err(RunError::Other(format!(
