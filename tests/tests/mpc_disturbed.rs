@@ -2,7 +2,8 @@
 //! --disturbance impulse` over the real processes (`sim-plant serve`, `controller-rt`, the learner
 //! and the MPC process `learner mpc`), in simulated time (lockstep: the seed fixes the run).
 //!
-//! After a short learning run (GPS, 8 iterations), the evaluation runs the last policy
+//! After the scenario's learning run (GPS, 15 iterations: the policy the impulse default was
+//! chosen for; ~45 s in a debug build in lockstep), the evaluation runs the last policy
 //! noise-free: (c) with the configured impulse mid-episode (config/learn_jaco2.toml
 //! `[disturbance]`), the policy alone, and (d) the same impulse, the same seed, re-planned every
 //! policy step by MPC on the learned model. Asserts that (d) ends closer to the target than (c),
@@ -20,8 +21,6 @@ fn mpc_on_the_learned_model_brings_a_pushed_jaco_closer_to_its_target() {
             "sim",
             "--disturbance",
             "impulse",
-            "--iterations",
-            "8",
             "--no-baseline",
         ],
         Duration::from_secs(1500),
