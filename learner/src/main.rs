@@ -43,6 +43,9 @@ enum Command {
     /// Runs a recorded lockstep run again and reports the first difference.
     #[command(after_help = EXIT_CODES_HELP)]
     Replay(cli::replay::ReplayArgs),
+    /// The model-based RL progression side by side: algorithms × seeds, a table and plots.
+    #[command(after_help = EXIT_CODES_HELP)]
+    Compare(cli::compare::CompareArgs),
     /// The receding-horizon planner (MPC) beside a running controller-rt: re-plans the rest of
     /// every planned episode at each step.
     #[command(after_help = SERVICE_EXIT_CODES_HELP)]
@@ -61,6 +64,7 @@ fn main() -> ExitCode {
         Command::Demo(args) => cli::demo::run(args, v),
         Command::Report(args) => cli::report::run(args),
         Command::Replay(args) => cli::replay::run(args, v),
+        Command::Compare(args) => cli::compare::run(args, v),
         Command::Mpc(args) => cli::mpc::run(args),
     };
     match result {

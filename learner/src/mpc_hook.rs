@@ -1,59 +1,38 @@
-//! The learning loop's side of MPC: the learned model written for the MPC process before each
-//! planned request, and the process itself (`learner mpc`), started when the algorithm or the
-//! evaluation asks for it.
-//!
-//! PLACEHOLDER until `learner::mpc_model` and `learner::mpc::spawn_planner` (helper `plan`) are
-//! on this branch: both return an error naming what is missing.
+//! The plan latencies of a run's MPC episodes, from the MPC process's `mpc.jsonl`.
 
 use std::path::Path;
 
-use learner_core::dynamics::GmmState;
-use nalgebra::{DMatrix, DVector};
-
-/// One step's fit `F_t`, `f_t`, and the mean and covariance of `[x_t; u_t]` of its data.
-pub type StepModel = (DMatrix<f64>, DVector<f64>, DVector<f64>, DMatrix<f64>);
-
-/// What the model file of one policy holds, as the learning loop has it.
-#[derive(Debug, Clone)]
-pub struct ModelInputs {
-    /// The policy's id.
-    pub policy_id: u64,
-    /// Its condition.
-    pub condition: usize,
-    /// The GMM over `[x_t; u_t; x_{t+1}]`.
-    pub gmm: GmmState,
-    /// Per step: `F_t`, `f_t`, and the mean and covariance of `[x_t; u_t]` of the fit's data.
-    pub steps: Vec<StepModel>,
-    /// The policy's nominal states and actions (the planner's warm start).
-    pub nominal_x: Vec<DVector<f64>>,
-    /// The policy's nominal actions.
-    pub nominal_u: Vec<DVector<f64>>,
-    /// The policy's noise factors `L_t` (`Σ_t = L_t L_tᵀ`), the plans' exploration noise.
-    pub noise_chol: Vec<DMatrix<f64>>,
+/// The plan latencies (state in → plan published) of the episodes `episode_ids`, from the
+/// MPC process's `mpc.jsonl` (one line per plan: `episode` or `episode_id`, `latency_ms`)
+/// [ms]; none when the file is missing. Lines that do not parse are skipped.
+pub fn latencies(run_dir: &Path, episode_ids: &[u64]) -> Vec<f64> {
+    let Ok(text) = std::fs::read_to_string(run_dir.join("mpc.jsonl")) else {
+        return Vec::new();
+    };
+    text.lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|v| {
+            let e = v.get("episode").or_else(|| v.get("episode_id"));
+            e.and_then(serde_json::Value::as_u64)
+                .is_some_and(|e| episode_ids.contains(&e))
+        })
+        .filter_map(|v| v.get("latency_ms").and_then(serde_json::Value::as_f64))
+        .collect()
 }
 
-/// Writes `<run_dir>/models/policy-<policy_id>.model`.
-pub fn write_model(run_dir: &Path, m: &ModelInputs) -> Result<(), String> {
-    let _ = (run_dir, m);
-    Err("MPC: the model file (learner::mpc_model) is not in this build yet".into())
-}
+#[cfg(test)]
+mod tests {
+    use super::*;
 
-/// The MPC process, stopped when dropped.
-#[derive(Debug)]
-pub struct Planner {
-    _private: (),
-}
-
-impl Planner {
-    /// Starts `learner mpc` on the run directory and prefix.
-    pub fn spawn(run_dir: &Path, prefix: &str) -> Result<Self, String> {
-        let _ = (run_dir, prefix);
-        Err("MPC: the planner process (learner mpc) is not in this build yet".into())
-    }
-
-    /// The plan latencies of the episodes `episode_ids` from `mpc.jsonl` [ms].
-    pub fn latencies(run_dir: &Path, episode_ids: &[u64]) -> Vec<f64> {
-        let _ = (run_dir, episode_ids);
-        Vec::new()
+    #[test]
+    fn the_latencies_of_the_asked_episodes_are_read_from_mpc_jsonl() {
+        let d = tempfile::tempdir().unwrap();
+        assert!(latencies(d.path(), &[1]).is_empty());
+        std::fs::write(
+            d.path().join("mpc.jsonl"),
+            "{\"episode\":3,\"latency_ms\":1.5}\n{\"episode\":4,\"latency_ms\":2.5}\nnot json\n{\"episode_id\":3,\"latency_ms\":0.5}\n",
+        )
+        .unwrap();
+        assert_eq!(latencies(d.path(), &[3]), vec![1.5, 0.5]);
     }
 }
