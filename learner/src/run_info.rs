@@ -48,6 +48,9 @@ pub struct RunInfo {
     /// The evaluation's disturbance (`learner demo --disturbance`; absent: `none`).
     #[serde(default = "none")]
     pub disturbance: String,
+    /// The model MPC planned on (`learner demo --mpc-model`; absent: `learned`).
+    #[serde(default = "learned")]
+    pub mpc_model: String,
 }
 
 fn gps() -> String {
@@ -55,6 +58,10 @@ fn gps() -> String {
 }
 fn none() -> String {
     "none".into()
+}
+
+fn learned() -> String {
+    "learned".into()
 }
 
 impl RunInfo {
@@ -124,6 +131,7 @@ mod tests {
             learner_version: "0.1.0".into(),
             algorithm: "gps".into(),
             disturbance: "none".into(),
+            mpc_model: "true".into(),
         };
         info.write(d.path()).unwrap();
         assert_eq!(RunInfo::read(d.path()).unwrap(), Some(info.clone()));

@@ -512,6 +512,7 @@ fn learner_replay_refuses_a_run_it_cannot_replay_exactly_with_exit_2() {
         learner_version: "0.1.0".into(),
         algorithm: "gps".into(),
         disturbance: "none".into(),
+        mpc_model: "learned".into(),
     };
     info.write(d.path()).unwrap();
     let out = replay();

@@ -134,6 +134,7 @@ pub fn run_comparison(args: &CompareArgs, v: cli_common::Verbosity) -> anyhow::R
         for &seed in &args.seeds {
             let dir = args.out.join(format!("{}-seed{seed}", alg.name()));
             let demo = DemoArgs {
+                mpc_model: crate::mpc::ModelKind::Learned,
                 plant: args.plant,
                 iterations: args.iterations,
                 run_dir: Some(dir.clone()),

@@ -77,6 +77,10 @@ pub struct DemoArgs {
     /// Skip the known-model baseline (its summary keys are then null).
     #[arg(long)]
     pub no_baseline: bool,
+    /// The model MPC plans on: `learned` (the run's learned model) or `true` (the simulator's
+    /// own model, analytic derivatives: the yardstick).
+    #[arg(long, value_enum, default_value_t = crate::mpc::ModelKind::Learned)]
+    pub mpc_model: crate::mpc::ModelKind,
 }
 
 /// Where a demo's time comes from.
@@ -460,6 +464,7 @@ fn plan(args: &DemoArgs, dir: &Path, prefix: &str, wall_token: u64) -> anyhow::R
         learner_version: env!("CARGO_PKG_VERSION").into(),
         algorithm: args.algorithm.name().into(),
         disturbance: args.disturbance.unwrap_or_default().name().into(),
+        mpc_model: args.mpc_model.as_str().into(),
     };
     Ok(Plan {
         learn_cfg,
@@ -820,7 +825,7 @@ pub fn run_demo(args: &DemoArgs, v: cli_common::Verbosity) -> anyhow::Result<Dem
             &exe,
             &dir,
             &prefix,
-            crate::mpc::ModelKind::Learned,
+            args.mpc_model,
             &["--config".into(), path_arg(&cfg_path)],
         )?;
         tracing::info!("learner mpc (pid {}) on prefix `{prefix}`", p.id());

@@ -88,9 +88,20 @@ fn demo_args(info: &RunInfo, dir: &Path) -> Result<DemoArgs, UsageError> {
             info.disturbance
         ))
     })?;
+    let mpc_model = match info.mpc_model.as_str() {
+        "learned" => crate::mpc::ModelKind::Learned,
+        "true" => crate::mpc::ModelKind::True,
+        other => {
+            return Err(UsageError(format!(
+                "{}: mpc_model `{other}`: expected learned or true",
+                run_info::FILE
+            )));
+        }
+    };
     Ok(DemoArgs {
         plant,
         algorithm,
+        mpc_model,
         disturbance: (disturbance != DisturbanceKind::None).then_some(disturbance),
         no_baseline: false,
         iterations: Some(info.iterations),
@@ -189,6 +200,7 @@ mod tests {
             learner_version: "0.1.0".into(),
             algorithm: "mbrl-v1.0".into(),
             disturbance: "impulse".into(),
+            mpc_model: "learned".into(),
         }
     }
 
