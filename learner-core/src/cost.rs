@@ -55,6 +55,13 @@ impl CostData {
         }
     }
 
+    /// Whether the data has `knots` knots of `dx` states and `du` actions.
+    pub fn fits(&self, knots: usize, dx: usize, du: usize) -> bool {
+        self.l.len() == knots
+            && self.lx.first().is_none_or(|v| v.len() == dx)
+            && self.lu.first().is_none_or(|v| v.len() == du)
+    }
+
     /// The number of knots.
     pub fn knots(&self) -> usize {
         self.l.len()
@@ -63,10 +70,7 @@ impl CostData {
     /// Zeros for `knots` knots of `dx` states and `du` actions: in place when the data has those
     /// sizes (no allocation), reallocated otherwise.
     pub fn reset(&mut self, knots: usize, dx: usize, du: usize) {
-        let fits = self.l.len() == knots
-            && self.lx.first().is_none_or(|v| v.len() == dx)
-            && self.lu.first().is_none_or(|v| v.len() == du);
-        if !fits {
+        if !self.fits(knots, dx, du) {
             *self = Self::zeros(knots, dx, du);
             return;
         }
@@ -177,6 +181,25 @@ pub trait Cost {
     ) {
         let _ = first;
         self.calc_diff(data, x, u);
+    }
+
+    /// `data += w ·` the values and derivatives of [`calc_diff_from`](Cost::calc_diff_from) on
+    /// the knots `first..` — what a [`SumCost`] does with each term — written into `data`
+    /// directly, touching only the blocks the cost fills (each entry rounded as
+    /// [`CostData::add_scaled_from`] rounds it, `a + (w·b)`; the entries left out are those that
+    /// would add `w·0`, which changes nothing for a finite `w`). Returns `false`, having done
+    /// nothing, for a cost that does not implement it (the default): the caller then evaluates it
+    /// into a workspace and adds that.
+    fn add_scaled_diff_from(
+        &self,
+        data: &mut CostData,
+        w: f64,
+        x: &[DVector<f64>],
+        u: &[DVector<f64>],
+        first: usize,
+    ) -> bool {
+        let _ = (data, w, x, u, first);
+        false
     }
 
     /// Values and derivatives along `x`, `u` in fresh data (allocates; a convenience).
@@ -458,10 +481,38 @@ impl Cost for ActionCost {
         data.reset_from(first, x.len(), dx, self.wu.len());
         let wu = DVector::from_column_slice(&self.wu);
         for (t, ut) in u.iter().enumerate().take(x.len()).skip(first) {
-            data.l[t] = 0.5 * ut.iter().zip(&self.wu).map(|(u, w)| w * u * u).sum::<f64>();
+            data.l[t] = self.value(ut);
             data.lu[t] = ut.component_mul(&wu);
             data.luu[t] = DMatrix::from_diagonal(&wu);
         }
+    }
+
+    fn add_scaled_diff_from(
+        &self,
+        data: &mut CostData,
+        w: f64,
+        x: &[DVector<f64>],
+        u: &[DVector<f64>],
+        first: usize,
+    ) -> bool {
+        if data.lu.first().is_some_and(|v| v.len() != self.wu.len()) {
+            return false;
+        }
+        for (t, ut) in u.iter().enumerate().take(x.len()).skip(first) {
+            data.l[t] += w * self.value(ut);
+            for (i, wi) in self.wu.iter().enumerate() {
+                data.lu[t][i] += w * (ut[i] * wi);
+                data.luu[t][(i, i)] += w * wi;
+            }
+        }
+        true
+    }
+}
+
+impl ActionCost {
+    /// `½ Σ_j w_u,j u_j²`.
+    fn value(&self, u: &DVector<f64>) -> f64 {
+        0.5 * u.iter().zip(&self.wu).map(|(u, w)| w * u * u).sum::<f64>()
     }
 }
 
@@ -503,17 +554,51 @@ impl Cost for StateCost {
         let n = self.target.len();
         let ramp = ramp_multipliers(self.ramp, t_n, self.final_multiplier);
         for t in first.min(t_n)..t_n {
-            let wp: Vec<f64> = self.wp.iter().map(|w| w * ramp[t]).collect();
-            let d: Vec<f64> = (0..n)
-                .map(|j| x[t][self.start + j] - self.target[j])
-                .collect();
-            let (l, g, h) = norm_term(&self.norm, &wp, &d);
+            let (l, g, h) = self.knot(&x[t], ramp[t]);
             data.l[t] = l;
             data.lx[t].rows_mut(self.start, n).copy_from(&g);
             data.lxx[t]
                 .view_mut((self.start, self.start), (n, n))
                 .copy_from(&h);
         }
+    }
+
+    fn add_scaled_diff_from(
+        &self,
+        data: &mut CostData,
+        w: f64,
+        x: &[DVector<f64>],
+        u: &[DVector<f64>],
+        first: usize,
+    ) -> bool {
+        let (t_n, dx, du) = dims(data, x, u);
+        if !data.fits(t_n, dx, du) {
+            return false;
+        }
+        let n = self.target.len();
+        let ramp = ramp_multipliers(self.ramp, t_n, self.final_multiplier);
+        for t in first.min(t_n)..t_n {
+            let (l, g, h) = self.knot(&x[t], ramp[t]);
+            data.l[t] += w * l;
+            data.lx[t]
+                .rows_mut(self.start, n)
+                .zip_apply(&g, |a, b| *a += w * b);
+            data.lxx[t]
+                .view_mut((self.start, self.start), (n, n))
+                .zip_apply(&h, |a, b| *a += w * b);
+        }
+        true
+    }
+}
+
+impl StateCost {
+    /// The value, gradient and Hessian (w.r.t. the block) at one knot of ramp multiplier `ramp`.
+    fn knot(&self, x: &DVector<f64>, ramp: f64) -> (f64, DVector<f64>, DMatrix<f64>) {
+        let wp: Vec<f64> = self.wp.iter().map(|w| w * ramp).collect();
+        let d: Vec<f64> = (0..self.target.len())
+            .map(|j| x[self.start + j] - self.target[j])
+            .collect();
+        norm_term(&self.norm, &wp, &d)
     }
 }
 
@@ -591,19 +676,54 @@ impl Cost for EndEffectorCost {
         let nq = self.kinematics.joints();
         let ramp = ramp_multipliers(self.ramp, t_n, self.final_multiplier);
         for t in first.min(t_n)..t_n {
-            let q = &x[t].as_slice()[self.q_start..self.q_start + nq];
-            let (p, j) = self.kinematics.points_and_jacobian(q);
-            let wp: Vec<f64> = self.wp.iter().map(|w| w * ramp[t]).collect();
-            let d: Vec<f64> = p.iter().zip(&self.target).map(|(p, g)| p - g).collect();
-            let (l, g, h) = norm_term(&self.norm, &wp, &d);
+            let (l, g, h) = self.knot(&x[t], ramp[t]);
             data.l[t] = l;
-            data.lx[t]
-                .rows_mut(self.q_start, nq)
-                .copy_from(&(j.transpose() * &g));
+            data.lx[t].rows_mut(self.q_start, nq).copy_from(&g);
             data.lxx[t]
                 .view_mut((self.q_start, self.q_start), (nq, nq))
-                .copy_from(&(j.transpose() * &h * &j));
+                .copy_from(&h);
         }
+    }
+
+    fn add_scaled_diff_from(
+        &self,
+        data: &mut CostData,
+        w: f64,
+        x: &[DVector<f64>],
+        u: &[DVector<f64>],
+        first: usize,
+    ) -> bool {
+        let (t_n, dx, du) = dims(data, x, u);
+        if !data.fits(t_n, dx, du) {
+            return false;
+        }
+        let nq = self.kinematics.joints();
+        let ramp = ramp_multipliers(self.ramp, t_n, self.final_multiplier);
+        for t in first.min(t_n)..t_n {
+            let (l, g, h) = self.knot(&x[t], ramp[t]);
+            data.l[t] += w * l;
+            data.lx[t]
+                .rows_mut(self.q_start, nq)
+                .zip_apply(&g, |a, b| *a += w * b);
+            data.lxx[t]
+                .view_mut((self.q_start, self.q_start), (nq, nq))
+                .zip_apply(&h, |a, b| *a += w * b);
+        }
+        true
+    }
+}
+
+impl EndEffectorCost {
+    /// The value, gradient and Hessian (w.r.t. the joint block, Gauss–Newton `Jᵀ H J`) at one
+    /// knot of ramp multiplier `ramp`.
+    fn knot(&self, x: &DVector<f64>, ramp: f64) -> (f64, DVector<f64>, DMatrix<f64>) {
+        let nq = self.kinematics.joints();
+        let q = &x.as_slice()[self.q_start..self.q_start + nq];
+        let (p, j) = self.kinematics.points_and_jacobian(q);
+        let wp: Vec<f64> = self.wp.iter().map(|w| w * ramp).collect();
+        let d: Vec<f64> = p.iter().zip(&self.target).map(|(p, g)| p - g).collect();
+        let (l, g, h) = norm_term(&self.norm, &wp, &d);
+        (l, j.transpose() * &g, j.transpose() * &h * &j)
     }
 }
 
@@ -657,10 +777,14 @@ impl Cost for SumCost {
             Ok(g) => g,
             Err(poisoned) => poisoned.into_inner(),
         };
-        let term_data = guard.get_or_insert_with(|| CostData::zeros(t_n, dx, du));
-        // Every term fills the workspace's knots `first..` (each resets them first), so nothing
-        // of the last term or call is left in them.
+        // A term that adds itself into `data` skips the workspace (zeroing it and adding every
+        // entry of it was most of the sum's time); the others fill the workspace's knots
+        // `first..` (each resets them first), so nothing of the last term or call is left in them.
         for (w, term) in &self.terms {
+            if term.add_scaled_diff_from(data, *w, x, u, first) {
+                continue;
+            }
+            let term_data = guard.get_or_insert_with(|| CostData::zeros(t_n, dx, du));
             term.calc_diff_from(term_data, x, u, first);
             data.add_scaled_from(first, *w, term_data);
         }
@@ -911,6 +1035,84 @@ mod tests {
         let sum = SumCost::new(vec![(1e-5, Box::new(a)), (1.0, Box::new(s))]);
         assert!((sum.eval(&x, &u).total() - want).abs() < 1e-12);
         check_fd(&sum, 4, 2, true);
+    }
+
+    /// A cost that hides its `add_scaled_diff_from`: a sum of these goes through the workspace.
+    struct ViaWorkspace(Box<dyn Cost>);
+
+    impl Cost for ViaWorkspace {
+        fn calc(&self, data: &mut CostData, x: &[DVector<f64>], u: &[DVector<f64>]) {
+            self.0.calc(data, x, u);
+        }
+        fn calc_diff(&self, data: &mut CostData, x: &[DVector<f64>], u: &[DVector<f64>]) {
+            self.0.calc_diff(data, x, u);
+        }
+        fn calc_diff_from(
+            &self,
+            data: &mut CostData,
+            x: &[DVector<f64>],
+            u: &[DVector<f64>],
+            first: usize,
+        ) {
+            self.0.calc_diff_from(data, x, u, first);
+        }
+    }
+
+    #[test]
+    fn sum_cost_adding_terms_in_place_is_bitwise_the_workspace_sum() {
+        let terms = || -> Vec<(f64, Box<dyn Cost>)> {
+            let norm = NormWeights {
+                kind: NormKind::LogL2,
+                l1: 0.1,
+                l2: 10.0,
+                alpha: 1e-5,
+            };
+            vec![
+                (1e-3, Box::new(ActionCost { wu: vec![1.0, 2.0] })),
+                (
+                    0.7,
+                    Box::new(EndEffectorCost {
+                        kinematics: Box::new(TwoLink),
+                        q_start: 0,
+                        target: vec![0.5, 0.5, 0.0, 1.0, 0.8, 0.0],
+                        wp: vec![1.0, 0.5, 2.0, 1.0, 1.0, 0.3],
+                        norm,
+                        ramp: Ramp::Linear,
+                        final_multiplier: 10.0,
+                    }),
+                ),
+                (
+                    0.3,
+                    Box::new(StateCost {
+                        start: 2,
+                        target: vec![0.1, -0.2],
+                        wp: vec![1.0, 3.0],
+                        norm,
+                        ramp: Ramp::Quadratic,
+                        final_multiplier: 5.0,
+                    }),
+                ),
+            ]
+        };
+        let direct = SumCost::new(terms());
+        let via = SumCost::new(
+            terms()
+                .into_iter()
+                .map(|(w, c)| (w, Box::new(ViaWorkspace(c)) as Box<dyn Cost>))
+                .collect(),
+        );
+        let (x, mut u) = traj(6, 4, 2);
+        u.pop(); // the last knot terminal
+        for first in [0, 2] {
+            let (mut a, mut b) = (CostData::zeros(6, 4, 2), CostData::zeros(6, 4, 2));
+            // Twice: the second call must not keep anything of the first.
+            for _ in 0..2 {
+                direct.calc_diff_from(&mut a, &x, &u, first);
+                via.calc_diff_from(&mut b, &x, &u, first);
+            }
+            assert_eq!(a, b, "first {first}");
+            assert!(a.l[first..].iter().all(|l| *l != 0.0));
+        }
     }
 
     #[test]

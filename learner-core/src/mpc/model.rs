@@ -116,8 +116,8 @@ struct Cluster {
 struct Step {
     fm: DMatrix<f64>,
     fv: DVector<f64>,
-    /// `L⁻¹` of the step's `[x; u]` covariance.
-    linv: DMatrix<f64>,
+    /// `L⁻¹` of the step's `[x; u]` covariance, lower triangle packed by columns ([`pack_lower`]).
+    linv: Vec<f64>,
     /// `L⁻¹ μ`: the distance is `|L⁻¹ z − L⁻¹ μ|`.
     linv_mean: DVector<f64>,
     threshold: f64,
@@ -131,9 +131,9 @@ pub struct LearnedModel {
     horizon: usize,
     settings: ModelSettings,
     clusters: Vec<Cluster>,
-    /// Every cluster's `L_k⁻¹` (`Σ_k^zz = L_k L_kᵀ`) stacked (`K·n × n`), so that all the
-    /// responsibilities' distances come from one matrix–vector product.
-    linv_stack: DMatrix<f64>,
+    /// Every cluster's `L_k⁻¹` (`Σ_k^zz = L_k L_kᵀ`), lower triangle packed by columns
+    /// ([`pack_lower`]), one after the other (`K·n(n+1)/2`).
+    linv_stack: Vec<f64>,
     /// Every cluster's `L_k⁻¹ μ_k^z` stacked (`K·n`).
     linv_mean_stack: DVector<f64>,
     steps: Vec<Step>,
@@ -161,15 +161,46 @@ fn inverse_factor(a: &DMatrix<f64>) -> Option<(DMatrix<f64>, f64)> {
     (logdet.is_finite() && linv.iter().all(|v| v.is_finite())).then_some((linv, logdet))
 }
 
-/// `|L⁻¹ z − L⁻¹ μ|²` with `c` as the scratch.
+/// The lower triangle of the square `l` packed by columns: `l[(j, j)] … l[(n−1, j)]` for
+/// `j = 0 … n−1`.
+fn pack_lower(l: &DMatrix<f64>) -> Vec<f64> {
+    let n = l.nrows();
+    let mut out = Vec::with_capacity(n * (n + 1) / 2);
+    for j in 0..n {
+        out.extend(l.column(j).iter().skip(j));
+    }
+    out
+}
+
+/// `out = L z − m` for the lower-triangular `L` packed by columns ([`pack_lower`]): the
+/// products of `L`'s structural zeros above the diagonal (the inverse of a lower factor has
+/// exact zeros there) are left out, which changes no bit of the result for a finite `z` — each
+/// sum is accumulated column by column as `gemv` does (`L_i0 z_0 − m_i`, then `+ L_ij z_j` for
+/// `j = 1, 2, …`).
+fn lower_residual(packed: &[f64], m: &[f64], z: &[f64], out: &mut [f64]) {
+    let n = out.len();
+    let (col, mut rest) = packed.split_at(n);
+    for ((o, l), m) in out.iter_mut().zip(col).zip(m) {
+        *o = l * z[0] + -m;
+    }
+    for j in 1..n {
+        let (col, r) = rest.split_at(n - j);
+        let zj = z[j];
+        for (o, l) in out[j..].iter_mut().zip(col) {
+            *o += l * zj;
+        }
+        rest = r;
+    }
+}
+
+/// `|L⁻¹ z − L⁻¹ μ|²` (`L⁻¹` packed by columns) with `c` as the scratch.
 fn mahalanobis2(
-    linv: &DMatrix<f64>,
+    linv: &[f64],
     linv_mu: &DVector<f64>,
     z: &DVector<f64>,
     c: &mut DVector<f64>,
 ) -> f64 {
-    c.copy_from(linv_mu);
-    c.gemv(1.0, linv, z, -1.0);
+    lower_residual(linv, linv_mu.as_slice(), z.as_slice(), c.as_mut_slice());
     c.norm_squared()
 }
 
@@ -183,7 +214,7 @@ impl LearnedModel {
         let n = dx + du;
         let gmm = Gmm::from_state(&data.gmm)?;
         let mut clusters = Vec::with_capacity(gmm.clusters());
-        let mut linv_stack = DMatrix::zeros(gmm.clusters() * n, n);
+        let mut linv_stack = Vec::with_capacity(gmm.clusters() * n * (n + 1) / 2);
         let mut linv_mean_stack = DVector::zeros(gmm.clusters() * n);
         let half_log_2pi = 0.5 * n as f64 * std::f64::consts::TAU.ln();
         for (k, (mu, sigma)) in gmm.means().iter().zip(gmm.covariances()).enumerate() {
@@ -208,7 +239,7 @@ impl LearnedModel {
             linv_mean_stack
                 .rows_mut(k * n, n)
                 .copy_from(&(&linv * mu.rows(0, n)));
-            linv_stack.rows_mut(k * n, n).copy_from(&linv);
+            linv_stack.extend(pack_lower(&linv));
             clusters.push(Cluster {
                 log_c: gmm.logmass()[k] - 0.5 * logdet - half_log_2pi,
                 fm: c.fm,
@@ -229,7 +260,7 @@ impl LearnedModel {
                 fm: DMatrix::from_column_slice(dx, n, &s.fm),
                 fv: DVector::from_column_slice(&s.fv),
                 linv_mean: &linv * DVector::from_column_slice(&s.mean),
-                linv,
+                linv: pack_lower(&linv),
                 threshold,
             });
         }
@@ -318,10 +349,17 @@ impl LearnedModel {
             w.fv.copy_from(&s.fv);
             return ModelUsed::StepFit;
         }
-        // Responsibilities at z: every cluster's L⁻¹ z − L⁻¹ μ from one product.
+        // Responsibilities at z: every cluster's L⁻¹ z − L⁻¹ μ (the triangles only).
         let n = self.dx + self.du;
-        w.v.copy_from(&self.linv_mean_stack);
-        w.v.gemv(1.0, &self.linv_stack, &w.z, -1.0);
+        let tri = n * (n + 1) / 2;
+        for k in 0..self.clusters.len() {
+            lower_residual(
+                &self.linv_stack[k * tri..(k + 1) * tri],
+                &self.linv_mean_stack.as_slice()[k * n..(k + 1) * n],
+                w.z.as_slice(),
+                &mut w.v.as_mut_slice()[k * n..(k + 1) * n],
+            );
+        }
         let mut max = f64::NEG_INFINITY;
         for (k, c) in self.clusters.iter().enumerate() {
             let l = c.log_c - 0.5 * w.v.rows(k * n, n).norm_squared();
@@ -382,5 +420,39 @@ impl LearnedModelWork {
     /// `f` of the last [`LearnedModel::linear_at`] (`dX`).
     pub fn fv(&self) -> &DVector<f64> {
         &self.fv
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_packed_triangle_gives_bitwise_the_full_gemv() {
+        let n = 9;
+        let l = DMatrix::from_fn(n, n, |i, j| {
+            if j <= i {
+                ((i * 5 + j * 11) as f64 * 0.73).sin() + if i == j { 2.0 } else { 0.0 }
+            } else {
+                0.0
+            }
+        });
+        let m = DVector::from_fn(n, |i, _| (i as f64 * 1.3).cos());
+        let z = DVector::from_fn(n, |i, _| (i as f64 * 0.47).sin() * 4.0 - 1.0);
+        let mut want = m.clone();
+        want.gemv(1.0, &l, &z, -1.0);
+        let mut got = DVector::zeros(n);
+        lower_residual(
+            &pack_lower(&l),
+            m.as_slice(),
+            z.as_slice(),
+            got.as_mut_slice(),
+        );
+        assert_eq!(got, want);
+        let mut c = DVector::zeros(n);
+        assert_eq!(
+            mahalanobis2(&pack_lower(&l), &m, &z, &mut c),
+            want.norm_squared()
+        );
     }
 }

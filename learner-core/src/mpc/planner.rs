@@ -32,7 +32,7 @@ use crate::cost::{Cost, CostData};
 use crate::traj_opt::box_qp::BoxQpWorkspace;
 use crate::traj_opt::ilqr::{Dynamics, IlqrSettings, IlqrStatus};
 use crate::traj_opt::linalg::{
-    cholesky_in_place, cholesky_solve_columns, cholesky_solve_slice, cholesky_solve_vector,
+    cholesky_in_place, cholesky_solve_columns, cholesky_solve_many, cholesky_solve_vector,
     symmetrize,
 };
 use shared_types::{PolicyHeader, PolicyMsg};
@@ -354,7 +354,7 @@ impl<'a, M: StepModel, C: Cost + ?Sized> Planner<'a, M, C> {
             w: DMatrix::zeros(nu, nx),
             chol: DMatrix::zeros(nu, nu),
             tmp_u: DVector::zeros(nu),
-            col: vec![0.0; nu],
+            col: vec![0.0; nu * nx],
             lo_t: DVector::zeros(nu),
             hi_t: DVector::zeros(nu),
             dx: DVector::zeros(nx),
@@ -775,13 +775,16 @@ impl<'a, M: StepModel, C: Cost + ?Sized> Planner<'a, M, C> {
             k_fb.fill(0.0);
             let (idx, l) = self.box_ws.free_factor();
             let nf = idx.len();
+            // All the columns of Q_ux's free rows at once.
             for j in 0..nx {
                 for (a, &i) in idx.iter().enumerate() {
-                    self.col[a] = self.qux[(i, j)];
+                    self.col[j * nf + a] = self.qux[(i, j)];
                 }
-                cholesky_solve_slice(l, nf, &mut self.col[..nf]);
+            }
+            cholesky_solve_many(l, nf, &mut self.col, nx);
+            for j in 0..nx {
                 for (a, &i) in idx.iter().enumerate() {
-                    k_fb[(i, j)] = -self.col[a];
+                    k_fb[(i, j)] = -self.col[j * nf + a];
                 }
             }
         } else {

@@ -57,6 +57,39 @@ pub fn cholesky_solve_slice(l: &DMatrix<f64>, n: usize, b: &mut [f64]) {
     }
 }
 
+/// [`cholesky_solve_slice`] of `cols` columns at once: `b` holds them one after the other,
+/// `n` numbers each. Every column is computed with exactly the operations of
+/// [`cholesky_solve_slice`] (bit for bit the same); the columns advance together, so their
+/// divisions overlap instead of waiting on each other.
+pub fn cholesky_solve_many(l: &DMatrix<f64>, n: usize, b: &mut [f64], cols: usize) {
+    if n == 0 {
+        return;
+    }
+    let b = &mut b[..n * cols];
+    // L Y = B
+    for i in 0..n {
+        let d = l[(i, i)];
+        for c in b.chunks_exact_mut(n) {
+            let mut s = c[i];
+            for k in 0..i {
+                s -= l[(i, k)] * c[k];
+            }
+            c[i] = s / d;
+        }
+    }
+    // Lᵀ X = Y
+    for i in (0..n).rev() {
+        let d = l[(i, i)];
+        for c in b.chunks_exact_mut(n) {
+            let mut s = c[i];
+            for k in (i + 1)..n {
+                s -= l[(k, i)] * c[k];
+            }
+            c[i] = s / d;
+        }
+    }
+}
+
 /// Solves `L Lᵀ X = B` in place, column by column, for the leading `n` rows of `b`.
 pub fn cholesky_solve_columns(l: &DMatrix<f64>, n: usize, b: &mut DMatrix<f64>) {
     let rows = b.nrows();
@@ -133,6 +166,31 @@ pub fn is_psd(a: &DMatrix<f64>, tol: f64) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn solving_many_columns_at_once_is_bitwise_solving_each() {
+        let n = 5;
+        let m = DMatrix::from_fn(n, n, |i, j| ((i * 7 + j * 3) as f64 * 0.37).sin());
+        let a = &m * m.transpose() + DMatrix::identity(n, n) * 0.3;
+        let mut l = a.clone();
+        assert!(cholesky_in_place(&mut l, n));
+        let cols = 7;
+        let b: Vec<f64> = (0..n * cols)
+            .map(|i| (i as f64 * 0.91).cos() * 3.0)
+            .collect();
+        let mut many = b.clone();
+        cholesky_solve_many(&l, n, &mut many, cols);
+        let mut each = b.clone();
+        for c in each.chunks_exact_mut(n) {
+            cholesky_solve_slice(&l, n, c);
+        }
+        assert_eq!(many, each);
+        assert_ne!(many, b);
+        // No free dimension: nothing to solve.
+        let mut none = b.clone();
+        cholesky_solve_many(&l, 0, &mut none, cols);
+        assert_eq!(none, b);
+    }
 
     #[test]
     fn cholesky_solve_inverts_a_spd_matrix() {
