@@ -116,7 +116,7 @@ struct Cluster {
 struct Step {
     fm: DMatrix<f64>,
     fv: DVector<f64>,
-    /// `L⁻¹` of the step's `[x; u]` covariance, lower triangle packed by columns ([`pack_lower`]).
+    /// `L⁻¹` of the step's `[x; u]` covariance, lower triangle packed ([`pack_lower`], `K` = 1).
     linv: Vec<f64>,
     /// `L⁻¹ μ`: the distance is `|L⁻¹ z − L⁻¹ μ|`.
     linv_mean: DVector<f64>,
@@ -131,10 +131,11 @@ pub struct LearnedModel {
     horizon: usize,
     settings: ModelSettings,
     clusters: Vec<Cluster>,
-    /// Every cluster's `L_k⁻¹` (`Σ_k^zz = L_k L_kᵀ`), lower triangle packed by columns
-    /// ([`pack_lower`]), one after the other (`K·n(n+1)/2`).
+    /// Every cluster's `L_k⁻¹` (`Σ_k^zz = L_k L_kᵀ`), the lower triangles packed together
+    /// ([`pack_lower`]: `K·n(n+1)/2`), so that all the responsibilities' distances come from one
+    /// pass of long vector operations.
     linv_stack: Vec<f64>,
-    /// Every cluster's `L_k⁻¹ μ_k^z` stacked (`K·n`).
+    /// Every cluster's `L_k⁻¹ μ_k^z`, interleaved as [`pack_lower`] (entry `i·K + k`).
     linv_mean_stack: DVector<f64>,
     steps: Vec<Step>,
 }
@@ -161,32 +162,38 @@ fn inverse_factor(a: &DMatrix<f64>) -> Option<(DMatrix<f64>, f64)> {
     (logdet.is_finite() && linv.iter().all(|v| v.is_finite())).then_some((linv, logdet))
 }
 
-/// The lower triangle of the square `l` packed by columns: `l[(j, j)] … l[(n−1, j)]` for
-/// `j = 0 … n−1`.
-fn pack_lower(l: &DMatrix<f64>) -> Vec<f64> {
-    let n = l.nrows();
-    let mut out = Vec::with_capacity(n * (n + 1) / 2);
+/// The lower triangles of the square `ls` (`K` of them, `n×n`) packed together by columns and
+/// interleaved: for `j = 0 … n−1`, for `i = j … n−1`, the `K` entries `ls[k][(i, j)]`. With
+/// the right-hand sides interleaved the same way (`m[i·K + k]`), [`lower_residual`] runs down
+/// each column of all of them as one long vector.
+fn pack_lower(ls: &[&DMatrix<f64>]) -> Vec<f64> {
+    let kk = ls.len();
+    let n = ls.first().map_or(0, |l| l.nrows());
+    let mut out = Vec::with_capacity(kk * n * (n + 1) / 2);
     for j in 0..n {
-        out.extend(l.column(j).iter().skip(j));
+        for i in j..n {
+            out.extend(ls.iter().map(|l| l[(i, j)]));
+        }
     }
     out
 }
 
-/// `out = L z − m` for the lower-triangular `L` packed by columns ([`pack_lower`]): the
-/// products of `L`'s structural zeros above the diagonal (the inverse of a lower factor has
-/// exact zeros there) are left out, which changes no bit of the result for a finite `z` — each
-/// sum is accumulated column by column as `gemv` does (`L_i0 z_0 − m_i`, then `+ L_ij z_j` for
-/// `j = 1, 2, …`).
+/// `out[i·K + k] = (L_k z − m_k)_i` for the `K` lower-triangular `L_k` packed by
+/// [`pack_lower`] (`m`, `out` interleaved as there): the products of the structural zeros above
+/// the diagonals (the inverse of a lower factor has exact zeros there) are left out, which
+/// changes no bit of the result for a finite `z` — each sum is accumulated column by column as
+/// `gemv` does (`L_i0 z_0 − m_i`, then `+ L_ij z_j` for `j = 1, 2, …`).
 fn lower_residual(packed: &[f64], m: &[f64], z: &[f64], out: &mut [f64]) {
-    let n = out.len();
-    let (col, mut rest) = packed.split_at(n);
+    let n = z.len();
+    let kk = out.len().checked_div(n).unwrap_or(0);
+    let (col, mut rest) = packed.split_at(n * kk);
     for ((o, l), m) in out.iter_mut().zip(col).zip(m) {
         *o = l * z[0] + -m;
     }
     for j in 1..n {
-        let (col, r) = rest.split_at(n - j);
+        let (col, r) = rest.split_at((n - j) * kk);
         let zj = z[j];
-        for (o, l) in out[j..].iter_mut().zip(col) {
+        for (o, l) in out[j * kk..].iter_mut().zip(col) {
             *o += l * zj;
         }
         rest = r;
@@ -214,8 +221,9 @@ impl LearnedModel {
         let n = dx + du;
         let gmm = Gmm::from_state(&data.gmm)?;
         let mut clusters = Vec::with_capacity(gmm.clusters());
-        let mut linv_stack = Vec::with_capacity(gmm.clusters() * n * (n + 1) / 2);
-        let mut linv_mean_stack = DVector::zeros(gmm.clusters() * n);
+        let kk = gmm.clusters();
+        let mut linv_mean_stack = DVector::zeros(kk * n);
+        let mut linvs = Vec::with_capacity(kk);
         let half_log_2pi = 0.5 * n as f64 * std::f64::consts::TAU.ln();
         for (k, (mu, sigma)) in gmm.means().iter().zip(gmm.covariances()).enumerate() {
             let mut s = sigma.clone();
@@ -236,16 +244,18 @@ impl LearnedModel {
                     "the [x, u] block is not positive definite",
                 )
             })?;
-            linv_mean_stack
-                .rows_mut(k * n, n)
-                .copy_from(&(&linv * mu.rows(0, n)));
-            linv_stack.extend(pack_lower(&linv));
+            let lm = &linv * mu.rows(0, n);
+            for i in 0..n {
+                linv_mean_stack[i * kk + k] = lm[i];
+            }
+            linvs.push(linv);
             clusters.push(Cluster {
                 log_c: gmm.logmass()[k] - 0.5 * logdet - half_log_2pi,
                 fm: c.fm,
                 fv: c.fv,
             });
         }
+        let linv_stack = pack_lower(&linvs.iter().collect::<Vec<_>>());
         let threshold = n as f64 + settings.near_sigmas * (2.0 * n as f64).sqrt();
         let mut steps = Vec::with_capacity(data.steps.len());
         for (t, s) in data.steps.iter().enumerate() {
@@ -260,7 +270,7 @@ impl LearnedModel {
                 fm: DMatrix::from_column_slice(dx, n, &s.fm),
                 fv: DVector::from_column_slice(&s.fv),
                 linv_mean: &linv * DVector::from_column_slice(&s.mean),
-                linv: pack_lower(&linv),
+                linv: pack_lower(&[&linv]),
                 threshold,
             });
         }
@@ -349,20 +359,21 @@ impl LearnedModel {
             w.fv.copy_from(&s.fv);
             return ModelUsed::StepFit;
         }
-        // Responsibilities at z: every cluster's L⁻¹ z − L⁻¹ μ (the triangles only).
+        // Responsibilities at z: every cluster's L⁻¹ z − L⁻¹ μ (the triangles only, all at once).
         let n = self.dx + self.du;
-        let tri = n * (n + 1) / 2;
-        for k in 0..self.clusters.len() {
-            lower_residual(
-                &self.linv_stack[k * tri..(k + 1) * tri],
-                &self.linv_mean_stack.as_slice()[k * n..(k + 1) * n],
-                w.z.as_slice(),
-                &mut w.v.as_mut_slice()[k * n..(k + 1) * n],
-            );
-        }
+        let kk = self.clusters.len();
+        lower_residual(
+            &self.linv_stack,
+            self.linv_mean_stack.as_slice(),
+            w.z.as_slice(),
+            w.v.as_mut_slice(),
+        );
         let mut max = f64::NEG_INFINITY;
         for (k, c) in self.clusters.iter().enumerate() {
-            let l = c.log_c - 0.5 * w.v.rows(k * n, n).norm_squared();
+            for i in 0..n {
+                w.c[i] = w.v[i * kk + k];
+            }
+            let l = c.log_c - 0.5 * w.c.norm_squared();
             w.logr[k] = l;
             max = max.max(l);
         }
@@ -443,7 +454,7 @@ mod tests {
         want.gemv(1.0, &l, &z, -1.0);
         let mut got = DVector::zeros(n);
         lower_residual(
-            &pack_lower(&l),
+            &pack_lower(&[&l]),
             m.as_slice(),
             z.as_slice(),
             got.as_mut_slice(),
@@ -451,8 +462,28 @@ mod tests {
         assert_eq!(got, want);
         let mut c = DVector::zeros(n);
         assert_eq!(
-            mahalanobis2(&pack_lower(&l), &m, &z, &mut c),
+            mahalanobis2(&pack_lower(&[&l]), &m, &z, &mut c),
             want.norm_squared()
         );
+        // Three triangles interleaved: each the gemv of its own.
+        let l2 = l.map(|v| v * 0.5 - 0.1).lower_triangle();
+        let l3 = l.map(|v| v.cos()).lower_triangle();
+        let ls = [&l, &l2, &l3];
+        let ms = [m.clone(), m.map(|v| v + 1.0), m.map(|v| -v)];
+        let mut mi = vec![0.0; 3 * n];
+        for (k, mk) in ms.iter().enumerate() {
+            for i in 0..n {
+                mi[i * 3 + k] = mk[i];
+            }
+        }
+        let mut out = vec![0.0; 3 * n];
+        lower_residual(&pack_lower(&ls), &mi, z.as_slice(), &mut out);
+        for (k, (lk, mk)) in ls.iter().zip(&ms).enumerate() {
+            let mut want = mk.clone();
+            want.gemv(1.0, lk, &z, -1.0);
+            for i in 0..n {
+                assert_eq!(out[i * 3 + k], want[i], "cluster {k} row {i}");
+            }
+        }
     }
 }
