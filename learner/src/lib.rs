@@ -18,7 +18,6 @@ pub mod gps;
 pub mod json_io;
 pub mod mbrl;
 pub mod mpc;
-pub mod mpc_hook;
 pub mod mpc_model;
 pub mod npz;
 pub mod observer;

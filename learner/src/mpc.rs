@@ -191,6 +191,24 @@ pub fn latency_figures(run_dir: &Path) -> Result<Option<(f64, f64)>, RunDirError
     Ok((!lat.is_empty()).then(|| (quantile(&lat, 0.5), quantile(&lat, 0.99))))
 }
 
+/// The plan latencies (state in → plan published) of the episodes `episode_ids`, from the
+/// MPC process's `mpc.jsonl` (one line per plan: `episode` or `episode_id`, `latency_ms`)
+/// [ms]; none when the file is missing. Lines that do not parse are skipped.
+pub fn latencies(run_dir: &Path, episode_ids: &[u64]) -> Vec<f64> {
+    let Ok(text) = std::fs::read_to_string(run_dir.join("mpc.jsonl")) else {
+        return Vec::new();
+    };
+    text.lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|v| {
+            let e = v.get("episode").or_else(|| v.get("episode_id"));
+            e.and_then(serde_json::Value::as_u64)
+                .is_some_and(|e| episode_ids.contains(&e))
+        })
+        .filter_map(|v| v.get("latency_ms").and_then(serde_json::Value::as_f64))
+        .collect()
+}
+
 /// Line-search steps of a plan: four (1 … 1/8), not iLQR's ten — a plan is due every policy
 /// step, and an iteration whose step does not pass by 1/8 leaves the warm start (a valid plan)
 /// in place.
@@ -785,6 +803,18 @@ mod tests {
     use super::*;
     use crate::baseline::jaco_reach_problem;
     use learner_core::traj_opt::ilqr::IlqrStatus;
+
+    #[test]
+    fn the_latencies_of_the_asked_episodes_are_read_from_mpc_jsonl() {
+        let d = tempfile::tempdir().unwrap();
+        assert!(latencies(d.path(), &[1]).is_empty());
+        std::fs::write(
+            d.path().join("mpc.jsonl"),
+            "{\"episode\":3,\"latency_ms\":1.5}\n{\"episode\":4,\"latency_ms\":2.5}\nnot json\n{\"episode_id\":3,\"latency_ms\":0.5}\n",
+        )
+        .unwrap();
+        assert_eq!(latencies(d.path(), &[3]), vec![1.5, 0.5]);
+    }
 
     #[test]
     fn quantiles_are_nearest_rank() {

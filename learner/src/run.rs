@@ -1413,7 +1413,7 @@ impl<'a> LearningRun<'a> {
             .filter(|e| e.label == "b" || e.label == "d")
             .map(|e| e.episode_id)
             .collect();
-        let latency = percentiles(&crate::mpc_hook::latencies(self.rd.root(), &planned_ids));
+        let latency = percentiles(&crate::mpc::latencies(self.rd.root(), &planned_ids));
         let summary = crate::rundir::Summary {
             iterations: last_it + 1,
             mean_cost_first: mean(&first),
