@@ -134,13 +134,20 @@ fn lockstep_runs_of_one_seed_are_identical(plant: &str) {
     );
     println!("{plant}: seed {} against {SEED}: {diff}", SEED + 1);
 
-    // One flipped bit in a copy of the recorded run: the low bit of the file's last byte, the
-    // last episode's last stamp (a varint), is named by its episode, step and field.
+    // One flipped bit in a copy of the recorded run: the low bit of the last episode's last
+    // stamp (a varint; the frame ends with the 2-byte plan-id trailer of an episode of its
+    // policy alone, `plans_applied` 0 and no ids) is named by its episode, step and field.
     let d4 = base.join("flipped");
     copy_dir(&d1, &d4);
     let path = d4.join("episodes.dat");
     let mut bytes = std::fs::read(&path).unwrap();
-    *bytes.last_mut().unwrap() ^= 1;
+    let at = bytes.len() - 3;
+    assert_eq!(
+        bytes[at + 1..],
+        [0, 0],
+        "{plant}: the last frame's plan-id trailer"
+    );
+    bytes[at] ^= 1;
     std::fs::write(&path, &bytes).unwrap();
     let (episodes, _) = learner::dataset::Dataset::read(&d1.join("episodes.dat")).unwrap();
     let last = episodes.last().unwrap();
