@@ -251,6 +251,17 @@ impl Cost for Borrowed<'_> {
     ) {
         self.0.calc_diff_from(data, x, u, first);
     }
+    // Forwarded, so that a sum of borrowed terms keeps the in-place fast path.
+    fn add_scaled_diff_from(
+        &self,
+        data: &mut CostData,
+        w: f64,
+        x: &[DVector<f64>],
+        u: &[DVector<f64>],
+        first: usize,
+    ) -> bool {
+        self.0.add_scaled_diff_from(data, w, x, u, first)
+    }
 }
 
 /// The iLQR settings of a plan: the task's torque limits, `iterations` per plan, the line
