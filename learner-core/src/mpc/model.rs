@@ -148,6 +148,8 @@ pub struct LearnedModelWork {
     v: DVector<f64>,
     w: DVector<f64>,
     logr: Vec<f64>,
+    /// The 8 running sums per cluster of [`interleaved_norms2`].
+    acc: Vec<f64>,
     fm: DMatrix<f64>,
     fv: DVector<f64>,
 }
@@ -197,6 +199,39 @@ fn lower_residual(packed: &[f64], m: &[f64], z: &[f64], out: &mut [f64]) {
             *o += l * zj;
         }
         rest = r;
+    }
+}
+
+/// `out[k] = |v_k|²` for the `K = out.len()` vectors interleaved in `v` (`v[i·K + k]`), summed
+/// as nalgebra's `norm_squared` sums one vector — 8 running sums over the rows `i ≡ r (mod 8)`
+/// of the first `8·⌊n/8⌋` rows, folded as `(s0 + s4) + (s1 + s5) + (s2 + s6) + (s3 + s7)`, then
+/// the last `n mod 8` rows one by one — so the result is bitwise that of gathering each vector
+/// and calling `norm_squared`, without the strided gathers (all `K` sums run as one long vector
+/// per row). `acc` (`8·K`) is the scratch of the running sums.
+fn interleaved_norms2(v: &[f64], acc: &mut [f64], out: &mut [f64]) {
+    let kk = out.len();
+    let n = v.len().checked_div(kk).unwrap_or(0);
+    let full = n - n % 8;
+    acc.fill(0.0);
+    for (i, row) in v.chunks_exact(kk).take(full).enumerate() {
+        let r = i % 8;
+        for (a, x) in acc[r * kk..(r + 1) * kk].iter_mut().zip(row) {
+            *a += x * x;
+        }
+    }
+    for (k, o) in out.iter_mut().enumerate() {
+        let s = |r: usize| acc[r * kk + k];
+        let mut res = 0.0;
+        res += s(0) + s(4);
+        res += s(1) + s(5);
+        res += s(2) + s(6);
+        res += s(3) + s(7);
+        *o = res;
+    }
+    for row in v.chunks_exact(kk).skip(full) {
+        for (o, x) in out.iter_mut().zip(row) {
+            *o += x * x;
+        }
     }
 }
 
@@ -315,6 +350,7 @@ impl LearnedModel {
             v: DVector::zeros(self.clusters.len() * n),
             w: DVector::zeros(self.clusters.len()),
             logr: vec![0.0; self.clusters.len()],
+            acc: vec![0.0; 8 * self.clusters.len()],
             fm: DMatrix::zeros(self.dx, n),
             fv: DVector::zeros(self.dx),
         }
@@ -355,27 +391,23 @@ impl LearnedModel {
         if let Some(s) = self.steps.get(t)
             && mahalanobis2(&s.linv, &s.linv_mean, &w.z, &mut w.c) <= s.threshold
         {
-            w.fm.copy_from(&s.fm);
+            w.fm.as_mut_slice().copy_from_slice(s.fm.as_slice());
             w.fv.copy_from(&s.fv);
             return ModelUsed::StepFit;
         }
-        // Responsibilities at z: every cluster's L⁻¹ z − L⁻¹ μ (the triangles only, all at once).
-        let n = self.dx + self.du;
-        let kk = self.clusters.len();
+        // Responsibilities at z: every cluster's L⁻¹ z − L⁻¹ μ (the triangles only, all at once),
+        // and their squared norms (all at once too).
         lower_residual(
             &self.linv_stack,
             self.linv_mean_stack.as_slice(),
             w.z.as_slice(),
             w.v.as_mut_slice(),
         );
+        interleaved_norms2(w.v.as_slice(), &mut w.acc, &mut w.logr);
         let mut max = f64::NEG_INFINITY;
-        for (k, c) in self.clusters.iter().enumerate() {
-            for i in 0..n {
-                w.c[i] = w.v[i * kk + k];
-            }
-            let l = c.log_c - 0.5 * w.c.norm_squared();
-            w.logr[k] = l;
-            max = max.max(l);
+        for (c, l) in self.clusters.iter().zip(&mut w.logr) {
+            *l = c.log_c - 0.5 * *l;
+            max = max.max(*l);
         }
         let mut sum = 0.0;
         for (k, l) in w.logr.iter().enumerate() {
@@ -387,7 +419,9 @@ impl LearnedModel {
             w.w[k] = r;
             sum += r;
         }
-        w.fm.fill(0.0);
+        // On the storage slices: nalgebra's `fill` and `zip_apply` walk element iterators, which
+        // cost more than the sums themselves at these sizes.
+        w.fm.as_mut_slice().fill(0.0);
         w.fv.fill(0.0);
         let mut kept = 0.0;
         for (k, c) in self.clusters.iter().enumerate() {
@@ -396,7 +430,9 @@ impl LearnedModel {
                 continue;
             }
             kept += r;
-            w.fm.zip_apply(&c.fm, |a, b| *a += r * b);
+            for (a, b) in w.fm.as_mut_slice().iter_mut().zip(c.fm.as_slice()) {
+                *a += r * b;
+            }
             w.fv.axpy(r, &c.fv, 1.0);
         }
         if kept > 0.0 && kept != 1.0 {
@@ -483,6 +519,27 @@ mod tests {
             want.gemv(1.0, lk, &z, -1.0);
             for i in 0..n {
                 assert_eq!(out[i * 3 + k], want[i], "cluster {k} row {i}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_interleaved_norms_are_bitwise_norm_squared() {
+        // Below, at and beyond the 8 running sums (the Jaco's n = 24), with a remainder.
+        for (n, kk) in [(5, 3), (8, 2), (24, 17), (29, 4)] {
+            let v: Vec<f64> = (0..n * kk)
+                .map(|i| ((i * 7 + 3) as f64 * 0.61).sin() * 10f64.powi(i as i32 % 5 - 2))
+                .collect();
+            let mut acc = vec![f64::NAN; 8 * kk];
+            let mut got = vec![f64::NAN; kk];
+            interleaved_norms2(&v, &mut acc, &mut got);
+            for k in 0..kk {
+                let vk = DVector::from_fn(n, |i, _| v[i * kk + k]);
+                assert_eq!(
+                    got[k].to_bits(),
+                    vk.norm_squared().to_bits(),
+                    "n {n}, vector {k}"
+                );
             }
         }
     }

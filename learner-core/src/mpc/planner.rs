@@ -116,9 +116,7 @@ impl StepModel for LearnedModel {
         fu: &mut DMatrix<f64>,
     ) -> (ModelUsed, bool) {
         let used = self.predict(data, t, x, u, x_next);
-        let dx = self.dx();
-        fx.copy_from(&data.fm().columns(0, dx));
-        fu.copy_from(&data.fm().columns(dx, self.du()));
+        split_fm(data.fm(), fx, fu);
         (used, true)
     }
     fn linearize(
@@ -131,11 +129,18 @@ impl StepModel for LearnedModel {
         fu: &mut DMatrix<f64>,
     ) -> ModelUsed {
         let used = self.linear_at(data, t, x, u);
-        let dx = self.dx();
-        fx.copy_from(&data.fm().columns(0, dx));
-        fu.copy_from(&data.fm().columns(dx, self.du()));
+        split_fm(data.fm(), fx, fu);
         used
     }
+}
+
+/// `F = [f_x f_u]` (`nx×(nx+nu)`, column-major) into `fx`, `fu`: the two blocks are the first
+/// `nx²` and the next `nx·nu` numbers of its storage (slice copies: a column view's `copy_from`
+/// goes element by element).
+fn split_fm(fm: &DMatrix<f64>, fx: &mut DMatrix<f64>, fu: &mut DMatrix<f64>) {
+    let (a, b) = fm.as_slice().split_at(fx.len());
+    fx.as_mut_slice().copy_from_slice(a);
+    fu.as_mut_slice().copy_from_slice(b);
 }
 
 /// A time-invariant [`Dynamics`] (the simulator's model: the yardstick) as a [`StepModel`].
