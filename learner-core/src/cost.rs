@@ -442,23 +442,40 @@ pub fn norm_term(w: &NormWeights, wp: &[f64], d: &[f64]) -> (f64, DVector<f64>, 
     let n = d.len();
     let s: f64 = wp.iter().zip(d).map(|(w, d)| (w * d).powi(2)).sum();
     let a = w.alpha + s;
-    let wp2d = DVector::from_iterator(n, wp.iter().zip(d).map(|(w, d)| w * w * d));
     let mut l = 0.5 * w.l2 * wp.iter().zip(d).map(|(w, d)| w * d * d).sum::<f64>();
     let mut g = DVector::from_iterator(n, wp.iter().zip(d).map(|(wj, dj)| w.l2 * wj * dj));
-    let mut h = DMatrix::from_diagonal(&DVector::from_iterator(n, wp.iter().map(|wj| w.l2 * wj)));
-    let wp2 = DMatrix::from_diagonal(&DVector::from_iterator(n, wp.iter().map(|wj| wj * wj)));
-    match w.kind {
+    let mut h = DMatrix::zeros(n, n);
+    for j in 0..n {
+        h[(j, j)] = w.l2 * wp[j];
+    }
+    // Entry by entry, without the temporaries of the matrix expressions it replaces (an MPC
+    // plan evaluates this 600 times): `g += c_g · w²d`, `h += l1 · (diag(w²) / c_d − c_o ·
+    // (w²d)(w²d)ᵀ / c_a)`, each entry rounded as the expression rounds it.
+    let wp2d = |j: usize| wp[j] * wp[j] * d[j];
+    let (c_g, c_d, c_o, c_a) = match w.kind {
         NormKind::L1L2 => {
             let r = a.sqrt();
             l += w.l1 * r;
-            g += (w.l1 / r) * &wp2d;
-            h += w.l1 * (&wp2 / r - (&wp2d * wp2d.transpose()) / (a * r));
+            (w.l1 / r, r, None, a * r)
         }
         NormKind::LogL2 | NormKind::LogL2Gps => {
             l += 0.5 * w.l1 * a.ln();
-            g += (w.l1 / a) * &wp2d;
             let outer = if w.kind == NormKind::LogL2 { 2.0 } else { 1.0 };
-            h += w.l1 * (&wp2 / a - outer * (&wp2d * wp2d.transpose()) / (a * a));
+            (w.l1 / a, a, Some(outer), a * a)
+        }
+    };
+    for i in 0..n {
+        g[i] += c_g * wp2d(i);
+    }
+    for j in 0..n {
+        for i in 0..n {
+            let wp2 = if i == j { wp[i] * wp[i] } else { 0.0 };
+            let p = wp2d(i) * wp2d(j);
+            let o = match c_o {
+                Some(c) => c * p / c_a,
+                None => p / c_a,
+            };
+            h[(i, j)] += w.l1 * (wp2 / c_d - o);
         }
     }
     (l, g, h)
@@ -1000,6 +1017,60 @@ mod tests {
         let wp2d = DVector::from_vec(vec![0.1, -0.2]);
         let diff = &hg - &h;
         assert!((diff - (&wp2d * wp2d.transpose()) / (a * a)).norm() < 1e-9);
+    }
+
+    /// `norm_term` as matrix expressions (its form before it was written entry by entry).
+    fn norm_term_expressions(
+        w: &NormWeights,
+        wp: &[f64],
+        d: &[f64],
+    ) -> (f64, DVector<f64>, DMatrix<f64>) {
+        let n = d.len();
+        let s: f64 = wp.iter().zip(d).map(|(w, d)| (w * d).powi(2)).sum();
+        let a = w.alpha + s;
+        let wp2d = DVector::from_iterator(n, wp.iter().zip(d).map(|(w, d)| w * w * d));
+        let mut l = 0.5 * w.l2 * wp.iter().zip(d).map(|(w, d)| w * d * d).sum::<f64>();
+        let mut g = DVector::from_iterator(n, wp.iter().zip(d).map(|(wj, dj)| w.l2 * wj * dj));
+        let mut h =
+            DMatrix::from_diagonal(&DVector::from_iterator(n, wp.iter().map(|wj| w.l2 * wj)));
+        let wp2 = DMatrix::from_diagonal(&DVector::from_iterator(n, wp.iter().map(|wj| wj * wj)));
+        match w.kind {
+            NormKind::L1L2 => {
+                let r = a.sqrt();
+                l += w.l1 * r;
+                g += (w.l1 / r) * &wp2d;
+                h += w.l1 * (&wp2 / r - (&wp2d * wp2d.transpose()) / (a * r));
+            }
+            NormKind::LogL2 | NormKind::LogL2Gps => {
+                l += 0.5 * w.l1 * a.ln();
+                g += (w.l1 / a) * &wp2d;
+                let outer = if w.kind == NormKind::LogL2 { 2.0 } else { 1.0 };
+                h += w.l1 * (&wp2 / a - outer * (&wp2d * wp2d.transpose()) / (a * a));
+            }
+        }
+        (l, g, h)
+    }
+
+    #[test]
+    fn norm_term_is_bitwise_its_matrix_expressions() {
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        for kind in [NormKind::L1L2, NormKind::LogL2, NormKind::LogL2Gps] {
+            for n in [1, 3, 9] {
+                let wp: Vec<f64> = (0..n).map(|i| 0.3 + (i as f64 * 1.7).sin().abs()).collect();
+                let d: Vec<f64> = (0..n).map(|i| (i as f64 * 0.9 + 0.2).cos() * 0.4).collect();
+                let w = NormWeights {
+                    kind,
+                    l1: 0.7,
+                    l2: 3.0,
+                    alpha: 1e-5,
+                };
+                let (l, g, h) = norm_term(&w, &wp, &d);
+                let (le, ge, he) = norm_term_expressions(&w, &wp, &d);
+                assert_eq!(l.to_bits(), le.to_bits(), "{kind:?} n {n}");
+                assert_eq!(bits(g.as_slice()), bits(ge.as_slice()), "{kind:?} n {n}");
+                assert_eq!(bits(h.as_slice()), bits(he.as_slice()), "{kind:?} n {n}");
+            }
+        }
     }
 
     #[test]

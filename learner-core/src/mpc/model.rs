@@ -419,21 +419,29 @@ impl LearnedModel {
             w.w[k] = r;
             sum += r;
         }
-        // On the storage slices: nalgebra's `fill` and `zip_apply` walk element iterators, which
-        // cost more than the sums themselves at these sizes.
-        w.fm.as_mut_slice().fill(0.0);
+        // On the storage slices (nalgebra's `zip_apply` walks an element iterator, which costs
+        // more than the sum itself at these sizes); the first cluster kept writes `0 + r·F_k`,
+        // what the sum into a zeroed `F` would, without the zeroing pass.
         w.fv.fill(0.0);
         let mut kept = 0.0;
+        let mut none_kept = true;
         for (k, c) in self.clusters.iter().enumerate() {
             let r = w.w[k] / sum;
             if r < self.settings.min_responsibility {
                 continue;
             }
             kept += r;
-            for (a, b) in w.fm.as_mut_slice().iter_mut().zip(c.fm.as_slice()) {
-                *a += r * b;
+            let terms = w.fm.as_mut_slice().iter_mut().zip(c.fm.as_slice());
+            if none_kept {
+                terms.for_each(|(a, b)| *a = 0.0 + r * b);
+                none_kept = false;
+            } else {
+                terms.for_each(|(a, b)| *a += r * b);
             }
             w.fv.axpy(r, &c.fv, 1.0);
+        }
+        if none_kept {
+            w.fm.as_mut_slice().fill(0.0);
         }
         if kept > 0.0 && kept != 1.0 {
             w.fm /= kept;
