@@ -192,13 +192,28 @@ fn lower_residual(packed: &[f64], m: &[f64], z: &[f64], out: &mut [f64]) {
     for ((o, l), m) in out.iter_mut().zip(col).zip(m) {
         *o = l * z[0] + -m;
     }
-    for j in 1..n {
-        let (col, r) = rest.split_at((n - j) * kk);
-        let zj = z[j];
-        for (o, l) in out[j * kk..].iter_mut().zip(col) {
-            *o += l * zj;
+    // Two columns a pass (`(o + a·z_j) + b·z_{j+1}`: the same two roundings in the same order
+    // as two passes), which halves the loads and stores of `out`.
+    let mut j = 1;
+    while j + 1 < n {
+        let (a, r) = rest.split_at((n - j) * kk);
+        let (b, r) = r.split_at((n - j - 1) * kk);
+        let (za, zb) = (z[j], z[j + 1]);
+        let (row_j, below) = out[j * kk..].split_at_mut(kk);
+        for (o, l) in row_j.iter_mut().zip(&a[..kk]) {
+            *o += l * za;
+        }
+        for ((o, la), lb) in below.iter_mut().zip(&a[kk..]).zip(b) {
+            *o = (*o + la * za) + lb * zb;
         }
         rest = r;
+        j += 2;
+    }
+    if j < n {
+        let zj = z[j];
+        for (o, l) in out[j * kk..].iter_mut().zip(rest) {
+            *o += l * zj;
+        }
     }
 }
 
@@ -484,7 +499,13 @@ mod tests {
 
     #[test]
     fn the_packed_triangle_gives_bitwise_the_full_gemv() {
-        let n = 9;
+        // Odd and even: the columns go two a pass, an even n leaves the last one alone.
+        for n in [8, 9] {
+            the_packed_triangle_gives_bitwise_the_full_gemv_at(n);
+        }
+    }
+
+    fn the_packed_triangle_gives_bitwise_the_full_gemv_at(n: usize) {
         let l = DMatrix::from_fn(n, n, |i, j| {
             if j <= i {
                 ((i * 5 + j * 11) as f64 * 0.73).sin() + if i == j { 2.0 } else { 0.0 }
