@@ -81,6 +81,9 @@ pub struct RunConfig {
     /// The disturbance of the evaluation after learning (none by default).
     #[serde(default)]
     pub disturbance: DisturbanceSection,
+    /// The MPC planner's trust region (`learner mpc` on the learned model).
+    #[serde(default)]
+    pub mpc: MpcSection,
 }
 
 /// `[run]`.
@@ -536,6 +539,49 @@ impl Default for DisturbanceSection {
             tau: Vec::new(),
             payload_kg: 1.0,
             payload_offset: [0.0; 3],
+        }
+    }
+}
+
+/// `[mpc]`: the trust region of the plans `learner mpc` makes on the learned model
+/// ([`learner_core::mpc::trust`]): each planned step's cost gains
+/// `½ (action_trust · d²_{u|x} + state_trust · d²_x)`, the squared Mahalanobis distances of the
+/// plan's action from the data's action at that state (the base controller's, with its
+/// exploration noise: GPS's KL term) and of its state from the data's states. Zero weights: no
+/// trust region. Plans on the true model (`--mpc-model true`) have none.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MpcSection {
+    /// `w_u` (≥ 0).
+    #[serde(default = "default_action_trust")]
+    pub action_trust: f64,
+    /// `w_x` (≥ 0).
+    #[serde(default = "default_state_trust")]
+    pub state_trust: f64,
+}
+
+fn default_action_trust() -> f64 {
+    0.1
+}
+fn default_state_trust() -> f64 {
+    0.01
+}
+
+impl Default for MpcSection {
+    fn default() -> Self {
+        Self {
+            action_trust: default_action_trust(),
+            state_trust: default_state_trust(),
+        }
+    }
+}
+
+impl MpcSection {
+    /// The weights as the planner takes them.
+    pub fn trust_weights(&self) -> learner_core::mpc::TrustWeights {
+        learner_core::mpc::TrustWeights {
+            action: self.action_trust,
+            state: self.state_trust,
         }
     }
 }
@@ -1087,6 +1133,14 @@ impl RunConfig {
                 format!("{} is not in [0, 20] [kg]", ds.payload_kg),
             ));
         }
+        for (field, w) in [
+            ("mpc.action_trust", self.mpc.action_trust),
+            ("mpc.state_trust", self.mpc.state_trust),
+        ] {
+            if w < 0.0 {
+                return Err(bad(field, format!("{w} is negative (a weight ≥ 0)")));
+            }
+        }
         Ok(())
     }
 }
@@ -1406,6 +1460,25 @@ wp = [1.0, 1.0]
         // A payload needs no torques.
         let text = format!("{ARM}\n[disturbance]\nkind = \"payload\"\n");
         assert!(RunConfig::parse(&text, "a.toml").is_ok());
+    }
+
+    #[test]
+    fn the_mpc_trust_region_defaults_and_refuses_a_negative_weight_naming_it() {
+        let c = RunConfig::parse(ARM, "a.toml").unwrap();
+        assert_eq!((c.mpc.action_trust, c.mpc.state_trust), (0.1, 0.01));
+        let text = format!("{ARM}\n[mpc]\naction_trust = 0.0\nstate_trust = 0.5\n");
+        let c = RunConfig::parse(&text, "a.toml").unwrap();
+        assert_eq!(c.mpc.trust_weights().state, 0.5);
+        assert!(!c.mpc.trust_weights().is_zero());
+        for (text, field) in [
+            ("action_trust = -0.1", "mpc.action_trust"),
+            ("state_trust = -1.0", "mpc.state_trust"),
+            ("trust = 1.0", "trust"),
+        ] {
+            let text = format!("{ARM}\n[mpc]\n{text}\n");
+            let e = RunConfig::parse(&text, "a.toml").unwrap_err().to_string();
+            assert!(e.contains(field), "{text}: {e}");
+        }
     }
 
     #[test]

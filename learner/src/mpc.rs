@@ -33,8 +33,8 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use learner_core::cost::{Cost, CostData};
 use learner_core::mpc::{
-    LearnedModel, ModelSettings, Plan, PlanSettings, Planner, StepModel, TrueModel, WarmStart,
-    write_plan,
+    DataTrust, LearnedModel, ModelSettings, Plan, PlanSettings, Planner, StepModel, TrueModel,
+    WarmStart, write_plan,
 };
 use learner_core::traj_opt::ilqr::{Dynamics, IlqrSettings};
 use learner_core::traj_opt::lg_update::{ActionLimits, LinearGaussianController};
@@ -232,6 +232,36 @@ pub fn planning_cost<'a>(cfg: &'a RunConfig, cost: &'a dyn Cost) -> Box<dyn Cost
     }
 }
 
+/// A planning cost with the trust region of the learned model's data added
+/// ([`learner_core::mpc::trust`], the run's `[mpc]` weights).
+pub struct Trusted<'a> {
+    /// The planning cost.
+    pub inner: Box<dyn Cost + 'a>,
+    /// The penalty.
+    pub trust: &'a DataTrust,
+}
+
+impl Cost for Trusted<'_> {
+    fn calc(&self, data: &mut CostData, x: &[DVector<f64>], u: &[DVector<f64>]) {
+        self.inner.calc(data, x, u);
+        self.trust.add(data, x, u, false, 0);
+    }
+    fn calc_diff(&self, data: &mut CostData, x: &[DVector<f64>], u: &[DVector<f64>]) {
+        self.inner.calc_diff(data, x, u);
+        self.trust.add(data, x, u, true, 0);
+    }
+    fn calc_diff_from(
+        &self,
+        data: &mut CostData,
+        x: &[DVector<f64>],
+        u: &[DVector<f64>],
+        first: usize,
+    ) {
+        self.inner.calc_diff_from(data, x, u, first);
+        self.trust.add(data, x, u, true, first);
+    }
+}
+
 /// A borrowed cost as a boxed one.
 struct Borrowed<'a>(&'a dyn Cost);
 
@@ -279,6 +309,9 @@ pub fn plan_settings(cfg: &RunConfig, iterations: usize) -> PlanSettings {
 struct PolicyModel {
     file: MpcModelFile,
     learned: Option<LearnedModel>,
+    /// The trust region of the learned model's data (none on the true model or with zero
+    /// weights).
+    trust: Option<DataTrust>,
 }
 
 /// The episode being planned.
@@ -388,14 +421,32 @@ impl State {
                         t.horizon
                     ));
                 }
-                let learned = match self.kind {
-                    ModelKind::Learned => Some(
-                        LearnedModel::new(&file.model, ModelSettings::default())
-                            .map_err(|e| format!("{}: {e}", path.display()))?,
-                    ),
-                    ModelKind::True => None,
+                let (learned, trust) = match self.kind {
+                    ModelKind::Learned => {
+                        let settings = ModelSettings::default();
+                        let weights = self.cfg.mpc.trust_weights();
+                        let trust = (!weights.is_zero())
+                            .then(|| {
+                                DataTrust::new(
+                                    &file.model,
+                                    &file.base_steps(),
+                                    weights,
+                                    settings.regularization,
+                                )
+                            })
+                            .transpose()
+                            .map_err(|e| format!("{}: {e}", path.display()))?;
+                        let learned = LearnedModel::new(&file.model, settings)
+                            .map_err(|e| format!("{}: {e}", path.display()))?;
+                        (Some(learned), trust)
+                    }
+                    ModelKind::True => (None, None),
                 };
-                Ok(PolicyModel { file, learned })
+                Ok(PolicyModel {
+                    file,
+                    learned,
+                    trust,
+                })
             });
         match loaded {
             Ok(m) => {
@@ -475,7 +526,13 @@ impl State {
         let x = DVector::from_column_slice(&s.x[..dx]);
         let u = DVector::from_column_slice(&s.u[..du]);
         let pm = &self.models[&s.policy_id];
-        let planning = planning_cost(&self.cfg, self.costs[&s.condition].as_ref());
+        let mut planning = planning_cost(&self.cfg, self.costs[&s.condition].as_ref());
+        if let Some(trust) = &pm.trust {
+            planning = Box::new(Trusted {
+                inner: planning,
+                trust,
+            });
+        }
         let cost = planning.as_ref();
         let mut x1 = DVector::zeros(dx);
         let previous = self

@@ -19,15 +19,15 @@
 
 use std::path::{Path, PathBuf};
 
-use learner_core::mpc::LearnedModelData;
+use learner_core::mpc::{BaseStep, LearnedModelData};
 use learner_core::traj_opt::lg_update::LinearGaussianController;
-use nalgebra::DVector;
+use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
 use crate::rundir::{RunDirError, write_atomic};
 
 /// The format version this learner writes and reads.
-pub const MODEL_FORMAT_VERSION: u64 = 1;
+pub const MODEL_FORMAT_VERSION: u64 = 2;
 
 /// The header's format name.
 const FORMAT_NAME: &str = "armlearn-mpc-model";
@@ -48,6 +48,10 @@ pub struct MpcModelFile {
     /// The base policy's noise factors `L_t`, `t < T` (each `dU×dU`, lower-triangular,
     /// column-major): the plans' exploration noise.
     pub noise_chol: Vec<Vec<f64>>,
+    /// The base policy's feedback gains `K_t`, `t < T` (each `dU×dX`, column-major): with
+    /// `x̄_t`, `ū_t` and `L_t` the controller the plans' trust region measures them against
+    /// (format 2).
+    pub feedback: Vec<Vec<f64>>,
 }
 
 impl MpcModelFile {
@@ -82,6 +86,9 @@ impl MpcModelFile {
                 .collect(),
             nominal_u,
             noise_chol,
+            feedback: (0..t_len)
+                .map(|t| controller.feedback[t].as_slice().to_vec())
+                .collect(),
         }
     }
 
@@ -105,7 +112,23 @@ impl MpcModelFile {
         };
         rows("nominal_x", &self.nominal_x, dx)?;
         rows("nominal_u", &self.nominal_u, du)?;
-        rows("noise_chol", &self.noise_chol, du * du)
+        rows("noise_chol", &self.noise_chol, du * du)?;
+        rows("feedback", &self.feedback, du * dx)
+    }
+
+    /// The base controller step by step, as the trust region takes it.
+    pub fn base_steps(&self) -> Vec<BaseStep> {
+        let (dx, du) = (self.model.dx, self.model.du);
+        (0..self.nominal_x.len().min(self.nominal_u.len()))
+            .filter_map(|t| {
+                Some(BaseStep {
+                    feedback: DMatrix::from_column_slice(du, dx, self.feedback.get(t)?),
+                    x: DVector::from_column_slice(&self.nominal_x[t]),
+                    u: DVector::from_column_slice(&self.nominal_u[t]),
+                    noise_chol: DMatrix::from_column_slice(du, du, self.noise_chol.get(t)?),
+                })
+            })
+            .collect()
     }
 }
 
@@ -244,6 +267,7 @@ mod tests {
             nominal_x: vec![vec![0.1, 0.2]; 4],
             nominal_u: vec![vec![-3.0]; 4],
             noise_chol: vec![vec![0.7]; 4],
+            feedback: vec![vec![-1.5, 0.25]; 4],
         }
     }
 
@@ -280,9 +304,10 @@ mod tests {
         assert!(err(&flipped).contains("CRC-32"));
         assert!(err(b"").contains("no header"));
         assert!(err(b"{\"hello\":1}\n{}").contains("header"));
-        let mut v2 = String::from_utf8(good.clone()).unwrap();
-        v2 = v2.replacen("\"version\":1", "\"version\":2", 1);
-        assert!(err(v2.as_bytes()).contains("format version 2"));
+        // Another version (format 1 had no feedback gains) is refused by its number.
+        let mut v1 = String::from_utf8(good.clone()).unwrap();
+        v1 = v1.replacen("\"version\":2", "\"version\":1", 1);
+        assert!(err(v1.as_bytes()).contains("format version 1"));
     }
 
     #[test]

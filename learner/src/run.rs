@@ -1358,6 +1358,11 @@ impl<'a> LearningRun<'a> {
                 .iter()
                 .map(|r| r.transpose().as_slice().to_vec())
                 .collect(),
+            feedback: ctrl
+                .feedback
+                .iter()
+                .map(|k| k.as_slice().to_vec())
+                .collect(),
         };
         file.validate()
             .map_err(|e| RunError::Other(format!("the model file of policy {pid}: {e}")))?;

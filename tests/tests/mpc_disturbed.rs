@@ -6,17 +6,14 @@
 //! chosen for; ~45 s in a debug build in lockstep), the evaluation runs the last policy
 //! noise-free: (c) with the configured impulse mid-episode (config/learn_jaco2.toml
 //! `[disturbance]`), the policy alone, and (d) the same impulse, the same seed, re-planned every
-//! policy step by MPC on the learned model. Asserts that (d) ends closer to the target than (c),
+//! policy step by MPC on the learned model. Asserts that (d) ends closer to the target than (c)
+//! and within 1 cm, that undisturbed MPC costs at most 5 % more than the policy alone,
 //! that (d) ran on plans and (c) on the policy alone, and that the executor's tick allocated
 //! nothing and missed no deadline with the mid-episode swaps. Prints the figures.
 
 use std::time::Duration;
 
 #[test]
-#[ignore = "not met yet (issue 19 open): on the learned model MPC's plans leave the data and the \
-            executor's speed limit aborts them (2026-12-25, seed 0: 2.62 cm with MPC against \
-            2.88 cm alone, the MPC episodes cut at step 53); on the true model (--mpc-model true) \
-            the same push ends 0.3 mm away"]
 fn mpc_on_the_learned_model_brings_a_pushed_jaco_closer_to_its_target() {
     let run = hil_tests::learner_demo(
         "jaco2",
@@ -46,6 +43,14 @@ fn mpc_on_the_learned_model_brings_a_pushed_jaco_closer_to_its_target() {
     assert!(
         mpc < alone,
         "with MPC the pushed arm ends closer to the target: {mpc} m, alone {alone} m"
+    );
+    // The issue's targets on this scenario and seed: pushed, MPC ends within 1 cm; undisturbed,
+    // its cost is at most 5 % above the controller's alone (the Jaco's costs are negative).
+    assert!(mpc < 0.01, "with MPC the pushed arm ends {mpc} m away");
+    let (c0, c) = (run.f("noise_free_cost_last"), run.f("mpc_noise_free_cost"));
+    assert!(
+        (c - c0) / c0.abs() <= 0.05,
+        "undisturbed, MPC's cost {c} against the controller's {c0}"
     );
     // What ran: (c) on the policy alone, (d) on plans.
     let text = std::fs::read_to_string(run.dir.join("evaluation.json")).unwrap();

@@ -34,6 +34,7 @@
 
 pub mod model;
 pub mod planner;
+pub mod trust;
 
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
@@ -46,6 +47,7 @@ use crate::traj_opt::TrajOptError;
 
 pub use model::{LearnedModel, LearnedModelWork, ModelSettings, ModelUsed};
 pub use planner::{Plan, PlanSettings, Planner, StepModel, TrueModel, WarmStart, write_plan};
+pub use trust::{BaseStep, DataTrust, TrustWeights};
 
 /// Errors of the MPC module: a model or a plan request that does not fit.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

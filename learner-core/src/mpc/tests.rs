@@ -168,7 +168,7 @@ fn from_fit_refuses_a_prior_without_a_mixture() {
 
 // ---- the model ----
 
-use crate::cost::{Cost, QuadraticCost};
+use crate::cost::{Cost, CostData, QuadraticCost};
 use crate::traj_opt::ilqr::{Dynamics, Ilqr, IlqrSettings, IlqrStatus};
 use crate::traj_opt::lg_update::ActionLimits;
 use crate::traj_opt::models::PendulumModel;
@@ -581,4 +581,181 @@ fn the_fixed_size_backward_pass_plans_what_the_ilqr_does() {
     for t in 0..t_len - 1 {
         assert!((&plan.us[t] - &ilqr.us[t]).amax() < 1e-4);
     }
+}
+
+/// The data of a fit on the linear system's random-action episodes, a base controller, and a
+/// trajectory off both.
+fn trust_setup() -> (
+    LearnedModelData,
+    Vec<BaseStep>,
+    Vec<DVector<f64>>,
+    Vec<DVector<f64>>,
+) {
+    let sys = LinearSystem::new();
+    let (xs, us) = sys.episodes(8, 10, 0.01, 5);
+    let (prior, fitted) = fit(&xs, &us, 2);
+    let data = LearnedModelData::from_fit(&prior, &fitted, &trajectories(&xs, &us)).unwrap();
+    let mut r = TestRng::new(11);
+    let base = (0..9)
+        .map(|_| BaseStep {
+            feedback: DMatrix::from_fn(1, 2, |_, _| r.normal()),
+            x: r.vector(2, 1.0),
+            u: r.vector(1, 1.0),
+            noise_chol: DMatrix::from_element(1, 1, 0.3 + r.normal().abs()),
+        })
+        .collect();
+    let x: Vec<DVector<f64>> = (0..10).map(|_| r.vector(2, 1.5)).collect();
+    let u: Vec<DVector<f64>> = (0..9).map(|_| r.vector(1, 1.5)).collect();
+    (data, base, x, u)
+}
+
+fn trust_cost(trust: &DataTrust, x: &[DVector<f64>], u: &[DVector<f64>]) -> CostData {
+    let mut d = CostData::zeros(x.len(), 2, 1);
+    trust.add(&mut d, x, u, true, 0);
+    d
+}
+
+const REG: f64 = 1e-6;
+
+fn weights(action: f64, state: f64) -> TrustWeights {
+    TrustWeights { action, state }
+}
+
+#[test]
+fn the_trust_regions_action_term_is_the_base_controllers_noise_weighted_distance() {
+    let (data, base, x, u) = trust_setup();
+    let trust = DataTrust::new(&data, &base, weights(0.7, 0.0), REG).unwrap();
+    let d = trust_cost(&trust, &x, &u);
+    for t in 0..9 {
+        let b = &base[t];
+        let r = &u[t] - (&b.feedback * (&x[t] - &b.x) + &b.u);
+        let s = b.noise_chol[(0, 0)].powi(2);
+        let want = 0.5 * 0.7 * r[0] * r[0] / s;
+        assert!(
+            (d.l[t] - want).abs() <= 1e-9 * want.max(1.0),
+            "step {t}: {} against {want}",
+            d.l[t]
+        );
+        // Zero at the base controller's action, whatever the state.
+        let mut us = u.clone();
+        us[t] = &b.feedback * (&x[t] - &b.x) + &b.u;
+        let z = trust_cost(&trust, &x, &us);
+        assert!(
+            z.l[t].abs() <= 1e-12 && z.lu[t][0].abs() <= 1e-9,
+            "step {t}: {}",
+            z.l[t]
+        );
+    }
+    // The terminal knot has no action and no fit: nothing is added there.
+    assert_eq!(d.l[9], 0.0);
+}
+
+#[test]
+fn the_trust_regions_state_term_is_the_states_marginal_distance_and_the_terms_add() {
+    let (data, base, x, u) = trust_setup();
+    // Without the action term no base controller is needed.
+    let state = DataTrust::new(&data, &[], weights(0.0, 1.0), REG).unwrap();
+    let action = DataTrust::new(&data, &base, weights(1.0, 0.0), REG).unwrap();
+    let both = DataTrust::new(&data, &base, weights(1.0, 1.0), REG).unwrap();
+    let (ds, da, db) = (
+        trust_cost(&state, &x, &u),
+        trust_cost(&action, &x, &u),
+        trust_cost(&both, &x, &u),
+    );
+    for t in 0..9 {
+        let s = &data.steps[t];
+        let mut sxx = DMatrix::from_fn(2, 2, |i, j| s.cov[j * 3 + i]);
+        for i in 0..2 {
+            sxx[(i, i)] += REG;
+        }
+        let ex = &x[t] - DVector::from_row_slice(&s.mean[..2]);
+        let dx2 = (ex.transpose() * sxx.cholesky().unwrap().inverse() * &ex)[(0, 0)];
+        assert!(
+            (ds.l[t] - 0.5 * dx2).abs() <= 1e-9 * dx2.max(1.0),
+            "step {t}"
+        );
+        // The state term does not depend on the action.
+        assert_eq!(ds.lu[t][0], 0.0);
+        assert_eq!(ds.luu[t][(0, 0)], 0.0);
+        assert!((ds.l[t] + da.l[t] - db.l[t]).abs() <= 1e-9 * db.l[t].max(1.0));
+    }
+}
+
+#[test]
+fn the_trust_regions_derivatives_are_its_values_finite_differences() {
+    let (data, base, x, u) = trust_setup();
+    let trust = DataTrust::new(&data, &base, weights(2.0, 0.3), REG).unwrap();
+    let d = trust_cost(&trust, &x, &u);
+    let value = |x: &[DVector<f64>], u: &[DVector<f64>], t: usize| {
+        let mut c = CostData::zeros(x.len(), 2, 1);
+        trust.add(&mut c, x, u, false, 0);
+        c.l[t]
+    };
+    let h = 1e-5;
+    let t = 4;
+    for i in 0..3 {
+        let (mut xp, mut up) = (x.to_vec(), u.to_vec());
+        let (mut xm, mut um) = (x.to_vec(), u.to_vec());
+        if i < 2 {
+            xp[t][i] += h;
+            xm[t][i] -= h;
+        } else {
+            up[t][0] += h;
+            um[t][0] -= h;
+        }
+        let fd = (value(&xp, &up, t) - value(&xm, &um, t)) / (2.0 * h);
+        let g = if i < 2 { d.lx[t][i] } else { d.lu[t][0] };
+        assert!(
+            (fd - g).abs() <= 1e-5 * g.abs().max(1.0),
+            "entry {i}: {fd} against {g}"
+        );
+        // The Hessian's column i from the gradients' differences.
+        let grad = |x: &[DVector<f64>], u: &[DVector<f64>]| {
+            let c = trust_cost(&trust, x, u);
+            [c.lx[t][0], c.lx[t][1], c.lu[t][0]]
+        };
+        let (gp, gm) = (grad(&xp, &up), grad(&xm, &um));
+        let hess = |r: usize, c: usize| match (r < 2, c < 2) {
+            (true, true) => d.lxx[t][(r, c)],
+            (false, false) => d.luu[t][(0, 0)],
+            (false, true) => d.lux[t][(0, c)],
+            (true, false) => d.lux[t][(0, r)],
+        };
+        for r in 0..3 {
+            let fd = (gp[r] - gm[r]) / (2.0 * h);
+            assert!(
+                (fd - hess(r, i)).abs() <= 1e-5 * fd.abs().max(1.0),
+                "({r}, {i})"
+            );
+        }
+    }
+    // Knots before `first` are left alone.
+    let mut c = CostData::zeros(x.len(), 2, 1);
+    trust.add(&mut c, &x, &u, true, 5);
+    assert!(c.l[..5].iter().all(|v| *v == 0.0) && c.l[5] > 0.0);
+}
+
+#[test]
+fn the_trust_region_refuses_bad_weights_and_a_base_controller_that_does_not_fit_naming_them() {
+    let (data, base, _, _) = trust_setup();
+    for (w, b, field) in [
+        (weights(-1.0, 0.0), &base[..], "trust.action"),
+        (weights(0.0, f64::NAN), &base[..], "trust.state"),
+        (weights(1.0, 0.0), &base[..3], "base controller"),
+    ] {
+        let e = DataTrust::new(&data, b, w, REG).unwrap_err().to_string();
+        assert!(e.contains(field), "{e}");
+    }
+    let mut wide = base.clone();
+    wide[2].feedback = DMatrix::zeros(1, 3);
+    let e = DataTrust::new(&data, &wide, weights(1.0, 0.0), REG)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("base controller step 2"), "{e}");
+    let mut singular = base;
+    singular[1].noise_chol[(0, 0)] = 0.0;
+    let e = DataTrust::new(&data, &singular, weights(1.0, 0.0), REG)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("base controller step 1"), "{e}");
 }
