@@ -71,7 +71,8 @@ pub struct DemoArgs {
     pub algorithm: AlgorithmKind,
     /// After learning, evaluate the last policy disturbed, alone and with MPC, beside the
     /// undisturbed episodes (`[disturbance]` of the scenario's configuration: an impulse
-    /// mid-episode, or a payload at the end effector).
+    /// mid-episode, or a payload at the end effector). The Jaco 2 scenario only: the Box2D ones
+    /// are velocity servos.
     #[arg(long, value_enum)]
     pub disturbance: Option<DisturbanceKind>,
     /// Skip the known-model baseline (its summary keys are then null).
@@ -346,6 +347,18 @@ fn plan(args: &DemoArgs, dir: &Path, prefix: &str, wall_token: u64) -> anyhow::R
     if let (Clock::Sim, Some(x)) = (args.clock, args.time_scale) {
         return Err(UsageError(format!(
             "--time-scale {x} needs --clock wall: with --clock sim (the default) the plant is the clock and the run goes as fast as the CPU allows"
+        ))
+        .into());
+    }
+    if let Some(d) = args.disturbance
+        && d != DisturbanceKind::None
+        && args.plant != DemoPlant::Jaco2
+    {
+        // sim-plant refuses both on a velocity servo (BadValue): say so before the learning
+        // run, not after it.
+        return Err(UsageError(format!(
+            "--disturbance {}: the {plant_name} scenario's plant is a velocity servo (its commands are speeds), which takes no external torque and no payload; the Jaco 2 scenario (--plant jaco2) takes both",
+            d.name()
         ))
         .into());
     }
@@ -1105,7 +1118,18 @@ mod tests {
             (p.info.algorithm.as_str(), p.info.disturbance.as_str()),
             ("gps", "none")
         );
-        for plant in ["arm2d", "jaco2"] {
+        // The Box2D scenarios' velocity servos take no disturbance: refused before the run.
+        for plant in ["arm2d", "pointmass"] {
+            for d in ["impulse", "payload"] {
+                let e = plan_of(&["--plant", plant, "--disturbance", d], 7)
+                    .err()
+                    .unwrap();
+                assert!(e.downcast_ref::<UsageError>().is_some(), "{e}");
+                assert!(e.to_string().contains("velocity servo"), "{e}");
+            }
+            assert!(plan_of(&["--plant", plant, "--disturbance", "none"], 7).is_ok());
+        }
+        for plant in ["jaco2"] {
             for kind in AlgorithmKind::ALL {
                 let p = plan_of(
                     &[
