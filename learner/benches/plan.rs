@@ -5,6 +5,9 @@
 //! warm-started iLQR iteration, and the default budget of `learner mpc`
 //! ([`learner::mpc::DEFAULT_ITERATIONS`]). The warm start is the plan of the step before, and
 //! the state planned from is that plan's prediction pushed off it (0.05 rad/s on every joint).
+//! The planner's cost is `learner mpc`'s: the run's cost with the speed penalty
+//! ([`planning_cost`]) and the trust region of the model's data at the config's `[mpc]` weights
+//! ([`Trusted`], as the process plans on the learned model).
 //! Also: writing a plan into the link's message, and one prediction of the model.
 //!
 //! After criterion's figures, the same plans are timed one by one (300 each) for the median and
@@ -20,13 +23,15 @@ use criterion::Criterion;
 use learner::baseline::plant_dynamics;
 use learner::config::RunConfig;
 use learner::gps::{initial_controller, learner_settings};
-use learner::mpc::{DEFAULT_ITERATIONS, plan_settings, planning_cost, quantile, simulate_episodes};
+use learner::mpc::{
+    DEFAULT_ITERATIONS, Trusted, plan_settings, planning_cost, quantile, simulate_episodes,
+};
 use learner::mpc_model::MpcModelFile;
 use learner::run::build_cost;
 use learner_core::cost::Cost;
 use learner_core::gps::{ConditionLearner, Trajectory};
 use learner_core::mpc::{
-    LearnedModel, LearnedModelData, ModelSettings, Plan, Planner, WarmStart, write_plan,
+    DataTrust, LearnedModel, LearnedModelData, ModelSettings, Plan, Planner, WarmStart, write_plan,
 };
 use nalgebra::DVector;
 use shared_types::{PolicyHeader, PolicyMsg, Zeroed};
@@ -110,8 +115,23 @@ fn cases(s: &Setup, cost: &dyn Cost) -> Vec<(usize, usize, DVector<f64>, Plan)> 
 
 fn main() {
     let s = setup();
-    // The planner's cost, as `learner mpc` plans with it (the speed penalty on top).
-    let cost = planning_cost(&s.cfg, s.cost.as_ref());
+    // The planner's cost, as `learner mpc` plans with it on the learned model (the speed
+    // penalty and the trust region on top).
+    let weights = s.cfg.mpc.trust_weights();
+    let trust = DataTrust::new(
+        &s.file.model,
+        &s.file.base_steps(),
+        weights,
+        ModelSettings::default().regularization,
+    )
+    .expect("the trust region");
+    let mut cost = planning_cost(&s.cfg, s.cost.as_ref());
+    if !weights.is_zero() {
+        cost = Box::new(Trusted {
+            inner: cost,
+            trust: &trust,
+        });
+    }
     let cases = cases(&s, cost.as_ref());
     let t_len = s.cfg.task.horizon;
     let mut c = Criterion::default()

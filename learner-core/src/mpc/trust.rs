@@ -180,10 +180,11 @@ impl DataTrust {
         diff: bool,
         first: usize,
     ) {
-        let (dx, n) = (self.dx, self.dx + self.du);
+        let (dx, du, n) = (self.dx, self.du, self.dx + self.du);
         let knots = x.len().min(u.len()).min(self.means.len());
         for t in first..knots {
-            let (xt, ut, mu, m) = (&x[t], &u[t], &self.means[t], &self.metrics[t]);
+            let (xt, ut) = (x[t].as_slice(), u[t].as_slice());
+            let (mu, m) = (self.means[t].as_slice(), self.metrics[t].as_slice());
             let e = |i: usize| {
                 if i < dx {
                     xt[i] - mu[i]
@@ -192,11 +193,16 @@ impl DataTrust {
                 }
             };
             let mut s = 0.0;
-            // g = M e, column by column of the symmetric M (contiguous in memory).
-            for j in 0..n {
+            // g = M e, column by column of the symmetric M (contiguous in memory), on the
+            // storage slices: a view's element iterator cost more than the sums (this was a
+            // quarter of an MPC plan).
+            for (j, col) in m.chunks_exact(n).enumerate() {
                 let mut g = 0.0;
-                for (i, mij) in m.column(j).iter().enumerate() {
-                    g += mij * e(i);
+                for i in 0..dx {
+                    g += col[i] * (xt[i] - mu[i]);
+                }
+                for i in dx..n {
+                    g += col[i] * (ut[i - dx] - mu[i]);
                 }
                 s += e(j) * g;
                 if diff {
@@ -209,9 +215,26 @@ impl DataTrust {
             }
             data.l[t] += 0.5 * s;
             if diff {
-                data.lxx[t] += m.view((0, 0), (dx, dx));
-                data.luu[t] += m.view((dx, dx), (self.du, self.du));
-                data.lux[t] += m.view((dx, 0), (self.du, dx));
+                // lxx += M_xx, lux += M_ux (the columns j < dX), luu += M_uu, column by column.
+                let add = |a: &mut [f64], b: &[f64]| a.iter_mut().zip(b).for_each(|(a, b)| *a += b);
+                for (j, col) in m.chunks_exact(n).enumerate() {
+                    if j < dx {
+                        add(
+                            &mut data.lxx[t].as_mut_slice()[j * dx..(j + 1) * dx],
+                            &col[..dx],
+                        );
+                        add(
+                            &mut data.lux[t].as_mut_slice()[j * du..(j + 1) * du],
+                            &col[dx..],
+                        );
+                    } else {
+                        let c = j - dx;
+                        add(
+                            &mut data.luu[t].as_mut_slice()[c * du..(c + 1) * du],
+                            &col[dx..],
+                        );
+                    }
+                }
             }
         }
     }
