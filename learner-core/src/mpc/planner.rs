@@ -780,16 +780,17 @@ impl<'a, M: StepModel, C: Cost + ?Sized> Planner<'a, M, C> {
             k_fb.fill(0.0);
             let (idx, l) = self.box_ws.free_factor();
             let nf = idx.len();
-            // All the columns of Q_ux's free rows at once.
+            // All the columns of Q_ux's free rows at once (interleaved: row a of column j at
+            // a·nx + j).
             for j in 0..nx {
                 for (a, &i) in idx.iter().enumerate() {
-                    self.col[j * nf + a] = self.qux[(i, j)];
+                    self.col[a * nx + j] = self.qux[(i, j)];
                 }
             }
             cholesky_solve_many(l, nf, &mut self.col, nx);
             for j in 0..nx {
                 for (a, &i) in idx.iter().enumerate() {
-                    k_fb[(i, j)] = -self.col[j * nf + a];
+                    k_fb[(i, j)] = -self.col[a * nx + j];
                 }
             }
         } else {

@@ -57,36 +57,36 @@ pub fn cholesky_solve_slice(l: &DMatrix<f64>, n: usize, b: &mut [f64]) {
     }
 }
 
-/// [`cholesky_solve_slice`] of `cols` columns at once: `b` holds them one after the other,
-/// `n` numbers each. Every column is computed with exactly the operations of
-/// [`cholesky_solve_slice`] (bit for bit the same); the columns advance together, so their
-/// divisions overlap instead of waiting on each other.
+/// [`cholesky_solve_slice`] of `cols` columns at once, interleaved: `b[k·cols + c]` is row `k`
+/// of column `c` (`n·cols` numbers). Every column is computed with exactly the operations of
+/// [`cholesky_solve_slice`] (bit for bit the same); a row of all the columns is updated as one
+/// contiguous vector, so the columns' products and divisions run side by side (vectorised).
 pub fn cholesky_solve_many(l: &DMatrix<f64>, n: usize, b: &mut [f64], cols: usize) {
-    if n == 0 {
+    if n == 0 || cols == 0 {
         return;
     }
     let b = &mut b[..n * cols];
-    // L Y = B
+    // L Y = B: row i −= l_ik · row k for k < i, then ÷ l_ii.
     for i in 0..n {
-        let d = l[(i, i)];
-        for c in b.chunks_exact_mut(n) {
-            let mut s = c[i];
-            for k in 0..i {
-                s -= l[(i, k)] * c[k];
-            }
-            c[i] = s / d;
+        let (done, rest) = b.split_at_mut(i * cols);
+        let row = &mut rest[..cols];
+        for (k, rk) in done.chunks_exact(cols).enumerate() {
+            let lik = l[(i, k)];
+            row.iter_mut().zip(rk).for_each(|(s, r)| *s -= lik * r);
         }
+        let d = l[(i, i)];
+        row.iter_mut().for_each(|s| *s /= d);
     }
-    // Lᵀ X = Y
+    // Lᵀ X = Y: row i −= l_ki · row k for k > i (in increasing k), then ÷ l_ii.
     for i in (0..n).rev() {
-        let d = l[(i, i)];
-        for c in b.chunks_exact_mut(n) {
-            let mut s = c[i];
-            for k in (i + 1)..n {
-                s -= l[(k, i)] * c[k];
-            }
-            c[i] = s / d;
+        let (head, below) = b.split_at_mut((i + 1) * cols);
+        let row = &mut head[i * cols..];
+        for (k, rk) in below.chunks_exact(cols).enumerate() {
+            let lki = l[(i + 1 + k, i)];
+            row.iter_mut().zip(rk).for_each(|(s, r)| *s -= lki * r);
         }
+        let d = l[(i, i)];
+        row.iter_mut().for_each(|s| *s /= d);
     }
 }
 
@@ -180,11 +180,13 @@ mod tests {
             .collect();
         let mut many = b.clone();
         cholesky_solve_many(&l, n, &mut many, cols);
-        let mut each = b.clone();
-        for c in each.chunks_exact_mut(n) {
-            cholesky_solve_slice(&l, n, c);
+        // Column c of the interleaved layout, solved alone.
+        for c in 0..cols {
+            let mut each: Vec<f64> = (0..n).map(|k| b[k * cols + c]).collect();
+            cholesky_solve_slice(&l, n, &mut each);
+            let got: Vec<f64> = (0..n).map(|k| many[k * cols + c]).collect();
+            assert_eq!(got, each, "column {c}");
         }
-        assert_eq!(many, each);
         assert_ne!(many, b);
         // No free dimension: nothing to solve.
         let mut none = b.clone();
