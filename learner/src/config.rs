@@ -1137,8 +1137,8 @@ impl RunConfig {
             ("mpc.action_trust", self.mpc.action_trust),
             ("mpc.state_trust", self.mpc.state_trust),
         ] {
-            if w < 0.0 {
-                return Err(bad(field, format!("{w} is negative (a weight ≥ 0)")));
+            if !(w.is_finite() && w >= 0.0) {
+                return Err(bad(field, format!("{w} is not a finite weight ≥ 0")));
             }
         }
         Ok(())

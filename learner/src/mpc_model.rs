@@ -9,7 +9,7 @@
 //! A header line, then the body:
 //!
 //! ```text
-//! {"format":"armlearn-mpc-model","version":1,"bytes":<body length>,"crc32":<CRC-32 of the body>}\n
+//! {"format":"armlearn-mpc-model","version":2,"bytes":<body length>,"crc32":<CRC-32 of the body>}\n
 //! <body: MpcModelFile as JSON>
 //! ```
 //!

@@ -3,7 +3,7 @@
 //! and the MPC process `learner mpc`), in simulated time (lockstep: the seed fixes the run).
 //!
 //! After the scenario's learning run (GPS, 15 iterations: the policy the impulse default was
-//! chosen for; ~45 s in a debug build in lockstep), the evaluation runs the last policy
+//! chosen for; about 25 s in a debug build in lockstep), the evaluation runs the last policy
 //! noise-free: (c) with the configured impulse mid-episode (config/learn_jaco2.toml
 //! `[disturbance]`), the policy alone, and (d) the same impulse, the same seed, re-planned every
 //! policy step by MPC on the learned model. Asserts that (d) ends closer to the target than (c)

@@ -7,8 +7,8 @@
 //! the same bound as a cost, in two terms per step `t`:
 //!
 //! * the **action term** `d²_u = rᵀ Σ_t⁻¹ r`, `r = u − K_t (x − x̄_t) − ū_t`: how far the plan's
-//!   action is from what the base controller (the policy the episode runs, whose episodes the
-//!   model was fitted on) does at that state, in units of its exploration noise
+//!   action is from what the base controller (the policy the episode runs: one KL-bounded step
+//!   from the controllers whose episodes the model was fitted on) does at that state, in units of its exploration noise
 //!   `Σ_t = L_t L_tᵀ` — for a deterministic plan, the per-step KL divergence from the base
 //!   controller that GPS's update bounds;
 //! * the **state term** `d²_x = (x − μ_x)ᵀ Σ_xx⁻¹ (x − μ_x)`: how far the state is from the
@@ -151,7 +151,10 @@ impl DataTrust {
             }
             crate::dynamics::niw::symmetrise(&mut m);
             if m.iter().chain(centre.iter()).any(|v| !v.is_finite()) {
-                return Err(not_pd("cov"));
+                return Err(invalid(
+                    format!("steps[{t}]"),
+                    "the penalty is not finite (the covariance or the base controller's gains overflow)",
+                ));
             }
             means.push(centre);
             metrics.push(m);

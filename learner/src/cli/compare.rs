@@ -119,6 +119,7 @@ pub fn run_comparison(args: &CompareArgs, v: cli_common::Verbosity) -> anyhow::R
             UsageError("--algorithms and --seeds need at least one value each".into()).into(),
         );
     }
+    super::demo::check_disturbance(args.plant, args.disturbance)?;
     if args.out.join("comparison.md").exists() {
         return Err(UsageError(format!(
             "--out {}: already holds a comparison (comparison.md); pick another directory",
@@ -428,6 +429,24 @@ mod tests {
         ] {
             assert!(d.path().join(f).is_file(), "{f}");
         }
+    }
+
+    #[test]
+    fn a_disturbance_on_a_velocity_servo_plant_is_refused_before_any_run() {
+        let d = tempfile::tempdir().unwrap();
+        let out = d.path().join("cmp");
+        let args = CompareArgs {
+            algorithms: vec![AlgorithmKind::Gps],
+            plant: DemoPlant::Arm2d,
+            seeds: vec![0],
+            iterations: None,
+            disturbance: Some(crate::config::DisturbanceKind::Impulse),
+            out: out.clone(),
+        };
+        let e = run_comparison(&args, cli_common::Verbosity::default()).unwrap_err();
+        assert!(e.downcast_ref::<UsageError>().is_some(), "{e}");
+        assert!(e.to_string().contains("velocity servo"), "{e}");
+        assert!(!out.exists(), "nothing is written");
     }
 
     #[test]

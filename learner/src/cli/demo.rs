@@ -326,6 +326,25 @@ fn toml_number(text: &str, table: &str, key: &str) -> anyhow::Result<f64> {
         .with_context(|| format!("the built-in controller configuration has no {table}.{key}"))
 }
 
+/// Refuses a disturbance the scenario's plant cannot take: sim-plant refuses both kinds on a
+/// velocity servo (the Box2D scenarios'), and saying so before the learning run beats failing
+/// after it.
+pub(crate) fn check_disturbance(
+    plant: DemoPlant,
+    disturbance: Option<DisturbanceKind>,
+) -> Result<(), UsageError> {
+    match disturbance {
+        Some(d) if d != DisturbanceKind::None && plant != DemoPlant::Jaco2 => {
+            Err(UsageError(format!(
+                "--disturbance {}: the {} scenario's plant is a velocity servo (its commands are speeds), which takes no external torque and no payload; the Jaco 2 scenario (--plant jaco2) takes both",
+                d.name(),
+                plant.name()
+            )))
+        }
+        _ => Ok(()),
+    }
+}
+
 /// The run's plan in `dir` on iceoryx2 prefix `prefix`; `wall_token` is the wall clock's fresh
 /// token. Bad flags are [`UsageError`]s.
 fn plan(args: &DemoArgs, dir: &Path, prefix: &str, wall_token: u64) -> anyhow::Result<Plan> {
@@ -350,18 +369,7 @@ fn plan(args: &DemoArgs, dir: &Path, prefix: &str, wall_token: u64) -> anyhow::R
         ))
         .into());
     }
-    if let Some(d) = args.disturbance
-        && d != DisturbanceKind::None
-        && args.plant != DemoPlant::Jaco2
-    {
-        // sim-plant refuses both on a velocity servo (BadValue): say so before the learning
-        // run, not after it.
-        return Err(UsageError(format!(
-            "--disturbance {}: the {plant_name} scenario's plant is a velocity servo (its commands are speeds), which takes no external torque and no payload; the Jaco 2 scenario (--plant jaco2) takes both",
-            d.name()
-        ))
-        .into());
-    }
+    check_disturbance(args.plant, args.disturbance)?;
     let mut learn_cfg = sc.learner.to_string();
     if let Some(seed) = args.seed {
         learn_cfg = set_key(&learn_cfg, "seed", &seed.to_string());
