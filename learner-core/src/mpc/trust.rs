@@ -242,3 +242,107 @@ impl DataTrust {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// [`DataTrust::add`] as it was written on nalgebra's views (the reference of the slices).
+    fn add_on_views(
+        tr: &DataTrust,
+        data: &mut CostData,
+        x: &[DVector<f64>],
+        u: &[DVector<f64>],
+        diff: bool,
+        first: usize,
+    ) {
+        let (dx, n) = (tr.dx, tr.dx + tr.du);
+        let knots = x.len().min(u.len()).min(tr.means.len());
+        for t in first..knots {
+            let (xt, ut, mu, m) = (&x[t], &u[t], &tr.means[t], &tr.metrics[t]);
+            let e = |i: usize| {
+                if i < dx {
+                    xt[i] - mu[i]
+                } else {
+                    ut[i - dx] - mu[i]
+                }
+            };
+            let mut s = 0.0;
+            for j in 0..n {
+                let mut g = 0.0;
+                for (i, mij) in m.column(j).iter().enumerate() {
+                    g += mij * e(i);
+                }
+                s += e(j) * g;
+                if diff {
+                    if j < dx {
+                        data.lx[t][j] += g;
+                    } else {
+                        data.lu[t][j - dx] += g;
+                    }
+                }
+            }
+            data.l[t] += 0.5 * s;
+            if diff {
+                data.lxx[t] += m.view((0, 0), (dx, dx));
+                data.luu[t] += m.view((dx, dx), (tr.du, tr.du));
+                data.lux[t] += m.view((dx, 0), (tr.du, dx));
+            }
+        }
+    }
+
+    #[test]
+    fn the_penalty_on_slices_is_bitwise_the_one_on_views() {
+        let (dx, du, knots) = (5, 2, 4);
+        let n = dx + du;
+        let f = |a: usize, b: usize| ((a * 7 + b * 13 + 1) as f64 * 0.43).sin();
+        let metrics: Vec<DMatrix<f64>> = (0..knots)
+            .map(|t| {
+                let a = DMatrix::from_fn(n, n, |i, j| f(i + t, j));
+                &a * a.transpose()
+            })
+            .collect();
+        let tr = DataTrust {
+            dx,
+            du,
+            weights: TrustWeights {
+                action: 1.0,
+                state: 1.0,
+            },
+            means: (0..knots)
+                .map(|t| DVector::from_fn(n, |i, _| f(i, t + 3)))
+                .collect(),
+            metrics,
+        };
+        let x: Vec<DVector<f64>> = (0..knots + 1)
+            .map(|t| DVector::from_fn(dx, |i, _| f(i + 9, t) * 2.0))
+            .collect();
+        let u: Vec<DVector<f64>> = (0..knots)
+            .map(|t| DVector::from_fn(du, |i, _| f(i + 4, t + 1)))
+            .collect();
+        for (diff, first) in [(true, 0), (true, 2), (false, 1)] {
+            // Non-zero data to add into, as the other terms leave it.
+            let mut got = CostData::zeros(knots + 1, dx, du);
+            got.l.iter_mut().for_each(|l| *l = 0.25);
+            got.lxx.iter_mut().for_each(|m| m.fill(0.5));
+            got.lux.iter_mut().for_each(|m| m.fill(-0.5));
+            let mut want = got.clone();
+            tr.add(&mut got, &x, &u, diff, first);
+            add_on_views(&tr, &mut want, &x, &u, diff, first);
+            let bits = |d: &CostData| {
+                let mut v: Vec<u64> = d.l.iter().map(|v| v.to_bits()).collect();
+                for t in 0..d.l.len() {
+                    for s in [d.lx[t].as_slice(), d.lu[t].as_slice(), d.lxx[t].as_slice()] {
+                        v.extend(s.iter().map(|v| v.to_bits()));
+                    }
+                    for s in [d.luu[t].as_slice(), d.lux[t].as_slice()] {
+                        v.extend(s.iter().map(|v| v.to_bits()));
+                    }
+                }
+                v
+            };
+            assert_eq!(bits(&got), bits(&want), "diff {diff}, first {first}");
+            assert_ne!(got, CostData::zeros(knots + 1, dx, du));
+        }
+    }
+}
