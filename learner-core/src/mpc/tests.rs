@@ -42,7 +42,7 @@ impl LinearSystem {
             let mut x = r.vector(2, 1.0);
             let (mut ex, mut eu) = (Vec::new(), Vec::new());
             for _ in 0..t {
-                let u = r.vector(1, 1.0);
+                let u = r.vector(self.b.ncols(), 1.0);
                 ex.push(x.clone());
                 eu.push(u.clone());
                 let w = DVector::from_fn(2, |_, _| noise * r.normal());
@@ -585,32 +585,42 @@ fn the_fixed_size_backward_pass_plans_what_the_ilqr_does() {
 
 /// The data of a fit on the linear system's random-action episodes, a base controller, and a
 /// trajectory off both.
-fn trust_setup() -> (
+fn trust_setup(
+    du: usize,
+) -> (
     LearnedModelData,
     Vec<BaseStep>,
     Vec<DVector<f64>>,
     Vec<DVector<f64>>,
 ) {
-    let sys = LinearSystem::new();
+    let mut sys = LinearSystem::new();
+    if du == 2 {
+        sys.b = DMatrix::from_row_slice(2, 2, &[0.05, -0.1, 0.3, 0.2]);
+    }
     let (xs, us) = sys.episodes(8, 10, 0.01, 5);
     let (prior, fitted) = fit(&xs, &us, 2);
     let data = LearnedModelData::from_fit(&prior, &fitted, &trajectories(&xs, &us)).unwrap();
     let mut r = TestRng::new(11);
     let base = (0..9)
         .map(|_| BaseStep {
-            feedback: DMatrix::from_fn(1, 2, |_, _| r.normal()),
+            feedback: DMatrix::from_fn(du, 2, |_, _| r.normal()),
             x: r.vector(2, 1.0),
-            u: r.vector(1, 1.0),
-            noise_chol: DMatrix::from_element(1, 1, 0.3 + r.normal().abs()),
+            u: r.vector(du, 1.0),
+            // Lower-triangular with a positive diagonal: a full factor for dU = 2.
+            noise_chol: DMatrix::from_fn(du, du, |i, j| match i.cmp(&j) {
+                std::cmp::Ordering::Less => 0.0,
+                std::cmp::Ordering::Equal => 0.3 + r.normal().abs(),
+                std::cmp::Ordering::Greater => 0.5 * r.normal(),
+            }),
         })
         .collect();
     let x: Vec<DVector<f64>> = (0..10).map(|_| r.vector(2, 1.5)).collect();
-    let u: Vec<DVector<f64>> = (0..9).map(|_| r.vector(1, 1.5)).collect();
+    let u: Vec<DVector<f64>> = (0..9).map(|_| r.vector(du, 1.5)).collect();
     (data, base, x, u)
 }
 
 fn trust_cost(trust: &DataTrust, x: &[DVector<f64>], u: &[DVector<f64>]) -> CostData {
-    let mut d = CostData::zeros(x.len(), 2, 1);
+    let mut d = CostData::zeros(x.len(), 2, u[0].len());
     trust.add(&mut d, x, u, true, 0);
     d
 }
@@ -623,36 +633,38 @@ fn weights(action: f64, state: f64) -> TrustWeights {
 
 #[test]
 fn the_trust_regions_action_term_is_the_base_controllers_noise_weighted_distance() {
-    let (data, base, x, u) = trust_setup();
-    let trust = DataTrust::new(&data, &base, weights(0.7, 0.0), REG).unwrap();
-    let d = trust_cost(&trust, &x, &u);
-    for t in 0..9 {
-        let b = &base[t];
-        let r = &u[t] - (&b.feedback * (&x[t] - &b.x) + &b.u);
-        let s = b.noise_chol[(0, 0)].powi(2);
-        let want = 0.5 * 0.7 * r[0] * r[0] / s;
-        assert!(
-            (d.l[t] - want).abs() <= 1e-9 * want.max(1.0),
-            "step {t}: {} against {want}",
-            d.l[t]
-        );
-        // Zero at the base controller's action, whatever the state.
-        let mut us = u.clone();
-        us[t] = &b.feedback * (&x[t] - &b.x) + &b.u;
-        let z = trust_cost(&trust, &x, &us);
-        assert!(
-            z.l[t].abs() <= 1e-12 && z.lu[t][0].abs() <= 1e-9,
-            "step {t}: {}",
-            z.l[t]
-        );
+    for du in [1, 2] {
+        let (data, base, x, u) = trust_setup(du);
+        let trust = DataTrust::new(&data, &base, weights(0.7, 0.0), REG).unwrap();
+        let d = trust_cost(&trust, &x, &u);
+        for t in 0..9 {
+            let b = &base[t];
+            let r = &u[t] - (&b.feedback * (&x[t] - &b.x) + &b.u);
+            let sigma = &b.noise_chol * b.noise_chol.transpose();
+            let want = 0.5 * 0.7 * (r.transpose() * sigma.try_inverse().unwrap() * &r)[(0, 0)];
+            assert!(
+                (d.l[t] - want).abs() <= 1e-9 * want.max(1.0),
+                "dU = {du}, step {t}: {} against {want}",
+                d.l[t]
+            );
+            // Zero at the base controller's action, whatever the state.
+            let mut us = u.clone();
+            us[t] = &b.feedback * (&x[t] - &b.x) + &b.u;
+            let z = trust_cost(&trust, &x, &us);
+            assert!(
+                z.l[t].abs() <= 1e-12 && z.lu[t].amax() <= 1e-9,
+                "dU = {du}, step {t}: {}",
+                z.l[t]
+            );
+        }
+        // The terminal knot has no action and no fit: nothing is added there.
+        assert_eq!(d.l[9], 0.0);
     }
-    // The terminal knot has no action and no fit: nothing is added there.
-    assert_eq!(d.l[9], 0.0);
 }
 
 #[test]
 fn the_trust_regions_state_term_is_the_states_marginal_distance_and_the_terms_add() {
-    let (data, base, x, u) = trust_setup();
+    let (data, base, x, u) = trust_setup(1);
     // Without the action term no base controller is needed.
     let state = DataTrust::new(&data, &[], weights(0.0, 1.0), REG).unwrap();
     let action = DataTrust::new(&data, &base, weights(1.0, 0.0), REG).unwrap();
@@ -683,61 +695,68 @@ fn the_trust_regions_state_term_is_the_states_marginal_distance_and_the_terms_ad
 
 #[test]
 fn the_trust_regions_derivatives_are_its_values_finite_differences() {
-    let (data, base, x, u) = trust_setup();
-    let trust = DataTrust::new(&data, &base, weights(2.0, 0.3), REG).unwrap();
-    let d = trust_cost(&trust, &x, &u);
-    let value = |x: &[DVector<f64>], u: &[DVector<f64>], t: usize| {
-        let mut c = CostData::zeros(x.len(), 2, 1);
-        trust.add(&mut c, x, u, false, 0);
-        c.l[t]
-    };
-    let h = 1e-5;
-    let t = 4;
-    for i in 0..3 {
-        let (mut xp, mut up) = (x.to_vec(), u.to_vec());
-        let (mut xm, mut um) = (x.to_vec(), u.to_vec());
-        if i < 2 {
-            xp[t][i] += h;
-            xm[t][i] -= h;
-        } else {
-            up[t][0] += h;
-            um[t][0] -= h;
-        }
-        let fd = (value(&xp, &up, t) - value(&xm, &um, t)) / (2.0 * h);
-        let g = if i < 2 { d.lx[t][i] } else { d.lu[t][0] };
-        assert!(
-            (fd - g).abs() <= 1e-5 * g.abs().max(1.0),
-            "entry {i}: {fd} against {g}"
-        );
-        // The Hessian's column i from the gradients' differences.
+    for du in [1, 2] {
+        let (data, base, x, u) = trust_setup(du);
+        let trust = DataTrust::new(&data, &base, weights(2.0, 0.3), REG).unwrap();
+        let d = trust_cost(&trust, &x, &u);
+        let n = 2 + du;
+        let t = 4;
+        let value = |x: &[DVector<f64>], u: &[DVector<f64>]| {
+            let mut c = CostData::zeros(x.len(), 2, du);
+            trust.add(&mut c, x, u, false, 0);
+            c.l[t]
+        };
         let grad = |x: &[DVector<f64>], u: &[DVector<f64>]| {
             let c = trust_cost(&trust, x, u);
-            [c.lx[t][0], c.lx[t][1], c.lu[t][0]]
+            (0..n)
+                .map(|i| if i < 2 { c.lx[t][i] } else { c.lu[t][i - 2] })
+                .collect::<Vec<f64>>()
         };
-        let (gp, gm) = (grad(&xp, &up), grad(&xm, &um));
+        // ∂²l/∂z_r∂z_c from the blocks lxx, luu and lux (dU×dX).
         let hess = |r: usize, c: usize| match (r < 2, c < 2) {
             (true, true) => d.lxx[t][(r, c)],
-            (false, false) => d.luu[t][(0, 0)],
-            (false, true) => d.lux[t][(0, c)],
-            (true, false) => d.lux[t][(0, r)],
+            (false, false) => d.luu[t][(r - 2, c - 2)],
+            (false, true) => d.lux[t][(r - 2, c)],
+            (true, false) => d.lux[t][(c - 2, r)],
         };
-        for r in 0..3 {
-            let fd = (gp[r] - gm[r]) / (2.0 * h);
+        let g0 = grad(&x, &u);
+        let h = 1e-5;
+        for i in 0..n {
+            let (mut xp, mut up) = (x.to_vec(), u.to_vec());
+            let (mut xm, mut um) = (x.to_vec(), u.to_vec());
+            if i < 2 {
+                xp[t][i] += h;
+                xm[t][i] -= h;
+            } else {
+                up[t][i - 2] += h;
+                um[t][i - 2] -= h;
+            }
+            let fd = (value(&xp, &up) - value(&xm, &um)) / (2.0 * h);
             assert!(
-                (fd - hess(r, i)).abs() <= 1e-5 * fd.abs().max(1.0),
-                "({r}, {i})"
+                (fd - g0[i]).abs() <= 1e-5 * g0[i].abs().max(1.0),
+                "dU = {du}, entry {i}: {fd} against {}",
+                g0[i]
             );
+            let (gp, gm) = (grad(&xp, &up), grad(&xm, &um));
+            for r in 0..n {
+                let fd = (gp[r] - gm[r]) / (2.0 * h);
+                assert!(
+                    (fd - hess(r, i)).abs() <= 1e-5 * fd.abs().max(1.0),
+                    "dU = {du}, ({r}, {i}): {fd} against {}",
+                    hess(r, i)
+                );
+            }
         }
+        // Knots before `first` are left alone.
+        let mut c = CostData::zeros(x.len(), 2, du);
+        trust.add(&mut c, &x, &u, true, 5);
+        assert!(c.l[..5].iter().all(|v| *v == 0.0) && c.l[5] > 0.0);
     }
-    // Knots before `first` are left alone.
-    let mut c = CostData::zeros(x.len(), 2, 1);
-    trust.add(&mut c, &x, &u, true, 5);
-    assert!(c.l[..5].iter().all(|v| *v == 0.0) && c.l[5] > 0.0);
 }
 
 #[test]
 fn the_trust_region_refuses_bad_weights_and_a_base_controller_that_does_not_fit_naming_them() {
-    let (data, base, _, _) = trust_setup();
+    let (data, base, _, _) = trust_setup(1);
     for (w, b, field) in [
         (weights(-1.0, 0.0), &base[..], "trust.action"),
         (weights(0.0, f64::NAN), &base[..], "trust.state"),
