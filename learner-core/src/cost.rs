@@ -221,6 +221,62 @@ pub trait Cost {
     }
 }
 
+/// A term added onto a cost's values and derivatives knot by knot — a penalty a planner keeps
+/// to (speed limits, a trust region): [`Penalized`] makes the sum a [`Cost`].
+pub trait Penalty {
+    /// Adds the term's values (with `diff`, its derivatives too) to `data` at the knots `first..`.
+    fn add(
+        &self,
+        data: &mut CostData,
+        x: &[DVector<f64>],
+        u: &[DVector<f64>],
+        diff: bool,
+        first: usize,
+    );
+}
+
+impl<P: Penalty + ?Sized> Penalty for &P {
+    fn add(
+        &self,
+        data: &mut CostData,
+        x: &[DVector<f64>],
+        u: &[DVector<f64>],
+        diff: bool,
+        first: usize,
+    ) {
+        (**self).add(data, x, u, diff, first);
+    }
+}
+
+/// A cost plus a [`Penalty`].
+pub struct Penalized<'a, P> {
+    /// The cost.
+    pub inner: &'a dyn Cost,
+    /// The term added to it.
+    pub penalty: P,
+}
+
+impl<P: Penalty> Cost for Penalized<'_, P> {
+    fn calc(&self, data: &mut CostData, x: &[DVector<f64>], u: &[DVector<f64>]) {
+        self.inner.calc(data, x, u);
+        self.penalty.add(data, x, u, false, 0);
+    }
+    fn calc_diff(&self, data: &mut CostData, x: &[DVector<f64>], u: &[DVector<f64>]) {
+        self.inner.calc_diff(data, x, u);
+        self.penalty.add(data, x, u, true, 0);
+    }
+    fn calc_diff_from(
+        &self,
+        data: &mut CostData,
+        x: &[DVector<f64>],
+        u: &[DVector<f64>],
+        first: usize,
+    ) {
+        self.inner.calc_diff_from(data, x, u, first);
+        self.penalty.add(data, x, u, true, first);
+    }
+}
+
 /// Finite-difference derivatives of a cost model: second differences with step
 /// `1e-4 · max(1, |z_i|)` per knot (error `O(h²)`, about 1e-7 relative), every knot perturbed at
 /// once (knots are independent). Allocates; a fallback, not a fast path.

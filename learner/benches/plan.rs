@@ -23,12 +23,10 @@ use criterion::Criterion;
 use learner::baseline::plant_dynamics;
 use learner::config::RunConfig;
 use learner::gps::{initial_controller, learner_settings};
-use learner::mpc::{
-    DEFAULT_ITERATIONS, Trusted, plan_settings, planning_cost, quantile, simulate_episodes,
-};
+use learner::mpc::{DEFAULT_ITERATIONS, plan_settings, planning_cost, quantile, simulate_episodes};
 use learner::mpc_model::MpcModelFile;
 use learner::run::build_cost;
-use learner_core::cost::Cost;
+use learner_core::cost::{Cost, Penalized};
 use learner_core::gps::{ConditionLearner, Trajectory};
 use learner_core::mpc::{
     DataTrust, LearnedModel, LearnedModelData, ModelSettings, Plan, Planner, WarmStart, write_plan,
@@ -125,14 +123,17 @@ fn main() {
         ModelSettings::default().regularization,
     )
     .expect("the trust region");
-    let mut cost = planning_cost(&s.cfg, s.cost.as_ref());
-    if !weights.is_zero() {
-        cost = Box::new(Trusted {
-            inner: cost,
-            trust: &trust,
-        });
-    }
-    let cases = cases(&s, cost.as_ref());
+    let planning = planning_cost(&s.cfg, s.cost.as_ref());
+    let trusted = Penalized {
+        inner: planning.as_ref(),
+        penalty: &trust,
+    };
+    let cost: &dyn Cost = if weights.is_zero() {
+        planning.as_ref()
+    } else {
+        &trusted
+    };
+    let cases = cases(&s, cost);
     let t_len = s.cfg.task.horizon;
     let mut c = Criterion::default()
         .warm_up_time(Duration::from_secs(1))
@@ -143,8 +144,7 @@ fn main() {
     for (remaining, t0, x, prev) in &cases {
         for (label, budget) in [("1_iteration", 1), ("default_budget", DEFAULT_ITERATIONS)] {
             let settings = plan_settings(&s.cfg, budget);
-            let mut planner =
-                Planner::new(&s.model, cost.as_ref(), t_len, settings).expect("a planner");
+            let mut planner = Planner::new(&s.model, cost, t_len, settings).expect("a planner");
             let name = format!("mpc_plan_jaco2_learned_remaining_{remaining}_{label}");
             c.bench_function(&name, |b| {
                 b.iter(|| black_box(planner.plan(*t0, x, WarmStart::Plan(prev)).unwrap().cost))
@@ -155,7 +155,7 @@ fn main() {
                 let t = Instant::now();
                 // A fresh planner per plan, as `learner mpc` makes one.
                 let settings = plan_settings(&s.cfg, budget);
-                let mut fresh = Planner::new(&s.model, cost.as_ref(), t_len, settings).unwrap();
+                let mut fresh = Planner::new(&s.model, cost, t_len, settings).unwrap();
                 plan = Some(black_box(
                     fresh.plan(*t0, x, WarmStart::Plan(prev)).unwrap(),
                 ));

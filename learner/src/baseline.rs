@@ -37,7 +37,7 @@ use sim_plant::plant::{ActuatorMode, ChainPlant, ChainPlantData, Plant};
 use sim_plant::{IntegratorSettings, Simulator};
 
 use crate::config::{RunConfig, StateBlock};
-use learner_core::cost::{Cost, CostData, Kinematics};
+use learner_core::cost::{Cost, CostData, Kinematics, Penalized, Penalty};
 use learner_core::traj_opt::TrajOptError;
 use learner_core::traj_opt::ilqr::{
     Dynamics, Ilqr, IlqrSettings, IlqrStatus, finite_difference_dynamics,
@@ -440,56 +440,55 @@ pub struct Baseline {
 /// How far beyond a speed limit (relative) the penalised optimum may stay.
 const SPEED_TOLERANCE: f64 = 1e-3;
 
-/// The run's cost plus `½ w Σ_j max(0, |q̇_j| − v_j)²` per step: pushes the known-model optimum
-/// (and MPC's plans) inside the executor's speed limits `v`.
-pub struct SpeedPenalty<'a> {
-    /// The run's cost.
-    pub inner: &'a dyn Cost,
+/// `½ w Σ_j max(0, |q̇_j| − v_j)²` per step, and with `positions` `½ w Σ_j (distance of q_j
+/// beyond [lo_j, hi_j])²`: a [`Penalty`] that pushes the known-model optimum, MPC's plans and
+/// the model-based plans inside the executor's speed limits `v` (and joint position limits; the
+/// executor aborts an episode beyond either).
+pub struct SpeedPenalty {
     /// First state index of the joint velocities.
     pub qd_at: usize,
     /// The speed limits `v` [rad/s], one per joint.
-    pub limits: &'a [f64],
+    pub limits: Vec<f64>,
+    /// The first joint-position index of the state and the ranges `[lo_j, hi_j]` (`None`:
+    /// unlimited; no position term at all: `None`).
+    pub positions: Option<(usize, Vec<Option<[f64; 2]>>)>,
     /// The weight `w`.
     pub weight: f64,
 }
 
-impl SpeedPenalty<'_> {
-    /// Adds the penalty's values (and, with `diff`, its derivatives) to `data`, knots `first..`.
-    fn add(&self, data: &mut CostData, x: &[DVector<f64>], diff: bool, first: usize) {
+impl Penalty for SpeedPenalty {
+    fn add(
+        &self,
+        data: &mut CostData,
+        x: &[DVector<f64>],
+        _u: &[DVector<f64>],
+        diff: bool,
+        first: usize,
+    ) {
         for (t, xt) in x.iter().enumerate().skip(first) {
-            for (j, v) in self.limits.iter().enumerate() {
-                let i = self.qd_at + j;
-                let e = xt[i].abs() - v;
+            let mut hinge = |i: usize, e: f64, sign: f64| {
                 if e > 0.0 {
                     data.l[t] += 0.5 * self.weight * e * e;
                     if diff {
-                        data.lx[t][i] += self.weight * e * xt[i].signum();
+                        data.lx[t][i] += self.weight * e * sign;
                         data.lxx[t][(i, i)] += self.weight;
+                    }
+                }
+            };
+            for (j, v) in self.limits.iter().enumerate() {
+                let i = self.qd_at + j;
+                hinge(i, xt[i].abs() - v, xt[i].signum());
+            }
+            if let Some((q_at, ranges)) = &self.positions {
+                for (j, r) in ranges.iter().enumerate() {
+                    if let Some([lo, hi]) = r {
+                        let i = q_at + j;
+                        hinge(i, xt[i] - hi, 1.0);
+                        hinge(i, lo - xt[i], -1.0);
                     }
                 }
             }
         }
-    }
-}
-
-impl Cost for SpeedPenalty<'_> {
-    fn calc(&self, data: &mut CostData, x: &[DVector<f64>], u: &[DVector<f64>]) {
-        self.inner.calc(data, x, u);
-        self.add(data, x, false, 0);
-    }
-    fn calc_diff(&self, data: &mut CostData, x: &[DVector<f64>], u: &[DVector<f64>]) {
-        self.inner.calc_diff(data, x, u);
-        self.add(data, x, true, 0);
-    }
-    fn calc_diff_from(
-        &self,
-        data: &mut CostData,
-        x: &[DVector<f64>],
-        u: &[DVector<f64>],
-        first: usize,
-    ) {
-        self.inner.calc_diff_from(data, x, u, first);
-        self.add(data, x, true, first);
     }
 }
 
@@ -659,11 +658,14 @@ pub fn known_model_optimum(
         };
         let mut weight = 1e2;
         while excess(&baseline.states) > 1.0 + SPEED_TOLERANCE && weight <= 1e8 {
-            let penalised = SpeedPenalty {
+            let penalised = Penalized {
                 inner: cost,
-                qd_at,
-                limits,
-                weight,
+                penalty: SpeedPenalty {
+                    qd_at,
+                    limits: limits.to_vec(),
+                    positions: None,
+                    weight,
+                },
             };
             let mut ilqr = Ilqr::new(
                 &dynamics,

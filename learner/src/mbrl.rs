@@ -10,7 +10,7 @@
 //! - **The plan**: the MPC process's planner (`learner_core::mpc::Planner`, one iLQR for v0.5,
 //!   v1.0 and MPC) from the condition's start on that model (the per-step fits near their data,
 //!   the GMM conditioned at `(x, u)` elsewhere), the run's cost plus a penalty beyond 40 % of the
-//!   executor's speed limits and inside the joint position limits ([`SpeedLimited`]), actions in
+//!   executor's speed limits and inside the joint position limits ([`crate::baseline::SpeedPenalty`]), actions in
 //!   the limits, warm-started from the previous plan's actions. Its gains `K_t` (clipped to
 //!   `algorithm.max_feedback`), states `x̂_t` (made consistent with the arm:
 //!   [`consistent_nominal`]) and actions `û_t` become the next policy
@@ -274,53 +274,6 @@ pub const PLAN_SPEED_WEIGHT: f64 = 1e5;
 /// episode within its `position_margin`, 0.05 rad for the Jaco 2).
 pub const PLAN_POSITION_MARGIN: f64 = 0.15;
 
-/// A cost plus `½ w Σ_j max(0, |q̇_j| − v_j)²` and `½ w Σ_j (distance of q_j beyond [lo_j, hi_j])²`
-/// per step: the plan on a learned model kept within the executor's speed limits `v` and inside
-/// the joint position limits (both abort an episode beyond them), as the known-model baseline
-/// keeps to the speed limits.
-pub struct SpeedLimited<'a> {
-    /// The run's cost.
-    pub inner: &'a dyn Cost,
-    /// The first joint-velocity index of the state.
-    pub qd_at: usize,
-    /// The limits `v_j` [rad/s].
-    pub limits: Vec<f64>,
-    /// The first joint-position index of the state and the ranges `[lo_j, hi_j]` (`None`:
-    /// unlimited).
-    pub positions: Option<(usize, Vec<Option<[f64; 2]>>)>,
-    /// `w`.
-    pub weight: f64,
-}
-
-impl SpeedLimited<'_> {
-    fn add(&self, data: &mut learner_core::cost::CostData, x: &[DVector<f64>], diff: bool) {
-        for (t, xt) in x.iter().enumerate() {
-            let mut hinge = |i: usize, e: f64, sign: f64| {
-                if e > 0.0 {
-                    data.l[t] += 0.5 * self.weight * e * e;
-                    if diff {
-                        data.lx[t][i] += self.weight * e * sign;
-                        data.lxx[t][(i, i)] += self.weight;
-                    }
-                }
-            };
-            for (j, v) in self.limits.iter().enumerate() {
-                let i = self.qd_at + j;
-                hinge(i, xt[i].abs() - v, xt[i].signum());
-            }
-            if let Some((q_at, ranges)) = &self.positions {
-                for (j, r) in ranges.iter().enumerate() {
-                    if let Some([lo, hi]) = r {
-                        let i = q_at + j;
-                        hinge(i, xt[i] - hi, 1.0);
-                        hinge(i, lo - xt[i], -1.0);
-                    }
-                }
-            }
-        }
-    }
-}
-
 /// The joint position ranges a plan keeps to: the plant's limits less `margin` (`None` for an
 /// unlimited joint).
 pub fn plan_position_ranges(cfg: &RunConfig, margin: f64) -> Vec<Option<[f64; 2]>> {
@@ -334,27 +287,6 @@ pub fn plan_position_ranges(cfg: &RunConfig, margin: f64) -> Vec<Option<[f64; 2]
                 .collect()
         })
         .unwrap_or_default()
-}
-
-impl Cost for SpeedLimited<'_> {
-    fn calc(
-        &self,
-        data: &mut learner_core::cost::CostData,
-        x: &[DVector<f64>],
-        u: &[DVector<f64>],
-    ) {
-        self.inner.calc(data, x, u);
-        self.add(data, x, false);
-    }
-    fn calc_diff(
-        &self,
-        data: &mut learner_core::cost::CostData,
-        x: &[DVector<f64>],
-        u: &[DVector<f64>],
-    ) {
-        self.inner.calc_diff(data, x, u);
-        self.add(data, x, true);
-    }
 }
 
 /// Makes a plan's states `x̂_t` consistent with the arm, in place: joint positions clamped into

@@ -31,7 +31,7 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use learner_core::cost::{Cost, CostData};
+use learner_core::cost::{Cost, CostData, Penalized};
 use learner_core::mpc::{
     DataTrust, LearnedModel, ModelSettings, Plan, PlanSettings, Planner, StepModel, TrueModel,
     WarmStart, write_plan,
@@ -222,43 +222,16 @@ pub fn planning_cost<'a>(cfg: &'a RunConfig, cost: &'a dyn Cost) -> Box<dyn Cost
         &t.velocity_limits,
         t.block_start(StateBlock::JointVelocities),
     ) {
-        (Some(limits), Some(qd_at)) => Box::new(SpeedPenalty {
+        (Some(limits), Some(qd_at)) => Box::new(Penalized {
             inner: cost,
-            qd_at,
-            limits,
-            weight: SPEED_PENALTY_WEIGHT,
+            penalty: SpeedPenalty {
+                qd_at,
+                limits: limits.clone(),
+                positions: None,
+                weight: SPEED_PENALTY_WEIGHT,
+            },
         }),
         _ => Box::new(Borrowed(cost)),
-    }
-}
-
-/// A planning cost with the trust region of the learned model's data added
-/// ([`learner_core::mpc::trust`], the run's `[mpc]` weights).
-pub struct Trusted<'a> {
-    /// The planning cost.
-    pub inner: Box<dyn Cost + 'a>,
-    /// The penalty.
-    pub trust: &'a DataTrust,
-}
-
-impl Cost for Trusted<'_> {
-    fn calc(&self, data: &mut CostData, x: &[DVector<f64>], u: &[DVector<f64>]) {
-        self.inner.calc(data, x, u);
-        self.trust.add(data, x, u, false, 0);
-    }
-    fn calc_diff(&self, data: &mut CostData, x: &[DVector<f64>], u: &[DVector<f64>]) {
-        self.inner.calc_diff(data, x, u);
-        self.trust.add(data, x, u, true, 0);
-    }
-    fn calc_diff_from(
-        &self,
-        data: &mut CostData,
-        x: &[DVector<f64>],
-        u: &[DVector<f64>],
-        first: usize,
-    ) {
-        self.inner.calc_diff_from(data, x, u, first);
-        self.trust.add(data, x, u, true, first);
     }
 }
 
@@ -526,14 +499,19 @@ impl State {
         let x = DVector::from_column_slice(&s.x[..dx]);
         let u = DVector::from_column_slice(&s.u[..du]);
         let pm = &self.models[&s.policy_id];
-        let mut planning = planning_cost(&self.cfg, self.costs[&s.condition].as_ref());
-        if let Some(trust) = &pm.trust {
-            planning = Box::new(Trusted {
-                inner: planning,
-                trust,
-            });
-        }
-        let cost = planning.as_ref();
+        let planning = planning_cost(&self.cfg, self.costs[&s.condition].as_ref());
+        // With the trust region of the learned model's data (none on the true model).
+        let trusted;
+        let cost: &dyn Cost = match &pm.trust {
+            Some(trust) => {
+                trusted = Penalized {
+                    inner: planning.as_ref(),
+                    penalty: trust,
+                };
+                &trusted
+            }
+            None => planning.as_ref(),
+        };
         let mut x1 = DVector::zeros(dx);
         let previous = self
             .last

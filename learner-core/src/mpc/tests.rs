@@ -168,7 +168,7 @@ fn from_fit_refuses_a_prior_without_a_mixture() {
 
 // ---- the model ----
 
-use crate::cost::{Cost, CostData, QuadraticCost};
+use crate::cost::{Cost, CostData, Penalty, QuadraticCost};
 use crate::traj_opt::ilqr::{Dynamics, Ilqr, IlqrSettings, IlqrStatus};
 use crate::traj_opt::lg_update::ActionLimits;
 use crate::traj_opt::models::PendulumModel;

@@ -26,7 +26,7 @@
 use nalgebra::{DMatrix, DVector};
 
 use super::{LearnedModelData, MpcError, invalid};
-use crate::cost::CostData;
+use crate::cost::{CostData, Penalty};
 
 /// The trust region's weights.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -172,10 +172,12 @@ impl DataTrust {
     pub fn weights(&self) -> TrustWeights {
         self.weights
     }
+}
 
+impl Penalty for DataTrust {
     /// Adds the penalty's values (and, with `diff`, its gradient and Hessian) to `data` at the
     /// knots `first..` that have an action and a fit. Allocates nothing.
-    pub fn add(
+    fn add(
         &self,
         data: &mut CostData,
         x: &[DVector<f64>],
