@@ -10,8 +10,9 @@
 //! - **The plan**: the MPC process's planner (`learner_core::mpc::Planner`, one iLQR for v0.5,
 //!   v1.0 and MPC) from the condition's start on that model (the per-step fits near their data,
 //!   the GMM conditioned at `(x, u)` elsewhere), the run's cost plus a penalty beyond 40 % of the
-//!   executor's speed limits and inside the joint position limits ([`crate::baseline::SpeedPenalty`]), actions in
-//!   the limits, warm-started from the previous plan's actions. Its gains `K_t` (clipped to
+//!   executor's speed limits and inside the joint position limits
+//!   ([`crate::baseline::SpeedPenalty`]), actions in the limits, warm-started from the previous
+//!   plan's actions. Its gains `K_t` (clipped to
 //!   `algorithm.max_feedback`), states `x̂_t` (made consistent with the arm:
 //!   [`consistent_nominal`]) and actions `û_t` become the next policy
 //!   `u = K_t (x − x̂_t) + û_t + L_t ε_t`, with the exploration noise `L_t` of the initial
@@ -273,6 +274,23 @@ pub const PLAN_SPEED_WEIGHT: f64 = 1e5;
 /// How far inside the plant's joint position limits a plan keeps [rad] (the executor aborts an
 /// episode within its `position_margin`, 0.05 rad for the Jaco 2).
 pub const PLAN_POSITION_MARGIN: f64 = 0.15;
+
+/// The penalty of a plan on the learned model: beyond [`PLAN_SPEED_FRACTION`] of the task's
+/// speed limits and within [`PLAN_POSITION_MARGIN`] of the plant's joint position limits, of
+/// weight [`PLAN_SPEED_WEIGHT`] (`None` without speed limits or joint velocities in the state).
+pub fn plan_penalty(cfg: &RunConfig) -> Option<crate::baseline::SpeedPenalty> {
+    let task = &cfg.task;
+    let qd_at = task.block_start(crate::config::StateBlock::JointVelocities)?;
+    let v = task.velocity_limits.as_ref()?;
+    Some(crate::baseline::SpeedPenalty {
+        qd_at,
+        limits: v.iter().map(|b| b * PLAN_SPEED_FRACTION).collect(),
+        positions: task
+            .block_start(crate::config::StateBlock::JointPositions)
+            .map(|q| (q, plan_position_ranges(cfg, PLAN_POSITION_MARGIN))),
+        weight: PLAN_SPEED_WEIGHT,
+    })
+}
 
 /// The joint position ranges a plan keeps to: the plant's limits less `margin` (`None` for an
 /// unlimited joint).

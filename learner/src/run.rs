@@ -934,34 +934,10 @@ impl<'a> LearningRun<'a> {
         let t1 = thread_cpu_ms();
         if refit || model.plan.is_none() {
             let speed =
-                match (
-                    self.cfg.task.block_start(StateBlock::JointVelocities),
-                    &self.cfg.task.velocity_limits,
-                ) {
-                    (Some(qd_at), Some(v)) => Some(learner_core::cost::Penalized {
-                        inner: self.costs[c].as_ref(),
-                        penalty: crate::baseline::SpeedPenalty {
-                            qd_at,
-                            limits: v
-                                .iter()
-                                .map(|b| b * crate::mbrl::PLAN_SPEED_FRACTION)
-                                .collect(),
-                            positions: self.cfg.task.block_start(StateBlock::JointPositions).map(
-                                |q| {
-                                    (
-                                        q,
-                                        crate::mbrl::plan_position_ranges(
-                                            self.cfg,
-                                            crate::mbrl::PLAN_POSITION_MARGIN,
-                                        ),
-                                    )
-                                },
-                            ),
-                            weight: crate::mbrl::PLAN_SPEED_WEIGHT,
-                        },
-                    }),
-                    _ => None,
-                };
+                crate::mbrl::plan_penalty(self.cfg).map(|penalty| learner_core::cost::Penalized {
+                    inner: self.costs[c].as_ref(),
+                    penalty,
+                });
             let cost: &dyn Cost = match &speed {
                 Some(s) => s,
                 None => self.costs[c].as_ref(),

@@ -51,6 +51,9 @@ pub struct RunInfo {
     /// The model MPC planned on (`learner demo --mpc-model`; absent: `learned`).
     #[serde(default = "learned")]
     pub mpc_model: String,
+    /// The known-model baseline was skipped (`learner demo --no-baseline`; absent: `false`).
+    #[serde(default)]
+    pub no_baseline: bool,
 }
 
 fn gps() -> String {
@@ -132,6 +135,7 @@ mod tests {
             algorithm: "gps".into(),
             disturbance: "none".into(),
             mpc_model: "true".into(),
+            no_baseline: true,
         };
         info.write(d.path()).unwrap();
         assert_eq!(RunInfo::read(d.path()).unwrap(), Some(info.clone()));

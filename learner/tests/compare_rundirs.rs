@@ -513,6 +513,7 @@ fn learner_replay_refuses_a_run_it_cannot_replay_exactly_with_exit_2() {
         algorithm: "gps".into(),
         disturbance: "none".into(),
         mpc_model: "learned".into(),
+        no_baseline: false,
     };
     info.write(d.path()).unwrap();
     let out = replay();

@@ -486,6 +486,7 @@ fn plan(args: &DemoArgs, dir: &Path, prefix: &str, wall_token: u64) -> anyhow::R
         algorithm: args.algorithm.name().into(),
         disturbance: args.disturbance.unwrap_or_default().name().into(),
         mpc_model: args.mpc_model.as_str().into(),
+        no_baseline: args.no_baseline,
     };
     Ok(Plan {
         learn_cfg,

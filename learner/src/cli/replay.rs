@@ -103,7 +103,7 @@ fn demo_args(info: &RunInfo, dir: &Path) -> Result<DemoArgs, UsageError> {
         algorithm,
         mpc_model,
         disturbance: (disturbance != DisturbanceKind::None).then_some(disturbance),
-        no_baseline: false,
+        no_baseline: info.no_baseline,
         iterations: Some(info.iterations),
         run_dir: Some(dir.to_path_buf()),
         clock: Clock::Sim,
@@ -201,6 +201,7 @@ mod tests {
             algorithm: "mbrl-v1.0".into(),
             disturbance: "impulse".into(),
             mpc_model: "learned".into(),
+            no_baseline: true,
         }
     }
 
@@ -234,6 +235,9 @@ mod tests {
         assert_eq!(a.time_scale, None);
         assert_eq!(a.clock, Clock::Sim);
         assert_eq!(a.command_delay, Some(1));
+        // A run made without the known-model baseline is replayed without it (else its summary
+        // differs in the baseline's keys).
+        assert!(a.no_baseline);
         let mut bad = info("sim");
         bad.plant = "ur5".into();
         let e = demo_args(&bad, Path::new("x")).unwrap_err().to_string();
