@@ -248,6 +248,22 @@ impl<P: Penalty + ?Sized> Penalty for &P {
     }
 }
 
+/// No term at all when `None`.
+impl<P: Penalty> Penalty for Option<P> {
+    fn add(
+        &self,
+        data: &mut CostData,
+        x: &[DVector<f64>],
+        u: &[DVector<f64>],
+        diff: bool,
+        first: usize,
+    ) {
+        if let Some(p) = self {
+            p.add(data, x, u, diff, first);
+        }
+    }
+}
+
 /// A cost plus a [`Penalty`].
 pub struct Penalized<'a, P> {
     /// The cost.

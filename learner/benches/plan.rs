@@ -125,11 +125,11 @@ fn main() {
     .expect("the trust region");
     let planning = planning_cost(&s.cfg, s.cost.as_ref());
     let trusted = Penalized {
-        inner: planning.as_ref(),
+        inner: &planning,
         penalty: &trust,
     };
     let cost: &dyn Cost = if weights.is_zero() {
-        planning.as_ref()
+        &planning
     } else {
         &trusted
     };

@@ -31,7 +31,7 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use learner_core::cost::{Cost, CostData, Penalized};
+use learner_core::cost::{Cost, Penalized};
 use learner_core::mpc::{
     DataTrust, LearnedModel, ModelSettings, Plan, PlanSettings, Planner, StepModel, TrueModel,
     WarmStart, write_plan,
@@ -216,54 +216,26 @@ pub const PLAN_ALPHAS: [f64; 4] = [1.0, 0.5, 0.25, 0.125];
 
 /// The planner's cost: the run's `cost`, with the speed penalty of [`SPEED_PENALTY_WEIGHT`] when
 /// the task has `velocity_limits` (and joint velocities in its state).
-pub fn planning_cost<'a>(cfg: &'a RunConfig, cost: &'a dyn Cost) -> Box<dyn Cost + 'a> {
+pub fn planning_cost<'a>(
+    cfg: &RunConfig,
+    cost: &'a dyn Cost,
+) -> Penalized<'a, Option<SpeedPenalty>> {
     let t = &cfg.task;
-    match (
+    let penalty = match (
         &t.velocity_limits,
         t.block_start(StateBlock::JointVelocities),
     ) {
-        (Some(limits), Some(qd_at)) => Box::new(Penalized {
-            inner: cost,
-            penalty: SpeedPenalty {
-                qd_at,
-                limits: limits.clone(),
-                positions: None,
-                weight: SPEED_PENALTY_WEIGHT,
-            },
+        (Some(limits), Some(qd_at)) => Some(SpeedPenalty {
+            qd_at,
+            limits: limits.clone(),
+            positions: None,
+            weight: SPEED_PENALTY_WEIGHT,
         }),
-        _ => Box::new(Borrowed(cost)),
-    }
-}
-
-/// A borrowed cost as a boxed one.
-struct Borrowed<'a>(&'a dyn Cost);
-
-impl Cost for Borrowed<'_> {
-    fn calc(&self, data: &mut CostData, x: &[DVector<f64>], u: &[DVector<f64>]) {
-        self.0.calc(data, x, u);
-    }
-    fn calc_diff(&self, data: &mut CostData, x: &[DVector<f64>], u: &[DVector<f64>]) {
-        self.0.calc_diff(data, x, u);
-    }
-    fn calc_diff_from(
-        &self,
-        data: &mut CostData,
-        x: &[DVector<f64>],
-        u: &[DVector<f64>],
-        first: usize,
-    ) {
-        self.0.calc_diff_from(data, x, u, first);
-    }
-    // Forwarded, so that a sum of borrowed terms keeps the in-place fast path.
-    fn add_scaled_diff_from(
-        &self,
-        data: &mut CostData,
-        w: f64,
-        x: &[DVector<f64>],
-        u: &[DVector<f64>],
-        first: usize,
-    ) -> bool {
-        self.0.add_scaled_diff_from(data, w, x, u, first)
+        _ => None,
+    };
+    Penalized {
+        inner: cost,
+        penalty,
     }
 }
 
@@ -505,12 +477,12 @@ impl State {
         let cost: &dyn Cost = match &pm.trust {
             Some(trust) => {
                 trusted = Penalized {
-                    inner: planning.as_ref(),
+                    inner: &planning,
                     penalty: trust,
                 };
                 &trusted
             }
-            None => planning.as_ref(),
+            None => &planning,
         };
         let mut x1 = DVector::zeros(dx);
         let previous = self
